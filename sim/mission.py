@@ -1,0 +1,144 @@
+"""One mission in one process, under simulated time (the paper's experiment loop).
+
+Theory of operation: a discrete-event loop of ``n_steps`` steps, one cell per
+step. Each step the vehicle's camera observes the cell it is on; labels whose
+delivery time has come are handed to the executive with that observation; the
+executive plans and maybe emits a label request; the request goes into a
+*label channel* that decides when (and whether) the label comes back; the
+in-process vehicle stand-in moves one cell along the plan.
+
+Label channels: :class:`FixedPeriodChannel` is the paper's bandwidth model
+(a label arrives a fixed labelling period after its request, one request at a
+time). The operator is the oracle: the label is the true interest map R(x) at
+the image's cell.
+
+Metrics: *reward rate* = unique interesting cells observed / steps;
+*map cross-entropy* = mean over all cells of the binary cross-entropy between
+the interest map R(x) and the final predicted reward g(Z(x)).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim.grid_vehicle import GridVehicle
+from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
+from vehicle.observation import OracleObservationModel
+
+
+class FixedPeriodChannel:
+    """A label arrives exactly ``period_steps`` after its request."""
+
+    def __init__(self, period_steps: float) -> None:
+        self.period_steps = period_steps
+        self._due: list[tuple[float, int, bool]] = []
+
+    def send(self, image_id: int, interesting: bool, now: float) -> None:
+        heapq.heappush(self._due, (now + self.period_steps, image_id, interesting))
+
+    def poll(self, now: float) -> tuple[LabelEvent, ...]:
+        out = []
+        while self._due and self._due[0][0] <= now:
+            t, image_id, interesting = heapq.heappop(self._due)
+            out.append(LabelEvent(image_id=image_id, interesting=interesting, stamp_s=t))
+        return tuple(out)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MissionConfig:
+    n_steps: int = 300
+    labelling_period_steps: float = 10.0
+    executive: ExecutiveConfig = ExecutiveConfig()
+
+    def validate(self) -> None:
+        from shared.config import positive
+        positive("n_steps", self.n_steps)
+        positive("labelling_period_steps", self.labelling_period_steps)
+        self.executive.validate()
+
+
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class MissionResult:
+    reward_rate: float  # unique interesting cells observed per step
+    interesting_visited: int
+    cross_entropy: float  # nats per cell
+    n_queries: int
+    n_labels: int
+    path: np.ndarray  # (n_steps, 2) int cells observed, in order
+    queries: list[tuple[int, int, float]] = field(default_factory=list)  # (step, image id, utility)
+    reward_map: np.ndarray | None = None  # (nx, ny) final predicted reward
+
+
+def map_cross_entropy(interest: np.ndarray, predicted: np.ndarray, eps: float = 1e-9) -> float:
+    """Mean binary cross-entropy (nats) between a 0/1 map and predicted probabilities."""
+    p = np.clip(predicted.reshape(-1), eps, 1 - eps)
+    r = interest.reshape(-1).astype(float)
+    return float(-(r * np.log(p) + (1 - r) * np.log1p(-p)).mean())
+
+
+def initial_heading(trial_seed: int) -> float:
+    return float(np.random.default_rng([trial_seed, 0]).uniform(0, 2 * math.pi))
+
+
+def run_mission(topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig, *,
+                trial_seed: int, channel=None, camera=None) -> MissionResult:
+    """Run one mission from the map centre; see the module docstring.
+
+    topic_z  : (nx, ny, d) true topic map (the oracle observation model reads it).
+    interest : (nx, ny) bool interest map R(x) (the oracle operator reads it).
+    trial_seed : seeds the start heading and the executive (planner/selector streams),
+        so two selectors run with the same trial seed share their random numbers.
+    channel  : a label channel (default: FixedPeriodChannel(config.labelling_period_steps)).
+    camera   : optional; if given its tiles are passed to the executive as the images.
+    """
+    config.validate()
+    nx, ny = interest.shape
+    exe_config = ExecutiveConfig(**{**{f: getattr(config.executive, f) for f in
+                                       ExecutiveConfig.__dataclass_fields__}, "seed": trial_seed})
+    executive = Executive(exe_config, OracleObservationModel(topic_z))
+    channel = channel or FixedPeriodChannel(config.labelling_period_steps)
+    vehicle = GridVehicle(float(nx // 2), float(ny // 2), initial_heading(trial_seed))
+    path = np.zeros((config.n_steps, 2), dtype=int)
+    queries = []
+    n_labels = 0
+    for t in range(config.n_steps):
+        s = vehicle.state()
+        cell = (int(round(s.north_m)), int(round(s.east_m)))
+        path[t] = cell
+        image = camera.render(*cell) if camera is not None else None
+        labels = channel.poll(t)
+        n_labels += len(labels)
+        out = executive.step(StepInput(now_s=float(t), position=(s.north_m, s.east_m), heading_rad=s.heading_rad,
+                                       observation=ImageObservation(image_id=t, stamp_s=float(t), cell=cell,
+                                                                    image=image),
+                                       labels=labels))
+        if out.query is not None:
+            qx, qy = out.query.cell
+            channel.send(out.query.image_id, bool(interest[qx, qy]), float(t))
+            queries.append((t, out.query.image_id, out.query.utility))
+        vehicle.goto(out.waypoints[:1])
+        vehicle.step(float(t + 1))
+    visited = np.zeros((nx, ny), dtype=bool)
+    visited[path[:, 0], path[:, 1]] = True
+    hits = int((visited & interest).sum())
+    reward_map = executive.reward_map.reshape(nx, ny)
+    return MissionResult(reward_rate=hits / config.n_steps, interesting_visited=hits,
+                         cross_entropy=map_cross_entropy(interest, reward_map),
+                         n_queries=len(queries), n_labels=n_labels, path=path, queries=queries,
+                         reward_map=reward_map)
+
+
+def lawnmower_reward_rates(interest: np.ndarray, n_steps: int, lane_spacing: int = 5) -> list[float]:
+    """Reward rate of each of the 8 lawnmower paths on this interest map."""
+    from vehicle.lawnmower import lawnmower_paths
+    rates = []
+    for path in lawnmower_paths(interest.shape, n_steps, lane_spacing):
+        cells = path[:n_steps]
+        visited = np.zeros(interest.shape, dtype=bool)
+        visited[cells[:, 0], cells[:, 1]] = True
+        rates.append(int((visited & interest).sum()) / n_steps)
+    return rates

@@ -1,0 +1,217 @@
+"""The mission executive: Algorithm 1 of the paper as a pure step function.
+
+Theory of operation: ``Executive.step(inputs)`` runs one turn of the loop --
+
+1. observe: the image that arrived (if any) is mapped to z by the observation
+   model, its cell marked visited, and it joins the unlabelled candidates;
+2. learn: labels that arrived move their images to the training set and the
+   reward model is refitted (only when something changed);
+3. plan: candidate trajectories are drawn from motion primitives and scored by
+   predicted reward over unvisited cells; the best is followed;
+4. ask: if a request slot is free, the selector picks one unlabelled image
+   and a :class:`QueryRequest` is emitted.
+
+It does no I/O and reads no clock: time comes in ``StepInput.now_s`` and the
+caller (experiment runner, vehicle process) moves the vehicle and carries the
+requests. Randomness: the planner and the selector draw from separate
+generators seeded from ``config.seed``, so for a given seed every selector
+sees the same planner random stream (common random numbers).
+
+Invariants: an image is in at most one of {unlabelled, pending, labelled};
+at most ``max_pending_queries`` requests are outstanding; a label for an
+unknown or already labelled image changes nothing (it is counted).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from vehicle.observation import ObservationModel
+from vehicle.planner import Planner, PlannerConfig
+from vehicle.reward import RewardModel
+from vehicle.selectors import QueryContext, make_selector, query
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ExecutiveConfig:
+    selector: str = "regret"
+    reward_C: float = 1.0
+    planner: PlannerConfig = PlannerConfig()
+    max_pending_queries: int = 1
+    entropy_max_cells: int = 1024  # infogain sums map entropy over a regular subgrid this size at most
+    seed: int = 0
+
+    def validate(self) -> None:
+        from shared.config import positive
+        make_selector(self.selector)
+        positive("reward_C", self.reward_C)
+        positive("max_pending_queries", self.max_pending_queries)
+        positive("entropy_max_cells", self.entropy_max_cells)
+        self.planner.validate()
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ImageObservation:
+    image_id: int
+    stamp_s: float
+    cell: tuple[int, int]
+    image: np.ndarray | None = None  # RGB tile; the oracle observation model ignores it
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LabelEvent:
+    image_id: int
+    interesting: bool
+    stamp_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class QueryRequest:
+    image_id: int
+    stamp_s: float
+    cell: tuple[int, int]
+    z: np.ndarray  # (d,)
+    selector: str
+    utility: float  # the score it ranked by
+    n_candidates: int  # how many unlabelled images it was chosen from
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class StepInput:
+    now_s: float
+    position: tuple[float, float]  # (x, y) in cells
+    heading_rad: float
+    observation: ImageObservation | None = None
+    labels: tuple[LabelEvent, ...] = ()
+    released: tuple[int, ...] = ()  # requests the link gave up on: back to the candidates
+    query_slot_open: bool = True  # False while the link cannot take a request
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class StepOutput:
+    waypoints: np.ndarray  # (L, 2) cells, the best trajectory from here
+    headings: np.ndarray  # (L,) rad
+    query: QueryRequest | None
+    planned_reward: float  # predicted reward of the best trajectory
+    n_candidates: int
+
+
+@dataclass
+class ExecutiveStats:
+    images: int = 0
+    labels_applied: int = 0
+    labels_ignored: int = 0
+    queries: int = 0
+    refits: int = 0
+
+
+class Executive:
+    def __init__(self, config: ExecutiveConfig, observation_model: ObservationModel) -> None:
+        config.validate()
+        self.config = config
+        self.observation_model = observation_model
+        self.planner = Planner(config.planner)
+        self.selector = make_selector(config.selector)
+        self._plan_rng = np.random.default_rng([config.seed, 1])
+        self._select_rng = np.random.default_rng([config.seed, 2])
+        nx, ny = observation_model.shape
+        self.shape = (nx, ny)
+        self.visited = np.zeros(nx * ny, dtype=bool)
+        self.images: dict[int, tuple[np.ndarray, tuple[int, int]]] = {}
+        self.unlabelled: dict[int, None] = {}  # insertion-ordered set, oldest first
+        self.pending: dict[int, float] = {}  # image id -> request time
+        self.labels: dict[int, bool] = {}
+        self.stats = ExecutiveStats()
+        self.model = RewardModel.unfitted(observation_model.n_topics, C=config.reward_C)
+        self._map_version = None
+        self._reward_map = None
+        stride = max(1, math.ceil(math.sqrt(nx * ny / config.entropy_max_cells)))
+        gx, gy = np.meshgrid(np.arange(0, nx, stride), np.arange(0, ny, stride), indexing="ij")
+        self.entropy_cells = (gx * ny + gy).reshape(-1)
+
+    # -------------------------------------------------------------- control
+    def set_selector(self, name: str) -> None:
+        self.selector = make_selector(name)  # raises ValueError naming the known selectors
+
+    @property
+    def reward_map(self) -> np.ndarray:
+        """(N,) predicted reward of every cell under the current model (cached)."""
+        if self._reward_map is None or self._map_version != self.observation_model.version:
+            self._map_version = self.observation_model.version
+            self._reward_map = self.model.predict_proba(self.observation_model.predict_map())
+        return self._reward_map
+
+    # ----------------------------------------------------------------- step
+    def step(self, inp: StepInput) -> StepOutput:
+        if inp.observation is not None:
+            self._observe(inp.observation)
+        self._release(inp.released)
+        if self._apply_labels(inp.labels):
+            self._refit()
+        trajectories = self.planner.sample(inp.position, inp.heading_rad, self.shape,
+                                           self.visited, self._plan_rng)
+        scores = trajectories.scores(self.reward_map)
+        best = int(np.argmax(scores))
+        request = None
+        if inp.query_slot_open and self.unlabelled and len(self.pending) < self.config.max_pending_queries:
+            request = self._select(inp.now_s, trajectories, best)
+        return StepOutput(waypoints=trajectories.positions[best], headings=trajectories.headings[best],
+                          query=request, planned_reward=float(scores[best]),
+                          n_candidates=len(self.unlabelled))
+
+    def _observe(self, obs: ImageObservation) -> None:
+        ix, iy = obs.cell
+        nx, ny = self.shape
+        if not (0 <= ix < nx and 0 <= iy < ny):
+            raise ValueError(f"observation cell {obs.cell} is outside the {nx}x{ny} map")
+        if obs.image_id in self.images:
+            return  # a repeat delivery of the same image
+        z = np.asarray(self.observation_model.observe(obs.cell, obs.image), dtype=float)
+        self.images[obs.image_id] = (z, (ix, iy))
+        self.visited[ix * ny + iy] = True
+        self.unlabelled[obs.image_id] = None
+        self.stats.images += 1
+
+    def _release(self, image_ids) -> None:
+        for image_id in image_ids:
+            if self.pending.pop(image_id, None) is not None and image_id not in self.labels:
+                self.unlabelled[image_id] = None
+
+    def _apply_labels(self, labels) -> bool:
+        changed = False
+        for label in labels:
+            if label.image_id not in self.images or label.image_id in self.labels:
+                self.stats.labels_ignored += 1
+                continue
+            self.labels[label.image_id] = bool(label.interesting)
+            self.unlabelled.pop(label.image_id, None)
+            self.pending.pop(label.image_id, None)
+            self.stats.labels_applied += 1
+            changed = True
+        return changed
+
+    def _refit(self) -> None:
+        ids = list(self.labels)
+        z = np.array([self.images[i][0] for i in ids]).reshape(len(ids), -1)
+        y = np.array([self.labels[i] for i in ids], dtype=float)
+        self.model = RewardModel(C=self.config.reward_C).fit(z, y)
+        self._reward_map = None
+        self.stats.refits += 1
+
+    def _select(self, now_s: float, trajectories, best: int) -> QueryRequest:
+        ids = list(self.unlabelled)
+        candidate_z = np.array([self.images[i][0] for i in ids])
+        context = QueryContext(candidate_z=candidate_z, model=self.model,
+                               map_z=self.observation_model.predict_map(), trajectories=trajectories,
+                               best=best, entropy_cells=self.entropy_cells)
+        index, utilities = query(self.selector, context, self._select_rng, return_utilities=True)
+        image_id = ids[index]
+        del self.unlabelled[image_id]
+        self.pending[image_id] = now_s
+        self.stats.queries += 1
+        z, cell = self.images[image_id]
+        return QueryRequest(image_id=image_id, stamp_s=now_s, cell=cell, z=z, selector=self.selector.name,
+                            utility=float(utilities[index]), n_candidates=len(ids))

@@ -1,0 +1,155 @@
+"""Trajectory planner from motion primitives (the paper's planner, exactly).
+
+Theory of operation: a *primitive* is a straight run of ``primitive_length``
+one-cell steps at one of ``n_primitives`` angles spaced uniformly over
+[-spread, +spread] relative to the current heading (13 angles over ±135°, so
+22.5° apart, by default). A candidate trajectory is a sequence of
+``sequence_length`` primitives drawn uniformly at random; each planning step
+draws ``n_sequences`` of them. A trajectory's score is the sum of predicted
+reward over the cells it passes that have not been visited yet, each cell
+counted once. The robot follows the best one.
+
+Coordinates: positions are continuous (x, y) in cell units, x = north index,
+y = east index; a position's cell is the nearest integer pair. Headings are
+radians from north towards east (NED yaw), so a step is (cos h, sin h).
+
+Map boundaries: a primitive is admissible only if its end point lies inside the
+map (the map is convex, so then every cell on it does). Each primitive of a
+sequence is drawn uniformly from the admissible ones; where none is admissible
+(facing out of a corner) the robot turns back (a 180° primitive); where even
+that leaves the map (a map narrower than a primitive) it stays put. So every
+trajectory stays inside the map and the planner never fails.
+
+Invariants: all returned cells are inside the map; ``positions`` has shape
+(n_sequences, sequence_length * primitive_length, 2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PlannerConfig:
+    n_primitives: int = 13
+    primitive_length: int = 5
+    spread_deg: float = 135.0
+    n_sequences: int = 50
+    sequence_length: int = 5
+
+    def validate(self) -> None:
+        from shared.config import positive
+        for name in ("n_primitives", "primitive_length", "n_sequences", "sequence_length"):
+            positive(f"planner.{name}", getattr(self, name))
+        if not 0.0 <= self.spread_deg <= 180.0:
+            from shared.errors import ConfigError
+            raise ConfigError("planner.spread_deg", f"must be in [0, 180], got {self.spread_deg}")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TrajectorySet:
+    """Candidate trajectories of one planning step.
+
+    positions : (K, L, 2) float, continuous (x, y) after each one-cell step.
+    headings  : (K, L) float, heading (rad) of each step.
+    cells     : (K, L) int, flat cell index ``ix * ny + iy`` after each step.
+    counted   : (K, L) bool, True where the cell is unvisited and met for the first time on that trajectory.
+    """
+
+    positions: np.ndarray
+    headings: np.ndarray
+    cells: np.ndarray
+    counted: np.ndarray
+
+    def scores(self, reward_flat: np.ndarray) -> np.ndarray:
+        """(K,) sum of ``reward_flat`` (N,) over each trajectory's counted cells."""
+        return np.where(self.counted, reward_flat[self.cells], 0.0).sum(1)
+
+    def incidence(self) -> tuple[np.ndarray, np.ndarray]:
+        """Distinct counted cells U (u,) and the (K, u) 0/1 matrix M with scores = M @ reward[U]."""
+        k_idx, l_idx = np.nonzero(self.counted)
+        cells = self.cells[k_idx, l_idx]
+        unique, inverse = np.unique(cells, return_inverse=True)
+        M = np.zeros((self.cells.shape[0], unique.size))
+        M[k_idx, inverse] = 1.0
+        return unique, M
+
+
+class Planner:
+    """Samples candidate trajectories from motion primitives; see the module docstring."""
+
+    def __init__(self, config: PlannerConfig = PlannerConfig()) -> None:
+        self.config = config
+        c = config
+        self.relative_angles_ = np.deg2rad(np.linspace(-c.spread_deg, c.spread_deg, c.n_primitives))
+
+    def sample(self, position: tuple[float, float], heading_rad: float, shape: tuple[int, int],
+               visited_flat: np.ndarray, rng: np.random.Generator) -> TrajectorySet:
+        """Draw ``n_sequences`` trajectories starting at ``position`` with ``heading_rad``.
+
+        visited_flat : (nx * ny,) bool, cells already visited (they score nothing).
+        """
+        c = self.config
+        nx, ny = shape
+        K, L = c.n_sequences, c.primitive_length
+        pos = np.tile(np.asarray(position, dtype=float), (K, 1))
+        head = np.full(K, float(heading_rad))
+        steps = np.arange(1, L + 1, dtype=float)
+        all_pos, all_head = [], []
+        for _ in range(c.sequence_length):
+            angles = head[:, None] + self.relative_angles_[None, :]  # (K, P)
+            end = pos[:, None, :] + L * np.stack([np.cos(angles), np.sin(angles)], -1)
+            ok = self._inside(end, nx, ny)
+            choice = self._draw(ok, rng)
+            chosen = angles[np.arange(K), np.maximum(choice, 0)]
+            stuck = choice < 0
+            if stuck.any():
+                back = head[stuck] + np.pi
+                end_back = pos[stuck] + L * np.stack([np.cos(back), np.sin(back)], -1)
+                chosen[stuck] = back
+                still = ~self._inside(end_back, nx, ny)
+                stuck_idx = np.flatnonzero(stuck)[still]
+            else:
+                stuck_idx = np.zeros(0, dtype=int)
+            direction = np.stack([np.cos(chosen), np.sin(chosen)], -1)  # (K, 2)
+            seg = pos[:, None, :] + steps[None, :, None] * direction[:, None, :]
+            seg[stuck_idx] = pos[stuck_idx, None, :]  # nowhere to go: stay put
+            all_pos.append(seg)
+            all_head.append(np.repeat(chosen[:, None], L, 1))
+            pos, head = seg[:, -1, :], chosen
+        positions = np.concatenate(all_pos, 1)
+        headings = np.concatenate(all_head, 1)
+        ix = np.clip(np.rint(positions[..., 0]).astype(int), 0, nx - 1)
+        iy = np.clip(np.rint(positions[..., 1]).astype(int), 0, ny - 1)
+        cells = ix * ny + iy
+        return TrajectorySet(positions=positions, headings=headings, cells=cells,
+                             counted=_first_unvisited(cells, visited_flat))
+
+    @staticmethod
+    def _inside(points: np.ndarray, nx: int, ny: int) -> np.ndarray:
+        x, y = points[..., 0], points[..., 1]
+        return (x >= -0.5) & (x < nx - 0.5) & (y >= -0.5) & (y < ny - 0.5)
+
+    @staticmethod
+    def _draw(ok: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Index of a uniformly drawn True per row of ``ok`` (K, P); -1 where a row has none."""
+        counts = ok.sum(1)
+        u = rng.random(ok.shape[0])
+        target = np.floor(u * counts).astype(int)  # which admissible one, 0-based
+        rank = np.cumsum(ok, 1) - 1
+        hit = ok & (rank == target[:, None])
+        return np.where(counts > 0, hit.argmax(1), -1)
+
+
+def _first_unvisited(cells: np.ndarray, visited_flat: np.ndarray) -> np.ndarray:
+    """(K, L) True where cells[k, l] is unvisited and not met earlier on row k."""
+    K, L = cells.shape
+    order = np.argsort(cells, axis=1, kind="stable")  # stable: earlier steps first among equals
+    sorted_cells = np.take_along_axis(cells, order, 1)
+    first_sorted = np.ones((K, L), dtype=bool)
+    first_sorted[:, 1:] = sorted_cells[:, 1:] != sorted_cells[:, :-1]
+    first = np.zeros((K, L), dtype=bool)
+    np.put_along_axis(first, order, first_sorted, 1)
+    return first & ~visited_flat[cells]

@@ -1,0 +1,166 @@
+"""Reward model g(z) = P(operator finds an image with topics z interesting).
+
+Theory of operation: an L2-regularised logistic regression on the topic vector
+z (d features plus an unpenalised intercept), fitted by scikit-learn with
+``C = 1`` as in the paper. Before labels of both classes exist the maximum
+likelihood intercept is infinite, so the model is *defined* as the constant
+Laplace estimate ``P = (n_interesting + 1) / (n + 2)`` with zero weights; with
+no labels at all that is 0.5 everywhere, so the planner simply explores.
+
+The selectors need hundreds of "what if this image had label y" refits per
+query. :meth:`RewardModel.refit_with` solves them all at once: a vectorised
+Newton iteration (with backtracking, so every step decreases the objective)
+warm-started from the current fit, on the same objective scikit-learn
+minimises: ``0.5 * |w|^2 + C * sum_i logloss(y_i, w.z_i + b)``. Each extra
+label perturbs the optimum a little, so a handful of Newton steps reach
+machine precision. Tests check the result against scikit-learn's fit.
+
+Invariants: ``weights_`` has shape (d + 1,) (coefficients then intercept);
+predictions are in (0, 1); fitted state ends in ``_``.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from sklearn.linear_model import LogisticRegression
+
+
+def sigmoid(a: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * a))  # numerically safe for any magnitude
+
+
+def binary_entropy(p: np.ndarray) -> np.ndarray:
+    """Entropy in nats of Bernoulli(p), elementwise; 0 at p in {0, 1}."""
+    p = np.clip(p, 1e-12, 1 - 1e-12)
+    return -(p * np.log(p) + (1 - p) * np.log1p(-p))
+
+
+def augment(z: np.ndarray) -> np.ndarray:
+    """(n, d) topic vectors -> (n, d + 1) with a trailing column of ones for the intercept."""
+    z = np.asarray(z, dtype=float)
+    return np.concatenate([z, np.ones(z.shape[:-1] + (1,))], axis=-1)
+
+
+class RewardModel:
+    """Logistic-regression reward model with fast batched temporary-label refits.
+
+    Parameters
+    ----------
+    C : inverse regularisation strength (scikit-learn's meaning).
+    tol : convergence tolerance of the Newton refits (max |weight step|).
+    max_iter : Newton iterations at most per refit.
+    """
+
+    def __init__(self, C: float = 1.0, tol: float = 1e-10, max_iter: int = 50) -> None:
+        self.C = C
+        self.tol = tol
+        self.max_iter = max_iter
+
+    # ----------------------------------------------------------------- fit
+    def fit(self, z: np.ndarray, y: np.ndarray) -> "RewardModel":
+        """Fit on labelled topic vectors ``z`` (n, d) with labels ``y`` (n,) of 0/1."""
+        z = np.asarray(z, dtype=float)
+        y = np.asarray(y, dtype=float).reshape(-1)
+        if z.ndim != 2 or z.shape[0] != y.shape[0]:
+            raise ValueError(f"z must be (n, d) and y (n,), got {z.shape} and {y.shape}")
+        self.X_ = augment(z)
+        self.y_ = y
+        n_pos = float(y.sum())
+        if 0 < n_pos < len(y):
+            clf = LogisticRegression(C=self.C, solver="newton-cholesky", tol=1e-8, max_iter=1000)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # convergence chatter on tiny sets
+                clf.fit(z, y.astype(int))
+            self.weights_ = np.concatenate([clf.coef_[0], clf.intercept_])
+        else:
+            self.weights_ = self._constant_weights(z.shape[1], n_pos, len(y))
+        return self
+
+    @staticmethod
+    def _constant_weights(d: int, n_pos: float, n: float) -> np.ndarray:
+        w = np.zeros(d + 1)
+        p = (n_pos + 1.0) / (n + 2.0)
+        w[-1] = np.log(p / (1.0 - p))
+        return w
+
+    @classmethod
+    def unfitted(cls, d: int, C: float = 1.0) -> "RewardModel":
+        """A model with no labels: 0.5 everywhere."""
+        return cls(C=C).fit(np.zeros((0, d)), np.zeros(0))
+
+    # ------------------------------------------------------------- predict
+    @property
+    def n_labels_(self) -> int:
+        return len(self.y_)
+
+    def predict_proba(self, z: np.ndarray) -> np.ndarray:
+        """P(interesting) for topic vectors ``z`` (..., d) -> (...)."""
+        return sigmoid(augment(z) @ self.weights_)
+
+    # ------------------------------------------------- batched refits
+    def _objective(self, W: np.ndarray, x_extra: np.ndarray, y_extra: np.ndarray) -> np.ndarray:
+        """Objective of each of B problems at weights W (B, p)."""
+        a = self.X_ @ W.T  # (n, B)
+        loss = np.logaddexp(0.0, a).sum(0) - (self.y_ @ a)
+        a_e = np.einsum("bp,bp->b", x_extra, W)
+        loss += np.logaddexp(0.0, a_e) - y_extra * a_e
+        return 0.5 * np.einsum("bp,bp->b", W[:, :-1], W[:, :-1]) + self.C * loss
+
+    def refit_with(self, z_extra: np.ndarray, y_extra: np.ndarray) -> np.ndarray:
+        """Weights after adding one temporary label, for B problems at once.
+
+        z_extra : (B, d) topic vectors of the temporarily labelled images.
+        y_extra : (B,) their temporary labels (0/1).
+        Returns W : (B, d + 1), row b = the fit on (labelled set + (z_extra[b], y_extra[b])).
+        """
+        x_e = augment(z_extra)
+        y_e = np.asarray(y_extra, dtype=float)
+        B, p = x_e.shape
+        n = self.n_labels_
+        n_pos = self.y_.sum() + y_e
+        both = (n_pos > 0) & (n_pos < n + 1)
+        W = np.tile(self.weights_, (B, 1))
+        for b in np.flatnonzero(~both):
+            W[b] = self._constant_weights(p - 1, n_pos[b], n + 1)
+        idx = np.flatnonzero(both)
+        if idx.size:
+            W[idx] = self._newton(W[idx], x_e[idx], y_e[idx])
+        return W
+
+    def _newton(self, W: np.ndarray, x_e: np.ndarray, y_e: np.ndarray) -> np.ndarray:
+        B, p = W.shape
+        X, C = self.X_, self.C
+        XX = (X[:, :, None] * X[:, None, :]).reshape(len(X), p * p)  # per-sample outer products
+        reg = np.ones(p)
+        reg[-1] = 0.0  # intercept is not penalised (as in scikit-learn)
+        active = np.arange(B)
+        f = self._objective(W, x_e, y_e)
+        for _ in range(self.max_iter):
+            Wa, xa, ya = W[active], x_e[active], y_e[active]
+            P = sigmoid(X @ Wa.T)  # (n, b)
+            pe = sigmoid(np.einsum("bp,bp->b", xa, Wa))
+            grad = C * ((P - self.y_[:, None]).T @ X + (pe - ya)[:, None] * xa) + reg * Wa
+            S = P * (1.0 - P)
+            H = C * (S.T @ XX).reshape(-1, p, p)
+            H += C * (pe * (1 - pe))[:, None, None] * (xa[:, :, None] * xa[:, None, :])
+            H[:, np.arange(p), np.arange(p)] += reg
+            step = np.linalg.solve(H, grad[:, :, None])[:, :, 0]
+            # Backtracking: halve the step for problems whose objective did not decrease.
+            t = np.ones(len(active))
+            fa = f[active]
+            for _ in range(30):
+                trial = Wa - t[:, None] * step
+                ft = self._objective(trial, xa, ya)
+                bad = ft > fa + 1e-12 * np.abs(fa)
+                if not bad.any():
+                    break
+                t[bad] *= 0.5
+            W[active] = trial
+            f[active] = ft
+            done = np.abs(t[:, None] * step).max(1) < self.tol
+            active = active[~done]
+            if active.size == 0:
+                break
+        return W
