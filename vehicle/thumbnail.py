@@ -1,0 +1,159 @@
+"""JPEG thumbnails sized for the link.
+
+Theory of operation
+-------------------
+The full image stays onboard; the operator gets the best JPEG that fits a
+byte budget. :func:`fit_thumbnail` walks candidates from best to worst and
+returns the first that fits:
+
+    colour, full size,  quality 95, 90, ..., 10, 5, 1
+    colour, half size,  ...   (halving while the short side >= min_side_px)
+    grayscale, full size, ... (last resort, see below)
+
+so the choice is the lexicographic maximum of (colour, side, quality) over
+all candidates that fit. Because the set of fitting candidates only grows
+with the budget, a bigger budget never gives a worse-ranked thumbnail.
+
+Header overhead dominates at these sizes (a default Pillow colour JPEG is
+~280 bytes before any pixel data), so every candidate is a standard baseline
+JPEG with the fat trimmed:
+
+* one quantisation table shared by luma and chroma (saves 69 bytes; the
+  table is libjpeg's own luma table at that quality, read back from Pillow);
+* ``optimize=True``: Huffman tables built for this image only (often halves
+  the DHT segments);
+* no APPn/COM segments: no JFIF header (18 bytes) and no EXIF/metadata. A
+  3-component JPEG without JFIF is decoded as YCbCr by libjpeg, browsers and
+  Pillow alike, so the bytes can still be written straight to a ``.jpg``.
+
+Grayscale is the last resort because colour is the strongest cue to what a
+seabed tile shows, but a 32x32 grey tile (~160 bytes) still shows texture
+where no colour JPEG fits (about 200 bytes is the floor for colour).
+
+Invariants: output always decodes with :func:`decode_thumbnail` (and any
+JPEG reader) to ``(h, w, 3)`` uint8; it never exceeds ``max_bytes``.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+QUALITIES = (95, 90, 85, 80, 75, 70, 65, 60, 55, 50, 45, 40, 35, 30, 25, 20, 15, 10, 5, 1)
+MAX_DECODED_PIXELS = 4096 * 4096  # refuse decompression bombs from the link
+
+__all__ = ["Thumbnail", "decode_thumbnail", "encode_thumbnail", "fit_thumbnail"]
+
+
+@dataclass(frozen=True)
+class Thumbnail:
+    """An encoded thumbnail and how it was made (for logs and tests)."""
+
+    data: bytes
+    quality: int  # libjpeg quality 1..95
+    width_px: int
+    height_px: int
+    grayscale: bool
+
+
+@lru_cache(maxsize=None)
+def _quant_table(quality: int) -> tuple[int, ...]:
+    """libjpeg's luma table at ``quality``, in the order Pillow's ``qtables`` expects."""
+    buf = io.BytesIO()
+    Image.new("L", (8, 8)).save(buf, "JPEG", quality=quality)
+    return tuple(Image.open(io.BytesIO(buf.getvalue())).quantization[0])
+
+
+def _strip_app_segments(jpeg: bytes) -> bytes:
+    """Drop APP0..APP15 and COM segments (JFIF, EXIF, comments) before the scan."""
+    out, i = [jpeg[:2]], 2
+    while i + 4 <= len(jpeg) and jpeg[i] == 0xFF:
+        marker = jpeg[i + 1]
+        length = int.from_bytes(jpeg[i + 2 : i + 4], "big")
+        if marker == 0xDA:  # start of scan: the rest is entropy-coded data
+            break
+        if not (0xE0 <= marker <= 0xEF or marker == 0xFE):
+            out.append(jpeg[i : i + 2 + length])
+        i += 2 + length
+    out.append(jpeg[i:])
+    return b"".join(out)
+
+
+def _encode(img: Image.Image, quality: int) -> bytes:
+    buf = io.BytesIO()
+    img.save(buf, "JPEG", qtables=[list(_quant_table(quality))], optimize=True)
+    return _strip_app_segments(buf.getvalue())
+
+
+def _sides(h: int, w: int, min_side_px: int) -> list[tuple[int, int]]:
+    sizes = [(h, w)]
+    while True:
+        nh, nw = max(1, round(sizes[-1][0] / 2)), max(1, round(sizes[-1][1] / 2))
+        if min(nh, nw) < min_side_px or (nh, nw) == sizes[-1]:
+            return sizes
+        sizes.append((nh, nw))
+
+
+def fit_thumbnail(rgb: np.ndarray, *, max_bytes: int, min_side_px: int = 8) -> Thumbnail:
+    """Best JPEG of ``rgb`` ((h, w, 3) uint8) within ``max_bytes``; see module docstring.
+
+    Raises ``ValueError`` on a bad image/arguments, or when even the smallest
+    candidate (grayscale, smallest side, quality 1) is larger than ``max_bytes``.
+    """
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or min(rgb.shape[:2]) < 1:
+        raise ValueError(f"thumbnail input must be an (h, w, 3) uint8 image, got {rgb.dtype} {rgb.shape}")
+    if int(max_bytes) != max_bytes or max_bytes < 1:
+        raise ValueError(f"max_bytes must be a positive integer, got {max_bytes!r}")
+    if int(min_side_px) != min_side_px or min_side_px < 1:
+        raise ValueError(f"min_side_px must be a positive integer, got {min_side_px!r}")
+    full = Image.fromarray(rgb, "RGB")
+    smallest = None
+    for grayscale in (False, True):
+        for h, w in _sides(rgb.shape[0], rgb.shape[1], int(min_side_px)):
+            img = full if (h, w) == rgb.shape[:2] else full.resize((w, h), Image.Resampling.LANCZOS)
+            if grayscale:
+                img = img.convert("L")
+            for q in QUALITIES:
+                data = _encode(img, q)
+                if len(data) <= max_bytes:
+                    return Thumbnail(data, q, w, h, grayscale)
+            smallest = (len(data), w, h, grayscale) if smallest is None or len(data) < smallest[0] else smallest
+    n, w, h, grey = smallest
+    raise ValueError(
+        f"cannot fit a JPEG thumbnail in {max_bytes} bytes: the smallest candidate "
+        f"({w}x{h} px, {'grayscale' if grey else 'colour'}, quality 1) takes {n} bytes; "
+        f"raise max_bytes or lower min_side_px (now {min_side_px})"
+    )
+
+
+def encode_thumbnail(rgb: np.ndarray, *, max_bytes: int, min_side_px: int = 8) -> bytes:
+    """JPEG bytes of ``rgb`` ((h, w, 3) uint8), at most ``max_bytes`` long; see :func:`fit_thumbnail`."""
+    return fit_thumbnail(rgb, max_bytes=max_bytes, min_side_px=min_side_px).data
+
+
+def decode_thumbnail(data: bytes) -> np.ndarray:
+    """JPEG bytes -> (h, w, 3) uint8 RGB. ``ValueError("not a JPEG thumbnail: ...")`` otherwise."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise ValueError(f"not a JPEG thumbnail: expected bytes, got {type(data).__name__}")
+    data = bytes(data)
+    if not data.startswith(b"\xff\xd8"):
+        raise ValueError(f"not a JPEG thumbnail: no JPEG start marker ({len(data)} bytes, begins {data[:4].hex()})")
+    try:
+        with Image.open(io.BytesIO(data)) as img:
+            if img.format != "JPEG":
+                raise ValueError(f"not a JPEG thumbnail: Pillow reads it as {img.format}")
+            if img.width * img.height > MAX_DECODED_PIXELS:
+                raise ValueError(f"not a JPEG thumbnail: {img.width}x{img.height} px is far too large")
+            img.load()
+            return np.asarray(img.convert("RGB"), dtype=np.uint8).copy()
+    except ValueError as exc:
+        if str(exc).startswith("not a JPEG thumbnail"):
+            raise
+        raise ValueError(f"not a JPEG thumbnail: {exc}") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, Image.DecompressionBombError) as exc:
+        raise ValueError(f"not a JPEG thumbnail: {exc}") from None
