@@ -90,6 +90,23 @@ def _finish(z: np.ndarray, size, smoothing_cells: float, name: str) -> TopicMap:
     return TopicMap(z, name=name)
 
 
+def _labels_to_onehot(labels: np.ndarray, what: str) -> np.ndarray:
+    """(nx, ny) integer labels -> (nx, ny, n_classes) one-hot float64, classes in sorted label order."""
+    labels = np.asarray(labels)
+    if labels.ndim != 2:
+        raise MapError(f"{what}: labels must be 2-D (nx, ny), got shape {labels.shape}")
+    if labels.dtype.kind == "f":
+        if not np.all(np.isfinite(labels)) or not np.all(labels == np.round(labels)):
+            raise MapError(f"{what}: 2-D label array holds non-integer values; expected integer class labels")
+        labels = labels.astype(np.int64)
+    elif labels.dtype.kind not in "iub":
+        raise MapError(f"{what}: labels must be integers, got dtype {labels.dtype}")
+    values, index = np.unique(labels, return_inverse=True)
+    if len(values) < 2:
+        raise MapError(f"{what}: only one class ({values[0]}) in the labels; a topic map needs at least 2")
+    return np.eye(len(values))[index.reshape(labels.shape)]
+
+
 def labels_to_topic_map(
     labels: np.ndarray,
     *,
@@ -103,20 +120,7 @@ def labels_to_topic_map(
     values (labels {3, 7, 9} become topics 0, 1, 2). Resizing is nearest
     neighbour (before smoothing), so no label is invented by interpolation.
     """
-    labels = np.asarray(labels)
-    if labels.ndim != 2:
-        raise MapError(f"{name}: labels must be 2-D (nx, ny), got shape {labels.shape}")
-    if labels.dtype.kind == "f":
-        if not np.all(np.isfinite(labels)) or not np.all(labels == np.round(labels)):
-            raise MapError(f"{name}: 2-D label array holds non-integer values; expected integer class labels")
-        labels = labels.astype(np.int64)
-    elif labels.dtype.kind not in "iub":
-        raise MapError(f"{name}: labels must be integers, got dtype {labels.dtype}")
-    values, index = np.unique(labels, return_inverse=True)
-    if len(values) < 2:
-        raise MapError(f"{name}: only one class ({values[0]}) in the labels; a topic map needs at least 2")
-    z = np.eye(len(values))[index.reshape(labels.shape)]
-    return _finish(z, size, smoothing_cells, name)
+    return _finish(_labels_to_onehot(labels, name), size, smoothing_cells, name)
 
 
 # --- the paper's real-image map ----------------------------------------------------
@@ -192,7 +196,7 @@ def _from_array(arr: np.ndarray, path: Path, what: str, size, smoothing_cells, n
         TopicMap(arr, name=f"{path} ({what})")
         return _finish(np.asarray(arr, dtype=np.float64), size, smoothing_cells, name)
     if arr.ndim == 2:
-        return labels_to_topic_map(arr, size=size, smoothing_cells=smoothing_cells, name=name)
+        return _finish(_labels_to_onehot(arr, f"{path} ({what})"), size, smoothing_cells, name)
     raise MapError(
         f"{path}: {what} must be (nx, ny, n_topics) distributions or (nx, ny) integer labels, "
         f"got shape {arr.shape}"
@@ -231,9 +235,9 @@ def _load_label_image(path: Path, size, smoothing_cells, name) -> TopicMap:
     if n_classes > MAX_IMAGE_CLASSES:
         raise MapError(
             f"{path}: {n_classes} distinct colours (limit {MAX_IMAGE_CLASSES}); this looks like a photograph, "
-            "not a label image. Paint each class in one flat colour, or use real_image_topic_map-style clustering."
+            "not a label image. Paint each class in one flat colour with anti-aliasing off."
         )
-    return labels_to_topic_map(labels[::-1], size=size, smoothing_cells=smoothing_cells, name=name)
+    return _finish(_labels_to_onehot(labels[::-1], str(path)), size, smoothing_cells, name)
 
 
 _JPEG_WHY = (
