@@ -1,0 +1,246 @@
+"""The paper's study: reward and map cross-entropy vs labelling period, per selector.
+
+Theory of operation: the study is a grid of *units*, one per (experiment,
+map, trial). A unit builds its world once and runs every (labelling period,
+selector) rollout on it with the same trial seed -- common random numbers: the
+same world, start heading and planner random stream for every selector -- and,
+for trial 0, the 8 lawnmower paths. Units run in a process pool; each finished
+unit's records are appended to ``results.jsonl`` in one write and flushed, so
+an interrupted study resumes where it stopped (units whose records are all on
+disk are skipped; a torn last line is ignored). ``study.json`` stores the
+protocol; resuming with a different protocol is refused, naming the field.
+
+Experiments: ``voronoi`` -- a fresh random Voronoi topic map and interest map
+per map index (the paper's experiment 1); ``image`` -- one topic map derived
+from a real photograph and a fresh interest profile per map index (experiment
+2); ``file`` -- the same with a user's topic map file.
+
+Seeds: every map seed and trial seed derives from (study seed, experiment,
+map, trial) through numpy's SeedSequence, so any single rollout can be rerun.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from shared.errors import ConfigError
+from sim.mission import MissionConfig, lawnmower_reward_rates, run_mission
+from vehicle.executive import ExecutiveConfig
+from vehicle.selectors import SELECTORS
+
+EXPERIMENTS = ("voronoi", "image", "file")
+RESULTS_FILE = "results.jsonl"
+PROTOCOL_FILE = "study.json"
+EXAMPLES_FILE = "examples.npz"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class StudyConfig:
+    experiments: tuple[str, ...] = ("voronoi", "image")
+    n_maps: int = 30
+    n_trials: int = 36
+    periods: tuple[float, ...] = (1, 2, 5, 10, 20, 40, 80, 160, 320)
+    selectors: tuple[str, ...] = ("random", "uniform", "entropy", "infogain", "regret")
+    n_steps: int = 300
+    n_topics: int = 8
+    map_size: int = 100
+    lane_spacing: int = 5
+    seed: int = 0
+    map_file: str | None = None  # topic map file for the "file" experiment
+
+    def validate(self) -> None:
+        from shared.config import positive
+        for name in ("n_maps", "n_trials", "n_steps", "map_size", "lane_spacing"):
+            positive(name, getattr(self, name))
+        if self.n_topics < 2:
+            raise ConfigError("n_topics", f"need at least 2 topics, got {self.n_topics}")
+        if not self.experiments:
+            raise ConfigError("experiments", "choose at least one")
+        for e in self.experiments:
+            if e not in EXPERIMENTS:
+                raise ConfigError("experiments", f"unknown experiment {e!r} (known: {', '.join(EXPERIMENTS)})")
+        if "file" in self.experiments and not self.map_file:
+            raise ConfigError("map_file", "the 'file' experiment needs a topic map file (--map-file)")
+        if not self.selectors:
+            raise ConfigError("selectors", "choose at least one")
+        for s in self.selectors:
+            if s not in SELECTORS:
+                raise ConfigError("selectors", f"unknown selector {s!r} (known: {', '.join(SELECTORS)})")
+        if not self.periods or any(not p > 0 for p in self.periods):
+            raise ConfigError("periods", f"labelling periods must be > 0, got {self.periods}")
+
+    @property
+    def n_rollouts(self) -> int:
+        return len(self.experiments) * self.n_maps * self.n_trials * len(self.periods) * len(self.selectors)
+
+
+QUICK = StudyConfig(n_maps=4, n_trials=3, periods=(1, 3, 10, 30, 100, 320))
+
+
+def derive_seed(*key: int) -> int:
+    return int(np.random.SeedSequence([int(k) for k in key]).generate_state(1)[0])
+
+
+def build_world(config: StudyConfig, experiment: str, map_index: int):
+    """(topic_map, world) for one map of one experiment."""
+    from sim.world import make_world, voronoi_topic_map
+    e = EXPERIMENTS.index(experiment)
+    map_seed = derive_seed(config.seed, e, map_index)
+    size = (config.map_size, config.map_size)
+    if experiment == "voronoi":
+        topic_map = voronoi_topic_map(map_seed, size=size, n_topics=config.n_topics)
+    elif experiment == "image":
+        from sim.image_maps import real_image_topic_map
+        topic_map = real_image_topic_map(n_topics=config.n_topics, size=size, seed=config.seed)
+    else:
+        from sim.image_maps import load_topic_map
+        topic_map = load_topic_map(config.map_file, size=size)
+    return topic_map, make_world(topic_map, seed=map_seed)
+
+
+def mission_config(config: StudyConfig, selector: str, period: float) -> MissionConfig:
+    return MissionConfig(n_steps=config.n_steps, labelling_period_steps=float(period),
+                         executive=ExecutiveConfig(selector=selector))
+
+
+def trial_seed(config: StudyConfig, experiment: str, map_index: int, trial: int) -> int:
+    return derive_seed(config.seed, EXPERIMENTS.index(experiment), map_index, trial, 7)
+
+
+def run_unit(args: tuple[StudyConfig, str, int, int]) -> list[dict]:
+    """All rollouts of one (experiment, map, trial); returns their records."""
+    config, experiment, map_index, trial = args
+    topic_map, world = build_world(config, experiment, map_index)
+    seed = trial_seed(config, experiment, map_index, trial)
+    records = []
+    for period in config.periods:
+        for selector in config.selectors:
+            t0 = time.perf_counter()
+            r = run_mission(topic_map.z, world.interest, mission_config(config, selector, period), trial_seed=seed)
+            records.append(dict(kind="rollout", experiment=experiment, map=map_index, trial=trial,
+                                selector=selector, period=float(period), reward_rate=r.reward_rate,
+                                interesting_visited=r.interesting_visited, cross_entropy=r.cross_entropy,
+                                n_queries=r.n_queries, n_labels=r.n_labels,
+                                seconds=time.perf_counter() - t0))
+    if trial == 0:
+        for k, rate in enumerate(lawnmower_reward_rates(world.interest, config.n_steps, config.lane_spacing)):
+            records.append(dict(kind="lawnmower", experiment=experiment, map=map_index, path=k, reward_rate=rate))
+    return records
+
+
+def unit_key(record: dict) -> tuple[str, int, int]:
+    return record["experiment"], record["map"], record.get("trial", 0)
+
+
+def read_results(out_dir: Path) -> list[dict]:
+    """Every complete record in ``results.jsonl`` (a torn last line is skipped)."""
+    path = Path(out_dir) / RESULTS_FILE
+    if not path.exists():
+        return []
+    records = []
+    with path.open() as f:
+        for line in f:
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue  # a write cut short by an interruption: that unit reruns
+    return records
+
+
+def completed_units(config: StudyConfig, records: list[dict]) -> set[tuple[str, int, int]]:
+    expected = len(config.periods) * len(config.selectors)
+    counts: dict[tuple[str, int, int], int] = {}
+    for r in records:
+        if r.get("kind") == "rollout":
+            counts[unit_key(r)] = counts.get(unit_key(r), 0) + 1
+    lawn = {(r["experiment"], r["map"], 0) for r in records if r.get("kind") == "lawnmower"}
+    return {k for k, n in counts.items() if n >= expected and (k[2] != 0 or k in lawn)}
+
+
+def _protocol(config: StudyConfig) -> dict:
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(config).items()}
+
+
+def _check_protocol(out_dir: Path, config: StudyConfig) -> None:
+    path = out_dir / PROTOCOL_FILE
+    protocol = _protocol(config)
+    if path.exists():
+        try:
+            saved = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ConfigError(str(path), f"unreadable study protocol ({exc}); use a new --out folder") from None
+        for key, value in protocol.items():
+            if saved.get(key) != value:
+                raise ConfigError(key, f"{out_dir} holds results made with {key}={saved.get(key)!r}, "
+                                       f"not {value!r}: use a new --out folder or the same settings")
+    else:
+        path.write_text(json.dumps(protocol, indent=2) + "\n")
+
+
+def run_study(config: StudyConfig, out_dir: str | Path, *, workers: int | None = None,
+              progress: bool = True) -> list[dict]:
+    """Run (or resume) the study into ``out_dir``; returns every record."""
+    config.validate()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _check_protocol(out_dir, config)
+    records = read_results(out_dir)
+    done = completed_units(config, records)
+    todo = [(config, e, m, t) for e in config.experiments for m in range(config.n_maps)
+            for t in range(config.n_trials) if (e, m, t) not in done]
+    workers = workers or os.cpu_count() or 1
+    per_unit = len(config.periods) * len(config.selectors)
+    from tqdm import tqdm
+    bar = tqdm(total=len(todo) * per_unit, unit="rollout", disable=not progress,
+               desc=f"study ({len(done)} units already done)")
+    with (out_dir / RESULTS_FILE).open("a") as sink:
+        if workers == 1:
+            results = map(run_unit, todo)
+            pool = None
+        else:
+            pool = get_context("spawn").Pool(workers)
+            results = pool.imap_unordered(run_unit, todo)
+        try:
+            for unit_records in results:
+                sink.write("".join(json.dumps(r) + "\n" for r in unit_records))
+                sink.flush()
+                os.fsync(sink.fileno())
+                records.extend(unit_records)
+                bar.update(per_unit)
+        finally:
+            bar.close()
+            if pool is not None:
+                pool.terminate()
+                pool.join()
+    return records
+
+
+def run_examples(config: StudyConfig, out_dir: str | Path, period: float | None = None) -> Path:
+    """Example trajectories (map 0, trial 0, one period) per experiment and selector -> examples.npz."""
+    out_dir = Path(out_dir)
+    if period is None:
+        period = sorted(config.periods)[len(config.periods) // 2]
+    arrays: dict[str, np.ndarray] = {"period": np.array(float(period))}
+    for experiment in config.experiments:
+        topic_map, world = build_world(config, experiment, 0)
+        arrays[f"{experiment}/topic_z"] = topic_map.z
+        arrays[f"{experiment}/interest"] = world.interest
+        seed = trial_seed(config, experiment, 0, 0)
+        for selector in config.selectors:
+            r = run_mission(topic_map.z, world.interest, mission_config(config, selector, period), trial_seed=seed)
+            arrays[f"{experiment}/{selector}/path"] = r.path
+            arrays[f"{experiment}/{selector}/reward_map"] = r.reward_map
+            arrays[f"{experiment}/{selector}/reward_rate"] = np.array(r.reward_rate)
+    path = out_dir / EXAMPLES_FILE
+    tmp = out_dir / (EXAMPLES_FILE + ".tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, path)
+    return path
