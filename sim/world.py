@@ -21,7 +21,8 @@ Invariants
   finite, non-negative, every cell summing to 1 within 1e-6, and read-only.
 * ``World.profile`` is float64 ``(d,)`` in ``[0, 1]``; ``World.interest`` is
   bool ``(nx, ny)``; both read-only.
-* Everything random comes from ``np.random.default_rng(seed)``: the same seed
+* Everything random comes from generators seeded by ``seed`` (``default_rng``
+  or child streams of ``SeedSequence(seed)``): the same seed
   gives the same map / world bit for bit.
 """
 
