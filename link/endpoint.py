@@ -1,0 +1,786 @@
+"""The endpoint protocol over a shaped channel: priority queues, fragments, acks, dedup.
+
+Theory of operation
+-------------------
+An :class:`Endpoint` is one side of a point-to-point link. It is sans-IO: the
+caller hands it ``now`` and moves bytes between it and a
+:class:`~link.channel.Channel` (or a modem driver).
+
+*Sending.* Each message class has a :class:`QueueConfig` (semantics of Goby's
+``DynamicBuffer``). :meth:`Endpoint.push` queues a payload and returns a
+message id. When the transmitter is free the caller asks
+:meth:`Endpoint.next_transmission` for up to ``frames_per_transmission``
+frames. These are filled one record at a time:
+
+1. acks owed for reliable messages we received go first (3 bytes for one, 2
+   more per extra id), so they ride on whatever data is going anyway;
+2. then, repeatedly, the head message of the class with the highest
+   *effective priority* -- ``priority + priority_growth_per_s * waiting_s``,
+   where ``waiting_s`` is the time since the class last sent a record or since
+   it had something to send, whichever is later (so a class starved by others
+   climbs, and a class that just sent drops back to its base). Ties go to the
+   higher base priority, then to the class name. ``fifo`` classes send their
+   oldest message first, ``newest_first`` their newest.
+   A message that fits in the room left in the frame goes whole. One that
+   cannot fit even in an empty frame is cut at a byte offset to fill the room
+   left (see :mod:`link.fragments`) and continues in the next frames or
+   transmissions; a small message that only fits in a fresh frame waits for
+   the next frame, and a lower-priority message that does fit may fill the
+   gap.
+
+A message whose last byte has been handed out is done, unless its class needs
+acks: then it waits ``retry_timeout_s`` for an ack and is resent whole (same
+id, so the receiver merges pieces it already holds) up to ``max_retries``
+times. Messages past their TTL, out of retries, or pushed out of a full queue
+(``max_len``; the oldest goes) are removed and reported by :meth:`poll` as
+:class:`Expired`; acked ones as :class:`Acked`.
+
+When nothing can be sent, :meth:`next_transmission` returns
+:class:`NothingToSend` with a :class:`Reason`: ``EMPTY`` or
+``ALL_AWAITING_ACK`` (with the time the first retry falls due). ``BLACKOUT`` is
+for the caller, who owns the channel. There is no "next too large": payloads
+are fragmented, and :meth:`push` refuses any above ``max_payload_bytes``.
+
+*Receiving.* :meth:`Endpoint.receive` parses a frame; malformed frames (random
+bytes, truncated, wrong version, contradictory fragments) are counted in
+``stats.malformed`` and dropped without raising. Pieces of a message are
+merged by offset in any order, with repeats; incomplete messages are dropped
+``reassembly_timeout_s`` after their last piece arrived. A completed message is
+delivered once: its (sender node, wire id) is remembered for
+``dedup_memory_s`` (at most ``dedup_capacity`` entries), and later copies are
+counted as duplicates -- and re-acked, since the ack may be what was lost.
+
+Message ids. :meth:`push` returns an ``int`` unique for the endpoint's life.
+On the wire a message is named by a 16-bit *wire id* (allocated in sequence,
+skipping any still in use); :class:`Delivered.msg_id` at the receiver is that
+wire id. A restarted sender should pass ``first_wire_id`` (e.g. persisted) so
+its new ids do not look like duplicates to a receiver that remembers the old.
+
+Both endpoints must use the same class table (the same class names; index =
+position in sorted order, at most 16 classes). Acks carry no destination:
+the link is point-to-point.
+
+Invariants: ``receive`` never raises on bad bytes; a payload is delivered at
+most once per dedup window; every pushed message ends in exactly one of
+"sent" (unreliable), :class:`Acked` or :class:`Expired`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Literal, Mapping
+
+import numpy as np
+
+from link import fragments as wire
+from link.channel import ChannelConfig, Link
+from shared.config import non_negative, positive
+from shared.errors import ConfigError
+
+# --------------------------------------------------------------------------- config
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class QueueConfig:
+    """Queueing policy of one message class.
+
+    ``ttl_s=None`` means the message never expires; ``retry_timeout_s=None``
+    means "use the endpoint's ``default_retry_timeout_s``" (which
+    :class:`LinkSimulator` derives from the link round trip).
+    """
+
+    priority: float = 1.0
+    priority_growth_per_s: float = 0.0
+    ttl_s: float | None = None
+    order: Literal["newest_first", "fifo"] = "fifo"
+    max_len: int = 16
+    ack_required: bool = False
+    max_retries: int = 3
+    retry_timeout_s: float | None = None
+
+    def validate(self, prefix: str = "") -> None:
+        if not math.isfinite(self.priority):
+            raise ConfigError(prefix + "priority", f"must be finite, got {self.priority!r}")
+        non_negative(prefix + "priority_growth_per_s", self.priority_growth_per_s)
+        if self.ttl_s is not None:
+            positive(prefix + "ttl_s", self.ttl_s)
+        if self.order not in ("newest_first", "fifo"):
+            raise ConfigError(prefix + "order", f"must be 'newest_first' or 'fifo', got {self.order!r}")
+        if isinstance(self.max_len, bool) or not isinstance(self.max_len, int) or self.max_len < 1:
+            raise ConfigError(prefix + "max_len", f"must be an integer >= 1, got {self.max_len!r}")
+        if isinstance(self.max_retries, bool) or not isinstance(self.max_retries, int) or self.max_retries < 0:
+            raise ConfigError(prefix + "max_retries", f"must be an integer >= 0, got {self.max_retries!r}")
+        if self.retry_timeout_s is not None:
+            positive(prefix + "retry_timeout_s", self.retry_timeout_s)
+
+
+# --------------------------------------------------------------------------- results
+
+
+class Reason(enum.Enum):
+    """Why nothing can be sent now."""
+
+    EMPTY = "empty"                        # no message queued, no ack owed
+    ALL_AWAITING_ACK = "all_awaiting_ack"  # every queued message is waiting for its ack
+    BLACKOUT = "blackout"                  # decided by the caller/channel, never by Endpoint
+
+
+@dataclass(frozen=True, slots=True)
+class NothingToSend:
+    """Returned by :meth:`Endpoint.next_transmission` instead of frames.
+
+    ``until_s``: the earliest time something may become sendable on its own
+    (first retry due), or None if only a push can change it.
+    """
+
+    reason: Reason
+    until_s: float | None = None
+
+    def __bool__(self) -> bool:  # so ``if frames := ep.next_transmission(now):`` reads naturally
+        return False
+
+
+@dataclass(frozen=True, slots=True)
+class Delivered:
+    """A complete message at the receiver. ``msg_id`` is the 16-bit wire id."""
+
+    msg_class: str
+    payload: bytes
+    msg_id: int
+    src_node: int
+    received_at_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class Acked:
+    msg_id: int
+    msg_class: str
+    at_s: float
+
+
+ExpiryReason = Literal["ttl", "retries", "overflow"]
+
+
+@dataclass(frozen=True, slots=True)
+class Expired:
+    """A message left the queue without being delivered (as far as we know)."""
+
+    msg_id: int
+    msg_class: str
+    reason: ExpiryReason
+    at_s: float
+
+
+Event = Acked | Expired
+
+
+@dataclass(slots=True)
+class EndpointStats:
+    """Counters for telemetry. Bytes are frame bytes (headers included) unless named payload."""
+
+    messages_pushed: int = 0
+    messages_sent: int = 0          # unreliable messages fully handed out
+    messages_acked: int = 0
+    messages_delivered: int = 0     # at this endpoint as receiver
+    transmissions: int = 0
+    frames_sent: int = 0
+    bytes_sent: int = 0
+    payload_bytes_sent: int = 0
+    frames_received: int = 0
+    bytes_received: int = 0
+    payload_bytes_delivered: int = 0
+    retransmissions: int = 0        # whole-message resends after a retry timeout
+    acks_sent: int = 0              # ack ids sent
+    acks_received: int = 0          # ack ids matching a queued message
+    acks_unmatched: int = 0         # ack ids for nothing we hold (late/duplicate acks)
+    overflow_drops: int = 0
+    expired_ttl: int = 0
+    expired_retries: int = 0
+    duplicates: int = 0             # records of already-delivered messages
+    malformed: int = 0              # frames or records that could not be used
+    reassembly_timeouts: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dataclasses.asdict(self)
+
+
+# --------------------------------------------------------------------------- internal state
+
+
+@dataclass(slots=True, eq=False)
+class _Outgoing:
+    msg_id: int
+    wire_id: int
+    payload: bytes
+    pushed_at: float
+    expires_at: float
+    ready_at: float             # since when it has been waiting to be sent
+    fragmented: bool            # does not fit whole in an empty frame
+    next_offset: int = 0        # first byte not yet handed out in this attempt
+    attempts: int = 0           # completed sends
+    retry_at: float | None = None  # set while awaiting an ack
+
+
+@dataclass(slots=True, eq=False)
+class _ClassQueue:
+    name: str
+    index: int
+    config: QueueConfig
+    retry_timeout_s: float
+    messages: list[_Outgoing] = field(default_factory=list)  # push order
+    last_sent_at: float = -math.inf
+
+    def eligible(self) -> list[_Outgoing]:
+        return [m for m in self.messages if m.retry_at is None]
+
+    def head(self) -> _Outgoing | None:
+        ready = self.eligible()
+        if not ready:
+            return None
+        return ready[-1] if self.config.order == "newest_first" else ready[0]
+
+    def effective_priority(self, now: float) -> float:
+        ready = self.eligible()
+        if not ready:
+            return -math.inf
+        since = max(self.last_sent_at, min(m.ready_at for m in ready))
+        return self.config.priority + self.config.priority_growth_per_s * max(0.0, now - since)
+
+
+# --------------------------------------------------------------------------- endpoint
+
+
+class Endpoint:
+    """One side of the link protocol. See the module docstring."""
+
+    def __init__(self, queues: Mapping[str, QueueConfig], *, frame_bytes: int,
+                 frames_per_transmission: int, node_id: int,
+                 default_retry_timeout_s: float | None = None,
+                 reassembly_timeout_s: float = 600.0,
+                 dedup_memory_s: float = 3600.0, dedup_capacity: int = 4096,
+                 max_payload_bytes: int = 65535, first_wire_id: int = 0) -> None:
+        if not queues:
+            raise ConfigError("queues", "need at least one message class")
+        if len(queues) > wire.MAX_CLASSES:
+            raise ConfigError("queues", f"at most {wire.MAX_CLASSES} message classes, got {len(queues)}")
+        if isinstance(frame_bytes, bool) or not isinstance(frame_bytes, int) or frame_bytes < 8:
+            raise ConfigError("frame_bytes", f"must be an integer >= 8 (room for a header and data), "
+                              f"got {frame_bytes!r}")
+        if (isinstance(frames_per_transmission, bool) or not isinstance(frames_per_transmission, int)
+                or frames_per_transmission < 1):
+            raise ConfigError("frames_per_transmission", f"must be an integer >= 1, got {frames_per_transmission!r}")
+        if isinstance(node_id, bool) or not isinstance(node_id, int) or not 0 <= node_id <= wire.MAX_NODE_ID:
+            raise ConfigError("node_id", f"must be an integer 0..{wire.MAX_NODE_ID}, got {node_id!r}")
+        if default_retry_timeout_s is not None:
+            positive("default_retry_timeout_s", default_retry_timeout_s)
+        positive("reassembly_timeout_s", reassembly_timeout_s)
+        positive("dedup_memory_s", dedup_memory_s)
+        positive("dedup_capacity", dedup_capacity)
+        if not 1 <= max_payload_bytes <= wire.MAX_VARINT:
+            raise ConfigError("max_payload_bytes", f"must be 1..{wire.MAX_VARINT}, got {max_payload_bytes!r}")
+        if not 0 <= first_wire_id <= 0xFFFF:
+            raise ConfigError("first_wire_id", f"must be 0..65535, got {first_wire_id!r}")
+        total_len = sum(q.max_len for q in queues.values())
+        if total_len > 0xFFFF // 2:
+            raise ConfigError("queues", f"sum of max_len ({total_len}) leaves too few 16-bit wire ids")
+
+        self.frame_bytes = frame_bytes
+        self.frames_per_transmission = frames_per_transmission
+        self.node_id = node_id
+        self.reassembly_timeout_s = float(reassembly_timeout_s)
+        self.dedup_memory_s = float(dedup_memory_s)
+        self.dedup_capacity = int(dedup_capacity)
+        self.max_payload_bytes = int(max_payload_bytes)
+
+        self._classes: dict[str, _ClassQueue] = {}
+        for index, name in enumerate(sorted(queues)):
+            cfg = queues[name]
+            if not isinstance(cfg, QueueConfig):
+                raise ConfigError(f"queues.{name}", f"expected a QueueConfig, got {type(cfg).__name__}")
+            cfg.validate(f"queues.{name}.")
+            retry = cfg.retry_timeout_s if cfg.retry_timeout_s is not None else default_retry_timeout_s
+            if cfg.ack_required and retry is None:
+                raise ConfigError(f"queues.{name}.retry_timeout_s",
+                                  "needed for a class with ack_required (or pass default_retry_timeout_s)")
+            self._classes[name] = _ClassQueue(name, index, cfg, float(retry or 0.0))
+        self._by_index = {q.index: q for q in self._classes.values()}
+
+        self._next_msg_id = 1
+        self._next_wire_id = first_wire_id
+        self._wire_in_use: dict[int, tuple[_ClassQueue, _Outgoing]] = {}
+        self._acks_owed: OrderedDict[int, None] = OrderedDict()
+        self._assemblies: dict[tuple[int, int], wire.Reassembly] = {}
+        self._delivered: OrderedDict[tuple[int, int], float] = OrderedDict()
+        self._events: list[Event] = []
+        self.stats = EndpointStats()
+
+    # -- introspection --------------------------------------------------------
+
+    @property
+    def classes(self) -> tuple[str, ...]:
+        """Class names in wire order."""
+        return tuple(self._classes)
+
+    def queued(self, msg_class: str | None = None) -> int:
+        """Messages held (queued, in progress or awaiting ack), in one class or all."""
+        if msg_class is not None:
+            return len(self._class(msg_class).messages)
+        return sum(len(q.messages) for q in self._classes.values())
+
+    def acks_owed(self) -> int:
+        return len(self._acks_owed)
+
+    # -- sending --------------------------------------------------------------
+
+    def push(self, msg_class: str, payload: bytes, now: float) -> int:
+        """Queue ``payload`` in ``msg_class`` at time ``now``; return its message id.
+
+        Raises ``ValueError`` for an unknown class, a non-bytes payload, or one
+        above ``max_payload_bytes``. If the class is full, its oldest message is
+        dropped and reported as ``Expired(reason="overflow")``.
+        """
+        queue = self._class(msg_class)
+        if not isinstance(payload, (bytes, bytearray, memoryview)):
+            raise ValueError(f"payload must be bytes, got {type(payload).__name__}")
+        payload = bytes(payload)
+        if len(payload) > self.max_payload_bytes:
+            raise ValueError(f"payload of {len(payload)} bytes exceeds max_payload_bytes={self.max_payload_bytes}")
+        self._housekeep(now)
+        cfg = queue.config
+        ready_at = now
+        while len(queue.messages) >= cfg.max_len:
+            dropped = queue.messages[0]
+            if dropped.retry_at is None:
+                ready_at = min(ready_at, dropped.ready_at)  # the class has been waiting that long
+            self._remove(queue, dropped, "overflow", now)
+        msg = _Outgoing(
+            msg_id=self._next_msg_id, wire_id=self._alloc_wire_id(), payload=payload, pushed_at=now,
+            expires_at=now + cfg.ttl_s if cfg.ttl_s is not None else math.inf, ready_at=ready_at,
+            fragmented=wire.data_record_size(len(payload), to_end=True) > self.frame_bytes - wire.FRAME_HEADER_BYTES,
+        )
+        self._next_msg_id += 1
+        queue.messages.append(msg)
+        self._wire_in_use[msg.wire_id] = (queue, msg)
+        self.stats.messages_pushed += 1
+        return msg.msg_id
+
+    def next_transmission(self, now: float) -> list[bytes] | NothingToSend:
+        """Frames for one transmission starting at ``now``, or why there are none.
+
+        Calling this commits: the returned frames count as sent (timers start
+        now), so call it only when the transmitter will take them.
+        """
+        self._housekeep(now)
+        if not self._acks_owed and not any(q.head() for q in self._classes.values()):
+            return self._nothing()
+        capacity = self.frame_bytes - wire.FRAME_HEADER_BYTES
+        frames: list[bytes] = []
+        for _ in range(self.frames_per_transmission):
+            records: list[wire.Record] = []
+            room = capacity
+            while self._acks_owed and room >= wire.ack_record_size(1):
+                n = min(wire.MAX_ACKS_PER_RECORD, len(self._acks_owed), (room - 1) // wire.ACK_ID_BYTES)
+                ids = tuple(self._acks_owed.popitem(last=False)[0] for _ in range(n))
+                records.append(wire.AckRecord(ids))
+                room -= wire.ack_record_size(n)
+                self.stats.acks_sent += n
+            skipped: set[str] = set()
+            while room > 0:
+                queue = self._best_class(now, skipped)
+                if queue is None:
+                    break
+                rec, closes = self._cut(queue, room)
+                if rec is None:
+                    skipped.add(queue.name)
+                    continue
+                records.append(rec)
+                self._mark_sent(queue, rec, now)
+                if closes:
+                    break
+                room -= wire.data_record_size(len(rec.data), offset=rec.offset, to_end=False)
+            if not records:
+                break
+            frame = wire.encode_frame(self.node_id, records)
+            assert len(frame) <= self.frame_bytes
+            frames.append(frame)
+            self.stats.frames_sent += 1
+            self.stats.bytes_sent += len(frame)
+        if not frames:  # pragma: no cover - guarded above; kept for safety
+            return self._nothing()
+        self.stats.transmissions += 1
+        return frames
+
+    def _cut(self, queue: _ClassQueue, room: int) -> tuple[wire.DataRecord | None, bool]:
+        """The next record of ``queue``'s head that fits in ``room`` bytes, and whether it fills the frame."""
+        msg = queue.head()
+        assert msg is not None
+        cfg = queue.config
+        offset = msg.next_offset
+        rest = msg.payload[offset:]
+        as_fragment = msg.fragmented or offset > 0
+        rec_offset = offset if as_fragment else None
+        with_len = wire.data_record_size(len(rest), offset=rec_offset, to_end=False)
+        to_end = wire.data_record_size(len(rest), offset=rec_offset, to_end=True)
+        whole = wire.DataRecord(queue.index, msg.wire_id, cfg.ack_required, rest, rec_offset, last=True)
+        if with_len <= room:
+            return whole, False
+        if to_end <= room:
+            return whole, True
+        if not msg.fragmented:
+            return None, False  # fits a fresh frame: wait for one rather than pay a fragment header
+        n = room - wire.data_record_size(0, offset=offset, to_end=True)
+        if n <= 0:
+            return None, False
+        return wire.DataRecord(queue.index, msg.wire_id, cfg.ack_required, rest[:n], offset, last=False), True
+
+    def _mark_sent(self, queue: _ClassQueue, rec: wire.DataRecord, now: float) -> None:
+        msg = queue.head()
+        assert msg is not None and msg.wire_id == rec.wire_id
+        queue.last_sent_at = now
+        self.stats.payload_bytes_sent += len(rec.data)
+        msg.next_offset += len(rec.data)
+        if not rec.last:
+            return
+        msg.attempts += 1
+        msg.next_offset = 0
+        if msg.attempts > 1:
+            self.stats.retransmissions += 1
+        if queue.config.ack_required:
+            msg.retry_at = now + queue.retry_timeout_s
+        else:
+            self.stats.messages_sent += 1
+            self._forget(queue, msg)
+
+    def _best_class(self, now: float, skipped: set[str]) -> _ClassQueue | None:
+        best, best_key = None, None
+        for q in self._classes.values():
+            if q.name in skipped or q.head() is None:
+                continue
+            key = (q.effective_priority(now), q.config.priority, -q.index)
+            if best_key is None or key > best_key:
+                best, best_key = q, key
+        return best
+
+    def _nothing(self) -> NothingToSend:
+        retries = [m.retry_at for q in self._classes.values() for m in q.messages if m.retry_at is not None]
+        if retries:
+            return NothingToSend(Reason.ALL_AWAITING_ACK, min(retries))
+        return NothingToSend(Reason.EMPTY, None)
+
+    # -- receiving ------------------------------------------------------------
+
+    def receive(self, frame: bytes, now: float) -> list[Delivered]:
+        """Take one received frame; return the messages it completes. Never raises on bad bytes."""
+        self._housekeep(now)
+        self.stats.frames_received += 1
+        try:
+            self.stats.bytes_received += len(frame)
+            src, records = wire.decode_frame(frame)
+        except (wire.FrameError, TypeError):
+            self.stats.malformed += 1
+            return []
+        out: list[Delivered] = []
+        for rec in records:
+            if isinstance(rec, wire.AckRecord):
+                for wid in rec.wire_ids:
+                    self._on_ack(wid, now)
+                continue
+            queue = self._by_index.get(rec.class_index)
+            if queue is None:
+                self.stats.malformed += 1
+                continue
+            key = (src, rec.wire_id)
+            if key in self._delivered:
+                self.stats.duplicates += 1
+                if rec.ack_required:
+                    self._owe_ack(rec.wire_id)
+                continue
+            if not rec.is_fragment:
+                payload = rec.data
+            else:
+                asm = self._assemblies.get(key)
+                if asm is None:
+                    asm = wire.Reassembly(rec.class_index, rec.ack_required, now, now, {})
+                try:
+                    asm.add(rec, now)
+                except wire.FrameError:
+                    self.stats.malformed += 1
+                    continue
+                if asm.total is not None and asm.total > self.max_payload_bytes:
+                    self.stats.malformed += 1
+                    self._assemblies.pop(key, None)
+                    continue
+                payload = asm.complete()
+                if payload is None:
+                    self._assemblies[key] = asm
+                    continue
+                self._assemblies.pop(key, None)
+            self._remember_delivered(key, now)
+            if rec.ack_required:
+                self._owe_ack(rec.wire_id)
+            self.stats.messages_delivered += 1
+            self.stats.payload_bytes_delivered += len(payload)
+            out.append(Delivered(queue.name, payload, rec.wire_id, src, now))
+        return out
+
+    def _on_ack(self, wire_id: int, now: float) -> None:
+        entry = self._wire_in_use.get(wire_id)
+        if entry is None or not entry[0].config.ack_required:
+            self.stats.acks_unmatched += 1
+            return
+        queue, msg = entry
+        self.stats.acks_received += 1
+        self.stats.messages_acked += 1
+        self._forget(queue, msg)
+        self._events.append(Acked(msg.msg_id, queue.name, now))
+
+    def _owe_ack(self, wire_id: int) -> None:
+        self._acks_owed[wire_id] = None
+        self._acks_owed.move_to_end(wire_id)
+
+    def _remember_delivered(self, key: tuple[int, int], now: float) -> None:
+        self._delivered[key] = now
+        self._delivered.move_to_end(key)
+        while len(self._delivered) > self.dedup_capacity:
+            self._delivered.popitem(last=False)
+
+    # -- timers ---------------------------------------------------------------
+
+    def poll(self, now: float) -> list[Event]:
+        """Run timers up to ``now`` and return sender-side events since the last poll."""
+        self._housekeep(now)
+        events, self._events = self._events, []
+        return events
+
+    def next_deadline(self) -> float | None:
+        """Earliest time a timer fires (TTL, retry, reassembly timeout), or None.
+
+        Whether there is data to send is not a deadline: ask
+        :meth:`next_transmission` whenever the channel can take a transmission.
+        """
+        times: list[float] = []
+        for q in self._classes.values():
+            for m in q.messages:
+                if m.expires_at < math.inf:
+                    times.append(m.expires_at)
+                if m.retry_at is not None:
+                    times.append(m.retry_at)
+        for asm in self._assemblies.values():
+            times.append(asm.last_seen_s + self.reassembly_timeout_s)
+        return min(times, default=None)
+
+    def _housekeep(self, now: float) -> None:
+        for q in self._classes.values():
+            for m in list(q.messages):
+                if m.expires_at <= now:
+                    self._remove(q, m, "ttl", m.expires_at)
+                elif m.retry_at is not None and m.retry_at <= now:
+                    if m.attempts > q.config.max_retries:
+                        self._remove(q, m, "retries", m.retry_at)
+                    else:
+                        m.ready_at = m.retry_at
+                        m.retry_at = None
+                        m.next_offset = 0
+        for key, asm in list(self._assemblies.items()):
+            if asm.last_seen_s + self.reassembly_timeout_s <= now:
+                del self._assemblies[key]
+                self.stats.reassembly_timeouts += 1
+        horizon = now - self.dedup_memory_s
+        while self._delivered:
+            key, t = next(iter(self._delivered.items()))
+            if t > horizon:
+                break
+            self._delivered.popitem(last=False)
+
+    # -- helpers --------------------------------------------------------------
+
+    def _class(self, msg_class: str) -> _ClassQueue:
+        try:
+            return self._classes[msg_class]
+        except (KeyError, TypeError):
+            raise ValueError(f"unknown message class {msg_class!r} (known: {', '.join(self._classes)})") from None
+
+    def _alloc_wire_id(self) -> int:
+        while self._next_wire_id in self._wire_in_use:
+            self._next_wire_id = (self._next_wire_id + 1) & 0xFFFF
+        wid = self._next_wire_id
+        self._next_wire_id = (wid + 1) & 0xFFFF
+        return wid
+
+    def _forget(self, queue: _ClassQueue, msg: _Outgoing) -> None:
+        queue.messages.remove(msg)
+        self._wire_in_use.pop(msg.wire_id, None)
+
+    def _remove(self, queue: _ClassQueue, msg: _Outgoing, reason: ExpiryReason, at_s: float) -> None:
+        self._forget(queue, msg)
+        if reason == "ttl":
+            self.stats.expired_ttl += 1
+        elif reason == "retries":
+            self.stats.expired_retries += 1
+        else:
+            self.stats.overflow_drops += 1
+        self._events.append(Expired(msg.msg_id, queue.name, reason, at_s))
+
+
+# --------------------------------------------------------------------------- simulator
+
+VEHICLE = "vehicle"
+TOPSIDE = "topside"
+SIDES = (VEHICLE, TOPSIDE)
+
+
+def round_trip_s(up: ChannelConfig, down: ChannelConfig) -> float:
+    """One full transmission each way, start to last delivery, in seconds."""
+    return up.full_transmission_s() + down.full_transmission_s()
+
+
+class LinkSimulator:
+    """Two :class:`Endpoint` objects joined by a :class:`~link.channel.Link`, in simulated time.
+
+    ``up`` is the vehicle -> topside channel, ``down`` topside -> vehicle.
+    Deterministic: the loss patterns depend only on ``seed`` (or, if it is
+    None, on the configs' own seeds) and on what is pushed when.
+
+    A discrete-event loop: at each instant it (1) hands frames that arrive to
+    the receiving endpoint, (2) runs the endpoints' timers, (3) starts a
+    transmission on every channel that is free and whose endpoint has
+    something to send. On a half-duplex medium both sides become free at the
+    same instant; the side that transmitted less recently goes first.
+
+    Typical use from an experiment runner::
+
+        sim = LinkSimulator(up, down, DEFAULT_QUEUES, seed=7)
+        sim.push("vehicle", "label_request", thumbnail, now=t)
+        while (t_next := sim.next_deadline()) is not None and t_next <= horizon:
+            for t_arrive, side, msg in sim.run_until(t_next):
+                ...  # e.g. at topside: sim.push("topside", "label", label, now=t_arrive)
+
+    ``push`` and ``run_until`` never go back in time (``ValueError``).
+    Retry timeouts not set per class default to ``2 * round_trip_s(up, down)``
+    (the peer may have one transmission of its own queued before the ack).
+    """
+
+    def __init__(self, up: ChannelConfig, down: ChannelConfig,
+                 queues: Mapping[str, QueueConfig] | None = None, *, seed: int | None = None,
+                 retry_timeout_s: float | None = None, vehicle_node_id: int = 1,
+                 topside_node_id: int = 0, start_s: float = 0.0, **endpoint_options) -> None:
+        if queues is None:
+            from link.presets import DEFAULT_QUEUES
+            queues = DEFAULT_QUEUES
+        up.validate()
+        down.validate()
+        if seed is not None:
+            up_seq, down_seq = np.random.SeedSequence(seed).spawn(2)
+            up = dataclasses.replace(up, seed=int(up_seq.generate_state(1)[0]))
+            down = dataclasses.replace(down, seed=int(down_seq.generate_state(1)[0]))
+        self.link = Link(up, down)
+        if retry_timeout_s is None:
+            retry_timeout_s = 2.0 * round_trip_s(up, down)
+        self.retry_timeout_s = retry_timeout_s
+        self.endpoints = {
+            VEHICLE: Endpoint(queues, frame_bytes=up.frame_bytes, frames_per_transmission=up.frames_per_transmission,
+                              node_id=vehicle_node_id, default_retry_timeout_s=retry_timeout_s, **endpoint_options),
+            TOPSIDE: Endpoint(queues, frame_bytes=down.frame_bytes,
+                              frames_per_transmission=down.frames_per_transmission,
+                              node_id=topside_node_id, default_retry_timeout_s=retry_timeout_s, **endpoint_options),
+        }
+        self._tx = {VEHICLE: self.link.up, TOPSIDE: self.link.down}
+        self._rx = {TOPSIDE: self.link.up, VEHICLE: self.link.down}
+        self._last_start = {VEHICLE: -math.inf, TOPSIDE: -math.inf}
+        self.now = float(start_s)
+        self._deliveries: list[tuple[float, str, Delivered]] = []
+        self._events: list[tuple[float, str, Event]] = []
+
+    def push(self, side: str, msg_class: str, payload: bytes, now: float | None = None) -> int:
+        """Queue a message at ``side`` at time ``now`` (default: the current sim time); return its id.
+
+        Deliveries that happen up to ``now`` are kept for the next :meth:`run_until`.
+        """
+        endpoint = self._endpoint(side)
+        now = self.now if now is None else float(now)
+        self._advance(now)
+        msg_id = endpoint.push(msg_class, payload, now)
+        self._settle(now)
+        return msg_id
+
+    def run_until(self, t: float) -> list[tuple[float, str, Delivered]]:
+        """Advance to ``t``; return ``[(delivery_time_s, receiving_side, Delivered), ...]`` in time order."""
+        self._advance(float(t))
+        out, self._deliveries = self._deliveries, []
+        return out
+
+    def next_deadline(self) -> float | None:
+        """The next time anything happens (delivery, transmitter frees, timer), or None if idle."""
+        times = [self.link.up.next_deadline(), self.link.down.next_deadline(),
+                 *(e.next_deadline() for e in self.endpoints.values())]
+        future = [t for t in times if t is not None and t > self.now]
+        if self._deliveries:
+            future.append(self.now)
+        return min(future, default=None)
+
+    def events(self) -> list[tuple[float, str, Event]]:
+        """Sender-side events (:class:`Acked`, :class:`Expired`) since the last call: ``(time_s, side, event)``."""
+        out, self._events = self._events, []
+        return out
+
+    def endpoint(self, side: str) -> Endpoint:
+        return self._endpoint(side)
+
+    def stats(self) -> dict[str, dict[str, int]]:
+        """Counters of both endpoints and both channels, for telemetry and benchmarks."""
+        return {
+            VEHICLE: self.endpoints[VEHICLE].stats.as_dict(),
+            TOPSIDE: self.endpoints[TOPSIDE].stats.as_dict(),
+            "up": dataclasses.asdict(self.link.up.stats),
+            "down": dataclasses.asdict(self.link.down.stats),
+        }
+
+    # -- loop -----------------------------------------------------------------
+
+    def _endpoint(self, side: str) -> Endpoint:
+        try:
+            return self.endpoints[side]
+        except KeyError:
+            raise ValueError(f"unknown side {side!r} (known: {', '.join(SIDES)})") from None
+
+    def _advance(self, t: float) -> None:
+        if t < self.now:
+            raise ValueError(f"cannot go back in time: now={self.now!r}, asked for {t!r}")
+        while True:
+            self._settle(self.now)
+            times = [self.link.up.next_deadline(), self.link.down.next_deadline(),
+                     *(e.next_deadline() for e in self.endpoints.values())]
+            future = [x for x in times if x is not None and x > self.now]
+            t_next = min(future, default=None)
+            if t_next is None or t_next > t:
+                break
+            self.now = t_next
+        self.now = t
+        self._settle(t)
+
+    def _settle(self, now: float) -> None:
+        while True:
+            for side, channel in self._rx.items():
+                endpoint = self.endpoints[side]
+                for t_arrive, frame in channel.poll(now):
+                    for msg in endpoint.receive(frame, t_arrive):
+                        self._deliveries.append((t_arrive, side, msg))
+            for side, endpoint in self.endpoints.items():
+                for event in endpoint.poll(now):
+                    self._events.append((event.at_s, side, event))
+            started = False
+            for side in sorted(SIDES, key=lambda s: (self._last_start[s], SIDES.index(s))):
+                channel = self._tx[side]
+                if not channel.can_transmit(now):
+                    continue
+                frames = self.endpoints[side].next_transmission(now)
+                if frames:
+                    channel.transmit(frames, now)
+                    self._last_start[side] = now
+                    started = True
+            if not started:
+                return

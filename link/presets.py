@@ -1,0 +1,162 @@
+"""Channel presets from real devices, and corobot's default message classes.
+
+One table, :data:`PRESETS`: per device, an ``up`` (vehicle -> topside) and a
+``down`` (topside -> vehicle) :class:`~link.channel.ChannelConfig`. Where the
+numbers come from:
+
+``whoi-fsk0``
+    WHOI Micro-Modem, rate 0 (FSK, frequency-hopping): 80 bps, one 32-byte
+    frame per packet (Freitag et al., "The WHOI Micro-Modem: an acoustic
+    communications and navigation system for multiple platforms", OCEANS 2005;
+    the Micro-Modem-2 User's Guide rate table; Goby-Acomms MMDriver docs).
+    Each packet is preceded by a cycle-init mini-packet and the modem's
+    acquisition and turnaround, a few seconds in practice: 3 s here. Latency is
+    range / 1500 m/s, default range 1000 m (0.67 s). Half duplex.
+``whoi-psk5``
+    Micro-Modem rate 5 (PSK): about 5000 bps burst, eight 256-byte frames per
+    packet (same sources). Same 3 s per-packet overhead (mini-packet + PSK
+    probe), range 1000 m, half duplex.
+``nanomodem``
+    Newcastle University Nanomodem v3 (USMART project spec sheet, 2018):
+    640 bps raw, messages up to 64 bytes, 463 bps maximum throughput -- a
+    64-byte message takes 0.8 s of data and about 1.1 s in all, so 0.3 s
+    overhead per transmission. Range default 1000 m (rated > 2 km). Half duplex.
+``iridium-sbd``
+    Iridium Short Burst Data through a 9602/9603 transceiver (Iridium SBD
+    Developer's Guide): mobile-originated (MO, vehicle -> topside) messages of
+    up to 340 bytes, mobile-terminated (MT, topside -> vehicle) up to 270
+    bytes, one message per SBD session; channel rate 2400 bps. NAL Research
+    quotes ~5 s (short) to ~20 s (largest) network latency. Modelled as 2400 bps
+    with 8 s session setup (transmitter busy) plus a fixed one-way latency: MO
+    6 s, MT 10 s (an MT message waits at the gateway for the vehicle's next
+    mailbox check / ring alert). A full MO message then takes ~15 s, an
+    effective ~180 bps; a full MT ~19 s, ~115 bps. Full duplex: one SBD
+    session carries an MO and an MT message at once.
+``lan``
+    An unshaped Ethernet/loopback link: 100 Mbit/s, 1 ms latency, 8 KiB frames,
+    16 per transmission, no overhead -- for rehearsals where the link should
+    not matter.
+
+Loss is 0 and there are no blackouts in every preset: both depend on the site,
+so pass them as overrides (``preset("whoi-fsk0", loss_probability=0.2)``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from link.channel import ChannelConfig
+from link.endpoint import QueueConfig
+from shared.config import build_config
+from shared.errors import ConfigError
+
+DEFAULT_ACOUSTIC_RANGE_M = 1000.0
+
+
+@dataclass(frozen=True, slots=True)
+class Preset:
+    name: str
+    description: str
+    up: ChannelConfig    # vehicle -> topside
+    down: ChannelConfig  # topside -> vehicle
+
+
+def _acoustic(bitrate_bps: float, frame_bytes: int, frames: int, overhead_s: float) -> ChannelConfig:
+    return ChannelConfig(bitrate_bps=bitrate_bps, frame_bytes=frame_bytes, frames_per_transmission=frames,
+                         overhead_s_per_transmission=overhead_s, range_m=DEFAULT_ACOUSTIC_RANGE_M,
+                         half_duplex=True)
+
+
+PRESETS: dict[str, Preset] = {
+    p.name: p
+    for p in (
+        Preset("whoi-fsk0", "WHOI Micro-Modem FSK rate 0: 80 bps, 1 x 32 B frames",
+               _acoustic(80.0, 32, 1, 3.0), _acoustic(80.0, 32, 1, 3.0)),
+        Preset("whoi-psk5", "WHOI Micro-Modem PSK rate 5: ~5000 bps, 8 x 256 B frames",
+               _acoustic(5000.0, 256, 8, 3.0), _acoustic(5000.0, 256, 8, 3.0)),
+        Preset("nanomodem", "Nanomodem v3: 640 bps, 64 B messages",
+               _acoustic(640.0, 64, 1, 0.3), _acoustic(640.0, 64, 1, 0.3)),
+        Preset("iridium-sbd", "Iridium SBD (9602/9603): 340 B MO up, 270 B MT down, 2400 bps, tens of s",
+               ChannelConfig(bitrate_bps=2400.0, frame_bytes=340, frames_per_transmission=1,
+                             overhead_s_per_transmission=8.0, latency_s=6.0),
+               ChannelConfig(bitrate_bps=2400.0, frame_bytes=270, frames_per_transmission=1,
+                             overhead_s_per_transmission=8.0, latency_s=10.0)),
+        Preset("lan", "Unshaped LAN: 100 Mbit/s, 1 ms, 8 KiB frames",
+               ChannelConfig(bitrate_bps=100e6, frame_bytes=8192, frames_per_transmission=16,
+                             latency_s=0.001),
+               ChannelConfig(bitrate_bps=100e6, frame_bytes=8192, frames_per_transmission=16,
+                             latency_s=0.001)),
+    )
+}
+
+_FIELDS = tuple(f.name for f in dataclasses.fields(ChannelConfig))
+
+
+def preset(name: str, **overrides: Any) -> tuple[ChannelConfig, ChannelConfig]:
+    """``(up, down)`` channel configs for preset ``name``, with overrides applied.
+
+    An override ``field=value`` applies to both directions; ``up_field=value``
+    or ``down_field=value`` to one. Giving ``latency_s`` clears ``range_m`` and
+    vice versa. Values are type-checked (strings from a CLI are accepted) and
+    validated; errors are :class:`ConfigError` naming ``<preset>.<dir>.<field>``.
+    """
+    try:
+        base = PRESETS[name]
+    except (KeyError, TypeError):
+        raise ConfigError("link.preset", f"unknown preset {name!r} (known: {', '.join(PRESETS)})") from None
+    shared: dict[str, Any] = {}
+    per_dir: dict[str, dict[str, Any]] = {"up": {}, "down": {}}
+    for key, value in overrides.items():
+        direction, _, field = key.partition("_")
+        if direction in per_dir and field in _FIELDS:
+            per_dir[direction][field] = value
+        elif key in _FIELDS:
+            shared[key] = value
+        else:
+            raise ConfigError(f"{name}.{key}", f"unknown setting (known: {', '.join(_FIELDS)}, "
+                              "each optionally prefixed up_ or down_)")
+    per_dir = {d: {**shared, **specific} for d, specific in per_dir.items()}  # specific beats shared
+    return (_apply(name, "up", base.up, per_dir["up"]), _apply(name, "down", base.down, per_dir["down"]))
+
+
+def _apply(name: str, direction: str, base: ChannelConfig, changes: dict[str, Any]) -> ChannelConfig:
+    data = {f: getattr(base, f) for f in _FIELDS}
+    if "latency_s" in changes and changes["latency_s"] is not None:
+        data["range_m"] = None
+    if "range_m" in changes and changes["range_m"] is not None:
+        data["latency_s"] = None
+    data.update(changes)
+    data = {k: v for k, v in data.items() if v is not None}
+    try:
+        return build_config(ChannelConfig, overrides={k: v for k, v in data.items()})
+    except ConfigError as exc:
+        raise ConfigError(f"{name}.{direction}.{exc.field}", exc.problem) from None
+
+
+# Corobot's message classes. Priorities: command > label > label_request > telemetry > heartbeat.
+#
+# label_request (vehicle -> topside, a ~300 B thumbnail + metadata) is *not*
+# reliable. The vehicle learns it arrived when the label comes back, and the
+# selector always prefers to ask about its latest view: a retry of a stale
+# thumbnail would cost the link 10-40 s at 80 bps and hold back a fresher one.
+# So: newest-first, at most 2 queued (the oldest is dropped and reported), a
+# TTL of 10 min, and priority growth so telemetry cannot starve it.
+#
+# label (topside -> vehicle, a few bytes) is what all of this is for: reliable,
+# FIFO (the reward model wants every label, in order), long TTL, many retries.
+# command is reliable and highest; telemetry and heartbeat are newest-first
+# with one slot, since only the latest matters.
+DEFAULT_QUEUES: dict[str, QueueConfig] = {
+    "command": QueueConfig(priority=10.0, priority_growth_per_s=0.1, ttl_s=600.0, order="fifo",
+                           max_len=16, ack_required=True, max_retries=10),
+    "label": QueueConfig(priority=8.0, priority_growth_per_s=0.05, ttl_s=3600.0, order="fifo",
+                         max_len=64, ack_required=True, max_retries=30),
+    "label_request": QueueConfig(priority=4.0, priority_growth_per_s=0.05, ttl_s=600.0, order="newest_first",
+                                 max_len=2, ack_required=False),
+    "telemetry": QueueConfig(priority=1.0, priority_growth_per_s=0.02, ttl_s=30.0, order="newest_first",
+                             max_len=1, ack_required=False),
+    "heartbeat": QueueConfig(priority=0.5, priority_growth_per_s=0.01, ttl_s=60.0, order="newest_first",
+                             max_len=1, ack_required=False),
+}
