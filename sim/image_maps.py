@@ -30,6 +30,7 @@ Nothing here is random except KMeans, seeded by ``seed``.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -171,16 +172,22 @@ def real_image_topic_map(
     KMeans(``random_state=seed``) on per-cell colour + texture features, then
     each topic's indicator blurred with a Gaussian of ``smoothing_cells``
     (1.5 cells: boundaries get a 2-4 cell mixed band, interiors stay nearly
-    pure) and renormalised. Deterministic for given arguments.
+    pure) and renormalised. Deterministic for given arguments; repeated calls
+    in one process return the same (read-only) object.
     """
-    from sklearn.cluster import KMeans
-    from sklearn.datasets import load_sample_image
-
     nx, ny = (int(v) for v in size)
     if nx < 2 or ny < 2:
         raise MapError(f"real_image_topic_map: size must be at least (2, 2), got {size}")
     if not 2 <= n_topics <= nx * ny:
         raise MapError(f"real_image_topic_map: n_topics must be in [2, {nx * ny}], got {n_topics}")
+    return _real_image_topic_map(int(n_topics), nx, ny, int(seed), float(smoothing_cells))
+
+
+@lru_cache(maxsize=8)  # in memory only: the result is immutable and a sweep asks for it per map
+def _real_image_topic_map(n_topics: int, nx: int, ny: int, seed: int, smoothing_cells: float) -> TopicMap:
+    from sklearn.cluster import KMeans
+    from sklearn.datasets import load_sample_image
+
     feats = _cell_features(load_sample_image("china.jpg"), (nx, ny))
     km = KMeans(n_clusters=n_topics, random_state=seed, n_init=4).fit(feats)
     onehot = np.eye(n_topics)[km.labels_.reshape(nx, ny)]

@@ -7,7 +7,7 @@ import pytest
 from PIL import Image
 
 from shared.errors import MapError
-from sim.image_maps import gaussian_blur_cells, labels_to_topic_map, load_topic_map, real_image_topic_map
+from sim.image_maps import _real_image_topic_map, gaussian_blur_cells, labels_to_topic_map, load_topic_map, real_image_topic_map
 from sim.world import TopicMap
 
 # --- real-image map ---------------------------------------------------------------
@@ -26,8 +26,11 @@ def test_real_image_map_shape_name_and_normalised(china_small):
 
 
 def test_real_image_map_deterministic(china_small):
+    _real_image_topic_map.cache_clear()  # recompute, not just hit the in-memory cache
     again = real_image_topic_map(n_topics=6, size=(40, 50), seed=0)
+    assert again is not china_small
     assert np.array_equal(again.z, china_small.z)
+    assert real_image_topic_map(n_topics=6, size=(40, 50), seed=0) is again
 
 
 def test_real_image_map_uses_all_topics_and_is_mostly_concentrated(china_small):
