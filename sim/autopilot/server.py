@@ -1,0 +1,225 @@
+"""Socket shell around :class:`~sim.autopilot.core.AutopilotCore`, and the ``corobot sim`` process main.
+
+Theory of operation: :class:`SimServer` opens one pymavlink connection per
+endpoint string (``udpout:HOST:PORT`` like ArduPilot SITL sending to a GCS,
+``udpin:HOST:PORT`` to wait for a GCS to send first, ``tcpin:HOST:PORT`` to
+listen like SITL's 5760, ``tcp:HOST:PORT`` to dial out, or a serial device).
+Each :meth:`SimServer.step` drains every connection without blocking, hands
+each decoded message to the core, steps the core to ``clock.now()`` and writes
+everything the core returned to every connection. It then calls the optional
+``on_state(SimState)`` hook (the camera renderer plugs in there).
+
+Undecodable bytes, bad CRCs and (with signing on) unsigned or wrongly signed
+packets come out of pymavlink as BAD_DATA; they are counted, logged (rate
+limited) and dropped, never fatal.
+
+Signing: with a key, every outgoing packet is signed and every incoming packet
+must carry a valid signature for that key; others are refused. The key is 64
+hex digits (32 bytes) or a passphrase hashed with SHA-256, the same
+derivation MAVProxy's ``signing setup PASSPHRASE`` uses.
+
+:meth:`pause` makes the server deaf and mute (the link goes away) while the
+simulated vehicle keeps moving; :meth:`resume` brings the link back. Tests use
+this to exercise heartbeat loss.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import signal
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
+
+from shared.clock import Clock, ScaledClock  # noqa: E402
+from shared.errors import ConfigError, CorobotError  # noqa: E402
+from sim.autopilot.core import AutopilotConfig, AutopilotCore, SimState  # noqa: E402
+from sim.autopilot.params import ParamStore  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+ENDPOINT_PREFIXES = ("udpin:", "udpout:", "udp:", "tcpin:", "tcp:", "udpbcast:")
+
+
+def signing_key_bytes(text: str) -> bytes:
+    """64 hex digits -> those 32 bytes; anything else is a passphrase -> SHA-256 of it."""
+    text = text.strip()
+    if not text:
+        raise ConfigError("signing_key", "must not be empty")
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    return hashlib.sha256(text.encode("utf-8")).digest()
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SimServerConfig:
+    endpoints: tuple[str, ...] = ("udpout:127.0.0.1:14550",)
+    autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
+    params: tuple[tuple[str, float], ...] = ()
+    signing_key: str | None = None
+    time_scale: float = 1.0
+    loop_period_s: float = 0.005  # wall seconds between steps
+
+    def validate(self) -> None:
+        if not self.endpoints:
+            raise ConfigError("endpoints", "at least one --mavlink endpoint is needed")
+        for ep in self.endpoints:
+            if not (ep.startswith(ENDPOINT_PREFIXES) or ep.startswith("/dev/") or ep.upper().startswith("COM")):
+                raise ConfigError("endpoints", f"{ep!r} is not a MAVLink endpoint; use e.g. udpout:127.0.0.1:14550, "
+                                  "udpin:0.0.0.0:14550, tcpin:127.0.0.1:5760, tcp:HOST:PORT or a serial device")
+        if not self.time_scale > 0:
+            raise ConfigError("time_scale", f"must be > 0, got {self.time_scale!r}")
+        if not self.loop_period_s > 0:
+            raise ConfigError("loop_period_s", f"must be > 0, got {self.loop_period_s!r}")
+        if self.signing_key is not None:
+            signing_key_bytes(self.signing_key)
+        self.autopilot.validate()
+
+
+class SimServer:
+    """construct -> setup() -> step() repeatedly (or run()) -> shutdown()."""
+
+    def __init__(self, config: SimServerConfig | None = None, clock: Clock | None = None,
+                 on_state: Callable[[SimState], None] | None = None) -> None:
+        self.config = config or SimServerConfig()
+        self.config.validate()
+        self.clock = clock or ScaledClock(self.config.time_scale)
+        self.on_state = on_state
+        try:
+            params = ParamStore(overrides=dict(self.config.params))
+        except ValueError as exc:
+            raise ConfigError("params", str(exc)) from None
+        self.core = AutopilotCore(self.config.autopilot, params)
+        self._conns: list[Any] = []
+        self._paused = False
+        self.bad_packets = 0
+        self.refused_signatures = 0
+        self._lock = threading.Lock()
+
+    # -- lifecycle --------------------------------------------------------------------------
+    def setup(self) -> None:
+        ap = self.config.autopilot
+        key = signing_key_bytes(self.config.signing_key) if self.config.signing_key else None
+        for ep in self.config.endpoints:
+            try:
+                conn = mavutil.mavlink_connection(ep, source_system=ap.system_id, source_component=ap.component_id,
+                                                  dialect="ardupilotmega", autoreconnect=True)
+            except OSError as exc:
+                self.shutdown()
+                raise CorobotError(f"cannot open MAVLink endpoint {ep!r}: {exc}") from None
+            if key is not None:
+                conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=None)
+            self._conns.append(conn)
+            log.info("simulated autopilot %d/%d on %s%s", ap.system_id, ap.component_id, ep,
+                     " (signed)" if key else "")
+
+    def shutdown(self) -> None:
+        for conn in self._conns:
+            try:
+                conn.close()
+            except Exception:  # closing is best effort
+                log.debug("error closing %s", conn, exc_info=True)
+        self._conns = []
+
+    def pause(self) -> None:
+        """Go silent and ignore input (the link is lost); the vehicle keeps moving."""
+        with self._lock:
+            self._paused = True
+
+    def resume(self) -> None:
+        with self._lock:
+            self._paused = False
+
+    @property
+    def paused(self) -> bool:
+        return self._paused
+
+    # -- loop -------------------------------------------------------------------------------
+    def step(self) -> None:
+        """Non-blocking: drain input, step the core, send its output, report state."""
+        with self._lock:
+            now = self.clock.now()
+            out: list[Any] = []
+            for conn in self._conns:
+                for msg in self._drain(conn):
+                    if not self._paused:
+                        out += self.core.handle(msg, now)
+            out += self.core.step(now)
+            if not self._paused:
+                self._send(out)
+            if self.on_state is not None:
+                try:
+                    self.on_state(self.core.sim_state(now))
+                except Exception:
+                    log.exception("on_state hook failed; continuing")
+
+    def run(self, stop: threading.Event) -> None:
+        scale = getattr(self.clock, "scale", 1.0)
+        while not stop.is_set():
+            self.step()
+            self.clock.sleep(self.config.loop_period_s * scale)
+
+    def _drain(self, conn: Any, limit: int = 1000) -> list[Any]:
+        msgs = []
+        for _ in range(limit):
+            try:
+                msg = conn.recv_msg()
+            except Exception as exc:  # a socket hiccup or parser error must not kill the autopilot
+                log.warning("receive error on %s: %s", getattr(conn, "address", conn), exc)
+                break
+            if msg is None:
+                break
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                reason = str(getattr(msg, "reason", ""))
+                if "signature" in reason.lower():
+                    self.refused_signatures += 1
+                    if self.refused_signatures in (1, 10, 100) or self.refused_signatures % 1000 == 0:
+                        log.warning("refused %d unsigned or wrongly signed packets", self.refused_signatures)
+                else:
+                    self.bad_packets += 1
+                    if self.bad_packets in (1, 10, 100) or self.bad_packets % 1000 == 0:
+                        log.info("ignored %d undecodable packets (last: %s)", self.bad_packets, reason)
+                continue
+            if msg.get_srcSystem() == self.config.autopilot.system_id and \
+                    msg.get_srcComponent() == self.config.autopilot.component_id:
+                continue  # our own echo (e.g. on a broadcast link)
+            msgs.append(msg)
+        return msgs
+
+    def _send(self, msgs: list[Any]) -> None:
+        for msg in msgs:
+            for conn in self._conns:
+                try:
+                    conn.mav.send(msg)
+                except Exception as exc:  # e.g. no TCP client yet, or the peer went away
+                    log.debug("send %s on %s failed: %s", msg.get_type(), getattr(conn, "address", conn), exc)
+
+
+def main(config: SimServerConfig, clock: Clock | None = None,
+         on_state: Callable[[SimState], None] | None = None, stop: threading.Event | None = None) -> int:
+    """Run the simulated autopilot until SIGINT/SIGTERM (or ``stop`` is set)."""
+    server = SimServer(config, clock, on_state)
+    stop = stop or threading.Event()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
+    try:
+        server.setup()
+        server.run(stop)
+    finally:
+        server.shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        log.info("simulated autopilot stopped")
+    return 0
