@@ -1,0 +1,339 @@
+"""The study's figures (the paper's Fig. 2a-c) and the entry point ``plot_study``.
+
+Theory of operation: every figure is a pure function of saved data -- the
+records of ``results.jsonl``, the protocol of ``study.json`` and the arrays of
+``examples.npz`` -- so ``plot_study(study_dir)`` regenerates all of them (and
+the summary table, see ``sim.summary``) from disk with one call. Each figure
+states its protocol and its statistics in a subtitle.
+
+Conventions:
+- statistics come from ``sim.summary`` (per-map means first; bands ±1 SE over
+  maps, error bars 95% CI over maps); a point with one map has no band;
+- one colour per selector across every figure (``SELECTOR_COLORS``);
+- maps are drawn with the origin (cell (0, 0)) at the lower left, north up:
+  array index ``ix`` (north) is the vertical axis, ``iy`` (east) horizontal;
+- missing data never raises: a selector, a period or a whole experiment that
+  is absent is simply not drawn, and an empty panel says so.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Iterable, Mapping
+
+import matplotlib
+
+matplotlib.use("Agg")  # figures are files; never open a window
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.colors import ListedColormap  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+
+from sim import summary as S  # noqa: E402
+
+DPI = 130
+SELECTOR_ORDER = ("random", "uniform", "entropy", "infogain", "regret")
+# Okabe-Ito: distinguishable with the common colour-vision deficiencies.
+SELECTOR_COLORS = {
+    "random": "#999999",
+    "uniform": "#E69F00",
+    "entropy": "#56B4E9",
+    "infogain": "#009E73",
+    "regret": "#D55E00",
+    "lawnmower": "#000000",
+}
+_EXTRA = ("#CC79A7", "#0072B2", "#F0E442", "#882255")
+REWARD_LABEL = S.METRICS["reward_rate"]
+CE_LABEL = S.METRICS["cross_entropy"]
+PERIOD_LABEL = "labelling period (steps)"
+
+
+def color(selector: str) -> str:
+    if selector in SELECTOR_COLORS:
+        return SELECTOR_COLORS[selector]
+    return _EXTRA[sum(map(ord, selector)) % len(_EXTRA)]
+
+
+def _fmt_list(xs) -> str:
+    return ", ".join(f"{x:g}" if isinstance(x, (int, float)) else str(x) for x in xs)
+
+
+def protocol_text(protocol: Mapping, experiment: str, records: Iterable[dict] = ()) -> str:
+    """One line: experiment, maps × trials, steps, periods, seed (+ maps actually present)."""
+    n_maps = protocol.get("n_maps", "?")
+    n_trials = protocol.get("n_trials", "?")
+    periods = protocol.get("periods")
+    parts = [f"{experiment}: {n_maps} maps × {n_trials} trials", f"{protocol.get('n_steps', '?')} steps"]
+    if periods:
+        parts.append(f"periods {_fmt_list(periods)}")
+    parts.append(f"seed {protocol.get('seed', '?')}")
+    present = {r["map"] for r in S.rollouts(records, experiment)}
+    if records and isinstance(n_maps, int) and len(present) != n_maps:
+        parts.append(f"maps with data: {len(present)}")
+    return ", ".join(parts)
+
+
+def _log_x(ax, periods: list[float]) -> None:
+    ax.set_xscale("log")
+    if periods:
+        ax.set_xticks(periods)
+        ax.set_xticklabels([f"{p:g}" for p in periods])
+        ax.minorticks_off()
+        lo, hi = min(periods), max(periods)
+        ax.set_xlim(lo / 1.4, hi * 1.4)
+
+
+def _empty(ax, text: str) -> None:
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="0.4")
+
+
+def _band(ax, xs, est: list[S.Estimate], c: str, label: str, width: str = "se") -> None:
+    m = np.array([e.mean for e in est])
+    h = np.array([getattr(e, width) for e in est])
+    ax.plot(xs, m, "-o", color=c, label=label, lw=1.8, ms=4)
+    ok = np.isfinite(h) & np.isfinite(m)
+    if ok.any():
+        ax.fill_between(np.asarray(xs, float), np.where(ok, m - h, np.nan), np.where(ok, m + h, np.nan),
+                        color=c, alpha=0.18, lw=0)
+
+
+# ---------------------------------------------------------------- Fig. 2c
+
+def fig_reward_and_cross_entropy(records: list[dict], experiment: str, protocol: Mapping):
+    """Reward rate (top) and map cross-entropy (bottom) vs labelling period, per selector."""
+    sels = S.selectors_in(records, experiment, SELECTOR_ORDER)
+    periods = S.periods_in(records, experiment)
+    fig, (ax_r, ax_c) = plt.subplots(2, 1, figsize=(7.5, 8), sharex=True)
+    for s in sels:
+        for ax, metric in ((ax_r, "reward_rate"), (ax_c, "cross_entropy")):
+            cur = S.curve(records, experiment, s, metric)
+            xs = [p for p, e in cur.items() if math.isfinite(e.mean)]
+            if xs:
+                _band(ax, xs, [cur[p] for p in xs], color(s), s)
+    lm = S.lawnmower(records, experiment)
+    if math.isfinite(lm.mean):
+        ax_r.axhline(lm.mean, color=color("lawnmower"), ls="--", lw=1.5, label="lawnmower")
+        if math.isfinite(lm.se):
+            ax_r.axhspan(lm.mean - lm.se, lm.mean + lm.se, color=color("lawnmower"), alpha=0.08, lw=0)
+    if not sels:
+        _empty(ax_r, f"no rollouts for {experiment}")
+        _empty(ax_c, f"no rollouts for {experiment}")
+    _log_x(ax_c, periods)
+    ax_r.set_ylabel(REWARD_LABEL)
+    ax_c.set_ylabel(CE_LABEL)
+    ax_c.set_xlabel(PERIOD_LABEL + " — small = high bandwidth")
+    ax_r.set_title("reward rate (higher is better)", fontsize=10)
+    ax_c.set_title("map cross-entropy (lower is better)", fontsize=10)
+    for ax in (ax_r, ax_c):
+        ax.grid(True, alpha=0.3)
+    if ax_r.get_legend_handles_labels()[0]:
+        ax_r.legend(fontsize=8, ncol=3, loc="best")
+    fig.suptitle(f"Reward and map cross-entropy vs labelling period — {experiment}", fontsize=12)
+    fig.text(0.5, 0.935, protocol_text(protocol, experiment, records) +
+             "\nlines: mean of per-map means; bands: ±1 SE over per-map means (none with one map)",
+             ha="center", va="top", fontsize=8, color="0.25")
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
+    return fig
+
+
+# ---------------------------------------------------------------- paired differences
+
+def fig_paired_differences(records: list[dict], experiment: str, protocol: Mapping,
+                           reference: str = S.REFERENCE):
+    """Paired difference (selector − reference) vs period with 95% CI over maps; two panels."""
+    sels = [s for s in S.selectors_in(records, experiment, SELECTOR_ORDER) if s != reference]
+    periods = S.periods_in(records, experiment)
+    fig, axes = plt.subplots(2, 1, figsize=(7.5, 8), sharex=True)
+    has_ref = reference in S.selectors_in(records, experiment)
+    n = max(len(sels), 1)
+    for ax, metric in zip(axes, ("reward_rate", "cross_entropy")):
+        ax.axhline(0.0, color="k", lw=1)
+        drawn = False
+        for i, s in enumerate(sels):
+            d = S.paired(records, experiment, s, reference, metric)
+            xs = [p for p, e in d.items() if math.isfinite(e.mean)]
+            if not xs:
+                continue
+            shift = 1.07 ** (i - (n - 1) / 2)  # spread the selectors apart on the log axis
+            m = np.array([d[p].mean for p in xs])
+            h = np.array([d[p].ci95 for p in xs])
+            ax.errorbar(np.array(xs) * shift, m, yerr=np.where(np.isfinite(h), h, 0.0), fmt="o-",
+                        color=color(s), label=f"{s} − {reference}", capsize=3, lw=1.3, ms=4)
+            drawn = True
+        if not drawn:
+            _empty(ax, f"reference selector {reference!r} absent" if not has_ref else "no paired data")
+        ax.grid(True, alpha=0.3)
+    _log_x(axes[1], periods)
+    axes[0].set_ylabel(f"Δ {REWARD_LABEL}")
+    axes[1].set_ylabel(f"Δ {CE_LABEL}")
+    axes[1].set_xlabel(PERIOD_LABEL + " — small = high bandwidth")
+    axes[0].set_title(f"reward rate: below 0 = lower than {reference}", fontsize=10)
+    axes[1].set_title(f"cross-entropy: above 0 = worse map than {reference}", fontsize=10)
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=8, ncol=2, loc="best")
+    fig.suptitle(f"Paired differences vs {reference} — {experiment}", fontsize=12)
+    fig.text(0.5, 0.935, protocol_text(protocol, experiment, records) +
+             f"\nΔ = selector − {reference} on the same (map, trial, period), averaged per map;"
+             "\nerror bars: 95% CI over maps, t(0.975, n_maps−1)·SE (none with one map); "
+             "a bar crossing 0 = no ordering", ha="center", va="top", fontsize=8, color="0.25")
+    fig.tight_layout(rect=(0, 0, 1, 0.885))
+    return fig
+
+
+# ---------------------------------------------------------------- Fig. 2b
+
+def example_selectors(examples: Mapping, experiment: str) -> list[str]:
+    found = {k.split("/")[1] for k in examples.keys()
+             if k.startswith(experiment + "/") and k.count("/") == 2 and k.endswith("/path")}
+    return [s for s in SELECTOR_ORDER if s in found] + sorted(found - set(SELECTOR_ORDER))
+
+
+def _map_axes(ax, shape) -> None:
+    nx, ny = shape
+    ax.set_xlim(-0.5, ny - 0.5)
+    ax.set_ylim(-0.5, nx - 0.5)
+    ax.set_xlabel("east cell iy")
+    ax.set_ylabel("north cell ix")
+
+
+def fig_trajectories(examples: Mapping, experiment: str):
+    """One panel per selector: predicted reward map, path, start, interesting cells visited."""
+    sels = example_selectors(examples, experiment)
+    n = max(len(sels), 1)
+    ncol = min(n, 3)
+    nrow = math.ceil(n / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol + 0.8, 4.3 * nrow + 0.6), squeeze=False)
+    interest = np.asarray(examples[f"{experiment}/interest"], bool) if f"{experiment}/interest" in examples else None
+    im = None
+    for ax, s in zip(axes.flat, sels):
+        path = np.asarray(examples[f"{experiment}/{s}/path"]).reshape(-1, 2).astype(int)
+        key = f"{experiment}/{s}/reward_map"
+        rmap = np.asarray(examples[key], float) if key in examples else None
+        if rmap is not None:
+            im = ax.imshow(rmap, origin="lower", cmap="viridis", vmin=0.0, vmax=1.0, interpolation="nearest")
+        shape = rmap.shape if rmap is not None else (interest.shape if interest is not None else
+                                                      tuple(path.max(axis=0) + 1) if len(path) else (1, 1))
+        if len(path):
+            ax.plot(path[:, 1], path[:, 0], "-", color="white", lw=0.9, alpha=0.9)
+            ax.plot(path[0, 1], path[0, 0], marker="*", color="white", mec="k", ms=13, ls="none", label="start")
+            if interest is not None:
+                cells = np.unique(path, axis=0)
+                ok = ((cells >= 0).all(axis=1) & (cells[:, 0] < interest.shape[0]) & (cells[:, 1] < interest.shape[1]))
+                cells = cells[ok]
+                hit = cells[interest[cells[:, 0], cells[:, 1]]]
+                ax.plot(hit[:, 1], hit[:, 0], "s", color="#FF3B30", ms=3, mec="none", ls="none",
+                        label=f"interesting visited ({len(hit)})")
+        rk = f"{experiment}/{s}/reward_rate"
+        rate = float(np.asarray(examples[rk])) if rk in examples else math.nan
+        ax.set_title(f"{s}: {rate:.3f} interesting cells/step", fontsize=10, color=color(s))
+        _map_axes(ax, shape)
+        ax.legend(fontsize=7, loc="upper right", framealpha=0.8)
+    for ax in list(axes.flat)[len(sels):]:
+        ax.axis("off")
+    if not sels:
+        _empty(axes.flat[0], f"no example trajectories for {experiment}")
+    if im is not None:
+        cb = fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.85, pad=0.02)
+        cb.set_label("predicted reward P(interesting)")
+    period = float(np.asarray(examples["period"])) if "period" in examples else math.nan
+    fig.suptitle(f"Example trajectories — {experiment}, map 0, trial 0, labelling period {period:g} steps\n"
+                 "background: final predicted reward map; origin lower-left, north up", fontsize=11)
+    return fig
+
+
+# ---------------------------------------------------------------- Fig. 2a
+
+def topic_image(topic_z: np.ndarray) -> tuple[np.ndarray, list]:
+    """RGB image of a topic map: hue = argmax topic, brightness = concentration.
+
+    Brightness scales linearly from 0.25 at a uniform mix (max_k z = 1/d) to
+    1 at a pure topic (max_k z = 1). Returns (rgb (nx, ny, 3), topic colours).
+    """
+    z = np.asarray(topic_z, float)
+    d = z.shape[-1]
+    cmap = plt.get_cmap("tab10" if d <= 10 else "tab20")
+    colours = [cmap(k % cmap.N)[:3] for k in range(d)]
+    k = z.argmax(axis=-1)
+    conc = z.max(axis=-1)
+    level = np.clip((conc - 1.0 / d) / (1.0 - 1.0 / d), 0, 1) if d > 1 else np.ones_like(conc)
+    rgb = np.asarray(colours)[k] * (0.25 + 0.75 * level)[..., None]
+    return rgb, colours
+
+
+def fig_maps(examples: Mapping, experiment: str):
+    """Topic map (colour = argmax topic, brightness = max_k z) beside the interest map."""
+    fig, (ax_t, ax_i) = plt.subplots(1, 2, figsize=(11, 5.2))
+    zk, ik = f"{experiment}/topic_z", f"{experiment}/interest"
+    if zk in examples:
+        z = np.asarray(examples[zk])
+        rgb, colours = topic_image(z)
+        ax_t.imshow(rgb, origin="lower", interpolation="nearest")
+        handles = [Patch(color=c, label=f"topic {k}") for k, c in enumerate(colours)]
+        ax_t.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
+        _map_axes(ax_t, z.shape[:2])
+    else:
+        _empty(ax_t, "no topic map")
+    ax_t.set_title("topic map: colour = most likely topic,\nbrightness = concentration max_k z", fontsize=10)
+    if ik in examples:
+        interest = np.asarray(examples[ik], bool)
+        ax_i.imshow(interest.astype(float), origin="lower", interpolation="nearest",
+                    cmap=ListedColormap(["#F2F2F2", "#D55E00"]), vmin=0, vmax=1)
+        ax_i.legend(handles=[Patch(color="#D55E00", label="interesting"),
+                             Patch(color="#F2F2F2", label="not interesting", ec="0.6")],
+                    fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
+        _map_axes(ax_i, interest.shape)
+        ax_i.set_title(f"interest map R(x): {interest.mean():.1%} of cells interesting", fontsize=10)
+    else:
+        _empty(ax_i, "no interest map")
+    fig.suptitle(f"World of map 0 — {experiment} (origin lower-left, north up)", fontsize=12)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    return fig
+
+
+# ---------------------------------------------------------------- everything
+
+def _save(fig, path: Path) -> Path:
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def plot_study(study_dir: str | Path, reference: str = S.REFERENCE) -> list[Path]:
+    """Write every figure into ``study_dir/figures/`` and summary.md/.csv into ``study_dir``.
+
+    Reads ``study.json`` (optional), ``results.jsonl`` and ``examples.npz``
+    (optional: without it the trajectory and map figures are skipped).
+    Returns the paths written.
+    """
+    from sim.experiment import EXAMPLES_FILE, PROTOCOL_FILE, read_results
+    study_dir = Path(study_dir)
+    if not study_dir.is_dir():
+        raise FileNotFoundError(f"study folder {study_dir} does not exist")
+    pfile = study_dir / PROTOCOL_FILE
+    protocol = json.loads(pfile.read_text()) if pfile.exists() else {}
+    records = read_results(study_dir)
+    seen = {r.get("experiment") for r in records if r.get("experiment")}
+    experiments = [e for e in protocol.get("experiments", []) if e in seen] + sorted(
+        seen - set(protocol.get("experiments", [])))
+    fig_dir = study_dir / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    written: list[Path] = []
+    for exp in experiments:
+        written.append(_save(fig_reward_and_cross_entropy(records, exp, protocol),
+                             fig_dir / f"{exp}_reward_cross_entropy.png"))
+        written.append(_save(fig_paired_differences(records, exp, protocol, reference),
+                             fig_dir / f"{exp}_paired_vs_{reference}.png"))
+    efile = study_dir / EXAMPLES_FILE
+    if efile.exists():
+        with np.load(efile) as npz:
+            examples = {k: npz[k] for k in npz.files}
+        ex_exps = sorted({k.split("/")[0] for k in examples if "/" in k})
+        for exp in [e for e in experiments if e in ex_exps] + [e for e in ex_exps if e not in experiments]:
+            if example_selectors(examples, exp):
+                written.append(_save(fig_trajectories(examples, exp), fig_dir / f"{exp}_trajectories.png"))
+            if f"{exp}/topic_z" in examples or f"{exp}/interest" in examples:
+                written.append(_save(fig_maps(examples, exp), fig_dir / f"{exp}_maps.png"))
+    written += S.write_summary(study_dir, records, protocol, experiments, SELECTOR_ORDER, reference)
+    return written
