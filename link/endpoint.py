@@ -43,7 +43,7 @@ are fragmented, and :meth:`push` refuses any above ``max_payload_bytes``.
 
 *Receiving.* :meth:`Endpoint.receive` parses a frame; malformed frames (random
 bytes, truncated, wrong version, contradictory fragments) are counted in
-``stats.malformed`` and dropped without raising. Pieces of a message are
+``stats.malformed`` and dropped without raising (every frame carries a CRC-8). Pieces of a message are
 merged by offset in any order, with repeats; incomplete messages are dropped
 ``reassembly_timeout_s`` after their last piece arrived. A completed message is
 delivered once: its (sender node, wire id) is remembered for
@@ -360,7 +360,7 @@ class Endpoint:
         msg = _Outgoing(
             msg_id=self._next_msg_id, wire_id=self._alloc_wire_id(), payload=payload, pushed_at=now,
             expires_at=now + cfg.ttl_s if cfg.ttl_s is not None else math.inf, ready_at=ready_at,
-            fragmented=wire.data_record_size(len(payload), to_end=True) > self.frame_bytes - wire.FRAME_HEADER_BYTES,
+            fragmented=wire.data_record_size(len(payload), to_end=True) > self.frame_bytes - wire.FRAME_OVERHEAD_BYTES,
         )
         self._next_msg_id += 1
         queue.messages.append(msg)
@@ -377,7 +377,7 @@ class Endpoint:
         self._housekeep(now)
         if not self._acks_owed and not any(q.head() for q in self._classes.values()):
             return self._nothing()
-        capacity = self.frame_bytes - wire.FRAME_HEADER_BYTES
+        capacity = self.frame_bytes - wire.FRAME_OVERHEAD_BYTES
         frames: list[bytes] = []
         for _ in range(self.frames_per_transmission):
             records: list[wire.Record] = []

@@ -5,8 +5,9 @@ Theory of operation
 At 80 bps every byte costs a tenth of a second, so framing is hand-packed.
 A frame is one header byte followed by records::
 
-    frame   := header record*
+    frame   := header record* crc
     header  := u8   version (bits 7-6, always 1) | node_id (bits 5-0, 0..63)
+    crc     := u8   CRC-8 (poly 0x07) of everything before it
     record  := data | frag | frag_last | ack
     type    := u8   kind (bits 7-6) | ack_required (bit 5) | to_end (bit 4) | class (bits 3-0)
     data      (kind 0): type  u16 msg_id          [len varint]  bytes   -- a whole message
@@ -18,6 +19,12 @@ Integers are big-endian; ``varint`` is unsigned LEB128 (1 byte below 128, 2
 below 16384, at most 3). ``to_end`` means the record runs to the end of the
 frame, so the last record needs no length byte. ``class`` is the index of the
 message class in the endpoints' sorted class table (both ends must share it).
+
+The CRC costs one byte per frame. Real modems already drop frames that fail
+their own CRC, so this one is for what they cannot see: truncation by a relay
+or driver, a peer speaking another version, bytes that were never a frame. It
+lets about 1 in 256 random inputs through to the parser, which must then still
+make sense of them.
 
 Fragments carry a *byte offset* rather than "index i of n": a piece can then be
 cut to whatever room is left in a frame (after acks or another message), and
@@ -50,9 +57,32 @@ KIND_FRAG_LAST = 3
 _U16 = struct.Struct(">H")
 
 FRAME_HEADER_BYTES = 1
+FRAME_TRAILER_BYTES = 1
+FRAME_OVERHEAD_BYTES = FRAME_HEADER_BYTES + FRAME_TRAILER_BYTES
 ACK_RECORD_BASE_BYTES = 1
 ACK_ID_BYTES = 2
 DATA_HEADER_BYTES = 3  # type + u16 id, before offset/length
+
+
+def _crc8_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x07) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8 = _crc8_table()
+
+
+def crc8(data: bytes) -> int:
+    """CRC-8/SMBUS (poly 0x07, init 0): ``crc8(b"123456789") == 0xF4``."""
+    crc = 0
+    for byte in data:
+        crc = _CRC8[crc ^ byte]
+    return crc
 
 
 class FrameError(ValueError):
@@ -165,6 +195,7 @@ def encode_frame(node_id: int, records: list[Record]) -> bytes:
         if not to_end:
             _put_varint(out, len(rec.data))
         out += rec.data
+    out.append(crc8(out))
     return bytes(out)
 
 
@@ -179,8 +210,11 @@ def decode_frame(frame: bytes) -> tuple[int, list[Record]]:
 
 
 def _decode(buf: bytes) -> tuple[int, list[Record]]:
-    if not buf:
-        raise FrameError("empty frame")
+    if len(buf) < FRAME_OVERHEAD_BYTES:
+        raise FrameError(f"frame of {len(buf)} bytes is shorter than header + CRC")
+    if crc8(buf[:-1]) != buf[-1]:
+        raise FrameError("CRC mismatch (truncated or corrupted frame)")
+    buf = buf[:-1]
     header = buf[0]
     if header >> 6 != VERSION:
         raise FrameError(f"unknown frame version {header >> 6}")
