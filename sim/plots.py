@@ -134,7 +134,7 @@ def fig_reward_and_cross_entropy(records: list[dict], experiment: str, protocol:
     fig.text(0.5, 0.935, protocol_text(protocol, experiment, records) +
              "\nlines: mean of per-map means; bands: ±1 SE over per-map means (none with one map)",
              ha="center", va="top", fontsize=8, color="0.25")
-    fig.tight_layout(rect=(0, 0, 1, 0.9))
+    fig.tight_layout(rect=(0, 0, 1, 0.925))
     return fig
 
 
@@ -178,7 +178,7 @@ def fig_paired_differences(records: list[dict], experiment: str, protocol: Mappi
              f"\nΔ = selector − {reference} on the same (map, trial, period), averaged per map;"
              "\nerror bars: 95% CI over maps, t(0.975, n_maps−1)·SE (none with one map); "
              "a bar crossing 0 = no ordering", ha="center", va="top", fontsize=8, color="0.25")
-    fig.tight_layout(rect=(0, 0, 1, 0.885))
+    fig.tight_layout(rect=(0, 0, 1, 0.905))
     return fig
 
 
@@ -204,7 +204,8 @@ def fig_trajectories(examples: Mapping, experiment: str):
     n = max(len(sels), 1)
     ncol = min(n, 3)
     nrow = math.ceil(n / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol + 0.8, 4.3 * nrow + 0.6), squeeze=False)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.9 * ncol + 1.2, 3.9 * nrow + 1.3), squeeze=False,
+                             layout="constrained")
     interest = np.asarray(examples[f"{experiment}/interest"], bool) if f"{experiment}/interest" in examples else None
     im = None
     for ax, s in zip(axes.flat, sels):
@@ -213,33 +214,45 @@ def fig_trajectories(examples: Mapping, experiment: str):
         rmap = np.asarray(examples[key], float) if key in examples else None
         if rmap is not None:
             im = ax.imshow(rmap, origin="lower", cmap="viridis", vmin=0.0, vmax=1.0, interpolation="nearest")
-        shape = rmap.shape if rmap is not None else (interest.shape if interest is not None else
-                                                      tuple(path.max(axis=0) + 1) if len(path) else (1, 1))
+        if rmap is not None:
+            shape = rmap.shape
+        elif interest is not None:
+            shape = interest.shape
+        else:
+            shape = tuple(path.max(axis=0) + 1) if len(path) else (1, 1)
+        n_hit = 0
         if len(path):
-            ax.plot(path[:, 1], path[:, 0], "-", color="white", lw=0.9, alpha=0.9)
-            ax.plot(path[0, 1], path[0, 0], marker="*", color="white", mec="k", ms=13, ls="none", label="start")
             if interest is not None:
                 cells = np.unique(path, axis=0)
                 ok = ((cells >= 0).all(axis=1) & (cells[:, 0] < interest.shape[0]) & (cells[:, 1] < interest.shape[1]))
                 cells = cells[ok]
                 hit = cells[interest[cells[:, 0], cells[:, 1]]]
-                ax.plot(hit[:, 1], hit[:, 0], "s", color="#FF3B30", ms=3, mec="none", ls="none",
-                        label=f"interesting visited ({len(hit)})")
+                n_hit = len(hit)
+                ax.plot(hit[:, 1], hit[:, 0], "o", color="#FF3B30", ms=4, mec="none", ls="none", zorder=2,
+                        label="interesting cell visited")
+            ax.plot(path[:, 1], path[:, 0], "-", color="white", lw=0.8, zorder=3, label="path")
+            ax.plot(path[0, 1], path[0, 0], marker="*", color="white", mec="k", ms=14, ls="none", zorder=4,
+                    label="start")
         rk = f"{experiment}/{s}/reward_rate"
         rate = float(np.asarray(examples[rk])) if rk in examples else math.nan
-        ax.set_title(f"{s}: {rate:.3f} interesting cells/step", fontsize=10, color=color(s))
+        ax.set_title(f"{s}: {rate:.3f} cells/step ({n_hit} interesting)", fontsize=10, color=color(s))
         _map_axes(ax, shape)
-        ax.legend(fontsize=7, loc="upper right", framealpha=0.8)
     for ax in list(axes.flat)[len(sels):]:
         ax.axis("off")
     if not sels:
         _empty(axes.flat[0], f"no example trajectories for {experiment}")
+    else:
+        handles, labels = axes.flat[0].get_legend_handles_labels()
+        if handles:
+            fig.legend(handles, labels, loc="outside lower center", ncol=len(handles), fontsize=9,
+                       facecolor="0.85")
     if im is not None:
-        cb = fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.85, pad=0.02)
+        cb = fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8)
         cb.set_label("predicted reward P(interesting)")
     period = float(np.asarray(examples["period"])) if "period" in examples else math.nan
-    fig.suptitle(f"Example trajectories — {experiment}, map 0, trial 0, labelling period {period:g} steps\n"
-                 "background: final predicted reward map; origin lower-left, north up", fontsize=11)
+    fig.suptitle(f"Example trajectories — {experiment}, map 0, trial 0, labelling period {period:g} steps, "
+                 f"{len(path) if sels else 0} steps\nbackground: final predicted reward map (shared scale 0..1); "
+                 "title: reward rate (interesting cells / step); origin lower-left, north up", fontsize=10)
     return fig
 
 

@@ -250,6 +250,8 @@ def verdict(e: Estimate, a: str, b: str, higher_is_better: bool = True) -> str:
         return "no paired data"
     if e.n_maps < 2:
         return "one map only, no CI: no ordering can be read"
+    if e.mean == 0 and e.se == 0:
+        return f"identical on every map: {a} and {b} behave the same here"
     if not e.excludes_zero:
         return "95% CI includes 0: no ordering can be read"
     higher = e.mean > 0
@@ -347,13 +349,16 @@ def relative_gains(records: list[dict], experiment: str, order: Iterable[str] = 
             if not others or p not in rr[reference]:
                 out.append(f"- period {_period(p)}: no other selector to compare.")
                 continue
-            _, best = max(others)
+            top = max(m for m, _ in others)
+            tied = [s for m, s in others if m == top]
+            best = tied[0]
             d = paired(records, experiment, reference, best, "reward_rate").get(p, EMPTY)
             base = rr[best][p].mean
             rel = _pct(d.mean, base)
             rel_ci = _pct(d.ci95, base)
             rel_s = f"{rel:+.1f}%" + (f" ± {rel_ci:.1f}%" if math.isfinite(rel_ci) else "")
-            out.append(f"- {reference} − {best} at period {_period(p)}: {fmt_pm(d, signed=True)} "
+            tie_s = f" (tied with {', '.join(tied[1:])})" if len(tied) > 1 else ""
+            out.append(f"- {reference} − {best}{tie_s} at period {_period(p)}: {fmt_pm(d, signed=True)} "
                        f"interesting cells/step ({rel_s} of {best}'s mean {fmt(base)}; "
                        f"{d.n_maps} maps, {d.n} pairs) — {verdict(d, reference, best)}.")
     lm = lawnmower(records, experiment)
@@ -371,7 +376,8 @@ def relative_gains(records: list[dict], experiment: str, order: Iterable[str] = 
         present = [(rr[s][p].mean, s) for s in sels if p in rr[s] and math.isfinite(rr[s][p].mean)]
         if not present:
             continue
-        _, best = max(present)
+        # the best mean; on a tie the reference counts as best (no duplicate line)
+        _, _, best = max((m, s == reference, s) for m, s in present)
         cands = [reference] if reference in sels else []
         if best not in cands:
             cands.append(best)
@@ -426,7 +432,9 @@ def summary_markdown(records: list[dict], protocol: Mapping, experiments: Iterab
             lines.append(f"| {period} | {r['selector']} | {r['n_maps']} | {r['n_rollouts']} | {fmt_pm(rr)} "
                          f"| {fmt_pm(ce)} | {fmt_pm(dr, signed=True)} | {ex_s} |")
         lines += ["", "### Relative gains computed from the data", ""]
-        lines += relative_gains(records, exp, order, reference)
+        for sentence in relative_gains(records, exp, order, reference):
+            # a paragraph between lists needs blank lines around it in Markdown
+            lines += [sentence] if sentence.startswith("- ") else ["", sentence, ""]
         lines.append("")
     return "\n".join(lines)
 
