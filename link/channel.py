@@ -112,7 +112,11 @@ class ChannelConfig:
             if len(interval) != 2:
                 raise ConfigError(f"blackouts[{i}]", f"must be (start_s, end_s), got {interval!r}")
             start, end = interval
-            if not (math.isfinite(start) and end > start):
+            try:
+                ok = math.isfinite(start) and end > start
+            except TypeError:
+                ok = False
+            if not ok:
                 raise ConfigError(f"blackouts[{i}]", f"need a finite start_s < end_s, got {interval!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError("seed", f"must be a non-negative integer, got {self.seed!r}")

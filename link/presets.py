@@ -129,10 +129,31 @@ def _apply(name: str, direction: str, base: ChannelConfig, changes: dict[str, An
         data["latency_s"] = None
     data.update(changes)
     data = {k: v for k, v in data.items() if v is not None}
+    # blackouts are coerced here rather than by build_config, whose fixed-length
+    # tuple coercion in shared/config.py swaps value and type (reported upstream).
+    blackouts = data.pop("blackouts", ())
     try:
-        return build_config(ChannelConfig, overrides={k: v for k, v in data.items()})
+        config = build_config(ChannelConfig, overrides=data)
+        config = dataclasses.replace(config, blackouts=_coerce_blackouts(blackouts))
+        config.validate()
+        return config
     except ConfigError as exc:
         raise ConfigError(f"{name}.{direction}.{exc.field}", exc.problem) from None
+
+
+def _coerce_blackouts(value: Any) -> tuple[tuple[float, float], ...]:
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError("blackouts", f"expected a list of [start_s, end_s], got {value!r}")
+    out = []
+    for i, interval in enumerate(value):
+        if not isinstance(interval, (list, tuple)) or len(interval) != 2:
+            raise ConfigError(f"blackouts[{i}]", f"expected [start_s, end_s], got {interval!r}")
+        try:
+            start, end = (float(x) for x in interval)
+        except (TypeError, ValueError):
+            raise ConfigError(f"blackouts[{i}]", f"expected two numbers, got {interval!r}") from None
+        out.append((start, end))
+    return tuple(out)
 
 
 # Corobot's message classes. Priorities: command > label > label_request > telemetry > heartbeat.

@@ -1,0 +1,139 @@
+"""The presets table: device numbers, overrides, default queues, and each preset end to end."""
+
+from __future__ import annotations
+
+import pytest
+
+from link.channel import ChannelConfig
+from link.endpoint import TOPSIDE, VEHICLE, Acked, Endpoint, LinkSimulator
+from link.presets import DEFAULT_QUEUES, PRESETS, preset
+from shared.errors import ConfigError
+
+ACOUSTIC = ("whoi-fsk0", "whoi-psk5", "nanomodem")
+
+
+def test_table_is_consistent():
+    assert set(PRESETS) == {"whoi-fsk0", "whoi-psk5", "nanomodem", "iridium-sbd", "lan"}
+    for name, p in PRESETS.items():
+        assert p.name == name and p.description
+        for config in (p.up, p.down):
+            assert isinstance(config, ChannelConfig)
+            config.validate()
+            assert config.loss_probability == 0.0 and config.blackouts == ()
+        assert p.up.half_duplex == p.down.half_duplex
+        assert preset(name) == (p.up, p.down)
+
+
+@pytest.mark.parametrize("name, bitrate, frame, frames", [
+    ("whoi-fsk0", 80.0, 32, 1),
+    ("whoi-psk5", 5000.0, 256, 8),
+    ("nanomodem", 640.0, 64, 1),
+])
+def test_acoustic_presets_match_devices(name, bitrate, frame, frames):
+    up, down = preset(name)
+    for c in (up, down):
+        assert (c.bitrate_bps, c.frame_bytes, c.frames_per_transmission) == (bitrate, frame, frames)
+        assert c.half_duplex
+        assert c.range_m == 1000.0 and c.one_way_latency_s == pytest.approx(1000.0 / 1500.0)
+        assert c.overhead_s_per_transmission > 0
+
+
+def test_iridium_mo_mt_sizes_and_latency():
+    up, down = preset("iridium-sbd")
+    assert (up.frame_bytes, down.frame_bytes) == (340, 270)
+    for c in (up, down):
+        # a full message takes seconds to tens of seconds end to end
+        assert 5.0 <= c.full_transmission_s() <= 30.0
+        effective_bps = c.packet_bytes * 8 / c.full_transmission_s()
+        assert 50.0 < effective_bps < 400.0
+
+
+def test_lan_is_fast():
+    up, down = preset("lan")
+    assert up.one_way_latency_s == 0.001 and up.bitrate_bps >= 1e7 and up.frame_bytes >= 1500
+    assert not up.half_duplex
+
+
+def test_unknown_preset_lists_known():
+    with pytest.raises(ConfigError) as info:
+        preset("tin-can")
+    assert "whoi-fsk0" in str(info.value) and "iridium-sbd" in str(info.value)
+
+
+def test_overrides_both_and_one_direction():
+    up, down = preset("whoi-fsk0", range_m=3000.0, up_loss_probability=0.25, seed="7")
+    assert up.one_way_latency_s == pytest.approx(2.0) and down.one_way_latency_s == pytest.approx(2.0)
+    assert (up.loss_probability, down.loss_probability) == (0.25, 0.0)
+    assert up.seed == 7  # strings from a CLI are coerced
+
+
+def test_direction_specific_override_beats_shared():
+    up, down = preset("nanomodem", down_bitrate_bps=100.0, bitrate_bps=200.0)
+    assert (up.bitrate_bps, down.bitrate_bps) == (200.0, 100.0)
+
+
+def test_latency_override_replaces_range():
+    up, _ = preset("whoi-psk5", latency_s=0.1)
+    assert up.range_m is None and up.one_way_latency_s == 0.1
+    up, _ = preset("iridium-sbd", range_m=1500.0)
+    assert up.latency_s is None and up.one_way_latency_s == 1.0
+
+
+def test_blackouts_override():
+    up, _ = preset("whoi-fsk0", blackouts=[[10, 20]])
+    assert up.blackouts == ((10.0, 20.0),)
+
+
+@pytest.mark.parametrize("overrides, field", [
+    (dict(bogus=1), "whoi-fsk0.bogus"),
+    (dict(up_bogus=1), "whoi-fsk0.up_bogus"),
+    (dict(bitrate_bps=-1.0), "whoi-fsk0.up.bitrate_bps"),
+    (dict(down_loss_probability=2.0), "whoi-fsk0.down.loss_probability"),
+    (dict(frame_bytes="big"), "whoi-fsk0.up.frame_bytes"),
+    (dict(blackouts=[[20, 10]]), "whoi-fsk0.up.blackouts[0]"),
+    (dict(up_blackouts=[["a", 1]]), "whoi-fsk0.up.blackouts[0]"),
+])
+def test_bad_overrides_name_the_field(overrides, field):
+    with pytest.raises(ConfigError) as info:
+        preset("whoi-fsk0", **overrides)
+    assert info.value.field == field
+
+
+def test_default_queues():
+    assert set(DEFAULT_QUEUES) == {"label_request", "label", "command", "telemetry", "heartbeat"}
+    for name, q in DEFAULT_QUEUES.items():
+        q.validate(name + ".")
+    assert DEFAULT_QUEUES["command"].priority == max(q.priority for q in DEFAULT_QUEUES.values())
+    assert DEFAULT_QUEUES["command"].ack_required and DEFAULT_QUEUES["label"].ack_required
+    assert DEFAULT_QUEUES["label"].order == "fifo"
+    assert DEFAULT_QUEUES["label_request"].order == "newest_first"
+    assert DEFAULT_QUEUES["telemetry"].max_len == 1 and DEFAULT_QUEUES["telemetry"].order == "newest_first"
+    assert DEFAULT_QUEUES["telemetry"].priority < DEFAULT_QUEUES["label_request"].priority
+    assert DEFAULT_QUEUES["telemetry"].ttl_s is not None
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+def test_label_round_trip_on_every_preset(name):
+    """A 300-byte thumbnail up, a 10-byte label back, acked: within a bound derived from the preset."""
+    up, down = preset(name)
+    sim = LinkSimulator(up, down, DEFAULT_QUEUES, seed=1)
+    sim.push(VEHICLE, "label_request", bytes(300), now=0.0)
+    arrivals = {}
+    while (t := sim.next_deadline()) is not None and t < 3600.0:
+        for t_arrive, side, msg in sim.run_until(t):
+            arrivals[msg.msg_class] = t_arrive
+            if side == TOPSIDE:
+                sim.push(TOPSIDE, "label", bytes(10), now=t_arrive)
+    assert set(arrivals) == {"label_request", "label"}
+    n_up = -(-300 // (up.frame_bytes - 6)) // up.frames_per_transmission + 1  # transmissions, generously
+    assert arrivals["label_request"] <= n_up * up.full_transmission_s() + 1e-9
+    assert arrivals["label"] - arrivals["label_request"] <= down.full_transmission_s() + 1e-9
+    assert any(isinstance(e, Acked) for _, _, e in sim.events())
+
+
+@pytest.mark.parametrize("name", ACOUSTIC)
+def test_default_queues_fit_every_acoustic_frame(name):
+    up, down = preset(name)
+    for c in (up, down):
+        Endpoint(DEFAULT_QUEUES, frame_bytes=c.frame_bytes, frames_per_transmission=c.frames_per_transmission,
+                 node_id=1, default_retry_timeout_s=60.0)
