@@ -1,0 +1,1 @@
+"""The ``corobot`` command: one entry point that dispatches to each part's CLI module."""

@@ -115,6 +115,11 @@ def trial_seed(config: StudyConfig, experiment: str, map_index: int, trial: int)
     return derive_seed(config.seed, EXPERIMENTS.index(experiment), map_index, trial, 7)
 
 
+def _single_threaded_blas() -> None:
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(1)  # tiny matrices: BLAS threads only fight the other workers
+
+
 def run_unit(args: tuple[StudyConfig, str, int, int]) -> list[dict]:
     """All rollouts of one (experiment, map, trial); returns their records."""
     config, experiment, map_index, trial = args
@@ -206,7 +211,7 @@ def run_study(config: StudyConfig, out_dir: str | Path, *, workers: int | None =
             results = map(run_unit, todo)
             pool = None
         else:
-            pool = get_context("spawn").Pool(workers)
+            pool = get_context("spawn").Pool(workers, initializer=_single_threaded_blas)
             results = pool.imap_unordered(run_unit, todo)
         try:
             for unit_records in results:

@@ -93,39 +93,49 @@ class Planner:
         """
         c = self.config
         nx, ny = shape
-        K, L = c.n_sequences, c.primitive_length
-        pos = np.tile(np.asarray(position, dtype=float), (K, 1))
-        head = np.full(K, float(heading_rad))
-        steps = np.arange(1, L + 1, dtype=float)
-        all_pos, all_head = [], []
-        for _ in range(c.sequence_length):
-            angles = head[:, None] + self.relative_angles_[None, :]  # (K, P)
-            end = pos[:, None, :] + L * np.stack([np.cos(angles), np.sin(angles)], -1)
-            ok = self._inside(end, nx, ny)
-            choice = self._draw(ok, rng)
-            chosen = angles[np.arange(K), np.maximum(choice, 0)]
-            stuck = choice < 0
-            if stuck.any():
-                back = head[stuck] + np.pi
-                end_back = pos[stuck] + L * np.stack([np.cos(back), np.sin(back)], -1)
-                chosen[stuck] = back
-                still = ~self._inside(end_back, nx, ny)
-                stuck_idx = np.flatnonzero(stuck)[still]
-            else:
-                stuck_idx = np.zeros(0, dtype=int)
-            direction = np.stack([np.cos(chosen), np.sin(chosen)], -1)  # (K, 2)
-            seg = pos[:, None, :] + steps[None, :, None] * direction[:, None, :]
-            seg[stuck_idx] = pos[stuck_idx, None, :]  # nowhere to go: stay put
-            all_pos.append(seg)
-            all_head.append(np.repeat(chosen[:, None], L, 1))
-            pos, head = seg[:, -1, :], chosen
-        positions = np.concatenate(all_pos, 1)
-        headings = np.concatenate(all_head, 1)
+        K, L, S = c.n_sequences, c.primitive_length, c.sequence_length
+        u = rng.random((K, S))  # one uniform per primitive choice, drawn up front either way
+        x, y = position
+        reach = L * S + 0.5
+        if reach <= x < nx - 0.5 - reach and reach <= y < ny - 0.5 - reach:
+            # Far from every edge no primitive can leave the map: all are admissible.
+            choice = np.floor(u * c.n_primitives).astype(int)
+            seg_heading = heading_rad + np.cumsum(self.relative_angles_[choice], axis=1)  # (K, S)
+            headings = np.repeat(seg_heading, L, axis=1)
+            steps = np.stack([np.cos(headings), np.sin(headings)], -1)
+            positions = np.asarray(position, dtype=float) + np.cumsum(steps, axis=1)
+        else:
+            positions, headings = self._sample_near_edges(position, heading_rad, nx, ny, u)
         ix = np.clip(np.rint(positions[..., 0]).astype(int), 0, nx - 1)
         iy = np.clip(np.rint(positions[..., 1]).astype(int), 0, ny - 1)
         cells = ix * ny + iy
         return TrajectorySet(positions=positions, headings=headings, cells=cells,
                              counted=_first_unvisited(cells, visited_flat))
+
+    def _sample_near_edges(self, position, heading_rad, nx, ny, u):
+        """Primitive by primitive, each drawn among the admissible ones (module docstring)."""
+        c = self.config
+        K, L = c.n_sequences, c.primitive_length
+        pos = np.tile(np.asarray(position, dtype=float), (K, 1))
+        head = np.full(K, float(heading_rad))
+        steps = np.arange(1, L + 1, dtype=float)
+        all_pos, all_head = [], []
+        for s in range(c.sequence_length):
+            angles = head[:, None] + self.relative_angles_[None, :]  # (K, P)
+            end = pos[:, None, :] + L * np.stack([np.cos(angles), np.sin(angles)], -1)
+            choice = self._draw(self._inside(end, nx, ny), u[:, s])
+            chosen = angles[np.arange(K), np.maximum(choice, 0)]
+            stuck = np.flatnonzero(choice < 0)
+            chosen[stuck] = head[stuck] + np.pi  # facing out of a corner: turn back
+            end_back = pos[stuck] + L * np.stack([np.cos(chosen[stuck]), np.sin(chosen[stuck])], -1)
+            stay = stuck[~self._inside(end_back, nx, ny)]
+            direction = np.stack([np.cos(chosen), np.sin(chosen)], -1)  # (K, 2)
+            seg = pos[:, None, :] + steps[None, :, None] * direction[:, None, :]
+            seg[stay] = pos[stay, None, :]  # nowhere to go: stay put
+            all_pos.append(seg)
+            all_head.append(np.repeat(chosen[:, None], L, 1))
+            pos, head = seg[:, -1, :], chosen
+        return np.concatenate(all_pos, 1), np.concatenate(all_head, 1)
 
     @staticmethod
     def _inside(points: np.ndarray, nx: int, ny: int) -> np.ndarray:
@@ -133,10 +143,9 @@ class Planner:
         return (x >= -0.5) & (x < nx - 0.5) & (y >= -0.5) & (y < ny - 0.5)
 
     @staticmethod
-    def _draw(ok: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Index of a uniformly drawn True per row of ``ok`` (K, P); -1 where a row has none."""
+    def _draw(ok: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Index of the True picked by uniforms ``u`` (K,) per row of ``ok`` (K, P); -1 where none."""
         counts = ok.sum(1)
-        u = rng.random(ok.shape[0])
         target = np.floor(u * counts).astype(int)  # which admissible one, 0-based
         rank = np.cumsum(ok, 1) - 1
         hit = ok & (rank == target[:, None])

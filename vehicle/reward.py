@@ -9,9 +9,9 @@ no labels at all that is 0.5 everywhere, so the planner simply explores.
 
 The selectors need hundreds of "what if this image had label y" refits per
 query. :meth:`RewardModel.refit_with` solves them all at once: a vectorised
-Newton iteration (with backtracking, so every step decreases the objective)
-warm-started from the current fit, on the same objective scikit-learn
-minimises: ``0.5 * |w|^2 + C * sum_i logloss(y_i, w.z_i + b)``. Each extra
+Newton iteration 
+warm-started from the current fit (damped until close, then full steps), on
+the same objective scikit-learn minimises: ``0.5 * |w|^2 + C * sum_i logloss(y_i, w.z_i + b)``. Each extra
 label perturbs the optimum a little, so a handful of Newton steps reach
 machine precision. Tests check the result against scikit-learn's fit.
 
@@ -100,14 +100,6 @@ class RewardModel:
         return sigmoid(augment(z) @ self.weights_)
 
     # ------------------------------------------------- batched refits
-    def _objective(self, W: np.ndarray, x_extra: np.ndarray, y_extra: np.ndarray) -> np.ndarray:
-        """Objective of each of B problems at weights W (B, p)."""
-        a = self.X_ @ W.T  # (n, B)
-        loss = np.logaddexp(0.0, a).sum(0) - (self.y_ @ a)
-        a_e = np.einsum("bp,bp->b", x_extra, W)
-        loss += np.logaddexp(0.0, a_e) - y_extra * a_e
-        return 0.5 * np.einsum("bp,bp->b", W[:, :-1], W[:, :-1]) + self.C * loss
-
     def refit_with(self, z_extra: np.ndarray, y_extra: np.ndarray) -> np.ndarray:
         """Weights after adding one temporary label, for B problems at once.
 
@@ -130,36 +122,33 @@ class RewardModel:
         return W
 
     def _newton(self, W: np.ndarray, x_e: np.ndarray, y_e: np.ndarray) -> np.ndarray:
+        """Damped Newton on B problems at once.
+
+        The step is damped by 1 / (1 + lambda) (lambda = Newton decrement) until
+        lambda < 0.25, where full steps converge quadratically -- the classical
+        scheme for self-concordant-like losses; it needs no objective
+        evaluations, so each iteration is two (n x B) products and B tiny solves.
+        """
         B, p = W.shape
         X, C = self.X_, self.C
         XX = (X[:, :, None] * X[:, None, :]).reshape(len(X), p * p)  # per-sample outer products
         reg = np.ones(p)
         reg[-1] = 0.0  # intercept is not penalised (as in scikit-learn)
+        diag = np.arange(p)
         active = np.arange(B)
-        f = self._objective(W, x_e, y_e)
         for _ in range(self.max_iter):
             Wa, xa, ya = W[active], x_e[active], y_e[active]
             P = sigmoid(X @ Wa.T)  # (n, b)
             pe = sigmoid(np.einsum("bp,bp->b", xa, Wa))
             grad = C * ((P - self.y_[:, None]).T @ X + (pe - ya)[:, None] * xa) + reg * Wa
-            S = P * (1.0 - P)
-            H = C * (S.T @ XX).reshape(-1, p, p)
+            H = C * ((P * (1.0 - P)).T @ XX).reshape(-1, p, p)
             H += C * (pe * (1 - pe))[:, None, None] * (xa[:, :, None] * xa[:, None, :])
-            H[:, np.arange(p), np.arange(p)] += reg
+            H[:, diag, diag] += reg
             step = np.linalg.solve(H, grad[:, :, None])[:, :, 0]
-            # Backtracking: halve the step for problems whose objective did not decrease.
-            t = np.ones(len(active))
-            fa = f[active]
-            for _ in range(30):
-                trial = Wa - t[:, None] * step
-                ft = self._objective(trial, xa, ya)
-                bad = ft > fa + 1e-12 * np.abs(fa)
-                if not bad.any():
-                    break
-                t[bad] *= 0.5
-            W[active] = trial
-            f[active] = ft
-            done = np.abs(t[:, None] * step).max(1) < self.tol
+            lam = np.sqrt(np.maximum(np.einsum("bp,bp->b", grad, step), 0.0))
+            t = np.where(lam < 0.25, 1.0, 1.0 / (1.0 + lam))
+            W[active] = Wa - t[:, None] * step
+            done = (lam < 0.25) & (np.abs(step).max(1) < self.tol)
             active = active[~done]
             if active.size == 0:
                 break

@@ -1,0 +1,3 @@
+from corobot.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,72 @@
+"""Run the paper's study (experiments 1 and 2) in one process under simulated time.
+
+Without flags it runs a small default (--quick, about two minutes on 2 cores);
+--full runs the paper's protocol (30 maps x 36 trials per point). Results are
+written incrementally to OUT/results.jsonl, so rerunning the same command
+resumes an interrupted study; figures and a summary table go to OUT/figures
+and OUT/summary.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from shared.cli_support import comma_list, positive_int
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    size = p.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true",
+                      help="small default study: 4 maps x 3 trials, 6 labelling periods (the default)")
+    size.add_argument("--full", action="store_true",
+                      help="the paper's protocol: 30 maps x 36 trials, 9 labelling periods from 1 to 320 steps")
+    p.add_argument("--out", type=Path, default=None,
+                   help="study folder (default: results/quick or results/full)")
+    p.add_argument("--experiments", type=comma_list(), default=None,
+                   help="comma list of voronoi (experiment 1), image (experiment 2), file (--map-file)")
+    p.add_argument("--maps", type=positive_int, default=None, help="maps (experiment 1) / interest maps (2) per point")
+    p.add_argument("--trials", type=positive_int, default=None, help="rollouts per map per point")
+    p.add_argument("--periods", type=comma_list(float), default=None,
+                   help="labelling periods in steps, comma list (a label arrives this long after its request)")
+    p.add_argument("--selectors", type=comma_list(), default=None,
+                   help="comma list of random, uniform, entropy, infogain, regret")
+    p.add_argument("--steps", type=positive_int, default=None, help="mission length in steps (one cell per step)")
+    p.add_argument("--map-size", type=positive_int, default=None, help="map side in cells (the paper: 100)")
+    p.add_argument("--seed", type=int, default=None, help="study seed; every map and trial seed derives from it")
+    p.add_argument("--map-file", default=None,
+                   help="topic map file for the 'file' experiment (.npy, .npz, .png; see docs/map-formats.md)")
+    p.add_argument("--workers", type=positive_int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--no-plots", action="store_true", help="skip figures and the summary table")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def study_config(args: argparse.Namespace):
+    from sim.experiment import QUICK, StudyConfig
+    config = StudyConfig() if args.full else QUICK
+    overrides = {"experiments": args.experiments, "n_maps": args.maps, "n_trials": args.trials,
+                 "periods": args.periods, "selectors": args.selectors, "n_steps": args.steps, "map_size": args.map_size,
+                 "seed": args.seed, "map_file": args.map_file}
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    if args.map_file and "experiments" not in overrides:
+        overrides["experiments"] = config.experiments + ("file",)
+    config = dataclasses.replace(config, **overrides)
+    config.validate()
+    return config
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.experiment import EXAMPLES_FILE, run_examples, run_study
+    config = study_config(args)
+    out = args.out or Path("results") / ("full" if args.full else "quick")
+    print(f"study: {', '.join(config.experiments)}; {config.n_maps} maps x {config.n_trials} trials x "
+          f"{len(config.periods)} periods x {len(config.selectors)} selectors = {config.n_rollouts} rollouts "
+          f"of {config.n_steps} steps -> {out}")
+    run_study(config, out, workers=args.workers, progress=not args.no_progress)
+    if not (out / EXAMPLES_FILE).exists():
+        run_examples(config, out)
+    if not args.no_plots:
+        from sim.plot_cli import plot_and_report
+        plot_and_report(out)
+    return 0

@@ -1,0 +1,85 @@
+import dataclasses
+import json
+
+import pytest
+
+from shared.errors import ConfigError
+from sim.experiment import (EXAMPLES_FILE, RESULTS_FILE, StudyConfig, completed_units, read_results,
+                            run_examples, run_study)
+
+TINY = StudyConfig(experiments=("voronoi", "image"), n_maps=2, n_trials=2, periods=(1, 8), selectors=("random", "regret"),
+                   n_steps=25, map_size=20, n_topics=4, seed=5)
+ROLLOUT_FIELDS = {"kind", "experiment", "map", "trial", "selector", "period", "reward_rate", "interesting_visited",
+                  "cross_entropy", "n_queries", "n_labels", "seconds"}
+
+
+def test_small_sweep_is_complete_well_formed_and_resumes(tmp_path):
+    records = run_study(TINY, tmp_path, workers=1, progress=False)
+    rollouts = [r for r in records if r["kind"] == "rollout"]
+    assert len(rollouts) == TINY.n_rollouts == 2 * 2 * 2 * 2 * 2
+    keys = {(r["experiment"], r["map"], r["trial"], r["period"], r["selector"]) for r in rollouts}
+    assert len(keys) == len(rollouts)
+    for r in rollouts:
+        assert set(r) == ROLLOUT_FIELDS
+        assert 0 <= r["reward_rate"] <= 1 and r["cross_entropy"] > 0
+    lawn = [r for r in records if r["kind"] == "lawnmower"]
+    assert len(lawn) == 2 * 2 * 8
+    # resuming a finished study runs nothing new
+    again = run_study(TINY, tmp_path, workers=1, progress=False)
+    assert len(again) == len(records) == len(read_results(tmp_path))
+
+
+def test_common_random_numbers_without_labels_give_equal_rollouts(tmp_path):
+    config = dataclasses.replace(TINY, experiments=("voronoi",), n_maps=1, n_trials=1, periods=(1000,))
+    rollouts = [r for r in run_study(config, tmp_path, workers=1, progress=False) if r["kind"] == "rollout"]
+    assert rollouts[0]["reward_rate"] == rollouts[1]["reward_rate"]
+
+
+def test_interrupted_study_reruns_only_the_torn_unit(tmp_path):
+    config = dataclasses.replace(TINY, experiments=("voronoi",))
+    full = run_study(config, tmp_path, workers=1, progress=False)
+    lines = (tmp_path / RESULTS_FILE).read_text().splitlines()
+    # Tear the file in the middle of the last unit's first record.
+    (tmp_path / RESULTS_FILE).write_text("\n".join(lines[:-4]) + "\n" + lines[-4][:20])
+    partial = read_results(tmp_path)
+    assert len(completed_units(config, partial)) == 3
+    resumed = run_study(config, tmp_path, workers=1, progress=False)
+    done = {(r["experiment"], r["map"], r.get("trial"), r.get("period"), r.get("selector"), r.get("path"))
+            for r in resumed}
+    assert done == {(r["experiment"], r["map"], r.get("trial"), r.get("period"), r.get("selector"), r.get("path"))
+                    for r in full}
+
+
+def test_parallel_workers_give_the_same_numbers(tmp_path):
+    config = dataclasses.replace(TINY, experiments=("voronoi",), n_trials=1)
+    serial = run_study(config, tmp_path / "a", workers=1, progress=False)
+    parallel = run_study(config, tmp_path / "b", workers=2, progress=False)
+    key = lambda r: (r["map"], r.get("trial", -1), r.get("period", -1), r.get("selector", ""), r.get("path", -1))
+    strip = lambda rs: sorted(({k: v for k, v in r.items() if k != "seconds"} for r in rs), key=key)
+    assert strip(serial) == strip(parallel)
+
+
+def test_resume_with_another_protocol_is_refused_naming_the_field(tmp_path):
+    run_study(dataclasses.replace(TINY, experiments=("voronoi",), n_maps=1, n_trials=1), tmp_path, workers=1,
+              progress=False)
+    with pytest.raises(ConfigError, match="n_steps"):
+        run_study(dataclasses.replace(TINY, experiments=("voronoi",), n_maps=1, n_trials=1, n_steps=30), tmp_path,
+                  workers=1, progress=False)
+
+
+@pytest.mark.parametrize("change, field", [(dict(selectors=("best",)), "selectors"), (dict(periods=(0,)), "periods"),
+                                           (dict(experiments=("mars",)), "experiments"),
+                                           (dict(experiments=("file",)), "map_file")])
+def test_bad_study_config_names_the_field(change, field):
+    with pytest.raises(ConfigError, match=field):
+        dataclasses.replace(TINY, **change).validate()
+
+
+def test_examples_file(tmp_path):
+    import numpy as np
+    config = dataclasses.replace(TINY, experiments=("voronoi",))
+    run_examples(config, tmp_path)
+    data = np.load(tmp_path / EXAMPLES_FILE)
+    assert data["voronoi/regret/path"].shape == (25, 2)
+    assert data["voronoi/interest"].shape == (20, 20)
+    json.dumps(float(data["period"]))

@@ -1,0 +1,73 @@
+import numpy as np
+import pytest
+
+from vehicle.planner import Planner, PlannerConfig, TrajectorySet
+
+
+def sample(position=(50.0, 50.0), heading=0.0, shape=(100, 100), seed=0, visited=None, config=PlannerConfig()):
+    visited = np.zeros(shape[0] * shape[1], bool) if visited is None else visited
+    return Planner(config).sample(position, heading, shape, visited, np.random.default_rng(seed))
+
+
+def test_primitives_are_the_papers_13_angles():
+    angles = np.rad2deg(Planner().relative_angles_)
+    assert len(angles) == 13
+    assert angles[0] == pytest.approx(-135) and angles[-1] == pytest.approx(135)
+    assert np.diff(angles) == pytest.approx(np.full(12, 22.5))
+
+
+def test_trajectory_shapes_and_unit_steps():
+    t = sample()
+    assert t.positions.shape == (50, 25, 2) and t.cells.shape == (50, 25)
+    start = np.array([50.0, 50.0])
+    steps = np.diff(np.concatenate([np.tile(start, (50, 1, 1)), t.positions], 1), axis=1)
+    np.testing.assert_allclose(np.linalg.norm(steps, axis=2), 1.0)
+
+
+def test_each_primitive_is_straight_and_turns_are_primitive_angles():
+    t = sample(heading=0.3)
+    seg = t.headings.reshape(50, 5, 5)
+    assert np.ptp(seg, axis=2).max() < 1e-12  # straight within a primitive
+    first = seg[:, 0, 0] - 0.3
+    turns = np.diff(np.concatenate([np.full((50, 1), 0.3), seg[:, :, 0]], 1), axis=1)
+    for rel in (first, turns.ravel()):
+        k = np.round(np.rad2deg(rel) / 22.5)
+        assert np.all(np.abs(k) <= 6)
+        np.testing.assert_allclose(np.rad2deg(rel), 22.5 * k, atol=1e-9)
+
+
+@pytest.mark.parametrize("position, heading", [((0.0, 0.0), np.deg2rad(225)), ((99.0, 99.0), np.deg2rad(45)),
+                                               ((0.0, 50.0), np.pi), ((3.0, 97.0), 2.0)])
+def test_trajectories_never_leave_the_map(position, heading):
+    for seed in range(20):
+        t = sample(position=position, heading=heading, seed=seed)
+        p = t.positions
+        assert np.all((p > -0.5) & (p < 99.5))
+
+
+def test_tiny_map_stays_put_rather_than_failing():
+    t = sample(position=(1.0, 1.0), shape=(3, 3))
+    assert np.all((t.positions >= -0.5) & (t.positions <= 2.5))
+
+
+def test_scores_count_each_unvisited_cell_once():
+    cells = np.array([[0, 1, 1, 2], [3, 3, 3, 3]])
+    visited = np.zeros(4, bool)
+    visited[2] = True
+    from vehicle.planner import _first_unvisited
+    counted = _first_unvisited(cells, visited)
+    assert counted.tolist() == [[True, True, False, False], [True, False, False, False]]
+    t = TrajectorySet(positions=np.zeros((2, 4, 2)), headings=np.zeros((2, 4)), cells=cells, counted=counted)
+    reward = np.array([0.1, 0.2, 0.9, 0.4])
+    assert t.scores(reward) == pytest.approx([0.3, 0.4])
+    unique, M = t.incidence()
+    assert M @ reward[unique] == pytest.approx([0.3, 0.4])
+
+
+def test_deterministic_by_seed_and_fast_path_equals_edge_path():
+    a, b = sample(seed=4), sample(seed=4)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    planner = Planner()
+    u = np.random.default_rng(4).random((50, 5))
+    pos, head = planner._sample_near_edges((50.0, 50.0), 0.0, 100, 100, u)
+    np.testing.assert_allclose(pos, a.positions, atol=1e-9)
