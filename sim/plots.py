@@ -95,8 +95,12 @@ def _band(ax, xs, est: list[S.Estimate], c: str, label: str, width: str = "se") 
     ax.plot(xs, m, "-o", color=c, label=label, lw=1.8, ms=4)
     ok = np.isfinite(h) & np.isfinite(m)
     if ok.any():
-        ax.fill_between(np.asarray(xs, float), np.where(ok, m - h, np.nan), np.where(ok, m + h, np.nan),
-                        color=c, alpha=0.18, lw=0)
+        # light fills plus thin edges: five overlapping bands stay tellable apart
+        x = np.asarray(xs, float)
+        lo, hi = np.where(ok, m - h, np.nan), np.where(ok, m + h, np.nan)
+        ax.fill_between(x, lo, hi, color=c, alpha=0.09, lw=0)
+        for edge in (lo, hi):
+            ax.plot(x, edge, "-", color=c, lw=0.6, alpha=0.55)
 
 
 # ---------------------------------------------------------------- Fig. 2c
@@ -132,9 +136,10 @@ def fig_reward_and_cross_entropy(records: list[dict], experiment: str, protocol:
         ax_r.legend(fontsize=8, ncol=3, loc="best")
     fig.suptitle(f"Reward and map cross-entropy vs labelling period — {experiment}", fontsize=12)
     fig.text(0.5, 0.935, protocol_text(protocol, experiment, records) +
-             "\nlines: mean of per-map means; bands: ±1 SE over per-map means (none with one map)",
+             "\nlines: mean of per-map means; bands: ±1 SE over per-map means (none with one map);"
+             "\noverlapping bands do not decide an ordering: see the paired-difference figure",
              ha="center", va="top", fontsize=8, color="0.25")
-    fig.tight_layout(rect=(0, 0, 1, 0.925))
+    fig.tight_layout(rect=(0, 0, 1, 0.91))
     return fig
 
 

@@ -436,7 +436,10 @@ def summary_markdown(records: list[dict], protocol: Mapping, experiments: Iterab
             # a paragraph between lists needs blank lines around it in Markdown
             lines += [sentence] if sentence.startswith("- ") else ["", sentence, ""]
         lines.append("")
-    return "\n".join(lines)
+    text = "\n".join(lines)
+    while "\n\n\n" in text:
+        text = text.replace("\n\n\n", "\n\n")
+    return text
 
 
 def write_summary(study_dir: str | Path, records: list[dict], protocol: Mapping,
