@@ -1,0 +1,307 @@
+"""Autopilot protocol core driven by hand-made MAVLink messages and a fake 'now'."""
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim.autopilot.core import CAPABILITIES, MODE_AUTO, MODE_GUIDED, AutopilotCore
+from sim.autopilot.missions import MissionProtocol
+
+GCS = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+
+
+def wire(msg):
+    """Pack as a GCS would and decode as the autopilot would: realistic decoded messages."""
+    return GCS.decode(bytearray(msg.pack(GCS)))
+
+
+def of(out, kind):
+    return [m for m in out if m.get_type() == kind]
+
+
+def cmd(core, command, *params, now=0.0, use_int=False):
+    p = list(params) + [0.0] * (7 - len(params))
+    if use_int:
+        msg = mavlink.MAVLink_command_int_message(1, 1, 0, command, 0, 0, *p[:4], int(p[4]), int(p[5]), p[6])
+    else:
+        msg = mavlink.MAVLink_command_long_message(1, 1, command, 0, *p)
+    out = core.handle(wire(msg), now)
+    acks = of(out, "COMMAND_ACK")
+    assert len(acks) == 1 and acks[0].command == command
+    assert acks[0].target_system == 255 and acks[0].target_component == 190
+    return acks[0].result, out
+
+
+def armed_guided(core, now=0.0):
+    assert cmd(core, mavlink.MAV_CMD_DO_SET_MODE, 1, MODE_GUIDED, now=now)[0] == mavlink.MAV_RESULT_ACCEPTED
+    assert cmd(core, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, now=now)[0] == mavlink.MAV_RESULT_ACCEPTED
+
+
+def run(core, t0, t1, dt=0.1):
+    out, t = [], t0
+    while t < t1 - 1e-9:
+        t = round(t + dt, 9)
+        out += core.step(t)
+    return out
+
+
+def test_streams_default_rates_and_heartbeat_identity():
+    core = AutopilotCore()
+    out = run(core, -0.1, 10.0)
+    assert len(of(out, "HEARTBEAT")) == 11  # t = 0, 1, ..., 10
+    assert 45 <= len(of(out, "LOCAL_POSITION_NED")) <= 51
+    for kind in ("SYS_STATUS", "GLOBAL_POSITION_INT", "ATTITUDE", "BATTERY_STATUS", "MISSION_CURRENT", "HOME_POSITION"):
+        assert of(out, kind), kind
+    hb = of(out, "HEARTBEAT")[0]
+    assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_arm_disarm_mode_and_heartbeat_flags():
+    core = AutopilotCore()
+    armed_guided(core)
+    hb = of(core.step(0.0), "HEARTBEAT")[0]
+    assert hb.custom_mode == MODE_GUIDED and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert cmd(core, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)[0] == mavlink.MAV_RESULT_ACCEPTED
+    assert not core.armed
+
+
+def test_unsupported_and_denied_commands():
+    core = AutopilotCore()
+    assert cmd(core, mavlink.MAV_CMD_NAV_TAKEOFF)[0] == mavlink.MAV_RESULT_UNSUPPORTED
+    assert cmd(core, mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1)[0] == mavlink.MAV_RESULT_UNSUPPORTED
+    assert cmd(core, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 7)[0] == mavlink.MAV_RESULT_DENIED
+    assert cmd(core, mavlink.MAV_CMD_DO_SET_MODE, 1, 42)[0] == mavlink.MAV_RESULT_DENIED  # unknown mode
+    assert cmd(core, mavlink.MAV_CMD_DO_SET_MODE, 1, MODE_AUTO)[0] == mavlink.MAV_RESULT_DENIED  # no mission
+    assert cmd(core, mavlink.MAV_CMD_MISSION_START)[0] == mavlink.MAV_RESULT_DENIED
+    assert cmd(core, mavlink.MAV_CMD_REQUEST_MESSAGE, 9999)[0] == mavlink.MAV_RESULT_DENIED
+    # COMMAND_INT goes through the same table
+    assert cmd(core, mavlink.MAV_CMD_NAV_LAND, use_int=True)[0] == mavlink.MAV_RESULT_UNSUPPORTED
+
+
+def test_commands_for_another_system_are_ignored():
+    core = AutopilotCore()
+    msg = mavlink.MAVLink_command_long_message(7, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert core.handle(wire(msg), 0.0) == [] and not core.armed
+
+
+def test_autopilot_version_both_ways():
+    core = AutopilotCore()
+    res, out = cmd(core, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert res == mavlink.MAV_RESULT_ACCEPTED
+    av = of(out, "AUTOPILOT_VERSION")[0]
+    assert av.capabilities == CAPABILITIES
+    for bit in ("MISSION_INT", "COMMAND_INT", "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
+                "MAVLINK2", "PARAM_FLOAT"):
+        assert av.capabilities & getattr(mavlink, "MAV_PROTOCOL_CAPABILITY_" + bit)
+    assert not av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_FTP
+    res, out = cmd(core, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
+    assert res == mavlink.MAV_RESULT_ACCEPTED and of(out, "AUTOPILOT_VERSION")
+
+
+def test_set_and_get_message_interval_and_data_stream():
+    core = AutopilotCore()
+    pos = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    assert cmd(core, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, pos, 500_000)[0] == mavlink.MAV_RESULT_ACCEPTED
+    out = run(core, -0.05, 10.0, dt=0.05)
+    assert 19 <= len(of(out, "LOCAL_POSITION_NED")) <= 21
+    res, out = cmd(core, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, pos)
+    assert of(out, "MESSAGE_INTERVAL")[0].interval_us == 500_000
+    assert cmd(core, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, pos, -1)[0] == mavlink.MAV_RESULT_ACCEPTED
+    assert not of(run(core, 10.0, 12.0), "LOCAL_POSITION_NED")
+    assert cmd(core, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, pos, 0)[0] == mavlink.MAV_RESULT_ACCEPTED  # default
+    assert of(run(core, 12.0, 13.0), "LOCAL_POSITION_NED")
+    assert cmd(core, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 77777, 1000)[0] == mavlink.MAV_RESULT_DENIED
+    assert cmd(core, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, -1)[0] == mavlink.MAV_RESULT_DENIED  # heartbeat
+    core.handle(wire(mavlink.MAVLink_request_data_stream_message(1, 1, mavlink.MAV_DATA_STREAM_ALL, 2, 1)), 13.0)
+    out = run(core, 13.0, 18.0)
+    assert 9 <= len(of(out, "ATTITUDE")) <= 11
+
+
+def test_params_list_read_set_and_set_changes_kinematics():
+    core = AutopilotCore()
+    out = core.handle(wire(mavlink.MAVLink_param_request_list_message(1, 1)), 0.0)
+    names = [m.param_id for m in out]
+    assert "CRB_SPEED_MAX" in names and all(m.param_count == len(out) for m in out)
+    assert [m.param_index for m in out] == list(range(len(out)))
+    read = core.handle(wire(mavlink.MAVLink_param_request_read_message(1, 1, b"CRB_TURN_RATE", -1)), 0.0)
+    assert read[0].param_value == pytest.approx(30.0)
+    out = core.handle(wire(mavlink.MAVLink_param_set_message(1, 1, b"CRB_SPEED_MAX", 0.5,
+                                                             mavlink.MAV_PARAM_TYPE_REAL32)), 0.0)
+    assert out[0].param_id == "CRB_SPEED_MAX" and out[0].param_value == pytest.approx(0.5)
+    out = core.handle(wire(mavlink.MAVLink_param_set_message(1, 1, b"CRB_SPEED_MAX", 999.0,
+                                                             mavlink.MAV_PARAM_TYPE_REAL32)), 0.0)
+    assert out[0].param_value == pytest.approx(0.5)  # refused: the value in force is reported
+    armed_guided(core)
+    core.handle(wire(mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, 100, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)), 0.0)
+    run(core, 0.0, 10.0)
+    assert core.vehicle.state.north_m == pytest.approx(5.0, abs=0.1)  # 0.5 m/s for 10 s
+    assert core.handle(wire(mavlink.MAVLink_param_set_message(1, 1, b"NO_SUCH", 1.0, 9)), 0.0) == []
+
+
+def test_guided_position_global_and_velocity_targets_with_type_mask():
+    core = AutopilotCore()
+    armed_guided(core)
+    # velocity only (position ignore bits set), yaw ignored
+    core.handle(wire(mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 0.0, 1.0, 0.2, 0, 0, 0, 0, 0)), 0.0)
+    run(core, 0.0, 2.0)
+    s = core.vehicle.state
+    assert s.east_m > 0.5 and s.depth_m == pytest.approx(0.4, abs=0.05)
+    run(core, 2.0, 6.0)  # velocity setpoints expire after CRB_GUID_TMO (3 s): it holds
+    east_then = core.vehicle.state.east_m
+    run(core, 6.0, 8.0)
+    assert core.vehicle.state.east_m == pytest.approx(east_then, abs=1e-6)
+    # global target 20 m north of the origin at 2 m depth (relative altitude -2)
+    o = core.config.origin
+    lat, lon, _ = o.ned_to_geodetic(20.0, 0.0, 0.0)
+    core.handle(wire(mavlink.MAVLink_set_position_target_global_int_message(
+        0, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000, int(lat * 1e7), int(lon * 1e7), -2.0,
+        0, 0, 0, 0, 0, 0, 0, 0)), 8.0)
+    run(core, 8.0, 60.0)
+    s = core.vehicle.state
+    assert (s.north_m, s.east_m, s.depth_m) == pytest.approx((20.0, 0.0, 2.0), abs=0.05)
+
+
+def test_position_targets_ignored_outside_guided():
+    core = AutopilotCore()
+    cmd(core, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    core.handle(wire(mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, 10, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)), 0.0)
+    run(core, 0.0, 5.0)
+    assert core.vehicle.state.north_m == 0.0
+
+
+# -- mission protocol ----------------------------------------------------------------------------
+
+def item(seq, north, east, depth=0.0, command=mavlink.MAV_CMD_NAV_WAYPOINT, frame=mavlink.MAV_FRAME_LOCAL_NED,
+         mission_type=0, legacy=False):
+    if legacy:
+        return mavlink.MAVLink_mission_item_message(1, 1, seq, frame, command, 0, 1, 0, 0, 0, 0, north, east,
+                                                    depth, mission_type)
+    return mavlink.MAVLink_mission_item_int_message(1, 1, seq, frame, command, 0, 1, 0, 0, 0, 0,
+                                                    int(north * 1e4), int(east * 1e4), depth, mission_type)
+
+
+def upload(core, items, now=0.0, mission_type=0):
+    out = core.handle(wire(mavlink.MAVLink_mission_count_message(1, 1, len(items), mission_type)), now)
+    for it in items:
+        req = of(out, "MISSION_REQUEST_INT") + of(out, "MISSION_REQUEST")
+        assert req and req[0].seq == it.seq, out
+        out = core.handle(wire(it), now)
+    return out
+
+
+def test_mission_upload_download_and_execute():
+    core = AutopilotCore()
+    items = [item(0, 0, 0), item(1, 10, 0, 1.0), item(2, 10, 10, 1.0)]
+    out = upload(core, items)
+    ack = of(out, "MISSION_ACK")[0]
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED and ack.target_system == 255
+    # download
+    out = core.handle(wire(mavlink.MAVLink_mission_request_list_message(1, 1, 0)), 0.0)
+    assert of(out, "MISSION_COUNT")[0].count == 3
+    got = core.handle(wire(mavlink.MAVLink_mission_request_int_message(1, 1, 2, 0)), 0.0)[0]
+    assert (got.get_type(), got.seq, got.x, got.y) == ("MISSION_ITEM_INT", 2, 100000, 100000)
+    legacy = core.handle(wire(mavlink.MAVLink_mission_request_message(1, 1, 1, 0)), 0.0)[0]
+    assert legacy.get_type() == "MISSION_ITEM" and legacy.x == pytest.approx(10.0)
+    bad = core.handle(wire(mavlink.MAVLink_mission_request_int_message(1, 1, 9, 0)), 0.0)
+    assert of(bad, "MISSION_ACK")[0].type == mavlink.MAV_MISSION_INVALID_SEQUENCE
+    # execute: arm, mission start
+    cmd(core, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    res, out = cmd(core, mavlink.MAV_CMD_MISSION_START, 0, 0)
+    assert res == mavlink.MAV_RESULT_ACCEPTED and core.mode == MODE_AUTO
+    out = run(core, 0.0, 60.0)
+    assert [m.seq for m in of(out, "MISSION_ITEM_REACHED")] == [1, 2]  # item 0 is home, never flown
+    cur = of(out, "MISSION_CURRENT")[-1]
+    assert cur.mission_state == mavlink.MISSION_STATE_COMPLETE and cur.total == 3
+    s = core.vehicle.state
+    assert math.hypot(s.north_m - 10, s.east_m - 10) <= 1.0 and s.depth_m == pytest.approx(1.0, abs=0.6)
+
+
+def test_mission_request_resent_on_timeout_then_cancelled():
+    core = AutopilotCore()
+    out = core.handle(wire(mavlink.MAVLink_mission_count_message(1, 1, 2, 0)), 0.0)
+    assert of(out, "MISSION_REQUEST_INT")[0].seq == 0
+    resent = []
+    t = 0.0
+    for _ in range(100):
+        t += 0.1
+        resent += [m for m in core.step(t) if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK")]
+    reqs = [m for m in resent if m.get_type() == "MISSION_REQUEST_INT"]
+    assert len(reqs) == 5 and all(m.seq == 0 for m in reqs)  # 5 retries at 1.5 s
+    acks = [m for m in resent if m.get_type() == "MISSION_ACK"]
+    assert len(acks) == 1 and acks[0].type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+    assert not core.missions.busy and core.missions.items() == []
+
+
+def test_out_of_sequence_items_and_unsupported_commands_and_legacy_items():
+    core = AutopilotCore()
+    out = core.handle(wire(mavlink.MAVLink_mission_count_message(1, 1, 3, 0)), 0.0)
+    out = core.handle(wire(item(0, 0, 0)), 0.0)
+    assert of(out, "MISSION_REQUEST_INT")[0].seq == 1
+    out = core.handle(wire(item(2, 5, 5)), 0.0)  # skipped ahead: re-request 1
+    assert of(out, "MISSION_REQUEST_INT")[0].seq == 1
+    assert core.handle(wire(item(0, 0, 0)), 0.0) == []  # duplicate: ignored
+    out = core.handle(wire(item(1, 3, 3, command=mavlink.MAV_CMD_NAV_LAND)), 0.0)
+    assert of(out, "MISSION_ACK")[0].type == mavlink.MAV_MISSION_UNSUPPORTED and not core.missions.busy
+    out = upload(core, [item(0, 0, 0, frame=mavlink.MAV_FRAME_BODY_FRD)])
+    assert of(out, "MISSION_ACK")[0].type == mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+    assert core.missions.items() == []  # failed uploads never replace the stored list
+    out = upload(core, [item(0, 0, 0, legacy=True), item(1, 4.0, 2.0, legacy=True)])
+    assert of(out, "MISSION_ACK")[0].type == mavlink.MAV_MISSION_ACCEPTED
+    assert core.missions.items()[1].x == 40000
+
+
+def test_second_uploader_denied_and_types_stored_separately_and_clear():
+    core = AutopilotCore()
+    upload(core, [item(0, 0, 0), item(1, 1, 1)])
+    fence = [item(0, 1, 1, command=mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, mission_type=1)]
+    assert of(upload(core, fence, mission_type=1), "MISSION_ACK")[0].type == mavlink.MAV_MISSION_ACCEPTED
+    rally = [item(0, 2, 2, command=mavlink.MAV_CMD_NAV_RALLY_POINT, mission_type=2)]
+    assert of(upload(core, rally, mission_type=2), "MISSION_ACK")[0].type == mavlink.MAV_MISSION_ACCEPTED
+    assert [len(core.missions.items(t)) for t in (0, 1, 2)] == [2, 1, 1]
+    # another GCS while an upload is in progress is denied
+    core.handle(wire(mavlink.MAVLink_mission_count_message(1, 1, 2, 0)), 0.0)
+    other = mavlink.MAVLink(None, srcSystem=254, srcComponent=1)
+    m = mavlink.MAVLink_mission_count_message(1, 1, 1, 0)
+    out = core.handle(other.decode(bytearray(m.pack(other))), 0.0)
+    assert of(out, "MISSION_ACK")[0].type == mavlink.MAV_MISSION_DENIED
+    # clear the fence only, then all
+    out = core.handle(wire(mavlink.MAVLink_mission_clear_all_message(1, 1, 1)), 0.0)
+    assert of(out, "MISSION_ACK")[0].type == mavlink.MAV_MISSION_ACCEPTED
+    assert [len(core.missions.items(t)) for t in (0, 1, 2)] == [2, 0, 1]
+    core.handle(wire(mavlink.MAVLink_mission_clear_all_message(1, 1, mavlink.MAV_MISSION_TYPE_ALL)), 0.0)
+    assert [len(core.missions.items(t)) for t in (0, 1, 2)] == [0, 0, 0]
+
+
+def test_set_current_and_reack_of_lost_final_ack():
+    core = AutopilotCore()
+    items = [item(0, 0, 0), item(1, 5, 0), item(2, 5, 5)]
+    upload(core, items)
+    out = core.handle(wire(items[-1]), 0.5)  # GCS lost our ACK and resent the last item
+    assert of(out, "MISSION_ACK")[0].type == mavlink.MAV_MISSION_ACCEPTED
+    out = core.handle(wire(mavlink.MAVLink_mission_set_current_message(1, 1, 2)), 1.0)
+    assert of(out, "MISSION_CURRENT")[0].seq == 2
+    out = core.handle(wire(mavlink.MAVLink_mission_set_current_message(1, 1, 7)), 1.0)
+    assert of(out, "STATUSTEXT")
+
+
+def test_malformed_and_non_finite_inputs_are_ignored():
+    core = AutopilotCore()
+    armed_guided(core)
+    bad = mavlink.MAVLink_bad_data(b"\xfd\x00garbage", "invalid MAVLink CRC")
+    assert core.handle(bad, 0.0) == []
+    nan_target = mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, float("nan"), 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    core.handle(wire(nan_target), 0.0)
+    run(core, 0.0, 2.0)
+    assert math.isfinite(core.vehicle.state.north_m)
+    assert cmd(core, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, float("nan"))[0] == mavlink.MAV_RESULT_DENIED
+
+
+def test_mission_protocol_validates_its_arguments():
+    with pytest.raises(ValueError, match="item_timeout_s"):
+        MissionProtocol(item_timeout_s=0)
