@@ -85,7 +85,8 @@ JPEG_MAX_BYTES = 64 * 1024
 TOPICS_MAX_LEN = 256
 INT_MAX = 2**63 - 1
 #: float32-carried fields must be within this magnitude (float32 max is ~3.4e38).
-FLOAT32_ABS_MAX = 1e30
+#: A power of two, so it is exactly a float32 and rounding never crosses it.
+FLOAT32_ABS_MAX = 2.0**100
 
 _MISSION_ID_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,31}")
 _F32 = struct.Struct(">f")
@@ -116,7 +117,7 @@ def _show(value: Any) -> str:
 
 def _is_numpy_bool(value: Any) -> bool:
     t = type(value)
-    return t.__name__ == "bool_" and t.__module__ == "numpy"
+    return t.__module__ == "numpy" and t.__name__ in ("bool_", "bool")  # numpy 1.x / 2.x
 
 
 def check_int(value: Any) -> int:
@@ -167,7 +168,7 @@ def check_f32(value: Any) -> float:
     """Finite float with |x| <= FLOAT32_ABS_MAX, rounded to float32."""
     v = _to_float(value, "finite float")
     if not (math.isfinite(v) and -FLOAT32_ABS_MAX <= v <= FLOAT32_ABS_MAX):
-        raise ValueError(f"expected finite float with |x| <= {FLOAT32_ABS_MAX:g}, got {v!r}")
+        raise ValueError(f"expected finite float with |x| <= 2**100 (about 1.3e30), got {v!r}")
     return round_f32(v)
 
 
