@@ -1,0 +1,178 @@
+"""A real third-party MAVLink client (MAVSDK, the C++ library, via its PyPI binding `mavsdk`) flies `corobot sim`.
+
+The simulator runs as a user runs it (``python -m sim.autopilot.cli``), the
+client in its own process: it discovers the autopilot from its heartbeat,
+arms with Action, uploads a mission with MissionRaw (MISSION_COUNT /
+MISSION_REQUEST_INT / MISSION_ITEM_INT / MISSION_ACK, MAVSDK's own
+implementation), starts it with MAV_CMD_MISSION_START through MavlinkDirect
+(MAVSDK 4.1 cannot translate flight modes for ArduPilot MAV_TYPE_SUBMARINE, so
+MissionRaw.start_mission() is not usable with any ArduSub), follows progress
+and position telemetry until the mission is finished, and downloads the mission
+back. A pymavlink-only fallback (mavutil + mavwp as a scripted GCS) runs too,
+so the same flow is checked even where the MAVSDK wheel is unavailable.
+"""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.integration
+ROOT = Path(__file__).resolve().parents[2]
+
+CLIENT = textwrap.dedent("""
+    import json, math, sys, time
+    from mavsdk import Mavsdk, Configuration, ComponentType
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.mission_raw import MissionRaw, MissionItem
+    from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
+    from mavsdk.plugins.telemetry import Telemetry
+
+    def out(**kw):
+        print(json.dumps(kw), flush=True)
+
+    port = int(sys.argv[1])
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    m.add_any_connection(f"udpin://127.0.0.1:{port}")
+    system = m.first_autopilot(15.0)
+    if system is None:
+        out(event="no_autopilot"); sys.exit(1)
+    out(event="discovered", autopilot=int(system.autopilot_type()), vehicle=int(system.vehicle_type()))
+    action, mission, tel, direct = Action(system), MissionRaw(system), Telemetry(system), MavlinkDirect(system)
+    lat0, lon0 = 42.3601, -71.0942
+    def wp(seq, dn, de):
+        lat = lat0 + math.degrees(dn / 6371008.8)
+        lon = lon0 + math.degrees(de / (6371008.8 * math.cos(math.radians(lat0))))
+        return MissionItem(seq=seq, frame=6, command=16, current=int(seq == 0), autocontinue=1, param1=0.0,
+                           param2=1.0, param3=0.0, param4=float("nan"), x=int(round(lat * 1e7)),
+                           y=int(round(lon * 1e7)), z=-1.0, mission_type=0)
+    mission.upload_mission([wp(0, 0, 0), wp(1, 6, 0), wp(2, 6, 6)])
+    out(event="uploaded")
+    action.arm()
+    deadline = time.time() + 10
+    while time.time() < deadline and not tel.armed():
+        time.sleep(0.05)
+    out(event="armed", armed=bool(tel.armed()))
+    ack = direct.send_command(MavlinkMessage(message_name="COMMAND_LONG", target_system_id=1, target_component_id=1,
+        fields_json=json.dumps({"target_system": 1, "target_component": 1, "command": 300, "confirmation": 0,
+                                "param1": 0, "param2": 0, "param3": 0, "param4": 0, "param5": 0, "param6": 0,
+                                "param7": 0})))
+    out(event="mission_start", ack=json.loads(ack.fields_json))
+    deadline = time.time() + 30
+    while time.time() < deadline and not mission.is_mission_finished():
+        time.sleep(0.1)
+    p = tel.position()
+    prog = mission.mission_progress()
+    out(event="finished", finished=bool(mission.is_mission_finished()), lat=p.latitude_deg, lon=p.longitude_deg,
+        rel_alt=p.relative_altitude_m, current=prog.current, total=prog.total, mode=str(tel.flight_mode()))
+    items = mission.download_mission()
+    out(event="downloaded", seqs=[it.seq for it in items], commands=[it.command for it in items])
+    action.disarm()
+    out(event="disarmed")
+""")
+
+
+def free_udp_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_sim(port, *extra):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen([sys.executable, "-m", "sim.autopilot.cli", "--mavlink", f"udpout:127.0.0.1:{port}",
+                             "--time-scale", "5", "--log-level", "WARNING", *extra],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def stop_sim(proc):
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            return proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def test_mavsdk_discovers_arms_uploads_and_flies_a_mission(tmp_path):
+    pytest.importorskip("mavsdk", minversion="4.0")
+    port = free_udp_port()
+    sim = start_sim(port)
+    script = tmp_path / "mavsdk_client.py"
+    script.write_text(CLIENT)
+    try:
+        client = subprocess.run([sys.executable, str(script), str(port)], capture_output=True, text=True, timeout=90)
+    finally:
+        rc = stop_sim(sim)
+    events = {}
+    for line in client.stdout.splitlines():
+        if line.startswith("{"):
+            e = json.loads(line)
+            events[e["event"]] = e
+    assert client.returncode == 0, client.stdout + client.stderr[-3000:]
+    assert events["discovered"]["vehicle"] != 0
+    assert events["armed"]["armed"]
+    assert events["mission_start"]["ack"]["result"] == 0  # MAV_RESULT_ACCEPTED
+    fin = events["finished"]
+    assert fin["finished"] and fin["current"] == fin["total"]
+    north = (fin["lat"] - 42.3601) * 111_195.0
+    assert north == pytest.approx(6.0, abs=1.5) and fin["rel_alt"] == pytest.approx(-1.0, abs=0.6)
+    assert events["downloaded"]["seqs"] == [0, 1, 2] and events["downloaded"]["commands"] == [16, 16, 16]
+    assert "disarmed" in events
+    assert rc == 0, sim.stderr.read() if sim.stderr else ""  # SIGINT: clean exit
+
+
+def test_pymavlink_mavwp_scripted_gcs_flies_a_mission():
+    """pymavlink's own tooling (mavutil + mavwp.MAVWPLoader) as an independent scripted GCS."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil, mavwp
+
+    port = free_udp_port()
+    sim = start_sim(port)
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, dialect="ardupilotmega")
+    try:
+        assert gcs.wait_heartbeat(timeout=15) is not None
+        assert gcs.flightmode == "MANUAL"  # ArduSub mode names resolve in pymavlink
+        m = gcs.mav
+        wp = mavwp.MAVWPLoader(target_system=1, target_component=1)
+        lat0, lon0 = 42.3601, -71.0942
+        for seq, (dlat, dlon) in enumerate([(0, 0), (5e-5, 0), (5e-5, 5e-5)]):
+            wp.add(m.mission_item_int_encode(1, 1, seq, 6, 16, 0, 1, 0, 1.0, 0, 0, int((lat0 + dlat) * 1e7),
+                                             int((lon0 + dlon) * 1e7), -1.0))
+        m.mission_count_send(1, 1, wp.count())
+        deadline = time.monotonic() + 20
+        ack = None
+        while time.monotonic() < deadline and ack is None:
+            msg = gcs.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True,
+                                 timeout=1)
+            if msg is None:
+                continue
+            if msg.get_type() == "MISSION_ACK":
+                ack = msg
+            else:
+                m.send(wp.wp(msg.seq))
+        assert ack is not None and ack.type == 0
+        gcs.set_mode("GUIDED")
+        gcs.arducopter_arm()
+        assert gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=10) is not None
+        m.command_long_send(1, 1, 300, 0, 0, 0, 0, 0, 0, 0, 0)
+        reached = set()
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and 2 not in reached:
+            msg = gcs.recv_match(type="MISSION_ITEM_REACHED", blocking=True, timeout=1)
+            if msg is not None:
+                reached.add(msg.seq)
+        assert reached == {1, 2}
+        assert gcs.flightmode == "AUTO" and gcs.motors_armed()
+    finally:
+        gcs.close()
+        assert stop_sim(sim) == 0
