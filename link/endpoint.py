@@ -218,7 +218,6 @@ class _Outgoing:
     payload: bytes
     pushed_at: float
     expires_at: float
-    ready_at: float             # since when it has been waiting to be sent
     fragmented: bool            # does not fit whole in an empty frame
     next_offset: int = 0        # first byte not yet handed out in this attempt
     attempts: int = 0           # completed sends
@@ -233,22 +232,28 @@ class _ClassQueue:
     retry_timeout_s: float
     messages: list[_Outgoing] = field(default_factory=list)  # push order
     last_sent_at: float = -math.inf
-
-    def eligible(self) -> list[_Outgoing]:
-        return [m for m in self.messages if m.retry_at is None]
+    n_ready: int = 0                 # messages not awaiting an ack
+    ready_since: float = math.inf    # when n_ready last went from 0 to 1
 
     def head(self) -> _Outgoing | None:
-        ready = self.eligible()
-        if not ready:
+        if not self.n_ready:
             return None
-        return ready[-1] if self.config.order == "newest_first" else ready[0]
+        seq = reversed(self.messages) if self.config.order == "newest_first" else self.messages
+        return next(m for m in seq if m.retry_at is None)
 
     def effective_priority(self, now: float) -> float:
-        ready = self.eligible()
-        if not ready:
+        if not self.n_ready:
             return -math.inf
-        since = max(self.last_sent_at, min(m.ready_at for m in ready))
+        since = max(self.last_sent_at, self.ready_since)
         return self.config.priority + self.config.priority_growth_per_s * max(0.0, now - since)
+
+    def became_ready(self, t: float) -> None:
+        if self.n_ready == 0:
+            self.ready_since = t
+        self.n_ready += 1
+
+    def became_unready(self) -> None:
+        self.n_ready -= 1
 
 
 # --------------------------------------------------------------------------- endpoint
@@ -316,6 +321,8 @@ class Endpoint:
         self._assemblies: dict[tuple[int, int], wire.Reassembly] = {}
         self._delivered: OrderedDict[tuple[int, int], float] = OrderedDict()
         self._events: list[Event] = []
+        self._timer_hint = math.inf    # lower bound on the next TTL/retry time
+        self._timers_dirty = False     # messages removed since the hint was exact
         self.stats = EndpointStats()
 
     # -- introspection --------------------------------------------------------
@@ -351,19 +358,20 @@ class Endpoint:
             raise ValueError(f"payload of {len(payload)} bytes exceeds max_payload_bytes={self.max_payload_bytes}")
         self._housekeep(now)
         cfg = queue.config
-        ready_at = now
+        was_ready, ready_since = queue.n_ready > 0, queue.ready_since
         while len(queue.messages) >= cfg.max_len:
-            dropped = queue.messages[0]
-            if dropped.retry_at is None:
-                ready_at = min(ready_at, dropped.ready_at)  # the class has been waiting that long
-            self._remove(queue, dropped, "overflow", now)
+            self._remove(queue, queue.messages[0], "overflow", now)
         msg = _Outgoing(
             msg_id=self._next_msg_id, wire_id=self._alloc_wire_id(), payload=payload, pushed_at=now,
-            expires_at=now + cfg.ttl_s if cfg.ttl_s is not None else math.inf, ready_at=ready_at,
+            expires_at=now + cfg.ttl_s if cfg.ttl_s is not None else math.inf,
             fragmented=wire.data_record_size(len(payload), to_end=True) > self.frame_bytes - wire.FRAME_OVERHEAD_BYTES,
         )
         self._next_msg_id += 1
         queue.messages.append(msg)
+        queue.became_ready(now)
+        if was_ready:  # a replaced message does not reset how long the class has been waiting
+            queue.ready_since = ready_since
+        self._timer_hint = min(self._timer_hint, msg.expires_at)
         self._wire_in_use[msg.wire_id] = (queue, msg)
         self.stats.messages_pushed += 1
         return msg.msg_id
@@ -450,7 +458,9 @@ class Endpoint:
         if msg.attempts > 1:
             self.stats.retransmissions += 1
         if queue.config.ack_required:
+            queue.became_unready()
             msg.retry_at = now + queue.retry_timeout_s
+            self._timer_hint = min(self._timer_hint, msg.retry_at)
         else:
             self.stats.messages_sent += 1
             self._forget(queue, msg)
@@ -562,29 +572,36 @@ class Endpoint:
         Whether there is data to send is not a deadline: ask
         :meth:`next_transmission` whenever the channel can take a transmission.
         """
-        times: list[float] = []
-        for q in self._classes.values():
-            for m in q.messages:
-                if m.expires_at < math.inf:
-                    times.append(m.expires_at)
-                if m.retry_at is not None:
-                    times.append(m.retry_at)
+        if self._timers_dirty:
+            self._recompute_timer_hint()
+        times = [self._timer_hint] if self._timer_hint < math.inf else []
         for asm in self._assemblies.values():
             times.append(asm.last_seen_s + self.reassembly_timeout_s)
         return min(times, default=None)
 
-    def _housekeep(self, now: float) -> None:
+    def _recompute_timer_hint(self) -> None:
+        hint = math.inf
         for q in self._classes.values():
-            for m in list(q.messages):
-                if m.expires_at <= now:
-                    self._remove(q, m, "ttl", m.expires_at)
-                elif m.retry_at is not None and m.retry_at <= now:
-                    if m.attempts > q.config.max_retries:
-                        self._remove(q, m, "retries", m.retry_at)
-                    else:
-                        m.ready_at = m.retry_at
-                        m.retry_at = None
-                        m.next_offset = 0
+            for m in q.messages:
+                hint = min(hint, m.expires_at, math.inf if m.retry_at is None else m.retry_at)
+        self._timer_hint = hint
+        self._timers_dirty = False
+
+    def _housekeep(self, now: float) -> None:
+        if now >= self._timer_hint:
+            for q in self._classes.values():
+                for m in list(q.messages):
+                    if m.expires_at <= now:
+                        self._remove(q, m, "ttl", m.expires_at)
+                    elif m.retry_at is not None and m.retry_at <= now:
+                        if m.attempts > q.config.max_retries:
+                            self._remove(q, m, "retries", m.retry_at)
+                        else:
+                            due = m.retry_at
+                            m.retry_at = None
+                            m.next_offset = 0
+                            q.became_ready(due)
+            self._recompute_timer_hint()
         for key, asm in list(self._assemblies.items()):
             if asm.last_seen_s + self.reassembly_timeout_s <= now:
                 del self._assemblies[key]
@@ -613,7 +630,10 @@ class Endpoint:
 
     def _forget(self, queue: _ClassQueue, msg: _Outgoing) -> None:
         queue.messages.remove(msg)
+        if msg.retry_at is None:
+            queue.became_unready()
         self._wire_in_use.pop(msg.wire_id, None)
+        self._timers_dirty = True
 
     def _remove(self, queue: _ClassQueue, msg: _Outgoing, reason: ExpiryReason, at_s: float) -> None:
         self._forget(queue, msg)

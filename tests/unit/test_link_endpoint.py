@@ -442,3 +442,40 @@ def test_half_duplex_sides_take_turns():
     times = [t for t, _, _ in got]
     slot = 1.0 + 25 * 8 / 80 + 0.5  # 4.0 s per turn: overhead + airtime + propagation
     assert times == pytest.approx([slot * (k + 1) for k in range(8)])
+
+
+def test_replaced_newest_first_message_keeps_its_class_waiting_time():
+    """Telemetry that is replaced every second still climbs in priority and gets through."""
+    q = {"tele": QueueConfig(priority=0.0, priority_growth_per_s=1.0, order="newest_first", max_len=1),
+         "bulk": QueueConfig(priority=2.5, max_len=100)}
+    ep = endpoint(q, frame_bytes=26)  # one 20-byte message per frame
+    rx = endpoint(q, frame_bytes=26, node_id=2)
+    for _ in range(50):
+        ep.push("bulk", bytes(20), 0.0)
+    sent = []
+    for t in range(8):
+        ep.push("tele", t.to_bytes(20, "big"), float(t))
+        sent += [(t, d.msg_class) for d in deliver(rx, ep.next_transmission(float(t)), float(t))]
+    # tele waits from t=0 (replacements keep the clock): 0 + 1.0 * 3 > 2.5 at t=3; its queue
+    # is then empty until the push at t=4, so it waits from 4 and wins again at 7
+    assert [t for t, c in sent if c == "tele"] == [3, 7]
+    assert ep.stats.overflow_drops == 6
+
+
+def test_simulator_waits_out_a_blackout():
+    up = simple(blackouts=((0.0, 10.0),))
+    sim = LinkSimulator(up, simple(), SIM_QUEUES, seed=0)
+    sim.push(VEHICLE, "req", bytes(10), now=1.0)
+    assert sim.next_deadline() == 10.0
+    [(t, side, _)] = sim.run_until(100.0)
+    assert side == TOPSIDE and t == pytest.approx(10.0 + 1.0 + 1.5 + 0.5)
+
+
+def test_simulator_loses_frames_caught_by_a_blackout_and_retries():
+    up = simple(blackouts=((2.0, 3.0),))
+    queues = {"lbl": QueueConfig(ack_required=True, retry_timeout_s=10.0, max_retries=3)}
+    sim = LinkSimulator(up, simple(), queues, seed=0)
+    sim.push(VEHICLE, "lbl", bytes(10), now=0.0)  # would arrive at 3.0: lost in the blackout
+    [(t, _, _)] = sim.run_until(100.0)
+    assert t == pytest.approx(10.0 + 3.0)  # retried at 10
+    assert sim.stats()["up"]["frames_lost_blackout"] == 1

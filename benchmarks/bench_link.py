@@ -1,0 +1,152 @@
+"""Link layer benchmarks: goodput under saturation, timing error, protocol overhead.
+
+    python benchmarks/bench_link.py
+
+All in simulated time (deterministic, a few seconds of wall time):
+
+1. Goodput: the vehicle has an unbounded backlog of 300-byte messages; delivered
+   payload bits per second divided by the configured bitrate. The "ceiling"
+   column is what the channel model allows before our protocol spends a byte:
+   airtime of a full packet over the time one transmission takes (overhead +
+   airtime, plus propagation on half-duplex media, where each turn waits for
+   its last bit to arrive). "framing" is payload bytes / frame bytes sent.
+2. Timing error: simulated delivery time minus the closed form
+   ``t0 + overhead + bytes*8/bitrate + latency`` (per transmission) for a 10-byte
+   label and a 300-byte thumbnail on an idle link. Should be float noise.
+3. Protocol overhead: wire bytes minus payload bytes for one message, and the
+   extra airtime that costs at the preset's bitrate.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from link.endpoint import TOPSIDE, VEHICLE, Endpoint, LinkSimulator, QueueConfig  # noqa: E402
+from link.presets import DEFAULT_QUEUES, PRESETS, preset  # noqa: E402
+
+THUMBNAIL_BYTES = 300
+LABEL_BYTES = 10
+
+
+def goodput(name: str, transmissions: int = 60) -> tuple[float, float, float]:
+    up, down = preset(name)
+    per_tx = up.packet_bytes
+    n_msgs = max(4, transmissions * per_tx // THUMBNAIL_BYTES)
+    queues = {"bulk": QueueConfig(max_len=n_msgs + 1)}
+    sim = LinkSimulator(up, down, queues, seed=0)
+    payload = bytes(THUMBNAIL_BYTES)
+    for _ in range(n_msgs):
+        sim.push(VEHICLE, "bulk", payload, now=0.0)
+    last = 0.0
+    delivered = 0
+    while (t := sim.next_deadline()) is not None:
+        for t_arrive, _, msg in sim.run_until(t):
+            last = t_arrive
+            delivered += len(msg.payload)
+    assert delivered == n_msgs * THUMBNAIL_BYTES, (name, delivered)
+    ratio = delivered * 8 / last / up.bitrate_bps
+    airtime = up.airtime_s(up.packet_bytes)
+    turn = up.overhead_s_per_transmission + airtime + (up.one_way_latency_s if up.half_duplex else 0.0)
+    ceiling = airtime / turn
+    stats = sim.stats()[VEHICLE]
+    framing = stats["payload_bytes_sent"] / stats["bytes_sent"]
+    return ratio, ceiling, framing
+
+
+def timing_error(name: str, size: int, side: str) -> float:
+    """Max |simulated - closed form| delivery time of one message over three start times."""
+    up, down = preset(name)
+    cfg = up if side == VEHICLE else down
+    worst = 0.0
+    for t0 in (0.0, 1234.5678, 98765.4321):
+        sim = LinkSimulator(up, down, {"m": QueueConfig()}, seed=0, start_s=t0)
+        # the frames it will send, from an identical endpoint, to know the bytes per transmission
+        probe = Endpoint({"m": QueueConfig()}, frame_bytes=cfg.frame_bytes,
+                         frames_per_transmission=cfg.frames_per_transmission, node_id=1)
+        probe.push("m", bytes(size), t0)
+        transmissions = []
+        while frames := probe.next_transmission(t0):
+            transmissions.append(sum(len(f) for f in frames))
+        period = cfg.overhead_s_per_transmission + cfg.airtime_s(cfg.packet_bytes)
+        if cfg.half_duplex:
+            period += cfg.one_way_latency_s
+        expected = (t0 + (len(transmissions) - 1) * period + cfg.overhead_s_per_transmission
+                    + cfg.airtime_s(transmissions[-1]) + cfg.one_way_latency_s)
+        sim.push(side, "m", bytes(size), now=t0)
+        got = []
+        while (t := sim.next_deadline()) is not None:
+            got += sim.run_until(t)
+        [(t_arrive, _, _)] = got
+        worst = max(worst, abs(t_arrive - expected))
+    return worst
+
+
+def _frames_for(cfg, queues, msg_class: str, size: int) -> tuple[Endpoint, list[bytes]]:
+    ep = Endpoint(queues, frame_bytes=cfg.frame_bytes, frames_per_transmission=cfg.frames_per_transmission,
+                  node_id=1, default_retry_timeout_s=60.0)
+    ep.push(msg_class, bytes(size), 0.0)
+    frames: list[bytes] = []
+    while out := ep.next_transmission(0.0):
+        frames += out
+    return ep, frames
+
+
+def overhead(name: str) -> dict[str, float]:
+    """Wire bytes beyond the payload: thumbnail up (unreliable), label down plus its ack back up."""
+    up, down = preset(name)
+    _, thumb = _frames_for(up, DEFAULT_QUEUES, "label_request", THUMBNAIL_BYTES)
+    _, label = _frames_for(down, DEFAULT_QUEUES, "label", LABEL_BYTES)
+    vehicle = Endpoint(DEFAULT_QUEUES, frame_bytes=up.frame_bytes, frames_per_transmission=up.frames_per_transmission,
+                       node_id=2, default_retry_timeout_s=60.0)
+    for frame in label:
+        vehicle.receive(frame, 1.0)
+    acks = vehicle.next_transmission(1.0)  # the ack alone (nothing to piggyback it on)
+    thumb_over = sum(map(len, thumb)) - THUMBNAIL_BYTES
+    label_over = sum(map(len, label)) - LABEL_BYTES
+    ack_bytes = sum(map(len, acks))
+    return {
+        "thumb_frames": len(thumb),
+        "thumb_over": thumb_over,
+        "label_over": label_over,
+        "ack_bytes": ack_bytes,
+        "thumb_over_s": up.airtime_s(thumb_over),
+        "label_over_s": down.airtime_s(label_over) + up.airtime_s(ack_bytes),
+    }
+
+
+def main() -> None:
+    start = time.perf_counter()
+    print("1. Goodput under saturation (300-byte messages, vehicle -> topside)")
+    print(f"   {'preset':<12} {'bitrate':>10} {'goodput/bitrate':>16} {'ceiling':>8} {'framing':>8} "
+          f"{'protocol eff.':>13}")
+    for name in PRESETS:
+        up, _ = preset(name)
+        ratio, ceiling, framing = goodput(name)
+        print(f"   {name:<12} {up.bitrate_bps:>10.0f} {ratio:>16.3f} {ceiling:>8.3f} {framing:>8.3f} "
+              f"{ratio / ceiling:>13.3f}")
+    print("   (protocol eff. = goodput/ceiling: what framing, headers and partly filled packets cost)")
+
+    print("\n2. Timing error: simulated - analytic delivery time, idle link, worst of 3 start times")
+    print(f"   {'preset':<12} {'label up':>10} {'label down':>11} {'thumb up':>10} {'thumb down':>11}")
+    for name in PRESETS:
+        errs = [timing_error(name, LABEL_BYTES, VEHICLE), timing_error(name, LABEL_BYTES, TOPSIDE),
+                timing_error(name, THUMBNAIL_BYTES, VEHICLE), timing_error(name, THUMBNAIL_BYTES, TOPSIDE)]
+        print(f"   {name:<12} " + " ".join(f"{e:>10.1e}" for e in errs))
+
+    print(f"\n3. Protocol overhead for one {THUMBNAIL_BYTES}-byte thumbnail (up, unreliable) and one "
+          f"{LABEL_BYTES}-byte label (down, reliable, acked)")
+    print(f"   {'preset':<12} {'thumb frames':>12} {'thumb bytes':>12} {'(airtime s)':>11} "
+          f"{'label bytes':>12} {'+ack bytes':>10} {'(airtime s)':>11}")
+    for name in PRESETS:
+        o = overhead(name)
+        print(f"   {name:<12} {o['thumb_frames']:>12d} {o['thumb_over']:>12d} {o['thumb_over_s']:>11.3g} "
+              f"{o['label_over']:>12d} {o['ack_bytes']:>10d} {o['label_over_s']:>11.3g}")
+    print(f"\n   done in {time.perf_counter() - start:.2f} s wall time")
+
+
+if __name__ == "__main__":
+    main()
