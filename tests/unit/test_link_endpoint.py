@@ -208,7 +208,7 @@ def test_fragments_reassemble_out_of_order():
     assert got == [Delivered("plain", payload, 0, 1, 1.0)]
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, derandomize=True)
 @given(size=st.integers(0, 700), frame_bytes=st.integers(8, 80), data=st.data())
 def test_any_permutation_with_duplicates_delivers_exactly_once(size, frame_bytes, data):
     tx, rx = endpoint(frame_bytes=frame_bytes), endpoint(frame_bytes=frame_bytes, node_id=2)
@@ -313,7 +313,7 @@ def test_wire_ids_wrap_around():
 # -- malformed input -----------------------------------------------------------
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, derandomize=True)
 @given(st.binary(max_size=64))
 def test_random_bytes_never_raise(frame):
     ep = endpoint()
