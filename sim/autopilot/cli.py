@@ -10,12 +10,12 @@ Wire into the top-level CLI with::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
 
 from shared.config import build_config
 from shared.errors import ConfigError, CorobotError
-from sim.autopilot.core import AutopilotConfig
 from sim.autopilot.params import PARAM_SPECS
 from sim.autopilot.server import SimServerConfig, main
 from sim.kinematics import GeoOrigin
@@ -72,15 +72,13 @@ def config_from_args(args: argparse.Namespace) -> SimServerConfig:
         name, sep, value = item.partition("=")
         if not sep or name not in known:
             raise ConfigError("--param", f"{item!r}: expected NAME=VALUE with NAME one of {', '.join(sorted(known))}")
-        params.append([name, _floats(value, f"--param {name}", 1, 1)[0]])
-    if params:
-        overrides["params"] = params
+        params.append((name, _floats(value, f"--param {name}", 1, 1)[0]))
     config = build_config(SimServerConfig, args.config, overrides)
-    # build_config hands nested lists through as lists; normalise to tuples for the frozen config.
-    return SimServerConfig(endpoints=tuple(config.endpoints), autopilot=config.autopilot,
-                           params=tuple((str(n), float(v)) for n, v in config.params),
-                           signing_key=config.signing_key, time_scale=config.time_scale,
-                           loop_period_s=config.loop_period_s)
+    if params:
+        # Set here rather than through build_config, whose fixed-length tuple coercion
+        # (shared/config.py) mixes up annotation and value for tuple[str, float].
+        config = dataclasses.replace(config, params=tuple(config.params) + tuple(params))
+    return config
 
 
 def run(args: argparse.Namespace) -> int:

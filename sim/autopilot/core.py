@@ -49,7 +49,7 @@ from typing import Any, Callable
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from shared.errors import ConfigError
-from sim.autopilot.missions import GLOBAL_FRAMES, LOCAL_FRAMES, MISSION, MissionItem, MissionProtocol
+from sim.autopilot.missions import LOCAL_FRAMES, MISSION, MissionItem, MissionProtocol
 from sim.autopilot.params import ParamStore
 from sim.kinematics import BatteryModel, GeoOrigin, KinematicLimits, KinematicState, KinematicVehicle, Target, wrap_pi
 

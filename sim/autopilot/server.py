@@ -82,6 +82,10 @@ class SimServerConfig:
             raise ConfigError("loop_period_s", f"must be > 0, got {self.loop_period_s!r}")
         if self.signing_key is not None:
             signing_key_bytes(self.signing_key)
+        try:
+            ParamStore(overrides=dict(self.params))
+        except (ValueError, TypeError) as exc:
+            raise ConfigError("params", str(exc)) from None
         self.autopilot.validate()
 
 
