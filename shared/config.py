@@ -61,7 +61,7 @@ def _coerce(value: Any, annotation: Any, field: str) -> Any:
             return tuple(_coerce(v, args[0], f"{field}[{i}]") for i, v in enumerate(value))
         if len(args) != len(value):
             raise ConfigError(field, f"expected {len(args)} items, got {len(value)}")
-        return tuple(_coerce(v, a, f"{field}[{i}]") for i, (v, a) in enumerate(zip(args, value)))
+        return tuple(_coerce(v, a, f"{field}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
     if dataclasses.is_dataclass(annotation):
         if isinstance(value, annotation):
             return value

@@ -82,7 +82,7 @@ class StudyConfig:
         return len(self.experiments) * self.n_maps * self.n_trials * len(self.periods) * len(self.selectors)
 
 
-QUICK = StudyConfig(n_maps=4, n_trials=3, periods=(1, 3, 10, 30, 100, 320))
+QUICK = StudyConfig(n_maps=4, n_trials=2, periods=(1, 3, 10, 30, 100, 320))
 
 
 def derive_seed(*key: int) -> int:

@@ -19,7 +19,7 @@ from shared.cli_support import comma_list, positive_int
 def add_arguments(p: argparse.ArgumentParser) -> None:
     size = p.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_true",
-                      help="small default study: 4 maps x 3 trials, 6 labelling periods (the default)")
+                      help="small default study: 4 maps x 2 trials, 6 labelling periods (the default)")
     size.add_argument("--full", action="store_true",
                       help="the paper's protocol: 30 maps x 36 trials, 9 labelling periods from 1 to 320 steps")
     p.add_argument("--out", type=Path, default=None,

@@ -1,0 +1,152 @@
+"""Regret selection: batched (ours) vs the literal algorithm, and the executive's step time.
+
+1. Speed ratio and agreement. States are captured from real missions (the
+   executive's own query contexts at request time). On each state the batched
+   selector and the literal algorithm -- for every candidate and each label a
+   scikit-learn refit, a full re-prediction of the map and a rescoring of the
+   candidate trajectories -- pick an image; we report the time ratio and how
+   often the two pick the same image.
+2. Executive step time with the regret selector at t = 300 (about 300
+   unlabelled candidates): median and p99 over repeated steps from the same state.
+
+Run: python benchmarks/bench_regret.py [--states N] [--repeats N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import time
+
+import numpy as np
+from sklearn.linear_model import LogisticRegression
+from threadpoolctl import threadpool_limits
+from tqdm import tqdm
+
+from sim.mission import MissionConfig, run_mission
+from sim.world import make_world, voronoi_topic_map
+from vehicle.executive import ExecutiveConfig, ImageObservation, StepInput
+from vehicle.selectors import RegretSelector, query
+
+
+def literal_regret(ctx) -> np.ndarray:
+    """Algorithms 3-4 as written: refit with scikit-learn and replan for each candidate and label."""
+    X, y = ctx.model.X_[:, :-1], ctx.model.y_
+    current = ctx.model.predict_proba(ctx.map_z)
+    best = int(np.argmax(ctx.trajectories.scores(current)))
+    utilities = np.zeros(len(ctx.candidate_z))
+    for i, z in enumerate(ctx.candidate_z):
+        p1 = float(ctx.model.predict_proba(z))
+        for label, weight in ((0, 1 - p1), (1, p1)):
+            yy = np.r_[y, label]
+            if 0 < yy.sum() < len(yy):
+                clf = LogisticRegression(C=ctx.model.C).fit(np.vstack([X, z]), yy)
+                reward = clf.predict_proba(ctx.map_z)[:, 1]
+            else:  # one class: the model's defined constant (see vehicle.reward)
+                reward = np.full(len(ctx.map_z), (yy.sum() + 1) / (len(yy) + 2))
+            scores = ctx.trajectories.scores(reward)
+            utilities[i] += weight * (scores.max() - scores[best])
+    return utilities
+
+
+class Recorder(RegretSelector):
+    """The regret selector, keeping every context it was asked about."""
+
+    def __init__(self):
+        self.contexts = []
+
+    def utilities(self, context, rng):
+        self.contexts.append(context)
+        return super().utilities(context, rng)
+
+
+def capture_states(n_states: int, seed: int):
+    states = []
+    periods = (3, 10, 30)
+    k = 0
+    while len(states) < n_states:
+        world = make_world(voronoi_topic_map(seed + k, n_topics=8), seed=seed + k)
+        rec = Recorder()
+        import vehicle.executive as ex
+        original = ex.make_selector
+        ex.make_selector = lambda name: rec if name == "regret" else original(name)
+        try:
+            run_mission(world.topic_map.z, world.interest,
+                        MissionConfig(labelling_period_steps=periods[k % 3], executive=ExecutiveConfig(selector="regret")),
+                        trial_seed=seed + k)
+        finally:
+            ex.make_selector = original
+        states += [c for c in rec.contexts if len(c.candidate_z) > 1]
+        k += 1
+    rng = np.random.default_rng(seed)
+    return [states[i] for i in sorted(rng.choice(len(states), n_states, replace=False))]
+
+
+def bench_selection(n_states: int, seed: int) -> None:
+    states = capture_states(n_states, seed)
+    fast_t, slow_t, same, near = 0.0, 0.0, 0, 0
+    sel = RegretSelector()
+    for ctx in tqdm(states, desc="regret vs literal", unit="state"):
+        t0 = time.perf_counter()
+        u_fast = sel.utilities(ctx, None)
+        t1 = time.perf_counter()
+        u_slow = literal_regret(ctx)
+        t2 = time.perf_counter()
+        fast_t += t1 - t0
+        slow_t += t2 - t1
+        i_fast, i_slow = int(np.argmax(u_fast)), int(np.argmax(u_slow))
+        same += i_fast == i_slow
+        # a different pick whose literal utility ties the literal best within 1e-6 is a tie, not an error
+        near += u_slow[i_fast] >= u_slow[i_slow] - 1e-6
+    sizes = [len(c.candidate_z) for c in states]
+    print(f"states: {len(states)} (candidates per state: median {int(np.median(sizes))}, max {max(sizes)})")
+    print(f"batched regret: {1e3 * fast_t / len(states):.2f} ms/state; literal: {1e3 * slow_t / len(states):.1f} ms/state")
+    print(f"speed ratio (literal / batched): {slow_t / fast_t:.0f}x")
+    print(f"same image chosen: {100 * same / len(states):.1f}% of states; "
+          f"choice within 1e-6 of the literal optimum: {100 * near / len(states):.1f}%")
+
+
+def bench_step(repeats: int, seed: int) -> None:
+    """Step time at t = 300 with ~300 unlabelled candidates (labels every 50 steps)."""
+    world = make_world(voronoi_topic_map(seed, n_topics=8), seed=seed)
+    from vehicle.executive import Executive, LabelEvent
+    from vehicle.observation import OracleObservationModel
+    exe = Executive(ExecutiveConfig(selector="regret", seed=seed), OracleObservationModel(world.topic_map.z))
+    pos, heading = (50.0, 50.0), 0.0
+    for t in range(300):
+        cell = (int(round(pos[0])), int(round(pos[1])))
+        labels = tuple(LabelEvent(image_id=i, interesting=bool(world.interest[exe.images[i][1]]))
+                       for i in list(exe.pending)) if t % 50 == 0 else ()
+        out = exe.step(StepInput(now_s=t, position=pos, heading_rad=heading, labels=labels,
+                                 observation=ImageObservation(image_id=t, stamp_s=t, cell=cell)))
+        pos, heading = tuple(out.waypoints[0]), float(out.headings[0])
+    pending = list(exe.pending)
+    times = []
+    for r in range(repeats):
+        e = copy.deepcopy(exe)
+        labels = tuple(LabelEvent(image_id=i, interesting=True) for i in pending)  # opens the request slot
+        cell = (int(round(pos[0])), int(round(pos[1])))
+        inp = StepInput(now_s=300, position=pos, heading_rad=heading, labels=labels,
+                        observation=ImageObservation(image_id=300, stamp_s=300, cell=cell))
+        t0 = time.perf_counter()
+        out = e.step(inp)
+        times.append(time.perf_counter() - t0)
+        assert out.query is not None
+    times = np.array(times) * 1e3
+    print(f"executive step at t=300, regret, {out.n_candidates} candidates, {len(e.labels)} labels: "
+          f"median {np.median(times):.2f} ms, p99 {np.percentile(times, 99):.2f} ms over {repeats} steps (one core)")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--states", type=int, default=200, help="captured selector states to compare")
+    p.add_argument("--repeats", type=int, default=300, help="timed executive steps at t = 300")
+    p.add_argument("--seed", type=int, default=0, help="seed of the maps and missions")
+    args = p.parse_args()
+    threadpool_limits(1)
+    bench_step(args.repeats, args.seed)
+    bench_selection(args.states, args.seed)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+from dataclasses import dataclass
+
+import pytest
+
+from shared.clock import FakeClock, ScaledClock
+from shared.config import build_config
+from shared.errors import ConfigError
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Inner:
+    rate_hz: float = 1.0
+    pair: tuple[float, float] = (0.0, 1.0)
+    spans: tuple[tuple[float, float], ...] = ()
+
+    def validate(self):
+        if self.rate_hz <= 0:
+            raise ConfigError("inner.rate_hz", "must be > 0")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Outer:
+    name: str = "x"
+    count: int = 3
+    on: bool = False
+    inner: Inner = Inner()
+
+
+def test_defaults_toml_and_overrides_merge(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text('name = "dive"\n[inner]\nrate_hz = 2\nspans = [[10, 20], [30, 40.5]]\n')
+    c = build_config(Outer, f, {"count": "7", "inner.pair": [1, 2], "on": "true"})
+    assert c == Outer(name="dive", count=7, on=True, inner=Inner(rate_hz=2.0, pair=(1.0, 2.0),
+                                                                  spans=((10.0, 20.0), (30.0, 40.5))))
+
+
+@pytest.mark.parametrize("data, field", [({"cont": 1}, "cont"), ({"count": 1.5}, "count"), ({"on": 3}, "on"),
+                                         ({"inner.rate_hz": "fast"}, "inner.rate_hz"),
+                                         ({"inner.rate_hz": -1}, "inner.rate_hz"),
+                                         ({"inner.pair": [1]}, "inner.pair"),
+                                         ({"inner.spans": [[1, "a"]]}, "inner.spans[0][1]")])
+def test_bad_values_name_the_field(data, field):
+    with pytest.raises(ConfigError) as info:
+        build_config(Outer, None, data)
+    assert info.value.field == field
+
+
+def test_bad_toml_file_is_named(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text("name = \n")
+    with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
+        build_config(Outer, f)
+    with pytest.raises(ConfigError, match="config file not found"):
+        build_config(Outer, tmp_path / "missing.toml")
+
+
+def test_fake_clock_advances_by_hand_and_never_goes_back():
+    c = FakeClock(5.0)
+    c.sleep(2.0)
+    assert c.now() == 7.0
+    with pytest.raises(ValueError):
+        c.set(1.0)
+
+
+def test_scaled_clock_runs_faster():
+    c = ScaledClock(1000.0)
+    t0 = c.now()
+    c.sleep(50.0)  # 50 ms of wall time
+    assert c.now() - t0 >= 50.0
+    with pytest.raises(ValueError):
+        ScaledClock(0)
