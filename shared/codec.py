@@ -51,6 +51,7 @@ from shared.errors import DecodeError
 from shared.messages import (
     MESSAGE_TYPES,
     Ack,
+    CameraImage,
     CommandKind,
     FieldSpec,
     Heartbeat,
@@ -81,6 +82,7 @@ TYPE_TAGS: dict[type, int] = {
     Heartbeat: 5,
     MissionStatus: 6,
     OperatorCommand: 7,
+    CameraImage: 8,
 }
 TAG_TYPES: dict[int, type] = {tag: cls for cls, tag in TYPE_TAGS.items()}
 _NAME_TYPES: dict[str, type] = {cls.__name__: cls for cls in TYPE_TAGS}

@@ -82,6 +82,7 @@ MISSION_ID_MAX_CHARS = 32
 NAME_MAX_CHARS = 64
 DETAIL_MAX_CHARS = 256
 JPEG_MAX_BYTES = 64 * 1024
+RGB_MAX_BYTES = 256 * 256 * 3
 TOPICS_MAX_LEN = 256
 INT_MAX = 2**63 - 1
 #: float32-carried fields must be within this magnitude (float32 max is ~3.4e38).
@@ -222,6 +223,15 @@ def check_jpeg(value: Any) -> bytes:
         raise ValueError(f"expected at most {JPEG_MAX_BYTES} bytes, got {len(b)}")
     if not b.startswith(b"\xff\xd8"):
         raise ValueError(f"expected JPEG bytes starting with the SOI marker ffd8, got {_show(b)}")
+    return b
+
+
+def check_rgb(value: Any) -> bytes:
+    if not isinstance(value, (bytes, bytearray, memoryview)):
+        raise ValueError(f"expected raw RGB bytes, got {_show(value)}")
+    b = bytes(value)
+    if len(b) > RGB_MAX_BYTES:
+        raise ValueError(f"expected at most {RGB_MAX_BYTES} bytes, got {len(b)}")
     return b
 
 
@@ -522,11 +532,48 @@ class OperatorCommand(_Validated):
                              f"set_selector, got {self.selector!r} with command {self.command.value}")
 
 
-Message = LabelRequest | Label | Ack | Telemetry | Heartbeat | MissionStatus | OperatorCommand
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CameraImage(_Validated):
+    """Onboard only (camera -> vehicle process, never over the link): the full image at a pose.
+
+    ``rgb`` is ``height_px * width_px * 3`` bytes, row-major, 8 bits per channel.
+    """
+
+    mission_id: str
+    image_id: int
+    stamp_s: float
+    north_m: float
+    east_m: float
+    depth_m: float
+    heading_rad: float
+    width_px: int
+    height_px: int
+    rgb: bytes
+
+    _SPECS: ClassVar[tuple[FieldSpec, ...]] = (
+        _MISSION(),
+        _spec("image_id", check_int, "uint"),
+        _STAMP(),
+        _spec("north_m", check_f32, "f32"),
+        _spec("east_m", check_f32, "f32"),
+        _spec("depth_m", check_f32, "f32"),
+        _spec("heading_rad", check_f32, "f32"),
+        _spec("width_px", check_int, "uint"),
+        _spec("height_px", check_int, "uint"),
+        _spec("rgb", check_rgb, "bin"),
+    )
+
+    def _check_together(self) -> None:
+        if len(self.rgb) != self.width_px * self.height_px * 3:
+            raise ValueError(f"CameraImage.rgb: expected {self.width_px}x{self.height_px}x3 = "
+                             f"{self.width_px * self.height_px * 3} bytes, got {len(self.rgb)}")
+
+
+Message = LabelRequest | Label | Ack | Telemetry | Heartbeat | MissionStatus | OperatorCommand | CameraImage
 
 #: Every message type, in type-tag order (see shared/codec.py TYPE_TAGS).
 MESSAGE_TYPES: tuple[type, ...] = (LabelRequest, Label, Ack, Telemetry, Heartbeat,
-                                   MissionStatus, OperatorCommand)
+                                   MissionStatus, OperatorCommand, CameraImage)
 MESSAGE_TYPE_NAMES: tuple[str, ...] = tuple(t.__name__ for t in MESSAGE_TYPES)
 
 _ID_FIELD = {
@@ -537,6 +584,7 @@ _ID_FIELD = {
     Heartbeat: "seq",
     MissionStatus: "step",
     OperatorCommand: "command_id",
+    CameraImage: "image_id",
 }
 
 for _t in MESSAGE_TYPES:  # the spec tables must mirror the dataclass fields exactly

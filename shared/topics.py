@@ -12,6 +12,7 @@ get exactly one mission). Then::
     corobot/<m>/vehicle/in/<kind>      relay    -> vehicle  (the same message after the link)
     corobot/<m>/onboard/camera/image   onboard only, never crosses the link
     corobot/<m>/onboard/camera/request
+    corobot/<m>/link/stats             the relay's counters (JSON), local diagnostics
 
 The side is the process at that end; ``out``/``in`` is the hop. A message goes
 ``<src>/out/<kind>`` -> (link relay: shaping, loss, delay) -> ``<dst>/in/<kind>``
@@ -53,7 +54,7 @@ __all__ = [
     "vehicle_out", "topside_in", "topside_out", "vehicle_in",
     "vehicle_out_all", "topside_in_all", "topside_out_all", "vehicle_in_all",
     "vehicle_out_for", "topside_out_for", "onboard_camera_image", "onboard_camera_request",
-    "onboard_all", "mission_all", "kind_of", "relay_destination", "ParsedKey", "parse",
+    "onboard_all", "link_stats", "mission_all", "kind_of", "relay_destination", "ParsedKey", "parse",
     "validate_mission_id",
 ]
 
@@ -217,6 +218,11 @@ def onboard_camera_request(mission_id: str) -> str:
 def onboard_all(mission_id: str) -> str:
     """``corobot/<m>/onboard/**``."""
     return f"{ROOT}/{validate_mission_id(mission_id)}/{ONBOARD}/**"
+
+
+def link_stats(mission_id: str) -> str:
+    """``corobot/<m>/link/stats``: the relay's counters as JSON, local diagnostics (never shaped)."""
+    return f"{ROOT}/{validate_mission_id(mission_id)}/link/stats"
 
 
 def mission_all(mission_id: str) -> str:

@@ -35,6 +35,7 @@ from shared.messages import (
     KNOWN_SELECTORS,
     MESSAGE_TYPES,
     Ack,
+    CameraImage,
     CommandKind,
     Heartbeat,
     Label,
@@ -86,8 +87,13 @@ commands = st.one_of(
     st.builds(OperatorCommand, mission_id=mission_ids, command_id=uints, stamp_s=times,
               command=st.just(CommandKind.SET_SELECTOR), selector=st.sampled_from(KNOWN_SELECTORS)),
 )
+camera_images = st.tuples(st.integers(0, 6), st.integers(0, 6)).flatmap(lambda wh: st.builds(
+    CameraImage, mission_id=mission_ids, image_id=uints, stamp_s=times, north_m=f32s, east_m=f32s, depth_m=f32s,
+    heading_rad=f32s, width_px=st.just(wh[0]), height_px=st.just(wh[1]),
+    rgb=st.binary(min_size=wh[0] * wh[1] * 3, max_size=wh[0] * wh[1] * 3)))
 STRATEGIES = {LabelRequest: label_requests, Label: labels, Ack: acks, Telemetry: telemetries,
-              Heartbeat: heartbeats, MissionStatus: statuses, OperatorCommand: commands}
+              Heartbeat: heartbeats, MissionStatus: statuses, OperatorCommand: commands,
+              CameraImage: camera_images}
 messages = st.one_of(*STRATEGIES.values())
 
 msgpack_values = st.recursive(
@@ -180,7 +186,7 @@ def test_every_type_has_a_strategy_and_tag():
 def test_type_tag_table_is_stable():
     assert {c.__name__: t for c, t in TYPE_TAGS.items()} == {
         "LabelRequest": 1, "Label": 2, "Ack": 3, "Telemetry": 4, "Heartbeat": 5,
-        "MissionStatus": 6, "OperatorCommand": 7}
+        "MissionStatus": 6, "OperatorCommand": 7, "CameraImage": 8}
     assert {t: c for c, t in TYPE_TAGS.items()} == TAG_TYPES
     assert SCHEMA_VERSION == 1
 

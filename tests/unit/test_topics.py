@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from shared import topics as t
-from shared.messages import MESSAGE_TYPES, Label, LabelRequest, Telemetry
+from shared.messages import MESSAGE_TYPES, CameraImage, Label, LabelRequest, Telemetry
 
 mission_ids = st.from_regex(r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,31}", fullmatch=True)
 UP = sorted(t.VEHICLE_TO_TOPSIDE)
@@ -47,7 +47,8 @@ def test_directions_of_kinds():
 
 
 def test_every_message_type_has_a_kind_and_a_direction():
-    assert set(t.KIND_OF_TYPE) == set(MESSAGE_TYPES)
+    # every message that crosses the link has a kind; CameraImage stays onboard
+    assert set(t.KIND_OF_TYPE) == set(MESSAGE_TYPES) - {CameraImage}
     assert t.kind_of(LabelRequest) is t.LABEL_REQUEST
     assert t.kind_of(Label(mission_id="m", image_id=1, interesting=False, operator="bot", stamp_s=0)) is t.LABEL
     with pytest.raises(TypeError, match="no topic kind for int"):
