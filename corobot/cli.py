@@ -14,18 +14,29 @@ import sys
 
 # command -> (module, one-line help). Imported lazily so --help is instant.
 COMMANDS = {
+    "rehearse": ("sim.rehearse", "run sim, vehicle, link relay and topside as separate processes over Zenoh"),
     "experiment": ("sim.experiment_cli", "run (or resume) the paper's study in one process and plot it"),
     "plot": ("sim.plot_cli", "regenerate a study's figures and summary from its saved results"),
+    "vehicle": ("vehicle.cli", "the onboard mission executive as a long-running node"),
+    "topside": ("topside.cli", "the operator station: shows label requests to an operator, sends labels back"),
+    "command": ("topside.command_cli", "send an operator command (start, pause, resume, abort, set-selector)"),
+    "link": ("link.cli", "the link relay: carries each side's messages to the other, shaped like a real modem"),
+    "sim": ("sim.autopilot.cli", "the kinematic vehicle simulator as a MAVLink 2 autopilot, with its camera"),
 }
 
 
-def build_parser() -> tuple[argparse.ArgumentParser, dict]:
+def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
+    """The parser; only the chosen command's module is imported (so --help stays instant)."""
     parser = argparse.ArgumentParser(
         prog="corobot",
         description="Co-robotic exploration with active reward learning over bandwidth-limited links.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    chosen = next((a for a in argv if not a.startswith("-")), None)
     modules = {}
     for name, (module_name, help_text) in COMMANDS.items():
+        if name != chosen:
+            sub.add_parser(name, help=help_text)
+            continue
         module = importlib.import_module(module_name)
         p = sub.add_parser(name, help=help_text, description=(module.__doc__ or help_text).strip().split("\n\n")[0],
                            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -36,7 +47,8 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict]:
 
 def main(argv: list[str] | None = None) -> int:
     from shared.errors import CorobotError
-    parser, modules = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser, modules = build_parser(argv)
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
