@@ -154,6 +154,8 @@ class ChannelStats:
     bytes_delivered: int = 0
     frames_lost_random: int = 0
     frames_lost_blackout: int = 0
+    airtime_s: float = 0.0   # transmitter keyed: overhead + payload bits, summed over transmissions
+    occupied_s: float = 0.0  # start of each transmission to arrival of its last bit, summed
 
 
 class DuplexMedium:
@@ -288,6 +290,8 @@ class Channel:
                 heapq.heappush(self._in_flight, (delivery, self._seq, frame))
                 self._seq += 1
         tx_end = now + cfg.overhead_s_per_transmission + cfg.airtime_s(total)
+        self.stats.airtime_s += tx_end - now
+        self.stats.occupied_s += delivery - now
         if self._medium is not None:
             self._busy_until = delivery
             self._medium.occupy(self, delivery)

@@ -156,7 +156,8 @@ def _coerce_blackouts(value: Any) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
-# Corobot's message classes. Priorities: command > label > label_request > telemetry > heartbeat.
+# Corobot's message classes, one per topic kind (shared.topics.Kind).
+# Priorities: command > ack > label > status > label_request > telemetry > heartbeat.
 #
 # label_request (vehicle -> topside, a ~300 B thumbnail + metadata) is *not*
 # reliable. The vehicle learns it arrived when the label comes back, and the
@@ -169,6 +170,19 @@ def _coerce_blackouts(value: Any) -> tuple[tuple[float, float], ...]:
 # FIFO (the reward model wants every label, in order), long TTL, many retries.
 # command is reliable and highest; telemetry and heartbeat are newest-first
 # with one slot, since only the latest matters.
+#
+# ack (the application's Ack message, either way: "the executive got label 17")
+# is *not* link-reliable. An end-to-end ack is idempotent and regenerated: if it
+# is lost, the sender's own retry resends the original and the receiver acks it
+# again (the link dedups the original). Making it reliable would cost an
+# ack-of-an-ack on every one and never terminate the argument. It is a few
+# bytes and it stops the far side from resending something far larger, so it
+# goes just below command, FIFO, with room for a burst.
+#
+# status (MissionStatus, vehicle -> topside: the executive changed state) is
+# newest-first with two slots (the latest state and the one before it, e.g.
+# "aborted" after "running"), above label_request: a state change is what the
+# operator must see first, and Telemetry repeats the state anyway, so no acks.
 DEFAULT_QUEUES: dict[str, QueueConfig] = {
     "command": QueueConfig(priority=10.0, priority_growth_per_s=0.1, ttl_s=600.0, order="fifo",
                            max_len=16, ack_required=True, max_retries=10),
@@ -180,4 +194,8 @@ DEFAULT_QUEUES: dict[str, QueueConfig] = {
                              max_len=1, ack_required=False),
     "heartbeat": QueueConfig(priority=0.5, priority_growth_per_s=0.01, ttl_s=60.0, order="newest_first",
                              max_len=1, ack_required=False),
+    "ack": QueueConfig(priority=9.0, priority_growth_per_s=0.1, ttl_s=600.0, order="fifo",
+                       max_len=32, ack_required=False),
+    "status": QueueConfig(priority=5.0, priority_growth_per_s=0.05, ttl_s=600.0, order="newest_first",
+                          max_len=2, ack_required=False),
 }

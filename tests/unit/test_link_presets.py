@@ -100,7 +100,7 @@ def test_bad_overrides_name_the_field(overrides, field):
 
 
 def test_default_queues():
-    assert set(DEFAULT_QUEUES) == {"label_request", "label", "command", "telemetry", "heartbeat"}
+    assert set(DEFAULT_QUEUES) == {"label_request", "label", "command", "telemetry", "heartbeat", "ack", "status"}
     for name, q in DEFAULT_QUEUES.items():
         q.validate(name + ".")
     assert DEFAULT_QUEUES["command"].priority == max(q.priority for q in DEFAULT_QUEUES.values())
