@@ -55,6 +55,11 @@ class StudyConfig:
     lane_spacing: int = 5
     seed: int = 0
     map_file: str | None = None  # topic map file for the "file" experiment
+    # Link mode: per preset, label delays come from the link model (sim/link_channel.py); such
+    # rollouts are recorded under experiment "<exp>+link" at the preset's idle round trip in steps.
+    link_presets: tuple[str, ...] = ()
+    step_s: float = 1.0
+    thumbnail_bytes: int = 300
 
     def validate(self) -> None:
         from shared.config import positive
@@ -76,10 +81,20 @@ class StudyConfig:
                 raise ConfigError("selectors", f"unknown selector {s!r} (known: {', '.join(SELECTORS)})")
         if not self.periods or any(not p > 0 for p in self.periods):
             raise ConfigError("periods", f"labelling periods must be > 0, got {self.periods}")
+        from link.presets import PRESETS
+        for p in self.link_presets:
+            if p not in PRESETS:
+                raise ConfigError("link_presets", f"unknown preset {p!r} (known: {', '.join(PRESETS)})")
+        positive("step_s", self.step_s)
+        positive("thumbnail_bytes", self.thumbnail_bytes)
+
+    @property
+    def rollouts_per_unit(self) -> int:
+        return (len(self.periods) + len(self.link_presets)) * len(self.selectors)
 
     @property
     def n_rollouts(self) -> int:
-        return len(self.experiments) * self.n_maps * self.n_trials * len(self.periods) * len(self.selectors)
+        return len(self.experiments) * self.n_maps * self.n_trials * self.rollouts_per_unit
 
 
 QUICK = StudyConfig(n_maps=4, n_trials=2, periods=(1, 3, 10, 30, 100, 320))
@@ -106,9 +121,19 @@ def build_world(config: StudyConfig, experiment: str, map_index: int):
     return topic_map, make_world(topic_map, seed=map_seed)
 
 
-def mission_config(config: StudyConfig, selector: str, period: float) -> MissionConfig:
+def mission_config(config: StudyConfig, selector: str, period: float, link_preset: str | None = None
+                   ) -> MissionConfig:
+    if link_preset is not None:
+        return MissionConfig(n_steps=config.n_steps, labelling="link", link_preset=link_preset,
+                             step_s=config.step_s, thumbnail_bytes=config.thumbnail_bytes,
+                             executive=ExecutiveConfig(selector=selector))
     return MissionConfig(n_steps=config.n_steps, labelling_period_steps=float(period),
                          executive=ExecutiveConfig(selector=selector))
+
+
+def link_period(config: StudyConfig, link_preset: str) -> float:
+    from sim.link_channel import nominal_period_steps
+    return nominal_period_steps(link_preset, step_s=config.step_s, thumbnail_bytes=config.thumbnail_bytes)
 
 
 def trial_seed(config: StudyConfig, experiment: str, map_index: int, trial: int) -> int:
@@ -126,23 +151,31 @@ def run_unit(args: tuple[StudyConfig, str, int, int]) -> list[dict]:
     topic_map, world = build_world(config, experiment, map_index)
     seed = trial_seed(config, experiment, map_index, trial)
     records = []
-    for period in config.periods:
+    points = [(experiment, float(p), None) for p in config.periods]
+    points += [(f"{experiment}+link", link_period(config, name), name) for name in config.link_presets]
+    for label, period, link_preset in points:
         for selector in config.selectors:
             t0 = time.perf_counter()
-            r = run_mission(topic_map.z, world.interest, mission_config(config, selector, period), trial_seed=seed)
-            records.append(dict(kind="rollout", experiment=experiment, map=map_index, trial=trial,
-                                selector=selector, period=float(period), reward_rate=r.reward_rate,
-                                interesting_visited=r.interesting_visited, cross_entropy=r.cross_entropy,
-                                n_queries=r.n_queries, n_labels=r.n_labels,
-                                seconds=time.perf_counter() - t0))
+            r = run_mission(topic_map.z, world.interest, mission_config(config, selector, period, link_preset),
+                            trial_seed=seed)
+            record = dict(kind="rollout", experiment=label, map=map_index, trial=trial,
+                          selector=selector, period=period, reward_rate=r.reward_rate,
+                          interesting_visited=r.interesting_visited, cross_entropy=r.cross_entropy,
+                          n_queries=r.n_queries, n_labels=r.n_labels, seconds=time.perf_counter() - t0)
+            if link_preset is not None:
+                record["preset"] = link_preset
+            records.append(record)
     if trial == 0:
-        for k, rate in enumerate(lawnmower_reward_rates(world.interest, config.n_steps, config.lane_spacing)):
-            records.append(dict(kind="lawnmower", experiment=experiment, map=map_index, path=k, reward_rate=rate))
+        rates = lawnmower_reward_rates(world.interest, config.n_steps, config.lane_spacing)
+        for label in [experiment] + ([f"{experiment}+link"] if config.link_presets else []):
+            for k, rate in enumerate(rates):
+                records.append(dict(kind="lawnmower", experiment=label, map=map_index, path=k, reward_rate=rate))
     return records
 
 
 def unit_key(record: dict) -> tuple[str, int, int]:
-    return record["experiment"], record["map"], record.get("trial", 0)
+    """The unit a record belongs to ("<exp>+link" records belong to the unit of <exp>)."""
+    return record["experiment"].split("+")[0], record["map"], record.get("trial", 0)
 
 
 def read_results(out_dir: Path) -> list[dict]:
@@ -161,12 +194,12 @@ def read_results(out_dir: Path) -> list[dict]:
 
 
 def completed_units(config: StudyConfig, records: list[dict]) -> set[tuple[str, int, int]]:
-    expected = len(config.periods) * len(config.selectors)
+    expected = config.rollouts_per_unit
     counts: dict[tuple[str, int, int], int] = {}
     for r in records:
         if r.get("kind") == "rollout":
             counts[unit_key(r)] = counts.get(unit_key(r), 0) + 1
-    lawn = {(r["experiment"], r["map"], 0) for r in records if r.get("kind") == "lawnmower"}
+    lawn = {unit_key(r) for r in records if r.get("kind") == "lawnmower"}
     return {k for k, n in counts.items() if n >= expected and (k[2] != 0 or k in lawn)}
 
 
@@ -182,8 +215,9 @@ def _check_protocol(out_dir: Path, config: StudyConfig) -> None:
             saved = json.loads(path.read_text())
         except json.JSONDecodeError as exc:
             raise ConfigError(str(path), f"unreadable study protocol ({exc}); use a new --out folder") from None
+        defaults = _protocol(StudyConfig())
         for key, value in protocol.items():
-            if saved.get(key) != value:
+            if saved.get(key, defaults[key]) != value:  # a field added later reads as its default
                 raise ConfigError(key, f"{out_dir} holds results made with {key}={saved.get(key)!r}, "
                                        f"not {value!r}: use a new --out folder or the same settings")
     else:
@@ -202,7 +236,7 @@ def run_study(config: StudyConfig, out_dir: str | Path, *, workers: int | None =
     todo = [(config, e, m, t) for e in config.experiments for m in range(config.n_maps)
             for t in range(config.n_trials) if (e, m, t) not in done]
     workers = workers or os.cpu_count() or 1
-    per_unit = len(config.periods) * len(config.selectors)
+    per_unit = config.rollouts_per_unit
     from tqdm import tqdm
     bar = tqdm(total=len(todo) * per_unit, unit="rollout", disable=not progress,
                desc=f"study ({len(done)} units already done)")

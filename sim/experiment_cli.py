@@ -37,6 +37,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None, help="study seed; every map and trial seed derives from it")
     p.add_argument("--map-file", default=None,
                    help="topic map file for the 'file' experiment (.npy, .npz, .png; see docs/map-formats.md)")
+    p.add_argument("--link-presets", type=comma_list(), default=None,
+                   help="also run every selector with label delays from the link model at these presets "
+                        "(whoi-fsk0, whoi-psk5, nanomodem, iridium-sbd, lan): figures '<exp>+link'")
+    p.add_argument("--step-s", type=float, default=None,
+                   help="link mode: mission seconds per one-cell step (converts link delays to steps)")
+    p.add_argument("--thumbnail-bytes", type=positive_int, default=None,
+                   help="link mode: JPEG budget of each label request's thumbnail")
     p.add_argument("--workers", type=positive_int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--no-plots", action="store_true", help="skip figures and the summary table")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -47,7 +54,8 @@ def study_config(args: argparse.Namespace):
     config = StudyConfig() if args.full else QUICK
     overrides = {"experiments": args.experiments, "n_maps": args.maps, "n_trials": args.trials,
                  "periods": args.periods, "selectors": args.selectors, "n_steps": args.steps, "map_size": args.map_size,
-                 "seed": args.seed, "map_file": args.map_file}
+                 "seed": args.seed, "map_file": args.map_file,
+                 "link_presets": args.link_presets, "step_s": args.step_s, "thumbnail_bytes": args.thumbnail_bytes}
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if args.map_file and "experiments" not in overrides:
         overrides["experiments"] = config.experiments + ("file",)

@@ -9,8 +9,10 @@ in-process vehicle stand-in moves one cell along the plan.
 
 Label channels: :class:`FixedPeriodChannel` is the paper's bandwidth model
 (a label arrives a fixed labelling period after its request, one request at a
-time). The operator is the oracle: the label is the true interest map R(x) at
-the image's cell.
+time); :class:`sim.link_channel.LinkChannel` takes the delay from the real
+link code at a device preset. Either way the operator is the oracle: the label
+is the true interest map R(x) at the image's cell. A channel has
+``send(request, now)`` and ``poll(now) -> (labels, released)``.
 
 Metrics: *reward rate* = unique interesting cells observed / steps;
 *map cross-entropy* = mean over all cells of the binary cross-entropy between
@@ -19,6 +21,7 @@ the interest map R(x) and the final predicted reward g(Z(x)).
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 from dataclasses import dataclass, field
@@ -26,38 +29,55 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sim.grid_vehicle import GridVehicle
-from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
+from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, QueryRequest, StepInput
 from vehicle.observation import OracleObservationModel
 
 
 class FixedPeriodChannel:
-    """A label arrives exactly ``period_steps`` after its request."""
+    """A label arrives exactly ``period_steps`` after its request; nothing is ever lost."""
 
-    def __init__(self, period_steps: float) -> None:
+    def __init__(self, period_steps: float, interest: np.ndarray) -> None:
         self.period_steps = period_steps
+        self.interest = interest
         self._due: list[tuple[float, int, bool]] = []
 
-    def send(self, image_id: int, interesting: bool, now: float) -> None:
-        heapq.heappush(self._due, (now + self.period_steps, image_id, interesting))
+    def send(self, request: QueryRequest, now: float) -> None:
+        qx, qy = request.cell
+        heapq.heappush(self._due, (now + self.period_steps, request.image_id, bool(self.interest[qx, qy])))
 
-    def poll(self, now: float) -> tuple[LabelEvent, ...]:
+    def poll(self, now: float) -> tuple[tuple[LabelEvent, ...], tuple[int, ...]]:
         out = []
         while self._due and self._due[0][0] <= now:
             t, image_id, interesting = heapq.heappop(self._due)
             out.append(LabelEvent(image_id=image_id, interesting=interesting, stamp_s=t))
-        return tuple(out)
+        return tuple(out), ()
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class MissionConfig:
     n_steps: int = 300
+    labelling: str = "period"  # "period": fixed labelling period; "link": delays from the link model
     labelling_period_steps: float = 10.0
+    link_preset: str = "whoi-fsk0"  # with labelling = "link" (see link/presets.py)
+    step_s: float = 1.0  # mission seconds per one-cell step (converts link time to steps)
+    thumbnail_bytes: int = 300  # JPEG budget of each label request's thumbnail
+    # link mode: give up on a request unanswered this long (None: 3x the preset's idle round trip)
+    request_timeout_steps: float | None = None
     executive: ExecutiveConfig = ExecutiveConfig()
 
     def validate(self) -> None:
         from shared.config import positive
+        from shared.errors import ConfigError
         positive("n_steps", self.n_steps)
+        if self.labelling not in ("period", "link"):
+            raise ConfigError("labelling", f"must be 'period' or 'link', got {self.labelling!r}")
         positive("labelling_period_steps", self.labelling_period_steps)
+        positive("step_s", self.step_s)
+        positive("thumbnail_bytes", self.thumbnail_bytes)
+        if self.labelling == "link":
+            from link.presets import PRESETS
+            if self.link_preset not in PRESETS:
+                raise ConfigError("link_preset", f"unknown preset {self.link_preset!r} (known: {', '.join(PRESETS)})")
         self.executive.validate()
 
 
@@ -97,10 +117,21 @@ def run_mission(topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig
     """
     config.validate()
     nx, ny = interest.shape
-    exe_config = ExecutiveConfig(**{**{f: getattr(config.executive, f) for f in
-                                       ExecutiveConfig.__dataclass_fields__}, "seed": trial_seed})
+    exe_config = dataclasses.replace(config.executive, seed=trial_seed)
+    if config.labelling == "link":
+        from sim.link_channel import nominal_period_steps
+        timeout = config.request_timeout_steps or 3 * nominal_period_steps(
+            config.link_preset, step_s=config.step_s, thumbnail_bytes=config.thumbnail_bytes)
+        exe_config = dataclasses.replace(exe_config, request_timeout_s=timeout)
     executive = Executive(exe_config, OracleObservationModel(topic_z))
-    channel = channel or FixedPeriodChannel(config.labelling_period_steps)
+    if channel is None and config.labelling == "link":
+        from sim.camera import Camera
+        from sim.link_channel import LinkChannel
+        from sim.world import TopicMap
+        camera = camera or Camera(TopicMap(topic_z), seed=trial_seed)
+        channel = LinkChannel(config.link_preset, interest=interest, camera=camera, step_s=config.step_s,
+                              thumbnail_bytes=config.thumbnail_bytes, seed=trial_seed)
+    channel = channel or FixedPeriodChannel(config.labelling_period_steps, interest)
     vehicle = GridVehicle(float(nx // 2), float(ny // 2), initial_heading(trial_seed))
     path = np.zeros((config.n_steps, 2), dtype=int)
     queries = []
@@ -110,15 +141,14 @@ def run_mission(topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig
         cell = (int(round(s.north_m)), int(round(s.east_m)))
         path[t] = cell
         image = camera.render(*cell) if camera is not None else None
-        labels = channel.poll(t)
+        labels, released = channel.poll(t)
         n_labels += len(labels)
         out = executive.step(StepInput(now_s=float(t), position=(s.north_m, s.east_m), heading_rad=s.heading_rad,
                                        observation=ImageObservation(image_id=t, stamp_s=float(t), cell=cell,
                                                                     image=image),
-                                       labels=labels))
+                                       labels=labels, released=released))
         if out.query is not None:
-            qx, qy = out.query.cell
-            channel.send(out.query.image_id, bool(interest[qx, qy]), float(t))
+            channel.send(out.query, float(t))
             queries.append((t, out.query.image_id, out.query.utility))
         vehicle.goto(out.waypoints[:1])
         vehicle.step(float(t + 1))

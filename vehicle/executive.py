@@ -19,7 +19,10 @@ sees the same planner random stream (common random numbers).
 
 Invariants: an image is in at most one of {unlabelled, pending, labelled};
 at most ``max_pending_queries`` requests are outstanding; a label for an
-unknown or already labelled image changes nothing (it is counted).
+unknown or already labelled image changes nothing (it is counted). A request
+the link gave up on (``StepInput.released``) or that went unanswered for
+``request_timeout_s`` frees its slot and its image becomes a candidate again;
+a label that still arrives later is applied all the same.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ class ExecutiveConfig:
     planner: PlannerConfig = PlannerConfig()
     max_pending_queries: int = 1
     entropy_max_cells: int = 1024  # infogain sums map entropy over a regular subgrid this size at most
+    request_timeout_s: float | None = None  # give up on a request unanswered this long (same unit as now_s)
     seed: int = 0
 
     def validate(self) -> None:
@@ -106,6 +110,7 @@ class ExecutiveStats:
     labels_ignored: int = 0
     queries: int = 0
     refits: int = 0
+    requests_timed_out: int = 0
 
 
 class Executive:
@@ -149,6 +154,10 @@ class Executive:
         if inp.observation is not None:
             self._observe(inp.observation)
         self._release(inp.released)
+        if self.config.request_timeout_s is not None:
+            late = [i for i, t in self.pending.items() if inp.now_s - t >= self.config.request_timeout_s]
+            self._release(late)
+            self.stats.requests_timed_out += len(late)
         if self._apply_labels(inp.labels):
             self._refit()
         trajectories = self.planner.sample(inp.position, inp.heading_rad, self.shape,

@@ -83,3 +83,15 @@ def test_examples_file(tmp_path):
     assert data["voronoi/regret/path"].shape == (25, 2)
     assert data["voronoi/interest"].shape == (20, 20)
     json.dumps(float(data["period"]))
+
+
+def test_link_mode_rollouts_are_recorded_at_the_presets_round_trip(tmp_path):
+    config = dataclasses.replace(TINY, experiments=("voronoi",), n_maps=1, n_trials=1, periods=(4,),
+                                 link_presets=("whoi-psk5", "iridium-sbd"))
+    records = run_study(config, tmp_path, workers=1, progress=False)
+    link = [r for r in records if r["kind"] == "rollout" and r["experiment"] == "voronoi+link"]
+    assert {r["preset"] for r in link} == {"whoi-psk5", "iridium-sbd"} and len(link) == 4
+    periods = {r["preset"]: r["period"] for r in link}
+    assert periods["whoi-psk5"] < periods["iridium-sbd"]
+    assert any(r["kind"] == "lawnmower" and r["experiment"] == "voronoi+link" for r in records)
+    assert completed_units(config, read_results(tmp_path)) == {("voronoi", 0, 0)}

@@ -42,11 +42,17 @@ def test_labels_teach_the_model(world):
     assert informed.cross_entropy < blind.cross_entropy
 
 
+def request(image_id, cell=(0, 0)):
+    from vehicle.executive import QueryRequest
+    return QueryRequest(image_id=image_id, stamp_s=0.0, cell=cell, z=np.zeros(2), selector="uniform", utility=0.0,
+                        n_candidates=1)
+
+
 def test_fixed_period_channel_delivers_on_time():
-    ch = FixedPeriodChannel(3)
-    ch.send(7, True, now=2.0)
-    assert ch.poll(4.9) == ()
-    (label,) = ch.poll(5.0)
+    ch = FixedPeriodChannel(3, np.ones((2, 2), bool))
+    ch.send(request(7), now=2.0)
+    assert ch.poll(4.9) == ((), ())
+    (label,), released = ch.poll(5.0)
     assert (label.image_id, label.interesting, label.stamp_s) == (7, True, 5.0)
 
 
@@ -59,3 +65,26 @@ def test_cross_entropy_of_perfect_and_uninformed_predictions():
     interest = np.array([[True, False], [False, True]])
     assert map_cross_entropy(interest, interest.astype(float)) < 1e-8
     assert map_cross_entropy(interest, np.full((2, 2), 0.5)) == pytest.approx(np.log(2))
+
+
+def test_link_mode_labels_come_back_through_the_link_model(world):
+    from sim.link_channel import nominal_period_steps
+    config = MissionConfig(n_steps=60, labelling="link", link_preset="whoi-psk5",
+                           executive=ExecutiveConfig(selector="uniform"))
+    r = run_mission(world.topic_map.z, world.interest, config, trial_seed=2)
+    period = nominal_period_steps("whoi-psk5")
+    assert r.n_labels >= 1
+    # one request at a time, each taking at least the idle round trip
+    assert r.n_queries <= 60 / period + 1
+    assert [q[0] for q in r.queries][1] >= period
+
+
+def test_link_mode_request_lost_for_good_is_released_after_the_timeout(world):
+    config = MissionConfig(n_steps=80, labelling="link", link_preset="lan", request_timeout_steps=10,
+                           executive=ExecutiveConfig(selector="uniform"))
+    from sim.link_channel import LinkChannel
+    from sim.camera import Camera
+    channel = LinkChannel("lan", interest=world.interest, camera=Camera(world.topic_map), loss_probability=1.0)
+    r = run_mission(world.topic_map.z, world.interest, config, trial_seed=2, channel=channel)
+    assert r.n_labels == 0
+    assert [q[0] for q in r.queries][:3] == [0, 10, 20]  # each unanswered request released after 10 steps

@@ -1,0 +1,127 @@
+"""The "link" labelling mode: label delays come from the real link code, in simulated time.
+
+Theory of operation: instead of the paper's fixed labelling period, each label
+request becomes the real bytes the vehicle process would send -- a
+:class:`shared.messages.LabelRequest` carrying a JPEG thumbnail of the camera
+tile, encoded by :mod:`shared.codec` -- and is pushed into the same
+:class:`link.endpoint.LinkSimulator` (queues, fragmentation, acks, channel
+timing and loss) that the relay process runs in real time. When it reaches
+topside the oracle operator answers at once; the encoded
+:class:`shared.messages.Label` goes back down the link. A request the link
+gives up on (TTL, overflow) is *released*: the executive may ask again.
+
+Time: the runner counts steps; the link counts seconds. ``step_s`` converts
+(mission seconds per one-cell step). A label that arrives at time t is applied
+at step ceil(t / step_s), the first step that starts after it arrived.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from link.endpoint import LinkSimulator, Delivered, Expired
+from link.presets import preset
+from shared.codec import decode, encode
+from shared.messages import Label, LabelRequest
+from vehicle.executive import LabelEvent, QueryRequest
+from vehicle.thumbnail import encode_thumbnail
+
+VEHICLE, TOPSIDE = "vehicle", "topside"
+
+
+def label_request_message(request: QueryRequest, jpeg: bytes, *, mission_id: str, cell_size_m: float,
+                          stamp_s: float) -> LabelRequest:
+    """The LabelRequest the vehicle sends for an executive's query (shared with the vehicle process)."""
+    ix, iy = request.cell
+    return LabelRequest(mission_id=mission_id, image_id=request.image_id, stamp_s=stamp_s,
+                        north_m=ix * cell_size_m, east_m=iy * cell_size_m, cell_ix=ix, cell_iy=iy, jpeg=jpeg,
+                        topics=None, selector=request.selector, utility=request.utility,
+                        rank_of=request.n_candidates)
+
+
+class LinkChannel:
+    """Label channel over the simulated link; the operator is the oracle (interest map)."""
+
+    def __init__(self, preset_name: str, *, interest: np.ndarray, camera, step_s: float = 1.0,
+                 thumbnail_bytes: int = 300, seed: int = 0, mission_id: str = "sim", cell_size_m: float = 1.0,
+                 **overrides) -> None:
+        up, down = preset(preset_name, **overrides)
+        self.sim = LinkSimulator(up, down, seed=seed)
+        self.interest = interest
+        self.camera = camera
+        self.step_s = float(step_s)
+        self.thumbnail_bytes = thumbnail_bytes
+        self.mission_id = mission_id
+        self.cell_size_m = cell_size_m
+        self._request_of_wire_id: dict[int, int] = {}
+        self._labels: list[LabelEvent] = []
+        self._released: list[int] = []
+        self.bytes_up = 0
+        self.bytes_down = 0
+
+    def send(self, request: QueryRequest, now_steps: float) -> None:
+        t = now_steps * self.step_s
+        self._advance(t)
+        jpeg = encode_thumbnail(self.camera.render(*request.cell), max_bytes=self.thumbnail_bytes)
+        msg = label_request_message(request, jpeg, mission_id=self.mission_id, cell_size_m=self.cell_size_m,
+                                    stamp_s=t)
+        payload = encode(msg)
+        self.bytes_up += len(payload)
+        wire_id = self.sim.push(VEHICLE, "label_request", payload, now=t)
+        self._request_of_wire_id[wire_id] = request.image_id
+
+    def poll(self, now_steps: float) -> tuple[tuple[LabelEvent, ...], tuple[int, ...]]:
+        """(labels that arrived by now, requests released since the last poll)."""
+        self._advance(now_steps * self.step_s)
+        labels, released = tuple(self._labels), tuple(self._released)
+        self._labels, self._released = [], []
+        return labels, released
+
+    def _advance(self, t: float) -> None:
+        while (t_next := self.sim.next_deadline()) is not None and t_next <= t:
+            for t_arrive, side, delivered in self.sim.run_until(t_next):
+                self._deliver(t_arrive, side, delivered)
+            self._collect_events()
+        for t_arrive, side, delivered in self.sim.run_until(t):
+            self._deliver(t_arrive, side, delivered)
+        self._collect_events()
+
+    def _deliver(self, t_arrive: float, side: str, delivered: Delivered) -> None:
+        msg = decode(delivered.payload)
+        if side == TOPSIDE and isinstance(msg, LabelRequest):
+            label = Label(mission_id=msg.mission_id, image_id=msg.image_id,
+                          interesting=bool(self.interest[msg.cell_ix, msg.cell_iy]), operator="oracle",
+                          stamp_s=t_arrive)
+            payload = encode(label)
+            self.bytes_down += len(payload)
+            self.sim.push(TOPSIDE, "label", payload, now=t_arrive)
+        elif side == VEHICLE and isinstance(msg, Label):
+            # applied at the first step that starts at or after its arrival
+            self._labels.append(LabelEvent(image_id=msg.image_id, interesting=msg.interesting,
+                                           stamp_s=math.ceil(t_arrive / self.step_s - 1e-9)))
+
+    def _collect_events(self) -> None:
+        for _, side, event in self.sim.events():
+            if side == VEHICLE and isinstance(event, Expired) and event.msg_class == "label_request":
+                image_id = self._request_of_wire_id.pop(event.msg_id, None)
+                if image_id is not None:
+                    self._released.append(image_id)
+
+
+def nominal_period_steps(preset_name: str, *, step_s: float = 1.0, thumbnail_bytes: int = 300,
+                         **overrides) -> float:
+    """Steps from a request to its label on an idle, loss-free link: the preset's labelling period."""
+    from sim.camera import Camera
+    from sim.world import TopicMap
+    z = np.full((4, 4, 2), 0.5)
+    channel = LinkChannel(preset_name, interest=np.zeros((4, 4), bool), camera=Camera(TopicMap(z)),
+                          step_s=step_s, thumbnail_bytes=thumbnail_bytes, **{**overrides, "loss_probability": 0.0})
+    channel.send(QueryRequest(image_id=0, stamp_s=0, cell=(1, 1), z=z[1, 1], selector="uniform", utility=0.0,
+                              n_candidates=1), 0.0)
+    for step in range(1, 100_000):
+        labels, _ = channel.poll(step)
+        if labels:
+            return float(step)
+    raise ValueError(f"preset {preset_name!r}: no label came back within 100000 steps")
