@@ -1,0 +1,368 @@
+"""World files: the one simulated world every process of a rehearsal shares.
+
+Theory of operation
+-------------------
+A rehearsal runs the simulator, the vehicle and the topside as separate
+processes. They must agree on the world bit for bit: the simulator's camera
+renders it, the vehicle's oracle observation model knows ``Z(x)`` (the paper's
+setting), and the topside's scripted oracle operator labels by the hidden
+interest map. So the simulator builds (or loads) the world once and writes it
+to a ``.npz`` *world file*; the other processes read that file instead of
+re-deriving the world from a spec.
+
+World specs (:func:`parse_world_spec`, the ``corobot sim --world`` text)::
+
+    voronoi:SEED[,size=N|NXxNY][,topics=D][,regions=R]
+        voronoi_topic_map(SEED, size, n_topics=D, n_regions=R), make_world(seed=SEED)
+        (defaults: 100x100 cells, 8 topics, 30 regions)
+    image:SEED[,size=N|NXxNY][,topics=D]
+        real_image_topic_map(size, n_topics=D, seed=0), make_world(seed=SEED):
+        one fixed photo map (KMeans seed 0); SEED draws the operator's interest
+    file:PATH[:SEED][,size=N|NXxNY]
+        load_topic_map(PATH, size), make_world(seed=SEED) (SEED defaults to 0)
+
+Options follow the first comma and may come in any order; each at most once.
+A path containing a comma is fine as long as the text after it does not look
+like ``size=`` / ``topics=`` / ``regions=``.
+
+World file keys (``save_world`` writes, ``load_world`` reads; THE contract)
+---------------------------------------------------------------------------
+============== =================== ===========================================
+key            dtype, shape        meaning
+============== =================== ===========================================
+topic_z        float64 (nx, ny, d) ``Z(x)``: topic distribution of each cell
+interest       bool (nx, ny)       ground-truth interest label of each cell
+profile        float64 (d,)        ``p_k`` = P(pure topic k is interesting)
+cell_size_m    float64 ()          side of a cell in metres (> 0)
+camera_seed    int64 ()            ``sim.camera.Camera(seed=...)`` of the sim
+name           str ()              human-readable name (e.g. the spec)
+format_version int64 ()            1; a reader refuses versions it does not know
+============== =================== ===========================================
+
+Arrays are indexed ``[ix, iy]``: ``ix`` = north cell index, ``iy`` = east.
+The file is written atomically (temporary file in the same folder, then
+``os.replace``), so a reader never sees half a world. ``allow_pickle`` is off
+both ways: the file is plain arrays.
+
+Geometry (every process uses these helpers, never its own arithmetic)
+---------------------------------------------------------------------
+Cell ``(ix, iy)`` is centred at local NED ``(north_m, east_m) = (ix * c,
+iy * c)`` with ``c = cell_size_m`` (:func:`ned_of`). A position lies in cell
+``(round(north_m / c), round(east_m / c))`` (:func:`cell_of`; Python's
+``round``, so an exact half goes to the even cell). Cell ``(0, 0)`` is at the
+NED origin; the map covers ``-c/2 <= north_m < (nx - 1/2) c`` (likewise east)
+and a cell outside ``0 <= ix < nx, 0 <= iy < ny`` is outside the map.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from shared.errors import ConfigError, MapError
+from sim.world import TopicMap, World, make_world
+
+FORMAT_VERSION = 1
+REQUIRED_KEYS = ("topic_z", "interest", "profile", "cell_size_m", "camera_seed", "name")
+
+SPEC_FORMS = ("voronoi:SEED[,size=N|NXxNY][,topics=D][,regions=R]",
+              "image:SEED[,size=N|NXxNY][,topics=D]",
+              "file:PATH[:SEED][,size=N|NXxNY]",
+              "PATH.npz (a saved world file)")
+
+__all__ = ["FORMAT_VERSION", "REQUIRED_KEYS", "SPEC_FORMS", "WorldFile", "cell_of", "centre_cell",
+           "in_map", "load_world", "ned_of", "parse_world_spec", "resolve_world", "save_world"]
+
+
+# -- geometry -----------------------------------------------------------------------------
+
+def _check_cell_size(cell_size_m: float) -> float:
+    c = float(cell_size_m)
+    if not (math.isfinite(c) and c > 0):
+        raise ConfigError("cell_size_m", f"must be a finite number > 0, got {cell_size_m!r}")
+    return c
+
+
+def cell_of(north_m: float, east_m: float, cell_size_m: float) -> tuple[int, int]:
+    """Local NED metres -> the cell ``(ix, iy)`` containing it (may be outside the map)."""
+    c = _check_cell_size(cell_size_m)
+    if not (math.isfinite(north_m) and math.isfinite(east_m)):
+        raise ValueError(f"position must be finite, got north={north_m!r}, east={east_m!r}")
+    return int(round(north_m / c)), int(round(east_m / c))
+
+
+def ned_of(ix: int, iy: int, cell_size_m: float) -> tuple[float, float]:
+    """Cell ``(ix, iy)`` -> local NED ``(north_m, east_m)`` of its centre."""
+    c = _check_cell_size(cell_size_m)
+    return ix * c, iy * c
+
+
+def in_map(ix: int, iy: int, shape: tuple[int, int]) -> bool:
+    """True if cell ``(ix, iy)`` lies on a map of ``shape = (nx, ny)`` cells."""
+    return 0 <= ix < shape[0] and 0 <= iy < shape[1]
+
+
+def centre_cell(shape: tuple[int, int]) -> tuple[int, int]:
+    """The map's centre cell ``(nx // 2, ny // 2)`` (where the sim starts the vehicle by default)."""
+    return int(shape[0]) // 2, int(shape[1]) // 2
+
+
+# -- the file -----------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class WorldFile:
+    """A world plus how it sits in metres and how the sim's camera draws it."""
+
+    world: World
+    cell_size_m: float = 1.0
+    camera_seed: int = 0
+    name: str = "world"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "cell_size_m", _check_cell_size(self.cell_size_m))
+        object.__setattr__(self, "camera_seed", int(self.camera_seed))
+
+    @property
+    def topic_map(self) -> TopicMap:
+        return self.world.topic_map
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(nx, ny)`` in cells."""
+        return self.world.shape
+
+    def cell_of(self, north_m: float, east_m: float) -> tuple[int, int]:
+        return cell_of(north_m, east_m, self.cell_size_m)
+
+    def ned_of(self, ix: int, iy: int) -> tuple[float, float]:
+        return ned_of(ix, iy, self.cell_size_m)
+
+    def in_map(self, ix: int, iy: int) -> bool:
+        return in_map(ix, iy, self.shape)
+
+    def centre_ned(self) -> tuple[float, float]:
+        """NED metres of the centre cell."""
+        return self.ned_of(*centre_cell(self.shape))
+
+
+def save_world(path: str | os.PathLike, world: World, *, cell_size_m: float, camera_seed: int = 0,
+               name: str | None = None) -> Path:
+    """Write ``world`` as a world file (keys in the module doc), atomically. Returns the path.
+
+    ``name`` defaults to the topic map's name. The parent folder is created if
+    missing. ``np.savez`` is given an open file, so no ``.npz`` is appended to
+    ``path`` behind the caller's back.
+    """
+    path = Path(path)
+    c = _check_cell_size(cell_size_m)
+    arrays = {
+        "topic_z": np.asarray(world.topic_map.z, dtype=np.float64),
+        "interest": np.asarray(world.interest, dtype=bool),
+        "profile": np.asarray(world.profile, dtype=np.float64),
+        "cell_size_m": np.float64(c),
+        "camera_seed": np.int64(int(camera_seed)),
+        "name": np.str_(world.topic_map.name if name is None else str(name)),
+        "format_version": np.int64(FORMAT_VERSION),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def load_world(path: str | os.PathLike) -> WorldFile:
+    """Read a world file. Raises :class:`MapError` naming the file and the missing key or bad value."""
+    path = Path(path)
+    if not path.exists():
+        raise MapError(f"{path}: world file not found")
+    if not path.is_file():
+        raise MapError(f"{path}: not a regular file")
+    try:
+        data = np.load(path, allow_pickle=False)
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise MapError(f"{path}: a single .npy array, not a world file (.npz with keys "
+                           f"{', '.join(REQUIRED_KEYS)})")
+        with data:
+            found = sorted(data.files)
+            missing = [k for k in REQUIRED_KEYS if k not in found]
+            if missing:
+                raise MapError(f"{path}: not a world file: missing key {missing[0]!r}"
+                               f"{' (and ' + ', '.join(map(repr, missing[1:])) + ')' if missing[1:] else ''}; "
+                               f"found keys {found}. Write world files with sim.world_file.save_world "
+                               f"(or `corobot sim --world SPEC --save-world PATH`).")
+            arrays = {k: data[k] for k in found}
+    except MapError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise MapError(f"{path}: not a readable .npz world file ({exc})") from None
+
+    version = int(_scalar(arrays, "format_version", path, int)) if "format_version" in arrays else FORMAT_VERSION
+    if version != FORMAT_VERSION:
+        raise MapError(f"{path}: world file format_version {version}; this corobot reads version {FORMAT_VERSION}")
+    cell_size_m = _scalar(arrays, "cell_size_m", path, float)
+    if not (math.isfinite(cell_size_m) and cell_size_m > 0):
+        raise MapError(f"{path}: key 'cell_size_m' must be a finite number > 0, got {cell_size_m!r}")
+    camera_seed = _scalar(arrays, "camera_seed", path, int)
+    name = _scalar(arrays, "name", path, str)
+    interest = arrays["interest"]
+    if interest.dtype != np.bool_:
+        raise MapError(f"{path}: key 'interest' must be a bool (nx, ny) array, got dtype {interest.dtype}")
+    try:
+        topic_map = TopicMap(arrays["topic_z"], name=name)
+        world = World(topic_map=topic_map, profile=arrays["profile"], interest=interest)
+    except MapError as exc:
+        raise MapError(f"{path}: {exc}") from None
+    return WorldFile(world=world, cell_size_m=cell_size_m, camera_seed=camera_seed, name=name)
+
+
+def _scalar(arrays: dict, key: str, path: Path, kind: type):
+    arr = arrays[key]
+    if arr.shape != ():
+        raise MapError(f"{path}: key {key!r} must be a scalar, got shape {arr.shape}")
+    value = arr.item()
+    if kind is str:
+        if not isinstance(value, str):
+            raise MapError(f"{path}: key {key!r} must be a string, got dtype {arr.dtype}")
+        return value
+    if kind is int:
+        if arr.dtype.kind not in "iu":
+            raise MapError(f"{path}: key {key!r} must be an integer, got dtype {arr.dtype}")
+        return int(value)
+    if arr.dtype.kind not in "iuf":
+        raise MapError(f"{path}: key {key!r} must be a number, got dtype {arr.dtype}")
+    return float(value)
+
+
+# -- specs --------------------------------------------------------------------------------
+
+_OPTION = re.compile(r"^(size|topics|regions)=(.*)$")
+_ALLOWED = {"voronoi": {"size", "topics", "regions"}, "image": {"size", "topics"}, "file": {"size"}}
+
+
+def _bad(spec: str, problem: str) -> ConfigError:
+    return ConfigError("world", f"{problem} in {spec!r}; accepted forms: {'; '.join(SPEC_FORMS)}")
+
+
+def _int(spec: str, what: str, text: str, minimum: int) -> int:
+    try:
+        value = int(text.strip())
+    except ValueError:
+        raise _bad(spec, f"{what} must be a whole number, got {text!r}") from None
+    if value < minimum:
+        raise _bad(spec, f"{what} must be >= {minimum}, got {value}")
+    return value
+
+
+def _size(spec: str, text: str) -> tuple[int, int]:
+    parts = text.lower().split("x")
+    if len(parts) == 1:
+        n = _int(spec, "size", parts[0], 2)
+        return n, n
+    if len(parts) == 2:
+        return _int(spec, "size (north cells)", parts[0], 2), _int(spec, "size (east cells)", parts[1], 2)
+    raise _bad(spec, f"size must be N or NXxNY, got {text!r}")
+
+
+def parse_world_spec(spec: str) -> World:
+    """A world spec (forms in the module doc) -> :class:`World`. Bad spec -> ConfigError("world", ...).
+
+    Problems inside a map file (missing, wrong shape) raise MapError from the loader.
+    The topic map's name is the spec text, stripped.
+    """
+    if not isinstance(spec, str) or not spec.strip():
+        raise _bad(str(spec), "empty world spec")
+    text = spec.strip()
+    kind, sep, rest = text.partition(":")
+    kind = kind.lower()
+    if not sep or kind not in _ALLOWED:
+        raise _bad(text, f"unknown world kind {kind!r}" if sep else "no KIND: prefix")
+    # Options: trailing comma-separated key=value pieces (so a path may hold commas).
+    pieces = rest.split(",")
+    options: dict[str, str] = {}
+    while len(pieces) > 1:
+        m = _OPTION.match(pieces[-1].strip())
+        if m is None:
+            if kind != "file":
+                raise _bad(text, f"unknown option {pieces[-1].strip()!r} (options: "
+                                 f"{', '.join(k + '=' for k in sorted(_ALLOWED[kind]))})")
+            break
+        key, value = m.group(1), m.group(2)
+        if key not in _ALLOWED[kind]:
+            raise _bad(text, f"option {key}= does not apply to {kind}: worlds (options: "
+                             f"{', '.join(k + '=' for k in sorted(_ALLOWED[kind])) or 'none'})")
+        if key in options:
+            raise _bad(text, f"option {key}= given twice")
+        options[key] = value
+        pieces.pop()
+    head = ",".join(pieces).strip()
+    size = _size(text, options["size"]) if "size" in options else None
+
+    if kind == "file":
+        path, seed = head, 0
+        base, colon, last = head.rpartition(":")
+        if colon and re.fullmatch(r"-?\d+", last.strip()):
+            path, seed = base, _int(text, "SEED", last, 0)
+        if not path:
+            raise _bad(text, "no PATH")
+        from sim.image_maps import load_topic_map
+        topic_map = load_topic_map(path, size=size, name=text)
+        return make_world(topic_map, seed=seed)
+
+    if not head:
+        raise _bad(text, "no SEED")
+    seed = _int(text, "SEED", head, 0)
+    n_topics = _int(text, "topics", options["topics"], 2) if "topics" in options else 8
+    try:
+        if kind == "voronoi":
+            from sim.world import voronoi_topic_map
+            kwargs = {"size": size or (100, 100), "n_topics": n_topics}
+            if "regions" in options:
+                kwargs["n_regions"] = _int(text, "regions", options["regions"], 1)
+            topic_map = voronoi_topic_map(seed, **kwargs)
+        else:
+            from sim.image_maps import real_image_topic_map
+            topic_map = real_image_topic_map(n_topics=n_topics, size=size or (100, 100), seed=0)
+    except MapError as exc:
+        raise _bad(text, str(exc)) from None
+    topic_map = TopicMap(topic_map.z, name=text)
+    return make_world(topic_map, seed=seed)
+
+
+def resolve_world(text: str, *, cell_size_m: float | None = None, camera_seed: int | None = None) -> WorldFile:
+    """``--world`` text -> :class:`WorldFile`: a path ending in ``.npz`` is loaded, anything else is a spec.
+
+    For a spec, ``cell_size_m`` defaults to 1.0 and ``camera_seed`` to 0. For a
+    loaded file the file's values hold; passing a different one raises
+    ConfigError (the vehicle and topside read the file, so the simulator must
+    not silently disagree with it).
+    """
+    if text.strip().lower().endswith(".npz") and not text.strip().lower().startswith("file:"):
+        wf = load_world(text.strip())
+        if cell_size_m is not None and not math.isclose(float(cell_size_m), wf.cell_size_m):
+            raise ConfigError("cell_size_m", f"{text} says {wf.cell_size_m:g} m; drop the setting or "
+                                             "re-save the world with the size you want")
+        if camera_seed is not None and int(camera_seed) != wf.camera_seed:
+            raise ConfigError("camera_seed", f"{text} says {wf.camera_seed}; drop the setting or "
+                                             "re-save the world with the seed you want")
+        return wf
+    world = parse_world_spec(text)
+    return WorldFile(world=world, cell_size_m=1.0 if cell_size_m is None else cell_size_m,
+                     camera_seed=0 if camera_seed is None else camera_seed, name=world.topic_map.name)
