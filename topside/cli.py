@@ -1,0 +1,77 @@
+"""``corobot topside``: the operator station. Receives label requests, asks an operator, sends labels back.
+
+Flags override the ``--config`` TOML file (keys are :class:`topside.station.StationConfig`
+fields), which overrides the defaults. Times are mission seconds: give every
+process the same ``--time-scale``. Everything received and decided is kept in
+``--data`` (see ``topside/store.py``); restarting with the same directory loses
+nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+from shared.config import build_config
+from shared.zenoh_config import add_zenoh_arguments
+from topside.operators import DELAY_DISTS, OPERATOR_KINDS
+from topside.station import StationConfig, main
+
+_D = StationConfig()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--mission", help=f"mission id scoping every key (default {_D.mission})")
+    parser.add_argument("--data", dest="data_dir", metavar="DIR",
+                        help=f"data directory: images/, requests/labels/acks/telemetry .jsonl, topside.log "
+                             f"(default {_D.data_dir})")
+    add_zenoh_arguments(parser, side="topside")
+    parser.add_argument("--time-scale", type=float, metavar="K", help="mission seconds per wall second (default 1)")
+    parser.add_argument("--operator", metavar="KIND",
+                        help=f"operator backend: {', '.join(OPERATOR_KINDS)}; bots combine with '+', "
+                             f"e.g. noisy+slow (default {_D.operator})")
+    parser.add_argument("--world", metavar="NPZ", help="world file with key 'interest' (bool nx x ny) for the bots")
+    parser.add_argument("--operator-seed", type=int, metavar="N", help="seed of the bots' randomness (default 0)")
+    parser.add_argument("--epsilon", type=float, help=f"noisy: flip probability (default {_D.epsilon})")
+    parser.add_argument("--delay-s", type=float, metavar="MEAN", help=f"slow: mean answer delay, s (default {_D.delay_s})")
+    parser.add_argument("--delay-dist", choices=DELAY_DISTS, help=f"slow: delay distribution (default {_D.delay_dist})")
+    parser.add_argument("--delay-sigma", type=float, help=f"slow, lognormal: sigma (default {_D.delay_sigma})")
+    parser.add_argument("--present-s", type=float, help=f"intermittent: present period, s (default {_D.present_s})")
+    parser.add_argument("--absent-s", type=float, help=f"intermittent: absent period, s (default {_D.absent_s})")
+    parser.add_argument("--label-resend-s", type=float, metavar="S",
+                        help=f"resend an unacknowledged label after S, doubling up to --label-resend-max-s "
+                             f"(default {_D.label_resend_s})")
+    parser.add_argument("--label-resend-max-s", type=float, metavar="S",
+                        help=f"cap of the resend backoff (default {_D.label_resend_max_s})")
+    parser.add_argument("--status-period-s", type=float, metavar="S",
+                        help=f"log a one-line status every S (default {_D.status_period_s})")
+    parser.add_argument("--command-at", action="append", default=[], metavar="T:COMMAND[=SELECTOR]",
+                        help="publish an operator command at mission time T, e.g. 5:start, 600:set-selector=regret, "
+                             "900:abort (repeatable)")
+    parser.add_argument("--exit-after-s", type=float, metavar="S", help="stop after S mission seconds (tests)")
+    parser.add_argument("--config", metavar="TOML", help="TOML file with StationConfig fields")
+    parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+
+
+_FLAG_FIELDS = ("mission", "data_dir", "time_scale", "operator", "world", "operator_seed", "epsilon", "delay_s",
+                "delay_dist", "delay_sigma", "present_s", "absent_s", "label_resend_s", "label_resend_max_s",
+                "status_period_s", "exit_after_s")
+
+
+def config_from_args(args: argparse.Namespace) -> StationConfig:
+    """Defaults <- ``--config`` TOML <- flags. Raises ConfigError naming the field."""
+    overrides = {name: getattr(args, name, None) for name in _FLAG_FIELDS}
+    if args.listen:
+        overrides["listen"] = list(args.listen)
+    if args.connect:
+        overrides["connect"] = list(args.connect)
+    if args.command_at:
+        overrides["command_at"] = list(args.command_at)
+    return build_config(StationConfig, args.config, overrides)
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=getattr(logging, args.log_level),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    config = config_from_args(args)  # ConfigError -> one line, exit 2 (corobot/cli.py)
+    return main(config)
