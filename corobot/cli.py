@@ -25,6 +25,16 @@ COMMANDS = {
 }
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows a flag's default unless it is empty or the help text already says it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, [], argparse.SUPPRESS):
+            return text
+        return super()._get_help_string(action)
+
+
 def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
     """The parser; only the chosen command's module is imported (so --help stays instant)."""
     parser = argparse.ArgumentParser(
@@ -39,7 +49,7 @@ def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
             continue
         module = importlib.import_module(module_name)
         p = sub.add_parser(name, help=help_text, description=(module.__doc__ or help_text).strip().split("\n\n")[0],
-                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                           formatter_class=HelpFormatter)
         module.add_arguments(p)
         modules[name] = module
     return parser, modules

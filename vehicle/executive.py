@@ -149,6 +149,21 @@ class Executive:
             self._reward_map = self.model.predict_proba(self.observation_model.predict_map())
         return self._reward_map
 
+    def restore(self, observations, labels, pending: dict[int, float]) -> None:
+        """Rebuild state after a restart: replay observations (in order) and labels, mark requests pending.
+
+        observations : iterable of :class:`ImageObservation`; labels : iterable of :class:`LabelEvent`;
+        pending : image id -> request time, for requests sent but not yet answered.
+        """
+        for obs in observations:
+            self._observe(obs)
+        for image_id, t in pending.items():
+            if image_id in self.unlabelled:
+                del self.unlabelled[image_id]
+                self.pending[image_id] = t
+        if self._apply_labels(labels):
+            self._refit()
+
     # ----------------------------------------------------------------- step
     def step(self, inp: StepInput) -> StepOutput:
         if inp.observation is not None:

@@ -1,0 +1,293 @@
+"""The vehicle process's core: the executive wired to a vehicle, a camera and the link.
+
+Theory of operation: :class:`VehicleNode` owns the mission loop. Each call of
+:meth:`VehicleNode.step` (non-blocking but for a bounded camera capture) does:
+
+1. pump the vehicle interface; drain what arrived from topside (labels,
+   operator commands, acks): commands are obeyed and acknowledged at once,
+   labels are kept for the next mission step;
+2. when a mission step is due (every ``step_period_s`` of mission time while
+   RUNNING): read the vehicle's pose, capture the camera image, run
+   ``Executive.step`` with it and the labels, store what must not be lost, send
+   the label request it chose (a JPEG thumbnail sized for the link), acknowledge
+   the labels applied, and send the vehicle the next waypoints;
+3. publish telemetry and heartbeats on their periods.
+
+States: IDLE (waiting for START) -> RUNNING <-> PAUSED (operator) / HOLD
+(autopilot heartbeat lost: the vehicle is told to hold, and the mission resumes
+by itself when the autopilot returns) -> DONE (all steps) or ABORTED.
+
+Ports are injected so the core is testable without sockets: ``vehicle``
+(:class:`vehicle.interface.VehicleInterface`), ``camera`` (``capture() ->
+CameraImage | None``), ``transport`` (``publish(msg)``, ``receive() -> list``),
+``store`` (:class:`vehicle.store.VehicleStore`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from shared.messages import (Ack, CameraImage, CommandKind, Heartbeat, Label, LabelRequest, MissionState,
+                             MissionStatus, OperatorCommand, Telemetry, ack_for)
+from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
+from vehicle.observation import OracleObservationModel
+from vehicle.thumbnail import encode_thumbnail
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VehicleNodeConfig:
+    mission_id: str = "demo"
+    n_steps: int = 300
+    step_period_s: float = 2.0  # mission seconds per one-cell step
+    selector: str = "regret"
+    thumbnail_bytes: int = 300
+    request_timeout_s: float = 900.0  # give up on an unanswered request after this long
+    telemetry_period_s: float = 10.0
+    heartbeat_period_s: float = 5.0
+    waypoints_ahead: int = 3  # how much of the plan the autopilot is given
+    autostart: bool = True  # False: wait for an operator START
+    exit_when_done: bool = False
+    seed: int = 0
+
+    def validate(self) -> None:
+        from shared.config import positive
+        from shared.messages import check_mission_id
+        try:
+            check_mission_id(self.mission_id)
+        except ValueError as exc:
+            from shared.errors import ConfigError
+            raise ConfigError("mission_id", str(exc)) from None
+        for name in ("n_steps", "step_period_s", "thumbnail_bytes", "request_timeout_s", "telemetry_period_s",
+                     "heartbeat_period_s", "waypoints_ahead"):
+            positive(name, getattr(self, name))
+        ExecutiveConfig(selector=self.selector).validate()
+
+
+class VehicleNode:
+    def __init__(self, config: VehicleNodeConfig, *, topic_z: np.ndarray, cell_size_m: float,
+                 vehicle, camera, transport, store) -> None:
+        config.validate()
+        self.config = config
+        self.cell_size_m = float(cell_size_m)
+        self.shape = topic_z.shape[:2]
+        self.executive = Executive(ExecutiveConfig(selector=config.selector, seed=config.seed,
+                                                   request_timeout_s=config.request_timeout_s),
+                                   OracleObservationModel(topic_z))
+        self.vehicle, self.camera, self.transport, self.store = vehicle, camera, transport, store
+        self.state = MissionState.IDLE
+        self.step_index = 0
+        self.next_step_s = 0.0
+        self._labels: list[Label] = []
+        self._commands_seen: set[int] = set()
+        self._next_telemetry_s = 0.0
+        self._next_heartbeat_s = 0.0
+        self._heartbeat_seq = 0
+        self._interesting = 0
+        self._was_running = False
+        self.counters = dict(steps=0, requests=0, labels=0, commands=0, camera_misses=0, ignored=0)
+
+    # ------------------------------------------------------------ lifecycle
+    def setup(self, now_s: float) -> None:
+        self.store.setup()
+        self._restore()
+        self.vehicle.setup()
+        self.next_step_s = now_s
+        detail = "started" if self.step_index == 0 else f"resumed after restart at step {self.step_index}"
+        if self.step_index >= self.config.n_steps:
+            self.state, detail = MissionState.DONE, f"mission already complete ({self.step_index} steps)"
+        elif self.config.autostart:
+            self.state = MissionState.RUNNING
+        else:
+            detail = "waiting for an operator START"
+        log.info("mission %s: %s", self.state.value, detail)
+        self.transport.publish(self._status(now_s, detail))
+
+    def shutdown(self, now_s: float) -> None:
+        try:
+            self.vehicle.hold()
+            self.transport.publish(self._telemetry(now_s))
+            self.transport.publish(self._status(now_s, "vehicle node shutting down"))
+        finally:
+            self.vehicle.shutdown()
+
+    @property
+    def finished(self) -> bool:
+        return self.state in (MissionState.DONE, MissionState.ABORTED)
+
+    # ----------------------------------------------------------------- step
+    def step(self, now_s: float) -> None:
+        self.vehicle.step(now_s)
+        for msg in self.transport.receive():
+            self._on_message(msg, now_s)
+        vs = self.vehicle.state()
+        link_ok = vs is not None and vs.link_ok
+        if self.state is MissionState.RUNNING and not link_ok:
+            self.vehicle.hold()
+            self._set_state(MissionState.HOLD, now_s, "autopilot heartbeat lost: holding")
+        elif self.state is MissionState.HOLD and link_ok:
+            self.next_step_s = now_s
+            self._set_state(MissionState.RUNNING, now_s, "autopilot back: resuming")
+        if self.state is MissionState.RUNNING and now_s >= self.next_step_s:
+            self._mission_step(now_s, vs)
+            self.next_step_s += self.config.step_period_s
+            if self.next_step_s < now_s:  # fell behind (slow step): do not try to catch up in a burst
+                self.next_step_s = now_s + self.config.step_period_s
+        if now_s >= self._next_telemetry_s:
+            self.transport.publish(self._telemetry(now_s))
+            self._next_telemetry_s = now_s + self.config.telemetry_period_s
+        if now_s >= self._next_heartbeat_s:
+            self._heartbeat_seq += 1
+            self.transport.publish(Heartbeat(mission_id=self.config.mission_id, node="vehicle", stamp_s=now_s,
+                                             seq=self._heartbeat_seq))
+            self._next_heartbeat_s = now_s + self.config.heartbeat_period_s
+
+    def _mission_step(self, now_s: float, vs) -> None:
+        position = (vs.north_m / self.cell_size_m, vs.east_m / self.cell_size_m)
+        observation, rgb = self._capture(now_s)
+        labels = tuple(LabelEvent(image_id=m.image_id, interesting=m.interesting, stamp_s=m.stamp_s)
+                       for m in self._labels)
+        applied = self._labels
+        self._labels = []
+        before = dict(self.executive.labels)
+        out = self.executive.step(StepInput(now_s=now_s, position=position, heading_rad=vs.heading_rad,
+                                            observation=observation, labels=labels))
+        for m in applied:
+            if m.image_id in self.executive.labels and m.image_id not in before:
+                self.store.save_label({"image_id": m.image_id, "interesting": m.interesting, "operator": m.operator,
+                                       "stamp_s": m.stamp_s, "applied_s": now_s})
+                self._interesting += int(m.interesting)
+                self.counters["labels"] += 1
+            if m.image_id in self.executive.labels:  # applied now or earlier: the label is safe onboard
+                self.transport.publish(ack_for(m, stamp_s=now_s))
+        if out.query is not None:
+            self._send_request(out.query, rgb if observation and out.query.image_id == observation.image_id
+                               else None, now_s)
+        ahead = out.waypoints[: self.config.waypoints_ahead] * self.cell_size_m
+        self.vehicle.goto([(float(n), float(e)) for n, e in ahead])
+        self.step_index += 1
+        self.counters["steps"] += 1
+        if self.step_index >= self.config.n_steps:
+            self.vehicle.hold()
+            self._set_state(MissionState.DONE, now_s, f"mission complete after {self.step_index} steps")
+
+    def _capture(self, now_s: float):
+        image: CameraImage | None = self.camera.capture()
+        if image is None:
+            self.counters["camera_misses"] += 1
+            return None, None
+        cell = (int(round(image.north_m / self.cell_size_m)), int(round(image.east_m / self.cell_size_m)))
+        if not (0 <= cell[0] < self.shape[0] and 0 <= cell[1] < self.shape[1]):
+            log.warning("image at north=%.1f east=%.1f is outside the map: not observed", image.north_m, image.east_m)
+            return None, None
+        rgb = np.frombuffer(image.rgb, dtype=np.uint8).reshape(image.height_px, image.width_px, 3)
+        image_id = self.step_index  # one image per step: ids stay unique across restarts
+        self.store.save_observation({"image_id": image_id, "stamp_s": now_s, "cell": list(cell),
+                                     "north_m": image.north_m, "east_m": image.east_m,
+                                     "heading_rad": image.heading_rad}, rgb)
+        return ImageObservation(image_id=image_id, stamp_s=now_s, cell=cell, image=rgb), rgb
+
+    def _send_request(self, query, rgb, now_s: float) -> None:
+        if rgb is None:
+            rgb = self.store.load_image(query.image_id)
+        if rgb is None:
+            log.warning("no stored image %d to send", query.image_id)
+            return
+        jpeg = encode_thumbnail(rgb, max_bytes=self.config.thumbnail_bytes)
+        ix, iy = query.cell
+        msg = LabelRequest(mission_id=self.config.mission_id, image_id=query.image_id, stamp_s=now_s,
+                           north_m=ix * self.cell_size_m, east_m=iy * self.cell_size_m, cell_ix=ix, cell_iy=iy,
+                           jpeg=jpeg, selector=query.selector, utility=query.utility, rank_of=query.n_candidates)
+        self.store.save_request({"image_id": query.image_id, "stamp_s": now_s, "cell": [ix, iy],
+                                 "selector": query.selector, "utility": query.utility,
+                                 "n_candidates": query.n_candidates, "jpeg_bytes": len(jpeg)})
+        self.transport.publish(msg)
+        self.counters["requests"] += 1
+
+    # ------------------------------------------------------------- inbound
+    def _on_message(self, msg, now_s: float) -> None:
+        if getattr(msg, "mission_id", self.config.mission_id) != self.config.mission_id:
+            self.counters["ignored"] += 1
+        elif isinstance(msg, Label):
+            self._labels.append(msg)
+        elif isinstance(msg, OperatorCommand):
+            self._on_command(msg, now_s)
+        elif isinstance(msg, (Ack, Heartbeat)):
+            pass  # topside is alive; nothing onboard waits on these
+        else:
+            self.counters["ignored"] += 1
+
+    def _on_command(self, cmd: OperatorCommand, now_s: float) -> None:
+        self.transport.publish(ack_for(cmd, stamp_s=now_s))
+        if cmd.command_id in self._commands_seen:
+            return  # a resend: acknowledged again, obeyed once
+        self._commands_seen.add(cmd.command_id)
+        self.counters["commands"] += 1
+        self.store.save_command({"command_id": cmd.command_id, "command": cmd.command.value,
+                                 "selector": cmd.selector, "stamp_s": now_s})
+        self._obey(cmd, now_s)
+
+    def _obey(self, cmd: OperatorCommand, now_s: float) -> None:
+        kind = cmd.command
+        if kind is CommandKind.SET_SELECTOR:
+            self.executive.set_selector(cmd.selector)
+            self.transport.publish(self._status(now_s, f"selector set to {cmd.selector}"))
+        elif self.finished:
+            self.transport.publish(self._status(now_s, f"ignored {kind.value}: mission is {self.state.value}"))
+        elif kind in (CommandKind.START, CommandKind.RESUME) and self.state in (MissionState.IDLE,
+                                                                                 MissionState.PAUSED):
+            self.next_step_s = now_s
+            self._set_state(MissionState.RUNNING, now_s, f"{kind.value} by operator")
+        elif kind is CommandKind.PAUSE and self.state in (MissionState.RUNNING, MissionState.HOLD):
+            self.vehicle.hold()
+            self._set_state(MissionState.PAUSED, now_s, "paused by operator")
+        elif kind is CommandKind.ABORT:
+            self.vehicle.hold()
+            self._set_state(MissionState.ABORTED, now_s, "aborted by operator")
+
+    # ------------------------------------------------------------ restore
+    def _restore(self) -> None:
+        stored = self.store.load()
+        observations = [ImageObservation(image_id=r["image_id"], stamp_s=r["stamp_s"], cell=tuple(r["cell"]))
+                        for r in stored.observations]
+        answered = {r["image_id"] for r in stored.labels}
+        pending = {r["image_id"]: r["stamp_s"] for r in stored.requests if r["image_id"] not in answered}
+        labels = [LabelEvent(image_id=r["image_id"], interesting=r["interesting"], stamp_s=r["stamp_s"])
+                  for r in stored.labels]
+        self.executive.restore(observations, labels, pending)
+        self._interesting = sum(bool(r["interesting"]) for r in stored.labels)
+        self._commands_seen = {r["command_id"] for r in stored.commands}
+        if stored.observations:
+            self.step_index = max(r["image_id"] for r in stored.observations) + 1
+            log.info("restored %d observations, %d labels, %d pending requests; resuming at step %d",
+                     len(observations), len(labels), len(pending), self.step_index)
+
+    # ----------------------------------------------------------- outbound
+    def _set_state(self, state: MissionState, now_s: float, detail: str) -> None:
+        if state is self.state:
+            return
+        self.state = state
+        log.info("mission %s at step %d: %s", state.value, self.step_index, detail)
+        self.transport.publish(self._status(now_s, detail))
+
+    def _status(self, now_s: float, detail: str) -> MissionStatus:
+        return MissionStatus(mission_id=self.config.mission_id, stamp_s=now_s, state=self.state,
+                             step=self.step_index, detail=detail[:256])
+
+    def _telemetry(self, now_s: float) -> Telemetry:
+        vs = self.vehicle.state()
+        exe = self.executive
+        estimated = float(exe.reward_map[exe.visited].sum())
+        return Telemetry(mission_id=self.config.mission_id, stamp_s=now_s,
+                         north_m=vs.north_m if vs else 0.0, east_m=vs.east_m if vs else 0.0,
+                         depth_m=vs.depth_m if vs else 0.0,
+                         heading_rad=math.remainder(vs.heading_rad, 2 * math.pi) if vs else 0.0,
+                         mission_step=self.step_index, reward_collected=self._interesting,
+                         reward_estimated=estimated, labels_known=len(exe.labels),
+                         queries_pending=len(exe.pending), queue_depth=len(exe.unlabelled),
+                         state=self.state, autopilot_ok=bool(vs and vs.link_ok))
