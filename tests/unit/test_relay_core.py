@@ -1,0 +1,360 @@
+"""RelayCore (sans-IO link relay): timing against the model, kind -> class mapping, garbage, stats."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from link import fragments as wire
+from link.endpoint import TOPSIDE, VEHICLE, LinkSimulator
+from link.presets import DEFAULT_QUEUES, preset
+from link.relay_core import CLASS_OF_KIND, Delivery, Expiry, RelayCore, Rejected, StatsReport
+from shared import codec, topics
+from shared.clock import FakeClock
+from shared.errors import ConfigError
+from shared.messages import (
+    Ack,
+    CameraImage,
+    CommandKind,
+    Heartbeat,
+    Label,
+    LabelRequest,
+    MissionState,
+    MissionStatus,
+    OperatorCommand,
+    Telemetry,
+)
+
+M = "m1"
+
+
+def label_request(image_id: int = 3, jpeg_bytes: int = 10, mission: str = M) -> LabelRequest:
+    return LabelRequest(mission_id=mission, image_id=image_id, stamp_s=1.0, north_m=1.0, east_m=2.0,
+                        cell_ix=1, cell_iy=2, jpeg=b"\xff\xd8" + bytes(jpeg_bytes), selector="regret")
+
+
+def label(image_id: int = 3) -> Label:
+    return Label(mission_id=M, image_id=image_id, interesting=True, operator="alice", stamp_s=2.0)
+
+
+SAMPLES = {
+    topics.LABEL_REQUEST: (VEHICLE, label_request()),
+    topics.TELEMETRY: (VEHICLE, Telemetry(mission_id=M, stamp_s=1.0, north_m=0, east_m=0, depth_m=5,
+                                          heading_rad=0.1, mission_step=4, reward_collected=1,
+                                          reward_estimated=1.5, labels_known=2, queries_pending=1,
+                                          queue_depth=0, state=MissionState.RUNNING, autopilot_ok=True)),
+    topics.STATUS: (VEHICLE, MissionStatus(mission_id=M, stamp_s=1.0, state=MissionState.RUNNING, step=4)),
+    topics.LABEL: (TOPSIDE, label()),
+    topics.COMMAND: (TOPSIDE, OperatorCommand(mission_id=M, command_id=1, stamp_s=1.0, command=CommandKind.START)),
+    topics.ACK: (TOPSIDE, Ack(mission_id=M, acked_type="LabelRequest", acked_id=3, stamp_s=1.0)),
+    topics.HEARTBEAT: (VEHICLE, Heartbeat(mission_id=M, node="vehicle", stamp_s=1.0, seq=0)),
+}
+
+
+def out_key(side: str, kind) -> str:
+    return (topics.vehicle_out if side == VEHICLE else topics.topside_out)(M, kind)
+
+
+def in_key(side: str, kind) -> str:
+    """Where a message *sent by* ``side`` is delivered."""
+    return (topics.topside_in if side == VEHICLE else topics.vehicle_in)(M, kind)
+
+
+def run(core: RelayCore, until: float) -> list:
+    """Advance ``core`` event by event (as the shell does, with no lateness) up to ``until``."""
+    out = []
+    while (t := core.next_deadline()) is not None and t <= until:
+        out += core.advance(t)
+    out += core.advance(until)
+    return out
+
+
+def deliveries(outputs) -> list[Delivery]:
+    return [o for o in outputs if isinstance(o, Delivery)]
+
+
+def closed_form_one_frame(cfg, payload_len: int, t0: float) -> float:
+    frame = wire.FRAME_OVERHEAD_BYTES + wire.data_record_size(payload_len, to_end=True)
+    assert frame <= cfg.frame_bytes
+    return t0 + cfg.overhead_s_per_transmission + frame * 8 / cfg.bitrate_bps + cfg.one_way_latency_s
+
+
+# -- timing ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["nanomodem", "whoi-psk5", "iridium-sbd", "lan"])
+@pytest.mark.parametrize("t0", [0.0, 12.5, 86400.25])
+def test_label_request_up_delivered_at_exactly_the_model_time(name, t0):
+    up, down = preset(name)
+    clock = FakeClock(t0)
+    core = RelayCore(up, down, mission_id=M, start_s=clock.now(), stats_period_s=None)
+    data = codec.encode(label_request())
+    accepted = core.offer(VEHICLE, out_key(VEHICLE, "label_request"), data, clock.now())
+    assert accepted and accepted.kind == "label_request" and accepted.n_bytes == len(data)
+    expected = closed_form_one_frame(up, len(data), t0)
+    got = []
+    while not got:
+        t = core.next_deadline()
+        assert t is not None
+        clock.set(t)
+        got = deliveries(core.advance(clock.now()))
+    [d] = got
+    assert d.to_side == TOPSIDE and d.key == topics.topside_in(M, "label_request")
+    assert d.payload == data and codec.decode(d.payload) == label_request()
+    assert d.delivered_at_s == pytest.approx(expected, abs=1e-9)
+    assert clock.now() == d.delivered_at_s  # the core asked to be woken at exactly that instant
+
+
+def test_round_trip_matches_a_bare_link_simulator():
+    """The relay is the LinkSimulator: same pushes at the same times, same delivery times."""
+    up, down = preset("whoi-fsk0")  # 32 B frames: the thumbnail is fragmented over several transmissions
+    core = RelayCore(up, down, mission_id=M, seed=5, stats_period_s=None)
+    sim = LinkSimulator(up, down, DEFAULT_QUEUES, seed=5, max_payload_bytes=codec.DEFAULT_MAX_BYTES)
+    lr = codec.encode(label_request(jpeg_bytes=120))
+    core.offer(VEHICLE, out_key(VEHICLE, "label_request"), lr, 3.0)
+    sim.push(VEHICLE, "label_request", lr, now=3.0)
+    [up_d] = deliveries(run(core, 600.0))
+    [(t_up, side, msg)] = [x for x in sim.run_until(600.0)]
+    assert side == TOPSIDE and up_d.delivered_at_s == t_up and up_d.payload == msg.payload == lr
+    assert t_up > 3.0 + 5 * up.full_transmission_s()  # several 32-byte transmissions at 80 bps
+    lb = codec.encode(label())
+    core.offer(TOPSIDE, out_key(TOPSIDE, "label"), lb, 700.0)
+    sim.push(TOPSIDE, "label", lb, now=700.0)
+    [down_d] = deliveries(run(core, 1200.0))
+    [(t_down, side, msg)] = [x for x in sim.run_until(1200.0)]
+    assert side == VEHICLE and down_d.delivered_at_s == t_down and down_d.payload == lb
+    assert down_d.key == topics.vehicle_in(M, "label")
+    assert t_down == pytest.approx(closed_form_one_frame(down, len(lb), 700.0))
+
+
+def test_late_advance_keeps_model_times_and_measures_the_lag():
+    up, down = preset("nanomodem")
+    core = RelayCore(up, down, mission_id=M, stats_period_s=None)
+    data = codec.encode(label())
+    core.offer(TOPSIDE, out_key(TOPSIDE, "label"), data, 1.0)
+    expected = closed_form_one_frame(down, len(data), 1.0)
+    [d] = deliveries(core.advance(expected + 0.25))  # the shell woke 0.25 s late
+    assert d.delivered_at_s == pytest.approx(expected)
+    lag = core.stats()["directions"]["down"]["delivery_lag_s"]
+    assert lag["n"] == 1 and lag["max"] == pytest.approx(0.25) and lag["mean"] == pytest.approx(0.25)
+
+
+def test_offers_stamped_slightly_out_of_order_are_clamped():
+    up, down = preset("lan")
+    core = RelayCore(up, down, mission_id=M, stats_period_s=None)
+    core.advance(10.0)
+    assert core.offer(VEHICLE, out_key(VEHICLE, "label_request"), codec.encode(label_request()), 9.9999)
+    assert core.now == 10.0
+    assert core.advance(5.0) == []  # no going back either
+
+
+# -- kind -> class -----------------------------------------------------------------
+
+
+def test_every_kind_has_a_class_of_the_same_name():
+    assert set(CLASS_OF_KIND) == set(topics.Kind)
+    assert all(CLASS_OF_KIND[k] == k.value for k in topics.Kind)
+    assert set(CLASS_OF_KIND.values()) <= set(DEFAULT_QUEUES)
+
+
+@pytest.mark.parametrize("kind", list(topics.Kind))
+def test_kind_maps_to_its_class_and_comes_out_on_the_other_side(kind):
+    side, msg = SAMPLES[kind]
+    up, down = preset("whoi-psk5")
+    core = RelayCore(up, down, mission_id=M, stats_period_s=None)
+    core.advance(0.0)
+    accepted = core.offer(side, out_key(side, kind), codec.encode(msg), 0.0)
+    assert accepted and accepted.kind == kind.value and accepted.side == side
+    [d] = deliveries(run(core, 60.0))
+    assert d.kind == kind.value and d.key == in_key(side, kind) and codec.decode(d.payload) == msg
+    assert topics.relay_destination(out_key(side, kind)) == d.key
+    direction = "up" if side == VEHICLE else "down"
+    stats = core.stats()["directions"][direction]
+    assert stats["offered"]["by_class"] == {kind.value: {"messages": 1, "bytes": len(codec.encode(msg))}}
+    assert stats["delivered"]["by_class"][kind.value]["messages"] == 1
+
+
+def test_non_canonical_encoding_is_forwarded_canonically():
+    import msgpack
+    msg = label()
+    raw = msgpack.unpackb(codec.encode(msg))
+    bloated = bytes([0x90 | len(raw)]) + b"".join(msgpack.packb(v) if not isinstance(v, int) or isinstance(v, bool)
+                                 else b"\xcf" + v.to_bytes(8, "big") for v in raw)  # uint64 ints
+    assert codec.decode(bloated) == msg and len(bloated) > len(codec.encode(msg))
+    up, down = preset("lan")
+    core = RelayCore(up, down, mission_id=M, stats_period_s=None)
+    accepted = core.offer(TOPSIDE, out_key(TOPSIDE, "label"), bloated, 0.0)
+    assert accepted.n_bytes == len(codec.encode(msg))
+    [d] = deliveries(run(core, 1.0))
+    assert d.payload == codec.encode(msg)
+
+
+# -- garbage -----------------------------------------------------------------------
+
+
+GARBAGE = [
+    ("undecodable", VEHICLE, out_key(VEHICLE, "label_request"), b"\x00\xffnot msgpack"),
+    ("undecodable", TOPSIDE, out_key(TOPSIDE, "label"), b""),
+    ("wrong_kind", TOPSIDE, out_key(TOPSIDE, "command"), codec.encode(label())),
+    ("wrong_mission", VEHICLE, topics.vehicle_out("other", "label_request"),
+     codec.encode(label_request(mission="other"))),
+    ("wrong_mission", VEHICLE, out_key(VEHICLE, "label_request"), codec.encode(label_request(mission="other"))),
+    ("wrong_side", TOPSIDE, out_key(VEHICLE, "label_request"), codec.encode(label_request())),
+    ("bad_key", VEHICLE, f"corobot/{M}/vehicle/out/label", codec.encode(label())),  # label never goes up
+    ("bad_key", TOPSIDE, f"corobot/{M}/topside/in/label", codec.encode(label())),
+    ("bad_key", VEHICLE, "something/else", codec.encode(label())),
+    ("not_cross_link", VEHICLE, out_key(VEHICLE, "telemetry"),
+     codec.encode(CameraImage(mission_id=M, image_id=1, stamp_s=0.0, north_m=0, east_m=0, depth_m=0,
+                              heading_rad=0, width_px=1, height_px=1, rgb=b"\x00\x00\x00"))),
+]
+
+
+@pytest.mark.parametrize("reason,side,key,payload", GARBAGE)
+def test_garbage_is_rejected_counted_and_costs_no_airtime(reason, side, key, payload):
+    up, down = preset("nanomodem")
+    core = RelayCore(up, down, mission_id=M, stats_period_s=None)
+    result = core.offer(side, key, payload, 1.0)
+    assert isinstance(result, Rejected) and not result
+    assert result.reason == reason and result.detail
+    assert run(core, 100.0) == []
+    stats = core.stats()
+    assert stats["rejected"][side] == {"total": 1, "by_reason": {reason: 1}}
+    assert stats["malformed_received"] == 1
+    assert all(d["sent"]["transmissions"] == 0 and d["queued"] == 0 for d in stats["directions"].values())
+
+
+def test_too_large_for_the_endpoint_is_rejected():
+    up, down = preset("lan")
+    core = RelayCore(up, down, mission_id=M, stats_period_s=None, max_payload_bytes=100)
+    r = core.offer(VEHICLE, out_key(VEHICLE, "label_request"), codec.encode(label_request(jpeg_bytes=200)), 0.0)
+    assert r.reason == "too_large" and "max_payload_bytes" in r.detail
+
+
+@settings(max_examples=300, deadline=None)
+@given(payload=st.binary(max_size=300), kind=st.sampled_from(sorted(topics.VEHICLE_TO_TOPSIDE)))
+def test_random_bytes_never_raise_and_never_reach_the_link(payload, kind):
+    up, down = preset("nanomodem")
+    core = RelayCore(up, down, mission_id=M, stats_period_s=None)
+    result = core.offer(VEHICLE, out_key(VEHICLE, kind), payload, 0.0)
+    if isinstance(result, Rejected):
+        assert core.sim.endpoint(VEHICLE).queued() == 0
+        assert core.sim.link.up.stats.transmissions == 0
+
+
+def test_garbage_between_good_messages_changes_nothing_for_them():
+    up, down = preset("nanomodem")
+    clean = RelayCore(up, down, mission_id=M, stats_period_s=None)
+    dirty = RelayCore(up, down, mission_id=M, stats_period_s=None)
+    good = codec.encode(label_request())
+    clean.offer(VEHICLE, out_key(VEHICLE, "label_request"), good, 0.0)
+    for _, side, key, payload in GARBAGE:
+        dirty.offer(side, key, payload, 0.0)
+    dirty.offer(VEHICLE, out_key(VEHICLE, "label_request"), good, 0.0)
+    for _, side, key, payload in GARBAGE:
+        dirty.offer(side, key, payload, 0.0)
+    a, b = deliveries(run(clean, 50.0)), deliveries(run(dirty, 50.0))
+    assert a == b and len(a) == 1
+
+
+# -- stats -------------------------------------------------------------------------
+
+
+def test_stats_content_after_a_round_trip():
+    up, down = preset("nanomodem")
+    core = RelayCore(up, down, mission_id=M, stats_period_s=None, preset_name="nanomodem")
+    lr = codec.encode(label_request(jpeg_bytes=100))  # > one 64 B frame: fragmented
+    core.offer(VEHICLE, out_key(VEHICLE, "label_request"), lr, 0.0)
+    [d_up] = deliveries(run(core, 30.0))
+    lb = codec.encode(label())
+    core.offer(TOPSIDE, out_key(TOPSIDE, "label"), lb, d_up.delivered_at_s + 30.0)  # 30 s thinking
+    [d_down] = deliveries(run(core, 100.0))
+    s = core.stats()
+    json.dumps(s, allow_nan=False)
+    assert s["mission_id"] == M and s["preset"] == "nanomodem" and s["time_s"] == 100.0
+    assert s["elapsed_s"] == 100.0 and s["half_duplex"] is True and s["final"] is False
+    upd, downd = s["directions"]["up"], s["directions"]["down"]
+    assert upd["from"] == VEHICLE and upd["to"] == TOPSIDE and downd["from"] == TOPSIDE
+    assert upd["offered"] == {"messages": 1, "bytes": len(lr),
+                              "by_class": {"label_request": {"messages": 1, "bytes": len(lr)}}}
+    assert upd["delivered"]["messages"] == 1 and upd["delivered"]["bytes"] == len(lr)
+    # three 64 B frames of thumbnail fragments, then one carrying the vehicle's link ack of the label
+    assert upd["sent"]["transmissions"] == 4 and upd["sent"]["payload_bytes"] == len(lr)
+    assert upd["sent"]["messages_unreliable"] == 1
+    assert downd["sent"]["messages_acked"] == 1 and downd["sent"]["acked_by_class"] == {"label": 1}
+    assert downd["delivered"]["by_class"] == {"label": {"messages": 1, "bytes": len(lb)}}
+    airtime = core.sim.link.up.stats.airtime_s
+    assert upd["airtime_s"] == airtime and upd["utilisation"] == pytest.approx(airtime / 100.0)
+    assert airtime == pytest.approx(upd["sent"]["transmissions"] * up.overhead_s_per_transmission
+                                    + upd["sent"]["bytes"] * 8 / up.bitrate_bps)
+    busy = core.sim.link.up.stats.occupied_s + core.sim.link.down.stats.occupied_s
+    assert s["medium_utilisation"] == pytest.approx(busy / 100.0)
+    assert upd["queue_depth"] == {c: 0 for c in sorted(DEFAULT_QUEUES)} and upd["queued"] == 0
+    assert upd["drops"] == {"overflow": 0, "ttl": 0, "retries": 0} and upd["expired_by_class"] == {}
+    assert upd["retransmissions"] == 0 and upd["frames_lost"] == {"random": 0, "blackout": 0}
+    assert s["rejected"] == {VEHICLE: {"total": 0, "by_reason": {}}, TOPSIDE: {"total": 0, "by_reason": {}}}
+
+
+def test_expiries_are_reported_by_class_and_reason():
+    # a blackout from t=1: the first thumbnail goes at once (and is lost: its last bit would arrive
+    # in the blackout), the next three compete for two slots (max_len 2: the oldest is pushed out),
+    # and telemetry's 30 s TTL runs out while everything waits
+    up, down = preset("nanomodem", blackouts=[[1.0, 1000.0]])
+    core = RelayCore(up, down, mission_id=M, stats_period_s=None)
+    key = out_key(VEHICLE, "label_request")
+    for i in range(4):
+        core.offer(VEHICLE, key, codec.encode(label_request(image_id=i)), 0.0)
+    core.offer(VEHICLE, out_key(VEHICLE, "telemetry"), codec.encode(SAMPLES[topics.TELEMETRY][1]), 0.5)
+    depth = core.stats(0.5)["directions"]["up"]["queue_depth"]
+    assert depth["label_request"] == 2 and depth["telemetry"] == 1
+    outputs = run(core, 100.0)
+    expiries = [o for o in outputs if isinstance(o, Expiry)]
+    assert {(e.side, e.kind, e.reason) for e in expiries} == {(VEHICLE, "label_request", "overflow"),
+                                                             (VEHICLE, "telemetry", "ttl")}
+    ttl = next(e for e in expiries if e.reason == "ttl")
+    assert ttl.at_s == pytest.approx(30.5)
+    upd = core.stats()["directions"]["up"]
+    assert upd["expired_by_class"] == {"label_request": {"overflow": 1}, "telemetry": {"ttl": 1}}
+    assert upd["drops"] == {"overflow": 1, "ttl": 1, "retries": 0}
+    assert upd["frames_lost"] == {"random": 0, "blackout": 1}
+    assert upd["queue_depth"]["label_request"] == 2  # waiting for the blackout to end
+
+
+def test_periodic_stats_reports_on_the_mission_time_grid():
+    up, down = preset("lan")
+    core = RelayCore(up, down, mission_id=M, start_s=100.0, stats_period_s=5.0)
+    assert core.next_deadline() == 100.0
+    times = []
+    while (t := core.next_deadline()) is not None and t <= 121.0:
+        times += [o.at_s for o in core.advance(t) if isinstance(o, StatsReport)]
+    assert times == [100.0, 105.0, 110.0, 115.0, 120.0]
+    # a late wake-up skips the missed reports rather than bursting them
+    reports = [o for o in core.advance(137.0) if isinstance(o, StatsReport)]
+    assert [r.at_s for r in reports] == [137.0]
+    assert core.next_deadline() == 140.0
+    assert reports[0].key == topics.link_stats(M)
+    assert json.loads(reports[0].payload) == reports[0].stats
+
+
+def test_final_report_and_extra_fields():
+    up, down = preset("lan")
+    core = RelayCore(up, down, mission_id=M, stats_period_s=None)
+    r = core.report(3.0, final=True, extra={"time_scale": 10.0})
+    assert r.stats["final"] is True and r.stats["time_scale"] == 10.0 and r.at_s == 3.0
+    assert math.isfinite(json.loads(r.payload)["elapsed_s"])
+
+
+def test_config_errors_name_the_field():
+    up, down = preset("lan")
+    with pytest.raises(ConfigError) as info:
+        RelayCore(up, down, {"label": DEFAULT_QUEUES["label"]}, mission_id=M)
+    assert info.value.field == "queues" and "label_request" in info.value.problem
+    with pytest.raises(ConfigError) as info:
+        RelayCore(up, down, mission_id="bad/mission")
+    assert info.value.field == "mission_id"
+    with pytest.raises(ConfigError) as info:
+        RelayCore(up, down, mission_id=M, stats_period_s=0.0)
+    assert info.value.field == "stats_period_s"
