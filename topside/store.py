@@ -31,6 +31,7 @@ has its image.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -72,17 +73,17 @@ def _jsonable(value: Any) -> Any:
 def message_record(msg: Message, **extra: Any) -> dict[str, Any]:
     """``{"type": <name>, <field>: <value>, ...}`` of a message, JPEG bytes left out."""
     record: dict[str, Any] = {"type": type_name(msg)}
-    for name in msg.__dataclass_fields__:
-        if name == "jpeg":
+    for f in dataclasses.fields(msg):
+        if f.name == "jpeg":
             continue
-        record[name] = _jsonable(getattr(msg, name))
+        record[f.name] = _jsonable(getattr(msg, f.name))
     record.update(extra)
     return record
 
 
 def request_from_record(record: dict[str, Any], jpeg: bytes) -> LabelRequest:
     """Rebuild the LabelRequest a ``requests.jsonl`` record describes (ValueError if it is invalid)."""
-    names = LabelRequest.__dataclass_fields__
+    names = {f.name for f in dataclasses.fields(LabelRequest)}
     kwargs = {k: v for k, v in record.items() if k in names and k != "jpeg"}
     if kwargs.get("topics") is not None:
         kwargs["topics"] = tuple(kwargs["topics"])
