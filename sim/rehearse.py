@@ -1,0 +1,198 @@
+"""Rehearse a field test on one machine: every part its own OS process, over Zenoh and MAVLink.
+
+``corobot rehearse`` writes the world file into a new mission folder, picks
+free loopback ports, and starts four processes exactly as they would run in the
+field: the simulator (autopilot + camera), the vehicle node, the link relay
+(shaping everything that crosses "the water" like the chosen modem), and the
+topside station with a scripted operator. It shows the mission's progress,
+stops everything when the vehicle is done (or on Ctrl-C), and ends with a
+summary -- reward, labels each way, bytes each way, link utilisation, queue
+drops and expiries -- and a plot of the path over the interest map.
+
+Mission folder: world.npz, vehicle/ and topside/ (each process's data and
+log), <process>.out (its console), link-stats.json, summary.json, path.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+from shared.cli_support import positive_float, positive_int
+
+PROCESSES = ("sim", "topside", "link", "vehicle")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--world", default="voronoi:1", help="world spec (voronoi:SEED, image:SEED, file:PATH) or .npz")
+    p.add_argument("--preset", default="whoi-psk5",
+                   help="link preset: whoi-fsk0, whoi-psk5, nanomodem, iridium-sbd, lan")
+    p.add_argument("--operator", default="oracle", help="scripted operator: oracle, noisy, slow, intermittent")
+    p.add_argument("--selector", default="regret", help="query selector: random, uniform, entropy, infogain, regret")
+    p.add_argument("--steps", type=positive_int, default=150, help="mission length in steps")
+    p.add_argument("--step-period-s", type=positive_float, default=2.0, help="mission seconds per step")
+    p.add_argument("--cell-size-m", type=positive_float, default=2.0, help="metres per map cell")
+    p.add_argument("--time-scale", type=positive_float, default=20.0,
+                   help="every process runs K times faster than real time")
+    p.add_argument("--mission", default="demo", help="mission id scoping every Zenoh key")
+    p.add_argument("--out", type=Path, default=None, help="mission folder (default runs/rehearsal-<time>)")
+    p.add_argument("--seed", type=int, default=0, help="planner/selector and operator seed")
+    p.add_argument("--mavlink-mode", default="guided", choices=("guided", "mission"),
+                   help="how the vehicle sends waypoints to the autopilot")
+    p.add_argument("--timeout-s", type=positive_float, default=None,
+                   help="wall seconds before giving up (default: twice the mission's wall time + 60)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list[str]]:
+    """The four command lines, as a user would type them (shown in the mission folder's README)."""
+    vehicle_net = f"tcp/127.0.0.1:{free_port()}"
+    topside_net = f"tcp/127.0.0.1:{free_port()}"
+    mavlink_port = free_port(socket.SOCK_DGRAM)
+    k = str(args.time_scale)
+    m = args.mission
+    return {
+        "sim": ["sim", "--world", str(world), "--mission", m, "--listen", vehicle_net,
+                "--mavlink", f"udpout:127.0.0.1:{mavlink_port}", "--time-scale", k,
+                "--param", "CRB_TURN_RATE=120", "--param", f"CRB_WP_RADIUS={0.25 * args.cell_size_m}"],
+        "topside": ["topside", "--mission", m, "--data", str(out / "topside"), "--listen", topside_net,
+                    "--time-scale", k, "--operator", args.operator, "--world", str(world),
+                    "--operator-seed", str(args.seed)],
+        "link": ["link", "--preset", args.preset, "--mission", m, "--vehicle-connect", vehicle_net,
+                 "--topside-connect", topside_net, "--time-scale", k, "--stats-file", str(out / "link-stats.json")],
+        "vehicle": ["vehicle", "--world", str(world), "--mission", m, "--data", str(out / "vehicle"),
+                    "--mavlink", f"udpin:127.0.0.1:{mavlink_port}", "--mavlink-mode", args.mavlink_mode,
+                    "--connect", vehicle_net, "--time-scale", k, "--steps", str(args.steps),
+                    "--step-period-s", str(args.step_period_s), "--selector", args.selector,
+                    "--seed", str(args.seed), "--exit-when-done"],
+    }
+
+
+class Monitor:
+    """Watches the vehicle side's telemetry and status (before the link, so progress shows at any bitrate)."""
+
+    def __init__(self, endpoint: str, mission: str) -> None:
+        import zenoh
+
+        from shared import topics
+        from shared.codec import decode
+        from shared.zenoh_config import session_json5
+        self.step = 0
+        self.state = "idle"
+        self.detail = ""
+        self._decode = decode
+        self.session = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[endpoint])))
+        self._sub = self.session.declare_subscriber(topics.vehicle_out_all(mission), self._on_sample)
+
+    def _on_sample(self, sample) -> None:
+        try:
+            msg = self._decode(sample.payload.to_bytes())
+        except Exception:
+            return
+        if hasattr(msg, "mission_step"):
+            self.step = max(self.step, msg.mission_step)
+        if type(msg).__name__ == "MissionStatus":
+            self.state, self.detail = msg.state.value, msg.detail
+            self.step = max(self.step, msg.step)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.session.close()
+
+
+def start(name: str, argv: list[str], out: Path) -> subprocess.Popen:
+    console = (out / f"{name}.out").open("w")
+    return subprocess.Popen([sys.executable, "-m", "corobot", *argv], stdout=console, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL)
+
+
+def stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 15.0) -> dict[str, int]:
+    """SIGINT every process still running, wait, SIGKILL what does not stop; return exit codes."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout_s
+    codes = {}
+    for name, p in procs.items():
+        try:
+            codes[name] = p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            codes[name] = p.wait()
+    return codes
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.rehearsal_report import summarise, write_report
+    from sim.world_file import resolve_world, save_world
+    from shared.errors import ConfigError
+
+    out = args.out or Path("runs") / f"rehearsal-{datetime.now():%Y%m%d-%H%M%S}"
+    if (out / "vehicle" / "observations.jsonl").exists():
+        raise ConfigError("out", f"{out} already holds a mission: choose a new --out")
+    out.mkdir(parents=True, exist_ok=True)
+    wf = resolve_world(args.world, cell_size_m=None if args.world.endswith(".npz") else args.cell_size_m)
+    world = save_world(out / "world.npz", wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed,
+                       name=wf.name)
+    argvs = commands(args, out, world)
+    (out / "commands.txt").write_text("".join("corobot " + " ".join(a) + "\n" for a in argvs.values()))
+    mission_wall_s = args.steps * args.step_period_s / args.time_scale
+    timeout_s = args.timeout_s or 2 * mission_wall_s + 60
+    print(f"rehearsal {args.mission}: {wf.name}, {args.steps} steps, link {args.preset}, operator "
+          f"{args.operator}, selector {args.selector}, x{args.time_scale:g} (about {mission_wall_s:.0f} s) -> {out}")
+
+    interrupted = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
+    signal.signal(signal.SIGTERM, lambda *_: interrupted.set())
+    procs: dict[str, subprocess.Popen] = {}
+    monitor = None
+    try:
+        for name in PROCESSES:
+            procs[name] = start(name, argvs[name], out)
+        monitor = Monitor(argvs["sim"][argvs["sim"].index("--listen") + 1], args.mission)
+        wait_for_vehicle(procs, monitor, args, timeout_s, interrupted)
+    finally:
+        codes = stop_all(procs)
+        if monitor is not None:
+            monitor.close()
+        signal.signal(signal.SIGINT, previous)
+    summary = summarise(out, codes)
+    write_report(out, summary)
+    print(summary["text"])
+    if interrupted.is_set():
+        return 130
+    return 0 if summary["ok"] else 1
+
+
+def wait_for_vehicle(procs, monitor, args, timeout_s: float, interrupted: threading.Event) -> None:
+    from tqdm import tqdm
+    deadline = time.monotonic() + timeout_s
+    with tqdm(total=args.steps, unit="step", disable=args.no_progress, desc="mission") as bar:
+        while not interrupted.is_set():
+            bar.update(min(monitor.step, args.steps) - bar.n)
+            bar.set_postfix_str(monitor.state)
+            if procs["vehicle"].poll() is not None:
+                break
+            crashed = [n for n, p in procs.items() if p.poll() is not None]
+            if crashed:
+                print(f"\nprocess {', '.join(crashed)} exited early; see its .out file", file=sys.stderr)
+                break
+            if time.monotonic() > deadline:
+                print(f"\ngave up after {timeout_s:.0f} s", file=sys.stderr)
+                break
+            interrupted.wait(0.2)
+        bar.update(min(monitor.step, args.steps) - bar.n)
