@@ -1,0 +1,278 @@
+"""The topside station and ``corobot command`` over real Zenoh peers on loopback.
+
+The test's own Zenoh session plays "the relay side" (it publishes what the link
+would deliver on ``topside/in`` and listens on ``topside/out``) or a fake vehicle
+that acks commands. Ports are free ones picked by binding to port 0; every wait
+is on a condition with a timeout.
+"""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from shared import topics
+from shared.clock import ScaledClock
+from shared.codec import decode, encode
+from shared.errors import DecodeError
+from shared.messages import Ack, CommandKind, Heartbeat, Label, LabelRequest, OperatorCommand
+from shared.zenoh_config import session_json5
+from topside.station import StationConfig, TopsideStation
+
+pytestmark = pytest.mark.integration
+ROOT = Path(__file__).resolve().parents[2]
+M = "itest"
+JPEG = b"\xff\xd8\xff\xe0thumbnail\xff\xd9"
+INTEREST = np.array([[True, False], [False, True]])
+
+
+def free_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(cond, timeout_s=15.0, what="condition", poll_s=0.02):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        time.sleep(poll_s)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def request(image_id, ix=0, iy=0):
+    return LabelRequest(mission_id=M, image_id=image_id, stamp_s=1.0, north_m=0.0, east_m=0.0, cell_ix=ix,
+                        cell_iy=iy, jpeg=JPEG, selector="regret")
+
+
+class Peer:
+    """A test-side Zenoh session that records every decodable message on ``sub_key``."""
+
+    def __init__(self, listen=(), connect=(), sub_key=None):
+        self.session = zenoh.open(zenoh.Config.from_json5(session_json5(listen, connect)))
+        self.received = []
+        self.lock = threading.Lock()
+        self.sub = self.session.declare_subscriber(sub_key or topics.topside_out_all(M), self._on) if sub_key \
+            is not False else None
+        self.pubs = {}
+
+    def _on(self, sample):
+        try:
+            msg = decode(sample.payload.to_bytes())
+        except DecodeError:
+            return
+        with self.lock:
+            self.received.append(msg)
+
+    def of(self, cls, **match):
+        with self.lock:
+            return [m for m in self.received if isinstance(m, cls)
+                    and all(getattr(m, k) == v for k, v in match.items())]
+
+    def put(self, key, payload):
+        if key not in self.pubs:
+            self.pubs[key] = self.session.declare_publisher(key)
+        self.pubs[key].put(payload)
+
+    def send_until(self, msg, cond, timeout_s=15.0, every_s=0.2, what="reply"):
+        """Publish ``msg`` on topside/in (as the relay would) until ``cond()``: like the vehicle's resends."""
+        key = topics.topside_in(M, topics.kind_of(msg))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.put(key, encode(msg))
+            try:
+                wait_for(cond, every_s, what)
+                return
+            except AssertionError:
+                pass
+        raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+    def close(self):
+        self.session.close()
+
+
+@pytest.fixture
+def world(tmp_path):
+    path = tmp_path / "world.npz"
+    np.savez(path, interest=INTEREST)
+    return path
+
+
+@pytest.fixture
+def station(tmp_path, world):
+    """An in-process station listening on a free port; yields (station, endpoint, data_dir)."""
+    running = []
+
+    def start(**kw):
+        port = free_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        config = StationConfig(mission=M, data_dir=str(tmp_path / "data"), listen=(endpoint,), world=str(world),
+                               time_scale=10.0, **kw)
+        st = TopsideStation(config, ScaledClock(config.time_scale))
+        st.setup()
+        stop = threading.Event()
+        thread = threading.Thread(target=st.run, args=(stop,), daemon=True)
+        thread.start()
+        running.append((st, stop, thread))
+        return st, endpoint, Path(config.data_dir)
+
+    yield start
+    for st, stop, thread in running:
+        stop.set()
+        thread.join(10)
+        st.shutdown()
+
+
+def test_request_in_label_out(station):
+    st, endpoint, data = station(command_at=("1:pause",))
+    peer = Peer(connect=[endpoint])
+    try:
+        peer.send_until(request(11, 1, 1), lambda: peer.of(Label, image_id=11), what="the Label for image 11")
+        (label,) = peer.of(Label, image_id=11)
+        assert label.interesting is True and label.operator == "oracle" and label.mission_id == M
+        assert peer.of(Ack, acked_type="LabelRequest", acked_id=11)
+        wait_for(lambda: peer.of(Heartbeat), what="a topside heartbeat")
+        assert peer.of(Heartbeat)[0].node == "topside"
+        wait_for(lambda: peer.of(OperatorCommand), what="the scripted pause command")
+        assert peer.of(OperatorCommand)[0].command is CommandKind.PAUSE
+        assert (data / "images" / "11.jpg").read_bytes() == JPEG
+        assert json.loads((data / "labels.jsonl").read_text())["image_id"] == 11
+        # the vehicle acks the label: the station records it and stops resending
+        peer.send_until(Ack(mission_id=M, acked_type="Label", acked_id=11, stamp_s=2.0),
+                        lambda: 11 in st.core.acked, what="the station to record the ack")
+        assert st.core.unacked == []
+    finally:
+        peer.close()
+
+
+def test_garbage_on_every_key_does_not_stop_the_station(station):
+    st, endpoint, _ = station()
+    peer = Peer(connect=[endpoint])
+    try:
+        junk = [b"", b"\x00", os.urandom(64), b"\xc1" * 3, encode(request(1))[:-3], b"\x93\x01\x02\x03" * 50]
+        keys = [topics.topside_in(M, k) for k in topics.VEHICLE_TO_TOPSIDE]
+        # wait until the station hears us at all (the first puts may precede the connection)
+        wait_for(lambda: (peer.put(keys[0], b"\x00") or st.core.counters.malformed > 0), what="the station")
+        for key in keys:
+            for j in junk:
+                peer.put(key, j)
+        peer.put(topics.topside_in(M, topics.ACK), encode(request(2)))  # valid bytes, wrong key
+        wait_for(lambda: st.core.counters.malformed >= 1 + len(keys) * len(junk) + 1, what="garbage counted")
+        peer.send_until(request(3, 0, 1), lambda: peer.of(Label, image_id=3), what="a label after the garbage")
+        assert peer.of(Label, image_id=3)[0].interesting is False
+        assert st.core.requests.keys() == {3}
+    finally:
+        peer.close()
+
+
+def corobot(*args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "corobot", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+def stop_with_sigint(proc, timeout_s=15.0):
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=timeout_s)
+    return proc.returncode, err
+
+
+def test_restart_keeps_labels_and_resends_unacked(tmp_path, world):
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    data = tmp_path / "data"
+    peer = Peer(listen=[endpoint])  # the relay side listens; the station connects (and reconnects)
+    args = ("topside", "--mission", M, "--connect", endpoint, "--data", str(data), "--world", str(world),
+            "--time-scale", "10", "--label-resend-s", "1000")
+    try:
+        proc = corobot(*args)
+        try:
+            peer.send_until(request(21, 1, 1), lambda: peer.of(Label, image_id=21), timeout_s=30,
+                            what="the Label for image 21 from the first run")
+        finally:
+            rc, err = stop_with_sigint(proc)
+        assert rc == 0, err
+        assert "Traceback" not in err
+        assert [json.loads(x)["image_id"] for x in (data / "labels.jsonl").read_text().splitlines()] == [21]
+        assert (data / "topside.log").read_text().count("topside station stopped") == 1
+        first = len(peer.of(Label, image_id=21))
+
+        proc = corobot(*args)  # same data dir; the resend interval is long, so a resend means "restart resent"
+        try:
+            wait_for(lambda: len(peer.of(Label, image_id=21)) > first, 30, "the unacked label resent after restart")
+            peer.send_until(request(21, 1, 1), lambda: len(peer.of(Ack, acked_type="LabelRequest", acked_id=21)) >= 2,
+                            what="the duplicate request acked")
+        finally:
+            rc, err = stop_with_sigint(proc)
+        assert rc == 0, err
+        assert len((data / "requests.jsonl").read_text().splitlines()) == 1  # the duplicate was not stored again
+        assert len((data / "labels.jsonl").read_text().splitlines()) == 1    # the label was not decided again
+        assert "reloaded" in (data / "topside.log").read_text()
+    finally:
+        peer.close()
+
+
+class FakeVehicle(Peer):
+    """Listens on the topside network, acks every OperatorCommand it hears on topside/out/command."""
+
+    def __init__(self, endpoint, ack=True):
+        super().__init__(listen=[endpoint], sub_key=topics.topside_out(M, topics.COMMAND))
+        self.ack = ack
+        self.sub2 = self.session.declare_subscriber(topics.topside_out(M, topics.COMMAND), self._ack)
+        self.ack_pub = self.session.declare_publisher(topics.topside_in(M, topics.ACK))
+
+    def _ack(self, sample):
+        try:
+            cmd = decode(sample.payload.to_bytes(), expect=OperatorCommand)
+        except DecodeError:
+            return
+        if self.ack:
+            self.ack_pub.put(encode(Ack(mission_id=M, acked_type="OperatorCommand", acked_id=cmd.command_id,
+                                        stamp_s=0.0)))
+
+
+def test_command_round_trip_with_a_fake_vehicle():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    vehicle = FakeVehicle(endpoint)
+    try:
+        proc = corobot("command", "--mission", M, "--connect", endpoint, "--timeout-s", "20", "--repeat-s", "0.3",
+                       "set-selector", "infogain")
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0, err
+        assert "vehicle acknowledged set_selector infogain" in out
+        cmds = vehicle.of(OperatorCommand)
+        assert cmds and cmds[0].command is CommandKind.SET_SELECTOR and cmds[0].selector == "infogain"
+        assert len({c.command_id for c in cmds}) == 1
+    finally:
+        vehicle.close()
+
+
+def test_command_without_ack_times_out_with_a_clear_message():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    vehicle = FakeVehicle(endpoint, ack=False)
+    try:
+        proc = corobot("command", "--mission", M, "--connect", endpoint, "--timeout-s", "1.5", "--repeat-s", "0.3",
+                       "abort")
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 1
+        assert "no acknowledgement from the vehicle within 1.5 s (the command may still arrive)" in err
+        assert "Traceback" not in err
+        wait_for(lambda: vehicle.of(OperatorCommand), 5, "the abort to reach the fake vehicle")
+    finally:
+        vehicle.close()
+
+
+def test_command_bad_selector_exits_2():
+    proc = corobot("command", "--connect", "tcp/127.0.0.1:1", "set-selector", "best")
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2
+    assert "unknown selector 'best' (known: random, uniform, entropy, infogain, regret)" in err
