@@ -1,0 +1,148 @@
+"""``corobot link``: the link relay between the vehicle and topside Zenoh networks, shaped like a real modem.
+
+It subscribes to ``corobot/<mission>/vehicle/out/*`` on the vehicle network and
+``corobot/<mission>/topside/out/*`` on the topside network, carries each
+message through a model of the channel (``--preset`` and overrides) and
+republishes it on the other side's ``*/in/<kind>`` key when the model delivers
+it. Counters go to ``corobot/<mission>/link/stats`` (JSON) on both networks.
+
+Flags override the ``--config`` TOML file, which overrides the preset. Every
+channel flag applies to both directions; ``--up-...`` (vehicle -> topside) and
+``--down-...`` (topside -> vehicle) variants apply to one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from link.channel import ChannelConfig
+from link.presets import PRESETS
+from link.relay_config import DEFAULT_PRESET, load_config
+from shared.errors import ConfigError, CorobotError
+from shared.zenoh_config import add_zenoh_arguments
+
+# ChannelConfig field -> (flag stem, argparse type, help). Shortcuts where the brief's names are shorter.
+_CHANNEL_FLAGS: dict[str, tuple[str, Any, str]] = {
+    "bitrate_bps": ("bitrate-bps", float, "payload bit rate, bits/s"),
+    "frame_bytes": ("frame-bytes", int, "largest frame, bytes"),
+    "frames_per_transmission": ("frames-per-transmission", int, "frames per modem packet"),
+    "overhead_s_per_transmission": ("overhead-s", float,
+                                    "fixed time per packet (acquisition, preamble, turnaround), s"),
+    "latency_s": ("latency-s", float, "fixed one-way delay, s (replaces --range-m)"),
+    "range_m": ("range-m", float, "acoustic range, m: one-way delay = range / sound speed (replaces --latency-s)"),
+    "sound_speed_m_per_s": ("sound-speed-m-per-s", float, "speed of sound, m/s"),
+    "loss_probability": ("loss", float, "probability each frame is lost, 0..1"),
+    "seed": ("channel-seed", int, "loss seed of this direction (used only without --seed)"),
+}
+
+
+def _blackout(text: str) -> tuple[float, float]:
+    start, sep, end = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        interval = (float(start), float(end))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START:END in mission seconds, e.g. 600:660, got {text!r}") from None
+    if not interval[1] > interval[0]:
+        raise argparse.ArgumentTypeError(f"END must be after START, got {text!r}")
+    return interval
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    presets = "; ".join(f"{p.name}: {p.description}" for p in PRESETS.values())
+    parser.add_argument("--preset", metavar="NAME", default=None,
+                        help=f"channel preset (default {DEFAULT_PRESET}). {presets}")
+    parser.add_argument("--config", metavar="TOML", help="TOML file: preset, process settings, [link], [up], "
+                        "[down] channel fields, [queues.<class>] queue fields (see link/relay_config.py)")
+    parser.add_argument("--mission", metavar="ID", default=None, help="mission id scoping every key (default demo)")
+    parser.add_argument("--time-scale", type=float, default=None, metavar="K",
+                        help="mission seconds per wall second; give every process the same K (default 1)")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="loss seed of the link (each direction gets its own stream from it)")
+    parser.add_argument("--stats-period-s", type=float, default=None, metavar="S",
+                        help="publish stats every S mission seconds (default 10)")
+    parser.add_argument("--stats-file", metavar="PATH", default=None, help="write the final stats here (JSON)")
+    parser.add_argument("--exit-after-s", type=float, default=None, metavar="S",
+                        help="stop after S mission seconds (default: run until SIGINT/SIGTERM)")
+    parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    parser.add_argument("--log-dir", metavar="DIR", default=None, help="also log to DIR/link.log")
+    add_zenoh_arguments(parser, prefix="vehicle", side="vehicle")
+    add_zenoh_arguments(parser, prefix="topside", side="topside")
+
+    both = parser.add_argument_group("channel (both directions; override the preset)")
+    one = parser.add_argument_group("channel, one direction (--up-X: vehicle -> topside, --down-X: topside -> "
+                                    "vehicle; beat the both-direction flag)")
+    for field, (stem, kind, help_text) in _CHANNEL_FLAGS.items():
+        names = [f"--{stem}"] + (["--loss-probability"] if field == "loss_probability" else [])
+        metavar = "N" if kind is int else "X"
+        both.add_argument(*names, dest=f"ch_{field}", type=kind, default=None, metavar=metavar, help=help_text)
+        for d in ("up", "down"):
+            one.add_argument(f"--{d}-{stem}", dest=f"ch_{d}_{field}", type=kind, default=None, metavar=metavar,
+                             help=argparse.SUPPRESS if d == "down" else f"(also --down-{stem})")
+    both.add_argument("--half-duplex", dest="ch_half_duplex", action=argparse.BooleanOptionalAction, default=None,
+                      help="one shared medium (acoustic) or independent directions (satellite)")
+    both.add_argument("--blackout", dest="ch_blackouts", type=_blackout, action="append", default=None,
+                      metavar="START:END", help="no link in [START, END) mission seconds (repeatable; "
+                      "replaces the preset's/file's)")
+    for d in ("up", "down"):
+        one.add_argument(f"--{d}-blackout", dest=f"ch_{d}_blackouts", type=_blackout, action="append",
+                         default=None, metavar="START:END",
+                         help=argparse.SUPPRESS if d == "down" else "(also --down-blackout)")
+
+
+def channel_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """``preset()``-style overrides (``bitrate_bps``, ``up_range_m``, ...) from the parsed flags."""
+    fields = {f.name for f in dataclasses.fields(ChannelConfig)}
+    out = {}
+    for name, value in vars(args).items():
+        if name.startswith("ch_") and value is not None:
+            key = name[3:]
+            assert key in fields or key.partition("_")[2] in fields, key
+            out[key] = value
+    return out
+
+
+def config_from_args(args: argparse.Namespace):
+    return load_config(
+        args.config, preset_name=args.preset, channel=channel_overrides(args),
+        mission_id=args.mission, time_scale=args.time_scale, seed=args.seed,
+        stats_period_s=args.stats_period_s, stats_file=args.stats_file, exit_after_s=args.exit_after_s,
+        vehicle_listen=args.vehicle_listen, vehicle_connect=args.vehicle_connect,
+        topside_listen=args.topside_listen, topside_connect=args.topside_connect)
+
+
+def _setup_logging(level: str, log_dir: str | None) -> None:
+    handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
+    if log_dir:
+        Path(log_dir).mkdir(parents=True, exist_ok=True)
+        handlers.append(logging.FileHandler(Path(log_dir) / "link.log"))
+    logging.basicConfig(level=getattr(logging, level), handlers=handlers, force=True,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def run(args: argparse.Namespace) -> int:
+    from link.relay import main
+
+    try:
+        config = config_from_args(args)
+    except ConfigError as exc:
+        print(f"corobot link: bad setting {exc}", file=sys.stderr)
+        return 2
+    _setup_logging(args.log_level, args.log_dir)
+    try:
+        return main(config)
+    except CorobotError as exc:
+        print(f"corobot link: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # python -m link.cli
+    _parser = argparse.ArgumentParser(prog="corobot link", description=__doc__.split("\n\n")[0])
+    add_arguments(_parser)
+    sys.exit(run(_parser.parse_args()))

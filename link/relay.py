@@ -1,0 +1,267 @@
+"""Zenoh shell around :class:`~link.relay_core.RelayCore`, and the ``corobot link`` process main.
+
+Theory of operation
+-------------------
+:class:`LinkRelay` holds two Zenoh peer sessions, one on each side's network
+(``vehicle_*`` and ``topside_*`` endpoints). Zenoh itself runs unshaped on each
+network; only payloads cross the emulated water, through the core.
+
+Threads. Zenoh calls the subscriber callbacks on its own threads; they only
+stamp the sample with ``clock.now()`` and put ``(t, side, key, bytes)`` on a
+thread-safe queue -- they never touch the core. One thread (the caller of
+:meth:`run`) owns the core: it waits on the queue with a timeout that ends at
+the core's :meth:`~link.relay_core.RelayCore.next_deadline` (mission seconds,
+converted to wall seconds through the clock's ``scale``), hands every queued
+payload to :meth:`~link.relay_core.RelayCore.offer` at its stamped time,
+advances the core to ``clock.now()`` and publishes what it returns:
+deliveries on the other side's ``*/in/<kind>`` key, stats (JSON) on
+``topics.link_stats`` in *both* sessions, and expiries to the log.
+
+Timing. The model's times are exact (they do not depend on when the loop
+wakes); the loop's lateness only delays publication, and is measured per
+delivery (``delivery_lag_s`` in the stats). Waits are capped at
+``poll_s`` wall seconds so a stop request is seen promptly.
+
+Lifecycle: construct (pure config) -> :meth:`setup` (open sessions, declare
+subscribers, first stats report) -> :meth:`run` until the stop event (SIGINT,
+SIGTERM, ``exit_after_s``) -> :meth:`shutdown` (final stats on both sessions
+and to ``stats_file``, close sessions). What is still queued or "in the water"
+at shutdown is lost, as it would be if the modem were switched off; the final
+stats say how much (``queued``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import queue
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from link.endpoint import SIDES, TOPSIDE, VEHICLE
+from link.relay_config import RelayConfig
+from link.relay_core import Delivery, Expiry, RelayCore, Rejected, StatsReport
+from shared import topics
+from shared.clock import Clock, ScaledClock
+from shared.zenoh_config import session_json5
+
+log = logging.getLogger("corobot.link")
+
+
+class RateLimitedLog:
+    """Log the first event of each kind, then at most one line per ``period_s`` saying how many were skipped."""
+
+    def __init__(self, logger: logging.Logger, period_s: float = 10.0) -> None:
+        self._log = logger
+        self._period_s = period_s
+        self._last: dict[str, float] = {}
+        self._skipped: dict[str, int] = {}
+
+    def __call__(self, level: int, kind: str, msg: str, *args: Any) -> None:
+        t = time.monotonic()
+        last = self._last.get(kind)
+        if last is not None and t - last < self._period_s:
+            self._skipped[kind] = self._skipped.get(kind, 0) + 1
+            return
+        skipped = self._skipped.pop(kind, 0)
+        self._last[kind] = t
+        if skipped:
+            msg += " (and %d more like it in the last %.0f s)"
+            args = (*args, skipped, t - last)
+        self._log.log(level, msg, *args)
+
+
+class LinkRelay:
+    """Both Zenoh sessions, the inbox queue and the loop that owns the core. See the module docstring."""
+
+    def __init__(self, config: RelayConfig, clock: Clock | None = None, *, poll_s: float = 0.1) -> None:
+        config.validate()
+        self.config = config
+        self.clock = clock if clock is not None else ScaledClock(config.time_scale)
+        self.scale = float(getattr(self.clock, "scale", config.time_scale))
+        self.poll_s = poll_s
+        self.start_s = self.clock.now()
+        self.core = RelayCore(config.up, config.down, config.queues, mission_id=config.mission_id,
+                              seed=config.seed, start_s=self.start_s, stats_period_s=config.stats_period_s,
+                              preset_name=config.preset)
+        self._inbox: queue.SimpleQueue[tuple[float, str, str, bytes]] = queue.SimpleQueue()
+        self._sessions: dict[str, Any] = {}
+        self._subscribers: list[Any] = []
+        self._publishers: dict[tuple[str, str], Any] = {}
+        self._ratelog = RateLimitedLog(log)
+        self._wall_start = time.monotonic()
+        self.callback_errors = 0
+        self.publish_errors = 0
+        self.final_stats: dict[str, Any] | None = None
+
+    # -- lifecycle ------------------------------------------------------------
+
+    def setup(self) -> None:
+        """Open both Zenoh sessions and subscribe to each side's ``out`` keys."""
+        import zenoh
+
+        c = self.config
+        m = c.mission_id
+        for side, listen, connect, key in (
+                (VEHICLE, c.vehicle_listen, c.vehicle_connect, topics.vehicle_out_all(m)),
+                (TOPSIDE, c.topside_listen, c.topside_connect, topics.topside_out_all(m))):
+            session = zenoh.open(zenoh.Config.from_json5(session_json5(listen, connect)))
+            self._sessions[side] = session
+            self._subscribers.append(session.declare_subscriber(key, self._callback(side)))
+            log.info("%s network: listen %s, connect %s, relaying %s", side, list(listen) or "-",
+                     list(connect) or "-", key)
+        up, down = c.up, c.down
+        log.info("link %s: up %g bps %d x %d B, down %g bps %d x %d B, one-way %.3g/%.3g s, %s duplex, "
+                 "time scale %g", c.preset, up.bitrate_bps, up.frames_per_transmission, up.frame_bytes,
+                 down.bitrate_bps, down.frames_per_transmission, down.frame_bytes, up.one_way_latency_s,
+                 down.one_way_latency_s, "half" if up.half_duplex else "full", self.scale)
+
+    def shutdown(self) -> dict[str, Any]:
+        """Publish and write the final stats, close the sessions; return the final stats."""
+        report = None
+        try:
+            self._drain_and_advance()
+            report = self.core.report(self.clock.now(), final=True, extra=self._extra())
+            self._publish_stats(report)
+            self.final_stats = report.stats
+        finally:
+            for sub in self._subscribers:
+                try:
+                    sub.undeclare()
+                except Exception:  # noqa: BLE001 - closing anyway
+                    pass
+            self._subscribers.clear()
+            self._publishers.clear()
+            for session in self._sessions.values():
+                try:
+                    session.close()
+                except Exception:  # noqa: BLE001
+                    pass
+            self._sessions.clear()
+        if report is not None and self.config.stats_file:
+            path = Path(self.config.stats_file)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text(json.dumps(report.stats, indent=2, allow_nan=False) + "\n")
+            os.replace(tmp, path)
+            log.info("final stats written to %s", path)
+        if report is not None:
+            up, down = report.stats["directions"]["up"], report.stats["directions"]["down"]
+            log.info("link stopped after %.1f s mission time: up %d/%d messages delivered, down %d/%d, "
+                     "%d rejected, %d still queued", report.stats["elapsed_s"], up["delivered"]["messages"],
+                     up["offered"]["messages"], down["delivered"]["messages"], down["offered"]["messages"],
+                     report.stats["malformed_received"], up["queued"] + down["queued"])
+        return self.final_stats or {}
+
+    def run(self, stop: threading.Event) -> None:
+        """Step until ``stop`` is set or ``exit_after_s`` of mission time have passed."""
+        end = math.inf if self.config.exit_after_s is None else self.start_s + self.config.exit_after_s
+        while not stop.is_set():
+            if self.clock.now() >= end:
+                log.info("exit after %.6g s of mission time", self.config.exit_after_s)
+                break
+            self.step(until_s=end)
+
+    # -- loop -----------------------------------------------------------------
+
+    def step(self, until_s: float = math.inf) -> None:
+        """Wait for a payload or the core's next deadline (at most ``poll_s``), then process."""
+        deadline = self.core.next_deadline()
+        target = min(until_s, deadline if deadline is not None else math.inf)
+        wait = min(self.poll_s, max(0.0, (target - self.clock.now()) / self.scale))
+        items = []
+        try:
+            items.append(self._inbox.get(timeout=wait) if wait > 0 else self._inbox.get_nowait())
+        except queue.Empty:
+            pass
+        self._drain_and_advance(items)
+
+    def _drain_and_advance(self, items: list | None = None) -> None:
+        items = items or []
+        while True:
+            try:
+                items.append(self._inbox.get_nowait())
+            except queue.Empty:
+                break
+        for t, side, key, payload in items:
+            result = self.core.offer(side, key, payload, t)
+            if isinstance(result, Rejected):
+                self._ratelog(logging.WARNING, f"reject:{side}:{result.reason}",
+                              "dropped a payload from the %s network on %s (%s): %s",
+                              side, result.key, result.reason, result.detail)
+            else:
+                log.debug("queued %s from %s (%d B) at %.3f", result.kind, side, result.n_bytes, t)
+        for out in self.core.advance(self.clock.now()):
+            if isinstance(out, Delivery):
+                self._put(out.to_side, out.key, out.payload)
+                log.debug("delivered %s to %s (%d B), model time %.3f", out.kind, out.to_side,
+                          len(out.payload), out.delivered_at_s)
+            elif isinstance(out, Expiry):
+                level = logging.DEBUG if out.reason == "overflow" else logging.WARNING
+                self._ratelog(level, f"expired:{out.side}:{out.kind}:{out.reason}",
+                              "a %s message from the %s side expired undelivered (%s) at %.1f s",
+                              out.kind, out.side, out.reason, out.at_s)
+            elif isinstance(out, StatsReport):
+                self._publish_stats(self.core.report(out.at_s, extra=self._extra()))
+
+    # -- zenoh ----------------------------------------------------------------
+
+    def _callback(self, side: str):
+        clock, inbox = self.clock, self._inbox
+
+        def on_sample(sample: Any) -> None:
+            try:
+                inbox.put((clock.now(), side, str(sample.key_expr), sample.payload.to_bytes()))
+            except Exception:  # noqa: BLE001 - a callback must never raise into Zenoh
+                self.callback_errors += 1
+        return on_sample
+
+    def _put(self, side: str, key: str, payload: bytes) -> None:
+        try:
+            pub = self._publishers.get((side, key))
+            if pub is None:
+                pub = self._sessions[side].declare_publisher(key)
+                self._publishers[(side, key)] = pub
+            pub.put(payload)
+        except Exception as exc:  # noqa: BLE001 - a publish failure must not stop the relay
+            self.publish_errors += 1
+            self._ratelog(logging.ERROR, f"publish:{side}", "publishing on %s (%s network) failed: %s",
+                          key, side, exc)
+
+    def _publish_stats(self, report: StatsReport) -> None:
+        for side in SIDES:
+            if side in self._sessions:
+                self._put(side, report.key, report.payload)
+
+    def _extra(self) -> dict[str, Any]:
+        return {"time_scale": self.scale, "wall_elapsed_s": time.monotonic() - self._wall_start,
+                "callback_errors": self.callback_errors, "publish_errors": self.publish_errors}
+
+
+def main(config: RelayConfig, clock: Clock | None = None, stop: threading.Event | None = None,
+         relay_out: list | None = None) -> int:
+    """Run the link relay until SIGINT/SIGTERM, ``stop`` or ``exit_after_s``; exit status 0.
+
+    ``relay_out``: if given, the :class:`LinkRelay` is appended to it (tests read its stats).
+    """
+    relay = LinkRelay(config, clock)
+    if relay_out is not None:
+        relay_out.append(relay)
+    stop = stop or threading.Event()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
+    try:
+        relay.setup()
+        relay.run(stop)
+    finally:
+        relay.shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0
