@@ -454,6 +454,7 @@ class StationCore:
             self._next_hb_s = max(self._next_hb_s + self.config.heartbeat_period_s, now)
         if now >= self._next_status_s:
             log.info("status: %s", self.status_line(now))
+            self.store.sync()  # telemetry is only flushed per line; make it durable now and then
             self._next_status_s = now + self.config.status_period_s
 
     def _on_answer(self, image_id: int, interesting: bool, now: float) -> None:
