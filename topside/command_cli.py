@@ -24,8 +24,8 @@ from shared import topics
 from shared.codec import decode, encode
 from shared.errors import ConfigError, DecodeError
 from shared.messages import KNOWN_SELECTORS, Ack, OperatorCommand
-from shared.zenoh_config import add_zenoh_arguments, session_json5
-from topside.station import parse_command
+from shared.zenoh_config import add_zenoh_arguments
+from topside.station import open_session, parse_command
 
 log = logging.getLogger("topside.command")
 
@@ -65,8 +65,6 @@ def build_command(args: argparse.Namespace, command_id: int | None = None, stamp
 def send_and_wait(cmd: OperatorCommand, *, listen=(), connect=(), timeout_wall_s: float = 30.0,
                   repeat_wall_s: float = 2.0) -> Ack | None:
     """Publish ``cmd`` until its Ack arrives (returned) or ``timeout_wall_s`` passes (None)."""
-    import zenoh
-
     got: list[Ack] = []
     heard = threading.Event()
 
@@ -80,7 +78,7 @@ def send_and_wait(cmd: OperatorCommand, *, listen=(), connect=(), timeout_wall_s
             got.append(msg)
             heard.set()
 
-    session = zenoh.open(zenoh.Config.from_json5(session_json5(listen, connect)))
+    session = open_session(listen, connect)
     try:
         sub = session.declare_subscriber(topics.topside_in(cmd.mission_id, topics.ACK), on_ack)
         pub = session.declare_publisher(topics.topside_out(cmd.mission_id, topics.COMMAND))

@@ -55,7 +55,7 @@ from shared import topics
 from shared.clock import Clock, ScaledClock
 from shared.codec import decode, encode
 from shared.config import non_negative, positive, probability
-from shared.errors import ConfigError, DecodeError
+from shared.errors import ConfigError, CorobotError, DecodeError
 from shared.messages import (
     KNOWN_SELECTORS,
     Ack,
@@ -527,6 +527,19 @@ class StationCore:
 # The Zenoh shell
 # --------------------------------------------------------------------------
 
+def open_session(listen=(), connect=()):
+    """A Zenoh peer session (shared/zenoh_config.py settings); CorobotError saying why if it cannot open."""
+    import zenoh
+
+    from shared.zenoh_config import session_json5
+
+    try:
+        return zenoh.open(zenoh.Config.from_json5(session_json5(listen, connect)))
+    except Exception as exc:  # noqa: BLE001 - zenoh.ZError and friends: say which endpoint, no traceback
+        raise CorobotError(f"cannot open the Zenoh session (listen {list(listen) or '-'}, connect "
+                           f"{list(connect) or '-'}): {exc}") from None
+
+
 class TopsideStation:
     """Zenoh peer session around a :class:`StationCore`. Lifecycle: ``setup()``, ``step()``..., ``shutdown()``."""
 
@@ -541,12 +554,8 @@ class TopsideStation:
         self._publishers: dict[str, Any] = {}
 
     def setup(self) -> None:
-        import zenoh
-
-        from shared.zenoh_config import session_json5
-
         operator = self.operator or build_operator(self.config.operator_spec())
-        self._session = zenoh.open(zenoh.Config.from_json5(session_json5(self.config.listen, self.config.connect)))
+        self._session = open_session(self.config.listen, self.config.connect)
         for kind in (topics.LABEL, topics.ACK, topics.HEARTBEAT, topics.COMMAND):
             key = topics.topside_out(self.config.mission, kind)
             self._publishers[key] = self._session.declare_publisher(key)
