@@ -15,6 +15,11 @@ All in simulated time (deterministic, a few seconds of wall time):
    label and a 300-byte thumbnail on an idle link. Should be float noise.
 3. Protocol overhead: wire bytes minus payload bytes for one message, and the
    extra airtime that costs at the preset's bitrate.
+4. Real-time relay (``corobot link`` in-process, two real Zenoh peer networks on
+   loopback, time scale 20): delivery time seen by a fake vehicle/topside minus
+   the sans-IO model's time for the same pushes at the same moments, in wall
+   milliseconds, over label request / label round trips; and the relay loop's
+   own lag (publish time minus model time). Skip with ``--no-realtime``.
 """
 
 from __future__ import annotations
@@ -118,6 +123,91 @@ def overhead(name: str) -> dict[str, float]:
     }
 
 
+def realtime_relay(name: str = "nanomodem", rounds: int = 20, scale: float = 20.0) -> dict[str, float]:
+    """End-to-end delivery error of the real relay vs the model, wall seconds (see the module docstring)."""
+    import socket
+    import threading
+
+    import zenoh
+
+    from link.relay import main as relay_main
+    from link.relay_config import load_config
+    from shared import codec, topics
+    from shared.clock import ScaledClock
+    from shared.messages import Label, LabelRequest
+    from shared.zenoh_config import session_json5
+
+    def port() -> int:
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            return sock.getsockname()[1]
+
+    m, clock, ports = "bench", ScaledClock(scale), (port(), port())
+    config = load_config(preset_name=name, mission_id=m, time_scale=scale, stats_period_s=1.0,
+                         vehicle_listen=[f"tcp/127.0.0.1:{ports[0]}"], topside_listen=[f"tcp/127.0.0.1:{ports[1]}"])
+    stop, holder = threading.Event(), []
+    thread = threading.Thread(target=relay_main, args=(config, clock, stop, holder), daemon=True)
+    thread.start()
+    heard: dict[bytes, float] = {}
+    cond = threading.Condition()
+
+    def on(sample) -> None:
+        t = clock.now()
+        with cond:
+            heard.setdefault(sample.payload.to_bytes(), t)
+            cond.notify_all()
+
+    def wait(payload: bytes) -> float:
+        with cond:
+            assert cond.wait_for(lambda: payload in heard, 30.0), "relay did not deliver"
+            return heard[payload]
+
+    peers = []
+    for p, keys in zip(ports, ([topics.vehicle_in_all(m), topics.link_stats(m)],
+                               [topics.topside_in_all(m), topics.link_stats(m)])):
+        session = zenoh.open(zenoh.Config.from_json5(session_json5((), [f"tcp/127.0.0.1:{p}"])))
+        peers.append((session, [session.declare_subscriber(k, on) for k in keys]))
+    with cond:  # connected once both peers hear stats
+        assert cond.wait_for(lambda: sum(1 for k in heard if k.startswith(b"{")) >= 2, 30.0)
+    up, down = preset(name)
+    shadow = LinkSimulator(up, down, DEFAULT_QUEUES, max_payload_bytes=codec.DEFAULT_MAX_BYTES)
+    model: dict[bytes, float] = {}
+
+    def model_time(payload: bytes) -> float:
+        while payload not in model:
+            for t_arrive, _, msg in shadow.run_until(shadow.next_deadline()):
+                model[msg.payload] = t_arrive
+        return model[payload]
+
+    errors = []
+    for i in range(rounds):
+        for side, key, msg in (
+                (VEHICLE, topics.vehicle_out(m, "label_request"),
+                 LabelRequest(mission_id=m, image_id=i, stamp_s=0.0, north_m=0, east_m=0, cell_ix=0, cell_iy=0,
+                              jpeg=b"\xff\xd8" + bytes(20), selector="regret")),
+                (TOPSIDE, topics.topside_out(m, "label"),
+                 Label(mission_id=m, image_id=i, interesting=bool(i % 2), operator="bench", stamp_s=0.0))):
+            data = codec.encode(msg)
+            session = peers[0 if side == VEHICLE else 1][0]
+            t_pub = clock.now()
+            session.put(key, data)
+            shadow.push(side, topics.kind_of(msg).value, data, now=max(t_pub, shadow.now))
+            errors.append((wait(data) - model_time(data)) / scale)
+    stop.set()
+    thread.join(10.0)
+    for session, subs in peers:
+        for sub in subs:
+            sub.undeclare()
+        session.close()
+    final = holder[0].final_stats
+    lags = [final["directions"][d]["delivery_lag_s"] for d in ("up", "down")]
+    errors.sort()
+    return {"n": len(errors), "p50": errors[len(errors) // 2], "p95": errors[int(0.95 * (len(errors) - 1))],
+            "max": errors[-1], "min": errors[0],
+            "lag_mean": sum(lag["mean"] * lag["n"] for lag in lags) / sum(lag["n"] for lag in lags) / scale,
+            "lag_max": max(lag["max"] for lag in lags) / scale}
+
+
 def main() -> None:
     start = time.perf_counter()
     print("1. Goodput under saturation (300-byte messages, vehicle -> topside)")
@@ -145,6 +235,15 @@ def main() -> None:
         o = overhead(name)
         print(f"   {name:<12} {o['thumb_frames']:>12d} {o['thumb_over']:>12d} {o['thumb_over_s']:>11.3g} "
               f"{o['label_over']:>12d} {o['ack_bytes']:>10d} {o['label_over_s']:>11.3g}")
+
+    if "--no-realtime" not in sys.argv:
+        print("\n4. Real-time relay over Zenoh on loopback (nanomodem, time scale 20): delivery time - model, "
+              "wall ms")
+        r = realtime_relay()
+        print(f"   {r['n']} messages: min {1e3 * r['min']:.2f}, median {1e3 * r['p50']:.2f}, "
+              f"p95 {1e3 * r['p95']:.2f}, max {1e3 * r['max']:.2f}")
+        print(f"   of which the relay loop (publish - model time): mean {1e3 * r['lag_mean']:.3f}, "
+              f"max {1e3 * r['lag_max']:.3f}; the rest is two Zenoh hops and callback threads")
     print(f"\n   done in {time.perf_counter() - start:.2f} s wall time")
 
 
