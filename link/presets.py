@@ -117,8 +117,21 @@ def preset(name: str, **overrides: Any) -> tuple[ChannelConfig, ChannelConfig]:
         else:
             raise ConfigError(f"{name}.{key}", f"unknown setting (known: {', '.join(_FIELDS)}, "
                               "each optionally prefixed up_ or down_)")
-    per_dir = {d: {**shared, **specific} for d, specific in per_dir.items()}  # specific beats shared
+    per_dir = {d: _merge(shared, specific) for d, specific in per_dir.items()}  # specific beats shared
     return (_apply(name, "up", base.up, per_dir["up"]), _apply(name, "down", base.down, per_dir["down"]))
+
+
+_ALTERNATIVES = {"latency_s": "range_m", "range_m": "latency_s"}
+
+
+def _merge(shared: dict[str, Any], specific: dict[str, Any]) -> dict[str, Any]:
+    """Shared overrides, then one direction's; a direction's latency_s also drops a shared range_m (and v.v.)."""
+    merged = dict(shared)
+    for key in specific:
+        if key in _ALTERNATIVES and specific[key] is not None:
+            merged.pop(_ALTERNATIVES[key], None)
+    merged.update(specific)
+    return merged
 
 
 def _apply(name: str, direction: str, base: ChannelConfig, changes: dict[str, Any]) -> ChannelConfig:

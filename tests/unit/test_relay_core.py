@@ -358,3 +358,90 @@ def test_config_errors_name_the_field():
     with pytest.raises(ConfigError) as info:
         RelayCore(up, down, mission_id=M, stats_period_s=0.0)
     assert info.value.field == "stats_period_s"
+
+
+# -- config: preset <- TOML <- flags ---------------------------------------------------
+
+
+def _cli_args(*argv: str):
+    import argparse
+
+    from link import cli
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    return cli, parser.parse_args(list(argv))
+
+
+ENDPOINTS = dict(vehicle_listen=["tcp/127.0.0.1:7000"], topside_listen=["tcp/127.0.0.1:7001"])
+
+
+def test_toml_overrides_preset_and_flags_override_toml(tmp_path):
+    from link.relay_config import load_config
+    path = tmp_path / "link.toml"
+    path.write_text('preset = "nanomodem"\nmission = "dive7"\ntime_scale = 10\nstats_period_s = 2.5\n'
+                    'vehicle_listen = ["tcp/127.0.0.1:7000"]\ntopside_connect = ["tcp/10.0.0.2:7448"]\n'
+                    '[link]\nloss_probability = 0.1\nblackouts = [[600.0, 660.0]]\n'
+                    '[up]\nrange_m = 2500.0\n[queues.label_request]\nmax_len = 4\n')
+    c = load_config(str(path))
+    assert c.preset == "nanomodem" and c.mission_id == "dive7" and c.time_scale == 10.0
+    assert c.stats_period_s == 2.5 and c.topside_connect == ("tcp/10.0.0.2:7448",)
+    assert c.up.range_m == 2500.0 and c.down.range_m == 1000.0 and c.up.bitrate_bps == 640.0
+    assert c.up.loss_probability == c.down.loss_probability == 0.1
+    assert c.up.blackouts == c.down.blackouts == ((600.0, 660.0),)
+    assert c.queues["label_request"].max_len == 4 and c.queues["label_request"].order == "newest_first"
+    # a both-direction latency flag replaces the file's per-direction range; a per-direction flag beats it
+    c = load_config(str(path), channel={"latency_s": 2.0, "down_latency_s": 5.0}, time_scale=3.0)
+    assert c.up.latency_s == 2.0 and c.up.range_m is None and c.down.latency_s == 5.0 and c.time_scale == 3.0
+
+
+def test_every_channel_field_has_flags_for_both_and_each_direction():
+    import dataclasses
+
+    from link.channel import ChannelConfig
+    cli, args = _cli_args("--bitrate-bps", "100", "--up-frame-bytes", "40", "--down-latency-s", "4",
+                          "--range-m", "3000", "--loss", "0.2", "--no-half-duplex", "--overhead-s", "1",
+                          "--blackout", "10:20", "--blackout", "30:40", "--down-blackout", "50:60",
+                          "--frames-per-transmission", "2", "--sound-speed-m-per-s", "1480", "--up-channel-seed", "9",
+                          "--preset", "whoi-fsk0", "--vehicle-listen", "tcp/127.0.0.1:7000",
+                          "--topside-connect", "tcp/127.0.0.1:7001", "--mission", "m2", "--seed", "4")
+    overrides = cli.channel_overrides(args)
+    covered = {k.removeprefix("up_").removeprefix("down_") for k in overrides}
+    assert covered == {f.name for f in dataclasses.fields(ChannelConfig)}
+    c = cli.config_from_args(args)
+    assert c.up.bitrate_bps == c.down.bitrate_bps == 100.0 and c.up.frame_bytes == 40 and c.down.frame_bytes == 32
+    assert c.up.range_m == 3000.0 and c.down.latency_s == 4.0 and c.down.range_m is None
+    assert c.up.loss_probability == 0.2 and not c.up.half_duplex and not c.down.half_duplex
+    assert c.up.blackouts == ((10.0, 20.0), (30.0, 40.0)) and c.down.blackouts == ((50.0, 60.0),)
+    assert c.up.overhead_s_per_transmission == 1.0 and c.up.frames_per_transmission == 2
+    assert c.up.sound_speed_m_per_s == 1480.0 and c.up.seed == 9 and c.seed == 4 and c.mission_id == "m2"
+
+
+@pytest.mark.parametrize("argv,field", [
+    (["--preset", "nope"], "preset"),
+    (["--up-bitrate-bps", "-3"], "whoi-fsk0.up.bitrate_bps"),
+    (["--loss", "1.5"], "whoi-fsk0.up.loss_probability"),
+    (["--time-scale", "0"], "time_scale"),
+    (["--mission", "a/b"], "mission"),
+    (["--vehicle-listen", "nonsense"], "vehicle_listen"),
+])
+def test_bad_flags_name_the_field(argv, field):
+    cli, args = _cli_args(*argv, "--vehicle-listen", "tcp/127.0.0.1:1", "--topside-listen", "tcp/127.0.0.1:2")
+    with pytest.raises(ConfigError) as info:
+        cli.config_from_args(args)
+    assert info.value.field == field
+    if field == "preset":
+        assert "whoi-fsk0" in info.value.problem and "iridium-sbd" in info.value.problem
+
+
+def test_missing_endpoints_and_bad_toml_name_the_field(tmp_path):
+    from link.relay_config import load_config
+    with pytest.raises(ConfigError) as info:
+        load_config(topside_listen=["tcp/127.0.0.1:1"])
+    assert info.value.field == "vehicle_listen"
+    for text, field in [('[up]\nrange = 3\n', "up.range"), ('[queues.label]\nmax_len = 0\n', "queues.label.max_len"),
+                        ('[queues.bogus]\nmax_len = 1\n', "queues.bogus"), ('time_scale = "fast"\n', "time_scale")]:
+        path = tmp_path / "bad.toml"
+        path.write_text(text)
+        with pytest.raises(ConfigError) as info:
+            load_config(str(path), **ENDPOINTS)
+        assert info.value.field == field, text
