@@ -291,3 +291,16 @@ def test_subprocess_relay_stopped_with_sigint(tmp_path):
         for p in (vehicle, topside):
             if p is not None:
                 p.close()
+
+
+def test_exit_after_s_stops_the_relay_with_status_0(tmp_path):
+    config = load_config(preset_name="lan", mission_id=M, time_scale=SCALE, exit_after_s=2.0,
+                         stats_file=str(tmp_path / "s.json"),
+                         vehicle_listen=[f"tcp/127.0.0.1:{free_port()}"],
+                         topside_listen=[f"tcp/127.0.0.1:{free_port()}"])
+    clock = ScaledClock(SCALE)
+    started = clock.now()
+    assert relay_main(config, clock) == 0
+    assert 2.0 <= clock.now() - started < 2.0 + 2.0 * SCALE  # stopped on time, within 2 s wall of it
+    stats = json.loads((tmp_path / "s.json").read_text())
+    assert stats["final"] and stats["elapsed_s"] >= 2.0
