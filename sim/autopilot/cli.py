@@ -1,5 +1,13 @@
 """``corobot sim``: argparse for the simulated MAVLink autopilot (the only place flags are parsed).
 
+With ``--world`` the simulator also serves the world's camera over Zenoh on
+``corobot/<mission>/onboard/camera/image`` (a queryable: each ``get`` answers
+with the image at the vehicle's current cell) and can write the world file the
+vehicle and topside processes read (``--save-world``)::
+
+    corobot sim --world voronoi:1 --save-world missions/demo/world.npz \
+        --listen tcp/127.0.0.1:7447 --mavlink udpout:127.0.0.1:14550
+
 Wire into the top-level CLI with::
 
     p = subparsers.add_parser("sim", help="simulated MAVLink 2 autopilot")
@@ -16,6 +24,7 @@ import sys
 
 from shared.config import build_config
 from shared.errors import ConfigError, CorobotError
+from shared.zenoh_config import add_zenoh_arguments
 from sim.autopilot.params import PARAM_SPECS
 from sim.autopilot.server import SimServerConfig, main
 from sim.kinematics import GeoOrigin
@@ -38,6 +47,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start", metavar="NORTH,EAST[,DEPTH]", help="start position in local NED metres")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="initial parameter value, repeatable: " + ", ".join(s.name for s in PARAM_SPECS))
+    world = parser.add_argument_group("world and camera (without --world: MAVLink only, no camera, no Zenoh)")
+    world.add_argument("--world", metavar="SPEC|FILE.npz",
+                       help="the world to simulate: voronoi:SEED[,size=N|NXxNY][,topics=D][,regions=R], "
+                            "image:SEED[,size=..][,topics=D], file:PATH[:SEED][,size=..], or a saved world "
+                            "file ending in .npz. The vehicle starts at the map's centre cell unless --start")
+    world.add_argument("--save-world", metavar="PATH", help="write the world file here before starting "
+                                                             "(e.g. missions/demo/world.npz), for the other processes")
+    world.add_argument("--cell-size-m", type=float, metavar="M",
+                       help="metres per map cell (default 1.0; a loaded world file keeps its own)")
+    world.add_argument("--mission", metavar="ID", default="demo", help="mission id scoping the camera key")
+    world.add_argument("--camera-px", type=int, default=32, metavar="PX", help="camera image side in pixels (4..256)")
+    world.add_argument("--camera-seed", type=int, metavar="N",
+                       help="seed of the camera textures (default 0; a loaded world file keeps its own)")
+    add_zenoh_arguments(world)
     parser.add_argument("--config", metavar="TOML", help="TOML file with SimServerConfig fields")
     parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
@@ -53,7 +76,18 @@ def _floats(text: str, field: str, n_min: int, n_max: int) -> list[float]:
 
 
 def config_from_args(args: argparse.Namespace) -> SimServerConfig:
-    overrides: dict = {"time_scale": args.time_scale, "signing_key": args.signing_key}
+    overrides: dict = {"time_scale": args.time_scale, "signing_key": args.signing_key,
+                       "world": args.world, "save_world": args.save_world, "cell_size_m": args.cell_size_m,
+                       "camera_seed": args.camera_seed}
+    # Flags with defaults override TOML only when given on the command line (None leaves the TOML value).
+    if args.mission != "demo":
+        overrides["mission_id"] = args.mission
+    if args.camera_px != 32:
+        overrides["camera_px"] = args.camera_px
+    if args.listen:
+        overrides["zenoh_listen"] = list(args.listen)
+    if args.connect:
+        overrides["zenoh_connect"] = list(args.connect)
     if args.mavlink:
         overrides["endpoints"] = list(args.mavlink)
     overrides["autopilot.system_id"] = args.system_id
@@ -65,7 +99,7 @@ def config_from_args(args: argparse.Namespace) -> SimServerConfig:
     if args.start:
         north, east, *depth = _floats(args.start, "--start", 2, 3)
         overrides.update({"autopilot.start_north_m": north, "autopilot.start_east_m": east,
-                          "autopilot.start_depth_m": depth[0] if depth else 0.0})
+                          "autopilot.start_depth_m": depth[0] if depth else 0.0, "start_at_map_centre": False})
     params = []
     known = {s.name for s in PARAM_SPECS}
     for item in args.param:

@@ -21,16 +21,28 @@ derivation MAVProxy's ``signing setup PASSPHRASE`` uses.
 :meth:`pause` makes the server deaf and mute (the link goes away) while the
 simulated vehicle keeps moving; :meth:`resume` brings the link back. Tests use
 this to exercise heartbeat loss.
+
+The process (:func:`main`, :class:`SimProcess`) wraps the server. Without a
+world it is the MAVLink autopilot alone, as before. With ``world`` (a spec
+such as ``voronoi:1`` or a saved ``.npz`` world file, see
+:mod:`sim.world_file`) :meth:`SimProcess.setup` resolves the world, writes it
+to ``save_world`` if asked (before anything starts, so other processes can
+read it), starts the vehicle at the map's centre cell unless
+``start_at_map_centre`` is off (``--start`` turns it off), opens one Zenoh
+session and serves the camera there (:class:`sim.camera_node.CameraNode`).
+:meth:`SimProcess.shutdown` undeclares the camera, closes the session and the
+MAVLink connections, in that order, and tolerates a half-done setup.
 """
 
 from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import os
 import signal
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -39,6 +51,8 @@ from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 
 from shared.clock import Clock, ScaledClock  # noqa: E402
 from shared.errors import ConfigError, CorobotError  # noqa: E402
+from shared.topics import validate_mission_id  # noqa: E402
+from shared.zenoh_config import check_endpoint, session_json5  # noqa: E402
 from sim.autopilot.core import AutopilotConfig, AutopilotCore, SimState  # noqa: E402
 from sim.autopilot.params import ParamStore  # noqa: E402
 
@@ -68,6 +82,16 @@ class SimServerConfig:
     signing_key: str | None = None
     time_scale: float = 1.0
     loop_period_s: float = 0.005  # wall seconds between steps
+    # World and camera (only used when ``world`` is set; without it there is no camera and no Zenoh).
+    world: str | None = None  # a world spec (voronoi:SEED, image:SEED, file:PATH[:SEED]) or a .npz world file
+    save_world: str | None = None  # write the world file here before starting
+    cell_size_m: float | None = None  # metres per cell; None: the world file's, or 1.0 for a spec
+    camera_seed: int | None = None  # None: the world file's, or 0 for a spec
+    camera_px: int = 32  # side of a camera image in pixels
+    start_at_map_centre: bool = True  # with a world, start at its centre cell (ignores autopilot.start_*)
+    mission_id: str = "demo"
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_connect: tuple[str, ...] = ()
 
     def validate(self) -> None:
         if not self.endpoints:
@@ -87,6 +111,28 @@ class SimServerConfig:
         except (ValueError, TypeError) as exc:
             raise ConfigError("params", str(exc)) from None
         self.autopilot.validate()
+        self._validate_world()
+
+    def _validate_world(self) -> None:
+        if self.world is not None and not self.world.strip():
+            raise ConfigError("world", "must not be empty (e.g. voronoi:1 or mission/world.npz)")
+        if self.save_world is not None and self.world is None:
+            raise ConfigError("save_world", "needs a world to save: give --world as well")
+        if self.cell_size_m is not None and not (math.isfinite(self.cell_size_m) and self.cell_size_m > 0):
+            raise ConfigError("cell_size_m", f"must be a finite number > 0, got {self.cell_size_m!r}")
+        if self.camera_seed is not None and self.camera_seed < 0:
+            raise ConfigError("camera_seed", f"must be >= 0, got {self.camera_seed!r}")
+        if not 4 <= self.camera_px <= 256:
+            raise ConfigError("camera_px", f"must be in [4, 256] (a CameraImage carries at most 256x256), "
+                                           f"got {self.camera_px!r}")
+        try:
+            validate_mission_id(self.mission_id)
+        except ValueError as exc:
+            raise ConfigError("mission_id", str(exc)) from None
+        for ep in self.zenoh_listen:
+            check_endpoint(ep, "zenoh_listen")
+        for ep in self.zenoh_connect:
+            check_endpoint(ep, "zenoh_connect")
 
 
 class SimServer:
@@ -209,20 +255,100 @@ class SimServer:
                     log.debug("send %s on %s failed: %s", msg.get_type(), getattr(conn, "address", conn), exc)
 
 
+class SimProcess:
+    """The ``corobot sim`` process: :class:`SimServer`, plus the world's camera on Zenoh when a world is given.
+
+    construct (pure config) -> setup() -> step() repeatedly (or run()) -> shutdown().
+    After setup: ``server``, and with a world ``world_file``, ``camera`` and ``session``.
+    """
+
+    def __init__(self, config: SimServerConfig | None = None, clock: Clock | None = None,
+                 on_state: Callable[[SimState], None] | None = None) -> None:
+        self.config = config or SimServerConfig()
+        self.config.validate()
+        self.clock = clock
+        self.on_state = on_state
+        self.server: SimServer | None = None
+        self.world_file: Any = None
+        self.camera: Any = None
+        self.session: Any = None
+
+    def setup(self) -> None:
+        config = self.config
+        try:
+            if config.world is not None:
+                from sim.world_file import resolve_world, save_world
+                self.world_file = wf = resolve_world(config.world, cell_size_m=config.cell_size_m,
+                                                     camera_seed=config.camera_seed)
+                if config.save_world:
+                    try:
+                        path = save_world(config.save_world, wf.world, cell_size_m=wf.cell_size_m,
+                                          camera_seed=wf.camera_seed, name=wf.name)
+                    except OSError as exc:
+                        raise CorobotError(f"cannot write the world file {config.save_world}: {exc}") from None
+                    log.info("world %r written to %s", wf.name, path)
+                if config.start_at_map_centre:
+                    north, east = wf.centre_ned()
+                    config = replace(config, autopilot=replace(config.autopilot, start_north_m=north,
+                                                               start_east_m=east))
+                from sim.camera_node import CameraNode
+                self.camera = CameraNode(wf, mission_id=config.mission_id, tile_px=config.camera_px)
+            self.server = SimServer(config, self.clock, self._on_state)
+            self.server.setup()
+            if self.camera is not None:
+                import zenoh
+                try:
+                    self.session = zenoh.open(zenoh.Config.from_json5(
+                        session_json5(config.zenoh_listen, config.zenoh_connect)))
+                except Exception as exc:  # zenoh raises its own ZError (e.g. the port is taken)
+                    raise CorobotError(f"cannot open the Zenoh session (listen {list(config.zenoh_listen)}, "
+                                       f"connect {list(config.zenoh_connect)}): {exc}") from None
+                self.camera.setup(self.session)
+        except BaseException:
+            self.shutdown()
+            raise
+
+    def _on_state(self, state: SimState) -> None:
+        if self.camera is not None:
+            self.camera.on_state(state)
+        if self.on_state is not None:
+            self.on_state(state)
+
+    def step(self) -> None:
+        assert self.server is not None, "call setup() first"
+        self.server.step()
+
+    def run(self, stop: threading.Event) -> None:
+        assert self.server is not None, "call setup() first"
+        self.server.run(stop)
+
+    def shutdown(self) -> None:
+        if self.camera is not None:
+            self.camera.shutdown()
+        if self.session is not None:
+            try:
+                self.session.close()
+            except Exception:
+                log.debug("error closing the Zenoh session", exc_info=True)
+            self.session = None
+        if self.server is not None:
+            self.server.shutdown()
+
+
 def main(config: SimServerConfig, clock: Clock | None = None,
          on_state: Callable[[SimState], None] | None = None, stop: threading.Event | None = None) -> int:
-    """Run the simulated autopilot until SIGINT/SIGTERM (or ``stop`` is set)."""
-    server = SimServer(config, clock, on_state)
+    """Run the simulated autopilot (and, with a world, its camera) until SIGINT/SIGTERM (or ``stop`` is set)."""
+    process = SimProcess(config, clock, on_state)
     stop = stop or threading.Event()
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
     try:
-        server.setup()
-        server.run(stop)
+        process.setup()
+        process.run(stop)
     finally:
-        server.shutdown()
+        process.shutdown()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         log.info("simulated autopilot stopped")

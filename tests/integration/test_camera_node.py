@@ -1,0 +1,223 @@
+"""The simulator's camera over real Zenoh (loopback TCP), driven by a real MAVLink GCS over loopback UDP.
+
+In-process: a :class:`SimProcess` on a thread; the test is a second Zenoh peer
+and a pymavlink GCS. As a user runs it: ``python -m corobot sim --world ...``
+as a subprocess, stopped with SIGINT.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+import zenoh  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from shared import topics  # noqa: E402
+from shared.codec import decode  # noqa: E402
+from shared.messages import CameraImage  # noqa: E402
+from shared.zenoh_config import session_json5  # noqa: E402
+from sim.autopilot.core import MODE_GUIDED  # noqa: E402
+from sim.autopilot.server import SimProcess, SimServerConfig  # noqa: E402
+from sim.camera import Camera  # noqa: E402
+from sim.world_file import cell_of, load_world, resolve_world  # noqa: E402
+
+pytestmark = pytest.mark.integration
+ROOT = Path(__file__).resolve().parents[2]
+SCALE = 10.0
+WORLD = "voronoi:1,size=12,topics=4"
+FAST = (("CRB_TURN_RATE", 180.0), ("CRB_SPEED_MAX", 3.0))
+
+
+def free_port(kind=socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(fn, timeout_s=15.0, what="condition"):
+    """Call fn() until it returns something truthy; fail after timeout_s wall seconds."""
+    deadline = time.monotonic() + timeout_s
+    last = None
+    while time.monotonic() < deadline:
+        last = fn()
+        if last:
+            return last
+        time.sleep(0.01)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; last {last!r}")
+
+
+def ask(session, key, **kw):
+    """One get: ('ok', bytes) or ('err', text) for the first reply, or None if nobody answered."""
+    for reply in session.get(key, timeout=2.0, **kw):
+        if reply.ok is not None:
+            return ("ok", reply.ok.payload.to_bytes())
+        return ("err", reply.err.payload.to_bytes().decode("utf-8"))
+    return None
+
+
+def image(session, key) -> CameraImage:
+    kind, body = wait_for(lambda: ask(session, key), what="a camera reply")
+    assert kind == "ok", body
+    img = decode(body, expect=CameraImage)
+    return img
+
+
+def pixels(img: CameraImage) -> np.ndarray:
+    return np.frombuffer(img.rgb, dtype=np.uint8).reshape(img.height_px, img.width_px, 3)
+
+
+class Gcs:
+    """A minimal pymavlink ground station: arm, GUIDED, position setpoints."""
+
+    def __init__(self, port: int) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190,
+                                               dialect="ardupilotmega")
+        assert self.conn.wait_heartbeat(timeout=10) is not None, "no heartbeat from the simulator"
+
+    def command(self, command, *params):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.conn.mav.command_long_send(1, 1, command, 0, *p)
+        ack = self.conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+        assert ack is not None and ack.command == command and ack.result == mavlink.MAV_RESULT_ACCEPTED, ack
+
+    def arm_guided(self):
+        self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MODE_GUIDED)
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+    def goto(self, north_m, east_m):
+        mask = 0b0000_1111_1111_1000  # use position only
+        self.conn.mav.set_position_target_local_ned_send(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, mask,
+                                                         north_m, east_m, 0.0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+    def close(self):
+        self.conn.close()
+
+
+@pytest.fixture
+def sim():
+    """A running SimProcess with the camera, a client Zenoh session connected to it, and a GCS."""
+    zport, mport = free_port(), free_port(socket.SOCK_DGRAM)
+    config = SimServerConfig(endpoints=(f"udpout:127.0.0.1:{mport}",), time_scale=SCALE, params=FAST,
+                             world=WORLD, mission_id="t", camera_px=16,
+                             zenoh_listen=(f"tcp/127.0.0.1:{zport}",))
+    process = SimProcess(config)
+    process.setup()
+    stop = threading.Event()
+    thread = threading.Thread(target=process.run, args=(stop,), daemon=True)
+    thread.start()
+    client = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[f"tcp/127.0.0.1:{zport}"])))
+    gcs = None
+    try:
+        gcs = Gcs(mport)
+        yield process, client, gcs
+    finally:
+        if gcs is not None:
+            gcs.close()
+        client.close()
+        stop.set()
+        thread.join(5)
+        process.shutdown()
+        assert not thread.is_alive()
+
+
+def test_image_at_start_then_after_a_guided_move_then_outside_the_map(sim):
+    process, client, gcs = sim
+    key = topics.onboard_camera_image("t")
+    wf = resolve_world(WORLD)
+    camera = Camera(wf.topic_map, seed=0, tile_px=16)
+
+    first = image(client, key)
+    assert (first.mission_id, first.width_px, first.height_px) == ("t", 16, 16)
+    assert cell_of(first.north_m, first.east_m, 1.0) == (6, 6)  # the map's centre cell
+    np.testing.assert_array_equal(pixels(first), camera.render(6, 6))
+    second = image(client, key)
+    assert second.image_id == first.image_id + 1 and second.stamp_s >= first.stamp_s > 0
+
+    gcs.arm_guided()
+    gcs.goto(9.0, 3.0)
+    moved = wait_for(lambda: (img := image(client, key)) and cell_of(img.north_m, img.east_m, 1.0) == (9, 3)
+                     and img, what="the image of cell (9, 3)")
+    np.testing.assert_array_equal(pixels(moved), camera.render(9, 3))
+    assert not np.array_equal(pixels(moved), pixels(first))
+    assert process.world_file.world.shape == (12, 12)
+
+    gcs.goto(-4.0, 3.0)
+    reply = wait_for(lambda: (r := ask(client, key)) and r[0] == "err" and r, what="an error reply off the map")
+    assert reply[1].startswith("vehicle outside the map at north=")
+    assert "east=" in reply[1] and "cell (-" in reply[1]
+    assert process.camera.refused >= 1 and process.camera.failed == 0
+
+
+def test_garbage_on_the_camera_key_is_harmless(sim):
+    process, client, gcs = sim
+    key = topics.onboard_camera_image("t")
+    image(client, key)
+    client.put(key, b"\xff\x00 not a message")
+    for payload in (b"\xc1\xff garbage", b"", "text".encode()):
+        kind, body = wait_for(lambda: ask(client, key, payload=payload), what="a reply to a query with a payload")
+        assert kind == "ok"
+        decode(body, expect=CameraImage)
+    wildcard = ask(client, topics.onboard_all("t"))  # corobot/t/onboard/** reaches the camera too
+    assert wildcard is not None and wildcard[0] == "ok"
+    assert process.camera.failed == 0 and process.server is not None
+    image(client, key)  # still serving
+
+
+def test_corobot_sim_subprocess_serves_the_saved_world_and_exits_0_on_sigint(tmp_path):
+    zport, mport = free_port(), free_port(socket.SOCK_DGRAM)
+    world_path = tmp_path / "mission" / "world.npz"
+    cmd = [sys.executable, "-m", "corobot", "sim", "--world", "voronoi:2,size=10", "--mission", "t",
+           "--save-world", str(world_path), "--camera-seed", "5", "--cell-size-m", "2.0",
+           "--listen", f"tcp/127.0.0.1:{zport}", "--mavlink", f"udpout:127.0.0.1:{mport}"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    client = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[f"tcp/127.0.0.1:{zport}"])))
+    try:
+        img = image(client, topics.onboard_camera_image("t"))
+        wf = load_world(world_path)  # written before the camera started
+        assert (wf.cell_size_m, wf.camera_seed, wf.shape) == (2.0, 5, (10, 10))
+        cell = wf.cell_of(img.north_m, img.east_m)
+        assert cell == (5, 5) and (img.north_m, img.east_m) == (10.0, 10.0)
+        np.testing.assert_array_equal(pixels(img), Camera(wf.topic_map, seed=5, tile_px=32).render(*cell))
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=15)
+        assert proc.returncode == 0, err
+        assert "Traceback" not in err
+    finally:
+        client.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+def test_corobot_sim_loads_a_saved_world_file(tmp_path):
+    from sim.world_file import save_world
+    wf = resolve_world("voronoi:3,size=8")
+    path = save_world(tmp_path / "w.npz", wf.world, cell_size_m=1.5, camera_seed=9)
+    zport, mport = free_port(), free_port(socket.SOCK_DGRAM)
+    config = SimServerConfig(endpoints=(f"udpout:127.0.0.1:{mport}",), world=str(path), mission_id="m2",
+                             zenoh_listen=(f"tcp/127.0.0.1:{zport}",), camera_px=8,
+                             start_at_map_centre=False)
+    process = SimProcess(config)
+    process.setup()
+    client = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[f"tcp/127.0.0.1:{zport}"])))
+    try:
+        process.step()
+        img = image(client, topics.onboard_camera_image("m2"))
+        assert (img.north_m, img.east_m) == (0.0, 0.0)  # start_at_map_centre off: the configured start
+        np.testing.assert_array_equal(pixels(img), Camera(wf.topic_map, seed=9, tile_px=8).render(0, 0))
+        assert ask(client, topics.onboard_camera_image("other")) is None  # mission scoping
+    finally:
+        client.close()
+        process.shutdown()
