@@ -58,6 +58,9 @@ from sim.autopilot.params import ParamStore  # noqa: E402
 
 log = logging.getLogger(__name__)
 
+#: Largest square camera image whose encoded CameraImage fits shared.codec.DEFAULT_MAX_BYTES (128 KiB).
+DECODE_SAFE_PX = 208
+
 ENDPOINT_PREFIXES = ("udpin:", "udpout:", "udp:", "tcpin:", "tcp:", "udpbcast:")
 
 
@@ -292,6 +295,10 @@ class SimProcess:
                     config = replace(config, autopilot=replace(config.autopilot, start_north_m=north,
                                                                start_east_m=east))
                 from sim.camera_node import CameraNode
+                if config.camera_px > DECODE_SAFE_PX:
+                    log.warning("--camera-px %d: images of %d bytes exceed shared.codec.decode's default "
+                                "max_bytes; readers must pass max_bytes (or use <= %d px)",
+                                config.camera_px, config.camera_px ** 2 * 3, DECODE_SAFE_PX)
                 self.camera = CameraNode(wf, mission_id=config.mission_id, tile_px=config.camera_px)
             self.server = SimServer(config, self.clock, self._on_state)
             self.server.setup()
@@ -303,6 +310,8 @@ class SimProcess:
                 except Exception as exc:  # zenoh raises its own ZError (e.g. the port is taken)
                     raise CorobotError(f"cannot open the Zenoh session (listen {list(config.zenoh_listen)}, "
                                        f"connect {list(config.zenoh_connect)}): {exc}") from None
+                # Seed the camera with the start pose so the first query already gets an image.
+                self.camera.on_state(self.server.core.sim_state(self.server.clock.now()))
                 self.camera.setup(self.session)
         except BaseException:
             self.shutdown()
@@ -344,12 +353,15 @@ def main(config: SimServerConfig, clock: Clock | None = None,
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
+    started = False
     try:
         process.setup()
+        started = True
         process.run(stop)
     finally:
         process.shutdown()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        log.info("simulated autopilot stopped")
+        if started:
+            log.info("simulated autopilot stopped")
     return 0

@@ -221,3 +221,98 @@ def test_corobot_sim_loads_a_saved_world_file(tmp_path):
     finally:
         client.close()
         process.shutdown()
+
+
+# -- the node's pure part and the CLI wiring, without sockets ---------------------------------
+
+class FakeQuery:
+    def __init__(self, fail_reply=False):
+        self.fail_reply = fail_reply
+        self.replies, self.errors = [], []
+
+    def reply(self, key, payload):
+        if self.fail_reply:
+            raise RuntimeError("session closed")
+        self.replies.append((str(key), bytes(payload)))
+
+    def reply_err(self, payload):
+        self.errors.append(bytes(payload).decode("utf-8"))
+
+
+def state(north, east, stamp=1.0):
+    from sim.autopilot.core import SimState
+    return SimState(stamp_s=stamp, north_m=north, east_m=east, depth_m=0.5, heading_rad=0.25, speed_m_s=0.0,
+                    lat_deg=0.0, lon_deg=0.0, armed=False, mode="MANUAL", battery_pct=100.0, mission_seq=1)
+
+
+def test_camera_node_replies_and_never_raises():
+    from sim.camera_node import CameraNode
+    wf = resolve_world("voronoi:4,size=6", cell_size_m=2.0, camera_seed=3)
+    node = CameraNode(wf, mission_id="u", tile_px=8)
+    q = FakeQuery()
+    node.handle_query(q)
+    assert q.errors == ["no vehicle state yet (the simulator is starting)"] and not q.replies
+    node.on_state(state(4.9, 7.1, stamp=2.5))  # cell (2, 4) at 2 m per cell
+    q = FakeQuery()
+    node.handle_query(q)
+    (key, payload), = q.replies
+    img = decode(payload, expect=CameraImage)
+    assert key == topics.onboard_camera_image("u") and img.image_id == 1 and img.stamp_s == 2.5
+    assert (img.depth_m, img.heading_rad) == (0.5, 0.25)
+    np.testing.assert_array_equal(pixels(img), Camera(wf.topic_map, seed=3, tile_px=8).render(2, 4))
+    node.on_state(state(12.0, 0.0))  # cell (6, 0): one past the north edge
+    q = FakeQuery()
+    node.handle_query(q)
+    assert q.errors[0].startswith("vehicle outside the map at north=12.00, east=0.00 m (cell (6, 0);")
+    node.on_state(state(0.0, 0.0))
+    q = FakeQuery(fail_reply=True)
+    node.handle_query(q)  # the reply itself fails: logged, answered with an error, not raised
+    assert node.failed == 1 and q.errors == ["camera error: RuntimeError: session closed"]
+    node.on_state(object())  # a state without fields: still no exception
+    node.handle_query(q)
+    assert node.failed == 2 and node.served == 1 and node.refused == 2
+
+
+def test_cli_flags_build_the_config():
+    import argparse
+
+    from shared.errors import ConfigError
+    from sim.autopilot.cli import add_arguments, config_from_args
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    c = config_from_args(parser.parse_args([]))
+    assert c.world is None and c.mission_id == "demo" and c.camera_px == 32 and c.zenoh_listen == ()
+    c = config_from_args(parser.parse_args(["--world", "voronoi:1", "--save-world", "m/w.npz", "--mission", "x",
+                                            "--camera-px", "24", "--camera-seed", "2", "--cell-size-m", "0.5",
+                                            "--listen", "tcp/127.0.0.1:7447", "--connect", "tcp/10.0.0.2:7447"]))
+    assert (c.world, c.save_world, c.mission_id, c.camera_px, c.camera_seed, c.cell_size_m) == \
+        ("voronoi:1", "m/w.npz", "x", 24, 2, 0.5)
+    assert c.zenoh_listen == ("tcp/127.0.0.1:7447",) and c.zenoh_connect == ("tcp/10.0.0.2:7447",)
+    assert c.start_at_map_centre
+    c = config_from_args(parser.parse_args(["--world", "voronoi:1", "--start", "3,4"]))
+    assert not c.start_at_map_centre and (c.autopilot.start_north_m, c.autopilot.start_east_m) == (3.0, 4.0)
+    for argv, field in ((["--save-world", "w.npz"], "save_world"), (["--world", "voronoi:1", "--camera-px", "3"],
+                        "camera_px"), (["--world", "voronoi:1", "--mission", "a/b"], "mission_id"),
+                        (["--world", "voronoi:1", "--listen", "7447"], "zenoh_listen"),
+                        (["--world", "voronoi:1", "--cell-size-m", "-1"], "cell_size_m")):
+        with pytest.raises(ConfigError) as info:
+            config_from_args(parser.parse_args(argv)).validate()
+        assert info.value.field == field, argv
+
+
+def test_sim_process_setup_errors_are_clean(tmp_path):
+    from shared.errors import ConfigError, CorobotError, MapError
+    mport = free_port(socket.SOCK_DGRAM)
+    base = dict(endpoints=(f"udpout:127.0.0.1:{mport}",))
+    with pytest.raises(ConfigError, match="world: SEED must be a whole number"):
+        SimProcess(SimServerConfig(world="voronoi:x", **base)).setup()
+    with pytest.raises(MapError, match="world file not found"):
+        SimProcess(SimServerConfig(world=str(tmp_path / "none.npz"), **base)).setup()
+    zport = free_port()
+    with socket.socket() as taken:  # the Zenoh port is already in use
+        taken.bind(("127.0.0.1", zport))
+        taken.listen()
+        p = SimProcess(SimServerConfig(world="voronoi:1,size=4", zenoh_listen=(f"tcp/127.0.0.1:{zport}",), **base))
+        with pytest.raises(CorobotError, match="cannot open the Zenoh session"):
+            p.setup()
+        assert p.session is None and p.server is not None and p.server._conns == []
