@@ -1,12 +1,15 @@
 """Zenoh session settings, as every corobot process opens its session.
 
-Theory of operation: every process is a Zenoh *peer* with explicit endpoints
-and multicast scouting off, so no router is needed and nothing leaks onto the
-network by itself. Gossip scouting is off too: a peer only talks to the peers
-it listens for or connects to. That keeps the two "sides of the water" apart
-in a rehearsal on one machine: the vehicle side and the topside side are
-separate little Zenoh networks, joined only by the link relay, which holds one
-session on each.
+Theory of operation: explicit endpoints, multicast and gossip scouting off, so
+no router is needed and nothing leaks onto the network by itself. Each side of
+the water is a small star: one process *listens* -- it runs its session in
+Zenoh *peer* mode and routes for everyone connected to it (the vehicle node
+onboard, the operator station topside) -- and the others only *connect*, as
+Zenoh *clients* of that hub (a Zenoh peer does not forward between two other
+peers, but it does route for its clients; measured with eclipse-zenoh 1.10).
+That keeps the two sides apart in a rehearsal on one machine: the vehicle side
+and the topside side are separate networks, joined only by the link relay,
+which holds one client session on each.
 
 This module builds the JSON5 text for ``zenoh.Config.from_json5`` and the
 ``--listen``/``--connect`` flags; it does not import zenoh (shared/ stays free
@@ -32,16 +35,26 @@ def check_endpoint(endpoint: str, what: str = "endpoint") -> str:
     return endpoint
 
 
-def session_json5(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> str:
-    """JSON5 config text of a peer with these endpoints, no scouting."""
+CONNECT_TIMEOUT_S = 30.0  # a client waits this long at start for its hub, then fails with a clear error
+
+
+def session_json5(listen: Sequence[str] = (), connect: Sequence[str] = (),
+                  connect_timeout_s: float = CONNECT_TIMEOUT_S) -> str:
+    """JSON5 config text: a routing peer if it listens, else a client of the peers it connects to.
+
+    A client's ``zenoh.open`` blocks until it reaches one of ``connect`` (retrying every
+    0.1-1 s), for ``connect_timeout_s`` at most, so processes may start in any order.
+    """
     for e in listen:
         check_endpoint(e, "--listen")
     for e in connect:
         check_endpoint(e, "--connect")
     config = {
-        "mode": "peer",
+        "mode": "peer" if listen else "client",
         "listen": {"endpoints": list(listen)},
-        "connect": {"endpoints": list(connect)},
+        "connect": {"endpoints": list(connect), "timeout_ms": int(connect_timeout_s * 1000),
+                    "exit_on_failure": True,
+                    "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
     }
     return json.dumps(config)

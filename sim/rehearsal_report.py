@@ -59,21 +59,23 @@ def summarise(out: Path, exit_codes: dict[str, int]) -> dict:
 
 
 def _fmt_link(link: dict) -> list[str]:
-    if not link:
+    """Lines about the link from the relay's final stats (see link/relay_core.py for every field)."""
+    if not link.get("directions"):
         return ["  link: no stats file (the relay did not finish cleanly)"]
-    lines = []
-    for direction in ("up", "down"):
-        d = link.get(direction, {})
-        if d:
-            keys = [k for k in ("bytes_offered", "bytes_sent", "bytes_delivered", "messages_offered",
-                                "messages_delivered", "retransmissions", "drops", "expired", "utilisation")
-                    if k in d]
-            lines.append(f"  link {direction}: " + ", ".join(f"{k}={d[k]:.3g}" if isinstance(d[k], float)
-                                                             else f"{k}={d[k]}" for k in keys))
-    for key in ("malformed", "elapsed_s"):
-        if key in link:
-            lines.append(f"  link {key}: {link[key]}")
-    return lines or ["  link: " + json.dumps(link)[:300]]
+    lines = [f"  link {link.get('preset', '?')}: {link.get('elapsed_s', 0):.0f} s of mission time"]
+    for direction, d in link["directions"].items():
+        drops = d.get("drops", {})
+        expired = sum(sum(reasons.values()) for reasons in d.get("expired_by_class", {}).values())
+        lines.append(
+            f"  {direction} ({d.get('from')} -> {d.get('to')}): {d['offered']['bytes']} B offered, "
+            f"{d['sent']['bytes']} B on air, {d['delivered']['bytes']} B delivered "
+            f"({d['delivered']['messages']}/{d['offered']['messages']} messages), "
+            f"utilisation {100 * d.get('utilisation', 0):.1f}%, retransmissions {d.get('retransmissions', 0)}, "
+            f"drops {sum(drops.values())} ({', '.join(f'{k} {v}' for k, v in drops.items() if v) or 'none'}), "
+            f"expired {expired}, still queued {d.get('queued', 0)}")
+    rejected = sum(side.get("total", 0) for side in link.get("rejected", {}).values())
+    lines.append(f"  link rejected {rejected} malformed or misaddressed payloads")
+    return lines
 
 
 def render(s: dict) -> str:
@@ -114,6 +116,10 @@ def write_report(out: Path, summary: dict) -> None:
                     color="tab:green" if labelled[obs["image_id"]] else "tab:red")
     ax.plot([], [], "o", color="tab:green", label="labelled interesting")
     ax.plot([], [], "o", color="tab:red", label="labelled not interesting")
+    lo = np.maximum(path.min(0) - 12, 0)
+    hi = np.minimum(path.max(0) + 12, np.array(interest.shape) - 1)
+    ax.set_xlim(lo[1] - 0.5, hi[1] + 0.5)
+    ax.set_ylim(lo[0] - 0.5, hi[0] + 0.5)
     ax.set_xlabel("east cell iy")
     ax.set_ylabel("north cell ix")
     ax.set_title(f"rehearsal path over the interest map (dark = interesting)\n{summary['steps']} steps, "

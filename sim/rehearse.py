@@ -28,7 +28,7 @@ from pathlib import Path
 
 from shared.cli_support import positive_float, positive_int
 
-PROCESSES = ("sim", "topside", "link", "vehicle")
+PROCESSES = ("vehicle", "sim", "topside", "link")  # each side's hub (it listens) starts first
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -65,8 +65,11 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
     mavlink_port = free_port(socket.SOCK_DGRAM)
     k = str(args.time_scale)
     m = args.mission
+    from sim.link_channel import nominal_period_steps
+    round_trip_s = nominal_period_steps(args.preset, step_s=1.0)  # idle request -> label, mission seconds
+    ack_timeout_s = max(30.0, 3 * round_trip_s)
     return {
-        "sim": ["sim", "--world", str(world), "--mission", m, "--listen", vehicle_net,
+        "sim": ["sim", "--world", str(world), "--mission", m, "--connect", vehicle_net,
                 "--mavlink", f"udpout:127.0.0.1:{mavlink_port}", "--time-scale", k,
                 "--param", "CRB_TURN_RATE=120", "--param", f"CRB_WP_RADIUS={0.25 * args.cell_size_m}"],
         "topside": ["topside", "--mission", m, "--data", str(out / "topside"), "--listen", topside_net,
@@ -76,9 +79,10 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
                  "--topside-connect", topside_net, "--time-scale", k, "--stats-file", str(out / "link-stats.json")],
         "vehicle": ["vehicle", "--world", str(world), "--mission", m, "--data", str(out / "vehicle"),
                     "--mavlink", f"udpin:127.0.0.1:{mavlink_port}", "--mavlink-mode", args.mavlink_mode,
-                    "--connect", vehicle_net, "--time-scale", k, "--steps", str(args.steps),
+                    "--listen", vehicle_net, "--time-scale", k, "--steps", str(args.steps),
                     "--step-period-s", str(args.step_period_s), "--selector", args.selector,
-                    "--seed", str(args.seed), "--exit-when-done"],
+                    "--seed", str(args.seed), "--request-ack-timeout-s", str(ack_timeout_s),
+                    "--request-timeout-s", str(max(120.0, 10 * round_trip_s)), "--exit-when-done"],
     }
 
 
@@ -163,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         for name in PROCESSES:
             procs[name] = start(name, argvs[name], out)
-        monitor = Monitor(argvs["sim"][argvs["sim"].index("--listen") + 1], args.mission)
+        monitor = Monitor(argvs["vehicle"][argvs["vehicle"].index("--listen") + 1], args.mission)
         wait_for_vehicle(procs, monitor, args, timeout_s, interrupted)
     finally:
         codes = stop_all(procs)

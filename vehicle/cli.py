@@ -60,6 +60,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--thumbnail-bytes", type=positive_int, help="JPEG budget of each label request (default 300)")
     p.add_argument("--request-timeout-s", type=positive_float,
                    help="give up on an unanswered label request after this many mission seconds (default 900)")
+    p.add_argument("--request-ack-timeout-s", type=positive_float,
+                   help="a label request topside has not acknowledged after this many mission seconds is "
+                        "taken as lost and the selector chooses again (default 300)")
     p.add_argument("--telemetry-period-s", type=positive_float, help="telemetry period, mission seconds (default 10)")
     p.add_argument("--wait-for-start", action="store_true", help="stay IDLE until an operator START arrives")
     p.add_argument("--exit-when-done", action="store_true", help="exit once the mission is complete or aborted")
@@ -78,7 +81,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleProcessConfig:
         "listen": args.listen or None, "connect": args.connect or None,
         "node.mission_id": args.mission, "node.n_steps": args.steps, "node.step_period_s": args.step_period_s,
         "node.selector": args.selector, "node.thumbnail_bytes": args.thumbnail_bytes,
-        "node.request_timeout_s": args.request_timeout_s, "node.telemetry_period_s": args.telemetry_period_s,
+        "node.request_timeout_s": args.request_timeout_s, "node.request_ack_timeout_s": args.request_ack_timeout_s, "node.telemetry_period_s": args.telemetry_period_s,
         "node.autostart": False if args.wait_for_start else None,
         "node.exit_when_done": True if args.exit_when_done else None, "node.seed": args.seed,
         "mavlink.connection": args.mavlink, "mavlink.mode": args.mavlink_mode,

@@ -48,6 +48,7 @@ class VehicleNodeConfig:
     selector: str = "regret"
     thumbnail_bytes: int = 300
     request_timeout_s: float = 900.0  # give up on an unanswered request after this long
+    request_ack_timeout_s: float = 300.0  # no Ack from topside by then: the request was lost, choose again
     telemetry_period_s: float = 10.0
     heartbeat_period_s: float = 5.0
     waypoints_ahead: int = 3  # how much of the plan the autopilot is given
@@ -63,7 +64,8 @@ class VehicleNodeConfig:
         except ValueError as exc:
             from shared.errors import ConfigError
             raise ConfigError("mission_id", str(exc)) from None
-        for name in ("n_steps", "step_period_s", "thumbnail_bytes", "request_timeout_s", "telemetry_period_s",
+        for name in ("n_steps", "step_period_s", "thumbnail_bytes", "request_timeout_s", "request_ack_timeout_s",
+                     "telemetry_period_s",
                      "heartbeat_period_s", "waypoints_ahead"):
             positive(name, getattr(self, name))
         ExecutiveConfig(selector=self.selector).validate()
@@ -84,6 +86,7 @@ class VehicleNode:
         self.step_index = 0
         self.next_step_s = 0.0
         self._labels: list[Label] = []
+        self._unacked_requests: dict[int, float] = {}  # image id -> sent at, until topside acknowledges
         self._commands_seen: set[int] = set()
         self._next_telemetry_s = 0.0
         self._next_heartbeat_s = 0.0
@@ -155,8 +158,13 @@ class VehicleNode:
         applied = self._labels
         self._labels = []
         before = dict(self.executive.labels)
+        lost = [i for i, t in self._unacked_requests.items() if now_s - t >= self.config.request_ack_timeout_s]
+        for image_id in lost:  # never reached topside (no Ack): free the slot so the selector chooses again
+            del self._unacked_requests[image_id]
+            log.info("label request %d was not acknowledged within %.0f s: choosing again", image_id,
+                     self.config.request_ack_timeout_s)
         out = self.executive.step(StepInput(now_s=now_s, position=position, heading_rad=vs.heading_rad,
-                                            observation=observation, labels=labels))
+                                            observation=observation, labels=labels, released=tuple(lost)))
         for m in applied:
             if m.image_id in self.executive.labels and m.image_id not in before:
                 self.store.save_label({"image_id": m.image_id, "interesting": m.interesting, "operator": m.operator,
@@ -207,6 +215,7 @@ class VehicleNode:
                                  "selector": query.selector, "utility": query.utility,
                                  "n_candidates": query.n_candidates, "jpeg_bytes": len(jpeg)})
         self.transport.publish(msg)
+        self._unacked_requests[query.image_id] = now_s
         self.counters["requests"] += 1
 
     # ------------------------------------------------------------- inbound
@@ -215,10 +224,14 @@ class VehicleNode:
             self.counters["ignored"] += 1
         elif isinstance(msg, Label):
             self._labels.append(msg)
+            self._unacked_requests.pop(msg.image_id, None)  # a label is the best acknowledgement
         elif isinstance(msg, OperatorCommand):
             self._on_command(msg, now_s)
-        elif isinstance(msg, (Ack, Heartbeat)):
-            pass  # topside is alive; nothing onboard waits on these
+        elif isinstance(msg, Ack):
+            if msg.acked_type == "LabelRequest":
+                self._unacked_requests.pop(msg.acked_id, None)
+        elif isinstance(msg, Heartbeat):
+            pass  # topside is alive
         else:
             self.counters["ignored"] += 1
 
@@ -257,6 +270,7 @@ class VehicleNode:
                         for r in stored.observations]
         answered = {r["image_id"] for r in stored.labels}
         pending = {r["image_id"]: r["stamp_s"] for r in stored.requests if r["image_id"] not in answered}
+        self._unacked_requests = dict(pending)  # we cannot know which acks arrived before the restart
         labels = [LabelEvent(image_id=r["image_id"], interesting=r["interesting"], stamp_s=r["stamp_s"])
                   for r in stored.labels]
         self.executive.restore(observations, labels, pending)

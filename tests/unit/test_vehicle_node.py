@@ -186,3 +186,16 @@ def test_bad_config_names_the_field():
         VehicleNodeConfig(step_period_s=0).validate()
     with pytest.raises(ConfigError, match="mission_id"):
         VehicleNodeConfig(mission_id="a/b").validate()
+
+
+def test_a_request_topside_never_acknowledged_is_chosen_again(tmp_path):
+    node, vehicle, tx = make(tmp_path, request_ack_timeout_s=3.0)
+    node.setup(0.0)
+    run(node, 0.0, 2.0)
+    assert len(tx.of(LabelRequest)) == 1
+    run(node, 2.5, 3.5)  # t = 3: no Ack for 3 s -> released, a new request goes out
+    assert len(tx.of(LabelRequest)) == 2
+    tx.inbox.append(Ack(mission_id="t", acked_type="LabelRequest", acked_id=tx.of(LabelRequest)[1].image_id,
+                        stamp_s=3.5))
+    run(node, 4.0, 9.0)  # acknowledged: wait for the label, do not choose again
+    assert len(tx.of(LabelRequest)) == 2
