@@ -47,6 +47,7 @@ import hashlib
 import logging
 import math
 import os
+import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Literal, Sequence
 
@@ -94,7 +95,7 @@ class MavlinkConfig:
     acceptance_radius_m: float = 2.0
     depth_m: float = 0.0  # depth at which waypoints are flown
     heartbeat_timeout_s: float = 3.0
-    setup_timeout_s: float = 15.0
+    setup_timeout_s: float = 30.0  # wall seconds setup() waits for the autopilot
     command_timeout_s: float = 1.0
     command_retries: int = 5
     mission_timeout_s: float = 1.5
@@ -203,8 +204,9 @@ class MavlinkVehicle:
         if c.signing_key:
             self.conn.setup_signing(signing_key_bytes(c.signing_key), sign_outgoing=True,
                                     allow_unsigned_callback=None)
-        start = self.clock.now()
-        deadline = start + c.setup_timeout_s
+        # Wall time, not mission time: waiting for another process to start up does not speed up
+        # with --time-scale.
+        deadline = time.monotonic() + c.setup_timeout_s
         while True:
             now = self.clock.now()
             self.step(now)
@@ -212,7 +214,7 @@ class MavlinkVehicle:
                 log.info("autopilot %s ready: mode %s, armed, capabilities 0x%x", self.target,
                          self._mode_name(), self.capabilities or 0)
                 return
-            if now >= deadline:
+            if time.monotonic() >= deadline:
                 break
             self.clock.sleep(0.01 * getattr(self.clock, "scale", 1.0))
         self.shutdown()
