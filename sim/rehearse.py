@@ -47,6 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="planner/selector and operator seed")
     p.add_argument("--mavlink-mode", default="guided", choices=("guided", "mission"),
                    help="how the vehicle sends waypoints to the autopilot")
+    p.add_argument("--gcs", action="append", default=[], metavar="ENDPOINT",
+                   help="extra MAVLink endpoint of the simulator for a ground station to watch, e.g. "
+                        "udpout:127.0.0.1:14551 for QGroundControl (repeatable)")
     p.add_argument("--timeout-s", type=positive_float, default=None,
                    help="wall seconds before giving up (default: twice the mission's wall time + 60)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -71,7 +74,8 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
     return {
         "sim": ["sim", "--world", str(world), "--mission", m, "--connect", vehicle_net,
                 "--mavlink", f"udpout:127.0.0.1:{mavlink_port}", "--time-scale", k,
-                "--param", "CRB_TURN_RATE=120", "--param", f"CRB_WP_RADIUS={0.25 * args.cell_size_m}"],
+                "--param", "CRB_TURN_RATE=120", "--param", f"CRB_WP_RADIUS={0.25 * args.cell_size_m}",
+                *[a for gcs in args.gcs for a in ("--mavlink", gcs)]],
         "topside": ["topside", "--mission", m, "--data", str(out / "topside"), "--listen", topside_net,
                     "--time-scale", k, "--operator", args.operator, "--world", str(world),
                     "--operator-seed", str(args.seed)],
