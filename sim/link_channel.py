@@ -10,6 +10,12 @@ topside the oracle operator answers at once; the encoded
 :class:`shared.messages.Label` goes back down the link. A request the link
 gives up on (TTL, overflow) is *released*: the executive may ask again.
 
+The link is not left to labels alone: the processes' background traffic --
+vehicle telemetry and heartbeats, topside heartbeats, and the application
+acknowledgements of every request and label -- is pushed too, at the periods
+the processes use by default (:class:`BackgroundTraffic`), so that on a
+half-duplex acoustic link the labels queue behind it as they do in a rehearsal.
+
 Time: the runner counts steps; the link counts seconds. ``step_s`` converts
 (mission seconds per one-cell step). A label that arrives at time t is applied
 at step ceil(t / step_s), the first step that starts after it arrived.
@@ -21,10 +27,12 @@ import math
 
 import numpy as np
 
-from link.endpoint import LinkSimulator, Delivered, Expired
+from dataclasses import dataclass
+
+from link.endpoint import Delivered, Expired, LinkSimulator
 from link.presets import preset
 from shared.codec import decode, encode
-from shared.messages import Label, LabelRequest
+from shared.messages import Ack, Heartbeat, Label, LabelRequest, MissionState, Telemetry, ack_for
 from vehicle.executive import LabelEvent, QueryRequest
 from vehicle.thumbnail import encode_thumbnail
 
@@ -41,12 +49,25 @@ def label_request_message(request: QueryRequest, jpeg: bytes, *, mission_id: str
                         rank_of=request.n_candidates)
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class BackgroundTraffic:
+    """Periods (mission seconds) of the messages that share the link with labels; None: not sent.
+
+    Defaults are the processes' defaults (vehicle/node.py, topside/station.py).
+    """
+
+    vehicle_telemetry_s: float | None = 10.0
+    vehicle_heartbeat_s: float | None = 5.0
+    topside_heartbeat_s: float | None = 1.0
+    acks: bool = True  # topside acks each request, the vehicle acks each label
+
+
 class LinkChannel:
     """Label channel over the simulated link; the operator is the oracle (interest map)."""
 
     def __init__(self, preset_name: str, *, interest: np.ndarray, camera, step_s: float = 1.0,
                  thumbnail_bytes: int = 300, seed: int = 0, mission_id: str = "sim", cell_size_m: float = 1.0,
-                 **overrides) -> None:
+                 background: BackgroundTraffic = BackgroundTraffic(), **overrides) -> None:
         up, down = preset(preset_name, **overrides)
         self.sim = LinkSimulator(up, down, seed=seed)
         self.interest = interest
@@ -60,6 +81,13 @@ class LinkChannel:
         self._released: list[int] = []
         self.bytes_up = 0
         self.bytes_down = 0
+        self.background = background
+        periodic = {"vehicle_telemetry": (VEHICLE, "telemetry", background.vehicle_telemetry_s),
+                    "vehicle_heartbeat": (VEHICLE, "heartbeat", background.vehicle_heartbeat_s),
+                    "topside_heartbeat": (TOPSIDE, "heartbeat", background.topside_heartbeat_s)}
+        self._periodic = {name: spec for name, spec in periodic.items() if spec[2]}
+        self._next_push = {name: 0.0 for name in self._periodic}
+        self._seq = 0
 
     def send(self, request: QueryRequest, now_steps: float) -> None:
         t = now_steps * self.step_s
@@ -80,17 +108,41 @@ class LinkChannel:
         return labels, released
 
     def _advance(self, t: float) -> None:
-        while (t_next := self.sim.next_deadline()) is not None and t_next <= t:
+        """Run the link to time ``t``, pushing background traffic at its own times on the way."""
+        while True:
+            t_link = self.sim.next_deadline()
+            name = min(self._next_push, key=self._next_push.get, default=None)
+            t_push = self._next_push[name] if name else math.inf
+            t_next = min(t_link if t_link is not None else math.inf, t_push)
+            if t_next > t:
+                break
             for t_arrive, side, delivered in self.sim.run_until(t_next):
                 self._deliver(t_arrive, side, delivered)
             self._collect_events()
+            if name and t_push <= t_next:
+                self._push_background(name, t_push)
         for t_arrive, side, delivered in self.sim.run_until(t):
             self._deliver(t_arrive, side, delivered)
         self._collect_events()
 
+    def _push_background(self, name: str, now: float) -> None:
+        side, msg_class, period = self._periodic[name]
+        self._seq += 1
+        if msg_class == "telemetry":
+            msg = Telemetry(mission_id=self.mission_id, stamp_s=now, north_m=0.0, east_m=0.0, depth_m=0.0,
+                            heading_rad=0.0, mission_step=int(now / self.step_s), reward_collected=0,
+                            reward_estimated=0.0, labels_known=0, queries_pending=1, queue_depth=0,
+                            state=MissionState.RUNNING, autopilot_ok=True)
+        else:
+            msg = Heartbeat(mission_id=self.mission_id, node=side, stamp_s=now, seq=self._seq)
+        self.sim.push(side, msg_class, encode(msg), now=now)
+        self._next_push[name] = now + period
+
     def _deliver(self, t_arrive: float, side: str, delivered: Delivered) -> None:
         msg = decode(delivered.payload)
         if side == TOPSIDE and isinstance(msg, LabelRequest):
+            if self.background.acks:
+                self.sim.push(TOPSIDE, "ack", encode(ack_for(msg, stamp_s=t_arrive)), now=t_arrive)
             label = Label(mission_id=msg.mission_id, image_id=msg.image_id,
                           interesting=bool(self.interest[msg.cell_ix, msg.cell_iy]), operator="oracle",
                           stamp_s=t_arrive)
@@ -98,6 +150,8 @@ class LinkChannel:
             self.bytes_down += len(payload)
             self.sim.push(TOPSIDE, "label", payload, now=t_arrive)
         elif side == VEHICLE and isinstance(msg, Label):
+            if self.background.acks:
+                self.sim.push(VEHICLE, "ack", encode(ack_for(msg, stamp_s=t_arrive)), now=t_arrive)
             # applied at the first step that starts at or after its arrival
             self._labels.append(LabelEvent(image_id=msg.image_id, interesting=msg.interesting,
                                            stamp_s=math.ceil(t_arrive / self.step_s - 1e-9)))
@@ -112,12 +166,15 @@ class LinkChannel:
 
 def nominal_period_steps(preset_name: str, *, step_s: float = 1.0, thumbnail_bytes: int = 300,
                          **overrides) -> float:
-    """Steps from a request to its label on an idle, loss-free link: the preset's labelling period."""
+    """Steps from a request to its label on an idle, loss-free link (no background traffic)."""
     from sim.camera import Camera
     from sim.world import TopicMap
     z = np.full((4, 4, 2), 0.5)
     channel = LinkChannel(preset_name, interest=np.zeros((4, 4), bool), camera=Camera(TopicMap(z)),
-                          step_s=step_s, thumbnail_bytes=thumbnail_bytes, **{**overrides, "loss_probability": 0.0})
+                          step_s=step_s, thumbnail_bytes=thumbnail_bytes,
+                          background=BackgroundTraffic(vehicle_telemetry_s=None, vehicle_heartbeat_s=None,
+                                                       topside_heartbeat_s=None, acks=False),
+                          **{**overrides, "loss_probability": 0.0})
     channel.send(QueryRequest(image_id=0, stamp_s=0, cell=(1, 1), z=z[1, 1], selector="uniform", utility=0.0,
                               n_candidates=1), 0.0)
     for step in range(1, 100_000):

@@ -105,7 +105,8 @@ def initial_heading(trial_seed: int) -> float:
 
 
 def run_mission(topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig, *,
-                trial_seed: int, channel=None, camera=None) -> MissionResult:
+                trial_seed: int, channel=None, camera=None, start_heading_rad: float | None = None,
+                executive_seed: int | None = None) -> MissionResult:
     """Run one mission from the map centre; see the module docstring.
 
     topic_z  : (nx, ny, d) true topic map (the oracle observation model reads it).
@@ -114,10 +115,12 @@ def run_mission(topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig
         so two selectors run with the same trial seed share their random numbers.
     channel  : a label channel (default: FixedPeriodChannel(config.labelling_period_steps)).
     camera   : optional; if given its tiles are passed to the executive as the images.
+    start_heading_rad, executive_seed : override what ``trial_seed`` would choose (to replay
+        another run's start, e.g. a rehearsal's).
     """
     config.validate()
     nx, ny = interest.shape
-    exe_config = dataclasses.replace(config.executive, seed=trial_seed)
+    exe_config = dataclasses.replace(config.executive, seed=trial_seed if executive_seed is None else executive_seed)
     if config.labelling == "link":
         from sim.link_channel import nominal_period_steps
         timeout = config.request_timeout_steps or 3 * nominal_period_steps(
@@ -132,7 +135,8 @@ def run_mission(topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig
         channel = LinkChannel(config.link_preset, interest=interest, camera=camera, step_s=config.step_s,
                               thumbnail_bytes=config.thumbnail_bytes, seed=trial_seed)
     channel = channel or FixedPeriodChannel(config.labelling_period_steps, interest)
-    vehicle = GridVehicle(float(nx // 2), float(ny // 2), initial_heading(trial_seed))
+    heading = initial_heading(trial_seed) if start_heading_rad is None else start_heading_rad
+    vehicle = GridVehicle(float(nx // 2), float(ny // 2), heading)
     path = np.zeros((config.n_steps, 2), dtype=int)
     queries = []
     n_labels = 0
