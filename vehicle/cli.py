@@ -75,6 +75,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> VehicleProcessConfig:
     from shared.config import build_config
+    mission_mode = {}
+    if args.mavlink_mode == "mission":
+        # An uploaded mission takes a few round trips: upload one primitive's worth of plan (5 cells)
+        # of the best trajectory every 5 steps instead of a setpoint every step.
+        mission_mode = {"node.waypoints_ahead": 10, "node.plan_every_steps": 5}
     overrides = {
         "world": args.world, "data_dir": args.data, "time_scale": args.time_scale,
         "camera_timeout_s": args.camera_timeout_s,
@@ -86,6 +91,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleProcessConfig:
         "node.exit_when_done": True if args.exit_when_done else None, "node.seed": args.seed,
         "mavlink.connection": args.mavlink, "mavlink.mode": args.mavlink_mode,
         "mavlink.signing_key": args.signing_key,
+        **mission_mode,
     }
     return build_config(VehicleProcessConfig, args.config, overrides)
 

@@ -52,6 +52,7 @@ class VehicleNodeConfig:
     telemetry_period_s: float = 10.0
     heartbeat_period_s: float = 5.0
     waypoints_ahead: int = 3  # how much of the plan the autopilot is given
+    plan_every_steps: int = 1  # send the autopilot a new plan every N steps (mission uploads: one per primitive)
     autostart: bool = True  # False: wait for an operator START
     exit_when_done: bool = False
     seed: int = 0
@@ -66,7 +67,7 @@ class VehicleNodeConfig:
             raise ConfigError("mission_id", str(exc)) from None
         for name in ("n_steps", "step_period_s", "thumbnail_bytes", "request_timeout_s", "request_ack_timeout_s",
                      "telemetry_period_s",
-                     "heartbeat_period_s", "waypoints_ahead"):
+                     "heartbeat_period_s", "waypoints_ahead", "plan_every_steps"):
             positive(name, getattr(self, name))
         ExecutiveConfig(selector=self.selector).validate()
 
@@ -176,8 +177,9 @@ class VehicleNode:
         if out.query is not None:
             self._send_request(out.query, rgb if observation and out.query.image_id == observation.image_id
                                else None, now_s)
-        ahead = out.waypoints[: self.config.waypoints_ahead] * self.cell_size_m
-        self.vehicle.goto([(float(n), float(e)) for n, e in ahead])
+        if self.step_index % self.config.plan_every_steps == 0:
+            ahead = out.waypoints[: self.config.waypoints_ahead] * self.cell_size_m
+            self.vehicle.goto([(float(n), float(e)) for n, e in ahead])
         self.step_index += 1
         self.counters["steps"] += 1
         if self.step_index >= self.config.n_steps:
