@@ -43,7 +43,6 @@ did not happen.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import os
@@ -58,6 +57,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from shared.clock import Clock, MonotonicClock  # noqa: E402
 from shared.errors import ConfigError, CorobotError  # noqa: E402
+from shared.mavlink_signing import signing_key_bytes  # noqa: E402
 from vehicle.interface import VehicleState  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -70,17 +70,6 @@ RESULT_NAMES = {getattr(mavlink, n): n for n in dir(mavlink)
 MISSION_RESULT_NAMES = {getattr(mavlink, n): n for n in dir(mavlink)
                         if n.startswith("MAV_MISSION_") and not n.startswith("MAV_MISSION_TYPE")}
 POSITION_ONLY_MASK = 0b0000_1101_1111_1000  # use x, y, z; ignore velocity, acceleration, yaw, yaw rate
-
-
-def signing_key_bytes(text: str) -> bytes:
-    """64 hex digits -> those 32 bytes; anything else is a passphrase -> SHA-256 (MAVProxy's derivation)."""
-    text = text.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text)
-        except ValueError:
-            pass
-    return hashlib.sha256(text.encode("utf-8")).digest()
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

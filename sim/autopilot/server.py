@@ -36,7 +36,6 @@ MAVLink connections, in that order, and tolerates a half-done setup.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import os
@@ -51,6 +50,7 @@ from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 
 from shared.clock import Clock, ScaledClock  # noqa: E402
 from shared.errors import ConfigError, CorobotError  # noqa: E402
+from shared.mavlink_signing import signing_key_bytes  # noqa: E402
 from shared.topics import validate_mission_id  # noqa: E402
 from shared.zenoh_config import check_endpoint, session_json5  # noqa: E402
 from sim.autopilot.core import AutopilotConfig, AutopilotCore, SimState  # noqa: E402
@@ -62,19 +62,6 @@ log = logging.getLogger(__name__)
 DECODE_SAFE_PX = 208
 
 ENDPOINT_PREFIXES = ("udpin:", "udpout:", "udp:", "tcpin:", "tcp:", "udpbcast:")
-
-
-def signing_key_bytes(text: str) -> bytes:
-    """64 hex digits -> those 32 bytes; anything else is a passphrase -> SHA-256 of it."""
-    text = text.strip()
-    if not text:
-        raise ConfigError("signing_key", "must not be empty")
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text)
-        except ValueError:
-            pass
-    return hashlib.sha256(text.encode("utf-8")).digest()
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
