@@ -37,7 +37,6 @@ import logging
 import math
 import os
 import queue
-import signal
 import threading
 import time
 from pathlib import Path
@@ -48,6 +47,7 @@ from link.relay_config import RelayConfig
 from link.relay_core import Delivery, Expiry, RelayCore, Rejected, StatsReport
 from shared import topics
 from shared.clock import Clock, ScaledClock
+from shared.lifecycle import stop_on_signals
 from shared.zenoh_config import session_json5
 
 log = logging.getLogger("corobot.link")
@@ -252,16 +252,10 @@ def main(config: RelayConfig, clock: Clock | None = None, stop: threading.Event 
     relay = LinkRelay(config, clock)
     if relay_out is not None:
         relay_out.append(relay)
-    stop = stop or threading.Event()
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
-    try:
-        relay.setup()
-        relay.run(stop)
-    finally:
-        relay.shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with stop_on_signals(stop) as stop:
+        try:
+            relay.setup()
+            relay.run(stop)
+        finally:
+            relay.shutdown()
     return 0

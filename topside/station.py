@@ -45,7 +45,6 @@ import logging
 import math
 import queue
 import secrets
-import signal
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,6 +55,7 @@ from shared.clock import Clock, ScaledClock
 from shared.codec import decode, encode
 from shared.config import non_negative, positive, probability
 from shared.errors import ConfigError, CorobotError, DecodeError
+from shared.lifecycle import stop_on_signals
 from shared.messages import (
     KNOWN_SELECTORS,
     Ack,
@@ -644,19 +644,15 @@ def main(config: StationConfig, clock: Clock | None = None, stop: threading.Even
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     root = logging.getLogger()
     root.addHandler(handler)
-    stop = stop or threading.Event()
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
-    station = TopsideStation(config, clock, operator)
     try:
-        station.setup()
-        station.run(stop)
+        with stop_on_signals(stop) as stop:
+            station = TopsideStation(config, clock, operator)
+            try:
+                station.setup()
+                station.run(stop)
+            finally:
+                station.shutdown()
     finally:
-        station.shutdown()
-        for sig, h in previous.items():
-            signal.signal(sig, h)
         log.info("topside station stopped")
         root.removeHandler(handler)
         handler.close()

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from shared.cli_support import positive_float, positive_int
+from shared.lifecycle import stop_on_signals
 from shared.zenoh_config import add_zenoh_arguments
 from vehicle.mavlink_adapter import MavlinkConfig
 from vehicle.node import VehicleNodeConfig
@@ -149,7 +149,5 @@ def run(args: argparse.Namespace) -> int:
     config.validate()
     data_dir = Path(config.data_dir or f"vehicle-data/{config.node.mission_id}")
     setup_logging(args.log_level, data_dir / "vehicle.log")
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    return main(config, stop)
+    with stop_on_signals() as stop:
+        return main(config, stop)

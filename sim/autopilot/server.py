@@ -39,7 +39,6 @@ from __future__ import annotations
 import logging
 import math
 import os
-import signal
 import threading
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable
@@ -50,6 +49,7 @@ from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 
 from shared.clock import Clock, ScaledClock  # noqa: E402
 from shared.errors import ConfigError, CorobotError  # noqa: E402
+from shared.lifecycle import stop_on_signals  # noqa: E402
 from shared.mavlink_signing import signing_key_bytes  # noqa: E402
 from shared.topics import validate_mission_id  # noqa: E402
 from shared.zenoh_config import check_endpoint, session_json5  # noqa: E402
@@ -335,20 +335,16 @@ def main(config: SimServerConfig, clock: Clock | None = None,
          on_state: Callable[[SimState], None] | None = None, stop: threading.Event | None = None) -> int:
     """Run the simulated autopilot (and, with a world, its camera) until SIGINT/SIGTERM (or ``stop`` is set)."""
     process = SimProcess(config, clock, on_state)
-    stop = stop or threading.Event()
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
     started = False
     try:
-        process.setup()
-        started = True
-        process.run(stop)
+        with stop_on_signals(stop) as stop:
+            try:
+                process.setup()
+                started = True
+                process.run(stop)
+            finally:
+                process.shutdown()
     finally:
-        process.shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
         if started:
             log.info("simulated autopilot stopped")
     return 0
