@@ -30,8 +30,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from link.endpoint import TOPSIDE, VEHICLE, Endpoint, LinkSimulator, QueueConfig  # noqa: E402
+from link.endpoint import Endpoint  # noqa: E402
 from link.presets import DEFAULT_QUEUES, PRESETS, preset  # noqa: E402
+from link.queues import QueueConfig  # noqa: E402
+from link.simulator import TOPSIDE, VEHICLE, LinkSimulator  # noqa: E402
 
 THUMBNAIL_BYTES = 300
 LABEL_BYTES = 10

@@ -26,7 +26,7 @@ directions share a :class:`DuplexMedium`, and a transmission occupies it from
 This is how acoustic modems are driven in practice (one slot = transmission +
 propagation), and it means that when both sides are waiting they become free at
 the same instant, so a scheduler can share the medium fairly (see
-:class:`link.endpoint.LinkSimulator`).
+:class:`link.simulator.LinkSimulator`).
 
 Loss: every frame is lost independently with ``loss_probability``, drawn from a
 ``numpy.random.Generator`` seeded with ``seed`` (one draw per frame, in

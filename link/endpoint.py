@@ -1,13 +1,15 @@
-"""The endpoint protocol over a shaped channel: priority queues, fragments, acks, dedup.
+"""The endpoint protocol over a shaped channel: framing, fragments, acks, dedup.
 
 Theory of operation
 -------------------
 An :class:`Endpoint` is one side of a point-to-point link. It is sans-IO: the
 caller hands it ``now`` and moves bytes between it and a
 :class:`~link.channel.Channel` (or a modem driver).
+:class:`~link.simulator.LinkSimulator` joins two of them in simulated time.
 
-*Sending.* Each message class has a :class:`QueueConfig` (semantics of Goby's
-``DynamicBuffer``). :meth:`Endpoint.push` queues a payload and returns a
+*Sending.* Each message class has a :class:`~link.queues.QueueConfig`
+(priority growing with waiting time, TTL, order, bounded length, acks; see
+:mod:`link.queues`). :meth:`Endpoint.push` queues a payload and returns a
 message id. When the transmitter is free the caller asks
 :meth:`Endpoint.next_transmission` for up to ``frames_per_transmission``
 frames. These are filled one record at a time:
@@ -15,12 +17,7 @@ frames. These are filled one record at a time:
 1. acks owed for reliable messages we received go first (3 bytes for one, 2
    more per extra id), so they ride on whatever data is going anyway;
 2. then, repeatedly, the head message of the class with the highest
-   *effective priority* -- ``priority + priority_growth_per_s * waiting_s``,
-   where ``waiting_s`` is the time since the class last sent a record or since
-   it had something to send, whichever is later (so a class starved by others
-   climbs, and a class that just sent drops back to its base). Ties go to the
-   higher base priority, then to the class name. ``fifo`` classes send their
-   oldest message first, ``newest_first`` their newest.
+   effective priority (:func:`link.queues.best_class`).
    A message that fits in the room left in the frame goes whole. One that
    cannot fit even in an empty frame is cut at a byte offset to fill the room
    left (see :mod:`link.fragments`) and continues in the next frames or
@@ -71,52 +68,13 @@ import dataclasses
 import enum
 import math
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal, Mapping
 
-import numpy as np
-
 from link import fragments as wire
-from link.channel import ChannelConfig, Link
-from shared.config import non_negative, positive
+from link.queues import ClassQueue, Outgoing, QueueConfig, best_class, build_class_queues
+from shared.config import positive
 from shared.errors import ConfigError
-
-# --------------------------------------------------------------------------- config
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class QueueConfig:
-    """Queueing policy of one message class.
-
-    ``ttl_s=None`` means the message never expires; ``retry_timeout_s=None``
-    means "use the endpoint's ``default_retry_timeout_s``" (which
-    :class:`LinkSimulator` derives from the link round trip).
-    """
-
-    priority: float = 1.0
-    priority_growth_per_s: float = 0.0
-    ttl_s: float | None = None
-    order: Literal["newest_first", "fifo"] = "fifo"
-    max_len: int = 16
-    ack_required: bool = False
-    max_retries: int = 3
-    retry_timeout_s: float | None = None
-
-    def validate(self, prefix: str = "") -> None:
-        if not math.isfinite(self.priority):
-            raise ConfigError(prefix + "priority", f"must be finite, got {self.priority!r}")
-        non_negative(prefix + "priority_growth_per_s", self.priority_growth_per_s)
-        if self.ttl_s is not None:
-            positive(prefix + "ttl_s", self.ttl_s)
-        if self.order not in ("newest_first", "fifo"):
-            raise ConfigError(prefix + "order", f"must be 'newest_first' or 'fifo', got {self.order!r}")
-        if isinstance(self.max_len, bool) or not isinstance(self.max_len, int) or self.max_len < 1:
-            raise ConfigError(prefix + "max_len", f"must be an integer >= 1, got {self.max_len!r}")
-        if isinstance(self.max_retries, bool) or not isinstance(self.max_retries, int) or self.max_retries < 0:
-            raise ConfigError(prefix + "max_retries", f"must be an integer >= 0, got {self.max_retries!r}")
-        if self.retry_timeout_s is not None:
-            positive(prefix + "retry_timeout_s", self.retry_timeout_s)
-
 
 # --------------------------------------------------------------------------- results
 
@@ -208,54 +166,6 @@ class EndpointStats:
         return dataclasses.asdict(self)
 
 
-# --------------------------------------------------------------------------- internal state
-
-
-@dataclass(slots=True, eq=False)
-class _Outgoing:
-    msg_id: int
-    wire_id: int
-    payload: bytes
-    pushed_at: float
-    expires_at: float
-    fragmented: bool            # does not fit whole in an empty frame
-    next_offset: int = 0        # first byte not yet handed out in this attempt
-    attempts: int = 0           # completed sends
-    retry_at: float | None = None  # set while awaiting an ack
-
-
-@dataclass(slots=True, eq=False)
-class _ClassQueue:
-    name: str
-    index: int
-    config: QueueConfig
-    retry_timeout_s: float
-    messages: list[_Outgoing] = field(default_factory=list)  # push order
-    last_sent_at: float = -math.inf
-    n_ready: int = 0                 # messages not awaiting an ack
-    ready_since: float = math.inf    # when n_ready last went from 0 to 1
-
-    def head(self) -> _Outgoing | None:
-        if not self.n_ready:
-            return None
-        seq = reversed(self.messages) if self.config.order == "newest_first" else self.messages
-        return next(m for m in seq if m.retry_at is None)
-
-    def effective_priority(self, now: float) -> float:
-        if not self.n_ready:
-            return -math.inf
-        since = max(self.last_sent_at, self.ready_since)
-        return self.config.priority + self.config.priority_growth_per_s * max(0.0, now - since)
-
-    def became_ready(self, t: float) -> None:
-        if self.n_ready == 0:
-            self.ready_since = t
-        self.n_ready += 1
-
-    def became_unready(self) -> None:
-        self.n_ready -= 1
-
-
 # --------------------------------------------------------------------------- endpoint
 
 
@@ -301,22 +211,12 @@ class Endpoint:
         self.dedup_capacity = int(dedup_capacity)
         self.max_payload_bytes = int(max_payload_bytes)
 
-        self._classes: dict[str, _ClassQueue] = {}
-        for index, name in enumerate(sorted(queues)):
-            cfg = queues[name]
-            if not isinstance(cfg, QueueConfig):
-                raise ConfigError(f"queues.{name}", f"expected a QueueConfig, got {type(cfg).__name__}")
-            cfg.validate(f"queues.{name}.")
-            retry = cfg.retry_timeout_s if cfg.retry_timeout_s is not None else default_retry_timeout_s
-            if cfg.ack_required and retry is None:
-                raise ConfigError(f"queues.{name}.retry_timeout_s",
-                                  "needed for a class with ack_required (or pass default_retry_timeout_s)")
-            self._classes[name] = _ClassQueue(name, index, cfg, float(retry or 0.0))
+        self._classes = build_class_queues(queues, default_retry_timeout_s)
         self._by_index = {q.index: q for q in self._classes.values()}
 
         self._next_msg_id = 1
         self._next_wire_id = first_wire_id
-        self._wire_in_use: dict[int, tuple[_ClassQueue, _Outgoing]] = {}
+        self._wire_in_use: dict[int, tuple[ClassQueue, Outgoing]] = {}
         self._acks_owed: OrderedDict[int, None] = OrderedDict()
         self._assemblies: dict[tuple[int, int], wire.Reassembly] = {}
         self._delivered: OrderedDict[tuple[int, int], float] = OrderedDict()
@@ -361,7 +261,7 @@ class Endpoint:
         was_ready, ready_since = queue.n_ready > 0, queue.ready_since
         while len(queue.messages) >= cfg.max_len:
             self._remove(queue, queue.messages[0], "overflow", now)
-        msg = _Outgoing(
+        msg = Outgoing(
             msg_id=self._next_msg_id, wire_id=self._alloc_wire_id(), payload=payload, pushed_at=now,
             expires_at=now + cfg.ttl_s if cfg.ttl_s is not None else math.inf,
             fragmented=wire.data_record_size(len(payload), to_end=True) > self.frame_bytes - wire.FRAME_OVERHEAD_BYTES,
@@ -398,7 +298,7 @@ class Endpoint:
                 self.stats.acks_sent += n
             skipped: set[str] = set()
             while room > 0:
-                queue = self._best_class(now, skipped)
+                queue = best_class(self._classes.values(), now, skipped)
                 if queue is None:
                     break
                 rec, closes = self._cut(queue, room)
@@ -422,7 +322,7 @@ class Endpoint:
         self.stats.transmissions += 1
         return frames
 
-    def _cut(self, queue: _ClassQueue, room: int) -> tuple[wire.DataRecord | None, bool]:
+    def _cut(self, queue: ClassQueue, room: int) -> tuple[wire.DataRecord | None, bool]:
         """The next record of ``queue``'s head that fits in ``room`` bytes, and whether it fills the frame."""
         msg = queue.head()
         assert msg is not None
@@ -445,7 +345,7 @@ class Endpoint:
             return None, False
         return wire.DataRecord(queue.index, msg.wire_id, cfg.ack_required, rest[:n], offset, last=False), True
 
-    def _mark_sent(self, queue: _ClassQueue, rec: wire.DataRecord, now: float) -> None:
+    def _mark_sent(self, queue: ClassQueue, rec: wire.DataRecord, now: float) -> None:
         msg = queue.head()
         assert msg is not None and msg.wire_id == rec.wire_id
         queue.last_sent_at = now
@@ -464,16 +364,6 @@ class Endpoint:
         else:
             self.stats.messages_sent += 1
             self._forget(queue, msg)
-
-    def _best_class(self, now: float, skipped: set[str]) -> _ClassQueue | None:
-        best, best_key = None, None
-        for q in self._classes.values():
-            if q.name in skipped or q.head() is None:
-                continue
-            key = (q.effective_priority(now), q.config.priority, -q.index)
-            if best_key is None or key > best_key:
-                best, best_key = q, key
-        return best
 
     def _nothing(self) -> NothingToSend:
         retries = [m.retry_at for q in self._classes.values() for m in q.messages if m.retry_at is not None]
@@ -615,7 +505,7 @@ class Endpoint:
 
     # -- helpers --------------------------------------------------------------
 
-    def _class(self, msg_class: str) -> _ClassQueue:
+    def _class(self, msg_class: str) -> ClassQueue:
         try:
             return self._classes[msg_class]
         except (KeyError, TypeError):
@@ -628,14 +518,14 @@ class Endpoint:
         self._next_wire_id = (wid + 1) & 0xFFFF
         return wid
 
-    def _forget(self, queue: _ClassQueue, msg: _Outgoing) -> None:
+    def _forget(self, queue: ClassQueue, msg: Outgoing) -> None:
         queue.messages.remove(msg)
         if msg.retry_at is None:
             queue.became_unready()
         self._wire_in_use.pop(msg.wire_id, None)
         self._timers_dirty = True
 
-    def _remove(self, queue: _ClassQueue, msg: _Outgoing, reason: ExpiryReason, at_s: float) -> None:
+    def _remove(self, queue: ClassQueue, msg: Outgoing, reason: ExpiryReason, at_s: float) -> None:
         self._forget(queue, msg)
         if reason == "ttl":
             self.stats.expired_ttl += 1
@@ -645,162 +535,3 @@ class Endpoint:
             self.stats.overflow_drops += 1
         self._events.append(Expired(msg.msg_id, queue.name, reason, at_s))
 
-
-# --------------------------------------------------------------------------- simulator
-
-VEHICLE = "vehicle"
-TOPSIDE = "topside"
-SIDES = (VEHICLE, TOPSIDE)
-
-
-def round_trip_s(up: ChannelConfig, down: ChannelConfig) -> float:
-    """One full transmission each way, start to last delivery, in seconds."""
-    return up.full_transmission_s() + down.full_transmission_s()
-
-
-class LinkSimulator:
-    """Two :class:`Endpoint` objects joined by a :class:`~link.channel.Link`, in simulated time.
-
-    ``up`` is the vehicle -> topside channel, ``down`` topside -> vehicle.
-    Deterministic: the loss patterns depend only on ``seed`` (or, if it is
-    None, on the configs' own seeds) and on what is pushed when.
-
-    A discrete-event loop: at each instant it (1) hands frames that arrive to
-    the receiving endpoint, (2) runs the endpoints' timers, (3) starts a
-    transmission on every channel that is free and whose endpoint has
-    something to send. On a half-duplex medium both sides become free at the
-    same instant; the side that transmitted less recently goes first.
-
-    Typical use from an experiment runner::
-
-        sim = LinkSimulator(up, down, DEFAULT_QUEUES, seed=7)
-        sim.push("vehicle", "label_request", thumbnail, now=t)
-        while (t_next := sim.next_deadline()) is not None and t_next <= horizon:
-            for t_arrive, side, msg in sim.run_until(t_next):
-                ...  # e.g. at topside: sim.push("topside", "label", label, now=t_arrive)
-
-    ``push`` and ``run_until`` never go back in time (``ValueError``).
-    Retry timeouts not set per class default to ``2 * round_trip_s(up, down)``
-    (the peer may have one transmission of its own queued before the ack).
-    """
-
-    def __init__(self, up: ChannelConfig, down: ChannelConfig,
-                 queues: Mapping[str, QueueConfig] | None = None, *, seed: int | None = None,
-                 retry_timeout_s: float | None = None, vehicle_node_id: int = 1,
-                 topside_node_id: int = 0, start_s: float = 0.0, **endpoint_options) -> None:
-        if queues is None:
-            from link.presets import DEFAULT_QUEUES
-            queues = DEFAULT_QUEUES
-        up.validate()
-        down.validate()
-        if seed is not None:
-            up_seq, down_seq = np.random.SeedSequence(seed).spawn(2)
-            up = dataclasses.replace(up, seed=int(up_seq.generate_state(1)[0]))
-            down = dataclasses.replace(down, seed=int(down_seq.generate_state(1)[0]))
-        self.link = Link(up, down)
-        if retry_timeout_s is None:
-            retry_timeout_s = 2.0 * round_trip_s(up, down)
-        self.retry_timeout_s = retry_timeout_s
-        self.endpoints = {
-            VEHICLE: Endpoint(queues, frame_bytes=up.frame_bytes, frames_per_transmission=up.frames_per_transmission,
-                              node_id=vehicle_node_id, default_retry_timeout_s=retry_timeout_s, **endpoint_options),
-            TOPSIDE: Endpoint(queues, frame_bytes=down.frame_bytes,
-                              frames_per_transmission=down.frames_per_transmission,
-                              node_id=topside_node_id, default_retry_timeout_s=retry_timeout_s, **endpoint_options),
-        }
-        self._tx = {VEHICLE: self.link.up, TOPSIDE: self.link.down}
-        self._rx = {TOPSIDE: self.link.up, VEHICLE: self.link.down}
-        self._last_start = {VEHICLE: -math.inf, TOPSIDE: -math.inf}
-        self.now = float(start_s)
-        self._deliveries: list[tuple[float, str, Delivered]] = []
-        self._events: list[tuple[float, str, Event]] = []
-
-    def push(self, side: str, msg_class: str, payload: bytes, now: float | None = None) -> int:
-        """Queue a message at ``side`` at time ``now`` (default: the current sim time); return its id.
-
-        Deliveries that happen up to ``now`` are kept for the next :meth:`run_until`.
-        """
-        endpoint = self._endpoint(side)
-        now = self.now if now is None else float(now)
-        self._advance(now)
-        msg_id = endpoint.push(msg_class, payload, now)
-        self._settle(now)
-        return msg_id
-
-    def run_until(self, t: float) -> list[tuple[float, str, Delivered]]:
-        """Advance to ``t``; return ``[(delivery_time_s, receiving_side, Delivered), ...]`` in time order."""
-        self._advance(float(t))
-        out, self._deliveries = self._deliveries, []
-        return out
-
-    def next_deadline(self) -> float | None:
-        """The next time anything happens (delivery, transmitter frees, timer), or None if idle."""
-        times = [self.link.up.next_deadline(), self.link.down.next_deadline(),
-                 *(e.next_deadline() for e in self.endpoints.values())]
-        future = [t for t in times if t is not None and t > self.now]
-        if self._deliveries:
-            future.append(self.now)
-        return min(future, default=None)
-
-    def events(self) -> list[tuple[float, str, Event]]:
-        """Sender-side events (:class:`Acked`, :class:`Expired`) since the last call: ``(time_s, side, event)``."""
-        out, self._events = self._events, []
-        return out
-
-    def endpoint(self, side: str) -> Endpoint:
-        return self._endpoint(side)
-
-    def stats(self) -> dict[str, dict[str, int]]:
-        """Counters of both endpoints and both channels, for telemetry and benchmarks."""
-        return {
-            VEHICLE: self.endpoints[VEHICLE].stats.as_dict(),
-            TOPSIDE: self.endpoints[TOPSIDE].stats.as_dict(),
-            "up": dataclasses.asdict(self.link.up.stats),
-            "down": dataclasses.asdict(self.link.down.stats),
-        }
-
-    # -- loop -----------------------------------------------------------------
-
-    def _endpoint(self, side: str) -> Endpoint:
-        try:
-            return self.endpoints[side]
-        except KeyError:
-            raise ValueError(f"unknown side {side!r} (known: {', '.join(SIDES)})") from None
-
-    def _advance(self, t: float) -> None:
-        if t < self.now:
-            raise ValueError(f"cannot go back in time: now={self.now!r}, asked for {t!r}")
-        while True:
-            self._settle(self.now)
-            times = [self.link.up.next_deadline(), self.link.down.next_deadline(),
-                     *(e.next_deadline() for e in self.endpoints.values())]
-            future = [x for x in times if x is not None and x > self.now]
-            t_next = min(future, default=None)
-            if t_next is None or t_next > t:
-                break
-            self.now = t_next
-        self.now = t
-        self._settle(t)
-
-    def _settle(self, now: float) -> None:
-        while True:
-            for side, channel in self._rx.items():
-                endpoint = self.endpoints[side]
-                for t_arrive, frame in channel.poll(now):
-                    for msg in endpoint.receive(frame, t_arrive):
-                        self._deliveries.append((t_arrive, side, msg))
-            for side, endpoint in self.endpoints.items():
-                for event in endpoint.poll(now):
-                    self._events.append((event.at_s, side, event))
-            started = False
-            for side in sorted(SIDES, key=lambda s: (self._last_start[s], SIDES.index(s))):
-                channel = self._tx[side]
-                if not channel.can_transmit(now):
-                    continue
-                frames = self.endpoints[side].next_transmission(now)
-                if frames:
-                    channel.transmit(frames, now)
-                    self._last_start[side] = now
-                    started = True
-            if not started:
-                return

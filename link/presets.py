@@ -48,7 +48,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from link.channel import ChannelConfig
-from link.endpoint import QueueConfig
+from link.queues import QueueConfig
 from shared.config import build_config
 from shared.errors import ConfigError
 

@@ -42,9 +42,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from link.endpoint import SIDES, TOPSIDE, VEHICLE
 from link.relay_config import RelayConfig
 from link.relay_core import Delivery, Expiry, RelayCore, Rejected, StatsReport
+from link.simulator import SIDES, TOPSIDE, VEHICLE
 from shared import topics
 from shared.clock import Clock, ScaledClock
 from shared.lifecycle import stop_on_signals

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from link.channel import ChannelConfig
-from link.endpoint import QueueConfig
+from link.queues import QueueConfig
 from link.presets import DEFAULT_QUEUES, PRESETS, preset
 from shared.config import build_config
 from shared.errors import ConfigError

@@ -19,7 +19,7 @@ to :meth:`RelayCore.offer` with the time it was heard. The core
    class named like the kind (``label_request``, ``label``, ``command``,
    ``telemetry``, ``heartbeat``, ``ack``, ``status``: see
    :data:`link.presets.DEFAULT_QUEUES`);
-3. on :meth:`advance`, runs the :class:`~link.endpoint.LinkSimulator` --
+3. on :meth:`advance`, runs the :class:`~link.simulator.LinkSimulator` --
    the very model the experiments use -- up to ``now`` and returns a
    :class:`Delivery` for every message it delivered, to be published on the
    other side's ``*/in/<kind>`` key, plus an :class:`Expiry` for every message
@@ -46,7 +46,9 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from link.channel import ChannelConfig
-from link.endpoint import SIDES, TOPSIDE, VEHICLE, Acked, Expired, LinkSimulator, QueueConfig
+from link.endpoint import Acked, Expired
+from link.queues import QueueConfig
+from link.simulator import SIDES, TOPSIDE, VEHICLE, LinkSimulator
 from shared import codec, topics
 from shared.errors import ConfigError, DecodeError
 

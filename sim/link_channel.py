@@ -4,7 +4,7 @@ Theory of operation: instead of the paper's fixed labelling period, each label
 request becomes the real bytes the vehicle process would send -- a
 :class:`shared.messages.LabelRequest` carrying a JPEG thumbnail of the camera
 tile, encoded by :mod:`shared.codec` -- and is pushed into the same
-:class:`link.endpoint.LinkSimulator` (queues, fragmentation, acks, channel
+:class:`link.simulator.LinkSimulator` (queues, fragmentation, acks, channel
 timing and loss) that the relay process runs in real time. When it reaches
 topside the oracle operator answers at once; the encoded
 :class:`shared.messages.Label` goes back down the link. A request the link
@@ -29,14 +29,13 @@ import numpy as np
 
 from dataclasses import dataclass
 
-from link.endpoint import Delivered, Expired, LinkSimulator
+from link.endpoint import Delivered, Expired
 from link.presets import preset
+from link.simulator import TOPSIDE, VEHICLE, LinkSimulator
 from shared.codec import decode, encode
 from shared.messages import Ack, Heartbeat, Label, LabelRequest, MissionState, Telemetry, ack_for
 from vehicle.executive import LabelEvent, QueryRequest
 from vehicle.thumbnail import encode_thumbnail
-
-VEHICLE, TOPSIDE = "vehicle", "topside"
 
 
 def label_request_message(request: QueryRequest, jpeg: bytes, *, mission_id: str, cell_size_m: float,

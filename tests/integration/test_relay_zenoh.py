@@ -22,10 +22,10 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-from link.endpoint import TOPSIDE, VEHICLE, LinkSimulator  # noqa: E402
 from link.presets import DEFAULT_QUEUES, preset  # noqa: E402
 from link.relay import main as relay_main  # noqa: E402
 from link.relay_config import load_config  # noqa: E402
+from link.simulator import TOPSIDE, VEHICLE, LinkSimulator  # noqa: E402
 from shared import codec, topics  # noqa: E402
 from shared.clock import ScaledClock  # noqa: E402
 from shared.messages import Label, LabelRequest  # noqa: E402

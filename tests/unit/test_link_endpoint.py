@@ -10,9 +10,9 @@ from hypothesis import strategies as st
 
 from link import fragments as wire
 from link.channel import ChannelConfig
-from link.endpoint import (
-    TOPSIDE, VEHICLE, Acked, Delivered, Endpoint, Expired, LinkSimulator, NothingToSend, QueueConfig, Reason,
-)
+from link.endpoint import Acked, Delivered, Endpoint, Expired, NothingToSend, Reason
+from link.queues import QueueConfig
+from link.simulator import TOPSIDE, VEHICLE, LinkSimulator
 from shared.errors import ConfigError
 
 RELIABLE = QueueConfig(priority=5.0, ack_required=True, max_retries=2, retry_timeout_s=5.0, max_len=8)

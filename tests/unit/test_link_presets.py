@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 
 from link.channel import ChannelConfig
-from link.endpoint import TOPSIDE, VEHICLE, Acked, Endpoint, LinkSimulator
+from link.endpoint import Acked, Endpoint
 from link.presets import DEFAULT_QUEUES, PRESETS, preset
+from link.simulator import TOPSIDE, VEHICLE, LinkSimulator
 from shared.errors import ConfigError
 
 ACOUSTIC = ("whoi-fsk0", "whoi-psk5", "nanomodem")

@@ -10,9 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from link import fragments as wire
-from link.endpoint import TOPSIDE, VEHICLE, LinkSimulator
 from link.presets import DEFAULT_QUEUES, preset
 from link.relay_core import CLASS_OF_KIND, Delivery, Expiry, RelayCore, Rejected, StatsReport
+from link.simulator import TOPSIDE, VEHICLE, LinkSimulator
 from shared import codec, topics
 from shared.clock import FakeClock
 from shared.errors import ConfigError
