@@ -52,7 +52,7 @@ def label_request_message(request: QueryRequest, jpeg: bytes, *, mission_id: str
 class BackgroundTraffic:
     """Periods (mission seconds) of the messages that share the link with labels; None: not sent.
 
-    Defaults are the processes' defaults (vehicle/node.py, topside/station.py).
+    Defaults are the processes' defaults (vehicle/node.py, topside/config.py).
     """
 
     vehicle_telemetry_s: float | None = 10.0

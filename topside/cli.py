@@ -1,6 +1,6 @@
 """``corobot topside``: the operator station. Receives label requests, asks an operator, sends labels back.
 
-Flags override the ``--config`` TOML file (keys are :class:`topside.station.StationConfig`
+Flags override the ``--config`` TOML file (keys are :class:`topside.config.StationConfig`
 fields), which overrides the defaults. Times are mission seconds: give every
 process the same ``--time-scale``. Everything received and decided is kept in
 ``--data`` (see ``topside/store.py``); restarting with the same directory loses
@@ -15,7 +15,8 @@ import logging
 from shared.config import build_config
 from shared.zenoh_config import add_zenoh_arguments
 from topside.operators import DELAY_DISTS, OPERATOR_KINDS
-from topside.station import StationConfig, main
+from topside.config import StationConfig
+from topside.station import main
 
 _D = StationConfig()
 

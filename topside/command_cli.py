@@ -25,7 +25,8 @@ from shared.codec import decode, encode
 from shared.errors import ConfigError, DecodeError
 from shared.messages import KNOWN_SELECTORS, Ack, OperatorCommand
 from shared.zenoh_config import add_zenoh_arguments
-from topside.station import open_session, parse_command
+from topside.config import parse_command
+from topside.station import open_session
 
 log = logging.getLogger("topside.command")
 

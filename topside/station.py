@@ -1,531 +1,43 @@
-"""The topside operator station: label requests in, an operator's verdicts out, nothing lost.
+"""The topside operator station process: the Zenoh shell around :class:`~topside.core.StationCore`.
 
 Theory of operation
 -------------------
-:class:`StationCore` is the sans-IO heart. It is handed received payloads
-(``handle(key, payload, now)``) and ticked (``step(now)``); it never reads a
-clock, never sleeps and publishes only through the ``publish(msg)`` function
-it was given. It owns the :class:`~topside.store.Store` (the data directory)
-and the operator backend (``topside.operators``).
-
-* **LabelRequest** -> if its ``image_id`` is new: image + metadata written
-  (fsynced), handed to the operator. New or duplicate, an ``Ack`` is published
-  (the vehicle resends until it hears one, so a lost Ack must be re-earned).
-* **operator answer** -> ``Label(operator=<backend name>, stamp_s=now)``
-  appended to ``labels.jsonl`` and fsynced, *then* published. The first answer
-  for an image wins; later ones are counted and dropped.
-* **Ack of a Label** (acked_type ``"Label"``, acked_id = image_id) -> recorded
-  in ``acks.jsonl``; that label is no longer resent. Unacknowledged labels are
-  resent after ``label_resend_s``, then 2x, 4x ... that, capped at
-  ``label_resend_max_s`` (mission seconds).
-* **Telemetry / MissionStatus** -> ``telemetry.jsonl``. **Heartbeat** -> noted
-  (the status line says when the vehicle was last heard).
-* Bytes that do not decode, decode to a type the key does not carry, or name
-  another mission are counted as malformed, logged at most once per
-  ``log_every_s`` and dropped.
-* Every ``heartbeat_period_s`` a ``Heartbeat(node="topside")``; every
-  ``status_period_s`` a one-line status in the log; scripted commands
-  (``command_at``) are published at their mission time and resent every
-  ``command_resend_s`` until acked (at most ``command_max_attempts`` sends).
-
-Restart: ``StationCore.__init__`` loads the data directory. Requests without a
-label are asked again; labels without an ack are resent on the first step;
-scripted commands already on record in ``commands.jsonl`` are not sent again.
-
 :class:`TopsideStation` is the thin Zenoh shell (``setup`` / ``step`` /
 ``shutdown``): Zenoh callbacks only enqueue ``(key, bytes)``; the loop thread
-drains the queue into the core, so the core is single-threaded. :func:`main`
-runs it until SIGINT/SIGTERM or ``exit_after_s``.
+drains the queue into the core, so the core is single-threaded. Each step
+waits for input at most until the core's next deadline (converted to wall
+seconds with the clock's scale). :func:`main` runs it until SIGINT/SIGTERM or
+``exit_after_s``; shutdown first drains what already arrived, so an Ack or
+request heard just before the signal is kept.
+
+What the station does with each message -- storing, asking the operator,
+resending labels, scripted commands, restart -- is the core's
+(:mod:`topside.core`); its settings are :class:`~topside.config.StationConfig`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
-import math
 import queue
-import secrets
 import threading
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from shared import topics
 from shared.clock import Clock, ScaledClock
-from shared.codec import decode, encode
-from shared.config import non_negative, positive, probability
-from shared.errors import ConfigError, CorobotError, DecodeError
+from shared.codec import encode
+from shared.errors import CorobotError
 from shared.lifecycle import stop_on_signals
-from shared.messages import (
-    KNOWN_SELECTORS,
-    Ack,
-    CommandKind,
-    Heartbeat,
-    Label,
-    LabelRequest,
-    Message,
-    MissionStatus,
-    OperatorCommand,
-    Telemetry,
-    ack_for,
-    check_name,
-)
-from shared.zenoh_config import check_endpoint
-from topside.operators import (
-    DELAY_DISTS,
-    Operator,
-    OperatorError,
-    OperatorSpec,
-    build_operator,
-    parse_operator_kinds,
-)
-from topside.store import PLACEHOLDER_JPEG, Store, message_record, request_from_record, utc_now
+from shared.messages import Message
+from topside.config import StationConfig
+from topside.core import StationCore
+from topside.operators import Operator, build_operator
+from topside.store import Store
 
-__all__ = ["StationConfig", "ScheduledCommand", "parse_command_at", "StationCore", "Counters",
-           "TopsideStation", "main"]
+__all__ = ["TopsideStation", "main", "open_session"]
 
 log = logging.getLogger("topside")
 
-#: Message types that may arrive on topside/in, by the kind of key they arrive on.
-_ACCEPTED = {topics.LABEL_REQUEST: LabelRequest, topics.TELEMETRY: Telemetry, topics.STATUS: MissionStatus,
-             topics.HEARTBEAT: Heartbeat, topics.ACK: Ack}
-
-
-@dataclass(frozen=True, slots=True)
-class ScheduledCommand:
-    """A command the station publishes by itself at mission time ``at_s`` (rehearsals)."""
-
-    at_s: float
-    command: CommandKind
-    selector: str | None = None
-
-    def spec(self) -> str:
-        return f"{self.at_s:g}:{self.command.value}" + (f"={self.selector}" if self.selector else "")
-
-
-_COMMAND_WORDS = {"start": CommandKind.START, "pause": CommandKind.PAUSE, "resume": CommandKind.RESUME,
-                  "abort": CommandKind.ABORT, "set-selector": CommandKind.SET_SELECTOR,
-                  "set_selector": CommandKind.SET_SELECTOR}
-
-
-def parse_command(word: str, selector: str | None, field: str = "command") -> tuple[CommandKind, str | None]:
-    """``("set-selector", "regret")`` -> ``(SET_SELECTOR, "regret")``; ConfigError naming ``field``."""
-    kind = _COMMAND_WORDS.get(word.strip().lower())
-    if kind is None:
-        raise ConfigError(field, f"unknown command {word!r} (known: start, pause, resume, abort, set-selector)")
-    if kind is CommandKind.SET_SELECTOR:
-        if not selector:
-            raise ConfigError(field, f"set-selector needs a selector name (known: {', '.join(KNOWN_SELECTORS)})")
-        if selector not in KNOWN_SELECTORS:
-            raise ConfigError(field, f"unknown selector {selector!r} (known: {', '.join(KNOWN_SELECTORS)})")
-    elif selector:
-        raise ConfigError(field, f"only set-selector takes a selector, got {word}={selector}")
-    return kind, selector or None
-
-
-def parse_command_at(text: str, field: str = "command_at") -> ScheduledCommand:
-    """``"T:COMMAND[=SELECTOR]"`` (T in mission seconds) -> ScheduledCommand; ConfigError naming ``field``."""
-    at, sep, rest = str(text).partition(":")
-    if not sep:
-        raise ConfigError(field, f"expected T:COMMAND[=SELECTOR] like 30:start or 600:set-selector=regret, got {text!r}")
-    try:
-        at_s = float(at)
-    except ValueError:
-        raise ConfigError(field, f"{text!r}: time {at!r} is not a number of mission seconds") from None
-    if not (math.isfinite(at_s) and at_s >= 0):
-        raise ConfigError(field, f"{text!r}: time must be >= 0 mission seconds")
-    word, _, selector = rest.partition("=")
-    kind, sel = parse_command(word, selector or None, field)
-    return ScheduledCommand(at_s, kind, sel)
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class StationConfig:
-    """Everything ``corobot topside`` needs. Times are mission seconds (``--time-scale`` applies)."""
-
-    mission: str = "demo"
-    data_dir: str = "topside-data"
-    listen: tuple[str, ...] = ()
-    connect: tuple[str, ...] = ()
-    time_scale: float = 1.0
-    node: str = "topside"
-    #: Backend: oracle, noisy, slow, intermittent (combinable: noisy+slow), or manual (terminal prompt).
-    operator: str = "oracle"
-    world: str | None = None          # .npz with key "interest", bool (nx, ny)
-    operator_seed: int = 0
-    epsilon: float = 0.1              # noisy: probability of flipping an answer
-    delay_s: float = 30.0             # slow: mean answer delay, s
-    delay_dist: str = "exponential"   # slow: exponential | lognormal | fixed
-    delay_sigma: float = 0.5          # slow, lognormal: sigma of the underlying normal
-    present_s: float = 600.0          # intermittent: length of each present period, s
-    absent_s: float = 300.0           # intermittent: length of each absent period, s
-    label_resend_s: float = 120.0     # first resend of an unacked Label after this, s
-    label_resend_max_s: float = 1920.0  # backoff cap, s
-    heartbeat_period_s: float = 1.0
-    status_period_s: float = 60.0
-    log_every_s: float = 10.0         # malformed-payload warnings at most this often, s
-    command_at: tuple[str, ...] = ()  # scripted commands "T:COMMAND[=SELECTOR]"
-    command_resend_s: float = 30.0
-    command_max_attempts: int = 5
-    exit_after_s: float | None = None
-
-    def validate(self) -> None:
-        try:
-            topics.validate_mission_id(self.mission)
-        except ValueError as exc:
-            raise ConfigError("mission", str(exc)) from None
-        if not self.data_dir:
-            raise ConfigError("data_dir", "must not be empty")
-        for i, e in enumerate(self.listen):
-            check_endpoint(e, f"listen[{i}]")
-        for i, e in enumerate(self.connect):
-            check_endpoint(e, f"connect[{i}]")
-        try:
-            check_name(self.node)
-        except ValueError as exc:
-            raise ConfigError("node", str(exc)) from None
-        parse_operator_kinds(self.operator)
-        if self.delay_dist not in DELAY_DISTS:
-            raise ConfigError("delay_dist", f"must be one of {', '.join(DELAY_DISTS)}, got {self.delay_dist!r}")
-        positive("time_scale", self.time_scale)
-        probability("epsilon", self.epsilon)
-        non_negative("delay_s", self.delay_s)
-        positive("delay_sigma", self.delay_sigma)
-        positive("present_s", self.present_s)
-        non_negative("absent_s", self.absent_s)
-        positive("label_resend_s", self.label_resend_s)
-        positive("label_resend_max_s", self.label_resend_max_s)
-        if self.label_resend_max_s < self.label_resend_s:
-            raise ConfigError("label_resend_max_s", f"must be >= label_resend_s ({self.label_resend_s}), "
-                                                    f"got {self.label_resend_max_s}")
-        positive("heartbeat_period_s", self.heartbeat_period_s)
-        positive("status_period_s", self.status_period_s)
-        non_negative("log_every_s", self.log_every_s)
-        positive("command_resend_s", self.command_resend_s)
-        if self.command_max_attempts < 1:
-            raise ConfigError("command_max_attempts", f"must be >= 1, got {self.command_max_attempts}")
-        if self.operator_seed < 0:
-            raise ConfigError("operator_seed", f"must be >= 0, got {self.operator_seed}")
-        if self.exit_after_s is not None:
-            positive("exit_after_s", self.exit_after_s)
-        self.scheduled_commands()
-
-    def scheduled_commands(self) -> tuple[ScheduledCommand, ...]:
-        return tuple(parse_command_at(t, f"command_at[{i}]") for i, t in enumerate(self.command_at))
-
-    def operator_spec(self) -> OperatorSpec:
-        return OperatorSpec(kinds=parse_operator_kinds(self.operator), world=self.world, seed=self.operator_seed,
-                            epsilon=self.epsilon, delay_s=self.delay_s, delay_dist=self.delay_dist,
-                            delay_sigma=self.delay_sigma, present_s=self.present_s, absent_s=self.absent_s,
-                            images_dir=str(Path(self.data_dir) / "images"))
-
-
-@dataclass
-class Counters:
-    requests: int = 0            # distinct LabelRequests stored
-    duplicate_requests: int = 0
-    labels_sent: int = 0         # distinct labels decided and published
-    resends: int = 0             # label re-publications
-    acks: int = 0                # Acks received (any type)
-    labels_acked: int = 0
-    malformed: int = 0           # undecodable / wrong key / other mission
-    telemetry: int = 0           # Telemetry + MissionStatus logged
-    heartbeats_rx: int = 0
-    operator_errors: int = 0
-    late_answers: int = 0        # answers for images already labelled / unknown
-    commands_sent: int = 0       # scripted command publications (incl. resends)
-
-    def as_dict(self) -> dict[str, int]:
-        return dataclasses.asdict(self)
-
-
-@dataclass
-class _Outstanding:
-    """A Label waiting for the vehicle's Ack."""
-
-    label: Label
-    next_s: float
-    interval_s: float
-    sends: int = 1
-
-
-@dataclass
-class _PendingCommand:
-    index: int
-    scheduled: ScheduledCommand
-    message: OperatorCommand | None = None
-    next_s: float = 0.0
-    sends: int = 0
-    acked: bool = False
-
-
-class StationCore:
-    """Sans-IO station. ``publish(msg)`` is called for every outgoing message, in order."""
-
-    def __init__(self, config: StationConfig, store: Store, operator: Operator,
-                 publish: Callable[[Message], None], *, now: float = 0.0) -> None:
-        self.config = config
-        self.store = store
-        self.operator = operator
-        self.publish = publish
-        self.counters = Counters()
-        self.requests: dict[int, dict[str, Any]] = {}
-        self.labels: dict[int, Label] = {}
-        self.acked: set[int] = set()
-        self._outstanding: dict[int, _Outstanding] = {}
-        self._asked: set[int] = set()
-        self._hb_seq = 0
-        self._next_hb_s = now
-        self._next_status_s = now + config.status_period_s
-        self._last_vehicle_s: float | None = None
-        self._last_state: str | None = None
-        self._last_warn_s = -math.inf
-        self._suppressed = 0
-        self._commands: list[_PendingCommand] = []
-        self._reload(now)
-
-    # -- restart ---------------------------------------------------------
-
-    def _reload(self, now: float) -> None:
-        loaded = self.store.open()
-        self.requests = dict(loaded.requests)
-        self.acked = set(loaded.acked_labels)
-        for iid, rec in loaded.labels.items():
-            try:
-                label = Label(mission_id=self.config.mission, image_id=iid, interesting=rec["interesting"],
-                              operator=rec.get("operator") or self.operator.name,
-                              stamp_s=max(0.0, float(rec.get("stamp_s", 0.0))))
-            except (ValueError, TypeError, KeyError) as exc:
-                log.warning("labels.jsonl: skipping unusable record for image %s (%s)", iid, exc)
-                continue
-            self.labels[iid] = label
-            if iid not in self.acked:
-                # due on the first step: the vehicle may have missed it while we were down
-                self._outstanding[iid] = _Outstanding(label, next_s=now, interval_s=self.config.label_resend_s, sends=1)
-        sent = {rec.get("script_index"): rec for rec in loaded.commands}
-        acked_cmds = {rec.get("acked_id") for rec in loaded.acks if rec.get("acked_type") == "OperatorCommand"}
-        for i, sc in enumerate(self.config.scheduled_commands()):
-            pc = _PendingCommand(i, sc)
-            rec = sent.get(i)
-            if rec is not None and rec.get("scheduled") == sc.spec():
-                # sent before the restart: same command_id (the vehicle de-duplicates), resend only if unacked
-                try:
-                    pc.message = OperatorCommand(mission_id=self.config.mission, command_id=rec["command_id"],
-                                                 stamp_s=max(0.0, float(rec.get("stamp_s", 0.0))),
-                                                 command=sc.command, selector=sc.selector)
-                    pc.acked = rec["command_id"] in acked_cmds
-                    pc.sends = 1
-                    pc.next_s = now
-                except (ValueError, TypeError, KeyError):
-                    pc.message = None
-            self._commands.append(pc)
-        if loaded.requests or loaded.labels:
-            log.info("reloaded %s: %d requests, %d labels (%d unacknowledged), %d acks%s",
-                     self.store.data_dir, len(self.requests), len(self.labels), len(self._outstanding),
-                     len(loaded.acks),
-                     f"; {loaded.torn_lines} torn and {loaded.bad_lines} bad lines dropped"
-                     if loaded.torn_lines or loaded.bad_lines else "")
-        for iid in sorted(self.requests):
-            if iid in self.labels:
-                continue
-            rec = self.requests[iid]
-            jpeg = self.store.read_image(iid)
-            if jpeg is None:
-                log.warning("image %d: %s missing; asking the operator without it", iid, rec.get("jpeg_path"))
-                jpeg = PLACEHOLDER_JPEG
-            try:
-                request = request_from_record(rec, jpeg)
-            except (ValueError, TypeError) as exc:
-                log.warning("requests.jsonl: cannot rebuild the request for image %d (%s); not re-asked", iid, exc)
-                continue
-            self._ask(request, now)
-
-    # -- inputs ----------------------------------------------------------
-
-    def _malformed(self, now: float, key: str, why: str) -> None:
-        self.counters.malformed += 1
-        if now - self._last_warn_s >= self.config.log_every_s:
-            more = f" ({self._suppressed} more since the last warning)" if self._suppressed else ""
-            log.warning("dropped a malformed payload on %s: %s%s", key, why, more)
-            self._last_warn_s = now
-            self._suppressed = 0
-        else:
-            self._suppressed += 1
-
-    def handle(self, key: str, payload: Any, now: float) -> None:
-        """One payload received on ``key`` at mission time ``now``. Never raises for bad input."""
-        try:
-            parsed = topics.parse(key)
-        except ValueError as exc:
-            self._malformed(now, key, str(exc))
-            return
-        expected = _ACCEPTED.get(parsed.kind) if parsed.side == topics.TOPSIDE and parsed.direction == topics.IN \
-            else None
-        if expected is None or parsed.mission_id != self.config.mission:
-            self._malformed(now, key, "not a topside/in key of this mission")
-            return
-        try:
-            msg = decode(payload, expect=expected)
-        except DecodeError as exc:
-            self._malformed(now, key, str(exc))
-            return
-        if msg.mission_id != self.config.mission:
-            self._malformed(now, key, f"message for mission {msg.mission_id!r}, this station is {self.config.mission!r}")
-            return
-        self.handle_message(msg, now)
-
-    def handle_message(self, msg: Message, now: float) -> None:
-        if isinstance(msg, LabelRequest):
-            self._on_request(msg, now)
-        elif isinstance(msg, Ack):
-            self._on_ack(msg, now)
-        elif isinstance(msg, (Telemetry, MissionStatus)):
-            self._last_vehicle_s = now
-            self.counters.telemetry += 1
-            self.store.save_telemetry(message_record(msg, received_s=now, received_utc=utc_now()))
-            if isinstance(msg, MissionStatus) and msg.state.value != self._last_state:
-                log.info("vehicle mission %s at step %d%s", msg.state.value, msg.step,
-                         f": {msg.detail}" if msg.detail else "")
-                self._last_state = msg.state.value
-        elif isinstance(msg, Heartbeat):
-            self._last_vehicle_s = now
-            self.counters.heartbeats_rx += 1
-
-    def _on_request(self, req: LabelRequest, now: float) -> None:
-        self._last_vehicle_s = now
-        if req.image_id in self.requests:
-            self.counters.duplicate_requests += 1
-        else:
-            self.requests[req.image_id] = self.store.save_request(req, now)
-            self.counters.requests += 1
-            log.info("label request: image %d at cell (%d, %d), selector %s", req.image_id, req.cell_ix,
-                     req.cell_iy, req.selector)
-        self.publish(ack_for(req, stamp_s=now))
-        if req.image_id not in self.labels:
-            self._ask(req, now)
-
-    def _ask(self, req: LabelRequest, now: float) -> None:
-        if req.image_id in self._asked:
-            return
-        try:
-            self.operator.ask(req, now)
-        except OperatorError as exc:
-            self.counters.operator_errors += 1
-            log.error("operator %s cannot answer: %s", self.operator.name, exc)
-            return
-        self._asked.add(req.image_id)
-
-    def _on_ack(self, ack: Ack, now: float) -> None:
-        self._last_vehicle_s = now
-        self.counters.acks += 1
-        self.store.save_ack(message_record(ack, received_s=now, received_utc=utc_now()))
-        if ack.acked_type == "Label":
-            if ack.acked_id not in self.acked:
-                self.acked.add(ack.acked_id)
-                self.counters.labels_acked += 1
-            self._outstanding.pop(ack.acked_id, None)
-        elif ack.acked_type == "OperatorCommand":
-            for pc in self._commands:
-                if pc.message is not None and pc.message.command_id == ack.acked_id and not pc.acked:
-                    pc.acked = True
-                    log.info("vehicle acknowledged scripted command %s", pc.scheduled.spec())
-
-    # -- ticking ---------------------------------------------------------
-
-    def step(self, now: float) -> None:
-        """Collect answers, resend what is due, heartbeat, scripted commands, status line."""
-        for image_id, interesting in self.operator.poll(now):
-            self._on_answer(image_id, bool(interesting), now)
-        for iid, out in list(self._outstanding.items()):
-            if now >= out.next_s:
-                self.publish(out.label)
-                if out.sends:
-                    self.counters.resends += 1
-                    log.info("resent label for image %d (send %d, no ack yet)", iid, out.sends + 1)
-                out.sends += 1
-                out.next_s = now + out.interval_s
-                out.interval_s = min(out.interval_s * 2.0, self.config.label_resend_max_s)
-        self._step_commands(now)
-        if now >= self._next_hb_s:
-            self.publish(Heartbeat(mission_id=self.config.mission, node=self.config.node, stamp_s=now,
-                                   seq=self._hb_seq))
-            self._hb_seq += 1
-            # schedule from the grid, not from now, so a late step does not drift the rate
-            self._next_hb_s = max(self._next_hb_s + self.config.heartbeat_period_s, now)
-        if now >= self._next_status_s:
-            log.info("status: %s", self.status_line(now))
-            self.store.sync()  # telemetry is only flushed per line; make it durable now and then
-            self._next_status_s = now + self.config.status_period_s
-
-    def _on_answer(self, image_id: int, interesting: bool, now: float) -> None:
-        if image_id in self.labels or image_id not in self.requests:
-            self.counters.late_answers += 1
-            return
-        label = Label(mission_id=self.config.mission, image_id=image_id, interesting=interesting,
-                      operator=self.operator.name, stamp_s=now)
-        # On disk before on the wire: a label the vehicle may act on is never lost.
-        self.store.save_label(message_record(label, logged_utc=utc_now()))
-        self.labels[image_id] = label
-        self.publish(label)
-        self.counters.labels_sent += 1
-        self._outstanding[image_id] = _Outstanding(label, next_s=now + self.config.label_resend_s,
-                                                   interval_s=min(2.0 * self.config.label_resend_s,
-                                                                  self.config.label_resend_max_s))
-        log.info("label: image %d %s (by %s)", image_id, "interesting" if interesting else "not interesting",
-                 self.operator.name)
-
-    def _step_commands(self, now: float) -> None:
-        for pc in self._commands:
-            if pc.acked or now < pc.scheduled.at_s or pc.sends >= self.config.command_max_attempts:
-                continue
-            if pc.message is None:
-                pc.message = OperatorCommand(mission_id=self.config.mission, command_id=secrets.randbits(63),
-                                             stamp_s=now, command=pc.scheduled.command,
-                                             selector=pc.scheduled.selector)
-                self.store.save_command(message_record(pc.message, script_index=pc.index,
-                                                       scheduled=pc.scheduled.spec(), logged_utc=utc_now()))
-                log.info("scripted command %s (command_id %d)", pc.scheduled.spec(), pc.message.command_id)
-            elif now < pc.next_s:
-                continue
-            self.publish(pc.message)
-            pc.sends += 1
-            self.counters.commands_sent += 1
-            pc.next_s = now + self.config.command_resend_s
-            if pc.sends >= self.config.command_max_attempts:
-                log.warning("scripted command %s: %d sends, no acknowledgement; giving up", pc.scheduled.spec(),
-                            pc.sends)
-
-    def next_deadline(self) -> float:
-        """Earliest mission time at which :meth:`step` has timed work (the operator may answer sooner)."""
-        times = [self._next_hb_s, self._next_status_s]
-        times += [o.next_s for o in self._outstanding.values()]
-        times += [pc.scheduled.at_s if pc.message is None else pc.next_s for pc in self._commands
-                  if not pc.acked and pc.sends < self.config.command_max_attempts]
-        return min(times)
-
-    @property
-    def unacked(self) -> list[int]:
-        return sorted(self._outstanding)
-
-    @property
-    def awaiting_operator(self) -> list[int]:
-        return sorted(set(self.requests) - set(self.labels))
-
-    def status_line(self, now: float) -> str:
-        c = self.counters
-        heard = "never" if self._last_vehicle_s is None else f"{now - self._last_vehicle_s:.1f}s ago"
-        return (f"requests={len(self.requests)} (+{c.duplicate_requests} dup) awaiting_operator="
-                f"{len(self.awaiting_operator)} labels={len(self.labels)} unacked={len(self._outstanding)} "
-                f"sent={c.labels_sent} resends={c.resends} acks={c.acks} telemetry={c.telemetry} "
-                f"malformed={c.malformed} operator_errors={c.operator_errors} vehicle_heard={heard}")
-
-    def close(self) -> None:
-        self.store.close()
-
-
-# --------------------------------------------------------------------------
-# The Zenoh shell
-# --------------------------------------------------------------------------
 
 def open_session(listen=(), connect=()):
     """A Zenoh peer session (shared/zenoh_config.py settings); CorobotError saying why if it cannot open."""
@@ -541,7 +53,7 @@ def open_session(listen=(), connect=()):
 
 
 class TopsideStation:
-    """Zenoh peer session around a :class:`StationCore`. Lifecycle: ``setup()``, ``step()``..., ``shutdown()``."""
+    """Zenoh peer session around a :class:`~topside.core.StationCore`. Lifecycle: ``setup()``, ``step()``..., ``shutdown()``."""
 
     def __init__(self, config: StationConfig, clock: Clock | None = None, operator: Operator | None = None) -> None:
         self.config = config
@@ -657,4 +169,5 @@ def main(config: StationConfig, clock: Clock | None = None, stop: threading.Even
         root.removeHandler(handler)
         handler.close()
     return 0
+
 

@@ -26,7 +26,8 @@ from shared.codec import decode, encode
 from shared.errors import DecodeError
 from shared.messages import Ack, CommandKind, Heartbeat, Label, LabelRequest, OperatorCommand
 from shared.zenoh_config import session_json5
-from topside.station import StationConfig, TopsideStation
+from topside.config import StationConfig
+from topside.station import TopsideStation
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]

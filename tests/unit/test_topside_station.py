@@ -21,7 +21,8 @@ from shared.messages import (
     Telemetry,
 )
 from topside.operators import OracleOperator, SlowOperator, delay_sampler
-from topside.station import StationConfig, StationCore, parse_command_at
+from topside.config import StationConfig, parse_command_at
+from topside.core import StationCore
 from topside.store import Store
 
 M = "m1"
