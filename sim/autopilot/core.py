@@ -28,11 +28,15 @@ Modes (what the kinematic target is):
   MISSION_ITEM_REACHED and advances; after the last item it holds there with
   mission_state COMPLETE.
 
-Streams: each message id has an interval (default rates in
-:data:`DEFAULT_RATES_HZ`), changed by MAV_CMD_SET_MESSAGE_INTERVAL or the
-legacy REQUEST_DATA_STREAM. Commands (COMMAND_LONG and COMMAND_INT) always get
-a COMMAND_ACK: ACCEPTED, DENIED for bad parameters or a refused state change,
-UNSUPPORTED for anything not listed in :data:`SUPPORTED_COMMANDS`.
+The rest lives beside this module, along the same lines:
+
+* :mod:`sim.autopilot.modes`: the mode numbers, and reading a mode from SET_MODE;
+* :mod:`sim.autopilot.commands`: COMMAND_LONG / COMMAND_INT, one function per
+  command, each acknowledged (ACCEPTED, DENIED, UNSUPPORTED);
+* :mod:`sim.autopilot.guided`: SET_POSITION_TARGET_* -> a kinematic target;
+* :mod:`sim.autopilot.streams`: telemetry stream rates and messages;
+* :mod:`sim.autopilot.missions`: the mission protocol (upload / download);
+* :mod:`sim.autopilot.params`: the parameter table.
 
 Invariants: every command addressed to us is acknowledged exactly once per
 copy received; kinematic limits always equal the parameter values in force;
@@ -49,68 +53,30 @@ from typing import Any, Callable
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from shared.errors import ConfigError
+from sim.autopilot import commands
+from sim.autopilot.guided import global_int_position, guided_target, is_velocity_target, local_ned_position
 from sim.autopilot.missions import LOCAL_FRAMES, MISSION, MissionItem, MissionProtocol
+from sim.autopilot.modes import (
+    MODE_AUTO,
+    MODE_GUIDED,
+    MODE_MANUAL,
+    MODE_NAMES,
+    MODE_POSHOLD,
+    MODE_SURFACE,
+    mode_from_base,
+)
 from sim.autopilot.params import ParamStore
+from sim.autopilot.streams import (
+    DEFAULT_RATES_HZ,
+    MSG,
+    StreamSchedule,
+    autopilot_version,
+    statustext,
+    vehicle_message,
+)
 from sim.kinematics import BatteryModel, GeoOrigin, KinematicLimits, KinematicState, KinematicVehicle, Target, wrap_pi
 
 log = logging.getLogger(__name__)
-
-# ArduSub custom modes (the subset this simulator implements).
-MODE_MANUAL = mavlink.SUB_MODE_MANUAL
-MODE_GUIDED = mavlink.SUB_MODE_GUIDED
-MODE_AUTO = mavlink.SUB_MODE_AUTO
-MODE_POSHOLD = mavlink.SUB_MODE_POSHOLD
-MODE_SURFACE = mavlink.SUB_MODE_SURFACE
-MODE_NAMES = {MODE_MANUAL: "MANUAL", MODE_GUIDED: "GUIDED", MODE_AUTO: "AUTO",
-              MODE_POSHOLD: "POSHOLD", MODE_SURFACE: "SURFACE"}
-
-FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0, FIRMWARE_VERSION_TYPE_OFFICIAL
-
-CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
-
-MSG = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
-    "HEARTBEAT", "SYS_STATUS", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE",
-    "BATTERY_STATUS", "MISSION_CURRENT", "HOME_POSITION", "AUTOPILOT_VERSION")}
-
-DEFAULT_RATES_HZ: dict[int, float] = {
-    MSG["HEARTBEAT"]: 1.0,
-    MSG["SYS_STATUS"]: 1.0,
-    MSG["LOCAL_POSITION_NED"]: 5.0,
-    MSG["GLOBAL_POSITION_INT"]: 5.0,
-    MSG["ATTITUDE"]: 5.0,
-    MSG["BATTERY_STATUS"]: 1.0,
-    MSG["MISSION_CURRENT"]: 1.0,
-    MSG["HOME_POSITION"]: 0.2,
-}
-ONE_SHOT_ONLY = {MSG["AUTOPILOT_VERSION"]}
-
-# REQUEST_DATA_STREAM groups (ArduPilot's grouping, restricted to what we produce).
-DATA_STREAMS: dict[int, tuple[int, ...]] = {
-    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG["SYS_STATUS"], MSG["MISSION_CURRENT"]),
-    mavlink.MAV_DATA_STREAM_POSITION: (MSG["LOCAL_POSITION_NED"], MSG["GLOBAL_POSITION_INT"]),
-    mavlink.MAV_DATA_STREAM_EXTRA1: (MSG["ATTITUDE"],),
-    mavlink.MAV_DATA_STREAM_EXTRA3: (MSG["BATTERY_STATUS"],),
-}
-DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL] = tuple(m for ids in DATA_STREAMS.values() for m in ids)
-
-SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-           | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-           | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
-
-RESULT_NAMES = {getattr(mavlink, n): n for n in dir(mavlink) if n.startswith("MAV_RESULT_") and n != "MAV_RESULT_ENUM_END"}
-
-TYPEMASK_X, TYPEMASK_Y, TYPEMASK_Z = 1, 2, 4
-TYPEMASK_VX, TYPEMASK_VY, TYPEMASK_VZ = 8, 16, 32
-TYPEMASK_YAW = 1024
-
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class AutopilotConfig:
@@ -184,14 +150,13 @@ class AutopilotCore:
         self.heartbeats_enabled = True  # a test hook: False mimics a silent autopilot
         self._boot_s: float | None = None
         self._last_step_s: float | None = None
-        self._intervals_s: dict[int, float | None] = {m: 1.0 / hz for m, hz in DEFAULT_RATES_HZ.items()}
-        self._next_due_s: dict[int, float] = {}
+        self.streams = StreamSchedule()
         # Guided
         self._guided: Target | None = None
         self._guided_is_velocity = False
         self._guided_stamp_s = 0.0
         self._hold: Target | None = None
-        self._speed_override: float | None = None
+        self.speed_override_m_s: float | None = None
         # Mission execution
         self._mission_rev = self.missions.revision[MISSION]
         self.mission_seq = 1
@@ -236,7 +201,7 @@ class AutopilotCore:
 
     def message_interval_s(self, msg_id: int) -> float | None:
         """Current stream interval (None = off)."""
-        return self._intervals_s.get(msg_id)
+        return self.streams.interval_s(msg_id)
 
     def sim_state(self, now_s: float) -> SimState:
         s = self.vehicle.state
@@ -310,14 +275,14 @@ class AutopilotCore:
             if self._guided is None:
                 self._guided = self._hold_here()
                 self._guided_is_velocity = False
-            return replace(self._guided, speed_m_s=self._speed_override)
+            return replace(self._guided, speed_m_s=self.speed_override_m_s)
         if self.mode == MODE_AUTO:
             item = self._current_item()
             if item is None:
                 if self._hold is None:
                     self._hold = self._hold_here()
                 return self._hold
-            return replace(self._item_target(item), speed_m_s=self._speed_override)
+            return replace(self._item_target(item), speed_m_s=self.speed_override_m_s)
         return None
 
     def _item_target(self, item: MissionItem) -> Target:
@@ -334,11 +299,11 @@ class AutopilotCore:
         return north, east, -item.z  # relative to home (the surface): negative altitude = depth
 
     # -- mission execution ----------------------------------------------------------------
-    def _flyable(self) -> list[MissionItem]:
+    def flyable(self) -> list[MissionItem]:
         return self.missions.lists[MISSION]
 
     def _current_item(self) -> MissionItem | None:
-        items = self._flyable()
+        items = self.flyable()
         if self.mission_state == mavlink.MISSION_STATE_COMPLETE or not 1 <= self.mission_seq < len(items):
             return None
         return items[self.mission_seq]
@@ -352,7 +317,7 @@ class AutopilotCore:
         self.mission_seq = 1
         self._hold_until_s = None
         self._hold = None
-        n = len(self._flyable())
+        n = len(self.flyable())
         if n <= 1:
             self.mission_state = mavlink.MISSION_STATE_NO_MISSION
             if self.mode == MODE_AUTO:
@@ -360,7 +325,7 @@ class AutopilotCore:
         else:
             self.mission_state = (mavlink.MISSION_STATE_ACTIVE if self.mode == MODE_AUTO
                                   else mavlink.MISSION_STATE_NOT_STARTED)
-        return [self._mission_current()]
+        return [self.mission_current()]
 
     def _advance_mission(self, now_s: float) -> list[Any]:
         if self.mode != MODE_AUTO or not self.armed:
@@ -381,23 +346,23 @@ class AutopilotCore:
                 return []
         self._hold_until_s = None
         out: list[Any] = [mavlink.MAVLink_mission_item_reached_message(item.seq)]
-        if self.mission_seq + 1 < len(self._flyable()):
+        if self.mission_seq + 1 < len(self.flyable()):
             self.mission_seq += 1
         else:
             self.mission_state = mavlink.MISSION_STATE_COMPLETE
             self._hold = Target(north_m=north, east_m=east, depth_m=max(0.0, depth))
-            out.append(self._statustext(mavlink.MAV_SEVERITY_INFO, "Mission complete"))
-        out.append(self._mission_current())
+            out.append(statustext(mavlink.MAV_SEVERITY_INFO, "Mission complete"))
+        out.append(self.mission_current())
         return out
 
-    def _mission_current(self) -> Any:
-        n = len(self._flyable())
+    def mission_current(self) -> Any:
+        n = len(self.flyable())
         mode = 1 if self.mode == MODE_AUTO else 2
         seq = self.mission_seq if n > 1 else 0
         return mavlink.MAVLink_mission_current_message(seq, n, self.mission_state, mode)
 
-    def _set_mission_seq(self, seq: int, now_s: float) -> bool:
-        n = len(self._flyable())
+    def set_mission_seq(self, seq: int, now_s: float) -> bool:
+        n = len(self.flyable())
         if not 0 <= seq < n:
             return False
         self.mission_seq = max(1, seq) if n > 1 else 0
@@ -407,11 +372,25 @@ class AutopilotCore:
                                   else mavlink.MISSION_STATE_NOT_STARTED)
         return True
 
-    # -- modes -----------------------------------------------------------------------------
-    def _set_mode(self, custom_mode: int) -> tuple[bool, str]:
+    # -- state changes (the command handlers in sim.autopilot.commands use these too) ---------
+    def set_armed(self, armed: bool) -> None:
+        """Arm or disarm. Arming forgets old guided and hold targets: the vehicle starts from where it is."""
+        if armed and not self.armed:
+            self._guided = None
+            self._hold = None
+        self.armed = armed
+
+    def set_guided(self, target: Target, now_s: float) -> None:
+        """Steer towards ``target`` in GUIDED; a velocity target expires ``CRB_GUID_TMO`` s after ``now_s``."""
+        self._guided = target
+        self._guided_is_velocity = is_velocity_target(target)
+        self._guided_stamp_s = now_s
+
+    def set_mode(self, custom_mode: int) -> tuple[bool, str]:
+        """Enter ``custom_mode``; ``(False, why)`` if refused (unknown mode, AUTO without a mission)."""
         if custom_mode not in MODE_NAMES:
             return False, f"mode {custom_mode} not supported"
-        if custom_mode == MODE_AUTO and len(self._flyable()) <= 1:
+        if custom_mode == MODE_AUTO and len(self.flyable()) <= 1:
             return False, "AUTO needs a mission with at least one waypoint after home"
         if custom_mode != self.mode:
             self._hold = None
@@ -426,148 +405,24 @@ class AutopilotCore:
             self.mode = custom_mode
         return True, ""
 
-    def _mode_from_base(self, base_mode: int, custom_mode: int) -> int | None:
-        if base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return custom_mode
-        if base_mode & mavlink.MAV_MODE_FLAG_AUTO_ENABLED:
-            return MODE_AUTO
-        if base_mode & mavlink.MAV_MODE_FLAG_GUIDED_ENABLED:
-            return MODE_GUIDED
-        if base_mode & (mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED):
-            return MODE_MANUAL
-        return None
-
     # -- message handlers ------------------------------------------------------------------
     def _on_set_mode(self, msg: Any, now_s: float) -> list[Any]:
-        mode = self._mode_from_base(msg.base_mode, msg.custom_mode)
-        ok, why = (False, "no mode in base_mode") if mode is None else self._set_mode(int(mode))
+        mode = mode_from_base(msg.base_mode, msg.custom_mode)
+        ok, why = (False, "no mode in base_mode") if mode is None else self.set_mode(int(mode))
         if not ok:
-            return [self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Mode change refused: {why}")]
-        return [self._heartbeat()]
+            return [statustext(mavlink.MAV_SEVERITY_WARNING, f"Mode change refused: {why}")]
+        return [self.heartbeat()]
 
     def _on_command_long(self, msg: Any, now_s: float) -> list[Any]:
         params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
-        return self._command(msg, msg.command, params, now_s)
+        return commands.execute(self, msg, msg.command, params, now_s)
 
     def _on_command_int(self, msg: Any, now_s: float) -> list[Any]:
         params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
-        return self._command(msg, msg.command, params, now_s)
-
-    def _command(self, msg: Any, command: int, p: list[float], now_s: float) -> list[Any]:
-        handler = SUPPORTED_COMMANDS.get(command)
-        extra: list[Any] = []
-        if handler is None:
-            result = mavlink.MAV_RESULT_UNSUPPORTED
-        elif not all(math.isfinite(v) for v in p[:4]):
-            result = mavlink.MAV_RESULT_DENIED
-        else:
-            result, extra = handler(self, p, now_s)
-        ack = mavlink.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
-        log.debug("command %d -> %s", command, RESULT_NAMES.get(result, result))
-        return [ack] + extra
-
-    def _cmd_arm(self, p: list[float], now_s: float) -> tuple[int, list[Any]]:
-        if p[0] == 1.0:
-            if not self.armed and self.vehicle.state.battery_pct < self.params.get("CRB_BATT_ARM_MIN"):
-                return mavlink.MAV_RESULT_DENIED, [self._statustext(mavlink.MAV_SEVERITY_ERROR, "Arm: battery low")]
-            if not self.armed:
-                self.armed = True
-                self._guided = None
-                self._hold = None
-            return mavlink.MAV_RESULT_ACCEPTED, [self._heartbeat()]
-        if p[0] == 0.0:
-            self.armed = False
-            return mavlink.MAV_RESULT_ACCEPTED, [self._heartbeat()]
-        return mavlink.MAV_RESULT_DENIED, []
-
-    def _cmd_do_set_mode(self, p: list[float], now_s: float) -> tuple[int, list[Any]]:
-        mode = self._mode_from_base(int(p[0]), int(p[1]))
-        if mode is None:
-            return mavlink.MAV_RESULT_DENIED, []
-        ok, why = self._set_mode(mode)
-        if not ok:
-            return mavlink.MAV_RESULT_DENIED, [self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Mode change refused: {why}")]
-        return mavlink.MAV_RESULT_ACCEPTED, [self._heartbeat()]
-
-    def _cmd_mission_start(self, p: list[float], now_s: float) -> tuple[int, list[Any]]:
-        if len(self._flyable()) <= 1:
-            return mavlink.MAV_RESULT_DENIED, [self._statustext(mavlink.MAV_SEVERITY_WARNING, "No mission to start")]
-        if not self.armed:
-            return mavlink.MAV_RESULT_DENIED, [self._statustext(mavlink.MAV_SEVERITY_WARNING, "Arm before mission start")]
-        first = int(p[0])
-        if not self._set_mission_seq(first, now_s):
-            return mavlink.MAV_RESULT_DENIED, []
-        self.mission_state = mavlink.MISSION_STATE_NOT_STARTED
-        self._set_mode(MODE_AUTO)
-        self.mission_state = mavlink.MISSION_STATE_ACTIVE
-        return mavlink.MAV_RESULT_ACCEPTED, [self._heartbeat(), self._mission_current()]
-
-    def _cmd_set_mission_current(self, p: list[float], now_s: float) -> tuple[int, list[Any]]:
-        if not self._set_mission_seq(int(p[0]), now_s):
-            return mavlink.MAV_RESULT_DENIED, []
-        return mavlink.MAV_RESULT_ACCEPTED, [self._mission_current()]
-
-    def _cmd_rtl(self, p: list[float], now_s: float) -> tuple[int, list[Any]]:
-        self._set_mode(MODE_GUIDED)
-        self._guided = Target(north_m=0.0, east_m=0.0, depth_m=0.0)
-        self._guided_is_velocity = False
-        return mavlink.MAV_RESULT_ACCEPTED, [self._heartbeat()]
-
-    def _cmd_change_speed(self, p: list[float], now_s: float) -> tuple[int, list[Any]]:
-        speed = p[1]
-        if speed == -1.0:
-            return mavlink.MAV_RESULT_ACCEPTED, []
-        if speed == -2.0:
-            self._speed_override = None
-            return mavlink.MAV_RESULT_ACCEPTED, []
-        if not 0.0 < speed <= self.params.get("CRB_SPEED_MAX"):
-            return mavlink.MAV_RESULT_DENIED, []
-        self._speed_override = speed
-        return mavlink.MAV_RESULT_ACCEPTED, []
-
-    def _cmd_set_message_interval(self, p: list[float], now_s: float) -> tuple[int, list[Any]]:
-        msg_id, interval_us = int(p[0]), p[1]
-        if msg_id not in DEFAULT_RATES_HZ or msg_id == MSG["HEARTBEAT"]:
-            return mavlink.MAV_RESULT_DENIED, []  # cannot stream it (or must not stop the heartbeat)
-        if interval_us == -1:
-            self._intervals_s[msg_id] = None
-        elif interval_us == 0:
-            self._intervals_s[msg_id] = 1.0 / DEFAULT_RATES_HZ[msg_id]
-        elif interval_us > 0:
-            self._intervals_s[msg_id] = max(interval_us / 1e6, 0.01)  # at most 100 Hz
-        else:
-            return mavlink.MAV_RESULT_DENIED, []
-        self._next_due_s.pop(msg_id, None)
-        return mavlink.MAV_RESULT_ACCEPTED, []
-
-    def _cmd_get_message_interval(self, p: list[float], now_s: float) -> tuple[int, list[Any]]:
-        msg_id = int(p[0])
-        if msg_id in DEFAULT_RATES_HZ:
-            iv = self._intervals_s.get(msg_id)
-            interval_us = -1 if iv is None else int(round(iv * 1e6))
-        else:
-            interval_us = 0  # not available
-        return mavlink.MAV_RESULT_ACCEPTED, [mavlink.MAVLink_message_interval_message(msg_id, interval_us)]
-
-    def _cmd_request_message(self, p: list[float], now_s: float) -> tuple[int, list[Any]]:
-        msg = self._one_shot(int(p[0]), now_s)
-        if msg is None:
-            return mavlink.MAV_RESULT_DENIED, []
-        return mavlink.MAV_RESULT_ACCEPTED, [msg]
-
-    def _cmd_request_capabilities(self, p: list[float], now_s: float) -> tuple[int, list[Any]]:
-        if p[0] != 1.0:
-            return mavlink.MAV_RESULT_DENIED, []
-        return mavlink.MAV_RESULT_ACCEPTED, [self._autopilot_version()]
+        return commands.execute(self, msg, msg.command, params, now_s)
 
     def _on_request_data_stream(self, msg: Any, now_s: float) -> list[Any]:
-        ids = DATA_STREAMS.get(msg.req_stream_id)
-        if ids is None:
-            return []
-        on = msg.start_stop != 0 and msg.req_message_rate > 0
-        for mid in ids:
-            self._intervals_s[mid] = 1.0 / msg.req_message_rate if on else None
-            self._next_due_s.pop(mid, None)
+        self.streams.request_data_stream(msg.req_stream_id, msg.req_message_rate, msg.start_stop != 0)
         return []
 
     # -- parameters -----------------------------------------------------------------------
@@ -603,75 +458,36 @@ class AutopilotCore:
         return [self._param_value(index)]  # the value in force, whether or not it changed
 
     # -- guided setpoints ------------------------------------------------------------------
-    def _guided_from_mask(self, mask: int, pos: tuple[float, float, float] | None,
-                          vel: tuple[float, float, float], yaw: float, now_s: float) -> list[Any]:
+    def _on_set_position_target_local_ned(self, msg: Any, now_s: float) -> list[Any]:
+        pos = local_ned_position(msg, self.vehicle.state)
+        if pos is None:
+            return []
+        return self._guide(msg.type_mask, pos, (msg.vx, msg.vy, msg.vz), msg.yaw, now_s)
+
+    def _on_set_position_target_global_int(self, msg: Any, now_s: float) -> list[Any]:
+        pos = global_int_position(msg, self.config.origin)
+        if pos is None:
+            return []
+        return self._guide(msg.type_mask, pos, (msg.vx, msg.vy, msg.vz), msg.yaw, now_s)
+
+    def _guide(self, mask: int, pos: tuple[float, float, float], vel: tuple[float, float, float], yaw: float,
+               now_s: float) -> list[Any]:
         if self.mode != MODE_GUIDED:
             log.debug("position target ignored: not in GUIDED (mode %s)", self.mode_name)
             return []
-        values = [*(pos or (0.0, 0.0, 0.0)), *vel, yaw]
-        if not all(math.isfinite(v) for v in values):
-            log.info("position target with non-finite fields ignored")
-            return []
-        t: dict[str, float] = {}
-        use_pos_xy = pos is not None and not mask & (TYPEMASK_X | TYPEMASK_Y)
-        use_vel_xy = not mask & (TYPEMASK_VX | TYPEMASK_VY)
-        if use_pos_xy:
-            t.update(north_m=pos[0], east_m=pos[1])
-        elif use_vel_xy:
-            t.update(vn_m_s=vel[0], ve_m_s=vel[1])
-        if pos is not None and not mask & TYPEMASK_Z:
-            t["depth_m"] = max(0.0, pos[2])
-        elif not mask & TYPEMASK_VZ:
-            t["vd_m_s"] = vel[2]
-        if not mask & TYPEMASK_YAW:
-            t["yaw_rad"] = wrap_pi(yaw)
-        if not t:
-            log.info("position target with every supported field ignored (type_mask 0x%x): dropped", mask)
-            return []
-        s = self.vehicle.state
-        if "north_m" not in t and "vn_m_s" not in t:
-            t.update(north_m=s.north_m, east_m=s.east_m)  # keep station horizontally
-        if "depth_m" not in t and "vd_m_s" not in t:
-            t["depth_m"] = s.depth_m
-        self._guided = Target(**t)
-        self._guided_is_velocity = "vn_m_s" in t or "vd_m_s" in t
-        self._guided_stamp_s = now_s
+        target = guided_target(mask, pos, vel, yaw, self.vehicle.state)
+        if target is not None:
+            self.set_guided(target, now_s)
         return []
 
-    def _on_set_position_target_local_ned(self, msg: Any, now_s: float) -> list[Any]:
-        s = self.vehicle.state
-        if msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED:
-            pos = (msg.x, msg.y, msg.z)
-        elif msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_OFFSET_NED:
-            pos = (s.north_m + msg.x, s.east_m + msg.y, s.depth_m + msg.z)
-        else:
-            log.info("SET_POSITION_TARGET_LOCAL_NED frame %d unsupported (use LOCAL_NED or LOCAL_OFFSET_NED)",
-                     msg.coordinate_frame)
-            return []
-        return self._guided_from_mask(msg.type_mask, pos, (msg.vx, msg.vy, msg.vz), msg.yaw, now_s)
-
-    def _on_set_position_target_global_int(self, msg: Any, now_s: float) -> list[Any]:
-        o = self.config.origin
-        if msg.coordinate_frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
-            alt_amsl = msg.alt
-        elif msg.coordinate_frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-            alt_amsl = o.alt_m + msg.alt
-        else:
-            log.info("SET_POSITION_TARGET_GLOBAL_INT frame %d unsupported", msg.coordinate_frame)
-            return []
-        north, east, down = o.geodetic_to_ned(msg.lat_int / 1e7, msg.lon_int / 1e7, alt_amsl)
-        return self._guided_from_mask(msg.type_mask, (north, east, down), (msg.vx, msg.vy, msg.vz), msg.yaw, now_s)
-
     def _on_mission_set_current(self, msg: Any, now_s: float) -> list[Any]:
-        if not self._set_mission_seq(msg.seq, now_s):
-            return [self._statustext(mavlink.MAV_SEVERITY_ERROR, f"MISSION_SET_CURRENT: no item {msg.seq}")]
-        return [self._mission_current()]
+        if not self.set_mission_seq(msg.seq, now_s):
+            return [statustext(mavlink.MAV_SEVERITY_ERROR, f"MISSION_SET_CURRENT: no item {msg.seq}")]
+        return [self.mission_current()]
 
     # -- outgoing messages -----------------------------------------------------------------
-    def _statustext(self, severity: int, text: str) -> Any:
-        return mavlink.MAVLink_statustext_message(severity, text[:50].encode())
-
-    def _heartbeat(self) -> Any:
+    def heartbeat(self) -> Any:
+        """HEARTBEAT for the current mode and arming state (ArduSub numbering, submarine)."""
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         if self.mode in (MODE_GUIDED, MODE_AUTO, MODE_POSHOLD, MODE_SURFACE):
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
@@ -685,88 +501,26 @@ class AutopilotCore:
         return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                                  base, self.mode, status, 3)
 
-    def _autopilot_version(self) -> Any:
-        return mavlink.MAVLink_autopilot_version_message(
-            CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
-            0x434F524F424F5400 | self.config.system_id, [0] * 18)
-
-    def _one_shot(self, msg_id: int, now_s: float) -> Any | None:
+    def one_shot(self, msg_id: int, now_s: float) -> Any | None:
+        """The message MAV_CMD_REQUEST_MESSAGE asks for, or None if we do not produce it."""
         if msg_id == MSG["AUTOPILOT_VERSION"]:
-            return self._autopilot_version()
+            return autopilot_version(self.config.system_id)
         if msg_id in DEFAULT_RATES_HZ:
             return self._make(msg_id, now_s)
         return None
 
     def _make(self, msg_id: int, now_s: float) -> Any:
-        s = self.vehicle.state
-        o = self.config.origin
         t_ms = self._time_boot_ms(now_s)
         if msg_id == MSG["HEARTBEAT"]:
-            return self._heartbeat()
-        if msg_id == MSG["SYS_STATUS"]:
-            v = self.vehicle
-            return mavlink.MAVLink_sys_status_message(
-                SENSORS, SENSORS, SENSORS, 100, int(round(v.battery_voltage_v() * 1000)),
-                int(round(v.battery_current_a() * 100)), int(s.battery_pct), 0, 0, 0, 0, 0, 0)
-        if msg_id == MSG["LOCAL_POSITION_NED"]:
-            return mavlink.MAVLink_local_position_ned_message(t_ms, s.north_m, s.east_m, s.depth_m,
-                                                              s.vn_m_s, s.ve_m_s, s.vd_m_s)
-        if msg_id == MSG["GLOBAL_POSITION_INT"]:
-            lat, lon, alt = o.ned_to_geodetic(s.north_m, s.east_m, s.depth_m)
-            hdg = int(round(math.degrees(s.heading_rad) * 100)) % 36000
-            return mavlink.MAVLink_global_position_int_message(
-                t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-                int(round(-s.depth_m * 1000)), int(round(s.vn_m_s * 100)), int(round(s.ve_m_s * 100)),
-                int(round(s.vd_m_s * 100)), hdg)
-        if msg_id == MSG["ATTITUDE"]:
-            return mavlink.MAVLink_attitude_message(t_ms, 0.0, 0.0, s.heading_rad, 0.0, 0.0, s.yaw_rate_rad_s)
-        if msg_id == MSG["BATTERY_STATUS"]:
-            v = self.vehicle
-            mv = int(round(v.battery_voltage_v() * 1000))
-            return mavlink.MAVLink_battery_status_message(
-                0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LION, 32767,
-                [mv] + [65535] * 9, int(round(v.battery_current_a() * 100)), int(round(s.consumed_mah)), -1,
-                int(s.battery_pct))
+            return self.heartbeat()
         if msg_id == MSG["MISSION_CURRENT"]:
-            return self._mission_current()
-        if msg_id == MSG["HOME_POSITION"]:
-            return mavlink.MAVLink_home_position_message(
-                int(round(o.lat_deg * 1e7)), int(round(o.lon_deg * 1e7)), int(round(o.alt_m * 1000)),
-                0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(t_ms) * 1000)
-        raise KeyError(msg_id)
+            return self.mission_current()
+        return vehicle_message(msg_id, self.vehicle, self.config.origin, t_ms)
 
     def _streams(self, now_s: float) -> list[Any]:
-        out = []
-        for msg_id, interval in self._intervals_s.items():
-            if interval is None:
-                continue
-            if msg_id == MSG["HEARTBEAT"] and not self.heartbeats_enabled:
-                continue
-            due = self._next_due_s.get(msg_id)
-            if due is None or now_s >= due:
-                out.append(self._make(msg_id, now_s))
-                nxt = (due if due is not None else now_s) + interval
-                self._next_due_s[msg_id] = nxt if nxt > now_s else now_s + interval
-        return out
+        return [self._make(msg_id, now_s) for msg_id in self.streams.due(now_s, heartbeat=self.heartbeats_enabled)]
 
     def next_deadline(self) -> float | None:
         """Earliest time something is due (stream or mission retry); the shell may sleep until then."""
-        times = [t for t in self._next_due_s.values()]
-        d = self.missions.next_deadline()
-        if d is not None:
-            times.append(d)
-        return min(times) if times else None
-
-
-SUPPORTED_COMMANDS: dict[int, Callable[[AutopilotCore, list[float], float], tuple[int, list[Any]]]] = {
-    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: AutopilotCore._cmd_arm,
-    mavlink.MAV_CMD_DO_SET_MODE: AutopilotCore._cmd_do_set_mode,
-    mavlink.MAV_CMD_MISSION_START: AutopilotCore._cmd_mission_start,
-    mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: AutopilotCore._cmd_set_mission_current,
-    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: AutopilotCore._cmd_rtl,
-    mavlink.MAV_CMD_DO_CHANGE_SPEED: AutopilotCore._cmd_change_speed,
-    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: AutopilotCore._cmd_set_message_interval,
-    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: AutopilotCore._cmd_get_message_interval,
-    mavlink.MAV_CMD_REQUEST_MESSAGE: AutopilotCore._cmd_request_message,
-    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: AutopilotCore._cmd_request_capabilities,
-}
+        times = [t for t in (self.streams.next_deadline(), self.missions.next_deadline()) if t is not None]
+        return min(times, default=None)

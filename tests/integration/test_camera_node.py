@@ -28,7 +28,7 @@ from shared import topics  # noqa: E402
 from shared.codec import decode  # noqa: E402
 from shared.messages import CameraImage  # noqa: E402
 from shared.zenoh_config import session_json5  # noqa: E402
-from sim.autopilot.core import MODE_GUIDED  # noqa: E402
+from sim.autopilot.modes import MODE_GUIDED  # noqa: E402
 from sim.autopilot.server import SimProcess, SimServerConfig  # noqa: E402
 from sim.camera import Camera  # noqa: E402
 from sim.world_file import cell_of, load_world, resolve_world  # noqa: E402

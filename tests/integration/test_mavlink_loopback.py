@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from shared.clock import ScaledClock  # noqa: E402
 from shared.errors import CorobotError  # noqa: E402
-from sim.autopilot.core import MODE_GUIDED, MODE_MANUAL  # noqa: E402
+from sim.autopilot.modes import MODE_GUIDED, MODE_MANUAL  # noqa: E402
 from sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
 from vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
 

@@ -5,8 +5,10 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim.autopilot.core import CAPABILITIES, MODE_AUTO, MODE_GUIDED, AutopilotCore
+from sim.autopilot.core import AutopilotCore
 from sim.autopilot.missions import MissionProtocol
+from sim.autopilot.modes import MODE_AUTO, MODE_GUIDED
+from sim.autopilot.streams import CAPABILITIES
 
 GCS = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
 
