@@ -30,7 +30,9 @@ non-blocking :meth:`MavlinkVehicle.step` at a time:
   give up after ``mission_retries``), item 0 being home (ArduPilot's
   convention) and the waypoints MAV_FRAME_GLOBAL_RELATIVE_ALT_INT positions
   converted from local NED with the home position (flat earth). Then
-  MAV_CMD_MISSION_START and AUTO. Progress comes from MISSION_CURRENT.
+  MAV_CMD_MISSION_START and AUTO. Progress comes from MISSION_CURRENT. The
+  mission protocol itself (also download and clear) is
+  :class:`vehicle.mavlink_mission.MissionClient`'s.
 
 Positions: local NED metres from LOCAL_POSITION_NED, heading from ATTITUDE.
 Malformed traffic (BAD_DATA, refused signatures) is counted, logged and dropped.
@@ -47,7 +49,7 @@ import logging
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Literal, Sequence
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -59,6 +61,7 @@ from shared.clock import Clock, MonotonicClock  # noqa: E402
 from shared.errors import ConfigError, CorobotError  # noqa: E402
 from shared.mavlink_signing import signing_key_bytes  # noqa: E402
 from vehicle.interface import VehicleState  # noqa: E402
+from vehicle.mavlink_mission import MissionClient, MissionTransfer  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -67,8 +70,6 @@ MODE_GUIDED = mavlink.SUB_MODE_GUIDED  # ArduSub numbering (the simulator and Ar
 MODE_AUTO = mavlink.SUB_MODE_AUTO
 RESULT_NAMES = {getattr(mavlink, n): n for n in dir(mavlink)
                 if n.startswith("MAV_RESULT_") and n != "MAV_RESULT_ENUM_END"}
-MISSION_RESULT_NAMES = {getattr(mavlink, n): n for n in dir(mavlink)
-                        if n.startswith("MAV_MISSION_") and not n.startswith("MAV_MISSION_TYPE")}
 POSITION_ONLY_MASK = 0b0000_1101_1111_1000  # use x, y, z; ignore velocity, acceleration, yaw, yaw rate
 
 
@@ -125,21 +126,6 @@ class _Command:
     deadline_s: float = 0.0
 
 
-@dataclass(slots=True)
-class MissionTransfer:
-    """One mission-protocol operation run by the adapter. ``state``: busy, done or failed."""
-
-    kind: Literal["upload", "download", "clear"]
-    mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION
-    items: list[Any] = field(default_factory=list)  # upload: to send; download: received (MISSION_ITEM_INT)
-    count: int | None = None
-    state: str = "busy"
-    result: str = ""
-    last_sent: Any = None
-    retries_left: int = 0
-    deadline_s: float = 0.0
-
-
 class MavlinkVehicle:
     """VehicleInterface over MAVLink. construct -> setup() -> step(now)... -> shutdown()."""
 
@@ -154,7 +140,8 @@ class MavlinkVehicle:
         self.home: tuple[float, float, float, float, float, float] | None = None  # lat, lon, alt, x, y, z
         self.last_error: str | None = None
         self.bad_packets = 0
-        self.transfer: MissionTransfer | None = None
+        self.missions = MissionClient(self._send, timeout_s=self.config.mission_timeout_s,
+                                      retries=self.config.mission_retries, on_finish=self._on_transfer_finished)
         self.mission_seq: int | None = None
         self.mission_total: int | None = None
         self._last_hb_s: float | None = None
@@ -262,8 +249,8 @@ class MavlinkVehicle:
         if self.config.mode == "mission" and plan:
             self._mission_uploaded = False
             self._mission_started = False
-            if self.transfer is not None and self.transfer.state == "busy" and self.transfer.kind == "upload":
-                self._cancel_transfer()
+            if self.missions.busy and self.transfer.kind == "upload":
+                self.missions.cancel(self.target)
         # In mission mode GUIDED is wanted until the plan is uploaded, then AUTO (see _fly_mission).
         self._wanted_mode = MODE_GUIDED
 
@@ -298,25 +285,26 @@ class MavlinkVehicle:
             return
         self._request_info(now_s)
         self._pump_commands(now_s)
-        self._pump_transfer(now_s)
+        self.missions.pump(now_s)
         self._reconcile(now_s)
         self._fly(now_s)
 
     # -- mission operations beyond goto (download / clear), non-blocking ---------------------
+    @property
+    def transfer(self) -> MissionTransfer | None:
+        """The latest mission transfer (busy, done or failed), or None."""
+        return self.missions.transfer
+
     def start_mission_download(self, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> MissionTransfer:
-        return self._start_transfer(MissionTransfer(kind="download", mission_type=mission_type),
-                                    mavlink.MAVLink_mission_request_list_message(*self._tgt(), mission_type))
+        return self.missions.download(self._tgt(), mission_type, self._now)
 
     def start_mission_clear(self, mission_type: int = mavlink.MAV_MISSION_TYPE_ALL) -> MissionTransfer:
-        return self._start_transfer(MissionTransfer(kind="clear", mission_type=mission_type),
-                                    mavlink.MAVLink_mission_clear_all_message(*self._tgt(), mission_type))
+        return self.missions.clear(self._tgt(), mission_type, self._now)
 
     def start_mission_upload(self, items: list[Any], mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION
                              ) -> MissionTransfer:
         """Upload pymavlink MISSION_ITEM_INT messages (seq 0..n-1) of ``mission_type``."""
-        return self._start_transfer(MissionTransfer(kind="upload", mission_type=mission_type, items=list(items),
-                                                    count=len(items)),
-                                    mavlink.MAVLink_mission_count_message(*self._tgt(), len(items), mission_type))
+        return self.missions.upload(self._tgt(), items, mission_type, self._now)
 
     # -- internals: link -----------------------------------------------------------------------
     def _tgt(self) -> tuple[int, int]:
@@ -351,10 +339,9 @@ class MavlinkVehicle:
             cmd.on_done(None)
         self._cmd_inflight = None
         self._cmd_queue = []
-        if self.transfer is not None and self.transfer.state == "busy":
-            self.transfer.state, self.transfer.result = "failed", "link lost"
-            if self.transfer.kind == "upload" and self.config.mode == "mission":
-                self._mission_uploaded = False  # upload again when the link returns
+        lost = self.missions.abandon("link lost")
+        if lost is not None and lost.kind == "upload" and self.config.mode == "mission":
+            self._mission_uploaded = False  # upload again when the link returns
         self._av_requested_s = None if self.capabilities is None else self._av_requested_s
         self._last_setpoint = None
         self._reconcile_after_s = 0.0  # re-arm / re-mode as soon as the heartbeat returns
@@ -417,7 +404,7 @@ class MavlinkVehicle:
             self.mission_seq, self.mission_total = msg.seq, getattr(msg, "total", None)
         elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_COUNT", "MISSION_ITEM_INT",
                       "MISSION_ITEM"):
-            self._on_mission_msg(msg, now_s)
+            self.missions.on_message(msg, self.target, now_s)
         elif kind == "STATUSTEXT":
             log.info("autopilot says: %s", msg.text)
 
@@ -549,7 +536,7 @@ class MavlinkVehicle:
 
     def _fly_mission(self, now_s: float) -> None:
         if not self._mission_uploaded:
-            if self.home is None or (self.transfer is not None and self.transfer.state == "busy"):
+            if self.home is None or self.missions.busy:
                 return
             self._wanted_mode = MODE_GUIDED
             self.start_mission_upload(self._mission_items())
@@ -565,91 +552,10 @@ class MavlinkVehicle:
         if self.mission_seq is not None and self.mission_seq >= 1:
             self._plan_index = min(self.mission_seq - 1, len(self._plan) - 1)
 
-    # -- internals: mission protocol client -------------------------------------------------------
-    def _start_transfer(self, t: MissionTransfer, first: Any) -> MissionTransfer:
-        if self.transfer is not None and self.transfer.state == "busy":
-            self._cancel_transfer()
-        t.retries_left = self.config.mission_retries
-        self.transfer = t
-        self._transfer_send(t, first)
-        return t
-
-    def _transfer_send(self, t: MissionTransfer, msg: Any) -> None:
-        t.last_sent = msg
-        t.deadline_s = self._now + self.config.mission_timeout_s
-        self._send(msg)
-
-    def _cancel_transfer(self) -> None:
-        t = self.transfer
-        if t is None or t.state != "busy":
-            return
-        t.state, t.result = "failed", "cancelled"
-        if self.target is not None:
-            self._send(mavlink.MAVLink_mission_ack_message(*self.target, mavlink.MAV_MISSION_OPERATION_CANCELLED,
-                                                          t.mission_type))
-
-    def _finish(self, t: MissionTransfer, ok: bool, result: str) -> None:
-        t.state, t.result = ("done" if ok else "failed"), result
-        log.log(logging.INFO if ok else logging.WARNING, "mission %s (type %d) %s: %s", t.kind, t.mission_type,
-                t.state, result)
+    # -- internals: mission transfers --------------------------------------------------------------
+    def _on_transfer_finished(self, t: MissionTransfer, ok: bool, result: str) -> None:
+        # In mission mode, whether the autopilot holds the MISSION list decides when to start AUTO (_fly_mission).
         if t.kind == "upload" and self.config.mode == "mission" and t.mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
             self._mission_uploaded = ok
             if not ok:
                 self.last_error = f"mission upload failed: {result}"
-
-    def _pump_transfer(self, now_s: float) -> None:
-        t = self.transfer
-        if t is None or t.state != "busy" or now_s < t.deadline_s:
-            return
-        if t.retries_left <= 0:
-            self._finish(t, False, f"timeout after {self.config.mission_retries} retries")
-            return
-        t.retries_left -= 1
-        self._transfer_send(t, t.last_sent)
-
-    def _on_mission_msg(self, msg: Any, now_s: float) -> None:
-        t = self.transfer
-        if t is None or t.state != "busy" or getattr(msg, "mission_type", 0) != t.mission_type and \
-                not (t.kind == "clear" and msg.get_type() == "MISSION_ACK"):
-            return
-        kind = msg.get_type()
-        if kind == "MISSION_ACK":
-            ok = msg.type == mavlink.MAV_MISSION_ACCEPTED
-            if t.kind == "download" and ok:
-                return  # a download ends with *our* ack
-            self._finish(t, ok, MISSION_RESULT_NAMES.get(msg.type, str(msg.type)))
-            return
-        if t.kind == "upload" and kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            if not 0 <= msg.seq < len(t.items):
-                return
-            item = t.items[msg.seq]
-            if kind == "MISSION_REQUEST":  # legacy float item
-                item = mavlink.MAVLink_mission_item_message(
-                    item.target_system, item.target_component, item.seq, item.frame, item.command, item.current,
-                    item.autocontinue, item.param1, item.param2, item.param3, item.param4, item.x / 1e7,
-                    item.y / 1e7, item.z, item.mission_type)
-            t.retries_left = self.config.mission_retries
-            self._transfer_send(t, item)
-        elif t.kind == "download" and kind == "MISSION_COUNT":
-            if t.count is None:
-                t.count = msg.count
-            if msg.count == 0:
-                self._send(mavlink.MAVLink_mission_ack_message(*self._tgt(), mavlink.MAV_MISSION_ACCEPTED,
-                                                              t.mission_type))
-                self._finish(t, True, "empty")
-                return
-            self._request_next(t)
-        elif t.kind == "download" and kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
-            if t.count is None or msg.seq != len(t.items):
-                return
-            t.items.append(msg)
-            t.retries_left = self.config.mission_retries
-            if len(t.items) == t.count:
-                self._send(mavlink.MAVLink_mission_ack_message(*self._tgt(), mavlink.MAV_MISSION_ACCEPTED,
-                                                              t.mission_type))
-                self._finish(t, True, f"{t.count} items")
-            else:
-                self._request_next(t)
-
-    def _request_next(self, t: MissionTransfer) -> None:
-        self._transfer_send(t, mavlink.MAVLink_mission_request_int_message(*self._tgt(), len(t.items), t.mission_type))
