@@ -33,7 +33,7 @@ from link.endpoint import Delivered, Expired
 from link.presets import preset
 from link.simulator import TOPSIDE, VEHICLE, LinkSimulator
 from shared.codec import decode, encode
-from shared.messages import Ack, Heartbeat, Label, LabelRequest, MissionState, Telemetry, ack_for
+from shared.messages import Heartbeat, Label, LabelRequest, MissionState, Telemetry, ack_for
 from vehicle.executive import LabelEvent, QueryRequest
 from vehicle.thumbnail import encode_thumbnail
 
