@@ -28,7 +28,9 @@ from pathlib import Path
 
 from shared.cli_support import positive_float, positive_int
 
-PROCESSES = ("vehicle", "sim", "topside", "link")  # each side's hub (it listens) starts first
+# Each side's hub (it listens) starts first; the simulator last, because the vehicle's mission
+# starts once it hears the autopilot, and by then the relay should be carrying its messages.
+PROCESSES = ("vehicle", "topside", "link", "sim")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -305,5 +305,6 @@ class VehicleNode:
                          heading_rad=math.remainder(vs.heading_rad, 2 * math.pi) if vs else 0.0,
                          mission_step=self.step_index, reward_collected=self._interesting,
                          reward_estimated=estimated, labels_known=len(exe.labels),
-                         queries_pending=len(exe.pending), queue_depth=len(exe.unlabelled),
+                         queries_pending=len(exe.pending),
+                         queue_depth=int(getattr(self.transport, "link_queue_depth", 0)),
                          state=self.state, autopilot_ok=bool(vs and vs.link_ok))

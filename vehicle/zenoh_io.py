@@ -13,6 +13,7 @@ queryable on ``onboard/camera/image`` for the image at the current pose.
 from __future__ import annotations
 
 import collections
+import json
 import logging
 import time
 
@@ -33,6 +34,15 @@ class ZenohTransport:
         self.malformed = 0
         self._last_warning: dict[str, float] = {}
         self._subscriber = session.declare_subscriber(topics.vehicle_in_all(mission_id), self._on_sample)
+        # The relay's counters (local JSON, not shaped): how many of our messages wait for the modem.
+        self.link_queue_depth = 0
+        self._stats_subscriber = session.declare_subscriber(topics.link_stats(mission_id), self._on_stats)
+
+    def _on_stats(self, sample) -> None:
+        try:
+            self.link_queue_depth = int(json.loads(sample.payload.to_bytes())["directions"]["up"]["queued"])
+        except (ValueError, KeyError, TypeError):
+            self.malformed += 1
 
     def _on_sample(self, sample) -> None:
         key = str(sample.key_expr)
@@ -59,6 +69,7 @@ class ZenohTransport:
 
     def close(self) -> None:
         self._subscriber.undeclare()
+        self._stats_subscriber.undeclare()
         for p in self._publishers.values():
             p.undeclare()
 
