@@ -39,6 +39,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--delay-sigma", type=float, help=f"slow, lognormal: sigma (default {_D.delay_sigma})")
     parser.add_argument("--present-s", type=float, help=f"intermittent: present period, s (default {_D.present_s})")
     parser.add_argument("--absent-s", type=float, help=f"intermittent: absent period, s (default {_D.absent_s})")
+    parser.add_argument("--web-host", metavar="HOST",
+                        help=f"web: address the labelling page listens on (default {_D.web_host}; 0.0.0.0 for "
+                             f"every interface)")
+    parser.add_argument("--web-port", type=int, metavar="PORT",
+                        help=f"web: TCP port of the labelling page; 0 picks a free one and logs it "
+                             f"(default {_D.web_port})")
     parser.add_argument("--label-resend-s", type=float, metavar="S",
                         help=f"resend an unacknowledged label after S, doubling up to --label-resend-max-s "
                              f"(default {_D.label_resend_s})")
@@ -55,8 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 _FLAG_FIELDS = ("mission", "data_dir", "time_scale", "operator", "world", "operator_seed", "epsilon", "delay_s",
-                "delay_dist", "delay_sigma", "present_s", "absent_s", "label_resend_s", "label_resend_max_s",
-                "status_period_s", "exit_after_s")
+                "delay_dist", "delay_sigma", "present_s", "absent_s", "web_host", "web_port", "label_resend_s",
+                "label_resend_max_s", "status_period_s", "exit_after_s")
 
 
 def config_from_args(args: argparse.Namespace) -> StationConfig:

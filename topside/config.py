@@ -85,7 +85,8 @@ class StationConfig:
     connect: tuple[str, ...] = ()
     time_scale: float = 1.0
     node: str = "topside"
-    #: Backend: oracle, noisy, slow, intermittent (combinable: noisy+slow), or manual (terminal prompt).
+    #: Backend: oracle, noisy, slow, intermittent (combinable: noisy+slow), manual (terminal prompt)
+    #: or web (a labelling page at http://web_host:web_port/).
     operator: str = "oracle"
     world: str | None = None          # .npz with key "interest", bool (nx, ny)
     operator_seed: int = 0
@@ -95,6 +96,8 @@ class StationConfig:
     delay_sigma: float = 0.5          # slow, lognormal: sigma of the underlying normal
     present_s: float = 600.0          # intermittent: length of each present period, s
     absent_s: float = 300.0           # intermittent: length of each absent period, s
+    web_host: str = "127.0.0.1"       # web: address the labelling page listens on
+    web_port: int = 8080              # web: TCP port of the page; 0 picks a free one (logged)
     label_resend_s: float = 120.0     # first resend of an unacked Label after this, s
     label_resend_max_s: float = 1920.0  # backoff cap, s
     heartbeat_period_s: float = 1.0
@@ -129,6 +132,11 @@ class StationConfig:
         positive("delay_sigma", self.delay_sigma)
         positive("present_s", self.present_s)
         non_negative("absent_s", self.absent_s)
+        if not isinstance(self.web_host, str) or not self.web_host.strip():
+            raise ConfigError("web_host", f"must be a host name or address, got {self.web_host!r}")
+        if isinstance(self.web_port, bool) or not isinstance(self.web_port, int) or not 0 <= self.web_port <= 65535:
+            raise ConfigError("web_port", f"must be an integer port in 0..65535 (0 picks a free one), "
+                                          f"got {self.web_port!r}")
         positive("label_resend_s", self.label_resend_s)
         positive("label_resend_max_s", self.label_resend_max_s)
         if self.label_resend_max_s < self.label_resend_s:
@@ -153,5 +161,6 @@ class StationConfig:
         return OperatorSpec(kinds=parse_operator_kinds(self.operator), world=self.world, seed=self.operator_seed,
                             epsilon=self.epsilon, delay_s=self.delay_s, delay_dist=self.delay_dist,
                             delay_sigma=self.delay_sigma, present_s=self.present_s, absent_s=self.absent_s,
-                            images_dir=str(Path(self.data_dir) / "images"))
+                            images_dir=str(Path(self.data_dir) / "images"), web_host=self.web_host,
+                            web_port=self.web_port)
 

@@ -30,7 +30,8 @@ clock: time is the ``now`` it is handed (mission seconds).
 
 :class:`TerminalOperator` (``manual``) asks a human on the terminal: a reader
 thread collects ``y``/``n`` answers from stdin; ``poll`` only drains what it
-has read.
+has read. ``web`` is :class:`topside.web.WebOperator`: a labelling page served
+by a background HTTP thread.
 """
 
 from __future__ import annotations
@@ -52,14 +53,16 @@ from shared.messages import LabelRequest
 __all__ = [
     "Operator", "OperatorError", "OperatorSpec", "OracleOperator", "NoisyOperator", "SlowOperator",
     "IntermittentOperator", "TerminalOperator", "load_interest_map", "build_operator",
-    "BOT_KINDS", "OPERATOR_KINDS", "DELAY_DISTS", "parse_operator_kinds",
+    "BOT_KINDS", "HUMAN_KINDS", "OPERATOR_KINDS", "DELAY_DISTS", "parse_operator_kinds",
 ]
 
 log = logging.getLogger(__name__)
 
 #: Layers a scripted bot may combine with ``+`` (``noisy+slow``); all sit on the oracle.
 BOT_KINDS: tuple[str, ...] = ("oracle", "noisy", "slow", "intermittent")
-OPERATOR_KINDS: tuple[str, ...] = BOT_KINDS + ("manual",)
+#: Human operators: ``manual`` (terminal prompt), ``web`` (a labelling page, :mod:`topside.web`); never combined.
+HUMAN_KINDS: tuple[str, ...] = ("manual", "web")
+OPERATOR_KINDS: tuple[str, ...] = BOT_KINDS + HUMAN_KINDS
 DELAY_DISTS: tuple[str, ...] = ("exponential", "lognormal", "fixed")
 
 Answer = tuple[int, bool]
@@ -326,8 +329,9 @@ def parse_operator_kinds(text: str) -> tuple[str, ...]:
         if p not in OPERATOR_KINDS:
             raise ConfigError("operator", f"unknown operator {p!r} (known: {', '.join(OPERATOR_KINDS)}; "
                                           f"bots combine with '+', e.g. noisy+slow)")
-    if "manual" in parts and len(parts) > 1:
-        raise ConfigError("operator", "manual cannot be combined with bots")
+    for human in HUMAN_KINDS:
+        if human in parts and len(parts) > 1:
+            raise ConfigError("operator", f"{human} cannot be combined with other operators")
     if len(set(parts)) != len(parts):
         raise ConfigError("operator", f"repeated part in {text!r}")
     return parts
@@ -347,6 +351,8 @@ class OperatorSpec:
     present_s: float = 600.0
     absent_s: float = 300.0
     images_dir: str = "."
+    web_host: str = "127.0.0.1"   # web: address the labelling page listens on
+    web_port: int = 8080          # web: its TCP port; 0 picks a free one (logged)
 
 
 def build_operator(spec: OperatorSpec, interest: np.ndarray | None = None) -> Operator:
@@ -354,6 +360,10 @@ def build_operator(spec: OperatorSpec, interest: np.ndarray | None = None) -> Op
     kinds: Iterable[str] = spec.kinds
     if tuple(kinds) == ("manual",):
         return TerminalOperator(spec.images_dir)
+    if tuple(kinds) == ("web",):
+        from topside.web import WebOperator  # the HTTP server starts on the backend's first use
+
+        return WebOperator(spec.images_dir, host=spec.web_host, port=spec.web_port)
     if interest is None:
         interest = load_interest_map(spec.world)
     noise_ss, delay_ss = np.random.SeedSequence(spec.seed).spawn(2)

@@ -1,0 +1,252 @@
+"""The web operator backend (topside/web.py): its HTTP API on a real loopback socket, and its poll contract."""
+
+from __future__ import annotations
+
+import io
+import json
+import socket
+import urllib.error
+import urllib.request
+
+import pytest
+from PIL import Image
+
+from shared.errors import ConfigError
+from shared.messages import LabelRequest
+from topside.config import StationConfig
+from topside.operators import OperatorSpec, build_operator, parse_operator_kinds
+from topside.web import WebOperator
+
+MISSION = "webtest"
+
+
+def tiny_jpeg(colour=(200, 40, 40)) -> bytes:
+    buf = io.BytesIO()
+    Image.new("RGB", (16, 12), colour).save(buf, format="JPEG", quality=80)
+    return buf.getvalue()
+
+
+def make_request(image_id: int, stamp_s: float, jpeg: bytes, **kw) -> LabelRequest:
+    fields = dict(mission_id=MISSION, image_id=image_id, stamp_s=stamp_s, north_m=10.5 + image_id,
+                  east_m=-3.25, cell_ix=3 + image_id, cell_iy=7, jpeg=jpeg, selector="regret", utility=0.125,
+                  rank_of=12)
+    fields.update(kw)
+    return LabelRequest(**fields)
+
+
+@pytest.fixture
+def web(tmp_path):
+    images = tmp_path / "images"
+    images.mkdir()
+    op = WebOperator(images, host="127.0.0.1", port=0)
+    op.setup()
+    yield op
+    op.close()
+
+
+def ask_stored(op: WebOperator, image_id: int, stamp_s: float, **kw) -> bytes:
+    """As the station does: the image on disk in <data>/images/<id>.jpg, then ask."""
+    jpeg = tiny_jpeg()
+    (op.images_dir / f"{image_id}.jpg").write_bytes(jpeg)
+    op.ask(make_request(image_id, stamp_s, jpeg, **kw), now=stamp_s + 1.0)
+    return jpeg
+
+
+def get(op: WebOperator, path: str):
+    with urllib.request.urlopen(op.url.rstrip("/") + path, timeout=5) as resp:
+        return resp.status, resp.headers.get("Content-Type"), resp.read()
+
+
+def get_json(op: WebOperator, path: str):
+    status, ctype, body = get(op, path)
+    assert status == 200 and ctype.startswith("application/json")
+    return json.loads(body)
+
+
+def post(op: WebOperator, body, path: str = "/api/label", content_type: str = "application/json"):
+    """``(status, parsed JSON)``, for errors too."""
+    data = body if isinstance(body, bytes) else json.dumps(body).encode()
+    req = urllib.request.Request(op.url.rstrip("/") + path, data=data, method="POST",
+                                 headers={"Content-Type": content_type})
+    try:
+        with urllib.request.urlopen(req, timeout=5) as resp:
+            return resp.status, json.loads(resp.read())
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.loads(exc.read())
+
+
+def test_pending_lists_requests_newest_first_with_why_they_were_sent(web):
+    ask_stored(web, 1, 10.0)
+    ask_stored(web, 2, 20.0, selector="entropy", utility=None, rank_of=None)
+    data = get_json(web, "/api/pending")
+    assert data["operator"] == web.name == "web"
+    assert [p["image_id"] for p in data["pending"]] == [2, 1]
+    second, first = data["pending"]
+    assert first["selector"] == "regret" and first["utility"] == pytest.approx(0.125) and first["rank_of"] == 12
+    assert (first["cell_ix"], first["cell_iy"]) == (4, 7) and first["north_m"] == pytest.approx(11.5)
+    assert first["asked_s"] == 11.0 and first["image_url"] == "/images/1.jpg"
+    assert second["selector"] == "entropy" and second["utility"] is None and second["rank_of"] is None
+    assert data["recent"] == []
+
+
+def test_page_and_thumbnails_are_served(web):
+    jpeg = ask_stored(web, 1, 10.0)
+    status, ctype, body = get(web, "/")
+    assert status == 200 and ctype.startswith("text/html")
+    page = body.decode()
+    assert "Interesting" in page and "Not interesting" in page and "/api/pending" in page
+    assert "http://" not in page and "https://" not in page  # nothing fetched from outside (no internet)
+    status, ctype, body = get(web, "/images/1.jpg")
+    assert (status, ctype, body) == (200, "image/jpeg", jpeg) and body[:2] == b"\xff\xd8"
+
+
+def test_thumbnail_falls_back_to_the_request_bytes(web):
+    jpeg = tiny_jpeg((0, 0, 255))
+    web.ask(make_request(5, 1.0, jpeg), now=1.0)  # no file on disk
+    assert get(web, "/images/5.jpg")[2] == jpeg
+
+
+def test_labels_posted_reach_poll_once(web):
+    ask_stored(web, 1, 10.0)
+    ask_stored(web, 2, 20.0)
+    assert web.poll(30.0) == []
+    assert post(web, {"image_id": 2, "interesting": True}) == (200, {"ok": True, "image_id": 2, "interesting": True})
+    assert post(web, {"image_id": 1, "interesting": False})[0] == 200
+    assert web.poll(31.0) == [(2, True), (1, False)]
+    assert web.poll(32.0) == []
+    data = get_json(web, "/api/pending")
+    assert data["pending"] == []
+    assert [(r["image_id"], r["interesting"]) for r in data["recent"]] == [(1, False), (2, True)]
+    assert data["recent"][0]["answered_utc"].endswith("+00:00")
+
+
+@pytest.mark.parametrize("body, status, words", [
+    (b"not json", 400, "not JSON"),
+    (b"\xff\xfe", 400, "not JSON"),
+    ([1, 2], 400, "JSON object"),
+    ({"image_id": 1}, 400, "missing field interesting"),
+    ({"interesting": True}, 400, "missing field image_id"),
+    ({"image_id": "1", "interesting": True}, 400, "image_id must be"),
+    ({"image_id": 1.5, "interesting": True}, 400, "image_id must be"),
+    ({"image_id": True, "interesting": True}, 400, "image_id must be"),
+    ({"image_id": -1, "interesting": True}, 400, "image_id must be"),
+    ({"image_id": 1, "interesting": "yes"}, 400, "interesting must be true or false"),
+    ({"image_id": 1, "interesting": 1}, 400, "interesting must be true or false"),
+    ({"image_id": 1, "interesting": True, "extra": 0}, 400, "unknown field(s) extra"),
+    ({"image_id": 99, "interesting": True}, 404, "no label request for image 99"),
+])
+def test_bad_labels_are_refused_with_a_reason(web, body, status, words):
+    ask_stored(web, 1, 10.0)
+    code, reply = post(web, body)
+    assert code == status and words in reply["error"]
+    assert web.poll(11.0) == []
+    # the server is still up and the request still waiting
+    assert [p["image_id"] for p in get_json(web, "/api/pending")["pending"]] == [1]
+    assert post(web, {"image_id": 1, "interesting": True})[0] == 200
+    assert web.poll(12.0) == [(1, True)]
+
+
+def test_second_answer_is_a_conflict(web):
+    ask_stored(web, 1, 10.0)
+    assert post(web, {"image_id": 1, "interesting": True})[0] == 200
+    code, reply = post(web, {"image_id": 1, "interesting": False})
+    assert code == 409 and "image 1 was already labelled interesting" in reply["error"]
+    assert web.poll(11.0) == [(1, True)]
+    code, reply = post(web, {"image_id": 1, "interesting": False})  # polled, still answered
+    assert code == 409
+    assert web.poll(12.0) == []
+
+
+def test_other_bad_requests(web):
+    code, reply = post(web, {"image_id": 1, "interesting": True}, path="/api/nope")
+    assert code == 404 and "/api/nope" in reply["error"]
+    code, reply = post(web, b"x" * 20000)
+    assert code == 413 and "too large" in reply["error"]
+    for path in ("/nope", "/images/../../etc/passwd", "/images/7.jpg", "/images/x.jpg"):
+        with pytest.raises(urllib.error.HTTPError) as err:
+            get(web, path)
+        assert err.value.code == 404 and "error" in json.loads(err.value.read())
+    # a garbage request line: the server answers the next client as before
+    with socket.create_connection(("127.0.0.1", web.port), timeout=5) as s:
+        s.sendall(b"\x00\x01garbage\r\n\r\n")
+        s.recv(1024)
+    assert get_json(web, "/api/pending")["pending"] == []
+
+
+def test_asked_again_after_a_restart_appears_again(tmp_path):
+    images = tmp_path / "images"
+    images.mkdir()
+    jpeg = tiny_jpeg()
+    (images / "3.jpg").write_bytes(jpeg)
+    with WebOperator(images, port=0) as first:
+        first.ask(make_request(3, 5.0, jpeg), now=5.0)
+        first.ask(make_request(4, 6.0, jpeg), now=6.0)
+        assert post(first, {"image_id": 4, "interesting": True})[0] == 200
+        # the station died before polling: nothing was stored for either image
+    with WebOperator(images, port=0) as second:  # the restarted station asks stored, unlabelled requests again
+        second.ask(make_request(3, 5.0, jpeg), now=100.0)
+        second.ask(make_request(4, 6.0, jpeg), now=100.0)
+        assert [p["image_id"] for p in get_json(second, "/api/pending")["pending"]] == [4, 3]
+        assert post(second, {"image_id": 3, "interesting": False})[0] == 200
+        assert second.poll(101.0) == [(3, False)]
+        # the same backend asked again once its answer was delivered (a core restarted in-process)
+        second.ask(make_request(3, 5.0, jpeg), now=102.0)
+        assert [p["image_id"] for p in get_json(second, "/api/pending")["pending"]] == [4, 3]
+
+
+def test_asking_twice_is_harmless(web):
+    ask_stored(web, 1, 10.0)
+    ask_stored(web, 1, 10.0)
+    assert len(get_json(web, "/api/pending")["pending"]) == 1
+    assert post(web, {"image_id": 1, "interesting": True})[0] == 200
+    ask_stored(web, 1, 10.0)  # answered, not yet polled: still answered
+    assert web.poll(11.0) == [(1, True)]
+    assert get_json(web, "/api/pending")["pending"] == []
+
+
+def test_starts_on_first_use_and_close_stops_it(tmp_path):
+    op = WebOperator(tmp_path, port=0)
+    assert op.poll(0.0) == []  # first use starts the server
+    port = op.port
+    assert port != 0 and get_json(op, "/api/pending")["pending"] == []
+    op.close()
+    op.close()
+    with pytest.raises(OSError):
+        socket.create_connection(("127.0.0.1", port), timeout=1).close()
+
+
+def test_busy_port_is_a_config_error(web, tmp_path):
+    other = WebOperator(tmp_path, port=web.port)
+    with pytest.raises(ConfigError, match="web_port"):
+        other.setup()
+
+
+def test_registered_as_operator_kind_web(tmp_path):
+    assert parse_operator_kinds("web") == ("web",)
+    for bad in ("web+noisy", "manual+web"):
+        with pytest.raises(ConfigError, match="operator"):
+            parse_operator_kinds(bad)
+    config = StationConfig(operator="web", data_dir=str(tmp_path), web_port=0)
+    config.validate()
+    op = build_operator(config.operator_spec())
+    assert isinstance(op, WebOperator) and op.port == 0 and op.host == "127.0.0.1"
+    assert op.images_dir == tmp_path / "images"
+    assert isinstance(build_operator(OperatorSpec(kinds=("web",))), WebOperator)
+    for bad in (-1, 65536, 1.5, True):
+        with pytest.raises(ConfigError, match="web_port"):
+            StationConfig(operator="web", web_port=bad).validate()
+    with pytest.raises(ConfigError, match="web_host"):
+        StationConfig(operator="web", web_host="").validate()
+
+
+def test_cli_flags(tmp_path):
+    import argparse
+
+    from topside import cli
+
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    config = cli.config_from_args(parser.parse_args(["--operator", "web", "--web-port", "0", "--web-host", "::1"]))
+    assert (config.operator, config.web_port, config.web_host) == ("web", 0, "::1")
+    defaults = cli.config_from_args(parser.parse_args([]))
+    assert (defaults.web_host, defaults.web_port) == ("127.0.0.1", 8080)
