@@ -121,7 +121,7 @@ class WebOperator:
         server.operator = self  # type: ignore[attr-defined]
         self._server = server
         self.port = server.server_address[1]
-        self._thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.2},
+        self._thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.05},
                                         name="web-operator", daemon=True)
         self._thread.start()
         log.info("web operator: label images at %s", self.url)
@@ -380,7 +380,7 @@ function card(r) {
   c.appendChild(el("h3", {}, "Image " + r.image_id));
   const m = el("p", {"class": "meta"});
   const why = "chosen by " + r.selector + (r.utility !== null ? ", utility " + num(r.utility, 3) : "") +
-              (r.rank_of !== null ? ", best of " + r.rank_of : "");
+              (r.rank_of !== null ? ", best of " + r.rank_of + " candidates" : "");
   for (const line of ["cell (" + r.cell_ix + ", " + r.cell_iy + "), north " + Number(r.north_m).toFixed(1) +
                       " m, east " + Number(r.east_m).toFixed(1) + " m", why,
                       "sent at mission t = " + Number(r.stamp_s).toFixed(1) + " s"]) {

@@ -250,3 +250,27 @@ def test_cli_flags(tmp_path):
     assert (config.operator, config.web_port, config.web_host) == ("web", 0, "::1")
     defaults = cli.config_from_args(parser.parse_args([]))
     assert (defaults.web_host, defaults.web_port) == ("127.0.0.1", 8080)
+
+
+def test_with_the_station_core(tmp_path):
+    """A request through StationCore reaches the page; the click becomes a stored, published Label; a restart re-asks."""
+    from shared.messages import Label
+    from topside.core import StationCore
+    from topside.store import Store
+
+    config = StationConfig(mission=MISSION, data_dir=str(tmp_path / "data"), operator="web", web_port=0)
+    published: list = []
+    with build_operator(config.operator_spec()) as op:
+        core = StationCore(config, Store(config.data_dir), op, published.append, now=0.0)
+        core.handle_message(make_request(1, 1.0, tiny_jpeg()), 1.0)
+        core.handle_message(make_request(2, 2.0, tiny_jpeg()), 2.0)
+        assert get(op, "/images/1.jpg")[2][:2] == b"\xff\xd8"  # served from <data>/images, written by the store
+        assert post(op, {"image_id": 2, "interesting": True})[0] == 200
+        core.step(3.0)
+        labels = [m for m in published if isinstance(m, Label)]
+        assert [(m.image_id, m.interesting, m.operator) for m in labels] == [(2, True, "web")]
+        core.close()
+    with build_operator(config.operator_spec()) as op:  # restart: image 1 is still unlabelled
+        core = StationCore(config, Store(config.data_dir), op, published.append, now=10.0)
+        assert [p["image_id"] for p in get_json(op, "/api/pending")["pending"]] == [1]
+        core.close()
