@@ -151,6 +151,8 @@ def run(args: argparse.Namespace) -> int:
     from sim.world_file import resolve_world, save_world
     from shared.errors import ConfigError
 
+    from vehicle.executive import ExecutiveConfig
+    ExecutiveConfig(selector=args.selector).validate()  # fail before starting anything
     out = args.out or Path("runs") / f"rehearsal-{datetime.now():%Y%m%d-%H%M%S}"
     if (out / "vehicle" / "observations.jsonl").exists():
         raise ConfigError("out", f"{out} already holds a mission: choose a new --out")
@@ -173,8 +175,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         for name in PROCESSES:
             procs[name] = start(name, argvs[name], out)
-        monitor = Monitor(argvs["vehicle"][argvs["vehicle"].index("--listen") + 1], args.mission)
-        wait_for_vehicle(procs, monitor, args, timeout_s, interrupted)
+        try:
+            monitor = Monitor(argvs["vehicle"][argvs["vehicle"].index("--listen") + 1], args.mission)
+        except Exception as exc:  # the vehicle never came up: say why, from its own output
+            print(f"cannot watch the mission ({exc}); {early_exits(procs, out) or 'no process exited'}",
+                  file=sys.stderr)
+        else:
+            wait_for_vehicle(procs, monitor, args, timeout_s, interrupted, out)
     finally:
         codes = stop_all(procs)
         if monitor is not None:
@@ -188,7 +195,17 @@ def run(args: argparse.Namespace) -> int:
     return 0 if summary["ok"] else 1
 
 
-def wait_for_vehicle(procs, monitor, args, timeout_s: float, interrupted: threading.Event) -> None:
+def early_exits(procs: dict[str, subprocess.Popen], out: Path) -> str:
+    """'<name> exited with N: <its last output line>' for every process that already stopped."""
+    lines = []
+    for name, p in procs.items():
+        if p.poll() is not None:
+            tail = [line for line in (out / f"{name}.out").read_text().splitlines() if line.strip()][-1:]
+            lines.append(f"{name} exited with {p.returncode}: {tail[0] if tail else '(no output)'}")
+    return "; ".join(lines)
+
+
+def wait_for_vehicle(procs, monitor, args, timeout_s: float, interrupted: threading.Event, out: Path) -> None:
     from tqdm import tqdm
     deadline = time.monotonic() + timeout_s
     with tqdm(total=args.steps, unit="step", disable=args.no_progress, desc="mission") as bar:
@@ -197,9 +214,8 @@ def wait_for_vehicle(procs, monitor, args, timeout_s: float, interrupted: thread
             bar.set_postfix_str(monitor.state)
             if procs["vehicle"].poll() is not None:
                 break
-            crashed = [n for n, p in procs.items() if p.poll() is not None]
-            if crashed:
-                print(f"\nprocess {', '.join(crashed)} exited early; see its .out file", file=sys.stderr)
+            if any(p.poll() is not None for p in procs.values()):
+                print(f"\n{early_exits(procs, out)} (logs in {out})", file=sys.stderr)
                 break
             if time.monotonic() > deadline:
                 print(f"\ngave up after {timeout_s:.0f} s", file=sys.stderr)

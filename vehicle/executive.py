@@ -50,7 +50,11 @@ class ExecutiveConfig:
 
     def validate(self) -> None:
         from shared.config import positive
-        make_selector(self.selector)
+        from shared.errors import ConfigError
+        try:
+            make_selector(self.selector)
+        except ValueError as exc:
+            raise ConfigError("selector", str(exc)) from None
         positive("reward_C", self.reward_C)
         positive("max_pending_queries", self.max_pending_queries)
         positive("entropy_max_cells", self.entropy_max_cells)

@@ -20,6 +20,12 @@ def corobot(*args, cwd=None, timeout=120):
     (["experiment", "--quick", "--full"], "not allowed with argument"),
     (["plot", "{tmp}"], "holds no results.jsonl"),
     (["nonsense"], "invalid choice"),
+    (["link", "--preset", "foo"], "unknown preset 'foo'"),
+    (["sim", "--world", "voronoi:x"], "SEED must be a whole number"),
+    (["topside", "--operator", "bogus", "--data", "{tmp}/t"], "unknown operator 'bogus'"),
+    (["vehicle", "--world", "{tmp}/missing.npz"], "world file not found"),
+    (["rehearse", "--selector", "nope", "--out", "{tmp}/r"], "unknown selector 'nope'"),
+    (["rehearse", "--preset", "nope", "--out", "{tmp}/r"], "unknown preset 'nope'"),
 ])
 def test_bad_input_gives_a_clear_error(tmp_path, args, message):
     result = corobot(*[a.replace("{tmp}", str(tmp_path)) for a in args])
