@@ -147,6 +147,8 @@ def main(config: VehicleProcessConfig, stop: threading.Event | None = None) -> i
 def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     config.validate()
+    from vehicle.prior import load_prior
+    load_prior(config.world)  # a bad world file is reported before anything is written
     data_dir = Path(config.data_dir or f"vehicle-data/{config.node.mission_id}")
     setup_logging(args.log_level, data_dir / "vehicle.log")
     with stop_on_signals() as stop:

@@ -28,7 +28,7 @@ def corobot(*args, cwd=None, timeout=120):
     (["rehearse", "--preset", "nope", "--out", "{tmp}/r"], "unknown preset 'nope'"),
 ])
 def test_bad_input_gives_a_clear_error(tmp_path, args, message):
-    result = corobot(*[a.replace("{tmp}", str(tmp_path)) for a in args])
+    result = corobot(*[a.replace("{tmp}", str(tmp_path)) for a in args], cwd=tmp_path)
     assert result.returncode == 2
     assert message in result.stderr
     assert "Traceback" not in result.stderr
