@@ -372,3 +372,6 @@ class StationCore:
 
     def close(self) -> None:
         self.store.close()
+        close_operator = getattr(self.operator, "close", None)
+        if callable(close_operator):  # e.g. the web operator's HTTP server
+            close_operator()
