@@ -68,9 +68,10 @@ def run(args: argparse.Namespace) -> int:
     from sim.experiment import EXAMPLES_FILE, run_examples, run_study
     config = study_config(args)
     out = args.out or Path("results") / ("full" if args.full else "quick")
+    presets = f" + {len(config.link_presets)} link presets" if config.link_presets else ""
     print(f"study: {', '.join(config.experiments)}; {config.n_maps} maps x {config.n_trials} trials x "
-          f"{len(config.periods)} periods x {len(config.selectors)} selectors = {config.n_rollouts} rollouts "
-          f"of {config.n_steps} steps -> {out}")
+          f"({len(config.periods)} periods{presets}) x {len(config.selectors)} selectors = {config.n_rollouts} "
+          f"rollouts of {config.n_steps} steps -> {out}")
     run_study(config, out, workers=args.workers, progress=not args.no_progress)
     if not (out / EXAMPLES_FILE).exists():
         run_examples(config, out)
