@@ -66,7 +66,10 @@ def protocol_text(protocol: Mapping, experiment: str, records: Iterable[dict] = 
     n_trials = protocol.get("n_trials", "?")
     periods = protocol.get("periods")
     parts = [f"{experiment}: {n_maps} maps × {n_trials} trials", f"{protocol.get('n_steps', '?')} steps"]
-    if periods:
+    presets = _preset_names(records, experiment)
+    if presets:  # link mode: each preset sits at its idle request-to-label round trip
+        parts.append("link presets " + ", ".join(f"{n} ({p:g})" for p, n in sorted(presets.items())))
+    elif periods:
         parts.append(f"periods {_fmt_list(periods)}")
     parts.append(f"seed {protocol.get('seed', '?')}")
     present = {r["map"] for r in S.rollouts(records, experiment)}
@@ -75,11 +78,18 @@ def protocol_text(protocol: Mapping, experiment: str, records: Iterable[dict] = 
     return ", ".join(parts)
 
 
-def _log_x(ax, periods: list[float]) -> None:
+def _preset_names(records: Iterable[dict], experiment: str) -> dict[float, str]:
+    """period -> link preset name, for link-mode rollouts (records carrying a "preset")."""
+    return {r["period"]: r["preset"] for r in S.rollouts(records, experiment) if r.get("preset")}
+
+
+def _log_x(ax, periods: list[float], names: Mapping[float, str] | None = None) -> None:
     ax.set_xscale("log")
     if periods:
         ax.set_xticks(periods)
-        ax.set_xticklabels([f"{p:g}" for p in periods])
+        names = names or {}
+        ax.set_xticklabels([f"{p:g} {names[p]}" if p in names else f"{p:g}" for p in periods],
+                           **({"rotation": 30, "ha": "right", "fontsize": 8} if names else {}))
         ax.minorticks_off()
         lo, hi = min(periods), max(periods)
         ax.set_xlim(lo / 1.4, hi * 1.4)
@@ -124,7 +134,7 @@ def fig_reward_and_cross_entropy(records: list[dict], experiment: str, protocol:
     if not sels:
         _empty(ax_r, f"no rollouts for {experiment}")
         _empty(ax_c, f"no rollouts for {experiment}")
-    _log_x(ax_c, periods)
+    _log_x(ax_c, periods, _preset_names(records, experiment))
     ax_r.set_ylabel(REWARD_LABEL)
     ax_c.set_ylabel(CE_LABEL)
     ax_c.set_xlabel(PERIOD_LABEL + " — small = high bandwidth")
@@ -170,7 +180,7 @@ def fig_paired_differences(records: list[dict], experiment: str, protocol: Mappi
         if not drawn:
             _empty(ax, f"reference selector {reference!r} absent" if not has_ref else "no paired data")
         ax.grid(True, alpha=0.3)
-    _log_x(axes[1], periods)
+    _log_x(axes[1], periods, _preset_names(records, experiment))
     axes[0].set_ylabel(f"Δ {REWARD_LABEL}")
     axes[1].set_ylabel(f"Δ {CE_LABEL}")
     axes[1].set_xlabel(PERIOD_LABEL + " — small = high bandwidth")

@@ -221,3 +221,13 @@ def test_topic_image_brightness_tracks_concentration():
     rgb, colours = P.topic_image(z)
     assert np.allclose(rgb[0, 0], colours[0])
     assert np.allclose(rgb[0, 1], 0.25 * np.asarray(colours[0]))
+
+
+def test_link_mode_figures_name_their_presets():
+    from sim.plots import protocol_text
+    records = [dict(kind="rollout", experiment="voronoi+link", map=0, trial=0, selector="regret", period=p,
+                    preset=name, reward_rate=0.5, cross_entropy=0.7) for p, name in ((8.0, "whoi-psk5"),
+                                                                                      (96.0, "whoi-fsk0"))]
+    text = protocol_text({"n_maps": 1, "n_trials": 1, "n_steps": 300, "periods": [1], "seed": 0},
+                         "voronoi+link", records)
+    assert "link presets whoi-psk5 (8), whoi-fsk0 (96)" in text and "periods" not in text
