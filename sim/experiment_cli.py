@@ -1,6 +1,6 @@
 """Run the paper's study (experiments 1 and 2) in one process under simulated time.
 
-Without flags it runs a small default (--quick, about two minutes on 2 cores);
+Without flags it runs a small default (--quick, about 80 s on 2 cores);
 --full runs the paper's protocol (30 maps x 36 trials per point). Results are
 written incrementally to OUT/results.jsonl, so rerunning the same command
 resumes an interrupted study; figures and a summary table go to OUT/figures
