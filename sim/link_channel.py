@@ -23,11 +23,11 @@ at step ceil(t / step_s), the first step that starts after it arrived.
 
 from __future__ import annotations
 
+import functools
 import math
+from dataclasses import dataclass
 
 import numpy as np
-
-from dataclasses import dataclass
 
 from link.endpoint import Delivered, Expired
 from link.presets import preset
@@ -35,17 +35,8 @@ from link.simulator import TOPSIDE, VEHICLE, LinkSimulator
 from shared.codec import decode, encode
 from shared.messages import Heartbeat, Label, LabelRequest, MissionState, Telemetry, ack_for
 from vehicle.executive import LabelEvent, QueryRequest
+from vehicle.node import label_request_message
 from vehicle.thumbnail import encode_thumbnail
-
-
-def label_request_message(request: QueryRequest, jpeg: bytes, *, mission_id: str, cell_size_m: float,
-                          stamp_s: float) -> LabelRequest:
-    """The LabelRequest the vehicle sends for an executive's query (shared with the vehicle process)."""
-    ix, iy = request.cell
-    return LabelRequest(mission_id=mission_id, image_id=request.image_id, stamp_s=stamp_s,
-                        north_m=ix * cell_size_m, east_m=iy * cell_size_m, cell_ix=ix, cell_iy=iy, jpeg=jpeg,
-                        topics=None, selector=request.selector, utility=request.utility,
-                        rank_of=request.n_candidates)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -163,6 +154,7 @@ class LinkChannel:
                     self._released.append(image_id)
 
 
+@functools.lru_cache(maxsize=64)
 def nominal_period_steps(preset_name: str, *, step_s: float = 1.0, thumbnail_bytes: int = 300,
                          **overrides) -> float:
     """Steps from a request to its label on an idle, loss-free link (no background traffic)."""

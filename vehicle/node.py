@@ -40,6 +40,19 @@ from vehicle.thumbnail import encode_thumbnail
 log = logging.getLogger(__name__)
 
 
+def label_request_message(query, jpeg: bytes, *, mission_id: str, cell_size_m: float,
+                          stamp_s: float) -> LabelRequest:
+    """The LabelRequest sent for an executive's :class:`~vehicle.executive.QueryRequest`.
+
+    One builder for the vehicle process and the in-process link mode (sim/link_channel.py),
+    so both put the same bytes on the link.
+    """
+    ix, iy = query.cell
+    return LabelRequest(mission_id=mission_id, image_id=query.image_id, stamp_s=stamp_s,
+                        north_m=ix * cell_size_m, east_m=iy * cell_size_m, cell_ix=ix, cell_iy=iy, jpeg=jpeg,
+                        selector=query.selector, utility=query.utility, rank_of=query.n_candidates)
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class VehicleNodeConfig:
     mission_id: str = "demo"
@@ -209,11 +222,9 @@ class VehicleNode:
             log.warning("no stored image %d to send", query.image_id)
             return
         jpeg = encode_thumbnail(rgb, max_bytes=self.config.thumbnail_bytes)
-        ix, iy = query.cell
-        msg = LabelRequest(mission_id=self.config.mission_id, image_id=query.image_id, stamp_s=now_s,
-                           north_m=ix * self.cell_size_m, east_m=iy * self.cell_size_m, cell_ix=ix, cell_iy=iy,
-                           jpeg=jpeg, selector=query.selector, utility=query.utility, rank_of=query.n_candidates)
-        self.store.save_request({"image_id": query.image_id, "stamp_s": now_s, "cell": [ix, iy],
+        msg = label_request_message(query, jpeg, mission_id=self.config.mission_id, cell_size_m=self.cell_size_m,
+                                    stamp_s=now_s)
+        self.store.save_request({"image_id": query.image_id, "stamp_s": now_s, "cell": list(query.cell),
                                  "selector": query.selector, "utility": query.utility,
                                  "n_candidates": query.n_candidates, "jpeg_bytes": len(jpeg)})
         self.transport.publish(msg)
