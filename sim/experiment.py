@@ -180,17 +180,8 @@ def unit_key(record: dict) -> tuple[str, int, int]:
 
 def read_results(out_dir: Path) -> list[dict]:
     """Every complete record in ``results.jsonl`` (a torn last line is skipped)."""
-    path = Path(out_dir) / RESULTS_FILE
-    if not path.exists():
-        return []
-    records = []
-    with path.open() as f:
-        for line in f:
-            try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue  # a write cut short by an interruption: that unit reruns
-    return records
+    from vehicle.store import read_jsonl
+    return read_jsonl(Path(out_dir) / RESULTS_FILE)  # a write cut short by an interruption: that unit reruns
 
 
 def completed_units(config: StudyConfig, records: list[dict]) -> set[tuple[str, int, int]]:

@@ -37,8 +37,9 @@ def summarise(out: Path, exit_codes: dict[str, int]) -> dict:
     v_labels = read_jsonl(out / "vehicle" / "labels.jsonl")
     t_requests = read_jsonl(out / "topside" / "requests.jsonl")
     t_labels = read_jsonl(out / "topside" / "labels.jsonl")
-    correct = sum(bool(interest[tuple(r["cell"])]) == bool(lab["interesting"])
-                  for lab in v_labels for r in observations if r["image_id"] == lab["image_id"])
+    cell_of = {r["image_id"]: tuple(r["cell"]) for r in observations}
+    correct = sum(bool(interest[cell_of[lab["image_id"]]]) == bool(lab["interesting"])
+                  for lab in v_labels if lab["image_id"] in cell_of)
     link = _link_stats(out)
     summary = {
         "steps": steps,
