@@ -11,6 +11,13 @@ Theory of operation: ``Executive.step(inputs)`` runs one turn of the loop --
 4. ask: if a request slot is free, the selector picks one unlabelled image
    and a :class:`QueryRequest` is emitted.
 
+``step`` is ``finish_step(inp, plan_step(inp))``: steps 1-3 (``plan_step``,
+returning a :class:`StepPlan`) and step 4 (``finish_step``). Only step 4
+depends on the selector, and only through :meth:`selection_candidates`
+images: a selection among one candidate picks it whatever the selector (the
+study runs the rollouts of every selector as one until a selection has two,
+then forks them -- :func:`sim.study.mission.run_missions`).
+
 It does no I/O and reads no clock: time comes in ``StepInput.now_s`` and the
 caller (experiment runner, vehicle process) moves the vehicle and carries the
 requests. Randomness: the planner and the selector draw from separate
@@ -33,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vehicle.observation import ObservationModel
-from vehicle.planner import Planner, PlannerConfig
+from vehicle.planner import Planner, PlannerConfig, TrajectorySet
 from vehicle.reward import RewardModel, augment, sigmoid
 from vehicle.selectors import QueryContext, make_selector, query
 
@@ -109,6 +116,14 @@ class StepOutput:
     query: QueryRequest | None
     planned_reward: float  # predicted reward of the best trajectory
     n_candidates: int
+
+
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class StepPlan:
+    """What :meth:`Executive.plan_step` decided: this step's candidate trajectories and the best one."""
+    trajectories: TrajectorySet
+    scores: np.ndarray  # (K,) predicted reward of each trajectory
+    best: int
 
 
 @dataclass
@@ -221,6 +236,10 @@ class Executive:
 
     # ----------------------------------------------------------------- step
     def step(self, inp: StepInput) -> StepOutput:
+        return self.finish_step(inp, self.plan_step(inp))
+
+    def plan_step(self, inp: StepInput) -> StepPlan:
+        """Steps 1-3 of the loop (observe, learn, plan); :meth:`finish_step` must follow with the same input."""
         if inp.observation is not None:
             self._observe(inp.observation)
         self._release(inp.released)
@@ -233,12 +252,23 @@ class Executive:
         trajectories = self.planner.sample(inp.position, inp.heading_rad, self.shape,
                                            self.visited, self._plan_rng)
         scores = trajectories.scores(self._reward_at(trajectories.cells))
-        best = int(np.argmax(scores))
+        return StepPlan(trajectories=trajectories, scores=scores, best=int(np.argmax(scores)))
+
+    def selection_candidates(self, inp: StepInput) -> int:
+        """How many images this step's selection chooses among (after :meth:`plan_step`); 0: no selection
+        (slot closed, nothing unlabelled, or every request slot pending)."""
+        if inp.query_slot_open and len(self.pending) < self.config.max_pending_queries:
+            return len(self.unlabelled)
+        return 0
+
+    def finish_step(self, inp: StepInput, plan: StepPlan) -> StepOutput:
+        """Step 4 of the loop (ask) after :meth:`plan_step`, and the step's output."""
+        best = plan.best
         request = None
-        if inp.query_slot_open and self.unlabelled and len(self.pending) < self.config.max_pending_queries:
-            request = self._select(inp.now_s, trajectories, best)
-        return StepOutput(waypoints=trajectories.positions[best], headings=trajectories.headings[best],
-                          query=request, planned_reward=float(scores[best]),
+        if self.selection_candidates(inp):
+            request = self._select(inp.now_s, plan.trajectories, best)
+        return StepOutput(waypoints=plan.trajectories.positions[best], headings=plan.trajectories.headings[best],
+                          query=request, planned_reward=float(plan.scores[best]),
                           n_candidates=len(self.unlabelled))
 
     def _observe(self, obs: ImageObservation) -> None:

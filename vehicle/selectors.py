@@ -61,6 +61,7 @@ class QueryContext:
 
 class Selector(Protocol):
     name: str
+    uses_rng: bool  # draws from the rng it is given (even with one candidate); the others never touch it
 
     def utilities(self, context: QueryContext, rng: np.random.Generator) -> np.ndarray:
         """(m,) utility per candidate; the query is the argmax."""
@@ -78,6 +79,7 @@ def query(selector: Selector, context: QueryContext, rng: np.random.Generator,
 
 class RandomSelector:
     name = "random"
+    uses_rng = True
 
     def utilities(self, context, rng):
         return rng.random(len(context.candidate_z))
@@ -85,6 +87,7 @@ class RandomSelector:
 
 class UniformSelector:
     name = "uniform"
+    uses_rng = False
 
     def utilities(self, context, rng):
         return np.arange(len(context.candidate_z), dtype=float)  # recency: latest wins
@@ -92,6 +95,7 @@ class UniformSelector:
 
 class EntropySelector:
     name = "entropy"
+    uses_rng = False
 
     def utilities(self, context, rng):
         return binary_entropy(context.model.predict_proba(context.candidate_z))
@@ -113,6 +117,7 @@ def _expect(values: np.ndarray, p1: np.ndarray) -> np.ndarray:
 
 class InformationGainSelector:
     name = "infogain"
+    uses_rng = False
 
     def utilities(self, context, rng):
         if context.map_z is None:
@@ -126,6 +131,7 @@ class InformationGainSelector:
 
 class RegretSelector:
     name = "regret"
+    uses_rng = False
 
     def utilities(self, context, rng):
         traj = context.trajectories

@@ -58,7 +58,7 @@ import numpy as np
 from shared import jsonl
 from shared.errors import ConfigError, MapError
 from shared.messages import KNOWN_SELECTORS
-from sim.study.mission import MissionConfig, lawnmower_reward_rates, run_mission
+from sim.study.mission import MissionConfig, lawnmower_reward_rates, run_mission, run_missions
 from vehicle.executive import ExecutiveConfig
 from vehicle.observation import OBSERVATION_MODES
 
@@ -228,10 +228,12 @@ def trial_seed(config: StudyConfig, experiment: str, map_index: int, trial: int)
     return derive_seed(config.seed, EXPERIMENTS.index(experiment), map_index, trial, 7)
 
 
-def run_unit(args: tuple[StudyConfig, str, int, int]) -> list[dict]:
+def run_unit(args: tuple[StudyConfig, str, int, int], *, share_prefix: bool = True) -> list[dict]:
     """All rollouts of one (experiment, map, trial); returns their records.
 
-    Every (observation, period/preset, selector) runs on the same world with the same trial seed.
+    Every (observation, period/preset, selector) runs on the same world with the same trial seed; the
+    selectors of one (observation, period) share their common prefix (:func:`run_missions`; link presets
+    run each alone). ``share_prefix=False`` runs every rollout alone: the same records but ``seconds``.
     """
     config, experiment, map_index, trial = args
     topic_map, world = build_world(config, experiment, map_index)
@@ -241,14 +243,15 @@ def run_unit(args: tuple[StudyConfig, str, int, int]) -> list[dict]:
     points += [(f"{experiment}+link", link_period(config, name), name) for name in config.link_presets]
     for observation in config.observations:
         for label, period, link_preset in points:
+            configs = {s: mission_config(config, s, period, link_preset, observation) for s in config.selectors}
+            results = run_missions(topic_map.z, world.interest, configs, trial_seed=seed, share_prefix=share_prefix)
             for selector in config.selectors:
-                t0 = time.perf_counter()
-                r = run_mission(topic_map.z, world.interest,
-                                mission_config(config, selector, period, link_preset, observation), trial_seed=seed)
+                r = results[selector]
+                # seconds: the rollout's own wall time plus, when shared, the whole shared prefix's
                 record = dict(kind="rollout", experiment=label, map=map_index, trial=trial, observation=observation,
                               selector=selector, period=period, reward_rate=r.reward_rate,
                               interesting_visited=r.interesting_visited, cross_entropy=r.cross_entropy,
-                              n_queries=r.n_queries, n_labels=r.n_labels, seconds=time.perf_counter() - t0)
+                              n_queries=r.n_queries, n_labels=r.n_labels, seconds=r.seconds)
                 if link_preset is not None:
                     record["preset"] = link_preset
                 if r.ami_visited is not None:

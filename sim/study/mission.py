@@ -14,6 +14,17 @@ link code at a device preset. Either way the operator is the oracle: the label
 is the true interest map R(x) at the image's cell. A channel has
 ``send(request, now)`` and ``poll(now) -> (labels, released)``.
 
+Shared prefix (:func:`run_missions`): rollouts that differ only in the
+selector, under the fixed-period channel, are identical step for step until
+the first selection among two or more candidates -- a selection among one
+picks it whatever the selector, the random selector is the only one that
+draws from the executive's selector rng, and the channel reads only a
+request's image and time. That prefix runs once (under "random" when it is
+among them, so its rng stream is its own) and is forked there: the loop state
+(:class:`MissionRun`) is deep-copied, each copy takes its selector and runs to
+the end. Results equal separate :func:`run_mission` calls field for field,
+but for the utilities of the queries sent during the prefix.
+
 Metrics: *reward rate* = unique interesting cells observed / steps;
 *map cross-entropy* = mean over all cells of the binary cross-entropy between
 the interest map R(x) and the final predicted reward g(Z(x)).
@@ -21,18 +32,22 @@ the interest map R(x) and the final predicted reward g(Z(x)).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import heapq
 import math
+import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
 from sim.study.grid_vehicle import GridVehicle
-from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, QueryRequest, StepInput
+from vehicle.executive import (Executive, ExecutiveConfig, ImageObservation, LabelEvent, QueryRequest, StepInput,
+                               StepPlan)
 from vehicle.observation import OBSERVATION_MODES, make_observation_model
 from vehicle.perception import PerceptionConfig
+from vehicle.selectors import make_selector
 from vehicle.spatial import SpatialConfig
 
 if TYPE_CHECKING:
@@ -114,12 +129,16 @@ class MissionResult:
     n_queries: int
     n_labels: int
     path: np.ndarray  # (n_steps, 2) int cells observed, in order
-    queries: list[tuple[int, int, float]] = field(default_factory=list)  # (step, image id, utility)
+    # (step, image id, utility); run_missions: NaN utility for a query of the shared prefix that another
+    # selector's rollout sent (this selector's utility for it was never computed)
+    queries: list[tuple[int, int, float]] = field(default_factory=list)
     reward_map: np.ndarray | None = None  # (nx, ny) final predicted reward
     # learned modes: adjusted mutual information between the learned and the true dominant topic,
     # over the visited cells and over the whole map (the spatial model's prediction); None for oracle
     ami_visited: float | None = None
     ami_map: float | None = None
+    seconds: float = 0.0  # wall time of this rollout (run_missions: the shared prefix plus its own part)
+    shared_steps: int = 0  # run_missions: leading steps run once for every selector (n_steps: never forked)
 
 
 def map_cross_entropy(interest: np.ndarray, predicted: np.ndarray, eps: float = 1e-9) -> float:
@@ -147,56 +166,159 @@ def run_mission(topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig
     start_heading_rad, executive_seed : override what ``trial_seed`` would choose (to replay
         another run's start, e.g. a rehearsal's).
     """
-    config.validate()
-    nx, ny = interest.shape
-    exe_config = dataclasses.replace(config.executive, seed=trial_seed if executive_seed is None else executive_seed)
-    if config.labelling == "link":
-        from sim.study.link_channel import nominal_period_steps
-        timeout = config.request_timeout_steps or 3 * nominal_period_steps(
-            config.link_preset, step_s=config.step_s, thumbnail_bytes=config.thumbnail_bytes)
-        exe_config = dataclasses.replace(exe_config, request_timeout_s=timeout)
-    if config.observation != "oracle" or (channel is None and config.labelling == "link"):
-        from sim.world.camera import Camera
-        from sim.world.maps import TopicMap
-        camera = camera or Camera(TopicMap(topic_z), seed=trial_seed, config=config.camera)
-    executive = Executive(exe_config, observation_model(config, topic_z, seed=exe_config.seed))
-    if channel is None and config.labelling == "link":
-        from sim.study.link_channel import LinkChannel
-        channel = LinkChannel(config.link_preset, interest=interest, camera=camera, step_s=config.step_s,
-                              thumbnail_bytes=config.thumbnail_bytes, seed=trial_seed)
-    channel = channel or FixedPeriodChannel(config.labelling_period_steps, interest)
-    heading = initial_heading(trial_seed) if start_heading_rad is None else start_heading_rad
-    vehicle = GridVehicle(float(nx // 2), float(ny // 2), heading)
-    path = np.zeros((config.n_steps, 2), dtype=int)
-    queries = []
-    n_labels = 0
-    for t in range(config.n_steps):
-        s = vehicle.state()
+    t0 = time.perf_counter()
+    run = MissionRun(topic_z, interest, config, trial_seed=trial_seed, channel=channel, camera=camera,
+                     start_heading_rad=start_heading_rad, executive_seed=executive_seed)
+    while not run.done:
+        run.end_step(*run.begin_step())
+    return run.result(seconds=time.perf_counter() - t0)
+
+
+def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str, MissionConfig], *,
+                 trial_seed: int, start_heading_rad: float | None = None, executive_seed: int | None = None,
+                 share_prefix: bool = True) -> dict[str, MissionResult]:
+    """One mission per selector (``configs`` keyed by selector, identical but for ``executive.selector``),
+    equal to a :func:`run_mission` call each, sharing their common prefix (module docstring).
+
+    The prefix is shared only under the fixed-period channel ("period" labelling) and when at most one
+    selector draws from the selector rng; otherwise (or with ``share_prefix=False``) each runs alone.
+    A query sent during the prefix carries the prefix selector's utility in that selector's result and
+    NaN in the others'. ``seconds`` of each result: the prefix's wall time plus its own part's.
+    """
+    names = list(configs)
+    model = configs[names[0]]
+    for name, c in configs.items():
+        if c.executive.selector != name:
+            raise ValueError(f"configs[{name!r}] runs selector {c.executive.selector!r}")
+        if dataclasses.replace(c, executive=dataclasses.replace(c.executive, selector=names[0])) != model:
+            raise ValueError(f"configs[{name!r}] differs from configs[{names[0]!r}] in more than the selector")
+    kwargs = dict(trial_seed=trial_seed, start_heading_rad=start_heading_rad, executive_seed=executive_seed)
+    rng_users = [name for name in names if make_selector(name).uses_rng]
+    if not share_prefix or len(rng_users) > 1 or model.labelling != "period":
+        return {name: run_mission(topic_z, interest, c, **kwargs) for name, c in configs.items()}
+    first = (rng_users or names)[0]  # the only selector whose rng stream the prefix must be
+    t0 = time.perf_counter()
+    run = MissionRun(topic_z, interest, configs[first], **kwargs)
+    while not run.done:
+        inp, plan = run.begin_step()
+        if run.executive.selection_candidates(inp) >= 2:
+            break  # the selectors may choose differently from here on
+        run.end_step(inp, plan)
+    else:
+        seconds = time.perf_counter() - t0
+        return {name: run.result(seconds=seconds, shared_steps=run.t, own_utilities=name == first)
+                for name in names}
+    prefix_s, shared_steps = time.perf_counter() - t0, run.t
+    results = {}
+    for name in [n for n in names if n != first] + [first]:  # the original state goes last, to its own selector
+        t1 = time.perf_counter()
+        branch, b_inp, b_plan = (run, inp, plan) if name == first else run.copy_mid_step(inp, plan)
+        branch.fork(name, configs[name])
+        branch.end_step(b_inp, b_plan)
+        while not branch.done:
+            branch.end_step(*branch.begin_step())
+        results[name] = branch.result(seconds=prefix_s + time.perf_counter() - t1, shared_steps=shared_steps)
+    return {name: results[name] for name in names}
+
+
+class MissionRun:
+    """One mission's loop state (executive, channel, vehicle, camera, path, queries, label count, step),
+    all of it in this object so that a run can be deep-copied mid-step and the copies run on apart.
+
+    A step is ``begin_step()`` (the camera image, the labels due, the executive's plan) then
+    ``end_step(inp, plan)`` (the selection, the request into the channel, the move).
+    """
+
+    def __init__(self, topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig, *, trial_seed: int,
+                 channel=None, camera=None, start_heading_rad: float | None = None,
+                 executive_seed: int | None = None) -> None:
+        config.validate()
+        nx, ny = interest.shape
+        exe_config = dataclasses.replace(config.executive,
+                                         seed=trial_seed if executive_seed is None else executive_seed)
+        if config.labelling == "link":
+            from sim.study.link_channel import nominal_period_steps
+            timeout = config.request_timeout_steps or 3 * nominal_period_steps(
+                config.link_preset, step_s=config.step_s, thumbnail_bytes=config.thumbnail_bytes)
+            exe_config = dataclasses.replace(exe_config, request_timeout_s=timeout)
+        if config.observation != "oracle" or (channel is None and config.labelling == "link"):
+            from sim.world.camera import Camera
+            from sim.world.maps import TopicMap
+            camera = camera or Camera(TopicMap(topic_z), seed=trial_seed, config=config.camera)
+        if channel is None and config.labelling == "link":
+            from sim.study.link_channel import LinkChannel
+            channel = LinkChannel(config.link_preset, interest=interest, camera=camera, step_s=config.step_s,
+                                  thumbnail_bytes=config.thumbnail_bytes, seed=trial_seed)
+        heading = initial_heading(trial_seed) if start_heading_rad is None else start_heading_rad
+        self.config = config
+        self.topic_z, self.interest = topic_z, interest
+        self.executive = Executive(exe_config, observation_model(config, topic_z, seed=exe_config.seed))
+        self.channel = channel or FixedPeriodChannel(config.labelling_period_steps, interest)
+        self.camera = camera
+        self.vehicle = GridVehicle(float(nx // 2), float(ny // 2), heading)
+        self.path = np.zeros((config.n_steps, 2), dtype=int)
+        self.queries: list[tuple[int, int, float]] = []
+        self.n_labels = 0
+        self.t = 0  # the step under way (begun, not yet ended) or next
+
+    def copy_mid_step(self, inp: StepInput, plan: StepPlan) -> tuple[MissionRun, StepInput, StepPlan]:
+        """A deep copy of this run and of the step under way. The world maps (inputs, never written) and
+        the camera are shared, not copied: a camera's image of a cell is a function of the cell alone
+        (its noise is seeded per cell), its state only caches, behind a lock that cannot be copied."""
+        memo = {id(x): x for x in (self.topic_z, self.interest, self.camera) if x is not None}
+        return copy.deepcopy((self, inp, plan), memo)
+
+    @property
+    def done(self) -> bool:
+        return self.t >= self.config.n_steps
+
+    def begin_step(self) -> tuple[StepInput, StepPlan]:
+        t, s = self.t, self.vehicle.state()
         cell = (int(round(s.north_m)), int(round(s.east_m)))
-        path[t] = cell
-        image = camera.render(*cell) if camera is not None else None
-        labels, released = channel.poll(t)
-        n_labels += len(labels)
-        out = executive.step(StepInput(now_s=float(t), position=(s.north_m, s.east_m), heading_rad=s.heading_rad,
-                                       observation=ImageObservation(image_id=t, stamp_s=float(t), cell=cell,
-                                                                    image=image),
-                                       labels=labels, released=released))
+        self.path[t] = cell
+        image = self.camera.render(*cell) if self.camera is not None else None
+        labels, released = self.channel.poll(t)
+        self.n_labels += len(labels)
+        inp = StepInput(now_s=float(t), position=(s.north_m, s.east_m), heading_rad=s.heading_rad,
+                        observation=ImageObservation(image_id=t, stamp_s=float(t), cell=cell, image=image),
+                        labels=labels, released=released)
+        return inp, self.executive.plan_step(inp)
+
+    def end_step(self, inp: StepInput, plan: StepPlan) -> None:
+        t = self.t
+        out = self.executive.finish_step(inp, plan)
         if out.query is not None:
-            channel.send(out.query, float(t))
-            queries.append((t, out.query.image_id, out.query.utility))
-        vehicle.goto(out.waypoints[:1])
-        vehicle.step(float(t + 1))
-    visited = np.zeros((nx, ny), dtype=bool)
-    visited[path[:, 0], path[:, 1]] = True
-    hits = int((visited & interest).sum())
-    reward_map = executive.reward_map.reshape(nx, ny)
-    ami = {}
-    if config.observation != "oracle":
-        ami = topic_recovery(topic_z, executive.observation_model.predict_map(), visited)
-    return MissionResult(reward_rate=hits / config.n_steps, interesting_visited=hits,
-                         cross_entropy=map_cross_entropy(interest, reward_map),
-                         n_queries=len(queries), n_labels=n_labels, path=path, queries=queries,
-                         reward_map=reward_map, **ami)
+            self.channel.send(out.query, float(t))
+            self.queries.append((t, out.query.image_id, out.query.utility))
+        self.vehicle.goto(out.waypoints[:1])
+        self.vehicle.step(float(t + 1))
+        self.t = t + 1
+
+    def fork(self, selector: str, config: MissionConfig) -> None:
+        """Go on as ``selector``'s rollout (``config``: this run's but for the selector); the queries so far
+        were chosen by the prefix selector, so their utilities become NaN unless it is this one."""
+        if selector != self.executive.selector.name:
+            self.executive.set_selector(selector)
+            self.queries = [(t, image_id, math.nan) for t, image_id, _ in self.queries]
+        self.config = config
+
+    def result(self, *, seconds: float = 0.0, shared_steps: int = 0, own_utilities: bool = True) -> MissionResult:
+        """The mission's metrics (after the last step); ``own_utilities=False``: every query utility NaN."""
+        interest, config = self.interest, self.config
+        nx, ny = interest.shape
+        path = self.path.copy()
+        visited = np.zeros((nx, ny), dtype=bool)
+        visited[path[:, 0], path[:, 1]] = True
+        hits = int((visited & interest).sum())
+        reward_map = self.executive.reward_map.reshape(nx, ny).copy()
+        queries = [(t, i, u if own_utilities else math.nan) for t, i, u in self.queries]
+        ami = {}
+        if config.observation != "oracle":
+            ami = topic_recovery(self.topic_z, self.executive.observation_model.predict_map(), visited)
+        return MissionResult(reward_rate=hits / config.n_steps, interesting_visited=hits,
+                             cross_entropy=map_cross_entropy(interest, reward_map),
+                             n_queries=len(queries), n_labels=self.n_labels, path=path, queries=queries,
+                             reward_map=reward_map, seconds=seconds, shared_steps=shared_steps, **ami)
 
 
 def observation_model(config: MissionConfig, topic_z: np.ndarray, *, seed: int):
