@@ -120,10 +120,10 @@ def test_unknown_implementation_is_a_config_error():
         PlannerConfig(implementation="turbo").validate()
 
 
-def test_fast_draws_pick_what_the_plain_draw_picks():
-    """_draw_rows and _draw_shared against Planner._draw: random admissible sets, none admissible, all
-    admissible, and the uniforms at the ends of [0, 1)."""
-    from vehicle.planner import _draw_rows, _draw_shared
+def test_compiled_draw_picks_what_the_plain_draw_picks():
+    """The kernel's draw against Planner._draw: random admissible sets, none admissible, all admissible,
+    and the uniforms at the ends of [0, 1)."""
+    from vehicle.planner_kernel import draw
     rng = np.random.default_rng(3)
     ok = rng.random((400, 13)) < rng.random((400, 1))
     ok[:20] = False
@@ -131,6 +131,4 @@ def test_fast_draws_pick_what_the_plain_draw_picks():
     u = rng.random(400)
     u[::7] = 0.0
     u[3::7] = np.nextafter(1.0, 0.0)
-    np.testing.assert_array_equal(_draw_rows(ok, u), Planner._draw(ok, u))
-    for row in (ok[0], ok[25], ok[100], ok[333]):
-        np.testing.assert_array_equal(_draw_shared(row, u), Planner._draw(np.tile(row, (400, 1)), u))
+    np.testing.assert_array_equal([draw(row, v) for row, v in zip(ok, u)], Planner._draw(ok, u))
