@@ -11,12 +11,12 @@ Theory of operation: ``Executive.step(inputs)`` runs one turn of the loop --
 4. ask: if a request slot is free, the selector picks one unlabelled image
    and a :class:`QueryRequest` is emitted.
 
-``step`` is ``finish_step(inp, plan_step(inp))``: steps 1-3 (``plan_step``,
-returning a :class:`StepPlan`) and step 4 (``finish_step``). Only step 4
-depends on the selector, and only through :meth:`selection_candidates`
-images: a selection among one candidate picks it whatever the selector (the
-study runs the rollouts of every selector as one until a selection has two,
-then forks them -- :func:`sim.study.mission.run_missions`).
+``step`` is ``finish_step(inp, plan_step(inp))``: steps 1-3 in
+``plan_step`` (returning a :class:`StepPlan`), step 4 in ``finish_step``.
+Only step 4 depends on the selector, and a selection among one candidate
+(:meth:`selection_candidates` tells how many there are) picks it whatever the
+selector; so the study runs the rollouts of every selector as one until a
+selection has two and forks them there (:func:`sim.study.mission.run_missions`).
 
 It does no I/O and reads no clock: time comes in ``StepInput.now_s`` and the
 caller (experiment runner, vehicle process) moves the vehicle and carries the

@@ -19,11 +19,14 @@ selector, under the fixed-period channel, are identical step for step until
 the first selection among two or more candidates -- a selection among one
 picks it whatever the selector, the random selector is the only one that
 draws from the executive's selector rng, and the channel reads only a
-request's image and time. That prefix runs once (under "random" when it is
-among them, so its rng stream is its own) and is forked there: the loop state
-(:class:`MissionRun`) is deep-copied, each copy takes its selector and runs to
-the end. Results equal separate :func:`run_mission` calls field for field,
-but for the utilities of the queries sent during the prefix.
+request's image id and cell (so this holds for any ``max_pending_queries``;
+not for the link channel, whose messages carry the selector's name and
+utility). That prefix runs once (under "random" when it is among them, so
+its rng stream is its own) and is forked there: the loop state
+(:class:`MissionRun`) is deep-copied, each copy takes its selector and runs
+to the end. Results equal separate :func:`run_mission` calls field for
+field, but for the utilities of the queries sent during the prefix (NaN but
+in the prefix selector's own result), ``seconds`` and ``shared_steps``.
 
 Metrics: *reward rate* = unique interesting cells observed / steps;
 *map cross-entropy* = mean over all cells of the binary cross-entropy between
