@@ -145,13 +145,24 @@ def test_selection_candidates_counts_what_a_selection_would_choose_among():
     assert n == 3 and out.query.n_candidates == 3  # the label freed the slot: the other of 0/1, 2 and 3
 
 
-def test_run_unit_records_equal_the_per_rollout_loop():
-    """Both experiments, the default periods, every selector: the records but ``seconds`` are those of
-    one run_mission call per rollout."""
-    config = StudyConfig(n_maps=1, n_trials=1, n_steps=40, map_size=30, periods=(1, 2, 5, 80))
-    for experiment in ("voronoi", "image"):
-        shared = run_unit((config, experiment, 0, 0))
-        alone = run_unit((config, experiment, 0, 0), share_prefix=False)
-        strip = lambda rs: [{k: v for k, v in r.items() if k != "seconds"} for r in rs]  # noqa: E731
-        assert strip(shared) == strip(alone)
-        assert len(shared) == 4 * 5 + 8 and all(r["seconds"] > 0 for r in shared if r["kind"] == "rollout")
+def unit_records_agree(config, experiment):
+    shared = run_unit((config, experiment, 0, 0))
+    alone = run_unit((config, experiment, 0, 0), share_prefix=False)
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "seconds"} for r in rs]  # noqa: E731
+    assert strip(shared) == strip(alone)
+    rollouts = [r for r in shared if r["kind"] == "rollout"]
+    assert len(rollouts) == config.rollouts_per_unit and all(r["seconds"] > 0 for r in rollouts)
+    return rollouts
+
+
+@pytest.mark.parametrize("experiment", ["voronoi", "image"])
+def test_run_unit_records_equal_the_per_rollout_loop(experiment):
+    """Every selector, periods that fork and that do not: the records but ``seconds`` are those of one
+    run_mission call per rollout."""
+    unit_records_agree(StudyConfig(n_steps=40, map_size=30, periods=(1, 2, 5, 80)), experiment)
+
+
+def test_run_unit_records_equal_the_per_rollout_loop_learned():
+    rollouts = unit_records_agree(StudyConfig(n_steps=24, map_size=30, periods=(1, 4, 30),
+                                              observations=("learned",)), "voronoi")
+    assert all("ami_map" in r for r in rollouts)
