@@ -189,15 +189,17 @@ def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str
     NaN in the others'. ``seconds`` of each result: the prefix's wall time plus its own part's.
     """
     names = list(configs)
-    model = configs[names[0]]
+    if not names:
+        return {}
+    reference = configs[names[0]]
     for name, c in configs.items():
         if c.executive.selector != name:
             raise ValueError(f"configs[{name!r}] runs selector {c.executive.selector!r}")
-        if dataclasses.replace(c, executive=dataclasses.replace(c.executive, selector=names[0])) != model:
+        if dataclasses.replace(c, executive=dataclasses.replace(c.executive, selector=names[0])) != reference:
             raise ValueError(f"configs[{name!r}] differs from configs[{names[0]!r}] in more than the selector")
     kwargs = dict(trial_seed=trial_seed, start_heading_rad=start_heading_rad, executive_seed=executive_seed)
     rng_users = [name for name in names if make_selector(name).uses_rng]
-    if not share_prefix or len(rng_users) > 1 or model.labelling != "period":
+    if not share_prefix or len(rng_users) > 1 or reference.labelling != "period":
         return {name: run_mission(topic_z, interest, c, **kwargs) for name, c in configs.items()}
     first = (rng_users or names)[0]  # the only selector whose rng stream the prefix must be
     t0 = time.perf_counter()
