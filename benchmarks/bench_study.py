@@ -2,10 +2,14 @@
 
 Runs the same rollouts two ways in one run: ``before`` (the reward model fitted by
 scikit-learn, the planner's reference implementation -- the code as it was) and
-``after`` (today's defaults: the own Newton fit, the fast planner), interleaved
-in one process pool so that whatever else loads the machine loads both alike.
-The primary figure is CPU seconds per rollout, measured inside each rollout
-(process time, so other engineers' jobs on a shared machine do not count);
+``after`` (today's defaults: the own Newton fit, the compiled planner, and the
+five selectors of one labelling period run as one until their first real
+choice, :func:`sim.study.mission.run_missions`), interleaved in one process
+pool so that whatever else loads the machine loads both alike. A task is a
+point (experiment, map, trial, period: all its selectors), as the study runs
+it. The primary figure is CPU seconds per rollout, measured inside the point
+(process time, so other engineers' jobs on a shared machine do not count; a
+rollout's own part plus an equal share of the prefix its point shared);
 rollouts per second per core is its inverse. Printed: a table per selector and
 period (before, after, speed-up), the means per selector, the study-weighted
 mean (every period and selector equally, as the protocol runs them), and the
@@ -45,7 +49,10 @@ try:
 except ImportError:  # a worker running a revision from before sim/ had its rooms (--before-rev)
     from sim.experiment import StudyConfig, build_world, mission_config, trial_seed
     from sim.mission import run_mission
-from vehicle.planner import PlannerConfig
+try:
+    from sim.study.mission import run_missions
+except ImportError:  # a revision from before the selectors shared their prefix (--before-rev)
+    run_missions = None
 
 WAYS = ("before", "after")
 
@@ -64,9 +71,13 @@ def way_config(config, way: str):
 _worlds: dict = {}
 
 
-def run_rollout(task: tuple) -> dict:
-    """One rollout: task = (way, study config, experiment, map, trial, period, selector, observation)."""
-    way, study_fields, experiment, map_index, trial, period, selector, observation = task
+def run_point(task: tuple) -> list[dict]:
+    """Every selector's rollout at one point, as the study runs them: task = (way, study config, experiment,
+    map, trial, period, selectors, observation). "after" shares the selectors' common prefix
+    (:func:`sim.study.mission.run_missions`); "before", and a revision that has no ``run_missions``
+    (--before-rev), runs each rollout alone. A rollout's ``cpu_s`` is its own CPU time plus an equal share
+    of the shared prefix's, so a point's rollouts add up to what the point cost."""
+    way, study_fields, experiment, map_index, trial, period, selectors, observation = task
     # plain fields, not the dataclass: a worker may run another revision's code (--before-rev)
     known = {f.name for f in dataclasses.fields(StudyConfig)}
     study = StudyConfig(**{k: v for k, v in study_fields.items() if k in known})
@@ -75,15 +86,24 @@ def run_rollout(task: tuple) -> dict:
         _worlds.clear()  # one world at a time per worker: tasks come sorted by world
         _worlds[key] = build_world(study, experiment, map_index)
     topic_map, world = _worlds[key]
-    config = way_config(mission_config(study, selector, period, observation=observation), way)
-    cpu0, wall0 = time.process_time(), time.perf_counter()
-    r = run_mission(topic_map.z, world.interest, config,
-                    trial_seed=trial_seed(study, experiment, map_index, trial))
-    return dict(way=way, experiment=experiment, map=map_index, trial=trial, period=period, selector=selector,
-                observation=observation, cpu_s=time.process_time() - cpu0, wall_s=time.perf_counter() - wall0,
-                reward_rate=r.reward_rate, cross_entropy=r.cross_entropy, n_queries=r.n_queries,
-                path=r.path.tolist(), queries=[q[1] for q in r.queries], query_steps=[q[0] for q in r.queries],
-                query_utilities=[q[2] for q in r.queries])
+    seed = trial_seed(study, experiment, map_index, trial)
+    configs = {s: way_config(mission_config(study, s, period, observation=observation), way) for s in selectors}
+    results, cpu, wall = {}, {}, {}
+    if run_missions is not None:
+        wall0 = time.perf_counter()
+        results = run_missions(topic_map.z, world.interest, configs, trial_seed=seed, share_prefix=way == "after")
+        cpu = {s: r.cpu_seconds for s, r in results.items()}
+        wall = {s: (time.perf_counter() - wall0) / len(selectors) for s in selectors}
+    else:
+        for s, config in configs.items():
+            cpu0, wall0 = time.process_time(), time.perf_counter()
+            results[s] = run_mission(topic_map.z, world.interest, config, trial_seed=seed)
+            cpu[s], wall[s] = time.process_time() - cpu0, time.perf_counter() - wall0
+    return [dict(way=way, experiment=experiment, map=map_index, trial=trial, period=period, selector=s,
+                 observation=observation, cpu_s=cpu[s], wall_s=wall[s],
+                 reward_rate=r.reward_rate, cross_entropy=r.cross_entropy, n_queries=r.n_queries,
+                 path=r.path.tolist(), queries=[q[1] for q in r.queries], query_steps=[q[0] for q in r.queries],
+                 query_utilities=[q[2] for q in r.queries]) for s, r in results.items()]
 
 
 def _single_threaded_blas() -> None:
@@ -106,9 +126,10 @@ def open_pool(workers: int, tree: str | None = None):
 
 
 def run_tasks(tasks: list[tuple], pool, progress: bool = True) -> list[dict]:
+    """Every rollout record of the points ``tasks`` (a progress bar counts points)."""
     from tqdm import tqdm
-    return list(tqdm(pool.imap(run_rollout, tasks, chunksize=1), total=len(tasks), disable=not progress,
-                     unit="rollout"))
+    points = tqdm(pool.imap(run_point, tasks, chunksize=1), total=len(tasks), disable=not progress, unit="point")
+    return [record for point in points for record in point]
 
 
 def source_tree(rev: str, into: str) -> str:
@@ -124,11 +145,12 @@ def source_tree(rev: str, into: str) -> str:
 
 
 def make_tasks(study: StudyConfig, ways, observation: str = "oracle") -> list[tuple]:
-    """Every rollout of ``study`` once per way, the ways of one rollout next to each other."""
+    """Every point (experiment, map, trial, period: all its selectors) of ``study`` once per way, the ways of
+    one point next to each other."""
     fields = dataclasses.asdict(study)
-    return [(way, fields, e, m, t, float(p), s, observation)
+    return [(way, fields, e, m, t, float(p), tuple(study.selectors), observation)
             for e in study.experiments for m in range(study.n_maps) for t in range(study.n_trials)
-            for p in study.periods for s in study.selectors for way in ways]
+            for p in study.periods for way in ways]
 
 
 def main() -> None:

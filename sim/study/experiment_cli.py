@@ -138,30 +138,20 @@ def remaining_seconds(config, cpu_per_rollout: float, workers: int, done_units: 
 
 
 def time_rollouts(config) -> tuple[float, int]:
-    """(CPU-s per rollout, rollouts timed): a few of the study's rollouts, timed.
+    """(CPU-s per rollout, rollouts timed): one whole unit of the study (map 0, trial 1 of the first
+    experiment: every observation mode, period and selector), timed as the study runs it.
 
-    One rollout per selector on map 0, trial 0 of the first experiment, each at a different labelling
-    period (cost depends on both: a label every step refits the reward model every step), in every
-    observation mode; CPU time (``time.process_time``), so other load on the host does not inflate it.
+    A whole unit, not a sample of rollouts, because the selectors of one period share their common
+    prefix (:func:`sim.study.mission.run_missions`): a rollout alone costs more than its share of a
+    unit, and cost depends on the period as much as on the selector. CPU time (``time.process_time``),
+    so other load on the host does not inflate it.
     """
     import time
 
-    from sim.study.experiment import build_world, mission_config, trial_seed
-    from sim.study.mission import run_mission
-    experiment = config.experiments[0]
-    topic_map, world = build_world(config, experiment, 0)
-    seed = trial_seed(config, experiment, 0, 0)
-    periods = sorted(config.periods)
-    cpu, n = 0.0, 0
-    for observation in config.observations:
-        for i, selector in enumerate(config.selectors):
-            period = periods[(i * len(periods)) // len(config.selectors)]
-            t0 = time.process_time()
-            run_mission(topic_map.z, world.interest, mission_config(config, selector, period, observation=observation),
-                        trial_seed=seed)
-            cpu += time.process_time() - t0
-            n += 1
-    return cpu / n, n
+    from sim.study.experiment import run_unit
+    t0 = time.process_time()
+    run_unit((config, config.experiments[0], 0, min(1, config.n_trials - 1)))
+    return (time.process_time() - t0) / config.rollouts_per_unit, config.rollouts_per_unit
 
 
 def _hours(seconds: float) -> str:
@@ -192,11 +182,12 @@ def run(args: argparse.Namespace) -> int:
         from sim.study.experiment import completed_units, read_results
         done = len(completed_units(config, read_results(out))) if (out / "results.jsonl").exists() else 0
         workers = args.workers or os.cpu_count() or 1
+        print("timing one unit of the study for the estimate...", flush=True)
         per, n = time_rollouts(config)
         wall = remaining_seconds(config, per, workers, done)
         where = (f"on {workers} workers" if args.scheduler in (None, "local")
                  else f"if the cluster has {workers} workers (divide {_hours(wall * workers)} of CPU by its workers)")
-        print(f"estimated duration: {_hours(wall)} {where} ({per:.2f} CPU-s per rollout, timed on {n} sample "
+        print(f"estimated duration: {_hours(wall)} {where} ({per:.2f} CPU-s per rollout, timed on one unit of {n} "
               f"rollouts{f'; {done} units already done' if done else ''})", flush=True)
     run_study(config, out, workers=args.workers, progress=not args.no_progress, scheduler=args.scheduler)
     if not (out / EXAMPLES_FILE).exists():

@@ -141,6 +141,9 @@ class MissionResult:
     ami_visited: float | None = None
     ami_map: float | None = None
     seconds: float = 0.0  # wall time of this rollout (run_missions: the shared prefix plus its own part)
+    # CPU time (process time) of this rollout; run_missions: its own part plus an equal share of the shared
+    # prefix, so the selectors' cpu_seconds add up to what the point cost (the benchmark's figure)
+    cpu_seconds: float = 0.0
     shared_steps: int = 0  # run_missions: leading steps run once for every selector (n_steps: never forked)
 
 
@@ -169,12 +172,12 @@ def run_mission(topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig
     start_heading_rad, executive_seed : override what ``trial_seed`` would choose (to replay
         another run's start, e.g. a rehearsal's).
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     run = MissionRun(topic_z, interest, config, trial_seed=trial_seed, channel=channel, camera=camera,
                      start_heading_rad=start_heading_rad, executive_seed=executive_seed)
     while not run.done:
         run.end_step(*run.begin_step())
-    return run.result(seconds=time.perf_counter() - t0)
+    return run.result(seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0)
 
 
 def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str, MissionConfig], *,
@@ -186,7 +189,8 @@ def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str
     The prefix is shared only under the fixed-period channel ("period" labelling) and when at most one
     selector draws from the selector rng; otherwise (or with ``share_prefix=False``) each runs alone.
     A query sent during the prefix carries the prefix selector's utility in that selector's result and
-    NaN in the others'. ``seconds`` of each result: the prefix's wall time plus its own part's.
+    NaN in the others'. ``seconds`` of each result: the prefix's wall time plus its own part's;
+    ``cpu_seconds``: its own part's CPU time plus an equal share of the prefix's.
     """
     names = list(configs)
     if not names:
@@ -202,7 +206,7 @@ def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str
     if not share_prefix or len(rng_users) > 1 or reference.labelling != "period":
         return {name: run_mission(topic_z, interest, c, **kwargs) for name, c in configs.items()}
     first = (rng_users or names)[0]  # the only selector whose rng stream the prefix must be
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     run = MissionRun(topic_z, interest, configs[first], **kwargs)
     while not run.done:
         inp, plan = run.begin_step()
@@ -210,19 +214,21 @@ def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str
             break  # the selectors may choose differently from here on
         run.end_step(inp, plan)
     else:
-        seconds = time.perf_counter() - t0
-        return {name: run.result(seconds=seconds, shared_steps=run.t, own_utilities=name == first)
-                for name in names}
+        seconds, cpu_share = time.perf_counter() - t0, (time.process_time() - c0) / len(names)
+        return {name: run.result(seconds=seconds, cpu_seconds=cpu_share, shared_steps=run.t,
+                                 own_utilities=name == first) for name in names}
     prefix_s, shared_steps = time.perf_counter() - t0, run.t
+    prefix_cpu_share = (time.process_time() - c0) / len(names)
     results = {}
     for name in [n for n in names if n != first] + [first]:  # the original state goes last, to its own selector
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         branch, b_inp, b_plan = (run, inp, plan) if name == first else run.copy_mid_step(inp, plan)
         branch.fork(name, configs[name])
         branch.end_step(b_inp, b_plan)
         while not branch.done:
             branch.end_step(*branch.begin_step())
-        results[name] = branch.result(seconds=prefix_s + time.perf_counter() - t1, shared_steps=shared_steps)
+        results[name] = branch.result(seconds=prefix_s + time.perf_counter() - t1, shared_steps=shared_steps,
+                                      cpu_seconds=prefix_cpu_share + time.process_time() - c1)
     return {name: results[name] for name in names}
 
 
@@ -307,7 +313,8 @@ class MissionRun:
             self.queries = [(t, image_id, math.nan) for t, image_id, _ in self.queries]
         self.config = config
 
-    def result(self, *, seconds: float = 0.0, shared_steps: int = 0, own_utilities: bool = True) -> MissionResult:
+    def result(self, *, seconds: float = 0.0, cpu_seconds: float = 0.0, shared_steps: int = 0,
+               own_utilities: bool = True) -> MissionResult:
         """The mission's metrics (after the last step); ``own_utilities=False``: every query utility NaN."""
         interest, config = self.interest, self.config
         nx, ny = interest.shape
@@ -323,7 +330,8 @@ class MissionRun:
         return MissionResult(reward_rate=hits / config.n_steps, interesting_visited=hits,
                              cross_entropy=map_cross_entropy(interest, reward_map),
                              n_queries=len(queries), n_labels=self.n_labels, path=path, queries=queries,
-                             reward_map=reward_map, seconds=seconds, shared_steps=shared_steps, **ami)
+                             reward_map=reward_map, seconds=seconds, cpu_seconds=cpu_seconds,
+                             shared_steps=shared_steps, **ami)
 
 
 def observation_model(config: MissionConfig, topic_z: np.ndarray, *, seed: int):

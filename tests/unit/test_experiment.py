@@ -280,11 +280,11 @@ def test_default_folders_of_different_studies_do_not_collide():
     assert len(name) <= 120 and name != default_out(dataclasses.replace(long, seed=3), False).name
 
 
-def test_duration_estimate_times_each_selector_and_scales_with_the_rollouts_left():
+def test_duration_estimate_times_a_whole_unit_and_scales_with_the_rollouts_left():
     from sim.study.experiment_cli import remaining_seconds, time_rollouts
     config = dataclasses.replace(TINY, experiments=("voronoi",), observations=("oracle", "learned"))
     per, n = time_rollouts(config)
-    assert n == 2 * len(config.selectors) and 0 < per < 30
+    assert n == config.rollouts_per_unit == 2 * len(config.periods) * len(config.selectors) and 0 < per < 30
     # 2 maps x 2 trials x (2 modes x 2 periods x 2 selectors) = 32 rollouts at 0.5 CPU-s on 2 workers: 8 s
     assert remaining_seconds(config, 0.5, workers=2) == pytest.approx(8.0)
     assert remaining_seconds(config, 0.5, workers=2, done_units=3) == pytest.approx(2.0)  # 1 unit of 4 left

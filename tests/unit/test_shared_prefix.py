@@ -166,3 +166,15 @@ def test_run_unit_records_equal_the_per_rollout_loop_learned():
     rollouts = unit_records_agree(StudyConfig(n_steps=24, map_size=30, periods=(1, 4, 30),
                                               observations=("learned",)), "voronoi")
     assert all("ami_map" in r for r in rollouts)
+
+
+@pytest.mark.parametrize("period", [5, 320])  # forked, and shared to the end
+def test_cpu_seconds_of_the_selectors_add_up_to_what_the_point_cost(world, period):
+    import time
+    cfgs = configs(period)
+    t0 = time.process_time()
+    shared = run_missions(world.topic_map.z, world.interest, cfgs, trial_seed=11)
+    total = time.process_time() - t0
+    parts = sum(r.cpu_seconds for r in shared.values())
+    assert all(r.cpu_seconds > 0 for r in shared.values())
+    assert 0.8 * total <= parts <= total  # the prefix counted once, not once per selector
