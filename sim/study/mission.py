@@ -26,7 +26,8 @@ its rng stream is its own) and is forked there: the loop state
 (:class:`MissionRun`) is deep-copied, each copy takes its selector and runs
 to the end. Results equal separate :func:`run_mission` calls field for
 field, but for the utilities of the queries sent during the prefix (NaN but
-in the prefix selector's own result), ``seconds`` and ``shared_steps``.
+in the prefix selector's own result), ``seconds``, ``cpu_seconds`` and
+``shared_steps``.
 
 Metrics: *reward rate* = unique interesting cells observed / steps;
 *map cross-entropy* = mean over all cells of the binary cross-entropy between
