@@ -43,11 +43,25 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the line is built only when asked for (it reads package metadata and git)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings=option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from corobot.provenance import version_line
+        print(version_line())
+        parser.exit()
+
+
 def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
     """The parser; only the chosen command's module is imported (so --help stays instant)."""
     parser = argparse.ArgumentParser(
         prog="corobot",
         description="Co-robotic exploration with active reward learning over bandwidth-limited links.")
+    parser.add_argument("--version", action=_VersionAction,
+                        help="print corobot's version and revision and the numeric libraries' versions, then exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     chosen = next((a for a in argv if not a.startswith("-")), None)
     modules = {}

@@ -381,20 +381,33 @@ def _protocol(config: StudyConfig) -> dict:
 
 
 def _check_protocol(out_dir: Path, config: StudyConfig) -> None:
+    """Refuse a resume under another protocol; record what made the study (``provenance``), and each
+    resume made by something else (``resumed_with``, with a warning: the records may differ in last bits)."""
+    from corobot.provenance import provenance
     path = out_dir / PROTOCOL_FILE
     protocol = _protocol(config)
+    made_by = provenance()
     if path.exists():
         try:
             saved = json.loads(path.read_text())
         except json.JSONDecodeError as exc:
             raise ConfigError(str(path), f"unreadable study protocol ({exc}); use a new --out folder") from None
+        if not isinstance(saved, dict):
+            raise ConfigError(str(path), "unreadable study protocol (not a JSON object); use a new --out folder")
         defaults = _protocol(StudyConfig())
         for key, value in protocol.items():
             if saved.get(key, defaults[key]) != value:  # a field added later reads as its default
                 raise ConfigError(key, f"{out_dir} holds results made with {key}={saved.get(key)!r}, "
                                        f"not {value!r}: use a new --out folder or the same settings")
+        known = [saved.get("provenance")] + list(saved.get("resumed_with", []))
+        if made_by not in known:
+            logging.getLogger("corobot.study").warning(
+                "%s was started by %s; resuming it with %s (records may differ in the last bits)",
+                out_dir, saved.get("provenance"), made_by)
+            saved["resumed_with"] = list(saved.get("resumed_with", [])) + [made_by]
+            path.write_text(json.dumps(saved, indent=2) + "\n")
     else:
-        path.write_text(json.dumps(protocol, indent=2) + "\n")
+        path.write_text(json.dumps({**protocol, "provenance": made_by}, indent=2) + "\n")
 
 
 def run_study(config: StudyConfig, out_dir: str | Path, *, workers: int | None = None,
