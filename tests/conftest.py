@@ -1,5 +1,23 @@
-"""Test-wide settings: single-threaded BLAS (our matrices are tiny; threads only add jitter)."""
+"""Test-wide settings: single-threaded BLAS (our matrices are tiny; threads only add jitter), and each
+test marked by its layer's folder (``unit``, ``integration``, ``system``), so ``-m "not system"`` selects
+by layer and no file can forget its marker."""
 
+from pathlib import Path
+
+import pytest
 from threadpoolctl import threadpool_limits
 
 threadpool_limits(1)
+
+_LAYERS = ("unit", "integration", "system")
+_TESTS = Path(__file__).parent
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        try:
+            layer = Path(item.path).relative_to(_TESTS).parts[0]
+        except ValueError:
+            continue
+        if layer in _LAYERS:
+            item.add_marker(getattr(pytest.mark, layer))
