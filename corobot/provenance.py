@@ -42,7 +42,7 @@ def git_revision() -> str | None:
 
 def provenance() -> dict:
     """corobot's version and revision, Python, the machine, and each numeric library's version."""
-    libraries = {}
+    libraries: dict[str, str | None] = {}
     for name in NUMERIC_LIBRARIES:
         try:
             libraries[name] = metadata.version(name)

@@ -64,8 +64,9 @@ def _blackout(text: str) -> tuple[float, float]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = DESCRIPTION  # user-facing text first, laid out as written (examples on one line)
-    parser.formatter_class = type("LinkHelpFormatter", (argparse.RawDescriptionHelpFormatter,
-                                                        parser.formatter_class), {})
+    base: Any = parser.formatter_class
+    combined: Any = type("LinkHelpFormatter", (argparse.RawDescriptionHelpFormatter, base), {})
+    parser.formatter_class = combined
     from link.modems import DRIVERS
     from link.split_config import BAUDS, DEFAULT_BAUD
     split = parser.add_argument_group("split link (the field: one process per side, next to its modem)")

@@ -420,10 +420,11 @@ class Endpoint:
                     self.stats.malformed += 1
                     self._assemblies.pop(key, None)
                     continue
-                payload = asm.complete()
-                if payload is None:
+                whole = asm.complete()
+                if whole is None:
                     self._assemblies[key] = asm
                     continue
+                payload = whole
                 self._assemblies.pop(key, None)
             self._remember_delivered(key, now)
             if rec.ack_required:

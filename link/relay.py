@@ -55,32 +55,10 @@ from link.simulator import SIDES, TOPSIDE, VEHICLE
 from shared import topics
 from shared.clock import Clock, ResumableClock, ScaledClock, load_json_state
 from shared.inbox import BoundedInbox
+from shared.ratelog import RateLimitedLog
 from shared.zenoh_config import open_session
 
 log = logging.getLogger("corobot.link")
-
-
-class RateLimitedLog:
-    """Log the first event of each kind, then at most one line per ``period_s`` saying how many were skipped."""
-
-    def __init__(self, logger: logging.Logger, period_s: float = 10.0) -> None:
-        self._log = logger
-        self._period_s = period_s
-        self._last: dict[str, float] = {}
-        self._skipped: dict[str, int] = {}
-
-    def __call__(self, level: int, kind: str, msg: str, *args: Any) -> None:
-        t = time.monotonic()
-        last = self._last.get(kind)
-        if last is not None and t - last < self._period_s:
-            self._skipped[kind] = self._skipped.get(kind, 0) + 1
-            return
-        skipped = self._skipped.pop(kind, 0)
-        self._last[kind] = t
-        if skipped:
-            msg += " (and %d more like it in the last %.0f s)"
-            args = (*args, skipped, t - last)
-        self._log.log(level, msg, *args)
 
 
 class LinkRelay(LinkShell):

@@ -30,6 +30,12 @@ class LinkShell:
 
     scale: float = 1.0
     poll_s: float = 0.1
+    # set by each subclass's __init__
+    core: Any
+    clock: Any
+    _inbox: Any
+    _ratelog: Any
+    _counters_path: Any
 
     def _exit_after_s(self) -> float | None:
         raise NotImplementedError

@@ -25,7 +25,7 @@ from typing import Mapping
 import numpy as np
 
 from link.channel import ChannelConfig, Link
-from link.endpoint import Delivered, Endpoint, Event
+from link.endpoint import Delivered, Endpoint, Event, NothingToSend
 from link.presets import DEFAULT_QUEUES
 from link.queues import QueueConfig
 
@@ -178,7 +178,7 @@ class LinkSimulator:
                 if not channel.can_transmit(now):
                     continue
                 frames = self.endpoints[side].next_transmission(now)
-                if frames:
+                if not isinstance(frames, NothingToSend):
                     channel.transmit(frames, now)
                     self._last_start[side] = now
                     started = True

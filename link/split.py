@@ -38,7 +38,7 @@ from typing import Any
 
 from link.counters import StatsReport
 from link.gateway import Delivery, Expiry, Rejected
-from link.relay import RateLimitedLog
+from shared.ratelog import RateLimitedLog
 from link.split_config import SplitConfig
 from link.shell import LinkShell, run_until_stopped
 from link.split_core import ModemError, PortWrite, SplitCore
@@ -182,9 +182,9 @@ class SplitLink(LinkShell):
                     self._port.close()
                 except Exception:  # noqa: BLE001
                     pass
-        path = self.config.link.stats_file
-        if report is not None and path:
-            path = Path(path)
+        stats_file = self.config.link.stats_file
+        if report is not None and stats_file:
+            path = Path(stats_file)
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(path.name + ".tmp")
             tmp.write_text(json.dumps(report.stats, indent=2, allow_nan=False) + "\n")

@@ -51,7 +51,7 @@ from typing import Any, Mapping
 from link import wire
 from link.channel import ChannelConfig
 from link.counters import DirectionCounts, StatsReport, bump, merge_stats, stats_report, with_extra
-from link.endpoint import Acked, Endpoint, Expired
+from link.endpoint import Acked, Endpoint, Expired, NothingToSend
 from link.gateway import (DIRECTION_OF_SENDER, OTHER_SIDE, SIDES, VEHICLE, Accepted, Delivery, Expiry, Gate,
                           Rejected, side_queues)
 from link.modems.base import DriverOutput, ModemDriver
@@ -176,7 +176,7 @@ class SplitCore:
                 bump(self._sent.acked, event.msg_class)
         while self._started and self.driver.ready(now):
             frames = self.endpoint.next_transmission(now)
-            if not frames:
+            if isinstance(frames, NothingToSend):
                 break
             self.modem["transmissions"] += 1
             self.modem["frames_sent"] += len(frames)

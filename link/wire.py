@@ -195,7 +195,7 @@ def encode_frame(node_id: int, records: list[Record]) -> bytes:
         if not to_end:
             _put_varint(out, len(rec.data))
         out += rec.data
-    out.append(crc8(out))
+    out.append(crc8(bytes(out)))
     return bytes(out)
 
 

@@ -59,6 +59,7 @@ from typing import Any, Callable, Iterable
 
 from shared.codec import bytes_of
 from shared.errors import CorobotError
+from shared.ratelog import RateGate
 
 __all__ = [
     "KEY_BYTES", "TAG_BYTES", "COUNTER_BYTES", "HEADER_BYTES", "OVERHEAD_BYTES", "MARKER", "DOMAIN",
@@ -309,15 +310,12 @@ class Refusals:
     def __init__(self, every_s: float = 60.0) -> None:
         self.every_s = float(every_s)
         self.counts: dict[str, int] = {r: 0 for r in REASONS}
-        self._last_logged: dict[str, float] = {}
+        self._gate = RateGate(self.every_s)
 
     def count(self, reason: str, now_s: float) -> bool:
         """Count one refusal; True if the caller should log it now."""
         self.counts[reason] = self.counts.get(reason, 0) + 1
-        if now_s - self._last_logged.get(reason, -float("inf")) >= self.every_s:
-            self._last_logged[reason] = now_s
-            return True
-        return False
+        return self._gate.admit(reason, now_s) is not None
 
     @property
     def total(self) -> int:

@@ -88,7 +88,7 @@ TAG_TYPES: dict[int, type] = {tag: cls for cls, tag in TYPE_TAGS.items()}
 _NAME_TYPES: dict[str, type] = {cls.__name__: cls for cls in TYPE_TAGS}
 
 #: Stable, append-only wire codes per enum.
-ENUM_CODES: dict[type, dict[Any, int]] = {
+ENUM_CODES: dict[Any, dict[Any, int]] = {
     MissionState: {
         MissionState.IDLE: 0,
         MissionState.RUNNING: 1,
@@ -105,7 +105,7 @@ ENUM_CODES: dict[type, dict[Any, int]] = {
         CommandKind.SET_SELECTOR: 4,
     },
 }
-_CODE_ENUMS: dict[type, dict[int, Any]] = {e: {c: m for m, c in t.items()} for e, t in ENUM_CODES.items()}
+_CODE_ENUMS: dict[Any, dict[int, Any]] = {e: {c: m for m, c in t.items()} for e, t in ENUM_CODES.items()}
 
 assert set(TYPE_TAGS) == set(MESSAGE_TYPES)
 for _e, _table in ENUM_CODES.items():
@@ -232,6 +232,7 @@ def _show(value: Any) -> str:
 def _wire_to_arg(cls: type, spec: FieldSpec, value: Any) -> Any:
     """Turn the wire form of enum and type-tag fields back into their Python form."""
     if spec.wire == "enum":
+        assert spec.enum is not None  # an "enum" field names its enum (messages' _spec)
         if type(value) is not int:
             raise DecodeError(f"{cls.__name__}.{spec.name}: expected a {spec.enum.__name__} code "
                               f"(int), got {_show(value)}")

@@ -15,11 +15,14 @@ import tomllib
 import types
 import typing
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 from shared.errors import ConfigError
 
-T = TypeVar("T")
+T = TypeVar("T", bound="DataclassInstance")
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
@@ -62,7 +65,7 @@ def _coerce(value: Any, annotation: Any, field: str) -> Any:
         if len(args) != len(value):
             raise ConfigError(field, f"expected {len(args)} items, got {len(value)}")
         return tuple(_coerce(v, a, f"{field}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-    if dataclasses.is_dataclass(annotation):
+    if isinstance(annotation, type) and dataclasses.is_dataclass(annotation):
         if isinstance(value, annotation):
             return value
         if not isinstance(value, dict):

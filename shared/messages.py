@@ -588,13 +588,13 @@ _ID_FIELD = {
     CameraImage: "image_id",
 }
 
-for _t in MESSAGE_TYPES:  # the spec tables must mirror the dataclass fields exactly
-    assert tuple(s.name for s in _t._SPECS) == tuple(f.name for f in fields(_t)), _t
-
-
-def field_specs(cls: type) -> tuple[FieldSpec, ...]:
+def field_specs(cls: type[_Validated]) -> tuple[FieldSpec, ...]:
     """The checks and wire encodings of a message type's fields, in wire order."""
     return cls._SPECS
+
+
+for _t in MESSAGE_TYPES:  # the spec tables must mirror the dataclass fields exactly
+    assert tuple(s.name for s in field_specs(_t)) == tuple(f.name for f in fields(_t)), _t
 
 
 def message_id(msg: Message) -> int:

@@ -56,7 +56,7 @@ __all__ = ["MissionRecorder", "NullRecorder", "RecordLogHandler", "claim_data_fo
 log = logging.getLogger(__name__)
 
 MAP_FRAME = "map"  # ENU: x east, y north, z up (Foxglove's 3D panel convention)
-_WIRE_JSON = {"uint": {"type": "integer"}, "f64": {"type": "number"}, "f32": {"type": "number"},
+_WIRE_JSON: dict[str, dict[str, Any]] = {"uint": {"type": "integer"}, "f64": {"type": "number"}, "f32": {"type": "number"},
               "str": {"type": "string"}, "bool": {"type": "boolean"}, "type_tag": {"type": "string"},
               "f32_array": {"type": "array", "items": {"type": "number"}}}
 _RECORD_NAME = re.compile(r"^mission(?:-(\d+))?\.mcap$")
@@ -86,10 +86,11 @@ def json_schema(cls: type) -> dict:
     props: dict[str, Any] = {}
     required = []
     for spec in field_specs(cls):
+        prop: dict[str, Any]
         if spec.wire == "bin":
             name, prop = f"{spec.name}_bytes", {"type": "integer", "description": f"length of {spec.name}"}
         elif spec.wire == "enum":
-            name, prop = spec.name, {"type": "string", "enum": [e.value for e in spec.enum]}
+            name, prop = spec.name, {"type": "string", "enum": [e.value for e in spec.enum or ()]}
         else:
             name, prop = spec.name, dict(_WIRE_JSON[spec.wire])
         if spec.optional:

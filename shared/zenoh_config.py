@@ -71,7 +71,7 @@ def session_json5(listen: Sequence[str] = (), connect: Sequence[str] = (),
     return json.dumps(config)
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser, *, prefix: str = "", side: str = "") -> None:
+def add_zenoh_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup, *, prefix: str = "", side: str = "") -> None:
     """``--listen``/``--connect`` flags (optionally ``--<prefix>-listen`` for a second session)."""
     dash = f"{prefix}-" if prefix else ""
     where = f" on the {side} network" if side else ""

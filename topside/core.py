@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import secrets
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -51,6 +50,7 @@ from typing import Any, Callable
 from shared import topics
 from shared.codec import decode
 from shared.errors import DecodeError
+from shared.ratelog import RateGate
 from shared.messages import (
     Ack,
     Heartbeat,
@@ -138,8 +138,7 @@ class StationCore:
         self._last_vehicle_s: float | None = None
         self._vehicle_hb_seq: int | None = None  # the vehicle's last heartbeat count (a restart starts it again)
         self._last_state: str | None = None
-        self._last_warn_s = -math.inf
-        self._suppressed = 0
+        self._warn_gate = RateGate(self.config.log_every_s)
         self._commands: list[_PendingCommand] = []
         self._reload(now)
 
@@ -203,13 +202,10 @@ class StationCore:
 
     def _malformed(self, now: float, key: str, why: str) -> None:
         self.counters.malformed += 1
-        if now - self._last_warn_s >= self.config.log_every_s:
-            more = f" ({self._suppressed} more since the last warning)" if self._suppressed else ""
+        held = self._warn_gate.admit("malformed", now)
+        if held is not None:
+            more = f" ({held} more since the last warning)" if held else ""
             log.warning("dropped a malformed payload on %s: %s%s", key, why, more)
-            self._last_warn_s = now
-            self._suppressed = 0
-        else:
-            self._suppressed += 1
 
     def handle(self, key: str, payload: Any, now: float) -> None:
         """One payload received on ``key`` at mission time ``now``. Never raises for bad input."""
