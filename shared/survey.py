@@ -3,8 +3,8 @@
 Theory of operation: a learned observation model knows no world file, only
 where it is to look. :class:`SurveyArea` is that: ``nx`` x ``ny`` square
 cells of ``cell_size_m``, cell ``(ix, iy)`` centred at local NED
-``(origin_north_m + ix * c, origin_east_m + iy * c)`` -- the geometry of
-``sim/world/world_file.py`` (whose origin is 0, 0). A position lies in cell
+``(origin_north_m + ix * c, origin_east_m + iy * c)`` -- the grid of
+:mod:`shared.grid` (whose origin is 0, 0), computed by its functions. A position lies in cell
 ``(round((north_m - origin_north_m) / c), round((east_m - origin_east_m) / c))``;
 the area covers ``nx * c`` by ``ny * c`` metres (:attr:`SurveyArea.extent_m`),
 half a cell either side of the outer cell centres.
@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 from shared.errors import ConfigError
+from shared.grid import cell_of, in_map, ned_of
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -58,8 +59,7 @@ class SurveyArea:
 
     def cell_of(self, north_m: float, east_m: float) -> tuple[int, int]:
         """Local NED metres -> the cell containing it (may be outside the area)."""
-        c = self.cell_size_m
-        return int(round((north_m - self.origin_north_m) / c)), int(round((east_m - self.origin_east_m) / c))
+        return cell_of(north_m - self.origin_north_m, east_m - self.origin_east_m, self.cell_size_m)
 
     def position_cells(self, north_m: float, east_m: float) -> tuple[float, float]:
         """Local NED metres -> continuous cell coordinates (cell centres at whole numbers)."""
@@ -68,11 +68,11 @@ class SurveyArea:
 
     def ned_of(self, ix: float, iy: float) -> tuple[float, float]:
         """Cell (or continuous cell coordinates) -> local NED metres of its centre."""
-        c = self.cell_size_m
-        return self.origin_north_m + ix * c, self.origin_east_m + iy * c
+        north_m, east_m = ned_of(ix, iy, self.cell_size_m)
+        return self.origin_north_m + north_m, self.origin_east_m + east_m
 
     def contains(self, ix: int, iy: int) -> bool:
-        return 0 <= ix < self.nx and 0 <= iy < self.ny
+        return in_map(ix, iy, self.shape)
 
 
 def parse_area(text: str) -> tuple[int, int]:

@@ -51,8 +51,9 @@ from typing import Iterable, Protocol, TextIO
 
 import numpy as np
 
-from shared.errors import ConfigError, CorobotError
+from shared.errors import ConfigError, CorobotError, MapError
 from shared.messages import LabelRequest
+from shared.world_file import read_world
 
 __all__ = [
     "Operator", "OperatorError", "OperatorSpec", "OracleOperator", "NoisyOperator", "SlowOperator",
@@ -95,33 +96,15 @@ class Operator(Protocol):
 # --------------------------------------------------------------------------
 
 def load_interest_map(path: str | Path | None) -> np.ndarray:
-    """The bool ``(nx, ny)`` array under key ``interest`` of the ``.npz`` at ``path``.
-
-    Raises ConfigError (field ``world``) if the path is missing, the file is not
-    an ``.npz``, the key is absent, or the array is not 2-D boolean (0/1).
-    """
+    """The bool ``(nx, ny)`` interest map (the hidden truth) of the world file at ``path``
+    (:func:`shared.world_file.read_world`). ConfigError (field ``world``) naming what is wrong."""
     if path is None or str(path) == "":
-        raise ConfigError("world", "the oracle-based bots need --world PATH (an .npz with key 'interest' "
-                                   "written by the simulator)")
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError("world", f"world file not found: {p}")
+        raise ConfigError("world", "the oracle-based bots need --world PATH (the world file the simulator "
+                                   "wrote, with its 'interest' map)")
     try:
-        with np.load(p, allow_pickle=False) as data:
-            if "interest" not in data.files:
-                raise ConfigError("world", f"{p} has no 'interest' array (keys: {', '.join(data.files) or 'none'})")
-            interest = np.asarray(data["interest"])
-    except ConfigError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - zipfile/pickle/ValueError: all mean "not our npz"
-        raise ConfigError("world", f"{p} is not a readable .npz file ({type(exc).__name__}: {exc})") from None
-    if interest.ndim != 2 or interest.size == 0:
-        raise ConfigError("world", f"{p}: 'interest' must be a non-empty 2-D (nx, ny) array, got shape {interest.shape}")
-    if interest.dtype != np.bool_:
-        if not np.issubdtype(interest.dtype, np.number) or not np.isin(interest, (0, 1)).all():
-            raise ConfigError("world", f"{p}: 'interest' must be boolean (0/1), got dtype {interest.dtype}")
-        interest = interest.astype(bool)
-    return interest
+        return read_world(path).interest
+    except MapError as exc:
+        raise ConfigError("world", str(exc)) from None
 
 
 class OracleOperator:

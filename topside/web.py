@@ -102,7 +102,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
-from shared.errors import ConfigError
+from shared.errors import ConfigError, MapError
 from shared.messages import LabelRequest
 from topside.mission_view import MissionView, explain_why
 
@@ -139,23 +139,21 @@ def _static(name: str) -> bytes:
 
 
 def survey_area_of_world(path: str | Path | None) -> dict[str, float] | None:
-    """The survey area of a world file (its ``interest`` shape and ``cell_size_m``; origin 0, 0), or None.
+    """The survey area of a world file (its grid and ``cell_size_m``; origin 0, 0), or None if there is no
+    usable world file (the map then fits what the vehicle reports).
 
-    Only the geometry is read, never what is interesting where: the console must not show the answers.
+    Only the geometry is used, never what is interesting where: the console must not show the answers.
     """
     if not path:
         return None
-    import numpy as np
-
+    from shared.world_file import read_world
     try:
-        with np.load(Path(path), allow_pickle=False) as data:
-            nx, ny = data["interest"].shape
-            cell = float(data["cell_size_m"])
-    except Exception:  # noqa: BLE001 - no usable geometry: the map fits what the vehicle reports instead
+        arrays = read_world(path)
+    except MapError as exc:
+        log.warning("the console's map ignores the world file: %s", exc)
         return None
-    if not (math.isfinite(cell) and cell > 0):
-        return None
-    return {"nx": int(nx), "ny": int(ny), "cell_size_m": cell, "origin_north_m": 0.0, "origin_east_m": 0.0}
+    nx, ny = arrays.shape
+    return {"nx": nx, "ny": ny, "cell_size_m": arrays.cell_size_m, "origin_north_m": 0.0, "origin_east_m": 0.0}
 
 
 @dataclass

@@ -119,10 +119,10 @@ def prepare_observation(config: VehicleProcessConfig):
     ConfigError (one line naming the file or flag) for a bad file or a mismatch; nothing is written.
     """
     from vehicle.observation import make_observation_model
-    from vehicle.prior import load_prior, load_prior_map
+    from vehicle.prior import load_oracle_topic_map, load_prior_map
     config.validate()
     if config.observation == "oracle":
-        topic_z, c = load_prior(config.world)
+        topic_z, c = load_oracle_topic_map(config.world)
         area = config.survey_area(topic_z.shape[:2], c)
         if config.area and parse_area(config.area) != area.shape:
             raise ConfigError("area", f"--area {config.area} does not match the world file's "

@@ -1,10 +1,11 @@
 """The vehicle's prior knowledge of the map, read from the mission's world file.
 
 Under the paper's oracle observation model the vehicle knows the topic map
-Z(x); the world file (written by ``corobot sim --save-world``, keys documented
-in ``sim/world/world_file.py``) carries it as ``topic_z`` with the grid spacing
-``cell_size_m``. The vehicle reads nothing else from it (the interest map is
-the operator's secret).
+Z(x); the world file (written by ``corobot sim --save-world``, read by
+:func:`shared.world_file.read_world`) carries it as ``topic_z`` with the grid
+spacing ``cell_size_m``. The vehicle uses nothing else from it (the interest
+map is the operator's secret). A learned vehicle may instead read a coarse
+prior survey map (below).
 """
 
 from __future__ import annotations
@@ -13,44 +14,26 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.errors import ConfigError
+from shared import world_file
+from shared.errors import ConfigError, MapError
 
 
 def read_npz(path: str | Path, required: tuple[str, ...], what: str) -> dict[str, np.ndarray]:
-    """Every array of a ``.npz`` file (no pickles), or a ConfigError naming the file and what is wrong.
-
-    ``what`` names the kind of file in the message ("world file", "prior map file"). A missing,
-    empty, truncated or foreign file is a one-line error, never a traceback.
-    """
-    path = Path(path)
+    """:func:`shared.world_file.read_npz` with the vehicle's error: a ConfigError naming the file."""
     try:
-        with np.load(path, allow_pickle=False) as data:
-            missing = [k for k in required if k not in data.files]
-            if missing:
-                raise ConfigError(str(path), f"not a corobot {what}: missing {', '.join(missing)} "
-                                             f"(has {', '.join(data.files) or 'nothing'})")
-            return {k: np.array(data[k]) for k in data.files}
-    except FileNotFoundError:
-        raise ConfigError(str(path), f"{what} not found") from None
-    except ConfigError:
-        raise
-    except Exception as exc:  # BadZipFile, EOFError, pickle refusal, bad dtype: all mean an unreadable file
-        raise ConfigError(str(path), f"cannot read {what} ({type(exc).__name__}: {exc})") from None
+        return world_file.read_npz(path, required, what)
+    except MapError as exc:
+        raise ConfigError(str(path), str(exc).removeprefix(f"{Path(path)}: ")) from None
 
 
-def load_prior(path: str | Path) -> tuple[np.ndarray, float]:
-    """(topic_z (nx, ny, d), cell_size_m) from a world file; ConfigError naming what is wrong."""
-    data = read_npz(path, ("topic_z", "cell_size_m"), "world file")
+def load_oracle_topic_map(path: str | Path) -> tuple[np.ndarray, float]:
+    """The true topic map (what the paper's oracle observation model knows): ``(topic_z (nx, ny, d),
+    cell_size_m)`` from a world file (:func:`shared.world_file.read_world`); ConfigError naming what is wrong."""
     try:
-        topic_z = data["topic_z"].astype(float)
-        cell_size_m = float(data["cell_size_m"])
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(str(path), f"cannot read world file ({exc})") from None
-    if topic_z.ndim != 3 or not np.isfinite(topic_z).all():
-        raise ConfigError(str(path), f"topic_z must be a finite (nx, ny, d) array, got shape {topic_z.shape}")
-    if not cell_size_m > 0:
-        raise ConfigError(str(path), f"cell_size_m must be > 0, got {cell_size_m}")
-    return topic_z, cell_size_m
+        arrays = world_file.read_world(path)
+    except MapError as exc:
+        raise ConfigError(str(path), str(exc).removeprefix(f"{Path(path)}: ")) from None
+    return arrays.topic_z, arrays.cell_size_m
 
 
 # ------------------------------------------------------------------ prior maps

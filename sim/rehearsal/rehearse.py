@@ -270,9 +270,9 @@ def vehicle_observation_args(args: argparse.Namespace, out: Path, world: Path) -
     """The vehicle's --observation flags: the oracle gets the world file, the learned modes only the area."""
     if args.observation == "oracle":
         return ["--observation", "oracle", "--world", str(world)]
-    from vehicle.prior import load_prior
-    topic_z, cell_size_m = load_prior(world)
-    nx, ny = topic_z.shape[:2]
+    from shared.world_file import read_world
+    arrays = read_world(world)
+    (nx, ny), cell_size_m = arrays.shape, arrays.cell_size_m
     argv = ["--observation", args.observation, "--area", f"{nx}x{ny}", "--cell-size-m", repr(float(cell_size_m))]
     if args.observation == "learned+prior":
         argv += ["--prior-map", str(out / "prior-map.npz")]
@@ -283,11 +283,11 @@ def write_prior_map(args: argparse.Namespace, out: Path, world: Path) -> Path | 
     """learned+prior: the coarse survey of the world (``--prior-factor`` cells a block) as out/prior-map.npz."""
     if args.observation != "learned+prior":
         return None
+    from shared.world_file import read_world
     from sim.world.survey import coarse_survey, save_prior_map
-    from vehicle.prior import load_prior
-    topic_z, c = load_prior(world)
-    nx, ny = topic_z.shape[:2]
-    return save_prior_map(out / "prior-map.npz", coarse_survey(topic_z, args.prior_factor),
+    arrays = read_world(world)
+    (nx, ny), c = arrays.shape, arrays.cell_size_m
+    return save_prior_map(out / "prior-map.npz", coarse_survey(arrays.topic_z, args.prior_factor),
                           extent_north_m=nx * c, extent_east_m=ny * c)
 
 

@@ -25,7 +25,8 @@ Options follow the first comma and may come in any order; each at most once.
 A path containing a comma is fine as long as the text after it does not look
 like ``size=`` / ``topics=`` / ``regions=``.
 
-World file keys (``save_world`` writes, ``load_world`` reads; THE contract)
+World file keys (``save_world`` writes; :func:`shared.world_file.read_world` reads for every process,
+``load_world`` wraps it in the sim's types; THE contract)
 ---------------------------------------------------------------------------
 ============== =================== ===========================================
 key            dtype, shape        meaning
@@ -48,7 +49,7 @@ The file is written atomically (temporary file in the same folder, then
 ``os.replace``), so a reader never sees half a world. ``allow_pickle`` is off
 both ways: the file is plain arrays.
 
-Geometry (every process uses these helpers, never its own arithmetic)
+Geometry (every process uses these helpers, from :mod:`shared.world_file`, never its own arithmetic)
 ---------------------------------------------------------------------
 Cell ``(ix, iy)`` is centred at local NED ``(north_m, east_m) = (ix * c,
 iy * c)`` with ``c = cell_size_m`` (:func:`ned_of`). A position lies in cell
@@ -64,18 +65,17 @@ import math
 import os
 import re
 import tempfile
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from shared.errors import ConfigError, MapError
+from shared.world_file import (FORMAT_VERSION, REQUIRED_KEYS, cell_of, centre_cell, check_cell_size, in_map, ned_of,
+                               read_world)
 from sim.world.camera_config import CameraConfig
 from sim.world.maps import TopicMap, World, make_world
 
-FORMAT_VERSION = 1
-REQUIRED_KEYS = ("topic_z", "interest", "profile", "cell_size_m", "camera_seed", "name")
 
 SPEC_FORMS = ("voronoi:SEED[,size=N|NXxNY][,topics=D][,regions=R]",
               "image:SEED[,size=N|NXxNY][,topics=D]",
@@ -84,39 +84,6 @@ SPEC_FORMS = ("voronoi:SEED[,size=N|NXxNY][,topics=D][,regions=R]",
 
 __all__ = ["FORMAT_VERSION", "REQUIRED_KEYS", "SPEC_FORMS", "WorldFile", "cell_of", "centre_cell",
            "in_map", "load_world", "ned_of", "parse_world_spec", "resolve_world", "save_world"]
-
-
-# -- geometry -----------------------------------------------------------------------------
-
-def _check_cell_size(cell_size_m: float) -> float:
-    c = float(cell_size_m)
-    if not (math.isfinite(c) and c > 0):
-        raise ConfigError("cell_size_m", f"must be a finite number > 0, got {cell_size_m!r}")
-    return c
-
-
-def cell_of(north_m: float, east_m: float, cell_size_m: float) -> tuple[int, int]:
-    """Local NED metres -> the cell ``(ix, iy)`` containing it (may be outside the map)."""
-    c = _check_cell_size(cell_size_m)
-    if not (math.isfinite(north_m) and math.isfinite(east_m)):
-        raise ValueError(f"position must be finite, got north={north_m!r}, east={east_m!r}")
-    return int(round(north_m / c)), int(round(east_m / c))
-
-
-def ned_of(ix: int, iy: int, cell_size_m: float) -> tuple[float, float]:
-    """Cell ``(ix, iy)`` -> local NED ``(north_m, east_m)`` of its centre."""
-    c = _check_cell_size(cell_size_m)
-    return ix * c, iy * c
-
-
-def in_map(ix: int, iy: int, shape: tuple[int, int]) -> bool:
-    """True if cell ``(ix, iy)`` lies on a map of ``shape = (nx, ny)`` cells."""
-    return 0 <= ix < shape[0] and 0 <= iy < shape[1]
-
-
-def centre_cell(shape: tuple[int, int]) -> tuple[int, int]:
-    """The map's centre cell ``(nx // 2, ny // 2)`` (where the sim starts the vehicle by default)."""
-    return int(shape[0]) // 2, int(shape[1]) // 2
 
 
 # -- the file -----------------------------------------------------------------------------
@@ -132,7 +99,7 @@ class WorldFile:
     camera: CameraConfig = field(default_factory=CameraConfig)  # how the sim's camera draws it
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "cell_size_m", _check_cell_size(self.cell_size_m))
+        object.__setattr__(self, "cell_size_m", check_cell_size(self.cell_size_m))
         object.__setattr__(self, "camera_seed", int(self.camera_seed))
         if not isinstance(self.camera, CameraConfig):
             raise TypeError(f"camera must be a CameraConfig, got {type(self.camera).__name__}")
@@ -171,7 +138,7 @@ def save_world(path: str | os.PathLike, world: World, *, cell_size_m: float, cam
     ``path`` behind the caller's back.
     """
     path = Path(path)
-    c = _check_cell_size(cell_size_m)
+    c = check_cell_size(cell_size_m)
     arrays = {
         "topic_z": np.asarray(world.topic_map.z, dtype=np.float64),
         "interest": np.asarray(world.interest, dtype=bool),
@@ -202,72 +169,23 @@ def save_world(path: str | os.PathLike, world: World, *, cell_size_m: float, cam
 
 
 def load_world(path: str | os.PathLike) -> WorldFile:
-    """Read a world file. Raises :class:`MapError` naming the file and the missing key or bad value."""
+    """Read a world file (:func:`shared.world_file.read_world`) into the sim's types. Raises
+    :class:`MapError` naming the file and the missing key or bad value."""
     path = Path(path)
-    if not path.exists():
-        raise MapError(f"{path}: world file not found")
-    if not path.is_file():
-        raise MapError(f"{path}: not a regular file")
+    arrays = read_world(path)
     try:
-        data = np.load(path, allow_pickle=False)
-        if not isinstance(data, np.lib.npyio.NpzFile):
-            raise MapError(f"{path}: a single .npy array, not a world file (.npz with keys "
-                           f"{', '.join(REQUIRED_KEYS)})")
-        with data:
-            found = sorted(data.files)
-            missing = [k for k in REQUIRED_KEYS if k not in found]
-            if missing:
-                raise MapError(f"{path}: not a world file: missing key {missing[0]!r}"
-                               f"{' (and ' + ', '.join(map(repr, missing[1:])) + ')' if missing[1:] else ''}; "
-                               f"found keys {found}. Write world files with sim.world.world_file.save_world "
-                               f"(or `corobot sim --world SPEC --save-world PATH`).")
-            arrays = {k: data[k] for k in found}
-    except MapError:
-        raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise MapError(f"{path}: not a readable .npz world file ({exc})") from None
-
-    version = int(_scalar(arrays, "format_version", path, int)) if "format_version" in arrays else FORMAT_VERSION
-    if version != FORMAT_VERSION:
-        raise MapError(f"{path}: world file format_version {version}; this corobot reads version {FORMAT_VERSION}")
-    cell_size_m = _scalar(arrays, "cell_size_m", path, float)
-    if not (math.isfinite(cell_size_m) and cell_size_m > 0):
-        raise MapError(f"{path}: key 'cell_size_m' must be a finite number > 0, got {cell_size_m!r}")
-    camera_seed = _scalar(arrays, "camera_seed", path, int)
-    name = _scalar(arrays, "name", path, str)
-    interest = arrays["interest"]
-    if interest.dtype != np.bool_:
-        raise MapError(f"{path}: key 'interest' must be a bool (nx, ny) array, got dtype {interest.dtype}")
-    try:
-        topic_map = TopicMap(arrays["topic_z"], name=name)
-        world = World(topic_map=topic_map, profile=arrays["profile"], interest=interest)
+        topic_map = TopicMap(arrays.topic_z, name=arrays.name)
+        world = World(topic_map=topic_map, profile=arrays.profile, interest=arrays.interest)
     except MapError as exc:
         raise MapError(f"{path}: {exc}") from None
     camera = CameraConfig()
-    if "camera_json" in arrays:
+    if arrays.camera_json is not None:
         try:
-            camera = CameraConfig.from_json(_scalar(arrays, "camera_json", path, str))
+            camera = CameraConfig.from_json(arrays.camera_json)
         except ConfigError as exc:
             raise MapError(f"{path}: key 'camera_json' holds a bad camera setting: {exc}") from None
-    return WorldFile(world=world, cell_size_m=cell_size_m, camera_seed=camera_seed, name=name, camera=camera)
-
-
-def _scalar(arrays: dict, key: str, path: Path, kind: type):
-    arr = arrays[key]
-    if arr.shape != ():
-        raise MapError(f"{path}: key {key!r} must be a scalar, got shape {arr.shape}")
-    value = arr.item()
-    if kind is str:
-        if not isinstance(value, str):
-            raise MapError(f"{path}: key {key!r} must be a string, got dtype {arr.dtype}")
-        return value
-    if kind is int:
-        if arr.dtype.kind not in "iu":
-            raise MapError(f"{path}: key {key!r} must be an integer, got dtype {arr.dtype}")
-        return int(value)
-    if arr.dtype.kind not in "iuf":
-        raise MapError(f"{path}: key {key!r} must be a number, got dtype {arr.dtype}")
-    return float(value)
+    return WorldFile(world=world, cell_size_m=arrays.cell_size_m, camera_seed=arrays.camera_seed,
+                     name=arrays.name, camera=camera)
 
 
 # -- specs --------------------------------------------------------------------------------

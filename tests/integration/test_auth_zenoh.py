@@ -31,6 +31,7 @@ from shared.messages import (  # noqa: E402
 )
 from shared.zenoh_config import session_json5  # noqa: E402
 from vehicle.zenoh_io import ZenohTransport  # noqa: E402
+from tests.world_files import write_world_file  # noqa: E402
 
 pytestmark = pytest.mark.integration
 
@@ -277,7 +278,7 @@ def test_topside_station_refuses_forged_and_replayed_label_requests(tmp_path):
     from topside.station import TopsideStation
 
     world = tmp_path / "world.npz"
-    np.savez(world, interest=np.array([[True, False], [False, True]]))
+    write_world_file(world, np.array([[True, False], [False, True]]))
     key_file = tmp_path / "mission.key"
     write_key_file(key_file, KEY)
     endpoint = f"tcp/127.0.0.1:{free_port()}"

@@ -30,6 +30,7 @@ from shared.messages import Ack, CommandKind, Heartbeat, Label, LabelRequest, Op
 from shared.zenoh_config import session_json5
 from topside.config import StationConfig
 from topside.station import TopsideStation
+from tests.world_files import write_world_file
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
@@ -113,7 +114,7 @@ class Peer:
 @pytest.fixture
 def world(tmp_path):
     path = tmp_path / "world.npz"
-    np.savez(path, interest=INTEREST)
+    write_world_file(path, INTEREST)
     return path
 
 
@@ -352,7 +353,7 @@ def test_the_web_console_over_zenoh_with_undo_and_a_restart(tmp_path, key_file):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     data = tmp_path / "data"
     world = tmp_path / "world-2m.npz"
-    np.savez(world, interest=INTEREST, cell_size_m=np.float64(2.0))
+    write_world_file(world, INTEREST, cell_size_m=2.0)
     peer = Peer(listen=[endpoint])
     args = ("topside", "--mission", M, "--connect", endpoint, "--data", str(data), "--world", str(world),
             "--operator", "web", "--web-port", "0", "--undo-grace-s", "1", "--brief", "red crabs",

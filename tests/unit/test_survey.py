@@ -6,14 +6,15 @@ from shared.errors import ConfigError
 from shared.survey import SurveyArea, parse_area, parse_origin
 
 
-def test_geometry_matches_the_world_files_and_moves_with_the_origin():
-    from sim.world.world_file import cell_of, ned_of
+def test_geometry_is_the_grid_by_hand_and_moves_with_the_origin():
     area = SurveyArea(nx=100, ny=50, cell_size_m=2.0)
     assert area.shape == (100, 50) and area.extent_m == (200.0, 100.0) and area.origin_m == (0.0, 0.0)
-    for ix, iy in [(0, 0), (3, 7), (99, 49)]:
-        assert area.ned_of(ix, iy) == ned_of(ix, iy, 2.0)
-    for n, e in [(0.9, 1.1), (3.0, 5.0), (-0.9, 97.0), (199.0, 98.9)]:
-        assert area.cell_of(n, e) == cell_of(n, e, 2.0)
+    for (ix, iy), ned in [((0, 0), (0.0, 0.0)), ((3, 7), (6.0, 14.0)), ((99, 49), (198.0, 98.0))]:
+        assert area.ned_of(ix, iy) == ned
+    # round half to even: 3.0 / 2 = 1.5 -> 2, 5.0 / 2 = 2.5 -> 2; -0.9 / 2 -> -0 (cell 0)
+    for (n, e), cell in [((0.9, 1.1), (0, 1)), ((3.0, 5.0), (2, 2)), ((-0.9, 97.0), (0, 48)),
+                         ((199.0, 98.9), (100, 49))]:
+        assert area.cell_of(n, e) == cell
     shifted = SurveyArea(nx=100, ny=50, cell_size_m=2.0, origin_north_m=-100.0, origin_east_m=40.0)
     assert shifted.ned_of(0, 0) == (-100.0, 40.0) and shifted.ned_of(3, 7) == (-94.0, 54.0)
     assert shifted.cell_of(-94.0, 54.0) == (3, 7) and shifted.position_cells(-95.0, 55.0) == (2.5, 7.5)

@@ -6,6 +6,7 @@ import pytest
 from shared.clock import FakeClock
 from shared.errors import ConfigError
 from shared.messages import LabelRequest
+from tests.world_files import write_world_file
 from topside.operators import (
     IntermittentOperator,
     NoisyOperator,
@@ -62,16 +63,18 @@ def test_load_interest_map_errors(tmp_path, interest):
     with pytest.raises(ConfigError, match="world file not found"):
         load_interest_map(tmp_path / "none.npz")
     np.savez(tmp_path / "nokey.npz", topics=np.zeros((2, 2)))
-    with pytest.raises(ConfigError, match="no 'interest' array \\(keys: topics\\)"):
+    with pytest.raises(ConfigError, match="missing key 'topic_z'.*found keys \\['topics'\\]"):
         load_interest_map(tmp_path / "nokey.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(ConfigError, match="not a readable .npz"):
         load_interest_map(tmp_path / "junk.npz")
-    np.savez(tmp_path / "w1.npz", interest=np.zeros(4, dtype=bool))
-    with pytest.raises(ConfigError, match="2-D"):
+    write_world_file(tmp_path / "w1.npz", interest, replace=dict(interest=np.zeros(4, dtype=bool)))
+    with pytest.raises(ConfigError, match="'interest' must be a bool \\(nx, ny\\) array"):
         load_interest_map(tmp_path / "w1.npz")
-    np.savez(tmp_path / "w.npz", interest=interest.astype(np.uint8))
-    assert (load_interest_map(tmp_path / "w.npz") == interest).all()
+    write_world_file(tmp_path / "w2.npz", interest, replace=dict(interest=interest.astype(np.uint8)))
+    with pytest.raises(ConfigError, match="'interest' must be a bool"):
+        load_interest_map(tmp_path / "w2.npz")
+    assert (load_interest_map(write_world_file(tmp_path / "w.npz", interest)) == interest).all()
 
 
 def test_noisy_flip_rate_matches_epsilon_and_is_seeded():

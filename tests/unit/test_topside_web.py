@@ -19,6 +19,7 @@ from shared.messages import LabelRequest
 from topside.config import StationConfig
 from topside.operators import OperatorSpec, build_operator, parse_operator_kinds
 from topside.web import WebOperator
+from tests.world_files import write_world_file
 
 MISSION = "webtest"
 
@@ -729,7 +730,7 @@ def test_cli_console_flags_and_the_world_geometry(tmp_path):
     from topside import cli
 
     world = tmp_path / "world.npz"
-    np.savez(world, interest=np.zeros((30, 20), dtype=bool), cell_size_m=np.float64(2.5))
+    write_world_file(world, np.zeros((30, 20), dtype=bool), cell_size_m=2.5)
     parser = argparse.ArgumentParser()
     cli.add_arguments(parser)
     args = parser.parse_args(["--operator", "web", "--web-port", "0", "--brief", "red crabs", "--undo-grace-s",
