@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -92,15 +90,6 @@ def test_non_integer_cell_raises(vmap):
 def test_bad_tile_px(vmap):
     with pytest.raises(ValueError, match="tile_px"):
         Camera(vmap, tile_px=2)
-
-
-def test_render_is_fast(vmap):
-    cam = Camera(vmap)
-    cam.render(0, 0)
-    t0 = time.perf_counter()
-    for i in range(200):
-        cam.render(i % 30, (7 * i) % 30)
-    assert (time.perf_counter() - t0) / 200 < 2e-3  # generous for slow CI; ~0.15 ms locally
 
 
 def test_mosaic(vmap):

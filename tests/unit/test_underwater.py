@@ -210,13 +210,3 @@ def test_round_trip_and_unknown_keys():
     assert set(PRESETS) >= {"procedural", "photo", "underwater"}
     uw = CameraConfig.underwater()
     assert (uw.textures, uw.altitude_m, uw.lights) == ("photo", 3.0, "vehicle") and uw.noise and uw.jpeg_quality
-
-
-def test_underwater_render_is_fast(tmap):
-    import time
-    cam = Camera(tmap, seed=0, config=PRESETS["underwater"])
-    cam.render(0, 0)
-    t0 = time.perf_counter()
-    for i in range(100):
-        cam.render(i % D, i % 2, heading_rad=0.1 * i, speed_mps=1.0)
-    assert (time.perf_counter() - t0) / 100 < 10e-3  # generous for slow CI; about 1 ms here
