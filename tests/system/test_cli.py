@@ -1,14 +1,44 @@
-"""The corobot command as a user runs it: clear one-line errors, exit status 2, never a traceback."""
+"""The corobot command as a user runs it: clear one-line errors, exit status 2, never a traceback.
 
+Bad command lines are checked in this process (:func:`run_in_process`: ``corobot.cli.main(argv)``, the status
+and stderr a user would get, about 3x faster than a subprocess each); a few cases also run as a subprocess
+(``python -m corobot``), so the entry point itself is exercised.
+"""
+
+import logging
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import pytest
+
+from corobot import cli
 
 
 def corobot(*args, cwd=None, timeout=120):
     return subprocess.run([sys.executable, "-m", "corobot", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=cwd)
+
+
+def run_in_process(args, capsys, monkeypatch, cwd):
+    """``corobot ARGS`` as ``cli.main`` runs it here: (returncode, stdout, stderr) like subprocess.run's.
+    Logging handlers a command installs are removed afterwards, so one case cannot leak into the next."""
+    monkeypatch.chdir(cwd)
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    capsys.readouterr()
+    try:
+        try:
+            status = cli.main(list(args))
+        except SystemExit as exc:  # argparse's own errors and --help
+            status = exc.code if isinstance(exc.code, int) else 2
+    finally:
+        for handler in [h for h in root.handlers if h not in handlers]:
+            root.removeHandler(handler)
+            handler.close()
+        root.setLevel(level)
+    out = capsys.readouterr()
+    return SimpleNamespace(returncode=status, stdout=out.out, stderr=out.err)
 
 
 @pytest.mark.parametrize("args, message", [
@@ -27,8 +57,9 @@ def corobot(*args, cwd=None, timeout=120):
     (["sim", "--world", "voronoi:x"], "SEED must be a whole number"),
     (["topside", "--operator", "bogus", "--data", "{tmp}/t"], "unknown operator 'bogus'"),
     (["vehicle", "--observation", "oracle", "--world", "{tmp}/missing.npz"], "world file not found"),
-    (["vehicle", "--observation", "oracle", "--world", "{tmp}/empty.npz"], "empty.npz: cannot read world file"),
-    (["vehicle", "--observation", "oracle", "--world", "{tmp}/truncated.npz"], "cannot read world file (BadZipFile"),
+    (["vehicle", "--observation", "oracle", "--world", "{tmp}/empty.npz"], "empty.npz: not a readable .npz world file"),
+    (["vehicle", "--observation", "oracle", "--world", "{tmp}/truncated.npz"],
+     "not a readable .npz world file (BadZipFile"),
     (["vehicle", "--data", "{tmp}/v"], "needs the survey area: --area NXxNY and --cell-size-m M"),
     (["vehicle", "--area", "100x100", "--data", "{tmp}/v"], "needs the survey area: --cell-size-m M"),
     (["vehicle", "--area", "100by100"], "argument --area: expected NXxNY"),
@@ -64,7 +95,7 @@ def corobot(*args, cwd=None, timeout=120):
     (["link", "--mission", "dive8", "--data", "{tmp}/dive7-link", "--vehicle-listen", "tcp/127.0.0.1:1",
       "--topside-listen", "tcp/127.0.0.1:2"], "--data: {tmp}/dive7-link holds mission 'dive7', not 'dive8'"),
 ])
-def test_bad_input_gives_a_clear_error(tmp_path, args, message):
+def test_bad_input_gives_a_clear_error(tmp_path, args, message, capsys, monkeypatch):
     (tmp_path / "dive7-link").mkdir()
     (tmp_path / "dive7-link" / "mission-id.json").write_text('{"mission_id": "dive7"}\n')
     (tmp_path / "empty.npz").write_bytes(b"")
@@ -76,11 +107,22 @@ def test_bad_input_gives_a_clear_error(tmp_path, args, message):
     (tmp_path / "torn-protocol" / "results.jsonl").write_text(
         '{"kind": "lawnmower", "experiment": "voronoi", "map": 0, "path": 0, "reward_rate": 0.5}\n')
     (tmp_path / "torn-protocol" / "study.json").write_text('{"experiments": ["vor')
-    result = corobot(*[a.replace("{tmp}", str(tmp_path)) for a in args], cwd=tmp_path)
+    result = run_in_process([a.replace("{tmp}", str(tmp_path)) for a in args], capsys, monkeypatch, tmp_path)
     assert result.returncode == 2
     assert message.replace("{tmp}", str(tmp_path)) in result.stderr
     assert "Traceback" not in result.stderr
     assert not (tmp_path / "r").exists()  # rehearse starts nothing (and writes nothing) on bad input
+
+
+@pytest.mark.parametrize("args, message", [
+    (["experiment", "--maps", "0"], "--maps: must be > 0"),
+    (["vehicle", "--observation", "oracle", "--world", "{tmp}/missing.npz"], "world file not found"),
+    (["nonsense"], "invalid choice"),
+])
+def test_bad_input_as_a_subprocess_too(tmp_path, args, message):
+    result = corobot(*[a.replace("{tmp}", str(tmp_path)) for a in args], cwd=tmp_path)
+    assert result.returncode == 2 and message.replace("{tmp}", str(tmp_path)) in result.stderr
+    assert "Traceback" not in result.stderr
 
 
 def test_help_explains_every_flag():
@@ -111,7 +153,7 @@ def one_error_line(result):
     return lines[0]
 
 
-def test_a_bad_prior_map_is_one_line_before_anything_is_written(tmp_path):
+def test_a_bad_prior_map_is_one_line_before_anything_is_written(tmp_path, capsys, monkeypatch):
     import numpy as np
 
     from sim.world.survey import save_prior_map
@@ -121,15 +163,17 @@ def test_a_bad_prior_map_is_one_line_before_anything_is_written(tmp_path):
                    extent_east_m=100.0)
     learned = ["vehicle", "--observation", "learned+prior", "--area", "100x100", "--cell-size-m", "2",
                "--data", str(tmp_path / "v")]
-    line = one_error_line(corobot(*learned, "--prior-map", str(tmp_path / "corrupt.npz"), cwd=tmp_path))
-    assert "corrupt.npz: cannot read prior map file" in line
-    line = one_error_line(corobot(*learned, "--prior-map", str(tmp_path / "not-a-prior.npz"), cwd=tmp_path))
-    assert "not a corobot prior map file: missing prior_classes, extent_m" in line
-    line = one_error_line(corobot(*learned, "--prior-map", str(tmp_path / "wrong-extent.npz"), cwd=tmp_path))
+    def corobot_here(*args):
+        return run_in_process(args, capsys, monkeypatch, tmp_path)
+    line = one_error_line(corobot_here(*learned, "--prior-map", str(tmp_path / "corrupt.npz")))
+    assert "corrupt.npz: not a readable .npz prior map file (BadZipFile" in line
+    line = one_error_line(corobot_here(*learned, "--prior-map", str(tmp_path / "not-a-prior.npz")))
+    assert "not a prior map file: missing key 'prior_classes' (and 'extent_m'); found keys ['topic_z']" in line
+    line = one_error_line(corobot_here(*learned, "--prior-map", str(tmp_path / "wrong-extent.npz")))
     assert "prior map covers 100 x 100 m from origin (0, 0), but the survey area is 200 x 200 m" in line
-    line = one_error_line(corobot(*learned, "--prior-map", str(tmp_path / "none.npz"), cwd=tmp_path))
+    line = one_error_line(corobot_here(*learned, "--prior-map", str(tmp_path / "none.npz")))
     assert "none.npz: prior map file not found" in line
-    line = one_error_line(corobot("vehicle", "--data", str(tmp_path / "v"), cwd=tmp_path))  # learned, no area
+    line = one_error_line(corobot_here("vehicle", "--data", str(tmp_path / "v")))  # learned, no area
     assert line.startswith("corobot vehicle: error: area: --observation learned needs the survey area")
     assert not (tmp_path / "v").exists() and not (tmp_path / "vehicle-data").exists()
 
