@@ -58,10 +58,15 @@ from shared.messages import (Ack, CameraImage, CommandKind, Heartbeat, Label, La
                              MissionStatus, OperatorCommand, Telemetry, ack_for)
 from shared.survey import SurveyArea
 from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
+from vehicle.mission_state import TRANSITIONS, Event, holds_on_entry, is_final, next_state
 from vehicle.perception import ImageError
 from vehicle.thumbnail import encode_thumbnail
 
 log = logging.getLogger(__name__)
+
+# operator commands that move the mission (SET_SELECTOR does not)
+_COMMAND_EVENTS = {CommandKind.START: Event.START, CommandKind.RESUME: Event.RESUME, CommandKind.PAUSE: Event.PAUSE,
+                   CommandKind.ABORT: Event.ABORT}
 
 
 def label_request_message(query, jpeg: bytes, *, mission_id: str, cell_size_m: float,
@@ -164,12 +169,15 @@ class VehicleNode:
         self.vehicle.setup()
         self.next_step_s = now_s
         detail = "started" if self.step_index == 0 else f"resumed after restart at step {self.step_index}"
+        event: Event | None = None
         if self.step_index >= self.config.n_steps:
-            self.state, detail = MissionState.DONE, f"mission already complete ({self.step_index} steps)"
+            event, detail = Event.COMPLETE, f"mission already complete ({self.step_index} steps)"
         elif self.config.autostart:
-            self.state = MissionState.RUNNING
+            event = Event.START
         else:
             detail = "waiting for an operator START"
+        if event is not None:  # from IDLE, before anything runs: no side effects to do yet
+            self.state = TRANSITIONS[(MissionState.IDLE, event)]
         log.info("mission %s: %s", self.state.value, detail)
         self._publish(self._status(now_s, detail))
 
@@ -183,7 +191,7 @@ class VehicleNode:
 
     @property
     def finished(self) -> bool:
-        return self.state in (MissionState.DONE, MissionState.ABORTED)
+        return is_final(self.state)
 
     # ----------------------------------------------------------------- step
     def step(self, now_s: float) -> None:
@@ -193,12 +201,10 @@ class VehicleNode:
             self._on_message(msg, now_s)
         vs = self.vehicle.state()
         link_ok = vs is not None and vs.link_ok
-        if self.state is MissionState.RUNNING and not link_ok:
-            self.vehicle.hold()
-            self._set_state(MissionState.HOLD, now_s, "autopilot heartbeat lost: holding")
-        elif self.state is MissionState.HOLD and link_ok:
-            self.next_step_s = now_s
-            self._set_state(MissionState.RUNNING, now_s, "autopilot back: resuming")
+        if not link_ok:
+            self._apply(Event.AUTOPILOT_LOST, now_s, "autopilot heartbeat lost: holding")
+        else:
+            self._apply(Event.AUTOPILOT_BACK, now_s, "autopilot back: resuming")
         if self.state is MissionState.RUNNING and now_s >= self.next_step_s:
             self._mission_step(now_s, vs)
             self.next_step_s += self.config.step_period_s
@@ -261,8 +267,7 @@ class VehicleNode:
         self.step_index += 1
         self.counters["steps"] += 1
         if self.step_index >= self.config.n_steps:
-            self.vehicle.hold()
-            self._set_state(MissionState.DONE, now_s, f"mission complete after {self.step_index} steps")
+            self._apply(Event.COMPLETE, now_s, f"mission complete after {self.step_index} steps")
 
     def _record_step(self, now_s: float, vs, observation, rgb, out) -> None:
         """What this step saw and decided, to the mission record (queued; written off this thread)."""
@@ -362,16 +367,10 @@ class VehicleNode:
             self._publish(self._status(now_s, f"selector set to {cmd.selector}"))
         elif self.finished:
             self._publish(self._status(now_s, f"ignored {kind.value}: mission is {self.state.value}"))
-        elif kind in (CommandKind.START, CommandKind.RESUME) and self.state in (MissionState.IDLE,
-                                                                                 MissionState.PAUSED):
-            self.next_step_s = now_s
-            self._set_state(MissionState.RUNNING, now_s, f"{kind.value} by operator")
-        elif kind is CommandKind.PAUSE and self.state in (MissionState.RUNNING, MissionState.HOLD):
-            self.vehicle.hold()
-            self._set_state(MissionState.PAUSED, now_s, "paused by operator")
-        elif kind is CommandKind.ABORT:
-            self.vehicle.hold()
-            self._set_state(MissionState.ABORTED, now_s, "aborted by operator")
+        else:
+            detail = {CommandKind.PAUSE: "paused by operator", CommandKind.ABORT: "aborted by operator"}.get(
+                kind, f"{kind.value} by operator")
+            self._apply(_COMMAND_EVENTS[kind], now_s, detail)
 
     # ------------------------------------------------------------ restore
     def _restore(self, now_s: float) -> None:
@@ -419,6 +418,19 @@ class VehicleNode:
         return not isinstance(self.observation_model, OracleObservationModel)
 
     # ----------------------------------------------------------- outbound
+    def _apply(self, event: Event, now_s: float, detail: str) -> bool:
+        """Move the mission along ``event``'s row of the transition table (:mod:`vehicle.mission_state`) and do
+        what entering the new state means; False (nothing done) if the event does not apply now."""
+        state = next_state(self.state, event)
+        if state is None:
+            return False
+        if holds_on_entry(state):
+            self.vehicle.hold()
+        elif state is MissionState.RUNNING:
+            self.next_step_s = now_s  # the step clock starts again from now, never in a burst to catch up
+        self._set_state(state, now_s, detail)
+        return True
+
     def _set_state(self, state: MissionState, now_s: float, detail: str) -> None:
         if state is self.state:
             return
