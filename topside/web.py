@@ -7,7 +7,8 @@ Theory of operation
 ``observe(message, now)``; see :mod:`topside.operators`) plus a lifecycle:
 ``setup()`` restores what the station's data folder holds (labels, images,
 track: :class:`~topside.mission_view.MissionView`) and starts a
-standard-library :class:`http.server.ThreadingHTTPServer` in a daemon thread
+:class:`~topside.http_server.BoundedHTTPServer` (one thread, bounded
+connections and timeouts: a slow client costs only itself) in a daemon thread
 (``ask``/``poll`` call it on first use), ``close()`` stops it. The station's
 loop never waits on the HTTP thread: ``ask``, ``poll`` and ``observe`` only
 take a lock around in-memory state.
@@ -104,6 +105,7 @@ from typing import Any, Callable
 
 from shared.errors import ConfigError
 from shared.messages import LabelRequest
+from topside.http_server import BoundedHTTPServer, ServerLimits
 from topside.mission_view import MissionView, explain_why
 
 __all__ = ["WebOperator", "STATIC_FILES", "DEFAULT_UNDO_GRACE_S", "read_token_file", "survey_area_of_world"]
@@ -234,7 +236,7 @@ class WebOperator:
         self.view = MissionView(area=area)
         self._now = 0.0                                       # the newest mission time the station gave
         self._seq = 0
-        self._server: http.server.ThreadingHTTPServer | None = None
+        self._server: BoundedHTTPServer | None = None
         self._thread: threading.Thread | None = None
         self._closed = False
         self._restored = False
@@ -252,12 +254,11 @@ class WebOperator:
             raise RuntimeError("WebOperator was closed")
         self._restore()
         try:
-            server = http.server.ThreadingHTTPServer((self.host, self.port), _Handler)
+            server = BoundedHTTPServer((self.host, self.port), _Handler, ServerLimits(max_body_bytes=MAX_BODY_BYTES))
         except OSError as exc:
             raise ConfigError("web_port", f"cannot serve the labelling page on {self.host}:{self.port} "
                                           f"({exc.strerror or exc}); choose another --web-port, or 0 for a "
                                           f"free one") from None
-        server.daemon_threads = True
         server.operator = self  # type: ignore[attr-defined]
         self._server = server
         self.port = server.server_address[1]
@@ -496,6 +497,7 @@ class WebOperator:
 
 
 _TOKEN = re.compile(r"^[A-Za-z0-9._~+/=-]{16,256}$")
+_TOKEN_IN_URL = re.compile(r"([?&]token=)[^&\s\"]*")
 
 
 def _valid_token(token: str) -> bool:
@@ -532,6 +534,8 @@ def _json_object(body: bytes, fields: dict[str, tuple[Callable[[Any], bool], str
     """The values of ``fields`` (name -> (check, what it must be)) in a JSON object body; _HTTPError(400) if not."""
     try:
         data = json.loads(body.decode("utf-8"))
+    except RecursionError:  # "[[[[...": 16 KiB of nesting is deeper than the parser's recursion limit
+        raise _HTTPError(400, f"body is not JSON (nested too deeply); send {example}") from None
     except (UnicodeDecodeError, ValueError) as exc:
         raise _HTTPError(400, f"body is not JSON ({exc}); send {example}") from None
     if not isinstance(data, dict):
@@ -577,7 +581,8 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         return self.server.operator  # type: ignore[attr-defined]
 
     def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the base class's name
-        log.debug("web %s: %s", self.address_string(), format % args)
+        # the request line of a login carries the token: never into a log
+        log.debug("web %s: %s", self.address_string(), _TOKEN_IN_URL.sub(r"\1<token>", format % args))
 
     def _send(self, status: int, body: bytes, content_type: str, headers: dict[str, str] | None = None) -> None:
         self.send_response(status)
