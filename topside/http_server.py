@@ -88,7 +88,7 @@ class ServerLimits:
     max_header_bytes = 16 * 1024
     max_body_bytes = 16 * 1024
     accept_pause_s = 0.1
-    backlog = 1024
+    backlog = socket.SOMAXCONN  # a burst of connects waits in the kernel, not in SYN retries of 1, 3, 7 s
 
     def __init__(self, **overrides: Any) -> None:
         for key, value in overrides.items():
@@ -185,6 +185,7 @@ class BoundedHTTPServer:
         self._accept_paused_until = 0.0
         self._accepting = True
         self._exhausted_logged_s = -float("inf")
+        self._next_expire = 0.0
         self._stop = threading.Event()
         self._stopped = threading.Event()
         self._stopped.set()
@@ -236,7 +237,10 @@ class BoundedHTTPServer:
                 self._on_readable(conn)
             if conn.fd in self._conns and events & _WRITE:
                 self._flush(conn)
-        self._expire(self._clock())
+        now = self._clock()
+        if now >= self._next_expire:  # timeouts are seconds: a scan every 50 ms is plenty
+            self._next_expire = now + 0.05
+            self._expire(now)
 
     def _pause_accepting(self, now: float) -> None:
         if self._accepting:
@@ -245,7 +249,9 @@ class BoundedHTTPServer:
         self._accept_paused_until = now + self.limits.accept_pause_s
 
     def _accept(self) -> None:
-        for _ in range(64):  # a burst at a time, so established connections get their turn
+        # a few at a time, so the requests that arrived meanwhile are read (and dispatched: no longer
+        # evictable) between bursts of connects
+        for _ in range(16):
             try:
                 sock, addr = self.socket.accept()
             except BlockingIOError:
@@ -289,6 +295,7 @@ class BoundedHTTPServer:
         self._per_ip[conn.ip] += 1
         self._waiting[conn.fd] = None
         self._sel.register(sock, _READ)
+        self._on_readable(conn)  # a prompt client's request is usually here already: serve it before any eviction
 
     def _evict_oldest(self, ip: str | None, reason: str) -> bool:
         """Close the connection (of ``ip``, or any) that has waited longest for a complete request."""
