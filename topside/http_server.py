@@ -48,10 +48,10 @@ Why not a library: the console's routes are a ``BaseHTTPRequestHandler`` and
 stay one (so their behaviour is unchanged). Tornado (installed) has header and
 body timeouts but no connection limit, and an ``accept`` failing with EMFILE
 propagates from its accept handler to the IOLoop's error log on every loop
-turn; aiohttp and uvicorn have no request-header timeout of their own and no
-descriptor budget, and would add a dependency and an event loop for one page
-polled once a second. What is needed here is framing (blank line,
-Content-Length) and bounds, about 300 lines with no dependency.
+turn; uvicorn has no timeout on receiving a request (its issue #157); aiohttp
+would add a dependency and an event loop for one page polled once a second and
+still need the descriptor budget and the eviction. What is needed here is framing (blank line,
+Content-Length) and bounds, about 400 lines with no dependency.
 """
 
 from __future__ import annotations
