@@ -75,3 +75,55 @@ def check_dir_creatable(path, what: str):
                 raise ConfigError(what, f"cannot create folder {path}: {parent} is a file")
             break
     return path
+
+
+#: The environment variable a MAVLink 2 signing key may come from (never the command line).
+SIGNING_KEY_ENV = "COROBOT_MAVLINK_SIGNING_KEY"
+
+
+def add_signing_key_arguments(parser) -> None:
+    """``--signing-key-file FILE`` (and the refused ``--signing-key``) for the simulator and the vehicle."""
+    parser.add_argument("--signing-key-file", metavar="FILE",
+                        help=f"MAVLink 2 signing: a file (mode 0600) whose first line is the key, 64 hex digits, or "
+                             f"a one-word passphrase hashed with SHA-256 as MAVProxy's `signing key WORD` does; "
+                             f"or set ${SIGNING_KEY_ENV}. Unsigned or wrongly signed packets are then refused")
+    parser.add_argument("--signing-key", metavar="KEY",
+                        help=f"refused: a key on the command line is readable by every local user "
+                             f"(/proc/PID/cmdline); use --signing-key-file or ${SIGNING_KEY_ENV}")
+
+
+def signing_key_from_args(args, environ=None) -> str | None:
+    """The signing key text from ``--signing-key-file`` or ``$COROBOT_MAVLINK_SIGNING_KEY`` (None: unsigned).
+
+    ConfigError (``signing_key``) for a key given on the command line, both sources at once, or a file that
+    is missing, too large, not text or readable by other users."""
+    import os
+    import stat
+
+    from shared.errors import ConfigError
+    environ = os.environ if environ is None else environ
+    if getattr(args, "signing_key", None) is not None:
+        raise ConfigError("signing_key", f"a key on the command line is readable by every local user "
+                                         f"(/proc/PID/cmdline): put it in a file (mode 0600) for "
+                                         f"--signing-key-file, or in ${SIGNING_KEY_ENV}")
+    path = getattr(args, "signing_key_file", None)
+    env = environ.get(SIGNING_KEY_ENV)
+    if path is not None and env:
+        raise ConfigError("signing_key", f"give the key once: --signing-key-file or ${SIGNING_KEY_ENV}, not both")
+    if path is None:
+        return env.strip() if env and env.strip() else None
+    from shared.keyfile import read_small_text
+    try:
+        st = os.stat(path)
+        text = read_small_text(path, "signing_key", what="signing key file")
+    except FileNotFoundError:
+        raise ConfigError("signing_key", f"signing key file {path} not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError("signing_key", f"cannot read signing key file {path}: {exc}") from None
+    if stat.S_ISREG(st.st_mode) and st.st_mode & 0o077:
+        raise ConfigError("signing_key", f"signing key file {path} is accessible by other users (mode "
+                                         f"{stat.S_IMODE(st.st_mode):04o}); run 'chmod 600 {path}'")
+    lines = text.strip().splitlines()
+    if not lines or not lines[0].strip():
+        raise ConfigError("signing_key", f"signing key file {path} is empty")
+    return lines[0].strip()

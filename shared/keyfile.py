@@ -64,12 +64,28 @@ def write_key_file(path: str | os.PathLike, key: bytes | None = None, *, force: 
     return key
 
 
+#: Longest key file read: a key is a line; a bigger "file" (/dev/zero, a wrong path) is refused, never read to the end.
+MAX_KEY_FILE_BYTES = 4096
+
+
+def read_small_text(path: str | os.PathLike, field: str, *, what: str, limit: int = MAX_KEY_FILE_BYTES) -> str:
+    """The text of ``path``, read as ASCII up to ``limit`` bytes; ConfigError naming ``field`` if longer.
+
+    Bounded so that ``--key /dev/zero`` or a large file is a one-line error at once, not a hang.
+    OSError and UnicodeDecodeError pass to the caller."""
+    with open(path, "rb") as f:
+        data = f.read(limit + 1)
+    if len(data) > limit:
+        raise ConfigError(field, f"{what} {path} is not a key: it holds more than {limit} bytes")
+    return data.decode("ascii")
+
+
 def load_key_file(path: str | os.PathLike, field: str = "--key") -> bytes:
     """The key in ``path``; ConfigError naming ``field`` if missing, unreadable, malformed or readable by others."""
     p = Path(path)
     try:
         st = p.stat()
-        text = p.read_text(encoding="ascii")
+        text = read_small_text(p, field, what="mission key file")
     except FileNotFoundError:
         raise ConfigError(field, f"mission key file {p} not found (make one with 'corobot keygen {p}')") from None
     except (OSError, UnicodeDecodeError) as exc:

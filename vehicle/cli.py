@@ -28,7 +28,7 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from shared.cli_support import ensure_dir, positive_float, positive_int
+from shared.cli_support import add_signing_key_arguments, ensure_dir, positive_float, positive_int, signing_key_from_args
 from shared.errors import ConfigError
 from shared.lifecycle import Stopped, stop_on_signals
 from shared.logs import add_log_level_argument, setup_logging
@@ -205,7 +205,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "'none' writes none (default mavlink.tlog in --data; TOML: [mavlink] tlog_path)")
     p.add_argument("--mavlink-mode", choices=("guided", "mission"),
                    help="send waypoints as guided setpoints or as an uploaded mission (default guided)")
-    p.add_argument("--signing-key", help="MAVLink 2 signing key: 64 hex digits or a passphrase")
+    add_signing_key_arguments(p)
     p.add_argument("--key", metavar="FILE",
                    help="mission key file (64 hex digits, mode 0600; make one with 'corobot keygen FILE' and give "
                         "the same file to 'corobot topside' and 'corobot command'): every message to and from "
@@ -257,7 +257,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleProcessConfig:
         "node.exit_when_done": True if args.exit_when_done else None, "node.seed": args.seed,
         "mavlink.connection": args.mavlink, "mavlink.mode": args.mavlink_mode,
         "mavlink.baud": args.baud, "mavlink.tlog_path": args.tlog,
-        "mavlink.signing_key": args.signing_key,
+        "mavlink.signing_key": signing_key_from_args(args),
         "key_file": args.key, "insecure": True if args.insecure else None,
         "record": False if args.no_record else None,
         **mission_mode,

@@ -33,6 +33,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from shared.cli_support import add_signing_key_arguments, signing_key_from_args
 from shared.config import build_config
 from shared.errors import ConfigError, CorobotError
 from shared.logs import add_log_level_argument, setup_logging
@@ -54,7 +55,7 @@ examples:
   # listen like ArduPilot SITL, for mavproxy.py --master tcp:127.0.0.1:5760
   corobot sim --mavlink tcpin:127.0.0.1:5760
   # signed; in MAVProxy type: signing key CorobotSigning1 (one word)
-  corobot sim --signing-key CorobotSigning1
+  echo CorobotSigning1 > sign.key && chmod 600 sign.key && corobot sim --signing-key-file sign.key
   # with the world's camera on Zenoh, writing the world file for the others
   corobot sim --world voronoi:1 --save-world missions/demo/world.npz \\
       --listen tcp/127.0.0.1:7447
@@ -114,10 +115,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "--master tcp:127.0.0.1:5760`; udpin:HOST:PORT waits for a GCS to send first.")
     parser.add_argument("--time-scale", type=float, default=1.0, metavar="K",
                         help="simulated seconds per wall second (give every process the same K)")
-    parser.add_argument("--signing-key", metavar="HEX|PASSPHRASE",
-                        help="MAVLink 2 signing: 64 hex digits (the key), or a one-word passphrase hashed with "
-                             "SHA-256 as MAVProxy's `signing key WORD` does (MAVProxy reads only one word); "
-                             "unsigned or wrongly signed packets are then refused")
+    add_signing_key_arguments(parser)
     parser.add_argument("--system-id", type=int, default=1, help="MAVLink system id (default 1)")
     parser.add_argument("--origin", metavar="LAT,LON[,ALT]",
                         help="geodetic position of local NED (0,0,0), degrees and metres AMSL")
@@ -159,7 +157,7 @@ def _floats(text: str, field: str, n_min: int, n_max: int) -> list[float]:
 
 
 def config_from_args(args: argparse.Namespace) -> SimServerConfig:
-    overrides: dict = {"time_scale": args.time_scale, "signing_key": args.signing_key,
+    overrides: dict = {"time_scale": args.time_scale, "signing_key": signing_key_from_args(args),
                        "world": args.world, "save_world": args.save_world, "cell_size_m": args.cell_size_m,
                        "camera_seed": args.camera_seed, "state_file": getattr(args, "state", None)}
     # Flags with defaults override TOML only when given on the command line (None leaves the TOML value).

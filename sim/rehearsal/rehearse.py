@@ -17,7 +17,7 @@ command line carries only the survey area, never the world file.
 Secure by default: a new mission key (``mission.key``, mode 0600) authenticates
 every message between vehicle and topside (``--key`` to both; ``--insecure``
 runs without), and a new MAVLink 2 signing key (``mavlink-signing.key``)
-signs the autopilot link (``--signing-key`` to the simulator and the vehicle;
+signs the autopilot link (``--signing-key-file`` to the simulator and the vehicle;
 ``--no-signing`` turns it off, e.g. for a ground station without the key).
 
 Mission folder: world.npz (prior-map.npz for learned+prior), mission.key and mavlink-signing.key, vehicle/ and
@@ -240,8 +240,8 @@ def add_security(args: argparse.Namespace, out: Path, argvs: dict[str, list[str]
 
     The mission key (``mission.key``, 0600) goes to the vehicle and the topside station as ``--key``
     (``--insecure`` instead with ``args.insecure``); a MAVLink 2 signing key (``mavlink-signing.key``,
-    0600) to the simulator and the vehicle as ``--signing-key`` unless ``args.no_signing``. The shown
-    command lines read the signing key from its file, so commands.txt holds no secret.
+    0600) to the simulator and the vehicle as ``--signing-key-file`` unless ``args.no_signing``: no secret
+    on any command line (``/proc/PID/cmdline``) nor in commands.txt.
     """
     from shared.keyfile import write_key_file
     shown = {name: list(argv) for name, argv in argvs.items()}
@@ -260,9 +260,10 @@ def add_security(args: argparse.Namespace, out: Path, argvs: dict[str, list[str]
         # 48 hex digits, not 64: a one-word passphrase both corobot and MAVProxy (`signing key WORD`)
         # hash with SHA-256 to the same key, so a --gcs MAVProxy can match it (docs/mavlink.md)
         signing_key = write_key_file(signing_path, os.urandom(24), force=True).hex()
+        del signing_key  # the processes read it from the file: never on a command line (/proc/PID/cmdline)
         for name in ("sim", "vehicle"):
-            argvs[name] += ["--signing-key", signing_key]
-            shown[name] += ["--signing-key", f'"$(cat {signing_path})"']
+            argvs[name] += ["--signing-key-file", str(signing_path)]
+            shown[name] += ["--signing-key-file", str(signing_path)]
     return shown
 
 

@@ -93,8 +93,10 @@ def free_udp_port():
         return s.getsockname()[1]
 
 
-def start_sim(port, *extra):
+def start_sim(port, *extra, signing_key=None):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
+    if signing_key is not None:  # from the environment: never on the command line
+        env["COROBOT_MAVLINK_SIGNING_KEY"] = signing_key
     return subprocess.Popen([sys.executable, "-m", "sim.autopilot.cli", "--mavlink", f"udpout:127.0.0.1:{port}",
                              "--time-scale", "5", "--log-level", "WARNING", *extra],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -259,13 +261,14 @@ class MAVProxy:
 
 
 def test_mavproxy_downloads_parameters_at_once_signed_with_the_documented_one_word_key(tmp_path):
-    """docs/mavlink.md's claim, checked with MAVProxy itself: `corobot sim --signing-key WORD` and MAVProxy's
+    """docs/mavlink.md's claim, checked with MAVProxy itself: `corobot sim --signing-key-file FILE` (here
+    $COROBOT_MAVLINK_SIGNING_KEY) holding WORD and MAVProxy's
     `signing key WORD` match; its default parameter download (MAVFTP first) then takes about a second, not 12 s,
     and it reports no fence breach. A two-word passphrase cannot match (MAVProxy hashes only the first word)."""
     if not Path(sys.executable).with_name("mavproxy.py").exists():
         pytest.skip("MAVProxy is not installed in this environment")
     port = free_udp_port()
-    sim = start_sim(port, "--time-scale", "1", "--signing-key", "CorobotSigning1")
+    sim = start_sim(port, "--time-scale", "1", signing_key="CorobotSigning1")
     gcs = MAVProxy(port, tmp_path, "signing key CorobotSigning1")
     try:
         seen = gcs.wait_for("Detected vehicle", 15)
@@ -278,7 +281,7 @@ def test_mavproxy_downloads_parameters_at_once_signed_with_the_documented_one_wo
         gcs.stop()
         assert stop_sim(sim) == 0
     port = free_udp_port()
-    sim = start_sim(port, "--time-scale", "1", "--signing-key", "corobot signing")
+    sim = start_sim(port, "--time-scale", "1", signing_key="corobot signing")
     gcs = MAVProxy(port, tmp_path, "signing key corobot signing")
     try:
         assert gcs.wait_for("Detected vehicle", 15) is not None, gcs.output()

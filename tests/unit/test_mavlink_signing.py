@@ -38,5 +38,39 @@ def test_a_rehearsals_signing_key_file_is_a_passphrase_mavproxy_derives_alike(tm
     add_security(args, tmp_path, argvs)  # adds the flags the processes get to argvs
     word = (tmp_path / "mavlink-signing.key").read_text().strip()
     assert len(word.split()) == 1 and len(word) != 64 and not word.startswith("-")
-    given = argvs["sim"][argvs["sim"].index("--signing-key") + 1]
-    assert signing_key_bytes(given) == hashlib.sha256(word.encode()).digest()
+    assert "--signing-key" not in argvs["sim"] + argvs["vehicle"]  # never on a command line
+    from shared.cli_support import signing_key_from_args
+    for name in ("sim", "vehicle"):
+        path = argvs[name][argvs[name].index("--signing-key-file") + 1]
+        given = signing_key_from_args(argparse.Namespace(signing_key=None, signing_key_file=path), environ={})
+        assert signing_key_bytes(given) == hashlib.sha256(word.encode()).digest()
+        assert word not in " ".join(argvs[name])
+
+
+def test_the_signing_key_comes_from_a_file_or_the_environment_never_the_command_line(tmp_path):
+    import argparse
+    import os
+
+    from shared.cli_support import SIGNING_KEY_ENV, signing_key_from_args
+    from shared.errors import ConfigError
+
+    def ns(key=None, path=None):
+        return argparse.Namespace(signing_key=key, signing_key_file=path)
+
+    with pytest.raises(ConfigError, match="readable by every local user"):
+        signing_key_from_args(ns(key="CorobotSigning1"), environ={})
+    assert signing_key_from_args(ns(), environ={SIGNING_KEY_ENV: " word "}) == "word"
+    assert signing_key_from_args(ns(), environ={}) is None
+    f = tmp_path / "sign.key"
+    f.write_text("CorobotSigning1\n")
+    f.chmod(0o644)
+    with pytest.raises(ConfigError, match="chmod 600"):
+        signing_key_from_args(ns(path=str(f)), environ={})
+    f.chmod(0o600)
+    assert signing_key_from_args(ns(path=str(f)), environ={}) == "CorobotSigning1"
+    with pytest.raises(ConfigError, match="not both"):
+        signing_key_from_args(ns(path=str(f)), environ={SIGNING_KEY_ENV: "x"})
+    with pytest.raises(ConfigError, match="more than 4096 bytes"):
+        signing_key_from_args(ns(path="/dev/zero"), environ={})  # bounded: an error at once, not a hang
+    with pytest.raises(ConfigError, match="not found"):
+        signing_key_from_args(ns(path=str(tmp_path / "none")), environ={})
