@@ -265,8 +265,10 @@ class WebOperator:
         self._thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.05},
                                         name="web-operator", daemon=True)
         self._thread.start()
-        # WARNING, so the link reaches the console at the default log level (as Jupyter prints its own)
-        log.warning("web operator: to label images, open %s", self.login_url)
+        # WARNING, so the link reaches the console at the default log level (as Jupyter prints its own);
+        # console only: the token never goes into a log file (shared/logs.py)
+        log.info("web operator: serving the console on %s (the login link went to the console)", self.url)
+        log.warning("web operator: to label images, open %s", self.login_url, extra={"console_only": True})
         return self.url
 
     def _restore(self) -> None:

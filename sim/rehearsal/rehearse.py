@@ -339,7 +339,8 @@ class Monitor:
 
 
 def start(name: str, argv: list[str], out: Path) -> subprocess.Popen:
-    console = (out / f"{name}.out").open("w")
+    # 0600: a process's console may hold the web console's login link (its token)
+    console = os.fdopen(os.open(out / f"{name}.out", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600), "w")
     return subprocess.Popen([sys.executable, "-m", "corobot", *argv], stdout=console, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL)
 
