@@ -34,7 +34,7 @@ from shared.lifecycle import Stopped, stop_on_signals
 from shared.logs import add_log_level_argument, setup_logging
 from shared.survey import SurveyArea, parse_area, parse_origin
 from shared.zenoh_config import CONNECT_TIMEOUT_S, add_connect_timeout_argument, add_zenoh_arguments
-from vehicle.mavlink_adapter import MavlinkConfig
+from vehicle.mavlink_core import MavlinkConfig
 from vehicle.node import VehicleNodeConfig
 from vehicle.observation import OBSERVATION_MODES
 from vehicle.perception import PerceptionConfig

@@ -40,7 +40,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vehicle import planner_kernel
+
+
+def _kernel():
+    """vehicle.planner_kernel, imported on the first plan: numba costs a second of CPU at import, which
+    `corobot vehicle --help` and the other CLI modules must not pay."""
+    from vehicle import planner_kernel
+
+    return planner_kernel
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -112,7 +119,7 @@ class Planner:
         c = self.config
         nx, ny = shape
         u = rng.random((c.n_sequences, c.sequence_length))  # one uniform per primitive choice, drawn up front
-        positions, headings, cells, counted = planner_kernel.sample(
+        positions, headings, cells, counted = _kernel().sample(
             float(position[0]), float(position[1]), float(heading_rad), int(nx), int(ny), self.relative_angles_,
             int(c.primitive_length), u, np.ascontiguousarray(visited_flat, dtype=bool))
         return TrajectorySet(positions=positions, headings=headings, cells=cells, counted=counted)
@@ -184,7 +191,7 @@ class Planner:
 
 def _first_unvisited(cells: np.ndarray, visited_flat: np.ndarray) -> np.ndarray:
     """(K, L) True where cells[k, l] is unvisited and not met earlier on row k (compiled)."""
-    return planner_kernel.first_unvisited(np.ascontiguousarray(cells, dtype=np.int64),
+    return _kernel().first_unvisited(np.ascontiguousarray(cells, dtype=np.int64),
                                           np.ascontiguousarray(visited_flat, dtype=bool))
 
 

@@ -35,8 +35,15 @@ import math
 import warnings
 
 import numpy as np
-from scipy.special import expit
-from sklearn.linear_model import LogisticRegression
+
+
+def expit(x):
+    """scipy.special.expit, imported on first use (scipy.special costs half a second at import)."""
+    global expit
+    from scipy.special import expit as scipy_expit
+
+    expit = scipy_expit  # later calls go straight to scipy's ufunc
+    return scipy_expit(x)
 
 
 def sigmoid(a: np.ndarray) -> np.ndarray:
@@ -166,6 +173,8 @@ class RewardModel:
         return w, False
 
     def _sklearn_weights(self, z: np.ndarray, y: np.ndarray) -> np.ndarray:
+        from sklearn.linear_model import LogisticRegression  # the reference solver only: not at import (--help)
+
         clf = LogisticRegression(C=self.C, solver="newton-cholesky", tol=1e-8, max_iter=1000)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # convergence chatter on tiny sets
