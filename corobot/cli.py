@@ -60,6 +60,7 @@ def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
                            formatter_class=HelpFormatter)
         module.add_arguments(p)
         modules[name] = module
+        parser.set_defaults(_command_parser=p)  # so an unknown flag is reported by the command's own parser
     return parser, modules
 
 
@@ -68,7 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     from shared.lifecycle import Stopped
     argv = sys.argv[1:] if argv is None else list(argv)
     parser, modules = build_parser(argv)
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # "corobot vehicle: error: unrecognized arguments: ...", with the command's usage, not corobot's
+        getattr(args, "_command_parser", parser).error(f"unrecognized arguments: {' '.join(extra)}")
     if args.command is None:
         parser.print_help()
         return 2

@@ -14,6 +14,7 @@ from typing import Any
 from link.channel import ChannelConfig
 from link.presets import PRESETS
 from link.relay_config import DEFAULT_PRESET, load_config, parse_blackout
+from shared.cli_support import add_mission_argument, add_time_scale_argument
 from shared.errors import ConfigError
 from shared.logs import add_log_level_argument, setup_logging
 from shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments
@@ -91,9 +92,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"channel preset (default {DEFAULT_PRESET}). {presets}")
     parser.add_argument("--config", metavar="TOML", help="TOML file: preset, process settings, [link], [up], "
                         "[down] channel fields, [queues.<class>] queue fields (see link/relay_config.py)")
-    parser.add_argument("--mission", metavar="ID", default=None, help="mission id scoping every key (default demo)")
-    parser.add_argument("--time-scale", type=float, default=None, metavar="K",
-                        help="mission seconds per wall second; give every process the same K (default 1)")
+    add_mission_argument(parser)
+    add_time_scale_argument(parser)
     parser.add_argument("--seed", type=int, default=None,
                         help="loss seed of the link (each direction gets its own stream from it)")
     parser.add_argument("--stats-period-s", type=float, default=None, metavar="S",

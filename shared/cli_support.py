@@ -127,3 +127,44 @@ def signing_key_from_args(args, environ=None) -> str | None:
     if not lines or not lines[0].strip():
         raise ConfigError("signing_key", f"signing key file {path} is empty")
     return lines[0].strip()
+
+
+# -- the mission flags every command shares: one definition, one validator each ---------------------------
+
+#: Largest --time-scale: beyond it mission seconds outrun what any process can compute per wall second.
+MAX_TIME_SCALE = 10000.0
+
+
+def time_scale(text: str) -> float:
+    """argparse type of ``--time-scale``: a finite number in (0, MAX_TIME_SCALE]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 < value <= MAX_TIME_SCALE:  # also refuses nan and inf
+        raise argparse.ArgumentTypeError(f"must be a finite number in (0, {MAX_TIME_SCALE:g}], got {text!r}")
+    return value
+
+
+def mission_id(text: str) -> str:
+    """argparse type of ``--mission``: a valid mission id (it is a chunk of every Zenoh key)."""
+    from shared.messages import check_mission_id
+
+    try:
+        return check_mission_id(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_time_scale_argument(parser, *, default: float | None = None, shown_default: str = "1",
+                            what: str = "mission seconds per wall second; give every process the same K") -> None:
+    """``--time-scale K``, the same flag and validator in every command (``default`` None: the config's)."""
+    parser.add_argument("--time-scale", type=time_scale, default=default, metavar="K",
+                        help=f"{what} (default {shown_default})")
+
+
+def add_mission_argument(parser, *, default: str | None = None, shown_default: str = "demo",
+                         what: str = "mission id scoping every Zenoh key") -> None:
+    """``--mission ID``, the same flag and validator in every command (``default`` None: the config's)."""
+    parser.add_argument("--mission", type=mission_id, default=default, metavar="ID",
+                        help=f"{what}: 1-32 letters, digits, '_', '.', '-' (default {shown_default})")

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 
-from shared.cli_support import check_dir_creatable
+from shared.cli_support import add_mission_argument, add_time_scale_argument, check_dir_creatable
 from shared.config import build_config
 from shared.errors import ConfigError
 from shared.logs import add_log_level_argument, setup_logging
@@ -28,7 +28,7 @@ _D = StationConfig()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--mission", help=f"mission id scoping every key (default {_D.mission})")
+    add_mission_argument(parser, shown_default=_D.mission)
     parser.add_argument("--data", dest="data_dir", metavar="DIR",
                         help=f"data directory: images/, requests/labels/acks/telemetry .jsonl, topside.log, "
                              f"mission.mcap; one per mission, a folder of another mission is refused "
@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "reported poses, is recorded for Foxglove and 'corobot replay')")
     add_zenoh_arguments(parser, side="topside")
     add_connect_timeout_argument(parser)
-    parser.add_argument("--time-scale", type=float, metavar="K", help="mission seconds per wall second (default 1)")
+    add_time_scale_argument(parser)
     parser.add_argument("--operator", metavar="KIND",
                         help=f"operator backend: {', '.join(OPERATOR_KINDS)}; bots combine with '+', "
                              f"e.g. noisy+slow (default {_D.operator})")

@@ -26,6 +26,7 @@ import threading
 import time
 
 from shared import auth, topics
+from shared.cli_support import add_mission_argument, add_time_scale_argument
 from shared.codec import decode, encode
 from shared.errors import ConfigError, DecodeError
 from shared.keyfile import INSECURE_WARNING, mission_key
@@ -44,14 +45,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"what the vehicle should do: {', '.join(COMMANDS)}")
     parser.add_argument("selector", nargs="?", metavar="NAME",
                         help=f"for set-selector: the query selector ({', '.join(KNOWN_SELECTORS)})")
-    parser.add_argument("--mission", default="demo", help="mission id scoping every key")
+    add_mission_argument(parser, default="demo")
     add_zenoh_arguments(parser, side="topside")
     parser.add_argument("--timeout-s", type=float, default=30.0, metavar="S",
                         help="give up waiting for the vehicle's Ack after S mission seconds")
     parser.add_argument("--repeat-s", type=float, default=2.0, metavar="S",
                         help="republish the command every S mission seconds until acknowledged")
-    parser.add_argument("--time-scale", type=float, default=1.0, metavar="K",
-                        help="mission seconds per wall second (the same K as the other processes)")
+    add_time_scale_argument(parser, default=1.0)
     parser.add_argument("--key", metavar="FILE",
                         help="mission key file (64 hex digits, mode 0600; the same file as 'corobot vehicle "
                              "--key'): the command carries a 13-byte authentication tag and counter, and only an "

@@ -30,7 +30,7 @@ import re
 import threading
 from pathlib import Path
 
-from shared.cli_support import positive_float
+from shared.cli_support import add_mission_argument, positive_float
 from shared.errors import ConfigError, FaultError
 
 log = logging.getLogger("corobot.replay")
@@ -205,7 +205,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also re-publish the vehicle -> topside messages the station received, still sealed, on "
                         "this topside network (e.g. tcp/127.0.0.1:7448, where 'corobot topside --listen' runs with "
                         "the mission's --key and a new --data folder)")
-    p.add_argument("--mission", help="publish under this mission id (default: the one recorded)")
+    add_mission_argument(p, shown_default="the one recorded", what="publish under this mission id")
     p.add_argument("--start-now", action="store_true",
                    help="with Foxglove, start playing at once instead of waiting for the first client")
     p.add_argument("--exit-when-done", action="store_true",

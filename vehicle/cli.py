@@ -28,7 +28,7 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from shared.cli_support import add_signing_key_arguments, ensure_dir, positive_float, positive_int, signing_key_from_args
+from shared.cli_support import add_mission_argument, add_signing_key_arguments, add_time_scale_argument, ensure_dir, positive_float, positive_int, signing_key_from_args
 from shared.errors import ConfigError
 from shared.lifecycle import Stopped, stop_on_signals
 from shared.logs import add_log_level_argument, setup_logging
@@ -182,7 +182,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--topics", type=positive_int, metavar="K",
                    help=f"number of topics the learned model learns from the images "
                         f"(default {PerceptionConfig().n_topics}; the oracle takes the world file's)")
-    p.add_argument("--mission", help="mission id scoping every Zenoh key (default demo)")
+    add_mission_argument(p)
     p.add_argument("--data", metavar="DIR",
                    help="folder for observations, images, requests, labels and the mission record; one folder "
                         "per mission: a folder of another mission is refused (default vehicle-data/<mission>)")
@@ -227,7 +227,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--telemetry-period-s", type=positive_float, help="telemetry period, mission seconds (default 10)")
     p.add_argument("--wait-for-start", action="store_true", help="stay IDLE until an operator START arrives")
     p.add_argument("--exit-when-done", action="store_true", help="exit once the mission is complete or aborted")
-    p.add_argument("--time-scale", type=positive_float, help="run K times faster than real time (default 1)")
+    add_time_scale_argument(p, what="run K times faster than real time; give every process the same K")
     p.add_argument("--camera-timeout-s", type=positive_float, help="wall seconds to wait for each image (default 2)")
     p.add_argument("--seed", type=int, help="planner and selector seed (default 0)")
     add_log_level_argument(p)

@@ -33,7 +33,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from shared.cli_support import add_signing_key_arguments, signing_key_from_args
+from shared.cli_support import add_mission_argument, add_signing_key_arguments, add_time_scale_argument, signing_key_from_args
 from shared.config import build_config
 from shared.errors import ConfigError, CorobotError
 from shared.logs import add_log_level_argument, setup_logging
@@ -113,8 +113,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "MAVSDK udpin://0.0.0.0:14550 and `mavproxy.py --master udpin:127.0.0.1:14550` "
                              "listen). tcpin:127.0.0.1:5760 listens like ArduPilot SITL for `mavproxy.py "
                              "--master tcp:127.0.0.1:5760`; udpin:HOST:PORT waits for a GCS to send first.")
-    parser.add_argument("--time-scale", type=float, default=1.0, metavar="K",
-                        help="simulated seconds per wall second (give every process the same K)")
+    add_time_scale_argument(parser, default=1.0, what="simulated seconds per wall second; give every process the same K")
     add_signing_key_arguments(parser)
     parser.add_argument("--system-id", type=int, default=1, help="MAVLink system id (default 1)")
     parser.add_argument("--origin", metavar="LAT,LON[,ALT]",
@@ -135,7 +134,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                                              "(e.g. missions/demo/world.npz), for the other processes")
     world.add_argument("--cell-size-m", type=float, metavar="M",
                        help="metres per map cell (default 1.0; a loaded world file keeps its own)")
-    world.add_argument("--mission", metavar="ID", default="demo", help="mission id scoping the camera key")
+    add_mission_argument(world, default="demo", what="mission id scoping the camera key")
     world.add_argument("--camera-px", type=int, default=32, metavar="PX", help="camera image side in pixels (4..256)")
     world.add_argument("--camera-seed", type=int, metavar="N",
                        help="seed of the camera textures (default 0; a loaded world file keeps its own)")

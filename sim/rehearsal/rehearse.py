@@ -39,7 +39,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from shared.cli_support import ensure_dir, positive_float, positive_int
+from shared.cli_support import add_mission_argument, add_time_scale_argument, ensure_dir, positive_float, positive_int
 
 # Each side's hub (it listens) starts first; the simulator last, because the vehicle's mission
 # starts once it hears the autopilot, and by then the relay should be carrying its messages.
@@ -81,9 +81,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=positive_int, default=150, help="mission length in steps")
     p.add_argument("--step-period-s", type=positive_float, default=2.0, help="mission seconds per step")
     p.add_argument("--cell-size-m", type=positive_float, default=2.0, help="metres per map cell")
-    p.add_argument("--time-scale", type=positive_float, default=20.0,
-                   help="every process runs K times faster than real time")
-    p.add_argument("--mission", default="demo", help="mission id scoping every Zenoh key")
+    add_time_scale_argument(p, default=20.0, shown_default="20", what="every process runs K times faster than real time")
+    add_mission_argument(p, default="demo")
     p.add_argument("--out", type=Path, default=None, help="mission folder (default runs/rehearsal-<time>)")
     p.add_argument("--seed", type=int, default=0, help="planner/selector and operator seed")
     p.add_argument("--mavlink-mode", default="guided", choices=("guided", "mission"),
