@@ -28,13 +28,13 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from shared.cli_support import ensure_dir, positive_float, positive_int
+from shared.cli_support import add_mission_argument, add_signing_key_arguments, add_time_scale_argument, ensure_dir, positive_float, positive_int, signing_key_from_args
 from shared.errors import ConfigError
 from shared.lifecycle import Stopped, stop_on_signals
 from shared.logs import add_log_level_argument, setup_logging
 from shared.survey import SurveyArea, parse_area, parse_origin
 from shared.zenoh_config import CONNECT_TIMEOUT_S, add_connect_timeout_argument, add_zenoh_arguments
-from vehicle.mavlink_adapter import MavlinkConfig
+from vehicle.mavlink_core import MavlinkConfig
 from vehicle.node import VehicleNodeConfig
 from vehicle.observation import OBSERVATION_MODES
 from vehicle.perception import PerceptionConfig
@@ -182,7 +182,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--topics", type=positive_int, metavar="K",
                    help=f"number of topics the learned model learns from the images "
                         f"(default {PerceptionConfig().n_topics}; the oracle takes the world file's)")
-    p.add_argument("--mission", help="mission id scoping every Zenoh key (default demo)")
+    add_mission_argument(p)
     p.add_argument("--data", metavar="DIR",
                    help="folder for observations, images, requests, labels and the mission record; one folder "
                         "per mission: a folder of another mission is refused (default vehicle-data/<mission>)")
@@ -205,7 +205,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "'none' writes none (default mavlink.tlog in --data; TOML: [mavlink] tlog_path)")
     p.add_argument("--mavlink-mode", choices=("guided", "mission"),
                    help="send waypoints as guided setpoints or as an uploaded mission (default guided)")
-    p.add_argument("--signing-key", help="MAVLink 2 signing key: 64 hex digits or a passphrase")
+    add_signing_key_arguments(p)
     p.add_argument("--key", metavar="FILE",
                    help="mission key file (64 hex digits, mode 0600; make one with 'corobot keygen FILE' and give "
                         "the same file to 'corobot topside' and 'corobot command'): every message to and from "
@@ -227,7 +227,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--telemetry-period-s", type=positive_float, help="telemetry period, mission seconds (default 10)")
     p.add_argument("--wait-for-start", action="store_true", help="stay IDLE until an operator START arrives")
     p.add_argument("--exit-when-done", action="store_true", help="exit once the mission is complete or aborted")
-    p.add_argument("--time-scale", type=positive_float, help="run K times faster than real time (default 1)")
+    add_time_scale_argument(p, what="run K times faster than real time; give every process the same K")
     p.add_argument("--camera-timeout-s", type=positive_float, help="wall seconds to wait for each image (default 2)")
     p.add_argument("--seed", type=int, help="planner and selector seed (default 0)")
     add_log_level_argument(p)
@@ -257,7 +257,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleProcessConfig:
         "node.exit_when_done": True if args.exit_when_done else None, "node.seed": args.seed,
         "mavlink.connection": args.mavlink, "mavlink.mode": args.mavlink_mode,
         "mavlink.baud": args.baud, "mavlink.tlog_path": args.tlog,
-        "mavlink.signing_key": args.signing_key,
+        "mavlink.signing_key": signing_key_from_args(args),
         "key_file": args.key, "insecure": True if args.insecure else None,
         "record": False if args.no_record else None,
         **mission_mode,

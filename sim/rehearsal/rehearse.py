@@ -17,7 +17,7 @@ command line carries only the survey area, never the world file.
 Secure by default: a new mission key (``mission.key``, mode 0600) authenticates
 every message between vehicle and topside (``--key`` to both; ``--insecure``
 runs without), and a new MAVLink 2 signing key (``mavlink-signing.key``)
-signs the autopilot link (``--signing-key`` to the simulator and the vehicle;
+signs the autopilot link (``--signing-key-file`` to the simulator and the vehicle;
 ``--no-signing`` turns it off, e.g. for a ground station without the key).
 
 Mission folder: world.npz (prior-map.npz for learned+prior), mission.key and mavlink-signing.key, vehicle/ and
@@ -39,7 +39,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from shared.cli_support import ensure_dir, positive_float, positive_int
+from shared.cli_support import add_mission_argument, add_time_scale_argument, ensure_dir, positive_float, positive_int
 
 # Each side's hub (it listens) starts first; the simulator last, because the vehicle's mission
 # starts once it hears the autopilot, and by then the relay should be carrying its messages.
@@ -81,9 +81,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=positive_int, default=150, help="mission length in steps")
     p.add_argument("--step-period-s", type=positive_float, default=2.0, help="mission seconds per step")
     p.add_argument("--cell-size-m", type=positive_float, default=2.0, help="metres per map cell")
-    p.add_argument("--time-scale", type=positive_float, default=20.0,
-                   help="every process runs K times faster than real time")
-    p.add_argument("--mission", default="demo", help="mission id scoping every Zenoh key")
+    add_time_scale_argument(p, default=20.0, shown_default="20", what="every process runs K times faster than real time")
+    add_mission_argument(p, default="demo")
     p.add_argument("--out", type=Path, default=None, help="mission folder (default runs/rehearsal-<time>)")
     p.add_argument("--seed", type=int, default=0, help="planner/selector and operator seed")
     p.add_argument("--mavlink-mode", default="guided", choices=("guided", "mission"),
@@ -240,8 +239,8 @@ def add_security(args: argparse.Namespace, out: Path, argvs: dict[str, list[str]
 
     The mission key (``mission.key``, 0600) goes to the vehicle and the topside station as ``--key``
     (``--insecure`` instead with ``args.insecure``); a MAVLink 2 signing key (``mavlink-signing.key``,
-    0600) to the simulator and the vehicle as ``--signing-key`` unless ``args.no_signing``. The shown
-    command lines read the signing key from its file, so commands.txt holds no secret.
+    0600) to the simulator and the vehicle as ``--signing-key-file`` unless ``args.no_signing``: no secret
+    on any command line (``/proc/PID/cmdline``) nor in commands.txt.
     """
     from shared.keyfile import write_key_file
     shown = {name: list(argv) for name, argv in argvs.items()}
@@ -260,9 +259,10 @@ def add_security(args: argparse.Namespace, out: Path, argvs: dict[str, list[str]
         # 48 hex digits, not 64: a one-word passphrase both corobot and MAVProxy (`signing key WORD`)
         # hash with SHA-256 to the same key, so a --gcs MAVProxy can match it (docs/mavlink.md)
         signing_key = write_key_file(signing_path, os.urandom(24), force=True).hex()
+        del signing_key  # the processes read it from the file: never on a command line (/proc/PID/cmdline)
         for name in ("sim", "vehicle"):
-            argvs[name] += ["--signing-key", signing_key]
-            shown[name] += ["--signing-key", f'"$(cat {signing_path})"']
+            argvs[name] += ["--signing-key-file", str(signing_path)]
+            shown[name] += ["--signing-key-file", str(signing_path)]
     return shown
 
 
@@ -338,7 +338,8 @@ class Monitor:
 
 
 def start(name: str, argv: list[str], out: Path) -> subprocess.Popen:
-    console = (out / f"{name}.out").open("w")
+    # 0600: a process's console may hold the web console's login link (its token)
+    console = os.fdopen(os.open(out / f"{name}.out", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600), "w")
     return subprocess.Popen([sys.executable, "-m", "corobot", *argv], stdout=console, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL)
 
