@@ -20,19 +20,33 @@ callers count and drop them) and never delays or eats a later datagram.
 Stream links (TCP, serial) are parsed as streams, as before: there a frame may
 span reads.
 
+Who gets our stream: pymavlink's ``udpin`` adds the sender of *every*
+datagram to the addresses it sends to, so anyone who can reach the port gets
+the whole MAVLink stream (and, on ``udpout`` broadcast, takes it over). Here a
+datagram's sender is added only once the datagram held a frame that counts:
+with signing on, one whose signature verified (:class:`shared.mavlink_signing.
+SignatureGuard`); without signing, any frame with a valid CRC (signing off
+trusts whoever can reach the port; that is what it means). With signing on, a
+frame of an unknown message id (which pymavlink returns without checking its
+signature) is reported as ``BAD_DATA``.
+
 Invariant: after :func:`receive_messages` returns, a UDP connection's parser
 buffer is empty.
 """
 
 from __future__ import annotations
 
+import errno
 import os
+import time
 from typing import Any, Iterator
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from shared.mavlink_signing import guard_of  # noqa: E402
 
 
 def is_datagram(conn: Any) -> bool:
@@ -63,10 +77,33 @@ def parse_datagram(conn: Any, data: bytes) -> list[Any]:
         out.append(mavlink.MAVLink_bad_data(bytes(data), str(exc)))
     finally:
         _reset_parser(mav)
+    if mav.signing.secret_key is not None:  # pymavlink returns unknown ids unverified: not on a signed link
+        out = [mavlink.MAVLink_bad_data(bytes(m.get_msgbuf()), "unknown message id on a signed link (unverified)")
+               if isinstance(m, mavlink.MAVLink_unknown) else m for m in out]
     for msg in out:
         if msg.get_type() != "BAD_DATA":
             conn.post_message(msg)
     return out
+
+
+def _adopt_sender(conn: Any, address: Any) -> None:
+    """What pymavlink's ``mavudp.recv`` does with every sender, done only for one that sent a frame that counts."""
+    if conn.udp_server:
+        conn.clients.add(address)
+        conn.clients_last_alive[address] = time.time()
+    elif conn.broadcast:
+        conn.last_address = address
+
+
+def _recv_datagram(conn: Any) -> tuple[bytes, Any] | None:
+    try:
+        return conn.port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
+    except (BlockingIOError, InterruptedError):
+        return None
+    except OSError as exc:
+        if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+            return None
+        raise
 
 
 def receive_messages(conn: Any, max_reads: int = 1000) -> Iterator[Any]:
@@ -77,12 +114,22 @@ def receive_messages(conn: Any, max_reads: int = 1000) -> Iterator[Any]:
     a socket error raised part way comes after the messages read before it.
     """
     if is_datagram(conn):
+        guard = guard_of(conn)
         for _ in range(max_reads):
             conn.pre_message()
-            data = conn.recv()  # one datagram as bytes, or the str "" when none is waiting (EAGAIN)
-            if isinstance(data, str):
+            got = _recv_datagram(conn)
+            if got is None:
                 return
-            yield from parse_datagram(conn, data)
+            data, address = got
+            before = guard.accepted if guard is not None else 0
+            msgs = parse_datagram(conn, data)
+            if guard is not None:
+                counts = guard.accepted > before
+            else:
+                counts = any(m.get_type() != "BAD_DATA" for m in msgs)
+            if counts:
+                _adopt_sender(conn, address)
+            yield from msgs
         return
     for _ in range(max_reads):
         msg = conn.recv_msg()

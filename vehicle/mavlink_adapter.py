@@ -50,7 +50,7 @@ from shared.errors import ConfigError, CorobotError, FaultError  # noqa: E402
 from shared.geodesy import EARTH_RADIUS_M  # noqa: E402,F401  (re-exported: the adapter's flat-earth sphere)
 from shared.lifecycle import Stopped  # noqa: E402
 from shared.mavlink_datagrams import receive_messages  # noqa: E402
-from shared.mavlink_signing import signing_key_bytes  # noqa: E402
+from shared.mavlink_signing import RateLimit, SignatureGuard, enable_signing, signing_key_bytes  # noqa: E402
 from vehicle.interface import VehicleState  # noqa: E402
 from vehicle.mavlink_core import POSITION_ONLY_MASK, RESULT_NAMES, MavlinkConfig, MavlinkCore  # noqa: E402,F401
 from vehicle.mavlink_mission import MissionTransfer  # noqa: E402
@@ -69,6 +69,9 @@ class MavlinkVehicle:
         self.stop = stop  # setup() gives up (shared.lifecycle.Stopped) as soon as it is set
         self.conn: Any = None
         self._tlog: Any = None
+        self.guard: SignatureGuard | None = None  # with signing: what was verified and refused, and why
+        self._refusal_log = RateLimit(60.0)
+        self._refused_logged = 0
 
     # -- lifecycle ---------------------------------------------------------------------------
     def setup(self) -> None:
@@ -87,8 +90,8 @@ class MavlinkVehicle:
                 raise ConfigError("tlog_path", f"cannot write the tlog {c.tlog_path!r}: {exc.strerror}") from None
             log.info("MAVLink tlog: %s", c.tlog_path)
         if c.signing_key:
-            self.conn.setup_signing(signing_key_bytes(c.signing_key), sign_outgoing=True,
-                                    allow_unsigned_callback=None)
+            # our own check around pymavlink's (shared.mavlink_signing): a forged frame moves no replay state
+            self.guard = enable_signing(self.conn, signing_key_bytes(c.signing_key))
         # Wall time, not mission time: waiting for another process to start up does not speed up
         # with --time-scale.
         deadline = time.monotonic() + c.setup_timeout_s
@@ -213,6 +216,19 @@ class MavlinkVehicle:
                 self._dispatch(msg, now_s)
         except Exception as exc:
             log.warning("MAVLink receive error: %s", _one_line(exc))
+        self._say_refusals()
+
+    def _say_refusals(self) -> None:
+        """One line, at most once a minute, when signed frames are being refused, and why."""
+        g = self.guard
+        if g is None or g.total_refused == self._refused_logged or not self._refusal_log.ready(time.monotonic()):
+            return
+        new, self._refused_logged = g.total_refused - self._refused_logged, g.total_refused
+        who = "the autopilot" if self.core.target is None else f"autopilot {self.core.target[0]}/{self.core.target[1]}"
+        last = g.last_refused
+        claimed = f"; last claimed {last[1]}/{last[2]}" if last and last[1] >= 0 else ""
+        log.warning("MAVLink signing: refused %d frame(s) since the last report, talking to %s (%s%s); "
+                    "genuine frames still accepted: %d", new, who, g.why(), claimed, g.accepted)
 
     def _dispatch(self, msg: Any, now_s: float) -> None:
         if msg.get_type() != "BAD_DATA":

@@ -17,7 +17,11 @@ limited) and dropped, never fatal. On UDP each datagram is parsed on its own
 Signing: with a key, every outgoing packet is signed and every incoming packet
 must carry a valid signature for that key; others are refused. The key is 64
 hex digits (32 bytes) or a passphrase hashed with SHA-256, the same
-derivation MAVProxy's ``signing setup PASSPHRASE`` uses.
+derivation MAVProxy's ``signing setup PASSPHRASE`` uses. Signatures are
+verified before any replay state moves (:class:`shared.mavlink_signing.
+SignatureGuard`, in place of pymavlink's check, which a forged frame defeats),
+and on ``udpin`` a sender gets our stream only after a verified frame
+(:mod:`shared.mavlink_datagrams`).
 
 :meth:`pause` makes the server deaf and mute (the link goes away) while the
 simulated vehicle keeps moving; :meth:`resume` brings the link back. Tests use
@@ -58,7 +62,7 @@ from shared.clock import Clock, ScaledClock, load_json_state, save_json_atomic  
 from shared.errors import ConfigError, CorobotError  # noqa: E402
 from shared.lifecycle import stop_on_signals  # noqa: E402
 from shared.mavlink_datagrams import receive_messages  # noqa: E402
-from shared.mavlink_signing import signing_key_bytes  # noqa: E402
+from shared.mavlink_signing import enable_signing, guard_of, signing_key_bytes  # noqa: E402
 from shared.topics import validate_mission_id  # noqa: E402
 from shared.zenoh_config import check_endpoint  # noqa: E402
 from sim.autopilot.core import AutopilotConfig, AutopilotCore, SimState  # noqa: E402
@@ -211,8 +215,8 @@ class SimServer:
             except OSError as exc:
                 self.shutdown()
                 raise CorobotError(f"cannot open MAVLink endpoint {ep!r}: {exc}") from None
-            if key is not None:
-                conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=None)
+            if key is not None:  # our own check around pymavlink's: a forged frame moves no replay state
+                enable_signing(conn, key)
             self._conns.append(conn)
             log.info("simulated autopilot %d/%d on %s%s", ap.system_id, ap.component_id, ep,
                      " (signed)" if key else "")
@@ -300,7 +304,9 @@ class SimServer:
             if "signature" in reason.lower():
                 self.refused_signatures += 1
                 if self.refused_signatures in (1, 10, 100) or self.refused_signatures % 1000 == 0:
-                    log.warning("refused %d unsigned or wrongly signed packets", self.refused_signatures)
+                    guards = [g for g in map(guard_of, self._conns) if g is not None]
+                    log.warning("refused %d signed-link packets (%s)", self.refused_signatures,
+                                "; ".join(g.why() for g in guards) or "unsigned or wrongly signed")
             else:
                 self.bad_packets += 1
                 if self.bad_packets in (1, 10, 100) or self.bad_packets % 1000 == 0:

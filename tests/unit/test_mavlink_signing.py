@@ -40,3 +40,93 @@ def test_a_rehearsals_signing_key_file_is_a_passphrase_mavproxy_derives_alike(tm
     assert len(word.split()) == 1 and len(word) != 64 and not word.startswith("-")
     given = argvs["sim"][argvs["sim"].index("--signing-key") + 1]
     assert signing_key_bytes(given) == hashlib.sha256(word.encode()).digest()
+
+
+# -- SignatureGuard: verify before any replay state moves ---------------------------------------
+
+import os  # noqa: E402
+import random  # noqa: E402
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from shared.mavlink_signing import SignatureGuard, frame_signature  # noqa: E402
+
+KEY = hashlib.sha256(b"corobot guard test").digest()
+NOW = 377_000_000_000_00  # 10 us units since 2015 (about 2027)
+
+
+def signed_heartbeat(key, link_id, timestamp, system=1, component=1):
+    """A HEARTBEAT packed and signed by pymavlink itself (the issue's minimal frame when ``key`` is random)."""
+    mav = mavlink.MAVLink(None, system, component)
+    mav.signing.secret_key = key
+    mav.signing.sign_outgoing = True
+    mav.signing.link_id = link_id
+    mav.signing.timestamp = timestamp
+    msg = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3)
+    return bytes(msg.pack(mav))
+
+
+def decoder(key, now=NOW):
+    mav = mavlink.MAVLink(None, 255, 190)
+    mav.signing.secret_key = key
+    mav.signing.timestamp = now
+    return mav, SignatureGuard(key).install(mav)
+
+
+def test_pymavlink_signed_frame_matches_the_spec_hash_and_verifies():
+    frame = signed_heartbeat(KEY, 3, NOW)
+    # independent oracle: the spec's signature, SHA-256(key || frame up to the timestamp)[:6], by hand
+    assert frame[-6:] == hashlib.sha256(KEY + frame[:-6]).digest()[:6] == frame_signature(KEY, frame[:-6])
+    assert frame[-13] == 3 and int.from_bytes(frame[-12:-6], "little") == NOW
+    mav, guard = decoder(KEY)
+    assert mav.decode(bytearray(frame)).get_type() == "HEARTBEAT"
+    assert guard.accepted == 1 and guard.total_refused == 0
+
+
+def test_wrong_key_unsigned_and_replayed_frames_are_refused_by_reason():
+    mav, guard = decoder(KEY)
+    for bad in (signed_heartbeat(os.urandom(32), 0, NOW), signed_heartbeat(KEY, 0, NOW)[:-6] + b"\0" * 6):
+        with pytest.raises(mavlink.MAVError, match="signature"):
+            mav.decode(bytearray(bad))
+    unsigned = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mavlink.MAVLink(None, 1, 1))
+    with pytest.raises(mavlink.MAVError, match="signature"):
+        mav.decode(bytearray(unsigned))
+    good = signed_heartbeat(KEY, 0, NOW + 5)
+    mav.decode(bytearray(good))
+    with pytest.raises(mavlink.MAVError):
+        mav.decode(bytearray(good))  # the same frame again
+    with pytest.raises(mavlink.MAVError):
+        mav.decode(bytearray(signed_heartbeat(KEY, 7, NOW - 61 * 100_000)))  # new stream over a minute behind
+    assert guard.refused == {"forged": 2, "unsigned": 1, "replayed": 1, "stale": 1}
+    assert "another signing key" in guard.why()
+
+
+def test_the_issues_forged_timestamp_frames_lock_out_nothing():
+    """256 forged HEARTBEATs (random key, timestamp 2**48-2, link ids 0..255): every genuine frame after them
+    is still accepted. pymavlink's own check_signature refuses all of them (the oracle for the attack)."""
+    rng = random.Random(17)
+    forged = [signed_heartbeat(rng.randbytes(32), link, 2 ** 48 - 2) for link in range(256)]
+    genuine = [signed_heartbeat(KEY, link, NOW + 100 * i) for i, link in enumerate([0, 1, 0, 255, 0, 1] * 10)]
+
+    mav, guard = decoder(KEY)
+    for f in forged:
+        with pytest.raises(mavlink.MAVError):
+            mav.decode(bytearray(f))
+    for g in genuine:
+        assert mav.decode(bytearray(g)).get_type() == "HEARTBEAT"
+    assert guard.refused["forged"] == 256 and guard.accepted == len(genuine)
+    assert mav.signing.timestamp == NOW + 100 * (len(genuine) - 1)  # moved only by verified frames
+
+    plain = mavlink.MAVLink(None, 255, 190)  # pymavlink alone: the attack works
+    plain.signing.secret_key, plain.signing.timestamp = KEY, NOW
+    for f in forged:
+        with pytest.raises(mavlink.MAVError):
+            plain.decode(bytearray(f))
+    refused = 0
+    for g in genuine:
+        try:
+            plain.decode(bytearray(g))
+        except mavlink.MAVError:
+            refused += 1
+    assert refused == len(genuine)
