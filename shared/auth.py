@@ -13,7 +13,17 @@ signing (link id + 48-bit timestamp + 48-bit signature = 13 bytes)::
     bytes 7-12   tag                HMAC-SHA256(key, DOMAIN || bytes 0-6 || payload)[:6]
     bytes 13-    payload            the codec's bytes (shared/codec.py), unchanged
 
-13 bytes per message, the same as MAVLink 2 signing. The marker byte is a
+13 bytes per message, the same as MAVLink 2 signing.
+
+Runs (see ``shared/secure_port.py`` for who binds what, and docs/security.md):
+a tag may also bind an 8-byte *binding*, ``run id (4) || nonce (4)``, that is
+not sent: ``HMAC(key, DOMAIN_RUN || binding || header || payload)``. The
+operator station picks the run id at its first start; a recording of an
+earlier run (another run id) never verifies in this one, even under the same
+mission id and key. To learn a run id, a *hello* envelope carries 4 more bytes
+after the counter (byte 0's bit 0x10 says so; 17 bytes in all): the vehicle's
+nonce, or the station's run id. A tag without a binding (all zero) is the
+original format above, byte for byte. The marker byte is a
 msgpack negative fixint, which never starts a codec message (those start with
 an array header, 0x9X or 0xDC), so a sealed message and a plain one can never
 be mistaken for each other: a plain codec message where a sealed one is
@@ -26,9 +36,13 @@ bits), which is well studied when truncated. 48 bits means a forger's chance
 per attempt is 2**-48; at 80 bps (a 13-byte message every 1.3 s at best) that
 is one success in about 10**7 years of trying, and every failure is counted.
 
-The counter is a timestamp (MAVLink's unit and epoch), so it needs no
-persistence and keeps increasing across restarts; within a process it never
-goes backwards or repeats (:class:`Counter`: ``max(last + 1, now)``).
+Counters: :class:`BootCounter` (what the processes use) is
+``boot << 32 | milliseconds since this start`` from a *monotonic* clock and
+a boot number the owner persists and increments at every start, so it never
+goes backwards across restarts and never depends on a wall clock being right
+(a station two hours behind the vehicle, or a message stamped a day ahead,
+cannot lock anyone out). :class:`Counter` is the older wall-clock timestamp
+(MAVLink's unit and epoch), kept for tools without a data folder.
 
 :class:`ReplayGuard` (one per receiving process) refuses a counter it has
 already accepted from that sender, and anything older than its window. Because
@@ -64,6 +78,7 @@ __all__ = [
     "KEY_BYTES", "TAG_BYTES", "COUNTER_BYTES", "HEADER_BYTES", "OVERHEAD_BYTES", "MARKER", "DOMAIN",
     "COUNTER_EPOCH_UNIX_S", "COUNTER_UNITS_PER_S", "COUNTER_MAX", "REASONS", "Sender", "AuthError", "Opened",
     "tag", "seal", "open_", "is_sealed", "peel", "as_bytes", "counter_at", "Counter", "Sealer", "ReplayGuard", "Verifier",
+    "BootCounter", "binding", "hello_id", "NO_ID", "RUN_ID_BYTES", "HELLO", "HELLO_OVERHEAD_BYTES",
     "Refusals", "key_id", "check_key",
 ]
 
@@ -73,7 +88,7 @@ COUNTER_BYTES = 6
 HEADER_BYTES = 1 + COUNTER_BYTES          # marker/sender + counter: what the tag covers besides the payload
 OVERHEAD_BYTES = HEADER_BYTES + TAG_BYTES  # 13
 MARKER = 0xE0
-_SENDER_MASK = 0x1F
+_SENDER_MASK = 0x0F
 #: Domain separation: a tag made for anything else with the same key never verifies here.
 DOMAIN = b"corobot/auth/v1\x00"
 #: MAVLink 2 signing's timestamp: 10 us units since 2015-01-01 00:00:00 UTC.
@@ -81,7 +96,15 @@ COUNTER_EPOCH_UNIX_S = 1420070400
 COUNTER_UNITS_PER_S = 100_000
 COUNTER_MAX = 2 ** (8 * COUNTER_BYTES) - 1
 
-REASONS = ("forged", "replayed", "unkeyed", "malformed")
+REASONS = ("forged", "replayed", "unkeyed", "malformed", "other-run", "future")
+#: A binding: run id (4 bytes) || nonce (4 bytes); all zero means "no binding" (the original format).
+RUN_ID_BYTES = 4
+NO_ID = bytes(RUN_ID_BYTES)
+HELLO = 0x10                     # byte 0: this envelope carries a 4-byte id after the counter
+HELLO_OVERHEAD_BYTES = OVERHEAD_BYTES + RUN_ID_BYTES  # 17
+DOMAIN_RUN = b"corobot/auth/v2\x00"
+#: A counter's boot may run at most this far ahead of the newest one accepted (the future window).
+MAX_BOOT_JUMP = 1000
 
 
 class Sender(enum.IntEnum):
@@ -109,6 +132,7 @@ class Opened:
     sender: int
     counter: int
     payload: bytes
+    hello: bytes | None = None   # the 4-byte id a hello envelope carries (None: a compact one)
 
 
 def check_key(key: Any) -> bytes:
@@ -124,26 +148,41 @@ def key_id(key: bytes) -> str:
     return hashlib.sha256(b"corobot/key-id\x00" + check_key(key)).hexdigest()[:8]
 
 
-def _header(sender: int, counter: int) -> bytes:
+def _header(sender: int, counter: int, hello: bytes | None = None) -> bytes:
     if not 1 <= int(sender) <= _SENDER_MASK:
         raise ValueError(f"sender id must be in 1..{_SENDER_MASK}, got {sender}")
     if not 0 <= counter <= COUNTER_MAX:
         raise ValueError(f"counter must be in 0..2**48-1, got {counter}")
-    return bytes((MARKER | int(sender),)) + counter.to_bytes(COUNTER_BYTES, "big")
+    if hello is not None and len(hello) != RUN_ID_BYTES:
+        raise ValueError(f"a hello id is {RUN_ID_BYTES} bytes, got {len(hello)}")
+    first = MARKER | int(sender) | (HELLO if hello is not None else 0)
+    return bytes((first,)) + counter.to_bytes(COUNTER_BYTES, "big") + (bytes(hello) if hello is not None else b"")
 
 
-def tag(key: bytes, sender: int, counter: int, payload: bytes) -> bytes:
-    """The 6-byte tag of (sender, counter, payload) under ``key``."""
-    mac = hmac.new(check_key(key), DOMAIN + _header(sender, counter) + bytes(payload), hashlib.sha256)
-    return mac.digest()[:TAG_BYTES]
+def binding(run: bytes = NO_ID, nonce: bytes = NO_ID) -> bytes:
+    """The 8 bytes a tag binds without sending them: run id || nonce (ValueError if not 4 bytes each)."""
+    if len(run) != RUN_ID_BYTES or len(nonce) != RUN_ID_BYTES:
+        raise ValueError(f"a run id and a nonce are {RUN_ID_BYTES} bytes each")
+    return bytes(run) + bytes(nonce)
 
 
-def seal(key: bytes, sender: int, counter: int, payload: bytes) -> bytes:
-    """The sealed message: 13 bytes of envelope, then ``payload`` unchanged."""
+def _mac(key: bytes, bound: bytes, header: bytes, payload: bytes) -> bytes:
+    head = DOMAIN if bound == bytes(2 * RUN_ID_BYTES) else DOMAIN_RUN + bound
+    return hmac.new(check_key(key), head + header + payload, hashlib.sha256).digest()[:TAG_BYTES]
+
+
+def tag(key: bytes, sender: int, counter: int, payload: bytes, *, bound: bytes = bytes(8),
+        hello: bytes | None = None) -> bytes:
+    """The 6-byte tag of (sender, counter, payload) under ``key``, binding ``bound`` (:func:`binding`)."""
+    return _mac(key, bytes(bound), _header(sender, counter, hello), bytes(payload))
+
+
+def seal(key: bytes, sender: int, counter: int, payload: bytes, *, bound: bytes = bytes(8),
+         hello: bytes | None = None) -> bytes:
+    """The sealed message: 13 bytes of envelope (17 with a ``hello`` id), then ``payload`` unchanged."""
     payload = bytes(payload)
-    header = _header(sender, counter)
-    mac = hmac.new(check_key(key), DOMAIN + header + payload, hashlib.sha256).digest()[:TAG_BYTES]
-    return header + mac + payload
+    header = _header(sender, counter, hello)
+    return header + _mac(key, bytes(bound), header, payload) + payload
 
 
 def as_bytes(data: Any) -> bytes:
@@ -156,18 +195,27 @@ def as_bytes(data: Any) -> bytes:
 
 def _split(raw: bytes) -> tuple[int, int, bytes, bytes]:
     """(sender, counter, tag, payload) of envelope-shaped bytes; AuthError unkeyed/malformed otherwise."""
+    sender, counter, _hello, header_len, got, payload = _split_full(raw)
+    return sender, counter, got, payload
+
+
+def _split_full(raw: bytes) -> tuple[int, int, bytes | None, int, bytes, bytes]:
+    """(sender, counter, hello id or None, header length, tag, payload); AuthError unkeyed/malformed."""
     if not raw:
         raise AuthError("malformed", "empty payload (0 bytes)")
     first = raw[0]
     if 0x90 <= first <= 0x9F or first in (0xDC, 0xDD):
         raise AuthError("unkeyed", "a plain codec message without an authentication envelope")
-    if first & ~_SENDER_MASK & 0xFF != MARKER or first & _SENDER_MASK == 0:
+    if first & ~(_SENDER_MASK | HELLO) & 0xFF != MARKER or first & _SENDER_MASK == 0:
         raise AuthError("malformed", f"not an authentication envelope (first byte 0x{first:02x})")
-    if len(raw) <= OVERHEAD_BYTES:
-        raise AuthError("malformed", f"{len(raw)} bytes: shorter than the {OVERHEAD_BYTES}-byte envelope "
+    hello = bool(first & HELLO)
+    header_len = HEADER_BYTES + (RUN_ID_BYTES if hello else 0)
+    if len(raw) <= header_len + TAG_BYTES:
+        raise AuthError("malformed", f"{len(raw)} bytes: shorter than the {header_len + TAG_BYTES}-byte envelope "
                                      f"plus a payload")
     return (first & _SENDER_MASK, int.from_bytes(raw[1:HEADER_BYTES], "big"),
-            raw[HEADER_BYTES:OVERHEAD_BYTES], raw[OVERHEAD_BYTES:])
+            bytes(raw[HEADER_BYTES:header_len]) if hello else None, header_len,
+            raw[header_len:header_len + TAG_BYTES], raw[header_len + TAG_BYTES:])
 
 
 def is_sealed(data: Any) -> bool:
@@ -191,22 +239,29 @@ def _sender_name(sender: int) -> str:
         return f"sender {sender}"
 
 
-def open_(key: bytes, data: Any, *, allowed: Iterable[int] | None = None) -> Opened:
-    """Verify an envelope's tag and return what it holds; AuthError (forged/unkeyed/malformed) otherwise.
+def hello_id(data: Any) -> bytes | None:
+    """The id a hello envelope carries (unverified), None for a compact one; AuthError if not an envelope."""
+    return _split_full(as_bytes(data))[2]
+
+
+def open_(key: bytes, data: Any, *, allowed: Iterable[int] | None = None, bound: bytes = bytes(8),
+          why: str = "wrong key, or altered") -> Opened:
+    """Verify an envelope's tag (binding ``bound``) and return what it holds; AuthError otherwise.
 
     ``allowed``: the sender ids this receiver accepts; a genuine message from
     another sender (e.g. the vehicle's own message reflected back to it) is
     refused as ``replayed``. No replay check here: that is :class:`ReplayGuard`.
+    ``why``: what a tag that does not verify likely means, for the refusal's detail.
     """
     raw = as_bytes(data)
-    sender, counter, got, payload = _split(raw)
-    want = hmac.new(check_key(key), DOMAIN + raw[:HEADER_BYTES] + payload, hashlib.sha256).digest()[:TAG_BYTES]
+    sender, counter, hello, header_len, got, payload = _split_full(raw)
+    want = _mac(key, bytes(bound), raw[:header_len], payload)
     if not hmac.compare_digest(got, want):
-        raise AuthError("forged", f"tag does not verify (claims {_sender_name(sender)}; wrong key, or altered)")
+        raise AuthError("forged", f"tag does not verify (claims {_sender_name(sender)}; {why})")
     if allowed is not None and sender not in set(allowed):
         raise AuthError("replayed", f"genuine message sealed by {_sender_name(sender)}, which does not send "
                                     f"here (reflected back?)")
-    return Opened(sender, counter, payload)
+    return Opened(sender, counter, payload, hello)
 
 
 def counter_at(unix_s: float) -> int:
@@ -229,16 +284,55 @@ class Counter:
         return value
 
 
-class Sealer:
-    """Seals outgoing payloads as one sender with one key."""
+BOOT_SHIFT = 32
+BOOT_MAX = COUNTER_MAX >> BOOT_SHIFT  # 65535 starts
 
-    def __init__(self, key: bytes, sender: int, clock: Callable[[], float] = time.time) -> None:
+
+class BootCounter:
+    """``boot << 32 | ms since this start`` (monotonic ``clock`` in seconds), ``max(last + 1, now)``.
+
+    ``boot``: the owner's persisted start number, incremented at every start (shared/secure_port.RunState),
+    so counters of a later start are above every counter of an earlier one (as long as a start lasts less
+    than 2**32 ms, 49 days) whatever any wall clock says. ``floor``: never issue anything at or below it
+    (a block handed to ``corobot command``, :meth:`reserve`).
+    """
+
+    def __init__(self, boot: int, clock: Callable[[], float] = time.monotonic) -> None:
+        if not 0 <= int(boot) <= BOOT_MAX:
+            raise ValueError(f"boot must be in 0..{BOOT_MAX}, got {boot}")
+        self.boot = int(boot)
+        self._clock = clock
+        self._t0 = clock()
+        self._last = (self.boot << BOOT_SHIFT) - 1
+
+    def _now(self) -> int:
+        ms = int(max(0.0, self._clock() - self._t0) * 1000)
+        return (self.boot << BOOT_SHIFT) + min(ms, (1 << BOOT_SHIFT) - 1)
+
+    def next(self) -> int:
+        value = max(self._last + 1, self._now())
+        if value > COUNTER_MAX:
+            raise OverflowError("authentication counter exhausted")
+        self._last = value
+        return value
+
+    def reserve(self, n: int) -> int:
+        """The first of ``n`` counters nobody else will get from this counter (for another sender's use)."""
+        first = self.next()
+        self._last = first + int(n) - 1
+        return first
+
+
+class Sealer:
+    """Seals outgoing payloads as one sender with one key (``counter``: a :class:`Counter` or :class:`BootCounter`)."""
+
+    def __init__(self, key: bytes, sender: int, clock: Callable[[], float] = time.time, counter: Any = None) -> None:
         self.key = check_key(key)
         self.sender = Sender(sender)
-        self.counter = Counter(clock)
+        self.counter = counter if counter is not None else Counter(clock)
 
-    def seal(self, payload: bytes) -> bytes:
-        return seal(self.key, self.sender, self.counter.next(), payload)
+    def seal(self, payload: bytes, *, bound: bytes = bytes(8), hello: bytes | None = None) -> bytes:
+        return seal(self.key, self.sender, self.counter.next(), payload, bound=bound, hello=hello)
 
 
 @dataclass
@@ -274,6 +368,11 @@ class ReplayGuard:
         if self.max_age is not None and now_counter is not None and counter < now_counter - self.max_age:
             raise AuthError("replayed", f"counter {(now_counter - counter) / COUNTER_UNITS_PER_S:.0f} s older "
                                         f"than this receiver's clock (a recording, or clocks far apart?)")
+        newest = max(w.seen, default=w.floor)
+        if newest >= 0 and (counter >> BOOT_SHIFT) > (newest >> BOOT_SHIFT) + MAX_BOOT_JUMP:
+            raise AuthError("future", f"counter of start {counter >> BOOT_SHIFT} of {_sender_name(sender)}, more "
+                                      f"than {MAX_BOOT_JUMP} starts past the newest accepted "
+                                      f"({newest >> BOOT_SHIFT}): refused, and the window kept where it was")
         if counter <= w.floor:
             raise AuthError("replayed", f"counter older than the replay window of {_sender_name(sender)} "
                                         f"({(w.floor - counter) / COUNTER_UNITS_PER_S:.3f} s before it)")

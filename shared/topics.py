@@ -54,7 +54,7 @@ __all__ = [
     "vehicle_out", "topside_in", "topside_out", "vehicle_in",
     "vehicle_out_all", "topside_in_all", "topside_out_all", "vehicle_in_all",
     "vehicle_out_for", "topside_out_for", "onboard_camera_image", "onboard_camera_request",
-    "onboard_all", "link_stats", "mission_all", "kind_of", "relay_destination", "ParsedKey", "parse",
+    "onboard_all", "link_stats", "topside_run", "mission_all", "kind_of", "relay_destination", "ParsedKey", "parse",
     "validate_mission_id",
 ]
 
@@ -223,6 +223,12 @@ def onboard_all(mission_id: str) -> str:
 def link_stats(mission_id: str) -> str:
     """``corobot/<m>/link/stats``: the relay's counters as JSON, local diagnostics (never shaped)."""
     return f"{ROOT}/{validate_mission_id(mission_id)}/link/stats"
+
+
+def topside_run(mission_id: str) -> str:
+    """``corobot/<m>/topside/run``: the station's queryable telling ``corobot command`` the run (topside network
+    only; outside ``topside/out/**``, so the relay never carries it). See shared/secure_port.py."""
+    return f"{ROOT}/{validate_mission_id(mission_id)}/{TOPSIDE}/run"
 
 
 def mission_all(mission_id: str) -> str:

@@ -84,6 +84,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run without a mission key: no authentication, so anyone on the topside network can "
                              "put label requests on the operator's page and answer for the vehicle "
                              "(TOML: insecure)")
+    parser.add_argument("--join-run", dest="join_run", metavar="RUN_JSON",
+                        help="at this --data folder's first start, join the run of another station (its data "
+                             "folder's run.json) instead of starting a new run: to view a recorded mission replayed "
+                             "with 'corobot replay --connect' (recordings of another run are refused) "
+                             "(TOML: join_run)")
     parser.add_argument("--config", metavar="TOML", help="TOML file with StationConfig fields")
     add_log_level_argument(parser)
 
@@ -91,7 +96,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 _FLAG_FIELDS = ("mission", "data_dir", "time_scale", "operator", "world", "operator_seed", "epsilon", "delay_s",
                 "delay_dist", "delay_sigma", "present_s", "absent_s", "web_host", "web_port", "label_resend_s",
                 "label_resend_max_s", "status_period_s", "exit_after_s", "key_file", "insecure",
-                "connect_timeout_s", "brief", "undo_grace_s")
+                "join_run", "connect_timeout_s", "brief", "undo_grace_s")
 
 
 def config_from_args(args: argparse.Namespace) -> StationConfig:

@@ -6,10 +6,14 @@ carries it to the vehicle) every ``--repeat-s`` seconds until an ``Ack`` for its
 ``command_id`` arrives on ``corobot/<mission>/topside/in/ack``, or ``--timeout-s``
 passes. Repeats are safe: the vehicle de-duplicates by ``command_id``.
 
-With the mission key (``--key FILE``, required unless ``--insecure``) the
-command is sealed as ``corobot command`` (a 13-byte tag and counter,
-``shared/auth.py``; each repeat gets a fresh counter) and only an Ack sealed by
-the vehicle with the same key counts: a forged or replayed Ack is refused.
+With the mission key (``--key FILE``, required unless ``--insecure``) it first
+asks the operator station on the topside network for the mission's run
+(``topics.topside_run``: run id, vehicle nonce and a block of counters,
+answered under the key to a random challenge; shared/secure_port.py), then the
+command is sealed as ``corobot command`` and bound to that run (a 13-byte tag
+and counter; each repeat gets a fresh counter) and only an Ack sealed by the
+vehicle for the same run counts: a forged, replayed or earlier-run Ack is
+refused. No station answering is a one-line error (status 1).
 
 Exit status: 0 acknowledged; 1 no acknowledgement in time (the command may
 still arrive: links of tens of bits per second take their time); 2 bad input.
@@ -22,14 +26,14 @@ import argparse
 import logging
 import secrets
 import sys
-import threading
 import time
 
 from shared import auth, topics
 from shared.codec import decode, encode
-from shared.errors import ConfigError, DecodeError
+from shared.errors import ConfigError, DecodeError, FaultError
 from shared.keyfile import INSECURE_WARNING, mission_key
 from shared.messages import KNOWN_SELECTORS, Ack, OperatorCommand
+from shared.secure_port import Edge, RunInfo, SecurePort, open_run_reply
 from shared.zenoh_config import add_zenoh_arguments
 from topside.config import parse_command
 from topside.station import open_session
@@ -75,62 +79,71 @@ def build_command(args: argparse.Namespace, command_id: int | None = None, stamp
                            stamp_s=stamp_s, command=kind, selector=selector)
 
 
+def ask_run(session, mission_id: str, key: bytes, timeout_s: float = 5.0) -> RunInfo | None:
+    """The station's answer to a run query (verified against a fresh challenge), or None if none came."""
+    challenge = secrets.token_bytes(auth.RUN_ID_BYTES)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        replies = session.get(topics.topside_run(mission_id), payload=challenge, timeout=min(2.0, timeout_s))
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            try:
+                return open_run_reply(key, challenge, reply.ok.payload.to_bytes())
+            except auth.AuthError as exc:
+                log.warning("ignored a run answer: %s", exc)
+        time.sleep(0.2)
+    return None
+
+
 def send_and_wait(cmd: OperatorCommand, *, key: bytes | None, listen=(), connect=(), timeout_wall_s: float = 30.0,
                   repeat_wall_s: float = 2.0) -> Ack | None:
     """Publish ``cmd`` until its Ack arrives (returned) or ``timeout_wall_s`` passes (None).
 
-    ``key``: the mission key, or None to send unauthenticated (and take any Ack).
+    ``key``: the mission key, or None to send unauthenticated (and take any Ack). FaultError if, with a
+    key, no station tells the run within ``timeout_wall_s``.
     """
-    got: list[Ack] = []
-    heard = threading.Event()
-    lock = threading.Lock()
-    sealer = auth.Sealer(key, auth.Sender.COMMAND) if key is not None else None
-    verifier = auth.Verifier(key, {auth.Sender.VEHICLE}) if key is not None else None
-    refusals = auth.Refusals(60.0)
-
-    def on_ack(sample) -> None:
-        try:
-            data = sample.payload.to_bytes()
-            if verifier is not None:
-                with lock:
-                    data = verifier.open(data)
-            elif auth.is_sealed(data):
-                data = auth.peel(data)
-            msg = decode(data, expect=Ack)
-        except auth.AuthError as exc:
-            if refusals.count(exc.reason, time.monotonic()):
-                log.warning("refused a message on %s: %s", sample.key_expr, exc)
-            return
-        except DecodeError as exc:
-            log.debug("ignored a bad payload on %s: %s", sample.key_expr, exc)
-            return
-        except Exception as exc:  # noqa: BLE001 - never out of a Zenoh callback
-            log.debug("ignored a payload on %s: %s", sample.key_expr, exc)
-            return
-        if msg.acked_type == "OperatorCommand" and msg.acked_id == cmd.command_id and msg.mission_id == cmd.mission_id:
-            got.append(msg)
-            heard.set()
-
     session = open_session(listen, connect)
+    port = None
     try:
-        sub = session.declare_subscriber(topics.topside_in(cmd.mission_id, topics.ACK), on_ack)
-        pub = session.declare_publisher(topics.topside_out(cmd.mission_id, topics.COMMAND))
+        info = None
+        if key is not None:
+            info = ask_run(session, cmd.mission_id, key, timeout_s=min(timeout_wall_s, 10.0))
+            if info is None:
+                raise FaultError(f"no operator station answered on {topics.topside_run(cmd.mission_id)} with this "
+                                 f"key: corobot command needs the mission's station running (it holds the run id)")
+            log.info("run %s, vehicle nonce %s", info.run.hex(), info.nonce.hex())
+        edge = Edge(key, "command", run_info=info)
+        port = SecurePort(session, edge, [topics.topside_in(cmd.mission_id, topics.ACK)])
+        out_key = topics.topside_out(cmd.mission_id, topics.COMMAND)
         payload = encode(cmd)
         deadline = time.monotonic() + timeout_wall_s
+        next_send = 0.0
         sends = 0
         while True:
-            pub.put(sealer.seal(payload) if sealer is not None else payload)  # a fresh counter every send
-            sends += 1
-            log.info("sent %s (command_id %d), send %d", cmd.command.value, cmd.command_id, sends)
-            left = deadline - time.monotonic()
-            if heard.wait(min(repeat_wall_s, max(0.0, left))) or left <= 0:
-                break
-        sub.undeclare()
+            now = time.monotonic()
+            if now >= next_send:
+                port.publish(out_key, payload)  # a fresh counter every send
+                sends += 1
+                next_send = now + repeat_wall_s
+                log.info("sent %s (command_id %d), send %d", cmd.command.value, cmd.command_id, sends)
+            for _key, data in port.receive(timeout_s=max(0.0, min(0.05, deadline - now))):
+                try:
+                    msg = decode(data, expect=Ack)
+                except DecodeError as exc:
+                    log.debug("ignored a bad payload: %s", exc)
+                    continue
+                if (msg.acked_type == "OperatorCommand" and msg.acked_id == cmd.command_id
+                        and msg.mission_id == cmd.mission_id):
+                    return msg
+            if time.monotonic() >= deadline:
+                return None
     finally:
+        if port is not None:
+            if port.edge.refusals.total:
+                log.warning("refused (authentication): %s", port.edge.refusals.summary())
+            port.close()
         session.close()
-        if refusals.total:
-            log.warning("refused (authentication): %s", refusals.summary())
-    return got[0] if got else None
 
 
 def run(args: argparse.Namespace) -> int:

@@ -114,6 +114,9 @@ class StationConfig:
     key_file: str | None = None
     #: Run without a key: no authentication; anyone on the network can answer for the vehicle.
     insecure: bool = False
+    #: Another station's ``run.json`` to join at this data folder's first start (view a recording of that run
+    #: replayed with ``corobot replay --connect``); None: a new run id of its own (shared/secure_port.py).
+    join_run: str | None = None
 
     def validate(self) -> None:
         try:
@@ -163,6 +166,8 @@ class StationConfig:
             positive("exit_after_s", self.exit_after_s)
         if self.key_file is not None and (not isinstance(self.key_file, str) or not self.key_file.strip()):
             raise ConfigError("key_file", f"must be the path of a mission key file, got {self.key_file!r}")
+        if self.join_run is not None and (not isinstance(self.join_run, str) or not Path(self.join_run).is_file()):
+            raise ConfigError("join_run", f"must be the run.json of a station's data folder, got {self.join_run!r}")
         if not isinstance(self.insecure, bool):
             raise ConfigError("insecure", f"must be true or false, got {self.insecure!r}")
         self.scheduled_commands()

@@ -10,14 +10,17 @@ seconds with the clock's scale). :func:`main` runs it until SIGINT/SIGTERM or
 ``exit_after_s``; shutdown first drains what already arrived, so an Ack or
 request heard just before the signal is kept.
 
-Authentication (``shared/auth.py``): with the mission key (``--key``; the
-default, ``--insecure`` turns it off and says so in the log) every message the
-station publishes is sealed as the topside station, and every payload that
-arrives must carry a valid tag from the vehicle with a counter not seen before.
-The check is here, on the loop thread, before the core sees the bytes: a
-forged, replayed or unkeyed label request never reaches the store or the
+Authentication (the one secure edge, ``shared/secure_port.py``): with the
+mission key (``--key``; the default, ``--insecure`` turns it off and says so
+in the log) every message the station publishes is sealed as the topside
+station and bound to this station's run id (``<data>/run.json``, made at its
+first start, kept across restarts), and every payload that arrives must carry
+a valid tag from the vehicle for this run with a counter not seen before. The
+check is on the loop thread, before the core sees the bytes: a forged,
+replayed, unkeyed or earlier-run label request never reaches the store or the
 operator's page. Refusals are counted per reason (:attr:`TopsideStation.refusals`),
-logged at most once a minute per reason and summed up at shutdown.
+logged at most once a minute per reason and summed up at shutdown. The
+station also answers ``corobot command``'s run query (``topics.topside_run``).
 
 What the station does with each message -- storing, asking the operator,
 resending labels, scripted commands, restart -- is the core's
@@ -37,7 +40,8 @@ from shared import auth, topics
 from shared.clock import Clock, ResumableClock
 from shared.codec import encode
 from shared.inbox import BoundedInbox
-from shared.keyfile import INSECURE_WARNING, ReplayMemory, describe, mission_key
+from shared.keyfile import INSECURE_WARNING, describe, mission_key
+from shared.secure_port import Edge, RunState, SecurePort
 from shared.lifecycle import stop_on_signals
 from shared.logs import file_handler
 from shared.messages import Message
@@ -76,14 +80,14 @@ class TopsideStation:
         self._subscriber = None
         self._publishers: dict[str, Any] = {}
         self.key = mission_key(config.key_file, config.insecure)  # secure by default: ConfigError without one
-        self._sealer = auth.Sealer(self.key, auth.Sender.TOPSIDE) if self.key is not None else None
-        # genuine messages recorded before a restart stay refused after it (shared/keyfile.ReplayMemory)
-        self._replay = ReplayMemory(Path(config.data_dir) / "replay.json")
-        if self._replay.problem:
-            log.warning("%s", self._replay.problem)
-        self._verifier = (auth.Verifier(self.key, {auth.Sender.VEHICLE}, guard=self._replay.guard)
-                          if self.key is not None else None)
-        self.refusals = auth.Refusals(60.0)
+        data = Path(config.data_dir)
+        join = RunState.load(config.join_run) if getattr(config, "join_run", None) else None
+        # the run id (made at the first start, kept after) and the replay memory: shared/secure_port.py
+        self.edge = Edge(self.key, "station", run_path=data / "run.json", replay_path=data / "replay.json",
+                         join_run=join)
+        if self.edge.problem():
+            log.warning("%s", self.edge.problem())
+        self.port: SecurePort | None = None
         self.callback_errors = 0
         from shared.record import NullRecorder
         self.recorder = NullRecorder()  # main() sets a MissionRecorder unless --no-record
@@ -92,49 +96,26 @@ class TopsideStation:
         operator = self.operator or build_operator(self.config.operator_spec())
         self._session = open_session(self.config.listen, self.config.connect, stop=stop,
                                      connect_timeout_s=self.config.connect_timeout_s)
-        for kind in (topics.LABEL, topics.ACK, topics.HEARTBEAT, topics.COMMAND):
-            key = topics.topside_out(self.config.mission, kind)
-            self._publishers[key] = self._session.declare_publisher(key)
+        self.port = SecurePort(self._session, self.edge, [topics.topside_in_all(self.config.mission)],
+                               inbox=self._inbox, queryable=topics.topside_run(self.config.mission))
         self.core = StationCore(self.config, Store(self.config.data_dir), operator, self._publish,
                                 now=self.clock.now())
-        self._subscriber = self._session.declare_subscriber(topics.topside_in_all(self.config.mission),
-                                                            self._on_sample)
         log.info("topside station up: mission %s, operator %s, data in %s, listen %s, connect %s",
                  self.config.mission, operator.name, self.config.data_dir, list(self.config.listen) or "-",
                  list(self.config.connect) or "-")
         if self.key is None:
             log.warning(INSECURE_WARNING)
         else:
-            log.info("messages to and from the vehicle authenticated with the mission key in %s (%s)",
-                     self.config.key_file, describe(self.key))
+            log.info("messages to and from the vehicle authenticated with the mission key in %s (%s); %s",
+                     self.config.key_file, describe(self.key), self.edge.status())
 
-    def _on_sample(self, sample: Any) -> None:
-        # Zenoh's thread: copy out and hand over; never let anything escape into Zenoh.
-        try:
-            payload = sample.payload.to_bytes()
-            self._inbox.put((str(sample.key_expr), payload), len(payload))
-        except Exception:  # noqa: BLE001 - no logging here: a flood would log (and keep) one line per sample
-            self.callback_errors += 1
-
-    def _open(self, key: str, payload: bytes) -> bytes | None:
-        """The verified codec bytes of a received payload, or None (counted, logged) if refused."""
-        if self._verifier is None:
-            return auth.peel(payload) if auth.is_sealed(payload) else payload  # insecure: unverified
-        try:
-            data = self._verifier.open(payload)
-        except auth.AuthError as exc:
-            if self.refusals.count(exc.reason, time.monotonic()):
-                log.warning("refused a message on %s: %s (refused so far: %s)", key, exc, self.refusals.summary())
-            return None
-        try:
-            self._replay.save()
-        except OSError as exc:  # the guard still holds in memory; a full disk must not stop the station
-            log.warning("cannot save the replay memory: %s", exc)
-        return data
+    @property
+    def refusals(self) -> auth.Refusals:
+        return self.edge.refusals
 
     def _deliver(self, key: str, payload: bytes) -> None:
         assert self.core is not None
-        data = self._open(key, payload)
+        data = self.edge.open(key, payload)
         if data is not None:
             self.recorder.received_bytes(data, sealed=payload)  # the mission record (shared/record.py)
             self.core.handle(key, data, self.clock.now())
@@ -142,8 +123,8 @@ class TopsideStation:
     def _publish(self, msg: Message) -> None:
         key = topics.topside_out_for(msg)
         try:
-            data = encode(msg)
-            self._publishers[key].put(self._sealer.seal(data) if self._sealer is not None else data)
+            assert self.port is not None
+            self.port.publish(key, encode(msg))
             self.recorder.sent(msg)
         except Exception as exc:  # noqa: BLE001 - a send failure must not lose the loop; resends cover it
             log.warning("publish on %s failed: %s", key, exc)
@@ -163,6 +144,8 @@ class TopsideStation:
                 item = self._inbox.get_nowait()
             except queue.Empty:
                 item = None
+        if self.port is not None:
+            self.port.receive()  # answers corobot command's run queries (the inbox is already drained)
         self.core.step(self.clock.now())
         if self._inbox.dropped and time.monotonic() - self._inbox_dropped_warned_s >= 60.0:
             self._inbox_dropped_warned_s = time.monotonic()
@@ -189,12 +172,9 @@ class TopsideStation:
                 except queue.Empty:
                     break
                 self._deliver(key, payload)
-        if self._subscriber is not None:
-            try:
-                self._subscriber.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
-            self._subscriber = None
+        if self.port is not None:
+            self.port.close()
+            self.port = None
         if self.core is not None:
             log.info("topside station stopping: %s; refused (authentication): %s; inbox_dropped=%d",
                      self.core.status_line(self.clock.now()), self.refusals.summary(), self._inbox.dropped)

@@ -2,22 +2,27 @@
 
 :class:`ZenohTransport` publishes each outgoing message on
 ``vehicle/out/<kind>`` (the link relay carries it topside) and collects what
-arrives on ``vehicle/in/*``. With a mission key (the default in every
-``corobot`` command) each outgoing message is sealed (``shared/auth.py``, 13
-bytes) and each incoming one must carry a valid tag from the topside station
-or ``corobot command``, with a counter not seen before; anything else is
-refused, counted per reason in :attr:`ZenohTransport.refused` and logged at
-most once a minute per reason, and never reaches the node. ``key=None`` is the
-explicit insecure mode: plain codec bytes (and sealed ones, unverified) are
-accepted.
+arrives on ``vehicle/in/*``, through the one secure edge every side uses
+(:mod:`shared.secure_port`): with a mission key (the default in every
+``corobot`` command) each outgoing message is sealed and bound to this
+mission's run, and each incoming one must carry a valid tag from the topside
+station or ``corobot command`` for this run, with a counter not seen before;
+anything else is refused, counted per reason in :attr:`ZenohTransport.refused`
+and logged at most once a minute per reason, and never reaches the node.
+Until the vehicle knows the run (its ``run.json``: the station's hello, see
+shared/secure_port.py) only its heartbeats go out, as hellos; the rest is held
+back (bounded) and sent once it does. ``key=None`` is the explicit insecure
+mode: plain codec bytes (and sealed ones, unverified) are accepted.
 
-Zenoh delivers on its own threads, so callbacks only verify, decode and append
-to a thread-safe deque; nothing they receive can raise out of them. Bad bytes
-are counted, logged (at most once a minute per key) and dropped.
+Zenoh delivers on its own threads: the callbacks only copy into a bounded
+inbox (shared/inbox.py; a flood is tail-dropped and counted); verification
+and decoding happen in :meth:`ZenohTransport.receive`, on the node's thread.
 
-The relay's link statistics (``link/stats``, local JSON) give
-:attr:`ZenohTransport.link_queue_depth`; only a non-negative int below 2**31
-is taken, anything else is counted as malformed and the last good value kept.
+The relay's link statistics (``link/stats``, local JSON, unauthenticated by
+design) give :attr:`ZenohTransport.link_queue_depth`; only an int in
+0..:data:`MAX_QUEUE_DEPTH` is taken (no relay can queue more: its wire ids
+bound the sum of its queues' lengths), anything else is counted as malformed
+and the last good value kept.
 
 :class:`ZenohCamera` asks the simulator's (or a real camera driver's)
 queryable on ``onboard/camera/image`` for the image at the current pose.
@@ -25,22 +30,23 @@ queryable on ``onboard/camera/image`` for the image at the current pose.
 
 from __future__ import annotations
 
-import collections
 import json
 import logging
 import threading
 import time
+from pathlib import Path
 
 from shared import auth, topics
 from shared.codec import decode, encode
 from shared.errors import DecodeError
-from shared.keyfile import ReplayMemory
-from shared.messages import CameraImage
+from shared.messages import CameraImage, Heartbeat
+from shared.secure_port import Edge, SecurePort
 
 log = logging.getLogger(__name__)
 
-#: Largest queue depth taken from the relay's stats (anything larger is garbage, not a queue).
-MAX_QUEUE_DEPTH = 2**31 - 1
+#: Largest queue depth taken from the relay's stats: a link endpoint's queues hold at most 0xFFFF // 2
+#: messages in all (link/endpoint.py: their 16-bit wire ids), so anything larger is a forgery, not a queue.
+MAX_QUEUE_DEPTH = 0xFFFF // 2
 #: Who may send to the vehicle.
 VEHICLE_ACCEPTS = frozenset({auth.Sender.TOPSIDE, auth.Sender.COMMAND})
 
@@ -49,35 +55,41 @@ class ZenohTransport:
     """``key``: the 32-byte mission key, or None for the explicit insecure mode (no authentication)."""
 
     def __init__(self, session, mission_id: str, *, key: bytes | None, log_every_s: float = 60.0,
-                 replay_file=None) -> None:
+                 replay_file=None, run_file=None) -> None:
         """``replay_file``: where the replay guard keeps the newest counter per sender, so genuine
-        messages recorded before a restart stay refused after it (None: in memory only)."""
+        messages recorded before a restart stay refused after it; ``run_file``: the vehicle's nonce, the
+        run it is on and its start count (default: ``run.json`` beside ``replay_file``; None with it:
+        memory only)."""
         self.session = session
         self.mission_id = mission_id
-        self._inbox: collections.deque = collections.deque()
-        self._publishers: dict[str, object] = {}
         self.malformed = 0
         self._last_warning: dict[str, float] = {}
-        self._lock = threading.Lock()  # Zenoh may call back on several threads; the replay guard is shared
-        self._sealer = auth.Sealer(key, auth.Sender.VEHICLE) if key is not None else None
-        self._replay = ReplayMemory(replay_file)
-        if self._replay.problem:
-            log.warning("%s", self._replay.problem)
-        self._verifier = auth.Verifier(key, VEHICLE_ACCEPTS, guard=self._replay.guard) if key is not None else None
-        self.refusals = auth.Refusals(log_every_s)
+        self._lock = threading.Lock()
+        if run_file is None and replay_file is not None:
+            run_file = Path(replay_file).with_name("run.json")
+        self.edge = Edge(key, "vehicle", run_path=run_file, replay_path=replay_file, log_every_s=log_every_s)
+        if self.edge.problem():
+            log.warning("%s", self.edge.problem())
+        if key is not None:
+            log.info("authentication: %s", self.edge.status())
+        self.port = SecurePort(session, self.edge, [topics.vehicle_in_all(mission_id)])
+        self._inbox = self.port.inbox
         # The relay's counters (local JSON, not shaped): how many of our messages wait for the modem.
         self.link_queue_depth = 0
-        self._subscriber = session.declare_subscriber(topics.vehicle_in_all(mission_id), self._on_sample)
         self._stats_subscriber = session.declare_subscriber(topics.link_stats(mission_id), self._on_stats)
 
     @property
     def authenticated(self) -> bool:
-        return self._verifier is not None
+        return self.edge.authenticated
+
+    @property
+    def refusals(self) -> auth.Refusals:
+        return self.edge.refusals
 
     @property
     def refused(self) -> dict[str, int]:
-        """Messages refused by authentication, per reason (forged, replayed, unkeyed, malformed)."""
-        return dict(self.refusals.counts)
+        """Messages refused by authentication, per reason (forged, replayed, unkeyed, malformed, ...)."""
+        return dict(self.edge.refusals.counts)
 
     def _warn_once_a_minute(self, what: str, text: str, *args) -> None:
         now = time.monotonic()
@@ -89,7 +101,7 @@ class ZenohTransport:
         try:
             depth = json.loads(sample.payload.to_bytes())["directions"]["up"]["queued"]
             if type(depth) is not int or not 0 <= depth <= MAX_QUEUE_DEPTH:
-                raise ValueError(f"queued: expected an int in 0..2**31-1, got {str(depth)[:40]!r}")
+                raise ValueError(f"queued: expected an int in 0..{MAX_QUEUE_DEPTH}, got {str(depth)[:40]!r}")
         except Exception as exc:  # noqa: BLE001 - whatever arrives, never out of a Zenoh callback
             with self._lock:
                 self.malformed += 1
@@ -98,62 +110,23 @@ class ZenohTransport:
             return
         self.link_queue_depth = depth
 
-    def _on_sample(self, sample) -> None:
-        try:
-            key = str(sample.key_expr)
-            payload = sample.payload.to_bytes()
-            with self._lock:
-                msg = self._open(key, payload)
-            if msg is not None:
-                self._inbox.append(msg)
-        except Exception as exc:  # noqa: BLE001 - a bug here must not kill Zenoh's thread or reach the node
-            with self._lock:
-                self.malformed += 1
-            self._warn_once_a_minute("callback", "dropped a message that could not be handled: %s", exc)
-
-    def _open(self, key: str, payload: bytes):
-        """The message in ``payload``, or None (counted and logged) if it is refused or malformed."""
-        if self._verifier is not None:
-            try:
-                payload = self._verifier.open(payload)
-            except auth.AuthError as exc:
-                if self.refusals.count(exc.reason, time.monotonic()):
-                    log.warning("refused a message on %s: %s (refused so far: %s)", key, exc,
-                                self.refusals.summary())
-                return None
-            try:
-                self._replay.save()
-            except OSError as exc:  # a full disk must not stop the mission: the guard still holds in memory
-                self._warn_once_a_minute("replay", "cannot save the replay memory: %s", exc)
-        elif auth.is_sealed(payload):
-            payload = auth.peel(payload)  # insecure mode: take it unverified
-        try:
-            return decode(payload)
-        except DecodeError as exc:
-            self.malformed += 1
-            self._warn_once_a_minute(key, "dropped a malformed message on %s: %s (%d so far)", key, exc,
-                                     self.malformed)
-            return None
-
     def publish(self, msg) -> None:
-        key = topics.vehicle_out_for(msg)
-        publisher = self._publishers.get(key)
-        if publisher is None:
-            publisher = self._publishers[key] = self.session.declare_publisher(key)
-        data = encode(msg)
-        publisher.put(self._sealer.seal(data) if self._sealer is not None else data)
+        self.port.publish(topics.vehicle_out_for(msg), encode(msg), hello_ok=isinstance(msg, Heartbeat))
 
     def receive(self) -> list:
         out = []
-        while self._inbox:
-            out.append(self._inbox.popleft())
+        for key, data in self.port.receive():
+            try:
+                out.append(decode(data))
+            except DecodeError as exc:
+                self.malformed += 1
+                self._warn_once_a_minute(key, "dropped a malformed message on %s: %s (%d so far)", key, exc,
+                                         self.malformed)
         return out
 
     def close(self) -> None:
-        self._subscriber.undeclare()
+        self.port.close()
         self._stats_subscriber.undeclare()
-        for p in self._publishers.values():
-            p.undeclare()
 
 
 class ZenohCamera:
