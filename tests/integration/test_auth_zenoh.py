@@ -29,6 +29,7 @@ from shared.messages import (  # noqa: E402
     OperatorCommand,
     Telemetry,
 )
+from shared.secure_port import Edge  # noqa: E402
 from shared.zenoh_config import session_json5  # noqa: E402
 from vehicle.zenoh_io import ZenohTransport  # noqa: E402
 
@@ -66,6 +67,21 @@ def abort(command_id=77):
     return OperatorCommand(mission_id=M, command_id=command_id, stamp_s=1.0, command=CommandKind.ABORT)
 
 
+class GenuineStation:
+    """The station's side of the secure edge (memory only), bound to a vehicle's nonce: what it seals verifies."""
+
+    def __init__(self, vehicle_nonce):
+        self.edge = Edge(KEY, "station")
+        self.edge.state.nonce = vehicle_nonce  # as if it had heard the vehicle's hello
+
+    @property
+    def bound(self):
+        return auth.binding(self.edge.run, self.edge.nonce)
+
+    def seal(self, payload):
+        return self.edge.seal("", payload)
+
+
 class Vehicle:
     """The vehicle side: its own session listening, a ZenohTransport on it; ``got`` collects what it delivers."""
 
@@ -96,14 +112,15 @@ def vehicle():
 def attacker(vehicle):
     """A session on the vehicle's network, plus a genuine topside sealer, connected once a heartbeat gets through."""
     s = session(connect=[vehicle.endpoint])
-    genuine = auth.Sealer(KEY, auth.Sender.TOPSIDE)
+    genuine = GenuineStation(vehicle.transport.edge.nonce)
     hb_key = topics.vehicle_in(M, topics.HEARTBEAT)
 
     def connected():
         s.put(hb_key, genuine.seal(codec.encode(Heartbeat(mission_id=M, node="topside", stamp_s=0.0, seq=0))))
         return vehicle.drain(Heartbeat)
 
-    wait_for(connected, what="the vehicle to hear a genuine heartbeat")
+    wait_for(connected, what="the vehicle to hear a genuine heartbeat")  # a hello: the vehicle takes the run
+    genuine.edge.confirmed = True  # as if the vehicle's compact reply had come back: 13-byte envelopes now
     vehicle.got.clear()
     yield s, genuine
     s.close()
@@ -119,7 +136,8 @@ def test_forged_unkeyed_and_replayed_are_refused_genuine_applied(vehicle, attack
         (lkey, codec.encode(label(2, False))),                                               # unkeyed label
         (ckey, codec.encode(abort(78))),                                                     # unkeyed abort
         (ckey, genuine.seal(codec.encode(abort(79)))[:-1] + b"\x00"),                        # altered payload
-        (ckey, auth.seal(KEY, auth.Sender.VEHICLE, now, codec.encode(abort(80)))),           # vehicle's own, reflected
+        (ckey, auth.seal(KEY, auth.Sender.VEHICLE, now, codec.encode(abort(80)),
+                         bound=genuine.bound)),                                              # vehicle's own, reflected
     ]
     for key, payload in attacks:
         s.put(key, payload)
@@ -127,10 +145,13 @@ def test_forged_unkeyed_and_replayed_are_refused_genuine_applied(vehicle, attack
     s.put(lkey, good)
     wait_for(lambda: vehicle.drain(), what="the genuine label")
     s.put(lkey, good)  # the genuine bytes again: a replay
-    wait_for(lambda: vehicle.transport.refusals.total >= len(attacks) + 1, what="every attack counted")
+    # verified on the node's thread (receive), as the node drains its inbox
+    wait_for(lambda: (vehicle.drain(), vehicle.transport.refusals.total >= len(attacks) + 1)[1],
+             what="every attack counted")
     time.sleep(0.3)  # anything else would have arrived by now
     assert vehicle.drain() == [label(3, True)]  # the node sees only the genuine label, once
-    assert vehicle.transport.refused == {"forged": 3, "replayed": 2, "unkeyed": 2, "malformed": 0}
+    assert vehicle.transport.refused == {"forged": 3, "replayed": 2, "unkeyed": 2, "malformed": 0, "other-run": 0,
+                                         "future": 0}
     # the genuine abort is obeyed (reaches the node)
     s.put(ckey, genuine.seal(codec.encode(abort(81))))
     wait_for(lambda: vehicle.drain(OperatorCommand), what="the genuine abort")
@@ -140,10 +161,10 @@ def test_forged_unkeyed_and_replayed_are_refused_genuine_applied(vehicle, attack
 def test_genuine_messages_recorded_before_a_vehicle_restart_stay_refused(tmp_path):
     """The replay memory is in the vehicle's data folder: a restart forgets no replay."""
     replay_file = tmp_path / "replay.json"
-    genuine = auth.Sealer(KEY, auth.Sender.TOPSIDE)
-    lkey = topics.vehicle_in(M, topics.LABEL)
-    recorded = [genuine.seal(codec.encode(label(i))) for i in range(3)]
     first = Vehicle(replay_file=replay_file)
+    genuine = GenuineStation(first.transport.edge.nonce)
+    lkey = topics.vehicle_in(M, topics.LABEL)
+    recorded = [genuine.seal(codec.encode(label(i))) for i in range(3)]  # hellos: the first gives the run
     s = session(connect=[first.endpoint])
     try:
         wait_for(lambda: (s.put(lkey, recorded[0]), first.drain())[1], what="the first genuine label")
@@ -179,7 +200,7 @@ def test_reordered_genuine_messages_accepted_once_each(vehicle, attacker):
     wait_for(lambda: len(vehicle.drain()) >= 5, what="five labels")
     for b in sealed:
         s.put(lkey, b)
-    wait_for(lambda: vehicle.transport.refused["replayed"] >= 5, what="five replays refused")
+    wait_for(lambda: (vehicle.drain(), vehicle.transport.refused["replayed"] >= 5)[1], what="five replays refused")
     assert sorted(m.image_id for m in vehicle.drain()) == [10, 11, 12, 13, 14]
 
 
@@ -246,7 +267,7 @@ def test_through_the_relay_the_tag_passes_unchanged_and_forgeries_stop_at_the_ve
     sniffer = vehicle.session.declare_subscriber(topics.vehicle_in(M, topics.LABEL),
                                                  lambda sample: raw.append(sample.payload.to_bytes()))
     topside = session(connect=[f"tcp/127.0.0.1:{tport}"])  # the attacker on the topside network
-    genuine = auth.Sealer(KEY, auth.Sender.TOPSIDE)
+    genuine = GenuineStation(vehicle.transport.edge.nonce)
     try:
         out_key = topics.topside_out(M, topics.LABEL)
 
@@ -260,7 +281,8 @@ def test_through_the_relay_the_tag_passes_unchanged_and_forgeries_stop_at_the_ve
         forged = auth.seal(WRONG, auth.Sender.TOPSIDE, auth.counter_at(time.time()), codec.encode(label(102, False)))
         topside.put(out_key, forged)
         topside.put(out_key, good)  # replayed through the link
-        wait_for(lambda: vehicle.transport.refused["forged"] >= 1 and vehicle.transport.refused["replayed"] >= 1,
+        wait_for(lambda: (vehicle.drain(), vehicle.transport.refused["forged"] >= 1
+                          and vehicle.transport.refused["replayed"] >= 1)[1],
                  what="forged and replayed refused at the vehicle")
         assert {m.image_id for m in vehicle.drain()} == {100, 101}  # the forged 102 never reached the node
     finally:
@@ -289,7 +311,12 @@ def test_topside_station_refuses_forged_and_replayed_label_requests(tmp_path):
     thread = threading.Thread(target=st.run, args=(stop,), daemon=True)
     thread.start()
     s = session(connect=[endpoint])
-    vehicle_sealer = auth.Sealer(KEY, auth.Sender.VEHICLE)
+    fake = Edge(KEY, "vehicle")  # the vehicle's side of the secure edge, memory only
+
+    class VehicleSealer:
+        def seal(self, payload):
+            return fake.seal("", payload)
+    vehicle_sealer = VehicleSealer()
     jpeg = b"\xff\xd8\xff\xe0x\xff\xd9"
 
     def req(i):
@@ -297,6 +324,10 @@ def test_topside_station_refuses_forged_and_replayed_label_requests(tmp_path):
                                          cell_iy=1, jpeg=jpeg, selector="regret"))
     try:
         key = topics.topside_in(M, topics.LABEL_REQUEST)
+        hello = fake.seal("", codec.encode(Heartbeat(mission_id=M, node="vehicle", stamp_s=0.0, seq=0)), hello_ok=True)
+        wait_for(lambda: (s.put(topics.topside_in(M, topics.HEARTBEAT), hello), st.edge.nonce == fake.nonce)[1],
+                 what="the station to hear the vehicle's hello")
+        fake.state.run = st.edge.run  # as the station's hello (bound to its nonce) would tell it
 
         def connected():
             s.put(key, vehicle_sealer.seal(req(1)))
@@ -304,16 +335,20 @@ def test_topside_station_refuses_forged_and_replayed_label_requests(tmp_path):
         wait_for(connected, what="a genuine request stored")
         time.sleep(0.2)
         duplicates = st.core.counters.duplicate_requests  # the connection loop's resends of request 1
+        base = dict(st.refusals.counts)  # the connection loops' repeated hello and requests, refused as replays
         genuine = vehicle_sealer.seal(req(2))
         s.put(key, auth.seal(WRONG, auth.Sender.VEHICLE, auth.counter_at(time.time()), req(3)))  # forged
         s.put(key, req(4))                                                                      # unkeyed
-        s.put(key, auth.seal(KEY, auth.Sender.TOPSIDE, auth.counter_at(time.time()), req(5)))   # reflected
+        s.put(key, auth.seal(KEY, auth.Sender.TOPSIDE, auth.counter_at(time.time()), req(5),
+                             bound=auth.binding(st.edge.run, fake.nonce)))                       # reflected
         s.put(key, genuine)
         s.put(key, genuine)                                                                     # replayed
-        wait_for(lambda: st.refusals.total >= 4 and 2 in st.core.requests, what="refusals counted")
+        wait_for(lambda: st.refusals.total - sum(base.values()) >= 4 and 2 in st.core.requests,
+                 what="refusals counted")
         time.sleep(0.3)
         assert set(st.core.requests) == {1, 2}  # nothing forged reached the store or the operator
-        assert st.refusals.counts == {"forged": 1, "replayed": 2, "unkeyed": 1, "malformed": 0}
+        assert {r: n - base[r] for r, n in st.refusals.counts.items()} == {
+            "forged": 1, "replayed": 2, "unkeyed": 1, "malformed": 0, "other-run": 0, "future": 0}
         assert st.core.counters.duplicate_requests == duplicates  # the replay never reached the core
     finally:
         stop.set()
