@@ -15,8 +15,10 @@ How each side learns what it does not know, in hello envelopes (+4 bytes):
 * the vehicle, until it knows R, sends only its heartbeats, each a hello
   carrying V and bound to (0, V); everything else it holds back (bounded)
   and sends once it knows R;
-* the station, until it has verified a message bound to (R, V), sends every
-  message as a hello carrying R and bound to (R, V-it-heard-last). Bound to
+* the station, until it has heard a vehicle hello, holds back what it sends
+  (the newest of each kind: nobody could verify it); then, until it has
+  verified a message bound to (R, V), sends every message as a hello carrying
+  R and bound to (R, V-it-heard-last). Bound to
   the vehicle's own V, that hello cannot be a recording from before V
   existed: the vehicle takes R from the first one that verifies (its
   "pin", persisted) and from then on both sides send compact 13-byte
@@ -262,6 +264,11 @@ class Edge:
                 self.held_dropped += 1
             self._held.append((key_expr, bytes(payload)))
             return None
+        if self.role == "station" and self.state.nonce is None:
+            # nobody could verify it yet (no vehicle nonce to bind): hold the newest of each kind until a hello
+            self._held = deque((k, p) for k, p in self._held if k != key_expr)
+            self._held.append((key_expr, bytes(payload)))
+            return None
         if self.role == "station" and not self.confirmed:
             return self._sealer.seal(payload, bound=self._bound(), hello=self.state.run)
         return self._sealer.seal(payload, bound=self._bound())
@@ -348,6 +355,9 @@ class Edge:
             self.confirmed = False
             self._replay.guard.__init__()  # a new vehicle start from scratch: its counters begin again
         self.state.save()
+        while self._held:  # what waited for a vehicle to bind to goes out now, as hellos bound to it
+            key_expr, payload = self._held.popleft()
+            self._released.append((key_expr, self._sealer.seal(payload, bound=self._bound(), hello=self.state.run)))
         return None  # a hello's payload is not delivered: bound only to V, it may be a recording
 
     def _pin(self, run: bytes) -> None:

@@ -304,7 +304,10 @@ def camera_flags(args: argparse.Namespace) -> list[str]:
 class Monitor:
     """Watches the vehicle side's telemetry and status (before the link, so progress shows at any bitrate)."""
 
-    def __init__(self, endpoint: str, mission: str, key: Path | None = None, stop=None) -> None:
+    def __init__(self, endpoint: str, mission: str, key: Path | None = None, stop=None,
+                 vehicle_run: Path | None = None) -> None:
+        """``vehicle_run``: the vehicle's ``run.json`` (default: ``vehicle/run.json`` beside ``key``), for the
+        run binding of what it seals (shared/secure_port.py)."""
         from shared import auth, topics
         from shared.keyfile import load_key_file
         from shared.codec import decode
@@ -313,8 +316,12 @@ class Monitor:
         self.state = "idle"
         self.detail = ""
         self._decode = decode
+        self._auth = auth
         # With the mission key, only what the vehicle sealed counts (a forged "done" must not end the rehearsal).
-        self._verifier = auth.Verifier(load_key_file(key), {auth.Sender.VEHICLE}) if key is not None else None
+        self._key = load_key_file(key) if key is not None else None
+        self._run_file = vehicle_run or (Path(key).parent / "vehicle" / "run.json" if key is not None else None)
+        self._bound: bytes | None = None
+        self._bound_read_s = -1.0
         # stop (Ctrl-C) is honoured while the vehicle's hub is not up yet (shared.lifecycle.Stopped)
         self.session = open_session(connect=[endpoint], stop=stop, network="vehicle")
         self._sub = self.session.declare_subscriber(topics.vehicle_out_all(mission), self._on_sample)
@@ -322,7 +329,7 @@ class Monitor:
     def _on_sample(self, sample) -> None:
         try:
             data = sample.payload.to_bytes()
-            data = self._verifier.open(data) if self._verifier is not None else data
+            data = self._open(data) if self._key is not None else data
             msg = self._decode(data)
         except Exception:
             return
@@ -331,6 +338,22 @@ class Monitor:
         if type(msg).__name__ == "MissionStatus":
             self.state, self.detail = msg.state.value, msg.detail
             self.step = max(self.step, msg.step)
+
+    def _open(self, data: bytes) -> bytes:
+        """The vehicle's sealed bytes verified: a hello by the nonce it carries, the rest by its run.json."""
+        auth = self._auth
+        nonce = auth.hello_id(data)
+        if nonce is not None:
+            return auth.open_(self._key, data, allowed={auth.Sender.VEHICLE}, bound=auth.binding(auth.NO_ID, nonce)).payload
+        if self._bound is None and time.monotonic() - self._bound_read_s > 1.0:
+            self._bound_read_s = time.monotonic()
+            from shared.secure_port import RunState
+            st = RunState.load(self._run_file)
+            if st.run and st.nonce:
+                self._bound = auth.binding(st.run, st.nonce)
+        if self._bound is None:
+            raise auth.AuthError("other-run", "the vehicle's run is not known yet")
+        return auth.open_(self._key, data, allowed={auth.Sender.VEHICLE}, bound=self._bound).payload
 
     def close(self) -> None:
         self._sub.undeclare()
