@@ -22,6 +22,7 @@ import pytest
 import zenoh
 
 from shared import auth, topics
+from shared.secure_port import Edge
 from shared.clock import ScaledClock
 from shared.codec import decode, encode
 from shared.errors import DecodeError
@@ -63,7 +64,8 @@ class Peer:
     """A test-side Zenoh session that records every decodable message on ``sub_key``."""
 
     def __init__(self, listen=(), connect=(), sub_key=None):
-        self.sealer = auth.Sealer(KEY, auth.Sender.VEHICLE)
+        # the vehicle's side of the one secure edge (memory only): hellos until the station's hello gives the run
+        self.edge = Edge(KEY, "vehicle")
         self.session = zenoh.open(zenoh.Config.from_json5(session_json5(listen, connect)))
         self.received = []
         self.lock = threading.Lock()
@@ -72,13 +74,27 @@ class Peer:
         self.pubs = {}
 
     def seal(self, payload):
-        return self.sealer.seal(payload)
+        """``payload`` sealed for this run; until the run is known, a hello heartbeat instead (callers resend)."""
+        with self.lock:
+            if self.edge.run is None:
+                return self.edge.seal("", encode(Heartbeat(mission_id=M, node="vehicle", stamp_s=0.0, seq=0)),
+                                      hello_ok=True)
+            return self.edge.seal("", payload)
+
+    def handshake(self, timeout_s=15.0):
+        """Say hello until the station's own hello (bound to our nonce) gives us the run."""
+        key = topics.topside_in(M, topics.HEARTBEAT)
+        wait_for(lambda: (self.put(key, self.seal(b"")), self.edge.run is not None)[1], timeout_s,
+                 "the station's hello")
 
     def _on(self, sample):
         try:
-            opened = auth.open_(KEY, sample.payload.to_bytes(), allowed={auth.Sender.TOPSIDE, auth.Sender.COMMAND})
-            msg = decode(opened.payload)
-        except (DecodeError, auth.AuthError):
+            with self.lock:
+                data = self.edge.open(str(sample.key_expr), sample.payload.to_bytes())
+            if data is None:
+                return
+            msg = decode(data)
+        except DecodeError:
             return
         with self.lock:
             self.received.append(msg)
@@ -179,6 +195,7 @@ def test_garbage_on_every_key_does_not_stop_the_station(station):
         keys = [topics.topside_in(M, k) for k in topics.VEHICLE_TO_TOPSIDE]
         # wait until the station hears us at all (the first puts may precede the connection)
         wait_for(lambda: (peer.put(keys[0], b"\x00") or st.refusals.total > 0), what="the station")
+        peer.handshake()
         for key in keys:
             for j in junk:
                 peer.put(key, j)
@@ -242,17 +259,30 @@ class FakeVehicle(Peer):
     """Listens on the topside network, acks every OperatorCommand it hears on topside/out/command."""
 
     def __init__(self, endpoint, ack=True):
-        super().__init__(listen=[endpoint], sub_key=topics.topside_out(M, topics.COMMAND))
+        super().__init__(listen=[endpoint], sub_key=False)  # one subscriber: each command opened (and recorded) once
         self.ack = ack
         self.sub2 = self.session.declare_subscriber(topics.topside_out(M, topics.COMMAND), self._ack)
         self.ack_pub = self.session.declare_publisher(topics.topside_in(M, topics.ACK))
+        self.station_edge = Edge(KEY, "station")
+        self.station_edge.state.nonce = self.edge.nonce
+        self.edge.state.run = self.station_edge.run
+        self.queryable = self.session.declare_queryable(topics.topside_run(M), self._answer)
+
+    def _answer(self, query):
+        # no station in these tests: the fake vehicle tells corobot command the run, as the station would
+        query.reply(query.key_expr, self.station_edge.answer_run_query(query.payload.to_bytes()))
 
     def _ack(self, sample):
         try:
-            opened = auth.open_(KEY, sample.payload.to_bytes(), allowed={auth.Sender.COMMAND})
-            cmd = decode(opened.payload, expect=OperatorCommand)
-        except (DecodeError, auth.AuthError):
+            with self.lock:
+                data = self.edge.open(str(sample.key_expr), sample.payload.to_bytes())
+            if data is None:
+                return
+            cmd = decode(data, expect=OperatorCommand)
+        except DecodeError:
             return
+        with self.lock:
+            self.received.append(cmd)
         if self.ack:
             self.ack_pub.put(self.seal(encode(Ack(mission_id=M, acked_type="OperatorCommand",
                                                   acked_id=cmd.command_id, stamp_s=0.0))))
