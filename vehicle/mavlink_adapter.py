@@ -123,6 +123,10 @@ class MavlinkVehicle:
         return f"{self.core.setup_failure()} {where}"
 
     def shutdown(self) -> None:
+        if self.guard is not None and self.conn is not None:
+            g = self.guard
+            log.info("MAVLink signing at shutdown: %d frames verified, %d refused (%s)", g.accepted, g.total_refused,
+                     " ".join(f"{r}={n}" for r, n in g.refused.items()))
         if self.conn is not None:
             try:
                 self._send_all(self.core.hold_here())  # leave it holding station

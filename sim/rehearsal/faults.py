@@ -29,7 +29,15 @@ trusts only what the vehicle sealed):
   genuine commands come from ``corobot command``'s own code
   (:func:`topside.command_cli.send_and_wait`, ``set-selector`` to the
   mission's own selector: harmless);
-* **mavlink** -- seeded garbage UDP datagrams at the vehicle's MAVLink port.
+* **rerun** -- genuine sealed labels and commands (and label requests) of an
+  *earlier run* of the same mission id under the same key: sealed by a
+  station and a vehicle that ran their own handshake (shared/secure_port.py),
+  as a recording of the previous run would be; published on each receiver's
+  network. The run id they are bound to is not this run's: all refused;
+* **mavlink** -- seeded garbage UDP datagrams at the vehicle's MAVLink port;
+  **mavlink forged** -- issue 17's attack on MAVLink 2 signing: one HEARTBEAT
+  per link id 0..255 as the autopilot, signed with a random key, stamped
+  2**48-2 (with pymavlink's own check the vehicle went to HOLD for good).
 
 A row ends when the vehicle exits (``--exit-when-done``) or at the timeout;
 the other processes are then stopped with SIGINT, as rehearse does, and the
@@ -111,6 +119,8 @@ class Row:
     mavlink_hz: float = 0.0              # garbage datagrams per second at the vehicle's MAVLink port
     mavlink_count: int = 900
     mavlink_at_step: int = 20
+    mavlink_forged: bool = False         # 256 forged-timestamp heartbeats at the vehicle's MAVLink port
+    rerun: bool = False                  # an earlier run's genuine sealed messages, on both networks
     seed: int = 8
 
 
@@ -340,6 +350,29 @@ def mavlink_garbage(port: int, count: int, rate_hz: float, seed: int, stop=None)
     return sent
 
 
+def mavlink_forged_timestamps(port: int, seed: int) -> int:
+    """Issue 17's minimal frame, once per link id: HEARTBEAT as 1/1, random key, timestamp 2**48-2."""
+    import os
+    import socket
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+    rng = random.Random(seed)
+    sent = 0
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for link in range(256):
+            mav = mavlink.MAVLink(None, 1, 1)
+            mav.signing.secret_key = rng.randbytes(32)
+            mav.signing.sign_outgoing = True
+            mav.signing.link_id = link
+            mav.signing.timestamp = 2 ** 48 - 2
+            hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                   0, 0, 4, 3)
+            s.sendto(bytes(hb.pack(mav)), ("127.0.0.1", port))
+            sent += 1
+            time.sleep(0.002)  # paced: the kernel's socket buffer drops none
+    return sent
+
+
 class Attacker:
     """Forgeries and replays: what each receiver was sent, and what a breach would look like."""
 
@@ -398,6 +431,35 @@ class Attacker:
         self._forged_and_unkeyed(self.watch.tsession, topics.topside_in(self.mission, topics.LABEL_REQUEST),
                                  payloads, auth.Sender.VEHICLE, "topside", "requests")
 
+    def rerun(self, n: int) -> None:
+        """``n`` labels, commands and label requests of an earlier run (same mission id, same key)."""
+        from shared import codec, topics
+        from shared.messages import CommandKind, Heartbeat, Label, LabelRequest, OperatorCommand
+        from shared.secure_port import Edge
+        old_station, old_vehicle = Edge(self.key, "station"), Edge(self.key, "vehicle")
+        hb = codec.encode(Heartbeat(mission_id=self.mission, node="vehicle", stamp_s=0.0, seq=0))
+        old_station.open("", old_vehicle.seal("", hb, hello_ok=True))   # that run's own handshake
+        old_vehicle.open("", old_station.seal("", hb))
+        old_station.open("", old_vehicle.seal("", hb))
+        for i in range(n):
+            cid = self.rng.getrandbits(62)
+            self.forged_command_ids.add(cid)
+            label = Label(mission_id=self.mission, image_id=i, interesting=bool(i % 2), operator=FORGER, stamp_s=1.0)
+            command = OperatorCommand(mission_id=self.mission, command_id=cid, stamp_s=1.0,
+                                      command=CommandKind.PAUSE if i % 2 else CommandKind.ABORT)
+            request = LabelRequest(mission_id=self.mission, image_id=FORGED_REQUEST_ID + 500 + i, stamp_s=1.0,
+                                   north_m=0.0, east_m=0.0, cell_ix=0, cell_iy=0, jpeg=b"\xff\xd8\xff\xd9",
+                                   selector=self.selector)
+            _put(self.watch.vsession, topics.vehicle_in(self.mission, topics.LABEL),
+                 old_station.seal("", codec.encode(label)))
+            _put(self.watch.vsession, topics.vehicle_in(self.mission, topics.COMMAND),
+                 old_station.seal("", codec.encode(command)))
+            _put(self.watch.tsession, topics.topside_in(self.mission, topics.LABEL_REQUEST),
+                 old_vehicle.seal("", codec.encode(request)))
+        self._count("vehicle", "re-run labels", n)
+        self._count("vehicle", "re-run commands", n)
+        self._count("topside", "re-run requests", n)
+
     def genuine_command(self) -> bool:
         """A genuine `corobot command set-selector <the mission's selector>` (harmless), for replays."""
         from topside.command_cli import send_and_wait
@@ -425,6 +487,7 @@ class Attacker:
 
 # ---------------------------------------------------------------- measuring
 _LOG_TIME = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) ")
+_MAV_FORGED = re.compile(r"MAVLink signing at shutdown: .* refused \(forged=(\d+)")
 _REFUSED = re.compile(r"refused \(authentication\): forged=(\d+) replayed=(\d+) unkeyed=(\d+) malformed=(\d+)")
 
 
@@ -598,9 +661,11 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
             pending.append((row.flood_at_step, "flood"))
         if row.mavlink_hz:
             pending.append((row.mavlink_at_step, "mavlink"))
+        if row.mavlink_forged:
+            pending.append((row.mavlink_at_step, "mavlink-forged"))
         if "commands" in row.replay:
             pending.append((max(1, row.inject_at_step - 15), "genuine-command"))
-        if row.forge or row.replay:
+        if row.forge or row.replay or row.rerun:
             pending.append((row.inject_at_step, "inject"))
         pending.sort()
         deadline = time.monotonic() + timeout_s
@@ -634,6 +699,9 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
                         "mavlink", mavlink_garbage(port, row.mavlink_count, row.mavlink_hz, row.seed)), daemon=True)
                     th.start()
                     threads.append(th)
+                elif what == "mavlink-forged":
+                    port = int(flag(argvs["vehicle"], "--mavlink").rsplit(":", 1)[1])
+                    results["mavlink"] = mavlink_forged_timestamps(port, row.seed)
                 elif what == "genuine-command":
                     th = threading.Thread(target=lambda: results.__setitem__("genuine", attacker.genuine_command()),
                                           daemon=True)
@@ -648,6 +716,8 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
                         attacker.forge_commands(row.inject_count)
                     if "requests" in row.forge:
                         attacker.forge_requests(row.inject_count)
+                    if row.rerun:
+                        attacker.rerun(row.inject_count)
                     for kind in ("labels", "commands"):
                         if kind in row.replay and attacker.replay(kind[:-1], row.inject_count) == 0:
                             extra.setdefault("notes", []).append(f"nothing to replay for {kind}")
@@ -686,6 +756,14 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
             row_out["ok"] = False
     if row.mavlink_hz:
         row_out["injected"] += row_out["mavlink_datagrams"]
+    if row.mavlink_forged:  # every forged frame refused by the vehicle's signature check (its shutdown line)
+        forged = [int(m.group(1)) for m in map(_MAV_FORGED.search, _lines(out / "vehicle" / "vehicle.log")) if m]
+        row_out["injected"] += row_out["mavlink_datagrams"]
+        row_out["refused"] += forged[-1] if forged else 0
+        if not forged or forged[-1] < row_out["mavlink_datagrams"]:
+            row_out["problems"].append(f"{row_out['mavlink_datagrams']} forged MAVLink frames, vehicle refused "
+                                       f"{forged[-1] if forged else 'none on record'}")
+            row_out["ok"] = False
     row_out["wall_s"] = round(time.monotonic() - t0, 1)
     return row_out
 
@@ -708,6 +786,9 @@ def matrix(steps: int = 70) -> list[Row]:
         Row("replayed labels", replay=("labels",), inject_at_step=mid + 5),
         Row("replayed commands", replay=("commands",), inject_at_step=mid + 5),
         Row("MAVLink garbage 300/s", mavlink_hz=300.0, mavlink_count=900, mavlink_at_step=5),
+        # issue 17: the forged-timestamp frame per link id, and an earlier run's recording under the same key
+        Row("MAVLink forged timestamps", mavlink_forged=True, mavlink_at_step=mid),
+        Row("re-run replays", rerun=True, inject_at_step=mid),
         # Replays of what was sealed before a vehicle restart: its replay guard starts empty (shared/auth.py).
         Row("replays after kill -9 vehicle", kill=("vehicle",), kill_at_step=max(5, steps // 4),
             replay=("labels", "commands"), inject_at_step=max(10, 2 * steps // 3)),

@@ -75,3 +75,23 @@ def test_replays_after_a_vehicle_restart_are_never_applied_twice(tmp_path):
     assert row["applied_twice"] == 0, why
     assert row["breaches"] == [], why  # the genuine command obeyed once
     assert row["labels_lost"] == 0 and row["false_holds"] == 0, why
+
+
+def test_mavlink_forged_timestamp_frames_lock_out_no_autopilot(tmp_path):
+    """Issue 17: 256 HEARTBEATs as the autopilot, random key, timestamp 2**48-2, one per link id, mid-mission:
+    the vehicle never holds because of them and completes (with pymavlink's own check it held for good)."""
+    row = run_row(Row("MAVLink forged timestamps", mavlink_forged=True, mavlink_at_step=20), SETTINGS,
+                  tmp_path / "m")
+    check(row)
+    assert row["mavlink_datagrams"] == 256 and row["holds"] == 0, row
+    log = (tmp_path / "m" / "vehicle" / "vehicle.log").read_text()
+    assert "forged=256 replayed=0 stale=0 unsigned=0" in log, log[-3000:]
+
+
+def test_an_earlier_runs_genuine_messages_are_refused_by_both_sides(tmp_path):
+    """Issue 17: labels, commands and label requests sealed with this mission's key by an earlier run."""
+    row = run_row(Row("re-run replays", rerun=True, inject_at_step=20), SETTINGS, tmp_path / "m")
+    check(row)
+    detail = row["injected_detail"]
+    assert detail["vehicle"] == {"re-run labels": 10, "re-run commands": 10}, detail
+    assert detail["topside"] == {"re-run requests": 10}, detail
