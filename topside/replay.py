@@ -14,8 +14,10 @@ log time and plays them at ``--speed`` times the recorded pace:
 * to a topside network (``--connect ENDPOINT``): the vehicle -> topside messages the
   station received, re-published byte for byte (still sealed with the mission key) on
   the mission's ``topside/in`` keys, where ``corobot topside --operator web --mission M
-  --key K`` started with a NEW ``--data`` folder shows them on its console. (A station
-  that already saw them refuses them as replays: that is its replay guard working.)
+  --key K --join-run <mission>/topside/run.json`` started with a NEW ``--data`` folder
+  shows them on its console (it joins the recorded run: a station of another run refuses
+  them, shared/secure_port.py). (A station that already saw them refuses them as
+  replays: that is its replay guard working.)
 
 Theory of operation: :class:`ReplaySchedule` is the pure core -- the recorded messages in
 log-time order and, for a wall time elapsed since the start, which are due; the shell
@@ -204,7 +206,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", metavar="ENDPOINT",
                    help="also re-publish the vehicle -> topside messages the station received, still sealed, on "
                         "this topside network (e.g. tcp/127.0.0.1:7448, where 'corobot topside --listen' runs with "
-                        "the mission's --key and a new --data folder)")
+                        "the mission's --key, a new --data folder and --join-run MISSION/topside/run.json: the "
+                        "recorded run, since a station of another run refuses them)")
     p.add_argument("--mission", help="publish under this mission id (default: the one recorded)")
     p.add_argument("--start-now", action="store_true",
                    help="with Foxglove, start playing at once instead of waiting for the first client")

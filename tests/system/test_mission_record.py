@@ -238,7 +238,9 @@ def test_replay_to_a_new_topside_station_shows_it_the_requests_and_a_used_one_re
     import urllib.request
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     fresh = tmp_path / "fresh"
+    # a new data folder joining the recorded run (its run id): recordings of another run would be refused
     station = corobot("topside", "--mission", "demo", "--key", mission / "mission.key", "--data", fresh,
+                      "--join-run", mission / "topside" / "run.json",
                       "--listen", endpoint, "--operator", "web", "--web-port", 0)
     try:
         login = r"open (http://127\.0\.0\.1:\d+/)\?token=(\S+)"
