@@ -208,6 +208,8 @@ def test_reordered_genuine_messages_accepted_once_each(vehicle, attacker):
     {"directions": {"up": {"queued": -1}}},
     {"directions": {"up": {"queued": 18446744073709551616}}},
     {"directions": {"up": {"queued": 2**31}}},
+    {"directions": {"up": {"queued": 2**31 - 1}}},   # issue 17's forged value, reported in sealed telemetry
+    {"directions": {"up": {"queued": 0xFFFF // 2 + 1}}},  # more than any relay's queues can hold
     {"directions": {"up": {"queued": 1.5}}},
     {"directions": {"up": {"queued": "3"}}},
     {"directions": {"up": {"queued": True}}},
