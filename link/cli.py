@@ -112,6 +112,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(relay, prefix="vehicle", side="vehicle")
     add_zenoh_arguments(relay, prefix="topside", side="topside")
     add_connect_timeout_argument(parser)
+    relay.add_argument("--key", dest="key_file", metavar="FILE", default=None,
+                       help="optional: the mission key file, so the relay drops forged, unkeyed and other-run "
+                            "messages before they cost airtime (it learns the run from the handshake it carries "
+                            "and from the station's run query; it checks no replays). Without it the relay "
+                            "carries every sealed payload and the receivers refuse forgeries")
 
     both = parser.add_argument_group("channel (both directions; override the preset)")
     one = parser.add_argument_group("channel, one direction (--up-X: vehicle -> topside, --down-X: topside -> "
@@ -158,7 +163,8 @@ def config_from_args(args: argparse.Namespace):
                    stats_period_s=args.stats_period_s, stats_file=args.stats_file, data_dir=args.data,
                    exit_after_s=args.exit_after_s, vehicle_listen=args.vehicle_listen,
                    vehicle_connect=args.vehicle_connect, topside_listen=args.topside_listen,
-                   topside_connect=args.topside_connect, connect_timeout_s=args.connect_timeout_s)
+                   topside_connect=args.topside_connect, connect_timeout_s=args.connect_timeout_s,
+                   key_file=getattr(args, "key_file", None))
     if not split:
         return load_config(args.config, preset_name=args.preset, channel=channel_overrides(args), **process)
     from link.split_config import DEFAULT_BAUD, SplitConfig

@@ -30,6 +30,14 @@ and to ``stats_file``, close sessions). What is still queued or "in the water"
 at shutdown is lost, as it would be if the modem were switched off; the final
 stats say how much (``queued``).
 
+Forgeries before airtime: with ``key_file`` (``corobot link --key``) every
+payload must pass :class:`shared.secure_port.LinkFilter` before it is queued:
+what no receiver would accept (another key, unkeyed, another run) is dropped
+and counted (``filtered`` in the stats) instead of taking a queue's place and
+airtime. The relay learns the run from the handshake it carries and, on the
+topside network, from the station's run query (a background thread asks every
+5 s until it knows). Without a key it carries everything, as before.
+
 Restarts: with ``data_dir`` the relay keeps its mission time there
 (``clock.json``, :class:`shared.clock.ResumableClock`) and its counters
 (``counters.json``, saved with every stats report and at shutdown); a restart
@@ -125,6 +133,11 @@ class LinkRelay(LinkShell):
         self.callback_errors = 0
         self.publish_errors = 0
         self.final_stats: dict[str, Any] | None = None
+        self.filter = None
+        if config.key_file:
+            from shared.keyfile import load_key_file
+            from shared.secure_port import LinkFilter
+            self.filter = LinkFilter(load_key_file(config.key_file))
 
     # -- lifecycle ------------------------------------------------------------
 
@@ -145,6 +158,9 @@ class LinkRelay(LinkShell):
             self._subscribers.append(session.declare_subscriber(key, self._callback(side)))
             log.info("%s network: listen %s, connect %s, relaying %s", side, list(listen) or "-",
                      list(connect) or "-", key)
+        if self.filter is not None:
+            threading.Thread(target=self._learn_run, name="run-query", daemon=True).start()
+            log.info("holding the mission key: forged, unkeyed and other-run payloads are dropped before airtime")
         up, down = c.up, c.down
         log.info("link %s: up %g bps %d x %d B, down %g bps %d x %d B, one-way %.3g/%.3g s, %s duplex, "
                  "time scale %g", c.preset, up.bitrate_bps, up.frames_per_transmission, up.frame_bytes,
@@ -195,8 +211,35 @@ class LinkRelay(LinkShell):
     def _exit_after_s(self) -> float | None:
         return self.config.exit_after_s
 
+    def _learn_run(self) -> None:
+        """Ask the station for the run until the filter knows it (background thread; best effort)."""
+        import secrets
+
+        from shared import auth
+        from shared.secure_port import open_run_reply
+        assert self.filter is not None
+        while self._sessions and not self.filter.knows_run:
+            session = self._sessions.get(TOPSIDE)
+            try:
+                challenge = secrets.token_bytes(auth.RUN_ID_BYTES)
+                for reply in session.get(topics.topside_run(self.config.mission_id), payload=challenge, timeout=2.0):
+                    if reply.ok is not None:
+                        info = open_run_reply(self.filter.key, challenge, reply.ok.payload.to_bytes())
+                        if info.nonce != auth.NO_ID:
+                            self.filter.learn(info)
+                            log.info("run %s (vehicle nonce %s) learned from the station", info.run.hex(),
+                                     info.nonce.hex())
+            except Exception as exc:  # noqa: BLE001 - no station yet, or closing: try again
+                log.debug("run query: %s", exc)
+            time.sleep(5.0)
+
     def _advance_with(self, items: list) -> None:
         for t, side, key, payload in items:
+            if self.filter is not None and not self.filter.admit(payload):
+                self._ratelog(logging.WARNING, f"filtered:{side}",
+                              "dropped a payload from the %s network on %s before airtime: no receiver would accept "
+                              "it (forged, unkeyed or another run); dropped so far: %s", side, key, self.filter.dropped)
+                continue
             result = self.core.offer(side, key, payload, t)
             if isinstance(result, Rejected):
                 self._ratelog(logging.WARNING, f"reject:{side}:{result.reason}",
@@ -255,7 +298,8 @@ class LinkRelay(LinkShell):
     def _extra(self) -> dict[str, Any]:
         return {"time_scale": self.scale, "wall_elapsed_s": time.monotonic() - self._wall_start,
                 "callback_errors": self.callback_errors, "publish_errors": self.publish_errors,
-                "inbox_dropped": self._inbox.dropped}
+                "inbox_dropped": self._inbox.dropped,
+                "filtered": dict(self.filter.dropped) if self.filter is not None else {}}
 
 
 def main(config: RelayConfig, clock: Clock | None = None, stop: threading.Event | None = None,

@@ -144,6 +144,8 @@ class RelayConfig:
     topside_listen: tuple[str, ...] = ()
     topside_connect: tuple[str, ...] = ()
     connect_timeout_s: float = CONNECT_TIMEOUT_S  # wall seconds a *_connect waits at start for its hub
+    #: Optional mission key file: drop what no receiver would accept before it costs airtime (secure_port.LinkFilter).
+    key_file: str | None = None
 
     def validate(self, *, networks: tuple[str, ...] = ("vehicle", "topside")) -> None:
         """Raise :class:`ConfigError` naming the first bad field.

@@ -517,3 +517,70 @@ class SecurePort:
             except Exception:  # noqa: BLE001
                 pass
         self._publishers = {}
+
+
+class LinkFilter:
+    """A keyed relay's check before airtime: drop what no receiver would accept, so forgeries cost no airtime.
+
+    The relay (or a split link's side) holds the mission key but is no party to the run: it learns the
+    binding the way an eavesdropper with the key would, from what passes (a vehicle hello carries V and
+    verifies under the key alone; a station hello carries R and verifies bound to a V heard), or from the
+    station's answer to a run query (:meth:`learn`). Until it knows the run, compact envelopes are dropped
+    (``fail_open=False``, the default: no receiver accepts one then either -- the vehicle takes only hellos
+    until it knows the run, the station only hellos until it heard one; a relay restarted mid-run asks the
+    station at once) or passed unchecked (``fail_open=True``, for a side that cannot ask the station). No
+    replay check here (the receivers' guards do it), so a replayed genuine message still costs its airtime.
+    """
+
+    def __init__(self, key: bytes, nonces: int = 4, fail_open: bool = False) -> None:
+        self.key = auth.check_key(key)
+        self.fail_open = bool(fail_open)
+        self.run: bytes | None = None
+        self.nonces: deque[bytes] = deque(maxlen=nonces)
+        self.passed = 0
+        self.dropped: dict[str, int] = {}
+
+    def learn(self, info: RunInfo) -> None:
+        self.run = info.run
+        if info.nonce != auth.NO_ID and info.nonce not in self.nonces:
+            self.nonces.append(info.nonce)
+
+    @property
+    def knows_run(self) -> bool:
+        return self.run is not None and bool(self.nonces)
+
+    def _drop(self, reason: str) -> bool:
+        self.dropped[reason] = self.dropped.get(reason, 0) + 1
+        return False
+
+    def admit(self, data: Any) -> bool:
+        """Whether ``data`` could be accepted by its receiver (counted in ``passed`` / ``dropped``)."""
+        try:
+            raw = auth.as_bytes(data)
+            hello = auth.hello_id(raw)
+        except auth.AuthError as exc:
+            return self._drop(exc.reason)
+        sender = raw[0] & 0x0F
+        if hello is not None and sender == auth.Sender.VEHICLE:
+            candidates = [auth.binding(auth.NO_ID, hello)]
+        elif hello is not None:
+            candidates = [auth.binding(hello, v) for v in self.nonces]
+        elif not self.knows_run:
+            if not self.fail_open:
+                return self._drop("run unknown")
+            self.passed += 1
+            return True  # cannot tell yet: the receiver decides
+        else:
+            candidates = [auth.binding(self.run, v) for v in self.nonces]
+        for bound in candidates:
+            try:
+                auth.open_(self.key, raw, bound=bound)
+            except auth.AuthError:
+                continue
+            if hello is not None and sender == auth.Sender.VEHICLE and hello not in self.nonces:
+                self.nonces.append(hello)
+            elif hello is not None:
+                self.run = hello
+            self.passed += 1
+            return True
+        return self._drop("forged")

@@ -121,6 +121,8 @@ class Row:
     mavlink_at_step: int = 20
     mavlink_forged: bool = False         # 256 forged-timestamp heartbeats at the vehicle's MAVLink port
     rerun: bool = False                  # an earlier run's genuine sealed messages, on both networks
+    label_flood_hz: float = 0.0          # wrongly keyed labels per wall second on topside/out/label, all mission
+    relay_key: bool = False              # give the relay the mission key (corobot link --key): it filters
     seed: int = 8
 
 
@@ -350,6 +352,31 @@ def mavlink_garbage(port: int, count: int, rate_hz: float, seed: int, stop=None)
     return sent
 
 
+def label_flood(endpoint: str, mission: str, rate_hz: float, seed: int, stop: threading.Event) -> int:
+    """Wrongly keyed labels at ``rate_hz`` on the topside network's ``topside/out/label`` until ``stop``: what
+    the keyless relay carries (and spends airtime on) unless something drops them before its queues."""
+    import zenoh
+
+    from shared import auth, codec, topics
+    from shared.messages import Label
+    from shared.zenoh_config import session_json5
+    rng = random.Random(seed)
+    session = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[endpoint])))
+    pub = session.declare_publisher(topics.topside_out(mission, topics.LABEL))
+    sent, t0 = 0, time.monotonic()
+    try:
+        while not stop.is_set():
+            label = Label(mission_id=mission, image_id=rng.randrange(200), interesting=bool(rng.getrandbits(1)),
+                          operator=FORGER, stamp_s=1.0)
+            pub.put(auth.seal(Attacker.WRONG_KEY, auth.Sender.TOPSIDE, sent + 1, codec.encode(label)))
+            sent += 1
+            time.sleep(max(0.0, t0 + sent / rate_hz - time.monotonic()))
+    finally:
+        pub.undeclare()
+        session.close()
+    return sent
+
+
 def mavlink_forged_timestamps(port: int, seed: int) -> int:
     """Issue 17's minimal frame, once per link id: HEARTBEAT as 1/1, random key, timestamp 2**48-2."""
     import os
@@ -488,7 +515,8 @@ class Attacker:
 # ---------------------------------------------------------------- measuring
 _LOG_TIME = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) ")
 _MAV_FORGED = re.compile(r"MAVLink signing at shutdown: .* refused \(forged=(\d+)")
-_REFUSED = re.compile(r"refused \(authentication\): forged=(\d+) replayed=(\d+) unkeyed=(\d+) malformed=(\d+)")
+_REFUSED = re.compile(r"refused \(authentication\): forged=(\d+) replayed=(\d+) unkeyed=(\d+) malformed=(\d+)"
+                      r"(?: other-run=(\d+) future=(\d+))?")
 
 
 def _log_time(line: str) -> float | None:
@@ -511,7 +539,8 @@ def last_refusals(log_path: Path, marker: str) -> dict[str, int] | None:
         if marker in line:
             m = _REFUSED.search(line)
             if m:
-                return dict(zip(("forged", "replayed", "unkeyed", "malformed"), map(int, m.groups())))
+                return dict(zip(("forged", "replayed", "unkeyed", "malformed", "other-run", "future"),
+                                (int(g or 0) for g in m.groups())))
     return None
 
 
@@ -642,6 +671,8 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
         argvs["link"] += ["--blackout", f"{window[0]:g}:{window[1]:g}"]
     key_path = out / "mission.key"
     key = load_key_file(key_path)
+    if row.relay_key:
+        argvs["link"] += ["--key", str(key_path)]
     mission_wall_s = settings.steps * args.step_period_s / settings.time_scale
     timeout_s = settings.timeout_s or 2 * mission_wall_s + 90
     procs = Processes(argvs, out)
@@ -663,6 +694,12 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
             pending.append((row.mavlink_at_step, "mavlink"))
         if row.mavlink_forged:
             pending.append((row.mavlink_at_step, "mavlink-forged"))
+        flood_stop = threading.Event()
+        if row.label_flood_hz:
+            th = threading.Thread(target=lambda: results.__setitem__("label_flood", label_flood(
+                watch.topside_net, args.mission, row.label_flood_hz, row.seed, flood_stop)), daemon=True)
+            th.start()
+            threads.append(th)
         if "commands" in row.replay:
             pending.append((max(1, row.inject_at_step - 15), "genuine-command"))
         if row.forge or row.replay or row.rerun:
@@ -731,6 +768,7 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
             extra["blackout_window_s"] = window
             extra["blackout_steps"] = watch.steps_during(*window)
             extra["relay_clock_at_steps"] = watch.step_at_relay[:: max(1, len(watch.step_at_relay) // 12)]
+        flood_stop.set()
         for th in threads:
             th.join(15)
         time.sleep(0.3)  # what the vehicle said last reaches the station before it is stopped
@@ -744,6 +782,7 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
     row_out.update({k: v for k, v in extra.items()})
     row_out["mavlink_datagrams"] = results.get("mavlink", 0)
     row_out["flood_payloads"] = sum(results.get("flood", {}).values())
+    row_out["label_flood"] = results.get("label_flood", 0)
     row_out["restarts"] = sum(1 for _, _, what in procs.events if what == "kill")
     if row.flood:
         drops = counted_drops(out)

@@ -223,3 +223,26 @@ def test_insecure_edge_passes_plain_and_peels_sealed(tmp_path):
     e = Edge(None, "vehicle")
     assert e.seal("v", b"\x93abc") == b"\x93abc"
     assert e.open("v", auth.seal(KEY, 2, 1, b"\x93abc")) == b"\x93abc"
+
+
+def test_link_filter_passes_the_handshake_and_the_run_and_drops_forgeries(tmp_path):
+    from shared.secure_port import LinkFilter
+    r = Run(tmp_path)
+    f = LinkFilter(KEY)
+    wrong = auth.seal(bytes(range(1, 33)), auth.Sender.TOPSIDE, 5, label(1))
+    assert not f.admit(wrong) and not f.admit(label(1)) and not f.admit(b"\x00")  # forged, unkeyed, malformed
+    v_hello = r.vehicle.seal("v", hb(0), hello_ok=True)
+    assert f.admit(v_hello) and r.station.open("s", v_hello) is None
+    s_hello = r.station.seal("s", hb(0, "topside"))
+    assert f.admit(s_hello) and r.vehicle.open("v", s_hello) is not None
+    assert f.knows_run and (f.run, list(f.nonces)) == (r.station.run, [r.vehicle.nonce])
+    for data in (r.vehicle.seal("v", label(2)), r.station.seal("s", label(3))):
+        assert f.admit(data)
+    other = Run(tmp_path / "other")  # an earlier run's genuine bytes, same key
+    other.handshake()
+    assert not f.admit(other.station.seal("s", label(4))) and not f.admit(other.vehicle.seal("v", label(5)))
+    assert f.dropped == {"run unknown": 1, "unkeyed": 1, "malformed": 1, "forged": 2}
+    late = LinkFilter(KEY)  # a relay restarted mid-run: nothing compact until the station told it the run
+    assert not late.admit(r.station.seal("s", label(6)))
+    late.learn(open_run_reply(KEY, b"abcd", r.station.answer_run_query(b"abcd")))
+    assert late.admit(r.station.seal("s", label(7)))
