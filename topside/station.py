@@ -34,11 +34,11 @@ import queue
 import threading
 import time
 from pathlib import Path
-from typing import Any
 
 from shared import auth, topics
 from shared.clock import Clock, ResumableClock
 from shared.codec import encode
+from shared.errors import ConfigError
 from shared.inbox import BoundedInbox
 from shared.keyfile import INSECURE_WARNING, describe, mission_key
 from shared.secure_port import Edge, RunState, SecurePort
@@ -77,11 +77,16 @@ class TopsideStation:
         self._inbox = BoundedInbox()
         self._inbox_dropped_warned_s = -float("inf")
         self._session = None
-        self._subscriber = None
-        self._publishers: dict[str, Any] = {}
         self.key = mission_key(config.key_file, config.insecure)  # secure by default: ConfigError without one
         data = Path(config.data_dir)
-        join = RunState.load(config.join_run) if getattr(config, "join_run", None) else None
+        join = None
+        if config.join_run:
+            try:
+                join = RunState.load(config.join_run)
+            except ValueError as exc:
+                raise ConfigError("--join-run", str(exc)) from None
+            if join.run is None:
+                raise ConfigError("--join-run", f"{config.join_run} holds no run id (a vehicle's run.json?)")
         # the run id (made at the first start, kept after) and the replay memory: shared/secure_port.py
         self.edge = Edge(self.key, "station", run_path=data / "run.json", replay_path=data / "replay.json",
                          join_run=join)
