@@ -37,7 +37,7 @@ def forged_heartbeats(system, component, seed=17):
     return out
 
 
-def test_256_forged_timestamp_frames_refuse_no_genuine_frame(udp_sim):
+def test_256_forged_timestamp_frames_refuse_no_genuine_frame(udp_sim, caplog):
     sim, conn = udp_sim(signing_key=KEY)
     v = adapter(conn, signing_key=KEY)
     v.setup()
@@ -70,6 +70,10 @@ def test_256_forged_timestamp_frames_refuse_no_genuine_frame(udp_sim):
         assert v.guard.refused == {"forged": 256, "replayed": 0, "stale": 0, "unsigned": 0}
         assert sim_guard.refused["forged"] == 256 and sim_guard.refused["replayed"] == 0
         assert v.guard.accepted > accepted_before + 5 and v.core._hb_count >= hb_before + 5
+        said = [r.getMessage() for r in caplog.records if "MAVLink signing: refused" in r.getMessage()]
+        assert len(said) == 1, said  # one line (rate-limited: at most one a minute), saying why
+        assert "signature does not verify (another signing key, or forged)" in said[0]
+        assert "autopilot 1/1" in said[0]
     finally:
         v.shutdown()
 

@@ -431,3 +431,19 @@ def test_the_web_console_over_zenoh_with_undo_and_a_restart(tmp_path, key_file):
         assert rc == 0 and "Traceback" not in log, log
     finally:
         peer.close()
+
+
+def test_command_without_a_station_says_it_needs_one_in_one_line(key_file):
+    """With a key, corobot command asks the station for the run; nobody answering is one line, status 1."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    peer = Peer(listen=[endpoint], sub_key=False)  # a network with no station on it
+    try:
+        proc = corobot("command", "--mission", M, "--connect", endpoint, "--timeout-s", "2", "--key", str(key_file),
+                       "pause")
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 1, err
+        lines = [line for line in err.splitlines() if line.startswith("corobot command: error:")]
+        assert len(lines) == 1 and "no operator station answered" in lines[0], err
+        assert "Traceback" not in err
+    finally:
+        peer.close()
