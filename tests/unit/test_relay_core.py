@@ -420,8 +420,6 @@ def test_every_channel_field_has_flags_for_both_and_each_direction():
     (["--preset", "nope"], "preset"),
     (["--up-bitrate-bps", "-3"], "whoi-fsk0.up.bitrate_bps"),
     (["--loss", "1.5"], "whoi-fsk0.up.loss_probability"),
-    (["--time-scale", "0"], "time_scale"),
-    (["--mission", "a/b"], "mission"),
     (["--vehicle-listen", "nonsense"], "vehicle_listen"),
 ])
 def test_bad_flags_name_the_field(argv, field):
@@ -431,6 +429,16 @@ def test_bad_flags_name_the_field(argv, field):
     assert info.value.field == field
     if field == "preset":
         assert "whoi-fsk0" in info.value.problem and "iridium-sbd" in info.value.problem
+
+
+@pytest.mark.parametrize("argv, message", [(["--time-scale", s], "argument --time-scale: must be a finite number")
+                                           for s in ("0", "inf", "nan", "-1")]
+                         + [(["--mission", "a/b"], "argument --mission: expected 1-32 chars")])
+def test_a_bad_time_scale_or_mission_is_refused_by_the_parser_naming_the_flag(argv, message, capsys):
+    with pytest.raises(SystemExit) as stop:
+        _cli_args(*argv, "--vehicle-listen", "tcp/127.0.0.1:1", "--topside-listen", "tcp/127.0.0.1:2")
+    assert stop.value.code == 2
+    assert message in capsys.readouterr().err
 
 
 def test_missing_endpoints_and_bad_toml_name_the_field(tmp_path):

@@ -50,7 +50,8 @@ def test_build_command():
 
 
 @pytest.mark.parametrize("args, message", [
-    (["topside", "--world", "{tmp}/none.npz", "--data", "{tmp}/d"], "corobot topside: error: world: world file not found"),
+    (["topside", "--world", "{tmp}/none.npz", "--data", "{tmp}/d"],
+     "corobot topside: error: world: {tmp}/none.npz: world file not found"),
     (["topside", "--epsilon", "2"], "corobot topside: error: epsilon: must be in [0, 1]"),
     (["topside", "--connect", "localhost"], "connect[0]: expected a Zenoh endpoint"),
     (["command", "start"], "--connect: give the topside network's endpoint"),
@@ -59,6 +60,6 @@ def test_cli_errors_are_one_line_exit_2(tmp_path, args, message):
     result = subprocess.run([sys.executable, "-m", "corobot", *[a.replace("{tmp}", str(tmp_path)) for a in args]],
                             capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert result.returncode == 2, result.stderr
-    assert message in result.stderr
+    assert message.replace("{tmp}", str(tmp_path)) in result.stderr
     assert "Traceback" not in result.stderr
     assert not (tmp_path / "d").exists()  # nothing created for a station that could not start
