@@ -444,18 +444,37 @@ class IridiumDriver(ModemDriver):
             self._last_session_s = now
             self._session(out, now)
 
+    def _line_before_read(self, out: DriverOutput, now: float) -> bool:
+        """A line where +SBDRB's length was awaited: no length of at most 1960 B starts with a byte above 0x07,
+        so this is text the modem said before it read our command -- an unsolicited ``SBDRING`` (the gateway
+        got another message: Goby3 handles it in any state), or our own echo from a modem whose echo came back
+        on. False: the line is not complete yet."""
+        ends = [i for i in (self._buf.find(b"\r"), self._buf.find(b"\n")) if i >= 0]
+        if not ends:
+            if len(self._buf) > MAX_LINE_BYTES:
+                out.errors.append(f"iridium: {len(self._buf)} bytes without a line end dropped")
+                self._buf.clear()
+            return False
+        end = min(ends)
+        raw, self._buf = bytes(self._buf[:end]), self._buf[end + 1:]
+        line = raw.strip().decode("ascii", errors="replace")
+        if line.upper() == "AT+SBDRB":
+            self._queue.insert(1, _Command("E0", self._command_timeout_s))  # and switch the echo off again
+            return True
+        self._on_line(out, now, line)
+        if not (self._queue and self._queue[0].text == "+SBDRB"):
+            self._read_left = None  # the line ended the read (ERROR): back to line mode
+        return True
+
     def _read_binary(self, out: DriverOutput, now: float) -> bool:
         """Consume +SBDRB's binary answer: u16 length, then message + 2-byte checksum. False: needs more bytes."""
         if not self._read_buf:
             while self._buf[:1] in (b"\r", b"\n"):
                 del self._buf[:1]  # the end of the previous line; no length starts so (1960 is 0x07A8)
-            echo = b"AT+SBDRB\r"
-            if not self._buf or (echo.startswith(bytes(self._buf)) and len(self._buf) < len(echo)):
-                return False  # nothing yet, or maybe the echo of a modem whose echo came back on
-            if self._buf.startswith(echo):
-                del self._buf[:len(echo)]
-                self._queue.insert(1, _Command("E0", self._command_timeout_s))  # and switch it off again
-                return True
+            if not self._buf:
+                return False
+            if self._buf[0] > READ_MAX_BYTES >> 8:
+                return self._line_before_read(out, now)
         take = min(self._read_left, len(self._buf))
         self._read_buf += self._buf[:take]
         del self._buf[:take]

@@ -389,3 +389,68 @@ def test_mailbox_check_due_while_busy_waits_for_idle():
     assert bench.b.frames == [b"mo"]
     bench.run_until(lambda: bench.now >= t0 + 60.0)
     assert bytes(bench.a.to_modem).count(b"AT+SBDIX\r") >= 3  # the failed, the good one, then mailbox checks
+
+
+def feed_bytewise(driver: IridiumDriver, data: bytes, now: float):
+    """``data`` one byte a call: (bytes written to the port, frames, errors)."""
+    to_port, frames, errors = b"", [], []
+    for i in range(len(data)):
+        out = driver.feed(data[i:i + 1], now)
+        to_port += out.to_port
+        frames += out.frames
+        errors += out.errors
+    return to_port, frames, errors
+
+
+def test_ring_alert_between_session_and_read_loses_nothing_byte_by_byte():
+    """The gateway holds two messages: the session reports MT status 1, one queued, and the modem's
+    unsolicited SBDRING arrives after OK, before the driver's AT+SBDRB reaches it. The ring is a line
+    (S = 0x53 cannot start a length <= 1960), not the read's length; both messages are read, no error."""
+    driver = ready_driver()
+    first, second = pack([b"label 1"]), pack([b"label 2"])
+    assert driver.feed(b"\r\nSBDRING\r\n", 1.0).to_port == b"AT+SBDIXA\r"
+    session = b"\r\n+SBDIX: 0, 0, 1, 1, %d, 1\r\n\r\nOK\r\n\r\nSBDRING\r\n" % len(first)
+    to_port, frames, errors = feed_bytewise(driver, session, 9.0)
+    assert to_port == b"AT+SBDRB\r" and frames == [] and errors == []
+    read = len(first).to_bytes(2, "big") + first + sbd_checksum(first) + b"\r\nOK\r\n"
+    to_port, frames, errors = feed_bytewise(driver, read, 9.1)
+    assert frames == [b"label 1"] and errors == []
+    assert to_port == b"AT+SBDIXA\r"  # the ring (and the queued count) fetch the second at once
+    session = b"\r\n+SBDIX: 0, 0, 1, 2, %d, 0\r\n\r\nOK\r\n" % len(second)
+    assert feed_bytewise(driver, session, 17.0) == (b"AT+SBDRB\r", [], [])
+    read = len(second).to_bytes(2, "big") + second + sbd_checksum(second) + b"\r\nOK\r\n"
+    assert feed_bytewise(driver, read, 17.1) == (b"", [b"label 2"], [])
+    assert driver.ready(17.1)
+
+
+def test_ring_alert_after_an_mo_session_with_mail_then_the_buffer_is_cleared():
+    """The same after an MO session: read, then AT+SBDD0, its answer not confused with the ring."""
+    driver = ready_driver()
+    driver.transmit([b"status"], 2.0)
+    message = pack([b"status"])
+    feed_bytewise(driver, b"\r\nREADY\r\n", 2.0)
+    to_port, _, errors = feed_bytewise(driver, b"\r\n0\r\n\r\nOK\r\n", 2.1)
+    assert to_port == b"AT+SBDIX\r" and errors == []
+    mt = pack([b"label 3"])
+    session = b"\r\n+SBDIX: 0, 4, 1, 1, %d, 1\r\n\r\nOK\r\n\r\nSBDRING\r\n" % len(mt)
+    to_port, _, errors = feed_bytewise(driver, session, 10.0)
+    assert to_port == b"AT+SBDRB\r" and errors == []
+    read = len(mt).to_bytes(2, "big") + mt + sbd_checksum(mt) + b"\r\nOK\r\n"
+    to_port, frames, errors = feed_bytewise(driver, read, 10.1)
+    assert frames == [b"label 3"] and errors == [] and to_port == b"AT+SBDD0\r"
+    to_port, _, errors = feed_bytewise(driver, b"\r\n0\r\n\r\nOK\r\n", 10.2)
+    assert to_port == b"AT+SBDIXA\r" and errors == []
+    assert message  # (the MO message was the one written)
+
+
+def test_queued_messages_with_ring_alerts_after_each_session_are_all_delivered():
+    """The emulator rings after a session while its gateway still holds more (messages that arrived during an
+    MO session of the vehicle's own): five waiting, all five read, no error."""
+    bench = iridium_bench()
+    bench.send(bench.a, [b"long status " * 20])
+    for i in range(5):
+        bench.emulator_out(bench.a, bench.a.emulator.from_water(pack([b"msg%d" % i]), bench.now))
+    assert len(bench.a.emulator.gateway) == 5
+    bench.run_until(lambda: len(bench.a.frames) == 5, limit_s=900.0)
+    assert bench.a.frames == [b"msg%d" % i for i in range(5)]
+    assert bench.a.errors == [] and bench.b.errors == []
