@@ -138,6 +138,10 @@ class MavlinkVehicle:
     def state(self) -> VehicleState | None:
         return self.core.state()
 
+    def position_failure(self) -> str | None:
+        """Why :meth:`state` is None (no position from the autopilot), in one line; None when it is not."""
+        return self.core.position_failure()
+
     def goto(self, waypoints_ned_m: Sequence[tuple[float, float]]) -> None:
         self.core.goto(waypoints_ned_m)
         self._send_all(self.core.take_outgoing())

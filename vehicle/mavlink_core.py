@@ -46,7 +46,18 @@ core keeps the autopilot converging on it:
   comes from MISSION_CURRENT.
 
 Positions: local NED metres from LOCAL_POSITION_NED, heading from ATTITUDE;
-local <-> geodetic through HOME_POSITION (:mod:`shared.geodesy`). BAD_DATA is
+local <-> geodetic through HOME_POSITION (:mod:`shared.geodesy`). An
+autopilot that sends GLOBAL_POSITION_INT but no LOCAL_POSITION_NED (GPS only,
+no local estimate) is placed in the same frame: HOME_POSITION gives home both
+as latitude/longitude and as local x/y, so :func:`shared.geodesy.origin_of`
+recovers the local origin and each GLOBAL_POSITION_INT becomes local metres
+(down from ``relative_alt``, the height above home); ArduPilot guided
+setpoints then go as SET_POSITION_TARGET_GLOBAL_INT (latitude/longitude from
+the same origin), since a local NED setpoint needs the local estimate the
+autopilot lacks. Until it has a position the core is not :meth:`ready`, and
+:meth:`setup_failure` / :meth:`position_failure` say in one line which
+messages are missing. Once LOCAL_POSITION_NED is heard, GLOBAL_POSITION_INT
+is ignored (the autopilot's own local estimate wins). BAD_DATA is
 counted and dropped; an exception while handling one message is logged and
 that message dropped, never raised to the shell.
 """
@@ -142,6 +153,16 @@ class MavlinkConfig:
             raise ConfigError("signing_key", "must not be empty (leave it unset to disable signing)")
 
 
+@dataclass(frozen=True, slots=True)
+class _Pose:
+    """Local NED position (m) and horizontal velocity (m/s), from LOCAL_POSITION_NED or GLOBAL_POSITION_INT."""
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+
+
 @dataclass(slots=True)
 class _Command:
     command: int
@@ -183,8 +204,11 @@ class MavlinkCore:
         self._link_was_ok = False
         self._ever_linked = False
         self._ever_ready = False
-        self._pos: Any = None
+        self._pos: _Pose | None = None
         self._pos_stamp_s = 0.0
+        self._local_seen = False  # a LOCAL_POSITION_NED was heard: GLOBAL_POSITION_INT is not used for position
+        self._global_seen = False
+        self._global_heading: float | None = None  # GLOBAL_POSITION_INT.hdg, radians, when it gives one
         self._yaw: float | None = None
         self._cmd_queue: list[_Command] = []
         self._cmd_inflight: _Command | None = None
@@ -340,7 +364,23 @@ class MavlinkCore:
             return False
         if self.home is None and (self.config.mode == "mission" or self.modes.guided_by == "reposition"):
             return False
+        if self._pos is None:
+            return False
         return self.armed() and self.in_mode(self.wanted_mode)
+
+    @property
+    def position_from_global(self) -> bool:
+        """True when positions come from GLOBAL_POSITION_INT (no LOCAL_POSITION_NED heard)."""
+        return self._pos is not None and not self._local_seen
+
+    def position_failure(self) -> str | None:
+        """Why there is no position, in one line, or None when there is one."""
+        if self._pos is not None:
+            return None
+        if self._global_seen:
+            return ("it sends GLOBAL_POSITION_INT but no LOCAL_POSITION_NED and never reported HOME_POSITION, "
+                    "so its positions cannot be placed in the survey's local frame")
+        return "it sends no position: neither LOCAL_POSITION_NED nor GLOBAL_POSITION_INT"
 
     def setup_failure(self) -> str:
         """Why :meth:`ready` is False, in one line (the shell adds where and how long it waited)."""
@@ -353,6 +393,8 @@ class MavlinkCore:
             return f"{who} never answered the AUTOPILOT_VERSION request"
         if self.home is None and (self.config.mode == "mission" or self.modes.guided_by == "reposition"):
             return f"{who} never reported HOME_POSITION (needed to send it positions as latitude/longitude)"
+        if self._pos is None:
+            return f"{who} has no position: {self.position_failure()}"
         return (f"{who} did not reach mode {self.wanted_mode.name} and armed (now mode {self.mode_name()}, "
                 f"armed {self.armed()}; last error: {self.last_error})")
 
@@ -360,7 +402,8 @@ class MavlinkCore:
         if self._pos is None:
             return None
         p = self._pos
-        heading = self._yaw if self._yaw is not None else math.atan2(p.vy, p.vx)
+        heading = (self._yaw if self._yaw is not None else self._global_heading if self._global_heading is not None
+                   else math.atan2(p.vy, p.vx))
         return VehicleState(stamp_s=self._pos_stamp_s, north_m=p.x, east_m=p.y, depth_m=p.z,
                             heading_rad=heading, speed_m_s=math.hypot(p.vx, p.vy), armed=self.armed(),
                             mode=self.mode_name(), link_ok=self.link_ok())
@@ -407,7 +450,12 @@ class MavlinkCore:
         if ts not in (None, 0, self.config.source_system):
             return  # addressed to another GCS
         if kind == "LOCAL_POSITION_NED":
-            self._pos, self._pos_stamp_s = msg, now_s
+            self._pos, self._pos_stamp_s = _Pose(msg.x, msg.y, msg.z, msg.vx, msg.vy), now_s
+            if not self._local_seen and self._global_seen:
+                log.info("autopilot sends LOCAL_POSITION_NED: positions from it, no longer from GLOBAL_POSITION_INT")
+            self._local_seen = True
+        elif kind == "GLOBAL_POSITION_INT":
+            self._on_global_position(msg, now_s)
         elif kind == "ATTITUDE":
             self._yaw = msg.yaw
         elif kind == "AUTOPILOT_VERSION":
@@ -426,6 +474,23 @@ class MavlinkCore:
         elif kind == "STATUSTEXT":
             self.last_statustext = str(msg.text).split("\x00", 1)[0]
             log.info("autopilot says: %s", self.last_statustext)
+
+    def _on_global_position(self, msg: Any, now_s: float) -> None:
+        """GLOBAL_POSITION_INT -> local NED about the origin HOME_POSITION implies (see the module docstring)."""
+        first = not self._global_seen
+        self._global_seen = True
+        if self._local_seen or self.home is None:
+            return
+        lat0, lon0, _ = self._origin()
+        north, east, _ = geodesy.geodetic_to_ned(lat0, lon0, 0.0, msg.lat / 1e7, msg.lon / 1e7)
+        down = self.home[5] - msg.relative_alt / 1000.0  # relative_alt: mm above home, which sits at local z_h
+        if not all(math.isfinite(v) for v in (north, east, down)):
+            return
+        if self._pos is None or first:
+            log.info("autopilot sends no LOCAL_POSITION_NED: positions from GLOBAL_POSITION_INT about its "
+                     "HOME_POSITION (flat earth, shared/geodesy.py)")
+        self._pos, self._pos_stamp_s = _Pose(north, east, down, msg.vx / 100.0, msg.vy / 100.0), now_s
+        self._global_heading = None if msg.hdg == 65535 else math.radians(msg.hdg / 100.0)
 
     def _adopt(self, hb: Any, src: tuple[int, int]) -> None:
         """The first autopilot heard becomes the target; its heartbeat picks the mode table."""
@@ -558,6 +623,14 @@ class MavlinkCore:
 
     def _send_setpoint(self, target: tuple[float, float, float]) -> None:
         north, east, depth = target
+        if self.modes.guided_by == "local_ned" and self.position_from_global and self.home is not None:
+            # no local estimate on the autopilot: the same point as latitude/longitude (frame relative to home)
+            lat0, lon0, _ = self._origin()
+            lat, lon, _ = geodesy.ned_to_geodetic(lat0, lon0, 0.0, north, east)
+            self._out.append(mavlink.MAVLink_set_position_target_global_int_message(
+                0, *self._tgt(), mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY_MASK,
+                round(lat * 1e7), round(lon * 1e7), self.home[5] - depth, 0, 0, 0, 0, 0, 0, 0, 0))
+            return
         if self.modes.guided_by == "local_ned":
             self._out.append(mavlink.MAVLink_set_position_target_local_ned_message(
                 0, *self._tgt(), mavlink.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK, north, east, depth,

@@ -195,7 +195,12 @@ class VehicleNode:
         link_ok = vs is not None and vs.link_ok
         if self.state is MissionState.RUNNING and not link_ok:
             self.vehicle.hold()
-            self._set_state(MissionState.HOLD, now_s, "autopilot heartbeat lost: holding")
+            if vs is not None:
+                why = "autopilot heartbeat lost"
+            else:  # heartbeats may still arrive: say what is missing instead (one line)
+                failure = getattr(self.vehicle, "position_failure", None)
+                why = f"no position from the autopilot: {failure() if failure else 'none reported'}"
+            self._set_state(MissionState.HOLD, now_s, f"{why}: holding")
         elif self.state is MissionState.HOLD and link_ok:
             self.next_step_s = now_s
             self._set_state(MissionState.RUNNING, now_s, "autopilot back: resuming")

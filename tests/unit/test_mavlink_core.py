@@ -334,3 +334,71 @@ def test_a_camera_beside_the_autopilot_is_not_taken_for_it():
     assert core.target is None and core.fatal is None
     core.handle(ScriptedAutopilot().heartbeat(), 0.2)
     assert core.target == (1, 1) and core.modes.family == "ArduSub" and core.fatal is None
+
+
+class GpsOnlyAutopilot(ScriptedAutopilot):
+    """Heartbeats and GLOBAL_POSITION_INT, no LOCAL_POSITION_NED (a GPS-only rover, an ArduSub without a local
+    estimate). Home sits at local (5, -3, 0) m, so the local origin is not home itself."""
+
+    def __init__(self, *args, global_position=True, home_xy=(5.0, -3.0), **kwargs):
+        super().__init__(*args, **kwargs)
+        self.global_position, self.home_xy = global_position, home_xy
+        self.latlon = self.home[:2]
+        self.relative_alt_m = 0.0
+
+    def telemetry(self, now):
+        if not self.global_position:
+            return []
+        lat, lon = self.latlon
+        return [wire(mavlink.MAVLink_global_position_int_message(
+            int(now * 1000), round(lat * 1e7), round(lon * 1e7), 0, round(self.relative_alt_m * 1000),
+            100, 0, 0, 9000))]  # 1 m/s north, heading 90 deg
+
+    def _command(self, command, m):
+        replies = super()._command(command, m)
+        if command == mavlink.MAV_CMD_REQUEST_MESSAGE and m.param1 == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            lat, lon, alt = self.home
+            replies[-1] = wire(mavlink.MAVLink_home_position_message(
+                round(lat * 1e7), round(lon * 1e7), round(alt * 1000), *self.home_xy, 0.0, [1, 0, 0, 0], 0, 0, 0))
+        return replies
+
+
+def test_an_autopilot_with_only_global_position_is_placed_and_guided_through_its_home():
+    """Hand-computed: 1 deg of latitude is R pi / 180 = 111 195.08 m (R = 6 371 008.8 m). The autopilot is
+    20 m north and 10 m east of home, 2 m below it; home is at local (5, -3): the vehicle is at (25, 7, 2)."""
+    ap = GpsOnlyAutopilot(home=(42.0, -71.0, 5.0))
+    ap.latlon = (42.0 + 20.0 / 111_195.08, -71.0 + 10.0 / (111_195.08 * math.cos(math.radians(42.0))))
+    ap.relative_alt_m = -2.0
+    run = Run(ap)
+    run.until(run.core.ready, what="ready on GLOBAL_POSITION_INT alone")
+    s = run.core.state()
+    assert (s.north_m, s.east_m, s.depth_m) == pytest.approx((25.0, 7.0, 2.0), abs=0.01)
+    assert s.heading_rad == pytest.approx(math.pi / 2, abs=1e-6) and s.speed_m_s == pytest.approx(1.0)
+    run.core.goto([(35.0, 7.0)])  # 10 m north of the vehicle: 30 m north of home, 10 m east
+    run.until(lambda: of(run.sent, "SET_POSITION_TARGET_GLOBAL_INT"), max_s=3.0, what="a global setpoint")
+    assert not of(run.sent, "SET_POSITION_TARGET_LOCAL_NED")  # it has no local estimate to aim in
+    sp = of(run.sent, "SET_POSITION_TARGET_GLOBAL_INT")[-1]
+    assert sp.coordinate_frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    assert sp.lat_int == round((42.0 + 30.0 / 111_195.08) * 1e7)
+    assert sp.lon_int == round((-71.0 + 10.0 / (111_195.08 * math.cos(math.radians(42.0)))) * 1e7)
+    assert sp.alt == pytest.approx(0.0)  # depth_m 0: home's height
+
+
+def test_local_position_wins_over_global_once_heard():
+    ap = GpsOnlyAutopilot()
+    run = Run(ap)
+    run.until(run.core.ready, what="ready")
+    run.core.handle(wire(mavlink.MAVLink_local_position_ned_message(0, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0)), run.t)
+    run.until(lambda: run.t > 2.0, max_s=3.0)
+    s = run.core.state()
+    assert (s.north_m, s.east_m, s.depth_m) == (1.0, 2.0, 3.0) and not run.core.position_from_global
+
+
+def test_no_position_at_all_is_never_ready_and_says_why_in_one_line():
+    ap = GpsOnlyAutopilot(global_position=False)
+    run = Run(ap)
+    with pytest.raises(AssertionError):
+        run.until(run.core.ready, max_s=10.0)
+    why = run.core.setup_failure()
+    assert "neither LOCAL_POSITION_NED nor GLOBAL_POSITION_INT" in why and "\n" not in why
+    assert run.core.state() is None

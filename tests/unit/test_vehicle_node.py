@@ -486,3 +486,16 @@ def test_the_mission_record_holds_every_message_step_decision_and_refit(tmp_path
     assert [r["n_labels"] for r in refits] == [1, 2] and len(refits[-1]["weights"]) == 4  # 3 topics + intercept
     assert len(by_topic["/vehicle/labels"]) == 2  # a scene update per applied label
     assert by_topic["/vehicle/camera"][0].schema_name == "foxglove.CompressedImage"
+
+
+def test_a_vehicle_without_a_position_holds_saying_why_not_heartbeat_lost(tmp_path):
+    """Heartbeats still arrive but no position does: the HOLD names what is missing, in one line."""
+    node, vehicle, tx = make(tmp_path)
+    node.setup(0.0)
+    run(node, 0.0, 1.0)
+    vehicle.state = lambda: None
+    vehicle.position_failure = lambda: "it sends no position: neither LOCAL_POSITION_NED nor GLOBAL_POSITION_INT"
+    run(node, 1.5, 2.0)
+    assert node.state is MissionState.HOLD
+    detail = tx.of(MissionStatus)[-1].detail
+    assert detail.startswith("no position from the autopilot: it sends no position") and "heartbeat" not in detail
