@@ -34,6 +34,11 @@ core keeps the autopilot converging on it:
   Before the first time it was ready, ``mode_refusals`` refusals in a row of
   the same request set :attr:`fatal` (with the refusal and the autopilot's
   last STATUSTEXT): setup fails in seconds with the reason, not at its timeout.
+  Except in mission mode, where guided is only where the vehicle waits for its
+  plan: an autopilot that refuses its guided mode (MAVSDK's server-side
+  autopilot allows no Hold) is left in the mode it is in until the plan is
+  uploaded (logged once, :attr:`guided_refused`), and a later ``hold()`` is
+  flown as a one-waypoint mission at the position last reported.
 * **guided plan**: the current waypoint is sent when it changes (and, for
   SET_POSITION_TARGET_LOCAL_NED, every ``setpoint_period_s``); within
   ``acceptance_radius_m`` the next becomes current; ``hold()`` targets the
@@ -229,6 +234,7 @@ class MavlinkCore:
         self._wanted: Literal["guided", "mission"] = "guided"
         self._av_requested_s: float | None = None
         self._home_requested_s: float | None = None
+        self.guided_refused: str | None = None  # mission mode: why the guided mode is not asked for (see the doc)
 
     # -- the two entry points ----------------------------------------------------------------
     def handle(self, msg: Any, now_s: float, wall_s: float | None = None) -> list[Any]:
@@ -295,6 +301,11 @@ class MavlinkCore:
         self._wanted = "guided"
 
     def hold(self) -> None:
+        if self.config.mode == "mission" and self.guided_refused is not None and self._pos is not None:
+            log.info("holding at (%.1f, %.1f) m as a one-waypoint mission: %s", self._pos.x, self._pos.y,
+                     self.guided_refused)
+            self.goto([(self._pos.x, self._pos.y)])
+            return
         self._plan = []
         self._plan_index = 0
         self._holding = True
@@ -351,12 +362,19 @@ class MavlinkCore:
 
     @property
     def wanted_mode(self) -> FlightMode | None:
+        """The mode to be in; None when any will do (mission mode, guided refused, no plan uploaded yet)."""
         if self.modes is None:
             return None
-        return self.modes.mission if self._wanted == "mission" else self.modes.guided
+        if self._wanted == "mission":
+            return self.modes.mission
+        return None if self.guided_refused is not None else self.modes.guided
 
     def in_mode(self, mode: FlightMode | None) -> bool:
         return mode is not None and self._hb is not None and self.modes.is_in(self._hb.custom_mode, mode)
+
+    def _mode_ok(self) -> bool:
+        wanted = self.wanted_mode
+        return (wanted is None and self.guided_refused is not None) or self.in_mode(wanted)
 
     def ready(self) -> bool:
         """Heard, driveable, capabilities read, home known where needed, armed, in the wanted mode."""
@@ -366,7 +384,7 @@ class MavlinkCore:
             return False
         if self._pos is None:
             return False
-        return self.armed() and self.in_mode(self.wanted_mode)
+        return self.armed() and self._mode_ok()
 
     @property
     def position_from_global(self) -> bool:
@@ -395,7 +413,8 @@ class MavlinkCore:
             return f"{who} never reported HOME_POSITION (needed to send it positions as latitude/longitude)"
         if self._pos is None:
             return f"{who} has no position: {self.position_failure()}"
-        return (f"{who} did not reach mode {self.wanted_mode.name} and armed (now mode {self.mode_name()}, "
+        wanted = self.wanted_mode.name if self.wanted_mode is not None else self.mode_name()
+        return (f"{who} did not reach mode {wanted} and armed (now mode {self.mode_name()}, "
                 f"armed {self.armed()}; last error: {self.last_error})")
 
     def state(self) -> VehicleState | None:
@@ -581,14 +600,14 @@ class MavlinkCore:
         if now_s < self._reconcile_after_s or self._cmd_inflight is not None or self._cmd_queue or self._hb is None:
             return
         wanted = self.wanted_mode
-        mode_ok = self.in_mode(wanted)
+        mode_ok = self._mode_ok()
         if self._settling is not None:  # an accepted command the heartbeat may not show yet
             kind, custom_mode, hb_count, until_s = self._settling
             if self._hb_count > hb_count or now_s >= until_s:
                 self._settling = None  # a fresh heartbeat (or enough time) says how things are
             elif kind == "arming":
                 return
-            elif custom_mode == wanted.custom_mode:
+            elif wanted is not None and custom_mode == wanted.custom_mode:
                 mode_ok = True  # ArduPilot and PX4 ack a mode change once made: arm without waiting for a heartbeat
         if not mode_ok:
             if self._wanted == "mission" and not self._mission_uploaded:
@@ -611,6 +630,15 @@ class MavlinkCore:
             if not self._ever_ready and self._refusals[1] >= self.config.mode_refusals:
                 why = "no COMMAND_ACK" if result is None else RESULT_NAMES.get(result, str(result))
                 said = f"; it last said {self.last_statustext!r}" if self.last_statustext else ""
+                if (self.config.mode == "mission" and kind == "mode" and self.guided_refused is None
+                        and custom_mode == self.modes.guided.custom_mode):
+                    # guided is only where a mission-mode vehicle waits for its plan: wait in the mode it is in
+                    self.guided_refused = f"the autopilot refused {what} {self._refusals[1]} times: {why}{said}"
+                    self._refusals = ("", 0)
+                    self._reconcile_after_s = self._now
+                    log.warning("%s; waiting for the plan in mode %s, then %s", self.guided_refused,
+                                self.mode_name(), self.modes.mission.name)
+                    return
                 self.fatal = (f"autopilot {self.target} ({self.identity}, driven as {self.modes.family}) refused "
                               f"{what} {self._refusals[1]} times in a row: {why}{said}")
                 log.error(self.fatal)

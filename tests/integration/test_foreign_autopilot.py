@@ -42,12 +42,12 @@ MAVSDK_AUTOPILOT = textwrap.dedent("""
     from mavsdk.plugins.action_server import ActionServer, AllowableFlightModes, FlightMode
     from mavsdk.plugins.mission_raw_server import MissionRawServer
     from mavsdk.plugins.telemetry_server import (TelemetryServer, Position, PositionVelocityNed, PositionNed,
-                                                 VelocityNed)
+                                                 VelocityNed, Heading)
 
     def out(**kw):
         print(json.dumps(kw), flush=True)
 
-    port, start_mode, seconds = int(sys.argv[1]), sys.argv[2], float(sys.argv[3])
+    port, start_mode, seconds, position = int(sys.argv[1]), sys.argv[2], float(sys.argv[3]), sys.argv[4]
     lib.mavsdk_configuration_set_mav_type.argtypes = [ctypes.c_void_p, ctypes.c_uint8]
     cfg = Configuration.create_with_component_type(ComponentType.AUTOPILOT)
     lib.mavsdk_configuration_set_mav_type(cfg._handle, 12)  # MAV_TYPE_SUBMARINE
@@ -72,8 +72,13 @@ MAVSDK_AUTOPILOT = textwrap.dedent("""
     out(event="up")
     end = time.time() + seconds
     while time.time() < end:
-        tel.publish_position_velocity_ned(PositionVelocityNed(PositionNed(0.0, 0.0, 0.0),
-                                                              VelocityNed(0.0, 0.0, 0.0)))
+        if position == "ned":  # LOCAL_POSITION_NED
+            tel.publish_position_velocity_ned(PositionVelocityNed(PositionNed(0.0, 0.0, 0.0),
+                                                                  VelocityNed(0.0, 0.0, 0.0)))
+        else:  # GLOBAL_POSITION_INT only, 5 m north of home
+            tel.publish_position(Position(latitude_deg=42.3601 + 5 / 111195.08, longitude_deg=-71.0942,
+                                          absolute_altitude_m=0.0, relative_altitude_m=0.0),
+                                 VelocityNed(0.0, 0.0, 0.0), Heading(0.0))
         time.sleep(0.1)
 """)
 
@@ -87,11 +92,11 @@ def free_port():
 class MavsdkAutopilot:
     """MAVSDK's server-side autopilot in its own process; its events (JSON lines) in a queue."""
 
-    def __init__(self, tmp_path, start_mode="-", seconds=30.0):
+    def __init__(self, tmp_path, start_mode="-", seconds=30.0, position="ned"):
         self.port = free_port()
         self.stderr = open(tmp_path / "mavsdk.err", "w")
         self.proc = subprocess.Popen([sys.executable, "-c", MAVSDK_AUTOPILOT, str(self.port), start_mode,
-                                      str(seconds)], stdout=subprocess.PIPE, stderr=self.stderr, text=True,
+                                      str(seconds), position], stdout=subprocess.PIPE, stderr=self.stderr, text=True,
                                      env={**os.environ, "PYTHONUNBUFFERED": "1"})
         self.events: queue.Queue = queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()
@@ -189,5 +194,28 @@ def test_arms_uploads_a_mission_and_flies_it_in_auto_mission(mavsdk_ap):
             v.step(v.clock.now())
             time.sleep(0.01)
         assert v.state().mode == "AUTO.MISSION" and v.state().armed and v.last_error is None
+    finally:
+        v.shutdown()
+
+
+def test_mission_mode_from_a_default_server_with_only_global_position(mavsdk_ap):
+    """The server as MAVSDK makes it (no mode set beforehand) and publishing GLOBAL_POSITION_INT only: Hold is
+    refused, so in mission mode the vehicle waits for its plan in the server's own mode instead of failing the
+    set-up, arms, places itself through HOME_POSITION (5 m north), uploads and flies in AUTO.MISSION."""
+    ap = mavsdk_ap(position="global")
+    v = adapter(ap, autopilot="px4", mode="mission")
+    v.setup()
+    try:
+        assert v.state().armed
+        assert v.state().north_m == pytest.approx(5.0, abs=0.05) and v.state().east_m == pytest.approx(0.0, abs=0.05)
+        v.goto([(10.0, 0.0), (10.0, 10.0)])
+        got = ap.wait_for("mission", 10, pump=v)
+        assert got is not None and [i[3:5] for i in got["items"]] == [[423_601_899, -710_942_000],
+                                                                      [423_601_899, -710_940_783]]
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and v.state().mode != "AUTO.MISSION":
+            v.step(v.clock.now())
+            time.sleep(0.01)
+        assert v.state().mode == "AUTO.MISSION" and v.state().armed
     finally:
         v.shutdown()

@@ -3,7 +3,7 @@
 MAVSDK 4.1 translates flight modes only for ArduPilot copters, planes and
 rovers, so ``Mission.start_mission()`` (a MAV_CMD_DO_SET_MODE to the vehicle's
 AUTO number) needs ``--frame copter`` or ``--frame rover``; with the default
-``sub`` it never sends a packet. The client runs in its own process with the
+``sub`` it never sends a packet, and ``Action.return_to_launch()`` fails the same way. The client runs in its own process with the
 ``mavsdk`` wheel's bundled mavsdk_server library: discovery, upload (Mission
 plugin items, with a speed, so a DO_CHANGE_SPEED item travels too), download,
 arm, start_mission, progress to the last item, Action.hold() (the frame's
@@ -65,7 +65,14 @@ CLIENT = textwrap.dedent("""
     try:
         mission.start_mission()
     except MissionError as exc:
-        out(event="start_failed", error=str(exc)); sys.exit(0)
+        out(event="start_failed", error=str(exc))
+        from mavsdk.plugins.action import ActionError
+        try:  # the sub frame: return_to_launch() is a mode change MAVSDK cannot translate either
+            action.return_to_launch()
+            out(event="rtl_ok")
+        except ActionError as exc:
+            out(event="rtl_failed", error=str(exc))
+        sys.exit(0)
     out(event="start_acked", after_s=time.monotonic() - t0)
     progress, modes, deadline = [], [], time.monotonic() + 60
     def sample():
@@ -141,3 +148,4 @@ def test_mavsdk_cannot_start_a_mission_on_the_default_sub_frame():
         stop_sim(sim)
     assert events["discovered"]["vehicle"] == "SUBMARINE", client.stdout + client.stderr[-3000:]
     assert "start_failed" in events and "finished" not in events, client.stdout
+    assert "rtl_failed" in events and "rtl_ok" not in events, client.stdout  # Action.return_to_launch() too

@@ -402,3 +402,38 @@ def test_no_position_at_all_is_never_ready_and_says_why_in_one_line():
     why = run.core.setup_failure()
     assert "neither LOCAL_POSITION_NED nor GLOBAL_POSITION_INT" in why and "\n" not in why
     assert run.core.state() is None
+
+
+class NoHoldPx4(ScriptedAutopilot):
+    """PX4 modes, but Hold (AUTO.LOITER) is always TEMPORARILY_REJECTED, as MAVSDK's ActionServer does."""
+
+    def __init__(self):
+        super().__init__(PX4, mavlink.MAV_TYPE_SUBMARINE, 1 << 16)
+
+    def _command(self, command, m):
+        if command == mavlink.MAV_CMD_DO_SET_MODE and int(m.param3) == 3:
+            return [wire(mavlink.MAVLink_command_ack_message(command, mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                                                             0, 0, 255, 190))]
+        return super()._command(command, m)
+
+
+def test_mission_mode_waits_for_its_plan_in_any_mode_when_hold_is_refused_and_holds_by_mission():
+    ap = NoHoldPx4()
+    ap.pos = (4.0, 2.0, 0.0)
+    run = Run(ap, mode="mission")
+    t = run.until(run.core.ready, max_s=20.0, what="ready without Hold")
+    assert t < 10.0 and run.core.fatal is None and ap.armed and ap.mode == 1 << 16  # still in its boot mode
+    assert "TEMPORARILY_REJECTED" in run.core.guided_refused
+    run.core.goto([(10.0, 0.0)])
+    run.until(lambda: ap.mode == PX4_MISSION, max_s=10.0, what="AUTO.MISSION")
+    assert len(ap.mission) == 1
+    run.core.hold()  # PAUSE / autopilot trouble: station-keeping as a one-waypoint mission where it is
+    run.until(lambda: len(ap.mission) == 1 and ap.mission[0].x == round(42.0 * 1e7 + 4.0 / 111_195.08 * 1e7),
+              max_s=10.0, what="a hold mission at (4, 2)")
+    assert ap.mode == PX4_MISSION and run.core.fatal is None
+
+
+def test_guided_mode_still_fails_fast_when_hold_is_refused():
+    run = Run(NoHoldPx4())
+    run.until(lambda: run.core.fatal is not None, max_s=20.0, what="fatal")
+    assert "AUTO.LOITER" in run.core.fatal and run.core.guided_refused is None
