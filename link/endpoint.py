@@ -84,6 +84,7 @@ class Reason(enum.Enum):
 
     EMPTY = "empty"                        # no message queued, no ack owed
     ALL_AWAITING_ACK = "all_awaiting_ack"  # every queued message is waiting for its ack
+    PACED = "paced"                        # what is queued is paced (link_share) until ``until_s``
     BLACKOUT = "blackout"                  # decided by the caller/channel, never by Endpoint
 
 
@@ -177,7 +178,8 @@ class Endpoint:
                  default_retry_timeout_s: float | None = None,
                  reassembly_timeout_s: float = 600.0,
                  dedup_memory_s: float = 3600.0, dedup_capacity: int = 4096,
-                 max_payload_bytes: int = 65535, first_wire_id: int = 0) -> None:
+                 max_payload_bytes: int = 65535, first_wire_id: int = 0,
+                 transmission_s: float | None = None) -> None:
         if not queues:
             raise ConfigError("queues", "need at least one message class")
         if len(queues) > wire.MAX_CLASSES:
@@ -210,6 +212,10 @@ class Endpoint:
         self.dedup_memory_s = float(dedup_memory_s)
         self.dedup_capacity = int(dedup_capacity)
         self.max_payload_bytes = int(max_payload_bytes)
+        if transmission_s is not None:
+            positive("transmission_s", transmission_s)
+        self.transmission_s = transmission_s  # one transmission's hold on the transmitter: paces link_share classes
+        self._now = -math.inf
 
         self._classes = build_class_queues(queues, default_retry_timeout_s)
         self._by_index = {q.index: q for q in self._classes.values()}
@@ -289,7 +295,7 @@ class Endpoint:
         now), so call it only when the transmitter will take them.
         """
         self._housekeep(now)
-        if not self._acks_owed and not any(q.head() for q in self._classes.values()):
+        if not self._acks_owed and not any(q.head() and q.paced_until <= now for q in self._classes.values()):
             return self._nothing()
         capacity = self.frame_bytes - wire.FRAME_OVERHEAD_BYTES
         frames: list[bytes] = []
@@ -359,6 +365,11 @@ class Endpoint:
         msg.next_offset += len(rec.data)
         if not rec.last:
             return
+        if queue.config.link_share is not None and self.transmission_s is not None:
+            per_tx = self.frames_per_transmission * (self.frame_bytes - wire.FRAME_OVERHEAD_BYTES
+                                                     - wire.DATA_HEADER_BYTES)
+            n_tx = max(1, math.ceil(len(msg.payload) / per_tx))
+            queue.paced_until = now + n_tx * self.transmission_s / queue.config.link_share
         msg.attempts += 1
         msg.next_offset = 0
         if msg.attempts > 1:
@@ -373,6 +384,9 @@ class Endpoint:
 
     def _nothing(self) -> NothingToSend:
         retries = [m.retry_at for q in self._classes.values() for m in q.messages if m.retry_at is not None]
+        paced = [q.paced_until for q in self._classes.values() if q.head() is not None and q.paced_until > self._now]
+        if paced and (not retries or min(paced) < min(retries)):
+            return NothingToSend(Reason.PACED, min(paced))
         if retries:
             return NothingToSend(Reason.ALL_AWAITING_ACK, min(retries))
         return NothingToSend(Reason.EMPTY, None)
@@ -465,12 +479,14 @@ class Endpoint:
     def next_deadline(self) -> float | None:
         """Earliest time a timer fires (TTL, retry, reassembly timeout), or None.
 
+        So is the end of a paced class's wait (``link_share``) while it holds a message.
         Whether there is data to send is not a deadline: ask
         :meth:`next_transmission` whenever the channel can take a transmission.
         """
         if self._timers_dirty:
             self._recompute_timer_hint()
         times = [self._timer_hint] if self._timer_hint < math.inf else []
+        times += [q.paced_until for q in self._classes.values() if q.head() is not None and q.paced_until > self._now]
         for asm in self._assemblies.values():
             times.append(asm.last_seen_s + self.reassembly_timeout_s)
         return min(times, default=None)
@@ -484,6 +500,7 @@ class Endpoint:
         self._timers_dirty = False
 
     def _housekeep(self, now: float) -> None:
+        self._now = max(self._now, now)
         if now >= self._timer_hint:
             for q in self._classes.values():
                 for m in list(q.messages):

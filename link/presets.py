@@ -192,6 +192,11 @@ def _coerce_blackouts(value: Any) -> tuple[tuple[float, float], ...]:
 # bytes and it stops the far side from resending something far larger, so it
 # goes just below command, FIFO, with room for a burst.
 #
+# telemetry and heartbeat are paced to the link (link_share, link/queues.py): each may take at most 5 % and
+# 2 % of its transmitter's time. Unpaced, the topside's 1 s heartbeat took every other slot of an 80 bps
+# half-duplex medium and a 300 B thumbnail took 295 s instead of about 100 s (docs/field.md); paced, at
+# whoi-fsk0 telemetry goes about every 7 min and heartbeats every 11, on a LAN as often as they are made.
+#
 # status (MissionStatus, vehicle -> topside: the executive changed state) is
 # newest-first with two slots (the latest state and the one before it, e.g.
 # "aborted" after "running"), above label_request: a state change is what the
@@ -204,9 +209,9 @@ DEFAULT_QUEUES: dict[str, QueueConfig] = {
     "label_request": QueueConfig(priority=4.0, priority_growth_per_s=0.05, ttl_s=600.0, order="newest_first",
                                  max_len=2, ack_required=False),
     "telemetry": QueueConfig(priority=1.0, priority_growth_per_s=0.02, ttl_s=30.0, order="newest_first",
-                             max_len=1, ack_required=False),
+                             max_len=1, ack_required=False, link_share=0.05),
     "heartbeat": QueueConfig(priority=0.5, priority_growth_per_s=0.01, ttl_s=60.0, order="newest_first",
-                             max_len=1, ack_required=False),
+                             max_len=1, ack_required=False, link_share=0.02),
     "ack": QueueConfig(priority=9.0, priority_growth_per_s=0.1, ttl_s=600.0, order="fifo",
                        max_len=32, ack_required=False),
     "status": QueueConfig(priority=5.0, priority_growth_per_s=0.05, ttl_s=600.0, order="newest_first",

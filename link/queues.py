@@ -17,6 +17,15 @@ Every message class (label request, label, telemetry...) has a
 * **ttl_s**: a message older than this is dropped unsent.
 * **ack_required**: a sent message waits ``retry_timeout_s`` for an ack, then
   is resent whole, up to ``max_retries`` times.
+* **link_share** paces a background class (heartbeats, telemetry) to the
+  link, as Goby's ``blackout_time`` does, but derived from the link rather
+  than typed per deployment: once a message of the class has been handed out
+  whole, the class may not send again until ``transmissions x transmission_s
+  / link_share`` later (``transmission_s``: how long one transmission holds
+  the endpoint's transmitter, or the medium when half duplex; given to the
+  endpoint by its owner), so the class takes at most that share of the
+  transmitter's time. A heartbeat every second costs nothing on a LAN and
+  half an 80 bps half-duplex medium; paced, it costs 2 % of either.
 
 :class:`ClassQueue` holds one class's messages (:class:`Outgoing`) in push
 order and counts those *ready* (not awaiting an ack), so the head and the
@@ -55,6 +64,7 @@ class QueueConfig:
     ack_required: bool = False
     max_retries: int = 3
     retry_timeout_s: float | None = None
+    link_share: float | None = None  # at most this share of the transmitter's time (see the module doc)
 
     def validate(self, prefix: str = "") -> None:
         if not math.isfinite(self.priority):
@@ -70,6 +80,9 @@ class QueueConfig:
             raise ConfigError(prefix + "max_retries", f"must be an integer >= 0, got {self.max_retries!r}")
         if self.retry_timeout_s is not None:
             positive(prefix + "retry_timeout_s", self.retry_timeout_s)
+        if self.link_share is not None and not (isinstance(self.link_share, (int, float))
+                                                and 0 < self.link_share <= 1):
+            raise ConfigError(prefix + "link_share", f"must be in (0, 1] (or unset), got {self.link_share!r}")
 
 
 
@@ -100,6 +113,7 @@ class ClassQueue:
     last_sent_at: float = -math.inf
     n_ready: int = 0                 # messages not awaiting an ack
     ready_since: float = math.inf    # when n_ready last went from 0 to 1
+    paced_until: float = -math.inf   # link_share: the class may not send before this
 
     def head(self) -> Outgoing | None:
         if not self.n_ready:
@@ -148,7 +162,7 @@ def best_class(classes: Iterable[ClassQueue], now: float, skipped: set[str]) -> 
     """The class whose head goes next at ``now`` (see the module docstring), ignoring ``skipped`` names."""
     best, best_key = None, None
     for q in classes:
-        if q.name in skipped or q.head() is None:
+        if q.name in skipped or q.head() is None or q.paced_until > now:
             continue
         key = (q.effective_priority(now), q.config.priority, -q.index)
         if best_key is None or key > best_key:

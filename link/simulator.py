@@ -34,6 +34,15 @@ TOPSIDE = "topside"
 SIDES = (VEHICLE, TOPSIDE)
 
 
+def transmission_hold_s(cfg: ChannelConfig) -> float:
+    """How long one full transmission holds its transmitter: to its last bit's arrival on a half-duplex
+    medium (no one else may speak until then), to its last bit's departure otherwise. Paces the endpoint's
+    ``link_share`` classes (:mod:`link.queues`)."""
+    if cfg.half_duplex:
+        return cfg.full_transmission_s()
+    return cfg.overhead_s_per_transmission + cfg.airtime_s(cfg.packet_bytes)
+
+
 def round_trip_s(up: ChannelConfig, down: ChannelConfig) -> float:
     """One full transmission each way, start to last delivery, in seconds."""
     return up.full_transmission_s() + down.full_transmission_s()
@@ -83,10 +92,12 @@ class LinkSimulator:
         self.retry_timeout_s = retry_timeout_s
         self.endpoints = {
             VEHICLE: Endpoint(queues, frame_bytes=up.frame_bytes, frames_per_transmission=up.frames_per_transmission,
-                              node_id=vehicle_node_id, default_retry_timeout_s=retry_timeout_s, **endpoint_options),
+                              node_id=vehicle_node_id, default_retry_timeout_s=retry_timeout_s,
+                              transmission_s=transmission_hold_s(up), **endpoint_options),
             TOPSIDE: Endpoint(queues, frame_bytes=down.frame_bytes,
                               frames_per_transmission=down.frames_per_transmission,
-                              node_id=topside_node_id, default_retry_timeout_s=retry_timeout_s, **endpoint_options),
+                              node_id=topside_node_id, default_retry_timeout_s=retry_timeout_s,
+                              transmission_s=transmission_hold_s(down), **endpoint_options),
         }
         self._tx = {VEHICLE: self.link.up, TOPSIDE: self.link.down}
         self._rx = {TOPSIDE: self.link.up, VEHICLE: self.link.down}

@@ -56,7 +56,7 @@ from link.gateway import (DIRECTION_OF_SENDER, OTHER_SIDE, SIDES, VEHICLE, Accep
                           Rejected, side_queues)
 from link.modems.base import DriverOutput, ModemDriver
 from link.queues import QueueConfig
-from link.simulator import round_trip_s
+from link.simulator import round_trip_s, transmission_hold_s
 from shared import codec, topics
 from shared.errors import ConfigError
 
@@ -118,7 +118,8 @@ class SplitCore:
         self.endpoint = Endpoint(queues, frame_bytes=driver.frame_bytes,
                                  frames_per_transmission=driver.frames_per_transmission, node_id=NODE_ID[side],
                                  default_retry_timeout_s=retry_timeout_s, max_payload_bytes=max_payload_bytes,
-                                 first_wire_id=first_wire_id)
+                                 first_wire_id=first_wire_id,
+                                 transmission_s=transmission_hold_s(up if side == VEHICLE else down))
         self._far_node = NODE_ID[self.far_side]
         self._sent = DirectionCounts()      # what we send
         self._received = DirectionCounts()  # what the far side sent us

@@ -479,3 +479,71 @@ def test_simulator_loses_frames_caught_by_a_blackout_and_retries():
     [(t, _, _)] = sim.run_until(100.0)
     assert t == pytest.approx(10.0 + 3.0)  # retried at 10
     assert sim.stats()["up"]["frames_lost_blackout"] == 1
+
+
+# -- link_share: background classes paced to the link ------------------------------------------------
+
+
+def test_a_paced_class_waits_its_share_of_the_transmitters_time():
+    """Hand-computed: 32 B frames, 1 per transmission of 10 s; a 20 B heartbeat (one transmission) with
+    link_share 0.1 may go again 1 x 10 / 0.1 = 100 s after it went; a 60 B one (three transmissions at
+    32 - 2 - 3 = 27 B a frame) 300 s after its last piece went. Other classes are not held back meanwhile."""
+    paced = QueueConfig(priority=0.5, order="newest_first", max_len=1, link_share=0.1)
+    ep = endpoint({"heartbeat": paced, "plain": PLAIN}, transmission_s=10.0)
+    ep.push("heartbeat", b"h" * 20, 0.0)
+    assert ep.next_transmission(0.0)
+    ep.push("heartbeat", b"h" * 20, 5.0)
+    nothing = ep.next_transmission(5.0)
+    assert nothing == NothingToSend(Reason.PACED, 100.0) and ep.next_deadline() == 100.0
+    ep.push("plain", b"p" * 10, 6.0)
+    assert ep.next_transmission(6.0)  # the unpaced class goes at once
+    assert not ep.next_transmission(99.9)
+    assert ep.next_transmission(100.0)
+    ep.push("heartbeat", b"H" * 60, 100.0)
+    assert not ep.next_transmission(150.0)  # paced from the 20 B one
+    assert len(drain(ep, 200.0)) == 3  # the 60 B message whole: pacing never cuts a message
+    ep.push("heartbeat", b"h", 201.0)
+    assert not ep.next_transmission(499.9) and ep.next_transmission(500.0)
+
+
+def test_without_a_transmission_time_nothing_is_paced():
+    ep = endpoint({"heartbeat": QueueConfig(link_share=0.01, max_len=4)})
+    for i in range(3):
+        ep.push("heartbeat", b"h%d" % i, 0.0)
+    drain(ep, 0.0)
+    assert ep.queued() == 0  # all three went at once, unpaced
+
+
+def test_bad_link_share_names_the_field():
+    with pytest.raises(ConfigError, match="queues.heartbeat.link_share"):
+        endpoint({"heartbeat": QueueConfig(link_share=1.5)})
+
+
+def test_background_traffic_costs_a_thumbnail_little_at_80_bps():
+    """The processes' own traffic (vehicle telemetry every 10 s and heartbeat every 5 s, topside heartbeat
+    every 1 s, the acks) beside a 300 B thumbnail request and its label at whoi-fsk0: paced, the round trip
+    is within 30 % of the idle link's; unpaced it was 2.2 times it (246 s against 111 s)."""
+    import numpy as np
+    from sim.study.link_channel import BackgroundTraffic, LinkChannel
+    from sim.world.camera import Camera
+    from sim.world.maps import TopicMap
+    from vehicle.executive import QueryRequest
+    z = np.random.default_rng(0).dirichlet(np.ones(4), size=(8, 8))
+
+    def round_trips(background):
+        ch = LinkChannel("whoi-fsk0", interest=np.zeros((8, 8), bool), camera=Camera(TopicMap(z)), step_s=1.0,
+                         background=background)
+        out, t = [], 0
+        for k in range(4):
+            ch.send(QueryRequest(image_id=k, stamp_s=t, cell=(k, 2), z=z[k, 2], selector="uniform", utility=0.0,
+                                 n_candidates=1), t)
+            t0 = t
+            while not ch.poll(t := t + 1)[0]:
+                assert t - t0 < 2000
+            out.append(t - t0)
+        return sum(out[1:]) / 3
+
+    idle = round_trips(BackgroundTraffic(vehicle_telemetry_s=None, vehicle_heartbeat_s=None,
+                                         topside_heartbeat_s=None, acks=True))
+    busy = round_trips(BackgroundTraffic())
+    assert busy <= 1.3 * idle, (busy, idle)
