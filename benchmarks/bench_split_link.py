@@ -22,6 +22,19 @@ and said so. Then, over ``--seeds`` loss seeds, the paired difference split - re
 delivered (mean and range): with loss, one different frame reshuffles every later loss draw, so single-seed
 differences are partly chance; a mean away from 0 is a real difference in behaviour.
 
+Then **the link's ceiling** (``--ceiling``, on by default): for each preset, the payload rate the modem
+itself allows in one direction -- one transmission's bytes (frames x frame size: Micro-Modem FSK rate 0
+1 x 32 B, PSK rate 5 8 x 256 B; Iridium SBD 340 B MO) over the time it holds the transmitter (the
+per-packet overhead -- cycle-init mini-packet, acquisition and turnaround, or the SBD session set-up --
+plus the airtime, plus on a half-duplex medium the propagation delay, as :mod:`link.presets` documents
+them) -- beside what the split link carries with the mission's own traffic: the vehicle sends label
+requests with 300 B thumbnails one after another (the next as soon as the last reached topside), every
+message sealed with the 13-byte envelope, while the vehicle also sends telemetry every 10 s and a heartbeat
+every 5 s and topside a heartbeat every second and an Ack of each request (the processes' defaults).
+Achieved is the sealed label-request bytes delivered per second (the framing, acks and background are
+the protocol's cost); ``unpaced`` is the same with heartbeats and telemetry not paced to the link
+(``QueueConfig.link_share`` unset: the behaviour before it existed).
+
 ``--wall N``: N label request / label round trips at whoi-psk5 through the real processes' code in wall
 time -- two ``corobot link --side`` shells (threads) on the ptys of ``corobot modem-water``'s shell, two
 Zenoh networks -- against the relay's model fed the same messages at the same moments: the shells' own
@@ -38,10 +51,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from link.presets import preset  # noqa: E402
+from link.presets import DEFAULT_QUEUES, preset  # noqa: E402
+from link.simulator import transmission_hold_s  # noqa: E402
 from link.relay_core import Delivery, RelayCore  # noqa: E402
-from shared import codec, topics  # noqa: E402
-from shared.messages import Label, LabelRequest  # noqa: E402
+from shared import auth, codec, topics  # noqa: E402
+from shared.messages import Heartbeat, Label, LabelRequest, MissionState, Telemetry, ack_for  # noqa: E402
 
 M = "bench"
 THUMBNAIL_BYTES = 300
@@ -140,6 +154,117 @@ def run_split(name: str, driver: str, loss: float, seed: int) -> dict:
     return tally.row(duration, sent)
 
 
+CEILING_PLAN = {  # preset -> (driver, mission seconds)
+    "whoi-fsk0": ("micromodem", 3600.0),
+    "whoi-psk5": ("micromodem", 900.0),
+    "iridium-sbd": ("iridium", 3600.0),
+}
+KEY = bytes(range(32))
+
+
+def ceiling_bps(name: str) -> float:
+    """The modem's one-direction payload rate at ``name`` (vehicle -> topside): see the module docstring."""
+    up, _ = preset(name)
+    return up.packet_bytes * 8 / transmission_hold_s(up)
+
+
+def run_mission_traffic(name: str, driver: str, duration_s: float, *, paced: bool = True,
+                        backlog: bool = False) -> dict:
+    """Label requests over the split link with the processes' background traffic, all sealed: one after the
+    other (the next once the last has crossed), or with ``backlog`` the queue topped up every second to enough for a
+    full transmission (the link never waits for data: its carrying capacity)."""
+    import dataclasses
+    import heapq
+    from sim.modems.water import SimulatedSplitLink
+    up, down = preset(name)
+    queues = dict(DEFAULT_QUEUES) if paced else {k: _unpaced(q) for k, q in DEFAULT_QUEUES.items()}
+    depth = up.packet_bytes // THUMBNAIL_BYTES + 2  # enough queued to fill a transmission, few enough not to expire
+    if backlog:
+        queues["label_request"] = dataclasses.replace(queues["label_request"], order="fifo", max_len=64)
+    counters = {"vehicle": 0, "topside": 0}
+
+    def sealed(side: str, msg) -> bytes:
+        counters[side] += 1
+        sender = auth.Sender.VEHICLE if side == "vehicle" else auth.Sender.TOPSIDE
+        return auth.seal(KEY, int(sender), counters[side], codec.encode(msg))
+
+    state = {"next_id": 0, "sent_at": {}, "crossings": [], "bytes": 0}
+    link = None
+
+    def offer_request(t: float) -> None:
+        i = state["next_id"]
+        state["next_id"] += 1
+        state["sent_at"][i] = t
+        link.offer("vehicle", topics.vehicle_out(M, "label_request"), sealed("vehicle", _request_msg(i)), t)
+
+    def on_delivery(t: float, d) -> list:
+        if d.kind != "label_request":
+            return []
+        msg = codec.decode(auth.peel(d.payload))
+        state["crossings"].append(t - state["sent_at"].pop(msg.image_id))
+        state["bytes"] += len(d.payload)
+        if not backlog:
+            pending.append(t)  # the next request, as soon as this one has crossed
+        return [("topside", topics.topside_out(M, "ack"), sealed("topside", ack_for(msg, stamp_s=t)))]
+
+    link = SimulatedSplitLink(driver, up, down, mission_id=M, seed=1, on_delivery=on_delivery, queues=queues)
+    pending: list[float] = []
+    periodic = [(0.0, "vehicle", "telemetry", 10.0), (0.0, "vehicle", "heartbeat", 5.0),
+                (0.0, "topside", "heartbeat", 1.0)] + ([(1.0, "vehicle", "label_request", 1.0)] if backlog else [])
+    heapq.heapify(periodic)
+    offer_request(0.0)
+    seq = 0
+    while periodic[0][0] <= duration_s:
+        t, side, kind, period = heapq.heappop(periodic)
+        link.run_until(t)
+        while pending:
+            offer_request(max(pending.pop(0), link.now))
+        if kind == "label_request":
+            if link.cores["vehicle"].endpoint.queued("label_request") < depth:
+                offer_request(t)
+            heapq.heappush(periodic, (t + period, side, kind, period))
+            continue
+        seq += 1
+        msg = (Telemetry(mission_id=M, stamp_s=t, north_m=1.0, east_m=2.0, depth_m=3.0, heading_rad=0.5,
+                         mission_step=int(t), reward_collected=1, reward_estimated=1.5, labels_known=2,
+                         queries_pending=1, queue_depth=0, state=MissionState.RUNNING, autopilot_ok=True)
+               if kind == "telemetry" else Heartbeat(mission_id=M, node=side, stamp_s=t, seq=seq))
+        key = (topics.vehicle_out if side == "vehicle" else topics.topside_out)(M, kind)
+        link.offer(side, key, sealed(side, msg), t)
+        heapq.heappush(periodic, (t + period, side, kind, period))
+    link.run_until(duration_s)
+    sent = {s: link.water.stats[s]["transmissions"] for s in ("vehicle", "topside")}
+    return {"payload_bps": 8 * state["bytes"] / duration_s, "requests": len(state["crossings"]),
+            "crossing_s": statistics.median(state["crossings"]) if state["crossings"] else math.nan,
+            "tx_vehicle": sent["vehicle"], "tx_topside": sent["topside"]}
+
+
+def _unpaced(q):
+    import dataclasses
+    return dataclasses.replace(q, link_share=None)
+
+
+def _request_msg(image_id: int) -> LabelRequest:
+    return codec.decode(request(image_id))
+
+
+def show_ceiling() -> None:
+    print("\nthe link's ceiling: the modem's own payload rate, vehicle -> topside, beside the sealed label-request "
+          "bytes the split link carries with the processes' background traffic")
+    print(f"{'preset':12s} {'driver':11s} {'ceiling bps':>11s} | {'backlog bps':>11s} {'ratio':>5s} "
+          f"{'unpaced':>7s} {'ratio':>5s} | {'one at a time: crossing s':>25s} {'unpaced':>7s} {'tx v/t':>9s}")
+    for name, (driver, duration) in CEILING_PLAN.items():
+        ceiling = ceiling_bps(name)
+        full = run_mission_traffic(name, driver, duration, backlog=True)
+        full_unpaced = run_mission_traffic(name, driver, duration, backlog=True, paced=False)
+        one = run_mission_traffic(name, driver, duration)
+        one_unpaced = run_mission_traffic(name, driver, duration, paced=False)
+        print(f"{name:12s} {driver:11s} {ceiling:11.2f} | {full['payload_bps']:11.2f} "
+              f"{full['payload_bps'] / ceiling:5.2f} {full_unpaced['payload_bps']:7.2f} "
+              f"{full_unpaced['payload_bps'] / ceiling:5.2f} | {one['crossing_s']:25.1f} "
+              f"{one_unpaced['crossing_s']:7.1f} {one['tx_vehicle']:4d}/{one['tx_topside']:<4d}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--loss", type=float, default=0.1, help="frame loss probability, both directions")
@@ -147,6 +272,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=8, help="seeds 0..N-1 for the paired differences (0: skip)")
     parser.add_argument("--drivers", default="transparent,micromodem,iridium",
                         help="comma-separated drivers to try (each only where its modem fits the preset)")
+    parser.add_argument("--no-ceiling", action="store_true",
+                        help="skip the link's ceiling table (the modem's payload rate against the split link's)")
     parser.add_argument("--wall", type=int, default=0, metavar="N",
                         help="also N round trips over real ptys and Zenoh, in wall time (default 0: skip)")
     args = parser.parse_args(argv)
@@ -190,6 +317,8 @@ def main(argv: list[str] | None = None) -> int:
                     cells.append(f"{k} {statistics.mean(diff):+.2f} [{min(diff):+d}, {max(diff):+d}] "
                                  f"of {statistics.mean(r[k] for r in relays):.1f}")
                 print(f"{name:12s} split/{driver:16s} " + "; ".join(cells))
+    if not args.no_ceiling:
+        show_ceiling()
     if args.wall:
         wall_round_trips(args.wall)
     return 0

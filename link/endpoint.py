@@ -272,7 +272,10 @@ class Endpoint:
         cfg = queue.config
         was_ready, ready_since = queue.n_ready > 0, queue.ready_since
         while len(queue.messages) >= cfg.max_len:
-            self._remove(queue, queue.messages[0], "overflow", now)
+            victim = next((m for m in queue.messages if not m.next_offset), None)
+            if victim is None:
+                break  # the one left is partly sent: it is finished first (link.queues), then the new one goes
+            self._remove(queue, victim, "overflow", now)
         msg = Outgoing(
             msg_id=self._next_msg_id, wire_id=self._alloc_wire_id(), payload=payload, pushed_at=now,
             expires_at=now + cfg.ttl_s if cfg.ttl_s is not None else math.inf,

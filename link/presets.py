@@ -192,8 +192,9 @@ def _coerce_blackouts(value: Any) -> tuple[tuple[float, float], ...]:
 # bytes and it stops the far side from resending something far larger, so it
 # goes just below command, FIFO, with room for a burst.
 #
-# telemetry and heartbeat are paced to the link (link_share, link/queues.py): each may take at most 5 % and
-# 2 % of its transmitter's time. Unpaced, the topside's 1 s heartbeat took every other slot of an 80 bps
+# telemetry, heartbeat and ack are paced to the link (link_share, link/queues.py): each may take at most 5 %,
+# 2 % and 10 % of its transmitter's time (acks then batch: at whoi-psk5 the topside acknowledged each
+# packet's label requests in a short packet of its own, a third of the medium). Unpaced, the topside's 1 s heartbeat took every other slot of an 80 bps
 # half-duplex medium and a 300 B thumbnail took 295 s instead of about 100 s (docs/field.md); paced, at
 # whoi-fsk0 telemetry goes about every 7 min and heartbeats every 11, on a LAN as often as they are made.
 #
@@ -213,7 +214,7 @@ DEFAULT_QUEUES: dict[str, QueueConfig] = {
     "heartbeat": QueueConfig(priority=0.5, priority_growth_per_s=0.01, ttl_s=60.0, order="newest_first",
                              max_len=1, ack_required=False, link_share=0.02),
     "ack": QueueConfig(priority=9.0, priority_growth_per_s=0.1, ttl_s=600.0, order="fifo",
-                       max_len=32, ack_required=False),
+                       max_len=32, ack_required=False, link_share=0.1),
     "status": QueueConfig(priority=5.0, priority_growth_per_s=0.05, ttl_s=600.0, order="newest_first",
                           max_len=2, ack_required=False),
 }

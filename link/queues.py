@@ -12,8 +12,12 @@ Every message class (label request, label, telemetry...) has a
   drops back to its base. :func:`best_class` picks the highest; ties go to the
   higher base priority, then to the earlier class name (lower wire index).
 * **order**: ``fifo`` classes send their oldest message first,
-  ``newest_first`` their newest.
-* **max_len** bounds a class: pushing into a full one drops its oldest message.
+  ``newest_first`` their newest -- but a message partly handed out (its
+  first fragments sent) is finished before any other of its class: at 80 bps
+  a 35-byte heartbeat takes two transmissions, and a newer one taking its
+  place after the first would waste the first for ever.
+* **max_len** bounds a class: pushing into a full one drops its oldest message
+  not partly handed out (one that is stays, one over the bound, until done).
 * **ttl_s**: a message older than this is dropped unsent.
 * **ack_required**: a sent message waits ``retry_timeout_s`` for an ack, then
   is resent whole, up to ``max_retries`` times.
@@ -118,6 +122,9 @@ class ClassQueue:
     def head(self) -> Outgoing | None:
         if not self.n_ready:
             return None
+        for m in self.messages:  # a message partly handed out is finished first, whatever the order
+            if m.next_offset and m.retry_at is None:
+                return m
         seq = reversed(self.messages) if self.config.order == "newest_first" else self.messages
         return next(m for m in seq if m.retry_at is None)
 

@@ -547,3 +547,21 @@ def test_background_traffic_costs_a_thumbnail_little_at_80_bps():
                                          topside_heartbeat_s=None, acks=True))
     busy = round_trips(BackgroundTraffic())
     assert busy <= 1.3 * idle, (busy, idle)
+
+
+def test_a_message_partly_sent_is_finished_before_a_newer_one_replaces_it():
+    """Newest-first, one slot, at 32 B frames: a 40 B heartbeat takes two transmissions. A newer one pushed
+    between them must not waste the first half (it used to: at 80 bps the topside's 1 s heartbeats sent first
+    halves for ever and none arrived); the first is finished, then the newer goes."""
+    hb = QueueConfig(priority=1.0, order="newest_first", max_len=1)
+    tx, rx = endpoint({"heartbeat": hb}), endpoint({"heartbeat": hb}, node_id=2)
+    got = []
+    tx.push("heartbeat", b"A" * 40, 0.0)
+    for frame in tx.next_transmission(0.0):
+        got += rx.receive(frame, 0.0)
+    tx.push("heartbeat", b"B" * 40, 1.0)
+    for t in (2.0, 3.0, 4.0):
+        out = tx.next_transmission(t)
+        for frame in out or []:
+            got += rx.receive(frame, t)
+    assert [d.payload for d in got] == [b"A" * 40, b"B" * 40]
