@@ -312,10 +312,14 @@ class Endpoint:
                 room -= wire.ack_record_size(n)
                 self.stats.acks_sent += n
             skipped: set[str] = set()
+            paced_too = False  # paced classes only fill room left after everything else (link.queues)
             while room > 0:
-                queue = best_class(self._classes.values(), now, skipped)
+                queue = best_class(self._classes.values(), now, skipped, paced_too)
                 if queue is None:
-                    break
+                    if paced_too or not records:  # never a frame of paced records alone
+                        break
+                    paced_too = True
+                    continue
                 rec, closes = self._cut(queue, room)
                 if rec is None:
                     skipped.add(queue.name)

@@ -29,7 +29,10 @@ Every message class (label request, label, telemetry...) has a
   the endpoint's transmitter, or the medium when half duplex; given to the
   endpoint by its owner), so the class takes at most that share of the
   transmitter's time. A heartbeat every second costs nothing on a LAN and
-  half an 80 bps half-duplex medium; paced, it costs 2 % of either.
+  half an 80 bps half-duplex medium; paced, it costs 2 % of either. A paced
+  class still fills room left in a frame that goes anyway (after everything
+  unpaced that fits): there it costs no transmission, and an acknowledgement
+  so rides on the data going its way instead of waiting.
 
 :class:`ClassQueue` holds one class's messages (:class:`Outgoing`) in push
 order and counts those *ready* (not awaiting an ack), so the head and the
@@ -165,11 +168,13 @@ def build_class_queues(queues: Mapping[str, QueueConfig],
     return classes
 
 
-def best_class(classes: Iterable[ClassQueue], now: float, skipped: set[str]) -> ClassQueue | None:
-    """The class whose head goes next at ``now`` (see the module docstring), ignoring ``skipped`` names."""
+def best_class(classes: Iterable[ClassQueue], now: float, skipped: set[str],
+               paced_too: bool = False) -> ClassQueue | None:
+    """The class whose head goes next at ``now`` (see the module docstring), ignoring ``skipped`` names and,
+    unless ``paced_too``, classes still waiting out their ``link_share`` pace."""
     best, best_key = None, None
     for q in classes:
-        if q.name in skipped or q.head() is None or q.paced_until > now:
+        if q.name in skipped or q.head() is None or (q.paced_until > now and not paced_too):
             continue
         key = (q.effective_priority(now), q.config.priority, -q.index)
         if best_key is None or key > best_key:

@@ -565,3 +565,16 @@ def test_a_message_partly_sent_is_finished_before_a_newer_one_replaces_it():
         for frame in out or []:
             got += rx.receive(frame, t)
     assert [d.payload for d in got] == [b"A" * 40, b"B" * 40]
+
+
+def test_a_paced_class_rides_in_room_left_by_a_frame_that_goes_anyway():
+    paced = QueueConfig(priority=9.0, max_len=8, link_share=0.1)
+    ep = endpoint({"ack": paced, "plain": PLAIN}, transmission_s=10.0)
+    rx = endpoint({"ack": paced, "plain": PLAIN}, node_id=2)
+    ep.push("ack", b"a1", 0.0)
+    assert ep.next_transmission(0.0)
+    ep.push("ack", b"a2", 1.0)
+    assert ep.next_transmission(1.0) == NothingToSend(Reason.PACED, 100.0)  # alone it waits...
+    ep.push("plain", b"p" * 10, 2.0)
+    got = [d.payload for f in ep.next_transmission(2.0) for d in rx.receive(f, 2.0)]
+    assert sorted(got) == [b"a2", b"p" * 10]  # ...but fills the room beside data going anyway
