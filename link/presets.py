@@ -218,3 +218,73 @@ DEFAULT_QUEUES: dict[str, QueueConfig] = {
     "status": QueueConfig(priority=5.0, priority_growth_per_s=0.05, ttl_s=600.0, order="newest_first",
                           max_len=2, ack_required=False),
 }
+
+
+# -- timeouts and repeats that follow the link --------------------------------------------------------------
+
+ENVELOPE_BYTES = 13         # shared/auth.py: every message between the two sides is sealed
+SMALL_MESSAGE_BYTES = 60    # a sealed command, label or Ack (about 45 B) with room to spare
+THUMBNAIL_OVERHEAD_BYTES = 80  # a LabelRequest's fields and envelope around its JPEG
+ACK_LINK_SHARE = 0.1        # DEFAULT_QUEUES["ack"].link_share
+LABEL_APPLY_S = 10.0        # the vehicle acknowledges a label when a step applies it (every 2 s by default)
+
+
+@dataclass(frozen=True, slots=True)
+class LinkTiming:
+    """Timeouts and repeat periods of the processes that wait on the far side, derived from the link.
+
+    Each round trip below is a pessimistic estimate from the channel alone (see :func:`link_timing`);
+    ``benchmarks/bench_split_link.py`` and tests/unit/test_link_presets.py check it against the
+    simulated link with the processes' own traffic. Seconds of mission time.
+    """
+
+    command_round_trip_s: float    # corobot command -> the vehicle's Ack back
+    request_round_trip_s: float    # a label request with its thumbnail -> topside's Ack back
+    label_round_trip_s: float      # a label -> the vehicle's Ack back (applied at its next step)
+    command_timeout_s: float       # corobot command gives up after this
+    command_repeat_s: float        # ... and publishes the command again this often (never while on its way)
+    request_ack_timeout_s: float   # the vehicle takes a request as lost (chooses again) after this
+    label_resend_s: float          # the station resends an unacknowledged label after this (then doubling)
+
+
+def _crossing_s(n_bytes: int, tx: ChannelConfig, rx: ChannelConfig) -> float:
+    """A message of ``n_bytes`` from ``tx``'s side to the far side, pessimistically.
+
+    Transmissions: the bytes over what a transmission carries after the endpoint's framing (7 B a
+    frame at most: header, CRC, fragment record). Each holds the transmitter as
+    :func:`link.simulator.transmission_hold_s` says; on a half-duplex medium every one may have to wait
+    for one of the far side's (x2). Full duplex adds the latency and, when the receiver is itself an SBD
+    modem that fetches mail in a session (Iridium to Iridium), one more session set-up.
+    """
+    import math
+
+    from link.simulator import transmission_hold_s
+    per_tx = tx.frames_per_transmission * (tx.frame_bytes - 7)
+    n_tx = max(1, math.ceil(n_bytes / per_tx))
+    hold = transmission_hold_s(tx)
+    if tx.half_duplex:
+        return 2 * n_tx * hold
+    return n_tx * hold + tx.one_way_latency_s + rx.overhead_s_per_transmission
+
+
+def link_timing(name: str, *, thumbnail_bytes: int = 300, **overrides: Any) -> LinkTiming:
+    """:class:`LinkTiming` for preset ``name`` (with :func:`preset`'s ``overrides``).
+
+    A reply may also wait for its side's ack pacing (``link_share`` of the ack class: one transmission's
+    hold / 0.1) before it goes. Timeouts are three round trips (at least the old fixed defaults: 30 s,
+    300 s), repeats one and a half (at least 2 s), the label resend two (at least 120 s): so at 80 bps
+    and over Iridium a START is acknowledged before any repeat, and a request is never chosen again while
+    its Ack or label is on its way.
+    """
+    from link.simulator import transmission_hold_s
+    up, down = preset(name, **overrides)
+    small = SMALL_MESSAGE_BYTES
+    pace_up = transmission_hold_s(up) / ACK_LINK_SHARE
+    pace_down = transmission_hold_s(down) / ACK_LINK_SHARE
+    command = _crossing_s(small, down, up) + pace_up + _crossing_s(small, up, down)
+    request = (_crossing_s(thumbnail_bytes + THUMBNAIL_OVERHEAD_BYTES, up, down) + pace_down
+               + _crossing_s(small, down, up))
+    label = _crossing_s(small, down, up) + LABEL_APPLY_S + pace_up + _crossing_s(small, up, down)
+    return LinkTiming(command_round_trip_s=command, request_round_trip_s=request, label_round_trip_s=label,
+                      command_timeout_s=max(30.0, 3 * command), command_repeat_s=max(2.0, 1.5 * command),
+                      request_ack_timeout_s=max(300.0, 2 * request), label_resend_s=max(120.0, 2 * label))

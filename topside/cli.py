@@ -66,6 +66,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--label-resend-s", type=float, metavar="S",
                         help=f"resend an unacknowledged label after S, doubling up to --label-resend-max-s "
                              f"(default {_D.label_resend_s})")
+    parser.add_argument("--link-preset", metavar="PRESET",
+                        help="the link preset the mission runs over (corobot link --preset; e.g. whoi-fsk0): sets "
+                             "--label-resend-s, unless given, from the preset's round trip (link/presets.py "
+                             "link_timing: 322 s at whoi-fsk0, 303 s at iridium-sbd)")
     parser.add_argument("--label-resend-max-s", type=float, metavar="S",
                         help=f"cap of the resend backoff (default {_D.label_resend_max_s})")
     parser.add_argument("--status-period-s", type=float, metavar="S",
@@ -94,6 +98,11 @@ _FLAG_FIELDS = ("mission", "data_dir", "time_scale", "operator", "world", "opera
                 "connect_timeout_s", "brief", "undo_grace_s")
 
 
+def _default(cls, name: str):
+    import dataclasses
+    return next(f.default for f in dataclasses.fields(cls) if f.name == name)
+
+
 def config_from_args(args: argparse.Namespace) -> StationConfig:
     """Defaults <- ``--config`` TOML <- flags. Raises ConfigError naming the field."""
     overrides = {name: getattr(args, name, None) for name in _FLAG_FIELDS}
@@ -103,7 +112,17 @@ def config_from_args(args: argparse.Namespace) -> StationConfig:
         overrides["connect"] = list(args.connect)
     if args.command_at:
         overrides["command_at"] = list(args.command_at)
-    return build_config(StationConfig, args.config, overrides)
+    config = build_config(StationConfig, args.config, overrides)
+    if getattr(args, "link_preset", None) and args.label_resend_s is None \
+            and config.label_resend_s == _default(StationConfig, "label_resend_s"):  # nor did the TOML
+        import dataclasses
+
+        from link.presets import link_timing
+        resend = link_timing(args.link_preset).label_resend_s
+        config = dataclasses.replace(config, label_resend_s=resend,
+                                     label_resend_max_s=max(config.label_resend_max_s, resend))
+        config.validate()
+    return config
 
 
 def run(args: argparse.Namespace) -> int:

@@ -4,7 +4,11 @@ Opens a Zenoh peer session on the topside network, publishes an
 ``OperatorCommand`` on ``corobot/<mission>/topside/out/command`` (the link relay
 carries it to the vehicle) every ``--repeat-s`` seconds until an ``Ack`` for its
 ``command_id`` arrives on ``corobot/<mission>/topside/in/ack``, or ``--timeout-s``
-passes. Repeats are safe: the vehicle de-duplicates by ``command_id``.
+passes. Repeats are safe: the vehicle de-duplicates by ``command_id``. With
+``--preset`` (the link's) both follow the link (:func:`link.presets.link_timing`):
+the repeat is longer than a command's round trip, so at 80 bps or over Iridium
+no repeat crosses the water while the first is still on its way (the link
+itself retries what it loses), and the timeout is three round trips.
 
 With the mission key (``--key FILE``, required unless ``--insecure``) the
 command is sealed as ``corobot command`` (a 13-byte tag and counter,
@@ -46,10 +50,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"for set-selector: the query selector ({', '.join(KNOWN_SELECTORS)})")
     parser.add_argument("--mission", default="demo", help="mission id scoping every key")
     add_zenoh_arguments(parser, side="topside")
-    parser.add_argument("--timeout-s", type=float, default=30.0, metavar="S",
-                        help="give up waiting for the vehicle's Ack after S mission seconds")
-    parser.add_argument("--repeat-s", type=float, default=2.0, metavar="S",
-                        help="republish the command every S mission seconds until acknowledged")
+    parser.add_argument("--preset", metavar="PRESET",
+                        help="the link preset the mission runs over (corobot link --preset): --timeout-s and "
+                             "--repeat-s follow its round trip unless given (link/presets.py link_timing: "
+                             "453 s and 227 s at whoi-fsk0, 424 s and 212 s at iridium-sbd)")
+    parser.add_argument("--timeout-s", type=float, default=None, metavar="S",
+                        help="give up waiting for the vehicle's Ack after S mission seconds (default 30, or "
+                             "from --preset)")
+    parser.add_argument("--repeat-s", type=float, default=None, metavar="S",
+                        help="republish the command every S mission seconds until acknowledged (default 2, or "
+                             "from --preset)")
     parser.add_argument("--time-scale", type=float, default=1.0, metavar="K",
                         help="mission seconds per wall second (the same K as the other processes)")
     parser.add_argument("--key", metavar="FILE",
@@ -68,11 +78,24 @@ def build_command(args: argparse.Namespace, command_id: int | None = None, stamp
     except ValueError as exc:
         raise ConfigError("--mission", str(exc)) from None
     kind, selector = parse_command(args.action, args.selector, "selector" if args.selector else "command")
+    resolve_timing(args)
     for name in ("timeout_s", "repeat_s", "time_scale"):
         if not getattr(args, name) > 0:
             raise ConfigError(f"--{name.replace('_', '-')}", f"must be > 0, got {getattr(args, name)}")
     return OperatorCommand(mission_id=args.mission, command_id=secrets.randbits(63) if command_id is None else command_id,
                            stamp_s=stamp_s, command=kind, selector=selector)
+
+
+def resolve_timing(args: argparse.Namespace) -> None:
+    """Fill ``--timeout-s`` / ``--repeat-s`` left unset: from ``--preset``'s link timing, else 30 s / 2 s."""
+    timing = None
+    if getattr(args, "preset", None):
+        from link.presets import link_timing
+        timing = link_timing(args.preset)  # ConfigError naming link.preset for an unknown one
+    if args.timeout_s is None:
+        args.timeout_s = timing.command_timeout_s if timing else 30.0
+    if args.repeat_s is None:
+        args.repeat_s = timing.command_repeat_s if timing else 2.0
 
 
 def send_and_wait(cmd: OperatorCommand, *, key: bytes | None, listen=(), connect=(), timeout_wall_s: float = 30.0,

@@ -225,6 +225,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a label request topside has not acknowledged after this many mission seconds is "
                         "taken as lost and the selector chooses again (default 300)")
     p.add_argument("--telemetry-period-s", type=positive_float, help="telemetry period, mission seconds (default 10)")
+    p.add_argument("--link-preset", metavar="PRESET",
+                   help="the link preset the mission runs over (corobot link --preset; e.g. whoi-fsk0, "
+                        "iridium-sbd): sets --request-ack-timeout-s, unless given, from the preset's round trip "
+                        "(link/presets.py link_timing: 659 s at whoi-fsk0, 300 s at iridium-sbd)"),
     p.add_argument("--wait-for-start", action="store_true", help="stay IDLE until an operator START arrives")
     p.add_argument("--exit-when-done", action="store_true", help="exit once the mission is complete or aborted")
     p.add_argument("--time-scale", type=positive_float, help="run K times faster than real time (default 1)")
@@ -262,7 +266,15 @@ def config_from_args(args: argparse.Namespace) -> VehicleProcessConfig:
         "record": False if args.no_record else None,
         **mission_mode,
     }
-    return build_config(VehicleProcessConfig, args.config, overrides)
+    config = build_config(VehicleProcessConfig, args.config, overrides)
+    if getattr(args, "link_preset", None) and args.request_ack_timeout_s is None \
+            and config.node.request_ack_timeout_s == next(f.default for f in dataclasses.fields(config.node)
+                                                           if f.name == "request_ack_timeout_s"):  # nor the TOML
+        from link.presets import link_timing
+        node = dataclasses.replace(config.node,
+                                   request_ack_timeout_s=link_timing(args.link_preset).request_ack_timeout_s)
+        config = dataclasses.replace(config, node=node)
+    return config
 
 
 def with_tlog(mavlink: MavlinkConfig, data_dir: Path) -> MavlinkConfig:

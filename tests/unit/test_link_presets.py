@@ -138,3 +138,104 @@ def test_default_queues_fit_every_acoustic_frame(name):
     for c in (up, down):
         Endpoint(DEFAULT_QUEUES, frame_bytes=c.frame_bytes, frames_per_transmission=c.frames_per_transmission,
                  node_id=1, default_retry_timeout_s=60.0)
+
+
+# -- timeouts and repeats that follow the link (link_timing) ----------------------------------------------
+
+
+def _busy_split_link(name, driver):
+    """Both split-link halves over emulated modems with the processes' own traffic, every message sealed:
+    vehicle telemetry every 10 s and heartbeat every 5 s, topside heartbeat every second, a label request
+    with a 300 B thumbnail one after another; topside acks each request, the vehicle each command at once.
+    Returns (command round trips, request -> Ack round trips), mission seconds."""
+    import heapq
+
+    from link.presets import preset
+    from shared import auth, codec, topics
+    from shared.messages import (Ack, CommandKind, Heartbeat, LabelRequest, MissionState, OperatorCommand,
+                                 Telemetry, ack_for)
+    from sim.modems.water import SimulatedSplitLink
+    m, key, count = "t", bytes(range(32)), {"vehicle": 0, "topside": 0}
+
+    def seal(side, msg):
+        count[side] += 1
+        sender = auth.Sender.VEHICLE if side == "vehicle" else auth.Sender.TOPSIDE
+        return auth.seal(key, int(sender), count[side], codec.encode(msg))
+
+    def request(i, t):
+        return LabelRequest(mission_id=m, image_id=i, stamp_s=t, north_m=1.0, east_m=2.0, cell_ix=1, cell_iy=2,
+                            jpeg=b"\xff\xd8" + bytes(298), selector="regret", utility=0.25)
+
+    sent, commands, requests, pending = {}, [], [], []
+
+    def on_delivery(t, d):
+        msg = codec.decode(auth.peel(d.payload))
+        if isinstance(msg, LabelRequest):
+            pending.append(t)
+            return [("topside", topics.topside_out(m, "ack"), seal("topside", ack_for(msg, stamp_s=t)))]
+        if isinstance(msg, OperatorCommand):
+            return [("vehicle", topics.vehicle_out(m, "ack"), seal("vehicle", ack_for(msg, stamp_s=t)))]
+        if isinstance(msg, Ack):
+            kind = "command" if msg.acked_type == "OperatorCommand" else "request"
+            (commands if kind == "command" else requests).append(t - sent.pop((kind, msg.acked_id)))
+        return []
+
+    up, down = preset(name)
+    link = SimulatedSplitLink(driver, up, down, mission_id=m, seed=2, on_delivery=on_delivery)
+    events = [(0.0, "telemetry"), (0.0, "vehicle_hb"), (0.0, "topside_hb"), (0.0, "request"),
+              *((300.0 + 700.0 * k, "command") for k in range(4))]
+    heapq.heapify(events)
+    seq = 0
+    while events and events[0][0] <= 3000.0:
+        t, what = heapq.heappop(events)
+        link.run_until(t)
+        seq += 1
+        if what == "telemetry":
+            link.offer("vehicle", topics.vehicle_out(m, "telemetry"), seal("vehicle", Telemetry(
+                mission_id=m, stamp_s=t, north_m=1.0, east_m=2.0, depth_m=3.0, heading_rad=0.5, mission_step=seq,
+                reward_collected=1, reward_estimated=1.5, labels_known=2, queries_pending=1, queue_depth=0,
+                state=MissionState.RUNNING, autopilot_ok=True)), t)
+            heapq.heappush(events, (t + 10.0, what))
+        elif what.endswith("_hb"):
+            side = what.split("_")[0]
+            key_of = topics.vehicle_out if side == "vehicle" else topics.topside_out
+            link.offer(side, key_of(m, "heartbeat"), seal(side, Heartbeat(mission_id=m, node=side, stamp_s=t,
+                                                                          seq=seq)), t)
+            heapq.heappush(events, (t + (5.0 if side == "vehicle" else 1.0), what))
+        elif what == "request":
+            sent[("request", seq)] = t
+            link.offer("vehicle", topics.vehicle_out(m, "label_request"), seal("vehicle", request(seq, t)), t)
+        elif what == "command":
+            sent[("command", seq)] = t
+            link.offer("topside", topics.topside_out(m, "command"), seal("topside", OperatorCommand(
+                mission_id=m, command_id=seq, stamp_s=t, command=CommandKind.START)), t)
+        while pending:
+            heapq.heappush(events, (max(pending.pop(0), link.now) + 2.0, "request"))  # the next step's request
+    return commands, requests
+
+
+@pytest.mark.parametrize("name,driver", [("whoi-fsk0", "micromodem"), ("iridium-sbd", "iridium")])
+def test_link_timing_outlasts_the_round_trips_of_a_busy_split_link(name, driver):
+    """At 80 bps and over Iridium, with the mission's own traffic: every command's Ack comes back before the
+    command would be published again (so a START is acknowledged first time, no duplicates cross the water),
+    and every request's Ack before the vehicle would take it as lost and choose again. The old fixed values
+    (a 2 s repeat, a 30 s timeout) fail this at both presets."""
+    from link.presets import link_timing
+    timing = link_timing(name)
+    commands, requests = _busy_split_link(name, driver)
+    assert len(commands) == 4 and len(requests) >= 5, (commands, requests)
+    assert max(commands) < timing.command_repeat_s < timing.command_timeout_s, (commands, timing)
+    assert max(requests) < timing.request_ack_timeout_s, (requests, timing)
+    assert max(commands) > 30.0  # what `corobot command`'s fixed 30 s timeout and 2 s repeat got wrong
+
+
+def test_link_timing_hand_computed_at_fsk0():
+    """whoi-fsk0: a transmission holds the medium 3 + 32 x 8 / 80 + 1000 / 1500 = 6.8667 s; 60 B need
+    ceil(60 / 25) = 3 transmissions, x2 for the far side's turns: 41.2 s each way; the reply may wait
+    out the ack pacing, 6.8667 / 0.1 = 68.67 s. Command round trip 151.1 s: timeout 453.2 s, repeat 226.6 s."""
+    from link.presets import link_timing
+    t = link_timing("whoi-fsk0")
+    hold = 3 + 32 * 8 / 80 + 1000 / 1500
+    assert t.command_round_trip_s == pytest.approx(2 * 3 * hold * 2 + hold / 0.1)
+    assert (t.command_timeout_s, t.command_repeat_s) == pytest.approx((453.2, 226.6), abs=0.05)
+    assert link_timing("lan").command_timeout_s == 30.0 and link_timing("lan").command_repeat_s == 2.0

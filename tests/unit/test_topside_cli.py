@@ -62,3 +62,40 @@ def test_cli_errors_are_one_line_exit_2(tmp_path, args, message):
     assert message in result.stderr
     assert "Traceback" not in result.stderr
     assert not (tmp_path / "d").exists()  # nothing created for a station that could not start
+
+
+def test_command_timing_follows_the_link_preset_unless_given():
+    args = parse(command_cli, "start", "--preset", "whoi-fsk0")
+    command_cli.build_command(args)
+    assert (args.timeout_s, args.repeat_s) == pytest.approx((453.2, 226.6), abs=0.05)  # link_timing at 80 bps
+    args = parse(command_cli, "start", "--preset", "whoi-fsk0", "--repeat-s", "60")
+    command_cli.build_command(args)
+    assert args.repeat_s == 60.0 and args.timeout_s == pytest.approx(453.2, abs=0.05)
+    args = parse(command_cli, "start")
+    command_cli.build_command(args)
+    assert (args.timeout_s, args.repeat_s) == (30.0, 2.0)
+    with pytest.raises(ConfigError, match="link.preset"):
+        command_cli.build_command(parse(command_cli, "start", "--preset", "whoi-fsk9"))
+
+
+def test_station_label_resend_follows_the_link_preset_unless_set(tmp_path):
+    from link.presets import link_timing
+    assert cli.config_from_args(parse(cli, "--link-preset", "iridium-sbd")).label_resend_s == \
+        pytest.approx(link_timing("iridium-sbd").label_resend_s)
+    assert cli.config_from_args(parse(cli, "--link-preset", "iridium-sbd", "--label-resend-s", "90")).label_resend_s == 90
+    toml = tmp_path / "t.toml"
+    toml.write_text("label_resend_s = 60.0\n")
+    assert cli.config_from_args(parse(cli, "--link-preset", "whoi-fsk0", "--config", str(toml))).label_resend_s == 60
+
+
+def test_vehicle_request_ack_timeout_follows_the_link_preset():
+    from link.presets import link_timing
+    from vehicle import cli as vehicle_cli
+    p = argparse.ArgumentParser()
+    vehicle_cli.add_arguments(p)
+    base = ["--observation", "learned", "--area", "10x10", "--cell-size-m", "2", "--insecure"]
+    config = vehicle_cli.config_from_args(p.parse_args(base + ["--link-preset", "whoi-fsk0"]))
+    assert config.node.request_ack_timeout_s == pytest.approx(link_timing("whoi-fsk0").request_ack_timeout_s)
+    config = vehicle_cli.config_from_args(p.parse_args(base + ["--link-preset", "whoi-fsk0",
+                                                               "--request-ack-timeout-s", "50"]))
+    assert config.node.request_ack_timeout_s == 50
