@@ -107,6 +107,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="which ArduPilot vehicle to claim: sub (ArduSub, MAV_TYPE_SUBMARINE), rover "
                              "(ArduRover) or copter (ArduCopter), with that vehicle's mode numbers; the motion is "
                              "the same. MAVSDK flies missions only with rover or copter (default sub)")
+    parser.add_argument("--baud", type=int, default=None, metavar="BPS",
+                        help="serial speed for a --mavlink serial device, e.g. /dev/ttyUSB0 (default 115200; a SiK "
+                             "telemetry radio: 57600); ignored for UDP and TCP")
     parser.add_argument("--mavlink", action="append", metavar="ENDPOINT",
                         help="MAVLink endpoint, repeatable. Default udpout:127.0.0.1:14550 (where QGroundControl, "
                              "MAVSDK udpin://0.0.0.0:14550 and `mavproxy.py --master udpin:127.0.0.1:14550` "
@@ -175,6 +178,8 @@ def config_from_args(args: argparse.Namespace) -> SimServerConfig:
         overrides["zenoh_connect_timeout_s"] = args.connect_timeout_s
     if args.mavlink:
         overrides["endpoints"] = list(args.mavlink)
+    if args.baud is not None:
+        overrides["baud"] = args.baud
     overrides["autopilot.system_id"] = args.system_id
     if args.frame is not None:
         overrides["autopilot.frame"] = args.frame

@@ -75,6 +75,7 @@ ENDPOINT_PREFIXES = ("udpin:", "udpout:", "udp:", "tcpin:", "tcp:", "udpbcast:")
 @dataclass(frozen=True, slots=True, kw_only=True)
 class SimServerConfig:
     endpoints: tuple[str, ...] = ("udpout:127.0.0.1:14550",)
+    baud: int = 115200  # serial endpoints only (a flight controller's USB ignores it; a SiK radio wants 57600)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     params: tuple[tuple[str, float], ...] = ()
     signing_key: str | None = None
@@ -101,6 +102,8 @@ class SimServerConfig:
             if not (ep.startswith(ENDPOINT_PREFIXES) or ep.startswith("/dev/") or ep.upper().startswith("COM")):
                 raise ConfigError("endpoints", f"{ep!r} is not a MAVLink endpoint; use e.g. udpout:127.0.0.1:14550, "
                                   "udpin:0.0.0.0:14550, tcpin:127.0.0.1:5760, tcp:HOST:PORT or a serial device")
+        if isinstance(self.baud, bool) or not isinstance(self.baud, int) or self.baud <= 0:
+            raise ConfigError("baud", f"must be a positive integer (e.g. 57600), got {self.baud!r}")
         if not self.time_scale > 0:
             raise ConfigError("time_scale", f"must be > 0, got {self.time_scale!r}")
         if not self.loop_period_s > 0:
@@ -207,7 +210,7 @@ class SimServer:
         for ep in self.config.endpoints:
             try:
                 conn = mavutil.mavlink_connection(ep, source_system=ap.system_id, source_component=ap.component_id,
-                                                  dialect="ardupilotmega", autoreconnect=True)
+                                                  dialect="ardupilotmega", autoreconnect=True, baud=self.config.baud)
             except OSError as exc:
                 self.shutdown()
                 raise CorobotError(f"cannot open MAVLink endpoint {ep!r}: {exc}") from None

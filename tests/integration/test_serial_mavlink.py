@@ -140,3 +140,23 @@ def test_a_tlog_that_cannot_be_written_is_one_line_naming_the_key(ap, tmp_path):
         v.setup()
     assert str(err.value).startswith("tlog_path: cannot write the tlog") and "\n" not in str(err.value)
     assert v.conn is None  # the serial port was closed again
+
+
+def test_corobot_sim_baud_reaches_its_serial_line():
+    """`corobot sim --mavlink PTY --baud 9600`, parsed as the CLI does: the simulator's serial end runs at 9600."""
+    import argparse
+
+    from sim.autopilot.cli import add_arguments, config_from_args
+    from sim.autopilot.server import SimServer
+    master, slave = pty.openpty()
+    tty.setraw(slave)
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    server = SimServer(config_from_args(parser.parse_args(["--mavlink", os.ttyname(slave), "--baud", "9600"])))
+    try:
+        server.setup()
+        assert termios.tcgetattr(slave)[4:6] == [termios.B9600, termios.B9600]
+    finally:
+        server.shutdown()
+        os.close(master)
+        os.close(slave)
