@@ -34,6 +34,11 @@ core keeps the autopilot converging on it:
   Before the first time it was ready, ``mode_refusals`` refusals in a row of
   the same request set :attr:`fatal` (with the refusal and the autopilot's
   last STATUSTEXT): setup fails in seconds with the reason, not at its timeout.
+  Except in mission mode, where guided is only where the vehicle waits for its
+  plan: an autopilot that refuses its guided mode (MAVSDK's server-side
+  autopilot allows no Hold) is left in the mode it is in until the plan is
+  uploaded (logged once, :attr:`guided_refused`), and a later ``hold()`` is
+  flown as a one-waypoint mission at the position last reported.
 * **guided plan**: the current waypoint is sent when it changes (and, for
   SET_POSITION_TARGET_LOCAL_NED, every ``setpoint_period_s``); within
   ``acceptance_radius_m`` the next becomes current; ``hold()`` targets the
@@ -46,7 +51,18 @@ core keeps the autopilot converging on it:
   comes from MISSION_CURRENT.
 
 Positions: local NED metres from LOCAL_POSITION_NED, heading from ATTITUDE;
-local <-> geodetic through HOME_POSITION (:mod:`shared.geodesy`). BAD_DATA is
+local <-> geodetic through HOME_POSITION (:mod:`shared.geodesy`). An
+autopilot that sends GLOBAL_POSITION_INT but no LOCAL_POSITION_NED (GPS only,
+no local estimate) is placed in the same frame: HOME_POSITION gives home both
+as latitude/longitude and as local x/y, so :func:`shared.geodesy.origin_of`
+recovers the local origin and each GLOBAL_POSITION_INT becomes local metres
+(down from ``relative_alt``, the height above home); ArduPilot guided
+setpoints then go as SET_POSITION_TARGET_GLOBAL_INT (latitude/longitude from
+the same origin), since a local NED setpoint needs the local estimate the
+autopilot lacks. Until it has a position the core is not :meth:`ready`, and
+:meth:`setup_failure` / :meth:`position_failure` say in one line which
+messages are missing. Once LOCAL_POSITION_NED is heard, GLOBAL_POSITION_INT
+is ignored (the autopilot's own local estimate wins). BAD_DATA is
 counted and dropped; an exception while handling one message is logged and
 that message dropped, never raised to the shell.
 """
@@ -142,6 +158,16 @@ class MavlinkConfig:
             raise ConfigError("signing_key", "must not be empty (leave it unset to disable signing)")
 
 
+@dataclass(frozen=True, slots=True)
+class _Pose:
+    """Local NED position (m) and horizontal velocity (m/s), from LOCAL_POSITION_NED or GLOBAL_POSITION_INT."""
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+
+
 @dataclass(slots=True)
 class _Command:
     command: int
@@ -183,8 +209,11 @@ class MavlinkCore:
         self._link_was_ok = False
         self._ever_linked = False
         self._ever_ready = False
-        self._pos: Any = None
+        self._pos: _Pose | None = None
         self._pos_stamp_s = 0.0
+        self._local_seen = False  # a LOCAL_POSITION_NED was heard: GLOBAL_POSITION_INT is not used for position
+        self._global_seen = False
+        self._global_heading: float | None = None  # GLOBAL_POSITION_INT.hdg, radians, when it gives one
         self._yaw: float | None = None
         self._cmd_queue: list[_Command] = []
         self._cmd_inflight: _Command | None = None
@@ -205,6 +234,7 @@ class MavlinkCore:
         self._wanted: Literal["guided", "mission"] = "guided"
         self._av_requested_s: float | None = None
         self._home_requested_s: float | None = None
+        self.guided_refused: str | None = None  # mission mode: why the guided mode is not asked for (see the doc)
 
     # -- the two entry points ----------------------------------------------------------------
     def handle(self, msg: Any, now_s: float, wall_s: float | None = None) -> list[Any]:
@@ -271,6 +301,11 @@ class MavlinkCore:
         self._wanted = "guided"
 
     def hold(self) -> None:
+        if self.config.mode == "mission" and self.guided_refused is not None and self._pos is not None:
+            log.info("holding at (%.1f, %.1f) m as a one-waypoint mission: %s", self._pos.x, self._pos.y,
+                     self.guided_refused)
+            self.goto([(self._pos.x, self._pos.y)])
+            return
         self._plan = []
         self._plan_index = 0
         self._holding = True
@@ -327,12 +362,19 @@ class MavlinkCore:
 
     @property
     def wanted_mode(self) -> FlightMode | None:
+        """The mode to be in; None when any will do (mission mode, guided refused, no plan uploaded yet)."""
         if self.modes is None:
             return None
-        return self.modes.mission if self._wanted == "mission" else self.modes.guided
+        if self._wanted == "mission":
+            return self.modes.mission
+        return None if self.guided_refused is not None else self.modes.guided
 
     def in_mode(self, mode: FlightMode | None) -> bool:
         return mode is not None and self._hb is not None and self.modes.is_in(self._hb.custom_mode, mode)
+
+    def _mode_ok(self) -> bool:
+        wanted = self.wanted_mode
+        return (wanted is None and self.guided_refused is not None) or self.in_mode(wanted)
 
     def ready(self) -> bool:
         """Heard, driveable, capabilities read, home known where needed, armed, in the wanted mode."""
@@ -340,7 +382,23 @@ class MavlinkCore:
             return False
         if self.home is None and (self.config.mode == "mission" or self.modes.guided_by == "reposition"):
             return False
-        return self.armed() and self.in_mode(self.wanted_mode)
+        if self._pos is None:
+            return False
+        return self.armed() and self._mode_ok()
+
+    @property
+    def position_from_global(self) -> bool:
+        """True when positions come from GLOBAL_POSITION_INT (no LOCAL_POSITION_NED heard)."""
+        return self._pos is not None and not self._local_seen
+
+    def position_failure(self) -> str | None:
+        """Why there is no position, in one line, or None when there is one."""
+        if self._pos is not None:
+            return None
+        if self._global_seen:
+            return ("it sends GLOBAL_POSITION_INT but no LOCAL_POSITION_NED and never reported HOME_POSITION, "
+                    "so its positions cannot be placed in the survey's local frame")
+        return "it sends no position: neither LOCAL_POSITION_NED nor GLOBAL_POSITION_INT"
 
     def setup_failure(self) -> str:
         """Why :meth:`ready` is False, in one line (the shell adds where and how long it waited)."""
@@ -353,14 +411,18 @@ class MavlinkCore:
             return f"{who} never answered the AUTOPILOT_VERSION request"
         if self.home is None and (self.config.mode == "mission" or self.modes.guided_by == "reposition"):
             return f"{who} never reported HOME_POSITION (needed to send it positions as latitude/longitude)"
-        return (f"{who} did not reach mode {self.wanted_mode.name} and armed (now mode {self.mode_name()}, "
+        if self._pos is None:
+            return f"{who} has no position: {self.position_failure()}"
+        wanted = self.wanted_mode.name if self.wanted_mode is not None else self.mode_name()
+        return (f"{who} did not reach mode {wanted} and armed (now mode {self.mode_name()}, "
                 f"armed {self.armed()}; last error: {self.last_error})")
 
     def state(self) -> VehicleState | None:
         if self._pos is None:
             return None
         p = self._pos
-        heading = self._yaw if self._yaw is not None else math.atan2(p.vy, p.vx)
+        heading = (self._yaw if self._yaw is not None else self._global_heading if self._global_heading is not None
+                   else math.atan2(p.vy, p.vx))
         return VehicleState(stamp_s=self._pos_stamp_s, north_m=p.x, east_m=p.y, depth_m=p.z,
                             heading_rad=heading, speed_m_s=math.hypot(p.vx, p.vy), armed=self.armed(),
                             mode=self.mode_name(), link_ok=self.link_ok())
@@ -407,7 +469,12 @@ class MavlinkCore:
         if ts not in (None, 0, self.config.source_system):
             return  # addressed to another GCS
         if kind == "LOCAL_POSITION_NED":
-            self._pos, self._pos_stamp_s = msg, now_s
+            self._pos, self._pos_stamp_s = _Pose(msg.x, msg.y, msg.z, msg.vx, msg.vy), now_s
+            if not self._local_seen and self._global_seen:
+                log.info("autopilot sends LOCAL_POSITION_NED: positions from it, no longer from GLOBAL_POSITION_INT")
+            self._local_seen = True
+        elif kind == "GLOBAL_POSITION_INT":
+            self._on_global_position(msg, now_s)
         elif kind == "ATTITUDE":
             self._yaw = msg.yaw
         elif kind == "AUTOPILOT_VERSION":
@@ -426,6 +493,23 @@ class MavlinkCore:
         elif kind == "STATUSTEXT":
             self.last_statustext = str(msg.text).split("\x00", 1)[0]
             log.info("autopilot says: %s", self.last_statustext)
+
+    def _on_global_position(self, msg: Any, now_s: float) -> None:
+        """GLOBAL_POSITION_INT -> local NED about the origin HOME_POSITION implies (see the module docstring)."""
+        first = not self._global_seen
+        self._global_seen = True
+        if self._local_seen or self.home is None:
+            return
+        lat0, lon0, _ = self._origin()
+        north, east, _ = geodesy.geodetic_to_ned(lat0, lon0, 0.0, msg.lat / 1e7, msg.lon / 1e7)
+        down = self.home[5] - msg.relative_alt / 1000.0  # relative_alt: mm above home, which sits at local z_h
+        if not all(math.isfinite(v) for v in (north, east, down)):
+            return
+        if self._pos is None or first:
+            log.info("autopilot sends no LOCAL_POSITION_NED: positions from GLOBAL_POSITION_INT about its "
+                     "HOME_POSITION (flat earth, shared/geodesy.py)")
+        self._pos, self._pos_stamp_s = _Pose(north, east, down, msg.vx / 100.0, msg.vy / 100.0), now_s
+        self._global_heading = None if msg.hdg == 65535 else math.radians(msg.hdg / 100.0)
 
     def _adopt(self, hb: Any, src: tuple[int, int]) -> None:
         """The first autopilot heard becomes the target; its heartbeat picks the mode table."""
@@ -516,14 +600,14 @@ class MavlinkCore:
         if now_s < self._reconcile_after_s or self._cmd_inflight is not None or self._cmd_queue or self._hb is None:
             return
         wanted = self.wanted_mode
-        mode_ok = self.in_mode(wanted)
+        mode_ok = self._mode_ok()
         if self._settling is not None:  # an accepted command the heartbeat may not show yet
             kind, custom_mode, hb_count, until_s = self._settling
             if self._hb_count > hb_count or now_s >= until_s:
                 self._settling = None  # a fresh heartbeat (or enough time) says how things are
             elif kind == "arming":
                 return
-            elif custom_mode == wanted.custom_mode:
+            elif wanted is not None and custom_mode == wanted.custom_mode:
                 mode_ok = True  # ArduPilot and PX4 ack a mode change once made: arm without waiting for a heartbeat
         if not mode_ok:
             if self._wanted == "mission" and not self._mission_uploaded:
@@ -546,6 +630,15 @@ class MavlinkCore:
             if not self._ever_ready and self._refusals[1] >= self.config.mode_refusals:
                 why = "no COMMAND_ACK" if result is None else RESULT_NAMES.get(result, str(result))
                 said = f"; it last said {self.last_statustext!r}" if self.last_statustext else ""
+                if (self.config.mode == "mission" and kind == "mode" and self.guided_refused is None
+                        and custom_mode == self.modes.guided.custom_mode):
+                    # guided is only where a mission-mode vehicle waits for its plan: wait in the mode it is in
+                    self.guided_refused = f"the autopilot refused {what} {self._refusals[1]} times: {why}{said}"
+                    self._refusals = ("", 0)
+                    self._reconcile_after_s = self._now
+                    log.warning("%s; waiting for the plan in mode %s, then %s", self.guided_refused,
+                                self.mode_name(), self.modes.mission.name)
+                    return
                 self.fatal = (f"autopilot {self.target} ({self.identity}, driven as {self.modes.family}) refused "
                               f"{what} {self._refusals[1]} times in a row: {why}{said}")
                 log.error(self.fatal)
@@ -558,6 +651,14 @@ class MavlinkCore:
 
     def _send_setpoint(self, target: tuple[float, float, float]) -> None:
         north, east, depth = target
+        if self.modes.guided_by == "local_ned" and self.position_from_global and self.home is not None:
+            # no local estimate on the autopilot: the same point as latitude/longitude (frame relative to home)
+            lat0, lon0, _ = self._origin()
+            lat, lon, _ = geodesy.ned_to_geodetic(lat0, lon0, 0.0, north, east)
+            self._out.append(mavlink.MAVLink_set_position_target_global_int_message(
+                0, *self._tgt(), mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY_MASK,
+                round(lat * 1e7), round(lon * 1e7), self.home[5] - depth, 0, 0, 0, 0, 0, 0, 0, 0))
+            return
         if self.modes.guided_by == "local_ned":
             self._out.append(mavlink.MAVLink_set_position_target_local_ned_message(
                 0, *self._tgt(), mavlink.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK, north, east, depth,

@@ -202,7 +202,12 @@ class VehicleNode:
         vs = self.vehicle.state()
         link_ok = vs is not None and vs.link_ok
         if not link_ok:
-            self._apply(Event.AUTOPILOT_LOST, now_s, "autopilot heartbeat lost: holding")
+            if vs is not None:
+                why = "autopilot heartbeat lost"
+            else:  # heartbeats may still arrive: say what is missing instead (one line)
+                failure = getattr(self.vehicle, "position_failure", None)
+                why = f"no position from the autopilot: {failure() if failure else 'none reported'}"
+            self._apply(Event.AUTOPILOT_LOST, now_s, f"{why}: holding")
         else:
             self._apply(Event.AUTOPILOT_BACK, now_s, "autopilot back: resuming")
         if self.state is MissionState.RUNNING and now_s >= self.next_step_s:
