@@ -27,6 +27,7 @@ COMMANDS = {
     "command": ("topside.command_cli", "send an operator command (start, pause, resume, abort, set-selector)"),
     "link": ("link.cli", "carry each side's messages across the link: a shaped relay, or one side next to its modem"),
     "modem-water": ("sim.modems.water", "two emulated modems on serial ptys joined by a channel preset (split-link rehearsal)"),
+    "camera": ("vehicle.camera.cli", "a real camera (V4L2, RTP stream, stills folder) answering the vehicle's image query"),
     "sim": ("sim.autopilot.cli", "the kinematic vehicle simulator as a MAVLink 2 autopilot, with its camera"),
     "replay": ("topside.replay", "play a mission's record back to Foxglove and/or a topside network, at any speed"),
     "keygen": ("corobot.keygen", "write a new mission key file (authenticates every message over the link)"),

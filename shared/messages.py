@@ -538,6 +538,18 @@ class CameraImage(_Validated):
     """Onboard only (camera -> vehicle process, never over the link): the full image at a pose.
 
     ``rgb`` is ``height_px * width_px * 3`` bytes, row-major, 8 bits per channel.
+
+    Where it was taken: with ``posed`` True, ``north_m`` ... ``heading_rad`` are the pose
+    the image was taken at (the simulator knows it). A real camera (``corobot camera``)
+    does not know the pose: it sends ``posed`` False, zeros there, and ``age_s``, the
+    mission seconds from the moment the image was taken to the moment of the reply,
+    measured on the camera's own clock, so the vehicle places the image from its own
+    pose history (:mod:`vehicle.camera.pose`) without the two processes' clocks having
+    to agree. ``offset_forward_m``/``offset_right_m``: where the camera sits on the vehicle
+    (body frame, from the point the autopilot reports), applied when placing an unposed image.
+    ``stamp_s`` is the time of taking on the camera's clock (informational).
+    ``meta``: a JSON object of at most 256 chars (source, exposure_s, iso, f_number,
+    sharpness, time_from ...) kept in the vehicle's record, or "".
     """
 
     mission_id: str
@@ -550,6 +562,11 @@ class CameraImage(_Validated):
     width_px: int
     height_px: int
     rgb: bytes
+    age_s: float = 0.0
+    posed: bool = True
+    offset_forward_m: float = 0.0
+    offset_right_m: float = 0.0
+    meta: str = ""
 
     _SPECS: ClassVar[tuple[FieldSpec, ...]] = (
         _MISSION(),
@@ -562,6 +579,11 @@ class CameraImage(_Validated):
         _spec("width_px", check_int, "uint"),
         _spec("height_px", check_int, "uint"),
         _spec("rgb", check_rgb, "bin"),
+        _spec("age_s", check_time, "f64"),
+        _spec("posed", check_bool, "bool"),
+        _spec("offset_forward_m", check_f32, "f32"),
+        _spec("offset_right_m", check_f32, "f32"),
+        _spec("meta", check_detail, "str"),
     )
 
     def _check_together(self) -> None:

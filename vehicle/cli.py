@@ -316,7 +316,8 @@ def main(config: VehicleProcessConfig, stop: threading.Event | None = None, prep
         raise
     node = VehicleNode(config.node, observation_model=observation_model, area=area,
                        vehicle=MavlinkVehicle(with_tlog(config.mavlink, data_dir), clock=clock, stop=stop),
-                       camera=ZenohCamera(session, config.node.mission_id, config.camera_timeout_s, stop=stop),
+                       camera=ZenohCamera(session, config.node.mission_id, config.camera_timeout_s, stop=stop,
+                                          time_scale=config.time_scale),
                        transport=transport, store=VehicleStore(data_dir), recorder=recording.recorder)
     try:
         try:

@@ -25,6 +25,14 @@ too: an observation model (:func:`vehicle.observation.make_observation_model`: t
 paper's oracle, or a learned one that knows only the survey area) and the
 :class:`shared.survey.SurveyArea` that places its cells in metres.
 
+Where each image was taken: an image the camera knows the pose of (``posed``, the
+simulator's) is placed there; a real camera's (``corobot camera``) carries its age at
+reply time instead, and is placed from the vehicle's own pose history -- every position
+report of the autopilot, stamped on arrival, interpolated at reply time minus that age,
+moved by the camera's mounting offset (:mod:`vehicle.camera.pose`). An image older than
+the history, newer than it, or in a gap of it is refused, counted per reason in
+``camera_refusals`` (and ``counters["camera_refused"]``): the step plans without it.
+
 A camera image the observation model cannot use (wrong size, dtype:
 :class:`vehicle.perception.ImageError`) is a counted drop (``counters["bad_images"]``,
 logged once per kind): the step still plans, without an observation, and the image
@@ -46,6 +54,7 @@ requests keep deadlines that make sense. Should the clock be behind a restored s
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import dataclasses
@@ -57,6 +66,7 @@ import numpy as np
 from shared.messages import (Ack, CameraImage, CommandKind, Heartbeat, Label, LabelRequest, MissionState,
                              MissionStatus, OperatorCommand, Telemetry, ack_for)
 from shared.survey import SurveyArea
+from vehicle.camera.pose import Pose, PoseHistory, PoseRefused, camera_point
 from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
 from vehicle.perception import ImageError
 from vehicle.thumbnail import encode_thumbnail
@@ -106,6 +116,8 @@ class VehicleNodeConfig:
     autostart: bool = True  # False: wait for an operator START
     exit_when_done: bool = False
     seed: int = 0
+    pose_window_s: float = 120.0  # mission seconds of pose history kept to place camera images
+    pose_max_gap_s: float = 2.0  # no position report for longer than this: images in the gap are refused
 
     def validate(self) -> None:
         from shared.config import positive
@@ -117,7 +129,7 @@ class VehicleNodeConfig:
             raise ConfigError("mission_id", str(exc)) from None
         for name in ("n_steps", "step_period_s", "thumbnail_bytes", "request_timeout_s", "request_ack_timeout_s",
                      "telemetry_period_s",
-                     "heartbeat_period_s", "waypoints_ahead", "plan_every_steps"):
+                     "heartbeat_period_s", "waypoints_ahead", "plan_every_steps", "pose_window_s", "pose_max_gap_s"):
             positive(name, getattr(self, name))
         ExecutiveConfig(selector=self.selector).validate()
 
@@ -154,7 +166,11 @@ class VehicleNode:
         self._heartbeat_seq = 0
         self._interesting = 0
         self._was_running = False
-        self.counters = dict(steps=0, requests=0, labels=0, commands=0, camera_misses=0, bad_images=0, ignored=0)
+        self.counters = dict(steps=0, requests=0, labels=0, commands=0, camera_misses=0, bad_images=0, ignored=0,
+                             camera_refused=0)
+        self.poses = PoseHistory(window_s=config.pose_window_s, max_gap_s=config.pose_max_gap_s)
+        self.camera_refusals: dict[str, int] = {}
+        self._last_pose_s: float | None = None
         self._bad_image_kinds: set[str] = set()
 
     # ------------------------------------------------------------ lifecycle
@@ -192,6 +208,10 @@ class VehicleNode:
             self.recorder.received(msg)
             self._on_message(msg, now_s)
         vs = self.vehicle.state()
+        if vs is not None and (self._last_pose_s is None or vs.stamp_s > self._last_pose_s):
+            self._last_pose_s = vs.stamp_s  # a new position report: into the history that places images
+            self.poses.add(Pose(stamp_s=vs.stamp_s, north_m=vs.north_m, east_m=vs.east_m, depth_m=vs.depth_m,
+                                heading_rad=vs.heading_rad))
         link_ok = vs is not None and vs.link_ok
         if self.state is MissionState.RUNNING and not link_ok:
             self.vehicle.hold()
@@ -293,14 +313,36 @@ class VehicleNode:
         if image is None:
             self.counters["camera_misses"] += 1
             return None, None, None
-        cell = self.area.cell_of(image.north_m, image.east_m)
+        north_m, east_m, heading_rad = image.north_m, image.east_m, image.heading_rad
+        placed: dict = {}
+        if not image.posed:  # a real camera: where the vehicle was when it was taken
+            # The reply left the camera about half the query's round trip before it arrived here.
+            taken_s = now_s + float(getattr(self.camera, "last_round_trip_s", 0.0) or 0.0) / 2 - image.age_s
+            try:
+                pose = self.poses.at(taken_s)
+            except PoseRefused as exc:
+                self.counters["camera_refused"] += 1
+                n = self.camera_refusals[exc.reason] = self.camera_refusals.get(exc.reason, 0) + 1
+                if n in (1, 10, 100) or n % 1000 == 0:
+                    log.warning("camera image refused (%s): %s (%d so far)", exc.reason, exc, n)
+                return None, None, None
+            north_m, east_m = camera_point(pose, forward_m=image.offset_forward_m, right_m=image.offset_right_m)
+            heading_rad = pose.heading_rad
+            placed = {"taken_s": round(taken_s, 3), "age_s": round(image.age_s, 3)}
+            try:
+                meta = json.loads(image.meta) if image.meta else {}
+                if isinstance(meta, dict):
+                    placed["camera"] = meta
+            except ValueError:
+                pass  # informational only: an unreadable meta does not cost the image
+        cell = self.area.cell_of(north_m, east_m)
         if not self.area.contains(*cell):
-            log.warning("image at north=%.1f east=%.1f is outside the map: not observed", image.north_m, image.east_m)
+            log.warning("image at north=%.1f east=%.1f is outside the map: not observed", north_m, east_m)
             return None, None, None
         rgb = np.frombuffer(image.rgb, dtype=np.uint8).reshape(image.height_px, image.width_px, 3)
         image_id = self.step_index  # one image per step: ids stay unique across restarts
-        record = {"image_id": image_id, "stamp_s": now_s, "cell": list(cell), "north_m": image.north_m,
-                  "east_m": image.east_m, "heading_rad": image.heading_rad}
+        record = {"image_id": image_id, "stamp_s": now_s, "cell": list(cell), "north_m": north_m,
+                  "east_m": east_m, "heading_rad": heading_rad, **placed}
         return ImageObservation(image_id=image_id, stamp_s=now_s, cell=cell, image=rgb), rgb, record
 
     def _bad_image(self, exc: ImageError, observation) -> None:

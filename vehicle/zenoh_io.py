@@ -159,13 +159,16 @@ class ZenohTransport:
 class ZenohCamera:
     """Asks the camera's queryable for an image; ``stop`` (an Event) ends a wait at once."""
 
-    def __init__(self, session, mission_id: str, timeout_s: float = 2.0, stop=None) -> None:
+    def __init__(self, session, mission_id: str, timeout_s: float = 2.0, stop=None, time_scale: float = 1.0) -> None:
         self.session = session
         self.key = topics.onboard_camera_image(mission_id)
         self.timeout_s = timeout_s
         self.stop = stop
+        self.time_scale = float(time_scale)
+        self.last_round_trip_s = 0.0  # mission seconds from query to reply (places a real camera's image)
 
     def capture(self) -> CameraImage | None:
+        started = time.monotonic()
         try:
             replies = self.session.get(self.key, timeout=self.timeout_s)
             deadline = time.monotonic() + self.timeout_s + 0.5
@@ -180,7 +183,9 @@ class ZenohCamera:
                     log.warning("camera: %s", reply.err.payload.to_bytes().decode(errors="replace"))
                 else:
                     try:
-                        return decode(reply.ok.payload.to_bytes(), expect=CameraImage)
+                        image = decode(reply.ok.payload.to_bytes(), expect=CameraImage)
+                        self.last_round_trip_s = (time.monotonic() - started) * self.time_scale
+                        return image
                     except DecodeError as exc:
                         log.warning("camera sent a malformed image: %s", exc)
         except Exception as exc:  # a failing query must not stop the mission: this step goes without an image

@@ -90,7 +90,8 @@ commands = st.one_of(
 camera_images = st.tuples(st.integers(0, 6), st.integers(0, 6)).flatmap(lambda wh: st.builds(
     CameraImage, mission_id=mission_ids, image_id=uints, stamp_s=times, north_m=f32s, east_m=f32s, depth_m=f32s,
     heading_rad=f32s, width_px=st.just(wh[0]), height_px=st.just(wh[1]),
-    rgb=st.binary(min_size=wh[0] * wh[1] * 3, max_size=wh[0] * wh[1] * 3)))
+    rgb=st.binary(min_size=wh[0] * wh[1] * 3, max_size=wh[0] * wh[1] * 3),
+    age_s=times, posed=st.booleans(), offset_forward_m=f32s, offset_right_m=f32s, meta=details))
 STRATEGIES = {LabelRequest: label_requests, Label: labels, Ack: acks, Telemetry: telemetries,
               Heartbeat: heartbeats, MissionStatus: statuses, OperatorCommand: commands,
               CameraImage: camera_images}
