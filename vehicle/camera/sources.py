@@ -163,6 +163,8 @@ class AvSource(_Base):
         self.frames = 0
         self.dropped = 0
         self.opened = 0
+        self.receptions = 0  # opens that delivered frames (a stream that came back is the second)
+        self._announced = False
 
     def check(self) -> None:
         """One-line start errors: a missing device, an unreadable file, a UDP port in use."""
@@ -208,7 +210,6 @@ class AvSource(_Base):
         return av.open(target, options=self.options, timeout=timeout)
 
     def run(self, stop: threading.Event) -> None:
-        first = True
         while not stop.is_set():
             try:
                 container = self._open()
@@ -217,9 +218,7 @@ class AvSource(_Base):
                 stop.wait(self.reconnect_s)
                 continue
             self.opened += 1
-            if first or self.opened > 1:
-                log.info("camera %s: receiving (open #%d)", self.spec, self.opened)
-            first = False
+            self._announced = False  # "receiving" is said at the first frame, not at an open without data
             try:
                 self._decode(container, stop)
             except Exception as exc:  # noqa: BLE001 - a dead stream (timeout), corrupt data, end of file
@@ -243,29 +242,33 @@ class AvSource(_Base):
         t0_pts = None
         tb = float(stream.time_base) if stream.time_base else 1 / 90000
         skipping = False
-        stream_clock = StreamClock()
+        scale = _scale(self.clock)
+        stream_clock = StreamClock(window_s=10.0 * scale, max_jump_s=1.0 * scale)
         for packet in container.demux(stream):
             if stop.is_set():
                 return
             if packet.dts is None and packet.size == 0:
                 continue
+            if skipping and not packet.is_keyframe:
+                self.dropped += 1  # the decoder skips it: this frame is dropped rather than queued
             try:
                 frames = packet.decode()
             except Exception as exc:  # noqa: BLE001 - a lost RTP packet: the decoder resyncs at the next key frame
                 self._warn("decode_error", "decode error (%s)", _reason(exc))
                 continue
             for frame in frames:
-                now_wall = time.monotonic()
                 pts = frame.pts if frame.pts is not None else packet.pts
-                if pts is not None:
+                if pace and pts is not None:  # a file plays at its own rate, like a camera
+                    now_wall = time.monotonic()
                     if t0_pts is None or pts < t0_pts:
                         t0_pts, t0_wall = pts, now_wall
                     due = t0_wall + (pts - t0_pts) * tb
-                    if pace and due > now_wall:  # a file plays at its own rate, like a camera
-                        if stop.wait(due - now_wall):
-                            return
-                        now_wall = time.monotonic()
-                    lag = now_wall - due
+                    if due > now_wall and stop.wait(due - now_wall):
+                        return
+                arrival = self.clock.now()
+                if pts is not None:  # the stream's own clock, without the network's and decoder's jitter
+                    stamped = stream_clock.stamp(pts * tb * scale, arrival)
+                    lag = (arrival - stamped) / scale  # wall seconds behind the least delay seen
                     if not pace and lag > self.max_lag_s and not skipping:  # behind: drop, do not queue
                         skipping = True
                         cc.skip_frame = "NONKEY"
@@ -274,15 +277,13 @@ class AvSource(_Base):
                     elif skipping and lag < self.max_lag_s / 4:
                         skipping = False
                         cc.skip_frame = "DEFAULT"
-                    if not pace and lag < -1.0:  # the stream's clock restarted (sender restarted)
-                        t0_pts, t0_wall = pts, now_wall
-                if skipping:
-                    self.dropped += 1
+                    arrival = stamped
                 self.frames += 1
-                arrival = self.clock.now()
-                scale = _scale(self.clock)
-                if pts is not None:  # the stream's own clock, without the network's and decoder's jitter
-                    arrival = stream_clock.stamp(pts * tb * scale, arrival)
+                if not self._announced:
+                    self._announced = True
+                    self.receptions += 1
+                    log.info("camera %s: receiving %dx%d %s (reception #%d)", self.spec, frame.width, frame.height,
+                             cc.name, self.receptions)
                 taken = arrival - self.latency_s * scale
                 y = _luma(frame)
                 meta = {"source": self.spec.kind, "time_from": "pts" if pts is not None else "arrival",
@@ -409,6 +410,9 @@ class FolderSource(_Base):
                 grey = np.asarray(img.convert("L").resize((max(24, img.width // 4), max(24, img.height // 4))))
         except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
             self._warn("not_image", "%s is not an image Pillow can read (%s): dropped", name, _reason(exc))
+            return None
+        except Exception as exc:  # noqa: BLE001 - whatever a hostile file does to a decoder costs only that file
+            self._warn("not_image", "%s could not be read (%s): dropped", name, _reason(exc))
             return None
         when = still_time(exif=dict(exif) if exif else None, exif_ifd=dict(ifd) if ifd else None, xmp=xmp,
                           name=name, mtime_s=mtime_s, allowed=self.time_from)
