@@ -196,8 +196,9 @@ def run(args: argparse.Namespace) -> int:
                 session.close()
             except Exception:  # noqa: BLE001
                 pass
-            log.info("camera: %d images served, refused %s, failed %d; source %s", server.served,
-                     dict(server.refused), server.failed, dict(source.counts))
+            decoded = f"{source.frames} frames, {source.dropped} dropped; " if hasattr(source, "dropped") else ""
+            log.info("camera: %d images served, refused %s, failed %d; source %s%s", server.served,
+                     dict(server.refused), server.failed, decoded, dict(source.counts))
     return 0
 
 
