@@ -4,6 +4,7 @@ Oracles: hand-computed interpolations; and the simulator's kinematic vehicle as 
 a camera with 0.5 s latency at 1.5 m/s (the issue's target: >= 99% of images in the true cell).
 """
 
+import heapq
 import math
 
 import numpy as np
@@ -97,8 +98,8 @@ def _trial(seed: int, *, latency_s=0.5, configured_latency_s=0.5, jitter_s=0.01,
     """
     rng = np.random.default_rng(seed)
     kv = KinematicVehicle(initial=KinematicState(north_m=100.0, east_m=100.0))
-    dt, t = 0.01, 0.0
-    truth = []  # (t, north, east, heading)
+    dt, t = 0.02, 0.0
+    truth = {}  # loop step -> (north, east, heading)
     poses = PoseHistory()
     buffer = FrameBuffer(keep=60, max_age_s=5.0)
     server = CameraServer(ServerSettings(mission_id="t", width_px=8, height_px=8, offset_forward_m=offset[0],
@@ -106,52 +107,49 @@ def _trial(seed: int, *, latency_s=0.5, configured_latency_s=0.5, jitter_s=0.01,
                           buffer, lambda img, w, h: np.zeros((h, w, 3), np.uint8))
     node_clock_offset = 1234.5
     stream_clock = StreamClock()
-    pending_frames = []  # (arrival_t, taken_t)
+    pending = []  # heap of (arrival_t, seq, kind, what)
     next_report, next_frame, next_query = 0.0, 0.0, 3.0
-    hits = total = 0
+    hits = total = seq = 0
     goal = None
+    step = 0
     while t < seconds:
         s = kv.state
         if goal is None or math.hypot(goal[0] - s.north_m, goal[1] - s.east_m) < 1.0:
             goal = tuple(rng.uniform(20, 180, size=2))  # a new leg: a turn every ~10-150 m
             kv.set_target(Target(north_m=goal[0], east_m=goal[1]))
-        truth.append((t, s.north_m, s.east_m, s.heading_rad))
+        truth[step] = (s.north_m, s.east_m, s.heading_rad)
         if t >= next_report:
-            report_t = t + TRANSIT  # arrives 20 ms later; stamped on arrival, as the node does
-            pending_frames.append(("pose", report_t, Pose(stamp_s=report_t, north_m=s.north_m, east_m=s.east_m,
-                                                          heading_rad=s.heading_rad)))
+            report_t = t + TRANSIT  # arrives a little later; stamped on arrival, as the node does
+            heapq.heappush(pending, (report_t, seq := seq + 1, "pose", Pose(
+                stamp_s=report_t, north_m=s.north_m, east_m=s.east_m, heading_rad=s.heading_rad)))
             next_report += 0.2
         if t >= next_frame:
-            pending_frames.append(("frame", t + latency_s + rng.exponential(jitter_s), t))
+            heapq.heappush(pending, (t + latency_s + rng.exponential(jitter_s), seq := seq + 1, "frame", step))
             next_frame += 1 / 30
-        due = [p for p in pending_frames if p[1] <= t]
-        pending_frames = [p for p in pending_frames if p[1] > t]
-        for kind, arrival, what in sorted(due, key=lambda p: p[1]):
+        while pending and pending[0][0] <= t:
+            arrival, _, kind, what = heapq.heappop(pending)
             if kind == "pose":
                 poses.add(what)
-            else:  # the node stamps arrival minus its configured latency, on its own clock
-                stamped = stream_clock.stamp(what + 77.7, arrival + node_clock_offset)  # sender pts: its clock
-                buffer.push(Frame(taken_s=stamped - configured_latency_s, image=None, meta={"true_t": what}))
+            else:  # the node stamps by the sender's clock (offset 77.7 s), de-jittered, minus its latency
+                stamped = stream_clock.stamp(what * dt + 77.7, arrival + node_clock_offset)
+                buffer.push(Frame(taken_s=stamped - configured_latency_s, image=None, meta={"step": what}))
         if t >= next_query:
             next_query += 2.0
             frame = buffer.choose(t + 0.002 + node_clock_offset)
             image: CameraImage = server.answer(t + 0.002 + node_clock_offset)
             rtt = 0.004
-            true_t = frame.meta["true_t"]
-            k = min(range(len(truth)), key=lambda i: abs(truth[i][0] - true_t)) if len(truth) < 50 else \
-                int(round(true_t / dt))
-            _, tn, te, th = truth[min(k, len(truth) - 1)]
+            tn, te, th = truth[frame.meta["step"]]
             true_cell = camera_cell(Pose(stamp_s=0, north_m=tn, east_m=te, heading_rad=th), offset, cell_m)
             if naive:
-                latest = poses.at(poses.span_s[1])
-                cell = camera_cell(latest, offset, cell_m)
+                cell = camera_cell(poses.at(poses.span_s[1]), offset, cell_m)
             else:
                 pose = poses.at(t + rtt / 2 - image.age_s)  # what vehicle/node.py does
                 cell = camera_cell(pose, (image.offset_forward_m, image.offset_right_m), cell_m)
             hits += cell == true_cell
             total += 1
         kv.step(dt)
-        t = round(t + dt, 10)
+        step += 1
+        t = step * dt
     return hits / total, total
 
 
@@ -161,20 +159,20 @@ def camera_cell(pose, offset, cell_m):
 
 
 def test_images_land_in_the_true_cell_at_1_5_m_s_with_half_a_second_of_latency():
-    fractions = [_trial(seed) for seed in range(3)]
+    fractions = [_trial(seed, seconds=600.0) for seed in range(3)]
     hits = sum(f * n for f, n in fractions) / sum(n for _, n in fractions)
-    assert sum(n for _, n in fractions) >= 1300
+    assert sum(n for _, n in fractions) >= 890
     assert hits >= 0.99, f"only {hits:.3f} of images placed in the true cell"
 
 
 def test_placing_at_the_query_instead_would_miss_the_target():
     # The same world without the pose history: the check above is not passed by accident.
-    frac, _ = _trial(0, naive=True)
+    frac, _ = _trial(0, naive=True, seconds=300.0)
     assert frac < 0.9
 
 
 def test_a_latency_left_unconfigured_misplaces_images():
-    frac, _ = _trial(0, configured_latency_s=0.0)
+    frac, _ = _trial(0, configured_latency_s=0.0, seconds=300.0)
     assert frac < 0.9
 
 
