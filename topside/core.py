@@ -20,7 +20,9 @@ and the operator backend (``topside.operators``).
   ``label_resend_max_s`` (mission seconds).
 * Every message from the vehicle is also shown to an operator backend that
   has ``observe(message, now)`` (the web console's map, state and link status).
-* **Telemetry / MissionStatus** -> ``telemetry.jsonl``. **Heartbeat** -> noted
+* **Telemetry / MissionStatus** -> ``telemetry.jsonl``; a MissionStatus saying
+  done or aborted is acknowledged (``Ack(acked_type="MissionStatus", acked_id=step)``),
+  each copy, since the vehicle repeats its final status until it hears one. **Heartbeat** -> noted
   (the status line says when the vehicle was last heard); a vehicle heartbeat
   count that starts again (a restarted vehicle), or a heartbeat after a silence
   of half ``label_resend_s``, makes every unacknowledged label due at once.
@@ -57,6 +59,7 @@ from shared.messages import (
     Label,
     LabelRequest,
     Message,
+    MissionState,
     MissionStatus,
     OperatorCommand,
     Telemetry,
@@ -70,6 +73,8 @@ __all__ = ["Counters", "StationCore"]
 
 log = logging.getLogger("topside")
 
+#: The vehicle's final states: their MissionStatus is acknowledged (the vehicle repeats it until then).
+_FINAL_STATES = (MissionState.DONE, MissionState.ABORTED)
 #: Message types that may arrive on topside/in, by the kind of key they arrive on.
 _ACCEPTED = {topics.LABEL_REQUEST: LabelRequest, topics.TELEMETRY: Telemetry, topics.STATUS: MissionStatus,
              topics.HEARTBEAT: Heartbeat, topics.ACK: Ack}
@@ -247,6 +252,10 @@ class StationCore:
                 log.info("vehicle mission %s at step %d%s", msg.state.value, msg.step,
                          f": {msg.detail}" if msg.detail else "")
                 self._last_state = msg.state.value
+            if isinstance(msg, MissionStatus) and msg.state in _FINAL_STATES:
+                # the vehicle repeats its final status until this arrives (then it may exit); every copy is
+                # acknowledged, since an Ack can be lost as well
+                self.publish(ack_for(msg, stamp_s=now))
         elif isinstance(msg, Heartbeat):
             silent_s = None if self._last_vehicle_s is None else now - self._last_vehicle_s
             self._last_vehicle_s = now

@@ -226,7 +226,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "taken as lost and the selector chooses again (default 300)")
     p.add_argument("--telemetry-period-s", type=positive_float, help="telemetry period, mission seconds (default 10)")
     p.add_argument("--wait-for-start", action="store_true", help="stay IDLE until an operator START arrives")
-    p.add_argument("--exit-when-done", action="store_true", help="exit once the mission is complete or aborted")
+    p.add_argument("--exit-when-done", action="store_true",
+                   help="exit once the mission is complete or aborted and topside has acknowledged the final "
+                        "status (or --final-status-timeout-s has passed)")
+    p.add_argument("--final-status-timeout-s", type=positive_float,
+                   help="once the mission has ended, repeat its final status until topside acknowledges it or "
+                        "this many mission seconds have passed (default 120)")
     p.add_argument("--time-scale", type=positive_float, help="run K times faster than real time (default 1)")
     p.add_argument("--camera-timeout-s", type=positive_float, help="wall seconds to wait for each image (default 2)")
     p.add_argument("--seed", type=int, help="planner and selector seed (default 0)")
@@ -255,6 +260,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleProcessConfig:
         "node.request_timeout_s": args.request_timeout_s, "node.request_ack_timeout_s": args.request_ack_timeout_s, "node.telemetry_period_s": args.telemetry_period_s,
         "node.autostart": False if args.wait_for_start else None,
         "node.exit_when_done": True if args.exit_when_done else None, "node.seed": args.seed,
+        "node.final_status_timeout_s": args.final_status_timeout_s,
         "mavlink.connection": args.mavlink, "mavlink.mode": args.mavlink_mode,
         "mavlink.baud": args.baud, "mavlink.tlog_path": args.tlog,
         "mavlink.signing_key": args.signing_key,
@@ -328,8 +334,8 @@ def main(config: VehicleProcessConfig, stop: threading.Event | None = None, prep
         tick_wall_s = min(0.05, config.node.step_period_s / config.time_scale / 4)
         while not stop.is_set():
             node.step(clock.now())
-            if node.finished and config.node.exit_when_done:
-                break
+            if config.node.exit_when_done and node.final_status_settled(clock.now()):
+                break  # ended, and topside has heard so (or will not, within the timeout)
             stop.wait(tick_wall_s)
     finally:
         try:

@@ -13,6 +13,14 @@ Theory of operation: :class:`VehicleNode` owns the mission loop. Each call of
    the labels applied, and send the vehicle the next waypoints;
 3. publish telemetry and heartbeats on their periods.
 
+The final status is repeated until topside acknowledges it: on DONE or ABORTED the
+node sends its MissionStatus again every ``final_status_repeat_s`` until an
+``Ack(acked_type="MissionStatus", acked_id=<final step>)`` arrives or
+``final_status_timeout_s`` has passed (:meth:`VehicleNode.final_status_settled`).
+The status queue is newest-first and the link does not retry it, so a process that
+exits right after sending "done" (``--exit-when-done``) could otherwise leave the
+station -- and the person at its console -- believing the mission still runs.
+
 States: IDLE (waiting for START) -> RUNNING <-> PAUSED (operator) / HOLD
 (autopilot heartbeat lost: the vehicle is told to hold, and the mission resumes
 by itself when the autopilot returns) -> DONE (all steps) or ABORTED.
@@ -105,6 +113,8 @@ class VehicleNodeConfig:
     plan_every_steps: int = 1  # send the autopilot a new plan every N steps (mission uploads: one per primitive)
     autostart: bool = True  # False: wait for an operator START
     exit_when_done: bool = False
+    final_status_repeat_s: float = 5.0  # DONE/ABORTED is sent again this often until topside acknowledges it
+    final_status_timeout_s: float = 120.0  # ... or until this long has passed (then the process may exit anyway)
     seed: int = 0
 
     def validate(self) -> None:
@@ -117,7 +127,8 @@ class VehicleNodeConfig:
             raise ConfigError("mission_id", str(exc)) from None
         for name in ("n_steps", "step_period_s", "thumbnail_bytes", "request_timeout_s", "request_ack_timeout_s",
                      "telemetry_period_s",
-                     "heartbeat_period_s", "waypoints_ahead", "plan_every_steps"):
+                     "heartbeat_period_s", "waypoints_ahead", "plan_every_steps", "final_status_repeat_s",
+                     "final_status_timeout_s"):
             positive(name, getattr(self, name))
         ExecutiveConfig(selector=self.selector).validate()
 
@@ -156,6 +167,8 @@ class VehicleNode:
         self._was_running = False
         self.counters = dict(steps=0, requests=0, labels=0, commands=0, camera_misses=0, bad_images=0, ignored=0)
         self._bad_image_kinds: set[str] = set()
+        # the final status until topside acknowledges it: {"first_s", "next_s", "acked", "detail"}; None before
+        self._final: dict | None = None
 
     # ------------------------------------------------------------ lifecycle
     def setup(self, now_s: float) -> None:
@@ -172,6 +185,8 @@ class VehicleNode:
             detail = "waiting for an operator START"
         log.info("mission %s: %s", self.state.value, detail)
         self._publish(self._status(now_s, detail))
+        if self.finished:
+            self._arm_final(now_s, detail)
 
     def shutdown(self, now_s: float) -> None:
         try:
@@ -184,6 +199,28 @@ class VehicleNode:
     @property
     def finished(self) -> bool:
         return self.state in (MissionState.DONE, MissionState.ABORTED)
+
+    def final_status_settled(self, now_s: float) -> bool:
+        """True once the mission has ended and topside acknowledged its final status, or
+        ``final_status_timeout_s`` passed without (a process may then exit: nothing more it can say)."""
+        f = self._final
+        if not self.finished or f is None:
+            return False
+        return f["acked"] or now_s - f["first_s"] >= self.config.final_status_timeout_s
+
+    def _arm_final(self, now_s: float, detail: str) -> None:
+        self._final = {"first_s": now_s, "next_s": now_s + self.config.final_status_repeat_s, "acked": False,
+                       "detail": detail}
+
+    def _repeat_final(self, now_s: float) -> None:
+        """Send the final status again while it is unacknowledged and within its timeout."""
+        f = self._final
+        if f is None or f["acked"] or not self.finished or now_s < f["next_s"]:
+            return
+        if now_s - f["first_s"] >= self.config.final_status_timeout_s:
+            return
+        f["next_s"] = now_s + self.config.final_status_repeat_s
+        self._publish(self._status(now_s, f["detail"]))
 
     # ----------------------------------------------------------------- step
     def step(self, now_s: float) -> None:
@@ -204,6 +241,7 @@ class VehicleNode:
             self.next_step_s += self.config.step_period_s
             if self.next_step_s < now_s:  # fell behind (slow step): do not try to catch up in a burst
                 self.next_step_s = now_s + self.config.step_period_s
+        self._repeat_final(now_s)
         if now_s >= self._next_telemetry_s:
             self._publish(self._telemetry(now_s))
             self._next_telemetry_s = now_s + self.config.telemetry_period_s
@@ -340,6 +378,9 @@ class VehicleNode:
         elif isinstance(msg, Ack):
             if msg.acked_type == "LabelRequest":
                 self._unacked_requests.pop(msg.acked_id, None)
+            elif msg.acked_type == "MissionStatus" and self._final is not None and self.finished \
+                    and msg.acked_id == self.step_index:
+                self._final["acked"] = True  # topside has the end of the mission
         elif isinstance(msg, Heartbeat):
             pass  # topside is alive
         else:
@@ -425,6 +466,8 @@ class VehicleNode:
         self.state = state
         log.info("mission %s at step %d: %s", state.value, self.step_index, detail)
         self._publish(self._status(now_s, detail))
+        if self.finished:
+            self._arm_final(now_s, detail)
 
     def _status(self, now_s: float, detail: str) -> MissionStatus:
         return MissionStatus(mission_id=self.config.mission_id, stamp_s=now_s, state=self.state,

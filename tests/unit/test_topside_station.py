@@ -333,3 +333,16 @@ def test_config_from_toml(tmp_path):
     config = build_config(StationConfig, path, {"epsilon": 0.3})
     assert (config.mission, config.operator, config.epsilon) == ("dive7", "noisy+slow", 0.3)
     assert config.scheduled_commands()[0].command is CommandKind.START
+
+
+def test_a_final_status_is_acknowledged_every_time_and_no_other_is(tmp_path):
+    h = Harness(tmp_path)
+    h.rx(MissionStatus(mission_id=M, stamp_s=1.0, state="running", step=0, detail="started"))
+    h.rx(MissionStatus(mission_id=M, stamp_s=2.0, state="paused", step=3, detail="paused by operator"))
+    assert not h.of(Ack)  # only the end of the mission is acknowledged
+    h.rx(MissionStatus(mission_id=M, stamp_s=9.0, state="done", step=20, detail="mission complete"))
+    h.rx(MissionStatus(mission_id=M, stamp_s=14.0, state="done", step=20, detail="mission complete"))  # repeated
+    assert [(a.acked_type, a.acked_id) for a in h.of(Ack)] == [("MissionStatus", 20)] * 2
+    h.rx(MissionStatus(mission_id=M, stamp_s=20.0, state="aborted", step=21, detail="aborted by operator"))
+    assert [(a.acked_type, a.acked_id) for a in h.of(Ack)][-1] == ("MissionStatus", 21)
+    h.close()

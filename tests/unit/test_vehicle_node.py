@@ -486,3 +486,35 @@ def test_the_mission_record_holds_every_message_step_decision_and_refit(tmp_path
     assert [r["n_labels"] for r in refits] == [1, 2] and len(refits[-1]["weights"]) == 4  # 3 topics + intercept
     assert len(by_topic["/vehicle/labels"]) == 2  # a scene update per applied label
     assert by_topic["/vehicle/camera"][0].schema_name == "foxglove.CompressedImage"
+
+
+def _final_status_ack(step):
+    return Ack(mission_id="t", acked_type="MissionStatus", acked_id=step, stamp_s=0.0)
+
+
+def test_the_final_status_is_repeated_until_topside_acknowledges_it(tmp_path):
+    node, vehicle, tx = make(tmp_path, n_steps=4, final_status_repeat_s=2.0, final_status_timeout_s=30.0)
+    node.setup(0.0)
+    run(node, 0.0, 3.0)  # steps at t = 0, 1, 2, 3: DONE at t = 3
+    assert node.finished and not node.final_status_settled(3.0)
+    run(node, 3.5, 9.0)  # repeats at t = 5, 7, 9 (every 2 s after the first at t = 3)
+    done = [s for s in tx.of(MissionStatus) if s.state is MissionState.DONE]
+    assert [s.stamp_s for s in done] == [3.0, 5.0, 7.0, 9.0] and {s.step for s in done} == {4}
+    tx.inbox.append(_final_status_ack(3))  # an ack for another step is not this one's
+    run(node, 9.5, 10.0)
+    assert not node.final_status_settled(10.0)
+    tx.inbox.append(_final_status_ack(4))
+    run(node, 10.5, 20.0)
+    assert node.final_status_settled(20.0)
+    assert len([s for s in tx.of(MissionStatus) if s.state is MissionState.DONE]) == 4  # none after the ack (t = 10.5)
+
+
+def test_an_unacknowledged_final_status_gives_up_after_its_timeout(tmp_path):
+    node, vehicle, tx = make(tmp_path, n_steps=2, final_status_repeat_s=1.0, final_status_timeout_s=5.0)
+    node.setup(0.0)
+    run(node, 0.0, 1.0)  # DONE at t = 1
+    assert not node.final_status_settled(5.5)
+    run(node, 1.5, 20.0)
+    assert node.final_status_settled(6.0)
+    stamps = [s.stamp_s for s in tx.of(MissionStatus) if s.state is MissionState.DONE]
+    assert stamps == [1.0, 2.0, 3.0, 4.0, 5.0]  # within the 5 s, never after
