@@ -30,7 +30,7 @@ from shared.codec import decode, encode
 from shared.errors import ConfigError, DecodeError
 from shared.keyfile import INSECURE_WARNING, mission_key
 from shared.messages import KNOWN_SELECTORS, Ack, OperatorCommand
-from shared.zenoh_config import add_zenoh_arguments
+from shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments
 from topside.config import parse_command
 from topside.station import open_session
 
@@ -46,6 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"for set-selector: the query selector ({', '.join(KNOWN_SELECTORS)})")
     parser.add_argument("--mission", default="demo", help="mission id scoping every key")
     add_zenoh_arguments(parser, side="topside")
+    add_connect_timeout_argument(parser)  # the hub's own timeout, which its error message names
     parser.add_argument("--timeout-s", type=float, default=30.0, metavar="S",
                         help="give up waiting for the vehicle's Ack after S mission seconds")
     parser.add_argument("--repeat-s", type=float, default=2.0, metavar="S",
@@ -76,7 +77,7 @@ def build_command(args: argparse.Namespace, command_id: int | None = None, stamp
 
 
 def send_and_wait(cmd: OperatorCommand, *, key: bytes | None, listen=(), connect=(), timeout_wall_s: float = 30.0,
-                  repeat_wall_s: float = 2.0) -> Ack | None:
+                  repeat_wall_s: float = 2.0, connect_timeout_s: float | None = None) -> Ack | None:
     """Publish ``cmd`` until its Ack arrives (returned) or ``timeout_wall_s`` passes (None).
 
     ``key``: the mission key, or None to send unauthenticated (and take any Ack).
@@ -111,7 +112,8 @@ def send_and_wait(cmd: OperatorCommand, *, key: bytes | None, listen=(), connect
             got.append(msg)
             heard.set()
 
-    session = open_session(listen, connect)
+    session = open_session(listen, connect, **({} if connect_timeout_s is None else
+                                                {"connect_timeout_s": connect_timeout_s}))
     try:
         sub = session.declare_subscriber(topics.topside_in(cmd.mission_id, topics.ACK), on_ack)
         pub = session.declare_publisher(topics.topside_out(cmd.mission_id, topics.COMMAND))
@@ -145,7 +147,8 @@ def run(args: argparse.Namespace) -> int:
         log.warning(INSECURE_WARNING)
     what = cmd.command.value + (f" {cmd.selector}" if cmd.selector else "")
     ack = send_and_wait(cmd, key=key, listen=args.listen, connect=args.connect,
-                        timeout_wall_s=args.timeout_s / args.time_scale, repeat_wall_s=args.repeat_s / args.time_scale)
+                        timeout_wall_s=args.timeout_s / args.time_scale, repeat_wall_s=args.repeat_s / args.time_scale,
+                        connect_timeout_s=getattr(args, "connect_timeout_s", None))
     if ack is None:
         print(f"corobot command: {what}: no acknowledgement from the vehicle within {args.timeout_s:g} s "
               f"(the command may still arrive)", file=sys.stderr)

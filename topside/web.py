@@ -238,6 +238,9 @@ class WebOperator:
         self._thread: threading.Thread | None = None
         self._closed = False
         self._restored = False
+        # who used the console: the rehearsal's summary says whether a person was there (console-visits.json)
+        self.visits: dict[str, Any] = {"logins": 0, "first_login_utc": None, "last_login_utc": None,
+                                       "state_requests": 0, "labels_given": 0}
 
     # -- lifecycle -------------------------------------------------------
 
@@ -274,6 +277,14 @@ class WebOperator:
             return
         self._restored = True
         from topside.store import Store, read_telemetry
+
+        try:  # a restarted station counts on from its record of visitors
+            earlier = json.loads((self.data_dir / "console-visits.json").read_text())
+            if isinstance(earlier, dict):
+                self.visits.update({k: v for k, v in earlier.items() if k in self.visits
+                                    and isinstance(v, type(self.visits[k]) if self.visits[k] is not None else str)})
+        except (OSError, ValueError):
+            pass
 
         try:
             loaded = Store(self.data_dir).load()  # read-only
@@ -344,8 +355,32 @@ class WebOperator:
             host = "127.0.0.1"
         return f"http://{host}:{self.port}/"
 
+    def note_login(self) -> None:
+        """A browser logged in (the token link was opened): counted, and written at once."""
+        with self._lock:
+            utc = _utc_now()
+            self.visits["logins"] += 1
+            self.visits["first_login_utc"] = self.visits["first_login_utc"] or utc
+            self.visits["last_login_utc"] = utc
+        self.write_visits()
+
+    def write_visits(self) -> None:
+        """``<data>/console-visits.json``: logins, page updates served and labels given (a small file,
+        rewritten whole; a failure to write only costs the summary's verdict)."""
+        with self._lock:
+            text = json.dumps(self.visits, indent=1) + "\n"
+        try:
+            self.data_dir.mkdir(parents=True, exist_ok=True)
+            tmp = self.data_dir / "console-visits.json.tmp"
+            tmp.write_text(text)
+            tmp.replace(self.data_dir / "console-visits.json")
+        except OSError as exc:
+            log.warning("web operator: cannot write %s (%s)", self.data_dir / "console-visits.json", exc)
+
     def close(self) -> None:
         """Stop the server and its thread (idempotent). Labels still held (within their grace) are not sent."""
+        if not self._closed and self._server is not None:
+            self.write_visits()
         self._closed = True
         server, self._server = self._server, None
         if server is not None:
@@ -463,6 +498,7 @@ class WebOperator:
             p = self._pending.pop(image_id)
             utc = _utc_now()
             self._held[image_id] = _Held(p, interesting, self._now, utc, self.wall_clock() + self.undo_grace_s)
+            self.visits["labels_given"] += 1
         log.info("web operator: image %d labelled %s (sent in %g s unless undone)", image_id, _verdict(interesting),
                  self.undo_grace_s)
         return {"ok": True, "image_id": image_id, "interesting": interesting, "send_in_s": self.undo_grace_s}
@@ -692,6 +728,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             raise _HTTPError(401, "wrong token: open the link the station printed on its console "
                                   "(\"web operator: to label images, open ...?token=...\")")
         cookie = f"{op.cookie_name}={op.token}; Path=/; HttpOnly; SameSite=Strict"
+        op.note_login()
         self._send(303, b"", "text/plain; charset=utf-8", {"Location": "/", "Set-Cookie": cookie})
         return True
 
@@ -707,7 +744,10 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         if path in ("/", "/index.html"):
             path = "/static/index.html"
         if path == "/api/state":
-            self._json(200, self.operator.state_json())
+            state = self.operator.state_json()
+            with self.operator._lock:
+                self.operator.visits["state_requests"] += 1
+            self._json(200, state)
         elif (m := _STATIC_PATH.match(path)) and m.group(1) in STATIC_FILES:
             self._send(200, _static(m.group(1)), STATIC_FILES[m.group(1)])
         elif m := _IMAGE_PATH.match(path):

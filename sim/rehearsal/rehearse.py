@@ -5,9 +5,13 @@ free loopback ports, and starts four processes exactly as they would run in the
 field: the simulator (autopilot + camera), the vehicle node, the link relay
 (shaping everything that crosses "the water" like the chosen modem), and the
 topside station with a scripted operator (or a person on the web console: its login
-link is printed here). It shows the mission's progress (a bar on a terminal, a few
-lines in a log),
-stops everything when the vehicle is done (or on Ctrl-C), and ends with a
+link is printed here as soon as the station has it). It shows the mission's progress
+(a bar on a terminal, a few lines in a log; the state is the vehicle's, from its
+telemetry and status), and stops everything once the vehicle is done (or on Ctrl-C).
+The end of the mission reaches the station first: the vehicle repeats its final
+status until the station acknowledges it and only then exits, and rehearse waits
+for the station's record to hold it (with a person at the console, a few seconds
+more, so the page shows it) before it stops anything. It ends with a
 summary -- reward, labels each way, bytes each way, link utilisation, queue
 drops and expiries -- and a plot of the path over the interest map.
 
@@ -29,6 +33,7 @@ topside/ (each process's data, log and mission record mission.mcap for Foxglove 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import socket
@@ -44,6 +49,20 @@ from shared.cli_support import ensure_dir, positive_float, positive_int
 # Each side's hub (it listens) starts first; the simulator last, because the vehicle's mission
 # starts once it hears the autopilot, and by then the relay should be carrying its messages.
 PROCESSES = ("vehicle", "topside", "link", "sim")
+#: The default --time-scale: scripted operators answer at once; a person needs seconds per image.
+BOT_TIME_SCALE = 20.0
+WEB_TIME_SCALE = 2.0
+#: Wall seconds a rehearsal takes besides its mission: the four processes' start before the first step
+#: (imports, Zenoh, the autopilot's first heartbeat) and their stop and the summary after the last. Measured
+#: on a loaded 2-core machine: 12-20 s to start, 4-7 s to end (x20 runs of 150 steps took 25-34 s in all).
+STARTUP_WALL_S = 15.0
+ENDING_WALL_S = 5.0
+#: With a person at the console, wall seconds the station stays up after it has the end of the mission, so
+#: the page (it polls once a second) shows the ended banner before the station stops.
+WEB_LINGER_S = 3.0
+#: Wall seconds rehearse waits, once the vehicle has exited, for the station's record to hold the end of the
+#: mission (normally already there: the vehicle exits only once topside has acknowledged it).
+FINAL_STATUS_WAIT_S = 10.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -81,8 +100,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=positive_int, default=150, help="mission length in steps")
     p.add_argument("--step-period-s", type=positive_float, default=2.0, help="mission seconds per step")
     p.add_argument("--cell-size-m", type=positive_float, default=2.0, help="metres per map cell")
-    p.add_argument("--time-scale", type=positive_float, default=20.0,
-                   help="every process runs K times faster than real time")
+    p.add_argument("--time-scale", type=positive_float, default=None,
+                   help=f"every process runs K times faster than real time (default x{BOT_TIME_SCALE:g} with a "
+                        f"scripted operator; x{WEB_TIME_SCALE:g} with --operator web, so a person has time to "
+                        f"look at each image: 150 steps then take about 2.5 minutes)")
     p.add_argument("--mission", default="demo", help="mission id scoping every Zenoh key")
     p.add_argument("--out", type=Path, default=None, help="mission folder (default runs/rehearsal-<time>)")
     p.add_argument("--seed", type=int, default=0, help="planner/selector and operator seed")
@@ -152,14 +173,48 @@ def check_operator(text: str) -> tuple[str, ...]:
     return parse_operator_kinds(text)
 
 
-def nobody_labelled(summary: dict, operator: str) -> str | None:
-    """A line saying nobody labelled, if the topside sent no label; None if someone did."""
+def nobody_labelled(summary: dict, operator: str, console: dict | None = None) -> str | None:
+    """A line saying nobody labelled, if the topside sent no label; None if someone did.
+
+    ``console``: what the web console saw (:func:`read_console_visits`: logins, page updates served),
+    so the line says whether a person was there, not what we guess."""
     if summary.get("labels_sent_topside", 0):
         return None
     requests = summary.get("requests_sent_by_vehicle", 0)
-    who = {"web": "nobody opened the labelling page (its link is in topside.out)",
-           "manual": "nobody answered at the terminal"}.get(operator, f"the {operator} bot answered nothing")
+    if "web" in operator.split("+"):
+        logins = (console or {}).get("logins", 0)
+        if logins:
+            who = (f"a browser logged in to the labelling page {logins} time(s) (first at "
+                   f"{console.get('first_login_utc', '?')} UTC) but gave no label")
+        else:
+            who = "nobody logged in to the labelling page (its link is printed above and in topside.out)"
+    elif operator == "manual":
+        who = "nobody answered at the terminal"
+    else:
+        who = f"the {operator} bot answered nothing"
     return f"nobody labelled: the topside sent no label for {requests} label request(s); {who}"
+
+
+def operator_verdict(summary: dict, operator: str, console: dict | None = None) -> str:
+    """One line on the operator, from what the station saw: labels sent and, for the web console, logins."""
+    nobody = nobody_labelled(summary, operator, console)
+    if nobody:
+        return nobody
+    labels, requests = summary.get("labels_sent_topside", 0), summary.get("requests_received_topside", 0)
+    line = f"operator {operator}: {labels} label(s) sent for {requests} label request(s) received topside"
+    if "web" in operator.split("+") and console is not None:
+        line += f"; {console.get('logins', 0)} login(s) to the labelling page"
+    return line
+
+
+def read_console_visits(topside_dir: Path) -> dict | None:
+    """The web console's record of its visitors (``<topside data>/console-visits.json``), or None."""
+    import json
+    try:
+        data = json.loads((topside_dir / "console-visits.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -199,6 +254,7 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
                     "--step-period-s", str(args.step_period_s), "--selector", args.selector,
                     "--seed", str(args.seed), "--request-ack-timeout-s", str(ack_timeout_s),
                     "--request-timeout-s", str(max(120.0, 10 * round_trip_s)), "--exit-when-done",
+                    "--final-status-timeout-s", str(ack_timeout_s),
                     *vehicle_record_flags(args, out)],
     }
 
@@ -301,6 +357,33 @@ def camera_flags(args: argparse.Namespace) -> list[str]:
     return flags
 
 
+class MissionProgress:
+    """The vehicle's step and state from what it sends (pure: fed decoded messages).
+
+    Telemetry carries the state too, and it is what arrives every few seconds: a MissionStatus is sent
+    only on a change, and the first one can go before anyone listens. The newest by the vehicle's own
+    stamp wins, so a late copy of an old status never overrides a newer telemetry.
+    """
+
+    def __init__(self) -> None:
+        self.step = 0
+        self.state = "starting"  # nothing heard from the vehicle yet (it says "idle" itself when it is)
+        self.detail = ""
+        self._stamp_s = -math.inf
+
+    def update(self, msg) -> None:
+        if hasattr(msg, "mission_step"):
+            self.step = max(self.step, msg.mission_step)
+        kind = type(msg).__name__
+        if kind == "MissionStatus":
+            self.step = max(self.step, msg.step)
+        if kind in ("MissionStatus", "Telemetry") and msg.stamp_s >= self._stamp_s:
+            self._stamp_s = msg.stamp_s
+            self.state = msg.state.value
+            if kind == "MissionStatus":
+                self.detail = msg.detail
+
+
 class Monitor:
     """Watches the vehicle side's telemetry and status (before the link, so progress shows at any bitrate)."""
 
@@ -309,15 +392,17 @@ class Monitor:
         from shared.keyfile import load_key_file
         from shared.codec import decode
         from shared.zenoh_config import open_session
-        self.step = 0
-        self.state = "idle"
-        self.detail = ""
+        self.progress = MissionProgress()
         self._decode = decode
         # With the mission key, only what the vehicle sealed counts (a forged "done" must not end the rehearsal).
         self._verifier = auth.Verifier(load_key_file(key), {auth.Sender.VEHICLE}) if key is not None else None
         # stop (Ctrl-C) is honoured while the vehicle's hub is not up yet (shared.lifecycle.Stopped)
         self.session = open_session(connect=[endpoint], stop=stop, network="vehicle")
         self._sub = self.session.declare_subscriber(topics.vehicle_out_all(mission), self._on_sample)
+
+    step = property(lambda self: self.progress.step)
+    state = property(lambda self: self.progress.state)
+    detail = property(lambda self: self.progress.detail)
 
     def _on_sample(self, sample) -> None:
         try:
@@ -326,11 +411,7 @@ class Monitor:
             msg = self._decode(data)
         except Exception:
             return
-        if hasattr(msg, "mission_step"):
-            self.step = max(self.step, msg.mission_step)
-        if type(msg).__name__ == "MissionStatus":
-            self.state, self.detail = msg.state.value, msg.detail
-            self.step = max(self.step, msg.step)
+        self.progress.update(msg)
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -362,6 +443,8 @@ def stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 15.0) -> dic
 def prepare_mission(args: argparse.Namespace, out: Path):
     """(world file, the four command lines): the mission folder written -- world, prior map, keys,
     commands.txt -- as ``rehearse`` and the fault harness (sim/rehearsal/faults.py) both need it."""
+    if args.time_scale is None:
+        resolve_time_scale(args, check_operator(args.operator))
     from sim.world.world_file import resolve_world, save_world
     wf = resolve_world(args.world, cell_size_m=None if args.world.endswith(".npz") else args.cell_size_m)
     world = save_world(out / "world.npz", wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed,
@@ -396,22 +479,33 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / f"rehearsal-{datetime.now():%Y%m%d-%H%M%S}"
     if (out / "vehicle" / "observations.jsonl").exists():
         raise ConfigError("out", f"{out} already holds a mission: choose a new --out")
+    scale_note = resolve_time_scale(args, operator_kinds)
+    created = not out.exists()
     ensure_dir(out, "--out")
-    wf, argvs = prepare_mission(args, out)
+    try:
+        wf, argvs = prepare_mission(args, out)
+    except BaseException:  # a bad world (or key) refused: leave no empty mission folder behind
+        if created:
+            import shutil
+            shutil.rmtree(out, ignore_errors=True)
+        raise
     mission_wall_s = args.steps * args.step_period_s / args.time_scale
-    timeout_s = args.timeout_s or 2 * mission_wall_s + 60
+    timeout_s = args.timeout_s or 2 * mission_wall_s + 60 + STARTUP_WALL_S
     print(f"rehearsal {args.mission}: {wf.name}, {args.steps} steps, link {args.preset}, operator "
-          f"{args.operator}, selector {args.selector}, observation {args.observation}, x{args.time_scale:g} "
-          f"(about {mission_wall_s:.0f} s) -> {out}")
+          f"{args.operator}, selector {args.selector}, observation {args.observation}, "
+          f"{describe_duration(args.steps, args.step_period_s, args.time_scale, scale_note)} -> {out}")
 
     interrupted = threading.Event()
     previous = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
     signal.signal(signal.SIGTERM, lambda *_: interrupted.set())
     procs: dict[str, subprocess.Popen] = {}
     monitor = None
+    console = None
     try:
         for name in PROCESSES:
             procs[name] = start(name, argvs[name], out)
+        if "web" in operator_kinds:  # shown as soon as the station has written it, not once the vehicle is up
+            console = ConsoleLinkWatcher(out / "topside.out", interrupted)
         try:
             monitor = Monitor(argvs["vehicle"][argvs["vehicle"].index("--listen") + 1], args.mission,
                               key=None if args.insecure else (out / "mission.key"), stop=interrupted)
@@ -421,8 +515,12 @@ def run(args: argparse.Namespace) -> int:
             print(f"cannot watch the mission ({exc}); {early_exits(procs, out) or 'no process exited'}",
                   file=sys.stderr)
         else:
-            wait_for_vehicle(procs, monitor, args, timeout_s, interrupted, out)
+            ended = wait_for_vehicle(procs, monitor, args, timeout_s, interrupted, out)
+            if ended and not interrupted.is_set():
+                let_the_station_hear_the_end(procs, out, interrupted, web="web" in operator_kinds)
     finally:
+        if console is not None:
+            console.close()
         codes = stop_all(procs)
         if monitor is not None:
             monitor.close()
@@ -430,14 +528,68 @@ def run(args: argparse.Namespace) -> int:
     summary = summarise(out, codes)
     write_report(out, summary)
     print(summary["text"])
+    print(operator_verdict(summary, args.operator, read_console_visits(out / "topside")))
     nobody = nobody_labelled(summary, args.operator)
-    if nobody:
-        print(nobody)
     if interrupted.is_set():
         return 130
     if nobody and not set(operator_kinds) & {"web", "manual"}:
         return 1  # a bot that labels nothing is broken; a person who did not label is only reported
     return 0 if summary["ok"] else 1
+
+
+def resolve_time_scale(args: argparse.Namespace, operator_kinds=()) -> str:
+    """Fill in the default --time-scale (a person at the web console gets a slower one); returns a note
+    saying why, for the opening line ("" when the user chose it)."""
+    if args.time_scale is not None:
+        return ""
+    if "web" in operator_kinds:
+        args.time_scale = WEB_TIME_SCALE
+        return "the default for a person at the web console; --time-scale to change"
+    args.time_scale = BOT_TIME_SCALE
+    return "the default for a scripted operator"
+
+
+def describe_duration(steps: int, step_period_s: float, time_scale: float, note: str = "") -> str:
+    """'x20 (about 35 s: 15 s of mission, about 20 s to start and stop the processes; ...)': the wall time
+    from this line to the summary, which is what a person waits (not the mission's wall time alone)."""
+    mission_s = steps * step_period_s / time_scale
+    total = mission_s + STARTUP_WALL_S + ENDING_WALL_S
+    fmt = (lambda x: f"{x:.0f} s") if total < 120 else (lambda x: f"{x / 60:.1f} min")
+    return (f"x{time_scale:g} (about {fmt(total)}: {fmt(mission_s)} of mission, about "
+            f"{STARTUP_WALL_S + ENDING_WALL_S:.0f} s to start and stop the processes{'; ' + note if note else ''})")
+
+
+def station_has_the_end(topside_dir: Path) -> bool:
+    """The station's record holds a MissionStatus saying done or aborted (it has heard the end)."""
+    import json
+    try:
+        text = (topside_dir / "telemetry.jsonl").read_text(errors="replace")
+    except OSError:
+        return False
+    for line in reversed(text.splitlines()):
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(rec, dict) and rec.get("type") == "MissionStatus" and rec.get("state") in ("done", "aborted"):
+            return True
+    return False
+
+
+def let_the_station_hear_the_end(procs, out: Path, interrupted: threading.Event, *, web: bool) -> bool:
+    """Once the vehicle has exited: wait (at most FINAL_STATUS_WAIT_S) until the station's record holds the
+    end of the mission, then, with a person at the console, WEB_LINGER_S more so the page shows it. Nothing
+    is stopped before. True if the station has it."""
+    deadline = time.monotonic() + FINAL_STATUS_WAIT_S
+    while not (heard := station_has_the_end(out / "topside")) and time.monotonic() < deadline:
+        if procs["topside"].poll() is not None or interrupted.wait(0.1):
+            return False
+    if not heard:
+        print(f"the station never recorded the end of the mission (within {FINAL_STATUS_WAIT_S:.0f} s of the "
+              f"vehicle's exit)", file=sys.stderr)
+    elif web:
+        interrupted.wait(WEB_LINGER_S)
+    return heard
 
 
 def early_exits(procs: dict[str, subprocess.Popen], out: Path) -> str:
@@ -468,6 +620,33 @@ class ConsoleLink:
         return None
 
 
+class ConsoleLinkWatcher:
+    """Prints the web console's login link as soon as the station writes it (a thread: the main loop only
+    starts once the vehicle is up, which can be many seconds later)."""
+
+    def __init__(self, path: Path, stop: threading.Event, period_s: float = 0.2) -> None:
+        self.link = ConsoleLink(path)
+        self.url: str | None = None
+        self._stop = stop
+        self._done = threading.Event()
+        self._period_s = period_s
+        self._thread = threading.Thread(target=self._run, name="console-link", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not (self._stop.is_set() or self._done.is_set()):
+            url = self.link.poll()
+            if url:
+                self.url = url
+                print(f"operator console: {url}", flush=True)
+                return
+            self._done.wait(self._period_s)
+
+    def close(self) -> None:
+        self._done.set()
+        self._thread.join(timeout=2.0)
+
+
 class Milestones:
     """Progress for a log: a line at each quarter of the mission (and when the state changes), not a bar."""
 
@@ -485,22 +664,21 @@ class Milestones:
         return None
 
 
-def wait_for_vehicle(procs, monitor, args, timeout_s: float, interrupted: threading.Event, out: Path) -> None:
+def wait_for_vehicle(procs, monitor, args, timeout_s: float, interrupted: threading.Event, out: Path) -> bool:
+    """Show progress until the vehicle exits (True), another process exits, the timeout or Ctrl-C (False)."""
     from tqdm import tqdm
     deadline = time.monotonic() + timeout_s
-    console = ConsoleLink(out / "topside.out") if "web" in args.operator.split("+") else None
+    ended = False
     # disable=None: no bar when stderr is not a terminal (a log gets a few lines, not a redraw each 0.2 s)
     with tqdm(total=args.steps, unit="step", disable=True if args.no_progress else None, desc="mission") as bar:
         quiet = Milestones(args.steps) if bar.disable and not args.no_progress else None
         while not interrupted.is_set():
-            if console is not None and (url := console.poll()):
-                bar.write(f"operator console: {url}", file=sys.stdout)
-                sys.stdout.flush()
             if quiet is not None and (line := quiet.line(min(monitor.step, args.steps), monitor.state)):
                 print(line, file=sys.stderr, flush=True)
             bar.update(min(monitor.step, args.steps) - bar.n)
             bar.set_postfix_str(monitor.state)
             if procs["vehicle"].poll() is not None:
+                ended = procs["vehicle"].returncode == 0
                 break
             if any(p.poll() is not None for p in procs.values()):
                 print(f"\n{early_exits(procs, out)} (logs in {out})", file=sys.stderr)
@@ -510,3 +688,4 @@ def wait_for_vehicle(procs, monitor, args, timeout_s: float, interrupted: thread
                 break
             interrupted.wait(0.2)
         bar.update(min(monitor.step, args.steps) - bar.n)
+    return ended

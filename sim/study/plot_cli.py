@@ -16,6 +16,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(writes claims.md, .json; no figures)")
 
 
+def suggest_experiment(study: Path) -> str:
+    """The command that writes ``study``: a folder named for the full protocol (results/full, full_...)
+    needs --full, or 'corobot experiment' would run the quick protocol into it."""
+    protocol = "--full" if study.name == "full" or study.name.startswith("full_") else "--quick"
+    return f"corobot experiment {protocol} --out {study}"
+
+
 def plot_and_report(study: Path) -> list[Path]:
     from sim.study.plots import plot_study
     files = plot_study(study)
@@ -41,7 +48,7 @@ def claims_only(study: Path) -> list[Path]:
 
 def run(args: argparse.Namespace) -> int:
     if not (args.study / "results.jsonl").exists():
-        raise ConfigError("study", f"{args.study} holds no results.jsonl: run 'corobot experiment --out {args.study}'")
+        raise ConfigError("study", f"{args.study} holds no results.jsonl: run '{suggest_experiment(args.study)}'")
     from sim.study.experiment import read_results
     if not read_results(args.study):
         raise ConfigError("study", f"{args.study}/results.jsonl holds no study records")
