@@ -202,6 +202,33 @@ def test_rehearse_says_when_nobody_labelled():
     from sim.rehearsal.rehearse import nobody_labelled
     assert nobody_labelled({"labels_sent_topside": 3, "requests_sent_by_vehicle": 4}, "web") is None
     line = nobody_labelled({"labels_sent_topside": 0, "requests_sent_by_vehicle": 2}, "web")
-    assert line == ("nobody labelled: the topside sent no label for 2 label request(s); nobody opened the "
-                    "labelling page (its link is in topside.out)")
+    assert line == ("nobody labelled: the topside sent no label for 2 label request(s); nobody logged in to the "
+                    "labelling page (its link is printed above and in topside.out)")
     assert "the noisy+slow bot answered nothing" in nobody_labelled({"labels_sent_topside": 0}, "noisy+slow")
+
+
+def test_a_rehearsal_refused_for_a_bad_world_leaves_no_mission_folder(tmp_path):
+    result = corobot("rehearse", "--world", "voronoi:x", "--no-progress", cwd=tmp_path)  # default --out
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert "corobot rehearse: error:" in result.stderr and "SEED must be a whole number" in result.stderr
+    assert not list(tmp_path.glob("runs/rehearsal-*")), list(tmp_path.glob("runs/*"))
+    given = tmp_path / "mine"
+    assert corobot("rehearse", "--world", str(tmp_path / "missing.npz"), "--out", str(given),
+                   cwd=tmp_path).returncode == 2
+    assert not given.exists()
+
+
+def test_corobot_command_takes_the_connect_timeout_its_error_names(tmp_path):
+    hub = f"tcp/127.0.0.1:{free_port()}"  # closed: nobody listens there
+    result = corobot("command", "--insecure", "--connect", hub, "--connect-timeout-s", "1", "start", cwd=tmp_path)
+    line = one_fault_line(result, "command")
+    assert f"no Zenoh hub answered at {hub}" in line and "within 1 s (--connect-timeout-s)" in line
+    assert "--connect-timeout-s" in corobot("command", "--help").stdout
+
+
+def test_plot_of_a_missing_full_study_suggests_the_full_protocol(tmp_path):
+    result = corobot("plot", str(tmp_path / "results" / "full"), cwd=tmp_path)
+    assert result.returncode == 2
+    assert f"run 'corobot experiment --full --out {tmp_path / 'results' / 'full'}'" in result.stderr
+    quick = corobot("plot", str(tmp_path / "results" / "quick"), cwd=tmp_path)
+    assert "corobot experiment --quick --out" in quick.stderr
