@@ -65,7 +65,7 @@ def explain_why(selector: str, utility: float | None, rank_of: int | None) -> st
                 "the candidates tied and the oldest was sent")
     elif selector == "infogain":
         text = ("Sent because its label is expected to teach the vehicle most about where the interesting "
-                f"places are (information gain {u:.3g})" if u is not None and not tied else
+                f"places are (information gain {u:.3g} nats: the drop in the map's summed entropy)" if u is not None and not tied else
                 "Sent by information gain, but no label is expected to change the map yet (utility 0): "
                 "the candidates tied and the oldest was sent")
     elif selector == "entropy":
@@ -211,6 +211,7 @@ class MissionView:
         out.pop("received_s", None)
         if tel is not None:
             out["step"] = tel["mission_step"]
+            out["telemetry_heard_s"] = tel["received_s"]  # this station's time of the counts above
         if st is not None and (tel is None or st["received_s"] >= tel["received_s"]):
             out.update(state=st["state"], step=st["step"])
         out["detail"] = st["detail"] if st is not None else ""
@@ -244,6 +245,7 @@ class MissionView:
             rec = self.images[iid]
             label = self.labels.get(iid)
             images.append({"image_id": iid, "north_m": round(rec["north_m"], 2), "east_m": round(rec["east_m"], 2),
+                           "cell_ix": rec.get("cell_ix"), "cell_iy": rec.get("cell_iy"),
                            "interesting": None if label is None else label["interesting"]})
         return {"area": self.area, "track": [[round(n, 2), round(e, 2)] for _, n, e in self.track],
                 "images": images, "mission": self.mission, "ended": self.ended, "link": self.link(now)}

@@ -59,7 +59,8 @@ HTTP interface (bound to 127.0.0.1 by default; port 0 picks a free port, logged)
                             or the request's own bytes if the file is missing
     GET  /api/state         {"operator", "brief", "undo_grace_s", "now_s", "utc", "pending": [request...,
                             newest first, each with "why" in words], "held": [label within its grace...],
-                            "recent": [label..., newest first], "waiting": {image_id, since_s, age_s} | null,
+                            "recent": [label..., newest first], "waiting": {image_id, since_s, age_s, count} | null,
+                            "counts": {waiting, held, vehicle_open, vehicle_open_at_s} (see waiting_counts),
                             "mission": {state, step, ...} | null, "ended", "link": {...}, "area",
                             "track": [[north_m, east_m]...], "images": [{image_id, north_m, east_m, status}...]}
     POST /api/label         {"image_id": int, "interesting": bool} -> 200 {"ok": true, "send_in_s": ...}
@@ -452,13 +453,15 @@ class WebOperator:
                 img["status"] = ("held" if iid in self._held else "waiting" if iid in self._pending else
                                  "unlabelled" if img["interesting"] is None else
                                  "interesting" if img["interesting"] else "not interesting")
+        counts = waiting_counts(pending, held, snap["mission"])
         waiting = None
         if pending and not snap["ended"]:
             oldest = min(pending, key=lambda p: p["received_s"])
             waiting = {"image_id": oldest["image_id"], "since_s": oldest["received_s"], "age_s": oldest["age_s"],
-                       "count": len(pending)}
+                       "count": counts["waiting"]}
         return {"operator": self.name, "brief": self.brief, "undo_grace_s": self.undo_grace_s, "now_s": now,
-                "utc": _utc_now(), "pending": pending, "held": held, "recent": recent, "waiting": waiting, **snap}
+                "utc": _utc_now(), "pending": pending, "held": held, "recent": recent, "waiting": waiting,
+                "counts": counts, **snap}
 
     def _recent_json(self) -> list[dict[str, Any]]:
         """Labels given, newest first: held ones (undoable), then those handed to the station (caller holds the lock)."""
@@ -553,6 +556,20 @@ def read_token_file(path: Path | str) -> str:
     return token
 
 
+
+
+def waiting_counts(pending: list, held: list, mission: dict[str, Any] | None) -> dict[str, Any]:
+    """The one source of every "waiting" number the page shows (banner, list, header, mission panel).
+
+    ``waiting``: images at this station with no label yet (the cards with buttons); ``held``: labelled,
+    still undoable, not yet sent. ``vehicle_open``: the vehicle's own count of its requests without a
+    label, as of its last telemetry (heard at ``vehicle_open_at_s``, station time) -- another quantity, which
+    also counts requests still on the link or lost, so the page names it apart and never as "waiting".
+    """
+    vehicle_open = mission.get("queries_pending") if mission else None
+    return {"waiting": len(pending), "held": len(held),
+            "vehicle_open": vehicle_open if isinstance(vehicle_open, int) else None,
+            "vehicle_open_at_s": mission.get("telemetry_heard_s") if isinstance(vehicle_open, int) else None}
 
 
 def _request_json(p: _Pending, now: float) -> dict[str, Any]:

@@ -196,7 +196,8 @@ def test_console_keyboard_undo_map_and_waiting_in_chromium(tmp_path):
                 assert "red crabs, not sand" in page.locator("#brief").inner_text()
                 assert "no label is expected to change the planned route" in page.locator(".card").first.inner_text()
                 banner = page.locator("#waiting")
-                assert banner.is_visible() and "waiting for you: image 1" in banner.inner_text()
+                assert banner.is_visible() and "waiting for you: 2 images wait" in banner.inner_text()
+                assert "the oldest, image 1," in banner.inner_text()
                 # the map: the survey area, both images, the track so far; then it grows as telemetry comes in
                 assert page.locator("#map circle").count() == 2
                 points = lambda: page.locator("#map polyline").get_attribute("points").split()  # noqa: E731
@@ -280,3 +281,91 @@ def test_console_keyboard_undo_map_and_waiting_in_chromium(tmp_path):
             finally:
                 browser.close()
         core.close()
+
+
+def test_the_console_states_one_truth_and_fits_a_desk_and_a_phone_in_chromium(tmp_path):
+    """Issue 19: one "waiting" count everywhere (and the vehicle's own count named apart), images taken at one
+    cell drawn apart, numbers with their units, axes in metres, banners that stay while the cards scroll, and
+    at 1280x800 and on a 390x844 phone the waiting banner, the first card's buttons and the link state on
+    the first screen (no keyboard help on the phone)."""
+    from shared.messages import MissionState, Telemetry
+
+    chromium = _chromium()
+    sync_playwright = _sync_playwright()
+    area = {"nx": 50, "ny": 50, "cell_size_m": 2.0, "origin_north_m": 0.0, "origin_east_m": 0.0}
+    op = WebOperator(tmp_path / "images", port=0, area=area, brief="coral patches and anything man-made")
+    with op:
+        cells = [(10, 10), (10, 10), (10, 10), (30, 12), (31, 40), (5, 44), (44, 3), (20, 20)]
+        for iid, (ix, iy) in enumerate(cells, start=1):
+            op.ask(LabelRequest(mission_id="m", image_id=iid, stamp_s=10.0 * iid, north_m=2.0 * ix, east_m=2.0 * iy,
+                                cell_ix=ix, cell_iy=iy, jpeg=_jpeg((20 * iid, 120, 200)), selector="regret",
+                                utility=0.05, rank_of=9), now=10.0 * iid)
+        # the vehicle counts 5 open requests (some still on the link): another quantity than the 8 waiting here
+        op.observe(Telemetry(mission_id="m", stamp_s=90.0, north_m=40.0, east_m=40.0, depth_m=12.0, heading_rad=0.3,
+                             mission_step=45, reward_collected=2, reward_estimated=183.3, labels_known=3,
+                             queries_pending=5, queue_depth=1, state=MissionState.RUNNING, autopilot_ok=True), 90.0)
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True,
+                                         timeout=10_000)
+            try:
+                page = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
+                page.set_default_timeout(5_000)
+                page.goto(op.login_url)
+                page.locator(".card.selected").wait_for()
+                waiting_cards = page.locator('.card[data-status="waiting"]').count()
+                assert waiting_cards == len(cells)
+                # one count: banner, list heading, header status and mission panel all say the cards' number
+                assert f"{waiting_cards} images wait for a label" in page.locator("#waiting").inner_text()
+                assert f"({waiting_cards} waiting)" in page.locator("#question-count").inner_text()
+                assert f"{waiting_cards} waiting" in page.locator("#status").inner_text()
+                mission = page.locator("#mission").inner_text()
+                assert f"{waiting_cards} images at this station" in mission
+                assert "5 label requests without a label, as the vehicle counted" in mission
+                # every number with its unit and meaning
+                assert "expects 183.3 interesting cells among all it has seen" in mission
+                assert "1 message on the vehicle, waiting for airtime" in mission
+                # three images at one cell: three dots at three places, each one visible
+                dots = page.locator("#map circle")
+                assert dots.count() == len(cells)
+                spots = {tuple(round(float(dots.nth(i).get_attribute(a)), 2) for a in ("cx", "cy"))
+                         for i in range(dots.count())}
+                assert len(spots) == len(cells)
+                # the map's axes, in metres
+                axis = page.locator("#map text.axis").all_text_contents()
+                assert "east (m)" in axis and "north (m)" in axis and "0" in axis and any(t == "80" for t in axis)
+                # the first screen at 1280 x 800: the waiting banner, the selected image's buttons, the link
+                for sel in ("#waiting", ".card.selected .buttons", "#linkline", ".card.selected img"):
+                    box = page.locator(sel).bounding_box()
+                    assert box is not None and box["y"] >= 0 and box["y"] + box["height"] <= 800, (sel, box)
+                # move to the last card: the page scrolls, the banners stay in view
+                for _ in range(len(cells)):
+                    page.keyboard.press("ArrowRight")
+                page.locator('.card[data-image-id="1"].selected').wait_for()
+                page.wait_for_timeout(300)
+                assert page.evaluate("scrollY") > 0
+                for sel in ("#waiting", "#linkline", ".card.selected .buttons"):
+                    box = page.locator(sel).bounding_box()
+                    assert box["y"] >= -1 and box["y"] + box["height"] <= 800, (sel, box)
+                banner = page.locator("#banners").bounding_box()
+                buttons = page.locator(".card.selected .buttons").bounding_box()
+                assert buttons["y"] >= banner["y"] + banner["height"] - 1  # not hidden under the banners
+                page.context.close()
+
+                # a phone: the first card's buttons on the first screen, and no keyboard help
+                phone = browser.new_context(viewport={"width": 390, "height": 844}, is_mobile=True,
+                                            has_touch=True).new_page()
+                phone.set_default_timeout(5_000)
+                phone.goto(op.login_url)
+                phone.locator(".card.selected").wait_for()
+                phone.wait_for_function("() => [...document.images].every(i => !i.src || (i.complete && i.naturalWidth))")
+                first = phone.locator("#cards .card").first
+                for sel in (".buttons button.yes", ".buttons button.no"):
+                    box = first.locator(sel).bounding_box()
+                    assert box["y"] >= 0 and box["y"] + box["height"] <= 844, (sel, box)
+                for sel in ("#waiting", "#linkline"):
+                    box = phone.locator(sel).bounding_box()
+                    assert box["y"] + box["height"] <= 844, sel
+                assert phone.locator(".keyhelp").is_hidden()
+                assert phone.evaluate("document.documentElement.scrollWidth") <= 390
+            finally:
+                browser.close()

@@ -635,7 +635,7 @@ def test_the_track_stays_bounded_and_keeps_the_newest_point():
                         "and the oldest was sent; all 65 candidates tied"),
     ("entropy", 0.6931471805599453, 9, "least sure whether it is interesting (uncertainty 100% of the most "
                                        "possible); best of 9 candidates"),
-    ("infogain", 1.5, 3, "teach the vehicle most about where the interesting places are (information gain 1.5)"),
+    ("infogain", 1.5, 3, "teach the vehicle most about where the interesting places are (information gain 1.5 nats: the drop in the map's summed entropy)"),
     ("uniform", 4.0, 5, "it is the newest image"),
     ("random", 0.3, 5, "Picked at random among the unlabelled images (random: the baseline selector); one of 5"),
     ("regret", None, None, "no label is expected to change the planned route"),

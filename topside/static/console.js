@@ -67,8 +67,14 @@ async function refresh() {
     render();
   } catch (err) {
     $("offline").hidden = false;
-    $("offline").textContent = "Cannot reach the station (" + err.message + "); retrying every second. " +
-      "Labels given now are not sent.";
+    // after the end the station is expected to stop: say so, in the ended banner's colour, not as an alarm
+    const over = state && state.ended;
+    $("offline").className = "banner " + (over ? "done" : "bad");
+    $("offline").textContent = over
+      ? "The station has stopped after the end of the mission (" + err.message + "); this page shows its last state."
+      : "Cannot reach the station (" + err.message + "); retrying every second. Labels given now are not sent.";
+    $("linkline").textContent = "link: the station does not answer (" + err.message + ")";
+    $("linkline").className = "linkline badtext";
   }
   showMessages();
 }
@@ -119,17 +125,20 @@ function undo(imageId) {
 // -- the questions -----------------------------------------------------------------------------
 
 function cardOrder() {
+  // the questions first (newest first), then the labels still within their undo grace: the first card on
+  // the screen is always one to answer
   if (!state) return [];
   const rows = state.pending.map(r => ({...r, held: false}))
     .concat(state.held.map(r => ({...r, held: true})));
-  rows.sort((a, b) => (b.stamp_s - a.stamp_s) || (b.image_id - a.image_id));
+  rows.sort((a, b) => (a.held - b.held) || (b.stamp_s - a.stamp_s) || (b.image_id - a.image_id));
   return rows;
 }
 
 function fitPixels(img) {
   // native pixels, scaled by a whole number so every pixel stays a crisp square
   const box = img.parentElement.clientWidth - 8;
-  const scale = Math.max(1, Math.floor(Math.min(box / img.naturalWidth, 240 / img.naturalHeight)));
+  const tallest = innerWidth < 600 ? 170 : 240;  // a phone keeps the answer buttons on the first screen
+  const scale = Math.max(1, Math.floor(Math.min(box / img.naturalWidth, tallest / img.naturalHeight)));
   img.width = img.naturalWidth * scale;
   img.height = img.naturalHeight * scale;
   img.title = img.naturalWidth + " × " + img.naturalHeight + " px, shown × " + scale;
@@ -146,13 +155,7 @@ function makeCard(r) {
   thumb.addEventListener("click", (ev) => { ev.stopPropagation(); select(r.image_id); openZoom(r.image_id); });
   c.appendChild(thumb);
   c.appendChild(el("h3", {}, "Image " + r.image_id));
-  c.appendChild(el("p", {"class": "why"}, r.why));
-  const meta = el("p", {"class": "meta"});
-  meta.appendChild(el("span", {}, "taken at north " + r.north_m.toFixed(1) + " m, east " + r.east_m.toFixed(1) +
-                                  " m (cell " + r.cell_ix + ", " + r.cell_iy + ") · received " +
-                                  fmtT(r.received_s) + " · "));
-  meta.appendChild(el("span", {"class": "age"}));
-  c.appendChild(meta);
+  // the answer first (on a phone it must be on the first screen), then why it was sent and where
   const buttons = el("div", {"class": "buttons"});
   if (r.held) {
     c.appendChild(el("p", {"class": "held-note"}));
@@ -167,6 +170,13 @@ function makeCard(r) {
     buttons.append(yes, no);
   }
   c.appendChild(buttons);
+  c.appendChild(el("p", {"class": "why"}, r.why));
+  const meta = el("p", {"class": "meta"});
+  meta.appendChild(el("span", {}, "taken at north " + r.north_m.toFixed(1) + " m, east " + r.east_m.toFixed(1) +
+                                  " m (cell " + r.cell_ix + ", " + r.cell_iy + ") · received " +
+                                  fmtT(r.received_s) + " · "));
+  meta.appendChild(el("span", {"class": "age"}));
+  c.appendChild(meta);
   c.addEventListener("click", () => select(r.image_id));
   return c;
 }
@@ -210,9 +220,9 @@ function renderCards() {
   for (const [id, entry] of cards) {
     if (!keep.has(id)) { entry.node.remove(); cards.delete(id); }
   }
-  const waiting = state.pending.length;
-  $("question-count").textContent = "(" + waiting + " waiting" + (state.held.length ? ", " +
-    state.held.length + " about to be sent" : "") + ")";
+  const n = state.counts;
+  $("question-count").textContent = "(" + n.waiting + " waiting" + (n.held ? ", " + n.held +
+    " about to be sent" : "") + ")";
   $("empty").hidden = order.length > 0;
   $("empty").textContent = state.ended ? "The mission has ended: nothing more to label."
     : "Nothing to label right now; this page updates by itself.";
@@ -273,6 +283,61 @@ function mapBounds() {
   return {n0: n0 - pad, n1: n1 + pad, e0: e0 - pad, e1: e1 + pad};
 }
 
+// Images taken at one cell (or within a dot of each other) would draw as one dot: each group is laid out
+// on a small ring around its centre, so every image stays visible and clickable. Returns id -> [x, y, n].
+function spread(images, gap) {
+  const groups = new Map();
+  for (const img of images) {
+    const key = (img.cell_ix !== null && img.cell_ix !== undefined) ? img.cell_ix + "," + img.cell_iy
+      : Math.round(img.north_m / gap) + "/" + Math.round(img.east_m / gap);
+    if (!groups.has(key)) groups.set(key, []);
+    groups.get(key).push(img);
+  }
+  const out = new Map();
+  for (const group of groups.values()) {
+    const n = group.length;
+    const cx = group.reduce((s, i) => s + i.east_m, 0) / n, cy = -group.reduce((s, i) => s + i.north_m, 0) / n;
+    const ring = n > 1 ? gap / (2 * Math.sin(Math.PI / n)) : 0;  // neighbours one gap apart
+    group.forEach((img, k) => {
+      const a = 2 * Math.PI * k / n - Math.PI / 2;
+      out.set(img.image_id, n > 1 ? [cx + ring * Math.cos(a), cy + ring * Math.sin(a), n]
+        : [img.east_m, -img.north_m, 1]);
+    });
+  }
+  return out;
+}
+
+// Numbers along the bottom (east, m) and the left (north, m) at every other grid line, and the axes' names.
+function drawAxes(map, b, size, margin, gridM) {
+  const every = gridM > 0 ? gridM * Math.max(1, Math.ceil(size / gridM / 6)) : niceStep(size / 5);  // <= 6 numbers
+  const fs = size / 30;
+  const first = (lo) => Math.ceil((lo + 1e-9) / every) * every;
+  for (let e = first(b.e0); e <= b.e1 + 1e-9; e += every) {
+    const t = svg("text", {"class": "axis", x: e, y: -b.n0 + fs * 1.2, "font-size": fs, "text-anchor": "middle"});
+    t.textContent = String(Math.round(e));
+    map.appendChild(t);
+  }
+  for (let n = first(b.n0); n <= b.n1 + 1e-9; n += every) {
+    const t = svg("text", {"class": "axis", x: b.e0 - fs * 0.4, y: -n + fs * 0.35, "font-size": fs,
+                           "text-anchor": "end"});
+    t.textContent = String(Math.round(n));
+    map.appendChild(t);
+  }
+  const east = svg("text", {"class": "axis", x: (b.e0 + b.e1) / 2, y: -b.n0 + fs * 2.4, "font-size": fs,
+                            "text-anchor": "middle"});
+  east.textContent = "east (m)";
+  const nx = b.e0 - margin * 0.8;
+  const north = svg("text", {"class": "axis", x: nx, y: -(b.n0 + b.n1) / 2, "font-size": fs, "text-anchor": "middle",
+                             transform: "rotate(-90 " + nx + " " + (-(b.n0 + b.n1) / 2) + ")"});
+  north.textContent = "north (m)";
+  map.append(east, north);
+}
+
+function niceStep(x) {
+  const p = Math.pow(10, Math.floor(Math.log10(x)));
+  return [1, 2, 5, 10].map(k => k * p).find(s => s >= x) || 10 * p;
+}
+
 function drawMap() {
   if (!state) return;
   const map = $("map");
@@ -284,8 +349,10 @@ function drawMap() {
   }
   const size = Math.max(b.n1 - b.n0, b.e1 - b.e0);
   const cn = (b.n0 + b.n1) / 2, ce = (b.e0 + b.e1) / 2;
-  // x = east, y = -north: north is up
-  map.setAttribute("viewBox", [ce - size / 2, -(cn + size / 2), size, size].map(v => v.toFixed(2)).join(" "));
+  // x = east, y = -north: north is up; a margin on the left and below for the axes' numbers (metres)
+  const margin = size * 0.17;
+  map.setAttribute("viewBox", [ce - size / 2 - margin, -(cn + size / 2) - margin / 4, size + margin * 1.25,
+                               size + margin * 1.25].map(v => v.toFixed(2)).join(" "));
   const thin = {"vector-effect": "non-scaling-stroke"};
   map.appendChild(svg("rect", {"class": "area", x: b.e0, y: -b.n1, width: b.e1 - b.e0, height: b.n1 - b.n0,
                                "stroke-width": 1, ...thin}));
@@ -298,17 +365,21 @@ function drawMap() {
     for (let e = b.e0 + every; e < b.e1 - 1e-9; e += every)
       map.appendChild(svg("line", {"class": "grid", y1: -b.n0, y2: -b.n1, x1: e, x2: e, "stroke-width": 1, ...thin}));
   }
+  drawAxes(map, b, size, margin, gridM);
   if (state.track.length > 1) {
     const points = state.track.map(([n, e]) => e.toFixed(2) + "," + (-n).toFixed(2)).join(" ");
     map.appendChild(svg("polyline", {"class": "track", points, "stroke-width": 2, ...thin}));
   }
   const r = size / 90;
+  const spots = spread(state.images, 2.6 * r);
   for (const img of state.images) {
     const cls = "img " + img.status.replace(" ", "") + (img.image_id === selectedId ? " selected" : "");
-    const dot = svg("circle", {"class": cls, cx: img.east_m, cy: -img.north_m, r: img.status === "waiting" ? 1.6 * r : r,
+    const [x, y, shared] = spots.get(img.image_id);
+    const dot = svg("circle", {"class": cls, cx: x, cy: y, r: img.status === "waiting" ? 1.6 * r : r,
                                "stroke-width": 1, "data-image-id": img.image_id, ...thin});
     const title = svg("title");
-    title.textContent = "image " + img.image_id + ": " + img.status;
+    title.textContent = "image " + img.image_id + ": " + img.status +
+      (shared > 1 ? " (one of " + shared + " images taken at this cell, drawn side by side)" : "");
     dot.appendChild(title);
     dot.addEventListener("click", () => { if (cards.has(img.image_id)) select(img.image_id); });
     map.appendChild(dot);
@@ -353,15 +424,22 @@ function renderMission() {
     facts($("mission"), [["state", "no report from the vehicle yet", "warn"]]);
     return;
   }
+  const n = state.counts;
   const rows = [["state", m.state, "state " + m.state]];
   if (m.detail) rows.push(["vehicle says", m.detail]);
-  rows.push(["step", String(m.step)]);
+  rows.push(["step", m.step + " (one image taken each step)"]);
+  rows.push(["waiting for your label", n.waiting + (n.waiting === 1 ? " image" : " images") + " at this station" +
+             (n.held ? ", " + n.held + " labelled and about to be sent" : ""), n.waiting ? "warn" : ""]);
   if (m.reward_collected !== undefined) {
-    rows.push(["interesting found", m.reward_collected + " (labelled); the vehicle's model expects " +
-               Number(m.reward_estimated).toFixed(1)],
-              ["labels the vehicle has", String(m.labels_known)],
-              ["requests awaiting a label", String(m.queries_pending), m.queries_pending ? "warn" : ""],
-              ["messages queued for the link", String(m.queue_depth)],
+    rows.push(["interesting cells found", m.reward_collected + " cells you labelled interesting; the vehicle's " +
+               "reward model expects " + Number(m.reward_estimated).toFixed(1) + " interesting cells among all " +
+               "it has seen (the sum of its P(interesting) over them)"],
+              ["labels the vehicle has applied", m.labels_known + (m.labels_known === 1 ? " label" : " labels")],
+              ["vehicle's open requests", n.vehicle_open + " label request" + (n.vehicle_open === 1 ? "" : "s") +
+               " without a label, as the vehicle counted at " + fmtT(n.vehicle_open_at_s) +
+               " (it also counts requests still on the link)"],
+              ["queued for the link", m.queue_depth + " message" + (m.queue_depth === 1 ? "" : "s") +
+               " on the vehicle, waiting for airtime"],
               ["autopilot", m.autopilot_ok ? "ok" : "NOT OK", m.autopilot_ok ? "ok" : "badtext"],
               ["position", "north " + Number(m.north_m).toFixed(1) + " m, east " + Number(m.east_m).toFixed(1) +
                " m, depth " + Number(m.depth_m).toFixed(1) + " m, heading " +
@@ -404,18 +482,28 @@ function renderRecent() {
   $("recent-empty").hidden = items.length > 0;
 }
 
+function renderLinkLine() {
+  const l = state.link;
+  const unacked = l.unacked.length;
+  $("linkline").textContent = "link: vehicle last heard " + (l.vehicle_heard_s === null ? "never"
+    : fmtAge(state.now_s - l.vehicle_heard_s) + " ago") + " · " + l.labels_sent + " labels sent, " +
+    (unacked ? unacked + " not yet acknowledged" : "all acknowledged");
+  $("linkline").className = "linkline " + freshness(l.vehicle_heard_s, 30, 120);
+}
+
 function renderBanners() {
   const w = state.waiting;
+  const n = state.counts;
   $("waiting").hidden = !w;
   if (w) {
-    $("waiting").textContent = "The vehicle is waiting for you: image " + w.image_id + " has waited " +
-      fmtAge(w.age_s) + " (since " + fmtT(w.since_s) + "). It asks for no new image until you answer" +
-      (w.count > 1 ? "; " + w.count + " images are waiting." : ".");
+    $("waiting").textContent = "The vehicle is waiting for you: " + (n.waiting === 1 ? "1 image waits"
+      : n.waiting + " images wait") + " for a label; the oldest, image " + w.image_id + ", for " +
+      fmtAge(w.age_s) + " (since " + fmtT(w.since_s) + "). Its route and next requests depend on your answers.";
   }
   const m = state.mission;
   $("ended").hidden = !state.ended;
   if (state.ended) {
-    const left = state.pending.length;
+    const left = n.waiting;
     $("ended").textContent = "The mission is " + m.state + " (step " + m.step + ", " + fmtT(m.heard_s) +
       "): nothing more to label." + (left ? " " + left + " image" + (left > 1 ? "s were" : " was") +
       " left unlabelled." : "") + (m.detail ? " " + m.detail : "");
@@ -425,12 +513,13 @@ function renderBanners() {
 function render() {
   $("clock").textContent = "mission time t = " + Math.round(state.now_s) + " s · " +
     state.utc.slice(11, 19) + " UTC";
-  $("status").textContent = "operator " + state.operator + " · " + state.pending.length + " waiting · updated " +
+  $("status").textContent = "operator " + state.operator + " · " + state.counts.waiting + " waiting · updated " +
     fmtT(state.now_s);
   $("brief").textContent = state.brief || "No brief was given: label what you would want the vehicle to find " +
     "more of. (Start the station with --brief TEXT to state it here.)";
   $("brief").classList.toggle("none", !state.brief);
   renderBanners();
+  renderLinkLine();
   renderCards();
   drawMap();
   renderMission();
