@@ -8,7 +8,10 @@ log time and plays them at ``--speed`` times the recorded pace:
 * to Foxglove (``--foxglove-port``, the default sink, port 8765): a Foxglove WebSocket
   server (foxglove-sdk) carrying every recorded channel with its schema -- poses, plans,
   camera images and thumbnails, labels, decisions, link statistics, logs. Open Foxglove,
-  "Open connection", ``ws://127.0.0.1:8765``. Playback starts when the first client
+  "Open connection", ``ws://127.0.0.1:8765``. Both names of the protocol are served: the
+  SDK's ``foxglove.sdk.v1`` (current Foxglove, Lichtblick 1.22 and later) and the older
+  ``foxglove.websocket.v1`` (older Foxglove and Lichtblick, the foxglove-websocket Python
+  client), translated at the handshake by :mod:`topside.foxglove_front`. Playback starts when the first client
   subscribes, and the server stays up after the last message until Ctrl-C, so the
   timeline can still be scrubbed;
 * to a topside network (``--connect ENDPOINT``): the vehicle -> topside messages the
@@ -113,12 +116,21 @@ class FoxgloveSink:
                 log.warning("channel %s left out: %s", m.topic, exc)
         try:
             # a backlog for a whole fast replay: the server drops the oldest messages of a client past it
-            self.server = foxglove.start_server(name="corobot replay", host=host, port=port,
+            # the SDK's server on loopback behind a front on the user's port that also takes clients of the
+            # protocol's old name, foxglove.websocket.v1 (topside/foxglove_front.py)
+            self.server = foxglove.start_server(name="corobot replay", host="127.0.0.1", port=0,
                                                 context=self._context, server_listener=Listener(),
                                                 message_backlog_size=BACKLOG_MESSAGES)
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
             raise FaultError(f"cannot serve Foxglove on {host}:{port} (--foxglove-port): {exc}") from None
-        self.port = self.server.port
+        from topside.foxglove_front import SubprotocolFront
+        try:
+            self._front = SubprotocolFront(host, port, self.server.port)
+        except OSError as exc:
+            self.server.stop()
+            raise FaultError(f"cannot serve Foxglove on {host}:{port} (--foxglove-port): "
+                             f"{exc.strerror or exc}") from None
+        self.port = self._front.port
 
     def wait_for_client(self, stop: threading.Event, settle_s: float = 0.5) -> None:
         """Until a client has subscribed and ``settle_s`` passed since its last subscription (a client
@@ -135,6 +147,7 @@ class FoxgloveSink:
             channel.log(m.data, log_time=m.log_time_ns)
 
     def close(self) -> None:
+        self._front.close()
         self.server.stop()
 
 

@@ -9,6 +9,7 @@ topside station over Zenoh.
 from __future__ import annotations
 
 import base64
+import hashlib
 import json
 import os
 import re
@@ -105,16 +106,21 @@ class FoxgloveClient:
     """Just enough of the Foxglove WebSocket protocol (RFC 6455 framing; "advertise", "subscribe", binary
     message data: opcode 1, uint32 subscription id, uint64 log time, payload), on the standard library."""
 
-    def __init__(self, port: int, timeout_s: float = 10.0) -> None:
+    def __init__(self, port: int, timeout_s: float = 10.0, subprotocol: str = "foxglove.sdk.v1") -> None:
         self.sock = socket.create_connection(("127.0.0.1", port), timeout=timeout_s)
         key = base64.b64encode(os.urandom(16)).decode()
         self.sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
                            f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-                           f"Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n").encode())
+                           f"Sec-WebSocket-Protocol: {subprotocol}\r\n\r\n").encode())
         head = b""
         while b"\r\n\r\n" not in head:
             head += self._exact(1)
         assert b" 101 " in head.split(b"\r\n", 1)[0], head
+        # the server chose the protocol the client offered, by the name it offered (RFC 6455 4.1)
+        assert f"sec-websocket-protocol: {subprotocol}".encode() in head.lower(), head
+        expected_accept = base64.b64encode(hashlib.sha1((key + "258EAFA5-E914-47DA-95CA-C5AB0DC85B11").encode())
+                                           .digest())
+        assert b"sec-websocket-accept: " + expected_accept.lower() in head.lower(), head
         self.channels: dict[int, dict] = {}
         self.subscriptions: dict[int, int] = {}
 
@@ -186,7 +192,8 @@ def wait_for_line(proc, pattern: str, timeout_s: float = 60.0) -> re.Match:
     raise AssertionError(f"no line matching {pattern!r} in: {''.join(seen)}")
 
 
-def test_replay_to_a_foxglove_websocket_client_carries_every_channel(mission):
+@pytest.mark.parametrize("subprotocol", ["foxglove.sdk.v1", "foxglove.websocket.v1"])
+def test_replay_to_a_foxglove_websocket_client_carries_every_channel(mission, subprotocol):
     from shared.record import read_record
     recorded: dict[str, int] = {}
     for side in ("vehicle", "topside"):
@@ -196,7 +203,7 @@ def test_replay_to_a_foxglove_websocket_client_carries_every_channel(mission):
     proc = corobot("replay", mission, "--foxglove-port", 0, "--speed", 20)
     try:
         port = int(wait_for_line(proc, r"foxglove: ws://127\.0\.0\.1:(\d+)").group(1))
-        client = FoxgloveClient(port)
+        client = FoxgloveClient(port, subprotocol=subprotocol)  # the old name too: older Foxglove, Lichtblick
         got = client.collect(lambda g: len(g) >= sum(recorded.values()), timeout_s=60)
         client.close()
         advertised = {ch["topic"]: ch for ch in client.channels.values()}
