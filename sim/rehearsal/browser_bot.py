@@ -8,7 +8,8 @@ and then, until rehearse exits, does what a person would: every ``think_s`` wall
 seconds it answers the selected image with the buttons (``answer(image_id)``
 decides; default alternately interesting / not), or leaves it waiting. A
 ``on_tick(pages, state)`` callback sees every page between answers (the
-screenshot script shoots from there). When rehearse has exited, the bot reads
+screenshot script shoots from there); when it returns True the bot stops
+rehearse as Ctrl-C would. When rehearse has exited, the bot reads
 what the page shows: whether the "mission ended" banner is visible, and its text.
 The page keeps its last state after the station stops, so this is what the
 person is left looking at.
@@ -24,6 +25,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -125,8 +127,9 @@ def run(out: Path, rehearse_args: list[str], *, chromium: str | None = None, thi
                 first = next(iter(pages.values()))
                 state = {"clicked": 0, "t0": t0}
                 while proc.poll() is None and time.monotonic() - t0 < timeout_s:
-                    if on_tick is not None:
-                        on_tick(pages, state)
+                    if on_tick is not None and on_tick(pages, state):  # enough: stop rehearse as Ctrl-C does
+                        proc.send_signal(signal.SIGINT)
+                        break
                     card = first.locator("#cards .card.selected[data-status=waiting]")
                     if card.count() and not first.locator("#ended").is_visible():
                         image_id = int(card.first.get_attribute("data-image-id"))

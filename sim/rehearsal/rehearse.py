@@ -63,6 +63,8 @@ WEB_LINGER_S = 3.0
 #: Wall seconds rehearse waits, once the vehicle has exited, for the station's record to hold the end of the
 #: mission (normally already there: the vehicle exits only once topside has acknowledged it).
 FINAL_STATUS_WAIT_S = 10.0
+#: Wall seconds rehearse waits for the vehicle's hub to watch the mission's progress.
+MONITOR_CONNECT_TIMEOUT_S = 120.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -185,7 +187,7 @@ def nobody_labelled(summary: dict, operator: str, console: dict | None = None) -
         logins = (console or {}).get("logins", 0)
         if logins:
             who = (f"a browser logged in to the labelling page {logins} time(s) (first at "
-                   f"{console.get('first_login_utc', '?')} UTC) but gave no label")
+                   f"{console.get('first_login_utc', '?')}) but gave no label")
         else:
             who = "nobody logged in to the labelling page (its link is printed above and in topside.out)"
     elif operator == "manual":
@@ -225,6 +227,8 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
 
 def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list[str]]:
     """The four command lines, as a user would type them (shown in the mission folder's README)."""
+    if getattr(args, "time_scale", None) is None:  # the default for its operator (see resolve_time_scale)
+        resolve_time_scale(args, check_operator(args.operator))
     vehicle_net = f"tcp/127.0.0.1:{free_port()}"
     topside_net = f"tcp/127.0.0.1:{free_port()}"
     mavlink_port = free_port(socket.SOCK_DGRAM)
@@ -397,7 +401,10 @@ class Monitor:
         # With the mission key, only what the vehicle sealed counts (a forged "done" must not end the rehearsal).
         self._verifier = auth.Verifier(load_key_file(key), {auth.Sender.VEHICLE}) if key is not None else None
         # stop (Ctrl-C) is honoured while the vehicle's hub is not up yet (shared.lifecycle.Stopped)
-        self.session = open_session(connect=[endpoint], stop=stop, network="vehicle")
+        # the vehicle's hub is up only once its process has imported everything (numba, scikit-learn): on a
+        # loaded machine that can take longer than a hub's usual 30 s; a process that exits ends the wait (_stop_when)
+        self.session = open_session(connect=[endpoint], stop=stop, network="vehicle",
+                                    connect_timeout_s=MONITOR_CONNECT_TIMEOUT_S)
         self._sub = self.session.declare_subscriber(topics.vehicle_out_all(mission), self._on_sample)
 
     step = property(lambda self: self.progress.step)
@@ -443,8 +450,6 @@ def stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 15.0) -> dic
 def prepare_mission(args: argparse.Namespace, out: Path):
     """(world file, the four command lines): the mission folder written -- world, prior map, keys,
     commands.txt -- as ``rehearse`` and the fault harness (sim/rehearsal/faults.py) both need it."""
-    if args.time_scale is None:
-        resolve_time_scale(args, check_operator(args.operator))
     from sim.world.world_file import resolve_world, save_world
     wf = resolve_world(args.world, cell_size_m=None if args.world.endswith(".npz") else args.cell_size_m)
     world = save_world(out / "world.npz", wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed,
@@ -508,9 +513,11 @@ def run(args: argparse.Namespace) -> int:
             console = ConsoleLinkWatcher(out / "topside.out", interrupted)
         try:
             monitor = Monitor(argvs["vehicle"][argvs["vehicle"].index("--listen") + 1], args.mission,
-                              key=None if args.insecure else (out / "mission.key"), stop=interrupted)
-        except Stopped:  # Ctrl-C before the vehicle's hub was up
-            pass
+                              key=None if args.insecure else (out / "mission.key"),
+                              stop=_stop_when(interrupted, procs))
+        except Stopped:  # Ctrl-C, or a process exited, before the vehicle's hub was up
+            if not interrupted.is_set():
+                print(f"cannot watch the mission: {early_exits(procs, out)}", file=sys.stderr)
         except Exception as exc:  # the vehicle never came up: say why, from its own output
             print(f"cannot watch the mission ({exc}); {early_exits(procs, out) or 'no process exited'}",
                   file=sys.stderr)
@@ -535,6 +542,19 @@ def run(args: argparse.Namespace) -> int:
     if nobody and not set(operator_kinds) & {"web", "manual"}:
         return 1  # a bot that labels nothing is broken; a person who did not label is only reported
     return 0 if summary["ok"] else 1
+
+
+def _stop_when(interrupted: threading.Event, procs: dict) -> threading.Event:
+    """An event set on Ctrl-C or as soon as any process has exited (a thread looks every 0.2 s until then)."""
+    stop = threading.Event()
+
+    def watch() -> None:
+        while not stop.is_set():
+            if interrupted.is_set() or any(p.poll() is not None for p in procs.values()):
+                stop.set()
+            interrupted.wait(0.2)
+    threading.Thread(target=watch, name="rehearse-stop", daemon=True).start()
+    return stop
 
 
 def resolve_time_scale(args: argparse.Namespace, operator_kinds=()) -> str:
