@@ -436,10 +436,13 @@ class WebOperator:
 
     # -- HTTP side (server threads) --------------------------------------
 
-    def state_json(self) -> dict[str, Any]:
-        """Everything the page shows; see the module docstring."""
+    def state_json(self, *, count_visit: bool = False) -> dict[str, Any]:
+        """Everything the page shows; see the module docstring. ``count_visit``: a page's poll (counted in
+        :attr:`visits`, so the rehearsal's summary knows a person was looking)."""
         wall = self.wall_clock()
         with self._lock:
+            if count_visit:
+                self.visits["state_requests"] += 1
             now = self._now
             snap = self.view.snapshot(now)
             items = sorted(self._pending.values(), key=lambda p: (p.request.stamp_s, p.seq), reverse=True)
@@ -761,10 +764,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         if path in ("/", "/index.html"):
             path = "/static/index.html"
         if path == "/api/state":
-            state = self.operator.state_json()
-            with self.operator._lock:
-                self.operator.visits["state_requests"] += 1
-            self._json(200, state)
+            self._json(200, self.operator.state_json(count_visit=True))
         elif (m := _STATIC_PATH.match(path)) and m.group(1) in STATIC_FILES:
             self._send(200, _static(m.group(1)), STATIC_FILES[m.group(1)])
         elif m := _IMAGE_PATH.match(path):

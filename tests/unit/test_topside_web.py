@@ -776,3 +776,26 @@ def test_damaged_records_in_the_data_folder_are_skipped_not_shown(tmp_path):
         state = get_json(op, "/api/state")
     assert state["track"] == [[1.0, 2.0]] and state["mission"]["step"] == 4 and not state["ended"]
     assert state["images"] == [] and [(r["image_id"], r["at_s"]) for r in state["recent"]] == [(1, None)]
+
+
+def test_the_console_records_who_used_it_and_a_restart_counts_on(tmp_path):
+    images = tmp_path / "images"
+    images.mkdir()
+    record = tmp_path / "console-visits.json"
+    with WebOperator(images, port=0, undo_grace_s=0) as op:
+        host = {"Host": f"127.0.0.1:{op.port}"}
+        assert raw(op, "GET", "/?token=wrong-wrong-wrong-wrong", host)[0] == 401
+        assert not record.exists()  # a wrong token is nobody
+        assert raw(op, "GET", f"/?token={op.token}", host)[0] == 303
+        assert json.loads(record.read_text())["logins"] == 1  # written at once: a killed station keeps it
+        ask_stored(op, 1, 10.0)
+        for _ in range(3):
+            get_json(op, "/api/state")
+        assert post(op, {"image_id": 1, "interesting": True})[0] == 200
+    seen = json.loads(record.read_text())
+    assert (seen["logins"], seen["state_requests"], seen["labels_given"]) == (1, 3, 1)
+    assert seen["first_login_utc"] == seen["last_login_utc"] is not None
+    with WebOperator(images, port=0, undo_grace_s=0) as again:
+        assert raw(again, "GET", f"/?token={again.token}", {"Host": f"127.0.0.1:{again.port}"})[0] == 303
+    seen = json.loads(record.read_text())
+    assert seen["logins"] == 2 and seen["labels_given"] == 1
