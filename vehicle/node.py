@@ -192,7 +192,9 @@ class VehicleNode:
         try:
             self.vehicle.hold()
             self._publish(self._telemetry(now_s))
-            self._publish(self._status(now_s, "vehicle node shutting down"))
+            # after the end, the last word keeps saying how the mission ended (the console shows it)
+            ended = f"{self._final['detail']}; " if self.finished and self._final is not None else ""
+            self._publish(self._status(now_s, f"{ended}vehicle node shutting down"))
         finally:
             self.vehicle.shutdown()
 
