@@ -63,8 +63,11 @@ WEB_LINGER_S = 3.0
 #: Wall seconds rehearse waits, once the vehicle has exited, for the station's record to hold the end of the
 #: mission (normally already there: the vehicle exits only once topside has acknowledged it).
 FINAL_STATUS_WAIT_S = 10.0
-#: Wall seconds rehearse waits for the vehicle's hub to watch the mission's progress.
-MONITOR_CONNECT_TIMEOUT_S = 120.0
+#: Wall seconds the simulator, the relay and rehearse's own monitor wait for the hubs they connect to: the
+#: vehicle's is up only once its process has imported everything (numba, scikit-learn), which on a loaded
+#: machine took over 30 s (the processes' usual wait); all four start at once.
+HUB_WAIT_S = 120.0
+MONITOR_CONNECT_TIMEOUT_S = HUB_WAIT_S
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -239,6 +242,7 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
     ack_timeout_s = max(30.0, 3 * round_trip_s)
     return {
         "sim": ["sim", "--world", str(world), "--mission", m, "--connect", vehicle_net,
+                "--connect-timeout-s", str(HUB_WAIT_S),
                 "--mavlink", f"udpout:127.0.0.1:{mavlink_port}", "--time-scale", k,
                 "--state", str(out / "sim-state.json"),
                 "--param", "CRB_TURN_RATE=120", "--param", f"CRB_WP_RADIUS={0.25 * args.cell_size_m}",
@@ -248,7 +252,7 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
                     "--time-scale", k, "--operator", args.operator, "--world", str(world),
                     "--operator-seed", str(args.seed), *topside_operator_flags(args)],
         "link": ["link", "--preset", args.preset, "--mission", m, "--vehicle-connect", vehicle_net,
-                 "--topside-connect", topside_net, "--time-scale", k, "--stats-file", str(out / "link-stats.json"),
+                 "--topside-connect", topside_net, "--connect-timeout-s", str(HUB_WAIT_S), "--time-scale", k, "--stats-file", str(out / "link-stats.json"),
                  *[f"--blackout={b}" for b in getattr(args, "blackout", [])],
                  "--data", str(out / "link")],
         "vehicle": ["vehicle", *vehicle_observation_args(args, out, world), "--mission", m,
