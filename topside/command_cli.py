@@ -39,7 +39,7 @@ from shared.errors import ConfigError, DecodeError, FaultError
 from shared.keyfile import INSECURE_WARNING, mission_key
 from shared.messages import KNOWN_SELECTORS, Ack, OperatorCommand
 from shared.secure_port import Edge, RunInfo, SecurePort, open_run_reply
-from shared.zenoh_config import add_zenoh_arguments
+from shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments
 from topside.config import parse_command
 from topside.station import open_session
 
@@ -55,6 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"for set-selector: the query selector ({', '.join(KNOWN_SELECTORS)})")
     add_mission_argument(parser, default="demo")
     add_zenoh_arguments(parser, side="topside")
+    add_connect_timeout_argument(parser)  # the hub's own timeout, which its error message names
     parser.add_argument("--preset", metavar="PRESET",
                         help="the link preset the mission runs over (corobot link --preset): --timeout-s and "
                              "--repeat-s follow its round trip unless given (link/presets.py link_timing: "
@@ -120,13 +121,14 @@ def resolve_timing(args: argparse.Namespace) -> None:
 
 
 def send_and_wait(cmd: OperatorCommand, *, key: bytes | None, listen=(), connect=(), timeout_wall_s: float = 30.0,
-                  repeat_wall_s: float = 2.0) -> Ack | None:
+                  repeat_wall_s: float = 2.0, connect_timeout_s: float | None = None) -> Ack | None:
     """Publish ``cmd`` until its Ack arrives (returned) or ``timeout_wall_s`` passes (None).
 
     ``key``: the mission key, or None to send unauthenticated (and take any Ack). FaultError if, with a
     key, no station tells the run within ``timeout_wall_s``.
     """
-    session = open_session(listen, connect)
+    session = open_session(listen, connect, **({} if connect_timeout_s is None else
+                                                {"connect_timeout_s": connect_timeout_s}))
     port = None
     try:
         info = None
@@ -181,7 +183,8 @@ def run(args: argparse.Namespace) -> int:
         log.warning(INSECURE_WARNING)
     what = cmd.command.value + (f" {cmd.selector}" if cmd.selector else "")
     ack = send_and_wait(cmd, key=key, listen=args.listen, connect=args.connect,
-                        timeout_wall_s=args.timeout_s / args.time_scale, repeat_wall_s=args.repeat_s / args.time_scale)
+                        timeout_wall_s=args.timeout_s / args.time_scale, repeat_wall_s=args.repeat_s / args.time_scale,
+                        connect_timeout_s=getattr(args, "connect_timeout_s", None))
     if ack is None:
         print(f"corobot command: {what}: no acknowledgement from the vehicle within {args.timeout_s:g} s "
               f"(the command may still arrive)", file=sys.stderr)

@@ -60,7 +60,8 @@ HTTP interface (bound to 127.0.0.1 by default; port 0 picks a free port, logged)
                             or the request's own bytes if the file is missing
     GET  /api/state         {"operator", "brief", "undo_grace_s", "now_s", "utc", "pending": [request...,
                             newest first, each with "why" in words], "held": [label within its grace...],
-                            "recent": [label..., newest first], "waiting": {image_id, since_s, age_s} | null,
+                            "recent": [label..., newest first], "waiting": {image_id, since_s, age_s, count} | null,
+                            "counts": {waiting, held, vehicle_open, vehicle_open_at_s} (see waiting_counts),
                             "mission": {state, step, ...} | null, "ended", "link": {...}, "area",
                             "track": [[north_m, east_m]...], "images": [{image_id, north_m, east_m, status}...]}
     POST /api/label         {"image_id": int, "interesting": bool} -> 200 {"ok": true, "send_in_s": ...}
@@ -238,6 +239,9 @@ class WebOperator:
         self._thread: threading.Thread | None = None
         self._closed = False
         self._restored = False
+        # who used the console: the rehearsal's summary says whether a person was there (console-visits.json)
+        self.visits: dict[str, Any] = {"logins": 0, "first_login_utc": None, "last_login_utc": None,
+                                       "state_requests": 0, "labels_given": 0}
 
     # -- lifecycle -------------------------------------------------------
 
@@ -275,6 +279,14 @@ class WebOperator:
             return
         self._restored = True
         from topside.store import Store, read_telemetry
+
+        try:  # a restarted station counts on from its record of visitors
+            earlier = json.loads((self.data_dir / "console-visits.json").read_text())
+            if isinstance(earlier, dict):
+                self.visits.update({k: v for k, v in earlier.items() if k in self.visits
+                                    and isinstance(v, type(self.visits[k]) if self.visits[k] is not None else str)})
+        except (OSError, ValueError):
+            pass
 
         try:
             loaded = Store(self.data_dir).load()  # read-only
@@ -345,8 +357,32 @@ class WebOperator:
             host = "127.0.0.1"
         return f"http://{host}:{self.port}/"
 
+    def note_login(self) -> None:
+        """A browser logged in (the token link was opened): counted, and written at once."""
+        with self._lock:
+            utc = _utc_now()
+            self.visits["logins"] += 1
+            self.visits["first_login_utc"] = self.visits["first_login_utc"] or utc
+            self.visits["last_login_utc"] = utc
+        self.write_visits()
+
+    def write_visits(self) -> None:
+        """``<data>/console-visits.json``: logins, page updates served and labels given (a small file,
+        rewritten whole; a failure to write only costs the summary's verdict)."""
+        with self._lock:
+            text = json.dumps(self.visits, indent=1) + "\n"
+        try:
+            self.data_dir.mkdir(parents=True, exist_ok=True)
+            tmp = self.data_dir / "console-visits.json.tmp"
+            tmp.write_text(text)
+            tmp.replace(self.data_dir / "console-visits.json")
+        except OSError as exc:
+            log.warning("web operator: cannot write %s (%s)", self.data_dir / "console-visits.json", exc)
+
     def close(self) -> None:
         """Stop the server and its thread (idempotent). Labels still held (within their grace) are not sent."""
+        if not self._closed and self._server is not None:
+            self.write_visits()
         self._closed = True
         server, self._server = self._server, None
         if server is not None:
@@ -401,10 +437,13 @@ class WebOperator:
 
     # -- HTTP side (server threads) --------------------------------------
 
-    def state_json(self) -> dict[str, Any]:
-        """Everything the page shows; see the module docstring."""
+    def state_json(self, *, count_visit: bool = False) -> dict[str, Any]:
+        """Everything the page shows; see the module docstring. ``count_visit``: a page's poll (counted in
+        :attr:`visits`, so the rehearsal's summary knows a person was looking)."""
         wall = self.wall_clock()
         with self._lock:
+            if count_visit:
+                self.visits["state_requests"] += 1
             now = self._now
             snap = self.view.snapshot(now)
             items = sorted(self._pending.values(), key=lambda p: (p.request.stamp_s, p.seq), reverse=True)
@@ -418,13 +457,15 @@ class WebOperator:
                 img["status"] = ("held" if iid in self._held else "waiting" if iid in self._pending else
                                  "unlabelled" if img["interesting"] is None else
                                  "interesting" if img["interesting"] else "not interesting")
+        counts = waiting_counts(pending, held, snap["mission"])
         waiting = None
         if pending and not snap["ended"]:
             oldest = min(pending, key=lambda p: p["received_s"])
             waiting = {"image_id": oldest["image_id"], "since_s": oldest["received_s"], "age_s": oldest["age_s"],
-                       "count": len(pending)}
+                       "count": counts["waiting"]}
         return {"operator": self.name, "brief": self.brief, "undo_grace_s": self.undo_grace_s, "now_s": now,
-                "utc": _utc_now(), "pending": pending, "held": held, "recent": recent, "waiting": waiting, **snap}
+                "utc": _utc_now(), "pending": pending, "held": held, "recent": recent, "waiting": waiting,
+                "counts": counts, **snap}
 
     def _recent_json(self) -> list[dict[str, Any]]:
         """Labels given, newest first: held ones (undoable), then those handed to the station (caller holds the lock)."""
@@ -464,6 +505,7 @@ class WebOperator:
             p = self._pending.pop(image_id)
             utc = _utc_now()
             self._held[image_id] = _Held(p, interesting, self._now, utc, self.wall_clock() + self.undo_grace_s)
+            self.visits["labels_given"] += 1
         log.info("web operator: image %d labelled %s (sent in %g s unless undone)", image_id, _verdict(interesting),
                  self.undo_grace_s)
         return {"ok": True, "image_id": image_id, "interesting": interesting, "send_in_s": self.undo_grace_s}
@@ -519,6 +561,20 @@ def read_token_file(path: Path | str) -> str:
     return token
 
 
+
+
+def waiting_counts(pending: list, held: list, mission: dict[str, Any] | None) -> dict[str, Any]:
+    """The one source of every "waiting" number the page shows (banner, list, header, mission panel).
+
+    ``waiting``: images at this station with no label yet (the cards with buttons); ``held``: labelled,
+    still undoable, not yet sent. ``vehicle_open``: the vehicle's own count of its requests without a
+    label, as of its last telemetry (heard at ``vehicle_open_at_s``, station time) -- another quantity, which
+    also counts requests still on the link or lost, so the page names it apart and never as "waiting".
+    """
+    vehicle_open = mission.get("queries_pending") if mission else None
+    return {"waiting": len(pending), "held": len(held),
+            "vehicle_open": vehicle_open if isinstance(vehicle_open, int) else None,
+            "vehicle_open_at_s": mission.get("telemetry_heard_s") if isinstance(vehicle_open, int) else None}
 
 
 def _request_json(p: _Pending, now: float) -> dict[str, Any]:
@@ -697,6 +753,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             raise _HTTPError(401, "wrong token: open the link the station printed on its console "
                                   "(\"web operator: to label images, open ...?token=...\")")
         cookie = f"{op.cookie_name}={op.token}; Path=/; HttpOnly; SameSite=Strict"
+        op.note_login()
         self._send(303, b"", "text/plain; charset=utf-8", {"Location": "/", "Set-Cookie": cookie})
         return True
 
@@ -712,7 +769,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         if path in ("/", "/index.html"):
             path = "/static/index.html"
         if path == "/api/state":
-            self._json(200, self.operator.state_json())
+            self._json(200, self.operator.state_json(count_visit=True))
         elif (m := _STATIC_PATH.match(path)) and m.group(1) in STATIC_FILES:
             self._send(200, _static(m.group(1)), STATIC_FILES[m.group(1)])
         elif m := _IMAGE_PATH.match(path):

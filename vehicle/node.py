@@ -13,6 +13,14 @@ Theory of operation: :class:`VehicleNode` owns the mission loop. Each call of
    the labels applied, and send the vehicle the next waypoints;
 3. publish telemetry and heartbeats on their periods.
 
+The final status is repeated until topside acknowledges it: on DONE or ABORTED the
+node sends its MissionStatus again every ``final_status_repeat_s`` until an
+``Ack(acked_type="MissionStatus", acked_id=<final step>)`` arrives or
+``final_status_timeout_s`` has passed (:meth:`VehicleNode.final_status_settled`).
+The status queue is newest-first and the link does not retry it, so a process that
+exits right after sending "done" (``--exit-when-done``) could otherwise leave the
+station -- and the person at its console -- believing the mission still runs.
+
 States: IDLE (waiting for START) -> RUNNING <-> PAUSED (operator) / HOLD
 (autopilot heartbeat lost: the vehicle is told to hold, and the mission resumes
 by itself when the autopilot returns) -> DONE (all steps) or ABORTED.
@@ -120,6 +128,8 @@ class VehicleNodeConfig:
     plan_every_steps: int = 1  # send the autopilot a new plan every N steps (mission uploads: one per primitive)
     autostart: bool = True  # False: wait for an operator START
     exit_when_done: bool = False
+    final_status_repeat_s: float = 5.0  # DONE/ABORTED is sent again this often until topside acknowledges it
+    final_status_timeout_s: float = 120.0  # ... or until this long has passed (then the process may exit anyway)
     seed: int = 0
     pose_window_s: float = 120.0  # mission seconds of pose history kept to place camera images
     pose_max_gap_s: float = 2.0  # no position report for longer than this: images in the gap are refused
@@ -134,7 +144,8 @@ class VehicleNodeConfig:
             raise ConfigError("mission_id", str(exc)) from None
         for name in ("n_steps", "step_period_s", "thumbnail_bytes", "request_timeout_s", "request_ack_timeout_s",
                      "telemetry_period_s",
-                     "heartbeat_period_s", "waypoints_ahead", "plan_every_steps", "pose_window_s", "pose_max_gap_s"):
+                     "heartbeat_period_s", "waypoints_ahead", "plan_every_steps", "pose_window_s", "pose_max_gap_s",
+                     "final_status_repeat_s", "final_status_timeout_s"):
             positive(name, getattr(self, name))
         ExecutiveConfig(selector=self.selector).validate()
 
@@ -177,6 +188,8 @@ class VehicleNode:
         self.camera_refusals: dict[str, int] = {}
         self._last_pose_s: float | None = None
         self._bad_image_kinds: set[str] = set()
+        # the final status until topside acknowledges it: {"first_s", "next_s", "acked", "detail"}; None before
+        self._final: dict | None = None
 
     # ------------------------------------------------------------ lifecycle
     def setup(self, now_s: float) -> None:
@@ -196,18 +209,44 @@ class VehicleNode:
             self.state = TRANSITIONS[(MissionState.IDLE, event)]
         log.info("mission %s: %s", self.state.value, detail)
         self._publish(self._status(now_s, detail))
+        if self.finished:
+            self._arm_final(now_s, detail)
 
     def shutdown(self, now_s: float) -> None:
         try:
             self.vehicle.hold()
             self._publish(self._telemetry(now_s))
-            self._publish(self._status(now_s, "vehicle node shutting down"))
+            # after the end, the last word keeps saying how the mission ended (the console shows it)
+            ended = f"{self._final['detail']}; " if self.finished and self._final is not None else ""
+            self._publish(self._status(now_s, f"{ended}vehicle node shutting down"))
         finally:
             self.vehicle.shutdown()
 
     @property
     def finished(self) -> bool:
         return is_final(self.state)
+
+    def final_status_settled(self, now_s: float) -> bool:
+        """True once the mission has ended and topside acknowledged its final status, or
+        ``final_status_timeout_s`` passed without (a process may then exit: nothing more it can say)."""
+        f = self._final
+        if not self.finished or f is None:
+            return False
+        return f["acked"] or now_s - f["first_s"] >= self.config.final_status_timeout_s
+
+    def _arm_final(self, now_s: float, detail: str) -> None:
+        self._final = {"first_s": now_s, "next_s": now_s + self.config.final_status_repeat_s, "acked": False,
+                       "detail": detail}
+
+    def _repeat_final(self, now_s: float) -> None:
+        """Send the final status again while it is unacknowledged and within its timeout."""
+        f = self._final
+        if f is None or f["acked"] or not self.finished or now_s < f["next_s"]:
+            return
+        if now_s - f["first_s"] >= self.config.final_status_timeout_s:
+            return
+        f["next_s"] = now_s + self.config.final_status_repeat_s
+        self._publish(self._status(now_s, f["detail"]))
 
     # ----------------------------------------------------------------- step
     def step(self, now_s: float) -> None:
@@ -235,6 +274,7 @@ class VehicleNode:
             self.next_step_s += self.config.step_period_s
             if self.next_step_s < now_s:  # fell behind (slow step): do not try to catch up in a burst
                 self.next_step_s = now_s + self.config.step_period_s
+        self._repeat_final(now_s)
         if now_s >= self._next_telemetry_s:
             self._publish(self._telemetry(now_s))
             self._next_telemetry_s = now_s + self.config.telemetry_period_s
@@ -392,6 +432,9 @@ class VehicleNode:
         elif isinstance(msg, Ack):
             if msg.acked_type == "LabelRequest":
                 self._unacked_requests.pop(msg.acked_id, None)
+            elif msg.acked_type == "MissionStatus" and self._final is not None and self.finished \
+                    and msg.acked_id == self.step_index:
+                self._final["acked"] = True  # topside has the end of the mission
         elif isinstance(msg, Heartbeat):
             pass  # topside is alive
         else:
@@ -484,6 +527,8 @@ class VehicleNode:
         self.state = state
         log.info("mission %s at step %d: %s", state.value, self.step_index, detail)
         self._publish(self._status(now_s, detail))
+        if self.finished:
+            self._arm_final(now_s, detail)
 
     def _status(self, now_s: float, detail: str) -> MissionStatus:
         return MissionStatus(mission_id=self.config.mission_id, stamp_s=now_s, state=self.state,
