@@ -170,7 +170,8 @@ def _coerce_blackouts(value: Any) -> tuple[tuple[float, float], ...]:
 
 
 # Corobot's message classes, one per topic kind (shared.topics.Kind).
-# Priorities: command > ack > label > status > label_request > telemetry > heartbeat.
+# Priorities: command > ack > label > detail_request > status > label_request > refinement
+#             > telemetry > heartbeat.
 #
 # label_request (vehicle -> topside, a ~300 B thumbnail + metadata) is *not*
 # reliable. The vehicle learns it arrived when the label comes back, and the
@@ -196,6 +197,16 @@ def _coerce_blackouts(value: Any) -> tuple[tuple[float, float], ...]:
 # newest-first with two slots (the latest state and the one before it, e.g.
 # "aborted" after "running"), above label_request: a state change is what the
 # operator must see first, and Telemetry repeats the state anyway, so no acks.
+#
+# detail_request (topside -> vehicle, "more detail of image 17": ~20 bytes) is
+# reliable and FIFO, just below label: it is the operator asking, but a label
+# is what the mission learns from. refinement (vehicle -> topside, <= ~1 kB of
+# residual image the operator asked for) goes when the link has room: below
+# label_request (a fresh question beats more of an old one) and above
+# telemetry, whose growth (0.02/s for at most its 30 s TTL) never reaches it.
+# It is reliable (a layer builds on the one before: a lost layer would make
+# every later one useless) with few retries and one queued per image at a time
+# is enough (max_len 4: the operator asks for a few images, not a stream).
 DEFAULT_QUEUES: dict[str, QueueConfig] = {
     "command": QueueConfig(priority=10.0, priority_growth_per_s=0.1, ttl_s=600.0, order="fifo",
                            max_len=16, ack_required=True, max_retries=10),
@@ -211,4 +222,8 @@ DEFAULT_QUEUES: dict[str, QueueConfig] = {
                        max_len=32, ack_required=False),
     "status": QueueConfig(priority=5.0, priority_growth_per_s=0.05, ttl_s=600.0, order="newest_first",
                           max_len=2, ack_required=False),
+    "detail_request": QueueConfig(priority=7.0, priority_growth_per_s=0.05, ttl_s=600.0, order="fifo",
+                                  max_len=8, ack_required=True, max_retries=10),
+    "refinement": QueueConfig(priority=3.0, priority_growth_per_s=0.0, ttl_s=1800.0, order="fifo",
+                              max_len=4, ack_required=True, max_retries=5),
 }

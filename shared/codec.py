@@ -56,7 +56,9 @@ from shared.messages import (
     FieldSpec,
     Heartbeat,
     Label,
+    DetailRequest,
     LabelRequest,
+    Refinement,
     Message,
     MissionState,
     MissionStatus,
@@ -83,6 +85,8 @@ TYPE_TAGS: dict[type, int] = {
     MissionStatus: 6,
     OperatorCommand: 7,
     CameraImage: 8,
+    DetailRequest: 9,
+    Refinement: 10,
 }
 TAG_TYPES: dict[int, type] = {tag: cls for cls, tag in TYPE_TAGS.items()}
 _NAME_TYPES: dict[str, type] = {cls.__name__: cls for cls in TYPE_TAGS}

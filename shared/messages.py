@@ -30,7 +30,11 @@ Invariants
   digit or ``_`` (it is also a Zenoh key chunk, a file name and a log column).
 * Names (``operator``, ``node``, ``selector``) are 1-64 printable chars;
   ``MissionStatus.detail`` is 0-256 printable chars (newline and tab allowed).
-* ``LabelRequest.jpeg`` is 2 B - 64 KiB and starts with the JPEG SOI marker.
+* ``LabelRequest.jpeg`` is 2 B - 64 KiB and starts with the JPEG SOI marker, or is a
+  WebP (``RIFF....WEBP``): the thumbnail codec chooses (vehicle/thumbnail.py); the
+  field keeps its name so the wire stays as it was.
+* ``Refinement.layer_data`` is 2 B - 64 KiB of JPEG or WebP; ``DetailRequest.layer`` and
+  ``Refinement.layer`` are 1..:data:`LAYERS_MAX` (layer 0 is the LabelRequest's thumbnail).
 * ``LabelRequest.topics`` (z) is ``None`` or 1-256 values, each in [0, 1].
 """
 
@@ -47,10 +51,10 @@ from typing import Any, Callable, ClassVar, NamedTuple
 __all__ = [
     "MissionState", "CommandKind", "KNOWN_SELECTORS",
     "LabelRequest", "Label", "Ack", "Telemetry", "Heartbeat", "MissionStatus",
-    "OperatorCommand", "Message", "MESSAGE_TYPES", "MESSAGE_TYPE_NAMES",
+    "OperatorCommand", "DetailRequest", "Refinement", "Message", "MESSAGE_TYPES", "MESSAGE_TYPE_NAMES",
     "FieldSpec", "field_specs", "message_id", "ack_for", "check_mission_id",
     "MISSION_ID_MAX_CHARS", "NAME_MAX_CHARS", "DETAIL_MAX_CHARS", "JPEG_MAX_BYTES",
-    "TOPICS_MAX_LEN", "INT_MAX", "FLOAT32_ABS_MAX",
+    "TOPICS_MAX_LEN", "INT_MAX", "FLOAT32_ABS_MAX", "LAYERS_MAX",
 ]
 
 
@@ -85,6 +89,7 @@ DETAIL_MAX_CHARS = 256
 JPEG_MAX_BYTES = 64 * 1024
 RGB_MAX_BYTES = 256 * 256 * 3
 TOPICS_MAX_LEN = 256
+LAYERS_MAX = 4  # refinements per image (shared.imagelayers.MAX_LAYERS)
 INT_MAX = 2**63 - 1
 #: float32-carried fields must be within this magnitude (float32 max is ~3.4e38).
 #: A power of two, so it is exactly a float32 and rounding never crosses it.
@@ -217,14 +222,32 @@ def check_detail(value: Any) -> str:
 
 
 def check_jpeg(value: Any) -> bytes:
+    """A thumbnail: JPEG (SOI marker ffd8) or WebP (RIFF....WEBP), at most 64 KiB."""
     if not isinstance(value, (bytes, bytearray, memoryview)):
         raise ValueError(f"expected JPEG bytes, got {_show(value)}")
     b = bytes(value)
     if len(b) > JPEG_MAX_BYTES:
         raise ValueError(f"expected at most {JPEG_MAX_BYTES} bytes, got {len(b)}")
-    if not b.startswith(b"\xff\xd8"):
-        raise ValueError(f"expected JPEG bytes starting with the SOI marker ffd8, got {_show(b)}")
+    if not (b.startswith(b"\xff\xd8") or (len(b) >= 12 and b[:4] == b"RIFF" and b[8:12] == b"WEBP")):
+        raise ValueError(f"expected JPEG bytes starting with the SOI marker ffd8 (or a RIFF WEBP image), "
+                         f"got {_show(b)}")
     return b
+
+
+def check_layer(value: Any) -> int:
+    """A refinement layer number, 1..LAYERS_MAX."""
+    v = check_int(value)
+    if not 1 <= v <= LAYERS_MAX:
+        raise ValueError(f"expected a layer number 1-{LAYERS_MAX}, got {v}")
+    return v
+
+
+def check_bytes_budget(value: Any) -> int:
+    """A byte budget for one refinement layer: 64..JPEG_MAX_BYTES."""
+    v = check_int(value)
+    if not 64 <= v <= JPEG_MAX_BYTES:
+        raise ValueError(f"expected a byte budget of 64-{JPEG_MAX_BYTES}, got {v}")
+    return v
 
 
 def check_rgb(value: Any) -> bytes:
@@ -570,11 +593,86 @@ class CameraImage(_Validated):
                              f"{self.width_px * self.height_px * 3} bytes, got {len(self.rgb)}")
 
 
-Message = LabelRequest | Label | Ack | Telemetry | Heartbeat | MissionStatus | OperatorCommand | CameraImage
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DetailRequest(_Validated):
+    """Topside -> vehicle: "more detail of image ``image_id``": send refinement ``layer``.
+
+    The station has layers ``0 .. layer-1`` of the image (0 is the request's
+    thumbnail); ``max_bytes`` bounds the layer's encoded size. It changes what
+    the vehicle sends, so it is authenticated like a label. ``request_id`` is
+    ``image_id * 16 + layer``: one id per (image, layer), so a resend is
+    recognised (:func:`detail_request_id`).
+    """
+
+    mission_id: str
+    image_id: int
+    layer: int
+    max_bytes: int
+    stamp_s: float
+
+    _SPECS: ClassVar[tuple[FieldSpec, ...]] = (
+        _MISSION(),
+        _spec("image_id", check_int, "uint"),
+        _spec("layer", check_layer, "uint"),
+        _spec("max_bytes", check_bytes_budget, "uint"),
+        _STAMP(),
+    )
+
+    @property
+    def request_id(self) -> int:
+        return detail_request_id(self.image_id, self.layer)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Refinement(_Validated):
+    """Vehicle -> topside: refinement layer ``layer`` of image ``image_id`` (see shared/imagelayers.py).
+
+    ``layer_data`` is a residual image (JPEG or WebP) coded against layers
+    ``0 .. layer-1``; ``width_px`` x ``height_px`` is the picture's size once it
+    is applied. It means nothing on its own: applied to another image, or
+    out of order, it makes garbage, so the station applies it only on top of
+    exactly the layers before it.
+    """
+
+    mission_id: str
+    image_id: int
+    layer: int
+    stamp_s: float
+    width_px: int
+    height_px: int
+    layer_data: bytes
+
+    _SPECS: ClassVar[tuple[FieldSpec, ...]] = (
+        _MISSION(),
+        _spec("image_id", check_int, "uint"),
+        _spec("layer", check_layer, "uint"),
+        _STAMP(),
+        _spec("width_px", check_int, "uint"),
+        _spec("height_px", check_int, "uint"),
+        _spec("layer_data", check_jpeg, "bin"),
+    )
+
+    def _check_together(self) -> None:
+        if not (1 <= self.width_px <= 1024 and 1 <= self.height_px <= 1024):
+            raise ValueError(f"Refinement.width_px: expected a picture of 1-1024 px a side, got "
+                             f"{self.width_px}x{self.height_px}")
+
+    @property
+    def request_id(self) -> int:
+        return detail_request_id(self.image_id, self.layer)
+
+
+def detail_request_id(image_id: int, layer: int) -> int:
+    """The id an (image, layer) pair's DetailRequest and Refinement share: ``image_id * 16 + layer``."""
+    return image_id * 16 + layer
+
+
+Message = (LabelRequest | Label | Ack | Telemetry | Heartbeat | MissionStatus | OperatorCommand | CameraImage
+           | DetailRequest | Refinement)
 
 #: Every message type, in type-tag order (see shared/codec.py TYPE_TAGS).
 MESSAGE_TYPES: tuple[type, ...] = (LabelRequest, Label, Ack, Telemetry, Heartbeat,
-                                   MissionStatus, OperatorCommand, CameraImage)
+                                   MissionStatus, OperatorCommand, CameraImage, DetailRequest, Refinement)
 MESSAGE_TYPE_NAMES: tuple[str, ...] = tuple(t.__name__ for t in MESSAGE_TYPES)
 
 _ID_FIELD = {
@@ -586,6 +684,8 @@ _ID_FIELD = {
     MissionStatus: "step",
     OperatorCommand: "command_id",
     CameraImage: "image_id",
+    DetailRequest: "request_id",
+    Refinement: "request_id",
 }
 
 for _t in MESSAGE_TYPES:  # the spec tables must mirror the dataclass fields exactly

@@ -21,8 +21,8 @@ to ``topside/out`` (that would bypass the link), and the relay subscribes only t
 ``*/out/*``, so no message can be relayed twice.
 
 Kinds and which way they go (:data:`VEHICLE_TO_TOPSIDE`, :data:`TOPSIDE_TO_VEHICLE`):
-``label_request``, ``telemetry``, ``status`` go up; ``label``, ``command`` go
-down; ``ack`` and ``heartbeat`` go both ways. Asking for a key that sends a kind
+``label_request``, ``telemetry``, ``status``, ``refinement`` go up; ``label``,
+``command``, ``detail_request`` go down; ``ack`` and ``heartbeat`` go both ways. Asking for a key that sends a kind
 the wrong way raises ValueError -- that is a wiring bug, not a feature.
 
 Mission ids are 1-32 chars of ``[A-Za-z0-9_.-]``, not starting with ``.`` or
@@ -38,11 +38,13 @@ from typing import Any, NamedTuple
 
 from shared.messages import (
     Ack,
+    DetailRequest,
     Heartbeat,
     Label,
     LabelRequest,
     MissionStatus,
     OperatorCommand,
+    Refinement,
     Telemetry,
     check_mission_id,
 )
@@ -50,6 +52,7 @@ from shared.messages import (
 __all__ = [
     "ROOT", "ALL_MISSIONS", "VEHICLE", "TOPSIDE", "ONBOARD", "OUT", "IN", "Kind",
     "LABEL_REQUEST", "LABEL", "ACK", "TELEMETRY", "HEARTBEAT", "STATUS", "COMMAND",
+    "DETAIL_REQUEST", "REFINEMENT",
     "VEHICLE_TO_TOPSIDE", "TOPSIDE_TO_VEHICLE", "KIND_OF_TYPE", "CAMERA_IMAGE", "CAMERA_REQUEST",
     "vehicle_out", "topside_in", "topside_out", "vehicle_in",
     "vehicle_out_all", "topside_in_all", "topside_out_all", "vehicle_in_all",
@@ -79,6 +82,8 @@ class Kind(enum.StrEnum):
     HEARTBEAT = "heartbeat"
     STATUS = "status"
     COMMAND = "command"
+    DETAIL_REQUEST = "detail_request"
+    REFINEMENT = "refinement"
 
 
 LABEL_REQUEST = Kind.LABEL_REQUEST
@@ -88,9 +93,11 @@ TELEMETRY = Kind.TELEMETRY
 HEARTBEAT = Kind.HEARTBEAT
 STATUS = Kind.STATUS
 COMMAND = Kind.COMMAND
+DETAIL_REQUEST = Kind.DETAIL_REQUEST  # "more detail of this image, please" (topside -> vehicle)
+REFINEMENT = Kind.REFINEMENT  # the further bytes of an image (vehicle -> topside)
 
-VEHICLE_TO_TOPSIDE: frozenset[Kind] = frozenset({LABEL_REQUEST, TELEMETRY, STATUS, ACK, HEARTBEAT})
-TOPSIDE_TO_VEHICLE: frozenset[Kind] = frozenset({LABEL, COMMAND, ACK, HEARTBEAT})
+VEHICLE_TO_TOPSIDE: frozenset[Kind] = frozenset({LABEL_REQUEST, TELEMETRY, STATUS, ACK, HEARTBEAT, REFINEMENT})
+TOPSIDE_TO_VEHICLE: frozenset[Kind] = frozenset({LABEL, COMMAND, ACK, HEARTBEAT, DETAIL_REQUEST})
 
 #: Which kind (key) carries each message type.
 KIND_OF_TYPE: dict[type, Kind] = {
@@ -101,6 +108,8 @@ KIND_OF_TYPE: dict[type, Kind] = {
     Heartbeat: HEARTBEAT,
     MissionStatus: STATUS,
     OperatorCommand: COMMAND,
+    DetailRequest: DETAIL_REQUEST,
+    Refinement: REFINEMENT,
 }
 
 #: Onboard-only kinds (two chunks: ``camera/image``).

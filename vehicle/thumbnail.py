@@ -1,10 +1,32 @@
-"""JPEG thumbnails sized for the link.
+"""Thumbnails sized for the link, and refinements of them on request.
 
 Theory of operation
 -------------------
-The full image stays onboard; the operator gets the best JPEG that fits a
-byte budget. :func:`fit_thumbnail` walks candidates from best to worst and
-returns the first that fits:
+The full image stays onboard; the operator gets the best image that fits a
+byte budget, and on request further layers that refine it
+(:mod:`shared.imagelayers` says how a layer applies).
+
+**What the vehicle sends** (:func:`fit_best_thumbnail`, chosen by measurement,
+see docs/results.md "Thumbnails the operator can judge"): every candidate
+format (WebP, JPEG), colour or grey, and side (the image halved while the
+short side >= ``min_side_px``) is encoded at the highest quality that fits the
+budget; the candidate whose picture, scaled back to the image's size, is
+closest to the image (RMS error over the RGB pixels) wins. At 300 B WebP wins
+every image we measured: its container costs 20-30 bytes where a JPEG's
+headers cost ~150, so WebP affords a picture two to four times the side. AVIF
+(Pillow reads and writes it) loses: its container (ftyp, meta, iloc, ...) is
+~250 bytes, leaving nothing for the picture at these budgets.
+
+**Refinements** (:func:`fit_refinement`): the residual between the image (at
+a side >= the picture's) and what the operator has, coded the same way (format,
+colour/grey, side, quality searched; least RMS error wins) within the layer's
+byte budget. The vehicle composes the layers it sent exactly as the station
+does, so each layer corrects what the station really shows.
+
+**The legacy JPEG thumbnail** (:func:`fit_thumbnail`, :func:`encode_thumbnail`;
+kept unchanged for the in-process study, whose link timing depends on it, and
+as "today's thumbnail" the benchmark compares with) walks candidates from best
+to worst and returns the first that fits:
 
     colour, full size,  quality 95, 90, ..., 10, 5, 1
     colour, half size,  ...   (halving while the short side >= min_side_px)
@@ -46,7 +68,13 @@ from PIL import Image, UnidentifiedImageError
 QUALITIES = (95, 90, 85, 80, 75, 70, 65, 60, 55, 50, 45, 40, 35, 30, 25, 20, 15, 10, 5, 1)
 MAX_DECODED_PIXELS = 4096 * 4096  # refuse decompression bombs from the link
 
-__all__ = ["Thumbnail", "decode_thumbnail", "encode_thumbnail", "fit_thumbnail"]
+__all__ = ["Thumbnail", "Layer", "decode_thumbnail", "encode_thumbnail", "fit_thumbnail", "fit_best_thumbnail",
+           "fit_refinement", "FORMATS"]
+
+#: Candidate formats of the best thumbnail and of refinement layers (see the module docstring).
+FORMATS = ("webp", "jpeg")
+_WEBP_QUALITY = (1, 100)
+_GOOD_ENOUGH_QUALITY = 90  # a side that fits at this quality or better: smaller sides are not tried
 
 
 @dataclass(frozen=True)
@@ -58,6 +86,8 @@ class Thumbnail:
     width_px: int
     height_px: int
     grayscale: bool
+    format: str = "jpeg"
+    rms_error: float | None = None  # of the picture scaled back to the image's size (0..255), when measured
 
 
 @lru_cache(maxsize=None)
@@ -157,3 +187,134 @@ def decode_thumbnail(data: bytes) -> np.ndarray:
         raise ValueError(f"not a JPEG thumbnail: {exc}") from None
     except (UnidentifiedImageError, OSError, SyntaxError, Image.DecompressionBombError) as exc:
         raise ValueError(f"not a JPEG thumbnail: {exc}") from None
+
+
+# --------------------------------------------------------------------------
+# The best thumbnail and its refinements (chosen by measured error)
+# --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Layer:
+    """One refinement layer: its bytes and the picture's size once it is applied."""
+
+    data: bytes
+    width_px: int
+    height_px: int
+    format: str
+    grayscale: bool
+    quality: int
+    rms_error: float  # of the refined picture scaled back to the image's size
+
+
+def _encode_any(img: Image.Image, fmt: str, quality: int) -> bytes:
+    if fmt == "jpeg":
+        return _encode(img, max(1, min(95, quality)))
+    buf = io.BytesIO()
+    img.save(buf, "WEBP", quality=quality, method=6)  # method 6: the slowest, smallest (ms at these sizes)
+    return buf.getvalue()
+
+
+def _highest_fitting(img: Image.Image, fmt: str, max_bytes: int) -> tuple[int, bytes] | None:
+    """(quality, bytes) of the highest quality whose encoding fits, by bisection (size grows with quality)."""
+    lo, hi = _WEBP_QUALITY if fmt == "webp" else (1, 95)
+    data = _encode_any(img, fmt, lo)
+    if len(data) > max_bytes:
+        return None
+    best = (lo, data)
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        data = _encode_any(img, fmt, mid)
+        if len(data) <= max_bytes:
+            best, lo = (mid, data), mid
+        else:
+            hi = mid - 1
+    return best
+
+
+def _rms(picture: np.ndarray, rgb: np.ndarray) -> float:
+    from shared.imagelayers import resize
+    up = resize(picture, rgb.shape[0], rgb.shape[1])
+    return float(np.sqrt(np.mean((np.clip(up, 0, 255) - rgb.astype(np.float32)) ** 2)))
+
+
+def _check(rgb: np.ndarray, max_bytes: int) -> np.ndarray:
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or min(rgb.shape[:2]) < 1:
+        raise ValueError(f"thumbnail input must be an (h, w, 3) uint8 image, got {rgb.dtype} {rgb.shape}")
+    if int(max_bytes) != max_bytes or max_bytes < 1:
+        raise ValueError(f"max_bytes must be a positive integer, got {max_bytes!r}")
+    return rgb
+
+
+def fit_best_thumbnail(rgb: np.ndarray, *, max_bytes: int, min_side_px: int = 8,
+                       formats: tuple[str, ...] = FORMATS) -> Thumbnail:
+    """The thumbnail of ``rgb`` within ``max_bytes`` whose picture is closest to it; see the module docstring.
+
+    Falls back to :func:`fit_thumbnail` (the legacy JPEG walk, with its error) when no candidate fits.
+    """
+    from shared.imagelayers import decode_image
+    rgb = _check(rgb, max_bytes)
+    full = Image.fromarray(rgb, "RGB")
+    best: Thumbnail | None = None
+    for grayscale in (False, True):  # grey only when no colour candidate fits: colour is the strongest cue
+        for h, w in _sides(rgb.shape[0], rgb.shape[1], int(min_side_px)):
+            img = full if (h, w) == rgb.shape[:2] else full.resize((w, h), Image.Resampling.LANCZOS)
+            src = img.convert("L") if grayscale else img
+            top = 0
+            for fmt in formats:
+                found = _highest_fitting(src, fmt, int(max_bytes))
+                if found is None:
+                    continue
+                q, data = found
+                top = max(top, q)
+                err = _rms(decode_image(data), rgb)
+                if best is None or err < best.rms_error:
+                    best = Thumbnail(data, q, w, h, grayscale, fmt, err)
+            if top >= _GOOD_ENOUGH_QUALITY:  # fits nearly losslessly: a smaller side can only lose detail
+                break
+        if best is not None:
+            break
+    if best is None:
+        return fit_thumbnail(rgb, max_bytes=max_bytes, min_side_px=min_side_px)
+    return best
+
+
+def fit_refinement(rgb: np.ndarray, sent: list[bytes] | tuple[bytes, ...], *, max_bytes: int,
+                   formats: tuple[str, ...] = FORMATS) -> Layer:
+    """The next refinement layer of ``rgb`` given the layers ``sent`` (thumbnail first), within ``max_bytes``.
+
+    Candidates: the image at each side from the picture's (rounded up to a halving of the image) to the
+    image's own, colour or grey residual, each format at its highest fitting quality; the one leaving the
+    least RMS error wins. ValueError if ``sent`` does not decode or no candidate fits.
+    """
+    from shared.imagelayers import apply_layer, compose, resize
+    rgb = _check(rgb, max_bytes)
+    picture = compose(sent[0], list(sent[1:]))
+    full = Image.fromarray(rgb, "RGB")
+    best: Layer | None = None
+    for grayscale in (False, True):  # a grey residual only when no colour one fits
+        for h, w in _sides(rgb.shape[0], rgb.shape[1], 1):
+            if h < picture.shape[0] or w < picture.shape[1]:
+                break
+            target = np.asarray(full if (h, w) == rgb.shape[:2] else full.resize((w, h), Image.Resampling.LANCZOS),
+                                dtype=np.float32)
+            residual = target - resize(picture, h, w)
+            r = residual.mean(axis=2) if grayscale else residual
+            img = Image.fromarray(np.clip(np.rint(r + 128.0), 0, 255).astype(np.uint8), "L" if grayscale else "RGB")
+            top = 0
+            for fmt in formats:
+                found = _highest_fitting(img, fmt, int(max_bytes))
+                if found is None:
+                    continue
+                q, data = found
+                top = max(top, q)
+                err = _rms(apply_layer(picture, data), rgb)
+                if best is None or err < best.rms_error:
+                    best = Layer(data, w, h, fmt, grayscale, q, err)
+            if top >= _GOOD_ENOUGH_QUALITY:
+                break
+        if best is not None:
+            break
+    if best is None:
+        raise ValueError(f"no refinement of a {rgb.shape[1]}x{rgb.shape[0]} px image fits in {max_bytes} bytes")
+    return best
