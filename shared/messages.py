@@ -90,6 +90,7 @@ JPEG_MAX_BYTES = 64 * 1024
 RGB_MAX_BYTES = 256 * 256 * 3
 TOPICS_MAX_LEN = 256
 LAYERS_MAX = 4  # refinements per image (shared.imagelayers.MAX_LAYERS)
+IMAGE_ID_LAYERED_MAX = (2**63 - 1) // 16  # DetailRequest/Refinement: image_id * 16 + layer stays an int
 INT_MAX = 2**63 - 1
 #: float32-carried fields must be within this magnitude (float32 max is ~3.4e38).
 #: A power of two, so it is exactly a float32 and rounding never crosses it.
@@ -618,9 +619,18 @@ class DetailRequest(_Validated):
         _STAMP(),
     )
 
+    def _check_together(self) -> None:
+        _check_layered_id(type(self).__name__, self.image_id)
+
     @property
     def request_id(self) -> int:
         return detail_request_id(self.image_id, self.layer)
+
+
+def _check_layered_id(cls: str, image_id: int) -> None:
+    if image_id > IMAGE_ID_LAYERED_MAX:
+        raise ValueError(f"{cls}.image_id: expected int <= (2**63-1) // 16 (its request id is image_id * 16 + "
+                         f"layer), got {image_id}")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -653,6 +663,7 @@ class Refinement(_Validated):
     )
 
     def _check_together(self) -> None:
+        _check_layered_id(type(self).__name__, self.image_id)
         if not (1 <= self.width_px <= 1024 and 1 <= self.height_px <= 1024):
             raise ValueError(f"Refinement.width_px: expected a picture of 1-1024 px a side, got "
                              f"{self.width_px}x{self.height_px}")

@@ -44,6 +44,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"operator backend: {', '.join(OPERATOR_KINDS)}; bots combine with '+', "
                              f"e.g. noisy+slow (default {_D.operator})")
     parser.add_argument("--world", metavar="NPZ", help="world file with key 'interest' (bool nx x ny) for the bots")
+    parser.add_argument("--examples", metavar="NPZ",
+                        help="image: example images of each texture (images, topics, profile; corobot rehearse "
+                             "writes examples.npz) the image judge learns from; it never sees the truth map")
+    parser.add_argument("--refinement-bytes", type=int, metavar="B",
+                        help=f"bytes asked per 'more detail' refinement of an image (default {_D.refinement_bytes})")
     parser.add_argument("--operator-seed", type=int, metavar="N", help="seed of the bots' randomness (default 0)")
     parser.add_argument("--epsilon", type=float, help=f"noisy: flip probability (default {_D.epsilon})")
     parser.add_argument("--delay-s", type=float, metavar="MEAN", help=f"slow: mean answer delay, s (default {_D.delay_s})")
@@ -88,7 +93,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_log_level_argument(parser)
 
 
-_FLAG_FIELDS = ("mission", "data_dir", "time_scale", "operator", "world", "operator_seed", "epsilon", "delay_s",
+_FLAG_FIELDS = ("mission", "data_dir", "time_scale", "operator", "world", "examples", "refinement_bytes", "operator_seed", "epsilon", "delay_s",
                 "delay_dist", "delay_sigma", "present_s", "absent_s", "web_host", "web_port", "label_resend_s",
                 "label_resend_max_s", "status_period_s", "exit_after_s", "key_file", "insecure",
                 "connect_timeout_s", "brief", "undo_grace_s")
@@ -134,5 +139,7 @@ def console_operator(config: StationConfig, args: argparse.Namespace):
     from topside.web import WebOperator, survey_area_of_world
 
     spec = config.operator_spec()
-    return WebOperator(spec.images_dir, host=spec.web_host, port=spec.web_port, brief=config.brief,
-                       undo_grace_s=config.undo_grace_s, area=survey_area_of_world(config.world))
+    web = WebOperator(spec.images_dir, host=spec.web_host, port=spec.web_port, brief=config.brief,
+                      undo_grace_s=config.undo_grace_s, area=survey_area_of_world(config.world))
+    web.refinement_bytes = config.refinement_bytes
+    return web

@@ -97,6 +97,8 @@ class StationConfig:
     delay_sigma: float = 0.5          # slow, lognormal: sigma of the underlying normal
     present_s: float = 600.0          # intermittent: length of each present period, s
     absent_s: float = 300.0           # intermittent: length of each absent period, s
+    examples: str | None = None       # image: .npz of example images per texture (sim.world.examples)
+    refinement_bytes: int = 1000      # bytes the station asks per "more detail" refinement layer
     web_host: str = "127.0.0.1"       # web: address the labelling page listens on
     web_port: int = 8080              # web: TCP port of the page; 0 picks a free one (logged)
     brief: str = ""                   # web: one line on the console saying what counts as interesting
@@ -146,6 +148,10 @@ class StationConfig:
         if isinstance(self.web_port, bool) or not isinstance(self.web_port, int) or not 0 <= self.web_port <= 65535:
             raise ConfigError("web_port", f"must be an integer port in 0..65535 (0 picks a free one), "
                                           f"got {self.web_port!r}")
+        if isinstance(self.refinement_bytes, bool) or not isinstance(self.refinement_bytes, int) \
+                or not 64 <= self.refinement_bytes <= 65536:
+            raise ConfigError("refinement_bytes", f"must be a whole number of bytes in 64..65536, "
+                                                  f"got {self.refinement_bytes!r}")
         positive("label_resend_s", self.label_resend_s)
         positive("label_resend_max_s", self.label_resend_max_s)
         if self.label_resend_max_s < self.label_resend_s:
@@ -174,6 +180,7 @@ class StationConfig:
         return OperatorSpec(kinds=parse_operator_kinds(self.operator), world=self.world, seed=self.operator_seed,
                             epsilon=self.epsilon, delay_s=self.delay_s, delay_dist=self.delay_dist,
                             delay_sigma=self.delay_sigma, present_s=self.present_s, absent_s=self.absent_s,
-                            images_dir=str(Path(self.data_dir) / "images"), web_host=self.web_host,
+                            images_dir=str(Path(self.data_dir) / "images"), examples=self.examples,
+                            web_host=self.web_host,
                             web_port=self.web_port)
 

@@ -24,6 +24,14 @@ and the operator backend (``topside.operators``).
   (the status line says when the vehicle was last heard); a vehicle heartbeat
   count that starts again (a restarted vehicle), or a heartbeat after a silence
   of half ``label_resend_s``, makes every unacknowledged label due at once.
+* **Refinement** (a layer of "more detail" the operator asked for with
+  :meth:`StationCore.request_detail`, or a backend's ``detail_wanted()``) ->
+  applied only on top of exactly the layers before it (layer n needs layers
+  1..n-1 of the same image) and only if it composes
+  (:func:`shared.imagelayers.compose`) to the size it declares: then its bytes,
+  the refined view and a line in ``refinements.jsonl`` are written (fsynced)
+  and the operator is shown it; a duplicate is counted, anything else is a
+  counted drop (``refinements_dropped``) that changes nothing.
 * Bytes that do not decode, decode to a type the key does not carry, or name
   another mission are counted as malformed, logged at most once per
   ``log_every_s`` and dropped.
@@ -51,8 +59,11 @@ from typing import Any, Callable
 from shared import topics
 from shared.codec import decode
 from shared.errors import DecodeError
+from shared.imagelayers import MAX_LAYERS, compose
 from shared.messages import (
     Ack,
+    DetailRequest,
+    Refinement,
     Heartbeat,
     Label,
     LabelRequest,
@@ -72,7 +83,7 @@ log = logging.getLogger("topside")
 
 #: Message types that may arrive on topside/in, by the kind of key they arrive on.
 _ACCEPTED = {topics.LABEL_REQUEST: LabelRequest, topics.TELEMETRY: Telemetry, topics.STATUS: MissionStatus,
-             topics.HEARTBEAT: Heartbeat, topics.ACK: Ack}
+             topics.HEARTBEAT: Heartbeat, topics.ACK: Ack, topics.REFINEMENT: Refinement}
 
 
 @dataclass
@@ -89,6 +100,10 @@ class Counters:
     operator_errors: int = 0
     late_answers: int = 0        # answers for images already labelled / unknown
     commands_sent: int = 0       # scripted command publications (incl. resends)
+    detail_requests: int = 0     # DetailRequests published ("more detail")
+    refinements: int = 0         # refinement layers applied
+    duplicate_refinements: int = 0
+    refinements_dropped: int = 0  # unknown image, out of order, or not composing to what it declares
 
     def as_dict(self) -> dict[str, int]:
         return dataclasses.asdict(self)
@@ -141,6 +156,8 @@ class StationCore:
         self._last_warn_s = -math.inf
         self._suppressed = 0
         self._commands: list[_PendingCommand] = []
+        self.layers: dict[int, list[bytes]] = {}  # image id -> refinement layers applied, in order
+        self.layer_bytes: dict[int, int] = {}  # image id -> bytes received of it (thumbnail + layers)
         self._reload(now)
 
     # -- restart ---------------------------------------------------------
@@ -161,6 +178,16 @@ class StationCore:
             if iid not in self.acked:
                 # due on the first step: the vehicle may have missed it while we were down
                 self._outstanding[iid] = _Outstanding(label, next_s=now, interval_s=self.config.label_resend_s, sends=1)
+        for iid, recs in loaded.refinements.items():
+            layers = []
+            for rec in recs:
+                data = self.store.read_layer(iid, rec["layer"])
+                if data is None:
+                    log.warning("image %d: refinement layer %d missing; later layers not restored", iid, rec["layer"])
+                    break
+                layers.append(data)
+            if layers:
+                self.layers[iid] = layers
         sent = {rec.get("script_index"): rec for rec in loaded.commands}
         acked_cmds = {rec.get("acked_id") for rec in loaded.acks if rec.get("acked_type") == "OperatorCommand"}
         for i, sc in enumerate(self.config.scheduled_commands()):
@@ -234,6 +261,9 @@ class StationCore:
         self.handle_message(msg, now)
 
     def handle_message(self, msg: Message, now: float) -> None:
+        if isinstance(msg, Refinement):  # shown to the operator only once it is known to apply
+            self._on_refinement(msg, now)
+            return
         self._show_operator(msg, now)
         if isinstance(msg, LabelRequest):
             self._on_request(msg, now)
@@ -301,6 +331,63 @@ class StationCore:
         if req.image_id not in self.labels:
             self._ask(req, now)
 
+    def _on_refinement(self, msg: Refinement, now: float) -> None:
+        self._last_vehicle_s = now
+        iid = msg.image_id
+        have = self.layers.get(iid, [])
+        if iid in self.requests and msg.layer <= len(have):
+            self.counters.duplicate_refinements += 1
+            return
+        base = self.store.read_image(iid) if iid in self.requests else None
+        why = None
+        if base is None:
+            why = "an image this station has no thumbnail of"
+        elif msg.layer != len(have) + 1:
+            why = f"layer {msg.layer} while the station has {len(have)}"
+        else:
+            try:
+                picture = compose(base, have + [msg.layer_data])
+                if picture.shape[:2] != (msg.height_px, msg.width_px):
+                    why = (f"it composes to {picture.shape[1]}x{picture.shape[0]} px, not the "
+                           f"{msg.width_px}x{msg.height_px} it declares")
+            except ValueError as exc:
+                why = str(exc)
+        if why is not None:
+            self.counters.refinements_dropped += 1
+            log.warning("dropped refinement layer %d of image %d: %s", msg.layer, iid, why)
+            return
+        import io
+        from PIL import Image
+        buf = io.BytesIO()
+        Image.fromarray(picture, "RGB").save(buf, "PNG")
+        self.store.save_refinement(msg, now, buf.getvalue())
+        self.layers[iid] = have + [msg.layer_data]
+        self.counters.refinements += 1
+        log.info("refinement: image %d layer %d (%d bytes), now %dx%d px", iid, msg.layer, len(msg.layer_data),
+                 msg.width_px, msg.height_px)
+        self._show_operator(msg, now)
+
+    def image_bytes(self, image_id: int) -> int:
+        """Bytes of image ``image_id`` received so far: its thumbnail and every refinement layer."""
+        base = self.requests.get(image_id, {}).get("jpeg_bytes", 0)
+        return int(base) + sum(len(d) for d in self.layers.get(image_id, []))
+
+    def request_detail(self, image_id: int, now: float) -> DetailRequest | None:
+        """Ask the vehicle for the next refinement layer of ``image_id`` (None if unknown or at the last layer).
+
+        Asking again for the same layer resends the same request (the vehicle answers it again)."""
+        if image_id not in self.requests:
+            return None
+        layer = len(self.layers.get(image_id, [])) + 1
+        if layer > MAX_LAYERS:
+            return None
+        msg = DetailRequest(mission_id=self.config.mission, image_id=image_id, layer=layer,
+                            max_bytes=self.config.refinement_bytes, stamp_s=now)
+        self.publish(msg)
+        self.counters.detail_requests += 1
+        log.info("more detail asked: image %d layer %d (<= %d bytes)", image_id, layer, self.config.refinement_bytes)
+        return msg
+
     def _ask(self, req: LabelRequest, now: float) -> None:
         if req.image_id in self._asked:
             return
@@ -331,6 +418,10 @@ class StationCore:
 
     def step(self, now: float) -> None:
         """Collect answers, resend what is due, heartbeat, scripted commands, status line."""
+        wanted = getattr(self.operator, "detail_wanted", None)
+        if callable(wanted):  # a backend that asks for "more detail" (the web console's button, the image judge)
+            for image_id in wanted():
+                self.request_detail(int(image_id), now)
         for image_id, interesting in self.operator.poll(now):
             self._on_answer(image_id, bool(interesting), now)
         for iid, out in list(self._outstanding.items()):

@@ -36,6 +36,15 @@ clock: time is the ``now`` it is handed (mission seconds).
 thread collects ``y``/``n`` answers from stdin; ``poll`` only drains what it
 has read. ``web`` is :class:`topside.web.WebOperator`: a labelling page served
 by a background HTTP thread.
+
+:class:`ImageOperator` (``image``) judges from the received image alone, as a
+person must: a :class:`topside.judge.TextureJudge` fitted on full-resolution
+example images of each texture (``--examples``; never the truth map) labels
+the picture the station holds -- the thumbnail, with every refinement layer
+that has arrived (``observe`` sees them). Its label noise comes from the link.
+With ``refine_margin`` > 0 it asks for "more detail" (``detail_wanted``) of an
+image whose score is within the margin of 0.5, and answers once that layer
+arrives or, after ``refine_wait_s`` without it, from what it has.
 """
 
 from __future__ import annotations
@@ -56,7 +65,7 @@ from shared.messages import LabelRequest
 
 __all__ = [
     "Operator", "OperatorError", "OperatorSpec", "OracleOperator", "NoisyOperator", "SlowOperator",
-    "IntermittentOperator", "TerminalOperator", "load_interest_map", "build_operator",
+    "IntermittentOperator", "TerminalOperator", "ImageOperator", "load_interest_map", "build_operator",
     "BOT_KINDS", "HUMAN_KINDS", "OPERATOR_KINDS", "DELAY_DISTS", "parse_operator_kinds",
 ]
 
@@ -66,7 +75,9 @@ log = logging.getLogger(__name__)
 BOT_KINDS: tuple[str, ...] = ("oracle", "noisy", "slow", "intermittent")
 #: Human operators: ``manual`` (terminal prompt), ``web`` (a labelling page, :mod:`topside.web`); never combined.
 HUMAN_KINDS: tuple[str, ...] = ("manual", "web")
-OPERATOR_KINDS: tuple[str, ...] = BOT_KINDS + HUMAN_KINDS
+#: ``image``: judges from the received image alone (topside/judge.py); never combined.
+IMAGE_KINDS: tuple[str, ...] = ("image",)
+OPERATOR_KINDS: tuple[str, ...] = BOT_KINDS + HUMAN_KINDS + IMAGE_KINDS
 DELAY_DISTS: tuple[str, ...] = ("exponential", "lognormal", "fixed")
 
 Answer = tuple[int, bool]
@@ -324,6 +335,68 @@ class TerminalOperator:
         return out
 
 
+class ImageOperator:
+    """Labels each image from the picture the station holds (see the module docstring)."""
+
+    name = "image-judge"
+
+    def __init__(self, judge, *, refine_margin: float = 0.0, refine_wait_s: float = 120.0) -> None:
+        self.judge = judge
+        self.refine_margin, self.refine_wait_s = float(refine_margin), float(refine_wait_s)
+        self._base: dict[int, bytes] = {}
+        self._layers: dict[int, list[bytes]] = {}
+        self._waiting: dict[int, float] = {}  # image id -> give up waiting for a refinement at
+        self._ready: list[Answer] = []
+        self._wanted: list[int] = []
+        self.undecodable = 0  # pictures it could not decode: answered "not interesting"
+
+    def _picture(self, image_id: int):
+        from shared.imagelayers import compose
+        return compose(self._base[image_id], self._layers.get(image_id, []))
+
+    def _score(self, image_id: int) -> float | None:
+        try:
+            return self.judge.score(self._picture(image_id))
+        except ValueError:
+            self.undecodable += 1
+            return None
+
+    def ask(self, request: LabelRequest, now: float) -> None:
+        iid = request.image_id
+        if iid in self._base:
+            return
+        self._base[iid] = request.jpeg
+        score = self._score(iid)
+        if score is not None and abs(score - 0.5) < self.refine_margin:
+            self._waiting[iid] = now + self.refine_wait_s
+            self._wanted.append(iid)
+        else:
+            self._ready.append((iid, bool(score is not None and score >= 0.5)))
+
+    def observe(self, message, now: float) -> None:
+        from shared.messages import Refinement
+        if isinstance(message, Refinement) and message.image_id in self._base:
+            layers = self._layers.setdefault(message.image_id, [])
+            if message.layer == len(layers) + 1:
+                layers.append(message.layer_data)
+                if message.image_id in self._waiting:
+                    self._waiting[message.image_id] = now  # answer now, from the refined picture
+
+    def detail_wanted(self) -> list[int]:
+        """Images it wants more of (each once); the station sends the DetailRequests."""
+        out, self._wanted = self._wanted, []
+        return out
+
+    def poll(self, now: float) -> list[Answer]:
+        for iid, due in list(self._waiting.items()):
+            if due <= now:
+                del self._waiting[iid]
+                score = self._score(iid)
+                self._ready.append((iid, bool(score is not None and score >= 0.5)))
+        out, self._ready = self._ready, []
+        return out
+
+
 # --------------------------------------------------------------------------
 # Building a backend from config
 # --------------------------------------------------------------------------
@@ -337,7 +410,7 @@ def parse_operator_kinds(text: str) -> tuple[str, ...]:
         if p not in OPERATOR_KINDS:
             raise ConfigError("operator", f"unknown operator {p!r} (known: {', '.join(OPERATOR_KINDS)}; "
                                           f"bots combine with '+', e.g. noisy+slow)")
-    for human in HUMAN_KINDS:
+    for human in HUMAN_KINDS + IMAGE_KINDS:
         if human in parts and len(parts) > 1:
             raise ConfigError("operator", f"{human} cannot be combined with other operators")
     if len(set(parts)) != len(parts):
@@ -359,6 +432,7 @@ class OperatorSpec:
     present_s: float = 600.0
     absent_s: float = 300.0
     images_dir: str = "."
+    examples: str | None = None   # image: the examples .npz its judge learns from
     web_host: str = "127.0.0.1"   # web: address the labelling page listens on
     web_port: int = 8080          # web: its TCP port; 0 picks a free one (logged)
 
@@ -372,6 +446,12 @@ def build_operator(spec: OperatorSpec, interest: np.ndarray | None = None) -> Op
         from topside.web import WebOperator  # the HTTP server starts on the backend's first use
 
         return WebOperator(spec.images_dir, host=spec.web_host, port=spec.web_port)
+    if tuple(kinds) == ("image",):
+        if not spec.examples:
+            raise ConfigError("examples", "--operator image needs --examples NPZ (example images of each texture; "
+                                          "corobot rehearse writes examples.npz)")
+        from topside.judge import TextureJudge
+        return ImageOperator(TextureJudge.from_file(spec.examples))
     if interest is None:
         interest = load_interest_map(spec.world)
     noise_ss, delay_ss = np.random.SeedSequence(spec.seed).spawn(2)

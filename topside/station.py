@@ -26,6 +26,7 @@ resending labels, scripted commands, restart -- is the core's
 
 from __future__ import annotations
 
+import json
 import logging
 import queue
 import threading
@@ -74,6 +75,7 @@ class TopsideStation:
         self._inbox_dropped_warned_s = -float("inf")
         self._session = None
         self._subscriber = None
+        self._stats_subscriber = None
         self._publishers: dict[str, Any] = {}
         self.key = mission_key(config.key_file, config.insecure)  # secure by default: ConfigError without one
         self._sealer = auth.Sealer(self.key, auth.Sender.TOPSIDE) if self.key is not None else None
@@ -92,13 +94,16 @@ class TopsideStation:
         operator = self.operator or build_operator(self.config.operator_spec())
         self._session = open_session(self.config.listen, self.config.connect, stop=stop,
                                      connect_timeout_s=self.config.connect_timeout_s)
-        for kind in (topics.LABEL, topics.ACK, topics.HEARTBEAT, topics.COMMAND):
+        for kind in (topics.LABEL, topics.ACK, topics.HEARTBEAT, topics.COMMAND, topics.DETAIL_REQUEST):
             key = topics.topside_out(self.config.mission, kind)
             self._publishers[key] = self._session.declare_publisher(key)
         self.core = StationCore(self.config, Store(self.config.data_dir), operator, self._publish,
                                 now=self.clock.now())
         self._subscriber = self._session.declare_subscriber(topics.topside_in_all(self.config.mission),
                                                             self._on_sample)
+        if hasattr(operator, "link_up_bps"):  # the console says what "more detail" costs at the relay's bit rate
+            self._stats_subscriber = self._session.declare_subscriber(topics.link_stats(self.config.mission),
+                                                                      lambda sample: self._on_stats(operator, sample))
         log.info("topside station up: mission %s, operator %s, data in %s, listen %s, connect %s",
                  self.config.mission, operator.name, self.config.data_dir, list(self.config.listen) or "-",
                  list(self.config.connect) or "-")
@@ -107,6 +112,19 @@ class TopsideStation:
         else:
             log.info("messages to and from the vehicle authenticated with the mission key in %s (%s)",
                      self.config.key_file, describe(self.key))
+
+    def _on_stats(self, operator: Any, sample: Any) -> None:
+        """The relay's link stats (local JSON, never shaped): only its preset and uplink bit rate are used."""
+        try:
+            stats = json.loads(sample.payload.to_bytes())
+            bps = stats["directions"]["up"]["bitrate_bps"]
+            preset = stats.get("preset")
+            if isinstance(bps, bool) or not isinstance(bps, (int, float)) or not 0 < bps < 1e9:
+                raise ValueError(f"bitrate_bps {bps!r}")
+            operator.link_up_bps = float(bps)
+            operator.link_preset = str(preset)[:64] if preset is not None else None
+        except Exception:  # noqa: BLE001 - whatever arrives, never out of a Zenoh callback
+            self.callback_errors += 1
 
     def _on_sample(self, sample: Any) -> None:
         # Zenoh's thread: copy out and hand over; never let anything escape into Zenoh.
@@ -189,12 +207,14 @@ class TopsideStation:
                 except queue.Empty:
                     break
                 self._deliver(key, payload)
-        if self._subscriber is not None:
-            try:
-                self._subscriber.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
-            self._subscriber = None
+        for name in ("_subscriber", "_stats_subscriber"):
+            sub = getattr(self, name)
+            if sub is not None:
+                try:
+                    sub.undeclare()
+                except Exception:  # noqa: BLE001
+                    pass
+                setattr(self, name, None)
         if self.core is not None:
             log.info("topside station stopping: %s; refused (authentication): %s; inbox_dropped=%d",
                      self.core.status_line(self.clock.now()), self.refusals.summary(), self._inbox.dropped)

@@ -5,6 +5,10 @@ Theory of operation
 Layout of ``<data>/``::
 
     images/<image_id>.jpg   the thumbnail of each LabelRequest, exactly the bytes received
+                            (a JPEG or a WebP: the vehicle's codec chooses; browsers sniff either)
+    images/<image_id>.layer<n>.bin   refinement layer n of that image, exactly the bytes received
+    images/<image_id>.view.png       the picture with every layer applied (what the console shows)
+    refinements.jsonl       one line per refinement layer applied (written after its file)
     requests.jsonl          one line per distinct LabelRequest: every field but the JPEG,
                             plus receive time (mission s and UTC) and the JPEG's path and size
     labels.jsonl            one line per Label the station decided (the published message's
@@ -55,6 +59,7 @@ LABELS = "labels.jsonl"
 ACKS = "acks.jsonl"
 COMMANDS = "commands.jsonl"
 TELEMETRY = "telemetry.jsonl"
+REFINEMENTS = "refinements.jsonl"
 IMAGES = "images"
 #: Stands in for a stored request whose image file went missing (SOI + EOI markers).
 PLACEHOLDER_JPEG = b"\xff\xd8\xff\xd9"
@@ -77,7 +82,7 @@ def message_record(msg: Message, **extra: Any) -> dict[str, Any]:
     """``{"type": <name>, <field>: <value>, ...}`` of a message, JPEG bytes left out."""
     record: dict[str, Any] = {"type": type_name(msg)}
     for f in dataclasses.fields(msg):
-        if f.name == "jpeg":
+        if f.name in ("jpeg", "layer_data"):  # image bytes live in files, not in the logs
             continue
         record[f.name] = _jsonable(getattr(msg, f.name))
     record.update(extra)
@@ -102,6 +107,7 @@ class Loaded:
     acked_labels: set[int] = field(default_factory=set)                 # image_ids whose Label was acked
     acks: list[dict[str, Any]] = field(default_factory=list)
     commands: list[dict[str, Any]] = field(default_factory=list)
+    refinements: dict[int, list[dict[str, Any]]] = field(default_factory=dict)  # image_id -> layers 1, 2, ... in order
     bad_lines: int = 0
     torn_lines: int = 0
 
@@ -126,7 +132,7 @@ class Store:
         """Create the directory if needed, load what is there, open the files for appending."""
         self.images_dir.mkdir(parents=True, exist_ok=True)
         loaded = self.load()
-        for name in (REQUESTS, LABELS, ACKS, COMMANDS, TELEMETRY):
+        for name in (REQUESTS, LABELS, ACKS, COMMANDS, TELEMETRY, REFINEMENTS):
             # telemetry is flushed per line, fsynced on sync()/close(); the rest on every append
             self._files[name] = jsonl.Appender(self.data_dir / name, sync=name != TELEMETRY,
                                                allow_nan=False, compact=True).open()
@@ -153,7 +159,38 @@ class Store:
             if rec.get("acked_type") == "Label" and isinstance(rec.get("acked_id"), int):
                 loaded.acked_labels.add(rec["acked_id"])
         loaded.commands = self._read_lines(COMMANDS, loaded)
+        for rec in self._read_lines(REFINEMENTS, loaded):
+            iid, layer = rec.get("image_id"), rec.get("layer")
+            if isinstance(iid, int) and isinstance(layer, int):
+                layers = loaded.refinements.setdefault(iid, [])
+                if layer == len(layers) + 1:  # applied in order when written; anything else is not ours
+                    layers.append(rec)
         return loaded
+
+    def read_layer(self, image_id: int, layer: int) -> bytes | None:
+        try:
+            return (self.images_dir / f"{image_id}.layer{layer}.bin").read_bytes()
+        except FileNotFoundError:
+            return None
+
+    def _write_atomic(self, rel: str, data: bytes) -> None:
+        final = self.data_dir / rel
+        tmp = final.with_name(final.name + ".tmp")
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, final)
+
+    def save_refinement(self, msg, received_s: float, view_png: bytes) -> dict[str, Any]:
+        """Write the layer's bytes and the refined view (atomically, fsynced), then its line (fsynced)."""
+        rel = f"{IMAGES}/{msg.image_id}.layer{msg.layer}.bin"
+        self._write_atomic(rel, msg.layer_data)
+        self._write_atomic(f"{IMAGES}/{msg.image_id}.view.png", view_png)
+        record = message_record(msg, received_s=received_s, received_utc=utc_now(), layer_path=rel,
+                                layer_bytes=len(msg.layer_data))
+        self._append(REFINEMENTS, record, sync=True)
+        return record
 
     def read_image(self, image_id: int) -> bytes | None:
         try:

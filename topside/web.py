@@ -65,6 +65,15 @@ HTTP interface (bound to 127.0.0.1 by default; port 0 picks a free port, logged)
     POST /api/label         {"image_id": int, "interesting": bool} -> 200 {"ok": true, "send_in_s": ...}
     POST /api/undo          {"image_id": int} -> 200 {"ok": true}: the held label is dropped, the image
                             waits again; 409 once it has gone to the station
+    POST /api/detail        {"image_id": int} -> 200 {"ok": true, "layer": n}: "more detail" -- the station
+                            asks the vehicle for refinement layer n of the image (detail_wanted); 409 when
+                            the image has all its layers or layer n is already asked for
+
+Each pending/held request also says what the image has cost and what more would cost:
+``bytes`` received of it (thumbnail + refinement layers, from the data folder, so it
+survives a restart), ``layers``, ``more_bytes`` (the station's refinement budget) and
+``more_airtime_s`` (those bytes at the link's uplink bit rate, once the relay's stats
+have said what it is, else null; payload only, framing and retries add to it).
                             400 bad JSON / wrong types / unknown keys, 404 unknown image id,
                             409 already answered (or the mission ended), 413 body too large; always a
                             JSON ``{"error": "..."}`` naming the problem.
@@ -238,6 +247,11 @@ class WebOperator:
         self._thread: threading.Thread | None = None
         self._closed = False
         self._restored = False
+        self.refinement_bytes = 1000  # what one "more detail" asks for (the station config's refinement_bytes)
+        self.link_preset: str | None = None  # the relay's preset and uplink bit rate, from its link stats
+        self.link_up_bps: float | None = None
+        self._detail_asked: dict[int, int] = {}  # image id -> layer asked for, until it arrives
+        self._detail_wanted: list[int] = []
 
     # -- lifecycle -------------------------------------------------------
 
@@ -393,10 +407,60 @@ class WebOperator:
         return out
 
     def observe(self, message: object, now: float) -> None:
-        """What the station heard from the vehicle (Telemetry, MissionStatus, Heartbeat, Ack, LabelRequest)."""
+        """What the station heard from the vehicle (Telemetry, MissionStatus, Heartbeat, Ack, LabelRequest,
+        Refinement: applied, so its "more detail" is no longer outstanding)."""
+        from shared.messages import Refinement
         with self._lock:
             self._now = max(self._now, float(now))
+            if isinstance(message, Refinement):
+                if self._detail_asked.get(message.image_id, 0) <= message.layer:
+                    self._detail_asked.pop(message.image_id, None)
+                return
             self.view.observe(message, now)
+
+    def detail_wanted(self) -> list[int]:
+        """Images the person asked "more detail" of since the last call (the station sends the requests)."""
+        with self._lock:
+            out, self._detail_wanted = self._detail_wanted, []
+        return out
+
+    def _layers(self, image_id: int) -> tuple[int, int]:
+        """(bytes received of the image, refinement layers) from the data folder (so they survive a restart)."""
+        total, layers = 0, 0
+        try:
+            total = (self.images_dir / f"{image_id}.jpg").stat().st_size
+            while True:
+                total += (self.images_dir / f"{image_id}.layer{layers + 1}.bin").stat().st_size
+                layers += 1
+        except OSError:
+            pass
+        return total, layers
+
+    def _cost_json(self, image_id: int) -> dict[str, Any]:
+        from shared.imagelayers import MAX_LAYERS
+        total, layers = self._layers(image_id)
+        more = self.refinement_bytes if layers < MAX_LAYERS else 0
+        airtime = more * 8.0 / self.link_up_bps if self.link_up_bps and more else None
+        return {"bytes": total, "layers": layers, "more_bytes": more, "more_airtime_s": airtime,
+                "link_preset": self.link_preset, "detail_asked": image_id in self._detail_asked,
+                "image_url": f"/images/{image_id}.jpg?v={layers}"}
+
+    def more_detail(self, image_id: int) -> dict[str, Any]:
+        """The page's "more detail": queue a DetailRequest for the image's next layer (see the module docstring)."""
+        from shared.imagelayers import MAX_LAYERS
+        with self._lock:
+            known = image_id in self._pending or image_id in self._held or image_id in self.view.images
+            if not known:
+                raise _HTTPError(404, f"no image {image_id}")
+            _, layers = self._layers(image_id)
+            if layers >= MAX_LAYERS:
+                raise _HTTPError(409, f"image {image_id} already has all {MAX_LAYERS} refinement layers")
+            if self._detail_asked.get(image_id) == layers + 1:
+                raise _HTTPError(409, f"more detail of image {image_id} is already asked for (layer {layers + 1})")
+            self._detail_asked[image_id] = layers + 1
+            self._detail_wanted.append(image_id)
+        log.info("web operator: more detail of image %d asked (layer %d)", image_id, layers + 1)
+        return {"ok": True, "image_id": image_id, "layer": layers + 1}
 
     # -- HTTP side (server threads) --------------------------------------
 
@@ -407,8 +471,9 @@ class WebOperator:
             now = self._now
             snap = self.view.snapshot(now)
             items = sorted(self._pending.values(), key=lambda p: (p.request.stamp_s, p.seq), reverse=True)
-            pending = [_request_json(p, now) for p in items]
-            held = [{**_request_json(h.pending, now), "interesting": h.interesting, "answered_s": h.answered_s,
+            pending = [{**_request_json(p, now), **self._cost_json(p.request.image_id)} for p in items]
+            held = [{**_request_json(h.pending, now), **self._cost_json(h.pending.request.image_id),
+                     "interesting": h.interesting, "answered_s": h.answered_s,
                      "answered_utc": h.answered_utc, "send_in_s": max(0.0, h.release_at - wall)}
                     for h in self._held.values()]
             recent = self._recent_json()
@@ -485,11 +550,12 @@ class WebOperator:
         return {"ok": True, "image_id": image_id}
 
     def image_bytes(self, image_id: int) -> bytes | None:
-        path = self.images_dir / f"{image_id}.jpg"
-        try:
-            return path.read_bytes()
-        except OSError:
-            pass
+        """The refined view (``<id>.view.png``) if refinements arrived, else the thumbnail as received."""
+        for path in (self.images_dir / f"{image_id}.view.png", self.images_dir / f"{image_id}.jpg"):
+            try:
+                return path.read_bytes()
+            except OSError:
+                pass
         with self._lock:
             p = self._pending.get(image_id) or (self._held[image_id].pending if image_id in self._held else None)
             return p.request.jpeg if p is not None else None
@@ -561,6 +627,15 @@ def parse_label_body(body: bytes) -> tuple[int, bool]:
                                                 "interesting": (lambda x: isinstance(x, bool), "true or false")},
                                          '{"image_id": <int>, "interesting": <bool>}')
     return image_id, interesting
+
+
+def _image_type(data: bytes) -> str:
+    """The content type of a thumbnail or refined view, from its magic numbers."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        return "image/png"
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return "image/webp"
+    return "image/jpeg"
 
 
 def parse_undo_body(body: bytes) -> int:
@@ -714,7 +789,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             data = self.operator.image_bytes(int(m.group(1)))
             if data is None:
                 raise _HTTPError(404, f"no image {m.group(1)}")
-            self._send(200, data, "image/jpeg")
+            self._send(200, data, _image_type(data))
         else:
             raise _HTTPError(404, f"no such page {path!r} (try /, /api/state, /images/<id>.jpg)")
 
@@ -738,5 +813,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             self._json(200, self.operator.answer(*parse_label_body(body)))
         elif path == "/api/undo":
             self._json(200, self.operator.undo(parse_undo_body(body)))
+        elif path == "/api/detail":
+            self._json(200, self.operator.more_detail(parse_undo_body(body)))
         else:
-            raise _HTTPError(404, f"no such endpoint {path!r} (POST /api/label, /api/undo)")
+            raise _HTTPError(404, f"no such endpoint {path!r} (POST /api/label, /api/undo, /api/detail)")

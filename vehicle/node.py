@@ -13,6 +13,18 @@ Theory of operation: :class:`VehicleNode` owns the mission loop. Each call of
    the labels applied, and send the vehicle the next waypoints;
 3. publish telemetry and heartbeats on their periods.
 
+"More detail" (a :class:`~shared.messages.DetailRequest` for layer n of an image,
+authenticated like a label): the vehicle codes refinement layer n of the stored
+full image against the thumbnail and layers 1..n-1 it sent
+(:func:`vehicle.thumbnail.fit_refinement`) and publishes it as a
+:class:`~shared.messages.Refinement`; the link carries it below labels and above
+telemetry. Layers it sent are remembered (the last ``detail_cache_images``
+images); after a restart they are coded again from the stored image -- the
+thumbnail with ``thumbnail_bytes``, earlier layers with the request's
+``max_bytes`` -- which gives the same bytes when the station asks each layer
+with one budget, as it does. A request for an image it has no stored image of,
+or one it cannot code, is a counted drop (``counters["detail_dropped"]``).
+
 States: IDLE (waiting for START) -> RUNNING <-> PAUSED (operator) / HOLD
 (autopilot heartbeat lost: the vehicle is told to hold, and the mission resumes
 by itself when the autopilot returns) -> DONE (all steps) or ABORTED.
@@ -54,12 +66,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.messages import (Ack, CameraImage, CommandKind, Heartbeat, Label, LabelRequest, MissionState,
-                             MissionStatus, OperatorCommand, Telemetry, ack_for)
+from shared.messages import (Ack, CameraImage, CommandKind, DetailRequest, Heartbeat, Label, LabelRequest,
+                             MissionState, MissionStatus, OperatorCommand, Refinement, Telemetry, ack_for)
 from shared.survey import SurveyArea
 from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
 from vehicle.perception import ImageError
-from vehicle.thumbnail import encode_thumbnail
+from vehicle.thumbnail import fit_best_thumbnail, fit_refinement
 
 log = logging.getLogger(__name__)
 
@@ -103,6 +115,7 @@ class VehicleNodeConfig:
     heartbeat_period_s: float = 5.0
     waypoints_ahead: int = 3  # how much of the plan the autopilot is given
     plan_every_steps: int = 1  # send the autopilot a new plan every N steps (mission uploads: one per primitive)
+    detail_cache_images: int = 64  # images whose sent layers are remembered for "more detail"
     autostart: bool = True  # False: wait for an operator START
     exit_when_done: bool = False
     seed: int = 0
@@ -117,7 +130,7 @@ class VehicleNodeConfig:
             raise ConfigError("mission_id", str(exc)) from None
         for name in ("n_steps", "step_period_s", "thumbnail_bytes", "request_timeout_s", "request_ack_timeout_s",
                      "telemetry_period_s",
-                     "heartbeat_period_s", "waypoints_ahead", "plan_every_steps"):
+                     "heartbeat_period_s", "waypoints_ahead", "plan_every_steps", "detail_cache_images"):
             positive(name, getattr(self, name))
         ExecutiveConfig(selector=self.selector).validate()
 
@@ -154,7 +167,9 @@ class VehicleNode:
         self._heartbeat_seq = 0
         self._interesting = 0
         self._was_running = False
-        self.counters = dict(steps=0, requests=0, labels=0, commands=0, camera_misses=0, bad_images=0, ignored=0)
+        self.counters = dict(steps=0, requests=0, labels=0, commands=0, camera_misses=0, bad_images=0, ignored=0,
+                             refinements=0, detail_dropped=0)
+        self._sent_layers: dict[int, list[tuple[bytes, int, int]]] = {}  # image id -> (bytes, w, h) per layer sent
         self._bad_image_kinds: set[str] = set()
 
     # ------------------------------------------------------------ lifecycle
@@ -318,7 +333,9 @@ class VehicleNode:
         if rgb is None:
             log.warning("no stored image %d to send", query.image_id)
             return
-        jpeg = encode_thumbnail(rgb, max_bytes=self.config.thumbnail_bytes)
+        thumb = fit_best_thumbnail(rgb, max_bytes=self.config.thumbnail_bytes)
+        jpeg = thumb.data
+        self._remember_layers(query.image_id, [(jpeg, thumb.width_px, thumb.height_px)])
         msg = label_request_message(query, jpeg, mission_id=self.config.mission_id, cell_size_m=self.cell_size_m,
                                     stamp_s=now_s, origin_m=self.area.origin_m)
         self.store.save_request({"image_id": query.image_id, "stamp_s": now_s, "cell": list(query.cell),
@@ -337,6 +354,8 @@ class VehicleNode:
             self._unacked_requests.pop(msg.image_id, None)  # a label is the best acknowledgement
         elif isinstance(msg, OperatorCommand):
             self._on_command(msg, now_s)
+        elif isinstance(msg, DetailRequest):
+            self._on_detail(msg, now_s)
         elif isinstance(msg, Ack):
             if msg.acked_type == "LabelRequest":
                 self._unacked_requests.pop(msg.acked_id, None)
@@ -344,6 +363,37 @@ class VehicleNode:
             pass  # topside is alive
         else:
             self.counters["ignored"] += 1
+
+    def _remember_layers(self, image_id: int, layers: list[tuple[bytes, int, int]]) -> None:
+        self._sent_layers.pop(image_id, None)
+        self._sent_layers[image_id] = layers  # newest last: evict the oldest beyond the cache size
+        while len(self._sent_layers) > self.config.detail_cache_images:
+            del self._sent_layers[next(iter(self._sent_layers))]
+
+    def _on_detail(self, req: DetailRequest, now_s: float) -> None:
+        """Send refinement layer ``req.layer`` of the image (see the module docstring)."""
+        rgb = self.store.load_image(req.image_id)
+        if rgb is None:
+            self.counters["detail_dropped"] += 1
+            log.warning("more detail of image %d asked, but no such image is stored: dropped", req.image_id)
+            return
+        try:
+            layers = self._sent_layers.get(req.image_id)
+            if layers is None:  # not sent by this run (a restart): the thumbnail is coded again, as it was
+                thumb = fit_best_thumbnail(rgb, max_bytes=self.config.thumbnail_bytes)
+                layers = [(thumb.data, thumb.width_px, thumb.height_px)]
+            while len(layers) <= req.layer:
+                layer = fit_refinement(rgb, [d for d, _, _ in layers], max_bytes=req.max_bytes)
+                layers.append((layer.data, layer.width_px, layer.height_px))
+        except ValueError as exc:
+            self.counters["detail_dropped"] += 1
+            log.warning("more detail of image %d layer %d cannot be coded: %s", req.image_id, req.layer, exc)
+            return
+        self._remember_layers(req.image_id, layers)
+        data, w, h = layers[req.layer]
+        self._publish(Refinement(mission_id=self.config.mission_id, image_id=req.image_id, layer=req.layer,
+                                 stamp_s=now_s, width_px=w, height_px=h, layer_data=data))
+        self.counters["refinements"] += 1
 
     def _on_command(self, cmd: OperatorCommand, now_s: float) -> None:
         self._publish(ack_for(cmd, stamp_s=now_s))

@@ -101,7 +101,8 @@ def test_bad_overrides_name_the_field(overrides, field):
 
 
 def test_default_queues():
-    assert set(DEFAULT_QUEUES) == {"label_request", "label", "command", "telemetry", "heartbeat", "ack", "status"}
+    assert set(DEFAULT_QUEUES) == {"label_request", "label", "command", "telemetry", "heartbeat", "ack", "status",
+                                   "detail_request", "refinement"}
     for name, q in DEFAULT_QUEUES.items():
         q.validate(name + ".")
     assert DEFAULT_QUEUES["command"].priority == max(q.priority for q in DEFAULT_QUEUES.values())
@@ -111,6 +112,39 @@ def test_default_queues():
     assert DEFAULT_QUEUES["telemetry"].max_len == 1 and DEFAULT_QUEUES["telemetry"].order == "newest_first"
     assert DEFAULT_QUEUES["telemetry"].priority < DEFAULT_QUEUES["label_request"].priority
     assert DEFAULT_QUEUES["telemetry"].ttl_s is not None
+
+
+def _max_effective(q) -> float:
+    """The highest effective priority a queued message of class ``q`` can reach before its TTL."""
+    return q.priority + q.priority_growth_per_s * (q.ttl_s if q.ttl_s is not None else float("inf"))
+
+
+def test_refinement_goes_below_labels_and_above_telemetry_whatever_the_wait():
+    Q = DEFAULT_QUEUES
+    # below labels (and the operator's own questions) however long it waits; never overtaken by telemetry
+    assert _max_effective(Q["refinement"]) < Q["label"].priority
+    assert _max_effective(Q["refinement"]) < Q["label_request"].priority
+    assert _max_effective(Q["telemetry"]) < Q["refinement"].priority
+    assert _max_effective(Q["heartbeat"]) < Q["refinement"].priority
+    # the request for more detail: reliable, below labels
+    assert Q["detail_request"].ack_required and Q["refinement"].ack_required
+    assert Q["detail_request"].priority < Q["label"].priority
+
+
+def test_refinement_waits_for_the_label_request_and_beats_telemetry_on_the_wire():
+    """Offered together on a slow link, the vehicle's messages arrive: label request, refinement, telemetry."""
+    up, down = preset("whoi-fsk0")
+    sim = LinkSimulator(up, down, DEFAULT_QUEUES, seed=3)
+    sim.push(VEHICLE, "telemetry", bytes(40), now=0.0)
+    sim.push(VEHICLE, "refinement", bytes(200), now=0.0)
+    sim.push(VEHICLE, "label_request", bytes(200), now=0.0)
+    first = {}
+    while (t := sim.next_deadline()) is not None and t < 600.0 and len(first) < 3:
+        for t_arrive, side, msg in sim.run_until(t):
+            first.setdefault(msg.msg_class, t_arrive)
+    # at 80 bps the refinement's ~8 frames outlast telemetry's 30 s TTL: telemetry waits, then expires
+    assert {"label_request", "refinement"} <= set(first), first
+    assert first["label_request"] < first["refinement"] < first.get("telemetry", float("inf")), first
 
 
 @pytest.mark.parametrize("name", list(PRESETS))

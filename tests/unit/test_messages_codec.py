@@ -37,12 +37,14 @@ from shared.messages import (
     Ack,
     CameraImage,
     CommandKind,
+    DetailRequest,
     Heartbeat,
     Label,
     LabelRequest,
     MissionState,
     MissionStatus,
     OperatorCommand,
+    Refinement,
     Telemetry,
     ack_for,
     field_specs,
@@ -91,9 +93,16 @@ camera_images = st.tuples(st.integers(0, 6), st.integers(0, 6)).flatmap(lambda w
     CameraImage, mission_id=mission_ids, image_id=uints, stamp_s=times, north_m=f32s, east_m=f32s, depth_m=f32s,
     heading_rad=f32s, width_px=st.just(wh[0]), height_px=st.just(wh[1]),
     rgb=st.binary(min_size=wh[0] * wh[1] * 3, max_size=wh[0] * wh[1] * 3)))
+layered_ids = st.integers(0, (2**63 - 1) // 16) | st.integers(0, 300)
+layers = st.integers(1, 4)
+detail_requests = st.builds(DetailRequest, mission_id=mission_ids, image_id=layered_ids, layer=layers,
+                            max_bytes=st.integers(64, 65536), stamp_s=times)
+webps = st.binary(max_size=600).map(lambda b: b"RIFF" + len(b).to_bytes(4, "little") + b"WEBP" + b)
+refinements = st.builds(Refinement, mission_id=mission_ids, image_id=layered_ids, layer=layers, stamp_s=times,
+                        width_px=st.integers(1, 1024), height_px=st.integers(1, 1024), layer_data=jpegs | webps)
 STRATEGIES = {LabelRequest: label_requests, Label: labels, Ack: acks, Telemetry: telemetries,
               Heartbeat: heartbeats, MissionStatus: statuses, OperatorCommand: commands,
-              CameraImage: camera_images}
+              CameraImage: camera_images, DetailRequest: detail_requests, Refinement: refinements}
 messages = st.one_of(*STRATEGIES.values())
 
 msgpack_values = st.recursive(
@@ -115,6 +124,15 @@ def typical_request(topics=None) -> LabelRequest:
     return LabelRequest(mission_id="dive-042", image_id=1234, stamp_s=86400.125, north_m=153.2, east_m=-88.5,
                         cell_ix=38, cell_iy=22, jpeg=JPEG_300, topics=topics, selector="regret",
                         utility=0.0423, rank_of=57)
+
+
+def typical_detail() -> DetailRequest:
+    return DetailRequest(mission_id="dive-042", image_id=17, layer=1, max_bytes=1000, stamp_s=12.5)
+
+
+def typical_refinement() -> Refinement:
+    return Refinement(mission_id="dive-042", image_id=17, layer=1, stamp_s=13.0, width_px=96, height_px=96,
+                      layer_data=b"RIFF\x04\x00\x00\x00WEBPVP8 ")
 
 
 def typical_telemetry(**kw) -> Telemetry:
@@ -186,7 +204,8 @@ def test_every_type_has_a_strategy_and_tag():
 def test_type_tag_table_is_stable():
     assert {c.__name__: t for c, t in TYPE_TAGS.items()} == {
         "LabelRequest": 1, "Label": 2, "Ack": 3, "Telemetry": 4, "Heartbeat": 5,
-        "MissionStatus": 6, "OperatorCommand": 7, "CameraImage": 8}
+        "MissionStatus": 6, "OperatorCommand": 7, "CameraImage": 8,
+        "DetailRequest": 9, "Refinement": 10}
     assert {t: c for c, t in TYPE_TAGS.items()} == TAG_TYPES
     assert SCHEMA_VERSION == 1
 
@@ -419,6 +438,16 @@ def test_decode_expect():
     (OperatorCommand(mission_id="m", command_id=1, stamp_s=0, command="set_selector", selector="regret"), "selector", None, "OperatorCommand.selector: required for command set_selector"),
     (OperatorCommand(mission_id="m", command_id=1, stamp_s=0, command="set_selector", selector="regret"), "selector", "greedy", "OperatorCommand.selector: expected one of random, uniform, entropy, infogain, regret, got 'greedy'"),
     (ack_for(typical_label(), stamp_s=1.0), "acked_type", 99, "Ack.acked_type: unknown type tag 99"),
+    (typical_detail(), "layer", 0, "DetailRequest.layer: expected a layer number 1-4, got 0"),
+    (typical_detail(), "layer", 5, "DetailRequest.layer: expected a layer number 1-4, got 5"),
+    (typical_detail(), "max_bytes", 10, "DetailRequest.max_bytes: expected a byte budget of 64-65536, got 10"),
+    (typical_detail(), "image_id", -1, "DetailRequest.image_id: expected int >= 0, got -1"),
+    (typical_detail(), "image_id", 2**62, "DetailRequest.image_id: expected int <= (2**63-1) // 16"),
+    (typical_refinement(), "layer_data", b"GIF89a", "Refinement.layer_data: expected JPEG bytes starting with the SOI"),
+    (typical_refinement(), "layer_data", b"RIFF\0\0\0\0WAVE", "Refinement.layer_data: expected JPEG bytes starting"),
+    (typical_refinement(), "width_px", 0, "Refinement.width_px: expected a picture of 1-1024 px a side, got 0x96"),
+    (typical_refinement(), "height_px", 5000, "Refinement.width_px: expected a picture of 1-1024 px a side, got 96x5000"),
+    (typical_refinement(), "layer", "1", "Refinement.layer: expected int >= 0, got '1'"),
     (ack_for(typical_label(), stamp_s=1.0), "acked_type", "Label", "Ack.acked_type: expected a type tag (int), got str 'Label'"),
 ])
 def test_decode_rejects_bad_field_naming_it(msg, field, value, message):

@@ -17,6 +17,8 @@ from shared import codec, topics
 from shared.clock import FakeClock
 from shared.errors import ConfigError
 from shared.messages import (
+    DetailRequest,
+    Refinement,
     Ack,
     CameraImage,
     CommandKind,
@@ -52,6 +54,9 @@ SAMPLES = {
     topics.COMMAND: (TOPSIDE, OperatorCommand(mission_id=M, command_id=1, stamp_s=1.0, command=CommandKind.START)),
     topics.ACK: (TOPSIDE, Ack(mission_id=M, acked_type="LabelRequest", acked_id=3, stamp_s=1.0)),
     topics.HEARTBEAT: (VEHICLE, Heartbeat(mission_id=M, node="vehicle", stamp_s=1.0, seq=0)),
+    topics.DETAIL_REQUEST: (TOPSIDE, DetailRequest(mission_id=M, image_id=3, layer=1, max_bytes=1000, stamp_s=1.0)),
+    topics.REFINEMENT: (VEHICLE, Refinement(mission_id=M, image_id=3, layer=1, stamp_s=2.0, width_px=96,
+                                            height_px=96, layer_data=b"\xff\xd8" + bytes(600))),
 }
 
 

@@ -103,6 +103,24 @@ function label(imageId, interesting) {
   post("/api/label", {image_id: imageId, interesting: interesting}, "image " + imageId);
 }
 
+function moreDetail(imageId) {
+  post("/api/detail", {image_id: imageId}, "more detail of image " + imageId);
+}
+
+function costText(r) {
+  // what the image has cost on the link, and what one more refinement would
+  let t = r.bytes + " B received" + (r.layers ? " (thumbnail + " + r.layers + " refinement" +
+          (r.layers > 1 ? "s" : "") + ")" : "");
+  if (r.detail_asked) return t + " · more detail asked for: up to " + r.more_bytes + " B on the way";
+  if (!r.more_bytes) return t + " · no more detail to ask for";
+  t += " · more detail: up to " + r.more_bytes + " B";
+  if (r.more_airtime_s !== null && r.more_airtime_s !== undefined) {
+    t += ", at least " + (r.more_airtime_s < 10 ? r.more_airtime_s.toFixed(1) : Math.round(r.more_airtime_s)) +
+         " s of link time" + (r.link_preset ? " on " + r.link_preset : "");
+  }
+  return t;
+}
+
 function undo(imageId) {
   if (imageId === undefined) {
     const held = state ? state.held : [];
@@ -153,6 +171,7 @@ function makeCard(r) {
                                   fmtT(r.received_s) + " · "));
   meta.appendChild(el("span", {"class": "age"}));
   c.appendChild(meta);
+  c.appendChild(el("p", {"class": "cost"}, costText(r)));
   const buttons = el("div", {"class": "buttons"});
   if (r.held) {
     c.appendChild(el("p", {"class": "held-note"}));
@@ -165,6 +184,11 @@ function makeCard(r) {
     yes.addEventListener("click", (ev) => { ev.stopPropagation(); label(r.image_id, true); });
     no.addEventListener("click", (ev) => { ev.stopPropagation(); label(r.image_id, false); });
     buttons.append(yes, no);
+  }
+  if (r.more_bytes && !r.detail_asked) {
+    const more = el("button", {"class": "more", type: "button"}, "More detail");
+    more.addEventListener("click", (ev) => { ev.stopPropagation(); moreDetail(r.image_id); });
+    buttons.appendChild(more);
   }
   c.appendChild(buttons);
   c.addEventListener("click", () => select(r.image_id));
@@ -179,7 +203,7 @@ function updateCard(node, r) {
     node.querySelector(".held-note").textContent = "Labelled " + verdict(r.interesting) +
       ": goes to the vehicle in " + Math.ceil(r.send_in_s) + " s unless you undo it";
   }
-  for (const b of node.querySelectorAll(".buttons button:not(.undo)")) {
+  for (const b of node.querySelectorAll(".buttons button:not(.undo):not(.more)")) {
     b.disabled = state.ended;
     b.hidden = state.ended;
   }
@@ -195,7 +219,7 @@ function renderCards() {
   const box = $("cards");
   const keep = new Set();
   order.forEach((r, i) => {
-    const key = r.image_id + (r.held ? "h" : "w");
+    const key = r.image_id + (r.held ? "h" : "w") + r.layers + (r.detail_asked ? "a" : "");  // new layer: redraw
     let entry = cards.get(r.image_id);
     if (!entry || entry.key !== key) {
       const node = makeCard(r);
