@@ -443,7 +443,8 @@ class WebOperator:
         airtime = more * 8.0 / self.link_up_bps if self.link_up_bps and more else None
         return {"bytes": total, "layers": layers, "more_bytes": more, "more_airtime_s": airtime,
                 "link_preset": self.link_preset, "detail_asked": image_id in self._detail_asked,
-                "image_url": f"/images/{image_id}.jpg?v={layers}"}
+                # a refined view is a new URL, so the browser fetches it (the path alone stays /images/<id>.jpg)
+                "image_url": f"/images/{image_id}.jpg" + (f"?v={layers}" if layers else "")}
 
     def more_detail(self, image_id: int) -> dict[str, Any]:
         """The page's "more detail": queue a DetailRequest for the image's next layer (see the module docstring)."""

@@ -138,7 +138,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     world.add_argument("--cell-size-m", type=float, metavar="M",
                        help="metres per map cell (default 1.0; a loaded world file keeps its own)")
     world.add_argument("--mission", metavar="ID", default="demo", help="mission id scoping the camera key")
-    world.add_argument("--camera-px", type=int, default=32, metavar="PX", help="camera image side in pixels (4..256)")
+    world.add_argument("--camera-px", type=int, default=128, metavar="PX",
+                       help="camera image side in pixels (4..256, default 128: what the console and the record show; "
+                            "the vehicle's perception scales it to its own size)")
     world.add_argument("--camera-seed", type=int, metavar="N",
                        help="seed of the camera textures (default 0; a loaded world file keeps its own)")
     add_camera_arguments(world)
@@ -165,7 +167,7 @@ def config_from_args(args: argparse.Namespace) -> SimServerConfig:
     # Flags with defaults override TOML only when given on the command line (None leaves the TOML value).
     if args.mission != "demo":
         overrides["mission_id"] = args.mission
-    if args.camera_px != 32:
+    if args.camera_px != 128:
         overrides["camera_px"] = args.camera_px
     if args.listen:
         overrides["zenoh_listen"] = list(args.listen)

@@ -85,7 +85,9 @@ class SimServerConfig:
     save_world: str | None = None  # write the world file here before starting
     cell_size_m: float | None = None  # metres per cell; None: the world file's, or 1.0 for a spec
     camera_seed: int | None = None  # None: the world file's, or 0 for a spec
-    camera_px: int = 32  # side of a camera image in pixels
+    # side of a camera image in pixels: 128 shows a person the seabed's texture (the console, the record) and
+    # renders in ~40 ms; perception scales every image to its own canonical size (vehicle/perception.py)
+    camera_px: int = 128
     start_at_map_centre: bool = True  # with a world, start at its centre cell (ignores autopilot.start_*)
     state_file: str | None = None  # keep the vehicle's state here; a restart resumes from it (beats the start)
     state_period_s: float = 2.0  # wall seconds between saves of state_file (and one at shutdown)

@@ -52,7 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="link preset: whoi-fsk0, whoi-psk5, nanomodem, iridium-sbd, lan")
     p.add_argument("--operator", default="oracle",
                    help="the topside's operator: a scripted bot (oracle, noisy, slow, intermittent, combinable as "
-                        "noisy+slow) or a person on the web console (web: its login link is printed here). A bot "
+                        "noisy+slow), 'image' (judges from the received image alone, having seen example photographs "
+                        "of each texture: its mistakes come from the link) or a person on the web console (web: its "
+                        "login link is printed here). A bot "
                         "that labels nothing fails the rehearsal; a person who labels nothing is reported, not an "
                         "error. 'manual' (the terminal) is refused: the topside runs without one here")
     p.add_argument("--epsilon", type=_probability, metavar="P",
@@ -187,7 +189,8 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
                 *[a for gcs in args.gcs for a in ("--mavlink", gcs)]],
         "topside": ["topside", "--mission", m, "--data", str(out / "topside"), "--listen", topside_net,
                     "--time-scale", k, "--operator", args.operator, "--world", str(world),
-                    "--operator-seed", str(args.seed), *topside_operator_flags(args)],
+                    "--operator-seed", str(args.seed), *topside_operator_flags(args),
+                    *(["--examples", str(out / "examples.npz")] if args.operator == "image" else [])],
         "link": ["link", "--preset", args.preset, "--mission", m, "--vehicle-connect", vehicle_net,
                  "--topside-connect", topside_net, "--time-scale", k, "--stats-file", str(out / "link-stats.json"),
                  *[f"--blackout={b}" for b in getattr(args, "blackout", [])],
@@ -291,6 +294,19 @@ def write_prior_map(args: argparse.Namespace, out: Path, world: Path) -> Path | 
                           extent_north_m=nx * c, extent_east_m=ny * c)
 
 
+def write_operator_examples(args: argparse.Namespace, out: Path, wf) -> Path:
+    """``--operator image``: out/examples.npz, full-resolution images of each texture through the rehearsal's
+    own camera (sim/world/examples.py; the judge never sees the world's maps), the interest profile as its taste."""
+    import dataclasses
+    from sim.autopilot.server import SimServerConfig
+    from sim.world.camera_config import camera_config
+    from sim.world.examples import write_examples
+    cam = camera_config(wf.camera, camera=getattr(args, "camera", None) or "underwater",
+                        water=getattr(args, "water", None), altitude_m=getattr(args, "altitude_m", None))
+    px = next(f.default for f in dataclasses.fields(SimServerConfig) if f.name == "camera_px")
+    return write_examples(out / "examples.npz", dataclasses.replace(wf, camera=cam), tile_px=px, seed=args.seed)
+
+
 def camera_flags(args: argparse.Namespace) -> list[str]:
     """The simulator's --camera/--water/--altitude-m from the rehearsal's own."""
     flags = ["--camera", getattr(args, "camera", None) or "underwater"]
@@ -367,6 +383,8 @@ def prepare_mission(args: argparse.Namespace, out: Path):
     world = save_world(out / "world.npz", wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed,
                        name=wf.name)
     write_prior_map(args, out, world)
+    if getattr(args, "operator", None) == "image":  # what the image judge learns the textures from
+        write_operator_examples(args, out, wf)
     argvs = commands(args, out, world)
     shown = add_security(args, out, argvs)
     (out / "commands.txt").write_text("".join("corobot " + " ".join(_shell_word(w) for w in a) + "\n"

@@ -341,7 +341,7 @@ def test_cli_flags_build_the_config():
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     c = config_from_args(parser.parse_args([]))
-    assert c.world is None and c.mission_id == "demo" and c.camera_px == 32 and c.zenoh_listen == ()
+    assert c.world is None and c.mission_id == "demo" and c.camera_px == 128 and c.zenoh_listen == ()
     c = config_from_args(parser.parse_args(["--world", "voronoi:1", "--save-world", "m/w.npz", "--mission", "x",
                                             "--camera-px", "24", "--camera-seed", "2", "--cell-size-m", "0.5",
                                             "--listen", "tcp/127.0.0.1:7447", "--connect", "tcp/10.0.0.2:7447"]))
