@@ -92,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--n", type=int, default=200, help="images per camera (default 200)")
     p.add_argument("--world", default="voronoi:1", help="world spec (default voronoi:1, the rehearsal's)")
-    p.add_argument("--px", type=int, default=128, help="camera image side in pixels (default 128, the rehearsal camera's)")
+    p.add_argument("--px", type=int, default=128,
+                   help="camera image side in pixels (default 128, the rehearsal camera's)")
     p.add_argument("--budget", type=int, default=300, help="thumbnail bytes (default 300, the vehicle's)")
     p.add_argument("--refine-bytes", type=int, default=1000, help="bytes of the one refinement (default 1000)")
     p.add_argument("--cameras", default="procedural,photo,underwater", help="camera presets, comma-separated")

@@ -218,7 +218,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=positive_int, help="mission length in steps (default 300)")
     p.add_argument("--step-period-s", type=positive_float, help="mission seconds per one-cell step (default 2)")
     p.add_argument("--selector", help="query selector: random, uniform, entropy, infogain, regret (default regret)")
-    p.add_argument("--thumbnail-bytes", type=positive_int, help="byte budget of each label request's thumbnail (WebP or JPEG, chosen by measured error; default 300)")
+    p.add_argument("--thumbnail-bytes", type=positive_int,
+                   help="byte budget of each label request's thumbnail (WebP or JPEG, chosen by measured error; "
+                        "default 300)")
     p.add_argument("--request-timeout-s", type=positive_float,
                    help="give up on an unanswered label request after this many mission seconds (default 900)")
     p.add_argument("--request-ack-timeout-s", type=positive_float,
