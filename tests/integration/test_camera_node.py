@@ -191,7 +191,7 @@ def test_corobot_sim_subprocess_serves_the_saved_world_and_exits_0_on_sigint(tmp
         assert wf.camera == PRESETS["underwater"]  # `corobot sim`'s default camera, recorded in the file
         cell = wf.cell_of(img.north_m, img.east_m)
         assert cell == (5, 5) and (img.north_m, img.east_m) == (10.0, 10.0)
-        expected = Camera(wf.topic_map, seed=5, tile_px=32, config=wf.camera).render(
+        expected = Camera(wf.topic_map, seed=5, tile_px=128, config=wf.camera).render(  # the default --camera-px
             *cell, heading_rad=img.heading_rad, speed_mps=0.0)  # not yet moving
         np.testing.assert_array_equal(pixels(img), expected)
         proc.send_signal(signal.SIGINT)
