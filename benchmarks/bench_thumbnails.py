@@ -54,8 +54,13 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 def run_camera(args: tuple) -> dict:
-    preset, world, n, px, budget, refine_bytes, seed = args
+    preset, world, n, px, budget, refine_bytes, seed, prior = args
     wf = resolve_world(world, cell_size_m=2.0)
+    if prior:  # the same topic map, another taste (the interest uniforms stay: the world seed is the same)
+        import dataclasses
+        from sim.world.maps import make_world
+        world_seed = int(world.split(":")[1].split(",")[0]) if world.startswith("voronoi:") else 0
+        wf = dataclasses.replace(wf, world=make_world(wf.topic_map, world_seed, prior=prior))
     config = PRESETS[preset]
     images, topics = texture_examples(wf.topic_map.n_topics, camera_seed=wf.camera_seed, camera_config=config,
                                       tile_px=px, n_per_topic=12, seed=seed)
@@ -99,15 +104,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cameras", default="procedural,photo,underwater", help="camera presets, comma-separated")
     p.add_argument("--workers", type=int, default=2, help="processes, one camera each (default 2)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--prior", default=None, metavar="SPEC",
+                   help="redraw the world's interest profile from this prior (e.g. khot:3: three topics "
+                        "interesting, the rest not, so a pure cell's truth is its texture's); default: the world's")
     args = p.parse_args(argv)
     t0 = time.process_time(), time.time()
-    jobs = [(c, args.world, args.n, args.px, args.budget, args.refine_bytes, args.seed)
+    jobs = [(c, args.world, args.n, args.px, args.budget, args.refine_bytes, args.seed, args.prior)
             for c in args.cameras.split(",")]
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = list(pool.map(run_camera, jobs))
     print(f"Image judge accuracy (agreement with the interest map), {args.n} images per camera, world "
           f"{args.world}, {args.px} px camera, thumbnail budget {args.budget} B, one refinement <= "
-          f"{args.refine_bytes} B, seed {args.seed}\n")
+          f"{args.refine_bytes} B, seed {args.seed}, interest prior {args.prior or "the world's own"}\n")
     print("| camera | full image | legacy JPEG | best | best + refinement | best vs legacy (+/-) "
           "| refined vs best (+/-) | mean bytes legacy / best / refined |")
     print("|---|---|---|---|---|---|---|---|")

@@ -19,7 +19,7 @@ Channels (``<side>`` is ``vehicle`` or ``topside``; JSON channels carry a JSON s
                                            fields become ``<name>_bytes`` lengths)
   /<side>/in/<kind>/sealed                 topside only: the sealed payload exactly as received,
                                            what ``corobot replay --connect`` re-publishes
-  /<side>/thumbnail                        foxglove.CompressedImage: each label request's JPEG
+  /<side>/thumbnail                        foxglove.CompressedImage: each label request's thumbnail (WebP/JPEG)
   /vehicle/camera                          foxglove.CompressedImage: each camera image (JPEG)
   /<side>/pose                             foxglove.PoseInFrame in frame ``map`` (x east, y north, z up)
   /<side>/location                         foxglove.LocationFix, when the pose comes with latitude/longitude
@@ -370,7 +370,8 @@ class MissionRecorder:
     def _write_image(self, topic: str, t_ns: int, jpeg: bytes, stamp_s: float) -> None:
         from foxglove.messages import CompressedImage
         self._typed(topic, "CompressedImageChannel").log(
-            CompressedImage(timestamp=_stamp(t_ns), frame_id="camera", data=bytes(jpeg), format="jpeg"),
+            CompressedImage(timestamp=_stamp(t_ns), frame_id="camera", data=bytes(jpeg),
+                            format="webp" if jpeg[:4] == b"RIFF" else "jpeg"),  # the thumbnail codec's choice
             log_time=t_ns)
 
     def _write_camera(self, t_ns: int, image_id: int, rgb, stamp_s: float) -> None:
