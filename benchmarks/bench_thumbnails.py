@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         results = list(pool.map(run_camera, jobs))
     print(f"Image judge accuracy (agreement with the interest map), {args.n} images per camera, world "
           f"{args.world}, {args.px} px camera, thumbnail budget {args.budget} B, one refinement <= "
-          f"{args.refine_bytes} B, seed {args.seed}, interest prior {args.prior or "the world's own"}\n")
+          f"{args.refine_bytes} B, seed {args.seed}, interest prior {args.prior or 'of the world file'}\n")
     print("| camera | full image | legacy JPEG | best | best + refinement | best vs legacy (+/-) "
           "| refined vs best (+/-) | mean bytes legacy / best / refined |")
     print("|---|---|---|---|---|---|---|---|")
