@@ -11,11 +11,11 @@ see docs/results.md "Thumbnails the operator can judge"): every candidate
 format (WebP, JPEG), colour or grey, and side (the image halved while the
 short side >= ``min_side_px``) is encoded at the highest quality that fits the
 budget; the candidate whose picture, scaled back to the image's size, is
-closest to the image (RMS error over the RGB pixels) wins. At 300 B WebP wins
-every image we measured: its container costs 20-30 bytes where a JPEG's
-headers cost ~150, so WebP affords a picture two to four times the side. AVIF
-(Pillow reads and writes it) loses: its container (ftyp, meta, iloc, ...) is
-~250 bytes, leaving nothing for the picture at these budgets.
+closest to the image (RMS error over the RGB pixels) wins. At 300 B a colour
+WebP won every image measured (docs/results.md): its container costs 20-30
+bytes where a trimmed JPEG's headers cost ~150, so WebP affords a picture at a
+far higher quality. AVIF (Pillow writes it) is no candidate: a flat 8 x 8
+AVIF alone takes ~300 bytes (ftyp, meta, iloc, ...).
 
 **Refinements** (:func:`fit_refinement`): the residual between the image (at
 a side >= the picture's) and what the operator has, coded the same way (format,
