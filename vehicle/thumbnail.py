@@ -12,9 +12,9 @@ format (WebP, JPEG), colour or grey, and side (the image halved while the
 short side >= ``min_side_px``) is encoded at the highest quality that fits the
 budget; the candidate whose picture, scaled back to the image's size, is
 closest to the image (RMS error over the RGB pixels) wins. At 300 B a colour
-WebP won every image measured (docs/results.md): its container costs 20-30
-bytes where a trimmed JPEG's headers cost ~150, so WebP affords a picture at a
-far higher quality. AVIF (Pillow writes it) is no candidate: a flat 8 x 8
+WebP won every image measured (docs/results.md): a flat 8 x 8 colour image
+takes 48 bytes as WebP and 197 as a trimmed JPEG (headers, tables), so WebP
+affords a picture at a far higher quality. AVIF (Pillow writes it) is no candidate: a flat 8 x 8
 AVIF alone takes ~300 bytes (ftyp, meta, iloc, ...).
 
 **Refinements** (:func:`fit_refinement`): the residual between the image (at
