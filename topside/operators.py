@@ -433,6 +433,7 @@ class OperatorSpec:
     absent_s: float = 300.0
     images_dir: str = "."
     examples: str | None = None   # image: the examples .npz its judge learns from
+    refine_margin: float = 0.1    # image: asks for more detail when its score is within this of 0.5
     web_host: str = "127.0.0.1"   # web: address the labelling page listens on
     web_port: int = 8080          # web: its TCP port; 0 picks a free one (logged)
 
@@ -451,7 +452,7 @@ def build_operator(spec: OperatorSpec, interest: np.ndarray | None = None) -> Op
             raise ConfigError("examples", "--operator image needs --examples NPZ (example images of each texture; "
                                           "corobot rehearse writes examples.npz)")
         from topside.judge import TextureJudge
-        return ImageOperator(TextureJudge.from_file(spec.examples))
+        return ImageOperator(TextureJudge.from_file(spec.examples), refine_margin=spec.refine_margin)
     if interest is None:
         interest = load_interest_map(spec.world)
     noise_ss, delay_ss = np.random.SeedSequence(spec.seed).spawn(2)
