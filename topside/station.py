@@ -29,6 +29,7 @@ resending labels, scripted commands, restart -- is the core's
 
 from __future__ import annotations
 
+import json
 import logging
 import queue
 import threading
@@ -77,6 +78,7 @@ class TopsideStation:
         self._inbox = BoundedInbox()
         self._inbox_dropped_warned_s = -float("inf")
         self._session = None
+        self._stats_subscriber = None
         self.key = mission_key(config.key_file, config.insecure)  # secure by default: ConfigError without one
         data = Path(config.data_dir)
         join = None
@@ -105,6 +107,9 @@ class TopsideStation:
                                inbox=self._inbox, queryable=topics.topside_run(self.config.mission))
         self.core = StationCore(self.config, Store(self.config.data_dir), operator, self._publish,
                                 now=self.clock.now())
+        if hasattr(operator, "link_up_bps"):  # the console says what "more detail" costs at the relay's bit rate
+            self._stats_subscriber = self._session.declare_subscriber(topics.link_stats(self.config.mission),
+                                                                      lambda sample: self._on_stats(operator, sample))
         log.info("topside station up: mission %s, operator %s, data in %s, listen %s, connect %s",
                  self.config.mission, operator.name, self.config.data_dir, list(self.config.listen) or "-",
                  list(self.config.connect) or "-")
@@ -117,6 +122,19 @@ class TopsideStation:
     @property
     def refusals(self) -> auth.Refusals:
         return self.edge.refusals
+
+    def _on_stats(self, operator: Any, sample: Any) -> None:
+        """The relay's link stats (local JSON, never shaped): only its preset and uplink bit rate are used."""
+        try:
+            stats = json.loads(sample.payload.to_bytes())
+            bps = stats["directions"]["up"]["bitrate_bps"]
+            preset = stats.get("preset")
+            if isinstance(bps, bool) or not isinstance(bps, (int, float)) or not 0 < bps < 1e9:
+                raise ValueError(f"bitrate_bps {bps!r}")
+            operator.link_up_bps = float(bps)
+            operator.link_preset = str(preset)[:64] if preset is not None else None
+        except Exception:  # noqa: BLE001 - whatever arrives, never out of a Zenoh callback
+            self.callback_errors += 1
 
     def _deliver(self, key: str, payload: bytes) -> None:
         assert self.core is not None
@@ -180,6 +198,12 @@ class TopsideStation:
         if self.port is not None:
             self.port.close()
             self.port = None
+        if self._stats_subscriber is not None:
+            try:
+                self._stats_subscriber.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+            self._stats_subscriber = None
         if self.core is not None:
             log.info("topside station stopping: %s; refused (authentication): %s; inbox_dropped=%d",
                      self.core.status_line(self.clock.now()), self.refusals.summary(), self._inbox.dropped)
