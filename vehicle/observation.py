@@ -16,7 +16,13 @@ topic distribution at the image's location and Z(x) is known everywhere.
 :class:`LearnedObservationModel` sees for itself: each image goes through
 :mod:`vehicle.perception` (descriptors -> online topic model -> z) and
 :mod:`vehicle.spatial` predicts the cells not yet visited, optionally seeded by
-a coarse prior map. Both drop in without touching the planner or the selectors.
+a coarse prior map. :class:`SeenObservationModel` is the study's yardstick between
+the two: the true z, but only at the cells the vehicle has visited, and the
+learned model's spatial model (and planner) for the rest -- so the oracle's lead
+over ``seen`` is what not knowing the unvisited map costs, and ``seen``'s over
+``learned`` what imperfect perception costs. It reads the truth, so it is a
+study mode only (``STUDY_OBSERVATION_MODES``); the vehicle process offers
+``OBSERVATION_MODES``. All drop in without touching the planner or the selectors.
 """
 
 from __future__ import annotations
@@ -130,8 +136,49 @@ class LearnedObservationModel:
         return self._changed if since_version == self.version - 1 else None
 
 
+class SeenObservationModel:
+    """True z at the visited cells only; :mod:`vehicle.spatial` (as the learned model's) predicts the rest.
+
+    ``topic_z`` is (nx, ny, d), the true topic map; a cell's true z enters the spatial model the first
+    time the vehicle observes that cell and is never read anywhere else. The image is not needed.
+    """
+
+    def __init__(self, topic_z: np.ndarray, spatial: SpatialConfig = SpatialConfig()) -> None:
+        z = np.asarray(topic_z, dtype=float)
+        self.shape = (int(z.shape[0]), int(z.shape[1]))
+        self.n_topics = int(z.shape[2])
+        self._truth = z.reshape(-1, self.n_topics)  # read at visited cells only
+        self.spatial = SpatialTopicModel(self.shape, self.n_topics, spatial)
+        self.version = 0
+        self._changed: np.ndarray | None = None
+        self._flat = self.spatial.update()
+
+    def observe(self, cell: tuple[int, int], image: np.ndarray | None) -> np.ndarray:
+        ix, iy = cell
+        flat = ix * self.shape[1] + iy
+        if not self.spatial.observed[flat]:  # a revisit changes nothing: the truth there is already known
+            self._changed = self.spatial.add(flat, self._truth[flat])
+            self._flat = self.spatial.update(self._changed)
+            self.version += 1
+        return self._flat[flat]
+
+    def predict_map(self) -> np.ndarray:
+        return self._flat
+
+    def uncertainty(self) -> np.ndarray:
+        """(N,) 0 at observed cells, towards 1 far from any observation."""
+        return self.spatial.uncertainty()
+
+    def changed_cells(self, since_version: int) -> np.ndarray | None:
+        if since_version == self.version:
+            return np.zeros(0, dtype=int)
+        return self._changed if since_version == self.version - 1 else None
+
+
 # ------------------------------------------------------------------ factory
-OBSERVATION_MODES = ("oracle", "learned", "learned+prior")
+OBSERVATION_MODES = ("oracle", "learned", "learned+prior")  # what the vehicle process can run
+# what a study can run: also "seen", which reads the true topic map (a yardstick, not an onboard mode)
+STUDY_OBSERVATION_MODES = ("oracle", "seen", "learned", "learned+prior")
 
 
 def make_observation_model(mode: str, shape: tuple[int, int], *, topic_z: np.ndarray | None = None,
@@ -140,21 +187,22 @@ def make_observation_model(mode: str, shape: tuple[int, int], *, topic_z: np.nda
                            spatial: SpatialConfig = SpatialConfig()) -> ObservationModel:
     """The observation model for ``mode`` on a ``shape = (nx, ny)`` grid; ConfigError naming what is wrong.
 
-    ``oracle`` needs ``topic_z`` (nx, ny, d), the true topic map; ``learned`` sees for itself (no map);
+    ``oracle`` and ``seen`` need ``topic_z`` (nx, ny, d), the true topic map (``seen`` reads it at
+    visited cells only); ``learned`` sees for itself (no map);
     ``learned+prior`` also needs ``prior_classes`` (nx, ny, C), a coarse survey already on this grid
     (:func:`vehicle.prior.load_prior_map`).
     """
     from shared.errors import ConfigError
     shape = (int(shape[0]), int(shape[1]))
-    if mode not in OBSERVATION_MODES:
-        raise ConfigError("observation", f"unknown mode {mode!r} (known: {', '.join(OBSERVATION_MODES)})")
-    if mode == "oracle":
+    if mode not in STUDY_OBSERVATION_MODES:
+        raise ConfigError("observation", f"unknown mode {mode!r} (known: {', '.join(STUDY_OBSERVATION_MODES)})")
+    if mode in ("oracle", "seen"):
         if topic_z is None:
-            raise ConfigError("observation", "the oracle needs the true topic map (a world file)")
+            raise ConfigError("observation", f"the {mode} mode needs the true topic map (a world file)")
         if tuple(np.shape(topic_z)[:2]) != shape:
             raise ConfigError("observation", f"topic map is {np.shape(topic_z)[0]}x{np.shape(topic_z)[1]} "
                                              f"cells, the survey area {shape[0]}x{shape[1]}")
-        return OracleObservationModel(topic_z)
+        return OracleObservationModel(topic_z) if mode == "oracle" else SeenObservationModel(topic_z, spatial)
     if mode == "learned+prior" and prior_classes is None:
         raise ConfigError("prior_map", "learned+prior needs a prior map (--prior-map FILE)")
     return LearnedObservationModel(shape, perception, spatial,

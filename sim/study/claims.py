@@ -266,7 +266,7 @@ def evaluate(records: list[dict], experiment: str) -> list[Claim]:
 def claims_markdown(records: list[dict], protocol: Mapping, experiments: Iterable[str]) -> tuple[str, dict]:
     """(claims.md text, the same as a JSON-able dict)."""
     from sim.study.experiment import regime_text
-    from sim.study.observation_summary import modes_in, only
+    from sim.study.observation_summary import is_learned, loss_split, loss_split_text, modes_in, only
     lines = ["# The paper's claims against this study", "",
              f"Protocol — {S._protocol_line(protocol)}.", "",
              "Verdicts follow fixed rules (sim/study/claims.py): *holds* / *not supported* (the data cannot tell) / "
@@ -282,8 +282,16 @@ def claims_markdown(records: list[dict], protocol: Mapping, experiments: Iterabl
                       "| claim | measured (95% CI) | verdict | how it was checked |", "|---|---|---|---|"]
             lines += [f"| {c.claim} | {c.measured} | **{c.verdict}** | {c.how} |" for c in claims]
             lines.append("")
-            data["experiments"].append(dict(experiment=exp, observation=mode, regime=regime_text(protocol, exp),
-                                            claims=[asdict(c) for c in claims]))
+            entry = dict(experiment=exp, observation=mode, regime=regime_text(protocol, exp),
+                         claims=[asdict(c) for c in claims])
+            if is_learned(mode):  # where the learned vehicle's loss comes from: the map's share, perception's
+                split = loss_split_text(records, exp, "regret", mode)
+                lines += [f"Reward ratios: {split}." if split else
+                          "Reward ratios: this study ran no seen (or no oracle) mode beside it: learned/seen and "
+                          "seen/oracle cannot be given.", ""]
+                entry["reward_ratios"] = {f"{p:g}": {k: v if math.isfinite(v) else None for k, v in r.items()}
+                                          for p, r in sorted(loss_split(records, exp, "regret", mode).items())}
+            data["experiments"].append(entry)
     return S.tidy(lines), data
 
 

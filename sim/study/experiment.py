@@ -20,10 +20,13 @@ per map index (the paper's experiment 1); ``image`` -- one topic map derived
 from a real photograph and a fresh interest profile per map index (experiment
 2); ``file`` -- the same with a user's topic map file.
 
-Observation modes (``observations``, see ``vehicle.observation.OBSERVATION_MODES``):
-"oracle" is the paper's (true topics, known Z(x)); "learned" and
-"learned+prior" see only camera images (the latter with a coarse prior
-survey). Every rollout record names its ``observation``; learned ones also
+Observation modes (``observations``, see ``vehicle.observation.STUDY_OBSERVATION_MODES``):
+"oracle" is the paper's (true topics, known Z(x)); "seen" gets the true z only
+at the cells it has visited and predicts the rest with the learned modes'
+spatial model (so oracle/seen is the price of not knowing the map, seen/learned
+the price of perception); "learned" and "learned+prior" see only camera images
+(the latter with a coarse prior survey). Every rollout record names its
+``observation``; all but the oracle's also
 carry ``ami_visited`` and ``ami_map`` (topic recovery, adjusted mutual
 information in [-1, 1]). A record written before modes existed reads as
 "oracle" (``observation_of``).
@@ -59,7 +62,7 @@ from shared.errors import ConfigError, MapError
 from shared.messages import KNOWN_SELECTORS
 from sim.study.mission import MissionConfig, lawnmower_reward_rates, run_mission, run_missions
 from vehicle.executive import ExecutiveConfig
-from vehicle.observation import OBSERVATION_MODES
+from vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
 
 EXPERIMENTS = ("voronoi", "image", "file")
 RESULTS_FILE = "results.jsonl"
@@ -89,7 +92,7 @@ class StudyConfig:
     link_presets: tuple[str, ...] = ()
     step_s: float = 1.0
     thumbnail_bytes: int = 300
-    # what the vehicle sees with (vehicle.observation.OBSERVATION_MODES); every mode runs on every unit
+    # what the vehicle sees with (vehicle.observation.STUDY_OBSERVATION_MODES); every mode runs on every unit
     observations: tuple[str, ...] = ("oracle",)
     # camera preset (sim.world.camera_config.PRESETS) rendering what learned modes and link thumbnails see
     camera: str = "procedural"

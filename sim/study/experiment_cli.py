@@ -61,7 +61,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="link mode: JPEG budget of each label request's thumbnail")
     p.add_argument("--observation", type=comma_list(), default=None, metavar="MODES",
                    help="what the vehicle sees with, comma list: oracle (the paper's: true topics, known map; "
-                        "the default), learned (camera images only: online topic model + spatial prediction), "
+                        "the default), seen (the true topics only at visited cells, the learned modes' spatial "
+                        "model elsewhere: separates perception's loss from the map's), "
+                        "learned (camera images only: online topic model + spatial prediction), "
                         "learned+prior (images and a coarse prior survey). Every mode runs on the same worlds "
                         "and trial seeds; with more than one, figure '<exp>_observation.png' compares them")
     from sim.world.camera_config import add_camera_arguments

@@ -49,7 +49,7 @@ import numpy as np
 from sim.study.grid_vehicle import GridVehicle
 from vehicle.executive import (Executive, ExecutiveConfig, ImageObservation, LabelEvent, QueryRequest, StepInput,
                                StepPlan)
-from vehicle.observation import OBSERVATION_MODES, make_observation_model
+from vehicle.observation import STUDY_OBSERVATION_MODES, make_observation_model
 from vehicle.perception import PerceptionConfig
 from vehicle.selectors import make_selector
 from vehicle.spatial import SpatialConfig
@@ -57,7 +57,7 @@ from vehicle.spatial import SpatialConfig
 if TYPE_CHECKING:
     from sim.world.camera_config import CameraConfig
 
-OBSERVATION_MODES = OBSERVATION_MODES  # re-exported: the study validates its modes against it
+OBSERVATION_MODES = STUDY_OBSERVATION_MODES  # re-exported: the study validates its modes against it
 
 
 class FixedPeriodChannel:
@@ -91,8 +91,9 @@ class MissionConfig:
     # link mode: give up on a request unanswered this long (None: 3x the preset's idle round trip)
     request_timeout_steps: float | None = None
     executive: ExecutiveConfig = ExecutiveConfig()
-    # what the vehicle sees with: "oracle" (the paper's: true z, Z(x) known), "learned" (camera
-    # images only), "learned+prior" (images and a coarse prior survey, prior_factor cells a block)
+    # what the vehicle sees with: "oracle" (the paper's: true z, Z(x) known), "seen" (true z at visited
+    # cells only, the learned modes' spatial model elsewhere), "learned" (camera images only),
+    # "learned+prior" (images and a coarse prior survey, prior_factor cells a block)
     observation: str = "oracle"
     perception: PerceptionConfig = PerceptionConfig()
     spatial: SpatialConfig = SpatialConfig()
@@ -253,7 +254,7 @@ class MissionRun:
             timeout = config.request_timeout_steps or 3 * nominal_period_steps(
                 config.link_preset, step_s=config.step_s, thumbnail_bytes=config.thumbnail_bytes)
             exe_config = dataclasses.replace(exe_config, request_timeout_s=timeout)
-        if config.observation != "oracle" or (channel is None and config.labelling == "link"):
+        if config.observation not in ("oracle", "seen") or (channel is None and config.labelling == "link"):
             from sim.world.camera import Camera
             from sim.world.maps import TopicMap
             camera = camera or Camera(TopicMap(topic_z), seed=trial_seed, config=config.camera)
@@ -336,7 +337,8 @@ class MissionRun:
 
 
 def observation_model(config: MissionConfig, topic_z: np.ndarray, *, seed: int):
-    """The executive's observation model for ``config.observation``; the learned ones know no topic map,
+    """The executive's observation model for ``config.observation``; the learned ones know no topic map
+    (``seen`` reads it at visited cells only),
     ``learned+prior`` gets the coarse survey (``prior_factor`` cells a block) through the vehicle's resampler."""
     shape = topic_z.shape[:2]
     prior = None
@@ -345,7 +347,7 @@ def observation_model(config: MissionConfig, topic_z: np.ndarray, *, seed: int):
         from vehicle.prior import resample_prior
         prior = resample_prior(coarse_survey(topic_z, config.prior_factor), shape)
     return make_observation_model(config.observation, shape,
-                                  topic_z=topic_z if config.observation == "oracle" else None,
+                                  topic_z=topic_z if config.observation in ("oracle", "seen") else None,
                                   prior_classes=prior, perception=dataclasses.replace(config.perception, seed=seed),
                                   spatial=config.spatial)
 

@@ -1,7 +1,7 @@
 """Figure ``<experiment>_observation.png``: observation modes side by side over the labelling periods.
 
 Theory of operation: one column per selector the study ran. Top row: reward
-rate vs labelling period, one line per observation mode (oracle, learned,
+rate vs labelling period, one line per observation mode (oracle, seen, learned,
 learned+prior) and the lawnmower as a horizontal line; bottom row: topic
 recovery (AMI over the whole map, solid; over the visited cells, dotted) of
 the learned modes. Statistics come from ``sim.study.observation_summary`` /
@@ -24,6 +24,7 @@ from sim.study import summary as S
 
 MODE_STYLE = {  # Okabe-Ito colours the selector palette leaves free, plus marker and dash
     "oracle": dict(color="#0072B2", marker="o", ls="-"),
+    "seen": dict(color="#882255", marker="v", ls=(0, (5, 1, 1, 1))),
     "learned": dict(color="#CC79A7", marker="s", ls="--"),
     "learned+prior": dict(color="#E69F00", marker="^", ls="-."),
 }
@@ -55,8 +56,9 @@ def fig_observation(records: list[dict], experiment: str, protocol: Mapping,
             if mode != "oracle":
                 st = style(mode)
                 _errorbar(ax_a, S.curve(sub, experiment, sel, "ami_map"), shift, dict(st, ls="-"), f"{mode}: map")
-                _errorbar(ax_a, S.curve(sub, experiment, sel, "ami_visited"), shift,
-                          dict(st, ls=":", mfc="white"), f"{mode}: visited")
+                if mode != "seen":  # seen's visited cells carry the true topics: AMI 1 by construction
+                    _errorbar(ax_a, S.curve(sub, experiment, sel, "ami_visited"), shift,
+                              dict(st, ls=":", mfc="white"), f"{mode}: visited")
         if math.isfinite(lm.mean):
             ax_r.axhline(lm.mean, color=P.color("lawnmower"), ls="--", lw=1.3, label="lawnmower")
             if math.isfinite(lm.ci95):

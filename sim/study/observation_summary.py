@@ -1,4 +1,4 @@
-"""Observation modes compared: oracle, learned, learned+prior and the lawnmower, per period.
+"""Observation modes compared: oracle, seen, learned, learned+prior and the lawnmower, per period.
 
 Theory of operation: a study may run each unit in several observation modes
 (``StudyConfig.observations``) on the same worlds with the same trial seeds.
@@ -9,8 +9,12 @@ comparison itself, per (experiment, selector, period, mode):
 
 - reward rate: mean of per-map means ± 95% CI over maps (``sim.study.summary.curve``);
 - ×oracle: the mode's mean / oracle's mean at the same (selector, period);
-- Δ vs oracle: mode − oracle paired on (map, trial, period) -- the same world
-  and trial seed -- with ``sim.study.summary.paired`` (per-map means, then 95% CI);
+- ×seen: a learned mode's mean / the ``seen`` mode's (true z at visited cells,
+  the same spatial model): since learned/oracle = (seen/oracle) × (learned/seen),
+  seen/oracle is what not knowing the unvisited map costs and learned/seen what
+  perception costs (:func:`loss_split`);
+- Δ vs oracle, Δ vs seen: mode − oracle (− seen) paired on (map, trial, period) -- the
+  same world and trial seed -- with ``sim.study.summary.paired`` (per-map means, then 95% CI);
 - Δ vs lawnmower: paired by map with ``sim.study.summary.versus_lawnmower``;
 - AMI visited / map: adjusted mutual information between learned and true
   dominant topic over the visited cells / over the whole predicted map,
@@ -30,15 +34,20 @@ from typing import Iterable, Mapping
 
 from sim.study import summary as S
 from sim.study.experiment import observation_of
-from vehicle.observation import OBSERVATION_MODES
+from vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
 
 AMI = {"ami_visited": "AMI visited", "ami_map": "AMI map"}
 OBS_NOTE = ("every mode ran on the same worlds and trial seeds; ×oracle = the mode's mean reward / oracle's at "
-            "the same (selector, period); Δ vs oracle paired on (map, trial, period); Δ vs lawnmower paired by "
+            "the same (selector, period); ×seen = a learned mode's / seen's (seen: the true topics at visited "
+            "cells only, the learned modes' spatial model elsewhere; so ×oracle = seen's ×oracle × ×seen, the "
+            "map's share of the loss times perception's); Δ vs oracle and Δ vs seen paired on (map, trial, "
+            "period); Δ vs lawnmower paired by "
             "map; AMI = adjusted mutual information between the learned and the true dominant topic "
             "(1 = recovered, 0 = chance level), over the visited cells and over the whole predicted map")
-OBS_FIELDS = ["reward_ratio_vs_oracle", "d_reward_vs_oracle_mean", "d_reward_vs_oracle_ci95",
-              "d_reward_vs_oracle_ci_excludes_0", "d_reward_vs_lawnmower_mean", "d_reward_vs_lawnmower_ci95",
+OBS_FIELDS = ["reward_ratio_vs_oracle", "reward_ratio_vs_seen", "seen_ratio_vs_oracle",
+              "d_reward_vs_oracle_mean", "d_reward_vs_oracle_ci95",
+              "d_reward_vs_oracle_ci_excludes_0", "d_reward_vs_seen_mean", "d_reward_vs_seen_ci95",
+              "d_reward_vs_seen_ci_excludes_0", "d_reward_vs_lawnmower_mean", "d_reward_vs_lawnmower_ci95",
               "d_reward_vs_lawnmower_ci_excludes_0", "ami_visited_mean", "ami_visited_ci95",
               "ami_map_mean", "ami_map_ci95"]
 CSV_FIELDS = S.CSV_FIELDS[:3] + ["observation"] + S.CSV_FIELDS[3:] + OBS_FIELDS
@@ -56,16 +65,53 @@ def only(records: Iterable[dict], mode: str) -> list[dict]:
     return [r for r in records if r.get("kind") != "rollout" or observation_of(r) == mode]
 
 
+def versus_mode(records: Iterable[dict], experiment: str, selector: str, mode: str, base: str,
+                metric: str = "reward_rate") -> dict[float, S.Estimate]:
+    """{period: Estimate of (mode − base)} for one selector, paired on (map, trial, period)."""
+    relabelled = [dict(r, selector=observation_of(r)) for r in S.rollouts(records, experiment)
+                  if r["selector"] == selector and observation_of(r) in (mode, base)]
+    return S.paired(relabelled, experiment, mode, base, metric)
+
+
 def versus_oracle(records: Iterable[dict], experiment: str, selector: str, mode: str,
                   metric: str = "reward_rate") -> dict[float, S.Estimate]:
     """{period: Estimate of (mode − oracle)} for one selector, paired on (map, trial, period)."""
-    relabelled = [dict(r, selector=observation_of(r)) for r in S.rollouts(records, experiment)
-                  if r["selector"] == selector and observation_of(r) in (mode, "oracle")]
-    return S.paired(relabelled, experiment, mode, "oracle", metric)
+    return versus_mode(records, experiment, selector, mode, "oracle", metric)
 
 
 def _ratio(a: float, b: float) -> float:
     return a / b if math.isfinite(a) and math.isfinite(b) and b != 0 else math.nan
+
+
+def is_learned(mode: str) -> bool:
+    """A mode that sees through perception (not the oracle, not seen's true z)."""
+    return mode not in ("oracle", "seen")
+
+
+def loss_split(records: list[dict], experiment: str, selector: str, mode: str) -> dict[float, dict[str, float]]:
+    """{period: {"vs_oracle", "seen_vs_oracle", "vs_seen"}}: ratios of ``mode``'s, seen's and oracle's mean
+    reward (mean of per-map means) for one selector; NaN where a partner mode is missing. vs_oracle equals
+    seen_vs_oracle × vs_seen whenever all three are finite."""
+    curves = {m: S.curve(only(records, m), experiment, selector, "reward_rate") for m in (mode, "seen", "oracle")}
+    out = {}
+    for p, est in curves[mode].items():
+        if est.n == 0:
+            continue
+        seen, oracle = curves["seen"].get(p, S.EMPTY).mean, curves["oracle"].get(p, S.EMPTY).mean
+        out[p] = dict(vs_oracle=_ratio(est.mean, oracle), seen_vs_oracle=_ratio(seen, oracle),
+                      vs_seen=_ratio(est.mean, seen))
+    return out
+
+
+def loss_split_text(records: list[dict], experiment: str, selector: str, mode: str) -> str:
+    """One sentence: per period, mode/oracle = seen/oracle × mode/seen ('' when seen or oracle is missing)."""
+    parts = [f"period {p:g}: {r['vs_oracle']:.2f} = {r['seen_vs_oracle']:.2f} × {r['vs_seen']:.2f}"
+             for p, r in sorted(loss_split(records, experiment, selector, mode).items())
+             if all(math.isfinite(v) for v in r.values())]
+    if not parts:
+        return ""
+    return (f"{selector}, {mode}/oracle = seen/oracle (the unvisited map's share) × {mode}/seen (perception's "
+            f"share) — " + "; ".join(parts))
 
 
 def comparison_rows(records: list[dict], experiment: str, order: Iterable[str] = ()) -> list[dict]:
@@ -76,26 +122,33 @@ def comparison_rows(records: list[dict], experiment: str, order: Iterable[str] =
     for sel in S.selectors_in(records, experiment, order):
         curves = {m: {k: S.curve(subsets[m], experiment, sel, k) for k in ("reward_rate", *AMI)} for m in modes}
         vs_oracle = {m: versus_oracle(records, experiment, sel, m) for m in modes if m != "oracle"}
+        vs_seen = {m: versus_mode(records, experiment, sel, m, "seen") for m in modes if is_learned(m)}
         for p in S.periods_in(records, experiment):
             oracle = curves["oracle"]["reward_rate"].get(p, S.EMPTY) if "oracle" in curves else S.EMPTY
+            seen = curves["seen"]["reward_rate"].get(p, S.EMPTY) if "seen" in curves else S.EMPTY
             for m in modes:
                 rr = curves[m]["reward_rate"].get(p, S.EMPTY)
                 if rr.n == 0:
                     continue
                 do = vs_oracle[m].get(p, S.EMPTY) if m in vs_oracle else S.EMPTY
+                ds = vs_seen[m].get(p, S.EMPTY) if m in vs_seen and "seen" in curves else S.EMPTY
                 dl = S.versus_lawnmower(subsets[m], experiment, sel, p)
                 av = curves[m]["ami_visited"].get(p, S.EMPTY)
                 am = curves[m]["ami_map"].get(p, S.EMPTY)
                 rows.append(dict(experiment=experiment, period=p, selector=sel, observation=m, n_maps=rr.n_maps,
                                  n_rollouts=rr.n, reward_rate_mean=rr.mean, reward_rate_ci95=rr.ci95,
                                  reward_ratio_vs_oracle=_ratio(rr.mean, oracle.mean) if m != "oracle" else math.nan,
+                                 reward_ratio_vs_seen=_ratio(rr.mean, seen.mean) if is_learned(m) else math.nan,
+                                 seen_ratio_vs_oracle=_ratio(seen.mean, oracle.mean) if is_learned(m) else math.nan,
                                  d_reward_vs_oracle_mean=do.mean, d_reward_vs_oracle_ci95=do.ci95,
                                  d_reward_vs_oracle_ci_excludes_0=do.excludes_zero,
+                                 d_reward_vs_seen_mean=ds.mean, d_reward_vs_seen_ci95=ds.ci95,
+                                 d_reward_vs_seen_ci_excludes_0=ds.excludes_zero,
                                  d_reward_vs_lawnmower_mean=dl.mean, d_reward_vs_lawnmower_ci95=dl.ci95,
                                  d_reward_vs_lawnmower_ci_excludes_0=dl.excludes_zero,
                                  ami_visited_mean=av.mean, ami_visited_ci95=av.ci95,
                                  ami_map_mean=am.mean, ami_map_ci95=am.ci95,
-                                 _d_oracle=do, _d_lawn=dl))
+                                 _d_oracle=do, _d_seen=ds, _d_lawn=dl))
     return rows
 
 
@@ -130,14 +183,17 @@ def comparison_section(records: list[dict], experiment: str, order: Iterable[str
     lines = [f"## {experiment} — observation modes compared", "", f"{OBS_NOTE[0].upper()}{OBS_NOTE[1:]}.", ""]
     if not rows:
         return lines + ["No rollouts for this experiment.", ""]
-    lines += ["| selector | period (steps) | observation | n_maps | reward rate ± 95% CI | ×oracle "
-              "| Δ vs oracle ± 95% CI | Δ vs lawnmower ± 95% CI | AMI visited ± 95% CI | AMI map ± 95% CI |",
-              "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines += ["| selector | period (steps) | observation | n_maps | reward rate ± 95% CI | ×oracle | ×seen "
+              "| Δ vs oracle ± 95% CI | Δ vs seen ± 95% CI | Δ vs lawnmower ± 95% CI | AMI visited ± 95% CI "
+              "| AMI map ± 95% CI |",
+              "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    ratio = lambda v: "—" if not math.isfinite(v) else f"{v:.3f}"  # noqa: E731
     for r in rows:
-        ratio = "—" if not math.isfinite(r["reward_ratio_vs_oracle"]) else f"{r['reward_ratio_vs_oracle']:.3f}"
         lines.append(f"| {r['selector']} | {r['period']:g} | {r['observation']} | {r['n_maps']} "
-                     f"| {S.fmt_pm(_est(r['reward_rate_mean'], r['reward_rate_ci95']))} | {ratio} "
-                     f"| {S.fmt_pm(r['_d_oracle'], signed=True)} | {S.fmt_pm(r['_d_lawn'], signed=True)} "
+                     f"| {S.fmt_pm(_est(r['reward_rate_mean'], r['reward_rate_ci95']))} "
+                     f"| {ratio(r['reward_ratio_vs_oracle'])} | {ratio(r['reward_ratio_vs_seen'])} "
+                     f"| {S.fmt_pm(r['_d_oracle'], signed=True)} | {S.fmt_pm(r['_d_seen'], signed=True)} "
+                     f"| {S.fmt_pm(r['_d_lawn'], signed=True)} "
                      f"| {S.fmt_pm(_est(r['ami_visited_mean'], r['ami_visited_ci95']), 3)} "
                      f"| {S.fmt_pm(_est(r['ami_map_mean'], r['ami_map_ci95']), 3)} |")
     lm = S.lawnmower(records, experiment)
@@ -150,6 +206,10 @@ def comparison_section(records: list[dict], experiment: str, order: Iterable[str
         return lines
     ends = sorted({periods[0], periods[-1]})
     lines += [f"What can be read ({sel}, at the lowest and highest period):", ""]
+    for m in modes_in(records, experiment):
+        split = loss_split_text(records, experiment, sel, m) if is_learned(m) else ""
+        if split:
+            lines.append(f"- {split}.")
     for r in rows:
         if r["selector"] != sel or r["period"] not in ends:
             continue
@@ -157,6 +217,10 @@ def comparison_section(records: list[dict], experiment: str, order: Iterable[str
             lines.append(f"- {r['observation']} − oracle at period {r['period']:g}: "
                          f"{S.fmt_pm(r['_d_oracle'], signed=True)} — "
                          f"{S.verdict(r['_d_oracle'], r['observation'], 'oracle')}.")
+        if is_learned(r["observation"]) and r["_d_seen"].n:
+            lines.append(f"- {r['observation']} − seen at period {r['period']:g}: "
+                         f"{S.fmt_pm(r['_d_seen'], signed=True)} — "
+                         f"{S.verdict(r['_d_seen'], r['observation'], 'seen')}.")
         lines.append(f"- {r['observation']} − lawnmower at period {r['period']:g}: "
                      f"{S.fmt_pm(r['_d_lawn'], signed=True)} — "
                      f"{S.verdict(r['_d_lawn'], r['observation'], 'lawnmower')}.")
