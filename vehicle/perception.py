@@ -26,6 +26,11 @@ drift an online k-means accumulates. The z of an image is the Dirichlet-smoothed
 sum of its patches' soft responsibilities,
 ``z_k = (alpha + sum_p r_pk) / (K alpha + n_patches)``.
 
+Speed: ``implementation="compiled"`` (the default) describes images and runs the
+Lloyd iterations in :mod:`vehicle.perception_kernel` (numba), and describes the
+step's images in one batch; ``"reference"`` is the plain numpy/scikit-image code.
+Both give the same features to round-off (about 1e-15 relative).
+
 Invariants: descriptors are (n_patches, N_FEATURES) float; z sums to 1 and
 is > 0; the model's state is a deterministic function of the sequence of
 images (seeded), so replaying the same images after a restart rebuilds it
@@ -71,6 +76,7 @@ class PerceptionConfig:
     count_cap: int = 2000  # patches' worth of memory of each topic centre between refinements
     flat_field: bool = True  # divide out the running mean illumination (vignetting, colour cast)
     seed: int = 0
+    implementation: str = "compiled"  # or "reference": the plain numpy/scikit-image code, equal to round-off
 
     def validate(self) -> None:
         from shared.config import positive
@@ -81,6 +87,8 @@ class PerceptionConfig:
             raise ConfigError("n_topics", f"need at least 2 topics, got {self.n_topics}")
         if self.patch_px > self.canonical_px:
             raise ConfigError("patch_px", f"{self.patch_px} is larger than canonical_px {self.canonical_px}")
+        if self.implementation not in ("compiled", "reference"):
+            raise ConfigError("implementation", f"must be 'compiled' or 'reference', got {self.implementation!r}")
 
     @property
     def n_patches(self) -> int:
@@ -153,6 +161,10 @@ class FlatField:
         self.sum += gaussian_filter(rgb, sigma=(self.blur_px, self.blur_px, 0), mode="reflect")
         self.n += 1
 
+    def estimate(self) -> np.ndarray | None:
+        """(px, px, 3) the running mean of the blurred images, None before the first."""
+        return None if self.n == 0 else self.sum / self.n
+
     def correct(self, rgb: np.ndarray) -> np.ndarray:
         if self.n == 0:
             return rgb
@@ -213,14 +225,18 @@ class PatchTopicModel:
             return
         centres = self.centres_.copy()
         k = len(centres)
-        for _ in range(self.config.refine_iter):
+        if self.config.implementation == "compiled":
+            from vehicle.perception_kernel import lloyd
+            centres, labels = lloyd(np.ascontiguousarray(sample, dtype=float), centres, self.config.refine_iter)
+        else:
+            for _ in range(self.config.refine_iter):
+                labels = self._nearest(sample, centres)
+                one_hot = labels[:, None] == np.arange(k)[None]
+                sizes = one_hot.sum(0)
+                sums = one_hot.T.astype(float) @ sample
+                filled = sizes > 0
+                centres[filled] = sums[filled] / sizes[filled, None]
             labels = self._nearest(sample, centres)
-            one_hot = labels[:, None] == np.arange(k)[None]
-            sizes = one_hot.sum(0)
-            sums = one_hot.T.astype(float) @ sample
-            filled = sizes > 0
-            centres[filled] = sums[filled] / sizes[filled, None]
-        labels = self._nearest(sample, centres)
         sizes = np.bincount(labels, minlength=k)
         d2 = ((sample - centres[labels]) ** 2).sum(1)
         for j in np.flatnonzero(sizes < 0.01 * len(sample)):
@@ -279,9 +295,20 @@ class Perception:
         return len(self._images) == self.config.max_images
 
     def _describe(self, rgb: np.ndarray) -> np.ndarray:
+        if self.config.implementation == "compiled":
+            return self._describe_many(rgb[None])[0]
         if self.config.flat_field:
             rgb = self.flat_field.correct(rgb)
         return patch_features(rgb, self.config)
+
+    def _describe_many(self, stack: np.ndarray) -> np.ndarray:
+        """(m, S, S, 3) canonical RGB -> (m, n_patches, N_FEATURES), all under the present flat field."""
+        c = self.config
+        if c.implementation == "reference":
+            return np.stack([self._describe(rgb) for rgb in stack])
+        from vehicle.perception_kernel import describe_batch
+        flat = self.flat_field.estimate() if c.flat_field else None
+        return describe_batch(stack, flat, c.patch_px, c.stride_px, _SCALE)
 
     def observe(self, image: np.ndarray) -> bool:
         """Learn from one image (ImageError if it is unusable); True when the topics were refined."""
@@ -294,10 +321,14 @@ class Perception:
         self._features.append(features)
         self.topics.partial_fit(features)
         self.n_images += 1
+        again = []
         for _ in range(min(c.redescribe_per_step, len(self._images) - 1)):
             i = self._next_redescribe % (len(self._images) - 1)  # the newest was just described
-            self._features[i] = self._describe(self._images[i].astype(float))
+            again.append(i)
             self._next_redescribe = i + 1
+        if again:  # one batch: the flat field does not move between them
+            for i, f in zip(again, self._describe_many(np.stack([self._images[i] for i in again]).astype(float))):
+                self._features[i] = f
         if self.n_images % c.refine_every == 0:
             self.topics.refine(self._sample())
             return True

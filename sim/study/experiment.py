@@ -230,6 +230,22 @@ def trial_seed(config: StudyConfig, experiment: str, map_index: int, trial: int)
     return derive_seed(config.seed, EXPERIMENTS.index(experiment), map_index, trial, 7)
 
 
+def unit_camera(config: StudyConfig, topic_map, seed: int):
+    """A function returning the unit's one camera, built on first call: the camera every mission of the unit
+    would build for itself (:class:`sim.study.mission.MissionRun`: the study's camera config, the trial seed),
+    behind a :class:`sim.study.tile_cache.TileCache`, so each tile is rendered once per unit, exactly."""
+    cache = []
+
+    def get():
+        if not cache:
+            from sim.study.tile_cache import TileCache
+            from sim.world.camera import Camera
+            from sim.world.maps import TopicMap
+            cache.append(TileCache(Camera(TopicMap(topic_map.z), seed=seed, config=config.camera_config())))
+        return cache[0]
+    return get
+
+
 def run_unit(args: tuple[StudyConfig, str, int, int], *, share_prefix: bool = True) -> list[dict]:
     """All rollouts of one (experiment, map, trial); returns their records.
 
@@ -243,10 +259,14 @@ def run_unit(args: tuple[StudyConfig, str, int, int], *, share_prefix: bool = Tr
     records = []
     points = [(experiment, float(p), None) for p in config.periods]
     points += [(f"{experiment}+link", link_period(config, name), name) for name in config.link_presets]
+    tiles = unit_camera(config, topic_map, seed)
     for observation in config.observations:
         for label, period, link_preset in points:
             configs = {s: mission_config(config, s, period, link_preset, observation) for s in config.selectors}
-            results = run_missions(topic_map.z, world.interest, configs, trial_seed=seed, share_prefix=share_prefix)
+            # the camera the mission would build itself, one for the unit: its tiles rendered once
+            camera = tiles() if observation not in ("oracle", "seen") or link_preset is not None else None
+            results = run_missions(topic_map.z, world.interest, configs, trial_seed=seed, share_prefix=share_prefix,
+                                   camera=camera)
             for selector in config.selectors:
                 r = results[selector]
                 # seconds: the rollout's own wall time plus, when shared, the whole shared prefix's

@@ -184,7 +184,7 @@ def run_mission(topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig
 
 def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str, MissionConfig], *,
                  trial_seed: int, start_heading_rad: float | None = None, executive_seed: int | None = None,
-                 share_prefix: bool = True) -> dict[str, MissionResult]:
+                 share_prefix: bool = True, camera=None) -> dict[str, MissionResult]:
     """One mission per selector (``configs`` keyed by selector, identical but for ``executive.selector``),
     equal to a :func:`run_mission` call each, sharing their common prefix (module docstring).
 
@@ -192,7 +192,8 @@ def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str
     selector draws from the selector rng; otherwise (or with ``share_prefix=False``) each runs alone.
     A query sent during the prefix carries the prefix selector's utility in that selector's result and
     NaN in the others'. ``seconds`` of each result: the prefix's wall time plus its own part's;
-    ``cpu_seconds``: its own part's CPU time plus an equal share of the prefix's.
+    ``cpu_seconds``: its own part's CPU time plus an equal share of the prefix's. ``camera``: as
+    :func:`run_mission`'s, shared by every rollout (e.g. a :class:`sim.study.tile_cache.TileCache`).
     """
     names = list(configs)
     if not names:
@@ -203,7 +204,8 @@ def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str
             raise ValueError(f"configs[{name!r}] runs selector {c.executive.selector!r}")
         if dataclasses.replace(c, executive=dataclasses.replace(c.executive, selector=names[0])) != reference:
             raise ValueError(f"configs[{name!r}] differs from configs[{names[0]!r}] in more than the selector")
-    kwargs = dict(trial_seed=trial_seed, start_heading_rad=start_heading_rad, executive_seed=executive_seed)
+    kwargs = dict(trial_seed=trial_seed, start_heading_rad=start_heading_rad, executive_seed=executive_seed,
+                  camera=camera)
     rng_users = [name for name in names if make_selector(name).uses_rng]
     if not share_prefix or len(rng_users) > 1 or reference.labelling != "period":
         return {name: run_mission(topic_z, interest, c, **kwargs) for name, c in configs.items()}

@@ -1,0 +1,223 @@
+"""Patch descriptors and Lloyd steps, compiled (numba): :mod:`vehicle.perception`'s arithmetic without numpy's
+per-call cost.
+
+Theory of operation: describing one canonical 32 px image is about forty small array operations
+(scikit-image's rgb2lab and local_binary_pattern, numpy's gradient, five sliding-window means), so at
+five images a step (the new one and the remembered ones described again) most of perception's time is
+the overhead per call. :func:`describe_batch` does the same per pixel and per patch in one compiled
+loop over a stack of images:
+
+* the flat-field correction ``clip(rgb / max(flat, 1e-3) * 0.5, 0, 1)`` (skipped without a flat field);
+* sRGB -> XYZ -> CIE L*a*b* (D65, 2 degree observer) with scikit-image's constants and branches;
+* the grey image ``rint(255 * rgb . (0.299, 0.587, 0.114))`` as uint8 and its uniform LBP with 8
+  neighbours at radius 1, written as scikit-image 0.26's ``_local_binary_pattern`` does it
+  (bilinear neighbours at offsets rounded to 5 decimals, zero outside the image, ``>= centre``, and the
+  uniformity count over the 7 non-circular transitions); the codes are integers and equal scikit-image's;
+* ``numpy.gradient`` of L* (central inside, one-sided at the edges), the gradient magnitude;
+* per patch the mean L*, a*, b*, the spread of L*, the mean gradient and the LBP code fractions.
+
+The float features agree with the numpy path to round-off (about 1e-13 relative: sums are taken in a
+different order, and BLAS may fuse multiply-adds), which the tests check on random and rendered
+images; ``benchmarks/bench_perception.py`` measures what that does to whole rollouts.
+:func:`lloyd` is :meth:`vehicle.perception.PatchTopicModel.refine`'s iterations, with distances as
+``|f|^2 - 2 f.c + |c|^2`` like the numpy path. Compiled on first use, cached next to this file.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_XYZ = np.array([[0.412453, 0.357580, 0.180423],
+                 [0.212671, 0.715160, 0.072169],
+                 [0.019334, 0.119193, 0.950227]])
+_WHITE = np.array([0.95047, 1.0, 1.08883])
+_GREY = np.array([0.299, 0.587, 0.114])
+# LBP neighbour offsets (rows, cols) as scikit-image rounds them
+_LBP_R = np.round(-1.0 * np.sin(2 * np.pi * np.arange(8, dtype=np.float64) / 8), 5)
+_LBP_C = np.round(1.0 * np.cos(2 * np.pi * np.arange(8, dtype=np.float64) / 8), 5)
+
+
+@njit(cache=True)
+def _pixel(img, rows, cols, r, c):
+    if r < 0 or r >= rows or c < 0 or c >= cols:
+        return 0.0
+    return img[r, c]
+
+
+@njit(cache=True)
+def lbp_uniform(grey, lbp_r, lbp_c):
+    """(S, S) uint8 -> (S, S) int64 uniform LBP codes 0..9 (8 neighbours, radius 1), scikit-image's."""
+    rows, cols = grey.shape
+    img = grey.astype(np.float64)
+    out = np.zeros((rows, cols), dtype=np.int64)
+    tex = np.zeros(8)
+    signed = np.zeros(8, dtype=np.int64)
+    for r in range(rows):
+        for c in range(cols):
+            for i in range(8):
+                rr, cc = r + lbp_r[i], c + lbp_c[i]
+                minr, minc = math.floor(rr), math.floor(cc)
+                maxr, maxc = math.ceil(rr), math.ceil(cc)
+                dr, dc = rr - minr, cc - minc
+                tl = _pixel(img, rows, cols, int(minr), int(minc))
+                tr = _pixel(img, rows, cols, int(minr), int(maxc))
+                bl = _pixel(img, rows, cols, int(maxr), int(minc))
+                br = _pixel(img, rows, cols, int(maxr), int(maxc))
+                top = (1 - dc) * tl + dc * tr
+                bottom = (1 - dc) * bl + dc * br
+                tex[i] = (1 - dr) * top + dr * bottom
+            for i in range(8):
+                signed[i] = 1 if tex[i] - img[r, c] >= 0 else 0
+            changes = 0
+            for i in range(7):
+                changes += signed[i] != signed[i + 1]
+            if changes <= 2:
+                code = 0
+                for i in range(8):
+                    code += signed[i]
+            else:
+                code = 9
+            out[r, c] = code
+    return out
+
+
+@njit(cache=True)
+def _describe_one(rgb, flat, use_flat, patch, stride, scale, xyz, white, grey_w, lbp_r, lbp_c, n_lbp, out):
+    s = rgb.shape[0]
+    lab = np.empty((s, s, 3))
+    grey = np.empty((s, s), dtype=np.uint8)
+    lin = np.empty(3)
+    px = np.empty(3)
+    for i in range(s):
+        for j in range(s):
+            for k in range(3):
+                v = rgb[i, j, k]
+                if use_flat:
+                    v = v / max(flat[i, j, k], 1e-3) * 0.5
+                v = min(max(v, 0.0), 1.0)  # the correction's clip and patch_features' clip
+                px[k] = v
+                lin[k] = ((v + 0.055) / 1.055) ** 2.4 if v > 0.04045 else v / 12.92
+            g = px[0] * grey_w[0] + px[1] * grey_w[1] + px[2] * grey_w[2]
+            grey[i, j] = np.uint8(np.rint(g * 255))
+            f = np.empty(3)
+            for k in range(3):
+                t = (lin[0] * xyz[k, 0] + lin[1] * xyz[k, 1] + lin[2] * xyz[k, 2]) / white[k]
+                f[k] = np.cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
+            lab[i, j, 0] = 116.0 * f[1] - 16.0
+            lab[i, j, 1] = 500.0 * (f[0] - f[1])
+            lab[i, j, 2] = 200.0 * (f[1] - f[2])
+    codes = lbp_uniform(grey, lbp_r, lbp_c)
+    grad = np.empty((s, s))
+    for i in range(s):
+        for j in range(s):
+            if i == 0:
+                gy = lab[1, j, 0] - lab[0, j, 0]
+            elif i == s - 1:
+                gy = lab[s - 1, j, 0] - lab[s - 2, j, 0]
+            else:
+                gy = (lab[i + 1, j, 0] - lab[i - 1, j, 0]) / 2.0
+            if j == 0:
+                gx = lab[i, 1, 0] - lab[i, 0, 0]
+            elif j == s - 1:
+                gx = lab[i, s - 1, 0] - lab[i, s - 2, 0]
+            else:
+                gx = (lab[i, j + 1, 0] - lab[i, j - 1, 0]) / 2.0
+            grad[i, j] = math.hypot(gx, gy)
+    side = (s - patch) // stride + 1
+    area = float(patch * patch)
+    hist = np.zeros(n_lbp)
+    for a in range(side):
+        for b in range(side):
+            p = a * side + b
+            sl = sa = sb = sl2 = sg = 0.0
+            hist[:] = 0.0
+            for i in range(a * stride, a * stride + patch):
+                for j in range(b * stride, b * stride + patch):
+                    sl += lab[i, j, 0]
+                    sa += lab[i, j, 1]
+                    sb += lab[i, j, 2]
+                    sl2 += lab[i, j, 0] ** 2
+                    sg += grad[i, j]
+                    hist[min(codes[i, j], n_lbp - 1)] += 1.0
+            ml = sl / area
+            out[p, 0] = ml * scale[0]
+            out[p, 1] = sa / area * scale[1]
+            out[p, 2] = sb / area * scale[2]
+            out[p, 3] = math.sqrt(max(sl2 / area - ml ** 2, 0.0)) * scale[3]
+            out[p, 4] = sg / area * scale[4]
+            for h in range(n_lbp):
+                out[p, 5 + h] = hist[h] / area * scale[5 + h]
+
+
+@njit(cache=True)
+def _describe_stack(stack, flat, use_flat, patch, stride, scale, xyz, white, grey_w, lbp_r, lbp_c, n_lbp):
+    m, s = stack.shape[0], stack.shape[1]
+    side = (s - patch) // stride + 1
+    out = np.empty((m, side * side, 5 + n_lbp))
+    for i in range(m):
+        _describe_one(stack[i], flat, use_flat, patch, stride, scale, xyz, white, grey_w, lbp_r, lbp_c, n_lbp,
+                      out[i])
+    return out
+
+
+def describe_batch(stack: np.ndarray, flat: np.ndarray | None, patch_px: int, stride_px: int,
+                   scale: np.ndarray) -> np.ndarray:
+    """(m, S, S, 3) float RGB in [0, 1] -> (m, n_patches, 5 + N_LBP) descriptors times ``scale``.
+
+    ``flat``: (S, S, 3) the flat-field estimate (its running mean) to divide out, or None.
+    """
+    stack = np.ascontiguousarray(stack, dtype=np.float64)
+    use_flat = flat is not None
+    flat = np.ascontiguousarray(flat, dtype=np.float64) if use_flat else np.ones((1, 1, 3))
+    return _describe_stack(stack, flat, use_flat, int(patch_px), int(stride_px),
+                           np.ascontiguousarray(scale, dtype=np.float64), _XYZ, _WHITE, _GREY, _LBP_R, _LBP_C,
+                           len(scale) - 5)
+
+
+@njit(cache=True)
+def _nearest(sample, sq, centres):
+    n, k = sample.shape[0], centres.shape[0]
+    csq = np.zeros(k)
+    for j in range(k):
+        csq[j] = (centres[j] ** 2).sum()
+    labels = np.empty(n, dtype=np.int64)
+    d2 = np.empty(n)
+    for i in range(n):
+        best, arg = np.inf, 0
+        for j in range(k):
+            dot = 0.0
+            for f in range(sample.shape[1]):
+                dot += sample[i, f] * centres[j, f]
+            d = sq[i] - 2 * dot + csq[j]
+            if d < best:
+                best, arg = d, j
+        labels[i] = arg
+        d2[i] = best
+    return labels
+
+
+@njit(cache=True)
+def lloyd(sample, centres, n_iter):
+    """``n_iter`` Lloyd iterations from ``centres`` (k, F) over ``sample`` (n, F); returns (centres, labels)
+    with labels the nearest centre of each patch under the final centres. An empty centre stays put."""
+    centres = centres.copy()
+    k, nf = centres.shape
+    sq = np.empty(sample.shape[0])
+    for i in range(sample.shape[0]):
+        sq[i] = (sample[i] ** 2).sum()
+    for _ in range(n_iter):
+        labels = _nearest(sample, sq, centres)
+        sums = np.zeros((k, nf))
+        sizes = np.zeros(k)
+        for i in range(sample.shape[0]):
+            sizes[labels[i]] += 1
+            for f in range(nf):
+                sums[labels[i], f] += sample[i, f]
+        for j in range(k):
+            if sizes[j] > 0:
+                for f in range(nf):
+                    centres[j, f] = sums[j, f] / sizes[j]
+    return centres, _nearest(sample, sq, centres)
