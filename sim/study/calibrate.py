@@ -14,22 +14,29 @@ parameter, and this module finds the one the paper stood in from data:
 2. per regime, ``n_maps`` maps x ``n_trials`` trials of the study's own unit
    (:func:`sim.study.experiment.run_unit`: same worlds, seeds, planner and
    lawnmower as ``corobot experiment``) at two labelling periods only: the
-   protocol's highest bandwidth (period 1) and its lowest (320 steps);
+   protocol's highest bandwidth (period 1) and its lowest *at which labels
+   still arrive*: the longest period of the study's grid at which at least
+   two labels reach the vehicle in ``n_steps`` steps
+   (:func:`sim.study.mission.longest_labelled_period`; 80 steps in a 300-step
+   mission -- at 160 one label arrives and at 320 none, so no selector's
+   choice could reach the reward model and the paper's "+29.7% at very low
+   bandwidth" would be about a vehicle that learns nothing);
 3. per regime and period, the gain ``G = mean_m A_m / mean_m L_m - 1`` (A_m:
    the adaptive reward rate of map m averaged over its trials, L_m: the
    lawnmower's, averaged over its 8 paths), with a 95% CI over maps from the
    linearised ratio estimator (:func:`ratio_gain`);
 4. the regime nearest to the paper's two gains, distance measured on reward
-   ratios: ``d = sqrt(ln((1+G1)/(1+2.30))^2 + ln((1+G320)/(1+0.297))^2)``
+   ratios: ``d = sqrt(ln((1+G1)/(1+2.30))^2 + ln((1+G_low)/(1+0.297))^2)``
    (a miss by a factor 1.1 counts the same at either end).
 
-Why one selector suffices: at period 1 a label arrives the step after its
-request, so only one image is ever waiting and every selector sends the
-same one; at a period longer than the mission (320 > 300 steps) no label
-arrives at all, so no selector's choice reaches the reward model. Either
-way all selectors give the same rollout (the study shows it, and
-``tests/unit/test_calibrate.py`` checks it), so the calibration runs only
-the cheapest, ``uniform``.
+Which selector: the paper's, ``regret``. At period 1 a label arrives the
+step after its request, so only one image is ever waiting and every
+selector gives the same rollout (``tests/unit/test_calibrate.py`` checks
+it); at the low period two or more labels arrive and the selector matters,
+so the gain measured there is regret's, as the paper's figure is. (Before,
+the low period was 320 steps, where no label arrives and any selector gave
+the same rollout: the calibration ran ``uniform``; its results are not
+comparable and a folder written so is refused by the protocol check.)
 
 Files in the output folder: ``protocol.json`` (the fixed fields; resuming
 with other ones is refused, growing the grid is not), ``results.jsonl``
@@ -56,7 +63,8 @@ from shared.errors import ConfigError
 from sim.study.experiment import StudyConfig, run_unit
 
 PAPER_GAINS = (2.30, 0.297)  # reward over the lawnmower at the highest and the lowest bandwidth
-SELECTOR = "uniform"  # see the docstring: at both periods every selector gives the same rollout
+SELECTOR = "regret"  # the paper's: at the low period, where labels arrive, the selector matters (docstring)
+MIN_LABELS = 2  # labels that must arrive at the low period
 RESULTS_FILE = "results.jsonl"
 PROTOCOL_FILE = "protocol.json"
 FIXED_FIELDS = ("n_maps", "n_trials", "n_topics", "n_steps", "map_size", "lane_spacing", "high_period",
@@ -75,7 +83,7 @@ class CalibrationConfig:
     map_size: int = 100
     lane_spacing: int = 5
     high_period: float = 1.0
-    low_period: float = 320.0
+    low_period: float | None = None  # None: the longest of the study's periods where MIN_LABELS labels arrive
     seed: int = 0
 
     def regimes(self) -> list[StudyConfig]:
@@ -85,7 +93,7 @@ class CalibrationConfig:
             for regions in self.regions:
                 for smoothing in self.smoothing:
                     c = StudyConfig(experiments=("voronoi",), n_maps=self.n_maps, n_trials=self.n_trials,
-                                    periods=(float(self.high_period), float(self.low_period)), selectors=(SELECTOR,),
+                                    periods=(float(self.high_period), self.low()), selectors=(SELECTOR,),
                                     n_steps=self.n_steps, n_topics=self.n_topics, map_size=self.map_size,
                                     lane_spacing=self.lane_spacing, seed=self.seed, interest=interest,
                                     n_regions=int(regions), smoothing_cells=float(smoothing))
@@ -93,15 +101,33 @@ class CalibrationConfig:
                     out.append(dataclasses.replace(c, interest=str(c.interest_prior())))
         return out
 
+    def low(self) -> float:
+        """The low-bandwidth period: ``low_period``, or by default the longest of the study's periods
+        (:class:`sim.study.experiment.StudyConfig`) at which MIN_LABELS labels arrive in ``n_steps``."""
+        if self.low_period is not None:
+            return float(self.low_period)
+        from sim.study.mission import longest_labelled_period
+        found = longest_labelled_period(StudyConfig().periods, self.n_steps, MIN_LABELS)
+        if found is None:
+            raise ConfigError("n_steps", f"in {self.n_steps} steps fewer than {MIN_LABELS} labels arrive at every "
+                                         f"period of the study; give --periods HIGH,LOW")
+        return found
+
     def validate(self) -> None:
+        from sim.study.mission import labels_arriving
         for name in ("interests", "regions", "smoothing"):
             if not getattr(self, name):
                 raise ConfigError(name, "give at least one value")
             if len(set(getattr(self, name))) != len(getattr(self, name)):
                 raise ConfigError(name, f"each value once, got {getattr(self, name)}")
-        if not 0 < self.high_period < self.low_period:
+        if not 0 < self.high_period < self.low():
             raise ConfigError("periods", f"need 0 < high-bandwidth period < low-bandwidth period, got "
-                                         f"{self.high_period:g} and {self.low_period:g}")
+                                         f"{self.high_period:g} and {self.low():g}")
+        if labels_arriving(self.low(), self.n_steps) < MIN_LABELS:
+            raise ConfigError("periods", f"at period {self.low():g} only {labels_arriving(self.low(), self.n_steps)} "
+                                         f"label(s) arrive in {self.n_steps} steps: every selector would give the "
+                                         f"same rollout; choose a low-bandwidth period where {MIN_LABELS} arrive "
+                                         f"(at most {(self.n_steps - 1) // MIN_LABELS:g} steps)")
         self.regimes()  # ConfigError naming interest, n_regions, smoothing_cells, n_maps, ...
 
 
@@ -190,7 +216,7 @@ def table(config: CalibrationConfig, records: list[dict]) -> list[dict]:
         recs = by_regime.get(label, [])
         lawn = _per_map(recs, "lawnmower")
         high = ratio_gain(_per_map(recs, "rollout", config.high_period), lawn)
-        low = ratio_gain(_per_map(recs, "rollout", config.low_period), lawn)
+        low = ratio_gain(_per_map(recs, "rollout", config.low()), lawn)
         lm = clustered({m: [v] for m, v in lawn.items()})
         rows.append(dict(regime=label, interest=regime.interest, n_regions=regime.n_regions,
                          smoothing_cells=regime.smoothing_cells, n_maps=min(high.n_maps, low.n_maps),
@@ -210,7 +236,9 @@ def nearest(rows: list[dict]) -> dict | None:
 # ---------------------------------------------------------------- running
 
 def _protocol(config: CalibrationConfig) -> dict:
-    return {k: getattr(config, k) for k in FIXED_FIELDS}
+    """The fixed fields (the low period resolved) and the selector: a folder made otherwise is refused."""
+    fields = {k: config.low() if k == "low_period" else getattr(config, k) for k in FIXED_FIELDS}
+    return {**fields, "selector": SELECTOR}
 
 
 def _check_protocol(out: Path, config: CalibrationConfig) -> None:
@@ -300,7 +328,7 @@ def protocol_caption(config: CalibrationConfig) -> str:
     return (f"{config.n_maps} maps × {config.n_trials} trials per regime, {config.n_steps} steps, "
             f"{config.map_size}×{config.map_size} cells, {config.n_topics} topics, lanes {config.lane_spacing} cells "
             f"apart, seed {config.seed};\n"
-            f"selector {SELECTOR} (at these two periods every selector gives the same rollout)")
+            f"selector {SELECTOR}, the paper's; low period: the longest where ≥ {MIN_LABELS} labels arrive")
 
 
 def verdict_text(config: CalibrationConfig, rows: list[dict]) -> list[str]:
@@ -311,14 +339,14 @@ def verdict_text(config: CalibrationConfig, rows: list[dict]) -> list[str]:
     hi = "inside" if best["high_covers_paper"] else "outside"
     lo = "inside" if best["low_covers_paper"] else "outside"
     return [f"Nearest to the paper (+{100 * t_hi:.0f}% at period {config.high_period:g}, +{100 * t_lo:.1f}% at "
-            f"period {config.low_period:g}): {best['regime']} — {_pct(best['gain_high'], best['gain_high_ci95'])} "
+            f"period {config.low():g}): {best['regime']} — {_pct(best['gain_high'], best['gain_high_ci95'])} "
             f"(paper {hi} the 95% CI) and {_pct(best['gain_low'], best['gain_low_ci95'])} (paper {lo}); "
             f"distance {best['distance']:.2f} in log reward ratio (0 = both reproduced; 0.1 ≈ a 10% miss)."]
 
 
 def text_table(config: CalibrationConfig, rows: list[dict]) -> str:
     head = (f"| regime (interest / regions / mixing) | maps | lawnmower rate | gain at period {config.high_period:g} "
-            f"(paper +{100 * PAPER_GAINS[0]:.0f}%) | gain at period {config.low_period:g} "
+            f"(paper +{100 * PAPER_GAINS[0]:.0f}%) | gain at period {config.low():g} "
             f"(paper +{100 * PAPER_GAINS[1]:.1f}%) | distance |")
     lines = [head, "|---|---:|---:|---:|---:|---:|"]
     best = nearest(rows)
@@ -372,7 +400,7 @@ def fig_surface(config: CalibrationConfig, rows: list[dict]):
     size = (max(7.0, 3.6 * len(smooth) + 2.2), 2 * (1.1 + 0.55 * len(interests)) + 1.8)
     fig, axes = plt.subplots(2, len(smooth), figsize=size, squeeze=False, layout="constrained")
     for i, (key, period, target) in enumerate((("gain_high", config.high_period, PAPER_GAINS[0]),
-                                               ("gain_low", config.low_period, PAPER_GAINS[1]))):
+                                               ("gain_low", config.low(), PAPER_GAINS[1]))):
         values = np.array([[[at[(q, n, s)][key] for n in regions] for q in interests] for s in smooth]) * 100
         finite = values[np.isfinite(values)]
         span = max([abs(target) * 100, *np.abs(finite)]) if finite.size else 1.0
@@ -435,7 +463,7 @@ def fig_gains(config: CalibrationConfig, rows: list[dict]):
     ax.axhline(0, color="0.5", lw=0.8)
     ax.axvline(0, color="0.5", lw=0.8)
     ax.set_xlabel(f"gain over lawnmower at period {config.high_period:g} (highest bandwidth), %")
-    ax.set_ylabel(f"gain over lawnmower at period {config.low_period:g} (lowest bandwidth), %")
+    ax.set_ylabel(f"gain over lawnmower at period {config.low():g} (lowest bandwidth), %")
     ax.grid(True, alpha=0.3)
     ax.set_title("Which world regime reproduces the paper's lawnmower gains?\n" + protocol_caption(config)
                  + "\nerror bars: 95% CI over maps (linearised ratio estimator)", fontsize=8)
@@ -465,7 +493,8 @@ def add_arguments(p) -> None:
     p.add_argument("--map-size", type=positive_int, default=None, help=f"map side in cells (default: {d.map_size})")
     p.add_argument("--periods", type=comma_list(positive_float), default=None, metavar="HIGH,LOW",
                    help=f"the two labelling periods compared with the paper's figures: highest and lowest bandwidth "
-                        f"(default: {d.high_period:g},{d.low_period:g})")
+                        f"(default: {d.high_period:g},{d.low():g}: the longest period of the study's where at "
+                        f"least {MIN_LABELS} labels arrive in --steps; a low period where fewer do is refused)")
     p.add_argument("--seed", type=int, default=None, help=f"study seed of every regime (default: {d.seed})")
     p.add_argument("--workers", type=positive_int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -494,7 +523,7 @@ def run(args) -> int:
     out = ensure_dir(args.out, "--out")
     n = len(config.regimes())
     print(f"calibration: {n} regimes x {config.n_maps} maps x {config.n_trials} trials x 2 periods "
-          f"({config.high_period:g}, {config.low_period:g}) = {2 * n * config.n_maps * config.n_trials} rollouts "
+          f"({config.high_period:g}, {config.low():g}) = {2 * n * config.n_maps * config.n_trials} rollouts "
           f"of {config.n_steps} steps -> {out}", flush=True)
     rows = run_calibration(config, out, workers=args.workers, progress=not args.no_progress, scheduler=args.scheduler)
     print()

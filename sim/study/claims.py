@@ -21,8 +21,14 @@ map as the unit of replication (each map's trials averaged first, as in
    ratio estimator, Bonferroni-widened over the periods (the largest of
    several gains is looked for, so each CI must hold simultaneously).
 3. *+230% over the lawnmower at high bandwidth* (the shortest period) and
-   *+29.7% at very low bandwidth* (the longest): regret's gain over the
-   lawnmower, ratio of per-map means with its 95% CI.
+   *+29.7% at very low bandwidth*: regret's gain over the lawnmower, ratio of
+   per-map means with its 95% CI. "Very low bandwidth" is the longest period
+   at which at least two labels arrive (:func:`low_bandwidth_period`: every
+   regret rollout there received two or more, by the records' ``n_labels``,
+   or by :func:`sim.study.mission.labels_arriving` for records without it):
+   with one label or none every selector sends the same images and the
+   claim would compare nothing the paper's algorithm does (in a 300-step
+   mission that is period 80; at 160 one label arrives, at 320 none).
 4. *Information gain learns the map best.* As claim 1, for infogain against
    every other selector, on the map cross-entropy (lower is better) and,
    where the study ran a learned observation mode, topic recovery
@@ -218,15 +224,54 @@ def claim_next_best(records: list[dict], experiment: str) -> Claim:
     return Claim(claim, measured, verdict, how)
 
 
-def claim_lawnmower(records: list[dict], experiment: str, end: str) -> Claim:
+MIN_LABELS = 2  # labels that must arrive for a period to test the low-bandwidth claim
+
+
+def low_bandwidth_period(records: list[dict], experiment: str, n_steps: int | None = None) -> float | None:
+    """The longest period of ``experiment`` at which at least MIN_LABELS labels arrive (None: at none).
+
+    By the records: every regret rollout at the period has ``n_labels >= MIN_LABELS``. Records without
+    ``n_labels`` (older studies) are judged by :func:`sim.study.mission.labels_arriving` with ``n_steps``
+    (None: the study default, 300).
+    """
+    from sim.study.mission import labels_arriving
+    steps = 300 if n_steps is None else int(n_steps)
+    ok = []
+    for period in S.periods_in(records, experiment):
+        labels = [r.get("n_labels") for r in S.rollouts(records, experiment)
+                  if r["selector"] == "regret" and float(r["period"]) == float(period)]
+        if not labels:
+            continue
+        if all(isinstance(n, int) for n in labels):
+            enough = min(labels) >= MIN_LABELS
+        else:
+            enough = labels_arriving(period, steps) >= MIN_LABELS
+        if enough:
+            ok.append(float(period))
+    return max(ok) if ok else None
+
+
+def claim_lawnmower(records: list[dict], experiment: str, end: str, n_steps: int | None = None) -> Claim:
     target = LAWNMOWER_GAINS[end]
-    words = "high bandwidth (the shortest period)" if end == "high" else "very low bandwidth (the longest period)"
+    words = ("high bandwidth (the shortest period)" if end == "high" else
+             f"very low bandwidth (the longest period where at least {MIN_LABELS} labels arrive)")
     claim = f"+{100 * target:g}% reward over the lawnmower at {words}"
     periods = S.periods_in(records, experiment)
     lawn = S.lawnmower_per_map(records, experiment)
     if not periods or not lawn or "regret" not in S.selectors_in(records, experiment):
         return Claim(claim, "needs regret rollouts and lawnmower paths", NO_DATA, "")
-    period = min(periods) if end == "high" else max(periods)
+    note = ""
+    if end == "high":
+        period = min(periods)
+    else:
+        period = low_bandwidth_period(records, experiment, n_steps)
+        if period is None:
+            return Claim(claim, f"at no period of this study did {MIN_LABELS} labels arrive", NO_DATA,
+                         "the claim needs a period where labels still arrive")
+        longer = [p for p in periods if p > period]
+        if longer:
+            note = (f"; the longest period where ≥ {MIN_LABELS} labels arrive — at "
+                    f"{', '.join(f'{p:g}' for p in longer)} fewer do and every selector gives the same rollout")
     g = ratio_gain(_per_map(records, experiment, "regret", period), lawn)
     covers = g.covers(target)
     if covers is None:
@@ -237,7 +282,7 @@ def claim_lawnmower(records: list[dict], experiment: str, end: str) -> Claim:
         verdict, where = HOLDS, "the CI covers the paper's figure and excludes 0"
     else:
         verdict, where = NOT_SUPPORTED, "the CI covers the paper's figure but also 0"
-    measured = f"regret at period {period:g}: {_pct(g.gain, g.ci95)} ({g.n_maps} maps; {where})"
+    measured = f"regret at period {period:g}: {_pct(g.gain, g.ci95)} ({g.n_maps} maps; {where}{note})"
     how = ("mean(regret)/mean(lawnmower) − 1 over per-map means (lawnmower: its 8 paths averaged per map), 95% CI "
            "by the linearised ratio estimator; depends on the world regime")
     return Claim(claim, measured, verdict, how)
@@ -254,10 +299,10 @@ def claim_infogain_map(records: list[dict], experiment: str) -> list[Claim]:
     return out
 
 
-def evaluate(records: list[dict], experiment: str) -> list[Claim]:
-    """Every claim for one experiment, on records of one observation mode."""
+def evaluate(records: list[dict], experiment: str, n_steps: int | None = None) -> list[Claim]:
+    """Every claim for one experiment, on records of one observation mode (``n_steps``: the protocol's)."""
     return [claim_regret_best(records, experiment), claim_next_best(records, experiment),
-            claim_lawnmower(records, experiment, "high"), claim_lawnmower(records, experiment, "low"),
+            claim_lawnmower(records, experiment, "high"), claim_lawnmower(records, experiment, "low", n_steps),
             *claim_infogain_map(records, experiment)]
 
 
@@ -276,7 +321,7 @@ def claims_markdown(records: list[dict], protocol: Mapping, experiments: Iterabl
         modes = modes_in(records, exp)
         for mode in modes:
             sub = only(records, mode)
-            claims = evaluate(sub, exp)
+            claims = evaluate(sub, exp, protocol.get("n_steps"))
             title = exp if mode == "oracle" else f"{exp}, {mode} observation"
             lines += [f"## {title}", "", f"{regime_text(protocol, exp)}.", "",
                       "| claim | measured (95% CI) | verdict | how it was checked |", "|---|---|---|---|"]

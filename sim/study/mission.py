@@ -80,6 +80,24 @@ class FixedPeriodChannel:
         return tuple(out), ()
 
 
+def labels_arriving(period_steps: float, n_steps: int) -> int:
+    """How many labels reach the vehicle in an ``n_steps`` mission under :class:`FixedPeriodChannel` with one
+    request at a time: the first request goes out at step 0 and each label is polled at the first whole step
+    at or after it is due, the next request going out that step, so label k arrives at step k * ceil(period)
+    and counts while that step is < n_steps."""
+    return (int(n_steps) - 1) // max(1, math.ceil(period_steps))
+
+
+def longest_labelled_period(periods, n_steps: int, min_labels: int = 2) -> float | None:
+    """The longest of ``periods`` at which at least ``min_labels`` labels arrive (None: at none of them).
+
+    Where fewer arrive, the selector's choices cannot reach the reward model (at most one label: every
+    selector sends the same first image), so a claim about low bandwidth is tested here instead.
+    """
+    ok = [float(p) for p in periods if labels_arriving(float(p), n_steps) >= min_labels]
+    return max(ok) if ok else None
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class MissionConfig:
     n_steps: int = 300

@@ -41,8 +41,8 @@ def test_distance_is_zero_at_the_paper_and_log_ratio_elsewhere():
 
 @pytest.mark.parametrize("period", [1.0, 1000.0])
 def test_every_selector_gives_the_same_rollout_at_the_calibration_periods(period):
-    # the premise that lets the calibration run one selector: at period 1 one image is ever waiting,
-    # at a period beyond the mission no label arrives
+    # at period 1 one image is ever waiting, at a period beyond the mission no label arrives: there the
+    # selector cannot matter (so the calibration's low period must be one where labels do arrive)
     config = StudyConfig(experiments=("voronoi",), n_maps=1, n_trials=1, periods=(period,),
                          selectors=("uniform", "random", "entropy", "infogain", "regret"), n_steps=40, map_size=20,
                          n_topics=4, interest="khot:1", n_regions=6)
@@ -61,7 +61,7 @@ def test_between_the_ends_selectors_do_differ():
 
 
 TINY = C.CalibrationConfig(interests=("uniform", "khot:1"), regions=(4, 12), smoothing=(2.0,), n_maps=2, n_trials=1,
-                           n_topics=4, n_steps=30, map_size=16, high_period=1.0, low_period=100.0, seed=2)
+                           n_topics=4, n_steps=30, map_size=16, high_period=1.0, low_period=14.0, seed=2)
 
 
 def test_tiny_grid_writes_its_table_and_figures_and_resumes(tmp_path):
@@ -107,9 +107,9 @@ def test_cli_parses_the_grid_and_refuses_one_period():
     p = argparse.ArgumentParser()
     C.add_arguments(p)
     config = C.config_from_args(p.parse_args(["--interest", "beta:0.5,2", "khot:2", "--regions", "10,30",
-                                              "--smoothing-cells", "1.5", "--periods", "2,200"]))
+                                              "--smoothing-cells", "1.5", "--periods", "2,140"]))
     assert config.interests == ("beta:0.5,2", "khot:2") and config.regions == (10, 30)
-    assert (config.smoothing, config.high_period, config.low_period) == ((1.5,), 2.0, 200.0)
+    assert (config.smoothing, config.high_period, config.low_period) == ((1.5,), 2.0, 140.0)
     with pytest.raises(ConfigError, match="--periods"):
         C.config_from_args(p.parse_args(["--periods", "1"]))
 
@@ -123,5 +123,35 @@ def test_the_command_prints_the_table_and_the_nearest_regime(tmp_path, capsys):
     assert C.run(args) == 0
     out = capsys.readouterr().out
     assert "| khot:1 / 4 regions / 2 cells" in out and "| khot:1 / 8 regions / 2 cells" in out
-    assert "Nearest to the paper (+230% at period 1, +29.7% at period 320)" in out
+    # 20 steps: labels arrive at steps k * ceil(period) < 20, two of them at period 5 of the study's grid, not 10
+    assert "Nearest to the paper (+230% at period 1, +29.7% at period 5)" in out
     assert f"wrote {tmp_path / 'calibration_gains.png'}" in out
+
+
+# ---------------------------------------------------------------- the low-bandwidth period
+
+@pytest.mark.parametrize("period", [1.0, 5.0, 80.0, 99.0, 100.0, 149.0, 149.5, 150.0, 160.0, 320.0])
+def test_labels_arriving_is_what_a_mission_receives(period):
+    """The count by formula against a real 300-step mission's received labels."""
+    from sim.study.experiment import build_world, mission_config, trial_seed
+    from sim.study.mission import labels_arriving, run_mission
+    config = StudyConfig(experiments=("voronoi",), n_maps=1, n_trials=1, map_size=24, n_topics=4, n_regions=8)
+    topic_map, world = build_world(config, "voronoi", 0)
+    r = run_mission(topic_map.z, world.interest, mission_config(config, "uniform", period),
+                    trial_seed=trial_seed(config, "voronoi", 0, 0))
+    assert r.n_labels == labels_arriving(period, 300)
+    # by hand: label k at step k * ceil(period) < 300
+    assert labels_arriving(period, 300) == len([k for k in range(1, 400) if k * math.ceil(period) <= 299])
+
+
+def test_the_low_period_is_the_longest_where_two_labels_arrive():
+    from sim.study.mission import longest_labelled_period
+    grid = StudyConfig().periods  # 1 ... 320
+    assert longest_labelled_period(grid, 300) == 80.0  # at 160 one label arrives, at 320 none
+    assert longest_labelled_period(grid, 321) == 160.0  # 2 x 160 = 320 < 321
+    assert longest_labelled_period(grid, 20) == 5.0 and longest_labelled_period((10.0, 20.0), 20) is None
+    assert C.CalibrationConfig().low() == 80.0 and C.CalibrationConfig().regimes()[0].periods == (1.0, 80.0)
+    assert C.SELECTOR == "regret"  # at period 80 the selector matters: the paper's
+    with pytest.raises(ConfigError, match="periods"):
+        C.CalibrationConfig(low_period=160.0).validate()
+    C.CalibrationConfig(low_period=149.0).validate()  # 2 labels: steps 149 and 298

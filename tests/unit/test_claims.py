@@ -155,3 +155,32 @@ def test_claims_files_and_the_plot_command(tmp_path, capsys):
     data = json.loads((tmp_path / "claims.json").read_text())
     assert [c["verdict"] for c in data["experiments"][0]["claims"]][:1] == [K.HOLDS]
     assert not (tmp_path / "figures").exists()  # --claims draws nothing
+
+
+# ---------------------------------------------------------------- the low-bandwidth period
+
+def _with_labels(recs, labels):
+    return [dict(r, n_labels=labels[r["period"]]) if r["kind"] == "rollout" else r for r in recs]
+
+
+def test_low_bandwidth_claim_is_tested_where_two_labels_arrive():
+    """At 160 one label arrives and at 320 none: every selector gives the same rollout; the claim takes 80."""
+    periods = (1, 80, 160, 320)
+    recs = study({"regret": {80: 0.1, 160: 0.5, 320: 0.9}, "uniform": {}}, periods=periods, identical_at=(1, 320))
+    recs = _with_labels(recs, {1.0: 299, 80.0: 3, 160.0: 1, 320.0: 0})
+    assert K.low_bandwidth_period(recs, "voronoi") == 80.0
+    c = K.claim_lawnmower(recs, "voronoi", "low")
+    assert "regret at period 80:" in c.measured and "at 160, 320 fewer do" in c.measured
+    assert "at least 2 labels arrive" in c.claim
+    # one rollout at 80 that received a single label (a link that lost one) disqualifies the period
+    recs[[i for i, r in enumerate(recs) if r["kind"] == "rollout" and r["period"] == 80.0][0]]["n_labels"] = 1
+    assert K.low_bandwidth_period(recs, "voronoi") == 1.0
+
+
+def test_low_bandwidth_period_without_label_counts_follows_the_channel():
+    recs = study({"regret": {}, "uniform": {}}, periods=(1, 80, 160, 320))  # no n_labels: older records
+    assert K.low_bandwidth_period(recs, "voronoi") == 80.0  # 300 steps: (300 - 1) // 80 = 3 labels
+    assert K.low_bandwidth_period(recs, "voronoi", n_steps=321) == 160.0
+    assert K.low_bandwidth_period(recs, "voronoi", n_steps=100) == 1.0
+    none = study({"regret": {}}, periods=(160, 320))
+    assert K.claim_lawnmower(none, "voronoi", "low").verdict == K.NO_DATA
