@@ -20,10 +20,13 @@ per map index (the paper's experiment 1); ``image`` -- one topic map derived
 from a real photograph and a fresh interest profile per map index (experiment
 2); ``file`` -- the same with a user's topic map file.
 
-Observation modes (``observations``, see ``vehicle.observation.OBSERVATION_MODES``):
-"oracle" is the paper's (true topics, known Z(x)); "learned" and
-"learned+prior" see only camera images (the latter with a coarse prior
-survey). Every rollout record names its ``observation``; learned ones also
+Observation modes (``observations``, see ``vehicle.observation.STUDY_OBSERVATION_MODES``):
+"oracle" is the paper's (true topics, known Z(x)); "seen" gets the true z only
+at the cells it has visited and predicts the rest with the learned modes'
+spatial model (so oracle/seen is the price of not knowing the map, seen/learned
+the price of perception); "learned" and "learned+prior" see only camera images
+(the latter with a coarse prior survey). Every rollout record names its
+``observation``; all but the oracle's also
 carry ``ami_visited`` and ``ami_map`` (topic recovery, adjusted mutual
 information in [-1, 1]). A record written before modes existed reads as
 "oracle" (``observation_of``).
@@ -59,7 +62,7 @@ from shared.errors import ConfigError, MapError
 from shared.messages import KNOWN_SELECTORS
 from sim.study.mission import MissionConfig, lawnmower_reward_rates, run_mission, run_missions
 from vehicle.executive import ExecutiveConfig
-from vehicle.observation import OBSERVATION_MODES
+from vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
 
 EXPERIMENTS = ("voronoi", "image", "file")
 RESULTS_FILE = "results.jsonl"
@@ -89,7 +92,7 @@ class StudyConfig:
     link_presets: tuple[str, ...] = ()
     step_s: float = 1.0
     thumbnail_bytes: int = 300
-    # what the vehicle sees with (vehicle.observation.OBSERVATION_MODES); every mode runs on every unit
+    # what the vehicle sees with (vehicle.observation.STUDY_OBSERVATION_MODES); every mode runs on every unit
     observations: tuple[str, ...] = ("oracle",)
     # camera preset (sim.world.camera_config.PRESETS) rendering what learned modes and link thumbnails see
     camera: str = "procedural"
@@ -227,6 +230,22 @@ def trial_seed(config: StudyConfig, experiment: str, map_index: int, trial: int)
     return derive_seed(config.seed, EXPERIMENTS.index(experiment), map_index, trial, 7)
 
 
+def unit_camera(config: StudyConfig, topic_map, seed: int):
+    """A function returning the unit's one camera, built on first call: the camera every mission of the unit
+    would build for itself (:class:`sim.study.mission.MissionRun`: the study's camera config, the trial seed),
+    behind a :class:`sim.study.tile_cache.TileCache`, so each tile is rendered once per unit, exactly."""
+    cache = []
+
+    def get():
+        if not cache:
+            from sim.study.tile_cache import TileCache
+            from sim.world.camera import Camera
+            from sim.world.maps import TopicMap
+            cache.append(TileCache(Camera(TopicMap(topic_map.z), seed=seed, config=config.camera_config())))
+        return cache[0]
+    return get
+
+
 def run_unit(args: tuple[StudyConfig, str, int, int], *, share_prefix: bool = True) -> list[dict]:
     """All rollouts of one (experiment, map, trial); returns their records.
 
@@ -240,10 +259,14 @@ def run_unit(args: tuple[StudyConfig, str, int, int], *, share_prefix: bool = Tr
     records = []
     points = [(experiment, float(p), None) for p in config.periods]
     points += [(f"{experiment}+link", link_period(config, name), name) for name in config.link_presets]
+    tiles = unit_camera(config, topic_map, seed)
     for observation in config.observations:
         for label, period, link_preset in points:
             configs = {s: mission_config(config, s, period, link_preset, observation) for s in config.selectors}
-            results = run_missions(topic_map.z, world.interest, configs, trial_seed=seed, share_prefix=share_prefix)
+            # the camera the mission would build itself, one for the unit: its tiles rendered once
+            camera = tiles() if observation not in ("oracle", "seen") or link_preset is not None else None
+            results = run_missions(topic_map.z, world.interest, configs, trial_seed=seed, share_prefix=share_prefix,
+                                   camera=camera)
             for selector in config.selectors:
                 r = results[selector]
                 # seconds: the rollout's own wall time plus, when shared, the whole shared prefix's

@@ -49,7 +49,7 @@ import numpy as np
 from sim.study.grid_vehicle import GridVehicle
 from vehicle.executive import (Executive, ExecutiveConfig, ImageObservation, LabelEvent, QueryRequest, StepInput,
                                StepPlan)
-from vehicle.observation import OBSERVATION_MODES, make_observation_model
+from vehicle.observation import STUDY_OBSERVATION_MODES, make_observation_model
 from vehicle.perception import PerceptionConfig
 from vehicle.selectors import make_selector
 from vehicle.spatial import SpatialConfig
@@ -57,7 +57,7 @@ from vehicle.spatial import SpatialConfig
 if TYPE_CHECKING:
     from sim.world.camera_config import CameraConfig
 
-OBSERVATION_MODES = OBSERVATION_MODES  # re-exported: the study validates its modes against it
+OBSERVATION_MODES = STUDY_OBSERVATION_MODES  # re-exported: the study validates its modes against it
 
 
 class FixedPeriodChannel:
@@ -80,6 +80,24 @@ class FixedPeriodChannel:
         return tuple(out), ()
 
 
+def labels_arriving(period_steps: float, n_steps: int) -> int:
+    """How many labels reach the vehicle in an ``n_steps`` mission under :class:`FixedPeriodChannel` with one
+    request at a time: the first request goes out at step 0 and each label is polled at the first whole step
+    at or after it is due, the next request going out that step, so label k arrives at step k * ceil(period)
+    and counts while that step is < n_steps."""
+    return (int(n_steps) - 1) // max(1, math.ceil(period_steps))
+
+
+def longest_labelled_period(periods, n_steps: int, min_labels: int = 2) -> float | None:
+    """The longest of ``periods`` at which at least ``min_labels`` labels arrive (None: at none of them).
+
+    Where fewer arrive, the selector's choices cannot reach the reward model (at most one label: every
+    selector sends the same first image), so a claim about low bandwidth is tested here instead.
+    """
+    ok = [float(p) for p in periods if labels_arriving(float(p), n_steps) >= min_labels]
+    return max(ok) if ok else None
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class MissionConfig:
     n_steps: int = 300
@@ -91,8 +109,9 @@ class MissionConfig:
     # link mode: give up on a request unanswered this long (None: 3x the preset's idle round trip)
     request_timeout_steps: float | None = None
     executive: ExecutiveConfig = ExecutiveConfig()
-    # what the vehicle sees with: "oracle" (the paper's: true z, Z(x) known), "learned" (camera
-    # images only), "learned+prior" (images and a coarse prior survey, prior_factor cells a block)
+    # what the vehicle sees with: "oracle" (the paper's: true z, Z(x) known), "seen" (true z at visited
+    # cells only, the learned modes' spatial model elsewhere), "learned" (camera images only),
+    # "learned+prior" (images and a coarse prior survey, prior_factor cells a block)
     observation: str = "oracle"
     perception: PerceptionConfig = PerceptionConfig()
     spatial: SpatialConfig = SpatialConfig()
@@ -183,7 +202,7 @@ def run_mission(topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig
 
 def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str, MissionConfig], *,
                  trial_seed: int, start_heading_rad: float | None = None, executive_seed: int | None = None,
-                 share_prefix: bool = True) -> dict[str, MissionResult]:
+                 share_prefix: bool = True, camera=None) -> dict[str, MissionResult]:
     """One mission per selector (``configs`` keyed by selector, identical but for ``executive.selector``),
     equal to a :func:`run_mission` call each, sharing their common prefix (module docstring).
 
@@ -191,7 +210,8 @@ def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str
     selector draws from the selector rng; otherwise (or with ``share_prefix=False``) each runs alone.
     A query sent during the prefix carries the prefix selector's utility in that selector's result and
     NaN in the others'. ``seconds`` of each result: the prefix's wall time plus its own part's;
-    ``cpu_seconds``: its own part's CPU time plus an equal share of the prefix's.
+    ``cpu_seconds``: its own part's CPU time plus an equal share of the prefix's. ``camera``: as
+    :func:`run_mission`'s, shared by every rollout (e.g. a :class:`sim.study.tile_cache.TileCache`).
     """
     names = list(configs)
     if not names:
@@ -202,7 +222,8 @@ def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str
             raise ValueError(f"configs[{name!r}] runs selector {c.executive.selector!r}")
         if dataclasses.replace(c, executive=dataclasses.replace(c.executive, selector=names[0])) != reference:
             raise ValueError(f"configs[{name!r}] differs from configs[{names[0]!r}] in more than the selector")
-    kwargs = dict(trial_seed=trial_seed, start_heading_rad=start_heading_rad, executive_seed=executive_seed)
+    kwargs = dict(trial_seed=trial_seed, start_heading_rad=start_heading_rad, executive_seed=executive_seed,
+                  camera=camera)
     rng_users = [name for name in names if make_selector(name).uses_rng]
     if not share_prefix or len(rng_users) > 1 or reference.labelling != "period":
         return {name: run_mission(topic_z, interest, c, **kwargs) for name, c in configs.items()}
@@ -253,7 +274,7 @@ class MissionRun:
             timeout = config.request_timeout_steps or 3 * nominal_period_steps(
                 config.link_preset, step_s=config.step_s, thumbnail_bytes=config.thumbnail_bytes)
             exe_config = dataclasses.replace(exe_config, request_timeout_s=timeout)
-        if config.observation != "oracle" or (channel is None and config.labelling == "link"):
+        if config.observation not in ("oracle", "seen") or (channel is None and config.labelling == "link"):
             from sim.world.camera import Camera
             from sim.world.maps import TopicMap
             camera = camera or Camera(TopicMap(topic_z), seed=trial_seed, config=config.camera)
@@ -336,7 +357,8 @@ class MissionRun:
 
 
 def observation_model(config: MissionConfig, topic_z: np.ndarray, *, seed: int):
-    """The executive's observation model for ``config.observation``; the learned ones know no topic map,
+    """The executive's observation model for ``config.observation``; the learned ones know no topic map
+    (``seen`` reads it at visited cells only),
     ``learned+prior`` gets the coarse survey (``prior_factor`` cells a block) through the vehicle's resampler."""
     shape = topic_z.shape[:2]
     prior = None
@@ -345,7 +367,7 @@ def observation_model(config: MissionConfig, topic_z: np.ndarray, *, seed: int):
         from vehicle.prior import resample_prior
         prior = resample_prior(coarse_survey(topic_z, config.prior_factor), shape)
     return make_observation_model(config.observation, shape,
-                                  topic_z=topic_z if config.observation == "oracle" else None,
+                                  topic_z=topic_z if config.observation in ("oracle", "seen") else None,
                                   prior_classes=prior, perception=dataclasses.replace(config.perception, seed=seed),
                                   spatial=config.spatial)
 
