@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vehicle.exploration import optimistic_reward
 from vehicle.observation import ObservationModel
 from vehicle.planner import Planner, PlannerConfig, TrajectorySet
 from vehicle.reward import RewardModel, augment, sigmoid
@@ -142,6 +143,8 @@ class Executive:
         self.config = config
         self.observation_model = observation_model
         self.planner = Planner(config.planner)
+        # exploration needs a belief with a spread: a learned model's spatial model (the oracle knows the map)
+        self._spatial = getattr(observation_model, "spatial", None) if config.planner.explore_sd > 0 else None
         self.selector = make_selector(config.selector)
         self._plan_rng = np.random.default_rng([config.seed, 1])
         self._select_rng = np.random.default_rng([config.seed, 2])
@@ -187,6 +190,15 @@ class Executive:
             need = cells.reshape(-1)
             self._fill(need[self._pending[need]])
         return reward
+
+    def _optimistic_at(self, cells: np.ndarray) -> np.ndarray:
+        """(N,) the exploring score of each cell (:mod:`vehicle.exploration`), valid at ``cells`` only."""
+        unique = np.unique(cells)
+        value = np.zeros(self.shape[0] * self.shape[1])
+        value[unique] = optimistic_reward(self.observation_model.predict_map()[unique],
+                                          self._spatial.concentration(unique), self.model.weights_[None, :],
+                                          self.config.planner.explore_sd)[0]
+        return value
 
     def _fill(self, cells: np.ndarray) -> None:
         self._reward_map[cells] = sigmoid(self._logits[cells])  # elementwise: the bits of the whole map's sigmoid
@@ -251,7 +263,10 @@ class Executive:
             self._refit()
         trajectories = self.planner.sample(inp.position, inp.heading_rad, self.shape,
                                            self.visited, self._plan_rng)
-        scores = trajectories.scores(self._reward_at(trajectories.cells))
+        if self._spatial is None:
+            scores = trajectories.scores(self._reward_at(trajectories.cells))
+        else:
+            scores = trajectories.scores(self._optimistic_at(trajectories.cells))
         return StepPlan(trajectories=trajectories, scores=scores, best=int(np.argmax(scores)))
 
     def selection_candidates(self, inp: StepInput) -> int:
@@ -324,7 +339,9 @@ class Executive:
         candidate_z = self.current_z(ids)
         context = QueryContext(candidate_z=candidate_z, model=self.model,
                                map_z=self.observation_model.predict_map(), trajectories=trajectories,
-                               best=best, entropy_cells=self.entropy_cells)
+                               best=best, entropy_cells=self.entropy_cells,
+                               concentration=None if self._spatial is None else self._spatial.concentration(),
+                               explore_sd=0.0 if self._spatial is None else self.config.planner.explore_sd)
         index, utilities = query(self.selector, context, self._select_rng, return_utilities=True)
         image_id = ids[index]
         del self.unlabelled[image_id]

@@ -7,7 +7,10 @@ one-cell steps at one of ``n_primitives`` angles spaced uniformly over
 ``sequence_length`` primitives drawn uniformly at random; each planning step
 draws ``n_sequences`` of them. A trajectory's score is the sum of predicted
 reward over the cells it passes that have not been visited yet, each cell
-counted once. The robot follows the best one.
+counted once. The robot follows the best one. With ``explore_sd`` > 0 and an
+observation model that does not know the map, a cell's predicted reward is
+taken at an upper confidence bound instead (:mod:`vehicle.exploration`); the
+executive computes it and the regret selector uses the same.
 
 Coordinates: positions are continuous (x, y) in cell units, x = north index,
 y = east index; a position's cell is the nearest integer pair. Headings are
@@ -51,6 +54,10 @@ class PlannerConfig:
     n_sequences: int = 50
     sequence_length: int = 5
     implementation: str = "fast"  # or "reference": the plain, slower code, same output bit for bit
+    # Exploration (learned modes): score each unvisited cell by its reward at the logit's mean plus this
+    # many standard deviations of the spatial belief (vehicle.exploration). 0: the paper's greedy score;
+    # an observation model with a known map (the oracle) is scored greedily whatever this is.
+    explore_sd: float = 0.0
 
     def validate(self) -> None:
         from shared.config import positive
@@ -59,6 +66,9 @@ class PlannerConfig:
         if self.implementation not in ("fast", "reference"):
             from shared.errors import ConfigError
             raise ConfigError("planner.implementation", f"must be 'fast' or 'reference', got {self.implementation!r}")
+        if not (self.explore_sd >= 0.0 and np.isfinite(self.explore_sd)):
+            from shared.errors import ConfigError
+            raise ConfigError("planner.explore_sd", f"must be a finite number >= 0, got {self.explore_sd}")
         if not 0.0 <= self.spread_deg <= 180.0:
             from shared.errors import ConfigError
             raise ConfigError("planner.spread_deg", f"must be in [0, 180], got {self.spread_deg}")

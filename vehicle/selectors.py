@@ -16,7 +16,10 @@ in through the ``rng`` argument, selectors keep no state between calls.
   with the temporary label, find the best of *the same* candidate
   trajectories under the temporary model, and measure how much more reward it
   plans than the trajectory chosen now (both scored by the temporary model);
-  utility = expected value over y ~ g(z).
+  utility = expected value over y ~ g(z). When the planner explores
+  (``explore_sd`` > 0) trajectories are scored, under each temporary model,
+  by the same upper confidence bound the planner maximises
+  (:func:`vehicle.exploration.optimistic_reward`).
 
 Temporary refits of every candidate and label run in one batch
 (:meth:`vehicle.reward.RewardModel.refit_with`). Their predictions over the
@@ -34,6 +37,7 @@ from typing import Protocol
 import numpy as np
 
 from shared.messages import KNOWN_SELECTORS
+from vehicle.exploration import optimistic_reward
 from vehicle.planner import TrajectorySet
 from vehicle.reward import RewardModel, augment, binary_entropy, entropy_sums, expit_, sigmoid
 
@@ -49,6 +53,8 @@ class QueryContext:
     best          : index of the trajectory the robot follows now.
     entropy_cells : flat indices of the cells the map entropy is summed over
                     (infogain); None means every cell.
+    concentration : (N,) the spatial belief's concentration per cell (inf where observed), with
+                    ``explore_sd`` > 0: the planner's exploring score (regret scores the same).
     """
 
     candidate_z: np.ndarray
@@ -57,6 +63,8 @@ class QueryContext:
     trajectories: TrajectorySet | None = None
     best: int = 0
     entropy_cells: np.ndarray | None = None
+    concentration: np.ndarray | None = None
+    explore_sd: float = 0.0
 
 
 class Selector(Protocol):
@@ -139,7 +147,11 @@ class RegretSelector:
             raise ValueError("regret needs the candidate trajectories and map_z in the context")
         cells, M = traj.incidence()  # trajectory scores = M @ reward[cells]
         W, p1 = _temporary_models(context)
-        scores = expit_(augment(context.map_z[cells]) @ W.T).T @ M.T  # (2m, K)
+        if context.explore_sd > 0 and context.concentration is not None:  # the planner's exploring score
+            scores = optimistic_reward(context.map_z[cells], context.concentration[cells], W,
+                                       context.explore_sd) @ M.T  # (2m, K)
+        else:
+            scores = expit_(augment(context.map_z[cells]) @ W.T).T @ M.T  # (2m, K)
         regret = scores.max(1) - scores[:, context.best]
         return _expect(regret, p1)
 

@@ -159,6 +159,13 @@ class SpatialTopicModel:
         self.evidence_[cells] = smooth[:, k]
         return self.mean_
 
+    def concentration(self, cells=slice(None)) -> np.ndarray:
+        """(n,) total concentration A = prior_strength + evidence of the Dirichlet belief at ``cells``;
+        inf at observed cells (their z is what was seen). The exploring planner's spread
+        (:mod:`vehicle.exploration`). Valid for the cells :meth:`update` last recomputed."""
+        a = self.config.prior_strength + self.evidence_[cells]
+        return np.where(self._count[cells] > 0, np.inf, a)
+
     def uncertainty(self) -> np.ndarray:
         """(N,) in (0, 1]: 1 far from data, small near many observations, 0 at observed cells."""
         u = 1.0 / (1.0 + self.evidence_)

@@ -59,6 +59,7 @@ from shared.errors import ConfigError, MapError
 from shared.messages import KNOWN_SELECTORS
 from sim.study.mission import MissionConfig, lawnmower_reward_rates, run_mission, run_missions
 from vehicle.executive import ExecutiveConfig
+from vehicle.planner import PlannerConfig
 from vehicle.observation import OBSERVATION_MODES
 
 EXPERIMENTS = ("voronoi", "image", "file")
@@ -95,6 +96,9 @@ class StudyConfig:
     camera: str = "procedural"
     water: str | None = None  # overrides the preset's Jerlov water type ("none" or I ... 9C)
     altitude_m: float | None = None  # overrides the preset's camera altitude
+    # learned modes' planner explores: cells scored at the reward logit + this many belief standard
+    # deviations (vehicle.exploration); 0 is the paper's greedy planner. The oracle is always greedy.
+    explore_sd: float = 0.0
 
     def camera_config(self):
         """The CameraConfig of this study: the preset with the overrides; ConfigError naming what is wrong."""
@@ -149,6 +153,8 @@ class StudyConfig:
         if len(set(self.observations)) != len(self.observations):
             raise ConfigError("observations", f"each mode once, got {', '.join(self.observations)}")
         self.camera_config()  # a ConfigError naming "camera", "water" or "altitude_m"
+        if not (self.explore_sd >= 0 and np.isfinite(self.explore_sd)):
+            raise ConfigError("explore_sd", f"must be a finite number >= 0, got {self.explore_sd}")
 
     @property
     def rollouts_per_unit(self) -> int:
@@ -205,7 +211,9 @@ def regime_text(protocol: Mapping, experiment: str) -> str:
 
 def mission_config(config: StudyConfig, selector: str, period: float, link_preset: str | None = None,
                    observation: str = "oracle") -> MissionConfig:
-    common = dict(n_steps=config.n_steps, executive=ExecutiveConfig(selector=selector), observation=observation,
+    planner = PlannerConfig(explore_sd=config.explore_sd if observation != "oracle" else 0.0)
+    common = dict(n_steps=config.n_steps, executive=ExecutiveConfig(selector=selector, planner=planner),
+                  observation=observation,
                   camera=config.camera_config())
     if link_preset is not None:
         return MissionConfig(labelling="link", link_preset=link_preset, step_s=config.step_s,

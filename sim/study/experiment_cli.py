@@ -64,6 +64,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the default), learned (camera images only: online topic model + spatial prediction), "
                         "learned+prior (images and a coarse prior survey). Every mode runs on the same worlds "
                         "and trial seeds; with more than one, figure '<exp>_observation.png' compares them")
+    p.add_argument("--explore-sd", type=float, default=None, metavar="KAPPA",
+                   help="learned modes only: the planner scores each unvisited cell by its reward at the logit's "
+                        "mean + KAPPA standard deviations of the spatial belief, so it explores where the topic "
+                        "is unknown and the reward model tells topics apart (vehicle/exploration.py); the regret "
+                        "selector scores the same. Default 0: the paper's greedy planner (the oracle always is)")
     from sim.world.camera_config import add_camera_arguments
     add_camera_arguments(p.add_argument_group("camera (what the learned modes and link-mode thumbnails see)"),
                          default="procedural")
@@ -87,7 +92,8 @@ def study_config(args: argparse.Namespace):
                  "link_presets": args.link_presets, "step_s": args.step_s, "thumbnail_bytes": args.thumbnail_bytes,
                  "observations": args.observation, "camera": args.camera,
                  "water": args.water, "altitude_m": args.altitude_m, "interest": args.interest,
-                 "n_regions": args.regions, "smoothing_cells": args.smoothing_cells, "n_topics": args.topics}
+                 "n_regions": args.regions, "smoothing_cells": args.smoothing_cells, "n_topics": args.topics,
+                 "explore_sd": args.explore_sd}
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if args.map_file and "experiments" not in overrides:
         overrides["experiments"] = config.experiments + ("file",)
