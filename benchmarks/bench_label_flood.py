@@ -3,7 +3,7 @@
     python benchmarks/bench_label_flood.py                      # whoi-psk5, 80 steps at x20, 200 labels/s
     python benchmarks/bench_label_flood.py --steps 150 --rate-hz 200 --preset whoi-psk5
 
-Runs the fault matrix's rehearsal (sim/rehearsal/faults.py: the four OS processes from ``corobot rehearse``'s
+Runs the fault matrix's rehearsal (tests/harness/faults.py: the four OS processes from ``corobot rehearse``'s
 command lines) twice with the same seed: a baseline, then with an attacker on the topside network publishing
 wrongly keyed labels on ``topside/out/label`` at ``--rate-hz`` (wall) for the whole mission. The relay has
 no key, so it queues and transmits the forgeries; the vehicle refuses them, but they take the label queue's
@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim.rehearsal.faults import Row, Settings, run_row  # noqa: E402
+from tests.harness.faults import Row, Settings, run_row  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -3,12 +3,12 @@
     python benchmarks/fault_matrix.py --steps 70 --preset lan --time-scale 40
     python benchmarks/fault_matrix.py --rows "kill -9 vehicle,blackout" --keep runs/faults
 
-Rows (sim/rehearsal/faults.py, ``matrix``): kill -9 of each of the four processes (restarted with its own command
+Rows (tests/harness/faults.py, ``matrix``): kill -9 of each of the four processes (restarted with its own command
 line and data folder), a link blackout, a garbage flood of each Zenoh network, forged labels, forged
 commands, forged label requests, replayed labels, replayed commands, and MAVLink garbage at 300
 datagrams/s to the vehicle's MAVLink port. Every row must hold: the mission completes, 0 labels lost,
 0 applied twice, every forgery and replay refused (and none took effect), no false HOLD. Definitions in
-sim/rehearsal/faults.py's docstring. Exit status 0 if every row holds, 1 otherwise.
+tests/harness/faults.py's docstring. Exit status 0 if every row holds, 1 otherwise.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim.rehearsal.faults import Settings, matrix, run_row  # noqa: E402
+from tests.harness.faults import Settings, matrix, run_row  # noqa: E402
 
 COLUMNS = [("row", "row", 30), ("complete", "mission_complete", 8), ("steps", "steps", 5),
            ("sent", "labels_sent", 4), ("applied", "labels_applied", 7), ("lost", "labels_lost", 4),

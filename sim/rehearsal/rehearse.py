@@ -494,7 +494,7 @@ def stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 15.0) -> dic
 
 def prepare_mission(args: argparse.Namespace, out: Path):
     """(world file, the four command lines): the mission folder written -- world, prior map, keys,
-    commands.txt -- as ``rehearse`` and the fault harness (sim/rehearsal/faults.py) both need it."""
+    commands.txt -- as ``rehearse`` and the fault harness (tests/harness/faults.py) both need it."""
     from sim.world.world_file import resolve_world, save_world
     wf = resolve_world(args.world, cell_size_m=None if args.world.endswith(".npz") else args.cell_size_m)
     world = save_world(out / "world.npz", wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed,

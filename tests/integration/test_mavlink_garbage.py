@@ -16,7 +16,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from shared.clock import ScaledClock  # noqa: E402
 from sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
-from sim.rehearsal.faults import mavlink_garbage  # noqa: E402
+from tests.harness.faults import mavlink_garbage  # noqa: E402
 from vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
 
 pytestmark = pytest.mark.integration

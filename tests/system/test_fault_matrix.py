@@ -1,13 +1,13 @@
 """Issue 8's fault matrix, a few rows: a rehearsal's four OS processes under kill -9, a blackout and attacks.
 
-Each row starts the processes from the command lines ``corobot rehearse`` builds (sim/rehearsal/faults.py) and
+Each row starts the processes from the command lines ``corobot rehearse`` builds (tests/harness/faults.py) and
 must hold: the mission completes, 0 labels lost, 0 applied twice, every forgery and replay refused (and
 none obeyed), no false HOLD. ``python benchmarks/fault_matrix.py`` runs every row and prints the table.
 """
 
 import pytest
 
-from sim.rehearsal.faults import Row, Settings, run_row
+from tests.harness.faults import Row, Settings, run_row
 
 pytestmark = pytest.mark.system
 

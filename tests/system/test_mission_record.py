@@ -305,9 +305,9 @@ def test_a_data_folder_of_another_mission_is_refused_in_one_line(tmp_path):
 
 
 def test_a_vehicle_killed_and_restarted_leaves_a_readable_record_and_starts_a_new_one(tmp_path):
-    """kill -9 mid-mission (the fault harness, sim/rehearsal/faults.py): the first run's file has no summary but
+    """kill -9 mid-mission (the fault harness, tests/harness/faults.py): the first run's file has no summary but
     reads to its last chunk; the restart records to mission-2.mcap; together they hold the requests."""
-    from sim.rehearsal.faults import Row, Settings, run_row
+    from tests.harness.faults import Row, Settings, run_row
 
     from shared.record import read_record, record_files
     settings = Settings(steps=50, preset="lan", time_scale=40.0, operator="oracle", observation="oracle")
