@@ -3,7 +3,7 @@ equivalence check of every rollout.
 
 Runs the same study points two ways, interleaved in one process (so whatever else loads the machine
 loads both alike), as ``sim.study.experiment.run_unit`` runs them: per unit (map, trial) and
-observation mode, each period's selectors through :func:`sim.study.mission.run_missions`:
+observation mode, each period's selectors through :func:`sim.study.rollout.run_missions`:
 
 * ``before``: perception's ``implementation="reference"`` (numpy and scikit-image) and every mission
   building its own camera (each tile rendered by every rollout that visits it);
@@ -35,7 +35,7 @@ from threadpoolctl import threadpool_limits
 
 from shared.cli_support import comma_list, positive_int
 from sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera
-from sim.study.mission import run_missions
+from sim.study.rollout import run_missions
 
 WAYS = ("before", "after")
 

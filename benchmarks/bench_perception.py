@@ -29,7 +29,7 @@ from sklearn.model_selection import cross_val_score
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from sim.study.mission import MissionConfig, run_mission
+from sim.study.rollout import MissionConfig, run_mission
 from sim.world.camera import Camera
 from sim.world.camera_config import preset
 from sim.world.maps import make_world, voronoi_topic_map

@@ -25,7 +25,7 @@ from sklearn.linear_model import LogisticRegression
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from sim.study.mission import MissionConfig, run_mission
+from sim.study.rollout import MissionConfig, run_mission
 from sim.world.maps import make_world, voronoi_topic_map
 from vehicle.executive import ExecutiveConfig, ImageObservation, StepInput
 from vehicle.selectors import RegretSelector, query
@@ -115,7 +115,7 @@ def bench_step(repeats: int, seed: int, observation: str = "oracle") -> None:
     topic refinements (every 10th image: re-read every z, rebuild the spatial model, refit) are in
     the sample, not only the cheap steps. Learned modes see the underwater camera's tiles.
     """
-    from sim.study.mission import MissionConfig, observation_model
+    from sim.study.rollout import MissionConfig, observation_model
     from sim.world.camera import Camera
     from sim.world.camera_config import preset
     from vehicle.executive import Executive, LabelEvent

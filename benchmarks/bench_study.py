@@ -4,7 +4,7 @@ Runs the same rollouts two ways in one run: ``before`` (the reward model fitted 
 scikit-learn, the planner's reference implementation -- the code as it was) and
 ``after`` (today's defaults: the own Newton fit, the compiled planner, and the
 five selectors of one labelling period run as one until their first real
-choice, :func:`sim.study.mission.run_missions`), interleaved in one process
+choice, :func:`sim.study.rollout.run_missions`), interleaved in one process
 pool so that whatever else loads the machine loads both alike. A task is a
 point (experiment, map, trial, period: all its selectors), as the study runs
 it. The primary figure is CPU seconds per rollout, measured inside the point
@@ -45,14 +45,19 @@ from multiprocessing import get_context
 from shared.cli_support import comma_list, positive_int
 try:
     from sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed
-    from sim.study.mission import run_mission
 except ImportError:  # a worker running a revision from before sim/ had its rooms (--before-rev)
     from sim.experiment import StudyConfig, build_world, mission_config, trial_seed
-    from sim.mission import run_mission
 try:
-    from sim.study.mission import run_missions
-except ImportError:  # a revision from before the selectors shared their prefix (--before-rev)
-    run_missions = None
+    from sim.study.rollout import run_mission, run_missions
+except ImportError:  # --before-rev: a revision from before sim/study/mission.py was named rollout.py
+    try:
+        from sim.study.mission import run_mission
+    except ImportError:  # ... or from before sim/ had its rooms
+        from sim.mission import run_mission
+    try:
+        from sim.study.mission import run_missions
+    except ImportError:  # ... or from before the selectors shared their prefix
+        run_missions = None
 
 WAYS = ("before", "after")
 
@@ -74,7 +79,7 @@ _worlds: dict = {}
 def run_point(task: tuple) -> list[dict]:
     """Every selector's rollout at one point, as the study runs them: task = (way, study config, experiment,
     map, trial, period, selectors, observation). "after" shares the selectors' common prefix
-    (:func:`sim.study.mission.run_missions`); "before", and a revision that has no ``run_missions``
+    (:func:`sim.study.rollout.run_missions`); "before", and a revision that has no ``run_missions``
     (--before-rev), runs each rollout alone. A rollout's ``cpu_s`` is its own CPU time plus an equal share
     of the shared prefix's, so a point's rollouts add up to what the point cost."""
     way, study_fields, experiment, map_index, trial, period, selectors, observation = task

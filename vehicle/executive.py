@@ -16,7 +16,7 @@ Theory of operation: ``Executive.step(inputs)`` runs one turn of the loop --
 Only step 4 depends on the selector, and a selection among one candidate
 (:meth:`selection_candidates` tells how many there are) picks it whatever the
 selector; so the study runs the rollouts of every selector as one until a
-selection has two and forks them there (:func:`sim.study.mission.run_missions`).
+selection has two and forks them there (:func:`sim.study.rollout.run_missions`).
 
 It does no I/O and reads no clock: time comes in ``StepInput.now_s`` and the
 caller (experiment runner, vehicle process) moves the vehicle and carries the

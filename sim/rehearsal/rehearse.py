@@ -352,7 +352,7 @@ def write_prior_map(args: argparse.Namespace, out: Path, world: Path) -> Path | 
     if args.observation != "learned+prior":
         return None
     from shared.world_file import read_world
-    from sim.world.survey import coarse_survey, save_prior_map
+    from sim.world.prior_map import coarse_survey, save_prior_map
     arrays = read_world(world)
     (nx, ny), c = arrays.shape, arrays.cell_size_m
     return save_prior_map(out / "prior-map.npz", coarse_survey(arrays.topic_z, args.prior_factor),

@@ -17,7 +17,7 @@ parameter, and this module finds the one the paper stood in from data:
    protocol's highest bandwidth (period 1) and its lowest *at which labels
    still arrive*: the longest period of the study's grid at which at least
    two labels reach the vehicle in ``n_steps`` steps
-   (:func:`sim.study.mission.longest_labelled_period`; 80 steps in a 300-step
+   (:func:`sim.study.rollout.longest_labelled_period`; 80 steps in a 300-step
    mission -- at 160 one label arrives and at 320 none, so no selector's
    choice could reach the reward model and the paper's "+29.7% at very low
    bandwidth" would be about a vehicle that learns nothing);
@@ -106,7 +106,7 @@ class CalibrationConfig:
         (:class:`sim.study.experiment.StudyConfig`) at which MIN_LABELS labels arrive in ``n_steps``."""
         if self.low_period is not None:
             return float(self.low_period)
-        from sim.study.mission import longest_labelled_period
+        from sim.study.rollout import longest_labelled_period
         found = longest_labelled_period(StudyConfig().periods, self.n_steps, MIN_LABELS)
         if found is None:
             raise ConfigError("n_steps", f"in {self.n_steps} steps fewer than {MIN_LABELS} labels arrive at every "
@@ -114,7 +114,7 @@ class CalibrationConfig:
         return found
 
     def validate(self) -> None:
-        from sim.study.mission import labels_arriving
+        from sim.study.rollout import labels_arriving
         for name in ("interests", "regions", "smoothing"):
             if not getattr(self, name):
                 raise ConfigError(name, "give at least one value")

@@ -25,7 +25,7 @@ map as the unit of replication (each map's trials averaged first, as in
    per-map means with its 95% CI. "Very low bandwidth" is the longest period
    at which at least two labels arrive (:func:`low_bandwidth_period`: every
    regret rollout there received two or more, by the records' ``n_labels``,
-   or by :func:`sim.study.mission.labels_arriving` for records without it):
+   or by :func:`sim.study.rollout.labels_arriving` for records without it):
    with one label or none every selector sends the same images and the
    claim would compare nothing the paper's algorithm does (in a 300-step
    mission that is period 80; at 160 one label arrives, at 320 none).
@@ -231,10 +231,10 @@ def low_bandwidth_period(records: list[dict], experiment: str, n_steps: int | No
     """The longest period of ``experiment`` at which at least MIN_LABELS labels arrive (None: at none).
 
     By the records: every regret rollout at the period has ``n_labels >= MIN_LABELS``. Records without
-    ``n_labels`` (older studies) are judged by :func:`sim.study.mission.labels_arriving` with ``n_steps``
+    ``n_labels`` (older studies) are judged by :func:`sim.study.rollout.labels_arriving` with ``n_steps``
     (None: the study default, 300).
     """
-    from sim.study.mission import labels_arriving
+    from sim.study.rollout import labels_arriving
     steps = 300 if n_steps is None else int(n_steps)
     ok = []
     for period in S.periods_in(records, experiment):

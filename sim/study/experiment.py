@@ -60,7 +60,7 @@ import numpy as np
 from shared import jsonl
 from shared.errors import ConfigError, MapError
 from shared.messages import KNOWN_SELECTORS
-from sim.study.mission import MissionConfig, lawnmower_reward_rates, run_mission, run_missions
+from sim.study.rollout import MissionConfig, lawnmower_reward_rates, run_mission, run_missions
 from vehicle.executive import ExecutiveConfig
 from vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
 from vehicle.planner import PlannerConfig
@@ -240,7 +240,7 @@ def trial_seed(config: StudyConfig, experiment: str, map_index: int, trial: int)
 
 def unit_camera(config: StudyConfig, topic_map, seed: int):
     """A function returning the unit's one camera, built on first call: the camera every mission of the unit
-    would build for itself (:class:`sim.study.mission.MissionRun`: the study's camera config, the trial seed),
+    would build for itself (:class:`sim.study.rollout.MissionRun`: the study's camera config, the trial seed),
     behind a :class:`sim.study.tile_cache.TileCache`, so each tile is rendered once per unit, exactly."""
     cache = []
 

@@ -150,7 +150,7 @@ def time_rollouts(config) -> tuple[float, int]:
     experiment: every observation mode, period and selector), timed as the study runs it.
 
     A whole unit, not a sample of rollouts, because the selectors of one period share their common
-    prefix (:func:`sim.study.mission.run_missions`): a rollout alone costs more than its share of a
+    prefix (:func:`sim.study.rollout.run_missions`): a rollout alone costs more than its share of a
     unit, and cost depends on the period as much as on the selector. CPU time (``time.process_time``),
     so other load on the host does not inflate it.
     """

@@ -14,7 +14,7 @@ be exact and is not done here.
 Tiles are returned read-only (a caller writing into one would change every later rollout's image).
 Memory: at most one tile per (cell, pose) asked for; the study's 100 x 100 map at 32 px and one
 pose is 30 MB. The wrapper holds no lock and no stream, so it deep-copies (and pickles) like a plain
-object, but :meth:`sim.study.mission.MissionRun.copy_mid_step` shares it between forks anyway.
+object, but :meth:`sim.study.rollout.MissionRun.copy_mid_step` shares it between forks anyway.
 """
 
 from __future__ import annotations

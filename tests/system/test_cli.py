@@ -156,7 +156,7 @@ def one_error_line(result):
 def test_a_bad_prior_map_is_one_line_before_anything_is_written(tmp_path, capsys, monkeypatch):
     import numpy as np
 
-    from sim.world.survey import save_prior_map
+    from sim.world.prior_map import save_prior_map
     (tmp_path / "corrupt.npz").write_bytes(b"PK\x03\x04 not really a zip file")
     np.savez(tmp_path / "not-a-prior.npz", topic_z=np.zeros((2, 2, 2)))
     save_prior_map(tmp_path / "wrong-extent.npz", np.full((10, 10, 3), 1 / 3), extent_north_m=100.0,

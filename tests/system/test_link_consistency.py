@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from sim.study.mission import MissionConfig, run_mission
+from sim.study.rollout import MissionConfig, run_mission
 from vehicle.executive import ExecutiveConfig
 from vehicle.store import read_jsonl
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from sim.study.mission import FixedPeriodChannel, MissionConfig, lawnmower_reward_rates, map_cross_entropy, run_mission
+from sim.study.rollout import FixedPeriodChannel, MissionConfig, lawnmower_reward_rates, map_cross_entropy, run_mission
 from sim.world.maps import make_world, voronoi_topic_map
 from vehicle.executive import ExecutiveConfig
 

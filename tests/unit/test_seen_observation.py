@@ -76,7 +76,7 @@ def test_seen_is_a_study_mode_not_a_vehicle_one_and_needs_the_map():
 
 def test_a_seen_mission_never_learns_the_unvisited_truth():
     """Over a whole mission, the executive's map equals the truth at visited cells only."""
-    from sim.study.mission import MissionConfig, MissionRun
+    from sim.study.rollout import MissionConfig, MissionRun
     from sim.world.maps import voronoi_topic_map
     topic_z = voronoi_topic_map(3, size=(20, 20), n_topics=4, n_regions=12, smoothing_cells=1).z
     interest = topic_z.argmax(2) == 0

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sim.study.experiment import StudyConfig, run_unit
-from sim.study.mission import MissionConfig, run_mission, run_missions
+from sim.study.rollout import MissionConfig, run_mission, run_missions
 from sim.world.maps import make_world, voronoi_topic_map
 from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
 from vehicle.observation import make_observation_model

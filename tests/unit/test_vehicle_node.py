@@ -350,7 +350,7 @@ def test_vehicle_process_config_from_toml_and_flags(tmp_path):
     """The learned modes' settings are TOML keys like every other; the prior map must fit the area."""
     from shared.config import build_config
     from shared.errors import ConfigError
-    from sim.world.survey import save_prior_map
+    from sim.world.prior_map import save_prior_map
     from vehicle.cli import VehicleProcessConfig, prepare_observation
     save_prior_map(tmp_path / "prior.npz", np.ones((2, 2, 3)) / 3, extent_north_m=24, extent_east_m=24,
                    origin_north_m=-2, origin_east_m=6)

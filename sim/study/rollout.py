@@ -363,7 +363,7 @@ def observation_model(config: MissionConfig, topic_z: np.ndarray, *, seed: int):
     shape = topic_z.shape[:2]
     prior = None
     if config.observation == "learned+prior":
-        from sim.world.survey import coarse_survey
+        from sim.world.prior_map import coarse_survey
         from vehicle.prior import resample_prior
         prior = resample_prior(coarse_survey(topic_z, config.prior_factor), shape)
     return make_observation_model(config.observation, shape,
