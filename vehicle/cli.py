@@ -229,6 +229,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--exit-when-done", action="store_true", help="exit once the mission is complete or aborted")
     p.add_argument("--time-scale", type=positive_float, help="run K times faster than real time (default 1)")
     p.add_argument("--camera-timeout-s", type=positive_float, help="wall seconds to wait for each image (default 2)")
+    p.add_argument("--pose-max-gap-s", type=positive_float,
+                   help="a real camera's image taken where no position report came for longer than this "
+                        "(mission seconds) is refused (default 2)")
+    p.add_argument("--pose-max-lead-s", type=positive_float,
+                   help="how far past the newest position report an image's time may be extrapolated, mission "
+                        "seconds (default 0.5)")
     p.add_argument("--seed", type=int, help="planner and selector seed (default 0)")
     add_log_level_argument(p)
     add_zenoh_arguments(p, side="vehicle")
@@ -255,6 +261,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleProcessConfig:
         "node.request_timeout_s": args.request_timeout_s, "node.request_ack_timeout_s": args.request_ack_timeout_s, "node.telemetry_period_s": args.telemetry_period_s,
         "node.autostart": False if args.wait_for_start else None,
         "node.exit_when_done": True if args.exit_when_done else None, "node.seed": args.seed,
+        "node.pose_max_gap_s": args.pose_max_gap_s, "node.pose_max_lead_s": args.pose_max_lead_s,
         "mavlink.connection": args.mavlink, "mavlink.mode": args.mavlink_mode,
         "mavlink.baud": args.baud, "mavlink.tlog_path": args.tlog,
         "mavlink.signing_key": args.signing_key,
@@ -317,7 +324,7 @@ def main(config: VehicleProcessConfig, stop: threading.Event | None = None, prep
     node = VehicleNode(config.node, observation_model=observation_model, area=area,
                        vehicle=MavlinkVehicle(with_tlog(config.mavlink, data_dir), clock=clock, stop=stop),
                        camera=ZenohCamera(session, config.node.mission_id, config.camera_timeout_s, stop=stop,
-                                          time_scale=config.time_scale),
+                                          clock=clock),
                        transport=transport, store=VehicleStore(data_dir), recorder=recording.recorder)
     try:
         try:

@@ -138,6 +138,10 @@ class MavlinkVehicle:
     def state(self) -> VehicleState | None:
         return self.core.state()
 
+    def take_position_reports(self) -> list[tuple[float, float, float, float, float, float]]:
+        """Every position report since the last call (:meth:`MavlinkCore.take_position_reports`)."""
+        return self.core.take_position_reports()
+
     def goto(self, waypoints_ned_m: Sequence[tuple[float, float]]) -> None:
         self.core.goto(waypoints_ned_m)
         self._send_all(self.core.take_outgoing())
@@ -213,6 +217,7 @@ class MavlinkVehicle:
                 self._dispatch(msg, now_s)
         except Exception as exc:
             log.warning("MAVLink receive error: %s", _one_line(exc))
+        self.core.mark_read(self.clock.now())  # position reports arrived before this, not before now_s
 
     def _dispatch(self, msg: Any, now_s: float) -> None:
         if msg.get_type() != "BAD_DATA":

@@ -53,6 +53,7 @@ that message dropped, never raised to the shell.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import os
@@ -186,6 +187,10 @@ class MavlinkCore:
         self._pos: Any = None
         self._pos_stamp_s = 0.0
         self._yaw: float | None = None
+        # every position report since the last take_position_reports(), with the autopilot's own time,
+        # so images can be placed even when several reports were read in one go (vehicle/camera/pose.py)
+        self._reports: collections.deque = collections.deque(maxlen=256)
+        self._unmarked = 0  # reports since the shell last said when its read ended (mark_read)
         self._cmd_queue: list[_Command] = []
         self._cmd_inflight: _Command | None = None
         self._reconcile_after_s = 0.0  # no mode/arming command before this (after a refusal)
@@ -356,6 +361,26 @@ class MavlinkCore:
         return (f"{who} did not reach mode {self.wanted_mode.name} and armed (now mode {self.mode_name()}, "
                 f"armed {self.armed()}; last error: {self.last_error})")
 
+    def mark_read(self, read_s: float) -> None:
+        """The shell's read that delivered the latest reports ended at ``read_s``: none of them arrived later.
+
+        Stamps are only ever moved later: a ``now`` read before a read that was then delayed (a loaded host)
+        would make a report look early, and the least-delay mapping of vehicle/node.py would keep that error.
+        """
+        for i in range(len(self._reports) - self._unmarked, len(self._reports)):
+            r = self._reports[i]
+            if read_s > r[0]:
+                self._reports[i] = (read_s, *r[1:])
+        self._unmarked = 0
+
+    def take_position_reports(self) -> list[tuple[float, float, float, float, float, float]]:
+        """(arrival_s, autopilot_time_s, north_m, east_m, depth_m, heading_rad) of each LOCAL_POSITION_NED
+        since the last call, oldest first (at most 256 kept)."""
+        out = list(self._reports)
+        self._reports.clear()
+        self._unmarked = 0
+        return out
+
     def state(self) -> VehicleState | None:
         if self._pos is None:
             return None
@@ -408,6 +433,9 @@ class MavlinkCore:
             return  # addressed to another GCS
         if kind == "LOCAL_POSITION_NED":
             self._pos, self._pos_stamp_s = msg, now_s
+            heading = self._yaw if self._yaw is not None else math.atan2(msg.vy, msg.vx)
+            self._reports.append((now_s, msg.time_boot_ms / 1000.0, msg.x, msg.y, msg.z, heading))
+            self._unmarked = min(self._unmarked + 1, len(self._reports))
         elif kind == "ATTITUDE":
             self._yaw = msg.yaw
         elif kind == "AUTOPILOT_VERSION":

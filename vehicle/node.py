@@ -28,7 +28,8 @@ paper's oracle, or a learned one that knows only the survey area) and the
 Where each image was taken: an image the camera knows the pose of (``posed``, the
 simulator's) is placed there; a real camera's (``corobot camera``) carries its age at
 reply time instead, and is placed from the vehicle's own pose history -- every position
-report of the autopilot, stamped on arrival, interpolated at reply time minus that age,
+report of the autopilot, timed by the autopilot's own clock mapped to mission time, interpolated at
+reply time minus that age,
 moved by the camera's mounting offset (:mod:`vehicle.camera.pose`). An image older than
 the history, newer than it, or in a gap of it is refused, counted per reason in
 ``camera_refusals`` (and ``counters["camera_refused"]``): the step plans without it.
@@ -66,6 +67,7 @@ import numpy as np
 from shared.messages import (Ack, CameraImage, CommandKind, Heartbeat, Label, LabelRequest, MissionState,
                              MissionStatus, OperatorCommand, Telemetry, ack_for)
 from shared.survey import SurveyArea
+from vehicle.camera.frames import StreamClock
 from vehicle.camera.pose import Pose, PoseHistory, PoseRefused, camera_point
 from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
 from vehicle.perception import ImageError
@@ -118,6 +120,7 @@ class VehicleNodeConfig:
     seed: int = 0
     pose_window_s: float = 120.0  # mission seconds of pose history kept to place camera images
     pose_max_gap_s: float = 2.0  # no position report for longer than this: images in the gap are refused
+    pose_max_lead_s: float = 0.5  # an image up to this much newer than the newest report is extrapolated
 
     def validate(self) -> None:
         from shared.config import positive
@@ -129,7 +132,8 @@ class VehicleNodeConfig:
             raise ConfigError("mission_id", str(exc)) from None
         for name in ("n_steps", "step_period_s", "thumbnail_bytes", "request_timeout_s", "request_ack_timeout_s",
                      "telemetry_period_s",
-                     "heartbeat_period_s", "waypoints_ahead", "plan_every_steps", "pose_window_s", "pose_max_gap_s"):
+                     "heartbeat_period_s", "waypoints_ahead", "plan_every_steps", "pose_window_s", "pose_max_gap_s",
+                     "pose_max_lead_s"):
             positive(name, getattr(self, name))
         ExecutiveConfig(selector=self.selector).validate()
 
@@ -168,9 +172,13 @@ class VehicleNode:
         self._was_running = False
         self.counters = dict(steps=0, requests=0, labels=0, commands=0, camera_misses=0, bad_images=0, ignored=0,
                              camera_refused=0)
-        self.poses = PoseHistory(window_s=config.pose_window_s, max_gap_s=config.pose_max_gap_s)
+        self.poses = PoseHistory(window_s=config.pose_window_s, max_gap_s=config.pose_max_gap_s,
+                                 max_lead_s=config.pose_max_lead_s)
         self.camera_refusals: dict[str, int] = {}
         self._last_pose_s: float | None = None
+        # autopilot time -> mission time: the least delay over 5 minutes (a crystal drifts ~50 ppm, 15 ms in
+        # that time); a jump of 10 s either way (a reboot) starts the mapping over
+        self._pose_clock = StreamClock(window_s=300.0, max_jump_s=10.0)
         self._bad_image_kinds: set[str] = set()
 
     # ------------------------------------------------------------ lifecycle
@@ -208,10 +216,7 @@ class VehicleNode:
             self.recorder.received(msg)
             self._on_message(msg, now_s)
         vs = self.vehicle.state()
-        if vs is not None and (self._last_pose_s is None or vs.stamp_s > self._last_pose_s):
-            self._last_pose_s = vs.stamp_s  # a new position report: into the history that places images
-            self.poses.add(Pose(stamp_s=vs.stamp_s, north_m=vs.north_m, east_m=vs.east_m, depth_m=vs.depth_m,
-                                heading_rad=vs.heading_rad))
+        self._record_poses(vs)
         link_ok = vs is not None and vs.link_ok
         if self.state is MissionState.RUNNING and not link_ok:
             self.vehicle.hold()
@@ -232,6 +237,24 @@ class VehicleNode:
             self._publish(Heartbeat(mission_id=self.config.mission_id, node="vehicle", stamp_s=now_s,
                                              seq=self._heartbeat_seq))
             self._next_heartbeat_s = now_s + self.config.heartbeat_period_s
+
+    def _record_poses(self, vs) -> None:
+        """New position reports into the history that places camera images.
+
+        A MAVLink vehicle hands over every report with the autopilot's own time (time_boot_ms): mapped to
+        mission time by the least delay seen (:class:`~vehicle.camera.frames.StreamClock`), reports read in
+        one go after a stall keep their spacing. Any other vehicle: its state, stamped on arrival.
+        """
+        take = getattr(self.vehicle, "take_position_reports", None)
+        if take is not None:
+            for arrival_s, autopilot_s, north_m, east_m, depth_m, heading_rad in take():
+                self.poses.add(Pose(stamp_s=self._pose_clock.stamp(autopilot_s, arrival_s), north_m=north_m,
+                                    east_m=east_m, depth_m=depth_m, heading_rad=heading_rad))
+            return
+        if vs is not None and (self._last_pose_s is None or vs.stamp_s > self._last_pose_s):
+            self._last_pose_s = vs.stamp_s
+            self.poses.add(Pose(stamp_s=vs.stamp_s, north_m=vs.north_m, east_m=vs.east_m, depth_m=vs.depth_m,
+                                heading_rad=vs.heading_rad))
 
     def _mission_step(self, now_s: float, vs) -> None:
         position = self.area.position_cells(vs.north_m, vs.east_m)
@@ -316,8 +339,9 @@ class VehicleNode:
         north_m, east_m, heading_rad = image.north_m, image.east_m, image.heading_rad
         placed: dict = {}
         if not image.posed:  # a real camera: where the vehicle was when it was taken
-            # The reply left the camera about half the query's round trip before it arrived here.
-            taken_s = now_s + float(getattr(self.camera, "last_round_trip_s", 0.0) or 0.0) / 2 - image.age_s
+            # When the camera made its reply (its port says: the moment of asking; else: now).
+            reply_s = getattr(self.camera, "last_reply_s", None)
+            taken_s = (now_s if reply_s is None else float(reply_s)) - image.age_s
             try:
                 pose = self.poses.at(taken_s)
             except PoseRefused as exc:
@@ -329,6 +353,8 @@ class VehicleNode:
             north_m, east_m = camera_point(pose, forward_m=image.offset_forward_m, right_m=image.offset_right_m)
             heading_rad = pose.heading_rad
             placed = {"taken_s": round(taken_s, 3), "age_s": round(image.age_s, 3)}
+            if self._pose_clock.offset_s is not None:  # mission time minus the autopilot's (diagnostics)
+                placed["autopilot_offset_s"] = round(self._pose_clock.offset_s, 3)
             try:
                 meta = json.loads(image.meta) if image.meta else {}
                 if isinstance(meta, dict):

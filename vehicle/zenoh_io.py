@@ -159,16 +159,21 @@ class ZenohTransport:
 class ZenohCamera:
     """Asks the camera's queryable for an image; ``stop`` (an Event) ends a wait at once."""
 
-    def __init__(self, session, mission_id: str, timeout_s: float = 2.0, stop=None, time_scale: float = 1.0) -> None:
+    def __init__(self, session, mission_id: str, timeout_s: float = 2.0, stop=None, clock=None) -> None:
+        """``clock``: the vehicle's mission clock; with it, :attr:`last_reply_s` says when the reply was made."""
         self.session = session
         self.key = topics.onboard_camera_image(mission_id)
         self.timeout_s = timeout_s
         self.stop = stop
-        self.time_scale = float(time_scale)
-        self.last_round_trip_s = 0.0  # mission seconds from query to reply (places a real camera's image)
+        self.clock = clock
+        # Mission time at which the camera made its last reply, or None: a real camera's image was taken its
+        # age_s before that. Taken as the moment of asking: the camera answers on receipt (milliseconds on
+        # the vehicle LAN), while the way back includes this process's own wait to be scheduled, which on a
+        # loaded host was measured at tens of ms (the middle of the round trip placed images 0.4 s late).
+        self.last_reply_s: float | None = None
 
     def capture(self) -> CameraImage | None:
-        started = time.monotonic()
+        asked_s = self.clock.now() if self.clock is not None else None
         try:
             replies = self.session.get(self.key, timeout=self.timeout_s)
             deadline = time.monotonic() + self.timeout_s + 0.5
@@ -184,7 +189,7 @@ class ZenohCamera:
                 else:
                     try:
                         image = decode(reply.ok.payload.to_bytes(), expect=CameraImage)
-                        self.last_round_trip_s = (time.monotonic() - started) * self.time_scale
+                        self.last_reply_s = asked_s
                         return image
                     except DecodeError as exc:
                         log.warning("camera sent a malformed image: %s", exc)

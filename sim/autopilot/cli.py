@@ -139,6 +139,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help="metres per map cell (default 1.0; a loaded world file keeps its own)")
     world.add_argument("--mission", metavar="ID", default="demo", help="mission id scoping the camera key")
     world.add_argument("--camera-px", type=int, default=32, metavar="PX", help="camera image side in pixels (4..256)")
+    world.add_argument("--camera-folder", metavar="DIR",
+                       help="be a stills camera: write a PNG with EXIF times into DIR every --camera-every-s "
+                            "instead of answering the image query (serve them with `corobot camera folder:DIR`)")
+    world.add_argument("--camera-every-s", type=float, default=1.0, metavar="S",
+                       help="mission seconds between stills with --camera-folder")
     world.add_argument("--camera-seed", type=int, metavar="N",
                        help="seed of the camera textures (default 0; a loaded world file keeps its own)")
     add_camera_arguments(world)
@@ -167,6 +172,10 @@ def config_from_args(args: argparse.Namespace) -> SimServerConfig:
         overrides["mission_id"] = args.mission
     if args.camera_px != 32:
         overrides["camera_px"] = args.camera_px
+    if args.camera_folder:
+        overrides["camera_folder"] = args.camera_folder
+    if args.camera_every_s != 1.0:
+        overrides["camera_every_s"] = args.camera_every_s
     if args.listen:
         overrides["zenoh_listen"] = list(args.listen)
     if args.connect:

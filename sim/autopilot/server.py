@@ -86,6 +86,8 @@ class SimServerConfig:
     cell_size_m: float | None = None  # metres per cell; None: the world file's, or 1.0 for a spec
     camera_seed: int | None = None  # None: the world file's, or 0 for a spec
     camera_px: int = 32  # side of a camera image in pixels
+    camera_folder: str | None = None  # write stills here (EXIF-timed PNGs) instead of answering the image query
+    camera_every_s: float = 1.0  # mission seconds between stills (with camera_folder)
     start_at_map_centre: bool = True  # with a world, start at its centre cell (ignores autopilot.start_*)
     state_file: str | None = None  # keep the vehicle's state here; a restart resumes from it (beats the start)
     state_period_s: float = 2.0  # wall seconds between saves of state_file (and one at shutdown)
@@ -127,6 +129,10 @@ class SimServerConfig:
             raise ConfigError("cell_size_m", f"must be a finite number > 0, got {self.cell_size_m!r}")
         if self.camera_seed is not None and self.camera_seed < 0:
             raise ConfigError("camera_seed", f"must be >= 0, got {self.camera_seed!r}")
+        if self.camera_folder and self.world is None:
+            raise ConfigError("camera_folder", "writes the world's camera images, which needs --world")
+        if not (isinstance(self.camera_every_s, (int, float)) and self.camera_every_s > 0):
+            raise ConfigError("camera_every_s", f"must be > 0, got {self.camera_every_s!r}")
         if not 4 <= self.camera_px <= 256:
             raise ConfigError("camera_px", f"must be in [4, 256] (a CameraImage carries at most 256x256), "
                                            f"got {self.camera_px!r}")
@@ -336,6 +342,7 @@ class SimProcess:
         self.server: SimServer | None = None
         self.world_file: Any = None
         self.camera: Any = None
+        self.stills: Any = None
         self.session: Any = None
 
     def setup(self, stop: threading.Event | None = None) -> None:
@@ -370,7 +377,13 @@ class SimProcess:
                 log.info("resumed at %s, depth %.1f m, %s%s (from %s)", where, r["depth_m"],
                          r["mode_name"], ", armed" if r["armed"] else "", self.server.state_path)
             self.server.setup()
-            if self.camera is not None:
+            if self.camera is not None and config.camera_folder:  # a stills camera: `corobot camera folder:`
+                from sim.world.stills import StillsWriter
+                self.camera.on_state(self.server.core.sim_state(self.server.clock.now()))
+                self.stills = StillsWriter(self.camera, config.camera_folder, clock=self.server.clock,
+                                           every_s=config.camera_every_s)
+                self.stills.start()
+            elif self.camera is not None:
                 from shared.zenoh_config import open_session
                 # FaultError naming the endpoint (port taken, hub unreachable); Stopped on SIGINT while waiting
                 self.session = open_session(config.zenoh_listen, config.zenoh_connect, stop=stop,
@@ -397,6 +410,9 @@ class SimProcess:
         self.server.run(stop)
 
     def shutdown(self) -> None:
+        if self.stills is not None:
+            self.stills.stop()
+            self.stills = None
         if self.camera is not None:
             self.camera.shutdown()
         if self.session is not None:

@@ -43,7 +43,7 @@ from shared.cli_support import ensure_dir, positive_float, positive_int
 
 # Each side's hub (it listens) starts first; the simulator last, because the vehicle's mission
 # starts once it hears the autopilot, and by then the relay should be carrying its messages.
-PROCESSES = ("vehicle", "topside", "link", "sim")
+PROCESSES = ("vehicle", "topside", "link", "camera", "sim")  # camera: only with --camera-source folder
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -104,6 +104,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from sim.world.camera_config import add_camera_arguments
     add_camera_arguments(camera)
     camera.set_defaults(camera="underwater")
+    camera.add_argument("--camera-source", choices=("sim", "folder"), default="sim",
+                        help="sim: the simulator answers the image query; folder: the simulator writes a still "
+                             "every --stills-every-s into the mission's stills/ with EXIF times, and `corobot "
+                             "camera folder:` serves them, so the vehicle places each from its pose history (the "
+                             "field's camera path, end to end)")
+    camera.add_argument("--stills-every-s", type=positive_float, default=1.0, metavar="S",
+                        help="with --camera-source folder: mission seconds between stills")
 
 
 def _number_in(text: str, lo: float, hi: float, what: str) -> float:
@@ -178,7 +185,7 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
     from sim.study.link_channel import nominal_period_steps
     round_trip_s = nominal_period_steps(args.preset, step_s=1.0)  # idle request -> label, mission seconds
     ack_timeout_s = max(30.0, 3 * round_trip_s)
-    return {
+    argvs = {
         "sim": ["sim", "--world", str(world), "--mission", m, "--connect", vehicle_net,
                 "--mavlink", f"udpout:127.0.0.1:{mavlink_port}", "--time-scale", k,
                 "--state", str(out / "sim-state.json"),
@@ -201,6 +208,19 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
                     "--request-timeout-s", str(max(120.0, 10 * round_trip_s)), "--exit-when-done",
                     *vehicle_record_flags(args, out)],
     }
+    if getattr(args, "camera_source", "sim") == "folder":
+        stills = out / "stills"
+        stills.mkdir(parents=True, exist_ok=True)
+        argvs["sim"] += ["--camera-folder", str(stills), "--camera-every-s", str(args.stills_every_s)]
+        # A time-scaled rehearsal on a shared host: 50 ms of scheduling delay is a mission second at x20, so
+        # the pose history's tolerances are given in wall time here (the field's defaults are 2 s and 0.5 s).
+        scale = float(args.time_scale)
+        argvs["vehicle"] += ["--pose-max-gap-s", f"{max(2.0, 0.2 * scale):g}",
+                             "--pose-max-lead-s", f"{max(0.5, 0.1 * scale):g}"]
+        argvs["camera"] = ["camera", f"folder:{stills}", "--mission", m, "--connect", vehicle_net,
+                           "--time-scale", k, "--size", "32x32", "--poll-s", "0.02",
+                           "--max-age-s", str(max(10.0, 5 * args.stills_every_s))]
+    return argvs
 
 
 def _shell_word(word: str) -> str:
@@ -410,7 +430,7 @@ def run(args: argparse.Namespace) -> int:
     procs: dict[str, subprocess.Popen] = {}
     monitor = None
     try:
-        for name in PROCESSES:
+        for name in (n for n in PROCESSES if n in argvs):
             procs[name] = start(name, argvs[name], out)
         try:
             monitor = Monitor(argvs["vehicle"][argvs["vehicle"].index("--listen") + 1], args.mission,

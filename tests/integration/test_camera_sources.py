@@ -145,7 +145,7 @@ def _jpeg_with_exif(path: Path, when_local: dt.datetime, *, colour, exposure=(1,
     ifd[0x829A] = exposure
     ifd[0x8827] = iso
     buf = io.BytesIO()
-    img.save(buf, "JPEG", exif=exif)
+    img.save(buf, "JPEG", exif=exif.tobytes())
     tmp = path.with_name("." + path.name)
     tmp.write_bytes(buf.getvalue())
     os.replace(tmp, path)  # as a camera's copy would: the file appears whole

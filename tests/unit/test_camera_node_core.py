@@ -69,8 +69,11 @@ def test_stream_clock_removes_queueing_jitter_and_restarts_on_a_jump():
     delays = [0.0, 0.03, 0.01, 0.0, 0.02]
     stamps = [c.stamp(0.1 * k, 5.0 + 0.1 * k + d) for k, d in enumerate(delays)]
     assert stamps == pytest.approx([5.0 + 0.1 * k for k in range(5)], abs=1e-9)
-    assert c.stamp(1000.0, 5.6) == pytest.approx(5.6)  # the sender restarted its clock: start over
-    assert c.resets == 1
+    assert c.stamp(0.5, 5.5 + 3.0) == pytest.approx(5.5)  # a 3 s stall here: still the least delay
+    assert c.resets == 0
+    assert c.stamp(1000.0, 5.6) == pytest.approx(5.6)  # the sender's clock jumped ahead: start over
+    assert c.stamp(0.2, 5.7) == pytest.approx(5.7)  # ... and back (a reboot): start over
+    assert c.resets == 2
 
 
 # ------------------------------------------------------------------------------ stamps

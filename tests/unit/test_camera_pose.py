@@ -143,7 +143,7 @@ def _trial(seed: int, *, latency_s=0.5, configured_latency_s=0.5, jitter_s=0.01,
             if naive:
                 cell = camera_cell(poses.at(poses.span_s[1]), offset, cell_m)
             else:
-                pose = poses.at(t + rtt / 2 - image.age_s)  # what vehicle/node.py does
+                pose = poses.at(t + rtt / 2 - image.age_s)  # what vehicle/node.py does (reply made mid-query)
                 cell = camera_cell(pose, (image.offset_forward_m, image.offset_right_m), cell_m)
             hits += cell == true_cell
             total += 1
@@ -192,11 +192,14 @@ class _Vehicle:
 
 
 class _UnposedCamera:
-    """A real camera's reply: no pose, 3 s old, mounted 1 m ahead; the query took 0.2 s."""
+    """A real camera's reply: no pose, 3 s old, mounted 1 m ahead; made 0.1 s after the step began."""
 
-    last_round_trip_s = 0.2
+    def __init__(self):
+        self.vehicle = None
+        self.last_reply_s = None
 
     def capture(self):
+        self.last_reply_s = self.vehicle.t + 0.1
         return CameraImage(mission_id="t", image_id=1, stamp_s=50.0, north_m=0.0, east_m=0.0, depth_m=0.0,
                            heading_rad=0.0, width_px=16, height_px=16, rgb=bytes(16 * 16 * 3), age_s=3.0,
                            posed=False, offset_forward_m=1.0, meta='{"exposure_s":0.01}')
@@ -216,8 +219,9 @@ def test_vehicle_node_places_a_real_cameras_image_where_it_was_taken(tmp_path):
     z = np.random.default_rng(0).dirichlet(np.ones(3), size=area.shape)
     node = VehicleNode(VehicleNodeConfig(mission_id="t", n_steps=30, step_period_s=10.0),
                        observation_model=make_observation_model("oracle", area.shape, topic_z=z), area=area,
-                       vehicle=_Vehicle(), camera=_UnposedCamera(), transport=_Transport(),
+                       vehicle=(vehicle := _Vehicle()), camera=(camera := _UnposedCamera()), transport=_Transport(),
                        store=VehicleStore(tmp_path))
+    camera.vehicle = vehicle
     node.setup(0.0)
     for k in range(0, 221):
         node.step(k * 0.1)  # position reports every 0.1 s; mission steps at 0, 10, 20 s

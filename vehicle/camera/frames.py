@@ -31,8 +31,9 @@ frame costs well under a millisecond.
 ``taken_k + latency + queueing_k``, queueing >= 0 (network, decoder), so the least
 ``arrival - pts`` over the last ``window_s`` is ``latency`` plus the least queueing,
 and ``pts + that`` is the arrival the frame would have had without jitter. The
-configured latency is subtracted from that. A jump of the offset by more than
-``max_jump_s`` either way (the sender restarted, its timestamps wrapped) starts over.
+configured latency is subtracted from that. Timestamps that go back (the sender
+restarted or rebooted) or an offset that drops by more than ``max_jump_s`` start
+over; a late arrival never does (a stall of the receiver is queueing, not a jump).
 
 Invariants: pure; frames are kept in the order pushed; ``taken_s`` is not required
 to increase (a stills folder may deliver out of order), and choice is by arrival
@@ -153,15 +154,24 @@ class StreamClock:
         self.window_s, self.max_jump_s = float(window_s), float(max_jump_s)
         self._offsets: collections.deque[tuple[float, float]] = collections.deque()  # (arrival, offset)
         self.resets = 0
+        self._last_pts = -math.inf
+
+    @property
+    def offset_s(self) -> float | None:
+        """The least ``arrival - pts`` in the window (None before the first frame)."""
+        return min(o for _, o in self._offsets) if self._offsets else None
 
     def stamp(self, pts_s: float, arrival_s: float) -> float:
         """Node time at which a frame with timestamp ``pts_s`` (seconds) would have arrived unjittered."""
         d = arrival_s - pts_s
         if self._offsets:
             best = min(o for _, o in self._offsets)
-            if d < best - self.max_jump_s or d > best + self.max_jump_s:
+            # The sender's clock went back (a reboot, a restarted stream) or jumped ahead: start over. A late
+            # arrival (a stall here, a queue) is not a jump: the least delay in the window stays the answer.
+            if pts_s < self._last_pts - 1e-6 or d < best - self.max_jump_s:
                 self._offsets.clear()
                 self.resets += 1
+        self._last_pts = pts_s
         self._offsets.append((arrival_s, d))
         while self._offsets and self._offsets[0][0] < arrival_s - self.window_s:
             self._offsets.popleft()

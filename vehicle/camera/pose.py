@@ -10,10 +10,11 @@ moment it was taken and the moment of the reply, measured on the camera's own cl
 (see :class:`shared.messages.CameraImage`). So the time of taking on the vehicle's
 clock is::
 
-    taken_s = reply_s - age_s        reply_s ~ query_s + round_trip_s / 2
+    taken_s = reply_s - age_s        reply_s ~ the moment the query was sent
 
 and no two processes' clocks need to agree (each measures a duration on its own);
-the error is at most half the query's round trip (milliseconds on the vehicle LAN).
+the error is the query's one-way transit and the camera's time to answer
+(milliseconds on the vehicle LAN).
 
 :meth:`PoseHistory.at` interpolates linearly between the two reports around
 ``taken_s`` (heading along the shorter arc), or extrapolates from the last two
