@@ -14,8 +14,6 @@ existing mission folder and ``--no-run``, only the analysis.
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import subprocess
 import sys
 import tempfile
@@ -24,23 +22,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def analyse(out: Path, cell_size_m: float = 2.0) -> dict:
-    truth = {}
-    for line in (out / "stills-truth.jsonl").read_text().splitlines():
-        r = json.loads(line)
-        truth[r["file"]] = r
-    obs = [json.loads(line) for line in (out / "vehicle" / "observations.jsonl").read_text().splitlines()]
-    hits, err, along = 0, [], []
-    for o in obs:
-        t = truth[o["camera"]["file"]]
-        true_cell = (round(t["north_m"] / cell_size_m), round(t["east_m"] / cell_size_m))
-        hits += tuple(o["cell"]) == true_cell
-        dn, de = o["north_m"] - t["north_m"], o["east_m"] - t["east_m"]
-        err.append(math.hypot(dn, de))
-        along.append(dn * math.cos(t["heading_rad"]) + de * math.sin(t["heading_rad"]))
-    return {"observed": len(obs), "in_true_cell": hits, "error_m": np.array(err), "along_m": np.array(along)}
+sys.path.insert(0, str(ROOT))
 
 
 def main() -> int:
@@ -60,7 +42,8 @@ def main() -> int:
         if proc.returncode != 0:
             print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
             return 1
-    a = analyse(out)
+    from sim.rehearsal.placement import camera_placement
+    a = camera_placement(out)
     e, al = a["error_m"], a["along_m"]
     print(f"{a['observed']} images observed, {a['in_true_cell']} in the true 2 m cell "
           f"({a['in_true_cell'] / max(1, a['observed']):.1%}); position error median {np.median(e):.2f} m, "

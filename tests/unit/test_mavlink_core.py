@@ -334,3 +334,19 @@ def test_a_camera_beside_the_autopilot_is_not_taken_for_it():
     assert core.target is None and core.fatal is None
     core.handle(ScriptedAutopilot().heartbeat(), 0.2)
     assert core.target == (1, 1) and core.modes.family == "ArduSub" and core.fatal is None
+
+
+def test_position_reports_keep_the_autopilots_time_and_are_stamped_no_earlier_than_the_read():
+    run = Run()
+    run.until(run.core.ready, what="ready")
+    run.core.take_position_reports()
+    run.ap.pos = (3.0, 4.0, 1.0)
+    run.turn()  # one report at t, handled with now = t ...
+    t = run.t
+    run.core.mark_read(t + 0.25)  # ... by a read that ended 0.25 s later: it arrived by then, not by t
+    run.core.mark_read(t + 9.0)  # a later read delivered nothing new: nothing moves
+    (report,) = run.core.take_position_reports()
+    arrival, autopilot_s, n, e, d, _heading = report
+    assert arrival == pytest.approx(t + 0.25) and autopilot_s == pytest.approx(t, abs=1e-3)
+    assert (n, e, d) == (3.0, 4.0, 1.0)
+    assert run.core.take_position_reports() == []
