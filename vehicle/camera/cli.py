@@ -97,9 +97,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                        "file:PATH[?loop=1] (text after ? for v4l2/file: FFmpeg input options), "
                                        "or sim")
     parser.add_argument("--mission", default="demo", help="mission id (the query's key)")
-    parser.add_argument("--size", type=_size, default=(64, 64), metavar="WxH",
+    parser.add_argument("--size", type=_size, default="64x64", metavar="WxH",
                         help="image size sent to the executive (centre-cropped to this aspect, then scaled)")
-    parser.add_argument("--choice", type=_choice, default=parse_choice("latest"), metavar="CHOICE",
+    parser.add_argument("--choice", type=_choice, default="latest", metavar="CHOICE",
                         help="which frame answers a query: latest, or sharpest:N (the sharpest of the newest N)")
     parser.add_argument("--latency-s", type=_nonneg, default=0.0, metavar="S",
                         help="seconds from exposure to arrival at this node (encoder, network, decoder; "
@@ -108,7 +108,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default=0.0, metavar="S",
                         help="folder: the stills camera's clock minus true time (a camera on UTC+2 "
                              "writing local times without a zone: 7200)")
-    parser.add_argument("--offset-m", type=_offset, default=(0.0, 0.0), metavar="FORWARD,RIGHT",
+    parser.add_argument("--offset-m", type=_offset, default="0,0", metavar="FORWARD,RIGHT",
                         help="where the camera sits from the autopilot's reference point, metres ahead and "
                              "to starboard")
     parser.add_argument("--max-age-s", type=_positive, default=5.0, metavar="S",
@@ -116,7 +116,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "an idle stills camera)")
     parser.add_argument("--keep", type=int, default=30, metavar="N", help="frames kept (sharpest:N looks at "
                                                                            "most this far back)")
-    parser.add_argument("--time-from", type=_time_from, default=TIME_SOURCES, metavar="LIST",
+    parser.add_argument("--time-from", type=_time_from, default=",".join(TIME_SOURCES), metavar="LIST",
                         help="folder: where a still's time may come from, tried in this order "
                              "(exif,xmp,name,mtime; leave out mtime to refuse stills without a time)")
     parser.add_argument("--poll-s", type=_positive, default=0.25, metavar="S", help="folder: how often to look "
