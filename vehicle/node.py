@@ -28,9 +28,8 @@ paper's oracle, or a learned one that knows only the survey area) and the
 Where each image was taken: an image the camera knows the pose of (``posed``, the
 simulator's) is placed there; a real camera's (``corobot camera``) carries its age at
 reply time instead, and is placed from the vehicle's own pose history -- every position
-report of the autopilot, timed by the autopilot's own clock mapped to mission time, interpolated at
-reply time minus that age,
-moved by the camera's mounting offset (:mod:`vehicle.camera.pose`). An image older than
+report of the autopilot, timed by the autopilot's own clock mapped to mission time, interpolated
+at reply time minus that age, moved by the camera's mounting offset (:mod:`vehicle.camera.pose`). An image older than
 the history, newer than it, or in a gap of it is refused, counted per reason in
 ``camera_refusals`` (and ``counters["camera_refused"]``): the step plans without it.
 
@@ -177,7 +176,7 @@ class VehicleNode:
         self.camera_refusals: dict[str, int] = {}
         self._last_pose_s: float | None = None
         # autopilot time -> mission time: the least delay over 5 minutes (a crystal drifts ~50 ppm, 15 ms in
-        # that time); a jump of 10 s either way (a reboot) starts the mapping over
+        # that time); the autopilot's clock going back (a reboot) or ahead by 10 s starts the mapping over
         self._pose_clock = StreamClock(window_s=300.0, max_jump_s=10.0)
         self._bad_image_kinds: set[str] = set()
 
