@@ -1,7 +1,7 @@
 """`corobot camera` as a user runs it, fed by real encoders, queried over real Zenoh.
 
 * RTP: Debian's ffmpeg encodes H.264 (libx264) and streams RTP over UDP into the node; the stream is
-  stopped (queries are refused as stale) and started again (the node reconnects).
+  stopped (queries are refused as stale) and started again (the node reconnects). H.265 (libx265) too.
 * A stills folder fed at a stills camera's rate (1 Hz) with real EXIF times written by Pillow, on a
   camera clock two hours ahead without a zone (``--clock-offset-s 7200``), plus files that are not
   images: the ages the node reports match the EXIF times, the bad files are counted drops.
@@ -226,3 +226,22 @@ def test_an_rtp_port_in_use_is_a_one_line_fault():
                                "--connect", "tcp/127.0.0.1:1"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert f"cannot receive RTP on udp 127.0.0.1:{port}" in proc.stderr
+
+
+def test_rtp_h265_from_ffmpeg_is_served():
+    port = free_port(socket.SOCK_DGRAM)
+    cam, zport = start_camera(f"rtp:udp://127.0.0.1:{port}?codec=h265", "--size", "16x16")
+    enc = subprocess.Popen(["ffmpeg", "-hide_banner", "-loglevel", "error", "-re", "-f", "lavfi", "-i",
+                            "testsrc2=size=320x240:rate=15", "-t", "60", "-c:v", "libx265", "-preset", "ultrafast",
+                            "-tune", "zerolatency", "-x265-params", "repeat-headers=1:log-level=error", "-g", "15",
+                            "-f", "rtp", f"rtp://127.0.0.1:{port}"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    client = Client(zport)
+    try:
+        image, _ = client.wait_for(lambda im, err: im is not None)
+        assert (image.width_px, image.height_px, image.posed) == (16, 16, False)
+    finally:
+        client.close()
+        enc.kill()
+        enc.wait()
+        code, log = stop(cam)
+    assert code == 0 and "receiving 320x240 hevc (reception #1)" in log and "Traceback" not in log

@@ -31,8 +31,8 @@ frame costs well under a millisecond.
 ``taken_k + latency + queueing_k``, queueing >= 0 (network, decoder), so the least
 ``arrival - pts`` over the last ``window_s`` is ``latency`` plus the least queueing,
 and ``pts + that`` is the arrival the frame would have had without jitter. The
-configured latency is subtracted from that. Timestamps that go back (the sender
-restarted or rebooted) or an offset that drops by more than ``max_jump_s`` start
+configured latency is subtracted from that. Timestamps that go back by more than
+``max_jump_s`` (the sender restarted or rebooted) or an offset that drops by more than ``max_jump_s`` start
 over; a late arrival never does (a stall of the receiver is queueing, not a jump).
 
 Invariants: pure; frames are kept in the order pushed; ``taken_s`` is not required
@@ -168,10 +168,11 @@ class StreamClock:
             best = min(o for _, o in self._offsets)
             # The sender's clock went back (a reboot, a restarted stream) or jumped ahead: start over. A late
             # arrival (a stall here, a queue) is not a jump: the least delay in the window stays the answer.
-            if pts_s < self._last_pts - 1e-6 or d < best - self.max_jump_s:
+            if pts_s < self._last_pts - self.max_jump_s or d < best - self.max_jump_s:
                 self._offsets.clear()
                 self.resets += 1
-        self._last_pts = pts_s
+                self._last_pts = -math.inf
+        self._last_pts = max(self._last_pts, pts_s)  # B-frames come a little out of order: not a jump
         self._offsets.append((arrival_s, d))
         while self._offsets and self._offsets[0][0] < arrival_s - self.window_s:
             self._offsets.popleft()

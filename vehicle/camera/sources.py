@@ -249,8 +249,18 @@ class AvSource(_Base):
                 return
             if packet.dts is None and packet.size == 0:
                 continue
+            if packet.pts is not None and not pace:  # how far behind the stream reading is, from its own clock
+                arrival = self.clock.now()
+                lag = (arrival - stream_clock.stamp(packet.pts * tb * scale, arrival)) / scale  # wall seconds
+                if lag > self.max_lag_s and not skipping:  # behind: drop (decode key frames only), never queue
+                    skipping = True
+                    cc.skip_frame = "NONKEY"
+                    self._warn("behind", "reading %.2f s behind the stream: key frames only until caught up", lag)
+                elif skipping and lag < self.max_lag_s / 4:
+                    skipping = False
+                    cc.skip_frame = "DEFAULT"
             if skipping and not packet.is_keyframe:
-                self.dropped += 1  # the decoder skips it: this frame is dropped rather than queued
+                self.dropped += 1
             try:
                 frames = packet.decode()
             except Exception as exc:  # noqa: BLE001 - a lost RTP packet: the decoder resyncs at the next key frame
@@ -266,18 +276,10 @@ class AvSource(_Base):
                     if due > now_wall and stop.wait(due - now_wall):
                         return
                 arrival = self.clock.now()
-                if pts is not None:  # the stream's own clock, without the network's and decoder's jitter
-                    stamped = stream_clock.stamp(pts * tb * scale, arrival)
-                    lag = (arrival - stamped) / scale  # wall seconds behind the least delay seen
-                    if not pace and lag > self.max_lag_s and not skipping:  # behind: drop, do not queue
-                        skipping = True
-                        cc.skip_frame = "NONKEY"
-                        self._warn("behind", "decoding %.2f s behind the stream: key frames only until caught up",
-                                   lag)
-                    elif skipping and lag < self.max_lag_s / 4:
-                        skipping = False
-                        cc.skip_frame = "DEFAULT"
-                    arrival = stamped
+                if pts is not None and not pace and stream_clock.offset_s is not None:
+                    arrival = pts * tb * scale + stream_clock.offset_s  # its unjittered arrival, from its pts
+                elif pts is not None and pace:
+                    arrival = stream_clock.stamp(pts * tb * scale, arrival)
                 self.frames += 1
                 if not self._announced:
                     self._announced = True
