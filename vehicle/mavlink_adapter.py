@@ -149,6 +149,10 @@ class MavlinkVehicle:
         """Why :meth:`state` is None (no position from the autopilot), in one line; None when it is not."""
         return self.core.position_failure()
 
+    def take_position_reports(self) -> list[tuple[float, float, float, float, float, float]]:
+        """Every position report since the last call (:meth:`MavlinkCore.take_position_reports`)."""
+        return self.core.take_position_reports()
+
     def goto(self, waypoints_ned_m: Sequence[tuple[float, float]]) -> None:
         self.core.goto(waypoints_ned_m)
         self._send_all(self.core.take_outgoing())
@@ -224,6 +228,7 @@ class MavlinkVehicle:
                 self._dispatch(msg, now_s)
         except Exception as exc:
             log.warning("MAVLink receive error: %s", _one_line(exc))
+        self.core.mark_read(self.clock.now())  # position reports arrived before this, not before now_s
         self._say_refusals()
 
     def _say_refusals(self) -> None:
