@@ -159,7 +159,9 @@ class LinkRelay(LinkShell):
             log.info("%s network: listen %s, connect %s, relaying %s", side, list(listen) or "-",
                      list(connect) or "-", key)
         if self.filter is not None:
-            threading.Thread(target=self._learn_run, name="run-query", daemon=True).start()
+            from shared.secure_port import teach_filter
+            threading.Thread(target=teach_filter, args=(lambda: self._sessions.get(TOPSIDE), c.mission_id,
+                                                        self.filter), name="run-query", daemon=True).start()
             log.info("holding the mission key: forged, unkeyed and other-run payloads are dropped before airtime")
         up, down = c.up, c.down
         log.info("link %s: up %g bps %d x %d B, down %g bps %d x %d B, one-way %.3g/%.3g s, %s duplex, "
@@ -210,28 +212,6 @@ class LinkRelay(LinkShell):
 
     def _exit_after_s(self) -> float | None:
         return self.config.exit_after_s
-
-    def _learn_run(self) -> None:
-        """Ask the station for the run until the filter knows it (background thread; best effort)."""
-        import secrets
-
-        from shared import auth
-        from shared.secure_port import open_run_reply
-        assert self.filter is not None
-        while self._sessions and not self.filter.knows_run:
-            session = self._sessions.get(TOPSIDE)
-            try:
-                challenge = secrets.token_bytes(auth.RUN_ID_BYTES)
-                for reply in session.get(topics.topside_run(self.config.mission_id), payload=challenge, timeout=2.0):
-                    if reply.ok is not None:
-                        info = open_run_reply(self.filter.key, challenge, reply.ok.payload.to_bytes())
-                        if info.nonce != auth.NO_ID:
-                            self.filter.learn(info)
-                            log.info("run %s (vehicle nonce %s) learned from the station", info.run.hex(),
-                                     info.nonce.hex())
-            except Exception as exc:  # noqa: BLE001 - no station yet, or closing: try again
-                log.debug("run query: %s", exc)
-            time.sleep(5.0)
 
     def _advance_with(self, items: list) -> None:
         for t, side, key, payload in items:

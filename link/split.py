@@ -122,6 +122,14 @@ class SplitLink(LinkShell):
         self.publish_errors = 0
         self.port_write_errors = 0
         self.final_stats: dict[str, Any] | None = None
+        # --key: drop what no receiver would accept before it costs airtime (shared.secure_port.LinkFilter).
+        # The vehicle side cannot ask the station for the run, so until it has seen the handshake it lets
+        # compact envelopes through (a restart mid-run would otherwise stop the vehicle's traffic).
+        self.filter = None
+        if c.key_file:
+            from shared.keyfile import load_key_file
+            from shared.secure_port import LinkFilter
+            self.filter = LinkFilter(load_key_file(c.key_file), fail_open=config.side == "vehicle")
 
     # -- lifecycle ------------------------------------------------------------
 
@@ -139,6 +147,10 @@ class SplitLink(LinkShell):
                                      network=c.side, flags="--")
         key = topics.vehicle_out_all(m) if c.side == "vehicle" else topics.topside_out_all(m)
         self._subscriber = self._session.declare_subscriber(key, self._on_sample)
+        if self.filter is not None and c.side == "topside":  # the station is on this network: ask it the run
+            from shared.secure_port import teach_filter
+            threading.Thread(target=teach_filter, args=(lambda: self._session, m, self.filter), name="run-query",
+                             daemon=True).start()
         log.info("%s network: listen %s, connect %s, carrying %s across the water", c.side,
                  list(c.listen) or "-", list(c.connect) or "-", key)
 
@@ -207,6 +219,10 @@ class SplitLink(LinkShell):
             if item is None:  # the reader's nudge
                 continue
             t, key, payload = item
+            if self.filter is not None and not self.filter.admit(payload):
+                self._ratelog(logging.WARNING, "filtered", "dropped a payload on %s before airtime: no receiver "
+                              "would accept it; dropped so far: %s", key, self.filter.dropped)
+                continue
             result = self.core.offer(key, payload, t)
             if isinstance(result, Rejected):
                 self._ratelog(logging.WARNING, f"reject:{result.reason}", "dropped a payload on %s (%s): %s",
@@ -224,6 +240,8 @@ class SplitLink(LinkShell):
             if isinstance(out, PortWrite):
                 self._write(out.data)
             elif isinstance(out, Delivery):
+                if self.filter is not None:
+                    self.filter.admit(out.payload)  # the far side's half of the handshake teaches the run
                 self._publish(out.key, out.payload)
                 log.debug("delivered %s (%d B) from the %s side", out.kind, len(out.payload), self.core.far_side)
             elif isinstance(out, ModemError):
@@ -290,7 +308,8 @@ class SplitLink(LinkShell):
     def _extra(self) -> dict[str, Any]:
         return {"wall_elapsed_s": time.monotonic() - self._wall_start, "callback_errors": self.callback_errors,
                 "publish_errors": self.publish_errors, "inbox_dropped": self._inbox.dropped,
-                "port_write_errors": self.port_write_errors}
+                "port_write_errors": self.port_write_errors,
+                "filtered": dict(self.filter.dropped) if self.filter is not None else {}}
 
 
 def main(config: SplitConfig, clock: Clock | None = None, stop: threading.Event | None = None,

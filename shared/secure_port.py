@@ -584,3 +584,43 @@ class LinkFilter:
             self.passed += 1
             return True
         return self._drop("forged")
+
+
+def query_run(session: Any, mission_id: str, key: bytes, timeout_s: float = 5.0) -> RunInfo | None:
+    """Ask the station on ``session``'s network for the run (a fresh challenge each try); None if none answered.
+
+    Used by ``corobot command`` and by a keyed relay / topside split side (:class:`LinkFilter`).
+    """
+    from shared import topics
+    deadline = time.monotonic() + timeout_s
+    while True:
+        challenge = secrets.token_bytes(auth.RUN_ID_BYTES)
+        try:
+            replies = session.get(topics.topside_run(mission_id), payload=challenge,
+                                  timeout=max(0.1, min(2.0, deadline - time.monotonic())))
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                try:
+                    return open_run_reply(key, challenge, reply.ok.payload.to_bytes())
+                except auth.AuthError as exc:
+                    log.warning("ignored a run answer: %s", exc)
+        except Exception as exc:  # noqa: BLE001 - a session closing, no route yet: try again
+            log.debug("run query: %s", exc)
+        if time.monotonic() + 0.2 >= deadline:
+            return None
+        time.sleep(0.2)
+
+
+def teach_filter(session_of: Callable[[], Any], mission_id: str, flt: LinkFilter, period_s: float = 5.0) -> None:
+    """Until ``flt`` knows the run, ask the station every ``period_s`` (run it in a daemon thread)."""
+    while not flt.knows_run:
+        session = session_of()
+        if session is None:
+            return
+        info = query_run(session, mission_id, flt.key, timeout_s=2.0)
+        if info is not None and info.nonce != auth.NO_ID:
+            flt.learn(info)
+            log.info("run %s (vehicle nonce %s) learned from the station", info.run.hex(), info.nonce.hex())
+            return
+        time.sleep(period_s)

@@ -28,12 +28,12 @@ import secrets
 import sys
 import time
 
-from shared import auth, topics
+from shared import topics
 from shared.codec import decode, encode
 from shared.errors import ConfigError, DecodeError, FaultError
 from shared.keyfile import INSECURE_WARNING, mission_key
 from shared.messages import KNOWN_SELECTORS, Ack, OperatorCommand
-from shared.secure_port import Edge, RunInfo, SecurePort, open_run_reply
+from shared.secure_port import Edge, RunInfo, SecurePort, query_run
 from shared.zenoh_config import add_zenoh_arguments
 from topside.config import parse_command
 from topside.station import open_session
@@ -81,19 +81,7 @@ def build_command(args: argparse.Namespace, command_id: int | None = None, stamp
 
 def ask_run(session, mission_id: str, key: bytes, timeout_s: float = 5.0) -> RunInfo | None:
     """The station's answer to a run query (verified against a fresh challenge), or None if none came."""
-    challenge = secrets.token_bytes(auth.RUN_ID_BYTES)
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        replies = session.get(topics.topside_run(mission_id), payload=challenge, timeout=min(2.0, timeout_s))
-        for reply in replies:
-            if reply.ok is None:
-                continue
-            try:
-                return open_run_reply(key, challenge, reply.ok.payload.to_bytes())
-            except auth.AuthError as exc:
-                log.warning("ignored a run answer: %s", exc)
-        time.sleep(0.2)
-    return None
+    return query_run(session, mission_id, key, timeout_s)
 
 
 def send_and_wait(cmd: OperatorCommand, *, key: bytes | None, listen=(), connect=(), timeout_wall_s: float = 30.0,
