@@ -564,6 +564,8 @@ class LinkFilter:
         if hello is not None and sender == auth.Sender.VEHICLE:
             candidates = [auth.binding(auth.NO_ID, hello)]
         elif hello is not None:
+            if not self.nonces:
+                return self._drop("run unknown")  # no receiver could verify it either: no vehicle heard yet
             candidates = [auth.binding(hello, v) for v in self.nonces]
         elif not self.knows_run:
             if not self.fail_open:

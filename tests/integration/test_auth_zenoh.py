@@ -357,3 +357,52 @@ def test_topside_station_refuses_forged_and_replayed_label_requests(tmp_path):
         thread.join(10)
         st.shutdown()
         s.close()
+
+
+def test_a_keyed_relay_drops_forgeries_before_airtime_and_carries_the_genuine(tmp_path, vehicle):
+    """corobot link --key: the relay learns the run from the handshake it carries; a wrongly keyed label and
+    an earlier run's genuine label never reach the vehicle network (counted as filtered), this run's do."""
+    from link.relay import main as relay_main
+    from link.relay_config import load_config
+
+    key_file = tmp_path / "mission.key"
+    write_key_file(key_file, KEY)
+    tport = free_port()
+    config = load_config(preset_name="lan", mission_id=M, time_scale=10.0, stats_period_s=0.5,
+                         vehicle_connect=[vehicle.endpoint], topside_listen=[f"tcp/127.0.0.1:{tport}"],
+                         key_file=str(key_file))
+    stop, holder = threading.Event(), []
+    thread = threading.Thread(target=relay_main, args=(config, ScaledClock(10.0), stop, holder), daemon=True)
+    thread.start()
+    raw: list[bytes] = []
+    sniffer = vehicle.session.declare_subscriber(topics.vehicle_in(M, topics.LABEL),
+                                                 lambda sample: raw.append(sample.payload.to_bytes()))
+    topside = session(connect=[f"tcp/127.0.0.1:{tport}"])
+    genuine = GenuineStation(vehicle.transport.edge.nonce)
+    earlier = GenuineStation(vehicle.transport.edge.nonce)  # same key, same vehicle nonce, another run id
+    earlier.edge.confirmed = True
+    try:
+        out_key = topics.topside_out(M, topics.LABEL)
+        hb = Heartbeat(mission_id=M, node="vehicle", stamp_s=0.0, seq=0)
+
+        def connected():  # the vehicle's hello up, the station's hello (a label) down: both through the relay
+            vehicle.transport.publish(hb)
+            topside.put(out_key, genuine.seal(codec.encode(label(100))))
+            return vehicle.drain()
+        wait_for(connected, 30, "the handshake and a genuine label through the relay")
+        genuine.edge.confirmed = True
+        forged = auth.seal(WRONG, auth.Sender.TOPSIDE, 7, codec.encode(label(102, False)))
+        other_run = earlier.seal(codec.encode(label(103, False)))
+        good = genuine.seal(codec.encode(label(101)))
+        for data in (forged, other_run, good):
+            topside.put(out_key, data)
+        wait_for(lambda: good in raw, what="the genuine compact label delivered")
+        time.sleep(0.3)
+        assert forged not in raw and other_run not in raw  # dropped before the link: no airtime spent
+        assert {m.image_id for m in vehicle.drain()} == {100, 101}
+    finally:
+        stop.set()
+        thread.join(10)
+        sniffer.undeclare()
+        topside.close()
+    assert holder[0].final_stats["filtered"].get("forged") == 2  # (+ "run unknown": hellos before the vehicle's)
