@@ -177,10 +177,12 @@ def test_a_vehicle_still_on_another_run_says_why(tmp_path):
 
 @pytest.mark.parametrize("skew_s", [2 * 3600.0, -2 * 3600.0, 86400.0])
 def test_wall_clock_skew_changes_nothing(tmp_path, monkeypatch, skew_s):
-    """The station's wall clock hours off (or a day ahead), across restarts: labels flow both ways."""
+    """The station's clock hours behind or ahead of the vehicle's (or a day ahead), across restarts: labels
+    flow both ways. The edges read only their injected monotonic clocks; the wall clock is skewed too, to
+    show that nothing reads it."""
     real = time.time
     monkeypatch.setattr(time, "time", lambda: real() + skew_s)
-    r = Run(tmp_path, clock=FakeClock(5.0), vclock=FakeClock(9e5))  # and their monotonic clocks far apart
+    r = Run(tmp_path, clock=FakeClock(1e5 + skew_s), vclock=FakeClock(1e5))
     r.handshake()
     assert r.s_send(label(1)) is not None
     monkeypatch.setattr(time, "time", real)
