@@ -200,6 +200,7 @@ class Edge:
             self._replay = ReplayMemory(None)
             counter: Any = _BlockCounter(run_info.counter_base) if run_info else auth.Counter()
         else:
+            first_start = run_path is None or not Path(run_path).exists()
             try:
                 self.state = RunState.load(run_path)
             except ValueError as exc:
@@ -213,6 +214,12 @@ class Edge:
             self.state.boot += 1
             self.state.save()
             self._replay = ReplayMemory(replay_path)
+            if first_start and self._replay.guard.newest():
+                # floors from a data folder of before runs existed (wall-clock counters): another run's, and far
+                # above this run's counters; kept, they would refuse everything
+                log.warning("%s: replay memory without a run.json (made before runs existed): cleared for this "
+                            "new run", replay_path)
+                self._replay.guard.__init__()
             counter = auth.BootCounter(self.state.boot, clock)
         self.counter = counter
         self._sealer = auth.Sealer(self.key, self.me, counter=counter) if self.key is not None else None

@@ -248,3 +248,13 @@ def test_link_filter_passes_the_handshake_and_the_run_and_drops_forgeries(tmp_pa
     assert not late.admit(r.station.seal("s", label(6)))
     late.learn(open_run_reply(KEY, b"abcd", r.station.answer_run_query(b"abcd")))
     assert late.admit(r.station.seal("s", label(7)))
+
+
+def test_a_data_folder_from_before_runs_starts_a_run_with_an_empty_replay_memory(tmp_path):
+    import json
+    d = tmp_path / "vehicle"
+    d.mkdir()
+    (d / "replay.json").write_text(json.dumps({"2": auth.counter_at(time.time())}))  # the old wall-clock floors
+    r = Run(tmp_path)
+    r.handshake()
+    assert r.s_send(label(1)) is not None
