@@ -212,7 +212,10 @@ class Edge:
             if role == "vehicle" and self.state.nonce is None:
                 self.state.nonce = _random_id()
             self.state.boot += 1
-            self.state.save()
+            try:
+                self.state.save()
+            except OSError as exc:  # the start number must be kept, or counters would repeat after a restart
+                raise ConfigError("--data", f"cannot write {self.state.path}: {exc.strerror or exc}") from None
             self._replay = ReplayMemory(replay_path)
             if first_start and self._replay.guard.newest():
                 # floors from a data folder of before runs existed (wall-clock counters): another run's, and far
@@ -297,6 +300,9 @@ class Edge:
         except auth.AuthError as exc:
             self._refused(key_expr, exc)
             return None
+        except Exception as exc:  # noqa: BLE001 - nothing received may raise out of a receive path
+            self._refused(key_expr, auth.AuthError("malformed", f"could not be handled: {type(exc).__name__}: {exc}"))
+            return None
 
     def _open(self, raw: bytes) -> bytes | None:
         hello = auth.hello_id(raw)
@@ -361,7 +367,7 @@ class Edge:
             self.state.nonce = nonce
             self.confirmed = False
             self._replay.guard.__init__()  # a new vehicle start from scratch: its counters begin again
-        self.state.save()
+        self._persist()
         while self._held:  # what waited for a vehicle to bind to goes out now, as hellos bound to it
             key_expr, payload = self._held.popleft()
             self._released.append((key_expr, self._sealer.seal(payload, bound=self._bound(), hello=self.state.run)))
@@ -369,13 +375,19 @@ class Edge:
 
     def _pin(self, run: bytes) -> None:
         self.state.run = run
-        self.state.save()
+        self._persist()
         self.hellos += 1
         log.info("run %s: learned from the station's hello; %d held messages go out now", format_id(run),
                  len(self._held))
         while self._held:
             key_expr, payload = self._held.popleft()
             self._released.append((key_expr, self._sealer.seal(payload, bound=self._bound())))
+
+    def _persist(self) -> None:
+        try:
+            self.state.save()
+        except OSError as exc:  # a full disk must not stop the mission: the state still holds in memory
+            self._say("run-save", f"cannot save the run state: {exc}")
 
     def _saved(self) -> None:
         try:
