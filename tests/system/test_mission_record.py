@@ -282,6 +282,31 @@ def test_replay_to_a_new_topside_station_shows_it_the_requests_and_a_used_one_re
     assert re.search(r"refused .*replay", out), out[-2000:]
 
 
+def test_a_recording_replayed_into_a_new_run_is_refused_whole(mission, tmp_path):
+    """Issue 17: the same mission id and key, a fresh station data folder (a new run): every recorded message
+    replayed into it is refused, none stored or shown."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    fresh = tmp_path / "new-run"
+    station = corobot("topside", "--mission", "demo", "--key", mission / "mission.key", "--data", fresh,
+                      "--listen", endpoint, "--operator", "oracle", "--world", mission / "world.npz", "--no-record")
+    try:
+        wait_for_line(station, r"topside station up")
+        replay = subprocess.run([sys.executable, "-m", "corobot", "replay", mission, "--connect", endpoint,
+                                 "--speed", "20"], capture_output=True, text=True, timeout=120)
+        assert replay.returncode == 0, replay.stdout + replay.stderr
+        sent = int(re.search(r"(\d+) sealed messages published", replay.stdout).group(1))
+        time.sleep(1.0)  # the last of them reaches the station
+    finally:
+        station.send_signal(signal.SIGINT)
+        out, _ = station.communicate(timeout=30)
+    assert sent > 0
+    assert read_jsonl(fresh / "requests.jsonl") == []
+    m = re.search(r"refused \(authentication\): forged=(\d+) replayed=(\d+) unkeyed=(\d+) malformed=(\d+) "
+                  r"other-run=(\d+) future=(\d+)", out)
+    assert m, out[-2000:]
+    assert sum(map(int, m.groups())) >= sent, (sent, m.group(0), out[-2000:])  # every one refused, counted
+
+
 def test_a_data_folder_of_another_mission_is_refused_in_one_line(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     first = subprocess.run([sys.executable, "-m", "corobot", "topside", "--mission", "dive7", "--insecure",
