@@ -25,8 +25,10 @@ datagram to the addresses it sends to, so anyone who can reach the port gets
 the whole MAVLink stream (and, on ``udpout`` broadcast, takes it over). Here a
 datagram's sender is added only once the datagram held a frame that counts:
 with signing on, one whose signature verified (:class:`shared.mavlink_signing.
-SignatureGuard`); without signing, any frame with a valid CRC (signing off
-trusts whoever can reach the port; that is what it means). With signing on, a
+SignatureGuard`), even if its timestamp is refused as old -- a peer whose
+clock is behind ours must still get our frames, whose newer timestamps it
+adopts, or the two would never meet; without signing, any frame with a valid
+CRC (signing off trusts whoever can reach the port; that is what it means). With signing on, a
 frame of an unknown message id (which pymavlink returns without checking its
 signature) is reported as ``BAD_DATA``.
 
@@ -121,10 +123,10 @@ def receive_messages(conn: Any, max_reads: int = 1000) -> Iterator[Any]:
             if got is None:
                 return
             data, address = got
-            before = guard.accepted if guard is not None else 0
+            before = guard.signed_by_key if guard is not None else 0
             msgs = parse_datagram(conn, data)
             if guard is not None:
-                counts = guard.accepted > before
+                counts = guard.signed_by_key > before
             else:
                 counts = any(m.get_type() != "BAD_DATA" for m in msgs)
             if counts:

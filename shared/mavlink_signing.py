@@ -78,6 +78,7 @@ class SignatureGuard:
         self.new_stream_behind = int(new_stream_behind)
         self.streams: dict[tuple[int, int, int], int] = {}
         self.accepted = 0
+        self.signed_by_key = 0  # frames whose signature verified, new or not (who may receive our stream)
         self.refused: dict[str, int] = {r: 0 for r in REFUSALS}
         self.last_refused: tuple[str, int, int] | None = None  # (reason, system, component) of the latest
         self._just_refused = False
@@ -91,6 +92,7 @@ class SignatureGuard:
         timestamp = int.from_bytes(frame[-12:-6], "little")
         if not hmac.compare_digest(frame_signature(self.key, frame[:-6]), frame[-6:]):
             return self._refuse("forged", src_system, src_component)
+        self.signed_by_key += 1
         stream = (link_id, int(src_system), int(src_component))
         last = self.streams.get(stream)
         if last is not None and timestamp <= last:

@@ -103,3 +103,20 @@ def test_a_stranger_datagram_does_not_subscribe_it_to_the_stream(udp_sim):
             assert v.conn.clients  # the autopilot, which sent verified frames, is still served
     finally:
         v.shutdown()
+
+
+def test_an_autopilot_whose_clock_is_2_h_behind_still_links_up(udp_sim):
+    """MAVLink 2 signing's new-stream rule refuses the autopilot's first frames (two hours behind ours); the
+    vehicle still answers the address they came from (they are signed with the key), the autopilot adopts our
+    newer timestamps, and its frames are accepted from then on."""
+    sim, conn = udp_sim(signing_key=KEY)
+    sim_conn = sim.server._conns[0]
+    with sim.server._lock:
+        sim_conn.mav.signing.timestamp -= 2 * 3600 * 100_000
+    v = adapter(conn, signing_key=KEY)
+    v.setup()  # ready: heard, armed, guided
+    try:
+        assert v.guard.refused["stale"] >= 1 and v.guard.refused["forged"] == 0
+        assert v.state().link_ok
+    finally:
+        v.shutdown()
