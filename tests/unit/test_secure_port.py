@@ -258,3 +258,34 @@ def test_a_data_folder_from_before_runs_starts_a_run_with_an_empty_replay_memory
     r = Run(tmp_path)
     r.handshake()
     assert r.s_send(label(1)) is not None
+
+
+def test_the_vehicle_ports_inbox_is_bounded_and_verification_is_off_the_callback():
+    """A flood into the Zenoh callback is tail-dropped and counted; nothing is verified on Zenoh's thread."""
+    from shared.inbox import BoundedInbox
+    from shared.secure_port import SecurePort
+
+    class Stub:
+        def declare_subscriber(self, key, cb):
+            self.cb = cb
+            return self
+
+        def undeclare(self):
+            pass
+
+    class Sample:
+        def __init__(self, data):
+            self.key_expr, self.payload = "corobot/m/vehicle/in/label", self
+            self._data = data
+
+        def to_bytes(self):
+            return self._data
+
+    session = Stub()
+    edge = Edge(KEY, "vehicle")
+    port = SecurePort(session, edge, ["corobot/m/vehicle/in/**"], inbox=BoundedInbox(max_items=100))
+    for i in range(10_000):
+        session.cb(Sample(auth.seal(bytes(32), 2, i + 1, label(i))))
+    assert port.inbox.qsize() == 100 and port.inbox.dropped == 9_900
+    assert edge.refusals.total == 0  # not one verified in the callback
+    assert port.receive() == [] and edge.refusals.total == 100 and port.inbox.qsize() == 0
