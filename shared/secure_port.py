@@ -360,7 +360,9 @@ class Edge:
         self.state.hello_floors[nonce.hex()] = opened.counter
         self.hellos += 1
         if nonce != self.state.nonce:
-            if self.state.nonce is not None:
+            if self.state.nonce is None:
+                log.info("vehicle hello (nonce %s): answering with run %s", nonce.hex(), format_id(self.run))
+            else:
                 log.warning("a vehicle with nonce %s says hello (was %s): a vehicle with a fresh data folder, or "
                             "a recording; answering it with run %s", nonce.hex(), format_id(self.state.nonce),
                             format_id(self.run))
