@@ -200,6 +200,7 @@ class Edge:
             self._replay = ReplayMemory(None)
             counter: Any = _BlockCounter(run_info.counter_base) if run_info else auth.Counter()
         else:
+            first_start = run_path is None or not Path(run_path).exists()
             try:
                 self.state = RunState.load(run_path)
             except ValueError as exc:
@@ -211,8 +212,17 @@ class Edge:
             if role == "vehicle" and self.state.nonce is None:
                 self.state.nonce = _random_id()
             self.state.boot += 1
-            self.state.save()
+            try:
+                self.state.save()
+            except OSError as exc:  # the start number must be kept, or counters would repeat after a restart
+                raise ConfigError("--data", f"cannot write {self.state.path}: {exc.strerror or exc}") from None
             self._replay = ReplayMemory(replay_path)
+            if first_start and self._replay.guard.newest():
+                # floors from a data folder of before runs existed (wall-clock counters): another run's, and far
+                # above this run's counters; kept, they would refuse everything
+                log.warning("%s: replay memory without a run.json (made before runs existed): cleared for this "
+                            "new run", replay_path)
+                self._replay.guard.__init__()
             counter = auth.BootCounter(self.state.boot, clock)
         self.counter = counter
         self._sealer = auth.Sealer(self.key, self.me, counter=counter) if self.key is not None else None
@@ -290,6 +300,9 @@ class Edge:
         except auth.AuthError as exc:
             self._refused(key_expr, exc)
             return None
+        except Exception as exc:  # noqa: BLE001 - nothing received may raise out of a receive path
+            self._refused(key_expr, auth.AuthError("malformed", f"could not be handled: {type(exc).__name__}: {exc}"))
+            return None
 
     def _open(self, raw: bytes) -> bytes | None:
         hello = auth.hello_id(raw)
@@ -347,14 +360,16 @@ class Edge:
         self.state.hello_floors[nonce.hex()] = opened.counter
         self.hellos += 1
         if nonce != self.state.nonce:
-            if self.state.nonce is not None:
+            if self.state.nonce is None:
+                log.info("vehicle hello (nonce %s): answering with run %s", nonce.hex(), format_id(self.run))
+            else:
                 log.warning("a vehicle with nonce %s says hello (was %s): a vehicle with a fresh data folder, or "
                             "a recording; answering it with run %s", nonce.hex(), format_id(self.state.nonce),
                             format_id(self.run))
             self.state.nonce = nonce
             self.confirmed = False
             self._replay.guard.__init__()  # a new vehicle start from scratch: its counters begin again
-        self.state.save()
+        self._persist()
         while self._held:  # what waited for a vehicle to bind to goes out now, as hellos bound to it
             key_expr, payload = self._held.popleft()
             self._released.append((key_expr, self._sealer.seal(payload, bound=self._bound(), hello=self.state.run)))
@@ -362,13 +377,19 @@ class Edge:
 
     def _pin(self, run: bytes) -> None:
         self.state.run = run
-        self.state.save()
+        self._persist()
         self.hellos += 1
         log.info("run %s: learned from the station's hello; %d held messages go out now", format_id(run),
                  len(self._held))
         while self._held:
             key_expr, payload = self._held.popleft()
             self._released.append((key_expr, self._sealer.seal(payload, bound=self._bound())))
+
+    def _persist(self) -> None:
+        try:
+            self.state.save()
+        except OSError as exc:  # a full disk must not stop the mission: the state still holds in memory
+            self._say("run-save", f"cannot save the run state: {exc}")
 
     def _saved(self) -> None:
         try:
@@ -564,6 +585,8 @@ class LinkFilter:
         if hello is not None and sender == auth.Sender.VEHICLE:
             candidates = [auth.binding(auth.NO_ID, hello)]
         elif hello is not None:
+            if not self.nonces:
+                return self._drop("run unknown")  # no receiver could verify it either: no vehicle heard yet
             candidates = [auth.binding(hello, v) for v in self.nonces]
         elif not self.knows_run:
             if not self.fail_open:
@@ -584,3 +607,43 @@ class LinkFilter:
             self.passed += 1
             return True
         return self._drop("forged")
+
+
+def query_run(session: Any, mission_id: str, key: bytes, timeout_s: float = 5.0) -> RunInfo | None:
+    """Ask the station on ``session``'s network for the run (a fresh challenge each try); None if none answered.
+
+    Used by ``corobot command`` and by a keyed relay / topside split side (:class:`LinkFilter`).
+    """
+    from shared import topics
+    deadline = time.monotonic() + timeout_s
+    while True:
+        challenge = secrets.token_bytes(auth.RUN_ID_BYTES)
+        try:
+            replies = session.get(topics.topside_run(mission_id), payload=challenge,
+                                  timeout=max(0.1, min(2.0, deadline - time.monotonic())))
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                try:
+                    return open_run_reply(key, challenge, reply.ok.payload.to_bytes())
+                except auth.AuthError as exc:
+                    log.warning("ignored a run answer: %s", exc)
+        except Exception as exc:  # noqa: BLE001 - a session closing, no route yet: try again
+            log.debug("run query: %s", exc)
+        if time.monotonic() + 0.2 >= deadline:
+            return None
+        time.sleep(0.2)
+
+
+def teach_filter(session_of: Callable[[], Any], mission_id: str, flt: LinkFilter, period_s: float = 5.0) -> None:
+    """Until ``flt`` knows the run, ask the station every ``period_s`` (run it in a daemon thread)."""
+    while not flt.knows_run:
+        session = session_of()
+        if session is None:
+            return
+        info = query_run(session, mission_id, flt.key, timeout_s=2.0)
+        if info is not None and info.nonce != auth.NO_ID:
+            flt.learn(info)
+            log.info("run %s (vehicle nonce %s) learned from the station", info.run.hex(), info.nonce.hex())
+            return
+        time.sleep(period_s)

@@ -177,10 +177,12 @@ def test_a_vehicle_still_on_another_run_says_why(tmp_path):
 
 @pytest.mark.parametrize("skew_s", [2 * 3600.0, -2 * 3600.0, 86400.0])
 def test_wall_clock_skew_changes_nothing(tmp_path, monkeypatch, skew_s):
-    """The station's wall clock hours off (or a day ahead), across restarts: labels flow both ways."""
+    """The station's clock hours behind or ahead of the vehicle's (or a day ahead), across restarts: labels
+    flow both ways. The edges read only their injected monotonic clocks; the wall clock is skewed too, to
+    show that nothing reads it."""
     real = time.time
     monkeypatch.setattr(time, "time", lambda: real() + skew_s)
-    r = Run(tmp_path, clock=FakeClock(5.0), vclock=FakeClock(9e5))  # and their monotonic clocks far apart
+    r = Run(tmp_path, clock=FakeClock(1e5 + skew_s), vclock=FakeClock(1e5))
     r.handshake()
     assert r.s_send(label(1)) is not None
     monkeypatch.setattr(time, "time", real)
@@ -246,3 +248,44 @@ def test_link_filter_passes_the_handshake_and_the_run_and_drops_forgeries(tmp_pa
     assert not late.admit(r.station.seal("s", label(6)))
     late.learn(open_run_reply(KEY, b"abcd", r.station.answer_run_query(b"abcd")))
     assert late.admit(r.station.seal("s", label(7)))
+
+
+def test_a_data_folder_from_before_runs_starts_a_run_with_an_empty_replay_memory(tmp_path):
+    import json
+    d = tmp_path / "vehicle"
+    d.mkdir()
+    (d / "replay.json").write_text(json.dumps({"2": auth.counter_at(time.time())}))  # the old wall-clock floors
+    r = Run(tmp_path)
+    r.handshake()
+    assert r.s_send(label(1)) is not None
+
+
+def test_the_vehicle_ports_inbox_is_bounded_and_verification_is_off_the_callback():
+    """A flood into the Zenoh callback is tail-dropped and counted; nothing is verified on Zenoh's thread."""
+    from shared.inbox import BoundedInbox
+    from shared.secure_port import SecurePort
+
+    class Stub:
+        def declare_subscriber(self, key, cb):
+            self.cb = cb
+            return self
+
+        def undeclare(self):
+            pass
+
+    class Sample:
+        def __init__(self, data):
+            self.key_expr, self.payload = "corobot/m/vehicle/in/label", self
+            self._data = data
+
+        def to_bytes(self):
+            return self._data
+
+    session = Stub()
+    edge = Edge(KEY, "vehicle")
+    port = SecurePort(session, edge, ["corobot/m/vehicle/in/**"], inbox=BoundedInbox(max_items=100))
+    for i in range(10_000):
+        session.cb(Sample(auth.seal(bytes(32), 2, i + 1, label(i))))
+    assert port.inbox.qsize() == 100 and port.inbox.dropped == 9_900
+    assert edge.refusals.total == 0  # not one verified in the callback
+    assert port.receive() == [] and edge.refusals.total == 100 and port.inbox.qsize() == 0
