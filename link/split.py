@@ -68,7 +68,11 @@ def make_driver(config: SplitConfig):
     up, down = config.link.up, config.link.down
     tx, rx = (up, down) if config.side == "vehicle" else (down, up)
     try:
-        return DRIVERS[config.driver](side=config.side, tx=tx, rx=rx)
+        extra = {}
+        if config.driver == "micromodem":  # the shell owns the wall clock: the driver sets the modem's from it
+            import datetime
+            extra["utc_now"] = lambda: datetime.datetime.now(datetime.timezone.utc)
+        return DRIVERS[config.driver](side=config.side, tx=tx, rx=rx, **extra)
     except ImportError as exc:
         raise ConfigError("--driver", f"the {config.driver} driver is not available here ({exc})") from None
 

@@ -8,15 +8,29 @@ fields + ``*HH`` + CR LF, where ``HH`` is the XOR of every byte between ``$`` an
 modem answers as ``CA`` (``SN`` for navigation). Sentence formats follow the
 Micro-Modem Software Interface Guide as Goby3's ``MMDriver`` implements it.
 
-Start (:meth:`MicroModemDriver.start`): ``$CCCFG,SRC,<address>`` (the modem's
-address must be ours, as Goby enforces), ``$CCCFG,REV,1`` (a periodic
-``$CAREV`` heartbeat, which also shows a reboot as ``$CAREV,..,INIT``) and
-``$CCCFG,TXF,1`` (``$CATXF`` at the end of each acoustic packet). Commands go
-out one at a time: each waits for the modem's echo (``$CACFG`` with the same
-name and value, ``$CACYC`` for ``$CCCYC``, ``$CATXD`` for ``$CCTXD``), is
-written again after ``command_timeout_s`` and given up (one error line) after
-``command_tries`` writes -- Goby's write queue. The driver is ready once every
-configuration command is done and the modem has been heard at least once.
+Start (:meth:`MicroModemDriver.start`), as Goby3's ``MMDriver::write_cfg``:
+``$CCCFG,CST,1`` (``$CACST`` receive statistics after each packet),
+``$CCCFG,SRC,<address>`` (the modem's address must be ours, as Goby enforces),
+``$CCCFG,REV,1`` (a periodic ``$CAREV`` heartbeat, which also shows a reboot
+as ``$CAREV,..,INIT``), ``$CCCFG,RXP,1`` (``$CARXP`` when a packet starts
+arriving) and ``$CCCFG,TXF,1`` (``$CATXF`` at the end of each acoustic packet);
+then, given a UTC clock (``utc_now``), the modem's clock as Goby's
+``set_clock`` does: ``$CCTMS,<ISO 8601 time>,0`` on a Micro-Modem 2 (firmware
+revision 2 or later, from ``$CAREV``), else ``$CCCLK,Y,M,D,h,m,s``, each one
+second ahead (the modem applies it at the next second), answered by
+``$CATMS`` / ``$CACLK``. Commands go out one at a time: each waits for the
+modem's echo (``$CACFG`` with the same name and value, ``$CACYC`` for
+``$CCCYC``, ``$CATXD`` for ``$CCTXD``), is written again after
+``command_timeout_s`` and given up (one error line) after ``command_tries``
+writes -- Goby's write queue. A configuration the firmware refuses
+(``$CAERR`` naming ``CFG``) is given up at once, one error line; a refused
+``TXF`` is replaced by ``$CCCFG,XST,1``, whose ``$CAXST`` (transmit
+statistics, one per packet) then marks the end of each packet. The driver is
+ready once every configuration command is done and the modem has been heard
+at least once. Keep-alive: when the modem has said nothing for
+``keepalive_s`` while the driver is idle, ``$CCCFQ,SRC`` (Goby's keep-alive);
+no answer after ``command_tries`` makes the driver not ready until the modem
+speaks again.
 
 One transmission is one cycle::
 
@@ -27,9 +41,10 @@ One transmission is one cycle::
     modem $CATXD,SRC,DEST,ACK,NB             echo  (then the next $CADRQ ...)
     modem $CATXP,NB / $CATXF,NB              start / end of the acoustic packet
 
-It is done at the first ``$CATXF`` after the last frame was handed over (at
-rate 0 the cycle-init mini-packet has its own ``$CATXF`` first; it is not
-counted). A ``$CAERR`` during a cycle, a reboot, or no progress for
+It is done at its last end-of-packet report (``$CATXF``, or ``$CAXST`` where
+TXF was refused) once every frame was handed over: at rate 0 the cycle-init
+mini-packet has one of its own, so two are counted there -- whether the
+mini-packet's comes before or after the data requests. A ``$CAERR`` during a cycle, a reboot, or no progress for
 ``cycle_timeout_s`` abandons it with one error line, and the driver is ready
 again. A data request we did not expect (a remote polled us) is answered with
 an empty ``$CCTXD``, as Goby does, so the modem stops asking.
@@ -197,6 +212,8 @@ class _Command:
 class _Cycle:
     frames: list[bytes]
     deadline: float
+    ends_expected: int = 1  # end-of-packet reports: 2 at rate 0 (the cycle-init mini-packet has its own)
+    ends_seen: int = 0
     handed_over: set[int] = field(default_factory=set)
 
     @property
@@ -219,7 +236,8 @@ class MicroModemDriver(ModemDriver):
 
     def __init__(self, *, side: str = "vehicle", tx: ChannelConfig | None = None, rx: ChannelConfig | None = None,
                  address: int | None = None, dest: int | None = None, rate: int | None = None, ack: bool = False,
-                 command_timeout_s: float = 5.0, command_tries: int = 3, cycle_timeout_s: float = 30.0) -> None:
+                 command_timeout_s: float = 5.0, command_tries: int = 3, cycle_timeout_s: float = 30.0,
+                 keepalive_s: float | None = 10.0, utc_now=None) -> None:
         if side not in SIDE_ADDRESSES:
             raise ConfigError("micromodem.side", f"must be one of {', '.join(SIDE_ADDRESSES)}, got {side!r}")
         address = SIDE_ADDRESSES[side] if address is None else address
@@ -234,6 +252,8 @@ class MicroModemDriver(ModemDriver):
             raise ConfigError("micromodem.rate", f"rate {rate} sends {FRAMES_PER_PACKET[rate]} x "
                               f"{FRAME_BYTES[rate]} B, more than the link's {tx.frames_per_transmission} x "
                               f"{tx.frame_bytes} B")
+        if keepalive_s is not None and not keepalive_s > 0:
+            raise ConfigError("micromodem.keepalive_s", f"must be > 0 (or None: none), got {keepalive_s!r}")
         for key, value in (("command_timeout_s", command_timeout_s), ("cycle_timeout_s", cycle_timeout_s)):
             if not value > 0:
                 raise ConfigError(f"micromodem.{key}", f"must be > 0, got {value!r}")
@@ -252,6 +272,16 @@ class MicroModemDriver(ModemDriver):
         self._started = False
         self._heard = False
         self._cycle: _Cycle | None = None
+        self._keepalive_s = keepalive_s
+        self._utc_now = utc_now  # () -> datetime in UTC, from the shell; None: the modem's clock is not set
+        self._last_heard_s: float | None = None
+        self._end_marker = "TXF"  # "XST" when the firmware refused TXF
+        self.clock_set = False
+        """The modem confirmed the clock (``$CACLK`` / ``$CATMS``)."""
+        self.receive_stats: list[str] | None = None
+        """Fields of the last ``$CACST`` (receive statistics of the last packet heard)."""
+        self.receiving_since: float | None = None
+        """When the last ``$CARXP`` said a packet started arriving (None once its frames are in)."""
         self.revision: str | None = None
         """Firmware revision from the last ``$CAREV,..,AUV,<rev>``."""
         self.acks = 0
@@ -279,7 +309,8 @@ class MicroModemDriver(ModemDriver):
             if len(frame) > self.frame_bytes:
                 raise ValueError(f"micromodem: frame {i} has {len(frame)} bytes > {self.frame_bytes}")
         out = DriverOutput()
-        self._cycle = _Cycle(frames=[bytes(f) for f in frames], deadline=now + self._cycle_timeout_s)
+        self._cycle = _Cycle(frames=[bytes(f) for f in frames], deadline=now + self._cycle_timeout_s,
+                             ends_expected=2 if self.rate == 0 else 1)
         self._send(out, now, "CCCYC", 0, self.address, self.dest, self.rate, int(self.ack), len(frames))
         return out
 
@@ -306,9 +337,13 @@ class MicroModemDriver(ModemDriver):
         if head is not None and head.sent_at is not None and now >= head.sent_at + self._command_timeout_s:
             if head.tries >= self._command_tries:
                 out.errors.append(f"micromodem: no answer to ${head.name} after {head.tries} tries; giving up")
+                if head.name == "CCCFQ":  # the keep-alive went unanswered: the modem is not there
+                    self._heard = False
+                    self._last_heard_s = now  # the next keep-alive a full period on
                 self._done(out, now)
             else:
                 head.sent_at = None  # written again by _pump
+        self._keepalive(now)
         if self._cycle is not None and now >= self._cycle.deadline:
             self._abandon(out, f"cycle made no progress for {self._cycle_timeout_s:g} s")
         self._pump(out, now)
@@ -320,16 +355,42 @@ class MicroModemDriver(ModemDriver):
             times.append(self._queue[0].sent_at + self._command_timeout_s)
         if self._cycle is not None:
             times.append(self._cycle.deadline)
+        if self._keepalive_due_at() is not None:
+            times.append(self._keepalive_due_at())
         return min(times, default=None)
+
+    def _keepalive_due_at(self) -> float | None:
+        if (self._keepalive_s is None or self._last_heard_s is None or self._queue or self._cycle is not None
+                or not self._started):
+            return None
+        return self._last_heard_s + self._keepalive_s
+
+    def _keepalive(self, now: float) -> None:
+        due = self._keepalive_due_at()
+        if due is not None and now >= due:
+            self._queue.append(_Command("CCCFQ", ("SRC",)))
+            self._last_heard_s = now  # one keep-alive per silence
 
     # -- commands ------------------------------------------------------------------------------
 
     def _configure(self, out: DriverOutput, now: float) -> None:
         self._configuring = True
-        self._queue = deque(c for c in self._queue if c.name != "CCCFG")
-        for key, value in (("SRC", self.address), ("REV", 1), ("TXF", 1)):
+        self._queue = deque(c for c in self._queue if c.name not in ("CCCFG", "CLOCK", "CCCLK", "CCTMS"))
+        self._end_marker = "TXF"
+        for key, value in (("CST", 1), ("SRC", self.address), ("REV", 1), ("RXP", 1), ("TXF", 1)):
             self._queue.append(_Command("CCCFG", (key, str(value))))
+        if self._utc_now is not None:
+            self._queue.append(_Command("CLOCK", ()))  # made when written: the time then, $CCTMS if an MM2
         self._pump(out, now)
+
+    def _clock_command(self) -> _Command:
+        """Goby's set_clock: $CCTMS on a Micro-Modem 2, $CCCLK before; one second ahead."""
+        import datetime as _dt
+        t = self._utc_now().astimezone(_dt.timezone.utc).replace(microsecond=0) + _dt.timedelta(seconds=1)
+        major = (self.revision or "0").split(".")[0]
+        if major.isdigit() and int(major) >= 2:
+            return _Command("CCTMS", (t.strftime("%Y-%m-%dT%H:%M:%SZ"), "0"))
+        return _Command("CCCLK", tuple(str(v) for v in (t.year, t.month, t.day, t.hour, t.minute, t.second)))
 
     def _send(self, out: DriverOutput, now: float, name: str, *fields: object) -> None:
         self._queue.append(_Command(name, tuple(str(f) for f in fields)))
@@ -338,6 +399,8 @@ class MicroModemDriver(ModemDriver):
     def _pump(self, out: DriverOutput, now: float) -> None:
         """Write the head of the queue if it is not on the wire yet."""
         if self._queue and self._queue[0].sent_at is None:
+            if self._queue[0].name == "CLOCK":
+                self._queue[0] = self._clock_command()
             head = self._queue[0]
             head.sent_at = now
             head.tries += 1
@@ -346,7 +409,7 @@ class MicroModemDriver(ModemDriver):
     def _done(self, out: DriverOutput, now: float) -> None:
         """The head command was answered (or given up): on to the next."""
         self._queue.popleft()
-        if self._configuring and not any(c.name == "CCCFG" for c in self._queue):
+        if self._configuring and not any(c.name in ("CCCFG", "CLOCK", "CCCLK", "CCTMS") for c in self._queue):
             self._configuring = False
         self._pump(out, now)
 
@@ -357,6 +420,8 @@ class MicroModemDriver(ModemDriver):
         if head.name == "CCCFG":
             return (name == "CACFG" and len(fields) >= 2 and fields[0].upper() == head.fields[0]
                     and fields[1] == head.fields[1])
+        if head.name == "CCCFQ":
+            return name == "CACFG" and len(fields) >= 1 and fields[0].upper() == head.fields[0]
         if head.name == "CCCYC":  # a data request also shows the cycle was taken
             return name in ("CACYC", "CADRQ")
         if head.name == "CCTXD":  # the next request or the packet itself shows the data was taken
@@ -367,18 +432,30 @@ class MicroModemDriver(ModemDriver):
 
     def _handle(self, out: DriverOutput, now: float, name: str, fields: list[str]) -> None:
         self._heard = True
+        self._last_heard_s = now
         answered = self._answers_head(name, fields)
         kind = name[2:]
+        if kind == "ERR" and self._refused_head(out, now, fields):
+            return
         if kind == "DRQ":
             self._on_drq(out, now, fields)
         elif kind == "RXD":
             self._on_rxd(out, fields)
         elif kind in ("TXP", "TXD", "CYC") and self._cycle is not None:
             self._cycle.deadline = now + self._cycle_timeout_s  # progress
-        elif kind == "TXF":
-            if self._cycle is not None and self._cycle.all_handed_over:
-                self._cycle = None
-                out.transmitted += 1
+        elif kind == self._end_marker:
+            if self._cycle is not None:
+                self._cycle.ends_seen += 1
+                if self._cycle.all_handed_over and self._cycle.ends_seen >= self._cycle.ends_expected:
+                    self._cycle = None
+                    out.transmitted += 1
+        elif kind in ("CLK", "TMS"):
+            self.clock_set = True
+        elif kind == "CST":
+            self.receive_stats = fields
+            self.receiving_since = None
+        elif kind == "RXP":
+            self.receiving_since = now
         elif kind == "ERR":
             out.errors.append(f"micromodem: modem error: {','.join(fields)[:80]}")
             if self._cycle is not None:
@@ -401,6 +478,25 @@ class MicroModemDriver(ModemDriver):
                 self.revision = fields[2]
         if answered:
             self._done(out, now)
+
+    def _refused_head(self, out: DriverOutput, now: float, fields: list[str]) -> bool:
+        """A ``$CAERR`` naming the configuration (or clock) command at the head: the firmware refuses it. Give
+        it up at once (waiting out its retries cost 16 s of start-up); a refused TXF falls back to XST."""
+        head = self._queue[0] if self._queue and self._queue[0].sent_at is not None else None
+        if head is None or head.name not in ("CCCFG", "CCCLK", "CCTMS"):
+            return False
+        text = ",".join(fields).upper()
+        if head.name[2:] not in text:
+            return False
+        what = ",".join((head.name, *head.fields))
+        out.errors.append(f"micromodem: the modem refused ${what}: {','.join(fields)[:60]}")
+        self._done(out, now)
+        if head.name == "CCCFG" and head.fields[0] == "TXF" and self._end_marker == "TXF":
+            self._end_marker = "XST"  # transmit statistics, one per packet, mark the end instead
+            self._queue.appendleft(_Command("CCCFG", ("XST", "1")))
+            self._configuring = True
+            self._pump(out, now)
+        return True
 
     def _on_drq(self, out: DriverOutput, now: float, fields: list[str]) -> None:
         if len(fields) < 6:

@@ -7,8 +7,12 @@ the Micro-Modem Software Interface Guide's sentences) writes, the way the modem
 does, with its reply delays compressed to nothing:
 
 ``$CCCFG,NAME,VALUE``
-    stores the NVRAM value, echoes ``$CACFG,NAME,VALUE``; ``$CCCFQ,NAME``
-    answers ``$CACFG,NAME,VALUE``.
+    stores the NVRAM value, echoes ``$CACFG,NAME,VALUE`` (a name in
+    ``refuse_cfg``, as an old firmware without it: ``$CAERR,HHMMSS,CFG,..``);
+    ``$CCCFQ,NAME`` answers ``$CACFG,NAME,VALUE``.
+``$CCCLK,Y,M,D,h,m,s`` / ``$CCTMS,ISO,0``
+    sets the modem's clock (:attr:`MicroModemEmulator.clock`) and answers
+    ``$CACLK,Y,M,D,h,m,s`` / ``$CATMS,ISO,0``.
 ``$CCCYC,0,SRC,DEST,RATE,ACK,N``
     echoes ``$CACYC``; at rate 0 the cycle-init mini-packet goes out first
     (``$CATXP,0`` / ``$CATXF,0``); then ``$CADRQ,HHMMSS,SRC,DEST,ACK,NB,F``
@@ -64,7 +68,7 @@ class MicroModemEmulator(ModemEmulator):
     def __init__(self, *, side: str = "vehicle", tx: ChannelConfig | None = None, rx: ChannelConfig | None = None,
                  address: int = 1, peer_address: int | None = None, data_timeout_s: float = 5.0,
                  packet_gap_s: float = 2.5, revision: str = "0.94.0.00",
-                 revision_period_s: float | None = 10.0) -> None:
+                 revision_period_s: float | None = 10.0, refuse_cfg: tuple[str, ...] = ()) -> None:
         self.side = side
         self._power_on_address = address
         self.peer_address = PEER_ADDRESSES.get(side, 0) if peer_address is None else peer_address
@@ -81,6 +85,9 @@ class MicroModemEmulator(ModemEmulator):
         self._rx_frame = 0
         self._heartbeat_started = False
         self.nvram: dict[str, str] = {}
+        self.refuse_cfg = tuple(k.upper() for k in refuse_cfg)
+        self.clock: tuple[str, ...] | None = None
+        """What the host last set the clock to (CLK fields, or the TMS time)."""
         self.errors_sent = 0
         """``$CAERR`` lines written (bad input from the host)."""
         self._reset_nvram()
@@ -153,8 +160,15 @@ class MicroModemEmulator(ModemEmulator):
     def transmitted(self, now: float) -> EmulatorOutput:
         out = EmulatorOutput()
         if self._leaving and (total := self._leaving.popleft()) is not None:
-            self._say(out, "CATXF", total)
+            self._packet_end(out, now, total)
         return out
+
+    def _packet_end(self, out: EmulatorOutput, now: float, nbytes: int) -> None:
+        """The end-of-packet reports the NVRAM asks for: $CATXF (TXF), $CAXST transmit statistics (XST)."""
+        if self.nvram.get("TXF") == "1":
+            self._say(out, "CATXF", nbytes)
+        if self.nvram.get("XST") == "1":
+            self._say(out, "CAXST", hhmmss(now), 0, nbytes)
 
     def reboot(self, now: float) -> EmulatorOutput:
         """Power-cycle the modem: NVRAM back to power-on values, any cycle lost, ``$CAREV,..,INIT``."""
@@ -173,6 +187,8 @@ class MicroModemEmulator(ModemEmulator):
         if len(fields) < 2 or not fields[0]:
             raise NMEAError("$CCCFG needs NAME,VALUE")
         key, value = fields[0].upper(), fields[1]
+        if key in self.refuse_cfg:
+            raise NMEAError(f"CFG {key} not supported by this firmware")
         if key == "SRC":
             as_int(value, "SRC", 0, MAX_ADDRESS)
         if key == "ALL":
@@ -180,6 +196,20 @@ class MicroModemEmulator(ModemEmulator):
         else:
             self.nvram[key] = value
         self._say(out, "CACFG", key, value)
+
+    def _on_ccclk(self, out: EmulatorOutput, now: float, fields: list[str]) -> None:
+        if len(fields) < 6:
+            raise NMEAError(f"$CCCLK has {len(fields)} fields, needs 6")
+        for f in fields[:6]:
+            as_int(f, "CLK field", 0, 9999)
+        self.clock = tuple(fields[:6])
+        self._say(out, "CACLK", *fields[:6])
+
+    def _on_cctms(self, out: EmulatorOutput, now: float, fields: list[str]) -> None:
+        if not fields or "T" not in fields[0]:
+            raise NMEAError("$CCTMS needs an ISO 8601 time")
+        self.clock = (fields[0],)
+        self._say(out, "CATMS", fields[0], 0)
 
     def _on_cccfq(self, out: EmulatorOutput, now: float, fields: list[str]) -> None:
         key = fields[0].upper() if fields else ""
@@ -202,7 +232,7 @@ class MicroModemEmulator(ModemEmulator):
         self._say(out, "CACYC", 0, src, dest, rate, ack, count)
         if rate == 0:  # the FH-FSK cycle-init mini-packet
             self._say(out, "CATXP", 0)
-            self._say(out, "CATXF", 0)
+            self._packet_end(out, now, 0)
         self._cycle = {"id": next(self._seq), "src": src, "dest": dest, "rate": rate, "ack": ack,
                        "count": count, "frames": []}
         self._request(out, now)
@@ -240,6 +270,8 @@ class MicroModemEmulator(ModemEmulator):
     def _reset_nvram(self) -> None:
         self.nvram = {"SRC": str(self._power_on_address), "REV": "1", "TXF": "1", "TXP": "1", "CST": "0",
                       "DTO": str(int(self.data_timeout_s))}
+        for key in getattr(self, "refuse_cfg", ()):  # what this firmware does not have
+            self.nvram.pop(key, None)
 
     def _start_heartbeat(self, now: float) -> None:
         if not self._heartbeat_started and self.revision_period_s is not None:

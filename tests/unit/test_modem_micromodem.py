@@ -179,17 +179,19 @@ def test_bad_sentences_raise_one_error_type(line):
 
 
 def test_start_configures_src_then_becomes_ready():
+    """Goby3's write_cfg order: CST, SRC, REV, RXP; then TXF (ours: the end of each packet)."""
     driver = MicroModemDriver(address=7)
     out = driver.start(0.0)
-    assert out.to_port == nmea_sentence("CCCFG", "SRC", 7)  # one command at a time
+    assert out.to_port == nmea_sentence("CCCFG", "CST", 1)  # one command at a time
     assert not driver.ready(0.0)
-    out = driver.feed(nmea_sentence("CACFG", "SRC", 7), 0.1)
-    assert out.to_port == nmea_sentence("CCCFG", "REV", 1)
-    out = driver.feed(nmea_sentence("CACFG", "REV", 1), 0.2)
-    assert out.to_port == nmea_sentence("CCCFG", "TXF", 1)
-    assert not driver.ready(0.2)
-    driver.feed(nmea_sentence("CACFG", "TXF", 1), 0.3)
-    assert driver.ready(0.3)
+    for t, (key, value), (next_key, next_value) in zip(
+            (0.1, 0.2, 0.3, 0.4), (("CST", 1), ("SRC", 7), ("REV", 1), ("RXP", 1)),
+            (("SRC", 7), ("REV", 1), ("RXP", 1), ("TXF", 1))):
+        out = driver.feed(nmea_sentence("CACFG", key, value), t)
+        assert out.to_port == nmea_sentence("CCCFG", next_key, next_value)
+    assert not driver.ready(0.4)
+    driver.feed(nmea_sentence("CACFG", "TXF", 1), 0.5)
+    assert driver.ready(0.5)
 
 
 def test_unanswered_command_is_resent_then_given_up():
@@ -201,7 +203,7 @@ def test_unanswered_command_is_resent_then_given_up():
     assert driver.tick(10.0).to_port == first
     out = driver.tick(15.0)
     assert any("giving up" in e for e in out.errors)
-    assert out.to_port == nmea_sentence("CCCFG", "REV", 1)
+    assert out.to_port == nmea_sentence("CCCFG", "SRC", 1)
     assert not driver.ready(15.0)  # never heard the modem
 
 
@@ -324,7 +326,7 @@ def test_bad_config_names_the_field(kwargs, field):
 def ready_driver(**kwargs) -> MicroModemDriver:
     driver = MicroModemDriver(**kwargs)
     driver.start(0.0)
-    for key, value in (("SRC", driver.address), ("REV", 1), ("TXF", 1)):
+    for key, value in (("CST", 1), ("SRC", driver.address), ("REV", 1), ("RXP", 1), ("TXF", 1)):
         driver.feed(nmea_sentence("CACFG", key, value), 0.0)
     assert driver.ready(0.0)
     return driver
@@ -473,7 +475,7 @@ def test_garbage_mid_cycle_never_hangs_either_side(seed):
 
 def test_lost_echoes_do_not_stall_or_repeat_the_cycle():
     """$CACYC and $CATXD lost on the line: the next request or the packet itself stands for them."""
-    driver = ready_driver(address=1, dest=2, rate=5)
+    driver = ready_driver(address=1, dest=2, rate=5, keepalive_s=None)  # (the keep-alive has its own test)
     assert driver.transmit([b"a", b"b"], 0.0).to_port == nmea_sentence("CCCYC", 0, 1, 2, 5, 0, 2)
     out = driver.feed(nmea_sentence("CADRQ", "000000", 1, 2, 0, 256, 1), 0.1)  # no $CACYC before it
     assert out.to_port == nmea_sentence("CCTXD", 1, 2, 0, "61")
@@ -519,3 +521,86 @@ def test_lossy_split_link_over_micromodems_delivers_what_the_relay_delivers():
     assert 3 <= sum(k == "label_request" for _, k, _ in relay) < 10  # some thumbnails lost, some not
     assert [(k, p) for _, k, p in split] == [(k, p) for _, k, p in relay]
     assert [t for t, _, _ in split] == pytest.approx([t for t, _, _ in relay], abs=1e-9)
+
+
+# -- against Goby3's MMDriver: clock, CST/RXP, keep-alive, a refused TXF, the mini-packet's end ------------
+
+
+def test_data_request_before_the_mini_packets_end_does_not_end_the_transmission_early():
+    """Rate 0: the cycle-init mini-packet's $CATXF may come after the data request was answered; the
+    transmission ends at the data packet's $CATXF, the second, not at the mini-packet's."""
+    driver = ready_driver(address=1, dest=2, rate=0)
+    driver.transmit([b"x" * 20], 0.0)
+    driver.feed(nmea_sentence("CACYC", 0, 1, 2, 0, 0, 1), 0.1)
+    assert driver.feed(nmea_sentence("CADRQ", "000000", 1, 2, 0, 32, 1), 0.2).to_port.startswith(b"$CCTXD")
+    out = driver.feed(nmea_sentence("CATXD", 1, 2, 0, 20) + nmea_sentence("CATXP", 0)
+                      + nmea_sentence("CATXF", 0), 0.3)  # the mini-packet ends only now
+    assert out.transmitted == 0 and not driver.ready(0.3)
+    out = driver.feed(nmea_sentence("CATXP", 20) + nmea_sentence("CATXF", 20), 3.5)
+    assert out.transmitted == 1 and driver.ready(3.5)
+
+
+def test_a_firmware_without_txf_is_ready_at_once_and_ends_packets_by_xst():
+    """The emulated firmware has no TXF: the refusal gives the command up at once (it waited out 3 x 5 s
+    of retries, ready after 16.2 s), XST replaces it, and transmissions still end and count."""
+    up, down = preset("whoi-fsk0")
+    a = Side(MicroModemDriver(side="vehicle", tx=up, rx=down),
+             MicroModemEmulator(side="vehicle", tx=up, rx=down, refuse_cfg=("TXF",)))
+    b = Side(MicroModemDriver(side="topside", tx=down, rx=up), MicroModemEmulator(side="topside", tx=down, rx=up))
+    bench = Bench(a, b, up, down)
+    bench.start()
+    bench.run_until(lambda: a.driver.ready(bench.now) and b.driver.ready(bench.now))
+    assert bench.now < 1.0
+    assert [e for e in a.errors if "refused" in e] == [a.errors[0]] and "$CCCFG,TXF,1" in a.errors[0]
+    assert a.emulator.nvram["XST"] == "1"
+    bench.send(a, [b"frame one"])
+    bench.run_until(lambda: b.frames and a.transmitted == 1)
+    assert b.frames == [b"frame one"]
+    bench.send(a, [b"frame two"])
+    bench.run_until(lambda: a.transmitted == 2)
+
+
+def test_the_modem_clock_is_set_ccclk_on_mm1_cctms_on_mm2():
+    import datetime
+    utc = datetime.datetime(2026, 12, 20, 15, 4, 5, 700_000, tzinfo=datetime.timezone.utc)
+    driver = MicroModemDriver(address=1, utc_now=lambda: utc)
+    driver.start(0.0)
+    wire = b""
+    for key, value in (("CST", 1), ("SRC", 1), ("REV", 1), ("RXP", 1), ("TXF", 1)):
+        wire = driver.feed(nmea_sentence("CACFG", key, value), 0.1).to_port
+    assert wire == nmea_sentence("CCCLK", 2026, 12, 20, 15, 4, 6)  # one second ahead, as Goby
+    assert not driver.ready(0.1)
+    driver.feed(nmea_sentence("CACLK", 2026, 12, 20, 15, 4, 6), 0.2)
+    assert driver.ready(0.2) and driver.clock_set
+    mm2 = MicroModemDriver(address=1, utc_now=lambda: utc)
+    mm2.start(0.0)
+    mm2.feed(nmea_sentence("CAREV", "150405", "AUV", "2.0.16421"), 0.0)
+    for key, value in (("CST", 1), ("SRC", 1), ("REV", 1), ("RXP", 1), ("TXF", 1)):
+        wire = mm2.feed(nmea_sentence("CACFG", key, value), 0.1).to_port
+    assert wire == nmea_sentence("CCTMS", "2026-12-20T15:04:06Z", 0)
+    emulator = MicroModemEmulator()
+    assert emulator.feed(wire, 0.2).to_port == nmea_sentence("CATMS", "2026-12-20T15:04:06Z", 0)
+    assert emulator.clock == ("2026-12-20T15:04:06Z",)
+
+
+def test_keep_alive_asks_a_silent_modem_and_is_not_ready_without_an_answer():
+    driver = ready_driver(keepalive_s=10.0, command_timeout_s=5.0, command_tries=2)
+    assert driver.next_deadline() == 10.0
+    assert driver.tick(10.0).to_port == nmea_sentence("CCCFQ", "SRC")  # Goby's keep-alive
+    assert not driver.ready(10.0)
+    driver.feed(nmea_sentence("CACFG", "SRC", 1), 10.5)
+    assert driver.ready(10.5)
+    assert driver.tick(20.5).to_port == nmea_sentence("CCCFQ", "SRC")
+    driver.tick(25.5)
+    out = driver.tick(30.5)
+    assert any("giving up" in e for e in out.errors) and not driver.ready(30.5)
+    driver.feed(nmea_sentence("CAREV", "000031", "AUV", "0.94.0.00"), 31.0)  # it speaks again
+    assert driver.ready(31.0)
+
+
+def test_receive_statistics_and_packet_start_are_read():
+    driver = ready_driver()
+    driver.feed(nmea_sentence("CARXP", 0), 5.0)
+    assert driver.receiving_since == 5.0
+    driver.feed(nmea_sentence("CACST", 6, 0, "150405.0000", 0, 120, 175, 100, 20, 1, 2), 8.0)
+    assert driver.receive_stats[:2] == ["6", "0"] and driver.receiving_since is None
