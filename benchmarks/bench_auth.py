@@ -28,11 +28,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench_link import _frames_for  # noqa: E402  (its helper: the frames an endpoint sends for one message)
 from bench_link import goodput as raw_goodput  # noqa: E402
 
-from link.presets import PRESETS, preset  # noqa: E402
-from link.queues import QueueConfig  # noqa: E402
-from link.simulator import TOPSIDE, VEHICLE, LinkSimulator  # noqa: E402
-from shared import auth, codec  # noqa: E402
-from shared.messages import (  # noqa: E402
+from corobot.link.presets import PRESETS, preset  # noqa: E402
+from corobot.link.queues import QueueConfig  # noqa: E402
+from corobot.link.simulator import TOPSIDE, VEHICLE, LinkSimulator  # noqa: E402
+from corobot.shared import auth, codec  # noqa: E402
+from corobot.shared.messages import (  # noqa: E402
     Ack,
     CommandKind,
     Heartbeat,

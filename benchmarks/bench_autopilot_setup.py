@@ -28,12 +28,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "integration"))
 
-from shared.clock import MonotonicClock  # noqa: E402
-from shared.errors import FaultError  # noqa: E402
-from sim.autopilot.core import AutopilotConfig  # noqa: E402
-from sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
+from corobot.shared.clock import MonotonicClock  # noqa: E402
+from corobot.shared.errors import FaultError  # noqa: E402
+from corobot.sim.autopilot.core import AutopilotConfig  # noqa: E402
+from corobot.sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
 from test_foreign_autopilot import MavsdkAutopilot, free_port  # noqa: E402  (the MAVSDK autopilot process)
-from vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
+from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
 
 
 def time_setup(port: int, **kw) -> tuple[float, float, str]:

@@ -19,8 +19,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim.world.camera import PRESETS, Camera  # noqa: E402
-from sim.world.maps import voronoi_topic_map  # noqa: E402
+from corobot.sim.world.camera import PRESETS, Camera  # noqa: E402
+from corobot.sim.world.maps import voronoi_topic_map  # noqa: E402
 
 
 def bench(cam: Camera, n: int, pose: bool) -> np.ndarray:

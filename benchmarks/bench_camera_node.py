@@ -37,9 +37,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from shared import topics  # noqa: E402
-from shared.codec import decode  # noqa: E402
-from shared.zenoh_config import session_json5  # noqa: E402
+from corobot.shared import topics  # noqa: E402
+from corobot.shared.codec import decode  # noqa: E402
+from corobot.shared.zenoh_config import session_json5  # noqa: E402
 
 
 def free_port(kind=socket.SOCK_STREAM) -> int:

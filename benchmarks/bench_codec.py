@@ -15,8 +15,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from shared.codec import decode, encode  # noqa: E402
-from shared.messages import (  # noqa: E402
+from corobot.shared.codec import decode, encode  # noqa: E402
+from corobot.shared.messages import (  # noqa: E402
     Heartbeat,
     Label,
     LabelRequest,

@@ -26,8 +26,8 @@ sys.path.insert(0, str(ROOT))
 
 from PIL import Image  # noqa: E402
 
-from shared.messages import Ack, LabelRequest, Telemetry  # noqa: E402
-from topside.web import WebOperator  # noqa: E402
+from corobot.shared.messages import Ack, LabelRequest, Telemetry  # noqa: E402
+from corobot.topside.web import WebOperator  # noqa: E402
 
 M = "bench"
 

@@ -131,9 +131,9 @@ def run(n_per_key: int = 100_000, *, seed: int = 0, insecure: bool = False, work
         echo: bool = True) -> list[Target]:
     import zenoh
 
-    from shared import topics
-    from shared.keyfile import write_key_file
-    from shared.zenoh_config import session_json5
+    from corobot.shared import topics
+    from corobot.shared.keyfile import write_key_file
+    from corobot.shared.zenoh_config import session_json5
 
     tmp = Path(workdir or tempfile.mkdtemp(prefix="bench-flood-"))
     tmp.mkdir(parents=True, exist_ok=True)

@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("MAVLINK20", "1")
 
-from sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
+from corobot.sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
 from tests.integration.test_mavsdk_mission import run_client  # noqa: E402
 from tests.integration.test_third_party_client import MAVProxy, free_udp_port, start_sim, stop_sim  # noqa: E402
 

@@ -33,9 +33,9 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from shared.cli_support import comma_list, positive_int
-from sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera
-from sim.study.rollout import run_missions
+from corobot.shared.cli_support import comma_list, positive_int
+from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera
+from corobot.sim.study.rollout import run_missions
 
 WAYS = ("before", "after")
 

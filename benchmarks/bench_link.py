@@ -30,10 +30,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from link.endpoint import Endpoint  # noqa: E402
-from link.presets import DEFAULT_QUEUES, PRESETS, preset  # noqa: E402
-from link.queues import QueueConfig  # noqa: E402
-from link.simulator import TOPSIDE, VEHICLE, LinkSimulator  # noqa: E402
+from corobot.link.endpoint import Endpoint  # noqa: E402
+from corobot.link.presets import DEFAULT_QUEUES, PRESETS, preset  # noqa: E402
+from corobot.link.queues import QueueConfig  # noqa: E402
+from corobot.link.simulator import TOPSIDE, VEHICLE, LinkSimulator  # noqa: E402
 
 THUMBNAIL_BYTES = 300
 LABEL_BYTES = 10
@@ -132,12 +132,12 @@ def realtime_relay(name: str = "nanomodem", rounds: int = 20, scale: float = 20.
 
     import zenoh
 
-    from link.relay import main as relay_main
-    from link.relay_config import load_config
-    from shared import codec, topics
-    from shared.clock import ScaledClock
-    from shared.messages import Label, LabelRequest
-    from shared.zenoh_config import session_json5
+    from corobot.link.relay import main as relay_main
+    from corobot.link.relay_config import load_config
+    from corobot.shared import codec, topics
+    from corobot.shared.clock import ScaledClock
+    from corobot.shared.messages import Label, LabelRequest
+    from corobot.shared.zenoh_config import session_json5
 
     def port() -> int:
         with socket.socket() as sock:

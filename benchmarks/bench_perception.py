@@ -29,12 +29,12 @@ from sklearn.model_selection import cross_val_score
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from sim.study.rollout import MissionConfig, run_mission
-from sim.world.camera import Camera
-from sim.world.camera_config import preset
-from sim.world.maps import make_world, voronoi_topic_map
-from vehicle.observation import LearnedObservationModel
-from vehicle.perception import PerceptionConfig
+from corobot.sim.study.rollout import MissionConfig, run_mission
+from corobot.sim.world.camera import Camera
+from corobot.sim.world.camera_config import preset
+from corobot.sim.world.maps import make_world, voronoi_topic_map
+from corobot.vehicle.observation import LearnedObservationModel
+from corobot.vehicle.perception import PerceptionConfig
 
 
 def one_map(seed: int, camera_name: str) -> dict[str, float]:

@@ -24,13 +24,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from shared.messages import CameraImage, Label  # noqa: E402
-from shared.record import MissionRecorder  # noqa: E402
-from shared.survey import SurveyArea  # noqa: E402
-from vehicle.interface import VehicleState  # noqa: E402
-from vehicle.node import VehicleNode, VehicleNodeConfig  # noqa: E402
-from vehicle.observation import make_observation_model  # noqa: E402
-from vehicle.store import VehicleStore  # noqa: E402
+from corobot.shared.messages import CameraImage, Label  # noqa: E402
+from corobot.shared.record import MissionRecorder  # noqa: E402
+from corobot.shared.survey import SurveyArea  # noqa: E402
+from corobot.vehicle.interface import VehicleState  # noqa: E402
+from corobot.vehicle.node import VehicleNode, VehicleNodeConfig  # noqa: E402
+from corobot.vehicle.observation import make_observation_model  # noqa: E402
+from corobot.vehicle.store import VehicleStore  # noqa: E402
 
 
 class Vehicle:

@@ -25,10 +25,10 @@ from sklearn.linear_model import LogisticRegression
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from sim.study.rollout import MissionConfig, run_mission
-from sim.world.maps import make_world, voronoi_topic_map
-from vehicle.executive import ExecutiveConfig, ImageObservation, StepInput
-from vehicle.selectors import RegretSelector, query
+from corobot.sim.study.rollout import MissionConfig, run_mission
+from corobot.sim.world.maps import make_world, voronoi_topic_map
+from corobot.vehicle.executive import ExecutiveConfig, ImageObservation, StepInput
+from corobot.vehicle.selectors import RegretSelector, query
 
 
 def literal_regret(ctx) -> np.ndarray:
@@ -69,7 +69,7 @@ def capture_states(n_states: int, seed: int):
     while len(states) < n_states:
         world = make_world(voronoi_topic_map(seed + k, n_topics=8), seed=seed + k)
         rec = Recorder()
-        import vehicle.executive as ex
+        import corobot.vehicle.executive as ex
         original = ex.make_selector
         ex.make_selector = lambda name: rec if name == "regret" else original(name)
         try:
@@ -115,10 +115,10 @@ def bench_step(repeats: int, seed: int, observation: str = "oracle") -> None:
     topic refinements (every 10th image: re-read every z, rebuild the spatial model, refit) are in
     the sample, not only the cheap steps. Learned modes see the underwater camera's tiles.
     """
-    from sim.study.rollout import MissionConfig, observation_model
-    from sim.world.camera import Camera
-    from sim.world.camera_config import preset
-    from vehicle.executive import Executive, LabelEvent
+    from corobot.sim.study.rollout import MissionConfig, observation_model
+    from corobot.sim.world.camera import Camera
+    from corobot.sim.world.camera_config import preset
+    from corobot.vehicle.executive import Executive, LabelEvent
     world = make_world(voronoi_topic_map(seed, n_topics=8), seed=seed)
     camera = Camera(world.topic_map, seed=seed, config=preset("underwater"))
     model = observation_model(MissionConfig(observation=observation), world.topic_map.z, seed=seed)

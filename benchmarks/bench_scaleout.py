@@ -20,8 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from shared.cli_support import comma_list, positive_int
-from sim.study.experiment import StudyConfig, run_study
+from corobot.shared.cli_support import comma_list, positive_int
+from corobot.sim.study.experiment import StudyConfig, run_study
 
 
 def _comparable(records: list[dict]) -> list[str]:

@@ -19,10 +19,10 @@ import argparse
 import sys
 import time
 
-from shared.cli_support import comma_list, positive_int
-from shared.errors import ConfigError
-from sim.study.experiment import StudyConfig, run_unit
-from vehicle.observation import OBSERVATION_MODES
+from corobot.shared.cli_support import comma_list, positive_int
+from corobot.shared.errors import ConfigError
+from corobot.sim.study.experiment import StudyConfig, run_unit
+from corobot.vehicle.observation import OBSERVATION_MODES
 
 
 def strip_seconds(records: list[dict]) -> list[dict]:

@@ -51,11 +51,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from link.presets import DEFAULT_QUEUES, preset  # noqa: E402
-from link.simulator import transmission_hold_s  # noqa: E402
-from link.relay_core import Delivery, RelayCore  # noqa: E402
-from shared import auth, codec, topics  # noqa: E402
-from shared.messages import Heartbeat, Label, LabelRequest, MissionState, Telemetry, ack_for  # noqa: E402
+from corobot.link.presets import DEFAULT_QUEUES, preset  # noqa: E402
+from corobot.link.simulator import transmission_hold_s  # noqa: E402
+from corobot.link.relay_core import Delivery, RelayCore  # noqa: E402
+from corobot.shared import auth, codec, topics  # noqa: E402
+from corobot.shared.messages import Heartbeat, Label, LabelRequest, MissionState, Telemetry, ack_for  # noqa: E402
 
 M = "bench"
 THUMBNAIL_BYTES = 300
@@ -138,7 +138,7 @@ def run_relay(name: str, loss: float, seed: int) -> dict:
 
 
 def run_split(name: str, driver: str, loss: float, seed: int) -> dict:
-    from sim.modems.water import SimulatedSplitLink
+    from corobot.sim.modems.water import SimulatedSplitLink
     period, duration, _ = PLAN[name]
     up, down = preset(name, loss_probability=loss)
     link = SimulatedSplitLink(driver, up, down, mission_id=M, seed=seed, on_delivery=labeller)
@@ -175,7 +175,7 @@ def run_mission_traffic(name: str, driver: str, duration_s: float, *, paced: boo
     full transmission (the link never waits for data: its carrying capacity)."""
     import dataclasses
     import heapq
-    from sim.modems.water import SimulatedSplitLink
+    from corobot.sim.modems.water import SimulatedSplitLink
     up, down = preset(name)
     queues = dict(DEFAULT_QUEUES) if paced else {k: _unpaced(q) for k, q in DEFAULT_QUEUES.items()}
     depth = up.packet_bytes // THUMBNAIL_BYTES + 2  # enough queued to fill a transmission, few enough not to expire
@@ -333,14 +333,14 @@ def wall_round_trips(n: int, name: str = "whoi-psk5") -> None:
 
     import zenoh
 
-    from link.presets import DEFAULT_QUEUES
-    from link.relay_config import load_config
-    from link.simulator import LinkSimulator
-    from link.split import main as split_main
-    from link.split_config import SplitConfig
-    from shared.clock import MonotonicClock
-    from shared.zenoh_config import session_json5
-    from sim.modems.water import WaterShell, build_water
+    from corobot.link.presets import DEFAULT_QUEUES
+    from corobot.link.relay_config import load_config
+    from corobot.link.simulator import LinkSimulator
+    from corobot.link.split import main as split_main
+    from corobot.link.split_config import SplitConfig
+    from corobot.shared.clock import MonotonicClock
+    from corobot.shared.zenoh_config import session_json5
+    from corobot.sim.modems.water import WaterShell, build_water
 
     def free_port() -> int:
         with socket.socket() as sock:

@@ -42,20 +42,20 @@ import time
 from pathlib import Path
 from multiprocessing import get_context
 
-from shared.cli_support import comma_list, positive_int
+from corobot.shared.cli_support import comma_list, positive_int
 try:
-    from sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed
+    from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed
 except ImportError:  # a worker running a revision from before sim/ had its rooms (--before-rev)
-    from sim.experiment import StudyConfig, build_world, mission_config, trial_seed
+    from corobot.sim.experiment import StudyConfig, build_world, mission_config, trial_seed
 try:
-    from sim.study.rollout import run_mission, run_missions
+    from corobot.sim.study.rollout import run_mission, run_missions
 except ImportError:  # --before-rev: a revision from before sim/study/mission.py was named rollout.py
     try:
-        from sim.study.mission import run_mission
+        from corobot.sim.study.mission import run_mission
     except ImportError:  # ... or from before sim/ had its rooms
-        from sim.mission import run_mission
+        from corobot.sim.mission import run_mission
     try:
-        from sim.study.mission import run_missions
+        from corobot.sim.study.mission import run_missions
     except ImportError:  # ... or from before the selectors shared their prefix
         run_missions = None
 
@@ -146,6 +146,12 @@ def source_tree(rev: str, into: str) -> str:
         raise SystemExit(f"bench: git archive {rev} failed: {exc.stderr.decode().strip()}") from None
     with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
         tar.extractall(into, filter="data")
+    # Lay the tree out as the package installs (corobot.sim, corobot.shared, ...): its parts sit beside
+    # corobot/ in a checkout, and an installed corobot would otherwise answer for them with this code.
+    package = Path(into) / "corobot"
+    for part in ("vehicle", "topside", "link", "shared", "sim"):
+        if (Path(into) / part).is_dir() and not (package / part).exists():
+            (package / part).symlink_to(Path("..") / part, target_is_directory=True)
     return into
 
 

@@ -35,12 +35,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from shared.imagelayers import compose, decode_image  # noqa: E402
-from sim.world.camera import PRESETS, Camera  # noqa: E402
-from sim.world.examples import texture_examples  # noqa: E402
-from sim.world.world_file import resolve_world  # noqa: E402
-from topside.judge import TextureJudge  # noqa: E402
-from vehicle.thumbnail import fit_best_thumbnail, fit_refinement, fit_thumbnail  # noqa: E402
+from corobot.shared.imagelayers import compose, decode_image  # noqa: E402
+from corobot.sim.world.camera import PRESETS, Camera  # noqa: E402
+from corobot.sim.world.examples import texture_examples  # noqa: E402
+from corobot.sim.world.world_file import resolve_world  # noqa: E402
+from corobot.topside.judge import TextureJudge  # noqa: E402
+from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement, fit_thumbnail  # noqa: E402
 
 KINDS = ("full", "legacy", "best", "+refine")
 
@@ -58,7 +58,7 @@ def run_camera(args: tuple) -> dict:
     wf = resolve_world(world, cell_size_m=2.0)
     if prior:  # the same topic map, another taste (the interest uniforms stay: the world seed is the same)
         import dataclasses
-        from sim.world.maps import make_world
+        from corobot.sim.world.maps import make_world
         world_seed = int(world.split(":")[1].split(",")[0]) if world.startswith("voronoi:") else 0
         wf = dataclasses.replace(wf, world=make_world(wf.topic_map, world_seed, prior=prior))
     config = PRESETS[preset]

@@ -19,7 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sim.rehearsal import browser_bot  # noqa: E402
+from corobot.sim.rehearsal import browser_bot  # noqa: E402
 
 DEFAULT_ARGS = ["--steps", "40", "--preset", "whoi-psk5", "--time-scale", "4"]
 

@@ -21,8 +21,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim.world.camera import PRESETS, Camera  # noqa: E402
-from sim.world.maps import TopicMap  # noqa: E402
+from corobot.sim.world.camera import PRESETS, Camera  # noqa: E402
+from corobot.sim.world.maps import TopicMap  # noqa: E402
 
 D, PX = 8, 64
 CELLS = [(0, 0), (1, 0), (2, 0), (3, 0), (4, 1), (5, 1)]

@@ -42,7 +42,7 @@ def main() -> int:
         if proc.returncode != 0:
             print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
             return 1
-    from sim.rehearsal.placement import camera_placement
+    from corobot.sim.rehearsal.placement import camera_placement
     a = camera_placement(out)
     e, al = a["error_m"], a["along_m"]
     print(f"{a['observed']} images observed, {a['in_true_cell']} in the true 2 m cell "

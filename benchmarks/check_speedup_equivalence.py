@@ -29,7 +29,7 @@ import sys
 import time
 
 from bench_study import StudyConfig, make_tasks, open_pool, run_beside, run_tasks  # StudyConfig of either tree
-from shared.cli_support import comma_list, positive_int
+from corobot.shared.cli_support import comma_list, positive_int
 
 
 def compare(records: list[dict]) -> tuple[list[tuple], int]:

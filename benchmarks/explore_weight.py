@@ -35,13 +35,13 @@ def map_range(text: str) -> list[int]:
 
 
 def _unit(args):
-    from sim.study.experiment import run_unit
+    from corobot.sim.study.experiment import run_unit
     config, m, trial = args
     return run_unit((config, "voronoi", m, trial))
 
 
 def main(argv=None) -> int:
-    from sim.study.experiment import StudyConfig
+    from corobot.sim.study.experiment import StudyConfig
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--maps", type=map_range, default=map_range("0-3"), help="map indices, e.g. 0-3 or 10-15")
     p.add_argument("--trials", type=int, default=1, help="trials per map (trial indices 0..n-1)")

@@ -18,18 +18,18 @@ import sys
 
 # command -> (module, one-line help). Imported lazily so --help is instant.
 COMMANDS = {
-    "rehearse": ("sim.rehearsal.rehearse", "run sim, vehicle, link relay and topside as separate processes over Zenoh"),
-    "experiment": ("sim.study.experiment_cli", "run (or resume) the paper's study in one process and plot it"),
-    "plot": ("sim.study.plot_cli", "regenerate a study's figures and summary from its saved results"),
-    "calibrate": ("sim.study.calibrate", "find the world regime that reproduces the paper's gains over the lawnmower"),
-    "vehicle": ("vehicle.cli", "the onboard mission executive as a long-running node"),
-    "topside": ("topside.cli", "the operator station: shows label requests to an operator, sends labels back"),
-    "command": ("topside.command_cli", "send an operator command (start, pause, resume, abort, set-selector)"),
-    "link": ("link.cli", "carry each side's messages across the link: a shaped relay, or one side next to its modem"),
-    "modem-water": ("sim.modems.water", "two emulated modems on serial ptys joined by a channel preset (split-link rehearsal)"),
-    "camera": ("vehicle.camera.cli", "a real camera (V4L2, RTP stream, stills folder) answering the vehicle's image query"),
-    "sim": ("sim.autopilot.cli", "the kinematic vehicle simulator as a MAVLink 2 autopilot, with its camera"),
-    "replay": ("topside.replay", "play a mission's record back to Foxglove and/or a topside network, at any speed"),
+    "rehearse": ("corobot.sim.rehearsal.rehearse", "run sim, vehicle, link relay and topside as separate processes over Zenoh"),
+    "experiment": ("corobot.sim.study.experiment_cli", "run (or resume) the paper's study in one process and plot it"),
+    "plot": ("corobot.sim.study.plot_cli", "regenerate a study's figures and summary from its saved results"),
+    "calibrate": ("corobot.sim.study.calibrate", "find the world regime that reproduces the paper's gains over the lawnmower"),
+    "vehicle": ("corobot.vehicle.cli", "the onboard mission executive as a long-running node"),
+    "topside": ("corobot.topside.cli", "the operator station: shows label requests to an operator, sends labels back"),
+    "command": ("corobot.topside.command_cli", "send an operator command (start, pause, resume, abort, set-selector)"),
+    "link": ("corobot.link.cli", "carry each side's messages across the link: a shaped relay, or one side next to its modem"),
+    "modem-water": ("corobot.sim.modems.water", "two emulated modems on serial ptys joined by a channel preset (split-link rehearsal)"),
+    "camera": ("corobot.vehicle.camera.cli", "a real camera (V4L2, RTP stream, stills folder) answering the vehicle's image query"),
+    "sim": ("corobot.sim.autopilot.cli", "the kinematic vehicle simulator as a MAVLink 2 autopilot, with its camera"),
+    "replay": ("corobot.topside.replay", "play a mission's record back to Foxglove and/or a topside network, at any speed"),
     "keygen": ("corobot.keygen", "write a new mission key file (authenticates every message over the link)"),
 }
 
@@ -80,8 +80,8 @@ def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from shared.errors import CorobotError
-    from shared.lifecycle import Stopped
+    from corobot.shared.errors import CorobotError
+    from corobot.shared.lifecycle import Stopped
     argv = sys.argv[1:] if argv is None else list(argv)
     parser, modules = build_parser(argv)
     args, extra = parser.parse_known_args(argv)

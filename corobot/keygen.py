@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 
-from shared.keyfile import describe, write_key_file
+from corobot.shared.keyfile import describe, write_key_file
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -34,7 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sim.rehearsal import browser_bot  # noqa: E402
+from corobot.sim.rehearsal import browser_bot  # noqa: E402
 
 BRIEF = "Coral patches and anything man-made (debris, moorings); not bare sand or plain rock"
 

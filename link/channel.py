@@ -58,8 +58,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.config import non_negative, positive, probability
-from shared.errors import ConfigError
+from corobot.shared.config import non_negative, positive, probability
+from corobot.shared.errors import ConfigError
 
 SOUND_SPEED_M_PER_S = 1500.0
 """Nominal speed of sound in sea water, used to turn range into one-way delay."""

@@ -11,13 +11,13 @@ import dataclasses
 import sys
 from typing import Any
 
-from link.channel import ChannelConfig
-from link.presets import PRESETS
-from link.relay_config import DEFAULT_PRESET, load_config, parse_blackout
-from shared.cli_support import add_mission_argument, add_time_scale_argument
-from shared.errors import ConfigError
-from shared.logs import add_log_level_argument, setup_logging
-from shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments
+from corobot.link.channel import ChannelConfig
+from corobot.link.presets import PRESETS
+from corobot.link.relay_config import DEFAULT_PRESET, load_config, parse_blackout
+from corobot.shared.cli_support import add_mission_argument, add_time_scale_argument
+from corobot.shared.errors import ConfigError
+from corobot.shared.logs import add_log_level_argument, setup_logging
+from corobot.shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments
 
 DESCRIPTION = """\
 Carry each side's messages across a slow link, as the mission's real modem would.
@@ -68,8 +68,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     base: Any = parser.formatter_class
     combined: Any = type("LinkHelpFormatter", (argparse.RawDescriptionHelpFormatter, base), {})
     parser.formatter_class = combined
-    from link.modems import DRIVERS
-    from link.split_config import BAUDS, DEFAULT_BAUD
+    from corobot.link.modems import DRIVERS
+    from corobot.link.split_config import BAUDS, DEFAULT_BAUD
     split = parser.add_argument_group("split link (the field: one process per side, next to its modem)")
     split.add_argument("--side", choices=("vehicle", "topside"), default=None,
                        help="run one side of a split link on this host (without it: the relay)")
@@ -168,7 +168,7 @@ def config_from_args(args: argparse.Namespace):
                    key_file=getattr(args, "key_file", None))
     if not split:
         return load_config(args.config, preset_name=args.preset, channel=channel_overrides(args), **process)
-    from link.split_config import DEFAULT_BAUD, SplitConfig
+    from corobot.link.split_config import DEFAULT_BAUD, SplitConfig
     other = "topside" if args.side == "vehicle" else "vehicle"
     for flag in (f"{other}_listen", f"{other}_connect", f"{args.side}_listen", f"{args.side}_connect"):
         if process[flag]:
@@ -185,7 +185,7 @@ def config_from_args(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     """Errors (ConfigError: 2, FaultError such as a port in use: 1) go up to corobot/cli.py: one line."""
-    from shared.cli_support import ensure_dir
+    from corobot.shared.cli_support import ensure_dir
 
     config = config_from_args(args)
     relay_config = getattr(config, "link", config)
@@ -193,14 +193,14 @@ def run(args: argparse.Namespace) -> int:
     if args.log_dir:
         log_file = ensure_dir(args.log_dir, "--log-dir") / "link.log"
     if relay_config.data_dir:
-        from shared.record import claim_data_folder
+        from corobot.shared.record import claim_data_folder
         ensure_dir(relay_config.data_dir, "--data")
         claim_data_folder(relay_config.data_dir, relay_config.mission_id, "--data")  # one mission per folder
     setup_logging(args.log_level, log_file)
     if relay_config is config:
-        from link.relay import main
+        from corobot.link.relay import main
         return main(config)
-    from link.split import main as split_main
+    from corobot.link.split import main as split_main
     return split_main(config)
 
 

@@ -71,10 +71,10 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Literal, Mapping
 
-from link import wire
-from link.queues import ClassQueue, Outgoing, QueueConfig, best_class, build_class_queues
-from shared.config import positive
-from shared.errors import ConfigError
+from corobot.link import wire
+from corobot.link.queues import ClassQueue, Outgoing, QueueConfig, best_class, build_class_queues
+from corobot.shared.config import positive
+from corobot.shared.errors import ConfigError
 
 # --------------------------------------------------------------------------- results
 

@@ -33,8 +33,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from shared import auth, codec, topics
-from shared.errors import ConfigError, DecodeError
+from corobot.shared import auth, codec, topics
+from corobot.shared.errors import ConfigError, DecodeError
 
 VEHICLE = topics.VEHICLE
 TOPSIDE = topics.TOPSIDE
@@ -51,7 +51,7 @@ def side_queues(queues: Any = None, stats_period_s: float | None = None) -> Any:
     hold a class for every topic kind, with ``stats_period_s`` checked too; ConfigError naming the field."""
     import math
     if queues is None:
-        from link.presets import DEFAULT_QUEUES
+        from corobot.link.presets import DEFAULT_QUEUES
         queues = DEFAULT_QUEUES
     missing = sorted(c for c in CLASS_OF_KIND.values() if c not in queues)
     if missing:

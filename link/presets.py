@@ -47,10 +47,10 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from link.channel import ChannelConfig
-from link.queues import QueueConfig
-from shared.config import build_config
-from shared.errors import ConfigError
+from corobot.link.channel import ChannelConfig
+from corobot.link.queues import QueueConfig
+from corobot.shared.config import build_config
+from corobot.shared.errors import ConfigError
 
 DEFAULT_ACOUSTIC_RANGE_M = 1000.0
 
@@ -273,7 +273,7 @@ def _crossing_s(n_bytes: int, tx: ChannelConfig, rx: ChannelConfig) -> float:
     """
     import math
 
-    from link.simulator import transmission_hold_s
+    from corobot.link.simulator import transmission_hold_s
     per_tx = tx.frames_per_transmission * (tx.frame_bytes - 7)
     n_tx = max(1, math.ceil(n_bytes / per_tx))
     hold = transmission_hold_s(tx)
@@ -291,7 +291,7 @@ def link_timing(name: str, *, thumbnail_bytes: int = 300, **overrides: Any) -> L
     and over Iridium a START is acknowledged before any repeat, and a request is never chosen again while
     its Ack or label is on its way.
     """
-    from link.simulator import transmission_hold_s
+    from corobot.link.simulator import transmission_hold_s
     up, down = preset(name, **overrides)
     small = SMALL_MESSAGE_BYTES
     pace_up = transmission_hold_s(up) / ACK_LINK_SHARE

@@ -50,8 +50,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Iterable, Literal, Mapping
 
-from shared.config import non_negative, positive
-from shared.errors import ConfigError
+from corobot.shared.config import non_negative, positive
+from corobot.shared.errors import ConfigError
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -56,15 +56,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from link.relay_config import RelayConfig
-from link.relay_core import Delivery, Expiry, RelayCore, Rejected, StatsReport
-from link.shell import LinkShell, run_until_stopped
-from link.simulator import SIDES, TOPSIDE, VEHICLE
-from shared import topics
-from shared.clock import Clock, ResumableClock, ScaledClock, load_json_state
-from shared.inbox import BoundedInbox
-from shared.ratelog import RateLimitedLog
-from shared.zenoh_config import open_session
+from corobot.link.relay_config import RelayConfig
+from corobot.link.relay_core import Delivery, Expiry, RelayCore, Rejected, StatsReport
+from corobot.link.shell import LinkShell, run_until_stopped
+from corobot.link.simulator import SIDES, TOPSIDE, VEHICLE
+from corobot.shared import topics
+from corobot.shared.clock import Clock, ResumableClock, ScaledClock, load_json_state
+from corobot.shared.inbox import BoundedInbox
+from corobot.shared.ratelog import RateLimitedLog
+from corobot.shared.zenoh_config import open_session
 
 log = logging.getLogger("corobot.link")
 
@@ -113,8 +113,8 @@ class LinkRelay(LinkShell):
         self.final_stats: dict[str, Any] | None = None
         self.filter = None
         if config.key_file:
-            from shared.keyfile import load_key_file
-            from shared.secure_port import LinkFilter
+            from corobot.shared.keyfile import load_key_file
+            from corobot.shared.secure_port import LinkFilter
             self.filter = LinkFilter(load_key_file(config.key_file))
 
     # -- lifecycle ------------------------------------------------------------
@@ -137,7 +137,7 @@ class LinkRelay(LinkShell):
             log.info("%s network: listen %s, connect %s, relaying %s", side, list(listen) or "-",
                      list(connect) or "-", key)
         if self.filter is not None:
-            from shared.secure_port import teach_filter
+            from corobot.shared.secure_port import teach_filter
             threading.Thread(target=teach_filter, args=(lambda: self._sessions.get(TOPSIDE), c.mission_id,
                                                         self.filter), name="run-query", daemon=True).start()
             log.info("holding the mission key: forged, unkeyed and other-run payloads are dropped before airtime")

@@ -42,13 +42,13 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-from link.channel import ChannelConfig
-from link.queues import QueueConfig
-from link.presets import DEFAULT_QUEUES, PRESETS, preset
-from shared.config import build_config
-from shared.errors import ConfigError
-from shared.topics import validate_mission_id
-from shared.zenoh_config import CONNECT_TIMEOUT_S, check_connect_timeout, check_endpoint
+from corobot.link.channel import ChannelConfig
+from corobot.link.queues import QueueConfig
+from corobot.link.presets import DEFAULT_QUEUES, PRESETS, preset
+from corobot.shared.config import build_config
+from corobot.shared.errors import ConfigError
+from corobot.shared.topics import validate_mission_id
+from corobot.shared.zenoh_config import CONNECT_TIMEOUT_S, check_connect_timeout, check_endpoint
 
 DEFAULT_PRESET = "whoi-fsk0"
 

@@ -52,15 +52,15 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
-from link.channel import ChannelConfig
-from link.counters import DirectionCounts, StatsReport, bump, merge_stats, ratio, stats_report, with_extra
-from link.endpoint import Acked, Expired
-from link.gateway import (CLASS_OF_KIND, DIRECTION_OF_SENDER, OTHER_SIDE, REJECT_REASONS, Accepted, Delivery,
+from corobot.link.channel import ChannelConfig
+from corobot.link.counters import DirectionCounts, StatsReport, bump, merge_stats, ratio, stats_report, with_extra
+from corobot.link.endpoint import Acked, Expired
+from corobot.link.gateway import (CLASS_OF_KIND, DIRECTION_OF_SENDER, OTHER_SIDE, REJECT_REASONS, Accepted, Delivery,
                           Expiry, Gate, Rejected, side_queues)
-from link.queues import QueueConfig
-from link.simulator import SIDES, TOPSIDE, VEHICLE, LinkSimulator
-from shared import codec, topics
-from shared.errors import ConfigError
+from corobot.link.queues import QueueConfig
+from corobot.link.simulator import SIDES, TOPSIDE, VEHICLE, LinkSimulator
+from corobot.shared import codec, topics
+from corobot.shared.errors import ConfigError
 
 __all__ = ["RelayCore", "Accepted", "Rejected", "Delivery", "Expiry", "StatsReport", "Output", "CLASS_OF_KIND",
            "REJECT_REASONS", "DIRECTION_OF_SENDER", "OTHER_SIDE", "merge_stats"]

@@ -19,8 +19,8 @@ import queue
 import threading
 from typing import Any, Protocol
 
-from shared.clock import save_json_atomic
-from shared.lifecycle import stop_on_signals
+from corobot.shared.clock import save_json_atomic
+from corobot.shared.lifecycle import stop_on_signals
 
 log = logging.getLogger("corobot.link")
 

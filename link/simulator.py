@@ -24,10 +24,10 @@ from typing import Mapping
 
 import numpy as np
 
-from link.channel import ChannelConfig, Link
-from link.endpoint import Delivered, Endpoint, Event, NothingToSend
-from link.presets import DEFAULT_QUEUES
-from link.queues import QueueConfig
+from corobot.link.channel import ChannelConfig, Link
+from corobot.link.endpoint import Delivered, Endpoint, Event, NothingToSend
+from corobot.link.presets import DEFAULT_QUEUES
+from corobot.link.queues import QueueConfig
 
 VEHICLE = "vehicle"
 TOPSIDE = "topside"

@@ -36,17 +36,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-from link.counters import StatsReport
-from link.gateway import Delivery, Expiry, Rejected
-from shared.ratelog import RateLimitedLog
-from link.split_config import SplitConfig
-from link.shell import LinkShell, run_until_stopped
-from link.split_core import ModemError, PortWrite, SplitCore
-from shared import topics
-from shared.clock import Clock, MonotonicClock, ResumableClock, load_json_state
-from shared.errors import ConfigError, FaultError
-from shared.inbox import BoundedInbox
-from shared.zenoh_config import open_session
+from corobot.link.counters import StatsReport
+from corobot.link.gateway import Delivery, Expiry, Rejected
+from corobot.shared.ratelog import RateLimitedLog
+from corobot.link.split_config import SplitConfig
+from corobot.link.shell import LinkShell, run_until_stopped
+from corobot.link.split_core import ModemError, PortWrite, SplitCore
+from corobot.shared import topics
+from corobot.shared.clock import Clock, MonotonicClock, ResumableClock, load_json_state
+from corobot.shared.errors import ConfigError, FaultError
+from corobot.shared.inbox import BoundedInbox
+from corobot.shared.zenoh_config import open_session
 
 log = logging.getLogger("corobot.link")
 
@@ -64,7 +64,7 @@ def open_port(config: SplitConfig) -> Any:
 
 
 def make_driver(config: SplitConfig):
-    from link.modems import DRIVERS
+    from corobot.link.modems import DRIVERS
     up, down = config.link.up, config.link.down
     tx, rx = (up, down) if config.side == "vehicle" else (down, up)
     try:
@@ -131,8 +131,8 @@ class SplitLink(LinkShell):
         # compact envelopes through (a restart mid-run would otherwise stop the vehicle's traffic).
         self.filter = None
         if c.key_file:
-            from shared.keyfile import load_key_file
-            from shared.secure_port import LinkFilter
+            from corobot.shared.keyfile import load_key_file
+            from corobot.shared.secure_port import LinkFilter
             self.filter = LinkFilter(load_key_file(c.key_file), fail_open=config.side == "vehicle")
 
     # -- lifecycle ------------------------------------------------------------
@@ -152,7 +152,7 @@ class SplitLink(LinkShell):
         key = topics.vehicle_out_all(m) if c.side == "vehicle" else topics.topside_out_all(m)
         self._subscriber = self._session.declare_subscriber(key, self._on_sample)
         if self.filter is not None and c.side == "topside":  # the station is on this network: ask it the run
-            from shared.secure_port import teach_filter
+            from corobot.shared.secure_port import teach_filter
             threading.Thread(target=teach_filter, args=(lambda: self._session, m, self.filter), name="run-query",
                              daemon=True).start()
         log.info("%s network: listen %s, connect %s, carrying %s across the water", c.side,

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from link.relay_config import RelayConfig
-from link.simulator import SIDES
-from shared.errors import ConfigError
+from corobot.link.relay_config import RelayConfig
+from corobot.link.simulator import SIDES
+from corobot.shared.errors import ConfigError
 
 DEFAULT_BAUD = 19200
 BAUDS = (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400)
@@ -47,7 +47,7 @@ class SplitConfig:
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming the first bad field (the relay fields included)."""
-        from link.modems import DRIVERS
+        from corobot.link.modems import DRIVERS
         if self.side not in SIDES:
             raise ConfigError("--side", f"must be one of {', '.join(SIDES)}, got {self.side!r}")
         if not self.modem or not self.port_url:

@@ -48,17 +48,17 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from link import wire
-from link.channel import ChannelConfig
-from link.counters import DirectionCounts, StatsReport, bump, merge_stats, stats_report, with_extra
-from link.endpoint import Acked, Endpoint, Expired, NothingToSend
-from link.gateway import (DIRECTION_OF_SENDER, OTHER_SIDE, SIDES, VEHICLE, Accepted, Delivery, Expiry, Gate,
+from corobot.link import wire
+from corobot.link.channel import ChannelConfig
+from corobot.link.counters import DirectionCounts, StatsReport, bump, merge_stats, stats_report, with_extra
+from corobot.link.endpoint import Acked, Endpoint, Expired, NothingToSend
+from corobot.link.gateway import (DIRECTION_OF_SENDER, OTHER_SIDE, SIDES, VEHICLE, Accepted, Delivery, Expiry, Gate,
                           Rejected, side_queues)
-from link.modems.base import DriverOutput, ModemDriver
-from link.queues import QueueConfig
-from link.simulator import round_trip_s, transmission_hold_s
-from shared import codec, topics
-from shared.errors import ConfigError
+from corobot.link.modems.base import DriverOutput, ModemDriver
+from corobot.link.queues import QueueConfig
+from corobot.link.simulator import round_trip_s, transmission_hold_s
+from corobot.shared import codec, topics
+from corobot.shared.errors import ConfigError
 
 NODE_ID = {VEHICLE: 1, topics.TOPSIDE: 0}
 

@@ -71,9 +71,9 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
-from shared.codec import bytes_of
-from shared.errors import CorobotError
-from shared.ratelog import RateGate
+from corobot.shared.codec import bytes_of
+from corobot.shared.errors import CorobotError
+from corobot.shared.ratelog import RateGate
 
 __all__ = [
     "KEY_BYTES", "TAG_BYTES", "COUNTER_BYTES", "HEADER_BYTES", "OVERHEAD_BYTES", "MARKER", "DOMAIN",

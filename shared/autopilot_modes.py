@@ -44,7 +44,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from shared.errors import CorobotError  # noqa: E402
+from corobot.shared.errors import CorobotError  # noqa: E402
 
 AUTOPILOT_CHOICES = ("auto", "ardusub", "ardurover", "arducopter", "px4")
 PX4_MODE_MASK = 0xFFFF_0000  # main mode (bits 16-23) and sub mode (bits 24-31); the low half is reserved

@@ -48,7 +48,7 @@ def ensure_dir(path, what: str):
     """
     from pathlib import Path
 
-    from shared.errors import ConfigError
+    from corobot.shared.errors import ConfigError
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ConfigError(what, f"{path} is a file, not a folder")
@@ -65,7 +65,7 @@ def check_dir_creatable(path, what: str):
     """ConfigError naming ``what`` if folder ``path`` could not be made (it, or an ancestor, is a file); writes nothing."""
     from pathlib import Path
 
-    from shared.errors import ConfigError
+    from corobot.shared.errors import ConfigError
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ConfigError(what, f"{path} is a file, not a folder")
@@ -100,7 +100,7 @@ def signing_key_from_args(args, environ=None) -> str | None:
     import os
     import stat
 
-    from shared.errors import ConfigError
+    from corobot.shared.errors import ConfigError
     environ = os.environ if environ is None else environ
     if getattr(args, "signing_key", None) is not None:
         raise ConfigError("signing_key", f"a key on the command line is readable by every local user "
@@ -112,7 +112,7 @@ def signing_key_from_args(args, environ=None) -> str | None:
         raise ConfigError("signing_key", f"give the key once: --signing-key-file or ${SIGNING_KEY_ENV}, not both")
     if path is None:
         return env.strip() if env and env.strip() else None
-    from shared.keyfile import read_small_text
+    from corobot.shared.keyfile import read_small_text
     try:
         st = os.stat(path)
         text = read_small_text(path, "signing_key", what="signing key file")
@@ -148,7 +148,7 @@ def time_scale(text: str) -> float:
 
 def mission_id(text: str) -> str:
     """argparse type of ``--mission``: a valid mission id (it is a chunk of every Zenoh key)."""
-    from shared.messages import check_mission_id
+    from corobot.shared.messages import check_mission_id
 
     try:
         return check_mission_id(text)

@@ -47,8 +47,8 @@ from typing import Any
 
 import msgpack
 
-from shared.errors import DecodeError
-from shared.messages import (
+from corobot.shared.errors import DecodeError
+from corobot.shared.messages import (
     MESSAGE_TYPES,
     Ack,
     CameraImage,

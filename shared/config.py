@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
-from shared.errors import ConfigError
+from corobot.shared.errors import ConfigError
 
 T = TypeVar("T", bound="DataclassInstance")
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 
-from shared.errors import ConfigError
+from corobot.shared.errors import ConfigError
 
 __all__ = ["check_cell_size", "cell_of", "ned_of", "in_map", "centre_cell"]
 

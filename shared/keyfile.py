@@ -17,8 +17,8 @@ import secrets
 import stat
 from pathlib import Path
 
-from shared.auth import KEY_BYTES, key_id
-from shared.errors import ConfigError
+from corobot.shared.auth import KEY_BYTES, key_id
+from corobot.shared.errors import ConfigError
 
 __all__ = ["generate_key", "write_key_file", "load_key_file", "parse_key_text", "ReplayMemory"]
 
@@ -136,7 +136,7 @@ class ReplayMemory:
     """
 
     def __init__(self, path: str | os.PathLike | None) -> None:
-        from shared.auth import ReplayGuard
+        from corobot.shared.auth import ReplayGuard
         self.path = Path(path) if path is not None else None
         self.problem = ""
         floors: dict[int, int] = {}

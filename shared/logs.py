@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from shared.errors import CorobotError
+from corobot.shared.errors import CorobotError
 
 FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")

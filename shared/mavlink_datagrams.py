@@ -48,7 +48,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from shared.mavlink_signing import guard_of  # noqa: E402
+from corobot.shared.mavlink_signing import guard_of  # noqa: E402
 
 
 def is_datagram(conn: Any) -> bool:

@@ -18,7 +18,7 @@ import hashlib
 import hmac
 from typing import Any
 
-from shared.errors import ConfigError
+from corobot.shared.errors import ConfigError
 
 
 def signing_key_bytes(text: str) -> bytes:

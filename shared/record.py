@@ -65,7 +65,7 @@ _RECORD_NAME = re.compile(r"^mission(?:-(\d+))?\.mcap$")
 # ----------------------------------------------------------------- pure parts
 def message_json(msg: Any) -> dict:
     """A message's fields as JSON values: enums by value, tuples as lists, bytes as ``<name>_bytes``."""
-    from shared.messages import field_specs
+    from corobot.shared.messages import field_specs
     out: dict[str, Any] = {}
     for spec in field_specs(type(msg)):
         value = getattr(msg, spec.name)
@@ -82,7 +82,7 @@ def message_json(msg: Any) -> dict:
 
 def json_schema(cls: type) -> dict:
     """The JSON schema (draft 2020-12) of :func:`message_json`'s output for message type ``cls``."""
-    from shared.messages import field_specs
+    from corobot.shared.messages import field_specs
     props: dict[str, Any] = {}
     required = []
     for spec in field_specs(cls):
@@ -162,7 +162,7 @@ def claim_data_folder(folder, mission_id: str, flag: str = "--data", *, mark: bo
     """Make ``folder`` and mark it as ``mission_id``'s (``mission-id.json``); ConfigError (one line)
     if it was already marked for another mission, so one mission's station never reloads another's
     requests and labels. ``mark=False`` only checks (nothing is written)."""
-    from shared.errors import ConfigError
+    from corobot.shared.errors import ConfigError
     folder = Path(folder)
     marker = folder / "mission-id.json"
     try:
@@ -212,7 +212,7 @@ class MissionRecorder:
         try:
             self._writer = foxglove.open_mcap(self.path, context=self._context)
         except Exception as exc:  # noqa: BLE001 - the SDK's own error types: one line, before the mission starts
-            from shared.errors import FaultError
+            from corobot.shared.errors import FaultError
             raise FaultError(f"cannot write the mission record {self.path}: {exc} "
                              "(--no-record runs without one)") from None
         self._writer.write_metadata("corobot", {"mission_id": self.mission_id, "side": self.side})
@@ -345,7 +345,7 @@ class MissionRecorder:
 
     def _write_msg(self, t_ns: int, direction: str, msg, sealed: bytes | None) -> None:
         import foxglove
-        from shared.topics import kind_of
+        from corobot.shared.topics import kind_of
         kind = kind_of(msg).value
         topic = f"/{self.side}/{direction}/{kind}"
         self._json_channel(topic, json_schema(type(msg))).log(message_json(msg), log_time=t_ns)
@@ -365,7 +365,7 @@ class MissionRecorder:
             self._write_pose(t_ns, msg.north_m, msg.east_m, msg.depth_m, msg.heading_rad)
 
     def _write_bytes(self, t_ns: int, data: bytes, sealed: bytes | None) -> None:
-        from shared.codec import decode
+        from corobot.shared.codec import decode
         self._write_msg(t_ns, "in", decode(data), sealed)
 
     def _write_image(self, topic: str, t_ns: int, jpeg: bytes, stamp_s: float) -> None:

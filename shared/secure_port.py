@@ -63,10 +63,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from shared import auth
-from shared.errors import ConfigError
-from shared.inbox import BoundedInbox
-from shared.keyfile import ReplayMemory
+from corobot.shared import auth
+from corobot.shared.errors import ConfigError
+from corobot.shared.inbox import BoundedInbox
+from corobot.shared.keyfile import ReplayMemory
 
 log = logging.getLogger("corobot.auth")
 
@@ -614,7 +614,7 @@ def query_run(session: Any, mission_id: str, key: bytes, timeout_s: float = 5.0)
 
     Used by ``corobot command`` and by a keyed relay / topside split side (:class:`LinkFilter`).
     """
-    from shared import topics
+    from corobot.shared import topics
     deadline = time.monotonic() + timeout_s
     while True:
         challenge = secrets.token_bytes(auth.RUN_ID_BYTES)

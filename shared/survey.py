@@ -17,8 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from shared.errors import ConfigError
-from shared.grid import cell_of, in_map, ned_of
+from corobot.shared.errors import ConfigError
+from corobot.shared.grid import cell_of, in_map, ned_of
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -36,7 +36,7 @@ from __future__ import annotations
 import enum
 from typing import Any, NamedTuple
 
-from shared.messages import (
+from corobot.shared.messages import (
     Ack,
     DetailRequest,
     Heartbeat,

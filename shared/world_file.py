@@ -37,8 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.errors import MapError
-from shared.grid import cell_of, centre_cell, check_cell_size, in_map, ned_of
+from corobot.shared.errors import MapError
+from corobot.shared.grid import cell_of, centre_cell, check_cell_size, in_map, ned_of
 
 FORMAT_VERSION = 1
 REQUIRED_KEYS = ("topic_z", "interest", "profile", "cell_size_m", "camera_seed", "name")

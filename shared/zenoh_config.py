@@ -32,7 +32,7 @@ import threading
 import time
 from typing import Any, Sequence
 
-from shared.errors import ConfigError, FaultError
+from corobot.shared.errors import ConfigError, FaultError
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
 
@@ -123,7 +123,7 @@ def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), *, sto
     ``connect_timeout_s``), :class:`shared.lifecycle.Stopped` if ``stop`` is set first (the helper
     thread ends within :data:`OPEN_SLICE_S` and is joined first, so nothing is left inside zenoh.open).
     """
-    from shared.lifecycle import Stopped
+    from corobot.shared.lifecycle import Stopped
 
     dash = flags or "--"
     where = f" on the {network} network" if network else ""

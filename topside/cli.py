@@ -14,15 +14,15 @@ from __future__ import annotations
 
 import argparse
 
-from shared.cli_support import add_mission_argument, add_time_scale_argument, check_dir_creatable
-from shared.config import build_config
-from shared.errors import ConfigError
-from shared.logs import add_log_level_argument, setup_logging
-from shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments
-from topside.operators import DELAY_DISTS, OPERATOR_KINDS
-from topside.config import StationConfig
-from topside.station import main
-from topside.web import DEFAULT_UNDO_GRACE_S
+from corobot.shared.cli_support import add_mission_argument, add_time_scale_argument, check_dir_creatable
+from corobot.shared.config import build_config
+from corobot.shared.errors import ConfigError
+from corobot.shared.logs import add_log_level_argument, setup_logging
+from corobot.shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments
+from corobot.topside.operators import DELAY_DISTS, OPERATOR_KINDS
+from corobot.topside.config import StationConfig
+from corobot.topside.station import main
+from corobot.topside.web import DEFAULT_UNDO_GRACE_S
 
 _D = StationConfig()
 
@@ -127,7 +127,7 @@ def config_from_args(args: argparse.Namespace) -> StationConfig:
             and config.label_resend_s == _default(StationConfig, "label_resend_s"):  # nor did the TOML
         import dataclasses
 
-        from link.presets import link_timing
+        from corobot.link.presets import link_timing
         resend = link_timing(args.link_preset).label_resend_s
         config = dataclasses.replace(config, label_resend_s=resend,
                                      label_resend_max_s=max(config.label_resend_max_s, resend))
@@ -143,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
         config = dataclasses.replace(config, data_dir=f"{_D.data_dir}/{config.mission}")
     config.validate()
     check_dir_creatable(config.data_dir, "--data")  # a --data that names a file: one line, nothing written
-    from shared.record import claim_data_folder
+    from corobot.shared.record import claim_data_folder
     claim_data_folder(config.data_dir, config.mission, "--data", mark=False)  # never reload another mission's
     # labels; the station marks the folder as it starts (shared.record.start_recording)
     return main(config, operator=console_operator(config, args), record=not args.no_record)
@@ -160,7 +160,7 @@ def console_operator(config: StationConfig, args: argparse.Namespace):
                 raise ConfigError(flag.lstrip("-").replace("-", "_"), f"{flag} is for the web console "
                                                                       f"(--operator web), not {config.operator}")
         return None
-    from topside.web import WebOperator, survey_area_of_world
+    from corobot.topside.web import WebOperator, survey_area_of_world
 
     spec = config.operator_spec()
     web = WebOperator(spec.images_dir, host=spec.web_host, port=spec.web_port, brief=config.brief,

@@ -32,16 +32,16 @@ import secrets
 import sys
 import time
 
-from shared import topics
-from shared.cli_support import add_mission_argument, add_time_scale_argument
-from shared.codec import decode, encode
-from shared.errors import ConfigError, DecodeError, FaultError
-from shared.keyfile import INSECURE_WARNING, mission_key
-from shared.messages import KNOWN_SELECTORS, Ack, OperatorCommand
-from shared.secure_port import Edge, RunInfo, SecurePort, query_run
-from shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments
-from topside.config import parse_command
-from topside.station import open_session
+from corobot.shared import topics
+from corobot.shared.cli_support import add_mission_argument, add_time_scale_argument
+from corobot.shared.codec import decode, encode
+from corobot.shared.errors import ConfigError, DecodeError, FaultError
+from corobot.shared.keyfile import INSECURE_WARNING, mission_key
+from corobot.shared.messages import KNOWN_SELECTORS, Ack, OperatorCommand
+from corobot.shared.secure_port import Edge, RunInfo, SecurePort, query_run
+from corobot.shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments
+from corobot.topside.config import parse_command
+from corobot.topside.station import open_session
 
 log = logging.getLogger("topside.command")
 
@@ -100,7 +100,7 @@ def resolve_timing(args: argparse.Namespace) -> None:
     """Fill ``--timeout-s`` / ``--repeat-s`` left unset: from ``--preset``'s link timing, else 30 s / 2 s."""
     timing = None
     if getattr(args, "preset", None):
-        from link.presets import link_timing
+        from corobot.link.presets import link_timing
         timing = link_timing(args.preset)  # ConfigError naming link.preset for an unknown one
     if args.timeout_s is None:
         args.timeout_s = timing.command_timeout_s if timing else 30.0
@@ -160,7 +160,7 @@ def send_and_wait(cmd: OperatorCommand, *, key: bytes | None, listen=(), connect
 
 
 def run(args: argparse.Namespace) -> int:
-    from shared.logs import setup_logging
+    from corobot.shared.logs import setup_logging
     setup_logging(args.log_level)
     # This one-shot tool has no mission clock of its own; it stamps with UNIX time (s), >= 0 as required.
     cmd = build_command(args, stamp_s=time.time())

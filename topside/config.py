@@ -17,12 +17,12 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from shared import topics
-from shared.config import non_negative, positive, probability
-from shared.errors import ConfigError
-from shared.messages import KNOWN_SELECTORS, CommandKind, check_name
-from shared.zenoh_config import check_endpoint
-from topside.operators import DELAY_DISTS, OperatorSpec, parse_operator_kinds
+from corobot.shared import topics
+from corobot.shared.config import non_negative, positive, probability
+from corobot.shared.errors import ConfigError
+from corobot.shared.messages import KNOWN_SELECTORS, CommandKind, check_name
+from corobot.shared.zenoh_config import check_endpoint
+from corobot.topside.operators import DELAY_DISTS, OperatorSpec, parse_operator_kinds
 
 __all__ = ["ScheduledCommand", "StationConfig", "parse_command", "parse_command_at"]
 
@@ -131,7 +131,7 @@ class StationConfig:
             check_endpoint(e, f"listen[{i}]")
         for i, e in enumerate(self.connect):
             check_endpoint(e, f"connect[{i}]")
-        from shared.zenoh_config import check_connect_timeout
+        from corobot.shared.zenoh_config import check_connect_timeout
         check_connect_timeout(self.connect_timeout_s)
         try:
             check_name(self.node)

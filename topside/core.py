@@ -57,12 +57,12 @@ import secrets
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from shared import topics
-from shared.codec import decode
-from shared.errors import DecodeError
-from shared.ratelog import RateGate
-from shared.imagelayers import MAX_LAYERS, compose
-from shared.messages import (
+from corobot.shared import topics
+from corobot.shared.codec import decode
+from corobot.shared.errors import DecodeError
+from corobot.shared.ratelog import RateGate
+from corobot.shared.imagelayers import MAX_LAYERS, compose
+from corobot.shared.messages import (
     Ack,
     DetailRequest,
     Refinement,
@@ -76,9 +76,9 @@ from shared.messages import (
     Telemetry,
     ack_for,
 )
-from topside.config import ScheduledCommand, StationConfig
-from topside.operators import Operator, OperatorError
-from topside.store import PLACEHOLDER_JPEG, Store, message_record, request_from_record, utc_now
+from corobot.topside.config import ScheduledCommand, StationConfig
+from corobot.topside.operators import Operator, OperatorError
+from corobot.topside.store import PLACEHOLDER_JPEG, Store, message_record, request_from_record, utc_now
 
 __all__ = ["Counters", "StationCore"]
 

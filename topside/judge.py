@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from shared.errors import ConfigError
+from corobot.shared.errors import ConfigError
 
 WORK_PX = 64
 GRID = 4

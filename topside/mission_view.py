@@ -35,7 +35,7 @@ import dataclasses
 import math
 from typing import Any
 
-from shared.messages import Ack, Heartbeat, LabelRequest, MissionState, MissionStatus, Telemetry
+from corobot.shared.messages import Ack, Heartbeat, LabelRequest, MissionState, MissionStatus, Telemetry
 
 __all__ = ["MissionView", "explain_why", "TRACK_MAX_POINTS", "TRACK_MIN_STEP_M"]
 

@@ -60,9 +60,9 @@ from typing import Iterable, Protocol, TextIO
 
 import numpy as np
 
-from shared.errors import ConfigError, CorobotError, MapError
-from shared.messages import LabelRequest
-from shared.world_file import read_world
+from corobot.shared.errors import ConfigError, CorobotError, MapError
+from corobot.shared.messages import LabelRequest
+from corobot.shared.world_file import read_world
 
 __all__ = [
     "Operator", "OperatorError", "OperatorSpec", "OracleOperator", "NoisyOperator", "SlowOperator",
@@ -334,7 +334,7 @@ class ImageOperator:
         self.undecodable = 0  # pictures it could not decode: answered "not interesting"
 
     def _picture(self, image_id: int):
-        from shared.imagelayers import compose
+        from corobot.shared.imagelayers import compose
         return compose(self._base[image_id], self._layers.get(image_id, []))
 
     def _score(self, image_id: int) -> float | None:
@@ -357,7 +357,7 @@ class ImageOperator:
             self._ready.append((iid, bool(score is not None and score >= 0.5)))
 
     def observe(self, message, now: float) -> None:
-        from shared.messages import Refinement
+        from corobot.shared.messages import Refinement
         if isinstance(message, Refinement) and message.image_id in self._base:
             layers = self._layers.setdefault(message.image_id, [])
             if message.layer == len(layers) + 1:
@@ -427,14 +427,14 @@ def build_operator(spec: OperatorSpec, interest: np.ndarray | None = None) -> Op
     if tuple(kinds) == ("manual",):
         return TerminalOperator(spec.images_dir)
     if tuple(kinds) == ("web",):
-        from topside.web import WebOperator  # the HTTP server starts on the backend's first use
+        from corobot.topside.web import WebOperator  # the HTTP server starts on the backend's first use
 
         return WebOperator(spec.images_dir, host=spec.web_host, port=spec.web_port)
     if tuple(kinds) == ("image",):
         if not spec.examples:
             raise ConfigError("examples", "--operator image needs --examples NPZ (example images of each texture; "
                                           "corobot rehearse writes examples.npz)")
-        from topside.judge import TextureJudge
+        from corobot.topside.judge import TextureJudge
         return ImageOperator(TextureJudge.from_file(spec.examples), refine_margin=spec.refine_margin)
     if interest is None:
         interest = load_interest_map(spec.world)

@@ -35,8 +35,8 @@ import re
 import threading
 from pathlib import Path
 
-from shared.cli_support import add_mission_argument, positive_float
-from shared.errors import ConfigError, FaultError
+from corobot.shared.cli_support import add_mission_argument, positive_float
+from corobot.shared.errors import ConfigError, FaultError
 
 log = logging.getLogger("corobot.replay")
 
@@ -47,7 +47,7 @@ _SEALED = re.compile(r"^/topside/in/(?P<kind>[a-z_]+)/sealed$")
 
 def mission_records(folder) -> list[Path]:
     """The record files of a mission folder (or of one side's data folder), vehicle first, each in run order."""
-    from shared.record import record_files
+    from corobot.shared.record import record_files
     folder = Path(folder)
     files = record_files(folder)
     for side in ("vehicle", "topside"):
@@ -125,7 +125,7 @@ class FoxgloveSink:
                                                 message_backlog_size=BACKLOG_MESSAGES)
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
             raise FaultError(f"cannot serve Foxglove on {host}:{port} (--foxglove-port): {exc}") from None
-        from topside.foxglove_front import SubprotocolFront
+        from corobot.topside.foxglove_front import SubprotocolFront
         try:
             self._front = SubprotocolFront(host, port, self.server.port)
         except OSError as exc:
@@ -158,8 +158,8 @@ class ZenohSink:
 
     def __init__(self, messages, endpoint: str, mission: str | None, stop: threading.Event,
                  connect_timeout_s: float) -> None:
-        from shared import topics
-        from shared.zenoh_config import open_session
+        from corobot.shared import topics
+        from corobot.shared.zenoh_config import open_session
         self.endpoint = endpoint
         self._publishers = {}
         for m in messages:
@@ -226,15 +226,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with Foxglove, start playing at once instead of waiting for the first client")
     p.add_argument("--exit-when-done", action="store_true",
                    help="with Foxglove, stop the server after the last message instead of serving until Ctrl-C")
-    from shared.logs import add_log_level_argument
-    from shared.zenoh_config import add_connect_timeout_argument
+    from corobot.shared.logs import add_log_level_argument
+    from corobot.shared.zenoh_config import add_connect_timeout_argument
     add_connect_timeout_argument(p)
     add_log_level_argument(p)
 
 
 def load_mission(folder: Path):
     """(record files, their messages): ConfigError (one line) for a folder without a usable record."""
-    from shared.record import read_record
+    from corobot.shared.record import read_record
     if not folder.is_dir():
         raise ConfigError("MISSION_FOLDER", f"{folder} is not a folder")
     files = mission_records(folder)
@@ -255,21 +255,21 @@ def load_mission(folder: Path):
 
 
 def run(args: argparse.Namespace) -> int:
-    from shared.lifecycle import stop_on_signals
-    from shared.logs import setup_logging
+    from corobot.shared.lifecycle import stop_on_signals
+    from corobot.shared.logs import setup_logging
     setup_logging(args.log_level)
     logging.getLogger("foxglove").setLevel(max(logging.WARNING, logging.getLogger().level))  # not every client
     if args.foxglove_port is not None and not 0 <= args.foxglove_port <= 65535:
         raise ConfigError("--foxglove-port", f"{args.foxglove_port} is not a TCP port (0..65535)")
     if args.mission is not None:
-        from shared.messages import check_mission_id
+        from corobot.shared.messages import check_mission_id
         try:
             check_mission_id(args.mission)
         except ValueError as exc:
             raise ConfigError("--mission", str(exc)) from None
     folder = Path(args.folder)
     files, messages = load_mission(folder)
-    from shared.zenoh_config import CONNECT_TIMEOUT_S
+    from corobot.shared.zenoh_config import CONNECT_TIMEOUT_S
     connect_timeout_s = args.connect_timeout_s or CONNECT_TIMEOUT_S
     schedule = ReplaySchedule(messages, args.speed)
     span_s = schedule.offset_s(len(messages) - 1)

@@ -36,20 +36,20 @@ import threading
 import time
 from pathlib import Path
 
-from shared import auth, topics
-from shared.clock import Clock, ResumableClock
-from shared.codec import encode
-from shared.errors import ConfigError
-from shared.inbox import BoundedInbox
-from shared.keyfile import INSECURE_WARNING, describe, mission_key
-from shared.secure_port import Edge, RunState, SecurePort
-from shared.lifecycle import stop_on_signals
-from shared.logs import file_handler
-from shared.messages import Message
-from topside.config import StationConfig
-from topside.core import StationCore
-from topside.operators import Operator, build_operator
-from topside.store import Store
+from corobot.shared import auth, topics
+from corobot.shared.clock import Clock, ResumableClock
+from corobot.shared.codec import encode
+from corobot.shared.errors import ConfigError
+from corobot.shared.inbox import BoundedInbox
+from corobot.shared.keyfile import INSECURE_WARNING, describe, mission_key
+from corobot.shared.secure_port import Edge, RunState, SecurePort
+from corobot.shared.lifecycle import stop_on_signals
+from corobot.shared.logs import file_handler
+from corobot.shared.messages import Message
+from corobot.topside.config import StationConfig
+from corobot.topside.core import StationCore
+from corobot.topside.operators import Operator, build_operator
+from corobot.topside.store import Store
 
 __all__ = ["TopsideStation", "main", "open_session"]
 
@@ -59,7 +59,7 @@ log = logging.getLogger("topside")
 def open_session(listen=(), connect=(), *, stop: threading.Event | None = None, connect_timeout_s: float = 30.0):
     """A Zenoh session (shared.zenoh_config.open_session): FaultError naming the endpoint if it cannot open,
     shared.lifecycle.Stopped if ``stop`` is set while it still waits for the hub."""
-    from shared import zenoh_config
+    from corobot.shared import zenoh_config
 
     return zenoh_config.open_session(listen, connect, stop=stop, connect_timeout_s=connect_timeout_s,
                                      network="topside")
@@ -96,7 +96,7 @@ class TopsideStation:
             log.warning("%s", self.edge.problem())
         self.port: SecurePort | None = None
         self.callback_errors = 0
-        from shared.record import NullRecorder
+        from corobot.shared.record import NullRecorder
         self.recorder = NullRecorder()  # main() sets a MissionRecorder unless --no-record
 
     def setup(self, stop: threading.Event | None = None) -> None:
@@ -231,7 +231,7 @@ def main(config: StationConfig, clock: Clock | None = None, stop: threading.Even
     try:
         with stop_on_signals(stop) as stop:
             station = TopsideStation(config, clock, operator)
-            from shared.record import start_recording
+            from corobot.shared.record import start_recording
             with start_recording(record, config.data_dir, "topside", config.mission) as station.recorder:
                 try:
                     station.setup(stop)

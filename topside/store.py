@@ -45,9 +45,9 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from shared import jsonl
-from shared.codec import type_name
-from shared.messages import LabelRequest, Message
+from corobot.shared import jsonl
+from corobot.shared.codec import type_name
+from corobot.shared.messages import LabelRequest, Message
 
 __all__ = ["Store", "Loaded", "message_record", "request_from_record", "utc_now", "PLACEHOLDER_JPEG",
            "read_telemetry"]

@@ -113,10 +113,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
-from shared.errors import ConfigError, MapError
-from shared.messages import LabelRequest
-from topside.http_server import BoundedHTTPServer, ServerLimits
-from topside.mission_view import MissionView, explain_why
+from corobot.shared.errors import ConfigError, MapError
+from corobot.shared.messages import LabelRequest
+from corobot.topside.http_server import BoundedHTTPServer, ServerLimits
+from corobot.topside.mission_view import MissionView, explain_why
 
 __all__ = ["WebOperator", "STATIC_FILES", "DEFAULT_UNDO_GRACE_S", "read_token_file", "survey_area_of_world"]
 
@@ -147,7 +147,7 @@ def _utc_now() -> str:
 
 
 def _static(name: str) -> bytes:
-    return importlib.resources.files("topside").joinpath("static", name).read_bytes()
+    return importlib.resources.files("corobot.topside").joinpath("static", name).read_bytes()
 
 
 def survey_area_of_world(path: str | Path | None) -> dict[str, float] | None:
@@ -158,7 +158,7 @@ def survey_area_of_world(path: str | Path | None) -> dict[str, float] | None:
     """
     if not path:
         return None
-    from shared.world_file import read_world
+    from corobot.shared.world_file import read_world
     try:
         arrays = read_world(path)
     except MapError as exc:
@@ -292,7 +292,7 @@ class WebOperator:
         if self._restored:
             return
         self._restored = True
-        from topside.store import Store, read_telemetry
+        from corobot.topside.store import Store, read_telemetry
 
         try:  # a restarted station counts on from its record of visitors
             earlier = json.loads((self.data_dir / "console-visits.json").read_text())
@@ -446,7 +446,7 @@ class WebOperator:
     def observe(self, message: object, now: float) -> None:
         """What the station heard from the vehicle (Telemetry, MissionStatus, Heartbeat, Ack, LabelRequest,
         Refinement: applied, so its "more detail" is no longer outstanding)."""
-        from shared.messages import Refinement
+        from corobot.shared.messages import Refinement
         with self._lock:
             self._now = max(self._now, float(now))
             if isinstance(message, Refinement):
@@ -474,7 +474,7 @@ class WebOperator:
         return total, layers
 
     def _cost_json(self, image_id: int) -> dict[str, Any]:
-        from shared.imagelayers import MAX_LAYERS
+        from corobot.shared.imagelayers import MAX_LAYERS
         total, layers = self._layers(image_id)
         more = self.refinement_bytes if layers < MAX_LAYERS else 0
         airtime = more * 8.0 / self.link_up_bps if self.link_up_bps and more else None
@@ -485,7 +485,7 @@ class WebOperator:
 
     def more_detail(self, image_id: int) -> dict[str, Any]:
         """The page's "more detail": queue a DetailRequest for the image's next layer (see the module docstring)."""
-        from shared.imagelayers import MAX_LAYERS
+        from corobot.shared.imagelayers import MAX_LAYERS
         with self._lock:
             known = image_id in self._pending or image_id in self._held or image_id in self.view.images
             if not known:

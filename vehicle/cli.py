@@ -28,17 +28,17 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from shared.cli_support import add_mission_argument, add_signing_key_arguments, add_time_scale_argument, ensure_dir, positive_float, positive_int, signing_key_from_args
-from shared.errors import ConfigError
-from shared.lifecycle import Stopped, stop_on_signals
-from shared.logs import add_log_level_argument, setup_logging
-from shared.survey import SurveyArea, parse_area, parse_origin
-from shared.zenoh_config import CONNECT_TIMEOUT_S, add_connect_timeout_argument, add_zenoh_arguments
-from vehicle.mavlink_core import MavlinkConfig
-from vehicle.node import VehicleNodeConfig
-from vehicle.observation import OBSERVATION_MODES
-from vehicle.perception import PerceptionConfig
-from vehicle.spatial import SpatialConfig
+from corobot.shared.cli_support import add_mission_argument, add_signing_key_arguments, add_time_scale_argument, ensure_dir, positive_float, positive_int, signing_key_from_args
+from corobot.shared.errors import ConfigError
+from corobot.shared.lifecycle import Stopped, stop_on_signals
+from corobot.shared.logs import add_log_level_argument, setup_logging
+from corobot.shared.survey import SurveyArea, parse_area, parse_origin
+from corobot.shared.zenoh_config import CONNECT_TIMEOUT_S, add_connect_timeout_argument, add_zenoh_arguments
+from corobot.vehicle.mavlink_core import MavlinkConfig
+from corobot.vehicle.node import VehicleNodeConfig
+from corobot.vehicle.observation import OBSERVATION_MODES
+from corobot.vehicle.perception import PerceptionConfig
+from corobot.vehicle.spatial import SpatialConfig
 
 log = logging.getLogger("corobot.vehicle")
 
@@ -67,7 +67,7 @@ class VehicleProcessConfig:
     record: bool = True  # the mission record, <data>/mission[-N].mcap (shared/record.py)
 
     def validate(self) -> None:
-        from shared.config import positive
+        from corobot.shared.config import positive
         if self.observation not in OBSERVATION_MODES:
             raise ConfigError("observation", f"unknown mode {self.observation!r} "
                                              f"(known: {', '.join(OBSERVATION_MODES)})")
@@ -100,7 +100,7 @@ class VehicleProcessConfig:
         self.spatial.validate()
         positive("time_scale", self.time_scale)
         positive("camera_timeout_s", self.camera_timeout_s)
-        from shared.zenoh_config import check_connect_timeout
+        from corobot.shared.zenoh_config import check_connect_timeout
         check_connect_timeout(self.connect_timeout_s)
 
     def survey_area(self, shape: tuple[int, int] | None = None, cell_size_m: float | None = None) -> SurveyArea:
@@ -118,8 +118,8 @@ def prepare_observation(config: VehicleProcessConfig):
 
     ConfigError (one line naming the file or flag) for a bad file or a mismatch; nothing is written.
     """
-    from vehicle.observation import make_observation_model
-    from vehicle.prior import load_oracle_topic_map, load_prior_map
+    from corobot.vehicle.observation import make_observation_model
+    from corobot.vehicle.prior import load_oracle_topic_map, load_prior_map
     config.validate()
     if config.observation == "oracle":
         topic_z, c = load_oracle_topic_map(config.world)
@@ -253,7 +253,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace) -> VehicleProcessConfig:
-    from shared.config import build_config
+    from corobot.shared.config import build_config
     mission_mode = {}
     if args.mavlink_mode == "mission":
         # An uploaded mission takes a few round trips: upload one primitive's worth of plan (5 cells)
@@ -285,7 +285,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleProcessConfig:
     if getattr(args, "link_preset", None) and args.request_ack_timeout_s is None \
             and config.node.request_ack_timeout_s == next(f.default for f in dataclasses.fields(config.node)
                                                            if f.name == "request_ack_timeout_s"):  # nor the TOML
-        from link.presets import link_timing
+        from corobot.link.presets import link_timing
         node = dataclasses.replace(config.node,
                                    request_ack_timeout_s=link_timing(args.link_preset).request_ack_timeout_s)
         config = dataclasses.replace(config, node=node)
@@ -300,14 +300,14 @@ def with_tlog(mavlink: MavlinkConfig, data_dir: Path) -> MavlinkConfig:
 
 def main(config: VehicleProcessConfig, stop: threading.Event | None = None, prepared=None) -> int:
     """Run the vehicle node until stopped; ``prepared``: :func:`prepare_observation`'s result, if already made."""
-    from shared.clock import ResumableClock
-    from shared.zenoh_config import open_session
-    from vehicle.mavlink_adapter import MavlinkVehicle
-    from vehicle.node import VehicleNode
-    from vehicle.store import VehicleStore
-    from vehicle.zenoh_io import ZenohCamera, ZenohTransport
+    from corobot.shared.clock import ResumableClock
+    from corobot.shared.zenoh_config import open_session
+    from corobot.vehicle.mavlink_adapter import MavlinkVehicle
+    from corobot.vehicle.node import VehicleNode
+    from corobot.vehicle.store import VehicleStore
+    from corobot.vehicle.zenoh_io import ZenohCamera, ZenohTransport
 
-    from shared.keyfile import INSECURE_WARNING, describe, mission_key
+    from corobot.shared.keyfile import INSECURE_WARNING, describe, mission_key
 
     config.validate()
     key = mission_key(config.key_file, config.insecure)  # secure by default: no key, no --insecure -> ConfigError
@@ -322,7 +322,7 @@ def main(config: VehicleProcessConfig, stop: threading.Event | None = None, prep
     data_dir = Path(config.data_dir or f"vehicle-data/{config.node.mission_id}")
     stop = stop or threading.Event()
     # One mission time across restarts: resume from the saved clock, or from the latest stamp stored.
-    from vehicle.node import latest_stamp_s
+    from corobot.vehicle.node import latest_stamp_s
     clock = ResumableClock(data_dir / "clock.json", config.time_scale,
                            at_least_s=latest_stamp_s(VehicleStore(data_dir)))
     if clock.resumed:
@@ -377,8 +377,8 @@ def main(config: VehicleProcessConfig, stop: threading.Event | None = None, prep
 def _start_record(config: VehicleProcessConfig, data_dir: Path, session) -> contextlib.ExitStack:
     """The mission record (shared/record.py) with the relay's link statistics, until the stack closes;
     ``stack.recorder`` is a NullRecorder with --no-record."""
-    from shared import topics
-    from shared.record import start_recording
+    from corobot.shared import topics
+    from corobot.shared.record import start_recording
     stack = contextlib.ExitStack()
     recorder = stack.recorder = stack.enter_context(start_recording(config.record, data_dir, "vehicle",
                                                                     config.node.mission_id))
@@ -405,13 +405,13 @@ def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     config.validate()
     prepared = prepare_observation(config)  # a bad world or prior map file is reported before anything is written
-    from shared.keyfile import mission_key
+    from corobot.shared.keyfile import mission_key
     mission_key(config.key_file, config.insecure)  # so is a missing or bad mission key
     if not (config.listen or config.connect):  # before anything is written
         raise ConfigError("--listen", "give --listen ENDPOINT (the vehicle node is the vehicle network's hub, "
                                       "e.g. tcp/0.0.0.0:7447) or --connect ENDPOINT")
     data_dir = ensure_dir(config.data_dir or f"vehicle-data/{config.node.mission_id}", "--data")
-    from shared.record import claim_data_folder
+    from corobot.shared.record import claim_data_folder
     claim_data_folder(data_dir, config.node.mission_id, "--data")  # never resume another mission's data
     setup_logging(args.log_level, data_dir / "vehicle.log")
     with stop_on_signals() as stop:

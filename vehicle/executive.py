@@ -39,11 +39,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vehicle.exploration import optimistic_reward
-from vehicle.observation import ObservationModel
-from vehicle.planner import Planner, PlannerConfig, TrajectorySet
-from vehicle.reward import RewardModel, augment, sigmoid
-from vehicle.selectors import QueryContext, make_selector, query
+from corobot.vehicle.exploration import optimistic_reward
+from corobot.vehicle.observation import ObservationModel
+from corobot.vehicle.planner import Planner, PlannerConfig, TrajectorySet
+from corobot.vehicle.reward import RewardModel, augment, sigmoid
+from corobot.vehicle.selectors import QueryContext, make_selector, query
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -58,8 +58,8 @@ class ExecutiveConfig:
     seed: int = 0
 
     def validate(self) -> None:
-        from shared.config import positive
-        from shared.errors import ConfigError
+        from corobot.shared.config import positive
+        from corobot.shared.errors import ConfigError
         try:
             make_selector(self.selector)
         except ValueError as exc:

@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vehicle.reward import sigmoid
+from corobot.vehicle.reward import sigmoid
 
 
 def logit_sd(z: np.ndarray, concentration: np.ndarray, weights: np.ndarray) -> np.ndarray:

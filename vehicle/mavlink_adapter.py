@@ -45,15 +45,15 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from shared.clock import Clock, MonotonicClock  # noqa: E402
-from shared.errors import ConfigError, CorobotError, FaultError  # noqa: E402
-from shared.geodesy import EARTH_RADIUS_M  # noqa: E402,F401  (re-exported: the adapter's flat-earth sphere)
-from shared.lifecycle import Stopped  # noqa: E402
-from shared.mavlink_datagrams import receive_messages  # noqa: E402
-from shared.mavlink_signing import RateLimit, SignatureGuard, enable_signing, signing_key_bytes  # noqa: E402
-from vehicle.interface import VehicleState  # noqa: E402
-from vehicle.mavlink_core import POSITION_ONLY_MASK, RESULT_NAMES, MavlinkConfig, MavlinkCore  # noqa: E402,F401
-from vehicle.mavlink_mission import MissionTransfer  # noqa: E402
+from corobot.shared.clock import Clock, MonotonicClock  # noqa: E402
+from corobot.shared.errors import ConfigError, CorobotError, FaultError  # noqa: E402
+from corobot.shared.geodesy import EARTH_RADIUS_M  # noqa: E402,F401  (re-exported: the adapter's flat-earth sphere)
+from corobot.shared.lifecycle import Stopped  # noqa: E402
+from corobot.shared.mavlink_datagrams import receive_messages  # noqa: E402
+from corobot.shared.mavlink_signing import RateLimit, SignatureGuard, enable_signing, signing_key_bytes  # noqa: E402
+from corobot.vehicle.interface import VehicleState  # noqa: E402
+from corobot.vehicle.mavlink_core import POSITION_ONLY_MASK, RESULT_NAMES, MavlinkConfig, MavlinkCore  # noqa: E402,F401
+from corobot.vehicle.mavlink_mission import MissionTransfer  # noqa: E402
 
 log = logging.getLogger(__name__)
 

@@ -81,20 +81,20 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from shared import geodesy  # noqa: E402
-from shared.autopilot_modes import (  # noqa: E402
+from corobot.shared import geodesy  # noqa: E402
+from corobot.shared.autopilot_modes import (  # noqa: E402
     AUTOPILOT_CHOICES,
     FlightMode,
     ModeTable,
     UnsupportedAutopilot,
     enum_name,
 )
-from shared.autopilot_modes import mode_table as lookup_mode_table  # noqa: E402
-from shared.errors import ConfigError, CorobotError  # noqa: E402
-from vehicle.interface import VehicleState  # noqa: E402
-from vehicle.mavlink_mission import MissionClient, MissionTransfer  # noqa: E402
+from corobot.shared.autopilot_modes import mode_table as lookup_mode_table  # noqa: E402
+from corobot.shared.errors import ConfigError, CorobotError  # noqa: E402
+from corobot.vehicle.interface import VehicleState  # noqa: E402
+from corobot.vehicle.mavlink_mission import MissionClient, MissionTransfer  # noqa: E402
 
-log = logging.getLogger("vehicle.mavlink_adapter")  # one logger for the adapter, its core and mission client
+log = logging.getLogger("corobot.vehicle.mavlink_adapter")  # one logger for the adapter, its core and mission client
 
 RESULT_NAMES = {getattr(mavlink, n): n for n in dir(mavlink)
                 if n.startswith("MAV_RESULT_") and n != "MAV_RESULT_ENUM_END"}

@@ -38,7 +38,7 @@ from typing import Any, Callable, Literal
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-log = logging.getLogger("vehicle.mavlink_adapter")  # one logger for the adapter and its mission client
+log = logging.getLogger("corobot.vehicle.mavlink_adapter")  # one logger for the adapter and its mission client
 
 MISSION_RESULT_NAMES = {getattr(mavlink, n): n for n in dir(mavlink)
                         if n.startswith("MAV_MISSION_") and not n.startswith("MAV_MISSION_TYPE")}

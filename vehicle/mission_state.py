@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import enum
 
-from shared.messages import MissionState
+from corobot.shared.messages import MissionState
 
 __all__ = ["Event", "TRANSITIONS", "next_state", "is_final", "holds_on_entry"]
 

@@ -83,15 +83,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.messages import (Ack, CameraImage, CommandKind, DetailRequest, Heartbeat, Label, LabelRequest,
+from corobot.shared.messages import (Ack, CameraImage, CommandKind, DetailRequest, Heartbeat, Label, LabelRequest,
                              MissionState, MissionStatus, OperatorCommand, Refinement, Telemetry, ack_for)
-from shared.survey import SurveyArea
-from vehicle.camera.frames import StreamClock
-from vehicle.camera.pose import Pose, PoseHistory, PoseRefused, camera_point
-from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
-from vehicle.mission_state import TRANSITIONS, Event, holds_on_entry, is_final, next_state
-from vehicle.perception import ImageError
-from vehicle.thumbnail import fit_best_thumbnail, fit_refinement
+from corobot.shared.survey import SurveyArea
+from corobot.vehicle.camera.frames import StreamClock
+from corobot.vehicle.camera.pose import Pose, PoseHistory, PoseRefused, camera_point
+from corobot.vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
+from corobot.vehicle.mission_state import TRANSITIONS, Event, holds_on_entry, is_final, next_state
+from corobot.vehicle.perception import ImageError
+from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement
 
 log = logging.getLogger(__name__)
 
@@ -150,12 +150,12 @@ class VehicleNodeConfig:
     pose_max_lead_s: float = 0.5  # an image up to this much newer than the newest report is extrapolated
 
     def validate(self) -> None:
-        from shared.config import positive
-        from shared.messages import check_mission_id
+        from corobot.shared.config import positive
+        from corobot.shared.messages import check_mission_id
         try:
             check_mission_id(self.mission_id)
         except ValueError as exc:
-            from shared.errors import ConfigError
+            from corobot.shared.errors import ConfigError
             raise ConfigError("mission_id", str(exc)) from None
         for name in ("n_steps", "step_period_s", "thumbnail_bytes", "request_timeout_s", "request_ack_timeout_s",
                      "telemetry_period_s",
@@ -183,7 +183,7 @@ class VehicleNode:
                                                    request_timeout_s=config.request_timeout_s),
                                    observation_model)
         self.vehicle, self.camera, self.transport, self.store = vehicle, camera, transport, store
-        from shared.record import NullRecorder
+        from corobot.shared.record import NullRecorder
         self.recorder = recorder if recorder is not None else NullRecorder()
         self._refits_recorded = 0
         self.state = MissionState.IDLE
@@ -577,7 +577,7 @@ class VehicleNode:
     @property
     def _needs_images(self) -> bool:
         """False for the oracle, which ignores images (it replays observations without them)."""
-        from vehicle.observation import OracleObservationModel
+        from corobot.vehicle.observation import OracleObservationModel
         return not isinstance(self.observation_model, OracleObservationModel)
 
     # ----------------------------------------------------------- outbound

@@ -32,8 +32,8 @@ from typing import Protocol
 
 import numpy as np
 
-from vehicle.perception import ImageError, Perception, PerceptionConfig
-from vehicle.spatial import SpatialConfig, SpatialTopicModel
+from corobot.vehicle.perception import ImageError, Perception, PerceptionConfig
+from corobot.vehicle.spatial import SpatialConfig, SpatialTopicModel
 
 
 class ObservationModel(Protocol):
@@ -192,7 +192,7 @@ def make_observation_model(mode: str, shape: tuple[int, int], *, topic_z: np.nda
     ``learned+prior`` also needs ``prior_classes`` (nx, ny, C), a coarse survey already on this grid
     (:func:`vehicle.prior.load_prior_map`).
     """
-    from shared.errors import ConfigError
+    from corobot.shared.errors import ConfigError
     shape = (int(shape[0]), int(shape[1]))
     if mode not in STUDY_OBSERVATION_MODES:
         raise ConfigError("observation", f"unknown mode {mode!r} (known: {', '.join(STUDY_OBSERVATION_MODES)})")

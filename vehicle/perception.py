@@ -46,7 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.errors import ConfigError
+from corobot.shared.errors import ConfigError
 
 N_LBP = 10  # uniform LBP with 8 neighbours: 9 uniform codes + 1 for the rest
 N_FEATURES = 5 + N_LBP  # L*, a*, b*, spread of L*, gradient, LBP histogram
@@ -79,7 +79,7 @@ class PerceptionConfig:
     implementation: str = "compiled"  # or "reference": the plain numpy/scikit-image code, equal to round-off
 
     def validate(self) -> None:
-        from shared.config import positive
+        from corobot.shared.config import positive
         for name in ("n_topics", "canonical_px", "patch_px", "stride_px", "alpha", "temperature",
                      "refine_every", "refine_iter", "refine_patches", "count_cap", "max_images"):
             positive(name, getattr(self, name))
@@ -226,7 +226,7 @@ class PatchTopicModel:
         centres = self.centres_.copy()
         k = len(centres)
         if self.config.implementation == "compiled":
-            from vehicle.perception_kernel import lloyd
+            from corobot.vehicle.perception_kernel import lloyd
             centres, labels = lloyd(np.ascontiguousarray(sample, dtype=float), centres, self.config.refine_iter)
         else:
             for _ in range(self.config.refine_iter):
@@ -306,7 +306,7 @@ class Perception:
         c = self.config
         if c.implementation == "reference":
             return np.stack([self._describe(rgb) for rgb in stack])
-        from vehicle.perception_kernel import describe_batch
+        from corobot.vehicle.perception_kernel import describe_batch
         flat = self.flat_field.estimate() if c.flat_field else None
         return describe_batch(stack, flat, c.patch_px, c.stride_px, _SCALE)
 

@@ -48,7 +48,7 @@ import numpy as np
 def _kernel():
     """vehicle.planner_kernel, imported on the first plan: numba costs a second of CPU at import, which
     `corobot vehicle --help` and the other CLI modules must not pay."""
-    from vehicle import planner_kernel
+    from corobot.vehicle import planner_kernel
 
     return planner_kernel
 
@@ -67,17 +67,17 @@ class PlannerConfig:
     explore_sd: float = 0.0
 
     def validate(self) -> None:
-        from shared.config import positive
+        from corobot.shared.config import positive
         for name in ("n_primitives", "primitive_length", "n_sequences", "sequence_length"):
             positive(f"planner.{name}", getattr(self, name))
         if self.implementation not in ("fast", "reference"):
-            from shared.errors import ConfigError
+            from corobot.shared.errors import ConfigError
             raise ConfigError("planner.implementation", f"must be 'fast' or 'reference', got {self.implementation!r}")
         if not (self.explore_sd >= 0.0 and np.isfinite(self.explore_sd)):
-            from shared.errors import ConfigError
+            from corobot.shared.errors import ConfigError
             raise ConfigError("planner.explore_sd", f"must be a finite number >= 0, got {self.explore_sd}")
         if not 0.0 <= self.spread_deg <= 180.0:
-            from shared.errors import ConfigError
+            from corobot.shared.errors import ConfigError
             raise ConfigError("planner.spread_deg", f"must be in [0, 180], got {self.spread_deg}")
 
 

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from shared import world_file
-from shared.errors import ConfigError, MapError
+from corobot.shared import world_file
+from corobot.shared.errors import ConfigError, MapError
 
 
 def read_npz(path: str | Path, required: tuple[str, ...], what: str) -> dict[str, np.ndarray]:

@@ -36,10 +36,10 @@ from typing import Protocol
 
 import numpy as np
 
-from shared.messages import KNOWN_SELECTORS
-from vehicle.exploration import optimistic_reward
-from vehicle.planner import TrajectorySet
-from vehicle.reward import RewardModel, augment, binary_entropy, entropy_sums, expit_, sigmoid
+from corobot.shared.messages import KNOWN_SELECTORS
+from corobot.vehicle.exploration import optimistic_reward
+from corobot.vehicle.planner import TrajectorySet
+from corobot.vehicle.reward import RewardModel, augment, binary_entropy, entropy_sums, expit_, sigmoid
 
 
 @dataclass(frozen=True, slots=True, eq=False, kw_only=True)

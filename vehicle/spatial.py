@@ -46,7 +46,7 @@ class SpatialConfig:
     truncate: float = 3.0  # the kernel is cut at this many bandwidths
 
     def validate(self) -> None:
-        from shared.config import positive
+        from corobot.shared.config import positive
         for name in ("bandwidth_cells", "prior_strength", "class_shrinkage", "truncate"):
             positive(name, getattr(self, name))
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared import jsonl
+from corobot.shared import jsonl
 
 log = logging.getLogger(__name__)
 

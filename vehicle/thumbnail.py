@@ -232,7 +232,7 @@ def _highest_fitting(img: Image.Image, fmt: str, max_bytes: int) -> tuple[int, b
 
 
 def _rms(picture: np.ndarray, rgb: np.ndarray) -> float:
-    from shared.imagelayers import resize
+    from corobot.shared.imagelayers import resize
     up = resize(picture, rgb.shape[0], rgb.shape[1])
     return float(np.sqrt(np.mean((np.clip(up, 0, 255) - rgb.astype(np.float32)) ** 2)))
 
@@ -252,7 +252,7 @@ def fit_best_thumbnail(rgb: np.ndarray, *, max_bytes: int, min_side_px: int = 8,
 
     Falls back to :func:`fit_thumbnail` (the legacy JPEG walk, with its error) when no candidate fits.
     """
-    from shared.imagelayers import decode_image
+    from corobot.shared.imagelayers import decode_image
     rgb = _check(rgb, max_bytes)
     full = Image.fromarray(rgb, "RGB")
     best: Thumbnail | None = None
@@ -287,7 +287,7 @@ def fit_refinement(rgb: np.ndarray, sent: list[bytes] | tuple[bytes, ...], *, ma
     image's own, colour or grey residual, each format at its highest fitting quality; the one leaving the
     least RMS error wins. ValueError if ``sent`` does not decode or no candidate fits.
     """
-    from shared.imagelayers import apply_layer, compose, resize
+    from corobot.shared.imagelayers import apply_layer, compose, resize
     rgb = _check(rgb, max_bytes)
     picture = compose(sent[0], list(sent[1:]))
     full = Image.fromarray(rgb, "RGB")

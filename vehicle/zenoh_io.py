@@ -36,11 +36,11 @@ import threading
 import time
 from pathlib import Path
 
-from shared import auth, topics
-from shared.codec import decode, encode
-from shared.errors import DecodeError
-from shared.messages import CameraImage, Heartbeat
-from shared.secure_port import Edge, SecurePort
+from corobot.shared import auth, topics
+from corobot.shared.codec import decode, encode
+from corobot.shared.errors import DecodeError
+from corobot.shared.messages import CameraImage, Heartbeat
+from corobot.shared.secure_port import Edge, SecurePort
 
 log = logging.getLogger(__name__)
 

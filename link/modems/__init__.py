@@ -11,7 +11,7 @@ from __future__ import annotations
 import importlib
 from typing import Callable
 
-from link.modems.base import DriverOutput, ModemDriver
+from corobot.link.modems.base import DriverOutput, ModemDriver
 
 
 def _lazy(module: str, cls: str) -> Callable[..., ModemDriver]:
@@ -24,9 +24,9 @@ def _lazy(module: str, cls: str) -> Callable[..., ModemDriver]:
 
 
 DRIVERS: dict[str, Callable[..., ModemDriver]] = {
-    "micromodem": _lazy("link.modems.micromodem", "MicroModemDriver"),
-    "iridium": _lazy("link.modems.iridium", "IridiumDriver"),
-    "transparent": _lazy("link.modems.transparent", "TransparentDriver"),
+    "micromodem": _lazy("corobot.link.modems.micromodem", "MicroModemDriver"),
+    "iridium": _lazy("corobot.link.modems.iridium", "IridiumDriver"),
+    "transparent": _lazy("corobot.link.modems.transparent", "TransparentDriver"),
 }
 """Driver name -> constructor (keyword arguments are the driver's own)."""
 

@@ -52,9 +52,9 @@ import struct
 from collections import deque
 from dataclasses import dataclass
 
-from link.channel import ChannelConfig
-from link.modems.base import DriverOutput, ModemDriver
-from shared.errors import ConfigError
+from corobot.link.channel import ChannelConfig
+from corobot.link.modems.base import DriverOutput, ModemDriver
+from corobot.shared.errors import ConfigError
 
 MO_MAX_BYTES = 340
 """Largest mobile-originated message of a 9602/9603."""

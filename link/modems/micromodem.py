@@ -71,9 +71,9 @@ import binascii
 from collections import deque
 from dataclasses import dataclass, field
 
-from link.channel import ChannelConfig
-from link.modems.base import DriverOutput, ModemDriver
-from shared.errors import ConfigError
+from corobot.link.channel import ChannelConfig
+from corobot.link.modems.base import DriverOutput, ModemDriver
+from corobot.shared.errors import ConfigError
 
 FRAMES_PER_PACKET = (1, 3, 3, 2, 2, 8)
 """Frames per packet, by rate 0..5 (Goby MMDriver PACKET_FRAME_COUNT)."""

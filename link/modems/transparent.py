@@ -43,8 +43,8 @@ from __future__ import annotations
 
 import math
 
-from link.channel import ChannelConfig
-from link.modems.base import DriverOutput, ModemDriver
+from corobot.link.channel import ChannelConfig
+from corobot.link.modems.base import DriverOutput, ModemDriver
 
 
 class CobsError(ValueError):

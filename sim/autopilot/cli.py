@@ -33,16 +33,16 @@ import sys
 import tempfile
 from pathlib import Path
 
-from shared.cli_support import add_mission_argument, add_signing_key_arguments, add_time_scale_argument, signing_key_from_args
-from shared.config import build_config
-from shared.errors import ConfigError, CorobotError
-from shared.logs import add_log_level_argument, setup_logging
-from shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments
-from sim.autopilot.modes import FRAMES
-from sim.autopilot.params import PARAM_SPECS
-from sim.autopilot.server import SimServerConfig, main
-from sim.autopilot.kinematics import GeoOrigin
-from sim.world.camera_config import PRESETS, add_camera_arguments, camera_config
+from corobot.shared.cli_support import add_mission_argument, add_signing_key_arguments, add_time_scale_argument, signing_key_from_args
+from corobot.shared.config import build_config
+from corobot.shared.errors import ConfigError, CorobotError
+from corobot.shared.logs import add_log_level_argument, setup_logging
+from corobot.shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments
+from corobot.sim.autopilot.modes import FRAMES
+from corobot.sim.autopilot.params import PARAM_SPECS
+from corobot.sim.autopilot.server import SimServerConfig, main
+from corobot.sim.autopilot.kinematics import GeoOrigin
+from corobot.sim.world.camera_config import PRESETS, add_camera_arguments, camera_config
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +76,7 @@ def with_camera(config: SimServerConfig, args: argparse.Namespace) -> tuple[SimS
         if given:
             raise ConfigError(given[0], "sets the camera, which needs --world")
         return config, None
-    from sim.world.world_file import resolve_world, save_world
+    from corobot.sim.world.world_file import resolve_world, save_world
     is_file = config.world.strip().lower().endswith(".npz") and not config.world.strip().lower().startswith("file:")
     if is_file and all(v is None for v in flags.values()):
         return config, None  # the world file's own camera

@@ -27,11 +27,11 @@ from typing import TYPE_CHECKING, Any, Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim.autopilot.streams import autopilot_version, statustext
-from sim.autopilot.kinematics import Target
+from corobot.sim.autopilot.streams import autopilot_version, statustext
+from corobot.sim.autopilot.kinematics import Target
 
 if TYPE_CHECKING:
-    from sim.autopilot.core import AutopilotCore
+    from corobot.sim.autopilot.core import AutopilotCore
 
 log = logging.getLogger(__name__)
 

@@ -58,13 +58,13 @@ from typing import Any, Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from shared.errors import ConfigError
-from sim.autopilot import commands, ftp
-from sim.autopilot.guided import global_int_position, guided_target, is_velocity_target, local_ned_position
-from sim.autopilot.missions import DO_COMMANDS, LOCAL_FRAMES, MISSION, MissionItem, MissionProtocol
-from sim.autopilot.modes import FRAME_BY_NAME, FRAMES, Role
-from sim.autopilot.params import ParamStore
-from sim.autopilot.streams import (
+from corobot.shared.errors import ConfigError
+from corobot.sim.autopilot import commands, ftp
+from corobot.sim.autopilot.guided import global_int_position, guided_target, is_velocity_target, local_ned_position
+from corobot.sim.autopilot.missions import DO_COMMANDS, LOCAL_FRAMES, MISSION, MissionItem, MissionProtocol
+from corobot.sim.autopilot.modes import FRAME_BY_NAME, FRAMES, Role
+from corobot.sim.autopilot.params import ParamStore
+from corobot.sim.autopilot.streams import (
     DEFAULT_RATES_HZ,
     MSG,
     ProtocolVersionMessage,
@@ -73,7 +73,7 @@ from sim.autopilot.streams import (
     statustext,
     vehicle_message,
 )
-from sim.autopilot.kinematics import BatteryModel, GeoOrigin, KinematicLimits, KinematicState, KinematicVehicle, Target, wrap_pi
+from corobot.sim.autopilot.kinematics import BatteryModel, GeoOrigin, KinematicLimits, KinematicState, KinematicVehicle, Target, wrap_pi
 
 log = logging.getLogger(__name__)
 

@@ -27,7 +27,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim.autopilot.kinematics import GeoOrigin, KinematicState, Target, wrap_pi
+from corobot.sim.autopilot.kinematics import GeoOrigin, KinematicState, Target, wrap_pi
 
 log = logging.getLogger(__name__)
 

@@ -44,9 +44,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from shared import geodesy
-from shared.errors import ConfigError
-from shared.geodesy import EARTH_RADIUS_M
+from corobot.shared import geodesy
+from corobot.shared.errors import ConfigError
+from corobot.shared.geodesy import EARTH_RADIUS_M
 
 
 def wrap_pi(angle_rad: float) -> float:

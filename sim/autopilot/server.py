@@ -58,15 +58,15 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 
-from shared.clock import Clock, ScaledClock, load_json_state, save_json_atomic  # noqa: E402
-from shared.errors import ConfigError, CorobotError  # noqa: E402
-from shared.lifecycle import stop_on_signals  # noqa: E402
-from shared.mavlink_datagrams import receive_messages  # noqa: E402
-from shared.mavlink_signing import enable_signing, guard_of, signing_key_bytes  # noqa: E402
-from shared.topics import validate_mission_id  # noqa: E402
-from shared.zenoh_config import check_endpoint  # noqa: E402
-from sim.autopilot.core import AutopilotConfig, AutopilotCore, SimState  # noqa: E402
-from sim.autopilot.params import ParamStore  # noqa: E402
+from corobot.shared.clock import Clock, ScaledClock, load_json_state, save_json_atomic  # noqa: E402
+from corobot.shared.errors import ConfigError, CorobotError  # noqa: E402
+from corobot.shared.lifecycle import stop_on_signals  # noqa: E402
+from corobot.shared.mavlink_datagrams import receive_messages  # noqa: E402
+from corobot.shared.mavlink_signing import enable_signing, guard_of, signing_key_bytes  # noqa: E402
+from corobot.shared.topics import validate_mission_id  # noqa: E402
+from corobot.shared.zenoh_config import check_endpoint  # noqa: E402
+from corobot.sim.autopilot.core import AutopilotConfig, AutopilotCore, SimState  # noqa: E402
+from corobot.sim.autopilot.params import ParamStore  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -153,7 +153,7 @@ class SimServerConfig:
             check_endpoint(ep, "zenoh_listen")
         for ep in self.zenoh_connect:
             check_endpoint(ep, "zenoh_connect")
-        from shared.zenoh_config import check_connect_timeout
+        from corobot.shared.zenoh_config import check_connect_timeout
         check_connect_timeout(self.zenoh_connect_timeout_s, "zenoh_connect_timeout_s")
 
 
@@ -360,7 +360,7 @@ class SimProcess:
         config = self.config
         try:
             if config.world is not None:
-                from sim.world.world_file import resolve_world, save_world
+                from corobot.sim.world.world_file import resolve_world, save_world
                 self.world_file = wf = resolve_world(config.world, cell_size_m=config.cell_size_m,
                                                      camera_seed=config.camera_seed)
                 if config.save_world:
@@ -374,7 +374,7 @@ class SimProcess:
                     north, east = wf.centre_ned()
                     config = replace(config, autopilot=replace(config.autopilot, start_north_m=north,
                                                                start_east_m=east))
-                from sim.world.camera_node import CameraNode
+                from corobot.sim.world.camera_node import CameraNode
                 if config.camera_px > DECODE_SAFE_PX:
                     log.warning("--camera-px %d: images of %d bytes exceed shared.codec.decode's default "
                                 "max_bytes; readers must pass max_bytes (or use <= %d px)",
@@ -389,13 +389,13 @@ class SimProcess:
                          r["mode_name"], ", armed" if r["armed"] else "", self.server.state_path)
             self.server.setup()
             if self.camera is not None and config.camera_folder:  # a stills camera: `corobot camera folder:`
-                from sim.world.stills import StillsWriter
+                from corobot.sim.world.stills import StillsWriter
                 self.camera.on_state(self.server.core.sim_state(self.server.clock.now()))
                 self.stills = StillsWriter(self.camera, config.camera_folder, clock=self.server.clock,
                                            every_s=config.camera_every_s)
                 self.stills.start()
             elif self.camera is not None:
-                from shared.zenoh_config import open_session
+                from corobot.shared.zenoh_config import open_session
                 # FaultError naming the endpoint (port taken, hub unreachable); Stopped on SIGINT while waiting
                 self.session = open_session(config.zenoh_listen, config.zenoh_connect, stop=stop,
                                             connect_timeout_s=config.zenoh_connect_timeout_s, network="vehicle")

@@ -38,7 +38,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim.autopilot.kinematics import GeoOrigin, KinematicVehicle
+from corobot.sim.autopilot.kinematics import GeoOrigin, KinematicVehicle
 
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0, FIRMWARE_VERSION_TYPE_OFFICIAL
 

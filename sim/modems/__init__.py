@@ -12,7 +12,7 @@ from __future__ import annotations
 import importlib
 from typing import Callable
 
-from sim.modems.base import EmulatorOutput, ModemEmulator
+from corobot.sim.modems.base import EmulatorOutput, ModemEmulator
 
 
 def _lazy(module: str, cls: str) -> Callable[..., ModemEmulator]:
@@ -25,9 +25,9 @@ def _lazy(module: str, cls: str) -> Callable[..., ModemEmulator]:
 
 
 EMULATORS: dict[str, Callable[..., ModemEmulator]] = {
-    "micromodem": _lazy("sim.modems.micromodem", "MicroModemEmulator"),
-    "iridium": _lazy("sim.modems.iridium", "IridiumEmulator"),
-    "transparent": _lazy("sim.modems.transparent", "TransparentEmulator"),
+    "micromodem": _lazy("corobot.sim.modems.micromodem", "MicroModemEmulator"),
+    "iridium": _lazy("corobot.sim.modems.iridium", "IridiumEmulator"),
+    "transparent": _lazy("corobot.sim.modems.transparent", "TransparentEmulator"),
 }
 """Emulator name -> constructor (keyword arguments are the emulator's own)."""
 

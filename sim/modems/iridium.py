@@ -52,10 +52,10 @@ import itertools
 import random
 from collections import deque
 
-from link.channel import ChannelConfig
-from link.modems.iridium import MO_MAX_BYTES, MT_MAX_BYTES, sbd_checksum
-from link.presets import PRESETS
-from sim.modems.base import EmulatorOutput, ModemEmulator
+from corobot.link.channel import ChannelConfig
+from corobot.link.modems.iridium import MO_MAX_BYTES, MT_MAX_BYTES, sbd_checksum
+from corobot.link.presets import PRESETS
+from corobot.sim.modems.base import EmulatorOutput, ModemEmulator
 
 MAX_COMMAND_BYTES = 128
 

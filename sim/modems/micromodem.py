@@ -50,10 +50,10 @@ import itertools
 
 from collections import deque
 
-from link.channel import ChannelConfig
-from link.modems.micromodem import (FRAME_BYTES, FRAMES_PER_PACKET, MAX_ADDRESS, PEER_ADDRESSES, LineBuffer,
+from corobot.link.channel import ChannelConfig
+from corobot.link.modems.micromodem import (FRAME_BYTES, FRAMES_PER_PACKET, MAX_ADDRESS, PEER_ADDRESSES, LineBuffer,
                                     NMEAError, as_int, decode_hex, hhmmss, nmea_sentence, parse_nmea)
-from sim.modems.base import EmulatorOutput, ModemEmulator
+from corobot.sim.modems.base import EmulatorOutput, ModemEmulator
 
 
 class MicroModemEmulator(ModemEmulator):

@@ -17,9 +17,9 @@ chunk that is not COBS (``bad_packets``), a frame above ``frame_bytes``
 
 from __future__ import annotations
 
-from link.channel import ChannelConfig
-from link.modems.transparent import CobsReader, cobs_encode
-from sim.modems.base import EmulatorOutput, ModemEmulator
+from corobot.link.channel import ChannelConfig
+from corobot.link.modems.transparent import CobsReader, cobs_encode
+from corobot.sim.modems.base import EmulatorOutput, ModemEmulator
 
 
 class TransparentEmulator(ModemEmulator):

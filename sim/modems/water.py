@@ -55,9 +55,9 @@ from typing import Any
 
 import numpy as np
 
-from link.channel import ChannelConfig, Link
-from link.simulator import SIDES, TOPSIDE, VEHICLE
-from sim.modems.base import EmulatorOutput, ModemEmulator
+from corobot.link.channel import ChannelConfig, Link
+from corobot.link.simulator import SIDES, TOPSIDE, VEHICLE
+from corobot.sim.modems.base import EmulatorOutput, ModemEmulator
 
 log = logging.getLogger("corobot.modem_water")
 
@@ -179,7 +179,7 @@ class WaterShell:
     """
 
     def __init__(self, water: Water, clock: Any = None, *, max_backlog_bytes: int = 1 << 16) -> None:
-        from shared.clock import MonotonicClock
+        from corobot.shared.clock import MonotonicClock
         self.water = water
         self.clock = clock if clock is not None else MonotonicClock()
         self.max_backlog_bytes = max_backlog_bytes
@@ -277,8 +277,8 @@ class WaterShell:
 def build_water(driver: str, up: ChannelConfig, down: ChannelConfig, *, seed: int | None = None,
                 start_s: float = 0.0) -> Water:
     """A :class:`Water` with two ``driver`` emulators (ConfigError if there is no such emulator)."""
-    from shared.errors import ConfigError
-    from sim.modems import EMULATORS
+    from corobot.shared.errors import ConfigError
+    from corobot.sim.modems import EMULATORS
     if driver not in EMULATORS:
         raise ConfigError("--driver", f"unknown modem {driver!r} (known: {', '.join(EMULATORS)})")
     emulators = {}
@@ -304,8 +304,8 @@ class SimulatedSplitLink:
 
     def __init__(self, driver: str, up: ChannelConfig, down: ChannelConfig, *, mission_id: str = "demo",
                  seed: int | None = None, start_s: float = 0.0, on_delivery=None, queues=None) -> None:
-        from link.modems import DRIVERS
-        from link.split_core import SplitCore
+        from corobot.link.modems import DRIVERS
+        from corobot.link.split_core import SplitCore
         self.water = build_water(driver, up, down, seed=seed, start_s=start_s)
         self.cores = {}
         for side in SIDES:
@@ -345,7 +345,7 @@ class SimulatedSplitLink:
             self._route(side, self.cores[side].feed(data, self.now))
 
     def _route(self, side: str, outputs: list) -> None:
-        from link.split_core import Delivery, PortWrite
+        from corobot.link.split_core import Delivery, PortWrite
         for o in outputs:
             self.outputs[side].append(o)
             if isinstance(o, PortWrite):
@@ -360,9 +360,9 @@ class SimulatedSplitLink:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from link.presets import PRESETS
-    from shared.logs import add_log_level_argument
-    from sim.modems import EMULATORS
+    from corobot.link.presets import PRESETS
+    from corobot.shared.logs import add_log_level_argument
+    from corobot.sim.modems import EMULATORS
     parser.description = (
         "Emulate two modems joined by water, for rehearsing the split link without hardware. Makes two "
         "serial devices (pseudo-terminals), one per side, prints their paths, and carries what one side's "
@@ -383,9 +383,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from link.presets import preset
-    from shared.lifecycle import stop_on_signals
-    from shared.logs import setup_logging
+    from corobot.link.presets import preset
+    from corobot.shared.lifecycle import stop_on_signals
+    from corobot.shared.logs import setup_logging
     setup_logging(args.log_level)
     overrides = {k: v for k, v in (("loss_probability", args.loss), ("range_m", args.range_m)) if v is not None}
     up, down = preset(args.preset, **overrides)

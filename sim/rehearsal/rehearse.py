@@ -44,7 +44,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from shared.cli_support import add_mission_argument, add_time_scale_argument, ensure_dir, positive_float, positive_int
+from corobot.shared.cli_support import add_mission_argument, add_time_scale_argument, ensure_dir, positive_float, positive_int
 
 # Each side's hub (it listens) starts first; the simulator last, because the vehicle's mission
 # starts once it hears the autopilot, and by then the relay should be carrying its messages.
@@ -97,7 +97,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--blackout", action="append", default=[], type=_blackout, metavar="START:END",
                    help="the link relay's --blackout: no link in [START, END) mission seconds (repeatable)")
     p.add_argument("--selector", default="regret", help="query selector: random, uniform, entropy, infogain, regret")
-    from vehicle.observation import OBSERVATION_MODES
+    from corobot.vehicle.observation import OBSERVATION_MODES
     p.add_argument("--observation", default="learned", choices=OBSERVATION_MODES,
                    help="what the vehicle sees with: 'learned' (its own camera images; it is given only the "
                         "survey area, no world file), 'learned+prior' (also a coarse prior survey map, "
@@ -129,7 +129,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="no mission key: vehicle and topside exchange unauthenticated messages (by default a new "
                         "key per mission, mission.key, authenticates every label, command and label request)")
     camera = p.add_argument_group("camera (passed to the simulator; a rehearsal looks like the sea floor)")
-    from sim.world.camera_config import add_camera_arguments
+    from corobot.sim.world.camera_config import add_camera_arguments
     add_camera_arguments(camera)
     camera.set_defaults(camera="underwater")
     camera.add_argument("--camera-source", choices=("sim", "folder"), default="sim",
@@ -172,8 +172,8 @@ def _port(text: str) -> int:
 
 def _blackout(text: str) -> str:
     """argparse type: checked as the relay checks it (finite, 0 <= START < END); passed on as written."""
-    from link.relay_config import parse_blackout
-    from shared.errors import ConfigError
+    from corobot.link.relay_config import parse_blackout
+    from corobot.shared.errors import ConfigError
     try:
         start, end = parse_blackout(text)
     except ConfigError as exc:
@@ -183,7 +183,7 @@ def _blackout(text: str) -> str:
 
 def check_operator(text: str) -> tuple[str, ...]:
     """The topside's operator kinds in ``text`` (``noisy+slow``); ConfigError listing the valid names."""
-    from topside.operators import parse_operator_kinds
+    from corobot.topside.operators import parse_operator_kinds
     return parse_operator_kinds(text)
 
 
@@ -246,7 +246,7 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
     mavlink_port = free_port(socket.SOCK_DGRAM)
     k = str(args.time_scale)
     m = args.mission
-    from sim.study.link_channel import nominal_period_steps
+    from corobot.sim.study.link_channel import nominal_period_steps
     round_trip_s = nominal_period_steps(args.preset, step_s=1.0)  # idle request -> label, mission seconds
     ack_timeout_s = max(30.0, 3 * round_trip_s)
     argvs = {
@@ -316,7 +316,7 @@ def vehicle_record_flags(args: argparse.Namespace, out: Path) -> list[str]:
 
 
 def _vehicle_takes(flag: str) -> bool:
-    from vehicle.cli import add_arguments as vehicle_arguments
+    from corobot.vehicle.cli import add_arguments as vehicle_arguments
     parser = argparse.ArgumentParser(add_help=False)
     vehicle_arguments(parser)
     return flag in parser._option_string_actions
@@ -330,7 +330,7 @@ def add_security(args: argparse.Namespace, out: Path, argvs: dict[str, list[str]
     0600) to the simulator and the vehicle as ``--signing-key-file`` unless ``args.no_signing``: no secret
     on any command line (``/proc/PID/cmdline``) nor in commands.txt.
     """
-    from shared.keyfile import write_key_file
+    from corobot.shared.keyfile import write_key_file
     shown = {name: list(argv) for name, argv in argvs.items()}
     if args.insecure:
         for name in ("vehicle", "topside"):
@@ -358,7 +358,7 @@ def vehicle_observation_args(args: argparse.Namespace, out: Path, world: Path) -
     """The vehicle's --observation flags: the oracle gets the world file, the learned modes only the area."""
     if args.observation == "oracle":
         return ["--observation", "oracle", "--world", str(world)]
-    from shared.world_file import read_world
+    from corobot.shared.world_file import read_world
     arrays = read_world(world)
     (nx, ny), cell_size_m = arrays.shape, arrays.cell_size_m
     argv = ["--observation", args.observation, "--area", f"{nx}x{ny}", "--cell-size-m", repr(float(cell_size_m))]
@@ -371,8 +371,8 @@ def write_prior_map(args: argparse.Namespace, out: Path, world: Path) -> Path | 
     """learned+prior: the coarse survey of the world (``--prior-factor`` cells a block) as out/prior-map.npz."""
     if args.observation != "learned+prior":
         return None
-    from shared.world_file import read_world
-    from sim.world.prior_map import coarse_survey, save_prior_map
+    from corobot.shared.world_file import read_world
+    from corobot.sim.world.prior_map import coarse_survey, save_prior_map
     arrays = read_world(world)
     (nx, ny), c = arrays.shape, arrays.cell_size_m
     return save_prior_map(out / "prior-map.npz", coarse_survey(arrays.topic_z, args.prior_factor),
@@ -383,9 +383,9 @@ def write_operator_examples(args: argparse.Namespace, out: Path, wf) -> Path:
     """``--operator image``: out/examples.npz, full-resolution images of each texture through the rehearsal's
     own camera (sim/world/examples.py; the judge never sees the world's maps), the interest profile as its taste."""
     import dataclasses
-    from sim.autopilot.server import SimServerConfig
-    from sim.world.camera_config import camera_config
-    from sim.world.examples import write_examples
+    from corobot.sim.autopilot.server import SimServerConfig
+    from corobot.sim.world.camera_config import camera_config
+    from corobot.sim.world.examples import write_examples
     cam = camera_config(wf.camera, camera=getattr(args, "camera", None) or "underwater",
                         water=getattr(args, "water", None), altitude_m=getattr(args, "altitude_m", None))
     px = next(f.default for f in dataclasses.fields(SimServerConfig) if f.name == "camera_px")
@@ -436,10 +436,10 @@ class Monitor:
                  vehicle_run: Path | None = None) -> None:
         """``vehicle_run``: the vehicle's ``run.json`` (default: ``vehicle/run.json`` beside ``key``), for the
         run binding of what it seals (shared/secure_port.py)."""
-        from shared import auth, topics
-        from shared.keyfile import load_key_file
-        from shared.codec import decode
-        from shared.zenoh_config import open_session
+        from corobot.shared import auth, topics
+        from corobot.shared.keyfile import load_key_file
+        from corobot.shared.codec import decode
+        from corobot.shared.zenoh_config import open_session
         self.progress = MissionProgress()
         self._decode = decode
         self._auth = auth
@@ -476,7 +476,7 @@ class Monitor:
             return auth.open_(self._key, data, allowed={auth.Sender.VEHICLE}, bound=auth.binding(auth.NO_ID, nonce)).payload
         if self._bound is None and time.monotonic() - self._bound_read_s > 1.0:
             self._bound_read_s = time.monotonic()
-            from shared.secure_port import RunState
+            from corobot.shared.secure_port import RunState
             st = RunState.load(self._run_file)
             if st.run and st.nonce:
                 self._bound = auth.binding(st.run, st.nonce)
@@ -515,7 +515,7 @@ def stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 15.0) -> dic
 def prepare_mission(args: argparse.Namespace, out: Path):
     """(world file, the four command lines): the mission folder written -- world, prior map, keys,
     commands.txt -- as ``rehearse`` and the fault harness (tests/harness/faults.py) both need it."""
-    from sim.world.world_file import resolve_world, save_world
+    from corobot.sim.world.world_file import resolve_world, save_world
     wf = resolve_world(args.world, cell_size_m=None if args.world.endswith(".npz") else args.cell_size_m)
     world = save_world(out / "world.npz", wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed,
                        name=wf.name)
@@ -530,12 +530,12 @@ def prepare_mission(args: argparse.Namespace, out: Path):
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.rehearsal.report import summarise, write_report
-    from shared.errors import ConfigError
-    from shared.lifecycle import Stopped
-    from shared.logs import setup_logging
+    from corobot.sim.rehearsal.report import summarise, write_report
+    from corobot.shared.errors import ConfigError
+    from corobot.shared.lifecycle import Stopped
+    from corobot.shared.logs import setup_logging
 
-    from vehicle.executive import ExecutiveConfig
+    from corobot.vehicle.executive import ExecutiveConfig
     setup_logging("WARNING")
     ExecutiveConfig(selector=args.selector).validate()  # fail before starting anything
     operator_kinds = check_operator(args.operator)  # so does an unknown operator (one line naming the valid ones)
@@ -545,7 +545,7 @@ def run(args: argparse.Namespace) -> int:
                                       "commands.txt yourself")
     if args.config is not None and not args.config.is_file():
         raise ConfigError("config", f"{args.config} is not a file")
-    from link.presets import PRESETS
+    from corobot.link.presets import PRESETS
     if args.preset not in PRESETS:  # and an unknown link preset
         raise ConfigError("preset", f"unknown preset {args.preset!r} (known: {', '.join(PRESETS)})")
     out = args.out or Path("runs") / f"rehearsal-{datetime.now():%Y%m%d-%H%M%S}"

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vehicle.store import read_jsonl
+from corobot.vehicle.store import read_jsonl
 
 
 def _link_stats(out: Path) -> dict:
@@ -91,7 +91,7 @@ def summarise(out: Path, exit_codes: dict[str, int]) -> dict:
 def queue_losses(d: dict) -> tuple[dict[str, int], dict[str, int]]:
     """(superseded per class, lost per reason) of one direction's ``expired_by_class``: an overflow of a
     newest-first queue is a message replaced by a newer one of its kind; anything else is lost."""
-    from link.presets import DEFAULT_QUEUES
+    from corobot.link.presets import DEFAULT_QUEUES
     superseded: dict[str, int] = {}
     lost: dict[str, int] = {}
     for cls, reasons in d.get("expired_by_class", {}).items():

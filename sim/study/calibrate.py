@@ -58,9 +58,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping
 
-from shared import jsonl
-from shared.errors import ConfigError
-from sim.study.experiment import StudyConfig, run_unit
+from corobot.shared import jsonl
+from corobot.shared.errors import ConfigError
+from corobot.sim.study.experiment import StudyConfig, run_unit
 
 PAPER_GAINS = (2.30, 0.297)  # reward over the lawnmower at the highest and the lowest bandwidth
 SELECTOR = "regret"  # the paper's: at the low period, where labels arrive, the selector matters (docstring)
@@ -106,7 +106,7 @@ class CalibrationConfig:
         (:class:`sim.study.experiment.StudyConfig`) at which MIN_LABELS labels arrive in ``n_steps``."""
         if self.low_period is not None:
             return float(self.low_period)
-        from sim.study.rollout import longest_labelled_period
+        from corobot.sim.study.rollout import longest_labelled_period
         found = longest_labelled_period(StudyConfig().periods, self.n_steps, MIN_LABELS)
         if found is None:
             raise ConfigError("n_steps", f"in {self.n_steps} steps fewer than {MIN_LABELS} labels arrive at every "
@@ -114,7 +114,7 @@ class CalibrationConfig:
         return found
 
     def validate(self) -> None:
-        from sim.study.rollout import labels_arriving
+        from corobot.sim.study.rollout import labels_arriving
         for name in ("interests", "regions", "smoothing"):
             if not getattr(self, name):
                 raise ConfigError(name, "give at least one value")
@@ -170,7 +170,7 @@ def ratio_gain(adaptive: Mapping[int, float], lawnmower: Mapping[int, float]) ->
     (Cochran, *Sampling Techniques*, 6.9): the map-to-map spread of A and L cancels where they move
     together. CI half-width ``t(0.975, M-1) SE``.
     """
-    from sim.study.summary import t_quantile
+    from corobot.sim.study.summary import t_quantile
     maps = sorted(set(adaptive) & set(lawnmower))
     m = len(maps)
     if m == 0:
@@ -206,7 +206,7 @@ def _per_map(records: Iterable[dict], kind: str, period: float | None = None) ->
 
 def table(config: CalibrationConfig, records: list[dict]) -> list[dict]:
     """One row per regime of the grid: lawnmower rate, both gains with CIs, distance to the paper."""
-    from sim.study.summary import clustered
+    from corobot.sim.study.summary import clustered
     by_regime: dict[str, list[dict]] = {}
     for r in records:
         by_regime.setdefault(r.get("regime"), []).append(r)
@@ -286,7 +286,7 @@ def run_calibration(config: CalibrationConfig, out: str | Path, *, workers: int 
     """Run (or resume) the grid into ``out``; returns the table (see :func:`table`)."""
     from tqdm import tqdm
 
-    from sim.study.executors import unit_results
+    from corobot.sim.study.executors import unit_results
     config.validate()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -379,7 +379,7 @@ def write_outputs(out: Path, config: CalibrationConfig, rows: list[dict]) -> lis
     paths[1].write_text(json.dumps(dict(protocol=_protocol(config), paper_gains=PAPER_GAINS, selector=SELECTOR,
                                         nearest=None if best is None else best["regime"],
                                         verdict=verdict_text(config, rows), rows=clean), indent=2) + "\n")
-    from sim.study.plots import _save
+    from corobot.sim.study.plots import _save
     paths.append(_save(fig_surface(config, rows), out / "calibration_surface.png"))
     paths.append(_save(fig_gains(config, rows), out / "calibration_gains.png"))
     return paths
@@ -391,7 +391,7 @@ def fig_surface(config: CalibrationConfig, rows: list[dict]):
     """Gain heat maps: rows = the two periods, columns = smoothing; cells = interest prior x regions."""
     import numpy as np
 
-    from sim.study.plots import plt
+    from corobot.sim.study.plots import plt
     interests = [str(c) for c in dict.fromkeys(r["interest"] for r in rows)]
     regions = sorted({r["n_regions"] for r in rows})
     smooth = sorted({r["smoothing_cells"] for r in rows})
@@ -430,7 +430,7 @@ def fig_surface(config: CalibrationConfig, rows: list[dict]):
 
 def fig_gains(config: CalibrationConfig, rows: list[dict]):
     """Each regime's (gain at high bandwidth, gain at low bandwidth) with 95% CIs, beside the paper's point."""
-    from sim.study.plots import plt
+    from corobot.sim.study.plots import plt
     fig, ax = plt.subplots(figsize=(8.5, 6.2), layout="constrained")
     interests = list(dict.fromkeys(r["interest"] for r in rows))
     regions = sorted({r["n_regions"] for r in rows})
@@ -473,8 +473,8 @@ def fig_gains(config: CalibrationConfig, rows: list[dict]):
 # ---------------------------------------------------------------- `corobot calibrate`
 
 def add_arguments(p) -> None:
-    from shared.cli_support import comma_list, positive_float, positive_int
-    from sim.world.maps import PRIOR_HELP
+    from corobot.shared.cli_support import comma_list, positive_float, positive_int
+    from corobot.sim.world.maps import PRIOR_HELP
     d = CalibrationConfig()
     p.add_argument("--out", type=Path, default=Path("results/calibration"),
                    help="output folder (results, table, figures); rerunning resumes (default: results/calibration)")
@@ -516,8 +516,8 @@ def config_from_args(args) -> CalibrationConfig:
 
 
 def run(args) -> int:
-    from shared.cli_support import ensure_dir
-    from shared.logs import setup_logging
+    from corobot.shared.cli_support import ensure_dir
+    from corobot.shared.logs import setup_logging
     setup_logging("WARNING")
     config = config_from_args(args)
     out = ensure_dir(args.out, "--out")

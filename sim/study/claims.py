@@ -54,8 +54,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
-from sim.study import summary as S
-from sim.study.calibrate import ratio_gain
+from corobot.sim.study import summary as S
+from corobot.sim.study.calibrate import ratio_gain
 
 ALPHA = 0.05
 NEXT_BEST_GAIN = 0.17
@@ -234,7 +234,7 @@ def low_bandwidth_period(records: list[dict], experiment: str, n_steps: int | No
     ``n_labels`` (older studies) are judged by :func:`sim.study.rollout.labels_arriving` with ``n_steps``
     (None: the study default, 300).
     """
-    from sim.study.rollout import labels_arriving
+    from corobot.sim.study.rollout import labels_arriving
     steps = 300 if n_steps is None else int(n_steps)
     ok = []
     for period in S.periods_in(records, experiment):
@@ -310,8 +310,8 @@ def evaluate(records: list[dict], experiment: str, n_steps: int | None = None) -
 
 def claims_markdown(records: list[dict], protocol: Mapping, experiments: Iterable[str]) -> tuple[str, dict]:
     """(claims.md text, the same as a JSON-able dict)."""
-    from sim.study.experiment import regime_text
-    from sim.study.observation_summary import is_learned, loss_split, loss_split_text, modes_in, only
+    from corobot.sim.study.experiment import regime_text
+    from corobot.sim.study.observation_summary import is_learned, loss_split, loss_split_text, modes_in, only
     lines = ["# The paper's claims against this study", "",
              f"Protocol — {S._protocol_line(protocol)}.", "",
              "Verdicts follow fixed rules (sim/study/claims.py): *holds* / *not supported* (the data cannot tell) / "

@@ -31,7 +31,7 @@ import contextlib
 import os
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
-from shared.errors import ConfigError, FaultError
+from corobot.shared.errors import ConfigError, FaultError
 
 
 def single_threaded_blas() -> None:

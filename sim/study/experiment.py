@@ -57,13 +57,13 @@ from typing import Mapping
 
 import numpy as np
 
-from shared import jsonl
-from shared.errors import ConfigError, MapError
-from shared.messages import KNOWN_SELECTORS
-from sim.study.rollout import MissionConfig, lawnmower_reward_rates, run_mission, run_missions
-from vehicle.executive import ExecutiveConfig
-from vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
-from vehicle.planner import PlannerConfig
+from corobot.shared import jsonl
+from corobot.shared.errors import ConfigError, MapError
+from corobot.shared.messages import KNOWN_SELECTORS
+from corobot.sim.study.rollout import MissionConfig, lawnmower_reward_rates, run_mission, run_missions
+from corobot.vehicle.executive import ExecutiveConfig
+from corobot.vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
+from corobot.vehicle.planner import PlannerConfig
 
 EXPERIMENTS = ("voronoi", "image", "file")
 RESULTS_FILE = "results.jsonl"
@@ -105,12 +105,12 @@ class StudyConfig:
 
     def camera_config(self):
         """The CameraConfig of this study: the preset with the overrides; ConfigError naming what is wrong."""
-        from sim.world.camera_config import camera_config, preset
+        from corobot.sim.world.camera_config import camera_config, preset
         return camera_config(preset(self.camera), camera=None, water=self.water, altitude_m=self.altitude_m)
 
     def interest_prior(self):
         """The parsed interest prior (sim.world.maps.InterestPrior); ConfigError naming "interest"."""
-        from sim.world.maps import parse_interest_prior
+        from corobot.sim.world.maps import parse_interest_prior
         try:
             prior = parse_interest_prior(self.interest)
             prior.check(self.n_topics)
@@ -119,7 +119,7 @@ class StudyConfig:
         return prior
 
     def validate(self) -> None:
-        from shared.config import positive
+        from corobot.shared.config import positive
         for name in ("n_maps", "n_trials", "n_steps", "map_size", "lane_spacing"):
             positive(name, getattr(self, name))
         if self.n_topics < 2:
@@ -141,7 +141,7 @@ class StudyConfig:
                 raise ConfigError("selectors", f"unknown selector {s!r} (known: {', '.join(KNOWN_SELECTORS)})")
         if not self.periods or any(not p > 0 for p in self.periods):
             raise ConfigError("periods", f"labelling periods must be > 0, got {self.periods}")
-        from link.presets import PRESETS
+        from corobot.link.presets import PRESETS
         for p in self.link_presets:
             if p not in PRESETS:
                 raise ConfigError("link_presets", f"unknown preset {p!r} (known: {', '.join(PRESETS)})")
@@ -177,7 +177,7 @@ def derive_seed(*key: int) -> int:
 
 def build_world(config: StudyConfig, experiment: str, map_index: int):
     """(topic_map, world) for one map of one experiment."""
-    from sim.world.maps import make_world, voronoi_topic_map
+    from corobot.sim.world.maps import make_world, voronoi_topic_map
     e = EXPERIMENTS.index(experiment)
     map_seed = derive_seed(config.seed, e, map_index)
     size = (config.map_size, config.map_size)
@@ -185,17 +185,17 @@ def build_world(config: StudyConfig, experiment: str, map_index: int):
         topic_map = voronoi_topic_map(map_seed, size=size, n_topics=config.n_topics, n_regions=config.n_regions,
                                       smoothing_cells=config.smoothing_cells)
     elif experiment == "image":
-        from sim.world.image_maps import real_image_topic_map
+        from corobot.sim.world.image_maps import real_image_topic_map
         topic_map = real_image_topic_map(n_topics=config.n_topics, size=size, seed=config.seed)
     else:
-        from sim.world.image_maps import load_topic_map
+        from corobot.sim.world.image_maps import load_topic_map
         topic_map = load_topic_map(config.map_file, size=size)
     return topic_map, make_world(topic_map, seed=map_seed, prior=config.interest_prior())
 
 
 def regime_text(protocol: Mapping, experiment: str) -> str:
     """One-line world-regime caption of a study's protocol (``study.json``; a missing key is its default)."""
-    from sim.world.maps import parse_interest_prior
+    from corobot.sim.world.maps import parse_interest_prior
     d = StudyConfig()
     get = lambda k: protocol.get(k, getattr(d, k))  # noqa: E731 - older study.json files lack these keys
     try:
@@ -230,7 +230,7 @@ def observation_of(record: dict) -> str:
 
 
 def link_period(config: StudyConfig, link_preset: str) -> float:
-    from sim.study.link_channel import nominal_period_steps
+    from corobot.sim.study.link_channel import nominal_period_steps
     return nominal_period_steps(link_preset, step_s=config.step_s, thumbnail_bytes=config.thumbnail_bytes)
 
 
@@ -246,9 +246,9 @@ def unit_camera(config: StudyConfig, topic_map, seed: int):
 
     def get():
         if not cache:
-            from sim.study.tile_cache import TileCache
-            from sim.world.camera import Camera
-            from sim.world.maps import TopicMap
+            from corobot.sim.study.tile_cache import TileCache
+            from corobot.sim.world.camera import Camera
+            from corobot.sim.world.maps import TopicMap
             cache.append(TileCache(Camera(TopicMap(topic_map.z), seed=seed, config=config.camera_config())))
         return cache[0]
     return get
@@ -448,7 +448,7 @@ def run_study(config: StudyConfig, out_dir: str | Path, *, workers: int | None =
     ``scheduler``: None (a local process pool of ``workers``), ``"local"`` (a local Dask cluster) or a
     Dask scheduler's address (``tcp://HOST:8786``); see :mod:`sim.study.executors`.
     """
-    from sim.study.executors import check_scheduler, unit_results
+    from corobot.sim.study.executors import check_scheduler, unit_results
     config.validate()
     check_scheduler(scheduler)
     out_dir = Path(out_dir)

@@ -17,7 +17,7 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from shared.cli_support import comma_list, positive_float, positive_int
+from corobot.shared.cli_support import comma_list, positive_float, positive_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,7 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=positive_int, default=None, help="mission length in steps (one cell per step)")
     p.add_argument("--map-size", type=positive_int, default=None, help="map side in cells (the paper: 100)")
     p.add_argument("--seed", type=int, default=None, help="study seed; every map and trial seed derives from it")
-    from sim.world.maps import PRIOR_HELP
+    from corobot.sim.world.maps import PRIOR_HELP
     world = p.add_argument_group("world regime (the paper does not give it; `corobot calibrate` searches for it)")
     world.add_argument("--interest", default=None, metavar="PRIOR",
                        help=f"how each world's interest profile p is drawn: {PRIOR_HELP}")
@@ -71,7 +71,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "mean + KAPPA standard deviations of the spatial belief, so it explores where the topic "
                         "is unknown and the reward model tells topics apart (vehicle/exploration.py); the regret "
                         "selector scores the same. Default 0: the paper's greedy planner (the oracle always is)")
-    from sim.world.camera_config import add_camera_arguments
+    from corobot.sim.world.camera_config import add_camera_arguments
     add_camera_arguments(p.add_argument_group("camera (what the learned modes and link-mode thumbnails see)"),
                          default="procedural")
     p.add_argument("--workers", type=positive_int, default=None,
@@ -86,7 +86,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def study_config(args: argparse.Namespace):
-    from sim.study.experiment import QUICK, StudyConfig
+    from corobot.sim.study.experiment import QUICK, StudyConfig
     config = StudyConfig() if args.full else QUICK
     overrides = {"experiments": args.experiments, "n_maps": args.maps, "n_trials": args.trials,
                  "periods": args.periods, "selectors": args.selectors, "n_steps": args.steps, "map_size": args.map_size,
@@ -118,7 +118,7 @@ def default_out(config, full: bool) -> Path:
     import hashlib
     import re
 
-    from sim.study.experiment import QUICK, StudyConfig
+    from corobot.sim.study.experiment import QUICK, StudyConfig
     base = StudyConfig() if full else QUICK
     parts = ["full" if full else "quick"]
     for f in dataclasses.fields(config):
@@ -156,7 +156,7 @@ def time_rollouts(config) -> tuple[float, int]:
     """
     import time
 
-    from sim.study.experiment import run_unit
+    from corobot.sim.study.experiment import run_unit
     t0 = time.process_time()
     run_unit((config, config.experiments[0], 0, min(1, config.n_trials - 1)))
     return (time.process_time() - t0) / config.rollouts_per_unit, config.rollouts_per_unit
@@ -169,9 +169,9 @@ def _hours(seconds: float) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from shared.cli_support import ensure_dir
-    from shared.logs import setup_logging
-    from sim.study.experiment import EXAMPLES_FILE, run_examples, run_study
+    from corobot.shared.cli_support import ensure_dir
+    from corobot.shared.logs import setup_logging
+    from corobot.sim.study.experiment import EXAMPLES_FILE, run_examples, run_study
     setup_logging("WARNING")
     config = study_config(args)
     out = ensure_dir(args.out or default_out(config, args.full), "--out")
@@ -187,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
     if args.full:
         import os
 
-        from sim.study.experiment import completed_units, read_results
+        from corobot.sim.study.experiment import completed_units, read_results
         done = len(completed_units(config, read_results(out))) if (out / "results.jsonl").exists() else 0
         workers = args.workers or os.cpu_count() or 1
         print("timing one unit of the study for the estimate...", flush=True)
@@ -201,6 +201,6 @@ def run(args: argparse.Namespace) -> int:
     if not (out / EXAMPLES_FILE).exists():
         run_examples(config, out)
     if not args.no_plots:
-        from sim.study.plot_cli import plot_and_report
+        from corobot.sim.study.plot_cli import plot_and_report
         plot_and_report(out)
     return 0

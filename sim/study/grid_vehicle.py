@@ -13,7 +13,7 @@ import math
 from collections import deque
 from typing import Sequence
 
-from vehicle.interface import VehicleState
+from corobot.vehicle.interface import VehicleState
 
 
 class GridVehicle:

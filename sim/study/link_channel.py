@@ -29,14 +29,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from link.endpoint import Delivered, Expired
-from link.presets import preset
-from link.simulator import TOPSIDE, VEHICLE, LinkSimulator
-from shared.codec import decode, encode
-from shared.messages import Heartbeat, Label, LabelRequest, MissionState, Telemetry, ack_for
-from vehicle.executive import LabelEvent, QueryRequest
-from vehicle.node import label_request_message
-from vehicle.thumbnail import encode_thumbnail
+from corobot.link.endpoint import Delivered, Expired
+from corobot.link.presets import preset
+from corobot.link.simulator import TOPSIDE, VEHICLE, LinkSimulator
+from corobot.shared.codec import decode, encode
+from corobot.shared.messages import Heartbeat, Label, LabelRequest, MissionState, Telemetry, ack_for
+from corobot.vehicle.executive import LabelEvent, QueryRequest
+from corobot.vehicle.node import label_request_message
+from corobot.vehicle.thumbnail import encode_thumbnail
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -158,8 +158,8 @@ class LinkChannel:
 def nominal_period_steps(preset_name: str, *, step_s: float = 1.0, thumbnail_bytes: int = 300,
                          **overrides) -> float:
     """Steps from a request to its label on an idle, loss-free link (no background traffic)."""
-    from sim.world.camera import Camera
-    from sim.world.maps import TopicMap
+    from corobot.sim.world.camera import Camera
+    from corobot.sim.world.maps import TopicMap
     z = np.full((4, 4, 2), 0.5)
     channel = LinkChannel(preset_name, interest=np.zeros((4, 4), bool), camera=Camera(TopicMap(z)),
                           step_s=step_s, thumbnail_bytes=thumbnail_bytes,

@@ -18,9 +18,9 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from sim.study import observation_summary as O
-from sim.study import plots as P
-from sim.study import summary as S
+from corobot.sim.study import observation_summary as O
+from corobot.sim.study import plots as P
+from corobot.sim.study import summary as S
 
 MODE_STYLE = {  # Okabe-Ito colours the selector palette leaves free, plus marker and dash
     "oracle": dict(color="#0072B2", marker="o", ls="-"),

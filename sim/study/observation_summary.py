@@ -32,9 +32,9 @@ import math
 from pathlib import Path
 from typing import Iterable, Mapping
 
-from sim.study import summary as S
-from sim.study.experiment import observation_of
-from vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
+from corobot.sim.study import summary as S
+from corobot.sim.study.experiment import observation_of
+from corobot.vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
 
 AMI = {"ami_visited": "AMI visited", "ami_map": "AMI map"}
 OBS_NOTE = ("every mode ran on the same worlds and trial seeds; ×oracle = the mode's mean reward / oracle's at "

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from shared.errors import ConfigError
+from corobot.shared.errors import ConfigError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -24,7 +24,7 @@ def suggest_experiment(study: Path) -> str:
 
 
 def plot_and_report(study: Path) -> list[Path]:
-    from sim.study.plots import plot_study
+    from corobot.sim.study.plots import plot_study
     files = plot_study(study)
     for f in files:
         print(f"wrote {f}")
@@ -36,8 +36,8 @@ def plot_and_report(study: Path) -> list[Path]:
 
 
 def claims_only(study: Path) -> list[Path]:
-    from sim.study.claims import write_claims
-    from sim.study.experiment import load_study
+    from corobot.sim.study.claims import write_claims
+    from corobot.sim.study.experiment import load_study
     protocol, records, experiments = load_study(study)
     files = write_claims(study, records, protocol, experiments)
     print(files[0].read_text())
@@ -49,7 +49,7 @@ def claims_only(study: Path) -> list[Path]:
 def run(args: argparse.Namespace) -> int:
     if not (args.study / "results.jsonl").exists():
         raise ConfigError("study", f"{args.study} holds no results.jsonl: run '{suggest_experiment(args.study)}'")
-    from sim.study.experiment import read_results
+    from corobot.sim.study.experiment import read_results
     if not read_results(args.study):
         raise ConfigError("study", f"{args.study}/results.jsonl holds no study records")
     if args.claims:

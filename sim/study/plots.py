@@ -33,8 +33,8 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-from shared.messages import KNOWN_SELECTORS  # noqa: E402
-from sim.study import summary as S  # noqa: E402
+from corobot.shared.messages import KNOWN_SELECTORS  # noqa: E402
+from corobot.sim.study import summary as S  # noqa: E402
 
 DPI = 130
 SELECTOR_ORDER = KNOWN_SELECTORS  # the one list (shared.messages)
@@ -65,7 +65,7 @@ def _fmt_list(xs) -> str:
 
 def regime_caption(protocol: Mapping, experiment: str) -> str:
     """The one-line world regime of the study (interest prior, regions, mixing, topics): on every figure."""
-    from sim.study.experiment import regime_text
+    from corobot.sim.study.experiment import regime_text
     return regime_text(protocol, experiment)
 
 
@@ -354,7 +354,7 @@ def plot_study(study_dir: str | Path, reference: str = S.REFERENCE) -> list[Path
     (optional: without it the trajectory and map figures are skipped).
     Returns the paths written.
     """
-    from sim.study.experiment import EXAMPLES_FILE, load_study
+    from corobot.sim.study.experiment import EXAMPLES_FILE, load_study
     study_dir = Path(study_dir)
     if not study_dir.is_dir():
         raise FileNotFoundError(f"study folder {study_dir} does not exist")
@@ -362,8 +362,8 @@ def plot_study(study_dir: str | Path, reference: str = S.REFERENCE) -> list[Path
     fig_dir = study_dir / "figures"
     fig_dir.mkdir(exist_ok=True)
     written: list[Path] = []
-    from sim.study.observation_plots import fig_observation
-    from sim.study.observation_summary import modes_in, only
+    from corobot.sim.study.observation_plots import fig_observation
+    from corobot.sim.study.observation_summary import modes_in, only
     modes = modes_in(records)
     for exp in experiments:
         for mode in modes if len(modes) > 1 else [None]:
@@ -389,6 +389,6 @@ def plot_study(study_dir: str | Path, reference: str = S.REFERENCE) -> list[Path
             if f"{exp}/topic_z" in examples or f"{exp}/interest" in examples:
                 written.append(_save(fig_maps(examples, exp, protocol), fig_dir / f"{exp}_maps.png"))
     written += S.write_summary(study_dir, records, protocol, experiments, SELECTOR_ORDER, reference)
-    from sim.study.claims import write_claims
+    from corobot.sim.study.claims import write_claims
     written += write_claims(study_dir, records, protocol, experiments)
     return written

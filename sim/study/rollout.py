@@ -46,16 +46,16 @@ from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
-from sim.study.grid_vehicle import GridVehicle
-from vehicle.executive import (Executive, ExecutiveConfig, ImageObservation, LabelEvent, QueryRequest, StepInput,
+from corobot.sim.study.grid_vehicle import GridVehicle
+from corobot.vehicle.executive import (Executive, ExecutiveConfig, ImageObservation, LabelEvent, QueryRequest, StepInput,
                                StepPlan)
-from vehicle.observation import STUDY_OBSERVATION_MODES, make_observation_model
-from vehicle.perception import PerceptionConfig
-from vehicle.selectors import make_selector
-from vehicle.spatial import SpatialConfig
+from corobot.vehicle.observation import STUDY_OBSERVATION_MODES, make_observation_model
+from corobot.vehicle.perception import PerceptionConfig
+from corobot.vehicle.selectors import make_selector
+from corobot.vehicle.spatial import SpatialConfig
 
 if TYPE_CHECKING:
-    from sim.world.camera_config import CameraConfig
+    from corobot.sim.world.camera_config import CameraConfig
 
 OBSERVATION_MODES = STUDY_OBSERVATION_MODES  # re-exported: the study validates its modes against it
 
@@ -121,8 +121,8 @@ class MissionConfig:
     camera: CameraConfig | None = None
 
     def validate(self) -> None:
-        from shared.config import positive
-        from shared.errors import ConfigError
+        from corobot.shared.config import positive
+        from corobot.shared.errors import ConfigError
         positive("n_steps", self.n_steps)
         if self.labelling not in ("period", "link"):
             raise ConfigError("labelling", f"must be 'period' or 'link', got {self.labelling!r}")
@@ -130,7 +130,7 @@ class MissionConfig:
         positive("step_s", self.step_s)
         positive("thumbnail_bytes", self.thumbnail_bytes)
         if self.labelling == "link":
-            from link.presets import PRESETS
+            from corobot.link.presets import PRESETS
             if self.link_preset not in PRESETS:
                 raise ConfigError("link_preset", f"unknown preset {self.link_preset!r} (known: {', '.join(PRESETS)})")
         if self.observation not in OBSERVATION_MODES:
@@ -270,16 +270,16 @@ class MissionRun:
         exe_config = dataclasses.replace(config.executive,
                                          seed=trial_seed if executive_seed is None else executive_seed)
         if config.labelling == "link":
-            from sim.study.link_channel import nominal_period_steps
+            from corobot.sim.study.link_channel import nominal_period_steps
             timeout = config.request_timeout_steps or 3 * nominal_period_steps(
                 config.link_preset, step_s=config.step_s, thumbnail_bytes=config.thumbnail_bytes)
             exe_config = dataclasses.replace(exe_config, request_timeout_s=timeout)
         if config.observation not in ("oracle", "seen") or (channel is None and config.labelling == "link"):
-            from sim.world.camera import Camera
-            from sim.world.maps import TopicMap
+            from corobot.sim.world.camera import Camera
+            from corobot.sim.world.maps import TopicMap
             camera = camera or Camera(TopicMap(topic_z), seed=trial_seed, config=config.camera)
         if channel is None and config.labelling == "link":
-            from sim.study.link_channel import LinkChannel
+            from corobot.sim.study.link_channel import LinkChannel
             channel = LinkChannel(config.link_preset, interest=interest, camera=camera, step_s=config.step_s,
                                   thumbnail_bytes=config.thumbnail_bytes, seed=trial_seed)
         heading = initial_heading(trial_seed) if start_heading_rad is None else start_heading_rad
@@ -363,8 +363,8 @@ def observation_model(config: MissionConfig, topic_z: np.ndarray, *, seed: int):
     shape = topic_z.shape[:2]
     prior = None
     if config.observation == "learned+prior":
-        from sim.world.prior_map import coarse_survey
-        from vehicle.prior import resample_prior
+        from corobot.sim.world.prior_map import coarse_survey
+        from corobot.vehicle.prior import resample_prior
         prior = resample_prior(coarse_survey(topic_z, config.prior_factor), shape)
     return make_observation_model(config.observation, shape,
                                   topic_z=topic_z if config.observation in ("oracle", "seen") else None,
@@ -384,7 +384,7 @@ def topic_recovery(topic_z: np.ndarray, predicted: np.ndarray, visited: np.ndarr
 
 def lawnmower_reward_rates(interest: np.ndarray, n_steps: int, lane_spacing: int = 5) -> list[float]:
     """Reward rate of each of the 8 lawnmower paths on this interest map."""
-    from vehicle.lawnmower import lawnmower_paths
+    from corobot.vehicle.lawnmower import lawnmower_paths
     rates = []
     for path in lawnmower_paths(interest.shape, n_steps, lane_spacing):
         cells = path[:n_steps]

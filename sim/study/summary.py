@@ -406,7 +406,7 @@ def write_summary(study_dir: str | Path, records: list[dict], protocol: Mapping,
     A study with more than one observation mode gets the per-mode tables and the mode comparison
     of ``sim.study.observation_summary`` instead.
     """
-    from sim.study import observation_summary as O
+    from corobot.sim.study import observation_summary as O
     study_dir = Path(study_dir)
     experiments = list(experiments)
     if len(O.modes_in(records)) > 1:

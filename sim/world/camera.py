@@ -45,11 +45,11 @@ import threading
 import numpy as np
 from scipy import ndimage
 
-from shared.errors import ConfigError
-from sim.world import textures as tex
-from sim.world.camera_config import PRESETS, CameraConfig
-from sim.world.maps import TopicMap
-from sim.world.underwater import Optics
+from corobot.shared.errors import ConfigError
+from corobot.sim.world import textures as tex
+from corobot.sim.world.camera_config import PRESETS, CameraConfig
+from corobot.sim.world.maps import TopicMap
+from corobot.sim.world.underwater import Optics
 
 _LATTICE = 5  # coarse points per side of the per-cell dither field
 _QUANT = 2.0 ** 20  # sampling coordinates are rounded to this grid so symmetric poses give exact pixels

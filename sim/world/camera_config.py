@@ -29,8 +29,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from shared.errors import ConfigError
-from sim.world.underwater import WATER_TYPES
+from corobot.shared.errors import ConfigError
+from corobot.sim.world.underwater import WATER_TYPES
 
 TEXTURES = ("procedural", "photo")
 LIGHTS = ("uniform", "vehicle")

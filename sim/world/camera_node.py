@@ -49,12 +49,12 @@ import logging
 import threading
 from typing import Any
 
-from shared import topics
-from shared.codec import encode
-from shared.errors import ConfigError, CorobotError
-from shared.messages import RGB_MAX_BYTES, CameraImage
-from sim.world.camera import Camera, CameraConfig
-from sim.world.world_file import WorldFile
+from corobot.shared import topics
+from corobot.shared.codec import encode
+from corobot.shared.errors import ConfigError, CorobotError
+from corobot.shared.messages import RGB_MAX_BYTES, CameraImage
+from corobot.sim.world.camera import Camera, CameraConfig
+from corobot.sim.world.world_file import WorldFile
 
 log = logging.getLogger(__name__)
 

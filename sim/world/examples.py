@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.world.camera import Camera
-from sim.world.maps import TopicMap
+from corobot.sim.world.camera import Camera
+from corobot.sim.world.maps import TopicMap
 
 __all__ = ["texture_examples", "write_examples"]
 

@@ -35,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.errors import MapError
-from sim.world.maps import TopicMap
+from corobot.shared.errors import MapError
+from corobot.sim.world.maps import TopicMap
 
 PX_PER_CELL = 4
 MAX_IMAGE_CLASSES = 64  # more distinct colours than this is a photo, not labels

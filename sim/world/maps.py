@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.errors import MapError
+from corobot.shared.errors import MapError
 
 SUM_TOLERANCE = 1e-6
 

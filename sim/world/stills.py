@@ -69,7 +69,7 @@ class StillsWriter:
 
     def write_one(self) -> Path | None:
         from PIL import Image
-        from sim.world.camera_node import CameraUnavailable
+        from corobot.sim.world.camera_node import CameraUnavailable
         try:
             image = self.camera.capture()
         except CameraUnavailable as exc:

@@ -41,7 +41,7 @@ from importlib import resources
 import numpy as np
 from scipy import ndimage
 
-from shared.errors import ConfigError
+from corobot.shared.errors import ConfigError
 
 REFERENCE_ALTITUDE_M = 3.0
 PHOTO_PX_PER_TILE = 64.0

@@ -70,11 +70,11 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.errors import ConfigError, MapError
-from shared.world_file import (FORMAT_VERSION, REQUIRED_KEYS, cell_of, centre_cell, check_cell_size, in_map, ned_of,
+from corobot.shared.errors import ConfigError, MapError
+from corobot.shared.world_file import (FORMAT_VERSION, REQUIRED_KEYS, cell_of, centre_cell, check_cell_size, in_map, ned_of,
                                read_world)
-from sim.world.camera_config import CameraConfig
-from sim.world.maps import TopicMap, World, make_world
+from corobot.sim.world.camera_config import CameraConfig
+from corobot.sim.world.maps import TopicMap, World, make_world
 
 
 SPEC_FORMS = ("voronoi:SEED[,size=N|NXxNY][,topics=D][,regions=R]",
@@ -259,7 +259,7 @@ def parse_world_spec(spec: str) -> World:
             path, seed = base, _int(text, "SEED", last, 0)
         if not path:
             raise _bad(text, "no PATH")
-        from sim.world.image_maps import load_topic_map
+        from corobot.sim.world.image_maps import load_topic_map
         topic_map = load_topic_map(path, size=size, name=text)
         return make_world(topic_map, seed=seed)
 
@@ -269,13 +269,13 @@ def parse_world_spec(spec: str) -> World:
     n_topics = _int(text, "topics", options["topics"], 2) if "topics" in options else 8
     try:
         if kind == "voronoi":
-            from sim.world.maps import voronoi_topic_map
+            from corobot.sim.world.maps import voronoi_topic_map
             kwargs = {"size": size or (100, 100), "n_topics": n_topics}
             if "regions" in options:
                 kwargs["n_regions"] = _int(text, "regions", options["regions"], 1)
             topic_map = voronoi_topic_map(seed, **kwargs)
         else:
-            from sim.world.image_maps import real_image_topic_map
+            from corobot.sim.world.image_maps import real_image_topic_map
             topic_map = real_image_topic_map(n_topics=n_topics, size=size or (100, 100), seed=0)
     except MapError as exc:
         raise _bad(text, str(exc)) from None

@@ -144,7 +144,7 @@ class Settings:
 
 
 def rehearsal_args(settings: Settings, out: Path) -> argparse.Namespace:
-    from sim.rehearsal.rehearse import add_arguments
+    from corobot.sim.rehearsal.rehearse import add_arguments
     p = argparse.ArgumentParser()
     add_arguments(p)
     return p.parse_args(["--steps", str(settings.steps), "--preset", settings.preset, "--time-scale",
@@ -155,7 +155,7 @@ def rehearsal_args(settings: Settings, out: Path) -> argparse.Namespace:
 
 def prepare(settings: Settings, out: Path) -> tuple[argparse.Namespace, dict[str, list[str]]]:
     """The mission folder and the four command lines, as ``corobot rehearse`` makes them."""
-    from sim.rehearsal.rehearse import prepare_mission
+    from corobot.sim.rehearsal.rehearse import prepare_mission
     args = rehearsal_args(settings, out)
     out.mkdir(parents=True, exist_ok=True)
     _, argvs = prepare_mission(args, out)
@@ -190,7 +190,7 @@ class Processes:
         self.events.append((time.time(), name, "kill"))
 
     def stop_all(self, timeout_s: float = 20.0) -> dict[str, int]:
-        from sim.rehearsal.rehearse import stop_all
+        from corobot.sim.rehearsal.rehearse import stop_all
         return stop_all(self.procs, timeout_s)
 
 
@@ -201,9 +201,9 @@ class Watch:
     def __init__(self, args, argvs: dict[str, list[str]], key_path: Path) -> None:
         import zenoh
 
-        from shared import topics
-        from shared.zenoh_config import session_json5
-        from sim.rehearsal.rehearse import Monitor
+        from corobot.shared import topics
+        from corobot.shared.zenoh_config import session_json5
+        from corobot.sim.rehearsal.rehearse import Monitor
         m = args.mission
         self.vehicle_net = flag(argvs["vehicle"], "--listen")
         self.topside_net = flag(argvs["topside"], "--listen")
@@ -278,8 +278,8 @@ def _put(session, key: str, payload: bytes) -> None:
 
 def garbage(rng: random.Random, mission: str) -> bytes:
     """One seeded garbage payload: random bytes, an envelope-shaped fake, a plain codec message, or empty."""
-    from shared import codec
-    from shared.messages import Label
+    from corobot.shared import codec
+    from corobot.shared.messages import Label
     kind = rng.randrange(6)
     body = bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 120)))
     if kind == 0:
@@ -300,7 +300,7 @@ def flood_keys(mission: str, network: str) -> list[str]:
     """Every key a process of that network subscribes to: its ``*/in/*`` (the vehicle or the station), its
     ``*/out/*`` (the relay) and, onboard, ``link/stats`` (the vehicle reads its queue depth there). The camera
     is left out: it serves images by query and ignores a query's payload (sim/world/camera_node.py)."""
-    from shared import topics
+    from corobot.shared import topics
     if network == "vehicle":
         return ([topics.vehicle_in(mission, k) for k in sorted(topics.TOPSIDE_TO_VEHICLE)]
                 + [topics.vehicle_out(mission, k) for k in sorted(topics.VEHICLE_TO_TOPSIDE)]
@@ -313,7 +313,7 @@ def flood(endpoint: str, mission: str, network: str, count: int, rate_hz: float,
     """Publish ``count`` garbage payloads at ``rate_hz`` round-robin over the network's keys; per-key counts."""
     import zenoh
 
-    from shared.zenoh_config import session_json5
+    from corobot.shared.zenoh_config import session_json5
     rng = random.Random(seed)
     keys = sorted(flood_keys(mission, network))
     sent: dict[str, int] = {}
@@ -357,9 +357,9 @@ def label_flood(endpoint: str, mission: str, rate_hz: float, seed: int, stop: th
     the keyless relay carries (and spends airtime on) unless something drops them before its queues."""
     import zenoh
 
-    from shared import auth, codec, topics
-    from shared.messages import Label
-    from shared.zenoh_config import session_json5
+    from corobot.shared import auth, codec, topics
+    from corobot.shared.messages import Label
+    from corobot.shared.zenoh_config import session_json5
     rng = random.Random(seed)
     session = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[endpoint])))
     pub = session.declare_publisher(topics.topside_out(mission, topics.LABEL))
@@ -420,15 +420,15 @@ class Attacker:
 
     def _forged_and_unkeyed(self, session, key: str, payloads: list[bytes], sender: int, receiver: str,
                             what: str) -> None:
-        from shared import auth
+        from corobot.shared import auth
         for p in payloads:
             _put(session, key, auth.seal(self.WRONG_KEY, sender, auth.counter_at(time.time()), p))
             _put(session, key, p)
             self._count(receiver, f"forged {what}", 2)
 
     def forge_labels(self, n: int, up_to_image: int) -> None:
-        from shared import auth, codec, topics
-        from shared.messages import Label
+        from corobot.shared import auth, codec, topics
+        from corobot.shared.messages import Label
         ids = [self.rng.randrange(max(1, up_to_image)) for _ in range(n)]
         payloads = [codec.encode(Label(mission_id=self.mission, image_id=i, interesting=bool(self.rng.getrandbits(1)),
                                        operator=FORGER, stamp_s=1.0)) for i in ids]
@@ -436,8 +436,8 @@ class Attacker:
                                  auth.Sender.TOPSIDE, "vehicle", "labels")
 
     def forge_commands(self, n: int) -> None:
-        from shared import auth, codec, topics
-        from shared.messages import CommandKind, OperatorCommand
+        from corobot.shared import auth, codec, topics
+        from corobot.shared.messages import CommandKind, OperatorCommand
         payloads = []
         for i in range(n):
             cid = self.rng.getrandbits(62)
@@ -449,8 +449,8 @@ class Attacker:
                                  auth.Sender.COMMAND, "vehicle", "commands")
 
     def forge_requests(self, n: int) -> None:
-        from shared import auth, codec, topics
-        from shared.messages import LabelRequest
+        from corobot.shared import auth, codec, topics
+        from corobot.shared.messages import LabelRequest
         payloads = [codec.encode(LabelRequest(mission_id=self.mission, image_id=FORGED_REQUEST_ID + i, stamp_s=1.0,
                                               north_m=0.0, east_m=0.0, cell_ix=0, cell_iy=0,
                                               jpeg=b"\xff\xd8\xff\xd9", selector=self.selector))
@@ -460,9 +460,9 @@ class Attacker:
 
     def rerun(self, n: int) -> None:
         """``n`` labels, commands and label requests of an earlier run (same mission id, same key)."""
-        from shared import codec, topics
-        from shared.messages import CommandKind, Heartbeat, Label, LabelRequest, OperatorCommand
-        from shared.secure_port import Edge
+        from corobot.shared import codec, topics
+        from corobot.shared.messages import CommandKind, Heartbeat, Label, LabelRequest, OperatorCommand
+        from corobot.shared.secure_port import Edge
         old_station, old_vehicle = Edge(self.key, "station"), Edge(self.key, "vehicle")
         hb = codec.encode(Heartbeat(mission_id=self.mission, node="vehicle", stamp_s=0.0, seq=0))
         old_station.open("", old_vehicle.seal("", hb, hello_ok=True))   # that run's own handshake
@@ -489,8 +489,8 @@ class Attacker:
 
     def genuine_command(self) -> bool:
         """A genuine `corobot command set-selector <the mission's selector>` (harmless), for replays."""
-        from topside.command_cli import send_and_wait
-        from shared.messages import CommandKind, OperatorCommand
+        from corobot.topside.command_cli import send_and_wait
+        from corobot.shared.messages import CommandKind, OperatorCommand
         cmd = OperatorCommand(mission_id=self.mission, command_id=self.rng.getrandbits(62), stamp_s=time.time(),
                               command=CommandKind.SET_SELECTOR, selector=self.selector)
         self.genuine_commands.append(cmd.command_id)
@@ -500,7 +500,7 @@ class Attacker:
 
     def replay(self, kind: str, n: int) -> int:
         """Re-publish up to ``n`` genuine sealed ``kind`` messages (known delivered) on the vehicle network."""
-        from shared import topics
+        from corobot.shared import topics
         got = self.watch.replayable(kind)
         if not got:
             return 0
@@ -570,8 +570,8 @@ def counted_drops(out: Path) -> dict[str, int]:
 
 def measure(out: Path, settings: Settings, row: Row, procs: Processes, attacker: Attacker | None,
             exit_codes: dict[str, int]) -> dict[str, Any]:
-    from shared import jsonl
-    from sim.study.link_channel import nominal_period_steps
+    from corobot.shared import jsonl
+    from corobot.sim.study.link_channel import nominal_period_steps
     n = settings.steps
     step_s = 2.0
     vlog = _lines(out / "vehicle" / "vehicle.log")
@@ -660,7 +660,7 @@ def measure(out: Path, settings: Settings, row: Row, procs: Processes, attacker:
 # ---------------------------------------------------------------- one row
 def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, Any]:
     """Run one row of the matrix in the new mission folder ``out``; the row's dict (see :func:`measure`)."""
-    from shared.keyfile import load_key_file
+    from corobot.shared.keyfile import load_key_file
     say = log or (lambda *_: None)
     t0 = time.monotonic()
     args, argvs = prepare(settings, out)

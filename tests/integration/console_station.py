@@ -23,11 +23,11 @@ from pathlib import Path
 
 from PIL import Image
 
-from shared.messages import LabelRequest
-from topside.config import StationConfig
-from topside.core import StationCore
-from topside.store import Store
-from topside.web import WebOperator
+from corobot.shared.messages import LabelRequest
+from corobot.topside.config import StationConfig
+from corobot.topside.core import StationCore
+from corobot.topside.store import Store
+from corobot.topside.web import WebOperator
 
 MISSION = "slowclients"
 
@@ -48,7 +48,7 @@ def main() -> int:
     p.add_argument("--max-per-client", type=int, default=0, help="the server's per-client limit (0: its default)")
     args = p.parse_args()
     if args.max_per_client:  # so a test can show the descriptor budget holds on its own
-        from topside import http_server
+        from corobot.topside import http_server
         http_server.ServerLimits.max_per_client = args.max_per_client
     if args.nofile:
         _soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)

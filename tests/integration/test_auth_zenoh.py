@@ -18,10 +18,10 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-from shared import auth, codec, topics  # noqa: E402
-from shared.clock import ScaledClock  # noqa: E402
-from shared.keyfile import write_key_file  # noqa: E402
-from shared.messages import (  # noqa: E402
+from corobot.shared import auth, codec, topics  # noqa: E402
+from corobot.shared.clock import ScaledClock  # noqa: E402
+from corobot.shared.keyfile import write_key_file  # noqa: E402
+from corobot.shared.messages import (  # noqa: E402
     CommandKind,
     Heartbeat,
     Label,
@@ -29,9 +29,9 @@ from shared.messages import (  # noqa: E402
     OperatorCommand,
     Telemetry,
 )
-from shared.secure_port import Edge  # noqa: E402
-from shared.zenoh_config import session_json5  # noqa: E402
-from vehicle.zenoh_io import ZenohTransport  # noqa: E402
+from corobot.shared.secure_port import Edge  # noqa: E402
+from corobot.shared.zenoh_config import session_json5  # noqa: E402
+from corobot.vehicle.zenoh_io import ZenohTransport  # noqa: E402
 from tests.world_files import write_world_file  # noqa: E402
 
 pytestmark = pytest.mark.integration
@@ -257,8 +257,8 @@ def test_insecure_transport_takes_plain_and_sealed():
 
 
 def test_through_the_relay_the_tag_passes_unchanged_and_forgeries_stop_at_the_vehicle(tmp_path, vehicle):
-    from link.relay import main as relay_main
-    from link.relay_config import load_config
+    from corobot.link.relay import main as relay_main
+    from corobot.link.relay_config import load_config
 
     tport = free_port()
     config = load_config(preset_name="lan", mission_id=M, time_scale=10.0, stats_period_s=0.5,
@@ -298,8 +298,8 @@ def test_through_the_relay_the_tag_passes_unchanged_and_forgeries_stop_at_the_ve
 
 
 def test_topside_station_refuses_forged_and_replayed_label_requests(tmp_path):
-    from topside.config import StationConfig
-    from topside.station import TopsideStation
+    from corobot.topside.config import StationConfig
+    from corobot.topside.station import TopsideStation
 
     world = tmp_path / "world.npz"
     write_world_file(world, np.array([[True, False], [False, True]]))
@@ -363,8 +363,8 @@ def test_topside_station_refuses_forged_and_replayed_label_requests(tmp_path):
 def test_a_keyed_relay_drops_forgeries_before_airtime_and_carries_the_genuine(tmp_path, vehicle):
     """corobot link --key: the relay learns the run from the handshake it carries; a wrongly keyed label and
     an earlier run's genuine label never reach the vehicle network (counted as filtered), this run's do."""
-    from link.relay import main as relay_main
-    from link.relay_config import load_config
+    from corobot.link.relay import main as relay_main
+    from corobot.link.relay_config import load_config
 
     key_file = tmp_path / "mission.key"
     write_key_file(key_file, KEY)

@@ -17,10 +17,10 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from shared.clock import ScaledClock  # noqa: E402
-from sim.autopilot.core import AutopilotConfig  # noqa: E402
-from sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
-from vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
+from corobot.shared.clock import ScaledClock  # noqa: E402
+from corobot.sim.autopilot.core import AutopilotConfig  # noqa: E402
+from corobot.sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
+from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
 
 pytestmark = pytest.mark.integration
 SCALE = 10.0

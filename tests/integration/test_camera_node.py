@@ -24,14 +24,14 @@ import zenoh  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from shared import topics  # noqa: E402
-from shared.codec import decode  # noqa: E402
-from shared.messages import CameraImage  # noqa: E402
-from shared.zenoh_config import session_json5  # noqa: E402
-from sim.autopilot.modes import MODE_GUIDED  # noqa: E402
-from sim.autopilot.server import SimProcess, SimServerConfig  # noqa: E402
-from sim.world.camera import PRESETS, Camera, CameraConfig  # noqa: E402
-from sim.world.world_file import cell_of, load_world, resolve_world  # noqa: E402
+from corobot.shared import topics  # noqa: E402
+from corobot.shared.codec import decode  # noqa: E402
+from corobot.shared.messages import CameraImage  # noqa: E402
+from corobot.shared.zenoh_config import session_json5  # noqa: E402
+from corobot.sim.autopilot.modes import MODE_GUIDED  # noqa: E402
+from corobot.sim.autopilot.server import SimProcess, SimServerConfig  # noqa: E402
+from corobot.sim.world.camera import PRESETS, Camera, CameraConfig  # noqa: E402
+from corobot.sim.world.world_file import cell_of, load_world, resolve_world  # noqa: E402
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
@@ -206,7 +206,7 @@ def test_corobot_sim_subprocess_serves_the_saved_world_and_exits_0_on_sigint(tmp
 
 
 def test_corobot_sim_loads_a_saved_world_file(tmp_path):
-    from sim.world.world_file import save_world
+    from corobot.sim.world.world_file import save_world
     wf = resolve_world("voronoi:3,size=8")
     path = save_world(tmp_path / "w.npz", wf.world, cell_size_m=1.5, camera_seed=9)
     zport, mport = free_port(), free_port(socket.SOCK_DGRAM)
@@ -245,13 +245,13 @@ class FakeQuery:
 
 
 def state(north, east, stamp=1.0):
-    from sim.autopilot.core import SimState
+    from corobot.sim.autopilot.core import SimState
     return SimState(stamp_s=stamp, north_m=north, east_m=east, depth_m=0.5, heading_rad=0.25, speed_m_s=0.0,
                     lat_deg=0.0, lon_deg=0.0, armed=False, mode="MANUAL", battery_pct=100.0, mission_seq=1)
 
 
 def test_camera_node_replies_and_never_raises():
-    from sim.world.camera_node import CameraNode
+    from corobot.sim.world.camera_node import CameraNode
     wf = resolve_world("voronoi:4,size=6", cell_size_m=2.0, camera_seed=3)
     node = CameraNode(wf, mission_id="u", tile_px=8)
     q = FakeQuery()
@@ -279,7 +279,7 @@ def test_camera_node_replies_and_never_raises():
 
 
 def test_camera_node_renders_from_the_pose():
-    from sim.world.camera_node import CameraNode, CameraUnavailable
+    from corobot.sim.world.camera_node import CameraNode, CameraUnavailable
     wf = resolve_world("voronoi:4,size=6", cell_size_m=2.0, camera_seed=3, camera=PRESETS["underwater"])
     node = CameraNode(wf, mission_id="u", tile_px=16)
     node.on_state(state(4.0, 6.0))
@@ -300,8 +300,8 @@ def test_camera_node_renders_from_the_pose():
 def test_cli_camera_flags_write_the_world_file(tmp_path):
     import argparse
 
-    from shared.errors import ConfigError
-    from sim.autopilot.cli import add_arguments, config_from_args, with_camera
+    from corobot.shared.errors import ConfigError
+    from corobot.sim.autopilot.cli import add_arguments, config_from_args, with_camera
     parser = argparse.ArgumentParser()
     add_arguments(parser)
 
@@ -336,8 +336,8 @@ def test_cli_camera_flags_write_the_world_file(tmp_path):
 def test_cli_flags_build_the_config():
     import argparse
 
-    from shared.errors import ConfigError
-    from sim.autopilot.cli import add_arguments, config_from_args
+    from corobot.shared.errors import ConfigError
+    from corobot.sim.autopilot.cli import add_arguments, config_from_args
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     c = config_from_args(parser.parse_args([]))
@@ -361,7 +361,7 @@ def test_cli_flags_build_the_config():
 
 
 def test_sim_process_setup_errors_are_clean(tmp_path):
-    from shared.errors import ConfigError, CorobotError, MapError
+    from corobot.shared.errors import ConfigError, CorobotError, MapError
     mport = free_port(socket.SOCK_DGRAM)
     base = dict(endpoints=(f"udpout:127.0.0.1:{mport}",))
     with pytest.raises(ConfigError, match="world: SEED must be a whole number"):

@@ -27,10 +27,10 @@ import pytest
 import zenoh
 from PIL import Image
 
-from shared import topics
-from shared.codec import decode
-from shared.messages import CameraImage
-from shared.zenoh_config import session_json5
+from corobot.shared import topics
+from corobot.shared.codec import decode
+from corobot.shared.messages import CameraImage
+from corobot.shared.zenoh_config import session_json5
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="needs Debian's ffmpeg (.ci/run installs it)")]

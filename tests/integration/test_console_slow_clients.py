@@ -71,8 +71,8 @@ def test_two_hundred_idle_connections_under_a_128_descriptor_limit(tmp_path, max
 
 def test_header_and_body_timeouts_close_a_slowloris(tmp_path):
     """A client that never finishes its header block, or its body, is closed at the timeout (408)."""
-    from topside.http_server import BoundedHTTPServer, ServerLimits
-    from topside.web import WebOperator, _Handler
+    from corobot.topside.http_server import BoundedHTTPServer, ServerLimits
+    from corobot.topside.web import WebOperator, _Handler
 
     op = WebOperator(tmp_path / "images", port=0, undo_grace_s=0)
     op.setup()
@@ -119,7 +119,7 @@ def test_a_deeply_nested_json_post_is_400_not_500(tmp_path):
 
 
 def WebOperator_with_request(tmp_path):  # noqa: N802 - reads as what it returns
-    from topside.web import WebOperator
+    from corobot.topside.web import WebOperator
 
     op = WebOperator(tmp_path / "images", port=0, undo_grace_s=0)
     op.setup()

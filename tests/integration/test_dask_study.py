@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from shared.errors import ConfigError, FaultError
-from sim.study.experiment import RESULTS_FILE, StudyConfig, read_results, run_study
-from sim.study.executors import check_scheduler
+from corobot.shared.errors import ConfigError, FaultError
+from corobot.sim.study.experiment import RESULTS_FILE, StudyConfig, read_results, run_study
+from corobot.sim.study.executors import check_scheduler
 
 pytestmark = pytest.mark.integration
 

@@ -29,9 +29,9 @@ import time
 
 import pytest
 
-from shared.clock import MonotonicClock
-from shared.errors import FaultError
-from vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle
+from corobot.shared.clock import MonotonicClock
+from corobot.shared.errors import FaultError
+from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle
 
 pytestmark = pytest.mark.integration
 

@@ -14,10 +14,10 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from shared.clock import ScaledClock  # noqa: E402
-from sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
+from corobot.shared.clock import ScaledClock  # noqa: E402
+from corobot.sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
 from tests.harness.faults import mavlink_garbage  # noqa: E402
-from vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
+from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
 
 pytestmark = pytest.mark.integration
 SCALE = 10.0  # mission seconds per wall second in both "processes"; heartbeat timeout 3 s = 0.3 s wall

@@ -11,11 +11,11 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from shared.clock import ScaledClock  # noqa: E402
-from shared.errors import CorobotError  # noqa: E402
-from sim.autopilot.modes import MODE_GUIDED, MODE_MANUAL  # noqa: E402
-from sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
-from vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
+from corobot.shared.clock import ScaledClock  # noqa: E402
+from corobot.shared.errors import CorobotError  # noqa: E402
+from corobot.sim.autopilot.modes import MODE_GUIDED, MODE_MANUAL  # noqa: E402
+from corobot.sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
+from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
 
 pytestmark = pytest.mark.integration
 SCALE = 10.0  # simulated seconds per wall second, in both "processes"
@@ -219,7 +219,7 @@ def test_sim_process_resumes_where_its_state_file_left_the_vehicle(tmp_path, cap
     import json
     import logging
 
-    from sim.autopilot.server import SimProcess
+    from corobot.sim.autopilot.server import SimProcess
     state = tmp_path / "sim-state.json"
 
     def process():
@@ -237,7 +237,7 @@ def test_sim_process_resumes_where_its_state_file_left_the_vehicle(tmp_path, cap
     saved = json.loads(state.read_text())  # written at shutdown
     assert (saved["north_m"], saved["east_m"]) == first.world_file.centre_ned()
     state.write_text(json.dumps({**saved, "north_m": 3.0, "east_m": 9.0, "depth_m": 2.0, "heading_rad": 1.0}))
-    caplog.set_level(logging.INFO, logger="sim.autopilot.server")
+    caplog.set_level(logging.INFO, logger="corobot.sim.autopilot.server")
     again = process()
     again.setup()
     try:

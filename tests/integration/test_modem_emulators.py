@@ -12,11 +12,11 @@ import pytest
 
 serial = pytest.importorskip("serial")
 
-from link.modems import DRIVERS  # noqa: E402
-from link.presets import preset  # noqa: E402
-from shared import auth  # noqa: E402
-from shared.clock import ScaledClock  # noqa: E402
-from sim.modems.water import WaterShell, build_water  # noqa: E402
+from corobot.link.modems import DRIVERS  # noqa: E402
+from corobot.link.presets import preset  # noqa: E402
+from corobot.shared import auth  # noqa: E402
+from corobot.shared.clock import ScaledClock  # noqa: E402
+from corobot.sim.modems.water import WaterShell, build_water  # noqa: E402
 
 pytestmark = pytest.mark.integration
 
@@ -142,12 +142,12 @@ def test_split_link_sides_over_emulated_modems(tmp_path, name, preset_name, scal
     """Two ``corobot link --side`` (link.split.main, in threads) with this driver on real ptys, each on its own
     Zenoh network: a sealed label request crosses up and a sealed label down, and the modems report no errors."""
     pytest.importorskip("zenoh")
-    from link.relay_config import load_config
-    from link.split import main as split_main
-    from link.split_config import SplitConfig
-    from shared import topics
+    from corobot.link.relay_config import load_config
+    from corobot.link.split import main as split_main
+    from corobot.link.split_config import SplitConfig
+    from corobot.shared import topics
     from tests.integration.test_relay_zenoh import M, Peer, free_port, label, label_request
-    from shared import codec
+    from corobot.shared import codec
 
     up, down = preset(preset_name)
     clock = ScaledClock(scale)

@@ -7,11 +7,11 @@ import time
 import numpy as np
 import pytest
 
-from shared.messages import LabelRequest, Refinement
-from shared.imagelayers import compose
+from corobot.shared.messages import LabelRequest, Refinement
+from corobot.shared.imagelayers import compose
 from test_topside_web_browser import CHROMIUM_ARGS, _chromium, _sync_playwright
-from topside.web import WebOperator
-from vehicle.thumbnail import fit_best_thumbnail, fit_refinement
+from corobot.topside.web import WebOperator
+from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement
 
 pytestmark = pytest.mark.integration
 

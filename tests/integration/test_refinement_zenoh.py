@@ -6,10 +6,10 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-from shared import codec, topics  # noqa: E402
-from shared.messages import DetailRequest, Refinement  # noqa: E402
+from corobot.shared import codec, topics  # noqa: E402
+from corobot.shared.messages import DetailRequest, Refinement  # noqa: E402
 from test_relay_zenoh import M, world  # noqa: E402,F401 - the relay-in-a-thread fixture and its mission
-from vehicle.thumbnail import fit_best_thumbnail, fit_refinement  # noqa: E402
+from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement  # noqa: E402
 
 pytestmark = pytest.mark.integration
 

@@ -22,14 +22,14 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-from link.presets import DEFAULT_QUEUES, preset  # noqa: E402
-from link.relay import main as relay_main  # noqa: E402
-from link.relay_config import load_config  # noqa: E402
-from link.simulator import TOPSIDE, VEHICLE, LinkSimulator  # noqa: E402
-from shared import codec, topics  # noqa: E402
-from shared.clock import ScaledClock  # noqa: E402
-from shared.messages import Label, LabelRequest  # noqa: E402
-from shared.zenoh_config import session_json5  # noqa: E402
+from corobot.link.presets import DEFAULT_QUEUES, preset  # noqa: E402
+from corobot.link.relay import main as relay_main  # noqa: E402
+from corobot.link.relay_config import load_config  # noqa: E402
+from corobot.link.simulator import TOPSIDE, VEHICLE, LinkSimulator  # noqa: E402
+from corobot.shared import codec, topics  # noqa: E402
+from corobot.shared.clock import ScaledClock  # noqa: E402
+from corobot.shared.messages import Label, LabelRequest  # noqa: E402
+from corobot.shared.zenoh_config import session_json5  # noqa: E402
 
 pytestmark = pytest.mark.integration
 

@@ -18,10 +18,10 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from shared.clock import ScaledClock  # noqa: E402
-from shared.errors import CorobotError  # noqa: E402
-from sim.autopilot.core import AutopilotCore  # noqa: E402
-from vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
+from corobot.shared.clock import ScaledClock  # noqa: E402
+from corobot.shared.errors import CorobotError  # noqa: E402
+from corobot.sim.autopilot.core import AutopilotCore  # noqa: E402
+from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
 
 pytestmark = pytest.mark.integration
 SCALE = 10.0
@@ -106,7 +106,7 @@ def test_corobot_vehicle_flags_reach_the_serial_line_and_the_tlog_lands_in_the_d
 
     from pymavlink import mavutil
 
-    from vehicle.cli import add_arguments, config_from_args, with_tlog
+    from corobot.vehicle.cli import add_arguments, config_from_args, with_tlog
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     args = parser.parse_args(["--area", "10x10", "--cell-size-m", "2", "--mavlink", ap.path, "--baud", "57600",
@@ -134,7 +134,7 @@ def test_a_serial_device_that_is_not_there_is_one_line():
 
 
 def test_a_tlog_that_cannot_be_written_is_one_line_naming_the_key(ap, tmp_path):
-    from shared.errors import ConfigError
+    from corobot.shared.errors import ConfigError
     v = MavlinkVehicle(MavlinkConfig(connection=ap.path, tlog_path=str(tmp_path / "no" / "such" / "dir.tlog")))
     with pytest.raises(ConfigError) as err:
         v.setup()
@@ -146,8 +146,8 @@ def test_corobot_sim_baud_reaches_its_serial_line():
     """`corobot sim --mavlink PTY --baud 9600`, parsed as the CLI does: the simulator's serial end runs at 9600."""
     import argparse
 
-    from sim.autopilot.cli import add_arguments, config_from_args
-    from sim.autopilot.server import SimServer
+    from corobot.sim.autopilot.cli import add_arguments, config_from_args
+    from corobot.sim.autopilot.server import SimServer
     master, slave = pty.openpty()
     tty.setraw(slave)
     parser = argparse.ArgumentParser()

@@ -19,14 +19,14 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 pytest.importorskip("serial")
 
-from link.presets import DEFAULT_QUEUES, preset  # noqa: E402
-from link.relay_config import load_config  # noqa: E402
-from link.simulator import TOPSIDE, VEHICLE, LinkSimulator  # noqa: E402
-from link.split import main as split_main  # noqa: E402
-from link.split_config import SplitConfig  # noqa: E402
-from shared import auth, codec, topics  # noqa: E402
-from shared.clock import MonotonicClock  # noqa: E402
-from sim.modems.water import WaterShell, build_water  # noqa: E402
+from corobot.link.presets import DEFAULT_QUEUES, preset  # noqa: E402
+from corobot.link.relay_config import load_config  # noqa: E402
+from corobot.link.simulator import TOPSIDE, VEHICLE, LinkSimulator  # noqa: E402
+from corobot.link.split import main as split_main  # noqa: E402
+from corobot.link.split_config import SplitConfig  # noqa: E402
+from corobot.shared import auth, codec, topics  # noqa: E402
+from corobot.shared.clock import MonotonicClock  # noqa: E402
+from corobot.sim.modems.water import WaterShell, build_water  # noqa: E402
 from tests.integration.test_relay_zenoh import Peer, free_port  # noqa: E402
 
 pytestmark = pytest.mark.integration

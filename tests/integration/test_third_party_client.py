@@ -97,7 +97,7 @@ def start_sim(port, *extra, signing_key=None):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     if signing_key is not None:  # from the environment: never on the command line
         env["COROBOT_MAVLINK_SIGNING_KEY"] = signing_key
-    return subprocess.Popen([sys.executable, "-m", "sim.autopilot.cli", "--mavlink", f"udpout:127.0.0.1:{port}",
+    return subprocess.Popen([sys.executable, "-m", "corobot.sim.autopilot.cli", "--mavlink", f"udpout:127.0.0.1:{port}",
                              "--time-scale", "5", "--log-level", "WARNING", *extra],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

@@ -16,8 +16,8 @@ import time
 import pytest
 from PIL import Image
 
-from shared.messages import LabelRequest
-from topside.web import WebOperator
+from corobot.shared.messages import LabelRequest
+from corobot.topside.web import WebOperator
 
 pytestmark = pytest.mark.integration
 
@@ -146,10 +146,10 @@ def test_console_keyboard_undo_map_and_waiting_in_chromium(tmp_path):
     published), watch the track grow on the map, the waiting banner follow the oldest question, the link show
     the ack, a failed post's error clear on the next success, the end of the mission stop the asking, and the
     page fit a 390 px phone."""
-    from shared.messages import Ack, Label, MissionState, MissionStatus, Telemetry
-    from topside.config import StationConfig
-    from topside.core import StationCore
-    from topside.store import Store
+    from corobot.shared.messages import Ack, Label, MissionState, MissionStatus, Telemetry
+    from corobot.topside.config import StationConfig
+    from corobot.topside.core import StationCore
+    from corobot.topside.store import Store
 
     chromium = _chromium()
     sync_playwright = _sync_playwright()
@@ -288,7 +288,7 @@ def test_the_console_states_one_truth_and_fits_a_desk_and_a_phone_in_chromium(tm
     cell drawn apart, numbers with their units, axes in metres, banners that stay while the cards scroll, and
     at 1280x800 and on a 390x844 phone the waiting banner, the first card's buttons and the link state on
     the first screen (no keyboard help on the phone)."""
-    from shared.messages import MissionState, Telemetry
+    from corobot.shared.messages import MissionState, Telemetry
 
     chromium = _chromium()
     sync_playwright = _sync_playwright()

@@ -21,16 +21,16 @@ import numpy as np
 import pytest
 import zenoh
 
-from shared import auth, topics
-from shared.secure_port import Edge
-from shared.clock import ScaledClock
-from shared.codec import decode, encode
-from shared.errors import DecodeError
-from shared.keyfile import write_key_file
-from shared.messages import Ack, CommandKind, Heartbeat, Label, LabelRequest, OperatorCommand
-from shared.zenoh_config import session_json5
-from topside.config import StationConfig
-from topside.station import TopsideStation
+from corobot.shared import auth, topics
+from corobot.shared.secure_port import Edge
+from corobot.shared.clock import ScaledClock
+from corobot.shared.codec import decode, encode
+from corobot.shared.errors import DecodeError
+from corobot.shared.keyfile import write_key_file
+from corobot.shared.messages import Ack, CommandKind, Heartbeat, Label, LabelRequest, OperatorCommand
+from corobot.shared.zenoh_config import session_json5
+from corobot.topside.config import StationConfig
+from corobot.topside.station import TopsideStation
 from tests.world_files import write_world_file
 
 pytestmark = pytest.mark.integration
@@ -378,7 +378,7 @@ class _Console:
 def test_the_web_console_over_zenoh_with_undo_and_a_restart(tmp_path, key_file):
     """The real station process with --operator web: telemetry over Zenoh draws the track, an undone label never
     goes over Zenoh, the kept one does after --undo-grace-s, and a restarted station shows the history."""
-    from shared.messages import Telemetry
+    from corobot.shared.messages import Telemetry
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     data = tmp_path / "data"

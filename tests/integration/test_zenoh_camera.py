@@ -7,9 +7,9 @@ import time
 import pytest
 import zenoh
 
-from shared import topics
-from shared.zenoh_config import session_json5
-from vehicle.zenoh_io import ZenohCamera
+from corobot.shared import topics
+from corobot.shared.zenoh_config import session_json5
+from corobot.vehicle.zenoh_io import ZenohCamera
 
 pytestmark = pytest.mark.integration
 

@@ -156,7 +156,7 @@ def one_error_line(result):
 def test_a_bad_prior_map_is_one_line_before_anything_is_written(tmp_path, capsys, monkeypatch):
     import numpy as np
 
-    from sim.world.prior_map import save_prior_map
+    from corobot.sim.world.prior_map import save_prior_map
     (tmp_path / "corrupt.npz").write_bytes(b"PK\x03\x04 not really a zip file")
     np.savez(tmp_path / "not-a-prior.npz", topic_z=np.zeros((2, 2, 2)))
     save_prior_map(tmp_path / "wrong-extent.npz", np.full((10, 10, 3), 1 / 3), extent_north_m=100.0,
@@ -243,7 +243,7 @@ def test_an_unreachable_hub_fails_within_the_connect_timeout_in_one_line(tmp_pat
 
 
 def test_rehearse_says_when_nobody_labelled():
-    from sim.rehearsal.rehearse import nobody_labelled
+    from corobot.sim.rehearsal.rehearse import nobody_labelled
     assert nobody_labelled({"labels_sent_topside": 3, "requests_sent_by_vehicle": 4}, "web") is None
     line = nobody_labelled({"labels_sent_topside": 0, "requests_sent_by_vehicle": 2}, "web")
     assert line == ("nobody labelled: the topside sent no label for 2 label request(s); nobody logged in to the "

@@ -86,7 +86,7 @@ def test_the_records_hold_every_request_and_label_the_stores_hold(mission):
 
 
 def test_the_autopilot_tlog_opens_with_pymavlink_when_the_vehicle_writes_one(mission):
-    from sim.rehearsal.rehearse import _vehicle_takes
+    from corobot.sim.rehearsal.rehearse import _vehicle_takes
     tlog = mission / "vehicle" / "mavlink.tlog"
     commands = (mission / "commands.txt").read_text()
     if not _vehicle_takes("--tlog"):  # the adapter's --tlog is not there yet: rehearse must not ask for it
@@ -194,7 +194,7 @@ def wait_for_line(proc, pattern: str, timeout_s: float = 60.0) -> re.Match:
 
 @pytest.mark.parametrize("subprotocol", ["foxglove.sdk.v1", "foxglove.websocket.v1"])
 def test_replay_to_a_foxglove_websocket_client_carries_every_channel(mission, subprotocol):
-    from shared.record import read_record
+    from corobot.shared.record import read_record
     recorded: dict[str, int] = {}
     for side in ("vehicle", "topside"):
         for m in read_record(mission / side / "mission.mcap")[0]:
@@ -334,7 +334,7 @@ def test_a_vehicle_killed_and_restarted_leaves_a_readable_record_and_starts_a_ne
     reads to its last chunk; the restart records to mission-2.mcap; together they hold the requests."""
     from tests.harness.faults import Row, Settings, run_row
 
-    from shared.record import read_record, record_files
+    from corobot.shared.record import read_record, record_files
     settings = Settings(steps=50, preset="lan", time_scale=40.0, operator="oracle", observation="oracle")
     row = run_row(Row("kill -9 vehicle", kill=("vehicle",), kill_at_step=25), settings, tmp_path / "m")
     assert row["mission_complete"] and row["restarts"] == 1, row["problems"]

@@ -84,7 +84,7 @@ def test_what_a_rehearsal_cannot_do_is_refused_in_one_line_before_anything_start
 
 
 def test_the_report_names_superseded_heartbeats_and_times_each_label_s_round_trip():
-    from sim.rehearsal.report import label_round_trips_s, queue_losses
+    from corobot.sim.rehearsal.report import label_round_trips_s, queue_losses
     requests = [{"image_id": 1, "stamp_s": 10.0}, {"image_id": 2, "stamp_s": 20.0}, {"image_id": 2, "stamp_s": 50.0},
                 {"image_id": 3, "stamp_s": 70.0}]
     labels = [{"image_id": 1, "applied_s": 14.0}, {"image_id": 2, "applied_s": 53.0}]  # 2 was asked again at 50
@@ -126,8 +126,8 @@ def test_garbage_on_every_key_stops_no_process(tmp_path):
 
     import zenoh
 
-    from shared import topics
-    from shared.zenoh_config import session_json5
+    from corobot.shared import topics
+    from corobot.shared.zenoh_config import session_json5
 
     out = tmp_path / "mission"
     proc = subprocess.Popen([sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--no-progress",

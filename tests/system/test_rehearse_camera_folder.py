@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from sim.rehearsal.placement import camera_placement
+from corobot.sim.rehearsal.placement import camera_placement
 
 pytestmark = pytest.mark.system
 

@@ -43,9 +43,9 @@ def test_commands_for_learned_prior_and_oracle(tmp_path):
     """The vehicle's command line per mode (no processes started): only the oracle is given the world."""
     import argparse
 
-    from sim.rehearsal.rehearse import add_arguments, commands, write_prior_map
-    from sim.world.world_file import resolve_world, save_world
-    from vehicle.prior import load_prior_map
+    from corobot.sim.rehearsal.rehearse import add_arguments, commands, write_prior_map
+    from corobot.sim.world.world_file import resolve_world, save_world
+    from corobot.vehicle.prior import load_prior_map
     p = argparse.ArgumentParser()
     add_arguments(p)
     wf = resolve_world("voronoi:2,size=40x30", cell_size_m=1.5)

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from sim.rehearsal import browser_bot
+from corobot.sim.rehearsal import browser_bot
 
 pytestmark = pytest.mark.system
 

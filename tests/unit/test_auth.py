@@ -12,12 +12,12 @@ import struct
 
 import pytest
 
-from shared import auth
-from shared.auth import AuthError, ReplayGuard, Sender, Verifier
-from shared.codec import encode
-from shared.errors import ConfigError
-from shared.keyfile import load_key_file, write_key_file
-from shared.messages import CommandKind, Label, OperatorCommand
+from corobot.shared import auth
+from corobot.shared.auth import AuthError, ReplayGuard, Sender, Verifier
+from corobot.shared.codec import encode
+from corobot.shared.errors import ConfigError
+from corobot.shared.keyfile import load_key_file, write_key_file
+from corobot.shared.messages import CommandKind, Label, OperatorCommand
 
 KEY = bytes(range(32))
 OTHER = bytes(range(1, 33))
@@ -210,9 +210,9 @@ def test_overhead_is_13_bytes_for_every_size():
 
 
 def test_the_relay_carries_sealed_bytes_unchanged_and_counts_them():
-    from link.presets import DEFAULT_QUEUES, preset
-    from link.relay_core import RelayCore
-    from shared import topics
+    from corobot.link.presets import DEFAULT_QUEUES, preset
+    from corobot.link.relay_core import RelayCore
+    from corobot.shared import topics
 
     up, down = preset("lan")
     core = RelayCore(up, down, DEFAULT_QUEUES, mission_id="m")
@@ -228,7 +228,7 @@ def test_the_relay_carries_sealed_bytes_unchanged_and_counts_them():
 
 def test_replays_stay_refused_across_a_receiver_restart(tmp_path):
     """Genuine bytes accepted before a restart are refused after it: the replay memory is on disk."""
-    from shared.keyfile import ReplayMemory
+    from corobot.shared.keyfile import ReplayMemory
     key = bytes(range(32))
     path = tmp_path / "replay.json"
     sealer = auth.Sealer(key, auth.Sender.TOPSIDE)
@@ -247,7 +247,7 @@ def test_replays_stay_refused_across_a_receiver_restart(tmp_path):
 
 
 def test_an_unreadable_replay_memory_starts_empty_and_says_why(tmp_path):
-    from shared.keyfile import ReplayMemory
+    from corobot.shared.keyfile import ReplayMemory
     path = tmp_path / "replay.json"
     path.write_text("{torn")
     memory = ReplayMemory(path)

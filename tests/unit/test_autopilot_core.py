@@ -5,10 +5,10 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim.autopilot.core import AutopilotCore
-from sim.autopilot.missions import MissionProtocol
-from sim.autopilot.modes import MODE_AUTO, MODE_GUIDED
-from sim.autopilot.streams import CAPABILITIES
+from corobot.sim.autopilot.core import AutopilotCore
+from corobot.sim.autopilot.missions import MissionProtocol
+from corobot.sim.autopilot.modes import MODE_AUTO, MODE_GUIDED
+from corobot.sim.autopilot.streams import CAPABILITIES
 
 GCS = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
 
@@ -313,9 +313,9 @@ def test_mission_protocol_validates_its_arguments():
 def test_sim_server_saves_its_vehicle_state_and_a_restart_resumes_there(tmp_path):
     import json
 
-    from shared.clock import FakeClock
-    from sim.autopilot.server import SimServer, SimServerConfig
-    from sim.autopilot.kinematics import Target
+    from corobot.shared.clock import FakeClock
+    from corobot.sim.autopilot.server import SimServer, SimServerConfig
+    from corobot.sim.autopilot.kinematics import Target
     path = tmp_path / "sim-state.json"
     config = SimServerConfig(state_file=str(path))
     clock = FakeClock()
@@ -344,7 +344,7 @@ def test_sim_server_saves_its_vehicle_state_and_a_restart_resumes_there(tmp_path
 
 
 def test_an_unusable_sim_state_file_starts_afresh(tmp_path, caplog):
-    from sim.autopilot.server import SimServer, SimServerConfig
+    from corobot.sim.autopilot.server import SimServer, SimServerConfig
     path = tmp_path / "sim-state.json"
     path.write_text('{"north_m": "x"}')
     server = SimServer(SimServerConfig(state_file=str(path)))
@@ -365,7 +365,7 @@ def pymavlink_modes(mav_type):
                                                    ("rover", mavlink.MAV_TYPE_GROUND_ROVER, "MANUAL"),
                                                    ("copter", mavlink.MAV_TYPE_QUADROTOR, "STABILIZE")])
 def test_each_frame_claims_its_vehicle_type_and_mode_numbers(frame, mav_type, boot):
-    from sim.autopilot.core import AutopilotConfig
+    from corobot.sim.autopilot.core import AutopilotConfig
     core = AutopilotCore(AutopilotConfig(frame=frame))
     hb = of(core.step(0.0), "HEARTBEAT")[0]
     numbers = pymavlink_modes(mav_type)
@@ -380,15 +380,15 @@ def test_each_frame_claims_its_vehicle_type_and_mode_numbers(frame, mav_type, bo
 
 
 def test_a_bad_frame_is_a_one_line_config_error():
-    from shared.errors import ConfigError
-    from sim.autopilot.core import AutopilotConfig
+    from corobot.shared.errors import ConfigError
+    from corobot.sim.autopilot.core import AutopilotConfig
     with pytest.raises(ConfigError, match="frame: must be one of sub, rover, copter, got 'boat'"):
         AutopilotConfig(frame="boat").validate()
 
 
 def fly(core, mode_number, t1=30.0, start=(0.0, 0.0), guide_s=60.0):
     """Armed in GUIDED towards ``start`` (north, east, depth 3 m) for ``guide_s``, then ``mode_number`` for ``t1`` s."""
-    from sim.autopilot.kinematics import Target
+    from corobot.sim.autopilot.kinematics import Target
     guided = core.frame.default_for_role["guided"]  # 4 in ArduSub and ArduCopter, 15 in ArduRover
     assert cmd(core, mavlink.MAV_CMD_DO_SET_MODE, 1, guided)[0] == mavlink.MAV_RESULT_ACCEPTED
     assert cmd(core, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == mavlink.MAV_RESULT_ACCEPTED
@@ -428,7 +428,7 @@ def test_sub_alt_hold_holds_depth_and_position_and_surface_ascends():
 
 
 def test_rover_rtl_and_copter_land_go_home_and_down():
-    from sim.autopilot.core import AutopilotConfig
+    from corobot.sim.autopilot.core import AutopilotConfig
     rover = AutopilotCore(AutopilotConfig(frame="rover"))
     before, after = fly(rover, pymavlink_modes(mavlink.MAV_TYPE_GROUND_ROVER)["RTL"], t1=60.0, start=(15.0, 5.0))
     assert math.hypot(before.north_m - 15.0, before.east_m - 5.0) < 1.5  # it went out ...
@@ -446,8 +446,8 @@ def test_rover_rtl_and_copter_land_go_home_and_down():
 def test_a_saved_mode_of_another_frame_is_not_resumed(tmp_path):
     import json
 
-    from sim.autopilot.core import AutopilotConfig
-    from sim.autopilot.server import SimServer, SimServerConfig
+    from corobot.sim.autopilot.core import AutopilotConfig
+    from corobot.sim.autopilot.server import SimServer, SimServerConfig
     path = tmp_path / "sim-state.json"
     path.write_text(json.dumps({"north_m": 1.0, "east_m": 2.0, "depth_m": 0.0, "heading_rad": 0.0, "armed": False,
                                 "mode": mavlink.SUB_MODE_POSHOLD, "frame": "sub"}))
@@ -475,7 +475,7 @@ def test_gps_vfr_hud_and_extended_sys_state_streamed_and_on_request():
             mavlink.MAV_RESULT_ACCEPTED
         assert core.message_interval_s(msg_id) == pytest.approx(0.1)
     armed_guided(core, now=10.0)
-    from sim.autopilot.kinematics import Target
+    from corobot.sim.autopilot.kinematics import Target
     core.set_guided(Target(north_m=30.0, east_m=0.0, depth_m=0.0), 10.0)
     out = run(core, 10.0, 20.0)
     hud = of(out, "VFR_HUD")[-1]
@@ -562,7 +562,7 @@ def test_mavftp_requests_get_an_immediate_proper_answer():
 
 
 def test_do_change_speed_items_set_the_speed_and_may_end_the_mission():
-    from sim.autopilot.core import AutopilotConfig
+    from corobot.sim.autopilot.core import AutopilotConfig
     core = AutopilotCore(AutopilotConfig())
     speed = mavlink.MAVLink_mission_item_int_message(1, 1, 2, mavlink.MAV_FRAME_MISSION,
                                                      mavlink.MAV_CMD_DO_CHANGE_SPEED, 0, 1, 1.0, 0.5, -1.0, 0.0,
@@ -602,7 +602,7 @@ def test_random_mavftp_payloads_never_raise_and_are_answered_or_counted():
 
 def test_frame_from_the_command_line_and_from_toml(tmp_path):
     from corobot.cli import build_parser
-    from sim.autopilot.cli import config_from_args
+    from corobot.sim.autopilot.cli import config_from_args
 
     def config(*argv):
         parser, _ = build_parser(["sim", *argv])

@@ -8,9 +8,9 @@ import math
 
 import pytest
 
-from shared.errors import ConfigError
-from sim.study.experiment import StudyConfig, run_unit
-from sim.study import calibrate as C
+from corobot.shared.errors import ConfigError
+from corobot.sim.study.experiment import StudyConfig, run_unit
+from corobot.sim.study import calibrate as C
 
 
 def test_ratio_gain_by_hand():
@@ -133,8 +133,8 @@ def test_the_command_prints_the_table_and_the_nearest_regime(tmp_path, capsys):
 @pytest.mark.parametrize("period", [1.0, 5.0, 80.0, 99.0, 100.0, 149.0, 149.5, 150.0, 160.0, 320.0])
 def test_labels_arriving_is_what_a_mission_receives(period):
     """The count by formula against a real 300-step mission's received labels."""
-    from sim.study.experiment import build_world, mission_config, trial_seed
-    from sim.study.rollout import labels_arriving, run_mission
+    from corobot.sim.study.experiment import build_world, mission_config, trial_seed
+    from corobot.sim.study.rollout import labels_arriving, run_mission
     config = StudyConfig(experiments=("voronoi",), n_maps=1, n_trials=1, map_size=24, n_topics=4, n_regions=8)
     topic_map, world = build_world(config, "voronoi", 0)
     r = run_mission(topic_map.z, world.interest, mission_config(config, "uniform", period),
@@ -145,7 +145,7 @@ def test_labels_arriving_is_what_a_mission_receives(period):
 
 
 def test_the_low_period_is_the_longest_where_two_labels_arrive():
-    from sim.study.rollout import longest_labelled_period
+    from corobot.sim.study.rollout import longest_labelled_period
     grid = StudyConfig().periods  # 1 ... 320
     assert longest_labelled_period(grid, 300) == 80.0  # at 160 one label arrives, at 320 none
     assert longest_labelled_period(grid, 321) == 160.0  # 2 x 160 = 320 < 321

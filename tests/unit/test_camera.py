@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim.world.camera import Camera
-from sim.world.maps import TopicMap, voronoi_topic_map
+from corobot.sim.world.camera import Camera
+from corobot.sim.world.maps import TopicMap, voronoi_topic_map
 
 
 @pytest.fixture(scope="module")

@@ -6,13 +6,13 @@ import json
 import numpy as np
 import pytest
 
-from shared.codec import decode, encode
-from shared.errors import ConfigError
-from shared.messages import CameraImage
-from vehicle.camera.frames import Frame, FrameBuffer, FrameChoice, NoFrame, StreamClock, parse_choice, sharpness
-from vehicle.camera.server import CameraServer, ServerSettings, crop_resize_box
-from vehicle.camera.sources import parse_source
-from vehicle.camera.stamps import (exposure_meta, parse_exif_datetime, parse_name_time, parse_xmp_time,
+from corobot.shared.codec import decode, encode
+from corobot.shared.errors import ConfigError
+from corobot.shared.messages import CameraImage
+from corobot.vehicle.camera.frames import Frame, FrameBuffer, FrameChoice, NoFrame, StreamClock, parse_choice, sharpness
+from corobot.vehicle.camera.server import CameraServer, ServerSettings, crop_resize_box
+from corobot.vehicle.camera.sources import parse_source
+from corobot.vehicle.camera.stamps import (exposure_meta, parse_exif_datetime, parse_name_time, parse_xmp_time,
                                    still_time)
 
 

@@ -10,12 +10,12 @@ import math
 import numpy as np
 import pytest
 
-from shared.messages import CameraImage
-from sim.autopilot.kinematics import KinematicState, KinematicVehicle, Target
-from vehicle.camera.frames import Frame, FrameBuffer, StreamClock
-from vehicle.camera.pose import Pose, PoseHistory, PoseRefused, camera_point
-from vehicle.camera.server import CameraServer, ServerSettings
-from vehicle.interface import VehicleState
+from corobot.shared.messages import CameraImage
+from corobot.sim.autopilot.kinematics import KinematicState, KinematicVehicle, Target
+from corobot.vehicle.camera.frames import Frame, FrameBuffer, StreamClock
+from corobot.vehicle.camera.pose import Pose, PoseHistory, PoseRefused, camera_point
+from corobot.vehicle.camera.server import CameraServer, ServerSettings
+from corobot.vehicle.interface import VehicleState
 
 TOL = 1e-9
 TRANSIT = 0.002  # a position report's way from the autopilot to the vehicle process (UDP on the LAN)
@@ -211,10 +211,10 @@ class _Transport:
 
 
 def test_vehicle_node_places_a_real_cameras_image_where_it_was_taken(tmp_path):
-    from shared.survey import SurveyArea
-    from vehicle.node import VehicleNode, VehicleNodeConfig
-    from vehicle.observation import make_observation_model
-    from vehicle.store import VehicleStore
+    from corobot.shared.survey import SurveyArea
+    from corobot.vehicle.node import VehicleNode, VehicleNodeConfig
+    from corobot.vehicle.observation import make_observation_model
+    from corobot.vehicle.store import VehicleStore
     area = SurveyArea(nx=40, ny=40, cell_size_m=2.0)
     z = np.random.default_rng(0).dirichlet(np.ones(3), size=area.shape)
     node = VehicleNode(VehicleNodeConfig(mission_id="t", n_steps=30, step_period_s=10.0),

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from sim.study import summary as S
-from sim.study import claims as K
+from corobot.sim.study import summary as S
+from corobot.sim.study import claims as K
 
 
 # ---------------------------------------------------------------- Holm
@@ -143,7 +143,7 @@ def test_claims_files_and_the_plot_command(tmp_path, capsys):
     import argparse
     import json
 
-    from sim.study import plot_cli
+    from corobot.sim.study import plot_cli
     recs = study({"regret": {10: 0.05}, "uniform": {}, "infogain": {}}, ce_effects={"infogain": -0.05})
     (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
     (tmp_path / "study.json").write_text(json.dumps({"experiments": ["voronoi"], "interest": "khot:2"}))

@@ -43,7 +43,7 @@ def test_an_unknown_flag_is_reported_by_the_command_not_by_corobot(capsys, comma
 def test_valid_values_pass_the_shared_validators():
     import argparse
 
-    from shared.cli_support import add_mission_argument, add_time_scale_argument
+    from corobot.shared.cli_support import add_mission_argument, add_time_scale_argument
 
     p = argparse.ArgumentParser()
     add_mission_argument(p)

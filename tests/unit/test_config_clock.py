@@ -4,9 +4,9 @@ from dataclasses import dataclass
 
 import pytest
 
-from shared.clock import FakeClock, ScaledClock
-from shared.config import build_config
-from shared.errors import ConfigError
+from corobot.shared.clock import FakeClock, ScaledClock
+from corobot.shared.config import build_config
+from corobot.shared.errors import ConfigError
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -121,7 +121,7 @@ class FakeMonotonic:
 def test_resumable_clock_resumes_from_its_state_file_and_never_goes_back(tmp_path):
     import json
 
-    from shared.clock import ResumableClock
+    from corobot.shared.clock import ResumableClock
     path = tmp_path / "data" / "clock.json"
     mono = FakeMonotonic()
     c = ResumableClock(path, scale=10.0, autosave=False, monotonic=mono)
@@ -148,7 +148,7 @@ def test_resumable_clock_saves_periodically_and_survives_a_bad_state_file(tmp_pa
     import json
     import time
 
-    from shared.clock import ResumableClock
+    from corobot.shared.clock import ResumableClock
     path = tmp_path / "clock.json"
     path.write_text("{torn")
     c = ResumableClock(path, scale=1000.0, save_every_wall_s=0.05)
@@ -165,8 +165,8 @@ def test_resumable_clock_saves_periodically_and_survives_a_bad_state_file(tmp_pa
 
 
 def test_the_topside_station_resumes_its_mission_clock_from_its_data_folder(tmp_path):
-    from topside.config import StationConfig
-    from topside.station import TopsideStation
+    from corobot.topside.config import StationConfig
+    from corobot.topside.station import TopsideStation
     import dataclasses
     unkeyed = {"insecure": True} if "insecure" in {f.name for f in dataclasses.fields(StationConfig)} else {}
     config = StationConfig(mission="m", data_dir=str(tmp_path / "topside"), time_scale=1000.0, **unkeyed)

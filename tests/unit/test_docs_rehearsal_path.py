@@ -19,7 +19,7 @@ def _script():
 
 
 def test_the_documented_path_is_drawn_as_the_report_draws_it_now(tmp_path):
-    from sim.rehearsal.report import write_report
+    from corobot.sim.rehearsal.report import write_report
     (tmp_path / "vehicle").mkdir()
     np.savez(tmp_path / "world.npz", interest=np.zeros((10, 10), bool), cell_size_m=2.0)
     (tmp_path / "vehicle" / "observations.jsonl").write_text(

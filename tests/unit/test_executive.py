@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
-from vehicle.observation import OracleObservationModel
+from corobot.vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
+from corobot.vehicle.observation import OracleObservationModel
 
 
 def topic_map(n=20, d=4, seed=0):
@@ -95,6 +95,6 @@ def test_set_selector_and_bad_config_are_clear():
     assert exe.selector.name == "entropy"
     with pytest.raises(ValueError, match="unknown selector"):
         exe.set_selector("nope")
-    from shared.errors import ConfigError
+    from corobot.shared.errors import ConfigError
     with pytest.raises(ConfigError, match="reward_C"):
         make(reward_C=0.0)

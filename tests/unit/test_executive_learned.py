@@ -8,10 +8,10 @@ recomputation rather than against the executive's own numbers.
 import numpy as np
 from sklearn.linear_model import LogisticRegression
 
-from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
-from vehicle.observation import LearnedObservationModel
-from vehicle.perception import PerceptionConfig
-from vehicle.spatial import SpatialConfig
+from corobot.vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
+from corobot.vehicle.observation import LearnedObservationModel
+from corobot.vehicle.perception import PerceptionConfig
+from corobot.vehicle.spatial import SpatialConfig
 
 N, D = 12, 3
 

@@ -3,9 +3,9 @@ import json
 
 import pytest
 
-from shared.errors import ConfigError
-from shared import jsonl
-from sim.study.experiment import (EXAMPLES_FILE, RESULTS_FILE, StudyConfig, completed_units, dedup_results, read_results,
+from corobot.shared.errors import ConfigError
+from corobot.shared import jsonl
+from corobot.sim.study.experiment import (EXAMPLES_FILE, RESULTS_FILE, StudyConfig, completed_units, dedup_results, read_results,
                             record_key, run_examples, run_study)
 
 TINY = StudyConfig(experiments=("voronoi", "image"), n_maps=2, n_trials=2, periods=(1, 8), selectors=("random", "regret"),
@@ -168,7 +168,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from sim.study.experiment import build_world, regime_text  # noqa: E402
+from corobot.sim.study.experiment import build_world, regime_text  # noqa: E402
 
 # The default regime's worlds (StudyConfig(), maps 0 and 3) as the code of before regimes existed made them
 # (commit 49e7c9d): every third cell's topic mixture, each topic's sum over the map, and the interest bits. The
@@ -246,9 +246,9 @@ def test_regime_caption_says_the_regime_and_reads_old_protocols():
 
 
 def test_selector_names_come_from_the_one_shared_list():
-    from shared.messages import KNOWN_SELECTORS
-    from sim.study.plots import SELECTOR_ORDER
-    from vehicle.selectors import SELECTORS
+    from corobot.shared.messages import KNOWN_SELECTORS
+    from corobot.sim.study.plots import SELECTOR_ORDER
+    from corobot.vehicle.selectors import SELECTORS
     assert tuple(SELECTORS) == KNOWN_SELECTORS == SELECTOR_ORDER == StudyConfig().selectors
     assert all(SELECTORS[name].name == name for name in KNOWN_SELECTORS)
 
@@ -258,7 +258,7 @@ def test_selector_names_come_from_the_one_shared_list():
 def _cli_config(*argv):
     import argparse
 
-    from sim.study import experiment_cli as E
+    from corobot.sim.study import experiment_cli as E
     p = argparse.ArgumentParser()
     E.add_arguments(p)
     args = p.parse_args(list(argv))
@@ -271,7 +271,7 @@ def test_regime_flags_set_the_study_fields():
 
 
 def test_default_folders_of_different_studies_do_not_collide():
-    from sim.study.experiment_cli import default_out
+    from corobot.sim.study.experiment_cli import default_out
     quick, a = _cli_config("--quick")
     link, b = _cli_config("--quick", "--link-presets", "whoi-fsk0,iridium-sbd")
     full, c = _cli_config("--full")
@@ -286,7 +286,7 @@ def test_default_folders_of_different_studies_do_not_collide():
 
 
 def test_duration_estimate_times_a_whole_unit_and_scales_with_the_rollouts_left():
-    from sim.study.experiment_cli import remaining_seconds, time_rollouts
+    from corobot.sim.study.experiment_cli import remaining_seconds, time_rollouts
     config = dataclasses.replace(TINY, experiments=("voronoi",), observations=("oracle", "learned"))
     per, n = time_rollouts(config)
     assert n == config.rollouts_per_unit == 2 * len(config.periods) * len(config.selectors) and 0 < per < 30

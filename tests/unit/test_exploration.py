@@ -6,15 +6,15 @@ import math
 import numpy as np
 import pytest
 
-from shared.errors import ConfigError
-from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
-from vehicle.exploration import logit_sd, optimistic_reward
-from vehicle.observation import LearnedObservationModel, OracleObservationModel
-from vehicle.perception import PerceptionConfig
-from vehicle.planner import PlannerConfig, TrajectorySet, _first_unvisited
-from vehicle.reward import RewardModel
-from vehicle.selectors import QueryContext, make_selector
-from vehicle.spatial import SpatialConfig, SpatialTopicModel
+from corobot.shared.errors import ConfigError
+from corobot.vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
+from corobot.vehicle.exploration import logit_sd, optimistic_reward
+from corobot.vehicle.observation import LearnedObservationModel, OracleObservationModel
+from corobot.vehicle.perception import PerceptionConfig
+from corobot.vehicle.planner import PlannerConfig, TrajectorySet, _first_unvisited
+from corobot.vehicle.reward import RewardModel
+from corobot.vehicle.selectors import QueryContext, make_selector
+from corobot.vehicle.spatial import SpatialConfig, SpatialTopicModel
 
 
 def sig(a):

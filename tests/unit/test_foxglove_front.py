@@ -3,7 +3,7 @@
 import socket
 import threading
 
-from topside.foxglove_front import OLD, NEW, SubprotocolFront, negotiate, rewrite_reply
+from corobot.topside.foxglove_front import OLD, NEW, SubprotocolFront, negotiate, rewrite_reply
 
 REQUEST = ("GET / HTTP/1.1\r\nHost: 127.0.0.1:8765\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
            "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"

@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from shared.geodesy import EARTH_RADIUS_M, geodetic_to_ned, ned_to_geodetic, origin_of
-from sim.autopilot.kinematics import GeoOrigin
+from corobot.shared.geodesy import EARTH_RADIUS_M, geodetic_to_ned, ned_to_geodetic, origin_of
+from corobot.sim.autopilot.kinematics import GeoOrigin
 
 # 2 * pi * 6 371 008.8 m / 360 = 111 195.08 m per degree of latitude (the often quoted 111.195 km);
 # at 60 deg latitude a degree of longitude is half that (cos 60 = 1/2): 55 597.54 m.

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from shared.errors import MapError
-from sim.world.image_maps import _real_image_topic_map, gaussian_blur_cells, labels_to_topic_map, load_topic_map, real_image_topic_map
-from sim.world.maps import TopicMap
+from corobot.shared.errors import MapError
+from corobot.sim.world.image_maps import _real_image_topic_map, gaussian_blur_cells, labels_to_topic_map, load_topic_map, real_image_topic_map
+from corobot.sim.world.maps import TopicMap
 
 # --- real-image map ---------------------------------------------------------------
 

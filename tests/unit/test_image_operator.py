@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shared.errors import ConfigError
-from shared.messages import LabelRequest, Refinement
-from sim.world.camera import PRESETS, Camera
-from sim.world.examples import texture_examples
-from sim.world.maps import TopicMap
-from topside.judge import TextureJudge
-from topside.operators import ImageOperator, OperatorSpec, build_operator, parse_operator_kinds
-from vehicle.thumbnail import fit_best_thumbnail, fit_refinement
+from corobot.shared.errors import ConfigError
+from corobot.shared.messages import LabelRequest, Refinement
+from corobot.sim.world.camera import PRESETS, Camera
+from corobot.sim.world.examples import texture_examples
+from corobot.sim.world.maps import TopicMap
+from corobot.topside.judge import TextureJudge
+from corobot.topside.operators import ImageOperator, OperatorSpec, build_operator, parse_operator_kinds
+from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement
 
 D, PX, SEED = 4, 64, 3
 PROFILE = np.array([1.0, 0.0, 1.0, 0.0])  # topics 0 and 2 interesting

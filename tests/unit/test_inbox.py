@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from shared.inbox import BoundedInbox
+from corobot.shared.inbox import BoundedInbox
 
 
 def test_bounded_in_items_drops_the_new_one_and_counts_it():

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from shared import jsonl
+from corobot.shared import jsonl
 
 
 def records(n, start=0):

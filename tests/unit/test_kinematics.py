@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from sim.autopilot.kinematics import GeoOrigin, KinematicLimits, KinematicState, KinematicVehicle, Target, wrap_pi
+from corobot.sim.autopilot.kinematics import GeoOrigin, KinematicLimits, KinematicState, KinematicVehicle, Target, wrap_pi
 
 
 def make(**limits):

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from vehicle.lawnmower import lawnmower_paths
+from corobot.vehicle.lawnmower import lawnmower_paths
 
 
 def test_eight_paths_from_centre_one_cell_per_step_inside_their_quadrant():
@@ -52,7 +52,7 @@ HAND_PATHS_8 = [
 
 def test_lawnmower_rate_on_a_hand_computed_6x6_map():
     """Reward rate = interesting cells visited / steps, counted by hand on the map above."""
-    from sim.study.rollout import lawnmower_reward_rates
+    from corobot.sim.study.rollout import lawnmower_reward_rates
     for path, hand in zip(lawnmower_paths((6, 6), 8, lane_spacing=1), HAND_PATHS_8):
         assert [tuple(int(v) for v in c) for c in path[:8]] == hand
     rates = lawnmower_reward_rates(INTEREST_6x6, n_steps=8, lane_spacing=1)
@@ -66,7 +66,7 @@ def test_lawnmower_rate_counts_each_interesting_cell_once_after_the_quadrant_is_
     holds (3,3), (4,2), (5,0), (5,1): 4; x 0..3 / y 3..5 holds (1,4), (2,3), (2,5), (3,3): 4;
     x 0..3 / y 0..3 holds (0,2), (1,1), (2,0), (2,3), (3,3): 5.
     """
-    from sim.study.rollout import lawnmower_reward_rates
+    from corobot.sim.study.rollout import lawnmower_reward_rates
     rates = lawnmower_reward_rates(INTEREST_6x6, n_steps=20, lane_spacing=1)
     assert rates == pytest.approx([4 / 20, 4 / 20, 4 / 20, 4 / 20, 4 / 20, 4 / 20, 5 / 20, 5 / 20])
     assert lawnmower_reward_rates(np.zeros((6, 6), bool), 8, 1) == [0.0] * 8

@@ -4,7 +4,7 @@ import os
 import signal
 import threading
 
-from shared.lifecycle import stop_on_signals
+from corobot.shared.lifecycle import stop_on_signals
 
 
 def test_sigterm_sets_the_event_and_handlers_are_restored():
@@ -44,8 +44,8 @@ import time  # noqa: E402
 
 import pytest  # noqa: E402
 
-from shared.errors import ConfigError, FaultError  # noqa: E402
-from shared.lifecycle import POLL_S, Stopped, wait_or_stop  # noqa: E402
+from corobot.shared.errors import ConfigError, FaultError  # noqa: E402
+from corobot.shared.lifecycle import POLL_S, Stopped, wait_or_stop  # noqa: E402
 
 
 def _closed_port() -> int:
@@ -68,7 +68,7 @@ def test_wait_or_stop_sleeps_in_slices_and_raises_once_stopped():
 
 def test_opening_a_session_to_a_missing_hub_stops_at_once_on_the_event():
     pytest.importorskip("zenoh")
-    from shared.zenoh_config import open_session
+    from corobot.shared.zenoh_config import open_session
     stop = threading.Event()
     threading.Timer(0.3, stop.set).start()
     t0 = time.monotonic()
@@ -79,7 +79,7 @@ def test_opening_a_session_to_a_missing_hub_stops_at_once_on_the_event():
 
 def test_a_missing_hub_is_a_fault_within_the_connect_timeout_naming_it():
     pytest.importorskip("zenoh")
-    from shared.zenoh_config import open_session
+    from corobot.shared.zenoh_config import open_session
     endpoint = f"tcp/127.0.0.1:{_closed_port()}"
     t0 = time.monotonic()
     with pytest.raises(FaultError) as err:
@@ -91,7 +91,7 @@ def test_a_missing_hub_is_a_fault_within_the_connect_timeout_naming_it():
 
 def test_a_port_in_use_is_a_fault_naming_the_endpoint_and_flag():
     pytest.importorskip("zenoh")
-    from shared.zenoh_config import open_session
+    from corobot.shared.zenoh_config import open_session
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
@@ -103,7 +103,7 @@ def test_a_port_in_use_is_a_fault_naming_the_endpoint_and_flag():
 
 
 def test_no_endpoint_at_all_is_a_config_error():
-    from shared.zenoh_config import open_session
+    from corobot.shared.zenoh_config import open_session
     with pytest.raises(ConfigError, match="give --vehicle-listen ENDPOINT"):
         open_session(flags="--vehicle-")
 
@@ -112,7 +112,7 @@ def test_a_stopped_open_leaves_no_thread_inside_zenoh():
     # A helper thread still inside zenoh.open when the interpreter finalises aborts the process
     # (exit 134, "FATAL: exception not rethrown"): a stopped open must have ended it before it returns.
     pytest.importorskip("zenoh")
-    from shared.zenoh_config import open_session
+    from corobot.shared.zenoh_config import open_session
     stop = threading.Event()
     threading.Timer(0.2, stop.set).start()
     with pytest.raises(Stopped):
@@ -122,7 +122,7 @@ def test_a_stopped_open_leaves_no_thread_inside_zenoh():
 
 def test_a_hub_that_starts_late_is_reached_by_a_later_slice():
     pytest.importorskip("zenoh")
-    from shared.zenoh_config import OPEN_SLICE_S, open_session
+    from corobot.shared.zenoh_config import OPEN_SLICE_S, open_session
     port = _closed_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     hub: dict = {}

@@ -6,8 +6,8 @@ import dataclasses
 
 import pytest
 
-from link.channel import Channel, ChannelConfig, DuplexMedium, Link
-from shared.errors import ConfigError
+from corobot.link.channel import Channel, ChannelConfig, DuplexMedium, Link
+from corobot.shared.errors import ConfigError
 
 
 def cfg(**kw) -> ChannelConfig:

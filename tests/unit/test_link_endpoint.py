@@ -8,12 +8,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from link import wire
-from link.channel import ChannelConfig
-from link.endpoint import Acked, Delivered, Endpoint, Expired, NothingToSend, Reason
-from link.queues import QueueConfig
-from link.simulator import TOPSIDE, VEHICLE, LinkSimulator
-from shared.errors import ConfigError
+from corobot.link import wire
+from corobot.link.channel import ChannelConfig
+from corobot.link.endpoint import Acked, Delivered, Endpoint, Expired, NothingToSend, Reason
+from corobot.link.queues import QueueConfig
+from corobot.link.simulator import TOPSIDE, VEHICLE, LinkSimulator
+from corobot.shared.errors import ConfigError
 
 RELIABLE = QueueConfig(priority=5.0, ack_required=True, max_retries=2, retry_timeout_s=5.0, max_len=8)
 PLAIN = QueueConfig(priority=1.0, max_len=8)
@@ -524,10 +524,10 @@ def test_background_traffic_costs_a_thumbnail_little_at_80_bps():
     every 1 s, the acks) beside a 300 B thumbnail request and its label at whoi-fsk0: paced, the round trip
     is within 30 % of the idle link's; unpaced it was 2.2 times it (246 s against 111 s)."""
     import numpy as np
-    from sim.study.link_channel import BackgroundTraffic, LinkChannel
-    from sim.world.camera import Camera
-    from sim.world.maps import TopicMap
-    from vehicle.executive import QueryRequest
+    from corobot.sim.study.link_channel import BackgroundTraffic, LinkChannel
+    from corobot.sim.world.camera import Camera
+    from corobot.sim.world.maps import TopicMap
+    from corobot.vehicle.executive import QueryRequest
     z = np.random.default_rng(0).dirichlet(np.ones(4), size=(8, 8))
 
     def round_trips(background):

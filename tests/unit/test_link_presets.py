@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from link.channel import ChannelConfig
-from link.endpoint import Acked, Endpoint
-from link.presets import DEFAULT_QUEUES, PRESETS, preset
-from link.simulator import TOPSIDE, VEHICLE, LinkSimulator
-from shared.errors import ConfigError
+from corobot.link.channel import ChannelConfig
+from corobot.link.endpoint import Acked, Endpoint
+from corobot.link.presets import DEFAULT_QUEUES, PRESETS, preset
+from corobot.link.simulator import TOPSIDE, VEHICLE, LinkSimulator
+from corobot.shared.errors import ConfigError
 
 ACOUSTIC = ("whoi-fsk0", "whoi-psk5", "nanomodem")
 
@@ -184,11 +184,11 @@ def _busy_split_link(name, driver):
     Returns (command round trips, request -> Ack round trips), mission seconds."""
     import heapq
 
-    from link.presets import preset
-    from shared import auth, codec, topics
-    from shared.messages import (Ack, CommandKind, Heartbeat, LabelRequest, MissionState, OperatorCommand,
+    from corobot.link.presets import preset
+    from corobot.shared import auth, codec, topics
+    from corobot.shared.messages import (Ack, CommandKind, Heartbeat, LabelRequest, MissionState, OperatorCommand,
                                  Telemetry, ack_for)
-    from sim.modems.water import SimulatedSplitLink
+    from corobot.sim.modems.water import SimulatedSplitLink
     m, key, count = "t", bytes(range(32)), {"vehicle": 0, "topside": 0}
 
     def seal(side, msg):
@@ -254,7 +254,7 @@ def test_link_timing_outlasts_the_round_trips_of_a_busy_split_link(name, driver)
     command would be published again (so a START is acknowledged first time, no duplicates cross the water),
     and every request's Ack before the vehicle would take it as lost and choose again. The old fixed values
     (a 2 s repeat, a 30 s timeout) fail this at both presets."""
-    from link.presets import link_timing
+    from corobot.link.presets import link_timing
     timing = link_timing(name)
     commands, requests = _busy_split_link(name, driver)
     assert len(commands) == 4 and len(requests) >= 5, (commands, requests)
@@ -267,7 +267,7 @@ def test_link_timing_hand_computed_at_fsk0():
     """whoi-fsk0: a transmission holds the medium 3 + 32 x 8 / 80 + 1000 / 1500 = 6.8667 s; 60 B need
     ceil(60 / 25) = 3 transmissions, x2 for the far side's turns: 41.2 s each way; the reply may wait
     out the ack pacing, 6.8667 / 0.1 = 68.67 s. Command round trip 151.1 s: timeout 453.2 s, repeat 226.6 s."""
-    from link.presets import link_timing
+    from corobot.link.presets import link_timing
     t = link_timing("whoi-fsk0")
     hold = 3 + 32 * 8 / 80 + 1000 / 1500
     assert t.command_round_trip_s == pytest.approx(2 * 3 * hold * 2 + hold / 0.1)

@@ -11,7 +11,7 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from vehicle.mavlink_core import MavlinkConfig, MavlinkCore
+from corobot.vehicle.mavlink_core import MavlinkConfig, MavlinkCore
 
 AP = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED

@@ -2,7 +2,7 @@
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from vehicle.mavlink_mission import MissionClient
+from corobot.vehicle.mavlink_mission import MissionClient
 
 AP = (1, 1)
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION

@@ -4,8 +4,8 @@ import hashlib
 
 import pytest
 
-from shared.errors import ConfigError
-from shared.mavlink_signing import signing_key_bytes
+from corobot.shared.errors import ConfigError
+from corobot.shared.mavlink_signing import signing_key_bytes
 
 
 def test_hex_key_is_its_bytes():
@@ -32,14 +32,14 @@ def test_a_rehearsals_signing_key_file_is_a_passphrase_mavproxy_derives_alike(tm
     # be read as raw key bytes by corobot but hashed by MAVProxy, and the two would never match.
     import argparse
 
-    from sim.rehearsal.rehearse import add_security
+    from corobot.sim.rehearsal.rehearse import add_security
     args = argparse.Namespace(insecure=False, no_signing=False)
     argvs = {"sim": [], "vehicle": [], "topside": []}
     add_security(args, tmp_path, argvs)  # adds the flags the processes get to argvs
     word = (tmp_path / "mavlink-signing.key").read_text().strip()
     assert len(word.split()) == 1 and len(word) != 64 and not word.startswith("-")
     assert "--signing-key" not in argvs["sim"] + argvs["vehicle"]  # never on a command line
-    from shared.cli_support import signing_key_from_args
+    from corobot.shared.cli_support import signing_key_from_args
     for name in ("sim", "vehicle"):
         path = argvs[name][argvs[name].index("--signing-key-file") + 1]
         given = signing_key_from_args(argparse.Namespace(signing_key=None, signing_key_file=path), environ={})
@@ -51,8 +51,8 @@ def test_the_signing_key_comes_from_a_file_or_the_environment_never_the_command_
     import argparse
     import os
 
-    from shared.cli_support import SIGNING_KEY_ENV, signing_key_from_args
-    from shared.errors import ConfigError
+    from corobot.shared.cli_support import SIGNING_KEY_ENV, signing_key_from_args
+    from corobot.shared.errors import ConfigError
 
     def ns(key=None, path=None):
         return argparse.Namespace(signing_key=key, signing_key_file=path)
@@ -84,7 +84,7 @@ import random  # noqa: E402
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from shared.mavlink_signing import SignatureGuard, frame_signature  # noqa: E402
+from corobot.shared.mavlink_signing import SignatureGuard, frame_signature  # noqa: E402
 
 KEY = hashlib.sha256(b"corobot guard test").digest()
 NOW = 377_000_000_000_00  # 10 us units since 2015 (about 2027)

@@ -17,8 +17,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from shared import codec
-from shared.codec import (
+from corobot.shared import codec
+from corobot.shared.codec import (
     DEFAULT_MAX_BYTES,
     ENUM_CODES,
     SCHEMA_VERSION,
@@ -30,8 +30,8 @@ from shared.codec import (
     type_name,
     type_tag,
 )
-from shared.errors import CorobotError, DecodeError
-from shared.messages import (
+from corobot.shared.errors import CorobotError, DecodeError
+from corobot.shared.messages import (
     KNOWN_SELECTORS,
     MESSAGE_TYPES,
     Ack,
@@ -535,7 +535,7 @@ def test_no_codec_bug_path_for_weird_ext_types():
 def test_codec_module_does_not_import_heavy_deps():
     import sys
 
-    import shared.messages as messages_module
+    import corobot.shared.messages as messages_module
     for module in (codec, messages_module):
         source = open(module.__file__).read()
         assert "import numpy" not in source and "import zenoh" not in source

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from sim.study.rollout import FixedPeriodChannel, MissionConfig, lawnmower_reward_rates, map_cross_entropy, run_mission
-from sim.world.maps import make_world, voronoi_topic_map
-from vehicle.executive import ExecutiveConfig
+from corobot.sim.study.rollout import FixedPeriodChannel, MissionConfig, lawnmower_reward_rates, map_cross_entropy, run_mission
+from corobot.sim.world.maps import make_world, voronoi_topic_map
+from corobot.vehicle.executive import ExecutiveConfig
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +43,7 @@ def test_labels_teach_the_model(world):
 
 
 def request(image_id, cell=(0, 0)):
-    from vehicle.executive import QueryRequest
+    from corobot.vehicle.executive import QueryRequest
     return QueryRequest(image_id=image_id, stamp_s=0.0, cell=cell, z=np.zeros(2), selector="uniform", utility=0.0,
                         n_candidates=1)
 
@@ -68,7 +68,7 @@ def test_cross_entropy_of_perfect_and_uninformed_predictions():
 
 
 def test_link_mode_labels_come_back_through_the_link_model(world):
-    from sim.study.link_channel import nominal_period_steps
+    from corobot.sim.study.link_channel import nominal_period_steps
     config = MissionConfig(n_steps=60, labelling="link", link_preset="whoi-psk5",
                            executive=ExecutiveConfig(selector="uniform"))
     r = run_mission(world.topic_map.z, world.interest, config, trial_seed=2)
@@ -82,8 +82,8 @@ def test_link_mode_labels_come_back_through_the_link_model(world):
 def test_link_mode_request_lost_for_good_is_released_after_the_timeout(world):
     config = MissionConfig(n_steps=80, labelling="link", link_preset="lan", request_timeout_steps=10,
                            executive=ExecutiveConfig(selector="uniform"))
-    from sim.study.link_channel import LinkChannel
-    from sim.world.camera import Camera
+    from corobot.sim.study.link_channel import LinkChannel
+    from corobot.sim.world.camera import Camera
     channel = LinkChannel("lan", interest=world.interest, camera=Camera(world.topic_map), loss_probability=1.0)
     r = run_mission(world.topic_map.z, world.interest, config, trial_seed=2, channel=channel)
     assert r.n_labels == 0

@@ -2,8 +2,8 @@
 
 import pytest
 
-from shared.messages import MissionState as S
-from vehicle.mission_state import TRANSITIONS, Event as E, holds_on_entry, is_final, next_state
+from corobot.shared.messages import MissionState as S
+from corobot.vehicle.mission_state import TRANSITIONS, Event as E, holds_on_entry, is_final, next_state
 
 # every (state, event) pair: where it goes, or None (ignored). Written from the design, not from the table.
 EXPECTED = {

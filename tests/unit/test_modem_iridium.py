@@ -12,13 +12,13 @@ import random
 
 import pytest
 
-from link.modems import DRIVERS
-from link.modems.iridium import IridiumDriver, PackingError, pack, parse_sbdix, sbd_checksum, unpack
-from link.presets import preset
-from shared import auth
-from shared.errors import ConfigError
-from sim.modems import EMULATORS
-from sim.modems.iridium import IridiumEmulator
+from corobot.link.modems import DRIVERS
+from corobot.link.modems.iridium import IridiumDriver, PackingError, pack, parse_sbdix, sbd_checksum, unpack
+from corobot.link.presets import preset
+from corobot.shared import auth
+from corobot.shared.errors import ConfigError
+from corobot.sim.modems import EMULATORS
+from corobot.sim.modems.iridium import IridiumEmulator
 from tests.unit.test_modem_micromodem import Bench, Side
 
 UP, DOWN = preset("iridium-sbd")
@@ -335,8 +335,8 @@ def test_split_link_over_iridium_times_like_the_relay_plus_the_mailbox_session()
     after the relay's model says (the receiving 9603 fetches it in a mailbox session of its own, which the
     preset folds into its latency), plus the airtime of the 2-byte length prefix at 2400 bps."""
     from tests.unit.test_split_link_core import M, V, label_request, labeller, relay_run
-    from shared import topics
-    from sim.modems.water import SimulatedSplitLink
+    from corobot.shared import topics
+    from corobot.sim.modems.water import SimulatedSplitLink
 
     link = SimulatedSplitLink("iridium", UP, DOWN, mission_id=M, seed=3, on_delivery=labeller)
     link.offer(V, topics.vehicle_out(M, "label_request"), label_request(), 0.0)

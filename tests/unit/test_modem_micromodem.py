@@ -12,14 +12,14 @@ import random
 
 import pytest
 
-from link.channel import Link
-from link.modems import DRIVERS
-from link.modems.micromodem import MicroModemDriver, NMEAError, nmea_checksum, nmea_sentence, parse_nmea
-from link.presets import preset
-from shared import auth
-from shared.errors import ConfigError
-from sim.modems import EMULATORS
-from sim.modems.micromodem import MicroModemEmulator
+from corobot.link.channel import Link
+from corobot.link.modems import DRIVERS
+from corobot.link.modems.micromodem import MicroModemDriver, NMEAError, nmea_checksum, nmea_sentence, parse_nmea
+from corobot.link.presets import preset
+from corobot.shared import auth
+from corobot.shared.errors import ConfigError
+from corobot.sim.modems import EMULATORS
+from corobot.sim.modems.micromodem import MicroModemEmulator
 
 
 class Side:
@@ -441,8 +441,8 @@ def test_split_link_over_micromodems_times_like_the_relay(name):
     """A label request up and its label down through SplitCore + this driver + this emulator cross at the
     very times the relay's model (RelayCore) gives for the preset: the modem protocol adds no time."""
     from tests.unit.test_split_link_core import M, V, label_request, labeller, relay_run
-    from shared import topics
-    from sim.modems.water import SimulatedSplitLink
+    from corobot.shared import topics
+    from corobot.sim.modems.water import SimulatedSplitLink
 
     up, down = preset(name)
     link = SimulatedSplitLink("micromodem", up, down, mission_id=M, seed=3, on_delivery=labeller)
@@ -499,15 +499,15 @@ def test_a_slow_host_gets_data_timeout_only_for_the_frame_it_is_late_with():
 
 
 def hhmmss_of(t: float) -> str:
-    from link.modems.micromodem import hhmmss
+    from corobot.link.modems.micromodem import hhmmss
     return hhmmss(t)
 
 
 def test_lossy_split_link_over_micromodems_delivers_what_the_relay_delivers():
     """Ten requests 300 s apart over a 5 % lossy whoi-fsk0 link: the same deliveries as the relay, same seed."""
     from tests.unit.test_split_link_core import M, V, label_request, labeller, relay_run
-    from shared import topics
-    from sim.modems.water import SimulatedSplitLink
+    from corobot.shared import topics
+    from corobot.sim.modems.water import SimulatedSplitLink
 
     requests = [(300.0 * i, label_request(image_id=i, jpeg_bytes=120)) for i in range(10)]
     relay, _ = relay_run("whoi-fsk0", requests, 4000.0, seed=11, loss_probability=0.05)

@@ -7,12 +7,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from link.modems import DRIVERS
-from link.modems.transparent import (CobsError, CobsReader, TransparentDriver, cobs_decode, cobs_encode,
+from corobot.link.modems import DRIVERS
+from corobot.link.modems.transparent import (CobsError, CobsReader, TransparentDriver, cobs_decode, cobs_encode,
                                      encode_transmission)
-from link.presets import preset
-from sim.modems import EMULATORS
-from sim.modems.transparent import TransparentEmulator
+from corobot.link.presets import preset
+from corobot.sim.modems import EMULATORS
+from corobot.sim.modems.transparent import TransparentEmulator
 
 # Cheshire & Baker's encoding, as tabulated on Wikipedia's "Consistent Overhead Byte Stuffing" page.
 WIKIPEDIA_VECTORS = [

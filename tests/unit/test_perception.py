@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import homogeneity_score
 
-from vehicle.perception import (ImageError, N_FEATURES, Perception, PerceptionConfig, canonical, check_image,
+from corobot.vehicle.perception import (ImageError, N_FEATURES, Perception, PerceptionConfig, canonical, check_image,
                                 patch_features)
 
 PX = 32
@@ -144,7 +144,7 @@ def test_bad_images_are_refused_with_a_reason(bad, words):
 
 
 def test_bad_config_names_the_field():
-    from shared.errors import ConfigError
+    from corobot.shared.errors import ConfigError
     with pytest.raises(ConfigError, match="patch_px"):
         PerceptionConfig(patch_px=64).validate()
     with pytest.raises(ConfigError, match="n_topics"):

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from skimage.feature import local_binary_pattern
 
-from vehicle.perception import _SCALE, PatchTopicModel, Perception, PerceptionConfig, patch_features
-from vehicle.perception_kernel import _LBP_C, _LBP_R, describe_batch, lbp_uniform, lloyd
+from corobot.vehicle.perception import _SCALE, PatchTopicModel, Perception, PerceptionConfig, patch_features
+from corobot.vehicle.perception_kernel import _LBP_C, _LBP_R, describe_batch, lbp_uniform, lloyd
 
 
 def _images(rng, n):
@@ -71,9 +71,9 @@ def test_lloyd_equals_the_numpy_iterations():
 
 def test_a_whole_perception_run_is_the_same_either_way():
     """Rendered underwater tiles (flat field, refinements, redescription in batches) through both paths."""
-    from sim.world.camera import Camera
-    from sim.world.camera_config import preset
-    from sim.world.maps import voronoi_topic_map
+    from corobot.sim.world.camera import Camera
+    from corobot.sim.world.camera_config import preset
+    from corobot.sim.world.maps import voronoi_topic_map
     topic_map = voronoi_topic_map(4, size=(30, 30), n_topics=4, n_regions=10)
     camera = Camera(topic_map, seed=3, config=preset("underwater"))
     runs = {}
@@ -88,6 +88,6 @@ def test_a_whole_perception_run_is_the_same_either_way():
 
 
 def test_the_implementation_is_checked():
-    from shared.errors import ConfigError
+    from corobot.shared.errors import ConfigError
     with pytest.raises(ConfigError, match="implementation"):
         PerceptionConfig(implementation="gpu").validate()

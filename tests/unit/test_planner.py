@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from vehicle.planner import Planner, PlannerConfig, TrajectorySet
+from corobot.vehicle.planner import Planner, PlannerConfig, TrajectorySet
 
 
 def sample(position=(50.0, 50.0), heading=0.0, shape=(100, 100), seed=0, visited=None, config=PlannerConfig()):
@@ -54,7 +54,7 @@ def test_scores_count_each_unvisited_cell_once():
     cells = np.array([[0, 1, 1, 2], [3, 3, 3, 3]])
     visited = np.zeros(4, bool)
     visited[2] = True
-    from vehicle.planner import _first_unvisited
+    from corobot.vehicle.planner import _first_unvisited
     counted = _first_unvisited(cells, visited)
     assert counted.tolist() == [[True, True, False, False], [True, False, False, False]]
     t = TrajectorySet(positions=np.zeros((2, 4, 2)), headings=np.zeros((2, 4)), cells=cells, counted=counted)
@@ -115,7 +115,7 @@ def test_fast_sampler_turns_back_and_stays_put_like_the_reference():
 
 
 def test_unknown_implementation_is_a_config_error():
-    from shared.errors import ConfigError
+    from corobot.shared.errors import ConfigError
     with pytest.raises(ConfigError, match="planner.implementation"):
         PlannerConfig(implementation="turbo").validate()
 
@@ -123,7 +123,7 @@ def test_unknown_implementation_is_a_config_error():
 def test_compiled_draw_picks_what_the_plain_draw_picks():
     """The kernel's draw against Planner._draw: random admissible sets, none admissible, all admissible,
     and the uniforms at the ends of [0, 1)."""
-    from vehicle.planner_kernel import draw
+    from corobot.vehicle.planner_kernel import draw
     rng = np.random.default_rng(3)
     ok = rng.random((400, 13)) < rng.random((400, 1))
     ok[:20] = False

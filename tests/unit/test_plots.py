@@ -15,8 +15,8 @@ matplotlib.use("Agg")
 import numpy as np
 import pytest
 
-from sim.study import plots as P
-from sim.study import summary as S
+from corobot.sim.study import plots as P
+from corobot.sim.study import summary as S
 
 
 def rollout(sel, period, map_, trial, rr, ce=0.5, exp="voronoi"):
@@ -225,7 +225,7 @@ def test_topic_image_brightness_tracks_concentration():
 
 
 def test_link_mode_figures_name_their_presets():
-    from sim.study.plots import protocol_text
+    from corobot.sim.study.plots import protocol_text
     records = [dict(kind="rollout", experiment="voronoi+link", map=0, trial=0, selector="regret", period=p,
                     preset=name, reward_rate=0.5, cross_entropy=0.7) for p, name in ((8.0, "whoi-psk5"),
                                                                                       (96.0, "whoi-fsk0"))]
@@ -259,7 +259,7 @@ def mode_records(modes=("oracle", "learned", "learned+prior")):
 
 
 def test_observation_rows_compare_modes_without_pooling_them():
-    from sim.study import observation_summary as O
+    from corobot.sim.study import observation_summary as O
     recs = mode_records()
     assert O.modes_in(recs) == ["oracle", "learned", "learned+prior"]
     rows = {(r["selector"], r["period"], r["observation"]): r for r in O.comparison_rows(recs, "voronoi")}
@@ -299,7 +299,7 @@ def test_multi_mode_study_writes_per_mode_figures_and_the_comparison(tmp_path):
 
 
 def test_observation_figure_has_a_panel_per_selector_and_a_line_per_mode():
-    from sim.study import observation_plots as OP
+    from corobot.sim.study import observation_plots as OP
     recs = mode_records()
     protocol = dict(n_maps=3, n_trials=2, n_steps=20, periods=[1, 10], seed=3, camera="photo")
     fig = OP.fig_observation(recs, "voronoi", protocol)
@@ -322,7 +322,7 @@ def _all_text(fig) -> str:
 
 
 def test_every_figure_carries_the_world_regime(tmp_path):
-    from sim.study.observation_plots import fig_observation
+    from corobot.sim.study.observation_plots import fig_observation
     recs, protocol = write_study(tmp_path)
     protocol = dict(protocol, interest="khot:2", n_regions=10, smoothing_cells=1.5)
     caption = "world regime: 2 interesting topics (p_k = 1, others 0); 10 Voronoi regions, mixing 1.5 cells, 3 topics"

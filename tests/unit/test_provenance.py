@@ -12,7 +12,7 @@ import sklearn
 
 from corobot import cli
 from corobot.provenance import provenance
-from sim.study.experiment import PROTOCOL_FILE, StudyConfig, run_study
+from corobot.sim.study.experiment import PROTOCOL_FILE, StudyConfig, run_study
 
 TINY = StudyConfig(experiments=("voronoi",), n_maps=1, n_trials=1, periods=(8,), selectors=("random",),
                    n_steps=10, map_size=12, n_topics=4, seed=5)

@@ -3,7 +3,7 @@
 
 import logging
 
-from shared.ratelog import RateGate, RateLimitedLog
+from corobot.shared.ratelog import RateGate, RateLimitedLog
 
 
 def test_gate_admits_first_then_one_per_period_with_the_held_count():

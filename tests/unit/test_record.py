@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shared.errors import ConfigError
-from shared.messages import (Ack, CameraImage, CommandKind, Heartbeat, Label, LabelRequest, MissionState,
+from corobot.shared.errors import ConfigError
+from corobot.shared.messages import (Ack, CameraImage, CommandKind, Heartbeat, Label, LabelRequest, MissionState,
                              MissionStatus, OperatorCommand, Telemetry)
-from shared.record import (MissionRecorder, claim_data_folder, json_schema, message_json, read_record,
+from corobot.shared.record import (MissionRecorder, claim_data_folder, json_schema, message_json, read_record,
                            record_files)
 
 M = "t"
@@ -202,7 +202,7 @@ def test_garbage_received_is_a_counted_error_and_the_record_goes_on(tmp_path):
 
 
 def test_the_topside_keeps_each_received_payload_sealed_as_it_came(tmp_path):
-    from shared.codec import encode
+    from corobot.shared.codec import encode
     rec = MissionRecorder(tmp_path, side="topside", mission_id=M)
     rec.start()
     rec.received_bytes(encode(SAMPLES[0]), sealed=b"SEALED" + encode(SAMPLES[0]))
@@ -219,7 +219,7 @@ def test_the_topside_keeps_each_received_payload_sealed_as_it_came(tmp_path):
 CHILD = """
 import os, signal, sys
 sys.path.insert(0, {root!r})
-from shared.record import MissionRecorder
+from corobot.shared.record import MissionRecorder
 rec = MissionRecorder({folder!r}, side="vehicle", mission_id="t", flush_period_s=3600)
 rec.start()
 for i in range(50):
@@ -260,7 +260,7 @@ class _At:
 
 
 def test_the_replay_schedule_releases_messages_at_the_recorded_pace_divided_by_the_speed():
-    from topside.replay import ReplaySchedule
+    from corobot.topside.replay import ReplaySchedule
     s = 1_000_000_000
     msgs = [_At(10 * s, "a"), _At(14 * s, "c"), _At(10 * s, "b"), _At(12 * s, "d")]  # out of order on purpose
     sched = ReplaySchedule(msgs, speed=2.0)  # 4 recorded seconds in 2 wall seconds
@@ -292,7 +292,7 @@ def test_replay_of_a_record_without_sealed_payloads_refuses_to_publish(tmp_path,
 
 
 def test_a_record_that_cannot_be_written_is_one_fault_line_naming_the_way_out(tmp_path):
-    from shared.errors import FaultError
+    from corobot.shared.errors import FaultError
     (tmp_path / "mission.mcap").mkdir()  # in the way of this run's file
     with pytest.raises(FaultError) as err:
         MissionRecorder(tmp_path, side="vehicle", mission_id=M).start()

@@ -13,22 +13,22 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from link.presets import DEFAULT_QUEUES, preset
-from link.simulator import TOPSIDE, VEHICLE, LinkSimulator
-from shared import topics
-from shared.codec import decode, encode
-from shared.imagelayers import apply_layer, compose, decode_image
-from shared.messages import CameraImage, DetailRequest, LabelRequest, Refinement
-from shared.survey import SurveyArea
-from topside.config import StationConfig
-from topside.core import StationCore
-from topside.operators import OracleOperator
-from topside.store import Store
-from vehicle.interface import VehicleState
-from vehicle.node import VehicleNode, VehicleNodeConfig
-from vehicle.observation import make_observation_model
-from vehicle.store import VehicleStore
-from vehicle.thumbnail import fit_best_thumbnail, fit_refinement, fit_thumbnail
+from corobot.link.presets import DEFAULT_QUEUES, preset
+from corobot.link.simulator import TOPSIDE, VEHICLE, LinkSimulator
+from corobot.shared import topics
+from corobot.shared.codec import decode, encode
+from corobot.shared.imagelayers import apply_layer, compose, decode_image
+from corobot.shared.messages import CameraImage, DetailRequest, LabelRequest, Refinement
+from corobot.shared.survey import SurveyArea
+from corobot.topside.config import StationConfig
+from corobot.topside.core import StationCore
+from corobot.topside.operators import OracleOperator
+from corobot.topside.store import Store
+from corobot.vehicle.interface import VehicleState
+from corobot.vehicle.node import VehicleNode, VehicleNodeConfig
+from corobot.vehicle.observation import make_observation_model
+from corobot.vehicle.store import VehicleStore
+from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement, fit_thumbnail
 
 M = "t"
 N = 8

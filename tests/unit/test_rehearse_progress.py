@@ -6,9 +6,9 @@ import json
 import threading
 import time
 
-from shared.messages import MissionStatus, Telemetry
-from sim.rehearsal import rehearse
-from sim.rehearsal.rehearse import (MissionProgress, describe_duration, nobody_labelled, operator_verdict,
+from corobot.shared.messages import MissionStatus, Telemetry
+from corobot.sim.rehearsal import rehearse
+from corobot.sim.rehearsal.rehearse import (MissionProgress, describe_duration, nobody_labelled, operator_verdict,
                                     resolve_time_scale, station_has_the_end)
 
 

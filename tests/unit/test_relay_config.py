@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from link.relay_config import check_blackout, load_config, parse_blackout
-from shared.errors import ConfigError
+from corobot.link.relay_config import check_blackout, load_config, parse_blackout
+from corobot.shared.errors import ConfigError
 
 ENDPOINTS = dict(vehicle_listen=["tcp/127.0.0.1:7447"], topside_listen=["tcp/127.0.0.1:7448"])
 

@@ -9,14 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from link import wire
-from link.presets import DEFAULT_QUEUES, preset
-from link.relay_core import CLASS_OF_KIND, Delivery, Expiry, RelayCore, Rejected, StatsReport
-from link.simulator import TOPSIDE, VEHICLE, LinkSimulator
-from shared import codec, topics
-from shared.clock import FakeClock
-from shared.errors import ConfigError
-from shared.messages import (
+from corobot.link import wire
+from corobot.link.presets import DEFAULT_QUEUES, preset
+from corobot.link.relay_core import CLASS_OF_KIND, Delivery, Expiry, RelayCore, Rejected, StatsReport
+from corobot.link.simulator import TOPSIDE, VEHICLE, LinkSimulator
+from corobot.shared import codec, topics
+from corobot.shared.clock import FakeClock
+from corobot.shared.errors import ConfigError
+from corobot.shared.messages import (
     DetailRequest,
     Refinement,
     Ack,
@@ -371,7 +371,7 @@ def test_config_errors_name_the_field():
 def _cli_args(*argv: str):
     import argparse
 
-    from link import cli
+    from corobot.link import cli
     parser = argparse.ArgumentParser()
     cli.add_arguments(parser)
     return cli, parser.parse_args(list(argv))
@@ -381,7 +381,7 @@ ENDPOINTS = dict(vehicle_listen=["tcp/127.0.0.1:7000"], topside_listen=["tcp/127
 
 
 def test_toml_overrides_preset_and_flags_override_toml(tmp_path):
-    from link.relay_config import load_config
+    from corobot.link.relay_config import load_config
     path = tmp_path / "link.toml"
     path.write_text('preset = "nanomodem"\nmission = "dive7"\ntime_scale = 10\nstats_period_s = 2.5\n'
                     'vehicle_listen = ["tcp/127.0.0.1:7000"]\ntopside_connect = ["tcp/10.0.0.2:7448"]\n'
@@ -402,7 +402,7 @@ def test_toml_overrides_preset_and_flags_override_toml(tmp_path):
 def test_every_channel_field_has_flags_for_both_and_each_direction():
     import dataclasses
 
-    from link.channel import ChannelConfig
+    from corobot.link.channel import ChannelConfig
     cli, args = _cli_args("--bitrate-bps", "100", "--up-frame-bytes", "40", "--down-latency-s", "4",
                           "--range-m", "3000", "--loss", "0.2", "--no-half-duplex", "--overhead-s", "1",
                           "--blackout", "10:20", "--blackout", "30:40", "--down-blackout", "50:60",
@@ -447,7 +447,7 @@ def test_a_bad_time_scale_or_mission_is_refused_by_the_parser_naming_the_flag(ar
 
 
 def test_missing_endpoints_and_bad_toml_name_the_field(tmp_path):
-    from link.relay_config import load_config
+    from corobot.link.relay_config import load_config
     with pytest.raises(ConfigError) as info:
         load_config(topside_listen=["tcp/127.0.0.1:1"])
     assert info.value.field == "vehicle_listen"

@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from sklearn.linear_model import LogisticRegression
 
-from vehicle.reward import RewardModel, binary_entropy, sigmoid
+from corobot.vehicle.reward import RewardModel, binary_entropy, sigmoid
 
 
 def reference_weights(z, y, C=1.0):
@@ -153,7 +153,7 @@ def test_sklearn_solver_is_scikit_learns_fit_and_unknown_solver_is_refused():
 
 
 def test_fast_sigmoid_and_entropy_sums_equal_the_plain_formulas_to_rounding():
-    from vehicle.reward import entropy_sums, expit_
+    from corobot.vehicle.reward import entropy_sums, expit_
     rng = np.random.default_rng(9)
     a = np.r_[rng.normal(0, 8, 5000), -800.0, -40.0, -28.0, 0.0, 28.0, 40.0, 800.0]
     from scipy.special import expit  # an independent, accurate sigmoid

@@ -10,10 +10,10 @@ import time
 
 import pytest
 
-from shared import auth
-from shared.codec import decode, encode
-from shared.messages import CommandKind, Heartbeat, Label, OperatorCommand
-from shared.secure_port import COMMAND_BLOCK, Edge, RunState, open_run_reply
+from corobot.shared import auth
+from corobot.shared.codec import decode, encode
+from corobot.shared.messages import CommandKind, Heartbeat, Label, OperatorCommand
+from corobot.shared.secure_port import COMMAND_BLOCK, Edge, RunState, open_run_reply
 
 KEY = bytes(range(32))
 M = "secport"
@@ -228,7 +228,7 @@ def test_insecure_edge_passes_plain_and_peels_sealed(tmp_path):
 
 
 def test_link_filter_passes_the_handshake_and_the_run_and_drops_forgeries(tmp_path):
-    from shared.secure_port import LinkFilter
+    from corobot.shared.secure_port import LinkFilter
     r = Run(tmp_path)
     f = LinkFilter(KEY)
     wrong = auth.seal(bytes(range(1, 33)), auth.Sender.TOPSIDE, 5, label(1))
@@ -262,8 +262,8 @@ def test_a_data_folder_from_before_runs_starts_a_run_with_an_empty_replay_memory
 
 def test_the_vehicle_ports_inbox_is_bounded_and_verification_is_off_the_callback():
     """A flood into the Zenoh callback is tail-dropped and counted; nothing is verified on Zenoh's thread."""
-    from shared.inbox import BoundedInbox
-    from shared.secure_port import SecurePort
+    from corobot.shared.inbox import BoundedInbox
+    from corobot.shared.secure_port import SecurePort
 
     class Stub:
         def declare_subscriber(self, key, cb):

@@ -13,11 +13,11 @@ import math
 import numpy as np
 import pytest
 
-from shared.errors import ConfigError
-from sim.study.experiment import StudyConfig, run_study
-from vehicle.observation import (OBSERVATION_MODES, STUDY_OBSERVATION_MODES, SeenObservationModel,
+from corobot.shared.errors import ConfigError
+from corobot.sim.study.experiment import StudyConfig, run_study
+from corobot.vehicle.observation import (OBSERVATION_MODES, STUDY_OBSERVATION_MODES, SeenObservationModel,
                                  make_observation_model)
-from vehicle.spatial import SpatialConfig
+from corobot.vehicle.spatial import SpatialConfig
 
 N, K = 9, 3
 
@@ -76,8 +76,8 @@ def test_seen_is_a_study_mode_not_a_vehicle_one_and_needs_the_map():
 
 def test_a_seen_mission_never_learns_the_unvisited_truth():
     """Over a whole mission, the executive's map equals the truth at visited cells only."""
-    from sim.study.rollout import MissionConfig, MissionRun
-    from sim.world.maps import voronoi_topic_map
+    from corobot.sim.study.rollout import MissionConfig, MissionRun
+    from corobot.sim.world.maps import voronoi_topic_map
     topic_z = voronoi_topic_map(3, size=(20, 20), n_topics=4, n_regions=12, smoothing_cells=1).z
     interest = topic_z.argmax(2) == 0
     run = MissionRun(topic_z, interest, MissionConfig(n_steps=40, observation="seen", labelling_period_steps=5),
@@ -101,7 +101,7 @@ CONFIG = StudyConfig(experiments=("voronoi",), n_maps=2, n_trials=1, periods=(4,
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
-    from sim.study.observation_summary import write_summary
+    from corobot.sim.study.observation_summary import write_summary
     out = tmp_path_factory.mktemp("seen_study")
     records = run_study(CONFIG, out, workers=1, progress=False)
     write_summary(out, records, {}, ["voronoi"])
@@ -130,7 +130,7 @@ def test_the_tables_give_learned_over_seen_and_seen_over_oracle(study):
 
 
 def test_the_learned_claims_table_states_the_ratios(study):
-    from sim.study.claims import claims_markdown
+    from corobot.sim.study.claims import claims_markdown
     _, records = study
     text, data = claims_markdown(records, {}, ["voronoi"])
     assert "Reward ratios: regret, learned/oracle = seen/oracle" in text
@@ -140,7 +140,7 @@ def test_the_learned_claims_table_states_the_ratios(study):
 
 
 def test_cli_takes_seen():
-    from sim.study.experiment_cli import add_arguments, study_config
+    from corobot.sim.study.experiment_cli import add_arguments, study_config
     p = argparse.ArgumentParser()
     add_arguments(p)
     config = study_config(p.parse_args(["--observation", "oracle,seen,learned"]))

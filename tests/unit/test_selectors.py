@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from vehicle.planner import TrajectorySet, _first_unvisited
-from vehicle.reward import RewardModel
-from vehicle.selectors import SELECTORS, QueryContext, make_selector, query
+from corobot.vehicle.planner import TrajectorySet, _first_unvisited
+from corobot.vehicle.reward import RewardModel
+from corobot.vehicle.selectors import SELECTORS, QueryContext, make_selector, query
 
 E = np.eye(4)
 
@@ -154,7 +154,7 @@ def test_fast_arithmetic_gives_the_plain_formulas_utilities():
     The oracle is eq. 5 and Algorithm 4 written out with the tanh sigmoid and clipped entropy the module
     used before its speed-up; saturated logits (|a| > 28, where the entropy is clipped) are included.
     """
-    from vehicle.reward import augment, binary_entropy, sigmoid
+    from corobot.vehicle.reward import augment, binary_entropy, sigmoid
     rng = np.random.default_rng(21)
     d = 4
     map_z = np.vstack([rng.dirichlet(np.ones(d) * 0.3, size=300), E])

@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from sim.study.experiment import StudyConfig, run_unit
-from sim.study.rollout import MissionConfig, run_mission, run_missions
-from sim.world.maps import make_world, voronoi_topic_map
-from vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
-from vehicle.observation import make_observation_model
-from vehicle.reward import RewardModel
-from vehicle.selectors import SELECTORS, QueryContext, query
+from corobot.sim.study.experiment import StudyConfig, run_unit
+from corobot.sim.study.rollout import MissionConfig, run_mission, run_missions
+from corobot.sim.world.maps import make_world, voronoi_topic_map
+from corobot.vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
+from corobot.vehicle.observation import make_observation_model
+from corobot.vehicle.reward import RewardModel
+from corobot.vehicle.selectors import SELECTORS, QueryContext, query
 
 SELECTORS_ALL = tuple(SELECTORS)
 

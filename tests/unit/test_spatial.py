@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vehicle.spatial import SpatialConfig, SpatialTopicModel
+from corobot.vehicle.spatial import SpatialConfig, SpatialTopicModel
 
 NX, NY, K = 30, 20, 3
 

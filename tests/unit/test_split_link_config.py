@@ -7,10 +7,10 @@ import argparse
 
 import pytest
 
-from link import cli
-from link.relay_config import RelayConfig
-from link.split_config import SplitConfig
-from shared.errors import ConfigError
+from corobot.link import cli
+from corobot.link.relay_config import RelayConfig
+from corobot.link.split_config import SplitConfig
+from corobot.shared.errors import ConfigError
 
 
 def parse(*argv: str) -> argparse.Namespace:
@@ -81,7 +81,7 @@ def test_help_opens_with_what_the_command_does_and_both_modes():
 def test_a_restarted_side_continues_its_wire_ids_from_the_data_folder(tmp_path, final, expected):
     import json
 
-    from link.split import WIRE_ID_MARGIN, SplitLink
+    from corobot.link.split import WIRE_ID_MARGIN, SplitLink
     assert WIRE_ID_MARGIN == 1024
     data = tmp_path / "link"
     data.mkdir()

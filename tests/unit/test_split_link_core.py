@@ -10,16 +10,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from link.modems import DRIVERS
-from link.modems.base import DriverOutput, ModemDriver
-from link.modems.transparent import encode_transmission
-from link.presets import preset
-from link.relay_core import Delivery, RelayCore
-from link.split_core import ModemError, PortWrite, SplitCore
-from shared import auth, codec, topics
-from shared.errors import ConfigError
-from shared.messages import Label, LabelRequest
-from sim.modems.water import SimulatedSplitLink
+from corobot.link.modems import DRIVERS
+from corobot.link.modems.base import DriverOutput, ModemDriver
+from corobot.link.modems.transparent import encode_transmission
+from corobot.link.presets import preset
+from corobot.link.relay_core import Delivery, RelayCore
+from corobot.link.split_core import ModemError, PortWrite, SplitCore
+from corobot.shared import auth, codec, topics
+from corobot.shared.errors import ConfigError
+from corobot.shared.messages import Label, LabelRequest
+from corobot.sim.modems.water import SimulatedSplitLink
 
 M = "m1"
 KEY = bytes(range(32))

@@ -8,8 +8,8 @@ import shlex
 from pathlib import Path
 
 from corobot.cli import build_parser
-from link import cli as link_cli
-from link.split_config import SplitConfig
+from corobot.link import cli as link_cli
+from corobot.link.split_config import SplitConfig
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "field.md"
 

@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from link.modems import DRIVERS
-from link.modems.base import DriverOutput, ModemDriver
-from link.presets import preset
-from sim.modems.water import build_water
+from corobot.link.modems import DRIVERS
+from corobot.link.modems.base import DriverOutput, ModemDriver
+from corobot.link.presets import preset
+from corobot.sim.modems.water import build_water
 
 V, T = "vehicle", "topside"
 #: Each driver at the presets its modem serves.

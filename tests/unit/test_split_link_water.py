@@ -9,16 +9,16 @@ import time
 
 import pytest
 
-from link.modems.transparent import cobs_encode, encode_transmission
-from link.presets import preset
-from link.simulator import LinkSimulator
-from sim.modems.water import WaterShell, build_water
+from corobot.link.modems.transparent import cobs_encode, encode_transmission
+from corobot.link.presets import preset
+from corobot.link.simulator import LinkSimulator
+from corobot.sim.modems.water import WaterShell, build_water
 
 V, T = "vehicle", "topside"
 
 
 def frames_out(data: bytes) -> list[bytes]:
-    from link.modems.transparent import CobsReader
+    from corobot.link.modems.transparent import CobsReader
     packets, errors = CobsReader(1 << 12).feed(data)
     assert not errors
     return [p for p in packets if p is not None]

@@ -15,8 +15,8 @@ import math
 import numpy as np
 import pytest
 
-from shared.errors import ConfigError
-from sim.study.experiment import (PROTOCOL_FILE, RESULTS_FILE, StudyConfig, completed_units, read_results, run_study,
+from corobot.shared.errors import ConfigError
+from corobot.sim.study.experiment import (PROTOCOL_FILE, RESULTS_FILE, StudyConfig, completed_units, read_results, run_study,
                             run_unit)
 
 CONFIG = StudyConfig(experiments=("voronoi",), n_maps=2, n_trials=1, periods=(1, 8), selectors=("regret",),
@@ -35,7 +35,7 @@ def study(tmp_path_factory):
 def plotted(study, tmp_path_factory):
     """A copy of the study with its figures and summary regenerated as `corobot plot` does."""
     import shutil
-    from sim.study.plots import plot_study
+    from corobot.sim.study.plots import plot_study
     out = tmp_path_factory.mktemp("plotted") / "study"
     shutil.copytree(study[0], out)
     return out, {p.name for p in plot_study(out)}
@@ -118,7 +118,7 @@ def test_water_and_altitude_override_the_preset_and_are_checked():
 
 
 def test_cli_flags_reach_the_protocol():
-    from sim.study.experiment_cli import add_arguments, study_config
+    from corobot.sim.study.experiment_cli import add_arguments, study_config
     p = argparse.ArgumentParser()
     add_arguments(p)
     config = study_config(p.parse_args(["--observation", "oracle,learned,learned+prior", "--camera", "underwater",

@@ -2,8 +2,8 @@
 
 import pytest
 
-from shared.errors import ConfigError
-from shared.survey import SurveyArea, parse_area, parse_origin
+from corobot.shared.errors import ConfigError
+from corobot.shared.survey import SurveyArea, parse_area, parse_origin
 
 
 def test_geometry_is_the_grid_by_hand_and_moves_with_the_origin():

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from sim.world.camera import Camera
-from sim.world.maps import voronoi_topic_map
-from vehicle.thumbnail import decode_thumbnail, encode_thumbnail, fit_thumbnail
+from corobot.sim.world.camera import Camera
+from corobot.sim.world.maps import voronoi_topic_map
+from corobot.vehicle.thumbnail import decode_thumbnail, encode_thumbnail, fit_thumbnail
 
 
 @pytest.fixture(scope="module")

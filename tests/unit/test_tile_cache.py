@@ -5,10 +5,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from sim.study.tile_cache import TileCache
-from sim.world.camera import Camera
-from sim.world.camera_config import preset
-from sim.world.maps import voronoi_topic_map
+from corobot.sim.study.tile_cache import TileCache
+from corobot.sim.world.camera import Camera
+from corobot.sim.world.camera_config import preset
+from corobot.sim.world.maps import voronoi_topic_map
 
 
 def test_a_cached_tile_is_the_camera_s_for_every_pose():
@@ -27,7 +27,7 @@ def test_a_cached_tile_is_the_camera_s_for_every_pose():
 
 
 def test_a_unit_s_records_are_the_same_with_and_without_the_shared_camera(monkeypatch):
-    import sim.study.experiment as E
+    import corobot.sim.study.experiment as E
     config = E.StudyConfig(experiments=("voronoi",), n_maps=1, n_trials=1, periods=(3.0, 8.0),
                            selectors=("regret", "uniform"), n_steps=25, map_size=16, n_topics=4, n_regions=6,
                            observations=("oracle", "seen", "learned"), camera="underwater")

@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shared import topics as t
-from shared.messages import MESSAGE_TYPES, CameraImage, Label, LabelRequest, Telemetry
+from corobot.shared import topics as t
+from corobot.shared.messages import MESSAGE_TYPES, CameraImage, Label, LabelRequest, Telemetry
 
 mission_ids = st.from_regex(r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,31}", fullmatch=True)
 UP = sorted(t.VEHICLE_TO_TOPSIDE)

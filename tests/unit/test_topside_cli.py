@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from shared.errors import ConfigError
-from shared.messages import CommandKind
-from topside import cli, command_cli
+from corobot.shared.errors import ConfigError
+from corobot.shared.messages import CommandKind
+from corobot.topside import cli, command_cli
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -80,7 +80,7 @@ def test_command_timing_follows_the_link_preset_unless_given():
 
 
 def test_station_label_resend_follows_the_link_preset_unless_set(tmp_path):
-    from link.presets import link_timing
+    from corobot.link.presets import link_timing
     assert cli.config_from_args(parse(cli, "--link-preset", "iridium-sbd")).label_resend_s == \
         pytest.approx(link_timing("iridium-sbd").label_resend_s)
     assert cli.config_from_args(parse(cli, "--link-preset", "iridium-sbd", "--label-resend-s", "90")).label_resend_s == 90
@@ -90,8 +90,8 @@ def test_station_label_resend_follows_the_link_preset_unless_set(tmp_path):
 
 
 def test_vehicle_request_ack_timeout_follows_the_link_preset():
-    from link.presets import link_timing
-    from vehicle import cli as vehicle_cli
+    from corobot.link.presets import link_timing
+    from corobot.vehicle import cli as vehicle_cli
     p = argparse.ArgumentParser()
     vehicle_cli.add_arguments(p)
     base = ["--observation", "learned", "--area", "10x10", "--cell-size-m", "2", "--insecure"]

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from shared.clock import FakeClock
-from shared.errors import ConfigError
-from shared.messages import LabelRequest
+from corobot.shared.clock import FakeClock
+from corobot.shared.errors import ConfigError
+from corobot.shared.messages import LabelRequest
 from tests.world_files import write_world_file
-from topside.operators import (
+from corobot.topside.operators import (
     IntermittentOperator,
     NoisyOperator,
     OperatorError,

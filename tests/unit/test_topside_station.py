@@ -5,12 +5,12 @@ import json
 import numpy as np
 import pytest
 
-from shared import topics
-from shared.clock import FakeClock
-from shared.codec import encode
-from shared.config import build_config
-from shared.errors import ConfigError
-from shared.messages import (
+from corobot.shared import topics
+from corobot.shared.clock import FakeClock
+from corobot.shared.codec import encode
+from corobot.shared.config import build_config
+from corobot.shared.errors import ConfigError
+from corobot.shared.messages import (
     Ack,
     CommandKind,
     Heartbeat,
@@ -20,10 +20,10 @@ from shared.messages import (
     OperatorCommand,
     Telemetry,
 )
-from topside.operators import OracleOperator, SlowOperator, delay_sampler
-from topside.config import StationConfig, parse_command_at
-from topside.core import StationCore
-from topside.store import Store
+from corobot.topside.operators import OracleOperator, SlowOperator, delay_sampler
+from corobot.topside.config import StationConfig, parse_command_at
+from corobot.topside.core import StationCore
+from corobot.topside.store import Store
 
 M = "m1"
 JPEG = b"\xff\xd8\xff\xe0hello\xff\xd9"

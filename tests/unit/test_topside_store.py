@@ -2,8 +2,8 @@
 
 import json
 
-from shared.messages import Ack, Label, LabelRequest, Telemetry
-from topside.store import Store, message_record, request_from_record
+from corobot.shared.messages import Ack, Label, LabelRequest, Telemetry
+from corobot.topside.store import Store, message_record, request_from_record
 
 JPEG = b"\xff\xd8\xff\xe0" + bytes(range(200)) + b"\xff\xd9"
 

@@ -14,11 +14,11 @@ import urllib.request
 import pytest
 from PIL import Image
 
-from shared.errors import ConfigError
-from shared.messages import LabelRequest
-from topside.config import StationConfig
-from topside.operators import OperatorSpec, build_operator, parse_operator_kinds
-from topside.web import WebOperator
+from corobot.shared.errors import ConfigError
+from corobot.shared.messages import LabelRequest
+from corobot.topside.config import StationConfig
+from corobot.topside.operators import OperatorSpec, build_operator, parse_operator_kinds
+from corobot.topside.web import WebOperator
 from tests.world_files import write_world_file
 
 MISSION = "webtest"
@@ -298,7 +298,7 @@ def test_registered_as_operator_kind_web(tmp_path):
 def test_cli_flags(tmp_path):
     import argparse
 
-    from topside import cli
+    from corobot.topside import cli
 
     parser = argparse.ArgumentParser()
     cli.add_arguments(parser)
@@ -310,9 +310,9 @@ def test_cli_flags(tmp_path):
 
 def test_with_the_station_core(tmp_path):
     """A request through StationCore reaches the page; the click becomes a stored, published Label; a restart re-asks."""
-    from shared.messages import Label
-    from topside.core import StationCore
-    from topside.store import Store
+    from corobot.shared.messages import Label
+    from corobot.topside.core import StationCore
+    from corobot.topside.store import Store
 
     config = StationConfig(mission=MISSION, data_dir=str(tmp_path / "data"), operator="web", web_port=0)
     published: list = []
@@ -403,7 +403,7 @@ def test_the_token_url_logs_in_with_a_strict_httponly_cookie(web, caplog):
 
 
 def test_the_login_link_is_logged_at_warning_and_tokens_differ_per_start(tmp_path, caplog):
-    with caplog.at_level(logging.WARNING, logger="topside.web"):
+    with caplog.at_level(logging.WARNING, logger="corobot.topside.web"):
         with WebOperator(tmp_path, port=0) as a, WebOperator(tmp_path, port=0) as b:
             assert a.token != b.token and len(a.token) >= 32
             assert a.cookie_name != b.cookie_name
@@ -561,7 +561,7 @@ def test_grace_and_brief_are_checked(tmp_path):
 # -- what the page shows besides the questions ------------------------------------------------------
 
 def telemetry(t, north, east, **kw):
-    from shared.messages import Telemetry
+    from corobot.shared.messages import Telemetry
 
     fields = dict(mission_id=MISSION, stamp_s=t, north_m=north, east_m=east, depth_m=12.0, heading_rad=0.25,
                   mission_step=int(t), reward_collected=3, reward_estimated=4.5, labels_known=2,
@@ -571,7 +571,7 @@ def telemetry(t, north, east, **kw):
 
 
 def test_state_json_mission_track_link_and_waiting(graced, wall):
-    from shared.messages import Ack, Heartbeat, MissionStatus
+    from corobot.shared.messages import Ack, Heartbeat, MissionStatus
 
     state = get_json(graced, "/api/state")
     assert state["brief"] == "corals and anything man-made" and state["undo_grace_s"] == 5.0
@@ -618,7 +618,7 @@ def test_state_json_mission_track_link_and_waiting(graced, wall):
 
 
 def test_the_track_stays_bounded_and_keeps_the_newest_point():
-    from topside.mission_view import TRACK_MAX_POINTS, MissionView
+    from corobot.topside.mission_view import TRACK_MAX_POINTS, MissionView
 
     view = MissionView()
     for i in range(3 * TRACK_MAX_POINTS):
@@ -643,16 +643,16 @@ def test_the_track_stays_bounded_and_keeps_the_newest_point():
     ("regret", 0.02, 1, "; the only candidate"),
 ])
 def test_why_an_image_was_sent_in_words(selector, utility, rank_of, words):
-    from topside.mission_view import explain_why
+    from corobot.topside.mission_view import explain_why
 
     assert words in explain_why(selector, utility, rank_of)
 
 
 def test_history_track_and_images_come_back_after_a_station_restart(tmp_path):
     """labels.jsonl, acks.jsonl, requests.jsonl and telemetry.jsonl, read back by a new station's console."""
-    from shared.messages import Ack
-    from topside.core import StationCore
-    from topside.store import Store
+    from corobot.shared.messages import Ack
+    from corobot.topside.core import StationCore
+    from corobot.topside.store import Store
 
     config = StationConfig(mission=MISSION, data_dir=str(tmp_path), operator="web", web_port=0)
     wall = FakeWall()
@@ -693,10 +693,10 @@ def test_history_track_and_images_come_back_after_a_station_restart(tmp_path):
 
 
 def test_the_core_shows_the_operator_what_the_vehicle_says_and_survives_a_faulty_display(tmp_path):
-    from shared.messages import Heartbeat
-    from topside.core import StationCore
-    from topside.operators import OracleOperator
-    from topside.store import Store
+    from corobot.shared.messages import Heartbeat
+    from corobot.topside.core import StationCore
+    from corobot.topside.operators import OracleOperator
+    from corobot.topside.store import Store
     import numpy as np
 
     class Showing(OracleOperator):
@@ -727,7 +727,7 @@ def test_cli_console_flags_and_the_world_geometry(tmp_path):
 
     import numpy as np
 
-    from topside import cli
+    from corobot.topside import cli
 
     world = tmp_path / "world.npz"
     write_world_file(world, np.zeros((30, 20), dtype=bool), cell_size_m=2.5)
@@ -754,8 +754,8 @@ def test_cli_console_flags_and_the_world_geometry(tmp_path):
     args = parser.parse_args(["--config", str(toml)])
     op = cli.console_operator(cli.config_from_args(args), args)
     assert (op.brief, op.undo_grace_s) == ("sponges", 3.5)  # the TOML keys reach the console
-    from topside.config import StationConfig
-    from topside.web import DEFAULT_UNDO_GRACE_S
+    from corobot.topside.config import StationConfig
+    from corobot.topside.web import DEFAULT_UNDO_GRACE_S
     assert StationConfig().undo_grace_s == DEFAULT_UNDO_GRACE_S
 
 

@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from shared.errors import ConfigError
-from sim.world.camera import Camera, CameraConfig, PRESETS
-from sim.world.maps import TopicMap
-from sim.world.underwater import GAMMA, JERLOV_KD, Optics, attenuation_rgb
+from corobot.shared.errors import ConfigError
+from corobot.sim.world.camera import Camera, CameraConfig, PRESETS
+from corobot.sim.world.maps import TopicMap
+from corobot.sim.world.underwater import GAMMA, JERLOV_KD, Optics, attenuation_rgb
 
 D = 6
 CLEAR = CameraConfig(textures="photo")  # image formation is the identity

@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from shared.messages import (Ack, CameraImage, CommandKind, Heartbeat, Label, LabelRequest, MissionState,
+from corobot.shared.messages import (Ack, CameraImage, CommandKind, Heartbeat, Label, LabelRequest, MissionState,
                              MissionStatus, OperatorCommand, Telemetry)
-from shared.survey import SurveyArea
-from vehicle.interface import VehicleState
-from vehicle.node import VehicleNode, VehicleNodeConfig
-from vehicle.observation import LearnedObservationModel, make_observation_model
-from vehicle.perception import PerceptionConfig
-from vehicle.store import VehicleStore
+from corobot.shared.survey import SurveyArea
+from corobot.vehicle.interface import VehicleState
+from corobot.vehicle.node import VehicleNode, VehicleNodeConfig
+from corobot.vehicle.observation import LearnedObservationModel, make_observation_model
+from corobot.vehicle.perception import PerceptionConfig
+from corobot.vehicle.store import VehicleStore
 
 N = 12
 
@@ -232,7 +232,7 @@ def test_messages_of_another_mission_are_ignored(tmp_path):
 
 
 def test_bad_config_names_the_field():
-    from shared.errors import ConfigError
+    from corobot.shared.errors import ConfigError
     with pytest.raises(ConfigError, match="step_period_s"):
         VehicleNodeConfig(step_period_s=0).validate()
     with pytest.raises(ConfigError, match="mission_id"):
@@ -330,7 +330,7 @@ def test_the_node_places_cells_by_the_survey_area_origin(tmp_path):
 
 
 def test_observation_model_factory_names_what_is_missing():
-    from shared.errors import ConfigError
+    from corobot.shared.errors import ConfigError
     with pytest.raises(ConfigError, match="observation: unknown mode 'psychic'"):
         make_observation_model("psychic", (4, 4))
     with pytest.raises(ConfigError, match="true topic map"):
@@ -348,10 +348,10 @@ def test_observation_model_factory_names_what_is_missing():
 
 def test_vehicle_process_config_from_toml_and_flags(tmp_path):
     """The learned modes' settings are TOML keys like every other; the prior map must fit the area."""
-    from shared.config import build_config
-    from shared.errors import ConfigError
-    from sim.world.prior_map import save_prior_map
-    from vehicle.cli import VehicleProcessConfig, prepare_observation
+    from corobot.shared.config import build_config
+    from corobot.shared.errors import ConfigError
+    from corobot.sim.world.prior_map import save_prior_map
+    from corobot.vehicle.cli import VehicleProcessConfig, prepare_observation
     save_prior_map(tmp_path / "prior.npz", np.ones((2, 2, 3)) / 3, extent_north_m=24, extent_east_m=24,
                    origin_north_m=-2, origin_east_m=6)
     toml = tmp_path / "vehicle.toml"
@@ -390,7 +390,7 @@ def _first_run_with_a_lost_request(tmp_path, clock_path):
     """Run 1: request 0 (t=0) is never acknowledged, released at t=8; a second (t=8) is lost too; stop at ~12.
 
     Returns (last mission time, the second request's image id)."""
-    from shared.clock import ResumableClock
+    from corobot.shared.clock import ResumableClock
     mono = _Mono()
     clock = ResumableClock(clock_path, autosave=False, monotonic=mono)
     node, _, tx = make(tmp_path, request_ack_timeout_s=8.0)
@@ -404,8 +404,8 @@ def _first_run_with_a_lost_request(tmp_path, clock_path):
 
 
 def test_after_a_restart_a_lost_request_frees_its_slot_within_the_ack_timeout(tmp_path):
-    from shared.clock import ResumableClock
-    from vehicle.node import latest_stamp_s
+    from corobot.shared.clock import ResumableClock
+    from corobot.vehicle.node import latest_stamp_s
     clock_path = tmp_path / "clock.json"
     last, lost = _first_run_with_a_lost_request(tmp_path, clock_path)
     mono = _Mono()
@@ -422,8 +422,8 @@ def test_after_a_restart_a_lost_request_frees_its_slot_within_the_ack_timeout(tm
 
 
 def test_a_lost_clock_state_resumes_from_the_latest_stored_stamp(tmp_path):
-    from shared.clock import ResumableClock
-    from vehicle.node import latest_stamp_s
+    from corobot.shared.clock import ResumableClock
+    from corobot.vehicle.node import latest_stamp_s
     clock_path = tmp_path / "clock.json"
     _first_run_with_a_lost_request(tmp_path, clock_path)
     clock_path.unlink()
@@ -445,7 +445,7 @@ def test_the_mission_record_holds_every_message_step_decision_and_refit(tmp_path
     """A real recorder (MCAP on disk) against what the transport carried and the store kept."""
     import json
 
-    from shared.record import MissionRecorder, read_record
+    from corobot.shared.record import MissionRecorder, read_record
     recorder = MissionRecorder(tmp_path / "rec", side="vehicle", mission_id="t")
     recorder.start()
     vehicle = FakeVehicle()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vehicle.store import VehicleStore
+from corobot.vehicle.store import VehicleStore
 
 
 def test_round_trip(tmp_path):

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shared.messages import DetailRequest, Refinement
+from corobot.shared.messages import DetailRequest, Refinement
 from test_topside_web import MISSION, get, get_json, make_request, post
-from topside.config import StationConfig
-from topside.core import StationCore
-from topside.operators import build_operator
-from topside.store import Store
-from vehicle.thumbnail import fit_best_thumbnail, fit_refinement
+from corobot.topside.config import StationConfig
+from corobot.topside.core import StationCore
+from corobot.topside.operators import build_operator
+from corobot.topside.store import Store
+from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement
 
 
 def image(px=96):

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shared.errors import MapError
-from sim.world.maps import (
+from corobot.shared.errors import MapError
+from corobot.sim.world.maps import (
     TopicMap,
     World,
     make_world,
@@ -231,7 +231,7 @@ def test_world_rejects_wrong_interest_shape():
 
 # --- interest priors (world regimes) ----------------------------------------------
 
-from sim.world.maps import InterestPrior, parse_interest_prior  # noqa: E402
+from corobot.sim.world.maps import InterestPrior, parse_interest_prior  # noqa: E402
 
 
 def test_default_prior_draws_the_profile_it_always_drew():

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from shared.errors import ConfigError, MapError
-from sim.world.maps import make_world, voronoi_topic_map
-from sim.world.world_file import (FORMAT_VERSION, REQUIRED_KEYS, WorldFile, cell_of, centre_cell, in_map, load_world,
+from corobot.shared.errors import ConfigError, MapError
+from corobot.sim.world.maps import make_world, voronoi_topic_map
+from corobot.sim.world.world_file import (FORMAT_VERSION, REQUIRED_KEYS, WorldFile, cell_of, centre_cell, in_map, load_world,
                             ned_of, parse_world_spec, resolve_world, save_world)
 
 
@@ -31,7 +31,7 @@ def test_voronoi_defaults_and_option_order():
 
 
 def test_image_spec():
-    from sim.world.image_maps import real_image_topic_map
+    from corobot.sim.world.image_maps import real_image_topic_map
     w = parse_world_spec("image:4,size=10,topics=3")
     ref = make_world(real_image_topic_map(n_topics=3, size=(10, 10), seed=0), seed=4)
     np.testing.assert_array_equal(w.topic_map.z, ref.topic_map.z)
@@ -224,7 +224,7 @@ def test_cell_ned_helpers():
 # -- the camera config in the file ---------------------------------------------------------
 
 def test_camera_config_round_trips_and_old_files_load_procedural(tmp_path):
-    from sim.world.camera_config import PRESETS, CameraConfig
+    from corobot.sim.world.camera_config import PRESETS, CameraConfig
     world = make_world(voronoi_topic_map(1, size=(6, 6), n_topics=3), seed=1)
     old = load_world(save_world(tmp_path / "old.npz", world, cell_size_m=1.0))
     assert old.camera == CameraConfig()

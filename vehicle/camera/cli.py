@@ -20,18 +20,18 @@ import math
 import sys
 import time
 
-from shared import topics
-from shared.clock import ScaledClock
-from shared.errors import ConfigError
-from shared.lifecycle import Stopped, stop_on_signals
-from shared.logs import add_log_level_argument, setup_logging
-from shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments, check_connect_timeout
-from vehicle.camera.frames import FrameBuffer, parse_choice
-from vehicle.camera.server import MAX_SIDE_PX, CameraServer, ServerSettings
-from vehicle.camera.sources import make_source, parse_source
-from vehicle.camera.stamps import TIME_SOURCES
+from corobot.shared import topics
+from corobot.shared.clock import ScaledClock
+from corobot.shared.errors import ConfigError
+from corobot.shared.lifecycle import Stopped, stop_on_signals
+from corobot.shared.logs import add_log_level_argument, setup_logging
+from corobot.shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments, check_connect_timeout
+from corobot.vehicle.camera.frames import FrameBuffer, parse_choice
+from corobot.vehicle.camera.server import MAX_SIDE_PX, CameraServer, ServerSettings
+from corobot.vehicle.camera.sources import make_source, parse_source
+from corobot.vehicle.camera.stamps import TIME_SOURCES
 
-log = logging.getLogger("vehicle.camera")
+log = logging.getLogger("corobot.vehicle.camera")
 
 EPILOG = """examples:
   corobot camera rtp:udp://0.0.0.0:5600 --latency-s 0.2 --mission dive7 --connect tcp/127.0.0.1:7447
@@ -163,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
     settings = ServerSettings(mission_id=args.mission, width_px=width, height_px=height, choice=args.choice,
                               offset_forward_m=args.offset_m[0], offset_right_m=args.offset_m[1])
     server = CameraServer(settings, buffer, source.to_rgb, key=key)
-    from shared.zenoh_config import open_session
+    from corobot.shared.zenoh_config import open_session
     with stop_on_signals() as stop:
         try:
             session = open_session(args.listen, args.connect, stop=stop, connect_timeout_s=connect_timeout_s,

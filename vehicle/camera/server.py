@@ -30,11 +30,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from shared.codec import encode
-from shared.messages import RGB_MAX_BYTES, CameraImage
-from vehicle.camera.frames import Frame, FrameBuffer, FrameChoice, NoFrame
+from corobot.shared.codec import encode
+from corobot.shared.messages import RGB_MAX_BYTES, CameraImage
+from corobot.vehicle.camera.frames import Frame, FrameBuffer, FrameChoice, NoFrame
 
-log = logging.getLogger("vehicle.camera")
+log = logging.getLogger("corobot.vehicle.camera")
 
 __all__ = ["CameraServer", "ServerSettings", "MAX_SIDE_PX"]
 

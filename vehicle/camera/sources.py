@@ -53,12 +53,12 @@ from typing import Any
 
 import numpy as np
 
-from shared.errors import ConfigError, FaultError
-from vehicle.camera.frames import Frame, FrameBuffer, StreamClock, sharpness
-from vehicle.camera.server import crop_resize_box
-from vehicle.camera.stamps import TIME_SOURCES, exposure_meta, still_time
+from corobot.shared.errors import ConfigError, FaultError
+from corobot.vehicle.camera.frames import Frame, FrameBuffer, StreamClock, sharpness
+from corobot.vehicle.camera.server import crop_resize_box
+from corobot.vehicle.camera.stamps import TIME_SOURCES, exposure_meta, still_time
 
-log = logging.getLogger("vehicle.camera")
+log = logging.getLogger("corobot.vehicle.camera")
 
 __all__ = ["SourceSpec", "parse_source", "AvSource", "FolderSource", "make_source", "IMAGE_SUFFIXES"]
 
