@@ -312,6 +312,10 @@ def relative_gains(records: list[dict], experiment: str, order: Iterable[str] = 
     ends = [(min(periods), "lowest period (highest bandwidth)"), (max(periods), "highest period (lowest bandwidth)")]
     if len(periods) == 1:
         ends = ends[:1]
+    from corobot.sim.study.claims import MIN_LABELS, low_bandwidth_period
+    labelled = low_bandwidth_period(records, experiment)
+    if labelled is not None and labelled not in (min(periods), max(periods)):  # where fewer arrive, selectors agree
+        ends.insert(1, (labelled, f"longest period where at least {MIN_LABELS} labels arrive"))
     for p, what in ends:
         present = [(rr[s][p].mean, s) for s in sels if p in rr[s] and math.isfinite(rr[s][p].mean)]
         if not present:

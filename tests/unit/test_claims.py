@@ -184,3 +184,11 @@ def test_low_bandwidth_period_without_label_counts_follows_the_channel():
     assert K.low_bandwidth_period(recs, "voronoi", n_steps=100) == 1.0
     none = study({"regret": {}}, periods=(160, 320))
     assert K.claim_lawnmower(none, "voronoi", "low").verdict == K.NO_DATA
+
+
+def test_the_summary_also_reads_the_lawnmower_at_the_longest_labelled_period():
+    recs = _with_labels(study({"regret": {80: 0.1}, "uniform": {}}, periods=(1, 80, 160, 320), identical_at=(1, 320)),
+                        {1.0: 299, 80.0: 3, 160.0: 1, 320.0: 0})
+    md = S.summary_markdown(recs, {}, ["voronoi"])
+    assert "lawnmower at the longest period where at least 2 labels arrive, period 80" in md
+    assert "lawnmower at the highest period (lowest bandwidth), period 320" in md  # still said, beside it
