@@ -1,3 +1,3 @@
-from corobot.cli import main
+from corobot.cli import entry
 
-raise SystemExit(main())
+entry()

@@ -8,6 +8,16 @@ a fault at run time (:class:`shared.errors.FaultError`: a port in use, a hub or
 autopilot that never answered; an OSError writing a file) -- never a bare
 traceback. A SIGINT / SIGTERM that arrives while a process is still waiting to
 start (:class:`shared.lifecycle.Stopped`) is a clean stop, status 0.
+
+:func:`entry` (the ``corobot`` script, ``python -m corobot``) runs :func:`main`
+and then exits at once: a Ctrl-C or SIGTERM before a command has installed its
+own handlers (while it still imports) is status 130 / 143 with one line, never a
+traceback; and once the command has returned, flushed its logs and run the
+atexit handlers, the process ends with ``os._exit`` instead of tearing down the
+interpreter. That teardown (freeing every module of numpy, scipy, numba,
+scikit-learn, Zenoh) was what a stopped vehicle spent 0.5-1.7 s on after its
+last log line (5.6 s under load), and a helper thread still inside a native
+library at teardown could abort the process ("FATAL: exception not rethrown").
 """
 
 from __future__ import annotations
@@ -90,6 +100,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    from corobot.shared.lifecycle import early_signal
+    if early_signal():  # a Ctrl-C / SIGTERM during the imports that a library swallowed
+        print(f"corobot {args.command}: {'terminated' if early_signal() == 15 else 'interrupted'}", file=sys.stderr)
+        return 143 if early_signal() == 15 else 130
     try:
         from threadpoolctl import threadpool_limits
         # Our matrices are tiny; multi-threaded BLAS on them is up to 100x slower (thread hand-off).
@@ -104,6 +118,72 @@ def main(argv: list[str] | None = None) -> int:
         where = f": {exc.filename}" if exc.filename else ""
         print(f"corobot {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        from corobot.shared.lifecycle import Terminated
+        if isinstance(exc, Terminated):
+            print(f"corobot {args.command}: terminated", file=sys.stderr)
+            return 143
         print(f"corobot {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def entry() -> None:
+    """The ``corobot`` script: :func:`main`, then a fast, quiet exit (see the module docstring)."""
+    from corobot.shared.lifecycle import Terminated, install_early_handlers
+    install_early_handlers()  # the commands' stop_on_signals replace them while they run
+    command = next((a for a in sys.argv[1:] if not a.startswith("-")), "")
+    name = f"corobot {command}".strip()
+    try:
+        rc = main()
+    except Terminated:
+        print(f"{name}: terminated", file=sys.stderr)
+        rc = 143
+    except KeyboardInterrupt:  # during the imports, before main's own handler
+        print(f"{name}: interrupted", file=sys.stderr)
+        rc = 130
+    except SystemExit as exc:  # argparse: --help, a bad flag
+        rc = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+        if not isinstance(exc.code, (int, type(None))):
+            print(exc.code, file=sys.stderr)
+    fast_exit(rc)
+
+
+def fast_exit(rc: int) -> None:
+    """Run the atexit handlers, flush logs and the standard streams, and end the process with ``os._exit``
+    (no interpreter teardown); a plain exit if a non-daemon thread of ours still runs after 2 s."""
+    import atexit
+    import logging
+    import os
+    import threading
+
+    signal_ignore_during_exit()
+    try:
+        atexit._run_exitfuncs()
+    except Exception:  # noqa: BLE001 - a failing handler must not keep the process alive
+        pass
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    # Zenoh's callback threads ("pyo3-closure") can outlive a closed session by a second or more; what they
+    # run only hands payloads to inboxes nobody reads any more. Any other thread still working is waited for.
+    import time
+    deadline = time.monotonic() + 2.0
+    for t in threading.enumerate():
+        if t is not threading.main_thread() and not t.daemon and "pyo3" not in t.name:
+            t.join(max(0.0, deadline - time.monotonic()))
+            if t.is_alive():
+                sys.exit(rc)  # the interpreter joins it, as it would have without us
+    os._exit(rc)
+
+
+def signal_ignore_during_exit() -> None:
+    """A second Ctrl-C while exiting must not interrupt the flush with a traceback."""
+    import signal
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(sig, signal.SIG_IGN)
+        except (ValueError, OSError):
+            pass

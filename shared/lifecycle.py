@@ -32,6 +32,34 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 POLL_S = 0.2  # the longest slice a wait may sleep before looking at the stop event again
 
 
+#: A stop signal that arrived before any :func:`stop_on_signals` block (while the process still imported):
+#: its number, or 0. See :func:`install_early_handlers`.
+_early_signal = 0
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM outside a :func:`stop_on_signals` block: ends the process like Ctrl-C (status 143)."""
+
+
+def _on_early_signal(signum, frame):
+    global _early_signal
+    _early_signal = signum
+    raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+
+def install_early_handlers() -> None:
+    """SIGINT and SIGTERM before a command's own handlers: raise KeyboardInterrupt (:class:`Terminated` for
+    SIGTERM) *and* remember the signal, so that one swallowed during an import (a library's broad
+    ``except``) is not lost: :func:`stop_on_signals` then starts stopped, and :func:`early_signal` says so."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, _on_early_signal)
+
+
+def early_signal() -> int:
+    """The stop signal that arrived outside a :func:`stop_on_signals` block, or 0."""
+    return _early_signal
+
+
 class Stopped(Exception):
     """A stop (SIGINT / SIGTERM / the stop event) arrived while waiting; the process ends cleanly (status 0)."""
 
@@ -64,6 +92,8 @@ def stop_on_signals(stop: threading.Event | None = None,
     if threading.current_thread() is threading.main_thread():
         for sig in signals:
             previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
+        if _early_signal:  # it came while we were still importing: stop at the first wait
+            stop.set()
     try:
         yield stop
     finally:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import os
+import stat
 import sys
 import time
 from pathlib import Path
@@ -72,7 +73,8 @@ class PrivateFileHandler(_QuietErrors, logging.FileHandler):
     def _open(self):
         fd = os.open(self.baseFilename, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
         try:
-            os.fchmod(fd, 0o600)
+            if stat.S_ISREG(os.fstat(fd).st_mode):  # never a device's mode (a log to /dev/null)
+                os.fchmod(fd, 0o600)
         except OSError:
             pass
         return os.fdopen(fd, "a", encoding=self.encoding, errors=self.errors)

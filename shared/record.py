@@ -470,6 +470,8 @@ class RecordLogHandler(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
         if record.name.startswith(("foxglove", __name__)):
             return  # never record the recorder's own complaints (a full queue would feed itself)
+        if getattr(record, "console_only", False):
+            return  # the console's login link (its token): console only, never a file (shared/logs.py)
         try:
             self.recorder.log_record(record.levelno, record.name, record.getMessage())
         except Exception:  # noqa: BLE001

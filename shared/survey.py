@@ -75,6 +75,11 @@ class SurveyArea:
         return in_map(ix, iy, self.shape)
 
 
+#: Largest survey area, cells: the vehicle's maps of it (topics per cell, predictions, visits) must fit in
+#: an embedded computer's memory; 10^6 cells of 8 topics are 64 MB a map.
+MAX_AREA_CELLS = 1_000_000
+
+
 def parse_area(text: str) -> tuple[int, int]:
     """``"100x100"`` (or ``"100"`` for a square) -> ``(nx, ny)``; ValueError saying what is wrong."""
     parts = str(text).strip().lower().split("x")
@@ -88,6 +93,9 @@ def parse_area(text: str) -> tuple[int, int]:
         raise ValueError(f"expected NXxNY whole numbers of cells, e.g. 100x100, got {text!r}") from None
     if nx < 1 or ny < 1:
         raise ValueError(f"expected at least 1 cell each way, got {text!r}")
+    if nx * ny > MAX_AREA_CELLS:
+        raise ValueError(f"{nx}x{ny} is {nx * ny:,} cells; at most {MAX_AREA_CELLS:,} (e.g. 1000x1000): the "
+                         f"vehicle keeps several maps of the area in memory (use larger --cell-size-m)")
     return nx, ny
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 
-from corobot.shared.cli_support import add_mission_argument, add_time_scale_argument, check_dir_creatable
+from corobot.shared.cli_support import add_mission_argument, add_time_scale_argument, check_dir_creatable, ensure_dir
 from corobot.shared.config import build_config
 from corobot.shared.errors import ConfigError
 from corobot.shared.logs import add_log_level_argument, setup_logging
@@ -146,7 +146,12 @@ def run(args: argparse.Namespace) -> int:
     from corobot.shared.record import claim_data_folder
     claim_data_folder(config.data_dir, config.mission, "--data", mark=False)  # never reload another mission's
     # labels; the station marks the folder as it starts (shared.record.start_recording)
-    return main(config, operator=console_operator(config, args), record=not args.no_record)
+    from corobot.shared.keyfile import mission_key
+    from corobot.topside.operators import build_operator
+    operator = console_operator(config, args) or build_operator(config.operator_spec())  # a bad --world, and
+    mission_key(config.key_file, config.insecure)  # a bad key, fail before any folder is made; then a folder it
+    ensure_dir(config.data_dir, "--data")  # cannot create is the same line and status 2 as the vehicle's
+    return main(config, operator=operator, record=not args.no_record)
 
 
 def console_operator(config: StationConfig, args: argparse.Namespace):

@@ -37,6 +37,7 @@ from corobot.shared.cli_support import add_mission_argument, add_time_scale_argu
 from corobot.shared.codec import decode, encode
 from corobot.shared.errors import ConfigError, DecodeError, FaultError
 from corobot.shared.keyfile import INSECURE_WARNING, mission_key
+from corobot.shared.lifecycle import Stopped, stop_on_signals
 from corobot.shared.messages import KNOWN_SELECTORS, Ack, OperatorCommand
 from corobot.shared.secure_port import Edge, RunInfo, SecurePort, query_run
 from corobot.shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments
@@ -115,48 +116,54 @@ def send_and_wait(cmd: OperatorCommand, *, key: bytes | None, listen=(), connect
     ``key``: the mission key, or None to send unauthenticated (and take any Ack). FaultError if, with a
     key, no station tells the run within ``timeout_wall_s``.
     """
-    session = open_session(listen, connect, **({} if connect_timeout_s is None else
-                                                {"connect_timeout_s": connect_timeout_s}))
-    port = None
-    try:
-        info = None
-        if key is not None:
-            info = ask_run(session, cmd.mission_id, key, timeout_s=min(timeout_wall_s, 10.0))
-            if info is None:
-                raise FaultError(f"no operator station answered on {topics.topside_run(cmd.mission_id)} with this "
-                                 f"key: corobot command needs the mission's station running (it holds the run id)")
-            log.info("run %s, vehicle nonce %s", info.run.hex(), info.nonce.hex())
-        edge = Edge(key, "command", run_info=info)
-        port = SecurePort(session, edge, [topics.topside_in(cmd.mission_id, topics.ACK)])
-        out_key = topics.topside_out(cmd.mission_id, topics.COMMAND)
-        payload = encode(cmd)
-        deadline = time.monotonic() + timeout_wall_s
-        next_send = 0.0
-        sends = 0
-        while True:
-            now = time.monotonic()
-            if now >= next_send:
-                port.publish(out_key, payload)  # a fresh counter every send
-                sends += 1
-                next_send = now + repeat_wall_s
-                log.info("sent %s (command_id %d), send %d", cmd.command.value, cmd.command_id, sends)
-            for _key, data in port.receive(timeout_s=max(0.0, min(0.05, deadline - now))):
-                try:
-                    msg = decode(data, expect=Ack)
-                except DecodeError as exc:
-                    log.debug("ignored a bad payload: %s", exc)
-                    continue
-                if (msg.acked_type == "OperatorCommand" and msg.acked_id == cmd.command_id
-                        and msg.mission_id == cmd.mission_id):
-                    return msg
-            if time.monotonic() >= deadline:
-                return None
-    finally:
-        if port is not None:
-            if port.edge.refusals.total:
-                log.warning("refused (authentication): %s", port.edge.refusals.summary())
-            port.close()
-        session.close()
+    # SIGINT / SIGTERM set ``stop``: the wait for the hub and for the Ack end cleanly (Stopped: status 0),
+    # never with a KeyboardInterrupt while a helper thread is still inside zenoh.open
+    with stop_on_signals() as stop:
+        session = open_session(listen, connect, stop=stop, **({} if connect_timeout_s is None else
+                                                               {"connect_timeout_s": connect_timeout_s}))
+        port = None
+        try:
+            info = None
+            if key is not None:
+                info = ask_run(session, cmd.mission_id, key, timeout_s=min(timeout_wall_s, 10.0))
+                if info is None:
+                    raise FaultError(f"no operator station answered on {topics.topside_run(cmd.mission_id)} with "
+                                     f"this key: corobot command needs the mission's station running (it holds "
+                                     f"the run id)")
+                log.info("run %s, vehicle nonce %s", info.run.hex(), info.nonce.hex())
+            edge = Edge(key, "command", run_info=info)
+            port = SecurePort(session, edge, [topics.topside_in(cmd.mission_id, topics.ACK)])
+            out_key = topics.topside_out(cmd.mission_id, topics.COMMAND)
+            payload = encode(cmd)
+            deadline = time.monotonic() + timeout_wall_s
+            next_send = 0.0
+            sends = 0
+            while True:
+                if stop.is_set():
+                    raise Stopped("stopped while waiting for the vehicle's acknowledgement")
+                now = time.monotonic()
+                if now >= next_send:
+                    port.publish(out_key, payload)  # a fresh counter every send
+                    sends += 1
+                    next_send = now + repeat_wall_s
+                    log.info("sent %s (command_id %d), send %d", cmd.command.value, cmd.command_id, sends)
+                for _key, data in port.receive(timeout_s=max(0.0, min(0.05, deadline - now))):
+                    try:
+                        msg = decode(data, expect=Ack)
+                    except DecodeError as exc:
+                        log.debug("ignored a bad payload: %s", exc)
+                        continue
+                    if (msg.acked_type == "OperatorCommand" and msg.acked_id == cmd.command_id
+                            and msg.mission_id == cmd.mission_id):
+                        return msg
+                if time.monotonic() >= deadline:
+                    return None
+        finally:
+            if port is not None:
+                if port.edge.refusals.total:
+                    log.warning("refused (authentication): %s", port.edge.refusals.summary())
+                port.close()
+            session.close()
 
 
 def run(args: argparse.Namespace) -> int:

@@ -162,6 +162,12 @@ class VehicleNodeConfig:
                      "heartbeat_period_s", "waypoints_ahead", "plan_every_steps", "pose_window_s", "pose_max_gap_s",
                      "final_status_repeat_s", "final_status_timeout_s", "detail_cache_images", "pose_max_lead_s"):
             positive(name, getattr(self, name))
+        from corobot.vehicle.thumbnail import smallest_thumbnail_bytes
+        if self.thumbnail_bytes < smallest_thumbnail_bytes():
+            from corobot.shared.errors import ConfigError
+            raise ConfigError("thumbnail_bytes", f"must be at least {smallest_thumbnail_bytes()} bytes (the "
+                                                 f"smallest JPEG thumbnail: 8x8 px, grayscale, quality 1), got "
+                                                 f"{self.thumbnail_bytes}")
         ExecutiveConfig(selector=self.selector).validate()
 
 

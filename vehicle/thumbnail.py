@@ -161,6 +161,16 @@ def fit_thumbnail(rgb: np.ndarray, *, max_bytes: int, min_side_px: int = 8) -> T
     )
 
 
+@lru_cache(maxsize=None)
+def smallest_thumbnail_bytes(min_side_px: int = 8) -> int:
+    """A budget every image fits: the size of the last candidate :func:`fit_thumbnail` tries (grayscale,
+    ``min_side_px`` square, quality 1) for a worst-case image (seeded noise), measured once. A
+    ``thumbnail_bytes`` below it would fail at the first label request, so configs are checked against it."""
+    rng = np.random.default_rng(0)
+    noise = Image.fromarray(rng.integers(0, 256, (min_side_px, min_side_px), dtype=np.uint8), "L")
+    return len(_encode(noise, 1))
+
+
 def encode_thumbnail(rgb: np.ndarray, *, max_bytes: int, min_side_px: int = 8) -> bytes:
     """JPEG bytes of ``rgb`` ((h, w, 3) uint8), at most ``max_bytes`` long; see :func:`fit_thumbnail`."""
     return fit_thumbnail(rgb, max_bytes=max_bytes, min_side_px=min_side_px).data

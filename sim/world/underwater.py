@@ -54,7 +54,6 @@ import math
 from functools import lru_cache
 
 import numpy as np
-from scipy import ndimage, special
 
 GAMMA = 2.2
 CHI = 1.1  # b_b = 2 pi chi beta(~180 deg); Boss & Pegau (2001)
@@ -155,6 +154,8 @@ class Optics:
             r0 = min(cfg.light_offset_m, altitude_m)
             r0 = max(r0, 1e-3)
             # integral_{r0}^{R} exp(-2kr)/r^2 dr = e^{-2k r0}/r0 - e^{-2kR}/R - 2k (E1(2k r0) - E1(2k R))
+            from scipy import special  # here, not at import: `corobot sim --help` needs WATER_TYPES only
+
             kk = np.broadcast_to(2 * k, r.shape[:2] + (3,))
             with np.errstate(invalid="ignore"):
                 tail = np.where(kk > 0, kk * (special.exp1(np.maximum(kk * r0, 1e-300))
@@ -178,6 +179,8 @@ class Optics:
         lin = (albedo_srgb / 255.0) ** GAMMA
         blur_px = abs(speed_mps) * cfg.exposure_s / self.ground_m_per_px(altitude_m)
         if blur_px > 1e-3:
+            from scipy import ndimage
+
             lin = ndimage.convolve1d(lin, _box_kernel(min(blur_px, 4 * self.tile_px)), axis=0, mode="nearest")
         gain, veil = self.light_maps(float(altitude_m))
         signal = lin * gain + veil

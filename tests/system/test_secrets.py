@@ -45,7 +45,7 @@ def test_no_secret_on_any_command_line_or_in_any_log(tmp_path):
     out = tmp_path / "mission"
     proc = subprocess.Popen([sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--no-progress",
                              "--steps", "15", "--preset", "lan", "--time-scale", "20", "--observation", "oracle",
-                             "--operator", "web", "--web-port", "0", "--no-record"],
+                             "--operator", "web", "--web-port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     seen: dict[int, str] = {}
     try:
@@ -76,4 +76,11 @@ def test_no_secret_on_any_command_line_or_in_any_log(tmp_path):
         assert token not in path.read_text(errors="replace") or path.suffix == ".out", f"token in {path}"
         assert stat.S_IMODE(path.stat().st_mode) & 0o077 == 0, f"{path} is mode {path.stat().st_mode:o}"
     assert token not in (out / "commands.txt").read_text()
+    from mcap.reader import make_reader
+    records = list(out.rglob("*.mcap"))
+    assert records, "the mission was recorded"
+    for path in records:  # the log channel of the mission record holds no token either
+        with path.open("rb") as f:
+            for _schema, channel, message in make_reader(f).iter_messages():
+                assert token.encode() not in message.data, f"token in {path} on {channel.topic}"
     assert os.stat(out / "mavlink-signing.key").st_mode & 0o077 == 0

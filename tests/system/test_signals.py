@@ -100,3 +100,35 @@ def test_sim_waiting_for_the_vehicle_hub_stops_at_once(tmp_path, sig):
     argv = ["sim", "--world", "voronoi:1", "--connect", f"tcp/127.0.0.1:{free_port()}",
             "--mavlink", f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"]
     check(*start_and_signal(argv, "for a Zenoh hub at", sig, tmp_path))
+
+
+@SIGNALS
+def test_command_waiting_for_its_hub_stops_cleanly(tmp_path, sig):
+    """It used to die by SIGTERM, and abort on SIGINT ("FATAL: exception not rethrown", status -6)."""
+    argv = ["command", "--insecure", "--log-level", "INFO", "--connect", f"tcp/127.0.0.1:{free_port()}", "start"]
+    code, took_s, stderr = start_and_signal(argv, "for a Zenoh hub at", sig, tmp_path)
+    check(code, took_s, stderr)
+    assert "FATAL" not in stderr, stderr
+
+
+@pytest.mark.parametrize("sig, statuses", [(signal.SIGINT, (0, 130)), (signal.SIGTERM, (0, 143))],
+                         ids=["SIGINT", "SIGTERM"])
+def test_a_signal_while_the_process_still_imports_is_a_clean_exit(tmp_path, sig, statuses):
+    """Before the command installs its handlers (here: numpy is loaded, the command's modules are still being
+    imported) a signal ends it with one line and status 130 (SIGINT) or 143 (SIGTERM), never a traceback."""
+    argv = vehicle_argv(tmp_path, "--listen", f"tcp/127.0.0.1:{free_port()}")
+    proc = subprocess.Popen([sys.executable, "-m", "corobot", *argv], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, cwd=tmp_path, text=True)
+    try:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while "_multiarray_umath" not in Path(f"/proc/{proc.pid}/maps").read_text():
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.005)
+        proc.send_signal(sig)
+        _, stderr = proc.communicate(timeout=15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode in statuses, stderr
+    assert "Traceback" not in stderr, stderr
