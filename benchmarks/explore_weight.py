@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,9 @@ def main(argv=None) -> int:
     p.add_argument("--regions", type=int, default=100)
     p.add_argument("--smoothing-cells", type=float, default=1.0)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--cache", type=Path, default=None,
+                   help="append each finished unit's records to this JSONL file and reuse what it holds "
+                        "(a rerun resumes; prints what is there so far if interrupted)")
     a = p.parse_args(argv)
     base = StudyConfig(experiments=("voronoi",), n_maps=max(a.maps) + 1, n_trials=a.trials,
                        periods=tuple(float(x) for x in a.periods.split(",")),
@@ -65,28 +69,62 @@ def main(argv=None) -> int:
     for c in configs.values():
         c.validate()
     jobs = [(name, (c, m, t)) for name, c in configs.items() for m in a.maps for t in range(a.trials)]
-    t0 = time.process_time()
-    with ProcessPoolExecutor(a.workers) as pool:
-        results = list(pool.map(_unit, [j for _, j in jobs]))
+    t0 = time.monotonic()
     rate: dict[tuple, float] = {}
-    for (name, (_, m, t)), records in zip(jobs, results):
+    done: set[tuple] = set()
+
+    def take(name, m, t, records):
         for r in records:
             if r["kind"] == "rollout":
                 rate[(name, r["selector"], r["period"], m, t)] = r["reward_rate"]
+        done.add((name, m, t))
+
+    def key(name, c):  # what a cached unit was made with (the name alone could hide a changed protocol)
+        return json.dumps([name, c.camera, c.interest, c.n_regions, c.smoothing_cells, list(c.periods),
+                           list(c.selectors)])
+    if a.cache is not None and a.cache.exists():
+        for line in a.cache.read_text().splitlines():
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a torn last line
+            name = entry.get("name")
+            if name in configs and entry.get("key") == key(name, configs[name]):
+                take(name, entry["map"], entry["trial"], entry["records"])
+    todo = [(name, job) for name, job in jobs if (name, job[1], job[2]) not in done]
+    pool = ProcessPoolExecutor(a.workers)
+    try:
+        futures = {pool.submit(_unit, job): (name, job) for name, job in todo}
+        for future in as_completed(futures):
+            name, (c, m, t) = futures[future]
+            records = future.result()
+            take(name, m, t, records)
+            if a.cache is not None:
+                with a.cache.open("a") as f:
+                    f.write(json.dumps(dict(name=name, key=key(name, c), map=m, trial=t, records=records)) + "\n")
+            print(f"  done {name} map {m} trial {t} ({len(done)}/{len(jobs)})", file=sys.stderr, flush=True)
+    except KeyboardInterrupt:
+        print("interrupted: the table holds the units finished so far", file=sys.stderr)
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
     print(f"maps {a.maps}, {a.trials} trial(s); {a.interest}, {a.regions} regions, mixing {a.smoothing_cells:g}; "
           f"camera {a.camera}")
-    print("| mode | selector | period | mean reward/step | x oracle | per-map ratio mean ± sd |")
-    print("|---|---|---:|---:|---:|---:|")
+    print("| mode | selector | period | maps | mean reward/step | x oracle | per-map ratio mean ± sd |")
+    print("|---|---|---:|---:|---:|---:|---:|")
     for period in base.periods:
         for s in base.selectors:
-            keys = [(m, t) for m in a.maps for t in range(a.trials)]
-            orc = np.array([rate[("oracle", s, period, m, t)] for m, t in keys])
             for name in configs:
+                keys = [(m, t) for m in a.maps for t in range(a.trials)
+                        if (name, s, period, m, t) in rate and ("oracle", s, period, m, t) in rate]
+                if not keys:
+                    continue
+                orc = np.array([rate[("oracle", s, period, m, t)] for m, t in keys])
                 v = np.array([rate[(name, s, period, m, t)] for m, t in keys])
                 ratio = v / np.maximum(orc, 1e-9)
-                print(f"| {name} | {s} | {period:g} | {v.mean():.3f} | {v.mean() / orc.mean():.2f} | "
-                      f"{ratio.mean():.2f} ± {ratio.std(ddof=1) if len(ratio) > 1 else 0:.2f} |")
-    print(f"(main process CPU {time.process_time() - t0:.0f} s; workers' CPU not included)")
+                sd = ratio.std(ddof=1) if len(ratio) > 1 else 0.0
+                print(f"| {name} | {s} | {period:g} | {len(keys)} | {v.mean():.3f} | {v.mean() / orc.mean():.2f} | "
+                      f"{ratio.mean():.2f} ± {sd:.2f} |")
+    print(f"({time.monotonic() - t0:.0f} s wall for the units not in the cache)")
     return 0
 
 

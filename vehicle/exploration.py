@@ -32,8 +32,8 @@ its logit,
 below g(m(x)), equals it where the topic is known (s = 0, so kappa = 0 is the
 paper's greedy score exactly, and the oracle, whose map is known, is never
 changed), and saturates below 1: a cell cannot be worth more than a certainly
-interesting one, so a known interesting patch is still harvested before the
-unknown is explored.
+interesting one (though it can outbid a probably interesting one: a large
+kappa leaves such a patch for the unknown; docs/exploration.md measures it).
 
 The regret selector scores the same candidate trajectories by the same u
 under each temporary reward model (:func:`optimistic_reward` takes a stack

@@ -158,3 +158,18 @@ def test_a_learned_vehicle_plans_differently_with_the_bound():
 def test_bad_weight_is_a_config_error(bad):
     with pytest.raises(ConfigError, match="planner.explore_sd"):
         PlannerConfig(explore_sd=bad).validate()
+
+
+def test_study_flag_reaches_the_learned_planner_only():
+    import argparse
+
+    from corobot.sim.study import experiment_cli
+    from corobot.sim.study.experiment import mission_config
+    p = argparse.ArgumentParser()
+    experiment_cli.add_arguments(p)
+    config = experiment_cli.study_config(p.parse_args(["--explore-sd", "1.5", "--observation", "oracle,learned"]))
+    assert mission_config(config, "regret", 5, observation="learned").executive.planner.explore_sd == 1.5
+    assert mission_config(config, "regret", 5, observation="oracle").executive.planner.explore_sd == 0.0
+    assert "explore-sd=1.5" in str(experiment_cli.default_out(config, full=False))
+    with pytest.raises(ConfigError, match="explore_sd"):
+        experiment_cli.study_config(p.parse_args(["--explore-sd", "-1"]))
