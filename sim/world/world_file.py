@@ -25,24 +25,14 @@ Options follow the first comma and may come in any order; each at most once.
 A path containing a comma is fine as long as the text after it does not look
 like ``size=`` / ``topics=`` / ``regions=``.
 
-World file keys (``save_world`` writes; :func:`shared.world_file.read_world` reads for every process,
-``load_world`` wraps it in the sim's types; THE contract)
----------------------------------------------------------------------------
-============== =================== ===========================================
-key            dtype, shape        meaning
-============== =================== ===========================================
-topic_z        float64 (nx, ny, d) ``Z(x)``: topic distribution of each cell
-interest       bool (nx, ny)       ground-truth interest label of each cell
-profile        float64 (d,)        ``p_k`` = P(pure topic k is interesting)
-cell_size_m    float64 ()          side of a cell in metres (> 0)
-camera_seed    int64 ()            ``sim.world.camera.Camera(seed=...)`` of the sim
-name           str ()              human-readable name (e.g. the spec)
-format_version int64 ()            1; a reader refuses versions it does not know
-camera_json    str ()              optional: the sim camera's settings, JSON of
-                                   ``dataclasses.asdict(CameraConfig)``
-                                   (:mod:`sim.world.camera_config`); absent:
-                                   ``CameraConfig()``, the procedural camera
-============== =================== ===========================================
+World file keys
+---------------
+The keys, their dtypes and shapes are the contract written down once, in
+:mod:`shared.world_file` (whose :func:`~shared.world_file.read_world` every
+process reads with); ``save_world`` writes them and ``load_world`` wraps what
+``read_world`` returns in the sim's types (``camera_json`` holds
+``dataclasses.asdict(CameraConfig)``, :mod:`sim.world.camera_config`; absent:
+``CameraConfig()``, the procedural camera).
 
 Arrays are indexed ``[ix, iy]``: ``ix`` = north cell index, ``iy`` = east.
 The file is written atomically (temporary file in the same folder, then
