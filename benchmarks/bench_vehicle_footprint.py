@@ -1,0 +1,110 @@
+"""The vehicle process's footprint in a default rehearsal: resident memory and CPU per mission step.
+
+    .venv/bin/python benchmarks/bench_vehicle_footprint.py [--steps 40] [--time-scale 1] [--observation learned]
+
+Runs ``corobot rehearse`` (the default: learned observation, underwater camera, whoi-psk5, the oracle bot)
+and samples the vehicle process from /proc every 0.5 s: its resident set (VmRSS; VmHWM, the peak, at the
+end) and its CPU time (utime + stime). Printed: RSS after start-up, at the end and at its peak (MB), and
+CPU-s per step over the mission (the process's CPU from its first step to its last, divided by the steps,
+so imports and start-up are not counted). The vehicle is meant for an embedded computer: issue 20's
+target is RSS <= 200 MB at --time-scale 1. Only /proc is read: Linux only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def children(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:  # ppid
+            out.append(int(entry.name))
+    return out
+
+
+def cmdline(pid: int) -> list[str]:
+    try:
+        return (Path("/proc") / str(pid) / "cmdline").read_bytes().decode(errors="replace").split("\0")
+    except OSError:
+        return []
+
+
+def sample(pid: int) -> tuple[float, float, float] | None:
+    """(VmRSS MB, VmHWM MB, CPU s) of ``pid``, or None once it is gone."""
+    try:
+        status = (Path("/proc") / str(pid) / "status").read_text()
+        fields = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    kb = {line.split(":")[0]: float(line.split()[1]) for line in status.splitlines()
+          if line.startswith(("VmRSS", "VmHWM"))}
+    cpu = (int(fields[11]) + int(fields[12])) / CLK_TCK
+    return kb.get("VmRSS", 0.0) / 1024, kb.get("VmHWM", 0.0) / 1024, cpu
+
+
+def steps_done(out: Path) -> int:
+    """Mission steps the vehicle has stored (one observation per step)."""
+    obs = out / "vehicle" / "observations.jsonl"
+    try:
+        return sum(1 for _ in obs.open())
+    except OSError:
+        return 0
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--steps", type=int, default=40, help="mission steps of the rehearsal")
+    p.add_argument("--time-scale", type=float, default=1.0, help="rehearse's --time-scale (the target is at 1)")
+    p.add_argument("--observation", default="learned", help="rehearse's --observation (oracle, learned, ...)")
+    args = p.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        argv = [sys.executable, "-m", "corobot", "rehearse", "--steps", str(args.steps), "--time-scale",
+                str(args.time_scale), "--observation", args.observation, "--out", str(out)]
+        rehearse = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        vehicle = None
+        first = last = None  # (steps, cpu) at the first and last sample with steps moving
+        peak = rss_start = rss_end = 0.0
+        while rehearse.poll() is None:
+            if vehicle is None:
+                vehicle = next((c for c in children(rehearse.pid) if "vehicle" in cmdline(c)[3:4]), None)
+            elif (s := sample(vehicle)) is not None:
+                rss, hwm, cpu = s
+                n = steps_done(out)
+                peak = max(peak, hwm)
+                rss_end = rss if rss > 0 else rss_end  # a zombie reads 0
+                if n >= 1 and first is None:
+                    first, rss_start = (n, cpu), rss
+                if first is not None and n > first[0]:
+                    last = (n, cpu)
+            time.sleep(0.5)
+        if first is None or last is None:
+            raise SystemExit(f"bench: the rehearsal ended (status {rehearse.returncode}) before the vehicle "
+                             f"ran two steps")
+        per_step = (last[1] - first[1]) / (last[0] - first[0])
+        print(f"vehicle, corobot rehearse --observation {args.observation} --steps {args.steps} "
+              f"--time-scale {args.time_scale:g} (rehearse status {rehearse.returncode})")
+        print(f"  RSS after the first step {rss_start:7.1f} MB")
+        print(f"  RSS at the last sample   {rss_end:7.1f} MB")
+        print(f"  RSS peak (VmHWM)         {peak:7.1f} MB   (target <= 200 MB)")
+        print(f"  CPU per step             {1000 * per_step:7.1f} ms   (steps {first[0]}..{last[0]})")
+
+
+if __name__ == "__main__":
+    main()
