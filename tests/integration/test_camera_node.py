@@ -352,12 +352,13 @@ def test_cli_flags_build_the_config():
     c = config_from_args(parser.parse_args(["--world", "voronoi:1", "--start", "3,4"]))
     assert not c.start_at_map_centre and (c.autopilot.start_north_m, c.autopilot.start_east_m) == (3.0, 4.0)
     for argv, field in ((["--save-world", "w.npz"], "save_world"), (["--world", "voronoi:1", "--camera-px", "3"],
-                        "camera_px"), (["--world", "voronoi:1", "--mission", "a/b"], "mission_id"),
-                        (["--world", "voronoi:1", "--listen", "7447"], "zenoh_listen"),
+                        "camera_px"), (["--world", "voronoi:1", "--listen", "7447"], "zenoh_listen"),
                         (["--world", "voronoi:1", "--cell-size-m", "-1"], "cell_size_m")):
         with pytest.raises(ConfigError) as info:
             config_from_args(parser.parse_args(argv)).validate()
         assert info.value.field == field, argv
+    with pytest.raises(SystemExit):  # the shared --mission flag refuses it in the parser, naming the flag
+        parser.parse_args(["--world", "voronoi:1", "--mission", "a/b"])
 
 
 def test_sim_process_setup_errors_are_clean(tmp_path):
