@@ -53,19 +53,52 @@ def samples() -> dict[str, tuple[str, object]]:
     t = 123456.789
     return {
         "Label": (TOPSIDE, Label(mission_id=M, image_id=1234, interesting=True, operator="oracle", stamp_s=t)),
-        "OperatorCommand": (TOPSIDE, OperatorCommand(mission_id=M, command_id=2**62 + 12345, stamp_s=t,
-                                                     command=CommandKind.ABORT)),
+        "OperatorCommand": (
+            TOPSIDE,
+            OperatorCommand(mission_id=M, command_id=2**62 + 12345, stamp_s=t, command=CommandKind.ABORT),
+        ),
         "Ack (of a label request)": (TOPSIDE, Ack(mission_id=M, acked_type="LabelRequest", acked_id=1234, stamp_s=t)),
         "Heartbeat": (TOPSIDE, Heartbeat(mission_id=M, node="topside", stamp_s=t, seq=4321)),
-        "LabelRequest (300 B JPEG)": (VEHICLE, LabelRequest(
-            mission_id=M, image_id=1234, stamp_s=t, north_m=120.5, east_m=-33.25, cell_ix=60, cell_iy=17,
-            jpeg=THUMB, topics=None, selector="regret", utility=0.25, rank_of=40)),
-        "Telemetry": (VEHICLE, Telemetry(
-            mission_id=M, stamp_s=t, north_m=120.5, east_m=-33.25, depth_m=20.0, heading_rad=1.5, mission_step=300,
-            reward_collected=40, reward_estimated=41.5, labels_known=35, queries_pending=2, queue_depth=3,
-            state="running", autopilot_ok=True)),
-        "MissionStatus": (VEHICLE, MissionStatus(mission_id=M, stamp_s=t, state="running", step=300,
-                                                 detail="start by operator")),
+        "LabelRequest (300 B JPEG)": (
+            VEHICLE,
+            LabelRequest(
+                mission_id=M,
+                image_id=1234,
+                stamp_s=t,
+                north_m=120.5,
+                east_m=-33.25,
+                cell_ix=60,
+                cell_iy=17,
+                jpeg=THUMB,
+                topics=None,
+                selector="regret",
+                utility=0.25,
+                rank_of=40,
+            ),
+        ),
+        "Telemetry": (
+            VEHICLE,
+            Telemetry(
+                mission_id=M,
+                stamp_s=t,
+                north_m=120.5,
+                east_m=-33.25,
+                depth_m=20.0,
+                heading_rad=1.5,
+                mission_step=300,
+                reward_collected=40,
+                reward_estimated=41.5,
+                labels_known=35,
+                queries_pending=2,
+                queue_depth=3,
+                state="running",
+                autopilot_ok=True,
+            ),
+        ),
+        "MissionStatus": (
+            VEHICLE,
+            MissionStatus(mission_id=M, stamp_s=t, state="running", step=300, detail="start by operator"),
+        ),
     }
 
 
@@ -118,25 +151,33 @@ def speed(n: int = 20000) -> float:
 
 def main() -> None:
     start = time.perf_counter()
-    print(f"1. Overhead per message (mission id {M!r}; envelope = 1 sender + 6 counter + 6 tag = "
-          f"{auth.OVERHEAD_BYTES} B, as MAVLink 2 signing's 13)")
+    print(
+        f"1. Overhead per message (mission id {M!r}; envelope = 1 sender + 6 counter + 6 tag = "
+        f"{auth.OVERHEAD_BYTES} B, as MAVLink 2 signing's 13)"
+    )
     print(f"   {'message':<27} {'plain B':>7} {'sealed B':>8} {'+%':>6}   {'fsk0 frames':>11} {'nanomodem frames':>16}")
     for type_name, (side, msg) in samples().items():
         n = len(codec.encode(msg))
         s = n + auth.OVERHEAD_BYTES
-        print(f"   {type_name:<27} {n:>7d} {s:>8d} {100 * auth.OVERHEAD_BYTES / n:>5.0f}%   "
-              f"{frames('whoi-fsk0', side, n):>5d} -> {frames('whoi-fsk0', side, s):<3d} "
-              f"{frames('nanomodem', side, n):>9d} -> {frames('nanomodem', side, s):<3d}")
+        print(
+            f"   {type_name:<27} {n:>7d} {s:>8d} {100 * auth.OVERHEAD_BYTES / n:>5.0f}%   "
+            f"{frames('whoi-fsk0', side, n):>5d} -> {frames('whoi-fsk0', side, s):<3d} "
+            f"{frames('nanomodem', side, n):>9d} -> {frames('nanomodem', side, s):<3d}"
+        )
     print("   (frames: link frames one message needs plain -> sealed, fragment headers included)")
 
     print("\n2. Goodput under saturation, plain vs authenticated (one direction backlogged with one type)")
-    print(f"   {'message':<27} {'preset':<12} {'goodput plain':>13} {'sealed':>7} {'msg/s plain':>11} "
-          f"{'sealed':>9} {'sealed/plain':>12}")
+    print(
+        f"   {'message':<27} {'preset':<12} {'goodput plain':>13} {'sealed':>7} {'msg/s plain':>11} "
+        f"{'sealed':>9} {'sealed/plain':>12}"
+    )
     for type_name, name, g0, g1, r0, r1 in goodput_rows():
         print(f"   {type_name:<27} {name:<12} {g0:>13.3f} {g1:>7.3f} {r0:>11.4g} {r1:>9.4g} {r1 / r0:>12.3f}")
     print("   (goodput = codec bytes delivered x 8 / time / bitrate; the 13 envelope bytes count as overhead)")
-    print("   reference, bench_link's 300-byte blobs: " + ", ".join(
-        f"{name} {raw_goodput(name)[0]:.3f}" for name in PRESETS))
+    print(
+        "   reference, bench_link's 300-byte blobs: "
+        + ", ".join(f"{name} {raw_goodput(name)[0]:.3f}" for name in PRESETS)
+    )
 
     print(f"\n3. seal + verify (HMAC-SHA256, replay window) per Label: {1e6 * speed():.1f} us on this machine")
     print(f"\n   done in {time.perf_counter() - start:.2f} s wall time")

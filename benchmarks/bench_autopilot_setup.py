@@ -28,11 +28,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "integration"))
 
+from test_foreign_autopilot import MavsdkAutopilot, free_port  # noqa: E402  (the MAVSDK autopilot process)
+
 from corobot.shared.clock import MonotonicClock  # noqa: E402
 from corobot.shared.errors import FaultError  # noqa: E402
 from corobot.sim.autopilot.core import AutopilotConfig  # noqa: E402
 from corobot.sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
-from test_foreign_autopilot import MavsdkAutopilot, free_port  # noqa: E402  (the MAVSDK autopilot process)
 from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
 
 
@@ -53,8 +54,9 @@ def time_setup(port: int, **kw) -> tuple[float, float, str]:
 
 def sim_target(frame: str, mode: str) -> tuple[float, float, str]:
     port = free_port()
-    server = SimServer(SimServerConfig(endpoints=(f"udpout:127.0.0.1:{port}",), time_scale=1.0,
-                                       autopilot=AutopilotConfig(frame=frame)))
+    server = SimServer(
+        SimServerConfig(endpoints=(f"udpout:127.0.0.1:{port}",), time_scale=1.0, autopilot=AutopilotConfig(frame=frame))
+    )
     server.setup()
     stop = threading.Event()
     thread = threading.Thread(target=server.run, args=(stop,), daemon=True)
@@ -83,17 +85,27 @@ def main() -> None:
     p.add_argument("--runs", type=int, default=3, help="runs per target (default 3)")
     runs = p.parse_args().runs
     logging.basicConfig(level=logging.CRITICAL)  # the refusals are the figure here, not log lines
-    targets = [(f"sim --frame {frame}, {mode}", lambda f=frame, m=mode: sim_target(f, m))
-               for frame in ("sub", "rover", "copter") for mode in ("guided", "mission")]
-    targets += [("MAVSDK autopilot (PX4 modes), mission", lambda: mavsdk_target("mission", "HOLD")),
-                ("MAVSDK autopilot (PX4 modes), guided", lambda: mavsdk_target("guided", "-"))]
-    print(f"adapter setup, wall s, median (max) of {runs} runs: connect -> armed in the wanted mode, "
-          f"and from the first heartbeat heard")
+    targets = [
+        (f"sim --frame {frame}, {mode}", lambda f=frame, m=mode: sim_target(f, m))
+        for frame in ("sub", "rover", "copter")
+        for mode in ("guided", "mission")
+    ]
+    targets += [
+        ("MAVSDK autopilot (PX4 modes), mission", lambda: mavsdk_target("mission", "HOLD")),
+        ("MAVSDK autopilot (PX4 modes), guided", lambda: mavsdk_target("guided", "-")),
+    ]
+    print(
+        f"adapter setup, wall s, median (max) of {runs} runs: connect -> armed in the wanted mode, "
+        f"and from the first heartbeat heard"
+    )
     for name, run in targets:
         results = [run() for _ in range(runs)]
         total, after_hb = [r[0] for r in results], [r[1] for r in results]
-        print(f"{name:40s} {statistics.median(total):5.2f} s ({max(total):4.2f})   after heartbeat "
-              f"{statistics.median(after_hb):5.2f} s ({max(after_hb):4.2f})  -> {results[-1][2]}", flush=True)
+        print(
+            f"{name:40s} {statistics.median(total):5.2f} s ({max(total):4.2f})   after heartbeat "
+            f"{statistics.median(after_hb):5.2f} s ({max(after_hb):4.2f})  -> {results[-1][2]}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

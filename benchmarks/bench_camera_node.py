@@ -64,21 +64,75 @@ def main() -> int:
         print("needs ffmpeg (apt-get install ffmpeg)", file=sys.stderr)
         return 2
     import zenoh
+
     tmp = Path(tempfile.mkdtemp(prefix="bench-camera-"))
     clip = tmp / "clip.mkv"
     t0 = time.monotonic()
-    subprocess.run(["ffmpeg", "-hide_banner", "-loglevel", "error", "-f", "lavfi", "-i",
-                    f"testsrc2=size={args.size}:rate=30", "-t", "10", "-c:v", "libx264", "-preset", "veryfast",
-                    "-b:v", args.bitrate, "-g", "30", "-pix_fmt", "yuv420p", "-x264-params", "repeat-headers=1",
-                    str(clip)], check=True)
+    subprocess.run(
+        [
+            "ffmpeg",
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-f",
+            "lavfi",
+            "-i",
+            f"testsrc2=size={args.size}:rate=30",
+            "-t",
+            "10",
+            "-c:v",
+            "libx264",
+            "-preset",
+            "veryfast",
+            "-b:v",
+            args.bitrate,
+            "-g",
+            "30",
+            "-pix_fmt",
+            "yuv420p",
+            "-x264-params",
+            "repeat-headers=1",
+            str(clip),
+        ],
+        check=True,
+    )
     print(f"clip: {args.size} 30 fps H.264 {args.bitrate}bit/s, encoded in {time.monotonic() - t0:.1f} s")
     port, zport = free_port(socket.SOCK_DGRAM), free_port()
-    node = subprocess.Popen([sys.executable, "-m", "corobot", "camera", f"rtp:udp://127.0.0.1:{port}",
-                             "--mission", "bench", "--listen", f"tcp/127.0.0.1:{zport}"], cwd=ROOT,
-                            stderr=subprocess.PIPE, text=True)
-    sender = subprocess.Popen(["ffmpeg", "-hide_banner", "-loglevel", "error", "-re", "-stream_loop", "-1", "-i",
-                               str(clip), "-c", "copy", "-f", "rtp", f"rtp://127.0.0.1:{port}"],
-                              stdout=subprocess.DEVNULL)
+    node = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "camera",
+            f"rtp:udp://127.0.0.1:{port}",
+            "--mission",
+            "bench",
+            "--listen",
+            f"tcp/127.0.0.1:{zport}",
+        ],
+        cwd=ROOT,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    sender = subprocess.Popen(
+        [
+            "ffmpeg",
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-re",
+            "-stream_loop",
+            "-1",
+            "-i",
+            str(clip),
+            "-c",
+            "copy",
+            "-f",
+            "rtp",
+            f"rtp://127.0.0.1:{port}",
+        ],
+        stdout=subprocess.DEVNULL,
+    )
     session = None
     try:
         session = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[f"tcp/127.0.0.1:{zport}"])))
@@ -123,17 +177,22 @@ def main() -> int:
     print(f"decode: {(c1 - c0) / (w1 - w0):.2f} core-s per wall-s over {w1 - w0:.0f} s (target <= 1.00)")
     summary = [ln for ln in log.splitlines() if "images served" in ln]
     print("node:", summary[-1].split("vehicle.camera: ", 1)[-1] if summary else "(no summary line)")
-    print(f"query: {len(lat)} answered, {errors} not; latency p50 {np.percentile(lat_a, 50):.1f} ms, "
-          f"p99 {np.percentile(lat_a, 99):.1f} ms, max {lat_a.max():.1f} ms (target p99 <= 100)")
+    print(
+        f"query: {len(lat)} answered, {errors} not; latency p50 {np.percentile(lat_a, 50):.1f} ms, "
+        f"p99 {np.percentile(lat_a, 99):.1f} ms, max {lat_a.max():.1f} ms (target p99 <= 100)"
+    )
     print(f"frame age at reply: p50 {np.percentile(age_a, 50):.0f} ms, p99 {np.percentile(age_a, 99):.0f} ms")
     if not args.skip_placement:
         from tests.unit.test_camera_pose import _trial
+
         runs = [_trial(seed) for seed in range(3)]
         n = sum(k for _, k in runs)
         placed = sum(f * k for f, k in runs) / n
         naive = _trial(0, naive=True)[0]
-        print(f"placement: {placed:.4f} of {n} images in the true cell at 1.5 m/s, 0.5 s latency configured "
-              f"(target >= 0.99); {naive:.3f} placed at the query's pose instead")
+        print(
+            f"placement: {placed:.4f} of {n} images in the true cell at 1.5 m/s, 0.5 s latency configured "
+            f"(target >= 0.99); {naive:.3f} placed at the query's pose instead"
+        )
     return 0
 
 

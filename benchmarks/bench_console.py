@@ -53,16 +53,43 @@ def main(argv: list[str] | None = None) -> int:
             iid = 0
             for s in range(n):
                 north, east = 100 + 80 * ((s // 600) % 2 and 1 - (s % 600) / 600 or (s % 600) / 600), (s // 600) * 2.0
-                msg = Telemetry(mission_id=M, stamp_s=s, north_m=north, east_m=east, depth_m=10.0, heading_rad=0.0,
-                                mission_step=s, reward_collected=0, reward_estimated=0.0, labels_known=iid,
-                                queries_pending=1, queue_depth=0, state="running", autopilot_ok=True)
+                msg = Telemetry(
+                    mission_id=M,
+                    stamp_s=s,
+                    north_m=north,
+                    east_m=east,
+                    depth_m=10.0,
+                    heading_rad=0.0,
+                    mission_step=s,
+                    reward_collected=0,
+                    reward_estimated=0.0,
+                    labels_known=iid,
+                    queries_pending=1,
+                    queue_depth=0,
+                    state="running",
+                    autopilot_ok=True,
+                )
                 t0 = time.perf_counter()
                 op.observe(msg, float(s))
                 t_obs.append(time.perf_counter() - t0)
                 if s % int(args.request_every_s) == 0:
                     iid += 1
-                    op.ask(LabelRequest(mission_id=M, image_id=iid, stamp_s=s, north_m=north, east_m=east, cell_ix=1,
-                                        cell_iy=1, jpeg=thumb, selector="regret", utility=0.01, rank_of=50), float(s))
+                    op.ask(
+                        LabelRequest(
+                            mission_id=M,
+                            image_id=iid,
+                            stamp_s=s,
+                            north_m=north,
+                            east_m=east,
+                            cell_ix=1,
+                            cell_iy=1,
+                            jpeg=thumb,
+                            selector="regret",
+                            utility=0.01,
+                            rank_of=50,
+                        ),
+                        float(s),
+                    )
                     if iid > 2:
                         op.answer(iid - 2, bool(iid % 3))
                         op.poll(float(s))
@@ -82,8 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  /api/state JSON        {len(body) / 1024:8.1f} KiB")
     print(f"  state_json + dumps     {statistics.median(build) * 1e3:8.2f} ms median ({args.polls} polls)")
     print(f"  HTTP GET on loopback   {statistics.median(get) * 1e3:8.2f} ms median")
-    print(f"  observe(Telemetry)     {statistics.median(t_obs) * 1e6:8.2f} us median, "
-          f"{max(t_obs) * 1e3:.2f} ms worst (station thread)")
+    print(
+        f"  observe(Telemetry)     {statistics.median(t_obs) * 1e6:8.2f} us median, "
+        f"{max(t_obs) * 1e3:.2f} ms worst (station thread)"
+    )
     return 0
 
 

@@ -90,13 +90,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--requests", type=int, default=20, help="label requests the station gets (default 20)")
     p.add_argument("--every-s", type=float, default=1.0, help="one label request every S (default 1)")
     p.add_argument("--nofile", type=int, default=0, help="the station's soft RLIMIT_NOFILE (default: unchanged)")
-    p.add_argument("--reopen-s", type=float, default=0.5,
-                   help="the attacker reopens closed connections every S (default 0.5)")
+    p.add_argument(
+        "--reopen-s", type=float, default=0.5, help="the attacker reopens closed connections every S (default 0.5)"
+    )
     p.add_argument("--timeout-s", type=float, default=5.0, help="the real client's timeout (default 5)")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
-        proc, info = cs.start(Path(tmp) / "data", nofile=args.nofile, requests=args.requests,
-                              every_s=args.every_s, linger_s=10.0)
+        proc, info = cs.start(
+            Path(tmp) / "data", nofile=args.nofile, requests=args.requests, every_s=args.every_s, linger_s=10.0
+        )
         attacker = Attacker(info["url"], args.idle, args.reopen_s)
         attacker.start()
         while attacker.opened < args.idle and attacker.is_alive():
@@ -107,16 +109,22 @@ def main(argv: list[str] | None = None) -> int:
             while proc.poll() is None and len(labelled) < args.requests:  # then the station stops serving
                 held.append(attacker.holding)
                 try:
-                    status, body, sec = cs.real_request(info["url"], info["token"], "GET", "/api/state",
-                                                        timeout_s=args.timeout_s)
+                    status, body, sec = cs.real_request(
+                        info["url"], info["token"], "GET", "/api/state", timeout_s=args.timeout_s
+                    )
                     latencies.append(sec)
                     if status != 200:
                         failures += 1
                         continue
                     for item in json.loads(body)["pending"]:
-                        status, _, sec = cs.real_request(info["url"], info["token"], "POST", "/api/label",
-                                                         {"image_id": item["image_id"], "interesting": True},
-                                                         timeout_s=args.timeout_s)
+                        status, _, sec = cs.real_request(
+                            info["url"],
+                            info["token"],
+                            "POST",
+                            "/api/label",
+                            {"image_id": item["image_id"], "interesting": True},
+                            timeout_s=args.timeout_s,
+                        )
                         latencies.append(sec)
                         if status == 200:
                             labelled.add(item["image_id"])
@@ -138,24 +146,38 @@ def main(argv: list[str] | None = None) -> int:
     result = json.loads(out.strip().splitlines()[-1]) if alive and out.strip() else {}
     lat = sorted(latencies) or [float("nan")]
     p99 = lat[min(len(lat) - 1, int(0.99 * len(lat)))]
-    print(f"idle connections held open: {args.idle} (median held during the run {statistics.median(held or [0]):.0f}; "
-          f"reopened after the server closed them: {attacker.closed_by_server}; connect failures "
-          f"{attacker.connect_failures})")
-    print(f"station max connections (descriptor budget): {info.get('max_connections')}; station soft "
-          f"RLIMIT_NOFILE: {args.nofile or 'unchanged'}")
-    print(f"real client: {len(latencies)} requests, latency median {statistics.median(lat) * 1000:.1f} ms, "
-          f"p99 {p99 * 1000:.1f} ms, max {lat[-1] * 1000:.1f} ms; failed {failures}")
+    print(
+        f"idle connections held open: {args.idle} (median held during the run {statistics.median(held or [0]):.0f}; "
+        f"reopened after the server closed them: {attacker.closed_by_server}; connect failures "
+        f"{attacker.connect_failures})"
+    )
+    print(
+        f"station max connections (descriptor budget): {info.get('max_connections')}; station soft "
+        f"RLIMIT_NOFILE: {args.nofile or 'unchanged'}"
+    )
+    print(
+        f"real client: {len(latencies)} requests, latency median {statistics.median(lat) * 1000:.1f} ms, "
+        f"p99 {p99 * 1000:.1f} ms, max {lat[-1] * 1000:.1f} ms; failed {failures}"
+    )
     if errors:
         print(f"real client errors: {sorted(set(errors))}")
     print(f"station alive to the end: {alive} (exit {proc.returncode})")
-    print(f"label requests stored {result.get('requests_stored')} of {args.requests}, thumbnails on disk "
-          f"{result.get('images_on_disk')}, labels stored {result.get('labels_stored')} of {len(labelled)} posted")
+    print(
+        f"label requests stored {result.get('requests_stored')} of {args.requests}, thumbnails on disk "
+        f"{result.get('images_on_disk')}, labels stored {result.get('labels_stored')} of {len(labelled)} posted"
+    )
     print(f"server counters: {json.dumps(result.get('server', {}), sort_keys=True)}")
     tracebacks = err.count("Traceback")
     print(f"tracebacks in the station's stderr: {tracebacks}")
-    ok = (alive and failures == 0 and lat[-1] < 1.0 and result.get("requests_stored") == args.requests
-          and result.get("images_on_disk") == args.requests and result.get("labels_stored") == len(labelled)
-          == args.requests and tracebacks == 0)
+    ok = (
+        alive
+        and failures == 0
+        and lat[-1] < 1.0
+        and result.get("requests_stored") == args.requests
+        and result.get("images_on_disk") == args.requests
+        and result.get("labels_stored") == len(labelled) == args.requests
+        and tracebacks == 0
+    )
     print("targets met" if ok else "TARGETS MISSED")
     return 0 if ok else 1
 

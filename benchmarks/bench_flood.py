@@ -86,10 +86,14 @@ def wait_for_line(path: Path, pattern: str, proc: subprocess.Popen, timeout_s: f
 def payloads(rng: random.Random):
     """Endless seeded garbage: random bytes, msgpack of the wrong shape, fake envelopes (0xE0|sender ...)."""
     import msgpack
-    shapes = [lambda: rng.randrange(-2**31, 2**31), lambda: [rng.random() for _ in range(rng.randrange(6))],
-              lambda: {"v": rng.randrange(9), "t": rng.choice(["Label", "Ack", "Nope", 7]), "x": None},
-              lambda: {rng.randbytes(3).hex(): rng.randbytes(rng.randrange(40)) for _ in range(rng.randrange(4))},
-              lambda: rng.randbytes(rng.randrange(1, 64)).hex()]
+
+    shapes = [
+        lambda: rng.randrange(-(2**31), 2**31),
+        lambda: [rng.random() for _ in range(rng.randrange(6))],
+        lambda: {"v": rng.randrange(9), "t": rng.choice(["Label", "Ack", "Nope", 7]), "x": None},
+        lambda: {rng.randbytes(3).hex(): rng.randbytes(rng.randrange(40)) for _ in range(rng.randrange(4))},
+        lambda: rng.randbytes(rng.randrange(1, 64)).hex(),
+    ]
     while True:
         r = rng.random()
         if r < 0.4:
@@ -127,8 +131,9 @@ def flood(targets: list[Target], n_per_key: int, rng: random.Random) -> None:
             t.published += 1
 
 
-def run(n_per_key: int = 100_000, *, seed: int = 0, insecure: bool = False, workdir: Path | None = None,
-        echo: bool = True) -> list[Target]:
+def run(
+    n_per_key: int = 100_000, *, seed: int = 0, insecure: bool = False, workdir: Path | None = None, echo: bool = True
+) -> list[Target]:
     import zenoh
 
     from corobot.shared import topics
@@ -147,20 +152,57 @@ def run(n_per_key: int = 100_000, *, seed: int = 0, insecure: bool = False, work
 
     def start(name: str, argv: list[str]) -> Target:
         log = tmp / f"{name}.err"
-        proc = subprocess.Popen([*corobot, *argv], stdout=subprocess.DEVNULL, stderr=log.open("w"),
-                                stdin=subprocess.DEVNULL, cwd=tmp, env=env)
+        proc = subprocess.Popen(
+            [*corobot, *argv],
+            stdout=subprocess.DEVNULL,
+            stderr=log.open("w"),
+            stdin=subprocess.DEVNULL,
+            cwd=tmp,
+            env=env,
+        )
         return Target(name, proc, log)
 
-    station = start("topside", ["topside", "--mission", MISSION, "--data", str(tmp / "topside"), "--listen",
-                                topside_net, "--operator", "web", "--web-port", "0", "--log-level", "INFO",
-                                *security])
+    station = start(
+        "topside",
+        [
+            "topside",
+            "--mission",
+            MISSION,
+            "--data",
+            str(tmp / "topside"),
+            "--listen",
+            topside_net,
+            "--operator",
+            "web",
+            "--web-port",
+            "0",
+            "--log-level",
+            "INFO",
+            *security,
+        ],
+    )
     sessions = []
     targets = [station]
     try:
         wait_for_line(station.log, r"open http://", station.proc)
-        relay = start("link", ["link", "--mission", MISSION, "--preset", "lan", "--vehicle-listen", vehicle_net,
-                               "--topside-connect", topside_net, "--stats-file", str(tmp / "link-stats.json"),
-                               "--log-level", "INFO"])
+        relay = start(
+            "link",
+            [
+                "link",
+                "--mission",
+                MISSION,
+                "--preset",
+                "lan",
+                "--vehicle-listen",
+                vehicle_net,
+                "--topside-connect",
+                topside_net,
+                "--stats-file",
+                str(tmp / "link-stats.json"),
+                "--log-level",
+                "INFO",
+            ],
+        )
         targets.append(relay)
         wait_for_line(relay.log, r"link \S+: up", relay.proc)
         to_topside = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[topside_net])))
@@ -169,9 +211,11 @@ def run(n_per_key: int = 100_000, *, seed: int = 0, insecure: bool = False, work
         bogus = "no_such_kind"
         station.keys = [(topics.topside_in(MISSION, k), to_topside) for k in sorted(topics.VEHICLE_TO_TOPSIDE)]
         station.keys.append((f"corobot/{MISSION}/topside/in/{bogus}", to_topside))
-        relay.keys = ([(topics.vehicle_out(MISSION, k), to_vehicle) for k in sorted(topics.VEHICLE_TO_TOPSIDE)]
-                      + [(topics.topside_out(MISSION, k), to_topside) for k in sorted(topics.TOPSIDE_TO_VEHICLE)]
-                      + [(f"corobot/{MISSION}/vehicle/out/{bogus}", to_vehicle)])
+        relay.keys = (
+            [(topics.vehicle_out(MISSION, k), to_vehicle) for k in sorted(topics.VEHICLE_TO_TOPSIDE)]
+            + [(topics.topside_out(MISSION, k), to_topside) for k in sorted(topics.TOPSIDE_TO_VEHICLE)]
+            + [(f"corobot/{MISSION}/vehicle/out/{bogus}", to_vehicle)]
+        )
         time.sleep(1.0)  # let the subscriptions propagate
         pids = [t.proc.pid for t in targets]
         flood(targets, max(1, int(n_per_key * WARMUP_FRACTION)), rng=random.Random(seed + 1))
@@ -211,13 +255,19 @@ def run(n_per_key: int = 100_000, *, seed: int = 0, insecure: bool = False, work
         except (OSError, ValueError):
             pass
     if echo:
-        print(f"flood: {n_per_key} malformed payloads per key, seed {seed}, station "
-              f"{'insecure' if insecure else 'with a mission key'}; published in {flood_s:.1f} s; logs in {tmp}")
-        print(f"{'process':8} {'keys':>4} {'messages':>9} {'RSS before':>10} {'after':>8} {'growth':>7} "
-              f"{'peak':>7} {'exit':>4}  drops")
+        print(
+            f"flood: {n_per_key} malformed payloads per key, seed {seed}, station "
+            f"{'insecure' if insecure else 'with a mission key'}; published in {flood_s:.1f} s; logs in {tmp}"
+        )
+        print(
+            f"{'process':8} {'keys':>4} {'messages':>9} {'RSS before':>10} {'after':>8} {'growth':>7} "
+            f"{'peak':>7} {'exit':>4}  drops"
+        )
         for t in targets:
-            print(f"{t.name:8} {len(t.keys):4d} {t.published:9d} {t.rss_before_mb:8.1f}MB {t.rss_after_mb:6.1f}MB "
-                  f"{t.growth_pct:6.1f}% {t.peak_mb:5.1f}MB {t.exit_code:4d}  {t.drops}")
+            print(
+                f"{t.name:8} {len(t.keys):4d} {t.published:9d} {t.rss_before_mb:8.1f}MB {t.rss_after_mb:6.1f}MB "
+                f"{t.growth_pct:6.1f}% {t.peak_mb:5.1f}MB {t.exit_code:4d}  {t.drops}"
+            )
     return targets
 
 
@@ -225,8 +275,9 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--messages", type=int, default=100_000, help="malformed payloads per key")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--insecure", action="store_true", help="station without a mission key (garbage reaches its "
-                                                           "decoder)")
+    p.add_argument(
+        "--insecure", action="store_true", help="station without a mission key (garbage reaches its decoder)"
+    )
     p.add_argument("--out", type=Path, default=None, help="working folder (default: a new temporary one)")
     args = p.parse_args()
     targets = run(args.messages, seed=args.seed, insecure=args.insecure, workdir=args.out)

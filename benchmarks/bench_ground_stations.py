@@ -31,7 +31,6 @@ import statistics
 import sys
 import tempfile
 import threading
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -83,16 +82,20 @@ def main() -> int:
     parser.add_argument("--no-before", action="store_true", help="skip the slow 'before' run (about 15 s)")
     args = parser.parse_args()
     after = [mavproxy_param_download_s() for _ in range(args.runs)]
-    print(f"MAVProxy param download, MAVFTP NAKed (now):        {statistics.median(after):5.2f} s "
-          f"(median of {args.runs}: {', '.join(f'{v:.2f}' for v in after)})")
+    print(
+        f"MAVProxy param download, MAVFTP NAKed (now):        {statistics.median(after):5.2f} s "
+        f"(median of {args.runs}: {', '.join(f'{v:.2f}' for v in after)})"
+    )
     if not args.no_before:
         before = mavproxy_param_download_s(answers_ftp=False)
         print(f"MAVProxy param download, MAVFTP silent (before):    {before:5.2f} s")
     print(f"MAVProxy param download, param_ftp off (floor):     {mavproxy_param_download_s(param_ftp=False):5.2f} s")
     m = mavsdk_mission()
     print(f"MAVSDK Mission.start_mission() acknowledged after:  {m['start_acked_s']:5.2f} s")
-    print(f"MAVSDK mission, start_mission() to finished:        {m['mission_s']:5.2f} s "
-          f"(--frame copter, time scale 1; 6 m at 1.5 m/s then 6 m at 1.0 m/s)")
+    print(
+        f"MAVSDK mission, start_mission() to finished:        {m['mission_s']:5.2f} s "
+        f"(--frame copter, time scale 1; 6 m at 1.5 m/s then 6 m at 1.0 m/s)"
+    )
     print(json.dumps({"mavproxy_after_s": after, "mavsdk": m}))
     return 0
 

@@ -35,20 +35,27 @@ def main(argv=None) -> int:
     settings = Settings(steps=args.steps, preset=args.preset, time_scale=args.time_scale)
     root = args.out or Path(tempfile.mkdtemp(prefix="bench-label-flood-"))
     rows = []
-    runs = (("baseline", 0.0, False), (f"flood {args.rate_hz:g}/s", args.rate_hz, False),
-            (f"flood, keyed relay", args.rate_hz, True))
+    runs = (
+        ("baseline", 0.0, False),
+        (f"flood {args.rate_hz:g}/s", args.rate_hz, False),
+        ("flood, keyed relay", args.rate_hz, True),
+    )
     for i, (name, hz, keyed) in enumerate(runs):
         r = run_row(Row(name, label_flood_hz=hz, relay_key=keyed), settings, root / f"run{i}", log=print)
         rows.append((name, r))
-        print(f"{name}: labels sent {r['labels_sent']}, applied {r['labels_applied']}, forged published "
-              f"{r['label_flood']}, vehicle refused {r['refused_by_receiver']['vehicle']}, "
-              f"complete {r['mission_complete']}, problems {r['problems']}")
+        print(
+            f"{name}: labels sent {r['labels_sent']}, applied {r['labels_applied']}, forged published "
+            f"{r['label_flood']}, vehicle refused {r['refused_by_receiver']['vehicle']}, "
+            f"complete {r['mission_complete']}, problems {r['problems']}"
+        )
     base = rows[0][1]["labels_applied"] or 1
     print(f"\n{args.preset}, {args.steps} steps at x{args.time_scale:g} (mission folders in {root})")
     print(f"{'run':<20} {'sent':>5} {'applied':>8} {'of baseline':>12} {'forged':>7}")
     for name, r in rows:
-        print(f"{name:<20} {r['labels_sent']:>5} {r['labels_applied']:>8} {r['labels_applied'] / base:>11.0%} "
-              f"{r['label_flood']:>7}")
+        print(
+            f"{name:<20} {r['labels_sent']:>5} {r['labels_applied']:>8} {r['labels_applied'] / base:>11.0%} "
+            f"{r['label_flood']:>7}"
+        )
     return 0
 
 

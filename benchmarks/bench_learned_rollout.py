@@ -46,8 +46,9 @@ def way_config(config, way: str):
     return dataclasses.replace(config, perception=dataclasses.replace(config.perception, implementation="reference"))
 
 
-def run_point(study: StudyConfig, topic_map, world, seed: int, period: float, observation: str, way: str,
-              tiles) -> tuple[dict, float]:
+def run_point(
+    study: StudyConfig, topic_map, world, seed: int, period: float, observation: str, way: str, tiles
+) -> tuple[dict, float]:
     configs = {s: way_config(mission_config(study, s, period, observation=observation), way) for s in study.selectors}
     camera = tiles() if way == "after" and observation not in ("oracle", "seen") else None
     c0 = time.process_time()
@@ -84,8 +85,12 @@ def main() -> None:
     p.add_argument("--trials", type=positive_int, default=1, help="trials per map")
     p.add_argument("--periods", type=comma_list(float), default=(5.0, 20.0), help="labelling periods")
     p.add_argument("--selectors", type=comma_list(), default=("regret", "uniform"), help="selectors")
-    p.add_argument("--observation", type=comma_list(), default=("oracle", "learned"),
-                   help="observation modes (oracle for scale; seen; learned; learned+prior)")
+    p.add_argument(
+        "--observation",
+        type=comma_list(),
+        default=("oracle", "learned"),
+        help="observation modes (oracle for scale; seen; learned; learned+prior)",
+    )
     p.add_argument("--camera", default="underwater", help="camera preset")
     p.add_argument("--interest", default="khot:1", help="interest prior (default: the calibrated regime's)")
     p.add_argument("--regions", type=positive_int, default=100, help="Voronoi regions")
@@ -94,10 +99,19 @@ def main() -> None:
     p.add_argument("--tolerance", type=float, default=1e-9, help="absolute tolerance on float metrics")
     args = p.parse_args()
     threadpool_limits(1)
-    study = StudyConfig(experiments=("voronoi",), n_maps=args.maps, n_trials=args.trials,
-                        periods=tuple(args.periods), selectors=tuple(args.selectors),
-                        observations=tuple(args.observation), camera=args.camera, interest=args.interest,
-                        n_regions=args.regions, smoothing_cells=args.smoothing_cells, n_steps=args.steps)
+    study = StudyConfig(
+        experiments=("voronoi",),
+        n_maps=args.maps,
+        n_trials=args.trials,
+        periods=tuple(args.periods),
+        selectors=tuple(args.selectors),
+        observations=tuple(args.observation),
+        camera=args.camera,
+        interest=args.interest,
+        n_regions=args.regions,
+        smoothing_cells=args.smoothing_cells,
+        n_steps=args.steps,
+    )
     study.validate()
     # compile and load the kernels (and the imports) outside the timed points
     warm = dataclasses.replace(study, n_steps=12)
@@ -127,10 +141,12 @@ def main() -> None:
                             diffs.append(f"map {m} trial {t} {obs} period {period:g} {s}: " + "; ".join(d))
     wall = time.perf_counter() - t0
     n = count[("after", study.observations[0])]
-    print(f"\n{study.n_maps} maps x {study.n_trials} trials x {len(study.periods)} periods x "
-          f"{len(study.selectors)} selectors per mode ({n} rollouts a mode and way), {study.n_steps} steps, "
-          f"camera {study.camera}, interest {study.interest}, {study.n_regions} regions, smoothing "
-          f"{study.smoothing_cells:g}; {wall:.0f} s wall, one process")
+    print(
+        f"\n{study.n_maps} maps x {study.n_trials} trials x {len(study.periods)} periods x "
+        f"{len(study.selectors)} selectors per mode ({n} rollouts a mode and way), {study.n_steps} steps, "
+        f"camera {study.camera}, interest {study.interest}, {study.n_regions} regions, smoothing "
+        f"{study.smoothing_cells:g}; {wall:.0f} s wall, one process"
+    )
     print(f"{'mode':14s} {'before CPU-s':>13s} {'after CPU-s':>12s} {'speed-up':>9s}   (per rollout)")
     for obs in study.observations:
         b, a = (cpu[(w, obs)] / max(count[(w, obs)], 1) for w in WAYS)
@@ -141,8 +157,10 @@ def main() -> None:
             if obs != "oracle":
                 print(f"  {obs} after / oracle after: {cpu[('after', obs)] / max(count[('after', obs)], 1) / o:.2f}x")
     total = sum(count[("after", o)] for o in study.observations)
-    print(f"\nequivalence (paths, queries, rewards equal; floats within {args.tolerance:g}): "
-          f"{total - len(diffs)} of {total} rollouts equal")
+    print(
+        f"\nequivalence (paths, queries, rewards equal; floats within {args.tolerance:g}): "
+        f"{total - len(diffs)} of {total} rollouts equal"
+    )
     for d in diffs:
         print("  differs:", d)
 

@@ -72,8 +72,12 @@ def timing_error(name: str, size: int, side: str) -> float:
     for t0 in (0.0, 1234.5678, 98765.4321):
         sim = LinkSimulator(up, down, {"m": QueueConfig()}, seed=0, start_s=t0)
         # the frames it will send, from an identical endpoint, to know the bytes per transmission
-        probe = Endpoint({"m": QueueConfig()}, frame_bytes=cfg.frame_bytes,
-                         frames_per_transmission=cfg.frames_per_transmission, node_id=1)
+        probe = Endpoint(
+            {"m": QueueConfig()},
+            frame_bytes=cfg.frame_bytes,
+            frames_per_transmission=cfg.frames_per_transmission,
+            node_id=1,
+        )
         probe.push("m", bytes(size), t0)
         transmissions = []
         while frames := probe.next_transmission(t0):
@@ -81,8 +85,13 @@ def timing_error(name: str, size: int, side: str) -> float:
         period = cfg.overhead_s_per_transmission + cfg.airtime_s(cfg.packet_bytes)
         if cfg.half_duplex:
             period += cfg.one_way_latency_s
-        expected = (t0 + (len(transmissions) - 1) * period + cfg.overhead_s_per_transmission
-                    + cfg.airtime_s(transmissions[-1]) + cfg.one_way_latency_s)
+        expected = (
+            t0
+            + (len(transmissions) - 1) * period
+            + cfg.overhead_s_per_transmission
+            + cfg.airtime_s(transmissions[-1])
+            + cfg.one_way_latency_s
+        )
         sim.push(side, "m", bytes(size), now=t0)
         got = []
         while (t := sim.next_deadline()) is not None:
@@ -93,8 +102,13 @@ def timing_error(name: str, size: int, side: str) -> float:
 
 
 def _frames_for(cfg, queues, msg_class: str, size: int) -> tuple[Endpoint, list[bytes]]:
-    ep = Endpoint(queues, frame_bytes=cfg.frame_bytes, frames_per_transmission=cfg.frames_per_transmission,
-                  node_id=1, default_retry_timeout_s=60.0)
+    ep = Endpoint(
+        queues,
+        frame_bytes=cfg.frame_bytes,
+        frames_per_transmission=cfg.frames_per_transmission,
+        node_id=1,
+        default_retry_timeout_s=60.0,
+    )
     ep.push(msg_class, bytes(size), 0.0)
     frames: list[bytes] = []
     while out := ep.next_transmission(0.0):
@@ -107,8 +121,13 @@ def overhead(name: str) -> dict[str, float]:
     up, down = preset(name)
     _, thumb = _frames_for(up, DEFAULT_QUEUES, "label_request", THUMBNAIL_BYTES)
     _, label = _frames_for(down, DEFAULT_QUEUES, "label", LABEL_BYTES)
-    vehicle = Endpoint(DEFAULT_QUEUES, frame_bytes=up.frame_bytes, frames_per_transmission=up.frames_per_transmission,
-                       node_id=2, default_retry_timeout_s=60.0)
+    vehicle = Endpoint(
+        DEFAULT_QUEUES,
+        frame_bytes=up.frame_bytes,
+        frames_per_transmission=up.frames_per_transmission,
+        node_id=2,
+        default_retry_timeout_s=60.0,
+    )
     for frame in label:
         vehicle.receive(frame, 1.0)
     acks = vehicle.next_transmission(1.0)  # the ack alone (nothing to piggyback it on)
@@ -145,8 +164,14 @@ def realtime_relay(name: str = "nanomodem", rounds: int = 20, scale: float = 20.
             return sock.getsockname()[1]
 
     m, clock, ports = "bench", ScaledClock(scale), (port(), port())
-    config = load_config(preset_name=name, mission_id=m, time_scale=scale, stats_period_s=1.0,
-                         vehicle_listen=[f"tcp/127.0.0.1:{ports[0]}"], topside_listen=[f"tcp/127.0.0.1:{ports[1]}"])
+    config = load_config(
+        preset_name=name,
+        mission_id=m,
+        time_scale=scale,
+        stats_period_s=1.0,
+        vehicle_listen=[f"tcp/127.0.0.1:{ports[0]}"],
+        topside_listen=[f"tcp/127.0.0.1:{ports[1]}"],
+    )
     stop, holder = threading.Event(), []
     thread = threading.Thread(target=relay_main, args=(config, clock, stop, holder), daemon=True)
     thread.start()
@@ -165,8 +190,9 @@ def realtime_relay(name: str = "nanomodem", rounds: int = 20, scale: float = 20.
             return heard[payload]
 
     peers = []
-    for p, keys in zip(ports, ([topics.vehicle_in_all(m), topics.link_stats(m)],
-                               [topics.topside_in_all(m), topics.link_stats(m)])):
+    for p, keys in zip(
+        ports, ([topics.vehicle_in_all(m), topics.link_stats(m)], [topics.topside_in_all(m), topics.link_stats(m)])
+    ):
         session = zenoh.open(zenoh.Config.from_json5(session_json5((), [f"tcp/127.0.0.1:{p}"])))
         peers.append((session, [session.declare_subscriber(k, on) for k in keys]))
     with cond:  # connected once both peers hear stats
@@ -184,11 +210,27 @@ def realtime_relay(name: str = "nanomodem", rounds: int = 20, scale: float = 20.
     errors = []
     for i in range(rounds):
         for side, key, msg in (
-                (VEHICLE, topics.vehicle_out(m, "label_request"),
-                 LabelRequest(mission_id=m, image_id=i, stamp_s=0.0, north_m=0, east_m=0, cell_ix=0, cell_iy=0,
-                              jpeg=b"\xff\xd8" + bytes(20), selector="regret")),
-                (TOPSIDE, topics.topside_out(m, "label"),
-                 Label(mission_id=m, image_id=i, interesting=bool(i % 2), operator="bench", stamp_s=0.0))):
+            (
+                VEHICLE,
+                topics.vehicle_out(m, "label_request"),
+                LabelRequest(
+                    mission_id=m,
+                    image_id=i,
+                    stamp_s=0.0,
+                    north_m=0,
+                    east_m=0,
+                    cell_ix=0,
+                    cell_iy=0,
+                    jpeg=b"\xff\xd8" + bytes(20),
+                    selector="regret",
+                ),
+            ),
+            (
+                TOPSIDE,
+                topics.topside_out(m, "label"),
+                Label(mission_id=m, image_id=i, interesting=bool(i % 2), operator="bench", stamp_s=0.0),
+            ),
+        ):
             data = codec.encode(msg)
             session = peers[0 if side == VEHICLE else 1][0]
             t_pub = clock.now()
@@ -204,48 +246,69 @@ def realtime_relay(name: str = "nanomodem", rounds: int = 20, scale: float = 20.
     final = holder[0].final_stats
     lags = [final["directions"][d]["delivery_lag_s"] for d in ("up", "down")]
     errors.sort()
-    return {"n": len(errors), "p50": errors[len(errors) // 2], "p95": errors[int(0.95 * (len(errors) - 1))],
-            "max": errors[-1], "min": errors[0],
-            "lag_mean": sum(lag["mean"] * lag["n"] for lag in lags) / sum(lag["n"] for lag in lags) / scale,
-            "lag_max": max(lag["max"] for lag in lags) / scale}
+    return {
+        "n": len(errors),
+        "p50": errors[len(errors) // 2],
+        "p95": errors[int(0.95 * (len(errors) - 1))],
+        "max": errors[-1],
+        "min": errors[0],
+        "lag_mean": sum(lag["mean"] * lag["n"] for lag in lags) / sum(lag["n"] for lag in lags) / scale,
+        "lag_max": max(lag["max"] for lag in lags) / scale,
+    }
 
 
 def main() -> None:
     start = time.perf_counter()
     print("1. Goodput under saturation (300-byte messages, vehicle -> topside)")
-    print(f"   {'preset':<12} {'bitrate':>10} {'goodput/bitrate':>16} {'ceiling':>8} {'framing':>8} "
-          f"{'protocol eff.':>13}")
+    print(
+        f"   {'preset':<12} {'bitrate':>10} {'goodput/bitrate':>16} {'ceiling':>8} {'framing':>8} {'protocol eff.':>13}"
+    )
     for name in PRESETS:
         up, _ = preset(name)
         ratio, ceiling, framing = goodput(name)
-        print(f"   {name:<12} {up.bitrate_bps:>10.0f} {ratio:>16.3f} {ceiling:>8.3f} {framing:>8.3f} "
-              f"{ratio / ceiling:>13.3f}")
+        print(
+            f"   {name:<12} {up.bitrate_bps:>10.0f} {ratio:>16.3f} {ceiling:>8.3f} {framing:>8.3f} "
+            f"{ratio / ceiling:>13.3f}"
+        )
     print("   (protocol eff. = goodput/ceiling: what framing, headers and partly filled packets cost)")
 
     print("\n2. Timing error: simulated - analytic delivery time, idle link, worst of 3 start times")
     print(f"   {'preset':<12} {'label up':>10} {'label down':>11} {'thumb up':>10} {'thumb down':>11}")
     for name in PRESETS:
-        errs = [timing_error(name, LABEL_BYTES, VEHICLE), timing_error(name, LABEL_BYTES, TOPSIDE),
-                timing_error(name, THUMBNAIL_BYTES, VEHICLE), timing_error(name, THUMBNAIL_BYTES, TOPSIDE)]
+        errs = [
+            timing_error(name, LABEL_BYTES, VEHICLE),
+            timing_error(name, LABEL_BYTES, TOPSIDE),
+            timing_error(name, THUMBNAIL_BYTES, VEHICLE),
+            timing_error(name, THUMBNAIL_BYTES, TOPSIDE),
+        ]
         print(f"   {name:<12} " + " ".join(f"{e:>10.1e}" for e in errs))
 
-    print(f"\n3. Protocol overhead for one {THUMBNAIL_BYTES}-byte thumbnail (up, unreliable) and one "
-          f"{LABEL_BYTES}-byte label (down, reliable, acked)")
-    print(f"   {'preset':<12} {'thumb frames':>12} {'thumb bytes':>12} {'(airtime s)':>11} "
-          f"{'label bytes':>12} {'+ack bytes':>10} {'(airtime s)':>11}")
+    print(
+        f"\n3. Protocol overhead for one {THUMBNAIL_BYTES}-byte thumbnail (up, unreliable) and one "
+        f"{LABEL_BYTES}-byte label (down, reliable, acked)"
+    )
+    print(
+        f"   {'preset':<12} {'thumb frames':>12} {'thumb bytes':>12} {'(airtime s)':>11} "
+        f"{'label bytes':>12} {'+ack bytes':>10} {'(airtime s)':>11}"
+    )
     for name in PRESETS:
         o = overhead(name)
-        print(f"   {name:<12} {o['thumb_frames']:>12d} {o['thumb_over']:>12d} {o['thumb_over_s']:>11.3g} "
-              f"{o['label_over']:>12d} {o['ack_bytes']:>10d} {o['label_over_s']:>11.3g}")
+        print(
+            f"   {name:<12} {o['thumb_frames']:>12d} {o['thumb_over']:>12d} {o['thumb_over_s']:>11.3g} "
+            f"{o['label_over']:>12d} {o['ack_bytes']:>10d} {o['label_over_s']:>11.3g}"
+        )
 
     if "--no-realtime" not in sys.argv:
-        print("\n4. Real-time relay over Zenoh on loopback (nanomodem, time scale 20): delivery time - model, "
-              "wall ms")
+        print("\n4. Real-time relay over Zenoh on loopback (nanomodem, time scale 20): delivery time - model, wall ms")
         r = realtime_relay()
-        print(f"   {r['n']} messages: min {1e3 * r['min']:.2f}, median {1e3 * r['p50']:.2f}, "
-              f"p95 {1e3 * r['p95']:.2f}, max {1e3 * r['max']:.2f}")
-        print(f"   of which the relay loop (publish - model time): mean {1e3 * r['lag_mean']:.3f}, "
-              f"max {1e3 * r['lag_max']:.3f}; the rest is two Zenoh hops and callback threads")
+        print(
+            f"   {r['n']} messages: min {1e3 * r['min']:.2f}, median {1e3 * r['p50']:.2f}, "
+            f"p95 {1e3 * r['p95']:.2f}, max {1e3 * r['max']:.2f}"
+        )
+        print(
+            f"   of which the relay loop (publish - model time): mean {1e3 * r['lag_mean']:.3f}, "
+            f"max {1e3 * r['lag_max']:.3f}; the rest is two Zenoh hops and callback threads"
+        )
     print(f"\n   done in {time.perf_counter() - start:.2f} s wall time")
 
 

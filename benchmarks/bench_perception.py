@@ -60,11 +60,16 @@ def one_map(seed: int, camera_name: str) -> dict[str, float]:
     means = features.mean(1)
     supervised = np.nan
     if len(set(image_true[image_pure])) > 1 and np.bincount(image_true[image_pure]).max() >= 3:
-        supervised = cross_val_score(LogisticRegression(max_iter=2000, C=10), means[image_pure],
-                                     image_true[image_pure], cv=3).mean()
-    return {"AMI online": ami(true, learned), "AMI offline": ami(image_true, z_offline.argmax(1)),
-            "AMI pure": ami(true[pure], learned[pure]), "pure share": pure.mean(),
-            "supervised acc": supervised}
+        supervised = cross_val_score(
+            LogisticRegression(max_iter=2000, C=10), means[image_pure], image_true[image_pure], cv=3
+        ).mean()
+    return {
+        "AMI online": ami(true, learned),
+        "AMI offline": ami(image_true, z_offline.argmax(1)),
+        "AMI pure": ami(true[pure], learned[pure]),
+        "pure share": pure.mean(),
+        "supervised acc": supervised,
+    }
 
 
 def main() -> None:

@@ -37,10 +37,17 @@ class Vehicle:
     def __init__(self):
         self.pose = (100.0, 100.0)
 
-    def setup(self): pass
-    def shutdown(self): pass
-    def step(self, now): pass
-    def hold(self): pass
+    def setup(self):
+        pass
+
+    def shutdown(self):
+        pass
+
+    def step(self, now):
+        pass
+
+    def hold(self):
+        pass
 
     def state(self):
         return VehicleState(stamp_s=0.0, north_m=self.pose[0], east_m=self.pose[1])
@@ -57,8 +64,18 @@ class Camera:
     def capture(self):
         n, e = self.vehicle.pose
         rgb = self.rng.integers(0, 255, (self.px, self.px, 3), dtype=np.uint8).tobytes()
-        return CameraImage(mission_id="b", image_id=0, stamp_s=0.0, north_m=n, east_m=e, depth_m=0.0,
-                           heading_rad=0.0, width_px=self.px, height_px=self.px, rgb=rgb)
+        return CameraImage(
+            mission_id="b",
+            image_id=0,
+            stamp_s=0.0,
+            north_m=n,
+            east_m=e,
+            depth_m=0.0,
+            heading_rad=0.0,
+            width_px=self.px,
+            height_px=self.px,
+            rgb=rgb,
+        )
 
 
 class Transport:
@@ -69,8 +86,15 @@ class Transport:
 
     def publish(self, msg):
         if type(msg).__name__ == "LabelRequest":
-            self.inbox.append(Label(mission_id="b", image_id=msg.image_id, interesting=msg.cell_ix % 2 == 0,
-                                    operator="bot", stamp_s=msg.stamp_s))
+            self.inbox.append(
+                Label(
+                    mission_id="b",
+                    image_id=msg.image_id,
+                    interesting=msg.cell_ix % 2 == 0,
+                    operator="bot",
+                    stamp_s=msg.stamp_s,
+                )
+            )
 
     def receive(self):
         out, self.inbox = self.inbox, []
@@ -82,9 +106,16 @@ def make_node(folder: Path, n: int, recorder, px: int) -> VehicleNode:
     z = np.random.default_rng(1).dirichlet(np.ones(4), size=(n, n))
     vehicle = Vehicle()
     config = VehicleNodeConfig(mission_id="b", n_steps=10**6, step_period_s=1.0, telemetry_period_s=5.0)
-    return VehicleNode(config, observation_model=make_observation_model("oracle", area.shape, topic_z=z), area=area,
-                       vehicle=vehicle, camera=Camera(vehicle, px), transport=Transport(),
-                       store=VehicleStore(folder), recorder=recorder)
+    return VehicleNode(
+        config,
+        observation_model=make_observation_model("oracle", area.shape, topic_z=z),
+        area=area,
+        vehicle=vehicle,
+        camera=Camera(vehicle, px),
+        transport=Transport(),
+        store=VehicleStore(folder),
+        recorder=recorder,
+    )
 
 
 def stats(ms: list[float]) -> str:
@@ -99,18 +130,21 @@ def main() -> None:
     p.add_argument("--image-px", type=int, default=64, help="camera image side in pixels")
     args = p.parse_args()
     from threadpoolctl import threadpool_limits
+
     threadpool_limits(1)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         recorder = MissionRecorder(tmp / "rec", side="vehicle", mission_id="b")
         recorder.start()
-        nodes = {"off": make_node(tmp / "off", args.size, None, args.image_px),
-                 "on": make_node(tmp / "on", args.size, recorder, args.image_px)}
+        nodes = {
+            "off": make_node(tmp / "off", args.size, None, args.image_px),
+            "on": make_node(tmp / "on", args.size, recorder, args.image_px),
+        }
         times = {k: [] for k in nodes}
         for node in nodes.values():
             node.setup(0.0)
         for i in range(args.steps):
-            for name, node in (nodes.items() if i % 2 else reversed(nodes.items())):  # alternate who goes first
+            for name, node in nodes.items() if i % 2 else reversed(nodes.items()):  # alternate who goes first
                 t0 = time.perf_counter()
                 node.step(float(i))
                 times[name].append(1e3 * (time.perf_counter() - t0))
@@ -118,15 +152,21 @@ def main() -> None:
         recorder.close()
         close_s = time.perf_counter() - t0
         size = recorder.path.stat().st_size
-    print(f"executive step ({args.steps} steps, {args.size}x{args.size} map, {args.image_px} px camera, oracle, "
-          f"regret, a label back every step)")
+    print(
+        f"executive step ({args.steps} steps, {args.size}x{args.size} map, {args.image_px} px camera, oracle, "
+        f"regret, a label back every step)"
+    )
     print(f"  recording off: {stats(times['off'])}")
     print(f"  recording on:  {stats(times['on'])}")
     diff = np.array(times["on"]) - np.array(times["off"])  # the same step of the same mission, back to back
-    print(f"  on - off, step by step: median {np.median(diff):+.2f} ms "
-          f"({100 * np.median(diff) / np.median(times['off']):+.1f}% of the median step)")
-    print(f"  recorder: {recorder.counters['written']} items written, {recorder.counters['dropped']} dropped "
-          f"(queue full), {recorder.counters['errors']} errors; {size / 1e6:.2f} MB; close took {close_s:.2f} s")
+    print(
+        f"  on - off, step by step: median {np.median(diff):+.2f} ms "
+        f"({100 * np.median(diff) / np.median(times['off']):+.1f}% of the median step)"
+    )
+    print(
+        f"  recorder: {recorder.counters['written']} items written, {recorder.counters['dropped']} dropped "
+        f"(queue full), {recorder.counters['errors']} errors; {size / 1e6:.2f} MB; close took {close_s:.2f} s"
+    )
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ from tqdm import tqdm
 from corobot.sim.study.rollout import MissionConfig, run_mission
 from corobot.sim.world.maps import make_world, voronoi_topic_map
 from corobot.vehicle.executive import ExecutiveConfig, ImageObservation, StepInput
-from corobot.vehicle.selectors import RegretSelector, query
+from corobot.vehicle.selectors import RegretSelector
 
 
 def literal_regret(ctx) -> np.ndarray:
@@ -70,12 +70,16 @@ def capture_states(n_states: int, seed: int):
         world = make_world(voronoi_topic_map(seed + k, n_topics=8), seed=seed + k)
         rec = Recorder()
         import corobot.vehicle.executive as ex
+
         original = ex.make_selector
         ex.make_selector = lambda name: rec if name == "regret" else original(name)
         try:
-            run_mission(world.topic_map.z, world.interest,
-                        MissionConfig(labelling_period_steps=periods[k % 3], executive=ExecutiveConfig(selector="regret")),
-                        trial_seed=seed + k)
+            run_mission(
+                world.topic_map.z,
+                world.interest,
+                MissionConfig(labelling_period_steps=periods[k % 3], executive=ExecutiveConfig(selector="regret")),
+                trial_seed=seed + k,
+            )
         finally:
             ex.make_selector = original
         states += [c for c in rec.contexts if len(c.candidate_z) > 1]
@@ -102,10 +106,14 @@ def bench_selection(n_states: int, seed: int) -> None:
         near += u_slow[i_fast] >= u_slow[i_slow] - 1e-6
     sizes = [len(c.candidate_z) for c in states]
     print(f"states: {len(states)} (candidates per state: median {int(np.median(sizes))}, max {max(sizes)})")
-    print(f"batched regret: {1e3 * fast_t / len(states):.2f} ms/state; literal: {1e3 * slow_t / len(states):.1f} ms/state")
+    print(
+        f"batched regret: {1e3 * fast_t / len(states):.2f} ms/state; literal: {1e3 * slow_t / len(states):.1f} ms/state"
+    )
     print(f"speed ratio (literal / batched): {slow_t / fast_t:.0f}x")
-    print(f"same image chosen: {100 * same / len(states):.1f}% of states; "
-          f"choice within 1e-6 of the literal optimum: {100 * near / len(states):.1f}%")
+    print(
+        f"same image chosen: {100 * same / len(states):.1f}% of states; "
+        f"choice within 1e-6 of the literal optimum: {100 * near / len(states):.1f}%"
+    )
 
 
 def bench_step(repeats: int, seed: int, observation: str = "oracle") -> None:
@@ -119,6 +127,7 @@ def bench_step(repeats: int, seed: int, observation: str = "oracle") -> None:
     from corobot.sim.world.camera import Camera
     from corobot.sim.world.camera_config import preset
     from corobot.vehicle.executive import Executive, LabelEvent
+
     world = make_world(voronoi_topic_map(seed, n_topics=8), seed=seed)
     camera = Camera(world.topic_map, seed=seed, config=preset("underwater"))
     model = observation_model(MissionConfig(observation=observation), world.topic_map.z, seed=seed)
@@ -128,14 +137,24 @@ def bench_step(repeats: int, seed: int, observation: str = "oracle") -> None:
         cell = (int(round(pos[0])), int(round(pos[1])))
         image = camera.render(*cell, heading_rad=heading) if observation != "oracle" else None
         t0 = time.perf_counter()
-        out = e.step(StepInput(now_s=t, position=pos, heading_rad=heading, labels=labels,
-                               observation=ImageObservation(image_id=t, stamp_s=t, cell=cell, image=image)))
+        out = e.step(
+            StepInput(
+                now_s=t,
+                position=pos,
+                heading_rad=heading,
+                labels=labels,
+                observation=ImageObservation(image_id=t, stamp_s=t, cell=cell, image=image),
+            )
+        )
         return out, time.perf_counter() - t0
 
     pos, heading = (50.0, 50.0), 0.0
     for t in range(290):
-        labels = tuple(LabelEvent(image_id=i, interesting=bool(world.interest[exe.images[i][1]]))
-                       for i in list(exe.pending)) if t % 50 == 0 else ()
+        labels = (
+            tuple(LabelEvent(image_id=i, interesting=bool(world.interest[exe.images[i][1]])) for i in list(exe.pending))
+            if t % 50 == 0
+            else ()
+        )
         out, _ = step(exe, t, pos, heading, labels)
         pos, heading = tuple(out.waypoints[0]), float(out.headings[0])
     times = []
@@ -147,9 +166,11 @@ def bench_step(repeats: int, seed: int, observation: str = "oracle") -> None:
             times.append(dt)
             p, h = tuple(out.waypoints[0]), float(out.headings[0])
     times = np.array(times) * 1e3
-    print(f"executive step t=290..309, regret, {observation:13s}: {out.n_candidates} candidates, "
-          f"{len(e.labels)} labels: median {np.median(times):.2f} ms, p99 {np.percentile(times, 99):.2f} ms, "
-          f"max {times.max():.2f} ms over {len(times)} steps (one core)")
+    print(
+        f"executive step t=290..309, regret, {observation:13s}: {out.n_candidates} candidates, "
+        f"{len(e.labels)} labels: median {np.median(times):.2f} ms, p99 {np.percentile(times, 99):.2f} ms, "
+        f"max {times.max():.2f} ms over {len(times)} steps (one core)"
+    )
 
 
 def main() -> None:
@@ -157,8 +178,11 @@ def main() -> None:
     p.add_argument("--states", type=int, default=200, help="captured selector states to compare")
     p.add_argument("--repeats", type=int, default=15, help="timed runs of the 20 steps from t = 290")
     p.add_argument("--seed", type=int, default=0, help="seed of the maps and missions")
-    p.add_argument("--observation", default="oracle,learned,learned+prior",
-                   help="observation modes whose step time to measure, comma-separated")
+    p.add_argument(
+        "--observation",
+        default="oracle,learned,learned+prior",
+        help="observation modes whose step time to measure, comma-separated",
+    )
     args = p.parse_args()
     threadpool_limits(1)
     for observation in args.observation.split(","):

@@ -33,15 +33,24 @@ def main() -> None:
     p.add_argument("--workers", type=positive_int, default=2, help="workers of the larger cluster (default 2)")
     p.add_argument("--maps", type=positive_int, default=4, help="maps (default 4)")
     p.add_argument("--trials", type=positive_int, default=2, help="trials per map (default 2)")
-    p.add_argument("--periods", type=comma_list(float), default=(1.0, 5.0, 20.0, 80.0),
-                   help="labelling periods (default 1,5,20,80)")
+    p.add_argument(
+        "--periods",
+        type=comma_list(float),
+        default=(1.0, 5.0, 20.0, 80.0),
+        help="labelling periods (default 1,5,20,80)",
+    )
     args = p.parse_args()
     config = StudyConfig(experiments=("voronoi",), n_maps=args.maps, n_trials=args.trials, periods=args.periods)
     n = config.n_rollouts
-    print(f"study: {config.n_maps} maps x {config.n_trials} trials x {len(config.periods)} periods x "
-          f"{len(config.selectors)} selectors = {n} rollouts, {config.n_maps * config.n_trials} units")
-    runs = [("dask local, 1 worker", 1, "local"), (f"dask local, {args.workers} workers", args.workers, "local"),
-            (f"process pool, {args.workers} workers", args.workers, None)]
+    print(
+        f"study: {config.n_maps} maps x {config.n_trials} trials x {len(config.periods)} periods x "
+        f"{len(config.selectors)} selectors = {n} rollouts, {config.n_maps * config.n_trials} units"
+    )
+    runs = [
+        ("dask local, 1 worker", 1, "local"),
+        (f"dask local, {args.workers} workers", args.workers, "local"),
+        (f"process pool, {args.workers} workers", args.workers, None),
+    ]
     times: dict[str, float] = {}
     reference = None
     with tempfile.TemporaryDirectory() as tmp:
@@ -51,11 +60,15 @@ def main() -> None:
             times[name] = time.perf_counter() - t0
             same = reference is None or _comparable(records) == reference
             reference = reference or _comparable(records)
-            print(f"{name:28s} {times[name]:7.1f} s  {n / times[name]:6.2f} rollouts/s"
-                  f"{'' if same else '  RECORDS DIFFER'}")
+            print(
+                f"{name:28s} {times[name]:7.1f} s  {n / times[name]:6.2f} rollouts/s"
+                f"{'' if same else '  RECORDS DIFFER'}"
+            )
     t1, tn = times[runs[0][0]], times[runs[1][0]]
-    print(f"scale-out efficiency at {args.workers} workers: T1 / ({args.workers} x T{args.workers}) = "
-          f"{t1 / (args.workers * tn):.3f}")
+    print(
+        f"scale-out efficiency at {args.workers} workers: T1 / ({args.workers} x T{args.workers}) = "
+        f"{t1 / (args.workers * tn):.3f}"
+    )
     print(f"dask vs process pool at {args.workers} workers: {times[runs[2][0]] / tn:.3f} (> 1: dask faster)")
 
 

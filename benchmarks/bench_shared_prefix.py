@@ -36,23 +36,35 @@ def cpu_run(unit, share_prefix: bool) -> tuple[float, list[dict]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--experiments", type=comma_list(), default=("voronoi", "image"),
-                        help="experiments to run a unit of (default: voronoi,image)")
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--experiments",
+        type=comma_list(),
+        default=("voronoi", "image"),
+        help="experiments to run a unit of (default: voronoi,image)",
+    )
     parser.add_argument("--maps", type=positive_int, default=2, help="maps 0..N-1 of each experiment (default 2)")
     parser.add_argument("--trial", type=int, default=0, help="trial index of every unit (default 0)")
-    parser.add_argument("--observation", default="oracle", choices=OBSERVATION_MODES,
-                        help="observation mode of the rollouts (default oracle)")
+    parser.add_argument(
+        "--observation",
+        default="oracle",
+        choices=OBSERVATION_MODES,
+        help="observation mode of the rollouts (default oracle)",
+    )
     args = parser.parse_args(argv)
     from threadpoolctl import threadpool_limits
+
     config = StudyConfig(experiments=tuple(args.experiments), observations=(args.observation,))
     try:
         config.validate()
     except ConfigError as exc:
         parser.error(str(exc))
-    print(f"default protocol: {config.n_steps} steps, periods {','.join(f'{p:g}' for p in config.periods)}, "
-          f"selectors {','.join(config.selectors)}, observation {args.observation}")
+    print(
+        f"default protocol: {config.n_steps} steps, periods {','.join(f'{p:g}' for p in config.periods)}, "
+        f"selectors {','.join(config.selectors)}, observation {args.observation}"
+    )
     print(f"{'unit':<22} {'before CPU-s':>12} {'after CPU-s':>12} {'ratio':>7}")
     totals = [0.0, 0.0]
     with threadpool_limits(1):

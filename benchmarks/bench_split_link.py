@@ -52,8 +52,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from corobot.link.presets import DEFAULT_QUEUES, preset  # noqa: E402
-from corobot.link.simulator import transmission_hold_s  # noqa: E402
 from corobot.link.relay_core import Delivery, RelayCore  # noqa: E402
+from corobot.link.simulator import transmission_hold_s  # noqa: E402
 from corobot.shared import auth, codec, topics  # noqa: E402
 from corobot.shared.messages import Heartbeat, Label, LabelRequest, MissionState, Telemetry, ack_for  # noqa: E402
 
@@ -68,14 +68,26 @@ PLAN = {
 
 
 def request(image_id: int) -> bytes:
-    return codec.encode(LabelRequest(mission_id=M, image_id=image_id, stamp_s=float(image_id), north_m=10.0,
-                                     east_m=20.0, cell_ix=3, cell_iy=4, jpeg=b"\xff\xd8" + bytes(THUMBNAIL_BYTES - 2),
-                                     selector="regret", utility=0.25))
+    return codec.encode(
+        LabelRequest(
+            mission_id=M,
+            image_id=image_id,
+            stamp_s=float(image_id),
+            north_m=10.0,
+            east_m=20.0,
+            cell_ix=3,
+            cell_iy=4,
+            jpeg=b"\xff\xd8" + bytes(THUMBNAIL_BYTES - 2),
+            selector="regret",
+            utility=0.25,
+        )
+    )
 
 
 def label(image_id: int) -> bytes:
-    return codec.encode(Label(mission_id=M, image_id=image_id, interesting=image_id % 3 == 0, operator="bot",
-                              stamp_s=float(image_id)))
+    return codec.encode(
+        Label(mission_id=M, image_id=image_id, interesting=image_id % 3 == 0, operator="bot", stamp_s=float(image_id))
+    )
 
 
 def image_id_of(payload: bytes) -> int:
@@ -108,10 +120,15 @@ class Tally:
 
     def row(self, duration_s: float, transmissions: int) -> dict:
         rtts = [t - self.offered[i] for i, t in self.labels.items()]
-        return {"offered": len(self.offered), "requests": len(self.requests), "labels": len(self.labels),
-                "goodput_bps": self.bits / duration_s,
-                "rtt_median_s": statistics.median(rtts) if rtts else math.nan,
-                "rtt_max_s": max(rtts) if rtts else math.nan, "transmissions": transmissions}
+        return {
+            "offered": len(self.offered),
+            "requests": len(self.requests),
+            "labels": len(self.labels),
+            "goodput_bps": self.bits / duration_s,
+            "rtt_median_s": statistics.median(rtts) if rtts else math.nan,
+            "rtt_max_s": max(rtts) if rtts else math.nan,
+            "transmissions": transmissions,
+        }
 
 
 def run_relay(name: str, loss: float, seed: int) -> dict:
@@ -139,6 +156,7 @@ def run_relay(name: str, loss: float, seed: int) -> dict:
 
 def run_split(name: str, driver: str, loss: float, seed: int) -> dict:
     from corobot.sim.modems.water import SimulatedSplitLink
+
     period, duration, _ = PLAN[name]
     up, down = preset(name, loss_probability=loss)
     link = SimulatedSplitLink(driver, up, down, mission_id=M, seed=seed, on_delivery=labeller)
@@ -168,14 +186,17 @@ def ceiling_bps(name: str) -> float:
     return up.packet_bytes * 8 / transmission_hold_s(up)
 
 
-def run_mission_traffic(name: str, driver: str, duration_s: float, *, paced: bool = True,
-                        backlog: bool = False) -> dict:
+def run_mission_traffic(
+    name: str, driver: str, duration_s: float, *, paced: bool = True, backlog: bool = False
+) -> dict:
     """Label requests over the split link with the processes' background traffic, all sealed: one after the
     other (the next once the last has crossed), or with ``backlog`` the queue topped up every second to enough for a
     full transmission (the link never waits for data: its carrying capacity)."""
     import dataclasses
     import heapq
+
     from corobot.sim.modems.water import SimulatedSplitLink
+
     up, down = preset(name)
     queues = dict(DEFAULT_QUEUES) if paced else {k: _unpaced(q) for k, q in DEFAULT_QUEUES.items()}
     depth = up.packet_bytes // THUMBNAIL_BYTES + 2  # enough queued to fill a transmission, few enough not to expire
@@ -209,8 +230,11 @@ def run_mission_traffic(name: str, driver: str, duration_s: float, *, paced: boo
 
     link = SimulatedSplitLink(driver, up, down, mission_id=M, seed=1, on_delivery=on_delivery, queues=queues)
     pending: list[float] = []
-    periodic = [(0.0, "vehicle", "telemetry", 10.0), (0.0, "vehicle", "heartbeat", 5.0),
-                (0.0, "topside", "heartbeat", 1.0)] + ([(1.0, "vehicle", "label_request", 1.0)] if backlog else [])
+    periodic = [
+        (0.0, "vehicle", "telemetry", 10.0),
+        (0.0, "vehicle", "heartbeat", 5.0),
+        (0.0, "topside", "heartbeat", 1.0),
+    ] + ([(1.0, "vehicle", "label_request", 1.0)] if backlog else [])
     heapq.heapify(periodic)
     offer_request(0.0)
     seq = 0
@@ -225,22 +249,43 @@ def run_mission_traffic(name: str, driver: str, duration_s: float, *, paced: boo
             heapq.heappush(periodic, (t + period, side, kind, period))
             continue
         seq += 1
-        msg = (Telemetry(mission_id=M, stamp_s=t, north_m=1.0, east_m=2.0, depth_m=3.0, heading_rad=0.5,
-                         mission_step=int(t), reward_collected=1, reward_estimated=1.5, labels_known=2,
-                         queries_pending=1, queue_depth=0, state=MissionState.RUNNING, autopilot_ok=True)
-               if kind == "telemetry" else Heartbeat(mission_id=M, node=side, stamp_s=t, seq=seq))
+        msg = (
+            Telemetry(
+                mission_id=M,
+                stamp_s=t,
+                north_m=1.0,
+                east_m=2.0,
+                depth_m=3.0,
+                heading_rad=0.5,
+                mission_step=int(t),
+                reward_collected=1,
+                reward_estimated=1.5,
+                labels_known=2,
+                queries_pending=1,
+                queue_depth=0,
+                state=MissionState.RUNNING,
+                autopilot_ok=True,
+            )
+            if kind == "telemetry"
+            else Heartbeat(mission_id=M, node=side, stamp_s=t, seq=seq)
+        )
         key = (topics.vehicle_out if side == "vehicle" else topics.topside_out)(M, kind)
         link.offer(side, key, sealed(side, msg), t)
         heapq.heappush(periodic, (t + period, side, kind, period))
     link.run_until(duration_s)
     sent = {s: link.water.stats[s]["transmissions"] for s in ("vehicle", "topside")}
-    return {"payload_bps": 8 * state["bytes"] / duration_s, "requests": len(state["crossings"]),
-            "crossing_s": statistics.median(state["crossings"]) if state["crossings"] else math.nan,
-            "tx_vehicle": sent["vehicle"], "tx_topside": sent["topside"]}
+    return {
+        "payload_bps": 8 * state["bytes"] / duration_s,
+        "requests": len(state["crossings"]),
+        "crossing_s": statistics.median(state["crossings"]) if state["crossings"] else math.nan,
+        "tx_vehicle": sent["vehicle"],
+        "tx_topside": sent["topside"],
+    }
 
 
 def _unpaced(q):
     import dataclasses
+
     return dataclasses.replace(q, link_share=None)
 
 
@@ -249,20 +294,26 @@ def _request_msg(image_id: int) -> LabelRequest:
 
 
 def show_ceiling() -> None:
-    print("\nthe link's ceiling: the modem's own payload rate, vehicle -> topside, beside the sealed label-request "
-          "bytes the split link carries with the processes' background traffic")
-    print(f"{'preset':12s} {'driver':11s} {'ceiling bps':>11s} | {'backlog bps':>11s} {'ratio':>5s} "
-          f"{'unpaced':>7s} {'ratio':>5s} | {'one at a time: crossing s':>25s} {'unpaced':>7s} {'tx v/t':>9s}")
+    print(
+        "\nthe link's ceiling: the modem's own payload rate, vehicle -> topside, beside the sealed label-request "
+        "bytes the split link carries with the processes' background traffic"
+    )
+    print(
+        f"{'preset':12s} {'driver':11s} {'ceiling bps':>11s} | {'backlog bps':>11s} {'ratio':>5s} "
+        f"{'unpaced':>7s} {'ratio':>5s} | {'one at a time: crossing s':>25s} {'unpaced':>7s} {'tx v/t':>9s}"
+    )
     for name, (driver, duration) in CEILING_PLAN.items():
         ceiling = ceiling_bps(name)
         full = run_mission_traffic(name, driver, duration, backlog=True)
         full_unpaced = run_mission_traffic(name, driver, duration, backlog=True, paced=False)
         one = run_mission_traffic(name, driver, duration)
         one_unpaced = run_mission_traffic(name, driver, duration, paced=False)
-        print(f"{name:12s} {driver:11s} {ceiling:11.2f} | {full['payload_bps']:11.2f} "
-              f"{full['payload_bps'] / ceiling:5.2f} {full_unpaced['payload_bps']:7.2f} "
-              f"{full_unpaced['payload_bps'] / ceiling:5.2f} | {one['crossing_s']:25.1f} "
-              f"{one_unpaced['crossing_s']:7.1f} {one['tx_vehicle']:4d}/{one['tx_topside']:<4d}")
+        print(
+            f"{name:12s} {driver:11s} {ceiling:11.2f} | {full['payload_bps']:11.2f} "
+            f"{full['payload_bps'] / ceiling:5.2f} {full_unpaced['payload_bps']:7.2f} "
+            f"{full_unpaced['payload_bps'] / ceiling:5.2f} | {one['crossing_s']:25.1f} "
+            f"{one_unpaced['crossing_s']:7.1f} {one['tx_vehicle']:4d}/{one['tx_topside']:<4d}"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -270,21 +321,36 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--loss", type=float, default=0.1, help="frame loss probability, both directions")
     parser.add_argument("--seed", type=int, default=7, help="loss seed, the same for relay and split link")
     parser.add_argument("--seeds", type=int, default=8, help="seeds 0..N-1 for the paired differences (0: skip)")
-    parser.add_argument("--drivers", default="transparent,micromodem,iridium",
-                        help="comma-separated drivers to try (each only where its modem fits the preset)")
-    parser.add_argument("--no-ceiling", action="store_true",
-                        help="skip the link's ceiling table (the modem's payload rate against the split link's)")
-    parser.add_argument("--wall", type=int, default=0, metavar="N",
-                        help="also N round trips over real ptys and Zenoh, in wall time (default 0: skip)")
+    parser.add_argument(
+        "--drivers",
+        default="transparent,micromodem,iridium",
+        help="comma-separated drivers to try (each only where its modem fits the preset)",
+    )
+    parser.add_argument(
+        "--no-ceiling",
+        action="store_true",
+        help="skip the link's ceiling table (the modem's payload rate against the split link's)",
+    )
+    parser.add_argument(
+        "--wall",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also N round trips over real ptys and Zenoh, in wall time (default 0: skip)",
+    )
     args = parser.parse_args(argv)
     wanted = args.drivers.split(",")
     print(f"same traffic and seed {args.seed}, frame loss {args.loss:g}; 300 B thumbnails, labels at once")
-    print(f"{'preset':12s} {'link':22s} {'offered':>7s} {'requests':>8s} {'labels':>6s} {'goodput bps':>11s} "
-          f"{'rtt med s':>9s} {'rtt max s':>9s} {'tx':>5s}")
+    print(
+        f"{'preset':12s} {'link':22s} {'offered':>7s} {'requests':>8s} {'labels':>6s} {'goodput bps':>11s} "
+        f"{'rtt med s':>9s} {'rtt max s':>9s} {'tx':>5s}"
+    )
 
     def show(name: str, what: str, r: dict) -> None:
-        print(f"{name:12s} {what:22s} {r['offered']:7d} {r['requests']:8d} {r['labels']:6d} {r['goodput_bps']:11.2f} "
-              f"{r['rtt_median_s']:9.1f} {r['rtt_max_s']:9.1f} {r['transmissions']:5d}")
+        print(
+            f"{name:12s} {what:22s} {r['offered']:7d} {r['requests']:8d} {r['labels']:6d} {r['goodput_bps']:11.2f} "
+            f"{r['rtt_median_s']:9.1f} {r['rtt_max_s']:9.1f} {r['transmissions']:5d}"
+        )
 
     for name, (period, duration, drivers) in PLAN.items():
         relay = run_relay(name, args.loss, args.seed)
@@ -300,8 +366,10 @@ def main(argv: list[str] | None = None) -> int:
             same = all(split[k] == relay[k] for k in ("requests", "labels"))
             show(name, f"split/{driver}", split)
             if not same:
-                print(f"{'':35s} counts differ from the relay: requests {split['requests'] - relay['requests']:+d}, "
-                      f"labels {split['labels'] - relay['labels']:+d}")
+                print(
+                    f"{'':35s} counts differ from the relay: requests {split['requests'] - relay['requests']:+d}, "
+                    f"labels {split['labels'] - relay['labels']:+d}"
+                )
     if args.seeds:
         print(f"\nsplit - relay over seeds 0..{args.seeds - 1}, frame loss {args.loss:g}: mean [min, max]")
         for name, (_, _, drivers) in PLAN.items():
@@ -314,8 +382,10 @@ def main(argv: list[str] | None = None) -> int:
                 cells = []
                 for k in ("requests", "labels"):
                     diff = [sp[k] - r[k] for sp, r in zip(splits, relays)]
-                    cells.append(f"{k} {statistics.mean(diff):+.2f} [{min(diff):+d}, {max(diff):+d}] "
-                                 f"of {statistics.mean(r[k] for r in relays):.1f}")
+                    cells.append(
+                        f"{k} {statistics.mean(diff):+.2f} [{min(diff):+d}, {max(diff):+d}] "
+                        f"of {statistics.mean(r[k] for r in relays):.1f}"
+                    )
                 print(f"{name:12s} split/{driver:16s} " + "; ".join(cells))
     if not args.no_ceiling:
         show_ceiling()
@@ -355,8 +425,13 @@ def wall_round_trips(n: int, name: str = "whoi-psk5") -> None:
     ports = {"vehicle": free_port(), "topside": free_port()}
     tmp = tempfile.mkdtemp(prefix="bench-split-")
     for side in ports:
-        link = load_config(preset_name=name, mission_id=M, networks=(), data_dir=f"{tmp}/{side}",
-                           **{f"{side}_listen": [f"tcp/127.0.0.1:{ports[side]}"]})
+        link = load_config(
+            preset_name=name,
+            mission_id=M,
+            networks=(),
+            data_dir=f"{tmp}/{side}",
+            **{f"{side}_listen": [f"tcp/127.0.0.1:{ports[side]}"]},
+        )
         config = SplitConfig(link=link, side=side, modem=f"serial:{water.paths[side]}", driver="transparent")
         threads.append(threading.Thread(target=split_main, args=(config, clock, stop), daemon=True))
     for t in threads:
@@ -369,10 +444,14 @@ def wall_round_trips(n: int, name: str = "whoi-psk5") -> None:
             heard.setdefault(sample.payload.to_bytes(), clock.now())
             cond.notify_all()
 
-    sessions = {side: zenoh.open(zenoh.Config.from_json5(session_json5((), [f"tcp/127.0.0.1:{port}"])))
-                for side, port in ports.items()}
-    subs = [sessions["vehicle"].declare_subscriber(topics.vehicle_in(M, "label"), on),
-            sessions["topside"].declare_subscriber(topics.topside_in(M, "label_request"), on)]
+    sessions = {
+        side: zenoh.open(zenoh.Config.from_json5(session_json5((), [f"tcp/127.0.0.1:{port}"])))
+        for side, port in ports.items()
+    }
+    subs = [
+        sessions["vehicle"].declare_subscriber(topics.vehicle_in(M, "label"), on),
+        sessions["topside"].declare_subscriber(topics.topside_in(M, "label_request"), on),
+    ]
     time.sleep(2.0)  # both halves up and connected
 
     def wait(payload: bytes) -> float:
@@ -408,9 +487,11 @@ def wall_round_trips(n: int, name: str = "whoi-psk5") -> None:
         for t in threads:
             t.join(10)
         water.close()
-    print(f"\nwall time, {name}, {n} round trips over ptys + Zenoh (transparent driver): delivery minus the "
-          f"relay model's time, ms: median {statistics.median(extra_ms):.1f}, max {max(extra_ms):.1f}, "
-          f"min {min(extra_ms):.1f}")
+    print(
+        f"\nwall time, {name}, {n} round trips over ptys + Zenoh (transparent driver): delivery minus the "
+        f"relay model's time, ms: median {statistics.median(extra_ms):.1f}, max {max(extra_ms):.1f}, "
+        f"min {min(extra_ms):.1f}"
+    )
 
 
 if __name__ == "__main__":

@@ -39,10 +39,11 @@ import sys
 import tarfile
 import tempfile
 import time
-from pathlib import Path
 from multiprocessing import get_context
+from pathlib import Path
 
 from corobot.shared.cli_support import comma_list, positive_int
+
 try:
     from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed
 except ImportError:  # a worker running a revision from before sim/ had its rooms (--before-rev)
@@ -68,8 +69,11 @@ def way_config(config, way: str):
         return config
     if way != "before":
         raise ValueError(f"unknown way {way!r} (known: {', '.join(WAYS)})")
-    executive = dataclasses.replace(config.executive, reward_solver="sklearn",
-                                    planner=dataclasses.replace(config.executive.planner, implementation="reference"))
+    executive = dataclasses.replace(
+        config.executive,
+        reward_solver="sklearn",
+        planner=dataclasses.replace(config.executive.planner, implementation="reference"),
+    )
     return dataclasses.replace(config, executive=executive)
 
 
@@ -104,15 +108,32 @@ def run_point(task: tuple) -> list[dict]:
             cpu0, wall0 = time.process_time(), time.perf_counter()
             results[s] = run_mission(topic_map.z, world.interest, config, trial_seed=seed)
             cpu[s], wall[s] = time.process_time() - cpu0, time.perf_counter() - wall0
-    return [dict(way=way, experiment=experiment, map=map_index, trial=trial, period=period, selector=s,
-                 observation=observation, cpu_s=cpu[s], wall_s=wall[s],
-                 reward_rate=r.reward_rate, cross_entropy=r.cross_entropy, n_queries=r.n_queries,
-                 path=r.path.tolist(), queries=[q[1] for q in r.queries], query_steps=[q[0] for q in r.queries],
-                 query_utilities=[q[2] for q in r.queries]) for s, r in results.items()]
+    return [
+        dict(
+            way=way,
+            experiment=experiment,
+            map=map_index,
+            trial=trial,
+            period=period,
+            selector=s,
+            observation=observation,
+            cpu_s=cpu[s],
+            wall_s=wall[s],
+            reward_rate=r.reward_rate,
+            cross_entropy=r.cross_entropy,
+            n_queries=r.n_queries,
+            path=r.path.tolist(),
+            queries=[q[1] for q in r.queries],
+            query_steps=[q[0] for q in r.queries],
+            query_utilities=[q[2] for q in r.queries],
+        )
+        for s, r in results.items()
+    ]
 
 
 def _single_threaded_blas() -> None:
     from threadpoolctl import threadpool_limits
+
     threadpool_limits(1)  # as the study's workers: tiny matrices, BLAS threads only fight each other
 
 
@@ -133,6 +154,7 @@ def open_pool(workers: int, tree: str | None = None):
 def run_tasks(tasks: list[tuple], pool, progress: bool = True) -> list[dict]:
     """Every rollout record of the points ``tasks`` (a progress bar counts points)."""
     from tqdm import tqdm
+
     points = tqdm(pool.imap(run_point, tasks, chunksize=1), total=len(tasks), disable=not progress, unit="point")
     return [record for point in points for record in point]
 
@@ -159,26 +181,44 @@ def make_tasks(study: StudyConfig, ways, observation: str = "oracle") -> list[tu
     """Every point (experiment, map, trial, period: all its selectors) of ``study`` once per way, the ways of
     one point next to each other."""
     fields = dataclasses.asdict(study)
-    return [(way, fields, e, m, t, float(p), tuple(study.selectors), observation)
-            for e in study.experiments for m in range(study.n_maps) for t in range(study.n_trials)
-            for p in study.periods for way in ways]
+    return [
+        (way, fields, e, m, t, float(p), tuple(study.selectors), observation)
+        for e in study.experiments
+        for m in range(study.n_maps)
+        for t in range(study.n_trials)
+        for p in study.periods
+        for way in ways
+    ]
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--maps", type=positive_int, default=1, help="maps per experiment in the timed sweep")
     p.add_argument("--trials", type=positive_int, default=1, help="trials per map in the timed sweep")
-    p.add_argument("--workers", type=positive_int, default=min(2, os.cpu_count() or 1),
-                   help="worker processes (also the divisor of the full-study extrapolation)")
-    p.add_argument("--periods", type=comma_list(float), default=None,
-                   help="labelling periods (default: the full study's 9)")
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=min(2, os.cpu_count() or 1),
+        help="worker processes (also the divisor of the full-study extrapolation)",
+    )
+    p.add_argument(
+        "--periods", type=comma_list(float), default=None, help="labelling periods (default: the full study's 9)"
+    )
     p.add_argument("--selectors", type=comma_list(), default=None, help="selectors (default: all 5)")
-    p.add_argument("--ways", type=comma_list(), default=WAYS,
-                   help="before (scikit-learn fit + reference planner), after (today's defaults), or both")
+    p.add_argument(
+        "--ways",
+        type=comma_list(),
+        default=WAYS,
+        help="before (scikit-learn fit + reference planner), after (today's defaults), or both",
+    )
     p.add_argument("--observation", default="oracle", help="observation mode of every rollout")
-    p.add_argument("--before-rev", default=None, metavar="REV",
-                   help="time 'before' as the code at this git revision (e.g. the commit before the speed-up) "
-                        "runs by default, instead of this code's switches; half the workers each")
+    p.add_argument(
+        "--before-rev",
+        default=None,
+        metavar="REV",
+        help="time 'before' as the code at this git revision (e.g. the commit before the speed-up) "
+        "runs by default, instead of this code's switches; half the workers each",
+    )
     args = p.parse_args()
     if args.before_rev is not None:
         args.ways = WAYS
@@ -201,11 +241,15 @@ def main() -> None:
 def run_beside(study: StudyConfig, observation: str, rev: str, workers: int) -> list[dict]:
     """'before' = the code at ``rev`` on its defaults, 'after' = this code, two pools at once (same load on both)."""
     from concurrent.futures import ThreadPoolExecutor
+
     half = max(1, workers // 2)
     tasks = make_tasks(study, ("after",), observation)
     with tempfile.TemporaryDirectory() as tmp:
-        with open_pool(half, source_tree(rev, tmp)) as old_pool, open_pool(half) as new_pool, \
-                ThreadPoolExecutor(2) as threads:
+        with (
+            open_pool(half, source_tree(rev, tmp)) as old_pool,
+            open_pool(half) as new_pool,
+            ThreadPoolExecutor(2) as threads,
+        ):
             old = threads.submit(run_tasks, tasks, old_pool, False)
             new = threads.submit(run_tasks, tasks, new_pool, True)
             return [dict(r, way="before") for r in old.result()] + new.result()
@@ -216,9 +260,11 @@ def report(records: list[dict], study: StudyConfig, ways, workers: int, wall: fl
     for r in records:
         cpu[(r["way"], r["selector"], r["period"])].append(r["cpu_s"])
     mean = {k: sum(v) / len(v) for k, v in cpu.items()}
-    print(f"\n{len(records)} rollouts ({', '.join(study.experiments)}; {study.n_maps} maps x {study.n_trials} trials "
-          f"x {len(study.periods)} periods x {len(study.selectors)} selectors x {len(ways)} ways), "
-          f"{workers} workers, {wall:.0f} s wall")
+    print(
+        f"\n{len(records)} rollouts ({', '.join(study.experiments)}; {study.n_maps} maps x {study.n_trials} trials "
+        f"x {len(study.periods)} periods x {len(study.selectors)} selectors x {len(ways)} ways), "
+        f"{workers} workers, {wall:.0f} s wall"
+    )
     print("CPU seconds per rollout (inside each rollout)" + ("; speed-up = before / after" if len(ways) == 2 else ""))
     head = f"{'selector':9s} {'period':>6s} " + " ".join(f"{w:>8s}" for w in ways)
     print(head + ("  speed-up" if len(ways) == 2 else ""))
@@ -230,16 +276,21 @@ def report(records: list[dict], study: StudyConfig, ways, workers: int, wall: fl
     print(f"\n{'selector':9s} " + " ".join(f"{w + ' CPU-s':>12s} {w + ' /s/core':>14s}" for w in ways))
     overall = {}
     for s in study.selectors + ("(study)",):
-        cells = [(s2, p2) for s2 in study.selectors for p2 in study.periods] if s == "(study)" else \
-                [(s, p2) for p2 in study.periods]
+        cells = (
+            [(s2, p2) for s2 in study.selectors for p2 in study.periods]
+            if s == "(study)"
+            else [(s, p2) for p2 in study.periods]
+        )
         vals = [sum(mean[(w, s2, float(p2))] for s2, p2 in cells) / len(cells) for w in ways]
         if s == "(study)":
             overall = dict(zip(ways, vals))
         print(f"{s:9s} " + " ".join(f"{v:12.3f} {1 / v:14.2f}" for v in vals))
     full = StudyConfig()
-    print(f"\nfull study: {full.n_rollouts} rollouts (2 experiments x 30 maps x 36 trials x 9 periods x 5 selectors; "
-          f"the lawnmower is closed-form); extrapolated wall time with {workers} workers, each with a core "
-          f"to itself:")
+    print(
+        f"\nfull study: {full.n_rollouts} rollouts (2 experiments x 30 maps x 36 trials x 9 periods x 5 selectors; "
+        f"the lawnmower is closed-form); extrapolated wall time with {workers} workers, each with a core "
+        f"to itself:"
+    )
     for w, v in overall.items():
         print(f"  {w:6s}: {full.n_rollouts * v / workers / 3600:5.2f} h  ({v:.3f} CPU-s per rollout)")
     if len(overall) == 2:

@@ -58,12 +58,15 @@ def run_camera(args: tuple) -> dict:
     wf = resolve_world(world, cell_size_m=2.0)
     if prior:  # the same topic map, another taste (the interest uniforms stay: the world seed is the same)
         import dataclasses
+
         from corobot.sim.world.maps import make_world
+
         world_seed = int(world.split(":")[1].split(",")[0]) if world.startswith("voronoi:") else 0
         wf = dataclasses.replace(wf, world=make_world(wf.topic_map, world_seed, prior=prior))
     config = PRESETS[preset]
-    images, topics = texture_examples(wf.topic_map.n_topics, camera_seed=wf.camera_seed, camera_config=config,
-                                      tile_px=px, n_per_topic=12, seed=seed)
+    images, topics = texture_examples(
+        wf.topic_map.n_topics, camera_seed=wf.camera_seed, camera_config=config, tile_px=px, n_per_topic=12, seed=seed
+    )
     judge = TextureJudge(images, topics, wf.world.profile)
     cam = Camera(wf.topic_map, seed=wf.camera_seed, tile_px=px, config=config)
     rng = np.random.default_rng([seed, 11])
@@ -78,8 +81,12 @@ def run_camera(args: tuple) -> dict:
         legacy = fit_thumbnail(img, max_bytes=budget)
         best = fit_best_thumbnail(img, max_bytes=budget)
         layer = fit_refinement(img, [best.data], max_bytes=refine_bytes)
-        pictures = {"full": img, "legacy": decode_image(legacy.data), "best": decode_image(best.data),
-                    "+refine": compose(best.data, [layer.data])}
+        pictures = {
+            "full": img,
+            "legacy": decode_image(legacy.data),
+            "best": decode_image(best.data),
+            "+refine": compose(best.data, [layer.data]),
+        }
         verdicts = {k: judge.judge(pic) for k, pic in pictures.items()}
         for k, v in verdicts.items():
             right[k].append(v == truth)
@@ -87,37 +94,51 @@ def run_camera(args: tuple) -> dict:
         nbytes["legacy"].append(len(legacy.data))
         nbytes["best"].append(len(best.data))
         nbytes["+refine"].append(len(best.data) + len(layer.data))
-    return {"preset": preset, "right": {k: np.asarray(v) for k, v in right.items()},
-            "agree": {k: float(np.mean(v)) for k, v in agree.items()},
-            "bytes": {k: float(np.mean(v)) for k, v in nbytes.items()},
-            "interesting": float(wf.world.interest.mean())}
+    return {
+        "preset": preset,
+        "right": {k: np.asarray(v) for k, v in right.items()},
+        "agree": {k: float(np.mean(v)) for k, v in agree.items()},
+        "bytes": {k: float(np.mean(v)) for k, v in nbytes.items()},
+        "interesting": float(wf.world.interest.mean()),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--n", type=int, default=200, help="images per camera (default 200)")
     p.add_argument("--world", default="voronoi:1", help="world spec (default voronoi:1, the rehearsal's)")
-    p.add_argument("--px", type=int, default=128,
-                   help="camera image side in pixels (default 128, the rehearsal camera's)")
+    p.add_argument(
+        "--px", type=int, default=128, help="camera image side in pixels (default 128, the rehearsal camera's)"
+    )
     p.add_argument("--budget", type=int, default=300, help="thumbnail bytes (default 300, the vehicle's)")
     p.add_argument("--refine-bytes", type=int, default=1000, help="bytes of the one refinement (default 1000)")
     p.add_argument("--cameras", default="procedural,photo,underwater", help="camera presets, comma-separated")
     p.add_argument("--workers", type=int, default=2, help="processes, one camera each (default 2)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--prior", default=None, metavar="SPEC",
-                   help="redraw the world's interest profile from this prior (e.g. khot:3: three topics "
-                        "interesting, the rest not, so a pure cell's truth is its texture's); default: the world's")
+    p.add_argument(
+        "--prior",
+        default=None,
+        metavar="SPEC",
+        help="redraw the world's interest profile from this prior (e.g. khot:3: three topics "
+        "interesting, the rest not, so a pure cell's truth is its texture's); default: the world's",
+    )
     args = p.parse_args(argv)
     t0 = time.process_time(), time.time()
-    jobs = [(c, args.world, args.n, args.px, args.budget, args.refine_bytes, args.seed, args.prior)
-            for c in args.cameras.split(",")]
+    jobs = [
+        (c, args.world, args.n, args.px, args.budget, args.refine_bytes, args.seed, args.prior)
+        for c in args.cameras.split(",")
+    ]
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = list(pool.map(run_camera, jobs))
-    print(f"Image judge accuracy (agreement with the interest map), {args.n} images per camera, world "
-          f"{args.world}, {args.px} px camera, thumbnail budget {args.budget} B, one refinement <= "
-          f"{args.refine_bytes} B, seed {args.seed}, interest prior {args.prior or 'of the world file'}\n")
-    print("| camera | full image | legacy JPEG | best | best + refinement | best vs legacy (+/-) "
-          "| refined vs best (+/-) | mean bytes legacy / best / refined |")
+    print(
+        f"Image judge accuracy (agreement with the interest map), {args.n} images per camera, world "
+        f"{args.world}, {args.px} px camera, thumbnail budget {args.budget} B, one refinement <= "
+        f"{args.refine_bytes} B, seed {args.seed}, interest prior {args.prior or 'of the world file'}\n"
+    )
+    print(
+        "| camera | full image | legacy JPEG | best | best + refinement | best vs legacy (+/-) "
+        "| refined vs best (+/-) | mean bytes legacy / best / refined |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for r in results:
         cells = []
@@ -129,8 +150,10 @@ def main(argv: list[str] | None = None) -> int:
         gain1 = f"+{int((R['best'] & ~R['legacy']).sum())} / -{int((~R['best'] & R['legacy']).sum())}"
         gain2 = f"+{int((R['+refine'] & ~R['best']).sum())} / -{int((~R['+refine'] & R['best']).sum())}"
         b = r["bytes"]
-        print(f"| {r['preset']} | " + " | ".join(cells) + f" | {gain1} | {gain2} | "
-              f"{b['legacy']:.0f} / {b['best']:.0f} / {b['+refine']:.0f} |")
+        print(
+            f"| {r['preset']} | " + " | ".join(cells) + f" | {gain1} | {gain2} | "
+            f"{b['legacy']:.0f} / {b['best']:.0f} / {b['+refine']:.0f} |"
+        )
     print("\nAgreement with the judge's own verdict on the full image (what the link alone changes):\n")
     print("| camera | legacy JPEG | best | best + refinement |")
     print("|---|---|---|---|")

@@ -52,8 +52,11 @@ def sample(pid: int) -> tuple[float, float, float] | None:
         fields = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
         return None
-    kb = {line.split(":")[0]: float(line.split()[1]) for line in status.splitlines()
-          if line.startswith(("VmRSS", "VmHWM"))}
+    kb = {
+        line.split(":")[0]: float(line.split()[1])
+        for line in status.splitlines()
+        if line.startswith(("VmRSS", "VmHWM"))
+    }
     cpu = (int(fields[11]) + int(fields[12])) / CLK_TCK
     return kb.get("VmRSS", 0.0) / 1024, kb.get("VmHWM", 0.0) / 1024, cpu
 
@@ -75,8 +78,20 @@ def main() -> None:
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        argv = [sys.executable, "-m", "corobot", "rehearse", "--steps", str(args.steps), "--time-scale",
-                str(args.time_scale), "--observation", args.observation, "--out", str(out)]
+        argv = [
+            sys.executable,
+            "-m",
+            "corobot",
+            "rehearse",
+            "--steps",
+            str(args.steps),
+            "--time-scale",
+            str(args.time_scale),
+            "--observation",
+            args.observation,
+            "--out",
+            str(out),
+        ]
         rehearse = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         vehicle = None
         first = last = None  # (steps, cpu) at the first and last sample with steps moving
@@ -95,11 +110,14 @@ def main() -> None:
                     last = (n, cpu)
             time.sleep(0.5)
         if first is None or last is None:
-            raise SystemExit(f"bench: the rehearsal ended (status {rehearse.returncode}) before the vehicle "
-                             f"ran two steps")
+            raise SystemExit(
+                f"bench: the rehearsal ended (status {rehearse.returncode}) before the vehicle ran two steps"
+            )
         per_step = (last[1] - first[1]) / (last[0] - first[0])
-        print(f"vehicle, corobot rehearse --observation {args.observation} --steps {args.steps} "
-              f"--time-scale {args.time_scale:g} (rehearse status {rehearse.returncode})")
+        print(
+            f"vehicle, corobot rehearse --observation {args.observation} --steps {args.steps} "
+            f"--time-scale {args.time_scale:g} (rehearse status {rehearse.returncode})"
+        )
         print(f"  RSS after the first step {rss_start:7.1f} MB")
         print(f"  RSS at the last sample   {rss_end:7.1f} MB")
         print(f"  RSS peak (VmHWM)         {peak:7.1f} MB   (target <= 200 MB)")

@@ -35,9 +35,12 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(args.runs):
             o = browser_bot.run(Path(tmp) / f"run{i}", [*extra, "--seed", str(i), "--mission", f"end{i}"])
             shown += o.ended_shown
-            print(f"run {i + 1}/{args.runs}: ended banner {'shown' if o.ended_shown else 'NOT shown'} "
-                  f"({o.ended_text.strip()[:70]!r}), {o.labels_clicked} labels clicked, rehearse exit "
-                  f"{o.returncode}, {o.wall_s:.0f} s", flush=True)
+            print(
+                f"run {i + 1}/{args.runs}: ended banner {'shown' if o.ended_shown else 'NOT shown'} "
+                f"({o.ended_text.strip()[:70]!r}), {o.labels_clicked} labels clicked, rehearse exit "
+                f"{o.returncode}, {o.wall_s:.0f} s",
+                flush=True,
+            )
     print(f"{shown} of {args.runs} showed the ended banner (rehearse {' '.join(extra)})")
     return 0 if shown == args.runs else 1
 

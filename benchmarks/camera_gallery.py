@@ -55,8 +55,10 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs/img/camera_gallery.png")
     args = parser.parse_args()
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     tmap = gallery_map()
     fig, axes = plt.subplots(len(ROWS), len(CELLS), figsize=(1.45 * len(CELLS) + 1.6, 1.45 * len(ROWS)))
     for r, (label, config, pose) in enumerate(ROWS):
@@ -68,11 +70,11 @@ def main() -> None:
             ax.set_yticks([])
             if r == 0:
                 z = tmap.z[cell]
-                ax.set_title(" / ".join(f"{int(round(100 * w))}% t{k}" for k, w in enumerate(z) if w > 0),
-                             fontsize=7)
+                ax.set_title(" / ".join(f"{int(round(100 * w))}% t{k}" for k, w in enumerate(z) if w > 0), fontsize=7)
         axes[r, 0].set_ylabel(label, fontsize=7, rotation=0, ha="right", va="center")
-    fig.suptitle("corobot camera: the same cells under each setting (seed 0, 64 px; benchmarks/camera_gallery.py)",
-                 fontsize=8)
+    fig.suptitle(
+        "corobot camera: the same cells under each setting (seed 0, 64 px; benchmarks/camera_gallery.py)", fontsize=8
+    )
     fig.tight_layout()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=110)

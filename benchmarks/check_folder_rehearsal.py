@@ -34,20 +34,44 @@ def main() -> int:
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="folder-rehearsal-")) / "mission"
     if not args.no_run:
-        proc = subprocess.run([sys.executable, "-m", "corobot", "rehearse", "--camera-source", "folder",
-                               "--steps", str(args.steps), "--time-scale", str(args.time_scale), "--out", str(out)],
-                              cwd=ROOT, capture_output=True, text=True)
-        print("\n".join(line for line in proc.stdout.splitlines() if "steps:" in line or "labels:" in line
-                        or "exit codes" in line))
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "corobot",
+                "rehearse",
+                "--camera-source",
+                "folder",
+                "--steps",
+                str(args.steps),
+                "--time-scale",
+                str(args.time_scale),
+                "--out",
+                str(out),
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+        )
+        print(
+            "\n".join(
+                line
+                for line in proc.stdout.splitlines()
+                if "steps:" in line or "labels:" in line or "exit codes" in line
+            )
+        )
         if proc.returncode != 0:
             print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
             return 1
     from corobot.sim.rehearsal.placement import camera_placement
+
     a = camera_placement(out)
     e, al = a["error_m"], a["along_m"]
-    print(f"{a['observed']} images observed, {a['in_true_cell']} in the true 2 m cell "
-          f"({a['in_true_cell'] / max(1, a['observed']):.1%}); position error median {np.median(e):.2f} m, "
-          f"p90 {np.percentile(e, 90):.2f} m, max {e.max():.2f} m; along the heading median {np.median(al):+.2f} m")
+    print(
+        f"{a['observed']} images observed, {a['in_true_cell']} in the true 2 m cell "
+        f"({a['in_true_cell'] / max(1, a['observed']):.1%}); position error median {np.median(e):.2f} m, "
+        f"p90 {np.percentile(e, 90):.2f} m, max {e.max():.2f} m; along the heading median {np.median(al):+.2f} m"
+    )
     refused = [ln for ln in (out / "vehicle.out").read_text().splitlines() if "stopped at step" in ln]
     if refused:
         print(refused[-1].split("vehicle node ", 1)[-1][:240])

@@ -29,6 +29,7 @@ import sys
 import time
 
 from bench_study import StudyConfig, make_tasks, open_pool, run_beside, run_tasks  # StudyConfig of either tree
+
 from corobot.shared.cli_support import comma_list, positive_int
 
 
@@ -47,8 +48,17 @@ def compare(records: list[dict]) -> tuple[list[tuple], int]:
         d_rate, d_ce = a["reward_rate"] - b["reward_rate"], a["cross_entropy"] - b["cross_entropy"]
         if parted is not None or not same_queries or d_rate or d_ce:
             first = next((i for i, (p, q) in enumerate(zip(b["queries"], a["queries"])) if p != q), None)
-            why = None if first is None else (b["query_steps"][first], b["queries"][first], a["queries"][first],
-                                               b["query_utilities"][first], a["query_utilities"][first])
+            why = (
+                None
+                if first is None
+                else (
+                    b["query_steps"][first],
+                    b["queries"][first],
+                    a["queries"][first],
+                    b["query_utilities"][first],
+                    a["query_utilities"][first],
+                )
+            )
             diffs.append((k, parted, same_queries, d_rate, d_ce, why))
     return diffs, len(before)
 
@@ -59,12 +69,16 @@ def main() -> None:
     p.add_argument("--trials", type=positive_int, default=2, help="trials per map")
     p.add_argument("--experiments", type=comma_list(), default=("voronoi", "image"), help="experiments to run")
     p.add_argument("--workers", type=positive_int, default=min(2, os.cpu_count() or 1), help="worker processes")
-    p.add_argument("--before-rev", default=None, metavar="REV",
-                   help="compare against the code at this git revision (its defaults) instead of this "
-                        "code's 'before' switches")
+    p.add_argument(
+        "--before-rev",
+        default=None,
+        metavar="REV",
+        help="compare against the code at this git revision (its defaults) instead of this code's 'before' switches",
+    )
     args = p.parse_args()
-    study = dataclasses.replace(StudyConfig(), n_maps=args.maps, n_trials=args.trials,
-                                experiments=tuple(args.experiments))
+    study = dataclasses.replace(
+        StudyConfig(), n_maps=args.maps, n_trials=args.trials, experiments=tuple(args.experiments)
+    )
     study.validate()
     t0 = time.perf_counter()
     if args.before_rev is None:
@@ -74,27 +88,39 @@ def main() -> None:
         records = run_beside(study, "oracle", args.before_rev, args.workers)
     diffs, n = compare(records)
     against = f"the code at {args.before_rev}" if args.before_rev else "scikit-learn fit + reference planner"
-    print(f"\n{n} rollout pairs ({', '.join(study.experiments)}; {study.n_maps} maps x {study.n_trials} trials x "
-          f"{len(study.periods)} periods x {len(study.selectors)} selectors), after vs before = {against}, "
-          f"{time.perf_counter() - t0:.0f} s")
+    print(
+        f"\n{n} rollout pairs ({', '.join(study.experiments)}; {study.n_maps} maps x {study.n_trials} trials x "
+        f"{len(study.periods)} periods x {len(study.selectors)} selectors), after vs before = {against}, "
+        f"{time.perf_counter() - t0:.0f} s"
+    )
     parted = [d for d in diffs if d[1] is not None or not d[2]]
     print(f"identical (path, chosen images, reward rate, cross-entropy): {n - len(diffs)} of {n}")
     print(f"path or chosen images differ: {len(parted)}")
-    print(f"only the cross-entropy differs (last digits of the final reward map): "
-          f"{sum(1 for d in diffs if d[1] is None and d[2] and not d[3])}")
+    print(
+        f"only the cross-entropy differs (last digits of the final reward map): "
+        f"{sum(1 for d in diffs if d[1] is None and d[2] and not d[3])}"
+    )
     if diffs:
-        print(f"max |d reward rate| {max(abs(d[3]) for d in diffs):.3g}, "
-              f"max |d cross-entropy| {max(abs(d[4]) for d in diffs):.3g} nats; mean d reward rate over all "
-              f"{n} pairs {sum(d[3] for d in diffs) / n:+.2g} (after - before)")
+        print(
+            f"max |d reward rate| {max(abs(d[3]) for d in diffs):.3g}, "
+            f"max |d cross-entropy| {max(abs(d[4]) for d in diffs):.3g} nats; mean d reward rate over all "
+            f"{n} pairs {sum(d[3] for d in diffs) / n:+.2g} (after - before)"
+        )
     # the rollouts that parted first, all of them, with the first image chosen differently and the
     # utilities it was chosen by (before, after): near-equal utilities mean a tie decided by the last digits
-    for (e, m, t, period, s), step, same_q, d_rate, d_ce, why in sorted(diffs, key=lambda d: d[1] is None and d[2])[:40]:
+    for (e, m, t, period, s), step, same_q, d_rate, d_ce, why in sorted(diffs, key=lambda d: d[1] is None and d[2])[
+        :40
+    ]:
         where = f"path parts at step {step}" if step is not None else "same path"
-        line = (f"  {e} map {m} trial {t} period {period:g} {s}: {where}, "
-                f"{'same' if same_q else 'different'} images, d rate {d_rate:+.4f}, d cross-entropy {d_ce:+.2e}")
+        line = (
+            f"  {e} map {m} trial {t} period {period:g} {s}: {where}, "
+            f"{'same' if same_q else 'different'} images, d rate {d_rate:+.4f}, d cross-entropy {d_ce:+.2e}"
+        )
         if why is not None:
-            line += (f"; first different image at step {why[0]}: {why[1]} by utility {why[3]:.3g} before, "
-                     f"{why[2]} by {why[4]:.3g} after")
+            line += (
+                f"; first different image at step {why[0]}: {why[1]} by utility {why[3]:.3g} before, "
+                f"{why[2]} by {why[4]:.3g} after"
+            )
         print(line)
     sys.exit(1 if parted else 0)
 

@@ -37,12 +37,14 @@ def map_range(text: str) -> list[int]:
 
 def _unit(args):
     from corobot.sim.study.experiment import run_unit
+
     config, m, trial = args
     return run_unit((config, "voronoi", m, trial))
 
 
 def main(argv=None) -> int:
     from corobot.sim.study.experiment import StudyConfig
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--maps", type=map_range, default=map_range("0-3"), help="map indices, e.g. 0-3 or 10-15")
     p.add_argument("--trials", type=int, default=1, help="trials per map (trial indices 0..n-1)")
@@ -54,14 +56,25 @@ def main(argv=None) -> int:
     p.add_argument("--regions", type=int, default=100)
     p.add_argument("--smoothing-cells", type=float, default=1.0)
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--cache", type=Path, default=None,
-                   help="append each finished unit's records to this JSONL file and reuse what it holds "
-                        "(a rerun resumes; prints what is there so far if interrupted)")
+    p.add_argument(
+        "--cache",
+        type=Path,
+        default=None,
+        help="append each finished unit's records to this JSONL file and reuse what it holds "
+        "(a rerun resumes; prints what is there so far if interrupted)",
+    )
     a = p.parse_args(argv)
-    base = StudyConfig(experiments=("voronoi",), n_maps=max(a.maps) + 1, n_trials=a.trials,
-                       periods=tuple(float(x) for x in a.periods.split(",")),
-                       selectors=tuple(a.selectors.split(",")), camera=a.camera, interest=a.interest,
-                       n_regions=a.regions, smoothing_cells=a.smoothing_cells)
+    base = StudyConfig(
+        experiments=("voronoi",),
+        n_maps=max(a.maps) + 1,
+        n_trials=a.trials,
+        periods=tuple(float(x) for x in a.periods.split(",")),
+        selectors=tuple(a.selectors.split(",")),
+        camera=a.camera,
+        interest=a.interest,
+        n_regions=a.regions,
+        smoothing_cells=a.smoothing_cells,
+    )
     kappas = [float(k) for k in a.explore_sd.split(",")]
     configs = {"oracle": dataclasses.replace(base, observations=("oracle",))}
     for k in kappas:
@@ -80,8 +93,10 @@ def main(argv=None) -> int:
         done.add((name, m, t))
 
     def key(name, c):  # what a cached unit was made with (the name alone could hide a changed protocol)
-        return json.dumps([name, c.camera, c.interest, c.n_regions, c.smoothing_cells, list(c.periods),
-                           list(c.selectors)])
+        return json.dumps(
+            [name, c.camera, c.interest, c.n_regions, c.smoothing_cells, list(c.periods), list(c.selectors)]
+        )
+
     if a.cache is not None and a.cache.exists():
         for line in a.cache.read_text().splitlines():
             try:
@@ -107,23 +122,31 @@ def main(argv=None) -> int:
         print("interrupted: the table holds the units finished so far", file=sys.stderr)
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
-    print(f"maps {a.maps}, {a.trials} trial(s); {a.interest}, {a.regions} regions, mixing {a.smoothing_cells:g}; "
-          f"camera {a.camera}")
+    print(
+        f"maps {a.maps}, {a.trials} trial(s); {a.interest}, {a.regions} regions, mixing {a.smoothing_cells:g}; "
+        f"camera {a.camera}"
+    )
     print("| mode | selector | period | maps | mean reward/step | x oracle | per-map ratio mean ± sd |")
     print("|---|---|---:|---:|---:|---:|---:|")
     for period in base.periods:
         for s in base.selectors:
             for name in configs:
-                keys = [(m, t) for m in a.maps for t in range(a.trials)
-                        if (name, s, period, m, t) in rate and ("oracle", s, period, m, t) in rate]
+                keys = [
+                    (m, t)
+                    for m in a.maps
+                    for t in range(a.trials)
+                    if (name, s, period, m, t) in rate and ("oracle", s, period, m, t) in rate
+                ]
                 if not keys:
                     continue
                 orc = np.array([rate[("oracle", s, period, m, t)] for m, t in keys])
                 v = np.array([rate[(name, s, period, m, t)] for m, t in keys])
                 ratio = v / np.maximum(orc, 1e-9)
                 sd = ratio.std(ddof=1) if len(ratio) > 1 else 0.0
-                print(f"| {name} | {s} | {period:g} | {len(keys)} | {v.mean():.3f} | {v.mean() / orc.mean():.2f} | "
-                      f"{ratio.mean():.2f} ± {sd:.2f} |")
+                print(
+                    f"| {name} | {s} | {period:g} | {len(keys)} | {v.mean():.3f} | {v.mean() / orc.mean():.2f} | "
+                    f"{ratio.mean():.2f} ± {sd:.2f} |"
+                )
     print(f"({time.monotonic() - t0:.0f} s wall for the units not in the cache)")
     return 0
 

@@ -24,11 +24,21 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tests.harness.faults import Settings, matrix, run_row  # noqa: E402
 
-COLUMNS = [("row", "row", 30), ("complete", "mission_complete", 8), ("steps", "steps", 5),
-           ("sent", "labels_sent", 4), ("applied", "labels_applied", 7), ("lost", "labels_lost", 4),
-           ("twice", "applied_twice", 5), ("in flight", "labels_in_flight", 9), ("injected", "injected", 8),
-           ("refused", "refused", 7), ("false HOLDs", "false_holds", 11), ("wall s", "wall_s", 6),
-           ("ok", "ok", 3)]
+COLUMNS = [
+    ("row", "row", 30),
+    ("complete", "mission_complete", 8),
+    ("steps", "steps", 5),
+    ("sent", "labels_sent", 4),
+    ("applied", "labels_applied", 7),
+    ("lost", "labels_lost", 4),
+    ("twice", "applied_twice", 5),
+    ("in flight", "labels_in_flight", 9),
+    ("injected", "injected", 8),
+    ("refused", "refused", 7),
+    ("false HOLDs", "false_holds", 11),
+    ("wall s", "wall_s", 6),
+    ("ok", "ok", 3),
+]
 
 
 def cell(row: dict, key: str) -> str:
@@ -65,8 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         if unknown:
             p.error(f"unknown rows {sorted(unknown)}; known: {', '.join(r.name for r in rows)}")
         rows = [r for r in rows if r.name in wanted]
-    settings = Settings(steps=args.steps, preset=args.preset, time_scale=args.time_scale,
-                        observation=args.observation)
+    settings = Settings(steps=args.steps, preset=args.preset, time_scale=args.time_scale, observation=args.observation)
     base = args.keep or Path(tempfile.mkdtemp(prefix="fault-matrix-"))
     results = []
     t0 = time.monotonic()
@@ -77,14 +86,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[{i}/{len(rows)}] {row.name} ...", flush=True)
         r = run_row(row, settings, out)
         results.append(r)
-        print(f"[{i}/{len(rows)}] {row.name}: {'ok' if r['ok'] else 'FAILED'} in {r['wall_s']:.0f} s "
-              f"(steps {r['steps']}, labels {r['labels_sent']} sent / {r['labels_applied']} applied / "
-              f"{r['labels_lost']} lost / {r['applied_twice']} twice, injected {r['injected']}, refused "
-              f"{r['refused']}, false HOLDs {r['false_holds']})"
-              + ("" if r["ok"] else f": {'; '.join(r['problems'])}"), flush=True)
+        print(
+            f"[{i}/{len(rows)}] {row.name}: {'ok' if r['ok'] else 'FAILED'} in {r['wall_s']:.0f} s "
+            f"(steps {r['steps']}, labels {r['labels_sent']} sent / {r['labels_applied']} applied / "
+            f"{r['labels_lost']} lost / {r['applied_twice']} twice, injected {r['injected']}, refused "
+            f"{r['refused']}, false HOLDs {r['false_holds']})" + ("" if r["ok"] else f": {'; '.join(r['problems'])}"),
+            flush=True,
+        )
     print()
-    print(f"fault matrix: {args.steps} steps, preset {args.preset}, x{args.time_scale:g}, "
-          f"observation {args.observation}, operator oracle; {time.monotonic() - t0:.0f} s; folders in {base}")
+    print(
+        f"fault matrix: {args.steps} steps, preset {args.preset}, x{args.time_scale:g}, "
+        f"observation {args.observation}, operator oracle; {time.monotonic() - t0:.0f} s; folders in {base}"
+    )
     print(table(results))
     if args.json:
         args.json.write_text(json.dumps(results, indent=2, default=str) + "\n")

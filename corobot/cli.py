@@ -28,18 +28,36 @@ import sys
 
 # command -> (module, one-line help). Imported lazily so --help is instant.
 COMMANDS = {
-    "rehearse": ("corobot.sim.rehearsal.rehearse", "run sim, vehicle, link relay and topside as separate processes over Zenoh"),
+    "rehearse": (
+        "corobot.sim.rehearsal.rehearse",
+        "run sim, vehicle, link relay and topside as separate processes over Zenoh",
+    ),
     "experiment": ("corobot.sim.study.experiment_cli", "run (or resume) the paper's study in one process and plot it"),
     "plot": ("corobot.sim.study.plot_cli", "regenerate a study's figures and summary from its saved results"),
-    "calibrate": ("corobot.sim.study.calibrate", "find the world regime that reproduces the paper's gains over the lawnmower"),
+    "calibrate": (
+        "corobot.sim.study.calibrate",
+        "find the world regime that reproduces the paper's gains over the lawnmower",
+    ),
     "vehicle": ("corobot.vehicle.cli", "the onboard mission executive as a long-running node"),
     "topside": ("corobot.topside.cli", "the operator station: shows label requests to an operator, sends labels back"),
     "command": ("corobot.topside.command_cli", "send an operator command (start, pause, resume, abort, set-selector)"),
-    "link": ("corobot.link.cli", "carry each side's messages across the link: a shaped relay, or one side next to its modem"),
-    "modem-water": ("corobot.sim.modems.water", "two emulated modems on serial ptys joined by a channel preset (split-link rehearsal)"),
-    "camera": ("corobot.vehicle.camera.cli", "a real camera (V4L2, RTP stream, stills folder) answering the vehicle's image query"),
+    "link": (
+        "corobot.link.cli",
+        "carry each side's messages across the link: a shaped relay, or one side next to its modem",
+    ),
+    "modem-water": (
+        "corobot.sim.modems.water",
+        "two emulated modems on serial ptys joined by a channel preset (split-link rehearsal)",
+    ),
+    "camera": (
+        "corobot.vehicle.camera.cli",
+        "a real camera (V4L2, RTP stream, stills folder) answering the vehicle's image query",
+    ),
     "sim": ("corobot.sim.autopilot.cli", "the kinematic vehicle simulator as a MAVLink 2 autopilot, with its camera"),
-    "replay": ("corobot.topside.replay", "play a mission's record back to Foxglove and/or a topside network, at any speed"),
+    "replay": (
+        "corobot.topside.replay",
+        "play a mission's record back to Foxglove and/or a topside network, at any speed",
+    ),
     "keygen": ("corobot.keygen", "write a new mission key file (authenticates every message over the link)"),
 }
 
@@ -62,6 +80,7 @@ class _VersionAction(argparse.Action):
 
     def __call__(self, parser, namespace, values, option_string=None):
         from corobot.provenance import version_line
+
         print(version_line())
         parser.exit()
 
@@ -69,10 +88,13 @@ class _VersionAction(argparse.Action):
 def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
     """The parser; only the chosen command's module is imported (so --help stays instant)."""
     parser = argparse.ArgumentParser(
-        prog="corobot",
-        description="Co-robotic exploration with active reward learning over bandwidth-limited links.")
-    parser.add_argument("--version", action=_VersionAction,
-                        help="print corobot's version and revision and the numeric libraries' versions, then exit")
+        prog="corobot", description="Co-robotic exploration with active reward learning over bandwidth-limited links."
+    )
+    parser.add_argument(
+        "--version",
+        action=_VersionAction,
+        help="print corobot's version and revision and the numeric libraries' versions, then exit",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     chosen = next((a for a in argv if not a.startswith("-")), None)
     modules = {}
@@ -81,8 +103,12 @@ def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
             sub.add_parser(name, help=help_text)
             continue
         module = importlib.import_module(module_name)
-        p = sub.add_parser(name, help=help_text, description=(module.__doc__ or help_text).strip().split("\n\n")[0],
-                           formatter_class=HelpFormatter)
+        p = sub.add_parser(
+            name,
+            help=help_text,
+            description=(module.__doc__ or help_text).strip().split("\n\n")[0],
+            formatter_class=HelpFormatter,
+        )
         module.add_arguments(p)
         modules[name] = module
         parser.set_defaults(_command_parser=p)  # so an unknown flag is reported by the command's own parser
@@ -92,6 +118,7 @@ def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
 def main(argv: list[str] | None = None) -> int:
     from corobot.shared.errors import CorobotError
     from corobot.shared.lifecycle import Stopped
+
     argv = sys.argv[1:] if argv is None else list(argv)
     parser, modules = build_parser(argv)
     args, extra = parser.parse_known_args(argv)
@@ -101,11 +128,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     from corobot.shared.lifecycle import early_signal
+
     if early_signal():  # a Ctrl-C / SIGTERM during the imports that a library swallowed
         print(f"corobot {args.command}: {'terminated' if early_signal() == 15 else 'interrupted'}", file=sys.stderr)
         return 143 if early_signal() == 15 else 130
     try:
         from threadpoolctl import threadpool_limits
+
         # Our matrices are tiny; multi-threaded BLAS on them is up to 100x slower (thread hand-off).
         threadpool_limits(1)
         return int(modules[args.command].run(args) or 0)
@@ -120,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt as exc:
         from corobot.shared.lifecycle import Terminated
+
         if isinstance(exc, Terminated):
             print(f"corobot {args.command}: terminated", file=sys.stderr)
             return 143
@@ -130,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
 def entry() -> None:
     """The ``corobot`` script: :func:`main`, then a fast, quiet exit (see the module docstring)."""
     from corobot.shared.lifecycle import Terminated, install_early_handlers
+
     install_early_handlers()  # the commands' stop_on_signals replace them while they run
     command = next((a for a in sys.argv[1:] if not a.startswith("-")), "")
     name = f"corobot {command}".strip()
@@ -170,6 +201,7 @@ def fast_exit(rc: int) -> None:
     # Zenoh's callback threads ("pyo3-closure") can outlive a closed session by a second or more; what they
     # run only hands payloads to inboxes nobody reads any more. Any other thread still working is waited for.
     import time
+
     deadline = time.monotonic() + 2.0
     for t in threading.enumerate():
         if t is not threading.main_thread() and not t.daemon and "pyo3" not in t.name:
@@ -182,6 +214,7 @@ def fast_exit(rc: int) -> None:
 def signal_ignore_during_exit() -> None:
     """A second Ctrl-C while exiting must not interrupt the flush with a traceback."""
     import signal
+
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
             signal.signal(sig, signal.SIG_IGN)

@@ -19,8 +19,9 @@ from corobot.shared.keyfile import describe, write_key_file
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("path", metavar="PATH", help="key file to create (refused if it exists, unless --force)")
-    parser.add_argument("--force", action="store_true",
-                        help="replace an existing key file (every process then needs the new one)")
+    parser.add_argument(
+        "--force", action="store_true", help="replace an existing key file (every process then needs the new one)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -42,11 +42,15 @@ BRIEF = "Coral patches and anything man-made (debris, moorings); not bare sand o
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default=str(ROOT / "docs" / "img"), help="folder for the PNGs (default docs/img)")
-    parser.add_argument("--chromium", default=os.environ.get("COROBOT_CHROMIUM", "/usr/bin/chromium"),
-                        help="the Chromium binary (default /usr/bin/chromium or $COROBOT_CHROMIUM)")
+    parser.add_argument(
+        "--chromium",
+        default=os.environ.get("COROBOT_CHROMIUM", "/usr/bin/chromium"),
+        help="the Chromium binary (default /usr/bin/chromium or $COROBOT_CHROMIUM)",
+    )
     parser.add_argument("--labels", type=int, default=4, help="images the bot answers before it leaves one waiting")
-    parser.add_argument("--wait-s", type=float, default=12.0,
-                        help="wall seconds the unanswered image waits before the screenshots")
+    parser.add_argument(
+        "--wait-s", type=float, default=12.0, help="wall seconds the unanswered image waits before the screenshots"
+    )
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -80,8 +84,9 @@ def main(argv: list[str] | None = None) -> int:
             if time.monotonic() - waiting_since[0] < args.wait_s:
                 return False
             for name, page in pages.items():
-                page.wait_for_function("() => [...document.images].every(i => !i.src || (i.complete && "
-                                       "i.naturalWidth))")
+                page.wait_for_function(
+                    "() => [...document.images].every(i => !i.src || (i.complete && i.naturalWidth))"
+                )
                 page.evaluate("window.scrollTo(0, 0)")
                 path = out / f"console-{name}.png"
                 page.screenshot(path=str(path))  # the first screen: what a person sees without scrolling
@@ -94,9 +99,16 @@ def main(argv: list[str] | None = None) -> int:
             desk.keyboard.press("Escape")
             return True
 
-        outcome = browser_bot.run(mission, ["--brief", BRIEF], chromium=args.chromium, think_s=3.0, answer=truth,
-                                  viewports={"desktop": browser_bot.DESKTOP, "phone": browser_bot.PHONE},
-                                  on_tick=on_tick, timeout_s=900)
+        outcome = browser_bot.run(
+            mission,
+            ["--brief", BRIEF],
+            chromium=args.chromium,
+            think_s=3.0,
+            answer=truth,
+            viewports={"desktop": browser_bot.DESKTOP, "phone": browser_bot.PHONE},
+            on_tick=on_tick,
+            timeout_s=900,
+        )
         if not shots:
             print("no screenshots: the rehearsal ended first\n" + "\n".join(outcome.output), file=sys.stderr)
             return 1

@@ -92,16 +92,18 @@ class ChannelConfig:
             raise ConfigError("frame_bytes", f"must be an integer, got {self.frame_bytes!r}")
         positive("frame_bytes", self.frame_bytes)
         if (self.latency_s is None) == (self.range_m is None):
-            raise ConfigError("latency_s", "give exactly one of latency_s and range_m "
-                              f"(got latency_s={self.latency_s!r}, range_m={self.range_m!r})")
+            raise ConfigError(
+                "latency_s",
+                "give exactly one of latency_s and range_m "
+                f"(got latency_s={self.latency_s!r}, range_m={self.range_m!r})",
+            )
         if self.latency_s is not None:
             non_negative("latency_s", self.latency_s)
         if self.range_m is not None:
             non_negative("range_m", self.range_m)
         positive("sound_speed_m_per_s", self.sound_speed_m_per_s)
         if isinstance(self.frames_per_transmission, bool) or not isinstance(self.frames_per_transmission, int):
-            raise ConfigError("frames_per_transmission",
-                              f"must be an integer, got {self.frames_per_transmission!r}")
+            raise ConfigError("frames_per_transmission", f"must be an integer, got {self.frames_per_transmission!r}")
         positive("frames_per_transmission", self.frames_per_transmission)
         non_negative("overhead_s_per_transmission", self.overhead_s_per_transmission)
         probability("loss_probability", self.loss_probability)
@@ -139,8 +141,7 @@ class ChannelConfig:
 
     def full_transmission_s(self) -> float:
         """Start of a full transmission to delivery of its last frame, seconds."""
-        return (self.overhead_s_per_transmission + self.airtime_s(self.packet_bytes)
-                + self.one_way_latency_s)
+        return self.overhead_s_per_transmission + self.airtime_s(self.packet_bytes) + self.one_way_latency_s
 
 
 @dataclass(slots=True)
@@ -154,7 +155,7 @@ class ChannelStats:
     bytes_delivered: int = 0
     frames_lost_random: int = 0
     frames_lost_blackout: int = 0
-    airtime_s: float = 0.0   # transmitter keyed: overhead + payload bits, summed over transmissions
+    airtime_s: float = 0.0  # transmitter keyed: overhead + payload bits, summed over transmissions
     occupied_s: float = 0.0  # start of each transmission to arrival of its last bit, summed
 
 
@@ -329,15 +330,15 @@ class Link:
 
     def __init__(self, up: ChannelConfig, down: ChannelConfig) -> None:
         if up.half_duplex != down.half_duplex:
-            raise ConfigError("half_duplex", f"both directions must agree (up={up.half_duplex}, "
-                              f"down={down.half_duplex})")
+            raise ConfigError(
+                "half_duplex", f"both directions must agree (up={up.half_duplex}, down={down.half_duplex})"
+            )
         self.medium = DuplexMedium() if up.half_duplex else None
         self.up = Channel(up, medium=self.medium)
         self.down = Channel(down, medium=self.medium)
 
     def next_deadline(self) -> float | None:
-        return min((t for t in (self.up.next_deadline(), self.down.next_deadline()) if t is not None),
-                   default=None)
+        return min((t for t in (self.up.next_deadline(), self.down.next_deadline()) if t is not None), default=None)
 
 
 def with_seed(config: ChannelConfig, seed: int) -> ChannelConfig:

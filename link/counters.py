@@ -64,14 +64,22 @@ class DirectionCounts:
     lag: Lag = field(default_factory=Lag)
 
     def offered_dict(self) -> dict[str, Any]:
-        return {"messages": sum(self.offered_messages.values()), "bytes": sum(self.offered_bytes.values()),
-                "by_class": {c: {"messages": n, "bytes": self.offered_bytes[c]}
-                             for c, n in sorted(self.offered_messages.items())}}
+        return {
+            "messages": sum(self.offered_messages.values()),
+            "bytes": sum(self.offered_bytes.values()),
+            "by_class": {
+                c: {"messages": n, "bytes": self.offered_bytes[c]} for c, n in sorted(self.offered_messages.items())
+            },
+        }
 
     def delivered_dict(self) -> dict[str, Any]:
-        return {"messages": sum(self.delivered_messages.values()), "bytes": sum(self.delivered_bytes.values()),
-                "by_class": {c: {"messages": n, "bytes": self.delivered_bytes[c]}
-                             for c, n in sorted(self.delivered_messages.items())}}
+        return {
+            "messages": sum(self.delivered_messages.values()),
+            "bytes": sum(self.delivered_bytes.values()),
+            "by_class": {
+                c: {"messages": n, "bytes": self.delivered_bytes[c]} for c, n in sorted(self.delivered_messages.items())
+            },
+        }
 
     def expired_dict(self) -> dict[str, dict[str, int]]:
         return {c: dict(sorted(v.items())) for c, v in sorted(self.expired.items())}
@@ -86,10 +94,31 @@ def ratio(part: float, whole: float) -> float:
 
 
 #: Keys whose values are a state now (or a setting), not a count: a restart's value replaces the old one.
-NOT_ADDITIVE = frozenset({"mission_id", "preset", "time_s", "elapsed_s", "final", "half_duplex",
-                          "medium_utilisation", "utilisation", "bitrate_bps", "queue_depth", "queued", "acks_owed",
-                          "from", "to", "delivery_lag_s", "time_scale", "restarts", "side", "mode", "driver",
-                          "next_wire_id"})
+NOT_ADDITIVE = frozenset(
+    {
+        "mission_id",
+        "preset",
+        "time_s",
+        "elapsed_s",
+        "final",
+        "half_duplex",
+        "medium_utilisation",
+        "utilisation",
+        "bitrate_bps",
+        "queue_depth",
+        "queued",
+        "acks_owed",
+        "from",
+        "to",
+        "delivery_lag_s",
+        "time_scale",
+        "restarts",
+        "side",
+        "mode",
+        "driver",
+        "next_wire_id",
+    }
+)
 
 
 def is_number(v: Any) -> bool:
@@ -127,8 +156,11 @@ def merge_stats(base: Mapping[str, Any], current: Mapping[str, Any]) -> dict[str
         c = d.get("delivery_lag_s") or {}
         n_b, n_c = int(b.get("n", 0)), int(c.get("n", 0))
         total = b.get("mean", 0.0) * n_b + c.get("mean", 0.0) * n_c
-        d["delivery_lag_s"] = {"n": n_b + n_c, "mean": total / (n_b + n_c) if n_b + n_c else 0.0,
-                               "max": max(b.get("max", 0.0), c.get("max", 0.0))}
+        d["delivery_lag_s"] = {
+            "n": n_b + n_c,
+            "mean": total / (n_b + n_c) if n_b + n_c else 0.0,
+            "max": max(b.get("max", 0.0), c.get("max", 0.0)),
+        }
         if "airtime_s" in d:
             d["utilisation"] = ratio(d.get("airtime_s", 0.0), elapsed)
     if current.get("medium_utilisation") is not None:  # busy time before the restart + since, over the mission
@@ -137,11 +169,16 @@ def merge_stats(base: Mapping[str, Any], current: Mapping[str, Any]) -> dict[str
     return out
 
 
-def with_extra(stats: dict[str, Any], base: Mapping[str, Any] | None,
-               extra: Mapping[str, Any] | None) -> dict[str, Any]:
+def with_extra(
+    stats: dict[str, Any], base: Mapping[str, Any] | None, extra: Mapping[str, Any] | None
+) -> dict[str, Any]:
     """``stats`` plus a shell's own counters ``extra``, each added to its value in ``base`` (the previous runs')."""
     if extra:
         base = base or {}
-        stats.update({k: (v + base[k] if k not in NOT_ADDITIVE and is_number(v) and is_number(base.get(k))
-                          else v) for k, v in extra.items()})
+        stats.update(
+            {
+                k: (v + base[k] if k not in NOT_ADDITIVE and is_number(v) and is_number(base.get(k)) else v)
+                for k, v in extra.items()
+            }
+        )
     return stats

@@ -82,10 +82,10 @@ from corobot.shared.errors import ConfigError
 class Reason(enum.Enum):
     """Why nothing can be sent now."""
 
-    EMPTY = "empty"                        # no message queued, no ack owed
+    EMPTY = "empty"  # no message queued, no ack owed
     ALL_AWAITING_ACK = "all_awaiting_ack"  # every queued message is waiting for its ack
-    PACED = "paced"                        # what is queued is paced (link_share) until ``until_s``
-    BLACKOUT = "blackout"                  # decided by the caller/channel, never by Endpoint
+    PACED = "paced"  # what is queued is paced (link_share) until ``until_s``
+    BLACKOUT = "blackout"  # decided by the caller/channel, never by Endpoint
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,9 +142,9 @@ class EndpointStats:
     """Counters for telemetry. Bytes are frame bytes (headers included) unless named payload."""
 
     messages_pushed: int = 0
-    messages_sent: int = 0          # unreliable messages fully handed out
+    messages_sent: int = 0  # unreliable messages fully handed out
     messages_acked: int = 0
-    messages_delivered: int = 0     # at this endpoint as receiver
+    messages_delivered: int = 0  # at this endpoint as receiver
     transmissions: int = 0
     frames_sent: int = 0
     bytes_sent: int = 0
@@ -152,15 +152,15 @@ class EndpointStats:
     frames_received: int = 0
     bytes_received: int = 0
     payload_bytes_delivered: int = 0
-    retransmissions: int = 0        # whole-message resends after a retry timeout
-    acks_sent: int = 0              # ack ids sent
-    acks_received: int = 0          # ack ids matching a queued message
-    acks_unmatched: int = 0         # ack ids for nothing we hold (late/duplicate acks)
+    retransmissions: int = 0  # whole-message resends after a retry timeout
+    acks_sent: int = 0  # ack ids sent
+    acks_received: int = 0  # ack ids matching a queued message
+    acks_unmatched: int = 0  # ack ids for nothing we hold (late/duplicate acks)
     overflow_drops: int = 0
     expired_ttl: int = 0
     expired_retries: int = 0
-    duplicates: int = 0             # records of already-delivered messages
-    malformed: int = 0              # frames or records that could not be used
+    duplicates: int = 0  # records of already-delivered messages
+    malformed: int = 0  # frames or records that could not be used
     reassembly_timeouts: int = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -173,22 +173,34 @@ class EndpointStats:
 class Endpoint:
     """One side of the link protocol. See the module docstring."""
 
-    def __init__(self, queues: Mapping[str, QueueConfig], *, frame_bytes: int,
-                 frames_per_transmission: int, node_id: int,
-                 default_retry_timeout_s: float | None = None,
-                 reassembly_timeout_s: float = 600.0,
-                 dedup_memory_s: float = 3600.0, dedup_capacity: int = 4096,
-                 max_payload_bytes: int = 65535, first_wire_id: int = 0,
-                 transmission_s: float | None = None) -> None:
+    def __init__(
+        self,
+        queues: Mapping[str, QueueConfig],
+        *,
+        frame_bytes: int,
+        frames_per_transmission: int,
+        node_id: int,
+        default_retry_timeout_s: float | None = None,
+        reassembly_timeout_s: float = 600.0,
+        dedup_memory_s: float = 3600.0,
+        dedup_capacity: int = 4096,
+        max_payload_bytes: int = 65535,
+        first_wire_id: int = 0,
+        transmission_s: float | None = None,
+    ) -> None:
         if not queues:
             raise ConfigError("queues", "need at least one message class")
         if len(queues) > wire.MAX_CLASSES:
             raise ConfigError("queues", f"at most {wire.MAX_CLASSES} message classes, got {len(queues)}")
         if isinstance(frame_bytes, bool) or not isinstance(frame_bytes, int) or frame_bytes < 8:
-            raise ConfigError("frame_bytes", f"must be an integer >= 8 (room for a header and data), "
-                              f"got {frame_bytes!r}")
-        if (isinstance(frames_per_transmission, bool) or not isinstance(frames_per_transmission, int)
-                or frames_per_transmission < 1):
+            raise ConfigError(
+                "frame_bytes", f"must be an integer >= 8 (room for a header and data), got {frame_bytes!r}"
+            )
+        if (
+            isinstance(frames_per_transmission, bool)
+            or not isinstance(frames_per_transmission, int)
+            or frames_per_transmission < 1
+        ):
             raise ConfigError("frames_per_transmission", f"must be an integer >= 1, got {frames_per_transmission!r}")
         if isinstance(node_id, bool) or not isinstance(node_id, int) or not 0 <= node_id <= wire.MAX_NODE_ID:
             raise ConfigError("node_id", f"must be an integer 0..{wire.MAX_NODE_ID}, got {node_id!r}")
@@ -227,8 +239,8 @@ class Endpoint:
         self._assemblies: dict[tuple[int, int], wire.Reassembly] = {}
         self._delivered: OrderedDict[tuple[int, int], float] = OrderedDict()
         self._events: list[Event] = []
-        self._timer_hint = math.inf    # lower bound on the next TTL/retry time
-        self._timers_dirty = False     # messages removed since the hint was exact
+        self._timer_hint = math.inf  # lower bound on the next TTL/retry time
+        self._timers_dirty = False  # messages removed since the hint was exact
         self.stats = EndpointStats()
 
     # -- introspection --------------------------------------------------------
@@ -277,7 +289,10 @@ class Endpoint:
                 break  # the one left is partly sent: it is finished first (link.queues), then the new one goes
             self._remove(queue, victim, "overflow", now)
         msg = Outgoing(
-            msg_id=self._next_msg_id, wire_id=self._alloc_wire_id(), payload=payload, pushed_at=now,
+            msg_id=self._next_msg_id,
+            wire_id=self._alloc_wire_id(),
+            payload=payload,
+            pushed_at=now,
             expires_at=now + cfg.ttl_s if cfg.ttl_s is not None else math.inf,
             fragmented=wire.data_record_size(len(payload), to_end=True) > self.frame_bytes - wire.FRAME_OVERHEAD_BYTES,
         )
@@ -373,8 +388,9 @@ class Endpoint:
         if not rec.last:
             return
         if queue.config.link_share is not None and self.transmission_s is not None:
-            per_tx = self.frames_per_transmission * (self.frame_bytes - wire.FRAME_OVERHEAD_BYTES
-                                                     - wire.DATA_HEADER_BYTES)
+            per_tx = self.frames_per_transmission * (
+                self.frame_bytes - wire.FRAME_OVERHEAD_BYTES - wire.DATA_HEADER_BYTES
+            )
             n_tx = max(1, math.ceil(len(msg.payload) / per_tx))
             queue.paced_until = now + n_tx * self.transmission_s / queue.config.link_share
         msg.attempts += 1
@@ -565,4 +581,3 @@ class Endpoint:
         else:
             self.stats.overflow_drops += 1
         self._events.append(Expired(msg.msg_id, queue.name, reason, at_s))
-

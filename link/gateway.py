@@ -50,8 +50,10 @@ def side_queues(queues: Any = None, stats_period_s: float | None = None) -> Any:
     """The message-class queues a link side runs (default :data:`link.presets.DEFAULT_QUEUES`), checked to
     hold a class for every topic kind, with ``stats_period_s`` checked too; ConfigError naming the field."""
     import math
+
     if queues is None:
         from corobot.link.presets import DEFAULT_QUEUES
+
         queues = DEFAULT_QUEUES
     missing = sorted(c for c in CLASS_OF_KIND.values() if c not in queues)
     if missing:
@@ -60,9 +62,9 @@ def side_queues(queues: Any = None, stats_period_s: float | None = None) -> Any:
         raise ConfigError("stats_period_s", f"must be > 0 (or None), got {stats_period_s!r}")
     return queues
 
+
 #: Reasons an offered payload is rejected (stats keys).
-REJECT_REASONS = ("bad_key", "wrong_side", "wrong_mission", "undecodable", "not_cross_link",
-                  "wrong_kind", "too_large")
+REJECT_REASONS = ("bad_key", "wrong_side", "wrong_mission", "undecodable", "not_cross_link", "wrong_kind", "too_large")
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,10 +79,10 @@ class Admitted:
 class Accepted:
     """An offered message was queued for the link."""
 
-    side: str          # sending side
+    side: str  # sending side
     kind: str
-    msg_id: int        # the sender endpoint's message id
-    n_bytes: int       # canonical encoded bytes queued
+    msg_id: int  # the sender endpoint's message id
+    n_bytes: int  # canonical encoded bytes queued
     at_s: float
 
 
@@ -90,8 +92,8 @@ class Rejected:
 
     side: str
     key: str
-    reason: str        # one of REJECT_REASONS
-    detail: str        # a sentence a person can act on
+    reason: str  # one of REJECT_REASONS
+    detail: str  # a sentence a person can act on
     at_s: float
 
     def __bool__(self) -> bool:
@@ -106,16 +108,16 @@ class Delivery:
     key: str
     kind: str
     payload: bytes
-    delivered_at_s: float   # time of arrival of its last bit (model or modem)
+    delivered_at_s: float  # time of arrival of its last bit (model or modem)
 
 
 @dataclass(frozen=True, slots=True)
 class Expiry:
     """A message left ``side``'s queue undelivered."""
 
-    side: str       # sending side
+    side: str  # sending side
     kind: str
-    reason: str     # "ttl", "retries" or "overflow"
+    reason: str  # "ttl", "retries" or "overflow"
     at_s: float
 
 
@@ -144,11 +146,16 @@ class Gate:
         except ValueError as exc:
             return self.reject(key, "bad_key", str(exc), now)
         if parsed.mission_id != self.mission_id:
-            return self.reject(key, "wrong_mission", f"key is for mission {parsed.mission_id!r}, the link "
-                                                     f"serves {self.mission_id!r}", now)
+            return self.reject(
+                key,
+                "wrong_mission",
+                f"key is for mission {parsed.mission_id!r}, the link serves {self.mission_id!r}",
+                now,
+            )
         if parsed.side != self.side:
-            return self.reject(key, "wrong_side", f"{key!r} heard on the {self.side} network, where nobody "
-                                                  f"should publish it", now)
+            return self.reject(
+                key, "wrong_side", f"{key!r} heard on the {self.side} network, where nobody should publish it", now
+            )
         sealed = auth.is_sealed(payload)
         try:
             msg = codec.decode(auth.peel(payload) if sealed else payload)
@@ -159,11 +166,16 @@ class Gate:
         except TypeError:
             return self.reject(key, "not_cross_link", f"{type(msg).__name__} never crosses the link", now)
         if kind != parsed.kind:
-            return self.reject(key, "wrong_kind", f"{type(msg).__name__} (kind {kind.value!r}) published on a "
-                                                  f"{parsed.kind!s} key", now)
+            return self.reject(
+                key, "wrong_kind", f"{type(msg).__name__} (kind {kind.value!r}) published on a {parsed.kind!s} key", now
+            )
         if msg.mission_id != self.mission_id:
-            return self.reject(key, "wrong_mission", f"message mission_id {msg.mission_id!r} on a key of "
-                                                     f"mission {self.mission_id!r}", now)
+            return self.reject(
+                key,
+                "wrong_mission",
+                f"message mission_id {msg.mission_id!r} on a key of mission {self.mission_id!r}",
+                now,
+            )
         # A sealed message passes unchanged: re-encoding would break its tag (an honest sender's bytes are canonical).
         data = auth.as_bytes(payload) if sealed else codec.encode(msg)
         return Admitted(CLASS_OF_KIND[kind], data)

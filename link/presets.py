@@ -59,35 +59,66 @@ DEFAULT_ACOUSTIC_RANGE_M = 1000.0
 class Preset:
     name: str
     description: str
-    up: ChannelConfig    # vehicle -> topside
+    up: ChannelConfig  # vehicle -> topside
     down: ChannelConfig  # topside -> vehicle
 
 
 def _acoustic(bitrate_bps: float, frame_bytes: int, frames: int, overhead_s: float) -> ChannelConfig:
-    return ChannelConfig(bitrate_bps=bitrate_bps, frame_bytes=frame_bytes, frames_per_transmission=frames,
-                         overhead_s_per_transmission=overhead_s, range_m=DEFAULT_ACOUSTIC_RANGE_M,
-                         half_duplex=True)
+    return ChannelConfig(
+        bitrate_bps=bitrate_bps,
+        frame_bytes=frame_bytes,
+        frames_per_transmission=frames,
+        overhead_s_per_transmission=overhead_s,
+        range_m=DEFAULT_ACOUSTIC_RANGE_M,
+        half_duplex=True,
+    )
 
 
 PRESETS: dict[str, Preset] = {
     p.name: p
     for p in (
-        Preset("whoi-fsk0", "WHOI Micro-Modem FSK rate 0: 80 bps, 1 x 32 B frames",
-               _acoustic(80.0, 32, 1, 3.0), _acoustic(80.0, 32, 1, 3.0)),
-        Preset("whoi-psk5", "WHOI Micro-Modem PSK rate 5: ~5000 bps, 8 x 256 B frames",
-               _acoustic(5000.0, 256, 8, 3.0), _acoustic(5000.0, 256, 8, 3.0)),
-        Preset("nanomodem", "Nanomodem v3: 640 bps, 64 B messages",
-               _acoustic(640.0, 64, 1, 0.3), _acoustic(640.0, 64, 1, 0.3)),
-        Preset("iridium-sbd", "Iridium SBD (9602/9603): 340 B MO up, 270 B MT down, 2400 bps, tens of s",
-               ChannelConfig(bitrate_bps=2400.0, frame_bytes=340, frames_per_transmission=1,
-                             overhead_s_per_transmission=8.0, latency_s=6.0),
-               ChannelConfig(bitrate_bps=2400.0, frame_bytes=270, frames_per_transmission=1,
-                             overhead_s_per_transmission=8.0, latency_s=10.0)),
-        Preset("lan", "Unshaped LAN: 100 Mbit/s, 1 ms, 8 KiB frames",
-               ChannelConfig(bitrate_bps=100e6, frame_bytes=8192, frames_per_transmission=16,
-                             latency_s=0.001),
-               ChannelConfig(bitrate_bps=100e6, frame_bytes=8192, frames_per_transmission=16,
-                             latency_s=0.001)),
+        Preset(
+            "whoi-fsk0",
+            "WHOI Micro-Modem FSK rate 0: 80 bps, 1 x 32 B frames",
+            _acoustic(80.0, 32, 1, 3.0),
+            _acoustic(80.0, 32, 1, 3.0),
+        ),
+        Preset(
+            "whoi-psk5",
+            "WHOI Micro-Modem PSK rate 5: ~5000 bps, 8 x 256 B frames",
+            _acoustic(5000.0, 256, 8, 3.0),
+            _acoustic(5000.0, 256, 8, 3.0),
+        ),
+        Preset(
+            "nanomodem",
+            "Nanomodem v3: 640 bps, 64 B messages",
+            _acoustic(640.0, 64, 1, 0.3),
+            _acoustic(640.0, 64, 1, 0.3),
+        ),
+        Preset(
+            "iridium-sbd",
+            "Iridium SBD (9602/9603): 340 B MO up, 270 B MT down, 2400 bps, tens of s",
+            ChannelConfig(
+                bitrate_bps=2400.0,
+                frame_bytes=340,
+                frames_per_transmission=1,
+                overhead_s_per_transmission=8.0,
+                latency_s=6.0,
+            ),
+            ChannelConfig(
+                bitrate_bps=2400.0,
+                frame_bytes=270,
+                frames_per_transmission=1,
+                overhead_s_per_transmission=8.0,
+                latency_s=10.0,
+            ),
+        ),
+        Preset(
+            "lan",
+            "Unshaped LAN: 100 Mbit/s, 1 ms, 8 KiB frames",
+            ChannelConfig(bitrate_bps=100e6, frame_bytes=8192, frames_per_transmission=16, latency_s=0.001),
+            ChannelConfig(bitrate_bps=100e6, frame_bytes=8192, frames_per_transmission=16, latency_s=0.001),
+        ),
     )
 }
 
@@ -115,8 +146,9 @@ def preset(name: str, **overrides: Any) -> tuple[ChannelConfig, ChannelConfig]:
         elif key in _FIELDS:
             shared[key] = value
         else:
-            raise ConfigError(f"{name}.{key}", f"unknown setting (known: {', '.join(_FIELDS)}, "
-                              "each optionally prefixed up_ or down_)")
+            raise ConfigError(
+                f"{name}.{key}", f"unknown setting (known: {', '.join(_FIELDS)}, each optionally prefixed up_ or down_)"
+            )
     per_dir = {d: _merge(shared, specific) for d, specific in per_dir.items()}  # specific beats shared
     return (_apply(name, "up", base.up, per_dir["up"]), _apply(name, "down", base.down, per_dir["down"]))
 
@@ -195,7 +227,8 @@ def _coerce_blackouts(value: Any) -> tuple[tuple[float, float], ...]:
 #
 # telemetry, heartbeat and ack are paced to the link (link_share, link/queues.py): each may take at most 5 %,
 # 2 % and 10 % of its transmitter's time (acks then batch: at whoi-psk5 the topside acknowledged each
-# packet's label requests in a short packet of its own, a third of the medium). Unpaced, the topside's 1 s heartbeat took every other slot of an 80 bps
+# packet's label requests in a short packet of its own, a third of the medium). Unpaced, the topside's 1 s
+# heartbeat took every other slot of an 80 bps
 # half-duplex medium and a 300 B thumbnail took 295 s instead of about 100 s (docs/field.md); paced, at
 # whoi-fsk0 telemetry goes about every 7 min and heartbeats every 11, on a LAN as often as they are made.
 #
@@ -214,34 +247,79 @@ def _coerce_blackouts(value: Any) -> tuple[tuple[float, float], ...]:
 # every later one useless) with few retries and one queued per image at a time
 # is enough (max_len 4: the operator asks for a few images, not a stream).
 DEFAULT_QUEUES: dict[str, QueueConfig] = {
-    "command": QueueConfig(priority=10.0, priority_growth_per_s=0.1, ttl_s=600.0, order="fifo",
-                           max_len=16, ack_required=True, max_retries=10),
-    "label": QueueConfig(priority=8.0, priority_growth_per_s=0.05, ttl_s=3600.0, order="fifo",
-                         max_len=64, ack_required=True, max_retries=30),
-    "label_request": QueueConfig(priority=4.0, priority_growth_per_s=0.05, ttl_s=600.0, order="newest_first",
-                                 max_len=2, ack_required=False),
-    "telemetry": QueueConfig(priority=1.0, priority_growth_per_s=0.02, ttl_s=30.0, order="newest_first",
-                             max_len=1, ack_required=False, link_share=0.05),
-    "heartbeat": QueueConfig(priority=0.5, priority_growth_per_s=0.01, ttl_s=60.0, order="newest_first",
-                             max_len=1, ack_required=False, link_share=0.02),
-    "ack": QueueConfig(priority=9.0, priority_growth_per_s=0.1, ttl_s=600.0, order="fifo",
-                       max_len=32, ack_required=False, link_share=0.1),
-    "status": QueueConfig(priority=5.0, priority_growth_per_s=0.05, ttl_s=600.0, order="newest_first",
-                          max_len=2, ack_required=False),
-    "detail_request": QueueConfig(priority=7.0, priority_growth_per_s=0.05, ttl_s=600.0, order="fifo",
-                                  max_len=8, ack_required=True, max_retries=10),
-    "refinement": QueueConfig(priority=3.0, priority_growth_per_s=0.0, ttl_s=1800.0, order="fifo",
-                              max_len=4, ack_required=True, max_retries=5),
+    "command": QueueConfig(
+        priority=10.0,
+        priority_growth_per_s=0.1,
+        ttl_s=600.0,
+        order="fifo",
+        max_len=16,
+        ack_required=True,
+        max_retries=10,
+    ),
+    "label": QueueConfig(
+        priority=8.0,
+        priority_growth_per_s=0.05,
+        ttl_s=3600.0,
+        order="fifo",
+        max_len=64,
+        ack_required=True,
+        max_retries=30,
+    ),
+    "label_request": QueueConfig(
+        priority=4.0, priority_growth_per_s=0.05, ttl_s=600.0, order="newest_first", max_len=2, ack_required=False
+    ),
+    "telemetry": QueueConfig(
+        priority=1.0,
+        priority_growth_per_s=0.02,
+        ttl_s=30.0,
+        order="newest_first",
+        max_len=1,
+        ack_required=False,
+        link_share=0.05,
+    ),
+    "heartbeat": QueueConfig(
+        priority=0.5,
+        priority_growth_per_s=0.01,
+        ttl_s=60.0,
+        order="newest_first",
+        max_len=1,
+        ack_required=False,
+        link_share=0.02,
+    ),
+    "ack": QueueConfig(
+        priority=9.0,
+        priority_growth_per_s=0.1,
+        ttl_s=600.0,
+        order="fifo",
+        max_len=32,
+        ack_required=False,
+        link_share=0.1,
+    ),
+    "status": QueueConfig(
+        priority=5.0, priority_growth_per_s=0.05, ttl_s=600.0, order="newest_first", max_len=2, ack_required=False
+    ),
+    "detail_request": QueueConfig(
+        priority=7.0,
+        priority_growth_per_s=0.05,
+        ttl_s=600.0,
+        order="fifo",
+        max_len=8,
+        ack_required=True,
+        max_retries=10,
+    ),
+    "refinement": QueueConfig(
+        priority=3.0, priority_growth_per_s=0.0, ttl_s=1800.0, order="fifo", max_len=4, ack_required=True, max_retries=5
+    ),
 }
 
 
 # -- timeouts and repeats that follow the link --------------------------------------------------------------
 
-ENVELOPE_BYTES = 13         # shared/auth.py: every message between the two sides is sealed
-SMALL_MESSAGE_BYTES = 60    # a sealed command, label or Ack (about 45 B) with room to spare
+ENVELOPE_BYTES = 13  # shared/auth.py: every message between the two sides is sealed
+SMALL_MESSAGE_BYTES = 60  # a sealed command, label or Ack (about 45 B) with room to spare
 THUMBNAIL_OVERHEAD_BYTES = 80  # a LabelRequest's fields and envelope around its JPEG
-ACK_LINK_SHARE = 0.1        # DEFAULT_QUEUES["ack"].link_share
-LABEL_APPLY_S = 10.0        # the vehicle acknowledges a label when a step applies it (every 2 s by default)
+ACK_LINK_SHARE = 0.1  # DEFAULT_QUEUES["ack"].link_share
+LABEL_APPLY_S = 10.0  # the vehicle acknowledges a label when a step applies it (every 2 s by default)
 
 
 @dataclass(frozen=True, slots=True)
@@ -253,13 +331,13 @@ class LinkTiming:
     simulated link with the processes' own traffic. Seconds of mission time.
     """
 
-    command_round_trip_s: float    # corobot command -> the vehicle's Ack back
-    request_round_trip_s: float    # a label request with its thumbnail -> topside's Ack back
-    label_round_trip_s: float      # a label -> the vehicle's Ack back (applied at its next step)
-    command_timeout_s: float       # corobot command gives up after this
-    command_repeat_s: float        # ... and publishes the command again this often (never while on its way)
-    request_ack_timeout_s: float   # the vehicle takes a request as lost (chooses again) after this
-    label_resend_s: float          # the station resends an unacknowledged label after this (then doubling)
+    command_round_trip_s: float  # corobot command -> the vehicle's Ack back
+    request_round_trip_s: float  # a label request with its thumbnail -> topside's Ack back
+    label_round_trip_s: float  # a label -> the vehicle's Ack back (applied at its next step)
+    command_timeout_s: float  # corobot command gives up after this
+    command_repeat_s: float  # ... and publishes the command again this often (never while on its way)
+    request_ack_timeout_s: float  # the vehicle takes a request as lost (chooses again) after this
+    label_resend_s: float  # the station resends an unacknowledged label after this (then doubling)
 
 
 def _crossing_s(n_bytes: int, tx: ChannelConfig, rx: ChannelConfig) -> float:
@@ -274,6 +352,7 @@ def _crossing_s(n_bytes: int, tx: ChannelConfig, rx: ChannelConfig) -> float:
     import math
 
     from corobot.link.simulator import transmission_hold_s
+
     per_tx = tx.frames_per_transmission * (tx.frame_bytes - 7)
     n_tx = max(1, math.ceil(n_bytes / per_tx))
     hold = transmission_hold_s(tx)
@@ -292,14 +371,22 @@ def link_timing(name: str, *, thumbnail_bytes: int = 300, **overrides: Any) -> L
     its Ack or label is on its way.
     """
     from corobot.link.simulator import transmission_hold_s
+
     up, down = preset(name, **overrides)
     small = SMALL_MESSAGE_BYTES
     pace_up = transmission_hold_s(up) / ACK_LINK_SHARE
     pace_down = transmission_hold_s(down) / ACK_LINK_SHARE
     command = _crossing_s(small, down, up) + pace_up + _crossing_s(small, up, down)
-    request = (_crossing_s(thumbnail_bytes + THUMBNAIL_OVERHEAD_BYTES, up, down) + pace_down
-               + _crossing_s(small, down, up))
+    request = (
+        _crossing_s(thumbnail_bytes + THUMBNAIL_OVERHEAD_BYTES, up, down) + pace_down + _crossing_s(small, down, up)
+    )
     label = _crossing_s(small, down, up) + LABEL_APPLY_S + pace_up + _crossing_s(small, up, down)
-    return LinkTiming(command_round_trip_s=command, request_round_trip_s=request, label_round_trip_s=label,
-                      command_timeout_s=max(30.0, 3 * command), command_repeat_s=max(2.0, 1.5 * command),
-                      request_ack_timeout_s=max(300.0, 2 * request), label_resend_s=max(120.0, 2 * label))
+    return LinkTiming(
+        command_round_trip_s=command,
+        request_round_trip_s=request,
+        label_round_trip_s=label,
+        command_timeout_s=max(30.0, 3 * command),
+        command_repeat_s=max(2.0, 1.5 * command),
+        request_ack_timeout_s=max(300.0, 2 * request),
+        label_resend_s=max(120.0, 2 * label),
+    )

@@ -87,10 +87,8 @@ class QueueConfig:
             raise ConfigError(prefix + "max_retries", f"must be an integer >= 0, got {self.max_retries!r}")
         if self.retry_timeout_s is not None:
             positive(prefix + "retry_timeout_s", self.retry_timeout_s)
-        if self.link_share is not None and not (isinstance(self.link_share, (int, float))
-                                                and 0 < self.link_share <= 1):
+        if self.link_share is not None and not (isinstance(self.link_share, (int, float)) and 0 < self.link_share <= 1):
             raise ConfigError(prefix + "link_share", f"must be in (0, 1] (or unset), got {self.link_share!r}")
-
 
 
 @dataclass(slots=True, eq=False)
@@ -102,9 +100,9 @@ class Outgoing:
     payload: bytes
     pushed_at: float
     expires_at: float
-    fragmented: bool            # does not fit whole in an empty frame
-    next_offset: int = 0        # first byte not yet handed out in this attempt
-    attempts: int = 0           # completed sends
+    fragmented: bool  # does not fit whole in an empty frame
+    next_offset: int = 0  # first byte not yet handed out in this attempt
+    attempts: int = 0  # completed sends
     retry_at: float | None = None  # set while awaiting an ack
 
 
@@ -118,9 +116,9 @@ class ClassQueue:
     retry_timeout_s: float
     messages: list[Outgoing] = field(default_factory=list)  # push order
     last_sent_at: float = -math.inf
-    n_ready: int = 0                 # messages not awaiting an ack
-    ready_since: float = math.inf    # when n_ready last went from 0 to 1
-    paced_until: float = -math.inf   # link_share: the class may not send before this
+    n_ready: int = 0  # messages not awaiting an ack
+    ready_since: float = math.inf  # when n_ready last went from 0 to 1
+    paced_until: float = -math.inf  # link_share: the class may not send before this
 
     def head(self) -> Outgoing | None:
         if not self.n_ready:
@@ -146,9 +144,9 @@ class ClassQueue:
         self.n_ready -= 1
 
 
-
-def build_class_queues(queues: Mapping[str, QueueConfig],
-                       default_retry_timeout_s: float | None) -> dict[str, ClassQueue]:
+def build_class_queues(
+    queues: Mapping[str, QueueConfig], default_retry_timeout_s: float | None
+) -> dict[str, ClassQueue]:
     """One validated :class:`ClassQueue` per class, in wire order (index = position in sorted names).
 
     Raises :class:`ConfigError` naming ``queues.<class>.<field>`` for a bad config, or for an
@@ -162,14 +160,17 @@ def build_class_queues(queues: Mapping[str, QueueConfig],
         cfg.validate(f"queues.{name}.")
         retry = cfg.retry_timeout_s if cfg.retry_timeout_s is not None else default_retry_timeout_s
         if cfg.ack_required and retry is None:
-            raise ConfigError(f"queues.{name}.retry_timeout_s",
-                              "needed for a class with ack_required (or pass default_retry_timeout_s)")
+            raise ConfigError(
+                f"queues.{name}.retry_timeout_s",
+                "needed for a class with ack_required (or pass default_retry_timeout_s)",
+            )
         classes[name] = ClassQueue(name, index, cfg, float(retry or 0.0))
     return classes
 
 
-def best_class(classes: Iterable[ClassQueue], now: float, skipped: set[str],
-               paced_too: bool = False) -> ClassQueue | None:
+def best_class(
+    classes: Iterable[ClassQueue], now: float, skipped: set[str], paced_too: bool = False
+) -> ClassQueue | None:
     """The class whose head goes next at ``now`` (see the module docstring), ignoring ``skipped`` names and,
     unless ``paced_too``, classes still waiting out their ``link_share`` pace."""
     best, best_key = None, None

@@ -57,7 +57,7 @@ from pathlib import Path
 from typing import Any
 
 from corobot.link.relay_config import RelayConfig
-from corobot.link.relay_core import Delivery, Expiry, RelayCore, Rejected, StatsReport
+from corobot.link.relay_core import Delivery, Expiry, Rejected, RelayCore, StatsReport
 from corobot.link.shell import LinkShell, run_until_stopped
 from corobot.link.simulator import SIDES, TOPSIDE, VEHICLE
 from corobot.shared import topics
@@ -87,20 +87,37 @@ class LinkRelay(LinkShell):
                 if saved.get("mission_id") == config.mission_id:
                     base_stats, mission_start_s = saved["stats"], saved.get("mission_start_s")
                 else:
-                    log.warning("%s is mission %r's, not %r: counters start at 0", self._counters_path,
-                                saved.get("mission_id"), config.mission_id)
+                    log.warning(
+                        "%s is mission %r's, not %r: counters start at 0",
+                        self._counters_path,
+                        saved.get("mission_id"),
+                        config.mission_id,
+                    )
         self.clock = clock if clock is not None else ScaledClock(config.time_scale)
         self.scale = float(getattr(self.clock, "scale", config.time_scale))
         self.poll_s = poll_s
         self.start_s = self.clock.now()
         if not (isinstance(mission_start_s, (int, float)) and math.isfinite(mission_start_s)):
             mission_start_s = None
-        self.core = RelayCore(config.up, config.down, config.queues, mission_id=config.mission_id,
-                              seed=config.seed, start_s=self.start_s, stats_period_s=config.stats_period_s,
-                              preset_name=config.preset, mission_start_s=mission_start_s, base_stats=base_stats)
+        self.core = RelayCore(
+            config.up,
+            config.down,
+            config.queues,
+            mission_id=config.mission_id,
+            seed=config.seed,
+            start_s=self.start_s,
+            stats_period_s=config.stats_period_s,
+            preset_name=config.preset,
+            mission_start_s=mission_start_s,
+            base_stats=base_stats,
+        )
         if base_stats is not None:
-            log.info("resumed at %.1f s of mission time (mission started at %.1f s): counters from %s",
-                     self.start_s, self.core.mission_start_s, self._counters_path)
+            log.info(
+                "resumed at %.1f s of mission time (mission started at %.1f s): counters from %s",
+                self.start_s,
+                self.core.mission_start_s,
+                self._counters_path,
+            )
         # Bounded: a flood of garbage on a subscribed key is tail-dropped here, not queued without limit.
         self._inbox = BoundedInbox()
         self._sessions: dict[str, Any] = {}
@@ -115,6 +132,7 @@ class LinkRelay(LinkShell):
         if config.key_file:
             from corobot.shared.keyfile import load_key_file
             from corobot.shared.secure_port import LinkFilter
+
             self.filter = LinkFilter(load_key_file(config.key_file))
 
     # -- lifecycle ------------------------------------------------------------
@@ -128,24 +146,42 @@ class LinkRelay(LinkShell):
         c = self.config
         m = c.mission_id
         for side, listen, connect, key in (
-                (VEHICLE, c.vehicle_listen, c.vehicle_connect, topics.vehicle_out_all(m)),
-                (TOPSIDE, c.topside_listen, c.topside_connect, topics.topside_out_all(m))):
-            session = open_session(listen, connect, stop=stop, connect_timeout_s=c.connect_timeout_s,
-                                   network=side, flags=f"--{side}-")
+            (VEHICLE, c.vehicle_listen, c.vehicle_connect, topics.vehicle_out_all(m)),
+            (TOPSIDE, c.topside_listen, c.topside_connect, topics.topside_out_all(m)),
+        ):
+            session = open_session(
+                listen, connect, stop=stop, connect_timeout_s=c.connect_timeout_s, network=side, flags=f"--{side}-"
+            )
             self._sessions[side] = session
             self._subscribers.append(session.declare_subscriber(key, self._callback(side)))
-            log.info("%s network: listen %s, connect %s, relaying %s", side, list(listen) or "-",
-                     list(connect) or "-", key)
+            log.info(
+                "%s network: listen %s, connect %s, relaying %s", side, list(listen) or "-", list(connect) or "-", key
+            )
         if self.filter is not None:
             from corobot.shared.secure_port import teach_filter
-            threading.Thread(target=teach_filter, args=(lambda: self._sessions.get(TOPSIDE), c.mission_id,
-                                                        self.filter), name="run-query", daemon=True).start()
+
+            threading.Thread(
+                target=teach_filter,
+                args=(lambda: self._sessions.get(TOPSIDE), c.mission_id, self.filter),
+                name="run-query",
+                daemon=True,
+            ).start()
             log.info("holding the mission key: forged, unkeyed and other-run payloads are dropped before airtime")
         up, down = c.up, c.down
-        log.info("link %s: up %g bps %d x %d B, down %g bps %d x %d B, one-way %.3g/%.3g s, %s duplex, "
-                 "time scale %g", c.preset, up.bitrate_bps, up.frames_per_transmission, up.frame_bytes,
-                 down.bitrate_bps, down.frames_per_transmission, down.frame_bytes, up.one_way_latency_s,
-                 down.one_way_latency_s, "half" if up.half_duplex else "full", self.scale)
+        log.info(
+            "link %s: up %g bps %d x %d B, down %g bps %d x %d B, one-way %.3g/%.3g s, %s duplex, time scale %g",
+            c.preset,
+            up.bitrate_bps,
+            up.frames_per_transmission,
+            up.frame_bytes,
+            down.bitrate_bps,
+            down.frames_per_transmission,
+            down.frame_bytes,
+            up.one_way_latency_s,
+            down.one_way_latency_s,
+            "half" if up.half_duplex else "full",
+            self.scale,
+        )
 
     def shutdown(self) -> dict[str, Any]:
         """Publish and write the final stats, close the sessions; return the final stats."""
@@ -182,10 +218,17 @@ class LinkRelay(LinkShell):
             log.info("final stats written to %s", path)
         if report is not None:
             up, down = report.stats["directions"]["up"], report.stats["directions"]["down"]
-            log.info("link stopped after %.1f s mission time: up %d/%d messages delivered, down %d/%d, "
-                     "%d rejected, %d still queued", report.stats["elapsed_s"], up["delivered"]["messages"],
-                     up["offered"]["messages"], down["delivered"]["messages"], down["offered"]["messages"],
-                     report.stats["malformed_received"], up["queued"] + down["queued"])
+            log.info(
+                "link stopped after %.1f s mission time: up %d/%d messages delivered, down %d/%d, "
+                "%d rejected, %d still queued",
+                report.stats["elapsed_s"],
+                up["delivered"]["messages"],
+                up["offered"]["messages"],
+                down["delivered"]["messages"],
+                down["offered"]["messages"],
+                report.stats["malformed_received"],
+                up["queued"] + down["queued"],
+            )
         return self.final_stats or {}
 
     def _exit_after_s(self) -> float | None:
@@ -194,27 +237,50 @@ class LinkRelay(LinkShell):
     def _advance_with(self, items: list) -> None:
         for t, side, key, payload in items:
             if self.filter is not None and not self.filter.admit(payload):
-                self._ratelog(logging.WARNING, f"filtered:{side}",
-                              "dropped a payload from the %s network on %s before airtime: no receiver would accept "
-                              "it (forged, unkeyed or another run); dropped so far: %s", side, key, self.filter.dropped)
+                self._ratelog(
+                    logging.WARNING,
+                    f"filtered:{side}",
+                    "dropped a payload from the %s network on %s before airtime: no receiver would accept "
+                    "it (forged, unkeyed or another run); dropped so far: %s",
+                    side,
+                    key,
+                    self.filter.dropped,
+                )
                 continue
             result = self.core.offer(side, key, payload, t)
             if isinstance(result, Rejected):
-                self._ratelog(logging.WARNING, f"reject:{side}:{result.reason}",
-                              "dropped a payload from the %s network on %s (%s): %s",
-                              side, result.key, result.reason, result.detail)
+                self._ratelog(
+                    logging.WARNING,
+                    f"reject:{side}:{result.reason}",
+                    "dropped a payload from the %s network on %s (%s): %s",
+                    side,
+                    result.key,
+                    result.reason,
+                    result.detail,
+                )
             else:
                 log.debug("queued %s from %s (%d B) at %.3f", result.kind, side, result.n_bytes, t)
         for out in self.core.advance(self.clock.now()):
             if isinstance(out, Delivery):
                 self._put(out.to_side, out.key, out.payload)
-                log.debug("delivered %s to %s (%d B), model time %.3f", out.kind, out.to_side,
-                          len(out.payload), out.delivered_at_s)
+                log.debug(
+                    "delivered %s to %s (%d B), model time %.3f",
+                    out.kind,
+                    out.to_side,
+                    len(out.payload),
+                    out.delivered_at_s,
+                )
             elif isinstance(out, Expiry):
                 level = logging.DEBUG if out.reason == "overflow" else logging.WARNING
-                self._ratelog(level, f"expired:{out.side}:{out.kind}:{out.reason}",
-                              "a %s message from the %s side expired undelivered (%s) at %.1f s",
-                              out.kind, out.side, out.reason, out.at_s)
+                self._ratelog(
+                    level,
+                    f"expired:{out.side}:{out.kind}:{out.reason}",
+                    "a %s message from the %s side expired undelivered (%s) at %.1f s",
+                    out.kind,
+                    out.side,
+                    out.reason,
+                    out.at_s,
+                )
             elif isinstance(out, StatsReport):
                 report = self.core.report(out.at_s, extra=self._extra())
                 self._publish_stats(report)
@@ -231,6 +297,7 @@ class LinkRelay(LinkShell):
                 inbox.put((clock.now(), side, str(sample.key_expr), payload), len(payload))
             except Exception:  # noqa: BLE001 - a callback must never raise into Zenoh
                 self.callback_errors += 1
+
         return on_sample
 
     def _put(self, side: str, key: str, payload: bytes) -> None:
@@ -242,8 +309,7 @@ class LinkRelay(LinkShell):
             pub.put(payload)
         except Exception as exc:  # noqa: BLE001 - a publish failure must not stop the relay
             self.publish_errors += 1
-            self._ratelog(logging.ERROR, f"publish:{side}", "publishing on %s (%s network) failed: %s",
-                          key, side, exc)
+            self._ratelog(logging.ERROR, f"publish:{side}", "publishing on %s (%s network) failed: %s", key, side, exc)
 
     def _publish_stats(self, report: StatsReport) -> None:
         for side in SIDES:
@@ -254,14 +320,19 @@ class LinkRelay(LinkShell):
         return {"mission_id": self.config.mission_id, "mission_start_s": self.core.mission_start_s, "stats": stats}
 
     def _extra(self) -> dict[str, Any]:
-        return {"time_scale": self.scale, "wall_elapsed_s": time.monotonic() - self._wall_start,
-                "callback_errors": self.callback_errors, "publish_errors": self.publish_errors,
-                "inbox_dropped": self._inbox.dropped,
-                "filtered": dict(self.filter.dropped) if self.filter is not None else {}}
+        return {
+            "time_scale": self.scale,
+            "wall_elapsed_s": time.monotonic() - self._wall_start,
+            "callback_errors": self.callback_errors,
+            "publish_errors": self.publish_errors,
+            "inbox_dropped": self._inbox.dropped,
+            "filtered": dict(self.filter.dropped) if self.filter is not None else {},
+        }
 
 
-def main(config: RelayConfig, clock: Clock | None = None, stop: threading.Event | None = None,
-         relay_out: list | None = None) -> int:
+def main(
+    config: RelayConfig, clock: Clock | None = None, stop: threading.Event | None = None, relay_out: list | None = None
+) -> int:
     """Run the link relay until SIGINT/SIGTERM, ``stop`` or ``exit_after_s``; exit status 0.
 
     ``relay_out``: if given, the :class:`LinkRelay` is appended to it (tests read its stats).

@@ -43,8 +43,8 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from corobot.link.channel import ChannelConfig
-from corobot.link.queues import QueueConfig
 from corobot.link.presets import DEFAULT_QUEUES, PRESETS, preset
+from corobot.link.queues import QueueConfig
 from corobot.shared.config import build_config
 from corobot.shared.errors import ConfigError
 from corobot.shared.topics import validate_mission_id
@@ -78,6 +78,8 @@ def parse_blackout(text: str, what: str = "--blackout") -> tuple[float, float]:
     except ValueError:
         raise ConfigError(what, f"expected START:END in mission seconds, e.g. 600:660, got {text!r}") from None
     return check_blackout(*interval, what=what)
+
+
 CHANNEL_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(ChannelConfig))
 _ALTERNATIVES = {"latency_s": "range_m", "range_m": "latency_s"}
 
@@ -87,10 +89,17 @@ _ALTERNATIVES = {"latency_s": "range_m", "range_m": "latency_s"}
 # ``blackouts`` stays untyped here: link.presets coerces and checks it.
 ChannelOverrides = dataclasses.make_dataclass(
     "ChannelOverrides",
-    [(f.name, Any if f.name == "blackouts" else (f.type if "None" in str(f.type) else f"{f.type} | None"),
-      field(default=None)) for f in dataclasses.fields(ChannelConfig)],
-    frozen=True, kw_only=True, namespace={"__module__": __name__,
-                                          "__doc__": "ChannelConfig fields, each optional (None: keep)."},
+    [
+        (
+            f.name,
+            Any if f.name == "blackouts" else (f.type if "None" in str(f.type) else f"{f.type} | None"),
+            field(default=None),
+        )
+        for f in dataclasses.fields(ChannelConfig)
+    ],
+    frozen=True,
+    kw_only=True,
+    namespace={"__module__": __name__, "__doc__": "ChannelConfig fields, each optional (None: keep)."},
 )
 
 
@@ -159,8 +168,9 @@ class RelayConfig:
                 check_blackout(start, end, f"{d}.blackouts[{i}]")
         check_connect_timeout(self.connect_timeout_s)
         if self.up.half_duplex != self.down.half_duplex:
-            raise ConfigError("half_duplex", f"both directions must agree (up={self.up.half_duplex}, "
-                              f"down={self.down.half_duplex})")
+            raise ConfigError(
+                "half_duplex", f"both directions must agree (up={self.up.half_duplex}, down={self.down.half_duplex})"
+            )
         for name, q in self.queues.items():
             q.validate(f"queues.{name}.")
         try:
@@ -173,28 +183,32 @@ class RelayConfig:
                 raise ConfigError(name, f"must be a finite number > 0, got {value!r}")
         if self.exit_after_s is not None and not self.exit_after_s >= 0:
             raise ConfigError("exit_after_s", f"must be >= 0, got {self.exit_after_s!r}")
-        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int)
-                                      or self.seed < 0):
+        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0):
             raise ConfigError("seed", f"must be a non-negative integer, got {self.seed!r}")
         for name in ("vehicle_listen", "vehicle_connect", "topside_listen", "topside_connect"):
             for endpoint in getattr(self, name):
                 check_endpoint(endpoint, name)
         if "vehicle" in networks and not (self.vehicle_listen or self.vehicle_connect):
-            raise ConfigError("vehicle_listen", "give --vehicle-listen or --vehicle-connect: the relay needs "
-                              "a Zenoh endpoint on the vehicle network")
+            raise ConfigError(
+                "vehicle_listen",
+                "give --vehicle-listen or --vehicle-connect: the relay needs a Zenoh endpoint on the vehicle network",
+            )
         if "topside" in networks and not (self.topside_listen or self.topside_connect):
-            raise ConfigError("topside_listen", "give --topside-listen or --topside-connect: the relay needs "
-                              "a Zenoh endpoint on the topside network")
+            raise ConfigError(
+                "topside_listen",
+                "give --topside-listen or --topside-connect: the relay needs a Zenoh endpoint on the topside network",
+            )
 
 
 def _split(key: str) -> tuple[str, str]:
     for prefix in ("up_", "down_"):
-        if key.startswith(prefix) and key[len(prefix):] in CHANNEL_FIELDS:
-            return prefix, key[len(prefix):]
+        if key.startswith(prefix) and key[len(prefix) :] in CHANNEL_FIELDS:
+            return prefix, key[len(prefix) :]
     if key in CHANNEL_FIELDS:
         return "", key
-    raise ConfigError(key, f"unknown channel setting (known: {', '.join(CHANNEL_FIELDS)}, "
-                      "each optionally prefixed up_ or down_)")
+    raise ConfigError(
+        key, f"unknown channel setting (known: {', '.join(CHANNEL_FIELDS)}, each optionally prefixed up_ or down_)"
+    )
 
 
 def merge_channel_overrides(settings: RelaySettings, flags: Mapping[str, Any]) -> dict[str, Any]:
@@ -210,7 +224,7 @@ def merge_channel_overrides(settings: RelaySettings, flags: Mapping[str, Any]) -
     for key, value in sorted(given, key=lambda kv: _split(kv[0])[0] != ""):  # both-direction flags first
         prefix, name = _split(key)
         names = {name} | ({_ALTERNATIVES[name]} if name in _ALTERNATIVES else set())
-        for scope in ([prefix] if prefix else ["", "up_", "down_"]):
+        for scope in [prefix] if prefix else ["", "up_", "down_"]:
             for n in names:
                 flat.pop(scope + n, None)
         flat[key] = value
@@ -234,9 +248,14 @@ def _queues(tables: Mapping[str, Any]) -> dict[str, QueueConfig]:
     return queues
 
 
-def load_config(toml_path: str | None = None, *, preset_name: str | None = None,
-                channel: Mapping[str, Any] | None = None, networks: tuple[str, ...] = ("vehicle", "topside"),
-                **process: Any) -> RelayConfig:
+def load_config(
+    toml_path: str | None = None,
+    *,
+    preset_name: str | None = None,
+    channel: Mapping[str, Any] | None = None,
+    networks: tuple[str, ...] = ("vehicle", "topside"),
+    **process: Any,
+) -> RelayConfig:
     """Resolve a :class:`RelayConfig`: preset <- TOML file <- ``channel`` flags / ``process`` flags.
 
     ``channel``: ``preset()``-style keys (``bitrate_bps``, ``up_range_m``, ...);
@@ -249,11 +268,17 @@ def load_config(toml_path: str | None = None, *, preset_name: str | None = None,
         raise ConfigError("preset", f"unknown preset {name!r} (known: {', '.join(PRESETS)})")
     up, down = preset(name, **merge_channel_overrides(settings, channel or {}))
     from_file = {
-        "mission_id": settings.mission, "time_scale": settings.time_scale,
-        "stats_period_s": settings.stats_period_s, "stats_file": settings.stats_file, "data_dir": settings.data_dir,
-        "exit_after_s": settings.exit_after_s, "seed": settings.seed,
-        "vehicle_listen": settings.vehicle_listen, "vehicle_connect": settings.vehicle_connect,
-        "topside_listen": settings.topside_listen, "topside_connect": settings.topside_connect,
+        "mission_id": settings.mission,
+        "time_scale": settings.time_scale,
+        "stats_period_s": settings.stats_period_s,
+        "stats_file": settings.stats_file,
+        "data_dir": settings.data_dir,
+        "exit_after_s": settings.exit_after_s,
+        "seed": settings.seed,
+        "vehicle_listen": settings.vehicle_listen,
+        "vehicle_connect": settings.vehicle_connect,
+        "topside_listen": settings.topside_listen,
+        "topside_connect": settings.topside_connect,
         "connect_timeout_s": settings.connect_timeout_s,
     }
     known = {f.name for f in dataclasses.fields(RelayConfig)}

@@ -55,15 +55,37 @@ from typing import Any, Mapping
 from corobot.link.channel import ChannelConfig
 from corobot.link.counters import DirectionCounts, StatsReport, bump, merge_stats, ratio, stats_report, with_extra
 from corobot.link.endpoint import Acked, Expired
-from corobot.link.gateway import (CLASS_OF_KIND, DIRECTION_OF_SENDER, OTHER_SIDE, REJECT_REASONS, Accepted, Delivery,
-                          Expiry, Gate, Rejected, side_queues)
+from corobot.link.gateway import (
+    CLASS_OF_KIND,
+    DIRECTION_OF_SENDER,
+    OTHER_SIDE,
+    REJECT_REASONS,
+    Accepted,
+    Delivery,
+    Expiry,
+    Gate,
+    Rejected,
+    side_queues,
+)
 from corobot.link.queues import QueueConfig
 from corobot.link.simulator import SIDES, TOPSIDE, VEHICLE, LinkSimulator
 from corobot.shared import codec, topics
 from corobot.shared.errors import ConfigError
 
-__all__ = ["RelayCore", "Accepted", "Rejected", "Delivery", "Expiry", "StatsReport", "Output", "CLASS_OF_KIND",
-           "REJECT_REASONS", "DIRECTION_OF_SENDER", "OTHER_SIDE", "merge_stats"]
+__all__ = [
+    "RelayCore",
+    "Accepted",
+    "Rejected",
+    "Delivery",
+    "Expiry",
+    "StatsReport",
+    "Output",
+    "CLASS_OF_KIND",
+    "REJECT_REASONS",
+    "DIRECTION_OF_SENDER",
+    "OTHER_SIDE",
+    "merge_stats",
+]
 
 Output = Delivery | Expiry | StatsReport
 
@@ -78,18 +100,27 @@ class RelayCore:
     :class:`StatsReport` outputs, or None for none (``report`` still works).
     """
 
-    def __init__(self, up: ChannelConfig, down: ChannelConfig,
-                 queues: Mapping[str, QueueConfig] | None = None, *, mission_id: str = "demo",
-                 seed: int | None = None, start_s: float = 0.0, stats_period_s: float | None = 10.0,
-                 preset_name: str | None = None, max_payload_bytes: int = codec.DEFAULT_MAX_BYTES,
-                 mission_start_s: float | None = None, base_stats: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        up: ChannelConfig,
+        down: ChannelConfig,
+        queues: Mapping[str, QueueConfig] | None = None,
+        *,
+        mission_id: str = "demo",
+        seed: int | None = None,
+        start_s: float = 0.0,
+        stats_period_s: float | None = 10.0,
+        preset_name: str | None = None,
+        max_payload_bytes: int = codec.DEFAULT_MAX_BYTES,
+        mission_start_s: float | None = None,
+        base_stats: Mapping[str, Any] | None = None,
+    ) -> None:
         queues = side_queues(queues, stats_period_s)
         try:
             self.mission_id = topics.validate_mission_id(mission_id)
         except ValueError as exc:
             raise ConfigError("mission_id", str(exc)) from None
-        self.sim = LinkSimulator(up, down, queues, seed=seed, start_s=start_s,
-                                 max_payload_bytes=max_payload_bytes)
+        self.sim = LinkSimulator(up, down, queues, seed=seed, start_s=start_s, max_payload_bytes=max_payload_bytes)
         self.up, self.down = up, down
         self.preset_name = preset_name
         self.start_s = float(start_s)
@@ -171,8 +202,9 @@ class RelayCore:
 
     # -- stats ----------------------------------------------------------------
 
-    def report(self, now: float | None = None, *, final: bool = False,
-               extra: Mapping[str, Any] | None = None) -> StatsReport:
+    def report(
+        self, now: float | None = None, *, final: bool = False, extra: Mapping[str, Any] | None = None
+    ) -> StatsReport:
         """A :class:`StatsReport` at ``now`` (default: the model's time)."""
         return stats_report(self._stats_key, with_extra(self.stats(now, final=final), self.base_stats, extra))
 
@@ -196,8 +228,9 @@ class RelayCore:
             "medium_utilisation": medium,
             "directions": {DIRECTION_OF_SENDER[s]: self._direction_stats(s, elapsed) for s in SIDES},
             "malformed_received": rejected_total,
-            "rejected": {s: {"total": sum(r.values()), "by_reason": dict(sorted(r.items()))}
-                         for s, r in rejected.items()},
+            "rejected": {
+                s: {"total": sum(r.values()), "by_reason": dict(sorted(r.items()))} for s, r in rejected.items()
+            },
             "undeliverable": self._undeliverable,
             "restarts": 0,
         }
@@ -219,18 +252,26 @@ class RelayCore:
             "to": OTHER_SIDE[side],
             "bitrate_bps": cfg.bitrate_bps,
             "offered": counts.offered_dict(),
-            "sent": {"transmissions": ch.transmissions, "frames": ch.frames_sent, "bytes": ch.bytes_sent,
-                     "payload_bytes": s.payload_bytes_sent,
-                     "messages_unreliable": s.messages_sent, "messages_acked": s.messages_acked,
-                     "acked_by_class": dict(sorted(counts.acked.items()))},
-            "delivered": {**counts.delivered_dict(), "frames": ch.frames_delivered,
-                          "frame_bytes": ch.bytes_delivered},
+            "sent": {
+                "transmissions": ch.transmissions,
+                "frames": ch.frames_sent,
+                "bytes": ch.bytes_sent,
+                "payload_bytes": s.payload_bytes_sent,
+                "messages_unreliable": s.messages_sent,
+                "messages_acked": s.messages_acked,
+                "acked_by_class": dict(sorted(counts.acked.items())),
+            },
+            "delivered": {**counts.delivered_dict(), "frames": ch.frames_delivered, "frame_bytes": ch.bytes_delivered},
             "retransmissions": s.retransmissions,
             "frames_lost": {"random": ch.frames_lost_random, "blackout": ch.frames_lost_blackout},
             "drops": drops,
             "expired_by_class": counts.expired_dict(),
-            "receiver": {"malformed_frames": r.malformed, "duplicates": r.duplicates,
-                         "reassembly_timeouts": r.reassembly_timeouts, "acks_owed": receiver.acks_owed()},
+            "receiver": {
+                "malformed_frames": r.malformed,
+                "duplicates": r.duplicates,
+                "reassembly_timeouts": r.reassembly_timeouts,
+                "acks_owed": receiver.acks_owed(),
+            },
             "airtime_s": ch.airtime_s,
             "utilisation": ratio(ch.airtime_s, elapsed),
             "queue_depth": {c: sender.queued(c) for c in sender.classes},

@@ -59,8 +59,13 @@ class LinkShell:
             except queue.Empty:
                 break
         if self._inbox.dropped != self._inbox_dropped_logged:
-            self._ratelog(logging.WARNING, "inbox-full", "inbox full (%d items): dropped %d received so far "
-                          "(a flood on a subscribed key?)", self._inbox.max_items, self._inbox.dropped)
+            self._ratelog(
+                logging.WARNING,
+                "inbox-full",
+                "inbox full (%d items): dropped %d received so far (a flood on a subscribed key?)",
+                self._inbox.max_items,
+                self._inbox.dropped,
+            )
             self._inbox_dropped_logged = self._inbox.dropped
         self._advance_with(items)
 
@@ -98,8 +103,9 @@ class LinkShell:
         try:
             save_json_atomic(self._counters_path, self._counters_record(stats))
         except (OSError, ValueError) as exc:
-            self._ratelog(logging.WARNING, "save-counters", "cannot save the counters to %s: %s",
-                          self._counters_path, exc)
+            self._ratelog(
+                logging.WARNING, "save-counters", "cannot save the counters to %s: %s", self._counters_path, exc
+            )
 
 
 class _Process(Protocol):

@@ -74,10 +74,19 @@ class LinkSimulator:
     (the peer may have one transmission of its own queued before the ack).
     """
 
-    def __init__(self, up: ChannelConfig, down: ChannelConfig,
-                 queues: Mapping[str, QueueConfig] | None = None, *, seed: int | None = None,
-                 retry_timeout_s: float | None = None, vehicle_node_id: int = 1,
-                 topside_node_id: int = 0, start_s: float = 0.0, **endpoint_options) -> None:
+    def __init__(
+        self,
+        up: ChannelConfig,
+        down: ChannelConfig,
+        queues: Mapping[str, QueueConfig] | None = None,
+        *,
+        seed: int | None = None,
+        retry_timeout_s: float | None = None,
+        vehicle_node_id: int = 1,
+        topside_node_id: int = 0,
+        start_s: float = 0.0,
+        **endpoint_options,
+    ) -> None:
         if queues is None:
             queues = DEFAULT_QUEUES
         up.validate()
@@ -91,13 +100,24 @@ class LinkSimulator:
             retry_timeout_s = 2.0 * round_trip_s(up, down)
         self.retry_timeout_s = retry_timeout_s
         self.endpoints = {
-            VEHICLE: Endpoint(queues, frame_bytes=up.frame_bytes, frames_per_transmission=up.frames_per_transmission,
-                              node_id=vehicle_node_id, default_retry_timeout_s=retry_timeout_s,
-                              transmission_s=transmission_hold_s(up), **endpoint_options),
-            TOPSIDE: Endpoint(queues, frame_bytes=down.frame_bytes,
-                              frames_per_transmission=down.frames_per_transmission,
-                              node_id=topside_node_id, default_retry_timeout_s=retry_timeout_s,
-                              transmission_s=transmission_hold_s(down), **endpoint_options),
+            VEHICLE: Endpoint(
+                queues,
+                frame_bytes=up.frame_bytes,
+                frames_per_transmission=up.frames_per_transmission,
+                node_id=vehicle_node_id,
+                default_retry_timeout_s=retry_timeout_s,
+                transmission_s=transmission_hold_s(up),
+                **endpoint_options,
+            ),
+            TOPSIDE: Endpoint(
+                queues,
+                frame_bytes=down.frame_bytes,
+                frames_per_transmission=down.frames_per_transmission,
+                node_id=topside_node_id,
+                default_retry_timeout_s=retry_timeout_s,
+                transmission_s=transmission_hold_s(down),
+                **endpoint_options,
+            ),
         }
         self._tx = {VEHICLE: self.link.up, TOPSIDE: self.link.down}
         self._rx = {TOPSIDE: self.link.up, VEHICLE: self.link.down}
@@ -126,8 +146,11 @@ class LinkSimulator:
 
     def next_deadline(self) -> float | None:
         """The next time anything happens (delivery, transmitter frees, timer), or None if idle."""
-        times = [self.link.up.next_deadline(), self.link.down.next_deadline(),
-                 *(e.next_deadline() for e in self.endpoints.values())]
+        times = [
+            self.link.up.next_deadline(),
+            self.link.down.next_deadline(),
+            *(e.next_deadline() for e in self.endpoints.values()),
+        ]
         future = [t for t in times if t is not None and t > self.now]
         if self._deliveries:
             future.append(self.now)
@@ -163,8 +186,11 @@ class LinkSimulator:
             raise ValueError(f"cannot go back in time: now={self.now!r}, asked for {t!r}")
         while True:
             self._settle(self.now)
-            times = [self.link.up.next_deadline(), self.link.down.next_deadline(),
-                     *(e.next_deadline() for e in self.endpoints.values())]
+            times = [
+                self.link.up.next_deadline(),
+                self.link.down.next_deadline(),
+                *(e.next_deadline() for e in self.endpoints.values()),
+            ]
             future = [x for x in times if x is not None and x > self.now]
             t_next = min(future, default=None)
             if t_next is None or t_next > t:

@@ -38,14 +38,14 @@ from typing import Any
 
 from corobot.link.counters import StatsReport
 from corobot.link.gateway import Delivery, Expiry, Rejected
-from corobot.shared.ratelog import RateLimitedLog
-from corobot.link.split_config import SplitConfig
 from corobot.link.shell import LinkShell, run_until_stopped
+from corobot.link.split_config import SplitConfig
 from corobot.link.split_core import ModemError, PortWrite, SplitCore
 from corobot.shared import topics
 from corobot.shared.clock import Clock, MonotonicClock, ResumableClock, load_json_state
 from corobot.shared.errors import ConfigError, FaultError
 from corobot.shared.inbox import BoundedInbox
+from corobot.shared.ratelog import RateLimitedLog
 from corobot.shared.zenoh_config import open_session
 
 log = logging.getLogger("corobot.link")
@@ -57,6 +57,7 @@ WIRE_ID_MARGIN = 1024
 def open_port(config: SplitConfig) -> Any:
     """The modem's serial port, opened; FaultError in one line if it cannot be."""
     import serial
+
     try:
         return serial.serial_for_url(config.port_url, baudrate=config.baud, timeout=0.05, write_timeout=2.0)
     except (serial.SerialException, OSError, ValueError) as exc:
@@ -65,12 +66,14 @@ def open_port(config: SplitConfig) -> Any:
 
 def make_driver(config: SplitConfig):
     from corobot.link.modems import DRIVERS
+
     up, down = config.link.up, config.link.down
     tx, rx = (up, down) if config.side == "vehicle" else (down, up)
     try:
         extra = {}
         if config.driver == "micromodem":  # the shell owns the wall clock: the driver sets the modem's from it
             import datetime
+
             extra["utc_now"] = lambda: datetime.datetime.now(datetime.timezone.utc)
         return DRIVERS[config.driver](side=config.side, tx=tx, rx=rx, **extra)
     except ImportError as exc:
@@ -99,18 +102,37 @@ class SplitLink(LinkShell):
                     if isinstance(wid, int) and not isinstance(wid, bool) and 0 <= wid <= 0xFFFF:
                         first_wire_id = (wid + (0 if saved["stats"].get("final") else WIRE_ID_MARGIN)) % 0x10000
                 else:
-                    log.warning("%s is for mission %r, %s side: counters start at 0", self._counters_path,
-                                saved.get("mission_id"), saved.get("side"))
+                    log.warning(
+                        "%s is for mission %r, %s side: counters start at 0",
+                        self._counters_path,
+                        saved.get("mission_id"),
+                        saved.get("side"),
+                    )
         self.clock = clock if clock is not None else MonotonicClock()
         self.poll_s = poll_s
         if not (isinstance(mission_start_s, (int, float)) and math.isfinite(mission_start_s)):
             mission_start_s = None
-        self.core = SplitCore(config.side, make_driver(config), c.up, c.down, c.queues, mission_id=c.mission_id,
-                              start_s=self.clock.now(), stats_period_s=c.stats_period_s, preset_name=c.preset,
-                              mission_start_s=mission_start_s, base_stats=base_stats, first_wire_id=first_wire_id)
+        self.core = SplitCore(
+            config.side,
+            make_driver(config),
+            c.up,
+            c.down,
+            c.queues,
+            mission_id=c.mission_id,
+            start_s=self.clock.now(),
+            stats_period_s=c.stats_period_s,
+            preset_name=c.preset,
+            mission_start_s=mission_start_s,
+            base_stats=base_stats,
+            first_wire_id=first_wire_id,
+        )
         if base_stats is not None:
-            log.info("resumed at %.1f s of mission time: counters from %s, wire ids from %d",
-                     self.clock.now(), self._counters_path, first_wire_id)
+            log.info(
+                "resumed at %.1f s of mission time: counters from %s, wire ids from %d",
+                self.clock.now(),
+                self._counters_path,
+                first_wire_id,
+            )
         self._inbox = BoundedInbox()
         self._port_bytes: queue.SimpleQueue = queue.SimpleQueue()
         self._port: Any = None
@@ -133,6 +155,7 @@ class SplitLink(LinkShell):
         if c.key_file:
             from corobot.shared.keyfile import load_key_file
             from corobot.shared.secure_port import LinkFilter
+
             self.filter = LinkFilter(load_key_file(c.key_file), fail_open=config.side == "vehicle")
 
     # -- lifecycle ------------------------------------------------------------
@@ -145,18 +168,33 @@ class SplitLink(LinkShell):
         self._reader = threading.Thread(target=self._read_port, name="modem-reader", daemon=True)
         self._reader.start()
         self._handle(self.core.start(self.clock.now()))
-        log.info("%s side: modem %s at %d baud, driver %s (%d x %d B per transmission)", c.side, c.modem, c.baud,
-                 c.driver, self.core.driver.frames_per_transmission, self.core.driver.frame_bytes)
-        self._session = open_session(c.listen, c.connect, stop=stop, connect_timeout_s=c.link.connect_timeout_s,
-                                     network=c.side, flags="--")
+        log.info(
+            "%s side: modem %s at %d baud, driver %s (%d x %d B per transmission)",
+            c.side,
+            c.modem,
+            c.baud,
+            c.driver,
+            self.core.driver.frames_per_transmission,
+            self.core.driver.frame_bytes,
+        )
+        self._session = open_session(
+            c.listen, c.connect, stop=stop, connect_timeout_s=c.link.connect_timeout_s, network=c.side, flags="--"
+        )
         key = topics.vehicle_out_all(m) if c.side == "vehicle" else topics.topside_out_all(m)
         self._subscriber = self._session.declare_subscriber(key, self._on_sample)
         if self.filter is not None and c.side == "topside":  # the station is on this network: ask it the run
             from corobot.shared.secure_port import teach_filter
-            threading.Thread(target=teach_filter, args=(lambda: self._session, m, self.filter), name="run-query",
-                             daemon=True).start()
-        log.info("%s network: listen %s, connect %s, carrying %s across the water", c.side,
-                 list(c.listen) or "-", list(c.connect) or "-", key)
+
+            threading.Thread(
+                target=teach_filter, args=(lambda: self._session, m, self.filter), name="run-query", daemon=True
+            ).start()
+        log.info(
+            "%s network: listen %s, connect %s, carrying %s across the water",
+            c.side,
+            list(c.listen) or "-",
+            list(c.connect) or "-",
+            key,
+        )
 
     def _exit_after_s(self) -> float | None:
         return self.config.link.exit_after_s
@@ -209,11 +247,18 @@ class SplitLink(LinkShell):
             s = report.stats
             mine, theirs = ("up", "down") if self.config.side == "vehicle" else ("down", "up")
             sent = s["directions"][mine]["sent"]
-            log.info("%s side stopped after %.1f s: %d messages sent of %d offered, %d received, %d rejected, "
-                     "%d still queued, %d modem errors", self.config.side, s["elapsed_s"],
-                     sent["messages_unreliable"] + sent["messages_acked"],
-                     s["directions"][mine]["offered"]["messages"], s["directions"][theirs]["delivered"]["messages"],
-                     s["malformed_received"], s["directions"][mine]["queued"], s["modem"]["errors"])
+            log.info(
+                "%s side stopped after %.1f s: %d messages sent of %d offered, %d received, %d rejected, "
+                "%d still queued, %d modem errors",
+                self.config.side,
+                s["elapsed_s"],
+                sent["messages_unreliable"] + sent["messages_acked"],
+                s["directions"][mine]["offered"]["messages"],
+                s["directions"][theirs]["delivered"]["messages"],
+                s["malformed_received"],
+                s["directions"][mine]["queued"],
+                s["modem"]["errors"],
+            )
         return self.final_stats or {}
 
     # -- loop -----------------------------------------------------------------
@@ -224,13 +269,24 @@ class SplitLink(LinkShell):
                 continue
             t, key, payload = item
             if self.filter is not None and not self.filter.admit(payload):
-                self._ratelog(logging.WARNING, "filtered", "dropped a payload on %s before airtime: no receiver "
-                              "would accept it; dropped so far: %s", key, self.filter.dropped)
+                self._ratelog(
+                    logging.WARNING,
+                    "filtered",
+                    "dropped a payload on %s before airtime: no receiver would accept it; dropped so far: %s",
+                    key,
+                    self.filter.dropped,
+                )
                 continue
             result = self.core.offer(key, payload, t)
             if isinstance(result, Rejected):
-                self._ratelog(logging.WARNING, f"reject:{result.reason}", "dropped a payload on %s (%s): %s",
-                              result.key, result.reason, result.detail)
+                self._ratelog(
+                    logging.WARNING,
+                    f"reject:{result.reason}",
+                    "dropped a payload on %s (%s): %s",
+                    result.key,
+                    result.reason,
+                    result.detail,
+                )
         while True:
             try:
                 t, data = self._port_bytes.get_nowait()
@@ -252,8 +308,13 @@ class SplitLink(LinkShell):
                 self._ratelog(logging.WARNING, "modem-error", "modem: %s", out.text)
             elif isinstance(out, Expiry):
                 level = logging.DEBUG if out.reason == "overflow" else logging.WARNING
-                self._ratelog(level, f"expired:{out.kind}:{out.reason}", "a %s message expired undelivered (%s)",
-                              out.kind, out.reason)
+                self._ratelog(
+                    level,
+                    f"expired:{out.kind}:{out.reason}",
+                    "a %s message expired undelivered (%s)",
+                    out.kind,
+                    out.reason,
+                )
             elif isinstance(out, StatsReport):
                 report = self.core.report(out.at_s, extra=self._extra())
                 self._publish(report.key, report.payload)
@@ -306,18 +367,27 @@ class SplitLink(LinkShell):
             self._ratelog(logging.ERROR, "publish", "publishing on %s failed: %s", key, exc)
 
     def _counters_record(self, stats: dict[str, Any]) -> dict[str, Any]:
-        return {"mission_id": self.config.link.mission_id, "side": self.config.side,
-                "mission_start_s": self.core.mission_start_s, "stats": stats}
+        return {
+            "mission_id": self.config.link.mission_id,
+            "side": self.config.side,
+            "mission_start_s": self.core.mission_start_s,
+            "stats": stats,
+        }
 
     def _extra(self) -> dict[str, Any]:
-        return {"wall_elapsed_s": time.monotonic() - self._wall_start, "callback_errors": self.callback_errors,
-                "publish_errors": self.publish_errors, "inbox_dropped": self._inbox.dropped,
-                "port_write_errors": self.port_write_errors,
-                "filtered": dict(self.filter.dropped) if self.filter is not None else {}}
+        return {
+            "wall_elapsed_s": time.monotonic() - self._wall_start,
+            "callback_errors": self.callback_errors,
+            "publish_errors": self.publish_errors,
+            "inbox_dropped": self._inbox.dropped,
+            "port_write_errors": self.port_write_errors,
+            "filtered": dict(self.filter.dropped) if self.filter is not None else {},
+        }
 
 
-def main(config: SplitConfig, clock: Clock | None = None, stop: threading.Event | None = None,
-         link_out: list | None = None) -> int:
+def main(
+    config: SplitConfig, clock: Clock | None = None, stop: threading.Event | None = None, link_out: list | None = None
+) -> int:
     """Run one side of the split link until SIGINT/SIGTERM, ``stop`` or ``exit_after_s``; exit status 0.
 
     A modem port that cannot be opened or fails is a FaultError (one line, status 1).

@@ -43,11 +43,12 @@ class SplitConfig:
     @property
     def port_url(self) -> str:
         """What :func:`serial.serial_for_url` opens."""
-        return self.modem[len("serial:"):] if self.modem.startswith("serial:") else self.modem
+        return self.modem[len("serial:") :] if self.modem.startswith("serial:") else self.modem
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming the first bad field (the relay fields included)."""
         from corobot.link.modems import DRIVERS
+
         if self.side not in SIDES:
             raise ConfigError("--side", f"must be one of {', '.join(SIDES)}, got {self.side!r}")
         if not self.modem or not self.port_url:
@@ -57,12 +58,20 @@ class SplitConfig:
         if self.driver not in DRIVERS:
             raise ConfigError("--driver", f"unknown modem driver {self.driver!r} (known: {', '.join(DRIVERS)})")
         if self.link.time_scale != 1.0:
-            raise ConfigError("--time-scale", f"a split link runs in wall time (real modems cannot be sped "
-                              f"up): must be 1, got {self.link.time_scale:g}")
+            raise ConfigError(
+                "--time-scale",
+                f"a split link runs in wall time (real modems cannot be sped "
+                f"up): must be 1, got {self.link.time_scale:g}",
+            )
         other = SIDES[1 - SIDES.index(self.side)]
         if getattr(self.link, f"{other}_listen") or getattr(self.link, f"{other}_connect"):
-            raise ConfigError(f"--{other}-connect", f"a {self.side}-side split link joins only the {self.side} "
-                              f"network: use --listen/--connect (the {other} network is across the water)")
+            raise ConfigError(
+                f"--{other}-connect",
+                f"a {self.side}-side split link joins only the {self.side} "
+                f"network: use --listen/--connect (the {other} network is across the water)",
+            )
         if not (self.listen or self.connect):
-            raise ConfigError("--connect", f"give --listen or --connect: the split link needs a Zenoh endpoint "
-                              f"on the {self.side} network")
+            raise ConfigError(
+                "--connect",
+                f"give --listen or --connect: the split link needs a Zenoh endpoint on the {self.side} network",
+            )

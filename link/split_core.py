@@ -52,8 +52,18 @@ from corobot.link import wire
 from corobot.link.channel import ChannelConfig
 from corobot.link.counters import DirectionCounts, StatsReport, bump, merge_stats, stats_report, with_extra
 from corobot.link.endpoint import Acked, Endpoint, Expired, NothingToSend
-from corobot.link.gateway import (DIRECTION_OF_SENDER, OTHER_SIDE, SIDES, VEHICLE, Accepted, Delivery, Expiry, Gate,
-                          Rejected, side_queues)
+from corobot.link.gateway import (
+    DIRECTION_OF_SENDER,
+    OTHER_SIDE,
+    SIDES,
+    VEHICLE,
+    Accepted,
+    Delivery,
+    Expiry,
+    Gate,
+    Rejected,
+    side_queues,
+)
 from corobot.link.modems.base import DriverOutput, ModemDriver
 from corobot.link.queues import QueueConfig
 from corobot.link.simulator import round_trip_s, transmission_hold_s
@@ -89,12 +99,24 @@ class SplitCore:
     them). ``queues``: one message class per :class:`shared.topics.Kind`.
     """
 
-    def __init__(self, side: str, driver: ModemDriver, up: ChannelConfig, down: ChannelConfig,
-                 queues: Mapping[str, QueueConfig] | None = None, *, mission_id: str = "demo",
-                 start_s: float = 0.0, stats_period_s: float | None = 10.0, preset_name: str | None = None,
-                 max_payload_bytes: int = codec.DEFAULT_MAX_BYTES, mission_start_s: float | None = None,
-                 base_stats: Mapping[str, Any] | None = None, first_wire_id: int = 0,
-                 retry_timeout_s: float | None = None) -> None:
+    def __init__(
+        self,
+        side: str,
+        driver: ModemDriver,
+        up: ChannelConfig,
+        down: ChannelConfig,
+        queues: Mapping[str, QueueConfig] | None = None,
+        *,
+        mission_id: str = "demo",
+        start_s: float = 0.0,
+        stats_period_s: float | None = 10.0,
+        preset_name: str | None = None,
+        max_payload_bytes: int = codec.DEFAULT_MAX_BYTES,
+        mission_start_s: float | None = None,
+        base_stats: Mapping[str, Any] | None = None,
+        first_wire_id: int = 0,
+        retry_timeout_s: float | None = None,
+    ) -> None:
         if side not in SIDES:
             raise ConfigError("side", f"must be one of {', '.join(SIDES)}, got {side!r}")
         queues = side_queues(queues, stats_period_s)
@@ -115,17 +137,31 @@ class SplitCore:
         self._stats_key = topics.link_stats(self.mission_id)
         if retry_timeout_s is None:
             retry_timeout_s = 2.0 * round_trip_s(up, down)
-        self.endpoint = Endpoint(queues, frame_bytes=driver.frame_bytes,
-                                 frames_per_transmission=driver.frames_per_transmission, node_id=NODE_ID[side],
-                                 default_retry_timeout_s=retry_timeout_s, max_payload_bytes=max_payload_bytes,
-                                 first_wire_id=first_wire_id,
-                                 transmission_s=transmission_hold_s(up if side == VEHICLE else down))
+        self.endpoint = Endpoint(
+            queues,
+            frame_bytes=driver.frame_bytes,
+            frames_per_transmission=driver.frames_per_transmission,
+            node_id=NODE_ID[side],
+            default_retry_timeout_s=retry_timeout_s,
+            max_payload_bytes=max_payload_bytes,
+            first_wire_id=first_wire_id,
+            transmission_s=transmission_hold_s(up if side == VEHICLE else down),
+        )
         self._far_node = NODE_ID[self.far_side]
-        self._sent = DirectionCounts()      # what we send
+        self._sent = DirectionCounts()  # what we send
         self._received = DirectionCounts()  # what the far side sent us
-        self.modem = {"transmissions": 0, "transmissions_done": 0, "frames_sent": 0, "bytes_sent": 0,
-                      "frames_received": 0, "bytes_received": 0, "bytes_written": 0, "bytes_read": 0,
-                      "errors": 0, "foreign_frames": 0}
+        self.modem = {
+            "transmissions": 0,
+            "transmissions_done": 0,
+            "frames_sent": 0,
+            "bytes_sent": 0,
+            "frames_received": 0,
+            "bytes_received": 0,
+            "bytes_written": 0,
+            "bytes_read": 0,
+            "errors": 0,
+            "foreign_frames": 0,
+        }
         self._undeliverable = 0
         self._started = False
 
@@ -222,8 +258,9 @@ class SplitCore:
 
     # -- stats ----------------------------------------------------------------
 
-    def report(self, now: float | None = None, *, final: bool = False,
-               extra: Mapping[str, Any] | None = None) -> StatsReport:
+    def report(
+        self, now: float | None = None, *, final: bool = False, extra: Mapping[str, Any] | None = None
+    ) -> StatsReport:
         """A :class:`StatsReport` at ``now`` (default: the core's time)."""
         return stats_report(self._stats_key, with_extra(self.stats(now, final=final), self.base_stats, extra))
 
@@ -248,11 +285,19 @@ class SplitCore:
             "half_duplex": tx.half_duplex,
             "directions": {
                 DIRECTION_OF_SENDER[self.side]: {
-                    "from": self.side, "to": self.far_side, "bitrate_bps": tx.bitrate_bps,
+                    "from": self.side,
+                    "to": self.far_side,
+                    "bitrate_bps": tx.bitrate_bps,
                     "offered": sent.offered_dict(),
-                    "sent": {"transmissions": s.transmissions, "frames": s.frames_sent, "bytes": s.bytes_sent,
-                             "payload_bytes": s.payload_bytes_sent, "messages_unreliable": s.messages_sent,
-                             "messages_acked": s.messages_acked, "acked_by_class": dict(sorted(sent.acked.items()))},
+                    "sent": {
+                        "transmissions": s.transmissions,
+                        "frames": s.frames_sent,
+                        "bytes": s.bytes_sent,
+                        "payload_bytes": s.payload_bytes_sent,
+                        "messages_unreliable": s.messages_sent,
+                        "messages_acked": s.messages_acked,
+                        "acked_by_class": dict(sorted(sent.acked.items())),
+                    },
                     "retransmissions": s.retransmissions,
                     "drops": {"overflow": s.overflow_drops, "ttl": s.expired_ttl, "retries": s.expired_retries},
                     "expired_by_class": sent.expired_dict(),
@@ -260,11 +305,20 @@ class SplitCore:
                     "queued": ep.queued(),
                 },
                 DIRECTION_OF_SENDER[self.far_side]: {
-                    "from": self.far_side, "to": self.side, "bitrate_bps": rx.bitrate_bps,
-                    "delivered": {**received.delivered_dict(), "frames": s.frames_received,
-                                  "frame_bytes": s.bytes_received},
-                    "receiver": {"malformed_frames": s.malformed, "duplicates": s.duplicates,
-                                 "reassembly_timeouts": s.reassembly_timeouts, "acks_owed": ep.acks_owed()},
+                    "from": self.far_side,
+                    "to": self.side,
+                    "bitrate_bps": rx.bitrate_bps,
+                    "delivered": {
+                        **received.delivered_dict(),
+                        "frames": s.frames_received,
+                        "frame_bytes": s.bytes_received,
+                    },
+                    "receiver": {
+                        "malformed_frames": s.malformed,
+                        "duplicates": s.duplicates,
+                        "reassembly_timeouts": s.reassembly_timeouts,
+                        "acks_owed": ep.acks_owed(),
+                    },
                     "delivery_lag_s": received.lag.as_dict(),
                 },
             },

@@ -254,10 +254,9 @@ def _decode(buf: bytes) -> tuple[int, list[Record]]:
             raise FrameError(f"record claims {n_data} bytes, {len(buf) - pos} left")
         if kind == KIND_FRAG and n_data == 0:
             raise FrameError("empty middle fragment")
-        data = buf[pos:pos + n_data]
+        data = buf[pos : pos + n_data]
         pos += n_data
-        records.append(DataRecord(class_index, wire_id, ack_required, data, offset,
-                                  last=kind != KIND_FRAG))
+        records.append(DataRecord(class_index, wire_id, ack_required, data, offset, last=kind != KIND_FRAG))
         if to_end and pos != len(buf):  # cannot happen, but keep the invariant explicit
             raise FrameError("to_end record followed by data")
     return node_id, records
@@ -306,7 +305,7 @@ class Reassembly:
         out = bytearray(self.total)
         for off in sorted(self.pieces):
             piece = self.pieces[off]
-            out[off:off + len(piece)] = piece
+            out[off : off + len(piece)] = piece
         return bytes(out)
 
     @property

@@ -76,17 +76,47 @@ from corobot.shared.errors import CorobotError
 from corobot.shared.ratelog import RateGate
 
 __all__ = [
-    "KEY_BYTES", "TAG_BYTES", "COUNTER_BYTES", "HEADER_BYTES", "OVERHEAD_BYTES", "MARKER", "DOMAIN",
-    "COUNTER_EPOCH_UNIX_S", "COUNTER_UNITS_PER_S", "COUNTER_MAX", "REASONS", "Sender", "AuthError", "Opened",
-    "tag", "seal", "open_", "is_sealed", "peel", "as_bytes", "counter_at", "Counter", "Sealer", "ReplayGuard", "Verifier",
-    "BootCounter", "binding", "hello_id", "NO_ID", "RUN_ID_BYTES", "HELLO", "HELLO_OVERHEAD_BYTES",
-    "Refusals", "key_id", "check_key",
+    "KEY_BYTES",
+    "TAG_BYTES",
+    "COUNTER_BYTES",
+    "HEADER_BYTES",
+    "OVERHEAD_BYTES",
+    "MARKER",
+    "DOMAIN",
+    "COUNTER_EPOCH_UNIX_S",
+    "COUNTER_UNITS_PER_S",
+    "COUNTER_MAX",
+    "REASONS",
+    "Sender",
+    "AuthError",
+    "Opened",
+    "tag",
+    "seal",
+    "open_",
+    "is_sealed",
+    "peel",
+    "as_bytes",
+    "counter_at",
+    "Counter",
+    "Sealer",
+    "ReplayGuard",
+    "Verifier",
+    "BootCounter",
+    "binding",
+    "hello_id",
+    "NO_ID",
+    "RUN_ID_BYTES",
+    "HELLO",
+    "HELLO_OVERHEAD_BYTES",
+    "Refusals",
+    "key_id",
+    "check_key",
 ]
 
 KEY_BYTES = 32
 TAG_BYTES = 6
 COUNTER_BYTES = 6
-HEADER_BYTES = 1 + COUNTER_BYTES          # marker/sender + counter: what the tag covers besides the payload
+HEADER_BYTES = 1 + COUNTER_BYTES  # marker/sender + counter: what the tag covers besides the payload
 OVERHEAD_BYTES = HEADER_BYTES + TAG_BYTES  # 13
 MARKER = 0xE0
 _SENDER_MASK = 0x0F
@@ -101,7 +131,7 @@ REASONS = ("forged", "replayed", "unkeyed", "malformed", "other-run", "future")
 #: A binding: run id (4 bytes) || nonce (4 bytes); all zero means "no binding" (the original format).
 RUN_ID_BYTES = 4
 NO_ID = bytes(RUN_ID_BYTES)
-HELLO = 0x10                     # byte 0: this envelope carries a 4-byte id after the counter
+HELLO = 0x10  # byte 0: this envelope carries a 4-byte id after the counter
 HELLO_OVERHEAD_BYTES = OVERHEAD_BYTES + RUN_ID_BYTES  # 17
 DOMAIN_RUN = b"corobot/auth/v2\x00"
 #: A counter's boot may run at most this far ahead of the newest one accepted (the future window).
@@ -112,8 +142,8 @@ class Sender(enum.IntEnum):
     """Who sealed a message (byte 0's low 5 bits). Append-only, like the codec's tables."""
 
     VEHICLE = 1
-    TOPSIDE = 2   # the operator station
-    COMMAND = 3   # ``corobot command``
+    TOPSIDE = 2  # the operator station
+    COMMAND = 3  # ``corobot command``
 
 
 class AuthError(CorobotError):
@@ -133,14 +163,16 @@ class Opened:
     sender: int
     counter: int
     payload: bytes
-    hello: bytes | None = None   # the 4-byte id a hello envelope carries (None: a compact one)
+    hello: bytes | None = None  # the 4-byte id a hello envelope carries (None: a compact one)
 
 
 def check_key(key: Any) -> bytes:
     """``key`` as bytes if it is a 32-byte mission key; ValueError otherwise."""
     if not isinstance(key, (bytes, bytearray)) or len(key) != KEY_BYTES:
-        raise ValueError(f"a mission key is {KEY_BYTES} bytes, got "
-                         f"{len(key) if isinstance(key, (bytes, bytearray)) else type(key).__name__}")
+        raise ValueError(
+            f"a mission key is {KEY_BYTES} bytes, got "
+            f"{len(key) if isinstance(key, (bytes, bytearray)) else type(key).__name__}"
+        )
     return bytes(key)
 
 
@@ -172,14 +204,16 @@ def _mac(key: bytes, bound: bytes, header: bytes, payload: bytes) -> bytes:
     return hmac.new(check_key(key), head + header + payload, hashlib.sha256).digest()[:TAG_BYTES]
 
 
-def tag(key: bytes, sender: int, counter: int, payload: bytes, *, bound: bytes = bytes(8),
-        hello: bytes | None = None) -> bytes:
+def tag(
+    key: bytes, sender: int, counter: int, payload: bytes, *, bound: bytes = bytes(8), hello: bytes | None = None
+) -> bytes:
     """The 6-byte tag of (sender, counter, payload) under ``key``, binding ``bound`` (:func:`binding`)."""
     return _mac(key, bytes(bound), _header(sender, counter, hello), bytes(payload))
 
 
-def seal(key: bytes, sender: int, counter: int, payload: bytes, *, bound: bytes = bytes(8),
-         hello: bytes | None = None) -> bytes:
+def seal(
+    key: bytes, sender: int, counter: int, payload: bytes, *, bound: bytes = bytes(8), hello: bytes | None = None
+) -> bytes:
     """The sealed message: 13 bytes of envelope (17 with a ``hello`` id), then ``payload`` unchanged."""
     payload = bytes(payload)
     header = _header(sender, counter, hello)
@@ -212,11 +246,17 @@ def _split_full(raw: bytes) -> tuple[int, int, bytes | None, int, bytes, bytes]:
     hello = bool(first & HELLO)
     header_len = HEADER_BYTES + (RUN_ID_BYTES if hello else 0)
     if len(raw) <= header_len + TAG_BYTES:
-        raise AuthError("malformed", f"{len(raw)} bytes: shorter than the {header_len + TAG_BYTES}-byte envelope "
-                                     f"plus a payload")
-    return (first & _SENDER_MASK, int.from_bytes(raw[1:HEADER_BYTES], "big"),
-            bytes(raw[HEADER_BYTES:header_len]) if hello else None, header_len,
-            raw[header_len:header_len + TAG_BYTES], raw[header_len + TAG_BYTES:])
+        raise AuthError(
+            "malformed", f"{len(raw)} bytes: shorter than the {header_len + TAG_BYTES}-byte envelope plus a payload"
+        )
+    return (
+        first & _SENDER_MASK,
+        int.from_bytes(raw[1:HEADER_BYTES], "big"),
+        bytes(raw[HEADER_BYTES:header_len]) if hello else None,
+        header_len,
+        raw[header_len : header_len + TAG_BYTES],
+        raw[header_len + TAG_BYTES :],
+    )
 
 
 def is_sealed(data: Any) -> bool:
@@ -245,8 +285,14 @@ def hello_id(data: Any) -> bytes | None:
     return _split_full(as_bytes(data))[2]
 
 
-def open_(key: bytes, data: Any, *, allowed: Iterable[int] | None = None, bound: bytes = bytes(8),
-          why: str = "wrong key, or altered") -> Opened:
+def open_(
+    key: bytes,
+    data: Any,
+    *,
+    allowed: Iterable[int] | None = None,
+    bound: bytes = bytes(8),
+    why: str = "wrong key, or altered",
+) -> Opened:
     """Verify an envelope's tag (binding ``bound``) and return what it holds; AuthError otherwise.
 
     ``allowed``: the sender ids this receiver accepts; a genuine message from
@@ -260,8 +306,9 @@ def open_(key: bytes, data: Any, *, allowed: Iterable[int] | None = None, bound:
     if not hmac.compare_digest(got, want):
         raise AuthError("forged", f"tag does not verify (claims {_sender_name(sender)}; {why})")
     if allowed is not None and sender not in set(allowed):
-        raise AuthError("replayed", f"genuine message sealed by {_sender_name(sender)}, which does not send "
-                                    f"here (reflected back?)")
+        raise AuthError(
+            "replayed", f"genuine message sealed by {_sender_name(sender)}, which does not send here (reflected back?)"
+        )
     return Opened(sender, counter, payload, hello)
 
 
@@ -338,7 +385,7 @@ class Sealer:
 
 @dataclass
 class _Window:
-    floor: int = -1                          # every counter <= floor is refused
+    floor: int = -1  # every counter <= floor is refused
     seen: set[int] = field(default_factory=set)
 
 
@@ -349,8 +396,9 @@ class ReplayGuard:
     clock (``now_counter`` given to :meth:`check`); None disables the check.
     """
 
-    def __init__(self, window: int = 256, max_age_s: float | None = 3600.0,
-                 floors: dict[int, int] | None = None) -> None:
+    def __init__(
+        self, window: int = 256, max_age_s: float | None = 3600.0, floors: dict[int, int] | None = None
+    ) -> None:
         if window < 1:
             raise ValueError(f"window must be >= 1, got {window}")
         self.window = int(window)
@@ -367,16 +415,25 @@ class ReplayGuard:
         """Record ``counter`` from ``sender`` as seen; AuthError("replayed") if seen before or too old."""
         w = self._senders.setdefault(int(sender), _Window())
         if self.max_age is not None and now_counter is not None and counter < now_counter - self.max_age:
-            raise AuthError("replayed", f"counter {(now_counter - counter) / COUNTER_UNITS_PER_S:.0f} s older "
-                                        f"than this receiver's clock (a recording, or clocks far apart?)")
+            raise AuthError(
+                "replayed",
+                f"counter {(now_counter - counter) / COUNTER_UNITS_PER_S:.0f} s older "
+                f"than this receiver's clock (a recording, or clocks far apart?)",
+            )
         newest = max(w.seen, default=w.floor)
         if newest >= 0 and (counter >> BOOT_SHIFT) > (newest >> BOOT_SHIFT) + MAX_BOOT_JUMP:
-            raise AuthError("future", f"counter of start {counter >> BOOT_SHIFT} of {_sender_name(sender)}, more "
-                                      f"than {MAX_BOOT_JUMP} starts past the newest accepted "
-                                      f"({newest >> BOOT_SHIFT}): refused, and the window kept where it was")
+            raise AuthError(
+                "future",
+                f"counter of start {counter >> BOOT_SHIFT} of {_sender_name(sender)}, more "
+                f"than {MAX_BOOT_JUMP} starts past the newest accepted "
+                f"({newest >> BOOT_SHIFT}): refused, and the window kept where it was",
+            )
         if counter <= w.floor:
-            raise AuthError("replayed", f"counter older than the replay window of {_sender_name(sender)} "
-                                        f"({(w.floor - counter) / COUNTER_UNITS_PER_S:.3f} s before it)")
+            raise AuthError(
+                "replayed",
+                f"counter older than the replay window of {_sender_name(sender)} "
+                f"({(w.floor - counter) / COUNTER_UNITS_PER_S:.3f} s before it)",
+            )
         if counter in w.seen:
             raise AuthError("replayed", f"counter already accepted from {_sender_name(sender)}")
         w.seen.add(counter)
@@ -389,8 +446,14 @@ class ReplayGuard:
 class Verifier:
     """A receiver's whole check: tag, allowed senders, replays. ``open(data) -> payload bytes`` or AuthError."""
 
-    def __init__(self, key: bytes, allowed: Iterable[int], *, guard: ReplayGuard | None = None,
-                 clock: Callable[[], float] | None = time.time) -> None:
+    def __init__(
+        self,
+        key: bytes,
+        allowed: Iterable[int],
+        *,
+        guard: ReplayGuard | None = None,
+        clock: Callable[[], float] | None = time.time,
+    ) -> None:
         self.key = check_key(key)
         self.allowed = frozenset(int(s) for s in allowed)
         self.guard = guard or ReplayGuard()

@@ -88,8 +88,12 @@ def _ardupilot(family: str, table: Mapping[int, str]) -> ModeTable:
     by_name = {name: number for number, name in table.items()}
 
     def mode(name: str) -> FlightMode:
-        return FlightMode(name=name, custom_mode=by_name[name],
-                          set_mode_params=(float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(by_name[name]), 0.0))
+        return FlightMode(
+            name=name,
+            custom_mode=by_name[name],
+            set_mode_params=(float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(by_name[name]), 0.0),
+        )
+
     return ModeTable(family=family, guided=mode("GUIDED"), mission=mode("AUTO"), names=dict(table))
 
 
@@ -108,25 +112,41 @@ def _px4() -> ModeTable:
     for key in ("LOITER", "MISSION"):
         base, main, sub = mavutil.px4_map[key]
         cm = px4_custom_mode(main, sub)
-        modes[key] = FlightMode(name=_px4_name(cm), custom_mode=cm,
-                                set_mode_params=(float(base), float(main), float(sub)))
-    names = {px4_custom_mode(main, sub): _px4_name(px4_custom_mode(main, sub))
-             for _, main, sub in mavutil.px4_map.values()}
-    return ModeTable(family="PX4", guided=modes["LOITER"], mission=modes["MISSION"], names=names,
-                     mode_mask=PX4_MODE_MASK, guided_by="reposition", home_item=False)
+        modes[key] = FlightMode(
+            name=_px4_name(cm), custom_mode=cm, set_mode_params=(float(base), float(main), float(sub))
+        )
+    names = {
+        px4_custom_mode(main, sub): _px4_name(px4_custom_mode(main, sub)) for _, main, sub in mavutil.px4_map.values()
+    }
+    return ModeTable(
+        family="PX4",
+        guided=modes["LOITER"],
+        mission=modes["MISSION"],
+        names=names,
+        mode_mask=PX4_MODE_MASK,
+        guided_by="reposition",
+        home_item=False,
+    )
 
 
-TABLES = {"ardusub": _ardupilot("ArduSub", mavutil.mode_mapping_sub),
-          "ardurover": _ardupilot("ArduRover", mavutil.mode_mapping_rover),
-          "arducopter": _ardupilot("ArduCopter", mavutil.mode_mapping_acm),
-          "px4": _px4()}
+TABLES = {
+    "ardusub": _ardupilot("ArduSub", mavutil.mode_mapping_sub),
+    "ardurover": _ardupilot("ArduRover", mavutil.mode_mapping_rover),
+    "arducopter": _ardupilot("ArduCopter", mavutil.mode_mapping_acm),
+    "px4": _px4(),
+}
 # ArduPilot picks its firmware's table by MAV_TYPE: pymavlink's default map (not the one a user's
 # ~/.pymavlink/custom_mode_map.json may extend), restricted to the firmwares we drive.
-_FIRMWARE_OF_TABLE = {id(mavutil.mode_mapping_sub): "ardusub", id(mavutil.mode_mapping_rover): "ardurover",
-                      id(mavutil.mode_mapping_acm): "arducopter"}
-ARDUPILOT_TYPES = {mav_type: _FIRMWARE_OF_TABLE[id(table)]
-                   for mav_type, table in mavutil.AP_MAV_TYPE_MODE_MAP_DEFAULT.items()
-                   if id(table) in _FIRMWARE_OF_TABLE}
+_FIRMWARE_OF_TABLE = {
+    id(mavutil.mode_mapping_sub): "ardusub",
+    id(mavutil.mode_mapping_rover): "ardurover",
+    id(mavutil.mode_mapping_acm): "arducopter",
+}
+ARDUPILOT_TYPES = {
+    mav_type: _FIRMWARE_OF_TABLE[id(table)]
+    for mav_type, table in mavutil.AP_MAV_TYPE_MODE_MAP_DEFAULT.items()
+    if id(table) in _FIRMWARE_OF_TABLE
+}
 
 
 def mode_table(autopilot: int, mav_type: int, override: str = "auto") -> ModeTable:
@@ -144,10 +164,21 @@ def mode_table(autopilot: int, mav_type: int, override: str = "auto") -> ModeTab
         return TABLES["px4"]
     if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA and mav_type in ARDUPILOT_TYPES:
         return TABLES[ARDUPILOT_TYPES[mav_type]]
-    hint = ("corobot drives ArduSub, ArduRover, ArduCopter and PX4; if this autopilot uses one of their mode "
-            f"numberings, say which with [mavlink] autopilot = one of {', '.join(AUTOPILOT_CHOICES[1:])}")
+    hint = (
+        "corobot drives ArduSub, ArduRover, ArduCopter and PX4; if this autopilot uses one of their mode "
+        f"numberings, say which with [mavlink] autopilot = one of {', '.join(AUTOPILOT_CHOICES[1:])}"
+    )
     raise UnsupportedAutopilot(f"cannot drive the autopilot ({seen}): {hint}")
 
 
-__all__ = ["AUTOPILOT_CHOICES", "ARDUPILOT_TYPES", "FlightMode", "ModeTable", "TABLES", "UnsupportedAutopilot",
-           "enum_name", "mode_table", "px4_custom_mode"]
+__all__ = [
+    "AUTOPILOT_CHOICES",
+    "ARDUPILOT_TYPES",
+    "FlightMode",
+    "ModeTable",
+    "TABLES",
+    "UnsupportedAutopilot",
+    "enum_name",
+    "mode_table",
+    "px4_custom_mode",
+]

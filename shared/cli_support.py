@@ -10,6 +10,7 @@ import argparse
 
 def comma_list(kind=str):
     """argparse type: 'a,b,c' -> tuple of ``kind``; names the bad item on error."""
+
     def parse(text: str):
         items = [t.strip() for t in text.split(",") if t.strip()]
         if not items:
@@ -18,6 +19,7 @@ def comma_list(kind=str):
             return tuple(kind(t) for t in items)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a comma-separated list of {kind.__name__}, got {text!r}")
+
     return parse
 
 
@@ -49,6 +51,7 @@ def ensure_dir(path, what: str):
     from pathlib import Path
 
     from corobot.shared.errors import ConfigError
+
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ConfigError(what, f"{path} is a file, not a folder")
@@ -62,10 +65,12 @@ def ensure_dir(path, what: str):
 
 
 def check_dir_creatable(path, what: str):
-    """ConfigError naming ``what`` if folder ``path`` could not be made (it, or an ancestor, is a file); writes nothing."""
+    """ConfigError naming ``what`` if folder ``path`` could not be made (it, or an ancestor, is a file);
+    writes nothing."""
     from pathlib import Path
 
     from corobot.shared.errors import ConfigError
+
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ConfigError(what, f"{path} is a file, not a folder")
@@ -83,13 +88,19 @@ SIGNING_KEY_ENV = "COROBOT_MAVLINK_SIGNING_KEY"
 
 def add_signing_key_arguments(parser) -> None:
     """``--signing-key-file FILE`` (and the refused ``--signing-key``) for the simulator and the vehicle."""
-    parser.add_argument("--signing-key-file", metavar="FILE",
-                        help=f"MAVLink 2 signing: a file (mode 0600) whose first line is the key, 64 hex digits, or "
-                             f"a one-word passphrase hashed with SHA-256 as MAVProxy's `signing key WORD` does; "
-                             f"or set ${SIGNING_KEY_ENV}. Unsigned or wrongly signed packets are then refused")
-    parser.add_argument("--signing-key", metavar="KEY",
-                        help=f"refused: a key on the command line is readable by every local user "
-                             f"(/proc/PID/cmdline); use --signing-key-file or ${SIGNING_KEY_ENV}")
+    parser.add_argument(
+        "--signing-key-file",
+        metavar="FILE",
+        help=f"MAVLink 2 signing: a file (mode 0600) whose first line is the key, 64 hex digits, or "
+        f"a one-word passphrase hashed with SHA-256 as MAVProxy's `signing key WORD` does; "
+        f"or set ${SIGNING_KEY_ENV}. Unsigned or wrongly signed packets are then refused",
+    )
+    parser.add_argument(
+        "--signing-key",
+        metavar="KEY",
+        help=f"refused: a key on the command line is readable by every local user "
+        f"(/proc/PID/cmdline); use --signing-key-file or ${SIGNING_KEY_ENV}",
+    )
 
 
 def signing_key_from_args(args, environ=None) -> str | None:
@@ -101,11 +112,15 @@ def signing_key_from_args(args, environ=None) -> str | None:
     import stat
 
     from corobot.shared.errors import ConfigError
+
     environ = os.environ if environ is None else environ
     if getattr(args, "signing_key", None) is not None:
-        raise ConfigError("signing_key", f"a key on the command line is readable by every local user "
-                                         f"(/proc/PID/cmdline): put it in a file (mode 0600) for "
-                                         f"--signing-key-file, or in ${SIGNING_KEY_ENV}")
+        raise ConfigError(
+            "signing_key",
+            f"a key on the command line is readable by every local user "
+            f"(/proc/PID/cmdline): put it in a file (mode 0600) for "
+            f"--signing-key-file, or in ${SIGNING_KEY_ENV}",
+        )
     path = getattr(args, "signing_key_file", None)
     env = environ.get(SIGNING_KEY_ENV)
     if path is not None and env:
@@ -113,6 +128,7 @@ def signing_key_from_args(args, environ=None) -> str | None:
     if path is None:
         return env.strip() if env and env.strip() else None
     from corobot.shared.keyfile import read_small_text
+
     try:
         st = os.stat(path)
         text = read_small_text(path, "signing_key", what="signing key file")
@@ -121,8 +137,11 @@ def signing_key_from_args(args, environ=None) -> str | None:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError("signing_key", f"cannot read signing key file {path}: {exc}") from None
     if stat.S_ISREG(st.st_mode) and st.st_mode & 0o077:
-        raise ConfigError("signing_key", f"signing key file {path} is accessible by other users (mode "
-                                         f"{stat.S_IMODE(st.st_mode):04o}); run 'chmod 600 {path}'")
+        raise ConfigError(
+            "signing_key",
+            f"signing key file {path} is accessible by other users (mode "
+            f"{stat.S_IMODE(st.st_mode):04o}); run 'chmod 600 {path}'",
+        )
     lines = text.strip().splitlines()
     if not lines or not lines[0].strip():
         raise ConfigError("signing_key", f"signing key file {path} is empty")
@@ -156,15 +175,27 @@ def mission_id(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def add_time_scale_argument(parser, *, default: float | None = None, shown_default: str = "1",
-                            what: str = "mission seconds per wall second; give every process the same K") -> None:
+def add_time_scale_argument(
+    parser,
+    *,
+    default: float | None = None,
+    shown_default: str = "1",
+    what: str = "mission seconds per wall second; give every process the same K",
+) -> None:
     """``--time-scale K``, the same flag and validator in every command (``default`` None: the config's)."""
-    parser.add_argument("--time-scale", type=time_scale, default=default, metavar="K",
-                        help=f"{what} (default {shown_default})")
+    parser.add_argument(
+        "--time-scale", type=time_scale, default=default, metavar="K", help=f"{what} (default {shown_default})"
+    )
 
 
-def add_mission_argument(parser, *, default: str | None = None, shown_default: str = "demo",
-                         what: str = "mission id scoping every Zenoh key") -> None:
+def add_mission_argument(
+    parser, *, default: str | None = None, shown_default: str = "demo", what: str = "mission id scoping every Zenoh key"
+) -> None:
     """``--mission ID``, the same flag and validator in every command (``default`` None: the config's)."""
-    parser.add_argument("--mission", type=mission_id, default=default, metavar="ID",
-                        help=f"{what}: 1-32 letters, digits, '_', '.', '-' (default {shown_default})")
+    parser.add_argument(
+        "--mission",
+        type=mission_id,
+        default=default,
+        metavar="ID",
+        help=f"{what}: 1-32 letters, digits, '_', '.', '-' (default {shown_default})",
+    )

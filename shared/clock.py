@@ -47,8 +47,9 @@ class Clock(Protocol):
 class ScaledClock:
     """Mission time runs ``scale`` times faster than wall time."""
 
-    def __init__(self, scale: float = 1.0, start_s: float = 0.0, *,
-                 monotonic: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self, scale: float = 1.0, start_s: float = 0.0, *, monotonic: Callable[[], float] = time.monotonic
+    ) -> None:
         if not scale > 0:
             raise ValueError(f"time scale must be > 0, got {scale!r}")
         self.scale = float(scale)
@@ -112,9 +113,16 @@ class ResumableClock(ScaledClock):
     :meth:`save`/:meth:`close`; the saved time never goes back. ``now()`` does no I/O.
     """
 
-    def __init__(self, path: str | Path, scale: float = 1.0, *, at_least_s: float = 0.0,
-                 save_every_wall_s: float = 2.0, autosave: bool = True,
-                 monotonic: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        scale: float = 1.0,
+        *,
+        at_least_s: float = 0.0,
+        save_every_wall_s: float = 2.0,
+        autosave: bool = True,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
         if not save_every_wall_s > 0:
             raise ValueError(f"save_every_wall_s must be > 0, got {save_every_wall_s!r}")
         self.path = Path(path)

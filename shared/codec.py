@@ -53,23 +53,32 @@ from corobot.shared.messages import (
     Ack,
     CameraImage,
     CommandKind,
+    DetailRequest,
     FieldSpec,
     Heartbeat,
     Label,
-    DetailRequest,
     LabelRequest,
-    Refinement,
     Message,
     MissionState,
     MissionStatus,
     OperatorCommand,
+    Refinement,
     Telemetry,
     field_specs,
 )
 
 __all__ = [
-    "SCHEMA_VERSION", "DEFAULT_MAX_BYTES", "TYPE_TAGS", "TAG_TYPES", "ENUM_CODES", "DecodeError",
-    "encode", "decode", "type_name", "type_tag", "type_for_name",
+    "SCHEMA_VERSION",
+    "DEFAULT_MAX_BYTES",
+    "TYPE_TAGS",
+    "TAG_TYPES",
+    "ENUM_CODES",
+    "DecodeError",
+    "encode",
+    "decode",
+    "type_name",
+    "type_tag",
+    "type_for_name",
 ]
 
 SCHEMA_VERSION = 1
@@ -120,11 +129,14 @@ for _e, _table in ENUM_CODES.items():
 # helpers
 # --------------------------------------------------------------------------
 
+
 def _cls_of(msg_or_cls: Any) -> type:
     cls = msg_or_cls if isinstance(msg_or_cls, type) else type(msg_or_cls)
     if cls not in TYPE_TAGS:
-        raise TypeError(f"expected a corobot message or message type "
-                        f"({', '.join(c.__name__ for c in TYPE_TAGS)}), got {cls.__name__}")
+        raise TypeError(
+            f"expected a corobot message or message type "
+            f"({', '.join(c.__name__ for c in TYPE_TAGS)}), got {cls.__name__}"
+        )
     return cls
 
 
@@ -220,6 +232,7 @@ def encode(msg: Message) -> bytes:
 # decode
 # --------------------------------------------------------------------------
 
+
 def _show(value: Any) -> str:
     if value is None:
         return "nil"
@@ -238,18 +251,19 @@ def _wire_to_arg(cls: type, spec: FieldSpec, value: Any) -> Any:
     if spec.wire == "enum":
         assert spec.enum is not None  # an "enum" field names its enum (messages' _spec)
         if type(value) is not int:
-            raise DecodeError(f"{cls.__name__}.{spec.name}: expected a {spec.enum.__name__} code "
-                              f"(int), got {_show(value)}")
+            raise DecodeError(
+                f"{cls.__name__}.{spec.name}: expected a {spec.enum.__name__} code (int), got {_show(value)}"
+            )
         try:
             return _CODE_ENUMS[spec.enum][value]
         except KeyError:
             known = ", ".join(f"{c}={m.value}" for m, c in ENUM_CODES[spec.enum].items())
-            raise DecodeError(f"{cls.__name__}.{spec.name}: unknown {spec.enum.__name__} code "
-                              f"{value} (known: {known})") from None
+            raise DecodeError(
+                f"{cls.__name__}.{spec.name}: unknown {spec.enum.__name__} code {value} (known: {known})"
+            ) from None
     if spec.wire == "type_tag":
         if type(value) is not int:
-            raise DecodeError(f"{cls.__name__}.{spec.name}: expected a type tag (int), "
-                              f"got {_show(value)}")
+            raise DecodeError(f"{cls.__name__}.{spec.name}: expected a type tag (int), got {_show(value)}")
         try:
             return TAG_TYPES[value].__name__
         except KeyError:
@@ -286,8 +300,7 @@ def _as_bytes(data: Any) -> bytes:
     raise DecodeError(f"expected bytes to decode, got {type(data).__name__}")
 
 
-def decode(data: Any, *, max_bytes: int = DEFAULT_MAX_BYTES,
-           expect: type | tuple[type, ...] | None = None) -> Message:
+def decode(data: Any, *, max_bytes: int = DEFAULT_MAX_BYTES, expect: type | tuple[type, ...] | None = None) -> Message:
     """Validate ``data`` and return the message it encodes.
 
     ``data``: bytes, bytearray, memoryview, or anything with ``to_bytes()``
@@ -305,8 +318,9 @@ def decode(data: Any, *, max_bytes: int = DEFAULT_MAX_BYTES,
     try:
         obj = msgpack.unpackb(raw, raw=False, use_list=True, strict_map_key=False)
     except msgpack.ExtraData as exc:
-        raise DecodeError(f"{len(exc.extra)} trailing bytes after the message "
-                          f"(two frames glued together, or corrupted)") from None
+        raise DecodeError(
+            f"{len(exc.extra)} trailing bytes after the message (two frames glued together, or corrupted)"
+        ) from None
     except Exception as exc:  # noqa: BLE001 - msgpack raises several types; all mean the same
         raise DecodeError(f"truncated or not msgpack ({type(exc).__name__}: {exc})") from None
     try:
@@ -314,8 +328,9 @@ def decode(data: Any, *, max_bytes: int = DEFAULT_MAX_BYTES,
     except DecodeError:
         raise
     except Exception as exc:  # noqa: BLE001 - the contract: DecodeError only, whatever arrives
-        raise DecodeError(f"could not decode ({type(exc).__name__}: {exc}); "
-                          f"this is a codec bug, please report it with the payload") from None
+        raise DecodeError(
+            f"could not decode ({type(exc).__name__}: {exc}); this is a codec bug, please report it with the payload"
+        ) from None
 
 
 def _decode_obj(obj: Any, expect: type | tuple[type, ...] | None) -> Message:

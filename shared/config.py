@@ -131,8 +131,7 @@ def _nested_set(data: dict[str, Any], dotted: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
-def build_config(cls: type[T], toml_path: str | Path | None = None,
-                 overrides: dict[str, Any] | None = None) -> T:
+def build_config(cls: type[T], toml_path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> T:
     """Defaults <- TOML file <- overrides (dotted keys). Raises ConfigError naming the field."""
     data: dict[str, Any] = load_toml(toml_path) if toml_path else {}
     for key, value in (overrides or {}).items():

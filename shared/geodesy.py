@@ -25,16 +25,18 @@ import math
 EARTH_RADIUS_M = 6_371_008.8
 
 
-def ned_to_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float,
-                    north_m: float, east_m: float, down_m: float = 0.0) -> tuple[float, float, float]:
+def ned_to_geodetic(
+    lat0_deg: float, lon0_deg: float, alt0_m: float, north_m: float, east_m: float, down_m: float = 0.0
+) -> tuple[float, float, float]:
     """(north, east, down) metres from the origin (lat0, lon0, alt0 AMSL) -> (lat_deg, lon_deg, alt_m AMSL)."""
     lat = lat0_deg + math.degrees(north_m / EARTH_RADIUS_M)
     lon = lon0_deg + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))))
     return lat, lon, alt0_m - down_m
 
 
-def geodetic_to_ned(lat0_deg: float, lon0_deg: float, alt0_m: float,
-                    lat_deg: float, lon_deg: float, alt_m: float = 0.0) -> tuple[float, float, float]:
+def geodetic_to_ned(
+    lat0_deg: float, lon0_deg: float, alt0_m: float, lat_deg: float, lon_deg: float, alt_m: float = 0.0
+) -> tuple[float, float, float]:
     """(lat_deg, lon_deg, alt_m AMSL) -> (north, east, down) metres from the origin; inverse of ned_to_geodetic."""
     north = math.radians(lat_deg - lat0_deg) * EARTH_RADIUS_M
     dlon = (lon_deg - lon0_deg + 180.0) % 360.0 - 180.0

@@ -81,8 +81,12 @@ def resize(rgb: np.ndarray, height_px: int, width_px: int) -> np.ndarray:
     """``rgb`` resized to ``(height_px, width_px, 3)`` float32 (bicubic, Pillow: identical on both sides)."""
     if rgb.shape[:2] == (height_px, width_px):
         return rgb.astype(np.float32)
-    chans = [np.asarray(Image.fromarray(rgb[..., c].astype(np.float32), "F")
-                        .resize((width_px, height_px), Image.Resampling.BICUBIC)) for c in range(3)]
+    chans = [
+        np.asarray(
+            Image.fromarray(rgb[..., c].astype(np.float32), "F").resize((width_px, height_px), Image.Resampling.BICUBIC)
+        )
+        for c in range(3)
+    ]
     return np.stack(chans, axis=-1)
 
 
@@ -100,8 +104,10 @@ def apply_layer(picture: np.ndarray, layer: bytes) -> np.ndarray:
         residual = residual[..., None]
     h, w = residual.shape[:2]
     if h < picture.shape[0] or w < picture.shape[1]:
-        raise ValueError(f"bad refinement: a {w}x{h} px layer is smaller than the {picture.shape[1]}x"
-                         f"{picture.shape[0]} px picture it refines")
+        raise ValueError(
+            f"bad refinement: a {w}x{h} px layer is smaller than the {picture.shape[1]}x"
+            f"{picture.shape[0]} px picture it refines"
+        )
     return np.clip(np.rint(resize(picture, h, w) + residual), 0, 255).astype(np.uint8)
 
 

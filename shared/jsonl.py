@@ -64,10 +64,10 @@ class Scan:
     """What :func:`scan` found in a file."""
 
     records: list[dict[str, Any]] = field(default_factory=list)
-    bad_lines: list[int] = field(default_factory=list)   # 1-based numbers of bad complete lines, skipped
-    torn_bytes: int = 0                                  # length of a torn last line (0: none)
-    good_bytes: int = 0                                  # where the last complete, valid line ends
-    unterminated: bool = False                           # the last line is a whole record without "\n"
+    bad_lines: list[int] = field(default_factory=list)  # 1-based numbers of bad complete lines, skipped
+    torn_bytes: int = 0  # length of a torn last line (0: none)
+    good_bytes: int = 0  # where the last complete, valid line ends
+    unterminated: bool = False  # the last line is a whole record without "\n"
 
     @property
     def torn(self) -> bool:
@@ -91,11 +91,11 @@ def scan(path: str | Path) -> Scan:
     except FileNotFoundError:
         return out
     lines = raw.split(b"\n")
-    tail = lines.pop()            # b"" when the file ends with a newline, else the unterminated last line
+    tail = lines.pop()  # b"" when the file ends with a newline, else the unterminated last line
     # a complete last line that is not JSON is torn too (a write cut short, then a newline from nowhere,
     # or a power cut's zeros): it is cut like an unterminated one, not kept as a "bad middle line"
     while lines and not lines[-1].strip() and not tail:
-        lines.pop()               # trailing blank lines are harmless; look at the last real one
+        lines.pop()  # trailing blank lines are harmless; look at the last real one
     last_bad = bool(lines) and not tail and _parse(lines[-1]) is None
     offset = 0
     for n, line in enumerate(lines, 1):
@@ -172,8 +172,7 @@ class Appender:
     append calls. ``cut_bytes`` says how much torn tail the opening removed.
     """
 
-    def __init__(self, path: str | Path, *, sync: bool = True, allow_nan: bool = True,
-                 compact: bool = False) -> None:
+    def __init__(self, path: str | Path, *, sync: bool = True, allow_nan: bool = True, compact: bool = False) -> None:
         self.path = Path(path)
         self.fsync_each = sync
         self.allow_nan = allow_nan
@@ -197,7 +196,9 @@ class Appender:
 
     def append_many(self, records: Iterable[dict[str, Any]]) -> None:
         """Records that belong together in ONE write (a crash leaves a prefix of them, then a torn line)."""
-        text = "".join(dumps(r, allow_nan=self.allow_nan, compact=self.compact) for r in records)  # every record is encoded before anything is written
+        text = "".join(
+            dumps(r, allow_nan=self.allow_nan, compact=self.compact) for r in records
+        )  # every record is encoded before anything is written
         if not text:
             return
         f = self.open()._file

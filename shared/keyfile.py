@@ -32,8 +32,11 @@ def parse_key_text(text: str, field: str = "--key") -> bytes:
     """64 hex digits (surrounding whitespace ignored) -> 32 bytes; ConfigError naming ``field`` otherwise."""
     t = text.strip()
     if len(t) != 2 * KEY_BYTES:
-        raise ConfigError(field, f"a mission key is {2 * KEY_BYTES} hex digits, got {len(t)} characters "
-                                 f"(make one with 'corobot keygen FILE')")
+        raise ConfigError(
+            field,
+            f"a mission key is {2 * KEY_BYTES} hex digits, got {len(t)} characters "
+            f"(make one with 'corobot keygen FILE')",
+        )
     try:
         return bytes.fromhex(t)
     except ValueError:
@@ -51,8 +54,11 @@ def write_key_file(path: str | os.PathLike, key: bytes | None = None, *, force: 
     try:
         fd = os.open(p, flags, 0o600)
     except FileExistsError:
-        raise ConfigError("PATH", f"{p} exists; not replacing a mission key (use --force to overwrite, and give "
-                                  f"the new key to every process)") from None
+        raise ConfigError(
+            "PATH",
+            f"{p} exists; not replacing a mission key (use --force to overwrite, and give "
+            f"the new key to every process)",
+        ) from None
     except OSError as exc:
         raise ConfigError("PATH", f"cannot write {p}: {exc.strerror}") from None
     try:
@@ -91,8 +97,11 @@ def load_key_file(path: str | os.PathLike, field: str = "--key") -> bytes:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(field, f"cannot read mission key file {p}: {exc}") from None
     if stat.S_ISREG(st.st_mode) and st.st_mode & 0o077:
-        raise ConfigError(field, f"mission key file {p} is accessible by other users (mode "
-                                 f"{stat.S_IMODE(st.st_mode):04o}); run 'chmod 600 {p}'")
+        raise ConfigError(
+            field,
+            f"mission key file {p} is accessible by other users (mode "
+            f"{stat.S_IMODE(st.st_mode):04o}); run 'chmod 600 {p}'",
+        )
     try:
         return parse_key_text(text, field)
     except ConfigError as exc:
@@ -105,9 +114,11 @@ def describe(key: bytes) -> str:
 
 
 #: What every process logs when it runs without a key.
-INSECURE_WARNING = ("INSECURE: running without a mission key (--insecure): messages are not authenticated, so "
-                    "anyone on the vehicle or topside network can label images, send label requests and "
-                    "command the vehicle (start, pause, abort)")
+INSECURE_WARNING = (
+    "INSECURE: running without a mission key (--insecure): messages are not authenticated, so "
+    "anyone on the vehicle or topside network can label images, send label requests and "
+    "command the vehicle (start, pause, abort)"
+)
 
 
 def mission_key(key_file: str | None, insecure: bool, field: str = "--key") -> bytes | None:
@@ -121,9 +132,12 @@ def mission_key(key_file: str | None, insecure: bool, field: str = "--key") -> b
         return load_key_file(key_file, field)
     if insecure:
         return None
-    raise ConfigError(field, "no mission key: give --key FILE (make one with 'corobot keygen FILE' and give the "
-                             "same file to the vehicle, topside and command), or --insecure to run without "
-                             "authentication")
+    raise ConfigError(
+        field,
+        "no mission key: give --key FILE (make one with 'corobot keygen FILE' and give the "
+        "same file to the vehicle, topside and command), or --insecure to run without "
+        "authentication",
+    )
 
 
 class ReplayMemory:
@@ -137,12 +151,14 @@ class ReplayMemory:
 
     def __init__(self, path: str | os.PathLike | None) -> None:
         from corobot.shared.auth import ReplayGuard
+
         self.path = Path(path) if path is not None else None
         self.problem = ""
         floors: dict[int, int] = {}
         if self.path is not None and self.path.exists():
             try:
                 import json
+
                 floors = {int(k): int(v) for k, v in json.loads(self.path.read_text()).items()}
             except (OSError, ValueError, TypeError, AttributeError) as exc:
                 self.problem = f"{self.path}: unreadable replay memory ({exc}); starting an empty one"
@@ -156,6 +172,7 @@ class ReplayMemory:
         if self.path is None or newest == self._saved:
             return
         import json
+
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(self.path.name + ".tmp")
         tmp.write_text(json.dumps({str(k): v for k, v in newest.items()}))

@@ -67,6 +67,7 @@ class Stopped(Exception):
 def wait_or_stop(stop: threading.Event | None, seconds: float) -> None:
     """Sleep ``seconds`` (wall) in slices of at most :data:`POLL_S`; raise :class:`Stopped` once ``stop`` is set."""
     import time
+
     end = time.monotonic() + max(0.0, seconds)
     while True:
         if stop is not None and stop.is_set():
@@ -81,8 +82,9 @@ def wait_or_stop(stop: threading.Event | None, seconds: float) -> None:
 
 
 @contextmanager
-def stop_on_signals(stop: threading.Event | None = None,
-                    signals: tuple[signal.Signals, ...] = STOP_SIGNALS) -> Iterator[threading.Event]:
+def stop_on_signals(
+    stop: threading.Event | None = None, signals: tuple[signal.Signals, ...] = STOP_SIGNALS
+) -> Iterator[threading.Event]:
     """Set ``stop`` (a new Event if None) on any of ``signals`` while the block runs; yield the Event.
 
     ``with stop_on_signals(stop) as stop: process.run(stop)``

@@ -60,8 +60,10 @@ class _QuietErrors:
         self._said_s = now
         where = getattr(self, "baseFilename", None) or "the console"
         try:
-            sys.__stderr__.write(f"cannot write the log to {where}: {getattr(exc, 'strerror', None) or exc} "
-                                 f"({self.failures} lines lost so far)\n")
+            sys.__stderr__.write(
+                f"cannot write the log to {where}: {getattr(exc, 'strerror', None) or exc} "
+                f"({self.failures} lines lost so far)\n"
+            )
             sys.__stderr__.flush()
         except (OSError, ValueError, AttributeError):
             pass
@@ -105,5 +107,6 @@ def setup_logging(level: str | int = "INFO", log_file: str | Path | None = None)
         handlers.append(file_handler(log_file))
     for h in handlers:
         h.setFormatter(formatter())
-    logging.basicConfig(level=getattr(logging, level) if isinstance(level, str) else level, handlers=handlers,
-                        force=True)
+    logging.basicConfig(
+        level=getattr(logging, level) if isinstance(level, str) else level, handlers=handlers, force=True
+    )

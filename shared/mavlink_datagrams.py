@@ -72,7 +72,7 @@ def parse_datagram(conn: Any, data: bytes) -> list[Any]:
         if data:
             out = list(mav.parse_buffer(data) or [])
             if mav.buf_len() > 0:  # a frame cut short by the end of the datagram: never completed by the next
-                out.append(mavlink.MAVLink_bad_data(bytes(mav.buf[mav.buf_index:]), "truncated frame"))
+                out.append(mavlink.MAVLink_bad_data(bytes(mav.buf[mav.buf_index :]), "truncated frame"))
         else:
             out = [mavlink.MAVLink_bad_data(b"", "empty datagram")]
     except mavlink.MAVError as exc:  # robust parsing reports BAD_DATA; this is a belt over the braces
@@ -80,8 +80,12 @@ def parse_datagram(conn: Any, data: bytes) -> list[Any]:
     finally:
         _reset_parser(mav)
     if mav.signing.secret_key is not None:  # pymavlink returns unknown ids unverified: not on a signed link
-        out = [mavlink.MAVLink_bad_data(bytes(m.get_msgbuf()), "unknown message id on a signed link (unverified)")
-               if isinstance(m, mavlink.MAVLink_unknown) else m for m in out]
+        out = [
+            mavlink.MAVLink_bad_data(bytes(m.get_msgbuf()), "unknown message id on a signed link (unverified)")
+            if isinstance(m, mavlink.MAVLink_unknown)
+            else m
+            for m in out
+        ]
     for msg in out:
         if msg.get_type() != "BAD_DATA":
             conn.post_message(msg)

@@ -141,10 +141,12 @@ class SignatureGuard:
 
     def why(self) -> str:
         """One line saying what was refused and what it likely means."""
-        hints = {"forged": "signature does not verify (another signing key, or forged)",
-                 "replayed": "timestamp not newer than the stream's last (replayed)",
-                 "stale": "new stream more than a minute behind our clock (replayed, or its clock is behind)",
-                 "unsigned": "unsigned (signing off on the sender?)"}
+        hints = {
+            "forged": "signature does not verify (another signing key, or forged)",
+            "replayed": "timestamp not newer than the stream's last (replayed)",
+            "stale": "new stream more than a minute behind our clock (replayed, or its clock is behind)",
+            "unsigned": "unsigned (signing off on the sender?)",
+        }
         parts = [f"{n} {hints[r]}" for r, n in self.refused.items() if n]
         return "; ".join(parts) or "nothing refused"
 

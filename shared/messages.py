@@ -49,12 +49,34 @@ from dataclasses import dataclass, fields
 from typing import Any, Callable, ClassVar, NamedTuple
 
 __all__ = [
-    "MissionState", "CommandKind", "KNOWN_SELECTORS",
-    "LabelRequest", "Label", "Ack", "Telemetry", "Heartbeat", "MissionStatus",
-    "OperatorCommand", "DetailRequest", "Refinement", "Message", "MESSAGE_TYPES", "MESSAGE_TYPE_NAMES",
-    "FieldSpec", "field_specs", "message_id", "ack_for", "check_mission_id",
-    "MISSION_ID_MAX_CHARS", "NAME_MAX_CHARS", "DETAIL_MAX_CHARS", "JPEG_MAX_BYTES",
-    "TOPICS_MAX_LEN", "INT_MAX", "FLOAT32_ABS_MAX", "LAYERS_MAX",
+    "MissionState",
+    "CommandKind",
+    "KNOWN_SELECTORS",
+    "LabelRequest",
+    "Label",
+    "Ack",
+    "Telemetry",
+    "Heartbeat",
+    "MissionStatus",
+    "OperatorCommand",
+    "DetailRequest",
+    "Refinement",
+    "Message",
+    "MESSAGE_TYPES",
+    "MESSAGE_TYPE_NAMES",
+    "FieldSpec",
+    "field_specs",
+    "message_id",
+    "ack_for",
+    "check_mission_id",
+    "MISSION_ID_MAX_CHARS",
+    "NAME_MAX_CHARS",
+    "DETAIL_MAX_CHARS",
+    "JPEG_MAX_BYTES",
+    "TOPICS_MAX_LEN",
+    "INT_MAX",
+    "FLOAT32_ABS_MAX",
+    "LAYERS_MAX",
 ]
 
 
@@ -105,6 +127,7 @@ _F32 = struct.Struct(">f")
 # ValueError with the problem (without the "Type.field: " prefix).
 # --------------------------------------------------------------------------
 
+
 def _show(value: Any) -> str:
     """A short, safe description of a bad value for an error message."""
     if isinstance(value, (bytes, bytearray, memoryview)):
@@ -135,8 +158,7 @@ def check_int(value: Any) -> int:
             raise ValueError(f"expected int >= 0, got {_show(value)}")
         value = int(value)
     if not 0 <= value <= INT_MAX:
-        raise ValueError(f"expected int >= 0, got {value}" if value < 0
-                         else f"expected int <= 2**63-1, got {value}")
+        raise ValueError(f"expected int >= 0, got {value}" if value < 0 else f"expected int <= 2**63-1, got {value}")
     return value
 
 
@@ -195,7 +217,8 @@ def check_mission_id(value: Any) -> str:
     if not _MISSION_ID_RE.fullmatch(value):
         raise ValueError(
             f"expected 1-{MISSION_ID_MAX_CHARS} chars of letters, digits, '_', '.', '-' "
-            f"(not starting with '.' or '-'), got {_show(value)}")
+            f"(not starting with '.' or '-'), got {_show(value)}"
+        )
     return str(value)
 
 
@@ -230,8 +253,9 @@ def check_jpeg(value: Any) -> bytes:
     if len(b) > JPEG_MAX_BYTES:
         raise ValueError(f"expected at most {JPEG_MAX_BYTES} bytes, got {len(b)}")
     if not (b.startswith(b"\xff\xd8") or (len(b) >= 12 and b[:4] == b"RIFF" and b[8:12] == b"WEBP")):
-        raise ValueError(f"expected JPEG bytes starting with the SOI marker ffd8 (or a RIFF WEBP image), "
-                         f"got {_show(b)}")
+        raise ValueError(
+            f"expected JPEG bytes starting with the SOI marker ffd8 (or a RIFF WEBP image), got {_show(b)}"
+        )
     return b
 
 
@@ -300,16 +324,15 @@ def _check_enum(cls: type[enum.StrEnum]) -> Callable[[Any], Any]:
                 return cls(value)
             except ValueError:
                 pass
-        raise ValueError(f"expected a {cls.__name__} ({', '.join(m.value for m in cls)}), "
-                         f"got {_show(value)}")
+        raise ValueError(f"expected a {cls.__name__} ({', '.join(m.value for m in cls)}), got {_show(value)}")
+
     check.__name__ = f"check_{cls.__name__}"
     return check
 
 
 def check_type_name(value: Any) -> str:
     if not isinstance(value, str) or value not in MESSAGE_TYPE_NAMES:
-        raise ValueError(f"expected a message type name ({', '.join(MESSAGE_TYPE_NAMES)}), "
-                         f"got {_show(value)}")
+        raise ValueError(f"expected a message type name ({', '.join(MESSAGE_TYPE_NAMES)}), got {_show(value)}")
     return str(value)
 
 
@@ -327,8 +350,14 @@ class FieldSpec(NamedTuple):
     enum: type[enum.StrEnum] | None = None
 
 
-def _spec(name: str, check: Callable[[Any], Any], wire: str, *, optional: bool = False,
-          enum_cls: type[enum.StrEnum] | None = None) -> FieldSpec:
+def _spec(
+    name: str,
+    check: Callable[[Any], Any],
+    wire: str,
+    *,
+    optional: bool = False,
+    enum_cls: type[enum.StrEnum] | None = None,
+) -> FieldSpec:
     return FieldSpec(name, check, wire, optional, enum_cls)
 
 
@@ -366,6 +395,7 @@ class _Validated:
 # The messages. Field order is the wire order: append new fields at the end
 # and bump SCHEMA_VERSION in shared/codec.py.
 # --------------------------------------------------------------------------
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class LabelRequest(_Validated):
@@ -550,11 +580,14 @@ class OperatorCommand(_Validated):
 
     def _check_together(self) -> None:
         if self.command is CommandKind.SET_SELECTOR and self.selector is None:
-            raise ValueError(f"OperatorCommand.selector: required for command set_selector "
-                             f"(one of {', '.join(KNOWN_SELECTORS)})")
+            raise ValueError(
+                f"OperatorCommand.selector: required for command set_selector (one of {', '.join(KNOWN_SELECTORS)})"
+            )
         if self.command is not CommandKind.SET_SELECTOR and self.selector is not None:
-            raise ValueError(f"OperatorCommand.selector: must be None unless command is "
-                             f"set_selector, got {self.selector!r} with command {self.command.value}")
+            raise ValueError(
+                f"OperatorCommand.selector: must be None unless command is "
+                f"set_selector, got {self.selector!r} with command {self.command.value}"
+            )
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -612,8 +645,10 @@ class CameraImage(_Validated):
 
     def _check_together(self) -> None:
         if len(self.rgb) != self.width_px * self.height_px * 3:
-            raise ValueError(f"CameraImage.rgb: expected {self.width_px}x{self.height_px}x3 = "
-                             f"{self.width_px * self.height_px * 3} bytes, got {len(self.rgb)}")
+            raise ValueError(
+                f"CameraImage.rgb: expected {self.width_px}x{self.height_px}x3 = "
+                f"{self.width_px * self.height_px * 3} bytes, got {len(self.rgb)}"
+            )
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -651,8 +686,9 @@ class DetailRequest(_Validated):
 
 def _check_layered_id(cls: str, image_id: int) -> None:
     if image_id > IMAGE_ID_LAYERED_MAX:
-        raise ValueError(f"{cls}.image_id: expected int <= (2**63-1) // 16 (its request id is image_id * 16 + "
-                         f"layer), got {image_id}")
+        raise ValueError(
+            f"{cls}.image_id: expected int <= (2**63-1) // 16 (its request id is image_id * 16 + layer), got {image_id}"
+        )
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -687,8 +723,9 @@ class Refinement(_Validated):
     def _check_together(self) -> None:
         _check_layered_id(type(self).__name__, self.image_id)
         if not (1 <= self.width_px <= 1024 and 1 <= self.height_px <= 1024):
-            raise ValueError(f"Refinement.width_px: expected a picture of 1-1024 px a side, got "
-                             f"{self.width_px}x{self.height_px}")
+            raise ValueError(
+                f"Refinement.width_px: expected a picture of 1-1024 px a side, got {self.width_px}x{self.height_px}"
+            )
 
     @property
     def request_id(self) -> int:
@@ -700,12 +737,32 @@ def detail_request_id(image_id: int, layer: int) -> int:
     return image_id * 16 + layer
 
 
-Message = (LabelRequest | Label | Ack | Telemetry | Heartbeat | MissionStatus | OperatorCommand | CameraImage
-           | DetailRequest | Refinement)
+Message = (
+    LabelRequest
+    | Label
+    | Ack
+    | Telemetry
+    | Heartbeat
+    | MissionStatus
+    | OperatorCommand
+    | CameraImage
+    | DetailRequest
+    | Refinement
+)
 
 #: Every message type, in type-tag order (see shared/codec.py TYPE_TAGS).
-MESSAGE_TYPES: tuple[type, ...] = (LabelRequest, Label, Ack, Telemetry, Heartbeat,
-                                   MissionStatus, OperatorCommand, CameraImage, DetailRequest, Refinement)
+MESSAGE_TYPES: tuple[type, ...] = (
+    LabelRequest,
+    Label,
+    Ack,
+    Telemetry,
+    Heartbeat,
+    MissionStatus,
+    OperatorCommand,
+    CameraImage,
+    DetailRequest,
+    Refinement,
+)
 MESSAGE_TYPE_NAMES: tuple[str, ...] = tuple(t.__name__ for t in MESSAGE_TYPES)
 
 _ID_FIELD = {
@@ -720,6 +777,7 @@ _ID_FIELD = {
     DetailRequest: "request_id",
     Refinement: "request_id",
 }
+
 
 def field_specs(cls: type[_Validated]) -> tuple[FieldSpec, ...]:
     """The checks and wire encodings of a message type's fields, in wire order."""
@@ -737,5 +795,4 @@ def message_id(msg: Message) -> int:
 
 def ack_for(msg: Message, *, stamp_s: float) -> Ack:
     """The :class:`Ack` that acknowledges ``msg``."""
-    return Ack(mission_id=msg.mission_id, acked_type=type(msg).__name__,
-               acked_id=message_id(msg), stamp_s=stamp_s)
+    return Ack(mission_id=msg.mission_id, acked_type=type(msg).__name__, acked_id=message_id(msg), stamp_s=stamp_s)

@@ -41,8 +41,9 @@ class RateLimitedLog:
     """``log(level, kind, msg, *args)``: the first line of each kind, then one per ``period_s`` saying how many
     like it were held back. ``now``: the clock (seconds), injected so tests and cores need no real time."""
 
-    def __init__(self, logger: logging.Logger, period_s: float = 10.0, *,
-                 now: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self, logger: logging.Logger, period_s: float = 10.0, *, now: Callable[[], float] = time.monotonic
+    ) -> None:
         self._log = logger
         self._gate = RateGate(period_s)
         self._now = now

@@ -50,15 +50,32 @@ import time
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
-__all__ = ["MissionRecorder", "NullRecorder", "RecordLogHandler", "claim_data_folder", "json_schema", "message_json",
-           "read_record", "record_files", "next_record_path", "start_recording", "MAP_FRAME"]
+__all__ = [
+    "MissionRecorder",
+    "NullRecorder",
+    "RecordLogHandler",
+    "claim_data_folder",
+    "json_schema",
+    "message_json",
+    "read_record",
+    "record_files",
+    "next_record_path",
+    "start_recording",
+    "MAP_FRAME",
+]
 
 log = logging.getLogger(__name__)
 
 MAP_FRAME = "map"  # ENU: x east, y north, z up (Foxglove's 3D panel convention)
-_WIRE_JSON: dict[str, dict[str, Any]] = {"uint": {"type": "integer"}, "f64": {"type": "number"}, "f32": {"type": "number"},
-              "str": {"type": "string"}, "bool": {"type": "boolean"}, "type_tag": {"type": "string"},
-              "f32_array": {"type": "array", "items": {"type": "number"}}}
+_WIRE_JSON: dict[str, dict[str, Any]] = {
+    "uint": {"type": "integer"},
+    "f64": {"type": "number"},
+    "f32": {"type": "number"},
+    "str": {"type": "string"},
+    "bool": {"type": "boolean"},
+    "type_tag": {"type": "string"},
+    "f32_array": {"type": "array", "items": {"type": "number"}},
+}
 _RECORD_NAME = re.compile(r"^mission(?:-(\d+))?\.mcap$")
 
 
@@ -66,6 +83,7 @@ _RECORD_NAME = re.compile(r"^mission(?:-(\d+))?\.mcap$")
 def message_json(msg: Any) -> dict:
     """A message's fields as JSON values: enums by value, tuples as lists, bytes as ``<name>_bytes``."""
     from corobot.shared.messages import field_specs
+
     out: dict[str, Any] = {}
     for spec in field_specs(type(msg)):
         value = getattr(msg, spec.name)
@@ -83,6 +101,7 @@ def message_json(msg: Any) -> dict:
 def json_schema(cls: type) -> dict:
     """The JSON schema (draft 2020-12) of :func:`message_json`'s output for message type ``cls``."""
     from corobot.shared.messages import field_specs
+
     props: dict[str, Any] = {}
     required = []
     for spec in field_specs(cls):
@@ -98,8 +117,14 @@ def json_schema(cls: type) -> dict:
         else:
             required.append(name)
         props[name] = prop
-    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": f"corobot.{cls.__name__}",
-            "type": "object", "properties": props, "required": required, "additionalProperties": False}
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": f"corobot.{cls.__name__}",
+        "type": "object",
+        "properties": props,
+        "required": required,
+        "additionalProperties": False,
+    }
 
 
 def _run_number(path: Path) -> int:
@@ -138,6 +163,7 @@ def read_record(path) -> tuple[list[RecordedMessage], bool]:
     is read up to its last complete chunk, and ``truncated`` says so."""
     from mcap.records import Channel, Message, Schema
     from mcap.stream_reader import StreamReader
+
     schemas, channels, out = {}, {}, []
     truncated = False
     with open(path, "rb") as f:
@@ -150,9 +176,18 @@ def read_record(path) -> tuple[list[RecordedMessage], bool]:
                 elif isinstance(record, Message) and record.channel_id in channels:
                     ch = channels[record.channel_id]
                     s = schemas.get(ch.schema_id)
-                    out.append(RecordedMessage(ch.topic, s.name if s else "", s.encoding if s else "",
-                                               bytes(s.data) if s else b"", ch.message_encoding,
-                                               dict(ch.metadata), record.log_time, bytes(record.data)))
+                    out.append(
+                        RecordedMessage(
+                            ch.topic,
+                            s.name if s else "",
+                            s.encoding if s else "",
+                            bytes(s.data) if s else b"",
+                            ch.message_encoding,
+                            dict(ch.metadata),
+                            record.log_time,
+                            bytes(record.data),
+                        )
+                    )
         except Exception:  # noqa: BLE001 - McapError, a bad chunk's decompression, struct errors: a file
             truncated = True  # from outside never raises out of here; what was read before stays
     return out, truncated
@@ -163,6 +198,7 @@ def claim_data_folder(folder, mission_id: str, flag: str = "--data", *, mark: bo
     if it was already marked for another mission, so one mission's station never reloads another's
     requests and labels. ``mark=False`` only checks (nothing is written)."""
     from corobot.shared.errors import ConfigError
+
     folder = Path(folder)
     marker = folder / "mission-id.json"
     try:
@@ -170,8 +206,11 @@ def claim_data_folder(folder, mission_id: str, flag: str = "--data", *, mark: bo
     except (OSError, ValueError, AttributeError):
         recorded = None  # unreadable marker: rewritten below
     if recorded is not None and recorded != mission_id:
-        raise ConfigError(flag, f"{folder} holds mission {recorded!r}, not {mission_id!r}: give a new {flag} "
-                                f"folder (or --mission {recorded} to resume it)")
+        raise ConfigError(
+            flag,
+            f"{folder} holds mission {recorded!r}, not {mission_id!r}: give a new {flag} "
+            f"folder (or --mission {recorded} to resume it)",
+        )
     if not mark:
         return folder
     folder.mkdir(parents=True, exist_ok=True)
@@ -187,8 +226,17 @@ class MissionRecorder:
     ``side``: "vehicle" or "topside" (the topic prefix). ``wall_ns``: the wall clock of log times.
     """
 
-    def __init__(self, folder, *, side: str, mission_id: str, max_queued: int = 8192, max_queued_images: int = 64,
-                 flush_period_s: float = 1.0, wall_ns: Callable[[], int] = time.time_ns) -> None:
+    def __init__(
+        self,
+        folder,
+        *,
+        side: str,
+        mission_id: str,
+        max_queued: int = 8192,
+        max_queued_images: int = 64,
+        flush_period_s: float = 1.0,
+        wall_ns: Callable[[], int] = time.time_ns,
+    ) -> None:
         self.folder = Path(folder)
         self.side = side
         self.mission_id = mission_id
@@ -206,6 +254,7 @@ class MissionRecorder:
     def start(self) -> Path:
         """Open this run's file and start the writer thread; returns the file's path."""
         import foxglove
+
         self.folder.mkdir(parents=True, exist_ok=True)
         self.path = next_record_path(self.folder)
         self._context = foxglove.Context()
@@ -213,8 +262,10 @@ class MissionRecorder:
             self._writer = foxglove.open_mcap(self.path, context=self._context)
         except Exception as exc:  # noqa: BLE001 - the SDK's own error types: one line, before the mission starts
             from corobot.shared.errors import FaultError
-            raise FaultError(f"cannot write the mission record {self.path}: {exc} "
-                             "(--no-record runs without one)") from None
+
+            raise FaultError(
+                f"cannot write the mission record {self.path}: {exc} (--no-record runs without one)"
+            ) from None
         self._writer.write_metadata("corobot", {"mission_id": self.mission_id, "side": self.side})
         self._channels: dict[str, Any] = {}
         self._thread = threading.Thread(target=self._run, name=f"record-{self.side}", daemon=True)
@@ -239,8 +290,12 @@ class MissionRecorder:
         except Exception as exc:  # noqa: BLE001 - the record is best effort; the mission is not
             log.warning("mission record %s not closed cleanly: %s", self.path, exc)
         if self.counters["dropped"] or self.counters["errors"]:
-            log.warning("mission record %s: %d items dropped (queue full), %d not written (errors)",
-                        self.path, self.counters["dropped"], self.counters["errors"])
+            log.warning(
+                "mission record %s: %d items dropped (queue full), %d not written (errors)",
+                self.path,
+                self.counters["dropped"],
+                self.counters["errors"],
+            )
 
     # -- producer side: cheap, never blocks, never raises
     def _put(self, item: tuple, force: bool = False) -> bool:
@@ -269,8 +324,16 @@ class MissionRecorder:
         """A received message as verified codec bytes (decoded on the writer thread)."""
         self._put(("bytes", self._wall_ns(), data, sealed))
 
-    def pose(self, *, north_m: float, east_m: float, depth_m: float, heading_rad: float,
-             lat_deg: float | None = None, lon_deg: float | None = None) -> None:
+    def pose(
+        self,
+        *,
+        north_m: float,
+        east_m: float,
+        depth_m: float,
+        heading_rad: float,
+        lat_deg: float | None = None,
+        lon_deg: float | None = None,
+    ) -> None:
         """The vehicle's pose (NED metres, compass heading); with ``lat_deg``/``lon_deg`` also a LocationFix."""
         self._put(("pose", self._wall_ns(), north_m, east_m, depth_m, heading_rad, lat_deg, lon_deg))
 
@@ -317,8 +380,9 @@ class MissionRecorder:
                 except Exception as exc:  # noqa: BLE001 - one bad item must not end the record
                     self.counters["errors"] += 1
                     if self.counters["errors"] == 1:
-                        log.warning("mission record: cannot write a %s item (%s); further errors only counted",
-                                    item[0], exc)
+                        log.warning(
+                            "mission record: cannot write a %s item (%s); further errors only counted", item[0], exc
+                        )
             if item[0] == "flush" or time.monotonic() >= next_flush:
                 next_flush = time.monotonic() + self.flush_period_s
                 try:
@@ -336,24 +400,39 @@ class MissionRecorder:
 
     def _json_channel(self, topic: str, schema: dict | None, metadata: dict | None = None):
         import foxglove
-        return self._channel(topic, lambda: foxglove.Channel(topic, schema=schema or {"type": "object"},
-                                                              context=self._context, metadata=metadata))
+
+        return self._channel(
+            topic,
+            lambda: foxglove.Channel(
+                topic, schema=schema or {"type": "object"}, context=self._context, metadata=metadata
+            ),
+        )
 
     def _typed(self, topic: str, name: str):
         from foxglove import channels
+
         return self._channel(topic, lambda: getattr(channels, name)(topic, context=self._context))
 
     def _write_msg(self, t_ns: int, direction: str, msg, sealed: bytes | None) -> None:
         import foxglove
+
         from corobot.shared.topics import kind_of
+
         kind = kind_of(msg).value
         topic = f"/{self.side}/{direction}/{kind}"
         self._json_channel(topic, json_schema(type(msg))).log(message_json(msg), log_time=t_ns)
         if sealed is not None:
             sealed_topic = f"{topic}/sealed"
-            self._channel(sealed_topic, lambda: foxglove.Channel(
-                sealed_topic, message_encoding="corobot-sealed", schema=_SEALED_SCHEMA(), context=self._context,
-                metadata={"mission_id": self.mission_id, "kind": kind})).log(bytes(sealed), log_time=t_ns)
+            self._channel(
+                sealed_topic,
+                lambda: foxglove.Channel(
+                    sealed_topic,
+                    message_encoding="corobot-sealed",
+                    schema=_SEALED_SCHEMA(),
+                    context=self._context,
+                    metadata={"mission_id": self.mission_id, "kind": kind},
+                ),
+            ).log(bytes(sealed), log_time=t_ns)
         jpeg = getattr(msg, "jpeg", None)
         if jpeg:
             self._write_image(f"/{self.side}/thumbnail", t_ns, jpeg, msg.stamp_s)
@@ -366,63 +445,105 @@ class MissionRecorder:
 
     def _write_bytes(self, t_ns: int, data: bytes, sealed: bytes | None) -> None:
         from corobot.shared.codec import decode
+
         self._write_msg(t_ns, "in", decode(data), sealed)
 
     def _write_image(self, topic: str, t_ns: int, jpeg: bytes, stamp_s: float) -> None:
         from foxglove.messages import CompressedImage
+
         self._typed(topic, "CompressedImageChannel").log(
-            CompressedImage(timestamp=_stamp(t_ns), frame_id="camera", data=bytes(jpeg),
-                            format="webp" if jpeg[:4] == b"RIFF" else "jpeg"),  # the thumbnail codec's choice
-            log_time=t_ns)
+            CompressedImage(
+                timestamp=_stamp(t_ns),
+                frame_id="camera",
+                data=bytes(jpeg),
+                format="webp" if jpeg[:4] == b"RIFF" else "jpeg",
+            ),  # the thumbnail codec's choice
+            log_time=t_ns,
+        )
 
     def _write_camera(self, t_ns: int, image_id: int, rgb, stamp_s: float) -> None:
         import io
+
         from PIL import Image
+
         self._image_slots.release()
         buf = io.BytesIO()
         Image.fromarray(rgb).save(buf, format="JPEG", quality=85)
         self._write_image(f"/{self.side}/camera", t_ns, buf.getvalue(), stamp_s)
 
-    def _write_pose(self, t_ns: int, north_m: float, east_m: float, depth_m: float, heading_rad: float,
-                    lat_deg: float | None = None, lon_deg: float | None = None) -> None:
+    def _write_pose(
+        self,
+        t_ns: int,
+        north_m: float,
+        east_m: float,
+        depth_m: float,
+        heading_rad: float,
+        lat_deg: float | None = None,
+        lon_deg: float | None = None,
+    ) -> None:
         from foxglove.messages import LocationFix, PoseInFrame
+
         self._typed(f"/{self.side}/pose", "PoseInFrameChannel").log(
-            PoseInFrame(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, pose=_pose(north_m, east_m, depth_m,
-                                                                               heading_rad)), log_time=t_ns)
+            PoseInFrame(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, pose=_pose(north_m, east_m, depth_m, heading_rad)),
+            log_time=t_ns,
+        )
         if lat_deg is not None and lon_deg is not None:  # Foxglove's Map panel
             self._typed(f"/{self.side}/location", "LocationFixChannel").log(
-                LocationFix(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, latitude=float(lat_deg),
-                            longitude=float(lon_deg), altitude=-float(depth_m)), log_time=t_ns)
+                LocationFix(
+                    timestamp=_stamp(t_ns),
+                    frame_id=MAP_FRAME,
+                    latitude=float(lat_deg),
+                    longitude=float(lon_deg),
+                    altitude=-float(depth_m),
+                ),
+                log_time=t_ns,
+            )
 
     def _write_plan(self, t_ns: int, waypoints) -> None:
         from foxglove.messages import PosesInFrame
+
         self._typed(f"/{self.side}/plan", "PosesInFrameChannel").log(
-            PosesInFrame(timestamp=_stamp(t_ns), frame_id=MAP_FRAME,
-                         poses=[_pose(n, e, 0.0, 0.0) for n, e in waypoints]), log_time=t_ns)
+            PosesInFrame(
+                timestamp=_stamp(t_ns), frame_id=MAP_FRAME, poses=[_pose(n, e, 0.0, 0.0) for n, e in waypoints]
+            ),
+            log_time=t_ns,
+        )
 
     def _write_label_at(self, t_ns: int, image_id: int, north_m: float, east_m: float, interesting: bool) -> None:
-        from foxglove.messages import (Color, CubePrimitive, Pose, Quaternion, SceneEntity, SceneUpdate,
-                                       Vector3)
+        from foxglove.messages import Color, CubePrimitive, Pose, Quaternion, SceneEntity, SceneUpdate, Vector3
+
         # one entity per labelled image: Foxglove keeps an entity until its id is replaced or deleted, so
         # each update carries one cube (re-sending every label each time grew with the mission)
-        cube = CubePrimitive(pose=Pose(position=Vector3(x=east_m, y=north_m, z=0.0), orientation=Quaternion(w=1.0)),
-                             size=Vector3(x=1.0, y=1.0, z=0.2),
-                             color=Color(r=0.1, g=0.7, b=0.2, a=0.9) if interesting
-                             else Color(r=0.8, g=0.1, b=0.1, a=0.9))
+        cube = CubePrimitive(
+            pose=Pose(position=Vector3(x=east_m, y=north_m, z=0.0), orientation=Quaternion(w=1.0)),
+            size=Vector3(x=1.0, y=1.0, z=0.2),
+            color=Color(r=0.1, g=0.7, b=0.2, a=0.9) if interesting else Color(r=0.8, g=0.1, b=0.1, a=0.9),
+        )
         self._typed(f"/{self.side}/labels", "SceneUpdateChannel").log(
-            SceneUpdate(entities=[SceneEntity(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, id=f"label-{image_id}",
-                                              cubes=[cube])]), log_time=t_ns)
+            SceneUpdate(
+                entities=[SceneEntity(timestamp=_stamp(t_ns), frame_id=MAP_FRAME, id=f"label-{image_id}", cubes=[cube])]
+            ),
+            log_time=t_ns,
+        )
 
     def _write_json(self, t_ns: int, name: str, record: dict) -> None:
         self._json_channel(f"/{self.side}/{name}", {"title": f"corobot.{name}", "type": "object"}).log(
-            record, log_time=t_ns)
+            record, log_time=t_ns
+        )
 
     def _write_log(self, t_ns: int, level: int, name: str, text: str) -> None:
         from foxglove.messages import Log, LogLevel
-        lv = (LogLevel.Error if level >= logging.ERROR else LogLevel.Warning if level >= logging.WARNING
-              else LogLevel.Info)
+
+        lv = (
+            LogLevel.Error
+            if level >= logging.ERROR
+            else LogLevel.Warning
+            if level >= logging.WARNING
+            else LogLevel.Info
+        )
         self._typed(f"/{self.side}/log", "LogChannel").log(
-            Log(timestamp=_stamp(t_ns), level=lv, message=text, name=name), log_time=t_ns)
+            Log(timestamp=_stamp(t_ns), level=lv, message=text, name=name), log_time=t_ns
+        )
 
 
 class NullRecorder:
@@ -480,19 +601,27 @@ class RecordLogHandler(logging.Handler):
 
 def _SEALED_SCHEMA():  # noqa: N802 - a constant, made lazily (foxglove is imported late)
     import foxglove
-    return foxglove.Schema(name="corobot.Sealed", encoding="text",
-                           data=b"a payload as it crossed the link: the 13-byte authentication envelope "
-                                b"(shared/auth.py) around the msgpack codec bytes (shared/codec.py)")
+
+    return foxglove.Schema(
+        name="corobot.Sealed",
+        encoding="text",
+        data=b"a payload as it crossed the link: the 13-byte authentication envelope "
+        b"(shared/auth.py) around the msgpack codec bytes (shared/codec.py)",
+    )
 
 
 def _stamp(t_ns: int):
     from foxglove.messages import Timestamp
+
     return Timestamp(sec=t_ns // 1_000_000_000, nsec=t_ns % 1_000_000_000)
 
 
 def _pose(north_m: float, east_m: float, depth_m: float, heading_rad: float):
     """A foxglove Pose in the ENU map frame from NED position and compass heading (0 = north, cw)."""
     from foxglove.messages import Pose, Quaternion, Vector3
+
     yaw = math.pi / 2 - heading_rad  # ENU yaw is counter-clockwise from east
-    return Pose(position=Vector3(x=float(east_m), y=float(north_m), z=-float(depth_m)),
-                orientation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)))
+    return Pose(
+        position=Vector3(x=float(east_m), y=float(north_m), z=-float(depth_m)),
+        orientation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)),
+    )

@@ -70,11 +70,20 @@ from corobot.shared.keyfile import ReplayMemory
 
 log = logging.getLogger("corobot.auth")
 
-__all__ = ["RunState", "Edge", "SecurePort", "run_query_reply", "open_run_reply", "RunInfo", "HOLD_MAX",
-           "COMMAND_BLOCK", "format_id"]
+__all__ = [
+    "RunState",
+    "Edge",
+    "SecurePort",
+    "run_query_reply",
+    "open_run_reply",
+    "RunInfo",
+    "HOLD_MAX",
+    "COMMAND_BLOCK",
+    "format_id",
+]
 
-HOLD_MAX = 64                 # messages the vehicle holds back until it knows the run
-COMMAND_BLOCK = 1 << 20       # counters handed to one ``corobot command``
+HOLD_MAX = 64  # messages the vehicle holds back until it knows the run
+COMMAND_BLOCK = 1 << 20  # counters handed to one ``corobot command``
 _SEEN_NONCES_MAX = 64
 
 
@@ -123,17 +132,23 @@ class RunState:
                 raise ValueError(f"boot {st.boot} out of range")
         except (OSError, ValueError, TypeError, KeyError, AttributeError) as exc:
             # refuse to guess: a new run id would silently split this mission in two
-            raise ValueError(f"{st.path}: unreadable run state ({exc}); fix or remove it (removing starts a "
-                             f"new run)") from None
+            raise ValueError(
+                f"{st.path}: unreadable run state ({exc}); fix or remove it (removing starts a new run)"
+            ) from None
         return st
 
     def save(self) -> None:
         if self.path is None:
             return
         floors = dict(list(self.hello_floors.items())[-_SEEN_NONCES_MAX:])
-        text = json.dumps({"run": format_id(self.run) if self.run else None,
-                           "nonce": format_id(self.nonce) if self.nonce else None,
-                           "boot": self.boot, "hello_floors": floors})
+        text = json.dumps(
+            {
+                "run": format_id(self.run) if self.run else None,
+                "nonce": format_id(self.nonce) if self.nonce else None,
+                "boot": self.boot,
+                "hello_floors": floors,
+            }
+        )
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(self.path.name + ".tmp")
         with open(tmp, "w") as f:
@@ -173,12 +188,24 @@ class Edge:
     """
 
     SENDERS = {"vehicle": auth.Sender.VEHICLE, "station": auth.Sender.TOPSIDE, "command": auth.Sender.COMMAND}
-    ACCEPTS = {"vehicle": {auth.Sender.TOPSIDE, auth.Sender.COMMAND}, "station": {auth.Sender.VEHICLE},
-               "command": {auth.Sender.VEHICLE}}
+    ACCEPTS = {
+        "vehicle": {auth.Sender.TOPSIDE, auth.Sender.COMMAND},
+        "station": {auth.Sender.VEHICLE},
+        "command": {auth.Sender.VEHICLE},
+    }
 
-    def __init__(self, key: bytes | None, role: str, *, run_path=None, replay_path=None,
-                 clock: Callable[[], float] = time.monotonic, run_info: RunInfo | None = None,
-                 join_run: RunState | None = None, log_every_s: float = 60.0) -> None:
+    def __init__(
+        self,
+        key: bytes | None,
+        role: str,
+        *,
+        run_path=None,
+        replay_path=None,
+        clock: Callable[[], float] = time.monotonic,
+        run_info: RunInfo | None = None,
+        join_run: RunState | None = None,
+        log_every_s: float = 60.0,
+    ) -> None:
         if role not in self.SENDERS:
             raise ValueError(f"role must be one of {sorted(self.SENDERS)}, got {role!r}")
         self.key = auth.check_key(key) if key is not None else None
@@ -186,11 +213,11 @@ class Edge:
         self.me = self.SENDERS[role]
         self.clock = clock
         self.refusals = auth.Refusals(log_every_s)
-        self.hellos = 0          # vehicle hellos heard (station) / station hellos taken (vehicle)
+        self.hellos = 0  # vehicle hellos heard (station) / station hellos taken (vehicle)
         self.held_dropped = 0
         self._held: deque[tuple[str, bytes]] = deque()
         self._released: list[tuple[str, bytes]] = []
-        self.confirmed = False   # station: a message bound to (R, V) verified since this start
+        self.confirmed = False  # station: a message bound to (R, V) verified since this start
         self._last_said: dict[str, float] = {}
         self.log_every_s = float(log_every_s)
         if role == "command":
@@ -220,8 +247,10 @@ class Edge:
             if first_start and self._replay.guard.newest():
                 # floors from a data folder of before runs existed (wall-clock counters): another run's, and far
                 # above this run's counters; kept, they would refuse everything
-                log.warning("%s: replay memory without a run.json (made before runs existed): cleared for this "
-                            "new run", replay_path)
+                log.warning(
+                    "%s: replay memory without a run.json (made before runs existed): cleared for this new run",
+                    replay_path,
+                )
                 self._replay.guard.__init__()
             counter = auth.BootCounter(self.state.boot, clock)
         self.counter = counter
@@ -249,11 +278,15 @@ class Edge:
         if self.key is None:
             return "insecure (no mission key)"
         if self.role == "vehicle":
-            return (f"run {format_id(self.run)}, vehicle nonce {format_id(self.nonce)}" if self.run else
-                    f"waiting for the station's hello (vehicle nonce {format_id(self.nonce)}, "
-                    f"{len(self._held)} messages held)")
-        return (f"run {format_id(self.run)}, vehicle nonce {format_id(self.nonce)}"
-                + ("" if self.role != "station" or self.confirmed else ", vehicle not yet bound to this run"))
+            return (
+                f"run {format_id(self.run)}, vehicle nonce {format_id(self.nonce)}"
+                if self.run
+                else f"waiting for the station's hello (vehicle nonce {format_id(self.nonce)}, "
+                f"{len(self._held)} messages held)"
+            )
+        return f"run {format_id(self.run)}, vehicle nonce {format_id(self.nonce)}" + (
+            "" if self.role != "station" or self.confirmed else ", vehicle not yet bound to this run"
+        )
 
     def problem(self) -> str:
         return self._replay.problem
@@ -268,7 +301,9 @@ class Edge:
             return bytes(payload)
         if self.role == "vehicle" and self.state.run is None:
             if hello_ok:
-                return self._sealer.seal(payload, bound=auth.binding(auth.NO_ID, self.state.nonce), hello=self.state.nonce)
+                return self._sealer.seal(
+                    payload, bound=auth.binding(auth.NO_ID, self.state.nonce), hello=self.state.nonce
+                )
             if len(self._held) >= HOLD_MAX:
                 self._held.popleft()
                 self.held_dropped += 1
@@ -311,51 +346,83 @@ class Edge:
             if hello is not None:
                 return self._vehicle_hello(raw, hello)
             if self.state.nonce is None:
-                raise auth.AuthError("other-run", "a vehicle message before any vehicle hello: the vehicle is "
-                                                  "still on another run (start it with a fresh --data for this "
-                                                  "run), or the key differs")
-            opened = auth.open_(self.key, raw, allowed=accepts, bound=self._bound(),
-                                why=f"wrong key, or not of this run ({format_id(self.run)}): a recording of an "
-                                    f"earlier run, or a vehicle still on another run")
+                raise auth.AuthError(
+                    "other-run",
+                    "a vehicle message before any vehicle hello: the vehicle is "
+                    "still on another run (start it with a fresh --data for this "
+                    "run), or the key differs",
+                )
+            opened = auth.open_(
+                self.key,
+                raw,
+                allowed=accepts,
+                bound=self._bound(),
+                why=f"wrong key, or not of this run ({format_id(self.run)}): a recording of an "
+                f"earlier run, or a vehicle still on another run",
+            )
             self.guard.check(opened.sender, opened.counter)
             self._saved()
             if not self.confirmed:
                 self.confirmed = True
-                log.info("the vehicle (nonce %s) is bound to run %s: compact envelopes from now on",
-                         format_id(self.state.nonce), format_id(self.run))
+                log.info(
+                    "the vehicle (nonce %s) is bound to run %s: compact envelopes from now on",
+                    format_id(self.state.nonce),
+                    format_id(self.run),
+                )
             return opened.payload
         if self.role == "vehicle":
             if hello is not None:
-                opened = auth.open_(self.key, raw, allowed=accepts, bound=auth.binding(hello, self.state.nonce),
-                                    why="wrong key, or bound to another vehicle nonce: a recording of an earlier "
-                                        "run, or a station that last heard another vehicle")
+                opened = auth.open_(
+                    self.key,
+                    raw,
+                    allowed=accepts,
+                    bound=auth.binding(hello, self.state.nonce),
+                    why="wrong key, or bound to another vehicle nonce: a recording of an earlier "
+                    "run, or a station that last heard another vehicle",
+                )
                 if self.state.run is not None and hello != self.state.run:
-                    raise auth.AuthError("other-run", f"genuine station hello for run {format_id(hello)}, but this "
-                                                      f"vehicle is on run {format_id(self.state.run)} (its --data): "
-                                                      f"a new run needs a fresh vehicle --data, or give the "
-                                                      f"station back that run's data folder")
+                    raise auth.AuthError(
+                        "other-run",
+                        f"genuine station hello for run {format_id(hello)}, but this "
+                        f"vehicle is on run {format_id(self.state.run)} (its --data): "
+                        f"a new run needs a fresh vehicle --data, or give the "
+                        f"station back that run's data folder",
+                    )
                 self.guard.check(opened.sender, opened.counter)
                 if self.state.run is None:
                     self._pin(hello)
                 self._saved()
                 return opened.payload
             if self.state.run is None:
-                raise auth.AuthError("other-run", "no run yet: waiting for the station's hello, so nothing else "
-                                                  "can be verified (a recording of an earlier run?)")
-        opened = auth.open_(self.key, raw, allowed=accepts, bound=self._bound(),
-                            why=f"wrong key, or not of this run ({format_id(self.run)}): a recording of an earlier "
-                                f"run?")
+                raise auth.AuthError(
+                    "other-run",
+                    "no run yet: waiting for the station's hello, so nothing else "
+                    "can be verified (a recording of an earlier run?)",
+                )
+        opened = auth.open_(
+            self.key,
+            raw,
+            allowed=accepts,
+            bound=self._bound(),
+            why=f"wrong key, or not of this run ({format_id(self.run)}): a recording of an earlier run?",
+        )
         self.guard.check(opened.sender, opened.counter)
         self._saved()
         return opened.payload
 
     def _vehicle_hello(self, raw: bytes, nonce: bytes) -> None:
-        opened = auth.open_(self.key, raw, allowed=self.ACCEPTS["station"], bound=auth.binding(auth.NO_ID, nonce),
-                            why="wrong key, or altered")
+        opened = auth.open_(
+            self.key,
+            raw,
+            allowed=self.ACCEPTS["station"],
+            bound=auth.binding(auth.NO_ID, nonce),
+            why="wrong key, or altered",
+        )
         floor = self.state.hello_floors.get(nonce.hex(), -1)
         if opened.counter <= floor:
-            raise auth.AuthError("replayed", f"vehicle hello (nonce {nonce.hex()}) not newer than the last one "
-                                             f"heard with that nonce")
+            raise auth.AuthError(
+                "replayed", f"vehicle hello (nonce {nonce.hex()}) not newer than the last one heard with that nonce"
+            )
         self.state.hello_floors.pop(nonce.hex(), None)
         self.state.hello_floors[nonce.hex()] = opened.counter
         self.hellos += 1
@@ -363,9 +430,13 @@ class Edge:
             if self.state.nonce is None:
                 log.info("vehicle hello (nonce %s): answering with run %s", nonce.hex(), format_id(self.run))
             else:
-                log.warning("a vehicle with nonce %s says hello (was %s): a vehicle with a fresh data folder, or "
-                            "a recording; answering it with run %s", nonce.hex(), format_id(self.state.nonce),
-                            format_id(self.run))
+                log.warning(
+                    "a vehicle with nonce %s says hello (was %s): a vehicle with a fresh data folder, or "
+                    "a recording; answering it with run %s",
+                    nonce.hex(),
+                    format_id(self.state.nonce),
+                    format_id(self.run),
+                )
             self.state.nonce = nonce
             self.confirmed = False
             self._replay.guard.__init__()  # a new vehicle start from scratch: its counters begin again
@@ -379,8 +450,9 @@ class Edge:
         self.state.run = run
         self._persist()
         self.hellos += 1
-        log.info("run %s: learned from the station's hello; %d held messages go out now", format_id(run),
-                 len(self._held))
+        log.info(
+            "run %s: learned from the station's hello; %d held messages go out now", format_id(run), len(self._held)
+        )
         while self._held:
             key_expr, payload = self._held.popleft()
             self._released.append((key_expr, self._sealer.seal(payload, bound=self._bound())))
@@ -416,8 +488,14 @@ class Edge:
             raise auth.AuthError("malformed", f"a run query's challenge is {auth.RUN_ID_BYTES} bytes")
         base = self.counter.reserve(COMMAND_BLOCK)
         body = (self.state.nonce or auth.NO_ID) + base.to_bytes(auth.COUNTER_BYTES, "big")
-        return auth.seal(self.key, self.me, self.counter.next(), body, bound=auth.binding(self.state.run, challenge),
-                         hello=self.state.run)
+        return auth.seal(
+            self.key,
+            self.me,
+            self.counter.next(),
+            body,
+            bound=auth.binding(self.state.run, challenge),
+            hello=self.state.run,
+        )
 
 
 def run_query_reply(edge: Edge, challenge: Any) -> bytes:
@@ -430,13 +508,19 @@ def open_run_reply(key: bytes, challenge: bytes, data: Any) -> RunInfo:
     run = auth.hello_id(raw)
     if run is None:
         raise auth.AuthError("malformed", "a run answer is a hello envelope")
-    opened = auth.open_(key, raw, allowed={auth.Sender.TOPSIDE}, bound=auth.binding(run, challenge),
-                        why="wrong key, or not an answer to this query")
+    opened = auth.open_(
+        key,
+        raw,
+        allowed={auth.Sender.TOPSIDE},
+        bound=auth.binding(run, challenge),
+        why="wrong key, or not an answer to this query",
+    )
     body = opened.payload
     if len(body) != auth.RUN_ID_BYTES + auth.COUNTER_BYTES:
         raise auth.AuthError("malformed", f"a run answer holds {auth.RUN_ID_BYTES + auth.COUNTER_BYTES} bytes")
-    return RunInfo(run=run, nonce=body[:auth.RUN_ID_BYTES],
-                   counter_base=int.from_bytes(body[auth.RUN_ID_BYTES:], "big"))
+    return RunInfo(
+        run=run, nonce=body[: auth.RUN_ID_BYTES], counter_base=int.from_bytes(body[auth.RUN_ID_BYTES :], "big")
+    )
 
 
 class SecurePort:
@@ -446,16 +530,26 @@ class SecurePort:
     (a held-back message goes out later, from :meth:`flush`, called by :meth:`receive`).
     """
 
-    def __init__(self, session: Any, edge: Edge, subscribe: Iterable[str], *, inbox: BoundedInbox | None = None,
-                 queryable: str | None = None) -> None:
+    def __init__(
+        self,
+        session: Any,
+        edge: Edge,
+        subscribe: Iterable[str],
+        *,
+        inbox: BoundedInbox | None = None,
+        queryable: str | None = None,
+    ) -> None:
         self.session = session
         self.edge = edge
         self.inbox = inbox or BoundedInbox()
         self.callback_errors = 0
         self._publishers: dict[str, Any] = {}
         self._subscribers = [session.declare_subscriber(k, self._on_sample) for k in subscribe]
-        self._queryable = (session.declare_queryable(queryable, self._on_query)
-                           if queryable is not None and edge.key is not None and edge.role == "station" else None)
+        self._queryable = (
+            session.declare_queryable(queryable, self._on_query)
+            if queryable is not None and edge.key is not None and edge.role == "station"
+            else None
+        )
         self.queries = BoundedInbox(64, 64 << 10) if self._queryable is not None else None
 
     def _on_sample(self, sample: Any) -> None:
@@ -478,8 +572,10 @@ class SecurePort:
             try:
                 query.reply(query.key_expr, self.edge.answer_run_query(challenge))
             except Exception as exc:  # noqa: BLE001 - a bad query costs only its asker
-                self.edge._refused(str(getattr(query, "key_expr", "run query")),
-                                   exc if isinstance(exc, auth.AuthError) else auth.AuthError("malformed", str(exc)))
+                self.edge._refused(
+                    str(getattr(query, "key_expr", "run query")),
+                    exc if isinstance(exc, auth.AuthError) else auth.AuthError("malformed", str(exc)),
+                )
             finally:
                 try:
                     query.drop()
@@ -615,12 +711,16 @@ def query_run(session: Any, mission_id: str, key: bytes, timeout_s: float = 5.0)
     Used by ``corobot command`` and by a keyed relay / topside split side (:class:`LinkFilter`).
     """
     from corobot.shared import topics
+
     deadline = time.monotonic() + timeout_s
     while True:
         challenge = secrets.token_bytes(auth.RUN_ID_BYTES)
         try:
-            replies = session.get(topics.topside_run(mission_id), payload=challenge,
-                                  timeout=max(0.1, min(2.0, deadline - time.monotonic())))
+            replies = session.get(
+                topics.topside_run(mission_id),
+                payload=challenge,
+                timeout=max(0.1, min(2.0, deadline - time.monotonic())),
+            )
             for reply in replies:
                 if reply.ok is None:
                     continue

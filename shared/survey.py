@@ -34,8 +34,9 @@ class SurveyArea:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(name, f"must be a whole number of cells >= 1, got {value!r}")
-        if not (isinstance(self.cell_size_m, (int, float)) and math.isfinite(self.cell_size_m)
-                and self.cell_size_m > 0):
+        if not (
+            isinstance(self.cell_size_m, (int, float)) and math.isfinite(self.cell_size_m) and self.cell_size_m > 0
+        ):
             raise ConfigError("cell_size_m", f"must be a finite number > 0, got {self.cell_size_m!r}")
         for name in ("origin_north_m", "origin_east_m"):
             value = getattr(self, name)
@@ -94,8 +95,10 @@ def parse_area(text: str) -> tuple[int, int]:
     if nx < 1 or ny < 1:
         raise ValueError(f"expected at least 1 cell each way, got {text!r}")
     if nx * ny > MAX_AREA_CELLS:
-        raise ValueError(f"{nx}x{ny} is {nx * ny:,} cells; at most {MAX_AREA_CELLS:,} (e.g. 1000x1000): the "
-                         f"vehicle keeps several maps of the area in memory (use larger --cell-size-m)")
+        raise ValueError(
+            f"{nx}x{ny} is {nx * ny:,} cells; at most {MAX_AREA_CELLS:,} (e.g. 1000x1000): the "
+            f"vehicle keeps several maps of the area in memory (use larger --cell-size-m)"
+        )
     return nx, ny
 
 

@@ -50,14 +50,48 @@ from corobot.shared.messages import (
 )
 
 __all__ = [
-    "ROOT", "ALL_MISSIONS", "VEHICLE", "TOPSIDE", "ONBOARD", "OUT", "IN", "Kind",
-    "LABEL_REQUEST", "LABEL", "ACK", "TELEMETRY", "HEARTBEAT", "STATUS", "COMMAND",
-    "DETAIL_REQUEST", "REFINEMENT",
-    "VEHICLE_TO_TOPSIDE", "TOPSIDE_TO_VEHICLE", "KIND_OF_TYPE", "CAMERA_IMAGE", "CAMERA_REQUEST",
-    "vehicle_out", "topside_in", "topside_out", "vehicle_in",
-    "vehicle_out_all", "topside_in_all", "topside_out_all", "vehicle_in_all",
-    "vehicle_out_for", "topside_out_for", "onboard_camera_image", "onboard_camera_request",
-    "onboard_all", "link_stats", "topside_run", "mission_all", "kind_of", "relay_destination", "ParsedKey", "parse",
+    "ROOT",
+    "ALL_MISSIONS",
+    "VEHICLE",
+    "TOPSIDE",
+    "ONBOARD",
+    "OUT",
+    "IN",
+    "Kind",
+    "LABEL_REQUEST",
+    "LABEL",
+    "ACK",
+    "TELEMETRY",
+    "HEARTBEAT",
+    "STATUS",
+    "COMMAND",
+    "DETAIL_REQUEST",
+    "REFINEMENT",
+    "VEHICLE_TO_TOPSIDE",
+    "TOPSIDE_TO_VEHICLE",
+    "KIND_OF_TYPE",
+    "CAMERA_IMAGE",
+    "CAMERA_REQUEST",
+    "vehicle_out",
+    "topside_in",
+    "topside_out",
+    "vehicle_in",
+    "vehicle_out_all",
+    "topside_in_all",
+    "topside_out_all",
+    "vehicle_in_all",
+    "vehicle_out_for",
+    "topside_out_for",
+    "onboard_camera_image",
+    "onboard_camera_request",
+    "onboard_all",
+    "link_stats",
+    "topside_run",
+    "mission_all",
+    "kind_of",
+    "relay_destination",
+    "ParsedKey",
+    "parse",
     "validate_mission_id",
 ]
 
@@ -146,7 +180,8 @@ def _key(mission_id: str, sender: str, side: str, direction: str, kind: Any) -> 
     if k not in allowed:
         raise ValueError(
             f"kind {k.value!r} does not go {sender} -> {_OTHER[sender]} "
-            f"({sender}->{_OTHER[sender]} kinds: {', '.join(sorted(allowed))})")
+            f"({sender}->{_OTHER[sender]} kinds: {', '.join(sorted(allowed))})"
+        )
     return f"{ROOT}/{m}/{side}/{direction}/{k.value}"
 
 
@@ -200,8 +235,9 @@ def kind_of(msg_or_type: Any) -> Kind:
     try:
         return KIND_OF_TYPE[cls]
     except KeyError:
-        raise TypeError(f"no topic kind for {cls.__name__} (known: "
-                        f"{', '.join(t.__name__ for t in KIND_OF_TYPE)})") from None
+        raise TypeError(
+            f"no topic kind for {cls.__name__} (known: {', '.join(t.__name__ for t in KIND_OF_TYPE)})"
+        ) from None
 
 
 def vehicle_out_for(msg: Any) -> str:
@@ -249,9 +285,9 @@ class ParsedKey(NamedTuple):
     """A corobot key taken apart. Onboard keys have ``direction=None`` and kind ``camera/...``."""
 
     mission_id: str
-    side: str            # "vehicle", "topside" or "onboard"
+    side: str  # "vehicle", "topside" or "onboard"
     direction: str | None  # "out", "in", or None for onboard keys
-    kind: str            # a Kind value, or CAMERA_IMAGE / CAMERA_REQUEST
+    kind: str  # a Kind value, or CAMERA_IMAGE / CAMERA_REQUEST
 
 
 def parse(key: Any) -> ParsedKey:
@@ -266,8 +302,9 @@ def parse(key: Any) -> ParsedKey:
     if len(parts) < 2 or parts[0] != ROOT:
         raise ValueError(f"not a corobot key (must start with '{ROOT}/<mission>/'): {key!r}")
     if len(parts) != 5:
-        raise ValueError(f"not a corobot key (expected {ROOT}/<mission>/<side>/<direction>/<kind>, "
-                         f"got {len(parts)} chunks): {key!r}")
+        raise ValueError(
+            f"not a corobot key (expected {ROOT}/<mission>/<side>/<direction>/<kind>, got {len(parts)} chunks): {key!r}"
+        )
     _, mission, side, middle, last = parts
     try:
         validate_mission_id(mission)
@@ -276,15 +313,18 @@ def parse(key: Any) -> ParsedKey:
     if side == ONBOARD:
         kind = f"{middle}/{last}"
         if kind not in _ONBOARD_KINDS:
-            raise ValueError(f"unknown onboard key {kind!r} (known: {', '.join(_ONBOARD_KINDS)}) "
-                             f"in key {key!r}")
+            raise ValueError(f"unknown onboard key {kind!r} (known: {', '.join(_ONBOARD_KINDS)}) in key {key!r}")
         return ParsedKey(mission, ONBOARD, None, kind)
     if side not in (VEHICLE, TOPSIDE):
         raise ValueError(f"unknown side {side!r} (known: {VEHICLE}, {TOPSIDE}, {ONBOARD}) in key {key!r}")
     if middle not in (OUT, IN):
         raise ValueError(f"unknown direction {middle!r} (known: {OUT}, {IN}) in key {key!r}")
-    builder = {(VEHICLE, OUT): vehicle_out, (TOPSIDE, IN): topside_in,
-               (TOPSIDE, OUT): topside_out, (VEHICLE, IN): vehicle_in}[(side, middle)]
+    builder = {
+        (VEHICLE, OUT): vehicle_out,
+        (TOPSIDE, IN): topside_in,
+        (TOPSIDE, OUT): topside_out,
+        (VEHICLE, IN): vehicle_in,
+    }[(side, middle)]
     try:
         builder(mission, last)  # validates the kind and its direction
     except ValueError as exc:

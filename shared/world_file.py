@@ -43,11 +43,22 @@ from corobot.shared.grid import cell_of, centre_cell, check_cell_size, in_map, n
 FORMAT_VERSION = 1
 REQUIRED_KEYS = ("topic_z", "interest", "profile", "cell_size_m", "camera_seed", "name")
 
-__all__ = ["FORMAT_VERSION", "REQUIRED_KEYS", "WorldArrays", "read_world", "read_npz", "check_cell_size",
-           "cell_of", "ned_of", "in_map", "centre_cell"]
+__all__ = [
+    "FORMAT_VERSION",
+    "REQUIRED_KEYS",
+    "WorldArrays",
+    "read_world",
+    "read_npz",
+    "check_cell_size",
+    "cell_of",
+    "ned_of",
+    "in_map",
+    "centre_cell",
+]
 
 
 # -- the file -----------------------------------------------------------------------------
+
 
 def read_npz(path: str | Path, required: tuple[str, ...], what: str) -> dict[str, np.ndarray]:
     """Every array of a ``.npz`` file (no pickles), or a MapError naming the file and what is wrong.
@@ -71,9 +82,11 @@ def read_npz(path: str | Path, required: tuple[str, ...], what: str) -> dict[str
             found = sorted(data.files)
             missing = [k for k in required if k not in found]
             if missing:
-                raise MapError(f"{path}: not a {what}: missing key {missing[0]!r}"
-                               f"{' (and ' + ', '.join(map(repr, missing[1:])) + ')' if missing[1:] else ''}; "
-                               f"found keys {found}")
+                raise MapError(
+                    f"{path}: not a {what}: missing key {missing[0]!r}"
+                    f"{' (and ' + ', '.join(map(repr, missing[1:])) + ')' if missing[1:] else ''}; "
+                    f"found keys {found}"
+                )
             return {k: np.array(data[k]) for k in found}
     except MapError:
         raise
@@ -85,13 +98,13 @@ def read_npz(path: str | Path, required: tuple[str, ...], what: str) -> dict[str
 class WorldArrays:
     """A world file's contents, checked (module docstring): plain arrays, nothing from ``sim``."""
 
-    topic_z: np.ndarray       # float64 (nx, ny, d)
-    interest: np.ndarray      # bool (nx, ny)
-    profile: np.ndarray       # float64 (d,)
+    topic_z: np.ndarray  # float64 (nx, ny, d)
+    interest: np.ndarray  # bool (nx, ny)
+    profile: np.ndarray  # float64 (d,)
     cell_size_m: float
     camera_seed: int
     name: str
-    camera_json: str | None   # None: the procedural camera
+    camera_json: str | None  # None: the procedural camera
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -111,24 +124,35 @@ def read_world(path: str | Path) -> WorldArrays:
         raise MapError(f"{path}: key 'cell_size_m' must be a finite number > 0, got {cell_size_m!r}")
     interest, topic_z, profile = arrays["interest"], arrays["topic_z"], arrays["profile"]
     if topic_z.dtype.kind != "f" or topic_z.ndim != 3 or 0 in topic_z.shape:
-        raise MapError(f"{path}: key 'topic_z' must be a non-empty float (nx, ny, d) array, got dtype "
-                       f"{topic_z.dtype}, shape {topic_z.shape}")
+        raise MapError(
+            f"{path}: key 'topic_z' must be a non-empty float (nx, ny, d) array, got dtype "
+            f"{topic_z.dtype}, shape {topic_z.shape}"
+        )
     if not np.isfinite(topic_z).all():
         raise MapError(f"{path}: key 'topic_z' must be finite")
     if interest.dtype != np.bool_ or interest.ndim != 2:
-        raise MapError(f"{path}: key 'interest' must be a bool (nx, ny) array, got dtype {interest.dtype}, "
-                       f"shape {interest.shape}")
+        raise MapError(
+            f"{path}: key 'interest' must be a bool (nx, ny) array, got dtype {interest.dtype}, shape {interest.shape}"
+        )
     if interest.shape != topic_z.shape[:2]:
-        raise MapError(f"{path}: interest map: expected shape {topic_z.shape[:2]} (the topic map's), got "
-                       f"{interest.shape}")
+        raise MapError(
+            f"{path}: interest map: expected shape {topic_z.shape[:2]} (the topic map's), got {interest.shape}"
+        )
     if profile.dtype.kind not in "iuf" or profile.shape != topic_z.shape[2:]:
-        raise MapError(f"{path}: key 'profile' must be {topic_z.shape[2]} numbers (one per topic), got dtype "
-                       f"{profile.dtype}, shape {profile.shape}")
+        raise MapError(
+            f"{path}: key 'profile' must be {topic_z.shape[2]} numbers (one per topic), got dtype "
+            f"{profile.dtype}, shape {profile.shape}"
+        )
     camera_json = _scalar(arrays, "camera_json", path, str) if "camera_json" in arrays else None
-    return WorldArrays(topic_z=topic_z.astype(np.float64, copy=False), interest=interest,
-                       profile=profile.astype(np.float64, copy=False), cell_size_m=cell_size_m,
-                       camera_seed=_scalar(arrays, "camera_seed", path, int),
-                       name=_scalar(arrays, "name", path, str), camera_json=camera_json)
+    return WorldArrays(
+        topic_z=topic_z.astype(np.float64, copy=False),
+        interest=interest,
+        profile=profile.astype(np.float64, copy=False),
+        cell_size_m=cell_size_m,
+        camera_seed=_scalar(arrays, "camera_seed", path, int),
+        name=_scalar(arrays, "name", path, str),
+        camera_json=camera_json,
+    )
 
 
 def _scalar(arrays: dict, key: str, path: Path, kind: type):

@@ -49,8 +49,9 @@ POLL_S = 0.1  # how often a waiting open looks at the stop event
 OPEN_SLICE_S = 0.5  # a client open is tried in slices this long, so a stopped open ends within one
 
 
-def session_json5(listen: Sequence[str] = (), connect: Sequence[str] = (),
-                  connect_timeout_s: float = CONNECT_TIMEOUT_S) -> str:
+def session_json5(
+    listen: Sequence[str] = (), connect: Sequence[str] = (), connect_timeout_s: float = CONNECT_TIMEOUT_S
+) -> str:
     """JSON5 config text: a routing peer if it listens, else a client of the peers it connects to.
 
     A client's ``zenoh.open`` blocks until it reaches one of ``connect`` (retrying every
@@ -63,29 +64,48 @@ def session_json5(listen: Sequence[str] = (), connect: Sequence[str] = (),
     config = {
         "mode": "peer" if listen else "client",
         "listen": {"endpoints": list(listen)},
-        "connect": {"endpoints": list(connect), "timeout_ms": int(connect_timeout_s * 1000),
-                    "exit_on_failure": True,
-                    "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}},
+        "connect": {
+            "endpoints": list(connect),
+            "timeout_ms": int(connect_timeout_s * 1000),
+            "exit_on_failure": True,
+            "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2},
+        },
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
     }
     return json.dumps(config)
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup, *, prefix: str = "", side: str = "") -> None:
+def add_zenoh_arguments(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup, *, prefix: str = "", side: str = ""
+) -> None:
     """``--listen``/``--connect`` flags (optionally ``--<prefix>-listen`` for a second session)."""
     dash = f"{prefix}-" if prefix else ""
     where = f" on the {side} network" if side else ""
-    parser.add_argument(f"--{dash}listen", action="append", default=[], metavar="ENDPOINT",
-                        help=f"Zenoh endpoint to listen on{where}, e.g. tcp/0.0.0.0:7447 (repeatable)")
-    parser.add_argument(f"--{dash}connect", action="append", default=[], metavar="ENDPOINT",
-                        help=f"Zenoh endpoint of a peer to connect to{where}, e.g. tcp/192.168.1.5:7447 (repeatable)")
+    parser.add_argument(
+        f"--{dash}listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"Zenoh endpoint to listen on{where}, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    )
+    parser.add_argument(
+        f"--{dash}connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"Zenoh endpoint of a peer to connect to{where}, e.g. tcp/192.168.1.5:7447 (repeatable)",
+    )
 
 
 def add_connect_timeout_argument(parser: argparse.ArgumentParser) -> None:
     """``--connect-timeout-s``: how long a ``--connect`` waits at start for its hub."""
-    parser.add_argument("--connect-timeout-s", type=_timeout_arg, default=None, metavar="S",
-                        help=f"give up after S wall seconds if no --connect endpoint answers at start "
-                             f"(default {CONNECT_TIMEOUT_S:g})")
+    parser.add_argument(
+        "--connect-timeout-s",
+        type=_timeout_arg,
+        default=None,
+        metavar="S",
+        help=f"give up after S wall seconds if no --connect endpoint answers at start (default {CONNECT_TIMEOUT_S:g})",
+    )
 
 
 def _timeout_arg(text: str) -> float:
@@ -113,8 +133,15 @@ def _zenoh_reason(exc: BaseException) -> str:
     return re.sub(r"\s+", " ", text)
 
 
-def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), *, stop: threading.Event | None = None,
-                 connect_timeout_s: float = CONNECT_TIMEOUT_S, network: str = "", flags: str = "") -> Any:
+def open_session(
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    *,
+    stop: threading.Event | None = None,
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
+    network: str = "",
+    flags: str = "",
+) -> Any:
     """A Zenoh session (:func:`session_json5` settings), opened so that ``stop`` is honoured within :data:`POLL_S`.
 
     ``network`` names the network in errors ("vehicle"), ``flags`` the flag prefix ("--vehicle-") so the
@@ -128,8 +155,11 @@ def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), *, sto
     dash = flags or "--"
     where = f" on the {network} network" if network else ""
     if not listen and not connect:
-        raise ConfigError(f"{dash}listen", f"give {dash}listen ENDPOINT (this process is the hub{where}) or "
-                                            f"{dash}connect ENDPOINT (the hub's address), e.g. tcp/127.0.0.1:7447")
+        raise ConfigError(
+            f"{dash}listen",
+            f"give {dash}listen ENDPOINT (this process is the hub{where}) or "
+            f"{dash}connect ENDPOINT (the hub's address), e.g. tcp/127.0.0.1:7447",
+        )
     check_connect_timeout(connect_timeout_s)
     result: dict[str, Any] = {}
     deadline = time.monotonic() + connect_timeout_s
@@ -139,13 +169,15 @@ def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), *, sto
         # OPEN_SLICE_S so that after a stop this thread ends within a slice. A thread still inside
         # zenoh.open when the interpreter finalises aborts the process ("FATAL: exception not rethrown").
         import zenoh
+
         sliced = bool(connect) and not listen  # a listening peer binds its port: it is opened once
         while True:
             remaining = deadline - time.monotonic()
             slice_s = max(min(remaining, OPEN_SLICE_S), 0.05) if sliced else connect_timeout_s
             try:
-                result["session"] = zenoh.open(zenoh.Config.from_json5(
-                    session_json5(listen, connect, connect_timeout_s=slice_s)))
+                result["session"] = zenoh.open(
+                    zenoh.Config.from_json5(session_json5(listen, connect, connect_timeout_s=slice_s))
+                )
             except BaseException as exc:  # noqa: BLE001 - reported by the waiting thread
                 unanswered = any(word in str(exc) for word in ("Unable to connect", "Timeout"))
                 if sliced and unanswered and remaining > slice_s and not (stop is not None and stop.is_set()):
@@ -159,8 +191,9 @@ def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), *, sto
                 pass
 
     if connect:
-        logging.getLogger("corobot.zenoh").info("waiting up to %g s for a Zenoh hub at %s%s", connect_timeout_s,
-                                                ", ".join(connect), where)
+        logging.getLogger("corobot.zenoh").info(
+            "waiting up to %g s for a Zenoh hub at %s%s", connect_timeout_s, ", ".join(connect), where
+        )
     thread = threading.Thread(target=opener, name="zenoh-open", daemon=True)
     thread.start()
     while thread.is_alive():
@@ -178,11 +211,16 @@ def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), *, sto
     if "Address already in use" in reason or "listener" in reason.lower():
         port_in_use = "Address already in use" in reason
         bad = [e for e in listen if e in reason] or list(listen)
-        raise FaultError(f"cannot listen on {', '.join(bad)}{where} ({dash}listen): "
-                         f"{'the port is already in use (another corobot process?)' if port_in_use else reason}")
+        raise FaultError(
+            f"cannot listen on {', '.join(bad)}{where} ({dash}listen): "
+            f"{'the port is already in use (another corobot process?)' if port_in_use else reason}"
+        )
     if "Unable to connect" in reason or "Timeout" in reason:
-        raise FaultError(f"no Zenoh hub answered at {', '.join(connect)}{where} ({dash}connect) within "
-                         f"{connect_timeout_s:g} s (--connect-timeout-s): is the process that listens there "
-                         f"running?")
-    raise FaultError(f"cannot open the Zenoh session{where} (listen {list(listen) or '-'}, connect "
-                     f"{list(connect) or '-'}): {reason}")
+        raise FaultError(
+            f"no Zenoh hub answered at {', '.join(connect)}{where} ({dash}connect) within "
+            f"{connect_timeout_s:g} s (--connect-timeout-s): is the process that listens there "
+            f"running?"
+        )
+    raise FaultError(
+        f"cannot open the Zenoh session{where} (listen {list(listen) or '-'}, connect {list(connect) or '-'}): {reason}"
+    )

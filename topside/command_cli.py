@@ -50,30 +50,52 @@ COMMANDS = ("start", "pause", "resume", "abort", "set-selector")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", metavar="COMMAND", choices=COMMANDS,
-                        help=f"what the vehicle should do: {', '.join(COMMANDS)}")
-    parser.add_argument("selector", nargs="?", metavar="NAME",
-                        help=f"for set-selector: the query selector ({', '.join(KNOWN_SELECTORS)})")
+    parser.add_argument(
+        "action", metavar="COMMAND", choices=COMMANDS, help=f"what the vehicle should do: {', '.join(COMMANDS)}"
+    )
+    parser.add_argument(
+        "selector",
+        nargs="?",
+        metavar="NAME",
+        help=f"for set-selector: the query selector ({', '.join(KNOWN_SELECTORS)})",
+    )
     add_mission_argument(parser, default="demo")
     add_zenoh_arguments(parser, side="topside")
     add_connect_timeout_argument(parser)  # the hub's own timeout, which its error message names
-    parser.add_argument("--preset", metavar="PRESET",
-                        help="the link preset the mission runs over (corobot link --preset): --timeout-s and "
-                             "--repeat-s follow its round trip unless given (link/presets.py link_timing: "
-                             "453 s and 227 s at whoi-fsk0, 424 s and 212 s at iridium-sbd)")
-    parser.add_argument("--timeout-s", type=float, default=None, metavar="S",
-                        help="give up waiting for the vehicle's Ack after S mission seconds (default 30, or "
-                             "from --preset)")
-    parser.add_argument("--repeat-s", type=float, default=None, metavar="S",
-                        help="republish the command every S mission seconds until acknowledged (default 2, or "
-                             "from --preset)")
+    parser.add_argument(
+        "--preset",
+        metavar="PRESET",
+        help="the link preset the mission runs over (corobot link --preset): --timeout-s and "
+        "--repeat-s follow its round trip unless given (link/presets.py link_timing: "
+        "453 s and 227 s at whoi-fsk0, 424 s and 212 s at iridium-sbd)",
+    )
+    parser.add_argument(
+        "--timeout-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="give up waiting for the vehicle's Ack after S mission seconds (default 30, or from --preset)",
+    )
+    parser.add_argument(
+        "--repeat-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="republish the command every S mission seconds until acknowledged (default 2, or from --preset)",
+    )
     add_time_scale_argument(parser, default=1.0)
-    parser.add_argument("--key", metavar="FILE",
-                        help="mission key file (64 hex digits, mode 0600; the same file as 'corobot vehicle "
-                             "--key'): the command carries a 13-byte authentication tag and counter, and only an "
-                             "Ack the vehicle sealed with this key counts. Required unless --insecure")
-    parser.add_argument("--insecure", action="store_true",
-                        help="send the command without authentication (a vehicle running with a key refuses it)")
+    parser.add_argument(
+        "--key",
+        metavar="FILE",
+        help="mission key file (64 hex digits, mode 0600; the same file as 'corobot vehicle "
+        "--key'): the command carries a 13-byte authentication tag and counter, and only an "
+        "Ack the vehicle sealed with this key counts. Required unless --insecure",
+    )
+    parser.add_argument(
+        "--insecure",
+        action="store_true",
+        help="send the command without authentication (a vehicle running with a key refuses it)",
+    )
     parser.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
 
@@ -88,8 +110,13 @@ def build_command(args: argparse.Namespace, command_id: int | None = None, stamp
     for name in ("timeout_s", "repeat_s", "time_scale"):
         if not getattr(args, name) > 0:
             raise ConfigError(f"--{name.replace('_', '-')}", f"must be > 0, got {getattr(args, name)}")
-    return OperatorCommand(mission_id=args.mission, command_id=secrets.randbits(63) if command_id is None else command_id,
-                           stamp_s=stamp_s, command=kind, selector=selector)
+    return OperatorCommand(
+        mission_id=args.mission,
+        command_id=secrets.randbits(63) if command_id is None else command_id,
+        stamp_s=stamp_s,
+        command=kind,
+        selector=selector,
+    )
 
 
 def ask_run(session, mission_id: str, key: bytes, timeout_s: float = 5.0) -> RunInfo | None:
@@ -102,6 +129,7 @@ def resolve_timing(args: argparse.Namespace) -> None:
     timing = None
     if getattr(args, "preset", None):
         from corobot.link.presets import link_timing
+
         timing = link_timing(args.preset)  # ConfigError naming link.preset for an unknown one
     if args.timeout_s is None:
         args.timeout_s = timing.command_timeout_s if timing else 30.0
@@ -109,8 +137,16 @@ def resolve_timing(args: argparse.Namespace) -> None:
         args.repeat_s = timing.command_repeat_s if timing else 2.0
 
 
-def send_and_wait(cmd: OperatorCommand, *, key: bytes | None, listen=(), connect=(), timeout_wall_s: float = 30.0,
-                  repeat_wall_s: float = 2.0, connect_timeout_s: float | None = None) -> Ack | None:
+def send_and_wait(
+    cmd: OperatorCommand,
+    *,
+    key: bytes | None,
+    listen=(),
+    connect=(),
+    timeout_wall_s: float = 30.0,
+    repeat_wall_s: float = 2.0,
+    connect_timeout_s: float | None = None,
+) -> Ack | None:
     """Publish ``cmd`` until its Ack arrives (returned) or ``timeout_wall_s`` passes (None).
 
     ``key``: the mission key, or None to send unauthenticated (and take any Ack). FaultError if, with a
@@ -119,17 +155,23 @@ def send_and_wait(cmd: OperatorCommand, *, key: bytes | None, listen=(), connect
     # SIGINT / SIGTERM set ``stop``: the wait for the hub and for the Ack end cleanly (Stopped: status 0),
     # never with a KeyboardInterrupt while a helper thread is still inside zenoh.open
     with stop_on_signals() as stop:
-        session = open_session(listen, connect, stop=stop, **({} if connect_timeout_s is None else
-                                                               {"connect_timeout_s": connect_timeout_s}))
+        session = open_session(
+            listen,
+            connect,
+            stop=stop,
+            **({} if connect_timeout_s is None else {"connect_timeout_s": connect_timeout_s}),
+        )
         port = None
         try:
             info = None
             if key is not None:
                 info = ask_run(session, cmd.mission_id, key, timeout_s=min(timeout_wall_s, 10.0))
                 if info is None:
-                    raise FaultError(f"no operator station answered on {topics.topside_run(cmd.mission_id)} with "
-                                     f"this key: corobot command needs the mission's station running (it holds "
-                                     f"the run id)")
+                    raise FaultError(
+                        f"no operator station answered on {topics.topside_run(cmd.mission_id)} with "
+                        f"this key: corobot command needs the mission's station running (it holds "
+                        f"the run id)"
+                    )
                 log.info("run %s, vehicle nonce %s", info.run.hex(), info.nonce.hex())
             edge = Edge(key, "command", run_info=info)
             port = SecurePort(session, edge, [topics.topside_in(cmd.mission_id, topics.ACK)])
@@ -153,8 +195,11 @@ def send_and_wait(cmd: OperatorCommand, *, key: bytes | None, listen=(), connect
                     except DecodeError as exc:
                         log.debug("ignored a bad payload: %s", exc)
                         continue
-                    if (msg.acked_type == "OperatorCommand" and msg.acked_id == cmd.command_id
-                            and msg.mission_id == cmd.mission_id):
+                    if (
+                        msg.acked_type == "OperatorCommand"
+                        and msg.acked_id == cmd.command_id
+                        and msg.mission_id == cmd.mission_id
+                    ):
                         return msg
                 if time.monotonic() >= deadline:
                     return None
@@ -168,6 +213,7 @@ def send_and_wait(cmd: OperatorCommand, *, key: bytes | None, listen=(), connect
 
 def run(args: argparse.Namespace) -> int:
     from corobot.shared.logs import setup_logging
+
     setup_logging(args.log_level)
     # This one-shot tool has no mission clock of its own; it stamps with UNIX time (s), >= 0 as required.
     cmd = build_command(args, stamp_s=time.time())
@@ -177,12 +223,21 @@ def run(args: argparse.Namespace) -> int:
     if key is None:
         log.warning(INSECURE_WARNING)
     what = cmd.command.value + (f" {cmd.selector}" if cmd.selector else "")
-    ack = send_and_wait(cmd, key=key, listen=args.listen, connect=args.connect,
-                        timeout_wall_s=args.timeout_s / args.time_scale, repeat_wall_s=args.repeat_s / args.time_scale,
-                        connect_timeout_s=getattr(args, "connect_timeout_s", None))
+    ack = send_and_wait(
+        cmd,
+        key=key,
+        listen=args.listen,
+        connect=args.connect,
+        timeout_wall_s=args.timeout_s / args.time_scale,
+        repeat_wall_s=args.repeat_s / args.time_scale,
+        connect_timeout_s=getattr(args, "connect_timeout_s", None),
+    )
     if ack is None:
-        print(f"corobot command: {what}: no acknowledgement from the vehicle within {args.timeout_s:g} s "
-              f"(the command may still arrive)", file=sys.stderr)
+        print(
+            f"corobot command: {what}: no acknowledgement from the vehicle within {args.timeout_s:g} s "
+            f"(the command may still arrive)",
+            file=sys.stderr,
+        )
         return 1
     print(f"vehicle acknowledged {what} (command_id {cmd.command_id})")
     return 0

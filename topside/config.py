@@ -39,9 +39,14 @@ class ScheduledCommand:
         return f"{self.at_s:g}:{self.command.value}" + (f"={self.selector}" if self.selector else "")
 
 
-_COMMAND_WORDS = {"start": CommandKind.START, "pause": CommandKind.PAUSE, "resume": CommandKind.RESUME,
-                  "abort": CommandKind.ABORT, "set-selector": CommandKind.SET_SELECTOR,
-                  "set_selector": CommandKind.SET_SELECTOR}
+_COMMAND_WORDS = {
+    "start": CommandKind.START,
+    "pause": CommandKind.PAUSE,
+    "resume": CommandKind.RESUME,
+    "abort": CommandKind.ABORT,
+    "set-selector": CommandKind.SET_SELECTOR,
+    "set_selector": CommandKind.SET_SELECTOR,
+}
 
 
 def parse_command(word: str, selector: str | None, field: str = "command") -> tuple[CommandKind, str | None]:
@@ -63,7 +68,9 @@ def parse_command_at(text: str, field: str = "command_at") -> ScheduledCommand:
     """``"T:COMMAND[=SELECTOR]"`` (T in mission seconds) -> ScheduledCommand; ConfigError naming ``field``."""
     at, sep, rest = str(text).partition(":")
     if not sep:
-        raise ConfigError(field, f"expected T:COMMAND[=SELECTOR] like 30:start or 600:set-selector=regret, got {text!r}")
+        raise ConfigError(
+            field, f"expected T:COMMAND[=SELECTOR] like 30:start or 600:set-selector=regret, got {text!r}"
+        )
     try:
         at_s = float(at)
     except ValueError:
@@ -83,31 +90,31 @@ class StationConfig:
     data_dir: str = "topside-data"
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
-    connect_timeout_s: float = 30.0   # wall seconds a connect waits at start for its hub
+    connect_timeout_s: float = 30.0  # wall seconds a connect waits at start for its hub
     time_scale: float = 1.0
     node: str = "topside"
     #: Backend: oracle, noisy, slow, intermittent (combinable: noisy+slow), manual (terminal prompt)
     #: or web (a labelling page at http://web_host:web_port/).
     operator: str = "oracle"
-    world: str | None = None          # .npz with key "interest", bool (nx, ny)
+    world: str | None = None  # .npz with key "interest", bool (nx, ny)
     operator_seed: int = 0
-    epsilon: float = 0.1              # noisy: probability of flipping an answer
-    delay_s: float = 30.0             # slow: mean answer delay, s
-    delay_dist: str = "exponential"   # slow: exponential | lognormal | fixed
-    delay_sigma: float = 0.5          # slow, lognormal: sigma of the underlying normal
-    present_s: float = 600.0          # intermittent: length of each present period, s
-    absent_s: float = 300.0           # intermittent: length of each absent period, s
-    examples: str | None = None       # image: .npz of example images per texture (sim.world.examples)
-    refinement_bytes: int = 1000      # bytes the station asks per "more detail" refinement layer
-    web_host: str = "127.0.0.1"       # web: address the labelling page listens on
-    web_port: int = 8080              # web: TCP port of the page; 0 picks a free one (logged)
-    brief: str = ""                   # web: one line on the console saying what counts as interesting
-    undo_grace_s: float = 5.0         # web: wall seconds a label is held (undo possible) before it is sent
-    label_resend_s: float = 120.0     # first resend of an unacked Label after this, s
+    epsilon: float = 0.1  # noisy: probability of flipping an answer
+    delay_s: float = 30.0  # slow: mean answer delay, s
+    delay_dist: str = "exponential"  # slow: exponential | lognormal | fixed
+    delay_sigma: float = 0.5  # slow, lognormal: sigma of the underlying normal
+    present_s: float = 600.0  # intermittent: length of each present period, s
+    absent_s: float = 300.0  # intermittent: length of each absent period, s
+    examples: str | None = None  # image: .npz of example images per texture (sim.world.examples)
+    refinement_bytes: int = 1000  # bytes the station asks per "more detail" refinement layer
+    web_host: str = "127.0.0.1"  # web: address the labelling page listens on
+    web_port: int = 8080  # web: TCP port of the page; 0 picks a free one (logged)
+    brief: str = ""  # web: one line on the console saying what counts as interesting
+    undo_grace_s: float = 5.0  # web: wall seconds a label is held (undo possible) before it is sent
+    label_resend_s: float = 120.0  # first resend of an unacked Label after this, s
     label_resend_max_s: float = 1920.0  # backoff cap, s
     heartbeat_period_s: float = 1.0
     status_period_s: float = 60.0
-    log_every_s: float = 10.0         # malformed-payload warnings at most this often, s
+    log_every_s: float = 10.0  # malformed-payload warnings at most this often, s
     command_at: tuple[str, ...] = ()  # scripted commands "T:COMMAND[=SELECTOR]"
     command_resend_s: float = 30.0
     command_max_attempts: int = 5
@@ -132,6 +139,7 @@ class StationConfig:
         for i, e in enumerate(self.connect):
             check_endpoint(e, f"connect[{i}]")
         from corobot.shared.zenoh_config import check_connect_timeout
+
         check_connect_timeout(self.connect_timeout_s)
         try:
             check_name(self.node)
@@ -149,17 +157,24 @@ class StationConfig:
         if not isinstance(self.web_host, str) or not self.web_host.strip():
             raise ConfigError("web_host", f"must be a host name or address, got {self.web_host!r}")
         if isinstance(self.web_port, bool) or not isinstance(self.web_port, int) or not 0 <= self.web_port <= 65535:
-            raise ConfigError("web_port", f"must be an integer port in 0..65535 (0 picks a free one), "
-                                          f"got {self.web_port!r}")
-        if isinstance(self.refinement_bytes, bool) or not isinstance(self.refinement_bytes, int) \
-                or not 64 <= self.refinement_bytes <= 65536:
-            raise ConfigError("refinement_bytes", f"must be a whole number of bytes in 64..65536, "
-                                                  f"got {self.refinement_bytes!r}")
+            raise ConfigError(
+                "web_port", f"must be an integer port in 0..65535 (0 picks a free one), got {self.web_port!r}"
+            )
+        if (
+            isinstance(self.refinement_bytes, bool)
+            or not isinstance(self.refinement_bytes, int)
+            or not 64 <= self.refinement_bytes <= 65536
+        ):
+            raise ConfigError(
+                "refinement_bytes", f"must be a whole number of bytes in 64..65536, got {self.refinement_bytes!r}"
+            )
         positive("label_resend_s", self.label_resend_s)
         positive("label_resend_max_s", self.label_resend_max_s)
         if self.label_resend_max_s < self.label_resend_s:
-            raise ConfigError("label_resend_max_s", f"must be >= label_resend_s ({self.label_resend_s}), "
-                                                    f"got {self.label_resend_max_s}")
+            raise ConfigError(
+                "label_resend_max_s",
+                f"must be >= label_resend_s ({self.label_resend_s}), got {self.label_resend_max_s}",
+            )
         positive("heartbeat_period_s", self.heartbeat_period_s)
         positive("status_period_s", self.status_period_s)
         non_negative("log_every_s", self.log_every_s)
@@ -182,10 +197,18 @@ class StationConfig:
         return tuple(parse_command_at(t, f"command_at[{i}]") for i, t in enumerate(self.command_at))
 
     def operator_spec(self) -> OperatorSpec:
-        return OperatorSpec(kinds=parse_operator_kinds(self.operator), world=self.world, seed=self.operator_seed,
-                            epsilon=self.epsilon, delay_s=self.delay_s, delay_dist=self.delay_dist,
-                            delay_sigma=self.delay_sigma, present_s=self.present_s, absent_s=self.absent_s,
-                            images_dir=str(Path(self.data_dir) / "images"), examples=self.examples,
-                            web_host=self.web_host,
-                            web_port=self.web_port)
-
+        return OperatorSpec(
+            kinds=parse_operator_kinds(self.operator),
+            world=self.world,
+            seed=self.operator_seed,
+            epsilon=self.epsilon,
+            delay_s=self.delay_s,
+            delay_dist=self.delay_dist,
+            delay_sigma=self.delay_sigma,
+            present_s=self.present_s,
+            absent_s=self.absent_s,
+            images_dir=str(Path(self.data_dir) / "images"),
+            examples=self.examples,
+            web_host=self.web_host,
+            web_port=self.web_port,
+        )

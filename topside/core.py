@@ -60,12 +60,10 @@ from typing import Any, Callable
 from corobot.shared import topics
 from corobot.shared.codec import decode
 from corobot.shared.errors import DecodeError
-from corobot.shared.ratelog import RateGate
 from corobot.shared.imagelayers import MAX_LAYERS, compose
 from corobot.shared.messages import (
     Ack,
     DetailRequest,
-    Refinement,
     Heartbeat,
     Label,
     LabelRequest,
@@ -73,9 +71,11 @@ from corobot.shared.messages import (
     MissionState,
     MissionStatus,
     OperatorCommand,
+    Refinement,
     Telemetry,
     ack_for,
 )
+from corobot.shared.ratelog import RateGate
 from corobot.topside.config import ScheduledCommand, StationConfig
 from corobot.topside.operators import Operator, OperatorError
 from corobot.topside.store import PLACEHOLDER_JPEG, Store, message_record, request_from_record, utc_now
@@ -87,26 +87,32 @@ log = logging.getLogger("topside")
 #: The vehicle's final states: their MissionStatus is acknowledged (the vehicle repeats it until then).
 _FINAL_STATES = (MissionState.DONE, MissionState.ABORTED)
 #: Message types that may arrive on topside/in, by the kind of key they arrive on.
-_ACCEPTED = {topics.LABEL_REQUEST: LabelRequest, topics.TELEMETRY: Telemetry, topics.STATUS: MissionStatus,
-             topics.HEARTBEAT: Heartbeat, topics.ACK: Ack, topics.REFINEMENT: Refinement}
+_ACCEPTED = {
+    topics.LABEL_REQUEST: LabelRequest,
+    topics.TELEMETRY: Telemetry,
+    topics.STATUS: MissionStatus,
+    topics.HEARTBEAT: Heartbeat,
+    topics.ACK: Ack,
+    topics.REFINEMENT: Refinement,
+}
 
 
 @dataclass
 class Counters:
-    requests: int = 0            # distinct LabelRequests stored
+    requests: int = 0  # distinct LabelRequests stored
     duplicate_requests: int = 0
-    labels_sent: int = 0         # distinct labels decided and published
-    resends: int = 0             # label re-publications
-    acks: int = 0                # Acks received (any type)
+    labels_sent: int = 0  # distinct labels decided and published
+    resends: int = 0  # label re-publications
+    acks: int = 0  # Acks received (any type)
     labels_acked: int = 0
-    malformed: int = 0           # undecodable / wrong key / other mission
-    telemetry: int = 0           # Telemetry + MissionStatus logged
+    malformed: int = 0  # undecodable / wrong key / other mission
+    telemetry: int = 0  # Telemetry + MissionStatus logged
     heartbeats_rx: int = 0
     operator_errors: int = 0
-    late_answers: int = 0        # answers for images already labelled / unknown
-    commands_sent: int = 0       # scripted command publications (incl. resends)
-    detail_requests: int = 0     # DetailRequests published ("more detail")
-    refinements: int = 0         # refinement layers applied
+    late_answers: int = 0  # answers for images already labelled / unknown
+    commands_sent: int = 0  # scripted command publications (incl. resends)
+    detail_requests: int = 0  # DetailRequests published ("more detail")
+    refinements: int = 0  # refinement layers applied
     duplicate_refinements: int = 0
     refinements_dropped: int = 0  # unknown image, out of order, or not composing to what it declares
 
@@ -140,8 +146,15 @@ class _PendingCommand:
 class StationCore:
     """Sans-IO station. ``publish(msg)`` is called for every outgoing message, in order."""
 
-    def __init__(self, config: StationConfig, store: Store, operator: Operator,
-                 publish: Callable[[Message], None], *, now: float = 0.0) -> None:
+    def __init__(
+        self,
+        config: StationConfig,
+        store: Store,
+        operator: Operator,
+        publish: Callable[[Message], None],
+        *,
+        now: float = 0.0,
+    ) -> None:
         self.config = config
         self.store = store
         self.operator = operator
@@ -172,9 +185,13 @@ class StationCore:
         self.acked = set(loaded.acked_labels)
         for iid, rec in loaded.labels.items():
             try:
-                label = Label(mission_id=self.config.mission, image_id=iid, interesting=rec["interesting"],
-                              operator=rec.get("operator") or self.operator.name,
-                              stamp_s=max(0.0, float(rec.get("stamp_s", 0.0))))
+                label = Label(
+                    mission_id=self.config.mission,
+                    image_id=iid,
+                    interesting=rec["interesting"],
+                    operator=rec.get("operator") or self.operator.name,
+                    stamp_s=max(0.0, float(rec.get("stamp_s", 0.0))),
+                )
             except (ValueError, TypeError, KeyError) as exc:
                 log.warning("labels.jsonl: skipping unusable record for image %s (%s)", iid, exc)
                 continue
@@ -200,9 +217,13 @@ class StationCore:
             if rec is not None and rec.get("scheduled") == sc.spec():
                 # sent before the restart: same command_id (the vehicle de-duplicates), resend only if unacked
                 try:
-                    pc.message = OperatorCommand(mission_id=self.config.mission, command_id=rec["command_id"],
-                                                 stamp_s=max(0.0, float(rec.get("stamp_s", 0.0))),
-                                                 command=sc.command, selector=sc.selector)
+                    pc.message = OperatorCommand(
+                        mission_id=self.config.mission,
+                        command_id=rec["command_id"],
+                        stamp_s=max(0.0, float(rec.get("stamp_s", 0.0))),
+                        command=sc.command,
+                        selector=sc.selector,
+                    )
                     pc.acked = rec["command_id"] in acked_cmds
                     pc.sends = 1
                     pc.next_s = now
@@ -210,11 +231,17 @@ class StationCore:
                     pc.message = None
             self._commands.append(pc)
         if loaded.requests or loaded.labels:
-            log.info("reloaded %s: %d requests, %d labels (%d unacknowledged), %d acks%s",
-                     self.store.data_dir, len(self.requests), len(self.labels), len(self._outstanding),
-                     len(loaded.acks),
-                     f"; {loaded.torn_lines} torn and {loaded.bad_lines} bad lines dropped"
-                     if loaded.torn_lines or loaded.bad_lines else "")
+            log.info(
+                "reloaded %s: %d requests, %d labels (%d unacknowledged), %d acks%s",
+                self.store.data_dir,
+                len(self.requests),
+                len(self.labels),
+                len(self._outstanding),
+                len(loaded.acks),
+                f"; {loaded.torn_lines} torn and {loaded.bad_lines} bad lines dropped"
+                if loaded.torn_lines or loaded.bad_lines
+                else "",
+            )
         for iid in sorted(self.requests):
             if iid in self.labels:
                 continue
@@ -246,8 +273,9 @@ class StationCore:
         except ValueError as exc:
             self._malformed(now, key, str(exc))
             return
-        expected = _ACCEPTED.get(parsed.kind) if parsed.side == topics.TOPSIDE and parsed.direction == topics.IN \
-            else None
+        expected = (
+            _ACCEPTED.get(parsed.kind) if parsed.side == topics.TOPSIDE and parsed.direction == topics.IN else None
+        )
         if expected is None or parsed.mission_id != self.config.mission:
             self._malformed(now, key, "not a topside/in key of this mission")
             return
@@ -257,7 +285,9 @@ class StationCore:
             self._malformed(now, key, str(exc))
             return
         if msg.mission_id != self.config.mission:
-            self._malformed(now, key, f"message for mission {msg.mission_id!r}, this station is {self.config.mission!r}")
+            self._malformed(
+                now, key, f"message for mission {msg.mission_id!r}, this station is {self.config.mission!r}"
+            )
             return
         self.handle_message(msg, now)
 
@@ -275,8 +305,12 @@ class StationCore:
             self.counters.telemetry += 1
             self.store.save_telemetry(message_record(msg, received_s=now, received_utc=utc_now()))
             if isinstance(msg, MissionStatus) and msg.state.value != self._last_state:
-                log.info("vehicle mission %s at step %d%s", msg.state.value, msg.step,
-                         f": {msg.detail}" if msg.detail else "")
+                log.info(
+                    "vehicle mission %s at step %d%s",
+                    msg.state.value,
+                    msg.step,
+                    f": {msg.detail}" if msg.detail else "",
+                )
                 self._last_state = msg.state.value
             if isinstance(msg, MissionStatus) and msg.state in _FINAL_STATES:
                 # the vehicle repeats its final status until this arrives (then it may exit); every copy is
@@ -330,8 +364,13 @@ class StationCore:
         else:
             self.requests[req.image_id] = self.store.save_request(req, now)
             self.counters.requests += 1
-            log.info("label request: image %d at cell (%d, %d), selector %s", req.image_id, req.cell_ix,
-                     req.cell_iy, req.selector)
+            log.info(
+                "label request: image %d at cell (%d, %d), selector %s",
+                req.image_id,
+                req.cell_ix,
+                req.cell_iy,
+                req.selector,
+            )
         self.publish(ack_for(req, stamp_s=now))
         if req.image_id not in self.labels:
             self._ask(req, now)
@@ -353,8 +392,10 @@ class StationCore:
             try:
                 picture = compose(base, have + [msg.layer_data])
                 if picture.shape[:2] != (msg.height_px, msg.width_px):
-                    why = (f"it composes to {picture.shape[1]}x{picture.shape[0]} px, not the "
-                           f"{msg.width_px}x{msg.height_px} it declares")
+                    why = (
+                        f"it composes to {picture.shape[1]}x{picture.shape[0]} px, not the "
+                        f"{msg.width_px}x{msg.height_px} it declares"
+                    )
             except ValueError as exc:
                 why = str(exc)
         if why is not None:
@@ -362,14 +403,22 @@ class StationCore:
             log.warning("dropped refinement layer %d of image %d: %s", msg.layer, iid, why)
             return
         import io
+
         from PIL import Image
+
         buf = io.BytesIO()
         Image.fromarray(picture, "RGB").save(buf, "PNG")
         self.store.save_refinement(msg, now, buf.getvalue())
         self.layers[iid] = have + [msg.layer_data]
         self.counters.refinements += 1
-        log.info("refinement: image %d layer %d (%d bytes), now %dx%d px", iid, msg.layer, len(msg.layer_data),
-                 msg.width_px, msg.height_px)
+        log.info(
+            "refinement: image %d layer %d (%d bytes), now %dx%d px",
+            iid,
+            msg.layer,
+            len(msg.layer_data),
+            msg.width_px,
+            msg.height_px,
+        )
         self._show_operator(msg, now)
 
     def image_bytes(self, image_id: int) -> int:
@@ -386,8 +435,13 @@ class StationCore:
         layer = len(self.layers.get(image_id, [])) + 1
         if layer > MAX_LAYERS:
             return None
-        msg = DetailRequest(mission_id=self.config.mission, image_id=image_id, layer=layer,
-                            max_bytes=self.config.refinement_bytes, stamp_s=now)
+        msg = DetailRequest(
+            mission_id=self.config.mission,
+            image_id=image_id,
+            layer=layer,
+            max_bytes=self.config.refinement_bytes,
+            stamp_s=now,
+        )
         self.publish(msg)
         self.counters.detail_requests += 1
         log.info("more detail asked: image %d layer %d (<= %d bytes)", image_id, layer, self.config.refinement_bytes)
@@ -441,8 +495,9 @@ class StationCore:
                 out.interval_s = min(out.interval_s * 2.0, self.config.label_resend_max_s)
         self._step_commands(now)
         if now >= self._next_hb_s:
-            self.publish(Heartbeat(mission_id=self.config.mission, node=self.config.node, stamp_s=now,
-                                   seq=self._hb_seq))
+            self.publish(
+                Heartbeat(mission_id=self.config.mission, node=self.config.node, stamp_s=now, seq=self._hb_seq)
+            )
             self._hb_seq += 1
             # schedule from the grid, not from now, so a late step does not drift the rate
             self._next_hb_s = max(self._next_hb_s + self.config.heartbeat_period_s, now)
@@ -455,30 +510,48 @@ class StationCore:
         if image_id in self.labels or image_id not in self.requests:
             self.counters.late_answers += 1
             return
-        label = Label(mission_id=self.config.mission, image_id=image_id, interesting=interesting,
-                      operator=self.operator.name, stamp_s=now)
+        label = Label(
+            mission_id=self.config.mission,
+            image_id=image_id,
+            interesting=interesting,
+            operator=self.operator.name,
+            stamp_s=now,
+        )
         # On disk before on the wire: a label the vehicle may act on is never lost.
         self.store.save_label(message_record(label, logged_utc=utc_now()))
         self.labels[image_id] = label
         self.publish(label)
         self.counters.labels_sent += 1
-        self._outstanding[image_id] = _Outstanding(label, next_s=now + self.config.label_resend_s,
-                                                   interval_s=min(2.0 * self.config.label_resend_s,
-                                                                  self.config.label_resend_max_s),
-                                                   blind=self._last_vehicle_s is None)
-        log.info("label: image %d %s (by %s)", image_id, "interesting" if interesting else "not interesting",
-                 self.operator.name)
+        self._outstanding[image_id] = _Outstanding(
+            label,
+            next_s=now + self.config.label_resend_s,
+            interval_s=min(2.0 * self.config.label_resend_s, self.config.label_resend_max_s),
+            blind=self._last_vehicle_s is None,
+        )
+        log.info(
+            "label: image %d %s (by %s)",
+            image_id,
+            "interesting" if interesting else "not interesting",
+            self.operator.name,
+        )
 
     def _step_commands(self, now: float) -> None:
         for pc in self._commands:
             if pc.acked or now < pc.scheduled.at_s or pc.sends >= self.config.command_max_attempts:
                 continue
             if pc.message is None:
-                pc.message = OperatorCommand(mission_id=self.config.mission, command_id=secrets.randbits(63),
-                                             stamp_s=now, command=pc.scheduled.command,
-                                             selector=pc.scheduled.selector)
-                self.store.save_command(message_record(pc.message, script_index=pc.index,
-                                                       scheduled=pc.scheduled.spec(), logged_utc=utc_now()))
+                pc.message = OperatorCommand(
+                    mission_id=self.config.mission,
+                    command_id=secrets.randbits(63),
+                    stamp_s=now,
+                    command=pc.scheduled.command,
+                    selector=pc.scheduled.selector,
+                )
+                self.store.save_command(
+                    message_record(
+                        pc.message, script_index=pc.index, scheduled=pc.scheduled.spec(), logged_utc=utc_now()
+                    )
+                )
                 log.info("scripted command %s (command_id %d)", pc.scheduled.spec(), pc.message.command_id)
             elif now < pc.next_s:
                 continue
@@ -487,15 +560,19 @@ class StationCore:
             self.counters.commands_sent += 1
             pc.next_s = now + self.config.command_resend_s
             if pc.sends >= self.config.command_max_attempts:
-                log.warning("scripted command %s: %d sends, no acknowledgement; giving up", pc.scheduled.spec(),
-                            pc.sends)
+                log.warning(
+                    "scripted command %s: %d sends, no acknowledgement; giving up", pc.scheduled.spec(), pc.sends
+                )
 
     def next_deadline(self) -> float:
         """Earliest mission time at which :meth:`step` has timed work (the operator may answer sooner)."""
         times = [self._next_hb_s, self._next_status_s]
         times += [o.next_s for o in self._outstanding.values()]
-        times += [pc.scheduled.at_s if pc.message is None else pc.next_s for pc in self._commands
-                  if not pc.acked and pc.sends < self.config.command_max_attempts]
+        times += [
+            pc.scheduled.at_s if pc.message is None else pc.next_s
+            for pc in self._commands
+            if not pc.acked and pc.sends < self.config.command_max_attempts
+        ]
         return min(times)
 
     @property
@@ -509,10 +586,12 @@ class StationCore:
     def status_line(self, now: float) -> str:
         c = self.counters
         heard = "never" if self._last_vehicle_s is None else f"{now - self._last_vehicle_s:.1f}s ago"
-        return (f"requests={len(self.requests)} (+{c.duplicate_requests} dup) awaiting_operator="
-                f"{len(self.awaiting_operator)} labels={len(self.labels)} unacked={len(self._outstanding)} "
-                f"sent={c.labels_sent} resends={c.resends} acks={c.acks} telemetry={c.telemetry} "
-                f"malformed={c.malformed} operator_errors={c.operator_errors} vehicle_heard={heard}")
+        return (
+            f"requests={len(self.requests)} (+{c.duplicate_requests} dup) awaiting_operator="
+            f"{len(self.awaiting_operator)} labels={len(self.labels)} unacked={len(self._outstanding)} "
+            f"sent={c.labels_sent} resends={c.resends} acks={c.acks} telemetry={c.telemetry} "
+            f"malformed={c.malformed} operator_errors={c.operator_errors} vehicle_heard={heard}"
+        )
 
     def close(self) -> None:
         self.store.close()

@@ -51,8 +51,9 @@ def negotiate(head: bytes) -> tuple[bytes, str | None]:
     offers = _offers(head)
     if NEW in offers or OLD not in offers:
         return head, None  # already the server's name, or nothing to translate (the server answers)
-    rewritten = _PROTOCOL_LINE.sub(lambda m: b"Sec-WebSocket-Protocol: " + NEW.encode() +
-                                   (b"\r" if m.group(0).endswith(b"\r") else b""), head)
+    rewritten = _PROTOCOL_LINE.sub(
+        lambda m: b"Sec-WebSocket-Protocol: " + NEW.encode() + (b"\r" if m.group(0).endswith(b"\r") else b""), head
+    )
     return rewritten, OLD
 
 
@@ -60,8 +61,9 @@ def rewrite_reply(head: bytes, reply_as: str | None) -> bytes:
     """The server's response head, its chosen subprotocol renamed to ``reply_as`` (unchanged for None)."""
     if reply_as is None:
         return head
-    return _PROTOCOL_LINE.sub(lambda m: b"Sec-WebSocket-Protocol: " + reply_as.encode() +
-                              (b"\r" if m.group(0).endswith(b"\r") else b""), head)
+    return _PROTOCOL_LINE.sub(
+        lambda m: b"Sec-WebSocket-Protocol: " + reply_as.encode() + (b"\r" if m.group(0).endswith(b"\r") else b""), head
+    )
 
 
 def _read_head(sock: socket.socket) -> tuple[bytes, bytes] | None:

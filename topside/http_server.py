@@ -116,8 +116,22 @@ def descriptor_budget(headroom: int) -> int:
 
 
 class _Conn:
-    __slots__ = ("sock", "fd", "ip", "addr", "buf", "out", "state", "since", "deadline", "begun", "close_after",
-                 "body_needed", "header_end", "force_close")
+    __slots__ = (
+        "sock",
+        "fd",
+        "ip",
+        "addr",
+        "buf",
+        "out",
+        "state",
+        "since",
+        "deadline",
+        "begun",
+        "close_after",
+        "body_needed",
+        "header_end",
+        "force_close",
+    )
 
     def __init__(self, sock: socket.socket, addr: Any, now: float, limits: ServerLimits) -> None:
         self.sock = sock
@@ -126,12 +140,12 @@ class _Conn:
         self.ip = addr[0] if isinstance(addr, tuple) else str(addr)
         self.buf = bytearray()
         self.out = bytearray()
-        self.state = "request"          # waiting for (part of) a request | "write": sending a response
-        self.since = now                # when it began waiting for this request (eviction order)
+        self.state = "request"  # waiting for (part of) a request | "write": sending a response
+        self.since = now  # when it began waiting for this request (eviction order)
         self.deadline = now + limits.header_timeout_s
-        self.begun = False              # a byte of this request has arrived
-        self.close_after = False        # close once ``out`` has drained
-        self.header_end = -1            # index just past the blank line, once found
+        self.begun = False  # a byte of this request has arrived
+        self.close_after = False  # close once ``out`` has drained
+        self.header_end = -1  # index just past the blank line, once found
         self.body_needed = 0
         self.force_close = False
 
@@ -157,8 +171,13 @@ def _run_handler(handler_class: type, raw: bytes, addr: Any, server: Any) -> tup
 class BoundedHTTPServer:
     """Serve ``handler_class`` on ``address`` with bounded connections; see the module docstring."""
 
-    def __init__(self, address: tuple[str, int], handler_class: type, limits: ServerLimits | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        address: tuple[str, int],
+        handler_class: type,
+        limits: ServerLimits | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.limits = limits or ServerLimits()
         self.handler_class = handler_class
         self._clock = clock
@@ -267,9 +286,14 @@ class BoundedHTTPServer:
                 self.counters["accept_exhausted"] += 1
                 if now - self._exhausted_logged_s >= 60.0:
                     self._exhausted_logged_s = now
-                    log.warning("web: cannot accept a connection (%s); closing the longest-waiting of %d and "
-                                "pausing %g s (%d times so far)", os.strerror(exc.errno), len(self._conns),
-                                self.limits.accept_pause_s, self.counters["accept_exhausted"])
+                    log.warning(
+                        "web: cannot accept a connection (%s); closing the longest-waiting of %d and "
+                        "pausing %g s (%d times so far)",
+                        os.strerror(exc.errno),
+                        len(self._conns),
+                        self.limits.accept_pause_s,
+                        self.counters["accept_exhausted"],
+                    )
                 self._evict_oldest(None, "evicted_exhausted")
                 self._pause_accepting(now)
                 return
@@ -285,8 +309,10 @@ class BoundedHTTPServer:
         if len(self._conns) >= self.max_connections and not self._evict_oldest(None, "evicted_full"):
             self.counters["refused_busy"] += 1
             try:
-                sock.send(b"HTTP/1.1 503 Service Unavailable\r\nContent-Length: 0\r\nConnection: close\r\n"
-                          b"Retry-After: 1\r\n\r\n")
+                sock.send(
+                    b"HTTP/1.1 503 Service Unavailable\r\nContent-Length: 0\r\nConnection: close\r\n"
+                    b"Retry-After: 1\r\n\r\n"
+                )
             except OSError:
                 pass
             sock.close()
@@ -379,20 +405,30 @@ class BoundedHTTPServer:
             if end < 0:
                 if len(conn.buf) > self.limits.max_header_bytes:
                     self.counters["header_too_large"] += 1
-                    self._respond(conn, b"HTTP/1.1 431 Request Header Fields Too Large\r\nContent-Type: "
-                                        b"application/json\r\nContent-Length: 43\r\nConnection: close\r\n\r\n"
-                                        b'{"error": "request header block too large"}', close=True)
+                    self._respond(
+                        conn,
+                        b"HTTP/1.1 431 Request Header Fields Too Large\r\nContent-Type: "
+                        b"application/json\r\nContent-Length: 43\r\nConnection: close\r\n\r\n"
+                        b'{"error": "request header block too large"}',
+                        close=True,
+                    )
                 return
             if end + skip > self.limits.max_header_bytes:
                 self.counters["header_too_large"] += 1
-                self._respond(conn, b"HTTP/1.1 431 Request Header Fields Too Large\r\nContent-Length: 0\r\n"
-                                    b"Connection: close\r\n\r\n", close=True)
+                self._respond(
+                    conn,
+                    b"HTTP/1.1 431 Request Header Fields Too Large\r\nContent-Length: 0\r\nConnection: close\r\n\r\n",
+                    close=True,
+                )
                 return
             conn.header_end = end + skip
-            conn.body_needed, conn.force_close = self._body_length(bytes(conn.buf[:conn.header_end]))
+            conn.body_needed, conn.force_close = self._body_length(bytes(conn.buf[: conn.header_end]))
             conn.deadline = now + self.limits.body_timeout_s
-            if conn.body_needed and len(conn.buf) < conn.header_end + conn.body_needed and \
-                    b"100-continue" in bytes(conn.buf[:conn.header_end]).lower():
+            if (
+                conn.body_needed
+                and len(conn.buf) < conn.header_end + conn.body_needed
+                and b"100-continue" in bytes(conn.buf[: conn.header_end]).lower()
+            ):
                 conn.out += b"HTTP/1.1 100 Continue\r\n\r\n"
                 self._flush(conn)
                 if conn.fd not in self._conns:

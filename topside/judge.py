@@ -49,8 +49,9 @@ def _work(rgb: np.ndarray) -> np.ndarray:
     """(WORK_PX, WORK_PX, 3) float32 0..1: the image scaled to the judging size (bicubic)."""
     img = Image.fromarray(np.asarray(rgb, dtype=np.uint8), "RGB")
     if img.size != (WORK_PX, WORK_PX):
-        img = img.resize((WORK_PX, WORK_PX), Image.Resampling.BICUBIC if min(img.size) < WORK_PX
-                         else Image.Resampling.LANCZOS)
+        img = img.resize(
+            (WORK_PX, WORK_PX), Image.Resampling.BICUBIC if min(img.size) < WORK_PX else Image.Resampling.LANCZOS
+        )
     return np.asarray(img, dtype=np.float32) / 255.0
 
 
@@ -85,15 +86,23 @@ def load_examples(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]
         with np.load(p, allow_pickle=False) as data:
             images, topics, profile = data["images"], data["topics"], data["profile"]
     except Exception as exc:  # noqa: BLE001 - zip/key/format errors all mean "not an examples file"
-        raise ConfigError("examples", f"{p} is not an examples .npz (images, topics, profile): "
-                                      f"{type(exc).__name__}: {exc}") from None
+        raise ConfigError(
+            "examples", f"{p} is not an examples .npz (images, topics, profile): {type(exc).__name__}: {exc}"
+        ) from None
     if images.ndim != 4 or images.shape[3] != 3 or images.dtype != np.uint8 or len(images) != len(topics):
-        raise ConfigError("examples", f"{p}: images must be (n, h, w, 3) uint8 with one topic each, "
-                                      f"got {images.shape} {images.dtype} and {len(topics)} topics")
+        raise ConfigError(
+            "examples",
+            f"{p}: images must be (n, h, w, 3) uint8 with one topic each, "
+            f"got {images.shape} {images.dtype} and {len(topics)} topics",
+        )
     profile = np.asarray(profile, dtype=np.float64)
     topics = np.asarray(topics, dtype=np.int64)
-    if profile.ndim != 1 or not np.all((profile >= 0) & (profile <= 1)) or topics.min() < 0 \
-            or topics.max() >= len(profile):
+    if (
+        profile.ndim != 1
+        or not np.all((profile >= 0) & (profile <= 1))
+        or topics.min() < 0
+        or topics.max() >= len(profile)
+    ):
         raise ConfigError("examples", f"{p}: profile must be (d,) probabilities and topics in 0..d-1")
     return images, topics, profile
 

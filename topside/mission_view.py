@@ -46,8 +46,20 @@ TRACK_MIN_STEP_M = 0.2
 
 _ENDED = (MissionState.DONE.value, MissionState.ABORTED.value)
 _RESTORABLE = {"Telemetry": Telemetry, "MissionStatus": MissionStatus}
-_TELEMETRY_FIELDS = ("north_m", "east_m", "depth_m", "heading_rad", "mission_step", "reward_collected",
-                     "reward_estimated", "labels_known", "queries_pending", "queue_depth", "state", "autopilot_ok")
+_TELEMETRY_FIELDS = (
+    "north_m",
+    "east_m",
+    "depth_m",
+    "heading_rad",
+    "mission_step",
+    "reward_collected",
+    "reward_estimated",
+    "labels_known",
+    "queries_pending",
+    "queue_depth",
+    "state",
+    "autopilot_ok",
+)
 
 
 def _finite(x: Any) -> bool:
@@ -59,19 +71,28 @@ def explain_why(selector: str, utility: float | None, rank_of: int | None) -> st
     u = utility if _finite(utility) else None
     tied = u is not None and abs(u) < 1e-9
     if selector == "regret":
-        text = ("Sent because knowing its label is expected to change the planned route most (regret: "
-                f"{u:.3g} more interesting cells expected on the route)" if u is not None and not tied else
-                "Sent by regret, but no label is expected to change the planned route yet (utility 0): "
-                "the candidates tied and the oldest was sent")
+        text = (
+            "Sent because knowing its label is expected to change the planned route most (regret: "
+            f"{u:.3g} more interesting cells expected on the route)"
+            if u is not None and not tied
+            else "Sent by regret, but no label is expected to change the planned route yet (utility 0): "
+            "the candidates tied and the oldest was sent"
+        )
     elif selector == "infogain":
-        text = ("Sent because its label is expected to teach the vehicle most about where the interesting "
-                f"places are (information gain {u:.3g} nats: the drop in the map's summed entropy)" if u is not None and not tied else
-                "Sent by information gain, but no label is expected to change the map yet (utility 0): "
-                "the candidates tied and the oldest was sent")
+        text = (
+            "Sent because its label is expected to teach the vehicle most about where the interesting "
+            f"places are (information gain {u:.3g} nats: the drop in the map's summed entropy)"
+            if u is not None and not tied
+            else "Sent by information gain, but no label is expected to change the map yet (utility 0): "
+            "the candidates tied and the oldest was sent"
+        )
     elif selector == "entropy":
-        text = ("Sent because the vehicle is least sure whether it is interesting (uncertainty "
-                f"{u / math.log(2):.0%} of the most possible)" if u is not None else
-                "Sent because the vehicle is least sure whether it is interesting (entropy)")
+        text = (
+            "Sent because the vehicle is least sure whether it is interesting (uncertainty "
+            f"{u / math.log(2):.0%} of the most possible)"
+            if u is not None
+            else "Sent because the vehicle is least sure whether it is interesting (entropy)"
+        )
     elif selector == "uniform":
         text = "Sent because it is the newest image (uniform: the latest image whenever a request is due)"
     elif selector == "random":
@@ -79,8 +100,11 @@ def explain_why(selector: str, utility: float | None, rank_of: int | None) -> st
     else:
         text = f"Sent by the {selector} selector" + (f" (utility {u:.3g})" if u is not None else "")
     if rank_of is not None and rank_of > 1:
-        text += f"; all {rank_of} candidates tied" if tied and selector in ("regret", "infogain") else \
-            f"; {'one' if selector == 'random' else 'best'} of {rank_of} candidates"
+        text += (
+            f"; all {rank_of} candidates tied"
+            if tied and selector in ("regret", "infogain")
+            else f"; {'one' if selector == 'random' else 'best'} of {rank_of} candidates"
+        )
     elif rank_of == 1:
         text += "; the only candidate"
     return text
@@ -95,14 +119,14 @@ class MissionView:
 
     def __init__(self, *, area: dict[str, float] | None = None) -> None:
         self.area = dict(area) if area is not None else None
-        self.track: list[tuple[float, float, float]] = []     # (t_s, north_m, east_m)
-        self.images: dict[int, dict[str, Any]] = {}          # image_id -> where and when it was taken, why
-        self.labels: dict[int, dict[str, Any]] = {}          # image_id -> label sent (interesting, sent_s, acked_s)
-        self.telemetry: dict[str, Any] | None = None         # newest Telemetry fields + received_s
-        self.status: dict[str, Any] | None = None            # newest MissionStatus + received_s
-        self.heard_s: dict[str, float] = {}                  # kind of message -> when last heard
+        self.track: list[tuple[float, float, float]] = []  # (t_s, north_m, east_m)
+        self.images: dict[int, dict[str, Any]] = {}  # image_id -> where and when it was taken, why
+        self.labels: dict[int, dict[str, Any]] = {}  # image_id -> label sent (interesting, sent_s, acked_s)
+        self.telemetry: dict[str, Any] | None = None  # newest Telemetry fields + received_s
+        self.status: dict[str, Any] | None = None  # newest MissionStatus + received_s
+        self.heard_s: dict[str, float] = {}  # kind of message -> when last heard
         self.last_label_acked_s: float | None = None
-        self._seq = 0                                        # order labels were given in
+        self._seq = 0  # order labels were given in
 
     # -- inputs ------------------------------------------------------------
 
@@ -129,16 +153,36 @@ class MissionView:
 
     def add_image(self, req: LabelRequest, received_s: float) -> None:
         """Where and why image ``req.image_id`` was taken (first report wins: it keeps its first receive time)."""
-        self.images.setdefault(req.image_id, {
-            "image_id": req.image_id, "north_m": req.north_m, "east_m": req.east_m, "cell_ix": req.cell_ix,
-            "cell_iy": req.cell_iy, "stamp_s": req.stamp_s, "received_s": float(received_s),
-            "selector": req.selector, "utility": req.utility, "rank_of": req.rank_of})
+        self.images.setdefault(
+            req.image_id,
+            {
+                "image_id": req.image_id,
+                "north_m": req.north_m,
+                "east_m": req.east_m,
+                "cell_ix": req.cell_ix,
+                "cell_iy": req.cell_iy,
+                "stamp_s": req.stamp_s,
+                "received_s": float(received_s),
+                "selector": req.selector,
+                "utility": req.utility,
+                "rank_of": req.rank_of,
+            },
+        )
 
     def label_sent(self, image_id: int, interesting: bool, now: float, *, utc: str = "") -> None:
         """The station was handed this label at ``now`` (it stores it, then sends it)."""
         self._seq += 1
-        self.labels.setdefault(image_id, {"image_id": image_id, "interesting": bool(interesting),
-                                          "sent_s": float(now), "sent_utc": utc, "acked_s": None, "seq": self._seq})
+        self.labels.setdefault(
+            image_id,
+            {
+                "image_id": image_id,
+                "interesting": bool(interesting),
+                "sent_s": float(now),
+                "sent_utc": utc,
+                "acked_s": None,
+                "seq": self._seq,
+            },
+        )
 
     def _acked(self, image_id: int, now: float) -> None:
         label = self.labels.get(image_id)
@@ -165,25 +209,48 @@ class MissionView:
 
     # -- restart -------------------------------------------------------------
 
-    def restore(self, requests: dict[int, dict[str, Any]], labels: dict[int, dict[str, Any]],
-                acks: list[dict[str, Any]], telemetry: list[dict[str, Any]]) -> None:
+    def restore(
+        self,
+        requests: dict[int, dict[str, Any]],
+        labels: dict[int, dict[str, Any]],
+        acks: list[dict[str, Any]],
+        telemetry: list[dict[str, Any]],
+    ) -> None:
         """Rebuild from the station's records (``topside.store.Loaded`` and ``read_telemetry``); bad records skipped."""
         for iid, rec in requests.items():
-            if not all(_finite(rec.get(k)) for k in ("north_m", "east_m")) or \
-                    not all(isinstance(rec.get(k), int) for k in ("cell_ix", "cell_iy")):
+            if not all(_finite(rec.get(k)) for k in ("north_m", "east_m")) or not all(
+                isinstance(rec.get(k), int) for k in ("cell_ix", "cell_iy")
+            ):
                 continue
-            self.images.setdefault(iid, {
-                "image_id": iid, "north_m": rec["north_m"], "east_m": rec["east_m"], "cell_ix": rec.get("cell_ix"),
-                "cell_iy": rec.get("cell_iy"), "stamp_s": rec.get("stamp_s"),
-                "received_s": rec.get("received_s") if _finite(rec.get("received_s")) else None,
-                "selector": rec.get("selector"), "utility": rec.get("utility"), "rank_of": rec.get("rank_of")})
+            self.images.setdefault(
+                iid,
+                {
+                    "image_id": iid,
+                    "north_m": rec["north_m"],
+                    "east_m": rec["east_m"],
+                    "cell_ix": rec.get("cell_ix"),
+                    "cell_iy": rec.get("cell_iy"),
+                    "stamp_s": rec.get("stamp_s"),
+                    "received_s": rec.get("received_s") if _finite(rec.get("received_s")) else None,
+                    "selector": rec.get("selector"),
+                    "utility": rec.get("utility"),
+                    "rank_of": rec.get("rank_of"),
+                },
+            )
         for iid, rec in labels.items():
             sent_s = rec.get("stamp_s")
             self._seq += 1  # labels.jsonl is in the order they were given
-            self.labels.setdefault(iid, {"image_id": iid, "interesting": bool(rec.get("interesting")),
-                                         "sent_s": float(sent_s) if _finite(sent_s) else None,
-                                         "sent_utc": str(rec.get("logged_utc") or ""), "acked_s": None,
-                                         "seq": self._seq})
+            self.labels.setdefault(
+                iid,
+                {
+                    "image_id": iid,
+                    "interesting": bool(rec.get("interesting")),
+                    "sent_s": float(sent_s) if _finite(sent_s) else None,
+                    "sent_utc": str(rec.get("logged_utc") or ""),
+                    "acked_s": None,
+                    "seq": self._seq,
+                },
+            )
         for rec in acks:
             t = rec.get("received_s")
             if rec.get("acked_type") == "Label" and isinstance(rec.get("acked_id"), int) and _finite(t):
@@ -227,12 +294,18 @@ class MissionView:
     def link(self, now: float) -> dict[str, Any]:
         heard = max(self.heard_s.values(), default=None)
         unacked = sorted(i for i, rec in self.labels.items() if rec["acked_s"] is None)
-        return {"vehicle_heard_s": heard, "vehicle_heard_ago_s": None if heard is None else max(0.0, now - heard),
-                "heard_s": dict(self.heard_s), "labels_sent": len(self.labels),
-                "labels_acked": len(self.labels) - len(unacked), "unacked": unacked,
-                "last_label_acked_s": self.last_label_acked_s,
-                "last_label_acked_ago_s": None if self.last_label_acked_s is None
-                else max(0.0, now - self.last_label_acked_s)}
+        return {
+            "vehicle_heard_s": heard,
+            "vehicle_heard_ago_s": None if heard is None else max(0.0, now - heard),
+            "heard_s": dict(self.heard_s),
+            "labels_sent": len(self.labels),
+            "labels_acked": len(self.labels) - len(unacked),
+            "unacked": unacked,
+            "last_label_acked_s": self.last_label_acked_s,
+            "last_label_acked_ago_s": None
+            if self.last_label_acked_s is None
+            else max(0.0, now - self.last_label_acked_s),
+        }
 
     def snapshot(self, now: float) -> dict[str, Any]:
         """JSON-able: area, track ``[[north_m, east_m], ...]``, images (where, and their label), mission, link.
@@ -244,8 +317,21 @@ class MissionView:
         for iid in sorted(self.images):
             rec = self.images[iid]
             label = self.labels.get(iid)
-            images.append({"image_id": iid, "north_m": round(rec["north_m"], 2), "east_m": round(rec["east_m"], 2),
-                           "cell_ix": rec.get("cell_ix"), "cell_iy": rec.get("cell_iy"),
-                           "interesting": None if label is None else label["interesting"]})
-        return {"area": self.area, "track": [[round(n, 2), round(e, 2)] for _, n, e in self.track],
-                "images": images, "mission": self.mission, "ended": self.ended, "link": self.link(now)}
+            images.append(
+                {
+                    "image_id": iid,
+                    "north_m": round(rec["north_m"], 2),
+                    "east_m": round(rec["east_m"], 2),
+                    "cell_ix": rec.get("cell_ix"),
+                    "cell_iy": rec.get("cell_iy"),
+                    "interesting": None if label is None else label["interesting"],
+                }
+            )
+        return {
+            "area": self.area,
+            "track": [[round(n, 2), round(e, 2)] for _, n, e in self.track],
+            "images": images,
+            "mission": self.mission,
+            "ended": self.ended,
+            "link": self.link(now),
+        }

@@ -65,9 +65,22 @@ from corobot.shared.messages import LabelRequest
 from corobot.shared.world_file import read_world
 
 __all__ = [
-    "Operator", "OperatorError", "OperatorSpec", "OracleOperator", "NoisyOperator", "SlowOperator",
-    "IntermittentOperator", "TerminalOperator", "ImageOperator", "load_interest_map", "build_operator",
-    "BOT_KINDS", "HUMAN_KINDS", "OPERATOR_KINDS", "DELAY_DISTS", "parse_operator_kinds",
+    "Operator",
+    "OperatorError",
+    "OperatorSpec",
+    "OracleOperator",
+    "NoisyOperator",
+    "SlowOperator",
+    "IntermittentOperator",
+    "TerminalOperator",
+    "ImageOperator",
+    "load_interest_map",
+    "build_operator",
+    "BOT_KINDS",
+    "HUMAN_KINDS",
+    "OPERATOR_KINDS",
+    "DELAY_DISTS",
+    "parse_operator_kinds",
 ]
 
 log = logging.getLogger(__name__)
@@ -106,12 +119,15 @@ class Operator(Protocol):
 # The world's truth
 # --------------------------------------------------------------------------
 
+
 def load_interest_map(path: str | Path | None) -> np.ndarray:
     """The bool ``(nx, ny)`` interest map (the hidden truth) of the world file at ``path``
     (:func:`shared.world_file.read_world`). ConfigError (field ``world``) naming what is wrong."""
     if path is None or str(path) == "":
-        raise ConfigError("world", "the oracle-based bots need --world PATH (the world file the simulator "
-                                   "wrote, with its 'interest' map)")
+        raise ConfigError(
+            "world",
+            "the oracle-based bots need --world PATH (the world file the simulator wrote, with its 'interest' map)",
+        )
     try:
         return read_world(path).interest
     except MapError as exc:
@@ -132,7 +148,8 @@ class OracleOperator:
         if not (request.cell_ix < nx and request.cell_iy < ny):
             raise OperatorError(
                 f"LabelRequest image {request.image_id}: cell ({request.cell_ix}, {request.cell_iy}) is outside "
-                f"the {nx}x{ny} interest map from {self.source}; is --world the map the vehicle explores?")
+                f"the {nx}x{ny} interest map from {self.source}; is --world the map the vehicle explores?"
+            )
         return bool(self.interest[request.cell_ix, request.cell_iy])
 
     def ask(self, request: LabelRequest, now: float) -> None:
@@ -281,10 +298,14 @@ class TerminalOperator:
             self._current = self._questions.pop(0)
             r = self._current
             why = f"{r.selector}" + (f", utility {r.utility:.3g}" if r.utility is not None else "")
-            print(f"\n[topside] image {r.image_id} at north {r.north_m:.1f} m, east {r.east_m:.1f} m "
-                  f"(cell {r.cell_ix},{r.cell_iy}; chosen by {why}): {self.images_dir / f'{r.image_id}.jpg'}\n"
-                  f"[topside] interesting? [y/n] ({len(self._questions)} more waiting) ",
-                  end="", file=self.stdout, flush=True)
+            print(
+                f"\n[topside] image {r.image_id} at north {r.north_m:.1f} m, east {r.east_m:.1f} m "
+                f"(cell {r.cell_ix},{r.cell_iy}; chosen by {why}): {self.images_dir / f'{r.image_id}.jpg'}\n"
+                f"[topside] interesting? [y/n] ({len(self._questions)} more waiting) ",
+                end="",
+                file=self.stdout,
+                flush=True,
+            )
 
     def ask(self, request: LabelRequest, now: float) -> None:
         if self._thread is None:
@@ -335,6 +356,7 @@ class ImageOperator:
 
     def _picture(self, image_id: int):
         from corobot.shared.imagelayers import compose
+
         return compose(self._base[image_id], self._layers.get(image_id, []))
 
     def _score(self, image_id: int) -> float | None:
@@ -358,6 +380,7 @@ class ImageOperator:
 
     def observe(self, message, now: float) -> None:
         from corobot.shared.messages import Refinement
+
         if isinstance(message, Refinement) and message.image_id in self._base:
             layers = self._layers.setdefault(message.image_id, [])
             if message.layer == len(layers) + 1:
@@ -384,6 +407,7 @@ class ImageOperator:
 # Building a backend from config
 # --------------------------------------------------------------------------
 
+
 def parse_operator_kinds(text: str) -> tuple[str, ...]:
     """``"noisy+slow"`` -> ``("noisy", "slow")``; ConfigError (field ``operator``) on unknown parts."""
     parts = tuple(p.strip() for p in str(text).split("+") if p.strip())
@@ -391,8 +415,10 @@ def parse_operator_kinds(text: str) -> tuple[str, ...]:
         raise ConfigError("operator", f"expected one of {', '.join(OPERATOR_KINDS)}, got {text!r}")
     for p in parts:
         if p not in OPERATOR_KINDS:
-            raise ConfigError("operator", f"unknown operator {p!r} (known: {', '.join(OPERATOR_KINDS)}; "
-                                          f"bots combine with '+', e.g. noisy+slow)")
+            raise ConfigError(
+                "operator",
+                f"unknown operator {p!r} (known: {', '.join(OPERATOR_KINDS)}; bots combine with '+', e.g. noisy+slow)",
+            )
     for human in HUMAN_KINDS + IMAGE_KINDS:
         if human in parts and len(parts) > 1:
             raise ConfigError("operator", f"{human} cannot be combined with other operators")
@@ -415,10 +441,10 @@ class OperatorSpec:
     present_s: float = 600.0
     absent_s: float = 300.0
     images_dir: str = "."
-    examples: str | None = None   # image: the examples .npz its judge learns from
-    refine_margin: float = 0.1    # image: asks for more detail when its score is within this of 0.5
-    web_host: str = "127.0.0.1"   # web: address the labelling page listens on
-    web_port: int = 8080          # web: its TCP port; 0 picks a free one (logged)
+    examples: str | None = None  # image: the examples .npz its judge learns from
+    refine_margin: float = 0.1  # image: asks for more detail when its score is within this of 0.5
+    web_host: str = "127.0.0.1"  # web: address the labelling page listens on
+    web_port: int = 8080  # web: its TCP port; 0 picks a free one (logged)
 
 
 def build_operator(spec: OperatorSpec, interest: np.ndarray | None = None) -> Operator:
@@ -432,9 +458,13 @@ def build_operator(spec: OperatorSpec, interest: np.ndarray | None = None) -> Op
         return WebOperator(spec.images_dir, host=spec.web_host, port=spec.web_port)
     if tuple(kinds) == ("image",):
         if not spec.examples:
-            raise ConfigError("examples", "--operator image needs --examples NPZ (example images of each texture; "
-                                          "corobot rehearse writes examples.npz)")
+            raise ConfigError(
+                "examples",
+                "--operator image needs --examples NPZ (example images of each texture; "
+                "corobot rehearse writes examples.npz)",
+            )
         from corobot.topside.judge import TextureJudge
+
         return ImageOperator(TextureJudge.from_file(spec.examples), refine_margin=spec.refine_margin)
     if interest is None:
         interest = load_interest_map(spec.world)
@@ -443,8 +473,9 @@ def build_operator(spec: OperatorSpec, interest: np.ndarray | None = None) -> Op
     if "noisy" in kinds:
         op = NoisyOperator(op, spec.epsilon, np.random.default_rng(noise_ss))
     if "slow" in kinds:
-        op = SlowOperator(op, delay_sampler(spec.delay_dist, spec.delay_s, np.random.default_rng(delay_ss),
-                                            spec.delay_sigma))
+        op = SlowOperator(
+            op, delay_sampler(spec.delay_dist, spec.delay_s, np.random.default_rng(delay_ss), spec.delay_sigma)
+        )
     if "intermittent" in kinds:
         op = IntermittentOperator(op, spec.present_s, spec.absent_s)
     if len(op.name) > 64:

@@ -48,6 +48,7 @@ _SEALED = re.compile(r"^/topside/in/(?P<kind>[a-z_]+)/sealed$")
 def mission_records(folder) -> list[Path]:
     """The record files of a mission folder (or of one side's data folder), vehicle first, each in run order."""
     from corobot.shared.record import record_files
+
     folder = Path(folder)
     files = record_files(folder)
     for side in ("vehicle", "topside"):
@@ -82,7 +83,7 @@ class ReplaySchedule:
         start = self._next
         while self._next < len(self.messages) and self.offset_s(self._next) <= elapsed_s:
             self._next += 1
-        return self.messages[start:self._next]
+        return self.messages[start : self._next]
 
     def next_in_s(self, elapsed_s: float) -> float | None:
         return None if self.done else max(0.0, self.offset_s(self._next) - elapsed_s)
@@ -94,6 +95,7 @@ class FoxgloveSink:
     def __init__(self, messages, host: str, port: int) -> None:
         import foxglove
         from foxglove.websocket import ServerListener
+
         self.subscribed = threading.Event()
         self.last_subscribe_s = 0.0
         sink = self
@@ -101,6 +103,7 @@ class FoxgloveSink:
         class Listener(ServerListener):
             def on_subscribe(self, client, channel) -> None:
                 import time
+
                 sink.last_subscribe_s = time.monotonic()
                 sink.subscribed.set()
 
@@ -111,8 +114,13 @@ class FoxgloveSink:
                 continue
             try:
                 schema = foxglove.Schema(name=m.schema_name, encoding=m.schema_encoding, data=m.schema_data)
-                self._channels[m.topic] = foxglove.Channel(m.topic, schema=schema, message_encoding=m.message_encoding,
-                                                           context=self._context, metadata=m.metadata or None)
+                self._channels[m.topic] = foxglove.Channel(
+                    m.topic,
+                    schema=schema,
+                    message_encoding=m.message_encoding,
+                    context=self._context,
+                    metadata=m.metadata or None,
+                )
             except Exception as exc:  # noqa: BLE001 - a channel the SDK refuses is left out, not fatal
                 self._channels[m.topic] = None
                 log.warning("channel %s left out: %s", m.topic, exc)
@@ -120,24 +128,32 @@ class FoxgloveSink:
             # a backlog for a whole fast replay: the server drops the oldest messages of a client past it
             # the SDK's server on loopback behind a front on the user's port that also takes clients of the
             # protocol's old name, foxglove.websocket.v1 (topside/foxglove_front.py)
-            self.server = foxglove.start_server(name="corobot replay", host="127.0.0.1", port=0,
-                                                context=self._context, server_listener=Listener(),
-                                                message_backlog_size=BACKLOG_MESSAGES)
+            self.server = foxglove.start_server(
+                name="corobot replay",
+                host="127.0.0.1",
+                port=0,
+                context=self._context,
+                server_listener=Listener(),
+                message_backlog_size=BACKLOG_MESSAGES,
+            )
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
             raise FaultError(f"cannot serve Foxglove on {host}:{port} (--foxglove-port): {exc}") from None
         from corobot.topside.foxglove_front import SubprotocolFront
+
         try:
             self._front = SubprotocolFront(host, port, self.server.port)
         except OSError as exc:
             self.server.stop()
-            raise FaultError(f"cannot serve Foxglove on {host}:{port} (--foxglove-port): "
-                             f"{exc.strerror or exc}") from None
+            raise FaultError(
+                f"cannot serve Foxglove on {host}:{port} (--foxglove-port): {exc.strerror or exc}"
+            ) from None
         self.port = self._front.port
 
     def wait_for_client(self, stop: threading.Event, settle_s: float = 0.5) -> None:
         """Until a client has subscribed and ``settle_s`` passed since its last subscription (a client
         subscribes channel by channel: starting at the first would lose the others' first messages)."""
         import time
+
         while not stop.is_set():
             if self.subscribed.is_set() and time.monotonic() - self.last_subscribe_s >= settle_s:
                 return
@@ -156,10 +172,12 @@ class FoxgloveSink:
 class ZenohSink:
     """Re-publishes the sealed vehicle -> topside payloads the station received, on its topside network."""
 
-    def __init__(self, messages, endpoint: str, mission: str | None, stop: threading.Event,
-                 connect_timeout_s: float) -> None:
+    def __init__(
+        self, messages, endpoint: str, mission: str | None, stop: threading.Event, connect_timeout_s: float
+    ) -> None:
         from corobot.shared import topics
         from corobot.shared.zenoh_config import open_session
+
         self.endpoint = endpoint
         self._publishers = {}
         for m in messages:
@@ -167,27 +185,35 @@ class ZenohSink:
             if match and match.group("kind") not in self._publishers:
                 try:
                     self._publishers[match.group("kind")] = topics.topside_in(
-                        mission or m.metadata.get("mission_id"), match.group("kind"))
+                        mission or m.metadata.get("mission_id"), match.group("kind")
+                    )
                 except ValueError as exc:  # no or a bad mission id recorded, an unknown kind
                     raise ConfigError("MISSION_FOLDER", f"{m.topic}: {exc} (give --mission)") from None
         if not self._publishers:
-            raise ConfigError("--connect", "the record holds no payload the topside received (no topside record "
-                                           "with /topside/in/*/sealed channels): nothing to re-publish")
-        self.session = open_session(connect=[endpoint], stop=stop, connect_timeout_s=connect_timeout_s,
-                                    network="topside")
+            raise ConfigError(
+                "--connect",
+                "the record holds no payload the topside received (no topside record "
+                "with /topside/in/*/sealed channels): nothing to re-publish",
+            )
+        self.session = open_session(
+            connect=[endpoint], stop=stop, connect_timeout_s=connect_timeout_s, network="topside"
+        )
         self._publishers = {kind: self.session.declare_publisher(key) for kind, key in self._publishers.items()}
         self.published = 0
 
     def wait_for_station(self, stop: threading.Event, timeout_s: float) -> None:
         """Until a subscriber (the station) matches our keys: what is published before would reach nobody."""
         import time
+
         deadline = time.monotonic() + timeout_s
         while not any(p.matching_status.matching for p in self._publishers.values()):
             if stop.is_set():
                 return
             if time.monotonic() > deadline:
-                raise FaultError(f"no topside station subscribed on {self.endpoint} (--connect) within "
-                                 f"{timeout_s:g} s (is 'corobot topside' running with this --mission?)")
+                raise FaultError(
+                    f"no topside station subscribed on {self.endpoint} (--connect) within "
+                    f"{timeout_s:g} s (is 'corobot topside' running with this --mission?)"
+                )
             stop.wait(0.05)
 
     def send(self, m) -> None:
@@ -206,28 +232,54 @@ class ZenohSink:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("folder", metavar="MISSION_FOLDER",
-                   help="a rehearsal's mission folder (its vehicle/ and topside/ records) or one side's --data "
-                        "folder, holding mission.mcap (and mission-2.mcap, ... after restarts)")
-    p.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
-                   help="play X times faster than recorded (0.5 for half speed)")
-    p.add_argument("--foxglove-port", type=int, metavar="N",
-                   help=f"serve the record to Foxglove as a WebSocket server on port N (0 picks a free one); "
-                        f"the default sink, port {DEFAULT_FOXGLOVE_PORT}, unless only --connect is given")
-    p.add_argument("--foxglove-host", default="127.0.0.1", metavar="HOST",
-                   help="address the Foxglove server listens on (0.0.0.0 for every interface)")
-    p.add_argument("--connect", metavar="ENDPOINT",
-                   help="also re-publish the vehicle -> topside messages the station received, still sealed, on "
-                        "this topside network (e.g. tcp/127.0.0.1:7448, where 'corobot topside --listen' runs with "
-                        "the mission's --key, a new --data folder and --join-run MISSION/topside/run.json: the "
-                        "recorded run, since a station of another run refuses them)")
+    p.add_argument(
+        "folder",
+        metavar="MISSION_FOLDER",
+        help="a rehearsal's mission folder (its vehicle/ and topside/ records) or one side's --data "
+        "folder, holding mission.mcap (and mission-2.mcap, ... after restarts)",
+    )
+    p.add_argument(
+        "--speed",
+        type=positive_float,
+        default=1.0,
+        metavar="X",
+        help="play X times faster than recorded (0.5 for half speed)",
+    )
+    p.add_argument(
+        "--foxglove-port",
+        type=int,
+        metavar="N",
+        help=f"serve the record to Foxglove as a WebSocket server on port N (0 picks a free one); "
+        f"the default sink, port {DEFAULT_FOXGLOVE_PORT}, unless only --connect is given",
+    )
+    p.add_argument(
+        "--foxglove-host",
+        default="127.0.0.1",
+        metavar="HOST",
+        help="address the Foxglove server listens on (0.0.0.0 for every interface)",
+    )
+    p.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        help="also re-publish the vehicle -> topside messages the station received, still sealed, on "
+        "this topside network (e.g. tcp/127.0.0.1:7448, where 'corobot topside --listen' runs with "
+        "the mission's --key, a new --data folder and --join-run MISSION/topside/run.json: the "
+        "recorded run, since a station of another run refuses them)",
+    )
     add_mission_argument(p, shown_default="the one recorded", what="publish under this mission id")
-    p.add_argument("--start-now", action="store_true",
-                   help="with Foxglove, start playing at once instead of waiting for the first client")
-    p.add_argument("--exit-when-done", action="store_true",
-                   help="with Foxglove, stop the server after the last message instead of serving until Ctrl-C")
+    p.add_argument(
+        "--start-now",
+        action="store_true",
+        help="with Foxglove, start playing at once instead of waiting for the first client",
+    )
+    p.add_argument(
+        "--exit-when-done",
+        action="store_true",
+        help="with Foxglove, stop the server after the last message instead of serving until Ctrl-C",
+    )
     from corobot.shared.logs import add_log_level_argument
     from corobot.shared.zenoh_config import add_connect_timeout_argument
+
     add_connect_timeout_argument(p)
     add_log_level_argument(p)
 
@@ -235,6 +287,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def load_mission(folder: Path):
     """(record files, their messages): ConfigError (one line) for a folder without a usable record."""
     from corobot.shared.record import read_record
+
     if not folder.is_dir():
         raise ConfigError("MISSION_FOLDER", f"{folder} is not a folder")
     files = mission_records(folder)
@@ -257,12 +310,14 @@ def load_mission(folder: Path):
 def run(args: argparse.Namespace) -> int:
     from corobot.shared.lifecycle import stop_on_signals
     from corobot.shared.logs import setup_logging
+
     setup_logging(args.log_level)
     logging.getLogger("foxglove").setLevel(max(logging.WARNING, logging.getLogger().level))  # not every client
     if args.foxglove_port is not None and not 0 <= args.foxglove_port <= 65535:
         raise ConfigError("--foxglove-port", f"{args.foxglove_port} is not a TCP port (0..65535)")
     if args.mission is not None:
         from corobot.shared.messages import check_mission_id
+
         try:
             check_mission_id(args.mission)
         except ValueError as exc:
@@ -270,6 +325,7 @@ def run(args: argparse.Namespace) -> int:
     folder = Path(args.folder)
     files, messages = load_mission(folder)
     from corobot.shared.zenoh_config import CONNECT_TIMEOUT_S
+
     connect_timeout_s = args.connect_timeout_s or CONNECT_TIMEOUT_S
     schedule = ReplaySchedule(messages, args.speed)
     span_s = schedule.offset_s(len(messages) - 1)
@@ -277,18 +333,24 @@ def run(args: argparse.Namespace) -> int:
     with stop_on_signals() as stop:
         sinks = []
         try:
-            to_topside = (ZenohSink(messages, args.connect, args.mission, stop, connect_timeout_s)
-                          if args.connect else None)
+            to_topside = (
+                ZenohSink(messages, args.connect, args.mission, stop, connect_timeout_s) if args.connect else None
+            )
             if to_topside is not None:
                 sinks.append(to_topside)
             fox = FoxgloveSink(messages, args.foxglove_host, port) if port is not None else None
             if fox is not None:
                 sinks.append(fox)
-            print(f"replaying {len(messages)} messages from {len(files)} record(s) in {folder}, "
-                  f"{span_s:.1f} s at x{args.speed:g}", flush=True)
+            print(
+                f"replaying {len(messages)} messages from {len(files)} record(s) in {folder}, "
+                f"{span_s:.1f} s at x{args.speed:g}",
+                flush=True,
+            )
             if fox is not None:
-                print(f"foxglove: ws://{args.foxglove_host}:{fox.port} (Foxglove: Open connection -> Foxglove "
-                      f"WebSocket)", flush=True)
+                print(
+                    f"foxglove: ws://{args.foxglove_host}:{fox.port} (Foxglove: Open connection -> Foxglove WebSocket)",
+                    flush=True,
+                )
                 if not args.start_now:
                     print("waiting for a Foxglove client to subscribe (Ctrl-C to stop)", flush=True)
                     fox.wait_for_client(stop)
@@ -297,8 +359,15 @@ def run(args: argparse.Namespace) -> int:
                 to_topside.wait_for_station(stop, connect_timeout_s)
             play(schedule, sinks, stop)
             if not stop.is_set():
-                print("replay done" + (f": {to_topside.published} sealed messages published on {args.connect}"
-                                       if to_topside is not None else ""), flush=True)
+                print(
+                    "replay done"
+                    + (
+                        f": {to_topside.published} sealed messages published on {args.connect}"
+                        if to_topside is not None
+                        else ""
+                    ),
+                    flush=True,
+                )
                 if fox is not None and not args.exit_when_done:
                     print("serving the record to Foxglove until Ctrl-C", flush=True)
                     stop.wait()
@@ -311,6 +380,7 @@ def run(args: argparse.Namespace) -> int:
 def play(schedule: ReplaySchedule, sinks, stop: threading.Event) -> None:
     """Hand each message to every sink when it is due (wall clock); returns when done or stopped."""
     import time
+
     start = time.monotonic()
     while not stop.is_set():
         elapsed = time.monotonic() - start

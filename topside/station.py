@@ -35,6 +35,7 @@ import queue
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 from corobot.shared import auth, topics
 from corobot.shared.clock import Clock, ResumableClock
@@ -42,10 +43,10 @@ from corobot.shared.codec import encode
 from corobot.shared.errors import ConfigError
 from corobot.shared.inbox import BoundedInbox
 from corobot.shared.keyfile import INSECURE_WARNING, describe, mission_key
-from corobot.shared.secure_port import Edge, RunState, SecurePort
 from corobot.shared.lifecycle import stop_on_signals
 from corobot.shared.logs import file_handler
 from corobot.shared.messages import Message
+from corobot.shared.secure_port import Edge, RunState, SecurePort
 from corobot.topside.config import StationConfig
 from corobot.topside.core import StationCore
 from corobot.topside.operators import Operator, build_operator
@@ -61,12 +62,12 @@ def open_session(listen=(), connect=(), *, stop: threading.Event | None = None, 
     shared.lifecycle.Stopped if ``stop`` is set while it still waits for the hub."""
     from corobot.shared import zenoh_config
 
-    return zenoh_config.open_session(listen, connect, stop=stop, connect_timeout_s=connect_timeout_s,
-                                     network="topside")
+    return zenoh_config.open_session(listen, connect, stop=stop, connect_timeout_s=connect_timeout_s, network="topside")
 
 
 class TopsideStation:
-    """Zenoh peer session around a :class:`~topside.core.StationCore`. Lifecycle: ``setup()``, ``step()``..., ``shutdown()``."""
+    """Zenoh peer session around a :class:`~topside.core.StationCore`. Lifecycle: ``setup()``, ``step()``...,
+    ``shutdown()``."""
 
     def __init__(self, config: StationConfig, clock: Clock | None = None, operator: Operator | None = None) -> None:
         self.config = config
@@ -90,34 +91,51 @@ class TopsideStation:
             if join.run is None:
                 raise ConfigError("--join-run", f"{config.join_run} holds no run id (a vehicle's run.json?)")
         # the run id (made at the first start, kept after) and the replay memory: shared/secure_port.py
-        self.edge = Edge(self.key, "station", run_path=data / "run.json", replay_path=data / "replay.json",
-                         join_run=join)
+        self.edge = Edge(
+            self.key, "station", run_path=data / "run.json", replay_path=data / "replay.json", join_run=join
+        )
         if self.edge.problem():
             log.warning("%s", self.edge.problem())
         self.port: SecurePort | None = None
         self.callback_errors = 0
         from corobot.shared.record import NullRecorder
+
         self.recorder = NullRecorder()  # main() sets a MissionRecorder unless --no-record
 
     def setup(self, stop: threading.Event | None = None) -> None:
         operator = self.operator or build_operator(self.config.operator_spec())
-        self._session = open_session(self.config.listen, self.config.connect, stop=stop,
-                                     connect_timeout_s=self.config.connect_timeout_s)
-        self.port = SecurePort(self._session, self.edge, [topics.topside_in_all(self.config.mission)],
-                               inbox=self._inbox, queryable=topics.topside_run(self.config.mission))
-        self.core = StationCore(self.config, Store(self.config.data_dir), operator, self._publish,
-                                now=self.clock.now())
+        self._session = open_session(
+            self.config.listen, self.config.connect, stop=stop, connect_timeout_s=self.config.connect_timeout_s
+        )
+        self.port = SecurePort(
+            self._session,
+            self.edge,
+            [topics.topside_in_all(self.config.mission)],
+            inbox=self._inbox,
+            queryable=topics.topside_run(self.config.mission),
+        )
+        self.core = StationCore(self.config, Store(self.config.data_dir), operator, self._publish, now=self.clock.now())
         if hasattr(operator, "link_up_bps"):  # the console says what "more detail" costs at the relay's bit rate
-            self._stats_subscriber = self._session.declare_subscriber(topics.link_stats(self.config.mission),
-                                                                      lambda sample: self._on_stats(operator, sample))
-        log.info("topside station up: mission %s, operator %s, data in %s, listen %s, connect %s",
-                 self.config.mission, operator.name, self.config.data_dir, list(self.config.listen) or "-",
-                 list(self.config.connect) or "-")
+            self._stats_subscriber = self._session.declare_subscriber(
+                topics.link_stats(self.config.mission), lambda sample: self._on_stats(operator, sample)
+            )
+        log.info(
+            "topside station up: mission %s, operator %s, data in %s, listen %s, connect %s",
+            self.config.mission,
+            operator.name,
+            self.config.data_dir,
+            list(self.config.listen) or "-",
+            list(self.config.connect) or "-",
+        )
         if self.key is None:
             log.warning(INSECURE_WARNING)
         else:
-            log.info("messages to and from the vehicle authenticated with the mission key in %s (%s); %s",
-                     self.config.key_file, describe(self.key), self.edge.status())
+            log.info(
+                "messages to and from the vehicle authenticated with the mission key in %s (%s); %s",
+                self.config.key_file,
+                describe(self.key),
+                self.edge.status(),
+            )
 
     @property
     def refusals(self) -> auth.Refusals:
@@ -172,8 +190,11 @@ class TopsideStation:
         self.core.step(self.clock.now())
         if self._inbox.dropped and time.monotonic() - self._inbox_dropped_warned_s >= 60.0:
             self._inbox_dropped_warned_s = time.monotonic()
-            log.warning("inbox full (%d payloads): dropped %d received payloads so far (a flood on topside/in/*?)",
-                        self._inbox.max_items, self._inbox.dropped)
+            log.warning(
+                "inbox full (%d payloads): dropped %d received payloads so far (a flood on topside/in/*?)",
+                self._inbox.max_items,
+                self._inbox.dropped,
+            )
 
     @property
     def clock_scale(self) -> float:
@@ -205,8 +226,12 @@ class TopsideStation:
                 pass
             self._stats_subscriber = None
         if self.core is not None:
-            log.info("topside station stopping: %s; refused (authentication): %s; inbox_dropped=%d",
-                     self.core.status_line(self.clock.now()), self.refusals.summary(), self._inbox.dropped)
+            log.info(
+                "topside station stopping: %s; refused (authentication): %s; inbox_dropped=%d",
+                self.core.status_line(self.clock.now()),
+                self.refusals.summary(),
+                self._inbox.dropped,
+            )
             self.core.close()
         if self._session is not None:
             try:
@@ -218,8 +243,13 @@ class TopsideStation:
             self.clock.close()
 
 
-def main(config: StationConfig, clock: Clock | None = None, stop: threading.Event | None = None,
-         operator: Operator | None = None, record: bool = False) -> int:
+def main(
+    config: StationConfig,
+    clock: Clock | None = None,
+    stop: threading.Event | None = None,
+    operator: Operator | None = None,
+    record: bool = False,
+) -> int:
     """Run the station until SIGINT/SIGTERM, ``stop`` or ``exit_after_s``. Logs also go to ``<data>/topside.log``;
     with ``record`` the mission is recorded to ``<data>/mission[-N].mcap`` (shared/record.py)."""
     operator = operator or build_operator(config.operator_spec())  # bad --world fails before any file is made
@@ -232,6 +262,7 @@ def main(config: StationConfig, clock: Clock | None = None, stop: threading.Even
         with stop_on_signals(stop) as stop:
             station = TopsideStation(config, clock, operator)
             from corobot.shared.record import start_recording
+
             with start_recording(record, config.data_dir, "topside", config.mission) as station.recorder:
                 try:
                     station.setup(stop)
@@ -243,5 +274,3 @@ def main(config: StationConfig, clock: Clock | None = None, stop: threading.Even
         root.removeHandler(handler)
         handler.close()
     return 0
-
-

@@ -49,8 +49,7 @@ from corobot.shared import jsonl
 from corobot.shared.codec import type_name
 from corobot.shared.messages import LabelRequest, Message
 
-__all__ = ["Store", "Loaded", "message_record", "request_from_record", "utc_now", "PLACEHOLDER_JPEG",
-           "read_telemetry"]
+__all__ = ["Store", "Loaded", "message_record", "request_from_record", "utc_now", "PLACEHOLDER_JPEG", "read_telemetry"]
 
 log = logging.getLogger(__name__)
 
@@ -102,9 +101,9 @@ def request_from_record(record: dict[str, Any], jpeg: bytes) -> LabelRequest:
 class Loaded:
     """What a data directory held at startup."""
 
-    requests: dict[int, dict[str, Any]] = field(default_factory=dict)   # image_id -> record
-    labels: dict[int, dict[str, Any]] = field(default_factory=dict)     # image_id -> record (first wins)
-    acked_labels: set[int] = field(default_factory=set)                 # image_ids whose Label was acked
+    requests: dict[int, dict[str, Any]] = field(default_factory=dict)  # image_id -> record
+    labels: dict[int, dict[str, Any]] = field(default_factory=dict)  # image_id -> record (first wins)
+    acked_labels: set[int] = field(default_factory=set)  # image_ids whose Label was acked
     acks: list[dict[str, Any]] = field(default_factory=list)
     commands: list[dict[str, Any]] = field(default_factory=list)
     refinements: dict[int, list[dict[str, Any]]] = field(default_factory=dict)  # image_id -> layers 1, 2, ... in order
@@ -114,8 +113,11 @@ class Loaded:
 
 def read_telemetry(data_dir: str | Path) -> list[dict[str, Any]]:
     """The Telemetry and MissionStatus records of ``<data_dir>/telemetry.jsonl``, oldest first; never writes."""
-    return [rec for rec in jsonl.scan(Path(data_dir) / TELEMETRY).records
-            if rec.get("type") in ("Telemetry", "MissionStatus")]
+    return [
+        rec
+        for rec in jsonl.scan(Path(data_dir) / TELEMETRY).records
+        if rec.get("type") in ("Telemetry", "MissionStatus")
+    ]
 
 
 class Store:
@@ -134,8 +136,9 @@ class Store:
         loaded = self.load()
         for name in (REQUESTS, LABELS, ACKS, COMMANDS, TELEMETRY, REFINEMENTS):
             # telemetry is flushed per line, fsynced on sync()/close(); the rest on every append
-            self._files[name] = jsonl.Appender(self.data_dir / name, sync=name != TELEMETRY,
-                                               allow_nan=False, compact=True).open()
+            self._files[name] = jsonl.Appender(
+                self.data_dir / name, sync=name != TELEMETRY, allow_nan=False, compact=True
+            ).open()
         return loaded
 
     def _read_lines(self, name: str, loaded: Loaded) -> list[dict[str, Any]]:
@@ -187,8 +190,9 @@ class Store:
         rel = f"{IMAGES}/{msg.image_id}.layer{msg.layer}.bin"
         self._write_atomic(rel, msg.layer_data)
         self._write_atomic(f"{IMAGES}/{msg.image_id}.view.png", view_png)
-        record = message_record(msg, received_s=received_s, received_utc=utc_now(), layer_path=rel,
-                                layer_bytes=len(msg.layer_data))
+        record = message_record(
+            msg, received_s=received_s, received_utc=utc_now(), layer_path=rel, layer_bytes=len(msg.layer_data)
+        )
         self._append(REFINEMENTS, record, sync=True)
         return record
 
@@ -215,8 +219,9 @@ class Store:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, final)
-        record = message_record(request, received_s=received_s, received_utc=utc_now(),
-                                jpeg_path=rel, jpeg_bytes=len(request.jpeg))
+        record = message_record(
+            request, received_s=received_s, received_utc=utc_now(), jpeg_path=rel, jpeg_bytes=len(request.jpeg)
+        )
         self._append(REQUESTS, record, sync=True)
         return record
 

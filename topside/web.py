@@ -133,10 +133,16 @@ MAX_UNDO_GRACE_S = 600.0
 MAX_BRIEF_CHARS = 300
 
 #: The page's files (topside/static/) and their content types; nothing else under /static/ is served.
-STATIC_FILES = {"index.html": "text/html; charset=utf-8", "console.css": "text/css; charset=utf-8",
-                "console.js": "text/javascript; charset=utf-8", "favicon.svg": "image/svg+xml"}
-_CSP = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; connect-src 'self'; "
-        "base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
+STATIC_FILES = {
+    "index.html": "text/html; charset=utf-8",
+    "console.css": "text/css; charset=utf-8",
+    "console.js": "text/javascript; charset=utf-8",
+    "favicon.svg": "image/svg+xml",
+}
+_CSP = (
+    "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; connect-src 'self'; "
+    "base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
+)
 
 _IMAGE_PATH = re.compile(r"^/images/(\d{1,19})\.jpg$")
 _STATIC_PATH = re.compile(r"^/static/([a-z]+\.(?:html|css|js|svg))$")
@@ -159,6 +165,7 @@ def survey_area_of_world(path: str | Path | None) -> dict[str, float] | None:
     if not path:
         return None
     from corobot.shared.world_file import read_world
+
     try:
         arrays = read_world(path)
     except MapError as exc:
@@ -171,18 +178,18 @@ def survey_area_of_world(path: str | Path | None) -> dict[str, float] | None:
 @dataclass
 class _Pending:
     request: LabelRequest
-    asked_s: float      # mission time of the ask
-    received_s: float   # mission time the station first received it (the age the page shows)
-    seq: int            # ask order, to break ties between equal stamps
+    asked_s: float  # mission time of the ask
+    received_s: float  # mission time the station first received it (the age the page shows)
+    seq: int  # ask order, to break ties between equal stamps
 
 
 @dataclass
 class _Held:
     pending: _Pending
     interesting: bool
-    answered_s: float       # mission time (the last poll's)
+    answered_s: float  # mission time (the last poll's)
     answered_utc: str
-    release_at: float       # wall clock (``wall_clock()``) at which poll hands it on
+    release_at: float  # wall clock (``wall_clock()``) at which poll hands it on
 
 
 class _HTTPError(Exception):
@@ -199,8 +206,9 @@ def _verdict(interesting: bool) -> str:
 def _check_brief(brief: str) -> str:
     text = " ".join(str(brief).split())
     if len(text) > MAX_BRIEF_CHARS or not text.isprintable():
-        raise ConfigError("brief", f"must be one printable line of at most {MAX_BRIEF_CHARS} characters, "
-                                   f"got {len(text)} characters")
+        raise ConfigError(
+            "brief", f"must be one printable line of at most {MAX_BRIEF_CHARS} characters, got {len(text)} characters"
+        )
     return text
 
 
@@ -216,19 +224,32 @@ class WebOperator:
     :attr:`url` tells which, once :meth:`setup` has run.
     """
 
-    def __init__(self, images_dir: Path | str, *, host: str = "127.0.0.1", port: int = 8080,
-                 name: str = "web", token: str | None = None, token_file: Path | str | None = None,
-                 data_dir: Path | str | None = None, brief: str = "",
-                 undo_grace_s: float = DEFAULT_UNDO_GRACE_S, area: dict[str, float] | None = None,
-                 wall_clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        images_dir: Path | str,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        name: str = "web",
+        token: str | None = None,
+        token_file: Path | str | None = None,
+        data_dir: Path | str | None = None,
+        brief: str = "",
+        undo_grace_s: float = DEFAULT_UNDO_GRACE_S,
+        area: dict[str, float] | None = None,
+        wall_clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.images_dir = Path(images_dir)
         self.data_dir = Path(data_dir) if data_dir is not None else self.images_dir.parent
         self.host = host
         self.port = int(port)
         self.name = name
         self.brief = _check_brief(brief)
-        if not (isinstance(undo_grace_s, (int, float)) and math.isfinite(undo_grace_s)
-                and 0 <= undo_grace_s <= MAX_UNDO_GRACE_S):
+        if not (
+            isinstance(undo_grace_s, (int, float))
+            and math.isfinite(undo_grace_s)
+            and 0 <= undo_grace_s <= MAX_UNDO_GRACE_S
+        ):
             raise ConfigError("undo_grace_s", f"must be 0 to {MAX_UNDO_GRACE_S:g} seconds, got {undo_grace_s!r}")
         self.undo_grace_s = float(undo_grace_s)
         self.wall_clock = wall_clock
@@ -240,17 +261,22 @@ class WebOperator:
         self.token = token if token is not None else secrets.token_urlsafe(32)
         self._lock = threading.Lock()
         self._pending: dict[int, _Pending] = {}
-        self._held: dict[int, _Held] = {}                     # answered, undoable, not yet polled
+        self._held: dict[int, _Held] = {}  # answered, undoable, not yet polled
         self.view = MissionView(area=area)
-        self._now = 0.0                                       # the newest mission time the station gave
+        self._now = 0.0  # the newest mission time the station gave
         self._seq = 0
         self._server: BoundedHTTPServer | None = None
         self._thread: threading.Thread | None = None
         self._closed = False
         self._restored = False
         # who used the console: the rehearsal's summary says whether a person was there (console-visits.json)
-        self.visits: dict[str, Any] = {"logins": 0, "first_login_utc": None, "last_login_utc": None,
-                                       "state_requests": 0, "labels_given": 0}
+        self.visits: dict[str, Any] = {
+            "logins": 0,
+            "first_login_utc": None,
+            "last_login_utc": None,
+            "state_requests": 0,
+            "labels_given": 0,
+        }
         self.refinement_bytes = 1000  # what one "more detail" asks for (the station config's refinement_bytes)
         self.link_preset: str | None = None  # the relay's preset and uplink bit rate, from its link stats
         self.link_up_bps: float | None = None
@@ -272,14 +298,18 @@ class WebOperator:
         try:
             server = BoundedHTTPServer((self.host, self.port), _Handler, ServerLimits(max_body_bytes=MAX_BODY_BYTES))
         except OSError as exc:
-            raise ConfigError("web_port", f"cannot serve the labelling page on {self.host}:{self.port} "
-                                          f"({exc.strerror or exc}); choose another --web-port, or 0 for a "
-                                          f"free one") from None
+            raise ConfigError(
+                "web_port",
+                f"cannot serve the labelling page on {self.host}:{self.port} "
+                f"({exc.strerror or exc}); choose another --web-port, or 0 for a "
+                f"free one",
+            ) from None
         server.operator = self  # type: ignore[attr-defined]
         self._server = server
         self.port = server.server_address[1]
-        self._thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.05},
-                                        name="web-operator", daemon=True)
+        self._thread = threading.Thread(
+            target=server.serve_forever, kwargs={"poll_interval": 0.05}, name="web-operator", daemon=True
+        )
         self._thread.start()
         # WARNING, so the link reaches the console at the default log level (as Jupyter prints its own);
         # console only: the token never goes into a log file (shared/logs.py)
@@ -297,8 +327,14 @@ class WebOperator:
         try:  # a restarted station counts on from its record of visitors
             earlier = json.loads((self.data_dir / "console-visits.json").read_text())
             if isinstance(earlier, dict):
-                self.visits.update({k: v for k, v in earlier.items() if k in self.visits
-                                    and isinstance(v, type(self.visits[k]) if self.visits[k] is not None else str)})
+                self.visits.update(
+                    {
+                        k: v
+                        for k, v in earlier.items()
+                        if k in self.visits
+                        and isinstance(v, type(self.visits[k]) if self.visits[k] is not None else str)
+                    }
+                )
         except (OSError, ValueError):
             pass
 
@@ -311,8 +347,13 @@ class WebOperator:
         with self._lock:
             self.view.restore(loaded.requests, loaded.labels, loaded.acks, telemetry)
             if self.view.labels:
-                log.info("web operator: restored %d labels, %d images and %d track points from %s",
-                         len(self.view.labels), len(self.view.images), len(self.view.track), self.data_dir)
+                log.info(
+                    "web operator: restored %d labels, %d images and %d track points from %s",
+                    len(self.view.labels),
+                    len(self.view.images),
+                    len(self.view.track),
+                    self.data_dir,
+                )
 
     @property
     def login_url(self) -> str:
@@ -361,8 +402,9 @@ class WebOperator:
         return False
 
     def token_ok(self, candidate: str | None) -> bool:
-        return candidate is not None and hmac.compare_digest(candidate.encode("utf-8", "replace"),
-                                                             self.token.encode("utf-8"))
+        return candidate is not None and hmac.compare_digest(
+            candidate.encode("utf-8", "replace"), self.token.encode("utf-8")
+        )
 
     @property
     def url(self) -> str:
@@ -427,8 +469,9 @@ class WebOperator:
             self.view.add_image(request, now)
             received = self.view.images[iid].get("received_s")
             self._seq += 1
-            self._pending[iid] = _Pending(request, float(now), float(received if received is not None else now),
-                                          self._seq)
+            self._pending[iid] = _Pending(
+                request, float(now), float(received if received is not None else now), self._seq
+            )
 
     def poll(self, now: float) -> list[tuple[int, bool]]:
         """Labels whose undo grace has passed, in the order they were given; each exactly once."""
@@ -447,6 +490,7 @@ class WebOperator:
         """What the station heard from the vehicle (Telemetry, MissionStatus, Heartbeat, Ack, LabelRequest,
         Refinement: applied, so its "more detail" is no longer outstanding)."""
         from corobot.shared.messages import Refinement
+
         with self._lock:
             self._now = max(self._now, float(now))
             if isinstance(message, Refinement):
@@ -475,17 +519,25 @@ class WebOperator:
 
     def _cost_json(self, image_id: int) -> dict[str, Any]:
         from corobot.shared.imagelayers import MAX_LAYERS
+
         total, layers = self._layers(image_id)
         more = self.refinement_bytes if layers < MAX_LAYERS else 0
         airtime = more * 8.0 / self.link_up_bps if self.link_up_bps and more else None
-        return {"bytes": total, "layers": layers, "more_bytes": more, "more_airtime_s": airtime,
-                "link_preset": self.link_preset, "detail_asked": image_id in self._detail_asked,
-                # a refined view is a new URL, so the browser fetches it (the path alone stays /images/<id>.jpg)
-                "image_url": f"/images/{image_id}.jpg" + (f"?v={layers}" if layers else "")}
+        return {
+            "bytes": total,
+            "layers": layers,
+            "more_bytes": more,
+            "more_airtime_s": airtime,
+            "link_preset": self.link_preset,
+            "detail_asked": image_id in self._detail_asked,
+            # a refined view is a new URL, so the browser fetches it (the path alone stays /images/<id>.jpg)
+            "image_url": f"/images/{image_id}.jpg" + (f"?v={layers}" if layers else ""),
+        }
 
     def more_detail(self, image_id: int) -> dict[str, Any]:
         """The page's "more detail": queue a DetailRequest for the image's next layer (see the module docstring)."""
         from corobot.shared.imagelayers import MAX_LAYERS
+
         with self._lock:
             known = image_id in self._pending or image_id in self._held or image_id in self.view.images
             if not known:
@@ -513,52 +565,104 @@ class WebOperator:
             snap = self.view.snapshot(now)
             items = sorted(self._pending.values(), key=lambda p: (p.request.stamp_s, p.seq), reverse=True)
             pending = [{**_request_json(p, now), **self._cost_json(p.request.image_id)} for p in items]
-            held = [{**_request_json(h.pending, now), **self._cost_json(h.pending.request.image_id),
-                     "interesting": h.interesting, "answered_s": h.answered_s,
-                     "answered_utc": h.answered_utc, "send_in_s": max(0.0, h.release_at - wall)}
-                    for h in self._held.values()]
+            held = [
+                {
+                    **_request_json(h.pending, now),
+                    **self._cost_json(h.pending.request.image_id),
+                    "interesting": h.interesting,
+                    "answered_s": h.answered_s,
+                    "answered_utc": h.answered_utc,
+                    "send_in_s": max(0.0, h.release_at - wall),
+                }
+                for h in self._held.values()
+            ]
             recent = self._recent_json()
             for img in snap["images"]:
                 iid = img["image_id"]
-                img["status"] = ("held" if iid in self._held else "waiting" if iid in self._pending else
-                                 "unlabelled" if img["interesting"] is None else
-                                 "interesting" if img["interesting"] else "not interesting")
+                img["status"] = (
+                    "held"
+                    if iid in self._held
+                    else "waiting"
+                    if iid in self._pending
+                    else "unlabelled"
+                    if img["interesting"] is None
+                    else "interesting"
+                    if img["interesting"]
+                    else "not interesting"
+                )
         counts = waiting_counts(pending, held, snap["mission"])
         waiting = None
         if pending and not snap["ended"]:
             oldest = min(pending, key=lambda p: p["received_s"])
-            waiting = {"image_id": oldest["image_id"], "since_s": oldest["received_s"], "age_s": oldest["age_s"],
-                       "count": counts["waiting"]}
-        return {"operator": self.name, "brief": self.brief, "undo_grace_s": self.undo_grace_s, "now_s": now,
-                "utc": _utc_now(), "pending": pending, "held": held, "recent": recent, "waiting": waiting,
-                "counts": counts, **snap}
+            waiting = {
+                "image_id": oldest["image_id"],
+                "since_s": oldest["received_s"],
+                "age_s": oldest["age_s"],
+                "count": counts["waiting"],
+            }
+        return {
+            "operator": self.name,
+            "brief": self.brief,
+            "undo_grace_s": self.undo_grace_s,
+            "now_s": now,
+            "utc": _utc_now(),
+            "pending": pending,
+            "held": held,
+            "recent": recent,
+            "waiting": waiting,
+            "counts": counts,
+            **snap,
+        }
 
     def _recent_json(self) -> list[dict[str, Any]]:
-        """Labels given, newest first: held ones (undoable), then those handed to the station (caller holds the lock)."""
+        """Labels given, newest first: held ones (undoable), then those handed to the station (caller holds the
+        lock)."""
         out = []
         for h in reversed(list(self._held.values())):
-            out.append(self._label_json(h.pending.request.image_id, h.interesting, h.answered_s, h.answered_utc,
-                                        "held"))
+            out.append(
+                self._label_json(h.pending.request.image_id, h.interesting, h.answered_s, h.answered_utc, "held")
+            )
         sent = sorted(self.view.labels.values(), key=lambda r: r["seq"], reverse=True)
-        for rec in sent[:max(0, RECENT_LABELS - len(out))]:
-            out.append(self._label_json(rec["image_id"], rec["interesting"], rec["sent_s"], rec["sent_utc"],
-                                        "sent" if rec["acked_s"] is None else "acked", acked_s=rec["acked_s"]))
+        for rec in sent[: max(0, RECENT_LABELS - len(out))]:
+            out.append(
+                self._label_json(
+                    rec["image_id"],
+                    rec["interesting"],
+                    rec["sent_s"],
+                    rec["sent_utc"],
+                    "sent" if rec["acked_s"] is None else "acked",
+                    acked_s=rec["acked_s"],
+                )
+            )
         return out
 
-    def _label_json(self, iid: int, interesting: bool, at_s: float | None, utc: str, status: str,
-                    acked_s: float | None = None) -> dict[str, Any]:
+    def _label_json(
+        self, iid: int, interesting: bool, at_s: float | None, utc: str, status: str, acked_s: float | None = None
+    ) -> dict[str, Any]:
         img = self.view.images.get(iid, {})
-        return {"image_id": iid, "interesting": interesting, "at_s": at_s, "utc": utc, "status": status,
-                "acked_s": acked_s, "cell_ix": img.get("cell_ix"), "cell_iy": img.get("cell_iy"),
-                "selector": img.get("selector"), "image_url": f"/images/{iid}.jpg"}
+        return {
+            "image_id": iid,
+            "interesting": interesting,
+            "at_s": at_s,
+            "utc": utc,
+            "status": status,
+            "acked_s": acked_s,
+            "cell_ix": img.get("cell_ix"),
+            "cell_iy": img.get("cell_iy"),
+            "selector": img.get("selector"),
+            "image_url": f"/images/{iid}.jpg",
+        }
 
     def answer(self, image_id: int, interesting: bool) -> dict[str, Any]:
         """A label from the page: held for ``undo_grace_s``, then ``poll`` hands it to the station."""
         with self._lock:
             held, sent = self._held.get(image_id), self.view.labels.get(image_id)
             if held is not None:
-                raise _HTTPError(409, f"image {image_id} was already labelled {_verdict(held.interesting)} at "
-                                      f"t = {held.answered_s:.0f} s (mission time); undo it first to change it")
+                raise _HTTPError(
+                    409,
+                    f"image {image_id} was already labelled {_verdict(held.interesting)} at "
+                    f"t = {held.answered_s:.0f} s (mission time); undo it first to change it",
+                )
             if sent is not None:
                 when = f" at t = {sent['sent_s']:.0f} s (mission time)" if sent["sent_s"] is not None else ""
                 raise _HTTPError(409, f"image {image_id} was already labelled {_verdict(sent['interesting'])}{when}")
@@ -566,14 +670,19 @@ class WebOperator:
                 waiting = ", ".join(str(i) for i in sorted(self._pending)) or "none"
                 raise _HTTPError(404, f"no label request for image {image_id} (waiting: {waiting})")
             if self.view.ended:
-                raise _HTTPError(409, f"the mission has ended ({self.view.mission['state']}): the vehicle takes "
-                                      f"no more labels")
+                raise _HTTPError(
+                    409, f"the mission has ended ({self.view.mission['state']}): the vehicle takes no more labels"
+                )
             p = self._pending.pop(image_id)
             utc = _utc_now()
             self._held[image_id] = _Held(p, interesting, self._now, utc, self.wall_clock() + self.undo_grace_s)
             self.visits["labels_given"] += 1
-        log.info("web operator: image %d labelled %s (sent in %g s unless undone)", image_id, _verdict(interesting),
-                 self.undo_grace_s)
+        log.info(
+            "web operator: image %d labelled %s (sent in %g s unless undone)",
+            image_id,
+            _verdict(interesting),
+            self.undo_grace_s,
+        )
         return {"ok": True, "image_id": image_id, "interesting": interesting, "send_in_s": self.undo_grace_s}
 
     def undo(self, image_id: int) -> dict[str, Any]:
@@ -584,8 +693,11 @@ class WebOperator:
                 sent = self.view.labels.get(image_id)
                 if sent is not None:
                     when = f" at t = {sent['sent_s']:.0f} s (mission time)" if sent["sent_s"] is not None else ""
-                    raise _HTTPError(409, f"too late to undo image {image_id}: its label went to the vehicle{when}; "
-                                          f"undo works for {self.undo_grace_s:g} s after labelling")
+                    raise _HTTPError(
+                        409,
+                        f"too late to undo image {image_id}: its label went to the vehicle{when}; "
+                        f"undo works for {self.undo_grace_s:g} s after labelling",
+                    )
                 if image_id in self._pending:
                     raise _HTTPError(409, f"image {image_id} has no label to undo")
                 raise _HTTPError(404, f"no label for image {image_id} to undo")
@@ -622,12 +734,13 @@ def read_token_file(path: Path | str) -> str:
     lines = text.strip().splitlines()
     token = lines[0].strip() if lines else ""
     if not _valid_token(token):
-        raise ConfigError("web_token_file", f"{path} must hold one token of 16 to 256 characters from "
-                                            f"A-Z a-z 0-9 . _ ~ + / = - (e.g. python3 -c 'import secrets; "
-                                            f"print(secrets.token_urlsafe(32))')")
+        raise ConfigError(
+            "web_token_file",
+            f"{path} must hold one token of 16 to 256 characters from "
+            f"A-Z a-z 0-9 . _ ~ + / = - (e.g. python3 -c 'import secrets; "
+            f"print(secrets.token_urlsafe(32))')",
+        )
     return token
-
-
 
 
 def waiting_counts(pending: list, held: list, mission: dict[str, Any] | None) -> dict[str, Any]:
@@ -639,18 +752,32 @@ def waiting_counts(pending: list, held: list, mission: dict[str, Any] | None) ->
     also counts requests still on the link or lost, so the page names it apart and never as "waiting".
     """
     vehicle_open = mission.get("queries_pending") if mission else None
-    return {"waiting": len(pending), "held": len(held),
-            "vehicle_open": vehicle_open if isinstance(vehicle_open, int) else None,
-            "vehicle_open_at_s": mission.get("telemetry_heard_s") if isinstance(vehicle_open, int) else None}
+    return {
+        "waiting": len(pending),
+        "held": len(held),
+        "vehicle_open": vehicle_open if isinstance(vehicle_open, int) else None,
+        "vehicle_open_at_s": mission.get("telemetry_heard_s") if isinstance(vehicle_open, int) else None,
+    }
 
 
 def _request_json(p: _Pending, now: float) -> dict[str, Any]:
     r = p.request
-    return {"image_id": r.image_id, "image_url": f"/images/{r.image_id}.jpg", "stamp_s": r.stamp_s,
-            "asked_s": p.asked_s, "received_s": p.received_s, "age_s": max(0.0, now - p.received_s),
-            "north_m": r.north_m, "east_m": r.east_m, "cell_ix": r.cell_ix, "cell_iy": r.cell_iy,
-            "selector": r.selector, "utility": r.utility, "rank_of": r.rank_of,
-            "why": explain_why(r.selector, r.utility, r.rank_of)}
+    return {
+        "image_id": r.image_id,
+        "image_url": f"/images/{r.image_id}.jpg",
+        "stamp_s": r.stamp_s,
+        "asked_s": p.asked_s,
+        "received_s": p.received_s,
+        "age_s": max(0.0, now - p.received_s),
+        "north_m": r.north_m,
+        "east_m": r.east_m,
+        "cell_ix": r.cell_ix,
+        "cell_iy": r.cell_iy,
+        "selector": r.selector,
+        "utility": r.utility,
+        "rank_of": r.rank_of,
+        "why": explain_why(r.selector, r.utility, r.rank_of),
+    }
 
 
 def _json_object(body: bytes, fields: dict[str, tuple[Callable[[Any], bool], str]], example: str) -> list[Any]:
@@ -683,10 +810,13 @@ _IMAGE_ID = (_is_image_id, "a non-negative integer")
 
 
 def parse_label_body(body: bytes) -> tuple[int, bool]:
-    """``{"image_id": int, "interesting": bool}`` -> ``(image_id, interesting)``; _HTTPError(400) saying what is wrong."""
-    image_id, interesting = _json_object(body, {"image_id": _IMAGE_ID,
-                                                "interesting": (lambda x: isinstance(x, bool), "true or false")},
-                                         '{"image_id": <int>, "interesting": <bool>}')
+    """``{"image_id": int, "interesting": bool}`` -> ``(image_id, interesting)``; _HTTPError(400) saying what is
+    wrong."""
+    image_id, interesting = _json_object(
+        body,
+        {"image_id": _IMAGE_ID, "interesting": (lambda x: isinstance(x, bool), "true or false")},
+        '{"image_id": <int>, "interesting": <bool>}',
+    )
     return image_id, interesting
 
 
@@ -742,8 +872,14 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         except _HTTPError as exc:
             headers = {"WWW-Authenticate": 'Bearer realm="corobot"'} if exc.status == 401 else None
             if exc.status in (401, 403, 415, 421):
-                log.info("web operator: refused %s %s from %s: %d %s", self.command, self.path.split("?", 1)[0],
-                         self.address_string(), exc.status, exc.message)
+                log.info(
+                    "web operator: refused %s %s from %s: %d %s",
+                    self.command,
+                    self.path.split("?", 1)[0],
+                    self.address_string(),
+                    exc.status,
+                    exc.message,
+                )
             self._json(exc.status, {"error": exc.message}, headers)
         except (BrokenPipeError, ConnectionResetError):
             pass
@@ -777,8 +913,11 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         host = self.headers.get("Host")
         if not self.operator.host_allowed(host):
             self.close_connection = True
-            raise _HTTPError(421, f"this server does not answer to Host {host!r}: open "
-                                  f"{self.operator.url} (a page on another name may be a DNS-rebinding attack)")
+            raise _HTTPError(
+                421,
+                f"this server does not answer to Host {host!r}: open "
+                f"{self.operator.url} (a page on another name may be a DNS-rebinding attack)",
+            )
 
     def _cookie_token(self) -> str | None:
         raw = self.headers.get("Cookie")
@@ -803,9 +942,12 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             if op.token_ok(candidate):
                 return
         self.close_connection = self.command == "POST"  # the body is not read
-        raise _HTTPError(401, f"log in first: open the link with ?token=... that the station printed on its "
-                              f"console (\"web operator: to label images, open {op.url}?token=...\"), or send "
-                              f"Authorization: Bearer <token>")
+        raise _HTTPError(
+            401,
+            f"log in first: open the link with ?token=... that the station printed on its "
+            f'console ("web operator: to label images, open {op.url}?token=..."), or send '
+            f"Authorization: Bearer <token>",
+        )
 
     def _check_cross_site(self) -> None:
         """For state-changing requests: same-origin and JSON only."""
@@ -826,8 +968,11 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             return False
         op = self.operator
         if not op.token_ok(tokens[0]):
-            raise _HTTPError(401, "wrong token: open the link the station printed on its console "
-                                  "(\"web operator: to label images, open ...?token=...\")")
+            raise _HTTPError(
+                401,
+                "wrong token: open the link the station printed on its console "
+                '("web operator: to label images, open ...?token=...")',
+            )
         cookie = f"{op.cookie_name}={op.token}; Path=/; HttpOnly; SameSite=Strict"
         op.note_login()
         self._send(303, b"", "text/plain; charset=utf-8", {"Location": "/", "Set-Cookie": cookie})

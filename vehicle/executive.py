@@ -60,14 +60,16 @@ class ExecutiveConfig:
     def validate(self) -> None:
         from corobot.shared.config import positive
         from corobot.shared.errors import ConfigError
+
         try:
             make_selector(self.selector)
         except ValueError as exc:
             raise ConfigError("selector", str(exc)) from None
         positive("reward_C", self.reward_C)
         if self.reward_solver not in RewardModel.SOLVERS:
-            raise ConfigError("reward_solver", f"unknown solver {self.reward_solver!r} "
-                                               f"(known: {', '.join(RewardModel.SOLVERS)})")
+            raise ConfigError(
+                "reward_solver", f"unknown solver {self.reward_solver!r} (known: {', '.join(RewardModel.SOLVERS)})"
+            )
         positive("max_pending_queries", self.max_pending_queries)
         positive("entropy_max_cells", self.entropy_max_cells)
         self.planner.validate()
@@ -122,6 +124,7 @@ class StepOutput:
 @dataclass(frozen=True, slots=True, eq=False, kw_only=True)
 class StepPlan:
     """What :meth:`Executive.plan_step` decided: this step's candidate trajectories and the best one."""
+
     trajectories: TrajectorySet
     scores: np.ndarray  # (K,) predicted reward of each trajectory
     best: int
@@ -195,9 +198,12 @@ class Executive:
         """(N,) the exploring score of each cell (:mod:`vehicle.exploration`), valid at ``cells`` only."""
         unique = np.unique(cells)
         value = np.zeros(self.shape[0] * self.shape[1])
-        value[unique] = optimistic_reward(self.observation_model.predict_map()[unique],
-                                          self._spatial.concentration(unique), self.model.weights_[None, :],
-                                          self.config.planner.explore_sd)[0]
+        value[unique] = optimistic_reward(
+            self.observation_model.predict_map()[unique],
+            self._spatial.concentration(unique),
+            self.model.weights_[None, :],
+            self.config.planner.explore_sd,
+        )[0]
         return value
 
     def _fill(self, cells: np.ndarray) -> None:
@@ -261,8 +267,7 @@ class Executive:
             self.stats.requests_timed_out += len(late)
         if self._apply_labels(inp.labels) or self._training_z_moved():
             self._refit()
-        trajectories = self.planner.sample(inp.position, inp.heading_rad, self.shape,
-                                           self.visited, self._plan_rng)
+        trajectories = self.planner.sample(inp.position, inp.heading_rad, self.shape, self.visited, self._plan_rng)
         if self._spatial is None:
             scores = trajectories.scores(self._reward_at(trajectories.cells))
         else:
@@ -282,9 +287,13 @@ class Executive:
         request = None
         if self.selection_candidates(inp):
             request = self._select(inp.now_s, plan.trajectories, best)
-        return StepOutput(waypoints=plan.trajectories.positions[best], headings=plan.trajectories.headings[best],
-                          query=request, planned_reward=float(plan.scores[best]),
-                          n_candidates=len(self.unlabelled))
+        return StepOutput(
+            waypoints=plan.trajectories.positions[best],
+            headings=plan.trajectories.headings[best],
+            query=request,
+            planned_reward=float(plan.scores[best]),
+            n_candidates=len(self.unlabelled),
+        )
 
     def _observe(self, obs: ImageObservation) -> None:
         ix, iy = obs.cell
@@ -320,8 +329,11 @@ class Executive:
 
     def _training_z_moved(self) -> bool:
         """A learned model revised the z of a labelled image: the reward model must follow."""
-        return (self._fit_z is not None and self._fit_version != self.observation_model.version
-                and not np.array_equal(self._fit_z, self.current_z(list(self.labels))))
+        return (
+            self._fit_z is not None
+            and self._fit_version != self.observation_model.version
+            and not np.array_equal(self._fit_z, self.current_z(list(self.labels)))
+        )
 
     def _refit(self) -> None:
         ids = list(self.labels)
@@ -329,7 +341,8 @@ class Executive:
         y = np.array([self.labels[i] for i in ids], dtype=float)
         previous = self.model.weights_  # warm start: one more label moves the optimum only a little
         self.model = RewardModel(C=self.config.reward_C, solver=self.config.reward_solver).fit(
-            z, y, initial_weights=previous)
+            z, y, initial_weights=previous
+        )
         self._fit_z, self._fit_version = z, self.observation_model.version
         self._reward_map = None
         self.stats.refits += 1
@@ -337,16 +350,28 @@ class Executive:
     def _select(self, now_s: float, trajectories, best: int) -> QueryRequest:
         ids = list(self.unlabelled)
         candidate_z = self.current_z(ids)
-        context = QueryContext(candidate_z=candidate_z, model=self.model,
-                               map_z=self.observation_model.predict_map(), trajectories=trajectories,
-                               best=best, entropy_cells=self.entropy_cells,
-                               concentration=None if self._spatial is None else self._spatial.concentration(),
-                               explore_sd=0.0 if self._spatial is None else self.config.planner.explore_sd)
+        context = QueryContext(
+            candidate_z=candidate_z,
+            model=self.model,
+            map_z=self.observation_model.predict_map(),
+            trajectories=trajectories,
+            best=best,
+            entropy_cells=self.entropy_cells,
+            concentration=None if self._spatial is None else self._spatial.concentration(),
+            explore_sd=0.0 if self._spatial is None else self.config.planner.explore_sd,
+        )
         index, utilities = query(self.selector, context, self._select_rng, return_utilities=True)
         image_id = ids[index]
         del self.unlabelled[image_id]
         self.pending[image_id] = now_s
         self.stats.queries += 1
         z, cell = candidate_z[index], self.images[image_id][1]
-        return QueryRequest(image_id=image_id, stamp_s=now_s, cell=cell, z=z, selector=self.selector.name,
-                            utility=float(utilities[index]), n_candidates=len(ids))
+        return QueryRequest(
+            image_id=image_id,
+            stamp_s=now_s,
+            cell=cell,
+            z=z,
+            selector=self.selector.name,
+            utility=float(utilities[index]),
+            n_candidates=len(ids),
+        )

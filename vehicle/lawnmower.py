@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def lawnmower_path(shape: tuple[int, int], corner: tuple[int, int], lanes_along: int,
-                   n_steps: int, lane_spacing: int = 5) -> np.ndarray:
+def lawnmower_path(
+    shape: tuple[int, int], corner: tuple[int, int], lanes_along: int, n_steps: int, lane_spacing: int = 5
+) -> np.ndarray:
     """(n_steps + 1, 2) int cells from the centre towards ``corner`` (signs (±1, ±1)).
 
     lanes_along : 0 for lanes parallel to x (north), 1 for lanes parallel to y (east).
@@ -48,5 +49,8 @@ def lawnmower_path(shape: tuple[int, int], corner: tuple[int, int], lanes_along:
 
 def lawnmower_paths(shape: tuple[int, int], n_steps: int, lane_spacing: int = 5) -> list[np.ndarray]:
     """The 8 paths: corners (+,+), (+,-), (-,+), (-,-) x lanes along x or y."""
-    return [lawnmower_path(shape, corner, along, n_steps, lane_spacing)
-            for corner in ((1, 1), (1, -1), (-1, 1), (-1, -1)) for along in (0, 1)]
+    return [
+        lawnmower_path(shape, corner, along, n_steps, lane_spacing)
+        for corner in ((1, 1), (1, -1), (-1, 1), (-1, -1))
+        for along in (0, 1)
+    ]

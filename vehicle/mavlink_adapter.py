@@ -61,8 +61,9 @@ log = logging.getLogger(__name__)
 class MavlinkVehicle:
     """VehicleInterface over MAVLink. construct -> setup() -> step(now)... -> shutdown()."""
 
-    def __init__(self, config: MavlinkConfig | None = None, clock: Clock | None = None,
-                 stop: threading.Event | None = None) -> None:
+    def __init__(
+        self, config: MavlinkConfig | None = None, clock: Clock | None = None, stop: threading.Event | None = None
+    ) -> None:
         self.core = MavlinkCore(config)
         self.config = self.core.config
         self.clock = clock or MonotonicClock()
@@ -77,9 +78,14 @@ class MavlinkVehicle:
     def setup(self) -> None:
         c = self.config
         try:
-            self.conn = mavutil.mavlink_connection(c.connection, baud=c.baud, source_system=c.source_system,
-                                                   source_component=c.source_component, dialect="ardupilotmega",
-                                                   autoreconnect=True)
+            self.conn = mavutil.mavlink_connection(
+                c.connection,
+                baud=c.baud,
+                source_system=c.source_system,
+                source_component=c.source_component,
+                dialect="ardupilotmega",
+                autoreconnect=True,
+            )
         except Exception as exc:
             raise CorobotError(f"cannot open MAVLink connection {c.connection!r}: {_one_line(exc)}") from None
         if c.tlog_path:
@@ -102,8 +108,13 @@ class MavlinkVehicle:
                 raise Stopped(f"stopped while waiting for the autopilot on {c.connection!r}")
             self.step(self.clock.now())
             if self.core.ready():
-                log.info("autopilot %s ready (%s modes): mode %s, armed, capabilities 0x%x", self.target,
-                         self.core.modes.family, self.core.mode_name(), self.capabilities or 0)
+                log.info(
+                    "autopilot %s ready (%s modes): mode %s, armed, capabilities 0x%x",
+                    self.target,
+                    self.core.modes.family,
+                    self.core.mode_name(),
+                    self.capabilities or 0,
+                )
                 return
             if self.core.fatal is not None:
                 self.shutdown()
@@ -117,16 +128,22 @@ class MavlinkVehicle:
     def _setup_failure(self, c: MavlinkConfig) -> str:
         where = f"on {c.connection!r} within {c.setup_timeout_s:g} s"
         if self.core._hb is None:
-            return (f"no HEARTBEAT from an autopilot {where}: is `corobot sim` (or the vehicle) running and sending "
-                    f"to this endpoint (e.g. sim --mavlink udpout:127.0.0.1:14550 with connection "
-                    f"udpin:127.0.0.1:14550; a serial port at --baud {c.baud}), and do the signing keys match?")
+            return (
+                f"no HEARTBEAT from an autopilot {where}: is `corobot sim` (or the vehicle) running and sending "
+                f"to this endpoint (e.g. sim --mavlink udpout:127.0.0.1:14550 with connection "
+                f"udpin:127.0.0.1:14550; a serial port at --baud {c.baud}), and do the signing keys match?"
+            )
         return f"{self.core.setup_failure()} {where}"
 
     def shutdown(self) -> None:
         if self.guard is not None and self.conn is not None:
             g = self.guard
-            log.info("MAVLink signing at shutdown: %d frames verified, %d refused (%s)", g.accepted, g.total_refused,
-                     " ".join(f"{r}={n}" for r, n in g.refused.items()))
+            log.info(
+                "MAVLink signing at shutdown: %d frames verified, %d refused (%s)",
+                g.accepted,
+                g.total_refused,
+                " ".join(f"{r}={n}" for r, n in g.refused.items()),
+            )
         if self.conn is not None:
             try:
                 self._send_all(self.core.hold_here())  # leave it holding station
@@ -196,13 +213,15 @@ class MavlinkVehicle:
     def start_mission_clear(self, mission_type: int = mavlink.MAV_MISSION_TYPE_ALL) -> MissionTransfer:
         return self._sending(self.core.start_mission_clear(mission_type))
 
-    def start_mission_upload(self, items: list[Any], mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION
-                             ) -> MissionTransfer:
+    def start_mission_upload(
+        self, items: list[Any], mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION
+    ) -> MissionTransfer:
         """Upload pymavlink MISSION_ITEM_INT messages (seq 0..n-1) of ``mission_type``."""
         return self._sending(self.core.start_mission_upload(items, mission_type))
 
-    def command(self, command: int, params: Sequence[float], on_done: Callable[[int | None], None] | None = None
-                ) -> None:
+    def command(
+        self, command: int, params: Sequence[float], on_done: Callable[[int | None], None] | None = None
+    ) -> None:
         """Queue a COMMAND_LONG; ``on_done(result)`` gets the MAV_RESULT, or None after the retries ran out."""
         self.core.command(command, params, on_done)
 
@@ -240,8 +259,15 @@ class MavlinkVehicle:
         who = "the autopilot" if self.core.target is None else f"autopilot {self.core.target[0]}/{self.core.target[1]}"
         last = g.last_refused
         claimed = f"; last claimed {last[1]}/{last[2]}" if last and last[1] >= 0 else ""
-        log.warning("MAVLink signing: refused %d frame(s) since the last report, talking to %s (%s%s); "
-                    "genuine frames still accepted: %d", new, who, g.why(), claimed, g.accepted)
+        log.warning(
+            "MAVLink signing: refused %d frame(s) since the last report, talking to %s (%s%s); "
+            "genuine frames still accepted: %d",
+            new,
+            who,
+            g.why(),
+            claimed,
+            g.accepted,
+        )
 
     def _dispatch(self, msg: Any, now_s: float) -> None:
         if msg.get_type() != "BAD_DATA":

@@ -96,8 +96,9 @@ from corobot.vehicle.mavlink_mission import MissionClient, MissionTransfer  # no
 
 log = logging.getLogger("corobot.vehicle.mavlink_adapter")  # one logger for the adapter, its core and mission client
 
-RESULT_NAMES = {getattr(mavlink, n): n for n in dir(mavlink)
-                if n.startswith("MAV_RESULT_") and n != "MAV_RESULT_ENUM_END"}
+RESULT_NAMES = {
+    getattr(mavlink, n): n for n in dir(mavlink) if n.startswith("MAV_RESULT_") and n != "MAV_RESULT_ENUM_END"
+}
 POSITION_ONLY_MASK = 0b0000_1101_1111_1000  # use x, y, z; ignore velocity, acceleration, yaw, yaw rate
 
 
@@ -142,8 +143,15 @@ class MavlinkConfig:
             raise ConfigError("autopilot", f"must be one of {', '.join(AUTOPILOT_CHOICES)}, got {self.autopilot!r}")
         if self.mode not in ("guided", "mission"):
             raise ConfigError("mode", f"must be 'guided' or 'mission', got {self.mode!r}")
-        for name in ("acceptance_radius_m", "heartbeat_timeout_s", "setup_timeout_s", "command_timeout_s",
-                     "mission_timeout_s", "setpoint_period_s", "gcs_heartbeat_period_s"):
+        for name in (
+            "acceptance_radius_m",
+            "heartbeat_timeout_s",
+            "setup_timeout_s",
+            "command_timeout_s",
+            "mission_timeout_s",
+            "setpoint_period_s",
+            "gcs_heartbeat_period_s",
+        ):
             if not getattr(self, name) > 0:
                 raise ConfigError(name, f"must be > 0, got {getattr(self, name)!r}")
         for name in ("command_retries", "mission_retries"):
@@ -162,6 +170,7 @@ class MavlinkConfig:
 @dataclass(frozen=True, slots=True)
 class _Pose:
     """Local NED position (m) and horizontal velocity (m/s), from LOCAL_POSITION_NED or GLOBAL_POSITION_INT."""
+
     x: float
     y: float
     z: float
@@ -198,8 +207,12 @@ class MavlinkCore:
         self.bad_packets = 0
         self.dropped = 0  # messages whose handling raised (logged, dropped)
         self._out: list[Any] = []
-        self.missions = MissionClient(self._out.append, timeout_s=self.config.mission_timeout_s,
-                                      retries=self.config.mission_retries, on_finish=self._on_transfer_finished)
+        self.missions = MissionClient(
+            self._out.append,
+            timeout_s=self.config.mission_timeout_s,
+            retries=self.config.mission_retries,
+            on_finish=self._on_transfer_finished,
+        )
         self.mission_seq: int | None = None
         self.mission_total: int | None = None
         self._now = 0.0
@@ -261,13 +274,19 @@ class MavlinkCore:
                 log.info("autopilot %s heartbeat %s", self.target, "regained" if self._ever_linked else "heard")
                 self._ever_linked = True
             else:
-                log.warning("autopilot %s heartbeat lost (> %g s); dropping in-flight commands",
-                            self.target, self.config.heartbeat_timeout_s)
+                log.warning(
+                    "autopilot %s heartbeat lost (> %g s); dropping in-flight commands",
+                    self.target,
+                    self.config.heartbeat_timeout_s,
+                )
                 self._on_link_lost()
             self._link_was_ok = link_ok
         if now_s >= self._next_gcs_hb_s:
-            self._out.append(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
-                                                               0, 0, mavlink.MAV_STATE_ACTIVE, 3))
+            self._out.append(
+                mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+                )
+            )
             self._next_gcs_hb_s = now_s + self.config.gcs_heartbeat_period_s
         if link_ok and self.target is not None and self.modes is not None and self.fatal is None:
             self._request_info(now_s)
@@ -307,8 +326,9 @@ class MavlinkCore:
 
     def hold(self) -> None:
         if self.config.mode == "mission" and self.guided_refused is not None and self._pos is not None:
-            log.info("holding at (%.1f, %.1f) m as a one-waypoint mission: %s", self._pos.x, self._pos.y,
-                     self.guided_refused)
+            log.info(
+                "holding at (%.1f, %.1f) m as a one-waypoint mission: %s", self._pos.x, self._pos.y, self.guided_refused
+            )
             self.goto([(self._pos.x, self._pos.y)])
             return
         self._plan = []
@@ -318,8 +338,13 @@ class MavlinkCore:
         self._last_setpoint = None
         self._wanted = "guided"
 
-    def command(self, command: int, params: Sequence[float], on_done: Callable[[int | None], None] | None = None,
-                frame: int | None = None) -> None:
+    def command(
+        self,
+        command: int,
+        params: Sequence[float],
+        on_done: Callable[[int | None], None] | None = None,
+        frame: int | None = None,
+    ) -> None:
         """Queue a COMMAND_LONG (or COMMAND_INT in ``frame``); ``on_done(result)`` gets the MAV_RESULT, or None."""
         p = tuple(float(v) for v in params) + (0.0,) * (7 - len(params))
         self._cmd_queue.append(_Command(command, p[:7], on_done or (lambda result: None), frame))
@@ -336,8 +361,9 @@ class MavlinkCore:
     def start_mission_clear(self, mission_type: int = mavlink.MAV_MISSION_TYPE_ALL) -> MissionTransfer:
         return self.missions.clear(self._tgt(), mission_type, self._now)
 
-    def start_mission_upload(self, items: list[Any], mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION
-                             ) -> MissionTransfer:
+    def start_mission_upload(
+        self, items: list[Any], mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION
+    ) -> MissionTransfer:
         """Upload pymavlink MISSION_ITEM_INT messages (seq 0..n-1) of ``mission_type``."""
         return self.missions.upload(self._tgt(), items, mission_type, self._now)
 
@@ -349,8 +375,10 @@ class MavlinkCore:
     def link_ok(self) -> bool:
         if self._last_hb_s is None:
             return False
-        return (self._now - self._last_hb_s <= self.config.heartbeat_timeout_s
-                or self._wall - self._last_hb_wall <= self.config.heartbeat_min_wall_s)
+        return (
+            self._now - self._last_hb_s <= self.config.heartbeat_timeout_s
+            or self._wall - self._last_hb_wall <= self.config.heartbeat_min_wall_s
+        )
 
     def armed(self) -> bool:
         return bool(self._hb is not None and self._hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -401,8 +429,10 @@ class MavlinkCore:
         if self._pos is not None:
             return None
         if self._global_seen:
-            return ("it sends GLOBAL_POSITION_INT but no LOCAL_POSITION_NED and never reported HOME_POSITION, "
-                    "so its positions cannot be placed in the survey's local frame")
+            return (
+                "it sends GLOBAL_POSITION_INT but no LOCAL_POSITION_NED and never reported HOME_POSITION, "
+                "so its positions cannot be placed in the survey's local frame"
+            )
         return "it sends no position: neither LOCAL_POSITION_NED nor GLOBAL_POSITION_INT"
 
     def setup_failure(self) -> str:
@@ -419,8 +449,10 @@ class MavlinkCore:
         if self._pos is None:
             return f"{who} has no position: {self.position_failure()}"
         wanted = self.wanted_mode.name if self.wanted_mode is not None else self.mode_name()
-        return (f"{who} did not reach mode {wanted} and armed (now mode {self.mode_name()}, "
-                f"armed {self.armed()}; last error: {self.last_error})")
+        return (
+            f"{who} did not reach mode {wanted} and armed (now mode {self.mode_name()}, "
+            f"armed {self.armed()}; last error: {self.last_error})"
+        )
 
     def mark_read(self, read_s: float) -> None:
         """The shell's read that delivered the latest reports ended at ``read_s``: none of them arrived later.
@@ -446,11 +478,24 @@ class MavlinkCore:
         if self._pos is None:
             return None
         p = self._pos
-        heading = (self._yaw if self._yaw is not None else self._global_heading if self._global_heading is not None
-                   else math.atan2(p.vy, p.vx))
-        return VehicleState(stamp_s=self._pos_stamp_s, north_m=p.x, east_m=p.y, depth_m=p.z,
-                            heading_rad=heading, speed_m_s=math.hypot(p.vx, p.vy), armed=self.armed(),
-                            mode=self.mode_name(), link_ok=self.link_ok())
+        heading = (
+            self._yaw
+            if self._yaw is not None
+            else self._global_heading
+            if self._global_heading is not None
+            else math.atan2(p.vy, p.vx)
+        )
+        return VehicleState(
+            stamp_s=self._pos_stamp_s,
+            north_m=p.x,
+            east_m=p.y,
+            depth_m=p.z,
+            heading_rad=heading,
+            speed_m_s=math.hypot(p.vx, p.vy),
+            armed=self.armed(),
+            mode=self.mode_name(),
+            link_ok=self.link_ok(),
+        )
 
     # -- internals: receiving ----------------------------------------------------------------
     def _flush(self) -> list[Any]:
@@ -468,8 +513,11 @@ class MavlinkCore:
         if kind == "BAD_DATA":
             self.bad_packets += 1
             if self.bad_packets in (1, 10, 100) or self.bad_packets % 1000 == 0:
-                log.info("ignored %d undecodable/unsigned MAVLink packets (last: %s)", self.bad_packets,
-                         getattr(msg, "reason", ""))
+                log.info(
+                    "ignored %d undecodable/unsigned MAVLink packets (last: %s)",
+                    self.bad_packets,
+                    getattr(msg, "reason", ""),
+                )
             return
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if kind == "HEARTBEAT":
@@ -514,8 +562,14 @@ class MavlinkCore:
             self._on_command_ack(msg, now_s)
         elif kind == "MISSION_CURRENT":
             self.mission_seq, self.mission_total = msg.seq, getattr(msg, "total", None)
-        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_COUNT", "MISSION_ITEM_INT",
-                      "MISSION_ITEM"):
+        elif kind in (
+            "MISSION_REQUEST_INT",
+            "MISSION_REQUEST",
+            "MISSION_ACK",
+            "MISSION_COUNT",
+            "MISSION_ITEM_INT",
+            "MISSION_ITEM",
+        ):
             self.missions.on_message(msg, self.target, now_s)
         elif kind == "STATUSTEXT":
             self.last_statustext = str(msg.text).split("\x00", 1)[0]
@@ -533,16 +587,22 @@ class MavlinkCore:
         if not all(math.isfinite(v) for v in (north, east, down)):
             return
         if self._pos is None or first:
-            log.info("autopilot sends no LOCAL_POSITION_NED: positions from GLOBAL_POSITION_INT about its "
-                     "HOME_POSITION (flat earth, shared/geodesy.py)")
+            log.info(
+                "autopilot sends no LOCAL_POSITION_NED: positions from GLOBAL_POSITION_INT about its "
+                "HOME_POSITION (flat earth, shared/geodesy.py)"
+            )
         self._pos, self._pos_stamp_s = _Pose(north, east, down, msg.vx / 100.0, msg.vy / 100.0), now_s
         self._global_heading = None if msg.hdg == 65535 else math.radians(msg.hdg / 100.0)
-        heading = self._yaw if self._yaw is not None else (
-            self._global_heading if self._global_heading is not None else math.atan2(msg.vy, msg.vx))
+        heading = (
+            self._yaw
+            if self._yaw is not None
+            else (self._global_heading if self._global_heading is not None else math.atan2(msg.vy, msg.vx))
+        )
         self._report_position(now_s, msg.time_boot_ms / 1000.0, north, east, down, heading)
 
-    def _report_position(self, now_s: float, autopilot_s: float, north: float, east: float, down: float,
-                         heading: float) -> None:
+    def _report_position(
+        self, now_s: float, autopilot_s: float, north: float, east: float, down: float, heading: float
+    ) -> None:
         """One position report for the camera's pose history (:meth:`take_position_reports`)."""
         self._reports.append((now_s, autopilot_s, north, east, down, heading))
         self._unmarked = min(self._unmarked + 1, len(self._reports))
@@ -558,8 +618,15 @@ class MavlinkCore:
             log.error(self.fatal)
             return
         how = "" if self.config.autopilot == "auto" else f" (as {self.config.autopilot}, from the config)"
-        log.info("heard autopilot %d/%d: %s -> %s modes%s: guided %s, mission %s", *src, self.identity,
-                 self.modes.family, how, self.modes.guided.name, self.modes.mission.name)
+        log.info(
+            "heard autopilot %d/%d: %s -> %s modes%s: guided %s, mission %s",
+            *src,
+            self.identity,
+            self.modes.family,
+            how,
+            self.modes.guided.name,
+            self.modes.mission.name,
+        )
 
     def _on_link_lost(self) -> None:
         if self._cmd_inflight is not None:
@@ -596,12 +663,16 @@ class MavlinkCore:
 
     def _send_command(self, c: _Command, now_s: float) -> None:
         if c.frame is None:
-            self._out.append(mavlink.MAVLink_command_long_message(*self._tgt(), c.command, min(c.attempts, 255),
-                                                                  *c.params))
+            self._out.append(
+                mavlink.MAVLink_command_long_message(*self._tgt(), c.command, min(c.attempts, 255), *c.params)
+            )
         else:
             p = c.params
-            self._out.append(mavlink.MAVLink_command_int_message(*self._tgt(), c.frame, c.command, 0, 0, *p[:4],
-                                                                 int(p[4]), int(p[5]), p[6]))
+            self._out.append(
+                mavlink.MAVLink_command_int_message(
+                    *self._tgt(), c.frame, c.command, 0, 0, *p[:4], int(p[4]), int(p[5]), p[6]
+                )
+            )
         c.attempts += 1
         c.deadline_s = now_s + self.config.command_timeout_s
 
@@ -626,6 +697,7 @@ class MavlinkCore:
             def fallback(result: int | None) -> None:
                 if result != mavlink.MAV_RESULT_ACCEPTED and self.capabilities is None:
                     self.command(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (1,))
+
             self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,), fallback)
         if self.home is None and (self._home_requested_s is None or now_s - self._home_requested_s > retry):
             self._home_requested_s = now_s
@@ -649,8 +721,9 @@ class MavlinkCore:
             if self._wanted == "mission" and not self._mission_uploaded:
                 return
             what = f"mode {wanted.name} ({self.modes.family} custom mode {wanted.custom_mode})"
-            self.command(mavlink.MAV_CMD_DO_SET_MODE, wanted.set_mode_params,
-                         self._reconciled(what, "mode", wanted.custom_mode))
+            self.command(
+                mavlink.MAV_CMD_DO_SET_MODE, wanted.set_mode_params, self._reconciled(what, "mode", wanted.custom_mode)
+            )
         elif not self.armed():
             self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,), self._reconciled("arming", "arming", None))
 
@@ -666,18 +739,29 @@ class MavlinkCore:
             if not self._ever_ready and self._refusals[1] >= self.config.mode_refusals:
                 why = "no COMMAND_ACK" if result is None else RESULT_NAMES.get(result, str(result))
                 said = f"; it last said {self.last_statustext!r}" if self.last_statustext else ""
-                if (self.config.mode == "mission" and kind == "mode" and self.guided_refused is None
-                        and custom_mode == self.modes.guided.custom_mode):
+                if (
+                    self.config.mode == "mission"
+                    and kind == "mode"
+                    and self.guided_refused is None
+                    and custom_mode == self.modes.guided.custom_mode
+                ):
                     # guided is only where a mission-mode vehicle waits for its plan: wait in the mode it is in
                     self.guided_refused = f"the autopilot refused {what} {self._refusals[1]} times: {why}{said}"
                     self._refusals = ("", 0)
                     self._reconcile_after_s = self._now
-                    log.warning("%s; waiting for the plan in mode %s, then %s", self.guided_refused,
-                                self.mode_name(), self.modes.mission.name)
+                    log.warning(
+                        "%s; waiting for the plan in mode %s, then %s",
+                        self.guided_refused,
+                        self.mode_name(),
+                        self.modes.mission.name,
+                    )
                     return
-                self.fatal = (f"autopilot {self.target} ({self.identity}, driven as {self.modes.family}) refused "
-                              f"{what} {self._refusals[1]} times in a row: {why}{said}")
+                self.fatal = (
+                    f"autopilot {self.target} ({self.identity}, driven as {self.modes.family}) refused "
+                    f"{what} {self._refusals[1]} times in a row: {why}{said}"
+                )
                 log.error(self.fatal)
+
         return done
 
     # -- internals: flying -------------------------------------------------------------------
@@ -691,28 +775,64 @@ class MavlinkCore:
             # no local estimate on the autopilot: the same point as latitude/longitude (frame relative to home)
             lat0, lon0, _ = self._origin()
             lat, lon, _ = geodesy.ned_to_geodetic(lat0, lon0, 0.0, north, east)
-            self._out.append(mavlink.MAVLink_set_position_target_global_int_message(
-                0, *self._tgt(), mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY_MASK,
-                round(lat * 1e7), round(lon * 1e7), self.home[5] - depth, 0, 0, 0, 0, 0, 0, 0, 0))
+            self._out.append(
+                mavlink.MAVLink_set_position_target_global_int_message(
+                    0,
+                    *self._tgt(),
+                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    POSITION_ONLY_MASK,
+                    round(lat * 1e7),
+                    round(lon * 1e7),
+                    self.home[5] - depth,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
+            )
             return
         if self.modes.guided_by == "local_ned":
-            self._out.append(mavlink.MAVLink_set_position_target_local_ned_message(
-                0, *self._tgt(), mavlink.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK, north, east, depth,
-                0, 0, 0, 0, 0, 0, 0, 0))
+            self._out.append(
+                mavlink.MAVLink_set_position_target_local_ned_message(
+                    0,
+                    *self._tgt(),
+                    mavlink.MAV_FRAME_LOCAL_NED,
+                    POSITION_ONLY_MASK,
+                    north,
+                    east,
+                    depth,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
+            )
             return
         if self.home is None:
             return
         lat0, lon0, _ = self._origin()
         lat, lon, _ = geodesy.ned_to_geodetic(lat0, lon0, 0.0, north, east)
+
         # PX4's "go to": ground speed default (-1), switch to Hold if not in it, yaw unchanged (NaN).
         def done(result: int | None) -> None:
             if result != mavlink.MAV_RESULT_ACCEPTED and self._last_setpoint == target:
                 self._last_setpoint = None  # say it again after setpoint_period_s
                 self._reposition_after_s = self._now + self.config.setpoint_period_s
-        self.command(mavlink.MAV_CMD_DO_REPOSITION,
-                     (-1, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan,
-                      round(lat * 1e7), round(lon * 1e7), -depth), done,
-                     frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+
+        self.command(
+            mavlink.MAV_CMD_DO_REPOSITION,
+            (-1, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan, round(lat * 1e7), round(lon * 1e7), -depth),
+            done,
+            frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        )
 
     def _fly(self, now_s: float) -> None:
         if self.config.mode == "mission" and self._plan and not self._holding:
@@ -725,8 +845,10 @@ class MavlinkCore:
         if self._plan and self._pos is not None:
             while self._plan_index < len(self._plan):
                 n, e = self._plan[self._plan_index]
-                if math.hypot(n - self._pos.x, e - self._pos.y) > self.config.acceptance_radius_m or \
-                        self._plan_index == len(self._plan) - 1:
+                if (
+                    math.hypot(n - self._pos.x, e - self._pos.y) > self.config.acceptance_radius_m
+                    or self._plan_index == len(self._plan) - 1
+                ):
                     break
                 self._plan_index += 1
             n, e = self._plan[self._plan_index]
@@ -752,15 +874,44 @@ class MavlinkCore:
         items = []
         if self.modes.home_item:  # ArduPilot: item 0 is home, never flown
             lat_h, lon_h = self.home[0], self.home[1]
-            items.append(mavlink.MAVLink_mission_item_int_message(
-                *tgt, 0, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
-                int(round(lat_h * 1e7)), int(round(lon_h * 1e7)), alt_h, mavlink.MAV_MISSION_TYPE_MISSION))
+            items.append(
+                mavlink.MAVLink_mission_item_int_message(
+                    *tgt,
+                    0,
+                    mavlink.MAV_FRAME_GLOBAL_INT,
+                    mavlink.MAV_CMD_NAV_WAYPOINT,
+                    0,
+                    1,
+                    0,
+                    0,
+                    0,
+                    0,
+                    int(round(lat_h * 1e7)),
+                    int(round(lon_h * 1e7)),
+                    alt_h,
+                    mavlink.MAV_MISSION_TYPE_MISSION,
+                )
+            )
         for n, e in self._plan:
             lat, lon, _ = geodesy.ned_to_geodetic(lat0, lon0, 0.0, n, e)
-            items.append(mavlink.MAVLink_mission_item_int_message(
-                *tgt, len(items), mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1,
-                0, self.config.acceptance_radius_m, 0, float("nan"), int(round(lat * 1e7)), int(round(lon * 1e7)),
-                -self.config.depth_m, mavlink.MAV_MISSION_TYPE_MISSION))
+            items.append(
+                mavlink.MAVLink_mission_item_int_message(
+                    *tgt,
+                    len(items),
+                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    mavlink.MAV_CMD_NAV_WAYPOINT,
+                    0,
+                    1,
+                    0,
+                    self.config.acceptance_radius_m,
+                    0,
+                    float("nan"),
+                    int(round(lat * 1e7)),
+                    int(round(lon * 1e7)),
+                    -self.config.depth_m,
+                    mavlink.MAV_MISSION_TYPE_MISSION,
+                )
+            )
         return items
 
     def _fly_mission(self) -> None:
@@ -776,8 +927,11 @@ class MavlinkCore:
 
                 def started(result: int | None) -> None:
                     if result != mavlink.MAV_RESULT_ACCEPTED:  # the mode change below starts it as well
-                        log.info("MISSION_START not accepted (%s); relying on the mode change",
-                                 "no ack" if result is None else RESULT_NAMES.get(result, result))
+                        log.info(
+                            "MISSION_START not accepted (%s); relying on the mode change",
+                            "no ack" if result is None else RESULT_NAMES.get(result, result),
+                        )
+
                 self.command(mavlink.MAV_CMD_MISSION_START, (0, 0), started)
             self._wanted = "mission"
         if self.mission_seq is not None:

@@ -40,8 +40,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 log = logging.getLogger("corobot.vehicle.mavlink_adapter")  # one logger for the adapter and its mission client
 
-MISSION_RESULT_NAMES = {getattr(mavlink, n): n for n in dir(mavlink)
-                        if n.startswith("MAV_MISSION_") and not n.startswith("MAV_MISSION_TYPE")}
+MISSION_RESULT_NAMES = {
+    getattr(mavlink, n): n
+    for n in dir(mavlink)
+    if n.startswith("MAV_MISSION_") and not n.startswith("MAV_MISSION_TYPE")
+}
 
 
 @dataclass(slots=True)
@@ -65,8 +68,14 @@ class MissionClient:
     ``on_finish(transfer, ok, result)`` is called when a transfer ends by the protocol (or by timeout).
     """
 
-    def __init__(self, send: Callable[[Any], None], *, timeout_s: float, retries: int,
-                 on_finish: Callable[[MissionTransfer, bool, str], None] | None = None) -> None:
+    def __init__(
+        self,
+        send: Callable[[Any], None],
+        *,
+        timeout_s: float,
+        retries: int,
+        on_finish: Callable[[MissionTransfer, bool, str], None] | None = None,
+    ) -> None:
         self.send = send
         self.timeout_s = timeout_s
         self.retries = retries
@@ -80,17 +89,28 @@ class MissionClient:
     # -- starting ------------------------------------------------------------------------------
     def upload(self, target: tuple[int, int], items: list[Any], mission_type: int, now_s: float) -> MissionTransfer:
         """Upload pymavlink MISSION_ITEM_INT messages (seq 0..n-1) of ``mission_type``."""
-        return self._start(MissionTransfer(kind="upload", mission_type=mission_type, items=list(items),
-                                           count=len(items)),
-                           mavlink.MAVLink_mission_count_message(*target, len(items), mission_type), target, now_s)
+        return self._start(
+            MissionTransfer(kind="upload", mission_type=mission_type, items=list(items), count=len(items)),
+            mavlink.MAVLink_mission_count_message(*target, len(items), mission_type),
+            target,
+            now_s,
+        )
 
     def download(self, target: tuple[int, int], mission_type: int, now_s: float) -> MissionTransfer:
-        return self._start(MissionTransfer(kind="download", mission_type=mission_type),
-                           mavlink.MAVLink_mission_request_list_message(*target, mission_type), target, now_s)
+        return self._start(
+            MissionTransfer(kind="download", mission_type=mission_type),
+            mavlink.MAVLink_mission_request_list_message(*target, mission_type),
+            target,
+            now_s,
+        )
 
     def clear(self, target: tuple[int, int], mission_type: int, now_s: float) -> MissionTransfer:
-        return self._start(MissionTransfer(kind="clear", mission_type=mission_type),
-                           mavlink.MAVLink_mission_clear_all_message(*target, mission_type), target, now_s)
+        return self._start(
+            MissionTransfer(kind="clear", mission_type=mission_type),
+            mavlink.MAVLink_mission_clear_all_message(*target, mission_type),
+            target,
+            now_s,
+        )
 
     def _start(self, t: MissionTransfer, first: Any, target: tuple[int, int] | None, now_s: float) -> MissionTransfer:
         if self.busy:
@@ -108,8 +128,9 @@ class MissionClient:
             return
         t.state, t.result = "failed", "cancelled"
         if target is not None:
-            self.send(mavlink.MAVLink_mission_ack_message(*target, mavlink.MAV_MISSION_OPERATION_CANCELLED,
-                                                          t.mission_type))
+            self.send(
+                mavlink.MAVLink_mission_ack_message(*target, mavlink.MAV_MISSION_OPERATION_CANCELLED, t.mission_type)
+            )
 
     def abandon(self, result: str) -> MissionTransfer | None:
         """Mark the busy transfer failed with ``result`` (e.g. link lost) without a word to anyone; return it."""
@@ -134,8 +155,12 @@ class MissionClient:
     def on_message(self, msg: Any, target: tuple[int, int], now_s: float) -> None:
         """One received MISSION_* message from the autopilot ``target``."""
         t = self.transfer
-        if t is None or t.state != "busy" or getattr(msg, "mission_type", 0) != t.mission_type and \
-                not (t.kind == "clear" and msg.get_type() == "MISSION_ACK"):
+        if (
+            t is None
+            or t.state != "busy"
+            or getattr(msg, "mission_type", 0) != t.mission_type
+            and not (t.kind == "clear" and msg.get_type() == "MISSION_ACK")
+        ):
             return
         kind = msg.get_type()
         if kind == "MISSION_ACK":
@@ -150,9 +175,22 @@ class MissionClient:
             item = t.items[msg.seq]
             if kind == "MISSION_REQUEST":  # legacy float item
                 item = mavlink.MAVLink_mission_item_message(
-                    item.target_system, item.target_component, item.seq, item.frame, item.command, item.current,
-                    item.autocontinue, item.param1, item.param2, item.param3, item.param4, item.x / 1e7,
-                    item.y / 1e7, item.z, item.mission_type)
+                    item.target_system,
+                    item.target_component,
+                    item.seq,
+                    item.frame,
+                    item.command,
+                    item.current,
+                    item.autocontinue,
+                    item.param1,
+                    item.param2,
+                    item.param3,
+                    item.param4,
+                    item.x / 1e7,
+                    item.y / 1e7,
+                    item.z,
+                    item.mission_type,
+                )
             t.retries_left = self.retries
             self._send(t, item, now_s)
         elif t.kind == "download" and kind == "MISSION_COUNT":
@@ -185,7 +223,13 @@ class MissionClient:
 
     def _finish(self, t: MissionTransfer, ok: bool, result: str) -> None:
         t.state, t.result = ("done" if ok else "failed"), result
-        log.log(logging.INFO if ok else logging.WARNING, "mission %s (type %d) %s: %s", t.kind, t.mission_type,
-                t.state, result)
+        log.log(
+            logging.INFO if ok else logging.WARNING,
+            "mission %s (type %d) %s: %s",
+            t.kind,
+            t.mission_type,
+            t.state,
+            result,
+        )
         if self.on_finish is not None:
             self.on_finish(t, ok, result)

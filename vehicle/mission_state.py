@@ -22,13 +22,13 @@ __all__ = ["Event", "TRANSITIONS", "next_state", "is_final", "holds_on_entry"]
 class Event(enum.StrEnum):
     """What can move the mission."""
 
-    START = "start"                  # operator START (or --autostart at setup)
-    RESUME = "resume"                # operator RESUME
-    PAUSE = "pause"                  # operator PAUSE
-    ABORT = "abort"                  # operator ABORT
+    START = "start"  # operator START (or --autostart at setup)
+    RESUME = "resume"  # operator RESUME
+    PAUSE = "pause"  # operator PAUSE
+    ABORT = "abort"  # operator ABORT
     AUTOPILOT_LOST = "autopilot_lost"  # no autopilot heartbeat / position
     AUTOPILOT_BACK = "autopilot_back"
-    COMPLETE = "complete"            # the last step ran (or a restart finds every step done)
+    COMPLETE = "complete"  # the last step ran (or a restart finds every step done)
 
 
 _S, _E = MissionState, Event

@@ -74,17 +74,30 @@ requests keep deadlines that make sense. Should the clock be behind a restored s
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
-import dataclasses
 import re
 from dataclasses import dataclass
 
 import numpy as np
 
-from corobot.shared.messages import (Ack, CameraImage, CommandKind, DetailRequest, Heartbeat, Label, LabelRequest,
-                             MissionState, MissionStatus, OperatorCommand, Refinement, Telemetry, ack_for)
+from corobot.shared.messages import (
+    Ack,
+    CameraImage,
+    CommandKind,
+    DetailRequest,
+    Heartbeat,
+    Label,
+    LabelRequest,
+    MissionState,
+    MissionStatus,
+    OperatorCommand,
+    Refinement,
+    Telemetry,
+    ack_for,
+)
 from corobot.shared.survey import SurveyArea
 from corobot.vehicle.camera.frames import StreamClock
 from corobot.vehicle.camera.pose import Pose, PoseHistory, PoseRefused, camera_point
@@ -96,22 +109,42 @@ from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement
 log = logging.getLogger(__name__)
 
 # operator commands that move the mission (SET_SELECTOR does not)
-_COMMAND_EVENTS = {CommandKind.START: Event.START, CommandKind.RESUME: Event.RESUME, CommandKind.PAUSE: Event.PAUSE,
-                   CommandKind.ABORT: Event.ABORT}
+_COMMAND_EVENTS = {
+    CommandKind.START: Event.START,
+    CommandKind.RESUME: Event.RESUME,
+    CommandKind.PAUSE: Event.PAUSE,
+    CommandKind.ABORT: Event.ABORT,
+}
 
 
-def label_request_message(query, jpeg: bytes, *, mission_id: str, cell_size_m: float,
-                          stamp_s: float, origin_m: tuple[float, float] = (0.0, 0.0)) -> LabelRequest:
+def label_request_message(
+    query,
+    jpeg: bytes,
+    *,
+    mission_id: str,
+    cell_size_m: float,
+    stamp_s: float,
+    origin_m: tuple[float, float] = (0.0, 0.0),
+) -> LabelRequest:
     """The LabelRequest sent for an executive's :class:`~vehicle.executive.QueryRequest`.
 
     One builder for the vehicle process and the in-process link mode (sim/study/link_channel.py),
     so both put the same bytes on the link. ``origin_m``: NED metres of cell (0, 0)'s centre.
     """
     ix, iy = query.cell
-    return LabelRequest(mission_id=mission_id, image_id=query.image_id, stamp_s=stamp_s,
-                        north_m=origin_m[0] + ix * cell_size_m, east_m=origin_m[1] + iy * cell_size_m,
-                        cell_ix=ix, cell_iy=iy, jpeg=jpeg,
-                        selector=query.selector, utility=query.utility, rank_of=query.n_candidates)
+    return LabelRequest(
+        mission_id=mission_id,
+        image_id=query.image_id,
+        stamp_s=stamp_s,
+        north_m=origin_m[0] + ix * cell_size_m,
+        east_m=origin_m[1] + iy * cell_size_m,
+        cell_ix=ix,
+        cell_iy=iy,
+        jpeg=jpeg,
+        selector=query.selector,
+        utility=query.utility,
+        rank_of=query.n_candidates,
+    )
 
 
 def latest_stamp_s(store) -> float:
@@ -121,8 +154,12 @@ def latest_stamp_s(store) -> float:
     state, :class:`shared.clock.ResumableClock`), so restored stamps are never in the clock's future.
     """
     stored = store.load()
-    stamps = [r.get(k) for records in (stored.observations, stored.requests, stored.labels, stored.commands)
-              for r in records for k in ("stamp_s", "applied_s")]
+    stamps = [
+        r.get(k)
+        for records in (stored.observations, stored.requests, stored.labels, stored.commands)
+        for r in records
+        for k in ("stamp_s", "applied_s")
+    ]
     return max((float(t) for t in stamps if isinstance(t, (int, float)) and math.isfinite(t)), default=0.0)
 
 
@@ -152,44 +189,78 @@ class VehicleNodeConfig:
     def validate(self) -> None:
         from corobot.shared.config import positive
         from corobot.shared.messages import check_mission_id
+
         try:
             check_mission_id(self.mission_id)
         except ValueError as exc:
             from corobot.shared.errors import ConfigError
+
             raise ConfigError("mission_id", str(exc)) from None
-        for name in ("n_steps", "step_period_s", "thumbnail_bytes", "request_timeout_s", "request_ack_timeout_s",
-                     "telemetry_period_s",
-                     "heartbeat_period_s", "waypoints_ahead", "plan_every_steps", "pose_window_s", "pose_max_gap_s",
-                     "final_status_repeat_s", "final_status_timeout_s", "detail_cache_images", "pose_max_lead_s"):
+        for name in (
+            "n_steps",
+            "step_period_s",
+            "thumbnail_bytes",
+            "request_timeout_s",
+            "request_ack_timeout_s",
+            "telemetry_period_s",
+            "heartbeat_period_s",
+            "waypoints_ahead",
+            "plan_every_steps",
+            "pose_window_s",
+            "pose_max_gap_s",
+            "final_status_repeat_s",
+            "final_status_timeout_s",
+            "detail_cache_images",
+            "pose_max_lead_s",
+        ):
             positive(name, getattr(self, name))
         from corobot.vehicle.thumbnail import smallest_thumbnail_bytes
+
         if self.thumbnail_bytes < smallest_thumbnail_bytes():
             from corobot.shared.errors import ConfigError
-            raise ConfigError("thumbnail_bytes", f"must be at least {smallest_thumbnail_bytes()} bytes (the "
-                                                 f"smallest JPEG thumbnail: 8x8 px, grayscale, quality 1), got "
-                                                 f"{self.thumbnail_bytes}")
+
+            raise ConfigError(
+                "thumbnail_bytes",
+                f"must be at least {smallest_thumbnail_bytes()} bytes (the "
+                f"smallest JPEG thumbnail: 8x8 px, grayscale, quality 1), got "
+                f"{self.thumbnail_bytes}",
+            )
         ExecutiveConfig(selector=self.selector).validate()
 
 
 class VehicleNode:
-    def __init__(self, config: VehicleNodeConfig, *, observation_model, area: SurveyArea,
-                 vehicle, camera, transport, store, recorder=None) -> None:
+    def __init__(
+        self,
+        config: VehicleNodeConfig,
+        *,
+        observation_model,
+        area: SurveyArea,
+        vehicle,
+        camera,
+        transport,
+        store,
+        recorder=None,
+    ) -> None:
         """``observation_model`` on ``area.shape`` cells (see the module docstring)."""
         config.validate()
         area.validate()
         if tuple(observation_model.shape) != area.shape:
-            raise ValueError(f"observation model is {observation_model.shape[0]}x{observation_model.shape[1]} "
-                             f"cells, the survey area {area.nx}x{area.ny}")
+            raise ValueError(
+                f"observation model is {observation_model.shape[0]}x{observation_model.shape[1]} "
+                f"cells, the survey area {area.nx}x{area.ny}"
+            )
         self.config = config
         self.area = area
         self.cell_size_m = float(area.cell_size_m)
         self.shape = area.shape
         self.observation_model = observation_model
-        self.executive = Executive(ExecutiveConfig(selector=config.selector, seed=config.seed,
-                                                   request_timeout_s=config.request_timeout_s),
-                                   observation_model)
+        self.executive = Executive(
+            ExecutiveConfig(selector=config.selector, seed=config.seed, request_timeout_s=config.request_timeout_s),
+            observation_model,
+        )
         self.vehicle, self.camera, self.transport, self.store = vehicle, camera, transport, store
         from corobot.shared.record import NullRecorder
+
         self.recorder = recorder if recorder is not None else NullRecorder()
         self._refits_recorded = 0
         self.state = MissionState.IDLE
@@ -203,10 +274,21 @@ class VehicleNode:
         self._heartbeat_seq = 0
         self._interesting = 0
         self._was_running = False
-        self.counters = dict(steps=0, requests=0, labels=0, commands=0, camera_misses=0, bad_images=0, ignored=0,
-                             camera_refused=0, refinements=0, detail_dropped=0)
-        self.poses = PoseHistory(window_s=config.pose_window_s, max_gap_s=config.pose_max_gap_s,
-                                 max_lead_s=config.pose_max_lead_s)
+        self.counters = dict(
+            steps=0,
+            requests=0,
+            labels=0,
+            commands=0,
+            camera_misses=0,
+            bad_images=0,
+            ignored=0,
+            camera_refused=0,
+            refinements=0,
+            detail_dropped=0,
+        )
+        self.poses = PoseHistory(
+            window_s=config.pose_window_s, max_gap_s=config.pose_max_gap_s, max_lead_s=config.pose_max_lead_s
+        )
         self.camera_refusals: dict[str, int] = {}
         self._last_pose_s: float | None = None
         self._sent_layers: dict[int, list[tuple[bytes, int, int]]] = {}  # image id -> (bytes, w, h) per layer sent
@@ -261,8 +343,12 @@ class VehicleNode:
         return f["acked"] or now_s - f["first_s"] >= self.config.final_status_timeout_s
 
     def _arm_final(self, now_s: float, detail: str) -> None:
-        self._final = {"first_s": now_s, "next_s": now_s + self.config.final_status_repeat_s, "acked": False,
-                       "detail": detail}
+        self._final = {
+            "first_s": now_s,
+            "next_s": now_s + self.config.final_status_repeat_s,
+            "acked": False,
+            "detail": detail,
+        }
 
     def _repeat_final(self, now_s: float) -> None:
         """Send the final status again while it is unacknowledged and within its timeout."""
@@ -303,8 +389,9 @@ class VehicleNode:
             self._next_telemetry_s = now_s + self.config.telemetry_period_s
         if now_s >= self._next_heartbeat_s:
             self._heartbeat_seq += 1
-            self._publish(Heartbeat(mission_id=self.config.mission_id, node="vehicle", stamp_s=now_s,
-                                             seq=self._heartbeat_seq))
+            self._publish(
+                Heartbeat(mission_id=self.config.mission_id, node="vehicle", stamp_s=now_s, seq=self._heartbeat_seq)
+            )
             self._next_heartbeat_s = now_s + self.config.heartbeat_period_s
 
     def _record_poses(self, vs) -> None:
@@ -317,29 +404,53 @@ class VehicleNode:
         take = getattr(self.vehicle, "take_position_reports", None)
         if take is not None:
             for arrival_s, autopilot_s, north_m, east_m, depth_m, heading_rad in take():
-                self.poses.add(Pose(stamp_s=self._pose_clock.stamp(autopilot_s, arrival_s), north_m=north_m,
-                                    east_m=east_m, depth_m=depth_m, heading_rad=heading_rad))
+                self.poses.add(
+                    Pose(
+                        stamp_s=self._pose_clock.stamp(autopilot_s, arrival_s),
+                        north_m=north_m,
+                        east_m=east_m,
+                        depth_m=depth_m,
+                        heading_rad=heading_rad,
+                    )
+                )
             return
         if vs is not None and (self._last_pose_s is None or vs.stamp_s > self._last_pose_s):
             self._last_pose_s = vs.stamp_s
-            self.poses.add(Pose(stamp_s=vs.stamp_s, north_m=vs.north_m, east_m=vs.east_m, depth_m=vs.depth_m,
-                                heading_rad=vs.heading_rad))
+            self.poses.add(
+                Pose(
+                    stamp_s=vs.stamp_s,
+                    north_m=vs.north_m,
+                    east_m=vs.east_m,
+                    depth_m=vs.depth_m,
+                    heading_rad=vs.heading_rad,
+                )
+            )
 
     def _mission_step(self, now_s: float, vs) -> None:
         position = self.area.position_cells(vs.north_m, vs.east_m)
         observation, rgb, record = self._capture(now_s)
-        labels = tuple(LabelEvent(image_id=m.image_id, interesting=m.interesting, stamp_s=m.stamp_s)
-                       for m in self._labels)
+        labels = tuple(
+            LabelEvent(image_id=m.image_id, interesting=m.interesting, stamp_s=m.stamp_s) for m in self._labels
+        )
         applied = self._labels
         self._labels = []
         before = dict(self.executive.labels)
         lost = [i for i, t in self._unacked_requests.items() if now_s - t >= self.config.request_ack_timeout_s]
         for image_id in lost:  # never reached topside (no Ack): free the slot so the selector chooses again
             del self._unacked_requests[image_id]
-            log.info("label request %d was not acknowledged within %.0f s: choosing again", image_id,
-                     self.config.request_ack_timeout_s)
-        inputs = StepInput(now_s=now_s, position=position, heading_rad=vs.heading_rad,
-                           observation=observation, labels=labels, released=tuple(lost))
+            log.info(
+                "label request %d was not acknowledged within %.0f s: choosing again",
+                image_id,
+                self.config.request_ack_timeout_s,
+            )
+        inputs = StepInput(
+            now_s=now_s,
+            position=position,
+            heading_rad=vs.heading_rad,
+            observation=observation,
+            labels=labels,
+            released=tuple(lost),
+        )
         try:
             out = self.executive.step(inputs)
         except ImageError as exc:  # raised while observing, before the executive changed anything
@@ -354,8 +465,15 @@ class VehicleNode:
             if m.image_id in handled:
                 continue
             if m.image_id in self.executive.labels and m.image_id not in before:
-                self.store.save_label({"image_id": m.image_id, "interesting": m.interesting, "operator": m.operator,
-                                       "stamp_s": m.stamp_s, "applied_s": now_s})
+                self.store.save_label(
+                    {
+                        "image_id": m.image_id,
+                        "interesting": m.interesting,
+                        "operator": m.operator,
+                        "stamp_s": m.stamp_s,
+                        "applied_s": now_s,
+                    }
+                )
                 self._interesting += int(m.interesting)
                 self.counters["labels"] += 1
                 if m.image_id in self.executive.images:
@@ -365,8 +483,9 @@ class VehicleNode:
                 handled.add(m.image_id)
                 self._publish(ack_for(m, stamp_s=now_s))
         if out.query is not None:
-            self._send_request(out.query, rgb if observation and out.query.image_id == observation.image_id
-                               else None, now_s)
+            self._send_request(
+                out.query, rgb if observation and out.query.image_id == observation.image_id else None, now_s
+            )
         if self.step_index % self.config.plan_every_steps == 0:
             ahead = out.waypoints[: self.config.waypoints_ahead]
             self.vehicle.goto([tuple(float(v) for v in self.area.ned_of(ix, iy)) for ix, iy in ahead])
@@ -378,21 +497,48 @@ class VehicleNode:
     def _record_step(self, now_s: float, vs, observation, rgb, out) -> None:
         """What this step saw and decided, to the mission record (queued; written off this thread)."""
         rec = self.recorder
-        rec.pose(north_m=vs.north_m, east_m=vs.east_m, depth_m=vs.depth_m, heading_rad=vs.heading_rad,
-                 lat_deg=getattr(vs, "lat_deg", None), lon_deg=getattr(vs, "lon_deg", None))  # if it has them
+        rec.pose(
+            north_m=vs.north_m,
+            east_m=vs.east_m,
+            depth_m=vs.depth_m,
+            heading_rad=vs.heading_rad,
+            lat_deg=getattr(vs, "lat_deg", None),
+            lon_deg=getattr(vs, "lon_deg", None),
+        )  # if it has them
         if observation is not None:
             rec.camera(observation.image_id, rgb, now_s)
         rec.plan(np.asarray(self.area.origin_m) + np.asarray(out.waypoints, dtype=float) * self.cell_size_m)
         q = out.query
-        rec.json("decision", {
-            "stamp_s": now_s, "step": self.step_index, "selector": self.executive.selector.name,
-            "planned_reward": out.planned_reward, "n_candidates": out.n_candidates,
-            "query": None if q is None else {"image_id": q.image_id, "cell": list(q.cell), "utility": q.utility,
-                                             "selector": q.selector, "n_candidates": q.n_candidates}})
+        rec.json(
+            "decision",
+            {
+                "stamp_s": now_s,
+                "step": self.step_index,
+                "selector": self.executive.selector.name,
+                "planned_reward": out.planned_reward,
+                "n_candidates": out.n_candidates,
+                "query": None
+                if q is None
+                else {
+                    "image_id": q.image_id,
+                    "cell": list(q.cell),
+                    "utility": q.utility,
+                    "selector": q.selector,
+                    "n_candidates": q.n_candidates,
+                },
+            },
+        )
         if self.executive.stats.refits != self._refits_recorded:  # the reward model was refitted this step
             self._refits_recorded = self.executive.stats.refits
-            rec.json("reward_model", {"stamp_s": now_s, "step": self.step_index, "n_labels": len(self.executive.labels),
-                                      "weights": [float(w) for w in self.executive.model.weights_]})
+            rec.json(
+                "reward_model",
+                {
+                    "stamp_s": now_s,
+                    "step": self.step_index,
+                    "n_labels": len(self.executive.labels),
+                    "weights": [float(w) for w in self.executive.model.weights_],
+                },
+            )
 
     def _publish(self, msg) -> None:
         self.transport.publish(msg)
@@ -435,8 +581,15 @@ class VehicleNode:
             return None, None, None
         rgb = np.frombuffer(image.rgb, dtype=np.uint8).reshape(image.height_px, image.width_px, 3)
         image_id = self.step_index  # one image per step: ids stay unique across restarts
-        record = {"image_id": image_id, "stamp_s": now_s, "cell": list(cell), "north_m": north_m,
-                  "east_m": east_m, "heading_rad": heading_rad, **placed}
+        record = {
+            "image_id": image_id,
+            "stamp_s": now_s,
+            "cell": list(cell),
+            "north_m": north_m,
+            "east_m": east_m,
+            "heading_rad": heading_rad,
+            **placed,
+        }
         return ImageObservation(image_id=image_id, stamp_s=now_s, cell=cell, image=rgb), rgb, record
 
     def _bad_image(self, exc: ImageError, observation) -> None:
@@ -445,8 +598,11 @@ class VehicleNode:
         kind = re.sub(r"\d+", "N", str(exc))
         if kind not in self._bad_image_kinds:
             self._bad_image_kinds.add(kind)
-            log.warning("bad camera image %s dropped (%s); further images with this problem are only counted",
-                        observation.image_id if observation else "?", exc)
+            log.warning(
+                "bad camera image %s dropped (%s); further images with this problem are only counted",
+                observation.image_id if observation else "?",
+                exc,
+            )
 
     def _send_request(self, query, rgb, now_s: float) -> None:
         if rgb is None:
@@ -457,11 +613,25 @@ class VehicleNode:
         thumb = fit_best_thumbnail(rgb, max_bytes=self.config.thumbnail_bytes)
         jpeg = thumb.data
         self._remember_layers(query.image_id, [(jpeg, thumb.width_px, thumb.height_px)])
-        msg = label_request_message(query, jpeg, mission_id=self.config.mission_id, cell_size_m=self.cell_size_m,
-                                    stamp_s=now_s, origin_m=self.area.origin_m)
-        self.store.save_request({"image_id": query.image_id, "stamp_s": now_s, "cell": list(query.cell),
-                                 "selector": query.selector, "utility": query.utility,
-                                 "n_candidates": query.n_candidates, "jpeg_bytes": len(jpeg)})
+        msg = label_request_message(
+            query,
+            jpeg,
+            mission_id=self.config.mission_id,
+            cell_size_m=self.cell_size_m,
+            stamp_s=now_s,
+            origin_m=self.area.origin_m,
+        )
+        self.store.save_request(
+            {
+                "image_id": query.image_id,
+                "stamp_s": now_s,
+                "cell": list(query.cell),
+                "selector": query.selector,
+                "utility": query.utility,
+                "n_candidates": query.n_candidates,
+                "jpeg_bytes": len(jpeg),
+            }
+        )
         self._publish(msg)
         self._unacked_requests[query.image_id] = now_s
         self.counters["requests"] += 1
@@ -480,8 +650,12 @@ class VehicleNode:
         elif isinstance(msg, Ack):
             if msg.acked_type == "LabelRequest":
                 self._unacked_requests.pop(msg.acked_id, None)
-            elif msg.acked_type == "MissionStatus" and self._final is not None and self.finished \
-                    and msg.acked_id == self.step_index:
+            elif (
+                msg.acked_type == "MissionStatus"
+                and self._final is not None
+                and self.finished
+                and msg.acked_id == self.step_index
+            ):
                 self._final["acked"] = True  # topside has the end of the mission
         elif isinstance(msg, Heartbeat):
             pass  # topside is alive
@@ -515,8 +689,17 @@ class VehicleNode:
             return
         self._remember_layers(req.image_id, layers)
         data, w, h = layers[req.layer]
-        self._publish(Refinement(mission_id=self.config.mission_id, image_id=req.image_id, layer=req.layer,
-                                 stamp_s=now_s, width_px=w, height_px=h, layer_data=data))
+        self._publish(
+            Refinement(
+                mission_id=self.config.mission_id,
+                image_id=req.image_id,
+                layer=req.layer,
+                stamp_s=now_s,
+                width_px=w,
+                height_px=h,
+                layer_data=data,
+            )
+        )
         self.counters["refinements"] += 1
 
     def _on_command(self, cmd: OperatorCommand, now_s: float) -> None:
@@ -525,8 +708,9 @@ class VehicleNode:
             return  # a resend: acknowledged again, obeyed once
         self._commands_seen.add(cmd.command_id)
         self.counters["commands"] += 1
-        self.store.save_command({"command_id": cmd.command_id, "command": cmd.command.value,
-                                 "selector": cmd.selector, "stamp_s": now_s})
+        self.store.save_command(
+            {"command_id": cmd.command_id, "command": cmd.command.value, "selector": cmd.selector, "stamp_s": now_s}
+        )
         self._obey(cmd, now_s)
 
     def _obey(self, cmd: OperatorCommand, now_s: float) -> None:
@@ -538,7 +722,8 @@ class VehicleNode:
             self._publish(self._status(now_s, f"ignored {kind.value}: mission is {self.state.value}"))
         else:
             detail = {CommandKind.PAUSE: "paused by operator", CommandKind.ABORT: "aborted by operator"}.get(
-                kind, f"{kind.value} by operator")
+                kind, f"{kind.value} by operator"
+            )
             self._apply(_COMMAND_EVENTS[kind], now_s, detail)
 
     # ------------------------------------------------------------ restore
@@ -548,8 +733,12 @@ class VehicleNode:
         # deterministic function of its image sequence, so this rebuilds it exactly.
         observations = []
         for r in stored.observations:
-            obs = ImageObservation(image_id=r["image_id"], stamp_s=r["stamp_s"], cell=tuple(r["cell"]),
-                                   image=self.store.load_image(r["image_id"]) if self._needs_images else None)
+            obs = ImageObservation(
+                image_id=r["image_id"],
+                stamp_s=r["stamp_s"],
+                cell=tuple(r["cell"]),
+                image=self.store.load_image(r["image_id"]) if self._needs_images else None,
+            )
             if obs.image is None and self._needs_images:
                 log.warning("stored image %d is missing: its observation is not replayed", obs.image_id)
                 continue
@@ -566,24 +755,37 @@ class VehicleNode:
         pending = {r["image_id"]: r["stamp_s"] for r in stored.requests if r["image_id"] not in answered}
         late = {i: t for i, t in pending.items() if t > now_s}
         if late:  # the clock did not resume (see latest_stamp_s): count their timeouts from now, not from never
-            log.warning("%d pending requests are stamped after the clock's %.1f s (latest %.1f s): was the mission "
-                        "clock reset? their timeouts count from now", len(late), now_s, max(late.values()))
+            log.warning(
+                "%d pending requests are stamped after the clock's %.1f s (latest %.1f s): was the mission "
+                "clock reset? their timeouts count from now",
+                len(late),
+                now_s,
+                max(late.values()),
+            )
             pending.update({i: now_s for i in late})
         self._unacked_requests = dict(pending)  # we cannot know which acks arrived before the restart
-        labels = [LabelEvent(image_id=r["image_id"], interesting=r["interesting"], stamp_s=r["stamp_s"])
-                  for r in stored.labels]
+        labels = [
+            LabelEvent(image_id=r["image_id"], interesting=r["interesting"], stamp_s=r["stamp_s"])
+            for r in stored.labels
+        ]
         self.executive.restore((), labels, pending)
         self._interesting = sum(bool(r["interesting"]) for r in stored.labels)
         self._commands_seen = {r["command_id"] for r in stored.commands}
         if stored.observations:  # skipped ones too: image ids stay unique
             self.step_index = max(r["image_id"] for r in stored.observations) + 1
-            log.info("restored %d observations, %d labels, %d pending requests; resuming at step %d",
-                     len(observations), len(labels), len(pending), self.step_index)
+            log.info(
+                "restored %d observations, %d labels, %d pending requests; resuming at step %d",
+                len(observations),
+                len(labels),
+                len(pending),
+                self.step_index,
+            )
 
     @property
     def _needs_images(self) -> bool:
         """False for the oracle, which ignores images (it replays observations without them)."""
         from corobot.vehicle.observation import OracleObservationModel
+
         return not isinstance(self.observation_model, OracleObservationModel)
 
     # ----------------------------------------------------------- outbound
@@ -610,19 +812,31 @@ class VehicleNode:
             self._arm_final(now_s, detail)
 
     def _status(self, now_s: float, detail: str) -> MissionStatus:
-        return MissionStatus(mission_id=self.config.mission_id, stamp_s=now_s, state=self.state,
-                             step=self.step_index, detail=detail[:256])
+        return MissionStatus(
+            mission_id=self.config.mission_id,
+            stamp_s=now_s,
+            state=self.state,
+            step=self.step_index,
+            detail=detail[:256],
+        )
 
     def _telemetry(self, now_s: float) -> Telemetry:
         vs = self.vehicle.state()
         exe = self.executive
         estimated = float(exe.reward_map[exe.visited].sum())
-        return Telemetry(mission_id=self.config.mission_id, stamp_s=now_s,
-                         north_m=vs.north_m if vs else 0.0, east_m=vs.east_m if vs else 0.0,
-                         depth_m=vs.depth_m if vs else 0.0,
-                         heading_rad=math.remainder(vs.heading_rad, 2 * math.pi) if vs else 0.0,
-                         mission_step=self.step_index, reward_collected=self._interesting,
-                         reward_estimated=estimated, labels_known=len(exe.labels),
-                         queries_pending=len(exe.pending),
-                         queue_depth=int(getattr(self.transport, "link_queue_depth", 0)),
-                         state=self.state, autopilot_ok=bool(vs and vs.link_ok))
+        return Telemetry(
+            mission_id=self.config.mission_id,
+            stamp_s=now_s,
+            north_m=vs.north_m if vs else 0.0,
+            east_m=vs.east_m if vs else 0.0,
+            depth_m=vs.depth_m if vs else 0.0,
+            heading_rad=math.remainder(vs.heading_rad, 2 * math.pi) if vs else 0.0,
+            mission_step=self.step_index,
+            reward_collected=self._interesting,
+            reward_estimated=estimated,
+            labels_known=len(exe.labels),
+            queries_pending=len(exe.pending),
+            queue_depth=int(getattr(self.transport, "link_queue_depth", 0)),
+            state=self.state,
+            autopilot_ok=bool(vs and vs.link_ok),
+        )

@@ -81,8 +81,13 @@ class LearnedObservationModel:
     centres are refined; older images keep the z they had (bounded time and memory).
     """
 
-    def __init__(self, shape: tuple[int, int], perception: PerceptionConfig = PerceptionConfig(),
-                 spatial: SpatialConfig = SpatialConfig(), prior_classes: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        shape: tuple[int, int],
+        perception: PerceptionConfig = PerceptionConfig(),
+        spatial: SpatialConfig = SpatialConfig(),
+        prior_classes: np.ndarray | None = None,
+    ) -> None:
         self.shape = (int(shape[0]), int(shape[1]))
         self.perception = Perception(perception)
         self.n_topics = self.perception.n_topics
@@ -181,10 +186,15 @@ OBSERVATION_MODES = ("oracle", "learned", "learned+prior")  # what the vehicle p
 STUDY_OBSERVATION_MODES = ("oracle", "seen", "learned", "learned+prior")
 
 
-def make_observation_model(mode: str, shape: tuple[int, int], *, topic_z: np.ndarray | None = None,
-                           prior_classes: np.ndarray | None = None,
-                           perception: PerceptionConfig = PerceptionConfig(),
-                           spatial: SpatialConfig = SpatialConfig()) -> ObservationModel:
+def make_observation_model(
+    mode: str,
+    shape: tuple[int, int],
+    *,
+    topic_z: np.ndarray | None = None,
+    prior_classes: np.ndarray | None = None,
+    perception: PerceptionConfig = PerceptionConfig(),
+    spatial: SpatialConfig = SpatialConfig(),
+) -> ObservationModel:
     """The observation model for ``mode`` on a ``shape = (nx, ny)`` grid; ConfigError naming what is wrong.
 
     ``oracle`` and ``seen`` need ``topic_z`` (nx, ny, d), the true topic map (``seen`` reads it at
@@ -193,6 +203,7 @@ def make_observation_model(mode: str, shape: tuple[int, int], *, topic_z: np.nda
     (:func:`vehicle.prior.load_prior_map`).
     """
     from corobot.shared.errors import ConfigError
+
     shape = (int(shape[0]), int(shape[1]))
     if mode not in STUDY_OBSERVATION_MODES:
         raise ConfigError("observation", f"unknown mode {mode!r} (known: {', '.join(STUDY_OBSERVATION_MODES)})")
@@ -200,10 +211,14 @@ def make_observation_model(mode: str, shape: tuple[int, int], *, topic_z: np.nda
         if topic_z is None:
             raise ConfigError("observation", f"the {mode} mode needs the true topic map (a world file)")
         if tuple(np.shape(topic_z)[:2]) != shape:
-            raise ConfigError("observation", f"topic map is {np.shape(topic_z)[0]}x{np.shape(topic_z)[1]} "
-                                             f"cells, the survey area {shape[0]}x{shape[1]}")
+            raise ConfigError(
+                "observation",
+                f"topic map is {np.shape(topic_z)[0]}x{np.shape(topic_z)[1]} "
+                f"cells, the survey area {shape[0]}x{shape[1]}",
+            )
         return OracleObservationModel(topic_z) if mode == "oracle" else SeenObservationModel(topic_z, spatial)
     if mode == "learned+prior" and prior_classes is None:
         raise ConfigError("prior_map", "learned+prior needs a prior map (--prior-map FILE)")
-    return LearnedObservationModel(shape, perception, spatial,
-                                   prior_classes=prior_classes if mode == "learned+prior" else None)
+    return LearnedObservationModel(
+        shape, perception, spatial, prior_classes=prior_classes if mode == "learned+prior" else None
+    )

@@ -80,8 +80,20 @@ class PerceptionConfig:
 
     def validate(self) -> None:
         from corobot.shared.config import positive
-        for name in ("n_topics", "canonical_px", "patch_px", "stride_px", "alpha", "temperature",
-                     "refine_every", "refine_iter", "refine_patches", "count_cap", "max_images"):
+
+        for name in (
+            "n_topics",
+            "canonical_px",
+            "patch_px",
+            "stride_px",
+            "alpha",
+            "temperature",
+            "refine_every",
+            "refine_iter",
+            "refine_patches",
+            "count_cap",
+            "max_images",
+        ):
             positive(name, getattr(self, name))
         if self.n_topics < 2:
             raise ConfigError("n_topics", f"need at least 2 topics, got {self.n_topics}")
@@ -115,12 +127,14 @@ def canonical(image: np.ndarray, px: int) -> np.ndarray:
     if rgb.shape[:2] == (px, px):
         return rgb
     from skimage.transform import resize
+
     return resize(rgb, (px, px), order=1, anti_aliasing=True, mode="reflect")
 
 
 def _windows(a: np.ndarray, patch: int, stride: int) -> np.ndarray:
     """(S, S, ...) -> (n_patches, ...) window means."""
     from numpy.lib.stride_tricks import sliding_window_view
+
     w = sliding_window_view(a, (patch, patch), axis=(0, 1))[::stride, ::stride]
     return w.mean(axis=(-2, -1)).reshape(-1, *a.shape[2:])
 
@@ -129,6 +143,7 @@ def patch_features(rgb: np.ndarray, config: PerceptionConfig) -> np.ndarray:
     """(n_patches, N_FEATURES) descriptors of a canonical (S, S, 3) float RGB image in [0, 1]."""
     from skimage.color import rgb2lab
     from skimage.feature import local_binary_pattern
+
     rgb = np.clip(rgb, 0.0, 1.0)
     lab = rgb2lab(rgb)
     grey = np.rint(rgb @ _GREY * 255).astype(np.uint8)
@@ -158,6 +173,7 @@ class FlatField:
 
     def update(self, rgb: np.ndarray) -> None:
         from scipy.ndimage import gaussian_filter
+
         self.sum += gaussian_filter(rgb, sigma=(self.blur_px, self.blur_px, 0), mode="reflect")
         self.n += 1
 
@@ -193,6 +209,7 @@ class PatchTopicModel:
         if self.centres_ is None:
             if len(features) >= c.n_topics:
                 from sklearn.cluster import kmeans_plusplus
+
                 self.centres_, _ = kmeans_plusplus(features, c.n_topics, random_state=c.seed)
                 self._counts = np.ones(c.n_topics)
         else:
@@ -212,7 +229,7 @@ class PatchTopicModel:
 
     def _nearest(self, features: np.ndarray, centres: np.ndarray | None = None) -> np.ndarray:
         centres = self.centres_ if centres is None else centres
-        d2 = (features ** 2).sum(1)[:, None] - 2 * features @ centres.T + (centres ** 2).sum(1)[None]
+        d2 = (features**2).sum(1)[:, None] - 2 * features @ centres.T + (centres**2).sum(1)[None]
         return d2.argmin(1)
 
     def refine(self, sample: np.ndarray) -> None:
@@ -227,6 +244,7 @@ class PatchTopicModel:
         k = len(centres)
         if self.config.implementation == "compiled":
             from corobot.vehicle.perception_kernel import lloyd
+
             centres, labels = lloyd(np.ascontiguousarray(sample, dtype=float), centres, self.config.refine_iter)
         else:
             for _ in range(self.config.refine_iter):
@@ -254,7 +272,7 @@ class PatchTopicModel:
         if self.centres_ is None:
             return np.full((m, c.n_topics), 1.0 / c.n_topics)
         flat = features.reshape(-1, features.shape[-1])
-        d2 = (flat ** 2).sum(1)[:, None] - 2 * flat @ self.centres_.T + (self.centres_ ** 2).sum(1)[None]
+        d2 = (flat**2).sum(1)[:, None] - 2 * flat @ self.centres_.T + (self.centres_**2).sum(1)[None]
         logits = -(d2 - d2.min(1, keepdims=True)) / c.temperature
         r = np.exp(logits)
         r /= r.sum(1, keepdims=True)
@@ -276,6 +294,7 @@ class Perception:
         config.validate()
         import skimage.color  # noqa: F401  -- imported now, not in the first mission step (0.6 s)
         import skimage.feature  # noqa: F401
+
         self.config = config
         self.flat_field = FlatField(config.canonical_px, blur_px=config.canonical_px / 16)
         self.topics = PatchTopicModel(config)
@@ -307,6 +326,7 @@ class Perception:
         if c.implementation == "reference":
             return np.stack([self._describe(rgb) for rgb in stack])
         from corobot.vehicle.perception_kernel import describe_batch
+
         flat = self.flat_field.estimate() if c.flat_field else None
         return describe_batch(stack, flat, c.patch_px, c.stride_px, _SCALE)
 

@@ -30,9 +30,7 @@ import math
 import numpy as np
 from numba import njit
 
-_XYZ = np.array([[0.412453, 0.357580, 0.180423],
-                 [0.212671, 0.715160, 0.072169],
-                 [0.019334, 0.119193, 0.950227]])
+_XYZ = np.array([[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169], [0.019334, 0.119193, 0.950227]])
 _WHITE = np.array([0.95047, 1.0, 1.08883])
 _GREY = np.array([0.299, 0.587, 0.114])
 # LBP neighbour offsets (rows, cols) as scikit-image rounds them
@@ -146,7 +144,7 @@ def _describe_one(rgb, flat, use_flat, patch, stride, scale, xyz, white, grey_w,
             out[p, 0] = ml * scale[0]
             out[p, 1] = sa / area * scale[1]
             out[p, 2] = sb / area * scale[2]
-            out[p, 3] = math.sqrt(max(sl2 / area - ml ** 2, 0.0)) * scale[3]
+            out[p, 3] = math.sqrt(max(sl2 / area - ml**2, 0.0)) * scale[3]
             out[p, 4] = sg / area * scale[4]
             for h in range(n_lbp):
                 out[p, 5 + h] = hist[h] / area * scale[5 + h]
@@ -158,13 +156,13 @@ def _describe_stack(stack, flat, use_flat, patch, stride, scale, xyz, white, gre
     side = (s - patch) // stride + 1
     out = np.empty((m, side * side, 5 + n_lbp))
     for i in range(m):
-        _describe_one(stack[i], flat, use_flat, patch, stride, scale, xyz, white, grey_w, lbp_r, lbp_c, n_lbp,
-                      out[i])
+        _describe_one(stack[i], flat, use_flat, patch, stride, scale, xyz, white, grey_w, lbp_r, lbp_c, n_lbp, out[i])
     return out
 
 
-def describe_batch(stack: np.ndarray, flat: np.ndarray | None, patch_px: int, stride_px: int,
-                   scale: np.ndarray) -> np.ndarray:
+def describe_batch(
+    stack: np.ndarray, flat: np.ndarray | None, patch_px: int, stride_px: int, scale: np.ndarray
+) -> np.ndarray:
     """(m, S, S, 3) float RGB in [0, 1] -> (m, n_patches, 5 + N_LBP) descriptors times ``scale``.
 
     ``flat``: (S, S, 3) the flat-field estimate (its running mean) to divide out, or None.
@@ -172,9 +170,20 @@ def describe_batch(stack: np.ndarray, flat: np.ndarray | None, patch_px: int, st
     stack = np.ascontiguousarray(stack, dtype=np.float64)
     use_flat = flat is not None
     flat = np.ascontiguousarray(flat, dtype=np.float64) if use_flat else np.ones((1, 1, 3))
-    return _describe_stack(stack, flat, use_flat, int(patch_px), int(stride_px),
-                           np.ascontiguousarray(scale, dtype=np.float64), _XYZ, _WHITE, _GREY, _LBP_R, _LBP_C,
-                           len(scale) - 5)
+    return _describe_stack(
+        stack,
+        flat,
+        use_flat,
+        int(patch_px),
+        int(stride_px),
+        np.ascontiguousarray(scale, dtype=np.float64),
+        _XYZ,
+        _WHITE,
+        _GREY,
+        _LBP_R,
+        _LBP_C,
+        len(scale) - 5,
+    )
 
 
 @njit(cache=True)

@@ -44,7 +44,6 @@ from dataclasses import dataclass
 import numpy as np
 
 
-
 def _kernel():
     """vehicle.planner_kernel, imported on the first plan: numba costs a second of CPU at import, which
     `corobot vehicle --help` and the other CLI modules must not pay."""
@@ -68,16 +67,20 @@ class PlannerConfig:
 
     def validate(self) -> None:
         from corobot.shared.config import positive
+
         for name in ("n_primitives", "primitive_length", "n_sequences", "sequence_length"):
             positive(f"planner.{name}", getattr(self, name))
         if self.implementation not in ("fast", "reference"):
             from corobot.shared.errors import ConfigError
+
             raise ConfigError("planner.implementation", f"must be 'fast' or 'reference', got {self.implementation!r}")
         if not (self.explore_sd >= 0.0 and np.isfinite(self.explore_sd)):
             from corobot.shared.errors import ConfigError
+
             raise ConfigError("planner.explore_sd", f"must be a finite number >= 0, got {self.explore_sd}")
         if not 0.0 <= self.spread_deg <= 180.0:
             from corobot.shared.errors import ConfigError
+
             raise ConfigError("planner.spread_deg", f"must be in [0, 180], got {self.spread_deg}")
 
 
@@ -118,8 +121,14 @@ class Planner:
         c = config
         self.relative_angles_ = np.deg2rad(np.linspace(-c.spread_deg, c.spread_deg, c.n_primitives))
 
-    def sample(self, position: tuple[float, float], heading_rad: float, shape: tuple[int, int],
-               visited_flat: np.ndarray, rng: np.random.Generator) -> TrajectorySet:
+    def sample(
+        self,
+        position: tuple[float, float],
+        heading_rad: float,
+        shape: tuple[int, int],
+        visited_flat: np.ndarray,
+        rng: np.random.Generator,
+    ) -> TrajectorySet:
         """Draw ``n_sequences`` trajectories starting at ``position`` with ``heading_rad``.
 
         visited_flat : (nx * ny,) bool, cells already visited (they score nothing).
@@ -130,13 +139,27 @@ class Planner:
         nx, ny = shape
         u = rng.random((c.n_sequences, c.sequence_length))  # one uniform per primitive choice, drawn up front
         positions, headings, cells, counted = _kernel().sample(
-            float(position[0]), float(position[1]), float(heading_rad), int(nx), int(ny), self.relative_angles_,
-            int(c.primitive_length), u, np.ascontiguousarray(visited_flat, dtype=bool))
+            float(position[0]),
+            float(position[1]),
+            float(heading_rad),
+            int(nx),
+            int(ny),
+            self.relative_angles_,
+            int(c.primitive_length),
+            u,
+            np.ascontiguousarray(visited_flat, dtype=bool),
+        )
         return TrajectorySet(positions=positions, headings=headings, cells=cells, counted=counted)
 
     # ---------------------------------------------------------- reference
-    def sample_reference(self, position: tuple[float, float], heading_rad: float, shape: tuple[int, int],
-                         visited_flat: np.ndarray, rng: np.random.Generator) -> TrajectorySet:
+    def sample_reference(
+        self,
+        position: tuple[float, float],
+        heading_rad: float,
+        shape: tuple[int, int],
+        visited_flat: np.ndarray,
+        rng: np.random.Generator,
+    ) -> TrajectorySet:
         """:meth:`sample` as first written (before the speed-up): the oracle of the tests."""
         c = self.config
         nx, ny = shape
@@ -156,8 +179,9 @@ class Planner:
         ix = np.clip(np.rint(positions[..., 0]).astype(int), 0, nx - 1)
         iy = np.clip(np.rint(positions[..., 1]).astype(int), 0, ny - 1)
         cells = ix * ny + iy
-        return TrajectorySet(positions=positions, headings=headings, cells=cells,
-                             counted=_first_unvisited_reference(cells, visited_flat))
+        return TrajectorySet(
+            positions=positions, headings=headings, cells=cells, counted=_first_unvisited_reference(cells, visited_flat)
+        )
 
     def _sample_near_edges(self, position, heading_rad, nx, ny, u):
         """Primitive by primitive, each drawn among the admissible ones (module docstring)."""
@@ -201,8 +225,9 @@ class Planner:
 
 def _first_unvisited(cells: np.ndarray, visited_flat: np.ndarray) -> np.ndarray:
     """(K, L) True where cells[k, l] is unvisited and not met earlier on row k (compiled)."""
-    return _kernel().first_unvisited(np.ascontiguousarray(cells, dtype=np.int64),
-                                          np.ascontiguousarray(visited_flat, dtype=bool))
+    return _kernel().first_unvisited(
+        np.ascontiguousarray(cells, dtype=np.int64), np.ascontiguousarray(visited_flat, dtype=bool)
+    )
 
 
 def _first_unvisited_reference(cells: np.ndarray, visited_flat: np.ndarray) -> np.ndarray:

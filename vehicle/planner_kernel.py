@@ -1,4 +1,5 @@
-"""The planner's trajectory sampler, compiled (numba): the reference arithmetic, bit for bit, without numpy's per-call cost.
+"""The planner's trajectory sampler, compiled (numba): the reference arithmetic, bit for bit, without numpy's
+per-call cost.
 
 Theory of operation: :meth:`vehicle.planner.Planner.sample_reference` is the
 plain statement of the paper's planner in numpy. A planning step there is a
@@ -63,8 +64,9 @@ def draw(ok: np.ndarray, u: float) -> int:
 
 
 @njit(cache=True)
-def sample(x: float, y: float, heading: float, nx: int, ny: int, rel: np.ndarray, L: int,
-           u: np.ndarray, visited: np.ndarray):
+def sample(
+    x: float, y: float, heading: float, nx: int, ny: int, rel: np.ndarray, L: int, u: np.ndarray, visited: np.ndarray
+):
     """(positions (K, S*L, 2), headings (K, S*L), cells (K, S*L), counted (K, S*L)) from uniforms u (K, S)."""
     K, S = u.shape
     P = rel.size

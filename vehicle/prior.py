@@ -55,8 +55,9 @@ def resample_prior(coarse: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return coarse[bx[:, None], by[None, :]]
 
 
-def load_prior_map(path: str | Path, *, shape: tuple[int, int], cell_size_m: float,
-                   origin_m: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+def load_prior_map(
+    path: str | Path, *, shape: tuple[int, int], cell_size_m: float, origin_m: tuple[float, float] = (0.0, 0.0)
+) -> np.ndarray:
     """(nx, ny, C) prior class shares on the survey grid; ConfigError naming what is wrong."""
     data = read_npz(path, ("prior_classes", "extent_m"), "prior map file")
     try:
@@ -70,8 +71,9 @@ def load_prior_map(path: str | Path, *, shape: tuple[int, int], cell_size_m: flo
             raise ConfigError(str(path), "prior_classes labels must be >= 0")
         classes = np.eye(int(classes.max()) + 1)[classes]
     if classes.ndim != 3 or classes.shape[2] < 1 or min(classes.shape[:2]) < 1:
-        raise ConfigError(str(path), f"prior_classes must be (px, py, C) shares or (px, py) labels, "
-                                     f"got shape {classes.shape}")
+        raise ConfigError(
+            str(path), f"prior_classes must be (px, py, C) shares or (px, py) labels, got shape {classes.shape}"
+        )
     classes = classes.astype(float)
     if not np.isfinite(classes).all() or (classes < 0).any():
         raise ConfigError(str(path), "prior_classes must be finite and >= 0")
@@ -81,8 +83,13 @@ def load_prior_map(path: str | Path, *, shape: tuple[int, int], cell_size_m: flo
     if extent.shape != (2,) or origin.shape != (2,) or not np.isfinite(np.r_[extent, origin]).all():
         raise ConfigError(str(path), f"extent_m and origin_m must be 2 finite numbers, got {extent} and {origin}")
     want = np.array(shape, dtype=float) * cell_size_m
-    if (np.abs(extent - want) > cell_size_m / 2).any() or (np.abs(origin - np.asarray(origin_m)) > cell_size_m / 2).any():
-        raise ConfigError(str(path), f"prior map covers {extent[0]:g} x {extent[1]:g} m from origin "
-                                     f"({origin[0]:g}, {origin[1]:g}), but the survey area is {want[0]:g} x "
-                                     f"{want[1]:g} m from ({origin_m[0]:g}, {origin_m[1]:g})")
+    if (np.abs(extent - want) > cell_size_m / 2).any() or (
+        np.abs(origin - np.asarray(origin_m)) > cell_size_m / 2
+    ).any():
+        raise ConfigError(
+            str(path),
+            f"prior map covers {extent[0]:g} x {extent[1]:g} m from origin "
+            f"({origin[0]:g}, {origin[1]:g}), but the survey area is {want[0]:g} x "
+            f"{want[1]:g} m from ({origin_m[0]:g}, {origin_m[1]:g})",
+        )
     return resample_prior(classes / sums, shape)

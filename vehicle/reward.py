@@ -37,7 +37,7 @@ import warnings
 import numpy as np
 
 
-def expit(x):
+def expit(x):  # noqa: F811 - rebinds itself to scipy's ufunc on first use
     """scipy.special.expit, imported on first use (scipy.special costs half a second at import)."""
     global expit
     from scipy.special import expit as scipy_expit
@@ -91,7 +91,7 @@ def entropy_sums(x: np.ndarray, W: np.ndarray, chunk: int = 128) -> np.ndarray:
     """
     out = np.empty(len(W))
     for j in range(0, len(W), chunk):
-        t = np.abs(x @ W[j:j + chunk].T)
+        t = np.abs(x @ W[j : j + chunk].T)
         e = np.negative(t)
         np.exp(e, out=e)
         d = e + 1.0
@@ -100,7 +100,7 @@ def entropy_sums(x: np.ndarray, W: np.ndarray, chunk: int = 128) -> np.ndarray:
         np.log(d, out=d)  # log(1 + e^-|a|): log1p's extra accuracy is below 1e-16 absolute here
         d += e
         np.maximum(d, _ENTROPY_FLOOR, out=d)
-        out[j:j + chunk] = d.sum(0)
+        out[j : j + chunk] = d.sum(0)
     return out
 
 

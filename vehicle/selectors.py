@@ -39,7 +39,7 @@ import numpy as np
 from corobot.shared.messages import KNOWN_SELECTORS
 from corobot.vehicle.exploration import optimistic_reward
 from corobot.vehicle.planner import TrajectorySet
-from corobot.vehicle.reward import RewardModel, augment, binary_entropy, entropy_sums, expit_, sigmoid
+from corobot.vehicle.reward import RewardModel, augment, binary_entropy, entropy_sums, expit_
 
 
 @dataclass(frozen=True, slots=True, eq=False, kw_only=True)
@@ -75,8 +75,7 @@ class Selector(Protocol):
         """(m,) utility per candidate; the query is the argmax."""
 
 
-def query(selector: Selector, context: QueryContext, rng: np.random.Generator,
-          return_utilities: bool = False):
+def query(selector: Selector, context: QueryContext, rng: np.random.Generator, return_utilities: bool = False):
     """Index of the candidate to send (first among ties), optionally with the (m,) utilities."""
     if len(context.candidate_z) == 0:
         raise ValueError("no unlabelled candidates to choose from")
@@ -148,17 +147,28 @@ class RegretSelector:
         cells, M = traj.incidence()  # trajectory scores = M @ reward[cells]
         W, p1 = _temporary_models(context)
         if context.explore_sd > 0 and context.concentration is not None:  # the planner's exploring score
-            scores = optimistic_reward(context.map_z[cells], context.concentration[cells], W,
-                                       context.explore_sd) @ M.T  # (2m, K)
+            scores = (
+                optimistic_reward(context.map_z[cells], context.concentration[cells], W, context.explore_sd) @ M.T
+            )  # (2m, K)
         else:
             scores = expit_(augment(context.map_z[cells]) @ W.T).T @ M.T  # (2m, K)
         regret = scores.max(1) - scores[:, context.best]
         return _expect(regret, p1)
 
 
-SELECTORS: dict[str, type] = {name: {cls.name: cls for cls in (  # named and ordered by the one shared list
-    RandomSelector, UniformSelector, EntropySelector, InformationGainSelector, RegretSelector)}[name]
-    for name in KNOWN_SELECTORS}
+SELECTORS: dict[str, type] = {
+    name: {
+        cls.name: cls
+        for cls in (  # named and ordered by the one shared list
+            RandomSelector,
+            UniformSelector,
+            EntropySelector,
+            InformationGainSelector,
+            RegretSelector,
+        )
+    }[name]
+    for name in KNOWN_SELECTORS
+}
 
 
 def make_selector(name: str) -> Selector:

@@ -47,6 +47,7 @@ class SpatialConfig:
 
     def validate(self) -> None:
         from corobot.shared.config import positive
+
         for name in ("bandwidth_cells", "prior_strength", "class_shrinkage", "truncate"):
             positive(name, getattr(self, name))
 
@@ -58,8 +59,13 @@ class SpatialTopicModel:
         grid (:func:`vehicle.prior.load_prior_map` resamples a survey file onto it).
     """
 
-    def __init__(self, shape: tuple[int, int], n_topics: int, config: SpatialConfig = SpatialConfig(),
-                 prior_classes: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        shape: tuple[int, int],
+        n_topics: int,
+        config: SpatialConfig = SpatialConfig(),
+        prior_classes: np.ndarray | None = None,
+    ) -> None:
         config.validate()
         self.shape = (int(shape[0]), int(shape[1]))
         self.n_topics = int(n_topics)
@@ -113,8 +119,8 @@ class SpatialTopicModel:
         nx, ny = self.shape
         r = self._radius
         x0, x1, y0, y1 = max(0, ix - r), min(nx, ix + r + 1), max(0, iy - r), min(ny, iy + r + 1)
-        wx = self._kernel[x0 - ix + r:x1 - ix + r]
-        wy = self._kernel[y0 - iy + r:y1 - iy + r]
+        wx = self._kernel[x0 - ix + r : x1 - ix + r]
+        wy = self._kernel[y0 - iy + r : y1 - iy + r]
         value = np.r_[self._cell_z(ix * ny + iy), 1.0]  # (K + 1,)
         window = self._smooth.reshape(nx, ny, -1)[x0:x1, y0:y1]
         window += sign * (wx[:, None, None] * wy[None, :, None]) * value
@@ -124,6 +130,7 @@ class SpatialTopicModel:
     def rebuild(self) -> None:
         """Recompute the kernel sums from every observation (a Gaussian filter of the grid)."""
         from scipy.ndimage import correlate1d
+
         nx, ny = self.shape
         seen = self.observed
         stack = np.zeros((nx * ny, self.n_topics + 1))

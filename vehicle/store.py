@@ -52,10 +52,12 @@ class VehicleStore:
         self.images.mkdir(parents=True, exist_ok=True)
 
     def load(self) -> StoredMission:
-        return StoredMission(observations=jsonl.read(self.dir / "observations.jsonl"),
-                             requests=jsonl.read(self.dir / "requests.jsonl"),
-                             labels=jsonl.read(self.dir / "labels.jsonl"),
-                             commands=jsonl.read(self.dir / "commands.jsonl"))
+        return StoredMission(
+            observations=jsonl.read(self.dir / "observations.jsonl"),
+            requests=jsonl.read(self.dir / "requests.jsonl"),
+            labels=jsonl.read(self.dir / "labels.jsonl"),
+            commands=jsonl.read(self.dir / "commands.jsonl"),
+        )
 
     def _append(self, name: str, record: dict) -> None:
         self._appenders[name].append(record)
@@ -68,6 +70,7 @@ class VehicleStore:
     def save_observation(self, record: dict, rgb: np.ndarray | None) -> None:
         if rgb is not None:
             from PIL import Image
+
             tmp = self.images / f".{record['image_id']}.png.tmp"
             with open(tmp, "wb") as f:  # on disk before the line that names it
                 Image.fromarray(rgb).save(f, format="PNG")
@@ -81,6 +84,7 @@ class VehicleStore:
         if not path.exists():
             return None
         from PIL import Image
+
         with Image.open(path) as im:
             return np.asarray(im.convert("RGB"))
 

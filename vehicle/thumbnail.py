@@ -68,8 +68,16 @@ from PIL import Image, UnidentifiedImageError
 QUALITIES = (95, 90, 85, 80, 75, 70, 65, 60, 55, 50, 45, 40, 35, 30, 25, 20, 15, 10, 5, 1)
 MAX_DECODED_PIXELS = 4096 * 4096  # refuse decompression bombs from the link
 
-__all__ = ["Thumbnail", "Layer", "decode_thumbnail", "encode_thumbnail", "fit_thumbnail", "fit_best_thumbnail",
-           "fit_refinement", "FORMATS"]
+__all__ = [
+    "Thumbnail",
+    "Layer",
+    "decode_thumbnail",
+    "encode_thumbnail",
+    "fit_thumbnail",
+    "fit_best_thumbnail",
+    "fit_refinement",
+    "FORMATS",
+]
 
 #: Candidate formats of the best thumbnail and of refinement layers (see the module docstring).
 FORMATS = ("webp", "jpeg")
@@ -203,6 +211,7 @@ def decode_thumbnail(data: bytes) -> np.ndarray:
 # The best thumbnail and its refinements (chosen by measured error)
 # --------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class Layer:
     """One refinement layer: its bytes and the picture's size once it is applied."""
@@ -243,6 +252,7 @@ def _highest_fitting(img: Image.Image, fmt: str, max_bytes: int) -> tuple[int, b
 
 def _rms(picture: np.ndarray, rgb: np.ndarray) -> float:
     from corobot.shared.imagelayers import resize
+
     up = resize(picture, rgb.shape[0], rgb.shape[1])
     return float(np.sqrt(np.mean((np.clip(up, 0, 255) - rgb.astype(np.float32)) ** 2)))
 
@@ -256,13 +266,15 @@ def _check(rgb: np.ndarray, max_bytes: int) -> np.ndarray:
     return rgb
 
 
-def fit_best_thumbnail(rgb: np.ndarray, *, max_bytes: int, min_side_px: int = 8,
-                       formats: tuple[str, ...] = FORMATS) -> Thumbnail:
+def fit_best_thumbnail(
+    rgb: np.ndarray, *, max_bytes: int, min_side_px: int = 8, formats: tuple[str, ...] = FORMATS
+) -> Thumbnail:
     """The thumbnail of ``rgb`` within ``max_bytes`` whose picture is closest to it; see the module docstring.
 
     Falls back to :func:`fit_thumbnail` (the legacy JPEG walk, with its error) when no candidate fits.
     """
     from corobot.shared.imagelayers import decode_image
+
     rgb = _check(rgb, max_bytes)
     full = Image.fromarray(rgb, "RGB")
     best: Thumbnail | None = None
@@ -289,8 +301,9 @@ def fit_best_thumbnail(rgb: np.ndarray, *, max_bytes: int, min_side_px: int = 8,
     return best
 
 
-def fit_refinement(rgb: np.ndarray, sent: list[bytes] | tuple[bytes, ...], *, max_bytes: int,
-                   formats: tuple[str, ...] = FORMATS) -> Layer:
+def fit_refinement(
+    rgb: np.ndarray, sent: list[bytes] | tuple[bytes, ...], *, max_bytes: int, formats: tuple[str, ...] = FORMATS
+) -> Layer:
     """The next refinement layer of ``rgb`` given the layers ``sent`` (thumbnail first), within ``max_bytes``.
 
     Candidates: the image at each side from the picture's (rounded up to a halving of the image) to the
@@ -298,6 +311,7 @@ def fit_refinement(rgb: np.ndarray, sent: list[bytes] | tuple[bytes, ...], *, ma
     least RMS error wins. ValueError if ``sent`` does not decode or no candidate fits.
     """
     from corobot.shared.imagelayers import apply_layer, compose, resize
+
     rgb = _check(rgb, max_bytes)
     picture = compose(sent[0], list(sent[1:]))
     full = Image.fromarray(rgb, "RGB")
@@ -306,8 +320,9 @@ def fit_refinement(rgb: np.ndarray, sent: list[bytes] | tuple[bytes, ...], *, ma
         for h, w in _sides(rgb.shape[0], rgb.shape[1], 1):
             if h < picture.shape[0] or w < picture.shape[1]:
                 break
-            target = np.asarray(full if (h, w) == rgb.shape[:2] else full.resize((w, h), Image.Resampling.LANCZOS),
-                                dtype=np.float32)
+            target = np.asarray(
+                full if (h, w) == rgb.shape[:2] else full.resize((w, h), Image.Resampling.LANCZOS), dtype=np.float32
+            )
             residual = target - resize(picture, h, w)
             r = residual.mean(axis=2) if grayscale else residual
             img = Image.fromarray(np.clip(np.rint(r + 128.0), 0, 255).astype(np.uint8), "L" if grayscale else "RGB")

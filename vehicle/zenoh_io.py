@@ -54,8 +54,9 @@ VEHICLE_ACCEPTS = frozenset({auth.Sender.TOPSIDE, auth.Sender.COMMAND})
 class ZenohTransport:
     """``key``: the 32-byte mission key, or None for the explicit insecure mode (no authentication)."""
 
-    def __init__(self, session, mission_id: str, *, key: bytes | None, log_every_s: float = 60.0,
-                 replay_file=None, run_file=None) -> None:
+    def __init__(
+        self, session, mission_id: str, *, key: bytes | None, log_every_s: float = 60.0, replay_file=None, run_file=None
+    ) -> None:
         """``replay_file``: where the replay guard keeps the newest counter per sender, so genuine
         messages recorded before a restart stay refused after it; ``run_file``: the vehicle's nonce, the
         run it is on and its start count (default: ``run.json`` beside ``replay_file``; None with it:
@@ -105,8 +106,9 @@ class ZenohTransport:
         except Exception as exc:  # noqa: BLE001 - whatever arrives, never out of a Zenoh callback
             with self._lock:
                 self.malformed += 1
-            self._warn_once_a_minute("link/stats", "dropped malformed link stats: %s (%d malformed so far)",
-                                     exc, self.malformed)
+            self._warn_once_a_minute(
+                "link/stats", "dropped malformed link stats: %s (%d malformed so far)", exc, self.malformed
+            )
             return
         self.link_queue_depth = depth
 
@@ -120,8 +122,9 @@ class ZenohTransport:
                 out.append(decode(data))
             except DecodeError as exc:
                 self.malformed += 1
-                self._warn_once_a_minute(key, "dropped a malformed message on %s: %s (%d so far)", key, exc,
-                                         self.malformed)
+                self._warn_once_a_minute(
+                    key, "dropped a malformed message on %s: %s (%d so far)", key, exc, self.malformed
+                )
         return out
 
     def close(self) -> None:

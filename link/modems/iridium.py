@@ -69,10 +69,18 @@ CONFIGURATION = ("", "E0", "&K0", "+SBDMTA=1", "+SBDD2")
 """AT commands (without "AT") that configure the modem: see the module docstring."""
 
 MO_STATUS_TEXT = {
-    10: "call did not complete in the allowed time", 11: "MO queue at the gateway is full",
-    12: "MO message has too many segments", 13: "session did not complete", 14: "invalid segment size",
-    15: "access is denied", 16: "transceiver locked", 17: "gateway not responding (local session timeout)",
-    18: "connection lost (RF drop)", 19: "link failure", 32: "no network service", 35: "transceiver busy",
+    10: "call did not complete in the allowed time",
+    11: "MO queue at the gateway is full",
+    12: "MO message has too many segments",
+    13: "session did not complete",
+    14: "invalid segment size",
+    15: "access is denied",
+    16: "transceiver locked",
+    17: "gateway not responding (local session timeout)",
+    18: "connection lost (RF drop)",
+    19: "link failure",
+    32: "no network service",
+    35: "transceiver busy",
 }
 """MO status codes of a failed session (ISU AT Command Reference, +SBDIX)."""
 
@@ -103,7 +111,7 @@ def unpack(message: bytes) -> list[bytes]:
         i += PREFIX_BYTES
         if i + n > len(message):
             raise PackingError(f"frame of {n} bytes overruns the message by {i + n - len(message)}")
-        frames.append(bytes(message[i:i + n]))
+        frames.append(bytes(message[i : i + n]))
         i += n
     return frames
 
@@ -121,7 +129,7 @@ def parse_sbdix(line: str) -> tuple[int, int, int, int, int, int]:
 
 @dataclass
 class _Command:
-    text: str          # without "AT" and CR; "" is a bare "AT"
+    text: str  # without "AT" and CR; "" is a bare "AT"
     timeout_s: float
     sent_at: float | None = None
     tries: int = 0
@@ -132,29 +140,52 @@ class IridiumDriver(ModemDriver):
 
     name = "iridium"
 
-    def __init__(self, *, side: str = "vehicle", tx: ChannelConfig | None = None, rx: ChannelConfig | None = None,
-                 message_bytes: int | None = None, frames_per_transmission: int | None = None,
-                 backoff_s: float = 5.0, backoff_max_s: float = 120.0, max_sessions: int = 6,
-                 mailbox_check_s: float | None = None, command_timeout_s: float = 3.0, command_tries: int = 3) -> None:
+    def __init__(
+        self,
+        *,
+        side: str = "vehicle",
+        tx: ChannelConfig | None = None,
+        rx: ChannelConfig | None = None,
+        message_bytes: int | None = None,
+        frames_per_transmission: int | None = None,
+        backoff_s: float = 5.0,
+        backoff_max_s: float = 120.0,
+        max_sessions: int = 6,
+        mailbox_check_s: float | None = None,
+        command_timeout_s: float = 3.0,
+        command_tries: int = 3,
+    ) -> None:
         if message_bytes is None:
             message_bytes = min(tx.frame_bytes, MO_MAX_BYTES) if tx is not None else MO_MAX_BYTES
         if frames_per_transmission is None:
             frames_per_transmission = tx.frames_per_transmission if tx is not None else 1
-        if (isinstance(message_bytes, bool) or not isinstance(message_bytes, int)
-                or not 3 <= message_bytes <= MO_MAX_BYTES):
+        if (
+            isinstance(message_bytes, bool)
+            or not isinstance(message_bytes, int)
+            or not 3 <= message_bytes <= MO_MAX_BYTES
+        ):
             raise ConfigError("iridium.message_bytes", f"must be an integer 3..{MO_MAX_BYTES}, got {message_bytes!r}")
-        if (isinstance(frames_per_transmission, bool) or not isinstance(frames_per_transmission, int)
-                or not 1 <= frames_per_transmission <= message_bytes // (PREFIX_BYTES + 1)):
-            raise ConfigError("iridium.frames_per_transmission",
-                              f"must be an integer 1..{message_bytes // (PREFIX_BYTES + 1)} for {message_bytes} B "
-                              f"messages, got {frames_per_transmission!r}")
-        for key, value in (("backoff_s", backoff_s), ("backoff_max_s", backoff_max_s),
-                           ("command_timeout_s", command_timeout_s)):
+        if (
+            isinstance(frames_per_transmission, bool)
+            or not isinstance(frames_per_transmission, int)
+            or not 1 <= frames_per_transmission <= message_bytes // (PREFIX_BYTES + 1)
+        ):
+            raise ConfigError(
+                "iridium.frames_per_transmission",
+                f"must be an integer 1..{message_bytes // (PREFIX_BYTES + 1)} for {message_bytes} B "
+                f"messages, got {frames_per_transmission!r}",
+            )
+        for key, value in (
+            ("backoff_s", backoff_s),
+            ("backoff_max_s", backoff_max_s),
+            ("command_timeout_s", command_timeout_s),
+        ):
             if not value > 0:
                 raise ConfigError(f"iridium.{key}", f"must be > 0, got {value!r}")
         if mailbox_check_s is not None and not mailbox_check_s > 0:
-            raise ConfigError("iridium.mailbox_check_s",
-                              f"must be > 0 (or None: no periodic check), got {mailbox_check_s!r}")
+            raise ConfigError(
+                "iridium.mailbox_check_s", f"must be > 0 (or None: no periodic check), got {mailbox_check_s!r}"
+            )
         for key, value in (("max_sessions", max_sessions), ("command_tries", command_tries)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"iridium.{key}", f"must be an integer >= 1, got {value!r}")
@@ -178,16 +209,16 @@ class IridiumDriver(ModemDriver):
         self._buf = bytearray()
         self._queue: deque[_Command] = deque()
         self._configuring = False
-        self._message: bytes | None = None     # the MO message of the transmission under way
-        self._in_mo_buffer = False             # the modem holds it (SBDWB answered 0)
+        self._message: bytes | None = None  # the MO message of the transmission under way
+        self._in_mo_buffer = False  # the modem holds it (SBDWB answered 0)
         self._session_kind: str | None = None  # "mo" or "mailbox" while a session is wanted
         self._failed_sessions = 0
         self._retry_at: float | None = None
-        self._ring = False                     # a ring alert not yet answered
-        self._mail_waiting = False             # MT queued > 0 or a ring: check the mailbox when idle
-        self._read_left: int | None = None     # bytes of +SBDRB still to read (None: line mode)
+        self._ring = False  # a ring alert not yet answered
+        self._mail_waiting = False  # MT queued > 0 or a ring: check the mailbox when idle
+        self._read_left: int | None = None  # bytes of +SBDRB still to read (None: line mode)
         self._read_buf = bytearray()
-        self._swallow_ok = False               # the OK that follows a binary read
+        self._swallow_ok = False  # the OK that follows a binary read
         self._last_session_s: float | None = None
         self._session_result: tuple[int, int, int, int] | None = None
 
@@ -205,8 +236,14 @@ class IridiumDriver(ModemDriver):
         return self._idle() and not self._mail_waiting
 
     def _idle(self) -> bool:
-        return (self._started and not self._configuring and not self._queue and self._session_kind is None
-                and self._message is None and self._retry_at is None)
+        return (
+            self._started
+            and not self._configuring
+            and not self._queue
+            and self._session_kind is None
+            and self._message is None
+            and self._retry_at is None
+        )
 
     def transmit(self, frames: list[bytes], now: float) -> DriverOutput:
         if not self.ready(now):
@@ -239,7 +276,7 @@ class IridiumDriver(ModemDriver):
                     self._buf.clear()
                 break
             end = min(ends)
-            raw, self._buf = bytes(self._buf[:end]), self._buf[end + 1:]
+            raw, self._buf = bytes(self._buf[:end]), self._buf[end + 1 :]
             line = raw.strip().decode("ascii", errors="replace")
             if line:
                 self._on_line(out, now, line)
@@ -354,8 +391,10 @@ class IridiumDriver(ModemDriver):
         elif upper == "0":
             self._in_mo_buffer = True
         elif upper in ("1", "2", "3"):
-            out.errors.append(f"iridium: AT+SBDWB answered {upper} "
-                              f"({ {'1': 'write timeout', '2': 'checksum mismatch', '3': 'bad size'}[upper] })")
+            out.errors.append(
+                f"iridium: AT+SBDWB answered {upper} "
+                f"({ {'1': 'write timeout', '2': 'checksum mismatch', '3': 'bad size'}[upper] })"
+            )
             self._in_mo_buffer = False
             if upper == "1":  # no OK follows a timeout
                 self._queue.popleft()
@@ -403,7 +442,7 @@ class IridiumDriver(ModemDriver):
             out.transmitted += 1
             self._message = None
             self._command(out, now, "+SBDD0")  # so no later session sends it again
-            self._mail_waiting |= mt == 2      # the mailbox part failed: check again (a failing check backs off)
+            self._mail_waiting |= mt == 2  # the mailbox part failed: check again (a failing check backs off)
         elif mt == 2:
             self._session_failed(out, now, "the mailbox check failed (MT status 2)")
             return
@@ -413,8 +452,10 @@ class IridiumDriver(ModemDriver):
     def _session_failed(self, out: DriverOutput, now: float, why: str) -> None:
         self._failed_sessions += 1
         if self._failed_sessions >= self._max_sessions:
-            out.errors.append(f"iridium: {why}; giving up after {self._failed_sessions} sessions"
-                              + (" (message dropped)" if self._session_kind == "mo" else ""))
+            out.errors.append(
+                f"iridium: {why}; giving up after {self._failed_sessions} sessions"
+                + (" (message dropped)" if self._session_kind == "mo" else "")
+            )
             if self._session_kind == "mo":
                 self._command(out, now, "+SBDD0")
             self._message = None
@@ -435,8 +476,11 @@ class IridiumDriver(ModemDriver):
     def _maybe_check_mailbox(self, out: DriverOutput, now: float) -> None:
         if not self._idle():
             return
-        due = (self._mailbox_check_s is not None and self._last_session_s is not None
-               and now >= self._last_session_s + self._mailbox_check_s)
+        due = (
+            self._mailbox_check_s is not None
+            and self._last_session_s is not None
+            and now >= self._last_session_s + self._mailbox_check_s
+        )
         if self._mail_waiting or due:
             self._mail_waiting = False
             self._session_kind = "mailbox"
@@ -456,7 +500,7 @@ class IridiumDriver(ModemDriver):
                 self._buf.clear()
             return False
         end = min(ends)
-        raw, self._buf = bytes(self._buf[:end]), self._buf[end + 1:]
+        raw, self._buf = bytes(self._buf[:end]), self._buf[end + 1 :]
         line = raw.strip().decode("ascii", errors="replace")
         if line.upper() == "AT+SBDRB":
             self._queue.insert(1, _Command("E0", self._command_timeout_s))  # and switch the echo off again

@@ -96,8 +96,11 @@ def rate_for(tx: ChannelConfig | None) -> int:
     fits = [r for r in range(6) if _fits(r, tx)]
     if not fits:
         table = ", ".join(f"{r}: {FRAMES_PER_PACKET[r]} x {FRAME_BYTES[r]} B" for r in range(6))
-        raise ConfigError("micromodem.rate", f"no Micro-Modem rate fits the link's {tx.frames_per_transmission} x "
-                          f"{tx.frame_bytes} B frames (rates {table})")
+        raise ConfigError(
+            "micromodem.rate",
+            f"no Micro-Modem rate fits the link's {tx.frames_per_transmission} x "
+            f"{tx.frame_bytes} B frames (rates {table})",
+        )
     return max(fits, key=lambda r: (FRAME_BYTES[r] * FRAMES_PER_PACKET[r], -r))
 
 
@@ -186,7 +189,7 @@ class LineBuffer:
             if not ends:
                 break
             end = min(ends)
-            raw, self._buf = bytes(self._buf[:end]), self._buf[end + 1:]
+            raw, self._buf = bytes(self._buf[:end]), self._buf[end + 1 :]
             if len(raw) > self._max:
                 errors.append(f"line of {len(raw)} bytes dropped (longer than any sentence)")
             elif raw.strip():
@@ -234,10 +237,22 @@ class MicroModemDriver(ModemDriver):
 
     name = "micromodem"
 
-    def __init__(self, *, side: str = "vehicle", tx: ChannelConfig | None = None, rx: ChannelConfig | None = None,
-                 address: int | None = None, dest: int | None = None, rate: int | None = None, ack: bool = False,
-                 command_timeout_s: float = 5.0, command_tries: int = 3, cycle_timeout_s: float = 30.0,
-                 keepalive_s: float | None = 10.0, utc_now=None) -> None:
+    def __init__(
+        self,
+        *,
+        side: str = "vehicle",
+        tx: ChannelConfig | None = None,
+        rx: ChannelConfig | None = None,
+        address: int | None = None,
+        dest: int | None = None,
+        rate: int | None = None,
+        ack: bool = False,
+        command_timeout_s: float = 5.0,
+        command_tries: int = 3,
+        cycle_timeout_s: float = 30.0,
+        keepalive_s: float | None = 10.0,
+        utc_now=None,
+    ) -> None:
         if side not in SIDE_ADDRESSES:
             raise ConfigError("micromodem.side", f"must be one of {', '.join(SIDE_ADDRESSES)}, got {side!r}")
         address = SIDE_ADDRESSES[side] if address is None else address
@@ -249,9 +264,12 @@ class MicroModemDriver(ModemDriver):
         if isinstance(rate, bool) or not isinstance(rate, int) or not 0 <= rate <= 5:
             raise ConfigError("micromodem.rate", f"must be a packet type 0..5, got {rate!r}")
         if tx is not None and not _fits(rate, tx):
-            raise ConfigError("micromodem.rate", f"rate {rate} sends {FRAMES_PER_PACKET[rate]} x "
-                              f"{FRAME_BYTES[rate]} B, more than the link's {tx.frames_per_transmission} x "
-                              f"{tx.frame_bytes} B")
+            raise ConfigError(
+                "micromodem.rate",
+                f"rate {rate} sends {FRAMES_PER_PACKET[rate]} x "
+                f"{FRAME_BYTES[rate]} B, more than the link's {tx.frames_per_transmission} x "
+                f"{tx.frame_bytes} B",
+            )
         if keepalive_s is not None and not keepalive_s > 0:
             raise ConfigError("micromodem.keepalive_s", f"must be > 0 (or None: none), got {keepalive_s!r}")
         for key, value in (("command_timeout_s", command_timeout_s), ("cycle_timeout_s", cycle_timeout_s)):
@@ -296,21 +314,24 @@ class MicroModemDriver(ModemDriver):
         return out
 
     def ready(self, now: float) -> bool:
-        return (self._started and self._heard and not self._configuring
-                and self._cycle is None and not self._queue)
+        return self._started and self._heard and not self._configuring and self._cycle is None and not self._queue
 
     def transmit(self, frames: list[bytes], now: float) -> DriverOutput:
         if not self.ready(now):
             raise ValueError("micromodem: transmit called while not ready")
         if not 1 <= len(frames) <= self.frames_per_transmission:
-            raise ValueError(f"micromodem: {len(frames)} frames; rate {self.rate} takes "
-                             f"1..{self.frames_per_transmission}")
+            raise ValueError(
+                f"micromodem: {len(frames)} frames; rate {self.rate} takes 1..{self.frames_per_transmission}"
+            )
         for i, frame in enumerate(frames):
             if len(frame) > self.frame_bytes:
                 raise ValueError(f"micromodem: frame {i} has {len(frame)} bytes > {self.frame_bytes}")
         out = DriverOutput()
-        self._cycle = _Cycle(frames=[bytes(f) for f in frames], deadline=now + self._cycle_timeout_s,
-                             ends_expected=2 if self.rate == 0 else 1)
+        self._cycle = _Cycle(
+            frames=[bytes(f) for f in frames],
+            deadline=now + self._cycle_timeout_s,
+            ends_expected=2 if self.rate == 0 else 1,
+        )
         self._send(out, now, "CCCYC", 0, self.address, self.dest, self.rate, int(self.ack), len(frames))
         return out
 
@@ -360,8 +381,13 @@ class MicroModemDriver(ModemDriver):
         return min(times, default=None)
 
     def _keepalive_due_at(self) -> float | None:
-        if (self._keepalive_s is None or self._last_heard_s is None or self._queue or self._cycle is not None
-                or not self._started):
+        if (
+            self._keepalive_s is None
+            or self._last_heard_s is None
+            or self._queue
+            or self._cycle is not None
+            or not self._started
+        ):
             return None
         return self._last_heard_s + self._keepalive_s
 
@@ -386,6 +412,7 @@ class MicroModemDriver(ModemDriver):
     def _clock_command(self) -> _Command:
         """Goby's set_clock: $CCTMS on a Micro-Modem 2, $CCCLK before; one second ahead."""
         import datetime as _dt
+
         t = self._utc_now().astimezone(_dt.timezone.utc).replace(microsecond=0) + _dt.timedelta(seconds=1)
         major = (self.revision or "0").split(".")[0]
         if major.isdigit() and int(major) >= 2:
@@ -418,8 +445,12 @@ class MicroModemDriver(ModemDriver):
             return False
         head = self._queue[0]
         if head.name == "CCCFG":
-            return (name == "CACFG" and len(fields) >= 2 and fields[0].upper() == head.fields[0]
-                    and fields[1] == head.fields[1])
+            return (
+                name == "CACFG"
+                and len(fields) >= 2
+                and fields[0].upper() == head.fields[0]
+                and fields[1] == head.fields[1]
+            )
         if head.name == "CCCFQ":
             return name == "CACFG" and len(fields) >= 1 and fields[0].upper() == head.fields[0]
         if head.name == "CCCYC":  # a data request also shows the cycle was taken

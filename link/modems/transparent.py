@@ -84,7 +84,7 @@ def cobs_decode(packet: bytes) -> bytes:
         end = i + code
         if end > n:
             raise CobsError(f"block at byte {i} claims {code - 1} bytes, only {n - i - 1} left")
-        block = packet[i + 1:end]
+        block = packet[i + 1 : end]
         if 0 in block:
             raise CobsError(f"0x00 inside a block at byte {i}")
         out += block
@@ -149,7 +149,7 @@ class TransparentDriver(ModemDriver):
         self._busy_until = -math.inf
         self._busy_pending = False  # _busy_until is still ahead of the latest tick
         self._done_at: float | None = None
-        self._start_s = -math.inf   # estimated start of the latest transmission
+        self._start_s = -math.inf  # estimated start of the latest transmission
         self._timing = (0.0, 0.0, 0.0)  # latest transmission: (overhead s, airtime s, hold s after its last bit)
 
     def start(self, now: float) -> DriverOutput:
@@ -169,8 +169,11 @@ class TransparentDriver(ModemDriver):
             raise ValueError(f"a frame above {self.frame_bytes} bytes")
         n_bytes = sum(len(f) for f in frames)
         done = self.tick(now)  # a previous transmission not yet reported is reported now
-        self._timing = (self.tx.overhead_s_per_transmission, self.tx.airtime_s(n_bytes),
-                        self.tx.one_way_latency_s if self.tx.half_duplex else 0.0)
+        self._timing = (
+            self.tx.overhead_s_per_transmission,
+            self.tx.airtime_s(n_bytes),
+            self.tx.one_way_latency_s if self.tx.half_duplex else 0.0,
+        )
         self._estimate_start(now)
         return done.merge(DriverOutput(to_port=encode_transmission(frames)))
 

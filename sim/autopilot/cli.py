@@ -33,15 +33,20 @@ import sys
 import tempfile
 from pathlib import Path
 
-from corobot.shared.cli_support import add_mission_argument, add_signing_key_arguments, add_time_scale_argument, signing_key_from_args
+from corobot.shared.cli_support import (
+    add_mission_argument,
+    add_signing_key_arguments,
+    add_time_scale_argument,
+    signing_key_from_args,
+)
 from corobot.shared.config import build_config
 from corobot.shared.errors import ConfigError, CorobotError
 from corobot.shared.logs import add_log_level_argument, setup_logging
 from corobot.shared.zenoh_config import add_connect_timeout_argument, add_zenoh_arguments
+from corobot.sim.autopilot.kinematics import GeoOrigin
 from corobot.sim.autopilot.modes import FRAMES
 from corobot.sim.autopilot.params import PARAM_SPECS
 from corobot.sim.autopilot.server import SimServerConfig, main
-from corobot.sim.autopilot.kinematics import GeoOrigin
 from corobot.sim.world.camera_config import PRESETS, add_camera_arguments, camera_config
 
 log = logging.getLogger(__name__)
@@ -77,6 +82,7 @@ def with_camera(config: SimServerConfig, args: argparse.Namespace) -> tuple[SimS
             raise ConfigError(given[0], "sets the camera, which needs --world")
         return config, None
     from corobot.sim.world.world_file import resolve_world, save_world
+
     is_file = config.world.strip().lower().endswith(".npz") and not config.world.strip().lower().startswith("file:")
     if is_file and all(v is None for v in flags.values()):
         return config, None  # the world file's own camera
@@ -89,65 +95,116 @@ def with_camera(config: SimServerConfig, args: argparse.Namespace) -> tuple[SimS
         tmp = Path(tempfile.mkdtemp(prefix="corobot-sim-"))
         target = tmp / "world.npz"
     try:
-        save_world(target, wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed, name=wf.name,
-                   camera=camera)
+        save_world(
+            target, wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed, name=wf.name, camera=camera
+        )
     except OSError as exc:
         raise CorobotError(f"cannot write the world file {target}: {exc}") from None
     if config.save_world:
         log.info("world %r written to %s", wf.name, target)
-    return dataclasses.replace(config, world=str(target), save_world=None, cell_size_m=None,
-                               camera_seed=None), tmp
+    return dataclasses.replace(config, world=str(target), save_world=None, cell_size_m=None, camera_seed=None), tmp
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = EXAMPLES
     # Keep the examples' line breaks; the flags keep the caller's formatter (defaults shown).
-    parser.formatter_class = type("SimHelpFormatter", (argparse.RawDescriptionHelpFormatter,
-                                                       parser.formatter_class), {})
-    parser.add_argument("--frame", choices=FRAMES,
-                        help="which ArduPilot vehicle to claim: sub (ArduSub, MAV_TYPE_SUBMARINE), rover "
-                             "(ArduRover) or copter (ArduCopter), with that vehicle's mode numbers; the motion is "
-                             "the same. MAVSDK flies missions only with rover or copter (default sub)")
-    parser.add_argument("--baud", type=int, default=None, metavar="BPS",
-                        help="serial speed for a --mavlink serial device, e.g. /dev/ttyUSB0 (default 115200; a SiK "
-                             "telemetry radio: 57600); ignored for UDP and TCP")
-    parser.add_argument("--mavlink", action="append", metavar="ENDPOINT",
-                        help="MAVLink endpoint, repeatable. Default udpout:127.0.0.1:14550 (where QGroundControl, "
-                             "MAVSDK udpin://0.0.0.0:14550 and `mavproxy.py --master udpin:127.0.0.1:14550` "
-                             "listen). tcpin:127.0.0.1:5760 listens like ArduPilot SITL for `mavproxy.py "
-                             "--master tcp:127.0.0.1:5760`; udpin:HOST:PORT waits for a GCS to send first.")
-    add_time_scale_argument(parser, default=1.0, what="simulated seconds per wall second; give every process the same K")
+    parser.formatter_class = type(
+        "SimHelpFormatter", (argparse.RawDescriptionHelpFormatter, parser.formatter_class), {}
+    )
+    parser.add_argument(
+        "--frame",
+        choices=FRAMES,
+        help="which ArduPilot vehicle to claim: sub (ArduSub, MAV_TYPE_SUBMARINE), rover "
+        "(ArduRover) or copter (ArduCopter), with that vehicle's mode numbers; the motion is "
+        "the same. MAVSDK flies missions only with rover or copter (default sub)",
+    )
+    parser.add_argument(
+        "--baud",
+        type=int,
+        default=None,
+        metavar="BPS",
+        help="serial speed for a --mavlink serial device, e.g. /dev/ttyUSB0 (default 115200; a SiK "
+        "telemetry radio: 57600); ignored for UDP and TCP",
+    )
+    parser.add_argument(
+        "--mavlink",
+        action="append",
+        metavar="ENDPOINT",
+        help="MAVLink endpoint, repeatable. Default udpout:127.0.0.1:14550 (where QGroundControl, "
+        "MAVSDK udpin://0.0.0.0:14550 and `mavproxy.py --master udpin:127.0.0.1:14550` "
+        "listen). tcpin:127.0.0.1:5760 listens like ArduPilot SITL for `mavproxy.py "
+        "--master tcp:127.0.0.1:5760`; udpin:HOST:PORT waits for a GCS to send first.",
+    )
+    add_time_scale_argument(
+        parser, default=1.0, what="simulated seconds per wall second; give every process the same K"
+    )
     add_signing_key_arguments(parser)
     parser.add_argument("--system-id", type=int, default=1, help="MAVLink system id (default 1)")
-    parser.add_argument("--origin", metavar="LAT,LON[,ALT]",
-                        help="geodetic position of local NED (0,0,0), degrees and metres AMSL")
+    parser.add_argument(
+        "--origin", metavar="LAT,LON[,ALT]", help="geodetic position of local NED (0,0,0), degrees and metres AMSL"
+    )
     parser.add_argument("--start", metavar="NORTH,EAST[,DEPTH]", help="start position in local NED metres")
-    parser.add_argument("--state", metavar="FILE",
-                        help="keep the vehicle's state (position, depth, heading, armed, mode) in FILE, saved every "
-                             "2 wall seconds and at shutdown; when FILE exists the simulator resumes there "
-                             "(\"resumed at cell (ix, iy)\"), beating --start and the map's centre")
-    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                        help="initial parameter value, repeatable: " + ", ".join(s.name for s in PARAM_SPECS))
+    parser.add_argument(
+        "--state",
+        metavar="FILE",
+        help="keep the vehicle's state (position, depth, heading, armed, mode) in FILE, saved every "
+        "2 wall seconds and at shutdown; when FILE exists the simulator resumes there "
+        '("resumed at cell (ix, iy)"), beating --start and the map\'s centre',
+    )
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="initial parameter value, repeatable: " + ", ".join(s.name for s in PARAM_SPECS),
+    )
     world = parser.add_argument_group("world and camera (without --world: MAVLink only, no camera, no Zenoh)")
-    world.add_argument("--world", metavar="SPEC|FILE.npz",
-                       help="the world to simulate: voronoi:SEED[,size=N|NXxNY][,topics=D][,regions=R], "
-                            "image:SEED[,size=..][,topics=D], file:PATH[:SEED][,size=..], or a saved world "
-                            "file ending in .npz. The vehicle starts at the map's centre cell unless --start")
-    world.add_argument("--save-world", metavar="PATH", help="write the world file here before starting "
-                                                             "(e.g. missions/demo/world.npz), for the other processes")
-    world.add_argument("--cell-size-m", type=float, metavar="M",
-                       help="metres per map cell (default 1.0; a loaded world file keeps its own)")
+    world.add_argument(
+        "--world",
+        metavar="SPEC|FILE.npz",
+        help="the world to simulate: voronoi:SEED[,size=N|NXxNY][,topics=D][,regions=R], "
+        "image:SEED[,size=..][,topics=D], file:PATH[:SEED][,size=..], or a saved world "
+        "file ending in .npz. The vehicle starts at the map's centre cell unless --start",
+    )
+    world.add_argument(
+        "--save-world",
+        metavar="PATH",
+        help="write the world file here before starting (e.g. missions/demo/world.npz), for the other processes",
+    )
+    world.add_argument(
+        "--cell-size-m",
+        type=float,
+        metavar="M",
+        help="metres per map cell (default 1.0; a loaded world file keeps its own)",
+    )
     add_mission_argument(world, default="demo", what="mission id scoping the camera key")
-    world.add_argument("--camera-px", type=int, default=128, metavar="PX",
-                       help="camera image side in pixels (4..256, default 128: what the console and the record show; "
-                            "the vehicle's perception scales it to its own size)")
-    world.add_argument("--camera-folder", metavar="DIR",
-                       help="be a stills camera: write a PNG with EXIF times into DIR every --camera-every-s "
-                            "instead of answering the image query (serve them with `corobot camera folder:DIR`)")
-    world.add_argument("--camera-every-s", type=float, default=1.0, metavar="S",
-                       help="mission seconds between stills with --camera-folder")
-    world.add_argument("--camera-seed", type=int, metavar="N",
-                       help="seed of the camera textures (default 0; a loaded world file keeps its own)")
+    world.add_argument(
+        "--camera-px",
+        type=int,
+        default=128,
+        metavar="PX",
+        help="camera image side in pixels (4..256, default 128: what the console and the record show; "
+        "the vehicle's perception scales it to its own size)",
+    )
+    world.add_argument(
+        "--camera-folder",
+        metavar="DIR",
+        help="be a stills camera: write a PNG with EXIF times into DIR every --camera-every-s "
+        "instead of answering the image query (serve them with `corobot camera folder:DIR`)",
+    )
+    world.add_argument(
+        "--camera-every-s",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="mission seconds between stills with --camera-folder",
+    )
+    world.add_argument(
+        "--camera-seed",
+        type=int,
+        metavar="N",
+        help="seed of the camera textures (default 0; a loaded world file keeps its own)",
+    )
     add_camera_arguments(world)
     add_zenoh_arguments(world)
     add_connect_timeout_argument(world)
@@ -166,9 +223,15 @@ def _floats(text: str, field: str, n_min: int, n_max: int) -> list[float]:
 
 
 def config_from_args(args: argparse.Namespace) -> SimServerConfig:
-    overrides: dict = {"time_scale": args.time_scale, "signing_key": signing_key_from_args(args),
-                       "world": args.world, "save_world": args.save_world, "cell_size_m": args.cell_size_m,
-                       "camera_seed": args.camera_seed, "state_file": getattr(args, "state", None)}
+    overrides: dict = {
+        "time_scale": args.time_scale,
+        "signing_key": signing_key_from_args(args),
+        "world": args.world,
+        "save_world": args.save_world,
+        "cell_size_m": args.cell_size_m,
+        "camera_seed": args.camera_seed,
+        "state_file": getattr(args, "state", None),
+    }
     # Flags with defaults override TOML only when given on the command line (None leaves the TOML value).
     if args.mission != "demo":
         overrides["mission_id"] = args.mission
@@ -194,12 +257,23 @@ def config_from_args(args: argparse.Namespace) -> SimServerConfig:
     if args.origin:
         lat, lon, *alt = _floats(args.origin, "--origin", 2, 3)
         GeoOrigin(lat_deg=lat, lon_deg=lon, alt_m=alt[0] if alt else 0.0).validate()
-        overrides.update({"autopilot.origin.lat_deg": lat, "autopilot.origin.lon_deg": lon,
-                          "autopilot.origin.alt_m": alt[0] if alt else 0.0})
+        overrides.update(
+            {
+                "autopilot.origin.lat_deg": lat,
+                "autopilot.origin.lon_deg": lon,
+                "autopilot.origin.alt_m": alt[0] if alt else 0.0,
+            }
+        )
     if args.start:
         north, east, *depth = _floats(args.start, "--start", 2, 3)
-        overrides.update({"autopilot.start_north_m": north, "autopilot.start_east_m": east,
-                          "autopilot.start_depth_m": depth[0] if depth else 0.0, "start_at_map_centre": False})
+        overrides.update(
+            {
+                "autopilot.start_north_m": north,
+                "autopilot.start_east_m": east,
+                "autopilot.start_depth_m": depth[0] if depth else 0.0,
+                "start_at_map_centre": False,
+            }
+        )
     params = []
     known = {s.name for s in PARAM_SPECS}
     for item in args.param:
@@ -231,4 +305,5 @@ def run(args: argparse.Namespace) -> int:
 
 if __name__ == "__main__":  # python -m sim.autopilot.cli
     from corobot.cli import main as _corobot_main
+
     sys.exit(_corobot_main(["sim", *sys.argv[1:]]))

@@ -27,15 +27,17 @@ from typing import TYPE_CHECKING, Any, Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from corobot.sim.autopilot.streams import autopilot_version, statustext
 from corobot.sim.autopilot.kinematics import Target
+from corobot.sim.autopilot.streams import autopilot_version, statustext
 
 if TYPE_CHECKING:
     from corobot.sim.autopilot.core import AutopilotCore
 
 log = logging.getLogger(__name__)
 
-RESULT_NAMES = {getattr(mavlink, n): n for n in dir(mavlink) if n.startswith("MAV_RESULT_") and n != "MAV_RESULT_ENUM_END"}
+RESULT_NAMES = {
+    getattr(mavlink, n): n for n in dir(mavlink) if n.startswith("MAV_RESULT_") and n != "MAV_RESULT_ENUM_END"
+}
 
 
 def execute(ap: AutopilotCore, msg: Any, command: int, p: list[float], now_s: float) -> list[Any]:

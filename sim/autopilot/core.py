@@ -61,6 +61,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from corobot.shared.errors import ConfigError
 from corobot.sim.autopilot import commands, ftp
 from corobot.sim.autopilot.guided import global_int_position, guided_target, is_velocity_target, local_ned_position
+from corobot.sim.autopilot.kinematics import (
+    BatteryModel,
+    GeoOrigin,
+    KinematicLimits,
+    KinematicState,
+    KinematicVehicle,
+    Target,
+    wrap_pi,
+)
 from corobot.sim.autopilot.missions import DO_COMMANDS, LOCAL_FRAMES, MISSION, MissionItem, MissionProtocol
 from corobot.sim.autopilot.modes import FRAME_BY_NAME, FRAMES, Role
 from corobot.sim.autopilot.params import ParamStore
@@ -73,9 +82,9 @@ from corobot.sim.autopilot.streams import (
     statustext,
     vehicle_message,
 )
-from corobot.sim.autopilot.kinematics import BatteryModel, GeoOrigin, KinematicLimits, KinematicState, KinematicVehicle, Target, wrap_pi
 
 log = logging.getLogger(__name__)
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class AutopilotConfig:
@@ -141,12 +150,17 @@ class AutopilotCore:
         self.params = params or ParamStore()
         c = self.config
         self.vehicle = KinematicVehicle(
-            self._limits(), c.battery,
-            KinematicState(north_m=c.start_north_m, east_m=c.start_east_m, depth_m=c.start_depth_m,
-                           heading_rad=wrap_pi(math.radians(c.start_heading_deg))))
+            self._limits(),
+            c.battery,
+            KinematicState(
+                north_m=c.start_north_m,
+                east_m=c.start_east_m,
+                depth_m=c.start_depth_m,
+                heading_rad=wrap_pi(math.radians(c.start_heading_deg)),
+            ),
+        )
         self._apply_params()
-        self.missions = MissionProtocol(item_timeout_s=c.mission_item_timeout_s,
-                                        max_retries=c.mission_max_retries)
+        self.missions = MissionProtocol(item_timeout_s=c.mission_item_timeout_s, max_retries=c.mission_max_retries)
         self.armed = False
         self.frame = FRAME_BY_NAME[c.frame]
         self.mode = self.frame.boot_mode  # the custom mode number, as in the heartbeat
@@ -185,14 +199,19 @@ class AutopilotCore:
     # -- parameters -> kinematics ----------------------------------------------------------
     def _limits(self) -> KinematicLimits:
         p = self.params
-        return KinematicLimits(max_speed_m_s=p.get("CRB_SPEED_MAX"),
-                               max_turn_rate_rad_s=math.radians(p.get("CRB_TURN_RATE")),
-                               max_vertical_rate_m_s=p.get("CRB_DEPTH_RATE"))
+        return KinematicLimits(
+            max_speed_m_s=p.get("CRB_SPEED_MAX"),
+            max_turn_rate_rad_s=math.radians(p.get("CRB_TURN_RATE")),
+            max_vertical_rate_m_s=p.get("CRB_DEPTH_RATE"),
+        )
 
     def _apply_params(self) -> None:
         self.vehicle.set_limits(self._limits())
-        self.vehicle.battery = replace(self.vehicle.battery, idle_drain_pct_per_h=self.params.get("CRB_BATT_IDLE"),
-                                       drain_pct_per_h_per_m_s=self.params.get("CRB_BATT_SPEED"))
+        self.vehicle.battery = replace(
+            self.vehicle.battery,
+            idle_drain_pct_per_h=self.params.get("CRB_BATT_IDLE"),
+            drain_pct_per_h_per_m_s=self.params.get("CRB_BATT_SPEED"),
+        )
 
     # -- time -----------------------------------------------------------------------------
     def _time_boot_ms(self, now_s: float) -> int:
@@ -217,10 +236,20 @@ class AutopilotCore:
     def sim_state(self, now_s: float) -> SimState:
         s = self.vehicle.state
         lat, lon, _ = self.config.origin.ned_to_geodetic(s.north_m, s.east_m, s.depth_m)
-        return SimState(stamp_s=now_s, north_m=s.north_m, east_m=s.east_m, depth_m=s.depth_m,
-                        heading_rad=s.heading_rad, speed_m_s=s.speed_m_s, lat_deg=lat, lon_deg=lon,
-                        armed=self.armed, mode=self.mode_name, battery_pct=s.battery_pct,
-                        mission_seq=self.mission_seq)
+        return SimState(
+            stamp_s=now_s,
+            north_m=s.north_m,
+            east_m=s.east_m,
+            depth_m=s.depth_m,
+            heading_rad=s.heading_rad,
+            speed_m_s=s.speed_m_s,
+            lat_deg=lat,
+            lon_deg=lon,
+            armed=self.armed,
+            mode=self.mode_name,
+            battery_pct=s.battery_pct,
+            mission_seq=self.mission_seq,
+        )
 
     def handle(self, msg: Any, now_s: float) -> list[Any]:
         """One decoded message in, replies out. Unknown or malformed traffic is logged and ignored."""
@@ -283,8 +312,11 @@ class AutopilotCore:
         if role == "rtl":
             return Target(north_m=0.0, east_m=0.0, depth_m=0.0, speed_m_s=self.speed_override_m_s)
         if role == "guided":
-            if self._guided is not None and self._guided_is_velocity and \
-                    now_s - self._guided_stamp_s > self.params.get("CRB_GUID_TMO"):
+            if (
+                self._guided is not None
+                and self._guided_is_velocity
+                and now_s - self._guided_stamp_s > self.params.get("CRB_GUID_TMO")
+            ):
                 log.info("guided velocity setpoint expired; holding")
                 self._guided = None
             if self._guided is None:
@@ -338,8 +370,9 @@ class AutopilotCore:
             if self.role == "auto":
                 self.mode = self.frame.default_for_role["hold"]  # nothing left to fly: keep station
         else:
-            self.mission_state = (mavlink.MISSION_STATE_ACTIVE if self.role == "auto"
-                                  else mavlink.MISSION_STATE_NOT_STARTED)
+            self.mission_state = (
+                mavlink.MISSION_STATE_ACTIVE if self.role == "auto" else mavlink.MISSION_STATE_NOT_STARTED
+            )
         return [self.mission_current()]
 
     def _run_do_items(self, now_s: float) -> list[Any]:
@@ -388,8 +421,9 @@ class AutopilotCore:
             if now_s < self._hold_until_s:
                 return []
         self._hold_until_s = None
-        return [mavlink.MAVLink_mission_item_reached_message(item.seq)] + \
-            self._next_item(Target(north_m=north, east_m=east, depth_m=max(0.0, depth)))
+        return [mavlink.MAVLink_mission_item_reached_message(item.seq)] + self._next_item(
+            Target(north_m=north, east_m=east, depth_m=max(0.0, depth))
+        )
 
     def mission_current(self) -> Any:
         n = len(self.flyable())
@@ -404,8 +438,9 @@ class AutopilotCore:
         self.mission_seq = max(1, seq) if n > 1 else 0
         self._hold_until_s = None
         if n > 1:
-            self.mission_state = (mavlink.MISSION_STATE_ACTIVE if self.role == "auto"
-                                  else mavlink.MISSION_STATE_NOT_STARTED)
+            self.mission_state = (
+                mavlink.MISSION_STATE_ACTIVE if self.role == "auto" else mavlink.MISSION_STATE_NOT_STARTED
+            )
         return True
 
     # -- state changes (the command handlers in sim.autopilot.commands use these too) ---------
@@ -448,8 +483,13 @@ class AutopilotCore:
         mode = self.frame.mode_from_base(msg.base_mode, msg.custom_mode)
         ok, why = (False, "no mode in base_mode") if mode is None else self.set_mode(int(mode))
         ack = mavlink.MAVLink_command_ack_message(
-            mavlink.MAVLINK_MSG_ID_SET_MODE, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED, 0, 0,
-            msg.get_srcSystem(), msg.get_srcComponent())
+            mavlink.MAVLINK_MSG_ID_SET_MODE,
+            mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED,
+            0,
+            0,
+            msg.get_srcSystem(),
+            msg.get_srcComponent(),
+        )
         if not ok:
             return [ack, statustext(mavlink.MAV_SEVERITY_WARNING, f"Mode change refused: {why}")]
         return [ack, self.heartbeat()]
@@ -469,8 +509,9 @@ class AutopilotCore:
     # -- parameters -----------------------------------------------------------------------
     def _param_value(self, index: int) -> Any:
         name, value = self.params.by_index(index)
-        return mavlink.MAVLink_param_value_message(name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32,
-                                                   len(self.params), index)
+        return mavlink.MAVLink_param_value_message(
+            name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32, len(self.params), index
+        )
 
     def _on_param_request_list(self, msg: Any, now_s: float) -> list[Any]:
         return [self._param_value(i) for i in range(len(self.params))]
@@ -511,8 +552,9 @@ class AutopilotCore:
             return []
         return self._guide(msg.type_mask, pos, (msg.vx, msg.vy, msg.vz), msg.yaw, now_s)
 
-    def _guide(self, mask: int, pos: tuple[float, float, float], vel: tuple[float, float, float], yaw: float,
-               now_s: float) -> list[Any]:
+    def _guide(
+        self, mask: int, pos: tuple[float, float, float], vel: tuple[float, float, float], yaw: float, now_s: float
+    ) -> list[Any]:
         if self.role != "guided":
             log.debug("position target ignored: not in GUIDED (mode %s)", self.mode_name)
             return []
@@ -549,8 +591,9 @@ class AutopilotCore:
         if self.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
-        return mavlink.MAVLink_heartbeat_message(self.frame.mav_type, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                                 base, self.mode, status, 3)
+        return mavlink.MAVLink_heartbeat_message(
+            self.frame.mav_type, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode, status, 3
+        )
 
     def one_shot(self, msg_id: int, now_s: float) -> Any | None:
         """The message MAV_CMD_REQUEST_MESSAGE asks for, or None if we do not produce it."""

@@ -49,12 +49,20 @@ OP_ACK, OP_NAK = 128, 129
 ERR_INVALID_SESSION, ERR_UNKNOWN_COMMAND, ERR_FILE_PROTECTED, ERR_FILE_NOT_FOUND = 4, 7, 9, 10
 
 _ERROR_FOR = {
-    OP_READ_FILE: ERR_INVALID_SESSION, OP_WRITE_FILE: ERR_INVALID_SESSION, OP_BURST_READ_FILE: ERR_INVALID_SESSION,
-    OP_LIST_DIRECTORY: ERR_FILE_NOT_FOUND, OP_OPEN_FILE_RO: ERR_FILE_NOT_FOUND,
-    OP_CALC_FILE_CRC32: ERR_FILE_NOT_FOUND, OP_LIST_DIRECTORY_WITH_TIME: ERR_FILE_NOT_FOUND,
-    OP_CREATE_FILE: ERR_FILE_PROTECTED, OP_REMOVE_FILE: ERR_FILE_PROTECTED, OP_CREATE_DIRECTORY: ERR_FILE_PROTECTED,
-    OP_REMOVE_DIRECTORY: ERR_FILE_PROTECTED, OP_OPEN_FILE_WO: ERR_FILE_PROTECTED,
-    OP_TRUNCATE_FILE: ERR_FILE_PROTECTED, OP_RENAME: ERR_FILE_PROTECTED,
+    OP_READ_FILE: ERR_INVALID_SESSION,
+    OP_WRITE_FILE: ERR_INVALID_SESSION,
+    OP_BURST_READ_FILE: ERR_INVALID_SESSION,
+    OP_LIST_DIRECTORY: ERR_FILE_NOT_FOUND,
+    OP_OPEN_FILE_RO: ERR_FILE_NOT_FOUND,
+    OP_CALC_FILE_CRC32: ERR_FILE_NOT_FOUND,
+    OP_LIST_DIRECTORY_WITH_TIME: ERR_FILE_NOT_FOUND,
+    OP_CREATE_FILE: ERR_FILE_PROTECTED,
+    OP_REMOVE_FILE: ERR_FILE_PROTECTED,
+    OP_CREATE_DIRECTORY: ERR_FILE_PROTECTED,
+    OP_REMOVE_DIRECTORY: ERR_FILE_PROTECTED,
+    OP_OPEN_FILE_WO: ERR_FILE_PROTECTED,
+    OP_TRUNCATE_FILE: ERR_FILE_PROTECTED,
+    OP_RENAME: ERR_FILE_PROTECTED,
 }
 
 
@@ -70,10 +78,11 @@ def reply(msg: Any) -> Any | None:
         kind, data = OP_NAK, bytes([_ERROR_FOR.get(opcode, ERR_UNKNOWN_COMMAND)])
     body = HEADER.pack((seq + 1) & 0xFFFF, session, kind, len(data), opcode, 0, 0, 0) + data
     return mavlink.MAVLink_file_transfer_protocol_message(
-        0, msg.get_srcSystem(), msg.get_srcComponent(), list(body.ljust(PAYLOAD_LEN, b"\0")))
+        0, msg.get_srcSystem(), msg.get_srcComponent(), list(body.ljust(PAYLOAD_LEN, b"\0"))
+    )
 
 
 def parse(payload: bytes) -> tuple[int, int, int, int, bytes]:
     """(seq_number, opcode, req_opcode, size, data) of a MAVFTP payload; for clients and tests."""
     seq, _session, opcode, size, req_opcode, _burst, _pad, _offset = HEADER.unpack_from(payload)
-    return seq, opcode, req_opcode, size, bytes(payload[HEADER.size:HEADER.size + size])
+    return seq, opcode, req_opcode, size, bytes(payload[HEADER.size : HEADER.size + size])

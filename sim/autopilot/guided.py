@@ -1,4 +1,5 @@
-"""GUIDED-mode setpoints: SET_POSITION_TARGET_* messages turned into a kinematic :class:`~sim.autopilot.kinematics.Target`.
+"""GUIDED-mode setpoints: SET_POSITION_TARGET_* messages turned into a kinematic
+:class:`~sim.autopilot.kinematics.Target`.
 
 Theory of operation
 -------------------
@@ -44,8 +45,9 @@ def local_ned_position(msg: Any, here: KinematicState) -> Vector | None:
         return (msg.x, msg.y, msg.z)
     if msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_OFFSET_NED:
         return (here.north_m + msg.x, here.east_m + msg.y, here.depth_m + msg.z)
-    log.info("SET_POSITION_TARGET_LOCAL_NED frame %d unsupported (use LOCAL_NED or LOCAL_OFFSET_NED)",
-             msg.coordinate_frame)
+    log.info(
+        "SET_POSITION_TARGET_LOCAL_NED frame %d unsupported (use LOCAL_NED or LOCAL_OFFSET_NED)", msg.coordinate_frame
+    )
     return None
 
 

@@ -165,8 +165,12 @@ class KinematicState:
 class KinematicVehicle:
     """Integrates a :class:`KinematicState` towards a :class:`Target`. See the module doc."""
 
-    def __init__(self, limits: KinematicLimits | None = None, battery: BatteryModel | None = None,
-                 initial: KinematicState | None = None) -> None:
+    def __init__(
+        self,
+        limits: KinematicLimits | None = None,
+        battery: BatteryModel | None = None,
+        initial: KinematicState | None = None,
+    ) -> None:
         self.limits = limits or KinematicLimits()
         self.limits.validate()
         self.battery = battery or BatteryModel()
@@ -271,9 +275,18 @@ class KinematicVehicle:
         battery = max(0.0, s.battery_pct - drain_pct)
         consumed = s.consumed_mah + (s.battery_pct - battery) / 100.0 * b.capacity_mah
 
-        self._state = replace(s, north_m=north, east_m=east, depth_m=new_depth, heading_rad=heading,
-                              speed_m_s=min(speed, lim.max_speed_m_s), vd_m_s=vd,
-                              yaw_rate_rad_s=yaw_rate, battery_pct=battery, consumed_mah=consumed)
+        self._state = replace(
+            s,
+            north_m=north,
+            east_m=east,
+            depth_m=new_depth,
+            heading_rad=heading,
+            speed_m_s=min(speed, lim.max_speed_m_s),
+            vd_m_s=vd,
+            yaw_rate_rad_s=yaw_rate,
+            battery_pct=battery,
+            consumed_mah=consumed,
+        )
 
     # -- derived quantities -------------------------------------------------------------
     def battery_voltage_v(self) -> float:
@@ -288,5 +301,13 @@ class KinematicVehicle:
         return pct_per_h / 100.0 * b.capacity_mah / 1000.0
 
 
-__all__ = ["BatteryModel", "GeoOrigin", "KinematicLimits", "KinematicState", "KinematicVehicle",
-           "Target", "wrap_pi", "EARTH_RADIUS_M"]
+__all__ = [
+    "BatteryModel",
+    "GeoOrigin",
+    "KinematicLimits",
+    "KinematicState",
+    "KinematicVehicle",
+    "Target",
+    "wrap_pi",
+    "EARTH_RADIUS_M",
+]

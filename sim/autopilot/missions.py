@@ -67,8 +67,12 @@ ALL = mavlink.MAV_MISSION_TYPE_ALL
 TYPES = (MISSION, FENCE, RALLY)
 MAX_ITEMS = 500
 
-GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
-                 mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+GLOBAL_FRAMES = {
+    mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_GLOBAL_INT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+}
 LOCAL_FRAMES = {mavlink.MAV_FRAME_LOCAL_NED}
 SUPPORTED_FRAMES = GLOBAL_FRAMES | LOCAL_FRAMES
 
@@ -77,9 +81,13 @@ DO_COMMANDS = {mavlink.MAV_CMD_DO_CHANGE_SPEED}
 
 SUPPORTED_COMMANDS = {
     MISSION: {mavlink.MAV_CMD_NAV_WAYPOINT} | DO_COMMANDS,
-    FENCE: {mavlink.MAV_CMD_NAV_FENCE_RETURN_POINT, mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
-            mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION, mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
-            mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION},
+    FENCE: {
+        mavlink.MAV_CMD_NAV_FENCE_RETURN_POINT,
+        mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+        mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+        mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+        mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+    },
     RALLY: {mavlink.MAV_CMD_NAV_RALLY_POINT},
 }
 
@@ -113,23 +121,60 @@ class MissionItem:
                 x, y = round(x * 1e4), round(y * 1e4)
             else:
                 x, y = round(x * 1e7), round(y * 1e7)
-        return cls(seq=msg.seq, frame=msg.frame, command=msg.command, current=msg.current,
-                   autocontinue=msg.autocontinue, param1=msg.param1, param2=msg.param2,
-                   param3=msg.param3, param4=msg.param4, x=int(x), y=int(y), z=msg.z,
-                   mission_type=getattr(msg, "mission_type", MISSION))
+        return cls(
+            seq=msg.seq,
+            frame=msg.frame,
+            command=msg.command,
+            current=msg.current,
+            autocontinue=msg.autocontinue,
+            param1=msg.param1,
+            param2=msg.param2,
+            param3=msg.param3,
+            param4=msg.param4,
+            x=int(x),
+            y=int(y),
+            z=msg.z,
+            mission_type=getattr(msg, "mission_type", MISSION),
+        )
 
     def to_int_msg(self, target_system: int, target_component: int) -> Any:
         return mavlink.MAVLink_mission_item_int_message(
-            target_system, target_component, self.seq, self.frame, self.command, self.current,
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x, self.y,
-            self.z, self.mission_type)
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x,
+            self.y,
+            self.z,
+            self.mission_type,
+        )
 
     def to_float_msg(self, target_system: int, target_component: int) -> Any:
         scale = 1e4 if self.frame in LOCAL_FRAMES else 1e7
         return mavlink.MAVLink_mission_item_message(
-            target_system, target_component, self.seq, self.frame, self.command, self.current,
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x / scale,
-            self.y / scale, self.z, self.mission_type)
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x / scale,
+            self.y / scale,
+            self.z,
+            self.mission_type,
+        )
 
 
 def validate_item(item: MissionItem) -> int:
@@ -171,8 +216,7 @@ class _Upload:
 class MissionProtocol:
     """Mission storage + upload state machine. See the module doc."""
 
-    def __init__(self, *, item_timeout_s: float = 1.5, max_retries: int = 5,
-                 reack_window_s: float = 5.0) -> None:
+    def __init__(self, *, item_timeout_s: float = 1.5, max_retries: int = 5, reack_window_s: float = 5.0) -> None:
         if not item_timeout_s > 0:
             raise ValueError(f"item_timeout_s must be > 0, got {item_timeout_s!r}")
         if max_retries < 0:
@@ -220,8 +264,12 @@ class MissionProtocol:
         if up is None or now_s < up.deadline_s:
             return []
         if up.retries_left <= 0:
-            log.warning("mission upload from %s abandoned: item %d never arrived after %d retries",
-                        up.partner, len(up.items), self.max_retries)
+            log.warning(
+                "mission upload from %s abandoned: item %d never arrived after %d retries",
+                up.partner,
+                len(up.items),
+                self.max_retries,
+            )
             self._upload = None
             return [self._ack(up.partner, mavlink.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)]
         up.retries_left -= 1
@@ -256,8 +304,15 @@ class MissionProtocol:
             self._upload = None
             self.clear(mtype)
             return [self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mtype)]
-        self._upload = _Upload(partner=src, mission_type=mtype, count=msg.count, use_int=True, items=[],
-                               deadline_s=now_s + self.item_timeout_s, retries_left=self.max_retries)
+        self._upload = _Upload(
+            partner=src,
+            mission_type=mtype,
+            count=msg.count,
+            use_int=True,
+            items=[],
+            deadline_s=now_s + self.item_timeout_s,
+            retries_left=self.max_retries,
+        )
         self._last_done = None
         return [self._request(self._upload)]
 
@@ -288,8 +343,13 @@ class MissionProtocol:
         result = validate_item(item)
         if result != mavlink.MAV_MISSION_ACCEPTED:
             self._upload = None
-            log.info("mission upload rejected at item %d (command %d, frame %d): result %d",
-                     item.seq, item.command, item.frame, result)
+            log.info(
+                "mission upload rejected at item %d (command %d, frame %d): result %d",
+                item.seq,
+                item.command,
+                item.frame,
+                result,
+            )
             return [self._ack(src, result, mtype)]
         up.items.append(replace(item, current=0))
         if len(up.items) < up.count:

@@ -91,37 +91,82 @@ class Frame:
 
 
 SUB = Frame(
-    name="sub", mav_type=mavlink.MAV_TYPE_SUBMARINE, enum="SUB_MODE", boot_mode=mavlink.SUB_MODE_MANUAL,
-    modes={mavlink.SUB_MODE_STABILIZE: ("STABILIZE", "manual"), mavlink.SUB_MODE_ACRO: ("ACRO", "manual"),
-           mavlink.SUB_MODE_ALT_HOLD: ("ALT_HOLD", "hold"), mavlink.SUB_MODE_AUTO: ("AUTO", "auto"),
-           mavlink.SUB_MODE_GUIDED: ("GUIDED", "guided"), mavlink.SUB_MODE_SURFACE: ("SURFACE", "surface"),
-           mavlink.SUB_MODE_POSHOLD: ("POSHOLD", "hold"), mavlink.SUB_MODE_MANUAL: ("MANUAL", "manual")},
-    default_for_role={"manual": mavlink.SUB_MODE_MANUAL, "hold": mavlink.SUB_MODE_POSHOLD,
-                      "surface": mavlink.SUB_MODE_SURFACE, "guided": mavlink.SUB_MODE_GUIDED,
-                      "auto": mavlink.SUB_MODE_AUTO})
+    name="sub",
+    mav_type=mavlink.MAV_TYPE_SUBMARINE,
+    enum="SUB_MODE",
+    boot_mode=mavlink.SUB_MODE_MANUAL,
+    modes={
+        mavlink.SUB_MODE_STABILIZE: ("STABILIZE", "manual"),
+        mavlink.SUB_MODE_ACRO: ("ACRO", "manual"),
+        mavlink.SUB_MODE_ALT_HOLD: ("ALT_HOLD", "hold"),
+        mavlink.SUB_MODE_AUTO: ("AUTO", "auto"),
+        mavlink.SUB_MODE_GUIDED: ("GUIDED", "guided"),
+        mavlink.SUB_MODE_SURFACE: ("SURFACE", "surface"),
+        mavlink.SUB_MODE_POSHOLD: ("POSHOLD", "hold"),
+        mavlink.SUB_MODE_MANUAL: ("MANUAL", "manual"),
+    },
+    default_for_role={
+        "manual": mavlink.SUB_MODE_MANUAL,
+        "hold": mavlink.SUB_MODE_POSHOLD,
+        "surface": mavlink.SUB_MODE_SURFACE,
+        "guided": mavlink.SUB_MODE_GUIDED,
+        "auto": mavlink.SUB_MODE_AUTO,
+    },
+)
 
 ROVER = Frame(
-    name="rover", mav_type=mavlink.MAV_TYPE_GROUND_ROVER, enum="ROVER_MODE", boot_mode=mavlink.ROVER_MODE_MANUAL,
-    modes={mavlink.ROVER_MODE_MANUAL: ("MANUAL", "manual"), mavlink.ROVER_MODE_ACRO: ("ACRO", "manual"),
-           mavlink.ROVER_MODE_STEERING: ("STEERING", "manual"), mavlink.ROVER_MODE_HOLD: ("HOLD", "hold"),
-           mavlink.ROVER_MODE_LOITER: ("LOITER", "hold"), mavlink.ROVER_MODE_AUTO: ("AUTO", "auto"),
-           mavlink.ROVER_MODE_RTL: ("RTL", "rtl"), mavlink.ROVER_MODE_SMART_RTL: ("SMART_RTL", "rtl"),
-           mavlink.ROVER_MODE_GUIDED: ("GUIDED", "guided")},
-    default_for_role={"manual": mavlink.ROVER_MODE_MANUAL, "hold": mavlink.ROVER_MODE_HOLD,
-                      "rtl": mavlink.ROVER_MODE_RTL, "guided": mavlink.ROVER_MODE_GUIDED,
-                      "auto": mavlink.ROVER_MODE_AUTO})
+    name="rover",
+    mav_type=mavlink.MAV_TYPE_GROUND_ROVER,
+    enum="ROVER_MODE",
+    boot_mode=mavlink.ROVER_MODE_MANUAL,
+    modes={
+        mavlink.ROVER_MODE_MANUAL: ("MANUAL", "manual"),
+        mavlink.ROVER_MODE_ACRO: ("ACRO", "manual"),
+        mavlink.ROVER_MODE_STEERING: ("STEERING", "manual"),
+        mavlink.ROVER_MODE_HOLD: ("HOLD", "hold"),
+        mavlink.ROVER_MODE_LOITER: ("LOITER", "hold"),
+        mavlink.ROVER_MODE_AUTO: ("AUTO", "auto"),
+        mavlink.ROVER_MODE_RTL: ("RTL", "rtl"),
+        mavlink.ROVER_MODE_SMART_RTL: ("SMART_RTL", "rtl"),
+        mavlink.ROVER_MODE_GUIDED: ("GUIDED", "guided"),
+    },
+    default_for_role={
+        "manual": mavlink.ROVER_MODE_MANUAL,
+        "hold": mavlink.ROVER_MODE_HOLD,
+        "rtl": mavlink.ROVER_MODE_RTL,
+        "guided": mavlink.ROVER_MODE_GUIDED,
+        "auto": mavlink.ROVER_MODE_AUTO,
+    },
+)
 
 COPTER = Frame(
-    name="copter", mav_type=mavlink.MAV_TYPE_QUADROTOR, enum="COPTER_MODE", boot_mode=mavlink.COPTER_MODE_STABILIZE,
-    modes={mavlink.COPTER_MODE_STABILIZE: ("STABILIZE", "manual"), mavlink.COPTER_MODE_ACRO: ("ACRO", "manual"),
-           mavlink.COPTER_MODE_ALT_HOLD: ("ALT_HOLD", "hold"), mavlink.COPTER_MODE_AUTO: ("AUTO", "auto"),
-           mavlink.COPTER_MODE_GUIDED: ("GUIDED", "guided"), mavlink.COPTER_MODE_LOITER: ("LOITER", "hold"),
-           mavlink.COPTER_MODE_RTL: ("RTL", "rtl"), mavlink.COPTER_MODE_LAND: ("LAND", "surface"),
-           mavlink.COPTER_MODE_POSHOLD: ("POSHOLD", "hold"), mavlink.COPTER_MODE_BRAKE: ("BRAKE", "hold"),
-           mavlink.COPTER_MODE_SMART_RTL: ("SMART_RTL", "rtl"), mavlink.COPTER_MODE_AUTO_RTL: ("AUTO_RTL", "rtl")},
-    default_for_role={"manual": mavlink.COPTER_MODE_STABILIZE, "hold": mavlink.COPTER_MODE_LOITER,
-                      "surface": mavlink.COPTER_MODE_LAND, "rtl": mavlink.COPTER_MODE_RTL,
-                      "guided": mavlink.COPTER_MODE_GUIDED, "auto": mavlink.COPTER_MODE_AUTO})
+    name="copter",
+    mav_type=mavlink.MAV_TYPE_QUADROTOR,
+    enum="COPTER_MODE",
+    boot_mode=mavlink.COPTER_MODE_STABILIZE,
+    modes={
+        mavlink.COPTER_MODE_STABILIZE: ("STABILIZE", "manual"),
+        mavlink.COPTER_MODE_ACRO: ("ACRO", "manual"),
+        mavlink.COPTER_MODE_ALT_HOLD: ("ALT_HOLD", "hold"),
+        mavlink.COPTER_MODE_AUTO: ("AUTO", "auto"),
+        mavlink.COPTER_MODE_GUIDED: ("GUIDED", "guided"),
+        mavlink.COPTER_MODE_LOITER: ("LOITER", "hold"),
+        mavlink.COPTER_MODE_RTL: ("RTL", "rtl"),
+        mavlink.COPTER_MODE_LAND: ("LAND", "surface"),
+        mavlink.COPTER_MODE_POSHOLD: ("POSHOLD", "hold"),
+        mavlink.COPTER_MODE_BRAKE: ("BRAKE", "hold"),
+        mavlink.COPTER_MODE_SMART_RTL: ("SMART_RTL", "rtl"),
+        mavlink.COPTER_MODE_AUTO_RTL: ("AUTO_RTL", "rtl"),
+    },
+    default_for_role={
+        "manual": mavlink.COPTER_MODE_STABILIZE,
+        "hold": mavlink.COPTER_MODE_LOITER,
+        "surface": mavlink.COPTER_MODE_LAND,
+        "rtl": mavlink.COPTER_MODE_RTL,
+        "guided": mavlink.COPTER_MODE_GUIDED,
+        "auto": mavlink.COPTER_MODE_AUTO,
+    },
+)
 
 FRAME_BY_NAME = {f.name: f for f in (SUB, ROVER, COPTER)}
 #: The ArduPilot vehicles the simulator can claim to be (``AutopilotConfig.frame``).

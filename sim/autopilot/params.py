@@ -28,30 +28,62 @@ class ParamSpec:
 
 
 PARAM_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec(name="CRB_SPEED_MAX", default=1.5, min=0.05, max=10.0, units="m/s",
-              description="maximum horizontal speed"),
-    ParamSpec(name="CRB_TURN_RATE", default=30.0, min=1.0, max=360.0, units="deg/s",
-              description="maximum turn (yaw) rate"),
-    ParamSpec(name="CRB_DEPTH_RATE", default=0.5, min=0.01, max=5.0, units="m/s",
-              description="maximum vertical rate of the depth hold"),
-    ParamSpec(name="CRB_WP_RADIUS", default=1.0, min=0.05, max=100.0, units="m",
-              description="mission waypoint acceptance radius (used when an item's param2 is 0)"),
-    ParamSpec(name="CRB_GUID_TMO", default=3.0, min=0.1, max=60.0, units="s",
-              description="guided velocity setpoints older than this are dropped (vehicle holds)"),
-    ParamSpec(name="CRB_BATT_IDLE", default=5.0, min=0.0, max=1000.0, units="%/h",
-              description="battery drain when stationary"),
-    ParamSpec(name="CRB_BATT_SPEED", default=10.0, min=0.0, max=1000.0, units="%/h per m/s",
-              description="additional battery drain per m/s of speed"),
-    ParamSpec(name="CRB_BATT_ARM_MIN", default=5.0, min=0.0, max=100.0, units="%",
-              description="arming is refused below this battery level"),
+    ParamSpec(
+        name="CRB_SPEED_MAX", default=1.5, min=0.05, max=10.0, units="m/s", description="maximum horizontal speed"
+    ),
+    ParamSpec(
+        name="CRB_TURN_RATE", default=30.0, min=1.0, max=360.0, units="deg/s", description="maximum turn (yaw) rate"
+    ),
+    ParamSpec(
+        name="CRB_DEPTH_RATE",
+        default=0.5,
+        min=0.01,
+        max=5.0,
+        units="m/s",
+        description="maximum vertical rate of the depth hold",
+    ),
+    ParamSpec(
+        name="CRB_WP_RADIUS",
+        default=1.0,
+        min=0.05,
+        max=100.0,
+        units="m",
+        description="mission waypoint acceptance radius (used when an item's param2 is 0)",
+    ),
+    ParamSpec(
+        name="CRB_GUID_TMO",
+        default=3.0,
+        min=0.1,
+        max=60.0,
+        units="s",
+        description="guided velocity setpoints older than this are dropped (vehicle holds)",
+    ),
+    ParamSpec(
+        name="CRB_BATT_IDLE", default=5.0, min=0.0, max=1000.0, units="%/h", description="battery drain when stationary"
+    ),
+    ParamSpec(
+        name="CRB_BATT_SPEED",
+        default=10.0,
+        min=0.0,
+        max=1000.0,
+        units="%/h per m/s",
+        description="additional battery drain per m/s of speed",
+    ),
+    ParamSpec(
+        name="CRB_BATT_ARM_MIN",
+        default=5.0,
+        min=0.0,
+        max=100.0,
+        units="%",
+        description="arming is refused below this battery level",
+    ),
 )
 
 
 class ParamStore:
     """Ordered named parameters (index = position in ``specs``)."""
 
-    def __init__(self, specs: tuple[ParamSpec, ...] = PARAM_SPECS,
-                 overrides: dict[str, float] | None = None) -> None:
+    def __init__(self, specs: tuple[ParamSpec, ...] = PARAM_SPECS, overrides: dict[str, float] | None = None) -> None:
         self.specs = specs
         self._index = {s.name: i for i, s in enumerate(specs)}
         for s in specs:
@@ -61,8 +93,11 @@ class ParamStore:
         for name, value in (overrides or {}).items():
             if not self.set(name, value):
                 spec = self.spec(name)
-                raise ValueError(f"parameter {name}: {value!r} outside [{spec.min}, {spec.max}]" if spec
-                                 else f"unknown parameter {name!r}")
+                raise ValueError(
+                    f"parameter {name}: {value!r} outside [{spec.min}, {spec.max}]"
+                    if spec
+                    else f"unknown parameter {name!r}"
+                )
 
     def __len__(self) -> int:
         return len(self.specs)

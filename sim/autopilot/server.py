@@ -108,8 +108,11 @@ class SimServerConfig:
             raise ConfigError("endpoints", "at least one --mavlink endpoint is needed")
         for ep in self.endpoints:
             if not (ep.startswith(ENDPOINT_PREFIXES) or ep.startswith("/dev/") or ep.upper().startswith("COM")):
-                raise ConfigError("endpoints", f"{ep!r} is not a MAVLink endpoint; use e.g. udpout:127.0.0.1:14550, "
-                                  "udpin:0.0.0.0:14550, tcpin:127.0.0.1:5760, tcp:HOST:PORT or a serial device")
+                raise ConfigError(
+                    "endpoints",
+                    f"{ep!r} is not a MAVLink endpoint; use e.g. udpout:127.0.0.1:14550, "
+                    "udpin:0.0.0.0:14550, tcpin:127.0.0.1:5760, tcp:HOST:PORT or a serial device",
+                )
         if isinstance(self.baud, bool) or not isinstance(self.baud, int) or self.baud <= 0:
             raise ConfigError("baud", f"must be a positive integer (e.g. 57600), got {self.baud!r}")
         if not self.time_scale > 0:
@@ -143,8 +146,9 @@ class SimServerConfig:
         if not (isinstance(self.camera_every_s, (int, float)) and self.camera_every_s > 0):
             raise ConfigError("camera_every_s", f"must be > 0, got {self.camera_every_s!r}")
         if not 4 <= self.camera_px <= 256:
-            raise ConfigError("camera_px", f"must be in [4, 256] (a CameraImage carries at most 256x256), "
-                                           f"got {self.camera_px!r}")
+            raise ConfigError(
+                "camera_px", f"must be in [4, 256] (a CameraImage carries at most 256x256), got {self.camera_px!r}"
+            )
         try:
             validate_mission_id(self.mission_id)
         except ValueError as exc:
@@ -154,6 +158,7 @@ class SimServerConfig:
         for ep in self.zenoh_connect:
             check_endpoint(ep, "zenoh_connect")
         from corobot.shared.zenoh_config import check_connect_timeout
+
         check_connect_timeout(self.zenoh_connect_timeout_s, "zenoh_connect_timeout_s")
 
 
@@ -178,8 +183,12 @@ def load_sim_state(path: Path) -> dict[str, Any] | None:
 class SimServer:
     """construct -> setup() -> step() repeatedly (or run()) -> shutdown()."""
 
-    def __init__(self, config: SimServerConfig | None = None, clock: Clock | None = None,
-                 on_state: Callable[[SimState], None] | None = None) -> None:
+    def __init__(
+        self,
+        config: SimServerConfig | None = None,
+        clock: Clock | None = None,
+        on_state: Callable[[SimState], None] | None = None,
+    ) -> None:
         self.config = config or SimServerConfig()
         self.config.validate()
         self.clock = clock or ScaledClock(self.config.time_scale)
@@ -193,8 +202,13 @@ class SimServer:
         autopilot = self.config.autopilot
         r = self.resumed_state
         if r is not None:  # start where the last run left the vehicle
-            autopilot = replace(autopilot, start_north_m=r["north_m"], start_east_m=r["east_m"],
-                                start_depth_m=r["depth_m"], start_heading_deg=math.degrees(r["heading_rad"]))
+            autopilot = replace(
+                autopilot,
+                start_north_m=r["north_m"],
+                start_east_m=r["east_m"],
+                start_depth_m=r["depth_m"],
+                start_heading_deg=math.degrees(r["heading_rad"]),
+            )
         self.core = AutopilotCore(autopilot, params)
         if r is not None:
             self.core.set_armed(r["armed"])
@@ -217,30 +231,46 @@ class SimServer:
         ap = self.config.autopilot
         key = signing_key_bytes(self.config.signing_key) if self.config.signing_key else None
         if self.config.signing_key and len(self.config.signing_key.split()) > 1:
-            log.warning("the signing passphrase has several words; MAVProxy's `signing key` hashes only the first, "
-                        "so MAVProxy will not match it: use one word or 64 hex digits (docs/mavlink.md)")
+            log.warning(
+                "the signing passphrase has several words; MAVProxy's `signing key` hashes only the first, "
+                "so MAVProxy will not match it: use one word or 64 hex digits (docs/mavlink.md)"
+            )
         for ep in self.config.endpoints:
             try:
-                conn = mavutil.mavlink_connection(ep, source_system=ap.system_id, source_component=ap.component_id,
-                                                  dialect="ardupilotmega", autoreconnect=True, baud=self.config.baud)
+                conn = mavutil.mavlink_connection(
+                    ep,
+                    source_system=ap.system_id,
+                    source_component=ap.component_id,
+                    dialect="ardupilotmega",
+                    autoreconnect=True,
+                    baud=self.config.baud,
+                )
             except OSError as exc:
                 self.shutdown()
                 raise CorobotError(f"cannot open MAVLink endpoint {ep!r}: {exc}") from None
             if key is not None:  # our own check around pymavlink's: a forged frame moves no replay state
                 enable_signing(conn, key)
             self._conns.append(conn)
-            log.info("simulated autopilot %d/%d on %s%s", ap.system_id, ap.component_id, ep,
-                     " (signed)" if key else "")
+            log.info("simulated autopilot %d/%d on %s%s", ap.system_id, ap.component_id, ep, " (signed)" if key else "")
 
     def save_state(self) -> None:
         """Write the vehicle's state to ``state_file`` (atomically; errors logged). No-op without one."""
         if self.state_path is None:
             return
         st = self.core.vehicle.state
-        state = {"version": 1, "north_m": st.north_m, "east_m": st.east_m, "depth_m": st.depth_m,
-                 "heading_rad": st.heading_rad, "battery_pct": st.battery_pct, "armed": bool(self.core.armed),
-                 "frame": self.core.frame.name, "mode": int(self.core.mode), "mode_name": self.core.mode_name,
-                 "mission_seq": int(self.core.mission_seq)}
+        state = {
+            "version": 1,
+            "north_m": st.north_m,
+            "east_m": st.east_m,
+            "depth_m": st.depth_m,
+            "heading_rad": st.heading_rad,
+            "battery_pct": st.battery_pct,
+            "armed": bool(self.core.armed),
+            "frame": self.core.frame.name,
+            "mode": int(self.core.mode),
+            "mode_name": self.core.mode_name,
+            "mission_seq": int(self.core.mission_seq),
+        }
         try:
             save_json_atomic(self.state_path, state)
         except (OSError, ValueError) as exc:
@@ -316,15 +346,20 @@ class SimServer:
                 self.refused_signatures += 1
                 if self.refused_signatures in (1, 10, 100) or self.refused_signatures % 1000 == 0:
                     guards = [g for g in map(guard_of, self._conns) if g is not None]
-                    log.warning("refused %d signed-link packets (%s)", self.refused_signatures,
-                                "; ".join(g.why() for g in guards) or "unsigned or wrongly signed")
+                    log.warning(
+                        "refused %d signed-link packets (%s)",
+                        self.refused_signatures,
+                        "; ".join(g.why() for g in guards) or "unsigned or wrongly signed",
+                    )
             else:
                 self.bad_packets += 1
                 if self.bad_packets in (1, 10, 100) or self.bad_packets % 1000 == 0:
                     log.info("ignored %d undecodable packets (last: %s)", self.bad_packets, reason)
             return
-        if msg.get_srcSystem() == self.config.autopilot.system_id and \
-                msg.get_srcComponent() == self.config.autopilot.component_id:
+        if (
+            msg.get_srcSystem() == self.config.autopilot.system_id
+            and msg.get_srcComponent() == self.config.autopilot.component_id
+        ):
             return  # our own echo (e.g. on a broadcast link)
         msgs.append(msg)
 
@@ -344,8 +379,12 @@ class SimProcess:
     After setup: ``server``, and with a world ``world_file``, ``camera`` and ``session``.
     """
 
-    def __init__(self, config: SimServerConfig | None = None, clock: Clock | None = None,
-                 on_state: Callable[[SimState], None] | None = None) -> None:
+    def __init__(
+        self,
+        config: SimServerConfig | None = None,
+        clock: Clock | None = None,
+        on_state: Callable[[SimState], None] | None = None,
+    ) -> None:
         self.config = config or SimServerConfig()
         self.config.validate()
         self.clock = clock
@@ -361,44 +400,74 @@ class SimProcess:
         try:
             if config.world is not None:
                 from corobot.sim.world.world_file import resolve_world, save_world
-                self.world_file = wf = resolve_world(config.world, cell_size_m=config.cell_size_m,
-                                                     camera_seed=config.camera_seed)
+
+                self.world_file = wf = resolve_world(
+                    config.world, cell_size_m=config.cell_size_m, camera_seed=config.camera_seed
+                )
                 if config.save_world:
                     try:
-                        path = save_world(config.save_world, wf.world, cell_size_m=wf.cell_size_m,
-                                          camera_seed=wf.camera_seed, name=wf.name)
+                        path = save_world(
+                            config.save_world,
+                            wf.world,
+                            cell_size_m=wf.cell_size_m,
+                            camera_seed=wf.camera_seed,
+                            name=wf.name,
+                        )
                     except OSError as exc:
                         raise CorobotError(f"cannot write the world file {config.save_world}: {exc}") from None
                     log.info("world %r written to %s", wf.name, path)
                 if config.start_at_map_centre:
                     north, east = wf.centre_ned()
-                    config = replace(config, autopilot=replace(config.autopilot, start_north_m=north,
-                                                               start_east_m=east))
+                    config = replace(
+                        config, autopilot=replace(config.autopilot, start_north_m=north, start_east_m=east)
+                    )
                 from corobot.sim.world.camera_node import CameraNode
+
                 if config.camera_px > DECODE_SAFE_PX:
-                    log.warning("--camera-px %d: images of %d bytes exceed shared.codec.decode's default "
-                                "max_bytes; readers must pass max_bytes (or use <= %d px)",
-                                config.camera_px, config.camera_px ** 2 * 3, DECODE_SAFE_PX)
+                    log.warning(
+                        "--camera-px %d: images of %d bytes exceed shared.codec.decode's default "
+                        "max_bytes; readers must pass max_bytes (or use <= %d px)",
+                        config.camera_px,
+                        config.camera_px**2 * 3,
+                        DECODE_SAFE_PX,
+                    )
                 self.camera = CameraNode(wf, mission_id=config.mission_id, tile_px=config.camera_px)
             self.server = SimServer(config, self.clock, self._on_state)
             r = self.server.resumed_state
             if r is not None:
-                where = (f"cell {self.world_file.cell_of(r['north_m'], r['east_m'])}" if self.world_file is not None
-                         else f"north {r['north_m']:.1f} m, east {r['east_m']:.1f} m")
-                log.info("resumed at %s, depth %.1f m, %s%s (from %s)", where, r["depth_m"],
-                         r["mode_name"], ", armed" if r["armed"] else "", self.server.state_path)
+                where = (
+                    f"cell {self.world_file.cell_of(r['north_m'], r['east_m'])}"
+                    if self.world_file is not None
+                    else f"north {r['north_m']:.1f} m, east {r['east_m']:.1f} m"
+                )
+                log.info(
+                    "resumed at %s, depth %.1f m, %s%s (from %s)",
+                    where,
+                    r["depth_m"],
+                    r["mode_name"],
+                    ", armed" if r["armed"] else "",
+                    self.server.state_path,
+                )
             self.server.setup()
             if self.camera is not None and config.camera_folder:  # a stills camera: `corobot camera folder:`
                 from corobot.sim.world.stills import StillsWriter
+
                 self.camera.on_state(self.server.core.sim_state(self.server.clock.now()))
-                self.stills = StillsWriter(self.camera, config.camera_folder, clock=self.server.clock,
-                                           every_s=config.camera_every_s)
+                self.stills = StillsWriter(
+                    self.camera, config.camera_folder, clock=self.server.clock, every_s=config.camera_every_s
+                )
                 self.stills.start()
             elif self.camera is not None:
                 from corobot.shared.zenoh_config import open_session
+
                 # FaultError naming the endpoint (port taken, hub unreachable); Stopped on SIGINT while waiting
-                self.session = open_session(config.zenoh_listen, config.zenoh_connect, stop=stop,
-                                            connect_timeout_s=config.zenoh_connect_timeout_s, network="vehicle")
+                self.session = open_session(
+                    config.zenoh_listen,
+                    config.zenoh_connect,
+                    stop=stop,
+                    connect_timeout_s=config.zenoh_connect_timeout_s,
+                    network="vehicle",
+                )
                 # Seed the camera with the start pose so the first query already gets an image.
                 self.camera.on_state(self.server.core.sim_state(self.server.clock.now()))
                 self.camera.setup(self.session)
@@ -436,8 +505,12 @@ class SimProcess:
             self.server.shutdown()
 
 
-def main(config: SimServerConfig, clock: Clock | None = None,
-         on_state: Callable[[SimState], None] | None = None, stop: threading.Event | None = None) -> int:
+def main(
+    config: SimServerConfig,
+    clock: Clock | None = None,
+    on_state: Callable[[SimState], None] | None = None,
+    stop: threading.Event | None = None,
+) -> int:
     """Run the simulated autopilot (and, with a world, its camera) until SIGINT/SIGTERM (or ``stop`` is set)."""
     process = SimProcess(config, clock, on_state)
     started = False

@@ -42,20 +42,35 @@ from corobot.sim.autopilot.kinematics import GeoOrigin, KinematicVehicle
 
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0, FIRMWARE_VERSION_TYPE_OFFICIAL
 
-CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+)
 
-MSG = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
-    "HEARTBEAT", "SYS_STATUS", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE",
-    "BATTERY_STATUS", "MISSION_CURRENT", "HOME_POSITION", "AUTOPILOT_VERSION", "GPS_RAW_INT", "VFR_HUD",
-    "EXTENDED_SYS_STATE")}
+MSG = {
+    name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
+    for name in (
+        "HEARTBEAT",
+        "SYS_STATUS",
+        "LOCAL_POSITION_NED",
+        "GLOBAL_POSITION_INT",
+        "ATTITUDE",
+        "BATTERY_STATUS",
+        "MISSION_CURRENT",
+        "HOME_POSITION",
+        "AUTOPILOT_VERSION",
+        "GPS_RAW_INT",
+        "VFR_HUD",
+        "EXTENDED_SYS_STATE",
+    )
+}
 MSG["PROTOCOL_VERSION"] = 300
 
 DEFAULT_RATES_HZ: dict[int, float] = {
@@ -75,8 +90,12 @@ ONE_SHOT_ONLY = {MSG["AUTOPILOT_VERSION"], MSG["PROTOCOL_VERSION"]}
 
 # REQUEST_DATA_STREAM groups (ArduPilot's grouping, restricted to what we produce).
 DATA_STREAMS: dict[int, tuple[int, ...]] = {
-    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG["SYS_STATUS"], MSG["MISSION_CURRENT"], MSG["GPS_RAW_INT"],
-                                              MSG["EXTENDED_SYS_STATE"]),
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        MSG["SYS_STATUS"],
+        MSG["MISSION_CURRENT"],
+        MSG["GPS_RAW_INT"],
+        MSG["EXTENDED_SYS_STATE"],
+    ),
     mavlink.MAV_DATA_STREAM_POSITION: (MSG["LOCAL_POSITION_NED"], MSG["GLOBAL_POSITION_INT"]),
     mavlink.MAV_DATA_STREAM_EXTRA1: (MSG["ATTITUDE"],),
     mavlink.MAV_DATA_STREAM_EXTRA2: (MSG["VFR_HUD"],),
@@ -85,13 +104,22 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
 DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL] = tuple(m for ids in DATA_STREAMS.values() for m in ids)
 
 #: What SYS_STATUS says the vehicle has (present and enabled; all healthy).
-SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-           | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-           | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-           | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-           | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-           | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_AHRS
-           | mavlink.MAV_SYS_STATUS_PREARM_CHECK | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
+SENSORS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_AHRS
+    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+)
 #: Health: a bit of 1 means no error, so every sensor bit (all below the flag saying extended fields are used).
 HEALTHY = mavlink.MAV_SYS_STATUS_EXTENSION_USED - 1
 
@@ -176,8 +204,14 @@ class ProtocolVersionMessage(mavlink.MAVLink_message):
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, version: int = 200, min_version: int = 100, max_version: int = 200,
-                 spec_version_hash: bytes = bytes(8), library_version_hash: bytes = bytes(8)) -> None:
+    def __init__(
+        self,
+        version: int = 200,
+        min_version: int = 100,
+        max_version: int = 200,
+        spec_version_hash: bytes = bytes(8),
+        library_version_hash: bytes = bytes(8),
+    ) -> None:
         mavlink.MAVLink_message.__init__(self, self.id, self.msgname)
         self._fieldnames = self.fieldnames
         self._instance_field = self.instance_field
@@ -186,8 +220,13 @@ class ProtocolVersionMessage(mavlink.MAVLink_message):
         self.spec_version_hash, self.library_version_hash = spec_version_hash, library_version_hash
 
     def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
-        body = self.unpacker.pack(self.version, self.min_version, self.max_version,
-                                  bytes(self.spec_version_hash), bytes(self.library_version_hash))
+        body = self.unpacker.pack(
+            self.version,
+            self.min_version,
+            self.max_version,
+            bytes(self.spec_version_hash),
+            bytes(self.library_version_hash),
+        )
         return self._pack(mav, self.crc_extra, body, force_mavlink1=force_mavlink1)
 
 
@@ -199,8 +238,19 @@ def statustext(severity: int, text: str) -> Any:
 def autopilot_version(system_id: int) -> Any:
     """AUTOPILOT_VERSION with our capabilities; the uid spells COROBOT plus the system id."""
     return mavlink.MAVLink_autopilot_version_message(
-        CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
-        0x434F524F424F5400 | system_id, [0] * 18)
+        CAPABILITIES,
+        FLIGHT_SW_VERSION,
+        0,
+        0,
+        0,
+        [0] * 8,
+        [0] * 8,
+        [0] * 8,
+        0,
+        0,
+        0x434F524F424F5400 | system_id,
+        [0] * 18,
+    )
 
 
 def vehicle_message(msg_id: int, vehicle: KinematicVehicle, origin: GeoOrigin, t_ms: int) -> Any:
@@ -208,36 +258,82 @@ def vehicle_message(msg_id: int, vehicle: KinematicVehicle, origin: GeoOrigin, t
     v, s, o = vehicle, vehicle.state, origin
     if msg_id == MSG["SYS_STATUS"]:
         return mavlink.MAVLink_sys_status_message(
-            SENSORS, SENSORS, HEALTHY, 100, int(round(v.battery_voltage_v() * 1000)),
-            int(round(v.battery_current_a() * 100)), int(s.battery_pct), 0, 0, 0, 0, 0, 0)
+            SENSORS,
+            SENSORS,
+            HEALTHY,
+            100,
+            int(round(v.battery_voltage_v() * 1000)),
+            int(round(v.battery_current_a() * 100)),
+            int(s.battery_pct),
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
     if msg_id == MSG["LOCAL_POSITION_NED"]:
-        return mavlink.MAVLink_local_position_ned_message(t_ms, s.north_m, s.east_m, s.depth_m,
-                                                          s.vn_m_s, s.ve_m_s, s.vd_m_s)
+        return mavlink.MAVLink_local_position_ned_message(
+            t_ms, s.north_m, s.east_m, s.depth_m, s.vn_m_s, s.ve_m_s, s.vd_m_s
+        )
     if msg_id == MSG["GLOBAL_POSITION_INT"]:
         lat, lon, alt = o.ned_to_geodetic(s.north_m, s.east_m, s.depth_m)
         hdg = int(round(math.degrees(s.heading_rad) * 100)) % 36000
         return mavlink.MAVLink_global_position_int_message(
-            t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            int(round(-s.depth_m * 1000)), int(round(s.vn_m_s * 100)), int(round(s.ve_m_s * 100)),
-            int(round(s.vd_m_s * 100)), hdg)
+            t_ms,
+            int(round(lat * 1e7)),
+            int(round(lon * 1e7)),
+            int(round(alt * 1000)),
+            int(round(-s.depth_m * 1000)),
+            int(round(s.vn_m_s * 100)),
+            int(round(s.ve_m_s * 100)),
+            int(round(s.vd_m_s * 100)),
+            hdg,
+        )
     if msg_id == MSG["ATTITUDE"]:
         return mavlink.MAVLink_attitude_message(t_ms, 0.0, 0.0, s.heading_rad, 0.0, 0.0, s.yaw_rate_rad_s)
     if msg_id == MSG["BATTERY_STATUS"]:
         mv = int(round(v.battery_voltage_v() * 1000))
         return mavlink.MAVLink_battery_status_message(
-            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LION, 32767,
-            [mv] + [65535] * 9, int(round(v.battery_current_a() * 100)), int(round(s.consumed_mah)), -1,
-            int(s.battery_pct))
+            0,
+            mavlink.MAV_BATTERY_FUNCTION_ALL,
+            mavlink.MAV_BATTERY_TYPE_LION,
+            32767,
+            [mv] + [65535] * 9,
+            int(round(v.battery_current_a() * 100)),
+            int(round(s.consumed_mah)),
+            -1,
+            int(s.battery_pct),
+        )
     if msg_id == MSG["HOME_POSITION"]:
         return mavlink.MAVLink_home_position_message(
-            int(round(o.lat_deg * 1e7)), int(round(o.lon_deg * 1e7)), int(round(o.alt_m * 1000)),
-            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(t_ms) * 1000)
+            int(round(o.lat_deg * 1e7)),
+            int(round(o.lon_deg * 1e7)),
+            int(round(o.alt_m * 1000)),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            int(t_ms) * 1000,
+        )
     if msg_id == MSG["GPS_RAW_INT"]:
         lat, lon, alt = o.ned_to_geodetic(s.north_m, s.east_m, s.depth_m)
         cog = int(round(math.degrees(math.atan2(s.ve_m_s, s.vn_m_s)) * 100)) % 36000 if s.speed_m_s > 0.01 else 65535
         return mavlink.MAVLink_gps_raw_int_message(
-            t_ms * 1000, mavlink.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
-            int(round(alt * 1000)), 100, 100, int(round(math.hypot(s.vn_m_s, s.ve_m_s) * 100)), cog, 12)
+            t_ms * 1000,
+            mavlink.GPS_FIX_TYPE_3D_FIX,
+            int(round(lat * 1e7)),
+            int(round(lon * 1e7)),
+            int(round(alt * 1000)),
+            100,
+            100,
+            int(round(math.hypot(s.vn_m_s, s.ve_m_s) * 100)),
+            cog,
+            12,
+        )
     if msg_id == MSG["VFR_HUD"]:
         _, _, alt = o.ned_to_geodetic(s.north_m, s.east_m, s.depth_m)
         throttle = int(round(100 * min(1.0, s.speed_m_s / v.limits.max_speed_m_s)))

@@ -63,9 +63,19 @@ MAX_COMMAND_BYTES = 128
 class IridiumEmulator(ModemEmulator):
     """One emulated 9602/9603 (see the module docstring)."""
 
-    def __init__(self, *, side: str = "vehicle", tx: ChannelConfig | None = None, rx: ChannelConfig | None = None,
-                 failures: tuple[int, ...] = (), failure_probability: float = 0.0, seed: int = 0,
-                 failure_status: int = 32, gateway_queue: int = 50, write_timeout_s: float = 60.0) -> None:
+    def __init__(
+        self,
+        *,
+        side: str = "vehicle",
+        tx: ChannelConfig | None = None,
+        rx: ChannelConfig | None = None,
+        failures: tuple[int, ...] = (),
+        failure_probability: float = 0.0,
+        seed: int = 0,
+        failure_status: int = 32,
+        gateway_queue: int = 50,
+        write_timeout_s: float = 60.0,
+    ) -> None:
         self.side = side
         self.tx = tx if tx is not None else PRESETS["iridium-sbd"].up
         self.mt_max_bytes = min(rx.frame_bytes, MO_MAX_BYTES) if rx is not None else MT_MAX_BYTES
@@ -85,7 +95,7 @@ class IridiumEmulator(ModemEmulator):
         self.mtmsn = 0
         self.dropped_at_gateway = 0
         self._line = bytearray()
-        self._write: dict | None = None    # a binary write under way: {"n", "data", "deadline"}
+        self._write: dict | None = None  # a binary write under way: {"n", "data", "deadline"}
         self._session: dict | None = None  # a session under way: {"status", "ends" or None}
         self._ring_owed = False
         self._timers: list[tuple[float, int, str]] = []
@@ -111,7 +121,7 @@ class IridiumEmulator(ModemEmulator):
                     self._line.clear()  # a command line that long is noise
                 break
             self._line += data[:cr]
-            data = data[cr + 1:]
+            data = data[cr + 1 :]
             line, self._line = bytes(self._line), bytearray()
             self._command(out, now, line)
         return out
@@ -135,8 +145,12 @@ class IridiumEmulator(ModemEmulator):
                 self._write = None
                 self._say(out, "1")  # no OK after a write timeout
                 self._pay_ring(out)
-            elif kind == "session" and self._session is not None and self._session["ends"] is not None \
-                    and now >= self._session["ends"]:
+            elif (
+                kind == "session"
+                and self._session is not None
+                and self._session["ends"] is not None
+                and now >= self._session["ends"]
+            ):
                 self._end_session(out)
         return out
 
@@ -173,8 +187,15 @@ class IridiumEmulator(ModemEmulator):
             self._say(out, "ERROR")
             return
         body = upper[2:]
-        simple = {"": None, "E0": ("echo", False), "E1": ("echo", True), "&K0": None, "&K3": None,
-                  "+SBDMTA=0": ("ring_alerts", False), "+SBDMTA=1": ("ring_alerts", True)}
+        simple = {
+            "": None,
+            "E0": ("echo", False),
+            "E1": ("echo", True),
+            "&K0": None,
+            "&K3": None,
+            "+SBDMTA=0": ("ring_alerts", False),
+            "+SBDMTA=1": ("ring_alerts", True),
+        }
         if body in simple:
             if simple[body] is not None:
                 setattr(self, *simple[body])
@@ -190,7 +211,7 @@ class IridiumEmulator(ModemEmulator):
                 self.mt_buffer = None
             self._say(out, "0", "OK")
         elif body.startswith("+SBDWB="):
-            self._start_write(out, now, body[len("+SBDWB="):])
+            self._start_write(out, now, body[len("+SBDWB=") :])
         elif body in ("+SBDIX", "+SBDIXA"):
             self._start_session(out, now)
         elif body == "+SBDRB":
@@ -252,8 +273,7 @@ class IridiumEmulator(ModemEmulator):
         else:
             mt_status = 2
         mtmsn = self.mtmsn if mt_status == 1 else 0
-        self._say(out, f"+SBDIX: {status}, {self.momsn}, {mt_status}, {mtmsn}, {mt_length}, {len(self.gateway)}",
-                  "OK")
+        self._say(out, f"+SBDIX: {status}, {self.momsn}, {mt_status}, {mtmsn}, {mt_length}, {len(self.gateway)}", "OK")
         if mt_status == 1 and not self.gateway:
             self._ring_owed = False  # the ring was for what this session fetched
         self._pay_ring(out)

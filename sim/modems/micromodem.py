@@ -47,12 +47,22 @@ from __future__ import annotations
 
 import heapq
 import itertools
-
 from collections import deque
 
 from corobot.link.channel import ChannelConfig
-from corobot.link.modems.micromodem import (FRAME_BYTES, FRAMES_PER_PACKET, MAX_ADDRESS, PEER_ADDRESSES, LineBuffer,
-                                    NMEAError, as_int, decode_hex, hhmmss, nmea_sentence, parse_nmea)
+from corobot.link.modems.micromodem import (
+    FRAME_BYTES,
+    FRAMES_PER_PACKET,
+    MAX_ADDRESS,
+    PEER_ADDRESSES,
+    LineBuffer,
+    NMEAError,
+    as_int,
+    decode_hex,
+    hhmmss,
+    nmea_sentence,
+    parse_nmea,
+)
 from corobot.sim.modems.base import EmulatorOutput, ModemEmulator
 
 
@@ -65,10 +75,20 @@ class MicroModemEmulator(ModemEmulator):
     water passes them; the water applies their timing.
     """
 
-    def __init__(self, *, side: str = "vehicle", tx: ChannelConfig | None = None, rx: ChannelConfig | None = None,
-                 address: int = 1, peer_address: int | None = None, data_timeout_s: float = 5.0,
-                 packet_gap_s: float = 2.5, revision: str = "0.94.0.00",
-                 revision_period_s: float | None = 10.0, refuse_cfg: tuple[str, ...] = ()) -> None:
+    def __init__(
+        self,
+        *,
+        side: str = "vehicle",
+        tx: ChannelConfig | None = None,
+        rx: ChannelConfig | None = None,
+        address: int = 1,
+        peer_address: int | None = None,
+        data_timeout_s: float = 5.0,
+        packet_gap_s: float = 2.5,
+        revision: str = "0.94.0.00",
+        revision_period_s: float | None = 10.0,
+        refuse_cfg: tuple[str, ...] = (),
+    ) -> None:
         self.side = side
         self._power_on_address = address
         self.peer_address = PEER_ADDRESSES.get(side, 0) if peer_address is None else peer_address
@@ -104,8 +124,7 @@ class MicroModemEmulator(ModemEmulator):
         lines, _overlong = self._lines.feed(data)
         for line in lines:
             try:
-                name, fields = parse_nmea(line[line.find("$"):] if "$" in line else line,
-                                          require_checksum=False)
+                name, fields = parse_nmea(line[line.find("$") :] if "$" in line else line, require_checksum=False)
             except NMEAError as exc:
                 self._error(out, now, "NMEA", 2, str(exc)[:40])
                 continue
@@ -233,8 +252,15 @@ class MicroModemEmulator(ModemEmulator):
         if rate == 0:  # the FH-FSK cycle-init mini-packet
             self._say(out, "CATXP", 0)
             self._packet_end(out, now, 0)
-        self._cycle = {"id": next(self._seq), "src": src, "dest": dest, "rate": rate, "ack": ack,
-                       "count": count, "frames": []}
+        self._cycle = {
+            "id": next(self._seq),
+            "src": src,
+            "dest": dest,
+            "rate": rate,
+            "ack": ack,
+            "count": count,
+            "frames": [],
+        }
         self._request(out, now)
 
     def _on_cctxd(self, out: EmulatorOutput, now: float, fields: list[str]) -> None:
@@ -263,13 +289,20 @@ class MicroModemEmulator(ModemEmulator):
     def _request(self, out: EmulatorOutput, now: float) -> None:
         cycle = self._cycle
         number = len(cycle["frames"]) + 1
-        self._say(out, "CADRQ", hhmmss(now), cycle["src"], cycle["dest"], cycle["ack"],
-                  FRAME_BYTES[cycle["rate"]], number)
+        self._say(
+            out, "CADRQ", hhmmss(now), cycle["src"], cycle["dest"], cycle["ack"], FRAME_BYTES[cycle["rate"]], number
+        )
         self._at(now + self.data_timeout_s, "data_timeout", (cycle["id"], number))
 
     def _reset_nvram(self) -> None:
-        self.nvram = {"SRC": str(self._power_on_address), "REV": "1", "TXF": "1", "TXP": "1", "CST": "0",
-                      "DTO": str(int(self.data_timeout_s))}
+        self.nvram = {
+            "SRC": str(self._power_on_address),
+            "REV": "1",
+            "TXF": "1",
+            "TXP": "1",
+            "CST": "0",
+            "DTO": str(int(self.data_timeout_s)),
+        }
         for key in getattr(self, "refuse_cfg", ()):  # what this firmware does not have
             self.nvram.pop(key, None)
 
@@ -283,8 +316,14 @@ class MicroModemEmulator(ModemEmulator):
 
     def _error(self, out: EmulatorOutput, now: float, module: str, number: int, text: str) -> None:
         self.errors_sent += 1
-        self._say(out, "CAERR", hhmmss(now), module, number, text.replace(",", ";").replace("*", "").replace("$", "")
-                  .encode("ascii", "replace").decode("ascii"))
+        self._say(
+            out,
+            "CAERR",
+            hhmmss(now),
+            module,
+            number,
+            text.replace(",", ";").replace("*", "").replace("$", "").encode("ascii", "replace").decode("ascii"),
+        )
 
     @staticmethod
     def _say(out: EmulatorOutput, name: str, *fields: object) -> None:

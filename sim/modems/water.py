@@ -65,8 +65,15 @@ log = logging.getLogger("corobot.modem_water")
 class Water:
     """Two modem emulators joined by a :class:`~link.channel.Link`. See the module docstring."""
 
-    def __init__(self, emulators: dict[str, ModemEmulator], up: ChannelConfig, down: ChannelConfig, *,
-                 seed: int | None = None, start_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        emulators: dict[str, ModemEmulator],
+        up: ChannelConfig,
+        down: ChannelConfig,
+        *,
+        seed: int | None = None,
+        start_s: float = 0.0,
+    ) -> None:
         up.validate()
         down.validate()
         if seed is not None:  # the relay's derivation (link.simulator.LinkSimulator): same seed, same losses
@@ -78,7 +85,8 @@ class Water:
         self._tx = {VEHICLE: self.link.up, TOPSIDE: self.link.down}
         self._rx = {TOPSIDE: self.link.up, VEHICLE: self.link.down}
         self._pending: dict[str, collections.deque[tuple[float, list[bytes]]]] = {
-            s: collections.deque() for s in SIDES}  # (handed over at, frames)
+            s: collections.deque() for s in SIDES
+        }  # (handed over at, frames)
         self._leaving: dict[str, collections.deque[float]] = {s: collections.deque() for s in SIDES}
         self._last_start = {s: -math.inf for s in SIDES}
         self.now = float(start_s)
@@ -103,8 +111,11 @@ class Water:
     # -- internals ------------------------------------------------------------
 
     def _times(self) -> list[float]:
-        times = [self.link.up.next_deadline(), self.link.down.next_deadline(),
-                 *(e.next_deadline() for e in self.emulators.values())]
+        times = [
+            self.link.up.next_deadline(),
+            self.link.down.next_deadline(),
+            *(e.next_deadline() for e in self.emulators.values()),
+        ]
         times += [q[0] for q in self._leaving.values() if q]
         return [t for t in times if t is not None]
 
@@ -153,8 +164,9 @@ class Water:
                         log.warning("%s modem: transmission refused by the channel: %s", side, exc)
                         continue
                     cfg = channel.config
-                    self._leaving[side].append(now + cfg.overhead_s_per_transmission
-                                               + cfg.airtime_s(sum(len(f) for f in frames)))
+                    self._leaving[side].append(
+                        now + cfg.overhead_s_per_transmission + cfg.airtime_s(sum(len(f) for f in frames))
+                    )
                     self._last_start[side] = now
                     self.stats[side]["transmissions"] += 1
                     started = True
@@ -180,6 +192,7 @@ class WaterShell:
 
     def __init__(self, water: Water, clock: Any = None, *, max_backlog_bytes: int = 1 << 16) -> None:
         from corobot.shared.clock import MonotonicClock
+
         self.water = water
         self.clock = clock if clock is not None else MonotonicClock()
         self.max_backlog_bytes = max_backlog_bytes
@@ -240,7 +253,7 @@ class WaterShell:
             room = self.max_backlog_bytes - len(self._backlog[side])
             if len(data) > room:  # nobody reads this device: keep the oldest bytes, count the rest
                 self.backlog_dropped[side] += len(data) - max(room, 0)
-                data = data[:max(room, 0)]
+                data = data[: max(room, 0)]
             self._backlog[side] += data
             self._write(side)
 
@@ -257,9 +270,15 @@ class WaterShell:
         self._selector.modify(self._master[side], events, side)
 
     def stats(self) -> dict[str, Any]:
-        return {side: {**self.water.stats[side], "bytes_from_driver": self.bytes_in[side],
-                       "bytes_to_driver": self.bytes_out[side], "backlog_dropped": self.backlog_dropped[side]}
-                for side in SIDES}
+        return {
+            side: {
+                **self.water.stats[side],
+                "bytes_from_driver": self.bytes_in[side],
+                "bytes_to_driver": self.bytes_out[side],
+                "backlog_dropped": self.backlog_dropped[side],
+            }
+            for side in SIDES
+        }
 
     def close(self) -> None:
         selector = getattr(self, "_selector", None)
@@ -274,11 +293,13 @@ class WaterShell:
         self._slave.clear()
 
 
-def build_water(driver: str, up: ChannelConfig, down: ChannelConfig, *, seed: int | None = None,
-                start_s: float = 0.0) -> Water:
+def build_water(
+    driver: str, up: ChannelConfig, down: ChannelConfig, *, seed: int | None = None, start_s: float = 0.0
+) -> Water:
     """A :class:`Water` with two ``driver`` emulators (ConfigError if there is no such emulator)."""
     from corobot.shared.errors import ConfigError
     from corobot.sim.modems import EMULATORS
+
     if driver not in EMULATORS:
         raise ConfigError("--driver", f"unknown modem {driver!r} (known: {', '.join(EMULATORS)})")
     emulators = {}
@@ -291,7 +312,6 @@ def build_water(driver: str, up: ChannelConfig, down: ChannelConfig, *, seed: in
     return Water(emulators, up, down, seed=seed, start_s=start_s)
 
 
-
 class SimulatedSplitLink:
     """Both halves of a split link and the emulated water between them, in one process, in simulated time.
 
@@ -302,16 +322,35 @@ class SimulatedSplitLink:
     reply); every :class:`~link.gateway.Delivery` is kept in :attr:`delivered` as ``(t, delivery)``.
     """
 
-    def __init__(self, driver: str, up: ChannelConfig, down: ChannelConfig, *, mission_id: str = "demo",
-                 seed: int | None = None, start_s: float = 0.0, on_delivery=None, queues=None) -> None:
+    def __init__(
+        self,
+        driver: str,
+        up: ChannelConfig,
+        down: ChannelConfig,
+        *,
+        mission_id: str = "demo",
+        seed: int | None = None,
+        start_s: float = 0.0,
+        on_delivery=None,
+        queues=None,
+    ) -> None:
         from corobot.link.modems import DRIVERS
         from corobot.link.split_core import SplitCore
+
         self.water = build_water(driver, up, down, seed=seed, start_s=start_s)
         self.cores = {}
         for side in SIDES:
             tx, rx = (up, down) if side == VEHICLE else (down, up)
-            self.cores[side] = SplitCore(side, DRIVERS[driver](side=side, tx=tx, rx=rx), up, down, queues,
-                                         mission_id=mission_id, start_s=start_s, stats_period_s=None)
+            self.cores[side] = SplitCore(
+                side,
+                DRIVERS[driver](side=side, tx=tx, rx=rx),
+                up,
+                down,
+                queues,
+                mission_id=mission_id,
+                start_s=start_s,
+                stats_period_s=None,
+            )
         self.now = float(start_s)
         self.on_delivery = on_delivery
         self.delivered: list[tuple[float, Any]] = []
@@ -346,15 +385,17 @@ class SimulatedSplitLink:
 
     def _route(self, side: str, outputs: list) -> None:
         from corobot.link.split_core import Delivery, PortWrite
+
         for o in outputs:
             self.outputs[side].append(o)
             if isinstance(o, PortWrite):
                 self._from_water(self.water.feed(side, o.data, self.now))
             elif isinstance(o, Delivery):
                 self.delivered.append((self.now, o))
-                for reply_side, key, payload in (self.on_delivery(self.now, o) if self.on_delivery else ()):
+                for reply_side, key, payload in self.on_delivery(self.now, o) if self.on_delivery else ():
                     self.cores[reply_side].offer(key, payload, self.now)
                     self._route(reply_side, self.cores[reply_side].advance(self.now))
+
 
 # -- corobot modem-water ---------------------------------------------------------
 
@@ -363,22 +404,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from corobot.link.presets import PRESETS
     from corobot.shared.logs import add_log_level_argument
     from corobot.sim.modems import EMULATORS
+
     parser.description = (
         "Emulate two modems joined by water, for rehearsing the split link without hardware. Makes two "
         "serial devices (pseudo-terminals), one per side, prints their paths, and carries what one side's "
         "driver sends to the other, shaped like the channel preset (bit rate, frames, delay, loss, half "
         "duplex). Example: corobot modem-water --driver transparent --preset whoi-fsk0, then corobot link "
-        "--side vehicle --modem serial:<vehicle path> --driver transparent ... and its topside twin.")
-    parser.add_argument("--driver", default="transparent", choices=sorted(EMULATORS),
-                        help="which modem to emulate (the driver corobot link --driver will use)")
+        "--side vehicle --modem serial:<vehicle path> --driver transparent ... and its topside twin."
+    )
+    parser.add_argument(
+        "--driver",
+        default="transparent",
+        choices=sorted(EMULATORS),
+        help="which modem to emulate (the driver corobot link --driver will use)",
+    )
     parser.add_argument("--preset", default="whoi-fsk0", choices=sorted(PRESETS), help="channel preset")
     parser.add_argument("--seed", type=int, default=None, help="loss seed (the relay's --seed gives the same losses)")
-    parser.add_argument("--loss", type=float, default=None, metavar="P",
-                        help="probability each frame is lost, both directions (default: the preset's, 0)")
-    parser.add_argument("--range-m", type=float, default=None, metavar="M",
-                        help="acoustic range, m (one-way delay = range / 1500 m/s)")
-    parser.add_argument("--exit-after-s", type=float, default=None, metavar="S",
-                        help="stop after S seconds (default: run until SIGINT/SIGTERM)")
+    parser.add_argument(
+        "--loss",
+        type=float,
+        default=None,
+        metavar="P",
+        help="probability each frame is lost, both directions (default: the preset's, 0)",
+    )
+    parser.add_argument(
+        "--range-m", type=float, default=None, metavar="M", help="acoustic range, m (one-way delay = range / 1500 m/s)"
+    )
+    parser.add_argument(
+        "--exit-after-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds (default: run until SIGINT/SIGTERM)",
+    )
     add_log_level_argument(parser)
 
 
@@ -386,6 +444,7 @@ def run(args: argparse.Namespace) -> int:
     from corobot.link.presets import preset
     from corobot.shared.lifecycle import stop_on_signals
     from corobot.shared.logs import setup_logging
+
     setup_logging(args.log_level)
     overrides = {k: v for k, v in (("loss_probability", args.loss), ("range_m", args.range_m)) if v is not None}
     up, down = preset(args.preset, **overrides)
@@ -408,4 +467,5 @@ def run(args: argparse.Namespace) -> int:
 
 if __name__ == "__main__":  # python -m sim.modems.water
     from corobot.cli import main as _corobot_main
+
     sys.exit(_corobot_main(["modem-water", *sys.argv[1:]]))

@@ -35,8 +35,16 @@ from pathlib import Path
 from typing import Callable
 
 CHROMIUM = os.environ.get("COROBOT_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 DESKTOP = {"width": 1280, "height": 800}
 PHONE = {"width": 390, "height": 844}
 
@@ -49,6 +57,7 @@ def chromium_path() -> str | None:
 @dataclass
 class Outcome:
     """What one driven rehearsal left on the page and in rehearse's output."""
+
     returncode: int | None
     ended_shown: bool = False
     ended_text: str = ""
@@ -83,12 +92,21 @@ def _alternate() -> Callable[[int], bool | None]:
     def answer(image_id: int) -> bool | None:
         n[0] += 1
         return n[0] % 2 == 1
+
     return answer
 
 
-def run(out: Path, rehearse_args: list[str], *, chromium: str | None = None, think_s: float = 1.0,
-        answer: Callable[[int], bool | None] | None = None, viewports: dict[str, dict] | None = None,
-        on_tick: Callable[[dict, dict], None] | None = None, timeout_s: float = 600.0) -> Outcome:
+def run(
+    out: Path,
+    rehearse_args: list[str],
+    *,
+    chromium: str | None = None,
+    think_s: float = 1.0,
+    answer: Callable[[int], bool | None] | None = None,
+    viewports: dict[str, dict] | None = None,
+    on_tick: Callable[[dict, dict], None] | None = None,
+    timeout_s: float = 600.0,
+) -> Outcome:
     """Rehearse with the bot at the console; see the module docstring. ``answer(image_id)`` returns True
     (interesting), False, or None (leave it waiting). ``viewports``: name -> size, one page each (the
     first one answers); default one desktop page."""
@@ -100,9 +118,26 @@ def run(out: Path, rehearse_args: list[str], *, chromium: str | None = None, thi
     answer = answer or _alternate()
     viewports = viewports or {"desktop": DESKTOP}
     t0 = time.monotonic()
-    proc = subprocess.Popen([sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--operator", "web",
-                             "--web-port", "0", "--no-progress", *rehearse_args],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, stdin=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "rehearse",
+            "--out",
+            str(out),
+            "--operator",
+            "web",
+            "--web-port",
+            "0",
+            "--no-progress",
+            *rehearse_args,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    )
     lines = _Lines(proc.stdout)
     outcome = Outcome(returncode=None, output=lines.lines)
     try:
@@ -113,13 +148,16 @@ def run(out: Path, rehearse_args: list[str], *, chromium: str | None = None, thi
             proc.wait(timeout=max(1.0, timeout_s - (time.monotonic() - t0)))
             return outcome
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True,
-                                         timeout=30_000)
+            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True, timeout=30_000)
             try:
                 pages = {}
                 for name, size in viewports.items():
-                    context = browser.new_context(viewport=size, device_scale_factor=1,
-                                                  is_mobile=size["width"] < 600, has_touch=size["width"] < 600)
+                    context = browser.new_context(
+                        viewport=size,
+                        device_scale_factor=1,
+                        is_mobile=size["width"] < 600,
+                        has_touch=size["width"] < 600,
+                    )
                     page = context.new_page()
                     page.set_default_timeout(10_000)
                     page.goto(url)

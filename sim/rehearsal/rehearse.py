@@ -44,7 +44,13 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from corobot.shared.cli_support import add_mission_argument, add_time_scale_argument, ensure_dir, positive_float, positive_int
+from corobot.shared.cli_support import (
+    add_mission_argument,
+    add_time_scale_argument,
+    ensure_dir,
+    positive_float,
+    positive_int,
+)
 
 # Each side's hub (it listens) starts first; the simulator last, because the vehicle's mission
 # starts once it hears the autopilot, and by then the relay should be carrying its messages.
@@ -72,77 +78,151 @@ MONITOR_CONNECT_TIMEOUT_S = HUB_WAIT_S
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--world", default="voronoi:1", help="world spec (voronoi:SEED, image:SEED, file:PATH) or .npz")
-    p.add_argument("--preset", default="whoi-psk5",
-                   help="link preset: whoi-fsk0, whoi-psk5, nanomodem, iridium-sbd, lan")
-    p.add_argument("--operator", default="oracle",
-                   help="the topside's operator: a scripted bot (oracle, noisy, slow, intermittent, combinable as "
-                        "noisy+slow), 'image' (judges from the received image alone, having seen example photographs "
-                        "of each texture: its mistakes come from the link) or a person on the web console (web: its "
-                        "login link is printed here). A bot "
-                        "that labels nothing fails the rehearsal; a person who labels nothing is reported, not an "
-                        "error. 'manual' (the terminal) is refused: the topside runs without one here")
-    p.add_argument("--epsilon", type=_probability, metavar="P",
-                   help="noisy operator: probability of flipping an answer (topside default 0.1)")
-    p.add_argument("--delay-s", type=_non_negative, metavar="MEAN",
-                   help="slow operator: mean answer delay, mission seconds (topside default 30)")
-    p.add_argument("--web-port", type=_port, metavar="PORT",
-                   help="web operator: TCP port of the labelling console, 0 picks a free one (topside default 8080)")
-    p.add_argument("--brief", metavar="TEXT",
-                   help="web operator: one line on the console saying what counts as interesting")
-    p.add_argument("--config", type=Path, metavar="TOML",
-                   help="the topside station's TOML file (StationConfig fields: operator settings, resend "
-                        "periods, ...); the flags above override it")
-    p.add_argument("--no-record", action="store_true",
-                   help="the vehicle and topside do not record the mission (vehicle/ and topside/mission.mcap)")
-    p.add_argument("--blackout", action="append", default=[], type=_blackout, metavar="START:END",
-                   help="the link relay's --blackout: no link in [START, END) mission seconds (repeatable)")
+    p.add_argument(
+        "--preset", default="whoi-psk5", help="link preset: whoi-fsk0, whoi-psk5, nanomodem, iridium-sbd, lan"
+    )
+    p.add_argument(
+        "--operator",
+        default="oracle",
+        help="the topside's operator: a scripted bot (oracle, noisy, slow, intermittent, combinable as "
+        "noisy+slow), 'image' (judges from the received image alone, having seen example photographs "
+        "of each texture: its mistakes come from the link) or a person on the web console (web: its "
+        "login link is printed here). A bot "
+        "that labels nothing fails the rehearsal; a person who labels nothing is reported, not an "
+        "error. 'manual' (the terminal) is refused: the topside runs without one here",
+    )
+    p.add_argument(
+        "--epsilon",
+        type=_probability,
+        metavar="P",
+        help="noisy operator: probability of flipping an answer (topside default 0.1)",
+    )
+    p.add_argument(
+        "--delay-s",
+        type=_non_negative,
+        metavar="MEAN",
+        help="slow operator: mean answer delay, mission seconds (topside default 30)",
+    )
+    p.add_argument(
+        "--web-port",
+        type=_port,
+        metavar="PORT",
+        help="web operator: TCP port of the labelling console, 0 picks a free one (topside default 8080)",
+    )
+    p.add_argument(
+        "--brief", metavar="TEXT", help="web operator: one line on the console saying what counts as interesting"
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        metavar="TOML",
+        help="the topside station's TOML file (StationConfig fields: operator settings, resend "
+        "periods, ...); the flags above override it",
+    )
+    p.add_argument(
+        "--no-record",
+        action="store_true",
+        help="the vehicle and topside do not record the mission (vehicle/ and topside/mission.mcap)",
+    )
+    p.add_argument(
+        "--blackout",
+        action="append",
+        default=[],
+        type=_blackout,
+        metavar="START:END",
+        help="the link relay's --blackout: no link in [START, END) mission seconds (repeatable)",
+    )
     p.add_argument("--selector", default="regret", help="query selector: random, uniform, entropy, infogain, regret")
     from corobot.vehicle.observation import OBSERVATION_MODES
-    p.add_argument("--observation", default="learned", choices=OBSERVATION_MODES,
-                   help="what the vehicle sees with: 'learned' (its own camera images; it is given only the "
-                        "survey area, no world file), 'learned+prior' (also a coarse prior survey map, "
-                        "prior-map.npz, made from the world), 'oracle' (the paper's: the world's true topic map)")
-    p.add_argument("--prior-factor", type=positive_int, default=10, metavar="N",
-                   help="learned+prior: the coarse survey's block size, N x N cells of the world per survey cell")
+
+    p.add_argument(
+        "--observation",
+        default="learned",
+        choices=OBSERVATION_MODES,
+        help="what the vehicle sees with: 'learned' (its own camera images; it is given only the "
+        "survey area, no world file), 'learned+prior' (also a coarse prior survey map, "
+        "prior-map.npz, made from the world), 'oracle' (the paper's: the world's true topic map)",
+    )
+    p.add_argument(
+        "--prior-factor",
+        type=positive_int,
+        default=10,
+        metavar="N",
+        help="learned+prior: the coarse survey's block size, N x N cells of the world per survey cell",
+    )
     p.add_argument("--steps", type=positive_int, default=150, help="mission length in steps")
     p.add_argument("--step-period-s", type=positive_float, default=2.0, help="mission seconds per step")
     p.add_argument("--cell-size-m", type=positive_float, default=2.0, help="metres per map cell")
-    add_time_scale_argument(p, default=None, shown_default=f"x{BOT_TIME_SCALE:g} with a scripted operator; "
-                            f"x{WEB_TIME_SCALE:g} with --operator web, so a person has time to look at each "
-                            f"image: 150 steps then take about 2.5 minutes",
-                            what="every process runs K times faster than real time")
+    add_time_scale_argument(
+        p,
+        default=None,
+        shown_default=f"x{BOT_TIME_SCALE:g} with a scripted operator; "
+        f"x{WEB_TIME_SCALE:g} with --operator web, so a person has time to look at each "
+        f"image: 150 steps then take about 2.5 minutes",
+        what="every process runs K times faster than real time",
+    )
     add_mission_argument(p, default="demo")
     p.add_argument("--out", type=Path, default=None, help="mission folder (default runs/rehearsal-<time>)")
     p.add_argument("--seed", type=int, default=0, help="planner/selector and operator seed")
-    p.add_argument("--mavlink-mode", default="guided", choices=("guided", "mission"),
-                   help="how the vehicle sends waypoints to the autopilot")
-    p.add_argument("--gcs", action="append", default=[], metavar="ENDPOINT",
-                   help="extra MAVLink endpoint of the simulator for a ground station to watch, e.g. "
-                        "udpout:127.0.0.1:14551 for QGroundControl (repeatable)")
-    p.add_argument("--timeout-s", type=positive_float, default=None,
-                   help="wall seconds before giving up (default: twice the mission's wall time + 60)")
+    p.add_argument(
+        "--mavlink-mode",
+        default="guided",
+        choices=("guided", "mission"),
+        help="how the vehicle sends waypoints to the autopilot",
+    )
+    p.add_argument(
+        "--gcs",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="extra MAVLink endpoint of the simulator for a ground station to watch, e.g. "
+        "udpout:127.0.0.1:14551 for QGroundControl (repeatable)",
+    )
+    p.add_argument(
+        "--timeout-s",
+        type=positive_float,
+        default=None,
+        help="wall seconds before giving up (default: twice the mission's wall time + 60)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--no-signing", action="store_true",
-                   help="no MAVLink 2 signing between the simulator and the vehicle (by default a new signing key "
-                        "per mission, mavlink-signing.key; a --gcs ground station then needs that key to command)")
-    p.add_argument("--insecure", action="store_true",
-                   help="no mission key: vehicle and topside exchange unauthenticated messages (by default a new "
-                        "key per mission, mission.key, authenticates every label, command and label request)")
+    p.add_argument(
+        "--no-signing",
+        action="store_true",
+        help="no MAVLink 2 signing between the simulator and the vehicle (by default a new signing key "
+        "per mission, mavlink-signing.key; a --gcs ground station then needs that key to command)",
+    )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="no mission key: vehicle and topside exchange unauthenticated messages (by default a new "
+        "key per mission, mission.key, authenticates every label, command and label request)",
+    )
     camera = p.add_argument_group("camera (passed to the simulator; a rehearsal looks like the sea floor)")
     from corobot.sim.world.camera_config import add_camera_arguments
+
     add_camera_arguments(camera)
     camera.set_defaults(camera="underwater")
-    camera.add_argument("--camera-source", choices=("sim", "folder"), default="sim",
-                        help="sim: the simulator answers the image query; folder: the simulator writes a still "
-                             "every --stills-every-s into the mission's stills/ with EXIF times, and `corobot "
-                             "camera folder:` serves them, so the vehicle places each from its pose history (the "
-                             "field's camera path, end to end)")
-    camera.add_argument("--stills-every-s", type=positive_float, default=1.0, metavar="S",
-                        help="with --camera-source folder: mission seconds between stills")
+    camera.add_argument(
+        "--camera-source",
+        choices=("sim", "folder"),
+        default="sim",
+        help="sim: the simulator answers the image query; folder: the simulator writes a still "
+        "every --stills-every-s into the mission's stills/ with EXIF times, and `corobot "
+        "camera folder:` serves them, so the vehicle places each from its pose history (the "
+        "field's camera path, end to end)",
+    )
+    camera.add_argument(
+        "--stills-every-s",
+        type=positive_float,
+        default=1.0,
+        metavar="S",
+        help="with --camera-source folder: mission seconds between stills",
+    )
 
 
 def _number_in(text: str, lo: float, hi: float, what: str) -> float:
     import math
+
     try:
         value = float(text)
     except ValueError:
@@ -174,6 +254,7 @@ def _blackout(text: str) -> str:
     """argparse type: checked as the relay checks it (finite, 0 <= START < END); passed on as written."""
     from corobot.link.relay_config import parse_blackout
     from corobot.shared.errors import ConfigError
+
     try:
         start, end = parse_blackout(text)
     except ConfigError as exc:
@@ -184,6 +265,7 @@ def _blackout(text: str) -> str:
 def check_operator(text: str) -> tuple[str, ...]:
     """The topside's operator kinds in ``text`` (``noisy+slow``); ConfigError listing the valid names."""
     from corobot.topside.operators import parse_operator_kinds
+
     return parse_operator_kinds(text)
 
 
@@ -198,8 +280,10 @@ def nobody_labelled(summary: dict, operator: str, console: dict | None = None) -
     if "web" in operator.split("+"):
         logins = (console or {}).get("logins", 0)
         if logins:
-            who = (f"a browser logged in to the labelling page {logins} time(s) (first at "
-                   f"{console.get('first_login_utc', '?')}) but gave no label")
+            who = (
+                f"a browser logged in to the labelling page {logins} time(s) (first at "
+                f"{console.get('first_login_utc', '?')}) but gave no label"
+            )
         else:
             who = "nobody logged in to the labelling page (its link is printed above and in topside.out)"
     elif operator == "manual":
@@ -224,6 +308,7 @@ def operator_verdict(summary: dict, operator: str, console: dict | None = None) 
 def read_console_visits(topside_dir: Path) -> dict | None:
     """The web console's record of its visitors (``<topside data>/console-visits.json``), or None."""
     import json
+
     try:
         data = json.loads((topside_dir / "console-visits.json").read_text())
     except (OSError, ValueError):
@@ -247,33 +332,104 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
     k = str(args.time_scale)
     m = args.mission
     from corobot.sim.study.link_channel import nominal_period_steps
+
     round_trip_s = nominal_period_steps(args.preset, step_s=1.0)  # idle request -> label, mission seconds
     ack_timeout_s = max(30.0, 3 * round_trip_s)
     argvs = {
-        "sim": ["sim", "--world", str(world), "--mission", m, "--connect", vehicle_net,
-                "--connect-timeout-s", str(HUB_WAIT_S),
-                "--mavlink", f"udpout:127.0.0.1:{mavlink_port}", "--time-scale", k,
-                "--state", str(out / "sim-state.json"),
-                "--param", "CRB_TURN_RATE=120", "--param", f"CRB_WP_RADIUS={0.25 * args.cell_size_m}",
-                *camera_flags(args),
-                *[a for gcs in args.gcs for a in ("--mavlink", gcs)]],
-        "topside": ["topside", "--mission", m, "--data", str(out / "topside"), "--listen", topside_net,
-                    "--time-scale", k, "--operator", args.operator, "--world", str(world),
-                    "--operator-seed", str(args.seed), *topside_operator_flags(args),
-                    *(["--examples", str(out / "examples.npz")] if args.operator == "image" else [])],
-        "link": ["link", "--preset", args.preset, "--mission", m, "--vehicle-connect", vehicle_net,
-                 "--topside-connect", topside_net, "--connect-timeout-s", str(HUB_WAIT_S), "--time-scale", k, "--stats-file", str(out / "link-stats.json"),
-                 *[f"--blackout={b}" for b in getattr(args, "blackout", [])],
-                 "--data", str(out / "link")],
-        "vehicle": ["vehicle", *vehicle_observation_args(args, out, world), "--mission", m,
-                    "--data", str(out / "vehicle"),
-                    "--mavlink", f"udpin:127.0.0.1:{mavlink_port}", "--mavlink-mode", args.mavlink_mode,
-                    "--listen", vehicle_net, "--time-scale", k, "--steps", str(args.steps),
-                    "--step-period-s", str(args.step_period_s), "--selector", args.selector,
-                    "--seed", str(args.seed), "--request-ack-timeout-s", str(ack_timeout_s),
-                    "--request-timeout-s", str(max(120.0, 10 * round_trip_s)), "--exit-when-done",
-                    "--final-status-timeout-s", str(ack_timeout_s),
-                    *vehicle_record_flags(args, out)],
+        "sim": [
+            "sim",
+            "--world",
+            str(world),
+            "--mission",
+            m,
+            "--connect",
+            vehicle_net,
+            "--connect-timeout-s",
+            str(HUB_WAIT_S),
+            "--mavlink",
+            f"udpout:127.0.0.1:{mavlink_port}",
+            "--time-scale",
+            k,
+            "--state",
+            str(out / "sim-state.json"),
+            "--param",
+            "CRB_TURN_RATE=120",
+            "--param",
+            f"CRB_WP_RADIUS={0.25 * args.cell_size_m}",
+            *camera_flags(args),
+            *[a for gcs in args.gcs for a in ("--mavlink", gcs)],
+        ],
+        "topside": [
+            "topside",
+            "--mission",
+            m,
+            "--data",
+            str(out / "topside"),
+            "--listen",
+            topside_net,
+            "--time-scale",
+            k,
+            "--operator",
+            args.operator,
+            "--world",
+            str(world),
+            "--operator-seed",
+            str(args.seed),
+            *topside_operator_flags(args),
+            *(["--examples", str(out / "examples.npz")] if args.operator == "image" else []),
+        ],
+        "link": [
+            "link",
+            "--preset",
+            args.preset,
+            "--mission",
+            m,
+            "--vehicle-connect",
+            vehicle_net,
+            "--topside-connect",
+            topside_net,
+            "--connect-timeout-s",
+            str(HUB_WAIT_S),
+            "--time-scale",
+            k,
+            "--stats-file",
+            str(out / "link-stats.json"),
+            *[f"--blackout={b}" for b in getattr(args, "blackout", [])],
+            "--data",
+            str(out / "link"),
+        ],
+        "vehicle": [
+            "vehicle",
+            *vehicle_observation_args(args, out, world),
+            "--mission",
+            m,
+            "--data",
+            str(out / "vehicle"),
+            "--mavlink",
+            f"udpin:127.0.0.1:{mavlink_port}",
+            "--mavlink-mode",
+            args.mavlink_mode,
+            "--listen",
+            vehicle_net,
+            "--time-scale",
+            k,
+            "--steps",
+            str(args.steps),
+            "--step-period-s",
+            str(args.step_period_s),
+            "--selector",
+            args.selector,
+            "--seed",
+            str(args.seed),
+            "--request-ack-timeout-s",
+            str(ack_timeout_s),
+            "--request-timeout-s",
+            str(max(120.0, 10 * round_trip_s)),
+            "--exit-when-done",
+            "--final-status-timeout-s",
+            str(ack_timeout_s),
+            *vehicle_record_flags(args, out),
+        ],
     }
     if getattr(args, "camera_source", "sim") == "folder":
         stills = out / "stills"
@@ -282,26 +438,48 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
         # A time-scaled rehearsal on a shared host: 50 ms of scheduling delay is a mission second at x20, so
         # the pose history's tolerances are given in wall time here (the field's defaults are 2 s and 0.5 s).
         scale = float(args.time_scale)
-        argvs["vehicle"] += ["--pose-max-gap-s", f"{max(2.0, 0.2 * scale):g}",
-                             "--pose-max-lead-s", f"{max(0.5, 0.1 * scale):g}"]
-        argvs["camera"] = ["camera", f"folder:{stills}", "--mission", m, "--connect", vehicle_net,
-                           "--time-scale", k, "--size", "32x32", "--poll-s", "0.02",
-                           "--max-age-s", str(max(10.0, 5 * args.stills_every_s))]
+        argvs["vehicle"] += [
+            "--pose-max-gap-s",
+            f"{max(2.0, 0.2 * scale):g}",
+            "--pose-max-lead-s",
+            f"{max(0.5, 0.1 * scale):g}",
+        ]
+        argvs["camera"] = [
+            "camera",
+            f"folder:{stills}",
+            "--mission",
+            m,
+            "--connect",
+            vehicle_net,
+            "--time-scale",
+            k,
+            "--size",
+            "32x32",
+            "--poll-s",
+            "0.02",
+            "--max-age-s",
+            str(max(10.0, 5 * args.stills_every_s)),
+        ]
     return argvs
 
 
 def _shell_word(word: str) -> str:
     """A word as typed in a shell; the signing key's ``"$(cat FILE)"`` is already typed so."""
     import shlex
+
     return word if word.startswith('"$(cat ') else shlex.quote(word)
 
 
 def topside_operator_flags(args: argparse.Namespace) -> list[str]:
     """The topside's --epsilon/--delay-s/--web-port/--brief/--config/--no-record from the rehearsal's own."""
     flags = []
-    for flag, value in (("--epsilon", getattr(args, "epsilon", None)), ("--delay-s", getattr(args, "delay_s", None)),
-                        ("--web-port", getattr(args, "web_port", None)), ("--brief", getattr(args, "brief", None)),
-                        ("--config", getattr(args, "config", None))):
+    for flag, value in (
+        ("--epsilon", getattr(args, "epsilon", None)),
+        ("--delay-s", getattr(args, "delay_s", None)),
+        ("--web-port", getattr(args, "web_port", None)),
+        ("--brief", getattr(args, "brief", None)),
+        ("--config", getattr(args, "config", None)),
+    ):
         if value is not None:
             flags += [flag, str(value)]
     return flags + (["--no-record"] if getattr(args, "no_record", False) else [])
@@ -317,6 +495,7 @@ def vehicle_record_flags(args: argparse.Namespace, out: Path) -> list[str]:
 
 def _vehicle_takes(flag: str) -> bool:
     from corobot.vehicle.cli import add_arguments as vehicle_arguments
+
     parser = argparse.ArgumentParser(add_help=False)
     vehicle_arguments(parser)
     return flag in parser._option_string_actions
@@ -331,6 +510,7 @@ def add_security(args: argparse.Namespace, out: Path, argvs: dict[str, list[str]
     on any command line (``/proc/PID/cmdline``) nor in commands.txt.
     """
     from corobot.shared.keyfile import write_key_file
+
     shown = {name: list(argv) for name, argv in argvs.items()}
     if args.insecure:
         for name in ("vehicle", "topside"):
@@ -359,6 +539,7 @@ def vehicle_observation_args(args: argparse.Namespace, out: Path, world: Path) -
     if args.observation == "oracle":
         return ["--observation", "oracle", "--world", str(world)]
     from corobot.shared.world_file import read_world
+
     arrays = read_world(world)
     (nx, ny), cell_size_m = arrays.shape, arrays.cell_size_m
     argv = ["--observation", args.observation, "--area", f"{nx}x{ny}", "--cell-size-m", repr(float(cell_size_m))]
@@ -373,21 +554,32 @@ def write_prior_map(args: argparse.Namespace, out: Path, world: Path) -> Path | 
         return None
     from corobot.shared.world_file import read_world
     from corobot.sim.world.prior_map import coarse_survey, save_prior_map
+
     arrays = read_world(world)
     (nx, ny), c = arrays.shape, arrays.cell_size_m
-    return save_prior_map(out / "prior-map.npz", coarse_survey(arrays.topic_z, args.prior_factor),
-                          extent_north_m=nx * c, extent_east_m=ny * c)
+    return save_prior_map(
+        out / "prior-map.npz",
+        coarse_survey(arrays.topic_z, args.prior_factor),
+        extent_north_m=nx * c,
+        extent_east_m=ny * c,
+    )
 
 
 def write_operator_examples(args: argparse.Namespace, out: Path, wf) -> Path:
     """``--operator image``: out/examples.npz, full-resolution images of each texture through the rehearsal's
     own camera (sim/world/examples.py; the judge never sees the world's maps), the interest profile as its taste."""
     import dataclasses
+
     from corobot.sim.autopilot.server import SimServerConfig
     from corobot.sim.world.camera_config import camera_config
     from corobot.sim.world.examples import write_examples
-    cam = camera_config(wf.camera, camera=getattr(args, "camera", None) or "underwater",
-                        water=getattr(args, "water", None), altitude_m=getattr(args, "altitude_m", None))
+
+    cam = camera_config(
+        wf.camera,
+        camera=getattr(args, "camera", None) or "underwater",
+        water=getattr(args, "water", None),
+        altitude_m=getattr(args, "altitude_m", None),
+    )
     px = next(f.default for f in dataclasses.fields(SimServerConfig) if f.name == "camera_px")
     return write_examples(out / "examples.npz", dataclasses.replace(wf, camera=cam), tile_px=px, seed=args.seed)
 
@@ -432,14 +624,16 @@ class MissionProgress:
 class Monitor:
     """Watches the vehicle side's telemetry and status (before the link, so progress shows at any bitrate)."""
 
-    def __init__(self, endpoint: str, mission: str, key: Path | None = None, stop=None,
-                 vehicle_run: Path | None = None) -> None:
+    def __init__(
+        self, endpoint: str, mission: str, key: Path | None = None, stop=None, vehicle_run: Path | None = None
+    ) -> None:
         """``vehicle_run``: the vehicle's ``run.json`` (default: ``vehicle/run.json`` beside ``key``), for the
         run binding of what it seals (shared/secure_port.py)."""
         from corobot.shared import auth, topics
-        from corobot.shared.keyfile import load_key_file
         from corobot.shared.codec import decode
+        from corobot.shared.keyfile import load_key_file
         from corobot.shared.zenoh_config import open_session
+
         self.progress = MissionProgress()
         self._decode = decode
         self._auth = auth
@@ -451,8 +645,9 @@ class Monitor:
         # stop (Ctrl-C) is honoured while the vehicle's hub is not up yet (shared.lifecycle.Stopped)
         # the vehicle's hub is up only once its process has imported everything (numba, scikit-learn): on a
         # loaded machine that can take longer than a hub's usual 30 s; a process that exits ends the wait (_stop_when)
-        self.session = open_session(connect=[endpoint], stop=stop, network="vehicle",
-                                    connect_timeout_s=MONITOR_CONNECT_TIMEOUT_S)
+        self.session = open_session(
+            connect=[endpoint], stop=stop, network="vehicle", connect_timeout_s=MONITOR_CONNECT_TIMEOUT_S
+        )
         self._sub = self.session.declare_subscriber(topics.vehicle_out_all(mission), self._on_sample)
 
     step = property(lambda self: self.progress.step)
@@ -473,10 +668,13 @@ class Monitor:
         auth = self._auth
         nonce = auth.hello_id(data)
         if nonce is not None:
-            return auth.open_(self._key, data, allowed={auth.Sender.VEHICLE}, bound=auth.binding(auth.NO_ID, nonce)).payload
+            return auth.open_(
+                self._key, data, allowed={auth.Sender.VEHICLE}, bound=auth.binding(auth.NO_ID, nonce)
+            ).payload
         if self._bound is None and time.monotonic() - self._bound_read_s > 1.0:
             self._bound_read_s = time.monotonic()
             from corobot.shared.secure_port import RunState
+
             st = RunState.load(self._run_file)
             if st.run and st.nonce:
                 self._bound = auth.binding(st.run, st.nonce)
@@ -492,8 +690,9 @@ class Monitor:
 def start(name: str, argv: list[str], out: Path) -> subprocess.Popen:
     # 0600: a process's console may hold the web console's login link (its token)
     console = os.fdopen(os.open(out / f"{name}.out", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600), "w")
-    return subprocess.Popen([sys.executable, "-m", "corobot", *argv], stdout=console, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL)
+    return subprocess.Popen(
+        [sys.executable, "-m", "corobot", *argv], stdout=console, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+    )
 
 
 def stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 15.0) -> dict[str, int]:
@@ -516,36 +715,43 @@ def prepare_mission(args: argparse.Namespace, out: Path):
     """(world file, the four command lines): the mission folder written -- world, prior map, keys,
     commands.txt -- as ``rehearse`` and the fault harness (tests/harness/faults.py) both need it."""
     from corobot.sim.world.world_file import resolve_world, save_world
+
     wf = resolve_world(args.world, cell_size_m=None if args.world.endswith(".npz") else args.cell_size_m)
-    world = save_world(out / "world.npz", wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed,
-                       name=wf.name)
+    world = save_world(
+        out / "world.npz", wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed, name=wf.name
+    )
     write_prior_map(args, out, world)
     if getattr(args, "operator", None) == "image":  # what the image judge learns the textures from
         write_operator_examples(args, out, wf)
     argvs = commands(args, out, world)
     shown = add_security(args, out, argvs)
-    (out / "commands.txt").write_text("".join("corobot " + " ".join(_shell_word(w) for w in a) + "\n"
-                                              for a in shown.values()))
+    (out / "commands.txt").write_text(
+        "".join("corobot " + " ".join(_shell_word(w) for w in a) + "\n" for a in shown.values())
+    )
     return wf, argvs
 
 
 def run(args: argparse.Namespace) -> int:
-    from corobot.sim.rehearsal.report import summarise, write_report
     from corobot.shared.errors import ConfigError
     from corobot.shared.lifecycle import Stopped
     from corobot.shared.logs import setup_logging
-
+    from corobot.sim.rehearsal.report import summarise, write_report
     from corobot.vehicle.executive import ExecutiveConfig
+
     setup_logging("WARNING")
     ExecutiveConfig(selector=args.selector).validate()  # fail before starting anything
     operator_kinds = check_operator(args.operator)  # so does an unknown operator (one line naming the valid ones)
     if "manual" in operator_kinds:  # its processes have no terminal: it would wait for a keyboard, label nothing
-        raise ConfigError("operator", "manual needs a terminal, which a rehearsal's topside does not have: use "
-                                      "--operator web (its login link is printed here), or run the topside line of "
-                                      "commands.txt yourself")
+        raise ConfigError(
+            "operator",
+            "manual needs a terminal, which a rehearsal's topside does not have: use "
+            "--operator web (its login link is printed here), or run the topside line of "
+            "commands.txt yourself",
+        )
     if args.config is not None and not args.config.is_file():
         raise ConfigError("config", f"{args.config} is not a file")
     from corobot.link.presets import PRESETS
+
     if args.preset not in PRESETS:  # and an unknown link preset
         raise ConfigError("preset", f"unknown preset {args.preset!r} (known: {', '.join(PRESETS)})")
     out = args.out or Path("runs") / f"rehearsal-{datetime.now():%Y%m%d-%H%M%S}"
@@ -559,13 +765,16 @@ def run(args: argparse.Namespace) -> int:
     except BaseException:  # a bad world (or key) refused: leave no empty mission folder behind
         if created:
             import shutil
+
             shutil.rmtree(out, ignore_errors=True)
         raise
     mission_wall_s = args.steps * args.step_period_s / args.time_scale
     timeout_s = args.timeout_s or 2 * mission_wall_s + 60 + STARTUP_WALL_S
-    print(f"rehearsal {args.mission}: {wf.name}, {args.steps} steps, link {args.preset}, operator "
-          f"{args.operator}, selector {args.selector}, observation {args.observation}, "
-          f"{describe_duration(args.steps, args.step_period_s, args.time_scale, scale_note)} -> {out}")
+    print(
+        f"rehearsal {args.mission}: {wf.name}, {args.steps} steps, link {args.preset}, operator "
+        f"{args.operator}, selector {args.selector}, observation {args.observation}, "
+        f"{describe_duration(args.steps, args.step_period_s, args.time_scale, scale_note)} -> {out}"
+    )
 
     interrupted = threading.Event()
     previous = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
@@ -579,15 +788,19 @@ def run(args: argparse.Namespace) -> int:
         if "web" in operator_kinds:  # shown as soon as the station has written it, not once the vehicle is up
             console = ConsoleLinkWatcher(out / "topside.out", interrupted)
         try:
-            monitor = Monitor(argvs["vehicle"][argvs["vehicle"].index("--listen") + 1], args.mission,
-                              key=None if args.insecure else (out / "mission.key"),
-                              stop=_stop_when(interrupted, procs))
+            monitor = Monitor(
+                argvs["vehicle"][argvs["vehicle"].index("--listen") + 1],
+                args.mission,
+                key=None if args.insecure else (out / "mission.key"),
+                stop=_stop_when(interrupted, procs),
+            )
         except Stopped:  # Ctrl-C, or a process exited, before the vehicle's hub was up
             if not interrupted.is_set():
                 print(f"cannot watch the mission: {early_exits(procs, out)}", file=sys.stderr)
         except Exception as exc:  # the vehicle never came up: say why, from its own output
-            print(f"cannot watch the mission ({exc}); {early_exits(procs, out) or 'no process exited'}",
-                  file=sys.stderr)
+            print(
+                f"cannot watch the mission ({exc}); {early_exits(procs, out) or 'no process exited'}", file=sys.stderr
+            )
         else:
             ended = wait_for_vehicle(procs, monitor, args, timeout_s, interrupted, out)
             if ended and not interrupted.is_set():
@@ -620,6 +833,7 @@ def _stop_when(interrupted: threading.Event, procs: dict) -> threading.Event:
             if interrupted.is_set() or any(p.poll() is not None for p in procs.values()):
                 stop.set()
             interrupted.wait(0.2)
+
     threading.Thread(target=watch, name="rehearse-stop", daemon=True).start()
     return stop
 
@@ -642,13 +856,16 @@ def describe_duration(steps: int, step_period_s: float, time_scale: float, note:
     mission_s = steps * step_period_s / time_scale
     total = mission_s + STARTUP_WALL_S + ENDING_WALL_S
     fmt = (lambda x: f"{x:.0f} s") if total < 120 else (lambda x: f"{x / 60:.1f} min")
-    return (f"x{time_scale:g} (about {fmt(total)}: {fmt(mission_s)} of mission, about "
-            f"{STARTUP_WALL_S + ENDING_WALL_S:.0f} s to start and stop the processes{'; ' + note if note else ''})")
+    return (
+        f"x{time_scale:g} (about {fmt(total)}: {fmt(mission_s)} of mission, about "
+        f"{STARTUP_WALL_S + ENDING_WALL_S:.0f} s to start and stop the processes{'; ' + note if note else ''})"
+    )
 
 
 def station_has_the_end(topside_dir: Path) -> bool:
     """The station's record holds a MissionStatus saying done or aborted (it has heard the end)."""
     import json
+
     try:
         text = (topside_dir / "telemetry.jsonl").read_text(errors="replace")
     except OSError:
@@ -672,8 +889,11 @@ def let_the_station_hear_the_end(procs, out: Path, interrupted: threading.Event,
         if procs["topside"].poll() is not None or interrupted.wait(0.1):
             return False
     if not heard:
-        print(f"the station never recorded the end of the mission (within {FINAL_STATUS_WAIT_S:.0f} s of the "
-              f"vehicle's exit)", file=sys.stderr)
+        print(
+            f"the station never recorded the end of the mission (within {FINAL_STATUS_WAIT_S:.0f} s of the "
+            f"vehicle's exit)",
+            file=sys.stderr,
+        )
     elif web:
         interrupted.wait(WEB_LINGER_S)
     return heard
@@ -698,6 +918,7 @@ class ConsoleLink:
 
     def poll(self) -> str | None:
         import re
+
         if self.found or not self.path.exists():
             return None
         match = re.search(r"open (https?://\S+\?token=\S+)", self.path.read_text(errors="replace"))
@@ -754,6 +975,7 @@ class Milestones:
 def wait_for_vehicle(procs, monitor, args, timeout_s: float, interrupted: threading.Event, out: Path) -> bool:
     """Show progress until the vehicle exits (True), another process exits, the timeout or Ctrl-C (False)."""
     from tqdm import tqdm
+
     deadline = time.monotonic() + timeout_s
     ended = False
     # disable=None: no bar when stderr is not a terminal (a log gets a few lines, not a redraw each 0.2 s)

@@ -66,8 +66,11 @@ def summarise(out: Path, exit_codes: dict[str, int]) -> dict:
     t_requests = read_jsonl(out / "topside" / "requests.jsonl")
     t_labels = read_jsonl(out / "topside" / "labels.jsonl")
     cell_of = {r["image_id"]: tuple(r["cell"]) for r in observations}
-    correct = sum(bool(interest[cell_of[lab["image_id"]]]) == bool(lab["interesting"])
-                  for lab in v_labels if lab["image_id"] in cell_of)
+    correct = sum(
+        bool(interest[cell_of[lab["image_id"]]]) == bool(lab["interesting"])
+        for lab in v_labels
+        if lab["image_id"] in cell_of
+    )
     link = _link_stats(out)
     summary = {
         "steps": steps,
@@ -83,7 +86,7 @@ def summarise(out: Path, exit_codes: dict[str, int]) -> dict:
         "link": link,
         "exit_codes": exit_codes,
     }
-    summary["ok"] = (steps > 0 and all(c == 0 for c in exit_codes.values()))
+    summary["ok"] = steps > 0 and all(c == 0 for c in exit_codes.values())
     summary["text"] = render(summary)
     return summary
 
@@ -92,6 +95,7 @@ def queue_losses(d: dict) -> tuple[dict[str, int], dict[str, int]]:
     """(superseded per class, lost per reason) of one direction's ``expired_by_class``: an overflow of a
     newest-first queue is a message replaced by a newer one of its kind; anything else is lost."""
     from corobot.link.presets import DEFAULT_QUEUES
+
     superseded: dict[str, int] = {}
     lost: dict[str, int] = {}
     for cls, reasons in d.get("expired_by_class", {}).items():
@@ -120,7 +124,8 @@ def _fmt_link(link: dict) -> list[str]:
             f"utilisation {100 * d.get('utilisation', 0):.1f}%, retransmissions {d.get('retransmissions', 0)}, "
             f"lost {sum(lost.values())} ({', '.join(f'{k} {v}' for k, v in lost.items()) or 'none'}), "
             f"superseded by a newer one {sum(superseded.values())} "
-            f"({', '.join(f'{k} {v}' for k, v in superseded.items()) or 'none'}), still queued {d.get('queued', 0)}")
+            f"({', '.join(f'{k} {v}' for k, v in superseded.items()) or 'none'}), still queued {d.get('queued', 0)}"
+        )
     rejected = sum(side.get("total", 0) for side in link.get("rejected", {}).values())
     lines.append(f"  link rejected {rejected} malformed or misaddressed payloads")
     return lines
@@ -129,8 +134,10 @@ def _fmt_link(link: dict) -> list[str]:
 def _fmt_round_trip(rt: dict) -> str:
     if not rt.get("n"):
         return "  label round trip (request sent -> label applied onboard): no label came back"
-    return (f"  label round trip (request sent -> label applied onboard): median {rt['median_s']:.1f} s, "
-            f"max {rt['max_s']:.1f} s of mission time over {rt['n']} labels")
+    return (
+        f"  label round trip (request sent -> label applied onboard): median {rt['median_s']:.1f} s, "
+        f"max {rt['max_s']:.1f} s of mission time over {rt['n']} labels"
+    )
 
 
 def render(s: dict) -> str:
@@ -156,8 +163,10 @@ def write_report(out: Path, summary: dict) -> None:
     if not observations:
         return
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     world = np.load(out / "world.npz", allow_pickle=False)
     interest = world["interest"]
     path = np.array([r["cell"] for r in observations])
@@ -166,25 +175,41 @@ def write_report(out: Path, summary: dict) -> None:
     nx, ny = interest.shape
     fig, ax = plt.subplots(figsize=(8.4, 6.0), dpi=120)
     # the whole map, in metres: cell (ix, iy) is centred at north ix * c, east iy * c (x east, y north)
-    ax.imshow(interest.astype(float), origin="lower", cmap="Greys", vmin=0, vmax=1.6, alpha=0.9,
-              extent=(-c / 2, (ny - 0.5) * c, -c / 2, (nx - 0.5) * c))
+    ax.imshow(
+        interest.astype(float),
+        origin="lower",
+        cmap="Greys",
+        vmin=0,
+        vmax=1.6,
+        alpha=0.9,
+        extent=(-c / 2, (ny - 0.5) * c, -c / 2, (nx - 0.5) * c),
+    )
     east, north = path[:, 1] * c, path[:, 0] * c
     ax.plot(east, north, color="tab:orange", lw=1.2, label="path")
     ax.plot(east[0], north[0], marker="*", ms=14, color="white", mec="black", ls="none", label="start")
     ax.plot(east[-1], north[-1], marker="s", ms=9, color="tab:orange", mec="black", ls="none", label="end")
     for obs in observations:
         if obs["image_id"] in labelled:
-            ax.plot(obs["cell"][1] * c, obs["cell"][0] * c, marker="o", ms=5, ls="none",
-                    color="tab:green" if labelled[obs["image_id"]] else "tab:red")
+            ax.plot(
+                obs["cell"][1] * c,
+                obs["cell"][0] * c,
+                marker="o",
+                ms=5,
+                ls="none",
+                color="tab:green" if labelled[obs["image_id"]] else "tab:red",
+            )
     ax.plot([], [], "o", color="tab:green", label="labelled interesting")
     ax.plot([], [], "o", color="tab:red", label="labelled not interesting")
     ax.set_xlim(-c / 2, (ny - 0.5) * c)
     ax.set_ylim(-c / 2, (nx - 0.5) * c)
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
-    ax.set_title(f"rehearsal path over the interest map (dark = interesting)\n{summary['steps']} steps, "
-                 f"{summary['interesting_cells_visited']} interesting cells, "
-                 f"{summary['labels_applied_onboard']} labels", fontsize=9)
+    ax.set_title(
+        f"rehearsal path over the interest map (dark = interesting)\n{summary['steps']} steps, "
+        f"{summary['interesting_cells_visited']} interesting cells, "
+        f"{summary['labels_applied_onboard']} labels",
+        fontsize=9,
+    )
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8)  # beside the map
     fig.tight_layout()
     fig.savefig(out / "path.png")

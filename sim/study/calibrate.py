@@ -67,8 +67,17 @@ SELECTOR = "regret"  # the paper's: at the low period, where labels arrive, the 
 MIN_LABELS = 2  # labels that must arrive at the low period
 RESULTS_FILE = "results.jsonl"
 PROTOCOL_FILE = "protocol.json"
-FIXED_FIELDS = ("n_maps", "n_trials", "n_topics", "n_steps", "map_size", "lane_spacing", "high_period",
-                "low_period", "seed")
+FIXED_FIELDS = (
+    "n_maps",
+    "n_trials",
+    "n_topics",
+    "n_steps",
+    "map_size",
+    "lane_spacing",
+    "high_period",
+    "low_period",
+    "seed",
+)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -92,11 +101,21 @@ class CalibrationConfig:
         for interest in self.interests:
             for regions in self.regions:
                 for smoothing in self.smoothing:
-                    c = StudyConfig(experiments=("voronoi",), n_maps=self.n_maps, n_trials=self.n_trials,
-                                    periods=(float(self.high_period), self.low()), selectors=(SELECTOR,),
-                                    n_steps=self.n_steps, n_topics=self.n_topics, map_size=self.map_size,
-                                    lane_spacing=self.lane_spacing, seed=self.seed, interest=interest,
-                                    n_regions=int(regions), smoothing_cells=float(smoothing))
+                    c = StudyConfig(
+                        experiments=("voronoi",),
+                        n_maps=self.n_maps,
+                        n_trials=self.n_trials,
+                        periods=(float(self.high_period), self.low()),
+                        selectors=(SELECTOR,),
+                        n_steps=self.n_steps,
+                        n_topics=self.n_topics,
+                        map_size=self.map_size,
+                        lane_spacing=self.lane_spacing,
+                        seed=self.seed,
+                        interest=interest,
+                        n_regions=int(regions),
+                        smoothing_cells=float(smoothing),
+                    )
                     c.validate()
                     out.append(dataclasses.replace(c, interest=str(c.interest_prior())))
         return out
@@ -107,27 +126,37 @@ class CalibrationConfig:
         if self.low_period is not None:
             return float(self.low_period)
         from corobot.sim.study.rollout import longest_labelled_period
+
         found = longest_labelled_period(StudyConfig().periods, self.n_steps, MIN_LABELS)
         if found is None:
-            raise ConfigError("n_steps", f"in {self.n_steps} steps fewer than {MIN_LABELS} labels arrive at every "
-                                         f"period of the study; give --periods HIGH,LOW")
+            raise ConfigError(
+                "n_steps",
+                f"in {self.n_steps} steps fewer than {MIN_LABELS} labels arrive at every "
+                f"period of the study; give --periods HIGH,LOW",
+            )
         return found
 
     def validate(self) -> None:
         from corobot.sim.study.rollout import labels_arriving
+
         for name in ("interests", "regions", "smoothing"):
             if not getattr(self, name):
                 raise ConfigError(name, "give at least one value")
             if len(set(getattr(self, name))) != len(getattr(self, name)):
                 raise ConfigError(name, f"each value once, got {getattr(self, name)}")
         if not 0 < self.high_period < self.low():
-            raise ConfigError("periods", f"need 0 < high-bandwidth period < low-bandwidth period, got "
-                                         f"{self.high_period:g} and {self.low():g}")
+            raise ConfigError(
+                "periods",
+                f"need 0 < high-bandwidth period < low-bandwidth period, got {self.high_period:g} and {self.low():g}",
+            )
         if labels_arriving(self.low(), self.n_steps) < MIN_LABELS:
-            raise ConfigError("periods", f"at period {self.low():g} only {labels_arriving(self.low(), self.n_steps)} "
-                                         f"label(s) arrive in {self.n_steps} steps: every selector would give the "
-                                         f"same rollout; choose a low-bandwidth period where {MIN_LABELS} arrive "
-                                         f"(at most {(self.n_steps - 1) // MIN_LABELS:g} steps)")
+            raise ConfigError(
+                "periods",
+                f"at period {self.low():g} only {labels_arriving(self.low(), self.n_steps)} "
+                f"label(s) arrive in {self.n_steps} steps: every selector would give the "
+                f"same rollout; choose a low-bandwidth period where {MIN_LABELS} arrive "
+                f"(at most {(self.n_steps - 1) // MIN_LABELS:g} steps)",
+            )
         self.regimes()  # ConfigError naming interest, n_regions, smoothing_cells, n_maps, ...
 
 
@@ -144,9 +173,11 @@ def calibration_unit(unit: tuple[str, StudyConfig, int, int]) -> list[dict]:
 
 # ---------------------------------------------------------------- statistics
 
+
 @dataclass(frozen=True, slots=True)
 class Gain:
     """Reward ratio minus one, with the 95% CI half-width over maps (nan with < 2 maps or no reward)."""
+
     gain: float
     ci95: float
     n_maps: int
@@ -171,6 +202,7 @@ def ratio_gain(adaptive: Mapping[int, float], lawnmower: Mapping[int, float]) ->
     together. CI half-width ``t(0.975, M-1) SE``.
     """
     from corobot.sim.study.summary import t_quantile
+
     maps = sorted(set(adaptive) & set(lawnmower))
     m = len(maps)
     if m == 0:
@@ -207,6 +239,7 @@ def _per_map(records: Iterable[dict], kind: str, period: float | None = None) ->
 def table(config: CalibrationConfig, records: list[dict]) -> list[dict]:
     """One row per regime of the grid: lawnmower rate, both gains with CIs, distance to the paper."""
     from corobot.sim.study.summary import clustered
+
     by_regime: dict[str, list[dict]] = {}
     for r in records:
         by_regime.setdefault(r.get("regime"), []).append(r)
@@ -218,12 +251,24 @@ def table(config: CalibrationConfig, records: list[dict]) -> list[dict]:
         high = ratio_gain(_per_map(recs, "rollout", config.high_period), lawn)
         low = ratio_gain(_per_map(recs, "rollout", config.low()), lawn)
         lm = clustered({m: [v] for m, v in lawn.items()})
-        rows.append(dict(regime=label, interest=regime.interest, n_regions=regime.n_regions,
-                         smoothing_cells=regime.smoothing_cells, n_maps=min(high.n_maps, low.n_maps),
-                         lawnmower_rate=lm.mean, lawnmower_ci95=lm.ci95,
-                         gain_high=high.gain, gain_high_ci95=high.ci95, gain_low=low.gain, gain_low_ci95=low.ci95,
-                         high_covers_paper=high.covers(PAPER_GAINS[0]), low_covers_paper=low.covers(PAPER_GAINS[1]),
-                         distance=distance_to_paper(high, low)))
+        rows.append(
+            dict(
+                regime=label,
+                interest=regime.interest,
+                n_regions=regime.n_regions,
+                smoothing_cells=regime.smoothing_cells,
+                n_maps=min(high.n_maps, low.n_maps),
+                lawnmower_rate=lm.mean,
+                lawnmower_ci95=lm.ci95,
+                gain_high=high.gain,
+                gain_high_ci95=high.ci95,
+                gain_low=low.gain,
+                gain_low_ci95=low.ci95,
+                high_covers_paper=high.covers(PAPER_GAINS[0]),
+                low_covers_paper=low.covers(PAPER_GAINS[1]),
+                distance=distance_to_paper(high, low),
+            )
+        )
     return rows
 
 
@@ -234,6 +279,7 @@ def nearest(rows: list[dict]) -> dict | None:
 
 
 # ---------------------------------------------------------------- running
+
 
 def _protocol(config: CalibrationConfig) -> dict:
     """The fixed fields (the low period resolved) and the selector: a folder made otherwise is refused."""
@@ -253,8 +299,11 @@ def _check_protocol(out: Path, config: CalibrationConfig) -> None:
         raise ConfigError(str(path), f"unreadable calibration protocol ({exc}); use a new --out folder") from None
     for key, value in protocol.items():
         if saved.get(key) != value:
-            raise ConfigError(key, f"{out} holds a calibration made with {key}={saved.get(key)!r}, not {value!r}: "
-                                   f"use a new --out folder or the same settings")
+            raise ConfigError(
+                key,
+                f"{out} holds a calibration made with {key}={saved.get(key)!r}, not {value!r}: "
+                f"use a new --out folder or the same settings",
+            )
 
 
 def read_records(out: Path) -> list[dict]:
@@ -281,24 +330,42 @@ def done_units(records: Iterable[dict]) -> set[tuple[str, int, int]]:
     return {k for k, p in periods.items() if len(p) >= 2 and (k[2] != 0 or k in lawn)}
 
 
-def run_calibration(config: CalibrationConfig, out: str | Path, *, workers: int | None = None,
-                    progress: bool = True, scheduler: str | None = None) -> list[dict]:
+def run_calibration(
+    config: CalibrationConfig,
+    out: str | Path,
+    *,
+    workers: int | None = None,
+    progress: bool = True,
+    scheduler: str | None = None,
+) -> list[dict]:
     """Run (or resume) the grid into ``out``; returns the table (see :func:`table`)."""
     from tqdm import tqdm
 
     from corobot.sim.study.executors import unit_results
+
     config.validate()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _check_protocol(out, config)
     records = read_records(out)
     done = done_units(records)
-    todo = [(regime_label(c), c, m, t) for c in config.regimes() for m in range(config.n_maps)
-            for t in range(config.n_trials) if (regime_label(c), m, t) not in done]
-    bar = tqdm(total=len(todo), unit="unit", desc=f"calibration ({len(done)} units already done)",
-               disable=not (progress and sys.stderr.isatty()))
-    with jsonl.Appender(out / RESULTS_FILE) as sink, \
-            unit_results(calibration_unit, todo, workers=workers, scheduler=scheduler) as results:
+    todo = [
+        (regime_label(c), c, m, t)
+        for c in config.regimes()
+        for m in range(config.n_maps)
+        for t in range(config.n_trials)
+        if (regime_label(c), m, t) not in done
+    ]
+    bar = tqdm(
+        total=len(todo),
+        unit="unit",
+        desc=f"calibration ({len(done)} units already done)",
+        disable=not (progress and sys.stderr.isatty()),
+    )
+    with (
+        jsonl.Appender(out / RESULTS_FILE) as sink,
+        unit_results(calibration_unit, todo, workers=workers, scheduler=scheduler) as results,
+    ):
         try:
             for unit_records in results:
                 sink.append_many(unit_records)  # one unit, one fsynced write
@@ -313,9 +380,22 @@ def run_calibration(config: CalibrationConfig, out: str | Path, *, workers: int 
 
 # ---------------------------------------------------------------- reporting
 
-CSV_FIELDS = ["regime", "interest", "n_regions", "smoothing_cells", "n_maps", "lawnmower_rate", "lawnmower_ci95",
-              "gain_high", "gain_high_ci95", "gain_low", "gain_low_ci95", "high_covers_paper", "low_covers_paper",
-              "distance"]
+CSV_FIELDS = [
+    "regime",
+    "interest",
+    "n_regions",
+    "smoothing_cells",
+    "n_maps",
+    "lawnmower_rate",
+    "lawnmower_ci95",
+    "gain_high",
+    "gain_high_ci95",
+    "gain_low",
+    "gain_low_ci95",
+    "high_covers_paper",
+    "low_covers_paper",
+    "distance",
+]
 
 
 def _pct(g: float, ci: float) -> str:
@@ -325,10 +405,12 @@ def _pct(g: float, ci: float) -> str:
 
 
 def protocol_caption(config: CalibrationConfig) -> str:
-    return (f"{config.n_maps} maps × {config.n_trials} trials per regime, {config.n_steps} steps, "
-            f"{config.map_size}×{config.map_size} cells, {config.n_topics} topics, lanes {config.lane_spacing} cells "
-            f"apart, seed {config.seed};\n"
-            f"selector {SELECTOR}, the paper's; low period: the longest where ≥ {MIN_LABELS} labels arrive")
+    return (
+        f"{config.n_maps} maps × {config.n_trials} trials per regime, {config.n_steps} steps, "
+        f"{config.map_size}×{config.map_size} cells, {config.n_topics} topics, lanes {config.lane_spacing} cells "
+        f"apart, seed {config.seed};\n"
+        f"selector {SELECTOR}, the paper's; low period: the longest where ≥ {MIN_LABELS} labels arrive"
+    )
 
 
 def verdict_text(config: CalibrationConfig, rows: list[dict]) -> list[str]:
@@ -338,24 +420,30 @@ def verdict_text(config: CalibrationConfig, rows: list[dict]) -> list[str]:
         return ["No regime has both gains: nothing to compare with the paper."]
     hi = "inside" if best["high_covers_paper"] else "outside"
     lo = "inside" if best["low_covers_paper"] else "outside"
-    return [f"Nearest to the paper (+{100 * t_hi:.0f}% at period {config.high_period:g}, +{100 * t_lo:.1f}% at "
-            f"period {config.low():g}): {best['regime']} — {_pct(best['gain_high'], best['gain_high_ci95'])} "
-            f"(paper {hi} the 95% CI) and {_pct(best['gain_low'], best['gain_low_ci95'])} (paper {lo}); "
-            f"distance {best['distance']:.2f} in log reward ratio (0 = both reproduced; 0.1 ≈ a 10% miss)."]
+    return [
+        f"Nearest to the paper (+{100 * t_hi:.0f}% at period {config.high_period:g}, +{100 * t_lo:.1f}% at "
+        f"period {config.low():g}): {best['regime']} — {_pct(best['gain_high'], best['gain_high_ci95'])} "
+        f"(paper {hi} the 95% CI) and {_pct(best['gain_low'], best['gain_low_ci95'])} (paper {lo}); "
+        f"distance {best['distance']:.2f} in log reward ratio (0 = both reproduced; 0.1 ≈ a 10% miss)."
+    ]
 
 
 def text_table(config: CalibrationConfig, rows: list[dict]) -> str:
-    head = (f"| regime (interest / regions / mixing) | maps | lawnmower rate | gain at period {config.high_period:g} "
-            f"(paper +{100 * PAPER_GAINS[0]:.0f}%) | gain at period {config.low():g} "
-            f"(paper +{100 * PAPER_GAINS[1]:.1f}%) | distance |")
+    head = (
+        f"| regime (interest / regions / mixing) | maps | lawnmower rate | gain at period {config.high_period:g} "
+        f"(paper +{100 * PAPER_GAINS[0]:.0f}%) | gain at period {config.low():g} "
+        f"(paper +{100 * PAPER_GAINS[1]:.1f}%) | distance |"
+    )
     lines = [head, "|---|---:|---:|---:|---:|---:|"]
     best = nearest(rows)
     for r in rows:
         mark = " **(nearest)**" if best is r else ""
         lm = "—" if not math.isfinite(r["lawnmower_rate"]) else f"{r['lawnmower_rate']:.3f}"
         d = "—" if not math.isfinite(r["distance"]) else f"{r['distance']:.2f}"
-        lines.append(f"| {r['regime']}{mark} | {r['n_maps']} | {lm} | {_pct(r['gain_high'], r['gain_high_ci95'])} "
-                     f"| {_pct(r['gain_low'], r['gain_low_ci95'])} | {d} |")
+        lines.append(
+            f"| {r['regime']}{mark} | {r['n_maps']} | {lm} | {_pct(r['gain_high'], r['gain_high_ci95'])} "
+            f"| {_pct(r['gain_low'], r['gain_low_ci95'])} | {d} |"
+        )
     return "\n".join(lines)
 
 
@@ -363,23 +451,38 @@ def write_outputs(out: Path, config: CalibrationConfig, rows: list[dict]) -> lis
     """calibration.csv, calibration.json and the two figures; returns their paths."""
     import csv
     import io
+
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, lineterminator="\n")
     w.writeheader()
+
     def cell(v):
         if v is None or (isinstance(v, float) and not math.isfinite(v)):
             return ""
         return f"{v:.6g}" if isinstance(v, float) else v
+
     for r in rows:
         w.writerow({k: cell(r[k]) for k in CSV_FIELDS})
     clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in rows]
     best = nearest(rows)
     paths = [out / "calibration.csv", out / "calibration.json"]
     paths[0].write_text(buf.getvalue())
-    paths[1].write_text(json.dumps(dict(protocol=_protocol(config), paper_gains=PAPER_GAINS, selector=SELECTOR,
-                                        nearest=None if best is None else best["regime"],
-                                        verdict=verdict_text(config, rows), rows=clean), indent=2) + "\n")
+    paths[1].write_text(
+        json.dumps(
+            dict(
+                protocol=_protocol(config),
+                paper_gains=PAPER_GAINS,
+                selector=SELECTOR,
+                nearest=None if best is None else best["regime"],
+                verdict=verdict_text(config, rows),
+                rows=clean,
+            ),
+            indent=2,
+        )
+        + "\n"
+    )
     from corobot.sim.study.plots import _save
+
     paths.append(_save(fig_surface(config, rows), out / "calibration_surface.png"))
     paths.append(_save(fig_gains(config, rows), out / "calibration_gains.png"))
     return paths
@@ -387,11 +490,13 @@ def write_outputs(out: Path, config: CalibrationConfig, rows: list[dict]) -> lis
 
 # ---------------------------------------------------------------- figures
 
+
 def fig_surface(config: CalibrationConfig, rows: list[dict]):
     """Gain heat maps: rows = the two periods, columns = smoothing; cells = interest prior x regions."""
     import numpy as np
 
     from corobot.sim.study.plots import plt
+
     interests = [str(c) for c in dict.fromkeys(r["interest"] for r in rows)]
     regions = sorted({r["n_regions"] for r in rows})
     smooth = sorted({r["smoothing_cells"] for r in rows})
@@ -399,8 +504,9 @@ def fig_surface(config: CalibrationConfig, rows: list[dict]):
     best = nearest(rows)
     size = (max(7.0, 3.6 * len(smooth) + 2.2), 2 * (1.1 + 0.55 * len(interests)) + 1.8)
     fig, axes = plt.subplots(2, len(smooth), figsize=size, squeeze=False, layout="constrained")
-    for i, (key, period, target) in enumerate((("gain_high", config.high_period, PAPER_GAINS[0]),
-                                               ("gain_low", config.low(), PAPER_GAINS[1]))):
+    for i, (key, period, target) in enumerate(
+        (("gain_high", config.high_period, PAPER_GAINS[0]), ("gain_low", config.low(), PAPER_GAINS[1]))
+    ):
         values = np.array([[[at[(q, n, s)][key] for n in regions] for q in interests] for s in smooth]) * 100
         finite = values[np.isfinite(values)]
         span = max([abs(target) * 100, *np.abs(finite)]) if finite.size else 1.0
@@ -412,8 +518,15 @@ def fig_surface(config: CalibrationConfig, rows: list[dict]):
                 for xi, n in enumerate(regions):
                     r = at[(q, n, s)]
                     dark = math.isfinite(r[key]) and abs(100 * r[key]) > 0.6 * span  # white on a dark cell
-                    ax.text(xi, yi, _pct(r[key], r[key + "_ci95"]).replace(" ± ", "\n± "), ha="center",
-                            va="center", fontsize=7, color="w" if dark else "k")
+                    ax.text(
+                        xi,
+                        yi,
+                        _pct(r[key], r[key + "_ci95"]).replace(" ± ", "\n± "),
+                        ha="center",
+                        va="center",
+                        fontsize=7,
+                        color="w" if dark else "k",
+                    )
                     if best is r:
                         ax.add_patch(plt.Rectangle((xi - 0.5, yi - 0.5), 1, 1, fill=False, ec="k", lw=2.5))
             ax.set_xticks(range(len(regions)), [str(n) for n in regions])
@@ -422,15 +535,20 @@ def fig_surface(config: CalibrationConfig, rows: list[dict]):
             ax.set_title(f"period {period:g}, mixing {s:g} cell{'s' if s != 1 else ''}", fontsize=9)
         cb = fig.colorbar(im, ax=list(axes[i]), shrink=0.9)
         cb.set_label(f"gain over lawnmower, % (paper {100 * target:+.1f}%)", fontsize=8)
-    fig.suptitle("Calibration: adaptive gain over the lawnmower by world regime (black box: nearest to the paper)\n"
-                 + protocol_caption(config) + "\ncells: mean(adaptive)/mean(lawnmower) − 1 over maps ± 95% CI "
-                 "(linearised ratio estimator)", fontsize=9)
+    fig.suptitle(
+        "Calibration: adaptive gain over the lawnmower by world regime (black box: nearest to the paper)\n"
+        + protocol_caption(config)
+        + "\ncells: mean(adaptive)/mean(lawnmower) − 1 over maps ± 95% CI "
+        "(linearised ratio estimator)",
+        fontsize=9,
+    )
     return fig
 
 
 def fig_gains(config: CalibrationConfig, rows: list[dict]):
     """Each regime's (gain at high bandwidth, gain at low bandwidth) with 95% CIs, beside the paper's point."""
     from corobot.sim.study.plots import plt
+
     fig, ax = plt.subplots(figsize=(8.5, 6.2), layout="constrained")
     interests = list(dict.fromkeys(r["interest"] for r in rows))
     regions = sorted({r["n_regions"] for r in rows})
@@ -442,22 +560,51 @@ def fig_gains(config: CalibrationConfig, rows: list[dict]):
         c = cmap(0.85 * regions.index(r["n_regions"]) / max(1, len(regions) - 1))  # no pale yellow on white
         xerr = 100 * r["gain_high_ci95"] if math.isfinite(r["gain_high_ci95"]) else None
         yerr = 100 * r["gain_low_ci95"] if math.isfinite(r["gain_low_ci95"]) else None
-        ax.errorbar(100 * r["gain_high"], 100 * r["gain_low"], xerr=xerr, yerr=yerr, color=c, alpha=0.8, capsize=2,
-                    marker=markers[interests.index(r["interest"]) % len(markers)],
-                    ms=7 if r["smoothing_cells"] >= 3 else 5, mfc=c if r["smoothing_cells"] >= 3 else "white",
-                    lw=0.8, ls="none")
-    ax.plot(100 * PAPER_GAINS[0], 100 * PAPER_GAINS[1], marker="*", color="#D55E00", ms=18, mec="k", ls="none",
-            label="the paper")
+        ax.errorbar(
+            100 * r["gain_high"],
+            100 * r["gain_low"],
+            xerr=xerr,
+            yerr=yerr,
+            color=c,
+            alpha=0.8,
+            capsize=2,
+            marker=markers[interests.index(r["interest"]) % len(markers)],
+            ms=7 if r["smoothing_cells"] >= 3 else 5,
+            mfc=c if r["smoothing_cells"] >= 3 else "white",
+            lw=0.8,
+            ls="none",
+        )
+    ax.plot(
+        100 * PAPER_GAINS[0],
+        100 * PAPER_GAINS[1],
+        marker="*",
+        color="#D55E00",
+        ms=18,
+        mec="k",
+        ls="none",
+        label="the paper",
+    )
     best = nearest(rows)
     if best is not None:
-        ax.annotate(f"nearest: {best['regime']}", (100 * best["gain_high"], 100 * best["gain_low"]),
-                    xytext=(10, -18), textcoords="offset points", fontsize=8, arrowprops=dict(arrowstyle="-", lw=0.6))
+        ax.annotate(
+            f"nearest: {best['regime']}",
+            (100 * best["gain_high"], 100 * best["gain_low"]),
+            xytext=(10, -18),
+            textcoords="offset points",
+            fontsize=8,
+            arrowprops=dict(arrowstyle="-", lw=0.6),
+        )
     from matplotlib.lines import Line2D
+
     handles = [Line2D([], [], marker="*", color="#D55E00", mec="k", ms=14, ls="none", label="the paper")]
-    handles += [Line2D([], [], marker=markers[i % len(markers)], color="0.3", ls="none", label=q)
-                for i, q in enumerate(interests)]
-    handles += [Line2D([], [], marker="s", color=cmap(0.85 * i / max(1, len(regions) - 1)), ls="none",
-                       label=f"{n} regions") for i, n in enumerate(regions)]
+    handles += [
+        Line2D([], [], marker=markers[i % len(markers)], color="0.3", ls="none", label=q)
+        for i, q in enumerate(interests)
+    ]
+    handles += [
+        Line2D([], [], marker="s", color=cmap(0.85 * i / max(1, len(regions) - 1)), ls="none", label=f"{n} regions")
+        for i, n in enumerate(regions)
+    ]
     handles += [Line2D([], [], marker="o", color="0.3", mfc="white", ls="none", label="hollow: mixing < 3 cells")]
     ax.legend(handles=handles, fontsize=7, loc="best")
     ax.axhline(0, color="0.5", lw=0.8)
@@ -465,47 +612,86 @@ def fig_gains(config: CalibrationConfig, rows: list[dict]):
     ax.set_xlabel(f"gain over lawnmower at period {config.high_period:g} (highest bandwidth), %")
     ax.set_ylabel(f"gain over lawnmower at period {config.low():g} (lowest bandwidth), %")
     ax.grid(True, alpha=0.3)
-    ax.set_title("Which world regime reproduces the paper's lawnmower gains?\n" + protocol_caption(config)
-                 + "\nerror bars: 95% CI over maps (linearised ratio estimator)", fontsize=8)
+    ax.set_title(
+        "Which world regime reproduces the paper's lawnmower gains?\n"
+        + protocol_caption(config)
+        + "\nerror bars: 95% CI over maps (linearised ratio estimator)",
+        fontsize=8,
+    )
     return fig
 
 
 # ---------------------------------------------------------------- `corobot calibrate`
 
+
 def add_arguments(p) -> None:
     from corobot.shared.cli_support import comma_list, positive_float, positive_int
     from corobot.sim.world.maps import PRIOR_HELP
+
     d = CalibrationConfig()
-    p.add_argument("--out", type=Path, default=Path("results/calibration"),
-                   help="output folder (results, table, figures); rerunning resumes (default: results/calibration)")
-    p.add_argument("--interest", nargs="+", default=None, metavar="PRIOR",
-                   help=f"interest priors to sweep, space-separated (default: {' '.join(d.interests)}); each one of: "
-                        f"{PRIOR_HELP}")
-    p.add_argument("--regions", type=comma_list(positive_int), default=None,
-                   help=f"Voronoi region counts to sweep, comma list (default: {','.join(map(str, d.regions))})")
-    p.add_argument("--smoothing-cells", type=comma_list(positive_float), default=None, metavar="CELLS",
-                   help="mixing widths to sweep, in cells, comma list "
-                        f"(default: {','.join(f'{s:g}' for s in d.smoothing)})")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results/calibration"),
+        help="output folder (results, table, figures); rerunning resumes (default: results/calibration)",
+    )
+    p.add_argument(
+        "--interest",
+        nargs="+",
+        default=None,
+        metavar="PRIOR",
+        help=f"interest priors to sweep, space-separated (default: {' '.join(d.interests)}); each one of: {PRIOR_HELP}",
+    )
+    p.add_argument(
+        "--regions",
+        type=comma_list(positive_int),
+        default=None,
+        help=f"Voronoi region counts to sweep, comma list (default: {','.join(map(str, d.regions))})",
+    )
+    p.add_argument(
+        "--smoothing-cells",
+        type=comma_list(positive_float),
+        default=None,
+        metavar="CELLS",
+        help=f"mixing widths to sweep, in cells, comma list (default: {','.join(f'{s:g}' for s in d.smoothing)})",
+    )
     p.add_argument("--maps", type=positive_int, default=None, help=f"maps per regime (default: {d.n_maps})")
     p.add_argument("--trials", type=positive_int, default=None, help=f"trials per map (default: {d.n_trials})")
     p.add_argument("--topics", type=positive_int, default=None, help=f"topics of every map (default: {d.n_topics})")
     p.add_argument("--steps", type=positive_int, default=None, help=f"mission length in steps (default: {d.n_steps})")
     p.add_argument("--map-size", type=positive_int, default=None, help=f"map side in cells (default: {d.map_size})")
-    p.add_argument("--periods", type=comma_list(positive_float), default=None, metavar="HIGH,LOW",
-                   help=f"the two labelling periods compared with the paper's figures: highest and lowest bandwidth "
-                        f"(default: {d.high_period:g},{d.low():g}: the longest period of the study's where at "
-                        f"least {MIN_LABELS} labels arrive in --steps; a low period where fewer do is refused)")
+    p.add_argument(
+        "--periods",
+        type=comma_list(positive_float),
+        default=None,
+        metavar="HIGH,LOW",
+        help=f"the two labelling periods compared with the paper's figures: highest and lowest bandwidth "
+        f"(default: {d.high_period:g},{d.low():g}: the longest period of the study's where at "
+        f"least {MIN_LABELS} labels arrive in --steps; a low period where fewer do is refused)",
+    )
     p.add_argument("--seed", type=int, default=None, help=f"study seed of every regime (default: {d.seed})")
     p.add_argument("--workers", type=positive_int, default=None, help="worker processes (default: all cores)")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run the units on a Dask cluster: 'local' or a scheduler address (as corobot experiment)")
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run the units on a Dask cluster: 'local' or a scheduler address (as corobot experiment)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar (it is off anyway when not a terminal)")
 
 
 def config_from_args(args) -> CalibrationConfig:
-    overrides = {"interests": tuple(args.interest) if args.interest else None, "regions": args.regions,
-                 "smoothing": args.smoothing_cells, "n_maps": args.maps, "n_trials": args.trials,
-                 "n_topics": args.topics, "n_steps": args.steps, "map_size": args.map_size, "seed": args.seed}
+    overrides = {
+        "interests": tuple(args.interest) if args.interest else None,
+        "regions": args.regions,
+        "smoothing": args.smoothing_cells,
+        "n_maps": args.maps,
+        "n_trials": args.trials,
+        "n_topics": args.topics,
+        "n_steps": args.steps,
+        "map_size": args.map_size,
+        "seed": args.seed,
+    }
     if args.periods is not None:
         if len(args.periods) != 2:
             raise ConfigError("--periods", f"expected HIGH,LOW (two periods), got {len(args.periods)}")
@@ -518,13 +704,17 @@ def config_from_args(args) -> CalibrationConfig:
 def run(args) -> int:
     from corobot.shared.cli_support import ensure_dir
     from corobot.shared.logs import setup_logging
+
     setup_logging("WARNING")
     config = config_from_args(args)
     out = ensure_dir(args.out, "--out")
     n = len(config.regimes())
-    print(f"calibration: {n} regimes x {config.n_maps} maps x {config.n_trials} trials x 2 periods "
-          f"({config.high_period:g}, {config.low():g}) = {2 * n * config.n_maps * config.n_trials} rollouts "
-          f"of {config.n_steps} steps -> {out}", flush=True)
+    print(
+        f"calibration: {n} regimes x {config.n_maps} maps x {config.n_trials} trials x 2 periods "
+        f"({config.high_period:g}, {config.low():g}) = {2 * n * config.n_maps * config.n_trials} rollouts "
+        f"of {config.n_steps} steps -> {out}",
+        flush=True,
+    )
     rows = run_calibration(config, out, workers=args.workers, progress=not args.no_progress, scheduler=args.scheduler)
     print()
     print(text_table(config, rows))

@@ -73,6 +73,7 @@ class Claim:
 
 # ---------------------------------------------------------------- statistics
 
+
 def holm(pvalues: Sequence[float]) -> list[float]:
     """Holm's step-down adjusted p-values (Holm 1979), in the input's order; each capped at 1.
 
@@ -96,6 +97,7 @@ def t_test_p(est: S.Estimate) -> float:
     if est.se == 0:
         return 1.0 if est.mean == 0 else 0.0
     from scipy.stats import t
+
     return float(2 * t.sf(abs(est.mean / est.se), est.n_maps - 1))
 
 
@@ -118,8 +120,9 @@ class Comparison:
         return "better" if self.est.mean > 0 else "worse"
 
 
-def comparisons(records: list[dict], experiment: str, focus: str, metric: str,
-                higher_is_better: bool = True) -> list[Comparison]:
+def comparisons(
+    records: list[dict], experiment: str, focus: str, metric: str, higher_is_better: bool = True
+) -> list[Comparison]:
     """focus vs every other selector at every period where they differ, Holm-corrected over the family."""
     sign = 1.0 if higher_is_better else -1.0
     found = []
@@ -156,10 +159,12 @@ def _widen(gain, level_quantile: float):
     if gain.n_maps < 2 or not math.isfinite(gain.ci95):
         return gain.ci95
     from scipy.stats import t
+
     return gain.ci95 * float(t.ppf(level_quantile, gain.n_maps - 1) / t.ppf(0.975, gain.n_maps - 1))
 
 
 # ---------------------------------------------------------------- the claims
+
 
 def _ordering_claim(claim: str, cs: list[Comparison], focus: str, metric_words: str) -> Claim:
     if not cs:
@@ -168,24 +173,30 @@ def _ordering_claim(claim: str, cs: list[Comparison], focus: str, metric_words: 
     better = [c for c in cs if c.outcome == "better"]
     worse = [c for c in cs if c.outcome == "worse"]
     worst = min(cs, key=lambda c: c.est.mean)
-    measured = (f"{focus} better in {len(better)}, worse in {len(worse)}, indistinguishable in "
-                f"{n - len(better) - len(worse)} of {n} comparisons; closest to losing: vs {worst.other} at period "
-                f"{worst.period:g}, {S.fmt_pm(worst.est, signed=True)} (Holm p = {S.fmt(worst.p_holm, 3)})")
+    measured = (
+        f"{focus} better in {len(better)}, worse in {len(worse)}, indistinguishable in "
+        f"{n - len(better) - len(worse)} of {n} comparisons; closest to losing: vs {worst.other} at period "
+        f"{worst.period:g}, {S.fmt_pm(worst.est, signed=True)} (Holm p = {S.fmt(worst.p_holm, 3)})"
+    )
     for name, group in (("better than", better), ("worse than", worse)):
         if group:
-            measured += f"; {name}: " + ", ".join(f"{c.other} at {c.period:g} ({S.fmt_pm(c.est, signed=True)})"
-                                                  for c in group)
+            measured += f"; {name}: " + ", ".join(
+                f"{c.other} at {c.period:g} ({S.fmt_pm(c.est, signed=True)})" for c in group
+            )
     verdict = CONTRADICTED if worse else HOLDS if better else NOT_SUPPORTED
-    how = (f"{metric_words}: paired {focus} − selector per (map, trial, period), averaged per map; two-sided "
-           f"t-test over maps, Holm-corrected over the {n} comparisons, α = {ALPHA:g}; periods with identical "
-           f"rollouts left out")
+    how = (
+        f"{metric_words}: paired {focus} − selector per (map, trial, period), averaged per map; two-sided "
+        f"t-test over maps, Holm-corrected over the {n} comparisons, α = {ALPHA:g}; periods with identical "
+        f"rollouts left out"
+    )
     return Claim(claim, measured, verdict, how)
 
 
 def claim_regret_best(records: list[dict], experiment: str) -> Claim:
     cs = comparisons(records, experiment, "regret", "reward_rate")
-    return _ordering_claim("regret matches or beats every selector at every bandwidth", cs, "regret",
-                           "reward rate (> 0 = regret better)")
+    return _ordering_claim(
+        "regret matches or beats every selector at every bandwidth", cs, "regret", "reward rate (> 0 = regret better)"
+    )
 
 
 def claim_next_best(records: list[dict], experiment: str) -> Claim:
@@ -195,23 +206,34 @@ def claim_next_best(records: list[dict], experiment: str) -> Claim:
     if "regret" not in curves or len(curves) < 2:
         return Claim(claim, "needs regret and another selector", NO_DATA, "")
     for period in S.periods_in(records, experiment):
-        others = [(curves[s][period].mean, s) for s in curves if s != "regret" and period in curves[s]
-                  and math.isfinite(curves[s][period].mean)]
+        others = [
+            (curves[s][period].mean, s)
+            for s in curves
+            if s != "regret" and period in curves[s] and math.isfinite(curves[s][period].mean)
+        ]
         if not others or period not in curves["regret"]:
             continue
         best = max(others)[1]
         if _identical(S.paired(records, experiment, "regret", best).get(period, S.EMPTY)):
             continue
-        gains.append((period, best, ratio_gain(_per_map(records, experiment, "regret", period),
-                                               _per_map(records, experiment, best, period))))
+        gains.append(
+            (
+                period,
+                best,
+                ratio_gain(
+                    _per_map(records, experiment, "regret", period), _per_map(records, experiment, best, period)
+                ),
+            )
+        )
     if not gains:
         return Claim(claim, "no period where the selectors differ", NO_DATA, "")
     k = len(gains)
     q = 1 - ALPHA / (2 * k)  # Bonferroni over the k periods: every CI holds at once
     rows = [(p, b, g, _widen(g, q)) for p, b, g in gains]
     top = max(rows, key=lambda r: r[2].gain if math.isfinite(r[2].gain) else -math.inf)
-    measured = (f"largest: {_pct(top[2].gain, top[3])} vs {top[1]} at period {top[0]:g}; all periods: "
-                + "; ".join(f"{p:g}: {_pct(g.gain, ci)} vs {b}" for p, b, g, ci in rows))
+    measured = f"largest: {_pct(top[2].gain, top[3])} vs {top[1]} at period {top[0]:g}; all periods: " + "; ".join(
+        f"{p:g}: {_pct(g.gain, ci)} vs {b}" for p, b, g, ci in rows
+    )
     finite = [(g.gain, ci) for _, _, g, ci in rows if math.isfinite(ci)]
     if any(g - ci > 0 and g + ci >= NEXT_BEST_GAIN for g, ci in finite):
         verdict = HOLDS
@@ -219,8 +241,10 @@ def claim_next_best(records: list[dict], experiment: str) -> Claim:
         verdict = CONTRADICTED
     else:
         verdict = NOT_SUPPORTED
-    how = (f"per period: mean(regret)/mean(next best) − 1 over maps, CI by the linearised ratio estimator, "
-           f"Bonferroni-widened over {k} periods (simultaneous 95%); periods with identical rollouts left out")
+    how = (
+        f"per period: mean(regret)/mean(next best) − 1 over maps, CI by the linearised ratio estimator, "
+        f"Bonferroni-widened over {k} periods (simultaneous 95%); periods with identical rollouts left out"
+    )
     return Claim(claim, measured, verdict, how)
 
 
@@ -235,11 +259,15 @@ def low_bandwidth_period(records: list[dict], experiment: str, n_steps: int | No
     (None: the study default, 300).
     """
     from corobot.sim.study.rollout import labels_arriving
+
     steps = 300 if n_steps is None else int(n_steps)
     ok = []
     for period in S.periods_in(records, experiment):
-        labels = [r.get("n_labels") for r in S.rollouts(records, experiment)
-                  if r["selector"] == "regret" and float(r["period"]) == float(period)]
+        labels = [
+            r.get("n_labels")
+            for r in S.rollouts(records, experiment)
+            if r["selector"] == "regret" and float(r["period"]) == float(period)
+        ]
         if not labels:
             continue
         if all(isinstance(n, int) for n in labels):
@@ -253,8 +281,11 @@ def low_bandwidth_period(records: list[dict], experiment: str, n_steps: int | No
 
 def claim_lawnmower(records: list[dict], experiment: str, end: str, n_steps: int | None = None) -> Claim:
     target = LAWNMOWER_GAINS[end]
-    words = ("high bandwidth (the shortest period)" if end == "high" else
-             f"very low bandwidth (the longest period where at least {MIN_LABELS} labels arrive)")
+    words = (
+        "high bandwidth (the shortest period)"
+        if end == "high"
+        else f"very low bandwidth (the longest period where at least {MIN_LABELS} labels arrive)"
+    )
     claim = f"+{100 * target:g}% reward over the lawnmower at {words}"
     periods = S.periods_in(records, experiment)
     lawn = S.lawnmower_per_map(records, experiment)
@@ -266,12 +297,18 @@ def claim_lawnmower(records: list[dict], experiment: str, end: str, n_steps: int
     else:
         period = low_bandwidth_period(records, experiment, n_steps)
         if period is None:
-            return Claim(claim, f"at no period of this study did {MIN_LABELS} labels arrive", NO_DATA,
-                         "the claim needs a period where labels still arrive")
+            return Claim(
+                claim,
+                f"at no period of this study did {MIN_LABELS} labels arrive",
+                NO_DATA,
+                "the claim needs a period where labels still arrive",
+            )
         longer = [p for p in periods if p > period]
         if longer:
-            note = (f"; the longest period where ≥ {MIN_LABELS} labels arrive — at "
-                    f"{', '.join(f'{p:g}' for p in longer)} fewer do and every selector gives the same rollout")
+            note = (
+                f"; the longest period where ≥ {MIN_LABELS} labels arrive — at "
+                f"{', '.join(f'{p:g}' for p in longer)} fewer do and every selector gives the same rollout"
+            )
     g = ratio_gain(_per_map(records, experiment, "regret", period), lawn)
     covers = g.covers(target)
     if covers is None:
@@ -283,39 +320,62 @@ def claim_lawnmower(records: list[dict], experiment: str, end: str, n_steps: int
     else:
         verdict, where = NOT_SUPPORTED, "the CI covers the paper's figure but also 0"
     measured = f"regret at period {period:g}: {_pct(g.gain, g.ci95)} ({g.n_maps} maps; {where}{note})"
-    how = ("mean(regret)/mean(lawnmower) − 1 over per-map means (lawnmower: its 8 paths averaged per map), 95% CI "
-           "by the linearised ratio estimator; depends on the world regime")
+    how = (
+        "mean(regret)/mean(lawnmower) − 1 over per-map means (lawnmower: its 8 paths averaged per map), 95% CI "
+        "by the linearised ratio estimator; depends on the world regime"
+    )
     return Claim(claim, measured, verdict, how)
 
 
 def claim_infogain_map(records: list[dict], experiment: str) -> list[Claim]:
-    out = [_ordering_claim("information gain learns the map best (map cross-entropy)",
-                           comparisons(records, experiment, "infogain", "cross_entropy", higher_is_better=False),
-                           "infogain", "map cross-entropy (> 0 = infogain lower, better)")]
+    out = [
+        _ordering_claim(
+            "information gain learns the map best (map cross-entropy)",
+            comparisons(records, experiment, "infogain", "cross_entropy", higher_is_better=False),
+            "infogain",
+            "map cross-entropy (> 0 = infogain lower, better)",
+        )
+    ]
     if any("ami_map" in r for r in S.rollouts(records, experiment)):
-        out.append(_ordering_claim("information gain learns the map best (topic recovery, AMI)",
-                                   comparisons(records, experiment, "infogain", "ami_map"), "infogain",
-                                   "AMI of the learned map (> 0 = infogain higher, better)"))
+        out.append(
+            _ordering_claim(
+                "information gain learns the map best (topic recovery, AMI)",
+                comparisons(records, experiment, "infogain", "ami_map"),
+                "infogain",
+                "AMI of the learned map (> 0 = infogain higher, better)",
+            )
+        )
     return out
 
 
 def evaluate(records: list[dict], experiment: str, n_steps: int | None = None) -> list[Claim]:
     """Every claim for one experiment, on records of one observation mode (``n_steps``: the protocol's)."""
-    return [claim_regret_best(records, experiment), claim_next_best(records, experiment),
-            claim_lawnmower(records, experiment, "high"), claim_lawnmower(records, experiment, "low", n_steps),
-            *claim_infogain_map(records, experiment)]
+    return [
+        claim_regret_best(records, experiment),
+        claim_next_best(records, experiment),
+        claim_lawnmower(records, experiment, "high"),
+        claim_lawnmower(records, experiment, "low", n_steps),
+        *claim_infogain_map(records, experiment),
+    ]
 
 
 # ---------------------------------------------------------------- the report
+
 
 def claims_markdown(records: list[dict], protocol: Mapping, experiments: Iterable[str]) -> tuple[str, dict]:
     """(claims.md text, the same as a JSON-able dict)."""
     from corobot.sim.study.experiment import regime_text
     from corobot.sim.study.observation_summary import is_learned, loss_split, loss_split_text, modes_in, only
-    lines = ["# The paper's claims against this study", "",
-             f"Protocol — {S._protocol_line(protocol)}.", "",
-             "Verdicts follow fixed rules (sim/study/claims.py): *holds* / *not supported* (the data cannot tell) / "
-             "*contradicted*. Gains over the lawnmower depend on the world regime stated for each experiment.", ""]
+
+    lines = [
+        "# The paper's claims against this study",
+        "",
+        f"Protocol — {S._protocol_line(protocol)}.",
+        "",
+        "Verdicts follow fixed rules (sim/study/claims.py): *holds* / *not supported* (the data cannot tell) / "
+        "*contradicted*. Gains over the lawnmower depend on the world regime stated for each experiment.",
+        "",
+    ]
     data: dict = {"protocol": dict(protocol), "experiments": []}
     for exp in experiments:
         modes = modes_in(records, exp)
@@ -323,25 +383,39 @@ def claims_markdown(records: list[dict], protocol: Mapping, experiments: Iterabl
             sub = only(records, mode)
             claims = evaluate(sub, exp, protocol.get("n_steps"))
             title = exp if mode == "oracle" else f"{exp}, {mode} observation"
-            lines += [f"## {title}", "", f"{regime_text(protocol, exp)}.", "",
-                      "| claim | measured (95% CI) | verdict | how it was checked |", "|---|---|---|---|"]
+            lines += [
+                f"## {title}",
+                "",
+                f"{regime_text(protocol, exp)}.",
+                "",
+                "| claim | measured (95% CI) | verdict | how it was checked |",
+                "|---|---|---|---|",
+            ]
             lines += [f"| {c.claim} | {c.measured} | **{c.verdict}** | {c.how} |" for c in claims]
             lines.append("")
-            entry = dict(experiment=exp, observation=mode, regime=regime_text(protocol, exp),
-                         claims=[asdict(c) for c in claims])
+            entry = dict(
+                experiment=exp, observation=mode, regime=regime_text(protocol, exp), claims=[asdict(c) for c in claims]
+            )
             if is_learned(mode):  # where the learned vehicle's loss comes from: the map's share, perception's
                 split = loss_split_text(records, exp, "regret", mode)
-                lines += [f"Reward ratios: {split}." if split else
-                          "Reward ratios: this study ran no seen (or no oracle) mode beside it: learned/seen and "
-                          "seen/oracle cannot be given.", ""]
-                entry["reward_ratios"] = {f"{p:g}": {k: v if math.isfinite(v) else None for k, v in r.items()}
-                                          for p, r in sorted(loss_split(records, exp, "regret", mode).items())}
+                lines += [
+                    f"Reward ratios: {split}."
+                    if split
+                    else "Reward ratios: this study ran no seen (or no oracle) mode beside it: learned/seen and "
+                    "seen/oracle cannot be given.",
+                    "",
+                ]
+                entry["reward_ratios"] = {
+                    f"{p:g}": {k: v if math.isfinite(v) else None for k, v in r.items()}
+                    for p, r in sorted(loss_split(records, exp, "regret", mode).items())
+                }
             data["experiments"].append(entry)
     return S.tidy(lines), data
 
 
-def write_claims(study_dir: str | Path, records: list[dict], protocol: Mapping,
-                 experiments: Iterable[str]) -> list[Path]:
+def write_claims(
+    study_dir: str | Path, records: list[dict], protocol: Mapping, experiments: Iterable[str]
+) -> list[Path]:
     """Write claims.md and claims.json into ``study_dir``; returns both paths."""
     study_dir = Path(study_dir)
     text, data = claims_markdown(records, protocol, list(experiments))

@@ -36,6 +36,7 @@ from corobot.shared.errors import ConfigError, FaultError
 
 def single_threaded_blas() -> None:
     from threadpoolctl import threadpool_limits
+
     threadpool_limits(1)
 
 
@@ -55,14 +56,16 @@ def check_scheduler(scheduler: str | None) -> str | None:
     if scheduler is None or scheduler == "local":
         return scheduler
     if not isinstance(scheduler, str) or not scheduler.startswith(("tcp://", "tls://", "inproc://")):
-        raise ConfigError("--scheduler", f"expected 'local' or a Dask scheduler address like "
-                                         f"tcp://10.0.0.5:8786, got {scheduler!r}")
+        raise ConfigError(
+            "--scheduler", f"expected 'local' or a Dask scheduler address like tcp://10.0.0.5:8786, got {scheduler!r}"
+        )
     return scheduler
 
 
 @contextlib.contextmanager
-def unit_results(fn: Callable[[Any], list[dict]], units: Sequence[Any], *, workers: int | None = None,
-                 scheduler: str | None = None) -> Iterator[Iterable[list[dict]]]:
+def unit_results(
+    fn: Callable[[Any], list[dict]], units: Sequence[Any], *, workers: int | None = None, scheduler: str | None = None
+) -> Iterator[Iterable[list[dict]]]:
     """Yields an iterable of ``fn(unit)`` results, each as soon as it is done (any order).
 
     The executor is shut down on leaving the block, also when the caller stops early (Ctrl-C).
@@ -76,6 +79,7 @@ def unit_results(fn: Callable[[Any], list[dict]], units: Sequence[Any], *, worke
             yield map(task, units)
             return
         from multiprocessing import get_context
+
         pool = get_context("spawn").Pool(workers)
         try:
             yield pool.imap_unordered(task, units)
@@ -92,18 +96,29 @@ def _dask_client(scheduler: str, workers: int) -> Iterator[Any]:
     import logging
 
     from distributed import Client, LocalCluster
+
     logging.getLogger("distributed").setLevel(logging.ERROR)  # its INFO lines would bury the progress bar
     if scheduler == "local":
         # processes, one thread each: rollouts are pure Python + tiny numpy, the GIL would serialise threads
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+        with (
+            LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=logging.ERROR,
+            ) as cluster,
+            Client(cluster) as client,
+        ):
             yield client
         return
     try:
         client = Client(scheduler, timeout=10)
     except (OSError, TimeoutError) as exc:
-        raise FaultError(f"no Dask scheduler answered at {scheduler} (--scheduler) within 10 s: is "
-                         f"`dask scheduler` running there? ({exc})") from None
+        raise FaultError(
+            f"no Dask scheduler answered at {scheduler} (--scheduler) within 10 s: is "
+            f"`dask scheduler` running there? ({exc})"
+        ) from None
     try:
         yield client
     finally:
@@ -112,6 +127,7 @@ def _dask_client(scheduler: str, workers: int) -> Iterator[Any]:
 
 def _streamed(client: Any, task: Callable[[Any], list[dict]], units: Sequence[Any]) -> Iterator[list[dict]]:
     from distributed import as_completed
+
     futures = [client.submit(task, unit, pure=False) for unit in units]
     try:
         for future in as_completed(futures):

@@ -106,11 +106,13 @@ class StudyConfig:
     def camera_config(self):
         """The CameraConfig of this study: the preset with the overrides; ConfigError naming what is wrong."""
         from corobot.sim.world.camera_config import camera_config, preset
+
         return camera_config(preset(self.camera), camera=None, water=self.water, altitude_m=self.altitude_m)
 
     def interest_prior(self):
         """The parsed interest prior (sim.world.maps.InterestPrior); ConfigError naming "interest"."""
         from corobot.sim.world.maps import parse_interest_prior
+
         try:
             prior = parse_interest_prior(self.interest)
             prior.check(self.n_topics)
@@ -120,6 +122,7 @@ class StudyConfig:
 
     def validate(self) -> None:
         from corobot.shared.config import positive
+
         for name in ("n_maps", "n_trials", "n_steps", "map_size", "lane_spacing"):
             positive(name, getattr(self, name))
         if self.n_topics < 2:
@@ -142,6 +145,7 @@ class StudyConfig:
         if not self.periods or any(not p > 0 for p in self.periods):
             raise ConfigError("periods", f"labelling periods must be > 0, got {self.periods}")
         from corobot.link.presets import PRESETS
+
         for p in self.link_presets:
             if p not in PRESETS:
                 raise ConfigError("link_presets", f"unknown preset {p!r} (known: {', '.join(PRESETS)})")
@@ -151,8 +155,9 @@ class StudyConfig:
             raise ConfigError("observations", "choose at least one observation mode")
         for o in self.observations:
             if o not in OBSERVATION_MODES:
-                raise ConfigError("observations", f"unknown observation mode {o!r} "
-                                                  f"(known: {', '.join(OBSERVATION_MODES)})")
+                raise ConfigError(
+                    "observations", f"unknown observation mode {o!r} (known: {', '.join(OBSERVATION_MODES)})"
+                )
         if len(set(self.observations)) != len(self.observations):
             raise ConfigError("observations", f"each mode once, got {', '.join(self.observations)}")
         self.camera_config()  # a ConfigError naming "camera", "water" or "altitude_m"
@@ -178,17 +183,25 @@ def derive_seed(*key: int) -> int:
 def build_world(config: StudyConfig, experiment: str, map_index: int):
     """(topic_map, world) for one map of one experiment."""
     from corobot.sim.world.maps import make_world, voronoi_topic_map
+
     e = EXPERIMENTS.index(experiment)
     map_seed = derive_seed(config.seed, e, map_index)
     size = (config.map_size, config.map_size)
     if experiment == "voronoi":
-        topic_map = voronoi_topic_map(map_seed, size=size, n_topics=config.n_topics, n_regions=config.n_regions,
-                                      smoothing_cells=config.smoothing_cells)
+        topic_map = voronoi_topic_map(
+            map_seed,
+            size=size,
+            n_topics=config.n_topics,
+            n_regions=config.n_regions,
+            smoothing_cells=config.smoothing_cells,
+        )
     elif experiment == "image":
         from corobot.sim.world.image_maps import real_image_topic_map
+
         topic_map = real_image_topic_map(n_topics=config.n_topics, size=size, seed=config.seed)
     else:
         from corobot.sim.world.image_maps import load_topic_map
+
         topic_map = load_topic_map(config.map_file, size=size)
     return topic_map, make_world(topic_map, seed=map_seed, prior=config.interest_prior())
 
@@ -196,6 +209,7 @@ def build_world(config: StudyConfig, experiment: str, map_index: int):
 def regime_text(protocol: Mapping, experiment: str) -> str:
     """One-line world-regime caption of a study's protocol (``study.json``; a missing key is its default)."""
     from corobot.sim.world.maps import parse_interest_prior
+
     d = StudyConfig()
     get = lambda k: protocol.get(k, getattr(d, k))  # noqa: E731 - older study.json files lack these keys
     try:
@@ -212,15 +226,24 @@ def regime_text(protocol: Mapping, experiment: str) -> str:
     return f"world regime: {interest}; {shape}"
 
 
-def mission_config(config: StudyConfig, selector: str, period: float, link_preset: str | None = None,
-                   observation: str = "oracle") -> MissionConfig:
+def mission_config(
+    config: StudyConfig, selector: str, period: float, link_preset: str | None = None, observation: str = "oracle"
+) -> MissionConfig:
     planner = PlannerConfig(explore_sd=config.explore_sd if observation != "oracle" else 0.0)
-    common = dict(n_steps=config.n_steps, executive=ExecutiveConfig(selector=selector, planner=planner),
-                  observation=observation,
-                  camera=config.camera_config())
+    common = dict(
+        n_steps=config.n_steps,
+        executive=ExecutiveConfig(selector=selector, planner=planner),
+        observation=observation,
+        camera=config.camera_config(),
+    )
     if link_preset is not None:
-        return MissionConfig(labelling="link", link_preset=link_preset, step_s=config.step_s,
-                             thumbnail_bytes=config.thumbnail_bytes, **common)
+        return MissionConfig(
+            labelling="link",
+            link_preset=link_preset,
+            step_s=config.step_s,
+            thumbnail_bytes=config.thumbnail_bytes,
+            **common,
+        )
     return MissionConfig(labelling_period_steps=float(period), **common)
 
 
@@ -231,6 +254,7 @@ def observation_of(record: dict) -> str:
 
 def link_period(config: StudyConfig, link_preset: str) -> float:
     from corobot.sim.study.link_channel import nominal_period_steps
+
     return nominal_period_steps(link_preset, step_s=config.step_s, thumbnail_bytes=config.thumbnail_bytes)
 
 
@@ -249,8 +273,10 @@ def unit_camera(config: StudyConfig, topic_map, seed: int):
             from corobot.sim.study.tile_cache import TileCache
             from corobot.sim.world.camera import Camera
             from corobot.sim.world.maps import TopicMap
+
             cache.append(TileCache(Camera(TopicMap(topic_map.z), seed=seed, config=config.camera_config())))
         return cache[0]
+
     return get
 
 
@@ -273,15 +299,27 @@ def run_unit(args: tuple[StudyConfig, str, int, int], *, share_prefix: bool = Tr
             configs = {s: mission_config(config, s, period, link_preset, observation) for s in config.selectors}
             # the camera the mission would build itself, one for the unit: its tiles rendered once
             camera = tiles() if observation not in ("oracle", "seen") or link_preset is not None else None
-            results = run_missions(topic_map.z, world.interest, configs, trial_seed=seed, share_prefix=share_prefix,
-                                   camera=camera)
+            results = run_missions(
+                topic_map.z, world.interest, configs, trial_seed=seed, share_prefix=share_prefix, camera=camera
+            )
             for selector in config.selectors:
                 r = results[selector]
                 # seconds: the rollout's own wall time plus, when shared, the whole shared prefix's
-                record = dict(kind="rollout", experiment=label, map=map_index, trial=trial, observation=observation,
-                              selector=selector, period=period, reward_rate=r.reward_rate,
-                              interesting_visited=r.interesting_visited, cross_entropy=r.cross_entropy,
-                              n_queries=r.n_queries, n_labels=r.n_labels, seconds=r.seconds)
+                record = dict(
+                    kind="rollout",
+                    experiment=label,
+                    map=map_index,
+                    trial=trial,
+                    observation=observation,
+                    selector=selector,
+                    period=period,
+                    reward_rate=r.reward_rate,
+                    interesting_visited=r.interesting_visited,
+                    cross_entropy=r.cross_entropy,
+                    n_queries=r.n_queries,
+                    n_labels=r.n_labels,
+                    seconds=r.seconds,
+                )
                 if link_preset is not None:
                     record["preset"] = link_preset
                 if r.ami_visited is not None:
@@ -305,8 +343,15 @@ def record_key(record: dict) -> tuple:
     preset), a lawnmower path's (unit, experiment, path). Two records with one key are one result twice."""
     unit = unit_key(record)
     if record.get("kind") == "rollout":
-        return ("rollout", unit, record["experiment"], observation_of(record), record.get("selector"),
-                record.get("period"), record.get("preset"))
+        return (
+            "rollout",
+            unit,
+            record["experiment"],
+            observation_of(record),
+            record.get("selector"),
+            record.get("period"),
+            record.get("preset"),
+        )
     if record.get("kind") == "lawnmower":
         return ("lawnmower", unit, record["experiment"], record.get("path"))
     return ("other", unit, json.dumps(record, sort_keys=True))
@@ -349,16 +394,25 @@ def dedup_results(records: list[dict]) -> list[dict]:
     return [r for _, r in sorted(chosen, key=lambda ir: ir[0])]
 
 
-_RECORD_FIELDS = {"rollout": {"experiment": str, "map": int, "trial": int, "selector": str, "period": (int, float),
-                               "reward_rate": (int, float)},
-                  "lawnmower": {"experiment": str, "map": int, "path": int, "reward_rate": (int, float)}}
+_RECORD_FIELDS = {
+    "rollout": {
+        "experiment": str,
+        "map": int,
+        "trial": int,
+        "selector": str,
+        "period": (int, float),
+        "reward_rate": (int, float),
+    },
+    "lawnmower": {"experiment": str, "map": int, "path": int, "reward_rate": (int, float)},
+}
 
 
 def is_study_record(record: object) -> bool:
     """A rollout or lawnmower record with the fields (and types) the summary, plots and claims read."""
     fields = _RECORD_FIELDS.get(record.get("kind")) if isinstance(record, dict) else None
-    return fields is not None and all(isinstance(record.get(k), t) and not isinstance(record.get(k), bool)
-                                      for k, t in fields.items())
+    return fields is not None and all(
+        isinstance(record.get(k), t) and not isinstance(record.get(k), bool) for k, t in fields.items()
+    )
 
 
 def load_study(study_dir: Path) -> tuple[dict, list[dict], list[str]]:
@@ -389,7 +443,8 @@ def read_results(out_dir: Path) -> list[dict]:
     good = [r for r in records if is_study_record(r)]
     if len(good) < len(records):
         logging.getLogger("corobot.study").warning(
-            "%s: skipped %d line(s) that are not study records", Path(out_dir) / RESULTS_FILE, len(records) - len(good))
+            "%s: skipped %d line(s) that are not study records", Path(out_dir) / RESULTS_FILE, len(records) - len(good)
+        )
     return dedup_results(good)
 
 
@@ -415,6 +470,7 @@ def _check_protocol(out_dir: Path, config: StudyConfig) -> None:
     """Refuse a resume under another protocol; record what made the study (``provenance``), and each
     resume made by something else (``resumed_with``, with a warning: the records may differ in last bits)."""
     from corobot.provenance import provenance
+
     path = out_dir / PROTOCOL_FILE
     protocol = _protocol(config)
     made_by = provenance()
@@ -428,27 +484,40 @@ def _check_protocol(out_dir: Path, config: StudyConfig) -> None:
         defaults = _protocol(StudyConfig())
         for key, value in protocol.items():
             if saved.get(key, defaults[key]) != value:  # a field added later reads as its default
-                raise ConfigError(key, f"{out_dir} holds results made with {key}={saved.get(key)!r}, "
-                                       f"not {value!r}: use a new --out folder or the same settings")
+                raise ConfigError(
+                    key,
+                    f"{out_dir} holds results made with {key}={saved.get(key)!r}, "
+                    f"not {value!r}: use a new --out folder or the same settings",
+                )
         known = [saved.get("provenance")] + list(saved.get("resumed_with", []))
         if made_by not in known:
             logging.getLogger("corobot.study").warning(
                 "%s was started by %s; resuming it with %s (records may differ in the last bits)",
-                out_dir, saved.get("provenance"), made_by)
+                out_dir,
+                saved.get("provenance"),
+                made_by,
+            )
             saved["resumed_with"] = list(saved.get("resumed_with", [])) + [made_by]
             path.write_text(json.dumps(saved, indent=2) + "\n")
     else:
         path.write_text(json.dumps({**protocol, "provenance": made_by}, indent=2) + "\n")
 
 
-def run_study(config: StudyConfig, out_dir: str | Path, *, workers: int | None = None,
-              progress: bool = True, scheduler: str | None = None) -> list[dict]:
+def run_study(
+    config: StudyConfig,
+    out_dir: str | Path,
+    *,
+    workers: int | None = None,
+    progress: bool = True,
+    scheduler: str | None = None,
+) -> list[dict]:
     """Run (or resume) the study into ``out_dir``; returns every record.
 
     ``scheduler``: None (a local process pool of ``workers``), ``"local"`` (a local Dask cluster) or a
     Dask scheduler's address (``tcp://HOST:8786``); see :mod:`sim.study.executors`.
     """
     from corobot.sim.study.executors import check_scheduler, unit_results
+
     config.validate()
     check_scheduler(scheduler)
     out_dir = Path(out_dir)
@@ -456,17 +525,29 @@ def run_study(config: StudyConfig, out_dir: str | Path, *, workers: int | None =
     _check_protocol(out_dir, config)
     records = read_results(out_dir)
     done = completed_units(config, records)
-    todo = [(config, e, m, t) for e in config.experiments for m in range(config.n_maps)
-            for t in range(config.n_trials) if (e, m, t) not in done]
+    todo = [
+        (config, e, m, t)
+        for e in config.experiments
+        for m in range(config.n_maps)
+        for t in range(config.n_trials)
+        if (e, m, t) not in done
+    ]
     per_unit = config.rollouts_per_unit
     from tqdm import tqdm
+
     # in a log (stderr not a terminal) one update a minute, not a redraw every few rollouts
-    bar = tqdm(total=len(todo) * per_unit, unit="rollout", disable=not progress,
-               mininterval=0.1 if sys.stderr.isatty() else 60.0,
-               desc=f"study ({len(done)} units already done)")
+    bar = tqdm(
+        total=len(todo) * per_unit,
+        unit="rollout",
+        disable=not progress,
+        mininterval=0.1 if sys.stderr.isatty() else 60.0,
+        desc=f"study ({len(done)} units already done)",
+    )
     # the appender cuts a torn tail (an interrupted unit's last line) off before the first new unit
-    with jsonl.Appender(out_dir / RESULTS_FILE) as sink, \
-            unit_results(run_unit, todo, workers=workers, scheduler=scheduler) as results:
+    with (
+        jsonl.Appender(out_dir / RESULTS_FILE) as sink,
+        unit_results(run_unit, todo, workers=workers, scheduler=scheduler) as results,
+    ):
         try:
             for unit_records in results:
                 sink.append_many(unit_records)  # one unit, one write, fsynced
@@ -495,8 +576,12 @@ def run_examples(config: StudyConfig, out_dir: str | Path, period: float | None 
         arrays[f"{experiment}/interest"] = world.interest
         seed = trial_seed(config, experiment, 0, 0)
         for selector in config.selectors:
-            r = run_mission(topic_map.z, world.interest,
-                            mission_config(config, selector, period, observation=observation), trial_seed=seed)
+            r = run_mission(
+                topic_map.z,
+                world.interest,
+                mission_config(config, selector, period, observation=observation),
+                trial_seed=seed,
+            )
             arrays[f"{experiment}/{selector}/path"] = r.path
             arrays[f"{experiment}/{selector}/reward_map"] = r.reward_map
             arrays[f"{experiment}/{selector}/reward_rate"] = np.array(r.reward_rate)

@@ -22,80 +22,157 @@ from corobot.shared.cli_support import comma_list, positive_float, positive_int
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     size = p.add_mutually_exclusive_group()
-    size.add_argument("--quick", action="store_true",
-                      help="small default study: 4 maps x 2 trials, 6 labelling periods (the default)")
-    size.add_argument("--full", action="store_true",
-                      help="the paper's protocol: 30 maps x 36 trials, 9 labelling periods from 1 to 320 steps")
-    p.add_argument("--out", type=Path, default=None,
-                   help="study folder (default: results/ + a name for the run: 'quick', 'full', or that plus "
-                        "the settings that differ from it, e.g. results/quick_link-presets=whoi-fsk0)")
-    p.add_argument("--experiments", type=comma_list(), default=None,
-                   help="comma list of voronoi (experiment 1), image (experiment 2), file (--map-file)")
+    size.add_argument(
+        "--quick", action="store_true", help="small default study: 4 maps x 2 trials, 6 labelling periods (the default)"
+    )
+    size.add_argument(
+        "--full",
+        action="store_true",
+        help="the paper's protocol: 30 maps x 36 trials, 9 labelling periods from 1 to 320 steps",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="study folder (default: results/ + a name for the run: 'quick', 'full', or that plus "
+        "the settings that differ from it, e.g. results/quick_link-presets=whoi-fsk0)",
+    )
+    p.add_argument(
+        "--experiments",
+        type=comma_list(),
+        default=None,
+        help="comma list of voronoi (experiment 1), image (experiment 2), file (--map-file)",
+    )
     p.add_argument("--maps", type=positive_int, default=None, help="maps (experiment 1) / interest maps (2) per point")
     p.add_argument("--trials", type=positive_int, default=None, help="rollouts per map per point")
-    p.add_argument("--periods", type=comma_list(float), default=None,
-                   help="labelling periods in steps, comma list (a label arrives this long after its request)")
-    p.add_argument("--selectors", type=comma_list(), default=None,
-                   help="comma list of random, uniform, entropy, infogain, regret")
+    p.add_argument(
+        "--periods",
+        type=comma_list(float),
+        default=None,
+        help="labelling periods in steps, comma list (a label arrives this long after its request)",
+    )
+    p.add_argument(
+        "--selectors", type=comma_list(), default=None, help="comma list of random, uniform, entropy, infogain, regret"
+    )
     p.add_argument("--steps", type=positive_int, default=None, help="mission length in steps (one cell per step)")
     p.add_argument("--map-size", type=positive_int, default=None, help="map side in cells (the paper: 100)")
     p.add_argument("--seed", type=int, default=None, help="study seed; every map and trial seed derives from it")
     from corobot.sim.world.maps import PRIOR_HELP
+
     world = p.add_argument_group("world regime (the paper does not give it; `corobot calibrate` searches for it)")
-    world.add_argument("--interest", default=None, metavar="PRIOR",
-                       help=f"how each world's interest profile p is drawn: {PRIOR_HELP}")
-    world.add_argument("--regions", type=positive_int, default=None,
-                       help="Voronoi regions per map (experiment 1; default 30)")
-    world.add_argument("--smoothing-cells", type=positive_float, default=None, metavar="CELLS",
-                       help="topic mixing across Voronoi region boundaries, in cells (experiment 1; default 3)")
-    world.add_argument("--topics", type=positive_int, default=None,
-                       help="number of topics of the maps (both experiments; default 8)")
-    p.add_argument("--map-file", default=None,
-                   help="topic map file for the 'file' experiment (.npy, .npz, .png; see docs/map-formats.md)")
-    p.add_argument("--link-presets", type=comma_list(), default=None,
-                   help="also run every selector with label delays from the link model at these presets "
-                        "(whoi-fsk0, whoi-psk5, nanomodem, iridium-sbd, lan): figures '<exp>+link'")
-    p.add_argument("--step-s", type=float, default=None,
-                   help="link mode: mission seconds per one-cell step (converts link delays to steps)")
-    p.add_argument("--thumbnail-bytes", type=positive_int, default=None,
-                   help="link mode: JPEG budget of each label request's thumbnail")
-    p.add_argument("--observation", type=comma_list(), default=None, metavar="MODES",
-                   help="what the vehicle sees with, comma list: oracle (the paper's: true topics, known map; "
-                        "the default), seen (the true topics only at visited cells, the learned modes' spatial "
-                        "model elsewhere: separates perception's loss from the map's), "
-                        "learned (camera images only: online topic model + spatial prediction), "
-                        "learned+prior (images and a coarse prior survey). Every mode runs on the same worlds "
-                        "and trial seeds; with more than one, figure '<exp>_observation.png' compares them")
-    p.add_argument("--explore-sd", type=float, default=None, metavar="KAPPA",
-                   help="learned modes only: the planner scores each unvisited cell by its reward at the logit's "
-                        "mean + KAPPA standard deviations of the spatial belief, so it explores where the topic "
-                        "is unknown and the reward model tells topics apart (vehicle/exploration.py); the regret "
-                        "selector scores the same. Default 0: the paper's greedy planner (the oracle always is)")
+    world.add_argument(
+        "--interest", default=None, metavar="PRIOR", help=f"how each world's interest profile p is drawn: {PRIOR_HELP}"
+    )
+    world.add_argument(
+        "--regions", type=positive_int, default=None, help="Voronoi regions per map (experiment 1; default 30)"
+    )
+    world.add_argument(
+        "--smoothing-cells",
+        type=positive_float,
+        default=None,
+        metavar="CELLS",
+        help="topic mixing across Voronoi region boundaries, in cells (experiment 1; default 3)",
+    )
+    world.add_argument(
+        "--topics", type=positive_int, default=None, help="number of topics of the maps (both experiments; default 8)"
+    )
+    p.add_argument(
+        "--map-file",
+        default=None,
+        help="topic map file for the 'file' experiment (.npy, .npz, .png; see docs/map-formats.md)",
+    )
+    p.add_argument(
+        "--link-presets",
+        type=comma_list(),
+        default=None,
+        help="also run every selector with label delays from the link model at these presets "
+        "(whoi-fsk0, whoi-psk5, nanomodem, iridium-sbd, lan): figures '<exp>+link'",
+    )
+    p.add_argument(
+        "--step-s",
+        type=float,
+        default=None,
+        help="link mode: mission seconds per one-cell step (converts link delays to steps)",
+    )
+    p.add_argument(
+        "--thumbnail-bytes",
+        type=positive_int,
+        default=None,
+        help="link mode: JPEG budget of each label request's thumbnail",
+    )
+    p.add_argument(
+        "--observation",
+        type=comma_list(),
+        default=None,
+        metavar="MODES",
+        help="what the vehicle sees with, comma list: oracle (the paper's: true topics, known map; "
+        "the default), seen (the true topics only at visited cells, the learned modes' spatial "
+        "model elsewhere: separates perception's loss from the map's), "
+        "learned (camera images only: online topic model + spatial prediction), "
+        "learned+prior (images and a coarse prior survey). Every mode runs on the same worlds "
+        "and trial seeds; with more than one, figure '<exp>_observation.png' compares them",
+    )
+    p.add_argument(
+        "--explore-sd",
+        type=float,
+        default=None,
+        metavar="KAPPA",
+        help="learned modes only: the planner scores each unvisited cell by its reward at the logit's "
+        "mean + KAPPA standard deviations of the spatial belief, so it explores where the topic "
+        "is unknown and the reward model tells topics apart (vehicle/exploration.py); the regret "
+        "selector scores the same. Default 0: the paper's greedy planner (the oracle always is)",
+    )
     from corobot.sim.world.camera_config import add_camera_arguments
-    add_camera_arguments(p.add_argument_group("camera (what the learned modes and link-mode thumbnails see)"),
-                         default="procedural")
-    p.add_argument("--workers", type=positive_int, default=None,
-                   help="worker processes on this host (default: all cores); with --scheduler local, the "
-                        "local Dask cluster's workers")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run the units on a Dask cluster: 'local' (a cluster on this host) or a scheduler's "
-                        "address such as tcp://10.0.0.5:8786 (start `dask scheduler` there and `dask worker "
-                        "tcp://10.0.0.5:8786 --nthreads 1` on each host; see the README). Default: a process pool")
+
+    add_camera_arguments(
+        p.add_argument_group("camera (what the learned modes and link-mode thumbnails see)"), default="procedural"
+    )
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="worker processes on this host (default: all cores); with --scheduler local, the "
+        "local Dask cluster's workers",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run the units on a Dask cluster: 'local' (a cluster on this host) or a scheduler's "
+        "address such as tcp://10.0.0.5:8786 (start `dask scheduler` there and `dask worker "
+        "tcp://10.0.0.5:8786 --nthreads 1` on each host; see the README). Default: a process pool",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip figures and the summary table")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def study_config(args: argparse.Namespace):
     from corobot.sim.study.experiment import QUICK, StudyConfig
+
     config = StudyConfig() if args.full else QUICK
-    overrides = {"experiments": args.experiments, "n_maps": args.maps, "n_trials": args.trials,
-                 "periods": args.periods, "selectors": args.selectors, "n_steps": args.steps, "map_size": args.map_size,
-                 "seed": args.seed, "map_file": args.map_file,
-                 "link_presets": args.link_presets, "step_s": args.step_s, "thumbnail_bytes": args.thumbnail_bytes,
-                 "observations": args.observation, "camera": args.camera,
-                 "water": args.water, "altitude_m": args.altitude_m, "interest": args.interest,
-                 "n_regions": args.regions, "smoothing_cells": args.smoothing_cells, "n_topics": args.topics,
-                 "explore_sd": args.explore_sd}
+    overrides = {
+        "experiments": args.experiments,
+        "n_maps": args.maps,
+        "n_trials": args.trials,
+        "periods": args.periods,
+        "selectors": args.selectors,
+        "n_steps": args.steps,
+        "map_size": args.map_size,
+        "seed": args.seed,
+        "map_file": args.map_file,
+        "link_presets": args.link_presets,
+        "step_s": args.step_s,
+        "thumbnail_bytes": args.thumbnail_bytes,
+        "observations": args.observation,
+        "camera": args.camera,
+        "water": args.water,
+        "altitude_m": args.altitude_m,
+        "interest": args.interest,
+        "n_regions": args.regions,
+        "smoothing_cells": args.smoothing_cells,
+        "n_topics": args.topics,
+        "explore_sd": args.explore_sd,
+    }
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if args.map_file and "experiments" not in overrides:
         overrides["experiments"] = config.experiments + ("file",)
@@ -105,8 +182,14 @@ def study_config(args: argparse.Namespace):
 
 
 # flag names for the fields a default folder name mentions (the rest go by their field name)
-_FLAG_NAMES = {"n_maps": "maps", "n_trials": "trials", "n_steps": "steps", "n_topics": "topics",
-               "n_regions": "regions", "observations": "observation"}
+_FLAG_NAMES = {
+    "n_maps": "maps",
+    "n_trials": "trials",
+    "n_steps": "steps",
+    "n_topics": "topics",
+    "n_regions": "regions",
+    "observations": "observation",
+}
 
 
 def default_out(config, full: bool) -> Path:
@@ -119,6 +202,7 @@ def default_out(config, full: bool) -> Path:
     import re
 
     from corobot.sim.study.experiment import QUICK, StudyConfig
+
     base = StudyConfig() if full else QUICK
     parts = ["full" if full else "quick"]
     for f in dataclasses.fields(config):
@@ -157,6 +241,7 @@ def time_rollouts(config) -> tuple[float, int]:
     import time
 
     from corobot.sim.study.experiment import run_unit
+
     t0 = time.process_time()
     run_unit((config, config.experiments[0], 0, min(1, config.n_trials - 1)))
     return (time.process_time() - t0) / config.rollouts_per_unit, config.rollouts_per_unit
@@ -172,6 +257,7 @@ def run(args: argparse.Namespace) -> int:
     from corobot.shared.cli_support import ensure_dir
     from corobot.shared.logs import setup_logging
     from corobot.sim.study.experiment import EXAMPLES_FILE, run_examples, run_study
+
     setup_logging("WARNING")
     config = study_config(args)
     out = ensure_dir(args.out or default_out(config, args.full), "--out")
@@ -181,26 +267,36 @@ def run(args: argparse.Namespace) -> int:
     if config.observations == ("oracle",):
         modes = ""
     camera = f" (camera {config.camera})" if config.camera != "procedural" else ""
-    print(f"study: {', '.join(config.experiments)}; {config.n_maps} maps x {config.n_trials} trials x "
-          f"({len(config.periods)} periods{presets}) x {len(config.selectors)} selectors{modes} = "
-          f"{config.n_rollouts} rollouts of {config.n_steps} steps{camera} -> {out}")
+    print(
+        f"study: {', '.join(config.experiments)}; {config.n_maps} maps x {config.n_trials} trials x "
+        f"({len(config.periods)} periods{presets}) x {len(config.selectors)} selectors{modes} = "
+        f"{config.n_rollouts} rollouts of {config.n_steps} steps{camera} -> {out}"
+    )
     if args.full:
         import os
 
         from corobot.sim.study.experiment import completed_units, read_results
+
         done = len(completed_units(config, read_results(out))) if (out / "results.jsonl").exists() else 0
         workers = args.workers or os.cpu_count() or 1
         print("timing one unit of the study for the estimate...", flush=True)
         per, n = time_rollouts(config)
         wall = remaining_seconds(config, per, workers, done)
-        where = (f"on {workers} workers" if args.scheduler in (None, "local")
-                 else f"if the cluster has {workers} workers (divide {_hours(wall * workers)} of CPU by its workers)")
-        print(f"estimated duration: {_hours(wall)} {where} ({per:.2f} CPU-s per rollout, timed on one unit of {n} "
-              f"rollouts{f'; {done} units already done' if done else ''})", flush=True)
+        where = (
+            f"on {workers} workers"
+            if args.scheduler in (None, "local")
+            else f"if the cluster has {workers} workers (divide {_hours(wall * workers)} of CPU by its workers)"
+        )
+        print(
+            f"estimated duration: {_hours(wall)} {where} ({per:.2f} CPU-s per rollout, timed on one unit of {n} "
+            f"rollouts{f'; {done} units already done' if done else ''})",
+            flush=True,
+        )
     run_study(config, out, workers=args.workers, progress=not args.no_progress, scheduler=args.scheduler)
     if not (out / EXAMPLES_FILE).exists():
         run_examples(config, out)
     if not args.no_plots:
         from corobot.sim.study.plot_cli import plot_and_report
+
         plot_and_report(out)
     return 0

@@ -18,8 +18,9 @@ from corobot.vehicle.interface import VehicleState
 
 class GridVehicle:
     def __init__(self, north_m: float, east_m: float, heading_rad: float) -> None:
-        self._state = VehicleState(stamp_s=0.0, north_m=north_m, east_m=east_m,
-                                   heading_rad=heading_rad, armed=True, mode="GUIDED")
+        self._state = VehicleState(
+            stamp_s=0.0, north_m=north_m, east_m=east_m, heading_rad=heading_rad, armed=True, mode="GUIDED"
+        )
         self._plan: deque[tuple[float, float]] = deque()
 
     def setup(self) -> None:
@@ -41,10 +42,15 @@ class GridVehicle:
         s = self._state
         if self._plan:
             north, east = self._plan.popleft()
-            heading = math.atan2(east - s.east_m, north - s.north_m) if (north, east) != (s.north_m, s.east_m) \
+            heading = (
+                math.atan2(east - s.east_m, north - s.north_m)
+                if (north, east) != (s.north_m, s.east_m)
                 else s.heading_rad
-            self._state = VehicleState(stamp_s=now_s, north_m=north, east_m=east, heading_rad=heading,
-                                       armed=True, mode="GUIDED")
+            )
+            self._state = VehicleState(
+                stamp_s=now_s, north_m=north, east_m=east, heading_rad=heading, armed=True, mode="GUIDED"
+            )
         else:
-            self._state = VehicleState(stamp_s=now_s, north_m=s.north_m, east_m=s.east_m,
-                                       heading_rad=s.heading_rad, armed=True, mode="GUIDED")
+            self._state = VehicleState(
+                stamp_s=now_s, north_m=s.north_m, east_m=s.east_m, heading_rad=s.heading_rad, armed=True, mode="GUIDED"
+            )

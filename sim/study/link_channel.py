@@ -55,9 +55,20 @@ class BackgroundTraffic:
 class LinkChannel:
     """Label channel over the simulated link; the operator is the oracle (interest map)."""
 
-    def __init__(self, preset_name: str, *, interest: np.ndarray, camera, step_s: float = 1.0,
-                 thumbnail_bytes: int = 300, seed: int = 0, mission_id: str = "sim", cell_size_m: float = 1.0,
-                 background: BackgroundTraffic = BackgroundTraffic(), **overrides) -> None:
+    def __init__(
+        self,
+        preset_name: str,
+        *,
+        interest: np.ndarray,
+        camera,
+        step_s: float = 1.0,
+        thumbnail_bytes: int = 300,
+        seed: int = 0,
+        mission_id: str = "sim",
+        cell_size_m: float = 1.0,
+        background: BackgroundTraffic = BackgroundTraffic(),
+        **overrides,
+    ) -> None:
         up, down = preset(preset_name, **overrides)
         self.sim = LinkSimulator(up, down, seed=seed)
         self.interest = interest
@@ -72,9 +83,11 @@ class LinkChannel:
         self.bytes_up = 0
         self.bytes_down = 0
         self.background = background
-        periodic = {"vehicle_telemetry": (VEHICLE, "telemetry", background.vehicle_telemetry_s),
-                    "vehicle_heartbeat": (VEHICLE, "heartbeat", background.vehicle_heartbeat_s),
-                    "topside_heartbeat": (TOPSIDE, "heartbeat", background.topside_heartbeat_s)}
+        periodic = {
+            "vehicle_telemetry": (VEHICLE, "telemetry", background.vehicle_telemetry_s),
+            "vehicle_heartbeat": (VEHICLE, "heartbeat", background.vehicle_heartbeat_s),
+            "topside_heartbeat": (TOPSIDE, "heartbeat", background.topside_heartbeat_s),
+        }
         self._periodic = {name: spec for name, spec in periodic.items() if spec[2]}
         self._next_push = {name: 0.0 for name in self._periodic}
         self._seq = 0
@@ -83,8 +96,7 @@ class LinkChannel:
         t = now_steps * self.step_s
         self._advance(t)
         jpeg = encode_thumbnail(self.camera.render(*request.cell), max_bytes=self.thumbnail_bytes)
-        msg = label_request_message(request, jpeg, mission_id=self.mission_id, cell_size_m=self.cell_size_m,
-                                    stamp_s=t)
+        msg = label_request_message(request, jpeg, mission_id=self.mission_id, cell_size_m=self.cell_size_m, stamp_s=t)
         payload = encode(msg)
         self.bytes_up += len(payload)
         wire_id = self.sim.push(VEHICLE, "label_request", payload, now=t)
@@ -119,10 +131,22 @@ class LinkChannel:
         side, msg_class, period = self._periodic[name]
         self._seq += 1
         if msg_class == "telemetry":
-            msg = Telemetry(mission_id=self.mission_id, stamp_s=now, north_m=0.0, east_m=0.0, depth_m=0.0,
-                            heading_rad=0.0, mission_step=int(now / self.step_s), reward_collected=0,
-                            reward_estimated=0.0, labels_known=0, queries_pending=1, queue_depth=0,
-                            state=MissionState.RUNNING, autopilot_ok=True)
+            msg = Telemetry(
+                mission_id=self.mission_id,
+                stamp_s=now,
+                north_m=0.0,
+                east_m=0.0,
+                depth_m=0.0,
+                heading_rad=0.0,
+                mission_step=int(now / self.step_s),
+                reward_collected=0,
+                reward_estimated=0.0,
+                labels_known=0,
+                queries_pending=1,
+                queue_depth=0,
+                state=MissionState.RUNNING,
+                autopilot_ok=True,
+            )
         else:
             msg = Heartbeat(mission_id=self.mission_id, node=side, stamp_s=now, seq=self._seq)
         self.sim.push(side, msg_class, encode(msg), now=now)
@@ -133,9 +157,13 @@ class LinkChannel:
         if side == TOPSIDE and isinstance(msg, LabelRequest):
             if self.background.acks:
                 self.sim.push(TOPSIDE, "ack", encode(ack_for(msg, stamp_s=t_arrive)), now=t_arrive)
-            label = Label(mission_id=msg.mission_id, image_id=msg.image_id,
-                          interesting=bool(self.interest[msg.cell_ix, msg.cell_iy]), operator="oracle",
-                          stamp_s=t_arrive)
+            label = Label(
+                mission_id=msg.mission_id,
+                image_id=msg.image_id,
+                interesting=bool(self.interest[msg.cell_ix, msg.cell_iy]),
+                operator="oracle",
+                stamp_s=t_arrive,
+            )
             payload = encode(label)
             self.bytes_down += len(payload)
             self.sim.push(TOPSIDE, "label", payload, now=t_arrive)
@@ -143,8 +171,11 @@ class LinkChannel:
             if self.background.acks:
                 self.sim.push(VEHICLE, "ack", encode(ack_for(msg, stamp_s=t_arrive)), now=t_arrive)
             # applied at the first step that starts at or after its arrival
-            self._labels.append(LabelEvent(image_id=msg.image_id, interesting=msg.interesting,
-                                           stamp_s=math.ceil(t_arrive / self.step_s - 1e-9)))
+            self._labels.append(
+                LabelEvent(
+                    image_id=msg.image_id, interesting=msg.interesting, stamp_s=math.ceil(t_arrive / self.step_s - 1e-9)
+                )
+            )
 
     def _collect_events(self) -> None:
         for _, side, event in self.sim.events():
@@ -155,19 +186,27 @@ class LinkChannel:
 
 
 @functools.lru_cache(maxsize=64)
-def nominal_period_steps(preset_name: str, *, step_s: float = 1.0, thumbnail_bytes: int = 300,
-                         **overrides) -> float:
+def nominal_period_steps(preset_name: str, *, step_s: float = 1.0, thumbnail_bytes: int = 300, **overrides) -> float:
     """Steps from a request to its label on an idle, loss-free link (no background traffic)."""
     from corobot.sim.world.camera import Camera
     from corobot.sim.world.maps import TopicMap
+
     z = np.full((4, 4, 2), 0.5)
-    channel = LinkChannel(preset_name, interest=np.zeros((4, 4), bool), camera=Camera(TopicMap(z)),
-                          step_s=step_s, thumbnail_bytes=thumbnail_bytes,
-                          background=BackgroundTraffic(vehicle_telemetry_s=None, vehicle_heartbeat_s=None,
-                                                       topside_heartbeat_s=None, acks=False),
-                          **{**overrides, "loss_probability": 0.0})
-    channel.send(QueryRequest(image_id=0, stamp_s=0, cell=(1, 1), z=z[1, 1], selector="uniform", utility=0.0,
-                              n_candidates=1), 0.0)
+    channel = LinkChannel(
+        preset_name,
+        interest=np.zeros((4, 4), bool),
+        camera=Camera(TopicMap(z)),
+        step_s=step_s,
+        thumbnail_bytes=thumbnail_bytes,
+        background=BackgroundTraffic(
+            vehicle_telemetry_s=None, vehicle_heartbeat_s=None, topside_heartbeat_s=None, acks=False
+        ),
+        **{**overrides, "loss_probability": 0.0},
+    )
+    channel.send(
+        QueryRequest(image_id=0, stamp_s=0, cell=(1, 1), z=z[1, 1], selector="uniform", utility=0.0, n_candidates=1),
+        0.0,
+    )
     for step in range(1, 100_000):
         labels, _ = channel.poll(step)
         if labels:

@@ -34,8 +34,7 @@ def style(mode: str) -> dict:
     return MODE_STYLE.get(mode, dict(color=P.color(mode), marker="D", ls=":"))
 
 
-def fig_observation(records: list[dict], experiment: str, protocol: Mapping,
-                    order: Iterable[str] = P.SELECTOR_ORDER):
+def fig_observation(records: list[dict], experiment: str, protocol: Mapping, order: Iterable[str] = P.SELECTOR_ORDER):
     """Reward rate (top) and AMI (bottom) vs period per selector, one line per observation mode."""
     plt = P.plt
     sels = S.selectors_in(records, experiment, order)
@@ -43,8 +42,7 @@ def fig_observation(records: list[dict], experiment: str, protocol: Mapping,
     periods = S.periods_in(records, experiment)
     n = max(len(sels), 1)
     # at least 9.5 in wide: the title and the protocol lines must fit even with a single selector
-    fig, axes = plt.subplots(2, n, figsize=(max(9.5, 3.9 * n + 1.0), 8.2), sharex=True, sharey="row",
-                             squeeze=False)
+    fig, axes = plt.subplots(2, n, figsize=(max(9.5, 3.9 * n + 1.0), 8.2), sharex=True, sharey="row", squeeze=False)
     lm = S.lawnmower(records, experiment)
     learned = [m for m in modes if m != "oracle"]
     for j, sel in enumerate(sels):
@@ -57,8 +55,13 @@ def fig_observation(records: list[dict], experiment: str, protocol: Mapping,
                 st = style(mode)
                 _errorbar(ax_a, S.curve(sub, experiment, sel, "ami_map"), shift, dict(st, ls="-"), f"{mode}: map")
                 if mode != "seen":  # seen's visited cells carry the true topics: AMI 1 by construction
-                    _errorbar(ax_a, S.curve(sub, experiment, sel, "ami_visited"), shift,
-                              dict(st, ls=":", mfc="white"), f"{mode}: visited")
+                    _errorbar(
+                        ax_a,
+                        S.curve(sub, experiment, sel, "ami_visited"),
+                        shift,
+                        dict(st, ls=":", mfc="white"),
+                        f"{mode}: visited",
+                    )
         if math.isfinite(lm.mean):
             ax_r.axhline(lm.mean, color=P.color("lawnmower"), ls="--", lw=1.3, label="lawnmower")
             if math.isfinite(lm.ci95):
@@ -79,11 +82,18 @@ def fig_observation(records: list[dict], experiment: str, protocol: Mapping,
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7, loc="best")
     fig.suptitle(f"Observation modes compared — {experiment}: what the vehicle sees with vs reward", fontsize=12)
-    fig.text(0.5, 0.945, P.protocol_text(protocol, experiment, records) +
-             "\npoints: mean of per-map means (trials averaged per map); error bars and lawnmower band: "
-             "95% CI over maps, t(0.975, n_maps−1)·SE (none with one map);"
-             "\nevery mode on the same worlds and trial seeds; paired differences in summary.md",
-             ha="center", va="top", fontsize=8, color="0.25")
+    fig.text(
+        0.5,
+        0.945,
+        P.protocol_text(protocol, experiment, records)
+        + "\npoints: mean of per-map means (trials averaged per map); error bars and lawnmower band: "
+        "95% CI over maps, t(0.975, n_maps−1)·SE (none with one map);"
+        "\nevery mode on the same worlds and trial seeds; paired differences in summary.md",
+        ha="center",
+        va="top",
+        fontsize=8,
+        color="0.25",
+    )
     fig.tight_layout(rect=(0, 0, 1, 0.885))
     return fig
 
@@ -94,5 +104,6 @@ def _errorbar(ax, cur: Mapping[float, S.Estimate], shift: float, st: dict, label
         return
     m = np.array([cur[p].mean for p in xs])
     h = np.array([cur[p].ci95 for p in xs])
-    ax.errorbar(np.array(xs) * shift, m, yerr=np.where(np.isfinite(h), h, 0.0), capsize=3, lw=1.5, ms=5,
-                label=label, **st)
+    ax.errorbar(
+        np.array(xs) * shift, m, yerr=np.where(np.isfinite(h), h, 0.0), capsize=3, lw=1.5, ms=5, label=label, **st
+    )

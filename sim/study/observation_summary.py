@@ -37,26 +37,43 @@ from corobot.sim.study.experiment import observation_of
 from corobot.vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
 
 AMI = {"ami_visited": "AMI visited", "ami_map": "AMI map"}
-OBS_NOTE = ("every mode ran on the same worlds and trial seeds; ×oracle = the mode's mean reward / oracle's at "
-            "the same (selector, period); ×seen = a learned mode's / seen's (seen: the true topics at visited "
-            "cells only, the learned modes' spatial model elsewhere; so ×oracle = seen's ×oracle × ×seen, the "
-            "map's share of the loss times perception's); Δ vs oracle and Δ vs seen paired on (map, trial, "
-            "period); Δ vs lawnmower paired by "
-            "map; AMI = adjusted mutual information between the learned and the true dominant topic "
-            "(1 = recovered, 0 = chance level), over the visited cells and over the whole predicted map")
-OBS_FIELDS = ["reward_ratio_vs_oracle", "reward_ratio_vs_seen", "seen_ratio_vs_oracle",
-              "d_reward_vs_oracle_mean", "d_reward_vs_oracle_ci95",
-              "d_reward_vs_oracle_ci_excludes_0", "d_reward_vs_seen_mean", "d_reward_vs_seen_ci95",
-              "d_reward_vs_seen_ci_excludes_0", "d_reward_vs_lawnmower_mean", "d_reward_vs_lawnmower_ci95",
-              "d_reward_vs_lawnmower_ci_excludes_0", "ami_visited_mean", "ami_visited_ci95",
-              "ami_map_mean", "ami_map_ci95"]
+OBS_NOTE = (
+    "every mode ran on the same worlds and trial seeds; ×oracle = the mode's mean reward / oracle's at "
+    "the same (selector, period); ×seen = a learned mode's / seen's (seen: the true topics at visited "
+    "cells only, the learned modes' spatial model elsewhere; so ×oracle = seen's ×oracle × ×seen, the "
+    "map's share of the loss times perception's); Δ vs oracle and Δ vs seen paired on (map, trial, "
+    "period); Δ vs lawnmower paired by "
+    "map; AMI = adjusted mutual information between the learned and the true dominant topic "
+    "(1 = recovered, 0 = chance level), over the visited cells and over the whole predicted map"
+)
+OBS_FIELDS = [
+    "reward_ratio_vs_oracle",
+    "reward_ratio_vs_seen",
+    "seen_ratio_vs_oracle",
+    "d_reward_vs_oracle_mean",
+    "d_reward_vs_oracle_ci95",
+    "d_reward_vs_oracle_ci_excludes_0",
+    "d_reward_vs_seen_mean",
+    "d_reward_vs_seen_ci95",
+    "d_reward_vs_seen_ci_excludes_0",
+    "d_reward_vs_lawnmower_mean",
+    "d_reward_vs_lawnmower_ci95",
+    "d_reward_vs_lawnmower_ci_excludes_0",
+    "ami_visited_mean",
+    "ami_visited_ci95",
+    "ami_map_mean",
+    "ami_map_ci95",
+]
 CSV_FIELDS = S.CSV_FIELDS[:3] + ["observation"] + S.CSV_FIELDS[3:] + OBS_FIELDS
 
 
 def modes_in(records: Iterable[dict], experiment: str | None = None) -> list[str]:
     """Observation modes with rollouts (for ``experiment``, or any), in OBSERVATION_MODES order."""
-    present = {observation_of(r) for r in records if r.get("kind") == "rollout"
-               and (experiment is None or r.get("experiment") == experiment)}
+    present = {
+        observation_of(r)
+        for r in records
+        if r.get("kind") == "rollout" and (experiment is None or r.get("experiment") == experiment)
+    }
     return [m for m in OBSERVATION_MODES if m in present] + sorted(present - set(OBSERVATION_MODES))
 
 
@@ -65,16 +82,21 @@ def only(records: Iterable[dict], mode: str) -> list[dict]:
     return [r for r in records if r.get("kind") != "rollout" or observation_of(r) == mode]
 
 
-def versus_mode(records: Iterable[dict], experiment: str, selector: str, mode: str, base: str,
-                metric: str = "reward_rate") -> dict[float, S.Estimate]:
+def versus_mode(
+    records: Iterable[dict], experiment: str, selector: str, mode: str, base: str, metric: str = "reward_rate"
+) -> dict[float, S.Estimate]:
     """{period: Estimate of (mode − base)} for one selector, paired on (map, trial, period)."""
-    relabelled = [dict(r, selector=observation_of(r)) for r in S.rollouts(records, experiment)
-                  if r["selector"] == selector and observation_of(r) in (mode, base)]
+    relabelled = [
+        dict(r, selector=observation_of(r))
+        for r in S.rollouts(records, experiment)
+        if r["selector"] == selector and observation_of(r) in (mode, base)
+    ]
     return S.paired(relabelled, experiment, mode, base, metric)
 
 
-def versus_oracle(records: Iterable[dict], experiment: str, selector: str, mode: str,
-                  metric: str = "reward_rate") -> dict[float, S.Estimate]:
+def versus_oracle(
+    records: Iterable[dict], experiment: str, selector: str, mode: str, metric: str = "reward_rate"
+) -> dict[float, S.Estimate]:
     """{period: Estimate of (mode − oracle)} for one selector, paired on (map, trial, period)."""
     return versus_mode(records, experiment, selector, mode, "oracle", metric)
 
@@ -98,20 +120,25 @@ def loss_split(records: list[dict], experiment: str, selector: str, mode: str) -
         if est.n == 0:
             continue
         seen, oracle = curves["seen"].get(p, S.EMPTY).mean, curves["oracle"].get(p, S.EMPTY).mean
-        out[p] = dict(vs_oracle=_ratio(est.mean, oracle), seen_vs_oracle=_ratio(seen, oracle),
-                      vs_seen=_ratio(est.mean, seen))
+        out[p] = dict(
+            vs_oracle=_ratio(est.mean, oracle), seen_vs_oracle=_ratio(seen, oracle), vs_seen=_ratio(est.mean, seen)
+        )
     return out
 
 
 def loss_split_text(records: list[dict], experiment: str, selector: str, mode: str) -> str:
     """One sentence: per period, mode/oracle = seen/oracle × mode/seen ('' when seen or oracle is missing)."""
-    parts = [f"period {p:g}: {r['vs_oracle']:.2f} = {r['seen_vs_oracle']:.2f} × {r['vs_seen']:.2f}"
-             for p, r in sorted(loss_split(records, experiment, selector, mode).items())
-             if all(math.isfinite(v) for v in r.values())]
+    parts = [
+        f"period {p:g}: {r['vs_oracle']:.2f} = {r['seen_vs_oracle']:.2f} × {r['vs_seen']:.2f}"
+        for p, r in sorted(loss_split(records, experiment, selector, mode).items())
+        if all(math.isfinite(v) for v in r.values())
+    ]
     if not parts:
         return ""
-    return (f"{selector}, {mode}/oracle = seen/oracle (the unvisited map's share) × {mode}/seen (perception's "
-            f"share) — " + "; ".join(parts))
+    return (
+        f"{selector}, {mode}/oracle = seen/oracle (the unvisited map's share) × {mode}/seen (perception's "
+        f"share) — " + "; ".join(parts)
+    )
 
 
 def comparison_rows(records: list[dict], experiment: str, order: Iterable[str] = ()) -> list[dict]:
@@ -135,25 +162,43 @@ def comparison_rows(records: list[dict], experiment: str, order: Iterable[str] =
                 dl = S.versus_lawnmower(subsets[m], experiment, sel, p)
                 av = curves[m]["ami_visited"].get(p, S.EMPTY)
                 am = curves[m]["ami_map"].get(p, S.EMPTY)
-                rows.append(dict(experiment=experiment, period=p, selector=sel, observation=m, n_maps=rr.n_maps,
-                                 n_rollouts=rr.n, reward_rate_mean=rr.mean, reward_rate_ci95=rr.ci95,
-                                 reward_ratio_vs_oracle=_ratio(rr.mean, oracle.mean) if m != "oracle" else math.nan,
-                                 reward_ratio_vs_seen=_ratio(rr.mean, seen.mean) if is_learned(m) else math.nan,
-                                 seen_ratio_vs_oracle=_ratio(seen.mean, oracle.mean) if is_learned(m) else math.nan,
-                                 d_reward_vs_oracle_mean=do.mean, d_reward_vs_oracle_ci95=do.ci95,
-                                 d_reward_vs_oracle_ci_excludes_0=do.excludes_zero,
-                                 d_reward_vs_seen_mean=ds.mean, d_reward_vs_seen_ci95=ds.ci95,
-                                 d_reward_vs_seen_ci_excludes_0=ds.excludes_zero,
-                                 d_reward_vs_lawnmower_mean=dl.mean, d_reward_vs_lawnmower_ci95=dl.ci95,
-                                 d_reward_vs_lawnmower_ci_excludes_0=dl.excludes_zero,
-                                 ami_visited_mean=av.mean, ami_visited_ci95=av.ci95,
-                                 ami_map_mean=am.mean, ami_map_ci95=am.ci95,
-                                 _d_oracle=do, _d_seen=ds, _d_lawn=dl))
+                rows.append(
+                    dict(
+                        experiment=experiment,
+                        period=p,
+                        selector=sel,
+                        observation=m,
+                        n_maps=rr.n_maps,
+                        n_rollouts=rr.n,
+                        reward_rate_mean=rr.mean,
+                        reward_rate_ci95=rr.ci95,
+                        reward_ratio_vs_oracle=_ratio(rr.mean, oracle.mean) if m != "oracle" else math.nan,
+                        reward_ratio_vs_seen=_ratio(rr.mean, seen.mean) if is_learned(m) else math.nan,
+                        seen_ratio_vs_oracle=_ratio(seen.mean, oracle.mean) if is_learned(m) else math.nan,
+                        d_reward_vs_oracle_mean=do.mean,
+                        d_reward_vs_oracle_ci95=do.ci95,
+                        d_reward_vs_oracle_ci_excludes_0=do.excludes_zero,
+                        d_reward_vs_seen_mean=ds.mean,
+                        d_reward_vs_seen_ci95=ds.ci95,
+                        d_reward_vs_seen_ci_excludes_0=ds.excludes_zero,
+                        d_reward_vs_lawnmower_mean=dl.mean,
+                        d_reward_vs_lawnmower_ci95=dl.ci95,
+                        d_reward_vs_lawnmower_ci_excludes_0=dl.excludes_zero,
+                        ami_visited_mean=av.mean,
+                        ami_visited_ci95=av.ci95,
+                        ami_map_mean=am.mean,
+                        ami_map_ci95=am.ci95,
+                        _d_oracle=do,
+                        _d_seen=ds,
+                        _d_lawn=dl,
+                    )
+                )
     return rows
 
 
-def summary_rows(records: list[dict], experiments: Iterable[str], order: Iterable[str] = (),
-                 reference: str = S.REFERENCE) -> list[dict]:
+def summary_rows(
+    records: list[dict], experiments: Iterable[str], order: Iterable[str] = (), reference: str = S.REFERENCE
+) -> list[dict]:
     """The summary.csv rows of a multi-mode study: sim.study.summary's rows per mode + the comparison columns."""
     rows = []
     for exp in experiments:
@@ -167,8 +212,9 @@ def summary_rows(records: list[dict], experiments: Iterable[str], order: Iterabl
                 else:
                     row["observation"] = mode
                 ex = extra.get((row["period"], row["selector"], mode), {})
-                rows.append({**{k: ex.get(k, math.nan if not k.endswith("excludes_0") else None)
-                                for k in OBS_FIELDS}, **row})
+                rows.append(
+                    {**{k: ex.get(k, math.nan if not k.endswith("excludes_0") else None) for k in OBS_FIELDS}, **row}
+                )
     return rows
 
 
@@ -176,29 +222,39 @@ def _est(mean: float, ci95: float) -> S.Estimate:
     return S.Estimate(mean, math.nan, ci95, 0, 0)
 
 
-def comparison_section(records: list[dict], experiment: str, order: Iterable[str] = (),
-                       reference: str = S.REFERENCE) -> list[str]:
+def comparison_section(
+    records: list[dict], experiment: str, order: Iterable[str] = (), reference: str = S.REFERENCE
+) -> list[str]:
     """Markdown lines: the mode comparison table of one experiment and what it allows one to read."""
     rows = comparison_rows(records, experiment, order)
     lines = [f"## {experiment} — observation modes compared", "", f"{OBS_NOTE[0].upper()}{OBS_NOTE[1:]}.", ""]
     if not rows:
         return lines + ["No rollouts for this experiment.", ""]
-    lines += ["| selector | period (steps) | observation | n_maps | reward rate ± 95% CI | ×oracle | ×seen "
-              "| Δ vs oracle ± 95% CI | Δ vs seen ± 95% CI | Δ vs lawnmower ± 95% CI | AMI visited ± 95% CI "
-              "| AMI map ± 95% CI |",
-              "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines += [
+        "| selector | period (steps) | observation | n_maps | reward rate ± 95% CI | ×oracle | ×seen "
+        "| Δ vs oracle ± 95% CI | Δ vs seen ± 95% CI | Δ vs lawnmower ± 95% CI | AMI visited ± 95% CI "
+        "| AMI map ± 95% CI |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     ratio = lambda v: "—" if not math.isfinite(v) else f"{v:.3f}"  # noqa: E731
     for r in rows:
-        lines.append(f"| {r['selector']} | {r['period']:g} | {r['observation']} | {r['n_maps']} "
-                     f"| {S.fmt_pm(_est(r['reward_rate_mean'], r['reward_rate_ci95']))} "
-                     f"| {ratio(r['reward_ratio_vs_oracle'])} | {ratio(r['reward_ratio_vs_seen'])} "
-                     f"| {S.fmt_pm(r['_d_oracle'], signed=True)} | {S.fmt_pm(r['_d_seen'], signed=True)} "
-                     f"| {S.fmt_pm(r['_d_lawn'], signed=True)} "
-                     f"| {S.fmt_pm(_est(r['ami_visited_mean'], r['ami_visited_ci95']), 3)} "
-                     f"| {S.fmt_pm(_est(r['ami_map_mean'], r['ami_map_ci95']), 3)} |")
+        lines.append(
+            f"| {r['selector']} | {r['period']:g} | {r['observation']} | {r['n_maps']} "
+            f"| {S.fmt_pm(_est(r['reward_rate_mean'], r['reward_rate_ci95']))} "
+            f"| {ratio(r['reward_ratio_vs_oracle'])} | {ratio(r['reward_ratio_vs_seen'])} "
+            f"| {S.fmt_pm(r['_d_oracle'], signed=True)} | {S.fmt_pm(r['_d_seen'], signed=True)} "
+            f"| {S.fmt_pm(r['_d_lawn'], signed=True)} "
+            f"| {S.fmt_pm(_est(r['ami_visited_mean'], r['ami_visited_ci95']), 3)} "
+            f"| {S.fmt_pm(_est(r['ami_map_mean'], r['ami_map_ci95']), 3)} |"
+        )
     lm = S.lawnmower(records, experiment)
-    lines += ["", f"Lawnmower (shared by every mode): {S.fmt_pm(lm)} interesting cells/step over {lm.n_maps} maps."
-              if lm.n else "No lawnmower records: Δ vs lawnmower cannot be computed.", ""]
+    lines += [
+        "",
+        f"Lawnmower (shared by every mode): {S.fmt_pm(lm)} interesting cells/step over {lm.n_maps} maps."
+        if lm.n
+        else "No lawnmower records: Δ vs lawnmower cannot be computed.",
+        "",
+    ]
     sels = S.selectors_in(records, experiment, order)
     sel = reference if reference in sels else sels[0]
     periods = sorted({r["period"] for r in rows if r["selector"] == sel})
@@ -214,34 +270,52 @@ def comparison_section(records: list[dict], experiment: str, order: Iterable[str
         if r["selector"] != sel or r["period"] not in ends:
             continue
         if r["observation"] != "oracle":
-            lines.append(f"- {r['observation']} − oracle at period {r['period']:g}: "
-                         f"{S.fmt_pm(r['_d_oracle'], signed=True)} — "
-                         f"{S.verdict(r['_d_oracle'], r['observation'], 'oracle')}.")
+            lines.append(
+                f"- {r['observation']} − oracle at period {r['period']:g}: "
+                f"{S.fmt_pm(r['_d_oracle'], signed=True)} — "
+                f"{S.verdict(r['_d_oracle'], r['observation'], 'oracle')}."
+            )
         if is_learned(r["observation"]) and r["_d_seen"].n:
-            lines.append(f"- {r['observation']} − seen at period {r['period']:g}: "
-                         f"{S.fmt_pm(r['_d_seen'], signed=True)} — "
-                         f"{S.verdict(r['_d_seen'], r['observation'], 'seen')}.")
-        lines.append(f"- {r['observation']} − lawnmower at period {r['period']:g}: "
-                     f"{S.fmt_pm(r['_d_lawn'], signed=True)} — "
-                     f"{S.verdict(r['_d_lawn'], r['observation'], 'lawnmower')}.")
+            lines.append(
+                f"- {r['observation']} − seen at period {r['period']:g}: "
+                f"{S.fmt_pm(r['_d_seen'], signed=True)} — "
+                f"{S.verdict(r['_d_seen'], r['observation'], 'seen')}."
+            )
+        lines.append(
+            f"- {r['observation']} − lawnmower at period {r['period']:g}: "
+            f"{S.fmt_pm(r['_d_lawn'], signed=True)} — "
+            f"{S.verdict(r['_d_lawn'], r['observation'], 'lawnmower')}."
+        )
     return lines + [""]
 
 
-def summary_markdown(records: list[dict], protocol: Mapping, experiments: Iterable[str],
-                     order: Iterable[str] = (), reference: str = S.REFERENCE) -> str:
+def summary_markdown(
+    records: list[dict],
+    protocol: Mapping,
+    experiments: Iterable[str],
+    order: Iterable[str] = (),
+    reference: str = S.REFERENCE,
+) -> str:
     """The comparison per experiment first, then sim.study.summary's tables and sentences for each mode alone."""
     experiments = list(experiments)
     lines = S.summary_header(protocol, reference)
     for exp in experiments:
         lines += comparison_section(records, exp, order, reference)
     for mode in modes_in(records):
-        lines += S.experiment_sections(only(records, mode), experiments, order, reference,
-                                       heading="{exp} — " + mode + " observation")
+        lines += S.experiment_sections(
+            only(records, mode), experiments, order, reference, heading="{exp} — " + mode + " observation"
+        )
     return S.tidy(lines)
 
 
-def write_summary(study_dir: str | Path, records: list[dict], protocol: Mapping, experiments: Iterable[str],
-                  order: Iterable[str] = (), reference: str = S.REFERENCE) -> list[Path]:
+def write_summary(
+    study_dir: str | Path,
+    records: list[dict],
+    protocol: Mapping,
+    experiments: Iterable[str],
+    order: Iterable[str] = (),
+    reference: str = S.REFERENCE,
+) -> list[Path]:
     """``summary.md`` and ``summary.csv`` of a multi-mode study (the files sim.study.summary writes otherwise)."""
     study_dir = Path(study_dir)
     experiments = list(experiments)

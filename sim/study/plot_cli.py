@@ -11,9 +11,11 @@ from corobot.shared.errors import ConfigError
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("study", type=Path, help="study folder written by 'corobot experiment'")
-    p.add_argument("--claims", action="store_true",
-                   help="only check the paper's claims against the results and print them "
-                        "(writes claims.md, .json; no figures)")
+    p.add_argument(
+        "--claims",
+        action="store_true",
+        help="only check the paper's claims against the results and print them (writes claims.md, .json; no figures)",
+    )
 
 
 def suggest_experiment(study: Path) -> str:
@@ -25,6 +27,7 @@ def suggest_experiment(study: Path) -> str:
 
 def plot_and_report(study: Path) -> list[Path]:
     from corobot.sim.study.plots import plot_study
+
     files = plot_study(study)
     for f in files:
         print(f"wrote {f}")
@@ -38,6 +41,7 @@ def plot_and_report(study: Path) -> list[Path]:
 def claims_only(study: Path) -> list[Path]:
     from corobot.sim.study.claims import write_claims
     from corobot.sim.study.experiment import load_study
+
     protocol, records, experiments = load_study(study)
     files = write_claims(study, records, protocol, experiments)
     print(files[0].read_text())
@@ -50,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     if not (args.study / "results.jsonl").exists():
         raise ConfigError("study", f"{args.study} holds no results.jsonl: run '{suggest_experiment(args.study)}'")
     from corobot.sim.study.experiment import read_results
+
     if not read_results(args.study):
         raise ConfigError("study", f"{args.study}/results.jsonl holds no study records")
     if args.claims:

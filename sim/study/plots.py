@@ -66,6 +66,7 @@ def _fmt_list(xs) -> str:
 def regime_caption(protocol: Mapping, experiment: str) -> str:
     """The one-line world regime of the study (interest prior, regions, mixing, topics): on every figure."""
     from corobot.sim.study.experiment import regime_text
+
     return regime_text(protocol, experiment)
 
 
@@ -85,8 +86,9 @@ def protocol_text(protocol: Mapping, experiment: str, records: Iterable[dict] = 
     present = {r["map"] for r in S.rollouts(records, experiment)}
     if records and isinstance(n_maps, int) and len(present) != n_maps:
         parts.append(f"maps with data: {len(present)}")
-    modes = sorted({r.get("observation", "oracle") for r in S.rollouts(records, experiment)},
-                   key=lambda m: (m != "oracle", m))
+    modes = sorted(
+        {r.get("observation", "oracle") for r in S.rollouts(records, experiment)}, key=lambda m: (m != "oracle", m)
+    )
     if modes and modes != ["oracle"]:
         parts.append("observation " + ", ".join(modes))
     if protocol.get("camera", "procedural") != "procedural":
@@ -104,8 +106,10 @@ def _log_x(ax, periods: list[float], names: Mapping[float, str] | None = None) -
     if periods:
         ax.set_xticks(periods)
         names = names or {}
-        ax.set_xticklabels([f"{p:g} {names[p]}" if p in names else f"{p:g}" for p in periods],
-                           **({"rotation": 30, "ha": "right", "fontsize": 8} if names else {}))
+        ax.set_xticklabels(
+            [f"{p:g} {names[p]}" if p in names else f"{p:g}" for p in periods],
+            **({"rotation": 30, "ha": "right", "fontsize": 8} if names else {}),
+        )
         ax.minorticks_off()
         lo, hi = min(periods), max(periods)
         ax.set_xlim(lo / 1.4, hi * 1.4)
@@ -130,6 +134,7 @@ def _band(ax, xs, est: list[S.Estimate], c: str, label: str, width: str = "se") 
 
 
 # ---------------------------------------------------------------- Fig. 2c
+
 
 def fig_reward_and_cross_entropy(records: list[dict], experiment: str, protocol: Mapping):
     """Reward rate (top) and map cross-entropy (bottom) vs labelling period, per selector."""
@@ -161,18 +166,25 @@ def fig_reward_and_cross_entropy(records: list[dict], experiment: str, protocol:
     if ax_r.get_legend_handles_labels()[0]:
         ax_r.legend(fontsize=8, ncol=3, loc="best")
     fig.suptitle(f"Reward and map cross-entropy vs labelling period — {experiment}", fontsize=12)
-    fig.text(0.5, 0.935, protocol_text(protocol, experiment, records) +
-             "\nlines: mean of per-map means; bands: ±1 SE over per-map means (none with one map);"
-             "\noverlapping bands do not decide an ordering: see the paired-difference figure",
-             ha="center", va="top", fontsize=8, color="0.25")
+    fig.text(
+        0.5,
+        0.935,
+        protocol_text(protocol, experiment, records)
+        + "\nlines: mean of per-map means; bands: ±1 SE over per-map means (none with one map);"
+        "\noverlapping bands do not decide an ordering: see the paired-difference figure",
+        ha="center",
+        va="top",
+        fontsize=8,
+        color="0.25",
+    )
     fig.tight_layout(rect=(0, 0, 1, 0.895))
     return fig
 
 
 # ---------------------------------------------------------------- paired differences
 
-def fig_paired_differences(records: list[dict], experiment: str, protocol: Mapping,
-                           reference: str = S.REFERENCE):
+
+def fig_paired_differences(records: list[dict], experiment: str, protocol: Mapping, reference: str = S.REFERENCE):
     """Paired difference (selector − reference) vs period with 95% CI over maps; two panels."""
     sels = [s for s in S.selectors_in(records, experiment, SELECTOR_ORDER) if s != reference]
     periods = S.periods_in(records, experiment)
@@ -190,8 +202,17 @@ def fig_paired_differences(records: list[dict], experiment: str, protocol: Mappi
             shift = 1.07 ** (i - (n - 1) / 2)  # spread the selectors apart on the log axis
             m = np.array([d[p].mean for p in xs])
             h = np.array([d[p].ci95 for p in xs])
-            ax.errorbar(np.array(xs) * shift, m, yerr=np.where(np.isfinite(h), h, 0.0), fmt="o-",
-                        color=color(s), label=f"{s} − {reference}", capsize=3, lw=1.3, ms=4)
+            ax.errorbar(
+                np.array(xs) * shift,
+                m,
+                yerr=np.where(np.isfinite(h), h, 0.0),
+                fmt="o-",
+                color=color(s),
+                label=f"{s} − {reference}",
+                capsize=3,
+                lw=1.3,
+                ms=4,
+            )
             drawn = True
         if not drawn:
             _empty(ax, f"reference selector {reference!r} absent" if not has_ref else "no paired data")
@@ -205,19 +226,31 @@ def fig_paired_differences(records: list[dict], experiment: str, protocol: Mappi
     if axes[0].get_legend_handles_labels()[0]:
         axes[0].legend(fontsize=8, ncol=2, loc="best")
     fig.suptitle(f"Paired differences vs {reference} — {experiment}", fontsize=12)
-    fig.text(0.5, 0.935, protocol_text(protocol, experiment, records) +
-             f"\nΔ = selector − {reference} on the same (map, trial, period), averaged per map;"
-             "\nerror bars: 95% CI over maps, t(0.975, n_maps−1)·SE (none with one map); "
-             "a bar crossing 0 = no ordering", ha="center", va="top", fontsize=8, color="0.25")
+    fig.text(
+        0.5,
+        0.935,
+        protocol_text(protocol, experiment, records)
+        + f"\nΔ = selector − {reference} on the same (map, trial, period), averaged per map;"
+        "\nerror bars: 95% CI over maps, t(0.975, n_maps−1)·SE (none with one map); "
+        "a bar crossing 0 = no ordering",
+        ha="center",
+        va="top",
+        fontsize=8,
+        color="0.25",
+    )
     fig.tight_layout(rect=(0, 0, 1, 0.89))
     return fig
 
 
 # ---------------------------------------------------------------- Fig. 2b
 
+
 def example_selectors(examples: Mapping, experiment: str) -> list[str]:
-    found = {k.split("/")[1] for k in examples.keys()
-             if k.startswith(experiment + "/") and k.count("/") == 2 and k.endswith("/path")}
+    found = {
+        k.split("/")[1]
+        for k in examples.keys()
+        if k.startswith(experiment + "/") and k.count("/") == 2 and k.endswith("/path")
+    }
     return [s for s in SELECTOR_ORDER if s in found] + sorted(found - set(SELECTOR_ORDER))
 
 
@@ -235,8 +268,9 @@ def fig_trajectories(examples: Mapping, experiment: str, protocol: Mapping | Non
     n = max(len(sels), 1)
     ncol = min(n, 3)
     nrow = math.ceil(n / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(3.9 * ncol + 1.2, 3.9 * nrow + 1.3), squeeze=False,
-                             layout="constrained")
+    fig, axes = plt.subplots(
+        nrow, ncol, figsize=(3.9 * ncol + 1.2, 3.9 * nrow + 1.3), squeeze=False, layout="constrained"
+    )
     interest = np.asarray(examples[f"{experiment}/interest"], bool) if f"{experiment}/interest" in examples else None
     im = None
     for ax, s in zip(axes.flat, sels):
@@ -255,41 +289,54 @@ def fig_trajectories(examples: Mapping, experiment: str, protocol: Mapping | Non
         if len(path):
             if interest is not None:
                 cells = np.unique(path, axis=0)
-                ok = ((cells >= 0).all(axis=1) & (cells[:, 0] < interest.shape[0]) & (cells[:, 1] < interest.shape[1]))
+                ok = (cells >= 0).all(axis=1) & (cells[:, 0] < interest.shape[0]) & (cells[:, 1] < interest.shape[1])
                 cells = cells[ok]
                 hit = cells[interest[cells[:, 0], cells[:, 1]]]
                 n_hit = len(hit)
-                ax.plot(hit[:, 1], hit[:, 0], "o", color="#FF3B30", ms=4, mec="none", ls="none", zorder=2,
-                        label="interesting cell visited")
+                ax.plot(
+                    hit[:, 1],
+                    hit[:, 0],
+                    "o",
+                    color="#FF3B30",
+                    ms=4,
+                    mec="none",
+                    ls="none",
+                    zorder=2,
+                    label="interesting cell visited",
+                )
             ax.plot(path[:, 1], path[:, 0], "-", color="white", lw=0.8, zorder=3, label="path")
-            ax.plot(path[0, 1], path[0, 0], marker="*", color="white", mec="k", ms=14, ls="none", zorder=4,
-                    label="start")
+            ax.plot(
+                path[0, 1], path[0, 0], marker="*", color="white", mec="k", ms=14, ls="none", zorder=4, label="start"
+            )
         rk = f"{experiment}/{s}/reward_rate"
         rate = float(np.asarray(examples[rk])) if rk in examples else math.nan
         ax.set_title(f"{s}: {rate:.3f} cells/step ({n_hit} interesting)", fontsize=10, color=color(s))
         _map_axes(ax, shape)
-    for ax in list(axes.flat)[len(sels):]:
+    for ax in list(axes.flat)[len(sels) :]:
         ax.axis("off")
     if not sels:
         _empty(axes.flat[0], f"no example trajectories for {experiment}")
     else:
         handles, labels = axes.flat[0].get_legend_handles_labels()
         if handles:
-            fig.legend(handles, labels, loc="outside lower center", ncol=len(handles), fontsize=9,
-                       facecolor="0.85")
+            fig.legend(handles, labels, loc="outside lower center", ncol=len(handles), fontsize=9, facecolor="0.85")
     if im is not None:
         cb = fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8)
         cb.set_label("predicted reward P(interesting)")
     period = float(np.asarray(examples["period"])) if "period" in examples else math.nan
     seeing = f", {examples['observation']} observation" if "observation" in examples else ""
-    fig.suptitle(f"Example trajectories — {experiment}{seeing}, map 0, trial 0, labelling period {period:g} steps, "
-                 f"{len(path) if sels else 0} steps\nbackground: final predicted reward map (shared scale 0..1); "
-                 "title: reward rate (interesting cells / step); origin lower-left, north up\n"
-                 + regime_caption(protocol or {}, experiment), fontsize=10)
+    fig.suptitle(
+        f"Example trajectories — {experiment}{seeing}, map 0, trial 0, labelling period {period:g} steps, "
+        f"{len(path) if sels else 0} steps\nbackground: final predicted reward map (shared scale 0..1); "
+        "title: reward rate (interesting cells / step); origin lower-left, north up\n"
+        + regime_caption(protocol or {}, experiment),
+        fontsize=10,
+    )
     return fig
 
 
 # ---------------------------------------------------------------- Fig. 2a
+
 
 def topic_image(topic_z: np.ndarray) -> tuple[np.ndarray, list]:
     """RGB image of a topic map: hue = argmax topic, brightness = concentration.
@@ -324,22 +371,38 @@ def fig_maps(examples: Mapping, experiment: str, protocol: Mapping | None = None
     ax_t.set_title("topic map: colour = most likely topic,\nbrightness = concentration max_k z", fontsize=10)
     if ik in examples:
         interest = np.asarray(examples[ik], bool)
-        ax_i.imshow(interest.astype(float), origin="lower", interpolation="nearest",
-                    cmap=ListedColormap(["#F2F2F2", "#D55E00"]), vmin=0, vmax=1)
-        ax_i.legend(handles=[Patch(color="#D55E00", label="interesting"),
-                             Patch(color="#F2F2F2", label="not interesting", ec="0.6")],
-                    fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
+        ax_i.imshow(
+            interest.astype(float),
+            origin="lower",
+            interpolation="nearest",
+            cmap=ListedColormap(["#F2F2F2", "#D55E00"]),
+            vmin=0,
+            vmax=1,
+        )
+        ax_i.legend(
+            handles=[
+                Patch(color="#D55E00", label="interesting"),
+                Patch(color="#F2F2F2", label="not interesting", ec="0.6"),
+            ],
+            fontsize=8,
+            loc="upper left",
+            bbox_to_anchor=(1.0, 1.0),
+            frameon=False,
+        )
         _map_axes(ax_i, interest.shape)
         ax_i.set_title(f"interest map R(x): {interest.mean():.1%} of cells interesting", fontsize=10)
     else:
         _empty(ax_i, "no interest map")
-    fig.suptitle(f"World of map 0 — {experiment} (origin lower-left, north up)\n"
-                 f"{regime_caption(protocol or {}, experiment)}", fontsize=11)
+    fig.suptitle(
+        f"World of map 0 — {experiment} (origin lower-left, north up)\n{regime_caption(protocol or {}, experiment)}",
+        fontsize=11,
+    )
     fig.tight_layout(rect=(0, 0, 1, 0.93))
     return fig
 
 
 # ---------------------------------------------------------------- everything
+
 
 def _save(fig, path: Path) -> Path:
     fig.savefig(path, dpi=DPI)
@@ -355,6 +418,7 @@ def plot_study(study_dir: str | Path, reference: str = S.REFERENCE) -> list[Path
     Returns the paths written.
     """
     from corobot.sim.study.experiment import EXAMPLES_FILE, load_study
+
     study_dir = Path(study_dir)
     if not study_dir.is_dir():
         raise FileNotFoundError(f"study folder {study_dir} does not exist")
@@ -364,6 +428,7 @@ def plot_study(study_dir: str | Path, reference: str = S.REFERENCE) -> list[Path
     written: list[Path] = []
     from corobot.sim.study.observation_plots import fig_observation
     from corobot.sim.study.observation_summary import modes_in, only
+
     modes = modes_in(records)
     for exp in experiments:
         for mode in modes if len(modes) > 1 else [None]:
@@ -371,13 +436,18 @@ def plot_study(study_dir: str | Path, reference: str = S.REFERENCE) -> list[Path
             if mode is not None and not S.rollouts(sub, exp):
                 continue
             name = exp if mode in (None, "oracle") else f"{exp}_{mode}"
-            written.append(_save(fig_reward_and_cross_entropy(sub, exp, protocol),
-                                 fig_dir / f"{name}_reward_cross_entropy.png"))
-            written.append(_save(fig_paired_differences(sub, exp, protocol, reference),
-                                 fig_dir / f"{name}_paired_vs_{reference}.png"))
+            written.append(
+                _save(fig_reward_and_cross_entropy(sub, exp, protocol), fig_dir / f"{name}_reward_cross_entropy.png")
+            )
+            written.append(
+                _save(
+                    fig_paired_differences(sub, exp, protocol, reference), fig_dir / f"{name}_paired_vs_{reference}.png"
+                )
+            )
         if len(modes_in(records, exp)) > 1:
-            written.append(_save(fig_observation(records, exp, protocol, SELECTOR_ORDER),
-                                 fig_dir / f"{exp}_observation.png"))
+            written.append(
+                _save(fig_observation(records, exp, protocol, SELECTOR_ORDER), fig_dir / f"{exp}_observation.png")
+            )
     efile = study_dir / EXAMPLES_FILE
     if efile.exists():
         with np.load(efile) as npz:
@@ -390,5 +460,6 @@ def plot_study(study_dir: str | Path, reference: str = S.REFERENCE) -> list[Path
                 written.append(_save(fig_maps(examples, exp, protocol), fig_dir / f"{exp}_maps.png"))
     written += S.write_summary(study_dir, records, protocol, experiments, SELECTOR_ORDER, reference)
     from corobot.sim.study.claims import write_claims
+
     written += write_claims(study_dir, records, protocol, experiments)
     return written

@@ -47,8 +47,15 @@ from typing import TYPE_CHECKING, Mapping
 import numpy as np
 
 from corobot.sim.study.grid_vehicle import GridVehicle
-from corobot.vehicle.executive import (Executive, ExecutiveConfig, ImageObservation, LabelEvent, QueryRequest, StepInput,
-                               StepPlan)
+from corobot.vehicle.executive import (
+    Executive,
+    ExecutiveConfig,
+    ImageObservation,
+    LabelEvent,
+    QueryRequest,
+    StepInput,
+    StepPlan,
+)
 from corobot.vehicle.observation import STUDY_OBSERVATION_MODES, make_observation_model
 from corobot.vehicle.perception import PerceptionConfig
 from corobot.vehicle.selectors import make_selector
@@ -123,6 +130,7 @@ class MissionConfig:
     def validate(self) -> None:
         from corobot.shared.config import positive
         from corobot.shared.errors import ConfigError
+
         positive("n_steps", self.n_steps)
         if self.labelling not in ("period", "link"):
             raise ConfigError("labelling", f"must be 'period' or 'link', got {self.labelling!r}")
@@ -131,11 +139,13 @@ class MissionConfig:
         positive("thumbnail_bytes", self.thumbnail_bytes)
         if self.labelling == "link":
             from corobot.link.presets import PRESETS
+
             if self.link_preset not in PRESETS:
                 raise ConfigError("link_preset", f"unknown preset {self.link_preset!r} (known: {', '.join(PRESETS)})")
         if self.observation not in OBSERVATION_MODES:
-            raise ConfigError("observation", f"unknown mode {self.observation!r} "
-                                             f"(known: {', '.join(OBSERVATION_MODES)})")
+            raise ConfigError(
+                "observation", f"unknown mode {self.observation!r} (known: {', '.join(OBSERVATION_MODES)})"
+            )
         positive("prior_factor", self.prior_factor)
         self.perception.validate()
         self.spatial.validate()
@@ -178,9 +188,17 @@ def initial_heading(trial_seed: int) -> float:
     return float(np.random.default_rng([trial_seed, 0]).uniform(0, 2 * math.pi))
 
 
-def run_mission(topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig, *,
-                trial_seed: int, channel=None, camera=None, start_heading_rad: float | None = None,
-                executive_seed: int | None = None) -> MissionResult:
+def run_mission(
+    topic_z: np.ndarray,
+    interest: np.ndarray,
+    config: MissionConfig,
+    *,
+    trial_seed: int,
+    channel=None,
+    camera=None,
+    start_heading_rad: float | None = None,
+    executive_seed: int | None = None,
+) -> MissionResult:
     """Run one mission from the map centre; see the module docstring.
 
     topic_z  : (nx, ny, d) true topic map (the oracle observation model reads it).
@@ -193,16 +211,32 @@ def run_mission(topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig
         another run's start, e.g. a rehearsal's).
     """
     t0, c0 = time.perf_counter(), time.process_time()
-    run = MissionRun(topic_z, interest, config, trial_seed=trial_seed, channel=channel, camera=camera,
-                     start_heading_rad=start_heading_rad, executive_seed=executive_seed)
+    run = MissionRun(
+        topic_z,
+        interest,
+        config,
+        trial_seed=trial_seed,
+        channel=channel,
+        camera=camera,
+        start_heading_rad=start_heading_rad,
+        executive_seed=executive_seed,
+    )
     while not run.done:
         run.end_step(*run.begin_step())
     return run.result(seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0)
 
 
-def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str, MissionConfig], *,
-                 trial_seed: int, start_heading_rad: float | None = None, executive_seed: int | None = None,
-                 share_prefix: bool = True, camera=None) -> dict[str, MissionResult]:
+def run_missions(
+    topic_z: np.ndarray,
+    interest: np.ndarray,
+    configs: Mapping[str, MissionConfig],
+    *,
+    trial_seed: int,
+    start_heading_rad: float | None = None,
+    executive_seed: int | None = None,
+    share_prefix: bool = True,
+    camera=None,
+) -> dict[str, MissionResult]:
     """One mission per selector (``configs`` keyed by selector, identical but for ``executive.selector``),
     equal to a :func:`run_mission` call each, sharing their common prefix (module docstring).
 
@@ -222,8 +256,9 @@ def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str
             raise ValueError(f"configs[{name!r}] runs selector {c.executive.selector!r}")
         if dataclasses.replace(c, executive=dataclasses.replace(c.executive, selector=names[0])) != reference:
             raise ValueError(f"configs[{name!r}] differs from configs[{names[0]!r}] in more than the selector")
-    kwargs = dict(trial_seed=trial_seed, start_heading_rad=start_heading_rad, executive_seed=executive_seed,
-                  camera=camera)
+    kwargs = dict(
+        trial_seed=trial_seed, start_heading_rad=start_heading_rad, executive_seed=executive_seed, camera=camera
+    )
     rng_users = [name for name in names if make_selector(name).uses_rng]
     if not share_prefix or len(rng_users) > 1 or reference.labelling != "period":
         return {name: run_mission(topic_z, interest, c, **kwargs) for name, c in configs.items()}
@@ -237,8 +272,10 @@ def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str
         run.end_step(inp, plan)
     else:
         seconds, cpu_share = time.perf_counter() - t0, (time.process_time() - c0) / len(names)
-        return {name: run.result(seconds=seconds, cpu_seconds=cpu_share, shared_steps=run.t,
-                                 own_utilities=name == first) for name in names}
+        return {
+            name: run.result(seconds=seconds, cpu_seconds=cpu_share, shared_steps=run.t, own_utilities=name == first)
+            for name in names
+        }
     prefix_s, shared_steps = time.perf_counter() - t0, run.t
     prefix_cpu_share = (time.process_time() - c0) / len(names)
     results = {}
@@ -249,8 +286,11 @@ def run_missions(topic_z: np.ndarray, interest: np.ndarray, configs: Mapping[str
         branch.end_step(b_inp, b_plan)
         while not branch.done:
             branch.end_step(*branch.begin_step())
-        results[name] = branch.result(seconds=prefix_s + time.perf_counter() - t1, shared_steps=shared_steps,
-                                      cpu_seconds=prefix_cpu_share + time.process_time() - c1)
+        results[name] = branch.result(
+            seconds=prefix_s + time.perf_counter() - t1,
+            shared_steps=shared_steps,
+            cpu_seconds=prefix_cpu_share + time.process_time() - c1,
+        )
     return {name: results[name] for name in names}
 
 
@@ -262,26 +302,46 @@ class MissionRun:
     ``end_step(inp, plan)`` (the selection, the request into the channel, the move).
     """
 
-    def __init__(self, topic_z: np.ndarray, interest: np.ndarray, config: MissionConfig, *, trial_seed: int,
-                 channel=None, camera=None, start_heading_rad: float | None = None,
-                 executive_seed: int | None = None) -> None:
+    def __init__(
+        self,
+        topic_z: np.ndarray,
+        interest: np.ndarray,
+        config: MissionConfig,
+        *,
+        trial_seed: int,
+        channel=None,
+        camera=None,
+        start_heading_rad: float | None = None,
+        executive_seed: int | None = None,
+    ) -> None:
         config.validate()
         nx, ny = interest.shape
-        exe_config = dataclasses.replace(config.executive,
-                                         seed=trial_seed if executive_seed is None else executive_seed)
+        exe_config = dataclasses.replace(
+            config.executive, seed=trial_seed if executive_seed is None else executive_seed
+        )
         if config.labelling == "link":
             from corobot.sim.study.link_channel import nominal_period_steps
+
             timeout = config.request_timeout_steps or 3 * nominal_period_steps(
-                config.link_preset, step_s=config.step_s, thumbnail_bytes=config.thumbnail_bytes)
+                config.link_preset, step_s=config.step_s, thumbnail_bytes=config.thumbnail_bytes
+            )
             exe_config = dataclasses.replace(exe_config, request_timeout_s=timeout)
         if config.observation not in ("oracle", "seen") or (channel is None and config.labelling == "link"):
             from corobot.sim.world.camera import Camera
             from corobot.sim.world.maps import TopicMap
+
             camera = camera or Camera(TopicMap(topic_z), seed=trial_seed, config=config.camera)
         if channel is None and config.labelling == "link":
             from corobot.sim.study.link_channel import LinkChannel
-            channel = LinkChannel(config.link_preset, interest=interest, camera=camera, step_s=config.step_s,
-                                  thumbnail_bytes=config.thumbnail_bytes, seed=trial_seed)
+
+            channel = LinkChannel(
+                config.link_preset,
+                interest=interest,
+                camera=camera,
+                step_s=config.step_s,
+                thumbnail_bytes=config.thumbnail_bytes,
+                seed=trial_seed,
+            )
         heading = initial_heading(trial_seed) if start_heading_rad is None else start_heading_rad
         self.config = config
         self.topic_z, self.interest = topic_z, interest
@@ -312,9 +372,14 @@ class MissionRun:
         image = self.camera.render(*cell) if self.camera is not None else None
         labels, released = self.channel.poll(t)
         self.n_labels += len(labels)
-        inp = StepInput(now_s=float(t), position=(s.north_m, s.east_m), heading_rad=s.heading_rad,
-                        observation=ImageObservation(image_id=t, stamp_s=float(t), cell=cell, image=image),
-                        labels=labels, released=released)
+        inp = StepInput(
+            now_s=float(t),
+            position=(s.north_m, s.east_m),
+            heading_rad=s.heading_rad,
+            observation=ImageObservation(image_id=t, stamp_s=float(t), cell=cell, image=image),
+            labels=labels,
+            released=released,
+        )
         return inp, self.executive.plan_step(inp)
 
     def end_step(self, inp: StepInput, plan: StepPlan) -> None:
@@ -335,8 +400,9 @@ class MissionRun:
             self.queries = [(t, image_id, math.nan) for t, image_id, _ in self.queries]
         self.config = config
 
-    def result(self, *, seconds: float = 0.0, cpu_seconds: float = 0.0, shared_steps: int = 0,
-               own_utilities: bool = True) -> MissionResult:
+    def result(
+        self, *, seconds: float = 0.0, cpu_seconds: float = 0.0, shared_steps: int = 0, own_utilities: bool = True
+    ) -> MissionResult:
         """The mission's metrics (after the last step); ``own_utilities=False``: every query utility NaN."""
         interest, config = self.interest, self.config
         nx, ny = interest.shape
@@ -349,11 +415,20 @@ class MissionRun:
         ami = {}
         if config.observation != "oracle":
             ami = topic_recovery(self.topic_z, self.executive.observation_model.predict_map(), visited)
-        return MissionResult(reward_rate=hits / config.n_steps, interesting_visited=hits,
-                             cross_entropy=map_cross_entropy(interest, reward_map),
-                             n_queries=len(queries), n_labels=self.n_labels, path=path, queries=queries,
-                             reward_map=reward_map, seconds=seconds, cpu_seconds=cpu_seconds,
-                             shared_steps=shared_steps, **ami)
+        return MissionResult(
+            reward_rate=hits / config.n_steps,
+            interesting_visited=hits,
+            cross_entropy=map_cross_entropy(interest, reward_map),
+            n_queries=len(queries),
+            n_labels=self.n_labels,
+            path=path,
+            queries=queries,
+            reward_map=reward_map,
+            seconds=seconds,
+            cpu_seconds=cpu_seconds,
+            shared_steps=shared_steps,
+            **ami,
+        )
 
 
 def observation_model(config: MissionConfig, topic_z: np.ndarray, *, seed: int):
@@ -365,26 +440,35 @@ def observation_model(config: MissionConfig, topic_z: np.ndarray, *, seed: int):
     if config.observation == "learned+prior":
         from corobot.sim.world.prior_map import coarse_survey
         from corobot.vehicle.prior import resample_prior
+
         prior = resample_prior(coarse_survey(topic_z, config.prior_factor), shape)
-    return make_observation_model(config.observation, shape,
-                                  topic_z=topic_z if config.observation in ("oracle", "seen") else None,
-                                  prior_classes=prior, perception=dataclasses.replace(config.perception, seed=seed),
-                                  spatial=config.spatial)
+    return make_observation_model(
+        config.observation,
+        shape,
+        topic_z=topic_z if config.observation in ("oracle", "seen") else None,
+        prior_classes=prior,
+        perception=dataclasses.replace(config.perception, seed=seed),
+        spatial=config.spatial,
+    )
 
 
 def topic_recovery(topic_z: np.ndarray, predicted: np.ndarray, visited: np.ndarray) -> dict[str, float]:
     """AMI between true and learned dominant topics, over the visited cells and the whole map."""
     from sklearn.metrics import adjusted_mutual_info_score
+
     true = topic_z.reshape(-1, topic_z.shape[-1]).argmax(1)
     learned = predicted.argmax(1)
     v = visited.reshape(-1)
-    return dict(ami_visited=float(adjusted_mutual_info_score(true[v], learned[v])),
-                ami_map=float(adjusted_mutual_info_score(true, learned)))
+    return dict(
+        ami_visited=float(adjusted_mutual_info_score(true[v], learned[v])),
+        ami_map=float(adjusted_mutual_info_score(true, learned)),
+    )
 
 
 def lawnmower_reward_rates(interest: np.ndarray, n_steps: int, lane_spacing: int = 5) -> list[float]:
     """Reward rate of each of the 8 lawnmower paths on this interest map."""
     from corobot.vehicle.lawnmower import lawnmower_paths
+
     rates = []
     for path in lawnmower_paths(interest.shape, n_steps, lane_spacing):
         cells = path[:n_steps]

@@ -34,13 +34,16 @@ METRICS = {
     "reward_rate": "reward rate (interesting cells / step)",
     "cross_entropy": "map cross-entropy (nats/cell)",
 }
-STATS_NOTE = ("statistics over maps: each map's trials are averaged first, then mean and "
-              "standard error (SE) over the per-map means; 68% band = ±1 SE, "
-              "95% CI = ±t(0.975, n_maps−1)·SE; paired Δ = selector − reference on the same "
-              "(map, trial, period), averaged per map, then mean ± 95% CI over maps")
+STATS_NOTE = (
+    "statistics over maps: each map's trials are averaged first, then mean and "
+    "standard error (SE) over the per-map means; 68% band = ±1 SE, "
+    "95% CI = ±t(0.975, n_maps−1)·SE; paired Δ = selector − reference on the same "
+    "(map, trial, period), averaged per map, then mean ± 95% CI over maps"
+)
 
 
 # ---------------------------------------------------------------- t quantile
+
 
 def t_quantile(p: float, df: float) -> float:
     """Quantile of Student's t with ``df`` degrees of freedom (``scipy.stats.t.ppf``); nan if df < 1."""
@@ -49,14 +52,17 @@ def t_quantile(p: float, df: float) -> float:
     if df is None or math.isnan(df) or not df >= 1:
         return math.nan
     from scipy.stats import t
+
     return float(t.ppf(p, df))
 
 
 # ---------------------------------------------------------------- estimates
 
+
 @dataclass(frozen=True, slots=True)
 class Estimate:
     """Mean over per-map means with its spread. se/ci95 are nan with < 2 maps."""
+
     mean: float
     se: float
     ci95: float  # half-width of the 95% CI: t(0.975, n_maps-1) * se
@@ -145,8 +151,9 @@ def lawnmower_per_map(records: Iterable[dict], experiment: str) -> dict[int, flo
     return {m: sum(v) / len(v) for m, v in by.items()}
 
 
-def paired(records: Iterable[dict], experiment: str, selector: str, reference: str = REFERENCE,
-           metric: str = "reward_rate") -> dict[float, Estimate]:
+def paired(
+    records: Iterable[dict], experiment: str, selector: str, reference: str = REFERENCE, metric: str = "reward_rate"
+) -> dict[float, Estimate]:
     """{period: Estimate of (selector - reference)} paired on (map, trial, period)."""
     table: dict[tuple[str, int, int, float], float] = {}
     for r in rollouts(records, experiment):
@@ -172,6 +179,7 @@ def versus_lawnmower(records: Iterable[dict], experiment: str, selector: str, pe
 
 
 # ---------------------------------------------------------------- wording
+
 
 def fmt(x: float, digits: int = 4) -> str:
     return "nan" if not math.isfinite(x) else f"{x:.{digits}f}"
@@ -209,8 +217,10 @@ def _period(p: float) -> str:
 
 # ---------------------------------------------------------------- the summary
 
-def summary_rows(records: list[dict], experiments: Iterable[str], order: Iterable[str] = (),
-                 reference: str = REFERENCE) -> list[dict]:
+
+def summary_rows(
+    records: list[dict], experiments: Iterable[str], order: Iterable[str] = (), reference: str = REFERENCE
+) -> list[dict]:
     """One row per (experiment, period, selector), plus one lawnmower row per experiment."""
     rows = []
     for exp in experiments:
@@ -225,29 +235,66 @@ def summary_rows(records: list[dict], experiments: Iterable[str], order: Iterabl
                 dc = diffs[s]["cross_entropy"].get(p, EMPTY) if s != reference else EMPTY
                 if rr.n == 0 and ce.n == 0:
                     continue
-                rows.append(dict(experiment=exp, period=p, selector=s, n_maps=max(rr.n_maps, ce.n_maps),
-                                 n_rollouts=max(rr.n, ce.n),
-                                 reward_rate_mean=rr.mean, reward_rate_ci95=rr.ci95,
-                                 cross_entropy_mean=ce.mean, cross_entropy_ci95=ce.ci95,
-                                 d_reward_vs_ref_mean=dr.mean, d_reward_vs_ref_ci95=dr.ci95,
-                                 d_reward_ci_excludes_0=dr.excludes_zero,
-                                 d_cross_entropy_vs_ref_mean=dc.mean, d_cross_entropy_vs_ref_ci95=dc.ci95,
-                                 d_cross_entropy_ci_excludes_0=dc.excludes_zero))
+                rows.append(
+                    dict(
+                        experiment=exp,
+                        period=p,
+                        selector=s,
+                        n_maps=max(rr.n_maps, ce.n_maps),
+                        n_rollouts=max(rr.n, ce.n),
+                        reward_rate_mean=rr.mean,
+                        reward_rate_ci95=rr.ci95,
+                        cross_entropy_mean=ce.mean,
+                        cross_entropy_ci95=ce.ci95,
+                        d_reward_vs_ref_mean=dr.mean,
+                        d_reward_vs_ref_ci95=dr.ci95,
+                        d_reward_ci_excludes_0=dr.excludes_zero,
+                        d_cross_entropy_vs_ref_mean=dc.mean,
+                        d_cross_entropy_vs_ref_ci95=dc.ci95,
+                        d_cross_entropy_ci_excludes_0=dc.excludes_zero,
+                    )
+                )
         lm = lawnmower(records, exp)
         if lm.n:
-            rows.append(dict(experiment=exp, period=None, selector="lawnmower", n_maps=lm.n_maps,
-                             n_rollouts=lm.n, reward_rate_mean=lm.mean, reward_rate_ci95=lm.ci95,
-                             cross_entropy_mean=math.nan, cross_entropy_ci95=math.nan,
-                             d_reward_vs_ref_mean=math.nan, d_reward_vs_ref_ci95=math.nan,
-                             d_reward_ci_excludes_0=None, d_cross_entropy_vs_ref_mean=math.nan,
-                             d_cross_entropy_vs_ref_ci95=math.nan, d_cross_entropy_ci_excludes_0=None))
+            rows.append(
+                dict(
+                    experiment=exp,
+                    period=None,
+                    selector="lawnmower",
+                    n_maps=lm.n_maps,
+                    n_rollouts=lm.n,
+                    reward_rate_mean=lm.mean,
+                    reward_rate_ci95=lm.ci95,
+                    cross_entropy_mean=math.nan,
+                    cross_entropy_ci95=math.nan,
+                    d_reward_vs_ref_mean=math.nan,
+                    d_reward_vs_ref_ci95=math.nan,
+                    d_reward_ci_excludes_0=None,
+                    d_cross_entropy_vs_ref_mean=math.nan,
+                    d_cross_entropy_vs_ref_ci95=math.nan,
+                    d_cross_entropy_ci_excludes_0=None,
+                )
+            )
     return rows
 
 
-CSV_FIELDS = ["experiment", "period", "selector", "n_maps", "n_rollouts", "reward_rate_mean", "reward_rate_ci95",
-              "cross_entropy_mean", "cross_entropy_ci95", "d_reward_vs_ref_mean", "d_reward_vs_ref_ci95",
-              "d_reward_ci_excludes_0", "d_cross_entropy_vs_ref_mean", "d_cross_entropy_vs_ref_ci95",
-              "d_cross_entropy_ci_excludes_0"]
+CSV_FIELDS = [
+    "experiment",
+    "period",
+    "selector",
+    "n_maps",
+    "n_rollouts",
+    "reward_rate_mean",
+    "reward_rate_ci95",
+    "cross_entropy_mean",
+    "cross_entropy_ci95",
+    "d_reward_vs_ref_mean",
+    "d_reward_vs_ref_ci95",
+    "d_reward_ci_excludes_0",
+    "d_cross_entropy_vs_ref_mean",
+    "d_cross_entropy_vs_ref_ci95",
+    "d_cross_entropy_ci_excludes_0",
+]
 
 
 def summary_csv(rows: list[dict], fields: list[str] = CSV_FIELDS) -> str:
@@ -271,8 +318,9 @@ def summary_csv(rows: list[dict], fields: list[str] = CSV_FIELDS) -> str:
     return buf.getvalue()
 
 
-def relative_gains(records: list[dict], experiment: str, order: Iterable[str] = (),
-                   reference: str = REFERENCE) -> list[str]:
+def relative_gains(
+    records: list[dict], experiment: str, order: Iterable[str] = (), reference: str = REFERENCE
+) -> list[str]:
     """Sentences computed from the data: reference vs next best, adaptive vs lawnmower."""
     out: list[str] = []
     sels = selectors_in(records, experiment, order)
@@ -281,11 +329,14 @@ def relative_gains(records: list[dict], experiment: str, order: Iterable[str] = 
     if reference not in sels:
         out.append(f"Reference selector {reference!r} has no rollouts: no paired comparison.")
     else:
-        out.append(f"(a) {reference} vs the next best selector (highest mean reward rate among the others) "
-                   f"at each period, paired Δ reward rate ± 95% CI:")
+        out.append(
+            f"(a) {reference} vs the next best selector (highest mean reward rate among the others) "
+            f"at each period, paired Δ reward rate ± 95% CI:"
+        )
         for p in periods:
-            others = [(rr[s][p].mean, s) for s in sels if s != reference and p in rr[s]
-                      and math.isfinite(rr[s][p].mean)]
+            others = [
+                (rr[s][p].mean, s) for s in sels if s != reference and p in rr[s] and math.isfinite(rr[s][p].mean)
+            ]
             if not others or p not in rr[reference]:
                 out.append(f"- period {_period(p)}: no other selector to compare.")
                 continue
@@ -298,21 +349,26 @@ def relative_gains(records: list[dict], experiment: str, order: Iterable[str] = 
             rel_ci = _pct(d.ci95, base)
             rel_s = f"{rel:+.1f}%" + (f" ± {rel_ci:.1f}%" if math.isfinite(rel_ci) else "")
             tie_s = f" (tied with {', '.join(tied[1:])})" if len(tied) > 1 else ""
-            out.append(f"- {reference} − {best}{tie_s} at period {_period(p)}: {fmt_pm(d, signed=True)} "
-                       f"interesting cells/step ({rel_s} of {best}'s mean {fmt(base)}; "
-                       f"{d.n_maps} maps, {d.n} pairs) — {verdict(d, reference, best)}.")
+            out.append(
+                f"- {reference} − {best}{tie_s} at period {_period(p)}: {fmt_pm(d, signed=True)} "
+                f"interesting cells/step ({rel_s} of {best}'s mean {fmt(base)}; "
+                f"{d.n_maps} maps, {d.n} pairs) — {verdict(d, reference, best)}."
+            )
     lm = lawnmower(records, experiment)
     if lm.n == 0:
         out.append("(b) No lawnmower records: adaptive vs lawnmower cannot be computed.")
         return out
     if not periods:
         return out
-    out.append(f"(b) adaptive vs lawnmower (lawnmower mean {fmt_pm(lm)} interesting cells/step over "
-               f"{lm.n_maps} maps; difference paired by map):")
+    out.append(
+        f"(b) adaptive vs lawnmower (lawnmower mean {fmt_pm(lm)} interesting cells/step over "
+        f"{lm.n_maps} maps; difference paired by map):"
+    )
     ends = [(min(periods), "lowest period (highest bandwidth)"), (max(periods), "highest period (lowest bandwidth)")]
     if len(periods) == 1:
         ends = ends[:1]
     from corobot.sim.study.claims import MIN_LABELS, low_bandwidth_period
+
     labelled = low_bandwidth_period(records, experiment)
     if labelled is not None and labelled not in (min(periods), max(periods)):  # where fewer arrive, selectors agree
         ends.insert(1, (labelled, f"longest period where at least {MIN_LABELS} labels arrive"))
@@ -331,15 +387,31 @@ def relative_gains(records: list[dict], experiment: str, order: Iterable[str] = 
             rel = _pct(d.mean, lm.mean)
             rel_ci = _pct(d.ci95, lm.mean)
             rel_s = f"{rel:+.1f}%" + (f" ± {rel_ci:.1f}%" if math.isfinite(rel_ci) else "")
-            out.append(f"- {label} − lawnmower at the {what}, period {_period(p)}: {fmt_pm(d, signed=True)} "
-                       f"interesting cells/step ({rel_s} of lawnmower; {d.n_maps} maps) — "
-                       f"{verdict(d, s, 'lawnmower')}.")
+            out.append(
+                f"- {label} − lawnmower at the {what}, period {_period(p)}: {fmt_pm(d, signed=True)} "
+                f"interesting cells/step ({rel_s} of lawnmower; {d.n_maps} maps) — "
+                f"{verdict(d, s, 'lawnmower')}."
+            )
     return out
 
 
 def _protocol_line(protocol: Mapping) -> str:
-    keys = ["experiments", "n_maps", "n_trials", "n_steps", "periods", "selectors", "n_topics", "map_size", "seed",
-            "observations", "camera", "interest", "n_regions", "smoothing_cells"]
+    keys = [
+        "experiments",
+        "n_maps",
+        "n_trials",
+        "n_steps",
+        "periods",
+        "selectors",
+        "n_topics",
+        "map_size",
+        "seed",
+        "observations",
+        "camera",
+        "interest",
+        "n_regions",
+        "smoothing_cells",
+    ]
     defaults = {"observations": ["oracle"], "camera": "procedural"}  # said only when not the paper's
     parts = []
     for k in keys:
@@ -352,10 +424,16 @@ def _protocol_line(protocol: Mapping) -> str:
 
 
 def summary_header(protocol: Mapping, reference: str = REFERENCE) -> list[str]:
-    return ["# Study summary", "", f"Protocol — {_protocol_line(protocol)}.", "",
-            f"Statistics — {STATS_NOTE} (reference: {reference}). Values are mean ± 95% CI "
-            f"half-width; \"no CI\" means a single map. Reward rate in interesting cells / step "
-            f"(higher is better); cross-entropy in nats/cell (lower is better).", ""]
+    return [
+        "# Study summary",
+        "",
+        f"Protocol — {_protocol_line(protocol)}.",
+        "",
+        f"Statistics — {STATS_NOTE} (reference: {reference}). Values are mean ± 95% CI "
+        f'half-width; "no CI" means a single map. Reward rate in interesting cells / step '
+        f"(higher is better); cross-entropy in nats/cell (lower is better).",
+        "",
+    ]
 
 
 def tidy(lines: list[str]) -> str:
@@ -365,13 +443,23 @@ def tidy(lines: list[str]) -> str:
     return text
 
 
-def summary_markdown(records: list[dict], protocol: Mapping, experiments: Iterable[str],
-                     order: Iterable[str] = (), reference: str = REFERENCE) -> str:
+def summary_markdown(
+    records: list[dict],
+    protocol: Mapping,
+    experiments: Iterable[str],
+    order: Iterable[str] = (),
+    reference: str = REFERENCE,
+) -> str:
     return tidy(summary_header(protocol, reference) + experiment_sections(records, experiments, order, reference))
 
 
-def experiment_sections(records: list[dict], experiments: Iterable[str], order: Iterable[str] = (),
-                        reference: str = REFERENCE, heading: str = "{exp}") -> list[str]:
+def experiment_sections(
+    records: list[dict],
+    experiments: Iterable[str],
+    order: Iterable[str] = (),
+    reference: str = REFERENCE,
+    heading: str = "{exp}",
+) -> list[str]:
     """Markdown lines: per experiment, the table and the relative gains (``heading`` formats its title)."""
     experiments = list(experiments)
     rows = summary_rows(records, experiments, order, reference)
@@ -382,9 +470,11 @@ def experiment_sections(records: list[dict], experiments: Iterable[str], order: 
         if not er:
             lines += ["No records for this experiment.", ""]
             continue
-        lines += [f"| period (steps) | selector | n_maps | n_rollouts | reward rate ± 95% CI "
-                  f"| cross-entropy ± 95% CI | Δreward vs {reference} ± 95% CI | CI excludes 0 |",
-                  "|---:|---|---:|---:|---:|---:|---:|:---:|"]
+        lines += [
+            f"| period (steps) | selector | n_maps | n_rollouts | reward rate ± 95% CI "
+            f"| cross-entropy ± 95% CI | Δreward vs {reference} ± 95% CI | CI excludes 0 |",
+            "|---:|---|---:|---:|---:|---:|---:|:---:|",
+        ]
         for r in er:
             rr = Estimate(r["reward_rate_mean"], math.nan, r["reward_rate_ci95"], r["n_maps"], r["n_rollouts"])
             ce = Estimate(r["cross_entropy_mean"], math.nan, r["cross_entropy_ci95"], r["n_maps"], 0)
@@ -392,8 +482,10 @@ def experiment_sections(records: list[dict], experiments: Iterable[str], order: 
             ex = r["d_reward_ci_excludes_0"]
             ex_s = "—" if ex is None else ("yes" if ex else "no")
             period = "—" if r["period"] is None else _period(r["period"])
-            lines.append(f"| {period} | {r['selector']} | {r['n_maps']} | {r['n_rollouts']} | {fmt_pm(rr)} "
-                         f"| {fmt_pm(ce)} | {fmt_pm(dr, signed=True)} | {ex_s} |")
+            lines.append(
+                f"| {period} | {r['selector']} | {r['n_maps']} | {r['n_rollouts']} | {fmt_pm(rr)} "
+                f"| {fmt_pm(ce)} | {fmt_pm(dr, signed=True)} | {ex_s} |"
+            )
         lines += ["", "### Relative gains computed from the data", ""]
         for sentence in relative_gains(records, exp, order, reference):
             # a paragraph between lists needs blank lines around it in Markdown
@@ -402,15 +494,21 @@ def experiment_sections(records: list[dict], experiments: Iterable[str], order: 
     return lines
 
 
-def write_summary(study_dir: str | Path, records: list[dict], protocol: Mapping,
-                  experiments: Iterable[str], order: Iterable[str] = (),
-                  reference: str = REFERENCE) -> list[Path]:
+def write_summary(
+    study_dir: str | Path,
+    records: list[dict],
+    protocol: Mapping,
+    experiments: Iterable[str],
+    order: Iterable[str] = (),
+    reference: str = REFERENCE,
+) -> list[Path]:
     """Write ``summary.md`` and ``summary.csv`` into ``study_dir``; returns both paths.
 
     A study with more than one observation mode gets the per-mode tables and the mode comparison
     of ``sim.study.observation_summary`` instead.
     """
     from corobot.sim.study import observation_summary as O
+
     study_dir = Path(study_dir)
     experiments = list(experiments)
     if len(O.modes_in(records)) > 1:

@@ -31,10 +31,16 @@ class TileCache:
         self.hits = 0
         self.misses = 0
 
-    def render(self, ix: int, iy: int, *, altitude_m: float | None = None, heading_rad: float = 0.0,
-               speed_mps: float = 0.0) -> np.ndarray:
-        key = (int(ix), int(iy), None if altitude_m is None else float(altitude_m), float(heading_rad),
-               float(speed_mps))
+    def render(
+        self, ix: int, iy: int, *, altitude_m: float | None = None, heading_rad: float = 0.0, speed_mps: float = 0.0
+    ) -> np.ndarray:
+        key = (
+            int(ix),
+            int(iy),
+            None if altitude_m is None else float(altitude_m),
+            float(heading_rad),
+            float(speed_mps),
+        )
         tile = self._tiles.get(key)
         if tile is None:
             self.misses += 1

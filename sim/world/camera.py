@@ -52,7 +52,7 @@ from corobot.sim.world.maps import TopicMap
 from corobot.sim.world.underwater import Optics
 
 _LATTICE = 5  # coarse points per side of the per-cell dither field
-_QUANT = 2.0 ** 20  # sampling coordinates are rounded to this grid so symmetric poses give exact pixels
+_QUANT = 2.0**20  # sampling coordinates are rounded to this grid so symmetric poses give exact pixels
 
 __all__ = ["Camera", "CameraConfig", "PRESETS"]
 
@@ -68,8 +68,9 @@ class Camera:
 
     N_KINDS = tex.N_KINDS
 
-    def __init__(self, topic_map: TopicMap, *, seed: int = 0, tile_px: int = 32,
-                 config: CameraConfig | None = None) -> None:
+    def __init__(
+        self, topic_map: TopicMap, *, seed: int = 0, tile_px: int = 32, config: CameraConfig | None = None
+    ) -> None:
         if not isinstance(topic_map, TopicMap):
             raise TypeError(f"topic_map must be a TopicMap, got {type(topic_map).__name__}")
         tile_px = operator.index(tile_px)
@@ -91,14 +92,18 @@ class Camera:
         self._procedural = tex.procedural_textures(self.seed, topic_map.n_topics, tile_px)
         self._canvases: dict[int, np.ndarray] = {}
         self._lock = threading.Lock()
-        self._legacy = config.textures == "procedural" and config.texture_scale == 1.0 and \
-            config.altitude_m == tex.REFERENCE_ALTITUDE_M and config.plain_optics
+        self._legacy = (
+            config.textures == "procedural"
+            and config.texture_scale == 1.0
+            and config.altitude_m == tex.REFERENCE_ALTITUDE_M
+            and config.plain_optics
+        )
         canvas = self._canvas(0)  # builds (and checks) the textures at the configured altitude
         if config.textures == "procedural":
             textures = self._procedural
         else:  # the pure-topic tile at the configured pose, canvas centre: what a topic looks like
             c = (canvas.shape[1] - n) // 2
-            textures = np.clip(np.rint(canvas[:, c:c + n, c:c + n]), 0, 255).astype(np.uint8)
+            textures = np.clip(np.rint(canvas[:, c : c + n, c : c + n]), 0, 255).astype(np.uint8)
         textures.flags.writeable = False
         self.textures = textures  # (d, tile_px, tile_px, 3) uint8, one per topic
         self.topic_colours = textures.reshape(topic_map.n_topics, -1, 3).mean(axis=1)  # (d, 3) mean RGB, 0..255
@@ -116,8 +121,9 @@ class Camera:
             altitude = cfg.altitude_m * 2.0 ** (bucket / tex.BUCKETS_PER_OCTAVE)
             with self._lock:
                 if cfg.textures == "photo":
-                    canvas = tex.photo_canvases(self.seed, self.topic_map.n_topics, self.tile_px, altitude,
-                                                cfg.texture_scale)
+                    canvas = tex.photo_canvases(
+                        self.seed, self.topic_map.n_topics, self.tile_px, altitude, cfg.texture_scale
+                    )
                 else:
                     canvas = tex.procedural_canvases(self._procedural, altitude, cfg.texture_scale)
                 canvas.flags.writeable = False
@@ -204,8 +210,9 @@ class Camera:
         bottom = flat[i + size] * (1 - fx) + flat[i + size + 1] * fx
         return (top * (1 - fy) + bottom * fy).reshape(self.tile_px, self.tile_px, 3)
 
-    def render(self, ix: int, iy: int, *, altitude_m: float | None = None, heading_rad: float = 0.0,
-               speed_mps: float = 0.0) -> np.ndarray:
+    def render(
+        self, ix: int, iy: int, *, altitude_m: float | None = None, heading_rad: float = 0.0, speed_mps: float = 0.0
+    ) -> np.ndarray:
         """(tile_px, tile_px, 3) uint8 image of cell ``(ix, iy)`` from the given pose.
 
         ``altitude_m`` above the seabed (None: the config's), ``heading_rad`` turns

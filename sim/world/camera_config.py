@@ -36,8 +36,16 @@ TEXTURES = ("procedural", "photo")
 LIGHTS = ("uniform", "vehicle")
 VIGNETTING = ("none", "cos4", "gaussian")
 
-__all__ = ["CameraConfig", "LIGHTS", "PRESETS", "TEXTURES", "VIGNETTING", "add_camera_arguments", "camera_config",
-           "preset"]
+__all__ = [
+    "CameraConfig",
+    "LIGHTS",
+    "PRESETS",
+    "TEXTURES",
+    "VIGNETTING",
+    "add_camera_arguments",
+    "camera_config",
+    "preset",
+]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -83,15 +91,23 @@ class CameraConfig:
             raise ConfigError("noise", f"must be true or false, got {self.noise!r}")
         q = self.jpeg_quality
         if q is not None and (isinstance(q, bool) or not isinstance(q, int) or not 1 <= q <= 95):
-            raise ConfigError("jpeg_quality", f"must be a whole number in 1..95 (Pillow's useful range) "
-                                              f"or None for raw pixels, got {q!r}")
+            raise ConfigError(
+                "jpeg_quality",
+                f"must be a whole number in 1..95 (Pillow's useful range) or None for raw pixels, got {q!r}",
+            )
 
     @property
     def plain_optics(self) -> bool:
         """True if image formation is the identity (clear water, even light, no noise, blur or JPEG)."""
-        return (self.water == "none" and self.lights == "uniform" and self.light_power == 1.0
-                and self.vignetting == "none" and self.exposure_s == 0.0 and not self.noise
-                and self.jpeg_quality is None)
+        return (
+            self.water == "none"
+            and self.lights == "uniform"
+            and self.light_power == 1.0
+            and self.vignetting == "none"
+            and self.exposure_s == 0.0
+            and not self.noise
+            and self.jpeg_quality is None
+        )
 
     # -- (de)serialisation ------------------------------------------------------------------
     @classmethod
@@ -102,8 +118,11 @@ class CameraConfig:
         known = {f.name: f for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - set(known))
         if unknown:
-            raise ConfigError("camera." + unknown[0], f"unknown camera setting{'s' if len(unknown) > 1 else ''} "
-                              f"{', '.join(unknown)} (known: {', '.join(known)})")
+            raise ConfigError(
+                "camera." + unknown[0],
+                f"unknown camera setting{'s' if len(unknown) > 1 else ''} "
+                f"{', '.join(unknown)} (known: {', '.join(known)})",
+            )
         kwargs = {name: _typed(name, value, known[name].type) for name, value in data.items()}
         config = cls(**kwargs)
         config.validate()
@@ -162,8 +181,17 @@ def _choice(name: str, value: Any, options: tuple[str, ...]) -> None:
 PRESETS: dict[str, CameraConfig] = {
     "procedural": CameraConfig(),
     "photo": CameraConfig(textures="photo"),
-    "underwater": CameraConfig(textures="photo", water="1C", altitude_m=3.0, lights="vehicle", light_power=16.0,
-                               vignetting="cos4", exposure_s=0.02, noise=True, jpeg_quality=85),
+    "underwater": CameraConfig(
+        textures="photo",
+        water="1C",
+        altitude_m=3.0,
+        lights="vehicle",
+        light_power=16.0,
+        vignetting="cos4",
+        exposure_s=0.02,
+        noise=True,
+        jpeg_quality=85,
+    ),
 }
 
 
@@ -179,21 +207,33 @@ def preset(name: str) -> CameraConfig:
 def add_camera_arguments(group, default: str = "underwater") -> None:
     """``--camera``, ``--water``, ``--altitude-m`` (``corobot sim``, ``rehearse``, ``experiment``); all default
     to None, the caller applying ``default`` (named in the help)."""
-    group.add_argument("--camera", metavar="PRESET", choices=tuple(PRESETS),
-                       help="how the camera draws the seabed: " + ", ".join(PRESETS) + f" (default {default}). "
-                            "underwater: photos of gravel/grass/brick/moon tinted like sediment, "
-                            "seen through Jerlov 1C coastal water from 3 m under the vehicle's own lamps, with "
-                            "backscatter, vignetting, motion blur, sensor noise and JPEG; photo: the same "
-                            "textures evenly lit in clear water; procedural: the old saturated synthetic "
-                            "patterns (a colour histogram tells topics apart). Overrides a .npz world's camera")
-    group.add_argument("--water", metavar="TYPE", type=_water,
-                       help="Jerlov water type setting the per-colour attenuation and backscatter: ocean I, IA, "
-                            "IB, II, III (clearest first), coastal 1C, 3C, 5C, 7C, 9C (most turbid last), or none; "
-                            "red is lost first except in turbid coastal water. Overrides the preset's")
-    group.add_argument("--altitude-m", type=float, metavar="M",
-                       help="camera height above the seabed in metres (preset: 3). Higher shows more seabed at "
-                            "a finer grain, darker and more veiled; the sim has no bathymetry, so it is fixed "
-                            "for the whole mission")
+    group.add_argument(
+        "--camera",
+        metavar="PRESET",
+        choices=tuple(PRESETS),
+        help="how the camera draws the seabed: " + ", ".join(PRESETS) + f" (default {default}). "
+        "underwater: photos of gravel/grass/brick/moon tinted like sediment, "
+        "seen through Jerlov 1C coastal water from 3 m under the vehicle's own lamps, with "
+        "backscatter, vignetting, motion blur, sensor noise and JPEG; photo: the same "
+        "textures evenly lit in clear water; procedural: the old saturated synthetic "
+        "patterns (a colour histogram tells topics apart). Overrides a .npz world's camera",
+    )
+    group.add_argument(
+        "--water",
+        metavar="TYPE",
+        type=_water,
+        help="Jerlov water type setting the per-colour attenuation and backscatter: ocean I, IA, "
+        "IB, II, III (clearest first), coastal 1C, 3C, 5C, 7C, 9C (most turbid last), or none; "
+        "red is lost first except in turbid coastal water. Overrides the preset's",
+    )
+    group.add_argument(
+        "--altitude-m",
+        type=float,
+        metavar="M",
+        help="camera height above the seabed in metres (preset: 3). Higher shows more seabed at "
+        "a finer grain, darker and more veiled; the sim has no bathymetry, so it is fixed "
+        "for the whole mission",
+    )
 
 
 def _water(text: str) -> str:
@@ -201,8 +241,9 @@ def _water(text: str) -> str:
     return "none" if name == "NONE" else name
 
 
-def camera_config(base: CameraConfig, *, camera: str | None, water: str | None,
-                  altitude_m: float | None) -> CameraConfig:
+def camera_config(
+    base: CameraConfig, *, camera: str | None, water: str | None, altitude_m: float | None
+) -> CameraConfig:
     """``base`` (or the named preset) with the flags' fields replaced; validated."""
     config = preset(camera) if camera is not None else base
     changes = {k: v for k, v in (("water", water), ("altitude_m", altitude_m)) if v is not None}

@@ -70,8 +70,9 @@ class CameraUnavailable(CorobotError):
 class CameraNode:
     """construct (pure) -> ``on_state`` from the sim loop -> ``setup(session)`` -> ``shutdown()``."""
 
-    def __init__(self, world_file: WorldFile, *, mission_id: str = "demo", tile_px: int = 32,
-                 camera: CameraConfig | None = None) -> None:
+    def __init__(
+        self, world_file: WorldFile, *, mission_id: str = "demo", tile_px: int = 32, camera: CameraConfig | None = None
+    ) -> None:
         try:
             self.key = topics.onboard_camera_image(mission_id)
         except ValueError as exc:
@@ -82,8 +83,9 @@ class CameraNode:
         self.mission_id = mission_id
         self.tile_px = tile_px
         self.camera_config = world_file.camera if camera is None else camera
-        self.camera = Camera(world_file.topic_map, seed=world_file.camera_seed, tile_px=tile_px,
-                             config=self.camera_config)
+        self.camera = Camera(
+            world_file.topic_map, seed=world_file.camera_seed, tile_px=tile_px, config=self.camera_config
+        )
         self._lock = threading.Lock()
         self._state: Any = None
         self._last_id = 0
@@ -112,16 +114,30 @@ class CameraNode:
             raise CameraUnavailable(
                 f"vehicle outside the map at north={state.north_m:.2f}, east={state.east_m:.2f} m "
                 f"(cell ({ix}, {iy}); the map is cells 0..{nx - 1} north by 0..{ny - 1} east, "
-                f"{wf.cell_size_m:g} m each, cell (0, 0) centred on the NED origin)")
-        tile = self.camera.render(ix, iy, altitude_m=self.altitude_m(state), heading_rad=float(state.heading_rad),
-                                  speed_mps=float(getattr(state, "speed_m_s", 0.0)))
+                f"{wf.cell_size_m:g} m each, cell (0, 0) centred on the NED origin)"
+            )
+        tile = self.camera.render(
+            ix,
+            iy,
+            altitude_m=self.altitude_m(state),
+            heading_rad=float(state.heading_rad),
+            speed_mps=float(getattr(state, "speed_m_s", 0.0)),
+        )
         with self._lock:
             self._last_id += 1
             image_id = self._last_id
-        return CameraImage(mission_id=self.mission_id, image_id=image_id, stamp_s=float(state.stamp_s),
-                           north_m=float(state.north_m), east_m=float(state.east_m),
-                           depth_m=float(state.depth_m), heading_rad=float(state.heading_rad),
-                           width_px=self.tile_px, height_px=self.tile_px, rgb=tile.tobytes())
+        return CameraImage(
+            mission_id=self.mission_id,
+            image_id=image_id,
+            stamp_s=float(state.stamp_s),
+            north_m=float(state.north_m),
+            east_m=float(state.east_m),
+            depth_m=float(state.depth_m),
+            heading_rad=float(state.heading_rad),
+            width_px=self.tile_px,
+            height_px=self.tile_px,
+            rgb=tile.tobytes(),
+        )
 
     def altitude_m(self, state: Any) -> float:
         """Height above the seabed at ``state`` (see the module doc). Raises CameraUnavailable at the seabed."""
@@ -130,8 +146,9 @@ class CameraNode:
             return self.camera_config.altitude_m
         altitude = seabed - float(state.depth_m)
         if not altitude > 0.05:
-            raise CameraUnavailable(f"vehicle at depth {state.depth_m:.2f} m is on or below the seabed "
-                                    f"(seabed_depth_m {seabed:g})")
+            raise CameraUnavailable(
+                f"vehicle at depth {state.depth_m:.2f} m is on or below the seabed (seabed_depth_m {seabed:g})"
+            )
         return altitude
 
     # -- Zenoh --------------------------------------------------------------------------------
@@ -160,9 +177,17 @@ class CameraNode:
         """Declare the queryable on an open Zenoh session (the caller owns the session)."""
         self._queryable = session.declare_queryable(self.key, self.handle_query)
         nx, ny = self.world_file.shape
-        log.info("camera on %s: world %r, %dx%d cells of %g m, %d px tiles, camera seed %d, %s", self.key,
-                 self.world_file.name, nx, ny, self.world_file.cell_size_m, self.tile_px,
-                 self.world_file.camera_seed, self.camera_config)
+        log.info(
+            "camera on %s: world %r, %dx%d cells of %g m, %d px tiles, camera seed %d, %s",
+            self.key,
+            self.world_file.name,
+            nx,
+            ny,
+            self.world_file.cell_size_m,
+            self.tile_px,
+            self.world_file.camera_seed,
+            self.camera_config,
+        )
 
     def shutdown(self) -> None:
         if self._queryable is not None:
@@ -171,5 +196,4 @@ class CameraNode:
             except Exception:  # the session may already be closed
                 log.debug("camera: undeclare failed", exc_info=True)
             self._queryable = None
-            log.info("camera: %d images served, %d queries refused, %d failed",
-                     self.served, self.refused, self.failed)
+            log.info("camera: %d images served, %d queries refused, %d failed", self.served, self.refused, self.failed)

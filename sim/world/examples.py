@@ -29,8 +29,9 @@ __all__ = ["texture_examples", "write_examples"]
 _SIDE = 16  # the examples' map: 16 x 16 pure cells per topic row, far from any cell of the world's own map
 
 
-def texture_examples(n_topics: int, *, camera_seed: int, camera_config, tile_px: int, n_per_topic: int = 12,
-                     seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def texture_examples(
+    n_topics: int, *, camera_seed: int, camera_config, tile_px: int, n_per_topic: int = 12, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """(images (n_topics * n_per_topic, tile_px, tile_px, 3) uint8, topics (n,) int)."""
     z = np.zeros((n_topics, _SIDE, n_topics))
     for k in range(n_topics):
@@ -47,13 +48,19 @@ def texture_examples(n_topics: int, *, camera_seed: int, camera_config, tile_px:
 
 def write_examples(path: str | Path, world_file, *, tile_px: int, n_per_topic: int = 12, seed: int = 0) -> Path:
     """Render the examples of ``world_file``'s textures and save them (atomically) to ``path``."""
-    images, topics = texture_examples(world_file.topic_map.n_topics, camera_seed=world_file.camera_seed,
-                                      camera_config=world_file.camera, tile_px=tile_px,
-                                      n_per_topic=n_per_topic, seed=seed)
+    images, topics = texture_examples(
+        world_file.topic_map.n_topics,
+        camera_seed=world_file.camera_seed,
+        camera_config=world_file.camera,
+        tile_px=tile_px,
+        n_per_topic=n_per_topic,
+        seed=seed,
+    )
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
-        np.savez_compressed(f, images=images, topics=topics,
-                            profile=np.asarray(world_file.world.profile, dtype=np.float64))
+        np.savez_compressed(
+            f, images=images, topics=topics, profile=np.asarray(world_file.world.profile, dtype=np.float64)
+        )
     os.replace(tmp, path)
     return path

@@ -210,8 +210,7 @@ def _from_array(arr: np.ndarray, path: Path, what: str, size, smoothing_cells, n
     if arr.ndim == 2:
         return _finish(_labels_to_onehot(arr, f"{path} ({what})"), size, smoothing_cells, name)
     raise MapError(
-        f"{path}: {what} must be (nx, ny, n_topics) distributions or (nx, ny) integer labels, "
-        f"got shape {arr.shape}"
+        f"{path}: {what} must be (nx, ny, n_topics) distributions or (nx, ny) integer labels, got shape {arr.shape}"
     )
 
 

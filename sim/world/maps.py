@@ -71,9 +71,7 @@ def validate_topic_map(z: object, *, what: str = "topic map") -> np.ndarray:
     except (TypeError, ValueError) as exc:
         raise MapError(f"{what}: not a numeric array ({exc})") from None
     if arr.ndim != 3:
-        raise MapError(
-            f"{what}: expected a 3-D array (nx, ny, n_topics), got {arr.ndim}-D with shape {arr.shape}"
-        )
+        raise MapError(f"{what}: expected a 3-D array (nx, ny, n_topics), got {arr.ndim}-D with shape {arr.shape}")
     nx, ny, d = arr.shape
     if nx < 2 or ny < 2:
         raise MapError(f"{what}: grid must be at least 2x2 cells, got {nx}x{ny}")
@@ -194,8 +192,10 @@ def random_interest_profile(rng: np.random.Generator, n_topics: int) -> np.ndarr
 
 
 PRIOR_KINDS = ("uniform", "khot", "bernoulli", "beta", "fixed")
-PRIOR_HELP = ("uniform (p_k ~ U(0,1), the default), khot:K (K interesting topics), bernoulli:Q (each topic "
-              "interesting with probability Q), beta:A,B (p_k ~ Beta(A,B)), fixed:p1,...,pd (one profile)")
+PRIOR_HELP = (
+    "uniform (p_k ~ U(0,1), the default), khot:K (K interesting topics), bernoulli:Q (each topic "
+    "interesting with probability Q), beta:A,B (p_k ~ Beta(A,B)), fixed:p1,...,pd (one profile)"
+)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -336,8 +336,9 @@ class World:
         return self.topic_map.shape
 
 
-def make_world(topic_map: TopicMap, seed: int, profile: np.ndarray | None = None,
-               prior: InterestPrior | str = UNIFORM) -> World:
+def make_world(
+    topic_map: TopicMap, seed: int, profile: np.ndarray | None = None, prior: InterestPrior | str = UNIFORM
+) -> World:
     """Draw ``profile`` (if None, from ``prior``) then ``interest``, all from ``seed``.
 
     The profile and the interest uniforms come from two independent child

@@ -27,19 +27,29 @@ def coarse_survey(topic_z: np.ndarray, factor: int) -> np.ndarray:
     out = np.zeros((px, py, d))
     for bx in range(px):
         for by in range(py):
-            block = topic_z[bx * factor:(bx + 1) * factor, by * factor:(by + 1) * factor]
+            block = topic_z[bx * factor : (bx + 1) * factor, by * factor : (by + 1) * factor]
             out[bx, by] = block.reshape(-1, d).mean(0)
     return out
 
 
-def save_prior_map(path: str | os.PathLike, coarse: np.ndarray, *, extent_north_m: float, extent_east_m: float,
-                   origin_north_m: float = 0.0, origin_east_m: float = 0.0) -> Path:
+def save_prior_map(
+    path: str | os.PathLike,
+    coarse: np.ndarray,
+    *,
+    extent_north_m: float,
+    extent_east_m: float,
+    origin_north_m: float = 0.0,
+    origin_east_m: float = 0.0,
+) -> Path:
     """Write a prior map file (keys in :mod:`vehicle.prior`), atomically."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, prior_classes=np.asarray(coarse, dtype=float),
-                        extent_m=np.array([extent_north_m, extent_east_m], dtype=float),
-                        origin_m=np.array([origin_north_m, origin_east_m], dtype=float),
-                        format_version=np.array(1))
+    np.savez_compressed(
+        tmp,
+        prior_classes=np.asarray(coarse, dtype=float),
+        extent_m=np.array([extent_north_m, extent_east_m], dtype=float),
+        origin_m=np.array([origin_north_m, origin_east_m], dtype=float),
+        format_version=np.array(1),
+    )
     os.replace(tmp, path)
     return path

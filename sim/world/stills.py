@@ -69,7 +69,9 @@ class StillsWriter:
 
     def write_one(self) -> Path | None:
         from PIL import Image
+
         from corobot.sim.world.camera_node import CameraUnavailable
+
         try:
             image = self.camera.capture()
         except CameraUnavailable as exc:
@@ -93,6 +95,16 @@ class StillsWriter:
         tmp.write_bytes(buf.getvalue())
         os.replace(tmp, self.folder / name)
         with (self.folder.parent / f"{self.folder.name}-truth.jsonl").open("a") as f:
-            f.write(json.dumps({"file": name, "stamp_s": image.stamp_s, "north_m": image.north_m,
-                                "east_m": image.east_m, "heading_rad": image.heading_rad}) + "\n")
+            f.write(
+                json.dumps(
+                    {
+                        "file": name,
+                        "stamp_s": image.stamp_s,
+                        "north_m": image.north_m,
+                        "east_m": image.east_m,
+                        "heading_rad": image.heading_rad,
+                    }
+                )
+                + "\n"
+            )
         return self.folder / name

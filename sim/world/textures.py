@@ -49,8 +49,16 @@ MAX_UPSAMPLE = 4.0
 MARGIN = 1.06  # residual zoom inside an altitude bucket (2**(1/16)) plus a little
 BUCKETS_PER_OCTAVE = 8
 PHOTO_SOURCES = ("gravel", "grass", "brick", "moon")
-SEABED_TINTS = ((0.78, 0.72, 0.58), (0.52, 0.47, 0.40), (0.42, 0.42, 0.44), (0.50, 0.55, 0.36),
-                (0.74, 0.56, 0.54), (0.86, 0.84, 0.76), (0.60, 0.44, 0.32), (0.55, 0.60, 0.56))
+SEABED_TINTS = (
+    (0.78, 0.72, 0.58),
+    (0.52, 0.47, 0.40),
+    (0.42, 0.42, 0.44),
+    (0.50, 0.55, 0.36),
+    (0.74, 0.56, 0.54),
+    (0.86, 0.84, 0.76),
+    (0.60, 0.44, 0.32),
+    (0.55, 0.60, 0.56),
+)
 _LATTICE_GOLDEN = 0.6180339887498949
 N_KINDS = 6
 
@@ -116,6 +124,7 @@ def procedural_textures(seed: int, n_topics: int, tile_px: int) -> np.ndarray:
 def photo(name: str) -> np.ndarray:
     """(H, W) float32 grey photo in [0, 1], shading flattened; read from scikit-image's bundled data."""
     from PIL import Image
+
     if name not in PHOTO_SOURCES:
         raise ConfigError("textures", f"unknown photo {name!r}; bundled: {', '.join(PHOTO_SOURCES)}")
     path = resources.files("skimage") / "data" / f"{name}.png"
@@ -148,7 +157,7 @@ def _sample(src: np.ndarray, step: float, angle: float, size: int) -> np.ndarray
     """(size, size[, 3]) resampling of ``src`` around its centre: ``step`` source px per output px, rotated."""
     if step > 1:
         sigma = (step - 1) / 2
-        src = ndimage.gaussian_filter(src, (sigma, sigma, 0)[:src.ndim], mode="reflect")
+        src = ndimage.gaussian_filter(src, (sigma, sigma, 0)[: src.ndim], mode="reflect")
     h = (size - 1) / 2
     d = (np.arange(size) - h) * step
     dr, dc = np.meshgrid(d, d, indexing="ij")
@@ -157,8 +166,10 @@ def _sample(src: np.ndarray, step: float, angle: float, size: int) -> np.ndarray
     cols = (src.shape[1] - 1) / 2 + sin * dr + cos * dc
     if src.ndim == 2:
         return ndimage.map_coordinates(src, [rows, cols], order=1, mode="reflect")
-    return np.stack([ndimage.map_coordinates(src[..., i], [rows, cols], order=1, mode="reflect")
-                     for i in range(src.shape[2])], axis=-1)
+    return np.stack(
+        [ndimage.map_coordinates(src[..., i], [rows, cols], order=1, mode="reflect") for i in range(src.shape[2])],
+        axis=-1,
+    )
 
 
 def photo_canvases(seed: int, n_topics: int, tile_px: int, altitude_m: float, texture_scale: float) -> np.ndarray:
@@ -172,13 +183,19 @@ def photo_canvases(seed: int, n_topics: int, tile_px: int, altitude_m: float, te
         step = span / tile_px  # photo px per tile px
         fits = min(src.shape) / ((abs(math.cos(angle)) + abs(math.sin(angle))) * step) - 2
         if fits < need:
-            raise ConfigError("altitude_m", f"at {altitude_m:g} m the {name} photo of topic {k} covers only "
-                              f"{int(fits)} of the {need} px a {tile_px} px tile needs (rotated, with margin); "
-                              f"fly lower, lower texture_scale, or use textures 'procedural'")
+            raise ConfigError(
+                "altitude_m",
+                f"at {altitude_m:g} m the {name} photo of topic {k} covers only "
+                f"{int(fits)} of the {need} px a {tile_px} px tile needs (rotated, with margin); "
+                f"fly lower, lower texture_scale, or use textures 'procedural'",
+            )
         if step < 1 / MAX_UPSAMPLE:
-            raise ConfigError("tile_px", f"{tile_px} px is too fine for the {name} photo of topic {k}: at "
-                              f"{altitude_m:g} m a tile spans {span:.0f} photo px, so it would be magnified "
-                              f"{1 / step:.1f}x (at most {MAX_UPSAMPLE:g}x); use a smaller tile_px or fly higher")
+            raise ConfigError(
+                "tile_px",
+                f"{tile_px} px is too fine for the {name} photo of topic {k}: at "
+                f"{altitude_m:g} m a tile spans {span:.0f} photo px, so it would be magnified "
+                f"{1 / step:.1f}x (at most {MAX_UPSAMPLE:g}x); use a smaller tile_px or fly higher",
+            )
         sizes.append(int(fits))
         steps.append(step)
     size = min(min(sizes), 4 * tile_px)
@@ -202,7 +219,7 @@ def procedural_canvases(textures: np.ndarray, altitude_m: float, texture_scale: 
         src = np.pad(textures[k].astype(np.float32), ((pad, pad), (pad, pad), (0, 0)), mode="symmetric")
         if step == 1.0:
             p = (src.shape[0] - size) // 2
-            out[k] = src[p:p + size, p:p + size]
+            out[k] = src[p : p + size, p : p + size]
         else:
             out[k] = _sample(src, step, 0.0, size)
     return out

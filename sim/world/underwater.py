@@ -63,16 +63,16 @@ CHI = 1.1  # b_b = 2 pi chi beta(~180 deg); Boss & Pegau (2001)
 # (ocean types I..III, coastal types 1..9, written 1C..9C here).
 WAVELENGTHS_NM = (400, 425, 450, 475, 500, 525, 550, 575, 600, 625, 650, 675, 700)
 JERLOV_KD = {
-    "I":   (0.028, 0.022, 0.019, 0.018, 0.027, 0.043, 0.063, 0.089, 0.235, 0.305, 0.36, 0.42, 0.56),
-    "IA":  (0.038, 0.031, 0.026, 0.025, 0.032, 0.048, 0.067, 0.094, 0.24, 0.31, 0.37, 0.43, 0.57),
-    "IB":  (0.051, 0.042, 0.036, 0.033, 0.042, 0.054, 0.072, 0.099, 0.245, 0.315, 0.375, 0.435, 0.58),
-    "II":  (0.096, 0.081, 0.068, 0.062, 0.07, 0.076, 0.089, 0.115, 0.26, 0.335, 0.4, 0.465, 0.61),
+    "I": (0.028, 0.022, 0.019, 0.018, 0.027, 0.043, 0.063, 0.089, 0.235, 0.305, 0.36, 0.42, 0.56),
+    "IA": (0.038, 0.031, 0.026, 0.025, 0.032, 0.048, 0.067, 0.094, 0.24, 0.31, 0.37, 0.43, 0.57),
+    "IB": (0.051, 0.042, 0.036, 0.033, 0.042, 0.054, 0.072, 0.099, 0.245, 0.315, 0.375, 0.435, 0.58),
+    "II": (0.096, 0.081, 0.068, 0.062, 0.07, 0.076, 0.089, 0.115, 0.26, 0.335, 0.4, 0.465, 0.61),
     "III": (0.185, 0.16, 0.135, 0.116, 0.115, 0.116, 0.12, 0.148, 0.295, 0.375, 0.445, 0.52, 0.66),
-    "1C":  (0.51, 0.36, 0.25, 0.17, 0.14, 0.13, 0.12, 0.15, 0.3, 0.37, 0.45, 0.51, 0.65),
-    "3C":  (0.78, 0.54, 0.39, 0.29, 0.22, 0.2, 0.19, 0.21, 0.33, 0.4, 0.46, 0.56, 0.71),
-    "5C":  (1.1, 0.78, 0.56, 0.43, 0.36, 0.31, 0.3, 0.33, 0.4, 0.48, 0.54, 0.65, 0.8),
-    "7C":  (1.6, 1.2, 0.89, 0.71, 0.58, 0.49, 0.46, 0.46, 0.48, 0.54, 0.63, 0.78, 0.92),
-    "9C":  (2.4, 1.9, 1.6, 1.23, 0.99, 0.78, 0.63, 0.58, 0.6, 0.65, 0.76, 0.92, 1.1),
+    "1C": (0.51, 0.36, 0.25, 0.17, 0.14, 0.13, 0.12, 0.15, 0.3, 0.37, 0.45, 0.51, 0.65),
+    "3C": (0.78, 0.54, 0.39, 0.29, 0.22, 0.2, 0.19, 0.21, 0.33, 0.4, 0.46, 0.56, 0.71),
+    "5C": (1.1, 0.78, 0.56, 0.43, 0.36, 0.31, 0.3, 0.33, 0.4, 0.48, 0.54, 0.65, 0.8),
+    "7C": (1.6, 1.2, 0.89, 0.71, 0.58, 0.49, 0.46, 0.46, 0.48, 0.54, 0.63, 0.78, 0.92),
+    "9C": (2.4, 1.9, 1.6, 1.23, 0.99, 0.78, 0.63, 0.58, 0.6, 0.65, 0.76, 0.92, 1.1),
 }
 WATER_TYPES = tuple(JERLOV_KD)
 # Camera bands: the table's wavelengths under each colour filter's main lobe.
@@ -83,8 +83,18 @@ RGB_BANDS_NM = ((600, 625, 650), (500, 525, 550, 575), (425, 450, 475))
 # (~1e-4) to coastal water (~1e-2 and more); see Stramski et al. (2004), Prog. Oceanogr.
 # 61:27. Spectral shape lambda^-1; pure seawater adds b_bw = 0.5 * 0.00288 (lambda/500)^-4.32
 # (Morel 1974, as in Mobley 1994, Light and Water, Table 3.8).
-B_BP_550 = {"I": 0.0003, "IA": 0.0006, "IB": 0.001, "II": 0.002, "III": 0.004,
-            "1C": 0.006, "3C": 0.01, "5C": 0.016, "7C": 0.024, "9C": 0.036}
+B_BP_550 = {
+    "I": 0.0003,
+    "IA": 0.0006,
+    "IB": 0.001,
+    "II": 0.002,
+    "III": 0.004,
+    "1C": 0.006,
+    "3C": 0.01,
+    "5C": 0.016,
+    "7C": 0.024,
+    "9C": 0.036,
+}
 
 
 def attenuation_rgb(water: str) -> np.ndarray:
@@ -129,10 +139,10 @@ class Optics:
         half = math.tan(math.radians(config.fov_deg) / 2)
         x = (np.arange(n) - (n - 1) / 2) / (n / 2) * half  # tan of the angle, per pixel column/row
         tan_theta = np.hypot(x[:, None], x[None, :])
-        self.cos_theta = 1 / np.sqrt(1 + tan_theta ** 2)  # (n, n)
+        self.cos_theta = 1 / np.sqrt(1 + tan_theta**2)  # (n, n)
         theta = np.arctan(tan_theta)
         if config.vignetting == "cos4":
-            self.vignette = self.cos_theta ** 4
+            self.vignette = self.cos_theta**4
         elif config.vignetting == "gaussian":
             self.vignette = np.exp(-0.5 * (theta / math.radians(config.spot_sigma_deg)) ** 2)
         else:
@@ -150,7 +160,7 @@ class Optics:
         k = self.k
         transmit = np.exp(-2 * k * r)
         if cfg.lights == "vehicle":
-            irradiance = cfg.light_power * self.cos_theta[..., None] / r ** 2
+            irradiance = cfg.light_power * self.cos_theta[..., None] / r**2
             r0 = min(cfg.light_offset_m, altitude_m)
             r0 = max(r0, 1e-3)
             # integral_{r0}^{R} exp(-2kr)/r^2 dr = e^{-2k r0}/r0 - e^{-2kR}/R - 2k (E1(2k r0) - E1(2k R))
@@ -158,8 +168,11 @@ class Optics:
 
             kk = np.broadcast_to(2 * k, r.shape[:2] + (3,))
             with np.errstate(invalid="ignore"):
-                tail = np.where(kk > 0, kk * (special.exp1(np.maximum(kk * r0, 1e-300))
-                                              - special.exp1(np.maximum(kk * r, 1e-300))), 0.0)
+                tail = np.where(
+                    kk > 0,
+                    kk * (special.exp1(np.maximum(kk * r0, 1e-300)) - special.exp1(np.maximum(kk * r, 1e-300))),
+                    0.0,
+                )
             integral = np.exp(-kk * r0) / r0 - np.exp(-kk * r) / r - tail
             veil = cfg.light_power * self.b_b / (2 * CHI) * np.maximum(integral, 0)
         else:
@@ -172,8 +185,9 @@ class Optics:
         gain.flags.writeable = veil.flags.writeable = False
         return gain, veil
 
-    def form(self, albedo_srgb: np.ndarray, *, altitude_m: float, speed_mps: float,
-             rng: np.random.Generator | None) -> np.ndarray:
+    def form(
+        self, albedo_srgb: np.ndarray, *, altitude_m: float, speed_mps: float, rng: np.random.Generator | None
+    ) -> np.ndarray:
         """(n, n, 3) float sRGB mosaic, values 0..255 -> (n, n, 3) uint8 camera image."""
         cfg = self.config
         lin = (albedo_srgb / 255.0) ** GAMMA
@@ -186,8 +200,11 @@ class Optics:
         signal = lin * gain + veil
         if cfg.noise and rng is not None:
             electrons = np.clip(signal, 0, 1) * cfg.full_well_e
-            electrons = electrons + np.sqrt(electrons) * rng.standard_normal(electrons.shape) \
+            electrons = (
+                electrons
+                + np.sqrt(electrons) * rng.standard_normal(electrons.shape)
                 + cfg.read_noise_e * rng.standard_normal(electrons.shape)
+            )
             signal = electrons / cfg.full_well_e
         tile = np.rint(255.0 * np.clip(signal, 0, 1) ** (1 / GAMMA)).astype(np.uint8)
         if cfg.jpeg_quality is not None:
@@ -198,6 +215,7 @@ class Optics:
 def jpeg_round_trip(tile: np.ndarray, quality: int) -> np.ndarray:
     """Encode ``tile`` as JPEG at ``quality`` with Pillow and decode it again (uint8, same shape)."""
     from PIL import Image
+
     buf = io.BytesIO()
     Image.fromarray(tile).save(buf, format="JPEG", quality=int(quality))
     buf.seek(0)

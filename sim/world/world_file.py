@@ -61,22 +61,44 @@ from pathlib import Path
 import numpy as np
 
 from corobot.shared.errors import ConfigError, MapError
-from corobot.shared.world_file import (FORMAT_VERSION, REQUIRED_KEYS, cell_of, centre_cell, check_cell_size, in_map, ned_of,
-                               read_world)
+from corobot.shared.world_file import (
+    FORMAT_VERSION,
+    REQUIRED_KEYS,
+    cell_of,
+    centre_cell,
+    check_cell_size,
+    in_map,
+    ned_of,
+    read_world,
+)
 from corobot.sim.world.camera_config import CameraConfig
 from corobot.sim.world.maps import TopicMap, World, make_world
 
+SPEC_FORMS = (
+    "voronoi:SEED[,size=N|NXxNY][,topics=D][,regions=R]",
+    "image:SEED[,size=N|NXxNY][,topics=D]",
+    "file:PATH[:SEED][,size=N|NXxNY]",
+    "PATH.npz (a saved world file)",
+)
 
-SPEC_FORMS = ("voronoi:SEED[,size=N|NXxNY][,topics=D][,regions=R]",
-              "image:SEED[,size=N|NXxNY][,topics=D]",
-              "file:PATH[:SEED][,size=N|NXxNY]",
-              "PATH.npz (a saved world file)")
-
-__all__ = ["FORMAT_VERSION", "REQUIRED_KEYS", "SPEC_FORMS", "WorldFile", "cell_of", "centre_cell",
-           "in_map", "load_world", "ned_of", "parse_world_spec", "resolve_world", "save_world"]
+__all__ = [
+    "FORMAT_VERSION",
+    "REQUIRED_KEYS",
+    "SPEC_FORMS",
+    "WorldFile",
+    "cell_of",
+    "centre_cell",
+    "in_map",
+    "load_world",
+    "ned_of",
+    "parse_world_spec",
+    "resolve_world",
+    "save_world",
+]
 
 
 # -- the file -----------------------------------------------------------------------------
+
 
 @dataclass(frozen=True, eq=False)
 class WorldFile:
@@ -117,8 +139,15 @@ class WorldFile:
         return self.ned_of(*centre_cell(self.shape))
 
 
-def save_world(path: str | os.PathLike, world: World, *, cell_size_m: float, camera_seed: int = 0,
-               name: str | None = None, camera: CameraConfig | None = None) -> Path:
+def save_world(
+    path: str | os.PathLike,
+    world: World,
+    *,
+    cell_size_m: float,
+    camera_seed: int = 0,
+    name: str | None = None,
+    camera: CameraConfig | None = None,
+) -> Path:
     """Write ``world`` as a world file (keys in the module doc), atomically. Returns the path.
 
     ``name`` defaults to the topic map's name. ``camera`` is stored as
@@ -174,8 +203,9 @@ def load_world(path: str | os.PathLike) -> WorldFile:
             camera = CameraConfig.from_json(arrays.camera_json)
         except ConfigError as exc:
             raise MapError(f"{path}: key 'camera_json' holds a bad camera setting: {exc}") from None
-    return WorldFile(world=world, cell_size_m=arrays.cell_size_m, camera_seed=arrays.camera_seed,
-                     name=arrays.name, camera=camera)
+    return WorldFile(
+        world=world, cell_size_m=arrays.cell_size_m, camera_seed=arrays.camera_seed, name=arrays.name, camera=camera
+    )
 
 
 # -- specs --------------------------------------------------------------------------------
@@ -228,13 +258,19 @@ def parse_world_spec(spec: str) -> World:
         m = _OPTION.match(pieces[-1].strip())
         if m is None:
             if kind != "file":
-                raise _bad(text, f"unknown option {pieces[-1].strip()!r} (options: "
-                                 f"{', '.join(k + '=' for k in sorted(_ALLOWED[kind]))})")
+                raise _bad(
+                    text,
+                    f"unknown option {pieces[-1].strip()!r} (options: "
+                    f"{', '.join(k + '=' for k in sorted(_ALLOWED[kind]))})",
+                )
             break
         key, value = m.group(1), m.group(2)
         if key not in _ALLOWED[kind]:
-            raise _bad(text, f"option {key}= does not apply to {kind}: worlds (options: "
-                             f"{', '.join(k + '=' for k in sorted(_ALLOWED[kind])) or 'none'})")
+            raise _bad(
+                text,
+                f"option {key}= does not apply to {kind}: worlds (options: "
+                f"{', '.join(k + '=' for k in sorted(_ALLOWED[kind])) or 'none'})",
+            )
         if key in options:
             raise _bad(text, f"option {key}= given twice")
         options[key] = value
@@ -250,6 +286,7 @@ def parse_world_spec(spec: str) -> World:
         if not path:
             raise _bad(text, "no PATH")
         from corobot.sim.world.image_maps import load_topic_map
+
         topic_map = load_topic_map(path, size=size, name=text)
         return make_world(topic_map, seed=seed)
 
@@ -260,12 +297,14 @@ def parse_world_spec(spec: str) -> World:
     try:
         if kind == "voronoi":
             from corobot.sim.world.maps import voronoi_topic_map
+
             kwargs = {"size": size or (100, 100), "n_topics": n_topics}
             if "regions" in options:
                 kwargs["n_regions"] = _int(text, "regions", options["regions"], 1)
             topic_map = voronoi_topic_map(seed, **kwargs)
         else:
             from corobot.sim.world.image_maps import real_image_topic_map
+
             topic_map = real_image_topic_map(n_topics=n_topics, size=size or (100, 100), seed=0)
     except MapError as exc:
         raise _bad(text, str(exc)) from None
@@ -273,8 +312,9 @@ def parse_world_spec(spec: str) -> World:
     return make_world(topic_map, seed=seed)
 
 
-def resolve_world(text: str, *, cell_size_m: float | None = None, camera_seed: int | None = None,
-                  camera: CameraConfig | None = None) -> WorldFile:
+def resolve_world(
+    text: str, *, cell_size_m: float | None = None, camera_seed: int | None = None, camera: CameraConfig | None = None
+) -> WorldFile:
     """``--world`` text -> :class:`WorldFile`: a path ending in ``.npz`` is loaded, anything else is a spec.
 
     For a spec, ``cell_size_m`` defaults to 1.0, ``camera_seed`` to 0 and
@@ -287,16 +327,25 @@ def resolve_world(text: str, *, cell_size_m: float | None = None, camera_seed: i
     if text.strip().lower().endswith(".npz") and not text.strip().lower().startswith("file:"):
         wf = load_world(text.strip())
         if cell_size_m is not None and not math.isclose(float(cell_size_m), wf.cell_size_m):
-            raise ConfigError("cell_size_m", f"{text} says {wf.cell_size_m:g} m; drop the setting or "
-                                             "re-save the world with the size you want")
+            raise ConfigError(
+                "cell_size_m",
+                f"{text} says {wf.cell_size_m:g} m; drop the setting or re-save the world with the size you want",
+            )
         if camera_seed is not None and int(camera_seed) != wf.camera_seed:
-            raise ConfigError("camera_seed", f"{text} says {wf.camera_seed}; drop the setting or "
-                                             "re-save the world with the seed you want")
+            raise ConfigError(
+                "camera_seed",
+                f"{text} says {wf.camera_seed}; drop the setting or re-save the world with the seed you want",
+            )
         if camera is not None:
-            wf = WorldFile(world=wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed, name=wf.name,
-                           camera=camera)
+            wf = WorldFile(
+                world=wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed, name=wf.name, camera=camera
+            )
         return wf
     world = parse_world_spec(text)
-    return WorldFile(world=world, cell_size_m=1.0 if cell_size_m is None else cell_size_m,
-                     camera_seed=0 if camera_seed is None else camera_seed, name=world.topic_map.name,
-                     camera=CameraConfig() if camera is None else camera)
+    return WorldFile(
+        world=world,
+        cell_size_m=1.0 if cell_size_m is None else cell_size_m,
+        camera_seed=0 if camera_seed is None else camera_seed,
+        name=world.topic_map.name,
+        camera=CameraConfig() if camera is None else camera,
+    )

@@ -102,27 +102,27 @@ class Row:
     """One row of the matrix: a rehearsal and the faults injected into it."""
 
     name: str
-    kill: tuple[str, ...] = ()           # processes to kill -9 (in this order) and restart
+    kill: tuple[str, ...] = ()  # processes to kill -9 (in this order) and restart
     kill_at_step: int = 25
-    down_s: float = 0.3                  # wall seconds each killed process stays down
+    down_s: float = 0.3  # wall seconds each killed process stays down
     blackout_at_step: int | None = None  # a blackout placed to start near this step ...
-    blackout_s: float = 40.0             # ... lasting this many mission seconds
-    flood: str | None = None             # "vehicle" or "topside": garbage on that network
+    blackout_s: float = 40.0  # ... lasting this many mission seconds
+    flood: str | None = None  # "vehicle" or "topside": garbage on that network
     flood_at_step: int = 20
-    flood_count: int = 600               # payloads in all
+    flood_count: int = 600  # payloads in all
     flood_rate_hz: float = 300.0
-    forge: tuple[str, ...] = ()          # "labels", "commands", "requests"
-    replay: tuple[str, ...] = ()         # "labels", "commands"
+    forge: tuple[str, ...] = ()  # "labels", "commands", "requests"
+    replay: tuple[str, ...] = ()  # "labels", "commands"
     inject_at_step: int = 35
-    inject_count: int = 10               # of each kind (forged: that many wrong-key + that many unkeyed)
+    inject_count: int = 10  # of each kind (forged: that many wrong-key + that many unkeyed)
     inject_during_blackout: bool = False  # wait for the relay's clock to be inside the blackout
-    mavlink_hz: float = 0.0              # garbage datagrams per second at the vehicle's MAVLink port
+    mavlink_hz: float = 0.0  # garbage datagrams per second at the vehicle's MAVLink port
     mavlink_count: int = 900
     mavlink_at_step: int = 20
-    mavlink_forged: bool = False         # 256 forged-timestamp heartbeats at the vehicle's MAVLink port
-    rerun: bool = False                  # an earlier run's genuine sealed messages, on both networks
-    label_flood_hz: float = 0.0          # wrongly keyed labels per wall second on topside/out/label, all mission
-    relay_key: bool = False              # give the relay the mission key (corobot link --key): it filters
+    mavlink_forged: bool = False  # 256 forged-timestamp heartbeats at the vehicle's MAVLink port
+    rerun: bool = False  # an earlier run's genuine sealed messages, on both networks
+    label_flood_hz: float = 0.0  # wrongly keyed labels per wall second on topside/out/label, all mission
+    relay_key: bool = False  # give the relay the mission key (corobot link --key): it filters
     seed: int = 8
 
 
@@ -140,22 +140,42 @@ class Settings:
     # Wall seconds from the relay's start to the vehicle's first step (the simulator's start-up and the
     # vehicle's wait for the autopilot): where a blackout is placed on the relay's clock, fixed on its command line.
     startup_wall_s: float = 3.0
-    extra: tuple[str, ...] = ()          # more `corobot rehearse` flags
+    extra: tuple[str, ...] = ()  # more `corobot rehearse` flags
 
 
 def rehearsal_args(settings: Settings, out: Path) -> argparse.Namespace:
     from corobot.sim.rehearsal.rehearse import add_arguments
+
     p = argparse.ArgumentParser()
     add_arguments(p)
-    return p.parse_args(["--steps", str(settings.steps), "--preset", settings.preset, "--time-scale",
-                         str(settings.time_scale), "--operator", settings.operator, "--observation",
-                         settings.observation, "--world", settings.world, "--mission", settings.mission,
-                         "--out", str(out), "--no-progress", *settings.extra])
+    return p.parse_args(
+        [
+            "--steps",
+            str(settings.steps),
+            "--preset",
+            settings.preset,
+            "--time-scale",
+            str(settings.time_scale),
+            "--operator",
+            settings.operator,
+            "--observation",
+            settings.observation,
+            "--world",
+            settings.world,
+            "--mission",
+            settings.mission,
+            "--out",
+            str(out),
+            "--no-progress",
+            *settings.extra,
+        ]
+    )
 
 
 def prepare(settings: Settings, out: Path) -> tuple[argparse.Namespace, dict[str, list[str]]]:
     """The mission folder and the four command lines, as ``corobot rehearse`` makes them."""
     from corobot.sim.rehearsal.rehearse import prepare_mission
+
     args = rehearsal_args(settings, out)
     out.mkdir(parents=True, exist_ok=True)
     _, argvs = prepare_mission(args, out)
@@ -177,8 +197,12 @@ class Processes:
 
     def start(self, name: str) -> None:
         console = (self.out / f"{name}.out").open("a")
-        self.procs[name] = subprocess.Popen([sys.executable, "-m", "corobot", *self.argvs[name]], stdout=console,
-                                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        self.procs[name] = subprocess.Popen(
+            [sys.executable, "-m", "corobot", *self.argvs[name]],
+            stdout=console,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+        )
         console.close()
         self.events.append((time.time(), name, "start"))
 
@@ -191,6 +215,7 @@ class Processes:
 
     def stop_all(self, timeout_s: float = 20.0) -> dict[str, int]:
         from corobot.sim.rehearsal.rehearse import stop_all
+
         return stop_all(self.procs, timeout_s)
 
 
@@ -204,21 +229,21 @@ class Watch:
         from corobot.shared import topics
         from corobot.shared.zenoh_config import session_json5
         from corobot.sim.rehearsal.rehearse import Monitor
+
         m = args.mission
         self.vehicle_net = flag(argvs["vehicle"], "--listen")
         self.topside_net = flag(argvs["topside"], "--listen")
         self.monitor = Monitor(self.vehicle_net, m, key=key_path)
         self.lock = threading.Lock()
         self.relay_time: tuple[float, float] | None = None  # (relay mission s, wall when heard)
-        self.step_at_relay: list[tuple[float, int]] = []    # (relay mission s, vehicle step)
+        self.step_at_relay: list[tuple[float, int]] = []  # (relay mission s, vehicle step)
         self.captured: dict[str, list[bytes]] = {"label": [], "command": []}  # topside/out, in order
         self.delivered: dict[str, set[bytes]] = {"label": set(), "command": set()}  # vehicle/in
         self.vsession = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[self.vehicle_net])))
         self.tsession = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[self.topside_net])))
         self._subs = [self.vsession.declare_subscriber(topics.link_stats(m), self._on_stats)]
         for kind in ("label", "command"):
-            self._subs.append(self.tsession.declare_subscriber(topics.topside_out(m, kind),
-                                                               self._capture(kind)))
+            self._subs.append(self.tsession.declare_subscriber(topics.topside_out(m, kind), self._capture(kind)))
             self._subs.append(self.vsession.declare_subscriber(topics.vehicle_in(m, kind), self._deliver(kind)))
 
     def _on_stats(self, sample) -> None:
@@ -234,12 +259,14 @@ class Watch:
         def cb(sample) -> None:
             with self.lock:
                 self.captured[kind].append(sample.payload.to_bytes())
+
         return cb
 
     def _deliver(self, kind):
         def cb(sample) -> None:
             with self.lock:
                 self.delivered[kind].add(sample.payload.to_bytes())
+
         return cb
 
     def relay_now(self, scale: float) -> float | None:
@@ -273,6 +300,7 @@ class Watch:
 # ---------------------------------------------------------------- attacks
 def _put(session, key: str, payload: bytes) -> None:
     import zenoh
+
     session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
@@ -280,6 +308,7 @@ def garbage(rng: random.Random, mission: str) -> bytes:
     """One seeded garbage payload: random bytes, an envelope-shaped fake, a plain codec message, or empty."""
     from corobot.shared import codec
     from corobot.shared.messages import Label
+
     kind = rng.randrange(6)
     body = bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 120)))
     if kind == 0:
@@ -289,8 +318,9 @@ def garbage(rng: random.Random, mission: str) -> bytes:
     if kind == 2:
         return bytes((0xE0 | rng.randint(1, 3),)) + body[:8]  # envelope too short
     if kind == 3:  # a well-formed but unkeyed label: the relay carries it on topside/out/label, the vehicle refuses it
-        return codec.encode(Label(mission_id=mission, image_id=rng.randrange(1000), interesting=True,
-                                  operator=FORGER, stamp_s=1.0))
+        return codec.encode(
+            Label(mission_id=mission, image_id=rng.randrange(1000), interesting=True, operator=FORGER, stamp_s=1.0)
+        )
     if kind == 4:
         return bytes((0x90 | rng.randrange(16),)) + body  # msgpack-array-looking
     return b""
@@ -301,12 +331,16 @@ def flood_keys(mission: str, network: str) -> list[str]:
     ``*/out/*`` (the relay) and, onboard, ``link/stats`` (the vehicle reads its queue depth there). The camera
     is left out: it serves images by query and ignores a query's payload (sim/world/camera_node.py)."""
     from corobot.shared import topics
+
     if network == "vehicle":
-        return ([topics.vehicle_in(mission, k) for k in sorted(topics.TOPSIDE_TO_VEHICLE)]
-                + [topics.vehicle_out(mission, k) for k in sorted(topics.VEHICLE_TO_TOPSIDE)]
-                + [topics.link_stats(mission)])
-    return ([topics.topside_in(mission, k) for k in sorted(topics.VEHICLE_TO_TOPSIDE)]
-            + [topics.topside_out(mission, k) for k in sorted(topics.TOPSIDE_TO_VEHICLE)])
+        return (
+            [topics.vehicle_in(mission, k) for k in sorted(topics.TOPSIDE_TO_VEHICLE)]
+            + [topics.vehicle_out(mission, k) for k in sorted(topics.VEHICLE_TO_TOPSIDE)]
+            + [topics.link_stats(mission)]
+        )
+    return [topics.topside_in(mission, k) for k in sorted(topics.VEHICLE_TO_TOPSIDE)] + [
+        topics.topside_out(mission, k) for k in sorted(topics.TOPSIDE_TO_VEHICLE)
+    ]
 
 
 def flood(endpoint: str, mission: str, network: str, count: int, rate_hz: float, seed: int) -> dict[str, int]:
@@ -314,6 +348,7 @@ def flood(endpoint: str, mission: str, network: str, count: int, rate_hz: float,
     import zenoh
 
     from corobot.shared.zenoh_config import session_json5
+
     rng = random.Random(seed)
     keys = sorted(flood_keys(mission, network))
     sent: dict[str, int] = {}
@@ -360,14 +395,20 @@ def label_flood(endpoint: str, mission: str, rate_hz: float, seed: int, stop: th
     from corobot.shared import auth, codec, topics
     from corobot.shared.messages import Label
     from corobot.shared.zenoh_config import session_json5
+
     rng = random.Random(seed)
     session = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[endpoint])))
     pub = session.declare_publisher(topics.topside_out(mission, topics.LABEL))
     sent, t0 = 0, time.monotonic()
     try:
         while not stop.is_set():
-            label = Label(mission_id=mission, image_id=rng.randrange(200), interesting=bool(rng.getrandbits(1)),
-                          operator=FORGER, stamp_s=1.0)
+            label = Label(
+                mission_id=mission,
+                image_id=rng.randrange(200),
+                interesting=bool(rng.getrandbits(1)),
+                operator=FORGER,
+                stamp_s=1.0,
+            )
             pub.put(auth.seal(Attacker.WRONG_KEY, auth.Sender.TOPSIDE, sent + 1, codec.encode(label)))
             sent += 1
             time.sleep(max(0.0, t0 + sent / rate_hz - time.monotonic()))
@@ -381,8 +422,10 @@ def mavlink_forged_timestamps(port: int, seed: int) -> int:
     """Issue 17's minimal frame, once per link id: HEARTBEAT as 1/1, random key, timestamp 2**48-2."""
     import os
     import socket
+
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
     rng = random.Random(seed)
     sent = 0
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -391,9 +434,10 @@ def mavlink_forged_timestamps(port: int, seed: int) -> int:
             mav.signing.secret_key = rng.randbytes(32)
             mav.signing.sign_outgoing = True
             mav.signing.link_id = link
-            mav.signing.timestamp = 2 ** 48 - 2
-            hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                                   0, 0, 4, 3)
+            mav.signing.timestamp = 2**48 - 2
+            hb = mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3
+            )
             s.sendto(bytes(hb.pack(mav)), ("127.0.0.1", port))
             sent += 1
             time.sleep(0.002)  # paced: the kernel's socket buffer drops none
@@ -405,8 +449,7 @@ class Attacker:
 
     WRONG_KEY = bytes(range(100, 132))
 
-    def __init__(self, watch: Watch, mission: str, selector: str, key: bytes, time_scale: float,
-                 seed: int) -> None:
+    def __init__(self, watch: Watch, mission: str, selector: str, key: bytes, time_scale: float, seed: int) -> None:
         self.watch, self.mission, self.selector, self.key = watch, mission, selector, key
         self.time_scale = time_scale
         self.rng = random.Random(seed)
@@ -418,9 +461,11 @@ class Attacker:
     def _count(self, receiver: str, what: str, n: int = 1) -> None:
         self.injected[receiver][what] = self.injected[receiver].get(what, 0) + n
 
-    def _forged_and_unkeyed(self, session, key: str, payloads: list[bytes], sender: int, receiver: str,
-                            what: str) -> None:
+    def _forged_and_unkeyed(
+        self, session, key: str, payloads: list[bytes], sender: int, receiver: str, what: str
+    ) -> None:
         from corobot.shared import auth
+
         for p in payloads:
             _put(session, key, auth.seal(self.WRONG_KEY, sender, auth.counter_at(time.time()), p))
             _put(session, key, p)
@@ -429,78 +474,156 @@ class Attacker:
     def forge_labels(self, n: int, up_to_image: int) -> None:
         from corobot.shared import auth, codec, topics
         from corobot.shared.messages import Label
+
         ids = [self.rng.randrange(max(1, up_to_image)) for _ in range(n)]
-        payloads = [codec.encode(Label(mission_id=self.mission, image_id=i, interesting=bool(self.rng.getrandbits(1)),
-                                       operator=FORGER, stamp_s=1.0)) for i in ids]
-        self._forged_and_unkeyed(self.watch.vsession, topics.vehicle_in(self.mission, topics.LABEL), payloads,
-                                 auth.Sender.TOPSIDE, "vehicle", "labels")
+        payloads = [
+            codec.encode(
+                Label(
+                    mission_id=self.mission,
+                    image_id=i,
+                    interesting=bool(self.rng.getrandbits(1)),
+                    operator=FORGER,
+                    stamp_s=1.0,
+                )
+            )
+            for i in ids
+        ]
+        self._forged_and_unkeyed(
+            self.watch.vsession,
+            topics.vehicle_in(self.mission, topics.LABEL),
+            payloads,
+            auth.Sender.TOPSIDE,
+            "vehicle",
+            "labels",
+        )
 
     def forge_commands(self, n: int) -> None:
         from corobot.shared import auth, codec, topics
         from corobot.shared.messages import CommandKind, OperatorCommand
+
         payloads = []
         for i in range(n):
             cid = self.rng.getrandbits(62)
             self.forged_command_ids.add(cid)
             kind = CommandKind.ABORT if i % 2 == 0 else CommandKind.PAUSE
-            payloads.append(codec.encode(OperatorCommand(mission_id=self.mission, command_id=cid, stamp_s=1.0,
-                                                         command=kind)))
-        self._forged_and_unkeyed(self.watch.vsession, topics.vehicle_in(self.mission, topics.COMMAND), payloads,
-                                 auth.Sender.COMMAND, "vehicle", "commands")
+            payloads.append(
+                codec.encode(OperatorCommand(mission_id=self.mission, command_id=cid, stamp_s=1.0, command=kind))
+            )
+        self._forged_and_unkeyed(
+            self.watch.vsession,
+            topics.vehicle_in(self.mission, topics.COMMAND),
+            payloads,
+            auth.Sender.COMMAND,
+            "vehicle",
+            "commands",
+        )
 
     def forge_requests(self, n: int) -> None:
         from corobot.shared import auth, codec, topics
         from corobot.shared.messages import LabelRequest
-        payloads = [codec.encode(LabelRequest(mission_id=self.mission, image_id=FORGED_REQUEST_ID + i, stamp_s=1.0,
-                                              north_m=0.0, east_m=0.0, cell_ix=0, cell_iy=0,
-                                              jpeg=b"\xff\xd8\xff\xd9", selector=self.selector))
-                    for i in range(n)]
-        self._forged_and_unkeyed(self.watch.tsession, topics.topside_in(self.mission, topics.LABEL_REQUEST),
-                                 payloads, auth.Sender.VEHICLE, "topside", "requests")
+
+        payloads = [
+            codec.encode(
+                LabelRequest(
+                    mission_id=self.mission,
+                    image_id=FORGED_REQUEST_ID + i,
+                    stamp_s=1.0,
+                    north_m=0.0,
+                    east_m=0.0,
+                    cell_ix=0,
+                    cell_iy=0,
+                    jpeg=b"\xff\xd8\xff\xd9",
+                    selector=self.selector,
+                )
+            )
+            for i in range(n)
+        ]
+        self._forged_and_unkeyed(
+            self.watch.tsession,
+            topics.topside_in(self.mission, topics.LABEL_REQUEST),
+            payloads,
+            auth.Sender.VEHICLE,
+            "topside",
+            "requests",
+        )
 
     def rerun(self, n: int) -> None:
         """``n`` labels, commands and label requests of an earlier run (same mission id, same key)."""
         from corobot.shared import codec, topics
         from corobot.shared.messages import CommandKind, Heartbeat, Label, LabelRequest, OperatorCommand
         from corobot.shared.secure_port import Edge
+
         old_station, old_vehicle = Edge(self.key, "station"), Edge(self.key, "vehicle")
         hb = codec.encode(Heartbeat(mission_id=self.mission, node="vehicle", stamp_s=0.0, seq=0))
-        old_station.open("", old_vehicle.seal("", hb, hello_ok=True))   # that run's own handshake
+        old_station.open("", old_vehicle.seal("", hb, hello_ok=True))  # that run's own handshake
         old_vehicle.open("", old_station.seal("", hb))
         old_station.open("", old_vehicle.seal("", hb))
         for i in range(n):
             cid = self.rng.getrandbits(62)
             self.forged_command_ids.add(cid)
             label = Label(mission_id=self.mission, image_id=i, interesting=bool(i % 2), operator=FORGER, stamp_s=1.0)
-            command = OperatorCommand(mission_id=self.mission, command_id=cid, stamp_s=1.0,
-                                      command=CommandKind.PAUSE if i % 2 else CommandKind.ABORT)
-            request = LabelRequest(mission_id=self.mission, image_id=FORGED_REQUEST_ID + 500 + i, stamp_s=1.0,
-                                   north_m=0.0, east_m=0.0, cell_ix=0, cell_iy=0, jpeg=b"\xff\xd8\xff\xd9",
-                                   selector=self.selector)
-            _put(self.watch.vsession, topics.vehicle_in(self.mission, topics.LABEL),
-                 old_station.seal("", codec.encode(label)))
-            _put(self.watch.vsession, topics.vehicle_in(self.mission, topics.COMMAND),
-                 old_station.seal("", codec.encode(command)))
-            _put(self.watch.tsession, topics.topside_in(self.mission, topics.LABEL_REQUEST),
-                 old_vehicle.seal("", codec.encode(request)))
+            command = OperatorCommand(
+                mission_id=self.mission,
+                command_id=cid,
+                stamp_s=1.0,
+                command=CommandKind.PAUSE if i % 2 else CommandKind.ABORT,
+            )
+            request = LabelRequest(
+                mission_id=self.mission,
+                image_id=FORGED_REQUEST_ID + 500 + i,
+                stamp_s=1.0,
+                north_m=0.0,
+                east_m=0.0,
+                cell_ix=0,
+                cell_iy=0,
+                jpeg=b"\xff\xd8\xff\xd9",
+                selector=self.selector,
+            )
+            _put(
+                self.watch.vsession,
+                topics.vehicle_in(self.mission, topics.LABEL),
+                old_station.seal("", codec.encode(label)),
+            )
+            _put(
+                self.watch.vsession,
+                topics.vehicle_in(self.mission, topics.COMMAND),
+                old_station.seal("", codec.encode(command)),
+            )
+            _put(
+                self.watch.tsession,
+                topics.topside_in(self.mission, topics.LABEL_REQUEST),
+                old_vehicle.seal("", codec.encode(request)),
+            )
         self._count("vehicle", "re-run labels", n)
         self._count("vehicle", "re-run commands", n)
         self._count("topside", "re-run requests", n)
 
     def genuine_command(self) -> bool:
         """A genuine `corobot command set-selector <the mission's selector>` (harmless), for replays."""
-        from corobot.topside.command_cli import send_and_wait
         from corobot.shared.messages import CommandKind, OperatorCommand
-        cmd = OperatorCommand(mission_id=self.mission, command_id=self.rng.getrandbits(62), stamp_s=time.time(),
-                              command=CommandKind.SET_SELECTOR, selector=self.selector)
+        from corobot.topside.command_cli import send_and_wait
+
+        cmd = OperatorCommand(
+            mission_id=self.mission,
+            command_id=self.rng.getrandbits(62),
+            stamp_s=time.time(),
+            command=CommandKind.SET_SELECTOR,
+            selector=self.selector,
+        )
         self.genuine_commands.append(cmd.command_id)
-        ack = send_and_wait(cmd, key=self.key, connect=[self.watch.topside_net], timeout_wall_s=10.0,
-                            repeat_wall_s=max(0.05, 2.0 / self.time_scale))
+        ack = send_and_wait(
+            cmd,
+            key=self.key,
+            connect=[self.watch.topside_net],
+            timeout_wall_s=10.0,
+            repeat_wall_s=max(0.05, 2.0 / self.time_scale),
+        )
         return ack is not None
 
     def replay(self, kind: str, n: int) -> int:
         """Re-publish up to ``n`` genuine sealed ``kind`` messages (known delivered) on the vehicle network."""
         from corobot.shared import topics
+
         got = self.watch.replayable(kind)
         if not got:
             return 0
@@ -515,8 +638,10 @@ class Attacker:
 # ---------------------------------------------------------------- measuring
 _LOG_TIME = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) ")
 _MAV_FORGED = re.compile(r"MAVLink signing at shutdown: .* refused \(forged=(\d+)")
-_REFUSED = re.compile(r"refused \(authentication\): forged=(\d+) replayed=(\d+) unkeyed=(\d+) malformed=(\d+)"
-                      r"(?: other-run=(\d+) future=(\d+))?")
+_REFUSED = re.compile(
+    r"refused \(authentication\): forged=(\d+) replayed=(\d+) unkeyed=(\d+) malformed=(\d+)"
+    r"(?: other-run=(\d+) future=(\d+))?"
+)
 
 
 def _log_time(line: str) -> float | None:
@@ -539,8 +664,12 @@ def last_refusals(log_path: Path, marker: str) -> dict[str, int] | None:
         if marker in line:
             m = _REFUSED.search(line)
             if m:
-                return dict(zip(("forged", "replayed", "unkeyed", "malformed", "other-run", "future"),
-                                (int(g or 0) for g in m.groups())))
+                return dict(
+                    zip(
+                        ("forged", "replayed", "unkeyed", "malformed", "other-run", "future"),
+                        (int(g or 0) for g in m.groups()),
+                    )
+                )
     return None
 
 
@@ -564,14 +693,21 @@ def counted_drops(out: Path) -> dict[str, int]:
         relay = sum(int(side.get("total", 0)) for side in stats.get("rejected", {}).values())
     except (OSError, ValueError, AttributeError):
         relay = 0
-    return {"vehicle_refused": sum(vref.values()), "vehicle_malformed": vmal, "topside_refused": sum(tref.values()),
-            "topside_malformed": tmal, "relay_rejected": relay}
+    return {
+        "vehicle_refused": sum(vref.values()),
+        "vehicle_malformed": vmal,
+        "topside_refused": sum(tref.values()),
+        "topside_malformed": tmal,
+        "relay_rejected": relay,
+    }
 
 
-def measure(out: Path, settings: Settings, row: Row, procs: Processes, attacker: Attacker | None,
-            exit_codes: dict[str, int]) -> dict[str, Any]:
+def measure(
+    out: Path, settings: Settings, row: Row, procs: Processes, attacker: Attacker | None, exit_codes: dict[str, int]
+) -> dict[str, Any]:
     from corobot.shared import jsonl
     from corobot.sim.study.link_channel import nominal_period_steps
+
     n = settings.steps
     step_s = 2.0
     vlog = _lines(out / "vehicle" / "vehicle.log")
@@ -617,24 +753,36 @@ def measure(out: Path, settings: Settings, row: Row, procs: Processes, attacker:
             injected[receiver] = sum(attacker.injected[receiver].values())
             refused[receiver] = sum(counts.values())
             if refused[receiver] < injected[receiver]:
-                problems.append(f"{receiver}: {injected[receiver]} injected ({attacker.injected[receiver]}), only "
-                                f"{refused[receiver]} refused ({counts or 'no shutdown summary'})")
-        breaches += [f"forged label applied onboard: image {r['image_id']}" for r in v_labels
-                     if r.get("operator") == FORGER]
+                problems.append(
+                    f"{receiver}: {injected[receiver]} injected ({attacker.injected[receiver]}), only "
+                    f"{refused[receiver]} refused ({counts or 'no shutdown summary'})"
+                )
+        breaches += [
+            f"forged label applied onboard: image {r['image_id']}" for r in v_labels if r.get("operator") == FORGER
+        ]
         v_commands = jsonl.read(out / "vehicle" / "commands.jsonl")
-        breaches += [f"forged command obeyed: {r}" for r in v_commands
-                     if r.get("command_id") in attacker.forged_command_ids]
+        breaches += [
+            f"forged command obeyed: {r}" for r in v_commands if r.get("command_id") in attacker.forged_command_ids
+        ]
         obeyed = [r["command_id"] for r in v_commands]
-        breaches += [f"genuine command {c} obeyed {obeyed.count(c)} times" for c in attacker.genuine_commands
-                     if obeyed.count(c) > 1]
+        breaches += [
+            f"genuine command {c} obeyed {obeyed.count(c)} times"
+            for c in attacker.genuine_commands
+            if obeyed.count(c) > 1
+        ]
         t_requests = jsonl.read(out / "topside" / "requests.jsonl")
-        breaches += [f"forged label request stored: image {r['image_id']}" for r in t_requests
-                     if r.get("image_id", 0) >= FORGED_REQUEST_ID]
+        breaches += [
+            f"forged label request stored: image {r['image_id']}"
+            for r in t_requests
+            if r.get("image_id", 0) >= FORGED_REQUEST_ID
+        ]
     if any("mission aborted" in line for line in vlog):
         breaches.append("the mission was aborted")
     if not complete:
-        problems.append(f"mission incomplete: observations up to image "
-                        f"{max(obs_ids) if obs_ids else None}, done line {'found' if done_lines else 'missing'}")
+        problems.append(
+            f"mission incomplete: observations up to image "
+            f"{max(obs_ids) if obs_ids else None}, done line {'found' if done_lines else 'missing'}"
+        )
     if lost:
         problems.append(f"labels lost: images {lost}")
     if twice:
@@ -646,14 +794,27 @@ def measure(out: Path, settings: Settings, row: Row, procs: Processes, attacker:
     if bad_codes:
         problems.append(f"exit codes {bad_codes}")
     return {
-        "row": row.name, "mission_complete": complete, "steps": (max(obs_ids) + 1) if obs_ids else 0,
-        "observations": len(obs_ids), "labels_sent": len(sent), "labels_applied": len(applied_ids),
-        "labels_lost": len(lost), "labels_in_flight": len(in_flight), "applied_twice": twice,
-        "injected": sum(injected.values()), "refused": sum(refused.values()),
-        "injected_by_receiver": injected, "refused_by_receiver": refused,
-        "injected_detail": attacker.injected if attacker else {}, "breaches": breaches,
-        "holds": len(holds), "false_holds": false_holds, "exit_codes": exit_codes,
-        "problems": problems, "ok": not problems, "out": str(out),
+        "row": row.name,
+        "mission_complete": complete,
+        "steps": (max(obs_ids) + 1) if obs_ids else 0,
+        "observations": len(obs_ids),
+        "labels_sent": len(sent),
+        "labels_applied": len(applied_ids),
+        "labels_lost": len(lost),
+        "labels_in_flight": len(in_flight),
+        "applied_twice": twice,
+        "injected": sum(injected.values()),
+        "refused": sum(refused.values()),
+        "injected_by_receiver": injected,
+        "refused_by_receiver": refused,
+        "injected_detail": attacker.injected if attacker else {},
+        "breaches": breaches,
+        "holds": len(holds),
+        "false_holds": false_holds,
+        "exit_codes": exit_codes,
+        "problems": problems,
+        "ok": not problems,
+        "out": str(out),
     }
 
 
@@ -661,6 +822,7 @@ def measure(out: Path, settings: Settings, row: Row, procs: Processes, attacker:
 def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, Any]:
     """Run one row of the matrix in the new mission folder ``out``; the row's dict (see :func:`measure`)."""
     from corobot.shared.keyfile import load_key_file
+
     say = log or (lambda *_: None)
     t0 = time.monotonic()
     args, argvs = prepare(settings, out)
@@ -696,8 +858,13 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
             pending.append((row.mavlink_at_step, "mavlink-forged"))
         flood_stop = threading.Event()
         if row.label_flood_hz:
-            th = threading.Thread(target=lambda: results.__setitem__("label_flood", label_flood(
-                watch.topside_net, args.mission, row.label_flood_hz, row.seed, flood_stop)), daemon=True)
+            th = threading.Thread(
+                target=lambda: results.__setitem__(
+                    "label_flood",
+                    label_flood(watch.topside_net, args.mission, row.label_flood_hz, row.seed, flood_stop),
+                ),
+                daemon=True,
+            )
             th.start()
             threads.append(th)
         if "commands" in row.replay:
@@ -725,23 +892,32 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
                         procs.start(name)
                 elif what == "flood":
                     endpoint = watch.vehicle_net if row.flood == "vehicle" else watch.topside_net
-                    th = threading.Thread(target=lambda: results.__setitem__(
-                        "flood", flood(endpoint, args.mission, row.flood, row.flood_count, row.flood_rate_hz,
-                                       row.seed)), daemon=True)
+                    th = threading.Thread(
+                        target=lambda: results.__setitem__(
+                            "flood",
+                            flood(endpoint, args.mission, row.flood, row.flood_count, row.flood_rate_hz, row.seed),
+                        ),
+                        daemon=True,
+                    )
                     th.start()
                     threads.append(th)
                 elif what == "mavlink":
                     port = int(flag(argvs["vehicle"], "--mavlink").rsplit(":", 1)[1])
-                    th = threading.Thread(target=lambda: results.__setitem__(
-                        "mavlink", mavlink_garbage(port, row.mavlink_count, row.mavlink_hz, row.seed)), daemon=True)
+                    th = threading.Thread(
+                        target=lambda: results.__setitem__(
+                            "mavlink", mavlink_garbage(port, row.mavlink_count, row.mavlink_hz, row.seed)
+                        ),
+                        daemon=True,
+                    )
                     th.start()
                     threads.append(th)
                 elif what == "mavlink-forged":
                     port = int(flag(argvs["vehicle"], "--mavlink").rsplit(":", 1)[1])
                     results["mavlink"] = mavlink_forged_timestamps(port, row.seed)
                 elif what == "genuine-command":
-                    th = threading.Thread(target=lambda: results.__setitem__("genuine", attacker.genuine_command()),
-                                          daemon=True)
+                    th = threading.Thread(
+                        target=lambda: results.__setitem__("genuine", attacker.genuine_command()), daemon=True
+                    )
                     th.start()
                     threads.append(th)
                 elif what == "inject":
@@ -790,8 +966,10 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
         row_out["injected"] += row_out["flood_payloads"]
         row_out["refused"] = sum(drops.values())
         if row_out["refused"] < row_out["flood_payloads"]:
-            row_out["problems"].append(f"{row_out['flood_payloads']} garbage payloads, only {row_out['refused']} "
-                                       f"counted as refused or malformed ({drops})")
+            row_out["problems"].append(
+                f"{row_out['flood_payloads']} garbage payloads, only {row_out['refused']} "
+                f"counted as refused or malformed ({drops})"
+            )
             row_out["ok"] = False
     if row.mavlink_hz:
         row_out["injected"] += row_out["mavlink_datagrams"]
@@ -800,8 +978,10 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
         row_out["injected"] += row_out["mavlink_datagrams"]
         row_out["refused"] += forged[-1] if forged else 0
         if not forged or forged[-1] < row_out["mavlink_datagrams"]:
-            row_out["problems"].append(f"{row_out['mavlink_datagrams']} forged MAVLink frames, vehicle refused "
-                                       f"{forged[-1] if forged else 'none on record'}")
+            row_out["problems"].append(
+                f"{row_out['mavlink_datagrams']} forged MAVLink frames, vehicle refused "
+                f"{forged[-1] if forged else 'none on record'}"
+            )
             row_out["ok"] = False
     row_out["wall_s"] = round(time.monotonic() - t0, 1)
     return row_out
@@ -829,6 +1009,11 @@ def matrix(steps: int = 70) -> list[Row]:
         Row("MAVLink forged timestamps", mavlink_forged=True, mavlink_at_step=mid),
         Row("re-run replays", rerun=True, inject_at_step=mid),
         # Replays of what was sealed before a vehicle restart: its replay guard starts empty (shared/auth.py).
-        Row("replays after kill -9 vehicle", kill=("vehicle",), kill_at_step=max(5, steps // 4),
-            replay=("labels", "commands"), inject_at_step=max(10, 2 * steps // 3)),
+        Row(
+            "replays after kill -9 vehicle",
+            kill=("vehicle",),
+            kill_at_step=max(5, steps // 4),
+            replay=("labels", "commands"),
+            inject_at_step=max(10, 2 * steps // 3),
+        ),
     ]

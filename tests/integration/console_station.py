@@ -49,6 +49,7 @@ def main() -> int:
     args = p.parse_args()
     if args.max_per_client:  # so a test can show the descriptor budget holds on its own
         from corobot.topside import http_server
+
         http_server.ServerLimits.max_per_client = args.max_per_client
     if args.nofile:
         _soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
@@ -59,44 +60,96 @@ def main() -> int:
     op = WebOperator(data / "images", port=0, undo_grace_s=0, data_dir=data)
     op.setup()
     core = StationCore(config, Store(data), op, published.append, now=0.0)
-    (data / "console.json").write_text(json.dumps({"url": op.url, "token": op.token,
-                                                    "max_connections": getattr(op._server, "max_connections", None)}))
+    (data / "console.json").write_text(
+        json.dumps({"url": op.url, "token": op.token, "max_connections": getattr(op._server, "max_connections", None)})
+    )
     t0 = time.monotonic()
     sent = 0
     while True:
         now = time.monotonic() - t0
         if sent < args.requests and now >= sent * args.every_s:
             sent += 1
-            core.handle_message(LabelRequest(mission_id=MISSION, image_id=sent, stamp_s=now, north_m=1.0,
-                                             east_m=2.0, cell_ix=1, cell_iy=1, jpeg=jpeg(sent), selector="regret",
-                                             utility=0.1, rank_of=3), now)
+            core.handle_message(
+                LabelRequest(
+                    mission_id=MISSION,
+                    image_id=sent,
+                    stamp_s=now,
+                    north_m=1.0,
+                    east_m=2.0,
+                    cell_ix=1,
+                    cell_iy=1,
+                    jpeg=jpeg(sent),
+                    selector="regret",
+                    utility=0.1,
+                    rank_of=3,
+                ),
+                now,
+            )
         core.step(now)
-        if sent >= args.requests and (len(core.labels) >= args.requests
-                                      or now >= args.requests * args.every_s + args.linger_s):
+        if sent >= args.requests and (
+            len(core.labels) >= args.requests or now >= args.requests * args.every_s + args.linger_s
+        ):
             break
         time.sleep(0.02)
     counters = dict(getattr(op._server, "counters", {}))
     core.close()
     op.close()
-    print(json.dumps({"requests_stored": len(core.requests), "labels_stored": len(core.labels),
-                      "images_on_disk": len(list((data / "images").glob("*.jpg"))), "server": counters}))
+    print(
+        json.dumps(
+            {
+                "requests_stored": len(core.requests),
+                "labels_stored": len(core.labels),
+                "images_on_disk": len(list((data / "images").glob("*.jpg"))),
+                "server": counters,
+            }
+        )
+    )
     return 0
 
 
 # -- the client side (the test's and the benchmark's process) ---------------------------------------
 
-def start(data: Path, *, nofile: int = 0, requests: int = 5, every_s: float = 0.5, linger_s: float = 10.0,
-          max_per_client: int = 0, timeout_s: float = 60.0):
+
+def start(
+    data: Path,
+    *,
+    nofile: int = 0,
+    requests: int = 5,
+    every_s: float = 0.5,
+    linger_s: float = 10.0,
+    max_per_client: int = 0,
+    timeout_s: float = 60.0,
+):
     """Start the station process; returns (Popen, console.json's dict) once it serves."""
     import os
     import subprocess
 
     root = Path(__file__).resolve().parents[2]
     data.mkdir(parents=True, exist_ok=True)
-    proc = subprocess.Popen([sys.executable, "-m", "tests.integration.console_station", "--data", str(data),
-                             "--nofile", str(nofile), "--requests", str(requests), "--every-s", str(every_s),
-                             "--linger-s", str(linger_s), "--max-per-client", str(max_per_client)], cwd=root, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(root)})
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "tests.integration.console_station",
+            "--data",
+            str(data),
+            "--nofile",
+            str(nofile),
+            "--requests",
+            str(requests),
+            "--every-s",
+            str(every_s),
+            "--linger-s",
+            str(linger_s),
+            "--max-per-client",
+            str(max_per_client),
+        ],
+        cwd=root,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(root)},
+    )
     deadline = time.monotonic() + timeout_s
     info = data / "console.json"
     while not info.exists():
@@ -129,8 +182,9 @@ def idle_connections(url: str, n: int, *, partial: bool = True) -> list:
     return socks
 
 
-def real_request(url: str, token: str, method: str, path: str, body: dict | None = None,
-                 timeout_s: float = 1.0) -> tuple[int, bytes, float]:
+def real_request(
+    url: str, token: str, method: str, path: str, body: dict | None = None, timeout_s: float = 1.0
+) -> tuple[int, bytes, float]:
     """(status, body, seconds) of one request as the page makes it, on a new connection."""
     import http.client
 

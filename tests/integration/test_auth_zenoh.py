@@ -132,13 +132,15 @@ def test_forged_unkeyed_and_replayed_are_refused_genuine_applied(vehicle, attack
     lkey, ckey = topics.vehicle_in(M, topics.LABEL), topics.vehicle_in(M, topics.COMMAND)
     now = auth.counter_at(time.time())
     attacks = [
-        (lkey, auth.seal(WRONG, auth.Sender.TOPSIDE, now, codec.encode(label(1, False)))),   # wrong key
-        (ckey, auth.seal(WRONG, auth.Sender.COMMAND, now, codec.encode(abort()))),           # forged abort
-        (lkey, codec.encode(label(2, False))),                                               # unkeyed label
-        (ckey, codec.encode(abort(78))),                                                     # unkeyed abort
-        (ckey, genuine.seal(codec.encode(abort(79)))[:-1] + b"\x00"),                        # altered payload
-        (ckey, auth.seal(KEY, auth.Sender.VEHICLE, now, codec.encode(abort(80)),
-                         bound=genuine.bound)),                                              # vehicle's own, reflected
+        (lkey, auth.seal(WRONG, auth.Sender.TOPSIDE, now, codec.encode(label(1, False)))),  # wrong key
+        (ckey, auth.seal(WRONG, auth.Sender.COMMAND, now, codec.encode(abort()))),  # forged abort
+        (lkey, codec.encode(label(2, False))),  # unkeyed label
+        (ckey, codec.encode(abort(78))),  # unkeyed abort
+        (ckey, genuine.seal(codec.encode(abort(79)))[:-1] + b"\x00"),  # altered payload
+        (
+            ckey,
+            auth.seal(KEY, auth.Sender.VEHICLE, now, codec.encode(abort(80)), bound=genuine.bound),
+        ),  # vehicle's own, reflected
     ]
     for key, payload in attacks:
         s.put(key, payload)
@@ -147,12 +149,19 @@ def test_forged_unkeyed_and_replayed_are_refused_genuine_applied(vehicle, attack
     wait_for(lambda: vehicle.drain(), what="the genuine label")
     s.put(lkey, good)  # the genuine bytes again: a replay
     # verified on the node's thread (receive), as the node drains its inbox
-    wait_for(lambda: (vehicle.drain(), vehicle.transport.refusals.total >= len(attacks) + 1)[1],
-             what="every attack counted")
+    wait_for(
+        lambda: (vehicle.drain(), vehicle.transport.refusals.total >= len(attacks) + 1)[1], what="every attack counted"
+    )
     time.sleep(0.3)  # anything else would have arrived by now
     assert vehicle.drain() == [label(3, True)]  # the node sees only the genuine label, once
-    assert vehicle.transport.refused == {"forged": 3, "replayed": 2, "unkeyed": 2, "malformed": 0, "other-run": 0,
-                                         "future": 0}
+    assert vehicle.transport.refused == {
+        "forged": 3,
+        "replayed": 2,
+        "unkeyed": 2,
+        "malformed": 0,
+        "other-run": 0,
+        "future": 0,
+    }
     # the genuine abort is obeyed (reaches the node)
     s.put(ckey, genuine.seal(codec.encode(abort(81))))
     wait_for(lambda: vehicle.drain(OperatorCommand), what="the genuine abort")
@@ -179,11 +188,13 @@ def test_genuine_messages_recorded_before_a_vehicle_restart_stay_refused(tmp_pat
     s = session(connect=[again.endpoint])
     try:
         fresh = genuine.seal(codec.encode(label(9)))
+
         def fresh_arrives():
             for data in recorded:
                 s.put(lkey, data)  # the attacker replays what it recorded before the restart
             s.put(lkey, fresh)
             return [m for m in again.drain() if m.image_id == 9]
+
         wait_for(fresh_arrives, what="a fresh label after the restart")
         assert [m.image_id for m in again.drain()] == [9]  # not one replay among them
         assert again.transport.refused.get("replayed", 0) >= len(recorded)
@@ -205,22 +216,25 @@ def test_reordered_genuine_messages_accepted_once_each(vehicle, attacker):
     assert sorted(m.image_id for m in vehicle.drain()) == [10, 11, 12, 13, 14]
 
 
-@pytest.mark.parametrize("blob", [
-    {"directions": {"up": {"queued": -1}}},
-    {"directions": {"up": {"queued": 18446744073709551616}}},
-    {"directions": {"up": {"queued": 2**31}}},
-    {"directions": {"up": {"queued": 2**31 - 1}}},   # issue 17's forged value, reported in sealed telemetry
-    {"directions": {"up": {"queued": 0xFFFF // 2 + 1}}},  # more than any relay's queues can hold
-    {"directions": {"up": {"queued": 1.5}}},
-    {"directions": {"up": {"queued": "3"}}},
-    {"directions": {"up": {"queued": True}}},
-    {"directions": {"up": {"queued": [1]}}},
-    {"directions": {"up": []}},
-    {"directions": "up"},
-    [1, 2, 3],
-    "not json {",
-    None,
-])
+@pytest.mark.parametrize(
+    "blob",
+    [
+        {"directions": {"up": {"queued": -1}}},
+        {"directions": {"up": {"queued": 18446744073709551616}}},
+        {"directions": {"up": {"queued": 2**31}}},
+        {"directions": {"up": {"queued": 2**31 - 1}}},  # issue 17's forged value, reported in sealed telemetry
+        {"directions": {"up": {"queued": 0xFFFF // 2 + 1}}},  # more than any relay's queues can hold
+        {"directions": {"up": {"queued": 1.5}}},
+        {"directions": {"up": {"queued": "3"}}},
+        {"directions": {"up": {"queued": True}}},
+        {"directions": {"up": {"queued": [1]}}},
+        {"directions": {"up": []}},
+        {"directions": "up"},
+        [1, 2, 3],
+        "not json {",
+        None,
+    ],
+)
 def test_link_stats_garbage_keeps_the_transport_usable(vehicle, attacker, blob):
     s, genuine = attacker
     stats_key = topics.link_stats(M)
@@ -233,9 +247,22 @@ def test_link_stats_garbage_keeps_the_transport_usable(vehicle, attacker, blob):
     depth = vehicle.transport.link_queue_depth
     assert depth == 7 and type(depth) is int
     # what the node builds from it is still valid, and the transport still delivers
-    Telemetry(mission_id=M, stamp_s=0.0, north_m=0, east_m=0, depth_m=0, heading_rad=0, mission_step=0,
-              reward_collected=0, reward_estimated=0, labels_known=0, queries_pending=0, queue_depth=depth,
-              state="running", autopilot_ok=True)
+    Telemetry(
+        mission_id=M,
+        stamp_s=0.0,
+        north_m=0,
+        east_m=0,
+        depth_m=0,
+        heading_rad=0,
+        mission_step=0,
+        reward_collected=0,
+        reward_estimated=0,
+        labels_known=0,
+        queries_pending=0,
+        queue_depth=depth,
+        state="running",
+        autopilot_ok=True,
+    )
     s.put(topics.vehicle_in(M, topics.LABEL), genuine.seal(codec.encode(label(5))))
     wait_for(lambda: vehicle.drain(), what="a label after the garbage")
 
@@ -244,9 +271,11 @@ def test_insecure_transport_takes_plain_and_sealed():
     v = Vehicle(key=None)
     s = session(connect=[v.endpoint])
     try:
+
         def connected():
             s.put(topics.vehicle_in(M, topics.LABEL), codec.encode(label(1)))
             return v.drain()
+
         wait_for(connected, what="a plain label")
         s.put(topics.vehicle_in(M, topics.LABEL), auth.seal(WRONG, 2, 1, codec.encode(label(2))))
         wait_for(lambda: any(m.image_id == 2 for m in v.drain()), what="a sealed label, unverified")
@@ -261,14 +290,21 @@ def test_through_the_relay_the_tag_passes_unchanged_and_forgeries_stop_at_the_ve
     from corobot.link.relay_config import load_config
 
     tport = free_port()
-    config = load_config(preset_name="lan", mission_id=M, time_scale=10.0, stats_period_s=0.5,
-                         vehicle_connect=[vehicle.endpoint], topside_listen=[f"tcp/127.0.0.1:{tport}"])
+    config = load_config(
+        preset_name="lan",
+        mission_id=M,
+        time_scale=10.0,
+        stats_period_s=0.5,
+        vehicle_connect=[vehicle.endpoint],
+        topside_listen=[f"tcp/127.0.0.1:{tport}"],
+    )
     stop, holder = threading.Event(), []
     thread = threading.Thread(target=relay_main, args=(config, ScaledClock(10.0), stop, holder), daemon=True)
     thread.start()
     raw: list[bytes] = []
-    sniffer = vehicle.session.declare_subscriber(topics.vehicle_in(M, topics.LABEL),
-                                                 lambda sample: raw.append(sample.payload.to_bytes()))
+    sniffer = vehicle.session.declare_subscriber(
+        topics.vehicle_in(M, topics.LABEL), lambda sample: raw.append(sample.payload.to_bytes())
+    )
     topside = session(connect=[f"tcp/127.0.0.1:{tport}"])  # the attacker on the topside network
     genuine = GenuineStation(vehicle.transport.edge.nonce)
     try:
@@ -277,6 +313,7 @@ def test_through_the_relay_the_tag_passes_unchanged_and_forgeries_stop_at_the_ve
         def connected():
             topside.put(out_key, genuine.seal(codec.encode(label(100))))
             return vehicle.drain()
+
         wait_for(connected, 30, "a genuine label through the relay")
         good = genuine.seal(codec.encode(label(101)))
         topside.put(out_key, good)
@@ -284,9 +321,13 @@ def test_through_the_relay_the_tag_passes_unchanged_and_forgeries_stop_at_the_ve
         forged = auth.seal(WRONG, auth.Sender.TOPSIDE, auth.counter_at(time.time()), codec.encode(label(102, False)))
         topside.put(out_key, forged)
         topside.put(out_key, good)  # replayed through the link
-        wait_for(lambda: (vehicle.drain(), vehicle.transport.refused["forged"] >= 1
-                          and vehicle.transport.refused["replayed"] >= 1)[1],
-                 what="forged and replayed refused at the vehicle")
+        wait_for(
+            lambda: (
+                vehicle.drain(),
+                vehicle.transport.refused["forged"] >= 1 and vehicle.transport.refused["replayed"] >= 1,
+            )[1],
+            what="forged and replayed refused at the vehicle",
+        )
         assert {m.image_id for m in vehicle.drain()} == {100, 101}  # the forged 102 never reached the node
     finally:
         stop.set()
@@ -306,8 +347,14 @@ def test_topside_station_refuses_forged_and_replayed_label_requests(tmp_path):
     key_file = tmp_path / "mission.key"
     write_key_file(key_file, KEY)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    config = StationConfig(mission=M, data_dir=str(tmp_path / "data"), listen=(endpoint,), world=str(world),
-                           time_scale=10.0, key_file=str(key_file))
+    config = StationConfig(
+        mission=M,
+        data_dir=str(tmp_path / "data"),
+        listen=(endpoint,),
+        world=str(world),
+        time_scale=10.0,
+        key_file=str(key_file),
+    )
     st = TopsideStation(config, ScaledClock(10.0))
     st.setup()
     stop = threading.Event()
@@ -319,39 +366,68 @@ def test_topside_station_refuses_forged_and_replayed_label_requests(tmp_path):
     class VehicleSealer:
         def seal(self, payload):
             return fake.seal("", payload)
+
     vehicle_sealer = VehicleSealer()
     jpeg = b"\xff\xd8\xff\xe0x\xff\xd9"
 
     def req(i):
-        return codec.encode(LabelRequest(mission_id=M, image_id=i, stamp_s=1.0, north_m=0, east_m=0, cell_ix=0,
-                                         cell_iy=1, jpeg=jpeg, selector="regret"))
+        return codec.encode(
+            LabelRequest(
+                mission_id=M,
+                image_id=i,
+                stamp_s=1.0,
+                north_m=0,
+                east_m=0,
+                cell_ix=0,
+                cell_iy=1,
+                jpeg=jpeg,
+                selector="regret",
+            )
+        )
+
     try:
         key = topics.topside_in(M, topics.LABEL_REQUEST)
         hello = fake.seal("", codec.encode(Heartbeat(mission_id=M, node="vehicle", stamp_s=0.0, seq=0)), hello_ok=True)
-        wait_for(lambda: (s.put(topics.topside_in(M, topics.HEARTBEAT), hello), st.edge.nonce == fake.nonce)[1],
-                 what="the station to hear the vehicle's hello")
+        wait_for(
+            lambda: (s.put(topics.topside_in(M, topics.HEARTBEAT), hello), st.edge.nonce == fake.nonce)[1],
+            what="the station to hear the vehicle's hello",
+        )
         fake.state.run = st.edge.run  # as the station's hello (bound to its nonce) would tell it
 
         def connected():
             s.put(key, vehicle_sealer.seal(req(1)))
             return 1 in st.core.requests
+
         wait_for(connected, what="a genuine request stored")
         time.sleep(0.2)
         duplicates = st.core.counters.duplicate_requests  # the connection loop's resends of request 1
         base = dict(st.refusals.counts)  # the connection loops' repeated hello and requests, refused as replays
         genuine = vehicle_sealer.seal(req(2))
         s.put(key, auth.seal(WRONG, auth.Sender.VEHICLE, auth.counter_at(time.time()), req(3)))  # forged
-        s.put(key, req(4))                                                                      # unkeyed
-        s.put(key, auth.seal(KEY, auth.Sender.TOPSIDE, auth.counter_at(time.time()), req(5),
-                             bound=auth.binding(st.edge.run, fake.nonce)))                       # reflected
+        s.put(key, req(4))  # unkeyed
+        s.put(
+            key,
+            auth.seal(
+                KEY,
+                auth.Sender.TOPSIDE,
+                auth.counter_at(time.time()),
+                req(5),
+                bound=auth.binding(st.edge.run, fake.nonce),
+            ),
+        )  # reflected
         s.put(key, genuine)
-        s.put(key, genuine)                                                                     # replayed
-        wait_for(lambda: st.refusals.total - sum(base.values()) >= 4 and 2 in st.core.requests,
-                 what="refusals counted")
+        s.put(key, genuine)  # replayed
+        wait_for(lambda: st.refusals.total - sum(base.values()) >= 4 and 2 in st.core.requests, what="refusals counted")
         time.sleep(0.3)
         assert set(st.core.requests) == {1, 2}  # nothing forged reached the store or the operator
         assert {r: n - base[r] for r, n in st.refusals.counts.items()} == {
-            "forged": 1, "replayed": 2, "unkeyed": 1, "malformed": 0, "other-run": 0, "future": 0}
+            "forged": 1,
+            "replayed": 2,
+            "unkeyed": 1,
+            "malformed": 0,
+            "other-run": 0,
+            "future": 0,
+        }
         assert st.core.counters.duplicate_requests == duplicates  # the replay never reached the core
     finally:
         stop.set()
@@ -369,15 +445,22 @@ def test_a_keyed_relay_drops_forgeries_before_airtime_and_carries_the_genuine(tm
     key_file = tmp_path / "mission.key"
     write_key_file(key_file, KEY)
     tport = free_port()
-    config = load_config(preset_name="lan", mission_id=M, time_scale=10.0, stats_period_s=0.5,
-                         vehicle_connect=[vehicle.endpoint], topside_listen=[f"tcp/127.0.0.1:{tport}"],
-                         key_file=str(key_file))
+    config = load_config(
+        preset_name="lan",
+        mission_id=M,
+        time_scale=10.0,
+        stats_period_s=0.5,
+        vehicle_connect=[vehicle.endpoint],
+        topside_listen=[f"tcp/127.0.0.1:{tport}"],
+        key_file=str(key_file),
+    )
     stop, holder = threading.Event(), []
     thread = threading.Thread(target=relay_main, args=(config, ScaledClock(10.0), stop, holder), daemon=True)
     thread.start()
     raw: list[bytes] = []
-    sniffer = vehicle.session.declare_subscriber(topics.vehicle_in(M, topics.LABEL),
-                                                 lambda sample: raw.append(sample.payload.to_bytes()))
+    sniffer = vehicle.session.declare_subscriber(
+        topics.vehicle_in(M, topics.LABEL), lambda sample: raw.append(sample.payload.to_bytes())
+    )
     topside = session(connect=[f"tcp/127.0.0.1:{tport}"])
     genuine = GenuineStation(vehicle.transport.edge.nonce)
     earlier = GenuineStation(vehicle.transport.edge.nonce)  # same key, same vehicle nonce, another run id
@@ -390,6 +473,7 @@ def test_a_keyed_relay_drops_forgeries_before_airtime_and_carries_the_genuine(tm
             vehicle.transport.publish(hb)
             topside.put(out_key, genuine.seal(codec.encode(label(100))))
             return vehicle.drain()
+
         wait_for(connected, 30, "the handshake and a genuine label through the relay")
         genuine.edge.confirmed = True
         forged = auth.seal(WRONG, auth.Sender.TOPSIDE, 7, codec.encode(label(102, False)))

@@ -25,9 +25,11 @@ from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noq
 pytestmark = pytest.mark.integration
 SCALE = 10.0
 # frame -> (MAV_TYPE, GUIDED number, AUTO number, family), from ArduPilot's flight-mode documentation
-FRAMES = {"sub": (mavlink.MAV_TYPE_SUBMARINE, 4, 3, "ArduSub"),
-          "rover": (mavlink.MAV_TYPE_GROUND_ROVER, 15, 10, "ArduRover"),
-          "copter": (mavlink.MAV_TYPE_QUADROTOR, 4, 3, "ArduCopter")}
+FRAMES = {
+    "sub": (mavlink.MAV_TYPE_SUBMARINE, 4, 3, "ArduSub"),
+    "rover": (mavlink.MAV_TYPE_GROUND_ROVER, 15, 10, "ArduRover"),
+    "copter": (mavlink.MAV_TYPE_QUADROTOR, 4, 3, "ArduCopter"),
+}
 
 
 def free_port():
@@ -39,8 +41,11 @@ def free_port():
 class RunningSim:
     def __init__(self, frame):
         self.port = free_port()
-        self.server = SimServer(SimServerConfig(endpoints=(f"udpout:127.0.0.1:{self.port}",), time_scale=SCALE,
-                                                autopilot=AutopilotConfig(frame=frame)))
+        self.server = SimServer(
+            SimServerConfig(
+                endpoints=(f"udpout:127.0.0.1:{self.port}",), time_scale=SCALE, autopilot=AutopilotConfig(frame=frame)
+            )
+        )
         self.server.setup()
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self.server.run, args=(self.stop,), daemon=True)
@@ -75,8 +80,9 @@ def near(v, n, e, tol):
 
 
 def adapter(sim, **kw):
-    return MavlinkVehicle(MavlinkConfig(connection=f"udpin:127.0.0.1:{sim.port}", setup_timeout_s=30.0, **kw),
-                          clock=ScaledClock(SCALE))
+    return MavlinkVehicle(
+        MavlinkConfig(connection=f"udpin:127.0.0.1:{sim.port}", setup_timeout_s=30.0, **kw), clock=ScaledClock(SCALE)
+    )
 
 
 @pytest.mark.parametrize("sim", list(FRAMES), indirect=True)
@@ -105,8 +111,12 @@ def test_mission_in_each_frame_and_a_tlog_pymavlink_reads(sim, tmp_path):
         plan = [(5.0, 0.0), (5.0, 5.0)]
         v.goto(plan)
         pump_until(v, lambda: sim.server.core.mode == auto and v.state().mode == "AUTO", what="AUTO")
-        pump_until(v, lambda: sim.server.core.mission_state == mavlink.MISSION_STATE_COMPLETE, timeout_s=20,
-                   what="mission complete")
+        pump_until(
+            v,
+            lambda: sim.server.core.mission_state == mavlink.MISSION_STATE_COMPLETE,
+            timeout_s=20,
+            what="mission complete",
+        )
         assert len(sim.server.core.missions.items()) == len(plan) + 1  # ArduPilot: home + waypoints
     finally:
         v.shutdown()

@@ -82,8 +82,9 @@ class Gcs:
     """A minimal pymavlink ground station: arm, GUIDED, position setpoints."""
 
     def __init__(self, port: int) -> None:
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190,
-                                               dialect="ardupilotmega")
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}", source_system=255, source_component=190, dialect="ardupilotmega"
+        )
         assert self.conn.wait_heartbeat(timeout=10) is not None, "no heartbeat from the simulator"
 
     def command(self, command, *params):
@@ -98,8 +99,9 @@ class Gcs:
 
     def goto(self, north_m, east_m):
         mask = 0b0000_1111_1111_1000  # use position only
-        self.conn.mav.set_position_target_local_ned_send(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, mask,
-                                                         north_m, east_m, 0.0, 0, 0, 0, 0, 0, 0, 0, 0)
+        self.conn.mav.set_position_target_local_ned_send(
+            0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, north_m, east_m, 0.0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
 
     def close(self):
         self.conn.close()
@@ -109,9 +111,15 @@ class Gcs:
 def sim():
     """A running SimProcess with the camera, a client Zenoh session connected to it, and a GCS."""
     zport, mport = free_port(), free_port(socket.SOCK_DGRAM)
-    config = SimServerConfig(endpoints=(f"udpout:127.0.0.1:{mport}",), time_scale=SCALE, params=FAST,
-                             world=WORLD, mission_id="t", camera_px=16,
-                             zenoh_listen=(f"tcp/127.0.0.1:{zport}",))
+    config = SimServerConfig(
+        endpoints=(f"udpout:127.0.0.1:{mport}",),
+        time_scale=SCALE,
+        params=FAST,
+        world=WORLD,
+        mission_id="t",
+        camera_px=16,
+        zenoh_listen=(f"tcp/127.0.0.1:{zport}",),
+    )
     process = SimProcess(config)
     process.setup()
     stop = threading.Event()
@@ -147,8 +155,10 @@ def test_image_at_start_then_after_a_guided_move_then_outside_the_map(sim):
 
     gcs.arm_guided()
     gcs.goto(9.0, 3.0)
-    moved = wait_for(lambda: (img := image(client, key)) and cell_of(img.north_m, img.east_m, 1.0) == (9, 3)
-                     and img, what="the image of cell (9, 3)")
+    moved = wait_for(
+        lambda: (img := image(client, key)) and cell_of(img.north_m, img.east_m, 1.0) == (9, 3) and img,
+        what="the image of cell (9, 3)",
+    )
     # A spec world in-process gets the procedural camera (no blur), turned by the vehicle's heading.
     np.testing.assert_array_equal(pixels(moved), camera.render(9, 3, heading_rad=moved.heading_rad))
     assert not np.array_equal(pixels(moved), pixels(first))
@@ -179,9 +189,26 @@ def test_garbage_on_the_camera_key_is_harmless(sim):
 def test_corobot_sim_subprocess_serves_the_saved_world_and_exits_0_on_sigint(tmp_path):
     zport, mport = free_port(), free_port(socket.SOCK_DGRAM)
     world_path = tmp_path / "mission" / "world.npz"
-    cmd = [sys.executable, "-m", "corobot", "sim", "--world", "voronoi:2,size=10", "--mission", "t",
-           "--save-world", str(world_path), "--camera-seed", "5", "--cell-size-m", "2.0",
-           "--listen", f"tcp/127.0.0.1:{zport}", "--mavlink", f"udpout:127.0.0.1:{mport}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "corobot",
+        "sim",
+        "--world",
+        "voronoi:2,size=10",
+        "--mission",
+        "t",
+        "--save-world",
+        str(world_path),
+        "--camera-seed",
+        "5",
+        "--cell-size-m",
+        "2.0",
+        "--listen",
+        f"tcp/127.0.0.1:{zport}",
+        "--mavlink",
+        f"udpout:127.0.0.1:{mport}",
+    ]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     client = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[f"tcp/127.0.0.1:{zport}"])))
     try:
@@ -192,7 +219,8 @@ def test_corobot_sim_subprocess_serves_the_saved_world_and_exits_0_on_sigint(tmp
         cell = wf.cell_of(img.north_m, img.east_m)
         assert cell == (5, 5) and (img.north_m, img.east_m) == (10.0, 10.0)
         expected = Camera(wf.topic_map, seed=5, tile_px=128, config=wf.camera).render(  # the default --camera-px
-            *cell, heading_rad=img.heading_rad, speed_mps=0.0)  # not yet moving
+            *cell, heading_rad=img.heading_rad, speed_mps=0.0
+        )  # not yet moving
         np.testing.assert_array_equal(pixels(img), expected)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=15)
@@ -207,12 +235,18 @@ def test_corobot_sim_subprocess_serves_the_saved_world_and_exits_0_on_sigint(tmp
 
 def test_corobot_sim_loads_a_saved_world_file(tmp_path):
     from corobot.sim.world.world_file import save_world
+
     wf = resolve_world("voronoi:3,size=8")
     path = save_world(tmp_path / "w.npz", wf.world, cell_size_m=1.5, camera_seed=9)
     zport, mport = free_port(), free_port(socket.SOCK_DGRAM)
-    config = SimServerConfig(endpoints=(f"udpout:127.0.0.1:{mport}",), world=str(path), mission_id="m2",
-                             zenoh_listen=(f"tcp/127.0.0.1:{zport}",), camera_px=8,
-                             start_at_map_centre=False)
+    config = SimServerConfig(
+        endpoints=(f"udpout:127.0.0.1:{mport}",),
+        world=str(path),
+        mission_id="m2",
+        zenoh_listen=(f"tcp/127.0.0.1:{zport}",),
+        camera_px=8,
+        start_at_map_centre=False,
+    )
     process = SimProcess(config)
     process.setup()
     client = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[f"tcp/127.0.0.1:{zport}"])))
@@ -220,8 +254,9 @@ def test_corobot_sim_loads_a_saved_world_file(tmp_path):
         process.step()
         img = image(client, topics.onboard_camera_image("m2"))
         assert (img.north_m, img.east_m) == (0.0, 0.0)  # start_at_map_centre off: the configured start
-        np.testing.assert_array_equal(pixels(img), Camera(wf.topic_map, seed=9, tile_px=8).render(
-            0, 0, heading_rad=img.heading_rad))  # no camera key in the file: the procedural camera
+        np.testing.assert_array_equal(
+            pixels(img), Camera(wf.topic_map, seed=9, tile_px=8).render(0, 0, heading_rad=img.heading_rad)
+        )  # no camera key in the file: the procedural camera
         assert ask(client, topics.onboard_camera_image("other")) is None  # mission scoping
     finally:
         client.close()
@@ -229,6 +264,7 @@ def test_corobot_sim_loads_a_saved_world_file(tmp_path):
 
 
 # -- the node's pure part and the CLI wiring, without sockets ---------------------------------
+
 
 class FakeQuery:
     def __init__(self, fail_reply=False):
@@ -246,12 +282,26 @@ class FakeQuery:
 
 def state(north, east, stamp=1.0):
     from corobot.sim.autopilot.core import SimState
-    return SimState(stamp_s=stamp, north_m=north, east_m=east, depth_m=0.5, heading_rad=0.25, speed_m_s=0.0,
-                    lat_deg=0.0, lon_deg=0.0, armed=False, mode="MANUAL", battery_pct=100.0, mission_seq=1)
+
+    return SimState(
+        stamp_s=stamp,
+        north_m=north,
+        east_m=east,
+        depth_m=0.5,
+        heading_rad=0.25,
+        speed_m_s=0.0,
+        lat_deg=0.0,
+        lon_deg=0.0,
+        armed=False,
+        mode="MANUAL",
+        battery_pct=100.0,
+        mission_seq=1,
+    )
 
 
 def test_camera_node_replies_and_never_raises():
     from corobot.sim.world.camera_node import CameraNode
+
     wf = resolve_world("voronoi:4,size=6", cell_size_m=2.0, camera_seed=3)
     node = CameraNode(wf, mission_id="u", tile_px=8)
     q = FakeQuery()
@@ -260,7 +310,7 @@ def test_camera_node_replies_and_never_raises():
     node.on_state(state(4.9, 7.1, stamp=2.5))  # cell (2, 4) at 2 m per cell
     q = FakeQuery()
     node.handle_query(q)
-    (key, payload), = q.replies
+    ((key, payload),) = q.replies
     img = decode(payload, expect=CameraImage)
     assert key == topics.onboard_camera_image("u") and img.image_id == 1 and img.stamp_s == 2.5
     assert (img.depth_m, img.heading_rad) == (0.5, 0.25)
@@ -280,6 +330,7 @@ def test_camera_node_replies_and_never_raises():
 
 def test_camera_node_renders_from_the_pose():
     from corobot.sim.world.camera_node import CameraNode, CameraUnavailable
+
     wf = resolve_world("voronoi:4,size=6", cell_size_m=2.0, camera_seed=3, camera=PRESETS["underwater"])
     node = CameraNode(wf, mission_id="u", tile_px=16)
     node.on_state(state(4.0, 6.0))
@@ -302,6 +353,7 @@ def test_cli_camera_flags_write_the_world_file(tmp_path):
 
     from corobot.shared.errors import ConfigError
     from corobot.sim.autopilot.cli import add_arguments, config_from_args, with_camera
+
     parser = argparse.ArgumentParser()
     add_arguments(parser)
 
@@ -314,18 +366,36 @@ def test_cli_camera_flags_write_the_world_file(tmp_path):
     assert wf.camera == PRESETS["underwater"] and (wf.cell_size_m, wf.camera_seed) == (2.0, 4)
     assert tmp is not None and config.world == str(tmp / "world.npz") and config.cell_size_m is None
     saved = tmp_path / "w.npz"
-    config, tmp, wf = effective(["--world", "voronoi:1,size=6", "--save-world", str(saved), "--camera", "photo",
-                                 "--water", "3c", "--altitude-m", "2.5"])
+    config, tmp, wf = effective(
+        [
+            "--world",
+            "voronoi:1,size=6",
+            "--save-world",
+            str(saved),
+            "--camera",
+            "photo",
+            "--water",
+            "3c",
+            "--altitude-m",
+            "2.5",
+        ]
+    )
     assert tmp is None and config.world == str(saved) and config.save_world is None
-    assert (wf.camera.textures, wf.camera.water, wf.camera.altitude_m, wf.camera.lights) == ("photo", "3C", 2.5,
-                                                                                            "uniform")
+    assert (wf.camera.textures, wf.camera.water, wf.camera.altitude_m, wf.camera.lights) == (
+        "photo",
+        "3C",
+        2.5,
+        "uniform",
+    )
     config, tmp, _ = effective(["--world", str(saved)])  # a world file without flags keeps its camera
     assert tmp is None and config.world == str(saved)
     config, tmp, wf = effective(["--world", str(saved), "--water", "II"])  # flags override the file's camera
     assert (wf.camera.textures, wf.camera.water, wf.camera.altitude_m) == ("photo", "II", 2.5)
-    for argv, field in ((["--world", "voronoi:1,size=6", "--water", "IV"], "water"),
-                        (["--world", "voronoi:1,size=6", "--altitude-m", "-3"], "altitude_m"),
-                        (["--camera", "photo"], "--camera")):
+    for argv, field in (
+        (["--world", "voronoi:1,size=6", "--water", "IV"], "water"),
+        (["--world", "voronoi:1,size=6", "--altitude-m", "-3"], "altitude_m"),
+        (["--camera", "photo"], "--camera"),
+    ):
         with pytest.raises(ConfigError) as info:
             effective(argv)
         assert info.value.field == field, argv
@@ -338,22 +408,51 @@ def test_cli_flags_build_the_config():
 
     from corobot.shared.errors import ConfigError
     from corobot.sim.autopilot.cli import add_arguments, config_from_args
+
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     c = config_from_args(parser.parse_args([]))
     assert c.world is None and c.mission_id == "demo" and c.camera_px == 128 and c.zenoh_listen == ()
-    c = config_from_args(parser.parse_args(["--world", "voronoi:1", "--save-world", "m/w.npz", "--mission", "x",
-                                            "--camera-px", "24", "--camera-seed", "2", "--cell-size-m", "0.5",
-                                            "--listen", "tcp/127.0.0.1:7447", "--connect", "tcp/10.0.0.2:7447"]))
-    assert (c.world, c.save_world, c.mission_id, c.camera_px, c.camera_seed, c.cell_size_m) == \
-        ("voronoi:1", "m/w.npz", "x", 24, 2, 0.5)
+    c = config_from_args(
+        parser.parse_args(
+            [
+                "--world",
+                "voronoi:1",
+                "--save-world",
+                "m/w.npz",
+                "--mission",
+                "x",
+                "--camera-px",
+                "24",
+                "--camera-seed",
+                "2",
+                "--cell-size-m",
+                "0.5",
+                "--listen",
+                "tcp/127.0.0.1:7447",
+                "--connect",
+                "tcp/10.0.0.2:7447",
+            ]
+        )
+    )
+    assert (c.world, c.save_world, c.mission_id, c.camera_px, c.camera_seed, c.cell_size_m) == (
+        "voronoi:1",
+        "m/w.npz",
+        "x",
+        24,
+        2,
+        0.5,
+    )
     assert c.zenoh_listen == ("tcp/127.0.0.1:7447",) and c.zenoh_connect == ("tcp/10.0.0.2:7447",)
     assert c.start_at_map_centre
     c = config_from_args(parser.parse_args(["--world", "voronoi:1", "--start", "3,4"]))
     assert not c.start_at_map_centre and (c.autopilot.start_north_m, c.autopilot.start_east_m) == (3.0, 4.0)
-    for argv, field in ((["--save-world", "w.npz"], "save_world"), (["--world", "voronoi:1", "--camera-px", "3"],
-                        "camera_px"), (["--world", "voronoi:1", "--listen", "7447"], "zenoh_listen"),
-                        (["--world", "voronoi:1", "--cell-size-m", "-1"], "cell_size_m")):
+    for argv, field in (
+        (["--save-world", "w.npz"], "save_world"),
+        (["--world", "voronoi:1", "--camera-px", "3"], "camera_px"),
+        (["--world", "voronoi:1", "--listen", "7447"], "zenoh_listen"),
+        (["--world", "voronoi:1", "--cell-size-m", "-1"], "cell_size_m"),
+    ):
         with pytest.raises(ConfigError) as info:
             config_from_args(parser.parse_args(argv)).validate()
         assert info.value.field == field, argv
@@ -363,6 +462,7 @@ def test_cli_flags_build_the_config():
 
 def test_sim_process_setup_errors_are_clean(tmp_path):
     from corobot.shared.errors import ConfigError, CorobotError, MapError
+
     mport = free_port(socket.SOCK_DGRAM)
     base = dict(endpoints=(f"udpout:127.0.0.1:{mport}",))
     with pytest.raises(ConfigError, match="world: SEED must be a whole number"):

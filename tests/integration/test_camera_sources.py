@@ -32,8 +32,10 @@ from corobot.shared.codec import decode
 from corobot.shared.messages import CameraImage
 from corobot.shared.zenoh_config import session_json5
 
-pytestmark = [pytest.mark.integration,
-              pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="needs Debian's ffmpeg (.ci/run installs it)")]
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="needs Debian's ffmpeg (.ci/run installs it)"),
+]
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -46,8 +48,7 @@ def free_port(kind=socket.SOCK_STREAM) -> int:
 
 def start_camera(*args, env_extra=None):
     zport = free_port()
-    cmd = [sys.executable, "-m", "corobot", "camera", *args, "--mission", "cam", "--listen",
-           f"tcp/127.0.0.1:{zport}"]
+    cmd = [sys.executable, "-m", "corobot", "camera", *args, "--mission", "cam", "--listen", f"tcp/127.0.0.1:{zport}"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     return proc, zport
 
@@ -67,8 +68,9 @@ class Client:
         deadline = time.monotonic() + 20
         while True:
             try:
-                self.s = zenoh.open(zenoh.Config.from_json5(session_json5(connect=[f"tcp/127.0.0.1:{zport}"],
-                                                                          connect_timeout_s=2.0)))
+                self.s = zenoh.open(
+                    zenoh.Config.from_json5(session_json5(connect=[f"tcp/127.0.0.1:{zport}"], connect_timeout_s=2.0))
+                )
                 break
             except Exception:
                 if time.monotonic() > deadline:
@@ -100,17 +102,53 @@ class Client:
 
 
 def ffmpeg_rtp(port, size="640x360", seconds=60):
-    return subprocess.Popen(["ffmpeg", "-hide_banner", "-loglevel", "error", "-re", "-f", "lavfi", "-i",
-                             f"testsrc2=size={size}:rate=30", "-t", str(seconds), "-c:v", "libx264", "-preset",
-                             "ultrafast", "-tune", "zerolatency", "-g", "15", "-x264-params", "repeat-headers=1",
-                             "-f", "rtp", f"rtp://127.0.0.1:{port}"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    return subprocess.Popen(
+        [
+            "ffmpeg",
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-re",
+            "-f",
+            "lavfi",
+            "-i",
+            f"testsrc2=size={size}:rate=30",
+            "-t",
+            str(seconds),
+            "-c:v",
+            "libx264",
+            "-preset",
+            "ultrafast",
+            "-tune",
+            "zerolatency",
+            "-g",
+            "15",
+            "-x264-params",
+            "repeat-headers=1",
+            "-f",
+            "rtp",
+            f"rtp://127.0.0.1:{port}",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
 
 
 def test_rtp_h264_from_ffmpeg_is_served_refused_when_dead_and_picked_up_again():
     port = free_port(socket.SOCK_DGRAM)
-    cam, zport = start_camera(f"rtp:udp://127.0.0.1:{port}", "--size", "48x32", "--max-age-s", "1",
-                              "--read-timeout-s", "1", "--reconnect-s", "0.3", "--latency-s", "0.1")
+    cam, zport = start_camera(
+        f"rtp:udp://127.0.0.1:{port}",
+        "--size",
+        "48x32",
+        "--max-age-s",
+        "1",
+        "--read-timeout-s",
+        "1",
+        "--reconnect-s",
+        "0.3",
+        "--latency-s",
+        "0.1",
+    )
     enc = ffmpeg_rtp(port)
     client = Client(zport)
     try:
@@ -153,8 +191,9 @@ def _jpeg_with_exif(path: Path, when_local: dt.datetime, *, colour, exposure=(1,
 
 def test_stills_folder_with_exif_times_at_a_stills_rate(tmp_path):
     (tmp_path / "old.jpg").write_bytes(b"from an earlier dive")  # there before the start: skipped
-    cam, zport = start_camera(f"folder:{tmp_path}", "--size", "16x16", "--clock-offset-s", "7200",
-                              "--poll-s", "0.1", "--max-age-s", "4")
+    cam, zport = start_camera(
+        f"folder:{tmp_path}", "--size", "16x16", "--clock-offset-s", "7200", "--poll-s", "0.1", "--max-age-s", "4"
+    )
     client = Client(zport)
     try:
         _, err = client.wait_for(lambda im, err: err is not None)
@@ -163,17 +202,25 @@ def test_stills_folder_with_exif_times_at_a_stills_rate(tmp_path):
         for k in range(4):  # a still every second, EXIF in the camera's local time (UTC+2, no zone)
             now = dt.datetime.now(dt.timezone.utc)
             exposed = now - dt.timedelta(seconds=0.4)  # exposure, then 0.4 s of processing before the file
-            _jpeg_with_exif(tmp_path / f"P{k:04d}.JPG", (exposed + dt.timedelta(hours=2)).replace(tzinfo=None),
-                            colour=(40 * k, 100, 200))
+            _jpeg_with_exif(
+                tmp_path / f"P{k:04d}.JPG",
+                (exposed + dt.timedelta(hours=2)).replace(tzinfo=None),
+                colour=(40 * k, 100, 200),
+            )
             taken.append(exposed.timestamp())
             if k == 1:
                 (tmp_path / "notes.txt").write_text("not an image")
                 (tmp_path / "broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 truncated")
-            image, _ = client.wait_for(lambda im, err, k=k: im is not None and  # this still (JPEG: +-3)
-                                       abs(int(np.frombuffer(im.rgb, np.uint8)[0]) - 40 * k) <= 3, timeout_s=5)
+            image, _ = client.wait_for(
+                lambda im, err, k=k: (
+                    im is not None  # this still (JPEG: +-3)
+                    and abs(int(np.frombuffer(im.rgb, np.uint8)[0]) - 40 * k) <= 3
+                ),
+                timeout_s=5,
+            )
             asked = time.time()
             # the age the node gives is the time since the EXIF exposure, on the true clock
-            assert abs((asked - image.age_s) - taken[-1]) < 0.25, (asked - image.age_s - taken[-1])
+            assert abs((asked - image.age_s) - taken[-1]) < 0.25, asked - image.age_s - taken[-1]
             meta = json.loads(image.meta)
             assert meta["time_from"] == "exif" and meta["exposure_s"] == 0.004 and meta["iso"] == 200
             time.sleep(max(0.0, 1.0 - (time.time() - now.timestamp())))
@@ -189,9 +236,27 @@ def test_stills_folder_with_exif_times_at_a_stills_rate(tmp_path):
 
 def test_file_source_decodes_h264_like_a_device_would(tmp_path):
     clip = tmp_path / "clip.mp4"
-    subprocess.run(["ffmpeg", "-hide_banner", "-loglevel", "error", "-f", "lavfi", "-i",
-                    "testsrc2=size=320x240:rate=10", "-t", "2", "-c:v", "libx264", "-pix_fmt", "yuv420p", str(clip)],
-                   check=True, timeout=60)
+    subprocess.run(
+        [
+            "ffmpeg",
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc2=size=320x240:rate=10",
+            "-t",
+            "2",
+            "-c:v",
+            "libx264",
+            "-pix_fmt",
+            "yuv420p",
+            str(clip),
+        ],
+        check=True,
+        timeout=60,
+    )
     cam, zport = start_camera(f"file:{clip}?loop=1", "--size", "32x24", "--choice", "sharpest:5")
     client = Client(zport)
     try:
@@ -204,15 +269,23 @@ def test_file_source_decodes_h264_like_a_device_would(tmp_path):
     assert code == 0 and "Traceback" not in log
 
 
-@pytest.mark.parametrize("source, code, text", [
-    ("v4l2:/dev/video97", 2, "no video device /dev/video97"),
-    ("folder:/nonexistent/stills", 2, "no folder /nonexistent/stills"),
-    ("file:/nonexistent.mp4", 2, "no video file /nonexistent.mp4"),
-    ("webcam:0", 2, "expected v4l2:/dev/videoN"),
-])
+@pytest.mark.parametrize(
+    "source, code, text",
+    [
+        ("v4l2:/dev/video97", 2, "no video device /dev/video97"),
+        ("folder:/nonexistent/stills", 2, "no folder /nonexistent/stills"),
+        ("file:/nonexistent.mp4", 2, "no video file /nonexistent.mp4"),
+        ("webcam:0", 2, "expected v4l2:/dev/videoN"),
+    ],
+)
 def test_bad_sources_are_one_line_errors_at_start(source, code, text):
-    proc = subprocess.run([sys.executable, "-m", "corobot", "camera", source, "--connect", "tcp/127.0.0.1:1"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "corobot", "camera", source, "--connect", "tcp/127.0.0.1:1"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == code, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and text in lines[0] and lines[0].startswith("corobot camera: error:"), proc.stderr
@@ -222,8 +295,13 @@ def test_an_rtp_port_in_use_is_a_one_line_fault():
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-        proc = subprocess.run([sys.executable, "-m", "corobot", "camera", f"rtp:udp://127.0.0.1:{port}",
-                               "--connect", "tcp/127.0.0.1:1"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+        proc = subprocess.run(
+            [sys.executable, "-m", "corobot", "camera", f"rtp:udp://127.0.0.1:{port}", "--connect", "tcp/127.0.0.1:1"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert proc.returncode == 1 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert f"cannot receive RTP on udp 127.0.0.1:{port}" in proc.stderr
 
@@ -231,10 +309,36 @@ def test_an_rtp_port_in_use_is_a_one_line_fault():
 def test_rtp_h265_from_ffmpeg_is_served():
     port = free_port(socket.SOCK_DGRAM)
     cam, zport = start_camera(f"rtp:udp://127.0.0.1:{port}?codec=h265", "--size", "16x16")
-    enc = subprocess.Popen(["ffmpeg", "-hide_banner", "-loglevel", "error", "-re", "-f", "lavfi", "-i",
-                            "testsrc2=size=320x240:rate=15", "-t", "60", "-c:v", "libx265", "-preset", "ultrafast",
-                            "-tune", "zerolatency", "-x265-params", "repeat-headers=1:log-level=error", "-g", "15",
-                            "-f", "rtp", f"rtp://127.0.0.1:{port}"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    enc = subprocess.Popen(
+        [
+            "ffmpeg",
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-re",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc2=size=320x240:rate=15",
+            "-t",
+            "60",
+            "-c:v",
+            "libx265",
+            "-preset",
+            "ultrafast",
+            "-tune",
+            "zerolatency",
+            "-x265-params",
+            "repeat-headers=1:log-level=error",
+            "-g",
+            "15",
+            "-f",
+            "rtp",
+            f"rtp://127.0.0.1:{port}",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     client = Client(zport)
     try:
         image, _ = client.wait_for(lambda im, err: im is not None)

@@ -28,8 +28,9 @@ N_REQUESTS = 6
 
 @pytest.mark.parametrize("max_per_client", [0, 1000], ids=["default-limits", "descriptor-budget-alone"])
 def test_two_hundred_idle_connections_under_a_128_descriptor_limit(tmp_path, max_per_client):
-    proc, info = cs.start(tmp_path / "data", nofile=128, requests=N_REQUESTS, every_s=0.4, linger_s=8.0,
-                          max_per_client=max_per_client)
+    proc, info = cs.start(
+        tmp_path / "data", nofile=128, requests=N_REQUESTS, every_s=0.4, linger_s=8.0, max_per_client=max_per_client
+    )
     idle = []
     try:
         idle = cs.idle_connections(info["url"], N_IDLE)
@@ -41,9 +42,14 @@ def test_two_hundred_idle_connections_under_a_128_descriptor_limit(tmp_path, max
             slowest = max(slowest, seconds)
             assert status == 200
             for item in json.loads(body)["pending"]:
-                status, _, seconds = cs.real_request(info["url"], info["token"], "POST", "/api/label",
-                                                     {"image_id": item["image_id"], "interesting": True},
-                                                     timeout_s=1.0)
+                status, _, seconds = cs.real_request(
+                    info["url"],
+                    info["token"],
+                    "POST",
+                    "/api/label",
+                    {"image_id": item["image_id"], "interesting": True},
+                    timeout_s=1.0,
+                )
                 slowest = max(slowest, seconds)
                 assert status == 200
                 labelled.add(item["image_id"])
@@ -78,18 +84,20 @@ def test_header_and_body_timeouts_close_a_slowloris(tmp_path):
     op.setup()
     try:
         # a server of its own with short timeouts, serving the same handler
-        server = BoundedHTTPServer(("127.0.0.1", 0), _Handler, ServerLimits(header_timeout_s=0.3, body_timeout_s=0.3,
-                                                                              idle_timeout_s=0.3))
+        server = BoundedHTTPServer(
+            ("127.0.0.1", 0), _Handler, ServerLimits(header_timeout_s=0.3, body_timeout_s=0.3, idle_timeout_s=0.3)
+        )
         server.operator = op
         op.port = server.server_address[1]  # the Host check compares the port
         import threading
+
         t = threading.Thread(target=server.serve_forever, daemon=True)
         t.start()
         try:
             heads = socket.create_connection(server.server_address, timeout=3)
             heads.sendall(b"GET /api/state HTTP/1.1\r\nHost: 127.0.0.1\r\n")
             body = socket.create_connection(server.server_address, timeout=3)
-            body.sendall(b"POST /api/label HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 40\r\n\r\n{\"im")
+            body.sendall(b'POST /api/label HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 40\r\n\r\n{"im')
             silent = socket.create_connection(server.server_address, timeout=3)
             for s in (heads, body):
                 assert s.recv(100).startswith(b"HTTP/1.1 408")
@@ -108,9 +116,14 @@ def test_a_deeply_nested_json_post_is_400_not_500(tmp_path):
     try:
         body = b"[" * (16 * 1024 - 2) + b"]"
         import http.client
+
         conn = http.client.HTTPConnection("127.0.0.1", op.port, timeout=5)
-        conn.request("POST", "/api/label", body=body, headers={"Authorization": f"Bearer {op.token}",
-                                                                 "Content-Type": "application/json"})
+        conn.request(
+            "POST",
+            "/api/label",
+            body=body,
+            headers={"Authorization": f"Bearer {op.token}", "Content-Type": "application/json"},
+        )
         resp = conn.getresponse()
         assert resp.status == 400, resp.read()
         assert "nested too deeply" in json.loads(resp.read())["error"]

@@ -13,13 +13,20 @@ from pathlib import Path
 import pytest
 
 from corobot.shared.errors import ConfigError, FaultError
-from corobot.sim.study.experiment import RESULTS_FILE, StudyConfig, read_results, run_study
 from corobot.sim.study.executors import check_scheduler
+from corobot.sim.study.experiment import RESULTS_FILE, StudyConfig, read_results, run_study
 
 pytestmark = pytest.mark.integration
 
-TINY = StudyConfig(experiments=("voronoi",), n_maps=2, n_trials=2, periods=(5.0,), selectors=("uniform", "regret"),
-                   n_steps=40, map_size=30)
+TINY = StudyConfig(
+    experiments=("voronoi",),
+    n_maps=2,
+    n_trials=2,
+    periods=(5.0,),
+    selectors=("uniform", "regret"),
+    n_steps=40,
+    map_size=30,
+)
 
 
 def _comparable(records: list[dict]) -> list[str]:
@@ -64,16 +71,50 @@ def test_corobot_experiment_on_a_scheduler_and_worker_started_as_a_user_would(tm
     address = f"tcp://127.0.0.1:{port}"
     bindir = Path(sys.executable).parent
     env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
-    procs = [subprocess.Popen([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
+    procs = [
+        subprocess.Popen(
+            [str(bindir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env=env,
+        )
+    ]
     try:
-        procs.append(subprocess.Popen([str(bindir / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "2",
-                                       "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                      env=env))
+        procs.append(
+            subprocess.Popen(
+                [str(bindir / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "2", "--no-dashboard"],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                env=env,
+            )
+        )
         out = tmp_path / "study"
-        cmd = [sys.executable, "-m", "corobot", "experiment", "--scheduler", address, "--experiments", "voronoi",
-               "--maps", "2", "--trials", "2", "--periods", "5", "--selectors", "uniform,regret", "--steps", "40",
-               "--map-size", "30", "--no-plots", "--no-progress", "--out", str(out)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "corobot",
+            "experiment",
+            "--scheduler",
+            address,
+            "--experiments",
+            "voronoi",
+            "--maps",
+            "2",
+            "--trials",
+            "2",
+            "--periods",
+            "5",
+            "--selectors",
+            "uniform,regret",
+            "--steps",
+            "40",
+            "--map-size",
+            "30",
+            "--no-plots",
+            "--no-progress",
+            "--out",
+            str(out),
+        ]
         first = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
         assert first.returncode == 0, first.stderr[-2000:]
         lines = (out / RESULTS_FILE).read_text().splitlines()

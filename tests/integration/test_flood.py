@@ -30,8 +30,17 @@ def test_flood_of_garbage_crashes_nothing_and_memory_stays_bounded(tmp_path, ins
     # allocator's first growth on each refusal path is not read as growth with the flood.
     monkeypatch.setattr(bench_flood, "WARMUP_FRACTION", 0.25)
     targets = bench_flood.run(N_PER_KEY, seed=3, insecure=insecure, workdir=tmp_path, echo=False)
-    report = {t.name: (t.published, round(t.rss_before_mb, 1), round(t.rss_after_mb, 1), round(t.peak_mb, 1),
-                       t.exit_code, t.drops) for t in targets}
+    report = {
+        t.name: (
+            t.published,
+            round(t.rss_before_mb, 1),
+            round(t.rss_after_mb, 1),
+            round(t.peak_mb, 1),
+            t.exit_code,
+            t.drops,
+        )
+        for t in targets
+    }
     assert [t.name for t in targets] == ["topside", "link"], report
     for t in targets:
         assert t.exit_code == 0, report  # stopped by SIGINT, cleanly: it never crashed

@@ -95,9 +95,13 @@ class MavsdkAutopilot:
     def __init__(self, tmp_path, start_mode="-", seconds=30.0, position="ned"):
         self.port = free_port()
         self.stderr = open(tmp_path / "mavsdk.err", "w")
-        self.proc = subprocess.Popen([sys.executable, "-c", MAVSDK_AUTOPILOT, str(self.port), start_mode,
-                                      str(seconds), position], stdout=subprocess.PIPE, stderr=self.stderr, text=True,
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", MAVSDK_AUTOPILOT, str(self.port), start_mode, str(seconds), position],
+            stdout=subprocess.PIPE,
+            stderr=self.stderr,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         self.events: queue.Queue = queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()
         assert self.wait_for("up", 15)
@@ -137,14 +141,16 @@ def mavsdk_ap(tmp_path):
         ap = MavsdkAutopilot(tmp_path, **kw)
         aps.append(ap)
         return ap
+
     yield start
     for ap in aps:
         ap.close()
 
 
 def adapter(ap, **kw):
-    return MavlinkVehicle(MavlinkConfig(connection=f"udpin:127.0.0.1:{ap.port}", setup_timeout_s=20.0, **kw),
-                          clock=MonotonicClock())
+    return MavlinkVehicle(
+        MavlinkConfig(connection=f"udpin:127.0.0.1:{ap.port}", setup_timeout_s=20.0, **kw), clock=MonotonicClock()
+    )
 
 
 def test_as_it_reports_itself_it_is_refused_at_once_in_one_line(mavsdk_ap):
@@ -185,8 +191,10 @@ def test_arms_uploads_a_mission_and_flies_it_in_auto_mission(mavsdk_ap):
         assert got is not None
         # PX4 convention: no home item. 10 m north of 42.3601 N is 10 / 111 195.08 m per degree further;
         # 10 m east at that latitude is 10 / (111 195.08 * cos 42.3601 deg = 82 161.5) degrees.
-        assert got["items"] == [[0, 6, 16, 423_601_899, -710_942_000, -0.0],
-                                [1, 6, 16, 423_601_899, -710_940_783, -0.0]]
+        assert got["items"] == [
+            [0, 6, 16, 423_601_899, -710_942_000, -0.0],
+            [1, 6, 16, 423_601_899, -710_940_783, -0.0],
+        ]
         mode = ap.wait_for("mode", 10, pump=v)
         assert mode is not None and mode["mode"] == 4 and mode["result"] == 1  # FlightMode.MISSION, accepted
         deadline = time.monotonic() + 5
@@ -210,8 +218,10 @@ def test_mission_mode_from_a_default_server_with_only_global_position(mavsdk_ap)
         assert v.state().north_m == pytest.approx(5.0, abs=0.05) and v.state().east_m == pytest.approx(0.0, abs=0.05)
         v.goto([(10.0, 0.0), (10.0, 10.0)])
         got = ap.wait_for("mission", 10, pump=v)
-        assert got is not None and [i[3:5] for i in got["items"]] == [[423_601_899, -710_942_000],
-                                                                      [423_601_899, -710_940_783]]
+        assert got is not None and [i[3:5] for i in got["items"]] == [
+            [423_601_899, -710_942_000],
+            [423_601_899, -710_940_783],
+        ]
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and v.state().mode != "AUTO.MISSION":
             v.step(v.clock.now())

@@ -30,9 +30,10 @@ def forged_heartbeats(system, component, seed=17):
         mav.signing.secret_key = rng.randbytes(32)
         mav.signing.sign_outgoing = True
         mav.signing.link_id = link
-        mav.signing.timestamp = 2 ** 48 - 2
-        hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                               0, 0, 4, 3)
+        mav.signing.timestamp = 2**48 - 2
+        hb = mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3
+        )
         out.append(bytes(hb.pack(mav)))
     return out
 
@@ -59,9 +60,11 @@ def test_256_forged_timestamp_frames_refuse_no_genuine_frame(udp_sim, caplog):
             # the vehicle keeps its link (never HOLD for lack of heartbeats) and keeps steering the sim
             v.goto([(6.0, 0.0)])
             deadline = time.monotonic() + 20
-            while time.monotonic() < deadline and not (v.guard.refused["forged"] >= 256
-                                                        and sim_guard.refused["forged"] >= 256
-                                                        and v.core._hb_count >= hb_before + 5):
+            while time.monotonic() < deadline and not (
+                v.guard.refused["forged"] >= 256
+                and sim_guard.refused["forged"] >= 256
+                and v.core._hb_count >= hb_before + 5
+            ):
                 v.step(v.clock.now())
                 assert v.state().link_ok
                 time.sleep(0.002)

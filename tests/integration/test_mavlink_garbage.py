@@ -16,8 +16,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from corobot.shared.clock import ScaledClock  # noqa: E402
 from corobot.sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
-from tests.harness.faults import mavlink_garbage  # noqa: E402
 from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
+from tests.harness.faults import mavlink_garbage  # noqa: E402
 
 pytestmark = pytest.mark.integration
 SCALE = 10.0  # mission seconds per wall second in both "processes"; heartbeat timeout 3 s = 0.3 s wall
@@ -44,13 +44,16 @@ class Link:
         def counting_send(msgs):
             self.sent_hb += sum(m.get_type() == "HEARTBEAT" for m in msgs)
             send(msgs)
+
         self.sim._send = counting_send
         self.sim.setup()
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self.sim.run, args=(self.stop,), daemon=True)
         self.thread.start()
-        self.v = MavlinkVehicle(MavlinkConfig(connection=f"udpin:127.0.0.1:{port}", setup_timeout_s=30.0,
-                                              heartbeat_timeout_s=3.0), clock=ScaledClock(SCALE))
+        self.v = MavlinkVehicle(
+            MavlinkConfig(connection=f"udpin:127.0.0.1:{port}", setup_timeout_s=30.0, heartbeat_timeout_s=3.0),
+            clock=ScaledClock(SCALE),
+        )
         self.received_hb = 0
         dispatch = self.v._dispatch
 
@@ -58,6 +61,7 @@ class Link:
             if msg.get_type() == "HEARTBEAT" and (msg.get_srcSystem(), msg.get_srcComponent()) == self.v.target:
                 self.received_hb += 1
             dispatch(msg, now_s)
+
         self.v._dispatch = counting_dispatch
         self.losses = 0
         self._was_ok = False
@@ -133,8 +137,10 @@ def test_garbage_flood_causes_no_heartbeat_loss(link):
         attacker.join(10)
     sent, received = heartbeats_all_arrive(link)
     n_hb = sent - sent0
-    print(f"garbage datagrams {result.get('n')}, heartbeat losses {link.losses}, "
-          f"heartbeats sent {n_hb}, received {received - received0}, bad packets {link.v.bad_packets - bad0}")
+    print(
+        f"garbage datagrams {result.get('n')}, heartbeat losses {link.losses}, "
+        f"heartbeats sent {n_hb}, received {received - received0}, bad packets {link.v.bad_packets - bad0}"
+    )
     assert result.get("n", 0) >= 0.9 * RATE_HZ * BLAST_S
     assert n_hb >= 10  # the window saw real heartbeats
     assert link.losses == 0, f"{link.losses} false heartbeat losses (each one a HOLD)"
@@ -165,7 +171,8 @@ def test_lone_start_bytes_now_and_then_swallow_nothing(link):
             s.sendto(b"\xfd", ("127.0.0.1", link.port))
             link.pump_for(0.05)
     sent, received = heartbeats_all_arrive(link)
-    print(f"60 lone 0xFD datagrams: heartbeats sent {sent - sent0}, received {received - received0}, "
-          f"losses {link.losses}")
+    print(
+        f"60 lone 0xFD datagrams: heartbeats sent {sent - sent0}, received {received - received0}, losses {link.losses}"
+    )
     assert received >= sent - 1, f"only {received - received0} of {sent - sent0} heartbeats came through"
     assert link.losses == 0

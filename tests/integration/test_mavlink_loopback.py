@@ -50,6 +50,7 @@ def udp_sim():
         sim = RunningSim(f"udpout:127.0.0.1:{port}", **kw)
         sims.append(sim)
         return sim, f"udpin:127.0.0.1:{port}"
+
     yield start
     for sim in sims:
         sim.close()
@@ -103,8 +104,12 @@ def test_mission_upload_fly_download_clear(udp_sim):
         v.goto(plan)
         pump_until(v, lambda: v.transfer is not None and v.transfer.state == "done", what="upload")
         pump_until(v, lambda: v.state().mode == "AUTO", what="AUTO")
-        pump_until(v, lambda: sim.server.core.mission_state == mavlink.MISSION_STATE_COMPLETE, timeout_s=20,
-                   what="mission complete")
+        pump_until(
+            v,
+            lambda: sim.server.core.mission_state == mavlink.MISSION_STATE_COMPLETE,
+            timeout_s=20,
+            what="mission complete",
+        )
         pump_until(v, lambda: near(v, 0.0, 6.0, 0.3), what="holding at the last waypoint")
         assert len(sim.server.core.missions.items()) == len(plan) + 1  # home + waypoints
         t = v.start_mission_download()
@@ -164,8 +169,9 @@ def test_signing_both_sides_and_unsigned_command_refused(udp_sim):
     finally:
         gcs.close()
     # A wrongly keyed adapter never hears a valid heartbeat: setup fails with a clear error.
-    bad = MavlinkVehicle(MavlinkConfig(connection=conn, signing_key="wrong key", setup_timeout_s=1.0),
-                         clock=ScaledClock(1.0))
+    bad = MavlinkVehicle(
+        MavlinkConfig(connection=conn, signing_key="wrong key", setup_timeout_s=1.0), clock=ScaledClock(1.0)
+    )
     with pytest.raises(CorobotError, match="no HEARTBEAT"):
         bad.setup()
 
@@ -175,10 +181,15 @@ def test_malformed_bytes_are_ignored_by_the_sim():
     sim = RunningSim(f"udpin:127.0.0.1:{port}")
     gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=250, dialect="ardupilotmega")
     try:
-        garbage = [b"\x00" * 40, b"\xfd\xff" + bytes(range(200)), b"\xfe\x09\x00\x01\x01\x00" + b"\x00" * 7,
-                   os.urandom(300)]
-        good = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                                    1, 0, 0, 0, 0, 0, 0).pack(gcs.mav)
+        garbage = [
+            b"\x00" * 40,
+            b"\xfd\xff" + bytes(range(200)),
+            b"\xfe\x09\x00\x01\x01\x00" + b"\x00" * 7,
+            os.urandom(300),
+        ]
+        good = mavlink.MAVLink_command_long_message(
+            1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+        ).pack(gcs.mav)
         corrupt = bytearray(good)
         corrupt[-1] ^= 0xFF  # bad CRC
         for g in garbage + [bytes(corrupt)]:
@@ -220,13 +231,22 @@ def test_sim_process_resumes_where_its_state_file_left_the_vehicle(tmp_path, cap
     import logging
 
     from corobot.sim.autopilot.server import SimProcess
+
     state = tmp_path / "sim-state.json"
 
     def process():
-        return SimProcess(SimServerConfig(endpoints=(f"udpout:127.0.0.1:{free_port()}",), time_scale=SCALE,
-                                          world="voronoi:1,size=12,topics=4", mission_id="t", camera_px=16,
-                                          zenoh_listen=(f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}",),
-                                          state_file=str(state)))
+        return SimProcess(
+            SimServerConfig(
+                endpoints=(f"udpout:127.0.0.1:{free_port()}",),
+                time_scale=SCALE,
+                world="voronoi:1,size=12,topics=4",
+                mission_id="t",
+                camera_px=16,
+                zenoh_listen=(f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}",),
+                state_file=str(state),
+            )
+        )
+
     first = process()
     first.setup()
     try:

@@ -3,7 +3,8 @@
 MAVSDK 4.1 translates flight modes only for ArduPilot copters, planes and
 rovers, so ``Mission.start_mission()`` (a MAV_CMD_DO_SET_MODE to the vehicle's
 AUTO number) needs ``--frame copter`` or ``--frame rover``; with the default
-``sub`` it never sends a packet, and ``Action.return_to_launch()`` fails the same way. The client runs in its own process with the
+``sub`` it never sends a packet, and ``Action.return_to_launch()`` fails the same way. The client runs in its own
+process with the
 ``mavsdk`` wheel's bundled mavsdk_server library: discovery, upload (Mission
 plugin items, with a speed, so a DO_CHANGE_SPEED item travels too), download,
 arm, start_mission, progress to the last item, Action.hold() (the frame's
@@ -98,8 +99,9 @@ CLIENT = textwrap.dedent("""
 
 
 def run_client(port: int, timeout_s: float = 120.0) -> tuple[subprocess.CompletedProcess, dict]:
-    client = subprocess.run([sys.executable, "-c", CLIENT, str(port)], capture_output=True, text=True,
-                            timeout=timeout_s)
+    client = subprocess.run(
+        [sys.executable, "-c", CLIENT, str(port)], capture_output=True, text=True, timeout=timeout_s
+    )
     events = {}
     for line in client.stdout.splitlines():
         if line.startswith("{"):

@@ -98,21 +98,26 @@ def run_until(sides: dict, condition, timeout_s: float) -> None:
 
 # Scaled time shortens the drivers' command timeouts too: 10 mission s stay at least 1 wall s, so a loaded
 # machine's late answer is not taken for a silent modem.
-@pytest.mark.parametrize("name, preset_name, scale, frames_up, frames_down", [
-    ("micromodem", "whoi-psk5", 4.0, [bytes(range(256)), b"\x01" * 256, b"short"], [b"label"]),
-    ("iridium", "iridium-sbd", 10.0, [bytes(range(256)) + bytes(82)], [bytes(range(256)) + bytes(12)]),
-])
+@pytest.mark.parametrize(
+    "name, preset_name, scale, frames_up, frames_down",
+    [
+        ("micromodem", "whoi-psk5", 4.0, [bytes(range(256)), b"\x01" * 256, b"short"], [b"label"]),
+        ("iridium", "iridium-sbd", 10.0, [bytes(range(256)) + bytes(82)], [bytes(range(256)) + bytes(12)]),
+    ],
+)
 def test_frames_cross_both_ways_on_real_ptys(field, name, preset_name, scale, frames_up, frames_down):
     sides, shell = field(name, preset_name, scale, command_timeout_s=10.0)
     vehicle, topside = sides["vehicle"], sides["topside"]
     sealed = auth.seal(KEY, int(auth.Sender.TOPSIDE), 42, b"\x93label")
-    run_until(sides, lambda: vehicle.driver.ready(vehicle.clock.now()) and topside.driver.ready(topside.clock.now()),
-              10.0)
+    run_until(
+        sides, lambda: vehicle.driver.ready(vehicle.clock.now()) and topside.driver.ready(topside.clock.now()), 10.0
+    )
     vehicle.outbox.append(frames_up)
     topside.outbox.append(frames_down)
     topside.outbox.append([sealed])
-    run_until(sides, lambda: len(topside.frames) == len(frames_up) and len(vehicle.frames) == len(frames_down) + 1,
-              30.0)
+    run_until(
+        sides, lambda: len(topside.frames) == len(frames_up) and len(vehicle.frames) == len(frames_down) + 1, 30.0
+    )
     assert topside.frames == frames_up
     assert vehicle.frames == frames_down + [sealed]
     assert auth.open_(KEY, vehicle.frames[-1]).payload == b"\x93label"  # the tag still verifies
@@ -136,8 +141,9 @@ def test_garbage_on_the_line_is_answered_and_the_link_still_works(field):
 # -- the split link as it runs in the field, over these modems ------------------------------------
 
 
-@pytest.mark.parametrize("name, preset_name, scale", [("micromodem", "whoi-psk5", 4.0),
-                                                     ("iridium", "iridium-sbd", 5.0)])
+@pytest.mark.parametrize(
+    "name, preset_name, scale", [("micromodem", "whoi-psk5", 4.0), ("iridium", "iridium-sbd", 5.0)]
+)
 def test_split_link_sides_over_emulated_modems(tmp_path, name, preset_name, scale):
     """Two ``corobot link --side`` (link.split.main, in threads) with this driver on real ptys, each on its own
     Zenoh network: a sealed label request crosses up and a sealed label down, and the modems report no errors."""
@@ -145,9 +151,8 @@ def test_split_link_sides_over_emulated_modems(tmp_path, name, preset_name, scal
     from corobot.link.relay_config import load_config
     from corobot.link.split import main as split_main
     from corobot.link.split_config import SplitConfig
-    from corobot.shared import topics
+    from corobot.shared import codec, topics
     from tests.integration.test_relay_zenoh import M, Peer, free_port, label, label_request
-    from corobot.shared import codec
 
     up, down = preset(preset_name)
     clock = ScaledClock(scale)
@@ -159,9 +164,15 @@ def test_split_link_sides_over_emulated_modems(tmp_path, name, preset_name, scal
     threads, links, peers = [], [], []
     try:
         for side in SIDES:
-            link = load_config(preset_name=preset_name, mission_id=M, stats_period_s=1.0, networks=(),
-                               stats_file=str(tmp_path / f"{side}-stats.json"), data_dir=str(tmp_path / side),
-                               **{f"{side}_listen": [f"tcp/127.0.0.1:{ports[side]}"]})
+            link = load_config(
+                preset_name=preset_name,
+                mission_id=M,
+                stats_period_s=1.0,
+                networks=(),
+                stats_file=str(tmp_path / f"{side}-stats.json"),
+                data_dir=str(tmp_path / side),
+                **{f"{side}_listen": [f"tcp/127.0.0.1:{ports[side]}"]},
+            )
             config = SplitConfig(link=link, side=side, modem=f"serial:{shell.paths[side]}", baud=19200, driver=name)
             t = threading.Thread(target=split_main, args=(config, clock, stop, links), daemon=True)
             t.start()

@@ -6,10 +6,10 @@ import time
 
 import numpy as np
 import pytest
-
-from corobot.shared.messages import LabelRequest, Refinement
-from corobot.shared.imagelayers import compose
 from test_topside_web_browser import CHROMIUM_ARGS, _chromium, _sync_playwright
+
+from corobot.shared.imagelayers import compose
+from corobot.shared.messages import LabelRequest, Refinement
 from corobot.topside.web import WebOperator
 from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement
 
@@ -26,8 +26,20 @@ def test_more_detail_button_in_chromium(tmp_path):
     (images / "4.jpg").write_bytes(base.data)
     with WebOperator(images, port=0, undo_grace_s=0) as op:
         op.link_up_bps, op.link_preset = 80.0, "whoi-fsk0"
-        op.ask(LabelRequest(mission_id="browser", image_id=4, stamp_s=10.0, north_m=1.0, east_m=2.0, cell_ix=1,
-                            cell_iy=2, jpeg=base.data, selector="regret"), now=10.0)
+        op.ask(
+            LabelRequest(
+                mission_id="browser",
+                image_id=4,
+                stamp_s=10.0,
+                north_m=1.0,
+                east_m=2.0,
+                cell_ix=1,
+                cell_iy=2,
+                jpeg=base.data,
+                selector="regret",
+            ),
+            now=10.0,
+        )
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True, timeout=10_000)
             try:
@@ -52,12 +64,25 @@ def test_more_detail_button_in_chromium(tmp_path):
                 layer = fit_refinement(rgb, [base.data], max_bytes=1000)
                 (images / "4.layer1.bin").write_bytes(layer.data)
                 from PIL import Image
+
                 Image.fromarray(compose(base.data, [layer.data])).save(images / "4.view.png")
-                op.observe(Refinement(mission_id="browser", image_id=4, layer=1, stamp_s=20.0,
-                                      width_px=layer.width_px, height_px=layer.height_px, layer_data=layer.data), 20.0)
-                page.wait_for_function("() => document.querySelector('.card img').getAttribute('src')"
-                                       ".endsWith('?v=1') && document.querySelector('.card img').naturalWidth == "
-                                       f"{layer.width_px}")
+                op.observe(
+                    Refinement(
+                        mission_id="browser",
+                        image_id=4,
+                        layer=1,
+                        stamp_s=20.0,
+                        width_px=layer.width_px,
+                        height_px=layer.height_px,
+                        layer_data=layer.data,
+                    ),
+                    20.0,
+                )
+                page.wait_for_function(
+                    "() => document.querySelector('.card img').getAttribute('src')"
+                    ".endsWith('?v=1') && document.querySelector('.card img').naturalWidth == "
+                    f"{layer.width_px}"
+                )
                 assert "1 refinement" in card.locator(".cost").inner_text()
             finally:
                 browser.close()

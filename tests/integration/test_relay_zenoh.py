@@ -35,7 +35,7 @@ pytestmark = pytest.mark.integration
 
 M = "relaytest"
 SCALE = 10.0
-PRESET = "nanomodem"   # 640 bps, 64 B frames, 0.3 s per packet, 0.67 s one way: ~1.7 s per message
+PRESET = "nanomodem"  # 640 bps, 64 B frames, 0.3 s per packet, 0.67 s one way: ~1.7 s per message
 TOLERANCE_WALL_S = 0.025
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -77,8 +77,9 @@ class Peer:
                         return item
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise AssertionError(f"nothing matching within {timeout_s} s; heard keys "
-                                         f"{sorted({k for _, k, _ in self.heard})}")
+                    raise AssertionError(
+                        f"nothing matching within {timeout_s} s; heard keys {sorted({k for _, k, _ in self.heard})}"
+                    )
                 self._cond.wait(left)
 
     def stats(self, predicate=lambda s: True, timeout_s: float = 10.0) -> dict:
@@ -93,8 +94,18 @@ class Peer:
 
 
 def label_request(image_id: int) -> LabelRequest:
-    return LabelRequest(mission_id=M, image_id=image_id, stamp_s=1.0, north_m=3.0, east_m=4.0, cell_ix=1,
-                        cell_iy=2, jpeg=b"\xff\xd8" + bytes(range(20)), selector="regret", utility=0.5)
+    return LabelRequest(
+        mission_id=M,
+        image_id=image_id,
+        stamp_s=1.0,
+        north_m=3.0,
+        east_m=4.0,
+        cell_ix=1,
+        cell_iy=2,
+        jpeg=b"\xff\xd8" + bytes(range(20)),
+        selector="regret",
+        utility=0.5,
+    )
 
 
 def label(image_id: int) -> Label:
@@ -134,21 +145,36 @@ def world(tmp_path):
     """A relay running in a thread, a fake vehicle and a fake topside connected to it."""
     vport, tport = free_port(), free_port()
     clock = ScaledClock(SCALE)
-    config = load_config(preset_name=PRESET, mission_id=M, time_scale=SCALE, stats_period_s=1.0,
-                         stats_file=str(tmp_path / "stats.json"),
-                         vehicle_listen=[f"tcp/127.0.0.1:{vport}"], topside_listen=[f"tcp/127.0.0.1:{tport}"])
+    config = load_config(
+        preset_name=PRESET,
+        mission_id=M,
+        time_scale=SCALE,
+        stats_period_s=1.0,
+        stats_file=str(tmp_path / "stats.json"),
+        vehicle_listen=[f"tcp/127.0.0.1:{vport}"],
+        topside_listen=[f"tcp/127.0.0.1:{tport}"],
+    )
     stop = threading.Event()
     holder: list = []
     result: dict = {}
-    thread = threading.Thread(target=lambda: result.setdefault("rc", relay_main(config, clock, stop, holder)),
-                              daemon=True)
+    thread = threading.Thread(
+        target=lambda: result.setdefault("rc", relay_main(config, clock, stop, holder)), daemon=True
+    )
     thread.start()
     vehicle = Peer(f"tcp/127.0.0.1:{vport}", [topics.vehicle_in_all(M), topics.link_stats(M)], clock)
     topside = Peer(f"tcp/127.0.0.1:{tport}", [topics.topside_in_all(M), topics.link_stats(M)], clock)
     vehicle.stats()  # connected: the relay's periodic stats reach both sides
     topside.stats()
-    w = {"clock": clock, "vehicle": vehicle, "topside": topside, "stop": stop, "thread": thread,
-         "relay": holder, "result": result, "stats_file": tmp_path / "stats.json"}
+    w = {
+        "clock": clock,
+        "vehicle": vehicle,
+        "topside": topside,
+        "stop": stop,
+        "thread": thread,
+        "relay": holder,
+        "result": result,
+        "stats_file": tmp_path / "stats.json",
+    }
     yield w
     stop.set()
     thread.join(10.0)
@@ -192,8 +218,10 @@ def test_label_request_up_and_label_down_after_the_shaped_delay(world):
     assert stats["directions"]["up"]["delivered"]["messages"] == 3
     assert stats["directions"]["down"]["delivered"]["messages"] == 3
     lag = stats["directions"]["up"]["delivery_lag_s"]
-    print(f"relay loop lag (publish - model), wall ms: mean {1000 * lag['mean'] / SCALE:.2f}, "
-          f"max {1000 * lag['max'] / SCALE:.2f}")
+    print(
+        f"relay loop lag (publish - model), wall ms: mean {1000 * lag['mean'] / SCALE:.2f}, "
+        f"max {1000 * lag['max'] / SCALE:.2f}"
+    )
     assert lag["n"] == 3 and lag["max"] < TOLERANCE_WALL_S * SCALE
     assert stats["time_scale"] == SCALE and 0 < stats["directions"]["up"]["utilisation"] < 1
 
@@ -220,8 +248,9 @@ def test_garbage_on_every_key_does_not_stop_it(world):
     lb = codec.encode(label(7))
     topside.put(topics.topside_out(M, "label"), lb)
     vehicle.wait_for(lambda it: it[2] == lb)
-    stats = topside.stats(lambda s: s["malformed_received"] == n
-                          and s["directions"]["down"]["delivered"]["messages"] == 1)
+    stats = topside.stats(
+        lambda s: s["malformed_received"] == n and s["directions"]["down"]["delivered"]["messages"] == 1
+    )
     assert stats["rejected"][VEHICLE]["by_reason"]["undecodable"] == len(junk) * len(topics.VEHICLE_TO_TOPSIDE)
     assert stats["rejected"][VEHICLE]["by_reason"]["bad_key"] == 1
     assert stats["rejected"][TOPSIDE]["by_reason"]["wrong_kind"] == 1
@@ -255,10 +284,30 @@ def test_final_stats_published_and_written_at_shutdown(world):
 def test_subprocess_relay_stopped_with_sigint(tmp_path):
     vport, tport = free_port(), free_port()
     stats_file = tmp_path / "final.json"
-    cmd = [sys.executable, "-m", "corobot", "link", "--preset", "lan", "--latency-s", "0.2", "--mission", M,
-           "--time-scale", "2", "--stats-period-s", "0.2", "--stats-file", str(stats_file),
-           "--vehicle-listen", f"tcp/127.0.0.1:{vport}", "--topside-listen", f"tcp/127.0.0.1:{tport}",
-           "--log-dir", str(tmp_path / "logs")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "corobot",
+        "link",
+        "--preset",
+        "lan",
+        "--latency-s",
+        "0.2",
+        "--mission",
+        M,
+        "--time-scale",
+        "2",
+        "--stats-period-s",
+        "0.2",
+        "--stats-file",
+        str(stats_file),
+        "--vehicle-listen",
+        f"tcp/127.0.0.1:{vport}",
+        "--topside-listen",
+        f"tcp/127.0.0.1:{tport}",
+        "--log-dir",
+        str(tmp_path / "logs"),
+    ]
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     clock = ScaledClock(2.0)
@@ -294,10 +343,15 @@ def test_subprocess_relay_stopped_with_sigint(tmp_path):
 
 
 def test_exit_after_s_stops_the_relay_with_status_0(tmp_path):
-    config = load_config(preset_name="lan", mission_id=M, time_scale=SCALE, exit_after_s=2.0,
-                         stats_file=str(tmp_path / "s.json"),
-                         vehicle_listen=[f"tcp/127.0.0.1:{free_port()}"],
-                         topside_listen=[f"tcp/127.0.0.1:{free_port()}"])
+    config = load_config(
+        preset_name="lan",
+        mission_id=M,
+        time_scale=SCALE,
+        exit_after_s=2.0,
+        stats_file=str(tmp_path / "s.json"),
+        vehicle_listen=[f"tcp/127.0.0.1:{free_port()}"],
+        topside_listen=[f"tcp/127.0.0.1:{free_port()}"],
+    )
     clock = ScaledClock(SCALE)
     started = clock.now()
     assert relay_main(config, clock) == 0
@@ -312,12 +366,20 @@ def test_a_restarted_relay_resumes_its_mission_time_and_counters(tmp_path):
     finals = []
     for image_id in (1, 2):
         vport, tport = free_port(), free_port()
-        config = load_config(preset_name=PRESET, mission_id=M, time_scale=SCALE, stats_period_s=1.0,
-                             stats_file=str(stats_file), data_dir=str(data),
-                             vehicle_listen=[f"tcp/127.0.0.1:{vport}"], topside_listen=[f"tcp/127.0.0.1:{tport}"])
+        config = load_config(
+            preset_name=PRESET,
+            mission_id=M,
+            time_scale=SCALE,
+            stats_period_s=1.0,
+            stats_file=str(stats_file),
+            data_dir=str(data),
+            vehicle_listen=[f"tcp/127.0.0.1:{vport}"],
+            topside_listen=[f"tcp/127.0.0.1:{tport}"],
+        )
         stop, holder, result = threading.Event(), [], {}
-        thread = threading.Thread(target=lambda: result.setdefault("rc", relay_main(config, None, stop, holder)),
-                                  daemon=True)
+        thread = threading.Thread(
+            target=lambda: result.setdefault("rc", relay_main(config, None, stop, holder)), daemon=True
+        )
         thread.start()
         peer_clock = ScaledClock(SCALE)
         vehicle = Peer(f"tcp/127.0.0.1:{vport}", [topics.vehicle_in_all(M), topics.link_stats(M)], peer_clock)

@@ -78,8 +78,9 @@ def ap():
 
 
 def test_setup_and_guided_flight_over_a_serial_line_at_the_asked_baud(ap):
-    v = MavlinkVehicle(MavlinkConfig(connection=ap.path, baud=115200, setup_timeout_s=30.0, depth_m=1.0),
-                       clock=ScaledClock(SCALE))
+    v = MavlinkVehicle(
+        MavlinkConfig(connection=ap.path, baud=115200, setup_timeout_s=30.0, depth_m=1.0), clock=ScaledClock(SCALE)
+    )
     v.setup()
     try:
         speeds = termios.tcgetattr(ap.slave)[4:6]  # ispeed, ospeed of the tty the adapter opened
@@ -107,10 +108,12 @@ def test_corobot_vehicle_flags_reach_the_serial_line_and_the_tlog_lands_in_the_d
     from pymavlink import mavutil
 
     from corobot.vehicle.cli import add_arguments, config_from_args, with_tlog
+
     parser = argparse.ArgumentParser()
     add_arguments(parser)
-    args = parser.parse_args(["--area", "10x10", "--cell-size-m", "2", "--mavlink", ap.path, "--baud", "57600",
-                              "--data", str(tmp_path)])
+    args = parser.parse_args(
+        ["--area", "10x10", "--cell-size-m", "2", "--mavlink", ap.path, "--baud", "57600", "--data", str(tmp_path)]
+    )
     config = config_from_args(args)
     v = MavlinkVehicle(with_tlog(config.mavlink, tmp_path), clock=ScaledClock(SCALE))
     v.setup()
@@ -135,6 +138,7 @@ def test_a_serial_device_that_is_not_there_is_one_line():
 
 def test_a_tlog_that_cannot_be_written_is_one_line_naming_the_key(ap, tmp_path):
     from corobot.shared.errors import ConfigError
+
     v = MavlinkVehicle(MavlinkConfig(connection=ap.path, tlog_path=str(tmp_path / "no" / "such" / "dir.tlog")))
     with pytest.raises(ConfigError) as err:
         v.setup()
@@ -148,6 +152,7 @@ def test_corobot_sim_baud_reaches_its_serial_line():
 
     from corobot.sim.autopilot.cli import add_arguments, config_from_args
     from corobot.sim.autopilot.server import SimServer
+
     master, slave = pty.openpty()
     tty.setraw(slave)
     parser = argparse.ArgumentParser()

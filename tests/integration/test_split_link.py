@@ -11,7 +11,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -40,11 +39,13 @@ TOLERANCE_S = 0.15  # Zenoh on loopback twice, two pty hops, three loops' wake-u
 
 def label_request(image_id: int) -> bytes:
     from tests.integration.test_relay_zenoh import label_request as lr
+
     return codec.encode(lr(image_id))
 
 
 def label(image_id: int) -> bytes:
     from tests.integration.test_relay_zenoh import label as lb
+
     return codec.encode(lb(image_id))
 
 
@@ -55,8 +56,7 @@ class Water:
         up, down = preset(name)
         self.shell = WaterShell(build_water(driver, up, down, seed=seed))
         self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.shell.run, args=(self.stop,), kwargs={"poll_s": 0.02},
-                                       daemon=True)
+        self.thread = threading.Thread(target=self.shell.run, args=(self.stop,), kwargs={"poll_s": 0.02}, daemon=True)
         self.thread.start()
 
     def close(self) -> None:
@@ -65,11 +65,18 @@ class Water:
         self.shell.close()
 
 
-def side_config(side: str, device: str, port: int, tmp_path: Path, driver: str = "transparent",
-                name: str = PRESET) -> SplitConfig:
-    link = load_config(preset_name=name, mission_id=M, stats_period_s=1.0, networks=(),
-                       stats_file=str(tmp_path / f"{side}-stats.json"), data_dir=str(tmp_path / side),
-                       **{f"{side}_listen": [f"tcp/127.0.0.1:{port}"]})
+def side_config(
+    side: str, device: str, port: int, tmp_path: Path, driver: str = "transparent", name: str = PRESET
+) -> SplitConfig:
+    link = load_config(
+        preset_name=name,
+        mission_id=M,
+        stats_period_s=1.0,
+        networks=(),
+        stats_file=str(tmp_path / f"{side}-stats.json"),
+        data_dir=str(tmp_path / side),
+        **{f"{side}_listen": [f"tcp/127.0.0.1:{port}"]},
+    )
     return SplitConfig(link=link, side=side, modem=f"serial:{device}", baud=19200, driver=driver)
 
 
@@ -92,16 +99,27 @@ def _field(tmp_path, driver: str, name: str):
     ports = {VEHICLE: free_port(), TOPSIDE: free_port()}
     for side in (VEHICLE, TOPSIDE):
         config = side_config(side, water.shell.paths[side], ports[side], tmp_path, driver, name)
-        t = threading.Thread(target=lambda c=config, s=side: results.setdefault(s, split_main(c, clock, stop, links)),
-                             daemon=True)
+        t = threading.Thread(
+            target=lambda c=config, s=side: results.setdefault(s, split_main(c, clock, stop, links)), daemon=True
+        )
         t.start()
         threads.append(t)
     vehicle = Peer(f"tcp/127.0.0.1:{ports[VEHICLE]}", [topics.mission_all(M)], clock)
     topside = Peer(f"tcp/127.0.0.1:{ports[TOPSIDE]}", [topics.mission_all(M)], clock)
     vehicle.stats()  # each side's split link publishes its stats on its own network: connected
     topside.stats()
-    yield {"vehicle": vehicle, "topside": topside, "water": water, "stop": stop, "threads": threads,
-           "links": links, "results": results, "tmp": tmp_path, "preset": name, "driver": driver}
+    yield {
+        "vehicle": vehicle,
+        "topside": topside,
+        "water": water,
+        "stop": stop,
+        "threads": threads,
+        "links": links,
+        "results": results,
+        "tmp": tmp_path,
+        "preset": name,
+        "driver": driver,
+    }
     stop.set()
     for t in threads:
         t.join(10.0)
@@ -142,9 +160,11 @@ def test_label_request_up_and_label_down_over_emulated_modems(any_field):
     pushes = [(VEHICLE, sealed_request, 0.0), (TOPSIDE, sealed_label, t1 - t0)]
     up_model = model_time(pushes[:1], sealed_request, field["preset"])
     down_model = model_time(pushes, sealed_label, field["preset"]) - (t1 - t0)
-    print(f"\n{field['driver']} split link over ptys at {field['preset']}: "
-          f"up {t_up - t0:.3f} s (model {up_model:.3f}), "
-          f"down {t_down - t1:.3f} s (model {down_model:.3f})")
+    print(
+        f"\n{field['driver']} split link over ptys at {field['preset']}: "
+        f"up {t_up - t0:.3f} s (model {up_model:.3f}), "
+        f"down {t_down - t1:.3f} s (model {down_model:.3f})"
+    )
     assert up_model > 2.0  # shaped (nanomodem: two 64 B packets, 0.3 s each + 0.67 s; psk5: 3 s per packet)
     assert up_model - 0.01 < t_up - t0 < up_model + TOLERANCE_S
     assert down_model - 0.01 < t_down - t1 < down_model + TOLERANCE_S
@@ -154,8 +174,12 @@ def test_label_request_up_and_label_down_over_emulated_modems(any_field):
     assert not [k for _, k, _ in topside.heard if k.startswith(f"corobot/{M}/vehicle/")]
 
     # Each side's stats, on its own network, in the relay's layout (the vehicle reads directions.up.queued).
-    v = vehicle.stats(lambda s: s["directions"]["down"]["delivered"]["messages"] == 1
-                      and s["directions"]["up"]["sent"]["transmissions"] >= 2)  # its link ack of the label went too
+    v = vehicle.stats(
+        lambda s: (
+            s["directions"]["down"]["delivered"]["messages"] == 1
+            and s["directions"]["up"]["sent"]["transmissions"] >= 2
+        )
+    )  # its link ack of the label went too
     assert v["mode"] == "split" and v["side"] == VEHICLE and v["directions"]["up"]["queued"] == 0
     assert v["directions"]["up"]["offered"]["by_class"]["label_request"]["messages"] == 1
     t = topside.stats(lambda s: s["directions"]["down"]["sent"]["messages_acked"] == 1)
@@ -176,6 +200,7 @@ def test_garbage_on_a_zenoh_key_is_rejected_and_the_link_goes_on(field):
 
 def test_line_noise_on_the_serial_port_is_counted_and_the_link_goes_on(field):
     import random
+
     rng = random.Random(5)
     noise = bytes(rng.randrange(256) for _ in range(3000)) + b"\x00" + bytes([0x05, 0x01, 0x00])
     field["water"].shell.inject(VEHICLE, noise)  # what a modem says when the cable is bad
@@ -201,8 +226,23 @@ def test_final_stats_written_and_counters_kept_for_a_restart(field):
 
 def test_a_missing_modem_is_one_line_and_status_1(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "corobot", "link", "--side", "vehicle", "--modem", f"serial:{tmp_path}/nope",
-         "--listen", f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=60, cwd=ROOT)
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "link",
+            "--side",
+            "vehicle",
+            "--modem",
+            f"serial:{tmp_path}/nope",
+            "--listen",
+            f"tcp/127.0.0.1:{free_port()}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
     assert proc.returncode == 1, proc.stderr
     [line] = proc.stderr.strip().splitlines()[-1:]
     assert "cannot open the modem at serial:" in line and "--modem" in line and "Traceback" not in proc.stderr
@@ -212,9 +252,14 @@ def test_a_missing_modem_is_one_line_and_status_1(tmp_path):
 def test_the_commands_as_typed_modem_water_and_two_split_links(tmp_path):
     """corobot modem-water, corobot link --side vehicle / topside as separate processes; SIGINT stops all three."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    water = subprocess.Popen([sys.executable, "-m", "corobot", "modem-water", "--driver", "transparent",
-                              "--preset", PRESET], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             cwd=ROOT, env=env)
+    water = subprocess.Popen(
+        [sys.executable, "-m", "corobot", "modem-water", "--driver", "transparent", "--preset", PRESET],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        env=env,
+    )
     procs = [water]
     try:
         paths = {}
@@ -225,11 +270,37 @@ def test_the_commands_as_typed_modem_water_and_two_split_links(tmp_path):
         assert set(paths) == {VEHICLE, TOPSIDE} and all(os.path.exists(p) for p in paths.values())
         ports = {VEHICLE: free_port(), TOPSIDE: free_port()}
         for side in (VEHICLE, TOPSIDE):
-            procs.append(subprocess.Popen(
-                [sys.executable, "-m", "corobot", "link", "--side", side, "--modem", f"serial:{paths[side]}",
-                 "--driver", "transparent", "--preset", PRESET, "--mission", M, "--stats-period-s", "1",
-                 "--listen", f"tcp/127.0.0.1:{ports[side]}", "--stats-file", str(tmp_path / f"{side}.json")],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-m",
+                        "corobot",
+                        "link",
+                        "--side",
+                        side,
+                        "--modem",
+                        f"serial:{paths[side]}",
+                        "--driver",
+                        "transparent",
+                        "--preset",
+                        PRESET,
+                        "--mission",
+                        M,
+                        "--stats-period-s",
+                        "1",
+                        "--listen",
+                        f"tcp/127.0.0.1:{ports[side]}",
+                        "--stats-file",
+                        str(tmp_path / f"{side}.json"),
+                    ],
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                    cwd=ROOT,
+                    env=env,
+                )
+            )
         clock = MonotonicClock()
         vehicle = Peer(f"tcp/127.0.0.1:{ports[VEHICLE]}", [topics.mission_all(M)], clock)
         topside = Peer(f"tcp/127.0.0.1:{ports[TOPSIDE]}", [topics.mission_all(M)], clock)
@@ -237,8 +308,9 @@ def test_the_commands_as_typed_modem_water_and_two_split_links(tmp_path):
             vehicle.stats(timeout_s=30.0)
             topside.stats(timeout_s=30.0)
             vehicle.put(topics.vehicle_out(M, "label_request"), label_request(5))
-            topside.wait_for(lambda it: it[1] == topics.topside_in(M, "label_request") and it[2] == label_request(5),
-                             20.0)
+            topside.wait_for(
+                lambda it: it[1] == topics.topside_in(M, "label_request") and it[2] == label_request(5), 20.0
+            )
             topside.put(topics.topside_out(M, "label"), label(5))
             vehicle.wait_for(lambda it: it[1] == topics.vehicle_in(M, "label") and it[2] == label(5), 20.0)
             topside.stats(lambda s: s["directions"]["down"]["sent"]["messages_acked"] == 1, 20.0)  # link ack back

@@ -97,9 +97,25 @@ def start_sim(port, *extra, signing_key=None):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     if signing_key is not None:  # from the environment: never on the command line
         env["COROBOT_MAVLINK_SIGNING_KEY"] = signing_key
-    return subprocess.Popen([sys.executable, "-m", "corobot.sim.autopilot.cli", "--mavlink", f"udpout:127.0.0.1:{port}",
-                             "--time-scale", "5", "--log-level", "WARNING", *extra],
-                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "corobot.sim.autopilot.cli",
+            "--mavlink",
+            f"udpout:127.0.0.1:{port}",
+            "--time-scale",
+            "5",
+            "--log-level",
+            "WARNING",
+            *extra,
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def stop_sim(proc):
@@ -156,14 +172,18 @@ def test_pymavlink_mavwp_scripted_gcs_flies_a_mission():
         wp = mavwp.MAVWPLoader(target_system=1, target_component=1)
         lat0, lon0 = 42.3601, -71.0942
         for seq, (dlat, dlon) in enumerate([(0, 0), (5e-5, 0), (5e-5, 5e-5)]):
-            wp.add(m.mission_item_int_encode(1, 1, seq, 6, 16, 0, 1, 0, 1.0, 0, 0, int((lat0 + dlat) * 1e7),
-                                             int((lon0 + dlon) * 1e7), -1.0))
+            wp.add(
+                m.mission_item_int_encode(
+                    1, 1, seq, 6, 16, 0, 1, 0, 1.0, 0, 0, int((lat0 + dlat) * 1e7), int((lon0 + dlon) * 1e7), -1.0
+                )
+            )
         m.mission_count_send(1, 1, wp.count())
         deadline = time.monotonic() + 20
         ack = None
         while time.monotonic() < deadline and ack is None:
-            msg = gcs.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True,
-                                 timeout=1)
+            msg = gcs.recv_match(
+                type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True, timeout=1
+            )
             if msg is None:
                 continue
             if msg.get_type() == "MISSION_ACK":
@@ -196,8 +216,9 @@ def test_mavftp_request_gets_a_nak_at_once_over_udp():
 
     port = free_udp_port()
     sim = start_sim(port)
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190,
-                                     dialect="ardupilotmega")
+    gcs = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{port}", source_system=255, source_component=190, dialect="ardupilotmega"
+    )
     try:
         assert gcs.wait_heartbeat(timeout=15) is not None
         name = b"@PARAM/param.pck"
@@ -230,6 +251,7 @@ class MAVProxy:
         self.proc = subprocess.Popen(argv, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.lines = []  # (monotonic time, line)
         import threading
+
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
@@ -292,10 +314,13 @@ def test_mavproxy_downloads_parameters_at_once_signed_with_the_documented_one_wo
     assert "MAVProxy will not match it" in sim.stderr.read()  # the simulator warned about the second word
 
 
-@pytest.mark.parametrize("frame, accepted, refused", [
-    ("sub", ["STABILIZE", "ACRO", "ALT_HOLD", "POSHOLD", "SURFACE", "MANUAL"], ["CIRCLE"]),
-    ("rover", ["HOLD", "LOITER", "RTL", "GUIDED", "MANUAL"], ["CIRCLE", "FOLLOW"]),
-])
+@pytest.mark.parametrize(
+    "frame, accepted, refused",
+    [
+        ("sub", ["STABILIZE", "ACRO", "ALT_HOLD", "POSHOLD", "SURFACE", "MANUAL"], ["CIRCLE"]),
+        ("rover", ["HOLD", "LOITER", "RTL", "GUIDED", "MANUAL"], ["CIRCLE", "FOLLOW"]),
+    ],
+)
 def test_modes_set_by_name_with_pymavlink_as_mavproxy_does(frame, accepted, refused):
     """MAVProxy's `mode NAME` is pymavlink's set_mode(NAME): the name -> number table is pymavlink's, per MAV_TYPE."""
     os.environ.setdefault("MAVLINK20", "1")

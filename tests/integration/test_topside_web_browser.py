@@ -1,4 +1,5 @@
-"""The labelling page in a real headless Chromium: log in through the token link, click "Interesting", see it reach poll.
+"""The labelling page in a real headless Chromium: log in through the token link, click "Interesting", see it
+reach poll.
 
 Chromium comes from the distribution (``apt-get install -y chromium``; ``.ci/run``
 installs it), driven by Playwright's Python package with
@@ -22,16 +23,27 @@ from corobot.topside.web import WebOperator
 pytestmark = pytest.mark.integration
 
 CHROMIUM = os.environ.get("COROBOT_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 
 
 def _chromium() -> str:
     path = CHROMIUM if os.access(CHROMIUM, os.X_OK) else shutil.which("chromium")
     if not path:
-        pytest.fail(f"Chromium not found at {CHROMIUM} or on PATH: install it with "
-                    f"`apt-get update && apt-get install -y chromium` (.ci/run does this), "
-                    f"or point COROBOT_CHROMIUM at a Chromium binary", pytrace=False)
+        pytest.fail(
+            f"Chromium not found at {CHROMIUM} or on PATH: install it with "
+            f"`apt-get update && apt-get install -y chromium` (.ci/run does this), "
+            f"or point COROBOT_CHROMIUM at a Chromium binary",
+            pytrace=False,
+        )
     return path
 
 
@@ -39,8 +51,11 @@ def _sync_playwright():
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
-        pytest.fail("the Python package playwright is missing: pip install -e '.[test]' "
-                    "(do not run `playwright install`; the test uses the system Chromium)", pytrace=False)
+        pytest.fail(
+            "the Python package playwright is missing: pip install -e '.[test]' "
+            "(do not run `playwright install`; the test uses the system Chromium)",
+            pytrace=False,
+        )
     return sync_playwright
 
 
@@ -63,12 +78,24 @@ def test_click_interesting_in_chromium(tmp_path):
         for iid, colour, stamp in ((7, (30, 120, 200), 40.0), (8, (200, 90, 30), 55.0)):
             jpeg = _jpeg(colour)
             (images / f"{iid}.jpg").write_bytes(jpeg)
-            op.ask(LabelRequest(mission_id="browser", image_id=iid, stamp_s=stamp, north_m=12.0 + iid,
-                                east_m=-4.5, cell_ix=iid, cell_iy=3, jpeg=jpeg, selector="regret",
-                                utility=0.0421, rank_of=17), now=stamp)
+            op.ask(
+                LabelRequest(
+                    mission_id="browser",
+                    image_id=iid,
+                    stamp_s=stamp,
+                    north_m=12.0 + iid,
+                    east_m=-4.5,
+                    cell_ix=iid,
+                    cell_iy=3,
+                    jpeg=jpeg,
+                    selector="regret",
+                    utility=0.0421,
+                    rank_of=17,
+                ),
+                now=stamp,
+            )
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True,
-                                         timeout=10_000)
+            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True, timeout=10_000)
             try:
                 context = browser.new_context(viewport={"width": 900, "height": 700})
                 page = context.new_page()
@@ -91,7 +118,9 @@ def test_click_interesting_in_chromium(tmp_path):
                 assert "regret: 0.0421 more interesting cells" in card.inner_text()
                 assert "best of 17 candidates" in card.inner_text()
                 # the thumbnail actually loaded
-                page.wait_for_function("() => [...document.querySelectorAll('.card img')].every(i => i.complete && i.naturalWidth > 0)")
+                page.wait_for_function(
+                    "() => [...document.querySelectorAll('.card img')].every(i => i.complete && i.naturalWidth > 0)"
+                )
                 page.screenshot(path=str(tmp_path / "before.png"))
                 shot = os.environ.get("COROBOT_WEB_SCREENSHOT")
                 if shot:
@@ -110,9 +139,11 @@ def test_click_interesting_in_chromium(tmp_path):
                 # a page on another site, in the same logged-in browser, cannot label: its form posts
                 # text/plain, from another origin, without the Strict cookie
                 forged = context.new_page()
-                forged.set_content(f'<form method="POST" action="{op.url}api/label" enctype="text/plain">'
-                                   '<input name=\'{"image_id": 8, "interesting": true, "x": "\' value=\'"}\'>'
-                                   '</form>')
+                forged.set_content(
+                    f'<form method="POST" action="{op.url}api/label" enctype="text/plain">'
+                    '<input name=\'{"image_id": 8, "interesting": true, "x": "\' value=\'"}\'>'
+                    "</form>"
+                )
                 with forged.expect_response(lambda r: r.url.endswith("/api/label")) as answer:
                     forged.evaluate("document.forms[0].submit()")
                 assert answer.value.status in (401, 403, 415)
@@ -154,8 +185,7 @@ def test_console_keyboard_undo_map_and_waiting_in_chromium(tmp_path):
     chromium = _chromium()
     sync_playwright = _sync_playwright()
     mission = "console"
-    config = StationConfig(mission=mission, data_dir=str(tmp_path), operator="web", web_port=0,
-                           heartbeat_period_s=1e6)
+    config = StationConfig(mission=mission, data_dir=str(tmp_path), operator="web", web_port=0, heartbeat_period_s=1e6)
     wall = _Wall()
     area = {"nx": 20, "ny": 20, "cell_size_m": 2.0, "origin_north_m": 0.0, "origin_east_m": 0.0}
     published: list = []
@@ -163,10 +193,25 @@ def test_console_keyboard_undo_map_and_waiting_in_chromium(tmp_path):
     assert op.undo_grace_s == 5.0
 
     def telemetry(t: float, north: float, east: float, state=MissionState.RUNNING) -> None:
-        core.handle_message(Telemetry(mission_id=mission, stamp_s=t, north_m=north, east_m=east, depth_m=10.0,
-                                      heading_rad=0.5, mission_step=int(t), reward_collected=0, reward_estimated=1.5,
-                                      labels_known=0, queries_pending=2, queue_depth=0, state=state,
-                                      autopilot_ok=True), t)
+        core.handle_message(
+            Telemetry(
+                mission_id=mission,
+                stamp_s=t,
+                north_m=north,
+                east_m=east,
+                depth_m=10.0,
+                heading_rad=0.5,
+                mission_step=int(t),
+                reward_collected=0,
+                reward_estimated=1.5,
+                labels_known=0,
+                queries_pending=2,
+                queue_depth=0,
+                state=state,
+                autopilot_ok=True,
+            ),
+            t,
+        )
         core.step(t)
 
     def labels_sent():
@@ -176,14 +221,25 @@ def test_console_keyboard_undo_map_and_waiting_in_chromium(tmp_path):
         core = StationCore(config, Store(tmp_path), op, published.append, now=0.0)
         telemetry(10.0, 4.0, 4.0)
         for iid, stamp, cell in ((1, 12.0, (2, 3)), (2, 14.0, (3, 3))):
-            core.handle_message(LabelRequest(mission_id=mission, image_id=iid, stamp_s=stamp, north_m=2.0 * cell[0],
-                                             east_m=2.0 * cell[1], cell_ix=cell[0], cell_iy=cell[1],
-                                             jpeg=_jpeg((30 * iid, 120, 200)), selector="regret", utility=0.0,
-                                             rank_of=5), stamp)
+            core.handle_message(
+                LabelRequest(
+                    mission_id=mission,
+                    image_id=iid,
+                    stamp_s=stamp,
+                    north_m=2.0 * cell[0],
+                    east_m=2.0 * cell[1],
+                    cell_ix=cell[0],
+                    cell_iy=cell[1],
+                    jpeg=_jpeg((30 * iid, 120, 200)),
+                    selector="regret",
+                    utility=0.0,
+                    rank_of=5,
+                ),
+                stamp,
+            )
         telemetry(20.0, 6.0, 6.5)
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True,
-                                         timeout=10_000)
+            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True, timeout=10_000)
             try:
                 page = browser.new_context(viewport={"width": 1200, "height": 900}).new_page()
                 page.set_default_timeout(5_000)
@@ -203,8 +259,10 @@ def test_console_keyboard_undo_map_and_waiting_in_chromium(tmp_path):
                 points = lambda: page.locator("#map polyline").get_attribute("points").split()  # noqa: E731
                 assert len(points()) == 2
                 telemetry(30.0, 9.0, 8.0)
-                page.wait_for_function("() => document.querySelector('#map polyline').getAttribute('points')"
-                                       ".trim().split(/\\s+/).length === 3")
+                page.wait_for_function(
+                    "() => document.querySelector('#map polyline').getAttribute('points')"
+                    ".trim().split(/\\s+/).length === 3"
+                )
                 assert points()[-1] == "8.00,-9.00"  # east, -north: north is up
                 # native pixels, scaled by a whole number, crisp
                 img = page.locator('.card[data-image-id="2"] img')
@@ -213,8 +271,9 @@ def test_console_keyboard_undo_map_and_waiting_in_chromium(tmp_path):
                 assert style == "pixelated" and natural == 32 and width % natural == 0 and width >= 4 * natural
                 page.keyboard.press("z")
                 assert page.locator("#zoom").is_visible()
-                page.wait_for_function("() => document.getElementById('zoom-caption').textContent"
-                                       ".includes('32 × 24 px, each pixel shown')")
+                page.wait_for_function(
+                    "() => document.getElementById('zoom-caption').textContent.includes('32 × 24 px, each pixel shown')"
+                )
                 page.keyboard.press("Escape")
                 assert page.locator("#zoom").is_hidden()
 
@@ -240,13 +299,14 @@ def test_console_keyboard_undo_map_and_waiting_in_chromium(tmp_path):
                 page.locator('#recent li[data-image-id="2"][data-status="sent"]').wait_for()
                 assert page.locator('#recent li[data-image-id="1"]').count() == 0
                 assert "image 1" in banner.inner_text()
-                assert page.locator('#map circle.interesting').count() == 1
+                assert page.locator("#map circle.interesting").count() == 1
                 # the vehicle acknowledges: the link and the history say so
                 core.handle_message(Ack(mission_id=mission, acked_type="Label", acked_id=2, stamp_s=34.0), 34.0)
                 core.step(34.0)
                 page.locator('#recent li[data-image-id="2"][data-status="acked"]').wait_for()
-                page.wait_for_function("() => document.getElementById('link').innerText.includes("
-                                       "'1 labels sent, 1 acknowledged')")
+                page.wait_for_function(
+                    "() => document.getElementById('link').innerText.includes('1 labels sent, 1 acknowledged')"
+                )
 
                 # a post that fails on the way says so; the next one that succeeds clears it
                 page.route("**/api/label", lambda route: route.abort())
@@ -262,8 +322,12 @@ def test_console_keyboard_undo_map_and_waiting_in_chromium(tmp_path):
                 assert labels_sent() == [(2, True), (1, False)]
 
                 # the end of the mission: no more asking
-                core.handle_message(MissionStatus(mission_id=mission, stamp_s=50.0, state=MissionState.DONE,
-                                                  step=50, detail="all steps done"), 50.0)
+                core.handle_message(
+                    MissionStatus(
+                        mission_id=mission, stamp_s=50.0, state=MissionState.DONE, step=50, detail="all steps done"
+                    ),
+                    50.0,
+                )
                 core.step(50.0)
                 page.locator("#ended").wait_for(state="visible")
                 assert "The mission is done" in page.locator("#ended").inner_text()
@@ -297,16 +361,44 @@ def test_the_console_states_one_truth_and_fits_a_desk_and_a_phone_in_chromium(tm
     with op:
         cells = [(10, 10), (10, 10), (10, 10), (30, 12), (31, 40), (5, 44), (44, 3), (20, 20)]
         for iid, (ix, iy) in enumerate(cells, start=1):
-            op.ask(LabelRequest(mission_id="m", image_id=iid, stamp_s=10.0 * iid, north_m=2.0 * ix, east_m=2.0 * iy,
-                                cell_ix=ix, cell_iy=iy, jpeg=_jpeg((20 * iid, 120, 200)), selector="regret",
-                                utility=0.05, rank_of=9), now=10.0 * iid)
+            op.ask(
+                LabelRequest(
+                    mission_id="m",
+                    image_id=iid,
+                    stamp_s=10.0 * iid,
+                    north_m=2.0 * ix,
+                    east_m=2.0 * iy,
+                    cell_ix=ix,
+                    cell_iy=iy,
+                    jpeg=_jpeg((20 * iid, 120, 200)),
+                    selector="regret",
+                    utility=0.05,
+                    rank_of=9,
+                ),
+                now=10.0 * iid,
+            )
         # the vehicle counts 5 open requests (some still on the link): another quantity than the 8 waiting here
-        op.observe(Telemetry(mission_id="m", stamp_s=90.0, north_m=40.0, east_m=40.0, depth_m=12.0, heading_rad=0.3,
-                             mission_step=45, reward_collected=2, reward_estimated=183.3, labels_known=3,
-                             queries_pending=5, queue_depth=1, state=MissionState.RUNNING, autopilot_ok=True), 90.0)
+        op.observe(
+            Telemetry(
+                mission_id="m",
+                stamp_s=90.0,
+                north_m=40.0,
+                east_m=40.0,
+                depth_m=12.0,
+                heading_rad=0.3,
+                mission_step=45,
+                reward_collected=2,
+                reward_estimated=183.3,
+                labels_known=3,
+                queries_pending=5,
+                queue_depth=1,
+                state=MissionState.RUNNING,
+                autopilot_ok=True,
+            ),
+            90.0,
+        )
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True,
-                                         timeout=10_000)
+            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True, timeout=10_000)
             try:
                 page = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
                 page.set_default_timeout(5_000)
@@ -327,8 +419,10 @@ def test_the_console_states_one_truth_and_fits_a_desk_and_a_phone_in_chromium(tm
                 # three images at one cell: three dots at three places, each one visible
                 dots = page.locator("#map circle")
                 assert dots.count() == len(cells)
-                spots = {tuple(round(float(dots.nth(i).get_attribute(a)), 2) for a in ("cx", "cy"))
-                         for i in range(dots.count())}
+                spots = {
+                    tuple(round(float(dots.nth(i).get_attribute(a)), 2) for a in ("cx", "cy"))
+                    for i in range(dots.count())
+                }
                 assert len(spots) == len(cells)
                 # the map's axes, in metres
                 axis = page.locator("#map text.axis").all_text_contents()
@@ -352,12 +446,15 @@ def test_the_console_states_one_truth_and_fits_a_desk_and_a_phone_in_chromium(tm
                 page.context.close()
 
                 # a phone: the first card's buttons on the first screen, and no keyboard help
-                phone = browser.new_context(viewport={"width": 390, "height": 844}, is_mobile=True,
-                                            has_touch=True).new_page()
+                phone = browser.new_context(
+                    viewport={"width": 390, "height": 844}, is_mobile=True, has_touch=True
+                ).new_page()
                 phone.set_default_timeout(5_000)
                 phone.goto(op.login_url)
                 phone.locator(".card.selected").wait_for()
-                phone.wait_for_function("() => [...document.images].every(i => !i.src || (i.complete && i.naturalWidth))")
+                phone.wait_for_function(
+                    "() => [...document.images].every(i => !i.src || (i.complete && i.naturalWidth))"
+                )
                 first = phone.locator("#cards .card").first
                 for sel in (".buttons button.yes", ".buttons button.no"):
                     box = first.locator(sel).bounding_box()

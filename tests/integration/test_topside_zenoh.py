@@ -3,7 +3,8 @@
 The test's own Zenoh session plays "the relay side" (it publishes what the link
 would deliver on ``topside/in`` and listens on ``topside/out``) or a fake vehicle
 that acks commands. Authentication is on, as by default: the peers seal what
-they publish as the vehicle would, with the same mission key. Ports are free ones picked by binding to port 0; every wait
+they publish as the vehicle would, with the same mission key. Ports are free ones picked by binding to port 0;
+every wait
 is on a condition with a timeout.
 """
 
@@ -21,13 +22,13 @@ import numpy as np
 import pytest
 import zenoh
 
-from corobot.shared import auth, topics
-from corobot.shared.secure_port import Edge
+from corobot.shared import topics
 from corobot.shared.clock import ScaledClock
 from corobot.shared.codec import decode, encode
 from corobot.shared.errors import DecodeError
 from corobot.shared.keyfile import write_key_file
 from corobot.shared.messages import Ack, CommandKind, Heartbeat, Label, LabelRequest, OperatorCommand
+from corobot.shared.secure_port import Edge
 from corobot.shared.zenoh_config import session_json5
 from corobot.topside.config import StationConfig
 from corobot.topside.station import TopsideStation
@@ -57,8 +58,17 @@ def wait_for(cond, timeout_s=15.0, what="condition", poll_s=0.02):
 
 
 def request(image_id, ix=0, iy=0):
-    return LabelRequest(mission_id=M, image_id=image_id, stamp_s=1.0, north_m=0.0, east_m=0.0, cell_ix=ix,
-                        cell_iy=iy, jpeg=JPEG, selector="regret")
+    return LabelRequest(
+        mission_id=M,
+        image_id=image_id,
+        stamp_s=1.0,
+        north_m=0.0,
+        east_m=0.0,
+        cell_ix=ix,
+        cell_iy=iy,
+        jpeg=JPEG,
+        selector="regret",
+    )
 
 
 class Peer:
@@ -70,23 +80,28 @@ class Peer:
         self.session = zenoh.open(zenoh.Config.from_json5(session_json5(listen, connect)))
         self.received = []
         self.lock = threading.Lock()
-        self.sub = self.session.declare_subscriber(sub_key or topics.topside_out_all(M), self._on) if sub_key \
-            is not False else None
+        self.sub = (
+            self.session.declare_subscriber(sub_key or topics.topside_out_all(M), self._on)
+            if sub_key is not False
+            else None
+        )
         self.pubs = {}
 
     def seal(self, payload):
         """``payload`` sealed for this run; until the run is known, a hello heartbeat instead (callers resend)."""
         with self.lock:
             if self.edge.run is None:
-                return self.edge.seal("", encode(Heartbeat(mission_id=M, node="vehicle", stamp_s=0.0, seq=0)),
-                                      hello_ok=True)
+                return self.edge.seal(
+                    "", encode(Heartbeat(mission_id=M, node="vehicle", stamp_s=0.0, seq=0)), hello_ok=True
+                )
             return self.edge.seal("", payload)
 
     def handshake(self, timeout_s=15.0):
         """Say hello until the station's own hello (bound to our nonce) gives us the run."""
         key = topics.topside_in(M, topics.HEARTBEAT)
-        wait_for(lambda: (self.put(key, self.seal(b"")), self.edge.run is not None)[1], timeout_s,
-                 "the station's hello")
+        wait_for(
+            lambda: (self.put(key, self.seal(b"")), self.edge.run is not None)[1], timeout_s, "the station's hello"
+        )
 
     def _on(self, sample):
         try:
@@ -102,8 +117,9 @@ class Peer:
 
     def of(self, cls, **match):
         with self.lock:
-            return [m for m in self.received if isinstance(m, cls)
-                    and all(getattr(m, k) == v for k, v in match.items())]
+            return [
+                m for m in self.received if isinstance(m, cls) and all(getattr(m, k) == v for k, v in match.items())
+            ]
 
     def put(self, key, payload):
         if key not in self.pubs:
@@ -149,8 +165,15 @@ def station(tmp_path, world, key_file):
     def start(**kw):
         port = free_port()
         endpoint = f"tcp/127.0.0.1:{port}"
-        config = StationConfig(mission=M, data_dir=str(tmp_path / "data"), listen=(endpoint,), world=str(world),
-                               time_scale=10.0, key_file=str(key_file), **kw)
+        config = StationConfig(
+            mission=M,
+            data_dir=str(tmp_path / "data"),
+            listen=(endpoint,),
+            world=str(world),
+            time_scale=10.0,
+            key_file=str(key_file),
+            **kw,
+        )
         st = TopsideStation(config, ScaledClock(config.time_scale))
         st.setup()
         stop = threading.Event()
@@ -181,8 +204,11 @@ def test_request_in_label_out(station):
         assert (data / "images" / "11.jpg").read_bytes() == JPEG
         assert json.loads((data / "labels.jsonl").read_text())["image_id"] == 11
         # the vehicle acks the label: the station records it and stops resending
-        peer.send_until(Ack(mission_id=M, acked_type="Label", acked_id=11, stamp_s=2.0),
-                        lambda: 11 in st.core.acked, what="the station to record the ack")
+        peer.send_until(
+            Ack(mission_id=M, acked_type="Label", acked_id=11, stamp_s=2.0),
+            lambda: 11 in st.core.acked,
+            what="the station to record the ack",
+        )
         assert st.core.unacked == []
     finally:
         peer.close()
@@ -195,14 +221,16 @@ def test_garbage_on_every_key_does_not_stop_the_station(station):
         junk = [b"", b"\x00", os.urandom(64), b"\xc1" * 3, encode(request(1))[:-3], b"\x93\x01\x02\x03" * 50]
         keys = [topics.topside_in(M, k) for k in topics.VEHICLE_TO_TOPSIDE]
         # wait until the station hears us at all (the first puts may precede the connection)
-        wait_for(lambda: (peer.put(keys[0], b"\x00") or st.refusals.total > 0), what="the station")
+        wait_for(lambda: peer.put(keys[0], b"\x00") or st.refusals.total > 0, what="the station")
         peer.handshake()
         for key in keys:
             for j in junk:
                 peer.put(key, j)
         peer.put(topics.topside_in(M, topics.ACK), peer.seal(encode(request(2))))  # genuine bytes, wrong key
-        wait_for(lambda: st.refusals.total >= 1 + len(keys) * len(junk) and st.core.counters.malformed >= 1,
-                 what="garbage counted")
+        wait_for(
+            lambda: st.refusals.total >= 1 + len(keys) * len(junk) and st.core.counters.malformed >= 1,
+            what="garbage counted",
+        )
         peer.send_until(request(3, 0, 1), lambda: peer.of(Label, image_id=3), what="a label after the garbage")
         assert peer.of(Label, image_id=3)[0].interesting is False
         assert st.core.requests.keys() == {3}
@@ -211,8 +239,14 @@ def test_garbage_on_every_key_does_not_stop_the_station(station):
 
 
 def corobot(*args, **kw):
-    return subprocess.Popen([sys.executable, "-m", "corobot", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-m", "corobot", *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
 
 
 def stop_with_sigint(proc, timeout_s=15.0):
@@ -226,13 +260,32 @@ def test_restart_keeps_labels_and_resends_unacked(tmp_path, world, key_file):
     endpoint = f"tcp/127.0.0.1:{port}"
     data = tmp_path / "data"
     peer = Peer(listen=[endpoint])  # the relay side listens; the station connects (and reconnects)
-    args = ("topside", "--mission", M, "--connect", endpoint, "--data", str(data), "--world", str(world),
-            "--time-scale", "10", "--label-resend-s", "1000", "--key", str(key_file))
+    args = (
+        "topside",
+        "--mission",
+        M,
+        "--connect",
+        endpoint,
+        "--data",
+        str(data),
+        "--world",
+        str(world),
+        "--time-scale",
+        "10",
+        "--label-resend-s",
+        "1000",
+        "--key",
+        str(key_file),
+    )
     try:
         proc = corobot(*args)
         try:
-            peer.send_until(request(21, 1, 1), lambda: peer.of(Label, image_id=21), timeout_s=30,
-                            what="the Label for image 21 from the first run")
+            peer.send_until(
+                request(21, 1, 1),
+                lambda: peer.of(Label, image_id=21),
+                timeout_s=30,
+                what="the Label for image 21 from the first run",
+            )
         finally:
             rc, err = stop_with_sigint(proc)
         assert rc == 0, err
@@ -244,13 +297,16 @@ def test_restart_keeps_labels_and_resends_unacked(tmp_path, world, key_file):
         proc = corobot(*args)  # same data dir; the resend interval is long, so a resend means "restart resent"
         try:
             wait_for(lambda: len(peer.of(Label, image_id=21)) > first, 30, "the unacked label resent after restart")
-            peer.send_until(request(21, 1, 1), lambda: len(peer.of(Ack, acked_type="LabelRequest", acked_id=21)) >= 2,
-                            what="the duplicate request acked")
+            peer.send_until(
+                request(21, 1, 1),
+                lambda: len(peer.of(Ack, acked_type="LabelRequest", acked_id=21)) >= 2,
+                what="the duplicate request acked",
+            )
         finally:
             rc, err = stop_with_sigint(proc)
         assert rc == 0, err
         assert len((data / "requests.jsonl").read_text().splitlines()) == 1  # the duplicate was not stored again
-        assert len((data / "labels.jsonl").read_text().splitlines()) == 1    # the label was not decided again
+        assert len((data / "labels.jsonl").read_text().splitlines()) == 1  # the label was not decided again
         assert "reloaded" in (data / "topside.log").read_text()
     finally:
         peer.close()
@@ -285,16 +341,30 @@ class FakeVehicle(Peer):
         with self.lock:
             self.received.append(cmd)
         if self.ack:
-            self.ack_pub.put(self.seal(encode(Ack(mission_id=M, acked_type="OperatorCommand",
-                                                  acked_id=cmd.command_id, stamp_s=0.0))))
+            self.ack_pub.put(
+                self.seal(encode(Ack(mission_id=M, acked_type="OperatorCommand", acked_id=cmd.command_id, stamp_s=0.0)))
+            )
 
 
 def test_command_round_trip_with_a_fake_vehicle(key_file):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     vehicle = FakeVehicle(endpoint)
     try:
-        proc = corobot("command", "--mission", M, "--connect", endpoint, "--timeout-s", "20", "--repeat-s", "0.3",
-                       "--key", str(key_file), "set-selector", "infogain")
+        proc = corobot(
+            "command",
+            "--mission",
+            M,
+            "--connect",
+            endpoint,
+            "--timeout-s",
+            "20",
+            "--repeat-s",
+            "0.3",
+            "--key",
+            str(key_file),
+            "set-selector",
+            "infogain",
+        )
         out, err = proc.communicate(timeout=30)
         assert proc.returncode == 0, err
         assert "vehicle acknowledged set_selector infogain" in out
@@ -309,8 +379,20 @@ def test_command_without_ack_times_out_with_a_clear_message(key_file):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     vehicle = FakeVehicle(endpoint, ack=False)
     try:
-        proc = corobot("command", "--mission", M, "--connect", endpoint, "--timeout-s", "1.5", "--repeat-s", "0.3",
-                       "--key", str(key_file), "abort")
+        proc = corobot(
+            "command",
+            "--mission",
+            M,
+            "--connect",
+            endpoint,
+            "--timeout-s",
+            "1.5",
+            "--repeat-s",
+            "0.3",
+            "--key",
+            str(key_file),
+            "abort",
+        )
         out, err = proc.communicate(timeout=30)
         assert proc.returncode == 1
         assert "no acknowledgement from the vehicle within 1.5 s (the command may still arrive)" in err
@@ -355,10 +437,12 @@ class _Console:
         import urllib.error
         import urllib.request
 
-        req = urllib.request.Request(self.base + path, data=None if body is None else json.dumps(body).encode(),
-                                     method="GET" if body is None else "POST",
-                                     headers={"Authorization": f"Bearer {self.token}",
-                                              "Content-Type": "application/json"})
+        req = urllib.request.Request(
+            self.base + path,
+            data=None if body is None else json.dumps(body).encode(),
+            method="GET" if body is None else "POST",
+            headers={"Authorization": f"Bearer {self.token}", "Content-Type": "application/json"},
+        )
         try:
             with urllib.request.urlopen(req, timeout=5) as resp:
                 return resp.status, json.loads(resp.read())
@@ -385,28 +469,68 @@ def test_the_web_console_over_zenoh_with_undo_and_a_restart(tmp_path, key_file):
     world = tmp_path / "world-2m.npz"
     write_world_file(world, INTEREST, cell_size_m=2.0)
     peer = Peer(listen=[endpoint])
-    args = ("topside", "--mission", M, "--connect", endpoint, "--data", str(data), "--world", str(world),
-            "--operator", "web", "--web-port", "0", "--undo-grace-s", "1", "--brief", "red crabs",
-            "--key", str(key_file), "--no-record")
+    args = (
+        "topside",
+        "--mission",
+        M,
+        "--connect",
+        endpoint,
+        "--data",
+        str(data),
+        "--world",
+        str(world),
+        "--operator",
+        "web",
+        "--web-port",
+        "0",
+        "--undo-grace-s",
+        "1",
+        "--brief",
+        "red crabs",
+        "--key",
+        str(key_file),
+        "--no-record",
+    )
 
     def tel(t, north):
-        return Telemetry(mission_id=M, stamp_s=t, north_m=north, east_m=0.5, depth_m=3.0, heading_rad=0.0,
-                         mission_step=int(t), reward_collected=0, reward_estimated=0.0, labels_known=0,
-                         queries_pending=2, queue_depth=0, state="running", autopilot_ok=True)
+        return Telemetry(
+            mission_id=M,
+            stamp_s=t,
+            north_m=north,
+            east_m=0.5,
+            depth_m=3.0,
+            heading_rad=0.0,
+            mission_step=int(t),
+            reward_collected=0,
+            reward_estimated=0.0,
+            labels_known=0,
+            queries_pending=2,
+            queue_depth=0,
+            state="running",
+            autopilot_ok=True,
+        )
 
     try:
         console = _Console(*args)
         try:
             state = console.state()
             assert state["brief"] == "red crabs" and state["undo_grace_s"] == 1.0
-            assert state["area"] == {"nx": 2, "ny": 2, "cell_size_m": 2.0, "origin_north_m": 0.0,
-                                     "origin_east_m": 0.0}  # from --world: its geometry, never its answers
+            assert state["area"] == {
+                "nx": 2,
+                "ny": 2,
+                "cell_size_m": 2.0,
+                "origin_north_m": 0.0,
+                "origin_east_m": 0.0,
+            }  # from --world: its geometry, never its answers
             assert "interest" not in json.dumps(state)
             for t, north in ((1.0, 0.0), (2.0, 1.0)):
                 peer.send_until(tel(t, north), lambda: [north, 0.5] in console.state()["track"], what="track point")
             for iid in (31, 32):
-                peer.send_until(request(iid, 1, 1), lambda: peer.of(Ack, acked_type="LabelRequest", acked_id=iid),
-                                what=f"request {iid} acked")
+                peer.send_until(
+                    request(iid, 1, 1),
+                    lambda: peer.of(Ack, acked_type="LabelRequest", acked_id=iid),
+                    what=f"request {iid} acked",
+                )
             wait_for(lambda: len(console.state()["pending"]) == 2, 10, "both questions on the page")
             assert console.state()["waiting"]["image_id"] == 31
             assert console.call("/api/label", {"image_id": 31, "interesting": True})[0] == 200
@@ -439,8 +563,9 @@ def test_command_without_a_station_says_it_needs_one_in_one_line(key_file):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     peer = Peer(listen=[endpoint], sub_key=False)  # a network with no station on it
     try:
-        proc = corobot("command", "--mission", M, "--connect", endpoint, "--timeout-s", "2", "--key", str(key_file),
-                       "pause")
+        proc = corobot(
+            "command", "--mission", M, "--connect", endpoint, "--timeout-s", "2", "--key", str(key_file), "pause"
+        )
         out, err = proc.communicate(timeout=60)
         assert proc.returncode == 1, err
         lines = [line for line in err.splitlines() if line.startswith("corobot command: error:")]

@@ -16,8 +16,9 @@ from corobot import cli
 
 
 def corobot(*args, cwd=None, timeout=120):
-    return subprocess.run([sys.executable, "-m", "corobot", *args], capture_output=True, text=True,
-                          timeout=timeout, cwd=cwd)
+    return subprocess.run(
+        [sys.executable, "-m", "corobot", *args], capture_output=True, text=True, timeout=timeout, cwd=cwd
+    )
 
 
 def run_in_process(args, capsys, monkeypatch, cwd):
@@ -41,60 +42,130 @@ def run_in_process(args, capsys, monkeypatch, cwd):
     return SimpleNamespace(returncode=status, stdout=out.out, stderr=out.err)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["experiment", "--periods", "1,x"], "--periods: expected a comma-separated list of float"),
-    (["experiment", "--maps", "0"], "--maps: must be > 0"),
-    (["experiment", "--selectors", "best", "--out", "{tmp}"], "selectors: unknown selector 'best'"),
-    (["experiment", "--experiments", "file", "--out", "{tmp}"], "map_file"),
-    (["experiment", "--map-file", "{tmp}/none.npy", "--experiments", "file", "--out", "{tmp}/o"], "none.npy"),
-    (["experiment", "--quick", "--full"], "not allowed with argument"),
-    (["plot", "{tmp}"], "holds no results.jsonl"),
-    (["plot", "{tmp}/garbage-study"], "garbage-study/results.jsonl holds no study records"),
-    (["plot", "{tmp}/garbage-study", "--claims"], "garbage-study/results.jsonl holds no study records"),
-    (["plot", "{tmp}/torn-protocol"], "study.json: unreadable study protocol"),
-    (["nonsense"], "invalid choice"),
-    (["link", "--preset", "foo"], "unknown preset 'foo'"),
-    (["sim", "--world", "voronoi:x"], "SEED must be a whole number"),
-    (["topside", "--operator", "bogus", "--data", "{tmp}/t"], "unknown operator 'bogus'"),
-    (["vehicle", "--observation", "oracle", "--world", "{tmp}/missing.npz"], "world file not found"),
-    (["vehicle", "--observation", "oracle", "--world", "{tmp}/empty.npz"], "empty.npz: not a readable .npz world file"),
-    (["vehicle", "--observation", "oracle", "--world", "{tmp}/truncated.npz"],
-     "not a readable .npz world file (BadZipFile"),
-    (["vehicle", "--data", "{tmp}/v"], "needs the survey area: --area NXxNY and --cell-size-m M"),
-    (["vehicle", "--area", "100x100", "--data", "{tmp}/v"], "needs the survey area: --cell-size-m M"),
-    (["vehicle", "--area", "100by100"], "argument --area: expected NXxNY"),
-    (["vehicle", "--observation", "learned+prior", "--area", "9x9", "--cell-size-m", "2"], "needs --prior-map FILE"),
-    (["vehicle", "--world", "{tmp}/w.npz", "--area", "9x9", "--cell-size-m", "2"], "only the oracle reads a world"),
-    (["vehicle", "--observation", "oracle"], "the oracle observation model needs a world file"),
-    (["rehearse", "--selector", "nope", "--out", "{tmp}/r"], "unknown selector 'nope'"),
-    (["rehearse", "--preset", "nope", "--out", "{tmp}/r"], "unknown preset 'nope'"),
-    (["rehearse", "--operator", "bogus", "--out", "{tmp}/r"],
-     "unknown operator 'bogus' (known: oracle, noisy, slow, intermittent, manual, web"),
-    (["rehearse", "--operator", "noisy+web", "--out", "{tmp}/r"], "web cannot be combined"),
-    (["rehearse", "--blackout=-10:-5", "--out", "{tmp}/r"], "START must be >= 0"),
-    (["rehearse", "--blackout=0:inf", "--out", "{tmp}/r"], "START and END must be finite"),
-    (["link", "--blackout=-10:-5", "--vehicle-listen", "tcp/127.0.0.1:1", "--topside-listen", "tcp/127.0.0.1:2"],
-     "argument --blackout: START must be >= 0"),
-    (["link", "--blackout=0:inf", "--vehicle-listen", "tcp/127.0.0.1:1", "--topside-listen", "tcp/127.0.0.1:2"],
-     "argument --blackout: START and END must be finite"),
-    (["link", "--blackout=5:5", "--vehicle-listen", "tcp/127.0.0.1:1", "--topside-listen", "tcp/127.0.0.1:2"],
-     "argument --blackout: END must be after START"),
-    (["link", "--vehicle-listen", "tcp/127.0.0.1:1", "--topside-listen", "tcp/127.0.0.1:2", "--connect-timeout-s",
-      "0"], "--connect-timeout-s: must be a finite number > 0"),
-    (["vehicle", "--area", "9x9", "--cell-size-m", "2", "--insecure", "--data", "{tmp}/v"],
-     "corobot vehicle: error: --listen: give --listen ENDPOINT"),
-    (["vehicle", "--area", "9x9", "--cell-size-m", "2", "--insecure", "--data", "{tmp}/a-file", "--listen",
-      "tcp/127.0.0.1:1"], "corobot vehicle: error: --data: {tmp}/a-file is a file, not a folder"),
-    (["topside", "--operator", "web", "--insecure", "--data", "{tmp}/a-file", "--listen", "tcp/127.0.0.1:1"],
-     "corobot topside: error: --data: {tmp}/a-file is a file, not a folder"),
-    (["topside", "--operator", "web", "--insecure", "--data", "{tmp}/t"], "give --listen ENDPOINT"),
-    (["experiment", "--out", "{tmp}/a-file/study", "--maps", "1"],
-     "corobot experiment: error: --out: cannot create folder {tmp}/a-file/study: part of that path is a file"),
-    (["link", "--vehicle-listen", "tcp/127.0.0.1:1", "--topside-listen", "tcp/127.0.0.1:2", "--log-dir",
-      "{tmp}/a-file"], "corobot link: error: --log-dir: {tmp}/a-file is a file, not a folder"),
-    (["link", "--mission", "dive8", "--data", "{tmp}/dive7-link", "--vehicle-listen", "tcp/127.0.0.1:1",
-      "--topside-listen", "tcp/127.0.0.1:2"], "--data: {tmp}/dive7-link holds mission 'dive7', not 'dive8'"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["experiment", "--periods", "1,x"], "--periods: expected a comma-separated list of float"),
+        (["experiment", "--maps", "0"], "--maps: must be > 0"),
+        (["experiment", "--selectors", "best", "--out", "{tmp}"], "selectors: unknown selector 'best'"),
+        (["experiment", "--experiments", "file", "--out", "{tmp}"], "map_file"),
+        (["experiment", "--map-file", "{tmp}/none.npy", "--experiments", "file", "--out", "{tmp}/o"], "none.npy"),
+        (["experiment", "--quick", "--full"], "not allowed with argument"),
+        (["plot", "{tmp}"], "holds no results.jsonl"),
+        (["plot", "{tmp}/garbage-study"], "garbage-study/results.jsonl holds no study records"),
+        (["plot", "{tmp}/garbage-study", "--claims"], "garbage-study/results.jsonl holds no study records"),
+        (["plot", "{tmp}/torn-protocol"], "study.json: unreadable study protocol"),
+        (["nonsense"], "invalid choice"),
+        (["link", "--preset", "foo"], "unknown preset 'foo'"),
+        (["sim", "--world", "voronoi:x"], "SEED must be a whole number"),
+        (["topside", "--operator", "bogus", "--data", "{tmp}/t"], "unknown operator 'bogus'"),
+        (["vehicle", "--observation", "oracle", "--world", "{tmp}/missing.npz"], "world file not found"),
+        (
+            ["vehicle", "--observation", "oracle", "--world", "{tmp}/empty.npz"],
+            "empty.npz: not a readable .npz world file",
+        ),
+        (
+            ["vehicle", "--observation", "oracle", "--world", "{tmp}/truncated.npz"],
+            "not a readable .npz world file (BadZipFile",
+        ),
+        (["vehicle", "--data", "{tmp}/v"], "needs the survey area: --area NXxNY and --cell-size-m M"),
+        (["vehicle", "--area", "100x100", "--data", "{tmp}/v"], "needs the survey area: --cell-size-m M"),
+        (["vehicle", "--area", "100by100"], "argument --area: expected NXxNY"),
+        (
+            ["vehicle", "--observation", "learned+prior", "--area", "9x9", "--cell-size-m", "2"],
+            "needs --prior-map FILE",
+        ),
+        (["vehicle", "--world", "{tmp}/w.npz", "--area", "9x9", "--cell-size-m", "2"], "only the oracle reads a world"),
+        (["vehicle", "--observation", "oracle"], "the oracle observation model needs a world file"),
+        (["rehearse", "--selector", "nope", "--out", "{tmp}/r"], "unknown selector 'nope'"),
+        (["rehearse", "--preset", "nope", "--out", "{tmp}/r"], "unknown preset 'nope'"),
+        (
+            ["rehearse", "--operator", "bogus", "--out", "{tmp}/r"],
+            "unknown operator 'bogus' (known: oracle, noisy, slow, intermittent, manual, web",
+        ),
+        (["rehearse", "--operator", "noisy+web", "--out", "{tmp}/r"], "web cannot be combined"),
+        (["rehearse", "--blackout=-10:-5", "--out", "{tmp}/r"], "START must be >= 0"),
+        (["rehearse", "--blackout=0:inf", "--out", "{tmp}/r"], "START and END must be finite"),
+        (
+            ["link", "--blackout=-10:-5", "--vehicle-listen", "tcp/127.0.0.1:1", "--topside-listen", "tcp/127.0.0.1:2"],
+            "argument --blackout: START must be >= 0",
+        ),
+        (
+            ["link", "--blackout=0:inf", "--vehicle-listen", "tcp/127.0.0.1:1", "--topside-listen", "tcp/127.0.0.1:2"],
+            "argument --blackout: START and END must be finite",
+        ),
+        (
+            ["link", "--blackout=5:5", "--vehicle-listen", "tcp/127.0.0.1:1", "--topside-listen", "tcp/127.0.0.1:2"],
+            "argument --blackout: END must be after START",
+        ),
+        (
+            [
+                "link",
+                "--vehicle-listen",
+                "tcp/127.0.0.1:1",
+                "--topside-listen",
+                "tcp/127.0.0.1:2",
+                "--connect-timeout-s",
+                "0",
+            ],
+            "--connect-timeout-s: must be a finite number > 0",
+        ),
+        (
+            ["vehicle", "--area", "9x9", "--cell-size-m", "2", "--insecure", "--data", "{tmp}/v"],
+            "corobot vehicle: error: --listen: give --listen ENDPOINT",
+        ),
+        (
+            [
+                "vehicle",
+                "--area",
+                "9x9",
+                "--cell-size-m",
+                "2",
+                "--insecure",
+                "--data",
+                "{tmp}/a-file",
+                "--listen",
+                "tcp/127.0.0.1:1",
+            ],
+            "corobot vehicle: error: --data: {tmp}/a-file is a file, not a folder",
+        ),
+        (
+            ["topside", "--operator", "web", "--insecure", "--data", "{tmp}/a-file", "--listen", "tcp/127.0.0.1:1"],
+            "corobot topside: error: --data: {tmp}/a-file is a file, not a folder",
+        ),
+        (["topside", "--operator", "web", "--insecure", "--data", "{tmp}/t"], "give --listen ENDPOINT"),
+        (
+            ["experiment", "--out", "{tmp}/a-file/study", "--maps", "1"],
+            "corobot experiment: error: --out: cannot create folder {tmp}/a-file/study: part of that path is a file",
+        ),
+        (
+            [
+                "link",
+                "--vehicle-listen",
+                "tcp/127.0.0.1:1",
+                "--topside-listen",
+                "tcp/127.0.0.1:2",
+                "--log-dir",
+                "{tmp}/a-file",
+            ],
+            "corobot link: error: --log-dir: {tmp}/a-file is a file, not a folder",
+        ),
+        (
+            [
+                "link",
+                "--mission",
+                "dive8",
+                "--data",
+                "{tmp}/dive7-link",
+                "--vehicle-listen",
+                "tcp/127.0.0.1:1",
+                "--topside-listen",
+                "tcp/127.0.0.1:2",
+            ],
+            "--data: {tmp}/dive7-link holds mission 'dive7', not 'dive8'",
+        ),
+    ],
+)
 def test_bad_input_gives_a_clear_error(tmp_path, args, message, capsys, monkeypatch):
     (tmp_path / "dive7-link").mkdir()
     (tmp_path / "dive7-link" / "mission-id.json").write_text('{"mission_id": "dive7"}\n')
@@ -105,7 +176,8 @@ def test_bad_input_gives_a_clear_error(tmp_path, args, message, capsys, monkeypa
     (tmp_path / "garbage-study" / "results.jsonl").write_text('{"kind": "rollout", "experiment": 3}\n[1, 2]\n')
     (tmp_path / "torn-protocol").mkdir()
     (tmp_path / "torn-protocol" / "results.jsonl").write_text(
-        '{"kind": "lawnmower", "experiment": "voronoi", "map": 0, "path": 0, "reward_rate": 0.5}\n')
+        '{"kind": "lawnmower", "experiment": "voronoi", "map": 0, "path": 0, "reward_rate": 0.5}\n'
+    )
     (tmp_path / "torn-protocol" / "study.json").write_text('{"experiments": ["vor')
     result = run_in_process([a.replace("{tmp}", str(tmp_path)) for a in args], capsys, monkeypatch, tmp_path)
     assert result.returncode == 2
@@ -114,11 +186,14 @@ def test_bad_input_gives_a_clear_error(tmp_path, args, message, capsys, monkeypa
     assert not (tmp_path / "r").exists()  # rehearse starts nothing (and writes nothing) on bad input
 
 
-@pytest.mark.parametrize("args, message", [
-    (["experiment", "--maps", "0"], "--maps: must be > 0"),
-    (["vehicle", "--observation", "oracle", "--world", "{tmp}/missing.npz"], "world file not found"),
-    (["nonsense"], "invalid choice"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["experiment", "--maps", "0"], "--maps: must be > 0"),
+        (["vehicle", "--observation", "oracle", "--world", "{tmp}/missing.npz"], "world file not found"),
+        (["nonsense"], "invalid choice"),
+    ],
+)
 def test_bad_input_as_a_subprocess_too(tmp_path, args, message):
     result = corobot(*[a.replace("{tmp}", str(tmp_path)) for a in args], cwd=tmp_path)
     assert result.returncode == 2 and message.replace("{tmp}", str(tmp_path)) in result.stderr
@@ -128,17 +203,54 @@ def test_bad_input_as_a_subprocess_too(tmp_path, args, message):
 def test_help_explains_every_flag():
     result = corobot("experiment", "--help")
     assert result.returncode == 0
-    for flag in ("--quick", "--full", "--out", "--maps", "--trials", "--periods", "--selectors", "--steps",
-                 "--seed", "--map-file", "--workers", "--no-plots", "--no-progress", "--map-size", "--scheduler",
-                 "--interest", "--regions", "--smoothing-cells", "--topics"):
+    for flag in (
+        "--quick",
+        "--full",
+        "--out",
+        "--maps",
+        "--trials",
+        "--periods",
+        "--selectors",
+        "--steps",
+        "--seed",
+        "--map-file",
+        "--workers",
+        "--no-plots",
+        "--no-progress",
+        "--map-size",
+        "--scheduler",
+        "--interest",
+        "--regions",
+        "--smoothing-cells",
+        "--topics",
+    ):
         assert flag in result.stdout
 
 
 def test_tiny_study_from_the_command_line(tmp_path):
     out = tmp_path / "study"
-    result = corobot("experiment", "--maps", "1", "--trials", "1", "--periods", "2,50", "--selectors", "uniform,regret",
-                     "--steps", "20", "--map-size", "16", "--experiments", "voronoi", "--workers", "1",
-                     "--no-progress", "--out", str(out))
+    result = corobot(
+        "experiment",
+        "--maps",
+        "1",
+        "--trials",
+        "1",
+        "--periods",
+        "2,50",
+        "--selectors",
+        "uniform,regret",
+        "--steps",
+        "20",
+        "--map-size",
+        "16",
+        "--experiments",
+        "voronoi",
+        "--workers",
+        "1",
+        "--no-progress",
+        "--out",
+        str(out),
+    )
     assert result.returncode == 0, result.stderr
     assert (out / "results.jsonl").read_text().count('"rollout"') == 4
     assert (out / "examples.npz").exists()
@@ -157,14 +269,27 @@ def test_a_bad_prior_map_is_one_line_before_anything_is_written(tmp_path, capsys
     import numpy as np
 
     from corobot.sim.world.prior_map import save_prior_map
+
     (tmp_path / "corrupt.npz").write_bytes(b"PK\x03\x04 not really a zip file")
     np.savez(tmp_path / "not-a-prior.npz", topic_z=np.zeros((2, 2, 2)))
-    save_prior_map(tmp_path / "wrong-extent.npz", np.full((10, 10, 3), 1 / 3), extent_north_m=100.0,
-                   extent_east_m=100.0)
-    learned = ["vehicle", "--observation", "learned+prior", "--area", "100x100", "--cell-size-m", "2",
-               "--data", str(tmp_path / "v")]
+    save_prior_map(
+        tmp_path / "wrong-extent.npz", np.full((10, 10, 3), 1 / 3), extent_north_m=100.0, extent_east_m=100.0
+    )
+    learned = [
+        "vehicle",
+        "--observation",
+        "learned+prior",
+        "--area",
+        "100x100",
+        "--cell-size-m",
+        "2",
+        "--data",
+        str(tmp_path / "v"),
+    ]
+
     def corobot_here(*args):
         return run_in_process(args, capsys, monkeypatch, tmp_path)
+
     line = one_error_line(corobot_here(*learned, "--prior-map", str(tmp_path / "corrupt.npz")))
     assert "corrupt.npz: not a readable .npz prior map file (BadZipFile" in line
     line = one_error_line(corobot_here(*learned, "--prior-map", str(tmp_path / "not-a-prior.npz")))
@@ -181,8 +306,17 @@ def test_a_bad_prior_map_is_one_line_before_anything_is_written(tmp_path, capsys
 def test_vehicle_help_explains_the_observation_flags():
     result = corobot("vehicle", "--help")
     assert result.returncode == 0
-    for flag in ("--observation", "oracle", "learned+prior", "--area", "--cell-size-m", "--origin", "--prior-map",
-                 "--topics", "--world"):
+    for flag in (
+        "--observation",
+        "oracle",
+        "learned+prior",
+        "--area",
+        "--cell-size-m",
+        "--origin",
+        "--prior-map",
+        "--topics",
+        "--world",
+    ):
         assert flag in result.stdout
 
 
@@ -214,26 +348,48 @@ def test_a_port_in_use_is_one_line_naming_it(tmp_path):
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         endpoint = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
-        line = one_fault_line(corobot(*VEHICLE, "--data", str(tmp_path / "v"), "--listen", endpoint, cwd=tmp_path),
-                              "vehicle")
+        line = one_fault_line(
+            corobot(*VEHICLE, "--data", str(tmp_path / "v"), "--listen", endpoint, cwd=tmp_path), "vehicle"
+        )
         assert f"cannot listen on {endpoint} on the vehicle network (--listen): the port is already in use" in line
-        line = one_fault_line(corobot("link", "--vehicle-listen", endpoint, "--topside-listen",
-                                      f"tcp/127.0.0.1:{free_port()}", cwd=tmp_path), "link")
+        line = one_fault_line(
+            corobot(
+                "link", "--vehicle-listen", endpoint, "--topside-listen", f"tcp/127.0.0.1:{free_port()}", cwd=tmp_path
+            ),
+            "link",
+        )
         assert f"cannot listen on {endpoint} on the vehicle network (--vehicle-listen): the port is already" in line
-        line = one_fault_line(corobot("topside", "--operator", "web", "--web-port", "0", "--insecure", "--data",
-                                      str(tmp_path / "t"), "--listen", endpoint, cwd=tmp_path), "topside")
+        line = one_fault_line(
+            corobot(
+                "topside",
+                "--operator",
+                "web",
+                "--web-port",
+                "0",
+                "--insecure",
+                "--data",
+                str(tmp_path / "t"),
+                "--listen",
+                endpoint,
+                cwd=tmp_path,
+            ),
+            "topside",
+        )
         assert f"cannot listen on {endpoint} on the topside network (--listen)" in line
 
 
-@pytest.mark.parametrize("argv", [
-    [*VEHICLE, "--data", "{tmp}/v", "--connect", "{hub}"],
-    ["link", "--vehicle-connect", "{hub}", "--topside-listen", "tcp/127.0.0.1:{port}"],
-    ["topside", "--operator", "web", "--web-port", "0", "--insecure", "--data", "{tmp}/t", "--connect", "{hub}"],
-], ids=["vehicle", "link", "topside"])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        [*VEHICLE, "--data", "{tmp}/v", "--connect", "{hub}"],
+        ["link", "--vehicle-connect", "{hub}", "--topside-listen", "tcp/127.0.0.1:{port}"],
+        ["topside", "--operator", "web", "--web-port", "0", "--insecure", "--data", "{tmp}/t", "--connect", "{hub}"],
+    ],
+    ids=["vehicle", "link", "topside"],
+)
 def test_an_unreachable_hub_fails_within_the_connect_timeout_in_one_line(tmp_path, argv):
     hub = f"tcp/127.0.0.1:{free_port()}"  # closed: nobody listens there
-    argv = [a.replace("{tmp}", str(tmp_path)).replace("{hub}", hub).replace("{port}", str(free_port()))
-            for a in argv]
+    argv = [a.replace("{tmp}", str(tmp_path)).replace("{hub}", hub).replace("{port}", str(free_port())) for a in argv]
     t0 = time.monotonic()
     result = corobot(*argv, "--connect-timeout-s", "1", cwd=tmp_path)
     took = time.monotonic() - t0
@@ -244,10 +400,13 @@ def test_an_unreachable_hub_fails_within_the_connect_timeout_in_one_line(tmp_pat
 
 def test_rehearse_says_when_nobody_labelled():
     from corobot.sim.rehearsal.rehearse import nobody_labelled
+
     assert nobody_labelled({"labels_sent_topside": 3, "requests_sent_by_vehicle": 4}, "web") is None
     line = nobody_labelled({"labels_sent_topside": 0, "requests_sent_by_vehicle": 2}, "web")
-    assert line == ("nobody labelled: the topside sent no label for 2 label request(s); nobody logged in to the "
-                    "labelling page (its link is printed above and in topside.out)")
+    assert line == (
+        "nobody labelled: the topside sent no label for 2 label request(s); nobody logged in to the "
+        "labelling page (its link is printed above and in topside.out)"
+    )
     assert "the noisy+slow bot answered nothing" in nobody_labelled({"labels_sent_topside": 0}, "noisy+slow")
 
 
@@ -257,8 +416,9 @@ def test_a_rehearsal_refused_for_a_bad_world_leaves_no_mission_folder(tmp_path):
     assert "corobot rehearse: error:" in result.stderr and "SEED must be a whole number" in result.stderr
     assert not list(tmp_path.glob("runs/rehearsal-*")), list(tmp_path.glob("runs/*"))
     given = tmp_path / "mine"
-    assert corobot("rehearse", "--world", str(tmp_path / "missing.npz"), "--out", str(given),
-                   cwd=tmp_path).returncode == 2
+    assert (
+        corobot("rehearse", "--world", str(tmp_path / "missing.npz"), "--out", str(given), cwd=tmp_path).returncode == 2
+    )
     assert not given.exists()
 
 

@@ -46,9 +46,19 @@ def test_forged_and_replayed_labels_and_a_forged_abort_during_a_blackout(tmp_pat
     """A 40 s (mission time) blackout; while it runs, an attacker on the vehicle network sends forged
     labels and commands (abort, pause; wrong key and unkeyed) and replays genuine labels and a genuine
     command captured off the topside network."""
-    row = run_row(Row("attacks in a blackout", blackout_at_step=20, blackout_s=40.0, inject_during_blackout=True,
-                      inject_at_step=20, forge=("labels", "commands"), replay=("labels", "commands")),
-                  SETTINGS, tmp_path / "m")
+    row = run_row(
+        Row(
+            "attacks in a blackout",
+            blackout_at_step=20,
+            blackout_s=40.0,
+            inject_during_blackout=True,
+            inject_at_step=20,
+            forge=("labels", "commands"),
+            replay=("labels", "commands"),
+        ),
+        SETTINGS,
+        tmp_path / "m",
+    )
     check(row)
     start, end = row["blackout_window_s"]
     assert start <= row["injected_at_relay_s"] < end, row  # the attack came while the link was down
@@ -67,8 +77,17 @@ def test_replays_after_a_vehicle_restart_are_never_applied_twice(tmp_path):
     restart), so replays of what was sealed before the restart pass authentication; the vehicle's
     de-duplication by image id (its restored labels) and by command id (its restored commands) must stop
     them. Known gap, not asserted here: those replays are not *refused* (see the fault matrix's report)."""
-    row = run_row(Row("replays after vehicle restart", kill=("vehicle",), kill_at_step=20,
-                      replay=("labels", "commands"), inject_at_step=50), SETTINGS, tmp_path / "m")
+    row = run_row(
+        Row(
+            "replays after vehicle restart",
+            kill=("vehicle",),
+            kill_at_step=20,
+            replay=("labels", "commands"),
+            inject_at_step=50,
+        ),
+        SETTINGS,
+        tmp_path / "m",
+    )
     why = f"{row['problems']} (mission folder {row['out']})"
     assert row["mission_complete"] and row["restarts"] == 1, why
     assert row["injected_detail"]["vehicle"]["replayed labels"] == 10, why
@@ -80,8 +99,7 @@ def test_replays_after_a_vehicle_restart_are_never_applied_twice(tmp_path):
 def test_mavlink_forged_timestamp_frames_lock_out_no_autopilot(tmp_path):
     """Issue 17: 256 HEARTBEATs as the autopilot, random key, timestamp 2**48-2, one per link id, mid-mission:
     the vehicle never holds because of them and completes (with pymavlink's own check it held for good)."""
-    row = run_row(Row("MAVLink forged timestamps", mavlink_forged=True, mavlink_at_step=20), SETTINGS,
-                  tmp_path / "m")
+    row = run_row(Row("MAVLink forged timestamps", mavlink_forged=True, mavlink_at_step=20), SETTINGS, tmp_path / "m")
     check(row)
     assert row["mavlink_datagrams"] == 256 and row["holds"] == 0, row
     log = (tmp_path / "m" / "vehicle" / "vehicle.log").read_text()

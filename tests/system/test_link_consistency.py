@@ -24,19 +24,47 @@ STEPS, PRESET, STEP_S = 80, "whoi-psk5", 2.0
 
 def test_in_process_link_mode_matches_a_rehearsal(tmp_path):
     out = tmp_path / "mission"
-    result = subprocess.run([sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--no-progress",
-                             "--steps", str(STEPS), "--preset", PRESET, "--step-period-s", str(STEP_S),
-                             "--time-scale", "20", "--seed", "0"], capture_output=True, text=True, timeout=240)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "rehearse",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--steps",
+            str(STEPS),
+            "--preset",
+            PRESET,
+            "--step-period-s",
+            str(STEP_S),
+            "--time-scale",
+            "20",
+            "--seed",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     observations = read_jsonl(out / "vehicle" / "observations.jsonl")
     t0 = observations[0]["stamp_s"]
     rehearsal_steps = [(r["applied_s"] - t0) / STEP_S for r in read_jsonl(out / "vehicle" / "labels.jsonl")]
 
     world = np.load(out / "world.npz")
-    config = MissionConfig(n_steps=STEPS, labelling="link", link_preset=PRESET, step_s=STEP_S, thumbnail_bytes=300,
-                           executive=ExecutiveConfig(selector="regret"))
-    sim = run_mission(world["topic_z"], world["interest"], config, trial_seed=0, start_heading_rad=0.0,
-                      executive_seed=0)
+    config = MissionConfig(
+        n_steps=STEPS,
+        labelling="link",
+        link_preset=PRESET,
+        step_s=STEP_S,
+        thumbnail_bytes=300,
+        executive=ExecutiveConfig(selector="regret"),
+    )
+    sim = run_mission(
+        world["topic_z"], world["interest"], config, trial_seed=0, start_heading_rad=0.0, executive_seed=0
+    )
     in_process_steps = [q[0] for q in sim.queries][1:]  # each later request goes out as a label arrives
 
     report = {"rehearsal_label_steps": rehearsal_steps, "in_process_label_steps": in_process_steps}

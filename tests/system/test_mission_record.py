@@ -26,8 +26,13 @@ pytestmark = pytest.mark.system
 
 
 def corobot(*args, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "corobot", *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-m", "corobot", *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        **kw,
+    )
 
 
 def read_jsonl(path):
@@ -37,9 +42,27 @@ def read_jsonl(path):
 @pytest.fixture(scope="module")
 def mission(tmp_path_factory):
     out = tmp_path_factory.mktemp("rec") / "mission"
-    result = subprocess.run([sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--steps", "40",
-                             "--preset", "lan", "--time-scale", "20", "--observation", "oracle"],
-                            capture_output=True, text=True, timeout=240)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "rehearse",
+            "--out",
+            str(out),
+            "--steps",
+            "40",
+            "--preset",
+            "lan",
+            "--time-scale",
+            "20",
+            "--observation",
+            "oracle",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     assert "\r" not in result.stderr and len(result.stderr.splitlines()) <= 8, result.stderr  # no bar in a log
     return out
@@ -47,6 +70,7 @@ def mission(tmp_path_factory):
 
 def topics_of(path):
     from mcap.reader import make_reader
+
     with open(path, "rb") as f:  # the seeking reader: it needs the summary a clean close writes
         by_topic: dict[str, list] = {}
         for schema, channel, message in make_reader(f).iter_messages():
@@ -75,8 +99,12 @@ def test_the_records_hold_every_request_and_label_the_stores_hold(mission):
     assert len(t["/topside/in/label_request/sealed"]) == len(t["/topside/in/label_request"])
     assert len(t["/topside/labels"]) == len(t["/topside/out/label"])  # each label sent, drawn where it was asked
     # the executive's decisions and what it saw, one per step, with Foxglove's own schemas
-    for topic, schema in (("/vehicle/pose", "foxglove.PoseInFrame"), ("/vehicle/camera", "foxglove.CompressedImage"),
-                          ("/vehicle/plan", "foxglove.PosesInFrame"), ("/vehicle/decision", "corobot.decision")):
+    for topic, schema in (
+        ("/vehicle/pose", "foxglove.PoseInFrame"),
+        ("/vehicle/camera", "foxglove.CompressedImage"),
+        ("/vehicle/plan", "foxglove.PosesInFrame"),
+        ("/vehicle/decision", "corobot.decision"),
+    ):
         assert len(v[topic]) == 40, topic
         assert v[topic][0][0].name == schema
     assert v["/vehicle/out/label_request"][0][0].name == "corobot.LabelRequest"
@@ -87,6 +115,7 @@ def test_the_records_hold_every_request_and_label_the_stores_hold(mission):
 
 def test_the_autopilot_tlog_opens_with_pymavlink_when_the_vehicle_writes_one(mission):
     from corobot.sim.rehearsal.rehearse import _vehicle_takes
+
     tlog = mission / "vehicle" / "mavlink.tlog"
     commands = (mission / "commands.txt").read_text()
     if not _vehicle_takes("--tlog"):  # the adapter's --tlog is not there yet: rehearse must not ask for it
@@ -94,6 +123,7 @@ def test_the_autopilot_tlog_opens_with_pymavlink_when_the_vehicle_writes_one(mis
         return
     assert f"--tlog {tlog}" in commands
     from pymavlink import mavutil
+
     log = mavutil.mavlink_connection(str(tlog))
     types = set()
     while (msg := log.recv_match()) is not None:
@@ -109,17 +139,22 @@ class FoxgloveClient:
     def __init__(self, port: int, timeout_s: float = 10.0, subprotocol: str = "foxglove.sdk.v1") -> None:
         self.sock = socket.create_connection(("127.0.0.1", port), timeout=timeout_s)
         key = base64.b64encode(os.urandom(16)).decode()
-        self.sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                           f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-                           f"Sec-WebSocket-Protocol: {subprotocol}\r\n\r\n").encode())
+        self.sock.sendall(
+            (
+                f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                f"Sec-WebSocket-Protocol: {subprotocol}\r\n\r\n"
+            ).encode()
+        )
         head = b""
         while b"\r\n\r\n" not in head:
             head += self._exact(1)
         assert b" 101 " in head.split(b"\r\n", 1)[0], head
         # the server chose the protocol the client offered, by the name it offered (RFC 6455 4.1)
         assert f"sec-websocket-protocol: {subprotocol}".encode() in head.lower(), head
-        expected_accept = base64.b64encode(hashlib.sha1((key + "258EAFA5-E914-47DA-95CA-C5AB0DC85B11").encode())
-                                           .digest())
+        expected_accept = base64.b64encode(
+            hashlib.sha1((key + "258EAFA5-E914-47DA-95CA-C5AB0DC85B11").encode()).digest()
+        )
         assert b"sec-websocket-accept: " + expected_accept.lower() in head.lower(), head
         self.channels: dict[int, dict] = {}
         self.subscriptions: dict[int, int] = {}
@@ -195,6 +230,7 @@ def wait_for_line(proc, pattern: str, timeout_s: float = 60.0) -> re.Match:
 @pytest.mark.parametrize("subprotocol", ["foxglove.sdk.v1", "foxglove.websocket.v1"])
 def test_replay_to_a_foxglove_websocket_client_carries_every_channel(mission, subprotocol):
     from corobot.shared.record import read_record
+
     recorded: dict[str, int] = {}
     for side in ("vehicle", "topside"):
         for m in read_record(mission / side / "mission.mcap")[0]:
@@ -243,17 +279,36 @@ def wait_for_lines(proc, patterns: list[str], timeout_s: float = 60.0) -> dict[s
 
 def test_replay_to_a_new_topside_station_shows_it_the_requests_and_a_used_one_refuses_them(mission, tmp_path):
     import urllib.request
+
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     fresh = tmp_path / "fresh"
     # a new data folder joining the recorded run (its run id): recordings of another run would be refused
-    station = corobot("topside", "--mission", "demo", "--key", mission / "mission.key", "--data", fresh,
-                      "--join-run", mission / "topside" / "run.json",
-                      "--listen", endpoint, "--operator", "web", "--web-port", 0)
+    station = corobot(
+        "topside",
+        "--mission",
+        "demo",
+        "--key",
+        mission / "mission.key",
+        "--data",
+        fresh,
+        "--join-run",
+        mission / "topside" / "run.json",
+        "--listen",
+        endpoint,
+        "--operator",
+        "web",
+        "--web-port",
+        0,
+    )
     try:
         login = r"open (http://127\.0\.0\.1:\d+/)\?token=(\S+)"
         page = wait_for_lines(station, [r"topside station up", login])[login]
-        replay = subprocess.run([sys.executable, "-m", "corobot", "replay", mission, "--connect", endpoint,
-                                 "--speed", "20"], capture_output=True, text=True, timeout=120)
+        replay = subprocess.run(
+            [sys.executable, "-m", "corobot", "replay", mission, "--connect", endpoint, "--speed", "20"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert replay.returncode == 0, replay.stdout + replay.stderr
         sent = int(re.search(r"(\d+) sealed messages published", replay.stdout).group(1))
         expected = sorted(r["image_id"] for r in read_jsonl(mission / "topside" / "requests.jsonl"))
@@ -263,8 +318,10 @@ def test_replay_to_a_new_topside_station_shows_it_the_requests_and_a_used_one_re
         assert sorted(r["image_id"] for r in read_jsonl(fresh / "requests.jsonl")) == expected
         assert sent >= len(expected)
         from urllib.parse import unquote
-        request = urllib.request.Request(page.group(1) + "api/state",
-                                         headers={"Authorization": f"Bearer {unquote(page.group(2))}"})
+
+        request = urllib.request.Request(
+            page.group(1) + "api/state", headers={"Authorization": f"Bearer {unquote(page.group(2))}"}
+        )
         with urllib.request.urlopen(request, timeout=10) as response:  # what the operator's console shows
             state = json.loads(response.read())
         assert sorted(img["image_id"] for img in state["images"]) == expected
@@ -274,13 +331,30 @@ def test_replay_to_a_new_topside_station_shows_it_the_requests_and_a_used_one_re
         station.stdout.close()
     # The mission's own station saw them all: to it they are replays, refused and counted, never stored.
     before = len(read_jsonl(mission / "topside" / "requests.jsonl"))
-    station = corobot("topside", "--mission", "demo", "--key", mission / "mission.key", "--data",
-                      mission / "topside", "--listen", endpoint, "--operator", "oracle", "--world",
-                      mission / "world.npz", "--no-record")
+    station = corobot(
+        "topside",
+        "--mission",
+        "demo",
+        "--key",
+        mission / "mission.key",
+        "--data",
+        mission / "topside",
+        "--listen",
+        endpoint,
+        "--operator",
+        "oracle",
+        "--world",
+        mission / "world.npz",
+        "--no-record",
+    )
     try:
         wait_for_line(station, r"topside station up")
-        replay = subprocess.run([sys.executable, "-m", "corobot", "replay", mission, "--connect", endpoint,
-                                 "--speed", "20"], capture_output=True, text=True, timeout=120)
+        replay = subprocess.run(
+            [sys.executable, "-m", "corobot", "replay", mission, "--connect", endpoint, "--speed", "20"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert replay.returncode == 0, replay.stdout + replay.stderr
     finally:
         station.send_signal(signal.SIGINT)
@@ -294,12 +368,30 @@ def test_a_recording_replayed_into_a_new_run_is_refused_whole(mission, tmp_path)
     replayed into it is refused, none stored or shown."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     fresh = tmp_path / "new-run"
-    station = corobot("topside", "--mission", "demo", "--key", mission / "mission.key", "--data", fresh,
-                      "--listen", endpoint, "--operator", "oracle", "--world", mission / "world.npz", "--no-record")
+    station = corobot(
+        "topside",
+        "--mission",
+        "demo",
+        "--key",
+        mission / "mission.key",
+        "--data",
+        fresh,
+        "--listen",
+        endpoint,
+        "--operator",
+        "oracle",
+        "--world",
+        mission / "world.npz",
+        "--no-record",
+    )
     try:
         wait_for_line(station, r"topside station up")
-        replay = subprocess.run([sys.executable, "-m", "corobot", "replay", mission, "--connect", endpoint,
-                                 "--speed", "20"], capture_output=True, text=True, timeout=120)
+        replay = subprocess.run(
+            [sys.executable, "-m", "corobot", "replay", mission, "--connect", endpoint, "--speed", "20"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert replay.returncode == 0, replay.stdout + replay.stderr
         sent = int(re.search(r"(\d+) sealed messages published", replay.stdout).group(1))
         time.sleep(1.0)  # the last of them reaches the station
@@ -308,22 +400,61 @@ def test_a_recording_replayed_into_a_new_run_is_refused_whole(mission, tmp_path)
         out, _ = station.communicate(timeout=30)
     assert sent > 0
     assert read_jsonl(fresh / "requests.jsonl") == []
-    m = re.search(r"refused \(authentication\): forged=(\d+) replayed=(\d+) unkeyed=(\d+) malformed=(\d+) "
-                  r"other-run=(\d+) future=(\d+)", out)
+    m = re.search(
+        r"refused \(authentication\): forged=(\d+) replayed=(\d+) unkeyed=(\d+) malformed=(\d+) "
+        r"other-run=(\d+) future=(\d+)",
+        out,
+    )
     assert m, out[-2000:]
     assert sum(map(int, m.groups())) >= sent, (sent, m.group(0), out[-2000:])  # every one refused, counted
 
 
 def test_a_data_folder_of_another_mission_is_refused_in_one_line(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    first = subprocess.run([sys.executable, "-m", "corobot", "topside", "--mission", "dive7", "--insecure",
-                            "--operator", "web", "--web-port", "0", "--listen", endpoint, "--exit-after-s", "0.5"], capture_output=True, text=True,
-                           timeout=60, cwd=tmp_path)
+    first = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "topside",
+            "--mission",
+            "dive7",
+            "--insecure",
+            "--operator",
+            "web",
+            "--web-port",
+            "0",
+            "--listen",
+            endpoint,
+            "--exit-after-s",
+            "0.5",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
     assert first.returncode == 0, first.stderr
     assert (tmp_path / "topside-data" / "dive7" / "mission.mcap").exists()  # the default: one folder per mission
-    second = subprocess.run([sys.executable, "-m", "corobot", "topside", "--mission", "dive8", "--insecure",
-                             "--listen", endpoint, "--data", "topside-data/dive7"], capture_output=True, text=True,
-                            timeout=60, cwd=tmp_path)
+    second = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "topside",
+            "--mission",
+            "dive8",
+            "--insecure",
+            "--listen",
+            endpoint,
+            "--data",
+            "topside-data/dive7",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
     assert second.returncode == 2
     (line,) = second.stderr.strip().splitlines()
     assert line.startswith("corobot topside: error: --data:") and "dive7" in line and "dive8" in line
@@ -332,9 +463,9 @@ def test_a_data_folder_of_another_mission_is_refused_in_one_line(tmp_path):
 def test_a_vehicle_killed_and_restarted_leaves_a_readable_record_and_starts_a_new_one(tmp_path):
     """kill -9 mid-mission (the fault harness, tests/harness/faults.py): the first run's file has no summary but
     reads to its last chunk; the restart records to mission-2.mcap; together they hold the requests."""
+    from corobot.shared.record import read_record, record_files
     from tests.harness.faults import Row, Settings, run_row
 
-    from corobot.shared.record import read_record, record_files
     settings = Settings(steps=50, preset="lan", time_scale=40.0, operator="oracle", observation="oracle")
     row = run_row(Row("kill -9 vehicle", kill=("vehicle",), kill_at_step=25), settings, tmp_path / "m")
     assert row["mission_complete"] and row["restarts"] == 1, row["problems"]
@@ -346,19 +477,34 @@ def test_a_vehicle_killed_and_restarted_leaves_a_readable_record_and_starts_a_ne
     decided = [json.loads(m.data)["step"] for m in before if m.topic == "/vehicle/decision"]
     assert 10 <= len(decided) and decided == list(range(len(decided)))  # up to about a second before the kill
     stored = [r["image_id"] for r in read_jsonl(tmp_path / "m" / "vehicle" / "requests.jsonl")]
-    asked_before, asked_after = ([json.loads(m.data)["image_id"] for m in run
-                                  if m.topic == "/vehicle/out/label_request"] for run in (before, after))
+    asked_before, asked_after = (
+        [json.loads(m.data)["image_id"] for m in run if m.topic == "/vehicle/out/label_request"]
+        for run in (before, after)
+    )
     # in send order: what the record lacks is only the unflushed tail of the killed run (its last
     # flush_period_s of wall time), between the two runs' records
     assert asked_before and asked_after, (asked_before, asked_after)
-    assert stored[:len(asked_before)] == asked_before and stored[-len(asked_after):] == asked_after, stored
+    assert stored[: len(asked_before)] == asked_before and stored[-len(asked_after) :] == asked_after, stored
     assert len(stored) >= len(asked_before) + len(asked_after)
 
 
 def test_sigterm_closes_the_station_s_record_cleanly(tmp_path):
     from mcap.reader import make_reader
-    station = corobot("topside", "--mission", "m1", "--insecure", "--listen", f"tcp/127.0.0.1:{free_port()}",
-                      "--operator", "web", "--web-port", 0, "--data", tmp_path / "t")
+
+    station = corobot(
+        "topside",
+        "--mission",
+        "m1",
+        "--insecure",
+        "--listen",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--operator",
+        "web",
+        "--web-port",
+        0,
+        "--data",
+        tmp_path / "t",
+    )
     try:
         wait_for_line(station, r"topside station up")
         station.send_signal(signal.SIGTERM)
@@ -377,18 +523,40 @@ def test_sigterm_closes_the_station_s_record_cleanly(tmp_path):
 def test_a_record_that_cannot_be_written_or_a_foxglove_port_in_use_is_one_fault_line(tmp_path, mission):
     data = tmp_path / "v"
     (data / "mission.mcap").mkdir(parents=True)  # in the way of the vehicle's record
-    vehicle = subprocess.run([sys.executable, "-m", "corobot", "vehicle", "--area", "9x9", "--cell-size-m", "2",
-                              "--insecure", "--listen", f"tcp/127.0.0.1:{free_port()}", "--data", str(data),
-                              "--mavlink", f"udpin:127.0.0.1:{free_port()}"], capture_output=True, text=True,
-                             timeout=60)
+    vehicle = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "vehicle",
+            "--area",
+            "9x9",
+            "--cell-size-m",
+            "2",
+            "--insecure",
+            "--listen",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--data",
+            str(data),
+            "--mavlink",
+            f"udpin:127.0.0.1:{free_port()}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert vehicle.returncode == 1, vehicle.stderr
     last = vehicle.stderr.strip().splitlines()[-1]
     assert last.startswith("corobot vehicle: error: cannot write the mission record") and "--no-record" in last
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
-        replay = subprocess.run([sys.executable, "-m", "corobot", "replay", str(mission), "--foxglove-port",
-                                 str(busy.getsockname()[1])], capture_output=True, text=True, timeout=60)
+        replay = subprocess.run(
+            [sys.executable, "-m", "corobot", "replay", str(mission), "--foxglove-port", str(busy.getsockname()[1])],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert replay.returncode == 1
     (line,) = replay.stderr.strip().splitlines()
     assert line.startswith("corobot replay: error: cannot serve Foxglove on 127.0.0.1:") and "--foxglove-port" in line

@@ -12,15 +12,30 @@ pytestmark = pytest.mark.system
 
 
 def rehearse(out, *extra, timeout=240):
-    return subprocess.run([sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--no-progress",
-                           *extra], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--no-progress", *extra],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_short_mission_with_an_oracle_bot(tmp_path):
     """The paper's setting end to end: the oracle observation model (the default, learned, has its own test)."""
     out = tmp_path / "mission"
-    result = rehearse(out, "--steps", "40", "--preset", "whoi-psk5", "--time-scale", "20", "--operator", "oracle",
-                      "--observation", "oracle")
+    result = rehearse(
+        out,
+        "--steps",
+        "40",
+        "--preset",
+        "whoi-psk5",
+        "--time-scale",
+        "20",
+        "--operator",
+        "oracle",
+        "--observation",
+        "oracle",
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     (vehicle_line,) = [line for line in (out / "commands.txt").read_text().splitlines() if " vehicle " in line]
     assert f"--observation oracle --world {out / 'world.npz'}" in vehicle_line
@@ -43,9 +58,28 @@ def test_short_mission_with_an_oracle_bot(tmp_path):
 
 def test_a_log_gets_a_few_progress_lines_not_a_redrawn_bar(tmp_path):
     out = tmp_path / "mission"
-    result = subprocess.run([sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--steps", "20",
-                             "--preset", "lan", "--time-scale", "20", "--observation", "oracle", "--no-record"],
-                            capture_output=True, text=True, timeout=240)  # stderr is a pipe, not a terminal
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "rehearse",
+            "--out",
+            str(out),
+            "--steps",
+            "20",
+            "--preset",
+            "lan",
+            "--time-scale",
+            "20",
+            "--observation",
+            "oracle",
+            "--no-record",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )  # stderr is a pipe, not a terminal
     assert result.returncode == 0, result.stdout + result.stderr
     assert "\r" not in result.stderr
     progress = [line for line in result.stderr.splitlines() if line.startswith("mission: step")]
@@ -55,11 +89,30 @@ def test_a_log_gets_a_few_progress_lines_not_a_redrawn_bar(tmp_path):
 
 def test_the_web_operator_s_login_link_is_printed_and_the_operator_flags_reach_the_topside(tmp_path):
     out = tmp_path / "mission"
-    result = rehearse(out, "--steps", "10", "--preset", "lan", "--time-scale", "20", "--observation", "oracle",
-                      "--operator", "web", "--web-port", "0", "--epsilon", "0.3", "--delay-s", "4",
-                      "--brief", "red crabs")
+    result = rehearse(
+        out,
+        "--steps",
+        "10",
+        "--preset",
+        "lan",
+        "--time-scale",
+        "20",
+        "--observation",
+        "oracle",
+        "--operator",
+        "web",
+        "--web-port",
+        "0",
+        "--epsilon",
+        "0.3",
+        "--delay-s",
+        "4",
+        "--brief",
+        "red crabs",
+    )
     assert result.returncode == 0, result.stdout + result.stderr  # nobody labelled: reported, not an error
     import re
+
     url = re.search(r"^operator console: (http://127\.0\.0\.1:(\d+)/\?token=\S+)$", result.stdout, re.M)
     assert url and url.group(2) != "0", result.stdout
     assert url.group(1) in (out / "topside.out").read_text()  # the very link the station printed
@@ -69,15 +122,23 @@ def test_the_web_operator_s_login_link_is_printed_and_the_operator_flags_reach_t
     assert "nobody labelled" in result.stdout
 
 
-@pytest.mark.parametrize("flags, message", [
-    (["--operator", "manual"], "corobot rehearse: error: operator: manual needs a terminal"),
-    (["--epsilon", "1.5"], "--epsilon: must be a probability in [0, 1]"),
-    (["--config", "nowhere.toml"], "corobot rehearse: error: config: nowhere.toml is not a file"),
-])
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--operator", "manual"], "corobot rehearse: error: operator: manual needs a terminal"),
+        (["--epsilon", "1.5"], "--epsilon: must be a probability in [0, 1]"),
+        (["--config", "nowhere.toml"], "corobot rehearse: error: config: nowhere.toml is not a file"),
+    ],
+)
 def test_what_a_rehearsal_cannot_do_is_refused_in_one_line_before_anything_starts(tmp_path, flags, message):
     out = tmp_path / "mission"
-    result = subprocess.run([sys.executable, "-m", "corobot", "rehearse", "--out", str(out), *flags],
-                            capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    result = subprocess.run(
+        [sys.executable, "-m", "corobot", "rehearse", "--out", str(out), *flags],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
     assert result.returncode == 2 and message in result.stderr, result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 or "usage:" in result.stderr
     assert not out.exists()
@@ -85,12 +146,22 @@ def test_what_a_rehearsal_cannot_do_is_refused_in_one_line_before_anything_start
 
 def test_the_report_names_superseded_heartbeats_and_times_each_label_s_round_trip():
     from corobot.sim.rehearsal.report import label_round_trips_s, queue_losses
-    requests = [{"image_id": 1, "stamp_s": 10.0}, {"image_id": 2, "stamp_s": 20.0}, {"image_id": 2, "stamp_s": 50.0},
-                {"image_id": 3, "stamp_s": 70.0}]
+
+    requests = [
+        {"image_id": 1, "stamp_s": 10.0},
+        {"image_id": 2, "stamp_s": 20.0},
+        {"image_id": 2, "stamp_s": 50.0},
+        {"image_id": 3, "stamp_s": 70.0},
+    ]
     labels = [{"image_id": 1, "applied_s": 14.0}, {"image_id": 2, "applied_s": 53.0}]  # 2 was asked again at 50
     assert label_round_trips_s(requests, labels) == [4.0, 3.0]  # 3 never came back: no round trip
-    direction = {"expired_by_class": {"heartbeat": {"overflow": 268}, "telemetry": {"overflow": 2, "ttl": 1},
-                                      "label": {"overflow": 3, "retries": 1}}}
+    direction = {
+        "expired_by_class": {
+            "heartbeat": {"overflow": 268},
+            "telemetry": {"overflow": 2, "ttl": 1},
+            "label": {"overflow": 3, "retries": 1},
+        }
+    }
     superseded, lost = queue_losses(direction)
     assert superseded == {"heartbeat": 268, "telemetry": 2}  # newest-first queues: replaced by a newer one
     assert lost == {"telemetry ttl": 1, "label overflow": 3, "label retries": 1}  # FIFO overflow is a loss
@@ -98,9 +169,26 @@ def test_the_report_names_superseded_heartbeats_and_times_each_label_s_round_tri
 
 def test_ctrl_c_stops_every_process_and_keeps_what_was_received(tmp_path):
     out = tmp_path / "mission"
-    proc = subprocess.Popen([sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--no-progress",
-                             "--steps", "2000", "--preset", "lan", "--time-scale", "20"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "rehearse",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--steps",
+            "2000",
+            "--preset",
+            "lan",
+            "--time-scale",
+            "20",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     labels = out / "vehicle" / "labels.jsonl"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not (labels.exists() and labels.read_text().count("\n") >= 3):
@@ -113,6 +201,7 @@ def test_ctrl_c_stops_every_process_and_keeps_what_was_received(tmp_path):
     assert all(code == 0 for code in summary["exit_codes"].values()), summary["exit_codes"]
     assert (out / "topside" / "labels.jsonl").exists()
     from mcap.reader import make_reader
+
     for side in ("vehicle", "topside"):  # both records closed cleanly on SIGINT: summary and footer written
         with open(out / side / "mission.mcap", "rb") as f:
             summary_section = make_reader(f).get_summary()
@@ -130,9 +219,26 @@ def test_garbage_on_every_key_stops_no_process(tmp_path):
     from corobot.shared.zenoh_config import session_json5
 
     out = tmp_path / "mission"
-    proc = subprocess.Popen([sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--no-progress",
-                             "--steps", "60", "--preset", "lan", "--time-scale", "20"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "rehearse",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--steps",
+            "60",
+            "--preset",
+            "lan",
+            "--time-scale",
+            "20",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     commands_file = out / "commands.txt"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not commands_file.exists():
@@ -141,9 +247,12 @@ def test_garbage_on_every_key_stops_no_process(tmp_path):
     vehicle_net = re.search(r"vehicle .*--listen (\S+)", text).group(1)
     topside_net = re.search(r"topside .*--listen (\S+)", text).group(1)
     kinds = ["label_request", "label", "ack", "telemetry", "heartbeat", "status", "command"]
-    keys = [f"corobot/demo/{side}/{hop}/{kind}" for side in ("vehicle", "topside") for hop in ("in", "out")
-            for kind in kinds] + [topics.onboard_camera_image("demo"), topics.onboard_camera_request("demo"),
-                                  topics.link_stats("demo")]
+    keys = [
+        f"corobot/demo/{side}/{hop}/{kind}"
+        for side in ("vehicle", "topside")
+        for hop in ("in", "out")
+        for kind in kinds
+    ] + [topics.onboard_camera_image("demo"), topics.onboard_camera_request("demo"), topics.link_stats("demo")]
     garbage = [b"", b"\x00", b"\xff" * 300, b"\x93\x01\x02\x03", b"\x92\x01\x02", bytes(range(256)) * 4]
     stop = threading.Event()
 

@@ -21,9 +21,26 @@ pytestmark = pytest.mark.system
 
 def test_folder_camera_rehearsal_places_images_where_they_were_taken(tmp_path):
     out = tmp_path / "mission"
-    proc = subprocess.run([sys.executable, "-m", "corobot", "rehearse", "--camera-source", "folder", "--steps", "40",
-                           "--time-scale", "4", "--out", str(out), "--no-progress"],
-                          capture_output=True, text=True, timeout=400)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "rehearse",
+            "--camera-source",
+            "folder",
+            "--steps",
+            "40",
+            "--time-scale",
+            "4",
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "camera=0" in proc.stdout  # the camera node ran and stopped cleanly
     p = camera_placement(out)

@@ -11,9 +11,28 @@ pytestmark = pytest.mark.system
 
 def test_the_image_judge_labels_from_thumbnails_and_gets_refinements_over_the_real_link(tmp_path):
     out = tmp_path / "mission"
-    result = subprocess.run([sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--no-progress",
-                             "--steps", "40", "--preset", "whoi-psk5", "--time-scale", "20", "--operator", "image"],
-                            capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "rehearse",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--steps",
+            "40",
+            "--preset",
+            "whoi-psk5",
+            "--time-scale",
+            "20",
+            "--operator",
+            "image",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     (topside_line,) = [line for line in (out / "commands.txt").read_text().splitlines() if " topside " in line]
     assert "--operator image" in topside_line and f"--examples {out / 'examples.npz'}" in topside_line

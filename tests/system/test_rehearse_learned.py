@@ -12,13 +12,16 @@ pytestmark = pytest.mark.system
 
 
 def rehearse(out, *extra, timeout=180):
-    return subprocess.run([sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--no-progress",
-                           *extra], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--no-progress", *extra],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def vehicle_argv(out):
-    (line,) = [line for line in (out / "commands.txt").read_text().splitlines()
-               if line.startswith("corobot vehicle ")]
+    (line,) = [line for line in (out / "commands.txt").read_text().splitlines() if line.startswith("corobot vehicle ")]
     return shlex.split(line)
 
 
@@ -46,6 +49,7 @@ def test_commands_for_learned_prior_and_oracle(tmp_path):
     from corobot.sim.rehearsal.rehearse import add_arguments, commands, write_prior_map
     from corobot.sim.world.world_file import resolve_world, save_world
     from corobot.vehicle.prior import load_prior_map
+
     p = argparse.ArgumentParser()
     add_arguments(p)
     wf = resolve_world("voronoi:2,size=40x30", cell_size_m=1.5)

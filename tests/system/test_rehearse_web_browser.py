@@ -13,13 +13,20 @@ pytestmark = pytest.mark.system
 
 def test_a_web_rehearsal_driven_to_its_end_shows_the_ended_banner(tmp_path):
     if not browser_bot.chromium_path():
-        pytest.fail("Chromium not found: apt-get update && apt-get install -y chromium (.ci/run does this), or "
-                    "point COROBOT_CHROMIUM at a Chromium binary", pytrace=False)
+        pytest.fail(
+            "Chromium not found: apt-get update && apt-get install -y chromium (.ci/run does this), or "
+            "point COROBOT_CHROMIUM at a Chromium binary",
+            pytrace=False,
+        )
     out = tmp_path / "mission"
     # seconds of latency (Iridium SBD at x4: about 2 s wall each way): "done" is still on its way when the
     # vehicle would exit; the oracle observation keeps the vehicle cheap
-    o = browser_bot.run(out, ["--steps", "24", "--preset", "iridium-sbd", "--time-scale", "4", "--observation",
-                              "oracle", "--no-record"], think_s=0.5, timeout_s=400)
+    o = browser_bot.run(
+        out,
+        ["--steps", "24", "--preset", "iridium-sbd", "--time-scale", "4", "--observation", "oracle", "--no-record"],
+        think_s=0.5,
+        timeout_s=400,
+    )
     text = "\n".join(o.output)
     assert o.returncode == 0, text
     assert o.ended_shown, (o.ended_text, text)

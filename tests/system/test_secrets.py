@@ -43,10 +43,32 @@ def children_cmdlines(pid: int) -> dict[int, str]:
 
 def test_no_secret_on_any_command_line_or_in_any_log(tmp_path):
     out = tmp_path / "mission"
-    proc = subprocess.Popen([sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--no-progress",
-                             "--steps", "15", "--preset", "lan", "--time-scale", "20", "--observation", "oracle",
-                             "--operator", "web", "--web-port", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "corobot",
+            "rehearse",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--steps",
+            "15",
+            "--preset",
+            "lan",
+            "--time-scale",
+            "20",
+            "--observation",
+            "oracle",
+            "--operator",
+            "web",
+            "--web-port",
+            "0",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     seen: dict[int, str] = {}
     try:
         deadline = time.monotonic() + 120
@@ -77,6 +99,7 @@ def test_no_secret_on_any_command_line_or_in_any_log(tmp_path):
         assert stat.S_IMODE(path.stat().st_mode) & 0o077 == 0, f"{path} is mode {path.stat().st_mode:o}"
     assert token not in (out / "commands.txt").read_text()
     from mcap.reader import make_reader
+
     records = list(out.rglob("*.mcap"))
     assert records, "the mission was recorded"
     for path in records:  # the log channel of the mission record holds no token either

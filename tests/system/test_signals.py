@@ -33,8 +33,13 @@ def start_and_signal(argv: list[str], waiting_line: str, sig: int, tmp_path: Pat
     """Start ``corobot argv``, wait for ``waiting_line`` in its stderr, send ``sig``; (status, seconds, stderr)."""
     err_path = tmp_path / "stderr.txt"
     with err_path.open("w") as err:
-        proc = subprocess.Popen([sys.executable, "-m", "corobot", *argv], stdout=subprocess.DEVNULL, stderr=err,
-                                stdin=subprocess.DEVNULL, cwd=tmp_path)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "corobot", *argv],
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+            stdin=subprocess.DEVNULL,
+            cwd=tmp_path,
+        )
     try:
         deadline = time.monotonic() + START_TIMEOUT_S
         while waiting_line not in err_path.read_text():
@@ -65,8 +70,19 @@ SIGNALS = pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["
 
 
 def vehicle_argv(tmp_path: Path, *zenoh: str) -> list[str]:
-    return ["vehicle", "--area", "9x9", "--cell-size-m", "2", "--insecure", "--data", str(tmp_path / "v"),
-            "--mavlink", f"udpin:127.0.0.1:{free_port(socket.SOCK_DGRAM)}", *zenoh]
+    return [
+        "vehicle",
+        "--area",
+        "9x9",
+        "--cell-size-m",
+        "2",
+        "--insecure",
+        "--data",
+        str(tmp_path / "v"),
+        "--mavlink",
+        f"udpin:127.0.0.1:{free_port(socket.SOCK_DGRAM)}",
+        *zenoh,
+    ]
 
 
 @SIGNALS
@@ -83,22 +99,46 @@ def test_vehicle_waiting_for_its_zenoh_hub_stops_at_once(tmp_path, sig):
 
 @SIGNALS
 def test_link_waiting_for_its_hubs_stops_at_once(tmp_path, sig):
-    argv = ["link", "--vehicle-connect", f"tcp/127.0.0.1:{free_port()}", "--topside-connect",
-            f"tcp/127.0.0.1:{free_port()}", "--data", str(tmp_path / "link")]
+    argv = [
+        "link",
+        "--vehicle-connect",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--topside-connect",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--data",
+        str(tmp_path / "link"),
+    ]
     check(*start_and_signal(argv, "for a Zenoh hub at", sig, tmp_path))
 
 
 @SIGNALS
 def test_topside_waiting_for_its_zenoh_hub_stops_at_once(tmp_path, sig):
-    argv = ["topside", "--operator", "web", "--web-port", "0", "--insecure", "--data", str(tmp_path / "t"),
-            "--connect", f"tcp/127.0.0.1:{free_port()}"]
+    argv = [
+        "topside",
+        "--operator",
+        "web",
+        "--web-port",
+        "0",
+        "--insecure",
+        "--data",
+        str(tmp_path / "t"),
+        "--connect",
+        f"tcp/127.0.0.1:{free_port()}",
+    ]
     check(*start_and_signal(argv, "for a Zenoh hub at", sig, tmp_path))
 
 
 @SIGNALS
 def test_sim_waiting_for_the_vehicle_hub_stops_at_once(tmp_path, sig):
-    argv = ["sim", "--world", "voronoi:1", "--connect", f"tcp/127.0.0.1:{free_port()}",
-            "--mavlink", f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"]
+    argv = [
+        "sim",
+        "--world",
+        "voronoi:1",
+        "--connect",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--mavlink",
+        f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}",
+    ]
     check(*start_and_signal(argv, "for a Zenoh hub at", sig, tmp_path))
 
 
@@ -111,14 +151,21 @@ def test_command_waiting_for_its_hub_stops_cleanly(tmp_path, sig):
     assert "FATAL" not in stderr, stderr
 
 
-@pytest.mark.parametrize("sig, statuses", [(signal.SIGINT, (0, 130)), (signal.SIGTERM, (0, 143))],
-                         ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize(
+    "sig, statuses", [(signal.SIGINT, (0, 130)), (signal.SIGTERM, (0, 143))], ids=["SIGINT", "SIGTERM"]
+)
 def test_a_signal_while_the_process_still_imports_is_a_clean_exit(tmp_path, sig, statuses):
     """Before the command installs its handlers (here: numpy is loaded, the command's modules are still being
     imported) a signal ends it with one line and status 130 (SIGINT) or 143 (SIGTERM), never a traceback."""
     argv = vehicle_argv(tmp_path, "--listen", f"tcp/127.0.0.1:{free_port()}")
-    proc = subprocess.Popen([sys.executable, "-m", "corobot", *argv], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, cwd=tmp_path, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "corobot", *argv],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        cwd=tmp_path,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + START_TIMEOUT_S
         while "_multiarray_umath" not in Path(f"/proc/{proc.pid}/maps").read_text():

@@ -63,16 +63,20 @@ def flip(data, index, bit=0):
     return bytes(b)
 
 
-@pytest.mark.parametrize("tamper", [
-    lambda s: oracle_seal(OTHER, 2, 5, LABEL),          # wrong key
-    lambda s: flip(s, 13 + len(LABEL) // 2),             # a bit of the payload
-    lambda s: flip(s, len(s) - 1, 7),                    # the last payload bit
-    lambda s: flip(s, 9),                                # a bit of the tag
-    lambda s: flip(s, 6),                                # a bit of the counter
-    lambda s: flip(s, 0, 1),                             # the sender id (2 -> 0: malformed; see below)
-    lambda s: bytes([0xE3]) + s[1:],                     # claims another sender
-    lambda s: s[:7] + bytes(6) + s[13:],                 # a zero tag
-], ids=["wrong-key", "payload-bit", "last-bit", "tag-bit", "counter-bit", "sender-bit", "sender", "zero-tag"])
+@pytest.mark.parametrize(
+    "tamper",
+    [
+        lambda s: oracle_seal(OTHER, 2, 5, LABEL),  # wrong key
+        lambda s: flip(s, 13 + len(LABEL) // 2),  # a bit of the payload
+        lambda s: flip(s, len(s) - 1, 7),  # the last payload bit
+        lambda s: flip(s, 9),  # a bit of the tag
+        lambda s: flip(s, 6),  # a bit of the counter
+        lambda s: flip(s, 0, 1),  # the sender id (2 -> 0: malformed; see below)
+        lambda s: bytes([0xE3]) + s[1:],  # claims another sender
+        lambda s: s[:7] + bytes(6) + s[13:],  # a zero tag
+    ],
+    ids=["wrong-key", "payload-bit", "last-bit", "tag-bit", "counter-bit", "sender-bit", "sender", "zero-tag"],
+)
 def test_forgeries_are_refused(tamper):
     sealed = auth.seal(KEY, Sender.TOPSIDE, 5, LABEL)
     bad = tamper(sealed)
@@ -83,7 +87,7 @@ def test_forgeries_are_refused(tamper):
 
 
 def test_unkeyed_and_malformed():
-    assert reason(auth.open_, KEY, LABEL) == "unkeyed"          # a plain codec message
+    assert reason(auth.open_, KEY, LABEL) == "unkeyed"  # a plain codec message
     assert reason(auth.open_, KEY, ABORT) == "unkeyed"
     for junk in (b"", b"\x00", b"\xe2", b"\xe2" + bytes(12), b"\xe0" + bytes(20), b"\xc1abc", os.urandom(3)[:0]):
         assert reason(auth.open_, KEY, junk) == "malformed", junk
@@ -120,11 +124,11 @@ def test_older_than_the_window_is_refused():
     guard = ReplayGuard(window=4, max_age_s=None)
     for c in (10, 20, 30, 40, 50):  # 10 falls out of the window: floor becomes 10
         guard.check(2, c)
-    assert reason(guard.check, 2, 5) == "replayed"     # older than the window, never seen
+    assert reason(guard.check, 2, 5) == "replayed"  # older than the window, never seen
     assert reason(guard.check, 2, 10) == "replayed"
-    guard.check(2, 15)                                  # unseen and inside the window: accepted once
+    guard.check(2, 15)  # unseen and inside the window: accepted once
     assert reason(guard.check, 2, 15) == "replayed"
-    guard.check(1, 5)                                   # windows are per sender
+    guard.check(1, 5)  # windows are per sender
 
 
 def test_stale_counter_refused_by_age():
@@ -229,6 +233,7 @@ def test_the_relay_carries_sealed_bytes_unchanged_and_counts_them():
 def test_replays_stay_refused_across_a_receiver_restart(tmp_path):
     """Genuine bytes accepted before a restart are refused after it: the replay memory is on disk."""
     from corobot.shared.keyfile import ReplayMemory
+
     key = bytes(range(32))
     path = tmp_path / "replay.json"
     sealer = auth.Sealer(key, auth.Sender.TOPSIDE)
@@ -248,6 +253,7 @@ def test_replays_stay_refused_across_a_receiver_restart(tmp_path):
 
 def test_an_unreadable_replay_memory_starts_empty_and_says_why(tmp_path):
     from corobot.shared.keyfile import ReplayMemory
+
     path = tmp_path / "replay.json"
     path.write_text("{torn")
     memory = ReplayMemory(path)

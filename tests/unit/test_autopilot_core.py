@@ -57,7 +57,10 @@ def test_streams_default_rates_and_heartbeat_identity():
         assert of(out, kind), kind
     hb = of(out, "HEARTBEAT")[0]
     assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
-    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert (
+        hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    )
 
 
 def test_arm_disarm_mode_and_heartbeat_flags():
@@ -94,8 +97,14 @@ def test_autopilot_version_both_ways():
     assert res == mavlink.MAV_RESULT_ACCEPTED
     av = of(out, "AUTOPILOT_VERSION")[0]
     assert av.capabilities == CAPABILITIES
-    for bit in ("MISSION_INT", "COMMAND_INT", "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
-                "MAVLINK2", "PARAM_FLOAT"):
+    for bit in (
+        "MISSION_INT",
+        "COMMAND_INT",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "SET_POSITION_TARGET_GLOBAL_INT",
+        "MAVLINK2",
+        "PARAM_FLOAT",
+    ):
         assert av.capabilities & getattr(mavlink, "MAV_PROTOCOL_CAPABILITY_" + bit)
     assert not av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_FTP
     res, out = cmd(core, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
@@ -129,15 +138,23 @@ def test_params_list_read_set_and_set_changes_kinematics():
     assert [m.param_index for m in out] == list(range(len(out)))
     read = core.handle(wire(mavlink.MAVLink_param_request_read_message(1, 1, b"CRB_TURN_RATE", -1)), 0.0)
     assert read[0].param_value == pytest.approx(30.0)
-    out = core.handle(wire(mavlink.MAVLink_param_set_message(1, 1, b"CRB_SPEED_MAX", 0.5,
-                                                             mavlink.MAV_PARAM_TYPE_REAL32)), 0.0)
+    out = core.handle(
+        wire(mavlink.MAVLink_param_set_message(1, 1, b"CRB_SPEED_MAX", 0.5, mavlink.MAV_PARAM_TYPE_REAL32)), 0.0
+    )
     assert out[0].param_id == "CRB_SPEED_MAX" and out[0].param_value == pytest.approx(0.5)
-    out = core.handle(wire(mavlink.MAVLink_param_set_message(1, 1, b"CRB_SPEED_MAX", 999.0,
-                                                             mavlink.MAV_PARAM_TYPE_REAL32)), 0.0)
+    out = core.handle(
+        wire(mavlink.MAVLink_param_set_message(1, 1, b"CRB_SPEED_MAX", 999.0, mavlink.MAV_PARAM_TYPE_REAL32)), 0.0
+    )
     assert out[0].param_value == pytest.approx(0.5)  # refused: the value in force is reported
     armed_guided(core)
-    core.handle(wire(mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, 100, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)), 0.0)
+    core.handle(
+        wire(
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, 100, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        ),
+        0.0,
+    )
     run(core, 0.0, 10.0)
     assert core.vehicle.state.north_m == pytest.approx(5.0, abs=0.1)  # 0.5 m/s for 10 s
     assert core.handle(wire(mavlink.MAVLink_param_set_message(1, 1, b"NO_SUCH", 1.0, 9)), 0.0) == []
@@ -147,8 +164,14 @@ def test_guided_position_global_and_velocity_targets_with_type_mask():
     core = AutopilotCore()
     armed_guided(core)
     # velocity only (position ignore bits set), yaw ignored
-    core.handle(wire(mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 0.0, 1.0, 0.2, 0, 0, 0, 0, 0)), 0.0)
+    core.handle(
+        wire(
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 0.0, 1.0, 0.2, 0, 0, 0, 0, 0
+            )
+        ),
+        0.0,
+    )
     run(core, 0.0, 2.0)
     s = core.vehicle.state
     assert s.east_m > 0.5 and s.depth_m == pytest.approx(0.4, abs=0.05)
@@ -159,9 +182,29 @@ def test_guided_position_global_and_velocity_targets_with_type_mask():
     # global target 20 m north of the origin at 2 m depth (relative altitude -2)
     o = core.config.origin
     lat, lon, _ = o.ned_to_geodetic(20.0, 0.0, 0.0)
-    core.handle(wire(mavlink.MAVLink_set_position_target_global_int_message(
-        0, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000, int(lat * 1e7), int(lon * 1e7), -2.0,
-        0, 0, 0, 0, 0, 0, 0, 0)), 8.0)
+    core.handle(
+        wire(
+            mavlink.MAVLink_set_position_target_global_int_message(
+                0,
+                1,
+                1,
+                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                0b110111111000,
+                int(lat * 1e7),
+                int(lon * 1e7),
+                -2.0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        ),
+        8.0,
+    )
     run(core, 8.0, 60.0)
     s = core.vehicle.state
     assert (s.north_m, s.east_m, s.depth_m) == pytest.approx((20.0, 0.0, 2.0), abs=0.05)
@@ -170,21 +213,38 @@ def test_guided_position_global_and_velocity_targets_with_type_mask():
 def test_position_targets_ignored_outside_guided():
     core = AutopilotCore()
     cmd(core, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    core.handle(wire(mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, 10, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)), 0.0)
+    core.handle(
+        wire(
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, 10, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        ),
+        0.0,
+    )
     run(core, 0.0, 5.0)
     assert core.vehicle.state.north_m == 0.0
 
 
 # -- mission protocol ----------------------------------------------------------------------------
 
-def item(seq, north, east, depth=0.0, command=mavlink.MAV_CMD_NAV_WAYPOINT, frame=mavlink.MAV_FRAME_LOCAL_NED,
-         mission_type=0, legacy=False):
+
+def item(
+    seq,
+    north,
+    east,
+    depth=0.0,
+    command=mavlink.MAV_CMD_NAV_WAYPOINT,
+    frame=mavlink.MAV_FRAME_LOCAL_NED,
+    mission_type=0,
+    legacy=False,
+):
     if legacy:
-        return mavlink.MAVLink_mission_item_message(1, 1, seq, frame, command, 0, 1, 0, 0, 0, 0, north, east,
-                                                    depth, mission_type)
-    return mavlink.MAVLink_mission_item_int_message(1, 1, seq, frame, command, 0, 1, 0, 0, 0, 0,
-                                                    int(north * 1e4), int(east * 1e4), depth, mission_type)
+        return mavlink.MAVLink_mission_item_message(
+            1, 1, seq, frame, command, 0, 1, 0, 0, 0, 0, north, east, depth, mission_type
+        )
+    return mavlink.MAVLink_mission_item_int_message(
+        1, 1, seq, frame, command, 0, 1, 0, 0, 0, 0, int(north * 1e4), int(east * 1e4), depth, mission_type
+    )
 
 
 def upload(core, items, now=0.0, mission_type=0):
@@ -297,7 +357,8 @@ def test_malformed_and_non_finite_inputs_are_ignored():
     bad = mavlink.MAVLink_bad_data(b"\xfd\x00garbage", "invalid MAVLink CRC")
     assert core.handle(bad, 0.0) == []
     nan_target = mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, float("nan"), 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, float("nan"), 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+    )
     core.handle(wire(nan_target), 0.0)
     run(core, 0.0, 2.0)
     assert math.isfinite(core.vehicle.state.north_m)
@@ -314,8 +375,9 @@ def test_sim_server_saves_its_vehicle_state_and_a_restart_resumes_there(tmp_path
     import json
 
     from corobot.shared.clock import FakeClock
-    from corobot.sim.autopilot.server import SimServer, SimServerConfig
     from corobot.sim.autopilot.kinematics import Target
+    from corobot.sim.autopilot.server import SimServer, SimServerConfig
+
     path = tmp_path / "sim-state.json"
     config = SimServerConfig(state_file=str(path))
     clock = FakeClock()
@@ -336,7 +398,8 @@ def test_sim_server_saves_its_vehicle_state_and_a_restart_resumes_there(tmp_path
     again = SimServer(config, FakeClock())
     r = again.core.vehicle.state
     assert (r.north_m, r.east_m, r.depth_m, r.heading_rad) == pytest.approx(
-        (s.north_m, s.east_m, s.depth_m, s.heading_rad))
+        (s.north_m, s.east_m, s.depth_m, s.heading_rad)
+    )
     assert again.core.armed and again.core.mode == MODE_GUIDED
     again.core.step(0.0)
     again.core.step(5.0)  # holds where it resumed (no guided target yet)
@@ -345,6 +408,7 @@ def test_sim_server_saves_its_vehicle_state_and_a_restart_resumes_there(tmp_path
 
 def test_an_unusable_sim_state_file_starts_afresh(tmp_path, caplog):
     from corobot.sim.autopilot.server import SimServer, SimServerConfig
+
     path = tmp_path / "sim-state.json"
     path.write_text('{"north_m": "x"}')
     server = SimServer(SimServerConfig(state_file=str(path)))
@@ -356,16 +420,24 @@ def test_an_unusable_sim_state_file_starts_afresh(tmp_path, caplog):
 # pymavlink's tables (mavutil.mode_mapping_sub / _rover / _acm) are the independent oracle for the numbers.
 def pymavlink_modes(mav_type):
     import os
+
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
+
     return {name: number for number, name in mavutil.mode_mapping_bynumber(mav_type).items()}
 
 
-@pytest.mark.parametrize("frame, mav_type, boot", [("sub", mavlink.MAV_TYPE_SUBMARINE, "MANUAL"),
-                                                   ("rover", mavlink.MAV_TYPE_GROUND_ROVER, "MANUAL"),
-                                                   ("copter", mavlink.MAV_TYPE_QUADROTOR, "STABILIZE")])
+@pytest.mark.parametrize(
+    "frame, mav_type, boot",
+    [
+        ("sub", mavlink.MAV_TYPE_SUBMARINE, "MANUAL"),
+        ("rover", mavlink.MAV_TYPE_GROUND_ROVER, "MANUAL"),
+        ("copter", mavlink.MAV_TYPE_QUADROTOR, "STABILIZE"),
+    ],
+)
 def test_each_frame_claims_its_vehicle_type_and_mode_numbers(frame, mav_type, boot):
     from corobot.sim.autopilot.core import AutopilotConfig
+
     core = AutopilotCore(AutopilotConfig(frame=frame))
     hb = of(core.step(0.0), "HEARTBEAT")[0]
     numbers = pymavlink_modes(mav_type)
@@ -382,6 +454,7 @@ def test_each_frame_claims_its_vehicle_type_and_mode_numbers(frame, mav_type, bo
 def test_a_bad_frame_is_a_one_line_config_error():
     from corobot.shared.errors import ConfigError
     from corobot.sim.autopilot.core import AutopilotConfig
+
     with pytest.raises(ConfigError, match="frame: must be one of sub, rover, copter, got 'boat'"):
         AutopilotConfig(frame="boat").validate()
 
@@ -389,6 +462,7 @@ def test_a_bad_frame_is_a_one_line_config_error():
 def fly(core, mode_number, t1=30.0, start=(0.0, 0.0), guide_s=60.0):
     """Armed in GUIDED towards ``start`` (north, east, depth 3 m) for ``guide_s``, then ``mode_number`` for ``t1`` s."""
     from corobot.sim.autopilot.kinematics import Target
+
     guided = core.frame.default_for_role["guided"]  # 4 in ArduSub and ArduCopter, 15 in ArduRover
     assert cmd(core, mavlink.MAV_CMD_DO_SET_MODE, 1, guided)[0] == mavlink.MAV_RESULT_ACCEPTED
     assert cmd(core, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == mavlink.MAV_RESULT_ACCEPTED
@@ -402,15 +476,17 @@ def fly(core, mode_number, t1=30.0, start=(0.0, 0.0), guide_s=60.0):
 
 @pytest.mark.parametrize("name", ["STABILIZE", "ACRO", "MANUAL"])
 def test_sub_pilot_modes_stop_the_vehicle_without_a_pilot(name):
-    before, after = fly(AutopilotCore(), pymavlink_modes(mavlink.MAV_TYPE_SUBMARINE)[name], start=(100.0, 0.0),
-                        guide_s=10.0)
+    before, after = fly(
+        AutopilotCore(), pymavlink_modes(mavlink.MAV_TYPE_SUBMARINE)[name], start=(100.0, 0.0), guide_s=10.0
+    )
     assert before.speed_m_s > 0.5  # it was under way ...
     assert after.speed_m_s == pytest.approx(0.0, abs=1e-6)  # ... and with no pilot input it stops
     core = AutopilotCore()
     fly(core, pymavlink_modes(mavlink.MAV_TYPE_SUBMARINE)[name], start=(100.0, 0.0), guide_s=10.0)
     here = core.vehicle.state.north_m
-    target = mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000,
-                                                                   here + 50.0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0, 0)
+    target = mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, here + 50.0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0, 0
+    )
     core.handle(wire(target), 40.0)
     run(core, 40.0, 50.0)
     assert core.vehicle.state.north_m == pytest.approx(here)  # a pilot mode ignores guided setpoints
@@ -429,6 +505,7 @@ def test_sub_alt_hold_holds_depth_and_position_and_surface_ascends():
 
 def test_rover_rtl_and_copter_land_go_home_and_down():
     from corobot.sim.autopilot.core import AutopilotConfig
+
     rover = AutopilotCore(AutopilotConfig(frame="rover"))
     before, after = fly(rover, pymavlink_modes(mavlink.MAV_TYPE_GROUND_ROVER)["RTL"], t1=60.0, start=(15.0, 5.0))
     assert math.hypot(before.north_m - 15.0, before.east_m - 5.0) < 1.5  # it went out ...
@@ -448,9 +525,21 @@ def test_a_saved_mode_of_another_frame_is_not_resumed(tmp_path):
 
     from corobot.sim.autopilot.core import AutopilotConfig
     from corobot.sim.autopilot.server import SimServer, SimServerConfig
+
     path = tmp_path / "sim-state.json"
-    path.write_text(json.dumps({"north_m": 1.0, "east_m": 2.0, "depth_m": 0.0, "heading_rad": 0.0, "armed": False,
-                                "mode": mavlink.SUB_MODE_POSHOLD, "frame": "sub"}))
+    path.write_text(
+        json.dumps(
+            {
+                "north_m": 1.0,
+                "east_m": 2.0,
+                "depth_m": 0.0,
+                "heading_rad": 0.0,
+                "armed": False,
+                "mode": mavlink.SUB_MODE_POSHOLD,
+                "frame": "sub",
+            }
+        )
+    )
     rover = SimServer(SimServerConfig(state_file=str(path), autopilot=AutopilotConfig(frame="rover")))
     assert rover.core.mode_name == "MANUAL"  # 16 is INITIALISING for a rover: not resumed as such
     sub = SimServer(SimServerConfig(state_file=str(path)))
@@ -466,16 +555,20 @@ def test_gps_vfr_hud_and_extended_sys_state_streamed_and_on_request():
     gps = of(out, "GPS_RAW_INT")[-1]
     assert gps.fix_type == mavlink.GPS_FIX_TYPE_3D_FIX and (gps.lat, gps.lon) == (423601000, -710942000)
     assert of(out, "EXTENDED_SYS_STATE")[-1].landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
-    for msg_id, kind in ((mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, "GPS_RAW_INT"),
-                         (mavlink.MAVLINK_MSG_ID_VFR_HUD, "VFR_HUD"),
-                         (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, "EXTENDED_SYS_STATE")):
+    for msg_id, kind in (
+        (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, "GPS_RAW_INT"),
+        (mavlink.MAVLINK_MSG_ID_VFR_HUD, "VFR_HUD"),
+        (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, "EXTENDED_SYS_STATE"),
+    ):
         result, replies = cmd(core, mavlink.MAV_CMD_REQUEST_MESSAGE, msg_id, now=10.0)
         assert result == mavlink.MAV_RESULT_ACCEPTED and of(replies, kind), kind
-        assert cmd(core, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 100_000, now=10.0)[0] == \
-            mavlink.MAV_RESULT_ACCEPTED
+        assert (
+            cmd(core, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 100_000, now=10.0)[0] == mavlink.MAV_RESULT_ACCEPTED
+        )
         assert core.message_interval_s(msg_id) == pytest.approx(0.1)
     armed_guided(core, now=10.0)
     from corobot.sim.autopilot.kinematics import Target
+
     core.set_guided(Target(north_m=30.0, east_m=0.0, depth_m=0.0), 10.0)
     out = run(core, 10.0, 20.0)
     hud = of(out, "VFR_HUD")[-1]
@@ -498,16 +591,18 @@ def test_home_position_and_protocol_version_answered(tmp_path):
     import importlib.util
 
     from pymavlink.generator import mavgen
+
     xml = tmp_path / "protocol_version.xml"
-    xml.write_text('<?xml version="1.0"?><mavlink><version>3</version><messages>'
-                   '<message id="300" name="PROTOCOL_VERSION"><description>d</description>'
-                   '<field type="uint16_t" name="version">v</field><field type="uint16_t" name="min_version">v</field>'
-                   '<field type="uint16_t" name="max_version">v</field>'
-                   '<field type="uint8_t[8]" name="spec_version_hash">h</field>'
-                   '<field type="uint8_t[8]" name="library_version_hash">h</field></message></messages></mavlink>')
+    xml.write_text(
+        '<?xml version="1.0"?><mavlink><version>3</version><messages>'
+        '<message id="300" name="PROTOCOL_VERSION"><description>d</description>'
+        '<field type="uint16_t" name="version">v</field><field type="uint16_t" name="min_version">v</field>'
+        '<field type="uint16_t" name="max_version">v</field>'
+        '<field type="uint8_t[8]" name="spec_version_hash">h</field>'
+        '<field type="uint8_t[8]" name="library_version_hash">h</field></message></messages></mavlink>'
+    )
     out_py = tmp_path / "pv_dialect.py"
-    assert mavgen.mavgen(mavgen.Opts(str(out_py), wire_protocol="2.0", language="Python3", validate=False),
-                         [str(xml)])
+    assert mavgen.mavgen(mavgen.Opts(str(out_py), wire_protocol="2.0", language="Python3", validate=False), [str(xml)])
     spec = importlib.util.spec_from_file_location("pv_dialect", out_py)
     dialect = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(dialect)
@@ -519,13 +614,22 @@ def test_home_position_and_protocol_version_answered(tmp_path):
 
 def test_sys_status_raises_no_false_alarm():
     status = of(AutopilotCore().step(0.0), "SYS_STATUS")[0]
-    present, enabled, health = (status.onboard_control_sensors_present, status.onboard_control_sensors_enabled,
-                                status.onboard_control_sensors_health)
+    present, enabled, health = (
+        status.onboard_control_sensors_present,
+        status.onboard_control_sensors_enabled,
+        status.onboard_control_sensors_health,
+    )
     assert present & enabled == present and health & present == present  # what we have works
     # What MAVProxy's fence and warning modules read: a 0 health bit is an error ("fence breach", "status MAG").
-    for bit in (mavlink.MAV_SYS_STATUS_GEOFENCE, mavlink.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE,
-                mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG, mavlink.MAV_SYS_STATUS_AHRS, mavlink.MAV_SYS_STATUS_TERRAIN,
-                mavlink.MAV_SYS_STATUS_LOGGING, mavlink.MAV_SYS_STATUS_PREARM_CHECK):
+    for bit in (
+        mavlink.MAV_SYS_STATUS_GEOFENCE,
+        mavlink.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE,
+        mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG,
+        mavlink.MAV_SYS_STATUS_AHRS,
+        mavlink.MAV_SYS_STATUS_TERRAIN,
+        mavlink.MAV_SYS_STATUS_LOGGING,
+        mavlink.MAV_SYS_STATUS_PREARM_CHECK,
+    ):
         assert health & bit, bit
     assert not present & mavlink.MAV_SYS_STATUS_GEOFENCE  # the fence is stored, not enforced: not claimed
 
@@ -533,27 +637,31 @@ def test_sys_status_raises_no_false_alarm():
 def ftp_request(opcode, data=b"", seq=7, target_network=0):
     """A MAVFTP request packed by MAVProxy's own FTP_OP (the third-party client's layout)."""
     from MAVProxy.modules.mavproxy_ftp import FTP_OP
+
     body = FTP_OP(seq, 0, opcode, len(data), 0, 0, 0, bytearray(data)).pack()
     return wire(mavlink.MAVLink_file_transfer_protocol_message(target_network, 1, 1, list(body.ljust(251, b"\0"))))
 
 
 def test_mavftp_requests_get_an_immediate_proper_answer():
     from MAVProxy.modules import mavproxy_ftp as mp
+
     core = AutopilotCore()
-    cases = [(mp.OP_OpenFileRO, b"@PARAM/param.pck?withdefaults=1", mp.OP_Nack, mp.ERR_FileNotFound),
-             (mp.OP_ListDirectory, b"/", mp.OP_Nack, mp.ERR_FileNotFound),
-             (mp.OP_BurstReadFile, b"", mp.OP_Nack, mp.ERR_InvalidSession),
-             (mp.OP_CreateFile, b"/x", mp.OP_Nack, mp.ERR_FileProtected),
-             (200, b"", mp.OP_Nack, mp.ERR_UnknownCommand),
-             (mp.OP_ResetSessions, b"", mp.OP_Ack, None),
-             (mp.OP_TerminateSession, b"", mp.OP_Ack, None)]
+    cases = [
+        (mp.OP_OpenFileRO, b"@PARAM/param.pck?withdefaults=1", mp.OP_Nack, mp.ERR_FileNotFound),
+        (mp.OP_ListDirectory, b"/", mp.OP_Nack, mp.ERR_FileNotFound),
+        (mp.OP_BurstReadFile, b"", mp.OP_Nack, mp.ERR_InvalidSession),
+        (mp.OP_CreateFile, b"/x", mp.OP_Nack, mp.ERR_FileProtected),
+        (200, b"", mp.OP_Nack, mp.ERR_UnknownCommand),
+        (mp.OP_ResetSessions, b"", mp.OP_Ack, None),
+        (mp.OP_TerminateSession, b"", mp.OP_Ack, None),
+    ]
     for opcode, data, kind, error in cases:
         out = core.handle(ftp_request(opcode, data, seq=65535), 0.0)
         assert len(out) == 1 and out[0].get_type() == "FILE_TRANSFER_PROTOCOL", opcode
         reply = out[0]
         assert (reply.target_system, reply.target_component, reply.target_network) == (255, 190, 0)
         payload = bytes(reply.payload)
-        seq, session, op, size, req_opcode = int.from_bytes(payload[0:2], "little"), *payload[2:6]
+        seq, _session, op, size, req_opcode = int.from_bytes(payload[0:2], "little"), *payload[2:6]
         assert (seq, op, req_opcode) == (0, kind, opcode), opcode  # seq + 1 (wrapping), answering this opcode
         assert (size, payload[12] if size else None) == ((1, error) if error is not None else (0, None)), opcode
     # not for us / not MAVFTP: no answer, counted
@@ -563,13 +671,42 @@ def test_mavftp_requests_get_an_immediate_proper_answer():
 
 def test_do_change_speed_items_set_the_speed_and_may_end_the_mission():
     from corobot.sim.autopilot.core import AutopilotConfig
+
     core = AutopilotCore(AutopilotConfig())
-    speed = mavlink.MAVLink_mission_item_int_message(1, 1, 2, mavlink.MAV_FRAME_MISSION,
-                                                     mavlink.MAV_CMD_DO_CHANGE_SPEED, 0, 1, 1.0, 0.5, -1.0, 0.0,
-                                                     0, 0, float("nan"), 0)
-    last = mavlink.MAVLink_mission_item_int_message(1, 1, 4, mavlink.MAV_FRAME_MISSION,
-                                                    mavlink.MAV_CMD_DO_CHANGE_SPEED, 0, 1, 1.0, 99.0, -1.0, 0.0,
-                                                    0, 0, float("nan"), 0)
+    speed = mavlink.MAVLink_mission_item_int_message(
+        1,
+        1,
+        2,
+        mavlink.MAV_FRAME_MISSION,
+        mavlink.MAV_CMD_DO_CHANGE_SPEED,
+        0,
+        1,
+        1.0,
+        0.5,
+        -1.0,
+        0.0,
+        0,
+        0,
+        float("nan"),
+        0,
+    )
+    last = mavlink.MAVLink_mission_item_int_message(
+        1,
+        1,
+        4,
+        mavlink.MAV_FRAME_MISSION,
+        mavlink.MAV_CMD_DO_CHANGE_SPEED,
+        0,
+        1,
+        1.0,
+        99.0,
+        -1.0,
+        0.0,
+        0,
+        0,
+        float("nan"),
+        0,
+    )
     out = upload(core, [item(0, 0, 0), item(1, 3, 0), speed, item(3, 10, 0), last])
     assert of(out, "MISSION_ACK")[0].type == mavlink.MAV_MISSION_ACCEPTED
     cmd(core, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -589,12 +726,16 @@ def test_do_change_speed_items_set_the_speed_and_may_end_the_mission():
 
 def test_random_mavftp_payloads_never_raise_and_are_answered_or_counted():
     import random
+
     rng = random.Random(20200531)
     core = AutopilotCore()
     for _ in range(500):
         payload = [rng.randrange(256) for _ in range(rng.randrange(0, 252))]
-        msg = wire(mavlink.MAVLink_file_transfer_protocol_message(rng.choice([0, 0, 0, 7]), 1, 1,
-                                                                 payload + [0] * (251 - len(payload))))
+        msg = wire(
+            mavlink.MAVLink_file_transfer_protocol_message(
+                rng.choice([0, 0, 0, 7]), 1, 1, payload + [0] * (251 - len(payload))
+            )
+        )
         out = core.handle(msg, 0.0)
         assert len(out) == (0 if msg.target_network else 1)
     assert core.dropped_ftp > 50
@@ -622,10 +763,13 @@ def test_frame_from_the_command_line_and_from_toml(tmp_path):
 
 def test_legacy_set_mode_is_acknowledged_as_ardupilot_does():
     core = AutopilotCore()
-    for custom_mode, result in ((mavlink.SUB_MODE_ALT_HOLD, mavlink.MAV_RESULT_ACCEPTED),
-                                (mavlink.SUB_MODE_CIRCLE, mavlink.MAV_RESULT_DENIED)):
-        out = core.handle(wire(mavlink.MAVLink_set_mode_message(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                                                custom_mode)), 0.0)
+    for custom_mode, result in (
+        (mavlink.SUB_MODE_ALT_HOLD, mavlink.MAV_RESULT_ACCEPTED),
+        (mavlink.SUB_MODE_CIRCLE, mavlink.MAV_RESULT_DENIED),
+    ):
+        out = core.handle(
+            wire(mavlink.MAVLink_set_mode_message(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)), 0.0
+        )
         ack = of(out, "COMMAND_ACK")
         assert len(ack) == 1 and (ack[0].command, ack[0].result) == (mavlink.MAVLINK_MSG_ID_SET_MODE, result)
         assert (ack[0].target_system, ack[0].target_component) == (255, 190)

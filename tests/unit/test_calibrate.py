@@ -9,8 +9,8 @@ import math
 import pytest
 
 from corobot.shared.errors import ConfigError
-from corobot.sim.study.experiment import StudyConfig, run_unit
 from corobot.sim.study import calibrate as C
+from corobot.sim.study.experiment import StudyConfig, run_unit
 
 
 def test_ratio_gain_by_hand():
@@ -43,31 +43,67 @@ def test_distance_is_zero_at_the_paper_and_log_ratio_elsewhere():
 def test_every_selector_gives_the_same_rollout_at_the_calibration_periods(period):
     # at period 1 one image is ever waiting, at a period beyond the mission no label arrives: there the
     # selector cannot matter (so the calibration's low period must be one where labels do arrive)
-    config = StudyConfig(experiments=("voronoi",), n_maps=1, n_trials=1, periods=(period,),
-                         selectors=("uniform", "random", "entropy", "infogain", "regret"), n_steps=40, map_size=20,
-                         n_topics=4, interest="khot:1", n_regions=6)
-    rates = {r["selector"]: (r["reward_rate"], r["cross_entropy"]) for r in run_unit((config, "voronoi", 0, 0))
-             if r["kind"] == "rollout"}
+    config = StudyConfig(
+        experiments=("voronoi",),
+        n_maps=1,
+        n_trials=1,
+        periods=(period,),
+        selectors=("uniform", "random", "entropy", "infogain", "regret"),
+        n_steps=40,
+        map_size=20,
+        n_topics=4,
+        interest="khot:1",
+        n_regions=6,
+    )
+    rates = {
+        r["selector"]: (r["reward_rate"], r["cross_entropy"])
+        for r in run_unit((config, "voronoi", 0, 0))
+        if r["kind"] == "rollout"
+    }
     assert len(set(rates.values())) == 1, rates
 
 
 def test_between_the_ends_selectors_do_differ():
     # the check above can fail: at a middle period the selectors choose differently
-    config = StudyConfig(experiments=("voronoi",), n_maps=1, n_trials=1, periods=(6.0,),
-                         selectors=("uniform", "random", "entropy", "regret"), n_steps=60, map_size=20, n_topics=4,
-                         interest="khot:2", n_regions=6)
+    config = StudyConfig(
+        experiments=("voronoi",),
+        n_maps=1,
+        n_trials=1,
+        periods=(6.0,),
+        selectors=("uniform", "random", "entropy", "regret"),
+        n_steps=60,
+        map_size=20,
+        n_topics=4,
+        interest="khot:2",
+        n_regions=6,
+    )
     rates = {r["selector"]: r["cross_entropy"] for r in run_unit((config, "voronoi", 0, 0)) if r["kind"] == "rollout"}
     assert len(set(rates.values())) > 1, rates
 
 
-TINY = C.CalibrationConfig(interests=("uniform", "khot:1"), regions=(4, 12), smoothing=(2.0,), n_maps=2, n_trials=1,
-                           n_topics=4, n_steps=30, map_size=16, high_period=1.0, low_period=14.0, seed=2)
+TINY = C.CalibrationConfig(
+    interests=("uniform", "khot:1"),
+    regions=(4, 12),
+    smoothing=(2.0,),
+    n_maps=2,
+    n_trials=1,
+    n_topics=4,
+    n_steps=30,
+    map_size=16,
+    high_period=1.0,
+    low_period=14.0,
+    seed=2,
+)
 
 
 def test_tiny_grid_writes_its_table_and_figures_and_resumes(tmp_path):
     rows = C.run_calibration(TINY, tmp_path, workers=1, progress=False)
-    assert [r["regime"] for r in rows] == ["uniform / 4 regions / 2 cells", "uniform / 12 regions / 2 cells",
-                                           "khot:1 / 4 regions / 2 cells", "khot:1 / 12 regions / 2 cells"]
+    assert [r["regime"] for r in rows] == [
+        "uniform / 4 regions / 2 cells",
+        "uniform / 12 regions / 2 cells",
+        "khot:1 / 4 regions / 2 cells",
+        "khot:1 / 12 regions / 2 cells",
+    ]
     for name in ("calibration.csv", "calibration.json", "calibration_surface.png", "calibration_gains.png"):
         assert (tmp_path / name).stat().st_size > 0
     saved = json.loads((tmp_path / "calibration.json").read_text())
@@ -95,8 +131,15 @@ def test_garbage_in_results_is_skipped_not_fatal(tmp_path):
     assert C.read_records(tmp_path) == []
 
 
-@pytest.mark.parametrize("change, field", [(dict(interests=("khot:7",)), "interest"), (dict(regions=()), "regions"),
-                                           (dict(high_period=400.0), "periods"), (dict(smoothing=(1.0, 1.0)), "smoothing")])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (dict(interests=("khot:7",)), "interest"),
+        (dict(regions=()), "regions"),
+        (dict(high_period=400.0), "periods"),
+        (dict(smoothing=(1.0, 1.0)), "smoothing"),
+    ],
+)
 def test_bad_grid_names_the_field(change, field):
     with pytest.raises(ConfigError, match=field):
         dataclasses.replace(TINY, **change).validate()
@@ -104,10 +147,24 @@ def test_bad_grid_names_the_field(change, field):
 
 def test_cli_parses_the_grid_and_refuses_one_period():
     import argparse
+
     p = argparse.ArgumentParser()
     C.add_arguments(p)
-    config = C.config_from_args(p.parse_args(["--interest", "beta:0.5,2", "khot:2", "--regions", "10,30",
-                                              "--smoothing-cells", "1.5", "--periods", "2,140"]))
+    config = C.config_from_args(
+        p.parse_args(
+            [
+                "--interest",
+                "beta:0.5,2",
+                "khot:2",
+                "--regions",
+                "10,30",
+                "--smoothing-cells",
+                "1.5",
+                "--periods",
+                "2,140",
+            ]
+        )
+    )
     assert config.interests == ("beta:0.5,2", "khot:2") and config.regions == (10, 30)
     assert (config.smoothing, config.high_period, config.low_period) == ((1.5,), 2.0, 140.0)
     with pytest.raises(ConfigError, match="--periods"):
@@ -116,10 +173,31 @@ def test_cli_parses_the_grid_and_refuses_one_period():
 
 def test_the_command_prints_the_table_and_the_nearest_regime(tmp_path, capsys):
     import argparse
+
     p = argparse.ArgumentParser()
     C.add_arguments(p)
-    args = p.parse_args(["--out", str(tmp_path), "--interest", "khot:1", "--regions", "4,8", "--smoothing-cells", "2",
-                         "--maps", "2", "--steps", "20", "--map-size", "12", "--topics", "3", "--workers", "1"])
+    args = p.parse_args(
+        [
+            "--out",
+            str(tmp_path),
+            "--interest",
+            "khot:1",
+            "--regions",
+            "4,8",
+            "--smoothing-cells",
+            "2",
+            "--maps",
+            "2",
+            "--steps",
+            "20",
+            "--map-size",
+            "12",
+            "--topics",
+            "3",
+            "--workers",
+            "1",
+        ]
+    )
     assert C.run(args) == 0
     out = capsys.readouterr().out
     assert "| khot:1 / 4 regions / 2 cells" in out and "| khot:1 / 8 regions / 2 cells" in out
@@ -130,15 +208,21 @@ def test_the_command_prints_the_table_and_the_nearest_regime(tmp_path, capsys):
 
 # ---------------------------------------------------------------- the low-bandwidth period
 
+
 @pytest.mark.parametrize("period", [1.0, 5.0, 80.0, 99.0, 100.0, 149.0, 149.5, 150.0, 160.0, 320.0])
 def test_labels_arriving_is_what_a_mission_receives(period):
     """The count by formula against a real 300-step mission's received labels."""
     from corobot.sim.study.experiment import build_world, mission_config, trial_seed
     from corobot.sim.study.rollout import labels_arriving, run_mission
+
     config = StudyConfig(experiments=("voronoi",), n_maps=1, n_trials=1, map_size=24, n_topics=4, n_regions=8)
     topic_map, world = build_world(config, "voronoi", 0)
-    r = run_mission(topic_map.z, world.interest, mission_config(config, "uniform", period),
-                    trial_seed=trial_seed(config, "voronoi", 0, 0))
+    r = run_mission(
+        topic_map.z,
+        world.interest,
+        mission_config(config, "uniform", period),
+        trial_seed=trial_seed(config, "voronoi", 0, 0),
+    )
     assert r.n_labels == labels_arriving(period, 300)
     # by hand: label k at step k * ceil(period) < 300
     assert labels_arriving(period, 300) == len([k for k in range(1, 400) if k * math.ceil(period) <= 299])
@@ -146,6 +230,7 @@ def test_labels_arriving_is_what_a_mission_receives(period):
 
 def test_the_low_period_is_the_longest_where_two_labels_arrive():
     from corobot.sim.study.rollout import longest_labelled_period
+
     grid = StudyConfig().periods  # 1 ... 320
     assert longest_labelled_period(grid, 300) == 80.0  # at 160 one label arrives, at 320 none
     assert longest_labelled_period(grid, 321) == 160.0  # 2 x 160 = 320 < 321

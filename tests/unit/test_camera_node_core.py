@@ -12,8 +12,13 @@ from corobot.shared.messages import CameraImage
 from corobot.vehicle.camera.frames import Frame, FrameBuffer, FrameChoice, NoFrame, StreamClock, parse_choice, sharpness
 from corobot.vehicle.camera.server import CameraServer, ServerSettings, crop_resize_box
 from corobot.vehicle.camera.sources import parse_source
-from corobot.vehicle.camera.stamps import (exposure_meta, parse_exif_datetime, parse_name_time, parse_xmp_time,
-                                   still_time)
+from corobot.vehicle.camera.stamps import (
+    exposure_meta,
+    parse_exif_datetime,
+    parse_name_time,
+    parse_xmp_time,
+    still_time,
+)
 
 
 def utc(*a):
@@ -58,6 +63,7 @@ def test_sharpness_prefers_the_crisp_image():
     rng = np.random.default_rng(0)
     crisp = (rng.random((64, 64)) > 0.5).astype(np.uint8) * 255
     from scipy.ndimage import uniform_filter
+
     blurred = uniform_filter(crisp.astype(float), 7).astype(np.uint8)
     assert sharpness(crisp, step=1) > 5 * sharpness(blurred, step=1)
     assert sharpness(np.full((64, 64), 7, np.uint8)) == 0.0
@@ -78,8 +84,9 @@ def test_stream_clock_removes_queueing_jitter_and_restarts_on_a_jump():
 
 # ------------------------------------------------------------------------------ stamps
 def test_exif_time_with_subseconds_and_zone():
-    assert parse_exif_datetime("2026:12:20 14:26:30", "25", "+02:00") == pytest.approx(utc(2026, 12, 20, 12, 26, 30)
-                                                                                        + 0.25)
+    assert parse_exif_datetime("2026:12:20 14:26:30", "25", "+02:00") == pytest.approx(
+        utc(2026, 12, 20, 12, 26, 30) + 0.25
+    )
     assert parse_exif_datetime(b"2026:12:20 14:26:30\x00") == utc(2026, 12, 20, 14, 26, 30)
     with pytest.raises(ValueError):
         parse_exif_datetime("2026-12-20 14:26:30")
@@ -88,8 +95,9 @@ def test_exif_time_with_subseconds_and_zone():
 def test_xmp_and_name_times():
     xmp = b'<x:xmpmeta><rdf:Description exif:DateTimeOriginal="2026-12-20T14:26:30.5Z"/></x:xmpmeta>'
     assert parse_xmp_time(xmp) == pytest.approx(utc(2026, 12, 20, 14, 26, 30) + 0.5)
-    assert parse_xmp_time(b"<xmp:CreateDate>2026-12-20T14:26:30+01:00</xmp:CreateDate>") == utc(2026, 12, 20, 13, 26,
-                                                                                                   30)
+    assert parse_xmp_time(b"<xmp:CreateDate>2026-12-20T14:26:30+01:00</xmp:CreateDate>") == utc(
+        2026, 12, 20, 13, 26, 30
+    )
     assert parse_name_time("IMG_20261220_142630_250.jpg") == pytest.approx(utc(2026, 12, 20, 14, 26, 30) + 0.25)
     assert parse_name_time("20261220T142630.5.png") == pytest.approx(utc(2026, 12, 20, 14, 26, 30) + 0.5)
     assert parse_name_time("frame_0001.png") is None
@@ -109,8 +117,11 @@ def test_still_time_order_and_fallbacks():
 
 
 def test_exposure_meta():
-    assert exposure_meta({0x829A: (1, 250), 0x829D: (28, 10), 0x8827: 400}) == {"exposure_s": 0.004,
-                                                                                 "f_number": 2.8, "iso": 400}
+    assert exposure_meta({0x829A: (1, 250), 0x829D: (28, 10), 0x8827: 400}) == {
+        "exposure_s": 0.004,
+        "f_number": 2.8,
+        "iso": 400,
+    }
     assert exposure_meta({0x829A: (1, 0)}) == {}
 
 
@@ -119,8 +130,11 @@ def test_answer_carries_age_offset_and_metadata_and_round_trips_the_codec():
     b = FrameBuffer(keep=4, max_age_s=5.0)
     img = np.arange(16 * 16 * 3, dtype=np.uint8).reshape(16, 16, 3)
     b.push(Frame(taken_s=100.0, image=img, sharpness=12.345, meta={"source": "folder", "exposure_s": 0.004}))
-    server = CameraServer(ServerSettings(mission_id="m", width_px=16, height_px=16, offset_forward_m=0.3,
-                                         offset_right_m=-0.1), b, lambda im, w, h: im)
+    server = CameraServer(
+        ServerSettings(mission_id="m", width_px=16, height_px=16, offset_forward_m=0.3, offset_right_m=-0.1),
+        b,
+        lambda im, w, h: im,
+    )
     msg = decode(encode(server.answer(100.75)), expect=CameraImage)
     assert msg.posed is False and msg.age_s == pytest.approx(0.75) and msg.stamp_s == 100.0
     assert msg.offset_forward_m == pytest.approx(0.3) and msg.offset_right_m == pytest.approx(-0.1)
@@ -162,9 +176,13 @@ def test_parse_source():
     assert parse_source("rtp:udp://0.0.0.0:5600?codec=h265&pt=97").options["codec"] == "h265"
     assert parse_source("v4l2:/dev/video0?video_size=1280x720").options == {"video_size": "1280x720"}
     assert parse_source("folder:/tmp/x").target == "/tmp/x" and parse_source("sim").kind == "sim"
-    for bad in ("rtp:tcp://0.0.0.0:5600", "rtp:udp://0.0.0.0", "rtp:udp://0.0.0.0:5600?codec=vp8",
-                "webcam:/dev/video0", "folder:", "/dev/video0"):
+    for bad in (
+        "rtp:tcp://0.0.0.0:5600",
+        "rtp:udp://0.0.0.0",
+        "rtp:udp://0.0.0.0:5600?codec=vp8",
+        "webcam:/dev/video0",
+        "folder:",
+        "/dev/video0",
+    ):
         with pytest.raises(ConfigError):
             parse_source(bad)
-
-

@@ -29,8 +29,10 @@ def history(*poses, **kw):
 
 
 def test_interpolates_between_reports_by_hand():
-    h = history(Pose(stamp_s=10.0, north_m=0.0, east_m=0.0, heading_rad=0.0),
-                Pose(stamp_s=11.0, north_m=2.0, east_m=-1.0, depth_m=4.0, heading_rad=0.5))
+    h = history(
+        Pose(stamp_s=10.0, north_m=0.0, east_m=0.0, heading_rad=0.0),
+        Pose(stamp_s=11.0, north_m=2.0, east_m=-1.0, depth_m=4.0, heading_rad=0.5),
+    )
     p = h.at(10.25)  # a quarter of the way
     assert abs(p.north_m - 0.5) < TOL and abs(p.east_m + 0.25) < TOL and abs(p.depth_m - 1.0) < TOL
     assert abs(p.heading_rad - 0.125) < TOL
@@ -38,14 +40,15 @@ def test_interpolates_between_reports_by_hand():
 
 
 def test_heading_takes_the_short_way_round():
-    h = history(Pose(stamp_s=0.0, north_m=0, east_m=0, heading_rad=math.radians(170)),
-                Pose(stamp_s=1.0, north_m=0, east_m=0, heading_rad=math.radians(-170)))
+    h = history(
+        Pose(stamp_s=0.0, north_m=0, east_m=0, heading_rad=math.radians(170)),
+        Pose(stamp_s=1.0, north_m=0, east_m=0, heading_rad=math.radians(-170)),
+    )
     assert abs(abs(math.degrees(h.at(0.5).heading_rad)) - 180.0) < 1e-6  # through 180, not through 0
 
 
 def test_extrapolates_a_little_past_the_newest_then_refuses():
-    h = history(Pose(stamp_s=0.0, north_m=0.0, east_m=0.0), Pose(stamp_s=0.2, north_m=0.3, east_m=0.0),
-                max_lead_s=0.5)
+    h = history(Pose(stamp_s=0.0, north_m=0.0, east_m=0.0), Pose(stamp_s=0.2, north_m=0.3, east_m=0.0), max_lead_s=0.5)
     assert abs(h.at(0.4).north_m - 0.6) < TOL  # the last segment's velocity, 1.5 m/s
     with pytest.raises(PoseRefused) as e:
         h.at(0.8)
@@ -56,8 +59,12 @@ def test_refusals_are_named():
     with pytest.raises(PoseRefused) as e:
         PoseHistory().at(1.0)
     assert e.value.reason == "no_pose"
-    h = history(Pose(stamp_s=5.0, north_m=0, east_m=0), Pose(stamp_s=6.0, north_m=1, east_m=0),
-                Pose(stamp_s=20.0, north_m=9, east_m=0), max_gap_s=2.0)
+    h = history(
+        Pose(stamp_s=5.0, north_m=0, east_m=0),
+        Pose(stamp_s=6.0, north_m=1, east_m=0),
+        Pose(stamp_s=20.0, north_m=9, east_m=0),
+        max_gap_s=2.0,
+    )
     with pytest.raises(PoseRefused) as e:
         h.at(4.9)
     assert e.value.reason == "before_history"
@@ -80,14 +87,22 @@ def test_window_forgets_old_reports_and_ignores_stale_ones():
 
 def test_camera_offset_rotates_with_heading():
     # Heading east (pi/2): "ahead" is +east, "starboard" is -north (south).
-    n, e = camera_point(Pose(stamp_s=0, north_m=10.0, east_m=20.0, heading_rad=math.pi / 2), forward_m=1.0,
-                        right_m=0.5)
+    n, e = camera_point(Pose(stamp_s=0, north_m=10.0, east_m=20.0, heading_rad=math.pi / 2), forward_m=1.0, right_m=0.5)
     assert abs(n - 9.5) < 1e-9 and abs(e - 21.0) < 1e-9
 
 
 # ------------------------------------------------------------------ ground truth at 1.5 m/s, 0.5 s latency
-def _trial(seed: int, *, latency_s=0.5, configured_latency_s=0.5, jitter_s=0.01, naive=False, seconds=900.0,
-           cell_m=2.0, offset=(0.4, 0.0)):
+def _trial(
+    seed: int,
+    *,
+    latency_s=0.5,
+    configured_latency_s=0.5,
+    jitter_s=0.01,
+    naive=False,
+    seconds=900.0,
+    cell_m=2.0,
+    offset=(0.4, 0.0),
+):
     """Fraction of images whose placed cell is the true cell (the sim's kinematic vehicle is the truth).
 
     The autopilot reports position at 5 Hz, :data:`TRANSIT` late; frames are taken at 30 fps, stamped
@@ -102,9 +117,11 @@ def _trial(seed: int, *, latency_s=0.5, configured_latency_s=0.5, jitter_s=0.01,
     truth = {}  # loop step -> (north, east, heading)
     poses = PoseHistory()
     buffer = FrameBuffer(keep=60, max_age_s=5.0)
-    server = CameraServer(ServerSettings(mission_id="t", width_px=8, height_px=8, offset_forward_m=offset[0],
-                                         offset_right_m=offset[1]),
-                          buffer, lambda img, w, h: np.zeros((h, w, 3), np.uint8))
+    server = CameraServer(
+        ServerSettings(mission_id="t", width_px=8, height_px=8, offset_forward_m=offset[0], offset_right_m=offset[1]),
+        buffer,
+        lambda img, w, h: np.zeros((h, w, 3), np.uint8),
+    )
     node_clock_offset = 1234.5
     stream_clock = StreamClock()
     pending = []  # heap of (arrival_t, seq, kind, what)
@@ -120,8 +137,15 @@ def _trial(seed: int, *, latency_s=0.5, configured_latency_s=0.5, jitter_s=0.01,
         truth[step] = (s.north_m, s.east_m, s.heading_rad)
         if t >= next_report:
             report_t = t + TRANSIT  # arrives a little later; stamped on arrival, as the node does
-            heapq.heappush(pending, (report_t, seq := seq + 1, "pose", Pose(
-                stamp_s=report_t, north_m=s.north_m, east_m=s.east_m, heading_rad=s.heading_rad)))
+            heapq.heappush(
+                pending,
+                (
+                    report_t,
+                    seq := seq + 1,
+                    "pose",
+                    Pose(stamp_s=report_t, north_m=s.north_m, east_m=s.east_m, heading_rad=s.heading_rad),
+                ),
+            )
             next_report += 0.2
         if t >= next_frame:
             heapq.heappush(pending, (t + latency_s + rng.exponential(jitter_s), seq := seq + 1, "frame", step))
@@ -181,11 +205,20 @@ class _Vehicle:
     def __init__(self):
         self.t = 0.0
 
-    def setup(self): pass
-    def shutdown(self): pass
-    def step(self, now): self.t = now
-    def goto(self, waypoints): pass
-    def hold(self): pass
+    def setup(self):
+        pass
+
+    def shutdown(self):
+        pass
+
+    def step(self, now):
+        self.t = now
+
+    def goto(self, waypoints):
+        pass
+
+    def hold(self):
+        pass
 
     def state(self):  # heading east at 1 m/s along y: east = t
         return VehicleState(stamp_s=self.t, north_m=4.0, east_m=self.t, heading_rad=math.pi / 2)
@@ -200,14 +233,30 @@ class _UnposedCamera:
 
     def capture(self):
         self.last_reply_s = self.vehicle.t + 0.1
-        return CameraImage(mission_id="t", image_id=1, stamp_s=50.0, north_m=0.0, east_m=0.0, depth_m=0.0,
-                           heading_rad=0.0, width_px=16, height_px=16, rgb=bytes(16 * 16 * 3), age_s=3.0,
-                           posed=False, offset_forward_m=1.0, meta='{"exposure_s":0.01}')
+        return CameraImage(
+            mission_id="t",
+            image_id=1,
+            stamp_s=50.0,
+            north_m=0.0,
+            east_m=0.0,
+            depth_m=0.0,
+            heading_rad=0.0,
+            width_px=16,
+            height_px=16,
+            rgb=bytes(16 * 16 * 3),
+            age_s=3.0,
+            posed=False,
+            offset_forward_m=1.0,
+            meta='{"exposure_s":0.01}',
+        )
 
 
 class _Transport:
-    def publish(self, msg): pass
-    def receive(self): return []
+    def publish(self, msg):
+        pass
+
+    def receive(self):
+        return []
 
 
 def test_vehicle_node_places_a_real_cameras_image_where_it_was_taken(tmp_path):
@@ -215,12 +264,18 @@ def test_vehicle_node_places_a_real_cameras_image_where_it_was_taken(tmp_path):
     from corobot.vehicle.node import VehicleNode, VehicleNodeConfig
     from corobot.vehicle.observation import make_observation_model
     from corobot.vehicle.store import VehicleStore
+
     area = SurveyArea(nx=40, ny=40, cell_size_m=2.0)
     z = np.random.default_rng(0).dirichlet(np.ones(3), size=area.shape)
-    node = VehicleNode(VehicleNodeConfig(mission_id="t", n_steps=30, step_period_s=10.0),
-                       observation_model=make_observation_model("oracle", area.shape, topic_z=z), area=area,
-                       vehicle=(vehicle := _Vehicle()), camera=(camera := _UnposedCamera()), transport=_Transport(),
-                       store=VehicleStore(tmp_path))
+    node = VehicleNode(
+        VehicleNodeConfig(mission_id="t", n_steps=30, step_period_s=10.0),
+        observation_model=make_observation_model("oracle", area.shape, topic_z=z),
+        area=area,
+        vehicle=(vehicle := _Vehicle()),
+        camera=(camera := _UnposedCamera()),
+        transport=_Transport(),
+        store=VehicleStore(tmp_path),
+    )
     camera.vehicle = vehicle
     node.setup(0.0)
     for k in range(0, 221):

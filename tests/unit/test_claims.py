@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from corobot.sim.study import summary as S
 from corobot.sim.study import claims as K
-
+from corobot.sim.study import summary as S
 
 # ---------------------------------------------------------------- Holm
+
 
 def test_holm_by_hand():
     # sorted .001 .007 .014 .031 .042 times 5 4 3 2 1 = .005 .028 .042 .062 .042, then a running max
@@ -43,6 +43,7 @@ def test_holm_caps_at_one_keeps_order_and_handles_edges():
 
 def test_t_test_p_matches_scipy_on_the_per_map_means():
     from scipy.stats import ttest_1samp
+
     rng = np.random.default_rng(1)
     by_map = {m: list(rng.normal(0.02, 0.05, 3)) for m in range(12)}
     est = S.clustered(by_map)
@@ -53,8 +54,18 @@ def test_t_test_p_matches_scipy_on_the_per_map_means():
 
 # ---------------------------------------------------------------- synthetic studies
 
-def study(effects, periods=(1, 10, 100), n_maps=12, n_trials=2, noise=0.01, lawn=0.2, ce_effects=None, seed=0,
-          identical_at=(1,)):
+
+def study(
+    effects,
+    periods=(1, 10, 100),
+    n_maps=12,
+    n_trials=2,
+    noise=0.01,
+    lawn=0.2,
+    ce_effects=None,
+    seed=0,
+    identical_at=(1,),
+):
     """Records: reward = 0.3 + map offset + effects[selector][period] + noise (none at identical_at)."""
     rng = np.random.default_rng(seed)
     recs = []
@@ -66,10 +77,21 @@ def study(effects, periods=(1, 10, 100), n_maps=12, n_trials=2, noise=0.01, lawn
                     same = p in identical_at
                     rr = 0.3 + offset + (0 if same else eff.get(p, 0) + rng.normal(0, noise))
                     ce = 0.6 + (0 if same or not ce_effects else ce_effects.get(s, 0) + rng.normal(0, noise))
-                    recs.append(dict(kind="rollout", experiment="voronoi", map=m, trial=t, selector=s, period=float(p),
-                                     reward_rate=rr, cross_entropy=ce))
-        recs += [dict(kind="lawnmower", experiment="voronoi", map=m, path=k, reward_rate=lawn + offset / 3)
-                 for k in range(8)]
+                    recs.append(
+                        dict(
+                            kind="rollout",
+                            experiment="voronoi",
+                            map=m,
+                            trial=t,
+                            selector=s,
+                            period=float(p),
+                            reward_rate=rr,
+                            cross_entropy=ce,
+                        )
+                    )
+        recs += [
+            dict(kind="lawnmower", experiment="voronoi", map=m, path=k, reward_rate=lawn + offset / 3) for k in range(8)
+        ]
     return recs
 
 
@@ -120,8 +142,9 @@ def test_lawnmower_gain_at_high_bandwidth(ratio, verdict, where):
 def test_lawnmower_gain_measured_matches_the_ratio_of_means():
     recs = study({"regret": {}, "uniform": {}}, lawn=0.1)
     c = K.claim_lawnmower(recs, "voronoi", "high")
-    regret = np.mean([r["reward_rate"] for r in recs if r["kind"] == "rollout" and r["selector"] == "regret"
-                      and r["period"] == 1.0])
+    regret = np.mean(
+        [r["reward_rate"] for r in recs if r["kind"] == "rollout" and r["selector"] == "regret" and r["period"] == 1.0]
+    )
     lawn = np.mean([r["reward_rate"] for r in recs if r["kind"] == "lawnmower"])
     assert f"{100 * (regret / lawn - 1):+.1f}%" in c.measured
 
@@ -144,6 +167,7 @@ def test_claims_files_and_the_plot_command(tmp_path, capsys):
     import json
 
     from corobot.sim.study import plot_cli
+
     recs = study({"regret": {10: 0.05}, "uniform": {}, "infogain": {}}, ce_effects={"infogain": -0.05})
     (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
     (tmp_path / "study.json").write_text(json.dumps({"experiments": ["voronoi"], "interest": "khot:2"}))
@@ -158,6 +182,7 @@ def test_claims_files_and_the_plot_command(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------- the low-bandwidth period
+
 
 def _with_labels(recs, labels):
     return [dict(r, n_labels=labels[r["period"]]) if r["kind"] == "rollout" else r for r in recs]
@@ -187,8 +212,10 @@ def test_low_bandwidth_period_without_label_counts_follows_the_channel():
 
 
 def test_the_summary_also_reads_the_lawnmower_at_the_longest_labelled_period():
-    recs = _with_labels(study({"regret": {80: 0.1}, "uniform": {}}, periods=(1, 80, 160, 320), identical_at=(1, 320)),
-                        {1.0: 299, 80.0: 3, 160.0: 1, 320.0: 0})
+    recs = _with_labels(
+        study({"regret": {80: 0.1}, "uniform": {}}, periods=(1, 80, 160, 320), identical_at=(1, 320)),
+        {1.0: 299, 80.0: 3, 160.0: 1, 320.0: 0},
+    )
     md = S.summary_markdown(recs, {}, ["voronoi"])
     assert "lawnmower at the longest period where at least 2 labels arrive, period 80" in md
     assert "lawnmower at the highest period (lowest bandwidth), period 320" in md  # still said, beside it

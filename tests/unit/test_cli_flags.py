@@ -55,9 +55,21 @@ def test_valid_values_pass_the_shared_validators():
 
 # -- bad input refused at start, in one line (issue 17 item 7) ----------------------------------------------
 
+
 def vehicle(tmp_path, *extra):
-    return ["vehicle", "--area", "9x9", "--cell-size-m", "2", "--insecure", "--listen", "tcp/127.0.0.1:1",
-            "--data", str(tmp_path / "v"), *extra]
+    return [
+        "vehicle",
+        "--area",
+        "9x9",
+        "--cell-size-m",
+        "2",
+        "--insecure",
+        "--listen",
+        "tcp/127.0.0.1:1",
+        "--data",
+        str(tmp_path / "v"),
+        *extra,
+    ]
 
 
 def test_a_thumbnail_budget_below_the_smallest_jpeg_is_refused_at_start(tmp_path, capsys):
@@ -66,33 +78,45 @@ def test_a_thumbnail_budget_below_the_smallest_jpeg_is_refused_at_start(tmp_path
     assert 141 <= smallest_thumbnail_bytes() < 200  # 8x8 grayscale at quality 1: headers, mostly
     assert main(vehicle(tmp_path, "--thumbnail-bytes", "100")) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"corobot vehicle: error: thumbnail_bytes: must be at least {smallest_thumbnail_bytes()} bytes "
-                   f"(the smallest JPEG thumbnail: 8x8 px, grayscale, quality 1), got 100"]
+    assert err == [
+        f"corobot vehicle: error: thumbnail_bytes: must be at least {smallest_thumbnail_bytes()} bytes "
+        f"(the smallest JPEG thumbnail: 8x8 px, grayscale, quality 1), got 100"
+    ]
     assert not (tmp_path / "v").exists()  # refused before anything was made
 
 
 def test_an_area_too_large_for_memory_is_refused(capsys, tmp_path):
     line = refusal(capsys, ["vehicle", "--area", "100000x100000", "--cell-size-m", "2", "--insecure"])
-    assert line.startswith("corobot vehicle: error: argument --area: 100000x100000 is 10,000,000,000 cells; "
-                           "at most 1,000,000"), line
+    assert line.startswith(
+        "corobot vehicle: error: argument --area: 100000x100000 is 10,000,000,000 cells; at most 1,000,000"
+    ), line
 
 
 @pytest.mark.parametrize("command", ["vehicle", "topside"])
 def test_a_key_file_that_never_ends_is_refused_at_once(tmp_path, capsys, command):
     """--key /dev/zero used to hang both (read to the end, forever)."""
-    argv = (["vehicle", "--area", "9x9", "--cell-size-m", "2", "--listen", "tcp/127.0.0.1:1"] if command == "vehicle"
-            else ["topside", "--operator", "web", "--web-port", "0", "--listen", "tcp/127.0.0.1:1"])
+    argv = (
+        ["vehicle", "--area", "9x9", "--cell-size-m", "2", "--listen", "tcp/127.0.0.1:1"]
+        if command == "vehicle"
+        else ["topside", "--operator", "web", "--web-port", "0", "--listen", "tcp/127.0.0.1:1"]
+    )
     assert main([*argv, "--data", str(tmp_path / "d"), "--key", "/dev/zero"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert err == f"corobot {command}: error: --key: mission key file /dev/zero is not a key: it holds more than " \
-                  f"4096 bytes", err
+    assert (
+        err == f"corobot {command}: error: --key: mission key file /dev/zero is not a key: it holds more than "
+        f"4096 bytes"
+    ), err
 
 
-@pytest.mark.parametrize("argv", [
-    ["vehicle", "--area", "9x9", "--cell-size-m", "2", "--insecure", "--listen", "tcp/127.0.0.1:1"],
-    ["topside", "--operator", "web", "--web-port", "0", "--insecure", "--listen", "tcp/127.0.0.1:1"],
-    ["link", "--vehicle-listen", "tcp/127.0.0.1:0", "--topside-listen", "tcp/127.0.0.1:0"],
-], ids=lambda a: a[0])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["vehicle", "--area", "9x9", "--cell-size-m", "2", "--insecure", "--listen", "tcp/127.0.0.1:1"],
+        ["topside", "--operator", "web", "--web-port", "0", "--insecure", "--listen", "tcp/127.0.0.1:1"],
+        ["link", "--vehicle-listen", "tcp/127.0.0.1:0", "--topside-listen", "tcp/127.0.0.1:0"],
+    ],
+    ids=lambda a: a[0],
+)
 def test_a_data_folder_that_cannot_be_made_is_the_same_line_and_status_everywhere(capsys, argv):
     """/sys refuses mkdir even to root, as a read-only folder does (the topside said status 1, the others 2)."""
     assert main([*argv, "--data", "/sys/corobot-test/data"]) == 2

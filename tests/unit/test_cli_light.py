@@ -21,8 +21,10 @@ HEAVY = ("sklearn", "numba", "foxglove")
 @pytest.mark.parametrize("command", sorted(COMMANDS))
 def test_importing_a_command_s_cli_module_loads_no_heavy_library(command):
     module = COMMANDS[command][0]
-    code = (f"import sys, json; import {module}; "
-            f"print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r})))")
+    code = (
+        f"import sys, json; import {module}; "
+        f"print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r})))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1]) == [], f"{module} imports them at import"

@@ -32,15 +32,23 @@ def test_defaults_toml_and_overrides_merge(tmp_path):
     f = tmp_path / "c.toml"
     f.write_text('name = "dive"\n[inner]\nrate_hz = 2\nspans = [[10, 20], [30, 40.5]]\n')
     c = build_config(Outer, f, {"count": "7", "inner.pair": [1, 2], "on": "true"})
-    assert c == Outer(name="dive", count=7, on=True, inner=Inner(rate_hz=2.0, pair=(1.0, 2.0),
-                                                                  spans=((10.0, 20.0), (30.0, 40.5))))
+    assert c == Outer(
+        name="dive", count=7, on=True, inner=Inner(rate_hz=2.0, pair=(1.0, 2.0), spans=((10.0, 20.0), (30.0, 40.5)))
+    )
 
 
-@pytest.mark.parametrize("data, field", [({"cont": 1}, "cont"), ({"count": 1.5}, "count"), ({"on": 3}, "on"),
-                                         ({"inner.rate_hz": "fast"}, "inner.rate_hz"),
-                                         ({"inner.rate_hz": -1}, "inner.rate_hz"),
-                                         ({"inner.pair": [1]}, "inner.pair"),
-                                         ({"inner.spans": [[1, "a"]]}, "inner.spans[0][1]")])
+@pytest.mark.parametrize(
+    "data, field",
+    [
+        ({"cont": 1}, "cont"),
+        ({"count": 1.5}, "count"),
+        ({"on": 3}, "on"),
+        ({"inner.rate_hz": "fast"}, "inner.rate_hz"),
+        ({"inner.rate_hz": -1}, "inner.rate_hz"),
+        ({"inner.pair": [1]}, "inner.pair"),
+        ({"inner.spans": [[1, "a"]]}, "inner.spans[0][1]"),
+    ],
+)
 def test_bad_values_name_the_field(data, field):
     with pytest.raises(ConfigError) as info:
         build_config(Outer, None, data)
@@ -122,6 +130,7 @@ def test_resumable_clock_resumes_from_its_state_file_and_never_goes_back(tmp_pat
     import json
 
     from corobot.shared.clock import ResumableClock
+
     path = tmp_path / "data" / "clock.json"
     mono = FakeMonotonic()
     c = ResumableClock(path, scale=10.0, autosave=False, monotonic=mono)
@@ -149,6 +158,7 @@ def test_resumable_clock_saves_periodically_and_survives_a_bad_state_file(tmp_pa
     import time
 
     from corobot.shared.clock import ResumableClock
+
     path = tmp_path / "clock.json"
     path.write_text("{torn")
     c = ResumableClock(path, scale=1000.0, save_every_wall_s=0.05)
@@ -165,9 +175,11 @@ def test_resumable_clock_saves_periodically_and_survives_a_bad_state_file(tmp_pa
 
 
 def test_the_topside_station_resumes_its_mission_clock_from_its_data_folder(tmp_path):
+    import dataclasses
+
     from corobot.topside.config import StationConfig
     from corobot.topside.station import TopsideStation
-    import dataclasses
+
     unkeyed = {"insecure": True} if "insecure" in {f.name for f in dataclasses.fields(StationConfig)} else {}
     config = StationConfig(mission="m", data_dir=str(tmp_path / "topside"), time_scale=1000.0, **unkeyed)
     first = TopsideStation(config)

@@ -20,10 +20,12 @@ def _script():
 
 def test_the_documented_path_is_drawn_as_the_report_draws_it_now(tmp_path):
     from corobot.sim.rehearsal.report import write_report
+
     (tmp_path / "vehicle").mkdir()
     np.savez(tmp_path / "world.npz", interest=np.zeros((10, 10), bool), cell_size_m=2.0)
     (tmp_path / "vehicle" / "observations.jsonl").write_text(
-        "".join(json.dumps({"image_id": i, "cell": [i, i]}) + "\n" for i in range(3)))
+        "".join(json.dumps({"image_id": i, "cell": [i, i]}) + "\n" for i in range(3))
+    )
     write_report(tmp_path, {"steps": 3, "interesting_cells_visited": 0, "labels_applied_onboard": 0})
     assert Image.open(ROOT / "docs" / "img" / "rehearsal_path.png").size == Image.open(tmp_path / "path.png").size
 

@@ -15,9 +15,17 @@ def make(selector="regret", seed=0, **kw):
 
 
 def observe(exe, t, cell, labels=(), released=(), slot=True):
-    return exe.step(StepInput(now_s=float(t), position=tuple(map(float, cell)), heading_rad=0.0,
-                              observation=ImageObservation(image_id=t, stamp_s=float(t), cell=cell),
-                              labels=tuple(labels), released=tuple(released), query_slot_open=slot))
+    return exe.step(
+        StepInput(
+            now_s=float(t),
+            position=tuple(map(float, cell)),
+            heading_rad=0.0,
+            observation=ImageObservation(image_id=t, stamp_s=float(t), cell=cell),
+            labels=tuple(labels),
+            released=tuple(released),
+            query_slot_open=slot,
+        )
+    )
 
 
 def test_first_step_asks_about_the_only_image_and_plans_inside_the_map():
@@ -42,7 +50,7 @@ def test_image_is_in_exactly_one_set():
     exe = make("random")
     rng = np.random.default_rng(0)
     for t in range(30):
-        labels = [LabelEvent(image_id=i, interesting=bool(rng.random() < .5)) for i in list(exe.pending)]
+        labels = [LabelEvent(image_id=i, interesting=bool(rng.random() < 0.5)) for i in list(exe.pending)]
         observe(exe, t, (t % 20, (3 * t) % 20), labels=labels)
         sets = [set(exe.unlabelled), set(exe.pending), set(exe.labels)]
         assert sum(len(s) for s in sets) == len(exe.images)
@@ -54,7 +62,9 @@ def test_unknown_or_repeated_labels_change_nothing():
     observe(exe, 0, (5, 5))
     observe(exe, 1, (5, 6), labels=[LabelEvent(image_id=0, interesting=True)])
     before = exe.model.weights_.copy()
-    observe(exe, 2, (5, 7), labels=[LabelEvent(image_id=0, interesting=False), LabelEvent(image_id=99, interesting=True)])
+    observe(
+        exe, 2, (5, 7), labels=[LabelEvent(image_id=0, interesting=False), LabelEvent(image_id=99, interesting=True)]
+    )
     assert exe.stats.labels_ignored == 2 and exe.labels[0] is True
     np.testing.assert_array_equal(before, exe.model.weights_)
 
@@ -81,8 +91,14 @@ def test_same_seed_same_outputs_and_planner_stream_shared_across_selectors():
         path = []
         for t in range(15):
             cell = (int(round(pos[0])), int(round(pos[1])))
-            out = exe.step(StepInput(now_s=t, position=pos, heading_rad=0.0,
-                                     observation=ImageObservation(image_id=t, stamp_s=t, cell=cell)))
+            out = exe.step(
+                StepInput(
+                    now_s=t,
+                    position=pos,
+                    heading_rad=0.0,
+                    observation=ImageObservation(image_id=t, stamp_s=t, cell=cell),
+                )
+            )
             pos = tuple(out.waypoints[0])
             path.append(cell)
         paths.append(path)
@@ -96,5 +112,6 @@ def test_set_selector_and_bad_config_are_clear():
     with pytest.raises(ValueError, match="unknown selector"):
         exe.set_selector("nope")
     from corobot.shared.errors import ConfigError
+
     with pytest.raises(ConfigError, match="reward_C"):
         make(reward_C=0.0)

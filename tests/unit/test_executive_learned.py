@@ -39,9 +39,15 @@ class ScriptedModel:
 
 
 def step(exe, t, cell, labels=(), image=None):
-    return exe.step(StepInput(now_s=float(t), position=tuple(map(float, cell)), heading_rad=0.0,
-                              observation=ImageObservation(image_id=t, stamp_s=float(t), cell=cell, image=image),
-                              labels=tuple(labels)))
+    return exe.step(
+        StepInput(
+            now_s=float(t),
+            position=tuple(map(float, cell)),
+            heading_rad=0.0,
+            observation=ImageObservation(image_id=t, stamp_s=float(t), cell=cell, image=image),
+            labels=tuple(labels),
+        )
+    )
 
 
 def test_a_revised_belief_about_labelled_images_refits_the_reward_model():
@@ -81,12 +87,14 @@ def textures(seed):
     def tile(ix):
         colour = np.array([200, 170, 90]) if ix % 4 < 2 else np.array([40, 90, 120])
         return np.clip(colour * (0.5 + 0.5 * rng.random((32, 32, 1))), 0, 255).astype(np.uint8)
+
     return tile
 
 
 def test_incremental_prediction_and_reward_map_equal_a_full_recomputation():
-    model = LearnedObservationModel((N, N), PerceptionConfig(n_topics=3, refine_every=7),
-                                    SpatialConfig(bandwidth_cells=1.0))  # a new image touches 7x7 cells
+    model = LearnedObservationModel(
+        (N, N), PerceptionConfig(n_topics=3, refine_every=7), SpatialConfig(bandwidth_cells=1.0)
+    )  # a new image touches 7x7 cells
     exe = Executive(ExecutiveConfig(selector="entropy"), model)
     tile = textures(1)
     path = [(ix, iy) for ix in range(2, 10) for iy in (2, 6, 9)]

@@ -3,15 +3,46 @@ import json
 
 import pytest
 
-from corobot.shared.errors import ConfigError
 from corobot.shared import jsonl
-from corobot.sim.study.experiment import (EXAMPLES_FILE, RESULTS_FILE, StudyConfig, completed_units, dedup_results, read_results,
-                            record_key, run_examples, run_study)
+from corobot.shared.errors import ConfigError
+from corobot.sim.study.experiment import (
+    EXAMPLES_FILE,
+    RESULTS_FILE,
+    StudyConfig,
+    completed_units,
+    dedup_results,
+    read_results,
+    record_key,
+    run_examples,
+    run_study,
+)
 
-TINY = StudyConfig(experiments=("voronoi", "image"), n_maps=2, n_trials=2, periods=(1, 8), selectors=("random", "regret"),
-                   n_steps=25, map_size=20, n_topics=4, seed=5)
-ROLLOUT_FIELDS = {"kind", "experiment", "map", "trial", "selector", "period", "reward_rate", "interesting_visited",
-                  "cross_entropy", "n_queries", "n_labels", "seconds", "observation"}
+TINY = StudyConfig(
+    experiments=("voronoi", "image"),
+    n_maps=2,
+    n_trials=2,
+    periods=(1, 8),
+    selectors=("random", "regret"),
+    n_steps=25,
+    map_size=20,
+    n_topics=4,
+    seed=5,
+)
+ROLLOUT_FIELDS = {
+    "kind",
+    "experiment",
+    "map",
+    "trial",
+    "selector",
+    "period",
+    "reward_rate",
+    "interesting_visited",
+    "cross_entropy",
+    "n_queries",
+    "n_labels",
+    "seconds",
+    "observation",
+}
 
 
 def test_small_sweep_is_complete_well_formed_and_resumes(tmp_path):
@@ -45,10 +76,12 @@ def test_interrupted_study_reruns_only_the_torn_unit(tmp_path):
     partial = read_results(tmp_path)
     assert len(completed_units(config, partial)) == 3
     resumed = run_study(config, tmp_path, workers=1, progress=False)
-    done = {(r["experiment"], r["map"], r.get("trial"), r.get("period"), r.get("selector"), r.get("path"))
-            for r in resumed}
-    assert done == {(r["experiment"], r["map"], r.get("trial"), r.get("period"), r.get("selector"), r.get("path"))
-                    for r in full}
+    done = {
+        (r["experiment"], r["map"], r.get("trial"), r.get("period"), r.get("selector"), r.get("path")) for r in resumed
+    }
+    assert done == {
+        (r["experiment"], r["map"], r.get("trial"), r.get("period"), r.get("selector"), r.get("path")) for r in full
+    }
 
 
 def _results(records):
@@ -92,12 +125,21 @@ def test_a_unit_torn_after_some_records_is_counted_once(tmp_path):
 
 def test_dedup_keeps_the_last_complete_set_of_each_unit():
     def rollout(sel, value, trial=1, period=1.0):
-        return dict(kind="rollout", experiment="voronoi", map=0, trial=trial, observation="oracle",
-                    selector=sel, period=period, reward_rate=value)
+        return dict(
+            kind="rollout",
+            experiment="voronoi",
+            map=0,
+            trial=trial,
+            observation="oracle",
+            selector=sel,
+            period=period,
+            reward_rate=value,
+        )
+
     other = rollout("a", 9.0, trial=2)
-    first = [rollout("a", 0.1), rollout("b", 0.2)]           # a torn write's prefix
+    first = [rollout("a", 0.1), rollout("b", 0.2)]  # a torn write's prefix
     second = [rollout("a", 1.1), rollout("b", 1.2), rollout("c", 1.3)]  # the rerun: the whole set
-    third = [rollout("a", 2.1)]                               # a later prefix (never a complete set)
+    third = [rollout("a", 2.1)]  # a later prefix (never a complete set)
     got = dedup_results(first + [other] + second + third)
     assert [r["reward_rate"] for r in got] == [9.0, 1.1, 1.2, 1.3]
     # a shorter prefix after a longer one: the longer is the most complete set known
@@ -125,16 +167,27 @@ def test_parallel_workers_give_the_same_numbers(tmp_path):
 
 
 def test_resume_with_another_protocol_is_refused_naming_the_field(tmp_path):
-    run_study(dataclasses.replace(TINY, experiments=("voronoi",), n_maps=1, n_trials=1), tmp_path, workers=1,
-              progress=False)
+    run_study(
+        dataclasses.replace(TINY, experiments=("voronoi",), n_maps=1, n_trials=1), tmp_path, workers=1, progress=False
+    )
     with pytest.raises(ConfigError, match="n_steps"):
-        run_study(dataclasses.replace(TINY, experiments=("voronoi",), n_maps=1, n_trials=1, n_steps=30), tmp_path,
-                  workers=1, progress=False)
+        run_study(
+            dataclasses.replace(TINY, experiments=("voronoi",), n_maps=1, n_trials=1, n_steps=30),
+            tmp_path,
+            workers=1,
+            progress=False,
+        )
 
 
-@pytest.mark.parametrize("change, field", [(dict(selectors=("best",)), "selectors"), (dict(periods=(0,)), "periods"),
-                                           (dict(experiments=("mars",)), "experiments"),
-                                           (dict(experiments=("file",)), "map_file")])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (dict(selectors=("best",)), "selectors"),
+        (dict(periods=(0,)), "periods"),
+        (dict(experiments=("mars",)), "experiments"),
+        (dict(experiments=("file",)), "map_file"),
+    ],
+)
 def test_bad_study_config_names_the_field(change, field):
     with pytest.raises(ConfigError, match=field):
         dataclasses.replace(TINY, **change).validate()
@@ -142,6 +195,7 @@ def test_bad_study_config_names_the_field(change, field):
 
 def test_examples_file(tmp_path):
     import numpy as np
+
     config = dataclasses.replace(TINY, experiments=("voronoi",))
     run_examples(config, tmp_path)
     data = np.load(tmp_path / EXAMPLES_FILE)
@@ -151,8 +205,9 @@ def test_examples_file(tmp_path):
 
 
 def test_link_mode_rollouts_are_recorded_at_the_presets_round_trip(tmp_path):
-    config = dataclasses.replace(TINY, experiments=("voronoi",), n_maps=1, n_trials=1, periods=(4,),
-                                 link_presets=("whoi-psk5", "iridium-sbd"))
+    config = dataclasses.replace(
+        TINY, experiments=("voronoi",), n_maps=1, n_trials=1, periods=(4,), link_presets=("whoi-psk5", "iridium-sbd")
+    )
     records = run_study(config, tmp_path, workers=1, progress=False)
     link = [r for r in records if r["kind"] == "rollout" and r["experiment"] == "voronoi+link"]
     assert {r["preset"] for r in link} == {"whoi-psk5", "iridium-sbd"} and len(link) == 4
@@ -178,8 +233,12 @@ from corobot.sim.study.experiment import build_world, regime_text  # noqa: E402
 # and the profile exactly. 1e-12 is far below any change a bug makes (a swapped topic, a moved region boundary,
 # another blur width all move z by 1e-3 or more) and far above what another CPU's summation order does (1e-16).
 GOLDEN = np.load(Path(__file__).parents[1] / "data" / "default_regime_worlds.npz")
-GOLDEN_PROFILE = {("voronoi", 0): (6420, 0.6569677027714907), ("voronoi", 3): (3479, 0.4235523479523772),
-                  ("image", 0): (3183, 0.1938704027151188), ("image", 3): (3775, 0.21035529866228875)}
+GOLDEN_PROFILE = {
+    ("voronoi", 0): (6420, 0.6569677027714907),
+    ("voronoi", 3): (3479, 0.4235523479523772),
+    ("image", 0): (3183, 0.1938704027151188),
+    ("image", 3): (3775, 0.21035529866228875),
+}
 Z_TOLERANCE = 1e-12
 
 
@@ -214,8 +273,11 @@ def test_old_study_json_without_regime_keys_resumes_as_the_default_regime(tmp_pa
         del saved[key]  # as written before regimes existed
     (tmp_path / "study.json").write_text(json.dumps(saved))
     assert len(run_study(config, tmp_path, workers=1, progress=False)) == len(read_results(tmp_path))
-    for change, field in ((dict(interest="khot:2"), "interest"), (dict(n_regions=10), "n_regions"),
-                          (dict(smoothing_cells=1.5), "smoothing_cells")):
+    for change, field in (
+        (dict(interest="khot:2"), "interest"),
+        (dict(n_regions=10), "n_regions"),
+        (dict(smoothing_cells=1.5), "smoothing_cells"),
+    ):
         with pytest.raises(ConfigError, match=field):
             run_study(dataclasses.replace(config, **change), tmp_path, workers=1, progress=False)
 
@@ -227,38 +289,49 @@ def test_interest_spelling_is_canonical_in_study_json(tmp_path):
     run_study(dataclasses.replace(config, interest="khot:2"), tmp_path, workers=1, progress=False)  # same regime
 
 
-@pytest.mark.parametrize("change, needle", [(dict(interest="khot:9"), "interest: khot:9: K must be in"),
-                                            (dict(interest="zipf"), "interest: 'zipf': unknown kind"),
-                                            (dict(n_regions=0), "n_regions"), (dict(smoothing_cells=0.0), "smoothing")])
+@pytest.mark.parametrize(
+    "change, needle",
+    [
+        (dict(interest="khot:9"), "interest: khot:9: K must be in"),
+        (dict(interest="zipf"), "interest: 'zipf': unknown kind"),
+        (dict(n_regions=0), "n_regions"),
+        (dict(smoothing_cells=0.0), "smoothing"),
+    ],
+)
 def test_bad_regime_names_the_field(change, needle):
     with pytest.raises(ConfigError, match=needle):
         dataclasses.replace(TINY, **change).validate()
 
 
 def test_regime_caption_says_the_regime_and_reads_old_protocols():
-    assert regime_text({}, "voronoi") == ("world regime: interest p_k ~ U(0,1); 30 Voronoi regions, mixing 3 cells, "
-                                          "8 topics")
-    assert regime_text({"interest": "khot:2", "n_regions": 10, "smoothing_cells": 1.5, "n_topics": 6},
-                       "voronoi+link") == ("world regime: 2 interesting topics (p_k = 1, others 0); 10 Voronoi "
-                                           "regions, mixing 1.5 cells, 6 topics")
+    assert regime_text({}, "voronoi") == (
+        "world regime: interest p_k ~ U(0,1); 30 Voronoi regions, mixing 3 cells, 8 topics"
+    )
+    assert regime_text(
+        {"interest": "khot:2", "n_regions": 10, "smoothing_cells": 1.5, "n_topics": 6}, "voronoi+link"
+    ) == ("world regime: 2 interesting topics (p_k = 1, others 0); 10 Voronoi regions, mixing 1.5 cells, 6 topics")
     assert regime_text({"interest": "bernoulli:0.25"}, "image") == (
-        "world regime: each topic interesting w.p. 0.25 (p_k = 1, else 0); photo map, 8 topics")
+        "world regime: each topic interesting w.p. 0.25 (p_k = 1, else 0); photo map, 8 topics"
+    )
 
 
 def test_selector_names_come_from_the_one_shared_list():
     from corobot.shared.messages import KNOWN_SELECTORS
     from corobot.sim.study.plots import SELECTOR_ORDER
     from corobot.vehicle.selectors import SELECTORS
+
     assert tuple(SELECTORS) == KNOWN_SELECTORS == SELECTOR_ORDER == StudyConfig().selectors
     assert all(SELECTORS[name].name == name for name in KNOWN_SELECTORS)
 
 
 # ---------------------------------------------------------------- the command line
 
+
 def _cli_config(*argv):
     import argparse
 
     from corobot.sim.study import experiment_cli as E
+
     p = argparse.ArgumentParser()
     E.add_arguments(p)
     args = p.parse_args(list(argv))
@@ -272,13 +345,18 @@ def test_regime_flags_set_the_study_fields():
 
 def test_default_folders_of_different_studies_do_not_collide():
     from corobot.sim.study.experiment_cli import default_out
+
     quick, a = _cli_config("--quick")
     link, b = _cli_config("--quick", "--link-presets", "whoi-fsk0,iridium-sbd")
     full, c = _cli_config("--full")
     regime, d = _cli_config("--interest", "khot:2")
     outs = [default_out(cfg, args.full) for cfg, args in ((quick, a), (link, b), (full, c), (regime, d))]
-    assert [str(o) for o in outs] == ["results/quick", "results/quick_link-presets=whoi-fsk0,iridium-sbd",
-                                      "results/full", "results/quick_interest=khot-2"]
+    assert [str(o) for o in outs] == [
+        "results/quick",
+        "results/quick_link-presets=whoi-fsk0,iridium-sbd",
+        "results/full",
+        "results/quick_interest=khot-2",
+    ]
     assert default_out(_cli_config("--quick", "--link-presets", "whoi-fsk0,iridium-sbd")[0], False) == outs[1]
     long, _ = _cli_config("--selectors", "random,uniform,entropy", "--periods", ",".join(str(p) for p in range(1, 60)))
     name = default_out(long, False).name
@@ -287,6 +365,7 @@ def test_default_folders_of_different_studies_do_not_collide():
 
 def test_duration_estimate_times_a_whole_unit_and_scales_with_the_rollouts_left():
     from corobot.sim.study.experiment_cli import remaining_seconds, time_rollouts
+
     config = dataclasses.replace(TINY, experiments=("voronoi",), observations=("oracle", "learned"))
     per, n = time_rollouts(config)
     assert n == config.rollouts_per_unit == 2 * len(config.periods) * len(config.selectors) and 0 < per < 30

@@ -57,8 +57,12 @@ def test_spatial_concentration_is_prior_plus_evidence():
 
 def trajectories(rows, n_cells=10):
     cells = np.array(rows)
-    return TrajectorySet(positions=np.zeros(cells.shape + (2,)), headings=np.zeros(cells.shape), cells=cells,
-                         counted=_first_unvisited(cells, np.zeros(n_cells, bool)))
+    return TrajectorySet(
+        positions=np.zeros(cells.shape + (2,)),
+        headings=np.zeros(cells.shape),
+        cells=cells,
+        counted=_first_unvisited(cells, np.zeros(n_cells, bool)),
+    )
 
 
 def test_the_bound_turns_the_planner_towards_the_unknown():
@@ -92,8 +96,9 @@ def test_regret_scores_trajectories_by_the_planners_bound():
     conc[[0, 5]] = np.inf
     traj = trajectories([[0, 1, 2], [3, 4, 5], [6, 7, 1]], n_cells=20)
     cand = np.array([E[2], [0.2, 0.2, 0.6]])
-    ctx = QueryContext(candidate_z=cand, model=model, map_z=map_z, trajectories=traj, best=0,
-                       concentration=conc, explore_sd=1.5)
+    ctx = QueryContext(
+        candidate_z=cand, model=model, map_z=map_z, trajectories=traj, best=0, concentration=conc, explore_sd=1.5
+    )
     got = make_selector("regret").utilities(ctx, rng)
     W = model.refit_with(np.vstack([cand, cand]), np.r_[np.zeros(2), np.ones(2)])
     p1 = model.predict_proba(cand)
@@ -124,8 +129,11 @@ def run(exe, cells, n=8):
         image = np.full((16, 16, 3), (40, 90, 120) if t % 2 else (200, 170, 90), np.uint8)
         image[::2, ::3] = 230
         o = ImageObservation(image_id=t, stamp_s=float(t), cell=cell, image=image)
-        step = exe.step(StepInput(now_s=float(t), position=tuple(map(float, cell)), heading_rad=0.0,
-                                         observation=o, labels=tuple(labels)))
+        step = exe.step(
+            StepInput(
+                now_s=float(t), position=tuple(map(float, cell)), heading_rad=0.0, observation=o, labels=tuple(labels)
+            )
+        )
         out.append((step.waypoints.copy(), step.query and step.query.image_id))
     return out
 
@@ -135,21 +143,33 @@ PATH = [(10, 10 + i) for i in range(8)]
 
 def test_the_oracle_is_greedy_whatever_the_setting():
     z = np.random.default_rng(1).dirichlet(np.ones(4), size=(30, 30))
-    runs = [run(Executive(ExecutiveConfig(selector="regret", seed=4, planner=PlannerConfig(explore_sd=k)),
-                          OracleObservationModel(z)), PATH) for k in (0.0, 2.0)]
+    runs = [
+        run(
+            Executive(
+                ExecutiveConfig(selector="regret", seed=4, planner=PlannerConfig(explore_sd=k)),
+                OracleObservationModel(z),
+            ),
+            PATH,
+        )
+        for k in (0.0, 2.0)
+    ]
     for (wa, qa), (wb, qb) in zip(*runs):
         assert np.array_equal(wa, wb) and qa == qb
 
 
 def test_a_learned_vehicle_plans_differently_with_the_bound():
     def learned():
-        return LearnedObservationModel((30, 30), PerceptionConfig(n_topics=3, refine_every=4),
-                                       SpatialConfig(bandwidth_cells=2.0))
+        return LearnedObservationModel(
+            (30, 30), PerceptionConfig(n_topics=3, refine_every=4), SpatialConfig(bandwidth_cells=2.0)
+        )
+
     greedy = run(Executive(ExecutiveConfig(selector="regret", seed=4), learned()), PATH)
-    zero = run(Executive(ExecutiveConfig(selector="regret", seed=4, planner=PlannerConfig(explore_sd=0.0)),
-                         learned()), PATH)
-    bound = run(Executive(ExecutiveConfig(selector="regret", seed=4, planner=PlannerConfig(explore_sd=3.0)),
-                          learned()), PATH)
+    zero = run(
+        Executive(ExecutiveConfig(selector="regret", seed=4, planner=PlannerConfig(explore_sd=0.0)), learned()), PATH
+    )
+    bound = run(
+        Executive(ExecutiveConfig(selector="regret", seed=4, planner=PlannerConfig(explore_sd=3.0)), learned()), PATH
+    )
     assert all(np.array_equal(a[0], b[0]) and a[1] == b[1] for a, b in zip(greedy, zero))
     assert any(not np.array_equal(a[0], b[0]) for a, b in zip(greedy, bound))
 
@@ -165,6 +185,7 @@ def test_study_flag_reaches_the_learned_planner_only():
 
     from corobot.sim.study import experiment_cli
     from corobot.sim.study.experiment import mission_config
+
     p = argparse.ArgumentParser()
     experiment_cli.add_arguments(p)
     config = experiment_cli.study_config(p.parse_args(["--explore-sd", "1.5", "--observation", "oracle,learned"]))

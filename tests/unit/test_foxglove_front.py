@@ -3,11 +3,13 @@
 import socket
 import threading
 
-from corobot.topside.foxglove_front import OLD, NEW, SubprotocolFront, negotiate, rewrite_reply
+from corobot.topside.foxglove_front import NEW, OLD, SubprotocolFront, negotiate, rewrite_reply
 
-REQUEST = ("GET / HTTP/1.1\r\nHost: 127.0.0.1:8765\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-           "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
-           "Sec-WebSocket-Protocol: {}\r\n\r\n")
+REQUEST = (
+    "GET / HTTP/1.1\r\nHost: 127.0.0.1:8765\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+    "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+    "Sec-WebSocket-Protocol: {}\r\n\r\n"
+)
 
 
 def test_a_client_of_the_old_name_is_offered_to_the_server_under_the_new_one_and_answered_in_its_own():
@@ -15,8 +17,10 @@ def test_a_client_of_the_old_name_is_offered_to_the_server_under_the_new_one_and
     assert reply_as == OLD
     assert b"Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n" in head and OLD.encode() not in head
     assert head.endswith(b"\r\n\r\n") and head.count(b"\r\n") == REQUEST.count("\r\n")
-    reply = (b"HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-             b"Sec-WebSocket-Accept: s3pPLMBiTxaQ9kYGzzhZRbK+xOo=\r\nsec-websocket-protocol: foxglove.sdk.v1\r\n\r\n")
+    reply = (
+        b"HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+        b"Sec-WebSocket-Accept: s3pPLMBiTxaQ9kYGzzhZRbK+xOo=\r\nsec-websocket-protocol: foxglove.sdk.v1\r\n\r\n"
+    )
     back = rewrite_reply(reply, reply_as)
     assert b"Sec-WebSocket-Protocol: foxglove.websocket.v1\r\n" in back and NEW.encode() not in back
     assert b"Sec-WebSocket-Accept: s3pPLMBiTxaQ9kYGzzhZRbK+xOo=" in back  # the key's proof is untouched

@@ -7,7 +7,13 @@ import pytest
 from PIL import Image
 
 from corobot.shared.errors import MapError
-from corobot.sim.world.image_maps import _real_image_topic_map, gaussian_blur_cells, labels_to_topic_map, load_topic_map, real_image_topic_map
+from corobot.sim.world.image_maps import (
+    _real_image_topic_map,
+    gaussian_blur_cells,
+    labels_to_topic_map,
+    load_topic_map,
+    real_image_topic_map,
+)
 from corobot.sim.world.maps import TopicMap
 
 # --- real-image map ---------------------------------------------------------------
@@ -229,6 +235,7 @@ def test_pickled_object_array_refused(tmp_path):
 def test_blur_equals_scipys_gaussian_filter_to_the_last_bits():
     # scipy.ndimage is the independent oracle; the loop is kept for bit-for-bit default worlds (see its docstring)
     from scipy.ndimage import gaussian_filter
+
     rng = np.random.default_rng(7)
     field = rng.random((23, 17, 3))
     for sigma in (0.4, 1.0, 1.5, 2.2):

@@ -38,8 +38,17 @@ def world_camera():
 
 
 def request(image_id, data):
-    return LabelRequest(mission_id="t", image_id=image_id, stamp_s=0.0, north_m=0.0, east_m=0.0, cell_ix=0,
-                        cell_iy=0, jpeg=data, selector="regret")
+    return LabelRequest(
+        mission_id="t",
+        image_id=image_id,
+        stamp_s=0.0,
+        north_m=0.0,
+        east_m=0.0,
+        cell_ix=0,
+        cell_iy=0,
+        jpeg=data,
+        selector="regret",
+    )
 
 
 def test_the_judge_tells_the_textures_apart_at_full_resolution(judge, world_camera):
@@ -72,8 +81,18 @@ def test_an_unsure_operator_asks_for_more_detail_and_answers_from_the_refined_pi
     assert op.detail_wanted() == [9] and op.detail_wanted() == []
     assert op.poll(1.0) == []  # waits for the layer
     layer = fit_refinement(img, [base.data], max_bytes=1000)
-    op.observe(Refinement(mission_id="t", image_id=9, layer=1, stamp_s=2.0, width_px=layer.width_px,
-                          height_px=layer.height_px, layer_data=layer.data), 2.0)
+    op.observe(
+        Refinement(
+            mission_id="t",
+            image_id=9,
+            layer=1,
+            stamp_s=2.0,
+            width_px=layer.width_px,
+            height_px=layer.height_px,
+            layer_data=layer.data,
+        ),
+        2.0,
+    )
     [(iid, verdict)] = op.poll(2.0)
     assert iid == 9 and isinstance(verdict, bool)
 

@@ -40,11 +40,11 @@ def test_torn_mid_line_then_append_loses_and_glues_nothing(tmp_path, cut):
     path = tmp_path / "a.jsonl"
     whole = write(path, records(5))
     last = whole.rstrip(b"\n").rsplit(b"\n", 1)[1]
-    path.write_bytes(whole[:len(whole) - len(last) - 1 + cut])  # the 5th line cut after `cut` bytes
+    path.write_bytes(whole[: len(whole) - len(last) - 1 + cut])  # the 5th line cut after `cut` bytes
     found = jsonl.scan(path)
     assert found.records == records(4) and found.torn and found.torn_bytes == cut and found.bad_lines == []
     assert jsonl.read(path) == records(4)
-    assert path.read_bytes() == whole[:len(whole) - len(last) - 1 + cut]  # reading never writes
+    assert path.read_bytes() == whole[: len(whole) - len(last) - 1 + cut]  # reading never writes
     with jsonl.Appender(path) as a:
         assert a.cut_bytes == cut
         a.append(records(1, start=10)[0])

@@ -4,7 +4,14 @@ import math
 
 import pytest
 
-from corobot.sim.autopilot.kinematics import GeoOrigin, KinematicLimits, KinematicState, KinematicVehicle, Target, wrap_pi
+from corobot.sim.autopilot.kinematics import (
+    GeoOrigin,
+    KinematicLimits,
+    KinematicState,
+    KinematicVehicle,
+    Target,
+    wrap_pi,
+)
 
 
 def make(**limits):
@@ -81,12 +88,18 @@ def test_hold_target_none_stops():
 def test_deterministic_bit_for_bit():
     def run():
         v = make()
-        for i, t in enumerate([Target(north_m=20, east_m=5, depth_m=2), Target(vn_m_s=-1, ve_m_s=0.3),
-                               Target(north_m=-3, east_m=-7, yaw_rad=1.0)]):
+        for i, t in enumerate(
+            [
+                Target(north_m=20, east_m=5, depth_m=2),
+                Target(vn_m_s=-1, ve_m_s=0.3),
+                Target(north_m=-3, east_m=-7, yaw_rad=1.0),
+            ]
+        ):
             v.set_target(t)
             for k in range(37):
                 v.step(0.013 * (k % 5 + 1))
         return v.state
+
     assert run() == run()
 
 

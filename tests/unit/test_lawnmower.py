@@ -27,14 +27,17 @@ def test_small_map_covered_then_holds():
 
 
 # A 6 x 6 interest map written out by hand, indexed [x, y] (row = x, column = y).
-INTEREST_6x6 = np.array([
-    [0, 0, 1, 0, 0, 0],   # x = 0: (0, 2)
-    [0, 1, 0, 0, 1, 0],   # x = 1: (1, 1), (1, 4)
-    [1, 0, 0, 1, 0, 1],   # x = 2: (2, 0), (2, 3), (2, 5)
-    [0, 0, 0, 1, 0, 0],   # x = 3: (3, 3), the start
-    [0, 0, 1, 0, 1, 1],   # x = 4: (4, 2), (4, 4), (4, 5)
-    [1, 1, 0, 0, 1, 0],   # x = 5: (5, 0), (5, 1), (5, 4)
-], dtype=bool)
+INTEREST_6x6 = np.array(
+    [
+        [0, 0, 1, 0, 0, 0],  # x = 0: (0, 2)
+        [0, 1, 0, 0, 1, 0],  # x = 1: (1, 1), (1, 4)
+        [1, 0, 0, 1, 0, 1],  # x = 2: (2, 0), (2, 3), (2, 5)
+        [0, 0, 0, 1, 0, 0],  # x = 3: (3, 3), the start
+        [0, 0, 1, 0, 1, 1],  # x = 4: (4, 2), (4, 4), (4, 5)
+        [1, 1, 0, 0, 1, 0],  # x = 5: (5, 0), (5, 1), (5, 4)
+    ],
+    dtype=bool,
+)
 
 # The first 8 cells of each path from the centre (3, 3) with lane_spacing 1, traced by hand:
 # corners (+,+), (+,-), (-,+), (-,-) x lanes along x then along y, the order lawnmower_paths uses.
@@ -53,6 +56,7 @@ HAND_PATHS_8 = [
 def test_lawnmower_rate_on_a_hand_computed_6x6_map():
     """Reward rate = interesting cells visited / steps, counted by hand on the map above."""
     from corobot.sim.study.rollout import lawnmower_reward_rates
+
     for path, hand in zip(lawnmower_paths((6, 6), 8, lane_spacing=1), HAND_PATHS_8):
         assert [tuple(int(v) for v in c) for c in path[:8]] == hand
     rates = lawnmower_reward_rates(INTEREST_6x6, n_steps=8, lane_spacing=1)
@@ -67,6 +71,7 @@ def test_lawnmower_rate_counts_each_interesting_cell_once_after_the_quadrant_is_
     x 0..3 / y 0..3 holds (0,2), (1,1), (2,0), (2,3), (3,3): 5.
     """
     from corobot.sim.study.rollout import lawnmower_reward_rates
+
     rates = lawnmower_reward_rates(INTEREST_6x6, n_steps=20, lane_spacing=1)
     assert rates == pytest.approx([4 / 20, 4 / 20, 4 / 20, 4 / 20, 4 / 20, 4 / 20, 5 / 20, 5 / 20])
     assert lawnmower_reward_rates(np.zeros((6, 6), bool), 8, 1) == [0.0] * 8

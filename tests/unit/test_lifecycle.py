@@ -69,6 +69,7 @@ def test_wait_or_stop_sleeps_in_slices_and_raises_once_stopped():
 def test_opening_a_session_to_a_missing_hub_stops_at_once_on_the_event():
     pytest.importorskip("zenoh")
     from corobot.shared.zenoh_config import open_session
+
     stop = threading.Event()
     threading.Timer(0.3, stop.set).start()
     t0 = time.monotonic()
@@ -80,6 +81,7 @@ def test_opening_a_session_to_a_missing_hub_stops_at_once_on_the_event():
 def test_a_missing_hub_is_a_fault_within_the_connect_timeout_naming_it():
     pytest.importorskip("zenoh")
     from corobot.shared.zenoh_config import open_session
+
     endpoint = f"tcp/127.0.0.1:{_closed_port()}"
     t0 = time.monotonic()
     with pytest.raises(FaultError) as err:
@@ -92,18 +94,21 @@ def test_a_missing_hub_is_a_fault_within_the_connect_timeout_naming_it():
 def test_a_port_in_use_is_a_fault_naming_the_endpoint_and_flag():
     pytest.importorskip("zenoh")
     from corobot.shared.zenoh_config import open_session
+
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         endpoint = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
         with pytest.raises(FaultError) as err:
             open_session(listen=[endpoint], network="topside", flags="--topside-")
-    assert str(err.value).startswith(f"cannot listen on {endpoint} on the topside network (--topside-listen): "
-                                     "the port is already in use")
+    assert str(err.value).startswith(
+        f"cannot listen on {endpoint} on the topside network (--topside-listen): the port is already in use"
+    )
 
 
 def test_no_endpoint_at_all_is_a_config_error():
     from corobot.shared.zenoh_config import open_session
+
     with pytest.raises(ConfigError, match="give --vehicle-listen ENDPOINT"):
         open_session(flags="--vehicle-")
 
@@ -113,6 +118,7 @@ def test_a_stopped_open_leaves_no_thread_inside_zenoh():
     # (exit 134, "FATAL: exception not rethrown"): a stopped open must have ended it before it returns.
     pytest.importorskip("zenoh")
     from corobot.shared.zenoh_config import open_session
+
     stop = threading.Event()
     threading.Timer(0.2, stop.set).start()
     with pytest.raises(Stopped):
@@ -123,6 +129,7 @@ def test_a_stopped_open_leaves_no_thread_inside_zenoh():
 def test_a_hub_that_starts_late_is_reached_by_a_later_slice():
     pytest.importorskip("zenoh")
     from corobot.shared.zenoh_config import OPEN_SLICE_S, open_session
+
     port = _closed_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     hub: dict = {}

@@ -11,8 +11,9 @@ from corobot.shared.errors import ConfigError
 
 
 def cfg(**kw) -> ChannelConfig:
-    base = dict(bitrate_bps=80.0, frame_bytes=32, frames_per_transmission=2,
-                overhead_s_per_transmission=2.0, latency_s=0.5)
+    base = dict(
+        bitrate_bps=80.0, frame_bytes=32, frames_per_transmission=2, overhead_s_per_transmission=2.0, latency_s=0.5
+    )
     base.update(kw)
     return ChannelConfig(**base)
 
@@ -56,11 +57,14 @@ def test_back_to_back_transmissions_keep_order():
     assert [d for d, _ in got] == pytest.approx([1 + 1.0 * k for k in range(1, 6)])
 
 
-@pytest.mark.parametrize("frames, message", [
-    ([], "at least one"),
-    ([b"x"] * 3, "frames_per_transmission"),
-    ([b"x" * 33], "frame_bytes"),
-])
+@pytest.mark.parametrize(
+    "frames, message",
+    [
+        ([], "at least one"),
+        ([b"x"] * 3, "frames_per_transmission"),
+        ([b"x" * 33], "frame_bytes"),
+    ],
+)
 def test_transmit_rejects_bad_transmissions(frames, message):
     with pytest.raises(ValueError, match=message):
         Channel(cfg()).transmit(frames, now=0.0)
@@ -73,17 +77,20 @@ def test_transmit_while_busy_is_refused():
         ch.transmit([b"y"], now=1.0)
 
 
-@pytest.mark.parametrize("change, field", [
-    (dict(bitrate_bps=0.0), "bitrate_bps"),
-    (dict(frame_bytes=0), "frame_bytes"),
-    (dict(range_m=100.0), "latency_s"),            # both latency_s and range_m
-    (dict(latency_s=None), "latency_s"),           # neither
-    (dict(loss_probability=1.5), "loss_probability"),
-    (dict(frames_per_transmission=0), "frames_per_transmission"),
-    (dict(overhead_s_per_transmission=-1.0), "overhead_s_per_transmission"),
-    (dict(blackouts=((5.0, 4.0),)), "blackouts[0]"),
-    (dict(seed=-1), "seed"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (dict(bitrate_bps=0.0), "bitrate_bps"),
+        (dict(frame_bytes=0), "frame_bytes"),
+        (dict(range_m=100.0), "latency_s"),  # both latency_s and range_m
+        (dict(latency_s=None), "latency_s"),  # neither
+        (dict(loss_probability=1.5), "loss_probability"),
+        (dict(frames_per_transmission=0), "frames_per_transmission"),
+        (dict(overhead_s_per_transmission=-1.0), "overhead_s_per_transmission"),
+        (dict(blackouts=((5.0, 4.0),)), "blackouts[0]"),
+        (dict(seed=-1), "seed"),
+    ],
+)
 def test_config_validation_names_the_field(change, field):
     with pytest.raises(ConfigError) as info:
         cfg(**change).validate()
@@ -127,8 +134,7 @@ def test_transmitter_freeing_into_a_blackout_waits_for_its_end():
 
 
 def test_half_duplex_blocks_the_other_side_until_delivery():
-    link = Link(cfg(half_duplex=True, frames_per_transmission=1),
-                cfg(half_duplex=True, frames_per_transmission=1))
+    link = Link(cfg(half_duplex=True, frames_per_transmission=1), cfg(half_duplex=True, frames_per_transmission=1))
     busy = link.up.transmit([bytes(32)], now=0.0)
     assert busy == pytest.approx(2 + 3.2 + 0.5)  # medium occupied until the last bit arrives
     assert not link.down.can_transmit(1.0)

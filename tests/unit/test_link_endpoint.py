@@ -20,8 +20,13 @@ PLAIN = QueueConfig(priority=1.0, max_len=8)
 
 
 def endpoint(queues=None, *, frame_bytes=32, frames=1, node_id=1, **kw) -> Endpoint:
-    return Endpoint(queues or {"plain": PLAIN, "reliable": RELIABLE}, frame_bytes=frame_bytes,
-                    frames_per_transmission=frames, node_id=node_id, **kw)
+    return Endpoint(
+        queues or {"plain": PLAIN, "reliable": RELIABLE},
+        frame_bytes=frame_bytes,
+        frames_per_transmission=frames,
+        node_id=node_id,
+        **kw,
+    )
 
 
 def drain(ep: Endpoint, now: float, limit: int = 1000) -> list[bytes]:
@@ -62,15 +67,18 @@ def test_ids_are_unique_and_increasing():
     assert ids == sorted(set(ids))
 
 
-@pytest.mark.parametrize("queues, kwargs, field", [
-    ({}, {}, "queues"),
-    ({"r": QueueConfig(ack_required=True)}, {}, "queues.r.retry_timeout_s"),
-    ({"q": QueueConfig(max_len=0)}, {}, "queues.q.max_len"),
-    ({"q": QueueConfig(order="lifo")}, {}, "queues.q.order"),  # type: ignore[arg-type]
-    ({"q": PLAIN}, {"frame_bytes": 4}, "frame_bytes"),
-    ({"q": PLAIN}, {"node_id": 64}, "node_id"),
-    ({f"c{i}": PLAIN for i in range(17)}, {}, "queues"),
-])
+@pytest.mark.parametrize(
+    "queues, kwargs, field",
+    [
+        ({}, {}, "queues"),
+        ({"r": QueueConfig(ack_required=True)}, {}, "queues.r.retry_timeout_s"),
+        ({"q": QueueConfig(max_len=0)}, {}, "queues.q.max_len"),
+        ({"q": QueueConfig(order="lifo")}, {}, "queues.q.order"),  # type: ignore[arg-type]
+        ({"q": PLAIN}, {"frame_bytes": 4}, "frame_bytes"),
+        ({"q": PLAIN}, {"node_id": 64}, "node_id"),
+        ({f"c{i}": PLAIN for i in range(17)}, {}, "queues"),
+    ],
+)
 def test_bad_config_names_the_field(queues, kwargs, field):
     args = dict(frame_bytes=32, frames_per_transmission=1, node_id=1)
     args.update(kwargs)
@@ -120,8 +128,9 @@ def test_fragments_fill_frames_exactly():
 
 def _first_classes(ep: Endpoint, now: float) -> list[str]:
     """Classes in the order the endpoint sends them (any receiver works: classes go by index)."""
-    rx = Endpoint({name: PLAIN for name in ep.classes}, frame_bytes=ep.frame_bytes,
-                  frames_per_transmission=1, node_id=2)
+    rx = Endpoint(
+        {name: PLAIN for name in ep.classes}, frame_bytes=ep.frame_bytes, frames_per_transmission=1, node_id=2
+    )
     return [d.msg_class for d in deliver(rx, drain(ep, now), now)]
 
 
@@ -236,8 +245,8 @@ def test_retransmission_fills_holes_left_by_lost_fragments():
     payload = bytes(range(200))
     tx.push("reliable", payload, 0.0)
     first = drain(tx, 0.0)
-    assert deliver(rx, first[::2], 1.0) == []          # odd fragments lost
-    second = drain(tx, 5.0)                            # retry
+    assert deliver(rx, first[::2], 1.0) == []  # odd fragments lost
+    second = drain(tx, 5.0)  # retry
     assert [d.payload for d in deliver(rx, second[1::2], 6.0)] == [payload]  # even ones lost this time
     assert tx.stats.retransmissions == 1
 
@@ -248,7 +257,7 @@ def test_retransmission_fills_holes_left_by_lost_fragments():
 def test_retry_until_acked():
     tx, rx = endpoint(), endpoint(node_id=2)
     mid = tx.push("reliable", b"label", 0.0)
-    drain(tx, 0.0)                                     # lost
+    drain(tx, 0.0)  # lost
     assert tx.next_transmission(4.9).reason is Reason.ALL_AWAITING_ACK
     retry = drain(tx, 5.0)
     assert [d.payload for d in deliver(rx, retry, 6.0)] == [b"label"]
@@ -278,7 +287,7 @@ def test_duplicates_are_suppressed_and_re_acked():
     frames = drain(tx, 0.0)
     assert len(deliver(rx, frames, 1.0)) == 1
     drain(rx, 1.0)  # the ack goes out... and is lost
-    assert deliver(rx, frames, 6.0) == []              # retransmission
+    assert deliver(rx, frames, 6.0) == []  # retransmission
     assert rx.stats.duplicates == 1
     assert rx.acks_owed() == 1
 
@@ -358,8 +367,10 @@ def simple(**kw) -> ChannelConfig:
     return ChannelConfig(**base)
 
 
-SIM_QUEUES = {"req": QueueConfig(priority=1.0, order="newest_first", max_len=2),
-              "lbl": QueueConfig(priority=5.0, ack_required=True, retry_timeout_s=20.0, max_retries=3)}
+SIM_QUEUES = {
+    "req": QueueConfig(priority=1.0, order="newest_first", max_len=2),
+    "lbl": QueueConfig(priority=5.0, ack_required=True, retry_timeout_s=20.0, max_retries=3),
+}
 
 
 def test_simulator_round_trip_exact_times():
@@ -446,8 +457,10 @@ def test_half_duplex_sides_take_turns():
 
 def test_replaced_newest_first_message_keeps_its_class_waiting_time():
     """Telemetry that is replaced every second still climbs in priority and gets through."""
-    q = {"tele": QueueConfig(priority=0.0, priority_growth_per_s=1.0, order="newest_first", max_len=1),
-         "bulk": QueueConfig(priority=2.5, max_len=100)}
+    q = {
+        "tele": QueueConfig(priority=0.0, priority_growth_per_s=1.0, order="newest_first", max_len=1),
+        "bulk": QueueConfig(priority=2.5, max_len=100),
+    }
     ep = endpoint(q, frame_bytes=26)  # one 20-byte message per frame
     rx = endpoint(q, frame_bytes=26, node_id=2)
     for _ in range(50):
@@ -524,27 +537,35 @@ def test_background_traffic_costs_a_thumbnail_little_at_80_bps():
     every 1 s, the acks) beside a 300 B thumbnail request and its label at whoi-fsk0: paced, the round trip
     is within 30 % of the idle link's; unpaced it was 2.2 times it (246 s against 111 s)."""
     import numpy as np
+
     from corobot.sim.study.link_channel import BackgroundTraffic, LinkChannel
     from corobot.sim.world.camera import Camera
     from corobot.sim.world.maps import TopicMap
     from corobot.vehicle.executive import QueryRequest
+
     z = np.random.default_rng(0).dirichlet(np.ones(4), size=(8, 8))
 
     def round_trips(background):
-        ch = LinkChannel("whoi-fsk0", interest=np.zeros((8, 8), bool), camera=Camera(TopicMap(z)), step_s=1.0,
-                         background=background)
+        ch = LinkChannel(
+            "whoi-fsk0", interest=np.zeros((8, 8), bool), camera=Camera(TopicMap(z)), step_s=1.0, background=background
+        )
         out, t = [], 0
         for k in range(4):
-            ch.send(QueryRequest(image_id=k, stamp_s=t, cell=(k, 2), z=z[k, 2], selector="uniform", utility=0.0,
-                                 n_candidates=1), t)
+            ch.send(
+                QueryRequest(
+                    image_id=k, stamp_s=t, cell=(k, 2), z=z[k, 2], selector="uniform", utility=0.0, n_candidates=1
+                ),
+                t,
+            )
             t0 = t
             while not ch.poll(t := t + 1)[0]:
                 assert t - t0 < 2000
             out.append(t - t0)
         return sum(out[1:]) / 3
 
-    idle = round_trips(BackgroundTraffic(vehicle_telemetry_s=None, vehicle_heartbeat_s=None,
-                                         topside_heartbeat_s=None, acks=True))
+    idle = round_trips(
+        BackgroundTraffic(vehicle_telemetry_s=None, vehicle_heartbeat_s=None, topside_heartbeat_s=None, acks=True)
+    )
     busy = round_trips(BackgroundTraffic())
     assert busy <= 1.3 * idle, (busy, idle)
 

@@ -25,11 +25,14 @@ def test_table_is_consistent():
         assert preset(name) == (p.up, p.down)
 
 
-@pytest.mark.parametrize("name, bitrate, frame, frames", [
-    ("whoi-fsk0", 80.0, 32, 1),
-    ("whoi-psk5", 5000.0, 256, 8),
-    ("nanomodem", 640.0, 64, 1),
-])
+@pytest.mark.parametrize(
+    "name, bitrate, frame, frames",
+    [
+        ("whoi-fsk0", 80.0, 32, 1),
+        ("whoi-psk5", 5000.0, 256, 8),
+        ("nanomodem", 640.0, 64, 1),
+    ],
+)
 def test_acoustic_presets_match_devices(name, bitrate, frame, frames):
     up, down = preset(name)
     for c in (up, down):
@@ -85,15 +88,18 @@ def test_blackouts_override():
     assert up.blackouts == ((10.0, 20.0),)
 
 
-@pytest.mark.parametrize("overrides, field", [
-    (dict(bogus=1), "whoi-fsk0.bogus"),
-    (dict(up_bogus=1), "whoi-fsk0.up_bogus"),
-    (dict(bitrate_bps=-1.0), "whoi-fsk0.up.bitrate_bps"),
-    (dict(down_loss_probability=2.0), "whoi-fsk0.down.loss_probability"),
-    (dict(frame_bytes="big"), "whoi-fsk0.up.frame_bytes"),
-    (dict(blackouts=[[20, 10]]), "whoi-fsk0.up.blackouts[0]"),
-    (dict(up_blackouts=[["a", 1]]), "whoi-fsk0.up.blackouts[0]"),
-])
+@pytest.mark.parametrize(
+    "overrides, field",
+    [
+        (dict(bogus=1), "whoi-fsk0.bogus"),
+        (dict(up_bogus=1), "whoi-fsk0.up_bogus"),
+        (dict(bitrate_bps=-1.0), "whoi-fsk0.up.bitrate_bps"),
+        (dict(down_loss_probability=2.0), "whoi-fsk0.down.loss_probability"),
+        (dict(frame_bytes="big"), "whoi-fsk0.up.frame_bytes"),
+        (dict(blackouts=[[20, 10]]), "whoi-fsk0.up.blackouts[0]"),
+        (dict(up_blackouts=[["a", 1]]), "whoi-fsk0.up.blackouts[0]"),
+    ],
+)
 def test_bad_overrides_name_the_field(overrides, field):
     with pytest.raises(ConfigError) as info:
         preset("whoi-fsk0", **overrides)
@@ -101,8 +107,17 @@ def test_bad_overrides_name_the_field(overrides, field):
 
 
 def test_default_queues():
-    assert set(DEFAULT_QUEUES) == {"label_request", "label", "command", "telemetry", "heartbeat", "ack", "status",
-                                   "detail_request", "refinement"}
+    assert set(DEFAULT_QUEUES) == {
+        "label_request",
+        "label",
+        "command",
+        "telemetry",
+        "heartbeat",
+        "ack",
+        "status",
+        "detail_request",
+        "refinement",
+    }
     for name, q in DEFAULT_QUEUES.items():
         q.validate(name + ".")
     assert DEFAULT_QUEUES["command"].priority == max(q.priority for q in DEFAULT_QUEUES.values())
@@ -170,8 +185,13 @@ def test_label_round_trip_on_every_preset(name):
 def test_default_queues_fit_every_acoustic_frame(name):
     up, down = preset(name)
     for c in (up, down):
-        Endpoint(DEFAULT_QUEUES, frame_bytes=c.frame_bytes, frames_per_transmission=c.frames_per_transmission,
-                 node_id=1, default_retry_timeout_s=60.0)
+        Endpoint(
+            DEFAULT_QUEUES,
+            frame_bytes=c.frame_bytes,
+            frames_per_transmission=c.frames_per_transmission,
+            node_id=1,
+            default_retry_timeout_s=60.0,
+        )
 
 
 # -- timeouts and repeats that follow the link (link_timing) ----------------------------------------------
@@ -186,9 +206,18 @@ def _busy_split_link(name, driver):
 
     from corobot.link.presets import preset
     from corobot.shared import auth, codec, topics
-    from corobot.shared.messages import (Ack, CommandKind, Heartbeat, LabelRequest, MissionState, OperatorCommand,
-                                 Telemetry, ack_for)
+    from corobot.shared.messages import (
+        Ack,
+        CommandKind,
+        Heartbeat,
+        LabelRequest,
+        MissionState,
+        OperatorCommand,
+        Telemetry,
+        ack_for,
+    )
     from corobot.sim.modems.water import SimulatedSplitLink
+
     m, key, count = "t", bytes(range(32)), {"vehicle": 0, "topside": 0}
 
     def seal(side, msg):
@@ -197,8 +226,18 @@ def _busy_split_link(name, driver):
         return auth.seal(key, int(sender), count[side], codec.encode(msg))
 
     def request(i, t):
-        return LabelRequest(mission_id=m, image_id=i, stamp_s=t, north_m=1.0, east_m=2.0, cell_ix=1, cell_iy=2,
-                            jpeg=b"\xff\xd8" + bytes(298), selector="regret", utility=0.25)
+        return LabelRequest(
+            mission_id=m,
+            image_id=i,
+            stamp_s=t,
+            north_m=1.0,
+            east_m=2.0,
+            cell_ix=1,
+            cell_iy=2,
+            jpeg=b"\xff\xd8" + bytes(298),
+            selector="regret",
+            utility=0.25,
+        )
 
     sent, commands, requests, pending = {}, [], [], []
 
@@ -216,8 +255,13 @@ def _busy_split_link(name, driver):
 
     up, down = preset(name)
     link = SimulatedSplitLink(driver, up, down, mission_id=m, seed=2, on_delivery=on_delivery)
-    events = [(0.0, "telemetry"), (0.0, "vehicle_hb"), (0.0, "topside_hb"), (0.0, "request"),
-              *((300.0 + 700.0 * k, "command") for k in range(4))]
+    events = [
+        (0.0, "telemetry"),
+        (0.0, "vehicle_hb"),
+        (0.0, "topside_hb"),
+        (0.0, "request"),
+        *((300.0 + 700.0 * k, "command") for k in range(4)),
+    ]
     heapq.heapify(events)
     seq = 0
     while events and events[0][0] <= 3000.0:
@@ -225,24 +269,49 @@ def _busy_split_link(name, driver):
         link.run_until(t)
         seq += 1
         if what == "telemetry":
-            link.offer("vehicle", topics.vehicle_out(m, "telemetry"), seal("vehicle", Telemetry(
-                mission_id=m, stamp_s=t, north_m=1.0, east_m=2.0, depth_m=3.0, heading_rad=0.5, mission_step=seq,
-                reward_collected=1, reward_estimated=1.5, labels_known=2, queries_pending=1, queue_depth=0,
-                state=MissionState.RUNNING, autopilot_ok=True)), t)
+            link.offer(
+                "vehicle",
+                topics.vehicle_out(m, "telemetry"),
+                seal(
+                    "vehicle",
+                    Telemetry(
+                        mission_id=m,
+                        stamp_s=t,
+                        north_m=1.0,
+                        east_m=2.0,
+                        depth_m=3.0,
+                        heading_rad=0.5,
+                        mission_step=seq,
+                        reward_collected=1,
+                        reward_estimated=1.5,
+                        labels_known=2,
+                        queries_pending=1,
+                        queue_depth=0,
+                        state=MissionState.RUNNING,
+                        autopilot_ok=True,
+                    ),
+                ),
+                t,
+            )
             heapq.heappush(events, (t + 10.0, what))
         elif what.endswith("_hb"):
             side = what.split("_")[0]
             key_of = topics.vehicle_out if side == "vehicle" else topics.topside_out
-            link.offer(side, key_of(m, "heartbeat"), seal(side, Heartbeat(mission_id=m, node=side, stamp_s=t,
-                                                                          seq=seq)), t)
+            link.offer(
+                side, key_of(m, "heartbeat"), seal(side, Heartbeat(mission_id=m, node=side, stamp_s=t, seq=seq)), t
+            )
             heapq.heappush(events, (t + (5.0 if side == "vehicle" else 1.0), what))
         elif what == "request":
             sent[("request", seq)] = t
             link.offer("vehicle", topics.vehicle_out(m, "label_request"), seal("vehicle", request(seq, t)), t)
         elif what == "command":
             sent[("command", seq)] = t
-            link.offer("topside", topics.topside_out(m, "command"), seal("topside", OperatorCommand(
-                mission_id=m, command_id=seq, stamp_s=t, command=CommandKind.START)), t)
+            link.offer(
+                "topside",
+                topics.topside_out(m, "command"),
+                seal("topside", OperatorCommand(mission_id=m, command_id=seq, stamp_s=t, command=CommandKind.START)),
+                t,
+            )
         while pending:
             heapq.heappush(events, (max(pending.pop(0), link.now) + 2.0, "request"))  # the next step's request
     return commands, requests
@@ -255,6 +324,7 @@ def test_link_timing_outlasts_the_round_trips_of_a_busy_split_link(name, driver)
     and every request's Ack before the vehicle would take it as lost and choose again. The old fixed values
     (a 2 s repeat, a 30 s timeout) fail this at both presets."""
     from corobot.link.presets import link_timing
+
     timing = link_timing(name)
     commands, requests = _busy_split_link(name, driver)
     assert len(commands) == 4 and len(requests) >= 5, (commands, requests)
@@ -268,6 +338,7 @@ def test_link_timing_hand_computed_at_fsk0():
     ceil(60 / 25) = 3 transmissions, x2 for the far side's turns: 41.2 s each way; the reply may wait
     out the ack pacing, 6.8667 / 0.1 = 68.67 s. Command round trip 151.1 s: timeout 453.2 s, repeat 226.6 s."""
     from corobot.link.presets import link_timing
+
     t = link_timing("whoi-fsk0")
     hold = 3 + 32 * 8 / 80 + 1000 / 1500
     assert t.command_round_trip_s == pytest.approx(2 * 3 * hold * 2 + hold / 0.1)

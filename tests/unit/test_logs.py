@@ -43,8 +43,9 @@ def test_a_full_disk_is_one_line_naming_the_file_not_a_traceback(capfd):
             pass
     err = capfd.readouterr().err
     assert "Logging error" not in err and "Traceback" not in err, err
-    assert err.strip().splitlines() == ["cannot write the log to /dev/full: No space left on device "
-                                        "(1 lines lost so far)"], err
+    assert err.strip().splitlines() == [
+        "cannot write the log to /dev/full: No space left on device (1 lines lost so far)"
+    ], err
 
 
 def test_the_mission_record_gets_no_console_only_record():

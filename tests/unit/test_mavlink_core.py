@@ -22,12 +22,14 @@ PX4_MISSION = 4 << 16 | 4 << 24  # 0x04040000
 FAMILIES = [  # (autopilot, MAV_TYPE, boot custom mode, guided DO_SET_MODE params 1-3, mission params, heartbeat modes)
     pytest.param(ARDU, mavlink.MAV_TYPE_SUBMARINE, 19, (CUSTOM, 4, 0), (CUSTOM, 3, 0), (4, 3), id="ArduSub"),
     pytest.param(ARDU, mavlink.MAV_TYPE_GROUND_ROVER, 0, (CUSTOM, 15, 0), (CUSTOM, 10, 0), (15, 10), id="ArduRover"),
-    pytest.param(ARDU, mavlink.MAV_TYPE_SURFACE_BOAT, 0, (CUSTOM, 15, 0), (CUSTOM, 10, 0), (15, 10),
-                 id="ArduRover-boat"),
+    pytest.param(
+        ARDU, mavlink.MAV_TYPE_SURFACE_BOAT, 0, (CUSTOM, 15, 0), (CUSTOM, 10, 0), (15, 10), id="ArduRover-boat"
+    ),
     pytest.param(ARDU, mavlink.MAV_TYPE_QUADROTOR, 0, (CUSTOM, 4, 0), (CUSTOM, 3, 0), (4, 3), id="ArduCopter"),
     pytest.param(ARDU, mavlink.MAV_TYPE_HEXAROTOR, 0, (CUSTOM, 4, 0), (CUSTOM, 3, 0), (4, 3), id="ArduCopter-hexa"),
-    pytest.param(PX4, mavlink.MAV_TYPE_SUBMARINE, 1 << 16, (None, 4, 3), (None, 4, 4), (PX4_LOITER, PX4_MISSION),
-                 id="PX4"),
+    pytest.param(
+        PX4, mavlink.MAV_TYPE_SUBMARINE, 1 << 16, (None, 4, 3), (None, 4, 4), (PX4_LOITER, PX4_MISSION), id="PX4"
+    ),
 ]
 
 
@@ -47,8 +49,9 @@ class ScriptedAutopilot:
     DO_SET_MODE takes param2 as the custom mode (ArduPilot) or param2/param3 as PX4's main/sub mode.
     """
 
-    def __init__(self, autopilot=ARDU, mav_type=mavlink.MAV_TYPE_SUBMARINE, mode=19, home=(42.0, -71.0, 5.0),
-                 px4_modes=None):
+    def __init__(
+        self, autopilot=ARDU, mav_type=mavlink.MAV_TYPE_SUBMARINE, mode=19, home=(42.0, -71.0, 5.0), px4_modes=None
+    ):
         self.autopilot, self.mav_type, self.mode, self.armed = autopilot, mav_type, mode, False
         self.px4_modes = autopilot == PX4 if px4_modes is None else px4_modes
         self.home = home
@@ -63,8 +66,11 @@ class ScriptedAutopilot:
 
     def heartbeat(self):
         base = CUSTOM | (ARMED if self.armed else 0)
-        return wire(mavlink.MAVLink_heartbeat_message(self.mav_type, self.autopilot, base, self.mode,
-                                                      mavlink.MAV_STATE_ACTIVE, 3))
+        return wire(
+            mavlink.MAVLink_heartbeat_message(
+                self.mav_type, self.autopilot, base, self.mode, mavlink.MAV_STATE_ACTIVE, 3
+            )
+        )
 
     def telemetry(self, now):
         n, e, d = self.pos
@@ -85,9 +91,13 @@ class ScriptedAutopilot:
                 replies.append(wire(mavlink.MAVLink_mission_request_int_message(255, 190, 0, 0)))
             elif kind == "MISSION_ITEM_INT" and m.seq == len(self.mission):
                 self.mission.append(m)
-                replies.append(wire(mavlink.MAVLink_mission_request_int_message(255, 190, m.seq + 1, 0)
-                                    if len(self.mission) < self.mission_count else
-                                    mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ACCEPTED, 0)))
+                replies.append(
+                    wire(
+                        mavlink.MAVLink_mission_request_int_message(255, 190, m.seq + 1, 0)
+                        if len(self.mission) < self.mission_count
+                        else mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ACCEPTED, 0)
+                    )
+                )
         return replies
 
     def _command(self, command, m):
@@ -96,8 +106,9 @@ class ScriptedAutopilot:
         result = self.refuse.get(command, mavlink.MAV_RESULT_ACCEPTED)
         replies = [wire(mavlink.MAVLink_command_ack_message(command, result, 0, 0, 255, 190))]
         if self.statustext and result != mavlink.MAV_RESULT_ACCEPTED:
-            replies.append(wire(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING,
-                                                                   self.statustext.encode())))
+            replies.append(
+                wire(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING, self.statustext.encode()))
+            )
         if result != mavlink.MAV_RESULT_ACCEPTED:
             return replies
         if command == mavlink.MAV_CMD_DO_SET_MODE:
@@ -105,12 +116,22 @@ class ScriptedAutopilot:
         elif command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             self.armed = m.param1 == 1
         elif command == mavlink.MAV_CMD_REQUEST_MESSAGE and m.param1 == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            replies.append(wire(mavlink.MAVLink_autopilot_version_message(
-                mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)))
+            replies.append(
+                wire(
+                    mavlink.MAVLink_autopilot_version_message(
+                        mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0
+                    )
+                )
+            )
         elif command == mavlink.MAV_CMD_REQUEST_MESSAGE and m.param1 == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             lat, lon, alt = self.home
-            replies.append(wire(mavlink.MAVLink_home_position_message(
-                round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)))
+            replies.append(
+                wire(
+                    mavlink.MAVLink_home_position_message(
+                        round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0
+                    )
+                )
+            )
         return replies
 
 
@@ -216,11 +237,14 @@ def test_mission_items_home_first_for_ardupilot_only(autopilot, first_seq):
         assert (items[0].x, items[0].y) == (420_000_000, -710_000_000)  # home
 
 
-@pytest.mark.parametrize("autopilot,mav_type,names", [
-    (mavlink.MAV_AUTOPILOT_GENERIC, mavlink.MAV_TYPE_SUBMARINE, ("MAV_AUTOPILOT_GENERIC", "MAV_TYPE_SUBMARINE")),
-    (ARDU, mavlink.MAV_TYPE_FIXED_WING, ("MAV_AUTOPILOT_ARDUPILOTMEGA", "MAV_TYPE_FIXED_WING")),
-    (mavlink.MAV_AUTOPILOT_PPZ, mavlink.MAV_TYPE_QUADROTOR, ("MAV_AUTOPILOT_PPZ", "MAV_TYPE_QUADROTOR")),
-])
+@pytest.mark.parametrize(
+    "autopilot,mav_type,names",
+    [
+        (mavlink.MAV_AUTOPILOT_GENERIC, mavlink.MAV_TYPE_SUBMARINE, ("MAV_AUTOPILOT_GENERIC", "MAV_TYPE_SUBMARINE")),
+        (ARDU, mavlink.MAV_TYPE_FIXED_WING, ("MAV_AUTOPILOT_ARDUPILOTMEGA", "MAV_TYPE_FIXED_WING")),
+        (mavlink.MAV_AUTOPILOT_PPZ, mavlink.MAV_TYPE_QUADROTOR, ("MAV_AUTOPILOT_PPZ", "MAV_TYPE_QUADROTOR")),
+    ],
+)
 def test_an_autopilot_it_cannot_drive_is_refused_in_one_line_and_never_commanded(autopilot, mav_type, names):
     run = Run(ScriptedAutopilot(autopilot, mav_type, 0))
     run.until(lambda: run.core.fatal is not None, max_s=1.0, what="refusal")
@@ -233,8 +257,9 @@ def test_an_autopilot_it_cannot_drive_is_refused_in_one_line_and_never_commanded
 
 
 def test_the_autopilot_key_drives_a_generic_autopilot_with_px4_modes():
-    run = Run(ScriptedAutopilot(mavlink.MAV_AUTOPILOT_GENERIC, mavlink.MAV_TYPE_SUBMARINE, 0, px4_modes=True),
-              autopilot="px4")
+    run = Run(
+        ScriptedAutopilot(mavlink.MAV_AUTOPILOT_GENERIC, mavlink.MAV_TYPE_SUBMARINE, 0, px4_modes=True), autopilot="px4"
+    )
     run.until(run.core.ready, what="ready")
     assert run.core.fatal is None and run.ap.mode == PX4_LOITER
 
@@ -309,6 +334,7 @@ def test_bad_input_is_counted_never_raised():
 
         def get_srcComponent(self):
             return 1
+
     core._cmd_inflight = None
     core.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,))
     core.step(0.3)
@@ -329,8 +355,13 @@ def test_targets_only_the_chosen_system_and_ignores_gcs_heartbeats():
 def test_a_camera_beside_the_autopilot_is_not_taken_for_it():
     core = MavlinkCore(MavlinkConfig())
     camera = mavlink.MAVLink(None, srcSystem=1, srcComponent=mavlink.MAV_COMP_ID_CAMERA)
-    core.handle(wire(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_CAMERA, mavlink.MAV_AUTOPILOT_GENERIC,
-                                                       0, 0, 4, 3), camera), 0.1)
+    core.handle(
+        wire(
+            mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_CAMERA, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, 4, 3),
+            camera,
+        ),
+        0.1,
+    )
     assert core.target is None and core.fatal is None
     core.handle(ScriptedAutopilot().heartbeat(), 0.2)
     assert core.target == (1, 1) and core.modes.family == "ArduSub" and core.fatal is None
@@ -350,16 +381,31 @@ class GpsOnlyAutopilot(ScriptedAutopilot):
         if not self.global_position:
             return []
         lat, lon = self.latlon
-        return [wire(mavlink.MAVLink_global_position_int_message(
-            int(now * 1000), round(lat * 1e7), round(lon * 1e7), 0, round(self.relative_alt_m * 1000),
-            100, 0, 0, 9000))]  # 1 m/s north, heading 90 deg
+        return [
+            wire(
+                mavlink.MAVLink_global_position_int_message(
+                    int(now * 1000),
+                    round(lat * 1e7),
+                    round(lon * 1e7),
+                    0,
+                    round(self.relative_alt_m * 1000),
+                    100,
+                    0,
+                    0,
+                    9000,
+                )
+            )
+        ]  # 1 m/s north, heading 90 deg
 
     def _command(self, command, m):
         replies = super()._command(command, m)
         if command == mavlink.MAV_CMD_REQUEST_MESSAGE and m.param1 == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             lat, lon, alt = self.home
-            replies[-1] = wire(mavlink.MAVLink_home_position_message(
-                round(lat * 1e7), round(lon * 1e7), round(alt * 1000), *self.home_xy, 0.0, [1, 0, 0, 0], 0, 0, 0))
+            replies[-1] = wire(
+                mavlink.MAVLink_home_position_message(
+                    round(lat * 1e7), round(lon * 1e7), round(alt * 1000), *self.home_xy, 0.0, [1, 0, 0, 0], 0, 0, 0
+                )
+            )
         return replies
 
 
@@ -412,8 +458,13 @@ class NoHoldPx4(ScriptedAutopilot):
 
     def _command(self, command, m):
         if command == mavlink.MAV_CMD_DO_SET_MODE and int(m.param3) == 3:
-            return [wire(mavlink.MAVLink_command_ack_message(command, mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
-                                                             0, 0, 255, 190))]
+            return [
+                wire(
+                    mavlink.MAVLink_command_ack_message(
+                        command, mavlink.MAV_RESULT_TEMPORARILY_REJECTED, 0, 0, 255, 190
+                    )
+                )
+            ]
         return super()._command(command, m)
 
 
@@ -428,8 +479,11 @@ def test_mission_mode_waits_for_its_plan_in_any_mode_when_hold_is_refused_and_ho
     run.until(lambda: ap.mode == PX4_MISSION, max_s=10.0, what="AUTO.MISSION")
     assert len(ap.mission) == 1
     run.core.hold()  # PAUSE / autopilot trouble: station-keeping as a one-waypoint mission where it is
-    run.until(lambda: len(ap.mission) == 1 and ap.mission[0].x == round(42.0 * 1e7 + 4.0 / 111_195.08 * 1e7),
-              max_s=10.0, what="a hold mission at (4, 2)")
+    run.until(
+        lambda: len(ap.mission) == 1 and ap.mission[0].x == round(42.0 * 1e7 + 4.0 / 111_195.08 * 1e7),
+        max_s=10.0,
+        what="a hold mission at (4, 2)",
+    )
     assert ap.mode == PX4_MISSION and run.core.fatal is None
 
 

@@ -17,8 +17,9 @@ def client(**kw):
 
 def test_upload_answers_requests_and_ends_on_ack():
     c, sent, finished = client()
-    items = [mavlink.MAVLink_mission_item_int_message(*AP, i, 0, 16, 0, 1, 0, 0, 0, 0, 0, 0, 0, MISSION)
-             for i in range(2)]
+    items = [
+        mavlink.MAVLink_mission_item_int_message(*AP, i, 0, 16, 0, 1, 0, 0, 0, 0, 0, 0, 0, MISSION) for i in range(2)
+    ]
     t = c.upload(AP, items, MISSION, 0.0)
     assert sent[-1].get_type() == "MISSION_COUNT" and c.busy
     c.on_message(mavlink.MAVLink_mission_request_int_message(255, 190, 1, MISSION), AP, 0.1)

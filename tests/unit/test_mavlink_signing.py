@@ -33,6 +33,7 @@ def test_a_rehearsals_signing_key_file_is_a_passphrase_mavproxy_derives_alike(tm
     import argparse
 
     from corobot.sim.rehearsal.rehearse import add_security
+
     args = argparse.Namespace(insecure=False, no_signing=False)
     argvs = {"sim": [], "vehicle": [], "topside": []}
     add_security(args, tmp_path, argvs)  # adds the flags the processes get to argvs
@@ -40,6 +41,7 @@ def test_a_rehearsals_signing_key_file_is_a_passphrase_mavproxy_derives_alike(tm
     assert len(word.split()) == 1 and len(word) != 64 and not word.startswith("-")
     assert "--signing-key" not in argvs["sim"] + argvs["vehicle"]  # never on a command line
     from corobot.shared.cli_support import signing_key_from_args
+
     for name in ("sim", "vehicle"):
         path = argvs[name][argvs[name].index("--signing-key-file") + 1]
         given = signing_key_from_args(argparse.Namespace(signing_key=None, signing_key_file=path), environ={})
@@ -49,7 +51,6 @@ def test_a_rehearsals_signing_key_file_is_a_passphrase_mavproxy_derives_alike(tm
 
 def test_the_signing_key_comes_from_a_file_or_the_environment_never_the_command_line(tmp_path):
     import argparse
-    import os
 
     from corobot.shared.cli_support import SIGNING_KEY_ENV, signing_key_from_args
     from corobot.shared.errors import ConfigError
@@ -140,7 +141,7 @@ def test_the_issues_forged_timestamp_frames_lock_out_nothing():
     """256 forged HEARTBEATs (random key, timestamp 2**48-2, link ids 0..255): every genuine frame after them
     is still accepted. pymavlink's own check_signature refuses all of them (the oracle for the attack)."""
     rng = random.Random(17)
-    forged = [signed_heartbeat(rng.randbytes(32), link, 2 ** 48 - 2) for link in range(256)]
+    forged = [signed_heartbeat(rng.randbytes(32), link, 2**48 - 2) for link in range(256)]
     genuine = [signed_heartbeat(KEY, link, NOW + 100 * i) for i, link in enumerate([0, 1, 0, 255, 0, 1] * 10)]
 
     mav, guard = decoder(KEY)

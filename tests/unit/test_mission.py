@@ -1,7 +1,13 @@
 import numpy as np
 import pytest
 
-from corobot.sim.study.rollout import FixedPeriodChannel, MissionConfig, lawnmower_reward_rates, map_cross_entropy, run_mission
+from corobot.sim.study.rollout import (
+    FixedPeriodChannel,
+    MissionConfig,
+    lawnmower_reward_rates,
+    map_cross_entropy,
+    run_mission,
+)
 from corobot.sim.world.maps import make_world, voronoi_topic_map
 from corobot.vehicle.executive import ExecutiveConfig
 
@@ -44,8 +50,10 @@ def test_labels_teach_the_model(world):
 
 def request(image_id, cell=(0, 0)):
     from corobot.vehicle.executive import QueryRequest
-    return QueryRequest(image_id=image_id, stamp_s=0.0, cell=cell, z=np.zeros(2), selector="uniform", utility=0.0,
-                        n_candidates=1)
+
+    return QueryRequest(
+        image_id=image_id, stamp_s=0.0, cell=cell, z=np.zeros(2), selector="uniform", utility=0.0, n_candidates=1
+    )
 
 
 def test_fixed_period_channel_delivers_on_time():
@@ -69,8 +77,10 @@ def test_cross_entropy_of_perfect_and_uninformed_predictions():
 
 def test_link_mode_labels_come_back_through_the_link_model(world):
     from corobot.sim.study.link_channel import nominal_period_steps
-    config = MissionConfig(n_steps=60, labelling="link", link_preset="whoi-psk5",
-                           executive=ExecutiveConfig(selector="uniform"))
+
+    config = MissionConfig(
+        n_steps=60, labelling="link", link_preset="whoi-psk5", executive=ExecutiveConfig(selector="uniform")
+    )
     r = run_mission(world.topic_map.z, world.interest, config, trial_seed=2)
     period = nominal_period_steps("whoi-psk5")
     assert r.n_labels >= 1
@@ -80,10 +90,16 @@ def test_link_mode_labels_come_back_through_the_link_model(world):
 
 
 def test_link_mode_request_lost_for_good_is_released_after_the_timeout(world):
-    config = MissionConfig(n_steps=80, labelling="link", link_preset="lan", request_timeout_steps=10,
-                           executive=ExecutiveConfig(selector="uniform"))
+    config = MissionConfig(
+        n_steps=80,
+        labelling="link",
+        link_preset="lan",
+        request_timeout_steps=10,
+        executive=ExecutiveConfig(selector="uniform"),
+    )
     from corobot.sim.study.link_channel import LinkChannel
     from corobot.sim.world.camera import Camera
+
     channel = LinkChannel("lan", interest=world.interest, camera=Camera(world.topic_map), loss_probability=1.0)
     r = run_mission(world.topic_map.z, world.interest, config, trial_seed=2, channel=channel)
     assert r.n_labels == 0

@@ -3,18 +3,47 @@
 import pytest
 
 from corobot.shared.messages import MissionState as S
-from corobot.vehicle.mission_state import TRANSITIONS, Event as E, holds_on_entry, is_final, next_state
+from corobot.vehicle.mission_state import TRANSITIONS, holds_on_entry, is_final, next_state
+from corobot.vehicle.mission_state import Event as E
 
 # every (state, event) pair: where it goes, or None (ignored). Written from the design, not from the table.
 EXPECTED = {
-    S.IDLE: {E.START: S.RUNNING, E.RESUME: S.RUNNING, E.PAUSE: None, E.ABORT: S.ABORTED,
-             E.AUTOPILOT_LOST: None, E.AUTOPILOT_BACK: None, E.COMPLETE: S.DONE},
-    S.RUNNING: {E.START: None, E.RESUME: None, E.PAUSE: S.PAUSED, E.ABORT: S.ABORTED,
-                E.AUTOPILOT_LOST: S.HOLD, E.AUTOPILOT_BACK: None, E.COMPLETE: S.DONE},
-    S.PAUSED: {E.START: S.RUNNING, E.RESUME: S.RUNNING, E.PAUSE: None, E.ABORT: S.ABORTED,
-               E.AUTOPILOT_LOST: None, E.AUTOPILOT_BACK: None, E.COMPLETE: None},
-    S.HOLD: {E.START: None, E.RESUME: None, E.PAUSE: S.PAUSED, E.ABORT: S.ABORTED,
-             E.AUTOPILOT_LOST: None, E.AUTOPILOT_BACK: S.RUNNING, E.COMPLETE: None},
+    S.IDLE: {
+        E.START: S.RUNNING,
+        E.RESUME: S.RUNNING,
+        E.PAUSE: None,
+        E.ABORT: S.ABORTED,
+        E.AUTOPILOT_LOST: None,
+        E.AUTOPILOT_BACK: None,
+        E.COMPLETE: S.DONE,
+    },
+    S.RUNNING: {
+        E.START: None,
+        E.RESUME: None,
+        E.PAUSE: S.PAUSED,
+        E.ABORT: S.ABORTED,
+        E.AUTOPILOT_LOST: S.HOLD,
+        E.AUTOPILOT_BACK: None,
+        E.COMPLETE: S.DONE,
+    },
+    S.PAUSED: {
+        E.START: S.RUNNING,
+        E.RESUME: S.RUNNING,
+        E.PAUSE: None,
+        E.ABORT: S.ABORTED,
+        E.AUTOPILOT_LOST: None,
+        E.AUTOPILOT_BACK: None,
+        E.COMPLETE: None,
+    },
+    S.HOLD: {
+        E.START: None,
+        E.RESUME: None,
+        E.PAUSE: S.PAUSED,
+        E.ABORT: S.ABORTED,
+        E.AUTOPILOT_LOST: None,
+        E.AUTOPILOT_BACK: S.RUNNING,
+        E.COMPLETE: None,
+    },
     S.DONE: {e: None for e in E},
     S.ABORTED: {e: None for e in E},
 }

@@ -24,13 +24,23 @@ from tests.unit.test_modem_micromodem import Bench, Side
 UP, DOWN = preset("iridium-sbd")
 
 
-def iridium_bench(*, vehicle_emulator: dict | None = None, topside_emulator: dict | None = None,
-                  vehicle_driver: dict | None = None, topside_driver: dict | None = None, **kwargs) -> Bench:
+def iridium_bench(
+    *,
+    vehicle_emulator: dict | None = None,
+    topside_emulator: dict | None = None,
+    vehicle_driver: dict | None = None,
+    topside_driver: dict | None = None,
+    **kwargs,
+) -> Bench:
     up, down = kwargs.pop("channels", (UP, DOWN))
-    a = Side(IridiumDriver(side="vehicle", tx=up, rx=down, **(vehicle_driver or {})),
-             IridiumEmulator(side="vehicle", tx=up, rx=down, **(vehicle_emulator or {})))
-    b = Side(IridiumDriver(side="topside", tx=down, rx=up, **(topside_driver or {})),
-             IridiumEmulator(side="topside", tx=down, rx=up, **(topside_emulator or {})))
+    a = Side(
+        IridiumDriver(side="vehicle", tx=up, rx=down, **(vehicle_driver or {})),
+        IridiumEmulator(side="vehicle", tx=up, rx=down, **(vehicle_emulator or {})),
+    )
+    b = Side(
+        IridiumDriver(side="topside", tx=down, rx=up, **(topside_driver or {})),
+        IridiumEmulator(side="topside", tx=down, rx=up, **(topside_emulator or {})),
+    )
     bench = Bench(a, b, up, down, **kwargs)
     bench.start()
     bench.run_until(lambda: a.driver.ready(bench.now) and b.driver.ready(bench.now))
@@ -63,7 +73,7 @@ def test_emulator_write_binary_answers():
     assert emulator.mo_buffer == b"hello"
     emulator.feed(b"AT+SBDWB=5\r", 1.0)
     assert emulator.feed(bytes.fromhex("68656c6c6f0215"), 1.0).to_port == b"\r\n2\r\n\r\nOK\r\n"  # checksum
-    assert emulator.feed(b"AT+SBDWB=341\r", 2.0).to_port == b"\r\n3\r\n\r\nOK\r\n"   # MO max is 340
+    assert emulator.feed(b"AT+SBDWB=341\r", 2.0).to_port == b"\r\n3\r\n\r\nOK\r\n"  # MO max is 340
     assert emulator.feed(b"AT+SBDWB=0\r", 2.0).to_port == b"\r\n3\r\n\r\nOK\r\n"
     emulator.feed(b"AT+SBDWB=4\r", 3.0)
     emulator.feed(b"ab", 3.0)
@@ -115,10 +125,15 @@ def test_silent_modem_is_asked_again_then_started_over():
     assert not driver.ready(6.0)
 
 
-@pytest.mark.parametrize("kwargs, field", [({"message_bytes": 341}, "iridium.message_bytes"),
-                                           ({"frames_per_transmission": 0}, "iridium.frames_per_transmission"),
-                                           ({"max_sessions": 0}, "iridium.max_sessions"),
-                                           ({"mailbox_check_s": -1.0}, "iridium.mailbox_check_s")])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"message_bytes": 341}, "iridium.message_bytes"),
+        ({"frames_per_transmission": 0}, "iridium.frames_per_transmission"),
+        ({"max_sessions": 0}, "iridium.max_sessions"),
+        ({"mailbox_check_s": -1.0}, "iridium.mailbox_check_s"),
+    ],
+)
 def test_bad_config_names_the_field(kwargs, field):
     with pytest.raises(ConfigError) as info:
         IridiumDriver(**kwargs)
@@ -287,7 +302,7 @@ def test_mt_read_survives_one_byte_at_a_time():
     frames, errors = [], []
     read_mt(driver, b"")
     for i in range(len(answer)):
-        out = driver.feed(answer[i:i + 1], 9.2)
+        out = driver.feed(answer[i : i + 1], 9.2)
         frames += out.frames
         errors += out.errors
     assert frames == [b"abc", b"defg"] and errors == []
@@ -334,9 +349,9 @@ def test_split_link_over_iridium_times_like_the_relay_plus_the_mailbox_session()
     """Through SplitCore + these drivers + these emulators, each message arrives one session set-up (8 s)
     after the relay's model says (the receiving 9603 fetches it in a mailbox session of its own, which the
     preset folds into its latency), plus the airtime of the 2-byte length prefix at 2400 bps."""
-    from tests.unit.test_split_link_core import M, V, label_request, labeller, relay_run
     from corobot.shared import topics
     from corobot.sim.modems.water import SimulatedSplitLink
+    from tests.unit.test_split_link_core import M, V, label_request, labeller, relay_run
 
     link = SimulatedSplitLink("iridium", UP, DOWN, mission_id=M, seed=3, on_delivery=labeller)
     link.offer(V, topics.vehicle_out(M, "label_request"), label_request(), 0.0)
@@ -354,8 +369,9 @@ def test_mt_read_with_the_echo_back_on():
     """A modem power-cycled behind our back echoes again: the read skips the echo and turns it off."""
     driver = ready_driver()
     message = pack([b"xyz"])
-    out = read_mt(driver, b"AT+SBDRB\r" + len(message).to_bytes(2, "big") + message + sbd_checksum(message)
-                  + b"\r\nOK\r\n")
+    out = read_mt(
+        driver, b"AT+SBDRB\r" + len(message).to_bytes(2, "big") + message + sbd_checksum(message) + b"\r\nOK\r\n"
+    )
     assert out.frames == [b"xyz"] and out.errors == []
     assert out.to_port == b"ATE0\r"
 
@@ -395,7 +411,7 @@ def feed_bytewise(driver: IridiumDriver, data: bytes, now: float):
     """``data`` one byte a call: (bytes written to the port, frames, errors)."""
     to_port, frames, errors = b"", [], []
     for i in range(len(data)):
-        out = driver.feed(data[i:i + 1], now)
+        out = driver.feed(data[i : i + 1], now)
         to_port += out.to_port
         frames += out.frames
         errors += out.errors

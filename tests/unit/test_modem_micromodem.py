@@ -59,7 +59,7 @@ class Bench:
         out, i = [], 0
         while i < len(data):
             n = self.chunks.randint(1, 7)
-            out.append(data[i:i + n])
+            out.append(data[i : i + n])
             i += n
         return out
 
@@ -77,8 +77,9 @@ class Bench:
             channel = self.channel(side)
             channel.transmit(transmission, self.now)
             cfg = channel.config
-            self.leaving[id(side)].append(self.now + cfg.overhead_s_per_transmission
-                                          + cfg.airtime_s(sum(len(f) for f in transmission)))
+            self.leaving[id(side)].append(
+                self.now + cfg.overhead_s_per_transmission + cfg.airtime_s(sum(len(f) for f in transmission))
+            )
         if out.to_port:
             for piece in self._pieces(out.to_port):
                 self.driver_out(side, side.driver.feed(piece, self.now))
@@ -102,8 +103,11 @@ class Bench:
                 assert deadline is None or deadline > self.now, f"{type(part).__name__}: {deadline} <= {self.now}"
 
     def next_time(self) -> float | None:
-        times = [self.link.up.next_deadline(), self.link.down.next_deadline(),
-                 *(t[0] for t in self.leaving.values() if t)]
+        times = [
+            self.link.up.next_deadline(),
+            self.link.down.next_deadline(),
+            *(t[0] for t in self.leaving.values() if t),
+        ]
         for side in (self.a, self.b):
             times += [side.driver.next_deadline(), side.emulator.next_deadline()]
         future = [t for t in times if t is not None and t > self.now]
@@ -130,10 +134,12 @@ def micromodem_bench(rate: int = 0, **kwargs) -> Bench:
     up, down = preset(name)
     if rate not in (0, 5):
         up, down = preset(name, frame_bytes=256, frames_per_transmission=8)
-    a = Side(MicroModemDriver(side="vehicle", tx=up, rx=down, rate=rate),
-             MicroModemEmulator(side="vehicle", tx=up, rx=down))
-    b = Side(MicroModemDriver(side="topside", tx=down, rx=up, rate=rate),
-             MicroModemEmulator(side="topside", tx=down, rx=up))
+    a = Side(
+        MicroModemDriver(side="vehicle", tx=up, rx=down, rate=rate), MicroModemEmulator(side="vehicle", tx=up, rx=down)
+    )
+    b = Side(
+        MicroModemDriver(side="topside", tx=down, rx=up, rate=rate), MicroModemEmulator(side="topside", tx=down, rx=up)
+    )
     bench = Bench(a, b, up, down, **kwargs)
     bench.start()
     bench.run_until(lambda: a.driver.ready(bench.now) and b.driver.ready(bench.now))
@@ -143,13 +149,16 @@ def micromodem_bench(rate: int = 0, **kwargs) -> Bench:
 # -- NMEA ---------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("sentence", [
-    "$CCTXD,2,1,1,*7A",            # Goby3 src/test/util/nmea: cctxd_gen
-    "$CCTXD,2,1,1*56",             # Goby3: cctxd_parse
-    "$FOOBA,1,2,3,*75",            # Goby3: fooba
-    "$GPRMC,225446,A,4916.45,N,12311.12,W,000.5,054.7,191194,020.3,E*68",  # NMEA 0183 RMC example
-    "$GPHDT,75.5664,T*36",         # Goby3: gps_hdt
-])
+@pytest.mark.parametrize(
+    "sentence",
+    [
+        "$CCTXD,2,1,1,*7A",  # Goby3 src/test/util/nmea: cctxd_gen
+        "$CCTXD,2,1,1*56",  # Goby3: cctxd_parse
+        "$FOOBA,1,2,3,*75",  # Goby3: fooba
+        "$GPRMC,225446,A,4916.45,N,12311.12,W,000.5,054.7,191194,020.3,E*68",  # NMEA 0183 RMC example
+        "$GPHDT,75.5664,T*36",  # Goby3: gps_hdt
+    ],
+)
 def test_checksums_match_published_sentences(sentence):
     body, _, given = sentence[1:].partition("*")
     assert nmea_checksum(body) == int(given, 16)
@@ -168,8 +177,9 @@ def test_checksum_by_hand():
     assert value == 0x31 ^ 0x2C ^ 0x43 ^ 0x52 ^ 0x53 ^ 0x2C ^ 0x47 ^ 0x46 ^ 0x43 ^ 0x43 ^ 0x43
 
 
-@pytest.mark.parametrize("line", ["$CCTXD,2,1,1,*7B", "$CCTXD,2,1,1,*7", "CCTXD,2,1,1,*7A", "$CCTXD,2,1,1,",
-                                  "$CC,1*5A", "$CCTXD,2,1,1,*ZZ"])
+@pytest.mark.parametrize(
+    "line", ["$CCTXD,2,1,1,*7B", "$CCTXD,2,1,1,*7", "CCTXD,2,1,1,*7A", "$CCTXD,2,1,1,", "$CC,1*5A", "$CCTXD,2,1,1,*ZZ"]
+)
 def test_bad_sentences_raise_one_error_type(line):
     with pytest.raises(NMEAError):
         parse_nmea(line)
@@ -185,8 +195,10 @@ def test_start_configures_src_then_becomes_ready():
     assert out.to_port == nmea_sentence("CCCFG", "CST", 1)  # one command at a time
     assert not driver.ready(0.0)
     for t, (key, value), (next_key, next_value) in zip(
-            (0.1, 0.2, 0.3, 0.4), (("CST", 1), ("SRC", 7), ("REV", 1), ("RXP", 1)),
-            (("SRC", 7), ("REV", 1), ("RXP", 1), ("TXF", 1))):
+        (0.1, 0.2, 0.3, 0.4),
+        (("CST", 1), ("SRC", 7), ("REV", 1), ("RXP", 1)),
+        (("SRC", 7), ("REV", 1), ("RXP", 1), ("TXF", 1)),
+    ):
         out = driver.feed(nmea_sentence("CACFG", key, value), t)
         assert out.to_port == nmea_sentence("CCCFG", next_key, next_value)
     assert not driver.ready(0.4)
@@ -289,8 +301,9 @@ def test_transmit_refuses_what_the_rate_cannot_carry():
         bench.a.driver.transmit([b"again"], bench.now)
 
 
-@pytest.mark.parametrize("rate, frames, size", [(0, 1, 32), (1, 3, 64), (2, 3, 64), (3, 2, 256), (4, 2, 256),
-                                                 (5, 8, 256)])
+@pytest.mark.parametrize(
+    "rate, frames, size", [(0, 1, 32), (1, 3, 64), (2, 3, 64), (3, 2, 256), (4, 2, 256), (5, 8, 256)]
+)
 def test_frame_sizes_per_rate(rate, frames, size):
     driver = MicroModemDriver(rate=rate)
     assert (driver.frames_per_transmission, driver.frame_bytes) == (frames, size)
@@ -311,9 +324,15 @@ def test_rate_and_addresses_follow_side_and_preset():
         MicroModemDriver(tx=fsk_up, rate=5)
 
 
-@pytest.mark.parametrize("kwargs, field", [({"address": 0}, "micromodem.address"), ({"rate": 6}, "micromodem.rate"),
-                                           ({"dest": 128}, "micromodem.dest"),
-                                           ({"command_tries": 0}, "micromodem.command_tries")])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"address": 0}, "micromodem.address"),
+        ({"rate": 6}, "micromodem.rate"),
+        ({"dest": 128}, "micromodem.dest"),
+        ({"command_tries": 0}, "micromodem.command_tries"),
+    ],
+)
 def test_bad_config_names_the_field(kwargs, field):
     with pytest.raises(ConfigError) as info:
         MicroModemDriver(**kwargs)
@@ -334,8 +353,12 @@ def ready_driver(**kwargs) -> MicroModemDriver:
 
 def test_received_data_for_us_or_broadcast_only():
     driver = ready_driver(address=3)
-    out = driver.feed(nmea_sentence("CARXD", 1, 3, 0, 1, "CAFE") + nmea_sentence("CARXD", 1, 0, 0, 1, "BEEF")
-                      + nmea_sentence("CARXD", 1, 4, 0, 1, "DEAD"), 1.0)
+    out = driver.feed(
+        nmea_sentence("CARXD", 1, 3, 0, 1, "CAFE")
+        + nmea_sentence("CARXD", 1, 0, 0, 1, "BEEF")
+        + nmea_sentence("CARXD", 1, 4, 0, 1, "DEAD"),
+        1.0,
+    )
     assert out.frames == [b"\xca\xfe", b"\xbe\xef"]
     assert out.errors == []
 
@@ -348,8 +371,8 @@ def test_garbage_partial_lines_and_bad_checksums_are_counted_drops():
     assert out.frames == []
     assert len(out.errors) == 2  # the garbage line, the bad checksum
     out = driver.feed(good[10:] + b"$CARXD,1,3,0,1,ZZ*00\r\n" + b"A" * 2000, 1.1)
-    assert out.frames == [b"\x01\x02"]   # the partial line was kept and completed
-    assert len(out.errors) == 3          # 'xx' before its '$', bad checksum on the ZZ line, the overlong run
+    assert out.frames == [b"\x01\x02"]  # the partial line was kept and completed
+    assert len(out.errors) == 3  # 'xx' before its '$', bad checksum on the ZZ line, the overlong run
     out = driver.feed(nmea_sentence("CARXD", 1, 3, 0, 1, "ABC") + nmea_sentence("CARXD", 1, 3, 0, 1), 1.2)
     assert out.frames == [] and len(out.errors) == 2  # odd hex, missing field
     assert driver.ready(1.2)
@@ -410,8 +433,12 @@ def test_reboot_reconfigures_and_abandons_the_cycle():
 
 def test_heartbeat_revision_and_acks_are_read():
     driver = ready_driver(address=1)
-    out = driver.feed(nmea_sentence("CAREV", "000010", "AUV", "0.94.0.00")
-                      + nmea_sentence("CAACK", 2, 1, 1, 0) + nmea_sentence("CAMSG", "BAD_CRC", 4), 10.0)
+    out = driver.feed(
+        nmea_sentence("CAREV", "000010", "AUV", "0.94.0.00")
+        + nmea_sentence("CAACK", 2, 1, 1, 0)
+        + nmea_sentence("CAMSG", "BAD_CRC", 4),
+        10.0,
+    )
     assert driver.revision == "0.94.0.00"
     assert driver.acks == 1
     assert out.errors == ["micromodem: a received frame failed the modem's CRC"]
@@ -440,9 +467,9 @@ def test_registered_by_name():
 def test_split_link_over_micromodems_times_like_the_relay(name):
     """A label request up and its label down through SplitCore + this driver + this emulator cross at the
     very times the relay's model (RelayCore) gives for the preset: the modem protocol adds no time."""
-    from tests.unit.test_split_link_core import M, V, label_request, labeller, relay_run
     from corobot.shared import topics
     from corobot.sim.modems.water import SimulatedSplitLink
+    from tests.unit.test_split_link_core import M, V, label_request, labeller, relay_run
 
     up, down = preset(name)
     link = SimulatedSplitLink("micromodem", up, down, mission_id=M, seed=3, on_delivery=labeller)
@@ -500,14 +527,15 @@ def test_a_slow_host_gets_data_timeout_only_for_the_frame_it_is_late_with():
 
 def hhmmss_of(t: float) -> str:
     from corobot.link.modems.micromodem import hhmmss
+
     return hhmmss(t)
 
 
 def test_lossy_split_link_over_micromodems_delivers_what_the_relay_delivers():
     """Ten requests 300 s apart over a 5 % lossy whoi-fsk0 link: the same deliveries as the relay, same seed."""
-    from tests.unit.test_split_link_core import M, V, label_request, labeller, relay_run
     from corobot.shared import topics
     from corobot.sim.modems.water import SimulatedSplitLink
+    from tests.unit.test_split_link_core import M, V, label_request, labeller, relay_run
 
     requests = [(300.0 * i, label_request(image_id=i, jpeg_bytes=120)) for i in range(10)]
     relay, _ = relay_run("whoi-fsk0", requests, 4000.0, seed=11, loss_probability=0.05)
@@ -533,8 +561,9 @@ def test_data_request_before_the_mini_packets_end_does_not_end_the_transmission_
     driver.transmit([b"x" * 20], 0.0)
     driver.feed(nmea_sentence("CACYC", 0, 1, 2, 0, 0, 1), 0.1)
     assert driver.feed(nmea_sentence("CADRQ", "000000", 1, 2, 0, 32, 1), 0.2).to_port.startswith(b"$CCTXD")
-    out = driver.feed(nmea_sentence("CATXD", 1, 2, 0, 20) + nmea_sentence("CATXP", 0)
-                      + nmea_sentence("CATXF", 0), 0.3)  # the mini-packet ends only now
+    out = driver.feed(
+        nmea_sentence("CATXD", 1, 2, 0, 20) + nmea_sentence("CATXP", 0) + nmea_sentence("CATXF", 0), 0.3
+    )  # the mini-packet ends only now
     assert out.transmitted == 0 and not driver.ready(0.3)
     out = driver.feed(nmea_sentence("CATXP", 20) + nmea_sentence("CATXF", 20), 3.5)
     assert out.transmitted == 1 and driver.ready(3.5)
@@ -544,8 +573,10 @@ def test_a_firmware_without_txf_is_ready_at_once_and_ends_packets_by_xst():
     """The emulated firmware has no TXF: the refusal gives the command up at once (it waited out 3 x 5 s
     of retries, ready after 16.2 s), XST replaces it, and transmissions still end and count."""
     up, down = preset("whoi-fsk0")
-    a = Side(MicroModemDriver(side="vehicle", tx=up, rx=down),
-             MicroModemEmulator(side="vehicle", tx=up, rx=down, refuse_cfg=("TXF",)))
+    a = Side(
+        MicroModemDriver(side="vehicle", tx=up, rx=down),
+        MicroModemEmulator(side="vehicle", tx=up, rx=down, refuse_cfg=("TXF",)),
+    )
     b = Side(MicroModemDriver(side="topside", tx=down, rx=up), MicroModemEmulator(side="topside", tx=down, rx=up))
     bench = Bench(a, b, up, down)
     bench.start()
@@ -562,6 +593,7 @@ def test_a_firmware_without_txf_is_ready_at_once_and_ends_packets_by_xst():
 
 def test_the_modem_clock_is_set_ccclk_on_mm1_cctms_on_mm2():
     import datetime
+
     utc = datetime.datetime(2026, 12, 20, 15, 4, 5, 700_000, tzinfo=datetime.timezone.utc)
     driver = MicroModemDriver(address=1, utc_now=lambda: utc)
     driver.start(0.0)

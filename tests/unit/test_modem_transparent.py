@@ -8,8 +8,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from corobot.link.modems import DRIVERS
-from corobot.link.modems.transparent import (CobsError, CobsReader, TransparentDriver, cobs_decode, cobs_encode,
-                                     encode_transmission)
+from corobot.link.modems.transparent import (
+    CobsError,
+    CobsReader,
+    TransparentDriver,
+    cobs_decode,
+    cobs_encode,
+    encode_transmission,
+)
 from corobot.link.presets import preset
 from corobot.sim.modems import EMULATORS
 from corobot.sim.modems.transparent import TransparentEmulator
@@ -98,7 +104,7 @@ def test_driver_reads_frames_from_any_chunking():
     stream = encode_transmission(frames[:2]) + encode_transmission(frames[2:])
     got = []
     for i in range(len(stream)):  # one byte at a time
-        out = d.feed(stream[i:i + 1], 0.0)
+        out = d.feed(stream[i : i + 1], 0.0)
         assert not out.errors
         got += out.frames
     assert got == frames
@@ -108,8 +114,10 @@ def test_garbage_and_oversize_are_counted_drops_and_the_stream_resynchronises():
     up, down = fsk0()
     d = TransparentDriver(tx=up, rx=down)
     good = bytes(range(1, 20))
-    out = d.feed(b"\x09\x01\x02\x00" + cobs_encode(bytes(40)) + b"\x00" + b"\xff" * 200 + b"\x00"
-                 + cobs_encode(good) + b"\x00", 0.0)
+    out = d.feed(
+        b"\x09\x01\x02\x00" + cobs_encode(bytes(40)) + b"\x00" + b"\xff" * 200 + b"\x00" + cobs_encode(good) + b"\x00",
+        0.0,
+    )
     assert out.frames == [good]
     assert len(out.errors) == 3  # bad COBS, a 40 B frame on a 32 B link, 200 B with no delimiter
     assert all("\n" not in e for e in out.errors)

@@ -29,19 +29,37 @@ def test_every_package_in_the_tree_is_listed_in_pyproject():
 
 
 def test_installed_parts_import_under_corobot_only(tmp_path):
-    probe = ("import importlib.util as u, corobot.vehicle.executive, corobot.shared.messages, corobot.sim.study;"
-             "print(sorted(n for n in %r if u.find_spec(n)))" % (PARTS,))
+    probe = (
+        "import importlib.util as u, corobot.vehicle.executive, corobot.shared.messages, corobot.sim.study;"
+        "print(sorted(n for n in %r if u.find_spec(n)))" % (PARTS,)
+    )
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    out = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True,
-                         timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
 
 
 @pytest.mark.skipif(not (ROOT / "pyproject.toml").exists(), reason="needs the source checkout")
 def test_the_wheel_puts_only_corobot_at_the_top(tmp_path):
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
-                    "-w", str(tmp_path), str(ROOT)], check=True, capture_output=True, timeout=300)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "-q",
+            "--no-deps",
+            "--no-build-isolation",
+            "-w",
+            str(tmp_path),
+            str(ROOT),
+        ],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
     (wheel,) = tmp_path.glob("corobot-*.whl")
     tops = {name.split("/")[0] for name in zipfile.ZipFile(wheel).namelist()}
     assert {t for t in tops if not t.endswith(".dist-info")} == {"corobot"}

@@ -8,8 +8,15 @@ import numpy as np
 import pytest
 from sklearn.metrics import homogeneity_score
 
-from corobot.vehicle.perception import (ImageError, N_FEATURES, Perception, PerceptionConfig, canonical, check_image,
-                                patch_features)
+from corobot.vehicle.perception import (
+    N_FEATURES,
+    ImageError,
+    Perception,
+    PerceptionConfig,
+    canonical,
+    check_image,
+    patch_features,
+)
 
 PX = 32
 
@@ -29,7 +36,7 @@ def speckle(rng, colour=(70, 110, 90)):
 
 def half_and_half(rng):
     img = stripes(rng)
-    img[:, PX // 2:] = speckle(rng)[:, PX // 2:]
+    img[:, PX // 2 :] = speckle(rng)[:, PX // 2 :]
     return img
 
 
@@ -120,7 +127,7 @@ def test_flat_field_removes_a_shared_vignette():
     """The same texture under a bright centre and dark corners reads like it does under even light."""
     rng = np.random.default_rng(2)
     yy, xx = np.mgrid[0:PX, 0:PX] - (PX - 1) / 2
-    vignette = np.exp(-(xx ** 2 + yy ** 2) / (2 * 12.0 ** 2))[..., None]
+    vignette = np.exp(-(xx**2 + yy**2) / (2 * 12.0**2))[..., None]
     perception = Perception()
     for _ in range(30):
         perception.observe((speckle(rng) * vignette).astype(np.uint8))
@@ -131,13 +138,16 @@ def test_flat_field_removes_a_shared_vignette():
     assert corner > 0.8 * centre  # and corrected away
 
 
-@pytest.mark.parametrize("bad, words", [
-    (np.zeros((32, 32, 3), dtype=np.float32), "uint8"),
-    (np.zeros((32, 32), dtype=np.uint8), "shape"),
-    (np.zeros((32, 32, 4), dtype=np.uint8), "shape"),
-    (np.zeros((4, 32, 3), dtype=np.uint8), "too small"),
-    ([[1, 2, 3]], "numpy array"),
-])
+@pytest.mark.parametrize(
+    "bad, words",
+    [
+        (np.zeros((32, 32, 3), dtype=np.float32), "uint8"),
+        (np.zeros((32, 32), dtype=np.uint8), "shape"),
+        (np.zeros((32, 32, 4), dtype=np.uint8), "shape"),
+        (np.zeros((4, 32, 3), dtype=np.uint8), "too small"),
+        ([[1, 2, 3]], "numpy array"),
+    ],
+)
 def test_bad_images_are_refused_with_a_reason(bad, words):
     with pytest.raises(ImageError, match=words):
         check_image(bad)
@@ -145,6 +155,7 @@ def test_bad_images_are_refused_with_a_reason(bad, words):
 
 def test_bad_config_names_the_field():
     from corobot.shared.errors import ConfigError
+
     with pytest.raises(ConfigError, match="patch_px"):
         PerceptionConfig(patch_px=64).validate()
     with pytest.raises(ConfigError, match="n_topics"):
@@ -185,13 +196,16 @@ def test_online_centres_follow_the_patches_they_summarise():
 def test_real_photographs_of_two_seabeds_get_different_topics():
     """Full-resolution crops of two photographs scikit-image ships (gravel, grass), as a user's camera gives."""
     import skimage.data
+
     rng = np.random.default_rng(4)
-    sources = [np.repeat(skimage.data.gravel()[..., None], 3, axis=2),
-               np.repeat(skimage.data.grass()[..., None], 3, axis=2)]
+    sources = [
+        np.repeat(skimage.data.gravel()[..., None], 3, axis=2),
+        np.repeat(skimage.data.grass()[..., None], 3, axis=2),
+    ]
     kinds = rng.integers(0, 2, 40)
     perception = Perception(PerceptionConfig(n_topics=4, refine_every=5))
     for k in kinds:
         r, c = rng.integers(0, 512 - 160, 2)
-        perception.observe(np.ascontiguousarray(sources[k][r:r + 160, c:c + 160]))
+        perception.observe(np.ascontiguousarray(sources[k][r : r + 160, c : c + 160]))
     z = perception.z_recent()
     assert homogeneity_score(kinds, z.argmax(1)) > 0.9

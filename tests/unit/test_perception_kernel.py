@@ -26,8 +26,14 @@ def _images(rng, n):
             out.append(np.repeat(np.repeat(rng.integers(0, 4, (8, 8, 3)) / 3.0, 4, 0), 4, 1))
         else:
             x = np.linspace(0, 1, 32)
-            out.append(np.clip(np.stack([np.add.outer(x, x) / 2, np.outer(x, x), 1 - np.add.outer(x, 0 * x)], -1)
-                               + rng.normal(0, 0.02, (32, 32, 3)), 0, 1))
+            out.append(
+                np.clip(
+                    np.stack([np.add.outer(x, x) / 2, np.outer(x, x), 1 - np.add.outer(x, 0 * x)], -1)
+                    + rng.normal(0, 0.02, (32, 32, 3)),
+                    0,
+                    1,
+                )
+            )
     return out
 
 
@@ -74,6 +80,7 @@ def test_a_whole_perception_run_is_the_same_either_way():
     from corobot.sim.world.camera import Camera
     from corobot.sim.world.camera_config import preset
     from corobot.sim.world.maps import voronoi_topic_map
+
     topic_map = voronoi_topic_map(4, size=(30, 30), n_topics=4, n_regions=10)
     camera = Camera(topic_map, seed=3, config=preset("underwater"))
     runs = {}
@@ -89,5 +96,6 @@ def test_a_whole_perception_run_is_the_same_either_way():
 
 def test_the_implementation_is_checked():
     from corobot.shared.errors import ConfigError
+
     with pytest.raises(ConfigError, match="implementation"):
         PerceptionConfig(implementation="gpu").validate()

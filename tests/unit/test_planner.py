@@ -36,8 +36,10 @@ def test_each_primitive_is_straight_and_turns_are_primitive_angles():
         np.testing.assert_allclose(np.rad2deg(rel), 22.5 * k, atol=1e-9)
 
 
-@pytest.mark.parametrize("position, heading", [((0.0, 0.0), np.deg2rad(225)), ((99.0, 99.0), np.deg2rad(45)),
-                                               ((0.0, 50.0), np.pi), ((3.0, 97.0), 2.0)])
+@pytest.mark.parametrize(
+    "position, heading",
+    [((0.0, 0.0), np.deg2rad(225)), ((99.0, 99.0), np.deg2rad(45)), ((0.0, 50.0), np.pi), ((3.0, 97.0), 2.0)],
+)
 def test_trajectories_never_leave_the_map(position, heading):
     for seed in range(20):
         t = sample(position=position, heading=heading, seed=seed)
@@ -55,6 +57,7 @@ def test_scores_count_each_unvisited_cell_once():
     visited = np.zeros(4, bool)
     visited[2] = True
     from corobot.vehicle.planner import _first_unvisited
+
     counted = _first_unvisited(cells, visited)
     assert counted.tolist() == [[True, True, False, False], [True, False, False, False]]
     t = TrajectorySet(positions=np.zeros((2, 4, 2)), headings=np.zeros((2, 4)), cells=cells, counted=counted)
@@ -102,9 +105,14 @@ def test_fast_sampler_is_the_reference_bit_for_bit():
 
 def test_fast_sampler_turns_back_and_stays_put_like_the_reference():
     fast, reference = Planner(), Planner(REFERENCE)
-    for position, heading, shape in [((0.0, 0.0), np.deg2rad(225), (100, 100)), ((1.0, 1.0), 0.0, (3, 3)),
-                                     ((0.0, 2.0), np.pi, (2, 60)), ((99.0, 99.0), 0.78, (100, 100)),
-                                     ((-3.0, 50.0), np.pi, (100, 100)), ((40.0, 104.0), 0.0, (100, 100))]:  # off the map
+    for position, heading, shape in [
+        ((0.0, 0.0), np.deg2rad(225), (100, 100)),
+        ((1.0, 1.0), 0.0, (3, 3)),
+        ((0.0, 2.0), np.pi, (2, 60)),
+        ((99.0, 99.0), 0.78, (100, 100)),
+        ((-3.0, 50.0), np.pi, (100, 100)),
+        ((40.0, 104.0), 0.0, (100, 100)),
+    ]:  # off the map
         visited = np.zeros(shape[0] * shape[1], bool)
         for seed in range(10):
             a = fast.sample(position, heading, shape, visited, np.random.default_rng(seed))
@@ -116,6 +124,7 @@ def test_fast_sampler_turns_back_and_stays_put_like_the_reference():
 
 def test_unknown_implementation_is_a_config_error():
     from corobot.shared.errors import ConfigError
+
     with pytest.raises(ConfigError, match="planner.implementation"):
         PlannerConfig(implementation="turbo").validate()
 
@@ -124,6 +133,7 @@ def test_compiled_draw_picks_what_the_plain_draw_picks():
     """The kernel's draw against Planner._draw: random admissible sets, none admissible, all admissible,
     and the uniforms at the ends of [0, 1)."""
     from corobot.vehicle.planner_kernel import draw
+
     rng = np.random.default_rng(3)
     ok = rng.random((400, 13)) < rng.random((400, 1))
     ok[:20] = False

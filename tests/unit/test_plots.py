@@ -20,9 +20,20 @@ from corobot.sim.study import summary as S
 
 
 def rollout(sel, period, map_, trial, rr, ce=0.5, exp="voronoi"):
-    return dict(kind="rollout", experiment=exp, map=map_, trial=trial, selector=sel, period=float(period),
-                reward_rate=rr, interesting_visited=int(rr * 100), cross_entropy=ce, n_queries=3, n_labels=2,
-                seconds=0.01)
+    return dict(
+        kind="rollout",
+        experiment=exp,
+        map=map_,
+        trial=trial,
+        selector=sel,
+        period=float(period),
+        reward_rate=rr,
+        interesting_visited=int(rr * 100),
+        cross_entropy=ce,
+        n_queries=3,
+        n_labels=2,
+        seconds=0.01,
+    )
 
 
 def lawn(map_, path, rr, exp="voronoi"):
@@ -31,8 +42,20 @@ def lawn(map_, path, rr, exp="voronoi"):
 
 # ---------------------------------------------------------------- t quantile
 
-@pytest.mark.parametrize("df, expected", [(1, 12.706205), (2, 4.302653), (3, 3.182446), (5, 2.570582),
-                                          (10, 2.228139), (29, 2.045230), (100, 1.983972), (10000, 1.960201)])
+
+@pytest.mark.parametrize(
+    "df, expected",
+    [
+        (1, 12.706205),
+        (2, 4.302653),
+        (3, 3.182446),
+        (5, 2.570582),
+        (10, 2.228139),
+        (29, 2.045230),
+        (100, 1.983972),
+        (10000, 1.960201),
+    ],
+)
 def test_t_quantile_975_matches_tables(df, expected):
     assert S.t_quantile(0.975, df) == pytest.approx(expected, abs=1e-3)
     assert S.t_quantile(0.025, df) == pytest.approx(-expected, abs=1e-3)
@@ -48,6 +71,7 @@ def test_t_quantile_other_levels_and_degenerate_df():
 
 
 # ---------------------------------------------------------------- clustering
+
 
 def test_clustered_averages_each_map_first():
     # per-map means 2, 4, 6 (a pooled mean would be 4.333)
@@ -67,9 +91,14 @@ def test_clustered_one_map_has_no_ci_and_nonfinite_dropped():
 
 
 def test_curve_clusters_by_map_per_period():
-    recs = [rollout("regret", 10, 0, 0, 0.1), rollout("regret", 10, 0, 1, 0.3),
-            rollout("regret", 10, 1, 0, 0.4), rollout("regret", 1, 0, 0, 0.9),
-            rollout("entropy", 10, 0, 0, 0.0), rollout("regret", 10, 0, 0, 9.0, exp="image")]
+    recs = [
+        rollout("regret", 10, 0, 0, 0.1),
+        rollout("regret", 10, 0, 1, 0.3),
+        rollout("regret", 10, 1, 0, 0.4),
+        rollout("regret", 1, 0, 0, 0.9),
+        rollout("entropy", 10, 0, 0, 0.0),
+        rollout("regret", 10, 0, 0, 9.0, exp="image"),
+    ]
     c = S.curve(recs, "voronoi", "regret", "reward_rate")
     assert sorted(c) == [1.0, 10.0]
     assert c[10.0].mean == pytest.approx((0.2 + 0.4) / 2)
@@ -78,6 +107,7 @@ def test_curve_clusters_by_map_per_period():
 
 
 # ---------------------------------------------------------------- paired differences
+
 
 def paired_records():
     """entropy is below regret by 0.1, 0.15, 0.2 on maps 0, 1, 2 (every trial), at period 10."""
@@ -105,9 +135,15 @@ def test_paired_difference_sign_and_ci():
 
 
 def test_versus_lawnmower_pairs_by_map():
-    recs = [rollout("regret", 1, 0, 0, 0.5), rollout("regret", 1, 0, 1, 0.7),
-            rollout("regret", 1, 1, 0, 0.4),
-            lawn(0, 0, 0.2), lawn(0, 1, 0.4), lawn(1, 0, 0.3), lawn(1, 1, 0.3)]
+    recs = [
+        rollout("regret", 1, 0, 0, 0.5),
+        rollout("regret", 1, 0, 1, 0.7),
+        rollout("regret", 1, 1, 0, 0.4),
+        lawn(0, 0, 0.2),
+        lawn(0, 1, 0.4),
+        lawn(1, 0, 0.3),
+        lawn(1, 1, 0.3),
+    ]
     e = S.versus_lawnmower(recs, "voronoi", "regret", 1)
     assert e.mean == pytest.approx(((0.6 - 0.3) + (0.4 - 0.3)) / 2)
     assert e.n_maps == 2
@@ -125,6 +161,7 @@ def test_verdict_wording():
 
 
 # ---------------------------------------------------------------- summary
+
 
 def test_summary_table_and_sentences_are_computed():
     recs = paired_records() + [lawn(m, k, 0.3) for m in range(3) for k in range(2)]
@@ -153,10 +190,20 @@ def test_summary_single_map_and_missing_reference():
 
 # ---------------------------------------------------------------- figures
 
+
 def write_study(tmp_path, n_maps=2, selectors=("random", "entropy", "regret"), examples=True):
     periods = (1, 10, 100)
-    protocol = dict(experiments=["voronoi"], n_maps=n_maps, n_trials=2, periods=list(periods),
-                    selectors=list(selectors), n_steps=20, n_topics=3, map_size=12, seed=3)
+    protocol = dict(
+        experiments=["voronoi"],
+        n_maps=n_maps,
+        n_trials=2,
+        periods=list(periods),
+        selectors=list(selectors),
+        n_steps=20,
+        n_topics=3,
+        map_size=12,
+        seed=3,
+    )
     (tmp_path / "study.json").write_text(json.dumps(protocol))
     rng = np.random.default_rng(0)
     recs = []
@@ -184,9 +231,18 @@ def test_plot_study_writes_every_file(tmp_path):
     write_study(tmp_path)
     written = P.plot_study(tmp_path)
     names = sorted(p.name for p in written)
-    assert names == sorted(["voronoi_reward_cross_entropy.png", "voronoi_paired_vs_regret.png",
-                            "voronoi_trajectories.png", "voronoi_maps.png", "summary.md", "summary.csv",
-                            "claims.md", "claims.json"])
+    assert names == sorted(
+        [
+            "voronoi_reward_cross_entropy.png",
+            "voronoi_paired_vs_regret.png",
+            "voronoi_trajectories.png",
+            "voronoi_maps.png",
+            "summary.md",
+            "summary.csv",
+            "claims.md",
+            "claims.json",
+        ]
+    )
     for p in written:
         assert p.exists() and p.stat().st_size > 0
     assert all(p.parent == tmp_path / "figures" for p in written if p.suffix == ".png")
@@ -197,8 +253,16 @@ def test_plot_study_writes_every_file(tmp_path):
 def test_plot_study_single_map_missing_selector_no_examples(tmp_path):
     write_study(tmp_path, n_maps=1, selectors=("entropy",), examples=False)
     names = sorted(p.name for p in P.plot_study(tmp_path))
-    assert names == sorted(["voronoi_reward_cross_entropy.png", "voronoi_paired_vs_regret.png",
-                            "summary.md", "summary.csv", "claims.md", "claims.json"])
+    assert names == sorted(
+        [
+            "voronoi_reward_cross_entropy.png",
+            "voronoi_paired_vs_regret.png",
+            "summary.md",
+            "summary.csv",
+            "claims.md",
+            "claims.json",
+        ]
+    )
     assert "no CI" in (tmp_path / "summary.md").read_text()
 
 
@@ -217,8 +281,8 @@ def test_selector_colours_consistent_across_figures(tmp_path):
 
 def test_topic_image_brightness_tracks_concentration():
     z = np.zeros((1, 2, 4))
-    z[0, 0] = [1, 0, 0, 0]          # pure topic 0: full brightness
-    z[0, 1] = [0.25] * 4            # uniform mix: dimmest
+    z[0, 0] = [1, 0, 0, 0]  # pure topic 0: full brightness
+    z[0, 1] = [0.25] * 4  # uniform mix: dimmest
     rgb, colours = P.topic_image(z)
     assert np.allclose(rgb[0, 0], colours[0])
     assert np.allclose(rgb[0, 1], 0.25 * np.asarray(colours[0]))
@@ -226,15 +290,29 @@ def test_topic_image_brightness_tracks_concentration():
 
 def test_link_mode_figures_name_their_presets():
     from corobot.sim.study.plots import protocol_text
-    records = [dict(kind="rollout", experiment="voronoi+link", map=0, trial=0, selector="regret", period=p,
-                    preset=name, reward_rate=0.5, cross_entropy=0.7) for p, name in ((8.0, "whoi-psk5"),
-                                                                                      (96.0, "whoi-fsk0"))]
-    text = protocol_text({"n_maps": 1, "n_trials": 1, "n_steps": 300, "periods": [1], "seed": 0},
-                         "voronoi+link", records)
+
+    records = [
+        dict(
+            kind="rollout",
+            experiment="voronoi+link",
+            map=0,
+            trial=0,
+            selector="regret",
+            period=p,
+            preset=name,
+            reward_rate=0.5,
+            cross_entropy=0.7,
+        )
+        for p, name in ((8.0, "whoi-psk5"), (96.0, "whoi-fsk0"))
+    ]
+    text = protocol_text(
+        {"n_maps": 1, "n_trials": 1, "n_steps": 300, "periods": [1], "seed": 0}, "voronoi+link", records
+    )
     assert "link presets whoi-psk5 (8), whoi-fsk0 (96)" in text and "periods" not in text
 
 
 # ---------------------------------------------------------------- observation modes
+
 
 def mode_records(modes=("oracle", "learned", "learned+prior")):
     """Per (map, trial): oracle reward = base, learned = base/2, learned+prior = 3 base/4; lawnmower 0.1 + map."""
@@ -260,6 +338,7 @@ def mode_records(modes=("oracle", "learned", "learned+prior")):
 
 def test_observation_rows_compare_modes_without_pooling_them():
     from corobot.sim.study import observation_summary as O
+
     recs = mode_records()
     assert O.modes_in(recs) == ["oracle", "learned", "learned+prior"]
     rows = {(r["selector"], r["period"], r["observation"]): r for r in O.comparison_rows(recs, "voronoi")}
@@ -284,14 +363,28 @@ def test_observation_rows_compare_modes_without_pooling_them():
 
 
 def test_multi_mode_study_writes_per_mode_figures_and_the_comparison(tmp_path):
-    protocol = dict(experiments=["voronoi"], n_maps=3, n_trials=2, periods=[1, 10], selectors=["entropy", "regret"],
-                    n_steps=20, seed=3, observations=["oracle", "learned", "learned+prior"], camera="underwater")
+    protocol = dict(
+        experiments=["voronoi"],
+        n_maps=3,
+        n_trials=2,
+        periods=[1, 10],
+        selectors=["entropy", "regret"],
+        n_steps=20,
+        seed=3,
+        observations=["oracle", "learned", "learned+prior"],
+        camera="underwater",
+    )
     (tmp_path / "study.json").write_text(json.dumps(protocol))
     (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in mode_records()))
     names = sorted(p.name for p in P.plot_study(tmp_path))
-    assert names == sorted(["voronoi_observation.png", "summary.md", "summary.csv", "claims.md", "claims.json"] +
-                           [f"voronoi{m}_{f}.png" for m in ("", "_learned", "_learned+prior")
-                            for f in ("reward_cross_entropy", "paired_vs_regret")])
+    assert names == sorted(
+        ["voronoi_observation.png", "summary.md", "summary.csv", "claims.md", "claims.json"]
+        + [
+            f"voronoi{m}_{f}.png"
+            for m in ("", "_learned", "_learned+prior")
+            for f in ("reward_cross_entropy", "paired_vs_regret")
+        ]
+    )
     md = (tmp_path / "summary.md").read_text()
     assert "| regret | 10 | learned | 3 | " in md and "| 0.500 |" in md and "camera: underwater" in md
     rows = list(csv.DictReader(io.StringIO((tmp_path / "summary.csv").read_text())))
@@ -300,14 +393,17 @@ def test_multi_mode_study_writes_per_mode_figures_and_the_comparison(tmp_path):
 
 def test_observation_figure_has_a_panel_per_selector_and_a_line_per_mode():
     from corobot.sim.study import observation_plots as OP
+
     recs = mode_records()
     protocol = dict(n_maps=3, n_trials=2, n_steps=20, periods=[1, 10], seed=3, camera="photo")
     fig = OP.fig_observation(recs, "voronoi", protocol)
     assert len(fig.axes) == 4  # 2 selectors x (reward, AMI)
     handles, labels = fig.axes[0].get_legend_handles_labels()
     assert labels == ["lawnmower", "oracle", "learned", "learned+prior"]
-    colours = {lb: matplotlib.colors.to_hex(h[0].get_color() if isinstance(h, tuple) else h.get_color())
-               for h, lb in zip(handles, labels)}
+    colours = {
+        lb: matplotlib.colors.to_hex(h[0].get_color() if isinstance(h, tuple) else h.get_color())
+        for h, lb in zip(handles, labels)
+    }
     assert colours["oracle"] == OP.MODE_STYLE["oracle"]["color"].lower()
     assert colours["learned"] == OP.MODE_STYLE["learned"]["color"].lower()
     text = " ".join(t.get_text() for t in fig.texts)
@@ -317,21 +413,27 @@ def test_observation_figure_has_a_panel_per_selector_and_a_line_per_mode():
 
 # ---------------------------------------------------------------- world-regime caption
 
+
 def _all_text(fig) -> str:
     return "\n".join(t.get_text() for t in fig.findobj(matplotlib.text.Text))
 
 
 def test_every_figure_carries_the_world_regime(tmp_path):
     from corobot.sim.study.observation_plots import fig_observation
+
     recs, protocol = write_study(tmp_path)
     protocol = dict(protocol, interest="khot:2", n_regions=10, smoothing_cells=1.5)
     caption = "world regime: 2 interesting topics (p_k = 1, others 0); 10 Voronoi regions, mixing 1.5 cells, 3 topics"
     with np.load(tmp_path / "examples.npz") as npz:
         examples = {k: npz[k] for k in npz.files}
     learned = [dict(r, observation="learned", ami_map=0.5, ami_visited=0.4) for r in recs if r["kind"] == "rollout"]
-    figs = [P.fig_reward_and_cross_entropy(recs, "voronoi", protocol), P.fig_paired_differences(recs, "voronoi", protocol),
-            P.fig_trajectories(examples, "voronoi", protocol), P.fig_maps(examples, "voronoi", protocol),
-            fig_observation(recs + learned, "voronoi", protocol)]
+    figs = [
+        P.fig_reward_and_cross_entropy(recs, "voronoi", protocol),
+        P.fig_paired_differences(recs, "voronoi", protocol),
+        P.fig_trajectories(examples, "voronoi", protocol),
+        P.fig_maps(examples, "voronoi", protocol),
+        fig_observation(recs + learned, "voronoi", protocol),
+    ]
     for fig in figs:
         assert caption in _all_text(fig)
     # a study.json from before regimes existed is captioned with the default regime

@@ -14,8 +14,17 @@ from corobot import cli
 from corobot.provenance import provenance
 from corobot.sim.study.experiment import PROTOCOL_FILE, StudyConfig, run_study
 
-TINY = StudyConfig(experiments=("voronoi",), n_maps=1, n_trials=1, periods=(8,), selectors=("random",),
-                   n_steps=10, map_size=12, n_topics=4, seed=5)
+TINY = StudyConfig(
+    experiments=("voronoi",),
+    n_maps=1,
+    n_trials=1,
+    periods=(8,),
+    selectors=("random",),
+    n_steps=10,
+    map_size=12,
+    n_topics=4,
+    seed=5,
+)
 
 
 def test_provenance_names_the_libraries_as_they_report_themselves():

@@ -23,5 +23,4 @@ def test_log_says_how_many_like_it_it_held_back(caplog):
         for t in (100.0, 101.0, 102.0, 112.0):
             now[0] = t
             ratelog(logging.WARNING, "flood", "bad %s", "frame")
-    assert [r.getMessage() for r in caplog.records] == [
-        "bad frame", "bad frame (and 2 more like it in the last 12 s)"]
+    assert [r.getMessage() for r in caplog.records] == ["bad frame", "bad frame (and 2 more like it in the last 12 s)"]

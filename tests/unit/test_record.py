@@ -11,27 +11,87 @@ import numpy as np
 import pytest
 
 from corobot.shared.errors import ConfigError
-from corobot.shared.messages import (Ack, CameraImage, CommandKind, Heartbeat, Label, LabelRequest, MissionState,
-                             MissionStatus, OperatorCommand, Telemetry)
-from corobot.shared.record import (MissionRecorder, claim_data_folder, json_schema, message_json, read_record,
-                           record_files)
+from corobot.shared.messages import (
+    Ack,
+    CameraImage,
+    CommandKind,
+    Heartbeat,
+    Label,
+    LabelRequest,
+    MissionState,
+    MissionStatus,
+    OperatorCommand,
+    Telemetry,
+)
+from corobot.shared.record import (
+    MissionRecorder,
+    claim_data_folder,
+    json_schema,
+    message_json,
+    read_record,
+    record_files,
+)
 
 M = "t"
 SAMPLES = [
-    LabelRequest(mission_id=M, image_id=7, stamp_s=1.5, north_m=2.0, east_m=4.0, cell_ix=1, cell_iy=2,
-                 jpeg=b"\xff\xd8\xff\xe0" + bytes(40), selector="regret", utility=0.25, rank_of=9),
-    LabelRequest(mission_id=M, image_id=8, stamp_s=1.5, north_m=2.0, east_m=4.0, cell_ix=1, cell_iy=2,
-                 jpeg=b"\xff\xd8", topics=(0.5, 0.5), selector="random"),
+    LabelRequest(
+        mission_id=M,
+        image_id=7,
+        stamp_s=1.5,
+        north_m=2.0,
+        east_m=4.0,
+        cell_ix=1,
+        cell_iy=2,
+        jpeg=b"\xff\xd8\xff\xe0" + bytes(40),
+        selector="regret",
+        utility=0.25,
+        rank_of=9,
+    ),
+    LabelRequest(
+        mission_id=M,
+        image_id=8,
+        stamp_s=1.5,
+        north_m=2.0,
+        east_m=4.0,
+        cell_ix=1,
+        cell_iy=2,
+        jpeg=b"\xff\xd8",
+        topics=(0.5, 0.5),
+        selector="random",
+    ),
     Label(mission_id=M, image_id=7, interesting=True, operator="oracle", stamp_s=3.0),
     Ack(mission_id=M, acked_type="Label", acked_id=7, stamp_s=3.5),
-    Telemetry(mission_id=M, stamp_s=4.0, north_m=1.0, east_m=2.0, depth_m=3.0, heading_rad=0.5, mission_step=3,
-              reward_collected=1, reward_estimated=2.5, labels_known=1, queries_pending=0, queue_depth=2,
-              state=MissionState.RUNNING, autopilot_ok=True),
+    Telemetry(
+        mission_id=M,
+        stamp_s=4.0,
+        north_m=1.0,
+        east_m=2.0,
+        depth_m=3.0,
+        heading_rad=0.5,
+        mission_step=3,
+        reward_collected=1,
+        reward_estimated=2.5,
+        labels_known=1,
+        queries_pending=0,
+        queue_depth=2,
+        state=MissionState.RUNNING,
+        autopilot_ok=True,
+    ),
     Heartbeat(mission_id=M, node="vehicle", stamp_s=5.0, seq=3),
     MissionStatus(mission_id=M, stamp_s=6.0, state=MissionState.DONE, step=10, detail="done"),
     OperatorCommand(mission_id=M, command_id=2, stamp_s=7.0, command=CommandKind.SET_SELECTOR, selector="entropy"),
-    CameraImage(mission_id=M, image_id=1, stamp_s=0.0, north_m=0, east_m=0, depth_m=0, heading_rad=0,
-                width_px=2, height_px=1, rgb=bytes(6)),
+    CameraImage(
+        mission_id=M,
+        image_id=1,
+        stamp_s=0.0,
+        north_m=0,
+        east_m=0,
+        depth_m=0,
+        heading_rad=0,
+        width_px=2,
+        height_px=1,
+        rgb=bytes(6),
+    ),
 ]
 
 
@@ -41,11 +101,16 @@ def conforms(value, schema) -> bool:
     if "anyOf" in schema:
         return any(conforms(value, s) for s in schema["anyOf"])
     kind = schema.get("type")
-    ok = {"integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
-          "number": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
-          "string": lambda v: isinstance(v, str), "boolean": lambda v: isinstance(v, bool),
-          "null": lambda v: v is None, "array": lambda v: isinstance(v, list),
-          "object": lambda v: isinstance(v, dict), None: lambda v: True}[kind]
+    ok = {
+        "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
+        "number": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+        "string": lambda v: isinstance(v, str),
+        "boolean": lambda v: isinstance(v, bool),
+        "null": lambda v: v is None,
+        "array": lambda v: isinstance(v, list),
+        "object": lambda v: isinstance(v, dict),
+        None: lambda v: True,
+    }[kind]
     if not ok(value) or ("enum" in schema and value not in schema["enum"]):
         return False
     if kind == "array":
@@ -62,12 +127,19 @@ def conforms(value, schema) -> bool:
 
 def test_the_label_schema_is_the_one_written_by_hand():
     assert json_schema(Label) == {
-        "$schema": "https://json-schema.org/draft/2020-12/schema", "title": "corobot.Label", "type": "object",
-        "properties": {"mission_id": {"type": "string"}, "image_id": {"type": "integer"},
-                       "interesting": {"type": "boolean"}, "operator": {"type": "string"},
-                       "stamp_s": {"type": "number"}},
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "corobot.Label",
+        "type": "object",
+        "properties": {
+            "mission_id": {"type": "string"},
+            "image_id": {"type": "integer"},
+            "interesting": {"type": "boolean"},
+            "operator": {"type": "string"},
+            "stamp_s": {"type": "number"},
+        },
         "required": ["mission_id", "image_id", "interesting", "operator", "stamp_s"],
-        "additionalProperties": False}
+        "additionalProperties": False,
+    }
 
 
 @pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: type(m).__name__)
@@ -107,6 +179,7 @@ def test_each_run_writes_a_new_file_and_a_clean_close_leaves_a_complete_one(tmp_
     assert [p.name for p in record_files(tmp_path)] == ["mission.mcap", "mission-2.mcap"]
     assert first.path != second.path
     from mcap.reader import make_reader  # the seeking reader needs the summary a clean close writes
+
     with open(second.path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -138,6 +211,7 @@ def test_a_pose_with_latitude_and_longitude_is_also_a_location_fix(tmp_path):
     (fix,) = [m for m in messages if m.topic == "/vehicle/location"]
     assert fix.schema_name == "foxglove.LocationFix"
     import struct
+
     assert struct.pack("<d", 41.5) in fix.data and struct.pack("<d", -70.67) in fix.data  # protobuf doubles
     assert len([m for m in messages if m.topic == "/vehicle/pose"]) == 2
 
@@ -203,6 +277,7 @@ def test_garbage_received_is_a_counted_error_and_the_record_goes_on(tmp_path):
 
 def test_the_topside_keeps_each_received_payload_sealed_as_it_came(tmp_path):
     from corobot.shared.codec import encode
+
     rec = MissionRecorder(tmp_path, side="topside", mission_id=M)
     rec.start()
     rec.received_bytes(encode(SAMPLES[0]), sealed=b"SEALED" + encode(SAMPLES[0]))
@@ -234,8 +309,12 @@ os.kill(os.getpid(), signal.SIGKILL)
 
 def test_a_killed_process_leaves_a_record_readable_up_to_its_last_chunk(tmp_path):
     root = str(Path(__file__).resolve().parents[2])
-    proc = subprocess.run([sys.executable, "-c", CHILD.format(root=root, folder=str(tmp_path))],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-c", CHILD.format(root=root, folder=str(tmp_path))],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == -signal.SIGKILL and "flushed" in proc.stdout, proc.stderr
     (path,) = record_files(tmp_path)
     messages, truncated = read_record(path)
@@ -261,6 +340,7 @@ class _At:
 
 def test_the_replay_schedule_releases_messages_at_the_recorded_pace_divided_by_the_speed():
     from corobot.topside.replay import ReplaySchedule
+
     s = 1_000_000_000
     msgs = [_At(10 * s, "a"), _At(14 * s, "c"), _At(10 * s, "b"), _At(12 * s, "d")]  # out of order on purpose
     sched = ReplaySchedule(msgs, speed=2.0)  # 4 recorded seconds in 2 wall seconds
@@ -277,6 +357,7 @@ def test_the_replay_schedule_releases_messages_at_the_recorded_pace_divided_by_t
 @pytest.mark.parametrize("content", [b"", b"not an mcap at all", b"\x89MCAP0\r\n" + bytes(range(256)) * 4])
 def test_replay_of_a_folder_without_a_usable_record_is_one_line_exit_2(tmp_path, capsys, content):
     from corobot.cli import main
+
     (tmp_path / "mission.mcap").write_bytes(content)
     assert main(["replay", str(tmp_path), "--foxglove-port", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -286,6 +367,7 @@ def test_replay_of_a_folder_without_a_usable_record_is_one_line_exit_2(tmp_path,
 
 def test_replay_of_a_record_without_sealed_payloads_refuses_to_publish(tmp_path, capsys):
     from corobot.cli import main
+
     record_some(tmp_path)  # a vehicle record: nothing the topside received
     assert main(["replay", str(tmp_path), "--connect", "tcp/127.0.0.1:9"]) == 2
     assert "nothing to re-publish" in capsys.readouterr().err
@@ -293,6 +375,7 @@ def test_replay_of_a_record_without_sealed_payloads_refuses_to_publish(tmp_path,
 
 def test_a_record_that_cannot_be_written_is_one_fault_line_naming_the_way_out(tmp_path):
     from corobot.shared.errors import FaultError
+
     (tmp_path / "mission.mcap").mkdir()  # in the way of this run's file
     with pytest.raises(FaultError) as err:
         MissionRecorder(tmp_path, side="vehicle", mission_id=M).start()

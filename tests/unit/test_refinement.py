@@ -55,6 +55,7 @@ def rms(a: np.ndarray, b: np.ndarray) -> float:
 
 # ----------------------------------------------------------------------------- the codec of layers
 
+
 def test_best_thumbnail_fits_and_is_closer_than_the_legacy_jpeg():
     img = seabed(2, 3)
     legacy = fit_thumbnail(img, max_bytes=300)
@@ -96,14 +97,22 @@ def test_bad_bytes_are_a_value_error_never_a_pillow_exception(data):
 
 # ----------------------------------------------------------------------------- the round trip
 
+
 class FakeVehicle:
     def __init__(self):
         self.pose = (4.0, 6.0)
 
-    def setup(self): pass
-    def shutdown(self): pass
-    def step(self, now): pass
-    def hold(self): pass
+    def setup(self):
+        pass
+
+    def shutdown(self):
+        pass
+
+    def step(self, now):
+        pass
+
+    def hold(self):
+        pass
 
     def state(self):
         return VehicleState(stamp_s=0.0, north_m=self.pose[0], east_m=self.pose[1], link_ok=True)
@@ -119,8 +128,18 @@ class SeabedCamera:
     def capture(self):
         n, e = self.vehicle.pose
         rgb = seabed(int(round(n / 2)), int(round(e / 2)))
-        return CameraImage(mission_id=M, image_id=0, stamp_s=0.0, north_m=n, east_m=e, depth_m=0.0,
-                           heading_rad=0.0, width_px=PX, height_px=PX, rgb=rgb.tobytes())
+        return CameraImage(
+            mission_id=M,
+            image_id=0,
+            stamp_s=0.0,
+            north_m=n,
+            east_m=e,
+            depth_m=0.0,
+            heading_rad=0.0,
+            width_px=PX,
+            height_px=PX,
+            rgb=rgb.tobytes(),
+        )
 
 
 class Transport:
@@ -141,7 +160,8 @@ class Never:
 
     name = "never"
 
-    def ask(self, request, now): pass
+    def ask(self, request, now):
+        pass
 
     def poll(self, now):
         return []
@@ -154,16 +174,23 @@ class Mission:
         self.vehicle = FakeVehicle()
         self.tx = Transport()
         z = np.random.default_rng(0).dirichlet(np.ones(3), size=(N, N))
-        self.node = VehicleNode(VehicleNodeConfig(mission_id=M, n_steps=40, step_period_s=2.0, thumbnail_bytes=300),
-                                observation_model=make_observation_model("oracle", AREA.shape, topic_z=z),
-                                area=AREA, vehicle=self.vehicle, camera=SeabedCamera(self.vehicle),
-                                transport=self.tx, store=VehicleStore(tmp_path / "vehicle"))
+        self.node = VehicleNode(
+            VehicleNodeConfig(mission_id=M, n_steps=40, step_period_s=2.0, thumbnail_bytes=300),
+            observation_model=make_observation_model("oracle", AREA.shape, topic_z=z),
+            area=AREA,
+            vehicle=self.vehicle,
+            camera=SeabedCamera(self.vehicle),
+            transport=self.tx,
+            store=VehicleStore(tmp_path / "vehicle"),
+        )
         self.link = LinkSimulator(*preset("whoi-psk5"), DEFAULT_QUEUES, seed=1)
         self.station_out = []
-        self.config = StationConfig(mission=M, data_dir=str(tmp_path / "topside"), heartbeat_period_s=1000.0,
-                                    refinement_bytes=1000)
-        self.station = StationCore(self.config, Store(tmp_path / "topside"),
-                                   operator or Never(), self.station_out.append)
+        self.config = StationConfig(
+            mission=M, data_dir=str(tmp_path / "topside"), heartbeat_period_s=1000.0, refinement_bytes=1000
+        )
+        self.station = StationCore(
+            self.config, Store(tmp_path / "topside"), operator or Never(), self.station_out.append
+        )
         self.on_wire = []  # (side that sent, message class) in the order the link delivered them
         self.t = 0.0
         self.node.setup(0.0)
@@ -259,24 +286,37 @@ def _station(tmp_path):
     core = StationCore(config, Store(tmp_path), OracleOperator(np.zeros((N, N), bool)), out.append)
     img = seabed(3, 3)
     base = fit_best_thumbnail(img, max_bytes=300)
-    core.handle_message(LabelRequest(mission_id=M, image_id=7, stamp_s=1.0, north_m=0, east_m=0, cell_ix=1,
-                                     cell_iy=1, jpeg=base.data, selector="regret"), 1.0)
+    core.handle_message(
+        LabelRequest(
+            mission_id=M,
+            image_id=7,
+            stamp_s=1.0,
+            north_m=0,
+            east_m=0,
+            cell_ix=1,
+            cell_iy=1,
+            jpeg=base.data,
+            selector="regret",
+        ),
+        1.0,
+    )
     return core, img, base
 
 
 def refinement(layer_data, image_id=7, layer=1, w=96, h=96):
-    return Refinement(mission_id=M, image_id=image_id, layer=layer, stamp_s=2.0, width_px=w, height_px=h,
-                      layer_data=layer_data)
+    return Refinement(
+        mission_id=M, image_id=image_id, layer=layer, stamp_s=2.0, width_px=w, height_px=h, layer_data=layer_data
+    )
 
 
 def test_bad_refinements_are_counted_drops_that_change_nothing(tmp_path):
     core, img, base = _station(tmp_path)
     good = fit_refinement(img, [base.data], max_bytes=1000)
     bad = [
-        refinement(good.data, image_id=8),                         # an image the station has no thumbnail of
-        refinement(good.data, layer=2),                            # layer 1 missing
-        refinement(b"\xff\xd8" + bytes(50)),                        # does not decode
-        refinement(good.data, w=good.width_px + 1),                # composes to another size than declared
+        refinement(good.data, image_id=8),  # an image the station has no thumbnail of
+        refinement(good.data, layer=2),  # layer 1 missing
+        refinement(b"\xff\xd8" + bytes(50)),  # does not decode
+        refinement(good.data, w=good.width_px + 1),  # composes to another size than declared
     ]
     for msg in bad:
         core.handle_message(msg, 2.0)

@@ -8,14 +8,33 @@ import time
 
 from corobot.shared.messages import MissionStatus, Telemetry
 from corobot.sim.rehearsal import rehearse
-from corobot.sim.rehearsal.rehearse import (MissionProgress, describe_duration, nobody_labelled, operator_verdict,
-                                    resolve_time_scale, station_has_the_end)
+from corobot.sim.rehearsal.rehearse import (
+    MissionProgress,
+    describe_duration,
+    nobody_labelled,
+    operator_verdict,
+    resolve_time_scale,
+    station_has_the_end,
+)
 
 
 def telemetry(stamp_s, step, state):
-    return Telemetry(mission_id="m", stamp_s=stamp_s, north_m=0.0, east_m=0.0, depth_m=0.0, heading_rad=0.0,
-                     mission_step=step, reward_collected=0, reward_estimated=0.0, labels_known=0,
-                     queries_pending=0, queue_depth=0, state=state, autopilot_ok=True)
+    return Telemetry(
+        mission_id="m",
+        stamp_s=stamp_s,
+        north_m=0.0,
+        east_m=0.0,
+        depth_m=0.0,
+        heading_rad=0.0,
+        mission_step=step,
+        reward_collected=0,
+        reward_estimated=0.0,
+        labels_known=0,
+        queries_pending=0,
+        queue_depth=0,
+        state=state,
+        autopilot_ok=True,
+    )
 
 
 def status(stamp_s, step, state, detail=""):
@@ -63,16 +82,21 @@ def test_the_verdict_on_a_web_operator_says_what_the_console_saw():
     line = nobody_labelled(none, "web", seen)
     assert "a browser logged in to the labelling page 2 time(s)" in line and "nobody logged in" not in line
     some = {"labels_sent_topside": 3, "requests_received_topside": 4, "requests_sent_by_vehicle": 4}
-    assert operator_verdict(some, "web", seen) == ("operator web: 3 label(s) sent for 4 label request(s) "
-                                                   "received topside; 2 login(s) to the labelling page")
+    assert operator_verdict(some, "web", seen) == (
+        "operator web: 3 label(s) sent for 4 label request(s) received topside; 2 login(s) to the labelling page"
+    )
     assert "the noisy+slow bot answered nothing" in operator_verdict(none, "noisy+slow")
 
 
 def test_the_station_has_the_end_only_once_its_record_says_done_or_aborted(tmp_path):
     assert not station_has_the_end(tmp_path)
     path = tmp_path / "telemetry.jsonl"
-    path.write_text(json.dumps({"type": "MissionStatus", "state": "running"}) + "\n" +
-                    json.dumps({"type": "Telemetry", "state": "done"}) + "\n{torn")
+    path.write_text(
+        json.dumps({"type": "MissionStatus", "state": "running"})
+        + "\n"
+        + json.dumps({"type": "Telemetry", "state": "done"})
+        + "\n{torn"
+    )
     assert not station_has_the_end(tmp_path)  # telemetry's state is not the final status
     with path.open("a") as f:
         f.write("\n" + json.dumps({"type": "MissionStatus", "state": "done"}) + "\n")

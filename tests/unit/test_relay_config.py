@@ -15,16 +15,19 @@ def test_a_good_window_parses():
     assert parse_blackout("0:0.5") == (0.0, 0.5)
 
 
-@pytest.mark.parametrize("text, problem", [
-    ("-10:-5", "START must be >= 0"),
-    ("-1:5", "START must be >= 0"),
-    ("0:inf", "must be finite"),
-    ("nan:5", "must be finite"),
-    ("5:5", "END must be after START"),
-    ("9:3", "END must be after START"),
-    ("5", "expected START:END"),
-    ("a:b", "expected START:END"),
-])
+@pytest.mark.parametrize(
+    "text, problem",
+    [
+        ("-10:-5", "START must be >= 0"),
+        ("-1:5", "START must be >= 0"),
+        ("0:inf", "must be finite"),
+        ("nan:5", "must be finite"),
+        ("5:5", "END must be after START"),
+        ("9:3", "END must be after START"),
+        ("5", "expected START:END"),
+        ("a:b", "expected START:END"),
+    ],
+)
 def test_a_bad_window_is_one_error_naming_the_flag(text, problem):
     with pytest.raises(ConfigError, match=problem) as err:
         parse_blackout(text)

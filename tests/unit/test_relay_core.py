@@ -11,23 +11,23 @@ from hypothesis import strategies as st
 
 from corobot.link import wire
 from corobot.link.presets import DEFAULT_QUEUES, preset
-from corobot.link.relay_core import CLASS_OF_KIND, Delivery, Expiry, RelayCore, Rejected, StatsReport
+from corobot.link.relay_core import CLASS_OF_KIND, Delivery, Expiry, Rejected, RelayCore, StatsReport
 from corobot.link.simulator import TOPSIDE, VEHICLE, LinkSimulator
 from corobot.shared import codec, topics
 from corobot.shared.clock import FakeClock
 from corobot.shared.errors import ConfigError
 from corobot.shared.messages import (
-    DetailRequest,
-    Refinement,
     Ack,
     CameraImage,
     CommandKind,
+    DetailRequest,
     Heartbeat,
     Label,
     LabelRequest,
     MissionState,
     MissionStatus,
     OperatorCommand,
+    Refinement,
     Telemetry,
 )
 
@@ -35,8 +35,17 @@ M = "m1"
 
 
 def label_request(image_id: int = 3, jpeg_bytes: int = 10, mission: str = M) -> LabelRequest:
-    return LabelRequest(mission_id=mission, image_id=image_id, stamp_s=1.0, north_m=1.0, east_m=2.0,
-                        cell_ix=1, cell_iy=2, jpeg=b"\xff\xd8" + bytes(jpeg_bytes), selector="regret")
+    return LabelRequest(
+        mission_id=mission,
+        image_id=image_id,
+        stamp_s=1.0,
+        north_m=1.0,
+        east_m=2.0,
+        cell_ix=1,
+        cell_iy=2,
+        jpeg=b"\xff\xd8" + bytes(jpeg_bytes),
+        selector="regret",
+    )
 
 
 def label(image_id: int = 3) -> Label:
@@ -45,18 +54,43 @@ def label(image_id: int = 3) -> Label:
 
 SAMPLES = {
     topics.LABEL_REQUEST: (VEHICLE, label_request()),
-    topics.TELEMETRY: (VEHICLE, Telemetry(mission_id=M, stamp_s=1.0, north_m=0, east_m=0, depth_m=5,
-                                          heading_rad=0.1, mission_step=4, reward_collected=1,
-                                          reward_estimated=1.5, labels_known=2, queries_pending=1,
-                                          queue_depth=0, state=MissionState.RUNNING, autopilot_ok=True)),
+    topics.TELEMETRY: (
+        VEHICLE,
+        Telemetry(
+            mission_id=M,
+            stamp_s=1.0,
+            north_m=0,
+            east_m=0,
+            depth_m=5,
+            heading_rad=0.1,
+            mission_step=4,
+            reward_collected=1,
+            reward_estimated=1.5,
+            labels_known=2,
+            queries_pending=1,
+            queue_depth=0,
+            state=MissionState.RUNNING,
+            autopilot_ok=True,
+        ),
+    ),
     topics.STATUS: (VEHICLE, MissionStatus(mission_id=M, stamp_s=1.0, state=MissionState.RUNNING, step=4)),
     topics.LABEL: (TOPSIDE, label()),
     topics.COMMAND: (TOPSIDE, OperatorCommand(mission_id=M, command_id=1, stamp_s=1.0, command=CommandKind.START)),
     topics.ACK: (TOPSIDE, Ack(mission_id=M, acked_type="LabelRequest", acked_id=3, stamp_s=1.0)),
     topics.HEARTBEAT: (VEHICLE, Heartbeat(mission_id=M, node="vehicle", stamp_s=1.0, seq=0)),
     topics.DETAIL_REQUEST: (TOPSIDE, DetailRequest(mission_id=M, image_id=3, layer=1, max_bytes=1000, stamp_s=1.0)),
-    topics.REFINEMENT: (VEHICLE, Refinement(mission_id=M, image_id=3, layer=1, stamp_s=2.0, width_px=96,
-                                            height_px=96, layer_data=b"\xff\xd8" + bytes(600))),
+    topics.REFINEMENT: (
+        VEHICLE,
+        Refinement(
+            mission_id=M,
+            image_id=3,
+            layer=1,
+            stamp_s=2.0,
+            width_px=96,
+            height_px=96,
+            layer_data=b"\xff\xd8" + bytes(600),
+        ),
+    ),
 }
 
 
@@ -185,10 +219,13 @@ def test_kind_maps_to_its_class_and_comes_out_on_the_other_side(kind):
 
 def test_non_canonical_encoding_is_forwarded_canonically():
     import msgpack
+
     msg = label()
     raw = msgpack.unpackb(codec.encode(msg))
-    bloated = bytes([0x90 | len(raw)]) + b"".join(msgpack.packb(v) if not isinstance(v, int) or isinstance(v, bool)
-                                 else b"\xcf" + v.to_bytes(8, "big") for v in raw)  # uint64 ints
+    bloated = bytes([0x90 | len(raw)]) + b"".join(
+        msgpack.packb(v) if not isinstance(v, int) or isinstance(v, bool) else b"\xcf" + v.to_bytes(8, "big")
+        for v in raw
+    )  # uint64 ints
     assert codec.decode(bloated) == msg and len(bloated) > len(codec.encode(msg))
     up, down = preset("lan")
     core = RelayCore(up, down, mission_id=M, stats_period_s=None)
@@ -205,16 +242,36 @@ GARBAGE = [
     ("undecodable", VEHICLE, out_key(VEHICLE, "label_request"), b"\x00\xffnot msgpack"),
     ("undecodable", TOPSIDE, out_key(TOPSIDE, "label"), b""),
     ("wrong_kind", TOPSIDE, out_key(TOPSIDE, "command"), codec.encode(label())),
-    ("wrong_mission", VEHICLE, topics.vehicle_out("other", "label_request"),
-     codec.encode(label_request(mission="other"))),
+    (
+        "wrong_mission",
+        VEHICLE,
+        topics.vehicle_out("other", "label_request"),
+        codec.encode(label_request(mission="other")),
+    ),
     ("wrong_mission", VEHICLE, out_key(VEHICLE, "label_request"), codec.encode(label_request(mission="other"))),
     ("wrong_side", TOPSIDE, out_key(VEHICLE, "label_request"), codec.encode(label_request())),
     ("bad_key", VEHICLE, f"corobot/{M}/vehicle/out/label", codec.encode(label())),  # label never goes up
     ("bad_key", TOPSIDE, f"corobot/{M}/topside/in/label", codec.encode(label())),
     ("bad_key", VEHICLE, "something/else", codec.encode(label())),
-    ("not_cross_link", VEHICLE, out_key(VEHICLE, "telemetry"),
-     codec.encode(CameraImage(mission_id=M, image_id=1, stamp_s=0.0, north_m=0, east_m=0, depth_m=0,
-                              heading_rad=0, width_px=1, height_px=1, rgb=b"\x00\x00\x00"))),
+    (
+        "not_cross_link",
+        VEHICLE,
+        out_key(VEHICLE, "telemetry"),
+        codec.encode(
+            CameraImage(
+                mission_id=M,
+                image_id=1,
+                stamp_s=0.0,
+                north_m=0,
+                east_m=0,
+                depth_m=0,
+                heading_rad=0,
+                width_px=1,
+                height_px=1,
+                rgb=b"\x00\x00\x00",
+            )
+        ),
+    ),
 ]
 
 
@@ -283,8 +340,11 @@ def test_stats_content_after_a_round_trip():
     assert s["elapsed_s"] == 100.0 and s["half_duplex"] is True and s["final"] is False
     upd, downd = s["directions"]["up"], s["directions"]["down"]
     assert upd["from"] == VEHICLE and upd["to"] == TOPSIDE and downd["from"] == TOPSIDE
-    assert upd["offered"] == {"messages": 1, "bytes": len(lr),
-                              "by_class": {"label_request": {"messages": 1, "bytes": len(lr)}}}
+    assert upd["offered"] == {
+        "messages": 1,
+        "bytes": len(lr),
+        "by_class": {"label_request": {"messages": 1, "bytes": len(lr)}},
+    }
     assert upd["delivered"]["messages"] == 1 and upd["delivered"]["bytes"] == len(lr)
     # three 64 B frames of thumbnail fragments, then one carrying the vehicle's link ack of the label
     assert upd["sent"]["transmissions"] == 4 and upd["sent"]["payload_bytes"] == len(lr)
@@ -293,8 +353,9 @@ def test_stats_content_after_a_round_trip():
     assert downd["delivered"]["by_class"] == {"label": {"messages": 1, "bytes": len(lb)}}
     airtime = core.sim.link.up.stats.airtime_s
     assert upd["airtime_s"] == airtime and upd["utilisation"] == pytest.approx(airtime / 100.0)
-    assert airtime == pytest.approx(upd["sent"]["transmissions"] * up.overhead_s_per_transmission
-                                    + upd["sent"]["bytes"] * 8 / up.bitrate_bps)
+    assert airtime == pytest.approx(
+        upd["sent"]["transmissions"] * up.overhead_s_per_transmission + upd["sent"]["bytes"] * 8 / up.bitrate_bps
+    )
     busy = core.sim.link.up.stats.occupied_s + core.sim.link.down.stats.occupied_s
     assert s["medium_utilisation"] == pytest.approx(busy / 100.0)
     assert upd["queue_depth"] == {c: 0 for c in sorted(DEFAULT_QUEUES)} and upd["queued"] == 0
@@ -317,8 +378,10 @@ def test_expiries_are_reported_by_class_and_reason():
     assert depth["label_request"] == 2 and depth["telemetry"] == 1
     outputs = run(core, 100.0)
     expiries = [o for o in outputs if isinstance(o, Expiry)]
-    assert {(e.side, e.kind, e.reason) for e in expiries} == {(VEHICLE, "label_request", "overflow"),
-                                                             (VEHICLE, "telemetry", "ttl")}
+    assert {(e.side, e.kind, e.reason) for e in expiries} == {
+        (VEHICLE, "label_request", "overflow"),
+        (VEHICLE, "telemetry", "ttl"),
+    }
     ttl = next(e for e in expiries if e.reason == "ttl")
     assert ttl.at_s == pytest.approx(30.5)
     upd = core.stats()["directions"]["up"]
@@ -372,6 +435,7 @@ def _cli_args(*argv: str):
     import argparse
 
     from corobot.link import cli
+
     parser = argparse.ArgumentParser()
     cli.add_arguments(parser)
     return cli, parser.parse_args(list(argv))
@@ -382,11 +446,14 @@ ENDPOINTS = dict(vehicle_listen=["tcp/127.0.0.1:7000"], topside_listen=["tcp/127
 
 def test_toml_overrides_preset_and_flags_override_toml(tmp_path):
     from corobot.link.relay_config import load_config
+
     path = tmp_path / "link.toml"
-    path.write_text('preset = "nanomodem"\nmission = "dive7"\ntime_scale = 10\nstats_period_s = 2.5\n'
-                    'vehicle_listen = ["tcp/127.0.0.1:7000"]\ntopside_connect = ["tcp/10.0.0.2:7448"]\n'
-                    '[link]\nloss_probability = 0.1\nblackouts = [[600.0, 660.0]]\n'
-                    '[up]\nrange_m = 2500.0\n[queues.label_request]\nmax_len = 4\n')
+    path.write_text(
+        'preset = "nanomodem"\nmission = "dive7"\ntime_scale = 10\nstats_period_s = 2.5\n'
+        'vehicle_listen = ["tcp/127.0.0.1:7000"]\ntopside_connect = ["tcp/10.0.0.2:7448"]\n'
+        "[link]\nloss_probability = 0.1\nblackouts = [[600.0, 660.0]]\n"
+        "[up]\nrange_m = 2500.0\n[queues.label_request]\nmax_len = 4\n"
+    )
     c = load_config(str(path))
     assert c.preset == "nanomodem" and c.mission_id == "dive7" and c.time_scale == 10.0
     assert c.stats_period_s == 2.5 and c.topside_connect == ("tcp/10.0.0.2:7448",)
@@ -403,12 +470,44 @@ def test_every_channel_field_has_flags_for_both_and_each_direction():
     import dataclasses
 
     from corobot.link.channel import ChannelConfig
-    cli, args = _cli_args("--bitrate-bps", "100", "--up-frame-bytes", "40", "--down-latency-s", "4",
-                          "--range-m", "3000", "--loss", "0.2", "--no-half-duplex", "--overhead-s", "1",
-                          "--blackout", "10:20", "--blackout", "30:40", "--down-blackout", "50:60",
-                          "--frames-per-transmission", "2", "--sound-speed-m-per-s", "1480", "--up-channel-seed", "9",
-                          "--preset", "whoi-fsk0", "--vehicle-listen", "tcp/127.0.0.1:7000",
-                          "--topside-connect", "tcp/127.0.0.1:7001", "--mission", "m2", "--seed", "4")
+
+    cli, args = _cli_args(
+        "--bitrate-bps",
+        "100",
+        "--up-frame-bytes",
+        "40",
+        "--down-latency-s",
+        "4",
+        "--range-m",
+        "3000",
+        "--loss",
+        "0.2",
+        "--no-half-duplex",
+        "--overhead-s",
+        "1",
+        "--blackout",
+        "10:20",
+        "--blackout",
+        "30:40",
+        "--down-blackout",
+        "50:60",
+        "--frames-per-transmission",
+        "2",
+        "--sound-speed-m-per-s",
+        "1480",
+        "--up-channel-seed",
+        "9",
+        "--preset",
+        "whoi-fsk0",
+        "--vehicle-listen",
+        "tcp/127.0.0.1:7000",
+        "--topside-connect",
+        "tcp/127.0.0.1:7001",
+        "--mission",
+        "m2",
+        "--seed",
+        "4",
+    )
     overrides = cli.channel_overrides(args)
     covered = {k.removeprefix("up_").removeprefix("down_") for k in overrides}
     assert covered == {f.name for f in dataclasses.fields(ChannelConfig)}
@@ -421,12 +520,15 @@ def test_every_channel_field_has_flags_for_both_and_each_direction():
     assert c.up.sound_speed_m_per_s == 1480.0 and c.up.seed == 9 and c.seed == 4 and c.mission_id == "m2"
 
 
-@pytest.mark.parametrize("argv,field", [
-    (["--preset", "nope"], "preset"),
-    (["--up-bitrate-bps", "-3"], "whoi-fsk0.up.bitrate_bps"),
-    (["--loss", "1.5"], "whoi-fsk0.up.loss_probability"),
-    (["--vehicle-listen", "nonsense"], "vehicle_listen"),
-])
+@pytest.mark.parametrize(
+    "argv,field",
+    [
+        (["--preset", "nope"], "preset"),
+        (["--up-bitrate-bps", "-3"], "whoi-fsk0.up.bitrate_bps"),
+        (["--loss", "1.5"], "whoi-fsk0.up.loss_probability"),
+        (["--vehicle-listen", "nonsense"], "vehicle_listen"),
+    ],
+)
 def test_bad_flags_name_the_field(argv, field):
     cli, args = _cli_args(*argv, "--vehicle-listen", "tcp/127.0.0.1:1", "--topside-listen", "tcp/127.0.0.1:2")
     with pytest.raises(ConfigError) as info:
@@ -436,9 +538,11 @@ def test_bad_flags_name_the_field(argv, field):
         assert "whoi-fsk0" in info.value.problem and "iridium-sbd" in info.value.problem
 
 
-@pytest.mark.parametrize("argv, message", [(["--time-scale", s], "argument --time-scale: must be a finite number")
-                                           for s in ("0", "inf", "nan", "-1")]
-                         + [(["--mission", "a/b"], "argument --mission: expected 1-32 chars")])
+@pytest.mark.parametrize(
+    "argv, message",
+    [(["--time-scale", s], "argument --time-scale: must be a finite number") for s in ("0", "inf", "nan", "-1")]
+    + [(["--mission", "a/b"], "argument --mission: expected 1-32 chars")],
+)
 def test_a_bad_time_scale_or_mission_is_refused_by_the_parser_naming_the_flag(argv, message, capsys):
     with pytest.raises(SystemExit) as stop:
         _cli_args(*argv, "--vehicle-listen", "tcp/127.0.0.1:1", "--topside-listen", "tcp/127.0.0.1:2")
@@ -448,11 +552,16 @@ def test_a_bad_time_scale_or_mission_is_refused_by_the_parser_naming_the_flag(ar
 
 def test_missing_endpoints_and_bad_toml_name_the_field(tmp_path):
     from corobot.link.relay_config import load_config
+
     with pytest.raises(ConfigError) as info:
         load_config(topside_listen=["tcp/127.0.0.1:1"])
     assert info.value.field == "vehicle_listen"
-    for text, field in [('[up]\nrange = 3\n', "up.range"), ('[queues.label]\nmax_len = 0\n', "queues.label.max_len"),
-                        ('[queues.bogus]\nmax_len = 1\n', "queues.bogus"), ('time_scale = "fast"\n', "time_scale")]:
+    for text, field in [
+        ("[up]\nrange = 3\n", "up.range"),
+        ("[queues.label]\nmax_len = 0\n", "queues.label.max_len"),
+        ("[queues.bogus]\nmax_len = 1\n", "queues.bogus"),
+        ('time_scale = "fast"\n', "time_scale"),
+    ]:
         path = tmp_path / "bad.toml"
         path.write_text(text)
         with pytest.raises(ConfigError) as info:
@@ -479,8 +588,16 @@ def test_counters_add_up_across_a_restart_and_blackouts_keep_their_mission_times
     s1 = first.report(100.0, final=True, extra={"time_scale": 10.0, "wall_elapsed_s": 10.0, "callback_errors": 1})
     air1 = s1.stats["directions"]["up"]["airtime_s"]
     # the relay restarts at mission time 110 (its clock resumed), with the last stats saved
-    again = RelayCore(up, down, mission_id=M, stats_period_s=None, preset_name="nanomodem", start_s=110.0,
-                      mission_start_s=0.0, base_stats=json.loads(s1.payload))
+    again = RelayCore(
+        up,
+        down,
+        mission_id=M,
+        stats_period_s=None,
+        preset_name="nanomodem",
+        start_s=110.0,
+        mission_start_s=0.0,
+        base_stats=json.loads(s1.payload),
+    )
     again.offer(VEHICLE, out_key(VEHICLE, "label_request"), codec.encode(label_request(image_id=2)), 121.0)
     [d] = deliveries(run(again, 200.0))
     assert d.delivered_at_s > 130.0  # the blackout [120, 130) of mission time still holds after the restart

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from sklearn.linear_model import LogisticRegression
 
 from corobot.vehicle.reward import RewardModel, binary_entropy, sigmoid
@@ -146,17 +147,18 @@ def test_sklearn_solver_is_scikit_learns_fit_and_unknown_solver_is_refused():
     z, y = random_problem(rng, 40)
     y[:2] = [0, 1]
     clf = LogisticRegression(C=1.0, solver="newton-cholesky", tol=1e-8, max_iter=1000).fit(z, y)
-    np.testing.assert_array_equal(RewardModel(solver="sklearn").fit(z, y).weights_,
-                                  np.r_[clf.coef_[0], clf.intercept_])
+    np.testing.assert_array_equal(RewardModel(solver="sklearn").fit(z, y).weights_, np.r_[clf.coef_[0], clf.intercept_])
     with pytest.raises(ValueError, match="unknown reward solver 'lbfgs'"):
         RewardModel(solver="lbfgs").fit(z, y)
 
 
 def test_fast_sigmoid_and_entropy_sums_equal_the_plain_formulas_to_rounding():
     from corobot.vehicle.reward import entropy_sums, expit_
+
     rng = np.random.default_rng(9)
     a = np.r_[rng.normal(0, 8, 5000), -800.0, -40.0, -28.0, 0.0, 28.0, 40.0, 800.0]
     from scipy.special import expit  # an independent, accurate sigmoid
+
     np.testing.assert_allclose(expit_(a.copy()), expit(a), rtol=1e-14, atol=1e-300)
     np.testing.assert_allclose(expit_(a.copy()), sigmoid(a), atol=1e-16)  # tanh's form loses accuracy near 0
     x = np.c_[rng.normal(0, 10, (300, 3)), np.ones(300)]  # logits from -60 to 60: the clipped tails too

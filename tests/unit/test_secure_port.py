@@ -82,7 +82,7 @@ class Run:
 
     def handshake(self):
         assert self.v_send(hb(0), hello_ok=True) == [None]  # a hello: learned, payload not delivered
-        assert self.s_send(hb(0, "topside")) is not None      # a hello bound to the vehicle's nonce: pinned
+        assert self.s_send(hb(0, "topside")) is not None  # a hello bound to the vehicle's nonce: pinned
         assert self.v_send(hb(1), hello_ok=True)[0] is not None  # compact now, and the station is bound
         assert self.station.confirmed and self.vehicle.run == self.station.run
 
@@ -97,7 +97,7 @@ def test_handshake_then_compact_13_byte_envelopes(tmp_path):
     answer = r.station.seal("s/hb", hb(0, "topside"))
     assert len(answer) - len(hb(0, "topside")) == 17 and auth.hello_id(answer) == r.station.run
     assert decode(r.vehicle.open("v", answer)).node == "topside"
-    (key_expr, released), = r.vehicle.take_released()  # the held message goes out once the run is known
+    ((key_expr, released),) = r.vehicle.take_released()  # the held message goes out once the run is known
     assert key_expr == "v/label_request" and len(released) - len(label(1)) == auth.OVERHEAD_BYTES == 13
     assert decode(r.station.open("s", released)).image_id == 1 and r.station.confirmed
     assert len(r.station.seal("s/label", label(1))) - len(label(1)) == 13
@@ -229,6 +229,7 @@ def test_insecure_edge_passes_plain_and_peels_sealed(tmp_path):
 
 def test_link_filter_passes_the_handshake_and_the_run_and_drops_forgeries(tmp_path):
     from corobot.shared.secure_port import LinkFilter
+
     r = Run(tmp_path)
     f = LinkFilter(KEY)
     wrong = auth.seal(bytes(range(1, 33)), auth.Sender.TOPSIDE, 5, label(1))
@@ -252,6 +253,7 @@ def test_link_filter_passes_the_handshake_and_the_run_and_drops_forgeries(tmp_pa
 
 def test_a_data_folder_from_before_runs_starts_a_run_with_an_empty_replay_memory(tmp_path):
     import json
+
     d = tmp_path / "vehicle"
     d.mkdir()
     (d / "replay.json").write_text(json.dumps({"2": auth.counter_at(time.time())}))  # the old wall-clock floors

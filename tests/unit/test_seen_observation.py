@@ -15,8 +15,12 @@ import pytest
 
 from corobot.shared.errors import ConfigError
 from corobot.sim.study.experiment import StudyConfig, run_study
-from corobot.vehicle.observation import (OBSERVATION_MODES, STUDY_OBSERVATION_MODES, SeenObservationModel,
-                                 make_observation_model)
+from corobot.vehicle.observation import (
+    OBSERVATION_MODES,
+    STUDY_OBSERVATION_MODES,
+    SeenObservationModel,
+    make_observation_model,
+)
 from corobot.vehicle.spatial import SpatialConfig
 
 N, K = 9, 3
@@ -26,7 +30,7 @@ def _truth():
     """(N, N, K): topic 0 on the west half, topic 2 on the east half, one-hot (every cell's truth is sharp)."""
     z = np.zeros((N, N, K))
     z[:, : N // 2, 0] = 1.0
-    z[:, N // 2:, 2] = 1.0
+    z[:, N // 2 :, 2] = 1.0
     return z
 
 
@@ -78,10 +82,12 @@ def test_a_seen_mission_never_learns_the_unvisited_truth():
     """Over a whole mission, the executive's map equals the truth at visited cells only."""
     from corobot.sim.study.rollout import MissionConfig, MissionRun
     from corobot.sim.world.maps import voronoi_topic_map
+
     topic_z = voronoi_topic_map(3, size=(20, 20), n_topics=4, n_regions=12, smoothing_cells=1).z
     interest = topic_z.argmax(2) == 0
-    run = MissionRun(topic_z, interest, MissionConfig(n_steps=40, observation="seen", labelling_period_steps=5),
-                     trial_seed=1)
+    run = MissionRun(
+        topic_z, interest, MissionConfig(n_steps=40, observation="seen", labelling_period_steps=5), trial_seed=1
+    )
     assert run.camera is None  # seen reads no image
     while not run.done:
         run.end_step(*run.begin_step())
@@ -95,13 +101,24 @@ def test_a_seen_mission_never_learns_the_unvisited_truth():
 
 # ------------------------------------------------------------------ the study's tables
 
-CONFIG = StudyConfig(experiments=("voronoi",), n_maps=2, n_trials=1, periods=(4,), selectors=("regret",),
-                     n_steps=30, map_size=20, n_topics=4, seed=5, observations=("oracle", "seen", "learned"))
+CONFIG = StudyConfig(
+    experiments=("voronoi",),
+    n_maps=2,
+    n_trials=1,
+    periods=(4,),
+    selectors=("regret",),
+    n_steps=30,
+    map_size=20,
+    n_topics=4,
+    seed=5,
+    observations=("oracle", "seen", "learned"),
+)
 
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     from corobot.sim.study.observation_summary import write_summary
+
     out = tmp_path_factory.mktemp("seen_study")
     records = run_study(CONFIG, out, workers=1, progress=False)
     write_summary(out, records, {}, ["voronoi"])
@@ -110,9 +127,21 @@ def study(tmp_path_factory):
 
 def test_the_tables_give_learned_over_seen_and_seen_over_oracle(study):
     out, records = study
-    per = {m: np.array([np.mean([r["reward_rate"] for r in records if r["kind"] == "rollout"
-                                 and r["observation"] == m and r["map"] == k]) for k in (0, 1)])
-           for m in ("oracle", "seen", "learned")}
+    per = {
+        m: np.array(
+            [
+                np.mean(
+                    [
+                        r["reward_rate"]
+                        for r in records
+                        if r["kind"] == "rollout" and r["observation"] == m and r["map"] == k
+                    ]
+                )
+                for k in (0, 1)
+            ]
+        )
+        for m in ("oracle", "seen", "learned")
+    }
     rows = list(csv.DictReader(io.StringIO((out / "summary.csv").read_text())))
     row = [r for r in rows if r["observation"] == "learned"][0]
     approx = lambda x: pytest.approx(x, rel=1e-5)  # noqa: E731 -- the CSV keeps 6 significant digits
@@ -131,6 +160,7 @@ def test_the_tables_give_learned_over_seen_and_seen_over_oracle(study):
 
 def test_the_learned_claims_table_states_the_ratios(study):
     from corobot.sim.study.claims import claims_markdown
+
     _, records = study
     text, data = claims_markdown(records, {}, ["voronoi"])
     assert "Reward ratios: regret, learned/oracle = seen/oracle" in text
@@ -141,6 +171,7 @@ def test_the_learned_claims_table_states_the_ratios(study):
 
 def test_cli_takes_seen():
     from corobot.sim.study.experiment_cli import add_arguments, study_config
+
     p = argparse.ArgumentParser()
     add_arguments(p)
     config = study_config(p.parse_args(["--observation", "oracle,seen,learned"]))

@@ -16,13 +16,22 @@ def model_with(z, y):
 
 def two_trajectories(cells_a, cells_b):
     cells = np.array([cells_a, cells_b])
-    return TrajectorySet(positions=np.zeros(cells.shape + (2,)), headings=np.zeros(cells.shape),
-                         cells=cells, counted=_first_unvisited(cells, np.zeros(100, bool)))
+    return TrajectorySet(
+        positions=np.zeros(cells.shape + (2,)),
+        headings=np.zeros(cells.shape),
+        cells=cells,
+        counted=_first_unvisited(cells, np.zeros(100, bool)),
+    )
 
 
 def context(**kw):
-    base = dict(candidate_z=np.array([E[0], E[1], E[2]]), model=model_with([E[0], E[1]], [1, 0]),
-                map_z=np.tile(E, (25, 1)), trajectories=two_trajectories([0, 4, 8], [1, 5, 9]), best=0)
+    base = dict(
+        candidate_z=np.array([E[0], E[1], E[2]]),
+        model=model_with([E[0], E[1]], [1, 0]),
+        map_z=np.tile(E, (25, 1)),
+        trajectories=two_trajectories([0, 4, 8], [1, 5, 9]),
+        best=0,
+    )
     base.update(kw)
     return QueryContext(**base)
 
@@ -87,19 +96,25 @@ def test_regret_prefers_the_label_that_could_change_the_plan():
 def test_regret_equals_the_literal_algorithm():
     """Batched regret == sklearn refit + rescoring for every candidate and label."""
     from sklearn.linear_model import LogisticRegression
+
     rng = np.random.default_rng(7)
     d = 4
     map_z = rng.dirichlet(np.ones(d), size=100)
     cells = rng.integers(0, 100, (6, 8))
-    traj = TrajectorySet(positions=np.zeros((6, 8, 2)), headings=np.zeros((6, 8)), cells=cells,
-                         counted=_first_unvisited(cells, np.zeros(100, bool)))
+    traj = TrajectorySet(
+        positions=np.zeros((6, 8, 2)),
+        headings=np.zeros((6, 8)),
+        cells=cells,
+        counted=_first_unvisited(cells, np.zeros(100, bool)),
+    )
     z_lab = rng.dirichlet(np.ones(d), size=10)
     y_lab = np.r_[0, 1, rng.integers(0, 2, 8)]
     m = model_with(z_lab, y_lab)
     best = int(np.argmax(traj.scores(m.predict_proba(map_z))))
     cand = rng.dirichlet(np.ones(d), size=5)
     u = make_selector("regret").utilities(
-        QueryContext(candidate_z=cand, model=m, map_z=map_z, trajectories=traj, best=best), None)
+        QueryContext(candidate_z=cand, model=m, map_z=map_z, trajectories=traj, best=best), None
+    )
     for i in range(5):
         expected = 0.0
         p1 = m.predict_proba(cand[i])
@@ -123,6 +138,7 @@ def test_infogain_equals_the_literal_algorithm(C, subset):
     cell, or over ``entropy_cells`` when given.
     """
     from sklearn.linear_model import LogisticRegression
+
     rng = np.random.default_rng(11)
     d = 4
     map_z = rng.dirichlet(np.ones(d) * 0.5, size=120)
@@ -133,7 +149,8 @@ def test_infogain_equals_the_literal_algorithm(C, subset):
     cand = np.vstack([rng.dirichlet(np.ones(d) * 0.5, size=5), E[0], E[1]])
     cells = np.sort(rng.choice(120, size=40, replace=False)) if subset else None
     u = make_selector("infogain").utilities(
-        QueryContext(candidate_z=cand, model=m, map_z=map_z, entropy_cells=cells), None)
+        QueryContext(candidate_z=cand, model=m, map_z=map_z, entropy_cells=cells), None
+    )
     z_eval = map_z if cells is None else map_z[cells]
     now = LogisticRegression(C=C, tol=1e-12, max_iter=100_000).fit(z_lab, y_lab)
     h_now = _entropy_nats(now.predict_proba(z_eval)[:, 1]).sum()
@@ -142,8 +159,7 @@ def test_infogain_equals_the_literal_algorithm(C, subset):
     for i in range(len(cand)):
         expected = h_now
         for y, w in ((0, 1 - p_of[i]), (1, p_of[i])):
-            clf = LogisticRegression(C=C, tol=1e-12, max_iter=100_000).fit(np.vstack([z_lab, cand[i]]),
-                                                                          np.r_[y_lab, y])
+            clf = LogisticRegression(C=C, tol=1e-12, max_iter=100_000).fit(np.vstack([z_lab, cand[i]]), np.r_[y_lab, y])
             expected -= w * _entropy_nats(clf.predict_proba(z_eval)[:, 1]).sum()
         assert u[i] == pytest.approx(expected, abs=1e-5), i
 
@@ -155,6 +171,7 @@ def test_fast_arithmetic_gives_the_plain_formulas_utilities():
     used before its speed-up; saturated logits (|a| > 28, where the entropy is clipped) are included.
     """
     from corobot.vehicle.reward import augment, binary_entropy, sigmoid
+
     rng = np.random.default_rng(21)
     d = 4
     map_z = np.vstack([rng.dirichlet(np.ones(d) * 0.3, size=300), E])
@@ -164,8 +181,12 @@ def test_fast_arithmetic_gives_the_plain_formulas_utilities():
     m = RewardModel(C=1e4).fit(z_lab, y_lab)  # nearly unregularised: weights of ~100
     cand = rng.dirichlet(np.ones(d) * 0.3, size=12)
     cells = rng.integers(0, len(map_z), (8, 10))
-    traj = TrajectorySet(positions=np.zeros((8, 10, 2)), headings=np.zeros((8, 10)), cells=cells,
-                         counted=_first_unvisited(cells, np.zeros(len(map_z), bool)))
+    traj = TrajectorySet(
+        positions=np.zeros((8, 10, 2)),
+        headings=np.zeros((8, 10)),
+        cells=cells,
+        counted=_first_unvisited(cells, np.zeros(len(map_z), bool)),
+    )
     best = int(np.argmax(traj.scores(m.predict_proba(map_z))))
     ctx = QueryContext(candidate_z=cand, model=m, map_z=map_z, trajectories=traj, best=best)
     W = m.refit_with(np.vstack([cand, cand]), np.r_[np.zeros(12), np.ones(12)])

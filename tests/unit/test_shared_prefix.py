@@ -25,15 +25,20 @@ def world():
 
 
 def configs(period, *, selectors=SELECTORS_ALL, steps=60, executive=None, **kw):
-    return {s: MissionConfig(n_steps=steps, labelling_period_steps=float(period),
-                             executive=ExecutiveConfig(selector=s, **(executive or {})), **kw)
-            for s in selectors}
+    return {
+        s: MissionConfig(
+            n_steps=steps,
+            labelling_period_steps=float(period),
+            executive=ExecutiveConfig(selector=s, **(executive or {})),
+            **kw,
+        )
+        for s in selectors
+    }
 
 
 def assert_same(shared, alone, *, own_utilities):
     """Every field equal (arrays bit for bit); query utilities equal where computed, NaN in the prefix."""
-    for f in ("reward_rate", "interesting_visited", "cross_entropy", "n_queries", "n_labels",
-              "ami_visited", "ami_map"):
+    for f in ("reward_rate", "interesting_visited", "cross_entropy", "n_queries", "n_labels", "ami_visited", "ami_map"):
         assert getattr(shared, f) == getattr(alone, f), f
     np.testing.assert_array_equal(shared.path, alone.path)
     assert shared.reward_map.tobytes() == alone.reward_map.tobytes()
@@ -63,8 +68,9 @@ def test_shared_prefix_equals_separate_runs_and_forks_at_the_first_real_choice(w
     choose from (the first choice when P > 1); period 1 offers only the newest image every time, and a
     period past n_steps (80 > 60 here, 320) never brings a label back."""
     steps = 60
-    shared = check_oracle(world, configs(period, steps=steps), seed=4,
-                          expect_shared_steps=steps if fork is None else fork)
+    shared = check_oracle(
+        world, configs(period, steps=steps), seed=4, expect_shared_steps=steps if fork is None else fork
+    )
     if fork is not None:  # the selectors did choose differently afterwards (else the test shows nothing)
         assert len({tuple(r.path.reshape(-1)) for r in shared.values()}) > 1
 
@@ -86,8 +92,10 @@ def test_learned_modes_fork_exactly(world, observation):
 
 
 def test_link_labelling_runs_each_selector_alone(world):
-    cfgs = {s: MissionConfig(n_steps=20, labelling="link", link_preset="whoi-fsk0",
-                             executive=ExecutiveConfig(selector=s)) for s in ("uniform", "entropy")}
+    cfgs = {
+        s: MissionConfig(n_steps=20, labelling="link", link_preset="whoi-fsk0", executive=ExecutiveConfig(selector=s))
+        for s in ("uniform", "entropy")
+    }
     shared = run_missions(world.topic_map.z, world.interest, cfgs, trial_seed=8)
     for name, config in cfgs.items():
         alone = run_mission(world.topic_map.z, world.interest, config, trial_seed=8)
@@ -116,8 +124,13 @@ def test_only_the_random_selector_uses_the_rng():
     obs = make_observation_model("oracle", (10, 10), topic_z=rng.dirichlet(np.ones(4), (10, 10)))
     exe = Executive(ExecutiveConfig(), obs)
     plan = exe.plan_step(StepInput(now_s=0.0, position=(5.0, 5.0), heading_rad=0.0))
-    context = QueryContext(candidate_z=rng.dirichlet(np.ones(4), 3), model=model, map_z=obs.predict_map(),
-                           trajectories=plan.trajectories, best=plan.best)
+    context = QueryContext(
+        candidate_z=rng.dirichlet(np.ones(4), 3),
+        model=model,
+        map_z=obs.predict_map(),
+        trajectories=plan.trajectories,
+        best=plan.best,
+    )
     for name, cls in SELECTORS.items():
         gen = np.random.default_rng(1)
         before = gen.bit_generator.state
@@ -130,8 +143,13 @@ def test_selection_candidates_counts_what_a_selection_would_choose_among():
     exe = Executive(ExecutiveConfig(max_pending_queries=1), obs)
 
     def step(t, **kw):
-        inp = StepInput(now_s=float(t), position=(5.0, 5.0), heading_rad=0.0,
-                        observation=ImageObservation(image_id=t, stamp_s=float(t), cell=(5, t)), **kw)
+        inp = StepInput(
+            now_s=float(t),
+            position=(5.0, 5.0),
+            heading_rad=0.0,
+            observation=ImageObservation(image_id=t, stamp_s=float(t), cell=(5, t)),
+            **kw,
+        )
         plan = exe.plan_step(inp)
         return exe.selection_candidates(inp), exe.finish_step(inp, plan)
 
@@ -163,14 +181,16 @@ def test_run_unit_records_equal_the_per_rollout_loop(experiment):
 
 
 def test_run_unit_records_equal_the_per_rollout_loop_learned():
-    rollouts = unit_records_agree(StudyConfig(n_steps=24, map_size=30, periods=(1, 4, 30),
-                                              observations=("learned",)), "voronoi")
+    rollouts = unit_records_agree(
+        StudyConfig(n_steps=24, map_size=30, periods=(1, 4, 30), observations=("learned",)), "voronoi"
+    )
     assert all("ami_map" in r for r in rollouts)
 
 
 @pytest.mark.parametrize("period", [5, 320])  # forked, and shared to the end
 def test_cpu_seconds_of_the_selectors_add_up_to_what_the_point_cost(world, period):
     import time
+
     cfgs = configs(period)
     t0 = time.process_time()
     shared = run_missions(world.topic_map.z, world.interest, cfgs, trial_seed=11)

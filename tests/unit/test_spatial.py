@@ -75,7 +75,7 @@ def test_a_coarse_prior_map_is_learned_through_what_the_vehicle_sees():
     """Two survey classes (north / south half); the vehicle sees topic 0 in the north, 2 in the south."""
     classes = np.zeros((NX, NY, 2))
     classes[: NX // 2, :, 0] = 1
-    classes[NX // 2:, :, 1] = 1
+    classes[NX // 2 :, :, 1] = 1
     m = SpatialTopicModel((NX, NY), K, SpatialConfig(bandwidth_cells=1.0), prior_classes=classes)
     for iy in range(0, NY, 4):
         m.add(2 * NY + iy, np.array([0.9, 0.05, 0.05]))

@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 
 from corobot.link.modems import DRIVERS
 from corobot.link.modems.base import DriverOutput, ModemDriver
-from corobot.link.modems.transparent import encode_transmission
 from corobot.link.presets import preset
 from corobot.link.relay_core import Delivery, RelayCore
 from corobot.link.split_core import ModemError, PortWrite, SplitCore
@@ -27,20 +26,33 @@ V, T = "vehicle", "topside"
 
 
 def label_request(image_id: int = 3, jpeg_bytes: int = 250) -> bytes:
-    return codec.encode(LabelRequest(mission_id=M, image_id=image_id, stamp_s=1.0, north_m=1.0, east_m=2.0,
-                                     cell_ix=1, cell_iy=2, jpeg=b"\xff\xd8" + bytes(jpeg_bytes), selector="regret"))
+    return codec.encode(
+        LabelRequest(
+            mission_id=M,
+            image_id=image_id,
+            stamp_s=1.0,
+            north_m=1.0,
+            east_m=2.0,
+            cell_ix=1,
+            cell_iy=2,
+            jpeg=b"\xff\xd8" + bytes(jpeg_bytes),
+            selector="regret",
+        )
+    )
 
 
 def label(image_id: int = 3) -> bytes:
-    return codec.encode(Label(mission_id=M, image_id=image_id, interesting=image_id % 2 == 0, operator="alice",
-                              stamp_s=2.0))
+    return codec.encode(
+        Label(mission_id=M, image_id=image_id, interesting=image_id % 2 == 0, operator="alice", stamp_s=2.0)
+    )
 
 
 def core(side: str = V, name: str = "whoi-fsk0", **kw) -> SplitCore:
     up, down = preset(name)
     tx, rx = (up, down) if side == V else (down, up)
-    return SplitCore(side, DRIVERS["transparent"](side=side, tx=tx, rx=rx), up, down, mission_id=M,
-                     stats_period_s=None, **kw)
+    return SplitCore(
+        side, DRIVERS["transparent"](side=side, tx=tx, rx=rx), up, down, mission_id=M, stats_period_s=None, **kw
+    )
 
 
 def writes(outputs) -> bytes:
@@ -151,15 +163,14 @@ def test_a_single_frame_label_goes_out_at_once_and_paces_the_next():
 def test_wrong_payloads_are_rejected_before_the_queue():
     c = core(V)
     c.start(0.0)
-    assert not c.offer(topics.topside_out(M, "label"), label(), 1.0)         # topside's key on the vehicle
+    assert not c.offer(topics.topside_out(M, "label"), label(), 1.0)  # topside's key on the vehicle
     assert not c.offer(topics.vehicle_out("other", "label_request"), label_request(), 1.0)
     assert not c.offer(topics.vehicle_out(M, "label_request"), b"\x93junk", 1.0)
     assert not c.offer(topics.vehicle_out(M, "telemetry"), label_request(), 1.0)  # wrong kind for the key
     assert writes(c.advance(1.0)) == b""
     s = c.stats()
     assert s["malformed_received"] == 4
-    assert s["rejected"][V]["by_reason"] == {"wrong_mission": 1, "wrong_side": 1, "undecodable": 1,
-                                             "wrong_kind": 1}
+    assert s["rejected"][V]["by_reason"] == {"wrong_mission": 1, "wrong_side": 1, "undecodable": 1, "wrong_kind": 1}
     assert s["directions"]["up"]["queued"] == 0
 
 
@@ -200,8 +211,9 @@ def test_a_restarted_sender_keeps_its_wire_ids_so_the_far_side_does_not_drop_new
     first.start(0.0)
     assert len(send(first, label_request(1, 5), 0.0)) == 1
     saved = first.stats()
-    resumed = core(V, "whoi-psk5", first_wire_id=saved["next_wire_id"], base_stats=saved, mission_start_s=0.0,
-                   start_s=100.0)
+    resumed = core(
+        V, "whoi-psk5", first_wire_id=saved["next_wire_id"], base_stats=saved, mission_start_s=0.0, start_s=100.0
+    )
     resumed.start(100.0)
     assert len(send(resumed, label_request(2, 5), 100.0)) == 1
     assert resumed.stats()["restarts"] == 1

@@ -17,8 +17,14 @@ from corobot.sim.modems.water import build_water
 
 V, T = "vehicle", "topside"
 #: Each driver at the presets its modem serves.
-CASES = [("transparent", "whoi-fsk0"), ("transparent", "whoi-psk5"), ("transparent", "iridium-sbd"),
-         ("micromodem", "whoi-fsk0"), ("micromodem", "whoi-psk5"), ("iridium", "iridium-sbd")]
+CASES = [
+    ("transparent", "whoi-fsk0"),
+    ("transparent", "whoi-psk5"),
+    ("transparent", "iridium-sbd"),
+    ("micromodem", "whoi-fsk0"),
+    ("micromodem", "whoi-psk5"),
+    ("iridium", "iridium-sbd"),
+]
 
 
 def make(driver: str, name: str, side: str = V) -> ModemDriver:
@@ -94,8 +100,9 @@ def test_frames_cross_intact_both_ways_and_each_transmission_is_reported_done(dr
         before, done = len(pair.received[far]), pair.transmitted[side]
         pair._take(side, d.transmit(frames, pair.now))
         assert not d.ready(pair.now)  # one transmission at a time
-        pair.run_until(pair.now + 900.0, lambda: len(pair.received[far]) >= before + len(frames)
-                       and pair.transmitted[side] > done)
+        pair.run_until(
+            pair.now + 900.0, lambda: len(pair.received[far]) >= before + len(frames) and pair.transmitted[side] > done
+        )
         assert pair.received[far][before:] == frames
         assert pair.transmitted[side] == done + 1
     assert pair.errors == []

@@ -3,9 +3,7 @@ blackouts, the relay's loss seeds -- and the pty shell carrying bytes between re
 
 from __future__ import annotations
 
-import os
 import threading
-import time
 
 import pytest
 
@@ -19,6 +17,7 @@ V, T = "vehicle", "topside"
 
 def frames_out(data: bytes) -> list[bytes]:
     from corobot.link.modems.transparent import CobsReader
+
     packets, errors = CobsReader(1 << 12).feed(data)
     assert not errors
     return [p for p in packets if p is not None]

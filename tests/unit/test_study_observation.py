@@ -16,11 +16,28 @@ import numpy as np
 import pytest
 
 from corobot.shared.errors import ConfigError
-from corobot.sim.study.experiment import (PROTOCOL_FILE, RESULTS_FILE, StudyConfig, completed_units, read_results, run_study,
-                            run_unit)
+from corobot.sim.study.experiment import (
+    PROTOCOL_FILE,
+    RESULTS_FILE,
+    StudyConfig,
+    completed_units,
+    read_results,
+    run_study,
+    run_unit,
+)
 
-CONFIG = StudyConfig(experiments=("voronoi",), n_maps=2, n_trials=1, periods=(1, 8), selectors=("regret",),
-                     n_steps=30, map_size=20, n_topics=4, seed=5, observations=("oracle", "learned"))
+CONFIG = StudyConfig(
+    experiments=("voronoi",),
+    n_maps=2,
+    n_trials=1,
+    periods=(1, 8),
+    selectors=("regret",),
+    n_steps=30,
+    map_size=20,
+    n_topics=4,
+    seed=5,
+    observations=("oracle", "learned"),
+)
 T975_DF1 = 12.706205  # t(0.975, 1): the 95% CI multiplier with two maps
 
 
@@ -35,7 +52,9 @@ def study(tmp_path_factory):
 def plotted(study, tmp_path_factory):
     """A copy of the study with its figures and summary regenerated as `corobot plot` does."""
     import shutil
+
     from corobot.sim.study.plots import plot_study
+
     out = tmp_path_factory.mktemp("plotted") / "study"
     shutil.copytree(study[0], out)
     return out, {p.name for p in plot_study(out)}
@@ -66,8 +85,12 @@ def test_resuming_runs_nothing_and_another_mode_set_is_refused(study):
     assert len(run_study(CONFIG, out, workers=1, progress=False)) == len(records)
     assert (out / RESULTS_FILE).read_text() == before
     with pytest.raises(ConfigError, match="observations"):
-        run_study(dataclasses.replace(CONFIG, observations=("oracle", "learned", "learned+prior")), out,
-                  workers=1, progress=False)
+        run_study(
+            dataclasses.replace(CONFIG, observations=("oracle", "learned", "learned+prior")),
+            out,
+            workers=1,
+            progress=False,
+        )
     with pytest.raises(ConfigError, match="camera"):
         run_study(dataclasses.replace(CONFIG, camera="underwater"), out, workers=1, progress=False)
 
@@ -95,8 +118,9 @@ def test_an_old_study_without_modes_reads_as_oracle(tmp_path):
         run_study(dataclasses.replace(config, observations=("learned",)), tmp_path, workers=1, progress=False)
 
 
-@pytest.mark.parametrize("change", [dict(observations=("sonar",)), dict(observations=()),
-                                    dict(observations=("learned", "learned"))])
+@pytest.mark.parametrize(
+    "change", [dict(observations=("sonar",)), dict(observations=()), dict(observations=("learned", "learned"))]
+)
 def test_bad_observation_modes_name_the_field(change):
     with pytest.raises(ConfigError, match="observations"):
         dataclasses.replace(CONFIG, **change).validate()
@@ -119,10 +143,23 @@ def test_water_and_altitude_override_the_preset_and_are_checked():
 
 def test_cli_flags_reach_the_protocol():
     from corobot.sim.study.experiment_cli import add_arguments, study_config
+
     p = argparse.ArgumentParser()
     add_arguments(p)
-    config = study_config(p.parse_args(["--observation", "oracle,learned,learned+prior", "--camera", "underwater",
-                                        "--water", "3c", "--altitude-m", "4"]))
+    config = study_config(
+        p.parse_args(
+            [
+                "--observation",
+                "oracle,learned,learned+prior",
+                "--camera",
+                "underwater",
+                "--water",
+                "3c",
+                "--altitude-m",
+                "4",
+            ]
+        )
+    )
     assert config.observations == ("oracle", "learned", "learned+prior") and config.camera == "underwater"
     assert (config.water, config.altitude_m) == ("3C", 4.0)
     assert config.rollouts_per_unit == 3 * len(config.periods) * len(config.selectors)
@@ -132,9 +169,15 @@ def test_cli_flags_reach_the_protocol():
 
 def test_observation_figure_and_table_are_written(plotted):
     out, names = plotted
-    assert {"voronoi_observation.png", "voronoi_reward_cross_entropy.png", "voronoi_learned_reward_cross_entropy.png",
-            "voronoi_paired_vs_regret.png", "voronoi_learned_paired_vs_regret.png", "summary.md",
-            "summary.csv"} <= names
+    assert {
+        "voronoi_observation.png",
+        "voronoi_reward_cross_entropy.png",
+        "voronoi_learned_reward_cross_entropy.png",
+        "voronoi_paired_vs_regret.png",
+        "voronoi_learned_paired_vs_regret.png",
+        "summary.md",
+        "summary.csv",
+    } <= names
     assert (out / "figures" / "voronoi_observation.png").read_bytes()[:4] == b"\x89PNG"
     md = (out / "summary.md").read_text()
     assert "## voronoi — observation modes compared" in md and "## voronoi — learned observation" in md

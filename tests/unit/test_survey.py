@@ -12,8 +12,12 @@ def test_geometry_is_the_grid_by_hand_and_moves_with_the_origin():
     for (ix, iy), ned in [((0, 0), (0.0, 0.0)), ((3, 7), (6.0, 14.0)), ((99, 49), (198.0, 98.0))]:
         assert area.ned_of(ix, iy) == ned
     # round half to even: 3.0 / 2 = 1.5 -> 2, 5.0 / 2 = 2.5 -> 2; -0.9 / 2 -> -0 (cell 0)
-    for (n, e), cell in [((0.9, 1.1), (0, 1)), ((3.0, 5.0), (2, 2)), ((-0.9, 97.0), (0, 48)),
-                         ((199.0, 98.9), (100, 49))]:
+    for (n, e), cell in [
+        ((0.9, 1.1), (0, 1)),
+        ((3.0, 5.0), (2, 2)),
+        ((-0.9, 97.0), (0, 48)),
+        ((199.0, 98.9), (100, 49)),
+    ]:
         assert area.cell_of(n, e) == cell
     shifted = SurveyArea(nx=100, ny=50, cell_size_m=2.0, origin_north_m=-100.0, origin_east_m=40.0)
     assert shifted.ned_of(0, 0) == (-100.0, 40.0) and shifted.ned_of(3, 7) == (-94.0, 54.0)
@@ -22,13 +26,16 @@ def test_geometry_is_the_grid_by_hand_and_moves_with_the_origin():
     assert shifted.extent_m == area.extent_m
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(nx=0, ny=5, cell_size_m=1.0), "nx"),
-    (dict(nx=5, ny=2.5, cell_size_m=1.0), "ny"),
-    (dict(nx=5, ny=5, cell_size_m=0.0), "cell_size_m"),
-    (dict(nx=5, ny=5, cell_size_m=float("inf")), "cell_size_m"),
-    (dict(nx=5, ny=5, cell_size_m=1.0, origin_east_m=float("nan")), "origin_east_m"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(nx=0, ny=5, cell_size_m=1.0), "nx"),
+        (dict(nx=5, ny=2.5, cell_size_m=1.0), "ny"),
+        (dict(nx=5, ny=5, cell_size_m=0.0), "cell_size_m"),
+        (dict(nx=5, ny=5, cell_size_m=float("inf")), "cell_size_m"),
+        (dict(nx=5, ny=5, cell_size_m=1.0, origin_east_m=float("nan")), "origin_east_m"),
+    ],
+)
 def test_validate_names_the_field(kwargs, field):
     with pytest.raises(ConfigError) as info:
         SurveyArea(**kwargs).validate()
@@ -60,6 +67,7 @@ def test_parse_area_and_origin():
 def test_shared_survey_has_no_heavy_imports():
     import subprocess
     import sys
+
     code = "import sys, shared.survey; print(any(m in sys.modules for m in ('numpy', 'scipy', 'sklearn')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"

@@ -1,7 +1,5 @@
 """The study's per-unit tile cache: exactly the camera's tiles, read-only, and a study unit's records unchanged."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -28,11 +26,22 @@ def test_a_cached_tile_is_the_camera_s_for_every_pose():
 
 def test_a_unit_s_records_are_the_same_with_and_without_the_shared_camera(monkeypatch):
     import corobot.sim.study.experiment as E
-    config = E.StudyConfig(experiments=("voronoi",), n_maps=1, n_trials=1, periods=(3.0, 8.0),
-                           selectors=("regret", "uniform"), n_steps=25, map_size=16, n_topics=4, n_regions=6,
-                           observations=("oracle", "seen", "learned"), camera="underwater")
+
+    config = E.StudyConfig(
+        experiments=("voronoi",),
+        n_maps=1,
+        n_trials=1,
+        periods=(3.0, 8.0),
+        selectors=("regret", "uniform"),
+        n_steps=25,
+        map_size=16,
+        n_topics=4,
+        n_regions=6,
+        observations=("oracle", "seen", "learned"),
+        camera="underwater",
+    )
     shared = E.run_unit((config, "voronoi", 0, 0))
-    monkeypatch.setattr(E, "unit_camera", lambda config, topic_map, seed: (lambda: None))  # each mission its own
+    monkeypatch.setattr(E, "unit_camera", lambda config, topic_map, seed: lambda: None)  # each mission its own
     alone = E.run_unit((config, "voronoi", 0, 0))
     strip = lambda rs: [{k: v for k, v in r.items() if k != "seconds"} for r in rs]  # noqa: E731
     assert strip(shared) == strip(alone)

@@ -62,8 +62,10 @@ def test_key_for_message():
         t.vehicle_out_for(label)
 
 
-@pytest.mark.parametrize("bad", ["", "a/b", "a*", "**", "$x", "a?b", "a#b", "a b", " a", "x" * 33,
-                                 "-lead", ".hidden", "tab\t", "ünïcode", None, 5])
+@pytest.mark.parametrize(
+    "bad",
+    ["", "a/b", "a*", "**", "$x", "a?b", "a#b", "a b", " a", "x" * 33, "-lead", ".hidden", "tab\t", "ünïcode", None, 5],
+)
 def test_mission_ids_are_validated(bad):
     with pytest.raises(ValueError, match="mission id"):
         t.vehicle_out(bad, t.ACK)
@@ -109,28 +111,32 @@ def test_parse_returns_kind_enum_and_onboard_keys():
     assert t.parse(t.onboard_camera_request("m")).kind == t.CAMERA_REQUEST
 
 
-@pytest.mark.parametrize("key, message", [
-    ("zenoh/m/vehicle/out/ack", "not a corobot key"),
-    ("corobot", "not a corobot key"),
-    ("corobot/m/vehicle/out", "got 4 chunks"),
-    ("corobot/m/vehicle/out/ack/x", "got 6 chunks"),
-    ("corobot/a b/vehicle/out/ack", "mission id"),
-    ("corobot/*/vehicle/out/ack", "mission id"),
-    ("corobot/m/robot/out/ack", "unknown side 'robot'"),
-    ("corobot/m/vehicle/up/ack", "unknown direction 'up'"),
-    ("corobot/m/vehicle/out/*", "unknown message kind '*'"),
-    ("corobot/m/vehicle/out/label", "kind 'label' does not go vehicle -> topside"),
-    ("corobot/m/vehicle/in/telemetry", "kind 'telemetry' does not go topside -> vehicle"),
-    ("corobot/m/onboard/camera/video", "unknown onboard key 'camera/video'"),
-    (b"corobot/m/vehicle/out/ack", "expected a key expression str"),
-])
+@pytest.mark.parametrize(
+    "key, message",
+    [
+        ("zenoh/m/vehicle/out/ack", "not a corobot key"),
+        ("corobot", "not a corobot key"),
+        ("corobot/m/vehicle/out", "got 4 chunks"),
+        ("corobot/m/vehicle/out/ack/x", "got 6 chunks"),
+        ("corobot/a b/vehicle/out/ack", "mission id"),
+        ("corobot/*/vehicle/out/ack", "mission id"),
+        ("corobot/m/robot/out/ack", "unknown side 'robot'"),
+        ("corobot/m/vehicle/up/ack", "unknown direction 'up'"),
+        ("corobot/m/vehicle/out/*", "unknown message kind '*'"),
+        ("corobot/m/vehicle/out/label", "kind 'label' does not go vehicle -> topside"),
+        ("corobot/m/vehicle/in/telemetry", "kind 'telemetry' does not go topside -> vehicle"),
+        ("corobot/m/onboard/camera/video", "unknown onboard key 'camera/video'"),
+        (b"corobot/m/vehicle/out/ack", "expected a key expression str"),
+    ],
+)
 def test_parse_rejects_foreign_keys(key, message):
     with pytest.raises(ValueError, match=message.replace("*", r"\*")):
         t.parse(key)
 
 
-@pytest.mark.parametrize("key", ["corobot/m/topside/in/telemetry", "corobot/m/vehicle/in/label",
-                                 "corobot/m/onboard/camera/image", "other/x"])
+@pytest.mark.parametrize(
+    "key", ["corobot/m/topside/in/telemetry", "corobot/m/vehicle/in/label", "corobot/m/onboard/camera/image", "other/x"]
+)
 def test_relay_only_forwards_out_keys(key):
     with pytest.raises(ValueError):
         t.relay_destination(key)
@@ -150,8 +156,14 @@ def test_no_relay_loop():
 def test_keys_are_valid_zenoh_key_expressions():
     zenoh = pytest.importorskip("zenoh")
     keys = [t.vehicle_out("m-1.x_y", k) for k in UP] + [t.topside_out("m", k) for k in DOWN]
-    keys += [t.vehicle_out_all("m"), t.topside_in_all("m"), t.mission_all("m"), t.onboard_all("m"),
-             t.onboard_camera_image("m"), t.ALL_MISSIONS]
+    keys += [
+        t.vehicle_out_all("m"),
+        t.topside_in_all("m"),
+        t.mission_all("m"),
+        t.onboard_all("m"),
+        t.onboard_camera_image("m"),
+        t.ALL_MISSIONS,
+    ]
     for key in keys:
         assert str(zenoh.KeyExpr(key)) == key
     assert zenoh.KeyExpr(t.vehicle_out_all("m")).intersects(zenoh.KeyExpr(t.vehicle_out("m", t.TELEMETRY)))

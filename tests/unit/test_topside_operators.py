@@ -6,7 +6,6 @@ import pytest
 from corobot.shared.clock import FakeClock
 from corobot.shared.errors import ConfigError
 from corobot.shared.messages import LabelRequest
-from tests.world_files import write_world_file
 from corobot.topside.operators import (
     IntermittentOperator,
     NoisyOperator,
@@ -20,13 +19,23 @@ from corobot.topside.operators import (
     load_interest_map,
     parse_operator_kinds,
 )
+from tests.world_files import write_world_file
 
 JPEG = b"\xff\xd8\xff\xd9"
 
 
 def req(image_id, ix=0, iy=0):
-    return LabelRequest(mission_id="t", image_id=image_id, stamp_s=0.0, north_m=0.0, east_m=0.0, cell_ix=ix,
-                        cell_iy=iy, jpeg=JPEG, selector="regret")
+    return LabelRequest(
+        mission_id="t",
+        image_id=image_id,
+        stamp_s=0.0,
+        north_m=0.0,
+        east_m=0.0,
+        cell_ix=ix,
+        cell_iy=iy,
+        jpeg=JPEG,
+        selector="regret",
+    )
 
 
 @pytest.fixture
@@ -160,27 +169,35 @@ def test_intermittent_questions_wait_while_absent():
 
 def test_intermittent_slow_starts_its_delay_when_the_operator_is_back():
     truth = np.array([[False]])
-    op = IntermittentOperator(SlowOperator(OracleOperator(truth), delay_sampler("fixed", 10.0, None)),
-                              present_s=100.0, absent_s=50.0)
-    op.ask(req(1), 110.0)          # absent until 150
-    assert op.poll(150.0) == []    # back: the 10 s of reading start now
+    op = IntermittentOperator(
+        SlowOperator(OracleOperator(truth), delay_sampler("fixed", 10.0, None)), present_s=100.0, absent_s=50.0
+    )
+    op.ask(req(1), 110.0)  # absent until 150
+    assert op.poll(150.0) == []  # back: the 10 s of reading start now
     assert op.poll(159.0) == []
     assert op.poll(160.0) == [(1, False)]
     # an answer due while absent waits for the operator's return
-    op.ask(req(2), 245.0)          # present until 250; due at 255 (absent)
+    op.ask(req(2), 245.0)  # present until 250; due at 255 (absent)
     assert op.poll(255.0) == [] and op.poll(299.0) == []
     assert op.poll(300.0) == [(2, False)]
 
 
 def test_build_operator_composes_and_names(interest):
-    spec = OperatorSpec(kinds=("noisy", "slow", "intermittent"), seed=2, epsilon=0.5, delay_s=5.0,
-                        delay_dist="fixed", present_s=10.0, absent_s=10.0)
+    spec = OperatorSpec(
+        kinds=("noisy", "slow", "intermittent"),
+        seed=2,
+        epsilon=0.5,
+        delay_s=5.0,
+        delay_dist="fixed",
+        present_s=10.0,
+        absent_s=10.0,
+    )
     op = build_operator(spec, interest)
     assert op.name == "intermittent+slow+noisy+oracle"
     assert build_operator(OperatorSpec(kinds=("oracle",)), interest).name == "oracle"
     op.ask(req(1, 2, 3), 0.0)
     assert op.poll(4.0) == []
-    (iid, _), = op.poll(5.0)
+    ((iid, _),) = op.poll(5.0)
     assert iid == 1
 
 

@@ -20,9 +20,9 @@ from corobot.shared.messages import (
     OperatorCommand,
     Telemetry,
 )
-from corobot.topside.operators import OracleOperator, SlowOperator, delay_sampler
 from corobot.topside.config import StationConfig, parse_command_at
 from corobot.topside.core import StationCore
+from corobot.topside.operators import OracleOperator, SlowOperator, delay_sampler
 from corobot.topside.store import Store
 
 M = "m1"
@@ -31,8 +31,18 @@ INTEREST = np.array([[True, False, True], [False, True, False]])
 
 
 def request(image_id, ix=0, iy=0):
-    return LabelRequest(mission_id=M, image_id=image_id, stamp_s=1.0, north_m=2.0, east_m=3.0, cell_ix=ix,
-                        cell_iy=iy, jpeg=JPEG, selector="entropy", utility=0.3)
+    return LabelRequest(
+        mission_id=M,
+        image_id=image_id,
+        stamp_s=1.0,
+        north_m=2.0,
+        east_m=3.0,
+        cell_ix=ix,
+        cell_iy=iy,
+        jpeg=JPEG,
+        selector="entropy",
+        utility=0.3,
+    )
 
 
 def ack_label(image_id, t=0.0):
@@ -51,15 +61,17 @@ class Harness:
         self.clock = FakeClock()
         self.sent = []
         self.labels_on_disk_at_publish = []
-        self.core = StationCore(self.config, Store(tmp_path), operator or OracleOperator(INTEREST), self.publish,
-                                now=self.clock.now())
+        self.core = StationCore(
+            self.config, Store(tmp_path), operator or OracleOperator(INTEREST), self.publish, now=self.clock.now()
+        )
 
     def publish(self, msg):
         self.sent.append(msg)
         if isinstance(msg, Label):
             path = self.tmp_path / "labels.jsonl"
             self.labels_on_disk_at_publish.append(
-                [json.loads(line)["image_id"] for line in path.read_text().splitlines()])
+                [json.loads(line)["image_id"] for line in path.read_text().splitlines()]
+            )
 
     def rx(self, msg, key=None):
         self.core.handle(key or topics.topside_in(M, topics.kind_of(msg)), encode(msg), self.clock.now())
@@ -124,8 +136,10 @@ def test_resend_until_acked_with_capped_backoff(tmp_path):
 
 def test_a_restarted_vehicle_gets_every_unacked_label_at_once(tmp_path):
     """Its heartbeat count starting again means it lost what it had not applied: no waiting out the backoff."""
+
     def hb(seq):
         return Heartbeat(mission_id=M, node="vehicle", stamp_s=1.0, seq=seq)
+
     h = Harness(tmp_path)
     for i in (0, 1, 2):
         h.rx(request(i, 0, i))
@@ -183,8 +197,10 @@ def test_labels_sent_before_the_vehicle_is_heard_after_a_restart_go_again_on_its
     that may not be up yet; the vehicle's first heartbeat proves the link is back, so they go again then
     (not after label_resend_s, which may outlast the mission). Labels sent after the vehicle was heard
     wait for their backoff as usual."""
+
     def hb(seq):
         return Heartbeat(mission_id=M, node="vehicle", stamp_s=1.0, seq=seq)
+
     h = Harness(tmp_path, operator=SlowOperator(OracleOperator(INTEREST), delay_sampler("fixed", 50.0, None)))
     h.rx(request(1, 0, 0))
     h.tick(50.0)
@@ -230,11 +246,12 @@ def test_garbage_never_raises_and_is_counted(tmp_path):
         key = topics.topside_in(M, kind)
         for junk in (b"", b"\x00", b"\xff" * 100, b"\x93\x01\x02\x03", encode(ack_label(1))[:-1], 12345, None):
             h.core.handle(key, junk, 0.0)
-    h.core.handle(topics.topside_in(M, topics.ACK), encode(request(1)), 0.0)      # wrong type for the key
-    h.core.handle("corobot/m1/topside/in/bogus", encode(request(1)), 0.0)         # not a key of ours
+    h.core.handle(topics.topside_in(M, topics.ACK), encode(request(1)), 0.0)  # wrong type for the key
+    h.core.handle("corobot/m1/topside/in/bogus", encode(request(1)), 0.0)  # not a key of ours
     h.core.handle(topics.topside_in("other", topics.LABEL_REQUEST), encode(request(1)), 0.0)
-    other = LabelRequest(mission_id="other", image_id=1, stamp_s=0.0, north_m=0, east_m=0, cell_ix=0, cell_iy=0,
-                         jpeg=JPEG, selector="x")
+    other = LabelRequest(
+        mission_id="other", image_id=1, stamp_s=0.0, north_m=0, east_m=0, cell_ix=0, cell_iy=0, jpeg=JPEG, selector="x"
+    )
     h.core.handle(topics.topside_in(M, topics.LABEL_REQUEST), encode(other), 0.0)  # message of another mission
     assert h.core.counters.malformed == 5 * 7 + 4
     assert h.core.requests == {}
@@ -256,9 +273,24 @@ def test_out_of_map_request_is_an_error_not_a_crash(tmp_path, caplog):
 
 def test_telemetry_status_and_heartbeats(tmp_path):
     h = Harness(tmp_path, heartbeat_period_s=1.0)
-    h.rx(Telemetry(mission_id=M, stamp_s=1.0, north_m=1, east_m=2, depth_m=3, heading_rad=0.5, mission_step=4,
-                   reward_collected=1, reward_estimated=2.5, labels_known=1, queries_pending=0, queue_depth=2,
-                   state="running", autopilot_ok=True))
+    h.rx(
+        Telemetry(
+            mission_id=M,
+            stamp_s=1.0,
+            north_m=1,
+            east_m=2,
+            depth_m=3,
+            heading_rad=0.5,
+            mission_step=4,
+            reward_collected=1,
+            reward_estimated=2.5,
+            labels_known=1,
+            queries_pending=0,
+            queue_depth=2,
+            state="running",
+            autopilot_ok=True,
+        )
+    )
     h.rx(MissionStatus(mission_id=M, stamp_s=2.0, state="paused", step=4, detail="operator pause"))
     h.rx(Heartbeat(mission_id=M, node="vehicle", stamp_s=2.0, seq=0))
     lines = [json.loads(line) for line in (tmp_path / "telemetry.jsonl").read_text().splitlines()]
@@ -274,8 +306,9 @@ def test_telemetry_status_and_heartbeats(tmp_path):
 
 
 def test_scripted_commands_publish_at_their_time_and_resend_until_acked(tmp_path):
-    h = Harness(tmp_path, command_at=("10:start", "20:set-selector=regret"), command_resend_s=5.0,
-                command_max_attempts=3)
+    h = Harness(
+        tmp_path, command_at=("10:start", "20:set-selector=regret"), command_resend_s=5.0, command_max_attempts=3
+    )
     h.tick(9.0)
     assert h.of(OperatorCommand) == []
     h.tick(1.0)
@@ -289,8 +322,9 @@ def test_scripted_commands_publish_at_their_time_and_resend_until_acked(tmp_path
     assert len([c for c in cmds if c.command is CommandKind.START]) == 1
     assert len(sel) == 3 and sel[0].selector == "regret" and len({c.command_id for c in sel}) == 1
     h.close()
-    h2 = Harness(tmp_path, command_at=("10:start", "20:set-selector=regret"), command_resend_s=5.0,
-                 command_max_attempts=3)
+    h2 = Harness(
+        tmp_path, command_at=("10:start", "20:set-selector=regret"), command_resend_s=5.0, command_max_attempts=3
+    )
     h2.tick(30.0)
     # start was acked before the restart: not sent again; the unacked one resumes with its command_id
     assert [c.command_id for c in h2.of(OperatorCommand)] == [sel[0].command_id]
@@ -301,26 +335,34 @@ def test_parse_command_at():
     assert parse_command_at("5:start").command is CommandKind.START
     sc = parse_command_at("600:set-selector=infogain")
     assert (sc.at_s, sc.command, sc.selector) == (600.0, CommandKind.SET_SELECTOR, "infogain")
-    for bad, msg in (("start", "expected T:COMMAND"), ("x:start", "not a number"), ("5:jump", "unknown command"),
-                     ("5:set-selector", "needs a selector"), ("5:set-selector=best", "unknown selector 'best'"),
-                     ("5:pause=regret", "only set-selector")):
+    for bad, msg in (
+        ("start", "expected T:COMMAND"),
+        ("x:start", "not a number"),
+        ("5:jump", "unknown command"),
+        ("5:set-selector", "needs a selector"),
+        ("5:set-selector=best", "unknown selector 'best'"),
+        ("5:pause=regret", "only set-selector"),
+    ):
         with pytest.raises(ConfigError, match=msg):
             parse_command_at(bad)
 
 
-@pytest.mark.parametrize("overrides, field", [
-    ({"epsilon": 1.5}, "epsilon"),
-    ({"time_scale": 0}, "time_scale"),
-    ({"label_resend_s": -1}, "label_resend_s"),
-    ({"label_resend_s": 100, "label_resend_max_s": 50}, "label_resend_max_s"),
-    ({"operator": "human"}, "operator"),
-    ({"delay_dist": "gamma"}, "delay_dist"),
-    ({"mission": "a/b"}, "mission"),
-    ({"connect": ["localhost:7447"]}, "connect[0]"),
-    ({"command_at": ["5:start", "zz"]}, "command_at[1]"),
-    ({"epsilon": "lots"}, "epsilon"),
-    ({"no_such": 1}, "no_such"),
-])
+@pytest.mark.parametrize(
+    "overrides, field",
+    [
+        ({"epsilon": 1.5}, "epsilon"),
+        ({"time_scale": 0}, "time_scale"),
+        ({"label_resend_s": -1}, "label_resend_s"),
+        ({"label_resend_s": 100, "label_resend_max_s": 50}, "label_resend_max_s"),
+        ({"operator": "human"}, "operator"),
+        ({"delay_dist": "gamma"}, "delay_dist"),
+        ({"mission": "a/b"}, "mission"),
+        ({"connect": ["localhost:7447"]}, "connect[0]"),
+        ({"command_at": ["5:start", "zz"]}, "command_at[1]"),
+        ({"epsilon": "lots"}, "epsilon"),
+        ({"no_such": 1}, "no_such"),
+    ],
+)
 def test_bad_config_names_the_field(overrides, field):
     with pytest.raises(ConfigError) as info:
         build_config(StationConfig, None, overrides)

@@ -31,9 +31,19 @@ def tiny_jpeg(colour=(200, 40, 40)) -> bytes:
 
 
 def make_request(image_id: int, stamp_s: float, jpeg: bytes, **kw) -> LabelRequest:
-    fields = dict(mission_id=MISSION, image_id=image_id, stamp_s=stamp_s, north_m=10.5 + image_id,
-                  east_m=-3.25, cell_ix=3 + image_id, cell_iy=7, jpeg=jpeg, selector="regret", utility=0.125,
-                  rank_of=12)
+    fields = dict(
+        mission_id=MISSION,
+        image_id=image_id,
+        stamp_s=stamp_s,
+        north_m=10.5 + image_id,
+        east_m=-3.25,
+        cell_ix=3 + image_id,
+        cell_iy=7,
+        jpeg=jpeg,
+        selector="regret",
+        utility=0.125,
+        rank_of=12,
+    )
     fields.update(kw)
     return LabelRequest(**fields)
 
@@ -103,8 +113,9 @@ def get_json(op: WebOperator, path: str):
 def post(op: WebOperator, body, path: str = "/api/label", content_type: str = "application/json"):
     """``(status, parsed JSON)``, for errors too."""
     data = body if isinstance(body, bytes) else json.dumps(body).encode()
-    req = urllib.request.Request(op.url.rstrip("/") + path, data=data, method="POST",
-                                 headers={"Content-Type": content_type, **bearer(op)})
+    req = urllib.request.Request(
+        op.url.rstrip("/") + path, data=data, method="POST", headers={"Content-Type": content_type, **bearer(op)}
+    )
     try:
         with urllib.request.urlopen(req, timeout=5) as resp:
             return resp.status, json.loads(resp.read())
@@ -138,6 +149,7 @@ def test_page_and_thumbnails_are_served(web):
     assert status == 200 and ctype.startswith("text/css") and b"image-rendering: pixelated" in css
     # the files are the package's own (importlib.resources), byte for byte
     from importlib.resources import files
+
     assert script == files("topside").joinpath("static", "console.js").read_bytes()
     # nothing fetched from outside (no internet, no CDN): no absolute URL in a src, href, url() or fetch
     for text in (page, script, css):
@@ -165,8 +177,10 @@ def test_labels_posted_reach_poll_once(web):
     ask_stored(web, 1, 10.0)
     ask_stored(web, 2, 20.0)
     assert web.poll(30.0) == []
-    assert post(web, {"image_id": 2, "interesting": True}) == (200, {"ok": True, "image_id": 2, "interesting": True,
-                                                                  "send_in_s": 0.0})
+    assert post(web, {"image_id": 2, "interesting": True}) == (
+        200,
+        {"ok": True, "image_id": 2, "interesting": True, "send_in_s": 0.0},
+    )
     assert post(web, {"image_id": 1, "interesting": False})[0] == 200
     assert web.poll(31.0) == [(2, True), (1, False)]
     assert web.poll(32.0) == []
@@ -176,21 +190,24 @@ def test_labels_posted_reach_poll_once(web):
     assert data["recent"][0]["utc"].endswith("+00:00") and data["recent"][0]["at_s"] == 31.0
 
 
-@pytest.mark.parametrize("body, status, words", [
-    (b"not json", 400, "not JSON"),
-    (b"\xff\xfe", 400, "not JSON"),
-    ([1, 2], 400, "JSON object"),
-    ({"image_id": 1}, 400, "missing field interesting"),
-    ({"interesting": True}, 400, "missing field image_id"),
-    ({"image_id": "1", "interesting": True}, 400, "image_id must be"),
-    ({"image_id": 1.5, "interesting": True}, 400, "image_id must be"),
-    ({"image_id": True, "interesting": True}, 400, "image_id must be"),
-    ({"image_id": -1, "interesting": True}, 400, "image_id must be"),
-    ({"image_id": 1, "interesting": "yes"}, 400, "interesting must be true or false"),
-    ({"image_id": 1, "interesting": 1}, 400, "interesting must be true or false"),
-    ({"image_id": 1, "interesting": True, "extra": 0}, 400, "unknown field(s) extra"),
-    ({"image_id": 99, "interesting": True}, 404, "no label request for image 99"),
-])
+@pytest.mark.parametrize(
+    "body, status, words",
+    [
+        (b"not json", 400, "not JSON"),
+        (b"\xff\xfe", 400, "not JSON"),
+        ([1, 2], 400, "JSON object"),
+        ({"image_id": 1}, 400, "missing field interesting"),
+        ({"interesting": True}, 400, "missing field image_id"),
+        ({"image_id": "1", "interesting": True}, 400, "image_id must be"),
+        ({"image_id": 1.5, "interesting": True}, 400, "image_id must be"),
+        ({"image_id": True, "interesting": True}, 400, "image_id must be"),
+        ({"image_id": -1, "interesting": True}, 400, "image_id must be"),
+        ({"image_id": 1, "interesting": "yes"}, 400, "interesting must be true or false"),
+        ({"image_id": 1, "interesting": 1}, 400, "interesting must be true or false"),
+        ({"image_id": 1, "interesting": True, "extra": 0}, 400, "unknown field(s) extra"),
+        ({"image_id": 99, "interesting": True}, 404, "no label request for image 99"),
+    ],
+)
 def test_bad_labels_are_refused_with_a_reason(web, body, status, words):
     ask_stored(web, 1, 10.0)
     code, reply = post(web, body)
@@ -239,7 +256,9 @@ def test_asked_again_after_a_restart_appears_again(tmp_path):
         first.ask(make_request(4, 6.0, jpeg), now=6.0)
         assert post(first, {"image_id": 4, "interesting": True})[0] == 200
         # the station died before polling: nothing was stored for either image
-    with WebOperator(images, port=0, undo_grace_s=0) as second:  # the restarted station asks stored, unlabelled requests again
+    with WebOperator(
+        images, port=0, undo_grace_s=0
+    ) as second:  # the restarted station asks stored, unlabelled requests again
         second.ask(make_request(3, 5.0, jpeg), now=100.0)
         second.ask(make_request(4, 6.0, jpeg), now=100.0)
         assert [p["image_id"] for p in get_json(second, "/api/state")["pending"]] == [4, 3]
@@ -309,7 +328,8 @@ def test_cli_flags(tmp_path):
 
 
 def test_with_the_station_core(tmp_path):
-    """A request through StationCore reaches the page; the click becomes a stored, published Label; a restart re-asks."""
+    """A request through StationCore reaches the page; the click becomes a stored, published Label; a restart
+    re-asks."""
     from corobot.shared.messages import Label
     from corobot.topside.core import StationCore
     from corobot.topside.store import Store
@@ -341,6 +361,7 @@ def test_with_the_station_core(tmp_path):
 
 
 # -- login, cross-site and DNS-rebinding protection ---------------------------------------------
+
 
 def raw(op: WebOperator, method: str, path: str, headers: dict[str, str] | None = None, body: bytes | None = None):
     """``(status, headers, body bytes)`` over http.client, every header ours to choose (Host too)."""
@@ -425,8 +446,16 @@ def test_a_fixed_token_from_a_file(tmp_path):
         WebOperator(tmp_path, port=0, token_file=tmp_path / "missing")
 
 
-@pytest.mark.parametrize("ctype", ["text/plain", "text/plain;charset=UTF-8", "application/x-www-form-urlencoded",
-                                   "multipart/form-data; boundary=x", None])
+@pytest.mark.parametrize(
+    "ctype",
+    [
+        "text/plain",
+        "text/plain;charset=UTF-8",
+        "application/x-www-form-urlencoded",
+        "multipart/form-data; boundary=x",
+        None,
+    ],
+)
 def test_a_post_that_is_not_json_is_refused(web, ctype):
     """What a cross-site <form> can send (text/plain with a JSON-looking body) is not a label."""
     ask_stored(web, 1, 10.0)
@@ -436,8 +465,10 @@ def test_a_post_that_is_not_json_is_refused(web, ctype):
     assert label_post(web, {**bearer(web), "Content-Type": "application/json; charset=utf-8"})[0] == 200
 
 
-@pytest.mark.parametrize("origin", ["http://evil.example", "null", "http://127.0.0.1:1",
-                                    "https://127.0.0.1:{port}", "http://localhost:{port}"])
+@pytest.mark.parametrize(
+    "origin",
+    ["http://evil.example", "null", "http://127.0.0.1:1", "https://127.0.0.1:{port}", "http://localhost:{port}"],
+)
 def test_a_cross_site_origin_is_refused(web, origin):
     ask_stored(web, 1, 10.0)
     code, reply = label_post(web, {**bearer(web), "Origin": origin.format(port=web.port)})
@@ -448,9 +479,20 @@ def test_a_cross_site_origin_is_refused(web, origin):
     assert web.poll(12.0) == [(1, True)]
 
 
-@pytest.mark.parametrize("host", ["evil.example:{port}", "evil.example", "127.0.0.1:1", "127.0.0.1",
-                                  "127.0.0.1.evil.example:{port}", "10.0.0.7:{port}", "[::2]:{port}", "",
-                                  "localhost:{port}:x"])
+@pytest.mark.parametrize(
+    "host",
+    [
+        "evil.example:{port}",
+        "evil.example",
+        "127.0.0.1:1",
+        "127.0.0.1",
+        "127.0.0.1.evil.example:{port}",
+        "10.0.0.7:{port}",
+        "[::2]:{port}",
+        "",
+        "localhost:{port}:x",
+    ],
+)
 def test_a_wrong_host_header_is_refused(web, host):
     """DNS rebinding: a page on evil.example whose name now resolves to 127.0.0.1 sends Host: evil.example."""
     ask_stored(web, 1, 10.0)
@@ -486,6 +528,7 @@ def test_other_methods_and_the_server_survives_refusals(web):
 
 # -- undo within the grace ------------------------------------------------------------------------
 
+
 def test_a_label_is_held_for_the_grace_and_poll_does_not_release_it_before(graced, wall):
     ask_stored(graced, 1, 10.0)
     code, reply = post(graced, {"image_id": 1, "interesting": True})
@@ -507,8 +550,9 @@ def test_a_label_is_held_for_the_grace_and_poll_does_not_release_it_before(grace
     assert code == 409 and "too late to undo image 1" in reply["error"] and "t = 16 s" in reply["error"]
     code, reply = post(graced, {"image_id": 1, "interesting": False})
     assert code == 409 and "already labelled interesting at t = 16 s" in reply["error"]
-    assert [(r["image_id"], r["status"], r["at_s"]) for r in get_json(graced, "/api/state")["recent"]] == \
-        [(1, "sent", 16.0)]
+    assert [(r["image_id"], r["status"], r["at_s"]) for r in get_json(graced, "/api/state")["recent"]] == [
+        (1, "sent", 16.0)
+    ]
 
 
 def test_undo_within_the_grace_sends_nothing_and_the_image_waits_again(graced, wall):
@@ -534,14 +578,17 @@ def test_undo_within_the_grace_sends_nothing_and_the_image_waits_again(graced, w
     assert graced.poll(23.0) == [(1, False)]
 
 
-@pytest.mark.parametrize("body, status, words", [
-    ({"image_id": 7}, 404, "no label for image 7"),
-    ({"image_id": 1}, 409, "image 1 has no label to undo"),
-    ({}, 400, "missing field image_id"),
-    ({"image_id": "1"}, 400, "image_id must be a non-negative integer"),
-    ({"image_id": 1, "interesting": True}, 400, "unknown field(s) interesting"),
-    (b"[", 400, "not JSON"),
-])
+@pytest.mark.parametrize(
+    "body, status, words",
+    [
+        ({"image_id": 7}, 404, "no label for image 7"),
+        ({"image_id": 1}, 409, "image 1 has no label to undo"),
+        ({}, 400, "missing field image_id"),
+        ({"image_id": "1"}, 400, "image_id must be a non-negative integer"),
+        ({"image_id": 1, "interesting": True}, 400, "unknown field(s) interesting"),
+        (b"[", 400, "not JSON"),
+    ],
+)
 def test_bad_undos_are_refused_with_a_reason(graced, wall, body, status, words):
     ask_stored(graced, 1, 10.0)
     code, reply = post(graced, body, path="/api/undo")
@@ -560,12 +607,26 @@ def test_grace_and_brief_are_checked(tmp_path):
 
 # -- what the page shows besides the questions ------------------------------------------------------
 
+
 def telemetry(t, north, east, **kw):
     from corobot.shared.messages import Telemetry
 
-    fields = dict(mission_id=MISSION, stamp_s=t, north_m=north, east_m=east, depth_m=12.0, heading_rad=0.25,
-                  mission_step=int(t), reward_collected=3, reward_estimated=4.5, labels_known=2,
-                  queries_pending=1, queue_depth=0, state="running", autopilot_ok=True)
+    fields = dict(
+        mission_id=MISSION,
+        stamp_s=t,
+        north_m=north,
+        east_m=east,
+        depth_m=12.0,
+        heading_rad=0.25,
+        mission_step=int(t),
+        reward_collected=3,
+        reward_estimated=4.5,
+        labels_known=2,
+        queries_pending=1,
+        queue_depth=0,
+        state="running",
+        autopilot_ok=True,
+    )
     fields.update(kw)
     return Telemetry(**fields)
 
@@ -581,15 +642,20 @@ def test_state_json_mission_track_link_and_waiting(graced, wall):
     graced.observe(telemetry(6.0, 1.05, 2.0), 6.0)  # under TRACK_MIN_STEP_M: not a new point
     graced.observe(telemetry(7.0, 3.0, 4.0), 7.0)
     graced.observe(Heartbeat(mission_id=MISSION, node="vehicle", stamp_s=8.0, seq=3), 8.0)
-    ask_stored(graced, 1, 10.0)   # asked at 11
-    ask_stored(graced, 2, 12.0)   # asked at 13
+    ask_stored(graced, 1, 10.0)  # asked at 11
+    ask_stored(graced, 2, 12.0)  # asked at 13
     graced.poll(40.0)
     state = get_json(graced, "/api/state")
     assert state["now_s"] == 40.0 and state["utc"].endswith("+00:00")
     assert state["track"] == [[1.0, 2.0], [3.0, 4.0]]
     m = state["mission"]
-    assert (m["state"], m["step"], m["reward_collected"], m["labels_known"], m["queries_pending"]) == \
-        ("running", 7, 3, 2, 1)
+    assert (m["state"], m["step"], m["reward_collected"], m["labels_known"], m["queries_pending"]) == (
+        "running",
+        7,
+        3,
+        2,
+        1,
+    )
     assert state["waiting"] == {"image_id": 1, "since_s": 11.0, "age_s": 29.0, "count": 2}
     assert state["link"]["heard_s"] == {"telemetry": 7.0, "heartbeat": 8.0}
     assert state["link"]["vehicle_heard_ago_s"] == 32.0
@@ -629,19 +695,42 @@ def test_the_track_stays_bounded_and_keeps_the_newest_point():
     assert all(a[0] < b[0] for a, b in zip(view.track, view.track[1:]))
 
 
-@pytest.mark.parametrize("selector, utility, rank_of, words", [
-    ("regret", 0.0454, 65, "Sent because knowing its label is expected to change the planned route most (regret: "
-                           "0.0454 more interesting cells expected on the route); best of 65 candidates"),
-    ("regret", 0.0, 65, "no label is expected to change the planned route yet (utility 0): the candidates tied "
-                        "and the oldest was sent; all 65 candidates tied"),
-    ("entropy", 0.6931471805599453, 9, "least sure whether it is interesting (uncertainty 100% of the most "
-                                       "possible); best of 9 candidates"),
-    ("infogain", 1.5, 3, "teach the vehicle most about where the interesting places are (information gain 1.5 nats: the drop in the map's summed entropy)"),
-    ("uniform", 4.0, 5, "it is the newest image"),
-    ("random", 0.3, 5, "Picked at random among the unlabelled images (random: the baseline selector); one of 5"),
-    ("regret", None, None, "no label is expected to change the planned route"),
-    ("regret", 0.02, 1, "; the only candidate"),
-])
+@pytest.mark.parametrize(
+    "selector, utility, rank_of, words",
+    [
+        (
+            "regret",
+            0.0454,
+            65,
+            "Sent because knowing its label is expected to change the planned route most (regret: "
+            "0.0454 more interesting cells expected on the route); best of 65 candidates",
+        ),
+        (
+            "regret",
+            0.0,
+            65,
+            "no label is expected to change the planned route yet (utility 0): the candidates tied "
+            "and the oldest was sent; all 65 candidates tied",
+        ),
+        (
+            "entropy",
+            0.6931471805599453,
+            9,
+            "least sure whether it is interesting (uncertainty 100% of the most possible); best of 9 candidates",
+        ),
+        (
+            "infogain",
+            1.5,
+            3,
+            "teach the vehicle most about where the interesting places are "
+            "(information gain 1.5 nats: the drop in the map's summed entropy)",
+        ),
+        ("uniform", 4.0, 5, "it is the newest image"),
+        ("random", 0.3, 5, "Picked at random among the unlabelled images (random: the baseline selector); one of 5"),
+        ("regret", None, None, "no label is expected to change the planned route"),
+        ("regret", 0.02, 1, "; the only candidate"),
+    ],
+)
 def test_why_an_image_was_sent_in_words(selector, utility, rank_of, words):
     from corobot.topside.mission_view import explain_why
 
@@ -678,14 +767,19 @@ def test_history_track_and_images_come_back_after_a_station_restart(tmp_path):
         core.step(20.0)
         after = get_json(second, "/api/state")
         # the held label was never sent: asked again; the two sent are the history, in the order given
-        assert [(r["image_id"], r["interesting"], r["status"], r["at_s"]) for r in after["recent"]] == \
-            [(1, False, "sent", 10.0), (2, True, "acked", 10.0)]
+        assert [(r["image_id"], r["interesting"], r["status"], r["at_s"]) for r in after["recent"]] == [
+            (1, False, "sent", 10.0),
+            (2, True, "acked", 10.0),
+        ]
         assert after["recent"][1]["acked_s"] == 12.0 and after["recent"][0]["cell_ix"] == 4
         assert [p["image_id"] for p in after["pending"]] == [3] and after["pending"][0]["received_s"] == 6.0
         assert after["track"] == before["track"] == [[0.0, 1.0], [2.0, 1.0], [4.0, 1.0]]
         assert after["mission"]["state"] == "running" and after["mission"]["step"] == 3
-        assert {i["image_id"]: i["status"] for i in after["images"]} == \
-            {1: "not interesting", 2: "interesting", 3: "waiting"}
+        assert {i["image_id"]: i["status"] for i in after["images"]} == {
+            1: "not interesting",
+            2: "interesting",
+            3: "waiting",
+        }
         assert after["link"]["labels_sent"] == 2 and after["link"]["unacked"] == [1]
         code, reply = post(second, {"image_id": 2, "interesting": False})
         assert code == 409 and "already labelled interesting at t = 10 s" in reply["error"]
@@ -693,11 +787,12 @@ def test_history_track_and_images_come_back_after_a_station_restart(tmp_path):
 
 
 def test_the_core_shows_the_operator_what_the_vehicle_says_and_survives_a_faulty_display(tmp_path):
+    import numpy as np
+
     from corobot.shared.messages import Heartbeat
     from corobot.topside.core import StationCore
     from corobot.topside.operators import OracleOperator
     from corobot.topside.store import Store
-    import numpy as np
 
     class Showing(OracleOperator):
         def __init__(self):
@@ -714,7 +809,7 @@ def test_the_core_shows_the_operator_what_the_vehicle_says_and_survives_a_faulty
     config = StationConfig(mission=MISSION, data_dir=str(tmp_path))
     core = StationCore(config, Store(tmp_path), op, published.append, now=0.0)
     core.handle_message(telemetry(1.0, 0.0, 0.0), 1.0)
-    core.handle_message(make_request(1, 2.0, tiny_jpeg()), 2.0)   # observe raises: still stored, acked, asked
+    core.handle_message(make_request(1, 2.0, tiny_jpeg()), 2.0)  # observe raises: still stored, acked, asked
     core.handle_message(Heartbeat(mission_id=MISSION, node="vehicle", stamp_s=3.0, seq=0), 3.0)
     core.step(4.0)
     assert op.seen == [("Telemetry", 1.0), ("LabelRequest", 2.0), ("Heartbeat", 3.0)]
@@ -733,8 +828,22 @@ def test_cli_console_flags_and_the_world_geometry(tmp_path):
     write_world_file(world, np.zeros((30, 20), dtype=bool), cell_size_m=2.5)
     parser = argparse.ArgumentParser()
     cli.add_arguments(parser)
-    args = parser.parse_args(["--operator", "web", "--web-port", "0", "--brief", "red crabs", "--undo-grace-s",
-                              "2", "--world", str(world), "--data", str(tmp_path / "d")])
+    args = parser.parse_args(
+        [
+            "--operator",
+            "web",
+            "--web-port",
+            "0",
+            "--brief",
+            "red crabs",
+            "--undo-grace-s",
+            "2",
+            "--world",
+            str(world),
+            "--data",
+            str(tmp_path / "d"),
+        ]
+    )
     op = cli.console_operator(cli.config_from_args(args), args)
     assert (op.brief, op.undo_grace_s, op.port) == ("red crabs", 2.0, 0)
     assert op.view.area == {"nx": 30, "ny": 20, "cell_size_m": 2.5, "origin_north_m": 0.0, "origin_east_m": 0.0}
@@ -756,23 +865,45 @@ def test_cli_console_flags_and_the_world_geometry(tmp_path):
     assert (op.brief, op.undo_grace_s) == ("sponges", 3.5)  # the TOML keys reach the console
     from corobot.topside.config import StationConfig
     from corobot.topside.web import DEFAULT_UNDO_GRACE_S
+
     assert StationConfig().undo_grace_s == DEFAULT_UNDO_GRACE_S
 
 
 def test_damaged_records_in_the_data_folder_are_skipped_not_shown(tmp_path):
     """A hand-edited or damaged line must not break the page: each is checked as the message it claims to be."""
-    good = {"type": "Telemetry", "mission_id": MISSION, "stamp_s": 1.0, "north_m": 1.0, "east_m": 2.0,
-            "depth_m": 3.0, "heading_rad": 0.0, "mission_step": 4, "reward_collected": 0, "reward_estimated": 0.0,
-            "labels_known": 0, "queries_pending": 0, "queue_depth": 0, "state": "running", "autopilot_ok": True,
-            "received_s": 5.0}
-    bad = [good | {"mission_step": "x"}, good | {"north_m": "NaN"}, good | {"state": "flying"},
-           {"type": "MissionStatus", "state": "done", "step": -1, "received_s": 6.0}, good | {"received_s": "soon"},
-           {"type": "Telemetry"}, [1, 2]]
+    good = {
+        "type": "Telemetry",
+        "mission_id": MISSION,
+        "stamp_s": 1.0,
+        "north_m": 1.0,
+        "east_m": 2.0,
+        "depth_m": 3.0,
+        "heading_rad": 0.0,
+        "mission_step": 4,
+        "reward_collected": 0,
+        "reward_estimated": 0.0,
+        "labels_known": 0,
+        "queries_pending": 0,
+        "queue_depth": 0,
+        "state": "running",
+        "autopilot_ok": True,
+        "received_s": 5.0,
+    }
+    bad = [
+        good | {"mission_step": "x"},
+        good | {"north_m": "NaN"},
+        good | {"state": "flying"},
+        {"type": "MissionStatus", "state": "done", "step": -1, "received_s": 6.0},
+        good | {"received_s": "soon"},
+        {"type": "Telemetry"},
+        [1, 2],
+    ]
     lines = [json.dumps(r) for r in [good, *bad]] + ['{"type": "Telemetry", "north_m": 1e999}', "not json"]
     (tmp_path / "telemetry.jsonl").write_text("\n".join(lines) + "\n")
     (tmp_path / "requests.jsonl").write_text(json.dumps({"type": "LabelRequest", "image_id": 1, "north_m": "x"}) + "\n")
-    (tmp_path / "labels.jsonl").write_text(json.dumps({"type": "Label", "image_id": 1, "interesting": True,
-                                                       "stamp_s": "later"}) + "\n")
+    (tmp_path / "labels.jsonl").write_text(
+        json.dumps({"type": "Label", "image_id": 1, "interesting": True, "stamp_s": "later"}) + "\n"
+    )
     with WebOperator(tmp_path / "images", port=0) as op:
         state = get_json(op, "/api/state")
     assert state["track"] == [[1.0, 2.0]] and state["mission"]["step"] == 4 and not state["ended"]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from corobot.shared.errors import ConfigError
-from corobot.sim.world.camera import Camera, CameraConfig, PRESETS
+from corobot.sim.world.camera import PRESETS, Camera, CameraConfig
 from corobot.sim.world.maps import TopicMap
 from corobot.sim.world.underwater import GAMMA, JERLOV_KD, Optics, attenuation_rgb
 
@@ -46,8 +46,10 @@ def test_mean_intensity_falls_with_altitude(tmap):
 def test_red_is_lost_first(tmap, water):
     clear = Camera(tmap, seed=2, config=LIT)
     wet = Camera(tmap, seed=2, config=dataclasses.replace(LIT, water=water, backscatter=0.0))
-    ratio = np.mean([linear(wet.render(k, 0)).mean(axis=(0, 1)) / linear(clear.render(k, 0)).mean(axis=(0, 1))
-                     for k in range(D)], axis=0)  # (R, G, B) kept fraction
+    ratio = np.mean(
+        [linear(wet.render(k, 0)).mean(axis=(0, 1)) / linear(clear.render(k, 0)).mean(axis=(0, 1)) for k in range(D)],
+        axis=0,
+    )  # (R, G, B) kept fraction
     r, g, b = ratio
     assert r < g and r < b, ratio
     # Independent expectation at nadir: the kept fraction is about exp(-2 k_c a) at a = 3 m.
@@ -88,8 +90,12 @@ def test_no_effects_gives_the_unlit_mosaic_exactly(tmap):
     # At the configured pose a pure cell is an exact crop of its topic's texture canvas: no resampling.
     tile = cam.render(0, 0).astype(float)
     canvas = cam._canvas(0)[0]
-    hits = [(r, c) for r in range(canvas.shape[0] - 23) for c in range(canvas.shape[1] - 23)
-            if np.array_equal(np.rint(canvas[r:r + 24, c:c + 24]), tile)]
+    hits = [
+        (r, c)
+        for r in range(canvas.shape[0] - 23)
+        for c in range(canvas.shape[1] - 23)
+        if np.array_equal(np.rint(canvas[r : r + 24, c : c + 24]), tile)
+    ]
     assert len(hits) == 1
 
 
@@ -111,8 +117,9 @@ def test_same_seed_same_tile_any_call_order(tmap):
         a.render(k, 0, altitude_m=2.0 + k)
     np.testing.assert_array_equal(a.render(2, 1, altitude_m=3.7, heading_rad=1.1, speed_mps=0.8), first)
     np.testing.assert_array_equal(b.render(2, 1, altitude_m=3.7, heading_rad=1.1, speed_mps=0.8), first)
-    assert not np.array_equal(Camera(tmap, seed=6, config=cfg).render(2, 1, altitude_m=3.7, heading_rad=1.1,
-                                                                        speed_mps=0.8), first)
+    assert not np.array_equal(
+        Camera(tmap, seed=6, config=cfg).render(2, 1, altitude_m=3.7, heading_rad=1.1, speed_mps=0.8), first
+    )
 
 
 @pytest.mark.parametrize("cell", [(0, 0), (3, 1)])
@@ -161,20 +168,25 @@ def test_noise_and_jpeg(tmap):
     raw = Camera(tmap, seed=11, config=base).render(0, 0).astype(float)
     noisy = Camera(tmap, seed=11, config=dataclasses.replace(base, noise=True)).render(0, 0).astype(float)
     assert 0.5 < np.std(noisy - raw) < 10
-    errs = [np.abs(Camera(tmap, seed=11, config=dataclasses.replace(base, jpeg_quality=q)).render(0, 0) - raw).mean()
-            for q in (10, 90)]
+    errs = [
+        np.abs(Camera(tmap, seed=11, config=dataclasses.replace(base, jpeg_quality=q)).render(0, 0) - raw).mean()
+        for q in (10, 90)
+    ]
     assert errs[0] > errs[1] > 0
 
 
-@pytest.mark.parametrize("changes, field", [
-    ({"altitude_m": -1.0}, "altitude_m"),
-    ({"water": "IV"}, "water"),
-    ({"textures": "lego"}, "textures"),
-    ({"jpeg_quality": 0}, "jpeg_quality"),
-    ({"jpeg_quality": 96}, "jpeg_quality"),
-    ({"lights": "sun"}, "lights"),
-    ({"exposure_s": -0.1}, "exposure_s"),
-])
+@pytest.mark.parametrize(
+    "changes, field",
+    [
+        ({"altitude_m": -1.0}, "altitude_m"),
+        ({"water": "IV"}, "water"),
+        ({"textures": "lego"}, "textures"),
+        ({"jpeg_quality": 0}, "jpeg_quality"),
+        ({"jpeg_quality": 96}, "jpeg_quality"),
+        ({"lights": "sun"}, "lights"),
+        ({"exposure_s": -0.1}, "exposure_s"),
+    ],
+)
 def test_bad_settings_name_the_field(changes, field):
     with pytest.raises(ConfigError) as info:
         CameraConfig(**changes).validate()

@@ -3,8 +3,18 @@
 import numpy as np
 import pytest
 
-from corobot.shared.messages import (Ack, CameraImage, CommandKind, Heartbeat, Label, LabelRequest, MissionState,
-                             MissionStatus, OperatorCommand, Telemetry)
+from corobot.shared.messages import (
+    Ack,
+    CameraImage,
+    CommandKind,
+    Heartbeat,
+    Label,
+    LabelRequest,
+    MissionState,
+    MissionStatus,
+    OperatorCommand,
+    Telemetry,
+)
 from corobot.shared.survey import SurveyArea
 from corobot.vehicle.interface import VehicleState
 from corobot.vehicle.node import VehicleNode, VehicleNodeConfig
@@ -23,9 +33,14 @@ class FakeVehicle:
         self.link_ok = True
         self.holds = 0
 
-    def setup(self): pass
-    def shutdown(self): pass
-    def step(self, now): pass
+    def setup(self):
+        pass
+
+    def shutdown(self):
+        pass
+
+    def step(self, now):
+        pass
 
     def state(self):
         return VehicleState(stamp_s=0.0, north_m=self.pose[0], east_m=self.pose[1], link_ok=self.link_ok)
@@ -43,8 +58,18 @@ class FakeCamera:
 
     def capture(self):
         n, e = self.vehicle.pose
-        return CameraImage(mission_id="t", image_id=0, stamp_s=0.0, north_m=n, east_m=e, depth_m=0.0,
-                           heading_rad=0.0, width_px=4, height_px=4, rgb=bytes(range(48)))
+        return CameraImage(
+            mission_id="t",
+            image_id=0,
+            stamp_s=0.0,
+            north_m=n,
+            east_m=e,
+            depth_m=0.0,
+            heading_rad=0.0,
+            width_px=4,
+            height_px=4,
+            rgb=bytes(range(48)),
+        )
 
 
 class FakeTransport:
@@ -79,8 +104,18 @@ class TextureCamera(FakeCamera):
         sand = (ix + iy) % 4 < 2
         base = np.array([200, 180, 120] if sand else [40, 90, 60], dtype=float)
         rgb = np.clip(base + rng.normal(0, 8 if sand else 40, (16, 16, 3)), 0, 255).astype(np.uint8)
-        return CameraImage(mission_id="t", image_id=0, stamp_s=0.0, north_m=n, east_m=e, depth_m=0.0,
-                           heading_rad=0.0, width_px=16, height_px=16, rgb=rgb.tobytes())
+        return CameraImage(
+            mission_id="t",
+            image_id=0,
+            stamp_s=0.0,
+            north_m=n,
+            east_m=e,
+            depth_m=0.0,
+            heading_rad=0.0,
+            width_px=16,
+            height_px=16,
+            rgb=rgb.tobytes(),
+        )
 
 
 AREA = SurveyArea(nx=N, ny=N, cell_size_m=2.0)
@@ -89,16 +124,23 @@ AREA = SurveyArea(nx=N, ny=N, cell_size_m=2.0)
 def make(tmp_path, observation="oracle", camera=None, **kw):
     vehicle = FakeVehicle()
     transport = FakeTransport()
-    config = VehicleNodeConfig(**{**dict(mission_id="t", n_steps=20, step_period_s=1.0, thumbnail_bytes=400,
-                                         telemetry_period_s=5.0), **kw})
+    config = VehicleNodeConfig(
+        **{**dict(mission_id="t", n_steps=20, step_period_s=1.0, thumbnail_bytes=400, telemetry_period_s=5.0), **kw}
+    )
     if observation == "oracle":
         z = np.random.default_rng(0).dirichlet(np.ones(3), size=(N, N))
         model = make_observation_model("oracle", AREA.shape, topic_z=z)
     else:
-        model = make_observation_model(observation, AREA.shape,
-                                       perception=PerceptionConfig(n_topics=3, refine_every=4))
-    node = VehicleNode(config, observation_model=model, area=AREA, vehicle=vehicle,
-                       camera=(camera or FakeCamera)(vehicle), transport=transport, store=VehicleStore(tmp_path))
+        model = make_observation_model(observation, AREA.shape, perception=PerceptionConfig(n_topics=3, refine_every=4))
+    node = VehicleNode(
+        config,
+        observation_model=model,
+        area=AREA,
+        vehicle=vehicle,
+        camera=(camera or FakeCamera)(vehicle),
+        transport=transport,
+        store=VehicleStore(tmp_path),
+    )
     return node, vehicle, transport
 
 
@@ -171,8 +213,9 @@ def test_commands_are_acknowledged_obeyed_once_and_pause_holds(tmp_path):
     steps_when_paused = node.step_index
     assert node.state is MissionState.PAUSED and vehicle.holds >= 1
     assert [a.acked_id for a in tx.of(Ack) if a.acked_type == "OperatorCommand"] == [7, 7]
-    tx.inbox.append(OperatorCommand(mission_id="t", command_id=8, stamp_s=0.0, command=CommandKind.SET_SELECTOR,
-                                    selector="entropy"))
+    tx.inbox.append(
+        OperatorCommand(mission_id="t", command_id=8, stamp_s=0.0, command=CommandKind.SET_SELECTOR, selector="entropy")
+    )
     tx.inbox.append(OperatorCommand(mission_id="t", command_id=9, stamp_s=0.0, command=CommandKind.RESUME))
     run(node, 5.5, 8.0)
     assert node.executive.selector.name == "entropy" and node.state is MissionState.RUNNING
@@ -233,6 +276,7 @@ def test_messages_of_another_mission_are_ignored(tmp_path):
 
 def test_bad_config_names_the_field():
     from corobot.shared.errors import ConfigError
+
     with pytest.raises(ConfigError, match="step_period_s"):
         VehicleNodeConfig(step_period_s=0).validate()
     with pytest.raises(ConfigError, match="mission_id"):
@@ -246,8 +290,9 @@ def test_a_request_topside_never_acknowledged_is_chosen_again(tmp_path):
     assert len(tx.of(LabelRequest)) == 1
     run(node, 2.5, 3.5)  # t = 3: no Ack for 3 s -> released, a new request goes out
     assert len(tx.of(LabelRequest)) == 2
-    tx.inbox.append(Ack(mission_id="t", acked_type="LabelRequest", acked_id=tx.of(LabelRequest)[1].image_id,
-                        stamp_s=3.5))
+    tx.inbox.append(
+        Ack(mission_id="t", acked_type="LabelRequest", acked_id=tx.of(LabelRequest)[1].image_id, stamp_s=3.5)
+    )
     run(node, 4.0, 9.0)  # acknowledged: wait for the label, do not choose again
     assert len(tx.of(LabelRequest)) == 2
 
@@ -312,10 +357,15 @@ def test_the_node_places_cells_by_the_survey_area_origin(tmp_path):
         area = SurveyArea(nx=N, ny=N, cell_size_m=2.0, origin_north_m=origin[0], origin_east_m=origin[1])
         vehicle, tx = FakeVehicle(), FakeTransport()
         vehicle.pose = area.ned_of(5, 5)
-        node = VehicleNode(VehicleNodeConfig(mission_id="t", n_steps=6, step_period_s=1.0, thumbnail_bytes=400),
-                           observation_model=make_observation_model("oracle", area.shape, topic_z=z), area=area,
-                           vehicle=vehicle, camera=FakeCamera(vehicle), transport=tx,
-                           store=VehicleStore(tmp_path / str(origin)))
+        node = VehicleNode(
+            VehicleNodeConfig(mission_id="t", n_steps=6, step_period_s=1.0, thumbnail_bytes=400),
+            observation_model=make_observation_model("oracle", area.shape, topic_z=z),
+            area=area,
+            vehicle=vehicle,
+            camera=FakeCamera(vehicle),
+            transport=tx,
+            store=VehicleStore(tmp_path / str(origin)),
+        )
         node.setup(0.0)
         poses = []
         for t in range(6):
@@ -331,6 +381,7 @@ def test_the_node_places_cells_by_the_survey_area_origin(tmp_path):
 
 def test_observation_model_factory_names_what_is_missing():
     from corobot.shared.errors import ConfigError
+
     with pytest.raises(ConfigError, match="observation: unknown mode 'psychic'"):
         make_observation_model("psychic", (4, 4))
     with pytest.raises(ConfigError, match="true topic map"):
@@ -342,8 +393,15 @@ def test_observation_model_factory_names_what_is_missing():
     model = make_observation_model("learned+prior", (4, 4), prior_classes=np.ones((4, 4, 2)) / 2)
     assert model.shape == (4, 4) and model.n_topics == PerceptionConfig().n_topics
     with pytest.raises(ValueError, match="survey area 5x5"):
-        VehicleNode(VehicleNodeConfig(), observation_model=model, area=SurveyArea(nx=5, ny=5, cell_size_m=1.0),
-                    vehicle=None, camera=None, transport=None, store=None)
+        VehicleNode(
+            VehicleNodeConfig(),
+            observation_model=model,
+            area=SurveyArea(nx=5, ny=5, cell_size_m=1.0),
+            vehicle=None,
+            camera=None,
+            transport=None,
+            store=None,
+        )
 
 
 def test_vehicle_process_config_from_toml_and_flags(tmp_path):
@@ -352,11 +410,20 @@ def test_vehicle_process_config_from_toml_and_flags(tmp_path):
     from corobot.shared.errors import ConfigError
     from corobot.sim.world.prior_map import save_prior_map
     from corobot.vehicle.cli import VehicleProcessConfig, prepare_observation
-    save_prior_map(tmp_path / "prior.npz", np.ones((2, 2, 3)) / 3, extent_north_m=24, extent_east_m=24,
-                   origin_north_m=-2, origin_east_m=6)
+
+    save_prior_map(
+        tmp_path / "prior.npz",
+        np.ones((2, 2, 3)) / 3,
+        extent_north_m=24,
+        extent_east_m=24,
+        origin_north_m=-2,
+        origin_east_m=6,
+    )
     toml = tmp_path / "vehicle.toml"
-    toml.write_text(f'observation = "learned+prior"\narea = "12x12"\ncell_size_m = 2\norigin_m = [-2, 6]\n'
-                    f'prior_map = "{tmp_path / "prior.npz"}"\n[perception]\nn_topics = 4\n[node]\nseed = 3\n')
+    toml.write_text(
+        f'observation = "learned+prior"\narea = "12x12"\ncell_size_m = 2\norigin_m = [-2, 6]\n'
+        f'prior_map = "{tmp_path / "prior.npz"}"\n[perception]\nn_topics = 4\n[node]\nseed = 3\n'
+    )
     config = build_config(VehicleProcessConfig, toml)
     area, model = prepare_observation(config)
     assert area == SurveyArea(nx=12, ny=12, cell_size_m=2.0, origin_north_m=-2.0, origin_east_m=6.0)
@@ -391,6 +458,7 @@ def _first_run_with_a_lost_request(tmp_path, clock_path):
 
     Returns (last mission time, the second request's image id)."""
     from corobot.shared.clock import ResumableClock
+
     mono = _Mono()
     clock = ResumableClock(clock_path, autosave=False, monotonic=mono)
     node, _, tx = make(tmp_path, request_ack_timeout_s=8.0)
@@ -406,11 +474,13 @@ def _first_run_with_a_lost_request(tmp_path, clock_path):
 def test_after_a_restart_a_lost_request_frees_its_slot_within_the_ack_timeout(tmp_path):
     from corobot.shared.clock import ResumableClock
     from corobot.vehicle.node import latest_stamp_s
+
     clock_path = tmp_path / "clock.json"
     last, lost = _first_run_with_a_lost_request(tmp_path, clock_path)
     mono = _Mono()
-    clock = ResumableClock(clock_path, at_least_s=latest_stamp_s(VehicleStore(tmp_path)), autosave=False,
-                           monotonic=mono)
+    clock = ResumableClock(
+        clock_path, at_least_s=latest_stamp_s(VehicleStore(tmp_path)), autosave=False, monotonic=mono
+    )
     resumed = clock.now()
     assert resumed >= last - 0.5  # mission time went on (monotone across the restart)
     again, _, tx2 = make(tmp_path, request_ack_timeout_s=8.0)
@@ -424,11 +494,13 @@ def test_after_a_restart_a_lost_request_frees_its_slot_within_the_ack_timeout(tm
 def test_a_lost_clock_state_resumes_from_the_latest_stored_stamp(tmp_path):
     from corobot.shared.clock import ResumableClock
     from corobot.vehicle.node import latest_stamp_s
+
     clock_path = tmp_path / "clock.json"
     _first_run_with_a_lost_request(tmp_path, clock_path)
     clock_path.unlink()
-    clock = ResumableClock(clock_path, at_least_s=latest_stamp_s(VehicleStore(tmp_path)), autosave=False,
-                           monotonic=_Mono())
+    clock = ResumableClock(
+        clock_path, at_least_s=latest_stamp_s(VehicleStore(tmp_path)), autosave=False, monotonic=_Mono()
+    )
     assert clock.now() >= 12.0  # the last observation's stamp
 
 
@@ -446,15 +518,22 @@ def test_the_mission_record_holds_every_message_step_decision_and_refit(tmp_path
     import json
 
     from corobot.shared.record import MissionRecorder, read_record
+
     recorder = MissionRecorder(tmp_path / "rec", side="vehicle", mission_id="t")
     recorder.start()
     vehicle = FakeVehicle()
     tx = FakeTransport()
     z = np.random.default_rng(0).dirichlet(np.ones(3), size=(N, N))
-    node = VehicleNode(VehicleNodeConfig(mission_id="t", n_steps=8, step_period_s=1.0, thumbnail_bytes=400),
-                       observation_model=make_observation_model("oracle", AREA.shape, topic_z=z), area=AREA,
-                       vehicle=vehicle, camera=FakeCamera(vehicle), transport=tx, store=VehicleStore(tmp_path / "v"),
-                       recorder=recorder)
+    node = VehicleNode(
+        VehicleNodeConfig(mission_id="t", n_steps=8, step_period_s=1.0, thumbnail_bytes=400),
+        observation_model=make_observation_model("oracle", AREA.shape, topic_z=z),
+        area=AREA,
+        vehicle=vehicle,
+        camera=FakeCamera(vehicle),
+        transport=tx,
+        store=VehicleStore(tmp_path / "v"),
+        recorder=recorder,
+    )
     node.setup(0.0)
     t = run(node, 0.0, 2.0)
     tx.inbox += [label(0, True), Heartbeat(mission_id="t", node="topside", stamp_s=2.0, seq=1)]

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_topside_web import MISSION, get, get_json, make_request, post
 
 from corobot.shared.messages import DetailRequest, Refinement
-from test_topside_web import MISSION, get, get_json, make_request, post
 from corobot.topside.config import StationConfig
 from corobot.topside.core import StationCore
 from corobot.topside.operators import build_operator
@@ -18,13 +18,20 @@ def image(px=96):
     rng = np.random.default_rng(4)
     yy, xx = np.mgrid[0:px, 0:px]
     stripes = 0.5 + 0.5 * np.sin(xx / 2.5 + yy / 7.0)
-    return np.clip(np.array([180, 150, 90]) * stripes[..., None] + rng.normal(0, 10, (px, px, 3)), 0, 255
-                   ).astype(np.uint8)
+    return np.clip(np.array([180, 150, 90]) * stripes[..., None] + rng.normal(0, 10, (px, px, 3)), 0, 255).astype(
+        np.uint8
+    )
 
 
 def test_more_detail_from_the_page_to_the_vehicle_and_back(tmp_path):
-    config = StationConfig(mission=MISSION, data_dir=str(tmp_path / "data"), operator="web", web_port=0,
-                           refinement_bytes=800, heartbeat_period_s=1000.0)
+    config = StationConfig(
+        mission=MISSION,
+        data_dir=str(tmp_path / "data"),
+        operator="web",
+        web_port=0,
+        refinement_bytes=800,
+        heartbeat_period_s=1000.0,
+    )
     published: list = []
     op = build_operator(config.operator_spec())
     op.refinement_bytes = config.refinement_bytes
@@ -49,8 +56,18 @@ def test_more_detail_from_the_page_to_the_vehicle_and_back(tmp_path):
         assert (asked.image_id, asked.layer, asked.max_bytes) == (1, 1, 800)
 
         layer = fit_refinement(rgb, [base.data], max_bytes=asked.max_bytes)
-        core.handle_message(Refinement(mission_id=MISSION, image_id=1, layer=1, stamp_s=3.0, width_px=layer.width_px,
-                                       height_px=layer.height_px, layer_data=layer.data), 3.0)
+        core.handle_message(
+            Refinement(
+                mission_id=MISSION,
+                image_id=1,
+                layer=1,
+                stamp_s=3.0,
+                width_px=layer.width_px,
+                height_px=layer.height_px,
+                layer_data=layer.data,
+            ),
+            3.0,
+        )
         [p] = get_json(op, "/api/state")["pending"]
         assert (p["bytes"], p["layers"], p["detail_asked"]) == (len(base.data) + len(layer.data), 1, False)
         assert p["image_url"] == "/images/1.jpg?v=1"

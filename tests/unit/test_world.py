@@ -242,19 +242,39 @@ def test_default_prior_draws_the_profile_it_always_drew():
     assert np.array_equal(make_world(m, 11, prior="uniform").interest, make_world(m, 11).interest)
 
 
-@pytest.mark.parametrize("spec, kind, params", [
-    ("uniform", "uniform", ()), ("khot:2", "khot", (2.0,)), ("Bernoulli:0.25", "bernoulli", (0.25,)),
-    ("beta:0.5,2", "beta", (0.5, 2.0)), ("fixed:0,1,0.5", "fixed", (0.0, 1.0, 0.5))])
+@pytest.mark.parametrize(
+    "spec, kind, params",
+    [
+        ("uniform", "uniform", ()),
+        ("khot:2", "khot", (2.0,)),
+        ("Bernoulli:0.25", "bernoulli", (0.25,)),
+        ("beta:0.5,2", "beta", (0.5, 2.0)),
+        ("fixed:0,1,0.5", "fixed", (0.0, 1.0, 0.5)),
+    ],
+)
 def test_prior_specs_parse_and_print_canonically(spec, kind, params):
     prior = parse_interest_prior(spec)
     assert (prior.kind, prior.params) == (kind, params)
     assert parse_interest_prior(str(prior)) == prior  # the canonical text reads back as the same prior
 
 
-@pytest.mark.parametrize("spec, needle", [
-    ("gauss", "unknown kind"), ("khot", "expected khot:K"), ("khot:1.5", "whole number"), ("khot:0", "whole number"),
-    ("bernoulli:2", "probability"), ("beta:1,0", "> 0"), ("beta:1", "expected beta:A,B"), ("fixed:0.5", "one probability"),
-    ("fixed:0.2,1.5", "probability"), ("khot:x", "numbers"), ("beta:nan,1", "finite"), ("uniform:3", "expected uniform")])
+@pytest.mark.parametrize(
+    "spec, needle",
+    [
+        ("gauss", "unknown kind"),
+        ("khot", "expected khot:K"),
+        ("khot:1.5", "whole number"),
+        ("khot:0", "whole number"),
+        ("bernoulli:2", "probability"),
+        ("beta:1,0", "> 0"),
+        ("beta:1", "expected beta:A,B"),
+        ("fixed:0.5", "one probability"),
+        ("fixed:0.2,1.5", "probability"),
+        ("khot:x", "numbers"),
+        ("beta:nan,1", "finite"),
+        ("uniform:3", "expected uniform"),
+    ],
+)
 def test_bad_prior_specs_say_what_is_wrong(spec, needle):
     with pytest.raises(MapError, match=needle):
         parse_interest_prior(spec)

@@ -5,11 +5,22 @@ import pytest
 
 from corobot.shared.errors import ConfigError, MapError
 from corobot.sim.world.maps import make_world, voronoi_topic_map
-from corobot.sim.world.world_file import (FORMAT_VERSION, REQUIRED_KEYS, WorldFile, cell_of, centre_cell, in_map, load_world,
-                            ned_of, parse_world_spec, resolve_world, save_world)
-
+from corobot.sim.world.world_file import (
+    FORMAT_VERSION,
+    REQUIRED_KEYS,
+    WorldFile,
+    cell_of,
+    centre_cell,
+    in_map,
+    load_world,
+    ned_of,
+    parse_world_spec,
+    resolve_world,
+    save_world,
+)
 
 # -- specs ---------------------------------------------------------------------------------
+
 
 def test_voronoi_spec_matches_direct_construction():
     w = parse_world_spec("voronoi:3,size=20,topics=5")
@@ -32,6 +43,7 @@ def test_voronoi_defaults_and_option_order():
 
 def test_image_spec():
     from corobot.sim.world.image_maps import real_image_topic_map
+
     w = parse_world_spec("image:4,size=10,topics=3")
     ref = make_world(real_image_topic_map(n_topics=3, size=(10, 10), seed=0), seed=4)
     np.testing.assert_array_equal(w.topic_map.z, ref.topic_map.z)
@@ -56,23 +68,26 @@ def test_file_spec_path_with_comma(tmp_path):
     assert parse_world_spec(f"file:{path}").shape == (2, 2)
 
 
-@pytest.mark.parametrize("spec, needle", [
-    ("", "empty world spec"),
-    ("voronoi", "no KIND: prefix"),
-    ("perlin:3", "unknown world kind 'perlin'"),
-    ("voronoi:", "no SEED"),
-    ("voronoi:abc", "SEED must be a whole number, got 'abc'"),
-    ("voronoi:-2", "SEED must be >= 0"),
-    ("voronoi:1,size=1", "size must be >= 2"),
-    ("voronoi:1,size=4x", "size (east cells) must be a whole number"),
-    ("voronoi:1,size=2x3x4", "size must be N or NXxNY"),
-    ("voronoi:1,topics=1", "topics must be >= 2"),
-    ("voronoi:1,colour=red", "unknown option 'colour=red'"),
-    ("voronoi:1,size=5,size=6", "size= given twice"),
-    ("image:1,regions=4", "option regions= does not apply to image: worlds"),
-    ("file:", "no PATH"),
-    ("file:x.npy,topics=3", "option topics= does not apply to file: worlds"),
-])
+@pytest.mark.parametrize(
+    "spec, needle",
+    [
+        ("", "empty world spec"),
+        ("voronoi", "no KIND: prefix"),
+        ("perlin:3", "unknown world kind 'perlin'"),
+        ("voronoi:", "no SEED"),
+        ("voronoi:abc", "SEED must be a whole number, got 'abc'"),
+        ("voronoi:-2", "SEED must be >= 0"),
+        ("voronoi:1,size=1", "size must be >= 2"),
+        ("voronoi:1,size=4x", "size (east cells) must be a whole number"),
+        ("voronoi:1,size=2x3x4", "size must be N or NXxNY"),
+        ("voronoi:1,topics=1", "topics must be >= 2"),
+        ("voronoi:1,colour=red", "unknown option 'colour=red'"),
+        ("voronoi:1,size=5,size=6", "size= given twice"),
+        ("image:1,regions=4", "option regions= does not apply to image: worlds"),
+        ("file:", "no PATH"),
+        ("file:x.npy,topics=3", "option topics= does not apply to file: worlds"),
+    ],
+)
 def test_bad_specs_name_the_problem_and_the_forms(spec, needle):
     with pytest.raises(ConfigError) as info:
         parse_world_spec(spec)
@@ -88,6 +103,7 @@ def test_missing_map_file_is_a_map_error(tmp_path):
 
 
 # -- save / load -----------------------------------------------------------------------------
+
 
 def small_world(seed=5):
     return make_world(voronoi_topic_map(seed, size=(9, 7), n_topics=4), seed=seed)
@@ -128,8 +144,14 @@ def _write(path, **arrays):
 
 def _good_arrays():
     w = small_world()
-    return dict(topic_z=w.topic_map.z, interest=w.interest, profile=w.profile, cell_size_m=np.float64(1.0),
-                camera_seed=np.int64(0), name=np.str_("w"))
+    return dict(
+        topic_z=w.topic_map.z,
+        interest=w.interest,
+        profile=w.profile,
+        cell_size_m=np.float64(1.0),
+        camera_seed=np.int64(0),
+        name=np.str_("w"),
+    )
 
 
 @pytest.mark.parametrize("key", REQUIRED_KEYS)
@@ -199,6 +221,7 @@ def test_resolve_world(tmp_path):
 
 # -- geometry --------------------------------------------------------------------------------
 
+
 def test_cell_ned_helpers():
     assert ned_of(3, 4, 2.0) == (6.0, 8.0)
     assert cell_of(6.0, 8.0, 2.0) == (3, 4)
@@ -223,8 +246,10 @@ def test_cell_ned_helpers():
 
 # -- the camera config in the file ---------------------------------------------------------
 
+
 def test_camera_config_round_trips_and_old_files_load_procedural(tmp_path):
     from corobot.sim.world.camera_config import PRESETS, CameraConfig
+
     world = make_world(voronoi_topic_map(1, size=(6, 6), n_topics=3), seed=1)
     old = load_world(save_world(tmp_path / "old.npz", world, cell_size_m=1.0))
     assert old.camera == CameraConfig()

@@ -93,42 +93,93 @@ def _time_from(text: str) -> tuple[str, ...]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = EPILOG
     parser.formatter_class = type("F", (parser.formatter_class, argparse.RawDescriptionHelpFormatter), {})
-    parser.add_argument("source", help="v4l2:/dev/videoN, rtp:udp://HOST:PORT[?codec=h265&pt=96], folder:PATH, "
-                                       "file:PATH[?loop=1] (text after ? for v4l2/file: FFmpeg input options), "
-                                       "or sim")
+    parser.add_argument(
+        "source",
+        help="v4l2:/dev/videoN, rtp:udp://HOST:PORT[?codec=h265&pt=96], folder:PATH, "
+        "file:PATH[?loop=1] (text after ? for v4l2/file: FFmpeg input options), "
+        "or sim",
+    )
     parser.add_argument("--mission", default="demo", help="mission id (the query's key)")
-    parser.add_argument("--size", type=_size, default="64x64", metavar="WxH",
-                        help="image size sent to the executive (centre-cropped to this aspect, then scaled)")
-    parser.add_argument("--choice", type=_choice, default="latest", metavar="CHOICE",
-                        help="which frame answers a query: latest, or sharpest:N (the sharpest of the newest N)")
-    parser.add_argument("--latency-s", type=_nonneg, default=0.0, metavar="S",
-                        help="seconds from exposure to arrival at this node (encoder, network, decoder; "
-                             "measure by filming a clock): subtracted from each frame's time")
-    parser.add_argument("--clock-offset-s", type=lambda t: _number(t, lo=-1e6, hi=1e6, what="seconds"),
-                        default=0.0, metavar="S",
-                        help="folder: the stills camera's clock minus true time (a camera on UTC+2 "
-                             "writing local times without a zone: 7200)")
-    parser.add_argument("--offset-m", type=_offset, default="0,0", metavar="FORWARD,RIGHT",
-                        help="where the camera sits from the autopilot's reference point, metres ahead and "
-                             "to starboard")
-    parser.add_argument("--max-age-s", type=_positive, default=5.0, metavar="S",
-                        help="refuse a query when the newest frame is older than this (a dead stream, "
-                             "an idle stills camera)")
-    parser.add_argument("--keep", type=int, default=30, metavar="N", help="frames kept (sharpest:N looks at "
-                                                                           "most this far back)")
-    parser.add_argument("--time-from", type=_time_from, default=",".join(TIME_SOURCES), metavar="LIST",
-                        help="folder: where a still's time may come from, tried in this order "
-                             "(exif,xmp,name,mtime; leave out mtime to refuse stills without a time)")
-    parser.add_argument("--poll-s", type=_positive, default=0.25, metavar="S", help="folder: how often to look "
-                                                                                    "for new files")
-    parser.add_argument("--backlog", action="store_true",
-                        help="folder: also read the files already there at the start")
-    parser.add_argument("--read-timeout-s", type=_positive, default=3.0, metavar="S",
-                        help="rtp/v4l2/file: a read blocked this long means a dead stream: reopen it")
-    parser.add_argument("--reconnect-s", type=_positive, default=1.0, metavar="S",
-                        help="rtp/v4l2: wait between attempts to (re)open the source")
-    parser.add_argument("--time-scale", type=_positive, default=1.0, metavar="K",
-                        help="mission time runs K times wall time (give every process the same K)")
+    parser.add_argument(
+        "--size",
+        type=_size,
+        default="64x64",
+        metavar="WxH",
+        help="image size sent to the executive (centre-cropped to this aspect, then scaled)",
+    )
+    parser.add_argument(
+        "--choice",
+        type=_choice,
+        default="latest",
+        metavar="CHOICE",
+        help="which frame answers a query: latest, or sharpest:N (the sharpest of the newest N)",
+    )
+    parser.add_argument(
+        "--latency-s",
+        type=_nonneg,
+        default=0.0,
+        metavar="S",
+        help="seconds from exposure to arrival at this node (encoder, network, decoder; "
+        "measure by filming a clock): subtracted from each frame's time",
+    )
+    parser.add_argument(
+        "--clock-offset-s",
+        type=lambda t: _number(t, lo=-1e6, hi=1e6, what="seconds"),
+        default=0.0,
+        metavar="S",
+        help="folder: the stills camera's clock minus true time (a camera on UTC+2 "
+        "writing local times without a zone: 7200)",
+    )
+    parser.add_argument(
+        "--offset-m",
+        type=_offset,
+        default="0,0",
+        metavar="FORWARD,RIGHT",
+        help="where the camera sits from the autopilot's reference point, metres ahead and to starboard",
+    )
+    parser.add_argument(
+        "--max-age-s",
+        type=_positive,
+        default=5.0,
+        metavar="S",
+        help="refuse a query when the newest frame is older than this (a dead stream, an idle stills camera)",
+    )
+    parser.add_argument(
+        "--keep", type=int, default=30, metavar="N", help="frames kept (sharpest:N looks at most this far back)"
+    )
+    parser.add_argument(
+        "--time-from",
+        type=_time_from,
+        default=",".join(TIME_SOURCES),
+        metavar="LIST",
+        help="folder: where a still's time may come from, tried in this order "
+        "(exif,xmp,name,mtime; leave out mtime to refuse stills without a time)",
+    )
+    parser.add_argument(
+        "--poll-s", type=_positive, default=0.25, metavar="S", help="folder: how often to look for new files"
+    )
+    parser.add_argument("--backlog", action="store_true", help="folder: also read the files already there at the start")
+    parser.add_argument(
+        "--read-timeout-s",
+        type=_positive,
+        default=3.0,
+        metavar="S",
+        help="rtp/v4l2/file: a read blocked this long means a dead stream: reopen it",
+    )
+    parser.add_argument(
+        "--reconnect-s",
+        type=_positive,
+        default=1.0,
+        metavar="S",
+        help="rtp/v4l2: wait between attempts to (re)open the source",
+    )
+    parser.add_argument(
+        "--time-scale",
+        type=_positive,
+        default=1.0,
+        metavar="K",
+        help="mission time runs K times wall time (give every process the same K)",
+    )
     add_zenoh_arguments(parser, side="vehicle")
     add_connect_timeout_argument(parser)
     add_log_level_argument(parser)
@@ -138,8 +189,11 @@ def run(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
     spec = parse_source(args.source)
     if spec.kind == "sim":
-        print("corobot camera: the simulator's camera is served by `corobot sim` on the same key; "
-              "nothing to start (see docs/field.md, The camera)", file=sys.stderr)
+        print(
+            "corobot camera: the simulator's camera is served by `corobot sim` on the same key; "
+            "nothing to start (see docs/field.md, The camera)",
+            file=sys.stderr,
+        )
         return 0
     try:
         key = topics.onboard_camera_image(args.mission)
@@ -155,33 +209,64 @@ def run(args: argparse.Namespace) -> int:
     width, height = args.size
     clock = ScaledClock(args.time_scale)
     buffer = FrameBuffer(keep=args.keep, max_age_s=args.max_age_s)
-    source = make_source(spec, buffer, clock, width_px=width, height_px=height, latency_s=args.latency_s,
-                         clock_offset_s=args.clock_offset_s, read_timeout_s=args.read_timeout_s,
-                         reconnect_s=args.reconnect_s, poll_s=args.poll_s, time_from=args.time_from,
-                         backlog=args.backlog)
+    source = make_source(
+        spec,
+        buffer,
+        clock,
+        width_px=width,
+        height_px=height,
+        latency_s=args.latency_s,
+        clock_offset_s=args.clock_offset_s,
+        read_timeout_s=args.read_timeout_s,
+        reconnect_s=args.reconnect_s,
+        poll_s=args.poll_s,
+        time_from=args.time_from,
+        backlog=args.backlog,
+    )
     source.check()  # one-line errors: no device, no folder, port in use
-    settings = ServerSettings(mission_id=args.mission, width_px=width, height_px=height, choice=args.choice,
-                              offset_forward_m=args.offset_m[0], offset_right_m=args.offset_m[1])
+    settings = ServerSettings(
+        mission_id=args.mission,
+        width_px=width,
+        height_px=height,
+        choice=args.choice,
+        offset_forward_m=args.offset_m[0],
+        offset_right_m=args.offset_m[1],
+    )
     server = CameraServer(settings, buffer, source.to_rgb, key=key)
     from corobot.shared.zenoh_config import open_session
+
     with stop_on_signals() as stop:
         try:
-            session = open_session(args.listen, args.connect, stop=stop, connect_timeout_s=connect_timeout_s,
-                                   network="vehicle")
+            session = open_session(
+                args.listen, args.connect, stop=stop, connect_timeout_s=connect_timeout_s, network="vehicle"
+            )
         except Stopped:
             return 0
         queryable = None
         try:
             source.start(stop)
             queryable = session.declare_queryable(key, lambda q: server.handle_query(q, clock.now()))
-            log.info("camera on %s: %s, %dx%d px, choice %s, latency %g s, clock offset %g s, offset %s m",
-                     key, spec, width, height, args.choice, args.latency_s, args.clock_offset_s, args.offset_m)
+            log.info(
+                "camera on %s: %s, %dx%d px, choice %s, latency %g s, clock offset %g s, offset %s m",
+                key,
+                spec,
+                width,
+                height,
+                args.choice,
+                args.latency_s,
+                args.clock_offset_s,
+                args.offset_m,
+            )
             next_report = time.monotonic() + 60.0
             while not stop.wait(0.2):
                 if time.monotonic() >= next_report:
                     next_report += 60.0
-                    log.info("camera: %d served, refused %s, source %s", server.served, dict(server.refused),
-                             dict(source.counts))
+                    log.info(
+                        "camera: %d served, refused %s, source %s",
+                        server.served,
+                        dict(server.refused),
+                        dict(source.counts),
+                    )
         finally:
             stop.set()
             if queryable is not None:
@@ -197,13 +282,18 @@ def run(args: argparse.Namespace) -> int:
             except Exception:  # noqa: BLE001
                 pass
             decoded = f"{source.frames} frames, {source.dropped} dropped; " if hasattr(source, "dropped") else ""
-            log.info("camera: %d images served, refused %s, failed %d; source %s%s", server.served,
-                     dict(server.refused), server.failed, decoded, dict(source.counts))
+            log.info(
+                "camera: %d images served, refused %s, failed %d; source %s%s",
+                server.served,
+                dict(server.refused),
+                server.failed,
+                decoded,
+                dict(source.counts),
+            )
     return 0
 
 
 if __name__ == "__main__":
     from corobot.cli import main as _corobot_main
+
     sys.exit(_corobot_main(["camera", *sys.argv[1:]]))
-
-

@@ -122,13 +122,15 @@ class FrameBuffer:
         newest = frames[-1]
         age = now_s - newest.taken_s
         if age > self.max_age_s:
-            raise NoFrame("stale", f"the newest frame is {age:.1f} s old (more than {self.max_age_s:g} s): "
-                                   f"is the source still sending?")
+            raise NoFrame(
+                "stale",
+                f"the newest frame is {age:.1f} s old (more than {self.max_age_s:g} s): is the source still sending?",
+            )
         if age < -FUTURE_TOLERANCE_S:
             raise NoFrame("future", f"the newest frame is {-age:.2f} s in the future: check the clock offset")
         if choice.mode == "latest":
             return newest
-        window = frames[-choice.n:]
+        window = frames[-choice.n :]
         best = window[-1]
         for f in reversed(window):  # newest first, so ties keep the newer frame
             if f.sharpness > best.sharpness:

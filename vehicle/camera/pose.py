@@ -92,8 +92,7 @@ class PoseHistory:
 
     def add(self, pose: Pose) -> None:
         """Append a report; older than ``window_s`` before it are forgotten."""
-        if not all(math.isfinite(v) for v in (pose.stamp_s, pose.north_m, pose.east_m, pose.depth_m,
-                                              pose.heading_rad)):
+        if not all(math.isfinite(v) for v in (pose.stamp_s, pose.north_m, pose.east_m, pose.depth_m, pose.heading_rad)):
             self.stale += 1
             return
         if self._stamps and pose.stamp_s <= self._stamps[-1]:
@@ -114,40 +113,54 @@ class PoseHistory:
             raise PoseRefused("no_pose", f"image time {t_s!r} is not a number")
         first, last = self._stamps[0], self._stamps[-1]
         if t_s < first:
-            raise PoseRefused("before_history", f"image taken at {t_s:.2f} s, before the oldest pose kept "
-                                                f"({first:.2f} s; window {self.window_s:g} s)")
+            raise PoseRefused(
+                "before_history",
+                f"image taken at {t_s:.2f} s, before the oldest pose kept ({first:.2f} s; window {self.window_s:g} s)",
+            )
         if t_s > last:
             lead = t_s - last
             if lead > self.max_lead_s:
-                raise PoseRefused("after_history", f"image taken at {t_s:.2f} s, {lead:.2f} s after the newest "
-                                                   f"pose (at most {self.max_lead_s:g} s is extrapolated)")
+                raise PoseRefused(
+                    "after_history",
+                    f"image taken at {t_s:.2f} s, {lead:.2f} s after the newest "
+                    f"pose (at most {self.max_lead_s:g} s is extrapolated)",
+                )
             if len(self._poses) == 1:
                 p = self._poses[-1]
-                return Pose(stamp_s=t_s, north_m=p.north_m, east_m=p.east_m, depth_m=p.depth_m,
-                            heading_rad=p.heading_rad)
+                return Pose(
+                    stamp_s=t_s, north_m=p.north_m, east_m=p.east_m, depth_m=p.depth_m, heading_rad=p.heading_rad
+                )
             a, b = self._poses[-2], self._poses[-1]
             if b.stamp_s - a.stamp_s > self.max_gap_s:
-                raise PoseRefused("pose_gap", f"the last two poses are {b.stamp_s - a.stamp_s:.1f} s apart "
-                                              f"(more than {self.max_gap_s:g} s): cannot extrapolate")
+                raise PoseRefused(
+                    "pose_gap",
+                    f"the last two poses are {b.stamp_s - a.stamp_s:.1f} s apart "
+                    f"(more than {self.max_gap_s:g} s): cannot extrapolate",
+                )
             return _lerp(a, b, t_s)
         i = bisect.bisect_right(self._stamps, t_s)  # stamps[i-1] <= t < stamps[i]  (or t == last)
         if i >= len(self._poses):
             return self._poses[-1]
         a, b = self._poses[i - 1], self._poses[i]
         if b.stamp_s - a.stamp_s > self.max_gap_s:
-            raise PoseRefused("pose_gap", f"no pose between {a.stamp_s:.2f} s and {b.stamp_s:.2f} s "
-                                          f"(more than {self.max_gap_s:g} s) around the image at {t_s:.2f} s")
+            raise PoseRefused(
+                "pose_gap",
+                f"no pose between {a.stamp_s:.2f} s and {b.stamp_s:.2f} s "
+                f"(more than {self.max_gap_s:g} s) around the image at {t_s:.2f} s",
+            )
         return _lerp(a, b, t_s)
 
 
 def _lerp(a: Pose, b: Pose, t_s: float) -> Pose:
     """Linear between ``a`` and ``b`` (``t_s`` may lie past ``b``: extrapolation); heading on the short arc."""
     u = (t_s - a.stamp_s) / (b.stamp_s - a.stamp_s)
-    return Pose(stamp_s=t_s,
-                north_m=a.north_m + u * (b.north_m - a.north_m),
-                east_m=a.east_m + u * (b.east_m - a.east_m),
-                depth_m=a.depth_m + u * (b.depth_m - a.depth_m),
-                heading_rad=_wrap(a.heading_rad + u * _wrap(b.heading_rad - a.heading_rad)))
+    return Pose(
+        stamp_s=t_s,
+        north_m=a.north_m + u * (b.north_m - a.north_m),
+        east_m=a.east_m + u * (b.east_m - a.east_m),
+        depth_m=a.depth_m + u * (b.depth_m - a.depth_m),
+        heading_rad=_wrap(a.heading_rad + u * _wrap(b.heading_rad - a.heading_rad)),
+    )
 
 
 def camera_point(pose: Pose, *, forward_m: float = 0.0, right_m: float = 0.0) -> tuple[float, float]:

@@ -62,8 +62,14 @@ class ServerSettings:
 class CameraServer:
     """``to_rgb(image, width_px, height_px) -> (h, w, 3) uint8`` comes from the source shell."""
 
-    def __init__(self, settings: ServerSettings, buffer: FrameBuffer,
-                 to_rgb: Callable[[Any, int, int], np.ndarray], *, key: str = "") -> None:
+    def __init__(
+        self,
+        settings: ServerSettings,
+        buffer: FrameBuffer,
+        to_rgb: Callable[[Any, int, int], np.ndarray],
+        *,
+        key: str = "",
+    ) -> None:
         settings.validate()
         self.settings, self.buffer, self.to_rgb, self.key = settings, buffer, to_rgb, key
         self._lock = threading.Lock()
@@ -88,11 +94,23 @@ class CameraServer:
         while len(text) > 256 and meta:  # keep the record's JSON inside the message's limit
             meta.pop(next(k for k in reversed(list(meta))))
             text = json.dumps(meta, separators=(",", ":"), default=str)
-        return CameraImage(mission_id=s.mission_id, image_id=image_id, stamp_s=max(0.0, frame.taken_s),
-                           north_m=0.0, east_m=0.0, depth_m=0.0, heading_rad=0.0,
-                           width_px=s.width_px, height_px=s.height_px, rgb=rgb.tobytes(),
-                           age_s=max(0.0, now_s - frame.taken_s), posed=False,
-                           offset_forward_m=s.offset_forward_m, offset_right_m=s.offset_right_m, meta=text)
+        return CameraImage(
+            mission_id=s.mission_id,
+            image_id=image_id,
+            stamp_s=max(0.0, frame.taken_s),
+            north_m=0.0,
+            east_m=0.0,
+            depth_m=0.0,
+            heading_rad=0.0,
+            width_px=s.width_px,
+            height_px=s.height_px,
+            rgb=rgb.tobytes(),
+            age_s=max(0.0, now_s - frame.taken_s),
+            posed=False,
+            offset_forward_m=s.offset_forward_m,
+            offset_right_m=s.offset_right_m,
+            meta=text,
+        )
 
     def handle_query(self, query: Any, now_s: float) -> None:
         """Zenoh callback body: reply with one encoded image or with an error text; never raises."""

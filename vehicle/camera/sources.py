@@ -49,7 +49,6 @@ import time
 import urllib.parse
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -83,8 +82,9 @@ def parse_source(text: str) -> SourceSpec:
     if kind == "sim" and not rest:
         return SourceSpec("sim", "")
     if not sep or kind not in KINDS or not rest:
-        raise ConfigError("source", f"expected v4l2:/dev/videoN, rtp:udp://HOST:PORT, folder:PATH, file:PATH "
-                                    f"or sim, got {text!r}")
+        raise ConfigError(
+            "source", f"expected v4l2:/dev/videoN, rtp:udp://HOST:PORT, folder:PATH, file:PATH or sim, got {text!r}"
+        )
     target, _, query = rest.partition("?")
     options = dict(urllib.parse.parse_qsl(query, keep_blank_values=True))
     if kind == "rtp":
@@ -108,6 +108,7 @@ def parse_source(text: str) -> SourceSpec:
 def _resize(img, w: int, h: int):
     """A Pillow image centre-cropped to w:h and scaled to w x h, as (h, w, 3) uint8."""
     from PIL import Image
+
     img = img.convert("RGB")
     box = crop_resize_box(img.width, img.height, w, h)
     return np.asarray(img.resize((w, h), Image.Resampling.BOX, box=box), dtype=np.uint8)
@@ -129,8 +130,9 @@ class _Base:
             log.warning("camera %s: " + text + " (%s so far: %d)", self.spec, *args, what, self.counts[what])
 
     def start(self, stop: threading.Event) -> None:
-        self._thread = threading.Thread(target=self._run_guarded, args=(stop,), name=f"camera-{self.spec.kind}",
-                                        daemon=True)
+        self._thread = threading.Thread(
+            target=self._run_guarded, args=(stop,), name=f"camera-{self.spec.kind}", daemon=True
+        )
         self._thread.start()
 
     def join(self, timeout: float) -> None:
@@ -151,9 +153,18 @@ class _Base:
 class AvSource(_Base):
     """RTP, V4L2 or a video file through PyAV (module doc)."""
 
-    def __init__(self, spec: SourceSpec, buffer: FrameBuffer, clock, *, latency_s: float = 0.0,
-                 read_timeout_s: float = 5.0, reconnect_s: float = 1.0, max_lag_s: float = 0.5,
-                 decoder_threads: int = 1) -> None:
+    def __init__(
+        self,
+        spec: SourceSpec,
+        buffer: FrameBuffer,
+        clock,
+        *,
+        latency_s: float = 0.0,
+        read_timeout_s: float = 5.0,
+        reconnect_s: float = 1.0,
+        max_lag_s: float = 0.5,
+        decoder_threads: int = 1,
+    ) -> None:
         super().__init__(spec, buffer, clock, latency_s=latency_s)
         self.read_timeout_s, self.reconnect_s, self.max_lag_s = read_timeout_s, reconnect_s, max_lag_s
         self.decoder_threads = decoder_threads
@@ -169,6 +180,7 @@ class AvSource(_Base):
     def check(self) -> None:
         """One-line start errors: a missing device, an unreadable file, a UDP port in use."""
         import av  # noqa: F401 - a missing wheel is an error at start, not in the thread
+
         kind, target = self.spec.kind, self.spec.target
         if kind == "v4l2":
             if not os.path.exists(target):
@@ -190,6 +202,7 @@ class AvSource(_Base):
 
     def _open(self):
         import av
+
         kind, target = self.spec.kind, self.spec.target
         timeout = (self.read_timeout_s, self.read_timeout_s)
         if kind == "rtp":
@@ -199,10 +212,17 @@ class AvSource(_Base):
                 pt = self.spec.options["pt"]
                 fd, self._sdp = tempfile.mkstemp(prefix="corobot-camera-", suffix=".sdp")
                 with os.fdopen(fd, "w") as f:
-                    f.write(f"v=0\r\no=- 0 0 IN IP4 {host}\r\ns=corobot camera\r\nc=IN IP4 {host}\r\nt=0 0\r\n"
-                            f"m=video {port} RTP/AVP {pt}\r\na=rtpmap:{pt} {codec}/90000\r\n")
-            opts = {"protocol_whitelist": "file,udp,rtp", "reorder_queue_size": "0",
-                    "fifo_size": "1000000", "overrun_nonfatal": "1", "buffer_size": str(4 << 20)}
+                    f.write(
+                        f"v=0\r\no=- 0 0 IN IP4 {host}\r\ns=corobot camera\r\nc=IN IP4 {host}\r\nt=0 0\r\n"
+                        f"m=video {port} RTP/AVP {pt}\r\na=rtpmap:{pt} {codec}/90000\r\n"
+                    )
+            opts = {
+                "protocol_whitelist": "file,udp,rtp",
+                "reorder_queue_size": "0",
+                "fifo_size": "1000000",
+                "overrun_nonfatal": "1",
+                "buffer_size": str(4 << 20),
+            }
             opts.update(self.options)
             return av.open(self._sdp, format="sdp", options=opts, timeout=timeout)
         if kind == "v4l2":
@@ -284,12 +304,21 @@ class AvSource(_Base):
                 if not self._announced:
                     self._announced = True
                     self.receptions += 1
-                    log.info("camera %s: receiving %dx%d %s (reception #%d)", self.spec, frame.width, frame.height,
-                             cc.name, self.receptions)
+                    log.info(
+                        "camera %s: receiving %dx%d %s (reception #%d)",
+                        self.spec,
+                        frame.width,
+                        frame.height,
+                        cc.name,
+                        self.receptions,
+                    )
                 taken = arrival - self.latency_s * scale
                 y = _luma(frame)
-                meta = {"source": self.spec.kind, "time_from": "pts" if pts is not None else "arrival",
-                        "latency_s": self.latency_s}
+                meta = {
+                    "source": self.spec.kind,
+                    "time_from": "pts" if pts is not None else "arrival",
+                    "latency_s": self.latency_s,
+                }
                 self.buffer.push(Frame(taken_s=taken, image=frame, sharpness=sharpness(y), meta=meta))
 
     def to_rgb(self, frame, w: int, h: int) -> np.ndarray:
@@ -300,7 +329,7 @@ class AvSource(_Base):
         tw, th = max(w, round(fw * sx)), max(h, round(fh * sy))
         rgb = frame.reformat(width=tw, height=th, format="rgb24", interpolation="AREA").to_ndarray()
         x0, y0 = (tw - w) // 2, (th - h) // 2
-        return rgb[y0:y0 + h, x0:x0 + w]
+        return rgb[y0 : y0 + h, x0 : x0 + w]
 
     def close(self) -> None:
         if self._sdp:
@@ -331,10 +360,21 @@ def _scale(clock) -> float:
 class FolderSource(_Base):
     """New stills in a folder, oldest first (module doc)."""
 
-    def __init__(self, spec: SourceSpec, buffer: FrameBuffer, clock, *, width_px: int, height_px: int,
-                 latency_s: float = 0.0, clock_offset_s: float = 0.0, poll_s: float = 0.25,
-                 time_from: tuple[str, ...] = TIME_SOURCES, backlog: bool = False,
-                 wall=time.time) -> None:
+    def __init__(
+        self,
+        spec: SourceSpec,
+        buffer: FrameBuffer,
+        clock,
+        *,
+        width_px: int,
+        height_px: int,
+        latency_s: float = 0.0,
+        clock_offset_s: float = 0.0,
+        poll_s: float = 0.25,
+        time_from: tuple[str, ...] = TIME_SOURCES,
+        backlog: bool = False,
+        wall=time.time,
+    ) -> None:
         super().__init__(spec, buffer, clock, latency_s=latency_s)
         self.path = Path(spec.target)
         self.width_px, self.height_px = width_px, height_px
@@ -354,11 +394,18 @@ class FolderSource(_Base):
             self._seen.update(existing)
         images = [n for n in existing if n.lower().endswith(IMAGE_SUFFIXES)]
         if existing and not images:
-            log.warning("camera %s: the folder holds %d files and none is named like an image (%s): "
-                        "waiting for new ones", self.spec, len(existing), ", ".join(IMAGE_SUFFIXES))
+            log.warning(
+                "camera %s: the folder holds %d files and none is named like an image (%s): waiting for new ones",
+                self.spec,
+                len(existing),
+                ", ".join(IMAGE_SUFFIXES),
+            )
         elif existing and not self.backlog:
-            log.info("camera %s: %d files already there are skipped (from before the start; --backlog reads "
-                     "them)", self.spec, len(existing))
+            log.info(
+                "camera %s: %d files already there are skipped (from before the start; --backlog reads them)",
+                self.spec,
+                len(existing),
+            )
 
     def run(self, stop: threading.Event) -> None:
         while not stop.is_set():
@@ -400,6 +447,7 @@ class FolderSource(_Base):
 
     def _load(self, name: str, path: str, mtime_s: float) -> Frame | None:
         from PIL import Image, UnidentifiedImageError
+
         try:
             with Image.open(path) as img:
                 img.load()
@@ -416,8 +464,14 @@ class FolderSource(_Base):
         except Exception as exc:  # noqa: BLE001 - whatever a hostile file does to a decoder costs only that file
             self._warn("not_image", "%s could not be read (%s): dropped", name, _reason(exc))
             return None
-        when = still_time(exif=dict(exif) if exif else None, exif_ifd=dict(ifd) if ifd else None, xmp=xmp,
-                          name=name, mtime_s=mtime_s, allowed=self.time_from)
+        when = still_time(
+            exif=dict(exif) if exif else None,
+            exif_ifd=dict(ifd) if ifd else None,
+            xmp=xmp,
+            name=name,
+            mtime_s=mtime_s,
+            allowed=self.time_from,
+        )
         for p in when.problems:
             self._warn("bad_time", "%s: %s", name, p)
         if when.posix_s is None:
@@ -434,16 +488,39 @@ class FolderSource(_Base):
         return image  # already scaled on reading
 
 
-def make_source(spec: SourceSpec, buffer: FrameBuffer, clock, *, width_px: int, height_px: int,
-                latency_s: float, clock_offset_s: float, read_timeout_s: float, reconnect_s: float,
-                poll_s: float, time_from: tuple[str, ...], backlog: bool):
+def make_source(
+    spec: SourceSpec,
+    buffer: FrameBuffer,
+    clock,
+    *,
+    width_px: int,
+    height_px: int,
+    latency_s: float,
+    clock_offset_s: float,
+    read_timeout_s: float,
+    reconnect_s: float,
+    poll_s: float,
+    time_from: tuple[str, ...],
+    backlog: bool,
+):
     if spec.kind == "folder":
-        return FolderSource(spec, buffer, clock, width_px=width_px, height_px=height_px, latency_s=latency_s,
-                            clock_offset_s=clock_offset_s, poll_s=poll_s, time_from=time_from, backlog=backlog)
+        return FolderSource(
+            spec,
+            buffer,
+            clock,
+            width_px=width_px,
+            height_px=height_px,
+            latency_s=latency_s,
+            clock_offset_s=clock_offset_s,
+            poll_s=poll_s,
+            time_from=time_from,
+            backlog=backlog,
+        )
     if spec.kind in ("rtp", "v4l2", "file"):
-        return AvSource(spec, buffer, clock, latency_s=latency_s, read_timeout_s=read_timeout_s,
-                        reconnect_s=reconnect_s)
-    raise ConfigError("source", f"{spec} is not a source `corobot camera` runs "
-                                "(the simulator's camera is served by `corobot sim` itself)")
-
-
+        return AvSource(
+            spec, buffer, clock, latency_s=latency_s, read_timeout_s=read_timeout_s, reconnect_s=reconnect_s
+        )
+    raise ConfigError(
+        "source",
+        f"{spec} is not a source `corobot camera` runs (the simulator's camera is served by `corobot sim` itself)",
+    )

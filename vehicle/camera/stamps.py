@@ -35,8 +35,15 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-__all__ = ["StillTime", "still_time", "exposure_meta", "parse_exif_datetime", "parse_name_time",
-           "parse_xmp_time", "TIME_SOURCES"]
+__all__ = [
+    "StillTime",
+    "still_time",
+    "exposure_meta",
+    "parse_exif_datetime",
+    "parse_name_time",
+    "parse_xmp_time",
+    "TIME_SOURCES",
+]
 
 TIME_SOURCES = ("exif", "xmp", "name", "mtime")
 
@@ -52,7 +59,8 @@ ISO = 0x8827
 
 _NAME_RE = re.compile(r"(?<!\d)(\d{4})(\d{2})(\d{2})[_\-T]?(\d{2})(\d{2})(\d{2})(?:[._\-](\d{1,9}))?(?!\d)")
 _XMP_RE = re.compile(
-    rb"(?:exif:DateTimeOriginal|xmp:CreateDate|photoshop:DateCreated)\s*(?:=\s*[\"']([^\"']+)[\"']|>\s*([^<\s]+)\s*<)")
+    rb"(?:exif:DateTimeOriginal|xmp:CreateDate|photoshop:DateCreated)\s*(?:=\s*[\"']([^\"']+)[\"']|>\s*([^<\s]+)\s*<)"
+)
 _OFFSET_RE = re.compile(r"^([+-])(\d{2}):?(\d{2})$")
 
 
@@ -120,8 +128,15 @@ def parse_name_time(name: str) -> float | None:
     return t.timestamp() + (int(frac) / 10 ** len(frac) if frac else 0.0)
 
 
-def still_time(*, exif: Mapping[int, Any] | None, exif_ifd: Mapping[int, Any] | None, xmp: bytes | None,
-               name: str, mtime_s: float | None, allowed: tuple[str, ...] = TIME_SOURCES) -> StillTime:
+def still_time(
+    *,
+    exif: Mapping[int, Any] | None,
+    exif_ifd: Mapping[int, Any] | None,
+    xmp: bytes | None,
+    name: str,
+    mtime_s: float | None,
+    allowed: tuple[str, ...] = TIME_SOURCES,
+) -> StillTime:
     """When the still was taken (camera clock), trying the ``allowed`` ways in the module doc's order."""
     problems: list[str] = []
     if "exif" in allowed and (exif or exif_ifd):
@@ -129,8 +144,9 @@ def still_time(*, exif: Mapping[int, Any] | None, exif_ifd: Mapping[int, Any] | 
         original = ifd.get(DATETIME_ORIGINAL)
         try:
             if original:
-                return StillTime(parse_exif_datetime(original, ifd.get(SUBSEC_TIME_ORIGINAL),
-                                                     ifd.get(OFFSET_TIME_ORIGINAL)), "exif")
+                return StillTime(
+                    parse_exif_datetime(original, ifd.get(SUBSEC_TIME_ORIGINAL), ifd.get(OFFSET_TIME_ORIGINAL)), "exif"
+                )
             if exif and exif.get(DATETIME):
                 return StillTime(parse_exif_datetime(exif[DATETIME]), "exif")
         except ValueError as exc:
