@@ -35,7 +35,7 @@ COMMANDS = {
     "experiment": ("corobot.sim.study.experiment_cli", "run (or resume) the paper's study in one process and plot it"),
     "plot": ("corobot.sim.study.plot_cli", "regenerate a study's figures and summary from its saved results"),
     "calibrate": (
-        "corobot.sim.study.calibrate",
+        "corobot.sim.study.calibrate_cli",
         "find the world regime that reproduces the paper's gains over the lawnmower",
     ),
     "vehicle": ("corobot.vehicle.cli", "the onboard mission executive as a long-running node"),

@@ -1,2 +1,2 @@
-"""The study room: running the paper's sweep (executors), calibrating the world regime against the
-paper's lawnmower gains (calibrate), and checking the paper's claims against a study's results (claims)."""
+"""The study room: running the paper's sweep (experiment, executors), calibrating the world regime against the
+paper's lawnmower gains (calibrate), and reporting a study (report: figures, summary and the paper's claims)."""

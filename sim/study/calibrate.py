@@ -24,7 +24,7 @@ parameter, and this module finds the one the paper stood in from data:
 3. per regime and period, the gain ``G = mean_m A_m / mean_m L_m - 1`` (A_m:
    the adaptive reward rate of map m averaged over its trials, L_m: the
    lawnmower's, averaged over its 8 paths), with a 95% CI over maps from the
-   linearised ratio estimator (:func:`ratio_gain`);
+   linearised ratio estimator (:func:`sim.study.stats.ratio_gain`);
 4. the regime nearest to the paper's two gains, distance measured on reward
    ratios: ``d = sqrt(ln((1+G1)/(1+2.30))^2 + ln((1+G_low)/(1+0.297))^2)``
    (a miss by a factor 1.1 counts the same at either end).
@@ -43,7 +43,9 @@ with other ones is refused, growing the grid is not), ``results.jsonl``
 (the study's records, each with its ``regime``; units on disk are skipped
 on a rerun), ``calibration.csv`` / ``calibration.json`` (the table and the
 nearest regime) and ``calibration_surface.png`` / ``calibration_gains.png``.
-Invariants: nothing is fitted to the targets -- every number is a plain
+The command line (``corobot calibrate``) is :mod:`sim.study.calibrate_cli`;
+this module is the calibration itself: the grid, the table, the files and the
+figures. Invariants: nothing is fitted to the targets -- every number is a plain
 estimate over maps; a regime whose lawnmower collects nothing has no gain
 (nan), never an infinite one.
 """
@@ -56,15 +58,16 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Mapping
+from typing import Iterable
 
 from corobot.shared import jsonl
 from corobot.shared.errors import ConfigError
 from corobot.sim.study.experiment import StudyConfig, run_unit
+from corobot.sim.study.stats import Gain, clustered, per_map_means, ratio_gain
+from corobot.sim.study.summary import MIN_LABELS  # labels that must arrive at the low period: the claims' rule
 
 PAPER_GAINS = (2.30, 0.297)  # reward over the lawnmower at the highest and the lowest bandwidth
 SELECTOR = "regret"  # the paper's: at the low period, where labels arrive, the selector matters (docstring)
-MIN_LABELS = 2  # labels that must arrive at the low period
 RESULTS_FILE = "results.jsonl"
 PROTOCOL_FILE = "protocol.json"
 FIXED_FIELDS = (
@@ -174,53 +177,6 @@ def calibration_unit(unit: tuple[str, StudyConfig, int, int]) -> list[dict]:
 # ---------------------------------------------------------------- statistics
 
 
-@dataclass(frozen=True, slots=True)
-class Gain:
-    """Reward ratio minus one, with the 95% CI half-width over maps (nan with < 2 maps or no reward)."""
-
-    gain: float
-    ci95: float
-    n_maps: int
-
-    @property
-    def lo(self) -> float:
-        return self.gain - self.ci95
-
-    @property
-    def hi(self) -> float:
-        return self.gain + self.ci95
-
-    def covers(self, target: float) -> bool | None:
-        return None if not math.isfinite(self.ci95) else self.lo <= target <= self.hi
-
-
-def ratio_gain(adaptive: Mapping[int, float], lawnmower: Mapping[int, float]) -> Gain:
-    """``mean(A)/mean(L) - 1`` over the maps present in both, 95% CI by the linearised ratio estimator.
-
-    With ``R = mean(A)/mean(L)`` and residuals ``e_m = A_m - R L_m``, ``SE(R) = sd(e) / (sqrt(M) mean(L))``
-    (Cochran, *Sampling Techniques*, 6.9): the map-to-map spread of A and L cancels where they move
-    together. CI half-width ``t(0.975, M-1) SE``.
-    """
-    from corobot.sim.study.summary import t_quantile
-
-    maps = sorted(set(adaptive) & set(lawnmower))
-    m = len(maps)
-    if m == 0:
-        return Gain(math.nan, math.nan, 0)
-    a = [float(adaptive[k]) for k in maps]
-    b = [float(lawnmower[k]) for k in maps]
-    mean_b = sum(b) / m
-    if not mean_b > 0:
-        return Gain(math.nan, math.nan, m)
-    r = (sum(a) / m) / mean_b
-    if m < 2:
-        return Gain(r - 1, math.nan, 1)
-    e = [x - r * y for x, y in zip(a, b)]
-    mean_e = sum(e) / m  # zero up to rounding; subtracted so the sd is a proper one
-    sd = math.sqrt(sum((x - mean_e) ** 2 for x in e) / (m - 1))
-    return Gain(r - 1, t_quantile(0.975, m - 1) * sd / (math.sqrt(m) * mean_b), m)
-
-
 def distance_to_paper(high: Gain, low: Gain, targets: tuple[float, float] = PAPER_GAINS) -> float:
     """Euclidean distance of the two reward ratios to the paper's, in log ratio (nan if either is missing)."""
     if not (math.isfinite(high.gain) and math.isfinite(low.gain)) or min(1 + high.gain, 1 + low.gain) <= 0:
@@ -228,18 +184,8 @@ def distance_to_paper(high: Gain, low: Gain, targets: tuple[float, float] = PAPE
     return math.hypot(math.log((1 + high.gain) / (1 + targets[0])), math.log((1 + low.gain) / (1 + targets[1])))
 
 
-def _per_map(records: Iterable[dict], kind: str, period: float | None = None) -> dict[int, float]:
-    by: dict[int, list[float]] = {}
-    for r in records:
-        if r.get("kind") == kind and (period is None or float(r.get("period", math.nan)) == float(period)):
-            by.setdefault(int(r["map"]), []).append(float(r["reward_rate"]))
-    return {m: sum(v) / len(v) for m, v in by.items()}
-
-
 def table(config: CalibrationConfig, records: list[dict]) -> list[dict]:
     """One row per regime of the grid: lawnmower rate, both gains with CIs, distance to the paper."""
-    from corobot.sim.study.summary import clustered
-
     by_regime: dict[str, list[dict]] = {}
     for r in records:
         by_regime.setdefault(r.get("regime"), []).append(r)
@@ -247,9 +193,9 @@ def table(config: CalibrationConfig, records: list[dict]) -> list[dict]:
     for regime in config.regimes():
         label = regime_label(regime)
         recs = by_regime.get(label, [])
-        lawn = _per_map(recs, "lawnmower")
-        high = ratio_gain(_per_map(recs, "rollout", config.high_period), lawn)
-        low = ratio_gain(_per_map(recs, "rollout", config.low()), lawn)
+        lawn = per_map_means(recs, "lawnmower")
+        high = ratio_gain(per_map_means(recs, "rollout", period=config.high_period), lawn)
+        low = ratio_gain(per_map_means(recs, "rollout", period=config.low()), lawn)
         lm = clustered({m: [v] for m, v in lawn.items()})
         rows.append(
             dict(
@@ -481,10 +427,10 @@ def write_outputs(out: Path, config: CalibrationConfig, rows: list[dict]) -> lis
         )
         + "\n"
     )
-    from corobot.sim.study.plots import _save
+    from corobot.sim.study.figure_style import save  # matplotlib: only when the figures are drawn
 
-    paths.append(_save(fig_surface(config, rows), out / "calibration_surface.png"))
-    paths.append(_save(fig_gains(config, rows), out / "calibration_gains.png"))
+    paths.append(save(fig_surface(config, rows), out / "calibration_surface.png"))
+    paths.append(save(fig_gains(config, rows), out / "calibration_gains.png"))
     return paths
 
 
@@ -495,7 +441,7 @@ def fig_surface(config: CalibrationConfig, rows: list[dict]):
     """Gain heat maps: rows = the two periods, columns = smoothing; cells = interest prior x regions."""
     import numpy as np
 
-    from corobot.sim.study.plots import plt
+    from corobot.sim.study.figure_style import plt
 
     interests = [str(c) for c in dict.fromkeys(r["interest"] for r in rows)]
     regions = sorted({r["n_regions"] for r in rows})
@@ -547,7 +493,7 @@ def fig_surface(config: CalibrationConfig, rows: list[dict]):
 
 def fig_gains(config: CalibrationConfig, rows: list[dict]):
     """Each regime's (gain at high bandwidth, gain at low bandwidth) with 95% CIs, beside the paper's point."""
-    from corobot.sim.study.plots import plt
+    from corobot.sim.study.figure_style import plt
 
     fig, ax = plt.subplots(figsize=(8.5, 6.2), layout="constrained")
     interests = list(dict.fromkeys(r["interest"] for r in rows))
@@ -619,108 +565,3 @@ def fig_gains(config: CalibrationConfig, rows: list[dict]):
         fontsize=8,
     )
     return fig
-
-
-# ---------------------------------------------------------------- `corobot calibrate`
-
-
-def add_arguments(p) -> None:
-    from corobot.shared.cli_support import comma_list, positive_float, positive_int
-    from corobot.sim.world.maps import PRIOR_HELP
-
-    d = CalibrationConfig()
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=Path("results/calibration"),
-        help="output folder (results, table, figures); rerunning resumes (default: results/calibration)",
-    )
-    p.add_argument(
-        "--interest",
-        nargs="+",
-        default=None,
-        metavar="PRIOR",
-        help=f"interest priors to sweep, space-separated (default: {' '.join(d.interests)}); each one of: {PRIOR_HELP}",
-    )
-    p.add_argument(
-        "--regions",
-        type=comma_list(positive_int),
-        default=None,
-        help=f"Voronoi region counts to sweep, comma list (default: {','.join(map(str, d.regions))})",
-    )
-    p.add_argument(
-        "--smoothing-cells",
-        type=comma_list(positive_float),
-        default=None,
-        metavar="CELLS",
-        help=f"mixing widths to sweep, in cells, comma list (default: {','.join(f'{s:g}' for s in d.smoothing)})",
-    )
-    p.add_argument("--maps", type=positive_int, default=None, help=f"maps per regime (default: {d.n_maps})")
-    p.add_argument("--trials", type=positive_int, default=None, help=f"trials per map (default: {d.n_trials})")
-    p.add_argument("--topics", type=positive_int, default=None, help=f"topics of every map (default: {d.n_topics})")
-    p.add_argument("--steps", type=positive_int, default=None, help=f"mission length in steps (default: {d.n_steps})")
-    p.add_argument("--map-size", type=positive_int, default=None, help=f"map side in cells (default: {d.map_size})")
-    p.add_argument(
-        "--periods",
-        type=comma_list(positive_float),
-        default=None,
-        metavar="HIGH,LOW",
-        help=f"the two labelling periods compared with the paper's figures: highest and lowest bandwidth "
-        f"(default: {d.high_period:g},{d.low():g}: the longest period of the study's where at "
-        f"least {MIN_LABELS} labels arrive in --steps; a low period where fewer do is refused)",
-    )
-    p.add_argument("--seed", type=int, default=None, help=f"study seed of every regime (default: {d.seed})")
-    p.add_argument("--workers", type=positive_int, default=None, help="worker processes (default: all cores)")
-    p.add_argument(
-        "--scheduler",
-        default=None,
-        metavar="ADDRESS",
-        help="run the units on a Dask cluster: 'local' or a scheduler address (as corobot experiment)",
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar (it is off anyway when not a terminal)")
-
-
-def config_from_args(args) -> CalibrationConfig:
-    overrides = {
-        "interests": tuple(args.interest) if args.interest else None,
-        "regions": args.regions,
-        "smoothing": args.smoothing_cells,
-        "n_maps": args.maps,
-        "n_trials": args.trials,
-        "n_topics": args.topics,
-        "n_steps": args.steps,
-        "map_size": args.map_size,
-        "seed": args.seed,
-    }
-    if args.periods is not None:
-        if len(args.periods) != 2:
-            raise ConfigError("--periods", f"expected HIGH,LOW (two periods), got {len(args.periods)}")
-        overrides.update(high_period=float(args.periods[0]), low_period=float(args.periods[1]))
-    config = dataclasses.replace(CalibrationConfig(), **{k: v for k, v in overrides.items() if v is not None})
-    config.validate()
-    return config
-
-
-def run(args) -> int:
-    from corobot.shared.cli_support import ensure_dir
-    from corobot.shared.logs import setup_logging
-
-    setup_logging("WARNING")
-    config = config_from_args(args)
-    out = ensure_dir(args.out, "--out")
-    n = len(config.regimes())
-    print(
-        f"calibration: {n} regimes x {config.n_maps} maps x {config.n_trials} trials x 2 periods "
-        f"({config.high_period:g}, {config.low():g}) = {2 * n * config.n_maps * config.n_trials} rollouts "
-        f"of {config.n_steps} steps -> {out}",
-        flush=True,
-    )
-    rows = run_calibration(config, out, workers=args.workers, progress=not args.no_progress, scheduler=args.scheduler)
-    print()
-    print(text_table(config, rows))
-    print()
-    for line in verdict_text(config, rows):
-        print(line)
-    for name in ("calibration.csv", "calibration.json", "calibration_surface.png", "calibration_gains.png"):
-        print(f"wrote {out / name}")
-    return 0

@@ -55,7 +55,10 @@ from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 from corobot.sim.study import summary as S
-from corobot.sim.study.calibrate import ratio_gain
+from corobot.sim.study.experiment import regime_text
+from corobot.sim.study.observation_summary import is_learned, loss_split, loss_split_text, modes_in, only
+from corobot.sim.study.stats import per_map_means, ratio_gain
+from corobot.sim.study.summary import MIN_LABELS, low_bandwidth_period
 
 ALPHA = 0.05
 NEXT_BEST_GAIN = 0.17
@@ -140,12 +143,9 @@ def comparisons(
     return out + [Comparison(o, p, e, pv, math.nan) for o, p, e, pv in found if not math.isfinite(pv)]
 
 
-def _per_map(records: Iterable[dict], experiment: str, selector: str, period: float) -> dict[int, float]:
-    by: dict[int, list[float]] = {}
-    for r in S.rollouts(records, experiment):
-        if r["selector"] == selector and float(r["period"]) == float(period):
-            by.setdefault(int(r["map"]), []).append(float(r["reward_rate"]))
-    return {m: sum(v) / len(v) for m, v in by.items()}
+def _rates(records: Iterable[dict], experiment: str, selector: str, period: float) -> dict[int, float]:
+    """{map: mean reward rate of the selector's rollouts at the period}."""
+    return per_map_means(records, "rollout", experiment=experiment, selector=selector, period=period)
 
 
 def _pct(g: float, ci: float) -> str:
@@ -220,9 +220,7 @@ def claim_next_best(records: list[dict], experiment: str) -> Claim:
             (
                 period,
                 best,
-                ratio_gain(
-                    _per_map(records, experiment, "regret", period), _per_map(records, experiment, best, period)
-                ),
+                ratio_gain(_rates(records, experiment, "regret", period), _rates(records, experiment, best, period)),
             )
         )
     if not gains:
@@ -248,37 +246,6 @@ def claim_next_best(records: list[dict], experiment: str) -> Claim:
     return Claim(claim, measured, verdict, how)
 
 
-MIN_LABELS = 2  # labels that must arrive for a period to test the low-bandwidth claim
-
-
-def low_bandwidth_period(records: list[dict], experiment: str, n_steps: int | None = None) -> float | None:
-    """The longest period of ``experiment`` at which at least MIN_LABELS labels arrive (None: at none).
-
-    By the records: every regret rollout at the period has ``n_labels >= MIN_LABELS``. Records without
-    ``n_labels`` (older studies) are judged by :func:`sim.study.rollout.labels_arriving` with ``n_steps``
-    (None: the study default, 300).
-    """
-    from corobot.sim.study.rollout import labels_arriving
-
-    steps = 300 if n_steps is None else int(n_steps)
-    ok = []
-    for period in S.periods_in(records, experiment):
-        labels = [
-            r.get("n_labels")
-            for r in S.rollouts(records, experiment)
-            if r["selector"] == "regret" and float(r["period"]) == float(period)
-        ]
-        if not labels:
-            continue
-        if all(isinstance(n, int) for n in labels):
-            enough = min(labels) >= MIN_LABELS
-        else:
-            enough = labels_arriving(period, steps) >= MIN_LABELS
-        if enough:
-            ok.append(float(period))
-    return max(ok) if ok else None
-
-
 def claim_lawnmower(records: list[dict], experiment: str, end: str, n_steps: int | None = None) -> Claim:
     target = LAWNMOWER_GAINS[end]
     words = (
@@ -288,7 +255,7 @@ def claim_lawnmower(records: list[dict], experiment: str, end: str, n_steps: int
     )
     claim = f"+{100 * target:g}% reward over the lawnmower at {words}"
     periods = S.periods_in(records, experiment)
-    lawn = S.lawnmower_per_map(records, experiment)
+    lawn = per_map_means(records, "lawnmower", experiment=experiment)
     if not periods or not lawn or "regret" not in S.selectors_in(records, experiment):
         return Claim(claim, "needs regret rollouts and lawnmower paths", NO_DATA, "")
     note = ""
@@ -309,7 +276,7 @@ def claim_lawnmower(records: list[dict], experiment: str, end: str, n_steps: int
                 f"; the longest period where ≥ {MIN_LABELS} labels arrive — at "
                 f"{', '.join(f'{p:g}' for p in longer)} fewer do and every selector gives the same rollout"
             )
-    g = ratio_gain(_per_map(records, experiment, "regret", period), lawn)
+    g = ratio_gain(_rates(records, experiment, "regret", period), lawn)
     covers = g.covers(target)
     if covers is None:
         verdict, where = NOT_SUPPORTED, "no CI"
@@ -364,9 +331,6 @@ def evaluate(records: list[dict], experiment: str, n_steps: int | None = None) -
 
 def claims_markdown(records: list[dict], protocol: Mapping, experiments: Iterable[str]) -> tuple[str, dict]:
     """(claims.md text, the same as a JSON-able dict)."""
-    from corobot.sim.study.experiment import regime_text
-    from corobot.sim.study.observation_summary import is_learned, loss_split, loss_split_text, modes_in, only
-
     lines = [
         "# The paper's claims against this study",
         "",

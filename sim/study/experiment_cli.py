@@ -296,7 +296,7 @@ def run(args: argparse.Namespace) -> int:
     if not (out / EXAMPLES_FILE).exists():
         run_examples(config, out)
     if not args.no_plots:
-        from corobot.sim.study.plot_cli import plot_and_report
+        from corobot.sim.study.report import print_report, write_report
 
-        plot_and_report(out)
+        print_report(out, write_report(out))
     return 0

@@ -8,7 +8,7 @@ the learned modes. Statistics come from ``sim.study.observation_summary`` /
 ``sim.study.summary``: each map's trials are averaged first; points are means of
 per-map means, error bars and the lawnmower band are 95% CIs over maps (none
 with one map). Modes keep one colour and marker across every panel
-(``MODE_STYLE``); the figure states its protocol like every other.
+(``MODE_STYLE``, in ``sim.study.figure_style``); the figure states its protocol like every other.
 """
 
 from __future__ import annotations
@@ -21,22 +21,12 @@ import numpy as np
 from corobot.sim.study import observation_summary as O
 from corobot.sim.study import plots as P
 from corobot.sim.study import summary as S
-
-MODE_STYLE = {  # Okabe-Ito colours the selector palette leaves free, plus marker and dash
-    "oracle": dict(color="#0072B2", marker="o", ls="-"),
-    "seen": dict(color="#882255", marker="v", ls=(0, (5, 1, 1, 1))),
-    "learned": dict(color="#CC79A7", marker="s", ls="--"),
-    "learned+prior": dict(color="#E69F00", marker="^", ls="-."),
-}
+from corobot.sim.study.figure_style import MODE_STYLE as MODE_STYLE
+from corobot.sim.study.figure_style import SELECTOR_ORDER, color, empty, log_x, mode_style, plt
 
 
-def style(mode: str) -> dict:
-    return MODE_STYLE.get(mode, dict(color=P.color(mode), marker="D", ls=":"))
-
-
-def fig_observation(records: list[dict], experiment: str, protocol: Mapping, order: Iterable[str] = P.SELECTOR_ORDER):
+def fig_observation(records: list[dict], experiment: str, protocol: Mapping, order: Iterable[str] = SELECTOR_ORDER):
     """Reward rate (top) and AMI (bottom) vs period per selector, one line per observation mode."""
-    plt = P.plt
     sels = S.selectors_in(records, experiment, order)
     modes = O.modes_in(records, experiment)
     periods = S.periods_in(records, experiment)
@@ -50,9 +40,9 @@ def fig_observation(records: list[dict], experiment: str, protocol: Mapping, ord
         for i, mode in enumerate(modes):
             sub = O.only(records, mode)
             shift = 1.06 ** (i - (len(modes) - 1) / 2)  # modes side by side on the log axis
-            _errorbar(ax_r, S.curve(sub, experiment, sel, "reward_rate"), shift, style(mode), mode)
+            _errorbar(ax_r, S.curve(sub, experiment, sel, "reward_rate"), shift, mode_style(mode), mode)
             if mode != "oracle":
-                st = style(mode)
+                st = mode_style(mode)
                 _errorbar(ax_a, S.curve(sub, experiment, sel, "ami_map"), shift, dict(st, ls="-"), f"{mode}: map")
                 if mode != "seen":  # seen's visited cells carry the true topics: AMI 1 by construction
                     _errorbar(
@@ -63,19 +53,19 @@ def fig_observation(records: list[dict], experiment: str, protocol: Mapping, ord
                         f"{mode}: visited",
                     )
         if math.isfinite(lm.mean):
-            ax_r.axhline(lm.mean, color=P.color("lawnmower"), ls="--", lw=1.3, label="lawnmower")
+            ax_r.axhline(lm.mean, color=color("lawnmower"), ls="--", lw=1.3, label="lawnmower")
             if math.isfinite(lm.ci95):
-                ax_r.axhspan(lm.lo, lm.hi, color=P.color("lawnmower"), alpha=0.08, lw=0)
+                ax_r.axhspan(lm.lo, lm.hi, color=color("lawnmower"), alpha=0.08, lw=0)
         if not learned:
-            P._empty(ax_a, "no learned mode in this study")
+            empty(ax_a, "no learned mode in this study")
         ax_a.axhline(0.0, color="0.5", lw=0.8)
-        ax_r.set_title(f"{sel}", fontsize=11, color=P.color(sel))
+        ax_r.set_title(f"{sel}", fontsize=11, color=color(sel))
         for ax in (ax_r, ax_a):
             ax.grid(True, alpha=0.3)
-        P._log_x(ax_a, periods, P._preset_names(records, experiment))
+        log_x(ax_a, periods, P._preset_names(records, experiment))
         ax_a.set_xlabel(P.PERIOD_LABEL)
     if not sels:
-        P._empty(axes[0, 0], f"no rollouts for {experiment}")
+        empty(axes[0, 0], f"no rollouts for {experiment}")
     axes[0, 0].set_ylabel(P.REWARD_LABEL)
     axes[1, 0].set_ylabel("topic recovery: AMI (1 = recovered, 0 = chance)")
     for ax in (axes[0, 0], axes[1, 0]):

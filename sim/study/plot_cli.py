@@ -26,24 +26,18 @@ def suggest_experiment(study: Path) -> str:
 
 
 def plot_and_report(study: Path) -> list[Path]:
-    from corobot.sim.study.plots import plot_study
+    """The whole report (:func:`sim.study.report.write_report`), printed."""
+    from corobot.sim.study.report import print_report, write_report
 
-    files = plot_study(study)
-    for f in files:
-        print(f"wrote {f}")
-    for name in ("summary.md", "claims.md"):
-        if (study / name).exists():
-            print()
-            print((study / name).read_text())
+    files = write_report(study)
+    print_report(study, files)
     return files
 
 
 def claims_only(study: Path) -> list[Path]:
-    from corobot.sim.study.claims import write_claims
-    from corobot.sim.study.experiment import load_study
+    from corobot.sim.study.report import write_claims_only
 
-    protocol, records, experiments = load_study(study)
-    files = write_claims(study, records, protocol, experiments)
+    files = write_claims_only(study)
     print(files[0].read_text())
     for f in files:
         print(f"wrote {f}")

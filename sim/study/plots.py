@@ -1,9 +1,9 @@
-"""The study's figures (the paper's Fig. 2a-c) and the entry point ``plot_study``.
+"""The study's figures (the paper's Fig. 2a-c).
 
 Theory of operation: every figure is a pure function of saved data -- the
 records of ``results.jsonl``, the protocol of ``study.json`` and the arrays of
-``examples.npz`` -- so ``plot_study(study_dir)`` regenerates all of them (and
-the summary table, see ``sim.study.summary``) from disk with one call. Each figure
+``examples.npz`` -- so :func:`sim.study.report.write_report` regenerates all of
+them (with the summary and the claims) from disk with one call. Each figure
 states its protocol and its statistics in a subtitle. A study run in more than
 one observation mode gets these figures once per mode (oracle's under the
 usual names, the others' as ``<exp>_<mode>_...``) plus ``<exp>_observation.png``
@@ -12,7 +12,8 @@ usual names, the others' as ``<exp>_<mode>_...``) plus ``<exp>_observation.png``
 Conventions:
 - statistics come from ``sim.study.summary`` (per-map means first; bands ±1 SE over
   maps, error bars 95% CI over maps); a point with one map has no band;
-- one colour per selector across every figure (``SELECTOR_COLORS``);
+- one colour per selector across every figure (``SELECTOR_COLORS``, from
+  ``sim.study.figure_style``, which also sets matplotlib up for files);
 - maps are drawn with the origin (cell (0, 0)) at the lower left, north up:
   array index ``ix`` (north) is the vertical axis, ``iy`` (east) horizontal;
 - missing data never raises: a selector, a period or a whole experiment that
@@ -22,41 +23,22 @@ Conventions:
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Iterable, Mapping
 
-import matplotlib
+import numpy as np
+from matplotlib.colors import ListedColormap
+from matplotlib.patches import Patch
 
-matplotlib.use("Agg")  # figures are files; never open a window
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.colors import ListedColormap  # noqa: E402
-from matplotlib.patches import Patch  # noqa: E402
+from corobot.sim.study import summary as S
+from corobot.sim.study.experiment import regime_text
+from corobot.sim.study.figure_style import SELECTOR_COLORS as SELECTOR_COLORS
+from corobot.sim.study.figure_style import SELECTOR_ORDER as SELECTOR_ORDER
+from corobot.sim.study.figure_style import color as color
+from corobot.sim.study.figure_style import empty, log_x, plt
 
-from corobot.shared.messages import KNOWN_SELECTORS  # noqa: E402
-from corobot.sim.study import summary as S  # noqa: E402
-
-DPI = 130
-SELECTOR_ORDER = KNOWN_SELECTORS  # the one list (shared.messages)
-# Okabe-Ito: distinguishable with the common colour-vision deficiencies.
-SELECTOR_COLORS = {
-    "random": "#999999",
-    "uniform": "#E69F00",
-    "entropy": "#56B4E9",
-    "infogain": "#009E73",
-    "regret": "#D55E00",
-    "lawnmower": "#000000",
-}
-_EXTRA = ("#CC79A7", "#0072B2", "#F0E442", "#882255")
 REWARD_LABEL = S.METRICS["reward_rate"]
 CE_LABEL = S.METRICS["cross_entropy"]
 PERIOD_LABEL = "labelling period (steps)"
-
-
-def color(selector: str) -> str:
-    if selector in SELECTOR_COLORS:
-        return SELECTOR_COLORS[selector]
-    return _EXTRA[sum(map(ord, selector)) % len(_EXTRA)]
 
 
 def _fmt_list(xs) -> str:
@@ -65,8 +47,6 @@ def _fmt_list(xs) -> str:
 
 def regime_caption(protocol: Mapping, experiment: str) -> str:
     """The one-line world regime of the study (interest prior, regions, mixing, topics): on every figure."""
-    from corobot.sim.study.experiment import regime_text
-
     return regime_text(protocol, experiment)
 
 
@@ -99,24 +79,6 @@ def protocol_text(protocol: Mapping, experiment: str, records: Iterable[dict] = 
 def _preset_names(records: Iterable[dict], experiment: str) -> dict[float, str]:
     """period -> link preset name, for link-mode rollouts (records carrying a "preset")."""
     return {r["period"]: r["preset"] for r in S.rollouts(records, experiment) if r.get("preset")}
-
-
-def _log_x(ax, periods: list[float], names: Mapping[float, str] | None = None) -> None:
-    ax.set_xscale("log")
-    if periods:
-        ax.set_xticks(periods)
-        names = names or {}
-        ax.set_xticklabels(
-            [f"{p:g} {names[p]}" if p in names else f"{p:g}" for p in periods],
-            **({"rotation": 30, "ha": "right", "fontsize": 8} if names else {}),
-        )
-        ax.minorticks_off()
-        lo, hi = min(periods), max(periods)
-        ax.set_xlim(lo / 1.4, hi * 1.4)
-
-
-def _empty(ax, text: str) -> None:
-    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="0.4")
 
 
 def _band(ax, xs, est: list[S.Estimate], c: str, label: str, width: str = "se") -> None:
@@ -153,9 +115,9 @@ def fig_reward_and_cross_entropy(records: list[dict], experiment: str, protocol:
         if math.isfinite(lm.se):
             ax_r.axhspan(lm.mean - lm.se, lm.mean + lm.se, color=color("lawnmower"), alpha=0.08, lw=0)
     if not sels:
-        _empty(ax_r, f"no rollouts for {experiment}")
-        _empty(ax_c, f"no rollouts for {experiment}")
-    _log_x(ax_c, periods, _preset_names(records, experiment))
+        empty(ax_r, f"no rollouts for {experiment}")
+        empty(ax_c, f"no rollouts for {experiment}")
+    log_x(ax_c, periods, _preset_names(records, experiment))
     ax_r.set_ylabel(REWARD_LABEL)
     ax_c.set_ylabel(CE_LABEL)
     ax_c.set_xlabel(PERIOD_LABEL + " — small = high bandwidth")
@@ -215,9 +177,9 @@ def fig_paired_differences(records: list[dict], experiment: str, protocol: Mappi
             )
             drawn = True
         if not drawn:
-            _empty(ax, f"reference selector {reference!r} absent" if not has_ref else "no paired data")
+            empty(ax, f"reference selector {reference!r} absent" if not has_ref else "no paired data")
         ax.grid(True, alpha=0.3)
-    _log_x(axes[1], periods, _preset_names(records, experiment))
+    log_x(axes[1], periods, _preset_names(records, experiment))
     axes[0].set_ylabel(f"Δ {REWARD_LABEL}")
     axes[1].set_ylabel(f"Δ {CE_LABEL}")
     axes[1].set_xlabel(PERIOD_LABEL + " — small = high bandwidth")
@@ -315,7 +277,7 @@ def fig_trajectories(examples: Mapping, experiment: str, protocol: Mapping | Non
     for ax in list(axes.flat)[len(sels) :]:
         ax.axis("off")
     if not sels:
-        _empty(axes.flat[0], f"no example trajectories for {experiment}")
+        empty(axes.flat[0], f"no example trajectories for {experiment}")
     else:
         handles, labels = axes.flat[0].get_legend_handles_labels()
         if handles:
@@ -367,7 +329,7 @@ def fig_maps(examples: Mapping, experiment: str, protocol: Mapping | None = None
         ax_t.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
         _map_axes(ax_t, z.shape[:2])
     else:
-        _empty(ax_t, "no topic map")
+        empty(ax_t, "no topic map")
     ax_t.set_title("topic map: colour = most likely topic,\nbrightness = concentration max_k z", fontsize=10)
     if ik in examples:
         interest = np.asarray(examples[ik], bool)
@@ -392,74 +354,10 @@ def fig_maps(examples: Mapping, experiment: str, protocol: Mapping | None = None
         _map_axes(ax_i, interest.shape)
         ax_i.set_title(f"interest map R(x): {interest.mean():.1%} of cells interesting", fontsize=10)
     else:
-        _empty(ax_i, "no interest map")
+        empty(ax_i, "no interest map")
     fig.suptitle(
         f"World of map 0 — {experiment} (origin lower-left, north up)\n{regime_caption(protocol or {}, experiment)}",
         fontsize=11,
     )
     fig.tight_layout(rect=(0, 0, 1, 0.93))
     return fig
-
-
-# ---------------------------------------------------------------- everything
-
-
-def _save(fig, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
-
-
-def plot_study(study_dir: str | Path, reference: str = S.REFERENCE) -> list[Path]:
-    """Write every figure into ``study_dir/figures/``, summary.md/.csv and claims.md/.json into ``study_dir``.
-
-    Reads ``study.json`` (optional), ``results.jsonl`` and ``examples.npz``
-    (optional: without it the trajectory and map figures are skipped).
-    Returns the paths written.
-    """
-    from corobot.sim.study.experiment import EXAMPLES_FILE, load_study
-
-    study_dir = Path(study_dir)
-    if not study_dir.is_dir():
-        raise FileNotFoundError(f"study folder {study_dir} does not exist")
-    protocol, records, experiments = load_study(study_dir)
-    fig_dir = study_dir / "figures"
-    fig_dir.mkdir(exist_ok=True)
-    written: list[Path] = []
-    from corobot.sim.study.observation_plots import fig_observation
-    from corobot.sim.study.observation_summary import modes_in, only
-
-    modes = modes_in(records)
-    for exp in experiments:
-        for mode in modes if len(modes) > 1 else [None]:
-            sub = records if mode is None else only(records, mode)
-            if mode is not None and not S.rollouts(sub, exp):
-                continue
-            name = exp if mode in (None, "oracle") else f"{exp}_{mode}"
-            written.append(
-                _save(fig_reward_and_cross_entropy(sub, exp, protocol), fig_dir / f"{name}_reward_cross_entropy.png")
-            )
-            written.append(
-                _save(
-                    fig_paired_differences(sub, exp, protocol, reference), fig_dir / f"{name}_paired_vs_{reference}.png"
-                )
-            )
-        if len(modes_in(records, exp)) > 1:
-            written.append(
-                _save(fig_observation(records, exp, protocol, SELECTOR_ORDER), fig_dir / f"{exp}_observation.png")
-            )
-    efile = study_dir / EXAMPLES_FILE
-    if efile.exists():
-        with np.load(efile) as npz:
-            examples = {k: npz[k] for k in npz.files}
-        ex_exps = sorted({k.split("/")[0] for k in examples if "/" in k})
-        for exp in [e for e in experiments if e in ex_exps] + [e for e in ex_exps if e not in experiments]:
-            if example_selectors(examples, exp):
-                written.append(_save(fig_trajectories(examples, exp, protocol), fig_dir / f"{exp}_trajectories.png"))
-            if f"{exp}/topic_z" in examples or f"{exp}/interest" in examples:
-                written.append(_save(fig_maps(examples, exp, protocol), fig_dir / f"{exp}_maps.png"))
-    written += S.write_summary(study_dir, records, protocol, experiments, SELECTOR_ORDER, reference)
-    from corobot.sim.study.claims import write_claims
-
-    written += write_claims(study_dir, records, protocol, experiments)
-    return written

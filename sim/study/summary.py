@@ -1,23 +1,22 @@
-"""Statistics of a study and its summary table (``summary.md``, ``summary.csv``).
+"""A study's summary table (``summary.md``, ``summary.csv``) and the record queries it is built from.
 
 Theory of operation: rollouts within one map share the world, so they are
-correlated; the unit of replication is the *map*. Every estimate here first
-averages each map's values (over trials, and for the lawnmower over its 8
-paths), then takes the mean and the standard error over those per-map means:
+correlated; the unit of replication is the *map*. The estimates
+(:mod:`sim.study.stats`: per-map means first, then mean, SE and 95% CI over
+maps; paired differences on common random numbers) are summarised here per
+experiment, period and selector; the paired differences are what say whether
+an ordering can be read, since the map-to-map spread cancels in them.
 
-    mean = (1/M) sum_m  x_m          SE = sd(x_m, ddof=1) / sqrt(M)
-    68% band = mean +- SE            95% CI = mean +- t(0.975, M-1) * SE
-
-With one map, SE and CI are nan ("no CI"), never zero.
-
-Paired differences use common random numbers: for each (experiment, map,
-trial, period) present for both selectors, d = selector - reference; d is
-averaged per map, then summarised over maps as above. These are what say
-whether an ordering can be read: the map-to-map spread cancels in d.
+This module knows nothing of observation modes: a study with several is
+summarised by :mod:`sim.study.observation_summary`, which applies this one to
+one mode at a time; :mod:`sim.study.report` chooses which writes
+``summary.md``. The names of :mod:`sim.study.stats` are re-exported here
+(``summary.Estimate``, ``summary.paired``, ...) for the modules that know them
+by this one.
 
 Invariants: nothing here hard-codes a conclusion -- every sentence in the
 summary is computed from the records, and a CI that includes 0 (or is missing)
-is reported as "no ordering can be read". The t quantile is scipy's.
+is reported as "no ordering can be read".
 """
 
 from __future__ import annotations
@@ -25,11 +24,18 @@ from __future__ import annotations
 import csv
 import io
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping
 
-REFERENCE = "regret"
+from corobot.sim.study.stats import EMPTY as EMPTY
+from corobot.sim.study.stats import REFERENCE as REFERENCE
+from corobot.sim.study.stats import Estimate as Estimate
+from corobot.sim.study.stats import clustered as clustered
+from corobot.sim.study.stats import paired as paired
+from corobot.sim.study.stats import rollouts as rollouts
+from corobot.sim.study.stats import t_quantile as t_quantile
+from corobot.sim.study.stats import versus_lawnmower as versus_lawnmower
+
 METRICS = {
     "reward_rate": "reward rate (interesting cells / step)",
     "cross_entropy": "map cross-entropy (nats/cell)",
@@ -42,76 +48,7 @@ STATS_NOTE = (
 )
 
 
-# ---------------------------------------------------------------- t quantile
-
-
-def t_quantile(p: float, df: float) -> float:
-    """Quantile of Student's t with ``df`` degrees of freedom (``scipy.stats.t.ppf``); nan if df < 1."""
-    if not 0 < p < 1:
-        raise ValueError(f"p must be in (0, 1), got {p}")
-    if df is None or math.isnan(df) or not df >= 1:
-        return math.nan
-    from scipy.stats import t
-
-    return float(t.ppf(p, df))
-
-
-# ---------------------------------------------------------------- estimates
-
-
-@dataclass(frozen=True, slots=True)
-class Estimate:
-    """Mean over per-map means with its spread. se/ci95 are nan with < 2 maps."""
-
-    mean: float
-    se: float
-    ci95: float  # half-width of the 95% CI: t(0.975, n_maps-1) * se
-    n_maps: int
-    n: int  # number of underlying values (rollouts, or pairs for a difference)
-
-    @property
-    def lo(self) -> float:
-        return self.mean - self.ci95
-
-    @property
-    def hi(self) -> float:
-        return self.mean + self.ci95
-
-    @property
-    def excludes_zero(self) -> bool | None:
-        """True/False if the 95% CI excludes 0; None when there is no CI."""
-        if not math.isfinite(self.ci95):
-            return None
-        return self.lo > 0 or self.hi < 0
-
-
-EMPTY = Estimate(math.nan, math.nan, math.nan, 0, 0)
-
-
-def clustered(values_by_map: Mapping[int, Iterable[float]]) -> Estimate:
-    """Estimate from {map: values}: average per map, then mean, SE, 95% CI over maps.
-
-    Non-finite values are dropped; maps left with no value do not count.
-    """
-    means, n = [], 0
-    for vals in values_by_map.values():
-        v = [float(x) for x in vals if x is not None and math.isfinite(float(x))]
-        if v:
-            means.append(sum(v) / len(v))
-            n += len(v)
-    m = len(means)
-    if m == 0:
-        return EMPTY
-    mean = sum(means) / m
-    if m < 2:
-        return Estimate(mean, math.nan, math.nan, 1, n)
-    var = sum((x - mean) ** 2 for x in means) / (m - 1)
-    se = math.sqrt(var / m)
-    return Estimate(mean, se, t_quantile(0.975, m - 1) * se, m, n)
-
-
-def rollouts(records: Iterable[dict], experiment: str) -> list[dict]:
-    return [r for r in records if r.get("kind") == "rollout" and r.get("experiment") == experiment]
+# ---------------------------------------------------------------- the records
 
 
 def selectors_in(records: Iterable[dict], experiment: str, order: Iterable[str] = ()) -> list[str]:
@@ -143,39 +80,35 @@ def lawnmower(records: Iterable[dict], experiment: str) -> Estimate:
     return clustered(by)
 
 
-def lawnmower_per_map(records: Iterable[dict], experiment: str) -> dict[int, float]:
-    by: dict[int, list[float]] = {}
-    for r in records:
-        if r.get("kind") == "lawnmower" and r.get("experiment") == experiment:
-            by.setdefault(int(r["map"]), []).append(float(r["reward_rate"]))
-    return {m: sum(v) / len(v) for m, v in by.items()}
+MIN_LABELS = 2  # labels that must arrive for a period to test the low-bandwidth claim
 
 
-def paired(
-    records: Iterable[dict], experiment: str, selector: str, reference: str = REFERENCE, metric: str = "reward_rate"
-) -> dict[float, Estimate]:
-    """{period: Estimate of (selector - reference)} paired on (map, trial, period)."""
-    table: dict[tuple[str, int, int, float], float] = {}
-    for r in rollouts(records, experiment):
-        if r["selector"] in (selector, reference) and metric in r:
-            table[(r["selector"], int(r["map"]), int(r["trial"]), float(r["period"]))] = r[metric]
-    by: dict[float, dict[int, list[float]]] = {}
-    for (sel, m, t, p), v in table.items():
-        if sel == selector and (reference, m, t, p) in table:
-            by.setdefault(p, {}).setdefault(m, []).append(v - table[(reference, m, t, p)])
-    return {p: clustered(v) for p, v in sorted(by.items())}
+def low_bandwidth_period(records: list[dict], experiment: str, n_steps: int | None = None) -> float | None:
+    """The longest period of ``experiment`` at which at least MIN_LABELS labels arrive (None: at none).
 
+    By the records: every regret rollout at the period has ``n_labels >= MIN_LABELS``. Records without
+    ``n_labels`` (older studies) are judged by :func:`sim.study.rollout.labels_arriving` with ``n_steps``
+    (None: the study default, 300).
+    """
+    from corobot.sim.study.rollout import labels_arriving  # rollout imports the vehicle: only when asked
 
-def versus_lawnmower(records: Iterable[dict], experiment: str, selector: str, period: float) -> Estimate:
-    """Selector − lawnmower reward rate, paired by map (both averaged per map first)."""
-    lawn = lawnmower_per_map(records, experiment)
-    by: dict[int, list[float]] = {}
-    for r in rollouts(records, experiment):
-        if r["selector"] == selector and float(r["period"]) == float(period):
-            by.setdefault(int(r["map"]), []).append(float(r["reward_rate"]))
-    diffs = {m: [sum(v) / len(v) - lawn[m]] for m, v in by.items() if m in lawn}
-    est = clustered(diffs)
-    return Estimate(est.mean, est.se, est.ci95, est.n_maps, sum(len(by[m]) for m in diffs))
+    steps = 300 if n_steps is None else int(n_steps)
+    ok = []
+    for period in periods_in(records, experiment):
+        labels = [
+            r.get("n_labels")
+            for r in rollouts(records, experiment)
+            if r["selector"] == "regret" and float(r["period"]) == float(period)
+        ]
+        if not labels:
+            continue
+        if all(isinstance(n, int) for n in labels):
+            enough = min(labels) >= MIN_LABELS
+        else:
+            enough = labels_arriving(period, steps) >= MIN_LABELS
+        if enough:
+            ok.append(float(period))
+    return max(ok) if ok else None
 
 
 # ---------------------------------------------------------------- wording
@@ -367,8 +300,6 @@ def relative_gains(
     ends = [(min(periods), "lowest period (highest bandwidth)"), (max(periods), "highest period (lowest bandwidth)")]
     if len(periods) == 1:
         ends = ends[:1]
-    from corobot.sim.study.claims import MIN_LABELS, low_bandwidth_period
-
     labelled = low_bandwidth_period(records, experiment)
     if labelled is not None and labelled not in (min(periods), max(periods)):  # where fewer arrive, selectors agree
         ends.insert(1, (labelled, f"longest period where at least {MIN_LABELS} labels arrive"))
@@ -502,17 +433,13 @@ def write_summary(
     order: Iterable[str] = (),
     reference: str = REFERENCE,
 ) -> list[Path]:
-    """Write ``summary.md`` and ``summary.csv`` into ``study_dir``; returns both paths.
+    """Write ``summary.md`` and ``summary.csv`` of a single-mode study into ``study_dir``; returns both paths.
 
-    A study with more than one observation mode gets the per-mode tables and the mode comparison
-    of ``sim.study.observation_summary`` instead.
+    A study with more than one observation mode is summarised by ``sim.study.observation_summary``
+    instead (:func:`sim.study.report.write_summary` chooses).
     """
-    from corobot.sim.study import observation_summary as O
-
     study_dir = Path(study_dir)
     experiments = list(experiments)
-    if len(O.modes_in(records)) > 1:
-        return O.write_summary(study_dir, records, protocol, experiments, order, reference)
     md = study_dir / "summary.md"
     cs = study_dir / "summary.csv"
     md.write_text(summary_markdown(records, protocol, experiments, order, reference))

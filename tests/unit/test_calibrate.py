@@ -10,6 +10,7 @@ import pytest
 
 from corobot.shared.errors import ConfigError
 from corobot.sim.study import calibrate as C
+from corobot.sim.study import calibrate_cli
 from corobot.sim.study.experiment import StudyConfig, run_unit
 
 
@@ -149,8 +150,8 @@ def test_cli_parses_the_grid_and_refuses_one_period():
     import argparse
 
     p = argparse.ArgumentParser()
-    C.add_arguments(p)
-    config = C.config_from_args(
+    calibrate_cli.add_arguments(p)
+    config = calibrate_cli.config_from_args(
         p.parse_args(
             [
                 "--interest",
@@ -168,14 +169,14 @@ def test_cli_parses_the_grid_and_refuses_one_period():
     assert config.interests == ("beta:0.5,2", "khot:2") and config.regions == (10, 30)
     assert (config.smoothing, config.high_period, config.low_period) == ((1.5,), 2.0, 140.0)
     with pytest.raises(ConfigError, match="--periods"):
-        C.config_from_args(p.parse_args(["--periods", "1"]))
+        calibrate_cli.config_from_args(p.parse_args(["--periods", "1"]))
 
 
 def test_the_command_prints_the_table_and_the_nearest_regime(tmp_path, capsys):
     import argparse
 
     p = argparse.ArgumentParser()
-    C.add_arguments(p)
+    calibrate_cli.add_arguments(p)
     args = p.parse_args(
         [
             "--out",
@@ -198,7 +199,7 @@ def test_the_command_prints_the_table_and_the_nearest_regime(tmp_path, capsys):
             "1",
         ]
     )
-    assert C.run(args) == 0
+    assert calibrate_cli.run(args) == 0
     out = capsys.readouterr().out
     assert "| khot:1 / 4 regions / 2 cells" in out and "| khot:1 / 8 regions / 2 cells" in out
     # 20 steps: labels arrive at steps k * ceil(period) < 20, two of them at period 5 of the study's grid, not 10

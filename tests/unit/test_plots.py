@@ -17,6 +17,7 @@ import pytest
 
 from corobot.sim.study import plots as P
 from corobot.sim.study import summary as S
+from corobot.sim.study.report import plot_study
 
 
 def rollout(sel, period, map_, trial, rr, ce=0.5, exp="voronoi"):
@@ -229,7 +230,7 @@ def write_study(tmp_path, n_maps=2, selectors=("random", "entropy", "regret"), e
 
 def test_plot_study_writes_every_file(tmp_path):
     write_study(tmp_path)
-    written = P.plot_study(tmp_path)
+    written = plot_study(tmp_path)
     names = sorted(p.name for p in written)
     assert names == sorted(
         [
@@ -252,7 +253,7 @@ def test_plot_study_writes_every_file(tmp_path):
 
 def test_plot_study_single_map_missing_selector_no_examples(tmp_path):
     write_study(tmp_path, n_maps=1, selectors=("entropy",), examples=False)
-    names = sorted(p.name for p in P.plot_study(tmp_path))
+    names = sorted(p.name for p in plot_study(tmp_path))
     assert names == sorted(
         [
             "voronoi_reward_cross_entropy.png",
@@ -376,7 +377,7 @@ def test_multi_mode_study_writes_per_mode_figures_and_the_comparison(tmp_path):
     )
     (tmp_path / "study.json").write_text(json.dumps(protocol))
     (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in mode_records()))
-    names = sorted(p.name for p in P.plot_study(tmp_path))
+    names = sorted(p.name for p in plot_study(tmp_path))
     assert names == sorted(
         ["voronoi_observation.png", "summary.md", "summary.csv", "claims.md", "claims.json"]
         + [

@@ -53,7 +53,7 @@ def plotted(study, tmp_path_factory):
     """A copy of the study with its figures and summary regenerated as `corobot plot` does."""
     import shutil
 
-    from corobot.sim.study.plots import plot_study
+    from corobot.sim.study.report import plot_study
 
     out = tmp_path_factory.mktemp("plotted") / "study"
     shutil.copytree(study[0], out)
