@@ -72,9 +72,12 @@ def main() -> int:
         f"({a['in_true_cell'] / max(1, a['observed']):.1%}); position error median {np.median(e):.2f} m, "
         f"p90 {np.percentile(e, 90):.2f} m, max {e.max():.2f} m; along the heading median {np.median(al):+.2f} m"
     )
-    refused = [ln for ln in (out / "vehicle.out").read_text().splitlines() if "stopped at step" in ln]
-    if refused:
-        print(refused[-1].split("vehicle node ", 1)[-1][:240])
+    from corobot.sim.rehearsal.report import process_counters
+
+    for name in ("vehicle", "camera"):  # their counters files (shared/counters_file.py)
+        c = process_counters(out).get(name)
+        if c is not None:
+            print(f"{name}: refused {c['refused']}, dropped {c['dropped']}")
     return 0
 
 

@@ -45,6 +45,10 @@ COMMANDS = {
         "corobot.link.cli",
         "carry each side's messages across the link: a shaped relay, or one side next to its modem",
     ),
+    "modem-transcript": (
+        "corobot.link.transcript_cli",
+        "print a split link's modem transcript: every byte each way, time-stamped",
+    ),
     "modem-water": (
         "corobot.sim.modems.water",
         "two emulated modems on serial ptys joined by a channel preset (split-link rehearsal)",

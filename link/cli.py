@@ -104,6 +104,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "Default transparent",
     )
     split.add_argument(
+        "--transcript",
+        metavar="FILE",
+        default=None,
+        help="keep a modem transcript here: every byte written to and read from the modem, with "
+        "mission time and UTC, one JSON line each (link/transcript.py; print it with "
+        "`corobot modem-transcript FILE`). Default: DATA/modem-transcript.jsonl with --data; "
+        "none: keep none",
+    )
+    split.add_argument(
+        "--transcript-max-mb",
+        type=float,
+        default=8.0,
+        metavar="MB",
+        help="the transcript's size bound: past it the file becomes FILE.1 and a new one starts",
+    )
+    split.add_argument(
+        "--record",
+        action="store_true",
+        help="also write a mission record (MCAP, DATA/mission.mcap) carrying the transcript on "
+        "/link-SIDE/modem and the log (needs --data)",
+    )
+    split.add_argument(
         "--listen",
         action="append",
         default=[],
@@ -236,7 +258,7 @@ def config_from_args(args: argparse.Namespace):
     """A RelayConfig (relay mode) or a SplitConfig (``--side``); ConfigError naming a flag of the other mode."""
     split = getattr(args, "side", None) is not None
     if not split:
-        for flag in ("modem", "baud", "driver", "listen", "connect"):
+        for flag in ("modem", "baud", "driver", "listen", "connect", "transcript", "record"):
             if getattr(args, flag, None):
                 raise ConfigError(
                     f"--{flag}",
@@ -271,12 +293,16 @@ def config_from_args(args: argparse.Namespace):
             )
     process[f"{args.side}_listen"], process[f"{args.side}_connect"] = args.listen, args.connect
     link = load_config(args.config, preset_name=args.preset, channel=channel_overrides(args), networks=(), **process)
+    mb = args.transcript_max_mb
     config = SplitConfig(
         link=link,
         side=args.side,
         modem=args.modem or "",
         baud=DEFAULT_BAUD if args.baud is None else args.baud,
         driver=args.driver or "transparent",
+        transcript=args.transcript,
+        record=bool(args.record),
+        transcript_max_bytes=int(mb * 2**20) if mb == mb and abs(mb) < 1e7 else -1,
     )
     config.validate()
     return config

@@ -182,3 +182,61 @@ def with_extra(
             }
         )
     return stats
+
+
+# ---------------------------------------------------------------- the counters file
+def link_record(
+    process: str, mission: str, stats: Mapping[str, Any], *, mission_start_s: float | None, side: str | None = None
+) -> dict[str, Any]:
+    """The link's ``counters.json`` in the schema every process writes (shared/counters_file.py).
+
+    ``counters`` is the whole stats report (already added up across restarts by :func:`merge_stats`, so no
+    base is added here); ``refused`` and ``dropped`` repeat what a reader wants without knowing the report's
+    layout: payloads the endpoint rejected per side and reason, what the key filter stopped, and inbox
+    overflow / callback errors. ``extra`` keeps what a restart resumes from."""
+    from corobot.shared.counters_file import make_record, utc_now
+
+    rejected = stats.get("rejected") or {}
+    refused = {
+        "rejected": {s: dict((r or {}).get("by_reason") or {}) for s, r in rejected.items()},
+        "filtered": dict(stats.get("filtered") or {}),
+    }
+    dropped = {
+        k: stats[k]
+        for k in ("inbox_dropped", "callback_errors", "publish_errors", "port_write_errors")
+        if is_number(stats.get(k))
+    }
+    return make_record(
+        process,
+        mission,
+        float(stats.get("time_s", 0.0)),
+        utc_now(),
+        restarts=int(stats.get("restarts", 0)) if is_number(stats.get("restarts")) else 0,
+        counters=stats,
+        refused=refused,
+        dropped=dropped,
+        extra={"mission_start_s": mission_start_s, "side": side},
+    )
+
+
+def link_counters(saved: Any) -> dict[str, Any] | None:
+    """What a restart resumes from a saved ``counters.json``: {"mission", "side", "stats", "mission_start_s"},
+    or None if it is not a link's. Reads the schema above and the one before it ({"mission_id", "stats"})."""
+    if not isinstance(saved, dict):
+        return None
+    if isinstance(saved.get("counters"), dict) and isinstance(saved.get("extra"), dict):
+        extra = saved["extra"]
+        return {
+            "mission": saved.get("mission"),
+            "side": extra.get("side"),
+            "stats": saved["counters"],
+            "mission_start_s": extra.get("mission_start_s"),
+        }
+    if isinstance(saved.get("stats"), dict):
+        return {
+            "mission": saved.get("mission_id"),
+            "side": saved.get("side"),
+            "stats": saved["stats"],
+            "mission_start_s": saved.get("mission_start_s"),
+        }
+    return None

@@ -56,6 +56,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from corobot.link.counters import link_counters, link_record
 from corobot.link.relay_config import RelayConfig
 from corobot.link.relay_core import Delivery, Expiry, Rejected, RelayCore, StatsReport
 from corobot.link.shell import LinkShell, run_until_stopped
@@ -82,15 +83,15 @@ class LinkRelay(LinkShell):
             self._counters_path = data / "counters.json"
             if clock is None:
                 clock = ResumableClock(data / "clock.json", config.time_scale)
-            saved = load_json_state(self._counters_path)
-            if isinstance(saved, dict) and isinstance(saved.get("stats"), dict):
-                if saved.get("mission_id") == config.mission_id:
-                    base_stats, mission_start_s = saved["stats"], saved.get("mission_start_s")
+            saved = link_counters(load_json_state(self._counters_path))
+            if saved is not None:
+                if saved["mission"] == config.mission_id and saved["side"] is None:
+                    base_stats, mission_start_s = saved["stats"], saved["mission_start_s"]
                 else:
                     log.warning(
                         "%s is mission %r's, not %r: counters start at 0",
                         self._counters_path,
-                        saved.get("mission_id"),
+                        saved["mission"],
                         config.mission_id,
                     )
         self.clock = clock if clock is not None else ScaledClock(config.time_scale)
@@ -317,7 +318,7 @@ class LinkRelay(LinkShell):
                 self._put(side, report.key, report.payload)
 
     def _counters_record(self, stats: dict[str, Any]) -> dict[str, Any]:
-        return {"mission_id": self.config.mission_id, "mission_start_s": self.core.mission_start_s, "stats": stats}
+        return link_record("link", self.config.mission_id, stats, mission_start_s=self.core.mission_start_s)
 
     def _extra(self) -> dict[str, Any]:
         return {

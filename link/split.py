@@ -17,7 +17,9 @@ deadline (at most ``poll_s``, so a stop is seen promptly).
 
 A port that fails (unplugged adapter, closed pty) is fatal: the process stops at once with one line
 (:class:`~shared.errors.FaultError`, status 1), after writing its final stats, so a supervisor can
-restart it. Restarts: with ``--data`` the mission time (``clock.json``), the counters and the
+restart it. The modem transcript (:mod:`link.transcript`, on by default with ``--data``): the loop
+thread records each port write (``tx``), the reader thread each chunk read (``rx``), as they pass;
+with ``--record`` the side's own MCAP record carries it on ``/link-<side>/modem``. Restarts: with ``--data`` the mission time (``clock.json``), the counters and the
 endpoint's next wire id (``counters.json``, saved with every stats report and at shutdown) are kept;
 on a restart the wire ids continue from there, plus :data:`WIRE_ID_MARGIN` if the previous run did not
 shut down cleanly (it may have used ids after its last save), so the far side, which still remembers
@@ -36,11 +38,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from corobot.link.counters import StatsReport
+from corobot.link.counters import StatsReport, link_counters, link_record
 from corobot.link.gateway import Delivery, Expiry, Rejected
 from corobot.link.shell import LinkShell, run_until_stopped
 from corobot.link.split_config import SplitConfig
 from corobot.link.split_core import ModemError, PortWrite, SplitCore
+from corobot.link.transcript import Transcript
 from corobot.shared import topics
 from corobot.shared.clock import Clock, MonotonicClock, ResumableClock, load_json_state
 from corobot.shared.errors import ConfigError, FaultError
@@ -94,9 +97,9 @@ class SplitLink(LinkShell):
             self._counters_path = data / "counters.json"
             if clock is None:
                 clock = ResumableClock(data / "clock.json", 1.0)
-            saved = load_json_state(self._counters_path)
-            if isinstance(saved, dict) and isinstance(saved.get("stats"), dict):
-                if saved.get("mission_id") == c.mission_id and saved.get("side") == config.side:
+            saved = link_counters(load_json_state(self._counters_path))
+            if saved is not None:
+                if saved["mission"] == c.mission_id and saved["side"] == config.side:
                     base_stats, mission_start_s = saved["stats"], saved.get("mission_start_s")
                     wid = saved["stats"].get("next_wire_id")
                     if isinstance(wid, int) and not isinstance(wid, bool) and 0 <= wid <= 0xFFFF:
@@ -105,8 +108,8 @@ class SplitLink(LinkShell):
                     log.warning(
                         "%s is for mission %r, %s side: counters start at 0",
                         self._counters_path,
-                        saved.get("mission_id"),
-                        saved.get("side"),
+                        saved["mission"],
+                        saved["side"],
                     )
         self.clock = clock if clock is not None else MonotonicClock()
         self.poll_s = poll_s
@@ -148,6 +151,12 @@ class SplitLink(LinkShell):
         self.publish_errors = 0
         self.port_write_errors = 0
         self.final_stats: dict[str, Any] | None = None
+        self.recorder: Any = None  # --record: the side's mission record (MCAP), opened in setup()
+        self.transcript: Transcript | None = None  # every modem byte each way (link/transcript.py)
+        if config.transcript_path:
+            self.transcript = Transcript(
+                config.transcript_path, config.side, max_bytes=config.transcript_max_bytes, sink=self._to_record
+            )
         # --key: drop what no receiver would accept before it costs airtime (shared.secure_port.LinkFilter).
         # The vehicle side cannot ask the station for the run, so until it has seen the handshake it lets
         # compact envelopes through (a restart mid-run would otherwise stop the vehicle's traffic).
@@ -163,6 +172,13 @@ class SplitLink(LinkShell):
     def setup(self, stop: threading.Event | None = None) -> None:
         """Open the modem's port (FaultError if it cannot be), start its reader, open the Zenoh session."""
         c, m = self.config, self.config.link.mission_id
+        if c.record:
+            from corobot.shared.record import MissionRecorder, RecordLogHandler
+
+            self.recorder = MissionRecorder(c.link.data_dir, side=f"link-{c.side}", mission_id=m)
+            log.info("recording the mission to %s", self.recorder.start())
+            self._record_log = RecordLogHandler(self.recorder)
+            logging.getLogger().addHandler(self._record_log)
         self._port = open_port(c)
         self._reading.set()
         self._reader = threading.Thread(target=self._read_port, name="modem-reader", daemon=True)
@@ -236,6 +252,11 @@ class SplitLink(LinkShell):
                     self._port.close()
                 except Exception:  # noqa: BLE001
                     pass
+            if self.transcript is not None:
+                self.transcript.close()
+            if self.recorder is not None:
+                logging.getLogger().removeHandler(self._record_log)
+                self.recorder.close()
         stats_file = self.config.link.stats_file
         if report is not None and stats_file:
             path = Path(stats_file)
@@ -333,12 +354,21 @@ class SplitLink(LinkShell):
                     self._inbox.put(None)
                 return
             if data:
-                self._port_bytes.put((self.clock.now(), data))
+                t = self.clock.now()
+                if self.transcript is not None:  # stamped as read, on this thread: the file keeps arrival order
+                    self.transcript.add("rx", data, t)
+                self._port_bytes.put((t, data))
                 self._inbox.put(None)  # wake the loop (if the inbox is full, it is busy anyway)
+
+    def _to_record(self, name: str, rec: dict) -> None:
+        if self.recorder is not None:
+            self.recorder.json(name, {k: v for k, v in rec.items()})
 
     def _write(self, data: bytes) -> None:
         try:
             self._port.write(data)
+            if self.transcript is not None:
+                self.transcript.add("tx", data, self.clock.now())
         except Exception as exc:  # noqa: BLE001 - a stuck port: counted, and fatal if it is gone
             self.port_write_errors += 1
             self._ratelog(logging.ERROR, "port-write", "writing %d B to the modem failed: %s", len(data), exc)
@@ -367,12 +397,13 @@ class SplitLink(LinkShell):
             self._ratelog(logging.ERROR, "publish", "publishing on %s failed: %s", key, exc)
 
     def _counters_record(self, stats: dict[str, Any]) -> dict[str, Any]:
-        return {
-            "mission_id": self.config.link.mission_id,
-            "side": self.config.side,
-            "mission_start_s": self.core.mission_start_s,
-            "stats": stats,
-        }
+        return link_record(
+            f"link-{self.config.side}",
+            self.config.link.mission_id,
+            stats,
+            mission_start_s=self.core.mission_start_s,
+            side=self.config.side,
+        )
 
     def _extra(self) -> dict[str, Any]:
         return {
@@ -381,6 +412,7 @@ class SplitLink(LinkShell):
             "publish_errors": self.publish_errors,
             "inbox_dropped": self._inbox.dropped,
             "port_write_errors": self.port_write_errors,
+            "transcript": dict(self.transcript.counters) if self.transcript is not None else {},
             "filtered": dict(self.filter.dropped) if self.filter is not None else {},
         }
 

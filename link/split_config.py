@@ -31,6 +31,26 @@ class SplitConfig:
     modem: str
     baud: int = DEFAULT_BAUD
     driver: str = "transparent"
+    # the modem transcript (link/transcript.py): None = <data>/modem-transcript.jsonl with --data (else off),
+    # "none" = off, else the file
+    transcript: str | None = None
+    transcript_max_bytes: int = 8 * 1024 * 1024
+    record: bool = False  # a mission record (MCAP) in the data folder, the transcript on /link-<side>/modem
+
+    @property
+    def transcript_path(self) -> str | None:
+        """Where the transcript goes, or None (off)."""
+        if self.transcript == "none":
+            return None
+        if self.transcript:
+            return self.transcript
+        if self.link.data_dir:
+            from pathlib import Path
+
+            from corobot.link.transcript import FILE_NAME
+
+            return str(Path(self.link.data_dir) / FILE_NAME)
+        return None
 
     @property
     def listen(self) -> tuple[str, ...]:
@@ -75,3 +95,11 @@ class SplitConfig:
                 "--connect",
                 f"give --listen or --connect: the split link needs a Zenoh endpoint on the {self.side} network",
             )
+        if self.transcript is not None and not self.transcript.strip():
+            raise ConfigError("--transcript", "give a file, or none to keep no transcript")
+        if isinstance(self.transcript_max_bytes, bool) or not 1024 <= self.transcript_max_bytes <= 2**40:
+            raise ConfigError(
+                "--transcript-max-mb", f"must be between 0.001 and 10^6 MB, got {self.transcript_max_bytes / 2**20:g}"
+            )
+        if self.record and not self.link.data_dir:
+            raise ConfigError("--record", "a split side's mission record goes into its data folder: give --data")

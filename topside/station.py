@@ -29,6 +29,7 @@ resending labels, scripted commands, restart -- is the core's
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import queue
@@ -40,6 +41,7 @@ from typing import Any
 from corobot.shared import auth, topics
 from corobot.shared.clock import Clock, ResumableClock
 from corobot.shared.codec import encode
+from corobot.shared.counters_file import CountersFile
 from corobot.shared.errors import ConfigError
 from corobot.shared.inbox import BoundedInbox
 from corobot.shared.keyfile import INSECURE_WARNING, describe, mission_key
@@ -55,6 +57,8 @@ from corobot.topside.store import Store
 __all__ = ["TopsideStation", "main", "open_session"]
 
 log = logging.getLogger("topside")
+
+COUNTERS_PERIOD_S = 10.0  # mission seconds between two saves of counters.json
 
 
 def open_session(listen=(), connect=(), *, stop: threading.Event | None = None, connect_timeout_s: float = 30.0):
@@ -98,6 +102,10 @@ class TopsideStation:
             log.warning("%s", self.edge.problem())
         self.port: SecurePort | None = None
         self.callback_errors = 0
+        # counters.json (shared/counters_file.py): saved every COUNTERS_PERIOD_S of mission time and at shutdown
+        self.counters_file = CountersFile(
+            data, "topside", config.mission, clock=self.clock.now, period_s=COUNTERS_PERIOD_S
+        )
         from corobot.shared.record import NullRecorder
 
         self.recorder = NullRecorder()  # main() sets a MissionRecorder unless --no-record
@@ -188,6 +196,7 @@ class TopsideStation:
         if self.port is not None:
             self.port.receive()  # answers corobot command's run queries (the inbox is already drained)
         self.core.step(self.clock.now())
+        self.counters_file.maybe_save(self.counters_now)
         if self._inbox.dropped and time.monotonic() - self._inbox_dropped_warned_s >= 60.0:
             self._inbox_dropped_warned_s = time.monotonic()
             log.warning(
@@ -195,6 +204,16 @@ class TopsideStation:
                 self._inbox.max_items,
                 self._inbox.dropped,
             )
+
+    def counters_now(self) -> tuple[dict, dict, dict]:
+        """What the station's counters file holds: (counters, refused, dropped), docs/processes.md."""
+        assert self.core is not None
+        c = dataclasses.asdict(self.core.counters)
+        return (
+            c,
+            {"link": dict(self.refusals.counts)},
+            {"malformed": c["malformed"], "inbox": self._inbox.dropped, "callback_errors": self.callback_errors},
+        )
 
     @property
     def clock_scale(self) -> float:
@@ -232,6 +251,7 @@ class TopsideStation:
                 self.refusals.summary(),
                 self._inbox.dropped,
             )
+            self.counters_file.save(*self.counters_now())
             self.core.close()
         if self._session is not None:
             try:

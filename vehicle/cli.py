@@ -490,6 +490,15 @@ def main(config: VehicleProcessConfig, stop: threading.Event | None = None, prep
         store=VehicleStore(data_dir),
         recorder=recording.recorder,
     )
+    from corobot.shared.counters_file import CountersFile
+
+    counters_file = CountersFile(
+        data_dir,
+        "vehicle",
+        config.node.mission_id,
+        clock=clock.now,
+        period_s=COUNTERS_PERIOD_STEPS * config.node.step_period_s,
+    )
     try:
         try:
             node.setup(clock.now())  # waits (stop honoured within 10 ms) for the autopilot's first heartbeat
@@ -500,6 +509,7 @@ def main(config: VehicleProcessConfig, stop: threading.Event | None = None, prep
         tick_wall_s = min(0.05, config.node.step_period_s / config.time_scale / 4)
         while not stop.is_set():
             node.step(clock.now())
+            counters_file.maybe_save(lambda: vehicle_counters(node, transport))
             if config.node.exit_when_done and node.final_status_settled(clock.now()):
                 break  # ended, and topside has heard so (or will not, within the timeout)
             stop.wait(tick_wall_s)
@@ -507,6 +517,7 @@ def main(config: VehicleProcessConfig, stop: threading.Event | None = None, prep
         try:
             node.shutdown(clock.now())
         finally:  # whatever shutdown raises, Zenoh's threads must end or the process hangs at exit
+            counters_file.save(*vehicle_counters(node, transport))
             clock.close()
             try:
                 recording.close()  # drains the record's queue: the shutdown's last messages are in it
@@ -521,6 +532,23 @@ def main(config: VehicleProcessConfig, stop: threading.Event | None = None, prep
             transport.malformed,
         )
     return 0
+
+
+#: The vehicle saves its counters file (shared/counters_file.py) every this many steps of mission time.
+COUNTERS_PERIOD_STEPS = 5
+
+
+def vehicle_counters(node, transport) -> tuple[dict, dict, dict, dict]:
+    """What the vehicle's counters file holds: (counters, refused, dropped, extra), docs/processes.md."""
+    guard = getattr(node.vehicle, "guard", None)
+    refused = {
+        "link": dict(transport.refusals.counts),
+        "camera": dict(node.camera_refusals),
+        "mavlink": dict(guard.refused) if guard is not None else {},
+    }
+    inbox = getattr(getattr(transport, "port", None), "inbox", None)
+    dropped = {"malformed": transport.malformed, "inbox": inbox.dropped if inbox is not None else 0}
+    return dict(node.counters), refused, dropped, {"step": node.step_index}
 
 
 def _start_record(config: VehicleProcessConfig, data_dir: Path, session) -> contextlib.ExitStack:

@@ -224,7 +224,20 @@ class SimServer:
         self._paused = False
         self.bad_packets = 0
         self.refused_signatures = 0
+        self.messages_handled = 0
         self._lock = threading.Lock()
+        # sim-counters.json beside the state file (shared/counters_file.py), saved with the state
+        self.counters_file = None
+        if self.state_path is not None:
+            from corobot.shared.counters_file import CountersFile
+
+            self.counters_file = CountersFile(
+                self.state_path.parent,
+                "sim",
+                self.config.mission_id,
+                clock=self.clock.now,
+                file_name="sim-counters.json",
+            )
 
     # -- lifecycle --------------------------------------------------------------------------
     def setup(self) -> None:
@@ -275,6 +288,23 @@ class SimServer:
             save_json_atomic(self.state_path, state)
         except (OSError, ValueError) as exc:
             log.warning("cannot save the simulator state to %s: %s", self.state_path, exc)
+        if self.counters_file is not None:
+            self.counters_file.save(*self.counters_now())
+
+    def counters_now(self) -> tuple[dict, dict, dict, dict]:
+        """What the simulator's counters file holds: (counters, refused, dropped, extra), docs/processes.md."""
+        mavlink: dict[str, int] = {}
+        for g in filter(None, map(guard_of, self._conns)):
+            for reason, n in g.refused.items():
+                mavlink[reason] = mavlink.get(reason, 0) + n
+        if not mavlink and self.refused_signatures:  # no guard of ours to say why: the one count there is
+            mavlink = {"refused": self.refused_signatures}
+        return (
+            {"messages_handled": self.messages_handled},
+            {"mavlink": mavlink},
+            {"bad_packets": self.bad_packets},
+            {"mission_seq": int(self.core.mission_seq)},
+        )
 
     def shutdown(self) -> None:
         if self._conns:
@@ -308,6 +338,7 @@ class SimServer:
             for conn in self._conns:
                 for msg in self._drain(conn):
                     if not self._paused:
+                        self.messages_handled += 1
                         out += self.core.handle(msg, now)
             out += self.core.step(now)
             if not self._paused:

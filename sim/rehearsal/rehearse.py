@@ -459,6 +459,8 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
             "0.02",
             "--max-age-s",
             str(max(10.0, 5 * args.stills_every_s)),
+            "--data",
+            str(out / "camera"),
         ]
     return argvs
 

@@ -1,8 +1,10 @@
 """The end-of-rehearsal summary, computed from what each process left in the mission folder.
 
 Everything is read back from disk -- the vehicle's observations and labels,
-the topside's requests and labels, the relay's final stats, the world's
-interest map -- so the summary reports what actually happened across the
+the topside's requests and labels, the relay's final stats, every process's
+counters file (``counters.json``, shared/counters_file.py: what it refused and
+dropped over the whole mission, restarts included), the world's interest
+map -- so the summary reports what actually happened across the
 processes, not what one of them believed.
 
 Two figures are worth a word. A label's round trip is the mission time from the
@@ -23,15 +25,51 @@ import numpy as np
 
 from corobot.vehicle.store import read_jsonl
 
+#: Where each process of a rehearsal keeps its counters file (shared/counters_file.py), in the mission folder.
+COUNTERS_FILES = {
+    "vehicle": "vehicle/counters.json",
+    "topside": "topside/counters.json",
+    "link": "link/counters.json",
+    "sim": "sim-counters.json",
+    "camera": "camera/counters.json",
+}
 
-def _link_stats(out: Path) -> dict:
+
+def process_counters(out: Path) -> dict[str, dict]:
+    """Each process's counters file in mission folder ``out`` (only those there and readable), by process."""
+    from corobot.shared.counters_file import read_counters
+
+    found = {}
+    for name, rel in COUNTERS_FILES.items():
+        data = read_counters(out / rel)
+        if data is not None:
+            found[name] = data
+    return found
+
+
+def total(section) -> int:
+    """Every count in a counters-file section (nested dicts summed), e.g. all a process refused."""
+    if isinstance(section, dict):
+        return sum(total(v) for v in section.values())
+    return int(section) if isinstance(section, (int, float)) and not isinstance(section, bool) else 0
+
+
+def _link_stats(out: Path, counters: dict[str, dict] | None = None) -> dict:
+    """The relay's final stats: its --stats-file, else the counters it saved (a relay killed before the end)."""
     path = out / "link-stats.json"
-    if not path.exists():
-        return {}
     try:
         return json.loads(path.read_text())
-    except json.JSONDecodeError:
-        return {}
+    except (OSError, json.JSONDecodeError):
+        link = (counters or {}).get("link")
+        return dict(link["counters"]) if link else {}
+
+
+def refusals_summary(counters: dict[str, dict]) -> dict[str, dict[str, int]]:
+    """Per process: what it refused and dropped over the whole mission, totals (the report's line)."""
+    return {
+        name: {"refused": total(c["refused"]), "dropped": total(c["dropped"]), "restarts": c["restarts"]}
+        for name, c in counters.items()
+    }
 
 
 def label_round_trips_s(requests: list[dict], labels: list[dict]) -> list[float]:
@@ -71,7 +109,8 @@ def summarise(out: Path, exit_codes: dict[str, int]) -> dict:
         for lab in v_labels
         if lab["image_id"] in cell_of
     )
-    link = _link_stats(out)
+    counters = process_counters(out)
+    link = _link_stats(out, counters)
     summary = {
         "steps": steps,
         "interesting_cells_visited": interesting,
@@ -84,6 +123,7 @@ def summarise(out: Path, exit_codes: dict[str, int]) -> dict:
         "labels_matching_truth": correct,
         "label_round_trip": _round_trip_summary(label_round_trips_s(v_requests, v_labels)),
         "link": link,
+        "refused_and_dropped": refusals_summary(counters),
         "exit_codes": exit_codes,
     }
     summary["ok"] = steps > 0 and all(c == 0 for c in exit_codes.values())
@@ -131,6 +171,15 @@ def _fmt_link(link: dict) -> list[str]:
     return lines
 
 
+def _fmt_refusals(by_process: dict) -> str:
+    if not by_process:
+        return "  refused / dropped: no counters files"
+    return "  refused / dropped (counters.json): " + ", ".join(
+        f"{name} {c['refused']}/{c['dropped']}" + (f" over {c['restarts'] + 1} runs" if c["restarts"] else "")
+        for name, c in by_process.items()
+    )
+
+
 def _fmt_round_trip(rt: dict) -> str:
     if not rt.get("n"):
         return "  label round trip (request sent -> label applied onboard): no label came back"
@@ -152,6 +201,7 @@ def render(s: dict) -> str:
         f"({s['labels_matching_truth']} match the true interest map)",
         _fmt_round_trip(s.get("label_round_trip", {})),
         *_fmt_link(s["link"]),
+        _fmt_refusals(s.get("refused_and_dropped", {})),
         "  exit codes: " + ", ".join(f"{k}={v}" for k, v in s["exit_codes"].items()),
     ]
     return "\n".join(lines)

@@ -61,8 +61,8 @@ Definitions (what the matrix asserts)
   stuck waiting for a resend (its first copy lost while a process was down)
   counts as lost.
 * *injected / refused*: per receiver, the forgeries and replays published vs
-  the receiver's authentication refusals (its ``refused (authentication)``
-  summary line at shutdown); a row holds only if every receiver refused at
+  the receiver's authentication refusals (``refused.link`` of its counters
+  file, ``counters.json``: the whole mission, restarts added up); a row holds only if every receiver refused at
   least what it was sent and nothing forged took effect (no label with the
   forger's operator name applied, no forged command on record, no forged
   label request stored, the mission not aborted).
@@ -637,11 +637,6 @@ class Attacker:
 
 # ---------------------------------------------------------------- measuring
 _LOG_TIME = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) ")
-_MAV_FORGED = re.compile(r"MAVLink signing at shutdown: .* refused \(forged=(\d+)")
-_REFUSED = re.compile(
-    r"refused \(authentication\): forged=(\d+) replayed=(\d+) unkeyed=(\d+) malformed=(\d+)"
-    r"(?: other-run=(\d+) future=(\d+))?"
-)
 
 
 def _log_time(line: str) -> float | None:
@@ -658,47 +653,41 @@ def _lines(path: Path) -> list[str]:
         return []
 
 
-def last_refusals(log_path: Path, marker: str) -> dict[str, int] | None:
-    """The refusal counters of the last shutdown summary line containing ``marker`` (None if none)."""
-    for line in reversed(_lines(log_path)):
-        if marker in line:
-            m = _REFUSED.search(line)
-            if m:
-                return dict(
-                    zip(
-                        ("forged", "replayed", "unkeyed", "malformed", "other-run", "future"),
-                        (int(g or 0) for g in m.groups()),
-                    )
-                )
-    return None
+def _counters(out: Path, process: str) -> dict[str, Any] | None:
+    """``process``'s counters file in the mission folder (whole mission, restarts added up), or None."""
+    from corobot.sim.rehearsal.report import process_counters
+
+    return process_counters(out).get(process)
+
+
+def last_refusals(out: Path, process: str) -> dict[str, int] | None:
+    """What ``process`` (vehicle or topside) refused by authentication, per reason, from its counters file
+    (None if it left none)."""
+    c = _counters(out, process)
+    return None if c is None else {k: int(v) for k, v in c["refused"].get("link", {}).items()}
+
+
+def mavlink_refused(out: Path, reason: str = "forged") -> int | None:
+    """MAVLink frames the vehicle's signature check refused as ``reason`` (its counters file), or None."""
+    c = _counters(out, "vehicle")
+    return None if c is None else int(c["refused"].get("mavlink", {}).get(reason, 0))
 
 
 def counted_drops(out: Path) -> dict[str, int]:
-    """Everything the processes counted as refused or malformed (last lifetime of each), for flood rows."""
-    vref = last_refusals(out / "vehicle" / "vehicle.log", "vehicle node stopped at step") or {}
-    tref = last_refusals(out / "topside" / "topside.log", "topside station stopping") or {}
-    vmal = tmal = 0
-    for line in reversed(_lines(out / "vehicle" / "vehicle.log")):
-        m = re.search(r"vehicle node stopped at step .*; malformed: (\d+)", line)
-        if m:
-            vmal = int(m.group(1))
-            break
-    for line in reversed(_lines(out / "topside" / "topside.log")):
-        m = re.search(r"topside station stopping: .*? malformed=(\d+)", line)
-        if m:
-            tmal = int(m.group(1))
-            break
-    try:
-        stats = json.loads((out / "link-stats.json").read_text())
-        relay = sum(int(side.get("total", 0)) for side in stats.get("rejected", {}).values())
-    except (OSError, ValueError, AttributeError):
-        relay = 0
+    """Everything the processes counted as refused or malformed (their counters files), for flood rows."""
+    from corobot.sim.rehearsal.report import total
+
+    vref = last_refusals(out, "vehicle") or {}
+    tref = last_refusals(out, "topside") or {}
+    v = _counters(out, "vehicle") or {"dropped": {}}
+    t = _counters(out, "topside") or {"dropped": {}}
+    link = _counters(out, "link") or {"refused": {}}
     return {
         "vehicle_refused": sum(vref.values()),
-        "vehicle_malformed": vmal,
+        "vehicle_malformed": int(v["dropped"].get("malformed", 0)),
         "topside_refused": sum(tref.values()),
-        "topside_malformed": tmal,
-        "relay_rejected": relay,
+        "topside_malformed": int(t["dropped"].get("malformed", 0)),
+        "relay_rejected": total(link["refused"].get("rejected", {})),
     }
 
 
@@ -747,15 +736,15 @@ def measure(
     refused = {"vehicle": 0, "topside": 0}
     breaches = []
     if attacker is not None:
-        vref = last_refusals(out / "vehicle" / "vehicle.log", "vehicle node stopped at step") or {}
-        tref = last_refusals(out / "topside" / "topside.log", "topside station stopping") or {}
+        vref = last_refusals(out, "vehicle") or {}
+        tref = last_refusals(out, "topside") or {}
         for receiver, counts in (("vehicle", vref), ("topside", tref)):
             injected[receiver] = sum(attacker.injected[receiver].values())
             refused[receiver] = sum(counts.values())
             if refused[receiver] < injected[receiver]:
                 problems.append(
                     f"{receiver}: {injected[receiver]} injected ({attacker.injected[receiver]}), only "
-                    f"{refused[receiver]} refused ({counts or 'no shutdown summary'})"
+                    f"{refused[receiver]} refused ({counts or 'no counters file'})"
                 )
         breaches += [
             f"forged label applied onboard: image {r['image_id']}" for r in v_labels if r.get("operator") == FORGER
@@ -973,14 +962,14 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
             row_out["ok"] = False
     if row.mavlink_hz:
         row_out["injected"] += row_out["mavlink_datagrams"]
-    if row.mavlink_forged:  # every forged frame refused by the vehicle's signature check (its shutdown line)
-        forged = [int(m.group(1)) for m in map(_MAV_FORGED.search, _lines(out / "vehicle" / "vehicle.log")) if m]
+    if row.mavlink_forged:  # every forged frame refused by the vehicle's signature check (its counters file)
+        forged = mavlink_refused(out, "forged")
         row_out["injected"] += row_out["mavlink_datagrams"]
-        row_out["refused"] += forged[-1] if forged else 0
-        if not forged or forged[-1] < row_out["mavlink_datagrams"]:
+        row_out["refused"] += forged or 0
+        if forged is None or forged < row_out["mavlink_datagrams"]:
             row_out["problems"].append(
                 f"{row_out['mavlink_datagrams']} forged MAVLink frames, vehicle refused "
-                f"{forged[-1] if forged else 'none on record'}"
+                f"{forged if forged is not None else 'none on record'}"
             )
             row_out["ok"] = False
     row_out["wall_s"] = round(time.monotonic() - t0, 1)

@@ -404,5 +404,6 @@ def test_a_restarted_relay_resumes_its_mission_time_and_counters(tmp_path):
     up = second["directions"]["up"]
     assert up["offered"]["messages"] == 2 and up["delivered"]["messages"] == 2
     assert second["elapsed_s"] >= first["elapsed_s"] + (second["time_s"] - start2) - 1e-6
-    assert json.loads((data / "counters.json").read_text())["stats"] == second
+    saved = json.loads((data / "counters.json").read_text())  # the schema of shared/counters_file.py
+    assert saved["counters"] == second and saved["process"] == "link" and saved["restarts"] == 1
     assert json.loads((data / "clock.json").read_text())["mission_time_s"] >= second["time_s"]

@@ -66,7 +66,7 @@ class Water:
 
 
 def side_config(
-    side: str, device: str, port: int, tmp_path: Path, driver: str = "transparent", name: str = PRESET
+    side: str, device: str, port: int, tmp_path: Path, driver: str = "transparent", name: str = PRESET, **split: object
 ) -> SplitConfig:
     link = load_config(
         preset_name=name,
@@ -77,7 +77,7 @@ def side_config(
         data_dir=str(tmp_path / side),
         **{f"{side}_listen": [f"tcp/127.0.0.1:{port}"]},
     )
-    return SplitConfig(link=link, side=side, modem=f"serial:{device}", baud=19200, driver=driver)
+    return SplitConfig(link=link, side=side, modem=f"serial:{device}", baud=19200, driver=driver, **split)
 
 
 @pytest.fixture
@@ -91,14 +91,14 @@ def any_field(request, tmp_path):
     yield from _field(tmp_path, *request.param)
 
 
-def _field(tmp_path, driver: str, name: str):
+def _field(tmp_path, driver: str, name: str, **split: object):
     water = Water(driver, name)
     clock = MonotonicClock()
     stop = threading.Event()
     links, threads, results = [], [], {}
     ports = {VEHICLE: free_port(), TOPSIDE: free_port()}
     for side in (VEHICLE, TOPSIDE):
-        config = side_config(side, water.shell.paths[side], ports[side], tmp_path, driver, name)
+        config = side_config(side, water.shell.paths[side], ports[side], tmp_path, driver, name, **split)
         t = threading.Thread(
             target=lambda c=config, s=side: results.setdefault(s, split_main(c, clock, stop, links)), daemon=True
         )
@@ -221,7 +221,8 @@ def test_final_stats_written_and_counters_kept_for_a_restart(field):
     final = json.loads((field["tmp"] / "vehicle-stats.json").read_text())
     assert final["final"] and final["directions"]["up"]["offered"]["messages"] == 1
     saved = json.loads((field["tmp"] / VEHICLE / "counters.json").read_text())
-    assert saved["side"] == VEHICLE and saved["stats"]["next_wire_id"] == final["next_wire_id"] == 1
+    assert saved["process"] == "link-vehicle" and saved["extra"]["side"] == VEHICLE  # shared/counters_file.py
+    assert saved["counters"]["next_wire_id"] == final["next_wire_id"] == 1
 
 
 def test_a_missing_modem_is_one_line_and_status_1(tmp_path):

@@ -34,6 +34,11 @@ def test_kill_9_the_vehicle_mid_mission_and_restart_it(tmp_path):
     check(row, restarts=1)
     log = (tmp_path / "m" / "vehicle" / "vehicle.log").read_text()
     assert "mission running: resumed after restart at step" in log  # it resumed, it did not start over
+    from corobot.shared.counters_file import read_counters
+
+    saved = read_counters(tmp_path / "m" / "vehicle")  # both lifetimes in one counters file
+    assert saved["restarts"] == 1 and saved["extra"]["step"] == SETTINGS.steps, saved
+    assert SETTINGS.steps - 10 <= saved["counters"]["steps"] <= SETTINGS.steps + 10, saved  # a kill loses <= 5
 
 
 def test_kill_9_the_station_and_the_relay_and_restart_them(tmp_path):

@@ -54,6 +54,18 @@ def test_short_mission_with_an_oracle_bot(tmp_path):
     assert rt["n"] == summary["labels_applied_onboard"] and 0 < rt["median_s"] <= rt["max_s"]
     assert f"median {rt['median_s']:.1f} s, max {rt['max_s']:.1f} s" in result.stdout
     assert (out / "vehicle" / "mission.mcap").exists() and (out / "topside" / "mission.mcap").exists()
+    # every process left its counters file (shared/counters_file.py), and the report read them
+    from corobot.sim.rehearsal.report import process_counters
+
+    counters = process_counters(out)
+    assert sorted(counters) == ["link", "sim", "topside", "vehicle"], counters
+    assert all(c["mission"] == "demo" and c["restarts"] == 0 for c in counters.values()), counters
+    assert counters["vehicle"]["counters"]["steps"] == 40
+    assert counters["vehicle"]["counters"]["labels"] == summary["labels_applied_onboard"]
+    assert counters["topside"]["counters"]["labels_sent"] == summary["labels_sent_topside"]
+    assert counters["link"]["counters"]["directions"] == summary["link"]["directions"]
+    assert summary["refused_and_dropped"]["vehicle"] == {"refused": 0, "dropped": 0, "restarts": 0}
+    assert "refused / dropped (counters.json): vehicle 0/0, topside 0/0" in result.stdout
 
 
 def test_a_log_gets_a_few_progress_lines_not_a_redrawn_bar(tmp_path):

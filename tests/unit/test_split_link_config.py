@@ -153,3 +153,20 @@ def test_a_restarted_side_continues_its_wire_ids_from_the_data_folder(tmp_path, 
     assert other_side.core.endpoint.next_wire_id == 0  # the vehicle's counters are not the topside's
     for side_link in (link, other_side):
         side_link.clock.close()
+
+
+def test_the_modem_transcript_is_on_in_the_data_folder_and_its_flags_are_checked(tmp_path):
+    side = ("--side", "vehicle", "--modem", "serial:/dev/null", "--connect", "tcp/127.0.0.1:1")
+    assert config(*side).transcript_path is None  # no data folder, no file named: none
+    assert config(*side, "--data", str(tmp_path)).transcript_path == str(tmp_path / "modem-transcript.jsonl")
+    assert config(*side, "--data", str(tmp_path), "--transcript", "none").transcript_path is None
+    assert config(*side, "--transcript", str(tmp_path / "t.jsonl")).transcript_path == str(tmp_path / "t.jsonl")
+    for argv, flag in (
+        ((*side, "--record"), "--record"),
+        ((*side, "--transcript-max-mb", "0"), "--transcript-max-mb"),
+        ((*side, "--transcript", " "), "--transcript"),
+        (("--transcript", "t.jsonl", "--vehicle-connect", "tcp/127.0.0.1:1"), "--transcript"),
+    ):
+        with pytest.raises(ConfigError) as info:
+            config(*argv)
+        assert info.value.field == flag, argv

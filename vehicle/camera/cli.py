@@ -180,9 +180,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="K",
         help="mission time runs K times wall time (give every process the same K)",
     )
+    parser.add_argument(
+        "--data",
+        metavar="DIR",
+        default=None,
+        help="keep the camera's counters here (counters.json, docs/processes.md: served, "
+        "refused per reason, dropped; saved every 10 s and at exit, added up across restarts)",
+    )
     add_zenoh_arguments(parser, side="vehicle")
     add_connect_timeout_argument(parser)
     add_log_level_argument(parser)
+
+
+def camera_counters(server, source) -> tuple[dict, dict, dict]:
+    """What the camera's counters file holds: (counters, refused, dropped), docs/processes.md."""
+    counters = {"served": server.served, "failed": server.failed, "source": dict(source.counts)}
+    if hasattr(source, "frames"):
+        counters["frames"] = source.frames
+    return counters, {"queries": dict(server.refused)}, {"frames": getattr(source, "dropped", 0)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -233,6 +248,12 @@ def run(args: argparse.Namespace) -> int:
         offset_right_m=args.offset_m[1],
     )
     server = CameraServer(settings, buffer, source.to_rgb, key=key)
+    counters_file = None
+    if args.data:
+        from corobot.shared.cli_support import ensure_dir
+        from corobot.shared.counters_file import CountersFile
+
+        counters_file = CountersFile(ensure_dir(args.data, "--data"), "camera", args.mission, clock=clock.now)
     from corobot.shared.zenoh_config import open_session
 
     with stop_on_signals() as stop:
@@ -259,6 +280,8 @@ def run(args: argparse.Namespace) -> int:
             )
             next_report = time.monotonic() + 60.0
             while not stop.wait(0.2):
+                if counters_file is not None:
+                    counters_file.maybe_save(lambda: camera_counters(server, source))
                 if time.monotonic() >= next_report:
                     next_report += 60.0
                     log.info(
@@ -282,6 +305,8 @@ def run(args: argparse.Namespace) -> int:
             except Exception:  # noqa: BLE001
                 pass
             decoded = f"{source.frames} frames, {source.dropped} dropped; " if hasattr(source, "dropped") else ""
+            if counters_file is not None:
+                counters_file.save(*camera_counters(server, source))
             log.info(
                 "camera: %d images served, refused %s, failed %d; source %s%s",
                 server.served,
