@@ -40,6 +40,15 @@ interest prior and number of topics. The defaults are the worlds the study
 always drew, bit for bit; :func:`regime_text` is the one-line caption every
 figure carries.
 
+Operator (``operator``, :mod:`sim.study.operator`): "oracle" (the default, the
+paper's) labels from the true interest map; "image" labels as the rehearsal's
+``--operator image`` does, the station's image judge on the thumbnail the vehicle
+would send within ``thumbnail_bytes`` (from a camera of ``operator_px``, the
+rehearsal camera's resolution), so label noise comes from the link. Its records
+carry ``operator``, ``n_labels_true`` (labels that agree with R(x)) and
+``n_labels_false_yes`` ("interesting" where R(x) is not); the
+oracle's records are as they always were.
+
 Seeds: every map seed and trial seed derives from (study seed, experiment,
 map, trial) through numpy's SeedSequence, so any single rollout can be rerun.
 """
@@ -92,7 +101,10 @@ class StudyConfig:
     # rollouts are recorded under experiment "<exp>+link" at the preset's idle round trip in steps.
     link_presets: tuple[str, ...] = ()
     step_s: float = 1.0
-    thumbnail_bytes: int = 300
+    thumbnail_bytes: int = 300  # byte budget of each thumbnail (link mode; the image operator's everywhere)
+    # who labels (sim.study.operator.STUDY_OPERATORS): "oracle" (R(x)) or "image" (the image judge on the thumbnail)
+    operator: str = "oracle"
+    operator_px: int = 128  # image operator: side of the camera image its thumbnail is cut from (the sim's camera_px)
     # what the vehicle sees with (vehicle.observation.STUDY_OBSERVATION_MODES); every mode runs on every unit
     observations: tuple[str, ...] = ("oracle",)
     # camera preset (sim.world.camera_config.PRESETS) rendering what learned modes and link thumbnails see
@@ -151,6 +163,12 @@ class StudyConfig:
                 raise ConfigError("link_presets", f"unknown preset {p!r} (known: {', '.join(PRESETS)})")
         positive("step_s", self.step_s)
         positive("thumbnail_bytes", self.thumbnail_bytes)
+        from corobot.sim.study.operator import STUDY_OPERATORS
+
+        if self.operator not in STUDY_OPERATORS:
+            raise ConfigError("operator", f"unknown operator {self.operator!r} (known: {', '.join(STUDY_OPERATORS)})")
+        if not 4 <= self.operator_px <= 256:
+            raise ConfigError("operator_px", f"must be in [4, 256] pixels, got {self.operator_px}")
         if not self.observations:
             raise ConfigError("observations", "choose at least one observation mode")
         for o in self.observations:
@@ -234,6 +252,7 @@ def mission_config(
         n_steps=config.n_steps,
         executive=ExecutiveConfig(selector=selector, planner=planner),
         observation=observation,
+        operator=config.operator,
         camera=config.camera_config(),
     )
     if link_preset is not None:
@@ -244,7 +263,27 @@ def mission_config(
             thumbnail_bytes=config.thumbnail_bytes,
             **common,
         )
+    if config.operator != "oracle":  # the image operator's thumbnails have the study's budget in period mode too
+        common["thumbnail_bytes"] = config.thumbnail_bytes
     return MissionConfig(labelling_period_steps=float(period), **common)
+
+
+def unit_operator(config: StudyConfig, topic_map, world, seed: int):
+    """The unit's operator object for :func:`sim.study.rollout.run_missions` (None: the oracle). The image
+    operator's camera has the unit's camera seed and config (the textures every mission of the unit sees) at
+    ``operator_px``; its judge learns them from examples and takes the world's profile as its taste."""
+    if config.operator == "oracle":
+        return None
+    from corobot.sim.study.operator import make_image_operator
+
+    return make_image_operator(
+        topic_map.z,
+        world.profile,
+        camera_seed=seed,
+        camera_config=config.camera_config(),
+        tile_px=config.operator_px,
+        thumbnail_bytes=config.thumbnail_bytes,
+    )
 
 
 def observation_of(record: dict) -> str:
@@ -294,13 +333,20 @@ def run_unit(args: tuple[StudyConfig, str, int, int], *, share_prefix: bool = Tr
     points = [(experiment, float(p), None) for p in config.periods]
     points += [(f"{experiment}+link", link_period(config, name), name) for name in config.link_presets]
     tiles = unit_camera(config, topic_map, seed)
+    operator = unit_operator(config, topic_map, world, seed)
     for observation in config.observations:
         for label, period, link_preset in points:
             configs = {s: mission_config(config, s, period, link_preset, observation) for s in config.selectors}
             # the camera the mission would build itself, one for the unit: its tiles rendered once
             camera = tiles() if observation not in ("oracle", "seen") or link_preset is not None else None
             results = run_missions(
-                topic_map.z, world.interest, configs, trial_seed=seed, share_prefix=share_prefix, camera=camera
+                topic_map.z,
+                world.interest,
+                configs,
+                trial_seed=seed,
+                share_prefix=share_prefix,
+                camera=camera,
+                operator=operator,
             )
             for selector in config.selectors:
                 r = results[selector]
@@ -322,6 +368,10 @@ def run_unit(args: tuple[StudyConfig, str, int, int], *, share_prefix: bool = Tr
                 )
                 if link_preset is not None:
                     record["preset"] = link_preset
+                if config.operator != "oracle":  # the oracle's records stay as they always were
+                    record.update(
+                        operator=config.operator, n_labels_true=r.n_labels_true, n_labels_false_yes=r.n_labels_false_yes
+                    )
                 if r.ami_visited is not None:
                     record.update(ami_visited=r.ami_visited, ami_map=r.ami_map)
                 records.append(record)
@@ -575,12 +625,14 @@ def run_examples(config: StudyConfig, out_dir: str | Path, period: float | None 
         arrays[f"{experiment}/topic_z"] = topic_map.z
         arrays[f"{experiment}/interest"] = world.interest
         seed = trial_seed(config, experiment, 0, 0)
+        operator = unit_operator(config, topic_map, world, seed)
         for selector in config.selectors:
             r = run_mission(
                 topic_map.z,
                 world.interest,
                 mission_config(config, selector, period, observation=observation),
                 trial_seed=seed,
+                operator=operator,
             )
             arrays[f"{experiment}/{selector}/path"] = r.path
             arrays[f"{experiment}/{selector}/reward_map"] = r.reward_map

@@ -98,7 +98,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--thumbnail-bytes",
         type=positive_int,
         default=None,
-        help="link mode: JPEG budget of each label request's thumbnail",
+        help="byte budget of each label request's thumbnail (link mode; with --operator image the "
+        "budget of the thumbnail it judges at every period too; default 300)",
+    )
+    p.add_argument(
+        "--operator",
+        choices=("oracle", "image"),
+        default=None,
+        help="who labels: oracle (the true interest map at the image's cell, the paper's; the default) "
+        "or image (the rehearsal's --operator image: a judge fitted on example photographs of "
+        "each texture labels the thumbnail the vehicle would send within --thumbnail-bytes, "
+        "never the truth map, so label noise comes from the link; records then carry "
+        "n_labels_true, the labels that agree with the truth, and n_labels_false_yes, the "
+        "'interesting' ones where the truth says not)",
+    )
+    p.add_argument(
+        "--operator-px",
+        type=positive_int,
+        default=None,
+        metavar="PX",
+        help="--operator image: side in pixels of the camera image the thumbnail is cut from "
+        "(default 128, the simulator's camera; 4..256)",
     )
     p.add_argument(
         "--observation",
@@ -172,6 +192,8 @@ def study_config(args: argparse.Namespace):
         "smoothing_cells": args.smoothing_cells,
         "n_topics": args.topics,
         "explore_sd": args.explore_sd,
+        "operator": args.operator,
+        "operator_px": args.operator_px,
     }
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if args.map_file and "experiments" not in overrides:
@@ -267,6 +289,8 @@ def run(args: argparse.Namespace) -> int:
     if config.observations == ("oracle",):
         modes = ""
     camera = f" (camera {config.camera})" if config.camera != "procedural" else ""
+    if config.operator != "oracle":
+        camera += f" labelled by the {config.operator} operator ({config.thumbnail_bytes} B thumbnails)"
     print(
         f"study: {', '.join(config.experiments)}; {config.n_maps} maps x {config.n_trials} trials x "
         f"({len(config.periods)} periods{presets}) x {len(config.selectors)} selectors{modes} = "

@@ -6,7 +6,12 @@ request becomes the real bytes the vehicle process would send -- a
 tile, encoded by :mod:`shared.codec` -- and is pushed into the same
 :class:`link.simulator.LinkSimulator` (queues, fragmentation, acks, channel
 timing and loss) that the relay process runs in real time. When it reaches
-topside the oracle operator answers at once; the encoded
+topside the operator answers at once -- the oracle (R(x) at the cell; the
+default), or with ``operator=`` a :class:`sim.study.operator.ImageJudgeOperator`,
+which judges the thumbnail bytes that crossed the link; the vehicle then sends
+the thumbnail ``vehicle/node.py`` sends (:func:`vehicle.thumbnail.fit_best_thumbnail`),
+while the oracle's requests keep the legacy JPEG so the paper reproduction's link
+timing stays bit for bit. The encoded
 :class:`shared.messages.Label` goes back down the link. A request the link
 gives up on (TTL, overflow) is *released*: the executive may ask again.
 
@@ -53,7 +58,7 @@ class BackgroundTraffic:
 
 
 class LinkChannel:
-    """Label channel over the simulated link; the operator is the oracle (interest map)."""
+    """Label channel over the simulated link; the operator is the oracle (interest map) or ``operator``."""
 
     def __init__(
         self,
@@ -67,12 +72,14 @@ class LinkChannel:
         mission_id: str = "sim",
         cell_size_m: float = 1.0,
         background: BackgroundTraffic = BackgroundTraffic(),
+        operator=None,
         **overrides,
     ) -> None:
         up, down = preset(preset_name, **overrides)
         self.sim = LinkSimulator(up, down, seed=seed)
         self.interest = interest
         self.camera = camera
+        self.operator = operator
         self.step_s = float(step_s)
         self.thumbnail_bytes = thumbnail_bytes
         self.mission_id = mission_id
@@ -95,7 +102,10 @@ class LinkChannel:
     def send(self, request: QueryRequest, now_steps: float) -> None:
         t = now_steps * self.step_s
         self._advance(t)
-        jpeg = encode_thumbnail(self.camera.render(*request.cell), max_bytes=self.thumbnail_bytes)
+        if self.operator is None:
+            jpeg = encode_thumbnail(self.camera.render(*request.cell), max_bytes=self.thumbnail_bytes)
+        else:
+            jpeg = self.operator.thumbnail(request.cell)
         msg = label_request_message(request, jpeg, mission_id=self.mission_id, cell_size_m=self.cell_size_m, stamp_s=t)
         payload = encode(msg)
         self.bytes_up += len(payload)
@@ -157,11 +167,15 @@ class LinkChannel:
         if side == TOPSIDE and isinstance(msg, LabelRequest):
             if self.background.acks:
                 self.sim.push(TOPSIDE, "ack", encode(ack_for(msg, stamp_s=t_arrive)), now=t_arrive)
+            if self.operator is None:
+                interesting, who = bool(self.interest[msg.cell_ix, msg.cell_iy]), "oracle"
+            else:
+                interesting, who = self.operator.judge_bytes(msg.jpeg), self.operator.name
             label = Label(
                 mission_id=msg.mission_id,
                 image_id=msg.image_id,
-                interesting=bool(self.interest[msg.cell_ix, msg.cell_iy]),
-                operator="oracle",
+                interesting=interesting,
+                operator=who,
                 stamp_s=t_arrive,
             )
             payload = encode(label)

@@ -10,9 +10,12 @@ in-process vehicle stand-in moves one cell along the plan.
 Label channels: :class:`FixedPeriodChannel` is the paper's bandwidth model
 (a label arrives a fixed labelling period after its request, one request at a
 time); :class:`sim.study.link_channel.LinkChannel` takes the delay from the real
-link code at a device preset. Either way the operator is the oracle: the label
-is the true interest map R(x) at the image's cell. A channel has
-``send(request, now)`` and ``poll(now) -> (labels, released)``.
+link code at a device preset. A channel has ``send(request, now)`` and
+``poll(now) -> (labels, released)``. Its operator (``MissionConfig.operator``,
+:mod:`sim.study.operator`) is by default the oracle: the label is the true
+interest map R(x) at the image's cell; ``image`` labels from the thumbnail the
+vehicle would send, judged by the station's image judge (an ``operator=``
+object the caller builds, since it needs the world's interest profile).
 
 Shared prefix (:func:`run_missions`): rollouts that differ only in the
 selector, under the fixed-period channel, are identical step for step until
@@ -68,16 +71,22 @@ OBSERVATION_MODES = STUDY_OBSERVATION_MODES  # re-exported: the study validates 
 
 
 class FixedPeriodChannel:
-    """A label arrives exactly ``period_steps`` after its request; nothing is ever lost."""
+    """A label arrives exactly ``period_steps`` after its request; nothing is ever lost.
 
-    def __init__(self, period_steps: float, interest: np.ndarray) -> None:
+    ``operator``: None (the oracle: R(x) at the cell) or an object with ``label(cell) -> bool``
+    (:class:`sim.study.operator.ImageJudgeOperator`).
+    """
+
+    def __init__(self, period_steps: float, interest: np.ndarray, operator=None) -> None:
         self.period_steps = period_steps
         self.interest = interest
+        self.operator = operator
         self._due: list[tuple[float, int, bool]] = []
 
     def send(self, request: QueryRequest, now: float) -> None:
         qx, qy = request.cell
-        heapq.heappush(self._due, (now + self.period_steps, request.image_id, bool(self.interest[qx, qy])))
+        interesting = bool(self.interest[qx, qy]) if self.operator is None else self.operator.label((qx, qy))
+        heapq.heappush(self._due, (now + self.period_steps, request.image_id, interesting))
 
     def poll(self, now: float) -> tuple[tuple[LabelEvent, ...], tuple[int, ...]]:
         out = []
@@ -112,7 +121,10 @@ class MissionConfig:
     labelling_period_steps: float = 10.0
     link_preset: str = "whoi-fsk0"  # with labelling = "link" (see link/presets.py)
     step_s: float = 1.0  # mission seconds per one-cell step (converts link time to steps)
-    thumbnail_bytes: int = 300  # JPEG budget of each label request's thumbnail
+    thumbnail_bytes: int = 300  # byte budget of each label request's thumbnail
+    # who answers (sim.study.operator): "oracle" (R(x), the paper's) or "image" (the station's image judge on
+    # the thumbnail the vehicle would send; the caller passes the operator object, see run_mission)
+    operator: str = "oracle"
     # link mode: give up on a request unanswered this long (None: 3x the preset's idle round trip)
     request_timeout_steps: float | None = None
     executive: ExecutiveConfig = ExecutiveConfig()
@@ -137,6 +149,10 @@ class MissionConfig:
         positive("labelling_period_steps", self.labelling_period_steps)
         positive("step_s", self.step_s)
         positive("thumbnail_bytes", self.thumbnail_bytes)
+        from corobot.sim.study.operator import STUDY_OPERATORS
+
+        if self.operator not in STUDY_OPERATORS:
+            raise ConfigError("operator", f"unknown operator {self.operator!r} (known: {', '.join(STUDY_OPERATORS)})")
         if self.labelling == "link":
             from corobot.link.presets import PRESETS
 
@@ -175,6 +191,8 @@ class MissionResult:
     # prefix, so the selectors' cpu_seconds add up to what the point cost (the benchmark's figure)
     cpu_seconds: float = 0.0
     shared_steps: int = 0  # run_missions: leading steps run once for every selector (n_steps: never forked)
+    n_labels_true: int = 0  # labels that agree with R(x) at their image's cell (the oracle's: all of them)
+    n_labels_false_yes: int = 0  # labels "interesting" where R(x) says not (false positives)
 
 
 def map_cross_entropy(interest: np.ndarray, predicted: np.ndarray, eps: float = 1e-9) -> float:
@@ -198,6 +216,7 @@ def run_mission(
     camera=None,
     start_heading_rad: float | None = None,
     executive_seed: int | None = None,
+    operator=None,
 ) -> MissionResult:
     """Run one mission from the map centre; see the module docstring.
 
@@ -209,6 +228,8 @@ def run_mission(
     camera   : optional; if given its tiles are passed to the executive as the images.
     start_heading_rad, executive_seed : override what ``trial_seed`` would choose (to replay
         another run's start, e.g. a rehearsal's).
+    operator : with ``config.operator == "image"`` (required then), the study operator the channel asks
+        (:func:`sim.study.operator.make_image_operator`); ignored when ``channel`` is given.
     """
     t0, c0 = time.perf_counter(), time.process_time()
     run = MissionRun(
@@ -220,6 +241,7 @@ def run_mission(
         camera=camera,
         start_heading_rad=start_heading_rad,
         executive_seed=executive_seed,
+        operator=operator,
     )
     while not run.done:
         run.end_step(*run.begin_step())
@@ -236,6 +258,7 @@ def run_missions(
     executive_seed: int | None = None,
     share_prefix: bool = True,
     camera=None,
+    operator=None,
 ) -> dict[str, MissionResult]:
     """One mission per selector (``configs`` keyed by selector, identical but for ``executive.selector``),
     equal to a :func:`run_mission` call each, sharing their common prefix (module docstring).
@@ -244,7 +267,7 @@ def run_missions(
     selector draws from the selector rng; otherwise (or with ``share_prefix=False``) each runs alone.
     A query sent during the prefix carries the prefix selector's utility in that selector's result and
     NaN in the others'. ``seconds`` of each result: the prefix's wall time plus its own part's;
-    ``cpu_seconds``: its own part's CPU time plus an equal share of the prefix's. ``camera``: as
+    ``cpu_seconds``: its own part's CPU time plus an equal share of the prefix's. ``camera``, ``operator``: as
     :func:`run_mission`'s, shared by every rollout (e.g. a :class:`sim.study.tile_cache.TileCache`).
     """
     names = list(configs)
@@ -257,7 +280,11 @@ def run_missions(
         if dataclasses.replace(c, executive=dataclasses.replace(c.executive, selector=names[0])) != reference:
             raise ValueError(f"configs[{name!r}] differs from configs[{names[0]!r}] in more than the selector")
     kwargs = dict(
-        trial_seed=trial_seed, start_heading_rad=start_heading_rad, executive_seed=executive_seed, camera=camera
+        trial_seed=trial_seed,
+        start_heading_rad=start_heading_rad,
+        executive_seed=executive_seed,
+        camera=camera,
+        operator=operator,
     )
     rng_users = [name for name in names if make_selector(name).uses_rng]
     if not share_prefix or len(rng_users) > 1 or reference.labelling != "period":
@@ -313,8 +340,16 @@ class MissionRun:
         camera=None,
         start_heading_rad: float | None = None,
         executive_seed: int | None = None,
+        operator=None,
     ) -> None:
         config.validate()
+        if config.operator == "oracle":
+            operator = None  # the channels' own oracle path: the paper's labels, bit for bit
+        elif operator is None and channel is None:
+            raise ValueError(
+                f"operator {config.operator!r} needs the world's interest profile: pass operator= "
+                "(sim.study.operator.make_image_operator)"
+            )
         nx, ny = interest.shape
         exe_config = dataclasses.replace(
             config.executive, seed=trial_seed if executive_seed is None else executive_seed
@@ -341,24 +376,29 @@ class MissionRun:
                 step_s=config.step_s,
                 thumbnail_bytes=config.thumbnail_bytes,
                 seed=trial_seed,
+                operator=operator,
             )
         heading = initial_heading(trial_seed) if start_heading_rad is None else start_heading_rad
         self.config = config
         self.topic_z, self.interest = topic_z, interest
         self.executive = Executive(exe_config, observation_model(config, topic_z, seed=exe_config.seed))
-        self.channel = channel or FixedPeriodChannel(config.labelling_period_steps, interest)
+        self.channel = channel or FixedPeriodChannel(config.labelling_period_steps, interest, operator)
         self.camera = camera
+        self.operator = operator
         self.vehicle = GridVehicle(float(nx // 2), float(ny // 2), heading)
         self.path = np.zeros((config.n_steps, 2), dtype=int)
         self.queries: list[tuple[int, int, float]] = []
         self.n_labels = 0
+        self.n_labels_true = 0
+        self.n_labels_false_yes = 0
         self.t = 0  # the step under way (begun, not yet ended) or next
 
     def copy_mid_step(self, inp: StepInput, plan: StepPlan) -> tuple[MissionRun, StepInput, StepPlan]:
         """A deep copy of this run and of the step under way. The world maps (inputs, never written) and
         the camera are shared, not copied: a camera's image of a cell is a function of the cell alone
-        (its noise is seeded per cell), its state only caches, behind a lock that cannot be copied."""
-        memo = {id(x): x for x in (self.topic_z, self.interest, self.camera) if x is not None}
+        (its noise is seeded per cell), its state only caches, behind a lock that cannot be copied; so is
+        the operator (its answer is a function of the cell, its state a cache)."""
+        memo = {id(x): x for x in (self.topic_z, self.interest, self.camera, self.operator) if x is not None}
         return copy.deepcopy((self, inp, plan), memo)
 
     @property
@@ -372,6 +412,10 @@ class MissionRun:
         image = self.camera.render(*cell) if self.camera is not None else None
         labels, released = self.channel.poll(t)
         self.n_labels += len(labels)
+        for lab in labels:  # the image id is the step its image was taken at
+            qx, qy = self.path[lab.image_id]
+            self.n_labels_true += int(lab.interesting == bool(self.interest[qx, qy]))
+            self.n_labels_false_yes += int(lab.interesting and not self.interest[qx, qy])
         inp = StepInput(
             now_s=float(t),
             position=(s.north_m, s.east_m),
@@ -427,6 +471,8 @@ class MissionRun:
             seconds=seconds,
             cpu_seconds=cpu_seconds,
             shared_steps=shared_steps,
+            n_labels_true=self.n_labels_true,
+            n_labels_false_yes=self.n_labels_false_yes,
             **ami,
         )
 

@@ -455,7 +455,7 @@ function renderMission() {
   rows.push(["waiting for your label", n.waiting + (n.waiting === 1 ? " image" : " images") + " at this station" +
              (n.held ? ", " + n.held + " labelled and about to be sent" : ""), n.waiting ? "warn" : ""]);
   if (m.reward_collected !== undefined) {
-    rows.push(["interesting cells found", m.reward_collected + " cells you labelled interesting; the vehicle's " +
+    rows.push(["interesting cells found", m.reward_collected + (m.reward_collected === 1 ? " cell" : " cells") + " you labelled interesting; the vehicle's " +
                "reward model expects " + Number(m.reward_estimated).toFixed(1) + " interesting cells among all " +
                "it has seen (the sum of its P(interesting) over them)"],
               ["labels the vehicle has applied", m.labels_known + (m.labels_known === 1 ? " label" : " labels")],
