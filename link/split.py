@@ -20,7 +20,8 @@ A port that fails (unplugged adapter, closed pty) is fatal: the process stops at
 restart it. The modem transcript (:mod:`link.transcript`, on by default with ``--data``): the loop
 thread records each port write (``tx``), the reader thread each chunk read (``rx``), as they pass;
 with ``--record`` the side's own MCAP record carries it on ``/link-<side>/modem``. Restarts: with
-``--data`` the mission time (``clock.json``), the counters and the endpoint's next wire id (``counters.json``, saved with every stats report and at shutdown) are kept;
+``--data`` the mission time (``clock.json``), the counters and the endpoint's next wire id
+(``counters.json``, saved with every stats report and at shutdown) are kept;
 on a restart the wire ids continue from there, plus :data:`WIRE_ID_MARGIN` if the previous run did not
 shut down cleanly (it may have used ids after its last save), so the far side, which still remembers
 our old ids for an hour, does not take new messages for duplicates.
