@@ -96,7 +96,14 @@ def with_camera(config: SimServerConfig, args: argparse.Namespace) -> tuple[SimS
         target = tmp / "world.npz"
     try:
         save_world(
-            target, wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed, name=wf.name, camera=camera
+            target,
+            wf.world,
+            cell_size_m=wf.cell_size_m,
+            camera_seed=wf.camera_seed,
+            name=wf.name,
+            camera=camera,
+            photo=wf.photo,
+            photo_view_cells=wf.photo_view_cells,
         )
     except OSError as exc:
         raise CorobotError(f"cannot write the world file {target}: {exc}") from None
@@ -163,7 +170,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--world",
         metavar="SPEC|FILE.npz",
         help="the world to simulate: voronoi:SEED[,size=N|NXxNY][,topics=D][,regions=R], "
-        "image:SEED[,size=..][,topics=D], file:PATH[:SEED][,size=..], or a saved world "
+        "image:SEED[,size=..][,topics=D], file:PATH[:SEED][,size=..], "
+        "photo:MOSAIC[:SEED],mask=MASK|kmeans:K[,interesting=C1+C2][,size=N] (a world from a "
+        "photograph, docs/map-formats.md), or a saved world "
         "file ending in .npz. The vehicle starts at the map's centre cell unless --start",
     )
     world.add_argument(

@@ -443,6 +443,8 @@ class SimProcess:
                             cell_size_m=wf.cell_size_m,
                             camera_seed=wf.camera_seed,
                             name=wf.name,
+                            photo=wf.photo,
+                            photo_view_cells=wf.photo_view_cells,
                         )
                     except OSError as exc:
                         raise CorobotError(f"cannot write the world file {config.save_world}: {exc}") from None

@@ -77,7 +77,12 @@ MONITOR_CONNECT_TIMEOUT_S = HUB_WAIT_S
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--world", default="voronoi:1", help="world spec (voronoi:SEED, image:SEED, file:PATH) or .npz")
+    p.add_argument(
+        "--world",
+        default="voronoi:1",
+        help="world spec (voronoi:SEED, image:SEED, file:PATH, photo:MOSAIC,mask=MASK|kmeans:K[,...]: "
+        "a world from a photograph, docs/map-formats.md) or .npz",
+    )
     p.add_argument(
         "--preset", default="whoi-psk5", help="link preset: whoi-fsk0, whoi-psk5, nanomodem, iridium-sbd, lan"
     )
@@ -720,7 +725,13 @@ def prepare_mission(args: argparse.Namespace, out: Path):
 
     wf = resolve_world(args.world, cell_size_m=None if args.world.endswith(".npz") else args.cell_size_m)
     world = save_world(
-        out / "world.npz", wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed, name=wf.name
+        out / "world.npz",
+        wf.world,
+        cell_size_m=wf.cell_size_m,
+        camera_seed=wf.camera_seed,
+        name=wf.name,
+        photo=wf.photo,
+        photo_view_cells=wf.photo_view_cells,
     )
     write_prior_map(args, out, world)
     if getattr(args, "operator", None) == "image":  # what the image judge learns the textures from

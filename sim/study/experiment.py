@@ -18,7 +18,11 @@ protocol is refused, naming the field (a field added later, such as
 Experiments: ``voronoi`` -- a fresh random Voronoi topic map and interest map
 per map index (the paper's experiment 1); ``image`` -- one topic map derived
 from a real photograph and a fresh interest profile per map index (experiment
-2); ``file`` -- the same with a user's topic map file.
+2); ``file`` -- the same with a user's topic map file, or with a photo world
+(``map_file`` a ``photo:MOSAIC,mask=...`` spec, :mod:`sim.world.photo_world`: the topics are the
+mask's classes, the learned modes' camera serves crops of the mosaic; with an ``interesting=``
+rule every map index has the same truth and only the trial seeds differ, without one each map
+index draws its interest from the study's prior).
 
 Observation modes (``observations``, see ``vehicle.observation.STUDY_OBSERVATION_MODES``):
 "oracle" is the paper's (true topics, known Z(x)); "seen" gets the true z only
@@ -217,11 +221,28 @@ def build_world(config: StudyConfig, experiment: str, map_index: int):
         from corobot.sim.world.image_maps import real_image_topic_map
 
         topic_map = real_image_topic_map(n_topics=config.n_topics, size=size, seed=config.seed)
+    elif is_photo_spec(config.map_file):
+        from corobot.sim.world.photo_world import load_photo_world
+
+        pw = load_photo_world(config.map_file, prior=config.interest_prior(), seed=map_seed)
+        return pw.world.topic_map, pw.world
     else:
         from corobot.sim.world.image_maps import load_topic_map
 
         topic_map = load_topic_map(config.map_file, size=size)
     return topic_map, make_world(topic_map, seed=map_seed, prior=config.interest_prior())
+
+
+def is_photo_spec(map_file: str | None) -> bool:
+    """``--map-file`` names a photo world (``photo:MOSAIC,mask=...``) rather than a topic map file."""
+    return bool(map_file) and map_file.strip().lower().startswith("photo:")
+
+
+def check_world_files(config: StudyConfig) -> None:
+    """Build the first map of every file-backed experiment, so a bad map file or photo spec is one error
+    (MapError / ConfigError naming it) before the study writes anything (study.json, results.jsonl)."""
+    if "file" in config.experiments:
+        build_world(config, "file", 0)
 
 
 def regime_text(protocol: Mapping, experiment: str) -> str:
@@ -301,7 +322,7 @@ def trial_seed(config: StudyConfig, experiment: str, map_index: int, trial: int)
     return derive_seed(config.seed, EXPERIMENTS.index(experiment), map_index, trial, 7)
 
 
-def unit_camera(config: StudyConfig, topic_map, seed: int):
+def unit_camera(config: StudyConfig, topic_map, seed: int, experiment: str = "voronoi"):
     """A function returning the unit's one camera, built on first call: the camera every mission of the unit
     would build for itself (:class:`sim.study.rollout.MissionRun`: the study's camera config, the trial seed),
     behind a :class:`sim.study.tile_cache.TileCache`, so each tile is rendered once per unit, exactly."""
@@ -313,7 +334,20 @@ def unit_camera(config: StudyConfig, topic_map, seed: int):
             from corobot.sim.world.camera import Camera
             from corobot.sim.world.maps import TopicMap
 
-            cache.append(TileCache(Camera(TopicMap(topic_map.z), seed=seed, config=config.camera_config())))
+            if experiment == "file" and is_photo_spec(config.map_file):  # crops of the photo itself
+                from corobot.sim.world.photo_world import PhotoCamera, load_photo_world
+
+                pw = load_photo_world(config.map_file)
+                camera = PhotoCamera(
+                    pw.photo,
+                    TopicMap(topic_map.z),
+                    seed=seed,
+                    config=config.camera_config(),
+                    view_cells=pw.spec.view_cells,
+                )
+            else:
+                camera = Camera(TopicMap(topic_map.z), seed=seed, config=config.camera_config())
+            cache.append(TileCache(camera))
         return cache[0]
 
     return get
@@ -332,7 +366,7 @@ def run_unit(args: tuple[StudyConfig, str, int, int], *, share_prefix: bool = Tr
     records = []
     points = [(experiment, float(p), None) for p in config.periods]
     points += [(f"{experiment}+link", link_period(config, name), name) for name in config.link_presets]
-    tiles = unit_camera(config, topic_map, seed)
+    tiles = unit_camera(config, topic_map, seed, experiment)
     operator = unit_operator(config, topic_map, world, seed)
     for observation in config.observations:
         for label, period, link_preset in points:
@@ -570,6 +604,7 @@ def run_study(
 
     config.validate()
     check_scheduler(scheduler)
+    check_world_files(config)  # before anything is written
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     _check_protocol(out_dir, config)
@@ -626,6 +661,7 @@ def run_examples(config: StudyConfig, out_dir: str | Path, period: float | None 
         arrays[f"{experiment}/interest"] = world.interest
         seed = trial_seed(config, experiment, 0, 0)
         operator = unit_operator(config, topic_map, world, seed)
+        camera = unit_camera(config, topic_map, seed, experiment)() if observation not in ("oracle", "seen") else None
         for selector in config.selectors:
             r = run_mission(
                 topic_map.z,
@@ -633,6 +669,7 @@ def run_examples(config: StudyConfig, out_dir: str | Path, period: float | None 
                 mission_config(config, selector, period, observation=observation),
                 trial_seed=seed,
                 operator=operator,
+                camera=camera,
             )
             arrays[f"{experiment}/{selector}/path"] = r.path
             arrays[f"{experiment}/{selector}/reward_map"] = r.reward_map

@@ -79,7 +79,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--map-file",
         default=None,
-        help="topic map file for the 'file' experiment (.npy, .npz, .png; see docs/map-formats.md)",
+        help="topic map file for the 'file' experiment (.npy, .npz, .png), or a world from a "
+        "photograph: 'photo:MOSAIC,mask=MASK.png|kmeans:K[,interesting=C1+C2][,size=N]' "
+        "(the camera serves crops of the mosaic; topics are the mask's classes); see "
+        "docs/map-formats.md",
     )
     p.add_argument(
         "--link-presets",
@@ -200,6 +203,9 @@ def study_config(args: argparse.Namespace):
         overrides["experiments"] = config.experiments + ("file",)
     config = dataclasses.replace(config, **overrides)
     config.validate()
+    from corobot.sim.study.experiment import check_world_files
+
+    check_world_files(config)  # a bad map file is one error before --out is made or anything written
     return dataclasses.replace(config, interest=str(config.interest_prior()))  # canonical spelling
 
 

@@ -53,7 +53,8 @@ from corobot.shared import topics
 from corobot.shared.codec import encode
 from corobot.shared.errors import ConfigError, CorobotError
 from corobot.shared.messages import RGB_MAX_BYTES, CameraImage
-from corobot.sim.world.camera import Camera, CameraConfig
+from corobot.sim.world.camera import CameraConfig
+from corobot.sim.world.photo_world import world_camera
 from corobot.sim.world.world_file import WorldFile
 
 log = logging.getLogger(__name__)
@@ -83,9 +84,8 @@ class CameraNode:
         self.mission_id = mission_id
         self.tile_px = tile_px
         self.camera_config = world_file.camera if camera is None else camera
-        self.camera = Camera(
-            world_file.topic_map, seed=world_file.camera_seed, tile_px=tile_px, config=self.camera_config
-        )
+        # a photo world's camera serves crops of its mosaic (sim/world/photo_world.py)
+        self.camera = world_camera(world_file, tile_px=tile_px, config=self.camera_config)
         self._lock = threading.Lock()
         self._state: Any = None
         self._last_id = 0

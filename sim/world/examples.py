@@ -24,7 +24,7 @@ import numpy as np
 from corobot.sim.world.camera import Camera
 from corobot.sim.world.maps import TopicMap
 
-__all__ = ["texture_examples", "write_examples"]
+__all__ = ["photo_examples", "texture_examples", "write_examples"]
 
 _SIDE = 16  # the examples' map: 16 x 16 pure cells per topic row, far from any cell of the world's own map
 
@@ -46,16 +46,41 @@ def texture_examples(
     return np.stack(images), np.asarray(topics, dtype=np.int64)
 
 
+def photo_examples(world_file, *, tile_px: int, n_per_topic: int = 12, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(images, topics) as :func:`texture_examples`, from a photo world: for each topic the ``n_per_topic``
+    cells of the largest share of it (at least half), through the world's camera at random headings."""
+    from corobot.sim.world.photo_world import world_camera
+
+    cam = world_camera(world_file, tile_px=tile_px)
+    z = world_file.topic_map.z
+    rng = np.random.default_rng([seed, 7])
+    images, topics = [], []
+    for k in range(z.shape[2]):
+        share = z[..., k].ravel()
+        best = [i for i in np.argsort(-share, kind="stable")[:n_per_topic] if share[i] >= 0.5]
+        for i in best:
+            ix, iy = np.unravel_index(i, z.shape[:2])
+            images.append(cam.render(int(ix), int(iy), heading_rad=float(rng.uniform(-np.pi, np.pi))))
+            topics.append(k)
+    return np.stack(images), np.asarray(topics, dtype=np.int64)
+
+
 def write_examples(path: str | Path, world_file, *, tile_px: int, n_per_topic: int = 12, seed: int = 0) -> Path:
-    """Render the examples of ``world_file``'s textures and save them (atomically) to ``path``."""
-    images, topics = texture_examples(
-        world_file.topic_map.n_topics,
-        camera_seed=world_file.camera_seed,
-        camera_config=world_file.camera,
-        tile_px=tile_px,
-        n_per_topic=n_per_topic,
-        seed=seed,
-    )
+    """Render the examples of ``world_file``'s textures and save them (atomically) to ``path``.
+
+    A photo world has no texture per topic to render apart from the map: its examples are crops of the
+    mosaic at the purest cells of each class (the person studied the annotated mosaic)."""
+    if getattr(world_file, "photo", None) is not None:
+        images, topics = photo_examples(world_file, tile_px=tile_px, n_per_topic=n_per_topic, seed=seed)
+    else:
+        images, topics = texture_examples(
+            world_file.topic_map.n_topics,
+            camera_seed=world_file.camera_seed,
+            camera_config=world_file.camera,
+            tile_px=tile_px,
+            n_per_topic=n_per_topic,
+            seed=seed,
+        )
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:

@@ -20,6 +20,9 @@ World specs (:func:`parse_world_spec`, the ``corobot sim --world`` text)::
         one fixed photo map (KMeans seed 0); SEED draws the operator's interest
     file:PATH[:SEED][,size=N|NXxNY]
         load_topic_map(PATH, size), make_world(seed=SEED) (SEED defaults to 0)
+    photo:MOSAIC[:SEED],mask=MASK|kmeans:K[,interesting=C1+C2][,min_share=F][,cell_px=P|size=N|NXxNY][,view=V]
+        a world from a photograph (sim.world.photo_world): topics are the mask's classes, the camera
+        serves crops of the mosaic; SEED draws the interest when no interesting= rule is given
 
 Options follow the first comma and may come in any order; each at most once.
 A path containing a comma is fine as long as the text after it does not look
@@ -33,6 +36,9 @@ process reads with); ``save_world`` writes them and ``load_world`` wraps what
 ``read_world`` returns in the sim's types (``camera_json`` holds
 ``dataclasses.asdict(CameraConfig)``, :mod:`sim.world.camera_config`; absent:
 ``CameraConfig()``, the procedural camera).
+
+A photo world's camera settings (water, lamps, altitude, noise, JPEG) apply on top of the mosaic;
+its ``textures`` setting does not (the mosaic is the seabed).
 
 Arrays are indexed ``[ix, iy]``: ``ix`` = north cell index, ``iy`` = east.
 The file is written atomically (temporary file in the same folder, then
@@ -51,6 +57,7 @@ and a cell outside ``0 <= ix < nx, 0 <= iy < ny`` is outside the map.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -63,6 +70,7 @@ import numpy as np
 from corobot.shared.errors import ConfigError, MapError
 from corobot.shared.world_file import (
     FORMAT_VERSION,
+    PHOTO_FORMAT_VERSION,
     REQUIRED_KEYS,
     cell_of,
     centre_cell,
@@ -73,11 +81,13 @@ from corobot.shared.world_file import (
 )
 from corobot.sim.world.camera_config import CameraConfig
 from corobot.sim.world.maps import TopicMap, World, make_world
+from corobot.sim.world.photo_world import PhotoMosaic
 
 SPEC_FORMS = (
     "voronoi:SEED[,size=N|NXxNY][,topics=D][,regions=R]",
     "image:SEED[,size=N|NXxNY][,topics=D]",
     "file:PATH[:SEED][,size=N|NXxNY]",
+    "photo:MOSAIC[:SEED],mask=MASK|kmeans:K[,interesting=C1+C2][,cell_px=P|size=N]",
     "PATH.npz (a saved world file)",
 )
 
@@ -109,6 +119,8 @@ class WorldFile:
     camera_seed: int = 0
     name: str = "world"
     camera: CameraConfig = field(default_factory=CameraConfig)  # how the sim's camera draws it
+    photo: PhotoMosaic | None = None  # a photo world's mosaic (the camera serves crops of it)
+    photo_view_cells: float = 1.0  # a photo world's camera footprint, cells a side
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "cell_size_m", check_cell_size(self.cell_size_m))
@@ -147,11 +159,14 @@ def save_world(
     camera_seed: int = 0,
     name: str | None = None,
     camera: CameraConfig | None = None,
+    photo: PhotoMosaic | None = None,
+    photo_view_cells: float = 1.0,
 ) -> Path:
     """Write ``world`` as a world file (keys in the module doc), atomically. Returns the path.
 
     ``name`` defaults to the topic map's name. ``camera`` is stored as
     ``camera_json`` (None: no key, which reads back as the procedural camera).
+    ``photo`` (a photo world's mosaic) adds the photo_* keys and makes the file format_version 2.
     The parent folder is created if
     missing. ``np.savez`` is given an open file, so no ``.npz`` is appended to
     ``path`` behind the caller's back.
@@ -170,6 +185,16 @@ def save_world(
     if camera is not None:
         camera.validate()
         arrays["camera_json"] = np.str_(camera.to_json())
+    if photo is not None:
+        if photo.shape != world.shape:
+            raise MapError(f"photo grid {photo.shape} and world {world.shape} differ")
+        arrays.update(
+            photo_rgb=np.asarray(photo.rgb, dtype=np.uint8),
+            photo_cell_px=np.int64(photo.cell_px),
+            photo_class_ids=np.asarray(photo.class_ids, dtype=np.int64),
+            photo_view_cells=np.float64(photo_view_cells),
+            format_version=np.int64(PHOTO_FORMAT_VERSION),
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -191,7 +216,7 @@ def load_world(path: str | os.PathLike) -> WorldFile:
     """Read a world file (:func:`shared.world_file.read_world`) into the sim's types. Raises
     :class:`MapError` naming the file and the missing key or bad value."""
     path = Path(path)
-    arrays = read_world(path)
+    arrays = read_world(path, with_photo=True)
     try:
         topic_map = TopicMap(arrays.topic_z, name=arrays.name)
         world = World(topic_map=topic_map, profile=arrays.profile, interest=arrays.interest)
@@ -203,8 +228,17 @@ def load_world(path: str | os.PathLike) -> WorldFile:
             camera = CameraConfig.from_json(arrays.camera_json)
         except ConfigError as exc:
             raise MapError(f"{path}: key 'camera_json' holds a bad camera setting: {exc}") from None
+    photo = None
+    if arrays.photo_rgb is not None:
+        photo = PhotoMosaic(rgb=arrays.photo_rgb, cell_px=arrays.photo_cell_px, class_ids=arrays.photo_class_ids)
     return WorldFile(
-        world=world, cell_size_m=arrays.cell_size_m, camera_seed=arrays.camera_seed, name=arrays.name, camera=camera
+        world=world,
+        cell_size_m=arrays.cell_size_m,
+        camera_seed=arrays.camera_seed,
+        name=arrays.name,
+        camera=camera,
+        photo=photo,
+        photo_view_cells=arrays.photo_view_cells,
     )
 
 
@@ -249,6 +283,10 @@ def parse_world_spec(spec: str) -> World:
     text = spec.strip()
     kind, sep, rest = text.partition(":")
     kind = kind.lower()
+    if kind == "photo" and sep:
+        from corobot.sim.world.photo_world import load_photo_world
+
+        return load_photo_world(text, name=text).world
     if not sep or kind not in _ALLOWED:
         raise _bad(text, f"unknown world kind {kind!r}" if sep else "no KIND: prefix")
     # Options: trailing comma-separated key=value pieces (so a path may hold commas).
@@ -337,10 +375,21 @@ def resolve_world(
                 f"{text} says {wf.camera_seed}; drop the setting or re-save the world with the seed you want",
             )
         if camera is not None:
-            wf = WorldFile(
-                world=wf.world, cell_size_m=wf.cell_size_m, camera_seed=wf.camera_seed, name=wf.name, camera=camera
-            )
+            wf = dataclasses.replace(wf, camera=camera)
         return wf
+    if text.strip().lower().startswith("photo:"):
+        from corobot.sim.world.photo_world import load_photo_world
+
+        pw = load_photo_world(text.strip(), name=text.strip())
+        return WorldFile(
+            world=pw.world,
+            cell_size_m=1.0 if cell_size_m is None else cell_size_m,
+            camera_seed=0 if camera_seed is None else camera_seed,
+            name=pw.world.topic_map.name,
+            camera=CameraConfig() if camera is None else camera,
+            photo=pw.photo,
+            photo_view_cells=pw.spec.view_cells,
+        )
     world = parse_world_spec(text)
     return WorldFile(
         world=world,
