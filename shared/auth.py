@@ -407,6 +407,10 @@ class ReplayGuard:
         # (:meth:`newest`); everything up to it is refused, so a restart forgets no replay
         self._senders: dict[int, _Window] = {int(s): _Window(floor=int(c)) for s, c in (floors or {}).items()}
 
+    def forget(self) -> None:
+        """Forget every sender and floor, as a new guard would (a sender that starts again from scratch)."""
+        self._senders = {}
+
     def newest(self) -> dict[int, int]:
         """Per sender, the newest counter accepted (or the floor it started from): what to keep across a restart."""
         return {s: max(w.seen, default=w.floor) for s, w in self._senders.items()}

@@ -43,7 +43,7 @@ messages give equal bytes.
 from __future__ import annotations
 
 import struct
-from typing import Any
+from typing import Any, TypeVar, overload
 
 import msgpack
 
@@ -300,6 +300,13 @@ def _as_bytes(data: Any) -> bytes:
     raise DecodeError(f"expected bytes to decode, got {type(data).__name__}")
 
 
+_M = TypeVar("_M", bound=Message)  # expect=OneType: decode returns that type (for the type checker)
+
+
+@overload
+def decode(data: Any, *, max_bytes: int = DEFAULT_MAX_BYTES, expect: type[_M]) -> _M: ...
+@overload
+def decode(data: Any, *, max_bytes: int = DEFAULT_MAX_BYTES, expect: tuple[type, ...] | None = None) -> Message: ...
 def decode(data: Any, *, max_bytes: int = DEFAULT_MAX_BYTES, expect: type | tuple[type, ...] | None = None) -> Message:
     """Validate ``data`` and return the message it encodes.
 

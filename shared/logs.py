@@ -59,12 +59,15 @@ class _QuietErrors:
             return
         self._said_s = now
         where = getattr(self, "baseFilename", None) or "the console"
+        stderr = sys.__stderr__
+        if stderr is None:  # started without a stderr at all: nowhere to say it
+            return
         try:
-            sys.__stderr__.write(
+            stderr.write(
                 f"cannot write the log to {where}: {getattr(exc, 'strerror', None) or exc} "
                 f"({self.failures} lines lost so far)\n"
             )
-            sys.__stderr__.flush()
+            stderr.flush()
         except (OSError, ValueError, AttributeError):
             pass
 

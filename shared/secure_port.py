@@ -251,7 +251,7 @@ class Edge:
                     "%s: replay memory without a run.json (made before runs existed): cleared for this new run",
                     replay_path,
                 )
-                self._replay.guard.__init__()
+                self._replay.guard.forget()
             counter = auth.BootCounter(self.state.boot, clock)
         self.counter = counter
         self._sealer = auth.Sealer(self.key, self.me, counter=counter) if self.key is not None else None
@@ -301,6 +301,7 @@ class Edge:
             return bytes(payload)
         if self.role == "vehicle" and self.state.run is None:
             if hello_ok:
+                assert self.state.nonce is not None, "a vehicle edge draws its nonce at start"
                 return self._sealer.seal(
                     payload, bound=auth.binding(auth.NO_ID, self.state.nonce), hello=self.state.nonce
                 )
@@ -340,11 +341,13 @@ class Edge:
             return None
 
     def _open(self, raw: bytes) -> bytes | None:
+        assert self.key is not None, "open() verifies only with a key"
         hello = auth.hello_id(raw)
         accepts = self.ACCEPTS[self.role]
         if self.role == "station":
             if hello is not None:
-                return self._vehicle_hello(raw, hello)
+                self._vehicle_hello(raw, hello)
+                return None
             if self.state.nonce is None:
                 raise auth.AuthError(
                     "other-run",
@@ -372,6 +375,7 @@ class Edge:
             return opened.payload
         if self.role == "vehicle":
             if hello is not None:
+                assert self.state.nonce is not None, "a vehicle edge draws its nonce at start"
                 opened = auth.open_(
                     self.key,
                     raw,
@@ -411,6 +415,7 @@ class Edge:
         return opened.payload
 
     def _vehicle_hello(self, raw: bytes, nonce: bytes) -> None:
+        assert self.key is not None and self._sealer is not None, "only a keyed edge verifies hellos"
         opened = auth.open_(
             self.key,
             raw,
@@ -439,7 +444,7 @@ class Edge:
                 )
             self.state.nonce = nonce
             self.confirmed = False
-            self._replay.guard.__init__()  # a new vehicle start from scratch: its counters begin again
+            self._replay.guard.forget()  # a new vehicle start from scratch: its counters begin again
         self._persist()
         while self._held:  # what waited for a vehicle to bind to goes out now, as hellos bound to it
             key_expr, payload = self._held.popleft()
@@ -447,6 +452,7 @@ class Edge:
         return None  # a hello's payload is not delivered: bound only to V, it may be a recording
 
     def _pin(self, run: bytes) -> None:
+        assert self._sealer is not None, "only a keyed edge learns the run from a hello"
         self.state.run = run
         self._persist()
         self.hellos += 1
@@ -486,6 +492,7 @@ class Edge:
             raise ValueError("only a keyed station answers run queries")
         if len(challenge) != auth.RUN_ID_BYTES:
             raise auth.AuthError("malformed", f"a run query's challenge is {auth.RUN_ID_BYTES} bytes")
+        assert self.state.run is not None, "a station edge has its run from start"
         base = self.counter.reserve(COMMAND_BLOCK)
         body = (self.state.nonce or auth.NO_ID) + base.to_bytes(auth.COUNTER_BYTES, "big")
         return auth.seal(
@@ -562,6 +569,7 @@ class SecurePort:
     def _on_query(self, query: Any) -> None:
         try:
             challenge = query.payload.to_bytes() if query.payload is not None else b""
+            assert self.queries is not None, "a queryable is declared with its inbox"
             self.queries.put((query, challenge), len(challenge))
         except Exception:  # noqa: BLE001
             self.callback_errors += 1
@@ -690,6 +698,7 @@ class LinkFilter:
             self.passed += 1
             return True  # cannot tell yet: the receiver decides
         else:
+            assert self.run is not None, "knows_run"
             candidates = [auth.binding(self.run, v) for v in self.nonces]
         for bound in candidates:
             try:

@@ -45,6 +45,7 @@ import math
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -77,7 +78,7 @@ __all__ = [
 
 def read_npz(
     path: str | Path, required: tuple[str, ...], what: str, skip: tuple[str, ...] = ()
-) -> dict[str, np.ndarray]:
+) -> dict[str, Any]:
     """Every array of a ``.npz`` file (no pickles), or a MapError naming the file and what is wrong.
 
     ``what`` names the kind of file in the message ("world file", "prior map file"); keys in ``skip`` are

@@ -27,6 +27,7 @@ import logging
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from corobot.shared.cli_support import (
     add_mission_argument,
@@ -47,6 +48,9 @@ from corobot.vehicle.node import VehicleNodeConfig
 from corobot.vehicle.observation import OBSERVATION_MODES
 from corobot.vehicle.perception import PerceptionConfig
 from corobot.vehicle.spatial import SpatialConfig
+
+if TYPE_CHECKING:  # the record is imported when a mission starts, not for --help
+    from corobot.shared.record import MissionRecorder, NullRecorder
 
 log = logging.getLogger("corobot.vehicle")
 
@@ -131,6 +135,7 @@ class VehicleProcessConfig:
         """The survey area from --area/--cell-size-m/--origin (or, for the oracle, the world's shape and cell)."""
         nx, ny = shape if shape is not None else parse_area(self.area)
         c = cell_size_m if cell_size_m is not None else self.cell_size_m
+        assert c is not None, "validate() requires --cell-size-m when the world does not give the cell"
         area = SurveyArea(
             nx=int(nx),
             ny=int(ny),
@@ -551,13 +556,19 @@ def vehicle_counters(node, transport) -> tuple[dict, dict, dict, dict]:
     return dict(node.counters), refused, dropped, {"step": node.step_index}
 
 
-def _start_record(config: VehicleProcessConfig, data_dir: Path, session) -> contextlib.ExitStack:
+class _Recording(contextlib.ExitStack):
+    """The mission record's stack, with the recorder it closes."""
+
+    recorder: MissionRecorder | NullRecorder
+
+
+def _start_record(config: VehicleProcessConfig, data_dir: Path, session) -> _Recording:
     """The mission record (shared/record.py) with the relay's link statistics, until the stack closes;
     ``stack.recorder`` is a NullRecorder with --no-record."""
     from corobot.shared import topics
     from corobot.shared.record import start_recording
 
-    stack = contextlib.ExitStack()
+    stack = _Recording()
     recorder = stack.recorder = stack.enter_context(
         start_recording(config.record, data_dir, "vehicle", config.node.mission_id)
     )

@@ -161,13 +161,13 @@ class Executive:
         self.labels: dict[int, bool] = {}
         self.stats = ExecutiveStats()
         self.model = RewardModel.unfitted(observation_model.n_topics, C=config.reward_C)
-        self._map_version = None
-        self._reward_map = None
+        self._map_version: int | None = None  # the observation model's version _reward_map is valid for
+        self._reward_map: np.ndarray | None = None
         self._map_x: tuple[int, np.ndarray] | None = None  # (version, predict_map() with the intercept column)
         self._logits: np.ndarray | None = None  # (N,) w . x of every cell under the current model
         self._pending: np.ndarray | None = None  # (N,) bool, cells of _reward_map whose sigmoid is not evaluated yet
         self._fit_z: np.ndarray | None = None  # the training z of the current fit
-        self._fit_version = None
+        self._fit_version: int | None = None
         stride = max(1, math.ceil(math.sqrt(nx * ny / config.entropy_max_cells)))
         gx, gy = np.meshgrid(np.arange(0, nx, stride), np.arange(0, ny, stride), indexing="ij")
         self.entropy_cells = (gx * ny + gy).reshape(-1)
@@ -196,6 +196,7 @@ class Executive:
 
     def _optimistic_at(self, cells: np.ndarray) -> np.ndarray:
         """(N,) the exploring score of each cell (:mod:`vehicle.exploration`), valid at ``cells`` only."""
+        assert self._spatial is not None, "plan_step explores only with a spatial model"
         unique = np.unique(cells)
         value = np.zeros(self.shape[0] * self.shape[1])
         value[unique] = optimistic_reward(
@@ -207,12 +208,16 @@ class Executive:
         return value
 
     def _fill(self, cells: np.ndarray) -> None:
+        assert self._reward_map is not None and self._logits is not None and self._pending is not None, (
+            "only cells of a built reward map are pending"
+        )
         self._reward_map[cells] = sigmoid(self._logits[cells])  # elementwise: the bits of the whole map's sigmoid
         self._pending[cells] = False
 
     def _current_reward_map(self) -> np.ndarray:
         obs = self.observation_model
         if self._reward_map is not None and self._map_version != obs.version:
+            assert self._map_version is not None, "set whenever the reward map is built"
             changed = obs.changed_cells(self._map_version)
             if changed is None:
                 self._reward_map = None

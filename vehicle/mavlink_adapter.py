@@ -108,6 +108,7 @@ class MavlinkVehicle:
                 raise Stopped(f"stopped while waiting for the autopilot on {c.connection!r}")
             self.step(self.clock.now())
             if self.core.ready():
+                assert self.core.modes is not None, "ready() means a heartbeat picked a mode table"
                 log.info(
                     "autopilot %s ready (%s modes): mode %s, armed, capabilities 0x%x",
                     self.target,

@@ -319,7 +319,7 @@ class MavlinkCore:
         if self.config.mode == "mission" and plan:
             self._mission_uploaded = False
             self._mission_started = False
-            if self.missions.busy and self.transfer.kind == "upload":
+            if self.missions.busy and self.transfer is not None and self.transfer.kind == "upload":
                 self.missions.cancel(self.target)
         # In mission mode guided is wanted until the plan is uploaded, then mission (see _fly_mission).
         self._wanted = "guided"
@@ -403,7 +403,10 @@ class MavlinkCore:
         return None if self.guided_refused is not None else self.modes.guided
 
     def in_mode(self, mode: FlightMode | None) -> bool:
-        return mode is not None and self._hb is not None and self.modes.is_in(self._hb.custom_mode, mode)
+        if mode is None or self._hb is None:
+            return False
+        assert self.modes is not None, "a mode comes from the mode table, so there is one"
+        return self.modes.is_in(self._hb.custom_mode, mode)
 
     def _mode_ok(self) -> bool:
         wanted = self.wanted_mode
@@ -413,6 +416,7 @@ class MavlinkCore:
         """Heard, driveable, capabilities read, home known where needed, armed, in the wanted mode."""
         if self.fatal is not None or not self.link_ok() or self.capabilities is None or self._hb is None:
             return False
+        assert self.modes is not None, "a heartbeat was adopted and not fatal, so it picked a mode table"
         if self.home is None and (self.config.mode == "mission" or self.modes.guided_by == "reposition"):
             return False
         if self._pos is None:
@@ -441,6 +445,7 @@ class MavlinkCore:
             return self.fatal
         if self._hb is None:
             return "no HEARTBEAT from an autopilot"
+        assert self.modes is not None, "a heartbeat was adopted and not fatal, so it picked a mode table"
         who = f"autopilot {self.target} ({self.identity})"
         if self.capabilities is None:
             return f"{who} never answered the AUTOPILOT_VERSION request"
@@ -720,6 +725,8 @@ class MavlinkCore:
         if not mode_ok:
             if self._wanted == "mission" and not self._mission_uploaded:
                 return
+            # with a table, no wanted mode means guided was refused, and then any mode is ok (_mode_ok)
+            assert self.modes is not None and wanted is not None, "_reconcile runs only from step()"
             what = f"mode {wanted.name} ({self.modes.family} custom mode {wanted.custom_mode})"
             self.command(
                 mavlink.MAV_CMD_DO_SET_MODE, wanted.set_mode_params, self._reconciled(what, "mode", wanted.custom_mode)
@@ -739,6 +746,7 @@ class MavlinkCore:
             if not self._ever_ready and self._refusals[1] >= self.config.mode_refusals:
                 why = "no COMMAND_ACK" if result is None else RESULT_NAMES.get(result, str(result))
                 said = f"; it last said {self.last_statustext!r}" if self.last_statustext else ""
+                assert self.modes is not None, "made by _reconcile, which runs only with a mode table"
                 if (
                     self.config.mode == "mission"
                     and kind == "mode"
@@ -766,11 +774,13 @@ class MavlinkCore:
 
     # -- internals: flying -------------------------------------------------------------------
     def _origin(self) -> tuple[float, float, float]:
+        assert self.home is not None, "every caller checks for HOME_POSITION first"
         lat_h, lon_h, alt_h, x_h, y_h, _ = self.home
         return (*geodesy.origin_of(lat_h, lon_h, x_h, y_h), alt_h)
 
     def _send_setpoint(self, target: tuple[float, float, float]) -> None:
         north, east, depth = target
+        assert self.modes is not None, "step() and hold_here() drive only once a heartbeat picked a mode table"
         if self.modes.guided_by == "local_ned" and self.position_from_global and self.home is not None:
             # no local estimate on the autopilot: the same point as latitude/longitude (frame relative to home)
             lat0, lon0, _ = self._origin()
@@ -838,6 +848,7 @@ class MavlinkCore:
         if self.config.mode == "mission" and self._plan and not self._holding:
             self._fly_mission()
             return
+        assert self.modes is not None, "step() and hold_here() drive only once a heartbeat picked a mode table"
         if not self.in_mode(self.modes.guided):
             self._last_setpoint = None  # say it again once back in guided
             return
@@ -869,6 +880,7 @@ class MavlinkCore:
             self._next_setpoint_s = now_s + self.config.setpoint_period_s
 
     def _mission_items(self) -> list[Any]:
+        assert self.modes is not None and self.home is not None, "_fly_mission uploads only with both"
         lat0, lon0, alt_h = self._origin()
         tgt = self._tgt()
         items = []
@@ -915,6 +927,7 @@ class MavlinkCore:
         return items
 
     def _fly_mission(self) -> None:
+        assert self.modes is not None, "step() and hold_here() drive only once a heartbeat picked a mode table"
         if not self._mission_uploaded:
             if self.home is None or self.missions.busy:
                 return

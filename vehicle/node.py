@@ -716,6 +716,7 @@ class VehicleNode:
     def _obey(self, cmd: OperatorCommand, now_s: float) -> None:
         kind = cmd.command
         if kind is CommandKind.SET_SELECTOR:
+            assert cmd.selector is not None, "OperatorCommand requires a selector with set_selector"
             self.executive.set_selector(cmd.selector)
             self._publish(self._status(now_s, f"selector set to {cmd.selector}"))
         elif self.finished:

@@ -221,14 +221,16 @@ class PatchTopicModel:
         The count is capped so that the centres keep following what the vehicle sees.
         (scikit-learn's MiniBatchKMeans.partial_fit does the same in 4 ms a call, 50x this.)
         """
+        assert self.centres_ is not None, "partial_fit steps only once k-means++ seeded the centres"
         nearest = self._nearest(features)
         for k in np.unique(nearest):
             rows = features[nearest == k]
-            self._counts[k] = min(self._counts[k] + len(rows), self.config.count_cap)
+            self._counts[k] = min(float(self._counts[k]) + len(rows), self.config.count_cap)
             self.centres_[k] += (rows.mean(0) - self.centres_[k]) * len(rows) / self._counts[k]
 
     def _nearest(self, features: np.ndarray, centres: np.ndarray | None = None) -> np.ndarray:
         centres = self.centres_ if centres is None else centres
+        assert centres is not None, "only called once the centres are seeded"
         d2 = (features**2).sum(1)[:, None] - 2 * features @ centres.T + (centres**2).sum(1)[None]
         return d2.argmin(1)
 

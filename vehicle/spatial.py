@@ -133,7 +133,7 @@ class SpatialTopicModel:
 
         nx, ny = self.shape
         seen = self.observed
-        stack = np.zeros((nx * ny, self.n_topics + 1))
+        stack: np.ndarray = np.zeros((nx * ny, self.n_topics + 1))  # (N, K+1), then (nx, ny, K+1)
         stack[seen, :-1] = self._cell_z(np.flatnonzero(seen))
         stack[seen, -1] = 1.0  # one observation's worth per observed cell: a revisit sharpens the cell only
         stack = stack.reshape(nx, ny, -1)
@@ -154,16 +154,16 @@ class SpatialTopicModel:
 
     def update(self, cells: np.ndarray | None = None) -> np.ndarray:
         """Recompute the prediction at ``cells`` (flat indices; None: every cell); returns ``mean_`` (N, K)."""
-        cells = slice(None) if cells is None else np.asarray(cells, dtype=int)
+        at: slice | np.ndarray = slice(None) if cells is None else np.asarray(cells, dtype=int)
         k = self.n_topics
-        smooth = np.maximum(self._smooth[cells], 0.0)  # float round-off of the removals stays >= 0
-        alpha = self.config.prior_strength * self.prior_mean(cells) + smooth[:, :k]
+        smooth = np.maximum(self._smooth[at], 0.0)  # float round-off of the removals stays >= 0
+        alpha = self.config.prior_strength * self.prior_mean(at) + smooth[:, :k]
         mean = alpha / alpha.sum(1, keepdims=True)
-        seen = self._count[cells] > 0
-        idx = np.arange(len(self._count))[cells]
+        seen = self._count[at] > 0
+        idx = np.arange(len(self._count))[at]
         mean[seen] = self._cell_z(idx[seen])
-        self.mean_[cells] = mean
-        self.evidence_[cells] = smooth[:, k]
+        self.mean_[at] = mean
+        self.evidence_[at] = smooth[:, k]
         return self.mean_
 
     def concentration(self, cells=slice(None)) -> np.ndarray:

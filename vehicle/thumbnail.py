@@ -103,7 +103,11 @@ def _quant_table(quality: int) -> tuple[int, ...]:
     """libjpeg's luma table at ``quality``, in the order Pillow's ``qtables`` expects."""
     buf = io.BytesIO()
     Image.new("L", (8, 8)).save(buf, "JPEG", quality=quality)
-    return tuple(Image.open(io.BytesIO(buf.getvalue())).quantization[0])
+    from PIL.JpegImagePlugin import JpegImageFile  # loaded by the save above
+
+    jpeg = Image.open(io.BytesIO(buf.getvalue()))
+    assert isinstance(jpeg, JpegImageFile), "it was just saved as a JPEG"
+    return tuple(jpeg.quantization[0])
 
 
 def _strip_app_segments(jpeg: bytes) -> bytes:
@@ -161,6 +165,7 @@ def fit_thumbnail(rgb: np.ndarray, *, max_bytes: int, min_side_px: int = 8) -> T
                 if len(data) <= max_bytes:
                     return Thumbnail(data, q, w, h, grayscale)
             smallest = (len(data), w, h, grayscale) if smallest is None or len(data) < smallest[0] else smallest
+    assert smallest is not None, "there is always a side (the image's own) and a quality to try"
     n, w, h, grey = smallest
     raise ValueError(
         f"cannot fit a JPEG thumbnail in {max_bytes} bytes: the smallest candidate "
@@ -278,6 +283,7 @@ def fit_best_thumbnail(
     rgb = _check(rgb, max_bytes)
     full = Image.fromarray(rgb, "RGB")
     best: Thumbnail | None = None
+    best_err = float("inf")  # best's rms_error
     for grayscale in (False, True):  # grey only when no colour candidate fits: colour is the strongest cue
         for h, w in _sides(rgb.shape[0], rgb.shape[1], int(min_side_px)):
             img = full if (h, w) == rgb.shape[:2] else full.resize((w, h), Image.Resampling.LANCZOS)
@@ -290,8 +296,8 @@ def fit_best_thumbnail(
                 q, data = found
                 top = max(top, q)
                 err = _rms(decode_image(data), rgb)
-                if best is None or err < best.rms_error:
-                    best = Thumbnail(data, q, w, h, grayscale, fmt, err)
+                if best is None or err < best_err:
+                    best, best_err = Thumbnail(data, q, w, h, grayscale, fmt, err), err
             if top >= _GOOD_ENOUGH_QUALITY:  # fits nearly losslessly: a smaller side can only lose detail
                 break
         if best is not None:

@@ -387,6 +387,7 @@ class IridiumDriver(ModemDriver):
 
     def _on_sbdwb(self, out: DriverOutput, now: float, upper: str) -> None:
         if upper == "READY":
+            assert self._message is not None, "+SBDWB is only said with a message under way"
             out.to_port += self._message + sbd_checksum(self._message)
         elif upper == "0":
             self._in_mo_buffer = True
@@ -469,6 +470,7 @@ class IridiumDriver(ModemDriver):
     def _retry(self, out: DriverOutput, now: float) -> None:
         """The back-off is over: write the message again if the modem lost it, else a new session."""
         if self._session_kind == "mo" and not self._in_mo_buffer:
+            assert self._message is not None, "an MO session keeps its message until it ends"
             self._command(out, now, f"+SBDWB={len(self._message)}")
         elif self._session_kind is not None:
             self._session(out, now)
@@ -512,6 +514,7 @@ class IridiumDriver(ModemDriver):
 
     def _read_binary(self, out: DriverOutput, now: float) -> bool:
         """Consume +SBDRB's binary answer: u16 length, then message + 2-byte checksum. False: needs more bytes."""
+        assert self._read_left is not None, "feed() calls this only while bytes of a read are awaited"
         if not self._read_buf:
             while self._buf[:1] in (b"\r", b"\n"):
                 del self._buf[:1]  # the end of the previous line; no length starts so (1960 is 0x07A8)

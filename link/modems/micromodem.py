@@ -272,9 +272,9 @@ class MicroModemDriver(ModemDriver):
             )
         if keepalive_s is not None and not keepalive_s > 0:
             raise ConfigError("micromodem.keepalive_s", f"must be > 0 (or None: none), got {keepalive_s!r}")
-        for key, value in (("command_timeout_s", command_timeout_s), ("cycle_timeout_s", cycle_timeout_s)):
-            if not value > 0:
-                raise ConfigError(f"micromodem.{key}", f"must be > 0, got {value!r}")
+        for key, seconds in (("command_timeout_s", command_timeout_s), ("cycle_timeout_s", cycle_timeout_s)):
+            if not seconds > 0:
+                raise ConfigError(f"micromodem.{key}", f"must be > 0, got {seconds!r}")
         if isinstance(command_tries, bool) or not isinstance(command_tries, int) or command_tries < 1:
             raise ConfigError("micromodem.command_tries", f"must be an integer >= 1, got {command_tries!r}")
         self.side = side
@@ -376,8 +376,9 @@ class MicroModemDriver(ModemDriver):
             times.append(self._queue[0].sent_at + self._command_timeout_s)
         if self._cycle is not None:
             times.append(self._cycle.deadline)
-        if self._keepalive_due_at() is not None:
-            times.append(self._keepalive_due_at())
+        keepalive_at = self._keepalive_due_at()
+        if keepalive_at is not None:
+            times.append(keepalive_at)
         return min(times, default=None)
 
     def _keepalive_due_at(self) -> float | None:

@@ -3,6 +3,7 @@ lands at the top of site-packages, where ``import shared`` or ``import sim`` wou
 so named."""
 
 import os
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -41,27 +42,19 @@ def test_installed_parts_import_under_corobot_only(tmp_path):
     assert out.stdout.strip() == "[]"
 
 
-@pytest.mark.skipif(not (ROOT / "pyproject.toml").exists(), reason="needs the source checkout")
+@pytest.mark.skipif(not (ROOT / ".git").exists(), reason="needs the source checkout")
 def test_the_wheel_puts_only_corobot_at_the_top(tmp_path):
-    subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pip",
-            "wheel",
-            "-q",
-            "--no-deps",
-            "--no-build-isolation",
-            "-w",
-            str(tmp_path),
-            str(ROOT),
-        ],
-        check=True,
-        capture_output=True,
-        timeout=300,
-    )
+    # built from a copy of the tracked files, so the checkout gets no build/ or egg-info of the test's making
+    listed = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-z"], capture_output=True, check=True, timeout=60)
+    src = tmp_path / "src"
+    for name in listed.stdout.decode().split("\0"):
+        if name and (ROOT / name).is_file() and not name.startswith(("docs/", "benchmarks/")):
+            (src / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / name, src / name)
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
+                    "-w", str(tmp_path), str(src)], check=True, capture_output=True, timeout=300)
     (wheel,) = tmp_path.glob("corobot-*.whl")
-    tops = {name.split("/")[0] for name in zipfile.ZipFile(wheel).namelist()}
-    assert {t for t in tops if not t.endswith(".dist-info")} == {"corobot"}
     names = set(zipfile.ZipFile(wheel).namelist())
+    tops = {name.split("/")[0] for name in names}
+    assert {t for t in tops if not t.endswith(".dist-info")} == {"corobot"}
     assert any(n.startswith("corobot/topside/static/") for n in names)  # the console page ships

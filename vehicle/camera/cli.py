@@ -92,7 +92,11 @@ def _time_from(text: str) -> tuple[str, ...]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = EPILOG
-    parser.formatter_class = type("F", (parser.formatter_class, argparse.RawDescriptionHelpFormatter), {})
+    base = parser.formatter_class  # typed as any callable making a formatter; argparse's are classes
+    assert isinstance(base, type), "the parser's formatter_class is a HelpFormatter class"
+    formatter = type("F", (base, argparse.RawDescriptionHelpFormatter), {})
+    assert issubclass(formatter, argparse.HelpFormatter)
+    parser.formatter_class = formatter
     parser.add_argument(
         "source",
         help="v4l2:/dev/videoN, rtp:udp://HOST:PORT[?codec=h265&pt=96], folder:PATH, "

@@ -129,6 +129,10 @@ class _Base:
             self._last_log[what] = now
             log.warning("camera %s: " + text + " (%s so far: %d)", self.spec, *args, what, self.counts[what])
 
+    def run(self, stop: threading.Event) -> None:
+        """Capture into the buffer until ``stop`` is set (each source has its own)."""
+        raise NotImplementedError
+
     def start(self, stop: threading.Event) -> None:
         self._thread = threading.Thread(
             target=self._run_guarded, args=(stop,), name=f"camera-{self.spec.kind}", daemon=True
