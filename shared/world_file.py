@@ -76,9 +76,7 @@ __all__ = [
 # -- the file -----------------------------------------------------------------------------
 
 
-def read_npz(
-    path: str | Path, required: tuple[str, ...], what: str, skip: tuple[str, ...] = ()
-) -> dict[str, Any]:
+def read_npz(path: str | Path, required: tuple[str, ...], what: str, skip: tuple[str, ...] = ()) -> dict[str, Any]:
     """Every array of a ``.npz`` file (no pickles), or a MapError naming the file and what is wrong.
 
     ``what`` names the kind of file in the message ("world file", "prior map file"); keys in ``skip`` are
