@@ -1,15 +1,17 @@
-"""Issue 17's forged-label flood against the keyless relay: genuine labels applied, with and without the flood.
+"""Issue 17's forged-label flood against the relay: genuine labels applied, with and without the flood.
 
     python benchmarks/bench_label_flood.py                      # whoi-psk5, 80 steps at x20, 200 labels/s
     python benchmarks/bench_label_flood.py --steps 150 --rate-hz 200 --preset whoi-psk5
 
 Runs the fault matrix's rehearsal (tests/harness/faults.py: the four OS processes from ``corobot rehearse``'s
 command lines) twice with the same seed: a baseline, then with an attacker on the topside network publishing
-wrongly keyed labels on ``topside/out/label`` at ``--rate-hz`` (wall) for the whole mission. The relay has
-no key, so it queues and transmits the forgeries; the vehicle refuses them, but they take the label queue's
-places and airtime. Prints, per run: labels the station sent, labels applied onboard, the ratio to the
-baseline (issue 17's target: >= 90 %), forged labels published, and the vehicle's refusals. The third run
-gives the relay the mission key (``corobot link --key``): it drops the forgeries before they are queued.
+wrongly keyed labels on ``topside/out/label`` at ``--rate-hz`` (wall) for the whole mission. The relay holds
+the mission key, as ``corobot rehearse`` gives it (``corobot link --key``): it drops the forgeries before they
+are queued. The third run takes the key away from the relay: it queues and transmits the forgeries; the
+vehicle refuses them, but they take the label queue's places and airtime (and starved the station's first
+heartbeat: the vehicle never learned the run). Prints, per run: labels the station sent, labels applied
+onboard, the ratio to the baseline (issue 17's target: >= 90 % with the default settings), forged labels
+published, and the vehicle's refusals.
 """
 
 from __future__ import annotations
@@ -36,9 +38,9 @@ def main(argv=None) -> int:
     root = args.out or Path(tempfile.mkdtemp(prefix="bench-label-flood-"))
     rows = []
     runs = (
-        ("baseline", 0.0, False),
-        (f"flood {args.rate_hz:g}/s", args.rate_hz, False),
-        ("flood, keyed relay", args.rate_hz, True),
+        ("baseline", 0.0, True),
+        (f"flood {args.rate_hz:g}/s", args.rate_hz, True),
+        ("flood, keyless relay", args.rate_hz, False),
     )
     for i, (name, hz, keyed) in enumerate(runs):
         r = run_row(Row(name, label_flood_hz=hz, relay_key=keyed), settings, root / f"run{i}", log=print)

@@ -200,6 +200,13 @@ class Channel:
         self._last_now = -math.inf
         self.stats = ChannelStats()
 
+    def add_blackout(self, start_s: float, end_s: float) -> None:
+        """One more blackout interval, decided while running (the relay's ``--blackout-on-signal``)."""
+        start_s, end_s = float(start_s), float(end_s)
+        if not (math.isfinite(start_s) and math.isfinite(end_s) and start_s < end_s):
+            raise ValueError(f"need a finite start_s < end_s, got ({start_s!r}, {end_s!r})")
+        self._blackouts = tuple(sorted(self._blackouts + ((start_s, end_s),)))
+
     # -- queries ---------------------------------------------------------------
 
     def blackout_at(self, t: float) -> tuple[float, float] | None:

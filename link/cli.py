@@ -196,6 +196,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "carries every sealed payload and the receivers refuse forgeries",
     )
 
+    relay.add_argument(
+        "--blackout-on-signal",
+        dest="blackout_on_signal_s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="rehearsals: on SIGUSR1 (kill -USR1 PID), black out both directions for S mission "
+        "seconds from that moment (logged with its window), e.g. when the vehicle reaches "
+        "a step you chose; a local signal, nothing on the networks can ask for it",
+    )
+
     both = parser.add_argument_group("channel (both directions; override the preset)")
     one = parser.add_argument_group(
         "channel, one direction (--up-X: vehicle -> topside, --down-X: topside -> "
@@ -281,7 +292,15 @@ def config_from_args(args: argparse.Namespace):
         key_file=getattr(args, "key_file", None),
     )
     if not split:
-        return load_config(args.config, preset_name=args.preset, channel=channel_overrides(args), **process)
+        return load_config(
+            args.config,
+            preset_name=args.preset,
+            channel=channel_overrides(args),
+            blackout_on_signal_s=getattr(args, "blackout_on_signal_s", None),
+            **process,
+        )
+    if getattr(args, "blackout_on_signal_s", None) is not None:
+        raise ConfigError("--blackout-on-signal", "belongs to the relay (a split link's blackouts are the water's)")
     from corobot.link.split_config import DEFAULT_BAUD, SplitConfig
 
     other = "topside" if args.side == "vehicle" else "vehicle"

@@ -43,6 +43,12 @@ Restarts: with ``data_dir`` the relay keeps its mission time there
 (``counters.json``, saved with every stats report and at shutdown); a restart
 resumes both, so blackout windows and ``exit_after_s`` count from the mission's
 start and the stats (and ``stats_file``) cover the whole mission.
+
+Blackouts on demand (rehearsals): with ``blackout_on_signal_s`` a SIGUSR1 asks for a blackout of both
+directions from the moment the loop next runs (the handler only sets an event; the core belongs to the
+loop thread), logged with its window in mission seconds. A local signal: nothing on either network can
+ask for it. The fault matrix uses it to black the link out when the vehicle reaches a given step,
+whatever the machine's load did to the processes' start-up and the vehicle's pace.
 """
 
 from __future__ import annotations
@@ -51,6 +57,7 @@ import json
 import logging
 import math
 import os
+import signal
 import threading
 import time
 from pathlib import Path
@@ -130,6 +137,8 @@ class LinkRelay(LinkShell):
         self.publish_errors = 0
         self.final_stats: dict[str, Any] | None = None
         self.filter = None
+        self._blackout_asked = threading.Event()  # SIGUSR1 with blackout_on_signal_s: set by the handler
+        self._old_usr1: Any = None
         if config.key_file:
             from corobot.shared.keyfile import load_key_file
             from corobot.shared.secure_port import LinkFilter
@@ -146,6 +155,9 @@ class LinkRelay(LinkShell):
         """
         c = self.config
         m = c.mission_id
+        if c.blackout_on_signal_s is not None and threading.current_thread() is threading.main_thread():
+            self._old_usr1 = signal.signal(signal.SIGUSR1, lambda *_: self._blackout_asked.set())
+            log.info("a SIGUSR1 blacks out both directions for %g s of mission time", c.blackout_on_signal_s)
         for side, listen, connect, key in (
             (VEHICLE, c.vehicle_listen, c.vehicle_connect, topics.vehicle_out_all(m)),
             (TOPSIDE, c.topside_listen, c.topside_connect, topics.topside_out_all(m)),
@@ -187,6 +199,9 @@ class LinkRelay(LinkShell):
     def shutdown(self) -> dict[str, Any]:
         """Publish and write the final stats, close the sessions; return the final stats."""
         report = None
+        if self._old_usr1 is not None:
+            signal.signal(signal.SIGUSR1, self._old_usr1)
+            self._old_usr1 = None
         try:
             self._drain_and_advance()
             report = self.core.report(self.clock.now(), final=True, extra=self._extra())
@@ -236,6 +251,12 @@ class LinkRelay(LinkShell):
         return self.config.exit_after_s
 
     def _advance_with(self, items: list) -> None:
+        if self._blackout_asked.is_set():  # the signal handler only sets the event: the core is this thread's
+            self._blackout_asked.clear()
+            start = self.clock.now()
+            end = start + float(self.config.blackout_on_signal_s or 0.0)
+            self.core.add_blackout(start, end)
+            log.info("blackout on SIGUSR1: both directions from %.3f to %.3f s of mission time", start, end)
         for t, side, key, payload in items:
             if self.filter is not None and not self.filter.admit(payload):
                 self._ratelog(

@@ -155,6 +155,8 @@ class RelayConfig:
     connect_timeout_s: float = CONNECT_TIMEOUT_S  # wall seconds a *_connect waits at start for its hub
     #: Optional mission key file: drop what no receiver would accept before it costs airtime (secure_port.LinkFilter).
     key_file: str | None = None
+    #: Rehearsals: on SIGUSR1, black out both directions for this many mission seconds from then (None: off).
+    blackout_on_signal_s: float | None = None
 
     def validate(self, *, networks: tuple[str, ...] = ("vehicle", "topside")) -> None:
         """Raise :class:`ConfigError` naming the first bad field.
@@ -167,6 +169,9 @@ class RelayConfig:
             for i, (start, end) in enumerate(channel.blackouts):
                 check_blackout(start, end, f"{d}.blackouts[{i}]")
         check_connect_timeout(self.connect_timeout_s)
+        b = self.blackout_on_signal_s
+        if b is not None and (isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b <= 0):
+            raise ConfigError("blackout_on_signal_s", f"must be a finite number of mission seconds > 0, got {b!r}")
         if self.up.half_duplex != self.down.half_duplex:
             raise ConfigError(
                 "half_duplex", f"both directions must agree (up={self.up.half_duplex}, down={self.down.half_duplex})"

@@ -138,6 +138,11 @@ class RelayCore:
         """The model's time: the latest ``now`` it was given."""
         return self.sim.now
 
+    def add_blackout(self, start_s: float, end_s: float) -> None:
+        """Black out both directions over ``[start_s, end_s)`` mission seconds, as a ``blackouts`` entry would."""
+        self.sim.link.up.add_blackout(start_s, end_s)
+        self.sim.link.down.add_blackout(start_s, end_s)
+
     # -- input ----------------------------------------------------------------
 
     def offer(self, side: str, key: str, payload: Any, now: float) -> Accepted | Rejected:

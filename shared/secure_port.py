@@ -73,6 +73,8 @@ log = logging.getLogger("corobot.auth")
 __all__ = [
     "RunState",
     "Edge",
+    "trust_line",
+    "REFUSAL_HINTS",
     "SecurePort",
     "run_query_reply",
     "open_run_reply",
@@ -85,6 +87,39 @@ __all__ = [
 HOLD_MAX = 64  # messages the vehicle holds back until it knows the run
 COMMAND_BLOCK = 1 << 20  # counters handed to one ``corobot command``
 _SEEN_NONCES_MAX = 64
+
+
+#: What each refusal reason means to the person at the console, and what to do about it.
+REFUSAL_HINTS = {
+    "forged": "sealed with another key or altered: someone without this mission's key, or a wrong key file",
+    "replayed": "copies of messages already accepted (a replay; harmless, nothing obeyed)",
+    "unkeyed": "not sealed at all: a sender started without --key, or an attacker",
+    "malformed": "not a corobot message",
+    "other-run": "sealed for another run of this mission: a recording, or a vehicle still pinned to an earlier "
+    "run (give a new run fresh --data folders on both sides)",
+    "future": f"counters more than {auth.MAX_BOOT_JUMP} starts ahead of the newest accepted: a forgery, or a "
+    "sender whose run.json was copied from elsewhere",
+}
+
+
+def trust_line(state: str, refused: dict[str, int], problem: str = "") -> str:
+    """One line for the console: why labels may not flow (the handshake), then what was refused and why."""
+    first = {
+        "insecure": "not authenticated (--insecure): anyone on either network can label or command",
+        "waiting": "waiting for the vehicle's first heartbeat: nothing the station sends can be verified yet",
+        "unbound": "vehicle heard, not yet bound to this run: labels go out as hellos until it answers",
+        "bound": "authenticated: vehicle bound to this run",
+    }.get(state, state)
+    parts = [first]
+    if problem:
+        parts.append(problem)
+    if refused:
+        worst = max(refused, key=lambda r: (refused[r], r))
+        parts.append(
+            f"refused {sum(refused.values())} ({', '.join(f'{r} {n}' for r, n in refused.items())}); "
+            f"most {worst}: {REFUSAL_HINTS.get(worst, worst)}"
+        )
+    return "; ".join(parts)
 
 
 def format_id(b: bytes | None) -> str:
@@ -290,6 +325,34 @@ class Edge:
 
     def problem(self) -> str:
         return self._replay.problem
+
+    def trust(self) -> dict[str, Any]:
+        """JSON-able, for the console's link panel: the run, the handshake's state, refusals by reason, and
+        one line a person can act on (the worst thing first). Cheap: called on every loop of the station.
+
+        ``state``: ``insecure``, ``waiting`` (vehicle: for the station's hello; station: for the vehicle's
+        first heartbeat), ``unbound`` (station: vehicle heard, not yet bound to this run) or ``bound``.
+        There is no clock skew to show: no wall clock enters a counter (shared/auth.py BootCounter), so a
+        vehicle clock hours off changes nothing here (docs/security.md)."""
+        if self.key is None:
+            state = "insecure"
+        elif self.role == "vehicle":
+            state = "bound" if self.run else "waiting"
+        elif self.role == "station":
+            state = "waiting" if self.nonce is None else "bound" if self.confirmed else "unbound"
+        else:
+            state = "bound" if self.run else "waiting"
+        refused = {r: n for r, n in self.refusals.counts.items() if n}
+        return {
+            "state": state,
+            "run": format_id(self.run) if self.run else None,
+            "vehicle_nonce": format_id(self.nonce) if self.nonce else None,
+            "status": self.status(),
+            "refused": refused,
+            "refused_total": sum(refused.values()),
+            "problem": self.problem(),
+            "line": trust_line(state, refused, self.problem()),
+        }
 
     # -- sending -------------------------------------------------------------------------------
     def seal(self, key_expr: str, payload: bytes, *, hello_ok: bool = False) -> bytes | None:

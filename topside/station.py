@@ -78,6 +78,7 @@ class TopsideStation:
         # One mission time across restarts: resume the clock saved in the data folder.
         self.clock = clock or ResumableClock(Path(config.data_dir) / "clock.json", config.time_scale)
         self.operator = operator
+        self.operator_trust: Any = None  # an operator showing the link's trust state (the web console), from setup
         self.core: StationCore | None = None
         # Bounded: a flood of garbage on topside/in/* is tail-dropped (counted) instead of queued without limit.
         self._inbox = BoundedInbox()
@@ -123,6 +124,7 @@ class TopsideStation:
             queryable=topics.topside_run(self.config.mission),
         )
         self.core = StationCore(self.config, Store(self.config.data_dir), operator, self._publish, now=self.clock.now())
+        self.operator_trust = operator if hasattr(operator, "link_trust") else None
         if hasattr(operator, "link_up_bps"):  # the console says what "more detail" costs at the relay's bit rate
             self._stats_subscriber = self._session.declare_subscriber(
                 topics.link_stats(self.config.mission), lambda sample: self._on_stats(operator, sample)
@@ -196,6 +198,8 @@ class TopsideStation:
         if self.port is not None:
             self.port.receive()  # answers corobot command's run queries (the inbox is already drained)
         self.core.step(self.clock.now())
+        if self.operator_trust is not None:  # the console's link panel: run, handshake, refusals (Edge.trust)
+            self.operator_trust.link_trust = self.edge.trust()
         self.counters_file.maybe_save(self.counters_now)
         if self._inbox.dropped and time.monotonic() - self._inbox_dropped_warned_s >= 60.0:
             self._inbox_dropped_warned_s = time.monotonic()

@@ -62,7 +62,8 @@ HTTP interface (bound to 127.0.0.1 by default; port 0 picks a free port, logged)
                             newest first, each with "why" in words], "held": [label within its grace...],
                             "recent": [label..., newest first], "waiting": {image_id, since_s, age_s, count} | null,
                             "counts": {waiting, held, vehicle_open, vehicle_open_at_s} (see waiting_counts),
-                            "mission": {state, step, ...} | null, "ended", "link": {...}, "area",
+                            "mission": {state, step, ...} | null, "ended", "link": {..., "trust": the
+                            station's Edge.trust(): {state, run, refused: {reason: n}, line, ...} | null}, "area",
                             "track": [[north_m, east_m]...], "images": [{image_id, north_m, east_m, status}...]}
     POST /api/label         {"image_id": int, "interesting": bool} -> 200 {"ok": true, "send_in_s": ...}
     POST /api/undo          {"image_id": int} -> 200 {"ok": true}: the held label is dropped, the image
@@ -280,6 +281,8 @@ class WebOperator:
         self.refinement_bytes = 1000  # what one "more detail" asks for (the station config's refinement_bytes)
         self.link_preset: str | None = None  # the relay's preset and uplink bit rate, from its link stats
         self.link_up_bps: float | None = None
+        # the station's Edge.trust() (shared/secure_port.py), replaced whole on each loop: run, handshake, refusals
+        self.link_trust: dict[str, Any] | None = None
         self._detail_asked: dict[int, int] = {}  # image id -> layer asked for, until it arrives
         self._detail_wanted: list[int] = []
 
@@ -590,6 +593,7 @@ class WebOperator:
                     if img["interesting"]
                     else "not interesting"
                 )
+        snap["link"]["trust"] = self.link_trust
         counts = waiting_counts(pending, held, snap["mission"])
         waiting = None
         if pending and not snap["ended"]:

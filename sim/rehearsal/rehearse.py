@@ -512,9 +512,11 @@ def add_security(args: argparse.Namespace, out: Path, argvs: dict[str, list[str]
     """Make this mission's keys in ``out`` and add their flags to ``argvs``; returns the argvs to show.
 
     The mission key (``mission.key``, 0600) goes to the vehicle and the topside station as ``--key``
-    (``--insecure`` instead with ``args.insecure``); a MAVLink 2 signing key (``mavlink-signing.key``,
-    0600) to the simulator and the vehicle as ``--signing-key-file`` unless ``args.no_signing``: no secret
-    on any command line (``/proc/PID/cmdline``) nor in commands.txt.
+    (``--insecure`` instead with ``args.insecure``), and to the link relay as its ``--key`` too, so that forged,
+    unkeyed and other-run payloads are dropped before they cost airtime (a keyless relay spent the link on a
+    forged-label flood and starved the station's first heartbeat: benchmarks/bench_label_flood.py); a MAVLink 2
+    signing key (``mavlink-signing.key``, 0600) to the simulator and the vehicle as ``--signing-key-file``
+    unless ``args.no_signing``: no secret on any command line (``/proc/PID/cmdline``) nor in commands.txt.
     """
     from corobot.shared.keyfile import write_key_file
 
@@ -526,7 +528,9 @@ def add_security(args: argparse.Namespace, out: Path, argvs: dict[str, list[str]
     else:
         key_path = out / "mission.key"
         write_key_file(key_path, force=True)
-        for name in ("vehicle", "topside"):
+        for name in ("vehicle", "topside", "link"):
+            if name not in argvs:
+                continue
             argvs[name] += ["--key", str(key_path)]
             shown[name] += ["--key", str(key_path)]
     if not args.no_signing:

@@ -12,9 +12,13 @@ trusts only what the vehicle sealed):
 * **kill** -- ``kill -9`` one or more processes (by the pid it started) and
   restart each with its own command line and data folder (the console output
   is appended to ``<name>.out``);
-* **blackout** -- the relay's ``--blackout START:END`` (mission seconds of the
-  relay's clock, fixed on its command line); the steps it actually spanned
-  are measured from the relay's ``link/stats`` reports;
+* **blackout** -- a SIGUSR1 to the relay (``corobot link --blackout-on-signal S``)
+  when the vehicle reaches the row's step, so the blackout falls where the
+  row says however slowly the processes started or the vehicle steps on a
+  loaded machine (a window fixed on the relay's command line assumed a
+  start-up time); its window is the one the relay logged (mission seconds of
+  its clock), and the steps it actually spanned are measured from the relay's
+  ``link/stats`` reports;
 * **flood** -- seeded garbage (random bytes, envelope-shaped bytes, plain codec
   messages of the wrong type) at a bounded rate on every key the processes of
   one network subscribe to, from a Zenoh session on 127.0.0.1;
@@ -115,14 +119,14 @@ class Row:
     replay: tuple[str, ...] = ()  # "labels", "commands"
     inject_at_step: int = 35
     inject_count: int = 10  # of each kind (forged: that many wrong-key + that many unkeyed)
-    inject_during_blackout: bool = False  # wait for the relay's clock to be inside the blackout
+    inject_during_blackout: bool = False  # wait for the relay's clock to be inside the blackout (as it logged it)
     mavlink_hz: float = 0.0  # garbage datagrams per second at the vehicle's MAVLink port
     mavlink_count: int = 900
     mavlink_at_step: int = 20
     mavlink_forged: bool = False  # 256 forged-timestamp heartbeats at the vehicle's MAVLink port
     rerun: bool = False  # an earlier run's genuine sealed messages, on both networks
     label_flood_hz: float = 0.0  # wrongly keyed labels per wall second on topside/out/label, all mission
-    relay_key: bool = False  # give the relay the mission key (corobot link --key): it filters
+    relay_key: bool = True  # the relay holds the mission key (as rehearse gives it): it filters
     seed: int = 8
 
 
@@ -137,9 +141,6 @@ class Settings:
     mission: str = "fault"
     timeout_s: float | None = None
     hold_grace_s: float = 5.0
-    # Wall seconds from the relay's start to the vehicle's first step (the simulator's start-up and the
-    # vehicle's wait for the autopilot): where a blackout is placed on the relay's clock, fixed on its command line.
-    startup_wall_s: float = 3.0
     extra: tuple[str, ...] = ()  # more `corobot rehearse` flags
 
 
@@ -600,6 +601,12 @@ class Attacker:
 
     def genuine_command(self) -> bool:
         """A genuine `corobot command set-selector <the mission's selector>` (harmless), for replays."""
+        from corobot.shared.messages import CommandKind
+
+        return self.command(CommandKind.SET_SELECTOR, genuine=True)
+
+    def command(self, kind, *, genuine: bool = False) -> bool:
+        """An operator command as `corobot command` sends it (its own code); True once acknowledged."""
         from corobot.shared.messages import CommandKind, OperatorCommand
         from corobot.topside.command_cli import send_and_wait
 
@@ -607,10 +614,11 @@ class Attacker:
             mission_id=self.mission,
             command_id=self.rng.getrandbits(62),
             stamp_s=time.time(),
-            command=CommandKind.SET_SELECTOR,
-            selector=self.selector,
+            command=kind,
+            selector=self.selector if kind == CommandKind.SET_SELECTOR else None,
         )
-        self.genuine_commands.append(cmd.command_id)
+        if genuine:
+            self.genuine_commands.append(cmd.command_id)
         ack = send_and_wait(
             cmd,
             key=self.key,
@@ -807,6 +815,23 @@ def measure(
     }
 
 
+# ---------------------------------------------------------------- placing a blackout
+_BLACKOUT = re.compile(r"blackout on SIGUSR1: both directions from ([0-9.]+) to ([0-9.]+) s of mission time")
+
+
+def signal_blackout(procs: Processes, link_out: Path, timeout_s: float = 30.0) -> tuple[float, float] | None:
+    """SIGUSR1 to the relay (``--blackout-on-signal``); the window it logged (relay mission seconds), or None."""
+    before = len(_lines(link_out))
+    os.kill(procs.procs["link"].pid, signal.SIGUSR1)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for line in _lines(link_out)[before:]:
+            if (m := _BLACKOUT.search(line)) is not None:
+                return (round(float(m.group(1)), 1), round(float(m.group(2)), 1))
+        time.sleep(0.01)
+    return None
+
+
 # ---------------------------------------------------------------- one row
 def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, Any]:
     """Run one row of the matrix in the new mission folder ``out``; the row's dict (see :func:`measure`)."""
@@ -816,14 +841,13 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
     t0 = time.monotonic()
     args, argvs = prepare(settings, out)
     window = None
-    if row.blackout_at_step is not None:
-        start = settings.startup_wall_s * settings.time_scale + row.blackout_at_step * args.step_period_s
-        window = (round(start, 1), round(start + row.blackout_s, 1))
-        argvs["link"] += ["--blackout", f"{window[0]:g}:{window[1]:g}"]
+    if row.blackout_at_step is not None:  # placed when the vehicle reaches the step: SIGUSR1 to the relay
+        argvs["link"] += ["--blackout-on-signal", f"{row.blackout_s:g}"]
     key_path = out / "mission.key"
     key = load_key_file(key_path)
-    if row.relay_key:
-        argvs["link"] += ["--key", str(key_path)]
+    if not row.relay_key and "--key" in argvs["link"]:  # rehearse gives the relay the key: a row may take it away
+        i = argvs["link"].index("--key")
+        del argvs["link"][i : i + 2]
     mission_wall_s = settings.steps * args.step_period_s / settings.time_scale
     timeout_s = settings.timeout_s or 2 * mission_wall_s + 90
     procs = Processes(argvs, out)
@@ -860,20 +884,28 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
             pending.append((max(1, row.inject_at_step - 15), "genuine-command"))
         if row.forge or row.replay or row.rerun:
             pending.append((row.inject_at_step, "inject"))
-        pending.sort()
+        if row.blackout_at_step is not None:
+            pending.append((row.blackout_at_step, "blackout"))
+        pending.sort(key=lambda p: (p[0], p[1] != "blackout"))  # a blackout first: an attack may wait for it
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             step = watch.monitor.step
             while pending and step >= pending[0][0]:
                 _, what = pending.pop(0)
-                if what == "inject" and row.inject_during_blackout and window is not None:
+                if what == "inject" and row.inject_during_blackout and row.blackout_at_step is not None:
                     now = watch.relay_now(settings.time_scale)
-                    if (now is None or now < window[0] + 0.1 * (window[1] - window[0])) and step < settings.steps:
+                    if (
+                        window is None or now is None or now < window[0] + 0.1 * (window[1] - window[0])
+                    ) and step < settings.steps:
                         pending.insert(0, (step, what))  # not yet inside the blackout: look again soon
                         break
                     extra["injected_at_relay_s"] = round(now, 1) if now is not None else None
                 say(f"  step {step}: {what}")
-                if what == "kill":
+                if what == "blackout":
+                    window = signal_blackout(procs, out / "link.out")
+                    if window is None:
+                        extra.setdefault("notes", []).append("the relay logged no blackout after SIGUSR1")
+                elif what == "kill":
                     for name in row.kill:
                         procs.kill9(name)
                     time.sleep(row.down_s)

@@ -1,14 +1,24 @@
 """The link relay with real Zenoh peers on loopback: a fake vehicle and a fake topside, one network each.
 
 Timing: delivery times are checked against the sans-IO model (a LinkSimulator
-fed the same message on an idle link). The tolerance covers Zenoh transit on
-loopback (two hops) and the relay loop's wake-up jitter; it is stated in wall
-seconds (:data:`TOLERANCE_WALL_S`) and converted through the time scale.
+fed the same message on an idle link), in two parts. The shaping itself, in
+the relay's own mission time: the model's delivery times given the relay's own
+arrival stamps (its DEBUG "queued ... at" and "delivered ... model time"
+records) must be exactly the relay's (1e-6 s). End to end, given the
+publishers' stamps: nothing early, and late by at most the tolerance, which
+covers Zenoh transit on loopback (two hops) and the relay loop's wake-up
+jitter; it is stated in wall seconds (:data:`TOLERANCE_WALL_S`), converted
+through the time scale, plus :data:`HANDOFFS` times the worst wake-up lateness
+a plain thread saw on this machine during the test (:class:`WakeProbe`): on a
+loaded machine the relay cannot be more punctual than the scheduler lets any
+thread be, and a message passes that many threads on its way (the relay's
+Zenoh receive thread, its loop, the peer's Zenoh thread, the peer's callback).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import socket
@@ -37,6 +47,7 @@ M = "relaytest"
 SCALE = 10.0
 PRESET = "nanomodem"  # 640 bps, 64 B frames, 0.3 s per packet, 0.67 s one way: ~1.7 s per message
 TOLERANCE_WALL_S = 0.025
+HANDOFFS = 4  # threads a message waits for between a peer's put and the other peer's callback
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -91,6 +102,58 @@ class Peer:
         for s in self._subs:
             s.undeclare()
         self.session.close()
+
+
+class WakeProbe:
+    """A thread asking to wake every 2 ms, keeping the worst lateness it saw (wall seconds): the scheduler's."""
+
+    def __init__(self) -> None:
+        self.worst_s = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            due = time.monotonic() + 0.002
+            if self._stop.wait(0.002):
+                return
+            self.worst_s = max(self.worst_s, time.monotonic() - due)
+
+    def close(self) -> float:
+        self._stop.set()
+        self._thread.join(5)
+        return self.worst_s
+
+
+class RelayRecords(logging.Handler):
+    """The relay's own DEBUG records of each payload: (kind, side, mission s) queued and delivered."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.queued: list[tuple[str, str, float]] = []
+        self.delivered: list[tuple[str, str, float]] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if not isinstance(record.msg, str):
+            return
+        if record.msg.startswith("queued %s from %s"):
+            kind, side, _, t = record.args
+            self.queued.append((kind, side, float(t)))
+        elif record.msg.startswith("delivered %s to %s"):
+            kind, side, _, t = record.args
+            self.delivered.append((kind, side, float(t)))
+
+
+@pytest.fixture
+def relay_records():
+    logger = logging.getLogger("corobot.link")
+    handler, level = RelayRecords(), logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.DEBUG)
+    yield handler
+    logger.removeHandler(handler)
+    logger.setLevel(level)
 
 
 def label_request(image_id: int) -> LabelRequest:
@@ -182,15 +245,16 @@ def world(tmp_path):
     topside.close()
 
 
-def test_label_request_up_and_label_down_after_the_shaped_delay(world):
+def test_label_request_up_and_label_down_after_the_shaped_delay(world, relay_records):
     """Each message arrives when the model says, given the same pushes at the same times.
 
     The link is half duplex: after each label the vehicle's link ack occupies the
     water for ~1 s, which the next label request must wait for -- the model knows.
     """
     vehicle, topside = world["vehicle"], world["topside"]
-    shadow = Shadow()
-    errors = []
+    probe = WakeProbe()
+    shadow, own = Shadow(), Shadow()  # fed the publishers' stamps / the relay's own arrival stamps
+    errors, own_model = [], []
     for image_id in range(3):
         lr = codec.encode(label_request(image_id))
         t_pub = vehicle.put(topics.vehicle_out(M, "label_request"), lr)
@@ -198,6 +262,8 @@ def test_label_request_up_and_label_down_after_the_shaped_delay(world):
         t_in, key, payload = topside.wait_for(lambda it, lr=lr: it[1].endswith("/in/label_request") and it[2] == lr)
         assert key == topics.topside_in(M, "label_request") and codec.decode(payload) == label_request(image_id)
         errors.append(t_in - shadow.delivery_time(lr))
+        own.push(VEHICLE, lr, relay_records.queued[-1][2])
+        own_model.append(own.delivery_time(lr))
 
         lb = codec.encode(label(image_id))
         t_pub = topside.put(topics.topside_out(M, "label"), lb)
@@ -205,11 +271,23 @@ def test_label_request_up_and_label_down_after_the_shaped_delay(world):
         t_in, key, payload = vehicle.wait_for(lambda it, lb=lb: it[1] == topics.vehicle_in(M, "label") and it[2] == lb)
         assert codec.decode(payload) == label(image_id)
         errors.append(t_in - shadow.delivery_time(lb))
+        own.push(TOPSIDE, lb, relay_records.queued[-1][2])
+        own_model.append(own.delivery_time(lb))
+    scheduler_s = probe.close()
+    # the shaping, in the relay's own mission time: what it queued when, delivered when the model says
+    assert [(k, s) for k, s, _ in relay_records.queued] == [("label_request", VEHICLE), ("label", TOPSIDE)] * 3
+    delivered = [(k, s, t) for k, s, t in relay_records.delivered if k in ("label_request", "label")]
+    assert [(k, s) for k, s, _ in delivered] == [("label_request", TOPSIDE), ("label", VEHICLE)] * 3
+    assert [t for _, _, t in delivered] == pytest.approx(own_model, abs=1e-6)
     wall_errors_ms = [1000 * e / SCALE for e in errors]
-    print(f"\ndelivery time - model, wall ms: {', '.join(f'{e:.2f}' for e in wall_errors_ms)}")
+    tolerance_s = (TOLERANCE_WALL_S + HANDOFFS * scheduler_s) * SCALE
+    print(
+        f"\ndelivery time - model, wall ms: {', '.join(f'{e:.2f}' for e in wall_errors_ms)}; "
+        f"worst thread wake-up lateness {1000 * scheduler_s:.1f} ms"
+    )
     # nothing arrives early (the model is a lower bound), and lateness stays within the tolerance
     assert all(e > -1e-3 for e in errors), wall_errors_ms
-    assert max(errors) < TOLERANCE_WALL_S * SCALE, wall_errors_ms
+    assert max(errors) < tolerance_s, (wall_errors_ms, scheduler_s)
     assert model_delay_s(codec.encode(label_request(0)), VEHICLE) > 1.5  # the delay was really shaped
 
     # the vehicle's link acks of the labels come back too (a second or so after the last label)
@@ -222,7 +300,7 @@ def test_label_request_up_and_label_down_after_the_shaped_delay(world):
         f"relay loop lag (publish - model), wall ms: mean {1000 * lag['mean'] / SCALE:.2f}, "
         f"max {1000 * lag['max'] / SCALE:.2f}"
     )
-    assert lag["n"] == 3 and lag["max"] < TOLERANCE_WALL_S * SCALE
+    assert lag["n"] == 3 and lag["max"] < tolerance_s
     assert stats["time_scale"] == SCALE and 0 < stats["directions"]["up"]["utilisation"] < 1
 
 
@@ -340,6 +418,91 @@ def test_subprocess_relay_stopped_with_sigint(tmp_path):
         for p in (vehicle, topside):
             if p is not None:
                 p.close()
+
+
+@pytest.mark.system
+def test_a_sigusr1_blacks_the_relay_out_for_the_flags_seconds_from_then(tmp_path):
+    """``--blackout-on-signal 4``: a label request offered inside the logged window arrives only after its
+    end (on the relay's clock), and one before the signal crosses at once."""
+    import re
+
+    vport, tport = free_port(), free_port()
+    cmd = [
+        sys.executable,
+        "-m",
+        "corobot",
+        "link",
+        "--preset",
+        "lan",
+        "--mission",
+        M,
+        "--time-scale",
+        "2",
+        "--stats-period-s",
+        "0.2",
+        "--blackout-on-signal",
+        "4",
+        "--log-dir",
+        str(tmp_path / "logs"),
+        "--vehicle-listen",
+        f"tcp/127.0.0.1:{vport}",
+        "--topside-listen",
+        f"tcp/127.0.0.1:{tport}",
+    ]
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    clock = ScaledClock(2.0)
+    vehicle = topside = None
+    log_path = tmp_path / "logs" / "link.log"
+    try:
+        vehicle = Peer(f"tcp/127.0.0.1:{vport}", [topics.vehicle_in_all(M), topics.link_stats(M)], clock)
+        topside = Peer(f"tcp/127.0.0.1:{tport}", [topics.topside_in_all(M), topics.link_stats(M)], clock)
+        vehicle.stats(timeout_s=20.0)
+        before = codec.encode(label_request(1))
+        vehicle.put(topics.vehicle_out(M, "label_request"), before)
+        topside.wait_for(lambda it: it[2] == before)
+        proc.send_signal(signal.SIGUSR1)
+        deadline, window = time.monotonic() + 20, None
+        while window is None and time.monotonic() < deadline:
+            m = re.search(r"blackout on SIGUSR1: both directions from ([0-9.]+) to ([0-9.]+) s", log_path.read_text())
+            window = (float(m.group(1)), float(m.group(2))) if m else time.sleep(0.02)
+        assert window is not None and window[1] - window[0] == pytest.approx(4.0, abs=1e-3)
+        during = codec.encode(label_request(2))
+        vehicle.put(topics.vehicle_out(M, "label_request"), during)
+        # the relay's own clock, in its stats: the request crosses in the first report after the window
+        stats = topside.stats(lambda s: s["directions"]["up"]["delivered"]["messages"] == 2, timeout_s=30.0)
+        assert stats["time_s"] >= window[1], (stats["time_s"], window)
+        early = [
+            s
+            for t, k, s in topside.heard
+            if k == topics.link_stats(M)
+            and json.loads(s)["directions"]["up"]["delivered"]["messages"] == 2
+            and json.loads(s)["time_s"] < window[1]
+        ]
+        assert early == []  # never delivered inside the blackout
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=15)
+        assert proc.returncode == 0, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for p in (vehicle, topside):
+            if p is not None:
+                p.close()
+
+
+def test_the_blackout_on_signal_flag_is_checked():
+    from corobot.shared.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="blackout_on_signal_s"):
+        load_config(
+            preset_name="lan",
+            mission_id=M,
+            blackout_on_signal_s=0.0,
+            vehicle_listen=("tcp/127.0.0.1:1",),
+            topside_listen=("tcp/127.0.0.1:2",),
+        ).validate()
 
 
 def test_exit_after_s_stops_the_relay_with_status_0(tmp_path):

@@ -397,6 +397,15 @@ def test_the_console_states_one_truth_and_fits_a_desk_and_a_phone_in_chromium(tm
             ),
             90.0,
         )
+        # the station's trust in the link, as its loop leaves it (Edge.trust): 3 compact envelopes before any
+        # vehicle hello, refused as another run's
+        from corobot.shared import auth
+        from corobot.shared.secure_port import Edge
+
+        edge = Edge(bytes(range(32)), "station", run_path=tmp_path / "run.json")
+        for _ in range(3):
+            edge.open("k", auth.seal(bytes(32), auth.Sender.VEHICLE, 5, b"x"))
+        op.link_trust = edge.trust()
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True, timeout=10_000)
             try:
@@ -416,6 +425,9 @@ def test_the_console_states_one_truth_and_fits_a_desk_and_a_phone_in_chromium(tm
                 # every number with its unit and meaning
                 assert "expects 183.3 interesting cells among all it has seen" in mission
                 assert "1 message on the vehicle, waiting for airtime" in mission
+                link = page.locator("#link").inner_text()
+                assert "waiting for the vehicle's first heartbeat" in link and "refused 3 (other-run 3)" in link
+                assert edge.trust()["run"] in link
                 # three images at one cell: three dots at three places, each one visible
                 dots = page.locator("#map circle")
                 assert dots.count() == len(cells)

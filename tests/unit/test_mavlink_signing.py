@@ -165,3 +165,30 @@ def test_the_issues_forged_timestamp_frames_lock_out_nothing():
         except mavlink.MAVError:
             refused += 1
     assert refused == len(genuine)
+
+
+def test_a_rehearsals_relay_holds_the_mission_key_from_the_file_never_its_bytes(tmp_path):
+    # Issue 17: a keyless relay spent the link on a forged-label flood (benchmarks/bench_label_flood.py);
+    # rehearse gives the relay the mission key, as a file, like the vehicle and the station.
+    import argparse
+
+    from corobot.link.cli import add_arguments as link_arguments
+    from corobot.link.cli import config_from_args
+    from corobot.sim.rehearsal.rehearse import add_security
+
+    args = argparse.Namespace(insecure=False, no_signing=False)
+    link = ["link", "--mission", "m", "--vehicle-connect", "tcp/127.0.0.1:1", "--topside-connect", "tcp/127.0.0.1:2"]
+    argvs = {"sim": [], "vehicle": [], "topside": [], "link": link}
+    shown = add_security(args, tmp_path, argvs)
+    key_file = str(tmp_path / "mission.key")
+    for name in ("vehicle", "topside", "link"):
+        assert argvs[name][argvs[name].index("--key") + 1] == key_file
+        assert shown[name][shown[name].index("--key") + 1] == key_file
+    secret = (tmp_path / "mission.key").read_text().strip()
+    assert all(secret not in " ".join(a) for a in argvs.values())
+    p = argparse.ArgumentParser()
+    link_arguments(p)
+    assert config_from_args(p.parse_args(argvs["link"][1:])).key_file == key_file
+    insecure = {"vehicle": [], "topside": [], "link": []}
+    add_security(argparse.Namespace(insecure=True, no_signing=True), tmp_path / "i", insecure)
+    assert insecure["link"] == []  # no key to hold

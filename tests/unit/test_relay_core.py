@@ -614,3 +614,19 @@ def test_counters_add_up_across_a_restart_and_blackouts_keep_their_mission_times
     assert s["time_scale"] == 10.0 and s["wall_elapsed_s"] == 20.0 and s["callback_errors"] == 1
     assert 0.0 < s["medium_utilisation"] < 1.0
     json.dumps(s, allow_nan=False)
+
+
+@pytest.mark.parametrize("down", [False, True])
+def test_a_blackout_added_while_running_defers_both_directions_to_its_end(down):
+    """RelayCore.add_blackout (the relay's --blackout-on-signal): offered inside it, delivered at exactly
+    the closed-form time counted from its end, whichever way the message goes."""
+    up_cfg, down_cfg = preset("nanomodem")
+    core = RelayCore(up_cfg, down_cfg, mission_id=M, start_s=0.0, stats_period_s=None)
+    core.add_blackout(10.0, 25.0)
+    side, msg, cfg = (TOPSIDE, label(), down_cfg) if down else (VEHICLE, label_request(), up_cfg)
+    data = codec.encode(msg)
+    assert core.offer(side, out_key(side, topics.kind_of(msg)), data, 12.0)
+    [d] = deliveries(run(core, 100.0))
+    assert d.delivered_at_s == pytest.approx(closed_form_one_frame(cfg, len(data), 25.0), abs=1e-9)
+    with pytest.raises(ValueError, match="start_s < end_s"):
+        core.add_blackout(5.0, 5.0)

@@ -13,7 +13,7 @@ import pytest
 from corobot.shared import auth
 from corobot.shared.codec import decode, encode
 from corobot.shared.messages import CommandKind, Heartbeat, Label, OperatorCommand
-from corobot.shared.secure_port import COMMAND_BLOCK, Edge, RunState, open_run_reply
+from corobot.shared.secure_port import COMMAND_BLOCK, Edge, RunState, format_id, open_run_reply
 
 KEY = bytes(range(32))
 M = "secport"
@@ -291,3 +291,27 @@ def test_the_vehicle_ports_inbox_is_bounded_and_verification_is_off_the_callback
     assert port.inbox.qsize() == 100 and port.inbox.dropped == 9_900
     assert edge.refusals.total == 0  # not one verified in the callback
     assert port.receive() == [] and edge.refusals.total == 100 and port.inbox.qsize() == 0
+
+
+def test_trust_says_the_handshakes_state_and_what_was_refused_by_reason(tmp_path):
+    """Issue 17: the console's link panel (Edge.trust): the run, the handshake, refusals with a hint."""
+    r = Run(tmp_path)
+    t = r.station.trust()
+    assert (t["state"], t["run"], t["vehicle_nonce"], t["refused"]) == ("waiting", format_id(r.station.run), None, {})
+    assert t["line"].startswith("waiting for the vehicle's first heartbeat")
+    assert r.vehicle.trust()["state"] == "waiting" and r.vehicle.trust()["run"] is None
+    r.v_send(hb(0), hello_ok=True)
+    assert r.station.trust()["state"] == "unbound" and r.station.trust()["vehicle_nonce"] == format_id(r.vehicle.nonce)
+    r.handshake()
+    t = r.station.trust()
+    assert t["state"] == "bound" and t["line"] == "authenticated: vehicle bound to this run" and t["refused_total"] == 0
+    assert r.vehicle.trust()["run"] == t["run"]
+    forged = auth.seal(bytes(32), auth.Sender.VEHICLE, 5, label(1))
+    for _ in range(3):
+        assert r.station.open("s", forged) is None
+    assert r.station.open("s", r.tape[-1][1]) is None  # the last vehicle message again: a replay
+    assert r.station.open("s", label(2)) is None  # unsealed
+    t = r.station.trust()
+    assert t["refused"] == {"forged": 3, "replayed": 1, "unkeyed": 1} and t["refused_total"] == 5
+    assert "refused 5 (forged 3, replayed 1, unkeyed 1); most forged: sealed with another key" in t["line"]
+    assert Edge(None, "station").trust()["line"].startswith("not authenticated (--insecure)")

@@ -10,6 +10,7 @@ import re
 import socket
 import urllib.error
 import urllib.request
+from pathlib import Path
 
 import pytest
 from PIL import Image
@@ -931,3 +932,44 @@ def test_the_console_records_who_used_it_and_a_restart_counts_on(tmp_path):
         assert raw(again, "GET", f"/?token={again.token}", {"Host": f"127.0.0.1:{again.port}"})[0] == 303
     seen = json.loads(record.read_text())
     assert seen["logins"] == 2 and seen["labels_given"] == 1
+
+
+def test_the_state_carries_the_stations_trust_in_the_link(tmp_path):
+    """Issue 17: the run, the handshake and the refusals by reason (Edge.trust) reach the console's state as
+    the station's loop left them; the page's link panel shows them (console.js trustRows)."""
+    from corobot.shared import auth
+    from corobot.shared.codec import encode
+    from corobot.shared.keyfile import write_key_file
+    from corobot.shared.messages import Heartbeat
+    from corobot.topside.station import TopsideStation
+
+    write_key_file(tmp_path / "m.key")
+    config = StationConfig(
+        mission=MISSION,
+        data_dir=str(tmp_path / "data"),
+        operator="web",
+        web_port=0,
+        key_file=str(tmp_path / "m.key"),
+        listen=("tcp/127.0.0.1:0",),
+    )
+    op = build_operator(config.operator_spec())
+    with op:
+        assert get_json(op, "/api/state")["link"]["trust"] is None  # before the station's first loop
+        station = TopsideStation(config, operator=op)
+        station.setup()
+        try:
+            station.step(0.0)
+            trust = get_json(op, "/api/state")["link"]["trust"]
+            assert trust["state"] == "waiting" and trust["run"] == station.edge.trust()["run"]
+            hb = encode(Heartbeat(mission_id=MISSION, node="vehicle", stamp_s=0.0, seq=0))
+            for _ in range(2):
+                station._inbox.put(("k", auth.seal(bytes(32), auth.Sender.VEHICLE, 7, hb)), 40)
+            station.step(0.0)
+            trust = get_json(op, "/api/state")["link"]["trust"]
+            # a compact envelope before any vehicle hello: refused as another run's, and the line says what to do
+            assert trust["refused"] == {"other-run": 2} and "most other-run" in trust["line"]
+            assert "fresh --data" in trust["line"]
+        finally:
+            station.shutdown()
+    page = (Path(__file__).resolve().parents[2] / "topside" / "static" / "console.js").read_text()
+    assert "trustRows(l.trust)" in page and '["authentication", t.line' in page

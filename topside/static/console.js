@@ -484,7 +484,15 @@ function renderLink() {
     ["topside → vehicle", l.labels_sent + " labels sent, " + l.labels_acked + " acknowledged by the vehicle"],
     ["last label acknowledged", ago(l.last_label_acked_s)],
     ["not yet acknowledged", unacked, l.unacked.length ? "warn" : ""],
+    ...trustRows(l.trust),
   ]);
+}
+
+// the station's trust in the link (shared/secure_port.py Edge.trust): the run, the handshake, what it refused
+function trustRows(t) {
+  if (!t) return [];
+  const bad = t.state === "insecure" || t.refused_total > 0 || t.problem ? "warn" : t.state === "bound" ? "" : "warn";
+  return [["authentication", t.line, bad], ["run", t.run === null ? "none yet" : t.run]];
 }
 
 function renderRecent() {
