@@ -419,27 +419,36 @@ def label_flood(endpoint: str, mission: str, rate_hz: float, seed: int, stop: th
     return sent
 
 
-def mavlink_forged_timestamps(port: int, seed: int) -> int:
-    """Issue 17's minimal frame, once per link id: HEARTBEAT as 1/1, random key, timestamp 2**48-2."""
-    import os
-    import socket
-
+def forged_timestamp_heartbeats(system: int, component: int, seed: int = 17) -> list[bytes]:
+    """Issue 17's minimal frame, once per link id 0..255: a HEARTBEAT as ``system``/``component``, signed with a
+    random key (seeded) and stamped 2**48-2, so a check that records the timestamp before verifying locks out
+    every genuine stream."""
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
     rng = random.Random(seed)
+    out = []
+    for link in range(256):
+        mav = mavlink.MAVLink(None, system, component)
+        mav.signing.secret_key = rng.randbytes(32)
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = link
+        mav.signing.timestamp = 2**48 - 2
+        hb = mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3
+        )
+        out.append(bytes(hb.pack(mav)))
+    return out
+
+
+def mavlink_forged_timestamps(port: int, seed: int) -> int:
+    """:func:`forged_timestamp_heartbeats` as the autopilot (1/1), sent to the vehicle's MAVLink port."""
+    import socket
+
     sent = 0
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        for link in range(256):
-            mav = mavlink.MAVLink(None, 1, 1)
-            mav.signing.secret_key = rng.randbytes(32)
-            mav.signing.sign_outgoing = True
-            mav.signing.link_id = link
-            mav.signing.timestamp = 2**48 - 2
-            hb = mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3
-            )
-            s.sendto(bytes(hb.pack(mav)), ("127.0.0.1", port))
+        for frame in forged_timestamp_heartbeats(1, 1, seed):
+            s.sendto(frame, ("127.0.0.1", port))
             sent += 1
             time.sleep(0.002)  # paced: the kernel's socket buffer drops none
     return sent

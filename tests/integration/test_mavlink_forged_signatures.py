@@ -7,35 +7,18 @@ And a datagram from a stranger does not subscribe it to the vehicle's stream.
 """
 
 import os
-import random
 import socket
 import time
 
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
+from tests.harness.faults import forged_timestamp_heartbeats as forged_heartbeats  # noqa: E402
 from tests.integration.test_mavlink_loopback import adapter, pump_until, udp_sim  # noqa: E402,F401
 
 pytestmark = pytest.mark.integration
 KEY = "CorobotForgedFrameTest"
-
-
-def forged_heartbeats(system, component, seed=17):
-    rng = random.Random(seed)
-    out = []
-    for link in range(256):
-        mav = mavlink.MAVLink(None, system, component)
-        mav.signing.secret_key = rng.randbytes(32)
-        mav.signing.sign_outgoing = True
-        mav.signing.link_id = link
-        mav.signing.timestamp = 2**48 - 2
-        hb = mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3
-        )
-        out.append(bytes(hb.pack(mav)))
-    return out
 
 
 def test_256_forged_timestamp_frames_refuse_no_genuine_frame(udp_sim, caplog):
