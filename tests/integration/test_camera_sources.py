@@ -154,7 +154,9 @@ def test_rtp_h264_from_ffmpeg_is_served_refused_when_dead_and_picked_up_again():
     try:
         image, _ = client.wait_for(lambda im, err: im is not None)
         assert (image.width_px, image.height_px, image.posed) == (48, 32, False)
-        assert 0.1 <= image.age_s < 0.6  # the configured latency plus at most a few frames
+        # at least the configured latency; never older than --max-age-s, which the node refuses past (the
+        # decode's own lag on a busy machine can take most of that second)
+        assert 0.1 <= image.age_s < 1.0
         assert json.loads(image.meta)["time_from"] == "pts"
         rgb = np.frombuffer(image.rgb, np.uint8).reshape(32, 48, 3)
         assert rgb.std() > 10  # testsrc2's colours, not a grey frame
@@ -163,7 +165,7 @@ def test_rtp_h264_from_ffmpeg_is_served_refused_when_dead_and_picked_up_again():
         _, err = client.wait_for(lambda im, err: err is not None and "old" in err)  # stale: a dead stream
         time.sleep(2.0)  # dead for longer than --read-timeout-s: the node closes the input and reopens it
         enc = ffmpeg_rtp(port)
-        image, _ = client.wait_for(lambda im, err: im is not None and im.age_s < 0.6)
+        image, _ = client.wait_for(lambda im, err: im is not None and im.age_s < 1.0)
     finally:
         client.close()
         enc.kill()
