@@ -292,4 +292,7 @@ def test_garbage_on_every_key_stops_no_process(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps"] == 60 and summary["labels_applied_onboard"] >= 10
     assert all(code == 0 for code in summary["exit_codes"].values())
-    assert sum(side["total"] for side in summary["link"]["rejected"].values()) > 0  # the relay saw the garbage
+    # the relay saw the garbage: its key filter drops what does not verify before airtime (rehearse gives it the
+    # key), its gates what is not a message
+    link = summary["link"]
+    assert sum(side["total"] for side in link["rejected"].values()) + sum(link.get("filtered", {}).values()) > 0
