@@ -41,7 +41,9 @@ def test_a_unit_s_records_are_the_same_with_and_without_the_shared_camera(monkey
         camera="underwater",
     )
     shared = E.run_unit((config, "voronoi", 0, 0))
-    monkeypatch.setattr(E, "unit_camera", lambda config, topic_map, seed: lambda: None)  # each mission its own
+    monkeypatch.setattr(
+        E, "unit_camera", lambda config, topic_map, seed, experiment="voronoi": lambda: None
+    )  # each mission its own
     alone = E.run_unit((config, "voronoi", 0, 0))
     strip = lambda rs: [{k: v for k, v in r.items() if k != "seconds"} for r in rs]  # noqa: E731
     assert strip(shared) == strip(alone)
