@@ -40,7 +40,8 @@ def test_in_process_link_mode_matches_a_rehearsal(tmp_path):
             "--step-period-s",
             str(STEP_S),
             "--time-scale",
-            "20",
+            "10",  # headroom: a learned step with a 128 px camera and the best-thumbnail search can outlast
+            # 0.1 s of wall time at x20, which stretches the mission's time and lets more labels in than the model
             "--seed",
             "0",
         ],
