@@ -176,6 +176,15 @@ def entry() -> None:
     except KeyboardInterrupt:  # during the imports, before main's own handler
         print(f"{name}: interrupted", file=sys.stderr)
         rc = 130
+    except Exception:
+        # A signal inside a library's import that something swallowed leaves that library half-imported, and
+        # the next import of it fails ("cannot load module more than once per process"): the signal's exit.
+        from corobot.shared.lifecycle import early_signal
+
+        if not early_signal():
+            raise
+        print(f"{name}: {'terminated' if early_signal() == 15 else 'interrupted'}", file=sys.stderr)
+        rc = 143 if early_signal() == 15 else 130
     except SystemExit as exc:  # argparse: --help, a bad flag
         rc = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
         if not isinstance(exc.code, (int, type(None))):
