@@ -25,7 +25,11 @@ never queued, so garbage costs no airtime. :meth:`Gate.in_key` names the key a
 message of a class delivered *to* this side is published on.
 
 Invariants: :meth:`Gate.admit` never raises on what arrives; an admitted
-payload's class is the queue named like its kind (:data:`CLASS_OF_KIND`).
+payload's class is the queue named like its kind (:data:`CLASS_OF_KIND`), but
+for a heartbeat in a hello envelope (:mod:`shared.secure_port`: how the two
+sides learn the run), which goes in :data:`HELLO_CLASS` and arrives as a
+heartbeat: paced like background heartbeats, the handshake waited up to 50
+transmissions per turn (about 400 s at Iridium) and no label flowed meanwhile.
 """
 
 from __future__ import annotations
@@ -44,6 +48,12 @@ DIRECTION_OF_SENDER = {VEHICLE: "up", TOPSIDE: "down"}
 
 #: Message class (queue) of each topic kind: the same name.
 CLASS_OF_KIND: dict[topics.Kind, str] = {kind: kind.value for kind in topics.Kind}
+#: The class of a heartbeat sealed as a hello (the run handshake), delivered on the heartbeat key.
+HELLO_CLASS = "hello"
+KIND_OF_CLASS: dict[str, topics.Kind] = {
+    **{cls: kind for kind, cls in CLASS_OF_KIND.items()},
+    HELLO_CLASS: topics.Kind.HEARTBEAT,
+}
 
 
 def side_queues(queues: Any = None, stats_period_s: float | None = None) -> Any:
@@ -55,9 +65,11 @@ def side_queues(queues: Any = None, stats_period_s: float | None = None) -> Any:
         from corobot.link.presets import DEFAULT_QUEUES
 
         queues = DEFAULT_QUEUES
-    missing = sorted(c for c in CLASS_OF_KIND.values() if c not in queues)
+    missing = sorted(c for c in KIND_OF_CLASS if c not in queues)
     if missing:
-        raise ConfigError("queues", f"need a message class for every topic kind; missing: {', '.join(missing)}")
+        raise ConfigError(
+            "queues", f"need a message class for every topic kind and for hellos; missing: {', '.join(missing)}"
+        )
     if stats_period_s is not None and not (math.isfinite(stats_period_s) and stats_period_s > 0):
         raise ConfigError("stats_period_s", f"must be > 0 (or None), got {stats_period_s!r}")
     return queues
@@ -178,11 +190,16 @@ class Gate:
             )
         # A sealed message passes unchanged: re-encoding would break its tag (an honest sender's bytes are canonical).
         data = auth.as_bytes(payload) if sealed else codec.encode(msg)
+        if sealed and kind is topics.Kind.HEARTBEAT and auth.hello_id(data) is not None:
+            return Admitted(HELLO_CLASS, data)
         return Admitted(CLASS_OF_KIND[kind], data)
 
     def in_key(self, msg_class: str) -> str | None:
         """The key a message of ``msg_class`` delivered to this side is published on, or None if none can be."""
+        kind = KIND_OF_CLASS.get(msg_class)
+        if kind is None:
+            return None
         try:
-            return self._in_key(self.mission_id, topics.Kind(msg_class))
-        except ValueError:  # not a kind, or a kind that does not come this way
+            return self._in_key(self.mission_id, kind)
+        except ValueError:  # a kind that does not come this way
             return None

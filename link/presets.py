@@ -232,6 +232,13 @@ def _coerce_blackouts(value: Any) -> tuple[tuple[float, float], ...]:
 # half-duplex medium and a 300 B thumbnail took 295 s instead of about 100 s (docs/field.md); paced, at
 # whoi-fsk0 telemetry goes about every 7 min and heartbeats every 11, on a LAN as often as they are made.
 #
+# hello (a heartbeat sealed as a hello, link/gateway.py: the run handshake of shared/secure_port.py) is
+# the heartbeat class apart: until the two sides know the run the vehicle sends nothing else and no label
+# can flow, so a hello waits for no background pace. It is paced to half the transmitter (a side refused
+# forever, or a replayed hello, cannot take all of it); the handshake takes one hello each way, then
+# heartbeats go compact and paced again. Paced at 2 % like heartbeats, at Iridium the station's answer
+# waited up to ~400 s and a 24-step rehearsal got no label.
+#
 # status (MissionStatus, vehicle -> topside: the executive changed state) is
 # newest-first with two slots (the latest state and the one before it, e.g.
 # "aborted" after "running"), above label_request: a state change is what the
@@ -285,6 +292,15 @@ DEFAULT_QUEUES: dict[str, QueueConfig] = {
         max_len=1,
         ack_required=False,
         link_share=0.02,
+    ),
+    "hello": QueueConfig(
+        priority=6.0,
+        priority_growth_per_s=0.05,
+        ttl_s=60.0,
+        order="newest_first",
+        max_len=1,
+        ack_required=False,
+        link_share=0.5,
     ),
     "ack": QueueConfig(
         priority=9.0,

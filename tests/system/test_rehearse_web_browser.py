@@ -11,7 +11,11 @@ from corobot.sim.rehearsal import browser_bot
 pytestmark = pytest.mark.system
 
 
-def test_a_web_rehearsal_driven_to_its_end_shows_the_ended_banner(tmp_path):
+def test_a_person_labelling_at_the_console_over_iridium_is_what_the_summary_reports(tmp_path):
+    """Over Iridium (SBD at x4: seconds of latency each way) a person's labels reach the vehicle, the
+    summary's verdict is what the station saw, and the page ends showing the ended banner ("done" is still
+    on its way when the vehicle would exit). 60 steps: a label's round trip is about 100 s of mission time
+    here (the 24 steps of before ended before the first one). The oracle observation keeps the vehicle cheap."""
     if not browser_bot.chromium_path():
         pytest.fail(
             "Chromium not found: apt-get update && apt-get install -y chromium (.ci/run does this), or "
@@ -19,42 +23,19 @@ def test_a_web_rehearsal_driven_to_its_end_shows_the_ended_banner(tmp_path):
             pytrace=False,
         )
     out = tmp_path / "mission"
-    # seconds of latency (Iridium SBD at x4: about 2 s wall each way): "done" is still on its way when the
-    # vehicle would exit; the oracle observation keeps the vehicle cheap. Over Iridium no label flows in 24
-    # steps: the station's answer to the vehicle's hello rides a heartbeat, which the link paces to 2 % of
-    # the transmitter (one per ~400 s at Iridium), so the run is learned too late (a known defect, in the
-    # issue's note); the labelling itself is the next test's, over whoi-psk5
     o = browser_bot.run(
         out,
-        ["--steps", "24", "--preset", "iridium-sbd", "--time-scale", "4", "--observation", "oracle", "--no-record"],
+        ["--steps", "60", "--preset", "iridium-sbd", "--time-scale", "4", "--observation", "oracle", "--no-record"],
         think_s=0.5,
         timeout_s=400,
     )
     text = "\n".join(o.output)
     assert o.returncode == 0, text
-    assert o.ended_shown, (o.ended_text, text)
-    assert "The mission is done (step 24" in o.ended_text
-
-
-def test_a_person_labelling_at_the_console_is_what_the_summary_reports(tmp_path):
-    if not browser_bot.chromium_path():
-        pytest.fail(
-            "Chromium not found: apt-get update && apt-get install -y chromium (.ci/run does this)", pytrace=False
-        )
-    out = tmp_path / "mission"
-    o = browser_bot.run(
-        out,
-        ["--steps", "24", "--preset", "whoi-psk5", "--time-scale", "4", "--observation", "oracle", "--no-record"],
-        think_s=0.5,
-        timeout_s=400,
-    )
-    text = "\n".join(o.output)
-    assert o.returncode == 0, text
-    assert o.ended_shown and "The mission is done (step 24" in o.ended_text, (o.ended_text, text)
+    assert o.ended_shown and "The mission is done (step 60" in o.ended_text, (o.ended_text, text)
     assert o.labels_clicked >= 1, text
-    # the summary's verdict is what the station saw: a login, and labels
+    # the summary's verdict is what the station saw: a login, and labels, one of them applied onboard
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["labels_sent_topside"] >= 1
+    assert summary["labels_sent_topside"] >= 1 and summary["labels_applied_onboard"] >= 1, summary
     visits = json.loads((out / "topside" / "console-visits.json").read_text())
     assert visits["logins"] == 1 and visits["labels_given"] >= summary["labels_sent_topside"]
     assert visits["state_requests"] >= 5

@@ -113,6 +113,7 @@ def test_default_queues():
         "command",
         "telemetry",
         "heartbeat",
+        "hello",
         "ack",
         "status",
         "detail_request",

@@ -217,6 +217,34 @@ def test_kind_maps_to_its_class_and_comes_out_on_the_other_side(kind):
     assert stats["delivered"]["by_class"][kind.value]["messages"] == 1
 
 
+def test_a_heartbeat_sealed_as_a_hello_is_its_own_class_and_arrives_as_a_heartbeat():
+    """The run handshake (shared/secure_port.py) rides heartbeats in hello envelopes. Over Iridium a paced
+    heartbeat class holds the next one ~50 transmissions (about 400 s): the vehicle's hello right after a
+    heartbeat went out must not wait for that, and must come out on the heartbeat key."""
+    from corobot.shared import auth
+
+    key = bytes(range(32))
+    up, down = preset("iridium-sbd")
+    core = RelayCore(up, down, mission_id=M, stats_period_s=None)
+    core.advance(0.0)
+    beat = codec.encode(SAMPLES[topics.HEARTBEAT][1])
+    compact = auth.seal(key, auth.Sender.VEHICLE, 1, beat)
+    hello = auth.seal(key, auth.Sender.VEHICLE, 2, beat, hello=bytes(4))
+    assert core.offer(VEHICLE, out_key(VEHICLE, topics.HEARTBEAT), compact, 0.0).kind == "heartbeat"
+    first = deliveries(run(core, 120.0))
+    assert [d.payload for d in first] == [compact]
+    accepted = core.offer(VEHICLE, out_key(VEHICLE, topics.HEARTBEAT), hello, 120.0)
+    assert accepted.kind == "hello"
+    [d] = deliveries(run(core, 240.0))  # paced as a heartbeat it would still wait (2 % of the transmitter)
+    assert d.payload == hello and d.key == in_key(VEHICLE, topics.HEARTBEAT)
+    again = auth.seal(key, auth.Sender.VEHICLE, 3, beat, hello=bytes(4))  # the first was lost, say
+    assert core.offer(VEHICLE, out_key(VEHICLE, topics.HEARTBEAT), again, 240.0).kind == "hello"
+    [d] = deliveries(run(core, 300.0))  # and the next hello is paced to half the transmitter, not to 2 %
+    assert d.payload == again
+    assert core.offer(VEHICLE, out_key(VEHICLE, topics.HEARTBEAT), compact[:-1] + b"\x00", 300.0).kind == "heartbeat"
+    assert deliveries(run(core, 420.0)) == []  # the compact heartbeats keep their pace
+
+
 def test_non_canonical_encoding_is_forwarded_canonically():
     import msgpack
 
