@@ -1,6 +1,8 @@
 """Test-wide settings: single-threaded BLAS (our matrices are tiny; threads only add jitter), and each
 test marked by its layer's folder (``unit``, ``integration``, ``system``), so ``-m "not system"`` selects
-by layer and no file can forget its marker."""
+by layer and no file can forget its marker. With ``-n`` (pytest-xdist, ``--dist loadgroup``) the system
+tests share one group, so one worker runs them one at a time: each starts several processes (a rehearsal
+starts five), and two at once on a 2-core machine would only slow each other past their timeouts."""
 
 from pathlib import Path
 
@@ -21,3 +23,5 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             continue
         if layer in _LAYERS:
             item.add_marker(getattr(pytest.mark, layer))
+        if layer == "system":
+            item.add_marker(pytest.mark.xdist_group("system"))
