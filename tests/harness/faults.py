@@ -450,8 +450,28 @@ def mavlink_forged_timestamps(port: int, seed: int) -> int:
         for frame in forged_timestamp_heartbeats(1, 1, seed):
             s.sendto(frame, ("127.0.0.1", port))
             sent += 1
-            time.sleep(0.002)  # paced: the kernel's socket buffer drops none
+            time.sleep(0.002)
+            # and waits while the vehicle is behind: on a busy machine its reader may not run for a second,
+            # and a full socket buffer drops datagrams it never sees (223 of 256 refused, beside a test run)
+            deadline = time.monotonic() + 10.0
+            while udp_rx_queue_bytes(port) > 32_768 and time.monotonic() < deadline:
+                time.sleep(0.01)
     return sent
+
+
+def udp_rx_queue_bytes(port: int) -> int:
+    """Bytes waiting in the receive buffer of the UDP socket bound to 127.0.0.1:``port`` or 0.0.0.0:``port``
+    (Linux /proc/net/udp; 0 where it cannot be read)."""
+    try:
+        lines = Path("/proc/net/udp").read_text().splitlines()[1:]
+    except OSError:
+        return 0
+    for line in lines:
+        fields = line.split()
+        local, queues = fields[1], fields[4]
+        if int(local.split(":")[1], 16) == port and local.split(":")[0] in ("0100007F", "00000000"):
+            return int(queues.split(":")[1], 16)
+    return 0
 
 
 class Attacker:
