@@ -2,7 +2,9 @@
 test marked by its layer's folder (``unit``, ``integration``, ``system``), so ``-m "not system"`` selects
 by layer and no file can forget its marker. With ``-n`` (pytest-xdist, ``--dist loadgroup``) the system
 tests share one group, so one worker runs them one at a time: each starts several processes (a rehearsal
-starts five), and two at once on a 2-core machine would only slow each other past their timeouts."""
+starts five), and two at once on a 2-core machine would only slow each other past their timeouts. The
+system files in ``_LIGHT_SYSTEM`` start one short process per test (a CLI error, a signal) and go to
+any worker."""
 
 from pathlib import Path
 
@@ -13,6 +15,7 @@ threadpool_limits(1)
 
 _LAYERS = ("unit", "integration", "system")
 _TESTS = Path(__file__).parent
+_LIGHT_SYSTEM = {"test_cli.py", "test_signals.py"}
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -23,5 +26,5 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             continue
         if layer in _LAYERS:
             item.add_marker(getattr(pytest.mark, layer))
-        if layer == "system":
+        if layer == "system" and Path(item.path).name not in _LIGHT_SYSTEM:
             item.add_marker(pytest.mark.xdist_group("system"))
