@@ -87,7 +87,7 @@ log = logging.getLogger("topside")
 #: The vehicle's final states: their MissionStatus is acknowledged (the vehicle repeats it until then).
 _FINAL_STATES = (MissionState.DONE, MissionState.ABORTED)
 #: Message types that may arrive on topside/in, by the kind of key they arrive on.
-_ACCEPTED = {
+_ACCEPTED: dict[str, type[Message]] = {  # keyed by str: a parsed key's kind is a str (Kind is a StrEnum)
     topics.LABEL_REQUEST: LabelRequest,
     topics.TELEMETRY: Telemetry,
     topics.STATUS: MissionStatus,
@@ -213,18 +213,18 @@ class StationCore:
         acked_cmds = {rec.get("acked_id") for rec in loaded.acks if rec.get("acked_type") == "OperatorCommand"}
         for i, sc in enumerate(self.config.scheduled_commands()):
             pc = _PendingCommand(i, sc)
-            rec = sent.get(i)
-            if rec is not None and rec.get("scheduled") == sc.spec():
+            prior = sent.get(i)  # how it was sent before a restart, if it was
+            if prior is not None and prior.get("scheduled") == sc.spec():
                 # sent before the restart: same command_id (the vehicle de-duplicates), resend only if unacked
                 try:
                     pc.message = OperatorCommand(
                         mission_id=self.config.mission,
-                        command_id=rec["command_id"],
-                        stamp_s=max(0.0, float(rec.get("stamp_s", 0.0))),
+                        command_id=prior["command_id"],
+                        stamp_s=max(0.0, float(prior.get("stamp_s", 0.0))),
                         command=sc.command,
                         selector=sc.selector,
                     )
-                    pc.acked = rec["command_id"] in acked_cmds
+                    pc.acked = prior["command_id"] in acked_cmds
                     pc.sends = 1
                     pc.next_s = now
                 except (ValueError, TypeError, KeyError):

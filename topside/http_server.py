@@ -65,6 +65,7 @@ import selectors
 import socket
 import threading
 import time
+from http.server import BaseHTTPRequestHandler
 from typing import Any, Callable
 
 __all__ = ["BoundedHTTPServer", "ServerLimits", "descriptor_budget"]
@@ -150,22 +151,27 @@ class _Conn:
         self.force_close = False
 
 
-def _run_handler(handler_class: type, raw: bytes, addr: Any, server: Any) -> tuple[bytes, bool]:
+def _run_handler(
+    handler_class: type[BaseHTTPRequestHandler], raw: bytes, addr: Any, server: Any
+) -> tuple[bytes, bool]:
     """Run a BaseHTTPRequestHandler subclass on one buffered request: (the bytes it wrote, close after)."""
+    wfile = io.BytesIO()
     handler = handler_class.__new__(handler_class)
     handler.request = None
     handler.client_address = addr
     handler.server = server
     handler.rfile = io.BytesIO(raw)
-    handler.wfile = io.BytesIO()
+    handler.wfile = wfile
     handler.close_connection = True
-    handler.handle_expect_100 = lambda: True  # the loop already sent "100 Continue" if the client waited for it
+    # The loop already sent "100 Continue" if the client waited for it. A per-instance override on purpose (the
+    # class is the caller's), which mypy flags as method-assign by design.
+    handler.handle_expect_100 = lambda: True  # type: ignore[method-assign]
     try:
         handler.handle_one_request()
     except Exception:  # noqa: BLE001 - a handler that raises past its own guard still must not stop the loop
         log.exception("web: the request handler failed")
         return b"", True
-    return handler.wfile.getvalue(), bool(handler.close_connection)
+    return wfile.getvalue(), bool(handler.close_connection)
 
 
 class BoundedHTTPServer:
@@ -174,7 +180,7 @@ class BoundedHTTPServer:
     def __init__(
         self,
         address: tuple[str, int],
-        handler_class: type,
+        handler_class: type[BaseHTTPRequestHandler],
         limits: ServerLimits | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, TypeGuard
 
 from corobot.shared.messages import Ack, Heartbeat, LabelRequest, MissionState, MissionStatus, Telemetry
 
@@ -62,7 +62,7 @@ _TELEMETRY_FIELDS = (
 )
 
 
-def _finite(x: Any) -> bool:
+def _finite(x: Any) -> TypeGuard[float]:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
@@ -257,7 +257,8 @@ class MissionView:
                 self._acked(rec["acked_id"], t)
                 self.heard_s["ack"] = max(self.heard_s.get("ack", t), t)
         for rec in telemetry:
-            t, cls = rec.get("received_s"), _RESTORABLE.get(rec.get("type"))
+            t, kind = rec.get("received_s"), rec.get("type")
+            cls = _RESTORABLE.get(kind) if isinstance(kind, str) else None
             if cls is None or not _finite(t):
                 continue
             try:  # the message's own checks: a hand-edited or damaged line is skipped, never shown

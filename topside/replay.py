@@ -34,9 +34,14 @@ import logging
 import re
 import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from corobot.shared.cli_support import add_mission_argument, positive_float
 from corobot.shared.errors import ConfigError, FaultError
+
+if TYPE_CHECKING:  # for annotations only: the CLI imports neither SDK until it serves
+    import foxglove
+    import zenoh
 
 log = logging.getLogger("corobot.replay")
 
@@ -108,7 +113,7 @@ class FoxgloveSink:
                 sink.subscribed.set()
 
         self._context = foxglove.Context()
-        self._channels = {}
+        self._channels: dict[str, foxglove.Channel | None] = {}  # None: a channel the SDK refused
         for m in messages:  # every channel up front, so the first client's advertisement lists them all
             if m.topic in self._channels or _SEALED.match(m.topic):
                 continue
@@ -179,17 +184,17 @@ class ZenohSink:
         from corobot.shared.zenoh_config import open_session
 
         self.endpoint = endpoint
-        self._publishers = {}
+        keys: dict[str, str] = {}  # kind -> the key expression it is re-published on
         for m in messages:
             match = _SEALED.match(m.topic)
-            if match and match.group("kind") not in self._publishers:
+            if match and match.group("kind") not in keys:
                 try:
-                    self._publishers[match.group("kind")] = topics.topside_in(
+                    keys[match.group("kind")] = topics.topside_in(
                         mission or m.metadata.get("mission_id"), match.group("kind")
                     )
                 except ValueError as exc:  # no or a bad mission id recorded, an unknown kind
                     raise ConfigError("MISSION_FOLDER", f"{m.topic}: {exc} (give --mission)") from None
-        if not self._publishers:
+        if not keys:
             raise ConfigError(
                 "--connect",
                 "the record holds no payload the topside received (no topside record "
@@ -198,7 +203,9 @@ class ZenohSink:
         self.session = open_session(
             connect=[endpoint], stop=stop, connect_timeout_s=connect_timeout_s, network="topside"
         )
-        self._publishers = {kind: self.session.declare_publisher(key) for kind, key in self._publishers.items()}
+        self._publishers: dict[str, zenoh.Publisher] = {
+            kind: self.session.declare_publisher(key) for kind, key in keys.items()
+        }
         self.published = 0
 
     def wait_for_station(self, stop: threading.Event, timeout_s: float) -> None:
@@ -206,7 +213,8 @@ class ZenohSink:
         import time
 
         deadline = time.monotonic() + timeout_s
-        while not any(p.matching_status.matching for p in self._publishers.values()):
+        # zenoh 1.10's stub types matching_status as bool; at run time it is a MatchingStatus (its .matching a bool)
+        while not any(p.matching_status.matching for p in self._publishers.values()):  # type: ignore[attr-defined]
             if stop.is_set():
                 return
             if time.monotonic() > deadline:
@@ -331,7 +339,7 @@ def run(args: argparse.Namespace) -> int:
     span_s = schedule.offset_s(len(messages) - 1)
     port = args.foxglove_port if args.foxglove_port is not None else (None if args.connect else DEFAULT_FOXGLOVE_PORT)
     with stop_on_signals() as stop:
-        sinks = []
+        sinks: list[ZenohSink | FoxgloveSink] = []
         try:
             to_topside = (
                 ZenohSink(messages, args.connect, args.mission, stop, connect_timeout_s) if args.connect else None

@@ -36,7 +36,7 @@ import queue
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from corobot.shared import auth, topics
 from corobot.shared.clock import Clock, ResumableClock
@@ -53,6 +53,9 @@ from corobot.topside.config import StationConfig
 from corobot.topside.core import StationCore
 from corobot.topside.operators import Operator, build_operator
 from corobot.topside.store import Store
+
+if TYPE_CHECKING:  # annotations only: shared.zenoh_config imports zenoh when a session opens
+    import zenoh
 
 __all__ = ["TopsideStation", "main", "open_session"]
 
@@ -83,8 +86,8 @@ class TopsideStation:
         # Bounded: a flood of garbage on topside/in/* is tail-dropped (counted) instead of queued without limit.
         self._inbox = BoundedInbox()
         self._inbox_dropped_warned_s = -float("inf")
-        self._session = None
-        self._stats_subscriber = None
+        self._session: zenoh.Session | None = None  # opened by setup()
+        self._stats_subscriber: zenoh.Subscriber | None = None
         self.key = mission_key(config.key_file, config.insecure)  # secure by default: ConfigError without one
         data = Path(config.data_dir)
         join = None

@@ -674,9 +674,8 @@ class WebOperator:
                 waiting = ", ".join(str(i) for i in sorted(self._pending)) or "none"
                 raise _HTTPError(404, f"no label request for image {image_id} (waiting: {waiting})")
             if self.view.ended:
-                raise _HTTPError(
-                    409, f"the mission has ended ({self.view.mission['state']}): the vehicle takes no more labels"
-                )
+                state = (self.view.mission or {}).get("state")  # ended: a mission was heard, with this state
+                raise _HTTPError(409, f"the mission has ended ({state}): the vehicle takes no more labels")
             p = self._pending.pop(image_id)
             utc = _utc_now()
             self._held[image_id] = _Held(p, interesting, self._now, utc, self.wall_clock() + self.undo_grace_s)
@@ -760,7 +759,7 @@ def waiting_counts(pending: list, held: list, mission: dict[str, Any] | None) ->
         "waiting": len(pending),
         "held": len(held),
         "vehicle_open": vehicle_open if isinstance(vehicle_open, int) else None,
-        "vehicle_open_at_s": mission.get("telemetry_heard_s") if isinstance(vehicle_open, int) else None,
+        "vehicle_open_at_s": mission.get("telemetry_heard_s") if mission and isinstance(vehicle_open, int) else None,
     }
 
 

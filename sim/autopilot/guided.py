@@ -75,7 +75,7 @@ def guided_target(mask: int, pos: Vector | None, vel: Vector, yaw: float, here: 
     t: dict[str, float] = {}
     use_pos_xy = pos is not None and not mask & (TYPEMASK_X | TYPEMASK_Y)
     use_vel_xy = not mask & (TYPEMASK_VX | TYPEMASK_VY)
-    if use_pos_xy:
+    if use_pos_xy and pos is not None:  # use_pos_xy implies a pos; the second test says so to mypy
         t.update(north_m=pos[0], east_m=pos[1])
     elif use_vel_xy:
         t.update(vn_m_s=vel[0], ve_m_s=vel[1])

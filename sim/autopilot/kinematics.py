@@ -216,13 +216,15 @@ class KinematicVehicle:
         desired_heading: float | None = None
         desired_speed = 0.0
         dist = 0.0
-        if t.north_m is not None:
-            dn, de = t.north_m - s.north_m, t.east_m - s.east_m
+        # Target.__post_init__ makes north/east (and vn/ve) come in pairs; testing both tells mypy so.
+        goal_ne = (t.north_m, t.east_m) if t.north_m is not None and t.east_m is not None else None
+        if goal_ne is not None:
+            dn, de = goal_ne[0] - s.north_m, goal_ne[1] - s.east_m
             dist = math.hypot(dn, de)
             if dist > 1e-6:
                 desired_heading = math.atan2(de, dn)
                 desired_speed = max_speed
-        elif t.vn_m_s is not None:
+        elif t.vn_m_s is not None and t.ve_m_s is not None:
             v = math.hypot(t.vn_m_s, t.ve_m_s)
             if v > 1e-6:
                 desired_heading = math.atan2(t.ve_m_s, t.vn_m_s)
@@ -242,10 +244,10 @@ class KinematicVehicle:
             desired_speed *= max(0.0, math.cos(wrap_pi(desired_heading - heading)))
 
         north, east = s.north_m, s.east_m
-        if t.north_m is not None and dist > 1e-6:
+        if goal_ne is not None and dist > 1e-6:
             step_len = desired_speed * h
             if step_len >= dist:  # arrive exactly; never overshoot
-                north, east = t.north_m, t.east_m
+                north, east = goal_ne
                 speed = dist / h
             else:
                 north += step_len * math.cos(heading)

@@ -112,7 +112,7 @@ class IridiumEmulator(ModemEmulator):
                 self._write["data"] += data[:need]
                 data = data[need:]
                 if len(self._write["data"]) == self._write["n"] + 2:
-                    self._end_write(out)
+                    self._end_write(out, self._write)
                 continue
             cr = data.find(b"\r")
             if cr < 0:
@@ -151,7 +151,7 @@ class IridiumEmulator(ModemEmulator):
                 and self._session["ends"] is not None
                 and now >= self._session["ends"]
             ):
-                self._end_session(out)
+                self._end_session(out, self._session)
         return out
 
     def next_deadline(self) -> float | None:
@@ -168,7 +168,7 @@ class IridiumEmulator(ModemEmulator):
     def transmitted(self, now: float) -> EmulatorOutput:
         out = EmulatorOutput()
         if self._session is not None and self._session["ends"] is None:
-            self._end_session(out)
+            self._end_session(out, self._session)
         return out
 
     # -- commands --------------------------------------------------------------------------------
@@ -187,7 +187,7 @@ class IridiumEmulator(ModemEmulator):
             self._say(out, "ERROR")
             return
         body = upper[2:]
-        simple = {
+        simple: dict[str, tuple[str, bool] | None] = {
             "": None,
             "E0": ("echo", False),
             "E1": ("echo", True),
@@ -197,8 +197,9 @@ class IridiumEmulator(ModemEmulator):
             "+SBDMTA=1": ("ring_alerts", True),
         }
         if body in simple:
-            if simple[body] is not None:
-                setattr(self, *simple[body])
+            setting = simple[body]
+            if setting is not None:
+                setattr(self, *setting)
             self._say(out, "OK")
         elif body == "+SBDMTA?":
             self._say(out, f"+SBDMTA:{int(self.ring_alerts)}", "OK")
@@ -233,8 +234,9 @@ class IridiumEmulator(ModemEmulator):
         self._at(now + self.write_timeout_s, "write_timeout")
         self._say(out, "READY")
 
-    def _end_write(self, out: EmulatorOutput) -> None:
-        data, n = self._write["data"], self._write["n"]
+    def _end_write(self, out: EmulatorOutput, write: dict) -> None:
+        """The write under way (``write``) has all its bytes: check them, answer, end it."""
+        data, n = write["data"], write["n"]
         self._write = None
         message, checksum = data[:n], data[n:]
         if sbd_checksum(message) != checksum:
@@ -259,8 +261,9 @@ class IridiumEmulator(ModemEmulator):
             self._session = {"status": status, "ends": ends}
             self._at(ends, "session")
 
-    def _end_session(self, out: EmulatorOutput) -> None:
-        status = self._session["status"]
+    def _end_session(self, out: EmulatorOutput, session: dict) -> None:
+        """The session under way (``session``) is over: answer +SBDIX with its status."""
+        status = session["status"]
         self._session = None
         mt_status, mt_length = 0, 0
         if status <= 4:

@@ -153,8 +153,9 @@ class MicroModemEmulator(ModemEmulator):
         while self._timers and self._timers[0][0] <= now:
             _, _, kind, arg = heapq.heappop(self._timers)
             if kind == "data_timeout":
-                if not self._stale(kind, arg):
-                    self._say(out, "CAERR", hhmmss(now), "DATA_TIMEOUT", len(self._cycle["frames"]) + 1)
+                cycle = self._cycle
+                if cycle is not None and not self._stale(kind, arg):
+                    self._say(out, "CAERR", hhmmss(now), "DATA_TIMEOUT", len(cycle["frames"]) + 1)
                     self.errors_sent += 1
                     self._cycle = None
             elif kind == "rev":
@@ -252,7 +253,7 @@ class MicroModemEmulator(ModemEmulator):
         if rate == 0:  # the FH-FSK cycle-init mini-packet
             self._say(out, "CATXP", 0)
             self._packet_end(out, now, 0)
-        self._cycle = {
+        self._cycle = cycle = {
             "id": next(self._seq),
             "src": src,
             "dest": dest,
@@ -261,7 +262,7 @@ class MicroModemEmulator(ModemEmulator):
             "count": count,
             "frames": [],
         }
-        self._request(out, now)
+        self._request(out, now, cycle)
 
     def _on_cctxd(self, out: EmulatorOutput, now: float, fields: list[str]) -> None:
         cycle = self._cycle
@@ -276,7 +277,7 @@ class MicroModemEmulator(ModemEmulator):
         self._say(out, "CATXD", cycle["src"], cycle["dest"], cycle["ack"], len(frame))
         cycle["frames"].append(frame)
         if len(cycle["frames"]) < cycle["count"]:
-            self._request(out, now)
+            self._request(out, now, cycle)
             return
         self._cycle = None
         total = sum(len(f) for f in cycle["frames"])
@@ -286,8 +287,8 @@ class MicroModemEmulator(ModemEmulator):
 
     # -- helpers -----------------------------------------------------------------------------------
 
-    def _request(self, out: EmulatorOutput, now: float) -> None:
-        cycle = self._cycle
+    def _request(self, out: EmulatorOutput, now: float, cycle: dict) -> None:
+        """Ask the host for the next frame of ``cycle`` (the cycle under way)."""
         number = len(cycle["frames"]) + 1
         self._say(
             out, "CADRQ", hhmmss(now), cycle["src"], cycle["dest"], cycle["ack"], FRAME_BYTES[cycle["rate"]], number
