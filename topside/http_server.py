@@ -151,9 +151,7 @@ class _Conn:
         self.force_close = False
 
 
-def _run_handler(
-    handler_class: type[BaseHTTPRequestHandler], raw: bytes, addr: Any, server: Any
-) -> tuple[bytes, bool]:
+def _run_handler(handler_class: type[BaseHTTPRequestHandler], raw: bytes, addr: Any, server: Any) -> tuple[bytes, bool]:
     """Run a BaseHTTPRequestHandler subclass on one buffered request: (the bytes it wrote, close after)."""
     wfile = io.BytesIO()
     handler = handler_class.__new__(handler_class)
