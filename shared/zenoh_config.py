@@ -97,7 +97,7 @@ def add_zenoh_arguments(
     )
 
 
-def add_connect_timeout_argument(parser: argparse.ArgumentParser) -> None:
+def add_connect_timeout_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     """``--connect-timeout-s``: how long a ``--connect`` waits at start for its hub."""
     parser.add_argument(
         "--connect-timeout-s",

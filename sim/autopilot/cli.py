@@ -115,9 +115,11 @@ def with_camera(config: SimServerConfig, args: argparse.Namespace) -> tuple[SimS
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = EXAMPLES
     # Keep the examples' line breaks; the flags keep the caller's formatter (defaults shown).
-    parser.formatter_class = type(
-        "SimHelpFormatter", (argparse.RawDescriptionHelpFormatter, parser.formatter_class), {}
-    )
+    base = parser.formatter_class  # typed as any callable making a formatter; argparse's are classes
+    assert isinstance(base, type), "the parser's formatter_class is a HelpFormatter class"
+    formatter = type("SimHelpFormatter", (argparse.RawDescriptionHelpFormatter, base), {})
+    assert issubclass(formatter, argparse.HelpFormatter)
+    parser.formatter_class = formatter
     parser.add_argument(
         "--frame",
         choices=FRAMES,

@@ -508,7 +508,9 @@ class AutopilotCore:
 
     # -- parameters -----------------------------------------------------------------------
     def _param_value(self, index: int) -> Any:
-        name, value = self.params.by_index(index)
+        entry = self.params.by_index(index)
+        assert entry is not None, f"parameter index {index} out of range"  # callers pass a known parameter's index
+        name, value = entry
         return mavlink.MAVLink_param_value_message(
             name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32, len(self.params), index
         )
@@ -535,7 +537,7 @@ class AutopilotCore:
         if self.params.set(name, msg.param_value):
             self._apply_params()
         else:
-            spec = self.params.spec(name)
+            spec = self.params.specs[index]
             log.info("PARAM_SET %s=%r refused (range %g..%g)", name, msg.param_value, spec.min, spec.max)
         return [self._param_value(index)]  # the value in force, whether or not it changed
 

@@ -168,7 +168,7 @@ def load_sim_state(path: Path) -> dict[str, Any] | None:
     if raw is None:
         return None
     try:
-        state = {k: float(raw[k]) for k in ("north_m", "east_m", "depth_m", "heading_rad")}
+        state: dict[str, Any] = {k: float(raw[k]) for k in ("north_m", "east_m", "depth_m", "heading_rad")}
         if not all(math.isfinite(v) for v in state.values()) or state["depth_m"] < 0:
             raise ValueError("a position that is not finite, or above the surface")
         state["armed"] = bool(raw.get("armed", False))

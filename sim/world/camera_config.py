@@ -123,7 +123,11 @@ class CameraConfig:
                 f"unknown camera setting{'s' if len(unknown) > 1 else ''} "
                 f"{', '.join(unknown)} (known: {', '.join(known)})",
             )
-        kwargs = {name: _typed(name, value, known[name].type) for name, value in data.items()}
+        kwargs = {}
+        for name, value in data.items():
+            annotation = known[name].type
+            assert isinstance(annotation, str), "from __future__ import annotations: each field's type is its text"
+            kwargs[name] = _typed(name, value, annotation)
         config = cls(**kwargs)
         config.validate()
         return config
@@ -246,7 +250,7 @@ def camera_config(
 ) -> CameraConfig:
     """``base`` (or the named preset) with the flags' fields replaced; validated."""
     config = preset(camera) if camera is not None else base
-    changes = {k: v for k, v in (("water", water), ("altitude_m", altitude_m)) if v is not None}
+    changes: dict[str, Any] = {k: v for k, v in (("water", water), ("altitude_m", altitude_m)) if v is not None}
     config = dataclasses.replace(config, **changes)
     config.validate()
     return config

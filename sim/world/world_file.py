@@ -64,6 +64,7 @@ import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -173,7 +174,7 @@ def save_world(
     """
     path = Path(path)
     c = check_cell_size(cell_size_m)
-    arrays = {
+    arrays: dict[str, Any] = {  # key -> the array np.savez stores under it
         "topic_z": np.asarray(world.topic_map.z, dtype=np.float64),
         "interest": np.asarray(world.interest, dtype=bool),
         "profile": np.asarray(world.profile, dtype=np.float64),
@@ -229,7 +230,8 @@ def load_world(path: str | os.PathLike) -> WorldFile:
         except ConfigError as exc:
             raise MapError(f"{path}: key 'camera_json' holds a bad camera setting: {exc}") from None
     photo = None
-    if arrays.photo_rgb is not None:
+    # read_world gives a photo world's keys all together or none; testing the three says so to mypy
+    if arrays.photo_rgb is not None and arrays.photo_cell_px is not None and arrays.photo_class_ids is not None:
         photo = PhotoMosaic(rgb=arrays.photo_rgb, cell_px=arrays.photo_cell_px, class_ids=arrays.photo_class_ids)
     return WorldFile(
         world=world,
@@ -336,7 +338,7 @@ def parse_world_spec(spec: str) -> World:
         if kind == "voronoi":
             from corobot.sim.world.maps import voronoi_topic_map
 
-            kwargs = {"size": size or (100, 100), "n_topics": n_topics}
+            kwargs: dict[str, Any] = {"size": size or (100, 100), "n_topics": n_topics}
             if "regions" in options:
                 kwargs["n_regions"] = _int(text, "regions", options["regions"], 1)
             topic_map = voronoi_topic_map(seed, **kwargs)
