@@ -72,6 +72,9 @@ log = logging.getLogger(__name__)
 
 #: Largest square camera image whose encoded CameraImage fits shared.codec.DEFAULT_MAX_BYTES (128 KiB).
 DECODE_SAFE_PX = 208
+#: Side of a camera image in pixels: 128 shows a person the seabed's texture (the console, the record) and
+# renders in ~40 ms; perception scales every image to its own canonical size (vehicle/perception.py)
+CAMERA_PX = 128
 
 ENDPOINT_PREFIXES = ("udpin:", "udpout:", "udp:", "tcpin:", "tcp:", "udpbcast:")
 
@@ -90,9 +93,7 @@ class SimServerConfig:
     save_world: str | None = None  # write the world file here before starting
     cell_size_m: float | None = None  # metres per cell; None: the world file's, or 1.0 for a spec
     camera_seed: int | None = None  # None: the world file's, or 0 for a spec
-    # side of a camera image in pixels: 128 shows a person the seabed's texture (the console, the record) and
-    # renders in ~40 ms; perception scales every image to its own canonical size (vehicle/perception.py)
-    camera_px: int = 128
+    camera_px: int = CAMERA_PX
     camera_folder: str | None = None  # write stills here (EXIF-timed PNGs) instead of answering the image query
     camera_every_s: float = 1.0  # mission seconds between stills (with camera_folder)
     start_at_map_centre: bool = True  # with a world, start at its centre cell (ignores autopilot.start_*)

@@ -32,7 +32,10 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Any, Callable
+
+if TYPE_CHECKING:  # annotations only: playwright is imported when the bot runs
+    from playwright.sync_api import ViewportSize
 
 CHROMIUM = os.environ.get("COROBOT_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = [
@@ -45,8 +48,8 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-DESKTOP = {"width": 1280, "height": 800}
-PHONE = {"width": 390, "height": 844}
+DESKTOP: ViewportSize = {"width": 1280, "height": 800}
+PHONE: ViewportSize = {"width": 390, "height": 844}
 
 
 def chromium_path() -> str | None:
@@ -103,8 +106,8 @@ def run(
     chromium: str | None = None,
     think_s: float = 1.0,
     answer: Callable[[int], bool | None] | None = None,
-    viewports: dict[str, dict] | None = None,
-    on_tick: Callable[[dict, dict], None] | None = None,
+    viewports: dict[str, ViewportSize] | None = None,
+    on_tick: Callable[[dict, dict], bool | None] | None = None,
     timeout_s: float = 600.0,
 ) -> Outcome:
     """Rehearse with the bot at the console; see the module docstring. ``answer(image_id)`` returns True
@@ -163,14 +166,15 @@ def run(
                     page.goto(url)
                     pages[name] = page
                 first = next(iter(pages.values()))
-                state = {"clicked": 0, "t0": t0}
+                state: dict[str, Any] = {"clicked": 0, "t0": t0}  # on_tick may keep its own keys here too
                 while proc.poll() is None and time.monotonic() - t0 < timeout_s:
                     if on_tick is not None and on_tick(pages, state):  # enough: stop rehearse as Ctrl-C does
                         proc.send_signal(signal.SIGINT)
                         break
                     card = first.locator("#cards .card.selected[data-status=waiting]")
-                    if card.count() and not first.locator("#ended").is_visible():
-                        image_id = int(card.first.get_attribute("data-image-id"))
+                    raw_id = card.first.get_attribute("data-image-id") if card.count() else None
+                    if raw_id is not None and not first.locator("#ended").is_visible():
+                        image_id = int(raw_id)
                         verdict = answer(image_id)
                         button = card.first.locator("button.yes" if verdict else "button.no")
                         if verdict is not None and button.is_visible():

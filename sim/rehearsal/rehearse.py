@@ -285,10 +285,8 @@ def nobody_labelled(summary: dict, operator: str, console: dict | None = None) -
     if "web" in operator.split("+"):
         logins = (console or {}).get("logins", 0)
         if logins:
-            who = (
-                f"a browser logged in to the labelling page {logins} time(s) (first at "
-                f"{console.get('first_login_utc', '?')}) but gave no label"
-            )
+            first = (console or {}).get("first_login_utc", "?")
+            who = f"a browser logged in to the labelling page {logins} time(s) (first at {first}) but gave no label"
         else:
             who = "nobody logged in to the labelling page (its link is printed above and in topside.out)"
     elif operator == "manual":
@@ -581,7 +579,7 @@ def write_operator_examples(args: argparse.Namespace, out: Path, wf) -> Path:
     own camera (sim/world/examples.py; the judge never sees the world's maps), the interest profile as its taste."""
     import dataclasses
 
-    from corobot.sim.autopilot.server import SimServerConfig
+    from corobot.sim.autopilot.server import CAMERA_PX
     from corobot.sim.world.camera_config import camera_config
     from corobot.sim.world.examples import write_examples
 
@@ -591,8 +589,7 @@ def write_operator_examples(args: argparse.Namespace, out: Path, wf) -> Path:
         water=getattr(args, "water", None),
         altitude_m=getattr(args, "altitude_m", None),
     )
-    px = next(f.default for f in dataclasses.fields(SimServerConfig) if f.name == "camera_px")
-    return write_examples(out / "examples.npz", dataclasses.replace(wf, camera=cam), tile_px=px, seed=args.seed)
+    return write_examples(out / "examples.npz", dataclasses.replace(wf, camera=cam), tile_px=CAMERA_PX, seed=args.seed)
 
 
 def camera_flags(args: argparse.Namespace) -> list[str]:
@@ -978,7 +975,7 @@ class Milestones:
     def __init__(self, total: int) -> None:
         self.total = total
         self.next_quarter = 1
-        self.state = None
+        self.state: str | None = None
 
     def line(self, step: int, state: str) -> str | None:
         quarter = 4 * step // self.total if self.total else 4

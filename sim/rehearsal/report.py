@@ -80,7 +80,9 @@ def label_round_trips_s(requests: list[dict], labels: list[dict]) -> list[float]
     trips = []
     for lab in labels:
         applied = lab.get("applied_s")
-        before = [t for t in sent.get(lab["image_id"], ()) if applied is not None and t <= applied]
+        if applied is None:
+            continue
+        before = [t for t in sent.get(lab["image_id"], ()) if t <= applied]
         if before:
             trips.append(float(applied) - max(before))
     return trips

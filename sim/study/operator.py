@@ -51,11 +51,9 @@ STUDY_OPERATORS = ("oracle", "image")
 
 def camera_px_default() -> int:
     """The simulator's camera resolution (``SimServerConfig.camera_px``): what a rehearsal's vehicle sends from."""
-    import dataclasses
+    from corobot.sim.autopilot.server import CAMERA_PX
 
-    from corobot.sim.autopilot.server import SimServerConfig
-
-    return next(f.default for f in dataclasses.fields(SimServerConfig) if f.name == "camera_px")
+    return CAMERA_PX
 
 
 class ImageJudgeOperator:
