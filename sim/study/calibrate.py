@@ -188,7 +188,9 @@ def table(config: CalibrationConfig, records: list[dict]) -> list[dict]:
     """One row per regime of the grid: lawnmower rate, both gains with CIs, distance to the paper."""
     by_regime: dict[str, list[dict]] = {}
     for r in records:
-        by_regime.setdefault(r.get("regime"), []).append(r)
+        regime = r.get("regime")
+        if isinstance(regime, str):  # a regime_label; anything else belongs to no row
+            by_regime.setdefault(regime, []).append(r)
     rows = []
     for regime in config.regimes():
         label = regime_label(regime)
@@ -258,9 +260,9 @@ def read_records(out: Path) -> list[dict]:
     for r in jsonl.read(Path(out) / RESULTS_FILE):
         try:
             key = (r["regime"], r["kind"], int(r["map"]), r.get("trial"), r.get("period"), r.get("path"))
+            latest[key] = r  # a TypeError here too: a list or object in the key is unhashable
         except (KeyError, TypeError, ValueError):
             continue  # not a calibration record: ignored, never fatal
-        latest[key] = r
     return list(latest.values())
 
 
@@ -479,8 +481,9 @@ def fig_surface(config: CalibrationConfig, rows: list[dict]):
             ax.set_yticks(range(len(interests)), interests if j == 0 else [""] * len(interests))
             ax.set_xlabel("Voronoi regions")
             ax.set_title(f"period {period:g}, mixing {s:g} cell{'s' if s != 1 else ''}", fontsize=9)
-        cb = fig.colorbar(im, ax=list(axes[i]), shrink=0.9)
-        cb.set_label(f"gain over lawnmower, % (paper {100 * target:+.1f}%)", fontsize=8)
+        if im is not None:  # a grid has one smoothing value at least (CalibrationConfig)
+            cb = fig.colorbar(im, ax=list(axes[i]), shrink=0.9)
+            cb.set_label(f"gain over lawnmower, % (paper {100 * target:+.1f}%)", fontsize=8)
     fig.suptitle(
         "Calibration: adaptive gain over the lawnmower by world regime (black box: nearest to the paper)\n"
         + protocol_caption(config)

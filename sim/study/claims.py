@@ -52,7 +52,7 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 from corobot.sim.study import summary as S
 from corobot.sim.study.experiment import regime_text
@@ -259,6 +259,7 @@ def claim_lawnmower(records: list[dict], experiment: str, end: str, n_steps: int
     if not periods or not lawn or "regret" not in S.selectors_in(records, experiment):
         return Claim(claim, "needs regret rollouts and lawnmower paths", NO_DATA, "")
     note = ""
+    period: float | None
     if end == "high":
         period = min(periods)
     else:
@@ -357,7 +358,7 @@ def claims_markdown(records: list[dict], protocol: Mapping, experiments: Iterabl
             ]
             lines += [f"| {c.claim} | {c.measured} | **{c.verdict}** | {c.how} |" for c in claims]
             lines.append("")
-            entry = dict(
+            entry: dict[str, Any] = dict(
                 experiment=exp, observation=mode, regime=regime_text(protocol, exp), claims=[asdict(c) for c in claims]
             )
             if is_learned(mode):  # where the learned vehicle's loss comes from: the map's share, perception's

@@ -66,7 +66,7 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
+from typing import TYPE_CHECKING, Any, Mapping, TypeGuard
 
 import numpy as np
 
@@ -77,6 +77,9 @@ from corobot.sim.study.rollout import MissionConfig, lawnmower_reward_rates, run
 from corobot.vehicle.executive import ExecutiveConfig
 from corobot.vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
 from corobot.vehicle.planner import PlannerConfig
+
+if TYPE_CHECKING:  # annotations only: the tile cache and its camera load on a unit's first image
+    from corobot.sim.study.tile_cache import TileCache
 
 EXPERIMENTS = ("voronoi", "image", "file")
 RESULTS_FILE = "results.jsonl"
@@ -229,13 +232,14 @@ def build_world(config: StudyConfig, experiment: str, map_index: int):
     else:
         from corobot.sim.world.image_maps import load_topic_map
 
+        assert config.map_file is not None, "validate(): the 'file' experiment needs a map file"
         topic_map = load_topic_map(config.map_file, size=size)
     return topic_map, make_world(topic_map, seed=map_seed, prior=config.interest_prior())
 
 
-def is_photo_spec(map_file: str | None) -> bool:
+def is_photo_spec(map_file: str | None) -> TypeGuard[str]:
     """``--map-file`` names a photo world (``photo:MOSAIC,mask=...``) rather than a topic map file."""
-    return bool(map_file) and map_file.strip().lower().startswith("photo:")
+    return map_file is not None and map_file.strip().lower().startswith("photo:")
 
 
 def check_world_files(config: StudyConfig) -> None:
@@ -326,7 +330,7 @@ def unit_camera(config: StudyConfig, topic_map, seed: int, experiment: str = "vo
     """A function returning the unit's one camera, built on first call: the camera every mission of the unit
     would build for itself (:class:`sim.study.rollout.MissionRun`: the study's camera config, the trial seed),
     behind a :class:`sim.study.tile_cache.TileCache`, so each tile is rendered once per unit, exactly."""
-    cache = []
+    cache: list[TileCache] = []
 
     def get():
         if not cache:
@@ -364,7 +368,7 @@ def run_unit(args: tuple[StudyConfig, str, int, int], *, share_prefix: bool = Tr
     topic_map, world = build_world(config, experiment, map_index)
     seed = trial_seed(config, experiment, map_index, trial)
     records = []
-    points = [(experiment, float(p), None) for p in config.periods]
+    points: list[tuple[str, float, str | None]] = [(experiment, float(p), None) for p in config.periods]
     points += [(f"{experiment}+link", link_period(config, name), name) for name in config.link_presets]
     tiles = unit_camera(config, topic_map, seed, experiment)
     operator = unit_operator(config, topic_map, world, seed)
@@ -478,7 +482,7 @@ def dedup_results(records: list[dict]) -> list[dict]:
     return [r for _, r in sorted(chosen, key=lambda ir: ir[0])]
 
 
-_RECORD_FIELDS = {
+_RECORD_FIELDS: dict[str, dict[str, type | tuple[type, ...]]] = {
     "rollout": {
         "experiment": str,
         "map": int,
@@ -493,7 +497,10 @@ _RECORD_FIELDS = {
 
 def is_study_record(record: object) -> bool:
     """A rollout or lawnmower record with the fields (and types) the summary, plots and claims read."""
-    fields = _RECORD_FIELDS.get(record.get("kind")) if isinstance(record, dict) else None
+    if not isinstance(record, dict):
+        return False
+    kind = record.get("kind")  # looked up only if a str: a list (hand-edited line) is unhashable
+    fields = _RECORD_FIELDS.get(kind) if isinstance(kind, str) else None
     return fields is not None and all(
         isinstance(record.get(k), t) and not isinstance(record.get(k), bool) for k, t in fields.items()
     )
@@ -652,7 +659,7 @@ def run_examples(config: StudyConfig, out_dir: str | Path, period: float | None 
     if period is None:
         period = sorted(config.periods)[len(config.periods) // 2]
     observation = config.observations[0]
-    arrays: dict[str, np.ndarray] = {"period": np.array(float(period))}
+    arrays: dict[str, Any] = {"period": np.array(float(period))}  # key -> the array np.savez stores
     if observation != "oracle":
         arrays["observation"] = np.array(observation)
     for experiment in config.experiments:
@@ -672,7 +679,8 @@ def run_examples(config: StudyConfig, out_dir: str | Path, period: float | None 
                 camera=camera,
             )
             arrays[f"{experiment}/{selector}/path"] = r.path
-            arrays[f"{experiment}/{selector}/reward_map"] = r.reward_map
+            if r.reward_map is not None:  # always, from run_mission; the plot draws the path alone without it
+                arrays[f"{experiment}/{selector}/reward_map"] = r.reward_map
             arrays[f"{experiment}/{selector}/reward_rate"] = np.array(r.reward_rate)
     path = out_dir / EXAMPLES_FILE
     tmp = out_dir / (EXAMPLES_FILE + ".tmp.npz")

@@ -95,7 +95,10 @@ class LinkChannel:
             "vehicle_heartbeat": (VEHICLE, "heartbeat", background.vehicle_heartbeat_s),
             "topside_heartbeat": (TOPSIDE, "heartbeat", background.topside_heartbeat_s),
         }
-        self._periodic = {name: spec for name, spec in periodic.items() if spec[2]}
+        # name -> (side, message class, period in seconds), for the streams that run (a period, not None or 0)
+        self._periodic: dict[str, tuple[str, str, float]] = {
+            name: (side, cls, period) for name, (side, cls, period) in periodic.items() if period
+        }
         self._next_push = {name: 0.0 for name in self._periodic}
         self._seq = 0
 
@@ -123,7 +126,7 @@ class LinkChannel:
         """Run the link to time ``t``, pushing background traffic at its own times on the way."""
         while True:
             t_link = self.sim.next_deadline()
-            name = min(self._next_push, key=self._next_push.get, default=None)
+            name = min(self._next_push, key=self._next_push.__getitem__, default=None)
             t_push = self._next_push[name] if name else math.inf
             t_next = min(t_link if t_link is not None else math.inf, t_push)
             if t_next > t:
@@ -140,6 +143,7 @@ class LinkChannel:
     def _push_background(self, name: str, now: float) -> None:
         side, msg_class, period = self._periodic[name]
         self._seq += 1
+        msg: Telemetry | Heartbeat
         if msg_class == "telemetry":
             msg = Telemetry(
                 mission_id=self.mission_id,

@@ -432,7 +432,7 @@ class MissionRun:
         if out.query is not None:
             self.channel.send(out.query, float(t))
             self.queries.append((t, out.query.image_id, out.query.utility))
-        self.vehicle.goto(out.waypoints[:1])
+        self.vehicle.goto([(float(n), float(e)) for n, e in out.waypoints[:1]])  # the interface takes pairs
         self.vehicle.step(float(t + 1))
         self.t = t + 1
 

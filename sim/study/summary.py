@@ -102,8 +102,9 @@ def low_bandwidth_period(records: list[dict], experiment: str, n_steps: int | No
         ]
         if not labels:
             continue
-        if all(isinstance(n, int) for n in labels):
-            enough = min(labels) >= MIN_LABELS
+        counts = [n for n in labels if isinstance(n, int)]
+        if len(counts) == len(labels):  # every rollout recorded its label count
+            enough = min(counts) >= MIN_LABELS
         else:
             enough = labels_arriving(period, steps) >= MIN_LABELS
         if enough:

@@ -130,6 +130,11 @@ def test_tiny_grid_writes_its_table_and_figures_and_resumes(tmp_path):
 def test_garbage_in_results_is_skipped_not_fatal(tmp_path):
     (tmp_path / "results.jsonl").write_text('{"kind": "rollout"}\n[1, 2]\n{"regime": "x", "kind": "lawnm')
     assert C.read_records(tmp_path) == []
+    # a hand-edited line with a list where a key field belongs: unhashable, so skipped too (not a TypeError)
+    lines = [{"regime": ["x"], "kind": "rollout", "map": 0}, {"regime": "x", "kind": "rollout", "map": 0, "trial": [0]}]
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    assert C.read_records(tmp_path) == []
+    assert C.table(TINY, [{"regime": ["x"], "kind": "rollout"}])[0]["regime"] == C.regime_label(TINY.regimes()[0])
 
 
 @pytest.mark.parametrize(

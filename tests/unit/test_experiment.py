@@ -157,6 +157,16 @@ def test_dedup_keeps_the_last_complete_set_of_each_unit():
     assert completed_units(config, second) == {("voronoi", 0, 1)}
 
 
+def test_read_results_skips_a_line_whose_kind_is_not_a_string(tmp_path):
+    """A hand-edited line with an unhashable kind is skipped like any non-record, not a TypeError."""
+    good = dict(
+        kind="rollout", experiment="voronoi", map=0, trial=0, observation="oracle", selector="a", period=1.0
+    ) | {"reward_rate": 0.5}
+    lines = [good, {"kind": ["rollout"], **{k: v for k, v in good.items() if k != "kind"}}, {"kind": {"a": 1}}]
+    (tmp_path / RESULTS_FILE).write_text("".join(json.dumps(r) + "\n" for r in lines))
+    assert read_results(tmp_path) == [good]
+
+
 def test_parallel_workers_give_the_same_numbers(tmp_path):
     config = dataclasses.replace(TINY, experiments=("voronoi",), n_trials=1)
     serial = run_study(config, tmp_path / "a", workers=1, progress=False)
