@@ -34,8 +34,6 @@ from corobot.shared.zenoh_config import session_json5  # noqa: E402
 from corobot.vehicle.zenoh_io import ZenohTransport  # noqa: E402
 from tests.world_files import write_world_file  # noqa: E402
 
-pytestmark = pytest.mark.integration
-
 M = "authtest"
 KEY = bytes(range(32))
 WRONG = bytes(range(100, 132))

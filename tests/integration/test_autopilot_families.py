@@ -22,7 +22,6 @@ from corobot.sim.autopilot.core import AutopilotConfig  # noqa: E402
 from corobot.sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
 from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
 
-pytestmark = pytest.mark.integration
 SCALE = 10.0
 # frame -> (MAV_TYPE, GUIDED number, AUTO number, family), from ArduPilot's flight-mode documentation
 FRAMES = {

@@ -33,7 +33,6 @@ from corobot.sim.autopilot.server import SimProcess, SimServerConfig  # noqa: E4
 from corobot.sim.world.camera import PRESETS, Camera, CameraConfig  # noqa: E402
 from corobot.sim.world.world_file import cell_of, load_world, resolve_world  # noqa: E402
 
-pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
 SCALE = 10.0
 WORLD = "voronoi:1,size=12,topics=4"

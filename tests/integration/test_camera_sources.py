@@ -32,10 +32,7 @@ from corobot.shared.codec import decode
 from corobot.shared.messages import CameraImage
 from corobot.shared.zenoh_config import session_json5
 
-pytestmark = [
-    pytest.mark.integration,
-    pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="needs Debian's ffmpeg (.ci/run installs it)"),
-]
+pytestmark = pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="needs Debian's ffmpeg (.ci/run installs it)")
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -20,8 +20,6 @@ import pytest
 
 from tests.integration import console_station as cs
 
-pytestmark = pytest.mark.integration
-
 N_IDLE = 200
 N_REQUESTS = 6
 

@@ -16,8 +16,6 @@ from corobot.shared.errors import ConfigError, FaultError
 from corobot.sim.study.executors import check_scheduler
 from corobot.sim.study.experiment import RESULTS_FILE, StudyConfig, read_results, run_study
 
-pytestmark = pytest.mark.integration
-
 TINY = StudyConfig(
     experiments=("voronoi",),
     n_maps=2,

@@ -19,8 +19,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 
 import bench_flood  # noqa: E402
 
-pytestmark = pytest.mark.integration
-
 N_PER_KEY = 20_000
 
 

@@ -33,8 +33,6 @@ from corobot.shared.clock import MonotonicClock
 from corobot.shared.errors import FaultError
 from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle
 
-pytestmark = pytest.mark.integration
-
 MAVSDK_AUTOPILOT = textwrap.dedent("""
     import ctypes, json, sys, time
     from mavsdk import Mavsdk, Configuration, ComponentType

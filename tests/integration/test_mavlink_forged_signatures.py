@@ -10,14 +10,11 @@ import os
 import socket
 import time
 
-import pytest
-
 os.environ.setdefault("MAVLINK20", "1")
 
 from tests.harness.faults import forged_timestamp_heartbeats as forged_heartbeats  # noqa: E402
 from tests.integration.test_mavlink_loopback import adapter, pump_until, udp_sim  # noqa: E402,F401
 
-pytestmark = pytest.mark.integration
 KEY = "CorobotForgedFrameTest"
 
 

@@ -19,7 +19,6 @@ from corobot.sim.autopilot.server import SimServer, SimServerConfig  # noqa: E40
 from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
 from tests.harness.faults import mavlink_garbage  # noqa: E402
 
-pytestmark = pytest.mark.integration
 SCALE = 10.0  # mission seconds per wall second in both "processes"; heartbeat timeout 3 s = 0.3 s wall
 RATE_HZ = 300.0
 BLAST_S = 3.0  # wall seconds of garbage

@@ -17,7 +17,6 @@ from corobot.sim.autopilot.modes import MODE_GUIDED, MODE_MANUAL  # noqa: E402
 from corobot.sim.autopilot.server import SimServer, SimServerConfig  # noqa: E402
 from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
 
-pytestmark = pytest.mark.integration
 SCALE = 10.0  # simulated seconds per wall second, in both "processes"
 
 

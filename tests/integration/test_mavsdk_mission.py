@@ -21,7 +21,6 @@ import pytest
 
 from tests.integration.test_third_party_client import free_udp_port, start_sim, stop_sim
 
-pytestmark = pytest.mark.integration
 LAT0, LON0 = 42.3601, -71.0942  # the simulator's default origin (sim.autopilot.kinematics.GeoOrigin)
 
 #: The MAVSDK side: ``python -c CLIENT PORT``; one JSON line per event on stdout.

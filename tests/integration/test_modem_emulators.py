@@ -18,8 +18,6 @@ from corobot.shared import auth  # noqa: E402
 from corobot.shared.clock import ScaledClock  # noqa: E402
 from corobot.sim.modems.water import WaterShell, build_water  # noqa: E402
 
-pytestmark = pytest.mark.integration
-
 SIDES = ("vehicle", "topside")
 KEY = bytes(range(32))
 

@@ -18,8 +18,6 @@ from corobot.link.transcript import read_transcript  # noqa: E402
 from corobot.shared import topics  # noqa: E402
 from tests.integration.test_split_link import PRESET, M, _field, label, label_request  # noqa: E402
 
-pytestmark = pytest.mark.integration
-
 
 @pytest.fixture
 def recorded_field(tmp_path):

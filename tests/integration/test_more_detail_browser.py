@@ -5,15 +5,12 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import pytest
 from test_topside_web_browser import CHROMIUM_ARGS, _chromium, _sync_playwright
 
 from corobot.shared.imagelayers import compose
 from corobot.shared.messages import LabelRequest, Refinement
 from corobot.topside.web import WebOperator
 from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement
-
-pytestmark = pytest.mark.integration
 
 
 def test_more_detail_button_in_chromium(tmp_path):

@@ -12,8 +12,6 @@ from corobot.shared import codec, topics  # noqa: E402
 from corobot.shared.messages import DetailRequest, Refinement  # noqa: E402
 from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement  # noqa: E402
 
-pytestmark = pytest.mark.integration
-
 
 def test_detail_request_down_and_refinement_up_through_the_relay(world):  # noqa: F811
     import numpy as np

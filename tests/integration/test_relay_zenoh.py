@@ -41,8 +41,6 @@ from corobot.shared.clock import ScaledClock  # noqa: E402
 from corobot.shared.messages import Label, LabelRequest  # noqa: E402
 from corobot.shared.zenoh_config import session_json5  # noqa: E402
 
-pytestmark = pytest.mark.integration
-
 M = "relaytest"
 SCALE = 10.0
 PRESET = "nanomodem"  # 640 bps, 64 B frames, 0.3 s per packet, 0.67 s one way: ~1.7 s per message

@@ -23,7 +23,6 @@ from corobot.shared.errors import CorobotError  # noqa: E402
 from corobot.sim.autopilot.core import AutopilotCore  # noqa: E402
 from corobot.vehicle.mavlink_adapter import MavlinkConfig, MavlinkVehicle  # noqa: E402
 
-pytestmark = pytest.mark.integration
 SCALE = 10.0
 
 

@@ -28,8 +28,6 @@ from corobot.shared.clock import MonotonicClock  # noqa: E402
 from corobot.sim.modems.water import WaterShell, build_water  # noqa: E402
 from tests.integration.test_relay_zenoh import Peer, free_port  # noqa: E402
 
-pytestmark = pytest.mark.integration
-
 M = "relaytest"  # Peer.stats reads this mission's stats key
 PRESET = "nanomodem"  # 640 bps, 64 B frames: a request is two transmissions, a label one; ~4 s in all
 KEY = bytes(range(32))

@@ -20,8 +20,6 @@ from PIL import Image
 from corobot.shared.messages import LabelRequest
 from corobot.topside.web import WebOperator
 
-pytestmark = pytest.mark.integration
-
 CHROMIUM = os.environ.get("COROBOT_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = [
     "--headless",

@@ -34,7 +34,6 @@ from corobot.topside.config import StationConfig
 from corobot.topside.station import TopsideStation
 from tests.world_files import write_world_file
 
-pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
 M = "itest"
 JPEG = b"\xff\xd8\xff\xe0thumbnail\xff\xd9"

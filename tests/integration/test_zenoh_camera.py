@@ -4,14 +4,11 @@ import socket
 import threading
 import time
 
-import pytest
 import zenoh
 
 from corobot.shared import topics
 from corobot.shared.zenoh_config import session_json5
 from corobot.vehicle.zenoh_io import ZenohCamera
-
-pytestmark = pytest.mark.integration
 
 
 def free_port() -> int:

@@ -5,11 +5,7 @@ must hold: the mission completes, 0 labels lost, 0 applied twice, every forgery 
 none obeyed), no false HOLD. ``python benchmarks/fault_matrix.py`` runs every row and prints the table.
 """
 
-import pytest
-
 from tests.harness.faults import Row, Settings, run_row
-
-pytestmark = pytest.mark.system
 
 # Short missions at x40 on the unshaped LAN preset, oracle observation and operator: about 10 s a row.
 SETTINGS = Settings(steps=70, preset="lan", time_scale=40.0, operator="oracle", observation="oracle")

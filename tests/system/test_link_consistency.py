@@ -18,7 +18,6 @@ from corobot.sim.study.rollout import MissionConfig, run_mission
 from corobot.vehicle.executive import ExecutiveConfig
 from corobot.vehicle.store import read_jsonl
 
-pytestmark = pytest.mark.system
 STEPS, PRESET, STEP_S = 80, "whoi-psk5", 2.0
 
 

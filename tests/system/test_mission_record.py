@@ -22,8 +22,6 @@ import time
 
 import pytest
 
-pytestmark = pytest.mark.system
-
 
 def corobot(*args, **kw) -> subprocess.Popen:
     return subprocess.Popen(

@@ -8,8 +8,6 @@ import time
 
 import pytest
 
-pytestmark = pytest.mark.system
-
 
 def rehearse(out, *extra, timeout=240):
     return subprocess.run(

@@ -12,11 +12,8 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
 
 from corobot.sim.rehearsal.placement import camera_placement
-
-pytestmark = pytest.mark.system
 
 
 def test_folder_camera_rehearsal_places_images_where_they_were_taken(tmp_path):

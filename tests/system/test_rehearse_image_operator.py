@@ -4,10 +4,6 @@ import json
 import subprocess
 import sys
 
-import pytest
-
-pytestmark = pytest.mark.system
-
 
 def test_the_image_judge_labels_from_thumbnails_and_gets_refinements_over_the_real_link(tmp_path):
     out = tmp_path / "mission"

@@ -6,9 +6,6 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
-
-pytestmark = pytest.mark.system
 
 
 def rehearse(out, *extra, timeout=180):

@@ -8,8 +8,6 @@ import pytest
 
 from corobot.sim.rehearsal import browser_bot
 
-pytestmark = pytest.mark.system
-
 
 def test_a_person_labelling_at_the_console_over_iridium_is_what_the_summary_reports(tmp_path):
     """Over Iridium (SBD at x4: seconds of latency each way) a person's labels reach the vehicle, the

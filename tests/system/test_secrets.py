@@ -17,10 +17,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
-
-pytestmark = pytest.mark.system
-
 
 def children_cmdlines(pid: int) -> dict[int, str]:
     """The command lines of ``pid``'s descendants, as /proc shows them to anyone."""
