@@ -10,7 +10,9 @@ prior survey map (below).
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -18,10 +20,12 @@ from corobot.shared import world_file
 from corobot.shared.errors import ConfigError, MapError
 
 
-def read_npz(path: str | Path, required: tuple[str, ...], what: str) -> dict[str, np.ndarray]:
-    """:func:`shared.world_file.read_npz` with the vehicle's error: a ConfigError naming the file."""
+@contextmanager
+def _as_config_error(path: str | Path) -> Iterator[None]:
+    """The one place a file reader's MapError (:mod:`shared.world_file`) becomes the vehicle's error: a
+    ConfigError naming the file, its message without the file's name a second time."""
     try:
-        return world_file.read_npz(path, required, what)
+        yield
     except MapError as exc:
         raise ConfigError(str(path), str(exc).removeprefix(f"{Path(path)}: ")) from None
 
@@ -29,10 +33,8 @@ def read_npz(path: str | Path, required: tuple[str, ...], what: str) -> dict[str
 def load_oracle_topic_map(path: str | Path) -> tuple[np.ndarray, float]:
     """The true topic map (what the paper's oracle observation model knows): ``(topic_z (nx, ny, d),
     cell_size_m)`` from a world file (:func:`shared.world_file.read_world`); ConfigError naming what is wrong."""
-    try:
+    with _as_config_error(path):
         arrays = world_file.read_world(path)
-    except MapError as exc:
-        raise ConfigError(str(path), str(exc).removeprefix(f"{Path(path)}: ")) from None
     return arrays.topic_z, arrays.cell_size_m
 
 
@@ -59,7 +61,8 @@ def load_prior_map(
     path: str | Path, *, shape: tuple[int, int], cell_size_m: float, origin_m: tuple[float, float] = (0.0, 0.0)
 ) -> np.ndarray:
     """(nx, ny, C) prior class shares on the survey grid; ConfigError naming what is wrong."""
-    data = read_npz(path, ("prior_classes", "extent_m"), "prior map file")
+    with _as_config_error(path):
+        data = world_file.read_npz(path, ("prior_classes", "extent_m"), "prior map file")
     try:
         classes = data["prior_classes"]
         extent = data["extent_m"].astype(float).reshape(-1)
