@@ -209,8 +209,13 @@ class StationCore:
                 layers.append(data)
             if layers:
                 self.layers[iid] = layers
-        sent = {rec.get("script_index"): rec for rec in loaded.commands}
-        acked_cmds = {rec.get("acked_id") for rec in loaded.acks if rec.get("acked_type") == "OperatorCommand"}
+        # ids are ints when we wrote them; anything else (a hand-edited line: a list is unhashable) matches nothing
+        sent = {rec["script_index"]: rec for rec in loaded.commands if isinstance(rec.get("script_index"), int)}
+        acked_cmds = {
+            rec["acked_id"]
+            for rec in loaded.acks
+            if rec.get("acked_type") == "OperatorCommand" and isinstance(rec.get("acked_id"), int)
+        }
         for i, sc in enumerate(self.config.scheduled_commands()):
             pc = _PendingCommand(i, sc)
             prior = sent.get(i)  # how it was sent before a restart, if it was

@@ -331,6 +331,17 @@ def test_scripted_commands_publish_at_their_time_and_resend_until_acked(tmp_path
     h2.close()
 
 
+def test_restart_skips_command_and_ack_lines_with_a_list_for_an_id(tmp_path):
+    """A hand-edited commands.jsonl / acks.jsonl line with an unhashable id is a bad record, not a TypeError."""
+    (tmp_path / "commands.jsonl").write_text(json.dumps({"script_index": [0], "command_id": 1}) + "\n")
+    (tmp_path / "acks.jsonl").write_text(json.dumps({"acked_type": "OperatorCommand", "acked_id": [1]}) + "\n")
+    h = Harness(tmp_path, command_at=("10:start",))
+    h.tick(10.0)
+    (start,) = h.of(OperatorCommand)  # sent afresh: the damaged line says nothing about it
+    assert start.command is CommandKind.START
+    h.close()
+
+
 def test_parse_command_at():
     assert parse_command_at("5:start").command is CommandKind.START
     sc = parse_command_at("600:set-selector=infogain")
