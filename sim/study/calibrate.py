@@ -62,7 +62,7 @@ from typing import Iterable
 
 from corobot.shared import jsonl
 from corobot.shared.errors import ConfigError
-from corobot.sim.study.experiment import StudyConfig, run_unit
+from corobot.sim.study.experiment import StudyConfig, is_study_record, run_unit
 from corobot.sim.study.stats import Gain, clustered, per_map_means, ratio_gain
 from corobot.sim.study.summary import MIN_LABELS  # labels that must arrive at the low period: the claims' rule
 
@@ -258,11 +258,11 @@ def read_records(out: Path) -> list[dict]:
     """Every record of results.jsonl once (a unit rerun after a torn write supersedes its first copy)."""
     latest: dict[tuple, dict] = {}
     for r in jsonl.read(Path(out) / RESULTS_FILE):
-        try:
-            key = (r["regime"], r["kind"], int(r["map"]), r.get("trial"), r.get("period"), r.get("path"))
-            latest[key] = r  # a TypeError here too: a list or object in the key is unhashable
-        except (KeyError, TypeError, ValueError):
-            continue  # not a calibration record: ignored, never fatal
+        # a calibration record is a study record tagged with its regime; anything else (a hand-edited line, a
+        # list where an id belongs) is ignored, never fatal, so done_units and table read only fields that are there
+        if not (is_study_record(r) and isinstance(r.get("regime"), str)):
+            continue
+        latest[(r["regime"], r["kind"], r["map"], r.get("trial"), r.get("period"), r.get("path"))] = r
     return list(latest.values())
 
 

@@ -132,8 +132,10 @@ def test_garbage_in_results_is_skipped_not_fatal(tmp_path):
     assert C.read_records(tmp_path) == []
     # a hand-edited line with a list where a key field belongs: unhashable, so skipped too (not a TypeError)
     lines = [{"regime": ["x"], "kind": "rollout", "map": 0}, {"regime": "x", "kind": "rollout", "map": 0, "trial": [0]}]
+    # and one short of a field done_units reads (a rollout's trial): a KeyError on resume before
+    lines.append({"regime": "x", "kind": "rollout", "experiment": "voronoi", "map": 0, "selector": "regret"})
     (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
-    assert C.read_records(tmp_path) == []
+    assert C.read_records(tmp_path) == [] and C.done_units(C.read_records(tmp_path)) == set()
     assert C.table(TINY, [{"regime": ["x"], "kind": "rollout"}])[0]["regime"] == C.regime_label(TINY.regimes()[0])
 
 
