@@ -151,6 +151,14 @@ class _Conn:
         self.force_close = False
 
 
+class _ContinueSent(BaseHTTPRequestHandler):
+    """Mixed in before the caller's handler class: the loop already sent "100 Continue" if the client waited
+    for it, so the handler (run on the whole buffered request) must not write a second one."""
+
+    def handle_expect_100(self) -> bool:
+        return True
+
+
 def _run_handler(handler_class: type[BaseHTTPRequestHandler], raw: bytes, addr: Any, server: Any) -> tuple[bytes, bool]:
     """Run a BaseHTTPRequestHandler subclass on one buffered request: (the bytes it wrote, close after)."""
     wfile = io.BytesIO()
@@ -161,9 +169,6 @@ def _run_handler(handler_class: type[BaseHTTPRequestHandler], raw: bytes, addr: 
     handler.rfile = io.BytesIO(raw)
     handler.wfile = wfile
     handler.close_connection = True
-    # The loop already sent "100 Continue" if the client waited for it. A per-instance override on purpose (the
-    # class is the caller's), which mypy flags as method-assign by design.
-    handler.handle_expect_100 = lambda: True  # type: ignore[method-assign]
     try:
         handler.handle_one_request()
     except Exception:  # noqa: BLE001 - a handler that raises past its own guard still must not stop the loop
@@ -183,7 +188,9 @@ class BoundedHTTPServer:
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.limits = limits or ServerLimits()
-        self.handler_class = handler_class
+        combined = type(handler_class.__name__, (_ContinueSent, handler_class), {})
+        assert issubclass(combined, BaseHTTPRequestHandler)  # for mypy: type() is typed as making any class
+        self.handler_class = combined
         self._clock = clock
         host = address[0]
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
