@@ -80,6 +80,8 @@ from corobot.vehicle.planner import PlannerConfig
 
 if TYPE_CHECKING:  # annotations only: the tile cache and its camera load on a unit's first image
     from corobot.sim.study.tile_cache import TileCache
+    from corobot.sim.world.camera import Camera
+    from corobot.sim.world.photo_world import PhotoCamera
 
 EXPERIMENTS = ("voronoi", "image", "file")
 RESULTS_FILE = "results.jsonl"
@@ -332,12 +334,13 @@ def unit_camera(config: StudyConfig, topic_map, seed: int, experiment: str = "vo
     behind a :class:`sim.study.tile_cache.TileCache`, so each tile is rendered once per unit, exactly."""
     cache: list[TileCache] = []
 
-    def get():
+    def get() -> TileCache:
         if not cache:
             from corobot.sim.study.tile_cache import TileCache
             from corobot.sim.world.camera import Camera
             from corobot.sim.world.maps import TopicMap
 
+            camera: Camera | PhotoCamera
             if experiment == "file" and is_photo_spec(config.map_file):  # crops of the photo itself
                 from corobot.sim.world.photo_world import PhotoCamera, load_photo_world
 
