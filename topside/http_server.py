@@ -65,6 +65,7 @@ import selectors
 import socket
 import threading
 import time
+from http.server import BaseHTTPRequestHandler
 from typing import Any, Callable
 
 __all__ = ["BoundedHTTPServer", "ServerLimits", "descriptor_budget"]
@@ -150,22 +151,30 @@ class _Conn:
         self.force_close = False
 
 
-def _run_handler(handler_class: type, raw: bytes, addr: Any, server: Any) -> tuple[bytes, bool]:
+class _ContinueSent(BaseHTTPRequestHandler):
+    """Mixed in before the caller's handler class: the loop already sent "100 Continue" if the client waited
+    for it, so the handler (run on the whole buffered request) must not write a second one."""
+
+    def handle_expect_100(self) -> bool:
+        return True
+
+
+def _run_handler(handler_class: type[BaseHTTPRequestHandler], raw: bytes, addr: Any, server: Any) -> tuple[bytes, bool]:
     """Run a BaseHTTPRequestHandler subclass on one buffered request: (the bytes it wrote, close after)."""
+    wfile = io.BytesIO()
     handler = handler_class.__new__(handler_class)
     handler.request = None
     handler.client_address = addr
     handler.server = server
     handler.rfile = io.BytesIO(raw)
-    handler.wfile = io.BytesIO()
+    handler.wfile = wfile
     handler.close_connection = True
-    handler.handle_expect_100 = lambda: True  # the loop already sent "100 Continue" if the client waited for it
     try:
         handler.handle_one_request()
     except Exception:  # noqa: BLE001 - a handler that raises past its own guard still must not stop the loop
         log.exception("web: the request handler failed")
         return b"", True
-    return handler.wfile.getvalue(), bool(handler.close_connection)
+    return wfile.getvalue(), bool(handler.close_connection)
 
 
 class BoundedHTTPServer:
@@ -174,12 +183,14 @@ class BoundedHTTPServer:
     def __init__(
         self,
         address: tuple[str, int],
-        handler_class: type,
+        handler_class: type[BaseHTTPRequestHandler],
         limits: ServerLimits | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.limits = limits or ServerLimits()
-        self.handler_class = handler_class
+        combined = type(handler_class.__name__, (_ContinueSent, handler_class), {})
+        assert issubclass(combined, BaseHTTPRequestHandler)  # for mypy: type() is typed as making any class
+        self.handler_class = combined
         self._clock = clock
         host = address[0]
         family = socket.AF_INET6 if ":" in host else socket.AF_INET

@@ -62,7 +62,7 @@ from typing import Iterable
 
 from corobot.shared import jsonl
 from corobot.shared.errors import ConfigError
-from corobot.sim.study.experiment import StudyConfig, run_unit
+from corobot.sim.study.experiment import StudyConfig, is_study_record, run_unit
 from corobot.sim.study.stats import Gain, clustered, per_map_means, ratio_gain
 from corobot.sim.study.summary import MIN_LABELS  # labels that must arrive at the low period: the claims' rule
 
@@ -188,7 +188,9 @@ def table(config: CalibrationConfig, records: list[dict]) -> list[dict]:
     """One row per regime of the grid: lawnmower rate, both gains with CIs, distance to the paper."""
     by_regime: dict[str, list[dict]] = {}
     for r in records:
-        by_regime.setdefault(r.get("regime"), []).append(r)
+        regime = r.get("regime")
+        if isinstance(regime, str):  # a regime_label; anything else belongs to no row
+            by_regime.setdefault(regime, []).append(r)
     rows = []
     for regime in config.regimes():
         label = regime_label(regime)
@@ -256,11 +258,11 @@ def read_records(out: Path) -> list[dict]:
     """Every record of results.jsonl once (a unit rerun after a torn write supersedes its first copy)."""
     latest: dict[tuple, dict] = {}
     for r in jsonl.read(Path(out) / RESULTS_FILE):
-        try:
-            key = (r["regime"], r["kind"], int(r["map"]), r.get("trial"), r.get("period"), r.get("path"))
-        except (KeyError, TypeError, ValueError):
-            continue  # not a calibration record: ignored, never fatal
-        latest[key] = r
+        # a calibration record is a study record tagged with its regime; anything else (a hand-edited line, a
+        # list where an id belongs) is ignored, never fatal, so done_units and table read only fields that are there
+        if not (is_study_record(r) and isinstance(r.get("regime"), str)):
+            continue
+        latest[(r["regime"], r["kind"], r["map"], r.get("trial"), r.get("period"), r.get("path"))] = r
     return list(latest.values())
 
 
@@ -479,8 +481,9 @@ def fig_surface(config: CalibrationConfig, rows: list[dict]):
             ax.set_yticks(range(len(interests)), interests if j == 0 else [""] * len(interests))
             ax.set_xlabel("Voronoi regions")
             ax.set_title(f"period {period:g}, mixing {s:g} cell{'s' if s != 1 else ''}", fontsize=9)
-        cb = fig.colorbar(im, ax=list(axes[i]), shrink=0.9)
-        cb.set_label(f"gain over lawnmower, % (paper {100 * target:+.1f}%)", fontsize=8)
+        if im is not None:  # a grid has one smoothing value at least (CalibrationConfig)
+            cb = fig.colorbar(im, ax=list(axes[i]), shrink=0.9)
+            cb.set_label(f"gain over lawnmower, % (paper {100 * target:+.1f}%)", fontsize=8)
     fig.suptitle(
         "Calibration: adaptive gain over the lawnmower by world regime (black box: nearest to the paper)\n"
         + protocol_caption(config)
