@@ -122,10 +122,9 @@ class LearnedObservationModel:
     def _reread(self) -> None:
         """Every remembered image's z under the refined topics: the spatial model is rebuilt."""
         self.spatial.reset()
-        for flat, z in self._frozen:
-            self.spatial.add(flat, z, smooth=False)
-        for flat, z in zip(self._recent_cells, self.perception.z_recent()):
-            self.spatial.add(flat, z, smooth=False)
+        if self._frozen:
+            self.spatial.add_many([f for f, _ in self._frozen], np.stack([z for _, z in self._frozen]))
+        self.spatial.add_many(np.fromiter(self._recent_cells, dtype=np.intp), self.perception.z_recent())
         self.spatial.rebuild()
 
     def predict_map(self) -> np.ndarray:

@@ -46,6 +46,23 @@ def _pixel(img, rows, cols, r, c):
 
 
 @njit(cache=True)
+def _lbp_geometry(n, offsets):
+    """Per row (or column) index 0..n-1 and neighbour i: floor, ceil and fraction of ``index + offsets[i]``,
+    computed as scikit-image computes them per pixel (``rr = r + offset``, then floor, ceil, ``rr - floor``),
+    once per image instead of once per pixel."""
+    lo = np.empty((n, 8), dtype=np.int64)
+    hi = np.empty((n, 8), dtype=np.int64)
+    frac = np.empty((n, 8))
+    for r in range(n):
+        for i in range(8):
+            rr = r + offsets[i]
+            lo[r, i] = int(math.floor(rr))
+            hi[r, i] = int(math.ceil(rr))
+            frac[r, i] = rr - math.floor(rr)
+    return lo, hi, frac
+
+
+@njit(cache=True)
 def lbp_uniform(grey, lbp_r, lbp_c):
     """(S, S) uint8 -> (S, S) int64 uniform LBP codes 0..9 (8 neighbours, radius 1), scikit-image's."""
     rows, cols = grey.shape
@@ -53,22 +70,23 @@ def lbp_uniform(grey, lbp_r, lbp_c):
     out = np.zeros((rows, cols), dtype=np.int64)
     tex = np.zeros(8)
     signed = np.zeros(8, dtype=np.int64)
+    rlo, rhi, rfr = _lbp_geometry(rows, lbp_r)
+    clo, chi, cfr = _lbp_geometry(cols, lbp_c)
     for r in range(rows):
         for c in range(cols):
             for i in range(8):
-                rr, cc = r + lbp_r[i], c + lbp_c[i]
-                minr, minc = math.floor(rr), math.floor(cc)
-                maxr, maxc = math.ceil(rr), math.ceil(cc)
-                dr, dc = rr - minr, cc - minc
-                tl = _pixel(img, rows, cols, int(minr), int(minc))
-                tr = _pixel(img, rows, cols, int(minr), int(maxc))
-                bl = _pixel(img, rows, cols, int(maxr), int(minc))
-                br = _pixel(img, rows, cols, int(maxr), int(maxc))
+                minr, maxr, dr = rlo[r, i], rhi[r, i], rfr[r, i]
+                minc, maxc, dc = clo[c, i], chi[c, i], cfr[c, i]
+                tl = _pixel(img, rows, cols, minr, minc)
+                tr = _pixel(img, rows, cols, minr, maxc)
+                bl = _pixel(img, rows, cols, maxr, minc)
+                br = _pixel(img, rows, cols, maxr, maxc)
                 top = (1 - dc) * tl + dc * tr
                 bottom = (1 - dc) * bl + dc * br
                 tex[i] = (1 - dr) * top + dr * bottom
+            centre = img[r, c]
             for i in range(8):
-                signed[i] = 1 if tex[i] - img[r, c] >= 0 else 0
+                signed[i] = 1 if tex[i] - centre >= 0 else 0
             changes = 0
             for i in range(7):
                 changes += signed[i] != signed[i + 1]
@@ -89,6 +107,7 @@ def _describe_one(rgb, flat, use_flat, patch, stride, scale, xyz, white, grey_w,
     grey = np.empty((s, s), dtype=np.uint8)
     lin = np.empty(3)
     px = np.empty(3)
+    w0, w1, w2 = white[0], white[1], white[2]
     for i in range(s):
         for j in range(s):
             for k in range(3):
@@ -100,13 +119,16 @@ def _describe_one(rgb, flat, use_flat, patch, stride, scale, xyz, white, grey_w,
                 lin[k] = ((v + 0.055) / 1.055) ** 2.4 if v > 0.04045 else v / 12.92
             g = px[0] * grey_w[0] + px[1] * grey_w[1] + px[2] * grey_w[2]
             grey[i, j] = np.uint8(np.rint(g * 255))
-            f = np.empty(3)
-            for k in range(3):
-                t = (lin[0] * xyz[k, 0] + lin[1] * xyz[k, 1] + lin[2] * xyz[k, 2]) / white[k]
-                f[k] = np.cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
-            lab[i, j, 0] = 116.0 * f[1] - 16.0
-            lab[i, j, 1] = 500.0 * (f[0] - f[1])
-            lab[i, j, 2] = 200.0 * (f[1] - f[2])
+            # scalars, not a per-pixel array: an allocation per pixel was a fifth of the kernel's time
+            t = (lin[0] * xyz[0, 0] + lin[1] * xyz[0, 1] + lin[2] * xyz[0, 2]) / w0
+            f0 = np.cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
+            t = (lin[0] * xyz[1, 0] + lin[1] * xyz[1, 1] + lin[2] * xyz[1, 2]) / w1
+            f1 = np.cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
+            t = (lin[0] * xyz[2, 0] + lin[1] * xyz[2, 1] + lin[2] * xyz[2, 2]) / w2
+            f2 = np.cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
+            lab[i, j, 0] = 116.0 * f1 - 16.0
+            lab[i, j, 1] = 500.0 * (f0 - f1)
+            lab[i, j, 2] = 200.0 * (f1 - f2)
     codes = lbp_uniform(grey, lbp_r, lbp_c)
     grad = np.empty((s, s))
     for i in range(s):

@@ -114,6 +114,14 @@ class SpatialTopicModel:
         self._count[flat_index] += 1
         return self._bump(ix, iy, 1.0) if smooth else np.zeros(0, dtype=int)
 
+    def add_many(self, flat_indices: np.ndarray, z: np.ndarray) -> None:
+        """Record observations (m,) at ``flat_indices`` with z (m, K), as ``add(..., smooth=False)`` in order
+        would (``np.add.at`` adds each cell's rows in the order given, so the sums are the same bits); the
+        kernel sums are left for :meth:`rebuild`."""
+        flat_indices = np.asarray(flat_indices, dtype=np.intp).reshape(-1)
+        np.add.at(self._sum, flat_indices, np.asarray(z, dtype=float).reshape(len(flat_indices), -1))
+        np.add.at(self._count, flat_indices, 1.0)
+
     def _bump(self, ix: int, iy: int, sign: float) -> np.ndarray:
         """Add (sign +1) or remove (-1) the kernel of cell (ix, iy)'s mean z, exactly as :meth:`rebuild` would."""
         nx, ny = self.shape
@@ -128,18 +136,30 @@ class SpatialTopicModel:
         return (gx * ny + gy).reshape(-1)
 
     def rebuild(self) -> None:
-        """Recompute the kernel sums from every observation (a Gaussian filter of the grid)."""
+        """Recompute the kernel sums from every observation (a Gaussian filter of the grid).
+
+        Only the box of the observed cells grown by the kernel's radius is filtered: outside it every sum
+        is 0, and inside it the zero padding ``mode="constant"`` adds is what the rest of the grid holds,
+        so each output is the same sum of the same terms as filtering the whole grid.
+        """
         from scipy.ndimage import correlate1d
 
         nx, ny = self.shape
         seen = self.observed
-        stack: np.ndarray = np.zeros((nx * ny, self.n_topics + 1))  # (N, K+1), then (nx, ny, K+1)
-        stack[seen, :-1] = self._cell_z(np.flatnonzero(seen))
-        stack[seen, -1] = 1.0  # one observation's worth per observed cell: a revisit sharpens the cell only
-        stack = stack.reshape(nx, ny, -1)
+        self._smooth[:] = 0.0
+        cells = np.flatnonzero(seen)
+        if len(cells) == 0:
+            return
+        ix, iy = np.divmod(cells, ny)
+        r = self._radius
+        x0, x1 = max(0, int(ix.min()) - r), min(nx, int(ix.max()) + r + 1)
+        y0, y1 = max(0, int(iy.min()) - r), min(ny, int(iy.max()) + r + 1)
+        stack = np.zeros((x1 - x0, y1 - y0, self.n_topics + 1))
+        stack[ix - x0, iy - y0, :-1] = self._cell_z(cells)
+        stack[ix - x0, iy - y0, -1] = 1.0  # one observation's worth per observed cell: a revisit sharpens it only
         for axis in (0, 1):
             stack = correlate1d(stack, self._kernel, axis=axis, mode="constant")
-        self._smooth[:] = stack.reshape(nx * ny, -1)
+        self._smooth.reshape(nx, ny, -1)[x0:x1, y0:y1] = stack
 
     def prior_mean(self, cells=slice(None)) -> np.ndarray:
         """(n, K) the prediction far from data at ``cells``: uniform, or the prior map through E[z | class]."""
