@@ -222,6 +222,13 @@ class PatchTopicModel:
         (scikit-learn's MiniBatchKMeans.partial_fit does the same in 4 ms a call, 50x this.)
         """
         assert self.centres_ is not None, "partial_fit steps only once k-means++ seeded the centres"
+        if self.config.implementation == "compiled":
+            from corobot.vehicle.perception_kernel import macqueen_step
+
+            self.centres_ = np.ascontiguousarray(self.centres_, dtype=float)  # updated in place
+            self._counts = np.ascontiguousarray(self._counts, dtype=float)
+            macqueen_step(np.ascontiguousarray(features, dtype=float), self.centres_, self._counts, float(self.config.count_cap))
+            return
         nearest = self._nearest(features)
         for k in np.unique(nearest):
             rows = features[nearest == k]
@@ -274,6 +281,11 @@ class PatchTopicModel:
         if self.centres_ is None:
             return np.full((m, c.n_topics), 1.0 / c.n_topics)
         flat = features.reshape(-1, features.shape[-1])
+        if c.implementation == "compiled":
+            from corobot.vehicle.perception_kernel import soft_counts
+
+            counts = soft_counts(np.ascontiguousarray(flat), self.centres_, float(c.temperature), n)
+            return (c.alpha + counts) / (c.n_topics * c.alpha + n)
         d2 = (flat**2).sum(1)[:, None] - 2 * flat @ self.centres_.T + (self.centres_**2).sum(1)[None]
         logits = -(d2 - d2.min(1, keepdims=True)) / c.temperature
         r = np.exp(logits)

@@ -215,18 +215,44 @@ def _nearest(sample, sq, centres):
     for j in range(k):
         csq[j] = (centres[j] ** 2).sum()
     labels = np.empty(n, dtype=np.int64)
-    d2 = np.empty(n)
-    for i in range(n):
+    nf = sample.shape[1]
+    # four patches at a time: four independent sums in flight instead of one chain of dependent adds
+    # (each dot product still adds its nf terms in feature order: the same bits as one at a time)
+    n4 = n - n % 4
+    for i in range(0, n4, 4):
+        b0 = b1 = b2 = b3 = np.inf
+        a0 = a1 = a2 = a3 = 0
+        for j in range(k):
+            t0 = t1 = t2 = t3 = 0.0
+            for f in range(nf):
+                c = centres[j, f]
+                t0 += sample[i, f] * c
+                t1 += sample[i + 1, f] * c
+                t2 += sample[i + 2, f] * c
+                t3 += sample[i + 3, f] * c
+            d = sq[i] - 2 * t0 + csq[j]
+            if d < b0:
+                b0, a0 = d, j
+            d = sq[i + 1] - 2 * t1 + csq[j]
+            if d < b1:
+                b1, a1 = d, j
+            d = sq[i + 2] - 2 * t2 + csq[j]
+            if d < b2:
+                b2, a2 = d, j
+            d = sq[i + 3] - 2 * t3 + csq[j]
+            if d < b3:
+                b3, a3 = d, j
+        labels[i], labels[i + 1], labels[i + 2], labels[i + 3] = a0, a1, a2, a3
+    for i in range(n4, n):
         best, arg = np.inf, 0
         for j in range(k):
             dot = 0.0
-            for f in range(sample.shape[1]):
+            for f in range(nf):
                 dot += sample[i, f] * centres[j, f]
             d = sq[i] - 2 * dot + csq[j]
             if d < best:
                 best, arg = d, j
         labels[i] = arg
-        d2[i] = best
     return labels
 
 
@@ -252,3 +278,78 @@ def lloyd(sample, centres, n_iter):
                 for f in range(nf):
                     centres[j, f] = sums[j, f] / sizes[j]
     return centres, _nearest(sample, sq, centres)
+
+
+@njit(cache=True)
+def _sq_dist(features, centres, sq, csq, out):
+    """out[i, j] = |f_i|^2 - 2 f_i . c_j + |c_j|^2, the numpy path's expansion (dot summed in feature order)."""
+    n, k, nf = features.shape[0], centres.shape[0], centres.shape[1]
+    for i in range(n):
+        for j in range(k):
+            dot = 0.0
+            for f in range(nf):
+                dot += features[i, f] * centres[j, f]
+            out[i, j] = sq[i] - 2 * dot + csq[j]
+
+
+@njit(cache=True)
+def _row_sq(a):
+    out = np.empty(a.shape[0])
+    for i in range(a.shape[0]):
+        s = 0.0
+        for f in range(a.shape[1]):
+            s += a[i, f] * a[i, f]
+        out[i] = s
+    return out
+
+
+@njit(cache=True)
+def soft_counts(features, centres, temperature, n_per_image):
+    """(m * n, F) descriptors, (k, F) centres -> (m, k) per-image sums of the patches' soft responsibilities
+    ``softmax(-(d2 - min d2) / temperature)``: :meth:`vehicle.perception.PatchTopicModel.transform`'s sums."""
+    n, k = features.shape[0], centres.shape[0]
+    d2 = np.empty((n, k))
+    _sq_dist(features, centres, _row_sq(features), _row_sq(centres), d2)
+    m = n // n_per_image
+    counts = np.zeros((m, k))
+    r = np.empty(k)
+    for i in range(n):
+        lo = d2[i, 0]
+        for j in range(1, k):
+            lo = min(lo, d2[i, j])
+        total = 0.0
+        for j in range(k):
+            r[j] = math.exp(-(d2[i, j] - lo) / temperature)
+            total += r[j]
+        img = i // n_per_image
+        for j in range(k):
+            counts[img, j] += r[j] / total
+    return counts
+
+
+@njit(cache=True)
+def macqueen_step(features, centres, counts, count_cap):
+    """One image's MacQueen update in place (:meth:`vehicle.perception.PatchTopicModel._online_step`): every
+    patch's nearest centre (under the centres before the update) moves towards the mean of its patches by
+    their number over the centre's capped count."""
+    n, k, nf = features.shape[0], centres.shape[0], centres.shape[1]
+    d2 = np.empty((n, k))
+    _sq_dist(features, centres, _row_sq(features), _row_sq(centres), d2)
+    nearest = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        best, arg = d2[i, 0], 0
+        for j in range(1, k):
+            if d2[i, j] < best:
+                best, arg = d2[i, j], j
+        nearest[i] = arg
+    total = np.zeros((k, nf))
+    size = np.zeros(k)
+    for i in range(n):
+        size[nearest[i]] += 1
+        for f in range(nf):
+            total[nearest[i], f] += features[i, f]
+    for j in range(k):
+        if size[j] > 0:
+            counts[j] = min(counts[j] + size[j], count_cap)
+            for f in range(nf):
+                centres[j, f] += (total[j, f] / size[j] - centres[j, f]) * size[j] / counts[j]
