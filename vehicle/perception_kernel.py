@@ -17,10 +17,13 @@ loop over a stack of images:
 * per patch the mean L*, a*, b*, the spread of L*, the mean gradient and the LBP code fractions.
 
 The float features agree with the numpy path to round-off (about 1e-13 relative: sums are taken in a
-different order, and BLAS may fuse multiply-adds), which the tests check on random and rendered
-images; ``benchmarks/bench_perception.py`` measures what that does to whole rollouts.
+different order, BLAS may fuse multiply-adds, and the cube root is three Halley steps within a few ulp of
+libm's), which the tests check on random and rendered images; ``benchmarks/bench_perception.py`` measures what that does to whole rollouts.
 :func:`lloyd` is :meth:`vehicle.perception.PatchTopicModel.refine`'s iterations, with distances as
-``|f|^2 - 2 f.c + |c|^2`` like the numpy path. Compiled on first use, cached next to this file.
+``|f|^2 - 2 f.c + |c|^2`` like the numpy path; :func:`macqueen_step` and :func:`soft_counts` are
+:meth:`~vehicle.perception.PatchTopicModel._online_step`'s update and
+:meth:`~vehicle.perception.PatchTopicModel.transform`'s sums of soft responsibilities (one call each instead
+of a dozen numpy calls on 49 patches). Compiled on first use, cached next to this file.
 """
 
 from __future__ import annotations
@@ -77,6 +80,9 @@ def lbp_uniform(grey, lbp_r, lbp_c):
             for i in range(8):
                 minr, maxr, dr = rlo[r, i], rhi[r, i], rfr[r, i]
                 minc, maxc, dc = clo[c, i], chi[c, i], cfr[c, i]
+                if dr == 0.0 and dc == 0.0:  # a neighbour on the axes: the blend below is exactly this pixel
+                    tex[i] = _pixel(img, rows, cols, minr, minc)
+                    continue
                 tl = _pixel(img, rows, cols, minr, minc)
                 tr = _pixel(img, rows, cols, minr, maxc)
                 bl = _pixel(img, rows, cols, maxr, minc)
@@ -101,6 +107,18 @@ def lbp_uniform(grey, lbp_r, lbp_c):
 
 
 @njit(cache=True)
+def _cbrt(x):
+    """Cube root of x > 0.008856 (the Lab branch that takes one) to within a few ulp: a linear start, then
+    three Halley steps (cubic convergence). Two and a half times faster than libm's cbrt, which was a
+    quarter of describing an image."""
+    y = 0.4 + 0.6 * x if x > 0.125 else 0.2 + 2.0 * x
+    for _ in range(3):
+        y3 = y * y * y
+        y = y * (y3 + 2.0 * x) / (2.0 * y3 + x)
+    return y
+
+
+@njit(cache=True)
 def _describe_one(rgb, flat, use_flat, patch, stride, scale, xyz, white, grey_w, lbp_r, lbp_c, n_lbp, out):
     s = rgb.shape[0]
     lab = np.empty((s, s, 3))
@@ -121,11 +139,11 @@ def _describe_one(rgb, flat, use_flat, patch, stride, scale, xyz, white, grey_w,
             grey[i, j] = np.uint8(np.rint(g * 255))
             # scalars, not a per-pixel array: an allocation per pixel was a fifth of the kernel's time
             t = (lin[0] * xyz[0, 0] + lin[1] * xyz[0, 1] + lin[2] * xyz[0, 2]) / w0
-            f0 = np.cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
+            f0 = _cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
             t = (lin[0] * xyz[1, 0] + lin[1] * xyz[1, 1] + lin[2] * xyz[1, 2]) / w1
-            f1 = np.cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
+            f1 = _cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
             t = (lin[0] * xyz[2, 0] + lin[1] * xyz[2, 1] + lin[2] * xyz[2, 2]) / w2
-            f2 = np.cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
+            f2 = _cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
             lab[i, j, 0] = 116.0 * f1 - 16.0
             lab[i, j, 1] = 500.0 * (f0 - f1)
             lab[i, j, 2] = 200.0 * (f1 - f2)
