@@ -27,7 +27,11 @@ not for the link channel, whose messages carry the selector's name and
 utility). That prefix runs once (under "random" when it is among them, so
 its rng stream is its own) and is forked there: the loop state
 (:class:`MissionRun`) is deep-copied, each copy takes its selector and runs
-to the end. Results equal separate :func:`run_mission` calls field for
+to the end. The forks then run in lockstep, one step each in turn, sharing
+one observation model for as long as they fly the same cells (a rollout whose
+next cell differs goes on with a copy: :mod:`sim.study.shared_observation`),
+so a learned model's perception runs once per step of each distinct path.
+Results equal separate :func:`run_mission` calls field for
 field, but for the utilities of the queries sent during the prefix (NaN but
 in the prefix selector's own result), ``seconds``, ``cpu_seconds`` and
 ``shared_steps``.
@@ -50,6 +54,7 @@ from typing import TYPE_CHECKING, Mapping
 import numpy as np
 
 from corobot.sim.study.grid_vehicle import GridVehicle
+from corobot.sim.study.shared_observation import ObservationView, SharedObservation, split_by_cell
 from corobot.vehicle.executive import (
     Executive,
     ExecutiveConfig,
@@ -267,7 +272,8 @@ def run_missions(
     selector draws from the selector rng; otherwise (or with ``share_prefix=False``) each runs alone.
     A query sent during the prefix carries the prefix selector's utility in that selector's result and
     NaN in the others'. ``seconds`` of each result: the prefix's wall time plus its own part's;
-    ``cpu_seconds``: its own part's CPU time plus an equal share of the prefix's. ``camera``, ``operator``: as
+    ``cpu_seconds``: its own part's CPU time plus an equal share of the prefix's (a step the forks share the
+    observation model of is charged to the rollout that ran the model). ``camera``, ``operator``: as
     :func:`run_mission`'s, shared by every rollout (e.g. a :class:`sim.study.tile_cache.TileCache`).
     """
     names = list(configs)
@@ -305,20 +311,35 @@ def run_missions(
         }
     prefix_s, shared_steps = time.perf_counter() - t0, run.t
     prefix_cpu_share = (time.process_time() - c0) / len(names)
-    results = {}
+    # the forks run in lockstep on one observation model while their paths agree (sim.study.shared_observation)
+    model = run.executive.observation_model
+    shared = SharedObservation(model, 0)
+    keep = (model, getattr(model, "spatial", None))
+    branches: dict[str, MissionRun] = {}
+    wall = dict.fromkeys(names, prefix_s)
+    cpu = dict.fromkeys(names, prefix_cpu_share)
     for name in [n for n in names if n != first] + [first]:  # the original state goes last, to its own selector
         t1, c1 = time.perf_counter(), time.process_time()
-        branch, b_inp, b_plan = (run, inp, plan) if name == first else run.copy_mid_step(inp, plan)
+        branch, b_inp, b_plan = (run, inp, plan) if name == first else run.copy_mid_step(inp, plan, share=keep)
         branch.fork(name, configs[name])
+        branch.executive.observation_model = ObservationView(shared)
         branch.end_step(b_inp, b_plan)
-        while not branch.done:
+        wall[name] += time.perf_counter() - t1
+        cpu[name] += time.process_time() - c1
+        branches[name] = branch
+    while not run.done:
+        t1, c1 = time.perf_counter(), time.process_time()
+        split_by_cell(branches.values())  # its copies are few: charged to every rollout alike
+        t_split, c_split = (time.perf_counter() - t1) / len(names), (time.process_time() - c1) / len(names)
+        for name, branch in branches.items():
+            t1, c1 = time.perf_counter(), time.process_time()
             branch.end_step(*branch.begin_step())
-        results[name] = branch.result(
-            seconds=prefix_s + time.perf_counter() - t1,
-            shared_steps=shared_steps,
-            cpu_seconds=prefix_cpu_share + time.process_time() - c1,
-        )
-    return {name: results[name] for name in names}
+            wall[name] += time.perf_counter() - t1 + t_split
+            cpu[name] += time.process_time() - c1 + c_split
+    return {
+        name: branches[name].result(seconds=wall[name], shared_steps=shared_steps, cpu_seconds=cpu[name])
+        for name in names
+    }
 
 
 class MissionRun:
@@ -393,13 +414,21 @@ class MissionRun:
         self.n_labels_false_yes = 0
         self.t = 0  # the step under way (begun, not yet ended) or next
 
-    def copy_mid_step(self, inp: StepInput, plan: StepPlan) -> tuple[MissionRun, StepInput, StepPlan]:
+    def copy_mid_step(self, inp: StepInput, plan: StepPlan, *, share=()) -> tuple[MissionRun, StepInput, StepPlan]:
         """A deep copy of this run and of the step under way. The world maps (inputs, never written) and
         the camera are shared, not copied: a camera's image of a cell is a function of the cell alone
         (its noise is seeded per cell), its state only caches, behind a lock that cannot be copied; so is
-        the operator (its answer is a function of the cell, its state a cache)."""
-        memo = {id(x): x for x in (self.topic_z, self.interest, self.camera, self.operator) if x is not None}
+        the operator (its answer is a function of the cell, its state a cache). ``share``: more objects
+        the copy refers to rather than copies (the caller's business that this is right)."""
+        memo = {
+            id(x): x for x in (self.topic_z, self.interest, self.camera, self.operator, *share) if x is not None
+        }
         return copy.deepcopy((self, inp, plan), memo)
+
+    def next_cell(self) -> tuple[int, int]:
+        """The cell the next :meth:`begin_step` observes (the vehicle's, rounded)."""
+        s = self.vehicle.state()
+        return (int(round(s.north_m)), int(round(s.east_m)))
 
     @property
     def done(self) -> bool:
@@ -407,7 +436,7 @@ class MissionRun:
 
     def begin_step(self) -> tuple[StepInput, StepPlan]:
         t, s = self.t, self.vehicle.state()
-        cell = (int(round(s.north_m)), int(round(s.east_m)))
+        cell = self.next_cell()
         self.path[t] = cell
         image = self.camera.render(*cell) if self.camera is not None else None
         labels, released = self.channel.poll(t)
