@@ -73,7 +73,13 @@ import numpy as np
 from corobot.shared import jsonl
 from corobot.shared.errors import ConfigError, MapError
 from corobot.shared.messages import KNOWN_SELECTORS
-from corobot.sim.study.rollout import MissionConfig, lawnmower_reward_rates, run_mission, run_missions
+from corobot.sim.study.rollout import (
+    MissionConfig,
+    lawnmower_reward_rates,
+    run_mission,
+    run_mission_groups,
+    run_missions,
+)
 from corobot.vehicle.executive import ExecutiveConfig
 from corobot.vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
 from corobot.vehicle.planner import PlannerConfig
@@ -358,7 +364,8 @@ def run_unit(args: tuple[StudyConfig, str, int, int], *, share_prefix: bool = Tr
 
     Every (observation, period/preset, selector) runs on the same world with the same trial seed; the
     selectors of one (observation, period) share their common prefix (:func:`run_missions`; link presets
-    run each alone). ``share_prefix=False`` runs every rollout alone: the same records but ``seconds``.
+    run each alone), and an observation's periods run in lockstep, on one observation model while their
+    paths agree (:func:`sim.study.rollout.run_mission_groups`). ``share_prefix=False`` runs every rollout alone: the same records but ``seconds``.
     """
     config, experiment, map_index, trial = args
     topic_map, world = build_world(config, experiment, map_index)
@@ -369,19 +376,36 @@ def run_unit(args: tuple[StudyConfig, str, int, int], *, share_prefix: bool = Tr
     tiles = unit_camera(config, topic_map, seed, experiment)
     operator = unit_operator(config, topic_map, world, seed)
     for observation in config.observations:
-        for label, period, link_preset in points:
-            configs = {s: mission_config(config, s, period, link_preset, observation) for s in config.selectors}
-            # the camera the mission would build itself, one for the unit: its tiles rendered once
-            camera = tiles() if observation not in ("oracle", "seen") or link_preset is not None else None
-            results = run_missions(
+        learned = observation not in ("oracle", "seen")
+        # the camera the mission would build itself, one for the unit: its tiles rendered once
+        # the periods' rollouts in lockstep, sharing the observation model while their paths agree
+        all_results = run_mission_groups(
+            topic_map.z,
+            world.interest,
+            [
+                {s: mission_config(config, s, period, None, observation) for s in config.selectors}
+                for _, period, link_preset in points
+                if link_preset is None
+            ],
+            trial_seed=seed,
+            share_prefix=share_prefix,
+            camera=tiles() if learned else None,
+            operator=operator,
+        )
+        all_results += [  # link presets: each rollout alone (their messages carry the selector)
+            run_missions(
                 topic_map.z,
                 world.interest,
-                configs,
+                {s: mission_config(config, s, period, link_preset, observation) for s in config.selectors},
                 trial_seed=seed,
                 share_prefix=share_prefix,
-                camera=camera,
+                camera=tiles(),
                 operator=operator,
             )
+            for _, period, link_preset in points
+            if link_preset is not None
+        ]
+        for (label, period, link_preset), results in zip(points, all_results):
             for selector in config.selectors:
                 r = results[selector]
                 # seconds: the rollout's own wall time plus, when shared, the whole shared prefix's

@@ -276,15 +276,42 @@ def run_missions(
     observation model of is charged to the rollout that ran the model). ``camera``, ``operator``: as
     :func:`run_mission`'s, shared by every rollout (e.g. a :class:`sim.study.tile_cache.TileCache`).
     """
-    names = list(configs)
-    if not names:
-        return {}
-    reference = configs[names[0]]
-    for name, c in configs.items():
-        if c.executive.selector != name:
-            raise ValueError(f"configs[{name!r}] runs selector {c.executive.selector!r}")
-        if dataclasses.replace(c, executive=dataclasses.replace(c.executive, selector=names[0])) != reference:
-            raise ValueError(f"configs[{name!r}] differs from configs[{names[0]!r}] in more than the selector")
+    return run_mission_groups(
+        topic_z,
+        interest,
+        [configs],
+        trial_seed=trial_seed,
+        start_heading_rad=start_heading_rad,
+        executive_seed=executive_seed,
+        share_prefix=share_prefix,
+        camera=camera,
+        operator=operator,
+    )[0]
+
+
+def _share_key(config: MissionConfig) -> MissionConfig:
+    """What groups must agree on to share one observation model: all but the selector and the period."""
+    return dataclasses.replace(
+        config, labelling_period_steps=1.0, executive=dataclasses.replace(config.executive, selector="uniform")
+    )
+
+
+def run_mission_groups(
+    topic_z: np.ndarray,
+    interest: np.ndarray,
+    groups,
+    *,
+    trial_seed: int,
+    start_heading_rad: float | None = None,
+    executive_seed: int | None = None,
+    share_prefix: bool = True,
+    camera=None,
+    operator=None,
+) -> list[dict[str, MissionResult]]:
+    """:func:`run_missions` of each of ``groups`` (a list of its ``configs``), the same results, run in
+    lockstep: groups that differ only in the labelling period (and their forks) share one observation model
+    while their paths agree (:mod:`sim.study.shared_observation`) -- until a label comes back the period
+    changes nothing, and often for long after."""
     kwargs = dict(
         trial_seed=trial_seed,
         start_heading_rad=start_heading_rad,
@@ -292,54 +319,114 @@ def run_missions(
         camera=camera,
         operator=operator,
     )
-    rng_users = [name for name in names if make_selector(name).uses_rng]
-    if not share_prefix or len(rng_users) > 1 or reference.labelling != "period":
-        return {name: run_mission(topic_z, interest, c, **kwargs) for name, c in configs.items()}
-    first = (rng_users or names)[0]  # the only selector whose rng stream the prefix must be
-    t0, c0 = time.perf_counter(), time.process_time()
-    run = MissionRun(topic_z, interest, configs[first], **kwargs)
-    while not run.done:
-        inp, plan = run.begin_step()
-        if run.executive.selection_candidates(inp) >= 2:
-            break  # the selectors may choose differently from here on
-        run.end_step(inp, plan)
-    else:
-        seconds, cpu_share = time.perf_counter() - t0, (time.process_time() - c0) / len(names)
-        return {
-            name: run.result(seconds=seconds, cpu_seconds=cpu_share, shared_steps=run.t, own_utilities=name == first)
-            for name in names
-        }
-    prefix_s, shared_steps = time.perf_counter() - t0, run.t
-    prefix_cpu_share = (time.process_time() - c0) / len(names)
-    # the forks run in lockstep on one observation model while their paths agree (sim.study.shared_observation)
-    model = run.executive.observation_model
-    shared = SharedObservation(model, 0)
-    keep = (model, getattr(model, "spatial", None))
-    branches: dict[str, MissionRun] = {}
-    wall = dict.fromkeys(names, prefix_s)
-    cpu = dict.fromkeys(names, prefix_cpu_share)
-    for name in [n for n in names if n != first] + [first]:  # the original state goes last, to its own selector
+    out: list[dict[str, MissionResult] | None] = [None] * len(groups)
+    lockstep: list[_Group] = []
+    models: list[tuple[MissionConfig, SharedObservation]] = []  # (share key, the model its groups start on)
+    for i, configs in enumerate(groups):
+        names = list(configs)
+        if not names:
+            out[i] = {}
+            continue
+        reference = configs[names[0]]
+        for name, c in configs.items():
+            if c.executive.selector != name:
+                raise ValueError(f"configs[{name!r}] runs selector {c.executive.selector!r}")
+            if dataclasses.replace(c, executive=dataclasses.replace(c.executive, selector=names[0])) != reference:
+                raise ValueError(f"configs[{name!r}] differs from configs[{names[0]!r}] in more than the selector")
+        rng_users = [name for name in names if make_selector(name).uses_rng]
+        if not share_prefix or len(rng_users) > 1 or reference.labelling != "period":
+            out[i] = {name: run_mission(topic_z, interest, c, **kwargs) for name, c in configs.items()}
+            continue
+        first = (rng_users or names)[0]  # the only selector whose rng stream the prefix must be
+        c0 = time.process_time()
+        run = MissionRun(topic_z, interest, configs[first], **kwargs)
+        key = _share_key(reference)
+        found = next((m for m in models if m[0] == key), None)
+        if found is None:
+            found = (key, SharedObservation(run.executive.observation_model, 0))
+            models.append(found)
+        shared = found[1]
+        run.executive.observation_model = ObservationView(shared)
+        if run.executive._spatial is not None:  # the exploring planner reads the model's spatial model
+            run.executive._spatial = shared.model.spatial
+        lockstep.append(_Group(i, configs, names, first, run, cpu=time.process_time() - c0))
+    while any(not g.run.done for g in lockstep):
+        c1 = time.process_time()
+        split_by_cell([r for g in lockstep for r in g.runs() if not r.done])
+        split_cpu = (time.process_time() - c1) / max(1, sum(len(g.names) for g in lockstep))
+        for g in lockstep:
+            if not g.run.done:
+                g.step(split_cpu)
+    for g in lockstep:
+        out[g.index] = g.results()
+    return out  # type: ignore[return-value]
+
+
+class _Group:
+    """One :func:`run_missions` call's state in the lockstep loop: the shared prefix, then the forks."""
+
+    def __init__(self, index, configs, names, first, run, *, cpu: float) -> None:
+        self.index, self.configs, self.names, self.first = index, configs, names, first
+        self.run = run
+        self.prefix_wall, self.prefix_cpu = 0.0, cpu  # its own steps' (the lockstep loop runs others between)
+        self.branches: dict[str, MissionRun] | None = None
+        self.wall: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
+
+    def runs(self):
+        return [self.run] if self.branches is None else list(self.branches.values())
+
+    def step(self, split_cpu: float) -> None:
+        if self.branches is not None:
+            for name, branch in self.branches.items():
+                t1, c1 = time.perf_counter(), time.process_time()
+                branch.end_step(*branch.begin_step())
+                self.wall[name] += time.perf_counter() - t1
+                self.cpu[name] += time.process_time() - c1 + split_cpu
+            return
         t1, c1 = time.perf_counter(), time.process_time()
-        branch, b_inp, b_plan = (run, inp, plan) if name == first else run.copy_mid_step(inp, plan, share=keep)
-        branch.fork(name, configs[name])
-        branch.executive.observation_model = ObservationView(shared)
-        branch.end_step(b_inp, b_plan)
-        wall[name] += time.perf_counter() - t1
-        cpu[name] += time.process_time() - c1
-        branches[name] = branch
-    while not run.done:
-        t1, c1 = time.perf_counter(), time.process_time()
-        split_by_cell(branches.values())  # its copies are few: charged to every rollout alike
-        t_split, c_split = (time.perf_counter() - t1) / len(names), (time.process_time() - c1) / len(names)
-        for name, branch in branches.items():
+        inp, plan = self.run.begin_step()
+        if self.run.executive.selection_candidates(inp) < 2:
+            self.run.end_step(inp, plan)
+            self.prefix_wall += time.perf_counter() - t1
+            self.prefix_cpu += time.process_time() - c1 + split_cpu * len(self.names)
+            return
+        self.prefix_wall += time.perf_counter() - t1
+        self.prefix_cpu += time.process_time() - c1 + split_cpu * len(self.names)
+        # the selectors may choose differently from here on: fork
+        prefix_s, self.shared_steps = self.prefix_wall, self.run.t
+        self.wall = dict.fromkeys(self.names, prefix_s)
+        self.cpu = dict.fromkeys(self.names, self.prefix_cpu / len(self.names))
+        self.branches = {}
+        shared = self.run.executive.observation_model.shared  # the model the copies go on sharing (as it is now)
+        keep = (shared, shared.model, getattr(shared.model, "spatial", None))
+        for name in [n for n in self.names if n != self.first] + [self.first]:  # the original goes last
             t1, c1 = time.perf_counter(), time.process_time()
-            branch.end_step(*branch.begin_step())
-            wall[name] += time.perf_counter() - t1 + t_split
-            cpu[name] += time.process_time() - c1 + c_split
-    return {
-        name: branches[name].result(seconds=wall[name], shared_steps=shared_steps, cpu_seconds=cpu[name])
-        for name in names
-    }
+            if name == self.first:
+                branch, b_inp, b_plan = self.run, inp, plan
+            else:
+                branch, b_inp, b_plan = self.run.copy_mid_step(inp, plan, share=keep)
+            branch.fork(name, self.configs[name])
+            branch.end_step(b_inp, b_plan)
+            self.wall[name] += time.perf_counter() - t1
+            self.cpu[name] += time.process_time() - c1
+            self.branches[name] = branch
+
+    def results(self) -> dict[str, MissionResult]:
+        if self.branches is None:  # never forked: the prefix was the whole mission
+            seconds, cpu_share = self.prefix_wall, self.prefix_cpu / len(self.names)
+            return {
+                name: self.run.result(
+                    seconds=seconds, cpu_seconds=cpu_share, shared_steps=self.run.t, own_utilities=name == self.first
+                )
+                for name in self.names
+            }
+        return {
+            name: self.branches[name].result(
+                seconds=self.wall[name], shared_steps=self.shared_steps, cpu_seconds=self.cpu[name]
+            )
+            for name in self.names
+        }
 
 
 class MissionRun:

@@ -98,3 +98,31 @@ def test_detach_copies_the_model_as_it_stands():
     np.testing.assert_array_equal(b.predict_map(), before)  # a's step did not reach b's copy
     assert a.shared.model is model and b.shared.model is not model
     assert dataclasses.is_dataclass(model.perception.config)
+
+
+@pytest.mark.parametrize("observation", ["learned", "seen"])
+def test_periods_in_lockstep_share_the_model_and_equal_separate_rollouts(world, observation, monkeypatch):
+    """run_mission_groups: one group per period, all on one model until their paths part."""
+    from corobot.sim.study.rollout import run_mission_groups
+
+    groups = [configs(observation, period=p, steps=48, selectors=("regret", "uniform")) for p in (2, 6, 40)]
+    z, interest = world.topic_map.z, world.interest
+    calls = []
+    cls = LearnedObservationModel if observation == "learned" else SeenObservationModel
+
+    def counted(self, cell, image, _f=cls.observe):
+        calls.append(cell)
+        return _f(self, cell, image)
+
+    monkeypatch.setattr(cls, "observe", counted)
+    together = run_mission_groups(z, interest, groups, trial_seed=5)
+    monkeypatch.undo()
+    paths = []
+    for cfgs, results in zip(groups, together):
+        assert list(results) == list(cfgs)
+        for name, c in cfgs.items():
+            alone = run_mission(z, interest, c, trial_seed=5)
+            assert_same(results[name], alone, own_utilities=name == "regret")
+            paths.append(alone.path)
+    prefixes = {tuple(map(tuple, p[: t + 1])) for p in paths for t in range(len(p))}
+    assert len(calls) == len(prefixes) < sum(len(p) for p in paths)
