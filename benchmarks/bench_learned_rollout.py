@@ -3,7 +3,9 @@ equivalence check of every rollout.
 
 Runs the same study points two ways, interleaved in one process (so whatever else loads the machine
 loads both alike), as ``sim.study.experiment.run_unit`` runs them: per unit (map, trial) and
-observation mode, each period's selectors through :func:`sim.study.rollout.run_missions`:
+observation mode, every period's selectors in one :func:`sim.study.rollout.run_mission_groups` call
+(selectors forked from a shared prefix, all rollouts in lockstep on one observation model while their
+paths agree):
 
 * ``before``: perception's ``implementation="reference"`` (numpy and scikit-image) and every mission
   building its own camera (each tile rendered by every rollout that visits it);
@@ -35,7 +37,7 @@ from threadpoolctl import threadpool_limits
 
 from corobot.shared.cli_support import comma_list, positive_int
 from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera
-from corobot.sim.study.rollout import run_missions
+from corobot.sim.study.rollout import run_mission_groups
 
 WAYS = ("before", "after")
 
@@ -47,12 +49,16 @@ def way_config(config, way: str):
 
 
 def run_point(
-    study: StudyConfig, topic_map, world, seed: int, period: float, observation: str, way: str, tiles
-) -> tuple[dict, float]:
-    configs = {s: way_config(mission_config(study, s, period, observation=observation), way) for s in study.selectors}
+    study: StudyConfig, topic_map, world, seed: int, observation: str, way: str, tiles
+) -> tuple[list[dict], float]:
+    """Every period's rollouts of one observation mode: ([selector -> result] per period, CPU seconds)."""
+    groups = [
+        {s: way_config(mission_config(study, s, period, observation=observation), way) for s in study.selectors}
+        for period in study.periods
+    ]
     camera = tiles() if way == "after" and observation not in ("oracle", "seen") else None
     c0 = time.process_time()
-    results = run_missions(topic_map.z, world.interest, configs, trial_seed=seed, camera=camera)
+    results = run_mission_groups(topic_map.z, world.interest, groups, trial_seed=seed, camera=camera)
     return results, time.process_time() - c0
 
 
@@ -118,7 +124,7 @@ def main() -> None:
     tm, world = build_world(warm, "voronoi", 0)
     for way in WAYS:
         for obs in study.observations:
-            run_point(warm, tm, world, 1, study.periods[0], obs, way, unit_camera(warm, tm, 1))
+            run_point(warm, tm, world, 1, obs, way, unit_camera(warm, tm, 1))
     cpu = collections.defaultdict(float)
     count = collections.Counter()
     diffs = []
@@ -129,14 +135,14 @@ def main() -> None:
             seed = trial_seed(study, "voronoi", m, t)
             tiles = unit_camera(study, topic_map, seed)
             for obs in study.observations:
-                for period in study.periods:
-                    res = {}
-                    for way in WAYS:
-                        res[way], c = run_point(study, topic_map, world, seed, period, obs, way, tiles)
-                        cpu[(way, obs)] += c
-                        count[(way, obs)] += len(res[way])
+                res = {}
+                for way in WAYS:
+                    res[way], c = run_point(study, topic_map, world, seed, obs, way, tiles)
+                    cpu[(way, obs)] += c
+                    count[(way, obs)] += sum(len(r) for r in res[way])
+                for period, before, after in zip(study.periods, res["before"], res["after"]):
                     for s in study.selectors:
-                        d = differences(res["before"][s], res["after"][s], args.tolerance)
+                        d = differences(before[s], after[s], args.tolerance)
                         if d:
                             diffs.append(f"map {m} trial {t} {obs} period {period:g} {s}: " + "; ".join(d))
     wall = time.perf_counter() - t0

@@ -85,6 +85,7 @@ class SpatialTopicModel:
         offsets = np.arange(-self._radius, self._radius + 1)
         self._kernel = np.exp(-0.5 * (offsets / h) ** 2)
         self._smooth = np.zeros((n, self.n_topics + 1))  # kernel sums of z (K columns) and of 1 (evidence)
+        self._compiled = True  # _bump in vehicle.spatial_kernel (False: the numpy code, the same bits)
         self.mean_ = np.full((n, self.n_topics), 1.0 / self.n_topics)
         self.evidence_ = np.zeros(n)
 
@@ -125,11 +126,15 @@ class SpatialTopicModel:
     def _bump(self, ix: int, iy: int, sign: float) -> np.ndarray:
         """Add (sign +1) or remove (-1) the kernel of cell (ix, iy)'s mean z, exactly as :meth:`rebuild` would."""
         nx, ny = self.shape
+        value = np.r_[self._cell_z(ix * ny + iy), 1.0]  # (K + 1,)
+        if self._compiled:
+            from corobot.vehicle.spatial_kernel import bump
+
+            return bump(self._smooth.reshape(nx, ny, -1), self._kernel, self._radius, ix, iy, value, float(sign))
         r = self._radius
         x0, x1, y0, y1 = max(0, ix - r), min(nx, ix + r + 1), max(0, iy - r), min(ny, iy + r + 1)
         wx = self._kernel[x0 - ix + r : x1 - ix + r]
         wy = self._kernel[y0 - iy + r : y1 - iy + r]
-        value = np.r_[self._cell_z(ix * ny + iy), 1.0]  # (K + 1,)
         window = self._smooth.reshape(nx, ny, -1)[x0:x1, y0:y1]
         window += sign * (wx[:, None, None] * wy[None, :, None]) * value
         gx, gy = np.meshgrid(np.arange(x0, x1), np.arange(y0, y1), indexing="ij")

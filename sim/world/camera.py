@@ -150,7 +150,9 @@ class Camera:
 
     @staticmethod
     def _ranks(field: np.ndarray) -> np.ndarray:
-        ranks = np.argsort(field, axis=None, kind="stable").argsort(kind="stable")
+        order = np.argsort(field, axis=None, kind="stable")
+        ranks = np.empty_like(order)
+        ranks[order] = np.arange(order.size)  # the inverse permutation: what argsort of ``order`` gives, unsorted
         return (ranks.reshape(field.shape) + 0.5) / field.size
 
     def mixing_field(self, ix: int, iy: int, *, heading_rad: float = 0.0) -> np.ndarray:

@@ -94,3 +94,34 @@ def test_changed_cells_cover_exactly_the_kernel_window():
     changed[window] = True
     assert np.all(np.isclose(before[~changed], 1 / K))
     assert len(window) == (2 * 4 + 1) ** 2
+
+
+def test_compiled_kernel_updates_and_the_batched_rebuild_are_the_numpy_code_bit_for_bit():
+    """vehicle.spatial_kernel.bump against the numpy window update (adds, revisits, edges), and add_many +
+    the box-limited rebuild against one add at a time + a rebuild of the whole grid."""
+    from scipy.ndimage import correlate1d
+
+    rng = np.random.default_rng(4)
+    fast, slow = (SpatialTopicModel((NX, NY), K, SpatialConfig(bandwidth_cells=2.5)) for _ in range(2))
+    slow._compiled = False
+    cells = np.r_[rng.integers(0, NX * NY, 40), [0, NX * NY - 1, 5, 5, 5]]  # corners and revisits
+    zs = rng.dirichlet(np.ones(K), len(cells))
+    for flat, z in zip(cells, zs):
+        np.testing.assert_array_equal(fast.add(flat, z), slow.add(flat, z))
+        assert fast._smooth.tobytes() == slow._smooth.tobytes()
+    assert fast.update().tobytes() == slow.update().tobytes()
+    batch = SpatialTopicModel((NX, NY), K, SpatialConfig(bandwidth_cells=2.5))
+    batch.add_many(cells[5:15], zs[5:15])
+    one = SpatialTopicModel((NX, NY), K, SpatialConfig(bandwidth_cells=2.5))
+    for flat, z in zip(cells[5:15], zs[5:15]):
+        one.add(flat, z, smooth=False)
+    assert batch._sum.tobytes() == one._sum.tobytes() and batch._count.tobytes() == one._count.tobytes()
+    batch.rebuild()
+    whole = np.zeros((NX * NY, K + 1))  # the rebuild over the whole grid, as it was
+    seen = one.observed
+    whole[seen, :-1] = one._cell_z(np.flatnonzero(seen))
+    whole[seen, -1] = 1.0
+    whole = whole.reshape(NX, NY, -1)
+    for axis in (0, 1):
+        whole = correlate1d(whole, one._kernel, axis=axis, mode="constant")
+    assert batch._smooth.tobytes() == whole.reshape(NX * NY, -1).tobytes()
