@@ -123,7 +123,7 @@ class LearnedObservationModel:
         """Every remembered image's z under the refined topics: the spatial model is rebuilt."""
         self.spatial.reset()
         if self._frozen:
-            self.spatial.add_many([f for f, _ in self._frozen], np.stack([z for _, z in self._frozen]))
+            self.spatial.add_many(np.array([f for f, _ in self._frozen]), np.stack([z for _, z in self._frozen]))
         self.spatial.add_many(np.fromiter(self._recent_cells, dtype=np.intp), self.perception.z_recent())
         self.spatial.rebuild()
 

@@ -227,7 +227,8 @@ class PatchTopicModel:
 
             self.centres_ = np.ascontiguousarray(self.centres_, dtype=float)  # updated in place
             self._counts = np.ascontiguousarray(self._counts, dtype=float)
-            macqueen_step(np.ascontiguousarray(features, dtype=float), self.centres_, self._counts, float(self.config.count_cap))
+            features = np.ascontiguousarray(features, dtype=float)
+            macqueen_step(features, self.centres_, self._counts, float(self.config.count_cap))
             return
         nearest = self._nearest(features)
         for k in np.unique(nearest):

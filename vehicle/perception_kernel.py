@@ -18,7 +18,8 @@ loop over a stack of images:
 
 The float features agree with the numpy path to round-off (about 1e-13 relative: sums are taken in a
 different order, BLAS may fuse multiply-adds, and the cube root is three Halley steps within a few ulp of
-libm's), which the tests check on random and rendered images; ``benchmarks/bench_perception.py`` measures what that does to whole rollouts.
+libm's), which the tests check on random and rendered images; ``benchmarks/bench_perception.py`` measures
+what that does to whole rollouts.
 :func:`lloyd` is :meth:`vehicle.perception.PatchTopicModel.refine`'s iterations, with distances as
 ``|f|^2 - 2 f.c + |c|^2`` like the numpy path; :func:`macqueen_step` and :func:`soft_counts` are
 :meth:`~vehicle.perception.PatchTopicModel._online_step`'s update and

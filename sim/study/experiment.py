@@ -365,7 +365,8 @@ def run_unit(args: tuple[StudyConfig, str, int, int], *, share_prefix: bool = Tr
     Every (observation, period/preset, selector) runs on the same world with the same trial seed; the
     selectors of one (observation, period) share their common prefix (:func:`run_missions`; link presets
     run each alone), and an observation's periods run in lockstep, on one observation model while their
-    paths agree (:func:`sim.study.rollout.run_mission_groups`). ``share_prefix=False`` runs every rollout alone: the same records but ``seconds``.
+    paths agree (:func:`sim.study.rollout.run_mission_groups`). ``share_prefix=False`` runs every rollout
+    alone: the same records but ``seconds``.
     """
     config, experiment, map_index, trial = args
     topic_map, world = build_world(config, experiment, map_index)

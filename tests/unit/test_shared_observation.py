@@ -13,7 +13,6 @@ from corobot.sim.world.maps import make_world, voronoi_topic_map
 from corobot.vehicle.executive import ExecutiveConfig
 from corobot.vehicle.observation import LearnedObservationModel, OracleObservationModel, SeenObservationModel
 from corobot.vehicle.planner import PlannerConfig
-
 from tests.unit.test_shared_prefix import assert_same
 
 
