@@ -99,3 +99,22 @@ def test_the_implementation_is_checked():
 
     with pytest.raises(ConfigError, match="implementation"):
         PerceptionConfig(implementation="gpu").validate()
+
+
+def test_compiled_online_step_and_transform_equal_the_numpy_code():
+    """macqueen_step and soft_counts against PatchTopicModel's numpy path, image by image."""
+    rng = np.random.default_rng(5)
+    config = PerceptionConfig(n_topics=4, count_cap=60)
+    fast = PatchTopicModel(config)
+    ref = PatchTopicModel(dataclasses.replace(config, implementation="reference"))
+    first = rng.normal(0, 1, (49, 6))
+    fast.partial_fit(first)
+    ref.centres_, ref._counts = fast.centres_.copy(), fast._counts.copy()
+    for i in range(30):  # enough images that the capped counts bind
+        f = rng.normal(i % 3, 1, (49, 6))
+        fast.partial_fit(f)
+        ref.partial_fit(f)
+        np.testing.assert_allclose(fast.centres_, ref.centres_, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(fast._counts, ref._counts)
+    stack = rng.normal(1, 1.5, (7, 49, 6))
+    np.testing.assert_allclose(fast.transform(stack), ref.transform(stack), rtol=1e-12)
