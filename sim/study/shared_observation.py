@@ -25,6 +25,7 @@ with another image) with ``RuntimeError``: that would be a bug in the driver, ne
 from __future__ import annotations
 
 import copy
+from collections import deque
 
 import numpy as np
 
@@ -73,12 +74,23 @@ class ObservationView:
         s = self._shared
         if self._n != s.n_observed:
             raise RuntimeError("detach between steps only")
-        self._shared = SharedObservation(copy.deepcopy(s.model), self._n)
+        self._shared = SharedObservation(copy.deepcopy(s.model, _kept(s.model)), self._n)
 
     def __getattr__(self, name: str):
         if name == "_shared":  # not yet set (copying): no recursion
             raise AttributeError(name)
         return getattr(self._shared.model, name)
+
+
+def _kept(model) -> dict[int, object]:
+    """A deepcopy memo of what a copy of ``model`` may share with it: a learned model's remembered images and
+    their descriptors, arrays it only ever appends or replaces, never writes into (vehicle.perception), so
+    a copy need not hold its own 5 MB of them after 300 steps."""
+    perception = getattr(model, "perception", None)
+    held = [getattr(perception, name, None) for name in ("_images", "_features")]
+    if not all(isinstance(h, deque) for h in held):  # not the memory layout this relies on: copy it all
+        return {}
+    return {id(a): a for h in held for a in h}  # the memo's values keep them alive while it copies
 
 
 def split_by_cell(runs) -> None:
