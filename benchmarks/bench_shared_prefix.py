@@ -4,7 +4,8 @@ A unit (one experiment, map and trial: every labelling period x selector of the 
 two ways in one process, interleaved so whatever else loads the machine loads both alike: ``before``
 runs every rollout alone (``run_unit(..., share_prefix=False)``, the loop as it was), ``after`` runs
 the selectors of each period as one until their first real choice and forks there
-(:func:`sim.study.rollout.run_missions`). CPU time is this process's (``time.process_time``), with BLAS
+(:func:`sim.study.rollout.run_missions`), every period's rollouts in lockstep on one observation model
+while their paths agree (:func:`sim.study.rollout.run_mission_groups`). CPU time is this process's (``time.process_time``), with BLAS
 held to one thread as the study's workers are. Printed: a table (unit, before CPU-s, after CPU-s,
 ratio after/before) and the totals; the run fails, naming the first difference, unless every record
 but ``seconds`` is equal.
