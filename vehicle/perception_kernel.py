@@ -17,10 +17,14 @@ loop over a stack of images:
 * per patch the mean L*, a*, b*, the spread of L*, the mean gradient and the LBP code fractions.
 
 The float features agree with the numpy path to round-off (about 1e-13 relative: sums are taken in a
-different order, and BLAS may fuse multiply-adds), which the tests check on random and rendered
-images; ``benchmarks/bench_perception.py`` measures what that does to whole rollouts.
+different order, BLAS may fuse multiply-adds, and the cube root is three Halley steps within a few ulp of
+libm's), which the tests check on random and rendered images; ``benchmarks/bench_perception.py`` measures
+what that does to whole rollouts.
 :func:`lloyd` is :meth:`vehicle.perception.PatchTopicModel.refine`'s iterations, with distances as
-``|f|^2 - 2 f.c + |c|^2`` like the numpy path. Compiled on first use, cached next to this file.
+``|f|^2 - 2 f.c + |c|^2`` like the numpy path; :func:`macqueen_step` and :func:`soft_counts` are
+:meth:`~vehicle.perception.PatchTopicModel._online_step`'s update and
+:meth:`~vehicle.perception.PatchTopicModel.transform`'s sums of soft responsibilities (one call each instead
+of a dozen numpy calls on 49 patches). Compiled on first use, cached next to this file.
 """
 
 from __future__ import annotations
@@ -46,6 +50,23 @@ def _pixel(img, rows, cols, r, c):
 
 
 @njit(cache=True)
+def _lbp_geometry(n, offsets):
+    """Per row (or column) index 0..n-1 and neighbour i: floor, ceil and fraction of ``index + offsets[i]``,
+    computed as scikit-image computes them per pixel (``rr = r + offset``, then floor, ceil, ``rr - floor``),
+    once per image instead of once per pixel."""
+    lo = np.empty((n, 8), dtype=np.int64)
+    hi = np.empty((n, 8), dtype=np.int64)
+    frac = np.empty((n, 8))
+    for r in range(n):
+        for i in range(8):
+            rr = r + offsets[i]
+            lo[r, i] = int(math.floor(rr))
+            hi[r, i] = int(math.ceil(rr))
+            frac[r, i] = rr - math.floor(rr)
+    return lo, hi, frac
+
+
+@njit(cache=True)
 def lbp_uniform(grey, lbp_r, lbp_c):
     """(S, S) uint8 -> (S, S) int64 uniform LBP codes 0..9 (8 neighbours, radius 1), scikit-image's."""
     rows, cols = grey.shape
@@ -53,22 +74,26 @@ def lbp_uniform(grey, lbp_r, lbp_c):
     out = np.zeros((rows, cols), dtype=np.int64)
     tex = np.zeros(8)
     signed = np.zeros(8, dtype=np.int64)
+    rlo, rhi, rfr = _lbp_geometry(rows, lbp_r)
+    clo, chi, cfr = _lbp_geometry(cols, lbp_c)
     for r in range(rows):
         for c in range(cols):
             for i in range(8):
-                rr, cc = r + lbp_r[i], c + lbp_c[i]
-                minr, minc = math.floor(rr), math.floor(cc)
-                maxr, maxc = math.ceil(rr), math.ceil(cc)
-                dr, dc = rr - minr, cc - minc
-                tl = _pixel(img, rows, cols, int(minr), int(minc))
-                tr = _pixel(img, rows, cols, int(minr), int(maxc))
-                bl = _pixel(img, rows, cols, int(maxr), int(minc))
-                br = _pixel(img, rows, cols, int(maxr), int(maxc))
+                minr, maxr, dr = rlo[r, i], rhi[r, i], rfr[r, i]
+                minc, maxc, dc = clo[c, i], chi[c, i], cfr[c, i]
+                if dr == 0.0 and dc == 0.0:  # a neighbour on the axes: the blend below is exactly this pixel
+                    tex[i] = _pixel(img, rows, cols, minr, minc)
+                    continue
+                tl = _pixel(img, rows, cols, minr, minc)
+                tr = _pixel(img, rows, cols, minr, maxc)
+                bl = _pixel(img, rows, cols, maxr, minc)
+                br = _pixel(img, rows, cols, maxr, maxc)
                 top = (1 - dc) * tl + dc * tr
                 bottom = (1 - dc) * bl + dc * br
                 tex[i] = (1 - dr) * top + dr * bottom
+            centre = img[r, c]
             for i in range(8):
-                signed[i] = 1 if tex[i] - img[r, c] >= 0 else 0
+                signed[i] = 1 if tex[i] - centre >= 0 else 0
             changes = 0
             for i in range(7):
                 changes += signed[i] != signed[i + 1]
@@ -83,12 +108,25 @@ def lbp_uniform(grey, lbp_r, lbp_c):
 
 
 @njit(cache=True)
+def _cbrt(x):
+    """Cube root of x > 0.008856 (the Lab branch that takes one) to within a few ulp: a linear start, then
+    three Halley steps (cubic convergence). Two and a half times faster than libm's cbrt, which was a
+    quarter of describing an image."""
+    y = 0.4 + 0.6 * x if x > 0.125 else 0.2 + 2.0 * x
+    for _ in range(3):
+        y3 = y * y * y
+        y = y * (y3 + 2.0 * x) / (2.0 * y3 + x)
+    return y
+
+
+@njit(cache=True)
 def _describe_one(rgb, flat, use_flat, patch, stride, scale, xyz, white, grey_w, lbp_r, lbp_c, n_lbp, out):
     s = rgb.shape[0]
     lab = np.empty((s, s, 3))
     grey = np.empty((s, s), dtype=np.uint8)
     lin = np.empty(3)
     px = np.empty(3)
+    w0, w1, w2 = white[0], white[1], white[2]
     for i in range(s):
         for j in range(s):
             for k in range(3):
@@ -100,13 +138,16 @@ def _describe_one(rgb, flat, use_flat, patch, stride, scale, xyz, white, grey_w,
                 lin[k] = ((v + 0.055) / 1.055) ** 2.4 if v > 0.04045 else v / 12.92
             g = px[0] * grey_w[0] + px[1] * grey_w[1] + px[2] * grey_w[2]
             grey[i, j] = np.uint8(np.rint(g * 255))
-            f = np.empty(3)
-            for k in range(3):
-                t = (lin[0] * xyz[k, 0] + lin[1] * xyz[k, 1] + lin[2] * xyz[k, 2]) / white[k]
-                f[k] = np.cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
-            lab[i, j, 0] = 116.0 * f[1] - 16.0
-            lab[i, j, 1] = 500.0 * (f[0] - f[1])
-            lab[i, j, 2] = 200.0 * (f[1] - f[2])
+            # scalars, not a per-pixel array: an allocation per pixel was a fifth of the kernel's time
+            t = (lin[0] * xyz[0, 0] + lin[1] * xyz[0, 1] + lin[2] * xyz[0, 2]) / w0
+            f0 = _cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
+            t = (lin[0] * xyz[1, 0] + lin[1] * xyz[1, 1] + lin[2] * xyz[1, 2]) / w1
+            f1 = _cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
+            t = (lin[0] * xyz[2, 0] + lin[1] * xyz[2, 1] + lin[2] * xyz[2, 2]) / w2
+            f2 = _cbrt(t) if t > 0.008856 else 7.787 * t + 16.0 / 116.0
+            lab[i, j, 0] = 116.0 * f1 - 16.0
+            lab[i, j, 1] = 500.0 * (f0 - f1)
+            lab[i, j, 2] = 200.0 * (f1 - f2)
     codes = lbp_uniform(grey, lbp_r, lbp_c)
     grad = np.empty((s, s))
     for i in range(s):
@@ -193,18 +234,44 @@ def _nearest(sample, sq, centres):
     for j in range(k):
         csq[j] = (centres[j] ** 2).sum()
     labels = np.empty(n, dtype=np.int64)
-    d2 = np.empty(n)
-    for i in range(n):
+    nf = sample.shape[1]
+    # four patches at a time: four independent sums in flight instead of one chain of dependent adds
+    # (each dot product still adds its nf terms in feature order: the same bits as one at a time)
+    n4 = n - n % 4
+    for i in range(0, n4, 4):
+        b0 = b1 = b2 = b3 = np.inf
+        a0 = a1 = a2 = a3 = 0
+        for j in range(k):
+            t0 = t1 = t2 = t3 = 0.0
+            for f in range(nf):
+                c = centres[j, f]
+                t0 += sample[i, f] * c
+                t1 += sample[i + 1, f] * c
+                t2 += sample[i + 2, f] * c
+                t3 += sample[i + 3, f] * c
+            d = sq[i] - 2 * t0 + csq[j]
+            if d < b0:
+                b0, a0 = d, j
+            d = sq[i + 1] - 2 * t1 + csq[j]
+            if d < b1:
+                b1, a1 = d, j
+            d = sq[i + 2] - 2 * t2 + csq[j]
+            if d < b2:
+                b2, a2 = d, j
+            d = sq[i + 3] - 2 * t3 + csq[j]
+            if d < b3:
+                b3, a3 = d, j
+        labels[i], labels[i + 1], labels[i + 2], labels[i + 3] = a0, a1, a2, a3
+    for i in range(n4, n):
         best, arg = np.inf, 0
         for j in range(k):
             dot = 0.0
-            for f in range(sample.shape[1]):
+            for f in range(nf):
                 dot += sample[i, f] * centres[j, f]
             d = sq[i] - 2 * dot + csq[j]
             if d < best:
                 best, arg = d, j
         labels[i] = arg
-        d2[i] = best
     return labels
 
 
@@ -230,3 +297,78 @@ def lloyd(sample, centres, n_iter):
                 for f in range(nf):
                     centres[j, f] = sums[j, f] / sizes[j]
     return centres, _nearest(sample, sq, centres)
+
+
+@njit(cache=True)
+def _sq_dist(features, centres, sq, csq, out):
+    """out[i, j] = |f_i|^2 - 2 f_i . c_j + |c_j|^2, the numpy path's expansion (dot summed in feature order)."""
+    n, k, nf = features.shape[0], centres.shape[0], centres.shape[1]
+    for i in range(n):
+        for j in range(k):
+            dot = 0.0
+            for f in range(nf):
+                dot += features[i, f] * centres[j, f]
+            out[i, j] = sq[i] - 2 * dot + csq[j]
+
+
+@njit(cache=True)
+def _row_sq(a):
+    out = np.empty(a.shape[0])
+    for i in range(a.shape[0]):
+        s = 0.0
+        for f in range(a.shape[1]):
+            s += a[i, f] * a[i, f]
+        out[i] = s
+    return out
+
+
+@njit(cache=True)
+def soft_counts(features, centres, temperature, n_per_image):
+    """(m * n, F) descriptors, (k, F) centres -> (m, k) per-image sums of the patches' soft responsibilities
+    ``softmax(-(d2 - min d2) / temperature)``: :meth:`vehicle.perception.PatchTopicModel.transform`'s sums."""
+    n, k = features.shape[0], centres.shape[0]
+    d2 = np.empty((n, k))
+    _sq_dist(features, centres, _row_sq(features), _row_sq(centres), d2)
+    m = n // n_per_image
+    counts = np.zeros((m, k))
+    r = np.empty(k)
+    for i in range(n):
+        lo = d2[i, 0]
+        for j in range(1, k):
+            lo = min(lo, d2[i, j])
+        total = 0.0
+        for j in range(k):
+            r[j] = math.exp(-(d2[i, j] - lo) / temperature)
+            total += r[j]
+        img = i // n_per_image
+        for j in range(k):
+            counts[img, j] += r[j] / total
+    return counts
+
+
+@njit(cache=True)
+def macqueen_step(features, centres, counts, count_cap):
+    """One image's MacQueen update in place (:meth:`vehicle.perception.PatchTopicModel._online_step`): every
+    patch's nearest centre (under the centres before the update) moves towards the mean of its patches by
+    their number over the centre's capped count."""
+    n, k, nf = features.shape[0], centres.shape[0], centres.shape[1]
+    d2 = np.empty((n, k))
+    _sq_dist(features, centres, _row_sq(features), _row_sq(centres), d2)
+    nearest = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        best, arg = d2[i, 0], 0
+        for j in range(1, k):
+            if d2[i, j] < best:
+                best, arg = d2[i, j], j
+        nearest[i] = arg
+    total = np.zeros((k, nf))
+    size = np.zeros(k)
+    for i in range(n):
+        size[nearest[i]] += 1
+        for f in range(nf):
+            total[nearest[i], f] += features[i, f]
+    for j in range(k):
+        if size[j] > 0:
+            counts[j] = min(counts[j] + size[j], count_cap)
+            for f in range(nf):
+                centres[j, f] += (total[j, f] / size[j] - centres[j, f]) * size[j] / counts[j]
