@@ -5,10 +5,10 @@ two ways in one process, interleaved so whatever else loads the machine loads bo
 runs every rollout alone (``run_unit(..., share_prefix=False)``, the loop as it was), ``after`` runs
 the selectors of each period as one until their first real choice and forks there
 (:func:`sim.study.rollout.run_missions`), every period's rollouts in lockstep on one observation model
-while their paths agree (:func:`sim.study.rollout.run_mission_groups`). CPU time is this process's (``time.process_time``), with BLAS
-held to one thread as the study's workers are. Printed: a table (unit, before CPU-s, after CPU-s,
-ratio after/before) and the totals; the run fails, naming the first difference, unless every record
-but ``seconds`` is equal.
+while their paths agree (:func:`sim.study.rollout.run_mission_groups`). CPU time is this process's
+(``time.process_time``), with BLAS held to one thread as the study's workers are. Printed: a table
+(unit, before CPU-s, after CPU-s, ratio after/before) and the totals; the run fails, naming the first
+difference, unless every record but ``seconds`` is equal.
 
 Run: python benchmarks/bench_shared_prefix.py [--experiments voronoi,image] [--maps 2] [--trial 0]
          [--observation oracle]

@@ -88,9 +88,10 @@ def _kept(model) -> dict[int, object]:
     a copy need not hold its own 5 MB of them after 300 steps."""
     perception = getattr(model, "perception", None)
     held = [getattr(perception, name, None) for name in ("_images", "_features")]
-    if not all(isinstance(h, deque) for h in held):  # not the memory layout this relies on: copy it all
+    kept = [h for h in held if isinstance(h, deque)]
+    if len(kept) != len(held):  # not the memory layout this relies on: copy it all
         return {}
-    return {id(a): a for h in held for a in h}  # the memo's values keep them alive while it copies
+    return {id(a): a for h in kept for a in h}  # the memo's values keep them alive while it copies
 
 
 def split_by_cell(runs) -> None:
