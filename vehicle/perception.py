@@ -172,7 +172,7 @@ class FlatField:
         self.blur_px = blur_px
 
     def update(self, rgb: np.ndarray) -> None:
-        from scipy.ndimage import gaussian_filter
+        from corobot.vehicle.numpy_ops import gaussian_filter  # scipy.ndimage's, to the bit
 
         self.sum += gaussian_filter(rgb, sigma=(self.blur_px, self.blur_px, 0), mode="reflect")
         self.n += 1
@@ -208,9 +208,9 @@ class PatchTopicModel:
         c = self.config
         if self.centres_ is None:
             if len(features) >= c.n_topics:
-                from sklearn.cluster import kmeans_plusplus
+                from corobot.vehicle.numpy_ops import kmeans_plusplus  # scikit-learn's, without its 65 MB
 
-                self.centres_, _ = kmeans_plusplus(features, c.n_topics, random_state=c.seed)
+                self.centres_, _ = kmeans_plusplus(features, c.n_topics, seed=c.seed)
                 self._counts = np.ones(c.n_topics)
         else:
             self._online_step(features)

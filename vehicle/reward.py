@@ -36,14 +36,7 @@ import warnings
 
 import numpy as np
 
-
-def expit(x):  # noqa: F811 - rebinds itself to scipy's ufunc on first use
-    """scipy.special.expit, imported on first use (scipy.special costs half a second at import)."""
-    global expit
-    from scipy.special import expit as scipy_expit
-
-    expit = scipy_expit  # later calls go straight to scipy's ufunc
-    return scipy_expit(x)
+from corobot.vehicle.numpy_ops import expit  # scipy.special.expit's arithmetic, without importing SciPy
 
 
 def sigmoid(a: np.ndarray) -> np.ndarray:

@@ -129,7 +129,7 @@ class SpatialTopicModel:
 
     def rebuild(self) -> None:
         """Recompute the kernel sums from every observation (a Gaussian filter of the grid)."""
-        from scipy.ndimage import correlate1d
+        from corobot.vehicle.numpy_ops import correlate1d  # scipy.ndimage's, to the bit
 
         nx, ny = self.shape
         seen = self.observed
