@@ -104,6 +104,7 @@ from corobot.vehicle.camera.pose import Pose, PoseHistory, PoseRefused, camera_p
 from corobot.vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
 from corobot.vehicle.mission_state import TRANSITIONS, Event, holds_on_entry, is_final, next_state
 from corobot.vehicle.perception import ImageError
+from corobot.vehicle.planner import PlannerConfig
 from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement
 
 log = logging.getLogger(__name__)
@@ -255,7 +256,14 @@ class VehicleNode:
         self.shape = area.shape
         self.observation_model = observation_model
         self.executive = Executive(
-            ExecutiveConfig(selector=config.selector, seed=config.seed, request_timeout_s=config.request_timeout_s),
+            ExecutiveConfig(
+                selector=config.selector,
+                seed=config.seed,
+                request_timeout_s=config.request_timeout_s,
+                # the planner in plain numpy (the same trajectories to the bit as numba's, ~1.5 ms a plan):
+                # numba and LLVM would cost this process about 90 MB (issue 20: RSS <= 200 MB)
+                planner=PlannerConfig(implementation="reference"),
+            ),
             observation_model,
         )
         self.vehicle, self.camera, self.transport, self.store = vehicle, camera, transport, store

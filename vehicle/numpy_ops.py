@@ -10,8 +10,9 @@ arithmetic as the library call it replaces, in the same order, so the results ar
 * :func:`kmeans_plusplus`: ``sklearn.cluster.kmeans_plusplus(X, k, random_state=seed)`` (scikit-learn
   1.x's greedy k-means++, ``2 + int(log k)`` local trials, unit sample weights, the same
   ``RandomState`` draws), returning the same centres and indices;
-* :func:`correlate1d`: ``scipy.ndimage.correlate1d`` for an odd, symmetric kernel with
-  mode ``"constant"`` (zero outside) or ``"reflect"`` (half-sample symmetric, ``d c b a | a b c d``),
+* :func:`correlate1d`: ``scipy.ndimage.correlate1d`` for an odd, symmetric kernel with mode
+  ``"constant"`` (zero outside), ``"reflect"`` (half-sample symmetric, ``c b a | a b c``) or
+  ``"mirror"`` (whole-sample symmetric, ``c b | a b c``),
   summed as ndimage's C loop sums a symmetric kernel (the centre tap, then the pairs from the outermost in);
 * :func:`gaussian_filter`: ``scipy.ndimage.gaussian_filter`` (truncate 4, per-axis sigma, 0 = skip);
 * :func:`expit`: ``scipy.special.expit``, ``1 / (1 + exp(-x))``.
@@ -70,24 +71,28 @@ def correlate1d(a: np.ndarray, weights: np.ndarray, axis: int, mode: str = "cons
     pad = [(r, r)] + [(0, 0)] * (a.ndim - 1)
     if mode == "constant":
         padded = np.pad(a, pad, mode="constant")
-    elif mode == "reflect":
-        padded = _pad_reflect(a, r)
+    elif mode in ("reflect", "mirror"):
+        padded = a[_symmetric_index(np.arange(-r, n + r), n, whole=mode == "mirror")]
     else:
-        raise ValueError(f"mode {mode!r}: only 'constant' and 'reflect'")
+        raise ValueError(f"mode {mode!r}: only 'constant', 'reflect' and 'mirror'")
     out = padded[r : r + n] * w[r]
     for j in range(r, 0, -1):  # ndimage's order: the outermost pair first
         out += (padded[r - j : r - j + n] + padded[r + j : r + j + n]) * w[r - j]
     return np.moveaxis(out, 0, axis)
 
 
-def _pad_reflect(a: np.ndarray, r: int) -> np.ndarray:
-    """Pad axis 0 by r on each side, half-sample symmetric, repeating the reflection if r > len."""
-    n = a.shape[0]
-    idx = np.arange(-r, n + r)
+def _symmetric_index(idx: np.ndarray, n: int, *, whole: bool) -> np.ndarray:
+    """Indices into a length-n axis for ``idx`` outside it: reflected about the edge (half-sample),
+    or about the edge sample (``whole``: mirror), repeated as often as needed."""
+    if whole:
+        if n == 1:
+            return np.zeros_like(idx)
+        period = 2 * n - 2
+        idx = np.mod(idx, period)
+        return np.where(idx >= n, period - idx, idx)
     period = 2 * n
     idx = np.mod(idx, period)
-    idx = np.where(idx >= n, period - 1 - idx, idx)
-    return a[idx]
+    return np.where(idx >= n, period - 1 - idx, idx)
 
 
 def gaussian_kernel1d(sigma: float, truncate: float = 4.0) -> np.ndarray:

@@ -26,10 +26,15 @@ drift an online k-means accumulates. The z of an image is the Dirichlet-smoothed
 sum of its patches' soft responsibilities,
 ``z_k = (alpha + sum_p r_pk) / (K alpha + n_patches)``.
 
-Speed: ``implementation="compiled"`` (the default) describes images and runs the
-Lloyd iterations in :mod:`vehicle.perception_kernel` (numba), and describes the
-step's images in one batch; ``"reference"`` is the plain numpy/scikit-image code.
-Both give the same features to round-off (about 1e-15 relative).
+Speed and memory: ``implementation="numpy"`` (the default, and the vehicle's) describes the step's
+images in one batch of whole-array numpy operations and runs the Lloyd iterations the same way
+(:mod:`vehicle.perception_numpy`); ``"compiled"`` does the same arithmetic in
+:mod:`vehicle.perception_kernel` (numba), 2-3x faster, for the study's thousands of rollouts (numba and
+LLVM cost about 90 MB of resident memory, too much for the vehicle's embedded computer); ``"reference"``
+is the plain numpy/scikit-image code, the oracle. ``numpy`` and ``compiled`` give the same features,
+centres and labels to the bit on the machines tried (the tests allow round-off); ``reference`` agrees
+with them to round-off (about 1e-15 relative). The resize to the canonical square and the seeding use
+numpy stand-ins for scikit-image's ``resize`` and scikit-learn's ``kmeans_plusplus``, equal to them.
 
 Invariants: descriptors are (n_patches, N_FEATURES) float; z sums to 1 and
 is > 0; the model's state is a deterministic function of the sequence of
@@ -48,6 +53,7 @@ import numpy as np
 
 from corobot.shared.errors import ConfigError
 
+IMPLEMENTATIONS = ("numpy", "compiled", "reference")
 N_LBP = 10  # uniform LBP with 8 neighbours: 9 uniform codes + 1 for the rest
 N_FEATURES = 5 + N_LBP  # L*, a*, b*, spread of L*, gradient, LBP histogram
 # Colour weighs most: chosen on the simulator's three cameras (3 maps each, offline k-means AMI:
@@ -76,7 +82,9 @@ class PerceptionConfig:
     count_cap: int = 2000  # patches' worth of memory of each topic centre between refinements
     flat_field: bool = True  # divide out the running mean illumination (vignetting, colour cast)
     seed: int = 0
-    implementation: str = "compiled"  # or "reference": the plain numpy/scikit-image code, equal to round-off
+    # "numpy" (no compiled code: the vehicle's), "compiled" (numba: the study's speed; the same bits) or
+    # "reference" (the plain numpy/scikit-image code, equal to round-off)
+    implementation: str = "numpy"
 
     def validate(self) -> None:
         from corobot.shared.config import positive
@@ -99,8 +107,10 @@ class PerceptionConfig:
             raise ConfigError("n_topics", f"need at least 2 topics, got {self.n_topics}")
         if self.patch_px > self.canonical_px:
             raise ConfigError("patch_px", f"{self.patch_px} is larger than canonical_px {self.canonical_px}")
-        if self.implementation not in ("compiled", "reference"):
-            raise ConfigError("implementation", f"must be 'compiled' or 'reference', got {self.implementation!r}")
+        if self.implementation not in IMPLEMENTATIONS:
+            raise ConfigError(
+                "implementation", f"must be one of {', '.join(IMPLEMENTATIONS)}, got {self.implementation!r}"
+            )
 
     @property
     def n_patches(self) -> int:
@@ -126,9 +136,9 @@ def canonical(image: np.ndarray, px: int) -> np.ndarray:
     rgb = check_image(image).astype(float) / 255.0
     if rgb.shape[:2] == (px, px):
         return rgb
-    from skimage.transform import resize
+    from corobot.vehicle.perception_numpy import resize  # scikit-image's resize(order=1, anti_aliasing), to the bit
 
-    return resize(rgb, (px, px), order=1, anti_aliasing=True, mode="reflect")
+    return resize(rgb, px)
 
 
 def _windows(a: np.ndarray, patch: int, stride: int) -> np.ndarray:
@@ -248,6 +258,10 @@ class PatchTopicModel:
             from corobot.vehicle.perception_kernel import lloyd
 
             centres, labels = lloyd(np.ascontiguousarray(sample, dtype=float), centres, self.config.refine_iter)
+        elif self.config.implementation == "numpy":
+            from corobot.vehicle.perception_numpy import lloyd as numpy_lloyd
+
+            centres, labels = numpy_lloyd(sample, centres, self.config.refine_iter)
         else:
             for _ in range(self.config.refine_iter):
                 labels = self._nearest(sample, centres)
@@ -294,8 +308,9 @@ class Perception:
 
     def __init__(self, config: PerceptionConfig = PerceptionConfig()) -> None:
         config.validate()
-        import skimage.color  # noqa: F401  -- imported now, not in the first mission step (0.6 s)
-        import skimage.feature  # noqa: F401
+        if config.implementation == "reference":
+            import skimage.color  # noqa: F401  -- imported now, not in the first mission step (0.6 s)
+            import skimage.feature  # noqa: F401
 
         self.config = config
         self.flat_field = FlatField(config.canonical_px, blur_px=config.canonical_px / 16)
@@ -316,7 +331,7 @@ class Perception:
         return len(self._images) == self.config.max_images
 
     def _describe(self, rgb: np.ndarray) -> np.ndarray:
-        if self.config.implementation == "compiled":
+        if self.config.implementation != "reference":
             return self._describe_many(rgb[None])[0]
         if self.config.flat_field:
             rgb = self.flat_field.correct(rgb)
@@ -327,7 +342,10 @@ class Perception:
         c = self.config
         if c.implementation == "reference":
             return np.stack([self._describe(rgb) for rgb in stack])
-        from corobot.vehicle.perception_kernel import describe_batch
+        if c.implementation == "compiled":
+            from corobot.vehicle.perception_kernel import describe_batch
+        else:
+            from corobot.vehicle.perception_numpy import describe_batch
 
         flat = self.flat_field.estimate() if c.flat_field else None
         return describe_batch(stack, flat, c.patch_px, c.stride_px, _SCALE)

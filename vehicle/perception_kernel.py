@@ -30,12 +30,11 @@ import math
 import numpy as np
 from numba import njit
 
-_XYZ = np.array([[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169], [0.019334, 0.119193, 0.950227]])
-_WHITE = np.array([0.95047, 1.0, 1.08883])
-_GREY = np.array([0.299, 0.587, 0.114])
-# LBP neighbour offsets (rows, cols) as scikit-image rounds them
-_LBP_R = np.round(-1.0 * np.sin(2 * np.pi * np.arange(8, dtype=np.float64) / 8), 5)
-_LBP_C = np.round(1.0 * np.cos(2 * np.pi * np.arange(8, dtype=np.float64) / 8), 5)
+from corobot.vehicle.perception_numpy import GREY as _GREY
+from corobot.vehicle.perception_numpy import LBP_C as _LBP_C
+from corobot.vehicle.perception_numpy import LBP_R as _LBP_R
+from corobot.vehicle.perception_numpy import WHITE as _WHITE
+from corobot.vehicle.perception_numpy import XYZ as _XYZ
 
 
 @njit(cache=True)

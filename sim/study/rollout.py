@@ -132,7 +132,8 @@ class MissionConfig:
     # cells only, the learned modes' spatial model elsewhere), "learned" (camera images only),
     # "learned+prior" (images and a coarse prior survey, prior_factor cells a block)
     observation: str = "oracle"
-    perception: PerceptionConfig = PerceptionConfig()
+    # numba's kernels: the same bits as the vehicle's numpy path, 2-3x faster over a study's rollouts
+    perception: PerceptionConfig = PerceptionConfig(implementation="compiled")
     spatial: SpatialConfig = SpatialConfig()
     prior_factor: int = 10
     # how the camera renders the images learned modes (and link-mode thumbnails) see; None: the default

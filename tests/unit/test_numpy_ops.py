@@ -45,7 +45,7 @@ def test_kmeans_plusplus_on_the_perception_s_first_image_and_too_few_rows():
 
 
 @pytest.mark.parametrize("sigma", [0.5, 1.5, 2.0, 7.3, 40.0])
-@pytest.mark.parametrize("mode", ["reflect", "constant"])
+@pytest.mark.parametrize("mode", ["reflect", "mirror", "constant"])
 def test_gaussian_filter_and_correlate1d_are_ndimage_s(sigma, mode):
     rng = np.random.default_rng(int(sigma * 10))
     a = rng.uniform(size=(32, 20, 3))  # 40.0: a kernel wider than the image (reflected more than once)

@@ -1,0 +1,205 @@
+"""Patch descriptors and the canonical resize in vectorised numpy: perception onboard without numba,
+scikit-image or SciPy.
+
+Theory of operation: :mod:`vehicle.perception_kernel` (numba) describes a stack of canonical images
+pixel by pixel in a compiled loop; loading numba and LLVM costs the vehicle about 90 MB of resident
+memory, more than the rest of the process. This module does the same arithmetic on whole arrays, a
+stack of images at a time, so its cost per step is a few dozen numpy calls however many images the step
+describes (``implementation="numpy"`` in :class:`vehicle.perception.PerceptionConfig`, the vehicle
+process's default):
+
+* the flat-field correction, sRGB -> CIE L*a*b* (scikit-image's constants and branches) and the grey
+  image, operation for operation as the kernel writes them;
+* the uniform LBP (8 neighbours, radius 1): each neighbour's position ``r + dr``, its floor and
+  fraction, the bilinear sample with zero outside, all per pixel as the kernel (and scikit-image)
+  computes them, so the integer codes are the kernel's;
+* ``numpy.gradient`` of L* and its magnitude;
+* the patch sums taken offset by offset in the kernel's order (row by row, then column), so each
+  patch's float sums are the kernel's sums.
+
+So the features equal the kernel's to round-off (the tests: codes exactly, floats within 1e-12
+relative, where a CPU's pow/cbrt may differ in the last bit). :func:`resize` is scikit-image's
+``resize(rgb, (px, px), order=1, anti_aliasing=True, mode="reflect")``: a Gaussian of sigma
+``(factor - 1) / 2`` with ndimage's ``mirror`` boundary, then linear interpolation at the output pixel
+centres (``grid_mode``), the 2 x 2 taps summed in ndimage's order: equal to scikit-image's to the bit here
+(the tests allow 1e-12 for another CPU's exp in the Gaussian).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from corobot.vehicle.numpy_ops import gaussian_filter
+
+# sRGB -> XYZ (D65) and the white point, scikit-image's; the grey weights; shared with perception_kernel
+XYZ = np.array([[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169], [0.019334, 0.119193, 0.950227]])
+WHITE = np.array([0.95047, 1.0, 1.08883])
+GREY = np.array([0.299, 0.587, 0.114])
+# LBP neighbour offsets (rows, cols) as scikit-image rounds them
+LBP_R = np.round(-1.0 * np.sin(2 * np.pi * np.arange(8, dtype=np.float64) / 8), 5)
+LBP_C = np.round(1.0 * np.cos(2 * np.pi * np.arange(8, dtype=np.float64) / 8), 5)
+
+
+def resize(rgb: np.ndarray, px: int) -> np.ndarray:
+    """(H, W, 3) float -> (px, px, 3): skimage.transform.resize(order=1, anti_aliasing=True, mode="reflect")."""
+    rgb = np.asarray(rgb, dtype=np.float64)
+    factors = np.divide(rgb.shape, (px, px, rgb.shape[2]))
+    sigma = np.maximum(0, (factors - 1) / 2)
+    out = gaussian_filter(rgb, sigma, mode="mirror")
+    rows, cols = _linear_taps(rgb.shape[0], px), _linear_taps(rgb.shape[1], px)
+    zoomed = np.zeros((px, px, rgb.shape[2]))
+    for ri, wr in rows:  # ndimage's order: the 2 x 2 taps row-major, each value times its row then column weight
+        for ci, wc in cols:
+            zoomed += (out[ri][:, ci] * wr[:, None, None]) * wc[None, :, None]
+    return np.clip(zoomed, rgb.min(), rgb.max())  # scikit-image clips to the input's range (a no-op for order 1)
+
+
+def _linear_taps(n: int, n_out: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """[(indices, weights)] of the two taps of linear interpolation at ndimage's grid-mode coordinates
+    ``(o + 0.5) * n / n_out - 0.5``: a negative coordinate mirrors about 0 (upscaling), and a tap past
+    either end mirrors about the edge sample (ndimage's ``mirror``)."""
+    x = (np.arange(n_out) + 0.5) * (n / n_out) - 0.5
+    x = np.where(x < 0, -x, x)
+    i0 = np.floor(x).astype(int)
+    t = x - i0
+    return [(_mirror(i0, n), 1.0 - t), (_mirror(i0 + 1, n), t)]
+
+
+def _mirror(i: np.ndarray, n: int) -> np.ndarray:
+    if n == 1:
+        return np.zeros_like(i)
+    period = 2 * n - 2
+    i = np.mod(i, period)
+    return np.where(i >= n, period - i, i)
+
+
+def describe_batch(
+    stack: np.ndarray, flat: np.ndarray | None, patch_px: int, stride_px: int, scale: np.ndarray
+) -> np.ndarray:
+    """(m, S, S, 3) float RGB in [0, 1] -> (m, n_patches, 5 + N_LBP) descriptors times ``scale``.
+
+    ``flat``: (S, S, 3) the flat-field estimate to divide out, or None. perception_kernel's describe_batch.
+    """
+    v = np.asarray(stack, dtype=np.float64)
+    if flat is not None:
+        v = v / np.maximum(np.asarray(flat, dtype=np.float64), 1e-3) * 0.5
+    v = np.minimum(np.maximum(v, 0.0), 1.0)
+    lin = np.where(v > 0.04045, ((v + 0.055) / 1.055) ** 2.4, v / 12.92)
+    grey = np.rint((v[..., 0] * GREY[0] + v[..., 1] * GREY[1] + v[..., 2] * GREY[2]) * 255).astype(np.uint8)
+    f = []
+    for k in range(3):
+        t = (lin[..., 0] * XYZ[k, 0] + lin[..., 1] * XYZ[k, 1] + lin[..., 2] * XYZ[k, 2]) / WHITE[k]
+        f.append(np.where(t > 0.008856, np.cbrt(t), 7.787 * t + 16.0 / 116.0))
+    L = 116.0 * f[1] - 16.0
+    a = 500.0 * (f[0] - f[1])
+    b = 200.0 * (f[1] - f[2])
+    n_lbp = len(scale) - 5
+    codes = lbp_uniform(grey)
+    gy, gx = np.gradient(L, axis=(1, 2))
+    grad = np.hypot(gx, gy)
+    one_hot = (codes[..., None] == np.arange(n_lbp)).astype(np.float64)
+    one_hot[..., n_lbp - 1] += codes > n_lbp - 1  # codes past the histogram fall in its last bin
+    channels = np.concatenate([np.stack([L, a, b, L**2, grad], -1), one_hot], -1)  # (m, S, S, 5 + n_lbp)
+    m, s = v.shape[:2]
+    side = (s - patch_px) // stride_px + 1
+    end = stride_px * (side - 1) + 1
+    sums = np.zeros((m, side, side, channels.shape[-1]))
+    for i in range(patch_px):  # the kernel's order: offset (0, 0), (0, 1), ..., row by row
+        for j in range(patch_px):
+            sums += channels[:, i : i + end : stride_px, j : j + end : stride_px]
+    area = float(patch_px * patch_px)
+    ml = sums[..., 0] / area
+    out = np.empty((m, side, side, 5 + n_lbp))
+    out[..., 0] = ml * scale[0]
+    out[..., 1] = sums[..., 1] / area * scale[1]
+    out[..., 2] = sums[..., 2] / area * scale[2]
+    out[..., 3] = np.sqrt(np.maximum(sums[..., 3] / area - ml**2, 0.0)) * scale[3]
+    out[..., 4] = sums[..., 4] / area * scale[4]
+    out[..., 5:] = sums[..., 5:] / area * np.asarray(scale[5:])
+    return out.reshape(m, side * side, 5 + n_lbp)
+
+
+@functools.cache
+def _lbp_axis(n: int, offsets: tuple[float, ...]) -> list[tuple[int, int, np.ndarray]]:
+    """Per neighbour along one axis of length n: (floor shift, ceil shift) into the image padded by one,
+    and the fraction ``x - floor(x)`` of each position ``x = index + offset`` (as the kernel computes it,
+    per index: ``x - floor(x)`` is not ``offset - floor(offset)`` to the last bit)."""
+    out = []
+    idx = np.arange(n, dtype=np.float64)
+    for off in offsets:
+        x = idx + off
+        lo, hi = np.floor(x), np.ceil(x)
+        shift_lo, shift_hi = lo - idx, hi - idx
+        assert (shift_lo == shift_lo[0]).all() and (shift_hi == shift_hi[0]).all(), "radius 1: a constant shift"
+        frac = x - lo
+        frac.setflags(write=False)  # cached: shared by every call
+        out.append((int(shift_lo[0]) + 1, int(shift_hi[0]) + 1, frac))
+    return out
+
+
+def lbp_uniform(grey: np.ndarray) -> np.ndarray:
+    """(..., S, S) uint8 -> int64 uniform LBP codes 0..9 (8 neighbours, radius 1): the kernel's, scikit-image's."""
+    img = np.asarray(grey, dtype=np.float64)
+    rows, cols = img.shape[-2:]
+    padded = np.zeros(img.shape[:-2] + (rows + 2, cols + 2))  # zero outside the image
+    padded[..., 1:-1, 1:-1] = img
+    signed = []
+    for (r0, r1, dr), (c0, c1, dc) in zip(_lbp_axis(rows, tuple(LBP_R)), _lbp_axis(cols, tuple(LBP_C))):
+        dr = dr[:, None]
+        # the four corners are the image shifted by floor / ceil of the offset: slices of the padded image
+        tl = padded[..., r0 : r0 + rows, c0 : c0 + cols]
+        tr = padded[..., r0 : r0 + rows, c1 : c1 + cols]
+        bl = padded[..., r1 : r1 + rows, c0 : c0 + cols]
+        br = padded[..., r1 : r1 + rows, c1 : c1 + cols]
+        top = (1 - dc) * tl + dc * tr
+        bottom = (1 - dc) * bl + dc * br
+        signed.append((1 - dr) * top + dr * bottom - img >= 0)
+    bits = np.stack(signed, -1)
+    changes = (bits[..., 1:] != bits[..., :-1]).sum(-1)
+    return np.where(changes <= 2, bits.sum(-1), 9).astype(np.int64)
+
+
+def lloyd(sample: np.ndarray, centres: np.ndarray, n_iter: int) -> tuple[np.ndarray, np.ndarray]:
+    """perception_kernel's ``lloyd``: ``n_iter`` Lloyd iterations from ``centres`` (k, F) over ``sample``
+    (n, F); returns (centres, labels under the final centres). An empty centre stays put.
+
+    The kernel's sums are sequential (over features for a dot product, over patches in order for a
+    centre's sum), and so are these: column by column, and ``bincount``'s pass in index order."""
+    sample = np.asarray(sample, dtype=np.float64)
+    centres = np.array(centres, dtype=np.float64)
+    k, nf = centres.shape
+    sq = _sequential_sq(sample)
+    columns = np.ascontiguousarray(sample.T)  # (F, n): each feature's column contiguous
+    labels = np.zeros(len(sample), dtype=np.int64)
+    for _ in range(n_iter):
+        labels = _nearest(columns, sq, centres)
+        sizes = np.bincount(labels, minlength=k).astype(np.float64)
+        for f in range(nf):
+            sums = np.bincount(labels, weights=sample[:, f], minlength=k)
+            filled = sizes > 0
+            centres[filled, f] = sums[filled] / sizes[filled]
+    return centres, _nearest(columns, sq, centres)
+
+
+def _sequential_sq(a: np.ndarray) -> np.ndarray:
+    """(n, F) -> (n,) sum of squares over F, summed left to right (numpy's sum is pairwise)."""
+    out = a[:, 0] * a[:, 0]
+    for f in range(1, a.shape[1]):
+        out = out + a[:, f] * a[:, f]
+    return out
+
+
+def _nearest(columns: np.ndarray, sq: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """The kernel's nearest centre of each patch (``columns`` (F, n)): d = |s|^2 - 2 s.c + |c|^2 with the
+    dot summed left to right, the first minimum. Laid out (k, n) so each step is one contiguous pass."""
+    dot = np.multiply.outer(centres[:, 0], columns[0])
+    term = np.empty_like(dot)
+    for f in range(1, len(columns)):
+        np.multiply.outer(centres[:, f], columns[f], out=term)
+        dot += term
+    dot *= -2.0
+    dot += sq[None]
+    dot += _sequential_sq(centres)[:, None]
+    return dot.argmin(0)
