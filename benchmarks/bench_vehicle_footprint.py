@@ -6,8 +6,10 @@ Runs ``corobot rehearse`` (the default: learned observation, underwater camera, 
 and samples the vehicle process from /proc every 0.5 s: its resident set (VmRSS; VmHWM, the peak, at the
 end) and its CPU time (utime + stime). Printed: RSS after start-up, at the end and at its peak (MB), and
 CPU-s per step over the mission (the process's CPU from its first step to its last, divided by the steps,
-so imports and start-up are not counted). The vehicle is meant for an embedded computer: issue 20's
-target is RSS <= 200 MB at --time-scale 1. Only /proc is read: Linux only.
+so imports and start-up are not counted), and which of the heavy libraries the vehicle no longer needs
+(numba/LLVM, SciPy, scikit-learn, scikit-image: about 180 MB together) it has mapped (/proc/PID/maps).
+The vehicle is meant for an embedded computer: issue 20's target is RSS <= 200 MB at --time-scale 1.
+Only /proc is read: Linux only. The machine's load changes the CPU figure: compare runs taken in turn.
 """
 
 from __future__ import annotations
@@ -61,6 +63,18 @@ def sample(pid: int) -> tuple[float, float, float] | None:
     return kb.get("VmRSS", 0.0) / 1024, kb.get("VmHWM", 0.0) / 1024, cpu
 
 
+HEAVY = ("llvmlite", "numba", "scipy", "sklearn", "skimage")
+
+
+def heavy_mapped(pid: int) -> list[str]:
+    """The HEAVY packages with a shared library or file mapped into ``pid`` (one of their extension modules)."""
+    try:
+        maps = (Path("/proc") / str(pid) / "maps").read_text()
+    except OSError:
+        return []
+    return [name for name in HEAVY if f"/site-packages/{name}/" in maps]
+
+
 def steps_done(out: Path) -> int:
     """Mission steps the vehicle has stored (one observation per step)."""
     obs = out / "vehicle" / "observations.jsonl"
@@ -96,6 +110,7 @@ def main() -> None:
         vehicle = None
         first = last = None  # (steps, cpu) at the first and last sample with steps moving
         peak = rss_start = rss_end = 0.0
+        heavy: set[str] = set()
         while rehearse.poll() is None:
             if vehicle is None:
                 vehicle = next((c for c in children(rehearse.pid) if "vehicle" in cmdline(c)[3:4]), None)
@@ -103,6 +118,7 @@ def main() -> None:
                 rss, hwm, cpu = s
                 n = steps_done(out)
                 peak = max(peak, hwm)
+                heavy.update(heavy_mapped(vehicle))
                 rss_end = rss if rss > 0 else rss_end  # a zombie reads 0
                 if n >= 1 and first is None:
                     first, rss_start = (n, cpu), rss
@@ -122,6 +138,7 @@ def main() -> None:
         print(f"  RSS at the last sample   {rss_end:7.1f} MB")
         print(f"  RSS peak (VmHWM)         {peak:7.1f} MB   (target <= 200 MB)")
         print(f"  CPU per step             {1000 * per_step:7.1f} ms   (steps {first[0]}..{last[0]})")
+        print(f"  heavy libraries mapped   {', '.join(sorted(heavy)) or 'none'}")
 
 
 if __name__ == "__main__":
