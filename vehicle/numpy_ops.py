@@ -59,8 +59,11 @@ def _sq_distances(A: np.ndarray, X: np.ndarray, x_sq: np.ndarray) -> np.ndarray:
     return np.maximum(d, 0.0, out=d)
 
 
-def correlate1d(a: np.ndarray, weights: np.ndarray, axis: int, mode: str = "constant") -> np.ndarray:
-    """``scipy.ndimage.correlate1d(a, weights, axis, mode=mode)`` for an odd symmetric ``weights``."""
+def correlate1d(
+    a: np.ndarray, weights: np.ndarray, axis: int, mode: str = "constant", at: np.ndarray | None = None
+) -> np.ndarray:
+    """``scipy.ndimage.correlate1d(a, weights, axis, mode=mode)`` for an odd symmetric ``weights``;
+    with ``at`` (indices along ``axis``) only the output there, ``correlate1d(...).take(at, axis)``."""
     a = np.asarray(a, dtype=np.float64)
     w = np.asarray(weights, dtype=np.float64)
     r = (len(w) - 1) // 2
@@ -75,9 +78,26 @@ def correlate1d(a: np.ndarray, weights: np.ndarray, axis: int, mode: str = "cons
         padded = a[_symmetric_index(np.arange(-r, n + r), n, whole=mode == "mirror")]
     else:
         raise ValueError(f"mode {mode!r}: only 'constant', 'reflect' and 'mirror'")
-    out = padded[r : r + n] * w[r]
-    for j in range(r, 0, -1):  # ndimage's order: the outermost pair first
-        out += (padded[r - j : r - j + n] + padded[r + j : r + j + n]) * w[r - j]
+    if at is None:
+        out = padded[r : r + n] * w[r]
+        for j in range(r, 0, -1):  # ndimage's order: the outermost pair first
+            out += (padded[r - j : r - j + n] + padded[r + j : r + j + n]) * w[r - j]
+    else:
+        at = np.asarray(at, dtype=int) + r
+        step = at[1] - at[0] if len(at) > 1 else 1
+        if step > 0 and (np.diff(at) == step).all():  # evenly spaced (a resize's taps): slices, not copies
+            stop = at[-1] + 1
+
+            def tap(shift: int) -> np.ndarray:
+                return padded[at[0] + shift : stop + shift : step]
+        else:
+
+            def tap(shift: int) -> np.ndarray:
+                return padded[at + shift]
+
+        out = tap(0) * w[r]
+        for j in range(r, 0, -1):
+            out += (tap(-j) + tap(j)) * w[r - j]
     return np.moveaxis(out, 0, axis)
 
 

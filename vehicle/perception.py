@@ -356,19 +356,21 @@ class Perception:
         rgb = canonical(image, operator.index(c.canonical_px)).astype(np.float32)  # as remembered
         if c.flat_field:
             self.flat_field.update(rgb.astype(float))
-        features = self._describe(rgb.astype(float))
         self._images.append(rgb)
-        self._features.append(features)
-        self.topics.partial_fit(features)
-        self.n_images += 1
         again = []
         for _ in range(min(c.redescribe_per_step, len(self._images) - 1)):
-            i = self._next_redescribe % (len(self._images) - 1)  # the newest was just described
+            i = self._next_redescribe % (len(self._images) - 1)  # the newest is described anyway
             again.append(i)
             self._next_redescribe = i + 1
-        if again:  # one batch: the flat field does not move between them
-            for i, f in zip(again, self._describe_many(np.stack([self._images[i] for i in again]).astype(float))):
-                self._features[i] = f
+        # the newest and the remembered ones in one batch: the flat field does not move between them, and
+        # an image's descriptors depend on nothing else (so each is what describing it alone gives)
+        described = self._describe_many(np.stack([rgb, *(self._images[i] for i in again)]).astype(float))
+        features = described[0]
+        self._features.append(features)
+        for i, f in zip(again, described[1:]):
+            self._features[i] = f
+        self.topics.partial_fit(features)
+        self.n_images += 1
         if self.n_images % c.refine_every == 0:
             self.topics.refine(self._sample())
             return True

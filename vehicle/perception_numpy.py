@@ -31,7 +31,7 @@ import functools
 
 import numpy as np
 
-from corobot.vehicle.numpy_ops import gaussian_filter
+from corobot.vehicle.numpy_ops import correlate1d, gaussian_kernel1d
 
 # sRGB -> XYZ (D65) and the white point, scikit-image's; the grey weights; shared with perception_kernel
 XYZ = np.array([[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169], [0.019334, 0.119193, 0.950227]])
@@ -47,13 +47,22 @@ def resize(rgb: np.ndarray, px: int) -> np.ndarray:
     rgb = np.asarray(rgb, dtype=np.float64)
     factors = np.divide(rgb.shape, (px, px, rgb.shape[2]))
     sigma = np.maximum(0, (factors - 1) / 2)
-    out = gaussian_filter(rgb, sigma, mode="mirror")
+    # The Gaussian (rows, then columns) only where the interpolation reads it: the same values as filtering
+    # the whole image, a fraction of the work.
     rows, cols = _linear_taps(rgb.shape[0], px), _linear_taps(rgb.shape[1], px)
     zoomed = np.zeros((px, px, rgb.shape[2]))
     for ri, wr in rows:  # ndimage's order: the 2 x 2 taps row-major, each value times its row then column weight
+        at_rows = _blur(rgb, sigma[0], 0, ri)
         for ci, wc in cols:
-            zoomed += (out[ri][:, ci] * wr[:, None, None]) * wc[None, :, None]
+            zoomed += (_blur(at_rows, sigma[1], 1, ci) * wr[:, None, None]) * wc[None, :, None]
     return np.clip(zoomed, rgb.min(), rgb.max())  # scikit-image clips to the input's range (a no-op for order 1)
+
+
+def _blur(a: np.ndarray, sigma: float, axis: int, at: np.ndarray) -> np.ndarray:
+    """ndimage's Gaussian of ``a`` along ``axis`` (mirror boundary) at the indices ``at``; none for sigma 0."""
+    if sigma > 1e-15:  # ndimage skips an axis whose sigma is 0
+        return correlate1d(a, gaussian_kernel1d(sigma), axis, "mirror", at=at)
+    return a.take(at, axis)
 
 
 def _linear_taps(n: int, n_out: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -150,6 +159,9 @@ def lbp_uniform(grey: np.ndarray) -> np.ndarray:
         dr = dr[:, None]
         # the four corners are the image shifted by floor / ceil of the offset: slices of the padded image
         tl = padded[..., r0 : r0 + rows, c0 : c0 + cols]
+        if r0 == r1 and c0 == c1:  # an axis-aligned neighbour: fractions 0, the bilinear sample is tl exactly
+            signed.append(tl - img >= 0)
+            continue
         tr = padded[..., r0 : r0 + rows, c1 : c1 + cols]
         bl = padded[..., r1 : r1 + rows, c0 : c0 + cols]
         br = padded[..., r1 : r1 + rows, c1 : c1 + cols]

@@ -74,3 +74,13 @@ def test_expit_is_scipy_s_over_the_whole_range_without_warnings():
     with np.errstate(all="raise"):
         got = numpy_ops.expit(x)
     np.testing.assert_allclose(got, scipy_expit(x), rtol=RTOL, atol=1e-300)
+
+
+def test_correlate1d_at_some_indices_is_the_full_output_taken_there():
+    rng = np.random.default_rng(9)
+    a = rng.uniform(size=(40, 30, 3))
+    w = numpy_ops.gaussian_kernel1d(2.5)
+    for at in (np.arange(1, 40, 4), np.array([0, 3, 4, 17, 39]), np.array([5])):  # evenly spaced, not, one
+        for mode in ("mirror", "constant"):
+            want = ndimage.correlate1d(a, w, axis=0, mode=mode).take(at, 0)
+            np.testing.assert_allclose(numpy_ops.correlate1d(a, w, 0, mode, at=at), want, rtol=RTOL)
