@@ -20,6 +20,8 @@ arithmetic as the library call it replaces, in the same order, so the results ar
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 
@@ -115,12 +117,16 @@ def _symmetric_index(idx: np.ndarray, n: int, *, whole: bool) -> np.ndarray:
     return np.where(idx >= n, period - 1 - idx, idx)
 
 
+@functools.lru_cache(maxsize=64)
 def gaussian_kernel1d(sigma: float, truncate: float = 4.0) -> np.ndarray:
-    """scipy.ndimage's 1-D Gaussian weights: radius int(truncate * sigma + 0.5), normalised to sum 1."""
+    """scipy.ndimage's 1-D Gaussian weights: radius int(truncate * sigma + 0.5), normalised to sum 1
+    (cached: the same few sigmas every step; read-only)."""
     radius = int(truncate * float(sigma) + 0.5)
     x = np.arange(-radius, radius + 1)
     phi = np.exp(-0.5 / (float(sigma) * float(sigma)) * x**2)
-    return phi / phi.sum()
+    phi = phi / phi.sum()
+    phi.setflags(write=False)
+    return phi
 
 
 def gaussian_filter(a: np.ndarray, sigma, mode: str = "reflect", truncate: float = 4.0) -> np.ndarray:

@@ -50,11 +50,12 @@ def resize(rgb: np.ndarray, px: int) -> np.ndarray:
     # The Gaussian (rows, then columns) only where the interpolation reads it: the same values as filtering
     # the whole image, a fraction of the work.
     rows, cols = _linear_taps(rgb.shape[0], px), _linear_taps(rgb.shape[1], px)
+    at_rows = np.concatenate([_blur(rgb, sigma[0], 0, ri) for ri, _ in rows])  # (2 px, W, 3): both row taps
+    at_both = [_blur(at_rows, sigma[1], 1, ci) for ci, _ in cols]  # (2 px, px, 3) per column tap
     zoomed = np.zeros((px, px, rgb.shape[2]))
-    for ri, wr in rows:  # ndimage's order: the 2 x 2 taps row-major, each value times its row then column weight
-        at_rows = _blur(rgb, sigma[0], 0, ri)
-        for ci, wc in cols:
-            zoomed += (_blur(at_rows, sigma[1], 1, ci) * wr[:, None, None]) * wc[None, :, None]
+    for k, (_, wr) in enumerate(rows):  # ndimage's order: the 2 x 2 taps row-major, each value times its row
+        for c, (_, wc) in enumerate(cols):  # then its column weight
+            zoomed += (at_both[c][k * px : (k + 1) * px] * wr[:, None, None]) * wc[None, :, None]
     return np.clip(zoomed, rgb.min(), rgb.max())  # scikit-image clips to the input's range (a no-op for order 1)
 
 
@@ -91,15 +92,16 @@ def describe_batch(
 
     ``flat``: (S, S, 3) the flat-field estimate to divide out, or None. perception_kernel's describe_batch.
     """
-    v = np.asarray(stack, dtype=np.float64)
+    m, s = np.shape(stack)[:2]
+    v = np.moveaxis(np.asarray(stack, dtype=np.float64), -1, 0)  # (3, m, S, S): each channel contiguous below
     if flat is not None:
-        v = v / np.maximum(np.asarray(flat, dtype=np.float64), 1e-3) * 0.5
-    v = np.minimum(np.maximum(v, 0.0), 1.0)
+        v = v / np.maximum(np.moveaxis(np.asarray(flat, dtype=np.float64), -1, 0)[:, None], 1e-3) * 0.5
+    v = np.minimum(np.maximum(v, 0.0), 1.0)  # a new, contiguous array
     lin = np.where(v > 0.04045, ((v + 0.055) / 1.055) ** 2.4, v / 12.92)
-    grey = np.rint((v[..., 0] * GREY[0] + v[..., 1] * GREY[1] + v[..., 2] * GREY[2]) * 255).astype(np.uint8)
+    grey = np.rint((v[0] * GREY[0] + v[1] * GREY[1] + v[2] * GREY[2]) * 255).astype(np.uint8)
     f = []
     for k in range(3):
-        t = (lin[..., 0] * XYZ[k, 0] + lin[..., 1] * XYZ[k, 1] + lin[..., 2] * XYZ[k, 2]) / WHITE[k]
+        t = (lin[0] * XYZ[k, 0] + lin[1] * XYZ[k, 1] + lin[2] * XYZ[k, 2]) / WHITE[k]
         f.append(np.where(t > 0.008856, np.cbrt(t), 7.787 * t + 16.0 / 116.0))
     L = 116.0 * f[1] - 16.0
     a = 500.0 * (f[0] - f[1])
@@ -111,7 +113,6 @@ def describe_batch(
     one_hot = (codes[..., None] == np.arange(n_lbp)).astype(np.float64)
     one_hot[..., n_lbp - 1] += codes > n_lbp - 1  # codes past the histogram fall in its last bin
     channels = np.concatenate([np.stack([L, a, b, L**2, grad], -1), one_hot], -1)  # (m, S, S, 5 + n_lbp)
-    m, s = v.shape[:2]
     side = (s - patch_px) // stride_px + 1
     end = stride_px * (side - 1) + 1
     sums = np.zeros((m, side, side, channels.shape[-1]))
