@@ -91,7 +91,8 @@ class LearnedObservationModel:
         self.shape = (int(shape[0]), int(shape[1]))
         self.perception = Perception(perception)
         self.n_topics = self.perception.n_topics
-        self.spatial = SpatialTopicModel(self.shape, self.n_topics, spatial, prior_classes)
+        compiled = perception.implementation == "compiled"  # the study's choice: numba for the spatial model too
+        self.spatial = SpatialTopicModel(self.shape, self.n_topics, spatial, prior_classes, compiled=compiled)
         self.version = 0
         self._changed: np.ndarray | None = None
         self._recent_cells: deque[int] = deque(maxlen=perception.max_images)  # flat cell of each remembered image

@@ -65,6 +65,7 @@ class SpatialTopicModel:
         n_topics: int,
         config: SpatialConfig = SpatialConfig(),
         prior_classes: np.ndarray | None = None,
+        compiled: bool = False,
     ) -> None:
         config.validate()
         self.shape = (int(shape[0]), int(shape[1]))
@@ -85,7 +86,9 @@ class SpatialTopicModel:
         offsets = np.arange(-self._radius, self._radius + 1)
         self._kernel = np.exp(-0.5 * (offsets / h) ** 2)
         self._smooth = np.zeros((n, self.n_topics + 1))  # kernel sums of z (K columns) and of 1 (evidence)
-        self._compiled = True  # _bump in vehicle.spatial_kernel (False: the numpy code, the same bits)
+        # _bump in vehicle.spatial_kernel (numba: the study's speed) or in numpy (the vehicle's: no numba
+        # loaded onboard, tests/unit/test_vehicle_footprint.py); the same bits
+        self._compiled = bool(compiled)
         self.mean_ = np.full((n, self.n_topics), 1.0 / self.n_topics)
         self.evidence_ = np.zeros(n)
 
@@ -147,7 +150,7 @@ class SpatialTopicModel:
         is 0, and inside it the zero padding ``mode="constant"`` adds is what the rest of the grid holds,
         so each output is the same sum of the same terms as filtering the whole grid.
         """
-        from scipy.ndimage import correlate1d
+        from corobot.vehicle.numpy_ops import correlate1d  # scipy.ndimage's, to the bit
 
         nx, ny = self.shape
         seen = self.observed

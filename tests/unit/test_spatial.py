@@ -102,8 +102,8 @@ def test_compiled_kernel_updates_and_the_batched_rebuild_are_the_numpy_code_bit_
     from scipy.ndimage import correlate1d
 
     rng = np.random.default_rng(4)
-    fast, slow = (SpatialTopicModel((NX, NY), K, SpatialConfig(bandwidth_cells=2.5)) for _ in range(2))
-    slow._compiled = False
+    fast = SpatialTopicModel((NX, NY), K, SpatialConfig(bandwidth_cells=2.5), compiled=True)
+    slow = SpatialTopicModel((NX, NY), K, SpatialConfig(bandwidth_cells=2.5))
     cells = np.r_[rng.integers(0, NX * NY, 40), [0, NX * NY - 1, 5, 5, 5]]  # corners and revisits
     zs = rng.dirichlet(np.ones(K), len(cells))
     for flat, z in zip(cells, zs):
