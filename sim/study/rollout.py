@@ -508,9 +508,7 @@ class MissionRun:
         (its noise is seeded per cell), its state only caches, behind a lock that cannot be copied; so is
         the operator (its answer is a function of the cell, its state a cache). ``share``: more objects
         the copy refers to rather than copies (the caller's business that this is right)."""
-        memo = {
-            id(x): x for x in (self.topic_z, self.interest, self.camera, self.operator, *share) if x is not None
-        }
+        memo = {id(x): x for x in (self.topic_z, self.interest, self.camera, self.operator, *share) if x is not None}
         return copy.deepcopy((self, inp, plan), memo)
 
     def next_cell(self) -> tuple[int, int]:
