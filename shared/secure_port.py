@@ -768,8 +768,9 @@ class LinkFilter:
                 auth.open_(self.key, raw, bound=bound)
             except auth.AuthError:
                 continue
-            if hello is not None and sender == auth.Sender.VEHICLE and hello not in self.nonces:
-                self.nonces.append(hello)
+            if hello is not None and sender == auth.Sender.VEHICLE:
+                if hello not in self.nonces:  # a vehicle's hello again is still its nonce, never a run id
+                    self.nonces.append(hello)
             elif hello is not None:
                 self.run = hello
             self.passed += 1

@@ -235,10 +235,15 @@ def test_link_filter_passes_the_handshake_and_the_run_and_drops_forgeries(tmp_pa
     wrong = auth.seal(bytes(range(1, 33)), auth.Sender.TOPSIDE, 5, label(1))
     assert not f.admit(wrong) and not f.admit(label(1)) and not f.admit(b"\x00")  # forged, unkeyed, malformed
     v_hello = r.vehicle.seal("v", hb(0), hello_ok=True)
+    v_hello_again = r.vehicle.seal("v", hb(1), hello_ok=True)  # the vehicle's next, before the station's answer
     assert f.admit(v_hello) and r.station.open("s", v_hello) is None
     s_hello = r.station.seal("s", hb(0, "topside"))
     assert f.admit(s_hello) and r.vehicle.open("v", s_hello) is not None
     assert f.knows_run and (f.run, list(f.nonces)) == (r.station.run, [r.vehicle.nonce])
+    # the vehicle's next hello (sent before the station's reached it) crosses after the station's: its nonce
+    # is still a nonce, never taken for the run (that dropped every compact message as forged)
+    assert auth.hello_id(v_hello_again) == r.vehicle.nonce and f.admit(v_hello_again)
+    assert (f.run, list(f.nonces)) == (r.station.run, [r.vehicle.nonce])
     for data in (r.vehicle.seal("v", label(2)), r.station.seal("s", label(3))):
         assert f.admit(data)
     other = Run(tmp_path / "other")  # an earlier run's genuine bytes, same key
