@@ -149,12 +149,13 @@ def test_rtp_h264_from_ffmpeg_is_served_refused_when_dead_and_picked_up_again():
     enc = ffmpeg_rtp(port)
     client = Client(zport)
     try:
-        image, _ = client.wait_for(lambda im, err: im is not None)
+        # timed from the stream's PTS once the demuxer has them (a frame before that, seen beside a busy CPU,
+        # is timed by its arrival, meta "time_from": "arrival")
+        image, _ = client.wait_for(lambda im, err: im is not None and json.loads(im.meta)["time_from"] == "pts")
         assert (image.width_px, image.height_px, image.posed) == (48, 32, False)
         # at least the configured latency; never older than --max-age-s, which the node refuses past (the
         # decode's own lag on a busy machine can take most of that second)
         assert 0.1 <= image.age_s < 1.0
-        assert json.loads(image.meta)["time_from"] == "pts"
         rgb = np.frombuffer(image.rgb, np.uint8).reshape(32, 48, 3)
         assert rgb.std() > 10  # testsrc2's colours, not a grey frame
         enc.send_signal(signal.SIGINT)
