@@ -122,8 +122,8 @@ def main() -> None:
                 rss_end = rss if rss > 0 else rss_end  # a zombie reads 0
                 if n >= 1 and first is None:
                     first, rss_start = (n, cpu), rss
-                if first is not None and n > first[0]:
-                    last = (n, cpu)
+                if first is not None and n > (last or first)[0]:  # the CPU when a step is first seen done, so
+                    last = (n, cpu)  # the vehicle's time after its last step (the end's handshake) is not counted
             time.sleep(0.5)
         if first is None or last is None:
             raise SystemExit(
