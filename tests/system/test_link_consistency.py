@@ -39,8 +39,12 @@ def test_in_process_link_mode_matches_a_rehearsal(tmp_path):
             "--step-period-s",
             str(STEP_S),
             "--time-scale",
-            "10",  # headroom: a learned step with a 128 px camera and the best-thumbnail search can outlast
-            # 0.1 s of wall time at x20, which stretches the mission's time and lets more labels in than the model
+            "10",
+            # the in-process run's observation (MissionConfig's default), which also keeps the vehicle's step
+            # short: a learned step with the best-thumbnail search can outlast its wall-time slot beside a busy
+            # CPU, which stretches the mission's time and lets more labels in than the model (14 against 12)
+            "--observation",
+            "oracle",
             "--seed",
             "0",
         ],
