@@ -441,11 +441,13 @@ def forged_timestamp_heartbeats(system: int, component: int, seed: int = 17) -> 
     return out
 
 
-def mavlink_forged_timestamps(port: int, seed: int) -> int:
-    """:func:`forged_timestamp_heartbeats` as the autopilot (1/1), sent to the vehicle's MAVLink port."""
+def mavlink_forged_timestamps(port: int, seed: int) -> tuple[int, int]:
+    """:func:`forged_timestamp_heartbeats` as the autopilot (1/1), sent to the vehicle's MAVLink port; returns
+    (frames that reached the vehicle's socket, frames its kernel dropped on a full buffer)."""
     import socket
 
     sent = 0
+    _, drops_before = udp_socket_state(port)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         for frame in forged_timestamp_heartbeats(1, 1, seed):
             s.sendto(frame, ("127.0.0.1", port))
@@ -454,24 +456,25 @@ def mavlink_forged_timestamps(port: int, seed: int) -> int:
             # and waits while the vehicle is behind: on a busy machine its reader may not run for a second,
             # and a full socket buffer drops datagrams it never sees (223 of 256 refused, beside a test run)
             deadline = time.monotonic() + 10.0
-            while udp_rx_queue_bytes(port) > 32_768 and time.monotonic() < deadline:
+            while udp_socket_state(port)[0] > 32_768 and time.monotonic() < deadline:
                 time.sleep(0.01)
-    return sent
+    dropped = max(0, udp_socket_state(port)[1] - drops_before)  # the socket's own count: what never reached it
+    return sent - dropped, dropped
 
 
-def udp_rx_queue_bytes(port: int) -> int:
-    """Bytes waiting in the receive buffer of the UDP socket bound to 127.0.0.1:``port`` or 0.0.0.0:``port``
-    (Linux /proc/net/udp; 0 where it cannot be read)."""
+def udp_socket_state(port: int) -> tuple[int, int]:
+    """(bytes waiting in its receive buffer, datagrams its kernel dropped) of the UDP socket bound to
+    127.0.0.1:``port`` or 0.0.0.0:``port`` (Linux /proc/net/udp; (0, 0) where it cannot be read)."""
     try:
         lines = Path("/proc/net/udp").read_text().splitlines()[1:]
     except OSError:
-        return 0
+        return 0, 0
     for line in lines:
         fields = line.split()
         local, queues = fields[1], fields[4]
         if int(local.split(":")[1], 16) == port and local.split(":")[0] in ("0100007F", "00000000"):
-            return int(queues.split(":")[1], 16)
-    return 0
+            return int(queues.split(":")[1], 16), int(fields[-1])
+    return 0, 0
 
 
 class Attacker:
@@ -963,7 +966,7 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
                     threads.append(th)
                 elif what == "mavlink-forged":
                     port = int(flag(argvs["vehicle"], "--mavlink").rsplit(":", 1)[1])
-                    results["mavlink"] = mavlink_forged_timestamps(port, row.seed)
+                    results["mavlink"], results["mavlink_kernel_drops"] = mavlink_forged_timestamps(port, row.seed)
                 elif what == "genuine-command":
                     th = threading.Thread(
                         target=lambda: results.__setitem__("genuine", attacker.genuine_command()), daemon=True
@@ -1006,7 +1009,8 @@ def run_row(row: Row, settings: Settings, out: Path, *, log=None) -> dict[str, A
     if "notes" in extra and not row_out["mission_complete"]:
         row_out["problems"] += extra["notes"]
     row_out.update({k: v for k, v in extra.items()})
-    row_out["mavlink_datagrams"] = results.get("mavlink", 0)
+    row_out["mavlink_datagrams"] = results.get("mavlink", 0)  # forged rows: those that reached the vehicle
+    row_out["mavlink_kernel_drops"] = results.get("mavlink_kernel_drops", 0)
     row_out["flood_payloads"] = sum(results.get("flood", {}).values())
     row_out["label_flood"] = results.get("label_flood", 0)
     row_out["restarts"] = sum(1 for _, _, what in procs.events if what == "kill")
