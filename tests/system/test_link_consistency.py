@@ -9,7 +9,6 @@ assert the label counts and the spacing of label arrivals agree closely.
 
 import json
 import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -17,6 +16,7 @@ import pytest
 from corobot.sim.study.rollout import MissionConfig, run_mission
 from corobot.vehicle.executive import ExecutiveConfig
 from corobot.vehicle.store import read_jsonl
+from tests.harness.rehearsal import rehearse_argv
 
 STEPS, PRESET, STEP_S = 80, "whoi-psk5", 2.0
 
@@ -24,30 +24,19 @@ STEPS, PRESET, STEP_S = 80, "whoi-psk5", 2.0
 def test_in_process_link_mode_matches_a_rehearsal(tmp_path):
     out = tmp_path / "mission"
     result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "corobot",
-            "rehearse",
-            "--out",
-            str(out),
-            "--no-progress",
-            "--steps",
-            str(STEPS),
-            "--preset",
-            PRESET,
-            "--step-period-s",
-            str(STEP_S),
-            "--time-scale",
-            "10",
+        rehearse_argv(
+            out,
+            no_progress=True,
+            steps=STEPS,
+            preset=PRESET,
+            step_period_s=STEP_S,
+            time_scale=10,
             # the in-process run's observation (MissionConfig's default), which also keeps the vehicle's step
             # short: a learned step with the best-thumbnail search can outlast its wall-time slot beside a busy
             # CPU, which stretches the mission's time and lets more labels in than the model (14 against 12)
-            "--observation",
-            "oracle",
-            "--seed",
-            "0",
-        ],
+            observation="oracle",
+            seed=0,
+        ),
         capture_output=True,
         text=True,
         timeout=240,

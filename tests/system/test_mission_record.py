@@ -22,6 +22,8 @@ import time
 
 import pytest
 
+from tests.harness.rehearsal import rehearse_argv
+
 
 def corobot(*args, **kw) -> subprocess.Popen:
     return subprocess.Popen(
@@ -41,22 +43,7 @@ def read_jsonl(path):
 def mission(tmp_path_factory):
     out = tmp_path_factory.mktemp("rec") / "mission"
     result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "corobot",
-            "rehearse",
-            "--out",
-            str(out),
-            "--steps",
-            "40",
-            "--preset",
-            "lan",
-            "--time-scale",
-            "20",
-            "--observation",
-            "oracle",
-        ],
+        rehearse_argv(out, steps=40, preset="lan", time_scale=20, observation="oracle"),
         capture_output=True,
         text=True,
         timeout=240,

@@ -3,15 +3,16 @@
 import json
 import signal
 import subprocess
-import sys
 import time
 
 import pytest
 
+from tests.harness.rehearsal import rehearse_argv
+
 
 def rehearse(out, *extra, timeout=240):
     return subprocess.run(
-        [sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--no-progress", *extra],
+        rehearse_argv(out, no_progress=True, extra=extra),
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -69,23 +70,7 @@ def test_short_mission_with_an_oracle_bot(tmp_path):
 def test_a_log_gets_a_few_progress_lines_not_a_redrawn_bar(tmp_path):
     out = tmp_path / "mission"
     result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "corobot",
-            "rehearse",
-            "--out",
-            str(out),
-            "--steps",
-            "20",
-            "--preset",
-            "lan",
-            "--time-scale",
-            "20",
-            "--observation",
-            "oracle",
-            "--no-record",
-        ],
+        rehearse_argv(out, steps=20, preset="lan", time_scale=20, observation="oracle", no_record=True),
         capture_output=True,
         text=True,
         timeout=240,
@@ -143,7 +128,7 @@ def test_the_web_operator_s_login_link_is_printed_and_the_operator_flags_reach_t
 def test_what_a_rehearsal_cannot_do_is_refused_in_one_line_before_anything_starts(tmp_path, flags, message):
     out = tmp_path / "mission"
     result = subprocess.run(
-        [sys.executable, "-m", "corobot", "rehearse", "--out", str(out), *flags],
+        rehearse_argv(out, extra=flags),
         capture_output=True,
         text=True,
         timeout=60,
@@ -180,21 +165,7 @@ def test_the_report_names_superseded_heartbeats_and_times_each_label_s_round_tri
 def test_ctrl_c_stops_every_process_and_keeps_what_was_received(tmp_path):
     out = tmp_path / "mission"
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "corobot",
-            "rehearse",
-            "--out",
-            str(out),
-            "--no-progress",
-            "--steps",
-            "2000",
-            "--preset",
-            "lan",
-            "--time-scale",
-            "20",
-        ],
+        rehearse_argv(out, no_progress=True, steps=2000, preset="lan", time_scale=20),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -230,21 +201,7 @@ def test_garbage_on_every_key_stops_no_process(tmp_path):
 
     out = tmp_path / "mission"
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "corobot",
-            "rehearse",
-            "--out",
-            str(out),
-            "--no-progress",
-            "--steps",
-            "60",
-            "--preset",
-            "lan",
-            "--time-scale",
-            "20",
-        ],
+        rehearse_argv(out, no_progress=True, steps=60, preset="lan", time_scale=20),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -9,31 +9,17 @@ puts most images in a neighbouring cell at once.
 
 import json
 import subprocess
-import sys
 
 import numpy as np
 
 from corobot.sim.rehearsal.placement import camera_placement
+from tests.harness.rehearsal import rehearse_argv
 
 
 def test_folder_camera_rehearsal_places_images_where_they_were_taken(tmp_path):
     out = tmp_path / "mission"
     proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "corobot",
-            "rehearse",
-            "--camera-source",
-            "folder",
-            "--steps",
-            "40",
-            "--time-scale",
-            "4",
-            "--out",
-            str(out),
-            "--no-progress",
-        ],
+        rehearse_argv(out, camera_source="folder", steps=40, time_scale=4, no_progress=True),
         capture_output=True,
         text=True,
         timeout=400,

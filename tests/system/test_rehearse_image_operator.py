@@ -2,29 +2,14 @@
 
 import json
 import subprocess
-import sys
+
+from tests.harness.rehearsal import rehearse_argv
 
 
 def test_the_image_judge_labels_from_thumbnails_and_gets_refinements_over_the_real_link(tmp_path):
     out = tmp_path / "mission"
     result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "corobot",
-            "rehearse",
-            "--out",
-            str(out),
-            "--no-progress",
-            "--steps",
-            "40",
-            "--preset",
-            "whoi-psk5",
-            "--time-scale",
-            "20",
-            "--operator",
-            "image",
-        ],
+        rehearse_argv(out, no_progress=True, steps=40, preset="whoi-psk5", time_scale=20, operator="image"),
         capture_output=True,
         text=True,
         timeout=300,

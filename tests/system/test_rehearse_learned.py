@@ -3,14 +3,15 @@
 import json
 import shlex
 import subprocess
-import sys
 
 import numpy as np
+
+from tests.harness.rehearsal import rehearse_argv
 
 
 def rehearse(out, *extra, timeout=180):
     return subprocess.run(
-        [sys.executable, "-m", "corobot", "rehearse", "--out", str(out), "--no-progress", *extra],
+        rehearse_argv(out, no_progress=True, extra=extra),
         capture_output=True,
         text=True,
         timeout=timeout,

@@ -13,9 +13,10 @@ import os
 import re
 import stat
 import subprocess
-import sys
 import time
 from pathlib import Path
+
+from tests.harness.rehearsal import rehearse_argv
 
 
 def children_cmdlines(pid: int) -> dict[int, str]:
@@ -40,27 +41,16 @@ def children_cmdlines(pid: int) -> dict[int, str]:
 def test_no_secret_on_any_command_line_or_in_any_log(tmp_path):
     out = tmp_path / "mission"
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "corobot",
-            "rehearse",
-            "--out",
-            str(out),
-            "--no-progress",
-            "--steps",
-            "15",
-            "--preset",
-            "lan",
-            "--time-scale",
-            "20",
-            "--observation",
-            "oracle",
-            "--operator",
-            "web",
-            "--web-port",
-            "0",
-        ],
+        rehearse_argv(
+            out,
+            no_progress=True,
+            steps=15,
+            preset="lan",
+            time_scale=20,
+            observation="oracle",
+            operator="web",
+            web_port=0,
+        ),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,

@@ -24,11 +24,11 @@ from corobot.topside.config import StationConfig
 from corobot.topside.core import StationCore
 from corobot.topside.operators import OracleOperator
 from corobot.topside.store import Store
-from corobot.vehicle.interface import VehicleState
 from corobot.vehicle.node import VehicleNode, VehicleNodeConfig
 from corobot.vehicle.observation import make_observation_model
 from corobot.vehicle.store import VehicleStore
 from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement, fit_thumbnail
+from tests.harness.vehicle_fakes import FakeVehicle
 
 M = "t"
 N = 8
@@ -98,29 +98,6 @@ def test_bad_bytes_are_a_value_error_never_a_pillow_exception(data):
 # ----------------------------------------------------------------------------- the round trip
 
 
-class FakeVehicle:
-    def __init__(self):
-        self.pose = (4.0, 6.0)
-
-    def setup(self):
-        pass
-
-    def shutdown(self):
-        pass
-
-    def step(self, now):
-        pass
-
-    def hold(self):
-        pass
-
-    def state(self):
-        return VehicleState(stamp_s=0.0, north_m=self.pose[0], east_m=self.pose[1], link_ok=True)
-
-    def goto(self, waypoints):
-        self.pose = waypoints[0]
-
-
 class SeabedCamera:
     def __init__(self, vehicle):
         self.vehicle = vehicle
@@ -171,7 +148,7 @@ class Mission:
     """VehicleNode <-> LinkSimulator (default queues, a PSK link) <-> StationCore, all in mission time."""
 
     def __init__(self, tmp_path, operator=None):
-        self.vehicle = FakeVehicle()
+        self.vehicle = FakeVehicle(pose=(4.0, 6.0))
         self.tx = Transport()
         z = np.random.default_rng(0).dirichlet(np.ones(3), size=(N, N))
         self.node = VehicleNode(

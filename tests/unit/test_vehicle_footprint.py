@@ -17,8 +17,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
-
 HEAVY = ("sklearn", "numba", "llvmlite", "scipy", "skimage")
 STEPS = 25
 
@@ -33,72 +31,6 @@ def test_a_learned_vehicle_mission_imports_no_heavy_library(tmp_path):
     assert report["heavy"] == [], f"the vehicle imported {report['heavy']}"
 
 
-class _Vehicle:
-    def __init__(self):
-        self.pose = (5.0, 5.0)
-
-    def setup(self):
-        pass
-
-    def shutdown(self):
-        pass
-
-    def step(self, now):
-        pass
-
-    def state(self):
-        from corobot.vehicle.interface import VehicleState
-
-        return VehicleState(stamp_s=0.0, north_m=self.pose[0], east_m=self.pose[1])
-
-    def goto(self, waypoints):
-        self.pose = waypoints[0]
-
-    def hold(self):
-        pass
-
-
-class _Camera:
-    """128 px images whose colour and texture depend on the cell (two kinds of seafloor)."""
-
-    def __init__(self, vehicle):
-        self.vehicle = vehicle
-
-    def capture(self):
-        from corobot.shared.messages import CameraImage
-
-        n, e = self.vehicle.pose
-        ix, iy = int(round(n / 2.0)), int(round(e / 2.0))
-        rng = np.random.default_rng([ix, iy])
-        sand = (ix + iy) % 4 < 2
-        base = np.array([200, 180, 120] if sand else [40, 90, 60], dtype=float)
-        rgb = np.clip(base + rng.normal(0, 8 if sand else 40, (128, 128, 3)), 0, 255).astype(np.uint8)
-        return CameraImage(
-            mission_id="t",
-            image_id=0,
-            stamp_s=0.0,
-            north_m=n,
-            east_m=e,
-            depth_m=0.0,
-            heading_rad=0.0,
-            width_px=128,
-            height_px=128,
-            rgb=rgb.tobytes(),
-        )
-
-
-class _Transport:
-    def __init__(self):
-        self.inbox = []
-
-    def publish(self, msg):
-        pass
-
-    def receive(self):
-        inbox, self.inbox = self.inbox, []
-        return inbox
-
-
 def _child(folder: str) -> None:
     import corobot.shared.record  # noqa: F401  -- what the process imports besides the node
     import corobot.vehicle.mavlink_adapter  # noqa: F401
@@ -106,16 +38,17 @@ def _child(folder: str) -> None:
     from corobot.vehicle.cli import VehicleProcessConfig, prepare_observation
     from corobot.vehicle.node import VehicleNode, VehicleNodeConfig
     from corobot.vehicle.store import VehicleStore
+    from tests.harness.vehicle_fakes import FakeTransport, FakeVehicle, TextureCamera
 
     area, model = prepare_observation(VehicleProcessConfig(area="12x12", cell_size_m=2.0))
-    vehicle = _Vehicle()
+    vehicle = FakeVehicle()
     node = VehicleNode(
         VehicleNodeConfig(mission_id="t", n_steps=STEPS, step_period_s=1.0, thumbnail_bytes=400),
         observation_model=model,
         area=area,
         vehicle=vehicle,
-        camera=_Camera(vehicle),
-        transport=_Transport(),
+        camera=TextureCamera(vehicle, px=128),
+        transport=FakeTransport(),
         store=VehicleStore(Path(folder)),
     )
     node.setup(0.0)
@@ -129,4 +62,5 @@ def _child(folder: str) -> None:
 
 
 if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the checkout: tests.harness
     _child(sys.argv[1])

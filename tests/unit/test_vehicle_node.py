@@ -5,7 +5,6 @@ import pytest
 
 from corobot.shared.messages import (
     Ack,
-    CameraImage,
     CommandKind,
     Heartbeat,
     Label,
@@ -16,106 +15,13 @@ from corobot.shared.messages import (
     Telemetry,
 )
 from corobot.shared.survey import SurveyArea
-from corobot.vehicle.interface import VehicleState
 from corobot.vehicle.node import VehicleNode, VehicleNodeConfig
 from corobot.vehicle.observation import LearnedObservationModel, make_observation_model
 from corobot.vehicle.perception import PerceptionConfig
 from corobot.vehicle.store import VehicleStore
+from tests.harness.vehicle_fakes import FakeCamera, FakeTransport, FakeVehicle, TextureCamera
 
 N = 12
-
-
-class FakeVehicle:
-    """Teleports to the first waypoint it is given (one cell per step)."""
-
-    def __init__(self):
-        self.pose = (5.0, 5.0)
-        self.link_ok = True
-        self.holds = 0
-
-    def setup(self):
-        pass
-
-    def shutdown(self):
-        pass
-
-    def step(self, now):
-        pass
-
-    def state(self):
-        return VehicleState(stamp_s=0.0, north_m=self.pose[0], east_m=self.pose[1], link_ok=self.link_ok)
-
-    def goto(self, waypoints):
-        self.pose = waypoints[0]
-
-    def hold(self):
-        self.holds += 1
-
-
-class FakeCamera:
-    def __init__(self, vehicle):
-        self.vehicle = vehicle
-
-    def capture(self):
-        n, e = self.vehicle.pose
-        return CameraImage(
-            mission_id="t",
-            image_id=0,
-            stamp_s=0.0,
-            north_m=n,
-            east_m=e,
-            depth_m=0.0,
-            heading_rad=0.0,
-            width_px=4,
-            height_px=4,
-            rgb=bytes(range(48)),
-        )
-
-
-class FakeTransport:
-    def __init__(self):
-        self.sent, self.inbox = [], []
-
-    def publish(self, msg):
-        self.sent.append(msg)
-
-    def receive(self):
-        out, self.inbox = self.inbox, []
-        return out
-
-    def of(self, cls):
-        return [m for m in self.sent if isinstance(m, cls)]
-
-
-class TextureCamera(FakeCamera):
-    """16 px images whose colour and texture depend on where they are taken (two kinds of seafloor)."""
-
-    def __init__(self, vehicle, bad_every=0):
-        super().__init__(vehicle)
-        self.bad_every, self.n = bad_every, 0
-
-    def capture(self):
-        self.n += 1
-        n, e = self.vehicle.pose
-        if self.bad_every and self.n % self.bad_every == 0:  # a glitch: a 4 px frame perception cannot use
-            return super().capture()
-        ix, iy = int(round(n / 2.0)), int(round(e / 2.0))
-        rng = np.random.default_rng([ix, iy])
-        sand = (ix + iy) % 4 < 2
-        base = np.array([200, 180, 120] if sand else [40, 90, 60], dtype=float)
-        rgb = np.clip(base + rng.normal(0, 8 if sand else 40, (16, 16, 3)), 0, 255).astype(np.uint8)
-        return CameraImage(
-            mission_id="t",
-            image_id=0,
-            stamp_s=0.0,
-            north_m=n,
-            east_m=e,
-            depth_m=0.0,
-            heading_rad=0.0,
-            width_px=16,
-            height_px=16,
-            rgb=rgb.tobytes(),
-        )
 
 
 AREA = SurveyArea(nx=N, ny=N, cell_size_m=2.0)
