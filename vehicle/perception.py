@@ -136,7 +136,7 @@ def canonical(image: np.ndarray, px: int) -> np.ndarray:
     rgb = check_image(image).astype(float) / 255.0
     if rgb.shape[:2] == (px, px):
         return rgb
-    from corobot.vehicle.perception_numpy import resize  # scikit-image's resize(order=1, anti_aliasing), to the bit
+    from corobot.vehicle.perception_numpy import resize  # scikit-image's resize(order=1, anti_aliasing), to round-off
 
     return resize(rgb, px)
 

@@ -14,15 +14,16 @@ process's default):
   fraction, the bilinear sample with zero outside, all per pixel as the kernel (and scikit-image)
   computes them, so the integer codes are the kernel's;
 * ``numpy.gradient`` of L* and its magnitude;
-* the patch sums taken offset by offset in the kernel's order (row by row, then column), so each
-  patch's float sums are the kernel's sums.
+* the patch sums taken as two passes of offsets, the rows' then the columns' (separable: 2 x 8 adds
+  of whole arrays rather than 64), equal to the kernel's pixel-by-pixel sums to round-off, and the LBP
+  counts exactly.
 
 So the features equal the kernel's to round-off (the tests: codes exactly, floats within 1e-12
-relative, where a CPU's pow/cbrt may differ in the last bit). :func:`resize` is scikit-image's
+relative). :func:`resize` is scikit-image's
 ``resize(rgb, (px, px), order=1, anti_aliasing=True, mode="reflect")``: a Gaussian of sigma
 ``(factor - 1) / 2`` with ndimage's ``mirror`` boundary, then linear interpolation at the output pixel
-centres (``grid_mode``), the 2 x 2 taps summed in ndimage's order: equal to scikit-image's to the bit here
-(the tests allow 1e-12 for another CPU's exp in the Gaussian).
+centres (``grid_mode``), both applied as one cached (px, n) matrix per axis: equal to scikit-image's to
+a few ulp (the tests allow 1e-12).
 """
 
 from __future__ import annotations
@@ -43,20 +44,32 @@ LBP_C = np.round(1.0 * np.cos(2 * np.pi * np.arange(8, dtype=np.float64) / 8), 5
 
 
 def resize(rgb: np.ndarray, px: int) -> np.ndarray:
-    """(H, W, 3) float -> (px, px, 3): skimage.transform.resize(order=1, anti_aliasing=True, mode="reflect")."""
+    """(H, W, 3) float -> (px, px, 3): skimage.transform.resize(order=1, anti_aliasing=True, mode="reflect").
+
+    Both steps, the Gaussian and the linear interpolation, are linear and act on rows and columns apart, so
+    the resize is ``R @ image @ C.T`` per channel with R (px, H) and C (px, W) built once per size (cached):
+    two small matrix products in place of a dozen whole-image passes, equal to ndimage's order of operations
+    to round-off (a few ulp; the canonical image is then rounded to float32 anyway).
+    """
     rgb = np.asarray(rgb, dtype=np.float64)
-    factors = np.divide(rgb.shape, (px, px, rgb.shape[2]))
-    sigma = np.maximum(0, (factors - 1) / 2)
-    # The Gaussian (rows, then columns) only where the interpolation reads it: the same values as filtering
-    # the whole image, a fraction of the work.
-    rows, cols = _linear_taps(rgb.shape[0], px), _linear_taps(rgb.shape[1], px)
-    at_rows = np.concatenate([_blur(rgb, sigma[0], 0, ri) for ri, _ in rows])  # (2 px, W, 3): both row taps
-    at_both = [_blur(at_rows, sigma[1], 1, ci) for ci, _ in cols]  # (2 px, px, 3) per column tap
-    zoomed = np.zeros((px, px, rgb.shape[2]))
-    for k, (_, wr) in enumerate(rows):  # ndimage's order: the 2 x 2 taps row-major, each value times its row
-        for c, (_, wc) in enumerate(cols):  # then its column weight
-            zoomed += (at_both[c][k * px : (k + 1) * px] * wr[:, None, None]) * wc[None, :, None]
+    rows, cols = _resize_matrix(rgb.shape[0], px), _resize_matrix(rgb.shape[1], px)
+    h, w, c = rgb.shape
+    zoomed = (rows @ rgb.reshape(h, w * c)).reshape(px, w, c)  # the rows: (px, W, 3)
+    zoomed = np.matmul(cols, zoomed)  # then each output row's columns: (px, px, 3)
     return np.clip(zoomed, rgb.min(), rgb.max())  # scikit-image clips to the input's range (a no-op for order 1)
+
+
+@functools.lru_cache(maxsize=16)
+def _resize_matrix(n: int, px: int) -> np.ndarray:
+    """(px, n): one axis of the resize as a matrix -- ndimage's Gaussian of sigma ``max(0, (n / px - 1) / 2)``
+    (mirror boundary), read at the two linear-interpolation taps of each output pixel and weighted."""
+    sigma = max(0.0, (n / px - 1) / 2)
+    eye = np.eye(n)
+    out = np.zeros((px, n))
+    for at, weight in _linear_taps(n, px):
+        out += _blur(eye, sigma, 0, at) * weight[:, None]
+    out.setflags(write=False)  # cached: shared by every call
+    return out
 
 
 def _blur(a: np.ndarray, sigma: float, axis: int, at: np.ndarray) -> np.ndarray:
@@ -110,25 +123,41 @@ def describe_batch(
     codes = lbp_uniform(grey)
     gy, gx = np.gradient(L, axis=(1, 2))
     grad = np.hypot(gx, gy)
-    one_hot = (codes[..., None] == np.arange(n_lbp)).astype(np.float64)
-    one_hot[..., n_lbp - 1] += codes > n_lbp - 1  # codes past the histogram fall in its last bin
-    channels = np.concatenate([np.stack([L, a, b, L**2, grad], -1), one_hot], -1)  # (m, S, S, 5 + n_lbp)
     side = (s - patch_px) // stride_px + 1
-    end = stride_px * (side - 1) + 1
-    sums = np.zeros((m, side, side, channels.shape[-1]))
-    for i in range(patch_px):  # the kernel's order: offset (0, 0), (0, 1), ..., row by row
-        for j in range(patch_px):
-            sums += channels[:, i : i + end : stride_px, j : j + end : stride_px]
+    # (5, m, side, side) float sums and (n_lbp, m, side, side) integer counts, channel first (contiguous)
+    sums = _patch_sums(np.stack([L, a, b, L**2, grad]), patch_px, stride_px, side)
+    bins = np.minimum(codes, n_lbp - 1)  # codes past the histogram fall in its last bin
+    counts = _patch_sums(
+        (bins == np.arange(n_lbp, dtype=bins.dtype)[:, None, None, None]).view(np.uint8),
+        patch_px,
+        stride_px,
+        side,
+        dtype=np.int32,
+    )
     area = float(patch_px * patch_px)
-    ml = sums[..., 0] / area
+    ml = sums[0] / area
     out = np.empty((m, side, side, 5 + n_lbp))
     out[..., 0] = ml * scale[0]
-    out[..., 1] = sums[..., 1] / area * scale[1]
-    out[..., 2] = sums[..., 2] / area * scale[2]
-    out[..., 3] = np.sqrt(np.maximum(sums[..., 3] / area - ml**2, 0.0)) * scale[3]
-    out[..., 4] = sums[..., 4] / area * scale[4]
-    out[..., 5:] = sums[..., 5:] / area * np.asarray(scale[5:])
+    out[..., 1] = sums[1] / area * scale[1]
+    out[..., 2] = sums[2] / area * scale[2]
+    out[..., 3] = np.sqrt(np.maximum(sums[3] / area - ml**2, 0.0)) * scale[3]
+    out[..., 4] = sums[4] / area * scale[4]
+    out[..., 5:] = np.moveaxis(counts, 0, -1) / area * np.asarray(scale[5:])
     return out.reshape(m, side * side, 5 + n_lbp)
+
+
+def _patch_sums(channels: np.ndarray, patch_px: int, stride_px: int, side: int, dtype=None) -> np.ndarray:
+    """(C, m, S, S) -> (C, m, side, side): the sum over each patch_px square every stride_px. Separable: the
+    rows' offsets first, then the columns' (2 x patch_px whole-array adds in place of patch_px ** 2); float
+    sums equal the kernel's pixel-by-pixel order to round-off, integer counts exactly."""
+    end = stride_px * (side - 1) + 1
+    rows = channels[:, :, 0:end:stride_px].astype(dtype or channels.dtype)
+    for i in range(1, patch_px):
+        rows += channels[:, :, i : i + end : stride_px]
+    sums = rows[..., 0:end:stride_px].copy()
+    for j in range(1, patch_px):
+        sums += rows[..., j : j + end : stride_px]
+    return sums
 
 
 @functools.cache
@@ -169,9 +198,23 @@ def lbp_uniform(grey: np.ndarray) -> np.ndarray:
         top = (1 - dc) * tl + dc * tr
         bottom = (1 - dc) * bl + dc * br
         signed.append((1 - dr) * top + dr * bottom - img >= 0)
-    bits = np.stack(signed, -1)
-    changes = (bits[..., 1:] != bits[..., :-1]).sum(-1)
-    return np.where(changes <= 2, bits.sum(-1), 9).astype(np.int64)
+    pattern = np.zeros(img.shape, dtype=np.uint8)  # neighbour k's sign as bit k: the pattern, 0..255
+    for k, bit in enumerate(signed):
+        pattern |= bit.view(np.uint8) << k
+    return _UNIFORM_CODE[pattern]
+
+
+def _uniform_codes() -> np.ndarray:
+    """(256,) int64: an 8-bit sign pattern's uniform LBP code -- the number of set bits where the pattern
+    changes at most twice between neighbours 0..7 (not cyclically, as scikit-image counts), else 9."""
+    bits = (np.arange(256)[:, None] >> np.arange(8)) & 1
+    changes = (bits[:, 1:] != bits[:, :-1]).sum(1)
+    codes = np.where(changes <= 2, bits.sum(1), 9).astype(np.int64)
+    codes.setflags(write=False)
+    return codes
+
+
+_UNIFORM_CODE = _uniform_codes()
 
 
 def lloyd(sample: np.ndarray, centres: np.ndarray, n_iter: int) -> tuple[np.ndarray, np.ndarray]:

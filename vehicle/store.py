@@ -73,7 +73,9 @@ class VehicleStore:
 
             tmp = self.images / f".{record['image_id']}.png.tmp"
             with open(tmp, "wb") as f:  # on disk before the line that names it
-                Image.fromarray(rgb).save(f, format="PNG")
+                # zlib level 1: lossless all the same, about 20 % larger and 2-3x less CPU than the default 6
+                # (a 128 px image: ~2.5 ms against ~6.5 a step; benchmarks/bench_vehicle_footprint.py)
+                Image.fromarray(rgb).save(f, format="PNG", compress_level=1)
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, self.images / f"{record['image_id']}.png")
