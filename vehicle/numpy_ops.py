@@ -130,13 +130,40 @@ def gaussian_kernel1d(sigma: float, truncate: float = 4.0) -> np.ndarray:
 
 
 def gaussian_filter(a: np.ndarray, sigma, mode: str = "reflect", truncate: float = 4.0) -> np.ndarray:
-    """``scipy.ndimage.gaussian_filter(a, sigma, mode=mode)``; sigma a number or one per axis."""
+    """``scipy.ndimage.gaussian_filter(a, sigma, mode=mode)``; sigma a number or one per axis.
+
+    Along an axis of at most ``_MATRIX_MAX`` samples the filter is one product with a cached (n, n) matrix
+    (the 1-D correlation applied to the identity: the same weights, summed in another order, so equal to
+    ndimage's to round-off) -- a 32 px flat-field image every step costs microseconds, not a dozen passes."""
     out = np.asarray(a, dtype=np.float64)
     sigmas = [sigma] * out.ndim if np.ndim(sigma) == 0 else list(sigma)
     for axis, s in enumerate(sigmas):
-        if s > 1e-15:  # ndimage skips an axis whose sigma is 0
+        if s <= 1e-15:  # ndimage skips an axis whose sigma is 0
+            continue
+        n = out.shape[axis]
+        if n > _MATRIX_MAX:
             out = correlate1d(out, gaussian_kernel1d(s, truncate), axis, mode)
+            continue
+        m = _filter_matrix(n, float(s), mode, float(truncate))
+        if axis == 0:
+            out = (m @ out.reshape(n, -1)).reshape(out.shape)
+        elif axis == out.ndim - 2:  # matmul's stacked matrices: m @ out[i] filters the axis before the last
+            out = np.matmul(m, out)
+        else:
+            moved = np.moveaxis(out, axis, 0)
+            out = np.moveaxis((m @ moved.reshape(n, -1)).reshape(moved.shape), 0, axis)
     return out
+
+
+_MATRIX_MAX = 256
+
+
+@functools.lru_cache(maxsize=32)
+def _filter_matrix(n: int, sigma: float, mode: str, truncate: float) -> np.ndarray:
+    """(n, n): ndimage's 1-D Gaussian correlation of a length-n axis as a matrix (read-only, cached)."""
+    m = correlate1d(np.eye(n), gaussian_kernel1d(sigma, truncate), 0, mode)
+    m.setflags(write=False)
+    return m
 
 
 def expit(x):

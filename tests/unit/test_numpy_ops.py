@@ -55,6 +55,13 @@ def test_gaussian_filter_and_correlate1d_are_ndimage_s(sigma, mode):
         rtol=RTOL,
         atol=1e-15,
     )
+    long = rng.uniform(size=(numpy_ops._MATRIX_MAX + 9, 4))  # an axis too long for the matrix: the passes
+    np.testing.assert_allclose(
+        numpy_ops.gaussian_filter(long, sigma, mode=mode),
+        ndimage.gaussian_filter(long, sigma, mode=mode),
+        rtol=RTOL,
+        atol=1e-15,
+    )
     w = numpy_ops.gaussian_kernel1d(sigma)
     for axis in (0, 1):
         np.testing.assert_allclose(
