@@ -31,9 +31,9 @@ images in one batch of whole-array numpy operations and runs the Lloyd iteration
 (:mod:`vehicle.perception_numpy`); ``"compiled"`` does the same arithmetic in
 :mod:`vehicle.perception_kernel` (numba), 2-3x faster, for the study's thousands of rollouts (numba and
 LLVM cost about 90 MB of resident memory, too much for the vehicle's embedded computer); ``"reference"``
-is the plain numpy/scikit-image code, the oracle. ``numpy`` and ``compiled`` give the same features,
-centres and labels to the bit on the machines tried (the tests allow round-off); ``reference`` agrees
-with them to round-off (about 1e-15 relative). The resize to the canonical square and the seeding use
+is the plain numpy/scikit-image code, the oracle. ``numpy`` sums each patch in another order than the
+kernel (separably: rows, then columns), so the three agree to round-off (about 1e-15 relative; the
+tests allow 1e-12) and give the same labels. The resize to the canonical square and the seeding use
 numpy stand-ins for scikit-image's ``resize`` and scikit-learn's ``kmeans_plusplus``, equal to them.
 
 Invariants: descriptors are (n_patches, N_FEATURES) float; z sums to 1 and
