@@ -443,23 +443,31 @@ def forged_timestamp_heartbeats(system: int, component: int, seed: int = 17) -> 
 
 def mavlink_forged_timestamps(port: int, seed: int) -> tuple[int, int]:
     """:func:`forged_timestamp_heartbeats` as the autopilot (1/1), sent to the vehicle's MAVLink port; returns
-    (frames that reached the vehicle's socket, frames its kernel dropped on a full buffer)."""
+    (frames that reached the vehicle's socket, datagrams its kernel dropped meanwhile).
+
+    On a busy machine the vehicle's reader may not run for a second, and a full socket buffer drops datagrams
+    it never sees -- the forged ones and the simulator's genuine stream alike (the kernel's count, from
+    /proc/net/udp, does not say whose). So the injector waits while the buffer is filling, and a frame counts
+    as received only if no datagram at all was dropped while it was sent; otherwise it is sent again (up to 20
+    times: a forged frame the vehicle sees twice is refused twice)."""
     import socket
 
-    sent = 0
-    _, drops_before = udp_socket_state(port)
+    reached = dropped = 0
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         for frame in forged_timestamp_heartbeats(1, 1, seed):
-            s.sendto(frame, ("127.0.0.1", port))
-            sent += 1
-            time.sleep(0.002)
-            # and waits while the vehicle is behind: on a busy machine its reader may not run for a second,
-            # and a full socket buffer drops datagrams it never sees (223 of 256 refused, beside a test run)
-            deadline = time.monotonic() + 10.0
-            while udp_socket_state(port)[0] > 32_768 and time.monotonic() < deadline:
-                time.sleep(0.01)
-    dropped = max(0, udp_socket_state(port)[1] - drops_before)  # the socket's own count: what never reached it
-    return sent - dropped, dropped
+            for _ in range(20):
+                _, drops_before = udp_socket_state(port)
+                s.sendto(frame, ("127.0.0.1", port))
+                time.sleep(0.002)
+                deadline = time.monotonic() + 10.0
+                while udp_socket_state(port)[0] > 32_768 and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                new_drops = udp_socket_state(port)[1] - drops_before
+                dropped += max(0, new_drops)
+                if new_drops <= 0:
+                    reached += 1
+                    break
+    return reached, dropped
 
 
 def udp_socket_state(port: int) -> tuple[int, int]:

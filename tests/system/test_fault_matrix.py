@@ -5,6 +5,8 @@ must hold: the mission completes, 0 labels lost, 0 applied twice, every forgery 
 none obeyed), no false HOLD. ``python benchmarks/fault_matrix.py`` runs every row and prints the table.
 """
 
+import re
+
 from tests.harness.faults import Row, Settings, run_row
 
 # Short missions at x40 on the unshaped LAN preset, oracle observation and operator: about 10 s a row.
@@ -104,7 +106,9 @@ def test_mavlink_forged_timestamp_frames_lock_out_no_autopilot(tmp_path):
     check(row)
     assert row["mavlink_datagrams"] == 256 and row["holds"] == 0, row
     log = (tmp_path / "m" / "vehicle" / "vehicle.log").read_text()
-    assert "forged=256 replayed=0 stale=0 unsigned=0" in log, log[-3000:]
+    # at least every one refused as forged (a frame sent again after a kernel drop beside it may be seen twice)
+    counts = re.findall(r"forged=(\d+) replayed=0 stale=0 unsigned=0", log)
+    assert counts and int(counts[-1]) >= 256, log[-3000:]
 
 
 def test_an_earlier_runs_genuine_messages_are_refused_by_both_sides(tmp_path):
