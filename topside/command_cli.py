@@ -17,7 +17,10 @@ answered under the key to a random challenge; shared/secure_port.py), then the
 command is sealed as ``corobot command`` and bound to that run (a 13-byte tag
 and counter; each repeat gets a fresh counter) and only an Ack sealed by the
 vehicle for the same run counts: a forged, replayed or earlier-run Ack is
-refused. No station answering is a one-line error (status 1).
+refused. No station answering is a one-line error (status 1). Until the station has heard the vehicle its
+answer names no vehicle, and a command bound to none would be refused as forged by the link and the vehicle:
+the command waits for it (within ``--timeout-s``; at the end, one line and status 1, nothing sent), and
+asks again before each repeat, so a repeat follows a vehicle that restarted afresh.
 
 Exit status: 0 acknowledged; 1 no acknowledgement in time (the command may
 still arrive: links of tens of bits per second take their time); 2 bad input.
@@ -32,7 +35,7 @@ import secrets
 import sys
 import time
 
-from corobot.shared import topics
+from corobot.shared import auth, topics
 from corobot.shared.cli_support import add_mission_argument, add_time_scale_argument
 from corobot.shared.codec import decode, encode
 from corobot.shared.errors import ConfigError, DecodeError, FaultError
@@ -137,6 +140,34 @@ def resolve_timing(args: argparse.Namespace) -> None:
         args.repeat_s = timing.command_repeat_s if timing else 2.0
 
 
+def wait_for_the_vehicle(session, mission_id: str, key: bytes, info: RunInfo, deadline: float, stop) -> RunInfo:
+    """The station's run once it has heard the vehicle. Before that the station answers with no vehicle nonce,
+    and a command sealed then is bound to no vehicle: the link's filter and the vehicle would refuse every
+    copy as forged (a START typed the moment the processes started was never obeyed). FaultError at
+    ``deadline``: nothing was sent."""
+    said = False
+    while info.nonce == auth.NO_ID:
+        if not said:
+            log.info("the station has not heard the vehicle yet: waiting for it before sending")
+            said = True
+        if stop.wait(1.0):
+            raise Stopped("stopped while waiting for the station to hear the vehicle")
+        if time.monotonic() >= deadline:
+            raise FaultError(
+                "the station has not heard the vehicle (no vehicle in its run yet), so no command was sent: "
+                "is the link up? (--timeout-s)"
+            )
+        info = ask_run(session, mission_id, key, timeout_s=2.0) or info
+    return info
+
+
+def run_changed(info: RunInfo | None, fresh: RunInfo | None) -> bool:
+    """Whether the station now tells another run or vehicle than ``info`` (its counter block aside)."""
+    if info is None or fresh is None or fresh.nonce == auth.NO_ID:
+        return False
+    return (fresh.run, fresh.nonce) != (info.run, info.nonce)
+
+
 def send_and_wait(
     cmd: OperatorCommand,
     *,
@@ -163,6 +194,7 @@ def send_and_wait(
         )
         port = None
         try:
+            deadline = time.monotonic() + timeout_wall_s
             info = None
             if key is not None:
                 info = ask_run(session, cmd.mission_id, key, timeout_s=min(timeout_wall_s, 10.0))
@@ -172,12 +204,12 @@ def send_and_wait(
                         f"this key: corobot command needs the mission's station running (it holds "
                         f"the run id)"
                     )
+                info = wait_for_the_vehicle(session, cmd.mission_id, key, info, deadline, stop)
                 log.info("run %s, vehicle nonce %s", info.run.hex(), info.nonce.hex())
-            edge = Edge(key, "command", run_info=info)
-            port = SecurePort(session, edge, [topics.topside_in(cmd.mission_id, topics.ACK)])
+            acks = [topics.topside_in(cmd.mission_id, topics.ACK)]
+            port = SecurePort(session, Edge(key, "command", run_info=info), acks)
             out_key = topics.topside_out(cmd.mission_id, topics.COMMAND)
             payload = encode(cmd)
-            deadline = time.monotonic() + timeout_wall_s
             next_send = 0.0
             sends = 0
             while True:
@@ -185,6 +217,13 @@ def send_and_wait(
                     raise Stopped("stopped while waiting for the vehicle's acknowledgement")
                 now = time.monotonic()
                 if now >= next_send:
+                    fresh = ask_run(session, cmd.mission_id, key, timeout_s=2.0) if key is not None and sends else None
+                    if fresh is not None and run_changed(info, fresh):
+                        # the run changed (a vehicle restarted afresh): seal the repeats for the new one
+                        info = fresh
+                        log.info("run now %s, vehicle nonce %s", info.run.hex(), info.nonce.hex())
+                        port.close()
+                        port = SecurePort(session, Edge(key, "command", run_info=info), acks)
                     port.publish(out_key, payload)  # a fresh counter every send
                     sends += 1
                     next_send = now + repeat_wall_s

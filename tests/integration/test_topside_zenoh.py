@@ -374,6 +374,46 @@ def test_command_round_trip_with_a_fake_vehicle(key_file):
         vehicle.close()
 
 
+def test_command_waits_until_the_station_has_heard_the_vehicle(key_file):
+    """A START typed the moment the processes start: the station answers the run query with no vehicle nonce
+    yet. Sealed then, every copy was bound to no vehicle and refused as forged (docs/field.md's one-host run
+    never started); the command waits for the vehicle, then sends, and is acknowledged."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    vehicle = FakeVehicle(endpoint)
+    nonce, vehicle.station_edge.state.nonce = vehicle.station_edge.state.nonce, None  # not heard yet
+    timer = threading.Timer(1.5, lambda: setattr(vehicle.station_edge.state, "nonce", nonce))
+    timer.start()
+    try:
+        proc = corobot(
+            "command", "--mission", M, "--connect", endpoint, "--timeout-s", "20", "--repeat-s", "30",
+            "--key", str(key_file), "start",
+        )  # fmt: skip
+        out, err = proc.communicate(timeout=40)
+        assert proc.returncode == 0, err
+        assert "vehicle acknowledged start" in out, err
+        assert {c.command for c in vehicle.of(OperatorCommand)} == {CommandKind.START}
+    finally:
+        timer.cancel()
+        vehicle.close()
+
+
+def test_command_without_a_vehicle_in_the_run_sends_nothing_and_says_so(key_file):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    vehicle = FakeVehicle(endpoint)
+    vehicle.station_edge.state.nonce = None  # the station never hears the vehicle
+    try:
+        proc = corobot(
+            "command", "--mission", M, "--connect", endpoint, "--timeout-s", "2", "--key", str(key_file), "start"
+        )
+        out, err = proc.communicate(timeout=40)
+        assert proc.returncode == 1, err
+        lines = [line for line in err.splitlines() if line.startswith("corobot command: error:")]
+        assert len(lines) == 1 and "no command was sent" in lines[0], err
+        assert vehicle.of(OperatorCommand) == []
+    finally:
+        vehicle.close()
+
+
 def test_command_without_ack_times_out_with_a_clear_message(key_file):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     vehicle = FakeVehicle(endpoint, ack=False)
