@@ -187,7 +187,7 @@ def ceiling_bps(name: str) -> float:
 
 
 def run_mission_traffic(
-    name: str, driver: str, duration_s: float, *, paced: bool = True, backlog: bool = False
+    name: str, driver: str, duration_s: float, *, paced: bool = True, backlog: bool = False, tap=None
 ) -> dict:
     """Label requests over the split link with the processes' background traffic, all sealed: one after the
     other (the next once the last has crossed), or with ``backlog`` the queue topped up every second to enough for a
@@ -229,6 +229,8 @@ def run_mission_traffic(
         return [("topside", topics.topside_out(M, "ack"), sealed("topside", ack_for(msg, stamp_s=t)))]
 
     link = SimulatedSplitLink(driver, up, down, mission_id=M, seed=1, on_delivery=on_delivery, queues=queues)
+    if tap is not None:
+        tap(link)
     pending: list[float] = []
     periodic = [
         (0.0, "vehicle", "telemetry", 10.0),
@@ -283,6 +285,107 @@ def run_mission_traffic(
     }
 
 
+def breakdown(name: str, driver: str, duration_s: float) -> tuple[dict[str, float], float, dict]:
+    """Where the medium's time goes with a backlog of label requests: ``(budget bytes by category, packets, run)``.
+
+    Every transmission is decoded as it enters the water. A transmission of ``L`` bytes holds the medium
+    ``hold(L)`` (overhead, airtime, and on a half-duplex medium the propagation delay); a full packet's hold
+    is worth ``packet_bytes`` bytes of the ceiling, so each byte on the wire counts one and a short packet's
+    unused time is ``short packet``. Categories: ``framing`` (frame header and trailer: version/node byte,
+    CRC-8 where the format has one), ``record headers`` (type, message id, offset, length), ``link acks``,
+    ``seal`` (the 13-byte envelope: marker, counter, tag), ``payload`` (the codec bytes), each per message
+    class; ``idle`` is time no transmitter held. On a half-duplex medium both sides share one budget (the
+    topside's categories are prefixed ``topside``); full duplex counts the vehicle's transmitter only.
+    """
+    from corobot.link import wire
+
+    up, down = preset(name)
+    taps: list[tuple[str, float, list[bytes]]] = []
+    classes: dict[str, tuple[str, ...]] = {}
+
+    def tap(link) -> None:
+        for side, channel in link.water._tx.items():
+            classes[side] = link.cores[side].endpoint.classes
+            original = channel.transmit
+
+            def transmit(frames, now, _side=side, _original=original):
+                taps.append((_side, now, list(frames)))
+                return _original(frames, now)
+
+            channel.transmit = transmit
+
+    run = run_mission_traffic(name, driver, duration_s, backlog=True, tap=tap)
+    full_hold = transmission_hold_s(up)
+    fixed = full_hold - up.airtime_s(up.packet_bytes)
+    per_byte = up.airtime_s(1)
+    cats: dict[str, float] = {}
+
+    def add(cat: str, n: float) -> None:
+        cats[cat] = cats.get(cat, 0.0) + n
+
+    used = 0.0
+    for side, _, frames in taps:
+        if not up.half_duplex and side != "vehicle":
+            continue
+        who = "" if side == "vehicle" else "topside "
+        n_bytes = sum(len(f) for f in frames)
+        budget = up.packet_bytes * (fixed + per_byte * n_bytes) / full_hold
+        used += budget
+        add(who + "short packet", budget - n_bytes)
+        if driver == "iridium":  # an SBD message: [u16 length][frame] each (link.modems.iridium.pack)
+            from corobot.link.modems.iridium import unpack
+
+            frames = [f for message in frames for f in unpack(message)]
+            add(who + "driver packing (SBD length prefix)", n_bytes - sum(len(f) for f in frames))
+        for frame in frames:
+            try:
+                _, records = wire.decode_frame(frame, **_decode_kwargs(wire))
+            except wire.FrameError:
+                add(who + "undecodable", len(frame))
+                continue
+            in_records = 0
+            for i, rec in enumerate(records):
+                if isinstance(rec, wire.AckRecord):
+                    size = wire.ack_record_size(len(rec.wire_ids))
+                    add(who + "link acks", size)
+                    in_records += size
+                    continue
+                size = _record_size(wire, rec, to_end=i == len(records) - 1)
+                in_records += size
+                cls = classes[side][rec.class_index]
+                add(f"{who}record headers ({cls})", size - len(rec.data))
+                start = rec.offset or 0
+                envelope = 17 if start == 0 and rec.data[:1] and rec.data[0] & 0x10 else 13
+                seal = max(0, min(len(rec.data), envelope - start))
+                add(f"{who}seal ({cls})", seal)
+                add(f"{who}payload ({cls})", len(rec.data) - seal)
+            add(who + "framing", len(frame) - in_records)
+    add("idle", duration_s / full_hold * up.packet_bytes - used)
+    return cats, duration_s / full_hold, run
+
+
+def _decode_kwargs(wire) -> dict:
+    return {}
+
+
+def _record_size(wire, rec, *, to_end: bool) -> int:
+    return wire.data_record_size(len(rec.data), offset=rec.offset, to_end=to_end)
+
+
+def show_breakdown() -> None:
+    print(
+        "\nwhere each packet's bytes go with a backlog of label requests (vehicle -> topside ceiling's budget, "
+        "bytes per full packet; half duplex: both sides)"
+    )
+    for name, (driver, duration) in CEILING_PLAN.items():
+        cats, packets, run = breakdown(name, driver, duration)
+        up, _ = preset(name)
+        print(f"{name} ({driver}, {up.packet_bytes} B per packet, {packets:.0f} packet times in {duration:.0f} s):")
+        for cat, n in sorted(cats.items(), key=lambda kv: -kv[1]):
+            if abs(n) >= 0.005 * packets:
+                print(f"  {cat:38s} {n / packets:7.2f} B  {100 * n / (packets * up.packet_bytes):5.1f} %")
+
+
 def _unpaced(q):
     import dataclasses
 
@@ -332,6 +435,16 @@ def main(argv: list[str] | None = None) -> int:
         help="skip the link's ceiling table (the modem's payload rate against the split link's)",
     )
     parser.add_argument(
+        "--breakdown",
+        action="store_true",
+        help="also print where each packet's bytes go (framing, acks, seal, background, payload) per preset",
+    )
+    parser.add_argument(
+        "--only-ceiling",
+        action="store_true",
+        help="print only the ceiling table (and --breakdown): skip the relay comparison",
+    )
+    parser.add_argument(
         "--wall",
         type=int,
         default=0,
@@ -339,6 +452,11 @@ def main(argv: list[str] | None = None) -> int:
         help="also N round trips over real ptys and Zenoh, in wall time (default 0: skip)",
     )
     args = parser.parse_args(argv)
+    if args.only_ceiling:
+        show_ceiling()
+        if args.breakdown:
+            show_breakdown()
+        return 0
     wanted = args.drivers.split(",")
     print(f"same traffic and seed {args.seed}, frame loss {args.loss:g}; 300 B thumbnails, labels at once")
     print(
@@ -389,6 +507,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name:12s} split/{driver:16s} " + "; ".join(cells))
     if not args.no_ceiling:
         show_ceiling()
+    if args.breakdown:
+        show_breakdown()
     if args.wall:
         wall_round_trips(args.wall)
     return 0
