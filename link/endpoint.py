@@ -386,6 +386,8 @@ class Endpoint:
         self.stats.payload_bytes_sent += len(rec.data)
         msg.next_offset += len(rec.data)
         if not rec.last:
+            msg.piece_at = now
+            self._timer_hint = min(self._timer_hint, self._expiry(msg))
             return
         if queue.config.link_share is not None and self.transmission_s is not None:
             per_tx = self.frames_per_transmission * (
@@ -519,17 +521,24 @@ class Endpoint:
         hint = math.inf
         for q in self._classes.values():
             for m in q.messages:
-                hint = min(hint, m.expires_at, math.inf if m.retry_at is None else m.retry_at)
+                hint = min(hint, self._expiry(m), math.inf if m.retry_at is None else m.retry_at)
         self._timer_hint = hint
         self._timers_dirty = False
+
+    def _expiry(self, msg: Outgoing) -> float:
+        """When ``msg`` is dropped by TTL: a message partly handed out lives on until it is finished or the
+        receiver has given up its pieces (``reassembly_timeout_s`` after the last), so they are not wasted."""
+        if msg.next_offset > 0:
+            return max(msg.expires_at, msg.piece_at + self.reassembly_timeout_s)
+        return msg.expires_at
 
     def _housekeep(self, now: float) -> None:
         self._now = max(self._now, now)
         if now >= self._timer_hint:
             for q in self._classes.values():
                 for m in list(q.messages):
-                    if m.expires_at <= now:
-                        self._remove(q, m, "ttl", m.expires_at)
+                    if self._expiry(m) <= now:
+                        self._remove(q, m, "ttl", self._expiry(m))
                     elif m.retry_at is not None and m.retry_at <= now:
                         if m.attempts > q.config.max_retries:
                             self._remove(q, m, "retries", m.retry_at)

@@ -18,7 +18,13 @@ Every message class (label request, label, telemetry...) has a
   place after the first would waste the first for ever.
 * **max_len** bounds a class: pushing into a full one drops its oldest message
   not partly handed out (one that is stays, one over the bound, until done).
-* **ttl_s**: a message older than this is dropped unsent.
+* **ttl_s**: a message older than this is dropped unsent. One partly handed
+  out is kept past its TTL until it is finished, or until the receiver would
+  have dropped its pieces (the endpoint's ``reassembly_timeout_s`` after the
+  last): dropping it would waste the pieces already in the water. At 80 bps
+  with a backlog of label requests, telemetry (3 packets) got its first piece
+  out in a gap and expired before the next: 3.5 % of the medium carried
+  telemetry of which none ever arrived.
 * **ack_required**: a sent message waits ``retry_timeout_s`` for an ack, then
   is resent whole, up to ``max_retries`` times.
 * **link_share** paces a background class (heartbeats, telemetry) to the
@@ -102,6 +108,7 @@ class Outgoing:
     expires_at: float
     fragmented: bool  # does not fit whole in an empty frame
     next_offset: int = 0  # first byte not yet handed out in this attempt
+    piece_at: float = -math.inf  # when the last piece of this attempt was handed out (while next_offset > 0)
     attempts: int = 0  # completed sends
     retry_at: float | None = None  # set while awaiting an ack
 

@@ -599,3 +599,32 @@ def test_a_paced_class_rides_in_room_left_by_a_frame_that_goes_anyway():
     ep.push("plain", b"p" * 10, 2.0)
     got = [d.payload for f in ep.next_transmission(2.0) for d in rx.receive(f, 2.0)]
     assert sorted(got) == [b"a2", b"p" * 10]  # ...but fills the room beside data going anyway
+
+
+def test_a_message_partly_handed_out_outlives_its_ttl_until_finished():
+    """Telemetry at 80 bps: its first piece goes in a gap, a label request takes the next frames for longer
+    than the telemetry's TTL. The pieces already in the water are not thrown away: the rest goes when the
+    class gets its turn again, and the receiver has the whole message."""
+    q = {"bg": QueueConfig(priority=1.0, ttl_s=30.0), "fg": QueueConfig(priority=5.0, max_len=8)}
+    tx, rx = endpoint(q), endpoint(q, node_id=2)
+    tx.push("bg", bytes(range(60)), 0.0)  # three 32-byte frames
+    first = tx.next_transmission(0.0)
+    tx.push("fg", bytes(1500), 1.0)  # about 55 frames
+    busy = [f for t in range(1, 40) for f in (tx.next_transmission(float(t)) or [])]
+    assert not deliver(rx, first + busy, 40.0) and tx.poll(40.0) == []  # the foreground message goes on
+    got = deliver(rx, drain(tx, 45.0), 45.0)
+    assert sorted(d.msg_class for d in got) == ["bg", "fg"]
+    assert [d.payload for d in got if d.msg_class == "bg"] == [bytes(range(60))]
+    assert tx.stats.expired_ttl == 0
+
+
+def test_a_message_partly_handed_out_expires_once_the_receiver_gave_its_pieces_up():
+    q = {"bg": QueueConfig(priority=1.0, ttl_s=30.0), "fg": QueueConfig(priority=5.0, max_len=64)}
+    tx = endpoint(q, reassembly_timeout_s=100.0)
+    tx.push("bg", bytes(60), 0.0)
+    tx.next_transmission(0.0)
+    for i in range(64):
+        tx.push("fg", bytes(200), 1.0 + i)
+    assert tx.poll(99.0) == []
+    expired = [e for e in tx.poll(101.0) if isinstance(e, Expired)]
+    assert [(e.msg_class, e.reason, e.at_s) for e in expired] == [("bg", "ttl", 100.0)]
