@@ -339,7 +339,7 @@ def breakdown(name: str, driver: str, duration_s: float) -> tuple[dict[str, floa
             add(who + "driver packing (SBD length prefix)", n_bytes - sum(len(f) for f in frames))
         for frame in frames:
             try:
-                _, records = wire.decode_frame(frame, **_decode_kwargs(wire))
+                _, records = wire.decode_frame(frame)
             except wire.FrameError:
                 add(who + "undecodable", len(frame))
                 continue
@@ -364,12 +364,8 @@ def breakdown(name: str, driver: str, duration_s: float) -> tuple[dict[str, floa
     return cats, duration_s / full_hold, run
 
 
-def _decode_kwargs(wire) -> dict:
-    return {}
-
-
 def _record_size(wire, rec, *, to_end: bool) -> int:
-    return wire.data_record_size(len(rec.data), offset=rec.offset, to_end=to_end)
+    return wire.data_record_size(len(rec.data), offset=rec.offset, to_end=to_end, with_id=rec.wire_id is not None)
 
 
 def show_breakdown() -> None:

@@ -58,7 +58,8 @@ position in sorted order, at most 16 classes). Acks carry no destination:
 the link is point-to-point.
 
 Invariants: ``receive`` never raises on bad bytes; a payload is delivered at
-most once per dedup window; every pushed message ends in exactly one of
+most once per dedup window (a v2 datagram -- a whole message that needs no
+ack, :mod:`link.wire` -- once per copy received: it is sent once); every pushed message ends in exactly one of
 "sent" (unreliable), :class:`Acked` or :class:`Expired`.
 """
 
@@ -105,7 +106,7 @@ class NothingToSend:
 
 @dataclass(frozen=True, slots=True)
 class Delivered:
-    """A complete message at the receiver. ``msg_id`` is the 16-bit wire id."""
+    """A complete message at the receiver. ``msg_id`` is the 16-bit wire id (-1: a v2 datagram, no id)."""
 
     msg_class: str
     payload: bytes
@@ -161,6 +162,7 @@ class EndpointStats:
     expired_retries: int = 0
     duplicates: int = 0  # records of already-delivered messages
     malformed: int = 0  # frames or records that could not be used
+    wrong_version: int = 0  # frames in another wire format (link.wire: v1/v2, or no CRC where one is needed)
     reassembly_timeouts: int = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -187,6 +189,9 @@ class Endpoint:
         max_payload_bytes: int = 65535,
         first_wire_id: int = 0,
         transmission_s: float | None = None,
+        wire_version: int = wire.VERSION,
+        frame_crc: bool = True,
+        elide: bytes | None = None,
     ) -> None:
         if not queues:
             raise ConfigError("queues", "need at least one message class")
@@ -202,8 +207,13 @@ class Endpoint:
             or frames_per_transmission < 1
         ):
             raise ConfigError("frames_per_transmission", f"must be an integer >= 1, got {frames_per_transmission!r}")
-        if isinstance(node_id, bool) or not isinstance(node_id, int) or not 0 <= node_id <= wire.MAX_NODE_ID:
-            raise ConfigError("node_id", f"must be an integer 0..{wire.MAX_NODE_ID}, got {node_id!r}")
+        if wire_version not in wire.VERSIONS:
+            raise ConfigError("wire_version", f"must be one of {wire.VERSIONS}, got {wire_version!r}")
+        if wire_version == wire.VERSION and (not frame_crc or elide):
+            raise ConfigError("wire_version", "frames without a CRC or with packed payloads need wire version 2")
+        max_node = wire.MAX_NODE_ID if wire_version == wire.VERSION else wire.MAX_NODE_ID_V2
+        if isinstance(node_id, bool) or not isinstance(node_id, int) or not 0 <= node_id <= max_node:
+            raise ConfigError("node_id", f"must be an integer 0..{max_node}, got {node_id!r}")
         if default_retry_timeout_s is not None:
             positive("default_retry_timeout_s", default_retry_timeout_s)
         positive("reassembly_timeout_s", reassembly_timeout_s)
@@ -219,6 +229,10 @@ class Endpoint:
 
         self.frame_bytes = frame_bytes
         self.frames_per_transmission = frames_per_transmission
+        self.wire_version = wire_version
+        self.frame_crc = bool(frame_crc)
+        self.elide = bytes(elide) if elide else None
+        self._overhead = wire.frame_overhead_bytes(wire_version, self.frame_crc)
         self.node_id = node_id
         self.reassembly_timeout_s = float(reassembly_timeout_s)
         self.dedup_memory_s = float(dedup_memory_s)
@@ -281,6 +295,8 @@ class Endpoint:
         if len(payload) > self.max_payload_bytes:
             raise ValueError(f"payload of {len(payload)} bytes exceeds max_payload_bytes={self.max_payload_bytes}")
         self._housekeep(now)
+        if self.wire_version == wire.VERSION_2:
+            payload = wire.pack_payload(payload, self.elide)  # what crosses; the receiver unpacks it
         cfg = queue.config
         was_ready, ready_since = queue.n_ready > 0, queue.ready_since
         while len(queue.messages) >= cfg.max_len:
@@ -294,7 +310,7 @@ class Endpoint:
             payload=payload,
             pushed_at=now,
             expires_at=now + cfg.ttl_s if cfg.ttl_s is not None else math.inf,
-            fragmented=wire.data_record_size(len(payload), to_end=True) > self.frame_bytes - wire.FRAME_OVERHEAD_BYTES,
+            fragmented=self._record_size(len(payload), None, True, cfg.ack_required) > self.frame_bytes - self._overhead,
         )
         self._next_msg_id += 1
         queue.messages.append(msg)
@@ -315,7 +331,7 @@ class Endpoint:
         self._housekeep(now)
         if not self._acks_owed and not any(q.head() and q.paced_until <= now for q in self._classes.values()):
             return self._nothing()
-        capacity = self.frame_bytes - wire.FRAME_OVERHEAD_BYTES
+        capacity = self.frame_bytes - self._overhead
         frames: list[bytes] = []
         for _ in range(self.frames_per_transmission):
             records: list[wire.Record] = []
@@ -336,6 +352,10 @@ class Endpoint:
                     paced_too = True
                     continue
                 rec, closes = self._cut(queue, room)
+                if rec is not None and not rec.last and queue.paced_until > now:
+                    # a paced class fills room only with what it can finish there: a first piece would bind
+                    # transmissions its pace does not allow, and wait there until its pieces time out
+                    rec = None
                 if rec is None:
                     skipped.add(queue.name)
                     continue
@@ -343,10 +363,10 @@ class Endpoint:
                 self._mark_sent(queue, rec, now)
                 if closes:
                     break
-                room -= wire.data_record_size(len(rec.data), offset=rec.offset, to_end=False)
+                room -= self._record_size(len(rec.data), rec.offset, False, rec.ack_required)
             if not records:
                 break
-            frame = wire.encode_frame(self.node_id, records)
+            frame = wire.encode_frame(self.node_id, records, version=self.wire_version, crc=self.frame_crc)
             assert len(frame) <= self.frame_bytes
             frames.append(frame)
             self.stats.frames_sent += 1
@@ -365,8 +385,8 @@ class Endpoint:
         rest = msg.payload[offset:]
         as_fragment = msg.fragmented or offset > 0
         rec_offset = offset if as_fragment else None
-        with_len = wire.data_record_size(len(rest), offset=rec_offset, to_end=False)
-        to_end = wire.data_record_size(len(rest), offset=rec_offset, to_end=True)
+        with_len = self._record_size(len(rest), rec_offset, False, cfg.ack_required)
+        to_end = self._record_size(len(rest), rec_offset, True, cfg.ack_required)
         whole = wire.DataRecord(queue.index, msg.wire_id, cfg.ack_required, rest, rec_offset, last=True)
         if with_len <= room:
             return whole, False
@@ -379,6 +399,11 @@ class Endpoint:
             return None, False
         return wire.DataRecord(queue.index, msg.wire_id, cfg.ack_required, rest[:n], offset, last=False), True
 
+    def _record_size(self, n_data: int, offset: int | None, to_end: bool, ack_required: bool) -> int:
+        """Wire bytes of a record; in v2 a whole message with no ack is a datagram (no id)."""
+        with_id = self.wire_version == wire.VERSION or offset is not None or ack_required
+        return wire.data_record_size(n_data, offset=offset, to_end=to_end, with_id=with_id)
+
     def _mark_sent(self, queue: ClassQueue, rec: wire.DataRecord, now: float) -> None:
         msg = queue.head()
         assert msg is not None and msg.wire_id == rec.wire_id
@@ -390,9 +415,7 @@ class Endpoint:
             self._timer_hint = min(self._timer_hint, self._expiry(msg))
             return
         if queue.config.link_share is not None and self.transmission_s is not None:
-            per_tx = self.frames_per_transmission * (
-                self.frame_bytes - wire.FRAME_OVERHEAD_BYTES - wire.DATA_HEADER_BYTES
-            )
+            per_tx = self.frames_per_transmission * (self.frame_bytes - self._overhead - wire.DATA_HEADER_BYTES)
             n_tx = max(1, math.ceil(len(msg.payload) / per_tx))
             queue.paced_until = now + n_tx * self.transmission_s / queue.config.link_share
         msg.attempts += 1
@@ -424,6 +447,10 @@ class Endpoint:
         self.stats.frames_received += 1
         try:
             self.stats.bytes_received += len(frame)
+            version, has_crc, _ = wire.frame_format(frame)
+            if version in wire.VERSIONS and (version != self.wire_version or (self.frame_crc and not has_crc)):
+                self.stats.wrong_version += 1  # another format: refused before any parsing, never misread
+                return []
             src, records = wire.decode_frame(frame)
         except (wire.FrameError, TypeError):
             self.stats.malformed += 1
@@ -437,6 +464,19 @@ class Endpoint:
             queue = self._by_index.get(rec.class_index)
             if queue is None:
                 self.stats.malformed += 1
+                continue
+            if rec.wire_id is None:  # a v2 datagram: sent once, no dedup entry, no ack
+                try:
+                    payload = wire.unpack_payload(rec.data, self.elide)
+                except wire.FrameError:
+                    self.stats.malformed += 1
+                    continue
+                if len(payload) > self.max_payload_bytes:
+                    self.stats.malformed += 1
+                    continue
+                self.stats.messages_delivered += 1
+                self.stats.payload_bytes_delivered += len(payload)
+                out.append(Delivered(queue.name, payload, -1, src, now))
                 continue
             key = (src, rec.wire_id)
             if key in self._delivered:
@@ -465,6 +505,15 @@ class Endpoint:
                     continue
                 payload = whole
                 self._assemblies.pop(key, None)
+            if self.wire_version == wire.VERSION_2:
+                try:
+                    payload = wire.unpack_payload(payload, self.elide)
+                except wire.FrameError:
+                    self.stats.malformed += 1
+                    continue
+                if len(payload) > self.max_payload_bytes:
+                    self.stats.malformed += 1
+                    continue
             self._remember_delivered(key, now)
             if rec.ack_required:
                 self._owe_ack(rec.wire_id)

@@ -8,7 +8,8 @@ Every message class (label request, label, telemetry...) has a
 * **priority** grows while the class waits: the *effective priority* is
   ``priority + priority_growth_per_s * waiting_s``, where ``waiting_s`` is the
   time since the class last sent a record or since it had something to send,
-  whichever is later. A class starved by others climbs; one that just sent
+  whichever is later, and at most the class's ``ttl_s`` (so a message kept
+  past its TTL, below, does not climb over the classes above it). A class starved by others climbs; one that just sent
   drops back to its base. :func:`best_class` picks the highest; ties go to the
   higher base priority, then to the earlier class name (lower wire index).
 * **order**: ``fifo`` classes send their oldest message first,
@@ -140,7 +141,10 @@ class ClassQueue:
         if not self.n_ready:
             return -math.inf
         since = max(self.last_sent_at, self.ready_since)
-        return self.config.priority + self.config.priority_growth_per_s * max(0.0, now - since)
+        waiting = max(0.0, now - since)
+        if self.config.ttl_s is not None:  # growth stops at the TTL, also for a head kept past it (partly sent)
+            waiting = min(waiting, self.config.ttl_s)
+        return self.config.priority + self.config.priority_growth_per_s * waiting
 
     def became_ready(self, t: float) -> None:
         if self.n_ready == 0:

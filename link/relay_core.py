@@ -66,6 +66,7 @@ from corobot.link.gateway import (
     Gate,
     Rejected,
     side_queues,
+    wire_options,
 )
 from corobot.link.queues import QueueConfig
 from corobot.link.simulator import SIDES, TOPSIDE, VEHICLE, LinkSimulator
@@ -89,6 +90,14 @@ __all__ = [
 
 Output = Delivery | Expiry | StatsReport
 
+
+
+def relay_wire_options(mission_id: str, frame_crc: bool = False) -> dict[str, Any]:
+    """The relay's endpoints' wire format: the field's (:func:`link.gateway.wire_options`), by default as over
+    a Micro-Modem or Iridium, whose drivers hand frames over whole: so no CRC of their own (``frame_crc=True``:
+    as over a transparent modem). A model of the relay (a bare :class:`~link.simulator.LinkSimulator`) takes
+    the same options."""
+    return wire_options(mission_id, frame_crc=frame_crc)
 
 class RelayCore:
     """The relay's scheduling and bookkeeping, without I/O. See the module docstring.
@@ -114,13 +123,24 @@ class RelayCore:
         max_payload_bytes: int = codec.DEFAULT_MAX_BYTES,
         mission_start_s: float | None = None,
         base_stats: Mapping[str, Any] | None = None,
+        frame_crc: bool = False,
     ) -> None:
         queues = side_queues(queues, stats_period_s)
         try:
             self.mission_id = topics.validate_mission_id(mission_id)
         except ValueError as exc:
             raise ConfigError("mission_id", str(exc)) from None
-        self.sim = LinkSimulator(up, down, queues, seed=seed, start_s=start_s, max_payload_bytes=max_payload_bytes)
+        # the field's wire format (link.wire v2): the relay's channel hands frames over whole, as the
+        # Micro-Modem's and Iridium's drivers do, so the frames carry no CRC of their own
+        self.sim = LinkSimulator(
+            up,
+            down,
+            queues,
+            seed=seed,
+            start_s=start_s,
+            max_payload_bytes=max_payload_bytes,
+            **relay_wire_options(self.mission_id, frame_crc),
+        )
         self.up, self.down = up, down
         self.preset_name = preset_name
         self.start_s = float(start_s)

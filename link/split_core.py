@@ -63,6 +63,7 @@ from corobot.link.gateway import (
     Gate,
     Rejected,
     side_queues,
+    wire_options,
 )
 from corobot.link.modems.base import DriverOutput, ModemDriver
 from corobot.link.queues import QueueConfig
@@ -146,6 +147,7 @@ class SplitCore:
             max_payload_bytes=max_payload_bytes,
             first_wire_id=first_wire_id,
             transmission_s=transmission_hold_s(up if side == VEHICLE else down),
+            **wire_options(self.mission_id, frame_crc=not driver.checks_integrity),
         )
         self._far_node = NODE_ID[self.far_side]
         self._sent = DirectionCounts()  # what we send
@@ -242,7 +244,7 @@ class SplitCore:
         for frame in result.frames:
             self.modem["frames_received"] += 1
             self.modem["bytes_received"] += len(frame)
-            if not frame or frame[0] & wire.MAX_NODE_ID != self._far_node:
+            if not frame or wire.frame_format(frame)[2] != self._far_node:
                 self.modem["foreign_frames"] += 1  # our own echo, or a third node: not the far side of this link
                 continue
             for msg in self.endpoint.receive(frame, now):

@@ -3,28 +3,55 @@
 Theory of operation
 -------------------
 At 80 bps every byte costs a tenth of a second, so framing is hand-packed.
-A frame is one header byte followed by records::
+A frame is one header byte followed by records, and a CRC where the format
+has one. Two formats; an endpoint speaks one and refuses the other (counted
+as ``wrong_version``, never parsed)::
 
-    frame   := header record* crc
-    header  := u8   version (bits 7-6, always 1) | node_id (bits 5-0, 0..63)
-    crc     := u8   CRC-8 (poly 0x07) of everything before it
-    record  := data | frag | frag_last | ack
-    type    := u8   kind (bits 7-6) | ack_required (bit 5) | to_end (bit 4) | class (bits 3-0)
+    frame v1 := header record* crc              header := u8  1 << 6 | node_id (bits 5-0, 0..63)
+    frame v2 := header record* [crc]            header := u8  2 << 6 | has_crc (bit 5) | node_id (bits 4-0, 0..31)
+    crc      := u8   CRC-8 (poly 0x07) of everything before it
+    record   := data | frag | frag_last | ack
+    type     := u8   kind (bits 7-6) | ack_required (bit 5) | to_end (bit 4) | class (bits 3-0)
     data      (kind 0): type  u16 msg_id          [len varint]  bytes   -- a whole message
+    datagram  (kind 0): type                      [len varint]  bytes   -- v2: a whole one, no ack_required
     frag      (kind 1): type  u16 msg_id  offset  [len varint]  bytes   -- a middle piece
     frag_last (kind 3): type  u16 msg_id  offset  [len varint]  bytes   -- the final piece
     ack       (kind 2): u8 (2 << 6 | n), n = 1..63, then n x u16 msg_id
 
 Integers are big-endian; ``varint`` is unsigned LEB128 (1 byte below 128, 2
 below 16384, at most 3). ``to_end`` means the record runs to the end of the
-frame, so the last record needs no length byte. ``class`` is the index of the
-message class in the endpoints' sorted class table (both ends must share it).
+frame (before the CRC, if any), so the last record needs no length byte.
+``class`` is the index of the message class in the endpoints' sorted class
+table (both ends must share it).
 
-The CRC costs one byte per frame. Real modems already drop frames that fail
-their own CRC, so this one is for what they cannot see: truncation by a relay
-or driver, a peer speaking another version, bytes that were never a frame. It
-lets about 1 in 256 random inputs through to the parser, which must then still
-make sense of them.
+v1 is the original format, byte for byte. v2 differs in three things:
+
+* **The CRC is optional** (``has_crc``). Its byte is for what a modem cannot
+  see: truncation by a relay or driver, a peer speaking another version,
+  bytes that were never a frame. Where the driver already delivers exactly the
+  bytes that were sent -- a Micro-Modem frame checked by the modem's own CRC
+  and handed over in an NMEA sentence with its checksum and hex length; an SBD
+  message with its length and checksum -- the frame carries none (1 byte of
+  32 at FSK rate 0). A transparent serial modem (COBS on a raw byte stream)
+  keeps it. A receiver that needs a CRC refuses a frame without one.
+* **Payloads are packed** (:func:`pack_payload`): a sealed message (the
+  13-byte envelope of ``shared/auth.py``, marker ``0xE0 | sender``) whose
+  codec bytes start, after their 3-byte head, with the mission id (the string
+  both link halves were started with: ``elide``) crosses without it, its
+  marker byte turned into ``0x80 | sender`` to say so; the receiver puts it
+  back, so the seal verifies unchanged. A payload that itself starts with
+  ``0x80..0x8F`` (never a codec message nor an envelope) is escaped with one
+  ``0x80``. For mission ``dive7`` that is 6 bytes off every message: the
+  topside's 33-byte acknowledgement of a label request then fits one 32-byte
+  frame instead of two.
+* **A whole message that needs no ack has no id** (a datagram: 2 bytes
+  less). The id is for acks, for merging pieces and for de-duplicating
+  retransmissions; such a message is sent once and never resent, so the
+  receiver delivers it without a dedup entry (the seal's replay guard,
+  ``shared/auth.py``, still refuses a copy a modem might repeat).
+
+An old (v1) receiver never misparses a v2 frame: its CRC check fails (or, 1
+time in 256, the version check), so the frame is a counted drop.
 
 Fragments carry a *byte offset* rather than "index i of n": a piece can then be
 cut to whatever room is left in a frame (after acks or another message), and
@@ -35,7 +62,7 @@ known when the ``frag_last`` piece arrives (``offset + len``). A fragment costs
 
 Invariant: :func:`decode_frame` either returns records that re-encode to the
 same semantic content or raises :class:`FrameError`; it never raises anything
-else, whatever bytes it is given.
+else, whatever bytes it is given. So does :func:`unpack_payload`.
 """
 
 from __future__ import annotations
@@ -43,8 +70,12 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
-VERSION = 1
+VERSION = 1  # the original format (u16 ids, CRC-8 trailer)
+VERSION_2 = 2  # optional CRC, packed payloads
+VERSIONS = (VERSION, VERSION_2)
 MAX_NODE_ID = 63
+MAX_NODE_ID_V2 = 31
+_V2_CRC = 0x20
 MAX_CLASSES = 16
 MAX_ACKS_PER_RECORD = 63
 MAX_VARINT = (1 << 21) - 1  # three LEB128 bytes
@@ -97,7 +128,7 @@ class DataRecord:
     """
 
     class_index: int
-    wire_id: int
+    wire_id: int | None  # None: a v2 datagram (a whole message that needs no ack carries no id)
     ack_required: bool
     data: bytes
     offset: int | None = None
@@ -152,9 +183,10 @@ def _get_varint(buf: bytes, pos: int) -> tuple[int, int]:
     raise FrameError(f"varint longer than 3 bytes ending at byte {pos}")
 
 
-def data_record_size(n_data: int, *, offset: int | None = None, to_end: bool) -> int:
-    """Bytes a data/fragment record with ``n_data`` payload bytes takes on the wire."""
-    size = DATA_HEADER_BYTES + n_data
+def data_record_size(n_data: int, *, offset: int | None = None, to_end: bool, with_id: bool = True) -> int:
+    """Bytes a data/fragment record with ``n_data`` payload bytes takes on the wire (``with_id=False``: a v2
+    datagram, a whole message with no ack and no id)."""
+    size = DATA_HEADER_BYTES + n_data - (0 if with_id else ACK_ID_BYTES)
     if offset is not None:
         size += varint_len(offset)
     if not to_end:
@@ -166,11 +198,40 @@ def ack_record_size(n_ids: int) -> int:
     return ACK_RECORD_BASE_BYTES + ACK_ID_BYTES * n_ids
 
 
-def encode_frame(node_id: int, records: list[Record]) -> bytes:
+def frame_overhead_bytes(version: int = VERSION, crc: bool = True) -> int:
+    """Header and trailer bytes of a frame in ``version`` (with or without its CRC)."""
+    return FRAME_HEADER_BYTES + (FRAME_TRAILER_BYTES if crc else 0)
+
+
+def header_byte(node_id: int, version: int = VERSION, crc: bool = True) -> int:
+    """The first byte of a frame from ``node_id``; ValueError for a node id or format the version cannot say."""
+    if version == VERSION:
+        if not crc:
+            raise ValueError("a v1 frame always ends in a CRC")
+        if not 0 <= node_id <= MAX_NODE_ID:
+            raise ValueError(f"node_id must be 0..{MAX_NODE_ID}, got {node_id}")
+        return (VERSION << 6) | node_id
+    if version == VERSION_2:
+        if not 0 <= node_id <= MAX_NODE_ID_V2:
+            raise ValueError(f"node_id must be 0..{MAX_NODE_ID_V2} in a v2 frame, got {node_id}")
+        return (VERSION_2 << 6) | (_V2_CRC if crc else 0) | node_id
+    raise ValueError(f"unknown frame version {version}")
+
+
+def frame_format(frame: bytes) -> tuple[int, bool, int]:
+    """``(version, has_crc, node_id)`` from a frame's header byte, unchecked; FrameError for an empty frame."""
+    if not frame:
+        raise FrameError("empty frame")
+    header = frame[0]
+    version = header >> 6
+    if version == VERSION_2:
+        return version, bool(header & _V2_CRC), header & MAX_NODE_ID_V2
+    return version, True, header & MAX_NODE_ID
+
+
+def encode_frame(node_id: int, records: list[Record], *, version: int = VERSION, crc: bool = True) -> bytes:
     """Pack records into one frame; the last data record is written ``to_end``."""
-    if not 0 <= node_id <= MAX_NODE_ID:
-        raise ValueError(f"node_id must be 0..{MAX_NODE_ID}, got {node_id}")
-    out = bytearray([(VERSION << 6) | node_id])
+    out = bytearray([header_byte(node_id, version, crc)])
     for i, rec in enumerate(records):
         last_record = i == len(records) - 1
         if isinstance(rec, AckRecord):
@@ -189,13 +250,17 @@ def encode_frame(node_id: int, records: list[Record]) -> bytes:
             kind = KIND_FRAG_LAST if rec.last else KIND_FRAG
         to_end = last_record
         out.append((kind << 6) | (0x20 if rec.ack_required else 0) | (0x10 if to_end else 0) | rec.class_index)
-        out += _U16.pack(rec.wire_id)
+        if version == VERSION or kind != KIND_DATA or rec.ack_required:  # not a datagram: the id
+            if rec.wire_id is None or not 0 <= rec.wire_id <= 0xFFFF:
+                raise ValueError(f"this record needs a 16-bit wire id, got {rec.wire_id!r}")
+            out += _U16.pack(rec.wire_id)
         if rec.offset is not None:
             _put_varint(out, rec.offset)
         if not to_end:
             _put_varint(out, len(rec.data))
         out += rec.data
-    out.append(crc8(bytes(out)))
+    if crc:
+        out.append(crc8(bytes(out)))
     return bytes(out)
 
 
@@ -210,15 +275,15 @@ def decode_frame(frame: bytes) -> tuple[int, list[Record]]:
 
 
 def _decode(buf: bytes) -> tuple[int, list[Record]]:
-    if len(buf) < FRAME_OVERHEAD_BYTES:
-        raise FrameError(f"frame of {len(buf)} bytes is shorter than header + CRC")
-    if crc8(buf[:-1]) != buf[-1]:
-        raise FrameError("CRC mismatch (truncated or corrupted frame)")
-    buf = buf[:-1]
-    header = buf[0]
-    if header >> 6 != VERSION:
-        raise FrameError(f"unknown frame version {header >> 6}")
-    node_id = header & 0x3F
+    version, has_crc, node_id = frame_format(buf)
+    if version not in VERSIONS:
+        raise FrameError(f"unknown frame version {version}")
+    if has_crc:
+        if len(buf) < FRAME_OVERHEAD_BYTES:
+            raise FrameError(f"frame of {len(buf)} bytes is shorter than header + CRC")
+        if crc8(buf[:-1]) != buf[-1]:
+            raise FrameError("CRC mismatch (truncated or corrupted frame)")
+        buf = buf[:-1]
     records: list[Record] = []
     pos = 1
     while pos < len(buf):
@@ -239,10 +304,12 @@ def _decode(buf: bytes) -> tuple[int, list[Record]]:
         ack_required = bool(rtype & 0x20)
         to_end = bool(rtype & 0x10)
         class_index = rtype & 0x0F
-        if pos + 2 > len(buf):
-            raise FrameError(f"truncated message id at byte {pos}")
-        (wire_id,) = _U16.unpack_from(buf, pos)
-        pos += 2
+        wire_id: int | None = None
+        if version == VERSION or kind != KIND_DATA or ack_required:
+            if pos + 2 > len(buf):
+                raise FrameError(f"truncated message id at byte {pos}")
+            (wire_id,) = _U16.unpack_from(buf, pos)
+            pos += 2
         offset = None
         if kind in (KIND_FRAG, KIND_FRAG_LAST):
             offset, pos = _get_varint(buf, pos)
@@ -260,6 +327,46 @@ def _decode(buf: bytes) -> tuple[int, list[Record]]:
         if to_end and pos != len(buf):  # cannot happen, but keep the invariant explicit
             raise FrameError("to_end record followed by data")
     return node_id, records
+
+
+# -- v2 payload packing ------------------------------------------------------------------------------------
+
+SEALED_MARKER = 0xE0  # shared/auth.py: byte 0 of a compact envelope is 0xE0 | sender (1..15)
+ELIDED_MARKER = 0x80  # byte 0 of a packed payload: 0x80 | sender (elided), or 0x80 alone (escaped)
+ELIDE_AT = 16  # 13-byte envelope + the codec's 3-byte head (array, schema version, type tag): the mission id
+
+
+def pack_payload(payload: bytes, elide: bytes | None) -> bytes:
+    """``payload`` as a v2 frame carries it: the mission id ``elide`` left out of a sealed message (see the
+    module docstring), a payload starting with 0x80..0x8F escaped, anything else unchanged."""
+    if not payload:
+        return payload
+    first = payload[0]
+    if (
+        elide
+        and first & 0xF0 == SEALED_MARKER
+        and first & 0x0F
+        and payload[ELIDE_AT : ELIDE_AT + len(elide)] == elide
+    ):
+        return bytes([ELIDED_MARKER | first & 0x0F]) + payload[1:ELIDE_AT] + payload[ELIDE_AT + len(elide) :]
+    if first & 0xF0 == ELIDED_MARKER:
+        return bytes([ELIDED_MARKER]) + payload
+    return payload
+
+
+def unpack_payload(data: bytes, elide: bytes | None) -> bytes:
+    """The inverse of :func:`pack_payload` with the same ``elide``; raises :class:`FrameError` only."""
+    if not data or data[0] & 0xF0 != ELIDED_MARKER:
+        return bytes(data)
+    if data[0] == ELIDED_MARKER:
+        if len(data) < 2 or data[1] & 0xF0 != ELIDED_MARKER:
+            raise FrameError("escaped payload that needed no escape")
+        return bytes(data[1:])
+    if not elide:
+        raise FrameError("payload with an elided mission id, and no mission id to put back")
+    if len(data) < ELIDE_AT:
+        raise FrameError(f"packed payload of {len(data)} bytes is shorter than its envelope")
+    return bytes([SEALED_MARKER | data[0] & 0x0F]) + bytes(data[1:ELIDE_AT]) + elide + bytes(data[ELIDE_AT:])
 
 
 @dataclass(slots=True)

@@ -65,6 +65,10 @@ class ModemDriver(abc.ABC):
     """Largest endpoint frame one modem frame carries."""
     frames_per_transmission: int
     """Endpoint frames per modem transmission (packet / SBD message)."""
+    checks_integrity: bool = False
+    """True if every frame this driver returns is exactly a frame the far side sent, whole and unchanged
+    (the modem's own CRC and a checked, length-delimited serial format): the endpoint's frames then carry
+    no CRC of their own (:mod:`link.wire`, v2)."""
 
     @abc.abstractmethod
     def start(self, now: float) -> DriverOutput:

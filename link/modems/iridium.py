@@ -139,6 +139,7 @@ class IridiumDriver(ModemDriver):
     """Sans-IO driver of an Iridium 9602/9603 in SBD mode (see the module docstring)."""
 
     name = "iridium"
+    checks_integrity = True  # each SBD message has its length and checksum, each frame its length prefix
 
     def __init__(
         self,

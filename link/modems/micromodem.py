@@ -56,8 +56,10 @@ or 0 (broadcast); an empty HEX is the sender's "no data" and gives nothing
 
 Frames per packet and bytes per frame by rate (Goby ``PACKET_FRAME_COUNT`` /
 ``PACKET_SIZE``): 0 FSK 1 x 32, 1 and 2 PSK 3 x 64, 3 and 4 PSK 2 x 256,
-5 PSK 8 x 256. Frames keep their exact length (no padding): the endpoint's
-frames end in a CRC.
+5 PSK 8 x 256. Frames keep their exact length (no padding). A frame that
+reaches the host passed the modem's CRC and came in a sentence whose checksum
+covers its hex digits, so the driver :attr:`checks_integrity` and the
+endpoint's frames carry no CRC of their own (:mod:`link.wire` v2).
 
 Outside input never raises: a line that is not a sentence, has a bad or
 missing checksum, or has fields that do not parse is one line in
@@ -236,6 +238,7 @@ class MicroModemDriver(ModemDriver):
     """
 
     name = "micromodem"
+    checks_integrity = True  # the modem's CRC over each acoustic frame; NMEA checksum over the hex, exact length
 
     def __init__(
         self,

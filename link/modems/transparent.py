@@ -18,8 +18,8 @@ bytes more), where SLIP's escaping doubles a frame of 0xC0/0xDB bytes -- at
 modem or emulator that buckets bytes into packets can tell where one ends.
 After garbage the stream resynchronises at the next 0x00; a chunk that is not
 valid COBS, is longer than a frame, or runs on past ``2 * frame_bytes + 4``
-bytes without a delimiter is a counted drop (``errors``). Every endpoint frame
-also carries its own CRC-8 (:mod:`link.wire`).
+bytes without a delimiter is a counted drop (``errors``). COBS checks
+nothing, so every endpoint frame carries its own CRC-8 (:mod:`link.wire`).
 
 Pacing. The modem buffers what it is given and sends it at its own rate, so a
 driver that wrote as fast as the serial port allows would freeze the

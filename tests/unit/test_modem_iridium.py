@@ -356,7 +356,7 @@ def test_split_link_over_iridium_times_like_the_relay_plus_the_mailbox_session()
     link = SimulatedSplitLink("iridium", UP, DOWN, mission_id=M, seed=3, on_delivery=labeller)
     link.offer(V, topics.vehicle_out(M, "label_request"), label_request(), 0.0)
     link.run_until(3000.0)
-    relay, _ = relay_run("iridium-sbd", [(0.0, label_request())], 3000.0, seed=3)
+    relay, _ = relay_run("iridium-sbd", [(0.0, label_request())], 3000.0, seed=3, frame_crc=False)
     assert [d.kind for _, d in link.delivered] == [k for _, k, _ in relay] == ["label_request", "label"]
     assert [d.payload for _, d in link.delivered] == [p for _, _, p in relay]
     (t_request, _), (t_label, _) = link.delivered

@@ -475,7 +475,7 @@ def test_split_link_over_micromodems_times_like_the_relay(name):
     link = SimulatedSplitLink("micromodem", up, down, mission_id=M, seed=3, on_delivery=labeller)
     link.offer(V, topics.vehicle_out(M, "label_request"), label_request(), 0.0)
     link.run_until(3000.0)
-    relay, _ = relay_run(name, [(0.0, label_request())], 3000.0, seed=3)
+    relay, _ = relay_run(name, [(0.0, label_request())], 3000.0, seed=3, frame_crc=False)
     assert [d.kind for _, d in link.delivered] == [k for _, k, _ in relay] == ["label_request", "label"]
     assert [d.payload for _, d in link.delivered] == [p for _, _, p in relay]
     for (t_split, _), (t_relay, _, _) in zip(link.delivered, relay):
@@ -538,7 +538,7 @@ def test_lossy_split_link_over_micromodems_delivers_what_the_relay_delivers():
     from tests.unit.test_split_link_core import M, V, label_request, labeller, relay_run
 
     requests = [(300.0 * i, label_request(image_id=i, jpeg_bytes=120)) for i in range(10)]
-    relay, _ = relay_run("whoi-fsk0", requests, 4000.0, seed=11, loss_probability=0.05)
+    relay, _ = relay_run("whoi-fsk0", requests, 4000.0, seed=11, frame_crc=False, loss_probability=0.05)
     up, down = preset("whoi-fsk0", loss_probability=0.05)
     link = SimulatedSplitLink("micromodem", up, down, mission_id=M, seed=11, on_delivery=labeller)
     for t, payload in requests:

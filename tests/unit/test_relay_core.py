@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from corobot.link import wire
 from corobot.link.presets import DEFAULT_QUEUES, preset
-from corobot.link.relay_core import CLASS_OF_KIND, Delivery, Expiry, Rejected, RelayCore, StatsReport
+from corobot.link.relay_core import CLASS_OF_KIND, Delivery, Expiry, Rejected, RelayCore, StatsReport, relay_wire_options
 from corobot.link.simulator import TOPSIDE, VEHICLE, LinkSimulator
 from corobot.shared import codec, topics
 from corobot.shared.clock import FakeClock
@@ -116,8 +116,10 @@ def deliveries(outputs) -> list[Delivery]:
     return [o for o in outputs if isinstance(o, Delivery)]
 
 
-def closed_form_one_frame(cfg, payload_len: int, t0: float) -> float:
-    frame = wire.FRAME_OVERHEAD_BYTES + wire.data_record_size(payload_len, to_end=True)
+def closed_form_one_frame(cfg, payload_len: int, t0: float, *, reliable: bool = False) -> float:
+    """One whole message in one frame of the relay's format (link.wire v2, no CRC): the header byte, the record
+    type, a 16-bit id only if it needs an ack (an unreliable one is a datagram), the payload to the end."""
+    frame = 1 + 1 + (2 if reliable else 0) + payload_len
     assert frame <= cfg.frame_bytes
     return t0 + cfg.overhead_s_per_transmission + frame * 8 / cfg.bitrate_bps + cfg.one_way_latency_s
 
@@ -152,7 +154,9 @@ def test_round_trip_matches_a_bare_link_simulator():
     """The relay is the LinkSimulator: same pushes at the same times, same delivery times."""
     up, down = preset("whoi-fsk0")  # 32 B frames: the thumbnail is fragmented over several transmissions
     core = RelayCore(up, down, mission_id=M, seed=5, stats_period_s=None)
-    sim = LinkSimulator(up, down, DEFAULT_QUEUES, seed=5, max_payload_bytes=codec.DEFAULT_MAX_BYTES)
+    sim = LinkSimulator(
+        up, down, DEFAULT_QUEUES, seed=5, max_payload_bytes=codec.DEFAULT_MAX_BYTES, **relay_wire_options(M)
+    )
     lr = codec.encode(label_request(jpeg_bytes=120))
     core.offer(VEHICLE, out_key(VEHICLE, "label_request"), lr, 3.0)
     sim.push(VEHICLE, "label_request", lr, now=3.0)
@@ -167,7 +171,7 @@ def test_round_trip_matches_a_bare_link_simulator():
     [(t_down, side, msg)] = [x for x in sim.run_until(1200.0)]
     assert side == VEHICLE and down_d.delivered_at_s == t_down and down_d.payload == lb
     assert down_d.key == topics.vehicle_in(M, "label")
-    assert t_down == pytest.approx(closed_form_one_frame(down, len(lb), 700.0))
+    assert t_down == pytest.approx(closed_form_one_frame(down, len(lb), 700.0, reliable=True))
 
 
 def test_late_advance_keeps_model_times_and_measures_the_lag():
@@ -175,7 +179,7 @@ def test_late_advance_keeps_model_times_and_measures_the_lag():
     core = RelayCore(up, down, mission_id=M, stats_period_s=None)
     data = codec.encode(label())
     core.offer(TOPSIDE, out_key(TOPSIDE, "label"), data, 1.0)
-    expected = closed_form_one_frame(down, len(data), 1.0)
+    expected = closed_form_one_frame(down, len(data), 1.0, reliable=True)
     [d] = deliveries(core.advance(expected + 0.25))  # the shell woke 0.25 s late
     assert d.delivered_at_s == pytest.approx(expected)
     lag = core.stats()["directions"]["down"]["delivery_lag_s"]
@@ -655,6 +659,6 @@ def test_a_blackout_added_while_running_defers_both_directions_to_its_end(down):
     data = codec.encode(msg)
     assert core.offer(side, out_key(side, topics.kind_of(msg)), data, 12.0)
     [d] = deliveries(run(core, 100.0))
-    assert d.delivered_at_s == pytest.approx(closed_form_one_frame(cfg, len(data), 25.0), abs=1e-9)
+    assert d.delivered_at_s == pytest.approx(closed_form_one_frame(cfg, len(data), 25.0, reliable=down), abs=1e-9)
     with pytest.raises(ValueError, match="start_s < end_s"):
         core.add_blackout(5.0, 5.0)

@@ -67,10 +67,13 @@ def labeller(t, d):
     return []
 
 
-def relay_run(name: str, requests: list[tuple[float, bytes]], until: float, seed: int, **overrides):
-    """The same traffic through the relay: what it delivers, when."""
+def relay_run(
+    name: str, requests: list[tuple[float, bytes]], until: float, seed: int, frame_crc: bool = True, **overrides
+):
+    """The same traffic through the relay: what it delivers, when (by default its frames with a CRC, as the
+    transparent driver's in split_run; a Micro-Modem's or Iridium's frames carry none)."""
     up, down = preset(name, **overrides)
-    core = RelayCore(up, down, mission_id=M, seed=seed, stats_period_s=None)
+    core = RelayCore(up, down, mission_id=M, seed=seed, stats_period_s=None, frame_crc=frame_crc)
     pending = sorted(requests)
     got = []
     while True:
@@ -209,19 +212,21 @@ def test_a_restarted_sender_keeps_its_wire_ids_so_the_far_side_does_not_drop_new
 
     first = core(V, "whoi-psk5")
     first.start(0.0)
-    assert len(send(first, label_request(1, 5), 0.0)) == 1
+    # 300 B thumbnails: two frames each, so the message has a wire id (a whole one would be a v2 datagram,
+    # which has none and so nothing to mistake for a duplicate)
+    assert len(send(first, label_request(1, 300), 0.0)) == 1
     saved = first.stats()
     resumed = core(
         V, "whoi-psk5", first_wire_id=saved["next_wire_id"], base_stats=saved, mission_start_s=0.0, start_s=100.0
     )
     resumed.start(100.0)
-    assert len(send(resumed, label_request(2, 5), 100.0)) == 1
+    assert len(send(resumed, label_request(2, 300), 100.0)) == 1
     assert resumed.stats()["restarts"] == 1
     assert resumed.stats()["directions"]["up"]["offered"]["messages"] == 2  # counts add up across the restart
     amnesiac = core(V, "whoi-psk5", start_s=200.0)  # without the saved id it reuses wire id 0: a "duplicate"
     amnesiac.start(200.0)
-    assert send(amnesiac, label_request(3, 5), 200.0) == []
-    assert t.stats()["directions"]["up"]["receiver"]["duplicates"] == 1
+    assert send(amnesiac, label_request(3, 300), 200.0) == []
+    assert t.stats()["directions"]["up"]["receiver"]["duplicates"] == 2  # both its pieces
 
 
 class _Scripted(ModemDriver):
