@@ -184,8 +184,12 @@ class Shadow:
     """The sans-IO model fed the same pushes at the same (publisher-stamped) times as the relay."""
 
     def __init__(self) -> None:
+        from corobot.link.relay_core import relay_wire_options
+
         up, down = preset(PRESET)
-        self.sim = LinkSimulator(up, down, DEFAULT_QUEUES, max_payload_bytes=codec.DEFAULT_MAX_BYTES)
+        self.sim = LinkSimulator(
+            up, down, DEFAULT_QUEUES, max_payload_bytes=codec.DEFAULT_MAX_BYTES, **relay_wire_options(M)
+        )
         self.delivered: dict[bytes, float] = {}
 
     def push(self, from_side: str, payload: bytes, t: float) -> None:

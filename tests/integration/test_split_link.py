@@ -126,10 +126,18 @@ def _field(tmp_path, driver: str, name: str, **split: object):
     water.close()
 
 
-def model_time(pushes: list[tuple[str, bytes, float]], payload: bytes, name: str = PRESET) -> float:
-    """When the relay's model delivers ``payload`` given the same pushes at the same times."""
+def model_time(
+    pushes: list[tuple[str, bytes, float]], payload: bytes, name: str = PRESET, driver: str = "transparent"
+) -> float:
+    """When the relay's model delivers ``payload`` given the same pushes at the same times (in the wire format
+    of ``driver``'s frames: a CRC on each but over a modem that checks its frames, link.wire)."""
+    from corobot.link.modems import DRIVERS
+    from corobot.link.relay_core import relay_wire_options
+
     up, down = preset(name)
-    sim = LinkSimulator(up, down, DEFAULT_QUEUES, max_payload_bytes=codec.DEFAULT_MAX_BYTES)
+    checks = DRIVERS[driver](side="vehicle", tx=up, rx=down).checks_integrity
+    options = relay_wire_options(M, frame_crc=not checks)
+    sim = LinkSimulator(up, down, DEFAULT_QUEUES, max_payload_bytes=codec.DEFAULT_MAX_BYTES, **options)
     for side, data, t in pushes:
         msg = codec.decode(auth.peel(data) if auth.is_sealed(data) else data)
         sim.push(side, topics.kind_of(msg).value, data, now=t)
@@ -156,8 +164,8 @@ def test_label_request_up_and_label_down_over_emulated_modems(any_field):
     assert payload == sealed_label
 
     pushes = [(VEHICLE, sealed_request, 0.0), (TOPSIDE, sealed_label, t1 - t0)]
-    up_model = model_time(pushes[:1], sealed_request, field["preset"])
-    down_model = model_time(pushes, sealed_label, field["preset"]) - (t1 - t0)
+    up_model = model_time(pushes[:1], sealed_request, field["preset"], field["driver"])
+    down_model = model_time(pushes, sealed_label, field["preset"], field["driver"]) - (t1 - t0)
     print(
         f"\n{field['driver']} split link over ptys at {field['preset']}: "
         f"up {t_up - t0:.3f} s (model {up_model:.3f}), "
