@@ -409,14 +409,20 @@ class Endpoint:
         assert msg is not None and msg.wire_id == rec.wire_id
         queue.last_sent_at = now
         self.stats.payload_bytes_sent += len(rec.data)
+        if msg.next_offset == 0:
+            msg.transmissions = 0
+        if msg.last_transmission != self.stats.transmissions:  # the count of the transmission being filled
+            msg.last_transmission = self.stats.transmissions
+            msg.transmissions += 1
         msg.next_offset += len(rec.data)
         if not rec.last:
             msg.piece_at = now
             self._timer_hint = min(self._timer_hint, self._expiry(msg))
             return
         if queue.config.link_share is not None and self.transmission_s is not None:
-            per_tx = self.frames_per_transmission * (self.frame_bytes - self._overhead - wire.DATA_HEADER_BYTES)
-            n_tx = max(1, math.ceil(len(msg.payload) / per_tx))
+            # the transmissions this attempt took (an estimate from its length and a 3-byte record header
+            # said two for the 29-byte Ack a v2 datagram carries in one 32-byte frame: acks went every 137 s)
+            n_tx = max(1, msg.transmissions)
             queue.paced_until = now + n_tx * self.transmission_s / queue.config.link_share
         msg.attempts += 1
         msg.next_offset = 0

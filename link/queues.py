@@ -110,6 +110,8 @@ class Outgoing:
     fragmented: bool  # does not fit whole in an empty frame
     next_offset: int = 0  # first byte not yet handed out in this attempt
     piece_at: float = -math.inf  # when the last piece of this attempt was handed out (while next_offset > 0)
+    transmissions: int = 0  # transmissions this attempt's pieces went in so far
+    last_transmission: int = -1  # the endpoint's transmission count when a piece last went
     attempts: int = 0  # completed sends
     retry_at: float | None = None  # set while awaiting an ack
 

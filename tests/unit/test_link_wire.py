@@ -263,3 +263,20 @@ def test_a_split_link_half_drops_the_crc_only_over_a_modem_that_checks_its_frame
     core = SplitCore("vehicle", DRIVERS[driver](side="vehicle", tx=up, rx=down), up, down, mission_id="dive7")
     assert core.endpoint.wire_version == wire.VERSION_2 and core.endpoint.frame_crc is crc
     assert core.endpoint.elide == msgpack.packb("dive7")
+
+
+def test_a_paced_class_waits_for_the_transmissions_its_message_took_not_an_estimate():
+    """The 29-byte Ack crossed in one 32-byte frame, but the pace counted two (its length over a 3-byte
+    record header's room): the station acknowledged a request every 137 s at 80 bps, fewer than it got."""
+    q = {"ack": QueueConfig(priority=9.0, max_len=8, link_share=0.1)}
+    tx = endpoint(queues=q, transmission_s=6.9, **V2)
+    tx.push("ack", bytes(29), 0.0)
+    tx.push("ack", bytes(29), 0.0)
+    assert len(tx.next_transmission(0.0)) == 1
+    nothing = tx.next_transmission(1.0)
+    assert not nothing and nothing.until_s == pytest.approx(69.0)  # one transmission / 0.1
+    big = endpoint(queues=q, transmission_s=6.9, **V2)
+    big.push("ack", bytes(60), 0.0)  # three frames of 27 B (a piece's header is 4 bytes)
+    assert [len(big.next_transmission(t)) for t in (0.0, 7.0, 14.0)] == [1, 1, 1]
+    big.push("ack", bytes(29), 15.0)
+    assert big.next_transmission(15.0).until_s == pytest.approx(14.0 + 3 * 69.0)
