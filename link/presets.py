@@ -202,7 +202,7 @@ def _coerce_blackouts(value: Any) -> tuple[tuple[float, float], ...]:
 
 
 # Corobot's message classes, one per topic kind (shared.topics.Kind).
-# Priorities: command > ack > label > detail_request > status > label_request > refinement
+# Priorities: hello > command > ack > label > detail_request > status > label_request > refinement
 #             > telemetry > heartbeat.
 #
 # label_request (vehicle -> topside, a ~300 B thumbnail + metadata) is *not*
@@ -237,7 +237,10 @@ def _coerce_blackouts(value: Any) -> tuple[tuple[float, float], ...]:
 # can flow, so a hello waits for no background pace. It is paced to half the transmitter (a side refused
 # forever, or a replayed hello, cannot take all of it); the handshake takes one hello each way, then
 # heartbeats go compact and paced again. Paced at 2 % like heartbeats, at Iridium the station's answer
-# waited up to ~400 s and a 24-step rehearsal got no label.
+# waited up to ~400 s and a 24-step rehearsal got no label. It goes above everything, command included: a
+# command sealed for the run cannot be verified before the hello that tells the vehicle the run (at 80 bps a
+# START sent right after the station's answer overtook it, was refused as another run's, and waited 227 s
+# for its repeat).
 #
 # status (MissionStatus, vehicle -> topside: the executive changed state) is
 # newest-first with two slots (the latest state and the one before it, e.g.
@@ -294,7 +297,7 @@ DEFAULT_QUEUES: dict[str, QueueConfig] = {
         link_share=0.02,
     ),
     "hello": QueueConfig(
-        priority=6.0,
+        priority=11.0,
         priority_growth_per_s=0.05,
         ttl_s=60.0,
         order="newest_first",

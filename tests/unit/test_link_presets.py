@@ -121,7 +121,9 @@ def test_default_queues():
     }
     for name, q in DEFAULT_QUEUES.items():
         q.validate(name + ".")
-    assert DEFAULT_QUEUES["command"].priority == max(q.priority for q in DEFAULT_QUEUES.values())
+    # command is the highest but for the run handshake's hello, which makes a command verifiable at all
+    assert DEFAULT_QUEUES["command"].priority == max(q.priority for n, q in DEFAULT_QUEUES.items() if n != "hello")
+    assert DEFAULT_QUEUES["hello"].priority > DEFAULT_QUEUES["command"].priority
     assert DEFAULT_QUEUES["command"].ack_required and DEFAULT_QUEUES["label"].ack_required
     assert DEFAULT_QUEUES["label"].order == "fifo"
     assert DEFAULT_QUEUES["label_request"].order == "newest_first"

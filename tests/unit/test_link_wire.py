@@ -280,3 +280,24 @@ def test_a_paced_class_waits_for_the_transmissions_its_message_took_not_an_estim
     assert [len(big.next_transmission(t)) for t in (0.0, 7.0, 14.0)] == [1, 1, 1]
     big.push("ack", bytes(29), 15.0)
     assert big.next_transmission(15.0).until_s == pytest.approx(14.0 + 3 * 69.0)
+
+
+def test_the_stations_hello_goes_before_a_command_it_makes_verifiable():
+    """At 80 bps the START published right after the station's hello answer took the next two packets; the
+    vehicle, not knowing the run yet, refused it as another run's, and the START waited 227 s for its repeat."""
+    from corobot.link.presets import DEFAULT_QUEUES
+
+    tx = Endpoint(
+        DEFAULT_QUEUES,
+        frame_bytes=32,
+        frames_per_transmission=1,
+        node_id=0,
+        transmission_s=6.9,
+        default_retry_timeout_s=30.0,
+        **V2,
+    )
+    classes = tx.classes
+    tx.push("hello", bytes(38), 0.0)  # a station's hello: 17-byte envelope and a heartbeat
+    tx.push("command", bytes(40), 4.0)
+    frames = [f for t in (6.9, 13.8) for f in tx.next_transmission(t)]
+    assert [classes[wire.decode_frame(f)[1][0].class_index] for f in frames] == ["hello", "hello"]
