@@ -310,7 +310,8 @@ class Endpoint:
             payload=payload,
             pushed_at=now,
             expires_at=now + cfg.ttl_s if cfg.ttl_s is not None else math.inf,
-            fragmented=self._record_size(len(payload), None, True, cfg.ack_required) > self.frame_bytes - self._overhead,
+            fragmented=self._record_size(len(payload), None, True, cfg.ack_required)
+            > self.frame_bytes - self._overhead,
         )
         self._next_msg_id += 1
         queue.messages.append(msg)

@@ -91,13 +91,13 @@ __all__ = [
 Output = Delivery | Expiry | StatsReport
 
 
-
 def relay_wire_options(mission_id: str, frame_crc: bool = False) -> dict[str, Any]:
     """The relay's endpoints' wire format: the field's (:func:`link.gateway.wire_options`), by default as over
     a Micro-Modem or Iridium, whose drivers hand frames over whole: so no CRC of their own (``frame_crc=True``:
     as over a transparent modem). A model of the relay (a bare :class:`~link.simulator.LinkSimulator`) takes
     the same options."""
     return wire_options(mission_id, frame_crc=frame_crc)
+
 
 class RelayCore:
     """The relay's scheduling and bookkeeping, without I/O. See the module docstring.

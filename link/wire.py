@@ -342,12 +342,7 @@ def pack_payload(payload: bytes, elide: bytes | None) -> bytes:
     if not payload:
         return payload
     first = payload[0]
-    if (
-        elide
-        and first & 0xF0 == SEALED_MARKER
-        and first & 0x0F
-        and payload[ELIDE_AT : ELIDE_AT + len(elide)] == elide
-    ):
+    if elide and first & 0xF0 == SEALED_MARKER and first & 0x0F and payload[ELIDE_AT : ELIDE_AT + len(elide)] == elide:
         return bytes([ELIDED_MARKER | first & 0x0F]) + payload[1:ELIDE_AT] + payload[ELIDE_AT + len(elide) :]
     if first & 0xF0 == ELIDED_MARKER:
         return bytes([ELIDED_MARKER]) + payload

@@ -9,9 +9,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from corobot.link import wire
 from corobot.link.presets import DEFAULT_QUEUES, preset
-from corobot.link.relay_core import CLASS_OF_KIND, Delivery, Expiry, Rejected, RelayCore, StatsReport, relay_wire_options
+from corobot.link.relay_core import (
+    CLASS_OF_KIND,
+    Delivery,
+    Expiry,
+    Rejected,
+    RelayCore,
+    StatsReport,
+    relay_wire_options,
+)
 from corobot.link.simulator import TOPSIDE, VEHICLE, LinkSimulator
 from corobot.shared import codec, topics
 from corobot.shared.clock import FakeClock
