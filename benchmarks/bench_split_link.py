@@ -35,6 +35,10 @@ Achieved is the sealed label-request bytes delivered per second (the framing, ac
 the protocol's cost); ``unpaced`` is the same with heartbeats and telemetry not paced to the link
 (``QueueConfig.link_share`` unset: the behaviour before it existed).
 
+``--breakdown``: where each packet's time goes with that backlog -- every transmission decoded as it
+enters the water and its bytes counted as framing (frame header, CRC), record headers, link acks, seal and
+payload per message class, beside the idle medium (``--only-ceiling --breakdown``: just these two tables).
+
 ``--wall N``: N label request / label round trips at whoi-psk5 through the real processes' code in wall
 time -- two ``corobot link --side`` shells (threads) on the ptys of ``corobot modem-water``'s shell, two
 Zenoh networks -- against the relay's model fed the same messages at the same moments: the shells' own

@@ -40,7 +40,9 @@ are fragmented, and :meth:`push` refuses any above ``max_payload_bytes``.
 
 *Receiving.* :meth:`Endpoint.receive` parses a frame; malformed frames (random
 bytes, truncated, wrong version, contradictory fragments) are counted in
-``stats.malformed`` and dropped without raising (every frame carries a CRC-8). Pieces of a message are
+``stats.malformed`` and dropped without raising (a v1 frame carries a CRC-8, a v2 one where the modem
+does not check its frames); a frame in another wire format than the endpoint's (``wire_version``,
+``frame_crc``; :mod:`link.wire`) is counted in ``stats.wrong_version`` and never parsed. Pieces of a message are
 merged by offset in any order, with repeats; incomplete messages are dropped
 ``reassembly_timeout_s`` after their last piece arrived. A completed message is
 delivered once: its (sender node, wire id) is remembered for
