@@ -75,8 +75,10 @@ class LinkChannel:
         operator=None,
         **overrides,
     ) -> None:
+        from corobot.link.relay_core import relay_wire_options
+
         up, down = preset(preset_name, **overrides)
-        self.sim = LinkSimulator(up, down, seed=seed)
+        self.sim = LinkSimulator(up, down, seed=seed, **relay_wire_options(mission_id))  # the relay's wire format
         self.interest = interest
         self.camera = camera
         self.operator = operator
