@@ -301,3 +301,30 @@ def test_the_stations_hello_goes_before_a_command_it_makes_verifiable():
     tx.push("command", bytes(40), 4.0)
     frames = [f for t in (6.9, 13.8) for f in tx.next_transmission(t)]
     assert [classes[wire.decode_frame(f)[1][0].class_index] for f in frames] == ["hello", "hello"]
+
+
+@settings(max_examples=200, deadline=None)
+@given(size=st.integers(0, 500), frame_bytes=st.integers(8, 80), sealed=st.booleans(), data=st.data())
+def test_v2_any_permutation_with_duplicates_delivers_a_reliable_message_exactly_once(size, frame_bytes, sealed, data):
+    options = wire_options("dive7", frame_crc=data.draw(st.booleans()))
+    tx, rx = endpoint(frame_bytes=frame_bytes, **options), endpoint(frame_bytes=frame_bytes, node_id=2, **options)
+    payload = data.draw(st.binary(min_size=size, max_size=size))
+    if sealed:  # a sealed message of this mission: its mission id is left out on the wire
+        payload = bytes([0xE1]) + bytes(15) + msgpack.packb("dive7") + payload
+    tx.push("reliable", payload, 0.0)
+    frames = []
+    while out := tx.next_transmission(0.0):
+        frames += out
+    extra = data.draw(st.lists(st.sampled_from(frames), max_size=len(frames)))
+    order = data.draw(st.permutations(frames + extra))
+    got = [d for f in order for d in rx.receive(f, 1.0)]
+    assert [d.payload for d in got] == [payload]
+
+
+@settings(max_examples=300, deadline=None)
+@given(frame=st.binary(max_size=64), crc=st.booleans())
+def test_random_bytes_into_a_v2_endpoint_never_raise(frame, crc):
+    rx = endpoint(**wire_options("dive7", frame_crc=crc))
+    rx.receive(frame, 0.0)
+    rx.receive(bytes([0x81]) + frame, 0.0)  # a v2 header without a CRC: the records are parsed
+    assert rx.stats.frames_received == 2
