@@ -41,24 +41,27 @@ v1 is the original format, byte for byte. v2 differs in three things:
   marker byte turned into ``0x80 | sender`` to say so; the receiver puts it
   back, so the seal verifies unchanged. A payload that itself starts with
   ``0x80..0x8F`` (never a codec message nor an envelope) is escaped with one
-  ``0x80``. For mission ``dive7`` that is 6 bytes off every message: the
-  topside's 33-byte acknowledgement of a label request then fits one 32-byte
-  frame instead of two.
+  ``0x80``. For mission ``dive7`` that is 6 bytes off every message; with the
+  other two changes the topside's acknowledgement of a label request (33-36
+  bytes sealed, 29-30 packed) fits one 32-byte Micro-Modem frame instead of
+  two.
 * **A whole message that needs no ack has no id** (a datagram: 2 bytes
   less). The id is for acks, for merging pieces and for de-duplicating
   retransmissions; such a message is sent once and never resent, so the
   receiver delivers it without a dedup entry (the seal's replay guard,
   ``shared/auth.py``, still refuses a copy a modem might repeat).
 
-An old (v1) receiver never misparses a v2 frame: its CRC check fails (or, 1
-time in 256, the version check), so the frame is a counted drop.
+An old (v1) receiver never misparses a v2 frame: it checks the CRC, then that
+the version bits say 1, and a v2 header says 2, so the frame is a counted
+drop either way. v2 has 5 bits of node id (0..31; the link uses 0 and 1).
 
 Fragments carry a *byte offset* rather than "index i of n": a piece can then be
 cut to whatever room is left in a frame (after acks or another message), and
 a retransmission may be cut differently from the first attempt while the
 receiver still merges the bytes it already has. The total length becomes
 known when the ``frag_last`` piece arrives (``offset + len``). A fragment costs
-4-5 bytes of header (type, id, 1-2 byte offset) against 3 for a whole message.
+4-5 bytes of header (type, id, 1-2 byte offset) against 3 for a whole message
+(1 for a v2 datagram).
 
 Invariant: :func:`decode_frame` either returns records that re-encode to the
 same semantic content or raises :class:`FrameError`; it never raises anything
