@@ -293,6 +293,7 @@ class RelayCore:
             "expired_by_class": counts.expired_dict(),
             "receiver": {
                 "malformed_frames": r.malformed,
+                "wrong_version_frames": r.wrong_version,
                 "duplicates": r.duplicates,
                 "reassembly_timeouts": r.reassembly_timeouts,
                 "acks_owed": receiver.acks_owed(),

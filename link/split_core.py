@@ -317,6 +317,7 @@ class SplitCore:
                     },
                     "receiver": {
                         "malformed_frames": s.malformed,
+                        "wrong_version_frames": s.wrong_version,  # another wire format (link.wire): refused
                         "duplicates": s.duplicates,
                         "reassembly_timeouts": s.reassembly_timeouts,
                         "acks_owed": ep.acks_owed(),

@@ -328,3 +328,15 @@ def test_random_bytes_into_a_v2_endpoint_never_raise(frame, crc):
     rx.receive(frame, 0.0)
     rx.receive(bytes([0x81]) + frame, 0.0)  # a v2 header without a CRC: the records are parsed
     assert rx.stats.frames_received == 2
+
+
+def test_a_split_link_half_reports_frames_of_another_wire_format():
+    from corobot.link.modems import DRIVERS
+    from corobot.link.presets import preset
+    from corobot.link.split_core import SplitCore
+
+    up, down = preset("whoi-fsk0")
+    core = SplitCore("topside", DRIVERS["micromodem"](side="topside", tx=down, rx=up), up, down, mission_id="dive7")
+    old = wire.encode_frame(1, [wire.DataRecord(0, 7, False, b"x")])  # a v1 frame from the vehicle's node
+    core.endpoint.receive(old, 1.0)
+    assert core.stats()["directions"]["up"]["receiver"]["wrong_version_frames"] == 1
