@@ -8,7 +8,8 @@ Every message class (label request, label, telemetry...) has a
 * **priority** grows while the class waits: the *effective priority* is
   ``priority + priority_growth_per_s * waiting_s``, where ``waiting_s`` is the
   time since the class last sent a record or since it had something to send,
-  whichever is later. A class starved by others climbs; one that just sent
+  whichever is later, and at most the class's ``ttl_s`` (so a message kept
+  past its TTL, below, does not climb over the classes above it). A class starved by others climbs; one that just sent
   drops back to its base. :func:`best_class` picks the highest; ties go to the
   higher base priority, then to the earlier class name (lower wire index).
 * **order**: ``fifo`` classes send their oldest message first,
@@ -18,7 +19,13 @@ Every message class (label request, label, telemetry...) has a
   place after the first would waste the first for ever.
 * **max_len** bounds a class: pushing into a full one drops its oldest message
   not partly handed out (one that is stays, one over the bound, until done).
-* **ttl_s**: a message older than this is dropped unsent.
+* **ttl_s**: a message older than this is dropped unsent. One partly handed
+  out is kept past its TTL until it is finished, or until the receiver would
+  have dropped its pieces (the endpoint's ``reassembly_timeout_s`` after the
+  last): dropping it would waste the pieces already in the water. At 80 bps
+  with a backlog of label requests, telemetry (3 packets) got its first piece
+  out in a gap and expired before the next: 3.5 % of the medium carried
+  telemetry of which none ever arrived.
 * **ack_required**: a sent message waits ``retry_timeout_s`` for an ack, then
   is resent whole, up to ``max_retries`` times.
 * **link_share** paces a background class (heartbeats, telemetry) to the
@@ -102,6 +109,9 @@ class Outgoing:
     expires_at: float
     fragmented: bool  # does not fit whole in an empty frame
     next_offset: int = 0  # first byte not yet handed out in this attempt
+    piece_at: float = -math.inf  # when the last piece of this attempt was handed out (while next_offset > 0)
+    transmissions: int = 0  # transmissions this attempt's pieces went in so far
+    last_transmission: int = -1  # the endpoint's transmission count when a piece last went
     attempts: int = 0  # completed sends
     retry_at: float | None = None  # set while awaiting an ack
 
@@ -133,7 +143,10 @@ class ClassQueue:
         if not self.n_ready:
             return -math.inf
         since = max(self.last_sent_at, self.ready_since)
-        return self.config.priority + self.config.priority_growth_per_s * max(0.0, now - since)
+        waiting = max(0.0, now - since)
+        if self.config.ttl_s is not None:  # growth stops at the TTL, also for a head kept past it (partly sent)
+            waiting = min(waiting, self.config.ttl_s)
+        return self.config.priority + self.config.priority_growth_per_s * waiting
 
     def became_ready(self, t: float) -> None:
         if self.n_ready == 0:
