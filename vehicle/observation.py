@@ -32,7 +32,7 @@ from typing import Protocol
 
 import numpy as np
 
-from corobot.vehicle.perception import ImageError, Perception, PerceptionConfig
+from corobot.vehicle.perception import ImageError, PerceptionConfig, make_perception
 from corobot.vehicle.spatial import SpatialConfig, SpatialTopicModel
 
 
@@ -89,7 +89,7 @@ class LearnedObservationModel:
         prior_classes: np.ndarray | None = None,
     ) -> None:
         self.shape = (int(shape[0]), int(shape[1]))
-        self.perception = Perception(perception)
+        self.perception = make_perception(perception)
         self.n_topics = self.perception.n_topics
         compiled = perception.implementation == "compiled"  # the study's choice: numba for the spatial model too
         self.spatial = SpatialTopicModel(self.shape, self.n_topics, spatial, prior_classes, compiled=compiled)
@@ -108,7 +108,7 @@ class LearnedObservationModel:
         flat = ix * self.shape[1] + iy
         if self.perception.memory_full:
             self._frozen.append((self._recent_cells[0], self.perception.z_oldest()))
-        refined = self.perception.observe(image)  # raises before changing anything if the image is bad
+        refined = self.perception.observe(image, cell=(ix, iy))  # raises before changing anything if the image is bad
         self._recent_cells.append(flat)
         if refined:
             self._reread()

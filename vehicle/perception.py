@@ -54,6 +54,7 @@ import numpy as np
 from corobot.shared.errors import ConfigError
 
 IMPLEMENTATIONS = ("numpy", "compiled", "reference")
+MODELS = ("kmeans", "words")
 N_LBP = 10  # uniform LBP with 8 neighbours: 9 uniform codes + 1 for the rest
 N_FEATURES = 5 + N_LBP  # L*, a*, b*, spread of L*, gradient, LBP histogram
 # Colour weighs most: chosen on the simulator's three cameras (3 maps each, offline k-means AMI:
@@ -85,6 +86,20 @@ class PerceptionConfig:
     # "numpy" (no compiled code: the vehicle's), "compiled" (numba: the study's speed; the same bits) or
     # "reference" (the plain numpy/scikit-image code, equal to round-off)
     implementation: str = "numpy"
+    # "kmeans": the Gaussian-emission topic model of patch descriptors (this module); "words": a topic model
+    # over visual words with a spatial prior and topics born as they are seen (vehicle/perception_words.py;
+    # n_topics is then the cap). The settings below are the words model's only.
+    model: str = "kmeans"
+    vocab_size: int = 32  # words per word type (colour, contrast, texture), each its own online codebook
+    topic_alpha: float = 0.5  # prior mass of each active topic in an image's mixture
+    beta: float = 0.1  # symmetric prior of each topic's word distributions
+    new_topic: float = 1.0  # prior mass of an unborn topic (the HDP/CRP concentration)
+    birth_tokens: float = 2.0  # tokens' worth of an image's mass that make an offered topic born
+    neighbour_cells: int = 1  # images within this many cells (Chebyshev) are an image's neighbours
+    neighbour_weight: float = 1.0  # the neighbours' mean topic counts in an image's prior, times this
+    max_neighbours: int = 16  # the most recent neighbours kept per image (bounded work)
+    cvb_iter: int = 10  # CVB0 sweeps over a new image's tokens
+    refresh_iter: int = 3  # CVB0 sweeps over a remembered image refreshed
 
     def validate(self) -> None:
         from corobot.shared.config import positive
@@ -107,6 +122,19 @@ class PerceptionConfig:
             raise ConfigError("n_topics", f"need at least 2 topics, got {self.n_topics}")
         if self.patch_px > self.canonical_px:
             raise ConfigError("patch_px", f"{self.patch_px} is larger than canonical_px {self.canonical_px}")
+        if self.model not in MODELS:
+            raise ConfigError("model", f"must be one of {', '.join(MODELS)}, got {self.model!r}")
+        if self.model == "words":
+            for name in ("vocab_size", "topic_alpha", "beta", "new_topic", "birth_tokens", "max_neighbours",
+                         "cvb_iter", "refresh_iter"):
+                positive(name, getattr(self, name))
+            for name in ("neighbour_cells", "neighbour_weight"):
+                if not getattr(self, name) >= 0:
+                    raise ConfigError(name, f"must be >= 0, got {getattr(self, name)!r}")
+            if self.vocab_size < 2:
+                raise ConfigError("vocab_size", f"need at least 2 words, got {self.vocab_size}")
+            if self.vocab_size > self.n_patches:
+                raise ConfigError("vocab_size", f"{self.vocab_size} is more than the {self.n_patches} patches of an image")
         if self.implementation not in IMPLEMENTATIONS:
             raise ConfigError(
                 "implementation", f"must be one of {', '.join(IMPLEMENTATIONS)}, got {self.implementation!r}"
@@ -363,8 +391,10 @@ class Perception:
         flat = self.flat_field.estimate() if c.flat_field else None
         return describe_batch(stack, flat, c.patch_px, c.stride_px, _SCALE)
 
-    def observe(self, image: np.ndarray) -> bool:
-        """Learn from one image (ImageError if it is unusable); True when the topics were refined."""
+    def observe(self, image: np.ndarray, cell: tuple[int, int] | None = None) -> bool:
+        """Learn from one image (ImageError if it is unusable); True when the topics were refined.
+
+        ``cell`` (where it was taken) is not used: this model has no spatial prior (the words model has)."""
         c = self.config
         rgb = canonical(image, operator.index(c.canonical_px)).astype(np.float32)  # as remembered
         if c.flat_field:
@@ -408,3 +438,13 @@ class Perception:
 
     def transform(self, features: np.ndarray) -> np.ndarray:
         return self.topics.transform(features)
+
+
+def make_perception(config: PerceptionConfig = PerceptionConfig()):
+    """The perception ``config.model`` names: :class:`Perception` or :class:`vehicle.perception_words.WordsPerception`."""
+    config.validate()
+    if config.model == "words":
+        from corobot.vehicle.perception_words import WordsPerception
+
+        return WordsPerception(config)
+    return Perception(config)
