@@ -1,0 +1,174 @@
+"""The visual-word topic model (vehicle/perception_words.py) on hand-built word streams, and end to end.
+
+The core cases have a known answer: images whose words come from disjoint word sets must fall into
+different topics; an image whose words are shared by both sets takes the topic of its neighbours; a word
+set never seen before gives birth to a topic; replaying the same images rebuilds the same model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from corobot.shared.errors import ConfigError
+from corobot.vehicle.observation import LearnedObservationModel
+from corobot.vehicle.perception import PerceptionConfig, make_perception
+from corobot.vehicle.perception_words import WordsPerception, WordTopicModel
+
+V = 12  # one word type, 12 words: topic A uses 0-3, B 4-7, C 8-11
+T = 40  # tokens per image
+
+
+def _config(**changes) -> PerceptionConfig:
+    return PerceptionConfig(model="words", vocab_size=V, **changes)
+
+
+def _image_words(rng, words) -> np.ndarray:
+    return rng.choice(np.asarray(words), size=T)
+
+
+def _model(**changes) -> WordTopicModel:
+    return WordTopicModel(_config(**changes), (V,))
+
+
+def _add(model, key, cell, words):
+    model.add(key, cell, words, np.zeros(len(words), dtype=np.int64))
+
+
+def _two_topics(model, rng, n=12):
+    """n images of A at cells x = 0..n-1, y = 0, and n of B at y = 50 (no two sets are neighbours)."""
+    for i in range(n):
+        _add(model, 2 * i, (i, 0), _image_words(rng, range(0, 4)))
+        _add(model, 2 * i + 1, (i, 50), _image_words(rng, range(4, 8)))
+
+
+def test_two_word_distributions_separate_into_two_topics():
+    rng = np.random.default_rng(0)
+    model = _model()
+    _two_topics(model, rng)
+    a = {int(model.z(2 * i).argmax()) for i in range(12)}
+    b = {int(model.z(2 * i + 1).argmax()) for i in range(12)}
+    assert len(a) == 1 and len(b) == 1 and a != b, (a, b)
+    assert int(model.active.sum()) == 2  # no spurious topic for images like those already seen
+    za, zb = model.z(0), model.z(1)
+    assert za.max() > 0.8 and zb.max() > 0.8, (za, zb)  # each image nearly pure
+
+
+def test_z_is_on_the_simplex_and_positive():
+    rng = np.random.default_rng(1)
+    model = _model()
+    _two_topics(model, rng, n=4)
+    for key in range(8):
+        z = model.z(key)
+        assert z.shape == (10,)
+        assert abs(z.sum() - 1.0) < 1e-12 and (z > 0).all()
+
+
+def test_the_spatial_prior_pulls_an_ambiguous_image_to_its_neighbours_topic():
+    rng = np.random.default_rng(2)
+    for side, topic_of in ((0, "A"), (50, "B")):
+        model = _model(neighbour_weight=1.0)
+        _two_topics(model, rng)
+        # words 0, 1 (A) and 4, 5 (B) equally often: on its own it could be either topic
+        ambiguous = np.tile([0, 1, 4, 5], T // 4)
+        _add(model, 100, (5, side + 1), ambiguous)  # beside the A images at y=0 (or the B images at y=50)
+        neighbours_topic = int(model.z(10).argmax() if side == 0 else model.z(11).argmax())
+        assert int(model.z(100).argmax()) == neighbours_topic, (topic_of, model.z(100))
+
+
+def test_without_neighbours_the_ambiguous_image_is_split():
+    """The control of the case above: with the prior switched off the image has no reason to choose."""
+    rng = np.random.default_rng(2)
+    model = _model(neighbour_weight=0.0)
+    _two_topics(model, rng)
+    _add(model, 100, (5, 1), np.tile([0, 1, 4, 5], T // 4))
+    z = np.sort(model.z(100))[::-1]
+    assert z[0] - z[1] < 0.2, z
+
+
+def test_a_novel_word_distribution_gives_birth_to_a_topic():
+    rng = np.random.default_rng(3)
+    model = _model()
+    _two_topics(model, rng)
+    before = int(model.active.sum())
+    old = {int(model.z(k).argmax()) for k in range(24)}
+    _add(model, 200, (30, 30), _image_words(rng, range(8, 12)))
+    assert int(model.active.sum()) == before + 1
+    assert int(model.z(200).argmax()) not in old
+
+
+def test_topics_never_grow_past_the_cap():
+    rng = np.random.default_rng(4)
+    model = WordTopicModel(_config(n_topics=3), (V,))
+    for i, words in enumerate([range(0, 3), range(3, 6), range(6, 9), range(9, 12)] * 2):
+        _add(model, i, (10 * i, 0), _image_words(rng, words))
+    assert int(model.active.sum()) == 3
+
+
+def test_forgetting_an_image_takes_its_tokens_out():
+    rng = np.random.default_rng(5)
+    model = _model()
+    _two_topics(model, rng, n=6)
+    model.remove(0)
+    model.remove(1)
+    assert abs(model.n_wk.sum() - 10 * T) < 1e-9
+    assert (model.n_wk > -1e-9).all()
+    assert 0 not in model._nbrs.get(2, [])
+
+
+def test_bad_settings_are_config_errors():
+    with pytest.raises(ConfigError, match="model"):
+        PerceptionConfig(model="lda").validate()
+    with pytest.raises(ConfigError, match="vocab_size"):
+        PerceptionConfig(model="words", vocab_size=1000).validate()
+    with pytest.raises(ConfigError, match="neighbour_weight"):
+        PerceptionConfig(model="words", neighbour_weight=-1.0).validate()
+
+
+# ------------------------------------------------------------------ images end to end
+def _tiles(n, seed=0):
+    """Two textures, 16 px: a red checkerboard and a blue-green noise, as (cell, image)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        if (i // 5) % 2 == 0:
+            img = np.zeros((16, 16, 3), np.uint8)
+            img[(np.add.outer(np.arange(16), np.arange(16)) // 2) % 2 == 0] = (200, 40, 40)
+            img += rng.integers(0, 20, img.shape, dtype=np.uint8)
+            cell = (i, 0)
+        else:
+            img = np.stack([rng.integers(0, 60, (16, 16)), rng.integers(80, 200, (16, 16)),
+                            rng.integers(100, 220, (16, 16))], -1).astype(np.uint8)
+            cell = (i, 20)
+        out.append((cell, img))
+    return out
+
+
+def test_replaying_the_same_images_rebuilds_the_same_model():
+    # refine_patches below the remembered patches: the vocabulary is refined on a (seeded) sample
+    config = PerceptionConfig(
+        model="words", canonical_px=16, stride_px=2, vocab_size=8, refine_every=5, refine_patches=60
+    )
+    runs = []
+    for _ in range(2):
+        p = make_perception(config)
+        assert isinstance(p, WordsPerception)
+        for cell, img in _tiles(23):
+            p.observe(img, cell=cell)
+        runs.append(p.z_recent())
+    np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-12)
+
+
+def test_learned_observation_model_with_words_tells_two_textures_apart():
+    config = PerceptionConfig(model="words", canonical_px=16, stride_px=2, vocab_size=8, refine_every=5, max_images=15)
+    model = LearnedObservationModel((40, 40), config)
+    tiles = _tiles(30)
+    for cell, img in tiles:
+        z = model.observe(cell, img)
+        assert abs(z.sum() - 1) < 1e-9 and (z > 0).all()
+    predicted = model.predict_map()
+    labels = [int(predicted[ix * 40 + iy].argmax()) for (ix, iy), _ in tiles]
+    first = {lab for lab, i in zip(labels, range(30)) if (i // 5) % 2 == 0}
+    second = {lab for lab, i in zip(labels, range(30)) if (i // 5) % 2 == 1}
+    assert first.isdisjoint(second), (first, second)
+    assert model.perception.topics.n_wk.sum() == pytest.approx(15 * 3 * config.n_patches)  # memory bound held
