@@ -82,6 +82,7 @@ from corobot.sim.study.rollout import (
 )
 from corobot.vehicle.executive import ExecutiveConfig
 from corobot.vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
+from corobot.vehicle.perception import PerceptionConfig
 from corobot.vehicle.planner import PlannerConfig
 
 if TYPE_CHECKING:  # annotations only: the tile cache and its camera load on a unit's first image
@@ -129,6 +130,9 @@ class StudyConfig:
     # learned modes' planner explores: cells scored at the reward logit + this many belief standard
     # deviations (vehicle.exploration); 0 is the paper's greedy planner. The oracle is always greedy.
     explore_sd: float = 0.0
+    # learned modes' perception model (vehicle.perception.MODELS): "kmeans" (patch-descriptor k-means) or
+    # "words" (a topic model over visual words with a spatial prior, vehicle/perception_words.py)
+    perception: str = "kmeans"
 
     def camera_config(self):
         """The CameraConfig of this study: the preset with the overrides; ConfigError naming what is wrong."""
@@ -196,6 +200,10 @@ class StudyConfig:
         self.camera_config()  # a ConfigError naming "camera", "water" or "altitude_m"
         if not (self.explore_sd >= 0 and np.isfinite(self.explore_sd)):
             raise ConfigError("explore_sd", f"must be a finite number >= 0, got {self.explore_sd}")
+        from corobot.vehicle.perception import MODELS
+
+        if self.perception not in MODELS:
+            raise ConfigError("perception", f"unknown perception model {self.perception!r} (known: {', '.join(MODELS)})")
 
     @property
     def rollouts_per_unit(self) -> int:
@@ -287,6 +295,7 @@ def mission_config(
         observation=observation,
         operator=config.operator,
         camera=config.camera_config(),
+        perception=PerceptionConfig(implementation="compiled", model=config.perception),
     )
     if link_preset is not None:
         return MissionConfig(

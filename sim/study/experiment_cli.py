@@ -145,6 +145,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "is unknown and the reward model tells topics apart (vehicle/exploration.py); the regret "
         "selector scores the same. Default 0: the paper's greedy planner (the oracle always is)",
     )
+    p.add_argument(
+        "--perception",
+        choices=("kmeans", "words"),
+        default=None,
+        help="learned modes only: the perception model. kmeans (the default): online k-means of patch "
+        "descriptors, 10 topics; words: a topic model over visual words (colour, contrast, texture "
+        "codebooks) with a spatial neighbourhood prior and topics born as they are seen, up to 10 "
+        "(vehicle/perception_words.py, docs/perception.md)",
+    )
     from corobot.sim.world.camera_config import add_camera_arguments
 
     add_camera_arguments(
@@ -195,6 +204,7 @@ def study_config(args: argparse.Namespace):
         "smoothing_cells": args.smoothing_cells,
         "n_topics": args.topics,
         "explore_sd": args.explore_sd,
+        "perception": args.perception,
         "operator": args.operator,
         "operator_px": args.operator_px,
     }
