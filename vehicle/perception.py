@@ -90,16 +90,21 @@ class PerceptionConfig:
     # over visual words with a spatial prior and topics born as they are seen (vehicle/perception_words.py;
     # n_topics is then the cap). The settings below are the words model's only.
     model: str = "kmeans"
-    vocab_size: int = 32  # words per word type (colour, contrast, texture), each its own online codebook
+    vocab_size: int = 48  # words per word type (colour, contrast, texture), each its own online codebook
     topic_alpha: float = 0.5  # prior mass of each active topic in an image's mixture
     beta: float = 0.1  # symmetric prior of each topic's word distributions
     new_topic: float = 1.0  # prior mass of an unborn topic (the HDP/CRP concentration)
-    birth_tokens: float = 2.0  # tokens' worth of an image's mass that make an offered topic born
+    birth_tokens: float = 30.0  # tokens' worth of an image's mass that make an offered topic born
     neighbour_cells: int = 1  # images within this many cells (Chebyshev) are an image's neighbours
     neighbour_weight: float = 1.0  # the neighbours' mean topic counts in an image's prior, times this
     max_neighbours: int = 16  # the most recent neighbours kept per image (bounded work)
     cvb_iter: int = 10  # CVB0 sweeps over a new image's tokens
-    refresh_iter: int = 3  # CVB0 sweeps over a remembered image refreshed
+    refresh_iter: int = 6  # CVB0 sweeps over a remembered image refreshed
+    # vocabulary and topics start over at images refine_every * 1, 2, 4, ... up to this many (then only refine)
+    rebuild_until: int = 160
+    # "word": every word its own token (a patch gives three); "patch": a patch is one token whose three
+    # words share its topic (chosen on the procedural camera: "word" 0.79, "patch" 0.75 AMI, 3 maps)
+    token: str = "word"
 
     def validate(self) -> None:
         from corobot.shared.config import positive
@@ -126,11 +131,13 @@ class PerceptionConfig:
             raise ConfigError("model", f"must be one of {', '.join(MODELS)}, got {self.model!r}")
         if self.model == "words":
             for name in ("vocab_size", "topic_alpha", "beta", "new_topic", "birth_tokens", "max_neighbours",
-                         "cvb_iter", "refresh_iter"):
+                         "cvb_iter", "refresh_iter", "rebuild_until"):
                 positive(name, getattr(self, name))
             for name in ("neighbour_cells", "neighbour_weight"):
                 if not getattr(self, name) >= 0:
                     raise ConfigError(name, f"must be >= 0, got {getattr(self, name)!r}")
+            if self.token not in ("word", "patch"):
+                raise ConfigError("token", f"must be 'word' or 'patch', got {self.token!r}")
             if self.vocab_size < 2:
                 raise ConfigError("vocab_size", f"need at least 2 words, got {self.vocab_size}")
             if self.vocab_size > self.n_patches:

@@ -71,12 +71,13 @@ def word_features(described: np.ndarray) -> list[np.ndarray]:
 
 
 class WordTopicModel:
-    """The topic model over words of every remembered image (CVB0 with a spatial prior and topic births).
+    """The topic model over the tokens of every remembered image (CVB0, spatial prior, topic births).
 
-    Pure core: ``add(key, cell, words, types)`` takes one image's tokens (``words`` global word ids,
-    ``types`` their word type) and infers its topics; ``refresh(key)`` re-infers a remembered image;
-    ``set_words(key, words)`` re-quantises one; ``remove(key)`` forgets one; ``z(key)`` is its mixture.
-    ``vocab`` gives each type's vocabulary size (global ids are offset type by type).
+    A token is a patch: one word of each type (``words`` (T, n_types) global ids, column m of type m),
+    all drawn from the token's one topic. Pure core: ``add(key, cell, words)`` takes one image's tokens and
+    infers its topics; ``refresh(key)`` re-infers a remembered image; ``set_words(key, words)``
+    re-quantises one; ``remove(key)`` forgets one; ``z(key)`` is its mixture. ``vocab`` gives each type's
+    vocabulary size (global ids are offset type by type).
     """
 
     def __init__(self, config: PerceptionConfig, vocab: tuple[int, ...]) -> None:
@@ -85,12 +86,12 @@ class WordTopicModel:
         self.vocab = np.asarray(vocab, dtype=np.int64)
         self.offset = np.r_[0, np.cumsum(self.vocab)[:-1]]
         self.n_wk = np.zeros((int(self.vocab.sum()), self.k))  # word-topic mass
-        self.n_tk = np.zeros((len(vocab), self.k))  # per word type, topic mass
+        self.n_tk = np.zeros((len(vocab), self.k))  # per word type, the mass of the tokens with a word of it
         self.active = np.zeros(self.k, dtype=bool)
         self.n_births = 0
         self._words: dict[int, np.ndarray] = {}
-        self._types: dict[int, np.ndarray] = {}
         self._gamma: dict[int, np.ndarray] = {}  # (T, K) responsibilities
+        self._n: dict[int, np.ndarray] = {}  # (K,) the image's topic counts, gamma summed over its tokens
         self._cell: dict[int, tuple[int, int]] = {}
         self._by_cell: dict[tuple[int, int], list[int]] = {}
         self._nbrs: dict[int, list[int]] = {}
@@ -123,19 +124,21 @@ class WordTopicModel:
             if key in self._nbrs.get(j, ()):
                 self._nbrs[j].remove(key)
 
+    def _neighbour_counts(self, key: int) -> np.ndarray:
+        """(K,) lambda * the neighbours' mean topic counts (0 without neighbours)."""
+        nbrs = self._nbrs[key]
+        if not nbrs or self.config.neighbour_weight == 0:
+            return np.zeros(self.k)
+        return self.config.neighbour_weight * np.mean([self._n[j] for j in nbrs], axis=0)
+
     def prior(self, key: int) -> np.ndarray:
         """(K,) the mixture prior of image ``key``: alpha_topic on active topics + lambda * neighbours' mean."""
-        c = self.config
-        a = np.where(self.active, c.topic_alpha, 0.0)
-        nbrs = self._nbrs[key]
-        if nbrs and c.neighbour_weight > 0:
-            a = a + c.neighbour_weight * np.mean([self._gamma[j].sum(0) for j in nbrs], axis=0)
-        return a
+        return np.where(self.active, self.config.topic_alpha, 0.0) + self._neighbour_counts(key)
 
     # -- inference --------------------------------------------------------------------------
     def _infer(self, key: int, n_iter: int) -> None:
         c = self.config
-        w, ty, g = self._words[key], self._types[key], self._gamma[key]
+        w, g = self._words[key], self._gamma[key]
         free = np.flatnonzero(~self.active)
         offered = self.active.copy()
         newborn = -1
@@ -145,43 +148,69 @@ class WordTopicModel:
         a = self.prior(key)
         if newborn >= 0:
             a[newborn] += c.new_topic
-        vbeta = (self.vocab * c.beta)[ty][:, None]  # (T, 1)
         n_i = g.sum(0)
+        present = w >= 0
+        single = bool((present.sum(1) == 1).all())
+        if single:  # one word per token (token="word"): its id and type, for one gather per sweep
+            wid, ty = w.max(1), present.argmax(1)
+            vbeta = (self.vocab * c.beta)[ty][:, None]
         for _ in range(n_iter):
-            nw = np.maximum(self.n_wk[w] - g, 0.0)
-            nt = np.maximum(self.n_tk[ty] - g, 0.0)
-            nd = np.maximum(n_i[None] - g, 0.0)
-            p = (nw + c.beta) / (nt + vbeta) * (nd + a)
+            p = np.maximum(n_i[None] - g, 0.0) + a
+            if single:
+                nt = np.maximum(self.n_tk[ty] - g, 0.0)
+                p *= (np.maximum(self.n_wk[wid] - g, 0.0) + c.beta) / (nt + vbeta)
+            for m, v in enumerate(self.vocab if not single else ()):  # the token's word of each type it has, given the topic
+                rows = present[:, m]
+                if rows.all():
+                    nt = np.maximum(self.n_tk[m][None] - g, 0.0)
+                    p *= (np.maximum(self.n_wk[w[:, m]] - g, 0.0) + c.beta) / (nt + v * c.beta)
+                elif rows.any():
+                    gm = g[rows]
+                    nt = np.maximum(self.n_tk[m][None] - gm, 0.0)
+                    p[rows] *= (np.maximum(self.n_wk[w[rows, m]] - gm, 0.0) + c.beta) / (nt + v * c.beta)
             p[:, ~offered] = 0.0
             p /= p.sum(1, keepdims=True)
-            self._move(w, ty, p - g)
+            self._move(w, p - g)
             g = p
             n_i = g.sum(0)
         if newborn >= 0:
             if n_i[newborn] >= c.birth_tokens:
                 self.active[newborn] = True
                 self.n_births += 1
-            elif n_i[newborn] > 0:  # not born: its mass goes back to the active topics
-                p = g.copy()
-                p[:, newborn] = 0.0
-                s = p.sum(1, keepdims=True)
-                if self.active.any():
-                    p = np.where(s > 0, p / np.where(s > 0, s, 1.0), self.active / self.active.sum())
-                    self._move(w, ty, p - g)
-                    g = p
+            elif n_i[newborn] > 0 and self.active.any():  # not born: its mass goes back to the active topics
+                p = self._without(g, ~self.active)
+                self._move(w, p - g)
+                g = p
         self._gamma[key] = g
+        self._n[key] = g.sum(0)
         self._free_dead()
 
-    def _move(self, w: np.ndarray, ty: np.ndarray, delta: np.ndarray) -> None:
-        """Add ``delta`` (T, K) to the counts of the tokens' words ``w`` and types ``ty`` (a one-hot
-        product: repeated words add up, as ``np.add.at`` would, at a tenth of its cost)."""
-        cols = np.arange(len(w))
+    def _without(self, g: np.ndarray, gone: np.ndarray) -> np.ndarray:
+        """``g`` with the topics ``gone`` taken out, rows renormalised (uniform over the rest if empty)."""
+        p = g.copy()
+        p[:, gone] = 0.0
+        s = p.sum(1, keepdims=True)
+        rest = ~gone & self.active
+        return np.where(s > 0, p / np.where(s > 0, s, 1.0), rest / max(rest.sum(), 1))
+
+    def _move(self, w: np.ndarray, delta: np.ndarray) -> None:
+        """Add ``delta`` (T, K) to the counts of the tokens' words ``w`` (T, n_types; -1: no word of that
+        type) (a one-hot product: repeated words add up, as ``np.add.at`` would, at a tenth of its cost)."""
         hot = np.zeros((len(self.n_wk), len(w)))
-        hot[w, cols] = 1.0
+        tokens = np.arange(len(w))
+        present = w >= 0
+        if (present.sum(1) == 1).all():  # one word per token: one scatter for the words, one for the types
+            hot[w.max(1), tokens] = 1.0
+            self.n_wk += hot @ delta
+            hot_t = np.zeros((len(self.n_tk), len(w)))
+            hot_t[present.argmax(1), tokens] = 1.0
+            self.n_tk += hot_t @ delta
+            return
+        for m in range(w.shape[1]):
+            rows = w[:, m] >= 0
+            hot[w[rows, m], tokens[rows]] += 1.0
+            self.n_tk[m] += delta[rows].sum(0)
         self.n_wk += hot @ delta
-        hot_t = np.zeros((len(self.n_tk), len(w)))
-        hot_t[ty, cols] = 1.0
-        self.n_tk += hot_t @ delta
 
     def recount(self) -> None:
         """Every count again from the tokens' words and responsibilities (after the vocabulary moved)."""
@@ -191,33 +220,32 @@ class WordTopicModel:
         if not keys:
             return
         w = np.concatenate([self._words[k] for k in keys])
-        ty = np.concatenate([self._types[k] for k in keys])
         g = np.concatenate([self._gamma[k] for k in keys])
-        for k in range(self.k):
-            self.n_wk[:, k] = np.bincount(w, weights=g[:, k], minlength=len(self.n_wk))
-            self.n_tk[:, k] = np.bincount(ty, weights=g[:, k], minlength=len(self.n_tk))
+        for m in range(w.shape[1]):
+            rows = w[:, m] >= 0
+            self.n_tk[m] = g[rows].sum(0)
+            for k in range(self.k):
+                self.n_wk[:, k] += np.bincount(w[rows, m], weights=g[rows, k], minlength=len(self.n_wk))
 
     def _free_dead(self) -> None:
-        dead = self.active & (self.n_tk.sum(0) < 0.5)
+        dead = self.active & (self.n_tk.max(0) < 0.5)
         if dead.any():
             for key, g in self._gamma.items():
                 if g[:, dead].any():
-                    p = g.copy()
-                    p[:, dead] = 0.0
-                    s = p.sum(1, keepdims=True)
-                    alive = self.active & ~dead
-                    p = np.where(s > 0, p / np.where(s > 0, s, 1.0), alive / max(alive.sum(), 1))
-                    self._move(self._words[key], self._types[key], p - g)
+                    p = self._without(g, dead)
+                    self._move(self._words[key], p - g)
                     self._gamma[key] = p
+                    self._n[key] = p.sum(0)
             self.active &= ~dead
             self.n_wk[:, dead] = 0.0
             self.n_tk[:, dead] = 0.0
 
-    def add(self, key: int, cell: tuple[int, int], words: np.ndarray, types: np.ndarray) -> None:
-        """One new image's tokens: linked to its neighbours, topics inferred (a topic may be born)."""
-        self._words[key] = np.asarray(words, dtype=np.int64)
-        self._types[key] = np.asarray(types, dtype=np.int64)
+    def add(self, key: int, cell: tuple[int, int], words: np.ndarray) -> None:
+        """One new image's tokens (T, n_types): linked to its neighbours, topics inferred (one may be born)."""
+        words = np.asarray(words, dtype=np.int64).reshape(len(words), -1)
+        self._words[key] = words
         self._gamma[key] = np.zeros((len(words), self.k))
+        self._n[key] = np.zeros(self.k)
         self._cell[key] = (int(cell[0]), int(cell[1]))
         self._link(key, self._cell[key])
         self._infer(key, self.config.cvb_iter)
@@ -227,25 +255,23 @@ class WordTopicModel:
 
     def set_words(self, key: int, words: np.ndarray) -> None:
         """Image ``key``'s tokens now read as ``words`` (a re-description or a refined vocabulary)."""
-        words = np.asarray(words, dtype=np.int64)
-        g, ty = self._gamma[key], self._types[key]
-        self._move(self._words[key], ty, -g)
-        self._move(words, ty, g)
+        words = np.asarray(words, dtype=np.int64).reshape(len(words), -1)
+        g = self._gamma[key]
+        self._move(self._words[key], -g)
+        self._move(words, g)
         self._words[key] = words
 
     def remove(self, key: int) -> None:
         """Forget image ``key``: its tokens leave the topics, it leaves its neighbourhoods."""
-        self._move(self._words[key], self._types[key], -self._gamma[key])
+        self._move(self._words[key], -self._gamma[key])
         self._unlink(key)
-        for d in (self._words, self._types, self._gamma, self._cell):
+        for d in (self._words, self._gamma, self._n, self._cell):
             del d[key]
         self._free_dead()
 
     def z(self, key: int) -> np.ndarray:
         """(K,) image ``key``'s posterior mean mixture: sums to 1, > 0."""
-        c = self.config
-        a = self.prior(key) - np.where(self.active, c.topic_alpha, 0.0)  # the neighbours' part
-        v = self._gamma[key].sum(0) + a + c.alpha
+        v = self._n[key] + self._neighbour_counts(key) + self.config.alpha
         return v / v.sum()
 
 
@@ -261,13 +287,9 @@ class WordsPerception:
         self.config = config
         self.flat_field = FlatField(config.canonical_px, blur_px=config.canonical_px / 16)
         v = config.vocab_size
-        self.codebooks = [
-            PatchTopicModel(dataclasses.replace(config, n_topics=v, seed=config.seed + 101 * t, model="kmeans"))
-            for t in range(N_TYPES)
-        ]
+        self.codebooks = self._new_codebooks()
         self.topics = WordTopicModel(config, (v,) * N_TYPES)
-        n = config.n_patches
-        self._types = np.repeat(np.arange(N_TYPES), n)
+        self._cells: deque[tuple[int, int]] = deque(maxlen=config.max_images)
         self.n_images = 0
         self._images: deque[np.ndarray] = deque(maxlen=config.max_images)
         self._features: deque[np.ndarray] = deque(maxlen=config.max_images)  # raw descriptors (n, 15)
@@ -293,11 +315,20 @@ class WordsPerception:
         return describe_batch(stack, flat, c.patch_px, c.stride_px, np.ones(15))
 
     def _words(self, features: np.ndarray) -> np.ndarray:
-        """(n_patches, 15) -> (3 n_patches,) global word ids, type by type."""
-        ids = []
-        for t, (book, f) in enumerate(zip(self.codebooks, word_features(features))):
-            ids.append(book._nearest(f) + self.topics.offset[t])
-        return np.concatenate(ids)
+        """(n, 15) patch descriptors -> (n, 3) global word ids, a column per type."""
+        books = zip(self.codebooks, word_features(features))
+        return np.stack([book._nearest(f) + self.topics.offset[t] for t, (book, f) in enumerate(books)], -1)
+
+    def _tokens(self, words: np.ndarray) -> np.ndarray:
+        """(n, 3) an image's words -> its tokens: the same (``token="patch"``), or (3 n, 3) with one word per
+        row and -1 elsewhere (``token="word"``: each word its own token, type by type)."""
+        if self.config.token == "patch":
+            return words
+        n = len(words)
+        out = np.full((N_TYPES * n, N_TYPES), -1, dtype=np.int64)
+        for m in range(N_TYPES):
+            out[m * n : (m + 1) * n, m] = words[:, m]
+        return out
 
     def observe(self, image: np.ndarray, cell: tuple[int, int] | None = None) -> bool:
         """Learn from one image taken at grid ``cell`` (None: no neighbours); True when the vocabulary was
@@ -322,36 +353,65 @@ class WordsPerception:
         for book, f in zip(self.codebooks, word_features(features)):
             book.partial_fit(f)
         key = self.n_images
+        # a cell of None (no position) gets a cell of its own no other image shares
+        where = (-(10**9) - key, 0) if cell is None else (int(cell[0]), int(cell[1]))
         self._keys.append(key)
+        self._cells.append(where)
         self.n_images += 1
         refined = self.n_images % c.refine_every == 0
         if refined:
             self._refine_vocabulary()
         else:
             for i in again:
-                self.topics.set_words(self._keys[i], self._words(self._features[i]))
-        # a cell of None (no position) gets a cell of its own no other image shares
-        where = (-10**9 - key, 0) if cell is None else (int(cell[0]), int(cell[1]))
-        self.topics.add(key, where, self._words(features), self._types)
+                self.topics.set_words(self._keys[i], self._tokens(self._words(self._features[i])))
+        self.topics.add(key, where, self._tokens(self._words(features)))
         refresh = list(dict.fromkeys([*(self._keys[i] for i in again), *self.topics.neighbours(key)[-c.redescribe_per_step :]]))
         for k in refresh:
             self.topics.refresh(k)
         return refined
 
+    def _new_codebooks(self) -> list[PatchTopicModel]:
+        c = self.config
+        return [
+            PatchTopicModel(dataclasses.replace(c, n_topics=c.vocab_size, seed=c.seed + 101 * t, model="kmeans"))
+            for t in range(N_TYPES)
+        ]
+
+    def _rebuilds_now(self) -> bool:
+        """True at images refine_every * 2^j up to ``rebuild_until`` (and before the memory forgets any
+        image): the vocabulary and the topics start over."""
+        n, every = self.n_images, self.config.refine_every
+        # never once an image was forgotten: the z it left behind is in the topics' present numbering
+        return n <= min(self.config.rebuild_until, self.config.max_images) and n % every == 0 and ((n // every) & (n // every - 1)) == 0
+
+    def _rebuild(self, every: np.ndarray) -> None:
+        """A vocabulary learned afresh from ``every`` (k-means++ and Lloyd) and the topics re-inferred image by
+        image in the order seen: the first vocabulary, seeded on one image, describes that image's texture
+        in fine detail and the rest coarsely; topics fitted on it would keep that bias."""
+        self.codebooks = self._new_codebooks()
+        for book, f in zip(self.codebooks, word_features(every)):
+            book.partial_fit(f)  # k-means++ on the sample
+            book.refine(f)
+        self.topics = WordTopicModel(self.config, (self.config.vocab_size,) * N_TYPES)
+        for key, cell, f in zip(list(self._keys)[:-1], list(self._cells)[:-1], self._features):
+            self.topics.add(key, cell, self._tokens(self._words(f)))
+
     def _refine_vocabulary(self) -> None:
         every = np.concatenate(list(self._features))
         if len(every) > self.config.refine_patches:
             every = every[self._rng.choice(len(every), self.config.refine_patches, replace=False)]
+        if self._rebuilds_now():
+            self._rebuild(every)
+            return
         for book, f in zip(self.codebooks, word_features(every)):
             book.refine(f)
         # every remembered image quantised again in one pass (the newest is added after this)
         keys = [k for k in self._keys if k in self.topics._words]
         if keys:
-            ids = self._words(np.stack(list(self._features)[: len(keys)]).reshape(-1, 15))  # (3 m n,) type-major
-            n = self.config.n_patches
-            per_image = ids.reshape(N_TYPES, len(keys), n).transpose(1, 0, 2).reshape(len(keys), -1)
+            ids = self._words(np.stack(list(self._features)[: len(keys)]).reshape(-1, 15))  # (m n, 3)
+            per_image = ids.reshape(len(keys), self.config.n_patches, N_TYPES)
             for key, words in zip(keys, per_image):
-                self.topics._words[key] = words
+                self.topics._words[key] = self._tokens(words)
             self.topics.recount()
 
     def z_latest(self) -> np.ndarray:

@@ -32,7 +32,7 @@ def _model(**changes) -> WordTopicModel:
 
 
 def _add(model, key, cell, words):
-    model.add(key, cell, words, np.zeros(len(words), dtype=np.int64))
+    model.add(key, cell, np.asarray(words)[:, None])  # a token of one word type
 
 
 def _two_topics(model, rng, n=12):
@@ -76,14 +76,15 @@ def test_the_spatial_prior_pulls_an_ambiguous_image_to_its_neighbours_topic():
         assert int(model.z(100).argmax()) == neighbours_topic, (topic_of, model.z(100))
 
 
-def test_without_neighbours_the_ambiguous_image_is_split():
-    """The control of the case above: with the prior switched off the image has no reason to choose."""
-    rng = np.random.default_rng(2)
-    model = _model(neighbour_weight=0.0)
-    _two_topics(model, rng)
-    _add(model, 100, (5, 1), np.tile([0, 1, 4, 5], T // 4))
-    z = np.sort(model.z(100))[::-1]
-    assert z[0] - z[1] < 0.2, z
+def test_without_the_prior_the_ambiguous_image_ignores_where_it_is():
+    """The control of the case above: with the prior switched off, beside A or beside B gives the same z."""
+    z = []
+    for side in (0, 50):
+        model = _model(neighbour_weight=0.0)
+        _two_topics(model, np.random.default_rng(2))
+        _add(model, 100, (5, side + 1), np.tile([0, 1, 4, 5], T // 4))
+        z.append(model.z(100))
+    np.testing.assert_allclose(z[0], z[1], rtol=0, atol=1e-12)
 
 
 def test_a_novel_word_distribution_gives_birth_to_a_topic():
@@ -172,3 +173,34 @@ def test_learned_observation_model_with_words_tells_two_textures_apart():
     second = {lab for lab, i in zip(labels, range(30)) if (i // 5) % 2 == 1}
     assert first.isdisjoint(second), (first, second)
     assert model.perception.topics.n_wk.sum() == pytest.approx(15 * 3 * config.n_patches)  # memory bound held
+
+
+def test_experiment_flag_selects_the_words_model():
+    import argparse
+
+    from corobot.sim.study import experiment_cli
+    from corobot.sim.study.experiment import mission_config
+
+    p = argparse.ArgumentParser()
+    experiment_cli.add_arguments(p)
+    config = experiment_cli.study_config(p.parse_args(["--perception", "words", "--observation", "learned"]))
+    perception = mission_config(config, "regret", 5, observation="learned").perception
+    assert perception.model == "words" and perception.implementation == "compiled"
+    assert "perception=words" in str(experiment_cli.default_out(config, full=False))
+    default = experiment_cli.study_config(p.parse_args([]))
+    assert mission_config(default, "regret", 5, observation="learned").perception.model == "kmeans"
+
+
+def test_the_study_s_compiled_path_gives_the_vehicle_s_z():
+    """numba's descriptors and codebook steps agree with numpy's to round-off, and the words they give
+    are the same ids here, so the topics agree to round-off too (1e-9 absolute)."""
+    out = []
+    for implementation in ("numpy", "compiled"):
+        config = PerceptionConfig(
+            model="words", canonical_px=16, stride_px=2, vocab_size=8, refine_every=5, implementation=implementation
+        )
+        p = make_perception(config)
+        for cell, img in _tiles(23, seed=3):
+            p.observe(img, cell=cell)
+        out.append(p.z_recent())
+    np.testing.assert_allclose(out[0], out[1], rtol=0, atol=1e-9)
