@@ -54,6 +54,21 @@ def test_two_word_distributions_separate_into_two_topics():
     assert za.max() > 0.8 and zb.max() > 0.8, (za, zb)  # each image nearly pure
 
 
+def test_patch_tokens_separate_on_the_one_type_that_differs():
+    """token="patch": a token has a word of each type, all from its topic. Colour words (type 0) are the
+    same for A and B; only the texture words (type 1, global ids 8-15) tell them apart."""
+    rng = np.random.default_rng(6)
+    model = WordTopicModel(_config(token="patch"), (8, 8))
+    for i in range(12):
+        for key, y, texture in ((2 * i, 0, range(8, 12)), (2 * i + 1, 50, range(12, 16))):
+            tokens = np.stack([_image_words(rng, range(0, 4)), _image_words(rng, texture)], -1)
+            model.add(key, (i, y), tokens)
+    a = {int(model.z(2 * i).argmax()) for i in range(12)}
+    b = {int(model.z(2 * i + 1).argmax()) for i in range(12)}
+    assert len(a) == 1 and len(b) == 1 and a != b, (a, b)
+    assert abs(model.n_wk[:8].sum() - 24 * T) < 1e-9 and abs(model.n_wk[8:].sum() - 24 * T) < 1e-9
+
+
 def test_z_is_on_the_simplex_and_positive():
     rng = np.random.default_rng(1)
     model = _model()
