@@ -116,7 +116,9 @@ def bench_selection(n_states: int, seed: int) -> None:
     )
 
 
-def bench_step(repeats: int, seed: int, observation: str = "oracle") -> None:
+def bench_step(
+    repeats: int, seed: int, observation: str = "oracle", perception: str = "kmeans", implementation: str = "compiled"
+) -> None:
     """Step time around t = 300 (~300 unlabelled candidates, labels every 50 steps), one core.
 
     Each repeat copies the executive at t = 290 and times its next 20 steps, so a learned model's
@@ -130,7 +132,12 @@ def bench_step(repeats: int, seed: int, observation: str = "oracle") -> None:
 
     world = make_world(voronoi_topic_map(seed, n_topics=8), seed=seed)
     camera = Camera(world.topic_map, seed=seed, config=preset("underwater"))
-    model = observation_model(MissionConfig(observation=observation), world.topic_map.z, seed=seed)
+    from corobot.vehicle.perception import PerceptionConfig
+
+    config = MissionConfig(
+        observation=observation, perception=PerceptionConfig(model=perception, implementation=implementation)
+    )
+    model = observation_model(config, world.topic_map.z, seed=seed)
     exe = Executive(ExecutiveConfig(selector="regret", seed=seed), model)
 
     def step(e, t, pos, heading, labels=()):
@@ -167,7 +174,9 @@ def bench_step(repeats: int, seed: int, observation: str = "oracle") -> None:
             p, h = tuple(out.waypoints[0]), float(out.headings[0])
     times = np.array(times) * 1e3
     print(
-        f"executive step t=290..309, regret, {observation:13s}: {out.n_candidates} candidates, "
+        f"executive step t=290..309, regret, {observation:13s}"
+        + (f" ({perception}, {implementation})" if observation != "oracle" else "")
+        + f": {out.n_candidates} candidates, "
         f"{len(e.labels)} labels: median {np.median(times):.2f} ms, p99 {np.percentile(times, 99):.2f} ms, "
         f"max {times.max():.2f} ms over {len(times)} steps (one core)"
     )
@@ -175,7 +184,7 @@ def bench_step(repeats: int, seed: int, observation: str = "oracle") -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--states", type=int, default=200, help="captured selector states to compare")
+    p.add_argument("--states", type=int, default=200, help="captured selector states to compare (0: skip)")
     p.add_argument("--repeats", type=int, default=15, help="timed runs of the 20 steps from t = 290")
     p.add_argument("--seed", type=int, default=0, help="seed of the maps and missions")
     p.add_argument(
@@ -183,11 +192,19 @@ def main() -> None:
         default="oracle,learned,learned+prior",
         help="observation modes whose step time to measure, comma-separated",
     )
+    p.add_argument("--perception", default="kmeans", choices=("kmeans", "words"), help="learned modes' model")
+    p.add_argument(
+        "--implementation",
+        default="compiled",
+        choices=("numpy", "compiled"),
+        help="learned modes' perception code: compiled (numba, the study's; the default) or numpy (the vehicle's)",
+    )
     args = p.parse_args()
     threadpool_limits(1)
     for observation in args.observation.split(","):
-        bench_step(args.repeats, args.seed, observation)
-    bench_selection(args.states, args.seed)
+        bench_step(args.repeats, args.seed, observation, args.perception, args.implementation)
+    if args.states > 0:
+        bench_selection(args.states, args.seed)
 
 
 if __name__ == "__main__":
