@@ -245,6 +245,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help=f"number of topics the learned model learns from the images "
         f"(default {PerceptionConfig().n_topics}; the oracle takes the world file's)",
     )
+    p.add_argument(
+        "--perception",
+        choices=("kmeans", "words"),
+        help="the learned model's perception: kmeans (online k-means of patch descriptors, K topics; the "
+        "default) or words (a topic model over visual words with a spatial prior, topics born as they are "
+        "seen up to K; docs/perception.md)",
+    )
     add_mission_argument(p)
     p.add_argument(
         "--data",
@@ -381,6 +388,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleProcessConfig:
         "origin_m": args.origin,
         "prior_map": args.prior_map,
         "perception.n_topics": args.topics,
+        "perception.model": args.perception,
         "data_dir": args.data,
         "time_scale": args.time_scale,
         "camera_timeout_s": args.camera_timeout_s,

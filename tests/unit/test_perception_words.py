@@ -219,3 +219,16 @@ def test_the_study_s_compiled_path_gives_the_vehicle_s_z():
             p.observe(img, cell=cell)
         out.append(p.z_recent())
     np.testing.assert_allclose(out[0], out[1], rtol=0, atol=1e-9)
+
+
+def test_vehicle_flag_selects_the_words_model():
+    import argparse
+
+    from corobot.vehicle import cli
+
+    area = ["--area", "20x20", "--cell-size-m", "2"]
+
+    p = argparse.ArgumentParser()
+    cli.add_arguments(p)
+    assert cli.config_from_args(p.parse_args([*area, "--perception", "words"])).perception.model == "words"
+    assert cli.config_from_args(p.parse_args(area)).perception.model == "kmeans"
