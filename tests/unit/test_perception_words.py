@@ -232,3 +232,25 @@ def test_vehicle_flag_selects_the_words_model():
     cli.add_arguments(p)
     assert cli.config_from_args(p.parse_args([*area, "--perception", "words"])).perception.model == "words"
     assert cli.config_from_args(p.parse_args(area)).perception.model == "kmeans"
+
+
+def test_the_words_model_onboard_imports_no_heavy_library():
+    """As tests/unit/test_vehicle_footprint.py for the default model: the numpy path of the words model (45
+    images: k-means++ seeding, rebuilds at 10, 20 and 40 images, refinements) loads none of them."""
+    import json
+    import subprocess
+    import sys
+
+    code = """
+import json, sys, numpy as np
+from corobot.vehicle.observation import LearnedObservationModel
+from corobot.vehicle.perception import PerceptionConfig
+m = LearnedObservationModel((30, 30), PerceptionConfig(model="words"))
+rng = np.random.default_rng(0)
+for i in range(45):
+    m.observe((i % 30, i // 30), rng.integers(0, 255, (128, 128, 3), dtype=np.uint8))
+print(json.dumps([h for h in ("sklearn", "numba", "llvmlite", "scipy", "skimage") if h in sys.modules]))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
