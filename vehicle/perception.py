@@ -101,7 +101,8 @@ class PerceptionConfig:
     cvb_iter: int = 10  # CVB0 sweeps over a new image's tokens
     refresh_iter: int = 6  # CVB0 sweeps over a remembered image refreshed
     # vocabulary and topics start over at images refine_every * 1, 2, 4, ... up to this many (then only refine)
-    rebuild_until: int = 160
+    rebuild_until: int = 40
+    codebook_patches: int = 2048  # patches drawn for each codebook refinement (~40 a word; bounded time)
     # "word": every word its own token (a patch gives three); "patch": a patch is one token whose three
     # words share its topic (chosen on the procedural camera: "word" 0.79, "patch" 0.75 AMI, 3 maps)
     token: str = "word"
@@ -131,7 +132,7 @@ class PerceptionConfig:
             raise ConfigError("model", f"must be one of {', '.join(MODELS)}, got {self.model!r}")
         if self.model == "words":
             for name in ("vocab_size", "topic_alpha", "beta", "new_topic", "birth_tokens", "max_neighbours",
-                         "cvb_iter", "refresh_iter", "rebuild_until"):
+                         "cvb_iter", "refresh_iter", "rebuild_until", "codebook_patches"):
                 positive(name, getattr(self, name))
             for name in ("neighbour_cells", "neighbour_weight"):
                 if not getattr(self, name) >= 0:

@@ -42,7 +42,7 @@ active topics. A topic whose total mass falls below half a token is freed.
 Invariants: the state is a deterministic function of the image sequence and their cells (the codebooks'
 seeding and sampling are seeded), so replaying the same images after a restart rebuilds the same model;
 per image the work is bounded (one image's tokens times the topics, a bounded number of remembered images
-refreshed, the codebooks refined over at most ``refine_patches`` patches, every ``refine_every`` images
+refreshed, the codebooks refined over at most ``codebook_patches`` patches, every ``refine_every`` images
 a re-quantisation of at most ``max_images`` images); memory holds ``max_images`` images and their tokens.
 An image the memory forgets takes its tokens out of the topics.
 """
@@ -68,6 +68,13 @@ def word_features(described: np.ndarray) -> list[np.ndarray]:
     contrast = described[..., 3:5]
     texture = np.sqrt(np.maximum(described[..., 5:], 0.0))  # Hellinger: Euclidean on square roots
     return [colour, contrast, texture]
+
+
+def _scatter(rows: np.ndarray, values: np.ndarray, n_rows: int) -> np.ndarray:
+    """(n_rows, K): ``values`` (T, K) summed into ``rows`` (T,) -- ``np.add.at`` as one weighted bincount."""
+    k = values.shape[1]
+    flat = (rows[:, None] * k + np.arange(k)[None]).ravel()
+    return np.bincount(flat, weights=values.ravel(), minlength=n_rows * k).reshape(n_rows, k)
 
 
 class WordTopicModel:
@@ -196,36 +203,31 @@ class WordTopicModel:
     def _move(self, w: np.ndarray, delta: np.ndarray) -> None:
         """Add ``delta`` (T, K) to the counts of the tokens' words ``w`` (T, n_types; -1: no word of that
         type) (a one-hot product: repeated words add up, as ``np.add.at`` would, at a tenth of its cost)."""
+        present = w >= 0
+        if (present.sum(1) == 1).all():  # one word per token: one weighted count for the words, one for types
+            self.n_wk += _scatter(w.max(1), delta, len(self.n_wk))
+            self.n_tk += _scatter(present.argmax(1), delta, len(self.n_tk))
+            return
         hot = np.zeros((len(self.n_wk), len(w)))
         tokens = np.arange(len(w))
-        present = w >= 0
-        if (present.sum(1) == 1).all():  # one word per token: one scatter for the words, one for the types
-            hot[w.max(1), tokens] = 1.0
-            self.n_wk += hot @ delta
-            hot_t = np.zeros((len(self.n_tk), len(w)))
-            hot_t[present.argmax(1), tokens] = 1.0
-            self.n_tk += hot_t @ delta
-            return
         for m in range(w.shape[1]):
             rows = w[:, m] >= 0
             hot[w[rows, m], tokens[rows]] += 1.0
             self.n_tk[m] += delta[rows].sum(0)
         self.n_wk += hot @ delta
 
-    def recount(self) -> None:
-        """Every count again from the tokens' words and responsibilities (after the vocabulary moved)."""
+    def recount(self, word_type: int) -> None:
+        """The word-topic counts of one type again from the tokens' words and responsibilities (after that
+        type's vocabulary moved; the type's topic totals do not change)."""
+        lo, hi = int(self.offset[word_type]), int(self.offset[word_type] + self.vocab[word_type])
+        self.n_wk[lo:hi] = 0.0
         keys = list(self._gamma)
-        self.n_wk[:] = 0.0
-        self.n_tk[:] = 0.0
         if not keys:
             return
-        w = np.concatenate([self._words[k] for k in keys])
-        g = np.concatenate([self._gamma[k] for k in keys])
-        for m in range(w.shape[1]):
-            rows = w[:, m] >= 0
-            self.n_tk[m] = g[rows].sum(0)
-            for k in range(self.k):
-                self.n_wk[:, k] += np.bincount(w[rows, m], weights=g[rows, k], minlength=len(self.n_wk))
+        rows = [self._words[k][:, word_type] >= 0 for k in keys]
+        w = np.concatenate([self._words[k][r, word_type] for k, r in zip(keys, rows)])
+        g = np.concatenate([self._gamma[k][r] for k, r in zip(keys, rows)])
+        self.n_wk[lo:hi] = _scatter(w - lo, g, hi - lo)
 
     def _free_dead(self) -> None:
         dead = self.active & (self.n_tk.max(0) < 0.5)
@@ -273,6 +275,21 @@ class WordTopicModel:
         """(K,) image ``key``'s posterior mean mixture: sums to 1, > 0."""
         v = self._n[key] + self._neighbour_counts(key) + self.config.alpha
         return v / v.sum()
+
+    def z_many(self, keys: list[int]) -> np.ndarray:
+        """(m, K) :meth:`z` of each of ``keys``, the neighbours' means in one pass."""
+        pos = {k: i for i, k in enumerate(self._n)}
+        n_all = np.stack(list(self._n.values()))
+        lens = np.array([len(self._nbrs[k]) for k in keys])
+        nbr = np.zeros((len(keys), self.k))
+        if lens.any() and self.config.neighbour_weight > 0:
+            idx = np.array([pos[j] for k in keys for j in self._nbrs[k]], dtype=np.intp)
+            starts = np.r_[0, np.cumsum(lens)[:-1]]
+            has = lens > 0
+            nbr[has] = np.add.reduceat(n_all[idx], starts[has], axis=0) / lens[has, None]
+            nbr *= self.config.neighbour_weight
+        v = n_all[[pos[k] for k in keys]] + nbr + self.config.alpha
+        return v / v.sum(1, keepdims=True)
 
 
 class WordsPerception:
@@ -358,16 +375,16 @@ class WordsPerception:
         self._keys.append(key)
         self._cells.append(where)
         self.n_images += 1
+        for i in again:  # the re-described images' words (before a refinement re-quantises one type of all)
+            self.topics.set_words(self._keys[i], self._tokens(self._words(self._features[i])))
         refined = self.n_images % c.refine_every == 0
         if refined:
             self._refine_vocabulary()
-        else:
-            for i in again:
-                self.topics.set_words(self._keys[i], self._tokens(self._words(self._features[i])))
         self.topics.add(key, where, self._tokens(self._words(features)))
-        refresh = list(dict.fromkeys([*(self._keys[i] for i in again), *self.topics.neighbours(key)[-c.redescribe_per_step :]]))
-        for k in refresh:
-            self.topics.refresh(k)
+        if not refined:  # a refinement step has done its share of the work: no refreshes (bounded step time)
+            nbrs = self.topics.neighbours(key)[-c.redescribe_per_step :]
+            for k in dict.fromkeys([*(self._keys[i] for i in again), *nbrs]):
+                self.topics.refresh(k)
         return refined
 
     def _new_codebooks(self) -> list[PatchTopicModel]:
@@ -398,21 +415,24 @@ class WordsPerception:
 
     def _refine_vocabulary(self) -> None:
         every = np.concatenate(list(self._features))
-        if len(every) > self.config.refine_patches:
-            every = every[self._rng.choice(len(every), self.config.refine_patches, replace=False)]
+        if len(every) > self.config.codebook_patches:
+            every = every[self._rng.choice(len(every), self.config.codebook_patches, replace=False)]
         if self._rebuilds_now():
             self._rebuild(every)
             return
-        for book, f in zip(self.codebooks, word_features(every)):
-            book.refine(f)
-        # every remembered image quantised again in one pass (the newest is added after this)
+        # one codebook per refinement, in turn (a third of the work per step; each still every 30 images)
+        t = (self.n_images // self.config.refine_every) % N_TYPES
+        self.codebooks[t].refine(word_features(every)[t])
+        # every remembered image's words of that type quantised again in one pass (the newest is added after)
         keys = [k for k in self._keys if k in self.topics._words]
         if keys:
-            ids = self._words(np.stack(list(self._features)[: len(keys)]).reshape(-1, 15))  # (m n, 3)
-            per_image = ids.reshape(len(keys), self.config.n_patches, N_TYPES)
-            for key, words in zip(keys, per_image):
-                self.topics._words[key] = self._tokens(words)
-            self.topics.recount()
+            stack = np.stack(list(self._features)[: len(keys)]).reshape(-1, 15)
+            ids = self.codebooks[t]._nearest(word_features(stack)[t]) + self.topics.offset[t]
+            for key, words in zip(keys, ids.reshape(len(keys), -1)):
+                tokens = self.topics._words[key].copy()
+                tokens[tokens[:, t] >= 0, t] = words  # the type's words, in patch order in either layout
+                self.topics._words[key] = tokens
+            self.topics.recount(t)
 
     def z_latest(self) -> np.ndarray:
         return self.topics.z(self._keys[-1])
@@ -422,4 +442,4 @@ class WordsPerception:
 
     def z_recent(self) -> np.ndarray:
         """(m, K) current z of the remembered images, oldest first."""
-        return np.stack([self.topics.z(k) for k in self._keys])
+        return self.topics.z_many(list(self._keys))

@@ -161,9 +161,9 @@ def _tiles(n, seed=0):
 
 
 def test_replaying_the_same_images_rebuilds_the_same_model():
-    # refine_patches below the remembered patches: the vocabulary is refined on a (seeded) sample
+    # codebook_patches below the remembered patches: the vocabulary is refined on a (seeded) sample
     config = PerceptionConfig(
-        model="words", canonical_px=16, stride_px=2, vocab_size=8, refine_every=5, refine_patches=60
+        model="words", canonical_px=16, stride_px=2, vocab_size=8, refine_every=5, codebook_patches=60
     )
     runs = []
     for _ in range(2):
