@@ -31,8 +31,9 @@ from corobot.vehicle.perception import PerceptionConfig
 
 
 def one(seed: int, camera_name: str, altitude: float | None, config: PerceptionConfig, args) -> dict:
-    topic_map = voronoi_topic_map(seed, size=(100, 100), n_topics=8, n_regions=args.regions,
-                                  smoothing_cells=args.smoothing)
+    topic_map = voronoi_topic_map(
+        seed, size=(100, 100), n_topics=8, n_regions=args.regions, smoothing_cells=args.smoothing
+    )
     path = lawnmower_paths((100, 100), args.steps, 5)[seed % 8][: args.steps]
     cam_cfg = camera_config(preset(camera_name), camera=None, water=None, altitude_m=altitude)
     camera = Camera(topic_map, seed=seed, config=cam_cfg)
@@ -51,14 +52,22 @@ def one(seed: int, camera_name: str, altitude: float | None, config: PerceptionC
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--maps", type=int, default=4, help="Voronoi maps (seeds 0..N-1)")
-    p.add_argument("--cameras", default="procedural,underwater",
-                   help="camera presets, comma-separated; 'NAME@ALT' sets the altitude in metres")
+    p.add_argument(
+        "--cameras",
+        default="procedural,underwater",
+        help="camera presets, comma-separated; 'NAME@ALT' sets the altitude in metres",
+    )
     p.add_argument("--models", default="kmeans,words", help="perception models, comma-separated")
     p.add_argument("--regions", type=int, default=100, help="Voronoi regions per map (calibrated: 100)")
     p.add_argument("--smoothing", type=float, default=1.0, help="smoothing cells (calibrated: 1)")
     p.add_argument("--steps", type=int, default=300, help="path length")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="a PerceptionConfig field for the words model (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a PerceptionConfig field for the words model (repeatable)",
+    )
     args = p.parse_args()
     threadpool_limits(1)
     overrides = {}
@@ -72,9 +81,12 @@ def main() -> None:
             config = PerceptionConfig(model=model, **(overrides if model == "words" else {}))
             rows = [one(s, name, float(alt) if alt else None, config, args) for s in range(args.maps)]
             a = np.array([r["ami"] for r in rows])
-            print(f"{cam:16s} {model:7s} AMI visited {a.mean():.3f} +- {a.std(ddof=1) / np.sqrt(len(a)):.3f} "
-                  f"(maps {' '.join(f'{x:.2f}' for x in a)})  topics {np.mean([r['topics'] for r in rows]):.1f}  "
-                  f"{np.mean([r['ms'] for r in rows]):.1f} ms/image", flush=True)
+            print(
+                f"{cam:16s} {model:7s} AMI visited {a.mean():.3f} +- {a.std(ddof=1) / np.sqrt(len(a)):.3f} "
+                f"(maps {' '.join(f'{x:.2f}' for x in a)})  topics {np.mean([r['topics'] for r in rows]):.1f}  "
+                f"{np.mean([r['ms'] for r in rows]):.1f} ms/image",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

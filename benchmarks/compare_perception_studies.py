@@ -23,8 +23,10 @@ def main() -> None:
     p.add_argument("--experiment", default="voronoi", help="experiment name in the records (default voronoi)")
     p.add_argument("--mode", default="learned", help="observation mode to report (default learned)")
     args = p.parse_args()
-    print("| study | selector | period | oracle | seen | learned | learned/oracle | learned/seen | seen/oracle "
-          "| AMI visited |")
+    print(
+        "| study | selector | period | oracle | seen | learned | learned/oracle | learned/seen | seen/oracle "
+        "| AMI visited |"
+    )
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for folder in args.folders:
         records = jsonl.read(folder / "results.jsonl")
@@ -35,9 +37,11 @@ def main() -> None:
                 continue
             oracle = by.get((sel, period, "oracle"), {}).get("reward_rate_mean", float("nan"))
             seen = by.get((sel, period, "seen"), {}).get("reward_rate_mean", float("nan"))
-            print(f"| {folder.name} | {sel} | {period:g} | {oracle:.3f} | {seen:.3f} | {r['reward_rate_mean']:.3f} | "
-                  f"{r['reward_ratio_vs_oracle']:.2f} | {r['reward_ratio_vs_seen']:.2f} | "
-                  f"{r['seen_ratio_vs_oracle']:.2f} | {r['ami_visited_mean']:.3f} ± {r['ami_visited_ci95']:.3f} |")
+            print(
+                f"| {folder.name} | {sel} | {period:g} | {oracle:.3f} | {seen:.3f} | {r['reward_rate_mean']:.3f} | "
+                f"{r['reward_ratio_vs_oracle']:.2f} | {r['reward_ratio_vs_seen']:.2f} | "
+                f"{r['seen_ratio_vs_oracle']:.2f} | {r['ami_visited_mean']:.3f} ± {r['ami_visited_ci95']:.3f} |"
+            )
 
 
 if __name__ == "__main__":

@@ -131,8 +131,18 @@ class PerceptionConfig:
         if self.model not in MODELS:
             raise ConfigError("model", f"must be one of {', '.join(MODELS)}, got {self.model!r}")
         if self.model == "words":
-            for name in ("vocab_size", "topic_alpha", "beta", "new_topic", "birth_tokens", "max_neighbours",
-                         "cvb_iter", "refresh_iter", "rebuild_until", "codebook_patches"):
+            for name in (
+                "vocab_size",
+                "topic_alpha",
+                "beta",
+                "new_topic",
+                "birth_tokens",
+                "max_neighbours",
+                "cvb_iter",
+                "refresh_iter",
+                "rebuild_until",
+                "codebook_patches",
+            ):
                 positive(name, getattr(self, name))
             for name in ("neighbour_cells", "neighbour_weight"):
                 if not getattr(self, name) >= 0:
@@ -142,7 +152,9 @@ class PerceptionConfig:
             if self.vocab_size < 2:
                 raise ConfigError("vocab_size", f"need at least 2 words, got {self.vocab_size}")
             if self.vocab_size > self.n_patches:
-                raise ConfigError("vocab_size", f"{self.vocab_size} is more than the {self.n_patches} patches of an image")
+                raise ConfigError(
+                    "vocab_size", f"{self.vocab_size} is more than the {self.n_patches} patches of an image"
+                )
         if self.implementation not in IMPLEMENTATIONS:
             raise ConfigError(
                 "implementation", f"must be one of {', '.join(IMPLEMENTATIONS)}, got {self.implementation!r}"
@@ -449,7 +461,8 @@ class Perception:
 
 
 def make_perception(config: PerceptionConfig = PerceptionConfig()):
-    """The perception ``config.model`` names: :class:`Perception` or :class:`vehicle.perception_words.WordsPerception`."""
+    """The perception ``config.model`` names: :class:`Perception` or
+    :class:`vehicle.perception_words.WordsPerception`."""
     config.validate()
     if config.model == "words":
         from corobot.vehicle.perception_words import WordsPerception

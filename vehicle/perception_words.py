@@ -166,7 +166,7 @@ class WordTopicModel:
             if single:
                 nt = np.maximum(self.n_tk[ty] - g, 0.0)
                 p *= (np.maximum(self.n_wk[wid] - g, 0.0) + c.beta) / (nt + vbeta)
-            for m, v in enumerate(self.vocab if not single else ()):  # the token's word of each type it has, given the topic
+            for m, v in enumerate(self.vocab if not single else ()):  # each type's word the token has
                 rows = present[:, m]
                 if rows.all():
                     nt = np.maximum(self.n_tk[m][None] - g, 0.0)
@@ -399,7 +399,11 @@ class WordsPerception:
         image): the vocabulary and the topics start over."""
         n, every = self.n_images, self.config.refine_every
         # never once an image was forgotten: the z it left behind is in the topics' present numbering
-        return n <= min(self.config.rebuild_until, self.config.max_images) and n % every == 0 and ((n // every) & (n // every - 1)) == 0
+        return (
+            n <= min(self.config.rebuild_until, self.config.max_images)
+            and n % every == 0
+            and ((n // every) & (n // every - 1)) == 0
+        )
 
     def _rebuild(self, every: np.ndarray) -> None:
         """A vocabulary learned afresh from ``every`` (k-means++ and Lloyd) and the topics re-inferred image by

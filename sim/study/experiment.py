@@ -203,7 +203,8 @@ class StudyConfig:
         from corobot.vehicle.perception import MODELS
 
         if self.perception not in MODELS:
-            raise ConfigError("perception", f"unknown perception model {self.perception!r} (known: {', '.join(MODELS)})")
+            known = ", ".join(MODELS)
+            raise ConfigError("perception", f"unknown perception model {self.perception!r} (known: {known})")
 
     @property
     def rollouts_per_unit(self) -> int:

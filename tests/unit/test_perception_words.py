@@ -153,8 +153,9 @@ def _tiles(n, seed=0):
             img += rng.integers(0, 20, img.shape, dtype=np.uint8)
             cell = (i, 0)
         else:
-            img = np.stack([rng.integers(0, 60, (16, 16)), rng.integers(80, 200, (16, 16)),
-                            rng.integers(100, 220, (16, 16))], -1).astype(np.uint8)
+            img = np.stack(
+                [rng.integers(0, 60, (16, 16)), rng.integers(80, 200, (16, 16)), rng.integers(100, 220, (16, 16))], -1
+            ).astype(np.uint8)
             cell = (i, 20)
         out.append((cell, img))
     return out
