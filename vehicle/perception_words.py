@@ -109,7 +109,7 @@ class WordTopicModel:
 
     def _link(self, key: int, cell: tuple[int, int]) -> None:
         r = self.config.neighbour_cells
-        found = []
+        found: list[int] = []
         for dx in range(-r, r + 1):
             for dy in range(-r, r + 1):
                 found.extend(self._by_cell.get((cell[0] + dx, cell[1] + dy), ()))
