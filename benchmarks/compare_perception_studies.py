@@ -43,6 +43,38 @@ def main() -> None:
                 f"{r['seen_ratio_vs_oracle']:.2f} | {r['ami_visited_mean']:.3f} ± {r['ami_visited_ci95']:.3f} |"
             )
 
+    if len(args.folders) >= 2:
+        paired(args.folders[0], args.folders[1:], args.experiment, args.mode)
+
+
+def paired(base: Path, others: list[Path], experiment: str, mode: str) -> None:
+    """Each other folder's ``mode`` reward minus the first folder's, paired on (map, trial, selector,
+    period) -- the same world and trial seed -- averaged per map, mean and 95% CI (t) over maps."""
+    import numpy as np
+    from scipy import stats
+
+    def rates(folder: Path) -> dict[tuple, float]:
+        return {
+            (r["map"], r["trial"], r["selector"], r["period"]): r["reward_rate"]
+            for r in jsonl.read(folder / "results.jsonl")
+            if r.get("kind") == "rollout" and r.get("experiment") == experiment and r.get("observation") == mode
+        }
+
+    ref = rates(base)
+    print(f"\n{mode} reward, paired difference against {base.name} (per-map means, 95% CI over maps):")
+    for folder in others:
+        other = rates(folder)
+        by_sel: dict[tuple, dict[int, list[float]]] = {}
+        for key, value in other.items():
+            if key in ref:
+                by_sel.setdefault((key[2], key[3]), {}).setdefault(key[0], []).append(value - ref[key])
+        for (sel, period), maps in sorted(by_sel.items()):
+            d = np.array([np.mean(v) for v in maps.values()])
+            half = stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
+            print(
+                f"  {folder.name} - {base.name}, {sel}, period {period:g}: {d.mean():+.3f} ± {half:.3f} ({len(d)} maps)"
+            )
+
 
 if __name__ == "__main__":
     main()
