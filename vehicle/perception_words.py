@@ -181,7 +181,7 @@ class WordTopicModel:
             g = p
             n_i = g.sum(0)
         if newborn >= 0:
-            if n_i[newborn] >= c.birth_tokens:
+            if n_i[newborn] >= c.birth_tokens or not self.active.any():  # the first topic is always born
                 self.active[newborn] = True
                 self.n_births += 1
             elif n_i[newborn] > 0 and self.active.any():  # not born: its mass goes back to the active topics

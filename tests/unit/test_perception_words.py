@@ -255,3 +255,12 @@ print(json.dumps([h for h in ("sklearn", "numba", "llvmlite", "scipy", "skimage"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+
+
+def test_the_first_image_always_founds_a_topic():
+    """Even an image with fewer tokens than birth_tokens: there is no other topic to put them in."""
+    model = WordTopicModel(_config(birth_tokens=100.0), (V,))
+    _add(model, 0, (0, 0), np.arange(8))
+    assert int(model.active.sum()) == 1
+    z = model.z(0)
+    assert bool(model.active[int(z.argmax())])
