@@ -13,9 +13,16 @@ quantised by its own codebook in its own natural metric -- so no weight between 
   distance between histograms).
 
 A codebook is an online k-means of ``vocab_size`` centres (:class:`vehicle.perception.PatchTopicModel`:
-k-means++ on the first image, MacQueen steps, Lloyd refinement every ``refine_every`` images over a seeded
-sample of remembered patches); after a refinement every remembered image is quantised again. A token keeps
-its topic responsibilities when its word id changes, so refining the vocabulary never resets the topics.
+k-means++ on the first image, MacQueen steps; every ``refine_every`` images one codebook, in turn, gets
+Lloyd iterations over a seeded sample of ``codebook_patches`` remembered patches, and that type's words of
+every remembered image are quantised again). A token keeps its topic responsibilities when its word id
+changes, so refining the vocabulary never resets the topics. At ``refine_every`` x 1, 2, 4, ... images up
+to ``rebuild_until`` the vocabulary is learned afresh and the topics re-inferred image by image in the
+order seen: the first codebook, seeded on one image, describes that image's texture finely and the rest
+coarsely, and topics fitted on it would keep that bias.
+
+*Tokens.* With ``token="word"`` (the default) each word is a token of its own; with ``token="patch"`` a
+patch is one token whose three words all come from its topic (the likelihood is their product).
 
 *Topics.* Topic k has one word distribution per word type, phi_k(w) = (N_wk + beta) / (N_k,type + V beta).
 Image i's topic mixture has the prior a_ik = alpha_topic (active topics) + lambda * mean over its spatial
@@ -26,15 +33,17 @@ parallel over one image's tokens,
 
     gamma_tk  ~  (N_wk - gamma_tk + beta) / (N_k,type - gamma_tk + V_type beta) * (n_ik - gamma_tk + a_ik),
 
-a few sweeps for the new image and ``refresh_iter`` for ``redescribe_per_step`` remembered ones per step
-(round robin, the same images whose descriptors are refreshed under the current flat field) and the new
-image's neighbours (their prior moved). CVB0 is deterministic: no random stream enters the topics.
+``cvb_iter`` sweeps for the new image and ``refresh_iter`` for ``redescribe_per_step`` remembered ones per
+step (round robin, the same images whose descriptors are refreshed under the current flat field) and as
+many of the new image's neighbours (their prior moved), except on a refinement step. CVB0 is deterministic:
+no random stream enters the topics.
 
 *New topics.* Topics grow with what is seen, up to ``n_topics`` (the cap, and z's length): while a slot is
 free, inference offers one empty topic beside the active ones, with prior weight ``new_topic`` (the
 HDP/CRP concentration) and word likelihood 1 / V_type (an empty topic's). If an image puts at least
 ``birth_tokens`` tokens' worth of mass on it, the topic is born; otherwise that mass goes back to the
-active topics. A topic whose total mass falls below half a token is freed.
+active topics (the first image always founds a topic). A topic whose mass falls below half a token is
+freed.
 
 *z.* The image's posterior mean mixture, z_k = (n_ik + lambda * nbr_ik + alpha) / sum, over all
 ``n_topics`` slots (a free slot holds alpha only): it sums to 1 and is > 0.
