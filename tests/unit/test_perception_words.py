@@ -264,3 +264,14 @@ def test_the_first_image_always_founds_a_topic():
     assert int(model.active.sum()) == 1
     z = model.z(0)
     assert bool(model.active[int(z.argmax())])
+
+
+def test_z_of_every_image_at_once_is_each_image_s_z():
+    """z_recent's one-pass neighbour means are z's, image by image (neighbours at 1 cell: (i, 0) rows)."""
+    config = PerceptionConfig(model="words", canonical_px=16, stride_px=2, vocab_size=8, refine_every=5)
+    p = make_perception(config)
+    for cell, img in _tiles(17, seed=4):
+        p.observe(img, cell=cell)
+    assert any(p.topics.neighbours(k) for k in p._keys)
+    one_by_one = np.stack([p.topics.z(k) for k in p._keys])
+    np.testing.assert_allclose(p.z_recent(), one_by_one, rtol=0, atol=1e-12)
