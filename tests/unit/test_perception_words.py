@@ -1,0 +1,277 @@
+"""The visual-word topic model (vehicle/perception_words.py) on hand-built word streams, and end to end.
+
+The core cases have a known answer: images whose words come from disjoint word sets must fall into
+different topics; an image whose words are shared by both sets takes the topic of its neighbours; a word
+set never seen before gives birth to a topic; replaying the same images rebuilds the same model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from corobot.shared.errors import ConfigError
+from corobot.vehicle.observation import LearnedObservationModel
+from corobot.vehicle.perception import PerceptionConfig, make_perception
+from corobot.vehicle.perception_words import WordsPerception, WordTopicModel
+
+V = 12  # one word type, 12 words: topic A uses 0-3, B 4-7, C 8-11
+T = 40  # tokens per image
+
+
+def _config(**changes) -> PerceptionConfig:
+    return PerceptionConfig(model="words", vocab_size=V, **changes)
+
+
+def _image_words(rng, words) -> np.ndarray:
+    return rng.choice(np.asarray(words), size=T)
+
+
+def _model(**changes) -> WordTopicModel:
+    return WordTopicModel(_config(**changes), (V,))
+
+
+def _add(model, key, cell, words):
+    model.add(key, cell, np.asarray(words)[:, None])  # a token of one word type
+
+
+def _two_topics(model, rng, n=12):
+    """n images of A at cells x = 0..n-1, y = 0, and n of B at y = 50 (no two sets are neighbours)."""
+    for i in range(n):
+        _add(model, 2 * i, (i, 0), _image_words(rng, range(0, 4)))
+        _add(model, 2 * i + 1, (i, 50), _image_words(rng, range(4, 8)))
+
+
+def test_two_word_distributions_separate_into_two_topics():
+    rng = np.random.default_rng(0)
+    model = _model()
+    _two_topics(model, rng)
+    a = {int(model.z(2 * i).argmax()) for i in range(12)}
+    b = {int(model.z(2 * i + 1).argmax()) for i in range(12)}
+    assert len(a) == 1 and len(b) == 1 and a != b, (a, b)
+    assert int(model.active.sum()) == 2  # no spurious topic for images like those already seen
+    za, zb = model.z(0), model.z(1)
+    assert za.max() > 0.8 and zb.max() > 0.8, (za, zb)  # each image nearly pure
+
+
+def test_patch_tokens_separate_on_the_one_type_that_differs():
+    """token="patch": a token has a word of each type, all from its topic. Colour words (type 0) are the
+    same for A and B; only the texture words (type 1, global ids 8-15) tell them apart."""
+    rng = np.random.default_rng(6)
+    model = WordTopicModel(_config(token="patch"), (8, 8))
+    for i in range(12):
+        for key, y, texture in ((2 * i, 0, range(8, 12)), (2 * i + 1, 50, range(12, 16))):
+            tokens = np.stack([_image_words(rng, range(0, 4)), _image_words(rng, texture)], -1)
+            model.add(key, (i, y), tokens)
+    a = {int(model.z(2 * i).argmax()) for i in range(12)}
+    b = {int(model.z(2 * i + 1).argmax()) for i in range(12)}
+    assert len(a) == 1 and len(b) == 1 and a != b, (a, b)
+    assert abs(model.n_wk[:8].sum() - 24 * T) < 1e-9 and abs(model.n_wk[8:].sum() - 24 * T) < 1e-9
+
+
+def test_z_is_on_the_simplex_and_positive():
+    rng = np.random.default_rng(1)
+    model = _model()
+    _two_topics(model, rng, n=4)
+    for key in range(8):
+        z = model.z(key)
+        assert z.shape == (10,)
+        assert abs(z.sum() - 1.0) < 1e-12 and (z > 0).all()
+
+
+def test_the_spatial_prior_pulls_an_ambiguous_image_to_its_neighbours_topic():
+    rng = np.random.default_rng(2)
+    for side, topic_of in ((0, "A"), (50, "B")):
+        model = _model(neighbour_weight=1.0)
+        _two_topics(model, rng)
+        # words 0, 1 (A) and 4, 5 (B) equally often: on its own it could be either topic
+        ambiguous = np.tile([0, 1, 4, 5], T // 4)
+        _add(model, 100, (5, side + 1), ambiguous)  # beside the A images at y=0 (or the B images at y=50)
+        neighbours_topic = int(model.z(10).argmax() if side == 0 else model.z(11).argmax())
+        assert int(model.z(100).argmax()) == neighbours_topic, (topic_of, model.z(100))
+
+
+def test_without_the_prior_the_ambiguous_image_ignores_where_it_is():
+    """The control of the case above: with the prior switched off, beside A or beside B gives the same z."""
+    z = []
+    for side in (0, 50):
+        model = _model(neighbour_weight=0.0)
+        _two_topics(model, np.random.default_rng(2))
+        _add(model, 100, (5, side + 1), np.tile([0, 1, 4, 5], T // 4))
+        z.append(model.z(100))
+    np.testing.assert_allclose(z[0], z[1], rtol=0, atol=1e-12)
+
+
+def test_a_novel_word_distribution_gives_birth_to_a_topic():
+    rng = np.random.default_rng(3)
+    model = _model()
+    _two_topics(model, rng)
+    before = int(model.active.sum())
+    old = {int(model.z(k).argmax()) for k in range(24)}
+    _add(model, 200, (30, 30), _image_words(rng, range(8, 12)))
+    assert int(model.active.sum()) == before + 1
+    assert int(model.z(200).argmax()) not in old
+
+
+def test_topics_never_grow_past_the_cap():
+    rng = np.random.default_rng(4)
+    model = WordTopicModel(_config(n_topics=3), (V,))
+    for i, words in enumerate([range(0, 3), range(3, 6), range(6, 9), range(9, 12)] * 2):
+        _add(model, i, (10 * i, 0), _image_words(rng, words))
+    assert int(model.active.sum()) == 3
+
+
+def test_forgetting_an_image_takes_its_tokens_out():
+    rng = np.random.default_rng(5)
+    model = _model()
+    _two_topics(model, rng, n=6)
+    model.remove(0)
+    model.remove(1)
+    assert abs(model.n_wk.sum() - 10 * T) < 1e-9
+    assert (model.n_wk > -1e-9).all()
+    assert 0 not in model._nbrs.get(2, [])
+
+
+def test_bad_settings_are_config_errors():
+    with pytest.raises(ConfigError, match="model"):
+        PerceptionConfig(model="lda").validate()
+    with pytest.raises(ConfigError, match="vocab_size"):
+        PerceptionConfig(model="words", vocab_size=1000).validate()
+    with pytest.raises(ConfigError, match="neighbour_weight"):
+        PerceptionConfig(model="words", neighbour_weight=-1.0).validate()
+
+
+# ------------------------------------------------------------------ images end to end
+def _tiles(n, seed=0):
+    """Two textures, 16 px: a red checkerboard and a blue-green noise, as (cell, image)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        if (i // 5) % 2 == 0:
+            img = np.zeros((16, 16, 3), np.uint8)
+            img[(np.add.outer(np.arange(16), np.arange(16)) // 2) % 2 == 0] = (200, 40, 40)
+            img += rng.integers(0, 20, img.shape, dtype=np.uint8)
+            cell = (i, 0)
+        else:
+            img = np.stack(
+                [rng.integers(0, 60, (16, 16)), rng.integers(80, 200, (16, 16)), rng.integers(100, 220, (16, 16))], -1
+            ).astype(np.uint8)
+            cell = (i, 20)
+        out.append((cell, img))
+    return out
+
+
+def test_replaying_the_same_images_rebuilds_the_same_model():
+    # codebook_patches below the remembered patches: the vocabulary is refined on a (seeded) sample
+    config = PerceptionConfig(
+        model="words", canonical_px=16, stride_px=2, vocab_size=8, refine_every=5, codebook_patches=60
+    )
+    runs = []
+    for _ in range(2):
+        p = make_perception(config)
+        assert isinstance(p, WordsPerception)
+        for cell, img in _tiles(23):
+            p.observe(img, cell=cell)
+        runs.append(p.z_recent())
+    np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-12)
+
+
+def test_learned_observation_model_with_words_tells_two_textures_apart():
+    config = PerceptionConfig(model="words", canonical_px=16, stride_px=2, vocab_size=8, refine_every=5, max_images=15)
+    model = LearnedObservationModel((40, 40), config)
+    tiles = _tiles(30)
+    for cell, img in tiles:
+        z = model.observe(cell, img)
+        assert abs(z.sum() - 1) < 1e-9 and (z > 0).all()
+    predicted = model.predict_map()
+    labels = [int(predicted[ix * 40 + iy].argmax()) for (ix, iy), _ in tiles]
+    first = {lab for lab, i in zip(labels, range(30)) if (i // 5) % 2 == 0}
+    second = {lab for lab, i in zip(labels, range(30)) if (i // 5) % 2 == 1}
+    assert first.isdisjoint(second), (first, second)
+    assert model.perception.topics.n_wk.sum() == pytest.approx(15 * 3 * config.n_patches)  # memory bound held
+
+
+def test_experiment_flag_selects_the_words_model():
+    import argparse
+
+    from corobot.sim.study import experiment_cli
+    from corobot.sim.study.experiment import mission_config
+
+    p = argparse.ArgumentParser()
+    experiment_cli.add_arguments(p)
+    config = experiment_cli.study_config(p.parse_args(["--perception", "words", "--observation", "learned"]))
+    perception = mission_config(config, "regret", 5, observation="learned").perception
+    assert perception.model == "words" and perception.implementation == "compiled"
+    assert "perception=words" in str(experiment_cli.default_out(config, full=False))
+    default = experiment_cli.study_config(p.parse_args([]))
+    assert mission_config(default, "regret", 5, observation="learned").perception.model == "kmeans"
+
+
+def test_the_study_s_compiled_path_gives_the_vehicle_s_z():
+    """numba's descriptors and codebook steps agree with numpy's to round-off, and the words they give
+    are the same ids here, so the topics agree to round-off too (1e-9 absolute)."""
+    out = []
+    for implementation in ("numpy", "compiled"):
+        config = PerceptionConfig(
+            model="words", canonical_px=16, stride_px=2, vocab_size=8, refine_every=5, implementation=implementation
+        )
+        p = make_perception(config)
+        for cell, img in _tiles(23, seed=3):
+            p.observe(img, cell=cell)
+        out.append(p.z_recent())
+    np.testing.assert_allclose(out[0], out[1], rtol=0, atol=1e-9)
+
+
+def test_vehicle_flag_selects_the_words_model():
+    import argparse
+
+    from corobot.vehicle import cli
+
+    area = ["--area", "20x20", "--cell-size-m", "2"]
+
+    p = argparse.ArgumentParser()
+    cli.add_arguments(p)
+    assert cli.config_from_args(p.parse_args([*area, "--perception", "words"])).perception.model == "words"
+    assert cli.config_from_args(p.parse_args(area)).perception.model == "kmeans"
+
+
+def test_the_words_model_onboard_imports_no_heavy_library():
+    """As tests/unit/test_vehicle_footprint.py for the default model: the numpy path of the words model (45
+    images: k-means++ seeding, rebuilds at 10, 20 and 40 images, refinements) loads none of them."""
+    import json
+    import subprocess
+    import sys
+
+    code = """
+import json, sys, numpy as np
+from corobot.vehicle.observation import LearnedObservationModel
+from corobot.vehicle.perception import PerceptionConfig
+m = LearnedObservationModel((30, 30), PerceptionConfig(model="words"))
+rng = np.random.default_rng(0)
+for i in range(45):
+    m.observe((i % 30, i // 30), rng.integers(0, 255, (128, 128, 3), dtype=np.uint8))
+print(json.dumps([h for h in ("sklearn", "numba", "llvmlite", "scipy", "skimage") if h in sys.modules]))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+
+
+def test_the_first_image_always_founds_a_topic():
+    """Even an image with fewer tokens than birth_tokens: there is no other topic to put them in."""
+    model = WordTopicModel(_config(birth_tokens=100.0), (V,))
+    _add(model, 0, (0, 0), np.arange(8))
+    assert int(model.active.sum()) == 1
+    z = model.z(0)
+    assert bool(model.active[int(z.argmax())])
+
+
+def test_z_of_every_image_at_once_is_each_image_s_z():
+    """z_recent's one-pass neighbour means are z's, image by image (neighbours at 1 cell: (i, 0) rows)."""
+    config = PerceptionConfig(model="words", canonical_px=16, stride_px=2, vocab_size=8, refine_every=5)
+    p = make_perception(config)
+    for cell, img in _tiles(17, seed=4):
+        p.observe(img, cell=cell)
+    assert any(p.topics.neighbours(k) for k in p._keys)
+    one_by_one = np.stack([p.topics.z(k) for k in p._keys])
+    np.testing.assert_allclose(p.z_recent(), one_by_one, rtol=0, atol=1e-12)
