@@ -475,13 +475,8 @@ class Endpoint:
                 self.stats.malformed += 1
                 continue
             if rec.wire_id is None:  # a v2 datagram: sent once, no dedup entry, no ack
-                try:
-                    payload = wire.unpack_payload(rec.data, self.elide)
-                except wire.FrameError:
-                    self.stats.malformed += 1
-                    continue
-                if len(payload) > self.max_payload_bytes:
-                    self.stats.malformed += 1
+                payload = self._unpacked(rec.data)
+                if payload is None:
                     continue
                 self.stats.messages_delivered += 1
                 self.stats.payload_bytes_delivered += len(payload)
@@ -515,13 +510,8 @@ class Endpoint:
                 payload = whole
                 self._assemblies.pop(key, None)
             if self.wire_version == wire.VERSION_2:
-                try:
-                    payload = wire.unpack_payload(payload, self.elide)
-                except wire.FrameError:
-                    self.stats.malformed += 1
-                    continue
-                if len(payload) > self.max_payload_bytes:
-                    self.stats.malformed += 1
+                payload = self._unpacked(payload)
+                if payload is None:
                     continue
             self._remember_delivered(key, now)
             if rec.ack_required:
@@ -545,6 +535,19 @@ class Endpoint:
     def _owe_ack(self, wire_id: int) -> None:
         self._acks_owed[wire_id] = None
         self._acks_owed.move_to_end(wire_id)
+
+    def _unpacked(self, data: bytes) -> bytes | None:
+        """A v2 payload as it was sent (the mission id put back), or None, counted malformed, if it does not
+        unpack or comes out longer than a payload may be."""
+        try:
+            payload = wire.unpack_payload(data, self.elide)
+        except wire.FrameError:
+            self.stats.malformed += 1
+            return None
+        if len(payload) > self.max_payload_bytes:
+            self.stats.malformed += 1
+            return None
+        return payload
 
     def _remember_delivered(self, key: tuple[int, int], now: float) -> None:
         self._delivered[key] = now

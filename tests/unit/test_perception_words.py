@@ -113,6 +113,18 @@ def test_a_novel_word_distribution_gives_birth_to_a_topic():
     assert int(model.z(200).argmax()) not in old
 
 
+def test_a_few_novel_words_in_a_known_image_give_birth_to_nothing():
+    """Fewer than birth_tokens novel tokens stay with the known topics: the offered topic is not born (were
+    every offered topic born, those few tokens would keep it alive)."""
+    rng = np.random.default_rng(5)
+    model = _model(birth_tokens=20)
+    _two_topics(model, rng)
+    before = int(model.active.sum())
+    words = np.concatenate([_image_words(rng, range(0, 4))[: T - 3], [8, 9, 10]])  # 3 tokens of C, 37 of A
+    _add(model, 300, (3, 1), words)
+    assert int(model.active.sum()) == before
+
+
 def test_topics_never_grow_past_the_cap():
     rng = np.random.default_rng(4)
     model = WordTopicModel(_config(n_topics=3), (V,))
