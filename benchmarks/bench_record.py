@@ -24,36 +24,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from corobot.shared.messages import CameraImage, Label  # noqa: E402
+from corobot.shared.messages import Label  # noqa: E402
 from corobot.shared.record import MissionRecorder  # noqa: E402
 from corobot.shared.survey import SurveyArea  # noqa: E402
-from corobot.vehicle.interface import VehicleState  # noqa: E402
 from corobot.vehicle.node import VehicleNode, VehicleNodeConfig  # noqa: E402
 from corobot.vehicle.observation import make_observation_model  # noqa: E402
 from corobot.vehicle.store import VehicleStore  # noqa: E402
-
-
-class Vehicle:
-    def __init__(self):
-        self.pose = (100.0, 100.0)
-
-    def setup(self):
-        pass
-
-    def shutdown(self):
-        pass
-
-    def step(self, now):
-        pass
-
-    def hold(self):
-        pass
-
-    def state(self):
-        return VehicleState(stamp_s=0.0, north_m=self.pose[0], east_m=self.pose[1])
-
-    def goto(self, waypoints):
-        self.pose = waypoints[0]
+from tests.harness.vehicle_fakes import FakeVehicle, camera_image  # noqa: E402
 
 
 class Camera:
@@ -63,19 +40,7 @@ class Camera:
 
     def capture(self):
         n, e = self.vehicle.pose
-        rgb = self.rng.integers(0, 255, (self.px, self.px, 3), dtype=np.uint8).tobytes()
-        return CameraImage(
-            mission_id="b",
-            image_id=0,
-            stamp_s=0.0,
-            north_m=n,
-            east_m=e,
-            depth_m=0.0,
-            heading_rad=0.0,
-            width_px=self.px,
-            height_px=self.px,
-            rgb=rgb,
-        )
+        return camera_image(n, e, self.rng.integers(0, 255, (self.px, self.px, 3), dtype=np.uint8), mission_id="b")
 
 
 class Transport:
@@ -104,7 +69,7 @@ class Transport:
 def make_node(folder: Path, n: int, recorder, px: int) -> VehicleNode:
     area = SurveyArea(nx=n, ny=n, cell_size_m=2.0)
     z = np.random.default_rng(1).dirichlet(np.ones(4), size=(n, n))
-    vehicle = Vehicle()
+    vehicle = FakeVehicle(pose=(100.0, 100.0))
     config = VehicleNodeConfig(mission_id="b", n_steps=10**6, step_period_s=1.0, telemetry_period_s=5.0)
     return VehicleNode(
         config,
