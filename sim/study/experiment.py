@@ -130,6 +130,9 @@ class StudyConfig:
     # learned modes' planner explores: cells scored at the reward logit + this many belief standard
     # deviations (vehicle.exploration); 0 is the paper's greedy planner. The oracle is always greedy.
     explore_sd: float = 0.0
+    # learned modes' camera: each image at the vehicle's heading and with this speed's motion blur, as the
+    # rehearsal's camera renders it; None: heading 0 and still (the paper protocol)
+    camera_speed_mps: float | None = None
     # learned modes' perception model (vehicle.perception.MODELS): "kmeans" (patch-descriptor k-means) or
     # "words" (a topic model over visual words with a spatial prior, vehicle/perception_words.py)
     perception: str = "kmeans"
@@ -200,6 +203,10 @@ class StudyConfig:
         self.camera_config()  # a ConfigError naming "camera", "water" or "altitude_m"
         if not (self.explore_sd >= 0 and np.isfinite(self.explore_sd)):
             raise ConfigError("explore_sd", f"must be a finite number >= 0, got {self.explore_sd}")
+        if self.camera_speed_mps is not None and not (
+            self.camera_speed_mps >= 0 and np.isfinite(self.camera_speed_mps)
+        ):
+            raise ConfigError("camera_speed_mps", f"must be a finite number >= 0, got {self.camera_speed_mps}")
         from corobot.vehicle.perception import MODELS
 
         if self.perception not in MODELS:
@@ -296,6 +303,7 @@ def mission_config(
         observation=observation,
         operator=config.operator,
         camera=config.camera_config(),
+        camera_speed_mps=config.camera_speed_mps if observation != "oracle" else None,
         perception=PerceptionConfig(implementation="compiled", model=config.perception),
     )
     if link_preset is not None:

@@ -146,6 +146,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "selector scores the same. Default 0: the paper's greedy planner (the oracle always is)",
     )
     p.add_argument(
+        "--camera-speed-mps",
+        type=float,
+        default=None,
+        metavar="S",
+        help="learned modes only: the camera moves as the rehearsal's does -- each image at the vehicle's "
+        "heading, smeared by S m/s of motion over the exposure (the rehearsal's vehicle: 1 m/s). Default: "
+        "heading 0 and still, the paper protocol's",
+    )
+    p.add_argument(
         "--perception",
         choices=("kmeans", "words"),
         default=None,
@@ -204,6 +213,7 @@ def study_config(args: argparse.Namespace):
         "smoothing_cells": args.smoothing_cells,
         "n_topics": args.topics,
         "explore_sd": args.explore_sd,
+        "camera_speed_mps": args.camera_speed_mps,
         "perception": args.perception,
         "operator": args.operator,
         "operator_px": args.operator_px,

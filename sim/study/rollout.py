@@ -144,6 +144,9 @@ class MissionConfig:
     # how the camera renders the images learned modes (and link-mode thumbnails) see; None: the default
     # procedural camera (sim.world.camera_config.PRESETS names others)
     camera: CameraConfig | None = None
+    # the camera moves as the rehearsal's does: each image at the vehicle's heading and smeared over this
+    # speed's motion during the exposure (sim.world.camera); None: at heading 0 and still (the paper protocol)
+    camera_speed_mps: float | None = None
 
     def validate(self) -> None:
         from corobot.shared.config import positive
@@ -173,6 +176,8 @@ class MissionConfig:
         self.spatial.validate()
         if self.camera is not None:
             self.camera.validate()
+        if self.camera_speed_mps is not None and not (0 <= self.camera_speed_mps < math.inf):
+            raise ConfigError("camera_speed_mps", f"must be a finite number >= 0, got {self.camera_speed_mps}")
         self.executive.validate()
 
 
@@ -524,7 +529,11 @@ class MissionRun:
         t, s = self.t, self.vehicle.state()
         cell = self.next_cell()
         self.path[t] = cell
-        image = self.camera.render(*cell) if self.camera is not None else None
+        image = None
+        if self.camera is not None and self.config.camera_speed_mps is None:
+            image = self.camera.render(*cell)
+        elif self.camera is not None:
+            image = self.camera.render(*cell, heading_rad=s.heading_rad, speed_mps=self.config.camera_speed_mps)
         labels, released = self.channel.poll(t)
         self.n_labels += len(labels)
         for lab in labels:  # the image id is the step its image was taken at
