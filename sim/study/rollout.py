@@ -521,6 +521,14 @@ class MissionRun:
         s = self.vehicle.state()
         return (int(round(s.north_m)), int(round(s.east_m)))
 
+    def next_view(self) -> tuple:
+        """What the next image depends on: the next cell, and with a moving camera the heading too
+        (:func:`sim.study.shared_observation.split_by_cell` keeps only rollouts that see the same image on one
+        model)."""
+        if self.config.camera_speed_mps is None:
+            return self.next_cell()
+        return (self.next_cell(), float(self.vehicle.state().heading_rad))
+
     @property
     def done(self) -> bool:
         return self.t >= self.config.n_steps

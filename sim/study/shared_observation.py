@@ -96,15 +96,16 @@ def _kept(model) -> dict[int, object]:
 
 def split_by_cell(runs) -> None:
     """Before a lockstep step: in every group of runs sharing a model, the runs whose next cell is not the
-    first run's go onto copies of it (one copy per distinct cell). ``runs``: :class:`sim.study.rollout.MissionRun`
+    first run's go onto copies of it (one copy per distinct cell; with a moving camera, per distinct cell and
+    heading: ``MissionRun.next_view``). ``runs``: :class:`sim.study.rollout.MissionRun`
     objects whose executives hold :class:`ObservationView` models."""
     groups: dict[int, list] = {}
     for run in runs:
         groups.setdefault(id(run.executive.observation_model.shared), []).append(run)
     for group in groups.values():
-        by_cell: dict[tuple[int, int], list] = {}
+        by_cell: dict[tuple, list] = {}
         for run in group:
-            by_cell.setdefault(run.next_cell(), []).append(run)
+            by_cell.setdefault(run.next_view(), []).append(run)  # the cell (and heading, if the camera moves)
         for runs_here in list(by_cell.values())[1:]:  # the first cell's runs keep the model
             lead = runs_here[0].executive
             lead.observation_model.detach()

@@ -59,3 +59,26 @@ def test_camera_speed_is_checked_and_reaches_only_the_learned_modes():
         dataclasses.replace(config, camera_speed_mps=float("nan")).validate()
     assert E.mission_config(config, "regret", 5.0, observation="learned").camera_speed_mps == 1.0
     assert E.mission_config(config, "regret", 5.0, observation="oracle").camera_speed_mps is None
+
+
+def test_lockstep_rollouts_with_a_moving_camera_equal_rollouts_run_alone():
+    """Forked rollouts share one observation model while they see the same images: with a moving camera that
+    is the same cell *and* heading (a shared model fed another heading's image was out of lockstep)."""
+    config = E.StudyConfig(
+        experiments=("voronoi",),
+        n_maps=1,
+        n_trials=1,
+        periods=(2.0, 5.0, 10.0),
+        selectors=("regret", "uniform", "random"),
+        n_steps=80,
+        map_size=20,
+        n_topics=4,
+        n_regions=6,
+        observations=("learned",),
+        camera="underwater",
+        camera_speed_mps=1.0,
+    )
+    shared = E.run_unit((config, "voronoi", 0, 0))
+    alone = E.run_unit((config, "voronoi", 0, 0), share_prefix=False)
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "seconds"} for r in rs]  # noqa: E731
+    assert strip(shared) == strip(alone)
