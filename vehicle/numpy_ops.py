@@ -145,11 +145,9 @@ def gaussian_filter(a: np.ndarray, sigma, mode: str = "reflect", truncate: float
             out = correlate1d(out, gaussian_kernel1d(s, truncate), axis, mode)
             continue
         m = _filter_matrix(n, float(s), mode, float(truncate))
-        if axis == 0:
-            out = (m @ out.reshape(n, -1)).reshape(out.shape)
-        elif axis == out.ndim - 2:  # matmul's stacked matrices: m @ out[i] filters the axis before the last
+        if axis == out.ndim - 2 and axis > 0:  # matmul's stacked matrices: m @ out[i] filters this axis, no copy
             out = np.matmul(m, out)
-        else:
+        else:  # the axis first (a view for axis 0), one product, and back
             moved = np.moveaxis(out, axis, 0)
             out = np.moveaxis((m @ moved.reshape(n, -1)).reshape(moved.shape), 0, axis)
     return out

@@ -357,6 +357,17 @@ class PatchTopicModel:
         return (c.alpha + counts) / (c.n_topics * c.alpha + n)
 
 
+def describe_stack(stack: np.ndarray, config: PerceptionConfig, flat_field: FlatField, scale) -> np.ndarray:
+    """(m, S, S, 3) canonical RGB -> (m, n_patches, N_FEATURES) descriptors times ``scale``, under the flat
+    field's present estimate, by the config's batch code: numba's kernel ("compiled") or whole-array numpy."""
+    if config.implementation == "compiled":
+        from corobot.vehicle.perception_kernel import describe_batch
+    else:
+        from corobot.vehicle.perception_numpy import describe_batch
+    flat = flat_field.estimate() if config.flat_field else None
+    return describe_batch(stack, flat, config.patch_px, config.stride_px, scale)
+
+
 class Perception:
     """Image -> descriptors -> z, learned online: the vehicle's eyes.
 
@@ -403,13 +414,7 @@ class Perception:
         c = self.config
         if c.implementation == "reference":
             return np.stack([self._describe(rgb) for rgb in stack])
-        if c.implementation == "compiled":
-            from corobot.vehicle.perception_kernel import describe_batch
-        else:
-            from corobot.vehicle.perception_numpy import describe_batch
-
-        flat = self.flat_field.estimate() if c.flat_field else None
-        return describe_batch(stack, flat, c.patch_px, c.stride_px, _SCALE)
+        return describe_stack(stack, c, self.flat_field, _SCALE)
 
     def observe(self, image: np.ndarray, cell: tuple[int, int] | None = None) -> bool:
         """Learn from one image (ImageError if it is unusable); True when the topics were refined.

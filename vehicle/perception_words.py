@@ -64,7 +64,7 @@ from collections import deque
 
 import numpy as np
 
-from corobot.vehicle.perception import FlatField, PatchTopicModel, PerceptionConfig, canonical
+from corobot.vehicle.perception import FlatField, PatchTopicModel, PerceptionConfig, canonical, describe_stack
 
 # descriptor columns of describe_batch: L*, a*, b*, spread of L*, gradient, then the LBP histogram
 _GROUPS = ((0, 3), (3, 5), (5, None))  # colour, contrast, texture
@@ -332,13 +332,7 @@ class WordsPerception:
         return len(self._images) == self.config.max_images
 
     def _describe_many(self, stack: np.ndarray) -> np.ndarray:
-        c = self.config
-        if c.implementation == "compiled":
-            from corobot.vehicle.perception_kernel import describe_batch
-        else:
-            from corobot.vehicle.perception_numpy import describe_batch
-        flat = self.flat_field.estimate() if c.flat_field else None
-        return describe_batch(stack, flat, c.patch_px, c.stride_px, np.ones(15))
+        return describe_stack(stack, self.config, self.flat_field, np.ones(15))
 
     def _words(self, features: np.ndarray) -> np.ndarray:
         """(n, 15) patch descriptors -> (n, 3) global word ids, a column per type."""

@@ -537,11 +537,9 @@ class MissionRun:
         t, s = self.t, self.vehicle.state()
         cell = self.next_cell()
         self.path[t] = cell
-        image = None
-        if self.camera is not None and self.config.camera_speed_mps is None:
-            image = self.camera.render(*cell)
-        elif self.camera is not None:
-            image = self.camera.render(*cell, heading_rad=s.heading_rad, speed_mps=self.config.camera_speed_mps)
+        speed = self.config.camera_speed_mps
+        pose = {} if speed is None else {"heading_rad": s.heading_rad, "speed_mps": speed}  # still: heading 0
+        image = self.camera.render(*cell, **pose) if self.camera is not None else None
         labels, released = self.channel.poll(t)
         self.n_labels += len(labels)
         for lab in labels:  # the image id is the step its image was taken at

@@ -18,7 +18,7 @@ from corobot.link.simulator import TOPSIDE, VEHICLE, LinkSimulator
 from corobot.shared import topics
 from corobot.shared.codec import decode, encode
 from corobot.shared.imagelayers import apply_layer, compose, decode_image
-from corobot.shared.messages import CameraImage, DetailRequest, LabelRequest, Refinement
+from corobot.shared.messages import DetailRequest, LabelRequest, Refinement
 from corobot.shared.survey import SurveyArea
 from corobot.topside.config import StationConfig
 from corobot.topside.core import StationCore
@@ -28,7 +28,7 @@ from corobot.vehicle.node import VehicleNode, VehicleNodeConfig
 from corobot.vehicle.observation import make_observation_model
 from corobot.vehicle.store import VehicleStore
 from corobot.vehicle.thumbnail import fit_best_thumbnail, fit_refinement, fit_thumbnail
-from tests.harness.vehicle_fakes import FakeVehicle
+from tests.harness.vehicle_fakes import FakeVehicle, camera_image
 
 M = "t"
 N = 8
@@ -104,19 +104,7 @@ class SeabedCamera:
 
     def capture(self):
         n, e = self.vehicle.pose
-        rgb = seabed(int(round(n / 2)), int(round(e / 2)))
-        return CameraImage(
-            mission_id=M,
-            image_id=0,
-            stamp_s=0.0,
-            north_m=n,
-            east_m=e,
-            depth_m=0.0,
-            heading_rad=0.0,
-            width_px=PX,
-            height_px=PX,
-            rgb=rgb.tobytes(),
-        )
+        return camera_image(n, e, seabed(int(round(n / 2)), int(round(e / 2))), mission_id=M)
 
 
 class Transport:
