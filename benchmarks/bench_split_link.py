@@ -344,6 +344,7 @@ def breakdown(name: str, driver: str, duration_s: float) -> tuple[dict[str, floa
         for frame in frames:
             try:
                 _, records = wire.decode_frame(frame)
+                version = wire.frame_format(frame)[0]
             except wire.FrameError:
                 add(who + "undecodable", len(frame))
                 continue
@@ -354,11 +355,11 @@ def breakdown(name: str, driver: str, duration_s: float) -> tuple[dict[str, floa
                     add(who + "link acks", size)
                     in_records += size
                     continue
-                size = _record_size(wire, rec, to_end=i == len(records) - 1)
+                size = _record_size(wire, rec, version, to_end=i == len(records) - 1)
                 in_records += size
                 cls = classes[side][rec.class_index]
                 add(f"{who}record headers ({cls})", size - len(rec.data))
-                start = rec.offset or 0
+                start = (rec.offset or 0) if not rec.indexed else (0 if rec.offset == 0 else up.packet_bytes)
                 envelope = 17 if start == 0 and rec.data[:1] and rec.data[0] & 0x10 else 13
                 seal = max(0, min(len(rec.data), envelope - start))
                 add(f"{who}seal ({cls})", seal)
@@ -368,8 +369,12 @@ def breakdown(name: str, driver: str, duration_s: float) -> tuple[dict[str, floa
     return cats, duration_s / full_hold, run
 
 
-def _record_size(wire, rec, *, to_end: bool) -> int:
-    return wire.data_record_size(len(rec.data), offset=rec.offset, to_end=to_end, with_id=rec.wire_id is not None)
+def _record_size(wire, rec, version: int, *, to_end: bool) -> int:
+    piece = None
+    if version == wire.VERSION_3 and rec.offset is not None and not rec.ack_required:
+        piece = "indexed" if rec.indexed else "long"
+    with_id = rec.wire_id is not None
+    return wire.data_record_size(len(rec.data), offset=rec.offset, to_end=to_end, with_id=with_id, piece=piece)
 
 
 def show_breakdown() -> None:

@@ -69,6 +69,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -166,6 +167,7 @@ class EndpointStats:
     malformed: int = 0  # frames or records that could not be used
     wrong_version: int = 0  # frames in another wire format (link.wire: v1/v2, or no CRC where one is needed)
     reassembly_timeouts: int = 0
+    pieces_superseded: int = 0  # v3: numbered pieces given up when a piece of the class's next message came
 
     def as_dict(self) -> dict[str, int]:
         return dataclasses.asdict(self)
@@ -212,7 +214,7 @@ class Endpoint:
         if wire_version not in wire.VERSIONS:
             raise ConfigError("wire_version", f"must be one of {wire.VERSIONS}, got {wire_version!r}")
         if wire_version == wire.VERSION and (not frame_crc or elide):
-            raise ConfigError("wire_version", "frames without a CRC or with packed payloads need wire version 2")
+            raise ConfigError("wire_version", "frames without a CRC or with packed payloads need wire version 2 or 3")
         max_node = wire.MAX_NODE_ID if wire_version == wire.VERSION else wire.MAX_NODE_ID_V2
         if isinstance(node_id, bool) or not isinstance(node_id, int) or not 0 <= node_id <= max_node:
             raise ConfigError("node_id", f"must be an integer 0..{max_node}, got {node_id!r}")
@@ -253,6 +255,7 @@ class Endpoint:
         self._wire_in_use: dict[int, tuple[ClassQueue, Outgoing]] = {}
         self._acks_owed: OrderedDict[int, None] = OrderedDict()
         self._assemblies: dict[tuple[int, int], wire.Reassembly] = {}
+        self._numbered: dict[tuple[int, int], wire.NumberedReassembly] = {}  # v3 pieces, by (sender, class)
         self._delivered: OrderedDict[tuple[int, int], float] = OrderedDict()
         self._events: list[Event] = []
         self._timer_hint = math.inf  # lower bound on the next TTL/retry time
@@ -297,7 +300,7 @@ class Endpoint:
         if len(payload) > self.max_payload_bytes:
             raise ValueError(f"payload of {len(payload)} bytes exceeds max_payload_bytes={self.max_payload_bytes}")
         self._housekeep(now)
-        if self.wire_version == wire.VERSION_2:
+        if self.wire_version != wire.VERSION:
             payload = wire.pack_payload(payload, self.elide)  # what crosses; the receiver unpacks it
         cfg = queue.config
         was_ready, ready_since = queue.n_ready > 0, queue.ready_since
@@ -306,15 +309,26 @@ class Endpoint:
             if victim is None:
                 break  # the one left is partly sent: it is finished first (link.queues), then the new one goes
             self._remove(queue, victim, "overflow", now)
+        room = self.frame_bytes - self._overhead
+        fragmented = self._record_size(len(payload), offset=None, to_end=True, ack_required=cfg.ack_required) > room
+        numbered = (
+            fragmented
+            and self.wire_version == wire.VERSION_3
+            and not cfg.ack_required
+            and -(-len(payload) // self._max_piece) <= wire.MAX_PIECES
+        )
         msg = Outgoing(
             msg_id=self._next_msg_id,
             wire_id=self._alloc_wire_id(),
             payload=payload,
             pushed_at=now,
             expires_at=now + cfg.ttl_s if cfg.ttl_s is not None else math.inf,
-            fragmented=self._record_size(len(payload), None, True, cfg.ack_required)
-            > self.frame_bytes - self._overhead,
+            fragmented=fragmented,
+            numbered=numbered,
+            piece_seq=queue.next_piece_seq,
         )
+        if numbered:
+            queue.next_piece_seq = (queue.next_piece_seq + 1) % wire.PIECE_SEQS
         self._next_msg_id += 1
         queue.messages.append(msg)
         queue.became_ready(now)
@@ -366,7 +380,9 @@ class Endpoint:
                 self._mark_sent(queue, rec, now)
                 if closes:
                     break
-                room -= self._record_size(len(rec.data), rec.offset, False, rec.ack_required)
+                room -= self._record_size(
+                    len(rec.data), offset=rec.offset, to_end=False, ack_required=rec.ack_required, numbered=rec.indexed
+                )
             if not records:
                 break
             frame = wire.encode_frame(self.node_id, records, version=self.wire_version, crc=self.frame_crc)
@@ -387,29 +403,44 @@ class Endpoint:
         offset = msg.next_offset
         rest = msg.payload[offset:]
         as_fragment = msg.fragmented or offset > 0
-        rec_offset = offset if as_fragment else None
-        with_len = self._record_size(len(rest), rec_offset, False, cfg.ack_required)
-        to_end = self._record_size(len(rest), rec_offset, True, cfg.ack_required)
-        whole = wire.DataRecord(queue.index, msg.wire_id, cfg.ack_required, rest, rec_offset, last=True)
-        if with_len <= room:
+        rec_offset = (msg.piece_index if msg.numbered else offset) if as_fragment else None
+        wid = msg.piece_seq if msg.numbered else msg.wire_id
+        size = functools.partial(
+            self._record_size, offset=rec_offset, ack_required=cfg.ack_required, numbered=msg.numbered
+        )
+        whole = wire.DataRecord(queue.index, wid, cfg.ack_required, rest, rec_offset, True, msg.numbered)
+        if size(len(rest), to_end=False) <= room:
             return whole, False
-        if to_end <= room:
+        if size(len(rest), to_end=True) <= room:
             return whole, True
         if not msg.fragmented:
             return None, False  # fits a fresh frame: wait for one rather than pay a fragment header
-        n = room - wire.data_record_size(0, offset=offset, to_end=True)
+        n = room - size(0, to_end=True)
         if n <= 0:
             return None, False
-        return wire.DataRecord(queue.index, msg.wire_id, cfg.ack_required, rest[:n], offset, last=False), True
+        if msg.numbered and -(-(len(rest) - n) // self._max_piece) > wire.MAX_PIECES - 1 - msg.piece_index:
+            return None, False  # so small a piece would leave too few indices for the rest: wait for a fresh frame
+        return wire.DataRecord(queue.index, wid, cfg.ack_required, rest[:n], rec_offset, False, msg.numbered), True
 
-    def _record_size(self, n_data: int, offset: int | None, to_end: bool, ack_required: bool) -> int:
-        """Wire bytes of a record; in v2 a whole message with no ack is a datagram (no id)."""
+    def _record_size(
+        self, n_data: int, *, offset: int | None, to_end: bool, ack_required: bool, numbered: bool = False
+    ) -> int:
+        """Wire bytes of a record; in v2 and v3 a whole message with no ack is a datagram (no id), in v3 a piece
+        of one goes numbered (or in the long form)."""
         with_id = self.wire_version == wire.VERSION or offset is not None or ack_required
-        return wire.data_record_size(n_data, offset=offset, to_end=to_end, with_id=with_id)
+        piece = None
+        if self.wire_version == wire.VERSION_3 and offset is not None and not ack_required:
+            piece = "indexed" if numbered else "long"
+        return wire.data_record_size(n_data, offset=offset, to_end=to_end, with_id=with_id, piece=piece)
+
+    @property
+    def _max_piece(self) -> int:
+        """Payload bytes of a numbered piece alone in a frame."""
+        return self.frame_bytes - self._overhead - wire.data_record_size(0, to_end=True, piece="indexed")
 
     def _mark_sent(self, queue: ClassQueue, rec: wire.DataRecord, now: float) -> None:
         msg = queue.head()
-        assert msg is not None and msg.wire_id == rec.wire_id
+        assert msg is not None and rec.wire_id == (msg.piece_seq if msg.numbered else msg.wire_id)
         queue.last_sent_at = now
         self.stats.payload_bytes_sent += len(rec.data)
         if msg.next_offset == 0:
@@ -418,6 +449,7 @@ class Endpoint:
             msg.last_transmission = self.stats.transmissions
             msg.transmissions += 1
         msg.next_offset += len(rec.data)
+        msg.piece_index += 1
         if not rec.last:
             msg.piece_at = now
             self._timer_hint = min(self._timer_hint, self._expiry(msg))
@@ -428,7 +460,7 @@ class Endpoint:
             n_tx = max(1, msg.transmissions)
             queue.paced_until = now + n_tx * self.transmission_s / queue.config.link_share
         msg.attempts += 1
-        msg.next_offset = 0
+        msg.next_offset = msg.piece_index = 0
         if msg.attempts > 1:
             self.stats.retransmissions += 1
         if queue.config.ack_required:
@@ -474,8 +506,9 @@ class Endpoint:
             if queue is None:
                 self.stats.malformed += 1
                 continue
-            if rec.wire_id is None:  # a v2 datagram: sent once, no dedup entry, no ack
-                payload = self._unpacked(rec.data)
+            if rec.wire_id is None or rec.indexed:  # a datagram or a numbered piece: sent once, no dedup, no ack
+                whole = rec.data if rec.wire_id is None else self._add_piece(src, rec, now)
+                payload = None if whole is None else self._unpacked(whole)
                 if payload is None:
                     continue
                 self.stats.messages_delivered += 1
@@ -509,7 +542,7 @@ class Endpoint:
                     continue
                 payload = whole
                 self._assemblies.pop(key, None)
-            if self.wire_version == wire.VERSION_2:
+            if self.wire_version != wire.VERSION:
                 payload = self._unpacked(payload)
                 if payload is None:
                     continue
@@ -520,6 +553,29 @@ class Endpoint:
             self.stats.payload_bytes_delivered += len(payload)
             out.append(Delivered(queue.name, payload, rec.wire_id, src, now))
         return out
+
+    def _add_piece(self, src: int, rec: wire.DataRecord, now: float) -> bytes | None:
+        """Merge a numbered piece (v3); the message's packed payload once its pieces are all in, else None."""
+        assert rec.wire_id is not None
+        key = (src, rec.class_index)
+        asm = self._numbered.get(key)
+        if asm is not None and not asm.add(rec, now):
+            self.stats.pieces_superseded += len(asm.pieces)
+            asm = None
+        if asm is None:
+            asm = wire.NumberedReassembly(rec.wire_id, now, {})
+            if not asm.add(rec, now):  # pragma: no cover - a fresh assembly takes any piece
+                return None
+        if sum(len(p) for p in asm.pieces.values()) > self.max_payload_bytes:
+            self.stats.malformed += 1
+            self._numbered.pop(key, None)
+            return None
+        whole = asm.complete()
+        if whole is None:
+            self._numbered[key] = asm
+        else:
+            self._numbered.pop(key, None)
+        return whole
 
     def _on_ack(self, wire_id: int, now: float) -> None:
         entry = self._wire_in_use.get(wire_id)
@@ -574,7 +630,7 @@ class Endpoint:
             self._recompute_timer_hint()
         times = [self._timer_hint] if self._timer_hint < math.inf else []
         times += [q.paced_until for q in self._classes.values() if q.head() is not None and q.paced_until > self._now]
-        for asm in self._assemblies.values():
+        for asm in [*self._assemblies.values(), *self._numbered.values()]:
             times.append(asm.last_seen_s + self.reassembly_timeout_s)
         return min(times, default=None)
 
@@ -606,13 +662,14 @@ class Endpoint:
                         else:
                             due = m.retry_at
                             m.retry_at = None
-                            m.next_offset = 0
+                            m.next_offset = m.piece_index = 0
                             q.became_ready(due)
             self._recompute_timer_hint()
-        for key, asm in list(self._assemblies.items()):
-            if asm.last_seen_s + self.reassembly_timeout_s <= now:
-                del self._assemblies[key]
-                self.stats.reassembly_timeouts += 1
+        for held in (self._assemblies, self._numbered):
+            for key, asm in list(held.items()):
+                if asm.last_seen_s + self.reassembly_timeout_s <= now:
+                    del held[key]  # type: ignore[attr-defined]
+                    self.stats.reassembly_timeouts += 1
         horizon = now - self.dedup_memory_s
         while self._delivered:
             key, t = next(iter(self._delivered.items()))

@@ -57,14 +57,14 @@ KIND_OF_CLASS: dict[str, topics.Kind] = {
 
 
 def wire_options(mission_id: str, *, frame_crc: bool) -> dict[str, Any]:
-    """The endpoint's wire format for a link of this mission (:mod:`link.wire` v2): payloads packed with the
+    """The endpoint's wire format for a link of this mission (:mod:`link.wire` v3): payloads packed with the
     mission id left out (both sides carry only this mission: :meth:`Gate.admit`), and a CRC on each frame
     unless the modem driver guarantees whole, unchanged frames (``frame_crc=False``)."""
     import msgpack
 
     from corobot.link import wire
 
-    return {"wire_version": wire.VERSION_2, "frame_crc": frame_crc, "elide": msgpack.packb(str(mission_id))}
+    return {"wire_version": wire.VERSION_3, "frame_crc": frame_crc, "elide": msgpack.packb(str(mission_id))}
 
 
 def side_queues(queues: Any = None, stats_period_s: float | None = None) -> Any:

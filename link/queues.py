@@ -108,6 +108,9 @@ class Outgoing:
     pushed_at: float
     expires_at: float
     fragmented: bool  # does not fit whole in an empty frame
+    numbered: bool = False  # v3: goes in numbered pieces (link.wire)
+    piece_seq: int = 0  # numbered: its class's message sequence number modulo link.wire.PIECE_SEQS
+    piece_index: int = 0  # numbered: the index of the next piece of this attempt
     next_offset: int = 0  # first byte not yet handed out in this attempt
     piece_at: float = -math.inf  # when the last piece of this attempt was handed out (while next_offset > 0)
     transmissions: int = 0  # transmissions this attempt's pieces went in so far
@@ -129,6 +132,7 @@ class ClassQueue:
     n_ready: int = 0  # messages not awaiting an ack
     ready_since: float = math.inf  # when n_ready last went from 0 to 1
     paced_until: float = -math.inf  # link_share: the class may not send before this
+    next_piece_seq: int = 0  # link.wire v3: the sequence number of the class's next numbered message
 
     def head(self) -> Outgoing | None:
         if not self.n_ready:

@@ -9,6 +9,7 @@ as ``wrong_version``, never parsed)::
 
     frame v1 := header record* crc              header := u8  1 << 6 | node_id (bits 5-0, 0..63)
     frame v2 := header record* [crc]            header := u8  2 << 6 | has_crc (bit 5) | node_id (bits 4-0, 0..31)
+    frame v3 := header record* [crc]            header := u8  3 << 6 | has_crc (bit 5) | node_id (bits 4-0, 0..31)
     crc      := u8   CRC-8 (poly 0x07) of everything before it
     record   := data | frag | frag_last | ack
     type     := u8   kind (bits 7-6) | ack_required (bit 5) | to_end (bit 4) | class (bits 3-0)
@@ -16,6 +17,7 @@ as ``wrong_version``, never parsed)::
     datagram  (kind 0): type                      [len varint]  bytes   -- v2: a whole one, no ack_required
     frag      (kind 1): type  u16 msg_id  offset  [len varint]  bytes   -- a middle piece
     frag_last (kind 3): type  u16 msg_id  offset  [len varint]  bytes   -- the final piece
+    piece     (kind 1/3): type  u8 seq << 5 | index  [len varint]  bytes   -- v3: a piece, no ack_required
     ack       (kind 2): u8 (2 << 6 | n), n = 1..63, then n x u16 msg_id
 
 Integers are big-endian; ``varint`` is unsigned LEB128 (1 byte below 128, 2
@@ -51,9 +53,28 @@ v1 is the original format, byte for byte. v2 differs in three things:
   receiver delivers it without a dedup entry (the seal's replay guard,
   ``shared/auth.py``, still refuses a copy a modem might repeat).
 
-An old (v1) receiver never misparses a v2 frame: it checks the CRC, then that
-the version bits say 1, and a v2 header says 2, so the frame is a counted
-drop either way. v2 has 5 bits of node id (0..31; the link uses 0 and 1).
+v3 is v2 with one more change: **a piece of a message that needs no ack is
+numbered, not placed** (``piece``: 1 byte of header after the type instead
+of 3-4). Such a message is sent once and never resent, so no retransmission
+is ever cut differently from the first attempt, and a class finishes the
+message it has started before it sends another (:mod:`link.queues`): the
+receiver needs only the pieces' order, and to tell one message of a class
+from the next. So a piece carries its index (0..30) and the class's message
+sequence number modulo 8 (``seq``); the receiver holds one message per
+(sender, class), knows it whole when it has pieces 0 to the one marked last,
+and starts afresh when a piece says another message has begun (another
+``seq``, or an index it holds with other bytes). Merging the
+pieces of two messages would need the eight in between lost whole within the
+reassembly timeout -- and the seal of every message (``shared/auth.py``)
+would still refuse the result. At FSK rate 0 a 380-byte label request goes in
+14 pieces, and this is 2.6 bytes of 32 off each. The byte 0xFF
+(``LONG_PIECE``) says the long form follows instead (u16 msg_id, offset),
+for a message too long for 31 pieces.
+
+An old (v1) receiver never misparses a v2 or v3 frame: it checks the CRC, then that
+the version bits say 1, and a v2 header says 2 (v3: 3), so the frame is a counted
+drop either way; a v2 and a v3 end refuse each other's frames the same way. v2 and v3 have 5 bits of
+node id (0..31; the link uses 0 and 1).
 
 Fragments carry a *byte offset* rather than "index i of n": a piece can then be
 cut to whatever room is left in a frame (after acks or another message), and
@@ -72,10 +93,12 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import Literal
 
 VERSION = 1  # the original format (u16 ids, CRC-8 trailer)
 VERSION_2 = 2  # optional CRC, packed payloads
-VERSIONS = (VERSION, VERSION_2)
+VERSION_3 = 3  # v2 + numbered pieces for messages that need no ack
+VERSIONS = (VERSION, VERSION_2, VERSION_3)
 MAX_NODE_ID = 63
 MAX_NODE_ID_V2 = 31
 _V2_CRC = 0x20
@@ -96,6 +119,9 @@ FRAME_OVERHEAD_BYTES = FRAME_HEADER_BYTES + FRAME_TRAILER_BYTES
 ACK_RECORD_BASE_BYTES = 1
 ACK_ID_BYTES = 2
 DATA_HEADER_BYTES = 3  # type + u16 id, before offset/length
+LONG_PIECE = 0xFF  # v3: as a piece's seq/index byte, "the long form (u16 id, offset) follows"
+MAX_PIECES = 31  # v3: indices 0..30 (index 31 is only ever the escape's)
+PIECE_SEQS = 8  # v3: a class's message sequence number, modulo this, in the piece byte's top 3 bits
 
 
 def _crc8_table() -> tuple[int, ...]:
@@ -127,7 +153,8 @@ class FrameError(ValueError):
 class DataRecord:
     """A whole message (``offset is None``) or one piece of one.
 
-    ``last`` marks the final piece; a whole message is both first and last.
+    ``last`` marks the final piece; a whole message is both first and last. ``indexed`` (a v3 ``piece``):
+    ``offset`` is the piece's index and ``wire_id`` its class's message sequence number (0..7).
     """
 
     class_index: int
@@ -136,6 +163,7 @@ class DataRecord:
     data: bytes
     offset: int | None = None
     last: bool = True
+    indexed: bool = False
 
     @property
     def is_fragment(self) -> bool:
@@ -186,10 +214,20 @@ def _get_varint(buf: bytes, pos: int) -> tuple[int, int]:
     raise FrameError(f"varint longer than 3 bytes ending at byte {pos}")
 
 
-def data_record_size(n_data: int, *, offset: int | None = None, to_end: bool, with_id: bool = True) -> int:
+def data_record_size(
+    n_data: int,
+    *,
+    offset: int | None = None,
+    to_end: bool,
+    with_id: bool = True,
+    piece: Literal["indexed", "long"] | None = None,
+) -> int:
     """Bytes a data/fragment record with ``n_data`` payload bytes takes on the wire (``with_id=False``: a v2
-    datagram, a whole message with no ack and no id)."""
-    size = DATA_HEADER_BYTES + n_data - (0 if with_id else ACK_ID_BYTES)
+    datagram, a whole message with no ack and no id; ``piece``: a v3 piece of a message that needs no ack,
+    numbered or in the long form after its escape byte)."""
+    if piece == "indexed":
+        return 2 + n_data + (0 if to_end else varint_len(n_data))  # type, seq/index
+    size = DATA_HEADER_BYTES + n_data - (0 if with_id else ACK_ID_BYTES) + (1 if piece == "long" else 0)
     if offset is not None:
         size += varint_len(offset)
     if not to_end:
@@ -214,10 +252,10 @@ def header_byte(node_id: int, version: int = VERSION, crc: bool = True) -> int:
         if not 0 <= node_id <= MAX_NODE_ID:
             raise ValueError(f"node_id must be 0..{MAX_NODE_ID}, got {node_id}")
         return (VERSION << 6) | node_id
-    if version == VERSION_2:
+    if version in (VERSION_2, VERSION_3):
         if not 0 <= node_id <= MAX_NODE_ID_V2:
-            raise ValueError(f"node_id must be 0..{MAX_NODE_ID_V2} in a v2 frame, got {node_id}")
-        return (VERSION_2 << 6) | (_V2_CRC if crc else 0) | node_id
+            raise ValueError(f"node_id must be 0..{MAX_NODE_ID_V2} in a v{version} frame, got {node_id}")
+        return (version << 6) | (_V2_CRC if crc else 0) | node_id
     raise ValueError(f"unknown frame version {version}")
 
 
@@ -227,7 +265,7 @@ def frame_format(frame: bytes) -> tuple[int, bool, int]:
         raise FrameError("empty frame")
     header = frame[0]
     version = header >> 6
-    if version == VERSION_2:
+    if version in (VERSION_2, VERSION_3):
         return version, bool(header & _V2_CRC), header & MAX_NODE_ID_V2
     return version, True, header & MAX_NODE_ID
 
@@ -253,6 +291,19 @@ def encode_frame(node_id: int, records: list[Record], *, version: int = VERSION,
             kind = KIND_FRAG_LAST if rec.last else KIND_FRAG
         to_end = last_record
         out.append((kind << 6) | (0x20 if rec.ack_required else 0) | (0x10 if to_end else 0) | rec.class_index)
+        if version == VERSION_3 and kind != KIND_DATA and not rec.ack_required:  # a piece
+            if rec.indexed:
+                assert rec.offset is not None
+                if not 0 <= rec.offset < MAX_PIECES or rec.wire_id is None or not 0 <= rec.wire_id < PIECE_SEQS:
+                    raise ValueError(f"a numbered piece needs index 0..{MAX_PIECES - 1} and seq 0..{PIECE_SEQS - 1}")
+                out.append(rec.wire_id << 5 | rec.offset)
+                if not to_end:
+                    _put_varint(out, len(rec.data))
+                out += rec.data
+                continue
+            out.append(LONG_PIECE)
+        elif rec.indexed:
+            raise ValueError("only a v3 piece of a message that needs no ack is numbered")
         if version == VERSION or kind != KIND_DATA or rec.ack_required:  # not a datagram: the id
             if rec.wire_id is None or not 0 <= rec.wire_id <= 0xFFFF:
                 raise ValueError(f"this record needs a 16-bit wire id, got {rec.wire_id!r}")
@@ -308,13 +359,23 @@ def _decode(buf: bytes) -> tuple[int, list[Record]]:
         to_end = bool(rtype & 0x10)
         class_index = rtype & 0x0F
         wire_id: int | None = None
-        if version == VERSION or kind != KIND_DATA or ack_required:
+        offset: int | None = None
+        indexed = False
+        if version == VERSION_3 and kind != KIND_DATA and not ack_required:  # a piece
+            if pos >= len(buf):
+                raise FrameError(f"truncated piece number at byte {pos}")
+            indexed = buf[pos] != LONG_PIECE
+            if indexed:
+                wire_id, offset = buf[pos] >> 5, buf[pos] & 0x1F
+                if offset >= MAX_PIECES:
+                    raise FrameError(f"piece index {offset} at byte {pos}")
+            pos += 1
+        if not indexed and (version == VERSION or kind != KIND_DATA or ack_required):
             if pos + 2 > len(buf):
                 raise FrameError(f"truncated message id at byte {pos}")
             (wire_id,) = _U16.unpack_from(buf, pos)
             pos += 2
-        offset = None
-        if kind in (KIND_FRAG, KIND_FRAG_LAST):
+        if not indexed and kind in (KIND_FRAG, KIND_FRAG_LAST):
             offset, pos = _get_varint(buf, pos)
         if to_end:
             n_data = len(buf) - pos
@@ -326,7 +387,7 @@ def _decode(buf: bytes) -> tuple[int, list[Record]]:
             raise FrameError("empty middle fragment")
         data = buf[pos : pos + n_data]
         pos += n_data
-        records.append(DataRecord(class_index, wire_id, ack_required, data, offset, last=kind != KIND_FRAG))
+        records.append(DataRecord(class_index, wire_id, ack_required, data, offset, kind != KIND_FRAG, indexed))
         if to_end and pos != len(buf):  # cannot happen, but keep the invariant explicit
             raise FrameError("to_end record followed by data")
     return node_id, records
@@ -416,3 +477,43 @@ class Reassembly:
     @property
     def received_bytes(self) -> int:
         return sum(len(p) for p in self.pieces.values())
+
+
+@dataclass(slots=True)
+class NumberedReassembly:
+    """The numbered pieces (v3) of the message of one (sender, class) that is coming in, merged by index.
+
+    :meth:`add` returns False, adding nothing, for a piece of another message: another ``seq``, an index
+    held with other bytes, or a disagreement on which piece is last. The caller then starts afresh with that piece (the sender never
+    resends such a message, so the pieces held can never be completed).
+    """
+
+    seq: int
+    last_seen_s: float
+    pieces: dict[int, bytes]
+    last_index: int | None = None
+
+    def add(self, rec: DataRecord, now: float) -> bool:
+        """Add a piece; False (nothing added) if it cannot belong to the message held."""
+        assert rec.indexed and rec.offset is not None
+        index = rec.offset
+        old = self.pieces.get(index)
+        if rec.wire_id != self.seq:
+            return False
+        if old is not None and (old != rec.data or rec.last != (index == self.last_index)):
+            return False
+        if rec.last:
+            if (self.last_index is not None and self.last_index != index) or any(i > index for i in self.pieces):
+                return False
+            self.last_index = index
+        elif self.last_index is not None and index >= self.last_index:
+            return False
+        self.pieces[index] = rec.data
+        self.last_seen_s = now
+        return True
+
+    def complete(self) -> bytes | None:
+        """The whole payload once pieces 0 to the last are all held, else None."""
+        if self.last_index is None or len(self.pieces) != self.last_index + 1:
+            return None
+        return b"".join(self.pieces[i] for i in range(self.last_index + 1))

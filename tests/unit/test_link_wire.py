@@ -261,7 +261,7 @@ def test_a_split_link_half_drops_the_crc_only_over_a_modem_that_checks_its_frame
 
     up, down = preset("iridium-sbd" if driver == "iridium" else "whoi-fsk0")
     core = SplitCore("vehicle", DRIVERS[driver](side="vehicle", tx=up, rx=down), up, down, mission_id="dive7")
-    assert core.endpoint.wire_version == wire.VERSION_2 and core.endpoint.frame_crc is crc
+    assert core.endpoint.wire_version == wire.VERSION_3 and core.endpoint.frame_crc is crc
     assert core.endpoint.elide == msgpack.packb("dive7")
 
 
@@ -323,10 +323,10 @@ def test_v2_any_permutation_with_duplicates_delivers_a_reliable_message_exactly_
 
 @settings(max_examples=300, deadline=None)
 @given(frame=st.binary(max_size=64), crc=st.booleans())
-def test_random_bytes_into_a_v2_endpoint_never_raise(frame, crc):
+def test_random_bytes_into_a_v3_endpoint_never_raise(frame, crc):
     rx = endpoint(**wire_options("dive7", frame_crc=crc))
     rx.receive(frame, 0.0)
-    rx.receive(bytes([0x81]) + frame, 0.0)  # a v2 header without a CRC: the records are parsed
+    rx.receive(bytes([0xC1]) + frame, 0.0)  # a v3 header without a CRC: the records are parsed
     assert rx.stats.frames_received == 2
 
 
