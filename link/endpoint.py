@@ -40,7 +40,7 @@ are fragmented, and :meth:`push` refuses any above ``max_payload_bytes``.
 
 *Receiving.* :meth:`Endpoint.receive` parses a frame; malformed frames (random
 bytes, truncated, wrong version, contradictory fragments) are counted in
-``stats.malformed`` and dropped without raising (a v1 frame carries a CRC-8, a v2 one where the modem
+``stats.malformed`` and dropped without raising (a v1 frame carries a CRC-8, a v2 or v3 one where the modem
 does not check its frames); a frame in another wire format than the endpoint's (``wire_version``,
 ``frame_crc``; :mod:`link.wire`) is counted in ``stats.wrong_version`` and never parsed. Pieces of a message are
 merged by offset in any order, with repeats; incomplete messages are dropped
@@ -60,8 +60,8 @@ position in sorted order, at most 16 classes). Acks carry no destination:
 the link is point-to-point.
 
 Invariants: ``receive`` never raises on bad bytes; a payload is delivered at
-most once per dedup window (a v2 datagram -- a whole message that needs no
-ack, :mod:`link.wire` -- once per copy received: it is sent once); every pushed message ends in exactly one of
+most once per dedup window (a v2/v3 datagram -- a whole message that needs no
+ack, :mod:`link.wire` -- or a v3 message in numbered pieces once per copy received: it is sent once); every pushed message ends in exactly one of
 "sent" (unreliable), :class:`Acked` or :class:`Expired`.
 """
 
@@ -109,7 +109,7 @@ class NothingToSend:
 
 @dataclass(frozen=True, slots=True)
 class Delivered:
-    """A complete message at the receiver. ``msg_id`` is the 16-bit wire id (-1: a v2 datagram, no id)."""
+    """A complete message at the receiver. ``msg_id`` is the 16-bit wire id (-1: a datagram or numbered pieces, no id)."""
 
     msg_class: str
     payload: bytes
@@ -165,7 +165,7 @@ class EndpointStats:
     expired_retries: int = 0
     duplicates: int = 0  # records of already-delivered messages
     malformed: int = 0  # frames or records that could not be used
-    wrong_version: int = 0  # frames in another wire format (link.wire: v1/v2, or no CRC where one is needed)
+    wrong_version: int = 0  # frames in another wire format (link.wire: v1/v2/v3, or no CRC where one is needed)
     reassembly_timeouts: int = 0
     pieces_superseded: int = 0  # v3: numbered pieces given up when a piece of the class's next message came
 

@@ -130,7 +130,7 @@ class RelayCore:
             self.mission_id = topics.validate_mission_id(mission_id)
         except ValueError as exc:
             raise ConfigError("mission_id", str(exc)) from None
-        # the field's wire format (link.wire v2): the relay's channel hands frames over whole, as the
+        # the field's wire format (link.wire v3): the relay's channel hands frames over whole, as the
         # Micro-Modem's and Iridium's drivers do, so the frames carry no CRC of their own
         self.sim = LinkSimulator(
             up,
