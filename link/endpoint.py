@@ -428,7 +428,7 @@ class Endpoint:
         """Wire bytes of a record; in v2 and v3 a whole message with no ack is a datagram (no id), in v3 a piece
         of one goes numbered (or in the long form)."""
         with_id = self.wire_version == wire.VERSION or offset is not None or ack_required
-        piece = None
+        piece: Literal["indexed", "long"] | None = None
         if self.wire_version == wire.VERSION_3 and offset is not None and not ack_required:
             piece = "indexed" if numbered else "long"
         return wire.data_record_size(n_data, offset=offset, to_end=to_end, with_id=with_id, piece=piece)
@@ -630,8 +630,10 @@ class Endpoint:
             self._recompute_timer_hint()
         times = [self._timer_hint] if self._timer_hint < math.inf else []
         times += [q.paced_until for q in self._classes.values() if q.head() is not None and q.paced_until > self._now]
-        for asm in [*self._assemblies.values(), *self._numbered.values()]:
-            times.append(asm.last_seen_s + self.reassembly_timeout_s)
+        for seen in [a.last_seen_s for a in self._assemblies.values()] + [
+            a.last_seen_s for a in self._numbered.values()
+        ]:
+            times.append(seen + self.reassembly_timeout_s)
         return min(times, default=None)
 
     def _recompute_timer_hint(self) -> None:
@@ -665,11 +667,14 @@ class Endpoint:
                             m.next_offset = m.piece_index = 0
                             q.became_ready(due)
             self._recompute_timer_hint()
-        for held in (self._assemblies, self._numbered):
-            for key, asm in list(held.items()):
-                if asm.last_seen_s + self.reassembly_timeout_s <= now:
-                    del held[key]  # type: ignore[attr-defined]
-                    self.stats.reassembly_timeouts += 1
+        for key, asm in list(self._assemblies.items()):
+            if asm.last_seen_s + self.reassembly_timeout_s <= now:
+                del self._assemblies[key]
+                self.stats.reassembly_timeouts += 1
+        for pkey, pieces in list(self._numbered.items()):
+            if pieces.last_seen_s + self.reassembly_timeout_s <= now:
+                del self._numbered[pkey]
+                self.stats.reassembly_timeouts += 1
         horizon = now - self.dedup_memory_s
         while self._delivered:
             key, t = next(iter(self._delivered.items()))

@@ -175,3 +175,12 @@ def test_v2_and_v3_endpoints_refuse_each_other():
         tx.push("plain", bytes(100), 0.0)
         frames = frames_of(tx)
         assert [d for f in frames for d in rx.receive(f, 1.0)] == [] and rx.stats.wrong_version == len(frames)
+
+
+def test_numbered_pieces_never_completed_are_dropped_after_the_reassembly_timeout():
+    tx, rx = endpoint(**V3), endpoint(node_id=2, reassembly_timeout_s=60.0, **V3)
+    tx.push("plain", bytes(100), 0.0)
+    rx.receive(frames_of(tx)[0], 1.0)
+    assert rx.next_deadline() == 61.0
+    rx.poll(61.0)
+    assert rx.stats.reassembly_timeouts == 1 and rx.next_deadline() is None

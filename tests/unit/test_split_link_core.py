@@ -203,6 +203,32 @@ def test_own_echo_and_other_nodes_are_dropped_and_counted():
 
 
 def test_a_restarted_sender_keeps_its_wire_ids_so_the_far_side_does_not_drop_new_messages():
+    v = core(V)
+    v.start(0.0)
+
+    def send(t: SplitCore, payload: bytes, now: float) -> list[Delivery]:
+        t.offer(topics.topside_out(M, "label"), payload, now)
+        return [o for o in v.feed(writes(t.advance(now)), now + 10) if isinstance(o, Delivery)]
+
+    first = core(T)
+    first.start(0.0)
+    # labels are reliable, so each carries a wire id the receiver remembers to drop repeats
+    assert len(send(first, label(1), 0.0)) == 1
+    saved = first.stats()
+    resumed = core(T, first_wire_id=saved["next_wire_id"], base_stats=saved, mission_start_s=0.0, start_s=100.0)
+    resumed.start(100.0)
+    assert len(send(resumed, label(2), 100.0)) == 1
+    assert resumed.stats()["restarts"] == 1
+    assert resumed.stats()["directions"]["down"]["offered"]["messages"] == 2  # counts add up across the restart
+    amnesiac = core(T, start_s=200.0)  # without the saved id it reuses wire id 0: a "duplicate"
+    amnesiac.start(200.0)
+    assert send(amnesiac, label(3), 200.0) == []
+    assert v.stats()["directions"]["down"]["receiver"]["duplicates"] == 1
+
+
+def test_a_restarted_sender_of_numbered_pieces_needs_no_saved_id():
+    """A label request needs no ack, so it goes in numbered pieces (link.wire v3) with no wire id at all: a
+    sender restarted without its saved ids is not mistaken for a repeat (over v2 both pieces were dropped)."""
     t = core(T, "whoi-psk5")
     t.start(0.0)
 
@@ -210,23 +236,12 @@ def test_a_restarted_sender_keeps_its_wire_ids_so_the_far_side_does_not_drop_new
         v.offer(topics.vehicle_out(M, "label_request"), payload, now)
         return [o for o in t.feed(writes(v.advance(now)), now + 10) if isinstance(o, Delivery)]
 
-    first = core(V, "whoi-psk5")
+    first, amnesiac = core(V, "whoi-psk5"), core(V, "whoi-psk5", start_s=100.0)
     first.start(0.0)
-    # 300 B thumbnails: two frames each, so the message has a wire id (a whole one would be a v2 datagram,
-    # which has none and so nothing to mistake for a duplicate)
-    assert len(send(first, label_request(1, 300), 0.0)) == 1
-    saved = first.stats()
-    resumed = core(
-        V, "whoi-psk5", first_wire_id=saved["next_wire_id"], base_stats=saved, mission_start_s=0.0, start_s=100.0
-    )
-    resumed.start(100.0)
-    assert len(send(resumed, label_request(2, 300), 100.0)) == 1
-    assert resumed.stats()["restarts"] == 1
-    assert resumed.stats()["directions"]["up"]["offered"]["messages"] == 2  # counts add up across the restart
-    amnesiac = core(V, "whoi-psk5", start_s=200.0)  # without the saved id it reuses wire id 0: a "duplicate"
-    amnesiac.start(200.0)
-    assert send(amnesiac, label_request(3, 300), 200.0) == []
-    assert t.stats()["directions"]["up"]["receiver"]["duplicates"] == 2  # both its pieces
+    amnesiac.start(100.0)
+    assert len(send(first, label_request(1, 300), 0.0)) == 1  # 300 B: two frames, so two numbered pieces
+    assert len(send(amnesiac, label_request(2, 300), 100.0)) == 1
+    assert t.stats()["directions"]["up"]["receiver"]["duplicates"] == 0
 
 
 class _Scripted(ModemDriver):
