@@ -19,7 +19,11 @@ V3 = {"wire_version": wire.VERSION_3, "frame_crc": False}
 
 def endpoint(*, node_id=1, frame_bytes=32, **kw) -> Endpoint:
     return Endpoint(
-        {"plain": PLAIN, "reliable": RELIABLE}, frame_bytes=frame_bytes, frames_per_transmission=1, node_id=node_id, **kw
+        {"plain": PLAIN, "reliable": RELIABLE},
+        frame_bytes=frame_bytes,
+        frames_per_transmission=1,
+        node_id=node_id,
+        **kw,
     )
 
 
@@ -67,7 +71,9 @@ records_v3 = st.lists(
             st.booleans(),
         ),
         st.builds(
-            lambda cls, wid, ack, data, off: wire.DataRecord(cls, wid if ack or off is not None else None, ack, data, off),
+            lambda cls, wid, ack, data, off: wire.DataRecord(
+                cls, wid if ack or off is not None else None, ack, data, off
+            ),
             st.integers(0, 15),
             st.integers(0, 0xFFFF),
             st.booleans(),
