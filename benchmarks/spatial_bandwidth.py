@@ -1,0 +1,101 @@
+"""The spatial model's kernel bandwidth against the oracle, on chosen maps of the calibrated regime.
+
+The spatial model (:mod:`vehicle.spatial`) predicts each unvisited cell's topics by a Gaussian kernel of
+``bandwidth_cells`` over what was seen. Its 4 cells were chosen in the default world regime (30 Voronoi
+regions on 100 x 100 cells, about 18 cells across); the calibrated regime's 100 regions are about 10
+across. This runs the study's own rollouts (worlds, trial seeds, camera of ``corobot experiment``) for the
+oracle and, per bandwidth, one observation mode (``seen``: the true topics at visited cells, so only the
+spatial model and the planner differ; or ``learned``), and prints that mode's mean reward over the oracle's
+per (period, selector). Choose a bandwidth on some maps, judge it on others.
+
+    python benchmarks/spatial_bandwidth.py --maps 0-7 --bandwidths 2,3,4,6
+    python benchmarks/spatial_bandwidth.py --maps 8-23 --bandwidths 1,1.5,2,4
+    python benchmarks/spatial_bandwidth.py --maps 0-7 --bandwidths 2,4 --observation learned
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera  # noqa: E402
+from corobot.sim.study.rollout import run_mission_groups  # noqa: E402
+
+
+def map_range(text: str) -> list[int]:
+    out: list[int] = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        out += list(range(int(lo), int(hi or lo) + 1))
+    return out
+
+
+def study(maps: list[int], periods: tuple[float, ...], selectors: tuple[str, ...], observation: str) -> StudyConfig:
+    return StudyConfig(
+        experiments=("voronoi",), n_maps=max(maps) + 1, n_trials=1, periods=periods, selectors=selectors,
+        interest="khot:1", n_regions=100, smoothing_cells=1.0, observations=(observation,), camera="underwater",
+    )  # fmt: skip
+
+
+def rollouts(args: tuple) -> tuple:
+    """One map's rollouts of one mode at one bandwidth (None: the default): {(period, selector): reward rate}."""
+    config, map_index, bandwidth = args
+    observation = config.observations[0]
+    topic_map, world = build_world(config, "voronoi", map_index)
+    seed = trial_seed(config, "voronoi", map_index, 0)
+    groups = []
+    for period in config.periods:
+        group = {}
+        for s in config.selectors:
+            mission = mission_config(config, s, period, None, observation)
+            if bandwidth is not None:
+                mission = dataclasses.replace(
+                    mission, spatial=dataclasses.replace(mission.spatial, bandwidth_cells=bandwidth)
+                )
+            group[s] = mission
+        groups.append(group)
+    camera = unit_camera(config, topic_map, seed)() if observation not in ("oracle", "seen") else None
+    results = run_mission_groups(topic_map.z, world.interest, groups, trial_seed=seed, camera=camera)
+    rates = {(p, s): results[i][s].reward_rate for i, p in enumerate(config.periods) for s in config.selectors}
+    return observation, map_index, bandwidth, rates
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--maps", type=map_range, default=map_range("0-7"), help="map indices, e.g. 0-7 or 8-23")
+    p.add_argument("--bandwidths", default="2,4", help="comma list of kernel bandwidths in cells")
+    p.add_argument("--observation", default="seen", choices=("seen", "learned"), help="the mode set against the oracle")
+    p.add_argument("--periods", default="5,20", help="comma list of labelling periods (steps)")
+    p.add_argument("--selectors", default="uniform,regret", help="comma list of query selectors")
+    p.add_argument("--workers", type=int, default=1, help="worker processes")
+    a = p.parse_args(argv)
+    periods = tuple(float(x) for x in a.periods.split(","))
+    selectors = tuple(a.selectors.split(","))
+    bandwidths = [float(b) for b in a.bandwidths.split(",")]
+    oracle, mode = study(a.maps, periods, selectors, "oracle"), study(a.maps, periods, selectors, a.observation)
+    jobs = [(oracle, m, None) for m in a.maps] + [(mode, m, b) for b in bandwidths for m in a.maps]
+    rates: dict[tuple, dict] = {}
+    with ProcessPoolExecutor(a.workers) as pool:
+        for observation, m, b, r in pool.map(rollouts, jobs):
+            rates[(observation, m, b)] = r
+            print(f"  done {observation} map {m} bandwidth {b}", file=sys.stderr, flush=True)
+    print(f"maps {a.maps}, 1 trial; khot:1, 100 regions, mixing 1; underwater camera; {a.observation} / oracle")
+    print("| period | selector | oracle reward/step | " + " | ".join(f"bandwidth {b:g}" for b in bandwidths) + " |")
+    print("|---:|---|---:|" + "---:|" * len(bandwidths))
+    for period in periods:
+        for s in selectors:
+            o = np.mean([rates[("oracle", m, None)][(period, s)] for m in a.maps])
+            ratios = [np.mean([rates[(a.observation, m, b)][(period, s)] for m in a.maps]) / o for b in bandwidths]
+            print(f"| {period:g} | {s} | {o:.3f} | " + " | ".join(f"{x:.3f}" for x in ratios) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
