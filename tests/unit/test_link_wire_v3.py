@@ -190,3 +190,19 @@ def test_numbered_pieces_never_completed_are_dropped_after_the_reassembly_timeou
     assert rx.next_deadline() == 61.0
     rx.poll(61.0)
     assert rx.stats.reassembly_timeouts == 1 and rx.next_deadline() is None
+
+
+def test_a_piece_cut_short_by_an_ack_waits_when_it_would_leave_too_few_indices():
+    """899 bytes need exactly 31 pieces of 29 (a 32-byte frame without CRC): a first piece cut to 26 bytes by
+    an ack riding in front would leave 873 bytes for 30 indices, which is one piece too few. The piece waits
+    for a fresh frame instead, so the ack goes alone and the message still goes whole."""
+    tx, rx = endpoint(**V3), endpoint(node_id=2, **V3)
+    rx.push("reliable", b"label", 0.0)
+    tx.receive(frames_of(rx)[0], 0.5)  # tx now owes rx an ack
+    payload = bytes(random.Random(3).randbytes(29 * 31))
+    tx.push("plain", payload, 1.0)
+    frames = frames_of(tx, 1.0)
+    assert [type(r).__name__ for r in wire.decode_frame(frames[0])[1]] == ["AckRecord"]
+    pieces = [r for f in frames[1:] for r in wire.decode_frame(f)[1]]
+    assert [r.offset for r in pieces] == list(range(31)) and all(r.indexed for r in pieces)
+    assert [d.payload for f in frames for d in rx.receive(f, 2.0)] == [payload]
