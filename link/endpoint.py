@@ -61,7 +61,8 @@ the link is point-to-point.
 
 Invariants: ``receive`` never raises on bad bytes; a payload is delivered at
 most once per dedup window (a v2/v3 datagram -- a whole message that needs no
-ack, :mod:`link.wire` -- or a v3 message in numbered pieces once per copy received: it is sent once); every pushed message ends in exactly one of
+ack, :mod:`link.wire` -- or a v3 message in numbered pieces once per copy
+received: it is sent once); every pushed message ends in exactly one of
 "sent" (unreliable), :class:`Acked` or :class:`Expired`.
 """
 
@@ -109,7 +110,7 @@ class NothingToSend:
 
 @dataclass(frozen=True, slots=True)
 class Delivered:
-    """A complete message at the receiver. ``msg_id`` is the 16-bit wire id (-1: a datagram or numbered pieces, no id)."""
+    """A complete message at the receiver. ``msg_id``: the 16-bit wire id (-1: a datagram or numbered pieces)."""
 
     msg_class: str
     payload: bytes

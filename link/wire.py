@@ -484,8 +484,8 @@ class NumberedReassembly:
     """The numbered pieces (v3) of the message of one (sender, class) that is coming in, merged by index.
 
     :meth:`add` returns False, adding nothing, for a piece of another message: another ``seq``, an index
-    held with other bytes, or a disagreement on which piece is last. The caller then starts afresh with that piece (the sender never
-    resends such a message, so the pieces held can never be completed).
+    held with other bytes, or a disagreement on which piece is last. The caller then starts afresh with that
+    piece (the sender never resends such a message, so the pieces held can never be completed).
     """
 
     seq: int
