@@ -25,16 +25,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from explore_weight import map_range  # noqa: E402  (benchmarks/, this script's folder)
+
 from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera  # noqa: E402
 from corobot.sim.study.rollout import run_mission_groups  # noqa: E402
-
-
-def map_range(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        lo, _, hi = part.partition("-")
-        out += list(range(int(lo), int(hi or lo) + 1))
-    return out
 
 
 def study(maps: list[int], periods: tuple[float, ...], selectors: tuple[str, ...], observation: str) -> StudyConfig:
