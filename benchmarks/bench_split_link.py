@@ -355,7 +355,7 @@ def breakdown(name: str, driver: str, duration_s: float) -> tuple[dict[str, floa
                     add(who + "link acks", size)
                     in_records += size
                     continue
-                size = _record_size(wire, rec, version, to_end=i == len(records) - 1)
+                size = wire.record_size(rec, version=version, to_end=i == len(records) - 1)
                 in_records += size
                 cls = classes[side][rec.class_index]
                 add(f"{who}record headers ({cls})", size - len(rec.data))
@@ -367,14 +367,6 @@ def breakdown(name: str, driver: str, duration_s: float) -> tuple[dict[str, floa
             add(who + "framing", len(frame) - in_records)
     add("idle", duration_s / full_hold * up.packet_bytes - used)
     return cats, duration_s / full_hold, run
-
-
-def _record_size(wire, rec, version: int, *, to_end: bool) -> int:
-    piece = None
-    if version == wire.VERSION_3 and rec.offset is not None and not rec.ack_required:
-        piece = "indexed" if rec.indexed else "long"
-    with_id = rec.wire_id is not None
-    return wire.data_record_size(len(rec.data), offset=rec.offset, to_end=to_end, with_id=with_id, piece=piece)
 
 
 def show_breakdown() -> None:

@@ -381,9 +381,7 @@ class Endpoint:
                 self._mark_sent(queue, rec, now)
                 if closes:
                     break
-                room -= self._record_size(
-                    len(rec.data), offset=rec.offset, to_end=False, ack_required=rec.ack_required, numbered=rec.indexed
-                )
+                room -= wire.record_size(rec, version=self.wire_version, to_end=False)
             if not records:
                 break
             frame = wire.encode_frame(self.node_id, records, version=self.wire_version, crc=self.frame_crc)
@@ -426,13 +424,10 @@ class Endpoint:
     def _record_size(
         self, n_data: int, *, offset: int | None, to_end: bool, ack_required: bool, numbered: bool = False
     ) -> int:
-        """Wire bytes of a record; in v2 and v3 a whole message with no ack is a datagram (no id), in v3 a piece
-        of one goes numbered (or in the long form)."""
-        with_id = self.wire_version == wire.VERSION or offset is not None or ack_required
-        piece: Literal["indexed", "long"] | None = None
-        if self.wire_version == wire.VERSION_3 and offset is not None and not ack_required:
-            piece = "indexed" if numbered else "long"
-        return wire.data_record_size(n_data, offset=offset, to_end=to_end, with_id=with_id, piece=piece)
+        """Wire bytes of a record not yet made (:func:`link.wire.record_size` of the record it would be)."""
+        return wire.sized(
+            n_data, version=self.wire_version, offset=offset, to_end=to_end, ack_required=ack_required, indexed=numbered
+        )
 
     @property
     def _max_piece(self) -> int:

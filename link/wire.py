@@ -235,6 +235,21 @@ def data_record_size(
     return size
 
 
+def record_size(rec: DataRecord, *, version: int, to_end: bool) -> int:
+    """Bytes ``rec`` takes on the wire in a frame of ``version`` (the size :func:`encode_frame` writes)."""
+    return sized(len(rec.data), version=version, offset=rec.offset, to_end=to_end, ack_required=rec.ack_required,
+                 indexed=rec.indexed)  # fmt: skip
+
+
+def sized(n_data: int, *, version: int, offset: int | None, to_end: bool, ack_required: bool, indexed: bool) -> int:
+    """:func:`record_size` of a record with ``n_data`` payload bytes and these fields, before it is made."""
+    piece: Literal["indexed", "long"] | None = None
+    if version == VERSION_3 and offset is not None and not ack_required:
+        piece = "indexed" if indexed else "long"
+    with_id = version == VERSION or offset is not None or ack_required
+    return data_record_size(n_data, offset=offset, to_end=to_end, with_id=with_id, piece=piece)
+
+
 def ack_record_size(n_ids: int) -> int:
     return ACK_RECORD_BASE_BYTES + ACK_ID_BYTES * n_ids
 
