@@ -11,7 +11,7 @@
    and learned+prior on the underwater camera): median, p99 and max over
    repeated runs of the 20 steps from the same state at t = 290.
 
-Run: python benchmarks/bench_regret.py [--states N] [--repeats N]
+Run: python benchmarks/bench_regret.py [--states N] [--repeats N] [--spatial-predictor kernel,nearest]
 """
 
 from __future__ import annotations
@@ -117,7 +117,12 @@ def bench_selection(n_states: int, seed: int) -> None:
 
 
 def bench_step(
-    repeats: int, seed: int, observation: str = "oracle", perception: str = "kmeans", implementation: str = "compiled"
+    repeats: int,
+    seed: int,
+    observation: str = "oracle",
+    perception: str = "kmeans",
+    implementation: str = "compiled",
+    predictor: str = "kernel",
 ) -> None:
     """Step time around t = 300 (~300 unlabelled candidates, labels every 50 steps), one core.
 
@@ -133,9 +138,12 @@ def bench_step(
     world = make_world(voronoi_topic_map(seed, n_topics=8), seed=seed)
     camera = Camera(world.topic_map, seed=seed, config=preset("underwater"))
     from corobot.vehicle.perception import PerceptionConfig
+    from corobot.vehicle.spatial import SpatialConfig
 
     config = MissionConfig(
-        observation=observation, perception=PerceptionConfig(model=perception, implementation=implementation)
+        observation=observation,
+        perception=PerceptionConfig(model=perception, implementation=implementation),
+        spatial=SpatialConfig(predictor=predictor),
     )
     model = observation_model(config, world.topic_map.z, seed=seed)
     exe = Executive(ExecutiveConfig(selector="regret", seed=seed), model)
@@ -175,7 +183,7 @@ def bench_step(
     times = np.array(times) * 1e3
     print(
         f"executive step t=290..309, regret, {observation:13s}"
-        + (f" ({perception}, {implementation})" if observation != "oracle" else "")
+        + (f" ({perception}, {implementation}, spatial {predictor})" if observation != "oracle" else "")
         + f": {out.n_candidates} candidates, "
         f"{len(e.labels)} labels: median {np.median(times):.2f} ms, p99 {np.percentile(times, 99):.2f} ms, "
         f"max {times.max():.2f} ms over {len(times)} steps (one core)"
@@ -199,10 +207,16 @@ def main() -> None:
         choices=("numpy", "compiled"),
         help="learned modes' perception code: compiled (numba, the study's; the default) or numpy (the vehicle's)",
     )
+    p.add_argument(
+        "--spatial-predictor",
+        default="kernel",
+        help="learned modes' spatial predictors, comma-separated (kernel, nearest), measured side by side",
+    )
     args = p.parse_args()
     threadpool_limits(1)
     for observation in args.observation.split(","):
-        bench_step(args.repeats, args.seed, observation, args.perception, args.implementation)
+        for predictor in args.spatial_predictor.split(",") if observation != "oracle" else ["kernel"]:
+            bench_step(args.repeats, args.seed, observation, args.perception, args.implementation, predictor)
     if args.states > 0:
         bench_selection(args.states, args.seed)
 

@@ -1,4 +1,4 @@
-"""The spatial model's kernel bandwidth against the oracle, on chosen maps of the calibrated regime.
+"""The spatial model's predictor and scale against the oracle, on chosen maps of the calibrated regime.
 
 The spatial model (:mod:`vehicle.spatial`) predicts each unvisited cell's topics by a Gaussian kernel of
 ``bandwidth_cells`` over what was seen. Its 4 cells were chosen in the default world regime (30 Voronoi
@@ -8,9 +8,14 @@ oracle and, per bandwidth, one observation mode (``seen``: the true topics at vi
 spatial model and the planner differ; or ``learned``), and prints that mode's mean reward over the oracle's
 per (period, selector). Choose a bandwidth on some maps, judge it on others.
 
+A variant is ``kernel:H`` (the kernel predictor at bandwidth H cells) or ``nearest:R`` (the nearest
+observation, shrunk to the prior over R cells; ``SpatialConfig.predictor``). ``--bandwidths 2,4`` is
+short for ``--variants kernel:2,kernel:4``.
+
     python benchmarks/spatial_bandwidth.py --maps 0-7 --bandwidths 2,3,4,6
     python benchmarks/spatial_bandwidth.py --maps 8-23 --bandwidths 1,1.5,2,4
     python benchmarks/spatial_bandwidth.py --maps 0-7 --bandwidths 2,4 --observation learned
+    python benchmarks/spatial_bandwidth.py --maps 0-15 --variants kernel:4,nearest:2,nearest:3,nearest:5
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from explore_weight import map_range  # noqa: E402  (benchmarks/, this script's folder)
 
+from corobot.shared.cli_support import comma_list  # noqa: E402
 from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera  # noqa: E402
 from corobot.sim.study.rollout import run_mission_groups  # noqa: E402
 
@@ -38,8 +44,25 @@ def study(maps: list[int], periods: tuple[float, ...], selectors: tuple[str, ...
     )  # fmt: skip
 
 
+def variant(text: str) -> tuple[str, float]:
+    """'kernel:4' or 'nearest:3' -> (predictor, scale in cells)."""
+    predictor, _, scale = text.partition(":")
+    if predictor not in ("kernel", "nearest") or not scale:
+        raise argparse.ArgumentTypeError(f"a variant is kernel:H or nearest:R, got {text!r}")
+    return predictor, float(scale)
+
+
+def spatial_for(spatial, chosen: tuple[str, float] | None):
+    if chosen is None:
+        return spatial
+    predictor, scale = chosen
+    if predictor == "kernel":
+        return dataclasses.replace(spatial, predictor="kernel", bandwidth_cells=scale)
+    return dataclasses.replace(spatial, predictor="nearest", reach_cells=scale)
+
+
 def rollouts(args: tuple) -> tuple:
-    """One map's rollouts of one mode at one bandwidth (None: the default): {(period, selector): reward rate}."""
+    """One map's rollouts of one mode with one spatial variant (None: the default): {(period, selector): rate}."""
     config, map_index, bandwidth = args
     observation = config.observations[0]
     topic_map, world = build_world(config, "voronoi", map_index)
@@ -49,11 +72,7 @@ def rollouts(args: tuple) -> tuple:
         group = {}
         for s in config.selectors:
             mission = mission_config(config, s, period, None, observation)
-            if bandwidth is not None:
-                mission = dataclasses.replace(
-                    mission, spatial=dataclasses.replace(mission.spatial, bandwidth_cells=bandwidth)
-                )
-            group[s] = mission
+            group[s] = dataclasses.replace(mission, spatial=spatial_for(mission.spatial, bandwidth))
         groups.append(group)
     camera = unit_camera(config, topic_map, seed)() if observation not in ("oracle", "seen") else None
     results = run_mission_groups(topic_map.z, world.interest, groups, trial_seed=seed, camera=camera)
@@ -65,6 +84,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--maps", type=map_range, default=map_range("0-7"), help="map indices, e.g. 0-7 or 8-23")
     p.add_argument("--bandwidths", default="2,4", help="comma list of kernel bandwidths in cells")
+    p.add_argument(
+        "--variants",
+        type=comma_list(variant),
+        default=None,
+        help="comma list of kernel:H / nearest:R (over --bandwidths)",
+    )
     p.add_argument("--observation", default="seen", choices=("seen", "learned"), help="the mode set against the oracle")
     p.add_argument("--periods", default="5,20", help="comma list of labelling periods (steps)")
     p.add_argument("--selectors", default="uniform,regret", help="comma list of query selectors")
@@ -72,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     periods = tuple(float(x) for x in a.periods.split(","))
     selectors = tuple(a.selectors.split(","))
-    bandwidths = [float(b) for b in a.bandwidths.split(",")]
+    bandwidths = list(a.variants or [("kernel", float(b)) for b in a.bandwidths.split(",")])
     oracle, mode = study(a.maps, periods, selectors, "oracle"), study(a.maps, periods, selectors, a.observation)
     jobs = [(oracle, m, None) for m in a.maps] + [(mode, m, b) for b in bandwidths for m in a.maps]
     rates: dict[tuple, dict] = {}
@@ -81,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
             rates[(observation, m, b)] = r
             print(f"  done {observation} map {m} bandwidth {b}", file=sys.stderr, flush=True)
     print(f"maps {a.maps}, 1 trial; khot:1, 100 regions, mixing 1; underwater camera; {a.observation} / oracle")
-    print("| period | selector | oracle reward/step | " + " | ".join(f"bandwidth {b:g}" for b in bandwidths) + " |")
+    print("| period | selector | oracle reward/step | " + " | ".join(f"{v} {b:g}" for v, b in bandwidths) + " |")
     print("|---:|---|---:|" + "---:|" * len(bandwidths))
     for period in periods:
         for s in selectors:

@@ -252,6 +252,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "default) or words (a topic model over visual words with a spatial prior, topics born as they are "
         "seen up to K; docs/perception.md)",
     )
+    p.add_argument(
+        "--spatial-predictor",
+        choices=("kernel", "nearest"),
+        help="how the learned model predicts the topics of cells the vehicle has not seen: kernel (a "
+        "Gaussian-kernel average of what it saw; the default) or nearest (the nearest cell it saw, trusted "
+        "less with distance, --reach-cells: a boundary between two patches stays sharp; docs/exploration.md)",
+    )
+    p.add_argument(
+        "--reach-cells",
+        type=float,
+        metavar="R",
+        help=f"with --spatial-predictor nearest: the distance in cells at which the nearest observation's "
+        f"weight against the prior is exp(-1/2) (default {SpatialConfig().reach_cells:g})",
+    )
     add_mission_argument(p)
     p.add_argument(
         "--data",
@@ -389,6 +403,8 @@ def config_from_args(args: argparse.Namespace) -> VehicleProcessConfig:
         "prior_map": args.prior_map,
         "perception.n_topics": args.topics,
         "perception.model": args.perception,
+        "spatial.predictor": args.spatial_predictor,
+        "spatial.reach_cells": args.reach_cells,
         "data_dir": args.data,
         "time_scale": args.time_scale,
         "camera_timeout_s": args.camera_timeout_s,

@@ -20,7 +20,22 @@ class share, shrunk towards uniform while few cells of a class are seen.
 
 At an observed cell the prediction *is* the observation there (the mean of
 the observations at that cell): the model reproduces what it has seen and
-only predicts what it has not. The kernel sums are kept per cell: a new
+only predicts what it has not.
+
+``predictor = "nearest"`` predicts an unobserved cell from the *nearest*
+observed cell instead of a kernel average, shrunk towards the prior mean with
+distance d:
+
+    mean(x) = lam(d) * z_nearest + (1 - lam(d)) * m(x),   lam(d) = exp(-d^2 / (2 r^2))  (r = reach_cells).
+
+A kernel average blends the topics on both sides of a boundary into a mixture
+no cell has, and a reward model that has learned one topic is interesting
+scores that mixture low; the nearest observation keeps the boundary sharp
+(the seabed is patches: sand, then rock). Ties in distance go to the lowest
+flat index, so the nearest cell does not depend on the order of observation
+and :meth:`SpatialTopicModel.rebuild` gives what the adds gave. The kernel
+sums are kept either way: the evidence (uncertainty, the exploring planner's
+concentration) is the kernel's. The kernel sums are kept per cell: a new
 observation adds its kernel to the cells within ``truncate`` bandwidths (a
 few hundred cells, whatever the number of observations), and
 :meth:`SpatialTopicModel.rebuild` recomputes them all at once as a separable
@@ -44,12 +59,21 @@ class SpatialConfig:
     prior_strength: float = 0.5  # the prior mean's weight, in observations' worth
     class_shrinkage: float = 3.0  # cells' worth of uniform belief in each prior class's topic mapping
     truncate: float = 3.0  # the kernel is cut at this many bandwidths
+    predictor: str = "kernel"  # or "nearest": the nearest observed cell's z, shrunk to the prior over reach_cells
+    reach_cells: float = 8.0  # "nearest": the distance at which the nearest observation's weight is exp(-1/2)
 
     def validate(self) -> None:
         from corobot.shared.config import positive
 
-        for name in ("bandwidth_cells", "prior_strength", "class_shrinkage", "truncate"):
+        for name in ("bandwidth_cells", "prior_strength", "class_shrinkage", "truncate", "reach_cells"):
             positive(name, getattr(self, name))
+        if self.predictor not in PREDICTORS:
+            from corobot.shared.errors import ConfigError
+
+            raise ConfigError("spatial.predictor", f"must be one of {', '.join(PREDICTORS)}, got {self.predictor!r}")
+
+
+PREDICTORS = ("kernel", "nearest")
 
 
 class SpatialTopicModel:
@@ -91,6 +115,13 @@ class SpatialTopicModel:
         self._compiled = bool(compiled)
         self.mean_ = np.full((n, self.n_topics), 1.0 / self.n_topics)
         self.evidence_ = np.zeros(n)
+        self._nearest_cells = config.predictor == "nearest"
+        if self._nearest_cells:  # per cell: squared distance to, and flat index of, its nearest observed cell
+            gx, gy = np.divmod(np.arange(n), self.shape[1])
+            self._grid = (gx.astype(float), gy.astype(float))
+            self._near_d2 = np.full(n, np.inf)
+            self._near = np.full(n, n, dtype=np.intp)  # n: none yet (above every real index, for the tie rule)
+            self._claimed = np.zeros(n, dtype=bool)  # observed cells already taken into _near
 
     @property
     def observed(self) -> np.ndarray:
@@ -105,6 +136,9 @@ class SpatialTopicModel:
         self._sum[:] = 0
         self._count[:] = 0
         self._smooth[:] = 0
+        # the nearest cells are kept: they depend on which cells are observed, not on their z, and a
+        # rebuild after the same cells are added again (a learned model re-reading its images) need not
+        # redo them
 
     def add(self, flat_index: int, z: np.ndarray, *, smooth: bool = True) -> np.ndarray:
         """Record one observation; returns the flat cells whose kernel sums it changed.
@@ -112,11 +146,30 @@ class SpatialTopicModel:
         With ``smooth=False`` the kernel sums are left for :meth:`rebuild` (many adds at once).
         """
         ix, iy = divmod(int(flat_index), self.shape[1])
-        if smooth and self._count[flat_index] > 0:
+        revisit = self._count[flat_index] > 0
+        if smooth and revisit:
             self._bump(ix, iy, -1.0)  # the cell's mean changes: take its old contribution out
         self._sum[flat_index] += z
         self._count[flat_index] += 1
-        return self._bump(ix, iy, 1.0) if smooth else np.zeros(0, dtype=int)
+        if not smooth:
+            return np.zeros(0, dtype=int)
+        window = self._bump(ix, iy, 1.0)
+        if not self._nearest_cells:
+            return window
+        # the cells this one is now nearest to; on a revisit also those it already was (its mean moved)
+        moved = self._near == flat_index if revisit else self._claim(int(flat_index))
+        return np.union1d(window, np.flatnonzero(moved))
+
+    def _claim(self, flat_index: int) -> np.ndarray:
+        """Make observed cell ``flat_index`` the nearest of every cell it is nearer to (ties: lower index);
+        returns the (N,) mask of the cells it took."""
+        ix, iy = divmod(flat_index, self.shape[1])
+        d2 = (self._grid[0] - ix) ** 2 + (self._grid[1] - iy) ** 2  # integers, exact in float
+        taken = (d2 < self._near_d2) | ((d2 == self._near_d2) & (flat_index < self._near))
+        self._near_d2[taken] = d2[taken]
+        self._near[taken] = flat_index
+        self._claimed[flat_index] = True
+        return taken
 
     def add_many(self, flat_indices: np.ndarray, z: np.ndarray) -> None:
         """Record observations (m,) at ``flat_indices`` with z (m, K), as ``add(..., smooth=False)`` in order
@@ -156,6 +209,13 @@ class SpatialTopicModel:
         seen = self.observed
         self._smooth[:] = 0.0
         cells = np.flatnonzero(seen)
+        if self._nearest_cells:
+            if (self._claimed & ~seen).any():  # a cell is no longer observed: start again
+                self._near_d2[:] = np.inf
+                self._near[:] = len(self._count)
+                self._claimed[:] = False
+            for c in np.flatnonzero(seen & ~self._claimed):  # any order: ties go by index
+                self._claim(int(c))
         if len(cells) == 0:
             return
         ix, iy = np.divmod(cells, ny)
@@ -185,10 +245,15 @@ class SpatialTopicModel:
         at: slice | np.ndarray = slice(None) if cells is None else np.asarray(cells, dtype=int)
         k = self.n_topics
         smooth = np.maximum(self._smooth[at], 0.0)  # float round-off of the removals stays >= 0
-        alpha = self.config.prior_strength * self.prior_mean(at) + smooth[:, :k]
-        mean = alpha / alpha.sum(1, keepdims=True)
-        seen = self._count[at] > 0
         idx = np.arange(len(self._count))[at]
+        if self._nearest_cells:
+            lam = np.exp(-0.5 * self._near_d2[at] / self.config.reach_cells**2)[:, None]  # 0 with none observed
+            near = np.minimum(self._near[at], len(self._count) - 1)  # "none" reads any cell, at weight 0
+            mean = lam * self._cell_z(near) + (1.0 - lam) * self.prior_mean(at)
+        else:
+            alpha = self.config.prior_strength * self.prior_mean(at) + smooth[:, :k]
+            mean = alpha / alpha.sum(1, keepdims=True)
+        seen = self._count[at] > 0
         mean[seen] = self._cell_z(idx[seen])
         self.mean_[at] = mean
         self.evidence_[at] = smooth[:, k]

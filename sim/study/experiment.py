@@ -136,12 +136,23 @@ class StudyConfig:
     # learned modes' perception model (vehicle.perception.MODELS): "kmeans" (patch-descriptor k-means) or
     # "words" (a topic model over visual words with a spatial prior, vehicle/perception_words.py)
     perception: str = "kmeans"
+    # learned and seen modes' spatial model (vehicle.spatial.PREDICTORS): "kernel" (the kernel-smoothed
+    # Dirichlet, the published studies') or "nearest" (the nearest observed cell's topics, shrunk to the
+    # prior over reach_cells; docs/exploration.md)
+    spatial_predictor: str = "kernel"
+    reach_cells: float = 8.0
 
     def camera_config(self):
         """The CameraConfig of this study: the preset with the overrides; ConfigError naming what is wrong."""
         from corobot.sim.world.camera_config import camera_config, preset
 
         return camera_config(preset(self.camera), camera=None, water=self.water, altitude_m=self.altitude_m)
+
+    def spatial_config(self):
+        """The SpatialConfig every non-oracle mission of this study runs with."""
+        from corobot.vehicle.spatial import SpatialConfig
+
+        return SpatialConfig(predictor=self.spatial_predictor, reach_cells=self.reach_cells)
 
     def interest_prior(self):
         """The parsed interest prior (sim.world.maps.InterestPrior); ConfigError naming "interest"."""
@@ -207,6 +218,7 @@ class StudyConfig:
             self.camera_speed_mps >= 0 and np.isfinite(self.camera_speed_mps)
         ):
             raise ConfigError("camera_speed_mps", f"must be a finite number >= 0, got {self.camera_speed_mps}")
+        self.spatial_config().validate()  # a ConfigError naming spatial.predictor or reach_cells
         from corobot.vehicle.perception import MODELS
 
         if self.perception not in MODELS:
@@ -305,6 +317,7 @@ def mission_config(
         camera=config.camera_config(),
         camera_speed_mps=config.camera_speed_mps if observation != "oracle" else None,
         perception=PerceptionConfig(implementation="compiled", model=config.perception),
+        spatial=config.spatial_config(),
     )
     if link_preset is not None:
         return MissionConfig(

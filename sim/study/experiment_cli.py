@@ -163,6 +163,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "codebooks) with a spatial neighbourhood prior and topics born as they are seen, up to 10 "
         "(vehicle/perception_words.py, docs/perception.md)",
     )
+    p.add_argument(
+        "--spatial-predictor",
+        choices=("kernel", "nearest"),
+        default=None,
+        help="learned and seen modes: how the vehicle predicts the topics of cells it has not seen. kernel "
+        "(the default, the published studies'): a Gaussian-kernel average of what it saw; nearest: the "
+        "topics of the nearest cell it saw, trusted less with distance (--reach-cells), so a boundary "
+        "between two patches stays sharp (vehicle/spatial.py, docs/exploration.md)",
+    )
+    p.add_argument(
+        "--reach-cells",
+        type=float,
+        default=None,
+        metavar="R",
+        help="with --spatial-predictor nearest: the distance in cells at which the nearest observation's "
+        "weight against the prior has fallen to exp(-1/2) (default 8)",
+    )
     from corobot.sim.world.camera_config import add_camera_arguments
 
     add_camera_arguments(
@@ -215,6 +232,8 @@ def study_config(args: argparse.Namespace):
         "explore_sd": args.explore_sd,
         "camera_speed_mps": args.camera_speed_mps,
         "perception": args.perception,
+        "spatial_predictor": args.spatial_predictor,
+        "reach_cells": args.reach_cells,
         "operator": args.operator,
         "operator_px": args.operator_px,
     }

@@ -73,6 +73,8 @@ def protocol_text(protocol: Mapping, experiment: str, records: Iterable[dict] = 
         parts.append("observation " + ", ".join(modes))
     if protocol.get("camera", "procedural") != "procedural":
         parts.append(f"camera {protocol['camera']}")
+    if protocol.get("spatial_predictor", "kernel") != "kernel":
+        parts.append(f"spatial {protocol['spatial_predictor']} (reach {protocol.get('reach_cells', '?'):g})")
     return ", ".join(parts) + "\n" + regime_caption(protocol, experiment)
 
 

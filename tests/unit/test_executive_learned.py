@@ -6,6 +6,7 @@ recomputation rather than against the executive's own numbers.
 """
 
 import numpy as np
+import pytest
 from sklearn.linear_model import LogisticRegression
 
 from corobot.vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
@@ -91,10 +92,13 @@ def textures(seed):
     return tile
 
 
-def test_incremental_prediction_and_reward_map_equal_a_full_recomputation():
+@pytest.mark.parametrize("predictor", ["kernel", "nearest"])
+def test_incremental_prediction_and_reward_map_equal_a_full_recomputation(predictor):
     model = LearnedObservationModel(
-        (N, N), PerceptionConfig(n_topics=3, refine_every=7), SpatialConfig(bandwidth_cells=1.0)
-    )  # a new image touches 7x7 cells
+        (N, N),
+        PerceptionConfig(n_topics=3, refine_every=7),
+        SpatialConfig(bandwidth_cells=1.0, predictor=predictor, reach_cells=2.0),
+    )  # a new image touches 7x7 cells (and, nearest, the cells it is now nearest to)
     exe = Executive(ExecutiveConfig(selector="entropy"), model)
     tile = textures(1)
     path = [(ix, iy) for ix in range(2, 10) for iy in (2, 6, 9)]

@@ -13,6 +13,7 @@ from corobot.sim.world.maps import make_world, voronoi_topic_map
 from corobot.vehicle.executive import ExecutiveConfig
 from corobot.vehicle.observation import LearnedObservationModel, OracleObservationModel, SeenObservationModel
 from corobot.vehicle.planner import PlannerConfig
+from corobot.vehicle.spatial import SpatialConfig
 from tests.unit.test_shared_prefix import assert_same
 
 
@@ -21,7 +22,9 @@ def world():
     return make_world(voronoi_topic_map(3, size=(40, 40), n_topics=4), seed=3)
 
 
-def configs(observation, *, period=4, steps=60, explore_sd=0.0, selectors=("regret", "uniform", "entropy")):
+def configs(
+    observation, *, period=4, steps=60, explore_sd=0.0, selectors=("regret", "uniform", "entropy"), predictor="kernel"
+):
     planner = PlannerConfig(explore_sd=explore_sd)
     return {
         s: MissionConfig(
@@ -29,18 +32,27 @@ def configs(observation, *, period=4, steps=60, explore_sd=0.0, selectors=("regr
             labelling_period_steps=float(period),
             observation=observation,
             executive=ExecutiveConfig(selector=s, planner=planner),
+            spatial=SpatialConfig(predictor=predictor, reach_cells=5.0),
         )
         for s in selectors
     }
 
 
 @pytest.mark.parametrize(
-    "observation, explore_sd",
-    [("learned", 0.0), ("learned+prior", 0.0), ("seen", 0.0), ("learned", 1.0), ("seen", 1.0)],
+    "observation, explore_sd, predictor",
+    [
+        ("learned", 0.0, "kernel"),
+        ("learned+prior", 0.0, "kernel"),
+        ("seen", 0.0, "kernel"),
+        ("learned", 1.0, "kernel"),
+        ("seen", 1.0, "kernel"),
+        ("seen", 0.0, "nearest"),
+        ("learned", 0.0, "nearest"),
+    ],
 )
-def test_shared_model_rollouts_equal_separate_ones(world, observation, explore_sd, monkeypatch):
+def test_shared_model_rollouts_equal_separate_ones(world, observation, explore_sd, predictor, monkeypatch):
     """Long enough that the selectors' paths part (each then goes on with its own copy of the model)."""
-    cfgs = configs(observation, explore_sd=explore_sd)
+    cfgs = configs(observation, explore_sd=explore_sd, predictor=predictor)
     z, interest = world.topic_map.z, world.interest
     calls = []
     for cls in (LearnedObservationModel, SeenObservationModel):

@@ -125,3 +125,144 @@ def test_compiled_kernel_updates_and_the_batched_rebuild_are_the_numpy_code_bit_
     for axis in (0, 1):
         whole = correlate1d(whole, one._kernel, axis=axis, mode="constant")
     assert batch._smooth.tobytes() == whole.reshape(NX * NY, -1).tobytes()
+
+
+# ----------------------------------------------------------- the nearest-observation predictor
+
+NEAREST = SpatialConfig(predictor="nearest", reach_cells=3.0)
+
+
+def nearest_by_hand(observations, cell, reach, prior_mean):
+    """The module docstring's nearest formula with explicit loops: the closest observation (ties: the lowest
+    flat index), its z weighted by exp(-d^2 / 2 r^2) against the prior mean."""
+    best = min(observations, key=lambda o: ((cell[0] - o[0]) ** 2 + (cell[1] - o[1]) ** 2, o[0] * NY + o[1]))
+    d2 = (cell[0] - best[0]) ** 2 + (cell[1] - best[1]) ** 2
+    lam = np.exp(-d2 / (2 * reach * reach))
+    return lam * np.asarray(observations[best]) + (1 - lam) * np.asarray(prior_mean)
+
+
+@pytest.mark.parametrize("cell", [(6, 5), (6, 6), (9, 9), (12, 10), (19, 14), (4, 0), (29, 0)])
+def test_nearest_predictor_matches_the_hand_computed_formula(cell):
+    m = model_with(OBS, NEAREST)
+    expected = nearest_by_hand(OBS, cell, 3.0, np.full(K, 1 / K))
+    np.testing.assert_allclose(m.mean_[cell[0] * NY + cell[1]], expected, rtol=1e-12)
+
+
+def test_nearest_predictor_keeps_a_boundary_sharp_where_the_kernel_blurs_it():
+    """Two patches side by side, seen along a line across them: one cell off the line, next to the
+    boundary, the nearest predictor says the patch it is in; the kernel's average is close to a mixture."""
+    obs = {(10, y): ([1.0, 0.0, 0.0] if y < 10 else [0.0, 0.0, 1.0]) for y in range(4, 16)}
+    cell = 11 * NY + 9  # in topic 0's patch, beside the boundary at y = 9.5
+    near, kernel = model_with(obs, NEAREST).mean_[cell], model_with(obs).mean_[cell]
+    assert near[0] > 0.8 and near[2] < 0.1
+    assert kernel[0] < 0.6 and kernel[2] > 0.3
+
+
+def test_nearest_ties_do_not_depend_on_the_order_of_observation_and_a_rebuild_agrees():
+    rng = np.random.default_rng(3)
+    cells = rng.choice(NX * NY, size=50, replace=False)
+    zs = rng.dirichlet(np.ones(K), size=50)
+    forward = SpatialTopicModel((NX, NY), K, NEAREST)
+    backward = SpatialTopicModel((NX, NY), K, NEAREST)
+    batch = SpatialTopicModel((NX, NY), K, NEAREST)
+    for c, z in zip(cells, zs):
+        forward.update(forward.add(int(c), z))  # incremental: only the cells add() says changed
+    for c, z in zip(cells[::-1], zs[::-1]):
+        backward.add(int(c), z)
+    batch.add_many(cells, zs)
+    batch.rebuild()
+    np.testing.assert_array_equal(forward._near, backward._near)
+    np.testing.assert_array_equal(forward._near, batch._near)
+    np.testing.assert_allclose(forward.mean_, batch.update(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(backward.update(), batch.mean_, rtol=0, atol=1e-12)
+
+
+def test_nearest_changed_cells_include_every_cell_whose_nearest_observation_moved():
+    m = SpatialTopicModel((NX, NY), K, NEAREST)
+    m.update(m.add(0, np.array([1.0, 0.0, 0.0])))  # the only observation: every cell's nearest
+    before = m.mean_.copy()
+    changed = m.add(0, np.array([0.0, 1.0, 0.0]))  # a revisit moves cell 0's mean
+    m.update(changed)
+    full = SpatialTopicModel((NX, NY), K, NEAREST)
+    full.add_many(np.array([0, 0]), np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
+    full.rebuild()
+    np.testing.assert_allclose(m.mean_, full.update(), atol=1e-12)
+    assert len(changed) == NX * NY and not np.allclose(before, m.mean_)
+
+
+def test_spatial_config_names_a_bad_predictor_or_reach():
+    from corobot.shared.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="spatial.predictor"):
+        SpatialConfig(predictor="kriging").validate()
+    with pytest.raises(ConfigError, match="reach_cells"):
+        SpatialConfig(predictor="nearest", reach_cells=0.0).validate()
+
+
+def test_a_cell_halfway_between_two_observations_takes_the_lower_flat_index():
+    obs = {(10, 9): [0.0, 0.0, 1.0], (10, 5): [1.0, 0.0, 0.0]}  # (10, 7) is 2 cells from both
+    for incremental in (True, False):
+        m = model_with(obs, NEAREST, incremental=incremental)
+        lam = np.exp(-4 / (2 * 3.0**2))
+        np.testing.assert_allclose(m.mean_[10 * NY + 7], lam * np.array([1.0, 0, 0]) + (1 - lam) / K, rtol=1e-12)
+
+
+def test_experiment_flags_choose_the_predictor_for_the_seen_and_learned_missions():
+    import argparse
+
+    from corobot.shared.errors import ConfigError
+    from corobot.sim.study import experiment_cli
+    from corobot.sim.study.experiment import mission_config
+
+    p = argparse.ArgumentParser()
+    experiment_cli.add_arguments(p)
+    config = experiment_cli.study_config(
+        p.parse_args(["--observation", "oracle,seen", "--spatial-predictor", "nearest", "--reach-cells", "5"])
+    )
+    spatial = mission_config(config, "regret", 5, observation="seen").spatial
+    assert (spatial.predictor, spatial.reach_cells) == ("nearest", 5.0)
+    assert "spatial-predictor=nearest" in str(experiment_cli.default_out(config, full=False))
+    default = experiment_cli.study_config(p.parse_args(["--observation", "seen"]))
+    assert mission_config(default, "regret", 5, observation="seen").spatial == SpatialConfig()  # the published one
+    with pytest.raises(ConfigError, match="reach_cells"):
+        experiment_cli.study_config(p.parse_args(["--spatial-predictor", "nearest", "--reach-cells", "-1"]))
+
+
+def test_vehicle_flags_and_config_table_choose_the_predictor(tmp_path):
+    import argparse
+
+    from corobot.shared.errors import ConfigError
+    from corobot.vehicle import cli
+
+    area = ["--area", "20x20", "--cell-size-m", "2"]
+    p = argparse.ArgumentParser()
+    cli.add_arguments(p)
+    flags = cli.config_from_args(p.parse_args([*area, "--spatial-predictor", "nearest", "--reach-cells", "4"]))
+    assert (flags.spatial.predictor, flags.spatial.reach_cells) == ("nearest", 4.0)
+    toml = tmp_path / "vehicle.toml"
+    toml.write_text('[spatial]\npredictor = "nearest"\n')
+    assert cli.config_from_args(p.parse_args([*area, "--config", str(toml)])).spatial.predictor == "nearest"
+    assert cli.config_from_args(p.parse_args(area)).spatial.predictor == "kernel"
+    toml.write_text('[spatial]\npredictor = "splines"\n')
+    with pytest.raises(ConfigError, match="spatial.predictor"):
+        cli.config_from_args(p.parse_args([*area, "--config", str(toml)]))
+
+
+def test_nearest_cells_survive_a_reset_and_follow_a_smaller_observed_set():
+    """reset() + the same cells again (a learned model re-reading its images) keeps the nearest cells; a
+    rebuild over fewer cells than before recomputes them as a fresh model would."""
+    rng = np.random.default_rng(5)
+    cells = rng.choice(NX * NY, size=30, replace=False)
+    zs = rng.dirichlet(np.ones(K), size=30)
+    m = SpatialTopicModel((NX, NY), K, NEAREST)
+    for c, z in zip(cells, zs):
+        m.add(int(c), z)
+    for subset in (slice(None), slice(0, 12)):
+        m.reset()
+        m.add_many(cells[subset], zs[subset][::-1])  # other z at the same cells
+        m.rebuild()
+        fresh = SpatialTopicModel((NX, NY), K, NEAREST)
+        fresh.add_many(cells[subset], zs[subset][::-1])
+        fresh.rebuild()
+        np.testing.assert_array_equal(m._near, fresh._near)
+        np.testing.assert_allclose(m.update(), fresh.update(), rtol=0, atol=1e-12)
