@@ -16,6 +16,7 @@ short for ``--variants kernel:2,kernel:4``.
     python benchmarks/spatial_bandwidth.py --maps 8-23 --bandwidths 1,1.5,2,4
     python benchmarks/spatial_bandwidth.py --maps 0-7 --bandwidths 2,4 --observation learned
     python benchmarks/spatial_bandwidth.py --maps 0-15 --variants kernel:4,nearest:2,nearest:3,nearest:5
+    python benchmarks/spatial_bandwidth.py --maps 0-15 --seed 1 --regime default --variants kernel:4,nearest:8
 """
 
 from __future__ import annotations
@@ -36,11 +37,23 @@ from corobot.shared.cli_support import comma_list  # noqa: E402
 from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera  # noqa: E402
 from corobot.sim.study.rollout import run_mission_groups  # noqa: E402
 
+REGIMES = {  # the world regime's StudyConfig settings
+    "calibrated": dict(interest="khot:1", n_regions=100, smoothing_cells=1.0),
+    "default": {},  # StudyConfig's: 30 regions, 3-cell mixing, interest U(0, 1) per topic
+}
 
-def study(maps: list[int], periods: tuple[float, ...], selectors: tuple[str, ...], observation: str) -> StudyConfig:
+
+def study(
+    maps: list[int],
+    periods: tuple[float, ...],
+    selectors: tuple[str, ...],
+    observation: str,
+    regime: str = "calibrated",
+    seed: int = 0,
+) -> StudyConfig:
     return StudyConfig(
         experiments=("voronoi",), n_maps=max(maps) + 1, n_trials=1, periods=periods, selectors=selectors,
-        interest="khot:1", n_regions=100, smoothing_cells=1.0, observations=(observation,), camera="underwater",
+        observations=(observation,), camera="underwater", seed=seed, **REGIMES[regime],
     )  # fmt: skip
 
 
@@ -94,18 +107,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--periods", default="5,20", help="comma list of labelling periods (steps)")
     p.add_argument("--selectors", default="uniform,regret", help="comma list of query selectors")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
+    p.add_argument("--regime", choices=tuple(REGIMES), default="calibrated", help="world regime of the maps")
+    p.add_argument("--seed", type=int, default=0, help="study seed (another seed: other worlds)")
     a = p.parse_args(argv)
     periods = tuple(float(x) for x in a.periods.split(","))
     selectors = tuple(a.selectors.split(","))
     bandwidths = list(a.variants or [("kernel", float(b)) for b in a.bandwidths.split(",")])
-    oracle, mode = study(a.maps, periods, selectors, "oracle"), study(a.maps, periods, selectors, a.observation)
+    oracle = study(a.maps, periods, selectors, "oracle", a.regime, a.seed)
+    mode = study(a.maps, periods, selectors, a.observation, a.regime, a.seed)
     jobs = [(oracle, m, None) for m in a.maps] + [(mode, m, b) for b in bandwidths for m in a.maps]
     rates: dict[tuple, dict] = {}
     with ProcessPoolExecutor(a.workers) as pool:
         for observation, m, b, r in pool.map(rollouts, jobs):
             rates[(observation, m, b)] = r
             print(f"  done {observation} map {m} bandwidth {b}", file=sys.stderr, flush=True)
-    print(f"maps {a.maps}, 1 trial; khot:1, 100 regions, mixing 1; underwater camera; {a.observation} / oracle")
+    print(f"maps {a.maps} of seed {a.seed}, 1 trial; {a.regime} regime; underwater camera; {a.observation} / oracle")
     print("| period | selector | oracle reward/step | " + " | ".join(f"{v} {b:g}" for v, b in bandwidths) + " |")
     print("|---:|---|---:|" + "---:|" * len(bandwidths))
     for period in periods:
