@@ -20,7 +20,11 @@ class share, shrunk towards uniform while few cells of a class are seen.
 
 At an observed cell the prediction *is* the observation there (the mean of
 the observations at that cell): the model reproduces what it has seen and
-only predicts what it has not.
+only predicts what it has not. The kernel sums are kept per cell: a new
+observation adds its kernel to the cells within ``truncate`` bandwidths (a
+few hundred cells, whatever the number of observations), and
+:meth:`SpatialTopicModel.rebuild` recomputes them all at once as a separable
+Gaussian filter of the grid when every z has moved; both give the same sums.
 
 ``predictor = "nearest"`` predicts an unobserved cell from the *nearest*
 observed cell instead of a kernel average, shrunk towards the prior mean with
@@ -35,11 +39,8 @@ scores that mixture low; the nearest observation keeps the boundary sharp
 flat index, so the nearest cell does not depend on the order of observation
 and :meth:`SpatialTopicModel.rebuild` gives what the adds gave. The kernel
 sums are kept either way: the evidence (uncertainty, the exploring planner's
-concentration) is the kernel's. The kernel sums are kept per cell: a new
-observation adds its kernel to the cells within ``truncate`` bandwidths (a
-few hundred cells, whatever the number of observations), and
-:meth:`SpatialTopicModel.rebuild` recomputes them all at once as a separable
-Gaussian filter of the grid when every z has moved; both give the same sums.
+concentration) is the kernel's. A newly observed cell costs one pass over the
+grid (which cells it is now nearest to); a re-read of the same cells, none.
 
 Invariants: predictions are (N, K), rows on the simplex, > 0; with no
 observation and no prior map every row is 1/K; the flat index is
