@@ -343,10 +343,20 @@ def _protocol_line(protocol: Mapping) -> str:
         "interest",
         "n_regions",
         "smoothing_cells",
+        "perception",
+        "spatial_predictor",
+        "reach_cells",
     ]
-    defaults = {"observations": ["oracle"], "camera": "procedural"}  # said only when not the paper's
+    defaults = {  # said only when not the paper's (or the published studies')
+        "observations": ["oracle"],
+        "camera": "procedural",
+        "perception": "kmeans",
+        "spatial_predictor": "kernel",
+    }
     parts = []
     for k in keys:
+        if k == "reach_cells" and protocol.get("spatial_predictor", "kernel") == "kernel":
+            continue  # the kernel predictor has no reach
         if k in protocol and not (k in defaults and protocol[k] == defaults[k]):
             v = protocol[k]
             if isinstance(v, (list, tuple)):

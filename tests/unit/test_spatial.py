@@ -266,3 +266,12 @@ def test_nearest_cells_survive_a_reset_and_follow_a_smaller_observed_set():
         fresh.rebuild()
         np.testing.assert_array_equal(m._near, fresh._near)
         np.testing.assert_allclose(m.update(), fresh.update(), rtol=0, atol=1e-12)
+
+
+def test_a_study_summary_names_the_predictor_only_when_it_is_not_the_kernel():
+    from corobot.sim.study.summary import _protocol_line
+
+    base = {"n_maps": 3, "observations": ["oracle", "seen"], "spatial_predictor": "kernel", "reach_cells": 8.0}
+    assert "spatial_predictor" not in _protocol_line(base) and "reach_cells" not in _protocol_line(base)
+    line = _protocol_line({**base, "spatial_predictor": "nearest", "reach_cells": 5.0})
+    assert "spatial_predictor: nearest" in line and "reach_cells: 5" in line
