@@ -36,6 +36,7 @@ from explore_weight import map_range  # noqa: E402  (benchmarks/, this script's 
 from corobot.shared.cli_support import comma_list  # noqa: E402
 from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera  # noqa: E402
 from corobot.sim.study.rollout import run_mission_groups  # noqa: E402
+from corobot.vehicle.spatial import PREDICTORS  # noqa: E402
 
 REGIMES = {  # the world regime's StudyConfig settings
     "calibrated": dict(interest="khot:1", n_regions=100, smoothing_cells=1.0),
@@ -60,7 +61,7 @@ def study(
 def variant(text: str) -> tuple[str, float]:
     """'kernel:4' or 'nearest:3' -> (predictor, scale in cells)."""
     predictor, _, scale = text.partition(":")
-    if predictor not in ("kernel", "nearest") or not scale:
+    if predictor not in PREDICTORS or not scale:
         raise argparse.ArgumentTypeError(f"a variant is kernel:H or nearest:R, got {text!r}")
     return predictor, float(scale)
 

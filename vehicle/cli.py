@@ -47,7 +47,7 @@ from corobot.vehicle.mavlink_core import MavlinkConfig
 from corobot.vehicle.node import VehicleNodeConfig
 from corobot.vehicle.observation import OBSERVATION_MODES
 from corobot.vehicle.perception import PerceptionConfig
-from corobot.vehicle.spatial import SpatialConfig
+from corobot.vehicle.spatial import PREDICTORS, SpatialConfig
 
 if TYPE_CHECKING:  # the record is imported when a mission starts, not for --help
     from corobot.shared.record import MissionRecorder, NullRecorder
@@ -254,7 +254,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--spatial-predictor",
-        choices=("kernel", "nearest"),
+        choices=PREDICTORS,
         help="how the learned model predicts the topics of cells the vehicle has not seen: kernel (a "
         "Gaussian-kernel average of what it saw; the default) or nearest (the nearest cell it saw, trusted "
         "less with distance, --reach-cells: a boundary between two patches stays sharp; docs/exploration.md)",

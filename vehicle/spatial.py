@@ -122,7 +122,6 @@ class SpatialTopicModel:
             self._grid = (gx.astype(float), gy.astype(float))
             self._near_d2 = np.full(n, np.inf)
             self._near = np.full(n, n, dtype=np.intp)  # n: none yet (above every real index, for the tie rule)
-            self._claimed = np.zeros(n, dtype=bool)  # observed cells already taken into _near
 
     @property
     def observed(self) -> np.ndarray:
@@ -169,7 +168,6 @@ class SpatialTopicModel:
         taken = (d2 < self._near_d2) | ((d2 == self._near_d2) & (flat_index < self._near))
         self._near_d2[taken] = d2[taken]
         self._near[taken] = flat_index
-        self._claimed[flat_index] = True
         return taken
 
     def add_many(self, flat_indices: np.ndarray, z: np.ndarray) -> None:
@@ -211,11 +209,12 @@ class SpatialTopicModel:
         self._smooth[:] = 0.0
         cells = np.flatnonzero(seen)
         if self._nearest_cells:
-            if (self._claimed & ~seen).any():  # a cell is no longer observed: start again
+            claimed = self._near == np.arange(len(self._count))  # a claimed cell is its own nearest (d = 0)
+            if (claimed & ~seen).any():  # a cell is no longer observed: start again
                 self._near_d2[:] = np.inf
                 self._near[:] = len(self._count)
-                self._claimed[:] = False
-            for c in np.flatnonzero(seen & ~self._claimed):  # any order: ties go by index
+                claimed[:] = False
+            for c in np.flatnonzero(seen & ~claimed):  # any order: ties go by index
                 self._claim(int(c))
         if len(cells) == 0:
             return

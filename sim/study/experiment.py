@@ -84,6 +84,7 @@ from corobot.vehicle.executive import ExecutiveConfig
 from corobot.vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
 from corobot.vehicle.perception import PerceptionConfig
 from corobot.vehicle.planner import PlannerConfig
+from corobot.vehicle.spatial import SpatialConfig
 
 if TYPE_CHECKING:  # annotations only: the tile cache and its camera load on a unit's first image
     from corobot.sim.study.tile_cache import TileCache
@@ -140,7 +141,7 @@ class StudyConfig:
     # Dirichlet, the published studies') or "nearest" (the nearest observed cell's topics, shrunk to the
     # prior over reach_cells; docs/exploration.md)
     spatial_predictor: str = "kernel"
-    reach_cells: float = 8.0
+    reach_cells: float = SpatialConfig().reach_cells
 
     def camera_config(self):
         """The CameraConfig of this study: the preset with the overrides; ConfigError naming what is wrong."""
@@ -150,8 +151,6 @@ class StudyConfig:
 
     def spatial_config(self):
         """The SpatialConfig every non-oracle mission of this study runs with."""
-        from corobot.vehicle.spatial import SpatialConfig
-
         return SpatialConfig(predictor=self.spatial_predictor, reach_cells=self.reach_cells)
 
     def interest_prior(self):

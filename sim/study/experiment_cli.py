@@ -163,9 +163,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "codebooks) with a spatial neighbourhood prior and topics born as they are seen, up to 10 "
         "(vehicle/perception_words.py, docs/perception.md)",
     )
+    from corobot.vehicle.spatial import PREDICTORS, SpatialConfig
+
     p.add_argument(
         "--spatial-predictor",
-        choices=("kernel", "nearest"),
+        choices=PREDICTORS,
         default=None,
         help="learned and seen modes: how the vehicle predicts the topics of cells it has not seen. kernel "
         "(the default, the published studies'): a Gaussian-kernel average of what it saw; nearest: the "
@@ -178,7 +180,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="R",
         help="with --spatial-predictor nearest: the distance in cells at which the nearest observation's "
-        "weight against the prior has fallen to exp(-1/2) (default 8)",
+        f"weight against the prior has fallen to exp(-1/2) (default {SpatialConfig().reach_cells:g})",
     )
     from corobot.sim.world.camera_config import add_camera_arguments
 
