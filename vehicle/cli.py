@@ -248,16 +248,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--perception",
         choices=("kmeans", "words"),
-        help="the learned model's perception: kmeans (online k-means of patch descriptors, K topics; the "
-        "default) or words (a topic model over visual words with a spatial prior, topics born as they are "
-        "seen up to K; docs/perception.md)",
+        help="the learned model's perception: words (a topic model over visual words with a spatial prior, "
+        "topics born as they are seen up to K; the default) or kmeans (online k-means of patch descriptors, "
+        "K topics; half the CPU per image, less of the reward in docs/results.md; docs/perception.md)",
     )
     p.add_argument(
         "--spatial-predictor",
         choices=PREDICTORS,
-        help="how the learned model predicts the topics of cells the vehicle has not seen: kernel (a "
-        "Gaussian-kernel average of what it saw; the default) or nearest (the nearest cell it saw, trusted "
-        "less with distance, --reach-cells: a boundary between two patches stays sharp; docs/exploration.md)",
+        help="how the learned model predicts the topics of cells the vehicle has not seen: nearest (the "
+        "nearest cell it saw, trusted less with distance, --reach-cells: a boundary between two patches "
+        "stays sharp; the default) or kernel (a Gaussian-kernel average of what it saw; docs/exploration.md)",
     )
     p.add_argument(
         "--reach-cells",

@@ -86,10 +86,11 @@ class PerceptionConfig:
     # "numpy" (no compiled code: the vehicle's), "compiled" (numba: the study's speed; the same bits) or
     # "reference" (the plain numpy/scikit-image code, equal to round-off)
     implementation: str = "numpy"
-    # "kmeans": the Gaussian-emission topic model of patch descriptors (this module); "words": a topic model
-    # over visual words with a spatial prior and topics born as they are seen (vehicle/perception_words.py;
-    # n_topics is then the cap). The settings below are the words model's only.
-    model: str = "kmeans"
+    # "words" (the default): a topic model over visual words with a spatial prior and topics born as they are
+    # seen (vehicle/perception_words.py; n_topics is then the cap); "kmeans": the Gaussian-emission topic
+    # model of patch descriptors (this module), the published studies' until the calibrated-regime studies
+    # (docs/results.md) showed words keeps more of the oracle's reward. The settings below are words' only.
+    model: str = "words"
     vocab_size: int = 48  # words per word type (colour, contrast, texture), each its own online codebook
     topic_alpha: float = 0.5  # prior mass of each active topic in an image's mixture
     beta: float = 0.1  # symmetric prior of each topic's word distributions

@@ -134,13 +134,13 @@ class StudyConfig:
     # learned modes' camera: each image at the vehicle's heading and with this speed's motion blur, as the
     # rehearsal's camera renders it; None: heading 0 and still (the paper protocol)
     camera_speed_mps: float | None = None
-    # learned modes' perception model (vehicle.perception.MODELS): "kmeans" (patch-descriptor k-means) or
-    # "words" (a topic model over visual words with a spatial prior, vehicle/perception_words.py)
-    perception: str = "kmeans"
-    # learned and seen modes' spatial model (vehicle.spatial.PREDICTORS): "kernel" (the kernel-smoothed
-    # Dirichlet, the published studies') or "nearest" (the nearest observed cell's topics, shrunk to the
-    # prior over reach_cells; docs/exploration.md)
-    spatial_predictor: str = "kernel"
+    # learned modes' perception model (vehicle.perception.MODELS): "words" (a topic model over visual words
+    # with a spatial prior, vehicle/perception_words.py) or "kmeans" (patch-descriptor k-means)
+    perception: str = PerceptionConfig().model
+    # learned and seen modes' spatial model (vehicle.spatial.PREDICTORS): "nearest" (the nearest observed
+    # cell's topics, shrunk to the prior over reach_cells; docs/exploration.md) or "kernel" (the
+    # kernel-smoothed Dirichlet)
+    spatial_predictor: str = SpatialConfig().predictor
     reach_cells: float = SpatialConfig().reach_cells
 
     def camera_config(self):
@@ -609,6 +609,19 @@ def completed_units(config: StudyConfig, records: list[dict]) -> set[tuple[str, 
     return {k for k, n in keys.items() if len(n) >= expected and (k[2] != 0 or k in lawn)}
 
 
+# study.json fields whose default changed after studies were published with the old one: a study.json
+# without the field ran with this value. A study.json holds every field of its day, so a missing field
+# always means an older file.
+LEGACY_PROTOCOL = {"perception": "kmeans", "spatial_predictor": "kernel"}
+
+
+def protocol_field(protocol: Mapping, key: str) -> Any:
+    """``key`` of a saved protocol (study.json): its value, what an older file ran with, or the default."""
+    if key in protocol:
+        return protocol[key]
+    return LEGACY_PROTOCOL.get(key, _protocol(StudyConfig()).get(key))
+
+
 def _protocol(config: StudyConfig) -> dict:
     protocol = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(config).items()}
     protocol["interest"] = str(config.interest_prior())  # canonical: "khot:2.0" and "khot:2" are one regime
@@ -630,9 +643,8 @@ def _check_protocol(out_dir: Path, config: StudyConfig) -> None:
             raise ConfigError(str(path), f"unreadable study protocol ({exc}); use a new --out folder") from None
         if not isinstance(saved, dict):
             raise ConfigError(str(path), "unreadable study protocol (not a JSON object); use a new --out folder")
-        defaults = _protocol(StudyConfig())
         for key, value in protocol.items():
-            if saved.get(key, defaults[key]) != value:  # a field added later reads as its default
+            if protocol_field(saved, key) != value:  # a field added later reads as what older files ran with
                 raise ConfigError(
                     key,
                     f"{out_dir} holds results made with {key}={saved.get(key)!r}, "

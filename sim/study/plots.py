@@ -30,7 +30,7 @@ from matplotlib.colors import ListedColormap
 from matplotlib.patches import Patch
 
 from corobot.sim.study import summary as S
-from corobot.sim.study.experiment import regime_text
+from corobot.sim.study.experiment import protocol_field, regime_text
 from corobot.sim.study.figure_style import SELECTOR_COLORS as SELECTOR_COLORS
 from corobot.sim.study.figure_style import SELECTOR_ORDER as SELECTOR_ORDER
 from corobot.sim.study.figure_style import color as color
@@ -73,8 +73,12 @@ def protocol_text(protocol: Mapping, experiment: str, records: Iterable[dict] = 
         parts.append("observation " + ", ".join(modes))
     if protocol.get("camera", "procedural") != "procedural":
         parts.append(f"camera {protocol['camera']}")
-    if protocol.get("spatial_predictor", "kernel") != "kernel":
-        parts.append(f"spatial {protocol['spatial_predictor']} (reach {protocol.get('reach_cells', '?'):g})")
+    if any(m != "oracle" for m in modes):  # seen and learned modes predict unseen cells
+        predictor = protocol_field(protocol, "spatial_predictor")
+        reach = f" (reach {protocol_field(protocol, 'reach_cells'):g})" if predictor == "nearest" else ""
+        parts.append(f"spatial {predictor}{reach}")
+    if any(m.startswith("learned") for m in modes):
+        parts.append(f"perception {protocol_field(protocol, 'perception')}")
     return ", ".join(parts) + "\n" + regime_caption(protocol, experiment)
 
 

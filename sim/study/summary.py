@@ -347,16 +347,23 @@ def _protocol_line(protocol: Mapping) -> str:
         "spatial_predictor",
         "reach_cells",
     ]
-    defaults = {  # said only when not the paper's (or the published studies')
-        "observations": ["oracle"],
-        "camera": "procedural",
-        "perception": "kmeans",
-        "spatial_predictor": "kernel",
+    from corobot.sim.study.experiment import protocol_field  # the study code imports the vehicle: only here
+
+    defaults = {"observations": ["oracle"], "camera": "procedural"}  # said only when not the paper's
+    modes = protocol.get("observations") or ["oracle"]
+    # the spatial model (and its reach) is said for the modes that predict unseen cells, perception for the
+    # modes that see; a study.json without them ran with what protocol_field says
+    said = {
+        "spatial_predictor": any(m != "oracle" for m in modes),
+        "reach_cells": any(m != "oracle" for m in modes) and protocol_field(protocol, "spatial_predictor") == "nearest",
+        "perception": any(str(m).startswith("learned") for m in modes),
     }
     parts = []
     for k in keys:
-        if k == "reach_cells" and protocol.get("spatial_predictor", "kernel") == "kernel":
-            continue  # the kernel predictor has no reach
+        if k in said:
+            if said[k]:
+                parts.append(f"{k}: {protocol_field(protocol, k)}")
+            continue
         if k in protocol and not (k in defaults and protocol[k] == defaults[k]):
             v = protocol[k]
             if isinstance(v, (list, tuple)):

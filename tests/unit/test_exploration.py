@@ -158,9 +158,9 @@ def test_the_oracle_is_greedy_whatever_the_setting():
 
 
 def test_a_learned_vehicle_plans_differently_with_the_bound():
-    def learned():
+    def learned():  # k-means: on 8 steps of a 30 x 30 world the words model is too sure for the bound to move
         return LearnedObservationModel(
-            (30, 30), PerceptionConfig(n_topics=3, refine_every=4), SpatialConfig(bandwidth_cells=2.0)
+            (30, 30), PerceptionConfig(n_topics=3, refine_every=4, model="kmeans"), SpatialConfig(bandwidth_cells=2.0)
         )
 
     greedy = run(Executive(ExecutiveConfig(selector="regret", seed=4), learned()), PATH)

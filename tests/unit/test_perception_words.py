@@ -211,12 +211,12 @@ def test_experiment_flag_selects_the_words_model():
 
     p = argparse.ArgumentParser()
     experiment_cli.add_arguments(p)
-    config = experiment_cli.study_config(p.parse_args(["--perception", "words", "--observation", "learned"]))
+    config = experiment_cli.study_config(p.parse_args(["--perception", "kmeans", "--observation", "learned"]))
     perception = mission_config(config, "regret", 5, observation="learned").perception
-    assert perception.model == "words" and perception.implementation == "compiled"
-    assert "perception=words" in str(experiment_cli.default_out(config, full=False))
+    assert perception.model == "kmeans" and perception.implementation == "compiled"
+    assert "perception=kmeans" in str(experiment_cli.default_out(config, full=False))  # not the default
     default = experiment_cli.study_config(p.parse_args([]))
-    assert mission_config(default, "regret", 5, observation="learned").perception.model == "kmeans"
+    assert mission_config(default, "regret", 5, observation="learned").perception.model == "words"
 
 
 def test_the_study_s_compiled_path_gives_the_vehicle_s_z():
@@ -243,8 +243,8 @@ def test_vehicle_flag_selects_the_words_model():
 
     p = argparse.ArgumentParser()
     cli.add_arguments(p)
-    assert cli.config_from_args(p.parse_args([*area, "--perception", "words"])).perception.model == "words"
-    assert cli.config_from_args(p.parse_args(area)).perception.model == "kmeans"
+    assert cli.config_from_args(p.parse_args([*area, "--perception", "kmeans"])).perception.model == "kmeans"
+    assert cli.config_from_args(p.parse_args(area)).perception.model == "words"
 
 
 def test_the_words_model_onboard_imports_no_heavy_library():

@@ -45,7 +45,8 @@ def _by_hand(visited, truth, cell, h=4.0, strength=0.5):
 
 def test_a_visited_cell_reads_the_truth_and_an_unvisited_one_the_spatial_model():
     truth = _truth()
-    model = make_observation_model("seen", (N, N), topic_z=truth, spatial=SpatialConfig(bandwidth_cells=4.0))
+    kernel = SpatialConfig(predictor="kernel", bandwidth_cells=4.0)
+    model = make_observation_model("seen", (N, N), topic_z=truth, spatial=kernel)
     assert isinstance(model, SeenObservationModel) and model.n_topics == K
     visited = [(4, 1), (4, 2), (5, 2)]  # all in the west half: topic 0
     for cell in visited:

@@ -20,7 +20,11 @@ def by_hand(observations, cell, config, prior_mean):
     return a / a.sum()
 
 
-def model_with(observations, config=SpatialConfig(), incremental=True):
+# the kernel predictor's tests say so: the default predictor is the nearest observation's
+KERNEL = SpatialConfig(predictor="kernel")
+
+
+def model_with(observations, config=KERNEL, incremental=True):
     m = SpatialTopicModel((NX, NY), K, config)
     for (ix, iy), z in observations.items():
         m.add(ix * NY + iy, np.asarray(z, dtype=float), smooth=incremental)
@@ -51,7 +55,7 @@ def test_far_from_data_the_prediction_is_uninformed():
 
 @pytest.mark.parametrize("cell", [(6, 5), (9, 9), (12, 10), (19, 14), (4, 0)])
 def test_unvisited_cells_match_the_hand_computed_kernel_posterior(cell):
-    config = SpatialConfig(bandwidth_cells=3.0, prior_strength=0.7)
+    config = SpatialConfig(predictor="kernel", bandwidth_cells=3.0, prior_strength=0.7)
     m = model_with(OBS, config)
     expected = by_hand(OBS, cell, config, np.full(K, 1 / K))
     np.testing.assert_allclose(m.mean_[cell[0] * NY + cell[1]], expected, rtol=1e-9)
@@ -59,8 +63,8 @@ def test_unvisited_cells_match_the_hand_computed_kernel_posterior(cell):
 
 def test_incremental_updates_equal_a_rebuild_even_with_revisits():
     rng = np.random.default_rng(0)
-    inc = SpatialTopicModel((NX, NY), K)
-    batch = SpatialTopicModel((NX, NY), K)
+    inc = SpatialTopicModel((NX, NY), K, KERNEL)
+    batch = SpatialTopicModel((NX, NY), K, KERNEL)
     for _ in range(60):
         flat = int(rng.integers(0, 40))  # few cells: many revisits
         z = rng.dirichlet(np.ones(K))
@@ -76,7 +80,7 @@ def test_a_coarse_prior_map_is_learned_through_what_the_vehicle_sees():
     classes = np.zeros((NX, NY, 2))
     classes[: NX // 2, :, 0] = 1
     classes[NX // 2 :, :, 1] = 1
-    m = SpatialTopicModel((NX, NY), K, SpatialConfig(bandwidth_cells=1.0), prior_classes=classes)
+    m = SpatialTopicModel((NX, NY), K, SpatialConfig(predictor="kernel", bandwidth_cells=1.0), prior_classes=classes)
     for iy in range(0, NY, 4):
         m.add(2 * NY + iy, np.array([0.9, 0.05, 0.05]))
         m.add((NX - 3) * NY + iy, np.array([0.05, 0.05, 0.9]))
@@ -87,7 +91,7 @@ def test_a_coarse_prior_map_is_learned_through_what_the_vehicle_sees():
 
 
 def test_changed_cells_cover_exactly_the_kernel_window():
-    m = SpatialTopicModel((NX, NY), K, SpatialConfig(bandwidth_cells=2.0, truncate=2.0))
+    m = SpatialTopicModel((NX, NY), K, SpatialConfig(predictor="kernel", bandwidth_cells=2.0, truncate=2.0))
     window = m.add(10 * NY + 10, np.array([1.0, 0.0, 0.0]))
     before = m.update().copy()
     changed = np.zeros(NX * NY, bool)
@@ -102,17 +106,17 @@ def test_compiled_kernel_updates_and_the_batched_rebuild_are_the_numpy_code_bit_
     from scipy.ndimage import correlate1d
 
     rng = np.random.default_rng(4)
-    fast = SpatialTopicModel((NX, NY), K, SpatialConfig(bandwidth_cells=2.5), compiled=True)
-    slow = SpatialTopicModel((NX, NY), K, SpatialConfig(bandwidth_cells=2.5))
+    fast = SpatialTopicModel((NX, NY), K, SpatialConfig(predictor="kernel", bandwidth_cells=2.5), compiled=True)
+    slow = SpatialTopicModel((NX, NY), K, SpatialConfig(predictor="kernel", bandwidth_cells=2.5))
     cells = np.r_[rng.integers(0, NX * NY, 40), [0, NX * NY - 1, 5, 5, 5]]  # corners and revisits
     zs = rng.dirichlet(np.ones(K), len(cells))
     for flat, z in zip(cells, zs):
         np.testing.assert_array_equal(fast.add(flat, z), slow.add(flat, z))
         assert fast._smooth.tobytes() == slow._smooth.tobytes()
     assert fast.update().tobytes() == slow.update().tobytes()
-    batch = SpatialTopicModel((NX, NY), K, SpatialConfig(bandwidth_cells=2.5))
+    batch = SpatialTopicModel((NX, NY), K, SpatialConfig(predictor="kernel", bandwidth_cells=2.5))
     batch.add_many(cells[5:15], zs[5:15])
-    one = SpatialTopicModel((NX, NY), K, SpatialConfig(bandwidth_cells=2.5))
+    one = SpatialTopicModel((NX, NY), K, SpatialConfig(predictor="kernel", bandwidth_cells=2.5))
     for flat, z in zip(cells[5:15], zs[5:15]):
         one.add(flat, z, smooth=False)
     assert batch._sum.tobytes() == one._sum.tobytes() and batch._count.tobytes() == one._count.tobytes()
@@ -221,9 +225,12 @@ def test_experiment_flags_choose_the_predictor_for_the_seen_and_learned_missions
     )
     spatial = mission_config(config, "regret", 5, observation="seen").spatial
     assert (spatial.predictor, spatial.reach_cells) == ("nearest", 5.0)
-    assert "spatial-predictor=nearest" in str(experiment_cli.default_out(config, full=False))
+    kernel = experiment_cli.study_config(p.parse_args(["--observation", "seen", "--spatial-predictor", "kernel"]))
+    assert mission_config(kernel, "regret", 5, observation="seen").spatial.predictor == "kernel"
+    assert "spatial-predictor=kernel" in str(experiment_cli.default_out(kernel, full=False))  # not the default
     default = experiment_cli.study_config(p.parse_args(["--observation", "seen"]))
-    assert mission_config(default, "regret", 5, observation="seen").spatial == SpatialConfig()  # the published one
+    assert mission_config(default, "regret", 5, observation="seen").spatial == SpatialConfig()
+    assert SpatialConfig().predictor == "nearest"
     with pytest.raises(ConfigError, match="reach_cells"):
         experiment_cli.study_config(p.parse_args(["--spatial-predictor", "nearest", "--reach-cells", "-1"]))
 
@@ -237,12 +244,13 @@ def test_vehicle_flags_and_config_table_choose_the_predictor(tmp_path):
     area = ["--area", "20x20", "--cell-size-m", "2"]
     p = argparse.ArgumentParser()
     cli.add_arguments(p)
-    flags = cli.config_from_args(p.parse_args([*area, "--spatial-predictor", "nearest", "--reach-cells", "4"]))
-    assert (flags.spatial.predictor, flags.spatial.reach_cells) == ("nearest", 4.0)
+    flags = cli.config_from_args(p.parse_args([*area, "--spatial-predictor", "kernel", "--reach-cells", "4"]))
+    assert (flags.spatial.predictor, flags.spatial.reach_cells) == ("kernel", 4.0)
     toml = tmp_path / "vehicle.toml"
-    toml.write_text('[spatial]\npredictor = "nearest"\n')
-    assert cli.config_from_args(p.parse_args([*area, "--config", str(toml)])).spatial.predictor == "nearest"
-    assert cli.config_from_args(p.parse_args(area)).spatial.predictor == "kernel"
+    toml.write_text('[spatial]\npredictor = "kernel"\n')
+    assert cli.config_from_args(p.parse_args([*area, "--config", str(toml)])).spatial.predictor == "kernel"
+    default = cli.config_from_args(p.parse_args(area))
+    assert (default.spatial.predictor, default.perception.model) == ("nearest", "words")
     toml.write_text('[spatial]\npredictor = "splines"\n')
     with pytest.raises(ConfigError, match="spatial.predictor"):
         cli.config_from_args(p.parse_args([*area, "--config", str(toml)]))
@@ -268,10 +276,36 @@ def test_nearest_cells_survive_a_reset_and_follow_a_smaller_observed_set():
         np.testing.assert_allclose(m.update(), fresh.update(), rtol=0, atol=1e-12)
 
 
-def test_a_study_summary_names_the_predictor_only_when_it_is_not_the_kernel():
+def test_a_study_summary_names_the_spatial_model_and_perception_of_the_modes_that_use_them():
     from corobot.sim.study.summary import _protocol_line
 
     base = {"n_maps": 3, "observations": ["oracle", "seen"], "spatial_predictor": "kernel", "reach_cells": 8.0}
-    assert "spatial_predictor" not in _protocol_line(base) and "reach_cells" not in _protocol_line(base)
+    line = _protocol_line(base)
+    assert "spatial_predictor: kernel" in line and "reach_cells" not in line  # the kernel has no reach
+    assert "perception" not in line  # seen mode does not see
     line = _protocol_line({**base, "spatial_predictor": "nearest", "reach_cells": 5.0})
     assert "spatial_predictor: nearest" in line and "reach_cells: 5" in line
+    oracle_only = _protocol_line({**base, "observations": ["oracle"], "spatial_predictor": "nearest"})
+    assert "spatial" not in oracle_only and "perception" not in oracle_only  # the oracle uses neither
+    learned = _protocol_line({"n_maps": 3, "observations": ["oracle", "learned"], "perception": "words"})
+    assert "perception: words" in learned
+
+
+def test_a_study_json_without_the_fields_reads_as_what_it_ran_with_before_the_defaults_changed(tmp_path):
+    """The published studies' study.json files predate the words/nearest defaults; they ran with k-means and
+    the kernel, and are captioned, summarised and resumed as such."""
+    from corobot.sim.study.experiment import StudyConfig, protocol_field
+    from corobot.sim.study.plots import protocol_text
+    from corobot.sim.study.summary import _protocol_line
+
+    assert (StudyConfig().perception, StudyConfig().spatial_predictor) == ("words", "nearest")
+    old = {"n_maps": 3, "observations": ["oracle", "seen", "learned"]}
+    assert protocol_field(old, "perception") == "kmeans" and protocol_field(old, "spatial_predictor") == "kernel"
+    assert protocol_field(old, "reach_cells") == StudyConfig().reach_cells  # a field that kept its default
+    assert "perception: kmeans" in _protocol_line(old) and "spatial_predictor: kernel" in _protocol_line(old)
+    records = [{"kind": "rollout", "experiment": "voronoi", "map": 0, "observation": "learned"}]
+    caption = protocol_text(old, "voronoi", records)
+    assert "spatial kernel" in caption and "perception kmeans" in caption
+    new = {**old, "perception": "words", "spatial_predictor": "nearest", "reach_cells": 8.0}
+    caption = protocol_text(new, "voronoi", records)
+    assert "spatial nearest (reach 8)" in caption and "perception words" in caption
