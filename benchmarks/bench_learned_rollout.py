@@ -22,6 +22,7 @@ are compared between the two ways; any difference is listed.
 Run: python benchmarks/bench_learned_rollout.py [--maps 2] [--trials 1] [--periods 5,20]
          [--selectors regret,uniform] [--observation oracle,seen,learned] [--camera underwater]
          [--interest khot:1 --regions 100 --smoothing-cells 1] [--steps 300]
+         [--perception words|kmeans] [--spatial-predictor nearest|kernel]
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ from threadpoolctl import threadpool_limits
 from corobot.shared.cli_support import comma_list, positive_int
 from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera
 from corobot.sim.study.rollout import run_mission_groups
+from corobot.vehicle.perception import MODELS
+from corobot.vehicle.spatial import PREDICTORS
 
 WAYS = ("before", "after")
 
@@ -103,6 +106,15 @@ def main() -> None:
     p.add_argument("--smoothing-cells", type=float, default=1.0, help="Voronoi mixing width")
     p.add_argument("--steps", type=positive_int, default=300, help="steps per mission")
     p.add_argument("--tolerance", type=float, default=1e-9, help="absolute tolerance on float metrics")
+    p.add_argument(
+        "--perception", choices=MODELS, default=StudyConfig().perception, help="the learned modes' perception"
+    )
+    p.add_argument(
+        "--spatial-predictor",
+        choices=PREDICTORS,
+        default=StudyConfig().spatial_predictor,
+        help="the seen and learned modes' spatial predictor",
+    )
     args = p.parse_args()
     threadpool_limits(1)
     study = StudyConfig(
@@ -117,6 +129,8 @@ def main() -> None:
         n_regions=args.regions,
         smoothing_cells=args.smoothing_cells,
         n_steps=args.steps,
+        perception=args.perception,
+        spatial_predictor=args.spatial_predictor,
     )
     study.validate()
     # compile and load the kernels (and the imports) outside the timed points

@@ -28,7 +28,9 @@ from tqdm import tqdm
 from corobot.sim.study.rollout import MissionConfig, run_mission
 from corobot.sim.world.maps import make_world, voronoi_topic_map
 from corobot.vehicle.executive import ExecutiveConfig, ImageObservation, StepInput
+from corobot.vehicle.perception import PerceptionConfig
 from corobot.vehicle.selectors import RegretSelector
+from corobot.vehicle.spatial import SpatialConfig
 
 
 def literal_regret(ctx) -> np.ndarray:
@@ -120,9 +122,9 @@ def bench_step(
     repeats: int,
     seed: int,
     observation: str = "oracle",
-    perception: str = "kmeans",
+    perception: str = PerceptionConfig().model,
     implementation: str = "compiled",
-    predictor: str = "kernel",
+    predictor: str = SpatialConfig().predictor,
 ) -> None:
     """Step time around t = 300 (~300 unlabelled candidates, labels every 50 steps), one core.
 
@@ -137,9 +139,6 @@ def bench_step(
 
     world = make_world(voronoi_topic_map(seed, n_topics=8), seed=seed)
     camera = Camera(world.topic_map, seed=seed, config=preset("underwater"))
-    from corobot.vehicle.perception import PerceptionConfig
-    from corobot.vehicle.spatial import SpatialConfig
-
     config = MissionConfig(
         observation=observation,
         perception=PerceptionConfig(model=perception, implementation=implementation),
@@ -200,7 +199,11 @@ def main() -> None:
         default="oracle,learned,learned+prior",
         help="observation modes whose step time to measure, comma-separated",
     )
-    p.add_argument("--perception", default="kmeans", choices=("kmeans", "words"), help="learned modes' model")
+    p.add_argument(
+        "--perception",
+        default=PerceptionConfig().model,
+        help="learned modes' perception models, comma-separated (words, kmeans), measured side by side",
+    )
     p.add_argument(
         "--implementation",
         default="compiled",
@@ -209,14 +212,16 @@ def main() -> None:
     )
     p.add_argument(
         "--spatial-predictor",
-        default="kernel",
-        help="learned modes' spatial predictors, comma-separated (kernel, nearest), measured side by side",
+        default=SpatialConfig().predictor,
+        help="learned modes' spatial predictors, comma-separated (nearest, kernel), measured side by side",
     )
     args = p.parse_args()
     threadpool_limits(1)
     for observation in args.observation.split(","):
-        for predictor in args.spatial_predictor.split(",") if observation != "oracle" else ["kernel"]:
-            bench_step(args.repeats, args.seed, observation, args.perception, args.implementation, predictor)
+        learned = observation != "oracle"
+        for model in args.perception.split(",") if learned else [PerceptionConfig().model]:
+            for predictor in args.spatial_predictor.split(",") if learned else [SpatialConfig().predictor]:
+                bench_step(args.repeats, args.seed, observation, model, args.implementation, predictor)
     if args.states > 0:
         bench_selection(args.states, args.seed)
 
