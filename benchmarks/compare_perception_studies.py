@@ -22,6 +22,12 @@ def main() -> None:
     p.add_argument("folders", nargs="+", type=Path, help="study folders (each with results.jsonl)")
     p.add_argument("--experiment", default="voronoi", help="experiment name in the records (default voronoi)")
     p.add_argument("--mode", default="learned", help="observation mode to report (default learned)")
+    p.add_argument(
+        "--per-map",
+        action="store_true",
+        help="also each map's mean reward per mode and period, over its trials and selectors, with the "
+        "lawnmower's (for worlds where maps differ in how rare interest is, e.g. photo worlds)",
+    )
     args = p.parse_args()
     print(
         "| study | selector | period | oracle | seen | learned | learned/oracle | learned/seen | seen/oracle "
@@ -43,8 +49,32 @@ def main() -> None:
                 f"{r['seen_ratio_vs_oracle']:.2f} | {r['ami_visited_mean']:.3f} ± {r['ami_visited_ci95']:.3f} |"
             )
 
+    if args.per_map:
+        for folder in args.folders:
+            per_map(folder, args.experiment)
     if len(args.folders) >= 2:
         paired(args.folders[0], args.folders[1:], args.experiment, args.mode)
+
+
+def per_map(folder: Path, experiment: str) -> None:
+    """Each (map, period): oracle, seen, learned and lawnmower reward (means over trials and selectors)."""
+    import numpy as np
+
+    records = [r for r in jsonl.read(folder / "results.jsonl") if r.get("experiment") == experiment]
+    lawn: dict[int, list[float]] = {}
+    cells: dict[tuple, list[float]] = {}
+    for r in records:
+        if r.get("kind") == "lawnmower":
+            lawn.setdefault(r["map"], []).append(r["reward_rate"])
+        elif r.get("kind") == "rollout":
+            cells.setdefault((r["map"], r["period"], r.get("observation", "oracle")), []).append(r["reward_rate"])
+    print(f"\n{folder.name}, per map (means over trials and selectors):")
+    print("| map | period | oracle | seen | learned | lawnmower | learned/seen | seen/oracle |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for m, period in sorted({(k[0], k[1]) for k in cells}):
+        o, s, le = (float(np.mean(cells.get((m, period, mode), [np.nan]))) for mode in ("oracle", "seen", "learned"))
+        lm = float(np.mean(lawn.get(m, [np.nan])))
+        print(f"| {m} | {period:g} | {o:.3f} | {s:.3f} | {le:.3f} | {lm:.3f} | {le / s:.2f} | {s / o:.2f} |")
 
 
 def paired(base: Path, others: list[Path], experiment: str, mode: str) -> None:
