@@ -170,6 +170,12 @@ class WordTopicModel:
         if single:  # one word per token (token="word"): its id and type, for one gather per sweep
             wid, ty = w.max(1), present.argmax(1)
             vbeta = (self.vocab * c.beta)[ty][:, None]
+        if single and c.implementation == "compiled":  # the study's: the same sweeps, bit for bit, compiled
+            from corobot.vehicle.perception_words_kernel import MAX_TOPICS, cvb0_sweeps
+
+            if self.k <= MAX_TOPICS:
+                g, n_i = cvb0_sweeps(self.n_wk, self.n_tk, wid, ty, vbeta[:, 0], g, n_i, a, offered, c.beta, n_iter)
+                n_iter = 0
         for _ in range(n_iter):
             p = np.maximum(n_i[None] - g, 0.0) + a
             if single:

@@ -219,6 +219,39 @@ def test_experiment_flag_selects_the_words_model():
     assert mission_config(default, "regret", 5, observation="learned").perception.model == "words"
 
 
+def test_the_compiled_cvb0_sweeps_are_the_numpy_sweeps():
+    """The study's compiled CVB0 (vehicle/perception_words_kernel.py) makes numpy's operations in numpy's
+    order, through births, deaths, forgetting and three word types of different sizes; K = 10 and 19 take
+    numpy's pairwise sum past its 8-term block (K < 8 is a plain loop). With this machine's numpy the two
+    are equal bit for bit; the test allows 1e-12, as another numpy may order a row's sum otherwise."""
+    for k in (3, 10, 19):
+        models = []
+        for implementation in ("numpy", "compiled"):
+            rng = np.random.default_rng(k)
+            config = PerceptionConfig(model="words", n_topics=k, implementation=implementation, birth_tokens=8.0)
+            m = WordTopicModel(config, (5, 9, 7))
+            for key in range(40):
+                words = np.full((30, 3), -1)  # one word per token, of a random type
+                ty = rng.integers(0, 3, 30)
+                third = key // 10 % 3  # every 10 images the words move to another third of each vocabulary
+                local = (third * m.vocab[ty]) // 3 + rng.integers(0, 100, 30) % np.maximum(m.vocab[ty] // 3, 1)
+                words[np.arange(30), ty] = m.offset[ty] + local
+                m.add(key, (key % 7, key // 7), words)
+                if key % 3 == 0:
+                    m.refresh(key // 2)
+                if key >= 30:
+                    m.remove(key - 30)
+            models.append(m)
+        a, b = models
+        assert a.n_births == b.n_births and a.n_births > 1
+        close = {"rtol": 0, "atol": 1e-12}
+        np.testing.assert_allclose(a.n_wk, b.n_wk, **close)
+        np.testing.assert_allclose(a.n_tk, b.n_tk, **close)
+        for key in a._gamma:
+            np.testing.assert_allclose(a._gamma[key], b._gamma[key], **close)
+            np.testing.assert_allclose(a.z(key), b.z(key), **close)
+
+
 def test_the_study_s_compiled_path_gives_the_vehicle_s_z():
     """numba's descriptors and codebook steps agree with numpy's to round-off, and the words they give
     are the same ids here, so the topics agree to round-off too (1e-9 absolute)."""

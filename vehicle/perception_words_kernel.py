@@ -1,0 +1,110 @@
+"""The words model's CVB0 sweeps, compiled (numba): :meth:`vehicle.perception_words.WordTopicModel._infer`'s
+loop for one-word tokens (``token="word"``, the default) bit for bit, without numpy's cost per call.
+
+Theory of operation: one sweep over an image's ~150 tokens and 10 topics is a dozen numpy calls on
+(150, 10) arrays, and a study step makes about 34 of them (10 sweeps for the new image, 6 for each of
+four refreshed ones), so the numpy path's time is mostly the overhead per call. :func:`cvb0_sweeps`
+makes the same floating-point operations in the same order, so its results are the numpy path's bits,
+not just its values to round-off (equal exactly with this machine's numpy, replayed study units equal
+record for record; the tests allow 1e-12, as another numpy build may order a sum otherwise):
+
+* each responsibility is ``(max(n_i - g, 0) + a) * ((max(n_wk - g, 0) + beta) / (max(n_tk - g, 0) + V beta))``,
+  the operations of the numpy expression one by one (numba contracts no multiply-add without fastmath);
+* a row's sum is numpy's pairwise sum (``pairwise_sum`` in numpy's loops: 8 partial sums for 8 to 128
+  terms, a plain loop below 8), which ``p.sum(1)`` uses along a contiguous axis;
+* the counts move as ``np.bincount``'s weighted sum does (token by token into a zeroed array, then added),
+  and the image's topic counts are ``g.sum(0)``: token by token from zero.
+
+Compiled on first use, cached next to this file; only the study uses it (``implementation="compiled"``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+MAX_TOPICS = 128  # numpy sums up to 128 terms in one block; beyond, it recurses (the numpy path runs then)
+
+
+@njit(cache=True)
+def _pairwise_sum(a, n):
+    """numpy's pairwise summation of ``a[:n]``, n <= MAX_TOPICS, term for term (no recursion: numba's
+    cache and recursive functions do not mix)."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _nonneg(x):
+    """``np.maximum(x, 0.0)``: x when x >= 0 (keeping -0.0) or NaN, else 0."""
+    if x >= 0.0 or x != x:
+        return x
+    return 0.0
+
+
+@njit(cache=True)
+def cvb0_sweeps(n_wk, n_tk, wid, ty, vbeta, g, n_i, a, offered, beta, n_iter):
+    """``n_iter`` CVB0 sweeps over one image's tokens: returns (gamma (T, K), the image's topic counts (K,)).
+
+    ``n_wk`` (V, K) and ``n_tk`` (types, K) are the counts, moved in place; ``wid`` (T,) each token's word
+    id, ``ty`` (T,) its type, ``vbeta`` (T,) its type's vocabulary size times ``beta``; ``g`` (T, K) the
+    image's responsibilities and ``n_i`` (K,) their sums (not written to); ``a`` (K,) the mixture prior;
+    ``offered`` (K,) the topics a token may take.
+    """
+    n_tok, k = g.shape
+    flat = np.empty(k)  # one row of p at a time, for the pairwise sum
+    for _ in range(n_iter):
+        p = np.empty((n_tok, k))
+        for t in range(n_tok):
+            w, m, vb = wid[t], ty[t], vbeta[t]
+            for j in range(k):
+                if offered[j]:
+                    gj = g[t, j]
+                    num = _nonneg(n_wk[w, j] - gj) + beta
+                    den = _nonneg(n_tk[m, j] - gj) + vb
+                    p[t, j] = (_nonneg(n_i[j] - gj) + a[j]) * (num / den)
+                else:
+                    p[t, j] = 0.0
+                flat[j] = p[t, j]
+            s = _pairwise_sum(flat, k)
+            for j in range(k):
+                p[t, j] = p[t, j] / s
+        acc_w = np.zeros(n_wk.shape)
+        acc_t = np.zeros(n_tk.shape)
+        for t in range(n_tok):
+            for j in range(k):
+                d = p[t, j] - g[t, j]
+                acc_w[wid[t], j] += d
+                acc_t[ty[t], j] += d
+        for v in range(n_wk.shape[0]):
+            for j in range(k):
+                n_wk[v, j] += acc_w[v, j]
+        for v in range(n_tk.shape[0]):
+            for j in range(k):
+                n_tk[v, j] += acc_t[v, j]
+        g = p
+        n_i = np.zeros(k)
+        for t in range(n_tok):
+            for j in range(k):
+                n_i[j] += g[t, j]
+    return g, n_i
