@@ -42,7 +42,7 @@ def one_map(seed: int, camera_name: str) -> dict[str, float]:
     world = make_world(topic_map, seed=seed)
     path = run_mission(topic_map.z, world.interest, MissionConfig(labelling_period_steps=10), trial_seed=seed).path
     camera = Camera(topic_map, seed=seed, config=preset(camera_name))
-    model = LearnedObservationModel((100, 100), PerceptionConfig(seed=seed))
+    model = LearnedObservationModel((100, 100), PerceptionConfig(seed=seed, model="kmeans"))  # docs/perception.md's
     for ix, iy in path:
         model.observe((int(ix), int(iy)), camera.render(int(ix), int(iy)))
     cells = sorted({(int(ix), int(iy)) for ix, iy in path})

@@ -28,9 +28,9 @@ from tqdm import tqdm
 from corobot.sim.study.rollout import MissionConfig, run_mission
 from corobot.sim.world.maps import make_world, voronoi_topic_map
 from corobot.vehicle.executive import ExecutiveConfig, ImageObservation, StepInput
-from corobot.vehicle.perception import PerceptionConfig
+from corobot.vehicle.perception import MODELS, PerceptionConfig
 from corobot.vehicle.selectors import RegretSelector
-from corobot.vehicle.spatial import SpatialConfig
+from corobot.vehicle.spatial import PREDICTORS, SpatialConfig
 
 
 def literal_regret(ctx) -> np.ndarray:
@@ -216,6 +216,13 @@ def main() -> None:
         help="learned modes' spatial predictors, comma-separated (nearest, kernel), measured side by side",
     )
     args = p.parse_args()
+    for name, given, known in (
+        ("--perception", args.perception, MODELS),
+        ("--spatial-predictor", args.spatial_predictor, PREDICTORS),
+    ):
+        bad = [v for v in given.split(",") if v not in known]
+        if bad:
+            p.error(f"{name}: unknown {', '.join(bad)} (known: {', '.join(known)})")
     threadpool_limits(1)
     for observation in args.observation.split(","):
         learned = observation != "oracle"

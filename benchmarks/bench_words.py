@@ -2,11 +2,12 @@
 
 On M Voronoi maps of a world regime (default the calibrated one: 100 regions, smoothing 1 cell), a
 lawnmower path of 300 steps (lanes 5 cells apart, a different start per map) is flown and each
-camera's tiles are fed to a learned observation model with ``--models`` (kmeans: today's; words: the
-visual-word topic model). Printed per camera and model: the AMI between the learned and the true
-dominant topic over the visited cells (what ``corobot experiment`` reports as ``ami_visited``), the
-topics in use, and the CPU ms per image. The path is the same for every model and camera, so the figures
-differ only by perception. Nothing here feeds a setting back: it is a yardstick.
+camera's tiles are fed to a learned observation model with ``--models`` (kmeans: the published
+studies' until the words model became the default; words: the visual-word topic model). Printed per
+camera and model: the AMI between the learned and the true dominant topic over the visited cells (what
+``corobot experiment`` reports as ``ami_visited``), the topics in use, and the CPU ms per image. The
+path is the same for every model and camera, so the figures differ only by perception. Nothing here
+feeds a setting back: it is a yardstick.
 
 Run: python benchmarks/bench_words.py [--maps 4] [--cameras procedural,underwater] [--models kmeans,words]
      [--set vocab_size=16 --set neighbour_weight=0.5 ...] (PerceptionConfig fields of the words model)

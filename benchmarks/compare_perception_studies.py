@@ -60,7 +60,9 @@ def per_map(folder: Path, experiment: str) -> None:
     """Each (map, period): oracle, seen, learned and lawnmower reward (means over trials and selectors)."""
     import numpy as np
 
-    records = [r for r in jsonl.read(folder / "results.jsonl") if r.get("experiment") == experiment]
+    from corobot.sim.study.experiment import read_results  # each result once, a rerun unit's too
+
+    records = [r for r in read_results(folder) if r.get("experiment") == experiment]
     lawn: dict[int, list[float]] = {}
     cells: dict[tuple, list[float]] = {}
     for r in records:
@@ -74,7 +76,8 @@ def per_map(folder: Path, experiment: str) -> None:
     for m, period in sorted({(k[0], k[1]) for k in cells}):
         o, s, le = (float(np.mean(cells.get((m, period, mode), [np.nan]))) for mode in ("oracle", "seen", "learned"))
         lm = float(np.mean(lawn.get(m, [np.nan])))
-        print(f"| {m} | {period:g} | {o:.3f} | {s:.3f} | {le:.3f} | {lm:.3f} | {le / s:.2f} | {s / o:.2f} |")
+        ratio = lambda a, b: f"{a / b:.2f}" if b else "—"  # noqa: E731 - a map where nothing was collected
+        print(f"| {m} | {period:g} | {o:.3f} | {s:.3f} | {le:.3f} | {lm:.3f} | {ratio(le, s)} | {ratio(s, o)} |")
 
 
 def paired(base: Path, others: list[Path], experiment: str, mode: str) -> None:

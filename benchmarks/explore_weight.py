@@ -74,6 +74,8 @@ def main(argv=None) -> int:
         interest=a.interest,
         n_regions=a.regions,
         smoothing_cells=a.smoothing_cells,
+        perception="kmeans",  # the settings of docs/exploration.md's figures
+        spatial_predictor="kernel",
     )
     kappas = [float(k) for k in a.explore_sd.split(",")]
     configs = {"oracle": dataclasses.replace(base, observations=("oracle",))}

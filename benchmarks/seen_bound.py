@@ -78,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         experiments=("voronoi",), n_maps=max(a.maps) + 1, n_trials=1, periods=tuple(a.periods),
         selectors=tuple(a.selectors), interest="khot:1", n_regions=100, smoothing_cells=1.0,
         observations=("oracle", "seen"), camera="underwater",
+        spatial_predictor="kernel",  # "seen" is the kernel's; "seen-nearest" swaps in the nearest predictor
     )  # fmt: skip
     config.validate()
     rollout.observation_model = _observation_model  # the yardstick mode, for this process only

@@ -48,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     config = StudyConfig(
         experiments=("voronoi",), n_maps=a.maps, n_trials=1, periods=(a.period,), selectors=(a.selector,),
         interest="khot:1", n_regions=100, smoothing_cells=1.0, observations=modes, camera="underwater",
+        perception="kmeans", spatial_predictor="kernel",  # the settings of docs/exploration.md's figures
     )  # fmt: skip
     config.validate()
     curves: dict[str, list[np.ndarray]] = {m: [] for m in modes}

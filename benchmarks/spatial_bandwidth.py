@@ -55,6 +55,7 @@ def study(
     return StudyConfig(
         experiments=("voronoi",), n_maps=max(maps) + 1, n_trials=1, periods=periods, selectors=selectors,
         observations=(observation,), camera="underwater", seed=seed, **REGIMES[regime],
+        perception="kmeans",  # the learned columns of docs/exploration.md's tables
     )  # fmt: skip
 
 

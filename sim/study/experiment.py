@@ -13,7 +13,8 @@ torn last line is cut off before the next unit is appended; the records a
 torn unit left are superseded by its rerun, each result read once
 (:func:`dedup_results`). ``study.json`` stores the protocol; resuming with a different
 protocol is refused, naming the field (a field added later, such as
-``observations`` or ``camera``, reads as its default from an older file).
+``observations`` or ``camera``, reads from an older file as what that file ran with:
+:func:`protocol_field`; a field none of the study's modes uses is not compared).
 
 Experiments: ``voronoi`` -- a fresh random Voronoi topic map and interest map
 per map index (the paper's experiment 1); ``image`` -- one topic map derived
@@ -611,15 +612,30 @@ def completed_units(config: StudyConfig, records: list[dict]) -> set[tuple[str, 
 
 # study.json fields whose default changed after studies were published with the old one: a study.json
 # without the field ran with this value. A study.json holds every field of its day, so a missing field
-# always means an older file.
+# means an older file (an empty protocol, no study.json at all, says nothing: see protocol_field).
 LEGACY_PROTOCOL = {"perception": "kmeans", "spatial_predictor": "kernel"}
 
 
 def protocol_field(protocol: Mapping, key: str) -> Any:
-    """``key`` of a saved protocol (study.json): its value, what an older file ran with, or the default."""
+    """``key`` of a saved protocol (study.json): its value, what an older file ran with, or the default;
+    None for an empty protocol (a folder without study.json: unknown)."""
     if key in protocol:
         return protocol[key]
+    if not protocol:
+        return None
     return LEGACY_PROTOCOL.get(key, _protocol(StudyConfig()).get(key))
+
+
+def unused_fields(observations) -> set[str]:
+    """Protocol fields no record of these observation modes depends on: perception without a learned mode,
+    the spatial model without a seen or learned one."""
+    modes = [str(m) for m in observations]
+    unused = set()
+    if not any(m.startswith("learned") for m in modes):
+        unused.add("perception")
+    if all(m == "oracle" for m in modes):
+        unused |= {"spatial_predictor", "reach_cells"}
+    return unused
 
 
 def _protocol(config: StudyConfig) -> dict:
@@ -643,11 +659,12 @@ def _check_protocol(out_dir: Path, config: StudyConfig) -> None:
             raise ConfigError(str(path), f"unreadable study protocol ({exc}); use a new --out folder") from None
         if not isinstance(saved, dict):
             raise ConfigError(str(path), "unreadable study protocol (not a JSON object); use a new --out folder")
+        unused = unused_fields(config.observations)  # an oracle study resumes whatever perception is set
         for key, value in protocol.items():
-            if protocol_field(saved, key) != value:  # a field added later reads as what older files ran with
+            if key not in unused and protocol_field(saved, key) != value:  # an added field: what older files ran
                 raise ConfigError(
                     key,
-                    f"{out_dir} holds results made with {key}={saved.get(key)!r}, "
+                    f"{out_dir} holds results made with {key}={protocol_field(saved, key)!r}, "
                     f"not {value!r}: use a new --out folder or the same settings",
                 )
         known = [saved.get("provenance")] + list(saved.get("resumed_with", []))

@@ -30,7 +30,7 @@ from matplotlib.colors import ListedColormap
 from matplotlib.patches import Patch
 
 from corobot.sim.study import summary as S
-from corobot.sim.study.experiment import protocol_field, regime_text
+from corobot.sim.study.experiment import protocol_field, regime_text, unused_fields
 from corobot.sim.study.figure_style import SELECTOR_COLORS as SELECTOR_COLORS
 from corobot.sim.study.figure_style import SELECTOR_ORDER as SELECTOR_ORDER
 from corobot.sim.study.figure_style import color as color
@@ -73,12 +73,13 @@ def protocol_text(protocol: Mapping, experiment: str, records: Iterable[dict] = 
         parts.append("observation " + ", ".join(modes))
     if protocol.get("camera", "procedural") != "procedural":
         parts.append(f"camera {protocol['camera']}")
-    if any(m != "oracle" for m in modes):  # seen and learned modes predict unseen cells
-        predictor = protocol_field(protocol, "spatial_predictor")
+    unused = unused_fields(modes)
+    predictor, perception = protocol_field(protocol, "spatial_predictor"), protocol_field(protocol, "perception")
+    if "spatial_predictor" not in unused and predictor is not None:  # seen and learned predict unseen cells
         reach = f" (reach {protocol_field(protocol, 'reach_cells'):g})" if predictor == "nearest" else ""
         parts.append(f"spatial {predictor}{reach}")
-    if any(m.startswith("learned") for m in modes):
-        parts.append(f"perception {protocol_field(protocol, 'perception')}")
+    if "perception" not in unused and perception is not None:
+        parts.append(f"perception {perception}")
     return ", ".join(parts) + "\n" + regime_caption(protocol, experiment)
 
 

@@ -347,21 +347,18 @@ def _protocol_line(protocol: Mapping) -> str:
         "spatial_predictor",
         "reach_cells",
     ]
-    from corobot.sim.study.experiment import protocol_field  # the study code imports the vehicle: only here
+    from corobot.sim.study.experiment import protocol_field, unused_fields  # the study code imports the vehicle
 
     defaults = {"observations": ["oracle"], "camera": "procedural"}  # said only when not the paper's
-    modes = protocol.get("observations") or ["oracle"]
     # the spatial model (and its reach) is said for the modes that predict unseen cells, perception for the
     # modes that see; a study.json without them ran with what protocol_field says
-    said = {
-        "spatial_predictor": any(m != "oracle" for m in modes),
-        "reach_cells": any(m != "oracle" for m in modes) and protocol_field(protocol, "spatial_predictor") == "nearest",
-        "perception": any(str(m).startswith("learned") for m in modes),
-    }
+    unused = unused_fields(protocol.get("observations") or ["oracle"])
+    if protocol_field(protocol, "spatial_predictor") != "nearest":
+        unused.add("reach_cells")  # the kernel has no reach
     parts = []
     for k in keys:
-        if k in said:
-            if said[k]:
+        if k in ("perception", "spatial_predictor", "reach_cells"):
+            if k not in unused and protocol_field(protocol, k) is not None:
                 parts.append(f"{k}: {protocol_field(protocol, k)}")
             continue
         if k in protocol and not (k in defaults and protocol[k] == defaults[k]):

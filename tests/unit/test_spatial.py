@@ -310,22 +310,29 @@ def test_a_study_json_without_the_fields_reads_as_what_it_ran_with_before_the_de
     new = {**old, "perception": "words", "spatial_predictor": "nearest", "reach_cells": 8.0}
     caption = protocol_text(new, "voronoi", records)
     assert "spatial nearest (reach 8)" in caption and "perception words" in caption
+    unknown = protocol_text({}, "voronoi", records)  # no study.json: nothing is said of either
+    assert "spatial" not in unknown and "perception" not in unknown and "spatial" not in _protocol_line({})
 
 
 def test_resuming_a_study_made_before_the_defaults_changed_needs_its_settings(tmp_path):
     """A study.json without perception/spatial_predictor ran with k-means and the kernel: resuming it with
-    today's defaults would mix two protocols in one folder, so it is refused; with its own settings it goes."""
+    today's defaults would mix two protocols in one folder, so it is refused, naming what it ran with; with
+    its own settings it goes. An oracle-only study uses neither, so it resumes under any (the paper's)."""
     import dataclasses
     import json
 
     from corobot.shared.errors import ConfigError
     from corobot.sim.study.experiment import _check_protocol, _protocol
 
-    legacy = StudyConfig(perception="kmeans", spatial_predictor="kernel")
-    saved = {k: v for k, v in _protocol(legacy).items() if k not in ("perception", "spatial_predictor")}
-    (tmp_path / "study.json").write_text(json.dumps(saved))
-    with pytest.raises(ConfigError, match="spatial_predictor|perception"):
-        _check_protocol(tmp_path, StudyConfig())
-    with pytest.raises(ConfigError, match="spatial_predictor"):
-        _check_protocol(tmp_path, dataclasses.replace(legacy, spatial_predictor="nearest"))
-    _check_protocol(tmp_path, legacy)  # no error
+    modes = ("oracle", "seen", "learned")
+    legacy = StudyConfig(observations=modes, perception="kmeans", spatial_predictor="kernel")
+    for folder, config in (("learned", legacy), ("oracle", dataclasses.replace(legacy, observations=("oracle",)))):
+        saved = {k: v for k, v in _protocol(config).items() if k not in ("perception", "spatial_predictor")}
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "study.json").write_text(json.dumps(saved))
+    with pytest.raises(ConfigError, match="perception='kmeans'"):
+        _check_protocol(tmp_path / "learned", StudyConfig(observations=modes))
+    with pytest.raises(ConfigError, match="spatial_predictor='kernel'"):
+        _check_protocol(tmp_path / "learned", dataclasses.replace(legacy, spatial_predictor="nearest"))
+    _check_protocol(tmp_path / "learned", legacy)  # no error
+    _check_protocol(tmp_path / "oracle", StudyConfig())  # no error: the oracle has no perception
