@@ -83,12 +83,12 @@ class PerceptionConfig:
     count_cap: int = 2000  # patches' worth of memory of each topic centre between refinements
     flat_field: bool = True  # divide out the running mean illumination (vignetting, colour cast)
     seed: int = 0
-    # "numpy" (no compiled code: the vehicle's), "compiled" (numba: the study's speed; the same bits) or
-    # "reference" (the plain numpy/scikit-image code, equal to round-off)
+    # "numpy" (no compiled code: the vehicle's), "compiled" (numba: the study's speed; equal to round-off,
+    # on the maps tested the same bits) or "reference" (the plain numpy/scikit-image code, equal to round-off)
     implementation: str = "numpy"
     # "words" (the default): a topic model over visual words with a spatial prior and topics born as they are
     # seen (vehicle/perception_words.py; n_topics is then the cap); "kmeans": the Gaussian-emission topic
-    # model of patch descriptors (this module), the published studies' until the calibrated-regime studies
+    # model of patch descriptors (this module), the published studies' until the words + nearest studies
     # (docs/results.md) showed words keeps more of the oracle's reward. The settings below are words' only.
     model: str = "words"
     vocab_size: int = 48  # words per word type (colour, contrast, texture), each its own online codebook

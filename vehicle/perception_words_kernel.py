@@ -56,7 +56,8 @@ def _pairwise_sum(a, n):
 
 @njit(cache=True)
 def _nonneg(x):
-    """``np.maximum(x, 0.0)``: x when x >= 0 (keeping -0.0) or NaN, else 0."""
+    """``np.maximum(x, 0.0)`` up to the sign of a zero (x when x >= 0 or NaN, else 0); a zero's sign never
+    reaches a result here: a positive prior or beta is added to it next."""
     if x >= 0.0 or x != x:
         return x
     return 0.0

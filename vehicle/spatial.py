@@ -61,7 +61,7 @@ class SpatialConfig:
     class_shrinkage: float = 3.0  # cells' worth of uniform belief in each prior class's topic mapping
     truncate: float = 3.0  # the kernel is cut at this many bandwidths
     # "nearest" (the default): the nearest observed cell's z, shrunk to the prior over reach_cells; "kernel":
-    # the kernel average over bandwidth_cells, the published studies' before docs/exploration.md measured it
+    # the kernel average over bandwidth_cells, the published studies' until the words + nearest ones
     predictor: str = "nearest"
     reach_cells: float = 8.0  # "nearest": the distance at which the nearest observation's weight is exp(-1/2)
 

@@ -161,7 +161,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="learned modes only: the perception model. words (the default): a topic model over visual "
         "words (colour, contrast, texture codebooks) with a spatial neighbourhood prior and topics born as "
         "they are seen, up to 10 (vehicle/perception_words.py, docs/perception.md); kmeans: online k-means "
-        "of patch descriptors, 10 topics, the studies' before the calibrated-regime ones (half the CPU)",
+        "of patch descriptors, 10 topics, the published studies' until the words + nearest ones (half the CPU)",
     )
     from corobot.vehicle.spatial import PREDICTORS, SpatialConfig
 
@@ -172,7 +172,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="learned and seen modes: how the vehicle predicts the topics of cells it has not seen. nearest "
         "(the default): the topics of the nearest cell it saw, trusted less with distance (--reach-cells), "
         "so a boundary between two patches stays sharp; kernel: a Gaussian-kernel average of what it saw, "
-        "the studies' before the calibrated-regime ones (vehicle/spatial.py, docs/exploration.md)",
+        "the published studies' until the words + nearest ones (vehicle/spatial.py, docs/exploration.md)",
     )
     p.add_argument(
         "--reach-cells",

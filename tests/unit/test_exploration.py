@@ -46,7 +46,7 @@ def test_sd_matches_dirichlet_samples():
 
 
 def test_spatial_concentration_is_prior_plus_evidence():
-    s = SpatialTopicModel((5, 5), 2, SpatialConfig(bandwidth_cells=1.0, prior_strength=0.5))
+    s = SpatialTopicModel((5, 5), 2, SpatialConfig(predictor="kernel", bandwidth_cells=1.0, prior_strength=0.5))
     s.add(2 * 5 + 2, np.array([1.0, 0.0]))
     s.update()
     conc = s.concentration()
@@ -160,7 +160,9 @@ def test_the_oracle_is_greedy_whatever_the_setting():
 def test_a_learned_vehicle_plans_differently_with_the_bound():
     def learned():  # k-means: on 8 steps of a 30 x 30 world the words model is too sure for the bound to move
         return LearnedObservationModel(
-            (30, 30), PerceptionConfig(n_topics=3, refine_every=4, model="kmeans"), SpatialConfig(bandwidth_cells=2.0)
+            (30, 30),
+            PerceptionConfig(n_topics=3, refine_every=4, model="kmeans"),
+            SpatialConfig(predictor="kernel", bandwidth_cells=2.0),
         )
 
     greedy = run(Executive(ExecutiveConfig(selector="regret", seed=4), learned()), PATH)
