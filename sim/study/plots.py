@@ -76,7 +76,9 @@ def protocol_text(protocol: Mapping, experiment: str, records: Iterable[dict] = 
     unused = unused_fields(modes)
     predictor, perception = protocol_field(protocol, "spatial_predictor"), protocol_field(protocol, "perception")
     if "spatial_predictor" not in unused and predictor is not None:  # seen and learned predict unseen cells
-        reach = f" (reach {protocol_field(protocol, 'reach_cells'):g})" if predictor == "nearest" else ""
+        r = protocol_field(protocol, "reach_cells")  # a hand-edited study.json may hold anything here
+        r = f"{r:g}" if isinstance(r, (int, float)) else r
+        reach = f" (reach {r})" if predictor == "nearest" else ""
         parts.append(f"spatial {predictor}{reach}")
     if "perception" not in unused and perception is not None:
         parts.append(f"perception {perception}")

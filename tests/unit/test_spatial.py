@@ -310,6 +310,8 @@ def test_a_study_json_without_the_fields_reads_as_what_it_ran_with_before_the_de
     new = {**old, "perception": "words", "spatial_predictor": "nearest", "reach_cells": 8.0}
     caption = protocol_text(new, "voronoi", records)
     assert "spatial nearest (reach 8)" in caption and "perception words" in caption
+    odd = protocol_text({**new, "reach_cells": "eight"}, "voronoi", records)  # a hand-edited study.json
+    assert "spatial nearest (reach eight)" in odd
     unknown = protocol_text({}, "voronoi", records)  # no study.json: nothing is said of either
     assert "spatial" not in unknown and "perception" not in unknown and "spatial" not in _protocol_line({})
 
