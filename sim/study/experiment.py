@@ -626,15 +626,18 @@ def protocol_field(protocol: Mapping, key: str) -> Any:
     return LEGACY_PROTOCOL.get(key, _protocol(StudyConfig()).get(key))
 
 
-def unused_fields(observations) -> set[str]:
-    """Protocol fields no record of these observation modes depends on: perception without a learned mode,
-    the spatial model without a seen or learned one."""
+def unused_fields(observations, predictor: str | None = None) -> set[str]:
+    """Protocol fields no record of these observation modes (and spatial ``predictor``) depends on:
+    perception without a learned mode, the spatial model without a seen or learned one, the reach
+    without the nearest predictor."""
     modes = [str(m) for m in observations]
     unused = set()
     if not any(m.startswith("learned") for m in modes):
         unused.add("perception")
     if all(m == "oracle" for m in modes):
         unused |= {"spatial_predictor", "reach_cells"}
+    if predictor is not None and predictor != "nearest":
+        unused.add("reach_cells")  # the kernel has no reach
     return unused
 
 
@@ -659,7 +662,8 @@ def _check_protocol(out_dir: Path, config: StudyConfig) -> None:
             raise ConfigError(str(path), f"unreadable study protocol ({exc}); use a new --out folder") from None
         if not isinstance(saved, dict):
             raise ConfigError(str(path), "unreadable study protocol (not a JSON object); use a new --out folder")
-        unused = unused_fields(config.observations)  # an oracle study resumes whatever perception is set
+        # an oracle study resumes whatever perception is set
+        unused = unused_fields(config.observations, config.spatial_predictor)
         for key, value in protocol.items():
             if key not in unused and protocol_field(saved, key) != value:  # an added field: what older files ran
                 raise ConfigError(

@@ -73,13 +73,12 @@ def protocol_text(protocol: Mapping, experiment: str, records: Iterable[dict] = 
         parts.append("observation " + ", ".join(modes))
     if protocol.get("camera", "procedural") != "procedural":
         parts.append(f"camera {protocol['camera']}")
-    unused = unused_fields(modes)
     predictor, perception = protocol_field(protocol, "spatial_predictor"), protocol_field(protocol, "perception")
+    unused = unused_fields(modes, predictor)
     if "spatial_predictor" not in unused and predictor is not None:  # seen and learned predict unseen cells
         r = protocol_field(protocol, "reach_cells")  # a hand-edited study.json may hold anything here
         r = f"{r:g}" if isinstance(r, (int, float)) else r
-        reach = f" (reach {r})" if predictor == "nearest" else ""
-        parts.append(f"spatial {predictor}{reach}")
+        parts.append(f"spatial {predictor}" + ("" if "reach_cells" in unused else f" (reach {r})"))
     if "perception" not in unused and perception is not None:
         parts.append(f"perception {perception}")
     return ", ".join(parts) + "\n" + regime_caption(protocol, experiment)

@@ -352,9 +352,7 @@ def _protocol_line(protocol: Mapping) -> str:
     defaults = {"observations": ["oracle"], "camera": "procedural"}  # said only when not the paper's
     # the spatial model (and its reach) is said for the modes that predict unseen cells, perception for the
     # modes that see; a study.json without them ran with what protocol_field says
-    unused = unused_fields(protocol.get("observations") or ["oracle"])
-    if protocol_field(protocol, "spatial_predictor") != "nearest":
-        unused.add("reach_cells")  # the kernel has no reach
+    unused = unused_fields(protocol.get("observations") or ["oracle"], protocol_field(protocol, "spatial_predictor"))
     parts = []
     for k in keys:
         if k in ("perception", "spatial_predictor", "reach_cells"):
