@@ -25,6 +25,7 @@ from sklearn.linear_model import LogisticRegression
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
+from corobot.shared.cli_support import comma_list, one_of
 from corobot.sim.study.rollout import MissionConfig, run_mission
 from corobot.sim.world.maps import make_world, voronoi_topic_map
 from corobot.vehicle.executive import ExecutiveConfig, ImageObservation, StepInput
@@ -201,7 +202,8 @@ def main() -> None:
     )
     p.add_argument(
         "--perception",
-        default=PerceptionConfig().model,
+        type=comma_list(one_of(MODELS)),
+        default=(PerceptionConfig().model,),
         help="learned modes' perception models, comma-separated (words, kmeans), measured side by side",
     )
     p.add_argument(
@@ -212,22 +214,16 @@ def main() -> None:
     )
     p.add_argument(
         "--spatial-predictor",
-        default=SpatialConfig().predictor,
+        type=comma_list(one_of(PREDICTORS)),
+        default=(SpatialConfig().predictor,),
         help="learned modes' spatial predictors, comma-separated (nearest, kernel), measured side by side",
     )
     args = p.parse_args()
-    for name, given, known in (
-        ("--perception", args.perception, MODELS),
-        ("--spatial-predictor", args.spatial_predictor, PREDICTORS),
-    ):
-        bad = [v for v in given.split(",") if v not in known]
-        if bad:
-            p.error(f"{name}: unknown {', '.join(bad)} (known: {', '.join(known)})")
     threadpool_limits(1)
     for observation in args.observation.split(","):
         learned = observation != "oracle"
-        for model in args.perception.split(",") if learned else [PerceptionConfig().model]:
-            for predictor in args.spatial_predictor.split(",") if learned else [SpatialConfig().predictor]:
+        for model in args.perception if learned else [PerceptionConfig().model]:
+            for predictor in args.spatial_predictor if learned else [SpatialConfig().predictor]:
                 bench_step(args.repeats, args.seed, observation, model, args.implementation, predictor)
     if args.states > 0:
         bench_selection(args.states, args.seed)

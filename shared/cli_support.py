@@ -23,6 +23,18 @@ def comma_list(kind=str):
     return parse
 
 
+def one_of(names):
+    """A :func:`comma_list` kind: one of ``names`` (``comma_list(one_of(("a", "b")))``), else its error."""
+
+    def name(text: str) -> str:
+        if text not in names:
+            raise ValueError(text)
+        return text
+
+    name.__name__ = " / ".join(names)  # comma_list's error names the allowed values
+    return name
+
+
 def positive_int(text: str) -> int:
     try:
         value = int(text)

@@ -46,7 +46,7 @@ from corobot.shared.zenoh_config import CONNECT_TIMEOUT_S, add_connect_timeout_a
 from corobot.vehicle.mavlink_core import MavlinkConfig
 from corobot.vehicle.node import VehicleNodeConfig
 from corobot.vehicle.observation import OBSERVATION_MODES
-from corobot.vehicle.perception import PerceptionConfig
+from corobot.vehicle.perception import MODELS, PerceptionConfig
 from corobot.vehicle.spatial import PREDICTORS, SpatialConfig
 
 if TYPE_CHECKING:  # the record is imported when a mission starts, not for --help
@@ -247,7 +247,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--perception",
-        choices=("kmeans", "words"),
+        choices=MODELS,
         help="the learned model's perception: words (a topic model over visual words with a spatial prior, "
         "topics born as they are seen up to K; the default) or kmeans (online k-means of patch descriptors, "
         "K topics; half the CPU per image, less of the reward in docs/results.md; docs/perception.md)",

@@ -154,17 +154,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "heading, smeared by S m/s of motion over the exposure (the rehearsal's vehicle: 1 m/s). Default: "
         "heading 0 and still, the paper protocol's",
     )
+    from corobot.vehicle.perception import MODELS
+    from corobot.vehicle.spatial import PREDICTORS, SpatialConfig
+
     p.add_argument(
         "--perception",
-        choices=("kmeans", "words"),
+        choices=MODELS,
         default=None,
         help="learned modes only: the perception model. words (the default): a topic model over visual "
         "words (colour, contrast, texture codebooks) with a spatial neighbourhood prior and topics born as "
         "they are seen, up to 10 (vehicle/perception_words.py, docs/perception.md); kmeans: online k-means "
         "of patch descriptors, 10 topics, the published studies' until the words + nearest ones (half the CPU)",
     )
-    from corobot.vehicle.spatial import PREDICTORS, SpatialConfig
-
     p.add_argument(
         "--spatial-predictor",
         choices=PREDICTORS,
