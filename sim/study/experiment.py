@@ -647,6 +647,20 @@ def _protocol(config: StudyConfig) -> dict:
     return protocol
 
 
+# A study may grow by these: map and trial seeds depend on the index alone (build_world, trial_seed),
+# so the units already done are the first units of the larger study, record for record.
+GROWABLE_FIELDS = ("n_maps", "n_trials")
+
+
+def _grown_fields(saved: Mapping, protocol: Mapping) -> list[str]:
+    """The growable fields a resume raises (a smaller value is refused like any other change)."""
+    return [
+        k
+        for k in GROWABLE_FIELDS
+        if isinstance(saved.get(k), int) and not isinstance(saved.get(k), bool) and protocol[k] > saved[k]
+    ]
+
+
 def _check_protocol(out_dir: Path, config: StudyConfig) -> None:
     """Refuse a resume under another protocol; record what made the study (``provenance``), and each
     resume made by something else (``resumed_with``, with a warning: the records may differ in last bits)."""
@@ -664,13 +678,22 @@ def _check_protocol(out_dir: Path, config: StudyConfig) -> None:
             raise ConfigError(str(path), "unreadable study protocol (not a JSON object); use a new --out folder")
         # an oracle study resumes whatever perception is set
         unused = unused_fields(config.observations, config.spatial_predictor)
+        grown = _grown_fields(saved, protocol)
         for key, value in protocol.items():
-            if key not in unused and protocol_field(saved, key) != value:  # an added field: what older files ran
+            if key in unused or key in grown:
+                continue
+            if protocol_field(saved, key) != value:  # an added field: what older files ran
                 raise ConfigError(
                     key,
                     f"{out_dir} holds results made with {key}={protocol_field(saved, key)!r}, "
                     f"not {value!r}: use a new --out folder or the same settings",
                 )
+        if grown:
+            logging.getLogger("corobot.study").info(
+                "%s grows: %s", out_dir, ", ".join(f"{k} {saved[k]} -> {protocol[k]}" for k in grown)
+            )
+            saved.update({k: protocol[k] for k in grown})
+            path.write_text(json.dumps(saved, indent=2) + "\n")
         known = [saved.get("provenance")] + list(saved.get("resumed_with", []))
         if made_by not in known:
             logging.getLogger("corobot.study").warning(

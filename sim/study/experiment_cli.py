@@ -43,8 +43,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="comma list of voronoi (experiment 1), image (experiment 2), file (--map-file)",
     )
-    p.add_argument("--maps", type=positive_int, default=None, help="maps (experiment 1) / interest maps (2) per point")
-    p.add_argument("--trials", type=positive_int, default=None, help="rollouts per map per point")
+    p.add_argument(
+        "--maps",
+        type=positive_int,
+        default=None,
+        help="maps (experiment 1) / interest maps (2) per point; more on a resume grow the study",
+    )
+    p.add_argument(
+        "--trials", type=positive_int, default=None, help="rollouts per map per point; more on a resume grow the study"
+    )
     p.add_argument(
         "--periods",
         type=comma_list(float),

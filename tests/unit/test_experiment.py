@@ -189,6 +189,22 @@ def test_resume_with_another_protocol_is_refused_naming_the_field(tmp_path):
         )
 
 
+def test_a_study_grows_by_trials_and_maps_to_the_records_of_the_larger_study(tmp_path):
+    """Raising --trials or --maps on a resume adds units; the first ones are the larger study's own."""
+    small = dataclasses.replace(TINY, experiments=("voronoi",), n_maps=1, n_trials=1)
+    large = dataclasses.replace(small, n_maps=2, n_trials=2)
+    run_study(small, tmp_path / "grown", workers=1, progress=False)
+    grown = run_study(large, tmp_path / "grown", workers=1, progress=False)
+    fresh = run_study(large, tmp_path / "fresh", workers=1, progress=False)
+    strip = lambda rs: sorted(json.dumps({k: v for k, v in r.items() if k != "seconds"}, sort_keys=True) for r in rs)
+    assert len(completed_units(large, grown)) == 4
+    assert strip(grown) == strip(fresh)
+    saved = json.loads((tmp_path / "grown" / "study.json").read_text())
+    assert (saved["n_maps"], saved["n_trials"]) == (2, 2)
+    with pytest.raises(ConfigError, match="n_trials"):  # a smaller study is another protocol
+        run_study(dataclasses.replace(large, n_trials=1), tmp_path / "grown", workers=1, progress=False)
+
+
 @pytest.mark.parametrize(
     "change, field",
     [
