@@ -104,8 +104,15 @@ class WordTopicModel:
         self.n_wk = np.zeros((int(self.vocab.sum()), self.k))  # word-topic mass
         self.n_tk = np.zeros((len(vocab), self.k))  # per word type, the mass of the tokens with a word of it
         self.active = np.zeros(self.k, dtype=bool)
+        self._compiled = False  # the study's kernels (vehicle/perception_words_kernel.py) for one-word tokens
+        if config.implementation == "compiled":
+            from corobot.vehicle.perception_words_kernel import MAX_TOPICS
+
+            self._compiled = self.k <= MAX_TOPICS  # beyond, numpy's pairwise sum recurses: the numpy path
         self.n_births = 0
         self._words: dict[int, np.ndarray] = {}
+        # per image, its one-word tokens' (word ids, types, V_type * beta), or None (tokens of several words)
+        self._single: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
         self._gamma: dict[int, np.ndarray] = {}  # (T, K) responsibilities
         self._n: dict[int, np.ndarray] = {}  # (K,) the image's topic counts, gamma summed over its tokens
         self._cell: dict[int, tuple[int, int]] = {}
@@ -151,10 +158,27 @@ class WordTopicModel:
         """(K,) the mixture prior of image ``key``: alpha_topic on active topics + lambda * neighbours' mean."""
         return np.where(self.active, self.config.topic_alpha, 0.0) + self._neighbour_counts(key)
 
+    # -- tokens -----------------------------------------------------------------------------
+    def _single_words(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(word id, type, V_type * beta) of each token when every token has one word (token="word")."""
+        present = w >= 0
+        if not (present.sum(1) == 1).all():
+            return None
+        ty = present.argmax(1)
+        return w.max(1), ty, self.vocab[ty] * self.config.beta
+
+    def _put_words(self, key: int, words: np.ndarray) -> None:
+        """Every write of an image's tokens: the words and their one-word index stay together."""
+        self._words[key] = words
+        self._single[key] = self._single_words(words)
+
     # -- inference --------------------------------------------------------------------------
     def _infer(self, key: int, n_iter: int) -> None:
         c = self.config
-        w, g = self._words[key], self._gamma[key]
+        w, g, index = self._words[key], self._gamma[key], self._single[key]
+        compiled = index is not None and self._compiled
+        if compiled:
+            from corobot.vehicle.perception_words_kernel import cvb0_sweeps, return_unborn
         free = np.flatnonzero(~self.active)
         offered = self.active.copy()
         newborn = -1
@@ -166,16 +190,13 @@ class WordTopicModel:
             a[newborn] += c.new_topic
         n_i = g.sum(0)
         present = w >= 0
-        single = bool((present.sum(1) == 1).all())
-        if single:  # one word per token (token="word"): its id and type, for one gather per sweep
-            wid, ty = w.max(1), present.argmax(1)
-            vbeta = (self.vocab * c.beta)[ty][:, None]
-        if single and c.implementation == "compiled":  # the study's: the same sweeps, bit for bit, compiled
-            from corobot.vehicle.perception_words_kernel import MAX_TOPICS, cvb0_sweeps
-
-            if self.k <= MAX_TOPICS:
-                g, n_i = cvb0_sweeps(self.n_wk, self.n_tk, wid, ty, vbeta[:, 0], g, n_i, a, offered, c.beta, n_iter)
-                n_iter = 0
+        single = index is not None
+        if index is not None:  # one word per token (token="word"): its id and type, for one gather per sweep
+            wid, ty, vb = index
+            vbeta = vb[:, None]
+        if compiled:  # the study's: the same sweeps, bit for bit, compiled
+            g, n_i = cvb0_sweeps(self.n_wk, self.n_tk, wid, ty, vb, g, n_i, a, offered, c.beta, n_iter)
+            n_iter = 0
         for _ in range(n_iter):
             p = np.maximum(n_i[None] - g, 0.0) + a
             if single:
@@ -192,7 +213,7 @@ class WordTopicModel:
                     p[rows] *= (np.maximum(self.n_wk[w[rows, m]] - gm, 0.0) + c.beta) / (nt + v * c.beta)
             p[:, ~offered] = 0.0
             p /= p.sum(1, keepdims=True)
-            self._move(w, p - g)
+            self._move(w, p - g, index)
             g = p
             n_i = g.sum(0)
         if newborn >= 0:
@@ -200,9 +221,12 @@ class WordTopicModel:
                 self.active[newborn] = True
                 self.n_births += 1
             elif n_i[newborn] > 0 and self.active.any():  # not born: its mass goes back to the active topics
-                p = self._without(g, ~self.active)
-                self._move(w, p - g)
-                g = p
+                if compiled:
+                    g = return_unborn(self.n_wk, self.n_tk, wid, ty, g, self.active)
+                else:
+                    p = self._without(g, ~self.active)
+                    self._move(w, p - g, index)
+                    g = p
         self._gamma[key] = g
         self._n[key] = g.sum(0)
         self._free_dead()
@@ -215,13 +239,20 @@ class WordTopicModel:
         rest = ~gone & self.active
         return np.where(s > 0, p / np.where(s > 0, s, 1.0), rest / max(rest.sum(), 1))
 
-    def _move(self, w: np.ndarray, delta: np.ndarray) -> None:
+    def _move(self, w: np.ndarray, delta: np.ndarray, index: tuple | None = None) -> None:
         """Add ``delta`` (T, K) to the counts of the tokens' words ``w`` (T, n_types; -1: no word of that
-        type) (a one-hot product: repeated words add up, as ``np.add.at`` would, at a tenth of its cost)."""
-        present = w >= 0
-        if (present.sum(1) == 1).all():  # one word per token: one weighted count for the words, one for types
-            self.n_wk += _scatter(w.max(1), delta, len(self.n_wk))
-            self.n_tk += _scatter(present.argmax(1), delta, len(self.n_tk))
+        type) (a one-hot product: repeated words add up, as ``np.add.at`` would, at a tenth of its cost).
+        ``index``: ``w``'s one-word index (:meth:`_single_words`) when known."""
+        index = self._single_words(w) if index is None else index
+        if index is not None:  # one word per token: one weighted count for the words, one for types
+            wid, ty, _ = index
+            if self._compiled:
+                from corobot.vehicle.perception_words_kernel import move_counts
+
+                move_counts(self.n_wk, self.n_tk, wid, ty, delta)  # the two bincounts' sums, compiled
+                return
+            self.n_wk += _scatter(wid, delta, len(self.n_wk))
+            self.n_tk += _scatter(ty, delta, len(self.n_tk))
             return
         hot = np.zeros((len(self.n_wk), len(w)))
         tokens = np.arange(len(w))
@@ -244,13 +275,28 @@ class WordTopicModel:
         g = np.concatenate([self._gamma[k][r] for k, r in zip(keys, rows)])
         self.n_wk[lo:hi] = _scatter(w - lo, g, hi - lo)
 
+    def requantise(self, word_type: int, keys: list[int], ids: np.ndarray) -> None:
+        """Images ``keys``' words of one type now read as ``ids`` (one row per key, in patch order, in
+        either token layout; a refined vocabulary); the type's word-topic counts are recounted."""
+        for key, words in zip(keys, ids):
+            tokens = self._words[key].copy()
+            rows = tokens[:, word_type] >= 0
+            tokens[rows, word_type] = words
+            self._words[key] = tokens
+            index = self._single[key]
+            if index is not None:  # the layout is unchanged: the type's tokens take the new ids
+                wid = index[0].copy()
+                wid[rows] = words
+                self._single[key] = (wid, index[1], index[2])
+        self.recount(word_type)
+
     def _free_dead(self) -> None:
         dead = self.active & (self.n_tk.max(0) < 0.5)
         if dead.any():
             for key, g in self._gamma.items():
                 if g[:, dead].any():
                     p = self._without(g, dead)
-                    self._move(self._words[key], p - g)
+                    self._move(self._words[key], p - g, self._single[key])
                     self._gamma[key] = p
                     self._n[key] = p.sum(0)
             self.active &= ~dead
@@ -260,7 +306,7 @@ class WordTopicModel:
     def add(self, key: int, cell: tuple[int, int], words: np.ndarray) -> None:
         """One new image's tokens (T, n_types): linked to its neighbours, topics inferred (one may be born)."""
         words = np.asarray(words, dtype=np.int64).reshape(len(words), -1)
-        self._words[key] = words
+        self._put_words(key, words)
         self._gamma[key] = np.zeros((len(words), self.k))
         self._n[key] = np.zeros(self.k)
         self._cell[key] = (int(cell[0]), int(cell[1]))
@@ -274,15 +320,15 @@ class WordTopicModel:
         """Image ``key``'s tokens now read as ``words`` (a re-description or a refined vocabulary)."""
         words = np.asarray(words, dtype=np.int64).reshape(len(words), -1)
         g = self._gamma[key]
-        self._move(self._words[key], -g)
-        self._move(words, g)
-        self._words[key] = words
+        self._move(self._words[key], -g, self._single[key])
+        self._put_words(key, words)
+        self._move(words, g, self._single[key])
 
     def remove(self, key: int) -> None:
         """Forget image ``key``: its tokens leave the topics, it leaves its neighbourhoods."""
-        self._move(self._words[key], -self._gamma[key])
+        self._move(self._words[key], -self._gamma[key], self._single[key])
         self._unlink(key)
-        for d in (self._words, self._gamma, self._n, self._cell):
+        for d in (self._words, self._single, self._gamma, self._n, self._cell):
             del d[key]
         self._free_dead()
 
@@ -441,11 +487,7 @@ class WordsPerception:
         if keys:
             stack = np.stack(list(self._features)[: len(keys)]).reshape(-1, 15)
             ids = self.codebooks[t]._nearest(word_features(stack)[t]) + self.topics.offset[t]
-            for key, words in zip(keys, ids.reshape(len(keys), -1)):
-                tokens = self.topics._words[key].copy()
-                tokens[tokens[:, t] >= 0, t] = words  # the type's words, in patch order in either layout
-                self.topics._words[key] = tokens
-            self.topics.recount(t)
+            self.topics.requantise(t, keys, ids.reshape(len(keys), -1))
 
     def z_latest(self) -> np.ndarray:
         return self.topics.z(self._keys[-1])

@@ -1,5 +1,7 @@
 """The words model's CVB0 sweeps, compiled (numba): :meth:`vehicle.perception_words.WordTopicModel._infer`'s
-loop for one-word tokens (``token="word"``, the default) bit for bit, without numpy's cost per call.
+loop for one-word tokens (``token="word"``, the default) bit for bit, without numpy's cost per call; and
+the two steps around it that ran as numpy calls per image: the counts' move (``_move``, every
+re-description and forgotten image too) and an unborn topic's mass returned (``_without``).
 
 Theory of operation: one sweep over an image's ~150 tokens and 10 topics is a dozen numpy calls on
 (150, 10) arrays, and a study step makes about 34 of them (10 sweeps for the new image, 6 for each of
@@ -90,22 +92,62 @@ def cvb0_sweeps(n_wk, n_tk, wid, ty, vbeta, g, n_i, a, offered, beta, n_iter):
             s = _pairwise_sum(flat, k)
             for j in range(k):
                 p[t, j] = p[t, j] / s
-        acc_w = np.zeros(n_wk.shape)
-        acc_t = np.zeros(n_tk.shape)
-        for t in range(n_tok):
-            for j in range(k):
-                d = p[t, j] - g[t, j]
-                acc_w[wid[t], j] += d
-                acc_t[ty[t], j] += d
-        for v in range(n_wk.shape[0]):
-            for j in range(k):
-                n_wk[v, j] += acc_w[v, j]
-        for v in range(n_tk.shape[0]):
-            for j in range(k):
-                n_tk[v, j] += acc_t[v, j]
+        move_counts(n_wk, n_tk, wid, ty, p - g)
         g = p
-        n_i = np.zeros(k)
-        for t in range(n_tok):
-            for j in range(k):
-                n_i[j] += g[t, j]
+        n_i = _column_sums(g)
     return g, n_i
+
+
+@njit(cache=True)
+def _column_sums(g):
+    """``g.sum(0)``: token by token from zero."""
+    n_i = np.zeros(g.shape[1])
+    for t in range(g.shape[0]):
+        for j in range(g.shape[1]):
+            n_i[j] += g[t, j]
+    return n_i
+
+
+@njit(cache=True)
+def move_counts(n_wk, n_tk, wid, ty, delta):
+    """``n_wk[wid] += delta`` and ``n_tk[ty] += delta``, repeated rows adding up, as ``_move``'s weighted
+    bincounts do: token by token into zeroed arrays, then added to the counts."""
+    k = delta.shape[1]
+    acc_w = np.zeros(n_wk.shape)
+    acc_t = np.zeros(n_tk.shape)
+    for t in range(delta.shape[0]):
+        for j in range(k):
+            acc_w[wid[t], j] += delta[t, j]
+            acc_t[ty[t], j] += delta[t, j]
+    for v in range(n_wk.shape[0]):
+        for j in range(k):
+            n_wk[v, j] += acc_w[v, j]
+    for v in range(n_tk.shape[0]):
+        for j in range(k):
+            n_tk[v, j] += acc_t[v, j]
+
+
+@njit(cache=True)
+def return_unborn(n_wk, n_tk, wid, ty, g, active):
+    """The mass an offered topic took back to the active topics, as ``_without(g, ~active)`` and its ``_move``
+    do: each row's inactive topics zeroed and the row renormalised by its pairwise sum (uniform over the
+    active topics if nothing is left); the counts moved by the change. Returns the new gamma."""
+    n_tok, k = g.shape
+    n_active = 0
+    for j in range(k):
+        if active[j]:
+            n_active += 1
+    p = np.empty((n_tok, k))
+    flat = np.empty(k)
+    for t in range(n_tok):
+        for j in range(k):
+            p[t, j] = g[t, j] if active[j] else 0.0
+            flat[j] = p[t, j]
+        s = _pairwise_sum(flat, k)
+        for j in range(k):
+            if s > 0:
+                p[t, j] = p[t, j] / s
+            else:
+                p[t, j] = (1.0 if active[j] else 0.0) / max(n_active, 1)
+    move_counts(n_wk, n_tk, wid, ty, p - g)
+    return p

@@ -221,7 +221,8 @@ def test_experiment_flag_selects_the_words_model():
 
 def test_the_compiled_cvb0_sweeps_are_the_numpy_sweeps():
     """The study's compiled CVB0 (vehicle/perception_words_kernel.py) makes numpy's operations in numpy's
-    order, through births, deaths, forgetting and three word types of different sizes; K = 10 and 19 take
+    order, through births, deaths, forgetting, re-descriptions, requantised types and three word types of
+    different sizes; K = 10 and 19 take
     numpy's pairwise sum past its 8-term block (K < 8 is a plain loop). With this machine's numpy the two
     are equal bit for bit; the test allows 1e-12, as another numpy may order a row's sum otherwise."""
     for k in (3, 10, 19):
@@ -239,9 +240,23 @@ def test_the_compiled_cvb0_sweeps_are_the_numpy_sweeps():
                 m.add(key, (key % 7, key // 7), words)
                 if key % 3 == 0:
                     m.refresh(key // 2)
+                if key % 5 == 4:  # a re-description: an earlier image's words, shuffled
+                    m.set_words(key - 2, rng.permutation(m._words[key - 2]))
+                if key % 10 == 9:  # a refined vocabulary: one type's words of the last images again
+                    t = key // 10 % 3
+                    keys = [j for j in range(key - 5, key) if j in m._words]
+                    ids = [m.offset[t] + rng.integers(0, m.vocab[t], (m._words[j][:, t] >= 0).sum()) for j in keys]
+                    m.requantise(t, keys, ids)
                 if key >= 30:
                     m.remove(key - 30)
             models.append(m)
+        for m in models:  # the counts are the remembered tokens' responsibilities, summed (np.add.at's)
+            n_wk = np.zeros_like(m.n_wk)
+            for key, words in m._words.items():
+                for t in range(words.shape[1]):
+                    rows = words[:, t] >= 0
+                    np.add.at(n_wk, words[rows, t], m._gamma[key][rows])
+            np.testing.assert_allclose(m.n_wk, n_wk, rtol=0, atol=1e-9)
         a, b = models
         assert a.n_births == b.n_births and a.n_births > 1
         close = {"rtol": 0, "atol": 1e-12}
