@@ -134,7 +134,9 @@ def run_point(task: tuple) -> list[dict]:
 def _single_threaded_blas() -> None:
     from threadpoolctl import threadpool_limits
 
-    threadpool_limits(1)  # as the study's workers: tiny matrices, BLAS threads only fight each other
+    # as the study's workers: tiny matrices, BLAS threads only fight each other (here, not
+    # corobot.shared.threads: a worker may import an older tree, from before that module)
+    threadpool_limits(1)
 
 
 def open_pool(workers: int, tree: str | None = None):

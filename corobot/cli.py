@@ -137,10 +137,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"corobot {args.command}: {'terminated' if early_signal() == 15 else 'interrupted'}", file=sys.stderr)
         return 143 if early_signal() == 15 else 130
     try:
-        from threadpoolctl import threadpool_limits
+        from corobot.shared.threads import single_threaded_blas
 
         # Our matrices are tiny; multi-threaded BLAS on them is up to 100x slower (thread hand-off).
-        threadpool_limits(1)
+        single_threaded_blas()
         return int(modules[args.command].run(args) or 0)
     except CorobotError as exc:
         print(f"corobot {args.command}: error: {exc}", file=sys.stderr)

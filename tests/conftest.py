@@ -9,9 +9,10 @@ any worker."""
 from pathlib import Path
 
 import pytest
-from threadpoolctl import threadpool_limits
 
-threadpool_limits(1)
+from corobot.shared.threads import single_threaded_blas
+
+single_threaded_blas()  # before numpy loads BLAS, so it loads with one thread
 
 _LAYERS = ("unit", "integration", "system")
 _TESTS = Path(__file__).parent

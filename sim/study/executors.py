@@ -32,12 +32,7 @@ import os
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from corobot.shared.errors import ConfigError, FaultError
-
-
-def single_threaded_blas() -> None:
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(1)
+from corobot.shared.threads import single_threaded_blas
 
 
 class _SingleThreaded:
