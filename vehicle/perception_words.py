@@ -139,13 +139,21 @@ class WordTopicModel:
         self._by_cell.setdefault(cell, []).append(key)
 
     def _unlink(self, key: int) -> None:
+        """``key`` leaves its cell and every neighbour list that holds it. Not only the lists of the images
+        its own list holds: the lists are capped one by one, so an image can hold ``key`` after ``key``'s
+        list dropped it. Every list that can hold it belongs to an image within ``neighbour_cells`` of its
+        cell (the relation is by distance), so those are the lists searched."""
         cell = self._cell[key]
         self._by_cell[cell].remove(key)
         if not self._by_cell[cell]:
             del self._by_cell[cell]
-        for j in self._nbrs.pop(key):
-            if key in self._nbrs.get(j, ()):
-                self._nbrs[j].remove(key)
+        del self._nbrs[key]
+        r = self.config.neighbour_cells
+        for dx in range(-r, r + 1):
+            for dy in range(-r, r + 1):
+                for j in self._by_cell.get((cell[0] + dx, cell[1] + dy), ()):
+                    if key in self._nbrs[j]:
+                        self._nbrs[j].remove(key)
 
     def _neighbour_counts(self, key: int) -> np.ndarray:
         """(K,) lambda * the neighbours' mean topic counts (0 without neighbours)."""

@@ -335,3 +335,35 @@ def test_z_of_every_image_at_once_is_each_image_s_z():
     assert any(p.topics.neighbours(k) for k in p._keys)
     one_by_one = np.stack([p.topics.z(k) for k in p._keys])
     np.testing.assert_allclose(p.z_recent(), one_by_one, rtol=0, atol=1e-12)
+
+
+def test_forgetting_leaves_no_neighbour_list_holding_a_forgotten_image():
+    """Neighbour lists are capped one by one, so an image can keep a neighbour whose own list dropped it;
+    forgetting that neighbour must still take it out of every list (it once stayed, and the next z of the
+    image holding it raised KeyError: the vehicle stopped when its memory first filled)."""
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        cap, memory = int(rng.integers(1, 4)), int(rng.integers(3, 10))
+        config = PerceptionConfig(model="words", n_topics=5, max_neighbours=cap, birth_tokens=2.0, cvb_iter=1)
+        m = WordTopicModel(config, (6,))
+        for key in range(40):
+            m.add(key, tuple(rng.integers(0, 3, 2)), rng.integers(0, 6, (5, 1)))
+            if key >= memory:
+                m.remove(key - memory)
+            for k in m._words:
+                assert set(m.neighbours(k)) <= set(m._words) - {k}, (seed, key, k)
+                assert np.isclose(m.z(k).sum(), 1.0)
+
+
+def test_the_words_perception_keeps_observing_once_its_memory_is_full():
+    """End to end: a small memory (12 images) over a 3 x 3 patch of cells, so images share neighbourhoods
+    and the oldest are forgotten every step; z of every remembered image stays a distribution."""
+    config = PerceptionConfig(
+        model="words", canonical_px=16, stride_px=2, vocab_size=8, refine_every=5, max_images=12, max_neighbours=2
+    )
+    p = make_perception(config)
+    rng = np.random.default_rng(0)
+    for i in range(40):
+        p.observe(rng.integers(0, 255, (32, 32, 3), dtype=np.uint8), cell=(i % 3, i // 3 % 3))
+    z = p.z_recent()
+    assert z.shape[0] == 12 and np.allclose(z.sum(1), 1.0)
