@@ -9,7 +9,7 @@
 2. Executive step time with the regret selector around t = 300 (about 300
    unlabelled candidates), per observation mode side by side (oracle; learned
    and learned+prior on the underwater camera): median, p99 and max over
-   repeated runs of the 20 steps from the same state at t = 290.
+   repeated runs of the 20 steps from the same state at t = 290 (`--at`: later).
 
 Run: python benchmarks/bench_regret.py [--states N] [--repeats N] [--spatial-predictor kernel,nearest]
 """
@@ -25,7 +25,7 @@ from sklearn.linear_model import LogisticRegression
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from corobot.shared.cli_support import comma_list, one_of
+from corobot.shared.cli_support import comma_list, one_of, positive_int
 from corobot.sim.study.rollout import MissionConfig, run_mission
 from corobot.sim.world.maps import make_world, voronoi_topic_map
 from corobot.vehicle.executive import ExecutiveConfig, ImageObservation, StepInput
@@ -126,10 +126,11 @@ def bench_step(
     perception: str = PerceptionConfig().model,
     implementation: str = "compiled",
     predictor: str = SpatialConfig().predictor,
+    at: int = 290,
 ) -> None:
-    """Step time around t = 300 (~300 unlabelled candidates, labels every 50 steps), one core.
+    """Step time from t = ``at`` (~``at`` unlabelled candidates, labels every 50 steps), one core.
 
-    Each repeat copies the executive at t = 290 and times its next 20 steps, so a learned model's
+    Each repeat copies the executive at t = ``at`` and times its next 20 steps, so a learned model's
     topic refinements (every 10th image: re-read every z, rebuild the spatial model, refit) are in
     the sample, not only the cheap steps. Learned modes see the underwater camera's tiles.
     """
@@ -164,7 +165,7 @@ def bench_step(
         return out, time.perf_counter() - t0
 
     pos, heading = (50.0, 50.0), 0.0
-    for t in range(290):
+    for t in range(at):
         labels = (
             tuple(LabelEvent(image_id=i, interesting=bool(world.interest[exe.images[i][1]])) for i in list(exe.pending))
             if t % 50 == 0
@@ -175,14 +176,14 @@ def bench_step(
     times = []
     for _ in range(repeats):
         e, p, h = copy.deepcopy(exe), pos, heading
-        for t in range(290, 310):
-            labels = tuple(LabelEvent(image_id=i, interesting=True) for i in list(e.pending)) if t == 300 else ()
+        for t in range(at, at + 20):
+            labels = tuple(LabelEvent(image_id=i, interesting=True) for i in list(e.pending)) if t == at + 10 else ()
             out, dt = step(e, t, p, h, labels)
             times.append(dt)
             p, h = tuple(out.waypoints[0]), float(out.headings[0])
     times = np.array(times) * 1e3
     print(
-        f"executive step t=290..309, regret, {observation:13s}"
+        f"executive step t={at}..{at + 19}, regret, {observation:13s}"
         + (f" ({perception}, {implementation}, spatial {predictor})" if observation != "oracle" else "")
         + f": {out.n_candidates} candidates, "
         f"{len(e.labels)} labels: median {np.median(times):.2f} ms, p99 {np.percentile(times, 99):.2f} ms, "
@@ -193,7 +194,14 @@ def bench_step(
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--states", type=int, default=200, help="captured selector states to compare (0: skip)")
-    p.add_argument("--repeats", type=int, default=15, help="timed runs of the 20 steps from t = 290")
+    p.add_argument("--repeats", type=int, default=15, help="timed runs of the 20 steps from t = --at")
+    p.add_argument(
+        "--at",
+        type=positive_int,
+        default=290,
+        help="steps flown before the timed 20 (default 290, the study's mission length; the words model "
+        "remembers up to 2000 images, so a longer mission's refinements cost more)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the maps and missions")
     p.add_argument(
         "--observation",
@@ -224,7 +232,7 @@ def main() -> None:
         learned = observation != "oracle"
         for model in args.perception if learned else [PerceptionConfig().model]:
             for predictor in args.spatial_predictor if learned else [SpatialConfig().predictor]:
-                bench_step(args.repeats, args.seed, observation, model, args.implementation, predictor)
+                bench_step(args.repeats, args.seed, observation, model, args.implementation, predictor, args.at)
     if args.states > 0:
         bench_selection(args.states, args.seed)
 
