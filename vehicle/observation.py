@@ -96,7 +96,10 @@ class LearnedObservationModel:
         self.version = 0
         self._changed: np.ndarray | None = None
         self._recent_cells: deque[int] = deque(maxlen=perception.max_images)  # flat cell of each remembered image
-        self._frozen: list[tuple[int, np.ndarray]] = []  # (flat cell, z) of images the perception forgot
+        # the images the perception forgot, their z summed per cell (allocated at the first): a mission's
+        # memory of them stays one row a cell however long it runs
+        self._frozen_sum: np.ndarray | None = None
+        self._frozen_count: np.ndarray | None = None
         self._has_prior = prior_classes is not None
         self._flat = self.spatial.update()
 
@@ -107,7 +110,7 @@ class LearnedObservationModel:
         ix, iy = cell
         flat = ix * self.shape[1] + iy
         if self.perception.memory_full:
-            self._frozen.append((self._recent_cells[0], self.perception.z_oldest()))
+            self._freeze(self._recent_cells[0], self.perception.z_oldest())
         refined = self.perception.observe(image, cell=(ix, iy))  # raises before changing anything if the image is bad
         self._recent_cells.append(flat)
         if refined:
@@ -120,11 +123,20 @@ class LearnedObservationModel:
         self.version += 1
         return self._flat[flat]
 
+    def _freeze(self, flat: int, z: np.ndarray) -> None:
+        """The oldest image is about to be forgotten: its z at its cell stays, as it is now."""
+        if self._frozen_sum is None or self._frozen_count is None:
+            self._frozen_sum = np.zeros((self.shape[0] * self.shape[1], self.n_topics))
+            self._frozen_count = np.zeros(self.shape[0] * self.shape[1])
+        self._frozen_sum[flat] += z
+        self._frozen_count[flat] += 1
+
     def _reread(self) -> None:
         """Every remembered image's z under the refined topics: the spatial model is rebuilt."""
         self.spatial.reset()
-        if self._frozen:
-            self.spatial.add_many(np.array([f for f, _ in self._frozen]), np.stack([z for _, z in self._frozen]))
+        if self._frozen_count is not None and self._frozen_sum is not None:
+            cells = np.flatnonzero(self._frozen_count)
+            self.spatial.add_totals(cells, self._frozen_sum[cells], self._frozen_count[cells])
         self.spatial.add_many(np.fromiter(self._recent_cells, dtype=np.intp), self.perception.z_recent())
         self.spatial.rebuild()
 

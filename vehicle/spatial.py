@@ -180,6 +180,15 @@ class SpatialTopicModel:
         np.add.at(self._sum, flat_indices, np.asarray(z, dtype=float).reshape(len(flat_indices), -1))
         np.add.at(self._count, flat_indices, 1.0)
 
+    def add_totals(self, flat_indices: np.ndarray, z_sums: np.ndarray, counts: np.ndarray) -> None:
+        """Record observations already summed per cell: ``counts`` (m,) of them at ``flat_indices`` (m,),
+        their z summed to ``z_sums`` (m, K). Onto an empty cell that is what :meth:`add_many` of the same
+        observations in the same order would hold, to the bit (the sum started from 0 too); the kernel
+        sums are left for :meth:`rebuild`."""
+        flat_indices = np.asarray(flat_indices, dtype=np.intp).reshape(-1)
+        self._sum[flat_indices] += np.asarray(z_sums, dtype=float).reshape(len(flat_indices), -1)
+        self._count[flat_indices] += np.asarray(counts, dtype=float).reshape(-1)
+
     def _bump(self, ix: int, iy: int, sign: float) -> np.ndarray:
         """Add (sign +1) or remove (-1) the kernel of cell (ix, iy)'s mean z, exactly as :meth:`rebuild` would."""
         nx, ny = self.shape

@@ -367,3 +367,30 @@ def test_the_words_perception_keeps_observing_once_its_memory_is_full():
         p.observe(rng.integers(0, 255, (32, 32, 3), dtype=np.uint8), cell=(i % 3, i // 3 % 3))
     z = p.z_recent()
     assert z.shape[0] == 12 and np.allclose(z.sum(1), 1.0)
+
+
+def test_forgotten_images_stay_in_the_map_as_one_sum_a_cell():
+    """Past the memory, each forgotten image's z stays at its cell: kept as a sum per cell (bounded however
+    long the mission), the rebuilt map equals one built from every forgotten (cell, z) in order."""
+    from corobot.vehicle.observation import LearnedObservationModel
+    from corobot.vehicle.spatial import SpatialTopicModel
+
+    config = PerceptionConfig(
+        model="words", canonical_px=16, stride_px=2, vocab_size=8, refine_every=5, max_images=12, max_neighbours=2
+    )
+    model = LearnedObservationModel((4, 4), config)
+    rng = np.random.default_rng(1)
+    forgotten = []
+    for i in range(60):
+        cell = (int(rng.integers(0, 4)), int(rng.integers(0, 2)))  # revisits: several images a cell
+        if model.perception.memory_full:
+            forgotten.append((model._recent_cells[0], model.perception.z_oldest()))
+        model.observe(cell, rng.integers(0, 255, (32, 32, 3), dtype=np.uint8))
+    assert len(forgotten) == 48 and model._frozen_sum.shape == (16, model.n_topics)
+    np.testing.assert_array_equal(model._frozen_count, np.bincount([c for c, _ in forgotten], minlength=16))
+    model._reread()
+    oracle = SpatialTopicModel((4, 4), model.n_topics, model.spatial.config)
+    oracle.add_many(np.array([c for c, _ in forgotten]), np.stack([z for _, z in forgotten]))
+    oracle.add_many(np.fromiter(model._recent_cells, dtype=np.intp), model.perception.z_recent())
+    oracle.rebuild()
+    np.testing.assert_allclose(model.spatial.update(), oracle.update(), rtol=0, atol=1e-12)
