@@ -3,6 +3,7 @@
 threadpoolctl limits only the libraries already loaded: called before numpy's first import it limits
 nothing, and BLAS starts a thread per core (results then hang on the core count in their last bits)."""
 
+import json
 import subprocess
 import sys
 
@@ -11,13 +12,13 @@ from threadpoolctl import threadpool_info
 
 def _blas_threads_after(code: str) -> list[int]:
     probe = f"""{code}
-import numpy
+import json, numpy
 from threadpoolctl import threadpool_info
-print([i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"])
+print(json.dumps([i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]))
 """
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=False)
     assert out.returncode == 0, out.stderr
-    return eval(out.stdout.strip().splitlines()[-1])  # a list of ints printed by the probe
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def test_the_test_suite_runs_with_one_blas_thread():
