@@ -61,6 +61,7 @@ N_FEATURES = 5 + N_LBP  # L*, a*, b*, spread of L*, gradient, LBP histogram
 # procedural 0.79, photo 0.80, underwater 0.69, against 0.76, 0.67, 0.50 with equal weights).
 _SCALE = np.r_[2 / 25, 2 / 15, 2 / 15, 1 / 16, 1 / 16, np.full(N_LBP, 1.5)]
 _GREY = np.array([0.299, 0.587, 0.114])
+_NEAREST_BLOCK = 4096  # rows of a nearest-centre pass (see PatchTopicModel._nearest)
 
 
 class ImageError(ValueError):
@@ -296,10 +297,20 @@ class PatchTopicModel:
             self.centres_[k] += (rows.mean(0) - self.centres_[k]) * len(rows) / self._counts[k]
 
     def _nearest(self, features: np.ndarray, centres: np.ndarray | None = None) -> np.ndarray:
+        """(n,) each row's nearest centre: d2 = |f|^2 - 2 f.c + |c|^2, the first minimum.
+
+        In blocks of ``_NEAREST_BLOCK`` rows: a re-quantisation of every remembered patch (98 000 rows
+        at 2000 images) then works in cache, 4x faster than one pass over (n, K) temporaries. Each row's
+        d2 is the same arithmetic either way; the block is a multiple of every BLAS kernel's row unroll,
+        so the product's rows take the kernels they would take in one call."""
         centres = self.centres_ if centres is None else centres
         assert centres is not None, "only called once the centres are seeded"
-        d2 = (features**2).sum(1)[:, None] - 2 * features @ centres.T + (centres**2).sum(1)[None]
-        return d2.argmin(1)
+        c2, ct = (centres**2).sum(1)[None], centres.T
+        out = np.empty(len(features), dtype=np.intp)
+        for lo in range(0, len(features), _NEAREST_BLOCK):
+            f = features[lo : lo + _NEAREST_BLOCK]
+            out[lo : lo + len(f)] = ((f**2).sum(1)[:, None] - 2 * f @ ct + c2).argmin(1)
+        return out
 
     def refine(self, sample: np.ndarray) -> None:
         """Lloyd iterations over ``sample`` from the current centres; a centre left with almost

@@ -73,10 +73,23 @@ N_TYPES = len(_GROUPS)
 
 def word_features(described: np.ndarray) -> list[np.ndarray]:
     """(..., n_patches, 15) raw descriptors -> per word type its (..., n_patches, F_type) features."""
-    colour = described[..., 0:3]
-    contrast = described[..., 3:5]
-    texture = np.sqrt(np.maximum(described[..., 5:], 0.0))  # Hellinger: Euclidean on square roots
-    return [colour, contrast, texture]
+    return [type_features(described, m) for m in range(N_TYPES)]
+
+
+def type_features(described: np.ndarray, word_type: int) -> np.ndarray:
+    """(..., n_patches, 15) raw descriptors -> word type ``word_type``'s (..., n_patches, F_type) features."""
+    lo, hi = _GROUPS[word_type]
+    if word_type == 2:
+        return np.sqrt(np.maximum(described[..., lo:], 0.0))  # texture, Hellinger: Euclidean on square roots
+    return described[..., lo:hi]  # colour, contrast
+
+
+def _rows_of(mask: np.ndarray) -> slice | np.ndarray:
+    """The rows ``mask`` selects: a slice when they are one run (a view, not a copy), else their indices."""
+    rows = np.flatnonzero(mask)
+    if len(rows) and rows[-1] - rows[0] + 1 == len(rows):
+        return slice(int(rows[0]), int(rows[-1]) + 1)
+    return rows if len(rows) else slice(0, 0)
 
 
 def _scatter(rows: np.ndarray, values: np.ndarray, n_rows: int) -> np.ndarray:
@@ -113,6 +126,9 @@ class WordTopicModel:
         self._words: dict[int, np.ndarray] = {}
         # per image, its one-word tokens' (word ids, types, V_type * beta), or None (tokens of several words)
         self._single: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
+        # per image and word type, its tokens with a word of that type: a slice where they are one run (as in
+        # both layouts WordsPerception makes), else their row indices -- for a re-quantisation's gathers
+        self._rows: dict[int, tuple[slice | np.ndarray, ...]] = {}
         self._gamma: dict[int, np.ndarray] = {}  # (T, K) responsibilities
         self._n: dict[int, np.ndarray] = {}  # (K,) the image's topic counts, gamma summed over its tokens
         self._cell: dict[int, tuple[int, int]] = {}
@@ -176,9 +192,11 @@ class WordTopicModel:
         return w.max(1), ty, self.vocab[ty] * self.config.beta
 
     def _put_words(self, key: int, words: np.ndarray) -> None:
-        """Every write of an image's tokens: the words and their one-word index stay together."""
+        """Every write of an image's tokens: the words, their one-word index and their rows per type stay
+        together. ``words`` becomes the model's own (:meth:`requantise` writes it in place)."""
         self._words[key] = words
         self._single[key] = self._single_words(words)
+        self._rows[key] = tuple(_rows_of(words[:, m] >= 0) for m in range(words.shape[1]))
 
     # -- inference --------------------------------------------------------------------------
     def _infer(self, key: int, n_iter: int) -> None:
@@ -278,7 +296,7 @@ class WordTopicModel:
         keys = list(self._gamma)
         if not keys:
             return
-        rows = [self._words[k][:, word_type] >= 0 for k in keys]
+        rows = [self._rows[k][word_type] for k in keys]
         w = np.concatenate([self._words[k][r, word_type] for k, r in zip(keys, rows)])
         g = np.concatenate([self._gamma[k][r] for k, r in zip(keys, rows)])
         self.n_wk[lo:hi] = _scatter(w - lo, g, hi - lo)
@@ -286,16 +304,12 @@ class WordTopicModel:
     def requantise(self, word_type: int, keys: list[int], ids: np.ndarray) -> None:
         """Images ``keys``' words of one type now read as ``ids`` (one row per key, in patch order, in
         either token layout; a refined vocabulary); the type's word-topic counts are recounted."""
-        for key, words in zip(keys, ids):
-            tokens = self._words[key].copy()
-            rows = tokens[:, word_type] >= 0
-            tokens[rows, word_type] = words
-            self._words[key] = tokens
+        for key, words in zip(keys, ids):  # in place: the model owns its arrays (see _put_words)
+            rows = self._rows[key][word_type]
+            self._words[key][rows, word_type] = words
             index = self._single[key]
             if index is not None:  # the layout is unchanged: the type's tokens take the new ids
-                wid = index[0].copy()
-                wid[rows] = words
-                self._single[key] = (wid, index[1], index[2])
+                index[0][rows] = words
         self.recount(word_type)
 
     def _free_dead(self) -> None:
@@ -313,7 +327,7 @@ class WordTopicModel:
 
     def add(self, key: int, cell: tuple[int, int], words: np.ndarray) -> None:
         """One new image's tokens (T, n_types): linked to its neighbours, topics inferred (one may be born)."""
-        words = np.asarray(words, dtype=np.int64).reshape(len(words), -1)
+        words = np.array(words, dtype=np.int64).reshape(len(words), -1)  # a copy: the model's own
         self._put_words(key, words)
         self._gamma[key] = np.zeros((len(words), self.k))
         self._n[key] = np.zeros(self.k)
@@ -326,7 +340,7 @@ class WordTopicModel:
 
     def set_words(self, key: int, words: np.ndarray) -> None:
         """Image ``key``'s tokens now read as ``words`` (a re-description or a refined vocabulary)."""
-        words = np.asarray(words, dtype=np.int64).reshape(len(words), -1)
+        words = np.array(words, dtype=np.int64).reshape(len(words), -1)  # a copy: the model's own
         g = self._gamma[key]
         self._move(self._words[key], -g, self._single[key])
         self._put_words(key, words)
@@ -336,7 +350,7 @@ class WordTopicModel:
         """Forget image ``key``: its tokens leave the topics, it leaves its neighbourhoods."""
         self._move(self._words[key], -self._gamma[key], self._single[key])
         self._unlink(key)
-        for d in (self._words, self._single, self._gamma, self._n, self._cell):
+        for d in (self._words, self._single, self._rows, self._gamma, self._n, self._cell):
             del d[key]
         self._free_dead()
 
@@ -481,7 +495,8 @@ class WordsPerception:
             self.topics.add(key, cell, self._tokens(self._words(f)))
 
     def _refine_vocabulary(self) -> None:
-        every = np.concatenate(list(self._features))
+        stack = np.stack(list(self._features))  # (images, patches, 15), oldest first; the newest is last
+        every = stack.reshape(-1, stack.shape[-1])
         if len(every) > self.config.codebook_patches:
             every = every[self._rng.choice(len(every), self.config.codebook_patches, replace=False)]
         if self._rebuilds_now():
@@ -489,13 +504,14 @@ class WordsPerception:
             return
         # one codebook per refinement, in turn (a third of the work per step; each still every 30 images)
         t = (self.n_images // self.config.refine_every) % N_TYPES
-        self.codebooks[t].refine(word_features(every)[t])
+        self.codebooks[t].refine(type_features(every, t))
         # every remembered image's words of that type quantised again in one pass (the newest is added after)
         keys = [k for k in self._keys if k in self.topics._words]
         if keys:
-            stack = np.stack(list(self._features)[: len(keys)]).reshape(-1, 15)
-            ids = self.codebooks[t]._nearest(word_features(stack)[t]) + self.topics.offset[t]
-            self.topics.requantise(t, keys, ids.reshape(len(keys), -1))
+            ids = self.codebooks[t]._nearest(
+                type_features(stack[: len(keys)], t).reshape(len(keys) * stack.shape[1], -1)
+            )
+            self.topics.requantise(t, keys, (ids + self.topics.offset[t]).reshape(len(keys), -1))
 
     def z_latest(self) -> np.ndarray:
         return self.topics.z(self._keys[-1])

@@ -267,6 +267,42 @@ def test_the_compiled_cvb0_sweeps_are_the_numpy_sweeps():
             np.testing.assert_allclose(a.z(key), b.z(key), **close)
 
 
+def test_a_refined_vocabulary_s_words_and_counts_are_its_nearest_words():
+    """After refinements past the last rebuild, every remembered patch of the refined type reads as its
+    nearest word of that codebook (in both token layouts), and the counts are the tokens' responsibilities
+    summed (np.add.at's). The words a caller passed in are not written over."""
+    from corobot.vehicle.perception_words import type_features
+
+    for token in ("word", "patch"):
+        config = PerceptionConfig(
+            model="words", canonical_px=16, stride_px=2, vocab_size=8, refine_every=5, rebuild_until=10, token=token
+        )
+        p = WordsPerception(config)
+        for cell, img in _tiles(25, seed=4):  # rebuilds at 5 and 10, refinements of each type at 15, 20, 25
+            assert p.observe(img, cell=cell) == ((p.n_images % 5) == 0)
+        t = (25 // 5) % 3  # the type refined last, at the last image: its codebook has not moved since
+        m = p.topics
+        for key, f in zip(p._keys, p._features):
+            words = m._words[key][:, t]
+            nearest = p.codebooks[t]._nearest(type_features(f, t)) + m.offset[t]
+            np.testing.assert_array_equal(words[words >= 0], nearest)
+            if m._single[key] is not None:
+                np.testing.assert_array_equal(m._single[key][0], m._words[key].max(1))
+        n_wk = np.zeros_like(m.n_wk)
+        for key, words in m._words.items():
+            for ty in range(words.shape[1]):
+                rows = words[:, ty] >= 0
+                np.add.at(n_wk, words[rows, ty], m._gamma[key][rows])
+        np.testing.assert_allclose(m.n_wk, n_wk, rtol=0, atol=1e-9)
+
+    model = WordTopicModel(PerceptionConfig(model="words", n_topics=3), (4, 4, 4))
+    mine = np.array([[0, 4, 8], [1, 5, 9]])
+    model.add(0, (0, 0), mine)
+    model.requantise(1, [0], np.array([[7, 6]]))
+    np.testing.assert_array_equal(mine, [[0, 4, 8], [1, 5, 9]])
+    np.testing.assert_array_equal(model._words[0], [[0, 7, 8], [1, 6, 9]])
+
+
 def test_the_study_s_compiled_path_gives_the_vehicle_s_z():
     """numba's descriptors and codebook steps agree with numpy's to round-off, and the words they give
     are the same ids here, so the topics agree to round-off too (1e-9 absolute)."""
