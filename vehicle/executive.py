@@ -8,8 +8,9 @@ Theory of operation: ``Executive.step(inputs)`` runs one turn of the loop --
    reward model is refitted (only when something changed);
 3. plan: candidate trajectories are drawn from motion primitives and scored by
    predicted reward over unvisited cells; the best is followed;
-4. ask: if a request slot is free, the selector picks one unlabelled image
-   and a :class:`QueryRequest` is emitted.
+4. ask: if a request slot is free, the selector picks one of the
+   ``max_candidates`` most recent unlabelled images and a :class:`QueryRequest`
+   is emitted.
 
 ``step`` is ``finish_step(inp, plan_step(inp))``: steps 1-3 in
 ``plan_step`` (returning a :class:`StepPlan`), step 4 in ``finish_step``.
@@ -55,6 +56,9 @@ class ExecutiveConfig:
     max_pending_queries: int = 1
     entropy_max_cells: int = 1024  # infogain sums map entropy over a regular subgrid this size at most
     request_timeout_s: float | None = None  # give up on a request unanswered this long (same unit as now_s)
+    # a selection chooses among the most recent this many unlabelled images: its time (regret: a batched
+    # refit per candidate) stays bounded on a long mission; a 300-step study never has more
+    max_candidates: int = 500
     seed: int = 0
 
     def validate(self) -> None:
@@ -72,6 +76,7 @@ class ExecutiveConfig:
             )
         positive("max_pending_queries", self.max_pending_queries)
         positive("entropy_max_cells", self.entropy_max_cells)
+        positive("max_candidates", self.max_candidates)
         self.planner.validate()
 
 
@@ -283,7 +288,7 @@ class Executive:
         """How many images this step's selection chooses among (after :meth:`plan_step`); 0: no selection
         (slot closed, nothing unlabelled, or every request slot pending)."""
         if inp.query_slot_open and len(self.pending) < self.config.max_pending_queries:
-            return len(self.unlabelled)
+            return min(len(self.unlabelled), self.config.max_candidates)
         return 0
 
     def finish_step(self, inp: StepInput, plan: StepPlan) -> StepOutput:
@@ -353,7 +358,7 @@ class Executive:
         self.stats.refits += 1
 
     def _select(self, now_s: float, trajectories, best: int) -> QueryRequest:
-        ids = list(self.unlabelled)
+        ids = list(self.unlabelled)[-self.config.max_candidates :]  # the most recent (a released one re-joined last)
         candidate_z = self.current_z(ids)
         context = QueryContext(
             candidate_z=candidate_z,

@@ -77,6 +77,26 @@ def test_released_request_returns_to_candidates_and_closed_slot_sends_nothing():
     assert observe(exe, 2, (5, 7)).query.image_id == 2
 
 
+def test_a_selection_chooses_among_the_most_recent_max_candidates_images():
+    """With no label every image has entropy ln 2, so the entropy selector picks the first candidate it is
+    offered: the oldest of the window. A request released back to the candidates re-joins as the newest."""
+    exe = make("entropy", max_candidates=3)
+    for t in range(6):
+        observe(exe, t, (5, 5 + t), slot=False)
+    out = observe(exe, 6, (5, 11))
+    assert out.query.image_id == 4 and out.query.n_candidates == 3 and out.n_candidates == 6
+    observe(exe, 7, (5, 12), released=[4], slot=False)  # 4 is a candidate again, the most recent but one
+    assert observe(exe, 8, (5, 13)).query.image_id == 7  # window: 7, 4, 8
+    uncapped = make("entropy")
+    for t in range(6):
+        observe(uncapped, t, (5, 5 + t), slot=False)
+    assert observe(uncapped, 6, (5, 11)).query.image_id == 0
+    from corobot.shared.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="max_candidates"):
+        make(max_candidates=0)
+
+
 def test_observation_outside_map_is_an_error_naming_the_cell():
     with pytest.raises(ValueError, match=r"\(20, 3\) is outside the 20x20 map"):
         observe(make(), 0, (20, 3))
