@@ -306,6 +306,8 @@ class PatchTopicModel:
         centres = self.centres_ if centres is None else centres
         assert centres is not None, "only called once the centres are seeded"
         c2, ct = (centres**2).sum(1)[None], centres.T
+        if len(features) <= _NEAREST_BLOCK:  # one image's patches: one block, without the loop's overhead
+            return ((features**2).sum(1)[:, None] - 2 * features @ ct + c2).argmin(1)
         out = np.empty(len(features), dtype=np.intp)
         for lo in range(0, len(features), _NEAREST_BLOCK):
             f = features[lo : lo + _NEAREST_BLOCK]

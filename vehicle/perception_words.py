@@ -127,7 +127,8 @@ class WordTopicModel:
         # per image, its one-word tokens' (word ids, types, V_type * beta), or None (tokens of several words)
         self._single: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
         # per image and word type, its tokens with a word of that type: a slice where they are one run (as in
-        # both layouts WordsPerception makes), else their row indices -- for a re-quantisation's gathers
+        # both layouts WordsPerception makes), else their row indices -- for a re-quantisation's gathers;
+        # found when one first needs them (most images are re-described several times in between)
         self._rows: dict[int, tuple[slice | np.ndarray, ...]] = {}
         self._gamma: dict[int, np.ndarray] = {}  # (T, K) responsibilities
         self._n: dict[int, np.ndarray] = {}  # (K,) the image's topic counts, gamma summed over its tokens
@@ -196,7 +197,15 @@ class WordTopicModel:
         together. ``words`` becomes the model's own (:meth:`requantise` writes it in place)."""
         self._words[key] = words
         self._single[key] = self._single_words(words)
-        self._rows[key] = tuple(_rows_of(words[:, m] >= 0) for m in range(words.shape[1]))
+        self._rows.pop(key, None)
+
+    def _rows_of_type(self, key: int, word_type: int) -> slice | np.ndarray:
+        """Image ``key``'s tokens with a word of type ``word_type`` (see ``_rows``)."""
+        rows = self._rows.get(key)
+        if rows is None:
+            w = self._words[key]
+            rows = self._rows[key] = tuple(_rows_of(w[:, m] >= 0) for m in range(w.shape[1]))
+        return rows[word_type]
 
     # -- inference --------------------------------------------------------------------------
     def _infer(self, key: int, n_iter: int) -> None:
@@ -296,7 +305,7 @@ class WordTopicModel:
         keys = list(self._gamma)
         if not keys:
             return
-        rows = [self._rows[k][word_type] for k in keys]
+        rows = [self._rows_of_type(k, word_type) for k in keys]
         w = np.concatenate([self._words[k][r, word_type] for k, r in zip(keys, rows)])
         g = np.concatenate([self._gamma[k][r] for k, r in zip(keys, rows)])
         self.n_wk[lo:hi] = _scatter(w - lo, g, hi - lo)
@@ -305,7 +314,7 @@ class WordTopicModel:
         """Images ``keys``' words of one type now read as ``ids`` (one row per key, in patch order, in
         either token layout; a refined vocabulary); the type's word-topic counts are recounted."""
         for key, words in zip(keys, ids):  # in place: the model owns its arrays (see _put_words)
-            rows = self._rows[key][word_type]
+            rows = self._rows_of_type(key, word_type)
             self._words[key][rows, word_type] = words
             index = self._single[key]
             if index is not None:  # the layout is unchanged: the type's tokens take the new ids
@@ -350,8 +359,9 @@ class WordTopicModel:
         """Forget image ``key``: its tokens leave the topics, it leaves its neighbourhoods."""
         self._move(self._words[key], -self._gamma[key], self._single[key])
         self._unlink(key)
-        for d in (self._words, self._single, self._rows, self._gamma, self._n, self._cell):
+        for d in (self._words, self._single, self._gamma, self._n, self._cell):
             del d[key]
+        self._rows.pop(key, None)
         self._free_dead()
 
     def z(self, key: int) -> np.ndarray:

@@ -301,6 +301,9 @@ def test_a_refined_vocabulary_s_words_and_counts_are_its_nearest_words():
     model.requantise(1, [0], np.array([[7, 6]]))
     np.testing.assert_array_equal(mine, [[0, 4, 8], [1, 5, 9]])
     np.testing.assert_array_equal(model._words[0], [[0, 7, 8], [1, 6, 9]])
+    model.set_words(0, [[2, -1, 10], [-1, 5, -1]])  # another layout: type 1 only in the second token now
+    model.requantise(1, [0], np.array([[4]]))
+    np.testing.assert_array_equal(model._words[0], [[2, -1, 10], [-1, 4, -1]])
 
 
 def test_the_study_s_compiled_path_gives_the_vehicle_s_z():
