@@ -8,7 +8,9 @@ mode's rollouts plus the lawnmower records, which every mode shares). The
 comparison itself, per (experiment, selector, period, mode):
 
 - reward rate: mean of per-map means ± 95% CI over maps (``sim.study.summary.curve``);
-- ×oracle: the mode's mean / oracle's mean at the same (selector, period);
+- ×oracle: the mode's mean / oracle's mean at the same (selector, period), with a 95% CI
+  over maps by the linearised ratio estimator on per-map means (:func:`sim.study.stats.ratio_gain`:
+  the modes share each map, so what moves both cancels); ×seen and seen/oracle alike;
 - ×seen: a learned mode's mean / the ``seen`` mode's (true z at visited cells,
   the same spatial model): since learned/oracle = (seen/oracle) × (learned/seen),
   seen/oracle is what not knowing the unvisited map costs and learned/seen what
@@ -34,6 +36,7 @@ from typing import Iterable, Mapping
 
 from corobot.sim.study import summary as S
 from corobot.sim.study.experiment import observation_of
+from corobot.sim.study.stats import per_map_means, ratio_gain
 from corobot.vehicle.observation import STUDY_OBSERVATION_MODES as OBSERVATION_MODES
 
 AMI = {"ami_visited": "AMI visited", "ami_map": "AMI map"}
@@ -41,15 +44,19 @@ OBS_NOTE = (
     "every mode ran on the same worlds and trial seeds; ×oracle = the mode's mean reward / oracle's at "
     "the same (selector, period); ×seen = a learned mode's / seen's (seen: the true topics at visited "
     "cells only, the learned modes' spatial model elsewhere; so ×oracle = seen's ×oracle × ×seen, the "
-    "map's share of the loss times perception's); Δ vs oracle and Δ vs seen paired on (map, trial, "
+    "map's share of the loss times perception's); a ratio's 95% CI is over maps, by the linearised ratio "
+    "estimator on per-map means (Cochran 6.9); Δ vs oracle and Δ vs seen paired on (map, trial, "
     "period); Δ vs lawnmower paired by "
     "map; AMI = adjusted mutual information between the learned and the true dominant topic "
     "(1 = recovered, 0 = chance level), over the visited cells and over the whole predicted map"
 )
 OBS_FIELDS = [
     "reward_ratio_vs_oracle",
+    "reward_ratio_vs_oracle_ci95",
     "reward_ratio_vs_seen",
+    "reward_ratio_vs_seen_ci95",
     "seen_ratio_vs_oracle",
+    "seen_ratio_vs_oracle_ci95",
     "d_reward_vs_oracle_mean",
     "d_reward_vs_oracle_ci95",
     "d_reward_vs_oracle_ci_excludes_0",
@@ -105,6 +112,18 @@ def _ratio(a: float, b: float) -> float:
     return a / b if math.isfinite(a) and math.isfinite(b) and b != 0 else math.nan
 
 
+def ratio_ci(subsets: Mapping[str, list[dict]], experiment: str, selector: str, period: float, mode: str, base: str):
+    """95% CI half-width of ``mode``'s mean reward / ``base``'s for one (selector, period), over the maps
+    both ran (:func:`sim.study.stats.ratio_gain`); NaN with a mode missing or fewer than 2 maps."""
+    if mode not in subsets or base not in subsets:
+        return math.nan
+    means = [
+        per_map_means(subsets[m], "rollout", experiment=experiment, selector=selector, period=period)
+        for m in (mode, base)
+    ]
+    return ratio_gain(*means).ci95
+
+
 def is_learned(mode: str) -> bool:
     """A mode that sees through perception (not the oracle, not seen's true z)."""
     return mode not in ("oracle", "seen")
@@ -153,6 +172,7 @@ def comparison_rows(records: list[dict], experiment: str, order: Iterable[str] =
         for p in S.periods_in(records, experiment):
             oracle = curves["oracle"]["reward_rate"].get(p, S.EMPTY) if "oracle" in curves else S.EMPTY
             seen = curves["seen"]["reward_rate"].get(p, S.EMPTY) if "seen" in curves else S.EMPTY
+            ci = lambda mode, base: ratio_ci(subsets, experiment, sel, p, mode, base)  # noqa: E731
             for m in modes:
                 rr = curves[m]["reward_rate"].get(p, S.EMPTY)
                 if rr.n == 0:
@@ -173,8 +193,11 @@ def comparison_rows(records: list[dict], experiment: str, order: Iterable[str] =
                         reward_rate_mean=rr.mean,
                         reward_rate_ci95=rr.ci95,
                         reward_ratio_vs_oracle=_ratio(rr.mean, oracle.mean) if m != "oracle" else math.nan,
+                        reward_ratio_vs_oracle_ci95=ci(m, "oracle") if m != "oracle" else math.nan,
                         reward_ratio_vs_seen=_ratio(rr.mean, seen.mean) if is_learned(m) else math.nan,
+                        reward_ratio_vs_seen_ci95=ci(m, "seen") if is_learned(m) else math.nan,
                         seen_ratio_vs_oracle=_ratio(seen.mean, oracle.mean) if is_learned(m) else math.nan,
+                        seen_ratio_vs_oracle_ci95=ci("seen", "oracle") if is_learned(m) else math.nan,
                         d_reward_vs_oracle_mean=do.mean,
                         d_reward_vs_oracle_ci95=do.ci95,
                         d_reward_vs_oracle_ci_excludes_0=do.excludes_zero,
@@ -231,17 +254,23 @@ def comparison_section(
     if not rows:
         return lines + ["No rollouts for this experiment.", ""]
     lines += [
-        "| selector | period (steps) | observation | n_maps | reward rate ± 95% CI | ×oracle | ×seen "
+        "| selector | period (steps) | observation | n_maps | reward rate ± 95% CI | ×oracle ± 95% CI | ×seen ± 95% CI "
         "| Δ vs oracle ± 95% CI | Δ vs seen ± 95% CI | Δ vs lawnmower ± 95% CI | AMI visited ± 95% CI "
         "| AMI map ± 95% CI |",
         "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    ratio = lambda v: "—" if not math.isfinite(v) else f"{v:.3f}"  # noqa: E731
+
+    def ratio(r: dict, name: str) -> str:
+        v, ci = r[name], r[f"{name}_ci95"]
+        if not math.isfinite(v):
+            return "—"
+        return f"{v:.3f}" if not math.isfinite(ci) else f"{v:.3f} ± {ci:.3f}"
+
     for r in rows:
         lines.append(
             f"| {r['selector']} | {r['period']:g} | {r['observation']} | {r['n_maps']} "
             f"| {S.fmt_pm(_est(r['reward_rate_mean'], r['reward_rate_ci95']))} "
-            f"| {ratio(r['reward_ratio_vs_oracle'])} | {ratio(r['reward_ratio_vs_seen'])} "
+            f"| {ratio(r, 'reward_ratio_vs_oracle')} | {ratio(r, 'reward_ratio_vs_seen')} "
             f"| {S.fmt_pm(r['_d_oracle'], signed=True)} | {S.fmt_pm(r['_d_seen'], signed=True)} "
             f"| {S.fmt_pm(r['_d_lawn'], signed=True)} "
             f"| {S.fmt_pm(_est(r['ami_visited_mean'], r['ami_visited_ci95']), 3)} "

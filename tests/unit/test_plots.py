@@ -351,6 +351,7 @@ def test_observation_rows_compare_modes_without_pooling_them():
         r = rows[("regret", 10.0, mode)]
         assert r["reward_rate_mean"] == pytest.approx(k * base.mean())
         assert r["reward_ratio_vs_oracle"] == pytest.approx(k)
+        assert r["reward_ratio_vs_oracle_ci95"] == pytest.approx(0.0, abs=1e-12)  # k x oracle on every map
         d = (k - 1) * base
         assert r["d_reward_vs_oracle_mean"] == pytest.approx(d.mean())
         assert r["d_reward_vs_oracle_ci95"] == pytest.approx(4.302653 * d.std(ddof=1) / math.sqrt(3), rel=1e-5)
@@ -387,7 +388,7 @@ def test_multi_mode_study_writes_per_mode_figures_and_the_comparison(tmp_path):
         ]
     )
     md = (tmp_path / "summary.md").read_text()
-    assert "| regret | 10 | learned | 3 | " in md and "| 0.500 |" in md and "camera: underwater" in md
+    assert "| regret | 10 | learned | 3 | " in md and "| 0.500 ± 0.000 |" in md and "camera: underwater" in md
     rows = list(csv.DictReader(io.StringIO((tmp_path / "summary.csv").read_text())))
     assert {r["observation"] for r in rows} == {"oracle", "learned", "learned+prior", ""}
 

@@ -150,13 +150,26 @@ def test_the_tables_give_learned_over_seen_and_seen_over_oracle(study):
     assert float(row["seen_ratio_vs_oracle"]) == approx(per["seen"].mean() / per["oracle"].mean())
     assert float(row["reward_ratio_vs_oracle"]) == approx(per["learned"].mean() / per["oracle"].mean())
     assert float(row["d_reward_vs_seen_mean"]) == approx((per["learned"] - per["seen"]).mean())
+    from scipy.stats import t as student_t
+
+    def cochran(a, b):  # the linearised ratio estimator's 95% CI half-width over maps, by hand
+        e = a - a.mean() / b.mean() * b
+        return student_t.ppf(0.975, len(a) - 1) * e.std(ddof=1) / (np.sqrt(len(a)) * b.mean())
+
+    assert float(row["reward_ratio_vs_seen_ci95"]) == approx(cochran(per["learned"], per["seen"]))
+    assert float(row["seen_ratio_vs_oracle_ci95"]) == approx(cochran(per["seen"], per["oracle"]))
+    assert float(row["reward_ratio_vs_oracle_ci95"]) == approx(cochran(per["learned"], per["oracle"]))
+    assert cochran(per["learned"], per["oracle"]) != approx(cochran(per["oracle"], per["learned"]))
     seen_row = [r for r in rows if r["observation"] == "seen"][0]
     assert float(seen_row["reward_ratio_vs_oracle"]) == approx(per["seen"].mean() / per["oracle"].mean())
+    assert float(seen_row["reward_ratio_vs_oracle_ci95"]) == approx(cochran(per["seen"], per["oracle"]))
     assert seen_row["reward_ratio_vs_seen"] == ""
     seen_ami = [r["ami_visited"] for r in records if r.get("observation") == "seen"]
     assert seen_ami and all(a == pytest.approx(1.0) for a in seen_ami)  # its visited cells are the truth
     md = (out / "summary.md").read_text()
     assert "×seen" in md and "learned/oracle = seen/oracle" in md
+    ci = float(row["reward_ratio_vs_oracle_ci95"])
+    assert f"| {float(row['reward_ratio_vs_oracle']):.3f} ± {ci:.3f} |" in md
 
 
 def test_the_learned_claims_table_states_the_ratios(study):
