@@ -219,6 +219,16 @@ def test_experiment_flag_selects_the_words_model():
     assert mission_config(default, "regret", 5, observation="learned").perception.model == "words"
 
 
+def _assert_counts_are_the_tokens(m: WordTopicModel) -> None:
+    """The word-topic counts are the remembered tokens' responsibilities summed, word by word (np.add.at's)."""
+    n_wk = np.zeros_like(m.n_wk)
+    for key, words in m._words.items():
+        for t in range(words.shape[1]):
+            rows = words[:, t] >= 0
+            np.add.at(n_wk, words[rows, t], m._gamma[key][rows])
+    np.testing.assert_allclose(m.n_wk, n_wk, rtol=0, atol=1e-9)
+
+
 def test_the_compiled_cvb0_sweeps_are_the_numpy_sweeps():
     """The study's compiled CVB0 (vehicle/perception_words_kernel.py) makes numpy's operations in numpy's
     order, through births, deaths, forgetting, re-descriptions, requantised types and three word types of
@@ -250,13 +260,8 @@ def test_the_compiled_cvb0_sweeps_are_the_numpy_sweeps():
                 if key >= 30:
                     m.remove(key - 30)
             models.append(m)
-        for m in models:  # the counts are the remembered tokens' responsibilities, summed (np.add.at's)
-            n_wk = np.zeros_like(m.n_wk)
-            for key, words in m._words.items():
-                for t in range(words.shape[1]):
-                    rows = words[:, t] >= 0
-                    np.add.at(n_wk, words[rows, t], m._gamma[key][rows])
-            np.testing.assert_allclose(m.n_wk, n_wk, rtol=0, atol=1e-9)
+        for m in models:
+            _assert_counts_are_the_tokens(m)
         a, b = models
         assert a.n_births == b.n_births and a.n_births > 1
         close = {"rtol": 0, "atol": 1e-12}
@@ -288,12 +293,7 @@ def test_a_refined_vocabulary_s_words_and_counts_are_its_nearest_words():
             np.testing.assert_array_equal(words[words >= 0], nearest)
             if m._single[key] is not None:
                 np.testing.assert_array_equal(m._single[key][0], m._words[key].max(1))
-        n_wk = np.zeros_like(m.n_wk)
-        for key, words in m._words.items():
-            for ty in range(words.shape[1]):
-                rows = words[:, ty] >= 0
-                np.add.at(n_wk, words[rows, ty], m._gamma[key][rows])
-        np.testing.assert_allclose(m.n_wk, n_wk, rtol=0, atol=1e-9)
+        _assert_counts_are_the_tokens(m)
 
     model = WordTopicModel(PerceptionConfig(model="words", n_topics=3), (4, 4, 4))
     mine = np.array([[0, 4, 8], [1, 5, 9]])
