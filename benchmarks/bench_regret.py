@@ -200,7 +200,7 @@ def main() -> None:
         type=positive_int,
         default=290,
         help="steps flown before the timed 20 (default 290, the study's mission length; the words model "
-        "remembers up to 2000 images, so a longer mission's refinements cost more)",
+        "remembers up to 1000 images, so a longer mission's refinements cost more)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the maps and missions")
     p.add_argument(

@@ -79,7 +79,9 @@ class PerceptionConfig:
     refine_every: int = 10  # images between Lloyd refinements of the topic centres
     refine_iter: int = 5
     refine_patches: int = 8192  # patches drawn from the remembered images for each refinement
-    max_images: int = 2000  # images remembered (re-described, re-read); older ones keep their z
+    # images remembered (re-described, re-read); older ones keep their z. A refinement's time and the memory
+    # grow with it: at 2000 a long rehearsal's vehicle held 252 MB (issue 20: 200); docs/perception.md
+    max_images: int = 1000
     redescribe_per_step: int = 4  # remembered images described again per step (round robin)
     count_cap: int = 2000  # patches' worth of memory of each topic centre between refinements
     flat_field: bool = True  # divide out the running mean illumination (vignetting, colour cast)
