@@ -518,9 +518,11 @@ class WordsPerception:
         # every remembered image's words of that type quantised again in one pass (the newest is added after)
         keys = [k for k in self._keys if k in self.topics._words]
         if keys:
-            ids = self.codebooks[t]._nearest(
-                type_features(stack[: len(keys)], t).reshape(len(keys) * stack.shape[1], -1)
-            )
+            n_patches = stack.shape[1]
+            features = type_features(stack[: len(keys)], t).reshape(len(keys) * n_patches, -1)
+            del stack, every  # freed before the recount allocates its own: a lower peak of memory
+            ids = self.codebooks[t]._nearest(features)
+            del features
             self.topics.requantise(t, keys, (ids + self.topics.offset[t]).reshape(len(keys), -1))
 
     def z_latest(self) -> np.ndarray:
