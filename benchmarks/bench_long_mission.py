@@ -27,7 +27,6 @@ import dataclasses
 import math
 import multiprocessing
 import statistics
-import time
 from concurrent.futures import ProcessPoolExecutor
 
 from corobot.shared.cli_support import comma_list, positive_int
@@ -44,46 +43,19 @@ def mission_worker(conn, max_images: int, seed: int) -> None:
     """A process flying bench_regret's mission with a memory of ``max_images``: told n, it flies n more steps
     and answers with their step times (s) and its RSS; told 0, it stops."""
     single_threaded_blas()
-    from corobot.sim.study.rollout import MissionConfig, observation_model
-    from corobot.sim.world.camera import Camera
-    from corobot.sim.world.camera_config import preset
-    from corobot.sim.world.maps import make_world, voronoi_topic_map
-    from corobot.vehicle.executive import Executive, ExecutiveConfig, ImageObservation, LabelEvent, StepInput
-    from corobot.vehicle.perception import PerceptionConfig
-    from corobot.vehicle.spatial import SpatialConfig
+    from bench_regret import Mission
 
-    world = make_world(voronoi_topic_map(seed, n_topics=8), seed=seed)
-    camera = Camera(world.topic_map, seed=seed, config=preset("underwater"))
+    from corobot.vehicle.perception import PerceptionConfig
+
     perception = PerceptionConfig(model="words", implementation="numpy", max_images=max_images)
-    config = MissionConfig(observation="learned", perception=perception, spatial=SpatialConfig(predictor="nearest"))
-    exe = Executive(
-        ExecutiveConfig(selector="regret", seed=seed), observation_model(config, world.topic_map.z, seed=seed)
-    )
-    pos, heading, t = (50.0, 50.0), 0.0, 0
+    mission = Mission(seed, "learned", perception, "nearest")
     while n := conn.recv():
-        times = []
-        for t in range(t, t + n):
-            labels = ()
-            if t % 50 == 0:
-                labels = tuple(
-                    LabelEvent(image_id=i, interesting=bool(world.interest[exe.images[i][1]]))
-                    for i in list(exe.pending)
-                )
-            cell = (int(round(pos[0])), int(round(pos[1])))
-            image = camera.render(*cell, heading_rad=heading)
-            observation = ImageObservation(image_id=t, stamp_s=t, cell=cell, image=image)
-            t0 = time.perf_counter()
-            out = exe.step(
-                StepInput(now_s=t, position=pos, heading_rad=heading, labels=labels, observation=observation)
-            )
-            times.append(time.perf_counter() - t0)
-            pos, heading = tuple(out.waypoints[0]), float(out.headings[0])
-        t += 1
+        times = [mission.step(mission.true_labels() if mission.t % 50 == 0 else ()) for _ in range(n)]
         conn.send((times, rss_mb()))
 
 
-def step_times(memories: tuple[int, ...], steps: int, window: int, seed: int, chunk: int = 50) -> list[str]:
-    """Every memory's mission in its own process, flown in turns of ``chunk`` steps (one process at a time,
+def step_times(memories: tuple[int, ...], steps: int, window: int, seed: int) -> list[str]:
+    """Every memory's mission in its own process, flown in turns of up to 50 steps (one process at a time,
     so a change in the machine's speed falls on all alike); one line per memory and window."""
     import numpy as np
     from tqdm import tqdm
@@ -99,6 +71,7 @@ def step_times(memories: tuple[int, ...], steps: int, window: int, seed: int, ch
     times: list[list[float]] = [[] for _ in memories]
     rss: list[list[float]] = [[] for _ in memories]
     try:
+        chunk = math.gcd(50, window)  # every window ends at the end of a turn, where the RSS is read
         for done in tqdm(range(0, steps, chunk), desc="steps, in turns", unit="turn"):
             n = min(chunk, steps - done)
             for i, link in enumerate(links):

@@ -21,7 +21,6 @@ import copy
 import time
 
 import numpy as np
-from sklearn.linear_model import LogisticRegression
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
@@ -36,6 +35,8 @@ from corobot.vehicle.spatial import PREDICTORS, SpatialConfig
 
 def literal_regret(ctx) -> np.ndarray:
     """Algorithms 3-4 as written: refit with scikit-learn and replan for each candidate and label."""
+    from sklearn.linear_model import LogisticRegression  # here: Mission's users need not load it
+
     X, y = ctx.model.X_[:, :-1], ctx.model.y_
     current = ctx.model.predict_proba(ctx.map_z)
     best = int(np.argmax(ctx.trajectories.scores(current)))
@@ -119,6 +120,56 @@ def bench_selection(n_states: int, seed: int) -> None:
     )
 
 
+class Mission:
+    """The step-time benchmarks' mission: the seed's Voronoi world of 8 topics, regret, from the map centre;
+    learned modes see the underwater camera's tiles. ``step(labels)`` flies one step and returns the
+    executive's time for it (rendering is not timed); ``true_labels()`` answers every pending request."""
+
+    def __init__(self, seed: int, observation: str, perception: PerceptionConfig, predictor: str) -> None:
+        from corobot.sim.study.rollout import observation_model
+        from corobot.sim.world.camera import Camera
+        from corobot.sim.world.camera_config import preset
+        from corobot.vehicle.executive import Executive
+
+        self.world = make_world(voronoi_topic_map(seed, n_topics=8), seed=seed)
+        self.camera = Camera(self.world.topic_map, seed=seed, config=preset("underwater"))
+        self.learned = observation != "oracle"
+        config = MissionConfig(
+            observation=observation, perception=perception, spatial=SpatialConfig(predictor=predictor)
+        )
+        model = observation_model(config, self.world.topic_map.z, seed=seed)
+        self.exe = Executive(ExecutiveConfig(selector="regret", seed=seed), model)
+        self.pos, self.heading, self.t = (50.0, 50.0), 0.0, 0
+        self.out = None
+
+    def true_labels(self) -> tuple:
+        from corobot.vehicle.executive import LabelEvent
+
+        interest = self.world.interest
+        return tuple(
+            LabelEvent(image_id=i, interesting=bool(interest[self.exe.images[i][1]])) for i in list(self.exe.pending)
+        )
+
+    def branch(self) -> "Mission":
+        """A copy that flies on from here: an executive of its own, the same world and camera."""
+        twin = copy.copy(self)
+        twin.exe = copy.deepcopy(self.exe)
+        return twin
+
+    def step(self, labels: tuple = ()) -> float:
+        cell = (int(round(self.pos[0])), int(round(self.pos[1])))
+        image = self.camera.render(*cell, heading_rad=self.heading) if self.learned else None
+        observation = ImageObservation(image_id=self.t, stamp_s=self.t, cell=cell, image=image)
+        inp = StepInput(
+            now_s=self.t, position=self.pos, heading_rad=self.heading, labels=labels, observation=observation
+        )
+        t0 = time.perf_counter()
+        self.out = self.exe.step(inp)
+        dt = time.perf_counter() - t0
+        self.pos, self.heading, self.t = tuple(self.out.waypoints[0]), float(self.out.headings[0]), self.t + 1
+        return dt
+
+
 def bench_step(
     repeats: int,
     seed: int,
@@ -130,63 +181,29 @@ def bench_step(
 ) -> None:
     """Step time from t = ``at`` (~``at`` unlabelled candidates, labels every 50 steps), one core.
 
-    Each repeat copies the executive at t = ``at`` and times its next 20 steps, so a learned model's
+    Each repeat copies the mission at t = ``at`` and times its next 20 steps, so a learned model's
     topic refinements (every 10th image: re-read every z, rebuild the spatial model, refit) are in
     the sample, not only the cheap steps. Learned modes see the underwater camera's tiles.
     """
-    from corobot.sim.study.rollout import MissionConfig, observation_model
-    from corobot.sim.world.camera import Camera
-    from corobot.sim.world.camera_config import preset
-    from corobot.vehicle.executive import Executive, LabelEvent
+    from corobot.vehicle.executive import LabelEvent
 
-    world = make_world(voronoi_topic_map(seed, n_topics=8), seed=seed)
-    camera = Camera(world.topic_map, seed=seed, config=preset("underwater"))
-    config = MissionConfig(
-        observation=observation,
-        perception=PerceptionConfig(model=perception, implementation=implementation),
-        spatial=SpatialConfig(predictor=predictor),
-    )
-    model = observation_model(config, world.topic_map.z, seed=seed)
-    exe = Executive(ExecutiveConfig(selector="regret", seed=seed), model)
-
-    def step(e, t, pos, heading, labels=()):
-        cell = (int(round(pos[0])), int(round(pos[1])))
-        image = camera.render(*cell, heading_rad=heading) if observation != "oracle" else None
-        t0 = time.perf_counter()
-        out = e.step(
-            StepInput(
-                now_s=t,
-                position=pos,
-                heading_rad=heading,
-                labels=labels,
-                observation=ImageObservation(image_id=t, stamp_s=t, cell=cell, image=image),
-            )
-        )
-        return out, time.perf_counter() - t0
-
-    pos, heading = (50.0, 50.0), 0.0
+    base = Mission(seed, observation, PerceptionConfig(model=perception, implementation=implementation), predictor)
     for t in range(at):
-        labels = (
-            tuple(LabelEvent(image_id=i, interesting=bool(world.interest[exe.images[i][1]])) for i in list(exe.pending))
-            if t % 50 == 0
-            else ()
-        )
-        out, _ = step(exe, t, pos, heading, labels)
-        pos, heading = tuple(out.waypoints[0]), float(out.headings[0])
+        base.step(base.true_labels() if t % 50 == 0 else ())
     times = []
     for _ in range(repeats):
-        e, p, h = copy.deepcopy(exe), pos, heading
+        m = base.branch()
         for t in range(at, at + 20):
-            labels = tuple(LabelEvent(image_id=i, interesting=True) for i in list(e.pending)) if t == at + 10 else ()
-            out, dt = step(e, t, p, h, labels)
-            times.append(dt)
-            p, h = tuple(out.waypoints[0]), float(out.headings[0])
+            labels = (
+                tuple(LabelEvent(image_id=i, interesting=True) for i in list(m.exe.pending)) if t == at + 10 else ()
+            )
+            times.append(m.step(labels))
     times = np.array(times) * 1e3
     print(
         f"executive step t={at}..{at + 19}, regret, {observation:13s}"
         + (f" ({perception}, {implementation}, spatial {predictor})" if observation != "oracle" else "")
-        + f": {out.n_candidates} candidates, "
-        f"{len(e.labels)} labels: median {np.median(times):.2f} ms, p99 {np.percentile(times, 99):.2f} ms, "
+        + f": {m.out.n_candidates} candidates, "
+        f"{len(m.exe.labels)} labels: median {np.median(times):.2f} ms, p99 {np.percentile(times, 99):.2f} ms, "
         f"max {times.max():.2f} ms over {len(times)} steps (one core)"
     )
 
