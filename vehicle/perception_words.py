@@ -79,8 +79,8 @@ def word_features(described: np.ndarray) -> list[np.ndarray]:
 def type_features(described: np.ndarray, word_type: int) -> np.ndarray:
     """(..., n_patches, 15) raw descriptors -> word type ``word_type``'s (..., n_patches, F_type) features."""
     lo, hi = _GROUPS[word_type]
-    if word_type == 2:
-        return np.sqrt(np.maximum(described[..., lo:], 0.0))  # texture, Hellinger: Euclidean on square roots
+    if hi is None:  # texture, the LBP histogram to the end: Hellinger, Euclidean on square roots
+        return np.sqrt(np.maximum(described[..., lo:], 0.0))
     return described[..., lo:hi]  # colour, contrast
 
 

@@ -219,6 +219,22 @@ def test_experiment_flag_selects_the_words_model():
     assert mission_config(default, "regret", 5, observation="learned").perception.model == "words"
 
 
+def test_word_features_split_the_descriptor_by_type_in_its_own_metric():
+    """Colour is L*a*b* (columns 0-2), contrast the spread and gradient (3-4), texture the square root of
+    the LBP histogram (5-14: Euclidean on square roots is the Hellinger distance); for any stack shape."""
+    from corobot.vehicle.perception_words import type_features, word_features
+
+    d = np.zeros((2, 1, 15))
+    d[..., :5] = [50.0, -3.0, 7.0, 4.0, 9.0]
+    d[..., 5:] = [0.25, 0.0, 0.09, 0.16, 0.0, 0.04, 0.01, 0.36, 0.09, 0.0]
+    colour, contrast, texture = word_features(d)
+    np.testing.assert_array_equal(colour[1, 0], [50.0, -3.0, 7.0])
+    np.testing.assert_array_equal(contrast[0, 0], [4.0, 9.0])
+    np.testing.assert_allclose(texture[0, 0], [0.5, 0.0, 0.3, 0.4, 0.0, 0.2, 0.1, 0.6, 0.3, 0.0], rtol=1e-15)
+    for t, f in enumerate((colour, contrast, texture)):
+        np.testing.assert_array_equal(type_features(d.reshape(2, 15), t), f.reshape(2, -1))
+
+
 def _assert_counts_are_the_tokens(m: WordTopicModel) -> None:
     """The word-topic counts are the remembered tokens' responsibilities summed, word by word (np.add.at's)."""
     n_wk = np.zeros_like(m.n_wk)
