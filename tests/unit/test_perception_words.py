@@ -289,9 +289,11 @@ def test_the_compiled_cvb0_sweeps_are_the_numpy_sweeps():
 
 
 def test_a_refined_vocabulary_s_words_and_counts_are_its_nearest_words():
-    """After refinements past the last rebuild, every remembered patch of the refined type reads as its
+    """After refinements past the last rebuild, every remembered patch of the refined type reads as a
     nearest word of that codebook (in both token layouts), and the counts are the tokens' responsibilities
     summed (np.add.at's). The words a caller passed in are not written over."""
+    from scipy.spatial.distance import cdist
+
     from corobot.vehicle.perception_words import type_features
 
     for token in ("word", "patch"):
@@ -305,8 +307,11 @@ def test_a_refined_vocabulary_s_words_and_counts_are_its_nearest_words():
         m = p.topics
         for key, f in zip(p._keys, p._features):
             words = m._words[key][:, t]
-            nearest = p.codebooks[t]._nearest(type_features(f, t)) + m.offset[t]
-            np.testing.assert_array_equal(words[words >= 0], nearest)
+            # each patch's word is a nearest centre of the refined codebook: to 1e-9, as another CPU's BLAS
+            # may round a near-tie the other way in a matrix of another height
+            d = cdist(type_features(f, t), p.codebooks[t].centres_, "sqeuclidean")
+            chosen = words[words >= 0] - m.offset[t]
+            assert (d[np.arange(len(d)), chosen] - d.min(1)).max() < 1e-9
             if m._single[key] is not None:
                 np.testing.assert_array_equal(m._single[key][0], m._words[key].max(1))
         _assert_counts_are_the_tokens(m)
