@@ -10,7 +10,7 @@ once the memory is full, and whether forgetting sooner costs reward.
 2. Reward (``--reward-maps A-B``): the calibrated regime's worlds A..B (the paper's: one interesting topic
    of 8, 100 regions, 1-cell mixing; seed 0, whose maps 0-29 the published studies use), one trial,
    ``--steps`` steps, regret at ``--period``, run as the studies run it (the compiled kernels). Per map: the
-   learned reward rate with each memory and the seen mode's (which
+   learned reward rate with each memory, and the seen and oracle modes' (which
    does not perceive, so its memory does not matter); then each memory's paired difference to the
    first, mean and 95 % CI over the maps.
 
@@ -97,7 +97,7 @@ def step_times(memories: tuple[int, ...], steps: int, window: int, seed: int) ->
 
 
 def learned_reward(map_index: int, max_images: int, steps: int, period: float) -> tuple[int, int, float, float]:
-    """(map, max_images, learned reward rate, seen reward rate) of one calibrated-regime mission."""
+    """(map, max_images, learned, seen, oracle reward rate) of one calibrated-regime mission."""
     single_threaded_blas()
     from corobot.sim.study import experiment as E
     from corobot.sim.study.rollout import run_mission
@@ -108,7 +108,7 @@ def learned_reward(map_index: int, max_images: int, steps: int, period: float) -
         n_steps=steps,
         periods=(period,),
         selectors=("regret",),
-        observations=("learned", "seen"),
+        observations=("learned", "seen", "oracle"),
         camera="underwater",
         interest="khot:1",
         n_regions=100,
@@ -117,14 +117,14 @@ def learned_reward(map_index: int, max_images: int, steps: int, period: float) -
     topic_map, world = E.build_world(config, "voronoi", map_index)
     seed = E.trial_seed(config, "voronoi", map_index, 0)
     rates = []
-    for observation in ("learned", "seen"):
+    for observation in config.observations:
         mission = E.mission_config(config, "regret", period, None, observation)
         mission = dataclasses.replace(
             mission, perception=dataclasses.replace(mission.perception, max_images=max_images)
         )
         camera = E.unit_camera(config, topic_map, seed)() if observation == "learned" else None
         rates.append(run_mission(topic_map.z, world.interest, mission, trial_seed=seed, camera=camera).reward_rate)
-    return map_index, max_images, rates[0], rates[1]
+    return map_index, max_images, rates[0], rates[1], rates[2]
 
 
 def map_range(text: str) -> list[int]:
@@ -168,22 +168,22 @@ def main() -> None:
     from tqdm import tqdm
 
     jobs = [(m, k) for m in args.reward_maps for k in args.max_images]
-    rates: dict[tuple[int, int], tuple[float, float]] = {}
+    rates: dict[tuple[int, int], list[float]] = {}
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = [pool.submit(learned_reward, m, k, args.steps, args.period) for m, k in jobs]
         for f in tqdm(futures, desc="reward missions", unit="mission"):
-            m, k, learned, seen = f.result()
-            rates[(m, k)] = (learned, seen)
+            m, k, *rates[(m, k)] = f.result()
     first = args.max_images[0]
     print(f"\ncalibrated regime, {args.steps} steps, regret, period {args.period:g}: learned reward (cells/step)")
-    print("| map | " + " | ".join(f"max_images {k}" for k in args.max_images) + " | seen |")
-    print("|---:|" + "---:|" * (len(args.max_images) + 1))
+    print("| map | " + " | ".join(f"max_images {k}" for k in args.max_images) + " | seen | oracle |")
+    print("|---:|" + "---:|" * (len(args.max_images) + 2))
     for m in args.reward_maps:
         cells = " | ".join(f"{rates[(m, k)][0]:.4f}" for k in args.max_images)
-        print(f"| {m} | {cells} | {rates[(m, first)][1]:.4f} |")
+        print(f"| {m} | {cells} | {rates[(m, first)][1]:.4f} | {rates[(m, first)][2]:.4f} |")
     for k in args.max_images:
         mean = statistics.mean(rates[(m, k)][0] for m in args.reward_maps)
-        line = f"max_images {k}: mean {mean:.4f}"
+        oracle = statistics.mean(rates[(m, k)][2] for m in args.reward_maps)
+        line = f"max_images {k}: mean {mean:.4f} ({mean / oracle:.2f} of the oracle's {oracle:.4f})"
         if k != first and len(args.reward_maps) > 1:
             d = [rates[(m, k)][0] - rates[(m, first)][0] for m in args.reward_maps]
             ci = t975(len(d) - 1) * statistics.stdev(d) / math.sqrt(len(d))
