@@ -163,9 +163,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def entry() -> None:
     """The ``corobot`` script: :func:`main`, then a fast, quiet exit (see the module docstring)."""
-    from corobot.shared.lifecycle import Terminated, install_early_handlers
+    from corobot.shared.lifecycle import Terminated, install_early_handlers, install_stack_dump
 
     install_early_handlers()  # the commands' stop_on_signals replace them while they run
+    install_stack_dump()  # kill -USR1: every thread's stack on stderr (a stuck process says where)
     command = next((a for a in sys.argv[1:] if not a.startswith("-")), "")
     name = f"corobot {command}".strip()
     try:

@@ -29,6 +29,10 @@ from contextlib import contextmanager
 from typing import Iterator
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: Every corobot process answers this signal by writing every thread's Python stack to its standard error
+#: (:func:`install_stack_dump`): ``kill -USR1 PID`` says where a stuck process is stuck, and ``rehearse``
+#: sends it to a process that did not stop in time before killing it.
+STACK_DUMP_SIGNAL = signal.SIGUSR1
 POLL_S = 0.2  # the longest slice a wait may sleep before looking at the stop event again
 
 
@@ -53,6 +57,16 @@ def install_early_handlers() -> None:
     ``except``) is not lost: :func:`stop_on_signals` then starts stopped, and :func:`early_signal` says so."""
     for sig in STOP_SIGNALS:
         signal.signal(sig, _on_early_signal)
+
+
+def install_stack_dump() -> None:
+    """On :data:`STACK_DUMP_SIGNAL`, write every thread's stack to standard error and carry on.
+
+    :mod:`faulthandler` writes from the C signal handler, so the dump comes even while the main thread is
+    blocked inside a library call, where a Python-level handler would never run."""
+    import faulthandler
+
+    faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True, chain=False)
 
 
 def early_signal() -> int:

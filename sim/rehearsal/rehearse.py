@@ -703,8 +703,17 @@ def start(name: str, argv: list[str], out: Path) -> subprocess.Popen:
     )
 
 
+#: How long a process that did not stop is given to write its threads' stacks before it is killed.
+STACK_DUMP_WAIT_S = 2.0
+
+
 def stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 15.0) -> dict[str, int]:
-    """SIGINT every process still running, wait, SIGKILL what does not stop; return exit codes."""
+    """SIGINT every process still running, wait, SIGKILL what does not stop; return exit codes.
+
+    A process about to be killed is first asked for its threads' stacks (:data:`STACK_DUMP_SIGNAL`), which
+    land in its console file (``<name>.out``): a hang is then a place in the code, not a guess."""
+    from corobot.shared.lifecycle import STACK_DUMP_SIGNAL
+
     for p in procs.values():
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
@@ -714,8 +723,13 @@ def stop_all(procs: dict[str, subprocess.Popen], timeout_s: float = 15.0) -> dic
         try:
             codes[name] = p.wait(timeout=max(0.1, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
-            p.kill()
-            codes[name] = p.wait()
+            print(f"{name} did not stop within {timeout_s:g} s: its threads' stacks go to {name}.out", file=sys.stderr)
+            p.send_signal(STACK_DUMP_SIGNAL)
+            try:
+                codes[name] = p.wait(timeout=STACK_DUMP_WAIT_S)  # the dump lets it carry on: it may yet stop
+            except subprocess.TimeoutExpired:
+                p.kill()
+                codes[name] = p.wait()
     return codes
 
 

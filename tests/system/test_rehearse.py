@@ -179,7 +179,9 @@ def test_ctrl_c_stops_every_process_and_keeps_what_was_received(tmp_path):
     assert proc.returncode == 130, stdout + stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["labels_applied_onboard"] >= 3
-    assert all(code == 0 for code in summary["exit_codes"].values()), summary["exit_codes"]
+    failed = {name: code for name, code in summary["exit_codes"].items() if code != 0}
+    # a process killed for not stopping wrote its threads' stacks to its console file first (stop_all)
+    assert not failed, {name: (code, (out / f"{name}.out").read_text()[-6000:]) for name, code in failed.items()}
     assert (out / "topside" / "labels.jsonl").exists()
     from mcap.reader import make_reader
 
