@@ -166,7 +166,7 @@ def entry() -> None:
     from corobot.shared.lifecycle import Terminated, install_early_handlers, install_stack_dump
 
     install_early_handlers()  # the commands' stop_on_signals replace them while they run
-    install_stack_dump()  # kill -USR1: every thread's stack on stderr (a stuck process says where)
+    install_stack_dump()  # kill -USR2: every thread's stack on stderr (a stuck process says where)
     command = next((a for a in sys.argv[1:] if not a.startswith("-")), "")
     name = f"corobot {command}".strip()
     try:

@@ -53,6 +53,7 @@ whatever the machine's load did to the processes' start-up and the vehicle's pac
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -71,6 +72,7 @@ from corobot.link.simulator import SIDES, TOPSIDE, VEHICLE
 from corobot.shared import topics
 from corobot.shared.clock import Clock, ResumableClock, ScaledClock, load_json_state
 from corobot.shared.inbox import BoundedInbox
+from corobot.shared.lifecycle import on_signals
 from corobot.shared.ratelog import RateLimitedLog
 from corobot.shared.zenoh_config import open_session
 
@@ -138,7 +140,7 @@ class LinkRelay(LinkShell):
         self.final_stats: dict[str, Any] | None = None
         self.filter = None
         self._blackout_asked = threading.Event()  # SIGUSR1 with blackout_on_signal_s: set by the handler
-        self._old_usr1: Any = None
+        self._usr1_watch = contextlib.ExitStack()  # the SIGUSR1 watch, while set up (shared.lifecycle.on_signals)
         if config.key_file:
             from corobot.shared.keyfile import load_key_file
             from corobot.shared.secure_port import LinkFilter
@@ -156,7 +158,7 @@ class LinkRelay(LinkShell):
         c = self.config
         m = c.mission_id
         if c.blackout_on_signal_s is not None and threading.current_thread() is threading.main_thread():
-            self._old_usr1 = signal.signal(signal.SIGUSR1, lambda *_: self._blackout_asked.set())
+            self._usr1_watch.enter_context(on_signals((signal.SIGUSR1,), self._blackout_asked.set))
             log.info("a SIGUSR1 blacks out both directions for %g s of mission time", c.blackout_on_signal_s)
         for side, listen, connect, key in (
             (VEHICLE, c.vehicle_listen, c.vehicle_connect, topics.vehicle_out_all(m)),
@@ -199,9 +201,7 @@ class LinkRelay(LinkShell):
     def shutdown(self) -> dict[str, Any]:
         """Publish and write the final stats, close the sessions; return the final stats."""
         report = None
-        if self._old_usr1 is not None:
-            signal.signal(signal.SIGUSR1, self._old_usr1)
-            self._old_usr1 = None
+        self._usr1_watch.close()
         try:
             self._drain_and_advance()
             report = self.core.report(self.clock.now(), final=True, extra=self._extra())

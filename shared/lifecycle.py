@@ -26,13 +26,13 @@ from __future__ import annotations
 import signal
 import threading
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Callable, Iterator
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: Every corobot process answers this signal by writing every thread's Python stack to its standard error
-#: (:func:`install_stack_dump`): ``kill -USR1 PID`` says where a stuck process is stuck, and ``rehearse``
+#: (:func:`install_stack_dump`): ``kill -USR2 PID`` says where a stuck process is stuck, and ``rehearse``
 #: sends it to a process that did not stop in time before killing it.
-STACK_DUMP_SIGNAL = signal.SIGUSR1
+STACK_DUMP_SIGNAL = signal.SIGUSR2
 POLL_S = 0.2  # the longest slice a wait may sleep before looking at the stop event again
 
 
@@ -95,6 +95,87 @@ def wait_or_stop(stop: threading.Event | None, seconds: float) -> None:
             time.sleep(min(POLL_S, left))
 
 
+class _SignalThread:
+    """Runs the callbacks of the signals :func:`on_signals` watches, on a thread of its own.
+
+    Why a thread: Python runs a signal handler in the main thread, between any two bytecodes of whatever
+    it was doing. A handler that takes a lock the interrupted code holds waits for itself forever --
+    ``threading.Event.set`` from a handler, while the main thread is inside that Event's ``wait`` (its
+    Condition's Lock is held for a few bytecodes of every call), hangs the process, and SIGTERM then runs
+    the same handler and hangs too (cpython#126434 is this for multiprocessing's Event). So the Python
+    handler does nothing; the C handler writes the signal's number to a pipe (``signal.set_wakeup_fd``),
+    and this thread reads it and runs the callbacks, which may take any lock.
+
+    One per process while any block watches (the wakeup fd is the process's); the last block to leave
+    gives the previous wakeup fd back and the thread ends.
+    """
+
+    def __init__(self) -> None:
+        import os
+
+        self._read, self._write = os.pipe()
+        os.set_blocking(self._write, False)  # the C handler must never block
+        self.callbacks: dict[int, list[Callable[[], object]]] = {}
+        self._previous_fd = signal.set_wakeup_fd(self._write)
+        self._thread = threading.Thread(target=self._run, name="signals", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import os
+
+        while data := os.read(self._read, 512):
+            for signum in data:
+                for callback in list(self.callbacks.get(signum, ())):
+                    try:
+                        callback()
+                    except Exception:  # noqa: BLE001 - one failing callback must not end every later signal
+                        import traceback
+
+                        traceback.print_exc()
+        os.close(self._read)
+
+    def close(self) -> None:
+        import os
+
+        signal.set_wakeup_fd(self._previous_fd)
+        os.close(self._write)  # the thread reads the end of the pipe and ends
+
+
+_signal_thread: _SignalThread | None = None
+
+
+def _ignore(signum, frame) -> None:
+    """The Python-level handler of a watched signal: nothing (the signal thread acts; see _SignalThread)."""
+
+
+@contextmanager
+def on_signals(signals: tuple[signal.Signals, ...], callback: Callable[[], object]) -> Iterator[None]:
+    """Call ``callback()`` (on the signal thread, :class:`_SignalThread`) on each of ``signals`` while the
+    block runs; their previous handlers come back after. Outside the main thread it installs nothing."""
+    global _signal_thread
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    if _signal_thread is None:
+        _signal_thread = _SignalThread()
+    else:
+        signal.set_wakeup_fd(_signal_thread._write)  # in case a library (asyncio's loop) took it meanwhile
+    thread = _signal_thread
+    previous = {}
+    for sig in signals:
+        thread.callbacks.setdefault(int(sig), []).append(callback)
+        previous[sig] = signal.signal(sig, _ignore)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+            thread.callbacks[int(sig)].remove(callback)
+        if not any(thread.callbacks.values()):
+            thread.close()
+            _signal_thread = None
+
+
 @contextmanager
 def stop_on_signals(
     stop: threading.Event | None = None, signals: tuple[signal.Signals, ...] = STOP_SIGNALS
@@ -104,14 +185,7 @@ def stop_on_signals(
     ``with stop_on_signals(stop) as stop: process.run(stop)``
     """
     stop = stop or threading.Event()
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in signals:
-            previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
-        if _early_signal:  # it came while we were still importing: stop at the first wait
-            stop.set()
-    try:
+    with on_signals(signals, stop.set):
+        if _early_signal and threading.current_thread() is threading.main_thread():
+            stop.set()  # it came while we were still importing: stop at the first wait
         yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)

@@ -33,6 +33,7 @@ topside/ (each process's data, log and mission record mission.mcap for Foxglove 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import signal
@@ -761,7 +762,7 @@ def prepare_mission(args: argparse.Namespace, out: Path):
 
 def run(args: argparse.Namespace) -> int:
     from corobot.shared.errors import ConfigError
-    from corobot.shared.lifecycle import Stopped
+    from corobot.shared.lifecycle import Stopped, stop_on_signals
     from corobot.shared.logs import setup_logging
     from corobot.sim.rehearsal.report import summarise, write_report
     from corobot.vehicle.executive import ExecutiveConfig
@@ -805,8 +806,8 @@ def run(args: argparse.Namespace) -> int:
     )
 
     interrupted = threading.Event()
-    previous = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
-    signal.signal(signal.SIGTERM, lambda *_: interrupted.set())
+    signals = contextlib.ExitStack()  # Ctrl-C / SIGTERM set `interrupted` until every process is stopped
+    signals.enter_context(stop_on_signals(interrupted))
     procs: dict[str, subprocess.Popen] = {}
     monitor = None
     console = None
@@ -839,7 +840,7 @@ def run(args: argparse.Namespace) -> int:
         codes = stop_all(procs)
         if monitor is not None:
             monitor.close()
-        signal.signal(signal.SIGINT, previous)
+        signals.close()
     summary = summarise(out, codes)
     write_report(out, summary)
     print(summary["text"])

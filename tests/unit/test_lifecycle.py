@@ -37,6 +37,55 @@ def test_outside_the_main_thread_installs_nothing():
     assert seen == {"handler_unchanged": True, "event": True}
 
 
+# A signal must never run its work inside the interrupted code: a handler that set the Event while the main
+# thread held that Event's lock (inside its wait) waited for itself forever, and SIGTERM could not end it.
+SIGNAL_DURING_WAIT = """
+import os, random, signal, sys, threading, time
+from corobot.shared.lifecycle import on_signals, stop_on_signals
+
+random.seed(0)
+with on_signals((signal.SIGUSR1,), lambda: None):  # an outer watch, as the link's blackout signal is
+    for i in range(int(sys.argv[1])):
+        with stop_on_signals() as stop:
+            delay = random.uniform(0, 0.002)
+            sender = threading.Thread(target=lambda: (time.sleep(delay), os.kill(os.getpid(), signal.SIGINT)))
+            sender.start()
+            while not stop.is_set():
+                stop.wait(0)  # the main thread takes and leaves the Event's lock as fast as it can
+            sender.join()
+print("survived", flush=True)
+"""
+
+
+def test_a_stop_signal_during_the_events_wait_never_deadlocks():
+    """Before the fix this hung at the first signal in 4 runs of 4 (and took a SIGKILL to end)."""
+    import subprocess
+    import sys
+
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", SIGNAL_DURING_WAIT, "40"], capture_output=True, text=True, timeout=30
+        )
+    except subprocess.TimeoutExpired:
+        raise AssertionError("a stop signal deadlocked the process: the handler waited for its own lock") from None
+    assert done.returncode == 0 and done.stdout.strip() == "survived", done.stderr
+
+
+def test_the_signal_thread_ends_when_the_last_block_leaves():
+    from corobot.shared import lifecycle
+
+    before = signal.set_wakeup_fd(-1)
+    signal.set_wakeup_fd(before)
+    with stop_on_signals() as stop:
+        with stop_on_signals() as inner:
+            os.kill(os.getpid(), signal.SIGTERM)
+            assert stop.wait(2.0) and inner.wait(2.0)  # every block watching the signal is told
+        thread = lifecycle._signal_thread._thread
+    thread.join(2.0)
+    assert not thread.is_alive() and lifecycle._signal_thread is None
+    assert signal.set_wakeup_fd(before) == before  # the previous wakeup fd came back
+
+
 # -- waits honour the stop event (shared.lifecycle.Stopped) -------------------------------------------------------
 
 import socket  # noqa: E402
