@@ -143,6 +143,11 @@ class StudyConfig:
     # kernel-smoothed Dirichlet)
     spatial_predictor: str = SpatialConfig().predictor
     reach_cells: float = SpatialConfig().reach_cells
+    # seen and learned modes' selection window: each query chooses among this many of the most recent
+    # unlabelled images (ExecutiveConfig.max_candidates). The oracle mode always chooses among all of them
+    # (the paper's protocol; 500 is more than a 300-step study ever holds). docs/results.md, "Regret among
+    # the most recent images", measures a window of 5 in learned mode.
+    candidates: int = ExecutiveConfig().max_candidates
 
     def camera_config(self):
         """The CameraConfig of this study: the preset with the overrides; ConfigError naming what is wrong."""
@@ -219,6 +224,8 @@ class StudyConfig:
         ):
             raise ConfigError("camera_speed_mps", f"must be a finite number >= 0, got {self.camera_speed_mps}")
         self.spatial_config().validate()  # a ConfigError naming spatial.predictor or reach_cells
+        if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) or self.candidates < 1:
+            raise ConfigError("candidates", f"must be a whole number >= 1, got {self.candidates!r}")
         from corobot.vehicle.perception import MODELS
 
         if self.perception not in MODELS:
@@ -309,9 +316,11 @@ def mission_config(
     config: StudyConfig, selector: str, period: float, link_preset: str | None = None, observation: str = "oracle"
 ) -> MissionConfig:
     planner = PlannerConfig(explore_sd=config.explore_sd if observation != "oracle" else 0.0)
+    # the oracle mode keeps the paper's selection among every unlabelled image
+    candidates = config.candidates if observation != "oracle" else ExecutiveConfig().max_candidates
     common = dict(
         n_steps=config.n_steps,
-        executive=ExecutiveConfig(selector=selector, planner=planner),
+        executive=ExecutiveConfig(selector=selector, planner=planner, max_candidates=candidates),
         observation=observation,
         operator=config.operator,
         camera=config.camera_config(),
@@ -635,7 +644,7 @@ def unused_fields(observations, predictor: str | None = None) -> set[str]:
     if not any(m.startswith("learned") for m in modes):
         unused.add("perception")
     if all(m == "oracle" for m in modes):
-        unused |= {"spatial_predictor", "reach_cells"}
+        unused |= {"spatial_predictor", "reach_cells", "candidates"}
     if predictor is not None and predictor != "nearest":
         unused.add("reach_cells")  # the kernel has no reach
     return unused

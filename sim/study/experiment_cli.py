@@ -190,6 +190,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="with --spatial-predictor nearest: the distance in cells at which the nearest observation's "
         f"weight against the prior has fallen to exp(-1/2) (default {SpatialConfig().reach_cells:g})",
     )
+    from corobot.vehicle.executive import ExecutiveConfig
+
+    p.add_argument(
+        "--candidates",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="learned and seen modes: each query chooses among the N most recent unlabelled images (default "
+        f"{ExecutiveConfig().max_candidates}: all of them in a 300-step study). The oracle mode always "
+        "chooses among all, as the paper does. In learned mode regret among the 5 most recent collects more "
+        "than among all (docs/results.md)",
+    )
     from corobot.sim.world.camera_config import add_camera_arguments
 
     add_camera_arguments(
@@ -244,6 +256,7 @@ def study_config(args: argparse.Namespace):
         "perception": args.perception,
         "spatial_predictor": args.spatial_predictor,
         "reach_cells": args.reach_cells,
+        "candidates": args.candidates,
         "operator": args.operator,
         "operator_px": args.operator_px,
     }

@@ -346,8 +346,10 @@ def _protocol_line(protocol: Mapping) -> str:
         "perception",
         "spatial_predictor",
         "reach_cells",
+        "candidates",
     ]
-    from corobot.sim.study.experiment import protocol_field, unused_fields  # the study code imports the vehicle
+    # the study code imports the vehicle
+    from corobot.sim.study.experiment import StudyConfig, protocol_field, unused_fields
 
     defaults = {"observations": ["oracle"], "camera": "procedural"}  # said only when not the paper's
     # the spatial model (and its reach) is said for the modes that predict unseen cells, perception for the
@@ -355,6 +357,10 @@ def _protocol_line(protocol: Mapping) -> str:
     unused = unused_fields(protocol.get("observations") or ["oracle"], protocol_field(protocol, "spatial_predictor"))
     parts = []
     for k in keys:
+        if k == "candidates":  # said only when a study narrowed the selection (older files: the default)
+            if k not in unused and protocol_field(protocol, k) not in (None, StudyConfig().candidates):
+                parts.append(f"{k}: {protocol_field(protocol, k)}")
+            continue
         if k in ("perception", "spatial_predictor", "reach_cells"):
             if k not in unused and protocol_field(protocol, k) is not None:
                 parts.append(f"{k}: {protocol_field(protocol, k)}")

@@ -5,6 +5,7 @@ import pytest
 
 from corobot.shared import jsonl
 from corobot.shared.errors import ConfigError
+from corobot.sim.study import experiment as E
 from corobot.sim.study.experiment import (
     EXAMPLES_FILE,
     RESULTS_FILE,
@@ -399,3 +400,62 @@ def test_duration_estimate_times_a_whole_unit_and_scales_with_the_rollouts_left(
     assert remaining_seconds(config, 0.5, workers=2) == pytest.approx(8.0)
     assert remaining_seconds(config, 0.5, workers=2, done_units=3) == pytest.approx(2.0)  # 1 unit of 4 left
     assert remaining_seconds(config, 0.5, workers=2, done_units=4) == 0.0
+
+
+# -- the seen and learned modes' selection window (StudyConfig.candidates, --candidates) ----------------------
+def test_the_candidates_flag_narrows_the_seen_and_learned_selection_only():
+    import argparse
+
+    from corobot.sim.study import experiment_cli
+    from corobot.vehicle.executive import ExecutiveConfig
+
+    p = argparse.ArgumentParser()
+    experiment_cli.add_arguments(p)
+    config = experiment_cli.study_config(p.parse_args(["--candidates", "5", "--observation", "oracle,seen,learned"]))
+    assert E.mission_config(config, "regret", 5, observation="learned").executive.max_candidates == 5
+    assert E.mission_config(config, "regret", 5, observation="seen").executive.max_candidates == 5
+    paper = ExecutiveConfig().max_candidates  # the oracle mode keeps the paper's selection among all
+    assert E.mission_config(config, "regret", 5, observation="oracle").executive.max_candidates == paper
+    assert E.mission_config(E.StudyConfig(), "regret", 5, observation="learned").executive.max_candidates == paper
+    with pytest.raises(SystemExit):
+        p.parse_args(["--candidates", "0"])
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ConfigError, match="candidates"):
+            E.StudyConfig(candidates=bad).validate()
+
+
+def test_the_summary_names_a_narrowed_selection_and_only_then():
+    from corobot.sim.study.summary import _protocol_line
+
+    base = {"observations": ["oracle", "learned"], "n_maps": 2}
+    assert "candidates: 5" in _protocol_line({**base, "candidates": 5})
+    assert "candidates" not in _protocol_line({**base, "candidates": E.StudyConfig().candidates})
+    assert "candidates" not in _protocol_line(base)  # an older study.json: it ran with all of them
+    assert "candidates" not in _protocol_line({**base, "observations": ["oracle"], "candidates": 5})
+
+
+def test_with_one_candidate_regret_asks_about_the_latest_image():
+    """A regret query then has no choice: the newest unlabelled image, sent the step it was taken."""
+    from corobot.sim.study.rollout import run_missions
+
+    def ages(candidates: int) -> list[int]:
+        config = E.StudyConfig(
+            experiments=("voronoi",),
+            n_maps=1,
+            n_trials=1,
+            n_steps=60,
+            map_size=30,
+            observations=("seen",),
+            interest="khot:1",
+            candidates=candidates,
+        )
+        topic_map, world = E.build_world(config, "voronoi", 0)
+        mission = E.mission_config(config, "regret", 5.0, observation="seen")
+        result = run_missions(
+            topic_map.z, world.interest, {"regret": mission}, trial_seed=E.trial_seed(config, "voronoi", 0, 0)
+        )["regret"]
+        assert result.n_queries >= 8
+        return [step - image_id for step, image_id, _ in result.queries]  # an image's id is the step it was taken
+
+    assert set(ages(1)) == {0}
+    assert max(ages(500)) > 0  # among all of them regret reaches back (else this test could not fail)
