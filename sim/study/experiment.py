@@ -146,7 +146,7 @@ class StudyConfig:
     # seen and learned modes' selection window: each query chooses among this many of the most recent
     # unlabelled images (ExecutiveConfig.max_candidates). The oracle mode always chooses among all of them
     # (the paper's protocol; 500 is more than a 300-step study ever holds). docs/results.md, "Regret among
-    # the most recent images", measures a window of 5 in learned mode.
+    # the most recent images", measures a window of 5 in learned mode: as good as uniform, no better.
     candidates: int = ExecutiveConfig().max_candidates
 
     def camera_config(self):

@@ -199,8 +199,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="learned and seen modes: each query chooses among the N most recent unlabelled images (default "
         f"{ExecutiveConfig().max_candidates}: all of them in a 300-step study). The oracle mode always "
-        "chooses among all, as the paper does. In learned mode regret among the 5 most recent collects more "
-        "than among all (docs/results.md)",
+        "chooses among all, as the paper does. In learned mode regret among the 5 most recent collects as "
+        "much as uniform sampling, more than among all at period 5 (docs/results.md)",
     )
     from corobot.sim.world.camera_config import add_camera_arguments
 
