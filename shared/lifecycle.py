@@ -162,10 +162,10 @@ def on_signals(signals: tuple[signal.Signals, ...], callback: Callable[[], objec
         signal.set_wakeup_fd(_signal_thread._write)  # in case a library (asyncio's loop) took it meanwhile
     thread = _signal_thread
     previous = {}
-    for sig in signals:
-        thread.callbacks.setdefault(int(sig), []).append(callback)
-        previous[sig] = signal.signal(sig, _ignore)
-    try:
+    try:  # a signal that cannot be watched (signal.signal raises) leaves nothing of this block behind
+        for sig in signals:
+            previous[sig] = signal.signal(sig, _ignore)
+            thread.callbacks.setdefault(int(sig), []).append(callback)
         yield
     finally:
         for sig, handler in previous.items():

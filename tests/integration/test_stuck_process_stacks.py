@@ -29,8 +29,8 @@ corobot.cli.entry()
 
 
 def _start(tmp_path, name):
-    console = open(tmp_path / f"{name}.out", "w")
-    proc = subprocess.Popen([sys.executable, "-c", STUCK_CHILD], stdout=console, stderr=subprocess.STDOUT)
+    with open(tmp_path / f"{name}.out", "w") as console:  # the child keeps its own copy of the handle
+        proc = subprocess.Popen([sys.executable, "-c", STUCK_CHILD], stdout=console, stderr=subprocess.STDOUT)
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline and "ready" not in (tmp_path / f"{name}.out").read_text():
         time.sleep(0.05)

@@ -190,3 +190,15 @@ def test_a_hub_that_starts_late_is_reached_by_a_later_slice():
     finally:
         timer.join()
         hub["s"].close()
+
+
+def test_a_signal_that_cannot_be_watched_leaves_nothing_behind():
+    import pytest
+
+    from corobot.shared import lifecycle
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises((OSError, ValueError)):
+        with lifecycle.on_signals((signal.SIGTERM, signal.SIGKILL), lambda: None):  # SIGKILL cannot be caught
+            pass
+    assert signal.getsignal(signal.SIGTERM) == before and lifecycle._signal_thread is None
