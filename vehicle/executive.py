@@ -52,6 +52,9 @@ class ExecutiveConfig:
     selector: str = "regret"
     reward_C: float = 1.0
     reward_solver: str = "newton"  # "newton" (own exact fit, warm-started) or "sklearn" (the reference)
+    # labels of one class only: "constant" (the paper's: the Laplace estimate everywhere, zero weights) or
+    # "penalised" (the intercept penalised as the weights are: dull labels tell topics apart; vehicle/reward.py)
+    reward_one_class: str = "constant"
     planner: PlannerConfig = PlannerConfig()
     max_pending_queries: int = 1
     entropy_max_cells: int = 1024  # infogain sums map entropy over a regular subgrid this size at most
@@ -73,6 +76,11 @@ class ExecutiveConfig:
         if self.reward_solver not in RewardModel.SOLVERS:
             raise ConfigError(
                 "reward_solver", f"unknown solver {self.reward_solver!r} (known: {', '.join(RewardModel.SOLVERS)})"
+            )
+        if self.reward_one_class not in RewardModel.ONE_CLASS:
+            raise ConfigError(
+                "reward_one_class",
+                f"unknown rule {self.reward_one_class!r} (known: {', '.join(RewardModel.ONE_CLASS)})",
             )
         positive("max_pending_queries", self.max_pending_queries)
         positive("entropy_max_cells", self.entropy_max_cells)
@@ -165,7 +173,9 @@ class Executive:
         self.pending: dict[int, float] = {}  # image id -> request time
         self.labels: dict[int, bool] = {}
         self.stats = ExecutiveStats()
-        self.model = RewardModel.unfitted(observation_model.n_topics, C=config.reward_C)
+        self.model = RewardModel.unfitted(
+            observation_model.n_topics, C=config.reward_C, one_class=config.reward_one_class
+        )
         self._map_version: int | None = None  # the observation model's version _reward_map is valid for
         self._reward_map: np.ndarray | None = None
         self._map_x: tuple[int, np.ndarray] | None = None  # (version, predict_map() with the intercept column)
@@ -350,9 +360,9 @@ class Executive:
         z = self.current_z(ids)
         y = np.array([self.labels[i] for i in ids], dtype=float)
         previous = self.model.weights_  # warm start: one more label moves the optimum only a little
-        self.model = RewardModel(C=self.config.reward_C, solver=self.config.reward_solver).fit(
-            z, y, initial_weights=previous
-        )
+        self.model = RewardModel(
+            C=self.config.reward_C, solver=self.config.reward_solver, one_class=self.config.reward_one_class
+        ).fit(z, y, initial_weights=previous)
         self._fit_z, self._fit_version = z, self.observation_model.version
         self._reward_map = None
         self.stats.refits += 1

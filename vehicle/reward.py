@@ -5,9 +5,17 @@ z (d features plus an unpenalised intercept) with ``C = 1`` as in the paper,
 i.e. the minimiser of ``0.5 * |w|^2 + C * sum_i logloss(y_i, w.z_i + b)`` --
 the objective scikit-learn's ``LogisticRegression(C=C)`` minimises. Before
 labels of both classes exist the maximum likelihood intercept is infinite, so
-the model is *defined* as the constant Laplace estimate
-``P = (n_interesting + 1) / (n + 2)`` with zero weights; with no labels at all
-that is 0.5 everywhere, so the planner simply explores.
+with ``one_class="constant"`` (the paper's, the default) the model is
+*defined* as the constant Laplace estimate ``P = (n_interesting + 1) / (n + 2)``
+with zero weights; with no labels at all that is 0.5 everywhere, so the planner
+simply explores. That constant throws away what the first labels say: in a
+world where one topic in eight is interesting the first few answers are "no",
+and the vehicle cannot tell a place like the image called dull from any other.
+``one_class="penalised"`` penalises the intercept as it does the weights while
+the labels are of one class, ``0.5 * (|w|^2 + b^2) + C * sum logloss``, whose
+optimum is finite: the topics of the dull images score below the topics nobody
+has been asked about, and those below 0.5. With no labels it is 0.5 everywhere
+too; once both classes exist the two rules are the same fit.
 
 Solvers: ``solver="newton"`` (the default) solves the tiny problem (d + 1
 unknowns, at most a few hundred labels) by its own damped Newton iteration,
@@ -115,12 +123,21 @@ class RewardModel:
     """
 
     SOLVERS = ("newton", "sklearn")
+    ONE_CLASS = ("constant", "penalised")
 
-    def __init__(self, C: float = 1.0, tol: float = 1e-10, max_iter: int = 50, solver: str = "newton") -> None:
+    def __init__(
+        self,
+        C: float = 1.0,
+        tol: float = 1e-10,
+        max_iter: int = 50,
+        solver: str = "newton",
+        one_class: str = "constant",
+    ) -> None:
         self.C = C
         self.tol = tol
         self.max_iter = max_iter
         self.solver = solver
+        self.one_class = one_class
 
     # ----------------------------------------------------------------- fit
     def fit(self, z: np.ndarray, y: np.ndarray, initial_weights: np.ndarray | None = None) -> "RewardModel":
@@ -139,7 +156,11 @@ class RewardModel:
         self.y_ = y
         n_pos = float(y.sum())
         if not 0 < n_pos < len(y):
-            self.weights_ = self._constant_weights(z.shape[1], n_pos, len(y))
+            if self.one_class == "penalised" and len(y):  # the intercept penalised too: a finite optimum
+                w, _ = self._newton_fit(self.X_, y, np.zeros(z.shape[1] + 1), intercept_penalised=True)
+                self.weights_ = w
+            else:
+                self.weights_ = self._constant_weights(z.shape[1], n_pos, len(y))
         elif self.solver == "newton":
             w0 = np.zeros(z.shape[1] + 1) if initial_weights is None else np.asarray(initial_weights, dtype=float)
             w, converged = self._newton_fit(self.X_, y, w0)
@@ -148,9 +169,11 @@ class RewardModel:
             self.weights_ = self._sklearn_weights(z, y)
         return self
 
-    def _newton_fit(self, X: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, bool]:
+    def _newton_fit(
+        self, X: np.ndarray, y: np.ndarray, w: np.ndarray, intercept_penalised: bool = False
+    ) -> tuple[np.ndarray, bool]:
         """Damped Newton on one problem from ``w``: (weights, converged). Same scheme as :meth:`_newton`."""
-        C, R = self.C, _penalty(X.shape[1])
+        C, R = self.C, _penalty(X.shape[1], intercept_penalised)
         for _ in range(self.max_iter):
             P = expit(X @ w)
             grad = C * ((P - y) @ X) + R @ w
@@ -182,9 +205,9 @@ class RewardModel:
         return w
 
     @classmethod
-    def unfitted(cls, d: int, C: float = 1.0) -> "RewardModel":
-        """A model with no labels: 0.5 everywhere."""
-        return cls(C=C).fit(np.zeros((0, d)), np.zeros(0))
+    def unfitted(cls, d: int, C: float = 1.0, one_class: str = "constant") -> "RewardModel":
+        """A model with no labels: 0.5 everywhere (either ``one_class`` rule)."""
+        return cls(C=C, one_class=one_class).fit(np.zeros((0, d)), np.zeros(0))
 
     # ------------------------------------------------------------- predict
     @property
@@ -210,14 +233,18 @@ class RewardModel:
         n_pos = self.y_.sum() + y_e
         both = (n_pos > 0) & (n_pos < n + 1)
         W = np.tile(self.weights_, (B, 1))
-        for b in np.flatnonzero(~both):
-            W[b] = self._constant_weights(p - 1, n_pos[b], n + 1)
+        one = np.flatnonzero(~both)
+        if self.one_class == "penalised" and one.size:  # n + 1 >= 1 labels of one class: penalised intercept
+            W[one] = self._newton(W[one], x_e[one], y_e[one], intercept_penalised=True)
+        else:
+            for b in one:
+                W[b] = self._constant_weights(p - 1, n_pos[b], n + 1)
         idx = np.flatnonzero(both)
         if idx.size:
             W[idx] = self._newton(W[idx], x_e[idx], y_e[idx])
         return W
 
-    def _newton(self, W: np.ndarray, x_e: np.ndarray, y_e: np.ndarray) -> np.ndarray:
+    def _newton(self, W: np.ndarray, x_e: np.ndarray, y_e: np.ndarray, intercept_penalised: bool = False) -> np.ndarray:
         """Damped Newton on B problems at once, each "labelled set + one extra label", from the rows of W.
 
         The step is damped by 1 / (1 + lambda) (lambda = Newton decrement) until
@@ -236,7 +263,7 @@ class RewardModel:
         X, C, y = self.X_, self.C, self.y_
         XX = (X[:, :, None] * X[:, None, :]).reshape(len(X), p * p)  # per-sample outer products
         xx_e = x_e[:, :, None] * x_e[:, None, :]  # (B, p, p) the extra label's
-        R = _penalty(p)
+        R = _penalty(p, intercept_penalised)
         reg = np.diag(R)
         active = np.arange(B)
         Wa, xa, ya, xxa = W, x_e, y_e, xx_e
@@ -266,8 +293,10 @@ class RewardModel:
         return W
 
 
-def _penalty(p: int) -> np.ndarray:
-    """(p, p) the L2 penalty's Hessian: identity on the coefficients, 0 on the intercept (as scikit-learn)."""
+def _penalty(p: int, intercept_penalised: bool = False) -> np.ndarray:
+    """(p, p) the L2 penalty's Hessian: identity on the coefficients, 0 on the intercept (as scikit-learn),
+    or 1 there too (``intercept_penalised``: labels of one class only, whose unpenalised optimum is infinite)."""
     R = np.eye(p)
-    R[-1, -1] = 0.0
+    if not intercept_penalised:
+        R[-1, -1] = 0.0
     return R

@@ -148,6 +148,10 @@ class StudyConfig:
     # (the paper's protocol; 500 is more than a 300-step study ever holds). docs/results.md, "Regret among
     # the most recent images", measures a window of 5 in learned mode: as good as uniform, no better.
     candidates: int = ExecutiveConfig().max_candidates
+    # the reward model with labels of one class only (every mode alike, so the oracle's reward stays the
+    # yardstick of the same vehicle): "constant" (the paper's Laplace estimate) or "penalised" (dull labels
+    # tell the topics apart; vehicle/reward.py, docs/results.md "What the first dull labels say")
+    reward_one_class: str = ExecutiveConfig().reward_one_class
 
     def camera_config(self):
         """The CameraConfig of this study: the preset with the overrides; ConfigError naming what is wrong."""
@@ -226,6 +230,12 @@ class StudyConfig:
         self.spatial_config().validate()  # a ConfigError naming spatial.predictor or reach_cells
         if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) or self.candidates < 1:
             raise ConfigError("candidates", f"must be a whole number >= 1, got {self.candidates!r}")
+        from corobot.vehicle.reward import RewardModel
+
+        if self.reward_one_class not in RewardModel.ONE_CLASS:
+            raise ConfigError(
+                "reward_one_class", f"must be one of {', '.join(RewardModel.ONE_CLASS)}, got {self.reward_one_class!r}"
+            )
         from corobot.vehicle.perception import MODELS
 
         if self.perception not in MODELS:
@@ -320,7 +330,9 @@ def mission_config(
     candidates = config.candidates if observation != "oracle" else ExecutiveConfig().max_candidates
     common = dict(
         n_steps=config.n_steps,
-        executive=ExecutiveConfig(selector=selector, planner=planner, max_candidates=candidates),
+        executive=ExecutiveConfig(
+            selector=selector, planner=planner, max_candidates=candidates, reward_one_class=config.reward_one_class
+        ),
         observation=observation,
         operator=config.operator,
         camera=config.camera_config(),

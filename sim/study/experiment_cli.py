@@ -202,6 +202,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "chooses among all, as the paper does. In learned mode regret among the 5 most recent collects as "
         "much as uniform sampling, more than among all at period 5 (docs/results.md)",
     )
+    from corobot.vehicle.reward import RewardModel
+
+    p.add_argument(
+        "--reward-one-class",
+        choices=RewardModel.ONE_CLASS,
+        default=None,
+        help="the reward model while every label so far is of one class (in every observation mode alike): "
+        "'constant' (default, the paper's: the Laplace estimate everywhere, so a dull label says nothing about "
+        "which topics are dull) or 'penalised' (the intercept penalised as the weights are: topics labelled "
+        "dull score below topics never labelled; collects more in every mode, docs/results.md)",
+    )
     from corobot.sim.world.camera_config import add_camera_arguments
 
     add_camera_arguments(
@@ -257,6 +268,7 @@ def study_config(args: argparse.Namespace):
         "spatial_predictor": args.spatial_predictor,
         "reach_cells": args.reach_cells,
         "candidates": args.candidates,
+        "reward_one_class": args.reward_one_class,
         "operator": args.operator,
         "operator_px": args.operator_px,
     }

@@ -347,6 +347,7 @@ def _protocol_line(protocol: Mapping) -> str:
         "spatial_predictor",
         "reach_cells",
         "candidates",
+        "reward_one_class",
     ]
     # the study code imports the vehicle
     from corobot.sim.study.experiment import StudyConfig, protocol_field, unused_fields
@@ -357,8 +358,8 @@ def _protocol_line(protocol: Mapping) -> str:
     unused = unused_fields(protocol.get("observations") or ["oracle"], protocol_field(protocol, "spatial_predictor"))
     parts = []
     for k in keys:
-        if k == "candidates":  # said only when a study narrowed the selection (older files: the default)
-            if k not in unused and protocol_field(protocol, k) not in (None, StudyConfig().candidates):
+        if k in ("candidates", "reward_one_class"):  # said only when not the default (older files: the default)
+            if k not in unused and protocol_field(protocol, k) not in (None, getattr(StudyConfig(), k)):
                 parts.append(f"{k}: {protocol_field(protocol, k)}")
             continue
         if k in ("perception", "spatial_predictor", "reach_cells"):

@@ -135,3 +135,31 @@ def test_set_selector_and_bad_config_are_clear():
 
     with pytest.raises(ConfigError, match="reward_C"):
         make(reward_C=0.0)
+
+
+@pytest.mark.parametrize("rule", ["constant", "penalised"])
+def test_a_dull_label_marks_its_topic_dull_only_under_the_penalised_rule(rule):
+    """Every label so far "not interesting": the paper's rule predicts one constant everywhere, so the
+    planner cannot tell a place like the dull image from any other; the penalised rule scores cells like
+    the dull image lower than the rest."""
+    z = np.zeros((20, 20, 4))
+    z[:10, :, 0] = 1.0  # west half topic 0, east half topic 1
+    z[10:, :, 1] = 1.0
+    z = 0.97 * z + 0.01
+    exe = Executive(ExecutiveConfig(selector="uniform", reward_one_class=rule), OracleObservationModel(z))
+    observe(exe, 0, (2, 2))
+    assert exe.model.one_class == rule  # before any label too: the regret selector's first refits use it
+    observe(exe, 1, (2, 3), labels=[LabelEvent(image_id=0, interesting=False)])
+    assert exe.model.one_class == rule and exe.model.n_labels_ == 1
+    p = exe.model.predict_proba(z.reshape(-1, 4)).reshape(20, 20)
+    if rule == "constant":
+        assert p == pytest.approx(np.full((20, 20), 1 / 3))  # (0 + 1) / (1 + 2) everywhere
+    else:
+        assert p[:10].max() < p[10:].min() - 0.05  # the dull image's topic below the other half's
+
+
+def test_an_unknown_one_class_rule_is_refused_by_name():
+    from corobot.shared.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="reward_one_class"):
+        make(reward_one_class="laplace")

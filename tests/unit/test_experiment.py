@@ -459,3 +459,28 @@ def test_with_one_candidate_regret_asks_about_the_latest_image():
 
     assert set(ages(1)) == {0}
     assert max(ages(500)) > 0  # among all of them regret reaches back (else this test could not fail)
+
+
+# -- the reward model's rule while every label is of one class (StudyConfig.reward_one_class) ------------------
+def test_the_one_class_flag_reaches_every_mode_alike_and_is_said_in_the_summary():
+    import argparse
+
+    from corobot.sim.study import experiment_cli
+    from corobot.sim.study.summary import _protocol_line
+
+    p = argparse.ArgumentParser()
+    experiment_cli.add_arguments(p)
+    config = experiment_cli.study_config(
+        p.parse_args(["--reward-one-class", "penalised", "--observation", "oracle,seen,learned"])
+    )
+    for mode in ("oracle", "seen", "learned"):  # the oracle too: its reward stays the same vehicle's yardstick
+        assert E.mission_config(config, "regret", 5, observation=mode).executive.reward_one_class == "penalised"
+    assert E.mission_config(E.StudyConfig(), "regret", 5).executive.reward_one_class == "constant"  # the paper's
+    with pytest.raises(SystemExit):
+        p.parse_args(["--reward-one-class", "laplace"])
+    with pytest.raises(ConfigError, match="reward_one_class"):
+        E.StudyConfig(reward_one_class="laplace").validate()
+    base = {"observations": ["oracle"], "n_maps": 2}
+    assert "reward_one_class: penalised" in _protocol_line({**base, "reward_one_class": "penalised"})
+    assert "reward_one_class" not in _protocol_line({**base, "reward_one_class": "constant"})
+    assert "reward_one_class" not in _protocol_line(base)  # an older study.json: the paper's rule

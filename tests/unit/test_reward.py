@@ -165,3 +165,52 @@ def test_fast_sigmoid_and_entropy_sums_equal_the_plain_formulas_to_rounding():
     W = rng.normal(0, 1, (50, 4))
     expected = binary_entropy(sigmoid(x @ W.T)).sum(0)
     np.testing.assert_allclose(entropy_sums(x, W, chunk=16), expected, rtol=1e-13)
+
+
+def penalised_reference(z, y, C=1.0):
+    """The minimiser of 0.5 |(w, b)|^2 + C sum logloss -- intercept penalised too -- by SciPy's BFGS."""
+    from scipy.optimize import minimize
+
+    X = np.c_[z, np.ones(len(z))]
+    s = 2.0 * np.asarray(y, dtype=float) - 1.0  # labels as -1 / +1: logloss = log(1 + exp(-s a))
+
+    def objective(w):
+        a = X @ w
+        p = 0.5 * (1.0 + np.tanh(0.5 * -s * a))  # sigmoid(-s a)
+        return 0.5 * w @ w + C * np.logaddexp(0.0, -s * a).sum(), w - C * (s * p) @ X
+
+    return minimize(objective, np.zeros(X.shape[1]), jac=True, method="BFGS", options=dict(gtol=1e-12)).x
+
+
+@pytest.mark.parametrize("labels", [[0], [0, 0, 0, 0, 0], [1, 1, 1]])
+def test_one_class_penalised_is_the_penalised_optimum(labels):
+    rng = np.random.default_rng(len(labels))
+    z = rng.dirichlet(np.full(5, 0.5), size=len(labels))
+    model = RewardModel(one_class="penalised").fit(z, np.array(labels))
+    np.testing.assert_allclose(model.weights_, penalised_reference(z, labels), atol=1e-7)
+
+
+def test_one_class_penalised_tells_a_topic_labelled_dull_from_one_never_labelled():
+    z = np.tile(np.r_[0.9, 0.1 / 3 * np.ones(3)], (4, 1))  # four "not interesting" images, mostly topic 0
+    p = RewardModel(one_class="penalised").fit(z, np.zeros(4)).predict_proba(np.eye(4))
+    assert p[0] < p[1] - 0.1  # the dull topic is predicted duller than one nothing was said of
+    np.testing.assert_allclose(p[1:], p[1], rtol=1e-9)  # the never-labelled topics alike
+    assert p[1] < 0.5  # and below a coin: every label so far said "no"
+    constant = RewardModel().fit(z, np.zeros(4)).predict_proba(np.eye(4))
+    np.testing.assert_allclose(constant, 1 / 6)  # the paper's rule cannot tell them apart
+
+
+def test_batched_refit_from_one_class_penalised():
+    rng = np.random.default_rng(5)
+    z = rng.dirichlet(np.ones(6), size=9)
+    y = np.zeros(9, dtype=int)
+    model = RewardModel(one_class="penalised").fit(z, y)
+    z_extra = rng.dirichlet(np.ones(6), size=3)
+    W = model.refit_with(np.vstack([z_extra, z_extra]), np.r_[np.zeros(3), np.ones(3)])
+    for b in range(3):  # "no": still one class, the penalised optimum; "yes": both classes, scikit-learn's fit
+        np.testing.assert_allclose(W[b], penalised_reference(np.vstack([z, z_extra[b]]), np.r_[y, 0]), atol=1e-7)
+        np.testing.assert_allclose(W[3 + b], reference_weights(np.vstack([z, z_extra[b]]), np.r_[y, 1]), atol=2e-6)
+    unfitted = RewardModel.unfitted(6, one_class="penalised")
+    assert unfitted.predict_proba(np.eye(6)) == pytest.approx(np.full(6, 0.5))  # no labels: a coin, either rule
+    W = unfitted.refit_with(z_extra[:1], np.zeros(1))
+    np.testing.assert_allclose(W[0], penalised_reference(z_extra[:1], [0]), atol=1e-7)
