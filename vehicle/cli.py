@@ -328,6 +328,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--step-period-s", type=positive_float, help="mission seconds per one-cell step (default 2)")
     p.add_argument("--selector", help="query selector: random, uniform, entropy, infogain, regret (default regret)")
     p.add_argument(
+        "--reward-one-class",
+        choices=("constant", "penalised"),
+        help="the reward model while every label so far is of one class: 'constant' (default, the paper's "
+        "Laplace estimate everywhere) or 'penalised' (topics of images called dull score below the others; "
+        "docs/results.md) (TOML: node.reward_one_class)",
+    )
+    p.add_argument(
         "--thumbnail-bytes",
         type=positive_int,
         help="byte budget of each label request's thumbnail (WebP or JPEG, chosen by measured error; default 300)",
@@ -415,6 +422,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleProcessConfig:
         "node.n_steps": args.steps,
         "node.step_period_s": args.step_period_s,
         "node.selector": args.selector,
+        "node.reward_one_class": args.reward_one_class,
         "node.thumbnail_bytes": args.thumbnail_bytes,
         "node.request_timeout_s": args.request_timeout_s,
         "node.request_ack_timeout_s": args.request_ack_timeout_s,

@@ -170,6 +170,9 @@ class VehicleNodeConfig:
     n_steps: int = 300
     step_period_s: float = 2.0  # mission seconds per one-cell step
     selector: str = "regret"
+    # the reward model while every label is of one class (vehicle/reward.py): "constant", the paper's, or
+    # "penalised" (the first dull labels tell topics apart)
+    reward_one_class: str = "constant"
     thumbnail_bytes: int = 300
     request_timeout_s: float = 900.0  # give up on an unanswered request after this long
     request_ack_timeout_s: float = 300.0  # no Ack from topside by then: the request was lost, choose again
@@ -226,7 +229,7 @@ class VehicleNodeConfig:
                 f"smallest JPEG thumbnail: 8x8 px, grayscale, quality 1), got "
                 f"{self.thumbnail_bytes}",
             )
-        ExecutiveConfig(selector=self.selector).validate()
+        ExecutiveConfig(selector=self.selector, reward_one_class=self.reward_one_class).validate()
 
 
 class VehicleNode:
@@ -258,6 +261,7 @@ class VehicleNode:
         self.executive = Executive(
             ExecutiveConfig(
                 selector=config.selector,
+                reward_one_class=config.reward_one_class,
                 seed=config.seed,
                 request_timeout_s=config.request_timeout_s,
                 # the planner in plain numpy (the same trajectories to the bit as numba's, ~1.5 ms a plan):

@@ -187,6 +187,22 @@ def test_bad_config_names_the_field():
         VehicleNodeConfig(step_period_s=0).validate()
     with pytest.raises(ConfigError, match="mission_id"):
         VehicleNodeConfig(mission_id="a/b").validate()
+    with pytest.raises(ConfigError, match="reward_one_class"):
+        VehicleNodeConfig(reward_one_class="laplace").validate()
+
+
+def test_the_one_class_rule_reaches_the_executive_from_the_command_line(tmp_path):
+    import argparse
+
+    from corobot.vehicle.cli import add_arguments, config_from_args
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    argv = ["--area", "9x9", "--cell-size-m", "2", "--insecure", "--reward-one-class", "penalised"]
+    assert config_from_args(p.parse_args(argv)).node.reward_one_class == "penalised"
+    assert config_from_args(p.parse_args(argv[:-2])).node.reward_one_class == "constant"  # the paper's
+    node, _, _ = make(tmp_path, reward_one_class="penalised")
+    assert node.executive.config.reward_one_class == "penalised" and node.executive.model.one_class == "penalised"
 
 
 def test_a_request_topside_never_acknowledged_is_chosen_again(tmp_path):

@@ -1,0 +1,135 @@
+"""What the first dull labels are worth: the reward model's two rules for labels of one class, paired per map.
+
+While every label so far is "not interesting" the paper's reward model is the Laplace constant everywhere
+(``one_class="constant"``), so the planner cannot tell a place like an image called dull from any other;
+``"penalised"`` penalises the intercept as it does the weights and scores the dull images' topics below
+the topics nobody was asked about (vehicle/reward.py). In the calibrated regime (one interesting topic in
+eight) the first several answers are "no", so that phase lasts tens of steps.
+
+Runs the study's own rollouts (:func:`sim.study.rollout.run_mission_groups`, the worlds, trial seeds and
+underwater camera of ``corobot experiment``, trial 0 of each map) with each rule in each observation mode,
+on 2 worker processes, and prints per selector and period each mode's reward over the paper's oracle (the
+oracle with the constant rule, the issue's yardstick), the same mode's with the penalised rule over the
+paper's oracle and over the penalised oracle (the same vehicle's yardstick), and the paired difference
+penalised - constant in interesting cells per step (mean and 95 % CI over maps).
+
+    python benchmarks/one_class.py [--seed 2] [--first-map 0] [--maps 64] [--periods 5,10,20,40]
+        [--selectors regret,uniform] [--observation oracle,seen,learned] [--regime calibrated|default]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from corobot.shared.cli_support import comma_list, positive_int  # noqa: E402
+
+RULES = ("constant", "penalised")
+REGIMES = {  # the world regime's StudyConfig settings (benchmarks/spatial_bandwidth.py's)
+    "calibrated": dict(interest="khot:1", n_regions=100, smoothing_cells=1.0),
+    "default": {},
+}
+
+
+def study(args, rule: str):
+    from corobot.sim.study.experiment import StudyConfig
+
+    config = StudyConfig(
+        experiments=("voronoi",),
+        n_maps=args.first_map + args.maps,
+        n_trials=1,
+        periods=tuple(args.periods),
+        seed=args.seed,
+        selectors=tuple(args.selectors),
+        observations=tuple(args.observation),
+        camera="underwater",
+        reward_one_class=rule,
+        **REGIMES[args.regime],
+    )
+    config.validate()
+    return config
+
+
+def run_unit(job) -> tuple[str, str, int, dict[str, list[float]]]:
+    """One map, one rule, one mode: every period's and selector's reward rate."""
+    args, rule, observation, m = job
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)  # as a study worker runs
+    from corobot.sim.study.experiment import build_world, mission_config, trial_seed, unit_camera, unit_operator
+    from corobot.sim.study.rollout import run_mission_groups
+
+    config = study(args, rule)
+    topic_map, world = build_world(config, "voronoi", m)
+    seed = trial_seed(config, "voronoi", m, 0)
+    tiles = unit_camera(config, topic_map, seed, "voronoi") if observation.startswith("learned") else None
+    groups = [{s: mission_config(config, s, p, None, observation) for s in config.selectors} for p in config.periods]
+    results = run_mission_groups(
+        topic_map.z,
+        world.interest,
+        groups,
+        trial_seed=seed,
+        camera=tiles() if tiles else None,
+        operator=unit_operator(config, topic_map, world, seed),
+    )
+    return rule, observation, m, {s: [r[s].reward_rate for r in results] for s in config.selectors}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seed", type=int, default=2, help="study seed (2: worlds no setting was chosen on)")
+    p.add_argument("--first-map", type=int, default=0, help="first map index")
+    p.add_argument("--maps", type=positive_int, default=64, help="how many maps from --first-map (trial 0 of each)")
+    p.add_argument("--periods", type=comma_list(float), default=(5.0, 10.0, 20.0, 40.0), help="labelling periods")
+    p.add_argument("--selectors", type=comma_list(), default=("regret", "uniform"), help="query selectors")
+    p.add_argument("--observation", type=comma_list(), default=("oracle", "seen", "learned"), help="observation modes")
+    p.add_argument("--regime", choices=tuple(REGIMES), default="calibrated", help="world regime of the maps")
+    p.add_argument("--workers", type=positive_int, default=2, help="worker processes")
+    args = p.parse_args(argv)
+    if "oracle" not in args.observation:
+        p.error("--observation must include oracle: the ratios are to it")
+    for rule in RULES:
+        study(args, rule)  # a bad setting is one error before any work
+    maps = range(args.first_map, args.first_map + args.maps)
+    jobs = [(args, rule, obs, m) for obs in reversed(args.observation) for m in maps for rule in RULES]
+    from tqdm import tqdm
+
+    rates: dict[tuple[str, str, int], dict[str, list[float]]] = {}
+    with ProcessPoolExecutor(args.workers) as pool:
+        for rule, obs, m, by_selector in tqdm(pool.map(run_unit, jobs), total=len(jobs), unit="unit"):
+            rates[(rule, obs, m)] = by_selector
+
+    def per_map(rule, obs, selector, i) -> np.ndarray:
+        return np.array([rates[(rule, obs, m)][selector][i] for m in maps])
+
+    print(
+        f"seed {args.seed}, maps {maps[0]}-{maps[-1]}, trial 0; {args.regime} regime, underwater camera; "
+        "x: over the oracle's mean reward; paired: penalised - constant, interesting cells/step, 95 % CI over maps"
+    )
+    for selector in args.selectors:
+        print(f"\n{selector}:\n")
+        head = "constant x paper oracle | penalised x paper oracle | penalised x penalised oracle"
+        print(f"| mode | period | {head} | paired |")
+        print("|---|---:|---:|---:|---:|---:|")
+        for obs in args.observation:
+            for i, period in enumerate(args.periods):
+                paper = per_map("constant", "oracle", selector, i).mean()
+                same = per_map("penalised", "oracle", selector, i).mean()
+                a, b = per_map("constant", obs, selector, i), per_map("penalised", obs, selector, i)
+                d = b - a
+                ci = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
+                print(
+                    f"| {obs} | {period:g} | {a.mean() / paper:.3f} | {b.mean() / paper:.3f} | "
+                    f"{b.mean() / same:.3f} | {d.mean():+.4f} ± {ci:.4f} |"
+                )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
