@@ -28,32 +28,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from study_worlds import REGIMES, voronoi_study  # noqa: E402  (benchmarks/, this script's folder)
+
 from corobot.shared.cli_support import comma_list, positive_int  # noqa: E402
 
 RULES = ("constant", "penalised")
-REGIMES = {  # the world regime's StudyConfig settings (benchmarks/spatial_bandwidth.py's)
-    "calibrated": dict(interest="khot:1", n_regions=100, smoothing_cells=1.0),
-    "default": {},
-}
 
 
 def study(args, rule: str):
-    from corobot.sim.study.experiment import StudyConfig
-
-    config = StudyConfig(
-        experiments=("voronoi",),
-        n_maps=args.first_map + args.maps,
-        n_trials=1,
-        periods=tuple(args.periods),
-        seed=args.seed,
-        selectors=tuple(args.selectors),
-        observations=tuple(args.observation),
-        camera="underwater",
-        reward_one_class=rule,
-        **REGIMES[args.regime],
-    )
-    config.validate()
-    return config
+    return voronoi_study(args, args.first_map + args.maps, args.regime, reward_one_class=rule)
 
 
 def run_unit(job) -> tuple[str, str, int, dict[str, list[float]]]:

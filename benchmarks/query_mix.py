@@ -26,9 +26,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from study_worlds import voronoi_study  # noqa: E402  (benchmarks/, this script's folder)
+
 from corobot.shared.cli_support import comma_list, positive_int  # noqa: E402
 from corobot.sim.study.experiment import (  # noqa: E402
-    StudyConfig,
     build_world,
     mission_config,
     trial_seed,
@@ -68,20 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)  # as a study worker runs
-    study = StudyConfig(
-        experiments=("voronoi",),
-        n_maps=args.first_map + args.maps,
-        n_trials=1,
-        periods=tuple(args.periods),
-        seed=args.seed,
-        selectors=tuple(args.selectors),
-        observations=tuple(args.observation),
-        camera="underwater",
-        interest="khot:1",
-        n_regions=100,
-        smoothing_cells=1.0,
-    )
-    study.validate()
+    study = voronoi_study(args, args.first_map + args.maps)
     rows: dict[tuple, list[dict]] = collections.defaultdict(list)
     for m in range(args.first_map, args.first_map + args.maps):
         topic_map, world = build_world(study, "voronoi", m)

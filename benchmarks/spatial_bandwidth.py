@@ -32,16 +32,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from explore_weight import map_range  # noqa: E402  (benchmarks/, this script's folder)
+from study_worlds import REGIMES  # noqa: E402
 
 from corobot.shared.cli_support import comma_list  # noqa: E402
 from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera  # noqa: E402
 from corobot.sim.study.rollout import run_mission_groups  # noqa: E402
 from corobot.vehicle.spatial import PREDICTORS  # noqa: E402
-
-REGIMES = {  # the world regime's StudyConfig settings
-    "calibrated": dict(interest="khot:1", n_regions=100, smoothing_cells=1.0),
-    "default": {},  # StudyConfig's: 30 regions, 3-cell mixing, interest U(0, 1) per topic
-}
 
 
 def study(
