@@ -211,7 +211,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="the reward model while every label so far is of one class (in every observation mode alike): "
         "'constant' (default, the paper's: the Laplace estimate everywhere, so a dull label says nothing about "
         "which topics are dull) or 'penalised' (the intercept penalised as the weights are: topics labelled "
-        "dull score below topics never labelled; collects more in every mode, docs/results.md)",
+        "dull score below topics never labelled; the oracle collects more with it, docs/results.md)",
     )
     from corobot.sim.world.camera_config import add_camera_arguments
 
