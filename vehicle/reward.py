@@ -148,6 +148,8 @@ class RewardModel:
         """
         if self.solver not in self.SOLVERS:
             raise ValueError(f"unknown reward solver {self.solver!r} (known: {', '.join(self.SOLVERS)})")
+        if self.one_class not in self.ONE_CLASS:
+            raise ValueError(f"unknown one-class rule {self.one_class!r} (known: {', '.join(self.ONE_CLASS)})")
         z = np.asarray(z, dtype=float)
         y = np.asarray(y, dtype=float).reshape(-1)
         if z.ndim != 2 or z.shape[0] != y.shape[0]:

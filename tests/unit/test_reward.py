@@ -214,3 +214,5 @@ def test_batched_refit_from_one_class_penalised():
     assert unfitted.predict_proba(np.eye(6)) == pytest.approx(np.full(6, 0.5))  # no labels: a coin, either rule
     W = unfitted.refit_with(z_extra[:1], np.zeros(1))
     np.testing.assert_allclose(W[0], penalised_reference(z_extra[:1], [0]), atol=1e-7)
+    with pytest.raises(ValueError, match="unknown one-class rule 'laplace'"):
+        RewardModel(one_class="laplace").fit(z, y)
