@@ -230,12 +230,7 @@ class StudyConfig:
         self.spatial_config().validate()  # a ConfigError naming spatial.predictor or reach_cells
         if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) or self.candidates < 1:
             raise ConfigError("candidates", f"must be a whole number >= 1, got {self.candidates!r}")
-        from corobot.vehicle.reward import RewardModel
-
-        if self.reward_one_class not in RewardModel.ONE_CLASS:
-            raise ConfigError(
-                "reward_one_class", f"must be one of {', '.join(RewardModel.ONE_CLASS)}, got {self.reward_one_class!r}"
-            )
+        ExecutiveConfig(reward_one_class=self.reward_one_class).validate()  # a ConfigError naming reward_one_class
         from corobot.vehicle.perception import MODELS
 
         if self.perception not in MODELS:
