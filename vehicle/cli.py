@@ -47,6 +47,7 @@ from corobot.vehicle.mavlink_core import MavlinkConfig
 from corobot.vehicle.node import VehicleNodeConfig
 from corobot.vehicle.observation import OBSERVATION_MODES
 from corobot.vehicle.perception import MODELS, PerceptionConfig
+from corobot.vehicle.reward import RewardModel
 from corobot.vehicle.spatial import PREDICTORS, SpatialConfig
 
 if TYPE_CHECKING:  # the record is imported when a mission starts, not for --help
@@ -329,7 +330,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--selector", help="query selector: random, uniform, entropy, infogain, regret (default regret)")
     p.add_argument(
         "--reward-one-class",
-        choices=("constant", "penalised"),
+        choices=RewardModel.ONE_CLASS,
         help="the reward model while every label so far is of one class: 'constant' (default, the paper's "
         "Laplace estimate everywhere) or 'penalised' (topics of images called dull score below the others; "
         "docs/results.md) (TOML: node.reward_one_class)",

@@ -172,7 +172,7 @@ class VehicleNodeConfig:
     selector: str = "regret"
     # the reward model while every label is of one class (vehicle/reward.py): "constant", the paper's, or
     # "penalised" (the first dull labels tell topics apart)
-    reward_one_class: str = "constant"
+    reward_one_class: str = ExecutiveConfig().reward_one_class
     thumbnail_bytes: int = 300
     request_timeout_s: float = 900.0  # give up on an unanswered request after this long
     request_ack_timeout_s: float = 300.0  # no Ack from topside by then: the request was lost, choose again
