@@ -11,15 +11,19 @@ underwater camera of ``corobot experiment``, trial 0 of each map) with each rule
 on 2 worker processes, and prints per selector and period each mode's reward over the paper's oracle (the
 oracle with the constant rule, the issue's yardstick), the same mode's with the penalised rule over the
 paper's oracle and over the penalised oracle (the same vehicle's yardstick), and the paired difference
-penalised - constant in interesting cells per step (mean and 95 % CI over maps).
+penalised - constant in interesting cells per step (mean and 95 % CI over maps); with both regret and
+uniform among the selectors, regret - uniform per mode and rule (issue 16's second target); with
+``--save``, every map's reward rates as JSON (to pool seeds later).
 
     python benchmarks/one_class.py [--seed 2] [--first-map 0] [--maps 64] [--periods 5,10,20,40]
         [--selectors regret,uniform] [--observation oracle,seen,learned] [--regime calibrated|default]
+        [--save rates.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -74,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--observation", type=comma_list(), default=("oracle", "seen", "learned"), help="observation modes")
     p.add_argument("--regime", choices=tuple(REGIMES), default="calibrated", help="world regime of the maps")
     p.add_argument("--workers", type=positive_int, default=2, help="worker processes")
+    p.add_argument("--save", type=Path, help="write every map's reward rate per rule, mode, selector, period here")
     args = p.parse_args(argv)
     if "oracle" not in args.observation:
         p.error("--observation must include oracle: the ratios are to it")
@@ -91,6 +96,15 @@ def main(argv: list[str] | None = None) -> int:
     def per_map(rule, obs, selector, i) -> np.ndarray:
         return np.array([rates[(rule, obs, m)][selector][i] for m in maps])
 
+    def paired(d: np.ndarray) -> str:
+        ci = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
+        return f"{d.mean():+.4f} ± {ci:.4f}"
+
+    if args.save:
+        rows = [dict(rule=r, observation=o, map=m, rates=v) for (r, o, m), v in rates.items()]
+        record = dict(seed=args.seed, regime=args.regime, periods=args.periods, units=rows)
+        args.save.write_text(json.dumps(record) + "\n")
+
     print(
         f"seed {args.seed}, maps {maps[0]}-{maps[-1]}, trial 0; {args.regime} regime, underwater camera; "
         "x: over the oracle's mean reward; paired: penalised - constant, interesting cells/step, 95 % CI over maps"
@@ -105,12 +119,18 @@ def main(argv: list[str] | None = None) -> int:
                 paper = per_map("constant", "oracle", selector, i).mean()
                 same = per_map("penalised", "oracle", selector, i).mean()
                 a, b = per_map("constant", obs, selector, i), per_map("penalised", obs, selector, i)
-                d = b - a
-                ci = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
                 print(
                     f"| {obs} | {period:g} | {a.mean() / paper:.3f} | {b.mean() / paper:.3f} | "
-                    f"{b.mean() / same:.3f} | {d.mean():+.4f} ± {ci:.4f} |"
+                    f"{b.mean() / same:.3f} | {paired(b - a)} |"
                 )
+    if {"regret", "uniform"} <= set(args.selectors):
+        print("\nregret - uniform, interesting cells/step, paired per map (95 % CI):\n")
+        print(f"| mode | period | {' | '.join(RULES)} |")
+        print("|---|---:|" + "---:|" * len(RULES))
+        for obs in args.observation:
+            for i, period in enumerate(args.periods):
+                cells = [paired(per_map(rule, obs, "regret", i) - per_map(rule, obs, "uniform", i)) for rule in RULES]
+                print(f"| {obs} | {period:g} | {' | '.join(cells)} |")
     return 0
 
 
