@@ -9,6 +9,17 @@ camera and model: the AMI between the learned and the true dominant topic over t
 path is the same for every model and camera, so the figures differ only by perception. Nothing here
 feeds a setting back: it is a yardstick.
 
+Two more yardsticks say where the AMI is lost:
+
+* ``readout``: the AMI after a linear map from the learned mixtures to the true ones, fitted by least
+  squares on the truth of the same cells. It is not a perception (it reads the answer); it measures how
+  much the learned mixtures *hold* once topics split in two or merged are put back together, so the gap
+  between ``AMI`` and ``readout`` is what the labelling of topics costs, and the rest is information lost.
+* ``ideal patch observer`` (once per map set; it does not depend on the camera's optics): an observer
+  that knows which topic every pixel shows, sees the canonical image's patches as perception does and
+  calls each patch by its majority topic; the image's dominant topic is the topic most patches show. It
+  is the AMI a perception that classified every patch without error would reach on this patch grid.
+
 Run: python benchmarks/bench_words.py [--maps 4] [--cameras procedural,underwater] [--models kmeans,words]
      [--set vocab_size=16 --set neighbour_weight=0.5 ...] (PerceptionConfig fields of the words model)
 """
@@ -28,14 +39,35 @@ from corobot.sim.world.camera_config import camera_config, preset
 from corobot.sim.world.maps import voronoi_topic_map
 from corobot.vehicle.lawnmower import lawnmower_paths
 from corobot.vehicle.observation import LearnedObservationModel
-from corobot.vehicle.perception import PerceptionConfig
+from corobot.vehicle.perception import PerceptionConfig, _windows
+from corobot.vehicle.perception_numpy import resize
 
 
-def one(seed: int, camera_name: str, altitude: float | None, config: PerceptionConfig, args) -> dict:
+def world(seed: int, args):
+    """The map and the lawnmower path of map ``seed``."""
     topic_map = voronoi_topic_map(
         seed, size=(100, 100), n_topics=8, n_regions=args.regions, smoothing_cells=args.smoothing
     )
-    path = lawnmower_paths((100, 100), args.steps, 5)[seed % 8][: args.steps]
+    return topic_map, lawnmower_paths((100, 100), args.steps, 5)[seed % 8][: args.steps]
+
+
+def ideal_patch_observer(seed: int, args, config: PerceptionConfig = PerceptionConfig(model="words")) -> float:
+    """AMI over the visited cells of an observer that calls every patch by its pixels' majority topic."""
+    topic_map, path = world(seed, args)
+    camera = Camera(topic_map, seed=seed)
+    k = topic_map.z.shape[-1]
+    called = {}
+    for ix, iy in path:
+        cum = np.cumsum(topic_map.z[ix, iy])  # the camera's own rule: a pixel shows the topic its rank falls in
+        pixels = np.minimum(np.searchsorted(cum, camera.mixing_field(int(ix), int(iy)), side="right"), k - 1)
+        shares = _windows(resize(np.eye(k)[pixels], config.canonical_px), config.patch_px, config.stride_px)
+        called[int(ix) * 100 + int(iy)] = np.bincount(shares.argmax(1), minlength=k).argmax()
+    cells = np.array(sorted(called))
+    return ami(topic_map.z.reshape(-1, k).argmax(1)[cells], [called[c] for c in cells])
+
+
+def one(seed: int, camera_name: str, altitude: float | None, config: PerceptionConfig, args) -> dict:
+    topic_map, path = world(seed, args)
     cam_cfg = camera_config(preset(camera_name), camera=None, water=None, altitude_m=altitude)
     camera = Camera(topic_map, seed=seed, config=cam_cfg)
     model = LearnedObservationModel((100, 100), dataclasses.replace(config, seed=seed))
@@ -45,9 +77,15 @@ def one(seed: int, camera_name: str, altitude: float | None, config: PerceptionC
         model.observe((int(ix), int(iy)), tile)
     cpu = time.process_time() - t0
     cells = np.unique(path[:, 0] * 100 + path[:, 1])
-    true = topic_map.z.reshape(-1, 8).argmax(1)[cells]
-    learned = model.predict_map()[cells].argmax(1)
-    return {"ami": ami(true, learned), "topics": len(np.unique(learned)), "ms": 1000 * cpu / len(path)}
+    z_true, z_learned = topic_map.z.reshape(-1, 8)[cells], model.predict_map()[cells]
+    true, learned = z_true.argmax(1), z_learned.argmax(1)
+    relabel, *_ = np.linalg.lstsq(z_learned, z_true, rcond=None)  # learned -> true mixtures, fitted on the truth
+    return {
+        "ami": ami(true, learned),
+        "readout": ami(true, (z_learned @ relabel).argmax(1)),
+        "topics": len(np.unique(learned)),
+        "ms": 1000 * cpu / len(path),
+    }
 
 
 def main() -> None:
@@ -76,6 +114,12 @@ def main() -> None:
         name, value = item.split("=", 1)
         kind = type(getattr(PerceptionConfig(), name))
         overrides[name] = kind(value)
+    ideal = np.array([ideal_patch_observer(s, args) for s in range(args.maps)])
+    print(
+        f"{'ideal patch observer':24s} AMI visited {ideal.mean():.3f} +- {ideal.std(ddof=1) / np.sqrt(len(ideal)):.3f} "
+        f"(maps {' '.join(f'{x:.2f}' for x in ideal)})",
+        flush=True,
+    )
     for cam in args.cameras.split(","):
         name, _, alt = cam.partition("@")
         for model in args.models.split(","):
@@ -84,7 +128,8 @@ def main() -> None:
             a = np.array([r["ami"] for r in rows])
             print(
                 f"{cam:16s} {model:7s} AMI visited {a.mean():.3f} +- {a.std(ddof=1) / np.sqrt(len(a)):.3f} "
-                f"(maps {' '.join(f'{x:.2f}' for x in a)})  topics {np.mean([r['topics'] for r in rows]):.1f}  "
+                f"(maps {' '.join(f'{x:.2f}' for x in a)})  readout {np.mean([r['readout'] for r in rows]):.3f}  "
+                f"topics {np.mean([r['topics'] for r in rows]):.1f}  "
                 f"{np.mean([r['ms'] for r in rows]):.1f} ms/image",
                 flush=True,
             )
