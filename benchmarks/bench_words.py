@@ -20,7 +20,8 @@ Two more yardsticks say where the AMI is lost:
   calls each patch by its majority topic; the image's dominant topic is the topic most patches show. It
   is the AMI a perception that classified every patch without error would reach on this patch grid.
 
-Run: python benchmarks/bench_words.py [--maps 4] [--cameras procedural,underwater] [--models kmeans,words]
+Run: python benchmarks/bench_words.py [--maps 4] [--cameras procedural,underwater,underwater:procedural@5]
+     [--models kmeans,words]
      [--set vocab_size=16 --set neighbour_weight=0.5 ...] (PerceptionConfig fields of the words model)
 """
 
@@ -68,7 +69,10 @@ def ideal_patch_observer(seed: int, args, config: PerceptionConfig = PerceptionC
 
 def one(seed: int, camera_name: str, altitude: float | None, config: PerceptionConfig, args) -> dict:
     topic_map, path = world(seed, args)
-    cam_cfg = camera_config(preset(camera_name), camera=None, water=None, altitude_m=altitude)
+    name, _, textures = camera_name.partition(":")
+    cam_cfg = camera_config(preset(name), camera=None, water=None, altitude_m=altitude)
+    if textures:  # the preset's water, lights and sensor over other textures: a development camera with water
+        cam_cfg = dataclasses.replace(cam_cfg, textures=textures)
     camera = Camera(topic_map, seed=seed, config=cam_cfg)
     model = LearnedObservationModel((100, 100), dataclasses.replace(config, seed=seed))
     tiles = [camera.render(int(ix), int(iy)) for ix, iy in path]
@@ -94,7 +98,8 @@ def main() -> None:
     p.add_argument(
         "--cameras",
         default="procedural,underwater",
-        help="camera presets, comma-separated; 'NAME@ALT' sets the altitude in metres",
+        help="camera presets, comma-separated; 'NAME@ALT' sets the altitude in metres, 'NAME:TEXTURES' the "
+        "textures (underwater:procedural: the underwater camera over the procedural textures)",
     )
     p.add_argument("--models", default="kmeans,words", help="perception models, comma-separated")
     p.add_argument("--regions", type=int, default=100, help="Voronoi regions per map (calibrated: 100)")
