@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from study_worlds import REGIMES, voronoi_study  # noqa: E402  (benchmarks/, this script's folder)
+from study_worlds import REGIMES, unit_results, voronoi_study  # noqa: E402  (benchmarks/, this script's folder)
 
 from corobot.shared.cli_support import comma_list, positive_int  # noqa: E402
 
@@ -46,26 +46,8 @@ def study(args, rule: str):
 def run_unit(job) -> tuple[str, str, int, dict[str, list[float]]]:
     """One map, one rule, one mode: every period's and selector's reward rate."""
     args, rule, observation, m = job
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(1)  # as a study worker runs
-    from corobot.sim.study.experiment import build_world, mission_config, trial_seed, unit_camera, unit_operator
-    from corobot.sim.study.rollout import run_mission_groups
-
-    config = study(args, rule)
-    topic_map, world = build_world(config, "voronoi", m)
-    seed = trial_seed(config, "voronoi", m, 0)
-    tiles = unit_camera(config, topic_map, seed, "voronoi") if observation.startswith("learned") else None
-    groups = [{s: mission_config(config, s, p, None, observation) for s in config.selectors} for p in config.periods]
-    results = run_mission_groups(
-        topic_map.z,
-        world.interest,
-        groups,
-        trial_seed=seed,
-        camera=tiles() if tiles else None,
-        operator=unit_operator(config, topic_map, world, seed),
-    )
-    return rule, observation, m, {s: [r[s].reward_rate for r in results] for s in config.selectors}
+    results = unit_results(study(args, rule), m, observation)
+    return rule, observation, m, {s: [r[s].reward_rate for r in results] for s in args.selectors}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -2,7 +2,8 @@
 
 ``voronoi_study(args, n_maps, ...)`` is the :class:`sim.study.experiment.StudyConfig` of one trial per map,
 underwater camera, from a benchmark's ``--periods``, ``--seed``, ``--selectors`` and ``--observation``
-flags; a bad setting is a ConfigError naming it, before any work.
+flags; a bad setting is a ConfigError naming it, before any work. ``unit_results(config, m, observation)``
+runs trial 0 of map ``m`` in one mode as a study worker does, with an optional MissionConfig per rollout.
 """
 
 from __future__ import annotations
@@ -30,3 +31,27 @@ def voronoi_study(args, n_maps: int, regime: str = "calibrated", **settings):
     )
     config.validate()
     return config
+
+
+def unit_results(config, m: int, observation: str, mission=None) -> list[dict]:
+    """Trial 0 of map ``m`` in one observation mode, as a study worker runs it (one BLAS thread, the unit's
+    camera and operator, every period's selectors in one lockstep call): per period {selector: MissionResult}.
+    ``mission(selector, period)`` builds a rollout's MissionConfig (default: the study's own)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+    from corobot.sim.study.experiment import build_world, mission_config, trial_seed, unit_camera, unit_operator
+    from corobot.sim.study.rollout import run_mission_groups
+
+    mission = mission or (lambda s, p: mission_config(config, s, p, None, observation))
+    topic_map, world = build_world(config, "voronoi", m)
+    seed = trial_seed(config, "voronoi", m, 0)
+    tiles = unit_camera(config, topic_map, seed, "voronoi") if observation.startswith("learned") else None
+    return run_mission_groups(
+        topic_map.z,
+        world.interest,
+        [{s: mission(s, p) for s in config.selectors} for p in config.periods],
+        trial_seed=seed,
+        camera=tiles() if tiles else None,
+        operator=unit_operator(config, topic_map, world, seed),
+    )
