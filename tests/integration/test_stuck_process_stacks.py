@@ -28,9 +28,10 @@ corobot.cli.entry()
 """
 
 
-def _start(tmp_path, name):
+def _start(tmp_path, name, code=STUCK_CHILD):
+    """The child, once it has said "ready" (a Ctrl-C during the interpreter's start-up can be lost)."""
     with open(tmp_path / f"{name}.out", "w") as console:  # the child keeps its own copy of the handle
-        proc = subprocess.Popen([sys.executable, "-c", STUCK_CHILD], stdout=console, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen([sys.executable, "-c", code], stdout=console, stderr=subprocess.STDOUT)
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline and "ready" not in (tmp_path / f"{name}.out").read_text():
         time.sleep(0.05)
@@ -48,6 +49,6 @@ def test_a_process_that_ignores_ctrl_c_leaves_its_stack_then_is_killed(tmp_path,
 
 
 def test_processes_that_stop_are_not_asked_for_stacks(tmp_path, capsys):
-    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    proc = _start(tmp_path, "sim", 'import time; print("ready", flush=True); time.sleep(60)')
     assert stop_all({"sim": proc}, timeout_s=10) == {"sim": -2}  # SIGINT's KeyboardInterrupt, uncaught
     assert "did not stop" not in capsys.readouterr().err
