@@ -331,9 +331,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--reward-one-class",
         choices=RewardModel.ONE_CLASS,
-        help="the reward model while every label so far is of one class: 'constant' (default, the paper's "
-        "Laplace estimate everywhere) or 'penalised' (topics of images called dull score below the others; "
-        "docs/results.md) (TOML: node.reward_one_class)",
+        help="the reward model while every label so far is of one class: 'penalised' (topics of images called "
+        "dull score below the others; docs/results.md) or 'constant' (the paper's Laplace estimate everywhere, "
+        f"as the studies use) (default {VehicleNodeConfig().reward_one_class}) (TOML: node.reward_one_class)",
     )
     p.add_argument(
         "--thumbnail-bytes",

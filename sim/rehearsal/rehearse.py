@@ -139,6 +139,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="the link relay's --blackout: no link in [START, END) mission seconds (repeatable)",
     )
     p.add_argument("--selector", default="regret", help="query selector: random, uniform, entropy, infogain, regret")
+    p.add_argument(
+        "--reward-one-class",
+        help="the vehicle's reward model while every label so far is of one class (its --reward-one-class): "
+        "penalised or constant (the paper's, as the studies use) (default: the vehicle's own)",
+    )
     from corobot.vehicle.observation import OBSERVATION_MODES
 
     p.add_argument(
@@ -423,6 +428,7 @@ def commands(args: argparse.Namespace, out: Path, world: Path) -> dict[str, list
             str(args.step_period_s),
             "--selector",
             args.selector,
+            *(["--reward-one-class", args.reward_one_class] if args.reward_one_class else []),
             "--seed",
             str(args.seed),
             "--request-ack-timeout-s",
@@ -768,7 +774,8 @@ def run(args: argparse.Namespace) -> int:
     from corobot.vehicle.executive import ExecutiveConfig
 
     setup_logging("WARNING")
-    ExecutiveConfig(selector=args.selector).validate()  # fail before starting anything
+    # fail before starting anything (a ConfigError naming the setting)
+    ExecutiveConfig(selector=args.selector, reward_one_class=args.reward_one_class or "constant").validate()
     operator_kinds = check_operator(args.operator)  # so does an unknown operator (one line naming the valid ones)
     if "manual" in operator_kinds:  # its processes have no terminal: it would wait for a keyboard, label nothing
         raise ConfigError(
@@ -801,7 +808,8 @@ def run(args: argparse.Namespace) -> int:
     timeout_s = args.timeout_s or 2 * mission_wall_s + 60 + STARTUP_WALL_S
     print(
         f"rehearsal {args.mission}: {wf.name}, {args.steps} steps, link {args.preset}, operator "
-        f"{args.operator}, selector {args.selector}, observation {args.observation}, "
+        f"{args.operator}, selector {args.selector} ({args.reward_one_class or 'default'} one-class rule), "
+        f"observation {args.observation}, "
         f"{describe_duration(args.steps, args.step_period_s, args.time_scale, scale_note)} -> {out}"
     )
 

@@ -198,10 +198,12 @@ def test_the_one_class_rule_reaches_the_executive_from_the_command_line(tmp_path
 
     p = argparse.ArgumentParser()
     add_arguments(p)
-    argv = ["--area", "9x9", "--cell-size-m", "2", "--insecure", "--reward-one-class", "penalised"]
-    assert config_from_args(p.parse_args(argv)).node.reward_one_class == "penalised"
-    assert config_from_args(p.parse_args(argv[:-2])).node.reward_one_class == "constant"  # the paper's
-    node, _, _ = make(tmp_path, reward_one_class="penalised")
+    argv = ["--area", "9x9", "--cell-size-m", "2", "--insecure", "--reward-one-class", "constant"]
+    assert config_from_args(p.parse_args(argv)).node.reward_one_class == "constant"  # the paper's, on request
+    assert config_from_args(p.parse_args(argv[:-2])).node.reward_one_class == "penalised"  # the vehicle's default
+    node, _, _ = make(tmp_path, reward_one_class="constant")
+    assert node.executive.config.reward_one_class == "constant" and node.executive.model.one_class == "constant"
+    node, _, _ = make(tmp_path / "default")
     assert node.executive.config.reward_one_class == "penalised" and node.executive.model.one_class == "penalised"
 
 

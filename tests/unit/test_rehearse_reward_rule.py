@@ -1,0 +1,25 @@
+"""`corobot rehearse --reward-one-class`: the rule reaches the vehicle's command line, and a bad one stops the
+rehearsal before any process starts, naming the setting."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from tests.harness.faults import Settings, flag, prepare
+
+
+def test_the_rule_given_reaches_the_vehicle_and_none_given_leaves_the_vehicle_s_default(tmp_path):
+    _, argvs = prepare(Settings(extra=("--reward-one-class", "constant")), tmp_path / "given")
+    assert flag(argvs["vehicle"], "--reward-one-class") == "constant"
+    _, argvs = prepare(Settings(), tmp_path / "default")
+    assert "--reward-one-class" not in argvs["vehicle"]  # the vehicle's own default (penalised) applies
+
+
+def test_an_unknown_rule_is_refused_by_name_before_anything_starts(tmp_path):
+    out = tmp_path / "r"
+    cmd = [sys.executable, "-m", "corobot", "rehearse", "--reward-one-class", "laplace", "--out", str(out)]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2
+    assert "reward_one_class" in run.stderr and "laplace" in run.stderr
+    assert not out.exists()
