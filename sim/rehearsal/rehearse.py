@@ -774,8 +774,8 @@ def run(args: argparse.Namespace) -> int:
     from corobot.vehicle.executive import ExecutiveConfig
 
     setup_logging("WARNING")
-    # fail before starting anything (a ConfigError naming the setting)
-    ExecutiveConfig(selector=args.selector, reward_one_class=args.reward_one_class or "constant").validate()
+    rule = {"reward_one_class": args.reward_one_class} if args.reward_one_class else {}  # else: the vehicle's
+    ExecutiveConfig(selector=args.selector, **rule).validate()  # fail before starting anything, naming the setting
     operator_kinds = check_operator(args.operator)  # so does an unknown operator (one line naming the valid ones)
     if "manual" in operator_kinds:  # its processes have no terminal: it would wait for a keyboard, label nothing
         raise ConfigError(
