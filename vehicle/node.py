@@ -173,7 +173,7 @@ class VehicleNodeConfig:
     # the reward model while every label is of one class (vehicle/reward.py): "penalised" (the first dull
     # labels tell topics apart) or "constant" (the paper's, which the studies keep). The vehicle's default
     # is "penalised": on 160 fresh calibrated worlds (3 seeds) it collected more in every mode and cell,
-    # and no less in the default regime (docs/results.md, "What the first dull labels say")
+    # and lost nothing significant in the default regime (docs/results.md, "What the first dull labels say")
     reward_one_class: str = "penalised"
     thumbnail_bytes: int = 300
     request_timeout_s: float = 900.0  # give up on an unanswered request after this long
