@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from study_worlds import REGIMES, unit_results, voronoi_study  # noqa: E402  (benchmarks/, this script's folder)
+from study_worlds import REGIMES, paired, unit_results, voronoi_study  # noqa: E402  (benchmarks/, this script's folder)
 
 from corobot.shared.cli_support import comma_list, positive_int  # noqa: E402
 
@@ -77,10 +77,6 @@ def main(argv: list[str] | None = None) -> int:
 
     def per_map(rule, obs, selector, i) -> np.ndarray:
         return np.array([rates[(rule, obs, m)][selector][i] for m in maps])
-
-    def paired(d: np.ndarray) -> str:
-        ci = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
-        return f"{d.mean():+.4f} ± {ci:.4f}"
 
     if args.save:
         rows = [dict(rule=r, observation=o, map=m, rates=v) for (r, o, m), v in rates.items()]

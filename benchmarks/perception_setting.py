@@ -26,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from study_worlds import REGIMES, unit_results, voronoi_study  # noqa: E402  (benchmarks/, this script's folder)
+from study_worlds import REGIMES, paired, unit_results, voronoi_study  # noqa: E402  (benchmarks/, this script's folder)
 
 from corobot.shared.cli_support import comma_list, positive_int  # noqa: E402
 from corobot.shared.errors import ConfigError  # noqa: E402
@@ -72,7 +72,9 @@ def run_unit(job) -> tuple[str, str, int, dict]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="a PerceptionConfig change")
-    p.add_argument("--seed", type=int, default=5, help="study seed (5: worlds no setting was chosen or judged on)")
+    p.add_argument(
+        "--seed", type=int, default=5, help="study seed (seeds 0-6 have chosen or judged settings already; docs/)"
+    )
     p.add_argument("--first-map", type=int, default=0, help="first map index")
     p.add_argument("--maps", type=positive_int, default=40, help="how many maps from --first-map (trial 0 of each)")
     p.add_argument("--periods", type=comma_list(float), default=(5.0, 10.0, 20.0, 40.0), help="labelling periods")
@@ -111,12 +113,10 @@ def main(argv: list[str] | None = None) -> int:
         for i, period in enumerate(args.periods):
             oracle = per_map("default", "oracle", selector, i).mean()
             a, b = per_map("default", "learned", selector, i), per_map("override", "learned", selector, i)
-            d = b - a
-            ci = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
             ami_a, ami_b = (per_map(w, "learned", selector, i, 1).mean() for w in WAYS)
             print(
                 f"| {selector} | {period:g} | {a.mean() / oracle:.3f} | {b.mean() / oracle:.3f} | "
-                f"{d.mean():+.4f} ± {ci:.4f} | {ami_a:.3f} | {ami_b:.3f} |"
+                f"{paired(b - a)} | {ami_a:.3f} | {ami_b:.3f} |"
             )
     return 0
 

@@ -3,7 +3,8 @@
 ``voronoi_study(args, n_maps, ...)`` is the :class:`sim.study.experiment.StudyConfig` of one trial per map,
 underwater camera, from a benchmark's ``--periods``, ``--seed``, ``--selectors`` and ``--observation``
 flags; a bad setting is a ConfigError naming it, before any work. ``unit_results(config, m, observation)``
-runs trial 0 of map ``m`` in one mode as a study worker does, with an optional MissionConfig per rollout.
+runs trial 0 of map ``m`` in one mode as a study worker does, with an optional MissionConfig per rollout;
+``paired(d)`` is a paired difference's mean and 95 % CI over maps, as the benchmarks print it.
 """
 
 from __future__ import annotations
@@ -31,6 +32,15 @@ def voronoi_study(args, n_maps: int, regime: str = "calibrated", **settings):
     )
     config.validate()
     return config
+
+
+def paired(d) -> str:
+    """``mean ± 95 % CI`` of per-map paired differences ``d`` (a normal interval over maps)."""
+    import numpy as np
+
+    d = np.asarray(d, dtype=float)
+    ci = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
+    return f"{d.mean():+.4f} ± {ci:.4f}"
 
 
 def unit_results(config, m: int, observation: str, mission=None) -> list[dict]:
