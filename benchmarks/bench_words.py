@@ -59,8 +59,7 @@ def ideal_patch_observer(seed: int, args, config: PerceptionConfig = PerceptionC
     k = topic_map.z.shape[-1]
     called = {}
     for ix, iy in path:
-        cum = np.cumsum(topic_map.z[ix, iy])  # the camera's own rule: a pixel shows the topic its rank falls in
-        pixels = np.minimum(np.searchsorted(cum, camera.mixing_field(int(ix), int(iy)), side="right"), k - 1)
+        pixels = camera.pixel_topics(int(ix), int(iy))  # what the camera draws at heading 0, as the paths fly
         shares = _windows(resize(np.eye(k)[pixels], config.canonical_px), config.patch_px, config.stride_px)
         called[int(ix) * 100 + int(iy)] = np.bincount(shares.argmax(1), minlength=k).argmax()
     cells = np.array(sorted(called))

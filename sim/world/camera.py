@@ -175,7 +175,10 @@ class Camera:
         cols = c0 + sin * self._dr + cos * self._dc
         return np.round(rows * _QUANT) / _QUANT, np.round(cols * _QUANT) / _QUANT
 
-    def _choice(self, ix: int, iy: int, heading_rad: float) -> np.ndarray:
+    def pixel_topics(self, ix: int, iy: int, heading_rad: float = 0.0) -> np.ndarray:
+        """(tile_px, tile_px) int: the topic each pixel of cell ``(ix, iy)`` shows, in the exact shares of its
+        mixture (a pixel shows the topic its rank in :meth:`mixing_field` falls in)."""
+        ix, iy = self._check_cell(ix, iy)
         cum = np.cumsum(self.topic_map.z[ix, iy])
         u = self.mixing_field(ix, iy, heading_rad=heading_rad)
         return np.minimum(np.searchsorted(cum, u, side="right"), len(cum) - 1)
@@ -193,7 +196,7 @@ class Camera:
         bucket, zoom = self._bucket(a)
         canvas = self._canvas(bucket)
         d, size = canvas.shape[:2]
-        choice = self._choice(ix, iy, heading_rad).ravel()
+        choice = self.pixel_topics(ix, iy, heading_rad).ravel()
         h = (self.tile_px - 1) / 2
         if self.config.textures == "photo":  # each cell looks at its own part of each topic's canvas
             reach = h * math.sqrt(2) * tex.MARGIN + 1
@@ -226,7 +229,7 @@ class Camera:
         if not (math.isfinite(heading_rad) and math.isfinite(speed_mps)):
             raise ValueError(f"heading_rad and speed_mps must be finite, got {heading_rad!r}, {speed_mps!r}")
         if self._legacy and a == self.config.altitude_m and heading_rad == 0.0:
-            return self.textures[self._choice(ix, iy, 0.0), self._rows, self._cols]
+            return self.textures[self.pixel_topics(ix, iy), self._rows, self._cols]
         albedo = self.albedo(ix, iy, altitude_m=a, heading_rad=heading_rad)
         if self.config.plain_optics:
             return np.clip(np.rint(albedo), 0, 255).astype(np.uint8)

@@ -75,6 +75,21 @@ def test_mixing_field_is_uniform_and_blobby(vmap):
     assert np.corrcoef(u[:, :-1].ravel(), u[:, 1:].ravel())[0, 1] > 0.7
 
 
+@pytest.mark.parametrize("heading", [0.0, 0.7])
+def test_pixel_topics_show_the_mixture_in_its_exact_shares(vmap, heading):
+    cam = Camera(vmap)
+    for ix, iy in [(2, 3), (10, 17), (29, 0)]:
+        pixels = cam.pixel_topics(ix, iy, heading)
+        shares = np.bincount(pixels.ravel(), minlength=vmap.z.shape[-1]) / pixels.size
+        np.testing.assert_allclose(shares, vmap.z[ix, iy], atol=1.0 / pixels.size)  # one pixel's rounding
+
+
+@pytest.mark.parametrize("cell", [(-1, 0), (30, 0), (0, 30)])
+def test_pixel_topics_refuse_a_cell_outside_the_map(vmap, cell):
+    with pytest.raises(ValueError, match="outside the 30x30 map"):
+        Camera(vmap).pixel_topics(*cell)
+
+
 @pytest.mark.parametrize("cell", [(-1, 0), (0, -1), (30, 0), (0, 30)])
 def test_out_of_map_raises(vmap, cell):
     with pytest.raises(ValueError, match="outside the 30x30 map"):
