@@ -33,8 +33,10 @@ import time
 
 import numpy as np
 from sklearn.metrics import adjusted_mutual_info_score as ami
+from study_worlds import perception_overrides  # benchmarks/, this script's folder
 from threadpoolctl import threadpool_limits
 
+from corobot.shared.errors import ConfigError
 from corobot.sim.world.camera import Camera
 from corobot.sim.world.camera_config import camera_config, preset
 from corobot.sim.world.maps import voronoi_topic_map
@@ -112,12 +114,11 @@ def main() -> None:
         help="a PerceptionConfig field for the words model (repeatable)",
     )
     args = p.parse_args()
+    try:
+        overrides = perception_overrides(args.set)
+    except (ValueError, ConfigError) as e:
+        p.error(str(e))
     threadpool_limits(1)
-    overrides = {}
-    for item in args.set:
-        name, value = item.split("=", 1)
-        kind = type(getattr(PerceptionConfig(), name))
-        overrides[name] = kind(value)
     ideal = np.array([ideal_patch_observer(s, args) for s in range(args.maps)])
     print(
         f"{'ideal patch observer':24s} AMI visited {ideal.mean():.3f} +- {ideal.std(ddof=1) / np.sqrt(len(ideal)):.3f} "

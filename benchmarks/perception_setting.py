@@ -26,30 +26,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from study_worlds import REGIMES, paired, unit_results, voronoi_study  # noqa: E402  (benchmarks/, this script's folder)
+from study_worlds import REGIMES, paired, perception_overrides, unit_results, voronoi_study  # noqa: E402  (benchmarks/, this script's folder)
 
 from corobot.shared.cli_support import comma_list, positive_int  # noqa: E402
 from corobot.shared.errors import ConfigError  # noqa: E402
-from corobot.vehicle.perception import PerceptionConfig  # noqa: E402
 
 WAYS = ("default", "override")
-
-
-def overrides(items: list[str]) -> dict:
-    """``FIELD=VALUE`` items -> PerceptionConfig changes, typed as the field's default; ValueError (or the
-    config's ConfigError, naming the field) for a bad one."""
-    out = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep or name not in {f.name for f in dataclasses.fields(PerceptionConfig)}:
-            raise ValueError(f"--set {item!r}: not FIELD=VALUE of a PerceptionConfig field")
-        kind = type(getattr(PerceptionConfig(), name))
-        try:
-            out[name] = (value.lower() in ("1", "true", "yes")) if kind is bool else kind(value)
-        except ValueError:
-            raise ValueError(f"--set {item!r}: {name} takes a {kind.__name__}") from None
-    dataclasses.replace(PerceptionConfig(), **out).validate()  # a ConfigError naming the field, before any work
-    return out
 
 
 def run_unit(job) -> tuple[str, str, int, dict]:
@@ -85,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.set:
         p.error("give at least one --set FIELD=VALUE")
     try:
-        args.changes = overrides(args.set)
+        args.changes = perception_overrides(args.set)
     except (ValueError, ConfigError) as e:
         p.error(str(e))
     args.observation = ("oracle", "learned")

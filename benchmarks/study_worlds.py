@@ -4,7 +4,8 @@
 underwater camera, from a benchmark's ``--periods``, ``--seed``, ``--selectors`` and ``--observation``
 flags; a bad setting is a ConfigError naming it, before any work. ``unit_results(config, m, observation)``
 runs trial 0 of map ``m`` in one mode as a study worker does, with an optional MissionConfig per rollout;
-``paired(d)`` is a paired difference's mean and 95 % CI over maps, as the benchmarks print it.
+``paired(d)`` is a paired difference's mean and 95 % CI over maps, as the benchmarks print it;
+``perception_overrides(items)`` reads ``--set FIELD=VALUE`` flags into PerceptionConfig changes.
 """
 
 from __future__ import annotations
@@ -32,6 +33,27 @@ def voronoi_study(args, n_maps: int, regime: str = "calibrated", **settings):
     )
     config.validate()
     return config
+
+
+def perception_overrides(items: list[str]) -> dict:
+    """``FIELD=VALUE`` items -> PerceptionConfig changes, typed as the field's default; ValueError (or the
+    config's ConfigError, naming the field) for a bad one, before any work."""
+    import dataclasses
+
+    from corobot.vehicle.perception import PerceptionConfig
+
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or name not in {f.name for f in dataclasses.fields(PerceptionConfig)}:
+            raise ValueError(f"--set {item!r}: not FIELD=VALUE of a PerceptionConfig field")
+        kind = type(getattr(PerceptionConfig(), name))
+        try:
+            out[name] = (value.lower() in ("1", "true", "yes")) if kind is bool else kind(value)
+        except ValueError:
+            raise ValueError(f"--set {item!r}: {name} takes a {kind.__name__}") from None
+    dataclasses.replace(PerceptionConfig(), **out).validate()
+    return out
 
 
 def paired(d) -> str:
