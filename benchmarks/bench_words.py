@@ -24,13 +24,19 @@ Two more yardsticks say where the AMI is lost:
   topics apart linearly in these features, on cells it was not fitted on. Below the ideal observer it
   says the descriptors lose what the camera shows; near the words model it says the topic model loses
   little beyond them.
+  ``--extra NAME,...`` appends candidate per-patch features to the word features and prints the same
+  yardstick with each (``descriptors+NAME``): ``lbp2`` (uniform LBP, 8 neighbours at radius 2), ``lbp16``
+  (16 neighbours at radius 2), ``hog`` (a 6-bin histogram of L* gradient orientations weighted by
+  magnitude), ``context`` (mean L*a*b* and spread of L* over the 16 px around the patch), ``coarse``
+  (the mean gradient of L* blurred by 1.5 px); ``a+b`` takes both. scikit-image computes them: they are
+  candidates to judge before any is built into perception, not perception.
 * ``ideal patch observer`` (once per map set; it does not depend on the camera's optics): an observer
   that knows which topic every pixel shows, sees the canonical image's patches as perception does and
   calls each patch by its majority topic; the image's dominant topic is the topic most patches show. It
   is the AMI a perception that classified every patch without error would reach on this patch grid.
 
 Run: python benchmarks/bench_words.py [--maps 4] [--cameras procedural,underwater,underwater:procedural@5]
-     [--models kmeans,words]
+     [--models kmeans,words] [--extra lbp2,hog,context,coarse,lbp2+hog]
      [--set vocab_size=16 --set neighbour_weight=0.5 ...] (PerceptionConfig fields of the words model)
 """
 
@@ -45,6 +51,7 @@ from sklearn.metrics import adjusted_mutual_info_score as ami
 from study_worlds import perception_overrides  # benchmarks/, this script's folder
 from threadpoolctl import threadpool_limits
 
+from corobot.shared.cli_support import comma_list
 from corobot.shared.errors import ConfigError
 from corobot.sim.world.camera import Camera
 from corobot.sim.world.camera_config import camera_config, preset
@@ -88,9 +95,43 @@ def patch_truth(camera: Camera, cells, config: PerceptionConfig, k: int) -> np.n
     )
 
 
-def descriptor_readout(model, tiles, camera: Camera, path, true: np.ndarray, k: int) -> float:
+def extra_features(rgb: np.ndarray, config: PerceptionConfig, names: list[str]) -> np.ndarray:
+    """(S, S, 3) a flat-field-corrected canonical image -> (n_patches, F) the candidate features ``names``."""
+    from scipy.ndimage import gaussian_filter
+    from skimage.color import rgb2lab
+    from skimage.feature import local_binary_pattern
+
+    p, s = config.patch_px, config.stride_px
+    grey = np.rint(255 * rgb @ np.array([0.299, 0.587, 0.114])).astype(np.uint8)
+    lab = rgb2lab(rgb)
+    out = []
+    for name in names:
+        if name in ("lbp2", "lbp16"):
+            n = 8 if name == "lbp2" else 16
+            codes = local_binary_pattern(grey, n, 2, "uniform").astype(int)
+            out.append(np.sqrt(_windows(np.eye(n + 2)[codes], p, s)))  # Hellinger, as the LBP word type
+        elif name == "hog":
+            gy, gx = np.gradient(lab[..., 0])
+            angle = np.minimum((np.mod(np.arctan2(gy, gx), np.pi) / np.pi * 6).astype(int), 5)
+            h = _windows(np.eye(6)[angle] * np.hypot(gx, gy)[..., None], p, s)
+            out.append(h / (h.sum(1, keepdims=True) + 1e-9))
+        elif name == "context":
+            pad = np.pad(lab, ((4, 4), (4, 4), (0, 0)), mode="reflect")
+            w = _windows(np.concatenate([pad, pad[..., :1] ** 2], -1), p + 8, s)
+            out.append(np.column_stack([w[:, :3], np.sqrt(np.maximum(w[:, 3] - w[:, 0] ** 2, 0.0))]))
+        else:  # coarse
+            gy, gx = np.gradient(gaussian_filter(lab[..., 0], 1.5))
+            out.append(_windows(np.hypot(gx, gy)[..., None], p, s))
+    return np.concatenate(out, 1)
+
+
+EXTRAS = ("lbp2", "lbp16", "hog", "context", "coarse")
+
+
+def descriptor_readout(model, tiles, camera: Camera, path, true: np.ndarray, k: int, extras=()) -> dict[str, float]:
     """AMI over the visited cells of a supervised linear patch classifier on perception's descriptors,
-    fitted on alternate 25-cell blocks and judged on the others (see the module docstring)."""
+    fitted on alternate 25-cell blocks and judged on the others (see the module docstring): {"": the word
+    features', "NAME": with the candidate features ``NAME`` appended, for each of ``extras``}."""
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
@@ -99,17 +140,32 @@ def descriptor_readout(model, tiles, camera: Camera, path, true: np.ndarray, k: 
     config = perception.config
     stack = np.stack([canonical(t, config.canonical_px) for t in tiles])
     described = describe_stack(stack, config, perception.flat_field, np.ones(15))
-    x = np.concatenate(word_features(described), -1)  # (n_images, n_patches, F)
+    base = np.concatenate(word_features(described), -1)  # (n_images, n_patches, F)
     y = patch_truth(camera, [(int(ix), int(iy)) for ix, iy in path], config, k)
     fold = ((path[:, 0] // 25 + path[:, 1] // 25) % 2).astype(bool)
-    called = np.zeros(len(path), dtype=int)
-    for test in (fold, ~fold):
-        clf = make_pipeline(StandardScaler(), LogisticRegression(max_iter=3000))
-        clf.fit(x[~test].reshape(-1, x.shape[-1]), y[~test].ravel())
-        patches = clf.predict(x[test].reshape(-1, x.shape[-1])).reshape(int(test.sum()), -1)
-        called[test] = [np.bincount(r, minlength=k).argmax() for r in patches]
     _, first = np.unique(path[:, 0] * 100 + path[:, 1], return_index=True)  # the visited cells, in ``true``'s order
-    return ami(true, called[first])
+    out = {}
+    for name in ("", *extras):
+        x = base
+        if name:
+            more = [extra_features(perception.flat_field.correct(im), config, name.split("+")) for im in stack]
+            x = np.concatenate([base, np.stack(more)], -1)
+        called = np.zeros(len(path), dtype=int)
+        for test in (fold, ~fold):
+            clf = make_pipeline(StandardScaler(), LogisticRegression(max_iter=3000))
+            clf.fit(x[~test].reshape(-1, x.shape[-1]), y[~test].ravel())
+            patches = clf.predict(x[test].reshape(-1, x.shape[-1])).reshape(int(test.sum()), -1)
+            called[test] = [np.bincount(r, minlength=k).argmax() for r in patches]
+        out[name] = ami(true, called[first])
+    return out
+
+
+def extra_set(text: str) -> str:
+    """'hog' or 'lbp2+hog' -> itself, once every name is a candidate of EXTRAS."""
+    bad = [n for n in text.split("+") if n not in EXTRAS]
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown candidate feature {bad[0]!r} (known: {', '.join(EXTRAS)})")
+    return text
 
 
 def one(seed: int, camera_name: str, altitude: float | None, config: PerceptionConfig, args) -> dict:
@@ -131,7 +187,9 @@ def one(seed: int, camera_name: str, altitude: float | None, config: PerceptionC
     relabel, *_ = np.linalg.lstsq(z_learned, z_true, rcond=None)  # learned -> true mixtures, fitted on the truth
     return {
         "ami": ami(true, learned),
-        "descriptors": descriptor_readout(model, tiles, camera, path, true, 8) if config.model == "words" else None,
+        "descriptors": (
+            descriptor_readout(model, tiles, camera, path, true, 8, args.extra) if config.model == "words" else None
+        ),
         "readout": ami(true, (z_learned @ relabel).argmax(1)),
         "topics": len(np.unique(learned)),
         # the reward model's feature scale: mean |z|^2 over the visited cells, learned and true
@@ -161,6 +219,13 @@ def main() -> None:
         metavar="FIELD=VALUE",
         help="a PerceptionConfig field for the words model (repeatable)",
     )
+    p.add_argument(
+        "--extra",
+        type=comma_list(extra_set),
+        default=(),
+        help=f"candidate features to add to the descriptors yardstick, comma list of {', '.join(EXTRAS)} "
+        "or NAME+NAME (see above)",
+    )
     args = p.parse_args()
     try:
         overrides = perception_overrides(args.set)
@@ -185,7 +250,14 @@ def main() -> None:
                 f"topics {np.mean([r['topics'] for r in rows]):.1f}  "
                 f"|z|^2 {np.mean([r['z2'] for r in rows]):.2f} (true {np.mean([r['z2_true'] for r in rows]):.2f})  "
                 f"{np.mean([r['ms'] for r in rows]):.1f} ms/image"
-                + (f"  descriptors {np.mean([r['descriptors'] for r in rows]):.3f}" if model == "words" else ""),
+                + (
+                    "".join(
+                        f"  descriptors{'+' + x if x else ''} {np.mean([r['descriptors'][x] for r in rows]):.3f}"
+                        for x in ("", *args.extra)
+                    )
+                    if model == "words"
+                    else ""
+                ),
                 flush=True,
             )
 
