@@ -17,7 +17,9 @@ The figure is CPU seconds (process time) per rollout, each mode's: the points' C
 rollouts, so a unit's tile renders are spread over the rollouts that share them, as in a study. The
 oracle mode runs beside for scale. Equivalence: every rollout's path, query steps and ids, reward
 rate, label count, and, within ``--tolerance`` (absolute), cross-entropy, AMI and query utilities
-are compared between the two ways; any difference is listed.
+are compared between the two ways; any difference is listed. With the words perception some learned
+rollouts differ: the compiled path equals the reference to round-off, not to the bit, and a near tie in a
+codebook's Lloyd step can go either way and the paths part later (docs/perception.md says how often).
 
 Run: python benchmarks/bench_learned_rollout.py [--maps 2] [--trials 1] [--periods 5,20]
          [--selectors regret,uniform] [--observation oracle,seen,learned] [--camera underwater]

@@ -17,6 +17,8 @@ short for ``--variants kernel:2,kernel:4``.
     python benchmarks/spatial_bandwidth.py --maps 0-7 --bandwidths 2,4 --observation learned
     python benchmarks/spatial_bandwidth.py --maps 0-15 --variants kernel:4,nearest:2,nearest:3,nearest:5
     python benchmarks/spatial_bandwidth.py --maps 0-15 --seed 1 --regime default --variants kernel:4,nearest:8
+    python benchmarks/spatial_bandwidth.py --maps 0-23 --seed 5 --observation learned --perception words \
+        --vehicle-reward --variants nearest:4,nearest:8,nearest:12
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ from study_worlds import REGIMES  # noqa: E402
 from corobot.shared.cli_support import comma_list  # noqa: E402
 from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera  # noqa: E402
 from corobot.sim.study.rollout import run_mission_groups  # noqa: E402
+from corobot.vehicle.node import LEARNED_REWARD_C  # noqa: E402
+from corobot.vehicle.perception import MODELS  # noqa: E402
 from corobot.vehicle.spatial import PREDICTORS  # noqa: E402
 
 
@@ -47,11 +51,13 @@ def study(
     observation: str,
     regime: str = "calibrated",
     seed: int = 0,
+    perception: str = "kmeans",
+    **settings,
 ) -> StudyConfig:
     return StudyConfig(
         experiments=("voronoi",), n_maps=max(maps) + 1, n_trials=1, periods=periods, selectors=selectors,
         observations=(observation,), camera="underwater", seed=seed, **REGIMES[regime],
-        perception="kmeans",  # the learned columns of docs/exploration.md's tables
+        perception=perception, **settings,
     )  # fmt: skip
 
 
@@ -107,12 +113,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=1, help="worker processes")
     p.add_argument("--regime", choices=tuple(REGIMES), default="calibrated", help="world regime of the maps")
     p.add_argument("--seed", type=int, default=0, help="study seed (another seed: other worlds)")
+    p.add_argument(
+        "--perception",
+        choices=MODELS,
+        default="kmeans",
+        help="the learned mode's perception (default kmeans: docs/exploration.md's tables were made with it)",
+    )
+    p.add_argument(
+        "--vehicle-reward",
+        action="store_true",
+        help="every mode fits its reward model with the vehicle's one-class rule (penalised), and the learned mode "
+        "with the vehicle's C (10)",
+    )
     a = p.parse_args(argv)
     periods = tuple(float(x) for x in a.periods.split(","))
     selectors = tuple(a.selectors.split(","))
     bandwidths = list(a.variants or [("kernel", float(b)) for b in a.bandwidths.split(",")])
-    oracle = study(a.maps, periods, selectors, "oracle", a.regime, a.seed)
-    mode = study(a.maps, periods, selectors, a.observation, a.regime, a.seed)
+    # the study applies reward_C to the learned modes only: the oracle keeps the paper's C, the vehicle's rule
+    reward = dict(reward_one_class="penalised", reward_C=LEARNED_REWARD_C) if a.vehicle_reward else {}
+    oracle = study(a.maps, periods, selectors, "oracle", a.regime, a.seed, **reward)
+    mode = study(a.maps, periods, selectors, a.observation, a.regime, a.seed, a.perception, **reward)
     jobs = [(oracle, m, None) for m in a.maps] + [(mode, m, b) for b in bandwidths for m in a.maps]
     rates: dict[tuple, dict] = {}
     with ProcessPoolExecutor(a.workers) as pool:
