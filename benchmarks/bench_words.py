@@ -29,14 +29,16 @@ Two more yardsticks say where the AMI is lost:
   (16 neighbours at radius 2), ``hog`` (a 6-bin histogram of L* gradient orientations weighted by
   magnitude), ``context`` (mean L*a*b* and spread of L* over the 16 px around the patch), ``coarse``
   (the mean gradient of L* blurred by 1.5 px); ``a+b`` takes both. scikit-image computes them: they are
-  candidates to judge before any is built into perception, not perception.
+  candidates to judge before any is built into perception, not perception. ``--pool R`` calls each image
+  by the patch votes of every image of the path within R cells (a spatial pooling, as the words model's
+  neighbourhood prior pools counts).
 * ``ideal patch observer`` (once per map set; it does not depend on the camera's optics): an observer
   that knows which topic every pixel shows, sees the canonical image's patches as perception does and
   calls each patch by its majority topic; the image's dominant topic is the topic most patches show. It
   is the AMI a perception that classified every patch without error would reach on this patch grid.
 
 Run: python benchmarks/bench_words.py [--maps 4] [--cameras procedural,underwater,underwater:procedural@5]
-     [--models kmeans,words] [--extra lbp2,hog,context,coarse,lbp2+hog]
+     [--models kmeans,words] [--extra lbp2,hog,context,coarse,lbp2+hog] [--pool 1]
      [--set vocab_size=16 --set neighbour_weight=0.5 ...] (PerceptionConfig fields of the words model)
 """
 
@@ -128,10 +130,13 @@ def extra_features(rgb: np.ndarray, config: PerceptionConfig, names: list[str]) 
 EXTRAS = ("lbp2", "lbp16", "hog", "context", "coarse")
 
 
-def descriptor_readout(model, tiles, camera: Camera, path, true: np.ndarray, k: int, extras=()) -> dict[str, float]:
+def descriptor_readout(
+    model, tiles, camera: Camera, path, true: np.ndarray, k: int, extras=(), pool: float = 0.0
+) -> dict[str, float]:
     """AMI over the visited cells of a supervised linear patch classifier on perception's descriptors,
     fitted on alternate 25-cell blocks and judged on the others (see the module docstring): {"": the word
-    features', "NAME": with the candidate features ``NAME`` appended, for each of ``extras``}."""
+    features', "NAME": with the candidate features ``NAME`` appended, for each of ``extras``}. With ``pool``
+    > 0 an image is called by the patch votes of every image of the path within ``pool`` cells."""
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
@@ -150,13 +155,16 @@ def descriptor_readout(model, tiles, camera: Camera, path, true: np.ndarray, k: 
         if name:
             more = [extra_features(perception.flat_field.correct(im), config, name.split("+")) for im in stack]
             x = np.concatenate([base, np.stack(more)], -1)
-        called = np.zeros(len(path), dtype=int)
+        votes = np.zeros((len(path), k))
         for test in (fold, ~fold):
             clf = make_pipeline(StandardScaler(), LogisticRegression(max_iter=3000))
             clf.fit(x[~test].reshape(-1, x.shape[-1]), y[~test].ravel())
             patches = clf.predict(x[test].reshape(-1, x.shape[-1])).reshape(int(test.sum()), -1)
-            called[test] = [np.bincount(r, minlength=k).argmax() for r in patches]
-        out[name] = ami(true, called[first])
+            votes[test] = [np.bincount(r, minlength=k) for r in patches]
+        if pool > 0:  # every image's votes pooled with those of the images taken within ``pool`` cells
+            near = ((path[:, None, :] - path[None, :, :]) ** 2).sum(-1) <= pool**2
+            votes = near.astype(float) @ votes
+        out[name] = ami(true, votes.argmax(1)[first])
     return out
 
 
@@ -188,7 +196,9 @@ def one(seed: int, camera_name: str, altitude: float | None, config: PerceptionC
     return {
         "ami": ami(true, learned),
         "descriptors": (
-            descriptor_readout(model, tiles, camera, path, true, 8, args.extra) if config.model == "words" else None
+            descriptor_readout(model, tiles, camera, path, true, 8, args.extra, args.pool)
+            if config.model == "words"
+            else None
         ),
         "readout": ami(true, (z_learned @ relabel).argmax(1)),
         "topics": len(np.unique(learned)),
@@ -225,6 +235,13 @@ def main() -> None:
         default=(),
         help=f"candidate features to add to the descriptors yardstick, comma list of {', '.join(EXTRAS)} "
         "or NAME+NAME (see above)",
+    )
+    p.add_argument(
+        "--pool",
+        type=float,
+        default=0.0,
+        help="the descriptors yardstick calls each image by the patch votes of every image within this many "
+        "cells (default 0: its own)",
     )
     args = p.parse_args()
     try:

@@ -13,7 +13,8 @@ price of not knowing where the patches one has not yet touched lie: no spatial m
 only a prior survey or a different search. ``seen-nearest`` is ``seen`` with the nearest-observation
 predictor (``SpatialConfig(predictor="nearest")``), for where a real spatial model stands between them.
 
-    python benchmarks/seen_bound.py [--maps 0-15] [--periods 5,20] [--selectors uniform,regret]
+    python benchmarks/seen_bound.py [--maps 0-15] [--periods 5,20] [--selectors uniform,regret] [--seed 0]
+        [--reward-one-class constant|penalised]
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ import corobot.sim.study.rollout as rollout  # noqa: E402
 from corobot.shared.cli_support import comma_list  # noqa: E402
 from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed  # noqa: E402
 from corobot.vehicle.observation import SeenObservationModel  # noqa: E402
+from corobot.vehicle.reward import RewardModel  # noqa: E402
 
 MODES = ("oracle", "seen", "seen-nearest", "segment")  # seen-nearest: SpatialConfig(predictor="nearest")
 
@@ -73,11 +75,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--maps", type=map_range, default=map_range("0-15"), help="map indices, e.g. 0-15 (one trial each)")
     p.add_argument("--periods", type=comma_list(float), default=(5.0, 20.0), help="labelling periods in steps")
     p.add_argument("--selectors", type=comma_list(), default=("uniform", "regret"), help="query selectors")
+    p.add_argument("--seed", type=int, default=0, help="study seed (another seed: other worlds)")
+    p.add_argument(
+        "--reward-one-class",
+        choices=RewardModel.ONE_CLASS,
+        default=StudyConfig().reward_one_class,
+        help="the reward model while every label is of one class, in every mode (the vehicle's: penalised)",
+    )
     a = p.parse_args(argv)
     config = StudyConfig(
         experiments=("voronoi",), n_maps=max(a.maps) + 1, n_trials=1, periods=tuple(a.periods),
         selectors=tuple(a.selectors), interest="khot:1", n_regions=100, smoothing_cells=1.0,
-        observations=("oracle", "seen"), camera="underwater",
+        observations=("oracle", "seen"), camera="underwater", seed=a.seed, reward_one_class=a.reward_one_class,
         spatial_predictor="kernel",  # "seen" is the kernel's; "seen-nearest" swaps in the nearest predictor
     )  # fmt: skip
     config.validate()
@@ -102,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
                     rates.setdefault((mode, period, s), []).append(r.reward_rate)
         print(f"  map {m} done", file=sys.stderr)
     print(
-        f"calibrated regime (khot:1, 100 regions, mixing 1), maps {a.maps[0]}-{a.maps[-1]} ({len(a.maps)}), 1 trial; "
+        f"calibrated regime (khot:1, 100 regions, mixing 1), seed {a.seed}, maps {a.maps[0]}-{a.maps[-1]} "
+        f"({len(a.maps)}), 1 trial, one-class rule {a.reward_one_class}; "
         "reward per step, and its ratio to the oracle's (mean over maps, then ratio)"
     )
     print("| period | selector | oracle | " + " | ".join(f"{m} | x oracle" for m in MODES[1:]) + " |")
