@@ -33,8 +33,10 @@ images in one batch of whole-array numpy operations and runs the Lloyd iteration
 LLVM cost about 90 MB of resident memory, too much for the vehicle's embedded computer); ``"reference"``
 is the plain numpy/scikit-image code, the oracle. ``numpy`` sums each patch in another order than the
 kernel (separably: rows, then columns), so the three agree to round-off (about 1e-15 relative; the
-tests allow 1e-12) and give the same labels. The resize to the canonical square and the seeding use
-numpy stand-ins for scikit-image's ``resize`` and scikit-learn's ``kmeans_plusplus``, equal to them.
+tests allow 1e-12) and, but for a near tie, give the same labels: over a whole mission a patch all but
+equidistant from two centres can go either way, and the paths part (docs/perception.md). The resize to
+the canonical square and the seeding use numpy stand-ins for scikit-image's ``resize`` and scikit-learn's
+``kmeans_plusplus``, equal to them.
 
 Invariants: descriptors are (n_patches, N_FEATURES) float; z sums to 1 and
 is > 0; the model's state is a deterministic function of the sequence of
