@@ -4,8 +4,8 @@ Two ``corobot experiment`` folders that ran the same worlds (the same seed, worl
 steps; their study.json files are checked) but other settings -- say the vehicle's reward rules against the
 paper's -- give, per selector and period, ``A:MODE`` over ``B:MODE``: the ratio of mean rewards with its
 95 % CI over maps (linearised ratio estimator on per-map means, as every summary.md computes it) and the
-paired difference in interesting cells per step on (map, trial, period), 95 % CI over maps. With
-``--selectors regret,uniform`` and one folder, ``--within`` prints regret − uniform per mode instead.
+paired difference in interesting cells per step on (map, trial, period), 95 % CI over maps. With one
+folder, ``--within MODES`` prints regret − uniform per mode instead (the study must have run both).
 
     python benchmarks/compare_study_modes.py results/vehicle:learned results/paper:oracle
     python benchmarks/compare_study_modes.py results/with-prior:learned+prior results/vehicle:learned

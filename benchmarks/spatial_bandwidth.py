@@ -39,7 +39,7 @@ from study_worlds import REGIMES  # noqa: E402
 from corobot.shared.cli_support import comma_list  # noqa: E402
 from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera  # noqa: E402
 from corobot.sim.study.rollout import run_mission_groups  # noqa: E402
-from corobot.vehicle.node import LEARNED_REWARD_C  # noqa: E402
+from corobot.vehicle.node import LEARNED_REWARD_C, VehicleNodeConfig  # noqa: E402
 from corobot.vehicle.perception import MODELS  # noqa: E402
 from corobot.vehicle.spatial import PREDICTORS  # noqa: E402
 
@@ -122,15 +122,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--vehicle-reward",
         action="store_true",
-        help="every mode fits its reward model with the vehicle's one-class rule (penalised), and the learned mode "
-        "with the vehicle's C (10)",
+        help=f"every mode fits its reward model with the vehicle's one-class rule "
+        f"({VehicleNodeConfig().reward_one_class}), and the learned mode with the vehicle's C ({LEARNED_REWARD_C:g})",
     )
     a = p.parse_args(argv)
     periods = tuple(float(x) for x in a.periods.split(","))
     selectors = tuple(a.selectors.split(","))
     bandwidths = list(a.variants or [("kernel", float(b)) for b in a.bandwidths.split(",")])
     # the study applies reward_C to the learned modes only: the oracle keeps the paper's C, the vehicle's rule
-    reward = dict(reward_one_class="penalised", reward_C=LEARNED_REWARD_C) if a.vehicle_reward else {}
+    vehicle = VehicleNodeConfig()
+    reward = dict(reward_one_class=vehicle.reward_one_class, reward_C=LEARNED_REWARD_C) if a.vehicle_reward else {}
     oracle = study(a.maps, periods, selectors, "oracle", a.regime, a.seed, **reward)
     mode = study(a.maps, periods, selectors, a.observation, a.regime, a.seed, a.perception, **reward)
     jobs = [(oracle, m, None) for m in a.maps] + [(mode, m, b) for b in bandwidths for m in a.maps]
