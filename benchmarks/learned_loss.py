@@ -10,14 +10,15 @@ and prints per map:
 * reward (interesting cells per step) in each mode, and learned/seen;
 * the step of the first "yes" label in each mode (the reward model knows nothing of what is
   interesting before it);
-* *merged*: the learned vehicle's perception fed the images of the ``seen`` rollout's path (a path
-  perception did not steer, so the grouping of maps does not depend on how the learned rollout fared);
-  of its images on pure cells (true dominant topic above 0.8) whose learned topic is the one the
-  interesting topic's pure cells mostly get, the share that show another true topic -- 0 when
-  perception gives the interesting texture a topic of its own, NaN when that path crossed the
-  interesting texture on fewer than 3 pure cells (the summary counts those apart);
+* *merged*, twice: for the learned rollout's own perception, and for the same perception fed the
+  images of the ``seen`` rollout's path (a path perception did not steer). Of the images on pure cells
+  (true dominant topic above 0.8) whose learned topic is the one the interesting texture's pure cells
+  mostly get, the share that show another true topic: 0 when perception gives the interesting texture
+  a topic of its own, NaN when the path crossed it on fewer than 3 pure cells. The summary groups the
+  maps by each. Either grouping leans on an outcome (a path that missed the texture did badly), so it
+  shows where the loss sits, not what causes it;
 * the vehicle's own reward map, scored against the truth at the visited cells (ROC AUC), and two
-  supervised yardsticks on the images of that path, 5-fold cross-validated logistic regression
+  supervised yardsticks on the images of the seen rollout's path, 5-fold cross-validated logistic regression
   (scikit-learn) taught the truth: from the learned mixtures z, and from the images' word histograms
   (what the mixtures summarise). The first tells how much of the reward model's loss is learning
   from a few labels; the second how much the topics lose of what the words hold.
