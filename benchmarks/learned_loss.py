@@ -39,6 +39,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from explore_weight import map_range  # noqa: E402  (benchmarks/, this script's folder)
+from study_worlds import voronoi_study  # noqa: E402
 
 from corobot.shared.cli_support import positive_int  # noqa: E402
 from corobot.shared.errors import ConfigError  # noqa: E402
@@ -52,6 +53,7 @@ from corobot.sim.study.experiment import (  # noqa: E402
 from corobot.sim.study.rollout import MissionRun, observation_model  # noqa: E402
 from corobot.vehicle.node import LEARNED_REWARD_C, VehicleNodeConfig  # noqa: E402
 
+MODES = ("seen", "learned")
 PURE_ABOVE = 0.8  # a cell whose true dominant topic is above this share is "pure"
 MERGED_FROM = 0.3  # a map is "merged" when at least this share of the interesting topic's learned topic is other
 
@@ -137,7 +139,7 @@ def map_row(job: tuple) -> dict:
     topic_map, world = build_world(config, "voronoi", m)
     tiles = unit_camera(config, topic_map, trial_seed(config, "voronoi", m, 0), "voronoi")
     runs, views = {}, {}
-    for obs in ("seen", "learned"):
+    for obs in MODES:
         runs[obs], views[obs] = _run(config, m, selector, period, obs, topic_map, world, tiles)
     # the same perception along the seen rollout's path, which perception did not steer: a grouping of the
     # maps that does not depend on how the learned rollout fared, and the supervised yardsticks' images
@@ -179,13 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     reward = (
         {} if a.paper_reward else dict(reward_one_class=VehicleNodeConfig().reward_one_class, reward_C=LEARNED_REWARD_C)
     )
-    config = StudyConfig(
-        experiments=("voronoi",), n_maps=max(a.maps) + 1, n_trials=1, periods=(a.period,), selectors=(a.selector,),
-        interest="khot:1", n_regions=100, smoothing_cells=1.0, observations=("seen", "learned"),
-        camera="underwater", seed=a.seed, **reward,
-    )  # fmt: skip
-    try:
-        config.validate()  # a bad selector or period is a ConfigError naming it, before any work
+    flags = argparse.Namespace(periods=(a.period,), seed=a.seed, selectors=(a.selector,), observation=MODES)
+    try:  # a bad selector or period is a ConfigError naming it, before any work
+        config = voronoi_study(flags, max(a.maps) + 1, **reward)
     except ConfigError as e:
         p.error(str(e))
     with ProcessPoolExecutor(a.workers) as pool:
