@@ -39,7 +39,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from explore_weight import map_range  # noqa: E402  (benchmarks/, this script's folder)
-from study_worlds import voronoi_study  # noqa: E402
+from study_worlds import vehicle_reward, voronoi_study  # noqa: E402
 
 from corobot.shared.cli_support import positive_int  # noqa: E402
 from corobot.shared.errors import ConfigError  # noqa: E402
@@ -51,7 +51,6 @@ from corobot.sim.study.experiment import (  # noqa: E402
     unit_camera,
 )
 from corobot.sim.study.rollout import MissionRun, observation_model  # noqa: E402
-from corobot.vehicle.node import LEARNED_REWARD_C, VehicleNodeConfig  # noqa: E402
 
 MODES = ("seen", "learned")
 PURE_ABOVE = 0.8  # a cell whose true dominant topic is above this share is "pure"
@@ -76,13 +75,13 @@ def _cv_auc(x: np.ndarray, y: np.ndarray) -> float:
     return _auc(y, p)
 
 
-def _run(config: StudyConfig, m: int, selector: str, period: float, observation: str, topic_map, world, tiles):
+def _run(config: StudyConfig, m: int, observation: str, topic_map, world, tiles):
     """One rollout as the study runs it, and the (cell, heading) of every image it took."""
     seed = trial_seed(config, "voronoi", m, 0)
     run = MissionRun(
         topic_map.z,
         world.interest,
-        mission_config(config, selector, period, None, observation),
+        mission_config(config, config.selectors[0], config.periods[0], None, observation),
         trial_seed=seed,
         camera=tiles() if observation == "learned" else None,
     )
@@ -93,9 +92,9 @@ def _run(config: StudyConfig, m: int, selector: str, period: float, observation:
     return run, views
 
 
-def _perception_along(config: StudyConfig, m: int, selector: str, period: float, topic_map, tiles, views):
+def _perception_along(config: StudyConfig, m: int, topic_map, tiles, views):
     """The learned vehicle's perception, fed the images of a path it did not choose (the seen rollout's)."""
-    mission = mission_config(config, selector, period, None, "learned")
+    mission = mission_config(config, config.selectors[0], config.periods[0], None, "learned")
     model = observation_model(mission, topic_map.z, seed=trial_seed(config, "voronoi", m, 0))
     camera, speed = tiles(), mission.camera_speed_mps
     for cell, heading in views:  # posed as MissionRun poses them (a still camera: heading 0)
@@ -135,15 +134,15 @@ def map_row(job: tuple) -> dict:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)  # as a study worker runs
-    config, m, selector, period = job
+    config, m = job  # the study of one selector and one period
     topic_map, world = build_world(config, "voronoi", m)
     tiles = unit_camera(config, topic_map, trial_seed(config, "voronoi", m, 0), "voronoi")
     runs, views = {}, {}
     for obs in MODES:
-        runs[obs], views[obs] = _run(config, m, selector, period, obs, topic_map, world, tiles)
+        runs[obs], views[obs] = _run(config, m, obs, topic_map, world, tiles)
     # the same perception along the seen rollout's path, which perception did not steer: a grouping of the
     # maps that does not depend on how the learned rollout fared, and the supervised yardsticks' images
-    along_seen = _perception_along(config, m, selector, period, topic_map, tiles, views["seen"])
+    along_seen = _perception_along(config, m, topic_map, tiles, views["seen"])
     topics = along_seen.topics
     keys = list(along_seen._keys)
     y = np.array([world.interest[c] for c in along_seen._cells], dtype=int)
@@ -174,20 +173,18 @@ def main(argv: list[str] | None = None) -> int:
         "--paper-reward",
         action="store_true",
         help="the paper's reward rules (one-class constant, C = 1) instead of the vehicle's "
-        f"({VehicleNodeConfig().reward_one_class} one-class rule, C = {LEARNED_REWARD_C:g} when learned)",
+        f"({vehicle_reward()['reward_one_class']} one-class rule, C = {vehicle_reward()['reward_C']:g} when learned)",
     )
     p.add_argument("--workers", type=positive_int, default=2, help="worker processes (a map each)")
     a = p.parse_args(argv)
-    reward = (
-        {} if a.paper_reward else dict(reward_one_class=VehicleNodeConfig().reward_one_class, reward_C=LEARNED_REWARD_C)
-    )
+    reward = {} if a.paper_reward else vehicle_reward()
     flags = argparse.Namespace(periods=(a.period,), seed=a.seed, selectors=(a.selector,), observation=MODES)
     try:  # a bad selector or period is a ConfigError naming it, before any work
         config = voronoi_study(flags, max(a.maps) + 1, **reward)
     except ConfigError as e:
         p.error(str(e))
     with ProcessPoolExecutor(a.workers) as pool:
-        rows = list(pool.map(map_row, [(config, m, a.selector, a.period) for m in a.maps]))
+        rows = list(pool.map(map_row, [(config, m) for m in a.maps]))
     rules = "the paper's" if a.paper_reward else "the vehicle's"
     print(
         f"seed {a.seed}, maps {a.maps[0]}-{a.maps[-1]} ({len(a.maps)}), trial 0, {a.selector} every {a.period:g} "

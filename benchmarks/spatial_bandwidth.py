@@ -34,12 +34,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from explore_weight import map_range  # noqa: E402  (benchmarks/, this script's folder)
-from study_worlds import REGIMES  # noqa: E402
+from study_worlds import REGIMES, vehicle_reward  # noqa: E402
 
 from corobot.shared.cli_support import comma_list  # noqa: E402
 from corobot.sim.study.experiment import StudyConfig, build_world, mission_config, trial_seed, unit_camera  # noqa: E402
 from corobot.sim.study.rollout import run_mission_groups  # noqa: E402
-from corobot.vehicle.node import LEARNED_REWARD_C, VehicleNodeConfig  # noqa: E402
 from corobot.vehicle.perception import MODELS  # noqa: E402
 from corobot.vehicle.spatial import PREDICTORS  # noqa: E402
 
@@ -123,15 +122,14 @@ def main(argv: list[str] | None = None) -> int:
         "--vehicle-reward",
         action="store_true",
         help=f"every mode fits its reward model with the vehicle's one-class rule "
-        f"({VehicleNodeConfig().reward_one_class}), and the learned mode with the vehicle's C ({LEARNED_REWARD_C:g})",
+        f"({vehicle_reward()['reward_one_class']}), and the learned mode with the vehicle's C "
+        f"({vehicle_reward()['reward_C']:g})",
     )
     a = p.parse_args(argv)
     periods = tuple(float(x) for x in a.periods.split(","))
     selectors = tuple(a.selectors.split(","))
     bandwidths = list(a.variants or [("kernel", float(b)) for b in a.bandwidths.split(",")])
-    # the study applies reward_C to the learned modes only: the oracle keeps the paper's C, the vehicle's rule
-    vehicle = VehicleNodeConfig()
-    reward = dict(reward_one_class=vehicle.reward_one_class, reward_C=LEARNED_REWARD_C) if a.vehicle_reward else {}
+    reward = vehicle_reward() if a.vehicle_reward else {}  # the oracle keeps the paper's C, takes the vehicle's rule
     oracle = study(a.maps, periods, selectors, "oracle", a.regime, a.seed, **reward)
     mode = study(a.maps, periods, selectors, a.observation, a.regime, a.seed, a.perception, **reward)
     jobs = [(oracle, m, None) for m in a.maps] + [(mode, m, b) for b in bandwidths for m in a.maps]

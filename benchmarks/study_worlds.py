@@ -5,7 +5,8 @@ underwater camera, from a benchmark's ``--periods``, ``--seed``, ``--selectors``
 flags; a bad setting is a ConfigError naming it, before any work. ``unit_results(config, m, observation)``
 runs trial 0 of map ``m`` in one mode as a study worker does, with an optional MissionConfig per rollout;
 ``paired(d)`` is a paired difference's mean and 95 % CI over maps, as the benchmarks print it;
-``perception_overrides(items)`` reads ``--set FIELD=VALUE`` flags into PerceptionConfig changes.
+``perception_overrides(items)`` reads ``--set FIELD=VALUE`` flags into PerceptionConfig changes;
+``vehicle_reward()`` is the reward settings the vehicle flies, as StudyConfig fields.
 """
 
 from __future__ import annotations
@@ -33,6 +34,14 @@ def voronoi_study(args, n_maps: int, regime: str = "calibrated", **settings):
     )
     config.validate()
     return config
+
+
+def vehicle_reward() -> dict:
+    """The StudyConfig reward settings the vehicle flies: its one-class rule (every mode) and its C (the
+    study applies ``reward_C`` to the learned modes only, so the oracle keeps the paper's C)."""
+    from corobot.vehicle.node import LEARNED_REWARD_C, VehicleNodeConfig
+
+    return dict(reward_one_class=VehicleNodeConfig().reward_one_class, reward_C=LEARNED_REWARD_C)
 
 
 def perception_overrides(items: list[str]) -> dict:
