@@ -309,6 +309,10 @@ class PatchTopicModel:
         so the product's rows take the kernels they would take in one call."""
         centres = self.centres_ if centres is None else centres
         assert centres is not None, "only called once the centres are seeded"
+        if self.config.implementation == "compiled":  # one call, no temporaries (a words step makes a dozen)
+            from corobot.vehicle.perception_kernel import nearest
+
+            return nearest(np.ascontiguousarray(features, dtype=float), np.ascontiguousarray(centres, dtype=float))
         c2, ct = (centres**2).sum(1)[None], centres.T
         if len(features) <= _NEAREST_BLOCK:  # one image's patches: one block, without the loop's overhead
             return ((features**2).sum(1)[:, None] - 2 * features @ ct + c2).argmin(1)

@@ -275,6 +275,16 @@ def _nearest(sample, sq, centres):
 
 
 @njit(cache=True)
+def nearest(features, centres):
+    """(n, F) rows, (k, F) centres -> (n,) each row's nearest centre, the first minimum of
+    ``|f|^2 - 2 f.c + |c|^2`` (the numpy path's expansion; the dot in feature order, not BLAS's)."""
+    sq = np.empty(features.shape[0])
+    for i in range(features.shape[0]):
+        sq[i] = (features[i] ** 2).sum()
+    return _nearest(features, sq, centres)
+
+
+@njit(cache=True)
 def lloyd(sample, centres, n_iter):
     """``n_iter`` Lloyd iterations from ``centres`` (k, F) over ``sample`` (n, F); returns (centres, labels)
     with labels the nearest centre of each patch under the final centres. An empty centre stays put."""

@@ -209,6 +209,9 @@ class WordTopicModel:
 
     # -- inference --------------------------------------------------------------------------
     def _infer(self, key: int, n_iter: int) -> None:
+        if self._compiled and self._single[key] is not None:  # the study's: one compiled call, the same bits
+            self._infer_compiled(key, n_iter)
+            return
         c = self.config
         w, g, index = self._words[key], self._gamma[key], self._single[key]
         compiled = index is not None and self._compiled
@@ -265,6 +268,22 @@ class WordTopicModel:
         self._gamma[key] = g
         self._n[key] = g.sum(0)
         self._free_dead()
+
+    def _infer_compiled(self, key: int, n_iter: int) -> None:
+        """:meth:`_infer` for one-word tokens as :func:`vehicle.perception_words_kernel.infer_image` does it."""
+        from corobot.vehicle.perception_words_kernel import infer_image
+
+        c, nbrs = self.config, self._nbrs[key]
+        counts = np.array([self._n[j] for j in nbrs]) if nbrs else np.zeros((0, self.k))
+        wid, ty, vb = self._single[key]  # type: ignore[misc]  # one-word tokens: checked by the caller
+        g, n, born, dead = infer_image(
+            self.n_wk, self.n_tk, wid, ty, vb, self._gamma[key], counts, self.active, c.topic_alpha,
+            c.neighbour_weight, c.new_topic, c.birth_tokens, c.beta, n_iter,
+        )  # fmt: skip
+        self.n_births += born
+        self._gamma[key], self._n[key] = g, n
+        if dead:
+            self._free_dead()
 
     def _without(self, g: np.ndarray, gone: np.ndarray) -> np.ndarray:
         """``g`` with the topics ``gone`` taken out, rows renormalised (uniform over the rest if empty)."""
@@ -420,8 +439,13 @@ class WordsPerception:
 
     def _words(self, features: np.ndarray) -> np.ndarray:
         """(n, 15) patch descriptors -> (n, 3) global word ids, a column per type."""
-        books = zip(self.codebooks, word_features(features))
-        return np.stack([book._nearest(f) + self.topics.offset[t] for t, (book, f) in enumerate(books)], -1)
+        if self.config.implementation == "compiled":
+            from corobot.vehicle.perception_words_kernel import words_of
+
+            colour, contrast, texture = (np.ascontiguousarray(b.centres_, dtype=float) for b in self.codebooks)
+            return words_of(np.ascontiguousarray(features, dtype=float), colour, contrast, texture, self.topics.offset)
+        pairs = zip(self.codebooks, word_features(features))
+        return np.stack([book._nearest(f) + self.topics.offset[t] for t, (book, f) in enumerate(pairs)], -1)
 
     def _tokens(self, words: np.ndarray) -> np.ndarray:
         """(n, 3) an image's words -> its tokens: the same (``token="patch"``), or (3 n, 3) with one word per
@@ -462,12 +486,18 @@ class WordsPerception:
         self._keys.append(key)
         self._cells.append(where)
         self.n_images += 1
-        for i in again:  # the re-described images' words (before a refinement re-quantises one type of all)
-            self.topics.set_words(self._keys[i], self._tokens(self._words(self._features[i])))
         refined = self.n_images % c.refine_every == 0
+        # the step's words in one pass: the re-described images' (before a refinement re-quantises one type
+        # of all) and, unless the vocabulary is refined first, the new image's
+        batch = [self._features[i] for i in again] + ([] if refined else [features])
+        words = self._words(np.concatenate(batch)).reshape(len(batch), len(features), -1) if batch else None
+        for i, w in zip(again, () if words is None else words):
+            self.topics.set_words(self._keys[i], self._tokens(w))
         if refined:
             self._refine_vocabulary()
-        self.topics.add(key, where, self._tokens(self._words(features)))
+        self.topics.add(
+            key, where, self._tokens(words[-1] if words is not None and not refined else self._words(features))
+        )
         if not refined:  # a refinement step has done its share of the work: no refreshes (bounded step time)
             nbrs = self.topics.neighbours(key)[-c.redescribe_per_step :]
             for k in dict.fromkeys([*(self._keys[i] for i in again), *nbrs]):

@@ -25,6 +25,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from corobot.vehicle.perception_kernel import nearest
+
 MAX_TOPICS = 128  # numpy sums up to 128 terms in one block; beyond, it recurses (the numpy path runs then)
 
 
@@ -151,3 +153,82 @@ def return_unborn(n_wk, n_tk, wid, ty, g, active):
                 p[t, j] = (1.0 if active[j] else 0.0) / max(n_active, 1)
     move_counts(n_wk, n_tk, wid, ty, p - g)
     return p
+
+
+@njit(cache=True)
+def words_of(described, colour, contrast, texture, offset):
+    """(n, 15) raw descriptors -> (n, 3) global word ids: :meth:`vehicle.perception_words.WordsPerception._words`
+    in one call -- each type's features (:func:`vehicle.perception_words.type_features`) and its codebook's
+    nearest centre (:func:`vehicle.perception_kernel.nearest`), plus the type's offset."""
+    n = described.shape[0]
+    out = np.empty((n, 3), dtype=np.int64)
+    feats = (
+        np.ascontiguousarray(described[:, 0:3]),
+        np.ascontiguousarray(described[:, 3:5]),
+        np.sqrt(np.maximum(described[:, 5:], 0.0)),
+    )
+    out[:, 0] = nearest(feats[0], colour) + offset[0]
+    out[:, 1] = nearest(feats[1], contrast) + offset[1]
+    out[:, 2] = nearest(feats[2], texture) + offset[2]
+    return out
+
+
+@njit(cache=True)
+def infer_image(
+    n_wk,
+    n_tk,
+    wid,
+    ty,
+    vbeta,
+    g,
+    nbr_counts,
+    active,
+    topic_alpha,
+    neighbour_weight,
+    new_topic,
+    birth_tokens,
+    beta,
+    n_iter,
+):
+    """:meth:`vehicle.perception_words.WordTopicModel._infer` for one image of one-word tokens, in one call:
+    the prior from ``nbr_counts`` (its neighbours' topic counts, a row each), the offered unborn topic, the
+    sweeps (:func:`cvb0_sweeps`), the birth or the unborn mass returned (:func:`return_unborn`). ``active``
+    is updated in place. Returns (gamma, the image's topic counts, born, whether a topic is now dead)."""
+    k = g.shape[1]
+    nbr = np.zeros(k)
+    n_nbrs = nbr_counts.shape[0]
+    if n_nbrs > 0 and neighbour_weight != 0:  # lambda * np.mean(rows, axis=0): rows summed in order, / n
+        for r in range(n_nbrs):
+            for j in range(k):
+                nbr[j] += nbr_counts[r, j]
+        for j in range(k):
+            nbr[j] = neighbour_weight * (nbr[j] / n_nbrs)
+    a = np.empty(k)
+    offered = active.copy()
+    newborn = -1
+    any_active = False
+    for j in range(k):
+        a[j] = (topic_alpha if active[j] else 0.0) + nbr[j]
+        if active[j]:
+            any_active = True
+        elif newborn < 0:
+            newborn = j
+    if newborn >= 0:
+        offered[newborn] = True
+        a[newborn] += new_topic
+    g, n_i = cvb0_sweeps(n_wk, n_tk, wid, ty, vbeta, g, _column_sums(g), a, offered, beta, n_iter)
+    born = False
+    if newborn >= 0:
+        if n_i[newborn] >= birth_tokens or not any_active:  # the first topic is always born
+            active[newborn] = True
+            born = True
+        elif n_i[newborn] > 0:  # not born: its mass goes back to the active topics
+            g = return_unborn(n_wk, n_tk, wid, ty, g, active)
+    dead = False
+    for j in range(k):
+        if active[j]:
+            top = n_tk[0, j]
+            for m in range(1, n_tk.shape[0]):
+                top = max(top, n_tk[m, j])
+            dead = dead or top < 0.5
+    return g, _column_sums(g), born, dead

@@ -177,16 +177,18 @@ def test_z_is_the_dirichlet_smoothed_sum_of_soft_responsibilities():
     np.testing.assert_allclose(perception.transform(patches)[0], expected)
 
 
-def test_nearest_centre_of_many_rows_is_scipys_in_every_block():
-    """More rows than one block of the blocked pass (a re-quantisation of every remembered patch): each
-    row's centre is the one scipy's cdist finds nearest, wherever a block starts or ends."""
+@pytest.mark.parametrize("implementation", ["numpy", "compiled"])
+def test_nearest_centre_of_many_rows_is_scipys_in_every_block(implementation):
+    """More rows than one block of the blocked pass (a re-quantisation of every remembered patch), and than
+    the compiled pass's four rows at a time: each row's centre is the one scipy's cdist finds nearest,
+    wherever a block starts or ends."""
     from scipy.spatial.distance import cdist
 
     from corobot.vehicle.perception import _NEAREST_BLOCK, PatchTopicModel
 
     rng = np.random.default_rng(11)
     features = rng.normal(size=(2 * _NEAREST_BLOCK + 37, 5))
-    book = PatchTopicModel(PerceptionConfig(n_topics=12, flat_field=False))
+    book = PatchTopicModel(PerceptionConfig(n_topics=12, flat_field=False, implementation=implementation))
     book.centres_ = rng.normal(size=(12, 5))
     d = cdist(features, book.centres_, "sqeuclidean")
     got = book._nearest(features)

@@ -288,6 +288,27 @@ def test_the_compiled_cvb0_sweeps_are_the_numpy_sweeps():
             np.testing.assert_allclose(a.z(key), b.z(key), **close)
 
 
+def test_the_compiled_inference_reports_a_dead_topic_as_numpy_finds_one():
+    """The compiled inference frees topics only when it reports one dead (an active topic with under half a
+    token in every word type); the report must be numpy's test of the counts, case by case."""
+    from corobot.vehicle.perception_words_kernel import infer_image
+
+    rng = np.random.default_rng(7)
+    seen = set()
+    for _ in range(200):
+        k, types = 6, 3
+        n_tk = rng.choice([0.1, 0.4, 0.6, 5.0], size=(types, k))
+        active = rng.random(k) < 0.7
+        g = np.zeros((4, k))
+        wid, ty = np.zeros(4, dtype=np.int64), np.zeros(4, dtype=np.int64)
+        args = (np.zeros((3, k)), n_tk, wid, ty, np.full(4, 0.3), g, np.zeros((0, k)), active.copy())
+        *_, dead = infer_image(*args, 0.5, 1.0, 1.0, 30.0, 0.1, 0)  # no sweep: the counts stay as drawn
+        expected = bool((active & (n_tk.max(0) < 0.5)).any())
+        assert dead == expected, (n_tk, active)
+        seen.add(expected)
+    assert seen == {True, False}
+
+
 def test_a_refined_vocabulary_s_words_and_counts_are_its_nearest_words():
     """After refinements past the last rebuild, every remembered patch of the refined type reads as a
     nearest word of that codebook (in both token layouts), and the counts are the tokens' responsibilities
