@@ -192,11 +192,12 @@ class WordTopicModel:
         ty = present.argmax(1)
         return w.max(1), ty, self.vocab[ty] * self.config.beta
 
-    def _put_words(self, key: int, words: np.ndarray) -> None:
-        """Every write of an image's tokens: the words, their one-word index and their rows per type stay
-        together. ``words`` becomes the model's own (:meth:`requantise` writes it in place)."""
+    def _put_words(self, key: int, words: np.ndarray, index: tuple | None = None) -> None:
+        """Every write of an image's tokens: the words, their one-word index (``index`` when known) and their
+        rows per type stay together. ``words`` becomes the model's own (:meth:`requantise` writes it in
+        place)."""
         self._words[key] = words
-        self._single[key] = self._single_words(words)
+        self._single[key] = self._single_words(words) if index is None else index
         self._rows.pop(key, None)
 
     def _rows_of_type(self, key: int, word_type: int) -> slice | np.ndarray:
@@ -369,7 +370,16 @@ class WordTopicModel:
     def set_words(self, key: int, words: np.ndarray) -> None:
         """Image ``key``'s tokens now read as ``words`` (a re-description or a refined vocabulary)."""
         words = np.array(words, dtype=np.int64).reshape(len(words), -1)  # a copy: the model's own
-        g = self._gamma[key]
+        g, old = self._gamma[key], self._single[key]
+        if self._compiled and old is not None:  # the study's: the same two moves in one compiled call
+            from corobot.vehicle.perception_words_kernel import one_word_index, rewrite_counts
+
+            ok, wid, ty = one_word_index(words)
+            if ok:
+                vb = old[2] if np.array_equal(ty, old[1]) else self.vocab[ty] * self.config.beta
+                rewrite_counts(self.n_wk, self.n_tk, old[0], old[1], wid, ty, g)
+                self._put_words(key, words, (wid, ty, vb))
+                return
         self._move(self._words[key], -g, self._single[key])
         self._put_words(key, words)
         self._move(words, g, self._single[key])

@@ -232,3 +232,32 @@ def infer_image(
                 top = max(top, n_tk[m, j])
             dead = dead or top < 0.5
     return g, _column_sums(g), born, dead
+
+
+@njit(cache=True)
+def one_word_index(words):
+    """(T, n_types) words, -1 where a token has none of that type -> (ok, word ids (T,), types (T,)): ok when
+    every token has exactly one word, as :meth:`vehicle.perception_words.WordTopicModel._single_words` finds
+    (``w.max(1)`` and ``argmax`` of the present mask)."""
+    n, types = words.shape
+    wid = np.empty(n, dtype=np.int64)
+    ty = np.empty(n, dtype=np.int64)
+    for t in range(n):
+        count = 0
+        for m in range(types):
+            if words[t, m] >= 0:
+                if count == 0:
+                    ty[t] = m
+                count += 1
+        if count != 1:
+            return False, wid, ty
+        wid[t] = words[t, ty[t]]
+    return True, wid, ty
+
+
+@njit(cache=True)
+def rewrite_counts(n_wk, n_tk, old_wid, old_ty, new_wid, new_ty, g):
+    """An image's tokens re-read: their responsibilities ``g`` leave the old words' counts and join the new
+    words', as :meth:`vehicle.perception_words.WordTopicModel.set_words`'s two moves do (the same bits)."""
+    move_counts(n_wk, n_tk, old_wid, old_ty, -g)
+    move_counts(n_wk, n_tk, new_wid, new_ty, g)
