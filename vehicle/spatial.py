@@ -160,7 +160,8 @@ class SpatialTopicModel:
             return window
         # the cells this one is now nearest to; on a revisit also those it already was (its mean moved)
         moved = self._near == flat_index if revisit else self._claim(int(flat_index))
-        return np.union1d(window, np.flatnonzero(moved))
+        moved[window] = True  # the union, sorted and unique as np.union1d's, without its sort
+        return np.flatnonzero(moved)
 
     def _claim(self, flat_index: int) -> np.ndarray:
         """Make observed cell ``flat_index`` the nearest of every cell it is nearer to (ties: lower index);
