@@ -67,7 +67,7 @@ import numpy as np
 from corobot.vehicle.perception import FlatField, PatchTopicModel, PerceptionConfig, canonical, describe_stack
 
 # descriptor columns of describe_batch: L*, a*, b*, spread of L*, gradient, then the LBP histogram
-_GROUPS = ((0, 3), (3, 5), (5, None))  # colour, contrast, texture
+_GROUPS = ((0, 3), (3, 5), (5, None))  # colour, contrast, texture (perception_words_kernel.words_of's too)
 N_TYPES = len(_GROUPS)
 
 
@@ -215,9 +215,6 @@ class WordTopicModel:
             return
         c = self.config
         w, g, index = self._words[key], self._gamma[key], self._single[key]
-        compiled = index is not None and self._compiled
-        if compiled:
-            from corobot.vehicle.perception_words_kernel import cvb0_sweeps, return_unborn
         free = np.flatnonzero(~self.active)
         offered = self.active.copy()
         newborn = -1
@@ -233,9 +230,6 @@ class WordTopicModel:
         if index is not None:  # one word per token (token="word"): its id and type, for one gather per sweep
             wid, ty, vb = index
             vbeta = vb[:, None]
-        if compiled:  # the study's: the same sweeps, bit for bit, compiled
-            g, n_i = cvb0_sweeps(self.n_wk, self.n_tk, wid, ty, vb, g, n_i, a, offered, c.beta, n_iter)
-            n_iter = 0
         for _ in range(n_iter):
             p = np.maximum(n_i[None] - g, 0.0) + a
             if single:
@@ -260,12 +254,9 @@ class WordTopicModel:
                 self.active[newborn] = True
                 self.n_births += 1
             elif n_i[newborn] > 0 and self.active.any():  # not born: its mass goes back to the active topics
-                if compiled:
-                    g = return_unborn(self.n_wk, self.n_tk, wid, ty, g, self.active)
-                else:
-                    p = self._without(g, ~self.active)
-                    self._move(w, p - g, index)
-                    g = p
+                p = self._without(g, ~self.active)
+                self._move(w, p - g, index)
+                g = p
         self._gamma[key] = g
         self._n[key] = g.sum(0)
         self._free_dead()

@@ -1,23 +1,32 @@
-"""The words model's CVB0 sweeps, compiled (numba): :meth:`vehicle.perception_words.WordTopicModel._infer`'s
-loop for one-word tokens (``token="word"``, the default) bit for bit, without numpy's cost per call; and
-the two steps around it that ran as numpy calls per image: the counts' move (``_move``, every
-re-description and forgotten image too) and an unborn topic's mass returned (``_without``).
+"""The words model's steps, compiled (numba), for the study (``implementation="compiled"``):
+:meth:`vehicle.perception_words.WordTopicModel._infer` for one-word tokens (``token="word"``, the default)
+bit for bit, without numpy's cost per call, and the steps around it that ran as numpy calls per image.
 
 Theory of operation: one sweep over an image's ~150 tokens and 10 topics is a dozen numpy calls on
-(150, 10) arrays, and a study step makes about 34 of them (10 sweeps for the new image, 6 for each of
-four refreshed ones), so the numpy path's time is mostly the overhead per call. :func:`cvb0_sweeps`
-makes the same floating-point operations in the same order, so its results are the numpy path's bits,
-not just its values to round-off (equal exactly with this machine's numpy, replayed study units equal
-record for record; the tests allow 1e-12, as another numpy build may order a sum otherwise):
+(150, 10) arrays, and a study step makes about 43 of them (10 sweeps for the new image, 6 for each of
+the refreshed ones), so the numpy path's time is mostly the overhead per call. The kernels here make the
+same floating-point operations in the same order, so their results are the numpy path's bits, not just
+its values to round-off (equal exactly with this machine's numpy, replayed study units equal record for
+record; the tests allow 1e-12, as another numpy build may order a sum otherwise):
 
-* each responsibility is ``(max(n_i - g, 0) + a) * ((max(n_wk - g, 0) + beta) / (max(n_tk - g, 0) + V beta))``,
-  the operations of the numpy expression one by one (numba contracts no multiply-add without fastmath);
-* a row's sum is numpy's pairwise sum (``pairwise_sum`` in numpy's loops: 8 partial sums for 8 to 128
-  terms, a plain loop below 8), which ``p.sum(1)`` uses along a contiguous axis;
-* the counts move as ``np.bincount``'s weighted sum does (token by token into a zeroed array, then added),
-  and the image's topic counts are ``g.sum(0)``: token by token from zero.
+* :func:`cvb0_sweeps`: each responsibility is
+  ``(max(n_i - g, 0) + a) * ((max(n_wk - g, 0) + beta) / (max(n_tk - g, 0) + V beta))``, the operations
+  of the numpy expression one by one (numba contracts no multiply-add without fastmath); a row's sum is
+  numpy's pairwise sum (``pairwise_sum`` in numpy's loops: 8 partial sums for 8 to 128 terms, a plain
+  loop below 8), which ``p.sum(1)`` uses along a contiguous axis;
+* :func:`move_counts`: the counts move as ``np.bincount``'s weighted sum does (token by token into a
+  zeroed array, then added), and the image's topic counts are ``g.sum(0)``: token by token from zero;
+* :func:`return_unborn`: an unborn topic's mass back to the active topics (``_without`` and its move);
+* :func:`infer_image`: a whole inference in one call -- the spatial prior (``lambda * np.mean`` of the
+  neighbours' counts: rows summed in order, then divided), the offered topic, the sweeps, the birth or the
+  returned mass, and the dead-topic test ``(active & (n_tk.max(0) < 0.5)).any()``;
+* :func:`rewrite_counts` and :func:`one_word_index`: a re-described image's two moves and its new one-word
+  index (``set_words``);
+* :func:`words_of`: a stack of descriptors' words, each type's features and its codebook's nearest centre
+  (:func:`vehicle.perception_kernel.nearest`, whose dot products go in feature order, not BLAS's: a word
+  can differ from the numpy path's only where two centres are within round-off of a patch).
 
-Compiled on first use, cached next to this file; only the study uses it (``implementation="compiled"``).
+Compiled on first use, cached next to this file; only the study uses it.
 """
 
 from __future__ import annotations
