@@ -158,14 +158,16 @@ class SeenObservationModel:
 
     ``topic_z`` is (nx, ny, d), the true topic map; a cell's true z enters the spatial model the first
     time the vehicle observes that cell and is never read anywhere else. The image is not needed.
+    ``compiled``: the spatial model's kernel update in numba (the study's, as the learned mode's; the same
+    bits).
     """
 
-    def __init__(self, topic_z: np.ndarray, spatial: SpatialConfig = SpatialConfig()) -> None:
+    def __init__(self, topic_z: np.ndarray, spatial: SpatialConfig = SpatialConfig(), compiled: bool = False) -> None:
         z = np.asarray(topic_z, dtype=float)
         self.shape = (int(z.shape[0]), int(z.shape[1]))
         self.n_topics = int(z.shape[2])
         self._truth = z.reshape(-1, self.n_topics)  # read at visited cells only
-        self.spatial = SpatialTopicModel(self.shape, self.n_topics, spatial)
+        self.spatial = SpatialTopicModel(self.shape, self.n_topics, spatial, compiled=compiled)
         self.version = 0
         self._changed: np.ndarray | None = None
         self._flat = self.spatial.update()
@@ -228,7 +230,10 @@ def make_observation_model(
                 f"topic map is {np.shape(topic_z)[0]}x{np.shape(topic_z)[1]} "
                 f"cells, the survey area {shape[0]}x{shape[1]}",
             )
-        return OracleObservationModel(topic_z) if mode == "oracle" else SeenObservationModel(topic_z, spatial)
+        if mode == "oracle":
+            return OracleObservationModel(topic_z)
+        # the study's compiled perception asks for its compiled spatial model in the seen mode too
+        return SeenObservationModel(topic_z, spatial, compiled=perception.implementation == "compiled")
     if mode == "learned+prior" and prior_classes is None:
         raise ConfigError("prior_map", "learned+prior needs a prior map (--prior-map FILE)")
     return LearnedObservationModel(
