@@ -60,6 +60,32 @@ def test_a_visited_cell_reads_the_truth_and_an_unvisited_one_the_spatial_model()
     assert 0 < model.uncertainty()[east[0] * N + east[1]] < 1 and model.uncertainty()[4 * N + 1] == 0
 
 
+@pytest.mark.parametrize("predictor", ["kernel", "nearest"])
+def test_the_study_s_compiled_seen_model_predicts_the_numpy_one_s_bits(predictor):
+    """The study's perception setting gives the seen mode the spatial model's compiled kernel update (as the
+    learned modes have it); along a random walk its predicted map and uncertainty are the numpy one's, bit for
+    bit."""
+    from corobot.vehicle.perception import PerceptionConfig
+
+    rng = np.random.default_rng(3)
+    truth = rng.dirichlet(np.ones(K), size=(N, N))
+    spatial = SpatialConfig(predictor=predictor, bandwidth_cells=2.0)
+    models = [
+        make_observation_model(
+            "seen", (N, N), topic_z=truth, spatial=spatial, perception=PerceptionConfig(implementation=impl)
+        )
+        for impl in ("numpy", "compiled")
+    ]
+    assert [m.spatial._compiled for m in models] == [False, True]
+    cell = (4, 4)
+    for _ in range(40):
+        cell = tuple(int(v) for v in np.clip(np.add(cell, rng.integers(-1, 2, 2)), 0, N - 1))
+        a, b = (m.observe(cell, None) for m in models)
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(models[0].predict_map(), models[1].predict_map())
+        np.testing.assert_array_equal(models[0].uncertainty(), models[1].uncertainty())
+
+
 def test_a_revisit_changes_nothing_and_the_changed_cells_are_reported():
     model = make_observation_model("seen", (N, N), topic_z=_truth())
     model.observe((4, 4), None)
