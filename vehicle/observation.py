@@ -116,10 +116,12 @@ class LearnedObservationModel:
         if refined:
             self._reread()
             self._changed = None
+            self._flat = self.spatial.update()
         else:
-            window = self.spatial.add(flat, self.perception.z_latest())
-            self._changed = None if self._has_prior else window  # a prior's class mapping moves everywhere
-        self._flat = self.spatial.update(self._changed)
+            touched = self.spatial.add(flat, self.perception.z_latest())
+            self._flat = self.spatial.update(None if self._has_prior else touched)
+            # the cells whose prediction moved (a prior's class mapping moves everywhere)
+            self._changed = None if self._has_prior else self.spatial.moved_
         self.version += 1
         return self._flat[flat]
 
@@ -176,8 +178,8 @@ class SeenObservationModel:
         ix, iy = cell
         flat = ix * self.shape[1] + iy
         if not self.spatial.observed[flat]:  # a revisit changes nothing: the truth there is already known
-            self._changed = self.spatial.add(flat, self._truth[flat])
-            self._flat = self.spatial.update(self._changed)
+            self._flat = self.spatial.update(self.spatial.add(flat, self._truth[flat]))
+            self._changed = self.spatial.moved_  # the cells whose prediction moved
             self.version += 1
         return self._flat[flat]
 

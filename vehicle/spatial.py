@@ -118,6 +118,7 @@ class SpatialTopicModel:
         self._compiled = bool(compiled)
         self.mean_ = np.full((n, self.n_topics), 1.0 / self.n_topics)
         self.evidence_ = np.zeros(n)
+        self.moved_: np.ndarray | None = None  # the cells whose mean the last add can move (see add)
         self._nearest_cells = config.predictor == "nearest"
         if self._nearest_cells:  # per cell: squared distance to, and flat index of, its nearest observed cell
             gx, gy = np.divmod(np.arange(n), self.shape[1])
@@ -143,7 +144,11 @@ class SpatialTopicModel:
         # redo them
 
     def add(self, flat_index: int, z: np.ndarray, *, smooth: bool = True) -> np.ndarray:
-        """Record one observation; returns the flat cells whose kernel sums it changed.
+        """Record one observation; returns the flat cells whose kernel sums or nearest observation it
+        changed (what :meth:`update` must recompute). ``moved_`` is then the cells whose prediction
+        (``mean_``) it can move: the kernel predictor's window, or the nearest predictor's cells this one
+        is nearest to (their mean is lam(d) * its z + ...; elsewhere only the evidence changes). Without a
+        prior map; a prior's class mapping moves every cell.
 
         With ``smooth=False`` the kernel sums are left for :meth:`rebuild` (many adds at once).
         """
@@ -153,13 +158,16 @@ class SpatialTopicModel:
             self._bump(ix, iy, -1.0)  # the cell's mean changes: take its old contribution out
         self._sum[flat_index] += z
         self._count[flat_index] += 1
+        self.moved_ = None
         if not smooth:
             return np.zeros(0, dtype=int)
         window = self._bump(ix, iy, 1.0)
         if not self._nearest_cells:
+            self.moved_ = window
             return window
         # the cells this one is now nearest to; on a revisit also those it already was (its mean moved)
         moved = self._near == flat_index if revisit else self._claim(int(flat_index))
+        self.moved_ = np.flatnonzero(moved)
         moved[window] = True  # the union, sorted and unique as np.union1d's, without its sort
         return np.flatnonzero(moved)
 

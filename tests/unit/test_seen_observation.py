@@ -87,14 +87,24 @@ def test_the_study_s_compiled_seen_model_predicts_the_numpy_one_s_bits(predictor
 
 
 def test_a_revisit_changes_nothing_and_the_changed_cells_are_reported():
-    model = make_observation_model("seen", (N, N), topic_z=_truth())
-    model.observe((4, 4), None)
-    v, before = model.version, model.predict_map().copy()
-    model.observe((4, 4), None)
-    assert model.version == v and np.array_equal(model.predict_map(), before)
-    assert len(model.changed_cells(v)) == 0
-    model.observe((0, 0), None)
-    assert sorted(model.changed_cells(v)) == list(range(N * N))  # the kernel (12 cells) spans this 9x9 grid
+    """The changed cells are the cells whose prediction moved: with the nearest predictor (the default) the
+    cells the new observation is now nearest to, by hand; with the kernel predictor its whole window."""
+    for predictor in ("nearest", "kernel"):
+        model = make_observation_model("seen", (N, N), topic_z=_truth(), spatial=SpatialConfig(predictor=predictor))
+        model.observe((4, 4), None)
+        v, before = model.version, model.predict_map().copy()
+        model.observe((4, 4), None)
+        assert model.version == v and np.array_equal(model.predict_map(), before)
+        assert len(model.changed_cells(v)) == 0
+        model.observe((0, 0), None)
+        changed = model.changed_cells(v).tolist()
+        moved = np.flatnonzero((model.predict_map() != before).any(1)).tolist()
+        assert set(moved) <= set(changed)  # every moved cell is reported
+        if predictor == "nearest":  # nearer (0, 0) than (4, 4); a tie goes to the lower flat index, (0, 0)'s
+            nearer = [x * N + y for x in range(N) for y in range(N) if x * x + y * y <= (x - 4) ** 2 + (y - 4) ** 2]
+            assert changed == moved == nearer and 0 < len(nearer) < N * N  # and only those
+        else:  # the kernel (12 cells) spans this 9x9 grid; (4, 4)'s truth is all it predicts there
+            assert changed == list(range(N * N)) and moved == [c for c in changed if c != 4 * N + 4]
 
 
 def test_seen_is_a_study_mode_not_a_vehicle_one_and_needs_the_map():
