@@ -119,9 +119,9 @@ class LearnedObservationModel:
             self._flat = self.spatial.update()
         else:
             touched = self.spatial.add(flat, self.perception.z_latest())
-            self._flat = self.spatial.update(None if self._has_prior else touched)
             # the cells whose prediction moved (a prior's class mapping moves everywhere)
             self._changed = None if self._has_prior else self.spatial.moved_
+            self._flat = self.spatial.update(None if self._has_prior else touched, moved=self._changed)
         self.version += 1
         return self._flat[flat]
 
@@ -178,8 +178,9 @@ class SeenObservationModel:
         ix, iy = cell
         flat = ix * self.shape[1] + iy
         if not self.spatial.observed[flat]:  # a revisit changes nothing: the truth there is already known
-            self._flat = self.spatial.update(self.spatial.add(flat, self._truth[flat]))
+            touched = self.spatial.add(flat, self._truth[flat])
             self._changed = self.spatial.moved_  # the cells whose prediction moved
+            self._flat = self.spatial.update(touched, moved=self._changed)
             self.version += 1
         return self._flat[flat]
 

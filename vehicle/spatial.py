@@ -260,10 +260,16 @@ class SpatialTopicModel:
         class_topics = (w.T @ self._cell_z(np.flatnonzero(seen)) + s / k) / (w.sum(0)[:, None] + s)  # (C, K)
         return self._prior[cells] @ class_topics
 
-    def update(self, cells: np.ndarray | None = None) -> np.ndarray:
-        """Recompute the prediction at ``cells`` (flat indices; None: every cell); returns ``mean_`` (N, K)."""
+    def update(self, cells: np.ndarray | None = None, *, moved: np.ndarray | None = None) -> np.ndarray:
+        """Recompute the prediction at ``cells`` (flat indices; None: every cell); returns ``mean_`` (N, K).
+
+        ``moved``: of ``cells``, those whose mean can have changed (:meth:`add`'s ``moved_``); the others
+        get their evidence only (the nearest predictor's mean there reads nothing that changed)."""
         at: slice | np.ndarray = slice(None) if cells is None else np.asarray(cells, dtype=int)
         k = self.n_topics
+        if moved is not None and cells is not None and self._nearest_cells:
+            self.evidence_[at] = np.maximum(self._smooth[at, k], 0.0)
+            at = np.asarray(moved, dtype=int)
         smooth = np.maximum(self._smooth[at], 0.0)  # float round-off of the removals stays >= 0
         idx = np.arange(len(self._count))[at]
         if self._nearest_cells:

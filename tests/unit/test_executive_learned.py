@@ -106,8 +106,9 @@ def test_incremental_prediction_and_reward_map_equal_a_full_recomputation(predic
     for t, (ix, iy) in enumerate(path):
         labels = [LabelEvent(image_id=t - 1, interesting=(path[t - 1][0] % 4 < 2))] if t % 3 == 1 else []
         step(exe, t, (ix, iy), labels=labels, image=tile(ix))
-        incremental = model.predict_map().copy()
+        incremental, uncertainty = model.predict_map().copy(), model.uncertainty().copy()
         np.testing.assert_allclose(incremental, model.spatial.update(None), atol=1e-12)  # every cell recomputed
+        np.testing.assert_allclose(uncertainty, model.uncertainty(), atol=1e-12)  # the evidence too
         full = exe.model.predict_proba(model.predict_map())
         np.testing.assert_allclose(exe.reward_map, full, atol=1e-12)
         partial += model._changed is not None and len(model._changed) < N * N
