@@ -42,13 +42,6 @@ from corobot.vehicle.perception_numpy import XYZ as _XYZ
 
 
 @njit(cache=True)
-def _pixel(img, rows, cols, r, c):
-    if r < 0 or r >= rows or c < 0 or c >= cols:
-        return 0.0
-    return img[r, c]
-
-
-@njit(cache=True)
 def _lbp_geometry(n, offsets):
     """Per row (or column) index 0..n-1 and neighbour i: floor, ceil and fraction of ``index + offsets[i]``,
     computed as scikit-image computes them per pixel (``rr = r + offset``, then floor, ceil, ``rr - floor``),
@@ -69,7 +62,12 @@ def _lbp_geometry(n, offsets):
 def lbp_uniform(grey, lbp_r, lbp_c):
     """(S, S) uint8 -> (S, S) int64 uniform LBP codes 0..9 (8 neighbours, radius 1), scikit-image's."""
     rows, cols = grey.shape
-    img = grey.astype(np.float64)
+    # zero outside the image, as scikit-image reads it: a one-pixel border, so no read needs a bounds test
+    # (radius 1: every neighbour's floor and ceil lie within one pixel of the centre)
+    img = np.zeros((rows + 2, cols + 2))
+    for r in range(rows):
+        for c in range(cols):
+            img[r + 1, c + 1] = grey[r, c]
     out = np.zeros((rows, cols), dtype=np.int64)
     tex = np.zeros(8)
     signed = np.zeros(8, dtype=np.int64)
@@ -78,19 +76,15 @@ def lbp_uniform(grey, lbp_r, lbp_c):
     for r in range(rows):
         for c in range(cols):
             for i in range(8):
-                minr, maxr, dr = rlo[r, i], rhi[r, i], rfr[r, i]
-                minc, maxc, dc = clo[c, i], chi[c, i], cfr[c, i]
+                minr, maxr, dr = rlo[r, i] + 1, rhi[r, i] + 1, rfr[r, i]
+                minc, maxc, dc = clo[c, i] + 1, chi[c, i] + 1, cfr[c, i]
                 if dr == 0.0 and dc == 0.0:  # a neighbour on the axes: the blend below is exactly this pixel
-                    tex[i] = _pixel(img, rows, cols, minr, minc)
+                    tex[i] = img[minr, minc]
                     continue
-                tl = _pixel(img, rows, cols, minr, minc)
-                tr = _pixel(img, rows, cols, minr, maxc)
-                bl = _pixel(img, rows, cols, maxr, minc)
-                br = _pixel(img, rows, cols, maxr, maxc)
-                top = (1 - dc) * tl + dc * tr
-                bottom = (1 - dc) * bl + dc * br
+                top = (1 - dc) * img[minr, minc] + dc * img[minr, maxc]
+                bottom = (1 - dc) * img[maxr, minc] + dc * img[maxr, maxc]
                 tex[i] = (1 - dr) * top + dr * bottom
-            centre = img[r, c]
+            centre = img[r + 1, c + 1]
             for i in range(8):
                 signed[i] = 1 if tex[i] - centre >= 0 else 0
             changes = 0
