@@ -192,13 +192,14 @@ class WordTopicModel:
         ty = present.argmax(1)
         return w.max(1), ty, self.vocab[ty] * self.config.beta
 
-    def _put_words(self, key: int, words: np.ndarray, index: tuple | None = None) -> None:
+    def _put_words(self, key: int, words: np.ndarray, index: tuple | None = None, same_rows: bool = False) -> None:
         """Every write of an image's tokens: the words, their one-word index (``index`` when known) and their
-        rows per type stay together. ``words`` becomes the model's own (:meth:`requantise` writes it in
-        place)."""
+        rows per type stay together (``same_rows``: the tokens' types are as before, so are those rows).
+        ``words`` becomes the model's own (:meth:`requantise` writes it in place)."""
         self._words[key] = words
         self._single[key] = self._single_words(words) if index is None else index
-        self._rows.pop(key, None)
+        if not same_rows:
+            self._rows.pop(key, None)
 
     def _rows_of_type(self, key: int, word_type: int) -> slice | np.ndarray:
         """Image ``key``'s tokens with a word of type ``word_type`` (see ``_rows``)."""
@@ -367,9 +368,10 @@ class WordTopicModel:
 
             ok, wid, ty = one_word_index(words)
             if ok:
-                vb = old[2] if np.array_equal(ty, old[1]) else self.vocab[ty] * self.config.beta
+                same = np.array_equal(ty, old[1])  # a re-description: each token keeps its type
+                vb = old[2] if same else self.vocab[ty] * self.config.beta
                 rewrite_counts(self.n_wk, self.n_tk, old[0], old[1], wid, ty, g)
-                self._put_words(key, words, (wid, ty, vb))
+                self._put_words(key, words, (wid, ty, vb), same_rows=same)
                 return
         self._move(self._words[key], -g, self._single[key])
         self._put_words(key, words)

@@ -288,6 +288,28 @@ def test_the_compiled_cvb0_sweeps_are_the_numpy_sweeps():
             np.testing.assert_allclose(a.z(key), b.z(key), **close)
 
 
+def test_a_re_description_that_moves_tokens_between_types_re_finds_their_rows():
+    """A refinement re-quantises one type's tokens by their rows, which the model keeps between refinements;
+    after a re-description that changes which tokens have which type, the next one must use the new rows
+    (the counts stay the tokens' sums, in both implementations alike)."""
+    for implementation in ("numpy", "compiled"):
+        rng = np.random.default_rng(2)
+        m = WordTopicModel(PerceptionConfig(model="words", n_topics=4, implementation=implementation), (5, 6, 7))
+
+        def one_word_tokens(types):
+            words = np.full((len(types), 3), -1)
+            words[np.arange(len(types)), types] = m.offset[types] + rng.integers(0, 5, len(types))
+            return words
+
+        for key in range(6):
+            m.add(key, (key, 0), one_word_tokens(np.repeat([0, 1, 2], 10)))
+        m.requantise(2, [3], [m.offset[2] + rng.integers(0, 7, 10)])  # rows of type 2 found and kept
+        m.set_words(3, one_word_tokens(np.repeat([2, 1, 0], 10)))  # the types move to other rows
+        m.requantise(2, [3], [m.offset[2] + rng.integers(0, 7, 10)])
+        assert (m._words[3][:10, 2] >= m.offset[2]).all() and (m._words[3][20:, 2] == -1).all()
+        _assert_counts_are_the_tokens(m)
+
+
 def test_the_compiled_inference_reports_a_dead_topic_as_numpy_finds_one():
     """The compiled inference frees topics only when it reports one dead (an active topic with under half a
     token in every word type); the report must be numpy's test of the counts, case by case."""
