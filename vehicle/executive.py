@@ -233,8 +233,24 @@ class Executive:
         self._reward_map[cells] = sigmoid(self._logits[cells])  # elementwise: the bits of the whole map's sigmoid
         self._pending[cells] = False
 
+    def _design_map(self, build: bool) -> np.ndarray | None:
+        """``augment(predict_map())``, the reward model's inputs over the map; once built (``build``), kept up
+        to date cell by cell from the observation model's changed cells, which it reads every version."""
+        obs = self.observation_model
+        if self._map_x is not None and self._map_x[0] != obs.version:
+            changed = obs.changed_cells(self._map_x[0])
+            if changed is None:
+                self._map_x = None
+            else:
+                self._map_x[1][changed, :-1] = obs.predict_map()[changed]  # as augment(map) holds them
+                self._map_x = (obs.version, self._map_x[1])
+        if self._map_x is None and build:
+            self._map_x = (obs.version, augment(obs.predict_map()))
+        return None if self._map_x is None else self._map_x[1]
+
     def _current_reward_map(self) -> np.ndarray:
         obs = self.observation_model
+        self._design_map(build=False)
         if self._reward_map is not None and self._map_version != obs.version:
             assert self._map_version is not None, "set whenever the reward map is built"
             changed = obs.changed_cells(self._map_version)
@@ -249,9 +265,8 @@ class Executive:
             self._map_version = obs.version
         if self._reward_map is None:
             self._map_version = obs.version
-            if self._map_x is None or self._map_x[0] != obs.version:  # built once for a map that never changes
-                self._map_x = (obs.version, augment(obs.predict_map()))
-            self._logits = self._map_x[1] @ self.model.weights_  # as model.predict_proba(map) computes them
+            x = self._design_map(build=True)
+            self._logits = x @ self.model.weights_  # as model.predict_proba(map) computes them
             self._reward_map = np.empty_like(self._logits)
             self._pending = np.ones(len(self._logits), dtype=bool)  # sigmoid not evaluated yet
         return self._reward_map
