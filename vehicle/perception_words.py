@@ -67,7 +67,7 @@ import numpy as np
 from corobot.vehicle.perception import FlatField, PatchTopicModel, PerceptionConfig, canonical, describe_stack
 
 # descriptor columns of describe_batch: L*, a*, b*, spread of L*, gradient, then the LBP histogram
-_GROUPS = ((0, 3), (3, 5), (5, None))  # colour, contrast, texture (perception_words_kernel.words_of's too)
+_GROUPS = ((0, 3), (3, 5), (5, None))  # colour, contrast, texture
 N_TYPES = len(_GROUPS)
 
 
@@ -186,6 +186,11 @@ class WordTopicModel:
     # -- tokens -----------------------------------------------------------------------------
     def _single_words(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """(word id, type, V_type * beta) of each token when every token has one word (token="word")."""
+        if self._compiled:  # the study's: the same index in one call
+            from corobot.vehicle.perception_words_kernel import one_word_index
+
+            ok, wid, ty = one_word_index(np.ascontiguousarray(w, dtype=np.int64))
+            return (wid, ty, self.vocab[ty] * self.config.beta) if ok else None
         present = w >= 0
         if not (present.sum(1) == 1).all():
             return None
@@ -364,14 +369,13 @@ class WordTopicModel:
         words = np.array(words, dtype=np.int64).reshape(len(words), -1)  # a copy: the model's own
         g, old = self._gamma[key], self._single[key]
         if self._compiled and old is not None:  # the study's: the same two moves in one compiled call
-            from corobot.vehicle.perception_words_kernel import one_word_index, rewrite_counts
+            from corobot.vehicle.perception_words_kernel import rewrite_counts
 
-            ok, wid, ty = one_word_index(words)
-            if ok:
-                same = np.array_equal(ty, old[1])  # a re-description: each token keeps its type
-                vb = old[2] if same else self.vocab[ty] * self.config.beta
-                rewrite_counts(self.n_wk, self.n_tk, old[0], old[1], wid, ty, g)
-                self._put_words(key, words, (wid, ty, vb), same_rows=same)
+            index = self._single_words(words)
+            if index is not None:
+                same = np.array_equal(index[1], old[1])  # a re-description: each token keeps its type
+                rewrite_counts(self.n_wk, self.n_tk, old[0], old[1], index[0], index[1], g)
+                self._put_words(key, words, index, same_rows=same)
                 return
         self._move(self._words[key], -g, self._single[key])
         self._put_words(key, words)
@@ -442,13 +446,8 @@ class WordsPerception:
 
     def _words(self, features: np.ndarray) -> np.ndarray:
         """(n, 15) patch descriptors -> (n, 3) global word ids, a column per type."""
-        if self.config.implementation == "compiled":
-            from corobot.vehicle.perception_words_kernel import words_of
-
-            colour, contrast, texture = (np.ascontiguousarray(b.centres_, dtype=float) for b in self.codebooks)
-            return words_of(np.ascontiguousarray(features, dtype=float), colour, contrast, texture, self.topics.offset)
-        pairs = zip(self.codebooks, word_features(features))
-        return np.stack([book._nearest(f) + self.topics.offset[t] for t, (book, f) in enumerate(pairs)], -1)
+        books = zip(self.codebooks, word_features(features))  # compiled nearest centres in the study's path
+        return np.stack([book._nearest(f) + self.topics.offset[t] for t, (book, f) in enumerate(books)], -1)
 
     def _tokens(self, words: np.ndarray) -> np.ndarray:
         """(n, 3) an image's words -> its tokens: the same (``token="patch"``), or (3 n, 3) with one word per

@@ -20,11 +20,12 @@ record; the tests allow 1e-12, as another numpy build may order a sum otherwise)
 * :func:`infer_image`: a whole inference in one call -- the spatial prior (``lambda * np.mean`` of the
   neighbours' counts: rows summed in order, then divided), the offered topic, the sweeps, the birth or the
   returned mass, and the dead-topic test ``(active & (n_tk.max(0) < 0.5)).any()``;
-* :func:`rewrite_counts` and :func:`one_word_index`: a re-described image's two moves and its new one-word
-  index (``set_words``);
-* :func:`words_of`: a stack of descriptors' words, each type's features and its codebook's nearest centre
-  (:func:`vehicle.perception_kernel.nearest`, whose dot products go in feature order, not BLAS's: a word
-  can differ from the numpy path's only where two centres are within round-off of a patch).
+* :func:`rewrite_counts`: a re-described image's two count moves (``set_words``);
+* :func:`one_word_index`: an image's one-word index (``_single_words``).
+
+The codebooks' nearest centres are :func:`vehicle.perception_kernel.nearest` (through
+:meth:`vehicle.perception.PatchTopicModel._nearest`), whose dot products go in feature order, not BLAS's:
+a word can differ from the numpy path's only where two centres are within round-off of a patch.
 
 Compiled on first use, cached next to this file; only the study uses it.
 """
@@ -33,8 +34,6 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-
-from corobot.vehicle.perception_kernel import nearest
 
 MAX_TOPICS = 128  # numpy sums up to 128 terms in one block; beyond, it recurses (the numpy path runs then)
 
@@ -162,24 +161,6 @@ def return_unborn(n_wk, n_tk, wid, ty, g, active):
                 p[t, j] = (1.0 if active[j] else 0.0) / max(n_active, 1)
     move_counts(n_wk, n_tk, wid, ty, p - g)
     return p
-
-
-@njit(cache=True)
-def words_of(described, colour, contrast, texture, offset):
-    """(n, 15) raw descriptors -> (n, 3) global word ids: :meth:`vehicle.perception_words.WordsPerception._words`
-    in one call -- each type's features (:func:`vehicle.perception_words.type_features`) and its codebook's
-    nearest centre (:func:`vehicle.perception_kernel.nearest`), plus the type's offset."""
-    n = described.shape[0]
-    out = np.empty((n, 3), dtype=np.int64)
-    feats = (
-        np.ascontiguousarray(described[:, 0:3]),
-        np.ascontiguousarray(described[:, 3:5]),
-        np.sqrt(np.maximum(described[:, 5:], 0.0)),
-    )
-    out[:, 0] = nearest(feats[0], colour) + offset[0]
-    out[:, 1] = nearest(feats[1], contrast) + offset[1]
-    out[:, 2] = nearest(feats[2], texture) + offset[2]
-    return out
 
 
 @njit(cache=True)

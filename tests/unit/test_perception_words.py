@@ -288,6 +288,23 @@ def test_the_compiled_cvb0_sweeps_are_the_numpy_sweeps():
             np.testing.assert_allclose(a.z(key), b.z(key), **close)
 
 
+def test_patch_tokens_take_the_numpy_path_in_both_implementations():
+    """A token with a word of every type (token="patch") has no one-word index, so the compiled model runs
+    numpy's inference for it: the two implementations give the same z, to round-off."""
+    models = []
+    for implementation in ("numpy", "compiled"):
+        rng = np.random.default_rng(4)
+        m = WordTopicModel(PerceptionConfig(model="words", n_topics=4, implementation=implementation), (5, 6, 7))
+        for key in range(12):
+            lo = (key % 2) * 2  # two textures: the low or the high words of each type
+            words = np.stack([m.offset[t] + lo + rng.integers(0, 3, 20) for t in range(3)], -1)
+            m.add(key, (key, 0), words)
+        assert all(m._single[k] is None for k in m._words)
+        models.append(m)
+    for key in models[0]._words:
+        np.testing.assert_allclose(models[0].z(key), models[1].z(key), rtol=0, atol=1e-12)
+
+
 def test_a_re_description_that_moves_tokens_between_types_re_finds_their_rows():
     """A refinement re-quantises one type's tokens by their rows, which the model keeps between refinements;
     after a re-description that changes which tokens have which type, the next one must use the new rows
